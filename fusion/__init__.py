@@ -1,0 +1,11 @@
+"""imucap fusion: pure numpy maths, no I/O, threads, clocks or global state.
+
+Public entry points::
+
+    from fusion import estimate_orientation
+    q_world_sensor = estimate_orientation(gyr, acc, mag, rate_hz=100.0)
+"""
+
+from fusion.orientation import METHODS, OrientationFilter, estimate_orientation
+
+__all__ = ["METHODS", "OrientationFilter", "estimate_orientation"]
