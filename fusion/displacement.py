@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion import error_state_ins as eskf
+from fusion import error_state_ins_fast as eskf_fast
 from fusion import strapdown
 from fusion import zero_velocity as zv
 from fusion.orientation import _check, time_steps
@@ -114,6 +115,7 @@ def estimate_displacement(
     t=None,
     method: str = "imucap",
     params: MethodParams | None = None,
+    fast: bool = True,
 ):
     """Batch displacement estimate.
 
@@ -133,6 +135,9 @@ def estimate_displacement(
         One of :data:`METHODS`.
     params : MethodParams, optional
         Overrides the method's parameters.
+    fast : bool
+        Use the compiled filter (:mod:`fusion.error_state_ins_fast`); ``False`` runs the
+        streaming reference sample by sample (same result, slower).
 
     Returns
     -------
@@ -156,12 +161,21 @@ def estimate_displacement(
         mag = None if mag is None else mag[:, None]
     dt = time_steps(T, rate_hz, t)
     N = gyr.shape[1]
-    f = DisplacementFilter(N, method, mp)
-    q = np.empty((T, N, 4))
-    p = np.empty((T, N, 3))
-    stance = np.empty((T, N), dtype=bool)
-    for k in range(T):
-        q[k], p[k], stance[k] = f.update(gyr[k], acc[k], None if mag is None else mag[k], dt[k])
+    if not fast or not isinstance(mp.filter, eskf.EskfParams):
+        f = DisplacementFilter(N, method, mp)
+        q = np.empty((T, N, 4))
+        p = np.empty((T, N, 3))
+        stance = np.empty((T, N), dtype=bool)
+        for k in range(T):
+            q[k], p[k], stance[k] = f.update(gyr[k], acc[k], None if mag is None else mag[k], dt[k])
+    else:
+        stance = zv.detect(gyr, acc, mp.detector)
+        q = np.empty((T, N, 4))
+        p = np.empty((T, N, 3))
+        for n in range(N):
+            q[:, n], p[:, n] = eskf_fast.batch(
+                gyr[:, n], acc[:, n], None if mag is None else mag[:, n], dt, stance[:, n], mp.filter
+            )
     if single:
         return q[:, 0], p[:, 0], stance[:, 0]
     return q, p, stance

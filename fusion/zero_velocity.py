@@ -30,7 +30,7 @@ import numpy as np
 
 from fusion.signal_model import GRAVITY
 
-__all__ = ["DetectorParams", "SHOE", "IMUCAP", "ZeroVelocityDetector", "shoe_statistic", "detect"]
+__all__ = ["DetectorParams", "SHOE", "IMUCAP", "ZeroVelocityDetector", "shoe_statistic", "threshold", "detect"]
 
 
 @dataclass(frozen=True)
@@ -47,6 +47,14 @@ class DetectorParams:
         Gyro noise standard deviation in the GLRT, rad/s.
     threshold : float
         GLRT threshold ``gamma`` (unitless; with the sigmas above).
+    adapt_ratio : float
+        Adaptive threshold: ``gamma_k = clip(adapt_ratio * min(T over the last adapt_window
+        samples), threshold, threshold_max)``; 0 keeps the fixed ``threshold``. The recent
+        minimum is the noise floor of the last stance, which rises with walking speed.
+    adapt_window : int
+        Samples of the running minimum (about one stride).
+    threshold_max : float
+        Upper bound of the adaptive threshold.
     max_gyr : float
         Gate on the current sample's angular rate norm, rad/s; ``inf`` disables it.
     min_stance : int
@@ -58,7 +66,10 @@ class DetectorParams:
     window: int = 5
     sigma_acc: float = 0.01
     sigma_gyr: float = np.deg2rad(0.1)
-    threshold: float = 1.0e7
+    threshold: float = 1.0e5
+    adapt_ratio: float = 0.0
+    adapt_window: int = 240
+    threshold_max: float = 3.0e6
     max_gyr: float = np.inf
     min_stance: int = 1
     gravity: float = GRAVITY
@@ -68,14 +79,18 @@ class DetectorParams:
             raise ValueError(f"window must be a positive whole number of samples, got {self.window!r}")
         if int(self.min_stance) != self.min_stance or self.min_stance < 1:
             raise ValueError(f"min_stance must be a positive whole number of samples, got {self.min_stance!r}")
+        if int(self.adapt_window) != self.adapt_window or self.adapt_window < 1:
+            raise ValueError(f"adapt_window must be a positive whole number of samples, got {self.adapt_window!r}")
+        if not self.adapt_ratio >= 0 or not self.threshold_max >= self.threshold:
+            raise ValueError("adapt_ratio must be >= 0 and threshold_max >= threshold")
         if not (self.sigma_acc > 0 and self.sigma_gyr > 0 and self.threshold > 0 and self.max_gyr > 0):
             raise ValueError("sigma_acc, sigma_gyr, threshold and max_gyr must be positive")
 
 
 #: the plain SHOE detector of Skog et al. 2010 (the ``paper`` method's detector)
-SHOE = DetectorParams()
+SHOE = DetectorParams(threshold=3.0e5)
 #: the ``imucap`` detector: SHOE plus a current-rate gate and an onset delay
-IMUCAP = DetectorParams(threshold=3.0e7, max_gyr=1.0, min_stance=3)
+IMUCAP = DetectorParams(threshold=1.0e5, adapt_ratio=10.0, max_gyr=1.5, min_stance=3)
 
 
 def _statistic_from_windows(acc_w: np.ndarray, gyr_w: np.ndarray, p: DetectorParams) -> np.ndarray:
@@ -113,10 +128,23 @@ def shoe_statistic(gyr, acc, params: DetectorParams = SHOE) -> np.ndarray:
     return _statistic_from_windows(aw, gw, params)
 
 
+def threshold(statistic, params: DetectorParams) -> np.ndarray:
+    """Per-sample threshold ``(T,)`` or ``(T, N)`` from the statistic (fixed or adaptive, causal)."""
+    stat = np.asarray(statistic, dtype=float)
+    if params.adapt_ratio <= 0:
+        return np.full(stat.shape, float(params.threshold))
+    M = int(params.adapt_window)
+    pad = [(M - 1, 0)] + [(0, 0)] * (stat.ndim - 1)
+    sp = np.pad(stat, pad, mode="edge")
+    low = np.lib.stride_tricks.sliding_window_view(sp, M, axis=0).min(axis=-1)
+    return np.clip(params.adapt_ratio * low, params.threshold, params.threshold_max)
+
+
 def detect(gyr, acc, params: DetectorParams = IMUCAP) -> np.ndarray:
     """Stance flags ``(T,)`` or ``(T, N)`` bool for a batch (same result as the streaming detector)."""
     gyr, acc = _as_batch(gyr, acc)
-    cand = (shoe_statistic(gyr, acc, params) < params.threshold) & (
+    stat = shoe_statistic(gyr, acc, params)
+    cand = (stat < threshold(stat, params)) & (
         np.linalg.norm(gyr, axis=-1) < params.max_gyr
     )
     if params.min_stance <= 1:
@@ -149,19 +177,30 @@ class ZeroVelocityDetector:
         self.run = np.zeros(n_nodes, dtype=int)
         #: the last statistic, (N,), a diagnostic
         self.statistic = np.zeros(n_nodes)
+        #: the last adapt_window statistics, oldest first, (N, M)
+        self.history = np.zeros((n_nodes, int(params.adapt_window)))
 
     def update(self, gyr, acc) -> np.ndarray:
         """One sample: ``gyr`` rad/s, ``acc`` m/s^2, ``(N, 3)``. Returns stance ``(N,)`` bool."""
         gyr = np.asarray(gyr, dtype=float).reshape(self.n_nodes, 3)
         acc = np.asarray(acc, dtype=float).reshape(self.n_nodes, 3)
         sample = np.concatenate([acc, gyr], axis=-1)
-        if not self.started:
+        first = not self.started
+        if first:
             self.buffer[:] = sample[:, None, :]
             self.started = True
         else:
             self.buffer = np.concatenate([self.buffer[:, 1:], sample[:, None, :]], axis=1)
         p = self.params
         self.statistic = _statistic_from_windows(self.buffer[..., :3], self.buffer[..., 3:], p)
-        cand = (self.statistic < p.threshold) & (np.linalg.norm(gyr, axis=-1) < p.max_gyr)
+        if p.adapt_ratio > 0:
+            if first:
+                self.history[:] = self.statistic[:, None]
+            else:
+                self.history = np.concatenate([self.history[:, 1:], self.statistic[:, None]], axis=1)
+            gamma = np.clip(p.adapt_ratio * self.history.min(axis=1), p.threshold, p.threshold_max)
+        else:
+            gamma = p.threshold
+        cand = (self.statistic < gamma) & (np.linalg.norm(gyr, axis=-1) < p.max_gyr)
         self.run = np.where(cand, self.run + 1, 0)
         return self.run >= p.min_stance
