@@ -6,9 +6,10 @@ Methods (see ``docs/displacement.md``):
   within seconds, paper Table 1);
 - ``paper``: the paper's error-state Kalman filter, eq. 10-14, with the SHOE zero-velocity
   detector, ZUPT, gravity and the stance displacement update;
-- ``imucap`` (default): the same filter with a combined zero-velocity detector, zero angular
-  rate and heading-hold updates during stance. Causal: the streaming filter and the batch give
-  the same result.
+- ``imucap`` (default): the same filter with a combined zero-velocity detector (SHOE with an
+  adaptive threshold that follows the walking speed, a gate on the current angular rate and an
+  onset delay) and noise settings measured on foot-mounted walking and running. Causal: the
+  streaming filter and the batch give the same result.
 
 Shapes: one node ``(T, 3)`` -> ``q (T, 4)``, ``p (T, 3)``, ``stance (T,)``; many nodes
 ``(T, N, 3)`` -> ``(T, N, 4)``, ``(T, N, 3)``, ``(T, N)``. ``q`` is ``q_world_sensor`` (wxyz);

@@ -24,8 +24,8 @@ Measurements (each applied only while the stance flag is set; see ``docs/displac
 - gravity: ``y_a = C(q)^T (0, 0, g) + b_a`` (the paper's accelerometer correction);
 - stance displacement, our reading of eq. 14 (``U = [I, -I]``): the displacement since the
   start of the stance is zero, ``S_k - S_onset = 0``;
-- ZARU (``imucap``): zero angular rate, ``y_g = b_g``;
-- heading hold (``imucap``): the heading does not change during a stance;
+- ZARU (optional, off by default): zero angular rate, ``y_g = b_g``;
+- heading hold (optional, off by default): the heading does not change during a stance;
 - magnetometer heading (when ``mag`` is given and ``use_mag``): the horizontal field points
   north, gated on its norm.
 
@@ -124,10 +124,15 @@ class EskfParams:
 
 #: the paper's filter: ZUPT, gravity and the stance displacement of eq. 14
 PAPER = EskfParams(hold_position_std=0.01, mag_heading_std=np.deg2rad(5.0))
-#: imucap: the paper's updates plus zero angular rate and heading hold during stance
+#: imucap: process noise that admits the model errors of a swinging foot, a loose gravity
+#: update and a loose stance displacement hold. Zero angular rate and heading hold are
+#: available but off: the foot still turns during a stance, and both measured worse on the
+#: foot-mounted trials (docs/displacement.md).
 IMUCAP = EskfParams(
-    zaru_std=np.deg2rad(0.5),
-    hold_heading_std=np.deg2rad(0.5),
+    gyr_noise=np.deg2rad(0.1),
+    gyr_bias_walk=np.deg2rad(0.1),
+    gravity_std=1.0,
+    hold_position_std=0.03,
     mag_heading_std=np.deg2rad(10.0),
 )
 

@@ -89,8 +89,8 @@ class DetectorParams:
 
 #: the plain SHOE detector of Skog et al. 2010 (the ``paper`` method's detector)
 SHOE = DetectorParams(threshold=3.0e5)
-#: the ``imucap`` detector: SHOE plus a current-rate gate and an onset delay
-IMUCAP = DetectorParams(threshold=1.0e5, adapt_ratio=10.0, max_gyr=1.5, min_stance=3)
+#: the ``imucap`` detector: SHOE with an adaptive threshold, a current-rate gate and an onset delay
+IMUCAP = DetectorParams(threshold=1.0e5, adapt_ratio=4.0, max_gyr=1.0, min_stance=3)
 
 
 def _statistic_from_windows(acc_w: np.ndarray, gyr_w: np.ndarray, p: DetectorParams) -> np.ndarray:
