@@ -55,6 +55,10 @@ class DetectorParams:
         Samples of the running minimum (about one stride).
     threshold_max : float
         Upper bound of the adaptive threshold.
+    adapt_contrast : float
+        The adaptive threshold is used only when the window looks like gait: its largest
+        statistic is at least ``adapt_contrast`` times its smallest. Otherwise (continuous
+        vibration, or rest) the fixed ``threshold`` applies.
     max_gyr : float
         Gate on the current sample's angular rate norm, rad/s; ``inf`` disables it.
     min_stance : int
@@ -70,6 +74,7 @@ class DetectorParams:
     adapt_ratio: float = 0.0
     adapt_window: int = 240
     threshold_max: float = 3.0e6
+    adapt_contrast: float = 30.0
     max_gyr: float = np.inf
     min_stance: int = 1
     gravity: float = GRAVITY
@@ -81,8 +86,8 @@ class DetectorParams:
             raise ValueError(f"min_stance must be a positive whole number of samples, got {self.min_stance!r}")
         if int(self.adapt_window) != self.adapt_window or self.adapt_window < 1:
             raise ValueError(f"adapt_window must be a positive whole number of samples, got {self.adapt_window!r}")
-        if not self.adapt_ratio >= 0 or not self.threshold_max >= self.threshold:
-            raise ValueError("adapt_ratio must be >= 0 and threshold_max >= threshold")
+        if not self.adapt_ratio >= 0 or not self.threshold_max >= self.threshold or not self.adapt_contrast >= 1:
+            raise ValueError("adapt_ratio must be >= 0, threshold_max >= threshold and adapt_contrast >= 1")
         if not (self.sigma_acc > 0 and self.sigma_gyr > 0 and self.threshold > 0 and self.max_gyr > 0):
             raise ValueError("sigma_acc, sigma_gyr, threshold and max_gyr must be positive")
 
@@ -136,8 +141,13 @@ def threshold(statistic, params: DetectorParams) -> np.ndarray:
     M = int(params.adapt_window)
     pad = [(M - 1, 0)] + [(0, 0)] * (stat.ndim - 1)
     sp = np.pad(stat, pad, mode="edge")
-    low = np.lib.stride_tricks.sliding_window_view(sp, M, axis=0).min(axis=-1)
-    return np.clip(params.adapt_ratio * low, params.threshold, params.threshold_max)
+    win = np.lib.stride_tricks.sliding_window_view(sp, M, axis=0)
+    return _adaptive(win.min(axis=-1), win.max(axis=-1), params)
+
+
+def _adaptive(low, high, p: DetectorParams):
+    gamma = np.clip(p.adapt_ratio * low, p.threshold, p.threshold_max)
+    return np.where(high >= p.adapt_contrast * low, gamma, p.threshold)
 
 
 def detect(gyr, acc, params: DetectorParams = IMUCAP) -> np.ndarray:
@@ -198,7 +208,7 @@ class ZeroVelocityDetector:
                 self.history[:] = self.statistic[:, None]
             else:
                 self.history = np.concatenate([self.history[:, 1:], self.statistic[:, None]], axis=1)
-            gamma = np.clip(p.adapt_ratio * self.history.min(axis=1), p.threshold, p.threshold_max)
+            gamma = _adaptive(self.history.min(axis=1), self.history.max(axis=1), p)
         else:
             gamma = p.threshold
         cand = (self.statistic < gamma) & (np.linalg.norm(gyr, axis=-1) < p.max_gyr)

@@ -1,4 +1,10 @@
-"""``imucap fuse INPUT.csv -o OUTPUT.csv [--method NAME]``: orientation of one node from a CSV."""
+"""``imucap fuse INPUT.csv -o OUTPUT.csv [--position] [--method NAME]``: one node from a CSV.
+
+Without ``--position``: orientation, ``t,qw,qx,qy,qz``. With ``--position``: orientation and
+displacement from :func:`fusion.displacement.estimate_displacement`, ``t,qw,qx,qy,qz,px,py,pz,stance``
+(``p`` in m, world frame ENU, 0 at the first sample; ``stance`` 0/1 the zero-velocity flag), and
+``--method`` names a displacement method.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +13,7 @@ from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from fusion.displacement import METHODS as POSITION_METHODS
     from fusion.orientation import METHODS
 
     p = sub.add_parser(
@@ -15,7 +22,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=(
             "Read a CSV with columns t (s), gyr_x,gyr_y,gyr_z (rad/s), acc_x,acc_y,acc_z (m/s^2) "
             "and optionally mag_x,mag_y,mag_z (uT); write t,qw,qx,qy,qz (q_world_sensor, "
-            "world frame ENU)."
+            "world frame ENU). With --position also px,py,pz (m, world frame ENU, starting at 0) "
+            "and stance (0/1)."
         ),
     )
     p.add_argument("input", type=Path, help="input CSV")
@@ -23,7 +31,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--method",
         default="imucap",
-        help=f"orientation method: {', '.join(METHODS)} (default: imucap)",
+        help=(
+            f"orientation method: {', '.join(METHODS)}; with --position a displacement method: "
+            f"{', '.join(POSITION_METHODS)} (default: imucap)"
+        ),
+    )
+    p.add_argument(
+        "--position",
+        action="store_true",
+        help="also estimate displacement (foot-mounted ZUPT filter): adds px,py,pz,stance",
     )
     p.set_defaults(func=run)
 
@@ -31,9 +47,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from backend.cli import CliError
     from backend.imu_csv import ImuCsvError, read_imu_csv, write_csv_atomic
-    from fusion.orientation import METHODS, estimate_orientation
+    from fusion.orientation import METHODS
 
-    if args.method not in METHODS:
+    if getattr(args, "position", False):
+        from fusion.displacement import METHODS as POSITION_METHODS
+
+        if args.method not in POSITION_METHODS:
+            raise CliError(
+                f"unknown displacement method {args.method!r}; choose one of {', '.join(POSITION_METHODS)}"
+            )
+    elif args.method not in METHODS:
         raise CliError(f"unknown method {args.method!r}; choose one of {', '.join(METHODS)}")
     if args.output.parent and not args.output.parent.is_dir():
         raise CliError(f"output folder {args.output.parent} does not exist")
@@ -41,6 +64,21 @@ def run(args: argparse.Namespace) -> int:
         rec = read_imu_csv(args.input)
     except ImuCsvError as exc:
         raise CliError(str(exc)) from None
+    if getattr(args, "position", False):
+        from fusion.displacement import estimate_displacement
+
+        try:
+            q, p, stance = estimate_displacement(rec.gyr, rec.acc, rec.mag, t=rec.t, method=args.method)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        write_csv_atomic(
+            args.output,
+            ["t", "qw", "qx", "qy", "qz", "px", "py", "pz", "stance"],
+            [rec.t, *q.T, *p.T, stance.astype(float)],
+        )
+        return 0
+    from fusion.orientation import estimate_orientation
+
     q = estimate_orientation(rec.gyr, rec.acc, rec.mag, t=rec.t, method=args.method)
     write_csv_atomic(args.output, ["t", "qw", "qx", "qy", "qz"], [rec.t, *q.T])
     return 0
