@@ -156,6 +156,8 @@ def estimate_displacement(
         mag = _check("mag", mag, T)
         if mag.shape != gyr.shape:
             raise ValueError(f"mag shape {mag.shape} differs from gyr shape {gyr.shape}")
+    if np.any(np.linalg.norm(acc[0], axis=-1) < 1e-6):
+        raise ValueError("the first accelerometer sample must be non-zero (it sets the initial attitude)")
     single = gyr.ndim == 2
     if single:
         gyr, acc = gyr[:, None], acc[:, None]
