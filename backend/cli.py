@@ -48,4 +48,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # under ``python -m backend.cli`` this file is ``__main__``, a second copy of the module:
+    # run the imported ``backend.cli`` so commands raise the CliError that ``main`` catches
+    from backend.cli import main as _main
+
+    sys.exit(_main())

@@ -93,3 +93,18 @@ def test_position_missing_input_and_output_folder(tmp_path, capsys):
     assert main(["fuse", str(src), "-o", str(tmp_path / "no" / "out.csv"), "--position"]) == 2
     assert "does not exist" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_python_dash_m_reports_errors_without_traceback(tmp_path):
+    import subprocess
+
+    src, out = tmp_path / "in.csv", tmp_path / "out.csv"
+    src.write_text(HEADER + "\n0,0,0,0,0,0,9.8\n0.01,0,abc,0,0,0,9.8\n")
+    root = Path(__file__).resolve().parents[2]
+    r = subprocess.run(
+        [sys.executable, "-m", "backend.cli", "fuse", str(src), "-o", str(out), "--position"],
+        cwd=root, capture_output=True, text=True, timeout=120,
+    )
+    assert r.returncode == 2
+    assert "row 3, column gyr_y" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
