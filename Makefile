@@ -25,6 +25,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/orientation_accuracy.py
 	$(PY) benchmarks/orientation_speed.py
+	$(PY) benchmarks/displacement_footshoe.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info
