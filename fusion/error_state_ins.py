@@ -26,8 +26,9 @@ Measurements (each applied only while the stance flag is set; see ``docs/displac
   start of the stance is zero, ``S_k - S_onset = 0``;
 - ZARU (optional, off by default): zero angular rate, ``y_g = b_g``;
 - heading hold (optional, off by default): the heading does not change during a stance;
-- magnetometer heading (when ``mag`` is given and ``use_mag``): the horizontal field points
-  north, gated on its norm.
+- magnetometer heading (when ``mag`` is given and ``mag_heading_std`` is set): the horizontal
+  field points north, gated on its norm; the start window then also sets the initial heading
+  from the field (a tilt-compensated compass).
 
 Corrections are injected into the nominal state (paper eq. 13, with ``+`` signs for an error
 defined as true minus nominal) and the covariance is reset with Sola's Jacobian.
@@ -307,6 +308,14 @@ def _mag_update(st: EskfState, idx, mag, p: EskfParams) -> None:
     _correct(st, use, -h[:, None], H, np.array([p.mag_heading_std**2]))
 
 
+def _heading_from_mag(q, mag):
+    """Turn ``q_world_sensor (n, 4)`` about world z so the horizontal field points north (+y)."""
+    m_w = quat.rotate(q, mag)
+    ok = np.hypot(m_w[:, 0], m_w[:, 1]) > 0.1 * np.linalg.norm(m_w, axis=-1)
+    alpha = np.where(ok, np.arctan2(m_w[:, 0], m_w[:, 1]), 0.0)
+    return quat.normalize(quat.mul(quat.from_heading(alpha), q))
+
+
 def update(st: EskfState, gyr, acc, mag, dt, stance, params: EskfParams = IMUCAP):
     """One sample for N nodes.
 
@@ -349,6 +358,8 @@ def update(st: EskfState, gyr, acc, mag, dt, stance, params: EskfParams = IMUCAP
         st.q_world_sensor[waiting] = attitude_from_accel(st.start.acc_mean[waiting])
         if mag is not None:
             st.mag_norm[waiting] = np.linalg.norm(mag[waiting], axis=-1)
+            if p.mag_heading_std is not None:
+                st.q_world_sensor[waiting] = _heading_from_mag(st.q_world_sensor[waiting], mag[waiting])
         if p.start.estimate_gyr_bias:
             st.b_g[closed] = st.start.gyr_mean[closed]
         st.stance[waiting] = True

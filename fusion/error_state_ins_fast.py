@@ -244,6 +244,13 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, mag_tol, g, start)
             q = _attitude_from_accel(acc_sum / max(n, 1.0))
             if has_mag:
                 mag_norm = np.sqrt(np.sum(mag[k] ** 2))
+                if mag_s > 0:
+                    mw = _to_matrix(q) @ mag[k]
+                    if np.hypot(mw[0], mw[1]) > 0.1 * np.sqrt(np.sum(mw * mw)):
+                        alpha = np.arctan2(mw[0], mw[1])
+                        qh = np.array([np.cos(0.5 * alpha), 0.0, 0.0, np.sin(0.5 * alpha)])
+                        qn = _qmul(qh, q)
+                        q = qn / np.sqrt(np.sum(qn * qn))
             if close and est_bias:
                 bg = gyr_sum / max(n, 1.0)
             prev = True

@@ -1,0 +1,118 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+from fusion import error_state_ins as eskf
+from fusion import error_state_ins_fast as fast
+from fusion import quaternion as quat
+from fusion import zero_velocity as zv
+from fusion.signal_model import GRAVITY
+
+
+def run_reference(gyr, acc, mag, dt, stance, params):
+    st = eskf.init_state(1, params)
+    q = np.empty((len(gyr), 4))
+    p = np.empty((len(gyr), 3))
+    for k in range(len(gyr)):
+        qk, pk = eskf.update(
+            st, gyr[k : k + 1], acc[k : k + 1], None if mag is None else mag[k : k + 1], dt[k : k + 1], stance[k : k + 1], params
+        )
+        q[k], p[k] = qk[0], pk[0]
+    return q, p, st
+
+
+ALL_ON = dataclasses.replace(
+    eskf.IMUCAP,
+    zaru_std=np.deg2rad(2.0),
+    hold_heading_std=np.deg2rad(1.0),
+    hold_position_std=0.01,
+    mag_heading_std=np.deg2rad(5.0),
+)
+
+
+@pytest.mark.parametrize("params", [eskf.PAPER, eskf.IMUCAP, ALL_ON])
+def test_fast_equals_reference_with_every_update(params, footshoe_fast):
+    gyr, acc, t = (a[:900] for a in footshoe_fast[:3])
+    dt = np.r_[0.005, np.diff(t)]
+    stance = zv.detect(gyr, acc, zv.IMUCAP)
+    mag = quat.rotate(quat.conj(quat.from_rotvec(np.cumsum(gyr * dt[:, None], 0))), np.array([5.0, 20.0, -40.0]))
+    for m in (None, mag):
+        qr, pr, _ = run_reference(gyr, acc, m, dt, stance, params)
+        qf, pf = fast.batch(gyr, acc, m, dt, stance, params)
+        np.testing.assert_allclose(pf, pr, atol=1e-9)
+        np.testing.assert_allclose(qf, qr, atol=1e-9)
+
+
+def test_zupt_holds_a_biased_still_sensor():
+    """A still, tilted sensor with accelerometer bias: ZUPTs keep it within millimetres."""
+    T = 2000
+    q_true = quat.from_rotvec(np.array([0.2, 0.1, 0.0]))
+    acc = quat.rotate(quat.conj(q_true), np.array([0.0, 0.0, GRAVITY])) + [0.05, -0.03, 0.02]
+    acc = np.tile(acc, (T, 1))
+    gyr = np.tile([0.002, -0.001, 0.003], (T, 1))
+    q, p = fast.batch(gyr, acc, None, np.full(T, 0.005), np.ones(T, bool), eskf.IMUCAP)
+    assert np.abs(p).max() < 0.005
+    q0, p0 = fast.batch(gyr, acc, None, np.full(T, 0.005), np.zeros(T, bool), eskf.IMUCAP)
+    assert np.abs(p0).max() > 0.1  # without stance the same data drifts
+
+
+def test_zaru_estimates_the_gyro_bias_at_rest():
+    T = 4000
+    bias = np.array([0.01, -0.02, 0.015])
+    gyr = np.tile(bias, (T, 1))
+    gyr[:100] = 0.0  # the start window sees no bias
+    acc = np.tile([0.0, 0.0, GRAVITY], (T, 1))
+    p = dataclasses.replace(eskf.IMUCAP, zaru_std=np.deg2rad(0.5))
+    _, _, st = run_reference(gyr[:1500], acc[:1500], None, np.full(1500, 0.005), np.ones(1500, bool), p)
+    np.testing.assert_allclose(st.b_g[0], bias, atol=np.deg2rad(0.05))
+
+
+def test_heading_hold_stops_yaw_drift_in_stance():
+    T = 1000
+    gyr = np.tile([0.0, 0.0, 0.02], (T, 1))  # an unknown yaw bias
+    gyr[:100] = 0.0
+    acc = np.tile([0.0, 0.0, GRAVITY], (T, 1))
+    dt = np.full(T, 0.005)
+    on = dataclasses.replace(eskf.IMUCAP, hold_heading_std=np.deg2rad(0.1))
+    q_on, _ = fast.batch(gyr, acc, None, dt, np.ones(T, bool), on)
+    q_off, _ = fast.batch(gyr, acc, None, dt, np.ones(T, bool), eskf.IMUCAP)
+    yaw_on = np.rad2deg(abs(quat.heading(q_on[-1]) - quat.heading(q_on[100])))
+    yaw_off = np.rad2deg(abs(quat.heading(q_off[-1]) - quat.heading(q_off[100])))
+    assert yaw_off > 4.0  # 0.02 rad/s for 4.5 s
+    assert yaw_on < 0.5
+
+
+def test_magnetometer_sets_heading():
+    """Still sensor, field pointing north-east-down: the heading turns the field to north."""
+    T = 3000
+    acc = np.tile([0.0, 0.0, GRAVITY], (T, 1))
+    mag = np.tile([15.0, 15.0, -40.0], (T, 1))  # 45 deg off north in the start frame
+    q, _ = fast.batch(np.zeros((T, 3)), acc, mag, np.full(T, 0.005), np.ones(T, bool), eskf.PAPER)
+    m_world = quat.rotate(q[-1], mag[-1])
+    assert abs(np.rad2deg(np.arctan2(m_world[0], m_world[1]))) < 1.0
+
+
+def test_params_are_checked():
+    with pytest.raises(ValueError, match="acc_noise"):
+        eskf.EskfParams(acc_noise=0.0)
+    with pytest.raises(ValueError, match="zupt_std"):
+        eskf.EskfParams(zupt_std=-1.0)
+    with pytest.raises(ValueError, match="n_nodes"):
+        eskf.init_state(0)
+
+
+def test_magnetometer_stops_heading_drift():
+    """Still sensor with a yaw gyro bias the start window does not see: the field keeps north."""
+    T = 3000
+    acc = np.tile([0.0, 0.0, GRAVITY], (T, 1))
+    mag = np.tile([15.0, 15.0, -40.0], (T, 1))
+    gyr = np.tile([0.0, 0.0, 0.01], (T, 1))
+    gyr[:100] = 0.0
+    dt = np.full(T, 0.005)
+    for params, limit in ((eskf.PAPER, 1.5), (eskf.IMUCAP, 3.0)):
+        q, _ = fast.batch(gyr, acc, mag, dt, np.ones(T, bool), params)
+        m_world = quat.rotate(q[-1], mag[-1])
+        assert abs(np.rad2deg(np.arctan2(m_world[0], m_world[1]))) < limit
+    q, _ = fast.batch(gyr, acc, None, dt, np.ones(T, bool), eskf.PAPER)
+    assert np.rad2deg(abs(quat.heading(q[-1]) - quat.heading(q[100]))) > 5.0
