@@ -80,7 +80,6 @@ def test_streaming_equals_batch(method, footshoe_fast):
         np.testing.assert_allclose(slow[1], pb, atol=1e-9)
 
 
-@pytest.mark.slow
 def test_footshoe_accuracy(footshoe_slow, footshoe_fast):
     """Real foot-mounted running (VICON truth): errors in metres after rigid 2-D alignment."""
     for (gyr, acc, t, gt, pyshoe), limit in ((footshoe_slow, 0.05), (footshoe_fast, 0.12)):
