@@ -4,6 +4,9 @@ Public entry points::
 
     from fusion import estimate_orientation
     q_world_sensor = estimate_orientation(gyr, acc, mag, rate_hz=100.0)
+
+    from fusion.displacement import estimate_displacement
+    q_world_sensor, p_world_m, stance = estimate_displacement(gyr, acc, rate_hz=200.0)
 """
 
 from fusion.orientation import METHODS, OrientationFilter, estimate_orientation
