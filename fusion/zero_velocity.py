@@ -10,16 +10,18 @@ stance when ``T_k < gamma``. Here the window is *trailing* (samples ``k-W+1 .. k
 detector is causal and the streaming :class:`ZeroVelocityDetector` and :func:`detect` agree
 sample by sample; the first samples see a window padded with the first sample.
 
-The ``imucap`` detector adds two causal rules that measure better on walking at several
+The ``imucap`` detector adds three causal rules that measure better on gait at several
 speeds (see ``docs/displacement.md``):
 
+- an adaptive threshold, a multiple of the statistic's recent minimum (the floor of the last
+  stance rises with speed), used only while the recent statistic looks like gait;
 - a gate on the *current* angular rate, ``|y_g,k| < max_gyr``: ends stance as soon as the foot
   starts to roll, without the trailing window's delay;
 - an onset delay: stance starts only after ``min_stance`` consecutive candidate samples, which
   removes the short false stances at the top of the swing.
 
 Shapes: streaming ``(N, 3)``; batch ``(T, N, 3)`` (or ``(T, 3)``) with time steps ignored (the
-window is counted in samples; the defaults are for 100-200 Hz).
+windows are counted in samples; the defaults are for 200 Hz and work at 100 Hz).
 """
 
 from __future__ import annotations
@@ -46,7 +48,8 @@ class DetectorParams:
     sigma_gyr : float
         Gyro noise standard deviation in the GLRT, rad/s.
     threshold : float
-        GLRT threshold ``gamma`` (unitless; with the sigmas above).
+        GLRT threshold ``gamma`` (unitless; with the sigmas above); the lower bound of the
+        adaptive threshold.
     adapt_ratio : float
         Adaptive threshold: ``gamma_k = clip(adapt_ratio * min(T over the last adapt_window
         samples), threshold, threshold_max)``; 0 keeps the fixed ``threshold``. The recent
