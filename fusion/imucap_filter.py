@@ -1,0 +1,677 @@
+"""imucap's default orientation filter.
+
+The structure follows VQF (Laidig & Seel, "VQF: Highly accurate IMU orientation estimation
+with bias estimation and magnetic disturbance rejection", Information Fusion 2023), which
+this module re-implements from the paper, and extends:
+
+1. strapdown integration of the bias-corrected gyro into a quasi-inertial frame I
+   (paper eq. 5-6, exact exponential map, per-sample ``dt``);
+2. inclination: the accelerometer is rotated into frame I and low-pass filtered there
+   (second-order Butterworth, time constant ``tau_acc``). In I the linear acceleration
+   of any bounded motion averages out, so the filtered vector is gravity; the inclination
+   correction ``q_acc`` aligns it with world z;
+3. gyro bias: a 3-state Kalman filter, fed at rest (rest detection from low-pass gyro and
+   accelerometer deviations) by the gyro itself, and in motion by the inclination
+   correction (observing the horizontal part of ``R b``) and, new here, by the
+   magnetometer heading correction (observing the vertical part), so the heading does not
+   drift during long magnetic disturbances;
+4. heading: the magnetometer's horizontal direction in the 6D frame drives a heading
+   offset ``delta`` with a first-order gain (time constant ``tau_mag``), with fast
+   start-up (gain at least 1/n for the n-th sample) and magnetic disturbance
+   rejection (field norm and dip against a learned reference; a new, consistent field is
+   accepted after ``mag_new_time`` of rotation);
+5. without a magnetometer (6D mode) the heading follows the gyro;
+6. gaps: a time step longer than ``gap_time`` restarts the low-pass filters and the fast
+   start-up, so the estimate re-converges within a few samples.
+
+Everything is computed per node with scalar code compiled by numba; the same source runs
+uncompiled as the reference implementation (``_step.py_func``) in the tests.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import astuple, dataclass, fields
+
+import numpy as np
+from numba import njit
+
+from fusion.qscalar import qexp_step, qmul, qrot, wrap_pi
+from fusion.lowpass import butter2_coeffs, butter2_init_state, butter2_step, first_order_gain
+
+__all__ = ["Params", "State", "init_state", "update", "batch", "STATE_SIZE"]
+
+DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class Params:
+    """Tuning of the imucap filter. Rates in deg/s, times in s (converted once)."""
+
+    tau_acc: float = 3.0
+    """Time constant of the accelerometer low-pass in the inertial frame, s."""
+    tau_mag: float = 15.0
+    """Time constant of the magnetometer heading correction, s."""
+    rest_bias_est: bool = True
+    """Estimate the gyro bias while the node rests."""
+    motion_bias_est: bool = True
+    """Estimate the gyro bias in motion from the inclination correction."""
+    mag_bias_est: bool = True
+    """Also use the magnetometer heading correction for the (world-)vertical bias part."""
+    mag_dist_rejection: bool = True
+    """Detect and reject magnetic disturbances."""
+    bias_sigma_init: float = 0.5
+    """Initial bias uncertainty, deg/s."""
+    bias_forgetting_time: float = 100.0
+    """Time after which the bias uncertainty grows by 0.1 deg/s without measurements, s."""
+    bias_clip: float = 2.0
+    """Largest bias estimate, deg/s."""
+    bias_sigma_motion: float = 0.1
+    """Steady-state bias uncertainty from the motion measurement, deg/s."""
+    bias_vertical_forgetting: float = 0.0001
+    """Relative weight of the vertical bias measurement in motion without magnetometer."""
+    bias_sigma_mag: float = 0.3
+    """Steady-state bias uncertainty of the magnetometer-based vertical measurement, deg/s."""
+    bias_sigma_rest: float = 0.03
+    """Steady-state bias uncertainty at rest, deg/s."""
+    rest_min_t: float = 1.5
+    """Time the thresholds must hold before rest is detected, s."""
+    rest_filter_tau: float = 0.5
+    """Time constant of the rest detection low-pass, s."""
+    rest_th_gyr: float = 2.0
+    """Gyro deviation threshold for rest, deg/s."""
+    rest_th_acc: float = 0.5
+    """Accelerometer deviation threshold for rest, m/s^2."""
+    mag_current_tau: float = 0.05
+    """Low-pass time constant of the current field norm and dip, s."""
+    mag_ref_tau: float = 20.0
+    """Time constant of the reference norm and dip tracking, s."""
+    mag_norm_th: float = 0.1
+    """Relative norm deviation that counts as a disturbance."""
+    mag_dip_th: float = 10.0
+    """Dip angle deviation that counts as a disturbance, deg."""
+    mag_new_time: float = 20.0
+    """Time a new, consistent field must be seen (while rotating) to be accepted, s."""
+    mag_new_first_time: float = 5.0
+    """The same for the very first field, s."""
+    mag_new_min_gyr: float = 20.0
+    """Rotation rate above which the time towards accepting a new field counts, deg/s."""
+    mag_min_undisturbed_time: float = 0.5
+    """Time without disturbance before the magnetometer is trusted again, s."""
+    mag_max_rejection_time: float = 60.0
+    """Longest rejection; afterwards the disturbed field is used with a reduced gain, s."""
+    mag_rejection_factor: float = 2.0
+    """Gain reduction after the longest rejection, and how much faster rejection time recovers."""
+    gap_time: float = 0.5
+    """A time step longer than this is a gap: the filters restart from the next samples, s."""
+
+    def as_array(self) -> np.ndarray:
+        """The parameters as the float array the compiled step reads."""
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, bool) and (not np.isfinite(v)):
+                raise ValueError(f"Params.{f.name} must be finite, got {v!r}")
+        for name in ("tau_acc", "rest_filter_tau", "rest_min_t", "bias_forgetting_time", "gap_time"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"Params.{name} must be positive, got {getattr(self, name)!r}")
+        return np.array([float(v) for v in astuple(self)], dtype=float)
+
+
+_PARAM_INDEX = {f.name: i for i, f in enumerate(fields(Params))}
+
+
+def _pi(name: str) -> int:
+    return _PARAM_INDEX[name]
+
+
+# parameter indices, as compile-time constants for the kernel
+P_TAU_ACC = _pi("tau_acc")
+P_TAU_MAG = _pi("tau_mag")
+P_REST_BIAS = _pi("rest_bias_est")
+P_MOTION_BIAS = _pi("motion_bias_est")
+P_MAG_BIAS = _pi("mag_bias_est")
+P_MAG_REJ = _pi("mag_dist_rejection")
+P_BIAS_SIGMA_INIT = _pi("bias_sigma_init")
+P_BIAS_FORGET = _pi("bias_forgetting_time")
+P_BIAS_CLIP = _pi("bias_clip")
+P_BIAS_SIGMA_MOTION = _pi("bias_sigma_motion")
+P_BIAS_VERT = _pi("bias_vertical_forgetting")
+P_BIAS_SIGMA_MAG = _pi("bias_sigma_mag")
+P_BIAS_SIGMA_REST = _pi("bias_sigma_rest")
+P_REST_MIN_T = _pi("rest_min_t")
+P_REST_TAU = _pi("rest_filter_tau")
+P_REST_TH_GYR = _pi("rest_th_gyr")
+P_REST_TH_ACC = _pi("rest_th_acc")
+P_MAG_CUR_TAU = _pi("mag_current_tau")
+P_MAG_REF_TAU = _pi("mag_ref_tau")
+P_MAG_NORM_TH = _pi("mag_norm_th")
+P_MAG_DIP_TH = _pi("mag_dip_th")
+P_MAG_NEW_T = _pi("mag_new_time")
+P_MAG_NEW_FIRST_T = _pi("mag_new_first_time")
+P_MAG_NEW_MIN_GYR = _pi("mag_new_min_gyr")
+P_MAG_MIN_UNDIST = _pi("mag_min_undisturbed_time")
+P_MAG_MAX_REJ = _pi("mag_max_rejection_time")
+P_MAG_REJ_FACTOR = _pi("mag_rejection_factor")
+P_GAP_TIME = _pi("gap_time")
+
+# ---- state layout: one float64 row per node -------------------------------------------
+S_QGYR = 0  # 4: q_I_sensor, strapdown gyro quaternion
+S_QACC = 4  # 4: q_6D_I, inclination correction
+S_DELTA = 8  # heading offset, rad (q_world_6D = Rz(delta))
+S_BIAS = 9  # 3: gyro bias, rad/s, sensor frame
+S_BIASP = 12  # 9: bias covariance, (rad/s)^2
+S_ACC_LP_ST = 21  # 6: Butterworth memory, acc in frame I
+S_ACC_LP = 27  # 3: last filtered acc in frame I
+S_ACC_LP_N = 30  # samples averaged so far during the filter's start-up
+S_RGYR_ST = 31  # 6: rest detection gyro low-pass memory
+S_RGYR = 37  # 3: last low-pass gyro
+S_RGYR_N = 40
+S_RACC_ST = 41  # 6
+S_RACC = 47  # 3
+S_RACC_N = 50
+S_REST_T = 51
+S_REST = 52
+S_RLP_ST = 53  # 18: low-pass memory of the 9 elements of R(q_6D_sensor)
+S_RLP = 71  # 9
+S_BLP_ST = 80  # 6: low-pass memory of R b (3)
+S_BLP = 86  # 3
+S_MLP_N = 89  # start-up count for the R / R b low-passes
+S_MAG_NORM = 90  # current (low-pass) norm and dip
+S_MAG_DIP = 91
+S_MAG_REF_NORM = 92
+S_MAG_REF_DIP = 93
+S_MAG_UNDIST_T = 94
+S_MAG_DIST = 95
+S_MAG_CAND_NORM = 96
+S_MAG_CAND_DIP = 97
+S_MAG_CAND_T = 98
+S_MAG_REJ_T = 99
+S_KMAG_INIT = 100
+S_MAG_CORR_RATE = 101  # last heading correction rate, rad/s (world z)
+S_MAG_CORR_LP_ST = 102  # 2
+S_MAG_CORR_LP = 104
+S_MAG_VALID = 105  # 1 when the last heading correction may inform the bias
+S_LAST_DT = 106
+S_C_ACC = 107  # 5: Butterworth coefficients for tau_acc at S_LAST_DT
+S_C_REST = 112  # 5: for rest_filter_tau
+S_STARTED = 117  # 0 until the first sample
+S_FLAGS_REST = 118  # diagnostics: rest detected (0/1)
+S_FLAGS_MAGDIST = 119  # diagnostics: magnetic disturbance detected (0/1)
+STATE_SIZE = 120
+
+
+@dataclass
+class State:
+    """Per-node filter state: ``rows (N, STATE_SIZE)`` floats (serialisable as one array)."""
+
+    rows: np.ndarray
+
+    @property
+    def bias(self) -> np.ndarray:
+        """Gyro bias estimate ``(N, 3)``, rad/s, sensor frame."""
+        return self.rows[:, S_BIAS : S_BIAS + 3].copy()
+
+    @property
+    def rest_detected(self) -> np.ndarray:
+        return self.rows[:, S_FLAGS_REST] > 0.5
+
+    @property
+    def mag_disturbed(self) -> np.ndarray:
+        return self.rows[:, S_FLAGS_MAGDIST] > 0.5
+
+
+@njit(cache=True)
+def _reset_row(s: np.ndarray) -> None:
+    s[:] = 0.0
+    s[S_QGYR] = 1.0
+    s[S_QACC] = 1.0
+
+
+@njit(cache=True)
+def _lp_vec(s, x, n_dim, st, out, n_idx, c, tau, dt):
+    """Low-pass ``n_dim`` values with VQF-style start-up.
+
+    During the first ``tau`` seconds the output is the running mean of the input, then the
+    Butterworth filter takes over from that mean, so the filter neither lags nor rings at start.
+    """
+    n = s[n_idx]
+    if n * dt < tau:
+        n += 1.0
+        for i in range(n_dim):
+            s[out + i] += (x[i] - s[out + i]) / n
+        s[n_idx] = n
+        if n * dt >= tau:
+            for i in range(n_dim):
+                butter2_init_state(s[out + i], s, st + 2 * i, c)
+        return
+    for i in range(n_dim):
+        s[out + i] = butter2_step(x[i], s, st + 2 * i, c)
+
+
+@njit(cache=True)
+def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
+    """Advance one node by one sample; writes ``q_world_sensor`` (wxyz) into ``out[0:4]``."""
+    # ---- time step, coefficients, gaps -------------------------------------------------
+    if s[S_STARTED] == 0.0:
+        _reset_row(s)
+        s[S_STARTED] = 1.0
+        s[S_KMAG_INIT] = 1.0
+        p0 = (p[P_BIAS_SIGMA_INIT] * DEG) ** 2
+        s[S_BIASP] = p0
+        s[S_BIASP + 4] = p0
+        s[S_BIASP + 8] = p0
+        s[S_LAST_DT] = -1.0
+    gap = dt > p[P_GAP_TIME]
+    if gap:
+        # restart the low-pass filters and the fast heading start-up
+        s[S_ACC_LP_N] = 0.0
+        s[S_RGYR_N] = 0.0
+        s[S_RACC_N] = 0.0
+        s[S_MLP_N] = 0.0
+        for i in range(3):
+            s[S_ACC_LP + i] = 0.0
+            s[S_RGYR + i] = 0.0
+            s[S_RACC + i] = 0.0
+            s[S_BLP + i] = 0.0
+        for i in range(9):
+            s[S_RLP + i] = 0.0
+        s[S_MAG_CORR_LP] = 0.0
+        s[S_REST_T] = 0.0
+        s[S_REST] = 0.0
+        s[S_KMAG_INIT] = 1.0
+        dt_int = 0.0  # the rotation during the gap is unknown; do not extrapolate it
+    else:
+        dt_int = dt
+    if dt != s[S_LAST_DT]:
+        butter2_coeffs(p[P_TAU_ACC], dt, s[S_C_ACC : S_C_ACC + 5])
+        butter2_coeffs(p[P_REST_TAU], dt, s[S_C_REST : S_C_REST + 5])
+        s[S_LAST_DT] = dt
+    c_acc = s[S_C_ACC : S_C_ACC + 5]
+    c_rest = s[S_C_REST : S_C_REST + 5]
+    vec = np.empty(9)
+
+    # ---- rest detection (gyro) ---------------------------------------------------------
+    rest_on = p[P_REST_BIAS] > 0.5 or p[P_MAG_REJ] > 0.5
+    bias_clip = p[P_BIAS_CLIP] * DEG
+    if rest_on:
+        vec[0] = gx
+        vec[1] = gy
+        vec[2] = gz
+        _lp_vec(s, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, c_rest, p[P_REST_TAU], dt)
+        dev = (gx - s[S_RGYR]) ** 2 + (gy - s[S_RGYR + 1]) ** 2 + (gz - s[S_RGYR + 2]) ** 2
+        if (
+            dev >= (p[P_REST_TH_GYR] * DEG) ** 2
+            or abs(s[S_RGYR]) > bias_clip
+            or abs(s[S_RGYR + 1]) > bias_clip
+            or abs(s[S_RGYR + 2]) > bias_clip
+        ):
+            s[S_REST_T] = 0.0
+            s[S_REST] = 0.0
+
+    # ---- strapdown integration, paper eq. 5-6 -----------------------------------------
+    if dt_int > 0.0:
+        q = qexp_step(
+            s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
+            gx - s[S_BIAS], gy - s[S_BIAS + 1], gz - s[S_BIAS + 2], dt_int,
+        )
+        for i in range(4):
+            s[S_QGYR + i] = q[i]
+
+    # ---- accelerometer: rest detection, low-pass in frame I, inclination ---------------
+    an = math.sqrt(ax * ax + ay * ay + az * az)
+    if an > 0.0:
+        if p[P_REST_BIAS] > 0.5:
+            vec[0] = ax
+            vec[1] = ay
+            vec[2] = az
+            _lp_vec(s, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, c_rest, p[P_REST_TAU], dt)
+            dev = (ax - s[S_RACC]) ** 2 + (ay - s[S_RACC + 1]) ** 2 + (az - s[S_RACC + 2]) ** 2
+            if dev >= p[P_REST_TH_ACC] ** 2:
+                s[S_REST_T] = 0.0
+                s[S_REST] = 0.0
+            else:
+                s[S_REST_T] += dt
+                if s[S_REST_T] >= p[P_REST_MIN_T]:
+                    s[S_REST] = 1.0
+        aI = qrot(s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3], ax, ay, az)
+        vec[0] = aI[0]
+        vec[1] = aI[1]
+        vec[2] = aI[2]
+        _lp_vec(s, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, c_acc, p[P_TAU_ACC], dt)
+        e = qrot(
+            s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
+            s[S_ACC_LP], s[S_ACC_LP + 1], s[S_ACC_LP + 2],
+        )
+        en = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        if en > 0.0:
+            ex = e[0] / en
+            ey = e[1] / en
+            ez = e[2] / en
+            # shortest rotation taking the filtered acc to world z (full correction)
+            qw = math.sqrt(max(0.0, (ez + 1.0) * 0.5))
+            if qw > 1e-6:
+                c0, c1, c2 = qw, 0.5 * ey / qw, -0.5 * ex / qw
+            else:
+                c0, c1, c2 = 0.0, 1.0, 0.0
+            q = qmul(c0, c1, c2, 0.0, s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3])
+            qn = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+            for i in range(4):
+                s[S_QACC + i] = q[i] / qn
+
+            # ---- gyro bias Kalman filter (3 states, sensor frame) ----------------------
+            if p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5:
+                _bias_update(s, p, ex, ey, dt, vec, bias_clip)
+
+    # ---- magnetometer: disturbance detection and heading ------------------------------
+    q6 = qmul(
+        s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
+        s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
+    )
+    s[S_MAG_VALID] = 0.0
+    if has_mag and (mx != 0.0 or my != 0.0 or mz != 0.0):
+        _mag_update(s, p, q6, mx, my, mz, dt)
+    else:
+        s[S_MAG_CORR_RATE] = 0.0
+
+    hd = 0.5 * s[S_DELTA]
+    r = qmul(math.cos(hd), 0.0, 0.0, math.sin(hd), q6[0], q6[1], q6[2], q6[3])
+    sign = 1.0 if r[0] >= 0.0 else -1.0
+    for i in range(4):
+        out[i] = sign * r[i]
+    s[S_FLAGS_REST] = s[S_REST]
+    s[S_FLAGS_MAGDIST] = s[S_MAG_DIST]
+
+
+@njit(cache=True)
+def _bias_update(s, p, ex, ey, dt, vec, bias_clip):
+    """Kalman update of the gyro bias (VQF's scheme, plus the magnetometer's vertical part)."""
+    # rotation matrix R(q_6D_sensor) (row-major)
+    q = qmul(
+        s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
+        s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
+    )
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R = np.empty(9)
+    R[0] = 1 - 2 * (y * y + z * z)
+    R[1] = 2 * (x * y - w * z)
+    R[2] = 2 * (x * z + w * y)
+    R[3] = 2 * (x * y + w * z)
+    R[4] = 1 - 2 * (x * x + z * z)
+    R[5] = 2 * (y * z - w * x)
+    R[6] = 2 * (x * z - w * y)
+    R[7] = 2 * (y * z + w * x)
+    R[8] = 1 - 2 * (x * x + y * y)
+    b = s[S_BIAS : S_BIAS + 3]
+    for i in range(3):
+        vec[i] = R[3 * i] * b[0] + R[3 * i + 1] * b[1] + R[3 * i + 2] * b[2]
+    c_acc = s[S_C_ACC : S_C_ACC + 5]
+    tau = p[P_TAU_ACC]
+    # R and R b are low-passed like the accelerometer, so that they match its delay
+    n0 = s[S_MLP_N]
+    _lp_vec(s, R, 9, S_RLP_ST, S_RLP, S_MLP_N, c_acc, tau, dt)
+    s[S_MLP_N] = n0
+    _lp_vec(s, vec, 3, S_BLP_ST, S_BLP, S_MLP_N, c_acc, tau, dt)
+    Rl = s[S_RLP : S_RLP + 9]
+    bl = s[S_BLP : S_BLP + 3]
+
+    # process noise: the bias uncertainty grows by 0.1 deg/s over bias_forgetting_time
+    V = (0.1 * DEG) ** 2 * dt / p[P_BIAS_FORGET]
+    p0 = (p[P_BIAS_SIGMA_INIT] * DEG) ** 2
+    P = s[S_BIASP : S_BIASP + 9]
+    for i in range(3):
+        if P[4 * i] < p0:
+            P[4 * i] += V
+
+    H = np.empty(9)
+    e = np.empty(3)
+    W = np.empty(3)
+    use = False
+    if s[S_REST] > 0.5 and p[P_REST_BIAS] > 0.5:
+        for i in range(3):
+            e[i] = s[S_RGYR + i] - b[i]
+        for i in range(9):
+            H[i] = 0.0
+        H[0] = 1.0
+        H[4] = 1.0
+        H[8] = 1.0
+        pr = (p[P_BIAS_SIGMA_REST] * DEG) ** 2
+        wr = pr * pr / V + pr
+        W[0] = wr
+        W[1] = wr
+        W[2] = wr
+        use = True
+    elif p[P_MOTION_BIAS] > 0.5:
+        # the inclination correction (rotation vector (ey, -ex, 0) per step) is what the
+        # bias error R (b_true - b) failed to turn
+        e[0] = -ey / dt + bl[0] - (Rl[0] * b[0] + Rl[1] * b[1] + Rl[2] * b[2])
+        e[1] = ex / dt + bl[1] - (Rl[3] * b[0] + Rl[4] * b[1] + Rl[5] * b[2])
+        for i in range(9):
+            H[i] = Rl[i]
+        pm = (p[P_BIAS_SIGMA_MOTION] * DEG) ** 2
+        wm = pm * pm / V + pm
+        W[0] = wm
+        W[1] = wm
+        if p[P_MAG_BIAS] > 0.5 and s[S_MAG_VALID] > 0.5:
+            e[2] = -s[S_MAG_CORR_LP] + bl[2] - (Rl[6] * b[0] + Rl[7] * b[1] + Rl[8] * b[2])
+            pg = (p[P_BIAS_SIGMA_MAG] * DEG) ** 2
+            W[2] = pg * pg / V + pg
+        else:
+            e[2] = -(Rl[6] * b[0] + Rl[7] * b[1] + Rl[8] * b[2])
+            W[2] = wm / max(p[P_BIAS_VERT], 1e-10)
+        use = True
+    if not use:
+        return
+    for i in range(3):
+        if e[i] > bias_clip:
+            e[i] = bias_clip
+        elif e[i] < -bias_clip:
+            e[i] = -bias_clip
+    # K = P H^T (W + H P H^T)^-1 ; b += K e ; P -= K H P
+    PHt = np.empty(9)
+    for i in range(3):
+        for j in range(3):
+            PHt[3 * i + j] = P[3 * i] * H[3 * j] + P[3 * i + 1] * H[3 * j + 1] + P[3 * i + 2] * H[3 * j + 2]
+    S = np.empty(9)
+    for i in range(3):
+        for j in range(3):
+            S[3 * i + j] = H[3 * i] * PHt[j] + H[3 * i + 1] * PHt[3 + j] + H[3 * i + 2] * PHt[6 + j]
+        S[4 * i] += W[i]
+    Si = _inv3(S)
+    K = np.empty(9)
+    for i in range(3):
+        for j in range(3):
+            K[3 * i + j] = PHt[3 * i] * Si[j] + PHt[3 * i + 1] * Si[3 + j] + PHt[3 * i + 2] * Si[6 + j]
+    for i in range(3):
+        b[i] += K[3 * i] * e[0] + K[3 * i + 1] * e[1] + K[3 * i + 2] * e[2]
+    KH = np.empty(9)
+    for i in range(3):
+        for j in range(3):
+            KH[3 * i + j] = K[3 * i] * H[j] + K[3 * i + 1] * H[3 + j] + K[3 * i + 2] * H[6 + j]
+    Pn = np.empty(9)
+    for i in range(3):
+        for j in range(3):
+            Pn[3 * i + j] = P[3 * i + j] - (KH[3 * i] * P[j] + KH[3 * i + 1] * P[3 + j] + KH[3 * i + 2] * P[6 + j])
+    for i in range(3):
+        for j in range(3):
+            P[3 * i + j] = 0.5 * (Pn[3 * i + j] + Pn[3 * j + i])
+    for i in range(3):
+        if b[i] > bias_clip:
+            b[i] = bias_clip
+        elif b[i] < -bias_clip:
+            b[i] = -bias_clip
+
+
+@njit(cache=True)
+def _inv3(A):
+    a, b, c, d, e, f, g, h, i = A[0], A[1], A[2], A[3], A[4], A[5], A[6], A[7], A[8]
+    co0 = e * i - f * h
+    co1 = f * g - d * i
+    co2 = d * h - e * g
+    det = a * co0 + b * co1 + c * co2
+    out = np.empty(9)
+    inv = 1.0 / det
+    out[0] = co0 * inv
+    out[1] = (c * h - b * i) * inv
+    out[2] = (b * f - c * e) * inv
+    out[3] = co1 * inv
+    out[4] = (a * i - c * g) * inv
+    out[5] = (c * d - a * f) * inv
+    out[6] = co2 * inv
+    out[7] = (b * g - a * h) * inv
+    out[8] = (a * e - b * d) * inv
+    return out
+
+
+@njit(cache=True)
+def _mag_update(s, p, q6, mx, my, mz, dt):
+    """Magnetic disturbance detection and the heading correction of VQF, per sample."""
+    m = qrot(q6[0], q6[1], q6[2], q6[3], mx, my, mz)
+    norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
+    if norm <= 0.0:
+        return
+    dip = -math.asin(max(-1.0, min(1.0, m[2] / norm)))
+    rej = p[P_MAG_REJ] > 0.5
+    if rej:
+        kc = first_order_gain(p[P_MAG_CUR_TAU], dt)
+        if s[S_MAG_NORM] == 0.0:
+            s[S_MAG_NORM] = norm
+            s[S_MAG_DIP] = dip
+        else:
+            s[S_MAG_NORM] += kc * (norm - s[S_MAG_NORM])
+            s[S_MAG_DIP] += kc * (dip - s[S_MAG_DIP])
+        cn = s[S_MAG_NORM]
+        cd = s[S_MAG_DIP]
+        kref = first_order_gain(p[P_MAG_REF_TAU], dt)
+        dip_th = p[P_MAG_DIP_TH] * DEG
+        ref_n = s[S_MAG_REF_NORM]
+        if abs(cn - ref_n) < p[P_MAG_NORM_TH] * ref_n and abs(cd - s[S_MAG_REF_DIP]) < dip_th:
+            s[S_MAG_UNDIST_T] += dt
+            if s[S_MAG_UNDIST_T] >= p[P_MAG_MIN_UNDIST]:
+                s[S_MAG_DIST] = 0.0
+                s[S_MAG_REF_NORM] += kref * (cn - s[S_MAG_REF_NORM])
+                s[S_MAG_REF_DIP] += kref * (cd - s[S_MAG_REF_DIP])
+        else:
+            s[S_MAG_UNDIST_T] = 0.0
+            s[S_MAG_DIST] = 1.0
+        # a new, consistent field is accepted after a while (while rotating)
+        cand_n = s[S_MAG_CAND_NORM]
+        if abs(cn - cand_n) < p[P_MAG_NORM_TH] * cand_n and abs(cd - s[S_MAG_CAND_DIP]) < dip_th:
+            gyr_lp = math.sqrt(s[S_RGYR] ** 2 + s[S_RGYR + 1] ** 2 + s[S_RGYR + 2] ** 2)
+            # the very first field needs no rotation: it is all the filter knows
+            if gyr_lp >= p[P_MAG_NEW_MIN_GYR] * DEG or s[S_MAG_REF_NORM] == 0.0:
+                s[S_MAG_CAND_T] += dt
+            s[S_MAG_CAND_NORM] += kref * (cn - s[S_MAG_CAND_NORM])
+            s[S_MAG_CAND_DIP] += kref * (cd - s[S_MAG_CAND_DIP])
+            if s[S_MAG_DIST] > 0.5 and (
+                s[S_MAG_CAND_T] >= p[P_MAG_NEW_T]
+                or (s[S_MAG_REF_NORM] == 0.0 and s[S_MAG_CAND_T] >= p[P_MAG_NEW_FIRST_T])
+            ):
+                s[S_MAG_REF_NORM] = s[S_MAG_CAND_NORM]
+                s[S_MAG_REF_DIP] = s[S_MAG_CAND_DIP]
+                s[S_MAG_DIST] = 0.0
+                s[S_MAG_UNDIST_T] = p[P_MAG_MIN_UNDIST]
+        else:
+            s[S_MAG_CAND_T] = 0.0
+            s[S_MAG_CAND_NORM] = cn
+            s[S_MAG_CAND_DIP] = cd
+
+    # heading disagreement: ENU north is +y
+    dis = wrap_pi(math.atan2(m[0], m[1]) - s[S_DELTA])
+    k = first_order_gain(p[P_TAU_MAG], dt)
+    if rej:
+        if s[S_MAG_DIST] > 0.5:
+            if s[S_MAG_REJ_T] <= p[P_MAG_MAX_REJ]:
+                s[S_MAG_REJ_T] += dt
+                k = 0.0
+            else:
+                k /= p[P_MAG_REJ_FACTOR]
+        else:
+            s[S_MAG_REJ_T] = max(s[S_MAG_REJ_T] - p[P_MAG_REJ_FACTOR] * dt, 0.0)
+    # fast start-up: the n-th sample gets a gain of at least 1/n, until t > tau_mag
+    kinit = s[S_KMAG_INIT]
+    if kinit != 0.0:
+        if k < kinit:
+            k = kinit
+        kinit = kinit / (kinit + 1.0)
+        if kinit * p[P_TAU_MAG] < dt:
+            kinit = 0.0
+        s[S_KMAG_INIT] = kinit
+    s[S_DELTA] = wrap_pi(s[S_DELTA] + k * dis)
+    s[S_MAG_CORR_RATE] = k * dis / dt
+    # low-pass of the correction rate for the bias filter; only steady-state corrections count
+    if k > 0.0 and kinit == 0.0 and s[S_MAG_DIST] < 0.5:
+        s[S_MAG_CORR_LP] += first_order_gain(p[P_TAU_ACC], dt) * (s[S_MAG_CORR_RATE] - s[S_MAG_CORR_LP])
+        s[S_MAG_VALID] = 1.0
+
+
+@njit(cache=True)
+def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
+    """Batch over time and nodes: ``gyr (T, N, 3)`` ... ``out (T, N, 4)``."""
+    T, N = gyr.shape[0], gyr.shape[1]
+    for t in range(T):
+        for n in range(N):
+            mx = my = mz = 0.0
+            if has_mag:
+                mx = mag[t, n, 0]
+                my = mag[t, n, 1]
+                mz = mag[t, n, 2]
+            _step(
+                rows[n], p,
+                gyr[t, n, 0], gyr[t, n, 1], gyr[t, n, 2],
+                acc[t, n, 0], acc[t, n, 1], acc[t, n, 2],
+                mx, my, mz, has_mag, dt[t, n], out[t, n],
+            )
+
+
+def init_state(n_nodes: int, params: Params = Params()) -> State:
+    """A fresh state for ``n_nodes`` nodes (the first sample initialises each node)."""
+    return State(rows=np.zeros((n_nodes, STATE_SIZE)))
+
+
+def _prepare(gyr, acc, mag, dt):
+    gyr = np.ascontiguousarray(gyr, dtype=float)
+    acc = np.ascontiguousarray(acc, dtype=float)
+    has_mag = mag is not None
+    mag = np.ascontiguousarray(mag, dtype=float) if has_mag else np.zeros((1, 1, 3))
+    dt = np.ascontiguousarray(np.broadcast_to(np.asarray(dt, dtype=float), gyr.shape[:-1]))
+    return gyr, acc, mag, has_mag, dt
+
+
+def update(state: State, gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
+    """One step for all N nodes: inputs ``(N, 3)`` (SI), ``dt`` s (scalar or ``(N,)``).
+
+    Returns ``q_world_sensor (N, 4)``.
+    """
+    n = len(state.rows)
+    dt = np.broadcast_to(np.asarray(dt, dtype=float), (n,))[None]
+    g, a, m, has_mag, d = _prepare(gyr[None], acc[None], None if mag is None else mag[None], dt)
+    out = np.empty(g.shape[:-1] + (4,))
+    _run(state.rows, params.as_array(), g, a, m, has_mag, d, out)
+    return out[0]
+
+
+def batch(gyr, acc, mag, dt, params: Params = Params(), state: State | None = None) -> np.ndarray:
+    """All samples: ``gyr, acc, mag (T, N, 3)``, ``dt (T, N)`` s. Returns ``(T, N, 4)``.
+
+    ``state`` (optional) continues from a previous run and is updated in place.
+    """
+    g, a, m, has_mag, d = _prepare(gyr, acc, mag, dt)
+    if state is None:
+        state = init_state(g.shape[1], params)
+    out = np.empty(g.shape[:-1] + (4,))
+    _run(state.rows, params.as_array(), g, a, m, has_mag, d, out)
+    return out
+
+
+def batch_reference(gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
+    """The same computation uncompiled (plain Python and numpy): the reference for tests."""
+    g, a, m, has_mag, d = _prepare(gyr, acc, mag, dt)
+    rows = init_state(g.shape[1], params).rows
+    out = np.empty(g.shape[:-1] + (4,))
+    pa = params.as_array()
+    T, N = g.shape[:2]
+    for t in range(T):
+        for n in range(N):
+            mm = m[t, n] if has_mag else np.zeros(3)
+            _step.py_func(rows[n], pa, *g[t, n], *a[t, n], *mm, has_mag, d[t, n], out[t, n])
+    return out

@@ -1,0 +1,58 @@
+"""Low-pass filter coefficients and steps used inside the attitude filters (numba-compatible).
+
+Second-order Butterworth filters are parameterised by a time constant ``tau`` (s) as in
+VQF (Laidig & Seel 2023): the cut-off frequency is ``sqrt(2) / (2 pi tau)``, so that a
+step response settles like a first-order filter with that time constant.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["butter2_coeffs", "first_order_gain", "butter2_step", "butter2_init_state"]
+
+
+@njit(cache=True)
+def butter2_coeffs(tau: float, dt: float, out: np.ndarray) -> None:
+    """Second-order Butterworth low-pass, written into ``out = [b0, b1, b2, a1, a2]``.
+
+    Discretised with the bilinear transform (prewarped), direct form II transposed.
+    """
+    fc = math.sqrt(2.0) / (2.0 * math.pi * tau)
+    c = math.tan(math.pi * fc * dt)
+    d = c * c + math.sqrt(2.0) * c + 1.0
+    b0 = c * c / d
+    out[0] = b0
+    out[1] = 2.0 * b0
+    out[2] = b0
+    out[3] = 2.0 * (c * c - 1.0) / d
+    out[4] = (1.0 - math.sqrt(2.0) * c + c * c) / d
+
+
+@njit(cache=True)
+def first_order_gain(tau: float, dt: float) -> float:
+    """Gain ``k`` of ``y += k (x - y)`` for time constant ``tau`` (s); 1 for ``tau == 0``."""
+    if tau < 0.0:
+        return 0.0
+    if tau == 0.0:
+        return 1.0
+    return 1.0 - math.exp(-dt / tau)
+
+
+@njit(cache=True)
+def butter2_step(x: float, state: np.ndarray, i: int, c: np.ndarray) -> float:
+    """One step of the filter with coefficients ``c``; ``state[i:i+2]`` holds its memory."""
+    y = c[0] * x + state[i]
+    state[i] = c[1] * x - c[3] * y + state[i + 1]
+    state[i + 1] = c[2] * x - c[4] * y
+    return y
+
+
+@njit(cache=True)
+def butter2_init_state(y0: float, state: np.ndarray, i: int, c: np.ndarray) -> None:
+    """Set ``state[i:i+2]`` to a filter at rest with constant input and output ``y0``."""
+    state[i] = y0 * (1.0 - c[0])
+    state[i + 1] = y0 * (c[2] - c[4])
