@@ -1,10 +1,13 @@
 """Gyro-only strapdown attitude integration (paper eq. 5-6), the drifting baseline.
 
-``q_world_sensor[t] = q_world_sensor[t-1] * exp(0.5 * (y_g - b_g) * dt)``, with the exact
-exponential map (:func:`fusion.quaternion.from_rotvec`). The paper writes the product with
-the increment on the left (``exp(0.5 Omega dt) q``), which is the same rotation for its
-vector-matrix form of ``Omega``; for ``q_world_sensor`` with body-frame rates the
-increment multiplies on the right.
+``q_world_sensor[t] = q_world_sensor[t-1] * exp(0.5 * y_g[t] * dt[t])`` with the exact
+exponential map. The paper writes ``exp(0.5 Omega(y') dt) q`` with its 4x4 matrix
+``Omega``; for ``q_world_sensor`` and body-frame rates that is the right product
+``q * exp(...)``. No bias is removed (the paper's ``y' = y - b`` needs an estimate of ``b``,
+which only the other methods have).
+
+The start attitude is FQA's from the first accelerometer (and magnetometer) sample, so
+that the drift, not an arbitrary start, is what the baseline shows.
 """
 
 from __future__ import annotations
@@ -12,49 +15,59 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from fusion import quaternion as quat
+from fusion.fqa import fqa_scalar
+from fusion.kernel_io import run_batch, run_step
+from fusion.qscalar import qexp_step
 
-__all__ = ["GyroParams", "GyroState", "init_state", "update", "batch"]
+__all__ = ["Params", "State", "init_state", "update", "batch"]
 
 
 @dataclass(frozen=True)
-class GyroParams:
-    """Gyro integration has no tuning. ``q_init`` (wxyz) is the start attitude (default identity)."""
+class Params:
+    """Gyro integration has nothing to tune."""
 
-    q_init: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    def as_array(self) -> np.ndarray:
+        return np.zeros(1)
 
 
 @dataclass
-class GyroState:
-    q_world_sensor: np.ndarray  # (N, 4)
+class State:
+    rows: np.ndarray  # (N, 5): q_world_sensor (4), started (1)
+
+    @property
+    def q_world_sensor(self) -> np.ndarray:
+        return self.rows[:, :4].copy()
 
 
-def init_state(n_nodes: int, params: GyroParams = GyroParams()) -> GyroState:
-    q0 = quat.normalize(np.asarray(params.q_init, dtype=float))
-    return GyroState(q_world_sensor=np.tile(q0, (n_nodes, 1)))
+@njit(cache=True)
+def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
+    for t in range(gyr.shape[0]):
+        for n in range(gyr.shape[1]):
+            s = rows[n]
+            if s[4] == 0.0:
+                mx = my = mz = 0.0
+                if has_mag:
+                    mx, my, mz = mag[t, n, 0], mag[t, n, 1], mag[t, n, 2]
+                q = fqa_scalar(acc[t, n, 0], acc[t, n, 1], acc[t, n, 2], mx, my, mz, has_mag, 1.0, 0.0)
+                s[4] = 1.0
+            else:
+                q = qexp_step(s[0], s[1], s[2], s[3], gyr[t, n, 0], gyr[t, n, 1], gyr[t, n, 2], dt[t, n])
+            for i in range(4):
+                s[i] = q[i]
+                out[t, n, i] = q[i]
 
 
-def update(state: GyroState, gyr, acc, mag, dt, params: GyroParams = GyroParams()) -> np.ndarray:
-    """One step for N nodes: ``gyr (N, 3)`` rad/s, ``dt`` s (scalar or ``(N,)``). Returns ``(N, 4)``."""
-    dt = np.broadcast_to(np.asarray(dt, dtype=float), (len(state.q_world_sensor),))
-    dq = quat.from_rotvec(np.asarray(gyr, dtype=float) * dt[:, None])  # eq. 5-6
-    state.q_world_sensor = quat.normalize(quat.mul(state.q_world_sensor, dq))
-    return state.q_world_sensor.copy()
+def init_state(n_nodes: int, params: Params = Params()) -> State:
+    return State(rows=np.zeros((n_nodes, 5)))
 
 
-def batch(gyr, acc, mag, dt, params: GyroParams = GyroParams()) -> np.ndarray:
-    """All samples at once: ``gyr (T, N, 3)``, ``dt (T, N)``; returns ``(T, N, 4)``.
+def update(state: State, gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
+    """One step for N nodes: inputs ``(N, 3)``; returns ``q_world_sensor (N, 4)``."""
+    return run_step(_run, state.rows, params.as_array(), gyr, acc, mag, dt)
 
-    Sample ``t`` is the attitude after integrating ``gyr[t]`` over ``dt[t]``.
-    """
-    gyr = np.asarray(gyr, dtype=float)
-    dq = quat.from_rotvec(gyr * np.asarray(dt, dtype=float)[..., None])
-    T, N = gyr.shape[:2]
-    out = np.empty((T, N, 4))
-    q = np.tile(quat.normalize(np.asarray(params.q_init, dtype=float)), (N, 1))
-    for t in range(T):
-        q = quat.mul(q, dq[t])
-        q /= np.linalg.norm(q, axis=-1, keepdims=True)
-        out[t] = q
-    return out
+
+def batch(gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
+    """``(T, N, 3)`` inputs, ``dt (T, N)`` s; returns ``(T, N, 4)``."""
+    return run_batch(_run, init_state(np.shape(gyr)[1]).rows, params.as_array(), gyr, acc, mag, dt)

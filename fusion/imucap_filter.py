@@ -36,6 +36,7 @@ from dataclasses import astuple, dataclass, fields
 import numpy as np
 from numba import njit
 
+from fusion.kernel_io import prepare, run_batch, run_step
 from fusion.qscalar import qexp_step, qmul, qrot, wrap_pi
 from fusion.lowpass import butter2_coeffs, butter2_init_state, butter2_step, first_order_gain
 
@@ -197,7 +198,12 @@ S_C_REST = 112  # 5: for rest_filter_tau
 S_STARTED = 117  # 0 until the first sample
 S_FLAGS_REST = 118  # diagnostics: rest detected (0/1)
 S_FLAGS_MAGDIST = 119  # diagnostics: magnetic disturbance detected (0/1)
-STATE_SIZE = 120
+# elapsed start-up time of each low-pass group (next to its sample count above)
+S_ACC_LP_T = 120
+S_RGYR_T = 121
+S_RACC_T = 122
+S_MLP_T = 123
+STATE_SIZE = 124
 
 
 @dataclass
@@ -228,19 +234,20 @@ def _reset_row(s: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def _lp_vec(s, x, n_dim, st, out, n_idx, c, tau, dt):
+def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, c, tau, dt):
     """Low-pass ``n_dim`` values with VQF-style start-up.
 
-    During the first ``tau`` seconds the output is the running mean of the input, then the
-    Butterworth filter takes over from that mean, so the filter neither lags nor rings at start.
+    During the first ``tau`` seconds (``s[t_idx]``, elapsed; ``s[n_idx]`` samples) the output
+    is the running mean of the input, then the Butterworth filter takes over from that
+    mean, so the filter neither lags nor rings at start.
     """
-    n = s[n_idx]
-    if n * dt < tau:
-        n += 1.0
+    if s[t_idx] < tau:
+        n = s[n_idx] + 1.0
         for i in range(n_dim):
             s[out + i] += (x[i] - s[out + i]) / n
         s[n_idx] = n
-        if n * dt >= tau:
+        s[t_idx] += dt
+        if s[t_idx] >= tau:
             for i in range(n_dim):
                 butter2_init_state(s[out + i], s, st + 2 * i, c)
         return
@@ -268,6 +275,10 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
         s[S_RGYR_N] = 0.0
         s[S_RACC_N] = 0.0
         s[S_MLP_N] = 0.0
+        s[S_ACC_LP_T] = 0.0
+        s[S_RGYR_T] = 0.0
+        s[S_RACC_T] = 0.0
+        s[S_MLP_T] = 0.0
         for i in range(3):
             s[S_ACC_LP + i] = 0.0
             s[S_RGYR + i] = 0.0
@@ -297,7 +308,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
         vec[0] = gx
         vec[1] = gy
         vec[2] = gz
-        _lp_vec(s, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, c_rest, p[P_REST_TAU], dt)
+        _lp_vec(s, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, S_RGYR_T, c_rest, p[P_REST_TAU], dt)
         dev = (gx - s[S_RGYR]) ** 2 + (gy - s[S_RGYR + 1]) ** 2 + (gz - s[S_RGYR + 2]) ** 2
         if (
             dev >= (p[P_REST_TH_GYR] * DEG) ** 2
@@ -324,7 +335,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
             vec[0] = ax
             vec[1] = ay
             vec[2] = az
-            _lp_vec(s, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, c_rest, p[P_REST_TAU], dt)
+            _lp_vec(s, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, S_RACC_T, c_rest, p[P_REST_TAU], dt)
             dev = (ax - s[S_RACC]) ** 2 + (ay - s[S_RACC + 1]) ** 2 + (az - s[S_RACC + 2]) ** 2
             if dev >= p[P_REST_TH_ACC] ** 2:
                 s[S_REST_T] = 0.0
@@ -337,7 +348,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
         vec[0] = aI[0]
         vec[1] = aI[1]
         vec[2] = aI[2]
-        _lp_vec(s, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, c_acc, p[P_TAU_ACC], dt)
+        _lp_vec(s, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, c_acc, p[P_TAU_ACC], dt)
         e = qrot(
             s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
             s[S_ACC_LP], s[S_ACC_LP + 1], s[S_ACC_LP + 2],
@@ -359,8 +370,10 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
                 s[S_QACC + i] = q[i] / qn
 
             # ---- gyro bias Kalman filter (3 states, sensor frame) ----------------------
-            if p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5:
-                _bias_update(s, p, ex, ey, dt, vec, bias_clip)
+            # not across a gap, nor while the low-pass restarts: those corrections
+            # re-align the inclination and say nothing about the bias
+            if (p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5) and not gap:
+                _bias_update(s, p, ex, ey, dt, vec, bias_clip, s[S_ACC_LP_T] >= p[P_TAU_ACC])
 
     # ---- magnetometer: disturbance detection and heading ------------------------------
     q6 = qmul(
@@ -383,7 +396,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
 
 
 @njit(cache=True)
-def _bias_update(s, p, ex, ey, dt, vec, bias_clip):
+def _bias_update(s, p, ex, ey, dt, vec, bias_clip, settled):
     """Kalman update of the gyro bias (VQF's scheme, plus the magnetometer's vertical part)."""
     # rotation matrix R(q_6D_sensor) (row-major)
     q = qmul(
@@ -408,9 +421,11 @@ def _bias_update(s, p, ex, ey, dt, vec, bias_clip):
     tau = p[P_TAU_ACC]
     # R and R b are low-passed like the accelerometer, so that they match its delay
     n0 = s[S_MLP_N]
-    _lp_vec(s, R, 9, S_RLP_ST, S_RLP, S_MLP_N, c_acc, tau, dt)
+    t0 = s[S_MLP_T]
+    _lp_vec(s, R, 9, S_RLP_ST, S_RLP, S_MLP_N, S_MLP_T, c_acc, tau, dt)
     s[S_MLP_N] = n0
-    _lp_vec(s, vec, 3, S_BLP_ST, S_BLP, S_MLP_N, c_acc, tau, dt)
+    s[S_MLP_T] = t0
+    _lp_vec(s, vec, 3, S_BLP_ST, S_BLP, S_MLP_N, S_MLP_T, c_acc, tau, dt)
     Rl = s[S_RLP : S_RLP + 9]
     bl = s[S_BLP : S_BLP + 3]
 
@@ -440,7 +455,7 @@ def _bias_update(s, p, ex, ey, dt, vec, bias_clip):
         W[1] = wr
         W[2] = wr
         use = True
-    elif p[P_MOTION_BIAS] > 0.5:
+    elif p[P_MOTION_BIAS] > 0.5 and settled:
         # the inclination correction (rotation vector (ey, -ex, 0) per step) is what the
         # bias error R (b_true - b) failed to turn
         e[0] = -ey / dt + bl[0] - (Rl[0] * b[0] + Rl[1] * b[1] + Rl[2] * b[2])
@@ -628,26 +643,12 @@ def init_state(n_nodes: int, params: Params = Params()) -> State:
     return State(rows=np.zeros((n_nodes, STATE_SIZE)))
 
 
-def _prepare(gyr, acc, mag, dt):
-    gyr = np.ascontiguousarray(gyr, dtype=float)
-    acc = np.ascontiguousarray(acc, dtype=float)
-    has_mag = mag is not None
-    mag = np.ascontiguousarray(mag, dtype=float) if has_mag else np.zeros((1, 1, 3))
-    dt = np.ascontiguousarray(np.broadcast_to(np.asarray(dt, dtype=float), gyr.shape[:-1]))
-    return gyr, acc, mag, has_mag, dt
-
-
 def update(state: State, gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
     """One step for all N nodes: inputs ``(N, 3)`` (SI), ``dt`` s (scalar or ``(N,)``).
 
     Returns ``q_world_sensor (N, 4)``.
     """
-    n = len(state.rows)
-    dt = np.broadcast_to(np.asarray(dt, dtype=float), (n,))[None]
-    g, a, m, has_mag, d = _prepare(gyr[None], acc[None], None if mag is None else mag[None], dt)
-    out = np.empty(g.shape[:-1] + (4,))
-    _run(state.rows, params.as_array(), g, a, m, has_mag, d, out)
-    return out[0]
+    return run_step(_run, state.rows, params.as_array(), gyr, acc, mag, dt)
 
 
 def batch(gyr, acc, mag, dt, params: Params = Params(), state: State | None = None) -> np.ndarray:
@@ -655,17 +656,14 @@ def batch(gyr, acc, mag, dt, params: Params = Params(), state: State | None = No
 
     ``state`` (optional) continues from a previous run and is updated in place.
     """
-    g, a, m, has_mag, d = _prepare(gyr, acc, mag, dt)
     if state is None:
-        state = init_state(g.shape[1], params)
-    out = np.empty(g.shape[:-1] + (4,))
-    _run(state.rows, params.as_array(), g, a, m, has_mag, d, out)
-    return out
+        state = init_state(np.shape(gyr)[1], params)
+    return run_batch(_run, state.rows, params.as_array(), gyr, acc, mag, dt)
 
 
 def batch_reference(gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
     """The same computation uncompiled (plain Python and numpy): the reference for tests."""
-    g, a, m, has_mag, d = _prepare(gyr, acc, mag, dt)
+    g, a, m, has_mag, d = prepare(gyr, acc, mag, dt)
     rows = init_state(g.shape[1], params).rows
     out = np.empty(g.shape[:-1] + (4,))
     pa = params.as_array()
