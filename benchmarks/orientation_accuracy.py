@@ -44,8 +44,8 @@ def peer_madgwick(tr):
 def peer_mahony(tr):
     from ahrs.filters import Mahony
 
-    q = Mahony(gyr=tr.gyr, acc=tr.acc, mag=tr.mag, frequency=tr.rate_hz).Q
-    return quat.mul(NWU_TO_ENU, q)
+    # unlike its Madgwick, ahrs' Mahony MARG update already works in an east-north-up world
+    return Mahony(gyr=tr.gyr, acc=tr.acc, mag=tr.mag, frequency=tr.rate_hz).Q
 
 
 def peer_xio(tr):

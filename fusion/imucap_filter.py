@@ -34,7 +34,7 @@ import math
 from dataclasses import astuple, dataclass, fields
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from fusion.kernel_io import prepare, run_batch, run_step
 from fusion.qscalar import qexp_step, qmul, qrot, wrap_pi
@@ -226,14 +226,14 @@ class State:
         return self.rows[:, S_FLAGS_MAGDIST] > 0.5
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _reset_row(s: np.ndarray) -> None:
     s[:] = 0.0
     s[S_QGYR] = 1.0
     s[S_QACC] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, c, tau, dt):
     """Low-pass ``n_dim`` values with VQF-style start-up.
 
@@ -255,9 +255,12 @@ def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, c, tau, dt):
         s[out + i] = butter2_step(x[i], s, st + 2 * i, c)
 
 
-@njit(cache=True)
-def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
-    """Advance one node by one sample; writes ``q_world_sensor`` (wxyz) into ``out[0:4]``."""
+@njit(cache=True, error_model="numpy")
+def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
+    """Advance one node by one sample; writes ``q_world_sensor`` (wxyz) into ``out[0:4]``.
+
+    ``work`` is scratch space of at least 90 floats (allocated once per batch, not per sample).
+    """
     # ---- time step, coefficients, gaps -------------------------------------------------
     if s[S_STARTED] == 0.0:
         _reset_row(s)
@@ -299,7 +302,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
         s[S_LAST_DT] = dt
     c_acc = s[S_C_ACC : S_C_ACC + 5]
     c_rest = s[S_C_REST : S_C_REST + 5]
-    vec = np.empty(9)
+    vec = work[0:9]
 
     # ---- rest detection (gyro) ---------------------------------------------------------
     rest_on = p[P_REST_BIAS] > 0.5 or p[P_MAG_REJ] > 0.5
@@ -373,7 +376,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
             # not across a gap, nor while the low-pass restarts: those corrections
             # re-align the inclination and say nothing about the bias
             if (p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5) and not gap:
-                _bias_update(s, p, ex, ey, dt, vec, bias_clip, s[S_ACC_LP_T] >= p[P_TAU_ACC])
+                _bias_update(s, p, ex, ey, dt, work, bias_clip, s[S_ACC_LP_T] >= p[P_TAU_ACC])
 
     # ---- magnetometer: disturbance detection and heading ------------------------------
     q6 = qmul(
@@ -395,8 +398,8 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
     s[S_FLAGS_MAGDIST] = s[S_MAG_DIST]
 
 
-@njit(cache=True)
-def _bias_update(s, p, ex, ey, dt, vec, bias_clip, settled):
+@njit(cache=True, error_model="numpy")
+def _bias_update(s, p, ex, ey, dt, work, bias_clip, settled):
     """Kalman update of the gyro bias (VQF's scheme, plus the magnetometer's vertical part)."""
     # rotation matrix R(q_6D_sensor) (row-major)
     q = qmul(
@@ -404,7 +407,8 @@ def _bias_update(s, p, ex, ey, dt, vec, bias_clip, settled):
         s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
     )
     w, x, y, z = q[0], q[1], q[2], q[3]
-    R = np.empty(9)
+    vec = work[0:9]
+    R = work[9:18]
     R[0] = 1 - 2 * (y * y + z * z)
     R[1] = 2 * (x * y - w * z)
     R[2] = 2 * (x * z + w * y)
@@ -437,9 +441,9 @@ def _bias_update(s, p, ex, ey, dt, vec, bias_clip, settled):
         if P[4 * i] < p0:
             P[4 * i] += V
 
-    H = np.empty(9)
-    e = np.empty(3)
-    W = np.empty(3)
+    H = work[18:27]
+    e = work[27:30]
+    W = work[30:33]
     use = False
     if s[S_REST] > 0.5 and p[P_REST_BIAS] > 0.5:
         for i in range(3):
@@ -482,27 +486,28 @@ def _bias_update(s, p, ex, ey, dt, vec, bias_clip, settled):
         elif e[i] < -bias_clip:
             e[i] = -bias_clip
     # K = P H^T (W + H P H^T)^-1 ; b += K e ; P -= K H P
-    PHt = np.empty(9)
+    PHt = work[33:42]
     for i in range(3):
         for j in range(3):
             PHt[3 * i + j] = P[3 * i] * H[3 * j] + P[3 * i + 1] * H[3 * j + 1] + P[3 * i + 2] * H[3 * j + 2]
-    S = np.empty(9)
+    S = work[42:51]
     for i in range(3):
         for j in range(3):
             S[3 * i + j] = H[3 * i] * PHt[j] + H[3 * i + 1] * PHt[3 + j] + H[3 * i + 2] * PHt[6 + j]
         S[4 * i] += W[i]
-    Si = _inv3(S)
-    K = np.empty(9)
+    Si = work[78:87]
+    _inv3(S, Si)
+    K = work[51:60]
     for i in range(3):
         for j in range(3):
             K[3 * i + j] = PHt[3 * i] * Si[j] + PHt[3 * i + 1] * Si[3 + j] + PHt[3 * i + 2] * Si[6 + j]
     for i in range(3):
         b[i] += K[3 * i] * e[0] + K[3 * i + 1] * e[1] + K[3 * i + 2] * e[2]
-    KH = np.empty(9)
+    KH = work[60:69]
     for i in range(3):
         for j in range(3):
             KH[3 * i + j] = K[3 * i] * H[j] + K[3 * i + 1] * H[3 + j] + K[3 * i + 2] * H[6 + j]
-    Pn = np.empty(9)
+    Pn = work[69:78]
     for i in range(3):
         for j in range(3):
             Pn[3 * i + j] = P[3 * i + j] - (KH[3 * i] * P[j] + KH[3 * i + 1] * P[3 + j] + KH[3 * i + 2] * P[6 + j])
@@ -516,14 +521,13 @@ def _bias_update(s, p, ex, ey, dt, vec, bias_clip, settled):
             b[i] = -bias_clip
 
 
-@njit(cache=True)
-def _inv3(A):
+@njit(cache=True, error_model="numpy")
+def _inv3(A, out):
     a, b, c, d, e, f, g, h, i = A[0], A[1], A[2], A[3], A[4], A[5], A[6], A[7], A[8]
     co0 = e * i - f * h
     co1 = f * g - d * i
     co2 = d * h - e * g
     det = a * co0 + b * co1 + c * co2
-    out = np.empty(9)
     inv = 1.0 / det
     out[0] = co0 * inv
     out[1] = (c * h - b * i) * inv
@@ -534,10 +538,9 @@ def _inv3(A):
     out[6] = co2 * inv
     out[7] = (b * g - a * h) * inv
     out[8] = (a * e - b * d) * inv
-    return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mag_update(s, p, q6, mx, my, mz, dt):
     """Magnetic disturbance detection and the heading correction of VQF, per sample."""
     m = qrot(q6[0], q6[1], q6[2], q6[3], mx, my, mz)
@@ -619,12 +622,12 @@ def _mag_update(s, p, q6, mx, my, mz, dt):
         s[S_MAG_VALID] = 1.0
 
 
-@njit(cache=True)
-def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
-    """Batch over time and nodes: ``gyr (T, N, 3)`` ... ``out (T, N, 4)``."""
+def _run_py(rows, p, gyr, acc, mag, has_mag, dt, out):
+    """Batch over nodes and time: ``gyr (T, N, 3)`` ... ``out (T, N, 4)``; nodes are independent."""
     T, N = gyr.shape[0], gyr.shape[1]
-    for t in range(T):
-        for n in range(N):
+    for n in prange(N):
+        work = np.empty(96)
+        for t in range(T):
             mx = my = mz = 0.0
             if has_mag:
                 mx = mag[t, n, 0]
@@ -634,8 +637,16 @@ def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
                 rows[n], p,
                 gyr[t, n, 0], gyr[t, n, 1], gyr[t, n, 2],
                 acc[t, n, 0], acc[t, n, 1], acc[t, n, 2],
-                mx, my, mz, has_mag, dt[t, n], out[t, n],
+                mx, my, mz, has_mag, dt[t, n], out[t, n], work,
             )
+
+
+#: one thread: streaming steps and small batches
+_run = njit(cache=True, error_model="numpy")(_run_py)
+#: nodes spread over the CPU cores: long batches of several nodes
+_run_parallel = njit(cache=True, error_model="numpy", parallel=True)(_run_py)
+#: below this many node-samples a batch stays on one thread
+PARALLEL_MIN_WORK = 200_000
 
 
 def init_state(n_nodes: int, params: Params = Params()) -> State:
@@ -658,7 +669,9 @@ def batch(gyr, acc, mag, dt, params: Params = Params(), state: State | None = No
     """
     if state is None:
         state = init_state(np.shape(gyr)[1], params)
-    return run_batch(_run, state.rows, params.as_array(), gyr, acc, mag, dt)
+    T, N = np.shape(gyr)[:2]
+    kernel = _run_parallel if N > 1 and T * N >= PARALLEL_MIN_WORK else _run
+    return run_batch(kernel, state.rows, params.as_array(), gyr, acc, mag, dt)
 
 
 def batch_reference(gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
@@ -667,9 +680,10 @@ def batch_reference(gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
     rows = init_state(g.shape[1], params).rows
     out = np.empty(g.shape[:-1] + (4,))
     pa = params.as_array()
+    work = np.empty(96)
     T, N = g.shape[:2]
     for t in range(T):
         for n in range(N):
             mm = m[t, n] if has_mag else np.zeros(3)
-            _step.py_func(rows[n], pa, *g[t, n], *a[t, n], *mm, has_mag, d[t, n], out[t, n])
+            _step.py_func(rows[n], pa, *g[t, n], *a[t, n], *mm, has_mag, d[t, n], out[t, n], work)
     return out

@@ -15,7 +15,7 @@ from numba import njit
 __all__ = ["butter2_coeffs", "first_order_gain", "butter2_step", "butter2_init_state"]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def butter2_coeffs(tau: float, dt: float, out: np.ndarray) -> None:
     """Second-order Butterworth low-pass, written into ``out = [b0, b1, b2, a1, a2]``.
 
@@ -32,7 +32,7 @@ def butter2_coeffs(tau: float, dt: float, out: np.ndarray) -> None:
     out[4] = (1.0 - math.sqrt(2.0) * c + c * c) / d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def first_order_gain(tau: float, dt: float) -> float:
     """Gain ``k`` of ``y += k (x - y)`` for time constant ``tau`` (s); 1 for ``tau == 0``."""
     if tau < 0.0:
@@ -42,7 +42,7 @@ def first_order_gain(tau: float, dt: float) -> float:
     return 1.0 - math.exp(-dt / tau)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def butter2_step(x: float, state: np.ndarray, i: int, c: np.ndarray) -> float:
     """One step of the filter with coefficients ``c``; ``state[i:i+2]`` holds its memory."""
     y = c[0] * x + state[i]
@@ -51,7 +51,7 @@ def butter2_step(x: float, state: np.ndarray, i: int, c: np.ndarray) -> float:
     return y
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def butter2_init_state(y0: float, state: np.ndarray, i: int, c: np.ndarray) -> None:
     """Set ``state[i:i+2]`` to a filter at rest with constant input and output ``y0``."""
     state[i] = y0 * (1.0 - c[0])

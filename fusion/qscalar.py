@@ -13,7 +13,7 @@ from numba import njit
 __all__ = ["qmul", "qrot", "qexp_step", "qnormalize", "wrap_pi"]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def qmul(a0, a1, a2, a3, b0, b1, b2, b3):
     """Hamilton product a * b."""
     return (
@@ -24,7 +24,7 @@ def qmul(a0, a1, a2, a3, b0, b1, b2, b3):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def qrot(q0, q1, q2, q3, x, y, z):
     """Rotate (x, y, z) by the unit quaternion q: q v q*."""
     tx = 2.0 * (q2 * z - q3 * y)
@@ -37,7 +37,7 @@ def qrot(q0, q1, q2, q3, x, y, z):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def qexp_step(q0, q1, q2, q3, wx, wy, wz, dt):
     """``q * exp(0.5 * w * dt)`` for a body-frame rate w (rad/s), normalised (paper eq. 5-6)."""
     wn = math.sqrt(wx * wx + wy * wy + wz * wz)
@@ -49,13 +49,13 @@ def qexp_step(q0, q1, q2, q3, wx, wy, wz, dt):
     return qnormalize(r[0], r[1], r[2], r[3])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def qnormalize(q0, q1, q2, q3):
     n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
     return q0 / n, q1 / n, q2 / n, q3 / n
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def wrap_pi(a):
     """Wrap an angle to [-pi, pi]."""
     if a > math.pi:

@@ -168,3 +168,18 @@ def test_bad_input_raises():
         estimate_orientation(g, np.zeros((10, 4)), rate_hz=100)
     with pytest.raises(ValueError, match="increase"):
         estimate_orientation(g, g, t=np.r_[0, 1, 2, 2, 3, 4, 5, 6, 7, 8] * 0.01)
+
+
+def test_parallel_kernel_matches_the_serial_one():
+    rng = np.random.default_rng(9)
+    T, N = 300, 5
+    gyr = rng.normal(0, 1, (T, N, 3))
+    acc = rng.normal([0, 0, 9.81], 1, (T, N, 3))
+    mag = rng.normal([0, 20, -40], 2, (T, N, 3))
+    dt = np.full((T, N), 0.01)
+    from fusion.kernel_io import run_batch
+
+    p = imucap_filter.Params().as_array()
+    serial = run_batch(imucap_filter._run, imucap_filter.init_state(N).rows, p, gyr, acc, mag, dt)
+    parallel = run_batch(imucap_filter._run_parallel, imucap_filter.init_state(N).rows, p, gyr, acc, mag, dt)
+    np.testing.assert_array_equal(serial, parallel)
