@@ -203,7 +203,8 @@ S_ACC_LP_T = 120
 S_RGYR_T = 121
 S_RACC_T = 122
 S_MLP_T = 123
-STATE_SIZE = 124
+S_LAST_GYR = 124  # 3: last finite gyro sample
+STATE_SIZE = 127
 
 
 @dataclass
@@ -271,6 +272,21 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
         s[S_BIASP + 4] = p0
         s[S_BIASP + 8] = p0
         s[S_LAST_DT] = -1.0
+    # ---- invalid input: a non-finite gyro sample is replaced by the last good one, a
+    # non-finite accelerometer or magnetometer sample counts as missing, a bad dt skips ----
+    if not (math.isfinite(dt) and dt > 0.0):
+        _output(s, out)
+        return
+    if math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gz):
+        s[S_LAST_GYR] = gx
+        s[S_LAST_GYR + 1] = gy
+        s[S_LAST_GYR + 2] = gz
+    else:
+        gx, gy, gz = s[S_LAST_GYR], s[S_LAST_GYR + 1], s[S_LAST_GYR + 2]
+    if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)):
+        ax = ay = az = 0.0
+    if has_mag and not (math.isfinite(mx) and math.isfinite(my) and math.isfinite(mz)):
+        has_mag = False
     gap = dt > p[P_GAP_TIME]
     if gap:
         # restart the low-pass filters and the fast heading start-up
@@ -389,13 +405,23 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     else:
         s[S_MAG_CORR_RATE] = 0.0
 
+    _output(s, out)
+    s[S_FLAGS_REST] = s[S_REST]
+    s[S_FLAGS_MAGDIST] = s[S_MAG_DIST]
+
+
+@njit(cache=True, error_model="numpy")
+def _output(s, out):
+    """``q_world_sensor = Rz(delta) * q_acc * q_gyr`` into ``out`` (w >= 0)."""
+    q6 = qmul(
+        s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
+        s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
+    )
     hd = 0.5 * s[S_DELTA]
     r = qmul(math.cos(hd), 0.0, 0.0, math.sin(hd), q6[0], q6[1], q6[2], q6[3])
     sign = 1.0 if r[0] >= 0.0 else -1.0
     for i in range(4):
         out[i] = sign * r[i]
-    s[S_FLAGS_REST] = s[S_REST]
-    s[S_FLAGS_MAGDIST] = s[S_MAG_DIST]
 
 
 @njit(cache=True, error_model="numpy")

@@ -183,3 +183,22 @@ def test_parallel_kernel_matches_the_serial_one():
     serial = run_batch(imucap_filter._run, imucap_filter.init_state(N).rows, p, gyr, acc, mag, dt)
     parallel = run_batch(imucap_filter._run_parallel, imucap_filter.init_state(N).rows, p, gyr, acc, mag, dt)
     np.testing.assert_array_equal(serial, parallel)
+
+
+def test_imucap_streaming_skips_non_finite_samples():
+    rng = np.random.default_rng(10)
+    T = 300
+    q, gyr, acc, mag = signals_from_rates(quat.random_quat(rng), smooth_random_rates(rng, T, RATE), RATE)
+    f = OrientationFilter(2, "imucap")
+    for k in range(T):
+        g = np.stack([gyr[k], gyr[k]])
+        a = np.stack([acc[k], acc[k]])
+        m = np.stack([mag[k], mag[k]])
+        if k == 0 or k % 50 == 7:
+            g[1, 0] = np.nan  # node 1 gets a corrupt gyro sample now and then
+        if k % 50 == 9:
+            m[1, 2] = np.inf
+        out = f.update(g, a, m, 1 / RATE)
+        assert np.all(np.isfinite(out))
+        np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-9)
+    assert deg_err(out[1], q[-1]) < 1.0
