@@ -1,0 +1,321 @@
+"""The ingest core: one object every source feeds, that decodes, times, counts and fans out.
+
+Sources (:mod:`backend.ingest.udp_source`, :mod:`~backend.ingest.can_source`,
+:mod:`~backend.ingest.replay_source`) only receive bytes and call :meth:`Ingest.feed_datagram`
+or :meth:`Ingest.feed_can`; everything else happens here, synchronously on the caller's
+thread (the asyncio loop in the server). Listeners get
+
+- every packet as received (:class:`RawPacket`, bad ones too, flagged) -- for the recorder;
+- the decoded, timestamped samples in SI units (:class:`SampleBatch`) -- for the pipeline.
+
+A malformed or hostile packet is counted by reason (``stats.bad``), logged at a limited rate
+and dropped; an exception in a listener is counted and logged; neither stops ingest.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from backend import can_codec
+from backend.can_codec import ClassicAssembler, Kind
+from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, SampleBatch
+from backend.ingest.stats import IngestStats, RateLimitedLog
+from backend.ingest.timing import NodeTimelines, ReorderBuffer, TimingParams
+from backend.protocol import SAMPLE_DTYPE, DecodeError, MsgType, NodeConfig, Reason, Status
+from backend.udp_codec import Datagram, decode_datagram
+
+__all__ = ["IngestParams", "Ingest", "SampleListener", "RawListener"]
+
+log = logging.getLogger("imucap.ingest")
+
+SampleListener = Callable[[SampleBatch], None]
+RawListener = Callable[[RawPacket], None]
+
+
+@dataclass(frozen=True)
+class IngestParams:
+    """Ingest settings.
+
+    Attributes
+    ----------
+    timing : TimingParams
+        Jitter buffer and timeline settings.
+    assume_config : NodeConfig or None
+        Rate and ranges assumed for nodes that never sent a hello/config (hardware without
+        one). Default None: their samples are dropped and counted as ``no_config`` until the
+        hello (re-sent every second by the gateway) arrives. Its ``node`` field is ignored.
+    log_interval_s : float
+        At most one log line per reason every this many seconds (default 5).
+    """
+
+    timing: TimingParams = TimingParams()
+    assume_config: NodeConfig | None = None
+    log_interval_s: float = 5.0
+
+
+class _Gateway:
+    """Per-gateway state: node configs and their scale factors, timelines, jitter buffer."""
+
+    def __init__(self, gateway_id: int, params: IngestParams):
+        self.gateway_id = gateway_id
+        self.configs: list[NodeConfig | None] = [None] * 64
+        self.rate = np.zeros(64)
+        self.lsb = np.zeros((64, 3))  # gyr, acc, mag per node
+        self.timelines = NodeTimelines(params.timing)
+        self.reorder = ReorderBuffer(params.timing.jitter_buffer_s)
+        self.assembler = ClassicAssembler()
+        if params.assume_config is not None:
+            for n in range(64):
+                self.set_config(NodeConfig(n, None, params.assume_config.rate_hz, params.assume_config.gyr_range_dps,
+                                           params.assume_config.acc_range_g, params.assume_config.mag_ut_per_lsb))
+
+    def set_config(self, cfg: NodeConfig) -> bool:
+        """Store a node's config; True if its rate changed (its timeline must restart)."""
+        old = self.configs[cfg.node]
+        self.configs[cfg.node] = cfg
+        self.rate[cfg.node] = cfg.rate_hz
+        self.lsb[cfg.node] = (cfg.gyr_lsb, cfg.acc_lsb, cfg.mag_ut_per_lsb)
+        return old is not None and old.rate_hz != cfg.rate_hz
+
+
+class Ingest:
+    """Decode, time, count and fan out the packets of any number of gateways and buses.
+
+    Not thread-safe: feed it from one thread (the asyncio loop; python-can's ``Notifier`` with
+    ``loop=`` calls back on the loop).
+    """
+
+    def __init__(self, params: IngestParams = IngestParams()):
+        self.params = params
+        self.stats = IngestStats()
+        self._gateways: dict[int, _Gateway] = {}
+        self._sample_listeners: list[SampleListener] = []
+        self._raw_listeners: list[RawListener] = []
+        self._log = RateLimitedLog(log, params.log_interval_s)
+        self.status: dict[tuple[int, int], dict] = {}  # (gateway, node) -> last status report
+
+    # ---- listeners -------------------------------------------------------------------------
+    def add_sample_listener(self, fn: SampleListener) -> None:
+        """Call ``fn(batch)`` for every :class:`SampleBatch` (on the feeding thread)."""
+        self._sample_listeners.append(fn)
+
+    def remove_sample_listener(self, fn: SampleListener) -> None:
+        self._sample_listeners.remove(fn)
+
+    def add_raw_listener(self, fn: RawListener) -> None:
+        """Call ``fn(packet)`` for every packet as received, before its samples are delivered."""
+        self._raw_listeners.append(fn)
+
+    def remove_raw_listener(self, fn: RawListener) -> None:
+        self._raw_listeners.remove(fn)
+
+    def configs(self) -> dict[tuple[int, int], NodeConfig]:
+        """Known node configs by ``(gateway_id, node)``."""
+        return {(g, c.node): c for g, gw in self._gateways.items() for c in gw.configs if c is not None}
+
+    # ---- feeding ---------------------------------------------------------------------------
+    def feed_datagram(self, data: bytes, recv_time: float | None = None, source: str = "udp") -> None:
+        """One UDP datagram as received (``recv_time``: host ``time.time()``, default now)."""
+        now = time.time() if recv_time is None else recv_time
+        self.stats.packets += 1
+        self.stats.bytes += len(data)
+        try:
+            dg = decode_datagram(data)
+        except DecodeError as exc:
+            self._bad(exc)
+            self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
+            return
+        except Exception as exc:  # a decoder bug must not stop ingest either
+            self._bad(DecodeError(Reason.BAD_LENGTH, f"decoder error {exc!r}"))
+            return
+        self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, True))
+        gw = self._gateway(dg.gateway_id)
+        for item in gw.reorder.push(dg.seq, dg, now):
+            self._process_datagram(gw, item, now, source)
+        self._sync_gateway_counters()
+
+    def feed_can(
+        self,
+        arbitration_id: int,
+        data: bytes,
+        *,
+        recv_time: float | None = None,
+        is_fd: bool = False,
+        is_extended_id: bool = False,
+        is_remote_frame: bool = False,
+        is_error_frame: bool = False,
+        gateway_id: int = 256,
+        source: str = "can",
+    ) -> None:
+        """One CAN frame (the fields of a :class:`can.Message`)."""
+        now = time.time() if recv_time is None else recv_time
+        self.stats.packets += 1
+        self.stats.bytes += len(data)
+        raw = RawPacket(RAW_CAN_FD if is_fd else RAW_CAN, now, bytes(data), int(arbitration_id), True)
+        try:
+            d = can_codec.decode_frame(
+                int(arbitration_id), data, is_extended_id=is_extended_id,
+                is_remote_frame=is_remote_frame, is_error_frame=is_error_frame,
+            )
+        except DecodeError as exc:
+            self._bad(exc)
+            self._tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False))
+            if exc.reason is not Reason.BAD_FRAME and 0 <= arbitration_id <= 0x7FF:
+                self.stats.node(gateway_id, int(arbitration_id) & 0x3F).bad += 1
+            return
+        except Exception as exc:
+            self._bad(DecodeError(Reason.BAD_LENGTH, f"decoder error {exc!r}"))
+            return
+        self._tap(raw)
+        gw = self._gateway(gateway_id)
+        if d.kind is Kind.CONFIG:
+            self._set_config(gw, d.value)
+        elif d.kind in (Kind.ACC, Kind.GYR, Kind.MAG):
+            before = gw.assembler.incomplete
+            rec = gw.assembler.push(d)
+            self.stats.incomplete += gw.assembler.incomplete - before
+            if rec is not None:
+                self._deliver(gw, rec.reshape(1), now, now, source)
+        elif d.kind is Kind.FD_SAMPLE:
+            self._deliver(gw, d.value.reshape(1), now, now, source)
+        elif d.kind is Kind.STATUS:
+            mv, cc, flags = d.value
+            self.status[(gateway_id, d.node)] = {"battery_mv": mv, "temperature_c": cc / 100, "flags": flags}
+        # SYNC frames are decoded and counted; CAN samples are anchored to receive times
+
+    def feed_can_message(self, msg, gateway_id: int = 256, source: str = "can") -> None:
+        """A :class:`can.Message` (as python-can's ``Notifier`` hands it over)."""
+        self.feed_can(
+            msg.arbitration_id, bytes(msg.data), recv_time=msg.timestamp or time.time(), is_fd=msg.is_fd,
+            is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+            is_error_frame=msg.is_error_frame, gateway_id=gateway_id, source=source,
+        )
+
+    def flush(self, now: float | None = None, force: bool = False) -> None:
+        """Release datagrams held by the jitter buffers longer than its length (sources call
+        this every few milliseconds; ``force`` releases everything, e.g. at the end of a replay)."""
+        now = time.time() if now is None else now
+        for gw in list(self._gateways.values()):
+            for item in gw.reorder.flush(now, force):
+                self._process_datagram(gw, item, now, "udp")
+        self._sync_gateway_counters()
+
+    # ---- internals -------------------------------------------------------------------------
+    def _gateway(self, gateway_id: int) -> _Gateway:
+        gw = self._gateways.get(gateway_id)
+        if gw is None:
+            gw = self._gateways[gateway_id] = _Gateway(gateway_id, self.params)
+        return gw
+
+    def _sync_gateway_counters(self) -> None:
+        gws = self._gateways.values()
+        self.stats.datagrams_lost = sum(g.reorder.lost for g in gws)
+        self.stats.datagrams_reordered = sum(g.reorder.reordered for g in gws)
+        self.stats.gateway_restarts = sum(g.reorder.restarts for g in gws)
+
+    def _bad(self, exc: DecodeError) -> None:
+        self.stats.bad[exc.reason.value] += 1
+        self._log.warning(exc.reason.value, "dropped a bad packet: %s", exc)
+
+    def _tap(self, pkt: RawPacket) -> None:
+        for fn in self._raw_listeners:
+            try:
+                fn(pkt)
+            except Exception as exc:  # noqa: BLE001 - a listener must not stop ingest
+                self.stats.listener_errors += 1
+                self._log.warning("raw_listener", "raw listener %r failed: %r", fn, exc)
+
+    def _set_config(self, gw: _Gateway, cfg: NodeConfig) -> None:
+        if gw.set_config(cfg):
+            gw.timelines.reset([cfg.node])
+        s = self.stats.node(gw.gateway_id, cfg.node)
+        s.segment = cfg.segment
+        s.rate_hz_announced = float(cfg.rate_hz)
+
+    def _process_datagram(self, gw: _Gateway, item, now: float, source: str) -> None:
+        if isinstance(item, tuple):  # ("restart", datagram): sequence numbers started over
+            gw.timelines.reset()
+            item = item[1]
+        dg: Datagram = item
+        if dg.type is MsgType.HELLO:
+            for cfg in dg.configs:
+                self._set_config(gw, cfg)
+        elif dg.type is MsgType.STATUS:
+            for r in dg.records:
+                self.status[(gw.gateway_id, int(r["node"]))] = {
+                    "battery_mv": int(r["battery_mv"]), "temperature_c": int(r["temperature_cc"]) / 100,
+                    "flags": int(r["flags"]),
+                }
+        else:
+            self._deliver(gw, dg.records, dg.gateway_time_us * 1e-6, now, source)
+
+    def _deliver(self, gw: _Gateway, rec: np.ndarray, anchor_s: float, now: float, source: str) -> None:
+        node = rec["node"].astype(np.int64)
+        known = gw.rate[node] > 0
+        if not known.all():
+            for n in node[~known]:
+                self.stats.node(gw.gateway_id, int(n)).no_config += 1
+            self._log.warning("no_config", "samples from nodes without a hello/config: %s", sorted(set(node[~known])))
+            rec, node = rec[known], node[known]
+            if not len(rec):
+                return
+        reset = (rec["status"] & int(Status.RESET)).astype(bool)
+        res = gw.timelines.process(node, rec["counter"], gw.rate, anchor_s, reset if reset.any() else None)
+        self.stats.clock_jumps += res.clock_jumps
+        for n in np.flatnonzero(res.lost | res.duplicates | res.late | res.resyncs):
+            s = self.stats.node(gw.gateway_id, int(n))
+            s.lost += int(res.lost[n])
+            s.duplicates += int(res.duplicates[n])
+            s.late += int(res.late[n])
+            s.resyncs += int(res.resyncs[n])
+        keep = res.keep
+        if not keep.any():
+            return
+        rec, node = rec[keep], node[keep]
+        lsb = gw.lsb[node]
+        acc_c, gyr_c = rec["acc"], rec["gyr"]
+        sat = (
+            (acc_c == 32767).any(1) | (acc_c == -32768).any(1) | (gyr_c == 32767).any(1) | (gyr_c == -32768).any(1)
+            | ((rec["status"] & int(Status.ACC_SATURATED | Status.GYR_SATURATED)) != 0)
+        )
+        batch = SampleBatch(
+            source=source,
+            gateway_id=gw.gateway_id,
+            recv_time=now,
+            node=rec["node"].copy(),
+            counter=res.counter[keep],
+            t=res.t[keep],
+            gyr=gyr_c * lsb[:, 0:1],
+            acc=acc_c * lsb[:, 1:2],
+            mag=rec["mag"] * lsb[:, 2:3],
+            status=rec["status"].copy(),
+            saturated=sat,
+        )
+        # per-node counters: the last sample of each node wins for "last values"
+        for i in range(len(node)):
+            n = int(node[i])
+            s = self.stats.node(gw.gateway_id, n)
+            if s.first_seen == 0.0:
+                s.first_seen = now
+            s.received += 1
+            s.saturated += bool(sat[i])
+            s.last_seen = now
+        last = {int(n): i for i, n in enumerate(node)}
+        for n, i in last.items():
+            s = self.stats.nodes[(gw.gateway_id, n)]
+            s.last_t = float(batch.t[i])
+            s.last_gyr = tuple(batch.gyr[i].tolist())
+            s.last_acc = tuple(batch.acc[i].tolist())
+            s.last_mag = tuple(batch.mag[i].tolist())
+            s.update_rate(now)
+        for fn in self._sample_listeners:
+            try:
+                fn(batch)
+            except Exception as exc:  # noqa: BLE001
+                self.stats.listener_errors += 1
+                self._log.warning("sample_listener", "sample listener %r failed: %r", fn, exc)

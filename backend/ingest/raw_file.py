@@ -1,0 +1,104 @@
+"""A file of raw packets as received: append-only, one checksummed record per packet.
+
+Layout (little-endian): the 8-byte file magic ``IMUCRAW1``, then records of
+
+==========  =====  ==============================================
+field       type   meaning
+==========  =====  ==============================================
+length      u16    payload bytes
+kind        u8     1 UDP datagram, 2 CAN classic frame, 3 CAN FD frame
+flags       u8     bit 0: the packet decoded (valid)
+recv_time   f64    host wall-clock time of arrival, s
+can_id      u32    11-bit CAN id (0 for UDP)
+payload     bytes  the datagram or the CAN frame's data
+crc         u32    CRC-32 of the 16 header bytes and the payload
+==========  =====  ==============================================
+
+A crash leaves at most a torn last record; :func:`read_raw` stops there and reports it, so
+everything before stays readable. :class:`backend.ingest.replay_source.ReplaySource` plays it.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from pathlib import Path
+from typing import BinaryIO, Iterator
+
+from backend.ingest.samples import RawPacket
+
+__all__ = ["RAW_MAGIC", "RawWriter", "read_raw", "encode_record"]
+
+RAW_MAGIC = b"IMUCRAW1"
+_HDR = struct.Struct("<HBBdI")
+
+
+def encode_record(pkt: RawPacket) -> bytes:
+    """The bytes of one record."""
+    head = _HDR.pack(len(pkt.data), pkt.kind, 1 if pkt.valid else 0, pkt.recv_time, pkt.can_id)
+    body = head + pkt.data
+    return body + struct.pack("<I", zlib.crc32(body) & 0xFFFFFFFF)
+
+
+class RawWriter:
+    """Append raw packets to a file; usable directly as an ingest raw listener.
+
+    ``flush()`` pushes buffered records to the OS (call it at least every second);
+    ``close()`` flushes and closes.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        new = not self.path.exists() or self.path.stat().st_size == 0
+        self._f: BinaryIO = open(self.path, "ab")
+        if new:
+            self._f.write(RAW_MAGIC)
+        self.records = 0
+
+    def __call__(self, pkt: RawPacket) -> None:
+        self.write(pkt)
+
+    def write(self, pkt: RawPacket) -> None:
+        self._f.write(encode_record(pkt))
+        self.records += 1
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.flush()
+            self._f.close()
+
+    def __enter__(self) -> RawWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_raw(path: str | Path, *, stats: dict | None = None) -> Iterator[RawPacket]:
+    """Yield the packets of a raw file in order, stopping at the first torn or corrupt record.
+
+    If ``stats`` is given, ``stats["records"]`` and ``stats["truncated"]`` (bool) are filled in.
+    Raises ValueError if the file does not start with :data:`RAW_MAGIC`.
+    """
+    data = Path(path).read_bytes()
+    if data[:8] != RAW_MAGIC:
+        raise ValueError(f"{path} is not an imucap raw file (no {RAW_MAGIC!r} magic)")
+    pos, n, truncated = 8, 0, False
+    while pos < len(data):
+        if pos + _HDR.size + 4 > len(data):
+            truncated = True
+            break
+        length, kind, flags, recv_time, can_id = _HDR.unpack_from(data, pos)
+        end = pos + _HDR.size + length
+        if end + 4 > len(data) or zlib.crc32(data[pos:end]) & 0xFFFFFFFF != struct.unpack_from("<I", data, end)[0]:
+            truncated = True
+            break
+        yield RawPacket(kind, recv_time, data[pos + _HDR.size : end], can_id, bool(flags & 1))
+        n += 1
+        pos = end + 4
+    if stats is not None:
+        stats["records"] = n
+        stats["truncated"] = truncated

@@ -1,0 +1,265 @@
+"""Sample timing: counter unwrapping, anchoring to the gateway clock, gap/duplicate/late
+detection (per node, vectorised over the nodes of one gateway), and the datagram jitter buffer.
+
+Each node counts its samples with a 16-bit counter at its announced rate. For node ``n``
+the unwrapped counter ``u`` gives the sample time ``t = offset_n + u / rate_n`` on the gateway
+clock. ``offset_n`` is anchored by each packet: the newest sample of node ``n`` in a packet
+was taken at or just before the packet's gateway timestamp, so ``anchor - u_newest / rate``
+is a measurement of the offset; it is smoothed (``anchor_alpha``) and re-anchored on a jump
+of more than ``clock_jump_s`` (a gateway clock jump or restart).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["TimingParams", "NodeTimelines", "TimelineResult", "ReorderBuffer"]
+
+_N = 64  # node ids per gateway
+
+
+@dataclass(frozen=True)
+class TimingParams:
+    """Timing settings.
+
+    Attributes
+    ----------
+    jitter_buffer_s : float
+        How long a datagram that arrives ahead of a missing sequence number is held waiting for
+        the missing one, s (default 0.01). In-order datagrams are never held.
+    max_gap_s : float
+        A forward counter jump longer than this re-anchors the node (node reboot), s (default 5).
+    max_late_run : int
+        This many consecutive 'late' samples from one node re-anchor it (a counter restart that
+        landed just behind the old count), default 8.
+    anchor_alpha : float
+        Smoothing factor of the clock-offset estimate per packet, 0..1 (default 0.02).
+    clock_jump_s : float
+        An offset measurement further than this from the estimate re-anchors, s (default 0.5).
+    """
+
+    jitter_buffer_s: float = 0.01
+    max_gap_s: float = 5.0
+    max_late_run: int = 8
+    anchor_alpha: float = 0.02
+    clock_jump_s: float = 0.5
+
+    def __post_init__(self):
+        if self.jitter_buffer_s < 0 or self.max_gap_s <= 0 or self.clock_jump_s <= 0:
+            raise ValueError("jitter_buffer_s must be >= 0, max_gap_s and clock_jump_s > 0")
+        if not 0 < self.anchor_alpha <= 1:
+            raise ValueError(f"anchor_alpha must be in (0, 1], got {self.anchor_alpha}")
+
+
+@dataclass
+class TimelineResult:
+    """Per record of the input: ``keep`` (deliver it), unwrapped ``counter``, time ``t`` (s)."""
+
+    keep: np.ndarray
+    counter: np.ndarray
+    t: np.ndarray
+    lost: np.ndarray  # (64,) new gaps per node
+    duplicates: np.ndarray  # (64,)
+    late: np.ndarray  # (64,)
+    resyncs: np.ndarray  # (64,)
+    clock_jumps: int
+
+
+class NodeTimelines:
+    """Timing state of the (up to 64) nodes of one gateway; arrays indexed by node id."""
+
+    def __init__(self, params: TimingParams = TimingParams()):
+        self.params = params
+        self.u_max = np.full(_N, -1, np.int64)  # highest unwrapped counter delivered, -1 = none
+        self.window = np.zeros(_N, np.uint64)  # bit k: sample u_max - k was received
+        self.offset = np.zeros(_N)  # s, gateway clock
+        self.late_run = np.zeros(_N, np.int64)
+        self.last_t = np.full(_N, -np.inf)
+
+    def reset(self, nodes=None) -> None:
+        """Forget the timeline of ``nodes`` (all if None): the next sample re-anchors."""
+        idx = slice(None) if nodes is None else np.asarray(nodes)
+        self.u_max[idx] = -1
+        self.window[idx] = 0
+        self.late_run[idx] = 0
+        self.last_t[idx] = -np.inf
+
+    def process(self, node, counter, rate_hz, anchor_s: float, reset=None) -> TimelineResult:
+        """Classify and timestamp the samples of one packet.
+
+        Parameters
+        ----------
+        node, counter : (K,) int
+            Node ids and raw 16-bit counters, in packet order.
+        rate_hz : (64,) float
+            Announced rate of every node id (> 0 for the nodes in ``node``).
+        anchor_s : float
+            The packet's gateway time (UDP) or receive time (CAN), s.
+        reset : (K,) bool or None
+            Samples flagged as the first after a node reset (re-anchor before them).
+        """
+        node = np.asarray(node, np.int64)
+        counter = np.asarray(counter, np.int64)
+        K = len(node)
+        keep = np.zeros(K, bool)
+        u_out = np.zeros(K, np.int64)
+        lost = np.zeros(_N, np.int64)
+        dups = np.zeros(_N, np.int64)
+        late = np.zeros(_N, np.int64)
+        resyncs = np.zeros(_N, np.int64)
+        if K == 0:
+            return TimelineResult(keep, u_out, np.zeros(0), lost, dups, late, resyncs, 0)
+        # rank of each record among the records of its node (0 for the first), so that each
+        # round below touches every node at most once and can be vectorised
+        order = np.argsort(node, kind="stable")
+        sn = node[order]
+        start = np.r_[0, np.flatnonzero(np.diff(sn)) + 1]
+        rank_sorted = np.arange(K) - np.repeat(start, np.diff(np.r_[start, K]))
+        rank = np.empty(K, np.int64)
+        rank[order] = rank_sorted
+        max_gap = (self.params.max_gap_s * rate_hz).astype(np.int64)
+        for r in range(int(rank.max()) + 1):
+            idx = np.flatnonzero(rank == r)
+            n, c = node[idx], counter[idx]
+            fresh = self.u_max[n] < 0
+            if reset is not None:
+                rs = np.asarray(reset)[idx] & ~fresh
+                if rs.any():
+                    self.reset(n[rs])
+                    resyncs[n[rs]] += 1
+                    fresh |= rs
+            d = ((c - (self.u_max[n] & 0xFFFF) + 32768) & 0xFFFF) - 32768
+            jump = ~fresh & ((d > max_gap[n]) | (self.late_run[n] >= self.params.max_late_run))
+            if jump.any():
+                resyncs[n[jump]] += 1
+                self.reset(n[jump])
+                fresh |= jump
+            u = np.where(fresh, c, self.u_max[n] + d)
+            d = np.where(fresh, 1, d)
+            fwd = d > 0
+            u_out[idx] = u
+            keep[idx] = fwd
+            # forward: gaps are losses, shift the received window
+            nf, df = n[fwd], d[fwd]
+            lost[nf] += np.where(fresh[fwd], 0, df - 1)
+            shifted = np.where(df < 64, self.window[nf] << np.minimum(df, 63).astype(np.uint64), 0)
+            self.window[nf] = shifted | np.uint64(1)
+            self.u_max[nf] = u[fwd]
+            self.late_run[nf] = 0
+            # not forward: a duplicate if its window bit is set, else a late arrival
+            nb, kb = n[~fwd], -d[~fwd]
+            if len(nb):
+                inwin = kb < 64
+                bit = np.where(inwin, (self.window[nb] >> np.minimum(kb, 63).astype(np.uint64)) & np.uint64(1), 0)
+                is_dup = bit.astype(bool)
+                np.add.at(dups, nb[is_dup], 1)
+                np.add.at(late, nb[~is_dup], 1)
+                self.late_run[nb[~is_dup]] += 1
+                self.late_run[nb[is_dup]] = 0
+                mark = ~is_dup & inwin
+                self.window[nb[mark]] |= np.uint64(1) << kb[mark].astype(np.uint64)
+        # anchor the offsets on the newest delivered sample of each node in this packet
+        clock_jumps = 0
+        kn = node[keep]
+        if len(kn):
+            nodes_here = np.unique(kn)
+            rate = rate_hz[nodes_here]
+            cand = anchor_s - self.u_max[nodes_here] / rate
+            first = ~np.isfinite(self.last_t[nodes_here])
+            jumped = ~first & (np.abs(cand - self.offset[nodes_here]) > self.params.clock_jump_s)
+            clock_jumps = int(jumped.sum())
+            a = self.params.anchor_alpha
+            self.offset[nodes_here] = np.where(
+                first | jumped, cand, self.offset[nodes_here] + a * (cand - self.offset[nodes_here])
+            )
+        t = self.offset[node] + u_out / np.where(rate_hz[node] > 0, rate_hz[node], 1.0)
+        # times strictly increase per node even while the offset estimate moves
+        if len(kn):
+            kept = np.flatnonzero(keep)
+            for i in kept:  # usually one per node; cheap
+                n = node[i]
+                floor = self.last_t[n] + 0.5 / rate_hz[n]
+                if t[i] < floor:
+                    t[i] = floor
+                self.last_t[n] = t[i]
+        return TimelineResult(keep, u_out, t, lost, dups, late, resyncs, clock_jumps)
+
+
+class ReorderBuffer:
+    """Datagram jitter buffer of one gateway, keyed by the 32-bit sequence number.
+
+    ``push`` returns the datagrams that can be processed now, in sequence order: an in-order
+    datagram passes straight through (no added latency); one that arrives ahead of a gap is held
+    until the gap fills or ``jitter_buffer_s`` has passed (``flush``). A datagram from behind the
+    released sequence is passed on as is (its samples are then found late or duplicate); a jump
+    back by more than ``restart_window`` is a gateway restart.
+    """
+
+    def __init__(self, jitter_buffer_s: float, restart_window: int = 1000):
+        self.jitter_buffer_s = jitter_buffer_s
+        self.restart_window = restart_window
+        self.next_seq: int | None = None
+        self.held: dict[int, tuple[float, object]] = {}
+        self.lost = 0
+        self.reordered = 0
+        self.restarts = 0
+
+    @staticmethod
+    def _diff(a: int, b: int) -> int:
+        return ((a - b + 0x80000000) & 0xFFFFFFFF) - 0x80000000
+
+    def push(self, seq: int, item, now: float) -> list:
+        if self.next_seq is None:
+            self.next_seq = (seq + 1) & 0xFFFFFFFF
+            return [item] + self.flush(now)
+        d = self._diff(seq, self.next_seq)
+        if d == 0:
+            if self.held:
+                self.reordered += 1
+            self.next_seq = (seq + 1) & 0xFFFFFFFF
+            return [item] + self._drain()
+        if d < 0:
+            if -d > self.restart_window:
+                self.restarts += 1
+                out = [v for _, (_, v) in sorted(self.held.items())]
+                self.held.clear()
+                self.next_seq = (seq + 1) & 0xFFFFFFFF
+                return out + [("restart", item)]
+            self.reordered += 1
+            return [item]
+        if d > self.restart_window:  # far ahead: a restart (or a long outage); do not wait
+            self.restarts += 1
+            out = [v for _, (_, v) in sorted(self.held.items(), key=lambda kv: self._diff(kv[0], self.next_seq))]
+            self.held.clear()
+            self.next_seq = (seq + 1) & 0xFFFFFFFF
+            return out + [("restart", item)]
+        if self.jitter_buffer_s <= 0:
+            self.lost += d
+            self.next_seq = (seq + 1) & 0xFFFFFFFF
+            return [item]
+        if seq not in self.held:
+            self.held[seq] = (now, item)
+        return self.flush(now)
+
+    def _drain(self) -> list:
+        out = []
+        while self.next_seq in self.held:
+            out.append(self.held.pop(self.next_seq)[1])
+            self.next_seq = (self.next_seq + 1) & 0xFFFFFFFF
+        return out
+
+    def flush(self, now: float, force: bool = False) -> list:
+        """Release held datagrams older than the jitter buffer (all of them if ``force``)."""
+        out = self._drain()
+        while self.held:
+            first = min(self.held, key=lambda s: self._diff(s, self.next_seq))
+            t0 = min(t for t, _ in self.held.values())
+            if not force and now - t0 < self.jitter_buffer_s:
+                break
+            d = self._diff(first, self.next_seq)
+            self.lost += d
+            self.next_seq = first
+            out += self._drain()
+        return out
