@@ -36,6 +36,9 @@ __all__ = [
     "simulate_signals",
     "to_counts",
     "from_counts",
+    "SensorErrorState",
+    "init_error_state",
+    "apply_errors",
 ]
 
 GRAVITY = 9.80665  # m/s^2, standard gravity
@@ -189,3 +192,74 @@ def to_counts(x: np.ndarray, lsb: float) -> np.ndarray:
 def from_counts(counts: np.ndarray, lsb: float) -> np.ndarray:
     """int16 counts back to SI values."""
     return np.asarray(counts, dtype=float) * lsb
+
+
+# ---- streaming error model (the virtual suit generates signals chunk by chunk) -------------
+
+
+@dataclass
+class SensorErrorState:
+    """Hidden error state of N nodes, carried from one chunk to the next (all ``(N, 3)``).
+
+    ``gyr_bias`` rad/s and ``acc_bias`` m/s^2 evolve (eq. 4); ``gyr_scale`` / ``acc_scale``
+    (unitless, about 1) and ``mag_offset`` (uT, hard iron) are fixed per node.
+    """
+
+    gyr_bias: np.ndarray
+    acc_bias: np.ndarray
+    gyr_scale: np.ndarray
+    acc_scale: np.ndarray
+    mag_offset: np.ndarray
+
+
+def init_error_state(n_nodes: int, params: SensorParams, rng: np.random.Generator,
+                     mag_offset_std_ut: float = 0.0) -> SensorErrorState:
+    """Turn-on biases and scale factors of ``n_nodes`` nodes (and an optional hard-iron offset)."""
+    shape = (n_nodes, 3)
+    return SensorErrorState(
+        gyr_bias=rng.normal(0.0, params.gyr_bias_init, shape),
+        acc_bias=rng.normal(0.0, params.acc_bias_init, shape),
+        gyr_scale=1.0 + rng.normal(0.0, params.scale_error, shape),
+        acc_scale=1.0 + rng.normal(0.0, params.scale_error, shape),
+        mag_offset=rng.normal(0.0, mag_offset_std_ut, shape) if mag_offset_std_ut else np.zeros(shape),
+    )
+
+
+def apply_errors(
+    gyr_true: np.ndarray,
+    acc_true: np.ndarray,
+    mag_true: np.ndarray,
+    state: SensorErrorState,
+    *,
+    rate_hz: float,
+    params: SensorParams = SensorParams(),
+    rng: np.random.Generator,
+) -> SimulatedSignals:
+    """Paper eq. 1-4 on one chunk ``(T, N, 3)`` of true signals, continuing ``state`` (updated in
+    place to the end of the chunk). Vectorised over time: the gyro bias random walk is a
+    cumulative sum, the accelerometer's Gauss-Markov bias a first-order recursive filter.
+    Outputs saturate at the full-scale ranges; quantise with :func:`to_counts`."""
+    gyr_true = np.asarray(gyr_true, dtype=float)
+    acc_true = np.asarray(acc_true, dtype=float)
+    mag_true = np.asarray(mag_true, dtype=float)
+    if not (gyr_true.shape == acc_true.shape == mag_true.shape) or gyr_true.ndim != 3 or gyr_true.shape[-1] != 3:
+        raise ValueError(f"true signals must share a (T, N, 3) shape, got {gyr_true.shape}, {acc_true.shape}, {mag_true.shape}")
+    if gyr_true.shape[1:] != state.gyr_bias.shape:
+        raise ValueError(f"state is for {state.gyr_bias.shape[0]} nodes, signals have {gyr_true.shape[1]}")
+    from scipy.signal import lfilter
+
+    dt = 1.0 / rate_hz
+    shape = gyr_true.shape
+    sg, sa, sm = params.white_noise_std(rate_hz)
+    b_g = state.gyr_bias + np.cumsum(rng.normal(0.0, params.gyr_bias_walk * np.sqrt(dt), shape), axis=0)  # eq. 4
+    a = np.exp(-dt / params.acc_bias_tau)
+    u = rng.normal(0.0, params.acc_bias_walk * np.sqrt(dt), shape)
+    b_a, _ = lfilter([1.0], [1.0, -a], u, axis=0, zi=(a * state.acc_bias)[None])  # eq. 4, Gauss-Markov
+    state.gyr_bias = b_g[-1].copy()
+    state.acc_bias = b_a[-1].copy()
+    gyr = state.gyr_scale * (gyr_true + b_g) + rng.normal(0.0, sg, shape)  # eq. 1
+    acc = state.acc_scale * (acc_true + b_a) + rng.normal(0.0, sa, shape)  # eq. 2
+    mag = mag_true + state.mag_offset + rng.normal(0.0, sm, shape)  # eq. 3
+    g_max = np.deg2rad(params.gyr_range_dps)
+    a_max = params.acc_range_g * GRAVITY
+    return SimulatedSignals(np.clip(gyr, -g_max, g_max), np.clip(acc, -a_max, a_max), mag, b_g, b_a)
