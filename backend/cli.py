@@ -12,7 +12,7 @@ import sys
 __all__ = ["CliError", "main"]
 
 #: subcommand modules under backend.commands, in the order --help lists them
-COMMANDS = ("fuse",)
+COMMANDS = ("fuse", "simulate", "listen")
 
 
 class CliError(Exception):

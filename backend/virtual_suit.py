@@ -212,13 +212,14 @@ class VirtualSuit:
         else:
             k = np.concatenate([c["k"] for c in self._chunks])
             meas = {a: np.concatenate([c[a] for c in self._chunks]) for a in ("gyr", "acc", "mag")}
+        if self.sent_mask:  # packets() was used: only the ticks that went through it
+            K = min(len(k), len(self.sent_mask))
+            k = k[:K]
+            meas = {a: v[:K] for a, v in meas.items()}
         T = m.n_samples
         i, cycle = k % T, k // T
         shift = cycle[:, None, None] * m.loop_shift
-        sent = np.ones((len(k), self.n_nodes), bool)
-        if self.sent_mask:
-            s = np.concatenate(self.sent_mask)
-            sent[: len(s)] = s[: len(k)]
+        sent = np.stack(self.sent_mask[: len(k)]) if self.sent_mask else np.ones((len(k), self.n_nodes), bool)
         return {
             "t": k / self.params.rate_hz,
             "rate_hz": np.float64(self.params.rate_hz),
