@@ -69,6 +69,7 @@ class _Gateway:
         self.timelines = NodeTimelines(params.timing)
         self.reorder = ReorderBuffer(params.timing.jitter_buffer_s)
         self.assembler = ClassicAssembler()
+        self.last_time_us: int | None = None  # newest gateway timestamp seen
         if params.assume_config is not None:
             for n in range(64):
                 self.set_config(NodeConfig(n, None, params.assume_config.rate_hz, params.assume_config.gyr_range_dps,
@@ -135,7 +136,14 @@ class Ingest:
             return
         self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, True))
         gw = self._gateway(dg.gateway_id)
-        for item in gw.reorder.push(dg.seq, dg, now):
+        # a gateway that rebooted restarts its clock and its sequence numbers
+        jump_us = self.params.timing.clock_jump_s * 1e6
+        restart = gw.last_time_us is not None and dg.gateway_time_us + jump_us < gw.last_time_us and (
+            gw.reorder.next_seq is None or gw.reorder._diff(dg.seq, gw.reorder.next_seq) < 0
+        )
+        gw.last_time_us = dg.gateway_time_us if restart or gw.last_time_us is None else max(
+            gw.last_time_us, dg.gateway_time_us)
+        for item in gw.reorder.push(dg.seq, dg, now, restart):
             self._process_datagram(gw, item, now, source)
         self._sync_gateway_counters()
 

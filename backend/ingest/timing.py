@@ -210,7 +210,15 @@ class ReorderBuffer:
     def _diff(a: int, b: int) -> int:
         return ((a - b + 0x80000000) & 0xFFFFFFFF) - 0x80000000
 
-    def push(self, seq: int, item, now: float) -> list:
+    def push(self, seq: int, item, now: float, restart: bool = False) -> list:
+        """Offer datagram ``item`` with sequence number ``seq``; ``restart`` forces a restart
+        (the caller saw the gateway clock go back)."""
+        if restart and self.next_seq is not None:
+            self.restarts += 1
+            out = [v for _, (_, v) in sorted(self.held.items(), key=lambda kv: self._diff(kv[0], self.next_seq))]
+            self.held.clear()
+            self.next_seq = (seq + 1) & 0xFFFFFFFF
+            return out + [("restart", item)]
         if self.next_seq is None:
             self.next_seq = (seq + 1) & 0xFFFFFFFF
             return [item] + self.flush(now)

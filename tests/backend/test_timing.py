@@ -1,0 +1,106 @@
+import numpy as np
+
+from backend.ingest import Ingest, IngestParams, TimingParams
+from backend.protocol import SAMPLE_DTYPE, NodeConfig
+from backend.udp_codec import encode_hello, encode_samples
+
+RATE = 100
+
+
+class Feed:
+    """A fake gateway: node 0 and 1 at 100 Hz, one datagram per tick."""
+
+    def __init__(self, jitter_s=0.01, start=65530):
+        self.ing = Ingest(IngestParams(timing=TimingParams(jitter_buffer_s=jitter_s)))
+        self.out = []
+        self.ing.add_sample_listener(self.out.append)
+        self.start = start
+        self.ing.feed_datagram(encode_hello(1, 0, 0, [NodeConfig(0, rate_hz=RATE), NodeConfig(1, rate_hz=RATE)]), 0.0)
+
+    def dg(self, k, seq=None, t_us=None, nodes=(0, 1)):
+        s = np.zeros(len(nodes), SAMPLE_DTYPE)
+        s["node"] = nodes
+        s["counter"] = (self.start + k) & 0xFFFF
+        s["acc"][:, 0] = k
+        return encode_samples(1, k + 1 if seq is None else seq, k * 10_000 if t_us is None else t_us, s)
+
+    def send(self, k, now=None, **kw):
+        self.ing.feed_datagram(self.dg(k, **kw), k * 0.01 if now is None else now)
+
+    def node0(self):
+        b = [x.select(x.node == 0) for x in self.out]
+        return np.concatenate([x.counter for x in b]), np.concatenate([x.t for x in b])
+
+    def stats(self, n=0):
+        return self.ing.stats.nodes[(1, n)]
+
+
+def test_counter_unwraps_and_times_follow_the_rate():
+    f = Feed()
+    for k in range(20):
+        f.send(k)
+    u, t = f.node0()
+    np.testing.assert_array_equal(u, 65530 + np.arange(20))
+    np.testing.assert_allclose(np.diff(t), 0.01, atol=1e-9)
+    assert f.stats().lost == 0 and f.stats().received == 20
+
+
+def test_gap_duplicate_and_late_are_counted():
+    f = Feed(jitter_s=0.0)
+    for k in [0, 1, 2, 5, 5, 6, 3]:
+        f.send(k, seq=k + 1)
+    u, _ = f.node0()
+    np.testing.assert_array_equal(u - 65530, [0, 1, 2, 5, 6])
+    s = f.stats()
+    assert (s.lost, s.duplicates, s.late) == (2, 1, 1)
+
+
+def test_jitter_buffer_puts_reordered_datagrams_back_in_order():
+    f = Feed(jitter_s=0.05)
+    for k, now in [(0, 0.0), (2, 0.02), (1, 0.021), (3, 0.03)]:
+        f.send(k, now=now)
+    u, _ = f.node0()
+    np.testing.assert_array_equal(u - 65530, [0, 1, 2, 3])
+    assert f.stats().late == 0 and f.ing.stats.datagrams_reordered == 1
+
+
+def test_jitter_buffer_gives_up_on_a_lost_datagram():
+    f = Feed(jitter_s=0.02)
+    f.send(0, now=0.0)
+    f.send(2, now=0.02)  # 1 is lost: held
+    assert len(f.node0()[0]) == 1
+    f.ing.flush(now=0.05)
+    u, _ = f.node0()
+    np.testing.assert_array_equal(u - 65530, [0, 2])
+    assert f.stats().lost == 1 and f.ing.stats.datagrams_lost == 1
+
+
+def test_gateway_restart_and_node_restart_reanchor():
+    f = Feed(jitter_s=0.0)
+    for k in range(10):
+        f.send(k, t_us=100_000_000 + k * 10_000)
+    f.start = 0
+    for k in range(5):  # gateway reboots: seq, counters and its clock start over
+        f.send(k, seq=k, t_us=2_000_000 + k * 10_000, now=1.0 + k * 0.01)
+    u, t = f.node0()
+    assert len(u) == 15
+    assert f.ing.stats.gateway_restarts == 1
+    np.testing.assert_allclose(np.diff(t[-5:]), 0.01, atol=1e-9)
+
+
+def test_clock_jump_reanchors():
+    f = Feed(jitter_s=0.0)
+    for k in range(5):
+        f.send(k)
+    for k in range(5, 10):
+        f.send(k, t_us=k * 10_000 + 5_000_000)
+    _, t = f.node0()
+    assert f.ing.stats.clock_jumps >= 1
+    assert t[-1] - t[-2] == 0.01 or abs(t[-1] - t[-2] - 0.01) < 1e-9
+    assert t[-1] > 5.0
+
+
+def test_samples_without_config_are_dropped_and_counted():
+    f = Feed()
+    f.send(0, nodes=(0, 7))
+    assert f.stats(7).no_config == 1 and f.stats(0).received == 1
