@@ -254,9 +254,11 @@ class VirtualSuit:
         self._lost_state = (self.rng.random() >= r) if self._lost_state else (self.rng.random() < q)
         return self._lost_state
 
-    def packets(self, transport: str = "udp", *, fd: bool = False, chunk_s: float = 1.0) -> Iterator[Packet]:
-        """All packets in send order (forever when looping). ``transport``: ``"udp"`` (datagram
-        bytes) or ``"can"`` (:class:`~backend.can_codec.CanFrame`, classic or ``fd``)."""
+    def packets(self, transport: str = "udp", *, fd: bool = False, chunk_s: float = 1.0,
+                duration_s: float | None = None) -> Iterator[Packet]:
+        """All packets in send order, for the ticks before ``duration_s`` (all of the motion, or
+        forever when looping, if None). ``transport``: ``"udp"`` (datagram bytes) or ``"can"``
+        (:class:`~backend.can_codec.CanFrame`, classic or ``fd``)."""
         if transport not in ("udp", "can"):
             raise ValueError(f"transport must be 'udp' or 'can', got {transport!r}")
         p = self.params
@@ -268,8 +270,10 @@ class VirtualSuit:
         tick = 0
         pending: list[np.ndarray] = []
         chunk = max(p.batch_samples, int(round(chunk_s * p.rate_hz)))
+        n_ticks = None if duration_s is None else int(np.ceil(duration_s * p.rate_hz - 1e-9))
         while True:
-            rec = self.generate(chunk)
+            n = chunk if n_ticks is None else min(chunk, n_ticks - tick)
+            rec = self.generate(n) if n > 0 else np.zeros((0, self.n_nodes), SAMPLE_DTYPE)
             if len(rec) == 0:
                 break
             for row in rec:
@@ -329,10 +333,8 @@ class VirtualSuit:
         ``stop`` is set; paced in real time unless ``realtime`` is False. Returns packets sent."""
         t0 = time.monotonic()
         n = 0
-        for pkt in self.packets(transport, fd=fd):
+        for pkt in self.packets(transport, fd=fd, duration_s=duration_s):
             if stop is not None and stop.is_set():
-                break
-            if duration_s is not None and pkt.send_time >= duration_s:
                 break
             if realtime:
                 wait = t0 + pkt.send_time - time.monotonic()

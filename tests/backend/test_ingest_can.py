@@ -1,0 +1,99 @@
+"""CAN ingest over python-can's virtual bus and over slcan on a socat pseudo-terminal pair."""
+
+import asyncio
+import shutil
+import subprocess
+import threading
+import time
+import uuid
+
+import can
+import numpy as np
+import pytest
+
+from backend.ingest import CanSource, Ingest
+from backend.virtual_suit import CanSender
+from fusion.signal_model import accel_lsb_m_s2, gyro_lsb_rad_s
+from tests.backend.conftest import reconstruct
+
+
+async def _run(suit, ingest, tx_bus, rx_kwargs, fd, seconds, settle_s=0.3):
+    src = CanSource(ingest, **rx_kwargs)
+    await src.start()
+    th = threading.Thread(target=suit.run, args=(CanSender(tx_bus),),
+                          kwargs=dict(transport="can", fd=fd, realtime=False, duration_s=seconds))
+    th.start()
+    await asyncio.get_running_loop().run_in_executor(None, th.join)
+    n0 = -1
+    while ingest.stats.packets != n0:  # until the receiver has caught up
+        n0 = ingest.stats.packets
+        await asyncio.sleep(settle_s)
+    await src.stop()
+
+
+def _check(suit, got, ingest, gateway_id=256):
+    truth = suit.truth()
+    per_node = reconstruct(got, suit.n_nodes)
+    assert len(per_node) == suit.n_nodes
+    for n, d in per_node.items():
+        k = d["counter"] - truth["counter"][0, n]
+        assert np.all(np.diff(k) == 1)
+        np.testing.assert_array_less(np.abs(d["gyr"] - truth["gyr"][k, n]), gyro_lsb_rad_s(2000) / 2 + 1e-12)
+        np.testing.assert_array_less(np.abs(d["acc"] - truth["acc"][k, n]), accel_lsb_m_s2(16) / 2 + 1e-12)
+    assert ingest.stats.bad_total == 0 and ingest.stats.incomplete == 0
+
+
+@pytest.mark.parametrize("fd", [False, True])
+def test_can_virtual_bus(small_suit_factory, fd):
+    suit = small_suit_factory(rate_hz=100)
+    channel = f"imucap-{uuid.uuid4().hex}"
+    ingest = Ingest()
+    got = []
+    ingest.add_sample_listener(got.append)
+    tx = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        asyncio.run(_run(suit, ingest, tx, dict(interface="virtual", channel=channel, fd=fd), fd, 1.0, 0.1))
+    finally:
+        tx.shutdown()
+    _check(suit, got, ingest)
+    assert len(got) > 0.9 * 100 * suit.n_nodes
+
+
+def test_can_slcan_over_socat_pty(small_suit_factory, tmp_path):
+    if shutil.which("socat") is None:
+        pytest.skip("socat is not installed (apt-get install socat): no pseudo-terminal pair for slcan")
+    a, b = tmp_path / "ttyA", tmp_path / "ttyB"
+    proc = subprocess.Popen(["socat", f"pty,raw,echo=0,link={a}", f"pty,raw,echo=0,link={b}"])
+    try:
+        for _ in range(100):
+            if a.exists() and b.exists():
+                break
+            time.sleep(0.02)
+        suit = small_suit_factory(rate_hz=50)
+        ingest = Ingest()
+        got = []
+        ingest.add_sample_listener(got.append)
+        tx = can.Bus(interface="slcan", channel=str(a), bitrate=1_000_000)
+        try:
+            # ~2,250 frames/s: within slcan-over-pty's ~5.9k frames/s; paced in real time
+            async def main():
+                src = CanSource(ingest, "slcan", str(b), bitrate=1_000_000)
+                await src.start()
+                th = threading.Thread(target=suit.run, args=(CanSender(tx),),
+                                      kwargs=dict(transport="can", realtime=True, duration_s=1.0))
+                th.start()
+                await asyncio.get_running_loop().run_in_executor(None, th.join)
+                n0 = -1
+                while ingest.stats.packets != n0:
+                    n0 = ingest.stats.packets
+                    await asyncio.sleep(0.3)
+                await src.stop()
+
+            asyncio.run(main())
+        finally:
+            tx.shutdown()
+        _check(suit, got, ingest)
+        assert len(got) > 0.9 * 50 * suit.n_nodes
+    finally:
+        proc.terminate()
+        proc.wait(5)
