@@ -174,7 +174,9 @@ class Ingest:
             self._bad(exc)
             self._tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False))
             if exc.reason is not Reason.BAD_FRAME and 0 <= arbitration_id <= 0x7FF:
-                self.stats.node(gateway_id, int(arbitration_id) & 0x3F).bad += 1
+                c = self.stats.gateway(gateway_id)
+                c.bad[int(arbitration_id) & 0x3F] += 1
+                c.seen[int(arbitration_id) & 0x3F] = True
             return
         except Exception as exc:
             self._bad(DecodeError(Reason.BAD_LENGTH, f"decoder error {exc!r}"))
@@ -241,9 +243,10 @@ class Ingest:
     def _set_config(self, gw: _Gateway, cfg: NodeConfig) -> None:
         if gw.set_config(cfg):
             gw.timelines.reset([cfg.node])
-        s = self.stats.node(gw.gateway_id, cfg.node)
-        s.segment = cfg.segment
-        s.rate_hz_announced = float(cfg.rate_hz)
+        c = self.stats.gateway(gw.gateway_id)
+        c.seen[cfg.node] = True
+        c.segment[cfg.node] = cfg.segment
+        c.rate_announced[cfg.node] = float(cfg.rate_hz)
 
     def _process_datagram(self, gw: _Gateway, item, now: float, source: str) -> None:
         if isinstance(item, tuple):  # ("restart", datagram): sequence numbers started over
@@ -265,26 +268,28 @@ class Ingest:
     def _deliver(self, gw: _Gateway, rec: np.ndarray, anchor_s: float, now: float, source: str) -> None:
         node = rec["node"].astype(np.int64)
         known = gw.rate[node] > 0
+        counters = self.stats.gateway(gw.gateway_id)
         if not known.all():
-            for n in node[~known]:
-                self.stats.node(gw.gateway_id, int(n)).no_config += 1
-            self._log.warning("no_config", "samples from nodes without a hello/config: %s", sorted(set(node[~known])))
+            bad = node[~known]
+            counters.seen[bad] = True
+            np.add.at(counters.no_config, bad, 1)
+            self._log.warning("no_config", "samples from nodes without a hello/config: %s", sorted(set(bad.tolist())))
             rec, node = rec[known], node[known]
             if not len(rec):
                 return
         reset = (rec["status"] & int(Status.RESET)).astype(bool)
         res = gw.timelines.process(node, rec["counter"], gw.rate, anchor_s, reset if reset.any() else None)
         self.stats.clock_jumps += res.clock_jumps
-        for n in np.flatnonzero(res.lost | res.duplicates | res.late | res.resyncs):
-            s = self.stats.node(gw.gateway_id, int(n))
-            s.lost += int(res.lost[n])
-            s.duplicates += int(res.duplicates[n])
-            s.late += int(res.late[n])
-            s.resyncs += int(res.resyncs[n])
+        if res.any_events:
+            counters.lost += res.lost
+            counters.duplicates += res.duplicates
+            counters.late += res.late
+            counters.resyncs += res.resyncs
         keep = res.keep
         if not keep.any():
             return
-        rec, node = rec[keep], node[keep]
+        if not keep.all():
+            rec, node = rec[keep], node[keep]
         lsb = gw.lsb[node]
         acc_c, gyr_c = rec["acc"], rec["gyr"]
         sat = (
@@ -304,23 +309,7 @@ class Ingest:
             status=rec["status"].copy(),
             saturated=sat,
         )
-        # per-node counters: the last sample of each node wins for "last values"
-        for i in range(len(node)):
-            n = int(node[i])
-            s = self.stats.node(gw.gateway_id, n)
-            if s.first_seen == 0.0:
-                s.first_seen = now
-            s.received += 1
-            s.saturated += bool(sat[i])
-            s.last_seen = now
-        last = {int(n): i for i, n in enumerate(node)}
-        for n, i in last.items():
-            s = self.stats.nodes[(gw.gateway_id, n)]
-            s.last_t = float(batch.t[i])
-            s.last_gyr = tuple(batch.gyr[i].tolist())
-            s.last_acc = tuple(batch.acc[i].tolist())
-            s.last_mag = tuple(batch.mag[i].tolist())
-            s.update_rate(now)
+        counters.delivered(node, batch.t, batch.gyr, batch.acc, batch.mag, sat, now)
         for fn in self._sample_listeners:
             try:
                 fn(batch)

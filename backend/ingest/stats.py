@@ -9,33 +9,32 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["NodeStats", "IngestStats", "RateLimitedLog"]
+__all__ = ["NodeStats", "NodeCounters", "IngestStats", "RateLimitedLog"]
 
 
-@dataclass
+@dataclass(frozen=True)
 class NodeStats:
-    """Counters of one node (key: gateway id, node id). Times are host wall-clock seconds."""
+    """A snapshot of one node's counters (key: gateway id, node id). Times: host wall clock, s."""
 
     gateway_id: int
     node: int
-    segment: str | None = None
-    rate_hz_announced: float = 0.0
-    received: int = 0  # samples delivered downstream
-    lost: int = 0  # counter gaps never filled
-    duplicates: int = 0
-    late: int = 0  # arrived after later samples had been delivered (dropped)
-    resyncs: int = 0  # counter restarts / jumps that re-anchored the timeline
-    saturated: int = 0
-    no_config: int = 0  # samples dropped because no hello/config was known yet
-    bad: int = 0  # bad frames attributable to this node (CAN)
-    first_seen: float = 0.0
-    last_seen: float = 0.0
-    last_t: float = 0.0
-    last_gyr: tuple = (0.0, 0.0, 0.0)
-    last_acc: tuple = (0.0, 0.0, 0.0)
-    last_mag: tuple = (0.0, 0.0, 0.0)
-    _rate_mark: tuple = (0.0, 0)  # (recv time, received) at the last rate update
-    rate_hz: float = 0.0  # measured delivery rate over the last >= 1 s
+    segment: str | None
+    rate_hz_announced: float
+    rate_hz: float  # measured delivery rate over the last >= 1 s
+    received: int  # samples delivered downstream
+    lost: int  # counter gaps never filled
+    duplicates: int
+    late: int  # arrived after later samples had been delivered (dropped)
+    resyncs: int  # counter restarts / jumps that re-anchored the timeline
+    saturated: int
+    no_config: int  # samples dropped because no hello/config was known yet
+    bad: int  # bad frames attributable to this node (CAN)
+    first_seen: float
+    last_seen: float
+    last_t: float
+    last_gyr: tuple
+    last_acc: tuple
+    last_mag: tuple
 
     @property
     def loss(self) -> float:
@@ -43,36 +42,65 @@ class NodeStats:
         n = self.received + self.lost
         return self.lost / n if n else 0.0
 
-    def update_rate(self, now: float) -> None:
-        t0, n0 = self._rate_mark
-        if t0 == 0.0:
-            self._rate_mark = (now, self.received)
-        elif now - t0 >= 1.0:
-            self.rate_hz = (self.received - n0) / (now - t0)
-            self._rate_mark = (now, self.received)
-
     def as_dict(self) -> dict:
-        return {
-            "gateway_id": self.gateway_id,
-            "node": self.node,
-            "segment": self.segment,
-            "rate_hz": round(self.rate_hz, 2),
-            "rate_hz_announced": self.rate_hz_announced,
-            "received": self.received,
-            "lost": self.lost,
-            "loss": round(self.loss, 5),
-            "duplicates": self.duplicates,
-            "late": self.late,
-            "resyncs": self.resyncs,
-            "saturated": self.saturated,
-            "no_config": self.no_config,
-            "bad": self.bad,
-            "last_seen": self.last_seen,
-            "last_t": self.last_t,
-            "last_gyr": list(self.last_gyr),
-            "last_acc": list(self.last_acc),
-            "last_mag": list(self.last_mag),
-        }
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d["loss"] = round(self.loss, 5)
+        d["rate_hz"] = round(self.rate_hz, 2)
+        d["last_gyr"], d["last_acc"], d["last_mag"] = list(self.last_gyr), list(self.last_acc), list(self.last_mag)
+        return d
+
+
+class NodeCounters:
+    """The live counters of the 64 node ids of one gateway, as arrays (updated vectorised)."""
+
+    _INT = ("received", "lost", "duplicates", "late", "resyncs", "saturated", "no_config", "bad")
+
+    def __init__(self, gateway_id: int):
+        self.gateway_id = gateway_id
+        self.seen = np.zeros(64, bool)
+        self.segment: list[str | None] = [None] * 64
+        self.rate_announced = np.zeros(64)
+        for name in self._INT:
+            setattr(self, name, np.zeros(64, np.int64))
+        self.first_seen = np.zeros(64)
+        self.last_seen = np.zeros(64)
+        self.last_t = np.zeros(64)
+        self.last = np.zeros((3, 64, 3))  # gyr, acc, mag
+        self.mark_t = np.zeros(64)
+        self.mark_n = np.zeros(64, np.int64)
+        self.rate = np.zeros(64)
+
+    def delivered(self, node: np.ndarray, t, gyr, acc, mag, sat, now: float) -> None:
+        """Count delivered samples ``(K,)`` and keep the last values of every node."""
+        self.seen[node] = True
+        np.add.at(self.received, node, 1)
+        np.add.at(self.saturated, node, sat.astype(np.int64))
+        # the last occurrence of each node wins
+        rev = node[::-1]
+        u, i = np.unique(rev, return_index=True)
+        last = len(node) - 1 - i
+        new = self.first_seen[u] == 0.0
+        self.first_seen[u[new]] = now
+        self.last_seen[u] = now
+        self.last_t[u] = t[last]
+        self.last[0, u], self.last[1, u], self.last[2, u] = gyr[last], acc[last], mag[last]
+        # measured rate: samples delivered over the last >= 1 s
+        start = self.mark_t[u] == 0.0
+        self.mark_t[u[start]] = now
+        self.mark_n[u[start]] = self.received[u[start]]
+        due = u[(now - self.mark_t[u]) >= 1.0]
+        if len(due):
+            self.rate[due] = (self.received[due] - self.mark_n[due]) / (now - self.mark_t[due])
+            self.mark_t[due] = now
+            self.mark_n[due] = self.received[due]
+
+    def snapshot(self, n: int) -> NodeStats:
+        return NodeStats(
+            self.gateway_id, n, self.segment[n], float(self.rate_announced[n]), float(self.rate[n]),
+            *(int(getattr(self, k)[n]) for k in self._INT),
+            float(self.first_seen[n]), float(self.last_seen[n]), float(self.last_t[n]),
+            *(tuple(self.last[j, n].tolist()) for j in range(3)),
+        )
 
 
 @dataclass
@@ -88,14 +116,23 @@ class IngestStats:
     clock_jumps: int = 0
     incomplete: int = 0  # classic CAN samples missing one of their three frames
     listener_errors: int = 0
-    nodes: dict = field(default_factory=dict)  # (gateway_id, node) -> NodeStats
+    counters: dict = field(default_factory=dict)  # gateway id -> NodeCounters
 
-    def node(self, gateway_id: int, node: int) -> NodeStats:
-        key = (gateway_id, node)
-        s = self.nodes.get(key)
-        if s is None:
-            s = self.nodes[key] = NodeStats(gateway_id, node)
-        return s
+    def gateway(self, gateway_id: int) -> NodeCounters:
+        c = self.counters.get(gateway_id)
+        if c is None:
+            c = self.counters[gateway_id] = NodeCounters(gateway_id)
+        return c
+
+    @property
+    def nodes(self) -> dict[tuple[int, int], NodeStats]:
+        """Snapshots of every node seen (delivered, announced or dropped), by (gateway, node)."""
+        out = {}
+        for g in sorted(self.counters):
+            c = self.counters[g]
+            for n in np.flatnonzero(c.seen):
+                out[(g, int(n))] = c.snapshot(int(n))
+        return out
 
     @property
     def bad_total(self) -> int:
@@ -103,7 +140,7 @@ class IngestStats:
 
     def snapshot(self) -> dict:
         """A JSON-ready summary (``imucap listen --json``, ``GET /api/health``)."""
-        nodes = [self.nodes[k].as_dict() for k in sorted(self.nodes)]
+        nodes = [s.as_dict() for s in self.nodes.values()]
         return {
             "packets": self.packets,
             "bytes": self.bytes,

@@ -66,6 +66,10 @@ class TimelineResult:
     resyncs: np.ndarray  # (64,)
     clock_jumps: int
 
+    @property
+    def any_events(self) -> bool:
+        return bool(self.lost.any() or self.duplicates.any() or self.late.any() or self.resyncs.any())
+
 
 class NodeTimelines:
     """Timing state of the (up to 64) nodes of one gateway; arrays indexed by node id."""
@@ -113,15 +117,21 @@ class NodeTimelines:
             return TimelineResult(keep, u_out, np.zeros(0), lost, dups, late, resyncs, 0)
         # rank of each record among the records of its node (0 for the first), so that each
         # round below touches every node at most once and can be vectorised
-        order = np.argsort(node, kind="stable")
-        sn = node[order]
-        start = np.r_[0, np.flatnonzero(np.diff(sn)) + 1]
-        rank_sorted = np.arange(K) - np.repeat(start, np.diff(np.r_[start, K]))
-        rank = np.empty(K, np.int64)
-        rank[order] = rank_sorted
+        unique = np.bincount(node, minlength=_N).max() <= 1
+        if unique:  # the usual case: one sample per node in a packet
+            rank = None
+            n_rounds = 1
+        else:
+            order = np.argsort(node, kind="stable")
+            sn = node[order]
+            start = np.r_[0, np.flatnonzero(np.diff(sn)) + 1]
+            rank_sorted = np.arange(K) - np.repeat(start, np.diff(np.r_[start, K]))
+            rank = np.empty(K, np.int64)
+            rank[order] = rank_sorted
+            n_rounds = int(rank.max()) + 1
         max_gap = (self.params.max_gap_s * rate_hz).astype(np.int64)
-        for r in range(int(rank.max()) + 1):
-            idx = np.flatnonzero(rank == r)
+        for r in range(n_rounds):
+            idx = np.arange(K) if rank is None else np.flatnonzero(rank == r)
             n, c = node[idx], counter[idx]
             fresh = self.u_max[n] < 0
             if reset is not None:
@@ -178,12 +188,17 @@ class NodeTimelines:
         # times strictly increase per node even while the offset estimate moves
         if len(kn):
             kept = np.flatnonzero(keep)
-            for i in kept:  # usually one per node; cheap
-                n = node[i]
-                floor = self.last_t[n] + 0.5 / rate_hz[n]
-                if t[i] < floor:
-                    t[i] = floor
-                self.last_t[n] = t[i]
+            if unique:
+                floor = self.last_t[kn] + 0.5 / rate_hz[kn]
+                t[kept] = np.maximum(t[kept], floor)
+                self.last_t[kn] = t[kept]
+            else:
+                for i in kept:
+                    n = node[i]
+                    floor = self.last_t[n] + 0.5 / rate_hz[n]
+                    if t[i] < floor:
+                        t[i] = floor
+                    self.last_t[n] = t[i]
         return TimelineResult(keep, u_out, t, lost, dups, late, resyncs, clock_jumps)
 
 
