@@ -1,0 +1,346 @@
+"""Sensor-to-segment alignment (calibration step 3): N-pose, facing, optional T-pose.
+
+In the N-pose (standing upright, arms hanging, palms on the thighs, feet parallel,
+looking ahead) every segment frame is the actor's facing frame: ``q_world_segment =
+Rz(facing)`` (FLU, see ``docs/conventions.md``). So, for node ``i`` with orientation
+``q_world_sensor`` averaged over the pose::
+
+    q_segment_sensor[i] = conj(Rz(facing_i)) * q_world_sensor[i]
+
+Gravity alone makes only the inclination part of that observable: which sensor
+direction is the segment's up axis. The rotation about the vertical needs the facing
+direction ``facing_i`` expressed in node ``i``'s own heading reference:
+
+- with magnetometers (9D) every node shares magnetic north, so one facing serves all
+  nodes (``mode="shared"``): take it from a few steps forward of the pelvis (or the
+  mean of several nodes), or enter it;
+- without magnetometers (6D) each node's heading reference is arbitrary, so each node
+  needs its own facing (``mode="per_node"``): a few steps forward give it for every
+  node, since every node travels forward with the body; a T-pose gives it for the arm
+  nodes (they turn 90 deg about the segment's forward axis between N- and T-pose).
+  :func:`heading_alignment` then rotates every node's reference onto the reference
+  node's (``q_world_ref`` of :class:`fusion.calibration.CalibrationResult`).
+
+Walking direction: the node's acceleration in its reference frame, gravity removed, is
+integrated to a velocity that is made zero at both ends (the walk must start and end
+standing; that also removes any constant accelerometer or tilt error); the mean
+horizontal velocity points in the walking direction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fusion import quaternion as qt
+from fusion.calibration import CalibrationRefused
+from fusion.signal_model import GRAVITY
+
+__all__ = [
+    "MountingParams",
+    "mean_orientation",
+    "NPoseResult",
+    "npose_mounting",
+    "FacingResult",
+    "facing_from_walk",
+    "facing_from_tpose",
+    "heading_alignment",
+    "circular_mean",
+]
+
+
+@dataclass(frozen=True)
+class MountingParams:
+    """Thresholds of the pose and walking steps.
+
+    pose_motion_max : rad, largest deviation of a node from its mean orientation during
+        a pose (default 3 deg)
+    walk_min_distance : m, shortest accepted walk (default 1.0 m)
+    walk_min_straightness : |mean horizontal velocity| / mean |horizontal velocity|
+        (1 = perfectly straight; default 0.7)
+    tpose_min_angle : rad, least arm rotation between N- and T-pose (default 45 deg)
+    tpose_max_axis_tilt : rad, largest tilt of that rotation's axis from horizontal
+        (default 30 deg)
+    """
+
+    pose_motion_max: float = np.deg2rad(3.0)
+    walk_min_distance: float = 1.0
+    walk_min_straightness: float = 0.7
+    tpose_min_angle: float = np.deg2rad(45.0)
+    tpose_max_axis_tilt: float = np.deg2rad(30.0)
+
+
+def _names(node_names, N):
+    names = list(node_names) if node_names is not None else [f"node {i}" for i in range(N)]
+    if len(names) != N:
+        raise ValueError(f"{len(names)} node names for {N} nodes")
+    return names
+
+
+def mean_orientation(q) -> np.ndarray:
+    """Chordal mean over axis 0 of ``q (T, ..., 4)``: ``(..., 4)``, signs aligned first."""
+    q = np.asarray(q, dtype=float)
+    ref = q[0]
+    s = np.sign(np.sum(q * ref, axis=-1, keepdims=True))
+    s[s == 0] = 1.0
+    return qt.positive_w(qt.normalize(np.mean(q * s, axis=0)))
+
+
+def circular_mean(angles_rad) -> float:
+    a = np.asarray(angles_rad, dtype=float)
+    return float(np.arctan2(np.mean(np.sin(a)), np.mean(np.cos(a))))
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass(frozen=True)
+class NPoseResult:
+    """``q_segment_sensor (N, 4)``; quality: ``motion (N,)`` rad, the largest deviation of
+    each node from its mean during the pose; ``tilt_correction (N,)`` rad, how far the
+    accelerometer moved the filter's inclination (large values: the filter had not
+    settled)."""
+
+    q_segment_sensor: np.ndarray
+    motion: np.ndarray
+    tilt_correction: np.ndarray
+
+    def quality(self) -> dict:
+        return {
+            "motion_deg": np.rad2deg(self.motion).tolist(),
+            "tilt_correction_deg": np.rad2deg(self.tilt_correction).tolist(),
+        }
+
+
+def npose_mounting(
+    q_world_sensor,
+    facing_rad,
+    *,
+    acc=None,
+    node_names=None,
+    params: MountingParams = MountingParams(),
+) -> NPoseResult:
+    """Mounting ``q_segment_sensor`` of every node from a static N-pose.
+
+    Parameters
+    ----------
+    q_world_sensor : (T, N, 4) array
+        Filter output during the pose (each node in its own heading reference).
+    facing_rad : float or (N,) array
+        The actor's facing (heading of forward, ENU) in each node's reference; see
+        :func:`heading_alignment`.
+    acc : (T, N, 3) array, optional
+        Specific force during the pose, m/s^2; if given, each node's inclination is taken
+        from the mean accelerometer (gravity) instead of the filter's.
+
+    Raises
+    ------
+    CalibrationRefused
+        A node moved during the pose.
+    """
+    q = np.asarray(q_world_sensor, dtype=float)
+    if q.ndim != 3 or q.shape[-1] != 4:
+        raise ValueError(f"q_world_sensor must have shape (T, N, 4), got {q.shape}")
+    T, N, _ = q.shape
+    names = _names(node_names, N)
+    facing = np.broadcast_to(np.asarray(facing_rad, dtype=float), (N,))
+    qm = mean_orientation(q)
+    motion = np.max(qt.angle_between(q, qm[None]), axis=0)
+    for i in range(N):
+        if motion[i] > params.pose_motion_max:
+            raise CalibrationRefused(
+                f"{names[i]} moved by {np.rad2deg(motion[i]):.1f} deg during the N-pose (limit "
+                f"{np.rad2deg(params.pose_motion_max):.0f} deg): stand upright and still, arms "
+                "hanging, palms on the thighs, feet parallel, and repeat",
+                step="npose",
+                node=names[i],
+            )
+    tilt_corr = np.zeros(N)
+    if acc is not None:
+        a = np.asarray(acc, dtype=float)
+        if a.shape != (T, N, 3):
+            raise ValueError(f"acc must have shape ({T}, {N}, 3), got {a.shape}")
+        up_world = qt.rotate(qm, a.mean(axis=0))  # where the filter thinks gravity points
+        fix = qt.from_two_vectors(up_world, np.array([0.0, 0.0, 1.0]))
+        tilt_corr = qt.angle(fix)
+        qm = qt.mul(fix, qm)
+    q_seg_sensor = qt.positive_w(qt.mul(qt.conj(qt.from_heading(facing)), qm))
+    return NPoseResult(q_seg_sensor, motion, tilt_corr)
+
+
+@dataclass(frozen=True)
+class FacingResult:
+    """Walking direction per node: ``facing_rad (N,)`` in each node's reference;
+    quality ``distance_m (N,)`` and ``straightness (N,)`` (0..1)."""
+
+    facing_rad: np.ndarray
+    distance_m: np.ndarray
+    straightness: np.ndarray
+
+    def quality(self) -> dict:
+        return {
+            "walk_distance_m": self.distance_m.tolist(),
+            "walk_straightness": self.straightness.tolist(),
+        }
+
+
+def facing_from_walk(
+    q_world_sensor,
+    acc,
+    *,
+    rate_hz: float,
+    node_names=None,
+    check=None,
+    params: MountingParams = MountingParams(),
+) -> FacingResult:
+    """Walking direction of every node from a few steps forward (start and end standing).
+
+    Parameters
+    ----------
+    q_world_sensor : (T, N, 4) array
+        Filter output during the walk.
+    acc : (T, N, 3) array
+        Specific force, m/s^2, sensor frame.
+    check : sequence of int, optional
+        Nodes whose walk must pass the distance and straightness tests (default: all).
+
+    Raises
+    ------
+    CalibrationRefused
+        The walk was too short or not straight.
+    """
+    q = np.asarray(q_world_sensor, dtype=float)
+    a = np.asarray(acc, dtype=float)
+    if q.ndim != 3 or q.shape[-1] != 4 or a.shape != q.shape[:2] + (3,):
+        raise ValueError(f"q_world_sensor (T, N, 4) and acc (T, N, 3) expected, got {q.shape}, {a.shape}")
+    if rate_hz <= 0:
+        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    T, N, _ = q.shape
+    names = _names(node_names, N)
+    dt = 1.0 / rate_hz
+    lin = qt.rotate(q, a) - np.array([0.0, 0.0, GRAVITY])
+    v = np.cumsum(lin, axis=0) * dt
+    ramp = np.linspace(0.0, 1.0, T)[:, None, None]
+    v = v - ramp * v[-1:]  # zero velocity at both ends
+    vh = v[..., :2]
+    mean_v = vh.mean(axis=0)
+    speed = np.linalg.norm(vh, axis=-1).mean(axis=0)
+    distance = np.linalg.norm(mean_v, axis=-1) * T * dt
+    straight = np.linalg.norm(mean_v, axis=-1) / np.maximum(speed, 1e-9)
+    facing = np.arctan2(mean_v[:, 1], mean_v[:, 0])
+    for i in range(N) if check is None else check:
+        if distance[i] < params.walk_min_distance:
+            raise CalibrationRefused(
+                f"the walk moved {names[i]} only {distance[i]:.2f} m (need "
+                f"{params.walk_min_distance:.1f} m): stand still, walk at least four steps "
+                "straight forward, stand still again, and repeat",
+                step="facing",
+                node=names[i],
+            )
+        if straight[i] < params.walk_min_straightness:
+            raise CalibrationRefused(
+                f"the walk of {names[i]} was not straight (straightness {straight[i]:.2f}, need "
+                f"{params.walk_min_straightness:.2f}): walk straight forward without turning, "
+                "and repeat",
+                step="facing",
+                node=names[i],
+            )
+    return FacingResult(facing, distance, straight)
+
+
+def facing_from_tpose(
+    q_world_sensor_npose,
+    q_world_sensor_tpose,
+    sides,
+    *,
+    node_names=None,
+    params: MountingParams = MountingParams(),
+) -> np.ndarray:
+    """Facing (rad, in each node's reference) of arm nodes from an N-pose and a T-pose.
+
+    Raising the arms sideways turns every arm segment by about 90 deg about the facing
+    axis (left arm: +x, right arm: -x, see ``docs/joint_angles.md``), so the rotation axis
+    between the two poses, seen in the node's reference, is the facing direction.
+
+    Parameters
+    ----------
+    q_world_sensor_npose, q_world_sensor_tpose : (N, 4) arrays
+        Mean orientation of each arm node in the two poses (:func:`mean_orientation`).
+    sides : sequence of "l" / "r"
+        The side of each node.
+    """
+    qn = np.asarray(q_world_sensor_npose, dtype=float)
+    qtp = np.asarray(q_world_sensor_tpose, dtype=float)
+    if qn.ndim != 2 or qn.shape[-1] != 4 or qtp.shape != qn.shape:
+        raise ValueError(f"two (N, 4) arrays expected, got {qn.shape}, {qtp.shape}")
+    N = qn.shape[0]
+    names = _names(node_names, N)
+    sides = list(sides)
+    if len(sides) != N or set(sides) - {"l", "r"}:
+        raise ValueError(f"sides must be {N} entries of 'l' or 'r'")
+    rv = qt.to_rotvec(qt.mul(qtp, qt.conj(qn)))  # world-frame rotation N -> T
+    ang = np.linalg.norm(rv, axis=-1)
+    axis = rv / np.maximum(ang[:, None], 1e-12)
+    out = np.empty(N)
+    for i in range(N):
+        tilt = np.arcsin(np.clip(abs(axis[i, 2]), 0, 1))
+        if ang[i] < params.tpose_min_angle or tilt > params.tpose_max_axis_tilt:
+            raise CalibrationRefused(
+                f"{names[i]} turned {np.rad2deg(ang[i]):.0f} deg about an axis "
+                f"{np.rad2deg(tilt):.0f} deg from horizontal between N- and T-pose (need at least "
+                f"{np.rad2deg(params.tpose_min_angle):.0f} deg about a horizontal axis): raise "
+                "both arms straight out sideways, palms down, and hold still",
+                step="tpose",
+                node=names[i],
+            )
+        f = axis[i] if sides[i] == "l" else -axis[i]
+        out[i] = np.arctan2(f[1], f[0])
+    return out
+
+
+def heading_alignment(facing_rad, *, mode: str, reference: int | None = 0, use=None):
+    """Per-node facing for :func:`npose_mounting` and ``q_world_ref`` for the result.
+
+    Parameters
+    ----------
+    facing_rad : (N,) array
+        Facing estimate of each node in its own reference (NaN where unknown).
+    mode : "shared" or "per_node"
+        ``"shared"``: the nodes share one heading reference (9D); the common facing is
+        the circular mean of ``facing_rad[use]`` (default: ``[reference]``) and
+        ``q_world_ref`` is the identity. ``"per_node"``: every node keeps its own facing
+        and ``q_world_ref[i] = Rz(facing[reference] - facing[i])``.
+
+    Returns
+    -------
+    facing_used : (N,) array
+    q_world_ref : (N, 4) array
+    spread_rad : float
+        ``"shared"``: RMS deviation of the finite per-node facings from the common one
+        (a quality figure: large means the nodes disagree on north); ``"per_node"``: 0.
+    """
+    f = np.asarray(facing_rad, dtype=float)
+    if f.ndim != 1:
+        raise ValueError(f"facing_rad must have shape (N,), got {f.shape}")
+    N = f.size
+    if mode == "shared":
+        idx = [reference] if use is None else list(use)
+        vals = f[idx]
+        if not np.all(np.isfinite(vals)):
+            raise ValueError("the facing of the nodes used for the shared heading is unknown")
+        common = circular_mean(vals)
+        fin = np.isfinite(f)
+        spread = float(np.sqrt(np.mean(_wrap(f[fin] - common) ** 2))) if fin.any() else 0.0
+        return np.full(N, common), np.tile(qt.IDENTITY, (N, 1)), spread
+    if mode == "per_node":
+        if not np.all(np.isfinite(f)):
+            missing = np.flatnonzero(~np.isfinite(f)).tolist()
+            raise ValueError(f"per-node heading needs a facing for every node; missing {missing}")
+        if reference is None:
+            ref = 0.0
+        else:
+            ref = f[reference]
+        return f.copy(), qt.from_heading(ref - f), 0.0
+    raise ValueError(f"mode must be 'shared' or 'per_node', got {mode!r}")
