@@ -1,0 +1,76 @@
+import numpy as np
+import pytest
+
+from fusion import quaternion as qt
+from fusion.body_model import build_body
+from fusion.kinematics import forward_kinematics, npose_orientations
+from fusion.root_motion import detect_stance, root_from_feet
+from fusion.signal_model import GRAVITY
+
+SK = build_body(1.75)
+RATE = 100.0
+
+
+def _compass_gait(steps=6, theta0=np.deg2rad(20), n=50, facing=0.0):
+    """Stiff legs swinging as inverted pendulums, feet kept level; left stands first."""
+    T = steps * n
+    q = npose_orientations(SK, facing, (T,)).copy()
+    stance = {"l": np.zeros(T, bool), "r": np.zeros(T, bool)}
+    for k in range(steps):
+        th = np.linspace(theta0, -theta0, n)  # stance hip angle, +: leg ahead (flexion)
+        st, sw = ("l", "r") if k % 2 == 0 else ("r", "l")
+        sl = slice(k * n, (k + 1) * n)
+        for side, ang in ((st, th), (sw, -th)):
+            hip = qt.mul(qt.from_heading(facing), qt.from_axis_angle([0, 1, 0], -ang))
+            for seg in ("thigh", "shank"):
+                q[sl, SK.index(f"{seg}_{side}")] = hip
+        stance[st][sl] = True
+    return q, stance
+
+
+def test_compass_gait_walks_the_step_length_without_sliding_or_sinking():
+    theta0 = np.deg2rad(20)
+    facing = 0.5
+    q, stance = _compass_gait(theta0=theta0, facing=facing)
+    root = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE)
+    leg = SK.length("thigh_l") + SK.length("shank_l")
+    step = 2 * leg * np.sin(theta0)
+    fwd = np.array([np.cos(facing), np.sin(facing)])
+    travelled = (root[-1, :2] - root[0, :2]) @ fwd
+    # every step carries the root over the standing foot by one step length
+    assert travelled == pytest.approx(6 * step, abs=0.005)
+    sites = forward_kinematics(SK, q, root).sites
+    names = [s.name for s in SK.sites]
+    for side in "lr":
+        heel = sites[:, names.index(f"heel_{side}")]
+        d = np.diff(np.concatenate([[0], stance[side].astype(int), [0]]))
+        for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+            slide = np.linalg.norm(heel[a:b, :2] - heel[a, :2], axis=1).max()
+            assert slide < 0.011  # the swing leg touches down one sample late
+            assert np.abs(heel[a + 5 : b, 2]).max() < 0.005  # on the floor: no sinking
+
+
+def test_standing_still_keeps_the_root_in_place():
+    T = 200
+    q = npose_orientations(SK, 0.0, (T,))
+    on = np.ones(T, bool)
+    root = root_from_feet(SK, q, on, on, rate_hz=RATE)
+    np.testing.assert_allclose(root, np.broadcast_to(root[0], root.shape), atol=1e-12)
+    assert root[0, 2] == pytest.approx(0.530 * 1.75)
+
+
+def test_detect_stance_on_a_synthetic_foot():
+    t = np.arange(300) / RATE
+    swing = (t > 1.0) & (t < 2.0)
+    gyr = np.zeros((300, 3))
+    gyr[swing, 1] = 5.0 * np.sin(np.pi * (t[swing] - 1.0))
+    acc = np.tile([0, 0, GRAVITY], (300, 1))
+    acc[swing, 0] = 8.0
+    st = detect_stance(gyr, acc, RATE)
+    assert st[:90].all() and st[210:].all() and not st[110:190].any()
+
+
+def test_bad_inputs():
+    q = npose_orientations(SK, 0.0, (10,))
+    with pytest.raises(ValueError, match="stance_l"):
+        root_from_feet(SK, q, np.ones(9, bool), np.ones(10, bool), rate_hz=RATE)
