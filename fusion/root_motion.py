@@ -2,7 +2,7 @@
 
 Inertial suits measure orientations well and positions badly; the figure's translation
 comes instead from the legs' kinematics: while a foot stands on the floor, one of its
-contact points (heel, ball, toe; the lowest at that instant) does not move, so the root
+contact points (heel or ball; the lowest at that instant) does not move, so the root
 is ``p_world_root = p_pin - (p_world_contact - p_world_root)`` evaluated with the pose.
 
 Rules (streaming: each sample uses only the past):
@@ -10,7 +10,7 @@ Rules (streaming: each sample uses only the past):
 - the *anchor* foot is the one that has stood longest; the root follows its pin;
 - a foot that touches down is pinned where it is (its lowest contact point), with the
   height of the floor (``floor_z``) so the figure does not sink or float;
-- the pinned contact point rolls from heel to ball to toe: when another point of the
+- the pinned contact point rolls from heel to ball: when another point of the
   anchor foot becomes the lowest, it is re-pinned at its current place (no jump);
 - when the anchor lifts, the other standing foot becomes the anchor, re-pinned where it
   is (no jump); with no foot on the floor the root keeps its last velocity (a simple
@@ -35,8 +35,10 @@ from fusion.signal_model import GRAVITY
 
 __all__ = ["RootParams", "StanceParams", "detect_stance", "root_from_feet", "FOOT_SITES"]
 
-#: contact points per side (sites of :func:`fusion.body_model.build_body`)
-FOOT_SITES = {s: (f"heel_{s}", f"ball_{s}", f"toe_{s}") for s in ("l", "r")}
+#: contact points per side (sites of :func:`fusion.body_model.build_body`): the heel, and the
+#: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend; the
+#: rigid foot's toe tip is for drawing only
+FOOT_SITES = {s: (f"heel_{s}", f"ball_{s}") for s in ("l", "r")}
 
 
 @dataclass(frozen=True)
@@ -126,7 +128,7 @@ def root_from_feet(
     Parameters
     ----------
     skeleton : Skeleton
-        Must have the sites ``heel_<s>``, ``ball_<s>``, ``toe_<s>`` (see :func:`build_body`).
+        Must have the sites ``heel_<s>`` and ``ball_<s>`` (see :func:`build_body`).
     q_world_segment : (T, S, 4) array
     stance_l, stance_r : (T,) bool arrays
         Per-sample stance flags of each foot.
@@ -149,7 +151,7 @@ def root_from_feet(
         cidx = {s: [site_index[n] for n in FOOT_SITES[s]] for s in ("l", "r")}
     except KeyError as e:
         raise ValueError(f"skeleton has no foot contact site {e.args[0]!r}") from None
-    # contact points relative to the root, (T, 3, 3) per side
+    # contact points relative to the root, (T, 2, 3) per side
     rel = forward_kinematics(skeleton, q).sites
     c = {s: rel[:, cidx[s], :] for s in ("l", "r")}
     dt = 1.0 / rate_hz
@@ -189,7 +191,7 @@ def root_from_feet(
         else:
             k, p = pin[anchor]
             k_low = int(np.argmin(c[anchor][t, :, 2]))
-            if k_low != k:  # roll over heel -> ball -> toe, the new point pinned where it is
+            if k_low != k:  # roll over heel -> ball, the new point pinned where it is
                 p = p - c[anchor][t, k] + c[anchor][t, k_low]
                 k = k_low
                 pin[anchor] = (k, p)

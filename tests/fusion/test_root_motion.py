@@ -46,8 +46,8 @@ def test_compass_gait_walks_the_step_length_without_sliding_or_sinking():
         d = np.diff(np.concatenate([[0], stance[side].astype(int), [0]]))
         for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
             slide = np.linalg.norm(heel[a:b, :2] - heel[a, :2], axis=1).max()
-            assert slide < 0.011  # the swing leg touches down one sample late
-            assert np.abs(heel[a + 5 : b, 2]).max() < 0.005  # on the floor: no sinking
+            assert slide < 1e-9
+            assert np.abs(heel[a:b, 2]).max() < 1e-9  # on the floor: no sinking
 
 
 def test_standing_still_keeps_the_root_in_place():
@@ -74,3 +74,35 @@ def test_bad_inputs():
     q = npose_orientations(SK, 0.0, (10,))
     with pytest.raises(ValueError, match="stance_l"):
         root_from_feet(SK, q, np.ones(9, bool), np.ones(10, bool), rate_hz=RATE)
+
+
+def test_foot_rolls_over_the_heel_then_the_ball():
+    """The whole figure, rigid, tips back onto the left heel, then forward onto the ball."""
+    T = 200
+    pitch = np.concatenate([np.linspace(0, -0.3, 100), np.linspace(-0.3, 0.3, 100)])
+    q = qt.mul(qt.from_axis_angle(np.array([0, 1.0, 0]), pitch)[:, None], npose_orientations(SK, 0.0, (T,)))
+    on = np.ones(T, bool)
+    off = np.zeros(T, bool)
+    root = root_from_feet(SK, q, on, off, rate_hz=RATE)
+    names = [s.name for s in SK.sites]
+    sites = forward_kinematics(SK, q, root).sites
+    heel, ball = sites[:, names.index("heel_l")], sites[:, names.index("ball_l")]
+    back, fwd = pitch < -1e-9, pitch > 1e-9
+    # tipping back: the heel stays where it stood; tipping forward: the ball does
+    # (horizontally exact; vertically within the one-sample lag of the switch, decaying)
+    np.testing.assert_allclose(heel[back], np.broadcast_to(heel[0], heel[back].shape), atol=1e-9)
+    b = ball[fwd]
+    np.testing.assert_allclose(b[:, :2], np.broadcast_to(b[0, :2], b[:, :2].shape), atol=1e-9)
+    assert np.abs(b[:, 2]).max() < 1e-3
+    assert np.all(np.diff(root, axis=0) ** 2 < 0.01**2)  # continuous: no jumps
+
+
+def test_root_is_continuous_when_the_kinematics_disagree_in_double_stance():
+    rng = np.random.default_rng(0)
+    q, stance = _compass_gait()
+    q = qt.mul(q, qt.from_rotvec(rng.normal(0, 0.02, q.shape[:-1] + (3,))))  # 1 deg noise
+    k = np.flatnonzero(np.diff(stance["l"].astype(int)) == -1)
+    for i in k:  # long double stance with disagreeing feet
+        stance["l"][i : i + 6] = True
+    root = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE)
+    assert np.max(np.linalg.norm(np.diff(root, axis=0), axis=1)) < 0.03
