@@ -98,11 +98,12 @@ def test_foot_rolls_over_the_heel_then_the_ball():
 
 
 def test_root_is_continuous_when_the_kinematics_disagree_in_double_stance():
-    rng = np.random.default_rng(0)
     q, stance = _compass_gait()
-    q = qt.mul(q, qt.from_rotvec(rng.normal(0, 0.02, q.shape[:-1] + (3,))))  # 1 deg noise
+    i = SK.index("thigh_r")
+    q[:, i] = qt.mul(q[:, i], qt.from_axis_angle([0, 1, 0], np.deg2rad(4)))  # a 4 deg error
     k = np.flatnonzero(np.diff(stance["l"].astype(int)) == -1)
     for i in k:  # long double stance with disagreeing feet
         stance["l"][i : i + 6] = True
     root = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE)
-    assert np.max(np.linalg.norm(np.diff(root, axis=0), axis=1)) < 0.03
+    steps = np.linalg.norm(np.diff(root, axis=0), axis=1)
+    assert steps.max() < 2.5 * np.median(steps)  # no jumps at the anchor switches
