@@ -21,10 +21,18 @@ direction ``facing_i`` expressed in node ``i``'s own heading reference:
   :func:`heading_alignment` then rotates every node's reference onto the reference
   node's (``q_world_ref`` of :class:`fusion.calibration.CalibrationResult`).
 
-Walking direction: the node's acceleration in its reference frame, gravity removed, is
-integrated to a velocity that is made zero at both ends (the walk must start and end
-standing; that also removes any constant accelerometer or tilt error); the mean
-horizontal velocity points in the walking direction.
+Walking direction, per node, in two ways:
+
+1. velocity: the node's acceleration in its reference frame, gravity removed, is
+   integrated from standing; if the walk also ends standing, the velocity is made zero
+   at both ends (which cancels any constant accelerometer or tilt error). The mean
+   horizontal velocity points in the walking direction. General, but a tilt error of
+   1 deg is a 0.17 m/s^2 acceleration error, so on a walk that does not end standing it
+   is only good for the sign;
+2. fore-aft axis: in walking, the low-passed horizontal acceleration of every segment
+   swings mostly fore and aft (braking and propulsion, limb swing). Its principal axis
+   is insensitive to slow tilt and bias errors. It is used, with the sign of (1), when it
+   is clearly dominant (eigenvalue ratio >= ``pca_min_ratio``); otherwise (1) is used.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import butter, filtfilt
 
 from fusion import quaternion as qt
 from fusion.calibration import CalibrationRefused
@@ -59,6 +68,11 @@ class MountingParams:
     walk_min_distance : m, shortest accepted walk (default 1.0 m)
     walk_min_straightness : |mean horizontal velocity| / mean |horizontal velocity|
         (1 = perfectly straight; default 0.7)
+    walk_lowpass_hz : Hz, low-pass cut-off before the fore-aft axis analysis (default 3 Hz)
+    walk_open_end_s : s, without ``end_at_rest`` only this first part of the walk is
+        integrated (errors grow with time; default 3 s)
+    pca_min_ratio : least ratio of the fore-aft to the lateral acceleration variance for
+        the axis to be used (default 4)
     tpose_min_angle : rad, least arm rotation between N- and T-pose (default 45 deg)
     tpose_max_axis_tilt : rad, largest tilt of that rotation's axis from horizontal
         (default 30 deg)
@@ -67,6 +81,9 @@ class MountingParams:
     pose_motion_max: float = np.deg2rad(3.0)
     walk_min_distance: float = 1.0
     walk_min_straightness: float = 0.7
+    walk_lowpass_hz: float = 3.0
+    walk_open_end_s: float = 3.0
+    pca_min_ratio: float = 4.0
     tpose_min_angle: float = np.deg2rad(45.0)
     tpose_max_axis_tilt: float = np.deg2rad(30.0)
 
@@ -172,17 +189,26 @@ def npose_mounting(
 
 @dataclass(frozen=True)
 class FacingResult:
-    """Walking direction per node: ``facing_rad (N,)`` in each node's reference;
-    quality ``distance_m (N,)`` and ``straightness (N,)`` (0..1)."""
+    """Walking direction per node: ``facing_rad (N,)`` in each node's reference.
+
+    Quality: ``distance_m (N,)`` and ``straightness (N,)`` (0..1) of the integrated
+    walk; ``axis_ratio (N,)`` the fore-aft axis's variance ratio (``facing_rad`` comes
+    from that axis where it is >= ``pca_min_ratio``); ``velocity_facing_rad (N,)`` the
+    velocity estimate, for comparison."""
 
     facing_rad: np.ndarray
     distance_m: np.ndarray
     straightness: np.ndarray
+    axis_ratio: np.ndarray
+    velocity_facing_rad: np.ndarray
 
     def quality(self) -> dict:
+        d = _wrap(self.facing_rad - self.velocity_facing_rad)
         return {
             "walk_distance_m": self.distance_m.tolist(),
             "walk_straightness": self.straightness.tolist(),
+            "walk_axis_ratio": self.axis_ratio.tolist(),
+            "walk_axis_vs_velocity_deg": np.rad2deg(d).tolist(),
         }
 
 
@@ -191,11 +217,12 @@ def facing_from_walk(
     acc,
     *,
     rate_hz: float,
+    end_at_rest: bool = True,
     node_names=None,
     check=None,
     params: MountingParams = MountingParams(),
 ) -> FacingResult:
-    """Walking direction of every node from a few steps forward (start and end standing).
+    """Walking direction of every node from a few steps forward, starting from standing.
 
     Parameters
     ----------
@@ -203,6 +230,10 @@ def facing_from_walk(
         Filter output during the walk.
     acc : (T, N, 3) array
         Specific force, m/s^2, sensor frame.
+    end_at_rest : bool
+        The walk also ends standing (recommended): enables the end-point correction.
+        Otherwise only the first ``params.walk_open_end_s`` are integrated (distance and
+        straightness refer to that part).
     check : sequence of int, optional
         Nodes whose walk must pass the distance and straightness tests (default: all).
 
@@ -221,15 +252,21 @@ def facing_from_walk(
     names = _names(node_names, N)
     dt = 1.0 / rate_hz
     lin = qt.rotate(q, a) - np.array([0.0, 0.0, GRAVITY])
-    v = np.cumsum(lin, axis=0) * dt
-    ramp = np.linspace(0.0, 1.0, T)[:, None, None]
-    v = v - ramp * v[-1:]  # zero velocity at both ends
+    Tv = T if end_at_rest else min(T, max(2, int(round(params.walk_open_end_s * rate_hz))))
+    v = np.cumsum(lin[:Tv], axis=0) * dt
+    if end_at_rest:
+        ramp = np.linspace(0.0, 1.0, Tv)[:, None, None]
+        v = v - ramp * v[-1:]  # zero velocity at both ends
     vh = v[..., :2]
     mean_v = vh.mean(axis=0)
     speed = np.linalg.norm(vh, axis=-1).mean(axis=0)
-    distance = np.linalg.norm(mean_v, axis=-1) * T * dt
+    distance = np.linalg.norm(mean_v, axis=-1) * Tv * dt
     straight = np.linalg.norm(mean_v, axis=-1) / np.maximum(speed, 1e-9)
-    facing = np.arctan2(mean_v[:, 1], mean_v[:, 0])
+    f_vel = np.arctan2(mean_v[:, 1], mean_v[:, 0])
+    axis, ratio = _fore_aft_axis(lin[..., :2], rate_hz, params.walk_lowpass_hz)
+    f_axis = np.arctan2(axis[:, 1], axis[:, 0])
+    f_axis = np.where(np.cos(f_axis - f_vel) < 0, _wrap(f_axis + np.pi), f_axis)
+    facing = np.where(ratio >= params.pca_min_ratio, f_axis, f_vel)
     for i in range(N) if check is None else check:
         if distance[i] < params.walk_min_distance:
             raise CalibrationRefused(
@@ -247,7 +284,20 @@ def facing_from_walk(
                 step="facing",
                 node=names[i],
             )
-    return FacingResult(facing, distance, straight)
+    return FacingResult(facing, distance, straight, ratio, f_vel)
+
+
+def _fore_aft_axis(a_h: np.ndarray, rate_hz: float, cutoff_hz: float):
+    """Principal axis ``(N, 2)`` of low-passed horizontal accelerations ``(T, N, 2)``, and
+    the ratio of its variance to the other axis's."""
+    T = a_h.shape[0]
+    if 0 < cutoff_hz < 0.5 * rate_hz and T > 15:
+        b, a = butter(2, cutoff_hz / (0.5 * rate_hz))
+        a_h = filtfilt(b, a, a_h, axis=0)
+    x = a_h - a_h.mean(axis=0)
+    C = np.einsum("tni,tnj->nij", x, x) / T
+    w, V = np.linalg.eigh(C)
+    return V[..., -1], w[:, 1] / np.maximum(w[:, 0], 1e-12)
 
 
 def facing_from_tpose(

@@ -31,11 +31,17 @@ class Suit:
         self.q_seg_sensor = qt.random_quat(rng, (N,))
         self.delta = np.zeros(N) if shared else rng.uniform(-np.pi, np.pi, N)
 
-    def observe(self, q_world_segment, a_world):
-        """Filter output (own heading reference, ~0.5 deg error) and accelerometer."""
+    def observe(self, q_world_segment, a_world, tilt_deg=0.0):
+        """Filter output (own heading reference, ~0.5 deg error, plus a constant tilt
+        error of ``tilt_deg`` about a random horizontal axis) and accelerometer."""
         rng = self.rng
         q_ws = qt.mul(q_world_segment, self.q_seg_sensor)
         q_node = qt.mul(qt.from_heading(self.delta), q_ws)
+        if tilt_deg:
+            ax = rng.normal(size=(N, 3))
+            ax[:, 2] = 0
+            ax *= np.deg2rad(tilt_deg) / np.linalg.norm(ax, axis=1, keepdims=True)
+            q_node = qt.mul(qt.from_rotvec(ax), q_node)
         q_node = qt.mul(_jitter(rng, q_node.shape[:-1], 0.5), q_node)
         acc = qt.rotate(qt.conj(q_ws), a_world + G)
         acc = acc + rng.normal(0, 0.05, (N, 3)) + rng.normal(0, 0.03, acc.shape)
@@ -45,12 +51,14 @@ class Suit:
         q_seg = qt.mul(qt.from_heading(np.full((T, N), self.facing)), _jitter(self.rng, (T, N), tremor_deg))
         return self.observe(q_seg, np.zeros((T, N, 3)))
 
-    def walk(self, duration=5.0, distance=3.0):
+    def walk(self, duration=5.0, distance=3.0, tilt_deg=0.0, keep=1.0):
         T = int(duration * RATE)
         t = np.arange(T) / RATE
         # positions: a smooth start and stop, steps at 1.8 Hz shake every node (from rest to rest)
-        env = np.sin(np.pi * t / duration) ** 2
-        s_fwd = distance * (t / duration - np.sin(2 * np.pi * t / duration) / (2 * np.pi))
+        ramp = np.clip(np.minimum(t, duration - t) / 1.5, 0, 1)  # 1.5 s to get going or stop
+        env = np.sin(0.5 * np.pi * ramp) ** 2
+        s_fwd = np.cumsum(env) / RATE
+        s_fwd *= distance / s_fwd[-1]
         fwd = np.array([np.cos(self.facing), np.sin(self.facing), 0.0])
         left = np.array([-fwd[1], fwd[0], 0.0])
         phase = self.rng.uniform(0, 2 * np.pi, N)
@@ -61,7 +69,8 @@ class Suit:
         a = np.gradient(np.gradient(p, 1 / RATE, axis=0), 1 / RATE, axis=0)
         swing = qt.from_axis_angle(np.array([0, 1.0, 0]), np.deg2rad(20) * np.sin(w / 2 + phase))
         q_seg = qt.mul(qt.from_heading(np.full((T, N), self.facing)), swing)
-        return self.observe(q_seg, a)
+        n = int(keep * T)  # keep < 1: the recording stops while walking
+        return self.observe(q_seg[:n], a[:n], tilt_deg)
 
 
 def _errors_deg(q_est, q_true):
@@ -83,6 +92,19 @@ def test_per_node_heading_recovers_mounting_without_magnetometer(seed):
     q_seg = qt.mul(qt.mul(q_ref, mean_orientation(q_np)), qt.conj(res.q_segment_sensor))
     common = qt.from_heading(suit.facing + suit.delta[0])
     assert _errors_deg(q_seg, common).max() < 2.0
+
+
+def test_walk_that_does_not_end_standing_with_tilt_errors():
+    suit = Suit(11)
+    q_w, acc_w = suit.walk(duration=12.0, distance=12.0, tilt_deg=1.5, keep=0.6)
+    facing = facing_from_walk(q_w, acc_w, rate_hz=RATE, end_at_rest=False, check=())
+    expected = suit.facing + suit.delta
+    err = np.rad2deg(np.abs((facing.facing_rad - expected + np.pi) % (2 * np.pi) - np.pi))
+    assert np.all(facing.axis_ratio > 4)
+    assert err.max() < 3.0, err
+    # the velocity estimate alone is off by more, but has the right sign
+    err_v = np.rad2deg(np.abs((facing.velocity_facing_rad - expected + np.pi) % (2 * np.pi) - np.pi))
+    assert err_v.max() > err.max() and err_v.max() < 90
 
 
 def test_shared_heading_uses_the_pelvis_walk():
