@@ -26,7 +26,9 @@ class GyroBiasParams:
     min_duration_s : s, shortest accepted still period (default 2 s)
     window_s : s, averaging window of the motion tests (default 0.2 s)
     gyr_spread_max : rad/s, largest deviation of the windowed gyro from its mean
-        (default 0.035 rad/s = 2 deg/s)
+        (default 0.087 rad/s = 5 deg/s: an actor standing still sways and trembles, with
+        zero mean rate, which does not bias the estimate; a node that is picked up or
+        turned exceeds it)
     acc_tilt_max : rad, largest change of the accelerometer direction (default 2 deg)
     acc_norm_tol : m/s^2, allowed deviation of the mean accelerometer norm from g
         (default 1.0; larger means the node was accelerated or is broken)
@@ -35,7 +37,7 @@ class GyroBiasParams:
 
     min_duration_s: float = 2.0
     window_s: float = 0.2
-    gyr_spread_max: float = np.deg2rad(2.0)
+    gyr_spread_max: float = np.deg2rad(5.0)
     acc_tilt_max: float = np.deg2rad(2.0)
     acc_norm_tol: float = 1.0
     bias_max: float = np.deg2rad(20.0)
