@@ -83,8 +83,8 @@ def calibrate_recording(
     npose, still, walk, tpose : slice
         Sample ranges of the phases (``still`` defaults to ``npose``).
     mag_windows : slice or {node index: slice}, optional
-        Where each node was tumbled for the magnetometer fit (default: the whole
-        recording, which is only right if it turns every node through all directions).
+        Where each node was tumbled for the magnetometer fit; None (default) skips the
+        fit (hard iron zero, soft iron identity), e.g. for a suit calibrated before.
     facing_rad : float, optional
         The actor's facing (heading of forward, ENU) if known (shared mode only).
     reference : str
@@ -120,16 +120,19 @@ def calibrate_recording(
     # 2. magnetometer
     hard = np.zeros((N, 3))
     soft = np.tile(np.eye(3), (N, 1, 1))
-    if mag is not None:
+    if mag is not None and mag_windows is not None:
         cov, res = [], []
         for i in range(N):
-            w = mag_windows.get(i, slice(None)) if isinstance(mag_windows, Mapping) else (
-                slice(None) if mag_windows is None else mag_windows
-            )
+            if isinstance(mag_windows, Mapping):
+                if i not in mag_windows:
+                    continue
+                w = mag_windows[i]
+            else:
+                w = mag_windows
             cal = fit_magnetometer(mag[w, i], node_name=segments[i], params=mag_params)
             hard[i], soft[i] = cal.hard_iron, cal.soft_iron
-            cov.append(cal.coverage)
-            res.append(cal.residual)
+            cov.append(round(cal.coverage, 3))
+            res.append(round(cal.residual, 4))
         quality["magnetometer"] = {"coverage": cov, "residual": res}
 
     result = CalibrationResult.identity(segments).replace(

@@ -1,0 +1,232 @@
+"""Accuracy of the whole chain against a motion's own truth (``imucap evaluate``).
+
+The virtual suit (``fusion.motion_imu``) turns a BVH motion into true segment motion and
+sensor signals; noise, bias and random mountings are added (``fusion.signal_model``);
+then the chain runs exactly as on a real suit: calibration from the N-pose that the suit
+holds first, orientation filter, segment orientations, skeleton, root motion from the
+feet. The figures (issue 5 targets):
+
+- joint-angle RMSE per joint and angle, degrees (heading-free: relative rotations);
+- root horizontal drift, m: the largest horizontal distance between the estimated and
+  the true root over the clip, both starting at the same place;
+- foot sliding during stance, cm: how far the lowest contact point of a foot that truly
+  stands (stance from the truth) moves horizontally in the estimate (the largest per
+  stance phase; median and maximum over phases);
+- the calibration's quality figures.
+
+Pure numpy: the caller (``backend`` CLI) reads the BVH file and builds the truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from fusion import quaternion as qt
+from fusion.body_model import Skeleton, build_body
+from fusion.calibration_procedure import calibrate_recording
+from fusion.joint_angles import BODY_JOINTS, joint_angles
+from fusion.kinematics import forward_kinematics
+from fusion.node_map import NodeMap, segment_orientations
+from fusion.root_motion import FOOT_SITES, detect_stance, root_from_feet
+from fusion.segments import HAND_SEGMENTS, PARENT
+
+__all__ = [
+    "Truth",
+    "EvaluationResult",
+    "fit_skeleton",
+    "joint_angle_rmse_deg",
+    "root_drift_m",
+    "foot_sliding_cm",
+    "true_stance",
+    "evaluate",
+]
+
+
+class Truth(Protocol):
+    """What the evaluation needs of the virtual suit's output (``SuitMotion``)."""
+
+    rate_hz: float
+    segments: tuple[str, ...]
+    q_world_segment: np.ndarray  # (T, N, 4)
+    p_world_joint: np.ndarray  # (T, N, 3)
+
+
+def fit_skeleton(segments, q_world_segment, p_world_joint, height_m: float | None = None) -> Skeleton:
+    """A skeleton whose joint offsets are measured from true segment motion ("entered").
+
+    Parent-to-child offsets are the mean of ``conj(q_parent) (p_child - p_parent)`` over
+    time; the segment ends, foot and head sites come from :func:`build_body` scaled to
+    ``height_m`` (default: estimated from the leg length, Winter's 0.491 H).
+    """
+    segments = tuple(segments)
+    q = np.asarray(q_world_segment, dtype=float)
+    p = np.asarray(p_world_joint, dtype=float)
+    idx = {s: i for i, s in enumerate(segments)}
+    if height_m is None:
+        leg = []
+        for side in "lr":
+            a, b, c = (idx.get(f"{n}_{side}") for n in ("thigh", "shank", "foot"))
+            if None not in (a, b, c):
+                leg.append(np.linalg.norm(p[:, b] - p[:, a], axis=-1).mean() + np.linalg.norm(p[:, c] - p[:, b], axis=-1).mean())
+        height_m = float(np.clip(np.mean(leg) / 0.491, 0.5, 2.5)) if leg else 1.75
+    base = build_body(height_m, hands=any(s in HAND_SEGMENTS for s in segments))
+    order = [s for s in base.segments if s in idx] + [s for s in segments if s not in base.segments]
+    parents, pj, pe = [], [], []
+    for s in order:
+        par = PARENT.get(s)
+        parents.append(par)
+        if par is None or par not in idx:
+            pj.append(np.zeros(3))
+        else:
+            rel = qt.rotate(qt.conj(q[:, idx[par]]), p[:, idx[s]] - p[:, idx[par]])
+            pj.append(rel.mean(axis=0))
+        pe.append(base.p_segment_end[base.index(s)] if s in base else np.zeros(3))
+    # a measured segment end where a child joint is known
+    for k, s in enumerate(order):
+        kids = [c for c in order if PARENT.get(c) == s]
+        if len(kids) == 1:
+            pe[k] = pj[order.index(kids[0])]
+    sites = tuple(x for x in base.sites if x.segment in order)
+    return Skeleton(tuple(order), tuple(parents), np.array(pj), np.array(pe), sites)
+
+
+def joint_angle_rmse_deg(segments, q_true, q_est, joints=BODY_JOINTS, mask=None) -> dict[str, np.ndarray]:
+    """RMSE (deg) of every joint's three angles, ``{joint: (3,)}``; angle differences wrapped."""
+    a_t = joint_angles(segments, q_true, joints)
+    a_e = joint_angles(segments, q_est, joints)
+    out = {}
+    for j in a_t:
+        d = (a_e[j] - a_t[j] + np.pi) % (2 * np.pi) - np.pi
+        if mask is not None:
+            d = d[mask]
+        out[j] = np.rad2deg(np.sqrt(np.mean(d**2, axis=0)))
+    return out
+
+
+def root_drift_m(p_root_true, p_root_est) -> float:
+    """Largest horizontal distance (m) between two root tracks started at the same place."""
+    t = np.asarray(p_root_true, dtype=float)[:, :2]
+    e = np.asarray(p_root_est, dtype=float)[:, :2]
+    e = e - e[0] + t[0]
+    return float(np.max(np.linalg.norm(e - t, axis=1)))
+
+
+def true_stance(skeleton: Skeleton, q_world_segment, p_world_root, rate_hz: float,
+                speed_max: float = 0.15, height_tol: float = 0.03):
+    """Stance flags ``(stance_l, stance_r)`` of a true motion: the foot's lowest contact
+    point moves slower than ``speed_max`` (m/s) horizontally and is within ``height_tol``
+    (m) of the lowest height any contact point reaches in the clip."""
+    pose = forward_kinematics(skeleton, q_world_segment, p_world_root)
+    names = [s.name for s in skeleton.sites]
+    out = []
+    floor = min(pose.sites[:, [names.index(n) for n in FOOT_SITES[s]], 2].min() for s in "lr")
+    for side in "lr":
+        pts = pose.sites[:, [names.index(n) for n in FOOT_SITES[side]]]
+        k = np.argmin(pts[..., 2], axis=1)
+        low = pts[np.arange(len(k)), k]
+        v = np.zeros(len(k))
+        v[1:] = np.linalg.norm(np.diff(low[:, :2], axis=0), axis=1) * rate_hz
+        out.append((v < speed_max) & (low[:, 2] < floor + height_tol))
+    return tuple(out)
+
+
+def foot_sliding_cm(skeleton: Skeleton, q_world_segment, p_world_root, stance_l, stance_r) -> dict:
+    """Horizontal movement (cm) of the lowest contact point of each standing foot.
+
+    For every stance phase the contact point (heel or ball, whichever is lower at each
+    sample) is followed; its sliding is the largest horizontal distance from where that
+    point was when it became the lowest. Returns ``{"median": .., "max": .., "phases": n}``.
+    """
+    pose = forward_kinematics(skeleton, q_world_segment, p_world_root)
+    names = [s.name for s in skeleton.sites]
+    worst = []
+    for side, st in (("l", stance_l), ("r", stance_r)):
+        pts = pose.sites[:, [names.index(n) for n in FOOT_SITES[side]]]
+        d = np.diff(np.concatenate([[0], np.asarray(st, dtype=int), [0]]))
+        for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+            k_prev, ref, m = -1, None, 0.0
+            for t in range(a, b):
+                k = int(np.argmin(pts[t, :, 2]))
+                if k != k_prev:
+                    ref = pts[t, k, :2]
+                    k_prev = k
+                m = max(m, float(np.linalg.norm(pts[t, k, :2] - ref)))
+            worst.append(m)
+    if not worst:
+        return {"median": 0.0, "max": 0.0, "phases": 0}
+    w = 100.0 * np.array(worst)
+    return {"median": float(np.median(w)), "max": float(np.max(w)), "phases": int(len(w))}
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """All figures; :meth:`to_dict` is the ``--json`` output."""
+
+    joint_rmse_deg: dict
+    root_drift_m: float
+    foot_sliding_cm: dict
+    calibration_quality: dict
+    orientation_method: str
+
+    def to_dict(self) -> dict:
+        return {
+            "joint_rmse_deg": {k: np.round(v, 2).tolist() for k, v in self.joint_rmse_deg.items()},
+            "root_drift_m": round(self.root_drift_m, 4),
+            "foot_sliding_cm": self.foot_sliding_cm,
+            "calibration_quality": self.calibration_quality,
+            "orientation_method": self.orientation_method,
+        }
+
+
+def evaluate(
+    truth: Truth,
+    gyr,
+    acc,
+    mag,
+    *,
+    npose: slice,
+    facing_rad: float | None = 0.0,
+    walk: slice | None = None,
+    method: str = "imucap",
+    stance=None,
+    skeleton: Skeleton | None = None,
+) -> EvaluationResult:
+    """Run the chain on measured signals of the virtual suit and compare with the truth.
+
+    Parameters
+    ----------
+    truth : Truth
+        The suit's true motion; its first ``npose`` samples must be an N-pose facing
+        ``facing_rad``.
+    gyr, acc, mag : (T, N, 3) arrays
+        Measured signals (noise, bias and mountings applied); ``mag`` may be None (6D,
+        then ``walk`` is needed for the headings).
+    stance : (stance_l, stance_r), optional
+        Stance flags (default: :func:`fusion.root_motion.detect_stance` on the feet nodes).
+    """
+    segs = tuple(truth.segments)
+    rate = float(truth.rate_hz)
+    res, q_ws = calibrate_recording(
+        gyr, acc, mag, rate_hz=rate, segments=segs, npose=npose, walk=walk,
+        facing_rad=facing_rad if mag is not None else None, method=method,
+    )  # fmt: skip
+    q_nodes = res.segment_orientations(q_ws)
+    sk = skeleton if skeleton is not None else fit_skeleton(segs, truth.q_world_segment, truth.p_world_joint)
+    nm = NodeMap(segs)
+    q_est = segment_orientations(nm, sk, q_nodes)
+    q_tru = segment_orientations(nm, sk, np.asarray(truth.q_world_segment, dtype=float))
+    rmse = joint_angle_rmse_deg(sk, q_tru, q_est)
+    if stance is None:
+        g_c = np.asarray(gyr) - res.gyro_bias
+        fi = [segs.index("foot_l"), segs.index("foot_r")]
+        stance = tuple(detect_stance(g_c[:, i], np.asarray(acc)[:, i], rate) for i in fi)
+    p_root_true = np.asarray(truth.p_world_joint, dtype=float)[:, segs.index(sk.segments[0])]
+    root = root_from_feet(sk, q_est, stance[0], stance[1], rate_hz=rate)
+    drift = root_drift_m(p_root_true, root)
+    # sliding is judged in the true stance phases (the estimate pins its own stance exactly)
+    st_true = true_stance(sk, q_tru, p_root_true, rate)
+    slide = foot_sliding_cm(sk, q_est, root, st_true[0], st_true[1])
+    return EvaluationResult(rmse, drift, slide, res.quality, method)
