@@ -7,7 +7,8 @@ exponential map. The paper writes ``exp(0.5 Omega(y') dt) q`` with its 4x4 matri
 which only the other methods have).
 
 The start attitude is FQA's from the first accelerometer (and magnetometer) sample, so
-that the drift, not an arbitrary start, is what the baseline shows.
+that the drift, not an arbitrary start, is what the baseline shows; or ``Params.q_init``,
+the attitude before the first sample, which the first gyro sample then turns.
 """
 
 from __future__ import annotations
@@ -26,10 +27,18 @@ __all__ = ["Params", "State", "init_state", "update", "batch"]
 
 @dataclass(frozen=True)
 class Params:
-    """Gyro integration has nothing to tune."""
+    """Gyro integration has nothing to tune but its start."""
+
+    q_init: tuple[float, float, float, float] | None = None
+    """``q_world_sensor`` (wxyz) before the first sample; ``None``: FQA of the first sample."""
 
     def as_array(self) -> np.ndarray:
-        return np.zeros(1)
+        if self.q_init is None:
+            return np.zeros(5)
+        q = np.asarray(self.q_init, dtype=float)
+        if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) == 0:
+            raise ValueError(f"q_init must be a non-zero wxyz quaternion, got {self.q_init!r}")
+        return np.concatenate([[1.0], q / np.linalg.norm(q)])
 
 
 @dataclass
@@ -46,6 +55,10 @@ def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
     for t in range(gyr.shape[0]):
         for n in range(gyr.shape[1]):
             s = rows[n]
+            if s[4] == 0.0 and p[0] > 0.5:
+                for i in range(4):
+                    s[i] = p[1 + i]
+                s[4] = 1.0
             if s[4] == 0.0:
                 mx = my = mz = 0.0
                 if has_mag:

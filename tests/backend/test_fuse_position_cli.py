@@ -1,5 +1,6 @@
 """``imucap fuse --position``: output columns, and bad input (exit 2, a message, no output file)."""
 
+import sys
 from pathlib import Path
 
 import numpy as np

@@ -31,10 +31,12 @@ def test_at_rest_the_accelerometer_reads_gravity_and_the_gyro_zero():
 @pytest.mark.parametrize("rate", [100, 200])
 def test_integrating_the_gyro_follows_the_truth(rate):
     m = suit_motion(CMU, MotionImuParams(rate_hz=rate, hands=True), rng=np.random.default_rng(1))
-    q = gyro_integration.batch(m.gyr[1:], None, None, np.full(m.gyr[1:].shape[:2], 1.0 / rate),
-                               gyro_integration.GyroParams())
-    q = quat.mul(m.q_world_sensor[0], q)  # start from the true attitude
-    err = np.degrees(quat.angle_between(q, m.q_world_sensor[1:]))
+    dt = np.full(m.gyr[1:].shape[:2], 1.0 / rate)
+    err = np.zeros(m.gyr.shape[1:2])
+    for n in range(m.gyr.shape[1]):  # each node starts from its true attitude
+        p = gyro_integration.Params(q_init=tuple(m.q_world_sensor[0, n]))
+        q = gyro_integration.batch(m.gyr[1:, n : n + 1], m.acc[1:, n : n + 1], None, dt[:, n : n + 1], p)[:, 0]
+        err[n] = np.degrees(quat.angle_between(q, m.q_world_sensor[1:, n])).max()
     assert err.max() < 1e-6
 
 
