@@ -10,6 +10,7 @@ import numba
 import numpy as np
 
 from fusion.error_state_ins import EskfParams, _initial_covariance
+from fusion.fqa import fqa_scalar
 
 __all__ = ["batch"]
 
@@ -80,15 +81,8 @@ def _skew(v):
 
 @numba.njit(cache=True)
 def _attitude_from_accel(a):
-    a = a / np.sqrt(np.sum(a * a))
-    d = a[2]
-    if 1.0 + d < 1e-12:
-        ref = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        ax = np.cross(a, ref)
-        q = np.array([0.0, ax[0], ax[1], ax[2]])
-    else:
-        q = np.array([1.0 + d, a[1], -a[0], 0.0])
-    return q / np.sqrt(np.sum(q * q))
+    w, x, y, z = fqa_scalar(a[0], a[1], a[2], 0.0, 0.0, 0.0, False, 1.0, 0.0)
+    return np.array([w, x, y, z])
 
 
 @numba.njit(cache=True)

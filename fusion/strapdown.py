@@ -15,8 +15,8 @@ Per sample ``k`` with time step ``dt`` (s):
   step; the paper's ``S_k = S_{k-1} + v_{k-1} dt`` drops the last term).
 
 Start: :class:`StillStart` averages the first still samples (at most ``init_duration``) to
-set the initial attitude from the mean specific force (roll and pitch; heading 0 about the
-shortest arc) and, optionally, the initial gyro bias from the mean rate.
+set the initial attitude from the mean specific force (roll and pitch by FQA, as the
+orientation filters; heading 0) and, optionally, the initial gyro bias from the mean rate.
 
 Shapes: streaming steps ``(N, 3)`` for N nodes; batches ``(T, N, 3)``.
 """
@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion import quaternion as quat
+from fusion.fqa import fqa
 from fusion.signal_model import GRAVITY
 
 __all__ = [
@@ -55,12 +56,13 @@ def gravity_world(g: float = GRAVITY) -> np.ndarray:
 def attitude_from_accel(acc_sensor) -> np.ndarray:
     """``q_world_sensor (..., 4)`` that turns the specific force ``acc_sensor (..., 3)`` to +z.
 
-    Roll and pitch only; the heading is the one of the shortest arc (no magnetometer).
+    Roll and pitch from the accelerometer by FQA (:func:`fusion.fqa.fqa`, the orientation
+    filters' start); heading zero: the sensor x axis, projected on the horizontal, points east.
     """
     acc_sensor = np.asarray(acc_sensor, dtype=float)
     if np.any(np.linalg.norm(acc_sensor, axis=-1) < 1e-6):
         raise ValueError("initial attitude needs a non-zero accelerometer reading")
-    return quat.from_two_vectors(acc_sensor, np.broadcast_to(UP, acc_sensor.shape))
+    return fqa(acc_sensor)
 
 
 def propagate(q, v, p, gyr, acc, dt, g_world):
