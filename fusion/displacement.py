@@ -27,6 +27,7 @@ from fusion import error_state_ins_fast as eskf_fast
 from fusion import strapdown
 from fusion import zero_velocity as zv
 from fusion.orientation import _check, time_steps
+from fusion.signal_model import GRAVITY
 
 __all__ = ["METHODS", "MethodParams", "DisplacementFilter", "estimate_displacement"]
 
@@ -80,6 +81,7 @@ class DisplacementFilter:
         self.reset()
 
     def reset(self) -> None:
+        self._skipped_dt = np.zeros(self.n_nodes)
         self.detector = zv.ZeroVelocityDetector(self.n_nodes, self.params.detector)
         if isinstance(self.params.filter, eskf.EskfParams):
             self.state = eskf.init_state(self.n_nodes, self.params.filter)
@@ -90,6 +92,9 @@ class DisplacementFilter:
         """Inputs ``(N, 3)`` (rad/s, m/s^2, uT), ``dt`` s scalar or ``(N,)``.
 
         Returns ``q_world_sensor (N, 4)``, ``p_world (N, 3)`` m and ``stance (N,)`` bool.
+        A node whose sample is not finite (a dropped or corrupt sample) skips it: its state is
+        unchanged, it reports its last attitude and displacement and no stance, and the skipped
+        time is added to the step of its next good sample.
         """
         shape = (self.n_nodes, 3)
         gyr = np.asarray(gyr, dtype=float).reshape(shape)
@@ -97,14 +102,49 @@ class DisplacementFilter:
         if mag is not None:
             mag = np.asarray(mag, dtype=float).reshape(shape)
         dt = np.broadcast_to(np.asarray(dt, dtype=float), (self.n_nodes,))
-        if not np.all(dt > 0):
-            raise ValueError("dt must be positive")
+        if not np.all(dt > 0) or not np.all(np.isfinite(dt)):
+            raise ValueError("dt must be positive and finite")
+        ok = np.isfinite(gyr).all(axis=1) & np.isfinite(acc).all(axis=1)
+        if mag is not None:
+            ok &= np.isfinite(mag).all(axis=1)
+        # time skipped by a node is added to its next good sample's step
+        dt = dt + self._skipped_dt
+        self._skipped_dt = np.where(ok, 0.0, dt)
+        if ok.all():
+            return self._step(gyr, acc, mag, dt)
+        # a node with a non-finite sample skips it: its state stays as it was
+        bad = ~ok
+        saved = [(obj, name, getattr(obj, name)[bad].copy()) for obj, name in self._node_arrays()]
+        gyr, acc = gyr.copy(), acc.copy()
+        gyr[bad], acc[bad] = 0.0, [0.0, 0.0, GRAVITY]
+        if mag is not None:
+            mag = mag.copy()
+            mag[bad] = [0.0, 20.0, -40.0]
+        q, p, stance = self._step(gyr, acc, mag, dt)
+        for obj, name, values in saved:
+            getattr(obj, name)[bad] = values
+        q[bad] = self.state.q_world_sensor[bad]
+        p[bad] = self.state.p_world[bad]
+        stance[bad] = False
+        return q, p, stance
+
+    def _step(self, gyr, acc, mag, dt):
         stance = self.detector.update(gyr, acc)
         if isinstance(self.params.filter, eskf.EskfParams):
             q, p = eskf.update(self.state, gyr, acc, mag, dt, stance, self.params.filter)
         else:
             q, p = strapdown.update(self.state, gyr, acc, dt, self.params.filter)
         return q, p, stance
+
+    def _node_arrays(self):
+        """(object, attribute) of every per-node array of the detector and filter state."""
+        out = []
+        todo = [self.detector, self.state, self.state.start]
+        for obj in todo:
+            for name, val in vars(obj).items():
+                if isinstance(val, np.ndarray) and val.shape[:1] == (self.n_nodes,):
+                    out.append((obj, name))
+        return out
 
 
 def estimate_displacement(

@@ -132,3 +132,30 @@ def test_trajectory_metrics_recover_a_rigid_motion():
     mirrored = horizontal_errors(est * [1, -1], ref)  # a reflection is not a rigid motion
     assert mirrored["rmse_m"] > 1.0
     assert path_length(np.array([[0, 0], [3, 4], [3, 0]])) == pytest.approx(9.0)
+
+
+@pytest.mark.parametrize("method", ["imucap", "integrate"])
+def test_streaming_skips_non_finite_samples(method, footshoe_slow):
+    """A node with NaN samples keeps its state over them; the other node is not affected."""
+    gyr, acc, t = (a[:1500] for a in footshoe_slow[:3])
+    dt = np.diff(t, prepend=t[0] - 0.005)
+    clean = DisplacementFilter(1, method)
+    two = DisplacementFilter(2, method)
+    drop = set(range(800, 810)) | {0, 1200}
+    ref = None
+    for k in range(len(t)):
+        g2 = np.stack([gyr[k], gyr[k]])
+        a2 = np.stack([acc[k], acc[k]])
+        if k in drop:
+            g2[1, 0] = np.nan
+        q, p, s = two.update(g2, a2, None, dt[k])
+        qc, pc, sc = clean.update(gyr[k], acc[k], None, dt[k])
+        np.testing.assert_allclose(p[0], pc[0], atol=1e-12)  # node 0 never sees a NaN
+        assert np.all(np.isfinite(q)) and np.all(np.isfinite(p))
+        if k in drop:
+            assert not s[1]
+            if ref is not None:
+                np.testing.assert_array_equal(p[1], ref)  # held
+        ref = p[1].copy()
+    gap = np.linalg.norm(p[1] - pc[0])
+    assert gap < (0.3 if method == "imucap" else 50.0)  # measured 0.10 m: 50 ms lost mid-swing
