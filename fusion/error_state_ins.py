@@ -11,7 +11,8 @@ Error state, 15 values in the paper's order (eq. 10)::
 with the attitude error local to the sensor frame, ``q_true = q_nominal * exp(dtheta)``
 (eq. 11; ``dtheta`` is a rotation vector, twice the vector part of the paper's ``dq``).
 
-Error propagation over one step ``dt`` (Sola 2017, eq. 269, our reading of paper eq. 12)::
+Error propagation over one step ``dt`` (Sola 2017, arXiv:1711.02508, sec. 5.4, local angular
+error; our reading of paper eq. 12)::
 
     dtheta <- Exp(-(y_g - b_g) dt) dtheta - db_g dt
     dv     <- dv - C(q) [y_a - b_a]x dtheta dt - C(q) db_a dt
@@ -221,7 +222,7 @@ def _correct(st: EskfState, idx: np.ndarray, r: np.ndarray, H: np.ndarray, var: 
     dx = (K @ r[..., None])[..., 0]
     IKH = np.eye(15) - K @ H
     P = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ (var[:, None] * np.swapaxes(K, -1, -2))  # Joseph form
-    # inject (paper eq. 13) and reset (Sola eq. 287)
+    # inject (paper eq. 13) and reset (Sola 2017, sec. 6.3)
     st.q_world_sensor[idx] = quat.normalize(quat.mul(st.q_world_sensor[idx], quat.from_rotvec(dx[:, TH])))
     st.b_g[idx] += dx[:, BG]
     st.p_world[idx] += dx[:, S]
