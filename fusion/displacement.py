@@ -26,7 +26,7 @@ from fusion import error_state_ins as eskf
 from fusion import error_state_ins_fast as eskf_fast
 from fusion import strapdown
 from fusion import zero_velocity as zv
-from fusion.orientation import _check, time_steps
+from fusion.orientation import check_imu_arrays, time_steps
 from fusion.signal_model import GRAVITY
 
 __all__ = ["METHODS", "MethodParams", "DisplacementFilter", "estimate_displacement"]
@@ -187,21 +187,10 @@ def estimate_displacement(
     stance : (T,) or (T, N) bool, the zero-velocity flag.
     """
     mp = _method(method, params)
-    gyr = _check("gyr", gyr)
+    gyr, acc, mag, single = check_imu_arrays(gyr, acc, mag)
     T = gyr.shape[0]
-    acc = _check("acc", acc, T)
-    if acc.shape != gyr.shape:
-        raise ValueError(f"acc shape {acc.shape} differs from gyr shape {gyr.shape}")
-    if mag is not None:
-        mag = _check("mag", mag, T)
-        if mag.shape != gyr.shape:
-            raise ValueError(f"mag shape {mag.shape} differs from gyr shape {gyr.shape}")
     if np.any(np.linalg.norm(acc[0], axis=-1) < 1e-6):
         raise ValueError("the first accelerometer sample must be non-zero (it sets the initial attitude)")
-    single = gyr.ndim == 2
-    if single:
-        gyr, acc = gyr[:, None], acc[:, None]
-        mag = None if mag is None else mag[:, None]
     dt = time_steps(T, rate_hz, t)
     N = gyr.shape[1]
     if not fast or not isinstance(mp.filter, eskf.EskfParams):

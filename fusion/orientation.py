@@ -20,7 +20,7 @@ from types import ModuleType
 
 import numpy as np
 
-__all__ = ["METHODS", "estimate_orientation", "OrientationFilter", "method_module", "time_steps"]
+__all__ = ["METHODS", "estimate_orientation", "OrientationFilter", "method_module", "time_steps", "check_imu_arrays"]
 
 #: method name -> module implementing Params, init_state, update, batch
 METHODS: dict[str, str] = {
@@ -73,6 +73,28 @@ def _check(name: str, a, T: int | None = None):
     return a
 
 
+def check_imu_arrays(gyr, acc, mag=None):
+    """Validate batch inputs and bring them to ``(T, N, 3)``.
+
+    Returns ``gyr, acc, mag (or None), single`` where ``single`` says the input was one
+    node ``(T, 3)``. Raises ``ValueError`` naming the array for wrong shapes or NaN.
+    """
+    gyr = _check("gyr", gyr)
+    T = gyr.shape[0]
+    acc = _check("acc", acc, T)
+    if acc.shape != gyr.shape:
+        raise ValueError(f"acc shape {acc.shape} differs from gyr shape {gyr.shape}")
+    if mag is not None:
+        mag = _check("mag", mag, T)
+        if mag.shape != gyr.shape:
+            raise ValueError(f"mag shape {mag.shape} differs from gyr shape {gyr.shape}")
+    single = gyr.ndim == 2
+    if single:
+        gyr, acc = gyr[:, None], acc[:, None]
+        mag = None if mag is None else mag[:, None]
+    return gyr, acc, mag, single
+
+
 def estimate_orientation(
     gyr,
     acc,
@@ -106,19 +128,8 @@ def estimate_orientation(
     (T, 4) or (T, N, 4) array, wxyz, world frame ENU.
     """
     mod = method_module(method)
-    gyr = _check("gyr", gyr)
+    gyr, acc, mag, single = check_imu_arrays(gyr, acc, mag)
     T = gyr.shape[0]
-    acc = _check("acc", acc, T)
-    if acc.shape != gyr.shape:
-        raise ValueError(f"acc shape {acc.shape} differs from gyr shape {gyr.shape}")
-    if mag is not None:
-        mag = _check("mag", mag, T)
-        if mag.shape != gyr.shape:
-            raise ValueError(f"mag shape {mag.shape} differs from gyr shape {gyr.shape}")
-    single = gyr.ndim == 2
-    if single:
-        gyr, acc = gyr[:, None], acc[:, None]
-        mag = None if mag is None else mag[:, None]
     dt = time_steps(T, rate_hz, t)
     dt = np.broadcast_to(dt[:, None], gyr.shape[:2])
     p = mod.Params() if params is None else params
