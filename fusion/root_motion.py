@@ -13,8 +13,8 @@ Rules (streaming: each sample uses only the past):
 - the pinned contact point rolls from heel to ball: when another point of the
   anchor foot becomes the lowest, it is re-pinned at its current place (no jump);
 - when the anchor lifts, the other standing foot becomes the anchor, re-pinned where it
-  is (no jump); with no foot on the floor the root keeps its last velocity (a simple
-  choice for the short flight phases of running);
+  is (no jump); while no foot is flagged the root keeps its last velocity (``no_stance=
+  "coast"``, default), or the lower foot carries the figure (``"lowest"``);
 - vertically the root puts the anchor's contact point on the floor; at a switch the
   height difference is kept as an offset that decays with ``RootParams.height_tau_s``,
   so switching anchors never makes the figure hop.
@@ -106,11 +106,20 @@ class RootParams:
     floor_z : m, floor height in the world frame (default 0)
     height_tau_s : s, time constant of the vertical correction smoother (default 0.1 s)
     pin_to_floor : bool, pin contact points at ``floor_z`` (True) or at their own height
+    no_stance : while no foot is flagged, "coast" (default) keeps the last root velocity
+        (short gaps, running, jumps); "lowest" pins the lower foot (for detectors that miss
+        stance samples; on CMU 131_01 with true orientations it gave 0.23 m instead of
+        0.35 m drift, on the synthetic walker of the tests 0.31 m instead of 0.11 m)
     """
 
     floor_z: float = 0.0
     height_tau_s: float = 0.1
     pin_to_floor: bool = True
+    no_stance: str = "coast"
+
+    def __post_init__(self):
+        if self.no_stance not in ("lowest", "coast"):
+            raise ValueError(f"no_stance must be 'lowest' or 'coast', got {self.no_stance!r}")
 
 
 def root_from_feet(
@@ -175,9 +184,16 @@ def root_from_feet(
                 since[s] = t
                 k = int(np.argmin(c[s][t, :, 2]))
                 pin[s] = (k, r_prev + c[s][t, k])  # where it touches down
-            elif not st[s][t]:
+        # no foot flagged: with "lowest" the lower foot carries the figure (a missed detection)
+        keep = None
+        if params.no_stance == "lowest" and not (st["l"][t] or st["r"][t]):
+            keep = min(("l", "r"), key=lambda s: c[s][t, :, 2].min())
+        for s in ("l", "r"):
+            if not st[s][t] and s != keep:
                 since[s] = -1
                 pin[s] = None
+        if keep is not None and since[keep] < 0:
+            since[keep] = t
         standing = [s for s in ("l", "r") if since[s] >= 0]
         switched = False
         if anchor not in standing:

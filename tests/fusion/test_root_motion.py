@@ -107,3 +107,21 @@ def test_root_is_continuous_when_the_kinematics_disagree_in_double_stance():
     root = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE)
     steps = np.linalg.norm(np.diff(root, axis=0), axis=1)
     assert steps.max() < 2.5 * np.median(steps)  # no jumps at the anchor switches
+
+
+def test_missed_stance_samples_coast_or_pin_the_lower_foot():
+    from fusion.root_motion import RootParams
+    from synthetic_walk import walk_truth
+
+    w = walk_truth()  # swing foot lifted by knee flexion (unlike the compass gait)
+    truth_root = w.p_world_joint[:, 0]
+    gaps = [f.copy() for f in w.stance]
+    for f in gaps:  # the detector misses the first 8 samples of every stance
+        for a in np.flatnonzero(np.diff(f.astype(int)) == 1) + 1:
+            f[a : a + 8] = False
+    for mode, tol in (("coast", 0.1), ("lowest", 0.02)):
+        root = root_from_feet(SK, w.q_world_segment, gaps[0], gaps[1], rate_hz=RATE, params=RootParams(no_stance=mode))
+        err = np.linalg.norm(root[:, :2] - root[0, :2] - (truth_root[:, :2] - truth_root[0, :2]), axis=1).max()
+        assert err < tol, (mode, err)
+    with pytest.raises(ValueError, match="no_stance"):
+        RootParams(no_stance="fly")
