@@ -9,8 +9,9 @@ rotation ``q_parent_child`` is the identity. Geometry is stored in that pose:
   its parent's frame, measured from the parent's origin;
 - ``p_segment_end[i]``: the segment's distal end (m) in its own frame (the tip of a leaf
   segment such as a foot or a fingertip; used for drawing and for lengths);
-- ``sites``: named points fixed to a segment (heel, ball and toe of each foot, top of the
-  head, fingertips): the foot sites are the contact points of :mod:`fusion.root_motion`.
+- ``sites``: named points fixed to a segment (heel, ball and toe of each foot, the front
+  of each knee, top of the head, fingertips): heel, ball and knee are the floor contact
+  points of :mod:`fusion.root_motion`.
 
 The root (pelvis) origin is the midpoint of the two hip joint centres.
 
@@ -184,6 +185,7 @@ class AnthropometricRatios:
     foot_length: float = 0.152  # heel to toe tip
     heel_fraction: float = 0.25  # part of the foot length behind the ankle (modelling choice)
     ball_fraction: float = 0.73  # heel to metatarsal heads, fraction of foot length (choice)
+    knee_front: float = 0.03  # tibial tuberosity ahead of and below the knee joint (choice)
     hip_width: float = 0.100  # between the hip joint centres (choice; bitrochanteric 0.191 is wider)
     pelvis: float = 0.050  # hip joint centres up to the lumbar joint (choice)
     chest: float = 0.238  # lumbar joint to the base of the neck (0.818 - 0.530 - pelvis)
@@ -310,6 +312,8 @@ def build_body(
             Site(f"heel_{s}", f"foot_{s}", (-heel, 0.0, -ah)),
             Site(f"ball_{s}", f"foot_{s}", (ratios.ball_fraction * foot_len - heel, 0.0, -ah)),
             Site(f"toe_{s}", f"foot_{s}", (foot_len - heel, 0.0, -ah)),
+            # front of the shank just below the kneecap: the contact point when kneeling
+            Site(f"knee_{s}", f"shank_{s}", (ratios.knee_front * height_m, 0.0, -ratios.knee_front * height_m)),
         ]
     segments = list(BODY_SEGMENTS)
     if hands:

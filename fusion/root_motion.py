@@ -2,7 +2,7 @@
 
 Inertial suits measure orientations well and positions badly; the figure's translation
 comes instead from the legs' kinematics: while a foot stands on the floor, one of its
-contact points (heel or ball; the lowest at that instant) does not move, so the root
+contact points (heel, ball or knee; the lowest at that instant) does not move, so the root
 is ``p_world_root = p_pin - (p_world_contact - p_world_root)`` evaluated with the pose.
 
 Rules (streaming: each sample uses only the past):
@@ -10,7 +10,7 @@ Rules (streaming: each sample uses only the past):
 - the *anchor* foot is the one that has stood longest; the root follows its pin;
 - a foot that touches down is pinned where it is (its lowest contact point), with the
   height of the floor (``floor_z``) so the figure does not sink or float;
-- the pinned contact point rolls from heel to ball: when another point of the
+- the pinned contact point rolls from heel to ball (or onto the knee): when another point of the
   anchor foot becomes the lowest, it is re-pinned at its current place (no jump);
 - when the anchor lifts, the other standing foot becomes the anchor, re-pinned where it
   is (no jump); while no foot is flagged the root keeps its last velocity (``no_stance=
@@ -35,10 +35,10 @@ from fusion.signal_model import GRAVITY
 
 __all__ = ["RootParams", "StanceParams", "detect_stance", "root_from_feet", "FOOT_SITES"]
 
-#: contact points per side (sites of :func:`fusion.body_model.build_body`): the heel, and the
-#: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend; the
-#: rigid foot's toe tip is for drawing only
-FOOT_SITES = {s: (f"heel_{s}", f"ball_{s}") for s in ("l", "r")}
+#: contact points per side (sites of :func:`fusion.body_model.build_body`): the heel, the
+#: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend, and
+#: the front of the knee (kneeling); the rigid foot's toe tip is for drawing only
+FOOT_SITES = {s: (f"heel_{s}", f"ball_{s}", f"knee_{s}") for s in ("l", "r")}
 
 
 @dataclass(frozen=True)
@@ -137,7 +137,7 @@ def root_from_feet(
     Parameters
     ----------
     skeleton : Skeleton
-        Must have the sites ``heel_<s>`` and ``ball_<s>`` (see :func:`build_body`).
+        Must have the sites ``heel_<s>``, ``ball_<s>`` and ``knee_<s>`` (see :func:`build_body`).
     q_world_segment : (T, S, 4) array
     stance_l, stance_r : (T,) bool arrays
         Per-sample stance flags of each foot.
@@ -160,7 +160,7 @@ def root_from_feet(
         cidx = {s: [site_index[n] for n in FOOT_SITES[s]] for s in ("l", "r")}
     except KeyError as e:
         raise ValueError(f"skeleton has no foot contact site {e.args[0]!r}") from None
-    # contact points relative to the root, (T, 2, 3) per side
+    # contact points relative to the root, (T, 3, 3) per side
     rel = forward_kinematics(skeleton, q).sites
     c = {s: rel[:, cidx[s], :] for s in ("l", "r")}
     dt = 1.0 / rate_hz
