@@ -34,8 +34,9 @@ import math
 from dataclasses import astuple, dataclass, fields
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
+from fusion.kernel_io import prepare, run_batch, run_step
 from fusion.qscalar import qexp_step, qmul, qrot, wrap_pi
 from fusion.lowpass import butter2_coeffs, butter2_init_state, butter2_step, first_order_gain
 
@@ -197,7 +198,13 @@ S_C_REST = 112  # 5: for rest_filter_tau
 S_STARTED = 117  # 0 until the first sample
 S_FLAGS_REST = 118  # diagnostics: rest detected (0/1)
 S_FLAGS_MAGDIST = 119  # diagnostics: magnetic disturbance detected (0/1)
-STATE_SIZE = 120
+# elapsed start-up time of each low-pass group (next to its sample count above)
+S_ACC_LP_T = 120
+S_RGYR_T = 121
+S_RACC_T = 122
+S_MLP_T = 123
+S_LAST_GYR = 124  # 3: last finite gyro sample
+STATE_SIZE = 127
 
 
 @dataclass
@@ -220,27 +227,28 @@ class State:
         return self.rows[:, S_FLAGS_MAGDIST] > 0.5
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _reset_row(s: np.ndarray) -> None:
     s[:] = 0.0
     s[S_QGYR] = 1.0
     s[S_QACC] = 1.0
 
 
-@njit(cache=True)
-def _lp_vec(s, x, n_dim, st, out, n_idx, c, tau, dt):
+@njit(cache=True, error_model="numpy")
+def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, c, tau, dt):
     """Low-pass ``n_dim`` values with VQF-style start-up.
 
-    During the first ``tau`` seconds the output is the running mean of the input, then the
-    Butterworth filter takes over from that mean, so the filter neither lags nor rings at start.
+    During the first ``tau`` seconds (``s[t_idx]``, elapsed; ``s[n_idx]`` samples) the output
+    is the running mean of the input, then the Butterworth filter takes over from that
+    mean, so the filter neither lags nor rings at start.
     """
-    n = s[n_idx]
-    if n * dt < tau:
-        n += 1.0
+    if s[t_idx] < tau:
+        n = s[n_idx] + 1.0
         for i in range(n_dim):
             s[out + i] += (x[i] - s[out + i]) / n
         s[n_idx] = n
-        if n * dt >= tau:
+        s[t_idx] += dt
+        if s[t_idx] >= tau:
             for i in range(n_dim):
                 butter2_init_state(s[out + i], s, st + 2 * i, c)
         return
@@ -248,9 +256,12 @@ def _lp_vec(s, x, n_dim, st, out, n_idx, c, tau, dt):
         s[out + i] = butter2_step(x[i], s, st + 2 * i, c)
 
 
-@njit(cache=True)
-def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
-    """Advance one node by one sample; writes ``q_world_sensor`` (wxyz) into ``out[0:4]``."""
+@njit(cache=True, error_model="numpy")
+def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
+    """Advance one node by one sample; writes ``q_world_sensor`` (wxyz) into ``out[0:4]``.
+
+    ``work`` is scratch space of at least 90 floats (allocated once per batch, not per sample).
+    """
     # ---- time step, coefficients, gaps -------------------------------------------------
     if s[S_STARTED] == 0.0:
         _reset_row(s)
@@ -261,6 +272,21 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
         s[S_BIASP + 4] = p0
         s[S_BIASP + 8] = p0
         s[S_LAST_DT] = -1.0
+    # ---- invalid input: a non-finite gyro sample is replaced by the last good one, a
+    # non-finite accelerometer or magnetometer sample counts as missing, a bad dt skips ----
+    if not (math.isfinite(dt) and dt > 0.0):
+        _output(s, out)
+        return
+    if math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gz):
+        s[S_LAST_GYR] = gx
+        s[S_LAST_GYR + 1] = gy
+        s[S_LAST_GYR + 2] = gz
+    else:
+        gx, gy, gz = s[S_LAST_GYR], s[S_LAST_GYR + 1], s[S_LAST_GYR + 2]
+    if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)):
+        ax = ay = az = 0.0
+    if has_mag and not (math.isfinite(mx) and math.isfinite(my) and math.isfinite(mz)):
+        has_mag = False
     gap = dt > p[P_GAP_TIME]
     if gap:
         # restart the low-pass filters and the fast heading start-up
@@ -268,6 +294,10 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
         s[S_RGYR_N] = 0.0
         s[S_RACC_N] = 0.0
         s[S_MLP_N] = 0.0
+        s[S_ACC_LP_T] = 0.0
+        s[S_RGYR_T] = 0.0
+        s[S_RACC_T] = 0.0
+        s[S_MLP_T] = 0.0
         for i in range(3):
             s[S_ACC_LP + i] = 0.0
             s[S_RGYR + i] = 0.0
@@ -288,7 +318,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
         s[S_LAST_DT] = dt
     c_acc = s[S_C_ACC : S_C_ACC + 5]
     c_rest = s[S_C_REST : S_C_REST + 5]
-    vec = np.empty(9)
+    vec = work[0:9]
 
     # ---- rest detection (gyro) ---------------------------------------------------------
     rest_on = p[P_REST_BIAS] > 0.5 or p[P_MAG_REJ] > 0.5
@@ -297,7 +327,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
         vec[0] = gx
         vec[1] = gy
         vec[2] = gz
-        _lp_vec(s, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, c_rest, p[P_REST_TAU], dt)
+        _lp_vec(s, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, S_RGYR_T, c_rest, p[P_REST_TAU], dt)
         dev = (gx - s[S_RGYR]) ** 2 + (gy - s[S_RGYR + 1]) ** 2 + (gz - s[S_RGYR + 2]) ** 2
         if (
             dev >= (p[P_REST_TH_GYR] * DEG) ** 2
@@ -324,7 +354,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
             vec[0] = ax
             vec[1] = ay
             vec[2] = az
-            _lp_vec(s, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, c_rest, p[P_REST_TAU], dt)
+            _lp_vec(s, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, S_RACC_T, c_rest, p[P_REST_TAU], dt)
             dev = (ax - s[S_RACC]) ** 2 + (ay - s[S_RACC + 1]) ** 2 + (az - s[S_RACC + 2]) ** 2
             if dev >= p[P_REST_TH_ACC] ** 2:
                 s[S_REST_T] = 0.0
@@ -337,7 +367,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
         vec[0] = aI[0]
         vec[1] = aI[1]
         vec[2] = aI[2]
-        _lp_vec(s, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, c_acc, p[P_TAU_ACC], dt)
+        _lp_vec(s, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, c_acc, p[P_TAU_ACC], dt)
         e = qrot(
             s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
             s[S_ACC_LP], s[S_ACC_LP + 1], s[S_ACC_LP + 2],
@@ -359,8 +389,10 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
                 s[S_QACC + i] = q[i] / qn
 
             # ---- gyro bias Kalman filter (3 states, sensor frame) ----------------------
-            if p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5:
-                _bias_update(s, p, ex, ey, dt, vec, bias_clip)
+            # not across a gap, nor while the low-pass restarts: those corrections
+            # re-align the inclination and say nothing about the bias
+            if (p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5) and not gap:
+                _bias_update(s, p, ex, ey, dt, work, bias_clip, s[S_ACC_LP_T] >= p[P_TAU_ACC])
 
     # ---- magnetometer: disturbance detection and heading ------------------------------
     q6 = qmul(
@@ -373,17 +405,27 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
     else:
         s[S_MAG_CORR_RATE] = 0.0
 
+    _output(s, out)
+    s[S_FLAGS_REST] = s[S_REST]
+    s[S_FLAGS_MAGDIST] = s[S_MAG_DIST]
+
+
+@njit(cache=True, error_model="numpy")
+def _output(s, out):
+    """``q_world_sensor = Rz(delta) * q_acc * q_gyr`` into ``out`` (w >= 0)."""
+    q6 = qmul(
+        s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
+        s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
+    )
     hd = 0.5 * s[S_DELTA]
     r = qmul(math.cos(hd), 0.0, 0.0, math.sin(hd), q6[0], q6[1], q6[2], q6[3])
     sign = 1.0 if r[0] >= 0.0 else -1.0
     for i in range(4):
         out[i] = sign * r[i]
-    s[S_FLAGS_REST] = s[S_REST]
-    s[S_FLAGS_MAGDIST] = s[S_MAG_DIST]
 
 
-@njit(cache=True)
-def _bias_update(s, p, ex, ey, dt, vec, bias_clip):
+@njit(cache=True, error_model="numpy")
+def _bias_update(s, p, ex, ey, dt, work, bias_clip, settled):
     """Kalman update of the gyro bias (VQF's scheme, plus the magnetometer's vertical part)."""
     # rotation matrix R(q_6D_sensor) (row-major)
     q = qmul(
@@ -391,7 +433,8 @@ def _bias_update(s, p, ex, ey, dt, vec, bias_clip):
         s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
     )
     w, x, y, z = q[0], q[1], q[2], q[3]
-    R = np.empty(9)
+    vec = work[0:9]
+    R = work[9:18]
     R[0] = 1 - 2 * (y * y + z * z)
     R[1] = 2 * (x * y - w * z)
     R[2] = 2 * (x * z + w * y)
@@ -408,9 +451,11 @@ def _bias_update(s, p, ex, ey, dt, vec, bias_clip):
     tau = p[P_TAU_ACC]
     # R and R b are low-passed like the accelerometer, so that they match its delay
     n0 = s[S_MLP_N]
-    _lp_vec(s, R, 9, S_RLP_ST, S_RLP, S_MLP_N, c_acc, tau, dt)
+    t0 = s[S_MLP_T]
+    _lp_vec(s, R, 9, S_RLP_ST, S_RLP, S_MLP_N, S_MLP_T, c_acc, tau, dt)
     s[S_MLP_N] = n0
-    _lp_vec(s, vec, 3, S_BLP_ST, S_BLP, S_MLP_N, c_acc, tau, dt)
+    s[S_MLP_T] = t0
+    _lp_vec(s, vec, 3, S_BLP_ST, S_BLP, S_MLP_N, S_MLP_T, c_acc, tau, dt)
     Rl = s[S_RLP : S_RLP + 9]
     bl = s[S_BLP : S_BLP + 3]
 
@@ -422,9 +467,9 @@ def _bias_update(s, p, ex, ey, dt, vec, bias_clip):
         if P[4 * i] < p0:
             P[4 * i] += V
 
-    H = np.empty(9)
-    e = np.empty(3)
-    W = np.empty(3)
+    H = work[18:27]
+    e = work[27:30]
+    W = work[30:33]
     use = False
     if s[S_REST] > 0.5 and p[P_REST_BIAS] > 0.5:
         for i in range(3):
@@ -440,7 +485,7 @@ def _bias_update(s, p, ex, ey, dt, vec, bias_clip):
         W[1] = wr
         W[2] = wr
         use = True
-    elif p[P_MOTION_BIAS] > 0.5:
+    elif p[P_MOTION_BIAS] > 0.5 and settled:
         # the inclination correction (rotation vector (ey, -ex, 0) per step) is what the
         # bias error R (b_true - b) failed to turn
         e[0] = -ey / dt + bl[0] - (Rl[0] * b[0] + Rl[1] * b[1] + Rl[2] * b[2])
@@ -467,27 +512,28 @@ def _bias_update(s, p, ex, ey, dt, vec, bias_clip):
         elif e[i] < -bias_clip:
             e[i] = -bias_clip
     # K = P H^T (W + H P H^T)^-1 ; b += K e ; P -= K H P
-    PHt = np.empty(9)
+    PHt = work[33:42]
     for i in range(3):
         for j in range(3):
             PHt[3 * i + j] = P[3 * i] * H[3 * j] + P[3 * i + 1] * H[3 * j + 1] + P[3 * i + 2] * H[3 * j + 2]
-    S = np.empty(9)
+    S = work[42:51]
     for i in range(3):
         for j in range(3):
             S[3 * i + j] = H[3 * i] * PHt[j] + H[3 * i + 1] * PHt[3 + j] + H[3 * i + 2] * PHt[6 + j]
         S[4 * i] += W[i]
-    Si = _inv3(S)
-    K = np.empty(9)
+    Si = work[78:87]
+    _inv3(S, Si)
+    K = work[51:60]
     for i in range(3):
         for j in range(3):
             K[3 * i + j] = PHt[3 * i] * Si[j] + PHt[3 * i + 1] * Si[3 + j] + PHt[3 * i + 2] * Si[6 + j]
     for i in range(3):
         b[i] += K[3 * i] * e[0] + K[3 * i + 1] * e[1] + K[3 * i + 2] * e[2]
-    KH = np.empty(9)
+    KH = work[60:69]
     for i in range(3):
         for j in range(3):
             KH[3 * i + j] = K[3 * i] * H[j] + K[3 * i + 1] * H[3 + j] + K[3 * i + 2] * H[6 + j]
-    Pn = np.empty(9)
+    Pn = work[69:78]
     for i in range(3):
         for j in range(3):
             Pn[3 * i + j] = P[3 * i + j] - (KH[3 * i] * P[j] + KH[3 * i + 1] * P[3 + j] + KH[3 * i + 2] * P[6 + j])
@@ -501,14 +547,13 @@ def _bias_update(s, p, ex, ey, dt, vec, bias_clip):
             b[i] = -bias_clip
 
 
-@njit(cache=True)
-def _inv3(A):
+@njit(cache=True, error_model="numpy")
+def _inv3(A, out):
     a, b, c, d, e, f, g, h, i = A[0], A[1], A[2], A[3], A[4], A[5], A[6], A[7], A[8]
     co0 = e * i - f * h
     co1 = f * g - d * i
     co2 = d * h - e * g
     det = a * co0 + b * co1 + c * co2
-    out = np.empty(9)
     inv = 1.0 / det
     out[0] = co0 * inv
     out[1] = (c * h - b * i) * inv
@@ -519,10 +564,9 @@ def _inv3(A):
     out[6] = co2 * inv
     out[7] = (b * g - a * h) * inv
     out[8] = (a * e - b * d) * inv
-    return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mag_update(s, p, q6, mx, my, mz, dt):
     """Magnetic disturbance detection and the heading correction of VQF, per sample."""
     m = qrot(q6[0], q6[1], q6[2], q6[3], mx, my, mz)
@@ -604,12 +648,12 @@ def _mag_update(s, p, q6, mx, my, mz, dt):
         s[S_MAG_VALID] = 1.0
 
 
-@njit(cache=True)
-def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
-    """Batch over time and nodes: ``gyr (T, N, 3)`` ... ``out (T, N, 4)``."""
+def _run_py(rows, p, gyr, acc, mag, has_mag, dt, out):
+    """Batch over nodes and time: ``gyr (T, N, 3)`` ... ``out (T, N, 4)``; nodes are independent."""
     T, N = gyr.shape[0], gyr.shape[1]
-    for t in range(T):
-        for n in range(N):
+    for n in prange(N):
+        work = np.empty(96)
+        for t in range(T):
             mx = my = mz = 0.0
             if has_mag:
                 mx = mag[t, n, 0]
@@ -619,8 +663,16 @@ def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
                 rows[n], p,
                 gyr[t, n, 0], gyr[t, n, 1], gyr[t, n, 2],
                 acc[t, n, 0], acc[t, n, 1], acc[t, n, 2],
-                mx, my, mz, has_mag, dt[t, n], out[t, n],
+                mx, my, mz, has_mag, dt[t, n], out[t, n], work,
             )
+
+
+#: one thread: streaming steps and small batches
+_run = njit(cache=True, error_model="numpy")(_run_py)
+#: nodes spread over the CPU cores: long batches of several nodes
+_run_parallel = njit(cache=True, error_model="numpy", parallel=True)(_run_py)
+#: below this many node-samples a batch stays on one thread
+PARALLEL_MIN_WORK = 200_000
 
 
 def init_state(n_nodes: int, params: Params = Params()) -> State:
@@ -628,26 +680,12 @@ def init_state(n_nodes: int, params: Params = Params()) -> State:
     return State(rows=np.zeros((n_nodes, STATE_SIZE)))
 
 
-def _prepare(gyr, acc, mag, dt):
-    gyr = np.ascontiguousarray(gyr, dtype=float)
-    acc = np.ascontiguousarray(acc, dtype=float)
-    has_mag = mag is not None
-    mag = np.ascontiguousarray(mag, dtype=float) if has_mag else np.zeros((1, 1, 3))
-    dt = np.ascontiguousarray(np.broadcast_to(np.asarray(dt, dtype=float), gyr.shape[:-1]))
-    return gyr, acc, mag, has_mag, dt
-
-
 def update(state: State, gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
     """One step for all N nodes: inputs ``(N, 3)`` (SI), ``dt`` s (scalar or ``(N,)``).
 
     Returns ``q_world_sensor (N, 4)``.
     """
-    n = len(state.rows)
-    dt = np.broadcast_to(np.asarray(dt, dtype=float), (n,))[None]
-    g, a, m, has_mag, d = _prepare(gyr[None], acc[None], None if mag is None else mag[None], dt)
-    out = np.empty(g.shape[:-1] + (4,))
-    _run(state.rows, params.as_array(), g, a, m, has_mag, d, out)
-    return out[0]
+    return run_step(_run, state.rows, params.as_array(), gyr, acc, mag, dt)
 
 
 def batch(gyr, acc, mag, dt, params: Params = Params(), state: State | None = None) -> np.ndarray:
@@ -655,23 +693,23 @@ def batch(gyr, acc, mag, dt, params: Params = Params(), state: State | None = No
 
     ``state`` (optional) continues from a previous run and is updated in place.
     """
-    g, a, m, has_mag, d = _prepare(gyr, acc, mag, dt)
     if state is None:
-        state = init_state(g.shape[1], params)
-    out = np.empty(g.shape[:-1] + (4,))
-    _run(state.rows, params.as_array(), g, a, m, has_mag, d, out)
-    return out
+        state = init_state(np.shape(gyr)[1], params)
+    T, N = np.shape(gyr)[:2]
+    kernel = _run_parallel if N > 1 and T * N >= PARALLEL_MIN_WORK else _run
+    return run_batch(kernel, state.rows, params.as_array(), gyr, acc, mag, dt)
 
 
 def batch_reference(gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
     """The same computation uncompiled (plain Python and numpy): the reference for tests."""
-    g, a, m, has_mag, d = _prepare(gyr, acc, mag, dt)
+    g, a, m, has_mag, d = prepare(gyr, acc, mag, dt)
     rows = init_state(g.shape[1], params).rows
     out = np.empty(g.shape[:-1] + (4,))
     pa = params.as_array()
+    work = np.empty(96)
     T, N = g.shape[:2]
     for t in range(T):
         for n in range(N):
             mm = m[t, n] if has_mag else np.zeros(3)
-            _step.py_func(rows[n], pa, *g[t, n], *a[t, n], *mm, has_mag, d[t, n], out[t, n])
+            _step.py_func(rows[n], pa, *g[t, n], *a[t, n], *mm, has_mag, d[t, n], out[t, n], work)
     return out
