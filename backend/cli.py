@@ -12,7 +12,7 @@ import sys
 __all__ = ["CliError", "main"]
 
 #: subcommand modules under backend.commands, in the order --help lists them
-COMMANDS = ("demo", "fuse", "simulate", "listen")
+COMMANDS = ("demo", "fuse", "simulate", "listen", "evaluate")
 
 
 class CliError(Exception):

@@ -27,14 +27,18 @@ import numpy as np
 from fusion import quaternion as qt
 from fusion.body_model import Skeleton, build_body
 from fusion.calibration_procedure import calibrate_recording
-from fusion.joint_angles import BODY_JOINTS, joint_angles
+from fusion.joint_angles import BODY_JOINTS, HAND_JOINTS, joint_angles
 from fusion.kinematics import forward_kinematics
 from fusion.node_map import NodeMap, segment_orientations
 from fusion.root_motion import FOOT_SITES, detect_stance, root_from_feet
 from fusion.segments import HAND_SEGMENTS, PARENT
+from fusion.signal_model import GRAVITY
 
 __all__ = [
     "Truth",
+    "LeadIn",
+    "prepend_npose",
+    "true_signals",
     "EvaluationResult",
     "fit_skeleton",
     "joint_angle_rmse_deg",
@@ -52,6 +56,96 @@ class Truth(Protocol):
     segments: tuple[str, ...]
     q_world_segment: np.ndarray  # (T, N, 4)
     p_world_joint: np.ndarray  # (T, N, 3)
+
+
+@dataclass(frozen=True)
+class LeadIn:
+    """A motion with an N-pose hold in front: the truth, its true signals and the phases.
+
+    ``npose``: the samples of the hold; ``clip``: the samples of the original motion (the
+    blend from the N-pose into the clip's first pose lies between them); ``facing_rad``:
+    the heading the N-pose faces (the clip's first pelvis heading).
+    """
+
+    rate_hz: float
+    segments: tuple[str, ...]
+    q_world_segment: np.ndarray
+    p_world_joint: np.ndarray
+    q_segment_sensor: np.ndarray
+    p_segment_sensor: np.ndarray
+    gyr: np.ndarray
+    acc: np.ndarray
+    mag: np.ndarray
+    npose: slice
+    clip: slice
+    facing_rad: float
+
+
+def true_signals(q_world_segment, p_world_joint, q_segment_sensor, p_segment_sensor, rate_hz: float,
+                 field_ut=(0.0, 19.5, -46.0)):
+    """Error-free gyro, accelerometer and magnetometer ``(T, N, 3)`` of nodes on the segments.
+
+    Same conventions as :mod:`fusion.motion_imu`: the gyro is the mean rate over the
+    preceding interval (``gyr[0] = gyr[1]``), the specific force comes from central second
+    differences of the node's own position (lever arm included), the field is uniform.
+    """
+    q = np.asarray(q_world_segment, dtype=float)
+    q_ws = qt.mul(q, q_segment_sensor)
+    ps = np.asarray(p_world_joint, dtype=float) + qt.rotate(q, p_segment_sensor)
+    T = q.shape[0]
+    if T < 3:
+        raise ValueError("need at least 3 samples")
+    gyr = np.empty(q.shape[:-1] + (3,))
+    gyr[1:] = qt.to_rotvec(qt.mul(qt.conj(q_ws[:-1]), q_ws[1:])) * rate_hz
+    gyr[0] = gyr[1]
+    a = np.empty_like(ps)
+    a[1:-1] = (ps[2:] - 2 * ps[1:-1] + ps[:-2]) * rate_hz**2
+    a[0], a[-1] = a[1], a[-2]
+    acc = qt.rotate(qt.conj(q_ws), a + np.array([0.0, 0.0, GRAVITY]))
+    mag = qt.rotate(qt.conj(q_ws), np.asarray(field_ut, dtype=float))
+    return gyr, acc, mag
+
+
+def prepend_npose(motion, *, lead_s: float = 2.0, blend_s: float = 1.0, field_ut=(0.0, 19.5, -46.0)) -> LeadIn:
+    """Put an N-pose hold (``lead_s``) and a smooth blend (``blend_s``) before a motion.
+
+    The suit "holds an N-pose first", as a calibrating actor would: every segment at the
+    clip's first pelvis heading, standing where the clip starts, feet on the clip's floor;
+    then it blends (slerp of orientations, smoothstep of positions) into the clip's first
+    pose. ``motion`` is a :class:`fusion.motion_imu.SuitMotion` (or anything with its
+    ``rate_hz, segments, q_world_segment, p_world_joint, q_segment_sensor,
+    p_segment_sensor``). Signals are recomputed with :func:`true_signals` over the whole.
+    """
+    r = float(motion.rate_hz)
+    segs = tuple(motion.segments)
+    q_clip = np.asarray(motion.q_world_segment, dtype=float)
+    p_clip = np.asarray(motion.p_world_joint, dtype=float)
+    nl, nb = int(round(lead_s * r)), int(round(blend_s * r))
+    if nl < 1:
+        raise ValueError("lead_s must give at least one sample")
+    if "pelvis" not in segs:
+        raise ValueError("the motion needs a pelvis segment")
+    ip = segs.index("pelvis")
+    h0 = float(qt.heading(q_clip[0, ip]))
+    sk = fit_skeleton(segs, q_clip, p_clip)
+    q_n = qt.from_heading(np.full(len(sk.segments), h0))
+    order = [sk.segments.index(s) for s in segs]
+    pj = forward_kinematics(sk, q_n).joints[order]
+    pj = pj - pj[ip] + p_clip[0, ip]
+    feet = [segs.index(f) for f in ("foot_l", "foot_r") if f in segs]
+    if feet:
+        pj[:, 2] += p_clip[0, feet, 2].min() - pj[feet, 2].min()
+    qn = q_n[order]
+    w = np.arange(1, nb + 1) / (nb + 1)
+    w = w * w * (3 - 2 * w)
+    q_bl = qt.slerp(np.broadcast_to(qn, (nb,) + qn.shape), np.broadcast_to(q_clip[0], (nb,) + qn.shape), w[:, None])
+    p_bl = pj + w[:, None, None] * (p_clip[0] - pj)
+    q = np.concatenate([np.broadcast_to(qn, (nl,) + qn.shape), q_bl, q_clip])
+    p = np.concatenate([np.broadcast_to(pj, (nl,) + pj.shape), p_bl, p_clip])
+    q_ss = np.asarray(motion.q_segment_sensor, dtype=float)
+    p_ss = np.asarray(motion.p_segment_sensor, dtype=float)
+    gyr, acc, mag = true_signals(q, p, q_ss, p_ss, r, field_ut)
+    return LeadIn(r, segs, q, p, q_ss, p_ss, gyr, acc, mag, slice(0, nl), slice(nl + nb, len(q)), h0)
 
 
 def fit_skeleton(segments, q_world_segment, p_world_joint, height_m: float | None = None) -> Skeleton:
@@ -170,6 +264,9 @@ class EvaluationResult:
     foot_sliding_cm: dict
     calibration_quality: dict
     orientation_method: str
+    q_world_segment_true: np.ndarray | None = None
+    q_world_segment_est: np.ndarray | None = None
+    skeleton: Skeleton | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -193,6 +290,9 @@ def evaluate(
     method: str = "imucap",
     stance=None,
     skeleton: Skeleton | None = None,
+    clip: slice | None = None,
+    joints=None,
+    node_map: NodeMap | None = None,
 ) -> EvaluationResult:
     """Run the chain on measured signals of the virtual suit and compare with the truth.
 
@@ -206,6 +306,13 @@ def evaluate(
         then ``walk`` is needed for the headings).
     stance : (stance_l, stance_r), optional
         Stance flags (default: :func:`fusion.root_motion.detect_stance` on the feet nodes).
+    clip : slice, optional
+        The samples the figures are computed over (default: all): joint RMSE there, the
+        root track started at the clip's first sample, foot sliding in its stance phases.
+    joints : sequence of JointDef, optional
+        Default: the body joints, plus the finger joints if the suit has finger nodes.
+    node_map : NodeMap, optional
+        Default: one node per segment of ``truth.segments``.
     """
     segs = tuple(truth.segments)
     rate = float(truth.rate_hz)
@@ -215,18 +322,22 @@ def evaluate(
     )  # fmt: skip
     q_nodes = res.segment_orientations(q_ws)
     sk = skeleton if skeleton is not None else fit_skeleton(segs, truth.q_world_segment, truth.p_world_joint)
-    nm = NodeMap(segs)
-    q_est = segment_orientations(nm, sk, q_nodes)
-    q_tru = segment_orientations(nm, sk, np.asarray(truth.q_world_segment, dtype=float))
-    rmse = joint_angle_rmse_deg(sk, q_tru, q_est)
+    nm = node_map if node_map is not None else NodeMap(segs)
+    c = slice(None) if clip is None else clip
+    q_est = segment_orientations(nm, sk, q_nodes)[c]
+    q_tru = segment_orientations(NodeMap(segs), sk, np.asarray(truth.q_world_segment, dtype=float))[c]
+    if joints is None:
+        joints = BODY_JOINTS + (HAND_JOINTS if any(s in HAND_SEGMENTS for s in sk.segments) else ())
+    rmse = joint_angle_rmse_deg(sk, q_tru, q_est, joints)
     if stance is None:
         g_c = np.asarray(gyr) - res.gyro_bias
         fi = [segs.index("foot_l"), segs.index("foot_r")]
         stance = tuple(detect_stance(g_c[:, i], np.asarray(acc)[:, i], rate) for i in fi)
-    p_root_true = np.asarray(truth.p_world_joint, dtype=float)[:, segs.index(sk.segments[0])]
-    root = root_from_feet(sk, q_est, stance[0], stance[1], rate_hz=rate)
+    stance = tuple(np.asarray(f, dtype=bool)[c] for f in stance)
+    p_root_true = np.asarray(truth.p_world_joint, dtype=float)[c, segs.index(sk.segments[0])]
+    root = root_from_feet(sk, q_est, stance[0], stance[1], rate_hz=rate, p_world_root0=p_root_true[0])
     drift = root_drift_m(p_root_true, root)
     # sliding is judged in the true stance phases (the estimate pins its own stance exactly)
     st_true = true_stance(sk, q_tru, p_root_true, rate)
     slide = foot_sliding_cm(sk, q_est, root, st_true[0], st_true[1])
-    return EvaluationResult(rmse, drift, slide, res.quality, method)
+    return EvaluationResult(rmse, drift, slide, res.quality, method, q_tru, q_est, sk)

@@ -5,7 +5,7 @@ from fusion import quaternion as qt
 from fusion.calibration import CalibrationRefused, CalibrationResult
 from fusion.calibration_procedure import calibrate_recording
 from fusion.segments import BODY_SEGMENTS
-from test_mounting_calibration import RATE, Suit
+from tests.fusion.test_mounting_calibration import RATE, Suit
 
 
 def _recording(seed):

@@ -1,0 +1,148 @@
+"""``imucap evaluate``: the whole chain on a virtual suit, scored against the motion's truth.
+
+The virtual suit (``fusion.motion_imu``) wears the motion with random mountings; it holds
+an N-pose for 2 s first (``fusion.evaluation.prepend_npose``); the MPU9250 error model
+adds noise and bias (``fusion.signal_model``); then calibration (gyro bias and N-pose
+mounting, facing entered), orientation filter, skeleton and root motion run as on a real
+suit, and the figures of ``fusion.evaluation`` are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="score calibration, fusion and skeleton on a virtual suit against a BVH motion",
+        description=(
+            "Run the virtual suit offline on a BVH motion (noise, bias and random mounting rotations "
+            "on), a simulated calibration (the suit holds an N-pose first), the fusion and the "
+            "skeleton, and print the error against the motion's own truth: joint-angle RMSE per "
+            "joint (deg), root horizontal drift (m), foot sliding during stance (cm), and the "
+            "calibration's quality figures."
+        ),
+    )
+    p.add_argument("--motion", type=Path, default=None, help="BVH file (default: the shipped CMU 131_01 walk)")
+    p.add_argument("--seed", type=int, default=0, help="random seed: mounting, noise, bias (default 0)")
+    p.add_argument("--hands", action="store_true", help="nodes on every phalanx too (procedural fingers if the BVH has none)")
+    p.add_argument("--method", default="imucap", help="orientation method (default imucap)")
+    p.add_argument("--rate", type=float, default=100.0, help="node sample rate, Hz (default 100)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", type=Path, default=None,
+                   help="save the paper's Fig. 25 as PNG: elbow flexion, truth vs this method vs the complementary filter")
+    p.set_defaults(func=run)
+
+
+def evaluate_motion(motion_path: Path, *, seed: int = 0, hands: bool = False, method: str = "imucap",
+                    rate_hz: float = 100.0):
+    """Returns ``(EvaluationResult, LeadIn, measured signals)``; raises ValueError on bad input."""
+    import numpy as np
+
+    from fusion.bvh import parse_bvh
+    from fusion.evaluation import evaluate, prepend_npose
+    from fusion.motion_imu import MotionImuParams, suit_motion
+    from fusion.node_map import default_node_map
+    from fusion.signal_model import SensorParams, simulate_signals
+
+    bvh = parse_bvh(motion_path.read_text())
+    rng = np.random.default_rng(seed)
+    motion = suit_motion(bvh, MotionImuParams(rate_hz=rate_hz, hands=hands), rng=rng)
+    lead = prepend_npose(motion)
+    sig = simulate_signals(lead.gyr, lead.acc, lead.mag, rate_hz=rate_hz, params=SensorParams(), rng=rng)
+    res = evaluate(
+        lead, sig.gyr, sig.acc, sig.mag, npose=lead.npose, facing_rad=lead.facing_rad, method=method,
+        clip=lead.clip, node_map=default_node_map("full") if hands else None,
+    )  # fmt: skip
+    return res, lead, sig
+
+
+def _summary(d: dict) -> dict:
+    q = d["calibration_quality"]
+    out = {}
+    if "gyro_bias" in q:
+        out["gyro_noise_deg_s_max"] = round(max(q["gyro_bias"]["noise_deg_s"]), 3)
+        out["still_rotation_deg_s_max"] = round(max(q["gyro_bias"]["spread_deg_s"]), 2)
+    if "npose" in q:
+        out["npose_motion_deg_max"] = round(max(q["npose"]["motion_deg"]), 2)
+        out["npose_tilt_correction_deg_max"] = round(max(q["npose"]["tilt_correction_deg"]), 2)
+    if "heading" in q:
+        out["heading_mode"] = q["heading"]["mode"]
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from backend.cli import CliError
+    from backend.virtual_suit import DEMO_MOTION
+    from fusion.orientation import METHODS
+
+    motion = args.motion or DEMO_MOTION
+    if not motion.is_file():
+        raise CliError(f"motion file {motion} not found")
+    if args.method not in METHODS:
+        raise CliError(f"unknown method {args.method!r}; choose one of {', '.join(METHODS)}")
+    if args.plot is not None and not args.plot.parent.is_dir():
+        raise CliError(f"folder of --plot {args.plot.parent} does not exist")
+    try:
+        res, lead, sig = evaluate_motion(motion, seed=args.seed, hands=args.hands, method=args.method, rate_hz=args.rate)
+    except ValueError as exc:  # includes CalibrationRefused
+        raise CliError(str(exc)) from None
+    d = res.to_dict()
+    d["motion"] = str(motion)
+    d["seed"] = args.seed
+    d["calibration_summary"] = _summary(d)
+    if args.plot is not None:
+        _plot(args.plot, res, lead, sig, args.method)
+        d["plot"] = str(args.plot)
+    if args.json:
+        print(json.dumps(d))
+        return 0
+    print(f"imucap evaluate: {motion.name}, seed {args.seed}, method {args.method}, {len(lead.segments)} nodes")
+    print(f"{'joint':<22} {'angle 1':>8} {'angle 2':>8} {'angle 3':>8}   (RMSE, deg; names in docs/joint_angles.md)")
+    from fusion.joint_angles import ALL_JOINTS
+
+    names = {j.name: j.names for j in ALL_JOINTS}
+    for j, v in d["joint_rmse_deg"].items():
+        print(f"{j:<22} {v[0]:8.2f} {v[1]:8.2f} {v[2]:8.2f}   {'/'.join(names[j])}")
+    print(f"root horizontal drift over the clip: {d['root_drift_m']:.3f} m")
+    fs = d["foot_sliding_cm"]
+    print(f"foot sliding in stance: median {fs['median']:.2f} cm, max {fs['max']:.2f} cm over {fs['phases']} stance phases")
+    print("calibration: " + ", ".join(f"{k} {v}" for k, v in d["calibration_summary"].items()))
+    return 0
+
+
+def _plot(path: Path, res, lead, sig, method: str) -> None:
+    """Paper Fig. 25: elbow angle over time, truth against ``method`` against the paper's
+    complementary filter (same calibration, orientation method ``cf``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from fusion.evaluation import evaluate
+    from fusion.joint_angles import joint_angles
+
+    cf = evaluate(lead, sig.gyr, sig.acc, sig.mag, npose=lead.npose, facing_rad=lead.facing_rad,
+                  method="cf", clip=lead.clip)  # fmt: skip
+    sk = res.skeleton
+    t = np.arange(res.q_world_segment_true.shape[0]) / lead.rate_hz
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    for ax, side in zip(axes, "lr"):
+        j = f"elbow_{side}"
+        for q, label, style in ((res.q_world_segment_true, "truth (motion capture)", "k-"),
+                                (res.q_world_segment_est, f"imucap ({method})", "C0-"),
+                                (cf.q_world_segment_est, "complementary filter (cf)", "C3--")):  # fmt: skip
+            ax.plot(t, np.rad2deg(joint_angles(sk, q)[j][:, 0]), style, lw=1, label=label)
+        r1 = res.joint_rmse_deg[j][0]
+        r2 = cf.joint_rmse_deg[j][0]
+        ax.set_title(f"{j} flexion: RMSE {method} {r1:.2f} deg, cf {r2:.2f} deg", fontsize=10)
+        ax.set_ylabel("deg")
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("time in the clip (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

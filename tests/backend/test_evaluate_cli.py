@@ -1,0 +1,46 @@
+"""``imucap evaluate`` on the shipped CMU 131_01 clip (backend/data, no ../shared)."""
+
+import json
+
+import pytest
+
+from backend.cli import main
+
+
+@pytest.fixture(scope="module")
+def report():
+    import io
+    from contextlib import redirect_stdout
+
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        assert main(["evaluate", "--json", "--seed", "3"]) == 0
+    return json.loads(buf.getvalue())
+
+
+def test_joint_angles_meet_the_targets(report):
+    r = report["joint_rmse_deg"]
+    assert len(r) == 14
+    for j in ("knee_l", "knee_r", "elbow_l", "elbow_r"):
+        assert r[j][0] <= 3.0, (j, r[j])
+    for j, v in r.items():
+        assert max(v) <= 5.0, (j, v)
+
+
+def test_root_and_feet_are_reported(report):
+    # measured 0.29-0.33 m over the clip for seeds 0-3; the 0.10 m target is not met: the
+    # clip's own feet skate (see docs/skeleton.md, "Root motion on CMU 131_01")
+    assert report["root_drift_m"] < 0.5
+    assert report["foot_sliding_cm"]["phases"] > 10
+    assert report["foot_sliding_cm"]["median"] < 2.0
+    q = report["calibration_summary"]
+    assert q["heading_mode"] == "shared" and q["npose_motion_deg_max"] < 3.0
+
+
+def test_human_output_and_errors(capsys, tmp_path):
+    assert main(["evaluate", "--seed", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "knee_l" in out and "root horizontal drift" in out
+    assert main(["evaluate", "--motion", str(tmp_path / "missing.bvh")]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert main(["evaluate", "--method", "nope"]) == 2
