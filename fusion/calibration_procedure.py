@@ -11,6 +11,10 @@ their sample ranges here:
 - ``tpose``: optional, arms out sideways: the facing of the arm nodes (used instead of
   the walk for them).
 
+Without magnetometers, the walk also refines the facing of the nodes below the knees and
+elbows: those joints are nearly hinges, so the child's facing is the one that makes the
+joint turn about its flexion axis.
+
 Without magnetometer data every node keeps its own heading reference (``per_node``);
 with it all nodes share north (``shared``) and the facing comes from the pelvis walk
 (or ``facing_rad`` if given, then no walk is needed).
@@ -30,11 +34,15 @@ from fusion.mounting_calibration import (
     facing_from_tpose,
     facing_from_walk,
     heading_alignment,
+    hinge_facing,
     mean_orientation,
     npose_mounting,
 )
 
-__all__ = ["ARM_SEGMENTS", "calibrate_recording"]
+__all__ = ["ARM_SEGMENTS", "HINGES", "calibrate_recording"]
+
+#: (parent, child) joints that are hinges enough to refine the child's facing (knee, elbow)
+HINGES = (("thigh_l", "shank_l"), ("thigh_r", "shank_r"), ("upper_arm_l", "forearm_l"), ("upper_arm_r", "forearm_r"))
 
 #: segments whose facing a T-pose gives (they turn about the forward axis)
 ARM_SEGMENTS = {f"{s}_{side}": side for s in ("upper_arm", "forearm", "hand") for side in ("l", "r")}
@@ -64,6 +72,7 @@ def calibrate_recording(
     mag_windows: Mapping[int, slice] | slice | None = None,
     facing_rad: float | None = None,
     reference: str = "pelvis",
+    hinges=HINGES,
     q_world_sensor=None,
     method: str = "imucap",
     bias_params: GyroBiasParams = GyroBiasParams(),
@@ -90,6 +99,9 @@ def calibrate_recording(
     reference : str
         The node whose heading defines the world in per-node mode, and whose walk gives
         the facing in shared mode.
+    hinges : sequence of (parent, child)
+        Per-node mode with a walk: refine the child's facing so that the joint turns
+        about its hinge axis during the walk (:func:`fusion.mounting_calibration.hinge_facing`).
     q_world_sensor : (T, N, 4) array, optional
         Orientations already estimated from the corrected signals; otherwise
         ``fusion.estimate_orientation(method=method)`` runs here.
@@ -191,4 +203,20 @@ def calibrate_recording(
     npr = npose_mounting(q[npose], used, acc=acc[npose], node_names=segments, params=mounting_params)
     quality["npose"] = npr.quality()
     result = result.replace(q_segment_sensor=npr.q_segment_sensor, q_world_ref=q_ref, quality=quality)
+
+    # 7. hinge refinement of the children's facing (per-node mode, from the walk)
+    todo = [(segments.index(p), segments.index(c)) for p, c in hinges if p in segments and c in segments]
+    if mode == "per_node" and walk is not None and todo:
+        q_seg = result.segment_orientations(q[walk])
+        q_np_mean = mean_orientation(q[npose])
+        hq = {}
+        for ip, ic in todo:
+            h = hinge_facing(q_seg[:, ip], q[walk][:, ic], q_np_mean[ic], float(used[ic]), float(used[ref]),
+                             rate_hz=rate_hz)  # fmt: skip
+            used[ic] = h.facing_rad
+            hq[segments[ic]] = {"correction_deg": round(float(np.rad2deg(h.correction_rad)), 2),
+                                "off_axis_before": round(h.off_axis_before, 3), "off_axis": round(h.off_axis, 3)}  # fmt: skip
+        _, q_ref, _ = heading_alignment(used, mode=mode, reference=ref)
+        npr = npose_mounting(q[npose], used, acc=acc[npose], node_names=segments, params=mounting_params)
+        result = result.replace(q_segment_sensor=npr.q_segment_sensor, q_world_ref=q_ref, quality={"hinges": hq})
     return result, q

@@ -56,6 +56,8 @@ __all__ = [
     "facing_from_tpose",
     "heading_alignment",
     "circular_mean",
+    "HingeResult",
+    "hinge_facing",
 ]
 
 
@@ -394,3 +396,94 @@ def heading_alignment(facing_rad, *, mode: str, reference: int | None = 0, use=N
             ref = f[reference]
         return f.copy(), qt.from_heading(ref - f), 0.0
     raise ValueError(f"mode must be 'shared' or 'per_node', got {mode!r}")
+
+
+@dataclass(frozen=True)
+class HingeResult:
+    """Facing of a hinge joint's child node that makes the joint turn about its hinge.
+
+    ``facing_rad``: the corrected facing (child node's reference); ``correction_rad``: the
+    change from the facing it started from; ``off_axis``: RMS of the relative angular rate
+    off the hinge axis over its RMS on it, after (``off_axis``) and before
+    (``off_axis_before``) the correction (quality: small is a clean hinge).
+    """
+
+    facing_rad: float
+    correction_rad: float
+    off_axis: float
+    off_axis_before: float
+
+
+def _child_segment(q_world_sensor, q_npose_mean, facing, facing_ref):
+    """``q_world_segment`` of a per-node-calibrated child for a trial facing (see module doc)."""
+    return qt.mul(
+        qt.mul(qt.from_heading(facing_ref - facing), q_world_sensor),
+        qt.mul(qt.conj(q_npose_mean), qt.from_heading(facing)),
+    )
+
+
+def hinge_facing(
+    q_world_parent,
+    q_world_sensor_child,
+    q_npose_child,
+    facing_child: float,
+    facing_ref: float,
+    *,
+    rate_hz: float,
+    axis=(0.0, 1.0, 0.0),
+    search_rad: float = np.deg2rad(60.0),
+) -> HingeResult:
+    """Refine the facing of a node below a hinge joint (knee, elbow) from motion.
+
+    A hinge turns only about its axis (y, flexion, for the knee and the elbow), so the
+    child's rotation relative to the parent, seen in the child's frame, has no angular
+    rate off that axis. A wrong facing of the child node tilts that rate out of the axis;
+    this searches the facing (a grid of 2 deg over ``+-search_rad``, then a local refine)
+    that minimises the off-axis rate. A facing turned by 180 deg is a hinge too (about
+    -y), so the search stays within ``search_rad`` (default 60 deg) of the given facing,
+    which must come from the walk or the T-pose. Per-node heading mode (6D) only: the facing enters
+    both the mounting and the heading reference of the node, as in
+    :func:`heading_alignment`.
+
+    Parameters
+    ----------
+    q_world_parent : (T, 4) array
+        The parent segment's calibrated orientation over a motion with the joint moving
+        (walking, arm swings).
+    q_world_sensor_child : (T, 4) array
+        The child node's filter output over the same samples.
+    q_npose_child : (4,) array
+        The child node's mean orientation in the N-pose (:func:`mean_orientation`).
+    facing_child, facing_ref : float
+        The child's current facing and the reference node's facing, rad.
+    """
+    qp = np.asarray(q_world_parent, dtype=float)
+    qs = np.asarray(q_world_sensor_child, dtype=float)
+    if qp.ndim != 2 or qp.shape[-1] != 4 or qs.shape != qp.shape:
+        raise ValueError(f"two (T, 4) arrays expected, got {qp.shape}, {qs.shape}")
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    step = max(1, int(round(rate_hz / 50.0)))  # 50 Hz is plenty for the rate directions
+    qp, qs = qp[::step], qs[::step]
+    qpc_conj_parent = qt.conj(qp)
+
+    def off_axis(f):
+        qc = _child_segment(qs, q_npose_child, f, facing_ref)
+        rel = qt.mul(qpc_conj_parent, qc)
+        w = qt.to_rotvec(qt.mul(qt.conj(rel[:-1]), rel[1:]))  # child frame
+        on = w @ a
+        off = w - on[:, None] * a
+        return float(np.sqrt(np.mean(np.sum(off**2, axis=1)) / max(np.mean(on**2), 1e-18)))
+
+    grid = facing_child + np.arange(-search_rad, search_rad + 1e-9, np.deg2rad(2.0))
+    costs = np.array([off_axis(f) for f in grid])
+    best = grid[int(np.argmin(costs))]
+    lo, hi = best - np.deg2rad(2.0), best + np.deg2rad(2.0)
+    for _ in range(20):  # golden-section refine
+        m1, m2 = lo + 0.382 * (hi - lo), lo + 0.618 * (hi - lo)
+        if off_axis(m1) < off_axis(m2):
+            hi = m2
+        else:
+            lo = m1
+    f = 0.5 * (lo + hi)
+    return HingeResult(float(_wrap(f)), float(_wrap(f - facing_child)), off_axis(f), off_axis(facing_child))

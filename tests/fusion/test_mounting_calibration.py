@@ -157,3 +157,21 @@ def test_refuses_a_tpose_without_raised_arms():
     m = mean_orientation(q_np)[3:4]
     with pytest.raises(CalibrationRefused, match="raise both arms"):
         facing_from_tpose(m, m, ["l"])
+
+
+@pytest.mark.parametrize("err_deg", [0.0, 15.0, -40.0])
+def test_hinge_facing_recovers_a_knee_node_heading(err_deg):
+    from fusion.mounting_calibration import hinge_facing
+    from tests.fusion.synthetic_walk import walk_truth
+
+    w = walk_truth()
+    rng = np.random.default_rng(5)
+    delta = rng.uniform(-np.pi, np.pi, len(w.segments))  # every node's own heading reference
+    q_node = qt.mul(qt.from_heading(delta), qt.mul(w.q_world_segment, w.q_segment_sensor))
+    ip, ic = w.segments.index("thigh_l"), w.segments.index("shank_l")
+    q_parent = qt.mul(qt.from_heading(np.full(len(q_node), delta[0])), w.q_world_segment[:, ip])
+    qn = mean_orientation(q_node[w.npose, ic])
+    h = hinge_facing(q_parent, q_node[:, ic], qn, delta[ic] + np.deg2rad(err_deg), delta[0], rate_hz=RATE)
+    err = np.rad2deg((h.facing_rad - delta[ic] + np.pi) % (2 * np.pi) - np.pi)
+    assert abs(err) < 0.5
+    assert h.off_axis < 0.01 and (err_deg == 0 or h.off_axis_before > 0.1)
