@@ -33,7 +33,7 @@ from fusion.body_model import Skeleton
 from fusion.kinematics import forward_kinematics
 from fusion.signal_model import GRAVITY
 
-__all__ = ["RootParams", "StanceParams", "detect_stance", "root_from_feet", "FOOT_SITES"]
+__all__ = ["RootParams", "StanceParams", "detect_stance", "root_from_feet", "RootTracker", "FOOT_SITES"]
 
 #: contact points per side (sites of :func:`fusion.body_model.build_body`): the heel, the
 #: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend, and
@@ -155,74 +155,113 @@ def root_from_feet(
             raise ValueError(f"stance_{s} must have shape ({T},), got {f.shape}")
     if rate_hz <= 0:
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")
-    site_index = {n.name: k for k, n in enumerate(skeleton.sites)}
-    try:
-        cidx = {s: [site_index[n] for n in FOOT_SITES[s]] for s in ("l", "r")}
-    except KeyError as e:
-        raise ValueError(f"skeleton has no foot contact site {e.args[0]!r}") from None
-    # contact points relative to the root, (T, 3, 3) per side
-    rel = forward_kinematics(skeleton, q).sites
-    c = {s: rel[:, cidx[s], :] for s in ("l", "r")}
+    tracker = RootTracker(skeleton, params=params, p_world_root0=p_world_root0)
+    rel = forward_kinematics(skeleton, q).sites  # contact points relative to the root
+    c_l, c_r = rel[:, tracker._cidx["l"]], rel[:, tracker._cidx["r"]]
     dt = 1.0 / rate_hz
-    alpha = 1.0 - np.exp(-dt / params.height_tau_s) if params.height_tau_s > 0 else 1.0
-
     root = np.empty((T, 3))
-    if p_world_root0 is None:
-        lowest = min(c["l"][0, :, 2].min(), c["r"][0, :, 2].min())
-        r = np.array([0.0, 0.0, params.floor_z - lowest])
-    else:
-        r = np.asarray(p_world_root0, dtype=float).reshape(3).copy()
-    vel = np.zeros(3)
-    z_off = 0.0  # decaying vertical offset that keeps the root continuous at switches
-    since = {"l": -1, "r": -1}  # sample at which the current stance began
-    pin: dict[str, tuple[int, np.ndarray] | None] = {"l": None, "r": None}
-    anchor: str | None = None
     for t in range(T):
-        r_prev = r
+        root[t] = tracker._step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt)
+    return root
+
+
+class RootTracker:
+    """Streaming :func:`root_from_feet`: one :meth:`update` per sample, same result.
+
+    >>> tracker = RootTracker(skeleton)
+    >>> p_world_root = tracker.update(q_world_segment, stance_l, stance_r, dt)  # (S, 4) -> (3,)
+    """
+
+    def __init__(self, skeleton: Skeleton, *, params: RootParams = RootParams(), p_world_root0=None):
+        self.skeleton = skeleton
+        self.params = params
+        site_index = {n.name: k for k, n in enumerate(skeleton.sites)}
+        try:
+            self._cidx = {s: [site_index[n] for n in FOOT_SITES[s]] for s in ("l", "r")}
+        except KeyError as e:
+            raise ValueError(f"skeleton has no foot contact site {e.args[0]!r}") from None
+        self._r0 = None if p_world_root0 is None else np.asarray(p_world_root0, dtype=float).reshape(3).copy()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the track; the next update starts it again."""
+        self.t = 0  # samples seen
+        self.p_world_root: np.ndarray | None = None if self._r0 is None else self._r0.copy()
+        self.velocity = np.zeros(3)
+        self.anchor: str | None = None
+        self._z_off = 0.0  # decaying vertical offset that keeps the root continuous at switches
+        self._since = {"l": -1, "r": -1}  # sample at which the current stance began
+        self._pin: dict[str, tuple[int, np.ndarray] | None] = {"l": None, "r": None}
+
+    def update(self, q_world_segment, stance_l: bool, stance_r: bool, dt: float) -> np.ndarray:
+        """Root position (3,) m for one sample of ``q_world_segment (S, 4)``; ``dt`` in s."""
+        q = np.asarray(q_world_segment, dtype=float)
+        if q.shape != (len(self.skeleton.segments), 4):
+            raise ValueError(f"q_world_segment must have shape ({len(self.skeleton.segments)}, 4), got {q.shape}")
+        if not dt > 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        rel = forward_kinematics(self.skeleton, q[None]).sites[0]
+        return self._step(rel[self._cidx["l"]], rel[self._cidx["r"]], bool(stance_l), bool(stance_r), float(dt))
+
+    def _step(self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float) -> np.ndarray:
+        """One sample; ``c_*`` are the contact points relative to the root, (K, 3)."""
+        prm = self.params
+        c = {"l": c_l, "r": c_r}
+        st = {"l": st_l, "r": st_r}
+        t = self.t
+        if self.p_world_root is None:
+            lowest = min(c_l[:, 2].min(), c_r[:, 2].min())
+            self.p_world_root = np.array([0.0, 0.0, prm.floor_z - lowest])
+        r_prev = self.p_world_root
+        since, pin = self._since, self._pin
         for s in ("l", "r"):
-            if st[s][t] and since[s] < 0:
+            if st[s] and since[s] < 0:
                 since[s] = t
-                k = int(np.argmin(c[s][t, :, 2]))
-                pin[s] = (k, r_prev + c[s][t, k])  # where it touches down
+                k = int(np.argmin(c[s][:, 2]))
+                pin[s] = (k, r_prev + c[s][k])  # where it touches down
         # no foot flagged: with "lowest" the lower foot carries the figure (a missed detection)
         keep = None
-        if params.no_stance == "lowest" and not (st["l"][t] or st["r"][t]):
-            keep = min(("l", "r"), key=lambda s: c[s][t, :, 2].min())
+        if prm.no_stance == "lowest" and not (st_l or st_r):
+            keep = min(("l", "r"), key=lambda s: c[s][:, 2].min())
         for s in ("l", "r"):
-            if not st[s][t] and s != keep:
+            if not st[s] and s != keep:
                 since[s] = -1
                 pin[s] = None
         if keep is not None and since[keep] < 0:
             since[keep] = t
         standing = [s for s in ("l", "r") if since[s] >= 0]
         switched = False
+        anchor = self.anchor
         if anchor not in standing:
             switched = True
             anchor = min(standing, key=lambda s: since[s]) if standing else None
             if anchor is not None:  # re-pin where the new anchor is now: no jump
-                k = int(np.argmin(c[anchor][t, :, 2]))
-                pin[anchor] = (k, r_prev + c[anchor][t, k])
+                k = int(np.argmin(c[anchor][:, 2]))
+                pin[anchor] = (k, r_prev + c[anchor][k])
         if anchor is None:
-            r = r_prev + vel * dt
+            r = r_prev + self.velocity * dt
         else:
             k, p = pin[anchor]
-            k_low = int(np.argmin(c[anchor][t, :, 2]))
+            k_low = int(np.argmin(c[anchor][:, 2]))
             if k_low != k:  # roll over heel -> ball, the new point pinned where it is
-                p = p - c[anchor][t, k] + c[anchor][t, k_low]
+                p = p - c[anchor][k] + c[anchor][k_low]
                 k = k_low
                 pin[anchor] = (k, p)
                 switched = True
-            r = p - c[anchor][t, k]
-            if params.pin_to_floor:
-                z_exact = params.floor_z - c[anchor][t, k, 2]
-                if switched and t > 0:
-                    z_off = r_prev[2] - z_exact
-                elif t == 0:
-                    z_off = 0.0
+            r = p - c[anchor][k]
+            if prm.pin_to_floor:
+                z_exact = prm.floor_z - c[anchor][k, 2]
+                if t == 0:
+                    self._z_off = 0.0
+                elif switched:
+                    self._z_off = r_prev[2] - z_exact
                 else:
-                    z_off *= 1.0 - alpha
-                r[2] = z_exact + z_off
+                    alpha = 1.0 - np.exp(-dt / prm.height_tau_s) if prm.height_tau_s > 0 else 1.0
+                    self._z_off *= 1.0 - alpha
+                r[2] = z_exact + self._z_off
         if t > 0:
-            vel = (r - r_prev) / dt
-        root[t] = r
-    return root
+            self.velocity = (r - r_prev) / dt
+        self.anchor = anchor
+        self.p_world_root = r
+        self.t = t + 1
+        return r.copy()

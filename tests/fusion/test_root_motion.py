@@ -125,3 +125,15 @@ def test_missed_stance_samples_coast_or_pin_the_lower_foot():
         assert err < tol, (mode, err)
     with pytest.raises(ValueError, match="no_stance"):
         RootParams(no_stance="fly")
+
+
+def test_streaming_tracker_matches_the_batch():
+    from fusion.root_motion import RootTracker
+
+    q, stance = _compass_gait(steps=3)
+    batch = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE)
+    tr = RootTracker(SK)
+    stream = np.array([tr.update(q[t], stance["l"][t], stance["r"][t], 1 / RATE) for t in range(len(q))])
+    np.testing.assert_allclose(stream, batch, atol=1e-12)
+    tr.reset()
+    assert tr.p_world_root is None and tr.anchor is None
