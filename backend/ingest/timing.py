@@ -217,6 +217,7 @@ class ReorderBuffer:
         self.restart_window = restart_window
         self.next_seq: int | None = None
         self.held: dict[int, tuple[float, object]] = {}
+        self._held_dups: dict[int, list] = {}  # copies of held datagrams, released after them
         self.lost = 0
         self.reordered = 0
         self.restarts = 0
@@ -230,8 +231,7 @@ class ReorderBuffer:
         (the caller saw the gateway clock go back)."""
         if restart and self.next_seq is not None:
             self.restarts += 1
-            out = [v for _, (_, v) in sorted(self.held.items(), key=lambda kv: self._diff(kv[0], self.next_seq))]
-            self.held.clear()
+            out = self._pop_all(sorted(self.held, key=lambda k: self._diff(k, self.next_seq)))
             self.next_seq = (seq + 1) & 0xFFFFFFFF
             return out + [("restart", item)]
         if self.next_seq is None:
@@ -246,30 +246,36 @@ class ReorderBuffer:
         if d < 0:
             if -d > self.restart_window:
                 self.restarts += 1
-                out = [v for _, (_, v) in sorted(self.held.items())]
-                self.held.clear()
+                out = self._pop_all(sorted(self.held))
                 self.next_seq = (seq + 1) & 0xFFFFFFFF
                 return out + [("restart", item)]
             self.reordered += 1
             return [item]
         if d > self.restart_window:  # far ahead: a restart (or a long outage); do not wait
             self.restarts += 1
-            out = [v for _, (_, v) in sorted(self.held.items(), key=lambda kv: self._diff(kv[0], self.next_seq))]
-            self.held.clear()
+            out = self._pop_all(sorted(self.held, key=lambda k: self._diff(k, self.next_seq)))
             self.next_seq = (seq + 1) & 0xFFFFFFFF
             return out + [("restart", item)]
         if self.jitter_buffer_s <= 0:
             self.lost += d
             self.next_seq = (seq + 1) & 0xFFFFFFFF
             return [item]
-        if seq not in self.held:
+        if seq in self.held:  # a copy of a held datagram: pass it on after the original,
+            self._held_dups.setdefault(seq, []).append(item)  # so its samples count as duplicates
+        else:
             self.held[seq] = (now, item)
         return self.flush(now)
+
+    def _pop(self, seq: int) -> list:
+        return [self.held.pop(seq)[1]] + self._held_dups.pop(seq, [])
+
+    def _pop_all(self, seqs) -> list:
+        return [x for s in list(seqs) for x in self._pop(s)]
 
     def _drain(self) -> list:
         out = []
         while self.next_seq in self.held:
-            out.append(self.held.pop(self.next_seq)[1])
+            out += self._pop(self.next_seq)
             self.next_seq = (self.next_seq + 1) & 0xFFFFFFFF
         return out
 
