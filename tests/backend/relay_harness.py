@@ -1,0 +1,92 @@
+"""virtual suit -> FaultRelay -> UdpSource -> Ingest, all on 127.0.0.1, bounded in time.
+
+Used by the fault-injection tests and ``benchmarks/fault_fusion.py``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from backend.fault_relay import FaultParams, FaultRelay
+from backend.ingest import Ingest, IngestParams, UdpSource
+from backend.virtual_suit import UdpSender, VirtualSuit
+
+
+@dataclass
+class RelayRun:
+    """What one run produced: delivered batches with their arrival (monotonic) time."""
+
+    ingest: Ingest
+    relay: FaultRelay
+    batches: list = field(default_factory=list)  # (time.monotonic(), SampleBatch)
+    sent: int = 0
+    wall_s: float = 0.0
+
+    def per_node(self, n_nodes: int) -> dict[int, dict[str, np.ndarray]]:
+        """Per node: counter, t, gyr, acc, mag, arrival (monotonic s), concatenated."""
+        out = {}
+        for n in range(n_nodes):
+            parts = []
+            for when, b in self.batches:
+                s = b.select(b.node == n)
+                if len(s):
+                    parts.append((when, s))
+            if not parts:
+                continue
+            out[n] = {k: np.concatenate([getattr(s, k) for _, s in parts]) for k in ("counter", "t", "gyr", "acc", "mag")}
+            out[n]["arrival"] = np.concatenate([np.full(len(s), w) for w, s in parts])
+        return out
+
+
+def _send_paced(suit: VirtualSuit, sender: UdpSender, duration_s: float, speed: float) -> int:
+    """Send the suit's packets ``speed`` times faster than real time; returns the count."""
+    t0 = time.monotonic()
+    n = 0
+    for pkt in suit.packets("udp", duration_s=duration_s):
+        wait = t0 + pkt.send_time / speed - time.monotonic()
+        if wait > 0.0005:
+            time.sleep(wait)
+        sender(pkt.payload)
+        n += 1
+    return n
+
+
+async def _run(suit, params, transform, duration_s, speed, ingest_params, settle_s) -> RelayRun:
+    ingest = Ingest(ingest_params)
+    src = UdpSource(ingest, "127.0.0.1", 0)
+    await src.start()
+    relay = FaultRelay(src.address, params, transform=transform, record=True)
+    await relay.start()
+    run = RelayRun(ingest, relay)
+    ingest.add_sample_listener(lambda b: run.batches.append((time.monotonic(), b)))
+    sender = UdpSender(*relay.address)
+    box = {}
+    th = threading.Thread(target=lambda: box.setdefault("n", _send_paced(suit, sender, duration_s, speed)))
+    t0 = time.monotonic()
+    th.start()
+    loop = asyncio.get_running_loop()
+    await loop.run_in_executor(None, th.join)
+    # until nothing more arrives (bounded)
+    deadline = time.monotonic() + 5.0
+    n0 = -1
+    while ingest.stats.packets != n0 and time.monotonic() < deadline:
+        n0 = ingest.stats.packets
+        await asyncio.sleep(settle_s)
+    await relay.stop()
+    await src.stop()
+    sender.close()
+    run.sent = box.get("n", 0)
+    run.wall_s = time.monotonic() - t0
+    return run
+
+
+def run_through_relay(suit: VirtualSuit, params: FaultParams = FaultParams(), *, transform=None,
+                      duration_s: float = 3.0, speed: float = 5.0,
+                      ingest_params: IngestParams = IngestParams(), settle_s: float = 0.1) -> RelayRun:
+    """Play ``duration_s`` of the suit through a fault relay into a fresh ingest."""
+    return asyncio.run(_run(suit, params, transform, duration_s, speed, ingest_params, settle_s))
