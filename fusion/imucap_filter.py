@@ -22,7 +22,9 @@ this module re-implements from the paper, and extends:
    accepted after ``mag_new_time`` of rotation);
 5. without a magnetometer (6D mode) the heading follows the gyro;
 6. gaps: a time step longer than ``gap_time`` restarts the low-pass filters and the fast
-   start-up, so the estimate re-converges within a few samples.
+   start-up, so the estimate re-converges within a few samples; across a shorter hole (two or more
+   lost samples) the gyro is integrated with the mean of the rates at both ends, and the
+   low-passes carry over to the changed sample time (:func:`fusion.lowpass.butter2_retime`).
 
 Everything is computed per node with scalar code compiled by numba; the same source runs
 uncompiled as the reference implementation (``_step.py_func``) in the tests.
@@ -38,7 +40,7 @@ from numba import njit, prange
 
 from fusion.kernel_io import prepare, run_batch, run_step
 from fusion.qscalar import qexp_step, qmul, qrot, wrap_pi
-from fusion.lowpass import butter2_coeffs, butter2_init_state, butter2_step, first_order_gain
+from fusion.lowpass import butter2_coeffs, butter2_init_state, butter2_retime, butter2_step, first_order_gain
 
 __all__ = ["Params", "State", "init_state", "update", "batch", "STATE_SIZE"]
 
@@ -204,7 +206,8 @@ S_RGYR_T = 121
 S_RACC_T = 122
 S_MLP_T = 123
 S_LAST_GYR = 124  # 3: last finite gyro sample
-STATE_SIZE = 127
+S_DT_NOM = 127  # the usual sample time, s (0 before the first sample)
+STATE_SIZE = 128
 
 
 @dataclass
@@ -257,6 +260,15 @@ def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, c, tau, dt):
 
 
 @njit(cache=True, error_model="numpy")
+def _retime_lp(s, st, out, n_dim, t_idx, tau, c_old, c_new, ratio):
+    """Keep a running Butterworth low-pass (past its start-up) right across a change of dt."""
+    if s[t_idx] < tau:
+        return
+    for i in range(n_dim):
+        butter2_retime(s, st + 2 * i, s[out + i], c_old[0], c_old[1], c_old[2], c_new, ratio)
+
+
+@njit(cache=True, error_model="numpy")
 def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     """Advance one node by one sample; writes ``q_world_sensor`` (wxyz) into ``out[0:4]``.
 
@@ -277,6 +289,15 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     if not (math.isfinite(dt) and dt > 0.0):
         _output(s, out)
         return
+    # two or more lost samples (dt over 2.5 usual sample times, under gap_time): integrate the mean
+    # of the rates at both ends of the hole rather than the newest rate over all of it
+    pgx, pgy, pgz = s[S_LAST_GYR], s[S_LAST_GYR + 1], s[S_LAST_GYR + 2]
+    nom = s[S_DT_NOM]
+    hole = nom > 0.0 and dt > 2.5 * nom and dt <= p[P_GAP_TIME]
+    if nom <= 0.0:
+        s[S_DT_NOM] = dt
+    elif not hole:
+        s[S_DT_NOM] = nom + 0.05 * (dt - nom)
     if math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gz):
         s[S_LAST_GYR] = gx
         s[S_LAST_GYR + 1] = gy
@@ -313,8 +334,20 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     else:
         dt_int = dt
     if dt != s[S_LAST_DT]:
+        last_dt = s[S_LAST_DT]
+        acc_old = (s[S_C_ACC], s[S_C_ACC + 3], s[S_C_ACC + 4])
+        rest_old = (s[S_C_REST], s[S_C_REST + 3], s[S_C_REST + 4])
         butter2_coeffs(p[P_TAU_ACC], dt, s[S_C_ACC : S_C_ACC + 5])
         butter2_coeffs(p[P_REST_TAU], dt, s[S_C_REST : S_C_REST + 5])
+        if last_dt > 0.0:  # carry the running low-passes over to the new sample time
+            r = dt / last_dt
+            ca = s[S_C_ACC : S_C_ACC + 5]
+            cr = s[S_C_REST : S_C_REST + 5]
+            _retime_lp(s, S_ACC_LP_ST, S_ACC_LP, 3, S_ACC_LP_T, p[P_TAU_ACC], acc_old, ca, r)
+            _retime_lp(s, S_RLP_ST, S_RLP, 9, S_MLP_T, p[P_TAU_ACC], acc_old, ca, r)
+            _retime_lp(s, S_BLP_ST, S_BLP, 3, S_MLP_T, p[P_TAU_ACC], acc_old, ca, r)
+            _retime_lp(s, S_RGYR_ST, S_RGYR, 3, S_RGYR_T, p[P_REST_TAU], rest_old, cr, r)
+            _retime_lp(s, S_RACC_ST, S_RACC, 3, S_RACC_T, p[P_REST_TAU], rest_old, cr, r)
         s[S_LAST_DT] = dt
     c_acc = s[S_C_ACC : S_C_ACC + 5]
     c_rest = s[S_C_REST : S_C_REST + 5]
@@ -340,9 +373,12 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
 
     # ---- strapdown integration, paper eq. 5-6 -----------------------------------------
     if dt_int > 0.0:
+        wx, wy, wz = gx, gy, gz
+        if hole:
+            wx, wy, wz = 0.5 * (gx + pgx), 0.5 * (gy + pgy), 0.5 * (gz + pgz)
         q = qexp_step(
             s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
-            gx - s[S_BIAS], gy - s[S_BIAS + 1], gz - s[S_BIAS + 2], dt_int,
+            wx - s[S_BIAS], wy - s[S_BIAS + 1], wz - s[S_BIAS + 2], dt_int,
         )
         for i in range(4):
             s[S_QGYR + i] = q[i]

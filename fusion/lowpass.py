@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["butter2_coeffs", "first_order_gain", "butter2_step", "butter2_init_state"]
+__all__ = ["butter2_coeffs", "first_order_gain", "butter2_step", "butter2_init_state", "butter2_retime"]
 
 
 @njit(cache=True, error_model="numpy")
@@ -56,3 +56,27 @@ def butter2_init_state(y0: float, state: np.ndarray, i: int, c: np.ndarray) -> N
     """Set ``state[i:i+2]`` to a filter at rest with constant input and output ``y0``."""
     state[i] = y0 * (1.0 - c[0])
     state[i + 1] = y0 * (c[2] - c[4])
+
+
+@njit(cache=True, error_model="numpy")
+def butter2_retime(state: np.ndarray, i: int, y: float, b0_old: float, a1_old: float, a2_old: float,
+                   c_new: np.ndarray, dt_ratio: float) -> None:
+    """Carry the memory ``state[i:i+2]`` over to new coefficients ``c_new`` when the sample
+    time changes (a lost sample, irregular timestamps), keeping the output ``y`` and its slope.
+
+    The direct-form-II-transposed memory depends on the coefficients; reusing it with others
+    throws the output off by up to ~10 % of its value at ``tau / dt ~ 300`` (lost samples made
+    the accelerometer low-pass of the imucap filter wander). From the old memory, the last
+    input ``x = (s2 + a2 y) / b0`` is exact; the previous output follows assuming the input
+    before it was the same; the previous output is then moved along the slope by
+    ``dt_ratio = dt_new / dt_old``, and the memory rebuilt with the new coefficients. A filter
+    at rest stays exactly at rest.
+    """
+    s1 = state[i]
+    s2 = state[i + 1]
+    bx = s2 + a2_old * y  # b0_old * x_last
+    y_prev = (3.0 * bx - a1_old * y - s1) / a2_old
+    y_prev = y - (y - y_prev) * dt_ratio
+    bx_new = bx * (c_new[0] / b0_old)
+    state[i] = 3.0 * bx_new - c_new[3] * y - c_new[4] * y_prev
+    state[i + 1] = bx_new - c_new[4] * y
