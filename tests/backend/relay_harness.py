@@ -90,3 +90,54 @@ def run_through_relay(suit: VirtualSuit, params: FaultParams = FaultParams(), *,
                       ingest_params: IngestParams = IngestParams(), settle_s: float = 0.1) -> RelayRun:
     """Play ``duration_s`` of the suit through a fault relay into a fresh ingest."""
     return asyncio.run(_run(suit, params, transform, duration_s, speed, ingest_params, settle_s))
+
+
+def fuse_delivered(per_node: dict, n_nodes: int, rate_hz: float, method: str = "imucap") -> dict:
+    """Stream every node's delivered samples through one ``OrientationFilter(n_nodes, method)``.
+
+    Row ``r`` of the stream holds the ``r``-th delivered sample of each node (the filter's
+    nodes are independent, so they need not share a tick); ``dt`` comes from the samples'
+    timestamps (gaps included). A non-positive ``dt`` (a gateway restart puts the clock back)
+    is replaced by one sample period. Nodes that ran out of samples are fed their last one
+    and the outputs dropped. Returns ``{node: q_world_sensor (K_n, 4)}``.
+    """
+    from fusion import OrientationFilter
+
+    nodes = sorted(per_node)
+    if len(nodes) != n_nodes:
+        raise ValueError(f"need samples from all {n_nodes} nodes, got {len(nodes)}")
+    lengths = np.array([len(per_node[n]["t"]) for n in nodes])
+    f = OrientationFilter(n_nodes, method)
+    out = {n: np.empty((lengths[i], 4)) for i, n in enumerate(nodes)}
+    last_t = np.full(n_nodes, np.nan)
+    for r in range(int(lengths.max())):
+        j = np.minimum(r, lengths - 1)
+        gyr = np.stack([per_node[n]["gyr"][j[i]] for i, n in enumerate(nodes)])
+        acc = np.stack([per_node[n]["acc"][j[i]] for i, n in enumerate(nodes)])
+        mag = np.stack([per_node[n]["mag"][j[i]] for i, n in enumerate(nodes)])
+        t = np.array([per_node[n]["t"][j[i]] for i, n in enumerate(nodes)])
+        dt = t - last_t
+        dt = np.where(np.isfinite(dt) & (dt > 0) & (r < lengths), dt, 1.0 / rate_hz)
+        q = f.update(gyr, acc, mag, dt)
+        last_t = t
+        for i, n in enumerate(nodes):
+            if r < lengths[i]:
+                out[n][r] = q[i]
+    return out
+
+
+def orientation_rmse_deg(q_by_node: dict, per_node: dict, suit, warmup_s: float = 5.0) -> dict:
+    """RMS total, heading and inclination error (deg) against the suit's truth, over the
+    delivered samples after ``warmup_s``, all nodes pooled."""
+    from fusion.metrics import error_angles_deg
+
+    truth = suit.truth()
+    q_true = truth["q_world_sensor"]
+    parts = [[], [], []]
+    for n, q in q_by_node.items():
+        k = per_node[n]["counter"] - int(suit.counter0[n])
+        ok = (k >= warmup_s * suit.params.rate_hz) & (k < len(q_true))
+        for p, e in zip(parts, error_angles_deg(q[ok], q_true[k[ok], n])):
+            p.append(e)
+    return {name: float(np.sqrt(np.mean(np.concatenate(p) ** 2)))
+            for name, p in zip(("total", "heading", "inclination"), parts)}

@@ -1,0 +1,59 @@
+"""Fusion robustness on real loopback UDP: the suit's samples through a lossy relay, the
+ingest, and streaming ``OrientationFilter(n, "imucap")`` with dt from the timestamps; the
+orientation error at 10 % loss must stay within 1.5x of the lossless error (issue 8)."""
+
+import numpy as np
+import pytest
+
+from backend.fault_relay import FaultParams
+from backend.ingest import IngestParams, TimingParams
+from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+from fusion.bvh import parse_bvh
+from fusion.motion_imu import MotionImuParams, suit_motion
+from tests.backend.relay_harness import fuse_delivered, orientation_rmse_deg, run_through_relay
+
+DURATION_S = 20.0
+TIMING = IngestParams(timing=TimingParams(jitter_buffer_s=0.05))
+
+
+@pytest.fixture(scope="module")
+def motion():
+    return suit_motion(parse_bvh(DEMO_MOTION.read_text()), MotionImuParams(rate_hz=100, loop=True),
+                       rng=np.random.default_rng(2))
+
+
+def _error(motion, params):
+    suit = VirtualSuit(motion, SuitParams(rate_hz=100, loop=True, jitter_s=0.0, seed=3))
+    run = run_through_relay(suit, params, duration_s=DURATION_S, speed=10.0, ingest_params=TIMING)
+    per_node = run.per_node(suit.n_nodes)
+    q = fuse_delivered(per_node, suit.n_nodes, 100.0)
+    for v in q.values():
+        assert np.isfinite(v).all()
+    return orientation_rmse_deg(q, per_node, suit), run
+
+
+@pytest.fixture(scope="module")
+def lossless(motion):
+    err, run = _error(motion, FaultParams())
+    assert sum(s.lost for s in run.ingest.stats.nodes.values()) == 0
+    return err
+
+
+BURSTY_SHORTFALL = pytest.mark.xfail(
+    strict=True,
+    reason="target not met for bursty loss: ~3x the lossless error (gyro rotation in 20-200 ms holes "
+           "is unknown; docs/reliability.md). Deterministic seeds: an XPASS means it got fixed.")
+
+
+@pytest.mark.parametrize("burst", [1.0, pytest.param(3.0, marks=BURSTY_SHORTFALL)],
+                         ids=["independent", "bursts-of-3"])
+def test_orientation_error_at_10_percent_loss_within_1_5x(motion, lossless, burst):
+    err, run = _error(motion, FaultParams(loss=0.1, burst=burst, spare_first=1, seed=4))
+    nodes = run.ingest.stats.nodes.values()
+    loss = sum(s.lost for s in nodes) / sum(s.lost + s.received for s in nodes)
+    print(f"\nloss {100 * loss:.1f} % (burst {burst}): RMS total {err['total']:.2f} deg "
+          f"(heading {err['heading']:.2f}, inclination {err['inclination']:.2f}); lossless "
+          f"{lossless['total']:.2f} ({lossless['heading']:.2f}, {lossless['inclination']:.2f}); "
+          f"ratio {err['total'] / lossless['total']:.2f}")
+    assert 0.06 < loss < 0.14
+    assert err["total"] <= 1.5 * lossless["total"]
