@@ -107,23 +107,17 @@ def fuse_delivered(per_node: dict, n_nodes: int, rate_hz: float, method: str = "
     if len(nodes) != n_nodes:
         raise ValueError(f"need samples from all {n_nodes} nodes, got {len(nodes)}")
     lengths = np.array([len(per_node[n]["t"]) for n in nodes])
+    L = int(lengths.max())
+    j = np.minimum(np.arange(L)[:, None], lengths[None] - 1)  # (L, N): sample of each node per row
+    pad = {k: np.stack([per_node[n][k][j[:, i]] for i, n in enumerate(nodes)], axis=1)
+           for k in ("gyr", "acc", "mag", "t")}
+    dt = np.diff(pad["t"], axis=0, prepend=np.nan)
+    dt = np.where(np.isfinite(dt) & (dt > 0) & (np.arange(L)[:, None] < lengths), dt, 1.0 / rate_hz)
     f = OrientationFilter(n_nodes, method)
-    out = {n: np.empty((lengths[i], 4)) for i, n in enumerate(nodes)}
-    last_t = np.full(n_nodes, np.nan)
-    for r in range(int(lengths.max())):
-        j = np.minimum(r, lengths - 1)
-        gyr = np.stack([per_node[n]["gyr"][j[i]] for i, n in enumerate(nodes)])
-        acc = np.stack([per_node[n]["acc"][j[i]] for i, n in enumerate(nodes)])
-        mag = np.stack([per_node[n]["mag"][j[i]] for i, n in enumerate(nodes)])
-        t = np.array([per_node[n]["t"][j[i]] for i, n in enumerate(nodes)])
-        dt = t - last_t
-        dt = np.where(np.isfinite(dt) & (dt > 0) & (r < lengths), dt, 1.0 / rate_hz)
-        q = f.update(gyr, acc, mag, dt)
-        last_t = t
-        for i, n in enumerate(nodes):
-            if r < lengths[i]:
-                out[n][r] = q[i]
-    return out
+    q = np.empty((L, n_nodes, 4))
+    for r in range(L):
+        q[r] = f.update(pad["gyr"][r], pad["acc"][r], pad["mag"][r], dt[r])
+    return {n: q[: lengths[i], i] for i, n in enumerate(nodes)}
 
 
 def orientation_rmse_deg(q_by_node: dict, per_node: dict, suit, warmup_s: float = 5.0) -> dict:
