@@ -55,9 +55,9 @@ def hostile_datagram(draw, valid):
     if draw(st.booleans()):
         return draw(st.binary(max_size=1600))
     b = bytearray(draw(st.sampled_from(valid)))
-    for _ in range(draw(st.integers(1, 6))):
-        i = draw(st.integers(0, len(b) - 1))
-        b[i] = draw(st.integers(0, 255))
+    for _ in range(draw(st.integers(1, 6))):  # XOR: always a change (an exact replay of a valid
+        i = draw(st.integers(0, len(b) - 1))   # datagram is indistinguishable from it)
+        b[i] ^= draw(st.integers(1, 255))
     cut = draw(st.sampled_from(["none", "cut", "extend"]))
     if cut == "cut":
         b = b[: draw(st.integers(0, len(b)))]
