@@ -1,0 +1,103 @@
+"""Streaming root translation from the feet: the rules of :func:`fusion.root_motion.root_from_feet`
+(stance foot pinned, heel-to-ball roll, no jumps at switches, decaying height offset), one
+sample at a time, with a minimal stance detector on the foot nodes' gyro and accelerometer.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from fusion.root_motion import FOOT_SITES, RootParams, StanceParams
+from fusion.signal_model import GRAVITY
+
+__all__ = ["LiveRoot"]
+
+
+class LiveRoot:
+    """Call :meth:`step` once per pose with the contact points relative to the root."""
+
+    def __init__(self, site_names, params: RootParams = RootParams(), stance: StanceParams = StanceParams(),
+                 window: int = 5):
+        idx = {n: k for k, n in enumerate(site_names)}
+        self.ok = all(n in idx for s in "lr" for n in FOOT_SITES[s])
+        self.cidx = {s: [idx[n] for n in FOOT_SITES[s]] for s in "lr"} if self.ok else {}
+        self.params, self.stance_params = params, stance
+        self._win = {s: deque(maxlen=window) for s in "lr"}
+        self.r: np.ndarray | None = None
+        self.vel = np.zeros(3)
+        self.z_off = 0.0
+        self.since = {"l": -1, "r": -1}
+        self.pin: dict = {"l": None, "r": None}
+        self.anchor: str | None = None
+        self.k = 0
+
+    def stance(self, side: str, gyr: np.ndarray | None, acc: np.ndarray | None) -> bool:
+        """Minimal zero-velocity test of one foot node (None: no node, assume standing)."""
+        if gyr is None or acc is None:
+            return True
+        w = self._win[side]
+        w.append((float(np.linalg.norm(gyr)), abs(float(np.linalg.norm(acc)) - GRAVITY)))
+        g = np.mean([x[0] for x in w])
+        a = np.mean([x[1] for x in w])
+        return bool(g < self.stance_params.gyr_max and a < self.stance_params.acc_dev_max)
+
+    def step(self, sites_rel: np.ndarray, stance: dict[str, bool], dt: float) -> np.ndarray:
+        """Root position (3,) m; ``sites_rel (K, 3)``: skeleton sites relative to the root."""
+        p = self.params
+        if not self.ok:
+            return np.zeros(3)
+        c = {s: sites_rel[self.cidx[s]] for s in "lr"}
+        if self.r is None:
+            lowest = min(c["l"][:, 2].min(), c["r"][:, 2].min())
+            self.r = np.array([0.0, 0.0, p.floor_z - lowest])
+        r_prev = self.r
+        t = self.k
+        self.k += 1
+        for s in "lr":
+            if stance[s] and self.since[s] < 0:
+                self.since[s] = t
+                k = int(np.argmin(c[s][:, 2]))
+                self.pin[s] = (k, r_prev + c[s][k])
+            elif not stance[s]:
+                self.since[s] = -1
+                self.pin[s] = None
+        standing = [s for s in "lr" if self.since[s] >= 0]
+        switched = False
+        if self.anchor not in standing:
+            switched = True
+            self.anchor = min(standing, key=lambda s: self.since[s]) if standing else None
+            if self.anchor is not None:
+                k = int(np.argmin(c[self.anchor][:, 2]))
+                self.pin[self.anchor] = (k, r_prev + c[self.anchor][k])
+        dt = float(dt) if np.isfinite(dt) and dt > 0 else 0.01
+        if self.anchor is None:
+            r = r_prev + self.vel * dt
+        else:
+            a = self.anchor
+            k, pin = self.pin[a]
+            k_low = int(np.argmin(c[a][:, 2]))
+            if k_low != k:
+                pin = pin - c[a][k] + c[a][k_low]
+                k = k_low
+                self.pin[a] = (k, pin)
+                switched = True
+            r = pin - c[a][k]
+            if p.pin_to_floor:
+                z_exact = p.floor_z - c[a][k, 2]
+                if switched and t > 0:
+                    self.z_off = r_prev[2] - z_exact
+                elif t == 0:
+                    self.z_off = 0.0
+                else:
+                    alpha = 1.0 - np.exp(-dt / p.height_tau_s) if p.height_tau_s > 0 else 1.0
+                    self.z_off *= 1.0 - alpha
+                r[2] = z_exact + self.z_off
+        if t > 0:
+            self.vel = np.clip((r - r_prev) / dt, -10.0, 10.0)
+        if not np.all(np.isfinite(r)):
+            r = r_prev.copy()
+            self.vel = np.zeros(3)
+        self.r = r
+        return r

@@ -1,0 +1,262 @@
+"""The live pipeline: ingest samples -> streaming fusion of every node -> calibration -> skeleton
+(forward kinematics, root motion) -> :class:`~backend.poses.Pose` published to a :class:`PoseHub`.
+
+Runs synchronously in the ingest's sample listener (on the event loop). Each sample batch (one
+datagram) gives one pose. Every node has its own row in one vectorised filter state; nodes are
+keyed by ``(gateway_id, node)`` and get a row the first time they deliver. Poses never contain
+NaN: a non-finite result is replaced by the last good pose and counted (``nan_replaced``).
+
+Playback builds a second pipeline on a second :class:`~backend.ingest.Ingest` (``source="playback"``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Callable
+
+import numpy as np
+
+from backend.ingest.samples import SampleBatch
+from backend.live_root import LiveRoot
+from backend.poses import Pose, PoseHub
+from backend.protocol import Status
+from backend.rig import Rig
+from fusion import quaternion as qt
+from fusion.calibration import CalibrationResult
+from fusion.kernel_io import run_batch
+from fusion.orientation import method_module
+
+__all__ = ["LivePipeline", "LatencyMeter"]
+
+
+class LatencyMeter:
+    """Pose latency from packet arrival (``recv_time``) to publication, last ``n`` poses, s."""
+
+    def __init__(self, n: int = 2000):
+        self.values: deque[float] = deque(maxlen=n)
+        self.count = 0
+
+    def add(self, seconds: float) -> None:
+        self.values.append(seconds)
+        self.count += 1
+
+    def summary(self) -> dict:
+        if not self.values:
+            return {"count": self.count, "median_ms": None, "p99_ms": None, "max_ms": None}
+        v = np.asarray(self.values) * 1e3
+        return {"count": self.count, "median_ms": round(float(np.median(v)), 3),
+                "p99_ms": round(float(np.percentile(v, 99)), 3), "max_ms": round(float(v.max()), 3)}
+
+
+class _Slot:
+    __slots__ = ("gateway_id", "node", "segment", "rate_hz")
+
+    def __init__(self, gateway_id: int, node: int, segment: str | None, rate_hz: float):
+        self.gateway_id, self.node, self.segment, self.rate_hz = gateway_id, node, segment, rate_hz
+
+
+class LivePipeline:
+    """Fuse, calibrate and pose the samples of any number of nodes.
+
+    Parameters
+    ----------
+    hub : PoseHub
+        Where poses go.
+    configs : callable
+        Returns the ingest's node configs ``{(gateway_id, node): NodeConfig}`` (segment, rate).
+    method : str
+        Orientation method (``fusion.orientation.METHODS``).
+    calibration : CalibrationResult, optional
+        Applied per node by segment name; nodes it does not cover are used uncorrected.
+    """
+
+    def __init__(self, hub: PoseHub, configs: Callable[[], dict], *, method: str = "imucap",
+                 height_m: float = 1.75, calibration: CalibrationResult | None = None, source: str = "live"):
+        self.hub = hub
+        self.configs = configs
+        self.method = method
+        self.height_m = height_m
+        self.source = source
+        self._mod = method_module(method)
+        self._params = self._mod.Params()
+        self._p_arr = self._params.as_array()
+        self._slots: list[_Slot] = []
+        self._slot_of: dict[int, np.ndarray] = {}
+        self._rows = self._mod.init_state(0, self._params).rows
+        self._last_t = np.zeros(0)
+        self._q_ws = np.zeros((0, 4))  # q_world_sensor per slot
+        self._gyr = np.zeros((0, 3))
+        self._acc = np.zeros((0, 3))
+        self._bias = np.zeros((0, 3))
+        self._hard = np.zeros((0, 3))
+        self._soft = np.zeros((0, 3, 3))
+        self._q_ref = np.zeros((0, 4))
+        self._q_mount = np.zeros((0, 4))
+        self.calibration = calibration
+        self.rig: Rig | None = None
+        self._rig_slots: np.ndarray = np.zeros(0, int)
+        self._root: LiveRoot | None = None
+        self._last_pose: Pose | None = None
+        self.seq = 0
+        self.nan_replaced = 0
+        self.latency = LatencyMeter()
+        self.process_time = LatencyMeter()
+        self.playback_position_s: float | None = None
+
+    # ---- calibration -----------------------------------------------------------------------
+    def set_calibration(self, calibration: CalibrationResult | None) -> None:
+        """Apply ``calibration`` from the next sample on (None: uncorrected)."""
+        self.calibration = calibration
+        for i in range(len(self._slots)):
+            self._apply_calibration(i)
+
+    def calibrated_segments(self) -> set[str]:
+        return set() if self.calibration is None else set(self.calibration.segments)
+
+    def _apply_calibration(self, i: int) -> None:
+        seg = self._slots[i].segment
+        cal = self.calibration
+        self._bias[i], self._hard[i] = 0.0, 0.0
+        self._soft[i] = np.eye(3)
+        self._q_ref[i] = self._q_mount[i] = qt.IDENTITY
+        if cal is not None and seg in cal.segments:
+            j = cal.segments.index(seg)
+            self._bias[i], self._hard[i], self._soft[i] = cal.gyro_bias[j], cal.mag_hard_iron[j], cal.mag_soft_iron[j]
+            self._q_ref[i], self._q_mount[i] = cal.q_world_ref[j], cal.q_segment_sensor[j]
+
+    # ---- slots -----------------------------------------------------------------------------
+    def _slot_index(self, gateway_id: int, nodes: np.ndarray) -> np.ndarray:
+        table = self._slot_of.get(gateway_id)
+        if table is None:
+            table = self._slot_of[gateway_id] = np.full(64, -1, np.int64)
+        idx = table[nodes]
+        if (idx < 0).any():
+            cfgs = self.configs()
+            for n in np.unique(nodes[idx < 0]):
+                cfg = cfgs.get((gateway_id, int(n)))
+                self._add_slot(gateway_id, int(n), None if cfg is None else cfg.segment,
+                               100.0 if cfg is None else float(cfg.rate_hz))
+                table[n] = len(self._slots) - 1
+            idx = table[nodes]
+        return idx
+
+    def _add_slot(self, gateway_id: int, node: int, segment: str | None, rate_hz: float) -> None:
+        self._slots.append(_Slot(gateway_id, node, segment, rate_hz))
+        self._rows = np.vstack([self._rows, self._mod.init_state(1, self._params).rows])
+        self._last_t = np.append(self._last_t, np.nan)
+        self._q_ws = np.vstack([self._q_ws, qt.IDENTITY])
+        for name in ("_gyr", "_acc", "_bias", "_hard"):
+            setattr(self, name, np.vstack([getattr(self, name), np.zeros(3)]))
+        self._soft = np.concatenate([self._soft, np.eye(3)[None]])
+        self._q_ref = np.vstack([self._q_ref, qt.IDENTITY])
+        self._q_mount = np.vstack([self._q_mount, qt.IDENTITY])
+        self._apply_calibration(len(self._slots) - 1)
+        self._rebuild_rig()
+
+    def _rebuild_rig(self) -> None:
+        taken: dict[str, int] = {}
+        for i, s in enumerate(self._slots):
+            if s.segment is not None and s.segment not in taken:
+                taken[s.segment] = i
+        rig = Rig(list(taken), self.height_m)
+        self.rig = rig
+        self._rig_slots = np.array([taken[s] for s in rig.node_segments], dtype=np.int64)
+        self._root = LiveRoot([site.name for site in rig.skeleton.sites])
+        self._foot_slot = {side: taken.get(f"foot_{side}") for side in "lr"}
+        self._last_pose = None
+
+    def nodes(self) -> list[dict]:
+        """Per node: gateway, node id, segment, whether it drives the figure and is calibrated."""
+        cal = self.calibrated_segments()
+        used = set(self._rig_slots.tolist())
+        return [{"gateway_id": s.gateway_id, "node": s.node, "segment": s.segment, "in_skeleton": i in used,
+                 "calibrated": s.segment in cal} for i, s in enumerate(self._slots)]
+
+    def q_world_sensor(self) -> dict[str, np.ndarray]:
+        """Current filter output by segment name (copies)."""
+        return {s.segment: self._q_ws[i].copy() for i, s in enumerate(self._slots) if s.segment}
+
+    # ---- samples ---------------------------------------------------------------------------
+    def on_samples(self, batch: SampleBatch) -> None:
+        """Ingest sample listener: fuse the batch and publish one pose."""
+        if not len(batch):
+            return
+        t0 = time.perf_counter()
+        slots = self._slot_index(batch.gateway_id, batch.node.astype(np.int64))
+        order = np.argsort(slots, kind="stable")
+        s_sorted = slots[order]
+        first = np.r_[True, s_sorted[1:] != s_sorted[:-1]]
+        starts = np.flatnonzero(first)
+        run_id = np.cumsum(first) - 1
+        rank = np.empty(len(slots), np.int64)
+        rank[order] = np.arange(len(slots)) - starts[run_id]
+        gyr = batch.gyr - self._bias[slots]
+        mag_valid = (batch.status & int(Status.MAG_VALID)) != 0
+        mag = np.einsum("kij,kj->ki", self._soft[slots], batch.mag - self._hard[slots])
+        mag[~mag_valid] = np.nan
+        for r in range(int(rank.max()) + 1):
+            sel = rank == r
+            idx = slots[sel]
+            t = batch.t[sel]
+            prev = self._last_t[idx]
+            rate = np.array([self._slots[i].rate_hz for i in idx])
+            dt = np.where(np.isfinite(prev), t - prev, 1.0 / rate)
+            good = np.isfinite(dt) & (dt > 0) & (dt < 60.0)
+            if not good.all():
+                sel_i = np.flatnonzero(sel)[good]
+                idx, t, dt = idx[good], t[good], dt[good]
+                if not len(idx):
+                    continue
+            else:
+                sel_i = np.flatnonzero(sel)
+            rows = self._rows[idx]
+            q = run_batch(self._mod._run, rows, self._p_arr, gyr[sel_i][None], batch.acc[sel_i][None],
+                          mag[sel_i][None], dt[None])[0]
+            self._rows[idx] = rows
+            self._last_t[idx] = t
+            ok = np.all(np.isfinite(q), axis=1)
+            self._q_ws[idx[ok]] = q[ok]
+            self._gyr[idx], self._acc[idx] = gyr[sel_i], batch.acc[sel_i]
+            if not ok.all():
+                self.nan_replaced += int((~ok).sum())
+                self._rows[idx[~ok]] = self._mod.init_state(int((~ok).sum()), self._params).rows
+        fresh = tuple(self._slots[i].segment for i in np.unique(slots) if self._slots[i].segment)
+        pose = self._make_pose(float(batch.t.max()), batch.recv_time, fresh)
+        if pose is not None:
+            self.hub.publish(pose)
+        self.process_time.add(time.perf_counter() - t0)
+        self.latency.add(time.time() - batch.recv_time)
+
+    def _make_pose(self, t: float, recv_time: float, fresh) -> Pose | None:
+        rig = self.rig
+        if rig is None or not len(self._rig_slots):
+            return None
+        s = self._rig_slots
+        q_nodes = qt.mul(qt.mul(self._q_ref[s], self._q_ws[s]), qt.conj(self._q_mount[s]))
+        q_seg = rig.segment_orientations(q_nodes)
+        if not np.all(np.isfinite(q_seg)):
+            self.nan_replaced += 1
+            return self._last_pose
+        fk = rig.forward_kinematics(q_seg)
+        prev_t = None if self._last_pose is None else self._last_pose.t
+        stance = {}
+        for side in "lr":
+            i = self._foot_slot.get(side)
+            stance[side] = self._root.stance(side, None if i is None else self._gyr[i],
+                                             None if i is None else self._acc[i])
+        root = self._root.step(fk.sites, stance, 0.01 if prev_t is None else t - prev_t)
+        joints, ends = fk.joints + root, fk.ends + root
+        if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(ends))):
+            self.nan_replaced += 1
+            return self._last_pose
+        self.seq += 1
+        pose = Pose(self.seq, self.source, t, recv_time, rig.segments, rig.parents, q_seg, joints, ends,
+                    root.copy(), fresh, self.playback_position_s)
+        self._last_pose = pose
+        return pose
+
+    def stats(self) -> dict:
+        return {"method": self.method, "nodes": len(self._slots), "poses": self.seq,
+                "nan_replaced": self.nan_replaced, "latency": self.latency.summary(),
+                "process": self.process_time.summary()}

@@ -1,0 +1,67 @@
+"""Server settings: one pydantic-settings class, from the environment (``IMUCAP_*``) and the CLI.
+
+Nothing is created at import time: ``Settings()`` reads the environment when called.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+__all__ = ["Settings", "is_loopback"]
+
+
+def is_loopback(host: str) -> bool:
+    """True if ``host`` only accepts connections from this machine."""
+    if host in ("localhost", ""):
+        return host == "localhost"
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+class Settings(BaseSettings):
+    """Everything ``imucap serve`` can be told. Environment: ``IMUCAP_<NAME>`` (e.g. ``IMUCAP_TOKEN``)."""
+
+    model_config = SettingsConfigDict(env_prefix="IMUCAP_", extra="ignore")
+
+    host: str = Field("127.0.0.1", description="HTTP address to bind; beyond loopback a token is required")
+    port: int = Field(8000, ge=0, le=65535, description="HTTP port (0: a free one)")
+    udp_host: str | None = Field(None, description="UDP address for gateways (default: the HTTP host)")
+    udp_port: int = Field(9870, ge=0, le=65535, description="UDP port for gateway datagrams (0: a free one)")
+    can: str | None = Field(None, description="python-can INTERFACE[:CHANNEL], e.g. slcan:/dev/ttyACM0")
+    can_bitrate: int = Field(1_000_000, gt=0)
+    can_fd: bool = False
+    sessions_dir: Path = Field(Path("sessions"), description="folder of recorded sessions")
+    token: SecretStr | None = Field(None, description="access token; generated when binding beyond loopback")
+    demo: bool = Field(False, description="run the virtual suit over UDP to this server")
+    demo_hands: bool = Field(False, description="the demo suit has finger nodes too")
+    demo_seed: int = 1
+    method: str = Field("imucap", description="orientation method of the live pipeline")
+    height_m: float = Field(1.75, ge=0.5, le=2.5, description="actor height for the skeleton, m")
+    cors_origins: list[str] = Field(default_factory=list, description="allowed CORS origins (none by default)")
+    max_body_bytes: int = Field(1_000_000, gt=0, description="largest accepted request body, bytes")
+    ws_max_bytes: int = Field(65_536, gt=0, description="largest accepted WebSocket message, bytes")
+    live_pose_rate_hz: float = Field(30.0, gt=0, le=240, description="default pose rate per WebSocket client")
+    recorder_flush_s: float = Field(0.5, gt=0, le=1.0, description="recordings reach the OS at least this often, s")
+
+    @field_validator("method")
+    @classmethod
+    def _method_known(cls, v: str) -> str:
+        from fusion.orientation import METHODS
+
+        if v not in METHODS:
+            raise ValueError(f"unknown orientation method {v!r}; choose one of {', '.join(METHODS)}")
+        return v
+
+    @property
+    def effective_udp_host(self) -> str:
+        return self.udp_host if self.udp_host is not None else self.host
+
+    @property
+    def token_value(self) -> str | None:
+        return None if self.token is None else (self.token.get_secret_value() or None)
