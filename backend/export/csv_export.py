@@ -1,0 +1,48 @@
+"""CSV exports (plain comma-separated text, a header row, SI units; readable by any tool).
+
+- ``frames``: one row per skeleton frame: ``t`` (s from the first frame), the root position
+  (m, world ENU), per segment ``q_world_segment`` (``<segment>.qw,qx,qy,qz``), per joint its three
+  angles in rad (``<joint>.<angle>_rad``, ``docs/joint_angles.md``);
+- ``samples``: one row per node sample as received, scaled to SI: ``t`` (s, gateway clock),
+  gateway, node, segment, counter, ``gyr_x..z`` rad/s, ``acc_x..z`` m/s^2, ``mag_x..z`` uT, mag_fresh.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from backend.sessions.processing import Processed
+
+__all__ = ["frames_csv", "samples_csv", "TABLES"]
+
+TABLES = ("frames", "samples")
+
+
+def frames_csv(p: Processed) -> str:
+    head = ["t", "root_x_m", "root_y_m", "root_z_m"]
+    cols = [p.t[:, None], p.p_world_root]
+    for i, s in enumerate(p.segments):
+        head += [f"{s}.qw", f"{s}.qx", f"{s}.qy", f"{s}.qz"]
+        cols.append(p.q_world_segment[:, i])
+    for j, a in p.angles.items():
+        head += [f"{j}.{n}_rad" for n in p.angle_names[j]]
+        cols.append(a)
+    out = io.StringIO()
+    out.write(",".join(head) + "\n")
+    np.savetxt(out, np.concatenate(cols, axis=1), fmt="%.6f", delimiter=",")
+    return out.getvalue()
+
+
+def samples_csv(p: Processed) -> str:
+    out = io.StringIO()
+    out.write("t,gateway,node,segment,counter,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z,mag_x,mag_y,mag_z,mag_fresh\n")
+    for ns in p.nodes:
+        seg = ns.segment or ""
+        for k in range(len(ns.t)):
+            g, a, m = ns.gyr[k], ns.acc[k], ns.mag[k]
+            out.write(f"{ns.t[k]:.6f},{ns.gateway_id},{ns.node},{seg},{int(ns.counter[k])},"
+                      f"{g[0]:.6f},{g[1]:.6f},{g[2]:.6f},{a[0]:.5f},{a[1]:.5f},{a[2]:.5f},"
+                      f"{m[0]:.3f},{m[1]:.3f},{m[2]:.3f},{int(ns.mag_valid[k])}\n")
+    return out.getvalue()

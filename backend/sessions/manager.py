@@ -1,0 +1,115 @@
+"""Starting and stopping the one capture that may run at a time (a recording, or the
+calibration wizard's capture): a session folder, the calibration in force, the recorder on the
+ingest's raw packets, and the session's metadata."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+
+from backend.ingest.hub import Ingest
+from backend.sessions.recorder import Recorder, RecorderError
+from backend.sessions.store import RAW_NAME, SessionStore, write_json_atomic
+
+__all__ = ["CaptureManager", "CaptureBusy"]
+
+log = logging.getLogger("imucap.sessions")
+
+
+class CaptureBusy(RuntimeError):
+    """Another recording (or calibration capture) is running."""
+
+
+class CaptureManager:
+    def __init__(self, store: SessionStore, ingest: Ingest, pipeline, *, flush_s: float = 0.5):
+        self.store, self.ingest, self.pipeline = store, ingest, pipeline
+        self.flush_s = flush_s
+        self.session_id: str | None = None
+        self.kind: str | None = None
+        self.recorder: Recorder | None = None
+        self.last_error: dict | None = None
+
+    @property
+    def active(self) -> bool:
+        return self.session_id is not None
+
+    def nodes_meta(self) -> list[dict]:
+        out = []
+        for (gw, n), cfg in sorted(self.ingest.configs().items()):
+            out.append({"gateway_id": gw, "node": n, "segment": cfg.segment, "rate_hz": cfg.rate_hz,
+                        "gyr_range_dps": cfg.gyr_range_dps, "acc_range_g": cfg.acc_range_g,
+                        "mag_ut_per_lsb": cfg.mag_ut_per_lsb})
+        return out
+
+    def fusion_meta(self) -> dict:
+        p = self.pipeline._params
+        return {"method": self.pipeline.method,
+                "params": {k: v for k, v in dataclasses.asdict(p).items()} if dataclasses.is_dataclass(p) else {},
+                "height_m": self.pipeline.height_m}
+
+    async def start(self, kind: str, name: str, extra: dict | None = None) -> dict:
+        """Create the session and start recording into it. CaptureBusy, ValueError, RecorderError."""
+        if self.active:
+            raise CaptureBusy(f"a {self.kind} ({self.session_id}) is running: stop it first")
+        state = "recording" if kind == "recording" else "calibrating"
+        try:
+            meta = self.store.create(kind, name, nodes=self.nodes_meta(), fusion=self.fusion_meta(),
+                                     **(extra or {}))
+        except OSError as exc:
+            from backend.sessions.recorder import describe_os_error
+
+            raise RecorderError(exc.errno, describe_os_error(exc)) from exc
+        sid = meta["id"]
+        folder = self.store.folder(sid)
+        cal = self.pipeline.calibration
+        try:
+            if cal is not None:
+                write_json_atomic(folder / "calibration.json", cal.to_dict())
+            rec = Recorder(folder / RAW_NAME, flush_s=self.flush_s, on_error=lambda msg: self._on_error(sid, msg))
+            await rec.start()
+        except OSError as exc:
+            self.store.update(sid, state="error", error=str(exc))
+            raise
+        self.ingest.add_raw_listener(rec.write)
+        self.session_id, self.kind, self.recorder = sid, kind, rec
+        return self.store.update(sid, state=state, started=time.time(), calibration_in_force=cal is not None)
+
+    def _on_error(self, sid: str, message: str) -> None:
+        """The recorder failed: detach it, mark the session (if the disk still takes it)."""
+        rec = self.recorder
+        if rec is not None and rec.write in self.ingest._raw_listeners:
+            self.ingest.remove_raw_listener(rec.write)
+        self.last_error = {"session_id": sid, "error": message, "time": time.time()}
+        try:
+            self.store.update(sid, state="error", error=message, stopped=time.time(), duration_s=rec.duration_s
+                              if rec else None, packets=rec.packets if rec else None)
+        except OSError as exc:
+            log.warning("cannot mark session %s as failed on disk (%s); it will be listed as interrupted", sid, exc)
+        self.session_id, self.kind, self.recorder = None, None, None
+
+    async def stop(self, session_id: str | None = None) -> dict:
+        """Stop the running capture (``session_id`` must match if given)."""
+        if not self.active or (session_id is not None and session_id != self.session_id):
+            raise LookupError("that session is not running")
+        sid, rec = self.session_id, self.recorder
+        self.ingest.remove_raw_listener(rec.write)
+        await rec.stop()
+        self.session_id, self.kind, self.recorder = None, None, None
+        changes = {"stopped": time.time(), "duration_s": rec.duration_s, "packets": rec.packets,
+                   "bytes": rec.bytes_written, "nodes": self.nodes_meta() or self.store.get(sid).get("nodes", [])}
+        if rec.state == "error":
+            changes.update(state="error", error=rec.error)
+        else:
+            changes["state"] = "complete"
+        try:
+            return self.store.update(sid, **changes)
+        except OSError as exc:
+            raise RecorderError(exc.errno, f"the recording stopped but its metadata could not be written: {exc}")
+
+    def status(self) -> dict:
+        rec = self.recorder
+        return {"active": self.active, "session_id": self.session_id, "kind": self.kind,
+                "packets": rec.packets if rec else 0, "duration_s": rec.duration_s if rec else 0.0,
+                "last_error": self.last_error}

@@ -1,0 +1,136 @@
+"""Offline processing of a recorded session: raw file -> the same ingest -> per-node samples ->
+batch fusion -> calibration -> skeleton frames on a common time grid (for CSV and BVH).
+
+Fused poses are never stored; they are recomputed from the raw data, the calibration saved
+with the session and its fusion settings (a derived session may carry other ones).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from backend.ingest.hub import Ingest
+from backend.ingest.replay_source import replay_into
+from backend.protocol import Status
+from backend.rig import Rig
+from fusion import quaternion as qt
+from fusion.calibration import CalibrationResult
+from fusion.joint_angles import joint_angles
+from fusion.orientation import estimate_orientation
+from fusion.root_motion import detect_stance, root_from_feet
+
+__all__ = ["NodeSamples", "Processed", "read_samples", "align", "process_raw"]
+
+
+@dataclass
+class NodeSamples:
+    """All samples of one node, SI units, sensor frame, in counter order."""
+
+    gateway_id: int
+    node: int
+    segment: str | None
+    rate_hz: float
+    t: np.ndarray  # (K,) s, gateway clock
+    counter: np.ndarray
+    gyr: np.ndarray  # (K, 3) rad/s
+    acc: np.ndarray  # (K, 3) m/s^2
+    mag: np.ndarray  # (K, 3) uT
+    mag_valid: np.ndarray  # (K,) bool
+
+
+@dataclass
+class Processed:
+    """Skeleton frames of a session at ``rate_hz``: ``t (F,)`` s from the first frame."""
+
+    rate_hz: float
+    t0: float  # gateway-clock time of frame 0
+    t: np.ndarray
+    segments: tuple[str, ...]
+    parents: tuple[int, ...]
+    p_parent_joint: np.ndarray  # (S, 3) m, N-pose offsets
+    p_segment_end: np.ndarray
+    q_world_segment: np.ndarray  # (F, S, 4)
+    p_world_root: np.ndarray  # (F, 3)
+    p_world_joint: np.ndarray  # (F, S, 3)
+    angles: dict[str, np.ndarray]  # joint -> (F, 3) rad
+    angle_names: dict[str, tuple[str, str, str]]
+    nodes: list[NodeSamples]
+
+
+def read_samples(raw_path: str | Path) -> tuple[list[NodeSamples], dict]:
+    """Replay a raw file through a fresh :class:`Ingest`; per-node sample arrays and read info."""
+    ingest = Ingest()
+    batches = []
+    ingest.add_sample_listener(batches.append)
+    info = replay_into(ingest, raw_path)
+    cfgs = ingest.configs()
+    out = []
+    keys = sorted({(b.gateway_id, int(n)) for b in batches for n in np.unique(b.node)})
+    for gw, n in keys:
+        sel = [b.select(b.node == n) for b in batches if b.gateway_id == gw]
+        sel = [b for b in sel if len(b)]
+        cat = {k: np.concatenate([getattr(b, k) for b in sel]) for k in ("t", "counter", "gyr", "acc", "mag", "status")}
+        keep = np.r_[True, np.diff(cat["t"]) > 0]  # strictly increasing times for the filters
+        while not keep.all():
+            cat = {k: v[keep] for k, v in cat.items()}
+            keep = np.r_[True, np.diff(cat["t"]) > 0]
+        cfg = cfgs.get((gw, n))
+        out.append(NodeSamples(gw, n, None if cfg is None else cfg.segment, 100.0 if cfg is None else float(cfg.rate_hz),
+                               cat["t"], cat["counter"], cat["gyr"], cat["acc"], cat["mag"],
+                               (cat["status"] & int(Status.MAG_VALID)) != 0))
+    return out, info
+
+
+def align(t_node: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Index of the newest sample at or before each grid time (the first sample before it)."""
+    return np.clip(np.searchsorted(t_node, grid + 1e-9, side="right") - 1, 0, len(t_node) - 1)
+
+
+def process_raw(raw_path: str | Path, *, method: str = "imucap", calibration: CalibrationResult | None = None,
+                height_m: float = 1.75) -> Processed:
+    """Everything the exports need. ValueError if the recording holds no samples."""
+    nodes, _ = read_samples(raw_path)
+    used = {}
+    for ns in nodes:
+        if ns.segment is not None and ns.segment not in used and len(ns.t) >= 2:
+            used[ns.segment] = ns
+    if not used:
+        raise ValueError("the recording holds no samples from nodes with a known segment")
+    rate = max(ns.rate_hz for ns in used.values())
+    t_start = max(ns.t[0] for ns in used.values())
+    t_end = max(ns.t[-1] for ns in used.values())
+    F = max(1, int(np.floor((t_end - t_start) * rate + 1e-6)) + 1)
+    grid = t_start + np.arange(F) / rate
+    rig = Rig(list(used), height_m)
+    q_nodes = np.empty((F, len(rig.node_segments), 4))
+    foot = {}
+    for j, seg in enumerate(rig.node_segments):
+        ns = used[seg]
+        gyr, mag = ns.gyr, ns.mag
+        if calibration is not None and seg in calibration.segments:
+            k = calibration.segments.index(seg)
+            gyr = gyr - calibration.gyro_bias[k]
+            mag = (calibration.mag_soft_iron[k] @ (mag - calibration.mag_hard_iron[k]).T).T
+        q = estimate_orientation(gyr, ns.acc, mag, t=ns.t, method=method)
+        i = align(ns.t, grid)
+        q_ws = q[i]
+        if calibration is not None and seg in calibration.segments:
+            k = calibration.segments.index(seg)
+            q_ws = qt.mul(qt.mul(calibration.q_world_ref[k], q_ws), qt.conj(calibration.q_segment_sensor[k]))
+        q_nodes[:, j] = q_ws
+        if seg in ("foot_l", "foot_r"):
+            foot[seg[-1]] = (gyr[i], ns.acc[i])
+    q_seg = rig.segment_orientations(q_nodes)
+    q_seg = np.where(np.isfinite(q_seg), q_seg, qt.IDENTITY)
+    stance = {s: detect_stance(*foot[s], rate_hz=rate) if s in foot else np.ones(F, bool) for s in "lr"}
+    root = root_from_feet(rig.skeleton, q_seg, stance["l"], stance["r"], rate_hz=rate)
+    fk = rig.forward_kinematics(q_seg, root)
+    from fusion.joint_angles import ALL_JOINTS
+
+    angles = joint_angles(rig.segments, q_seg)
+    names = {j.name: j.names for j in ALL_JOINTS if j.name in angles}
+    return Processed(rate, float(t_start), grid - t_start, rig.segments, rig.parents, rig.skeleton.p_parent_joint,
+                     rig.skeleton.p_segment_end, q_seg, root, fk.joints, angles, names, nodes)

@@ -1,0 +1,164 @@
+"""The recorder: raw packets as received, appended to a session's ``raw.imucraw``.
+
+Each packet is one checksummed record (:mod:`backend.ingest.raw_file`); records are buffered in
+memory and written as a chunk at least every ``flush_s`` (<= 1 s) with an fsync about every
+second, so a crash loses at most about a second and everything before stays readable (a torn
+last record is detected by its CRC and skipped by the reader).
+
+A write error (disk full, folder unwritable, device gone) stops the recording with
+``state == "error"`` and a message; what was written before stays readable.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import logging
+import os
+import time
+from pathlib import Path
+
+from backend.ingest.raw_file import RAW_MAGIC, encode_record
+from backend.ingest.samples import RawPacket
+
+__all__ = ["Recorder", "RecorderError"]
+
+log = logging.getLogger("imucap.recorder")
+
+MAX_BUFFER_BYTES = 64 * 1024 * 1024
+
+
+class RecorderError(OSError):
+    """The recording could not be written."""
+
+
+def describe_os_error(exc: OSError) -> str:
+    if exc.errno == errno.ENOSPC:
+        return "the disk is full (ENOSPC): free some space; everything recorded until now is kept"
+    if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return f"the sessions folder is not writable ({errno.errorcode.get(exc.errno, exc.errno)}): " \
+               "check its permissions; everything recorded until now is kept"
+    return f"writing the recording failed ({exc}); everything recorded until now is kept"
+
+
+class Recorder:
+    """Append raw packets to ``path``; use :meth:`write` as an ingest raw listener.
+
+    ``start()`` opens the file (raises :class:`RecorderError` if it cannot) and starts the
+    flush task on the running loop; ``stop()`` flushes and closes.
+    """
+
+    def __init__(self, path: str | Path, *, flush_s: float = 0.5, fsync_s: float = 1.0, on_error=None):
+        self.path = Path(path)
+        self.flush_s, self.fsync_s = flush_s, fsync_s
+        self.on_error = on_error
+        self.packets = 0
+        self.bytes_written = 0
+        self.first_recv_time: float | None = None
+        self.last_recv_time: float | None = None
+        self.state = "idle"  # idle, recording, stopped, error
+        self.error: str | None = None
+        self._buf = bytearray()
+        self._fd: int | None = None
+        self._task: asyncio.Task | None = None
+        self._last_sync = 0.0
+
+    # ---- lifecycle ----------------------------------------------------------------------------
+    async def start(self) -> None:
+        try:
+            new = not self.path.exists() or self.path.stat().st_size == 0
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            if new:
+                self._write(RAW_MAGIC)
+        except OSError as exc:
+            if self._fd is not None:
+                os.close(self._fd)
+                self._fd = None
+            raise RecorderError(exc.errno, describe_os_error(exc)) from exc
+        self.state = "recording"
+        self._last_sync = time.monotonic()
+        self._task = asyncio.get_running_loop().create_task(self._flush_loop())
+
+    async def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+            self._task = None
+        if self.state == "recording":
+            self.flush(sync=True)
+            if self.state == "recording":
+                self.state = "stopped"
+        self._close()
+
+    def _close(self) -> None:
+        if self._fd is not None:
+            try:
+                os.close(self._fd)
+            except OSError:
+                pass
+            self._fd = None
+
+    # ---- writing ------------------------------------------------------------------------------
+    def write(self, pkt: RawPacket) -> None:
+        """Buffer one packet (called for every packet ingest receives)."""
+        if self.state != "recording":
+            return
+        rec = encode_record(pkt)
+        self._buf += rec
+        self.packets += 1
+        if self.first_recv_time is None:
+            self.first_recv_time = pkt.recv_time
+        self.last_recv_time = pkt.recv_time
+        if len(self._buf) > MAX_BUFFER_BYTES:
+            self._fail(OSError(errno.ENOBUFS, "the recording cannot keep up with the data"))
+
+    __call__ = write
+
+    def _write(self, data: bytes) -> None:
+        """Write all of ``data`` (the seam tests use to inject ENOSPC)."""
+        view = memoryview(data)
+        while view:
+            n = os.write(self._fd, view)
+            view = view[n:]
+            self.bytes_written += n
+
+    def flush(self, sync: bool = False) -> None:
+        """Write the buffered records now (fsync if ``sync`` or due)."""
+        if self.state != "recording" or self._fd is None:
+            return
+        chunk, self._buf = bytes(self._buf), bytearray()
+        try:
+            if chunk:
+                self._write(chunk)
+            now = time.monotonic()
+            if sync or now - self._last_sync >= self.fsync_s:
+                os.fsync(self._fd)
+                self._last_sync = now
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        self.state = "error"
+        self.error = describe_os_error(exc)
+        self._buf = bytearray()
+        log.error("recording to %s stopped: %s", self.path, self.error)
+        self._close()
+        if self.on_error is not None:
+            try:
+                self.on_error(self.error)
+            except Exception:  # noqa: BLE001
+                log.exception("recorder error callback failed")
+
+    async def _flush_loop(self) -> None:
+        while self.state == "recording":
+            await asyncio.sleep(self.flush_s)
+            self.flush()
+
+    @property
+    def duration_s(self) -> float:
+        if self.first_recv_time is None:
+            return 0.0
+        return round(self.last_recv_time - self.first_recv_time, 3)
