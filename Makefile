@@ -16,7 +16,7 @@ setup: $(STAMP)
 
 ## the main job
 demo: $(STAMP)
-	$(VENV)/bin/imucap demo
+	$(VENV)/bin/imucap serve --demo
 
 ## the whole test suite
 test: $(STAMP)

@@ -1,4 +1,4 @@
-"""The ``imucap`` command line: ``imucap fuse``, ``imucap demo``, ...
+"""The ``imucap`` command line: ``imucap serve``, ``imucap fuse``, ...
 
 Each subcommand lives in ``backend/commands/<name>.py``.
 """
@@ -12,7 +12,7 @@ import sys
 __all__ = ["CliError", "main"]
 
 #: subcommand modules under backend.commands, in the order --help lists them
-COMMANDS = ("demo", "fuse", "simulate", "listen")
+COMMANDS = ("serve", "demo-fusion", "fuse", "simulate", "listen")
 
 
 class CliError(Exception):
@@ -28,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"imucap {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        importlib.import_module(f"backend.commands.{name}").add_parser(sub)
+        importlib.import_module(f"backend.commands.{name.replace('-', '_')}").add_parser(sub)
     return parser
 
 

@@ -10,6 +10,8 @@ import logging
 import time
 
 from backend.ingest.hub import Ingest
+from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket
+from backend.protocol import MsgType
 from backend.sessions.recorder import Recorder, RecorderError
 from backend.sessions.store import RAW_NAME, SessionStore, write_json_atomic
 
@@ -30,6 +32,18 @@ class CaptureManager:
         self.kind: str | None = None
         self.recorder: Recorder | None = None
         self.last_error: dict | None = None
+        self._config_packets: dict[tuple, RawPacket] = {}
+        ingest.add_raw_listener(self._remember_config)
+
+    def _remember_config(self, pkt: RawPacket) -> None:
+        """Keep the newest hello (UDP) / config frame (CAN) per gateway or node: a recording starts
+        with them, so its samples can be scaled from the first packet on."""
+        if not pkt.valid:
+            return
+        if pkt.kind == RAW_UDP and len(pkt.data) > 8 and pkt.data[5] == int(MsgType.HELLO):
+            self._config_packets[("udp", pkt.data[6:8])] = pkt
+        elif pkt.kind in (RAW_CAN, RAW_CAN_FD) and 0x140 <= pkt.can_id <= 0x17F:
+            self._config_packets[("can", pkt.can_id)] = pkt
 
     @property
     def active(self) -> bool:
@@ -69,6 +83,9 @@ class CaptureManager:
                 write_json_atomic(folder / "calibration.json", cal.to_dict())
             rec = Recorder(folder / RAW_NAME, flush_s=self.flush_s, on_error=lambda msg: self._on_error(sid, msg))
             await rec.start()
+            now = time.time()
+            for pkt in self._config_packets.values():  # as received, stamped with the start time
+                rec.write(RawPacket(pkt.kind, now, pkt.data, pkt.can_id, pkt.valid))
         except OSError as exc:
             self.store.update(sid, state="error", error=str(exc))
             raise

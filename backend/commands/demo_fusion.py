@@ -15,7 +15,7 @@ DATA = Path(__file__).resolve().parents[2] / "tests" / "data" / "broad"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="run the fusion on shipped real recordings and print its accuracy")
+    p = sub.add_parser("demo-fusion", aliases=["demo"], help="run the fusion on shipped real recordings and print its accuracy")
     p.add_argument("--data", type=Path, default=DATA, help="folder of BROAD .npz excerpts")
     p.set_defaults(func=run)
 

@@ -1,0 +1,184 @@
+"""The FastAPI application: ``create_app(settings, viewer=None)`` and its lifespan.
+
+The lifespan opens the session store (rebuilding the index, marking interrupted sessions),
+starts ingest (UDP, optionally CAN), the live pipeline, the demo suit (``--demo``) and the
+viewer, and stops them in reverse order.
+
+Seam for the viewer (issue 7): pass any object with some of
+
+- ``attach(app, ctx)``: called by ``create_app``; add routes or mounts to ``app`` (they are behind
+  the same token middleware), keep ``ctx``;
+- ``async start(ctx)`` / ``async stop()``: called by the lifespan after the pipeline started /
+  before it stops; subscribe to poses with ``ctx.poses.subscribe(fn)`` (``fn(pose)`` runs on the
+  event loop for every live and playback :class:`~backend.poses.Pose`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import time
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.responses import FileResponse, JSONResponse
+
+from backend.auth import AuthMiddleware, BodyLimitMiddleware, TokenAuth, install_log_redaction
+from backend.settings import Settings
+
+__all__ = ["create_app", "ServerContext"]
+
+log = logging.getLogger("imucap.server")
+
+STATIC = Path(__file__).resolve().parents[1] / "frontend_static"
+CURRENT_CALIBRATION = "calibration_current.json"
+
+
+@dataclass
+class ServerContext:
+    """Everything the routers and the viewer share (``app.state.ctx``)."""
+
+    settings: Settings
+    auth: TokenAuth
+    started: float = field(default_factory=time.time)
+    poses: object = None  # PoseHub
+    ingest: object = None  # Ingest
+    pipeline: object = None  # LivePipeline
+    store: object = None  # SessionStore
+    capture: object = None  # CaptureManager
+    wizard: object = None  # CalibrationWizard
+    playback: object = None  # Playback or None
+    sources: list = field(default_factory=list)
+    suit_runner: object = None
+    udp_address: tuple | None = None
+    calibration_source: str | None = None
+    viewer: object = None
+
+    def save_current_calibration(self, cal, source: str) -> None:
+        from backend.sessions.store import write_json_atomic
+
+        write_json_atomic(self.store.root / CURRENT_CALIBRATION, {"source": source, "calibration": cal.to_dict()})
+        self.calibration_source = source
+
+
+def _load_current_calibration(root: Path):
+    from fusion.calibration import CalibrationResult
+
+    p = root / CURRENT_CALIBRATION
+    if not p.is_file():
+        return None, None
+    try:
+        d = json.loads(p.read_text())
+        return CalibrationResult.from_dict(d["calibration"]), d.get("source", "saved")
+    except (OSError, ValueError, KeyError) as exc:
+        log.warning("ignoring unreadable %s: %s", p, exc)
+        return None, None
+
+
+def _demo_suit(settings: Settings):
+    from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+
+    return VirtualSuit.from_bvh(DEMO_MOTION, SuitParams(rate_hz=100, hands=settings.demo_hands, loop=True,
+                                                        seed=settings.demo_seed))
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI):
+    from backend.calibration_wizard import CalibrationWizard
+    from backend.ingest import CanSource, Ingest, UdpSource, parse_can_spec
+    from backend.pipeline import LivePipeline
+    from backend.poses import PoseHub
+    from backend.sessions.manager import CaptureManager
+    from backend.sessions.store import SessionStore
+    from fusion.calibration import CalibrationResult
+
+    ctx: ServerContext = app.state.ctx
+    s = ctx.settings
+    ctx.store = SessionStore(s.sessions_dir)
+    ctx.store.open()
+    ctx.poses = PoseHub()
+    ctx.ingest = Ingest()
+    cal, cal_source = _load_current_calibration(ctx.store.root)
+    suit = None
+    if s.demo:
+        suit = await asyncio.get_running_loop().run_in_executor(None, _demo_suit, s)
+        # the demo suit's mountings are known: use them unless the wizard produced a calibration
+        cal = CalibrationResult.identity(suit.motion.segments).replace(q_segment_sensor=suit.motion.q_segment_sensor)
+        cal_source = "demo: the virtual suit's known sensor mountings"
+    ctx.calibration_source = cal_source
+    ctx.pipeline = LivePipeline(ctx.poses, ctx.ingest.configs, method=s.method, height_m=s.height_m, calibration=cal)
+    ctx.ingest.add_sample_listener(ctx.pipeline.on_samples)
+    ctx.wizard = CalibrationWizard()
+    ctx.ingest.add_sample_listener(ctx.wizard.on_samples)
+    ctx.capture = CaptureManager(ctx.store, ctx.ingest, ctx.pipeline, flush_s=s.recorder_flush_s)
+    udp = UdpSource(ctx.ingest, s.effective_udp_host, s.udp_port)
+    await udp.start()
+    ctx.sources.append(udp)
+    ctx.udp_address = udp.address
+    if s.can:
+        iface, channel = parse_can_spec(s.can)
+        can_src = CanSource(ctx.ingest, iface, channel, bitrate=s.can_bitrate, fd=s.can_fd)
+        await can_src.start()
+        ctx.sources.append(can_src)
+    if suit is not None:
+        host = "127.0.0.1" if ctx.udp_address[0] in ("0.0.0.0", "") else ctx.udp_address[0]
+        host = "::1" if host == "::" else host
+        ctx.suit_runner = suit.start_udp(host, ctx.udp_address[1])
+    if ctx.viewer is not None and hasattr(ctx.viewer, "start"):
+        await ctx.viewer.start(ctx)
+    log.info("imucap server ready: UDP %s:%d%s", *ctx.udp_address[:2], " (demo suit running)" if suit else "")
+    try:
+        yield
+    finally:
+        if ctx.suit_runner is not None:
+            await asyncio.get_running_loop().run_in_executor(None, ctx.suit_runner.stop)
+        if ctx.playback is not None:
+            await ctx.playback.stop()
+            ctx.playback = None
+        if ctx.capture.active:
+            try:
+                await ctx.capture.stop()
+            except Exception:  # noqa: BLE001
+                log.exception("stopping the running capture failed")
+        if ctx.viewer is not None and hasattr(ctx.viewer, "stop"):
+            await ctx.viewer.stop()
+        for src in reversed(ctx.sources):
+            await src.stop()
+        ctx.store.close()
+
+
+def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
+    """The app. ``settings`` default to ``Settings()`` (environment); see the module doc for ``viewer``."""
+    from backend import __version__
+    from backend.routers import calibration, health, live, nodes, playback, sessions
+
+    settings = Settings() if settings is None else settings
+    install_log_redaction()
+    auth = TokenAuth(settings.token_value)
+    app = FastAPI(title="imucap", version=__version__, lifespan=lifespan,
+                  description="Inertial motion capture server: live poses, calibration, recording, playback, "
+                              "downloads. See docs/api.md.")
+    app.state.ctx = ServerContext(settings=settings, auth=auth, viewer=viewer)
+    for r in (health.router, nodes.router, sessions.router, playback.router, calibration.router, live.router):
+        app.include_router(r)
+
+    @app.get("/", include_in_schema=False)
+    def index():
+        page = STATIC / "index.html"
+        if page.is_file():
+            return FileResponse(page)
+        return JSONResponse({"imucap": __version__, "api": "/docs"})
+
+    if viewer is not None and hasattr(viewer, "attach"):
+        viewer.attach(app, app.state.ctx)
+    if settings.cors_origins:
+        from fastapi.middleware.cors import CORSMiddleware
+
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
+                           allow_headers=["*"], allow_credentials=True)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(AuthMiddleware, auth=auth)
+    return app

@@ -1,0 +1,84 @@
+"""``imucap serve``: the server (REST API, live WebSocket, sessions), optionally with the demo suit."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import secrets
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "serve",
+        help="run the imucap server: live poses, calibration, recording, playback, downloads",
+        description=("Run the server. Settings also come from the environment (IMUCAP_HOST, IMUCAP_PORT, "
+                     "IMUCAP_UDP_PORT, IMUCAP_TOKEN, IMUCAP_SESSIONS_DIR, ...); options given here win. "
+                     "Listening beyond 127.0.0.1 always requires a token (one is generated if none is given)."),
+    )
+    p.add_argument("--host", default=None, help="HTTP address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="HTTP port (default 8000)")
+    p.add_argument("--udp-port", type=int, default=None, help="UDP port for gateways (default 9870)")
+    p.add_argument("--udp-host", default=None, help="UDP address (default: the HTTP host)")
+    p.add_argument("--can", metavar="INTERFACE[:CHANNEL]", default=None, help="also read a CAN bus via python-can")
+    p.add_argument("--sessions", type=Path, default=None, help="sessions folder (default ./sessions)")
+    p.add_argument("--token", default=None, help="access token (default: none on loopback, generated otherwise)")
+    p.add_argument("--method", default=None, help="orientation method of the live pipeline (default imucap)")
+    p.add_argument("--demo", action="store_true", help="run the virtual suit (shipped CMU walk, looping) over UDP")
+    p.add_argument("--hands", action="store_true", help="with --demo: finger nodes too")
+    p.add_argument("--log-level", default="info", help="uvicorn log level (default info)")
+    p.set_defaults(func=run)
+
+
+def build_settings(args: argparse.Namespace):
+    from backend.settings import Settings, is_loopback
+
+    over = {k: v for k, v in {
+        "host": args.host, "port": args.port, "udp_port": args.udp_port, "udp_host": args.udp_host,
+        "can": args.can, "sessions_dir": args.sessions, "token": args.token, "method": args.method,
+    }.items() if v is not None}
+    if args.demo:
+        over["demo"] = True
+    if args.hands:
+        over["demo_hands"] = True
+    s = Settings(**over)
+    if s.token_value is None and not is_loopback(s.host):
+        from pydantic import SecretStr
+
+        s = s.model_copy(update={"token": SecretStr(secrets.token_urlsafe(24))})
+    return s
+
+
+def url_of(settings) -> str:
+    host = settings.host
+    shown = "127.0.0.1" if host in ("0.0.0.0", "") else ("[::1]" if host == "::" else host)
+    if ":" in shown and not shown.startswith("["):
+        shown = f"[{shown}]"
+    url = f"http://{shown}:{settings.port}/"
+    return url + (f"?token={settings.token_value}" if settings.token_value else "")
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+    from pydantic import ValidationError
+
+    from backend.app import create_app
+    from backend.cli import CliError
+
+    try:
+        settings = build_settings(args)
+    except ValidationError as exc:
+        raise CliError("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())) from None
+    app = create_app(settings)
+    print(f"imucap server: open {url_of(settings)}", flush=True)
+    if settings.host in ("0.0.0.0", "", "::"):
+        print("  (listening on all interfaces: use this machine's address on the network, with the token)", flush=True)
+    print(f"  gateways: UDP {settings.effective_udp_host}:{settings.udp_port}"
+          f"{'  (demo suit running)' if settings.demo else ''};  sessions: {Path(settings.sessions_dir).resolve()}"
+          f";  API docs: /docs", flush=True)
+    try:
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
+                    ws_max_size=settings.ws_max_bytes, server_header=False)
+    except OSError as exc:
+        raise CliError(str(exc)) from None
+    return 0

@@ -1,0 +1,125 @@
+"""The calibration wizard's steps (server side: capture windows, progress, checks, result).
+
+Refusals come back as 409 with ``detail`` = an instruction a person can follow
+(``{"message", "step", "node"}`` for refused calibration input).
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+from fastapi import APIRouter, HTTPException
+from pydantic import BaseModel, Field
+
+from backend.calibration_wizard import STEPS, WizardError
+from backend.deps import Ctx
+
+router = APIRouter(prefix="/api/calibration", tags=["calibration"])
+
+
+class CalibrationStart(BaseModel):
+    name: str = Field("calibration", max_length=1000)
+    facing_deg: float | None = Field(None, ge=-360, le=360,
+                                     description="direction the actor faces (heading of forward, ENU, deg), if known")
+
+
+class StepRequest(BaseModel):
+    duration_s: float | None = Field(None, ge=0.5, le=120)
+
+
+@router.get("")
+def calibration_state(ctx: Ctx) -> dict:
+    ctx.wizard.set_configs(ctx.ingest.configs())
+    return ctx.wizard.status()
+
+
+@router.post("/start", status_code=201)
+async def start(body: CalibrationStart, ctx: Ctx) -> dict:
+    from backend.sessions.manager import CaptureBusy
+    from backend.sessions.recorder import RecorderError
+
+    if ctx.wizard.state in ("capturing", "result") and ctx.capture.session_id == ctx.wizard.session_id:
+        raise HTTPException(409, "a calibration is already running: finish it (accept) or cancel it first")
+    try:
+        meta = await ctx.capture.start("calibration", body.name, {"facing_deg": body.facing_deg})
+    except CaptureBusy as exc:
+        raise HTTPException(409, str(exc)) from None
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from None
+    except RecorderError as exc:
+        raise HTTPException(507, f"cannot record: {exc.strerror or exc}") from None
+    ctx.wizard.begin(meta["id"], body.facing_deg)
+    ctx.wizard.set_configs(ctx.ingest.configs())
+    return ctx.wizard.status()
+
+
+@router.post("/step/{step}", status_code=202)
+def step(step: str, body: StepRequest, ctx: Ctx) -> dict:
+    if step not in STEPS:
+        raise HTTPException(404, f"unknown step {step!r}; the steps are {', '.join(STEPS)}")
+    ctx.wizard.set_configs(ctx.ingest.configs())
+    try:
+        return ctx.wizard.start_step(step, body.duration_s)
+    except WizardError as exc:
+        raise HTTPException(409, str(exc)) from None
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from None
+
+
+@router.get("/step/{step}")
+def step_state(step: str, ctx: Ctx) -> dict:
+    if step not in ctx.wizard.steps:
+        raise HTTPException(404, f"step {step!r} has not been started")
+    return ctx.wizard.public_step(step)
+
+
+@router.post("/result")
+async def result(ctx: Ctx) -> dict:
+    from fusion.calibration import CalibrationRefused
+
+    try:
+        res = await asyncio.get_running_loop().run_in_executor(None, ctx.wizard.compute)
+    except WizardError as exc:
+        raise HTTPException(409, str(exc)) from None
+    except CalibrationRefused as exc:
+        raise HTTPException(409, {"message": str(exc), "step": exc.step, "node": exc.node}) from None
+    d = res.to_dict()
+    return {"state": ctx.wizard.state, "nodes": d["segments"], "quality": d["quality"], "calibration": d}
+
+
+@router.post("/accept")
+async def accept(ctx: Ctx) -> dict:
+    from backend.sessions.store import write_json_atomic
+
+    w = ctx.wizard
+    if w.result is None:
+        raise HTTPException(409, "there is no result to accept: compute it first (POST /api/calibration/result)")
+    cal, sid = w.result, w.session_id
+    ctx.pipeline.set_calibration(cal)
+    if ctx.capture.session_id == sid:
+        await ctx.capture.stop(sid)
+    write_json_atomic(ctx.store.folder(sid) / "calibration.json", cal.to_dict())
+    ctx.store.update(sid, result_quality=cal.to_dict()["quality"], accepted=True)
+    ctx.save_current_calibration(cal, f"calibration session {sid}")
+    w.state = "accepted"
+    return w.status()
+
+
+@router.post("/redo")
+def redo(ctx: Ctx, step: str | None = None) -> dict:
+    if ctx.wizard.state not in ("capturing", "result"):
+        raise HTTPException(409, "no calibration is running: start one (POST /api/calibration/start)")
+    if step is not None and step not in STEPS:
+        raise HTTPException(404, f"unknown step {step!r}; the steps are {', '.join(STEPS)}")
+    ctx.wizard.redo(step)
+    return ctx.wizard.status()
+
+
+@router.post("/cancel")
+async def cancel(ctx: Ctx) -> dict:
+    sid = ctx.wizard.session_id
+    if sid is not None and ctx.capture.session_id == sid:
+        await ctx.capture.stop(sid)
+        ctx.store.update(sid, accepted=False)
+    ctx.wizard.reset()
+    return ctx.wizard.status()

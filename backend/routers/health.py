@@ -1,0 +1,33 @@
+"""``GET /api/health``: is it running, ingest counters, pose latency, capture and playback state."""
+
+from __future__ import annotations
+
+import time
+
+from fastapi import APIRouter
+
+from backend.deps import Ctx
+
+router = APIRouter(prefix="/api", tags=["health"])
+
+
+@router.get("/health")
+def health(ctx: Ctx) -> dict:
+    from backend import __version__
+
+    ing = ctx.ingest.stats.snapshot()
+    ing.pop("nodes", None)
+    return {
+        "status": "ok",
+        "version": __version__,
+        "uptime_s": round(time.time() - ctx.started, 3),
+        "udp": None if ctx.udp_address is None else {"host": ctx.udp_address[0], "port": ctx.udp_address[1]},
+        "demo": ctx.suit_runner is not None,
+        "auth": ctx.auth.enabled,
+        "ingest": ing,
+        "pipeline": ctx.pipeline.stats(),
+        "pose_subscribers": ctx.poses.n_subscribers,
+        "calibration": {"in_force": ctx.pipeline.calibration is not None, "source": ctx.calibration_source},
+        "capture": ctx.capture.status(),
+        "playback": None if ctx.playback is None else ctx.playback.status(),
+    }

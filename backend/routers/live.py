@@ -1,0 +1,88 @@
+"""``WS /api/live``: node status, session state and poses.
+
+Messages (JSON text): first ``{"type": "hello", "segments", "parents", ...}``; ``{"type": "skeleton"}``
+again whenever the skeleton changes; ``{"type": "pose", ...}`` (:meth:`backend.poses.Pose.to_message`)
+at most ``rate`` per second per source (query ``?rate=`` Hz, default 30, max 240;
+``?angles=1`` adds joint angles; ``?source=live|playback|all``, default all); ``{"type": "status",
+"nodes", "capture", "playback", "calibration"}`` every second. Slow clients get the newest pose only.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+router = APIRouter(prefix="/api", tags=["live"])
+
+
+def _status(ctx) -> dict:
+    from backend.routers.nodes import node_list
+
+    return {"type": "status", "time": time.time(), "nodes": node_list(ctx), "capture": ctx.capture.status(),
+            "playback": None if ctx.playback is None else ctx.playback.status(),
+            "calibration": {"in_force": ctx.pipeline.calibration is not None, "source": ctx.calibration_source,
+                            "wizard": ctx.wizard.state},
+            "latency": ctx.pipeline.latency.summary()}
+
+
+@router.websocket("/live")
+async def live(ws: WebSocket):
+    ctx = ws.app.state.ctx
+    q = ws.query_params
+    try:
+        rate = min(240.0, max(0.5, float(q.get("rate", ctx.settings.live_pose_rate_hz))))
+    except ValueError:
+        rate = ctx.settings.live_pose_rate_hz
+    angles = q.get("angles") in ("1", "true", "yes")
+    want = q.get("source", "all")
+    await ws.accept()
+    latest: dict[str, object] = {}
+    wake = asyncio.Event()
+
+    def on_pose(pose):
+        if want == "all" or pose.source == want:
+            latest[pose.source] = pose
+            wake.set()
+
+    unsubscribe = ctx.poses.subscribe(on_pose)
+    sent_skeleton: dict[str, tuple] = {}
+    last_sent: dict[str, float] = {}
+    next_status = 0.0
+
+    async def reader():
+        while True:
+            await ws.receive_text()  # clients may ping; messages are ignored
+
+    read_task = asyncio.create_task(reader())
+    try:
+        await ws.send_text(json.dumps({"type": "hello", "pose_rate_hz": rate, "angles": angles}))
+        while not read_task.done():
+            now = time.monotonic()
+            if now >= next_status:
+                await ws.send_text(json.dumps(_status(ctx), default=float))
+                next_status = now + 1.0
+            for src, pose in list(latest.items()):
+                if now - last_sent.get(src, 0.0) < 1.0 / rate:
+                    continue
+                del latest[src]
+                key = (pose.segments, pose.parents)
+                if sent_skeleton.get(src) != key:
+                    await ws.send_text(json.dumps({"type": "skeleton", "source": src, "segments": list(pose.segments),
+                                                   "parents": list(pose.parents)}))
+                    sent_skeleton[src] = key
+                await ws.send_text(json.dumps(pose.to_message(angles=angles)))
+                last_sent[src] = now
+            wake.clear()
+            timeout = min(max(0.0, next_status - time.monotonic()), 1.0 / rate)
+            try:
+                await asyncio.wait_for(wake.wait(), timeout=max(timeout, 0.001))
+            except asyncio.TimeoutError:
+                pass
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        unsubscribe()
+        read_task.cancel()

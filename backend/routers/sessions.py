@@ -1,0 +1,240 @@
+"""Sessions: create (start a recording), stop, list, get, delete, download, reprocess, play back."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import zipfile
+from typing import Literal
+
+from fastapi import APIRouter, HTTPException, Query, Response
+from pydantic import BaseModel, Field
+
+from backend.deps import Ctx
+from backend.sessions.names import safe_filename
+from backend.sessions.store import RAW_NAME, SessionNotFound, write_json_atomic
+
+router = APIRouter(prefix="/api", tags=["sessions"])
+
+FORMATS = ("raw", "csv", "bvh", "json", "zip")
+
+
+class SessionCreate(BaseModel):
+    kind: Literal["recording"] = Field("recording", description="only recordings are created here; "
+                                       "calibration sessions come from /api/calibration/start")
+    name: str = Field(..., max_length=1000, description="any text; never used as a file name")
+
+
+class Reprocess(BaseModel):
+    method: str = Field("imucap", description="orientation method")
+    name: str | None = Field(None, max_length=1000)
+    calibration_session: str | None = Field(None, description="take the calibration of this calibration session")
+
+
+class PlaybackStart(BaseModel):
+    speed: float = Field(1.0, ge=0.25, le=4.0)
+    position_s: float = Field(0.0, ge=0.0)
+    loop: bool = False
+
+
+def _meta(ctx, sid: str) -> dict:
+    try:
+        meta = ctx.store.get(sid)
+    except (SessionNotFound, FileNotFoundError):
+        raise HTTPException(404, f"no session {sid!r}; GET /api/sessions lists them") from None
+    meta["size_bytes"] = ctx.store.size(sid)
+    if ctx.capture.session_id == sid and ctx.capture.recorder is not None:
+        meta["duration_s"] = ctx.capture.recorder.duration_s
+        meta["packets"] = ctx.capture.recorder.packets
+    return meta
+
+
+def _calibration(ctx, sid: str):
+    from fusion.calibration import CalibrationResult
+
+    p = ctx.store.folder(sid) / "calibration.json"
+    if not p.is_file():
+        return None
+    return CalibrationResult.from_dict(json.loads(p.read_text()))
+
+
+@router.post("/sessions", status_code=201)
+async def create_session(body: SessionCreate, ctx: Ctx) -> dict:
+    from backend.sessions.manager import CaptureBusy
+    from backend.sessions.recorder import RecorderError
+
+    try:
+        return await ctx.capture.start("recording", body.name)
+    except CaptureBusy as exc:
+        raise HTTPException(409, str(exc)) from None
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from None
+    except RecorderError as exc:
+        raise HTTPException(507, f"cannot record: {exc.strerror or exc}") from None
+
+
+@router.post("/sessions/{sid}/stop")
+async def stop_session(sid: str, ctx: Ctx) -> dict:
+    from backend.sessions.recorder import RecorderError
+
+    meta = _meta(ctx, sid)
+    if ctx.capture.session_id != sid:
+        raise HTTPException(409, f"session {sid} is not running (state {meta['state']})")
+    try:
+        return await ctx.capture.stop(sid)
+    except RecorderError as exc:
+        raise HTTPException(507, exc.strerror or str(exc)) from None
+
+
+@router.get("/sessions")
+def list_sessions(ctx: Ctx) -> list[dict]:
+    return ctx.store.list()
+
+
+@router.get("/sessions/{sid}")
+def get_session(sid: str, ctx: Ctx) -> dict:
+    return _meta(ctx, sid)
+
+
+@router.delete("/sessions/{sid}", status_code=204)
+async def delete_session(sid: str, ctx: Ctx) -> Response:
+    _meta(ctx, sid)
+    if ctx.capture.session_id == sid:
+        raise HTTPException(409, "this session is running: stop it before deleting it")
+    if ctx.playback is not None and ctx.playback.session_id == sid:
+        await ctx.playback.stop()
+        ctx.playback = None
+    ctx.store.delete(sid)
+    return Response(status_code=204)
+
+
+def _processed(ctx, sid: str, meta: dict):
+    from backend.sessions.processing import process_raw
+
+    raw = ctx.store.raw_path(sid)
+    if not raw.is_file():
+        raise HTTPException(409, "this session has no raw data")
+    fusion = meta.get("fusion", {})
+    try:
+        return process_raw(raw, method=fusion.get("method", "imucap"), calibration=_calibration(ctx, sid),
+                           height_m=float(fusion.get("height_m", 1.75)))
+    except ValueError as exc:
+        raise HTTPException(409, f"nothing to export: {exc}") from None
+
+
+def _download(data: bytes | str, filename: str, media: str) -> Response:
+    body = data.encode() if isinstance(data, str) else data
+    return Response(body, media_type=media, headers={"Content-Disposition": f'attachment; filename="{filename}"'})
+
+
+@router.get("/sessions/{sid}/download/{fmt}")
+def download(sid: str, fmt: str, ctx: Ctx,
+             table: Literal["frames", "samples"] = Query("frames", description="csv only: which table")) -> Response:
+    """raw (re-playable ``imucap`` raw file), csv (frames or samples table), bvh, json (metadata), zip (all)."""
+    if fmt not in FORMATS:
+        raise HTTPException(400, f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    meta = _meta(ctx, sid)
+    if ctx.capture.session_id == sid:
+        raise HTTPException(409, "the session is still recording: stop it first")
+    stem = safe_filename(meta["name"]) + "_" + sid
+    if fmt == "raw":
+        return _download(ctx.store.raw_path(sid).read_bytes(), f"{stem}.imucraw", "application/octet-stream")
+    if fmt == "json":
+        return _download(_json_meta(ctx, sid, meta), f"{stem}.json", "application/json")
+    from backend.export.bvh import bvh_text
+    from backend.export.csv_export import frames_csv, samples_csv
+
+    p = _processed(ctx, sid, meta)
+    if fmt == "csv":
+        if table == "samples":
+            return _download(samples_csv(p), f"{stem}_samples.csv", "text/csv")
+        return _download(frames_csv(p), f"{stem}.csv", "text/csv")
+    if fmt == "bvh":
+        return _download(bvh_text(p), f"{stem}.bvh", "text/plain")
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr(f"{stem}/{stem}.imucraw", ctx.store.raw_path(sid).read_bytes())
+        z.writestr(f"{stem}/{stem}.json", _json_meta(ctx, sid, meta))
+        z.writestr(f"{stem}/{stem}.csv", frames_csv(p))
+        z.writestr(f"{stem}/{stem}_samples.csv", samples_csv(p))
+        z.writestr(f"{stem}/{stem}.bvh", bvh_text(p))
+        z.writestr(f"{stem}/README.txt", _README)
+    return _download(buf.getvalue(), f"{stem}.zip", "application/zip")
+
+
+_README = """imucap session export
+- *.imucraw: the raw packets as received (format in docs/api.md; replay with imucap)
+- *.json: metadata (name, times, nodes, rates, software, fusion settings) and the calibration in force
+- *.csv: one row per frame: t (s), root position (m, ENU z up), per segment q_world_segment (wxyz),
+  joint angles (rad; docs/joint_angles.md)
+- *_samples.csv: every node sample as received, in SI units (rad/s, m/s^2, uT)
+- *.bvh: the skeleton's motion (Y up, metres), opens in Blender (File > Import > Motion Capture)
+"""
+
+
+def _json_meta(ctx, sid: str, meta: dict) -> str:
+    d = {"session": meta}
+    p = ctx.store.folder(sid) / "calibration.json"
+    d["calibration"] = json.loads(p.read_text()) if p.is_file() else None
+    return json.dumps(d, indent=1)
+
+
+@router.post("/sessions/{sid}/reprocess", status_code=201)
+def reprocess(sid: str, body: Reprocess, ctx: Ctx) -> dict:
+    """A new derived session: the same raw data with another method and/or calibration. The original is untouched."""
+    from fusion.orientation import METHODS
+
+    meta = _meta(ctx, sid)
+    if body.method not in METHODS:
+        raise HTTPException(422, f"unknown method {body.method!r}; choose one of {', '.join(METHODS)}")
+    if ctx.capture.session_id == sid:
+        raise HTTPException(409, "the session is still recording: stop it first")
+    cal_src = sid
+    if body.calibration_session is not None:
+        cmeta = _meta(ctx, body.calibration_session)
+        if not (ctx.store.folder(body.calibration_session) / "calibration.json").is_file():
+            raise HTTPException(409, f"session {body.calibration_session} holds no calibration "
+                                     f"(kind {cmeta['kind']}); accept a calibration first")
+        cal_src = body.calibration_session
+    fusion = {**meta.get("fusion", {}), "method": body.method}
+    new = ctx.store.create("derived", body.name or f"{meta['name']} ({body.method})", parent=sid,
+                           nodes=meta.get("nodes", []), fusion=fusion, duration_s=meta.get("duration_s"),
+                           calibration_from=cal_src, started=meta.get("started"), stopped=meta.get("stopped"))
+    dst = ctx.store.folder(new["id"])
+    src_raw = ctx.store.raw_path(sid)
+    try:
+        os.link(src_raw, dst / RAW_NAME)
+    except OSError:
+        shutil.copyfile(src_raw, dst / RAW_NAME)
+    cal_file = ctx.store.folder(cal_src) / "calibration.json"
+    if cal_file.is_file():
+        write_json_atomic(dst / "calibration.json", json.loads(cal_file.read_text()))
+    ctx.store.refresh_index(new["id"])
+    return _meta(ctx, new["id"])
+
+
+@router.post("/sessions/{sid}/playback")
+async def start_playback(sid: str, body: PlaybackStart, ctx: Ctx) -> dict:
+    from backend.sessions.playback import Playback
+
+    meta = _meta(ctx, sid)
+    if ctx.capture.session_id == sid:
+        raise HTTPException(409, "the session is still recording: stop it first")
+    raw = ctx.store.raw_path(sid)
+    if not raw.is_file():
+        raise HTTPException(409, "this session has no raw data to play")
+    if ctx.playback is not None:
+        await ctx.playback.stop()
+        ctx.playback = None
+    fusion = meta.get("fusion", {})
+    try:
+        pb = Playback(ctx.poses, sid, raw, method=fusion.get("method", "imucap"), calibration=_calibration(ctx, sid),
+                      height_m=float(fusion.get("height_m", 1.75)), speed=body.speed, position_s=body.position_s,
+                      loop=body.loop)
+    except ValueError as exc:
+        raise HTTPException(409, str(exc)) from None
+    await pb.start()
+    ctx.playback = pb
+    return pb.status()

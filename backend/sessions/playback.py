@@ -1,0 +1,153 @@
+"""Playback: a recorded session through the same pipeline as live data, at 0.25x to 4x, with
+seek and pause. Packets go into a fresh :class:`~backend.ingest.Ingest` feeding a
+:class:`~backend.pipeline.LivePipeline` with ``source="playback"`` that publishes to the app's
+:class:`~backend.poses.PoseHub`. After a seek the filters are warmed up on the preceding
+seconds (not published) so the figure is right at once.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from pathlib import Path
+
+import numpy as np
+
+from backend.ingest.hub import Ingest
+from backend.ingest.raw_file import read_raw
+from backend.ingest.replay_source import _feed
+from backend.pipeline import LivePipeline
+from backend.poses import PoseHub
+
+__all__ = ["Playback", "MIN_SPEED", "MAX_SPEED"]
+
+MIN_SPEED, MAX_SPEED = 0.25, 4.0
+WARMUP_S = 3.0
+
+
+class Playback:
+    def __init__(self, hub: PoseHub, session_id: str, raw_path: Path, *, method: str, calibration, height_m: float,
+                 speed: float = 1.0, position_s: float = 0.0, loop: bool = False):
+        self.hub, self.session_id = hub, session_id
+        self.method, self.calibration, self.height_m = method, calibration, height_m
+        info: dict = {}
+        self.packets = list(read_raw(raw_path, stats=info))
+        self.truncated = bool(info.get("truncated"))
+        if not self.packets:
+            raise ValueError("the recording holds no packets to play")
+        times = np.array([p.recv_time for p in self.packets])
+        self.rel = times - times[0]
+        self.duration_s = float(self.rel[-1])
+        self.loop = loop
+        self.speed = self._check_speed(speed)
+        self.paused = False
+        self.done = False
+        self._i = 0
+        self._anchor_wall = time.monotonic()
+        self._anchor_pos = 0.0
+        self._wake = asyncio.Event()
+        self._task: asyncio.Task | None = None
+        self.pipeline: LivePipeline | None = None
+        self.ingest: Ingest | None = None
+        self.seek(position_s)
+
+    @staticmethod
+    def _check_speed(speed: float) -> float:
+        speed = float(speed)
+        if not MIN_SPEED <= speed <= MAX_SPEED:
+            raise ValueError(f"speed must be between {MIN_SPEED} and {MAX_SPEED}, got {speed}")
+        return speed
+
+    # ---- control ----------------------------------------------------------------------------------
+    @property
+    def position_s(self) -> float:
+        if self.paused or self.done:
+            return self._anchor_pos
+        return min(self.duration_s, self._anchor_pos + (time.monotonic() - self._anchor_wall) * self.speed)
+
+    def _reanchor(self, pos: float) -> None:
+        self._anchor_pos = pos
+        self._anchor_wall = time.monotonic()
+        self._wake.set()
+
+    def set_speed(self, speed: float) -> None:
+        speed = self._check_speed(speed)
+        pos = self.position_s
+        self.speed = speed
+        self._reanchor(pos)
+
+    def set_paused(self, paused: bool) -> None:
+        pos = self.position_s
+        self.paused = bool(paused)
+        self._reanchor(pos)
+
+    def seek(self, position_s: float) -> None:
+        """Jump to ``position_s`` (s from the start; clipped to the recording)."""
+        pos = float(np.clip(position_s, 0.0, self.duration_s))
+        self.ingest = Ingest()
+        warm_hub = PoseHub()
+        self.pipeline = LivePipeline(warm_hub, self.ingest.configs, method=self.method, height_m=self.height_m,
+                                     calibration=self.calibration, source="playback")
+        self.ingest.add_sample_listener(self.pipeline.on_samples)
+        i = int(np.searchsorted(self.rel, pos, side="left"))
+        j = int(np.searchsorted(self.rel, pos - WARMUP_S, side="left"))
+        now = time.time()
+        for pkt in self.packets[j:i]:
+            _feed(self.ingest, pkt, now, 256)
+        self.ingest.flush(force=True)
+        self.pipeline.hub = self.hub
+        self._i = i
+        self.done = False
+        self._reanchor(pos)
+
+    # ---- running ----------------------------------------------------------------------------------
+    async def start(self) -> None:
+        self._task = asyncio.get_running_loop().create_task(self._run())
+
+    async def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+            self._task = None
+
+    async def _run(self) -> None:
+        while True:
+            if self.paused or self.done:
+                self._wake.clear()
+                await self._wake.wait()
+                continue
+            if self._i >= len(self.packets):
+                if self.loop:
+                    self.seek(0.0)
+                    continue
+                self.ingest.flush(force=True)
+                self._anchor_pos = self.duration_s
+                self.done = True
+                continue
+            target = self.rel[self._i]
+            wait = (target - self.position_s) / self.speed
+            if wait > 0.0005:
+                self._wake.clear()
+                try:
+                    await asyncio.wait_for(self._wake.wait(), timeout=wait)
+                except asyncio.TimeoutError:
+                    pass
+                continue
+            # feed every packet that is due
+            pos = self.position_s
+            n = 0
+            while self._i < len(self.packets) and self.rel[self._i] <= pos and n < 200:
+                self.pipeline.playback_position_s = float(self.rel[self._i])
+                _feed(self.ingest, self.packets[self._i], time.time(), 256)
+                self._i += 1
+                n += 1
+            self.ingest.flush()
+            await asyncio.sleep(0)
+
+    def status(self) -> dict:
+        return {"active": True, "session_id": self.session_id, "position_s": round(self.position_s, 3),
+                "duration_s": round(self.duration_s, 3), "speed": self.speed, "paused": self.paused,
+                "done": self.done, "loop": self.loop, "method": self.method, "truncated": self.truncated}
