@@ -1,7 +1,8 @@
 """CSV exports (plain comma-separated text, a header row, SI units; readable by any tool).
 
 - ``frames``: one row per skeleton frame: ``t`` (s from the first frame), the root position
-  (m, world ENU), per segment ``q_world_segment`` (``<segment>.qw,qx,qy,qz``), per joint its three
+  (m, world ENU), per segment ``q_world_segment`` (``<segment>.qw,qx,qy,qz``), per segment its
+  proximal joint position (``<segment>.joint_x_m`` .. ``z``, m, world ENU), per joint its three
   angles in rad (``<joint>.<angle>_rad``, ``docs/joint_angles.md``);
 - ``samples``: one row per node sample as received, scaled to SI: ``t`` (s, gateway clock),
   gateway, node, segment, counter, ``gyr_x..z`` rad/s, ``acc_x..z`` m/s^2, ``mag_x..z`` uT, mag_fresh.
@@ -26,6 +27,9 @@ def frames_csv(p: Processed) -> str:
     for i, s in enumerate(p.segments):
         head += [f"{s}.qw", f"{s}.qx", f"{s}.qy", f"{s}.qz"]
         cols.append(p.q_world_segment[:, i])
+    for i, s in enumerate(p.segments):
+        head += [f"{s}.joint_x_m", f"{s}.joint_y_m", f"{s}.joint_z_m"]
+        cols.append(p.p_world_joint[:, i])
     for j, a in p.angles.items():
         head += [f"{j}.{n}_rad" for n in p.angle_names[j]]
         cols.append(a)

@@ -40,10 +40,9 @@ def check_name(name: str) -> str:
 
 
 def safe_filename(name: str, fallback: str = "session") -> str:
-    """A download file name stem from a session name: ASCII letters, digits, ``-``, ``_`` and
-    single dots only, no leading dot, at most 80 characters (``"../x y"`` -> ``"x_y"``)."""
+    """A download file name stem from a session name: ASCII letters, digits, ``-`` and ``_`` only
+    (no dots, no separators), at most 80 characters (``"../x y"`` -> ``"x_y"``)."""
     s = unicodedata.normalize("NFKD", name).encode("ascii", "ignore").decode()
-    s = re.sub(r"[^A-Za-z0-9._-]+", "_", s)
-    s = re.sub(r"\.{2,}", ".", s)
-    s = s.strip("._-")[:80].strip("._-")
+    s = re.sub(r"[^A-Za-z0-9-]+", "_", s)
+    s = s.strip("_-")[:80].strip("_-")
     return s or fallback

@@ -1,0 +1,183 @@
+"""Run a real ``imucap serve`` in a subprocess on free ports (127.0.0.1 only), and a minimal
+independent BVH reader for the export tests."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_port(kind=socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    def __init__(self, sessions: Path, *, demo: bool = True, token: str | None = None, extra=()):
+        self.port = free_port()
+        self.udp_port = free_port(socket.SOCK_DGRAM)
+        self.sessions = sessions
+        self.token = token
+        args = [sys.executable, "-m", "backend.cli", "serve", "--port", str(self.port), "--udp-port",
+                str(self.udp_port), "--sessions", str(sessions), *extra]
+        if demo:
+            args.append("--demo")
+        if token:
+            args += ["--token", token]
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        self.log = open(sessions.parent / f"server_{self.port}.log", "w+")
+        self.proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT)
+        self.base = f"http://127.0.0.1:{self.port}"
+
+    def headers(self) -> dict:
+        return {"Authorization": f"Bearer {self.token}"} if self.token else {}
+
+    def get(self, path: str, *, raw: bool = False, headers=None, timeout=60):
+        req = urllib.request.Request(self.base + path, headers={**self.headers(), **(headers or {})})
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            body = r.read()
+            return (body, dict(r.headers)) if raw else json.loads(body)
+
+    def post(self, path: str, body: dict | None = None, timeout=60):
+        req = urllib.request.Request(self.base + path, data=json.dumps(body or {}).encode(), method="POST",
+                                     headers={"Content-Type": "application/json", **self.headers()})
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return r.status, json.loads(r.read() or b"null")
+
+    def wait_ready(self, samples: bool = True, timeout: float = 90.0) -> dict:
+        t_end = time.monotonic() + timeout
+        last = None
+        while time.monotonic() < t_end:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"server exited: {self.output()}")
+            try:
+                h = self.get("/api/health", timeout=2)
+                if not samples or (h["pipeline"]["poses"] > 50):
+                    return h
+                last = h
+            except OSError:
+                pass
+            time.sleep(0.3)
+        raise TimeoutError(f"server not ready: {last} {self.output()[-2000:]}")
+
+    def output(self) -> str:
+        self.log.flush()
+        self.log.seek(0)
+        return self.log.read()
+
+    def stop(self, kill: bool = False) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL if kill else signal.SIGINT)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+
+
+# ---- a minimal BVH reader, independent of imucap's code -------------------------------------------
+def parse_bvh(text: str) -> dict:
+    tok = text.split()
+    i = 0
+    joints = []  # dicts: name, parent, offset, channels, end
+
+    def expect(s):
+        nonlocal i
+        assert tok[i] == s, f"expected {s!r} at token {i}, got {tok[i]!r}"
+        i += 1
+
+    expect("HIERARCHY")
+    stack = []
+    while tok[i] != "MOTION":
+        t = tok[i]
+        if t in ("ROOT", "JOINT"):
+            joints.append({"name": tok[i + 1], "parent": stack[-1] if stack else -1, "channels": [], "end": None})
+            i += 2
+            expect("{")
+            stack.append(len(joints) - 1)
+        elif t == "OFFSET":
+            joints[stack[-1]]["offset"] = np.array([float(x) for x in tok[i + 1:i + 4]])
+            i += 4
+        elif t == "CHANNELS":
+            n = int(tok[i + 1])
+            joints[stack[-1]]["channels"] = tok[i + 2:i + 2 + n]
+            i += 2 + n
+        elif t == "End":
+            expect("End")
+            expect("Site")
+            expect("{")
+            expect("OFFSET")
+            joints[stack[-1]]["end"] = np.array([float(x) for x in tok[i:i + 3]])
+            i += 3
+            expect("}")
+        elif t == "}":
+            stack.pop()
+            i += 1
+        else:
+            raise ValueError(f"unexpected token {t!r}")
+    expect("MOTION")
+    expect("Frames:")
+    frames = int(tok[i])
+    i += 1
+    expect("Frame")
+    expect("Time:")
+    frame_time = float(tok[i])
+    i += 1
+    n_ch = sum(len(j["channels"]) for j in joints)
+    values = np.array([float(x) for x in tok[i:]])
+    assert values.size == frames * n_ch, f"{values.size} values for {frames} frames of {n_ch} channels"
+    return {"joints": joints, "frames": frames, "frame_time": frame_time, "motion": values.reshape(frames, n_ch)}
+
+
+def _rot(axis: str, deg: np.ndarray) -> np.ndarray:
+    a = np.deg2rad(deg)
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(a.shape + (3, 3))
+    k = "XYZ".index(axis)
+    i, j = (k + 1) % 3, (k + 2) % 3  # cyclic, so each is a right-handed rotation
+    R[..., k, k] = 1
+    R[..., i, i] = c
+    R[..., j, j] = c
+    R[..., i, j] = -s
+    R[..., j, i] = s
+    return R
+
+
+def bvh_joint_positions(b: dict) -> np.ndarray:
+    """World positions (F, J, 3) of every joint origin, in BVH axes."""
+    F = b["frames"]
+    col = 0
+    R_w = {}
+    P_w = {}
+    out = np.zeros((F, len(b["joints"]), 3))
+    for k, j in enumerate(b["joints"]):
+        pos = np.zeros((F, 3))
+        R = np.tile(np.eye(3), (F, 1, 1))
+        for ch in j["channels"]:
+            v = b["motion"][:, col]
+            col += 1
+            if ch.endswith("position"):
+                pos[:, "XYZ".index(ch[0])] = v
+            else:
+                R = R @ _rot(ch[0], v)
+        if j["parent"] < 0:
+            P_w[k] = j["offset"] + pos
+            R_w[k] = R
+        else:
+            p = j["parent"]
+            P_w[k] = P_w[p] + np.einsum("fij,j->fi", R_w[p], j["offset"])
+            R_w[k] = R_w[p] @ R
+        out[:, k] = P_w[k]
+    return out
