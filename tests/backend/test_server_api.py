@@ -1,0 +1,201 @@
+"""Fast router-level tests through TestClient (with the lifespan): auth, bad input, recording
+errors (injected ENOSPC, unwritable folder, a real full tmpfs where the machine allows it)."""
+
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import subprocess
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+
+from backend.app import create_app
+from backend.commands.serve import build_settings, url_of
+from backend.ingest.raw_file import read_raw
+from backend.settings import Settings
+from backend.virtual_suit import SuitParams, VirtualSuit
+
+
+@pytest.fixture(scope="module")
+def suit_packets():
+    suit = VirtualSuit.from_bvh(params=SuitParams(seed=3, loop=True))
+    return [p.payload for p in suit.packets(duration_s=3.0)]
+
+
+def _client(tmp_path, **kw):
+    s = Settings(sessions_dir=tmp_path / "sessions", udp_port=0, port=0, **kw)
+    return TestClient(create_app(s))
+
+
+def _feed(client, packets):
+    """Send datagrams to the app's UDP port (real UDP on 127.0.0.1)."""
+    import socket
+
+    ctx = client.app.state.ctx
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for i, p in enumerate(packets):
+        sock.sendto(p, ctx.udp_address[:2])
+        if i % 50 == 0:
+            time.sleep(0.002)
+    sock.close()
+    time.sleep(0.3)
+
+
+def test_auth_off_on_loopback(tmp_path):
+    with _client(tmp_path) as c:
+        assert c.get("/api/health").status_code == 200
+        assert "access-control-allow-origin" not in c.get("/api/health", headers={"Origin": "http://evil"}).headers
+
+
+def test_token_required_everywhere(tmp_path, caplog):
+    with _client(tmp_path, token="s3cret-token") as c:
+        for path in ("/api/health", "/api/nodes", "/api/sessions", "/docs", "/", "/api/calibration"):
+            r = c.get(path)
+            assert r.status_code == 401, path
+            assert "token" in r.json()["detail"]
+        assert c.get("/api/health", headers={"Authorization": "Bearer wrong"}).status_code == 401
+        assert c.get("/api/health", headers={"Authorization": "Bearer s3cret-token"}).status_code == 200
+        from starlette.websockets import WebSocketDisconnect
+
+        with pytest.raises(WebSocketDisconnect):
+            with c.websocket_connect("/api/live") as ws:
+                ws.receive_json()
+        with c.websocket_connect("/api/live?token=s3cret-token") as ws:
+            assert ws.receive_json()["type"] == "hello"
+    with _client(tmp_path, token="s3cret-token") as c2:
+        r = c2.get("/api/health?token=s3cret-token")
+        assert r.status_code == 200
+        cookie = r.headers["set-cookie"]
+        assert "s3cret-token" not in cookie and "HttpOnly" in cookie
+        assert c2.get("/api/sessions").status_code == 200  # the cookie now
+        with c2.websocket_connect("/api/live") as ws:
+            assert ws.receive_json()["type"] == "hello"
+
+
+def test_token_redacted_from_access_log():
+    from backend.auth import RedactTokenFilter
+
+    rec = logging.LogRecord("uvicorn.access", logging.INFO, "x", 1, '%s - "%s %s HTTP/%s" %d',
+                            ("127.0.0.1:1", "GET", "/api/health?token=s3cret&x=1", "1.1", 200), None)
+    RedactTokenFilter().filter(rec)
+    assert "s3cret" not in rec.getMessage() and "token=***" in rec.getMessage()
+
+
+def test_beyond_loopback_generates_token():
+    import argparse
+
+    args = argparse.Namespace(host="0.0.0.0", port=8123, udp_port=None, udp_host=None, can=None, sessions=None,
+                              token=None, method=None, demo=False, hands=False)
+    s = build_settings(args)
+    assert s.token_value and len(s.token_value) >= 24
+    assert url_of(s).endswith(f"?token={s.token_value}")
+    args.host = "127.0.0.1"
+    assert build_settings(args).token_value is None
+
+
+def test_bad_input(tmp_path):
+    with _client(tmp_path) as c:
+        assert c.get("/api/sessions/20990101T000000-abcdef").status_code == 404
+        assert c.get("/api/sessions/..").status_code == 404
+        assert c.get("/api/sessions/../../etc/passwd").status_code == 404
+        assert c.delete("/api/sessions/x%2F..%2F..").status_code == 404
+        assert c.get("/api/sessions/20990101T000000-abcdef/download/exe").status_code == 400
+        r = c.post("/api/sessions", json={"kind": "recording", "name": "../../../../tmp/evil\\x"})
+        assert r.status_code == 201
+        sid = r.json()["id"]
+        assert c.post("/api/sessions", json={"kind": "recording", "name": "two"}).status_code == 409
+        assert c.post("/api/sessions", json={"kind": "recording", "name": ""}).status_code in (409, 422)
+        c.post(f"/api/sessions/{sid}/stop")
+        assert c.post("/api/sessions", json={"kind": "recording", "name": "  "}).status_code == 422
+        assert c.post("/api/sessions", json={"kind": "recording", "name": "a\x00b"}).status_code == 422
+        root = tmp_path / "sessions"
+        assert sorted(p.name for p in root.iterdir() if p.is_dir()) == [sid]
+        assert not (tmp_path / "tmp").exists()
+        r = c.get(f"/api/sessions/{sid}/download/json")
+        assert r.headers["content-disposition"] == f'attachment; filename="tmp_evil_x_{sid}.json"'
+        assert c.post("/api/sessions", content=b"x" * 2_000_000,
+                      headers={"content-type": "application/json"}).status_code == 413
+        assert c.post(f"/api/sessions/{sid}/playback", json={"speed": 8}).status_code == 422
+        assert c.post("/api/calibration/step/still", json={}).status_code == 409
+        assert c.post("/api/calibration/step/jump", json={}).status_code == 404
+
+
+def test_enospc_during_recording_keeps_what_was_written(tmp_path, suit_packets, monkeypatch):
+    from backend.sessions import recorder as rec_mod
+
+    calls = {"n": 0}
+    real = rec_mod.Recorder._write
+
+    def failing(self, data):
+        calls["n"] += 1
+        if calls["n"] > 3:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(self, data)
+
+    with _client(tmp_path, recorder_flush_s=0.05) as c:
+        monkeypatch.setattr(rec_mod.Recorder, "_write", failing)
+        sid = c.post("/api/sessions", json={"kind": "recording", "name": "full"}).json()["id"]
+        _feed(c, suit_packets[:200])
+        time.sleep(0.3)
+        _feed(c, suit_packets[200:400])
+        meta = c.get(f"/api/sessions/{sid}").json()
+        assert meta["state"] == "error" and "disk is full" in meta["error"]
+        assert c.get("/api/health").json()["capture"]["active"] is False
+        r = c.post("/api/sessions", json={"kind": "recording", "name": "next"})  # still full
+        assert r.status_code == 507 and "disk is full" in r.json()["detail"]
+        monkeypatch.setattr(rec_mod.Recorder, "_write", real)
+        nxt = c.post("/api/sessions", json={"kind": "recording", "name": "next"})
+        assert nxt.status_code == 201
+        c.post(f"/api/sessions/{nxt.json()['id']}/stop")
+        raw = tmp_path / "sessions" / sid / "raw.imucraw"
+        info = {}
+        pk = list(read_raw(raw, stats=info))
+        assert len(pk) > 0
+        assert c.get(f"/api/sessions/{sid}/download/raw").status_code == 200
+
+
+def test_unwritable_sessions_folder(tmp_path):
+    with _client(tmp_path) as c:
+        root = tmp_path / "sessions"
+        if os.geteuid() == 0:  # root ignores permissions: make the folder a file's child instead
+            c.app.state.ctx.store.root = root / "index.sqlite3" / "nope"
+        else:
+            root.chmod(0o500)
+        try:
+            r = c.post("/api/sessions", json={"kind": "recording", "name": "x"})
+            assert r.status_code == 507 and "cannot record" in r.json()["detail"]
+        finally:
+            root.chmod(0o755)
+
+
+def _mount_tmpfs(path, size):
+    if os.geteuid() != 0:
+        return False
+    path.mkdir()
+    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                          capture_output=True).returncode == 0
+
+
+def test_real_full_disk_on_tmpfs(tmp_path, suit_packets):
+    mnt = tmp_path / "small"
+    if not _mount_tmpfs(mnt, "160k"):
+        pytest.skip("cannot mount a small tmpfs here (needs root); the injected ENOSPC test covers it")
+    try:
+        s = Settings(sessions_dir=mnt, udp_port=0, port=0, recorder_flush_s=0.05)
+        with TestClient(create_app(s)) as c:
+            sid = c.post("/api/sessions", json={"kind": "recording", "name": "fills the disk"}).json()["id"]
+            for k in range(0, 4 * len(suit_packets), 100):  # raw packets are recorded even when repeated
+                _feed(c, (suit_packets * 4)[k:k + 100])
+                if c.get("/api/health").json()["capture"]["active"] is False:
+                    break
+            st = c.get("/api/health").json()["capture"]
+            assert st["active"] is False and "disk is full" in st["last_error"]["error"]
+            info = {}
+            pk = list(read_raw(mnt / sid / "raw.imucraw", stats=info))
+            assert len(pk) > 50
+            print(f"tmpfs 160k full after {len(pk)} packets; torn tail: {info['truncated']}")
+    finally:
+        subprocess.run(["umount", str(mnt)], capture_output=True)
