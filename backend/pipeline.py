@@ -238,15 +238,15 @@ class LivePipeline:
         if not np.all(np.isfinite(q_seg)):
             self.nan_replaced += 1
             return self._last_pose
-        fk = rig.forward_kinematics(q_seg)
+        joints, ends, sites = rig.pose_positions(q_seg)
         prev_t = None if self._last_pose is None else self._last_pose.t
         stance = {}
         for side in "lr":
             i = self._foot_slot.get(side)
             stance[side] = self._root.stance(side, None if i is None else self._gyr[i],
                                              None if i is None else self._acc[i])
-        root = self._root.step(fk.sites, stance, 0.01 if prev_t is None else t - prev_t)
-        joints, ends = fk.joints + root, fk.ends + root
+        root = self._root.step(sites, stance, 0.01 if prev_t is None else t - prev_t)
+        joints, ends = joints + root, ends + root
         if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(ends))):
             self.nan_replaced += 1
             return self._last_pose

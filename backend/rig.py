@@ -35,6 +35,10 @@ class Rig:
         self.node_segments: tuple[str, ...] = tuple(in_skel)
         self.segments = self.skeleton.segments
         self.parents = tuple(int(i) for i in self.skeleton.parent_index)
+        sk = self.skeleton
+        self._parent = sk.parent_index
+        self._site_seg = np.array([sk.index(x.segment) for x in sk.sites], dtype=np.int64)
+        self._site_p = np.array([x.p_segment for x in sk.sites], dtype=float).reshape(-1, 3)
 
     def segment_orientations(self, q_world_segment_nodes: np.ndarray) -> np.ndarray:
         """``(..., len(node_segments), 4)`` -> ``q_world_segment (..., S, 4)`` of the skeleton."""
@@ -44,5 +48,24 @@ class Rig:
             q = np.concatenate([root, q], axis=-2)
         return segment_orientations(self.node_map, self.skeleton, q)
 
+
     def forward_kinematics(self, q_world_segment, p_world_root=None):
+        """Batch forward kinematics (:func:`fusion.kinematics.forward_kinematics`)."""
         return forward_kinematics(self.skeleton, q_world_segment, p_world_root)
+
+    def pose_positions(self, q_world_segment: np.ndarray):
+        """Forward kinematics of one pose ``(S, 4)``, root at the origin, with rotation matrices
+        (the live path; the same result as :meth:`forward_kinematics`, ~10x faster for one pose).
+
+        Returns ``(joints (S, 3), ends (S, 3), sites (K, 3))`` in m.
+        """
+        sk = self.skeleton
+        R = qt.to_matrix(q_world_segment)  # (S, 3, 3)
+        par = self._parent
+        off = np.einsum("sij,sj->si", R[np.maximum(par, 0)], sk.p_parent_joint)
+        joints = np.zeros_like(off)
+        for i in range(1, len(par)):
+            joints[i] = joints[par[i]] + off[i]
+        ends = joints + np.einsum("sij,sj->si", R, sk.p_segment_end)
+        sites = joints[self._site_seg] + np.einsum("kij,kj->ki", R[self._site_seg], self._site_p)
+        return joints, ends, sites

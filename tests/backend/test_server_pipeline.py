@@ -1,0 +1,160 @@
+"""The live pipeline (fusion -> calibration -> skeleton -> poses) and the calibration wizard,
+without a server: the virtual suit's packets fed straight into an Ingest; a synthetic still suit."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from backend.ingest import Ingest
+from backend.ingest.samples import SampleBatch
+from backend.pipeline import LivePipeline
+from backend.poses import PoseHub
+from backend.protocol import NodeConfig, Status
+from backend.rig import Rig
+from fusion import quaternion as qt
+from fusion.calibration import CalibrationResult
+from fusion.segments import BODY_SEGMENTS
+
+
+def test_fast_pose_positions_match_forward_kinematics():
+    rig = Rig(BODY_SEGMENTS)
+    q = qt.random_quat(np.random.default_rng(0), (len(rig.segments),))
+    j, e, s = rig.pose_positions(q)
+    fk = rig.forward_kinematics(q[None])
+    assert np.allclose(j, fk.joints[0]) and np.allclose(e, fk.ends[0]) and np.allclose(s, fk.sites[0])
+
+
+def test_pipeline_follows_the_suit_and_never_emits_nan(small_suit_factory):
+    suit = small_suit_factory(seed=2)
+    ing, hub = Ingest(), PoseHub()
+    cal = CalibrationResult.identity(suit.motion.segments).replace(q_segment_sensor=suit.motion.q_segment_sensor)
+    pipe = LivePipeline(hub, ing.configs, calibration=cal)
+    ing.add_sample_listener(pipe.on_samples)
+    poses = []
+    hub.subscribe(poses.append)
+    for p in suit.packets(duration_s=8.0):
+        ing.feed_datagram(p.payload)
+    ing.flush(force=True)
+    assert len(poses) > 500 and pipe.nan_replaced == 0
+    for p in poses:
+        assert np.all(np.isfinite(p.q_world_segment)) and np.all(np.isfinite(p.p_world_joint))
+    truth = suit.truth()
+    t_true = truth["t"] + (poses[0].t - truth["t"][0])  # gateway-clock offset (approximately)
+    errs = []
+    for p in poses[len(poses) // 2:]:
+        k = int(np.argmin(np.abs(t_true - p.t)))
+        errs.append(np.rad2deg(qt.angle_between(p.q_world_segment[:15], truth["q_world_segment"][k])))
+    med = np.median(np.array(errs), axis=0)
+    print("live segment orientation error, median deg:", np.round(med, 1))
+    assert np.all(med < 15.0)
+    # the figure stands on the floor: never sinks through it, the pelvis well above it
+    z = np.array([p.p_world_joint[:, 2] for p in poses])
+    assert np.all(z.min(axis=1) > -0.1) and np.all(z[:, 0] > 0.3)
+
+
+def test_pipeline_without_pelvis_node_still_poses():
+    ing, hub = Ingest(), PoseHub()
+    cfgs = {(1, 0): NodeConfig(0, "forearm_l", 100)}
+    pipe = LivePipeline(hub, lambda: cfgs)
+    out = []
+    hub.subscribe(out.append)
+    for k in range(20):
+        pipe.on_samples(_batch([0], k, np.array([[0.1, 0, 0]]), np.array([[0, 0, 9.81]]), np.array([[20.0, 0, -40]])))
+    assert out and np.all(np.isfinite(out[-1].q_world_segment)) and out[-1].segments[0] == "pelvis"
+
+
+def _batch(nodes, k, gyr, acc, mag, rate=100.0, gw=1):
+    n = len(nodes)
+    return SampleBatch("udp", gw, time.time(), np.array(nodes, np.uint8), np.full(n, k, np.int64),
+                       np.full(n, k / rate), gyr, acc, mag, np.full(n, int(Status.MAG_VALID), np.uint8),
+                       np.zeros(n, bool))
+
+
+def _still_suit(rng, T0, T, moving=False):
+    """Static N-pose facing east (x): q_world_sensor = q_segment_sensor (random mountings)."""
+    N = len(BODY_SEGMENTS)
+    mount = qt.random_quat(np.random.default_rng(5), (N,))
+    m_world = np.array([0.0, 20.0, -40.0])
+    g_world = np.array([0.0, 0.0, 9.80665])
+    out = []
+    for k in range(T0, T0 + T):
+        q = mount
+        if moving:
+            q = qt.mul(qt.from_axis_angle(np.array([0, 0, 1.0]), np.full(N, 0.5 * np.sin(k / 10))), mount)
+        acc = qt.rotate(qt.conj(q), g_world) + rng.normal(0, 0.02, (N, 3))
+        mag = qt.rotate(qt.conj(q), m_world) + rng.normal(0, 0.2, (N, 3))
+        gyr = np.full((N, 3), 0.01) + rng.normal(0, 0.002, (N, 3)) + (5 * np.cos(k / 10) if moving else 0)
+        out.append(_batch(range(N), k, gyr, acc, mag))
+    return out, mount
+
+
+def test_calibration_wizard_over_http(tmp_path):
+    from backend.app import create_app
+    from backend.settings import Settings
+
+    rng = np.random.default_rng(1)
+    cfgs = {(1, i): NodeConfig(i, s, 100) for i, s in enumerate(BODY_SEGMENTS)}
+    with TestClient(create_app(Settings(sessions_dir=tmp_path / "s", udp_port=0, port=0))) as c:
+        ctx = c.app.state.ctx
+        assert c.post("/api/calibration/result").status_code == 409
+        r = c.post("/api/calibration/start", json={"name": "cal", "facing_deg": 0})
+        assert r.status_code == 201, r.text
+        w = ctx.wizard
+        assert c.post("/api/calibration/step/still", json={}).status_code == 409  # no data yet
+        w.set_configs(cfgs)
+        k = 0
+        moving, _ = _still_suit(rng, k, 100, moving=True)
+        for b in moving:
+            w.on_samples(b)
+        k += 100
+        # a still step while the actor moves is refused, with an instruction
+        assert c.post("/api/calibration/step/still", json={"duration_s": 2.5}).status_code == 202
+        moving, _ = _still_suit(rng, k, 300, moving=True)
+        for b in moving:
+            w.on_samples(b)
+        k += 300
+        st = c.get("/api/calibration").json()["steps"]["still"]
+        assert st["state"] == "refused" and "still" in st["refused"]["message"]
+        assert c.post("/api/calibration/result").status_code == 409  # refused step first
+        assert c.post("/api/calibration/redo", params={"step": "still"}).status_code == 200
+        assert c.get("/api/calibration").json()["steps"] == {}
+        # start again (the synthetic motion above is not physically consistent; a fresh capture)
+        assert c.post("/api/calibration/cancel").json()["state"] == "idle"
+        assert c.post("/api/calibration/start", json={"name": "cal", "facing_deg": 0}).status_code == 201
+        w.set_configs(cfgs)
+        still, mount = _still_suit(rng, k, 100)
+        for b in still:
+            w.on_samples(b)
+        k += 100
+        assert c.post("/api/calibration/step/still", json={"duration_s": 3}).status_code == 202
+        assert c.post("/api/calibration/step/npose", json={}).status_code == 409  # still capturing
+        for b in _still_suit(rng, k, 350)[0]:
+            w.on_samples(b)
+        k += 350
+        st = c.get("/api/calibration/step/still").json()
+        assert st["state"] == "done" and st["progress"] == 1.0 and st["quality"]
+        assert c.post("/api/calibration/step/npose", json={"duration_s": 3}).status_code == 202
+        for b in _still_suit(rng, k, 350)[0]:
+            w.on_samples(b)
+        r = c.post("/api/calibration/result")
+        assert r.status_code == 200, r.text
+        res = CalibrationResult.from_dict(r.json()["calibration"])
+        err = np.rad2deg(qt.angle_between(res.q_segment_sensor, mount))
+        print("wizard mounting error, deg: median %.2f max %.2f" % (np.median(err), err.max()))
+        assert np.all(err < 5.0)
+        assert np.allclose(res.gyro_bias, 0.01, atol=0.003)
+        r = c.post("/api/calibration/accept")
+        assert r.status_code == 200 and r.json()["state"] == "accepted"
+        h = c.get("/api/health").json()
+        assert h["calibration"]["in_force"] and h["calibration"]["source"].startswith("calibration session")
+        sess = [s for s in c.get("/api/sessions").json() if s["kind"] == "calibration"]
+        assert len(sess) == 2 and sess[0]["accepted"] and sess[0]["state"] == "complete"
+        assert not sess[1]["accepted"]  # the cancelled one
+        assert (tmp_path / "s" / sess[0]["id"] / "calibration.json").is_file()
+    # a restart keeps the accepted calibration
+    with TestClient(create_app(Settings(sessions_dir=tmp_path / "s", udp_port=0, port=0))) as c:
+        assert c.get("/api/health").json()["calibration"]["in_force"]
