@@ -89,7 +89,7 @@ def _demo_suit(settings: Settings):
 async def lifespan(app: FastAPI):
     from backend.calibration_wizard import CalibrationWizard
     from backend.ingest import CanSource, Ingest, UdpSource, parse_can_spec
-    from backend.pipeline import LivePipeline
+    from backend.pipeline import LivePipeline, warm_up
     from backend.poses import PoseHub
     from backend.sessions.manager import CaptureManager
     from backend.sessions.store import SessionStore
@@ -99,6 +99,7 @@ async def lifespan(app: FastAPI):
     s = ctx.settings
     ctx.store = SessionStore(s.sessions_dir)
     ctx.store.open()
+    await asyncio.get_running_loop().run_in_executor(None, warm_up, s.method)
     ctx.poses = PoseHub()
     ctx.ingest = Ingest()
     cal, cal_source = _load_current_calibration(ctx.store.root)

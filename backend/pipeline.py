@@ -27,7 +27,21 @@ from fusion.calibration import CalibrationResult
 from fusion.kernel_io import run_batch
 from fusion.orientation import method_module
 
-__all__ = ["LivePipeline", "LatencyMeter"]
+__all__ = ["LivePipeline", "LatencyMeter", "warm_up"]
+
+
+def warm_up(method: str = "imucap") -> None:
+    """Load the compiled filter and the pose maths once (seconds on a cold process), so the first
+    live packets are not held up; run it in a worker thread at start-up."""
+    from backend.poses import PoseHub
+    from backend.protocol import NodeConfig
+
+    cfg = {(0, 0): NodeConfig(0, "pelvis", 100)}
+    pipe = LivePipeline(PoseHub(), lambda: cfg, method=method)
+    for k in range(3):
+        pipe.on_samples(SampleBatch("warm-up", 0, time.time(), np.zeros(1, np.uint8), np.full(1, k, np.int64),
+                                    np.full(1, k / 100), np.zeros((1, 3)), np.array([[0, 0, 9.81]]),
+                                    np.array([[20.0, 0, -40.0]]), np.ones(1, np.uint8), np.zeros(1, bool)))
 
 
 class LatencyMeter:

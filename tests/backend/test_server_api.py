@@ -30,18 +30,24 @@ def _client(tmp_path, **kw):
     return TestClient(create_app(s))
 
 
-def _feed(client, packets):
-    """Send datagrams to the app's UDP port (real UDP on 127.0.0.1)."""
+def _feed(client, packets, pace_s: float = 0.0):
+    """Send datagrams to the app's UDP port (real UDP on 127.0.0.1), ``pace_s`` apart (0: bursts)."""
     import socket
 
     ctx = client.app.state.ctx
+    n0 = ctx.ingest.stats.packets
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     for i, p in enumerate(packets):
         sock.sendto(p, ctx.udp_address[:2])
-        if i % 50 == 0:
+        if pace_s:
+            time.sleep(pace_s)
+        elif i % 50 == 0:
             time.sleep(0.002)
     sock.close()
-    time.sleep(0.3)
+    t_end = time.monotonic() + 10
+    while ctx.ingest.stats.packets < n0 + len(packets) and time.monotonic() < t_end:
+        time.sleep(0.05)
+    time.sleep(0.1)
 
 
 def test_auth_off_on_loopback(tmp_path):
@@ -199,3 +205,47 @@ def test_real_full_disk_on_tmpfs(tmp_path, suit_packets):
             print(f"tmpfs 160k full after {len(pk)} packets; torn tail: {info['truncated']}")
     finally:
         subprocess.run(["umount", str(mnt)], capture_output=True)
+
+
+def test_reprocess_makes_a_derived_session_and_playback_controls(tmp_path, suit_packets):
+    with _client(tmp_path) as c:
+        sid = c.post("/api/sessions", json={"kind": "recording", "name": "take"}).json()["id"]
+        _feed(c, suit_packets[:250], pace_s=0.01)
+        meta = c.post(f"/api/sessions/{sid}/stop").json()
+        assert meta["state"] == "complete" and meta["packets"] > 200
+        root = tmp_path / "sessions"
+        raw_before = (root / sid / "raw.imucraw").read_bytes()
+        meta_before = (root / sid / "meta.json").read_text()
+        r = c.post(f"/api/sessions/{sid}/reprocess", json={"method": "cf"})
+        assert r.status_code == 201
+        d = r.json()
+        assert d["kind"] == "derived" and d["parent"] == sid and d["fusion"]["method"] == "cf" and d["id"] != sid
+        assert (root / sid / "raw.imucraw").read_bytes() == raw_before
+        assert (root / sid / "meta.json").read_text() == meta_before
+        assert c.post(f"/api/sessions/{sid}/reprocess", json={"method": "nope"}).status_code == 422
+        assert c.post(f"/api/sessions/{sid}/reprocess", json={"calibration_session": sid}).status_code == 409
+        b1 = c.get(f"/api/sessions/{sid}/download/bvh").text
+        b2 = c.get(f"/api/sessions/{d['id']}/download/bvh").text
+        assert b1.split("MOTION")[0] == b2.split("MOTION")[0] and b1 != b2  # same skeleton, other fusion
+        # playback: start, change speed, seek, pause, stop
+        assert c.patch("/api/playback", json={"speed": 2}).status_code == 409
+        st = c.post(f"/api/sessions/{sid}/playback", json={"speed": 0.25}).json()
+        assert st["active"] and st["speed"] == 0.25 and st["duration_s"] > 1.5
+        assert c.patch("/api/playback", json={"speed": 4.0}).json()["speed"] == 4.0
+        assert c.patch("/api/playback", json={"speed": 5.0}).status_code == 422
+        st = c.patch("/api/playback", json={"position_s": 1.0, "paused": True}).json()
+        assert st["paused"] and abs(st["position_s"] - 1.0) < 0.05
+        time.sleep(0.3)
+        assert abs(c.get("/api/playback").json()["position_s"] - 1.0) < 0.05  # paused: it stays
+        ctx = c.app.state.ctx
+        got = []
+        unsub = ctx.poses.subscribe(lambda p: got.append(p) if p.source == "playback" else None)
+        c.patch("/api/playback", json={"paused": False})
+        time.sleep(0.5)
+        unsub()
+        assert got and all(p.playback_position_s >= 0.99 for p in got)
+        assert c.post("/api/playback/stop").json()["active"] is False
+        assert c.get("/api/playback").json() == {"active": False}
+        assert c.delete(f"/api/sessions/{d['id']}").status_code == 204
+        assert c.get(f"/api/sessions/{d['id']}").status_code == 404
+        assert (root / sid / "raw.imucraw").is_file()  # a hard link: the original keeps its data
