@@ -1,0 +1,128 @@
+"""The server with the demo suit: pose latency and recording completeness, measured.
+
+Starts ``imucap serve --demo`` on free loopback ports, connects one WebSocket client, records
+``--seconds`` (default 20), and reports
+
+- pose latency from packet arrival to the pose being published (server side, ``/api/health``),
+  and to a WebSocket client receiving it (same host clock), median / p99 / max;
+- recording completeness: per node, the distinct sample counters in the raw file over the
+  counter span (100 % = nothing lost between the suit and the disk).
+
+    .venv/bin/python benchmarks/server_demo.py [--seconds 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def free_port(kind=socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0)
+    args = ap.parse_args()
+    from websockets.sync.client import connect
+
+    from backend.ingest.hub import Ingest
+    from backend.ingest.replay_source import replay_into
+
+    tmp = Path(tempfile.mkdtemp(prefix="imucap-bench-"))
+    port, udp = free_port(), free_port(socket.SOCK_DGRAM)
+    proc = subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--demo", "--port", str(port),
+                             "--udp-port", str(udp), "--sessions", str(tmp / "sessions"), "--log-level", "warning"],
+                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL)
+    base = f"http://127.0.0.1:{port}"
+
+    def get(path):
+        with urllib.request.urlopen(base + path, timeout=30) as r:
+            return json.loads(r.read())
+
+    def post(path, body=None):
+        req = urllib.request.Request(base + path, data=json.dumps(body or {}).encode(), method="POST",
+                                     headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(req, timeout=60) as r:
+            return json.loads(r.read())
+
+    try:
+        for _ in range(300):
+            try:
+                if get("/api/health")["pipeline"]["poses"] > 100:
+                    break
+            except OSError:
+                pass
+            time.sleep(0.3)
+        ws_lat = []
+        stop = threading.Event()
+
+        def client():
+            with connect(f"ws://127.0.0.1:{port}/api/live?rate=240&source=live", max_size=2**22) as ws:
+                while not stop.is_set():
+                    try:
+                        m = json.loads(ws.recv(timeout=0.5))
+                    except TimeoutError:
+                        continue
+                    if m["type"] == "pose":
+                        ws_lat.append(time.time() - m["recv_time"])
+
+        th = threading.Thread(target=client, daemon=True)
+        th.start()
+        time.sleep(1.0)
+        sid = post("/api/sessions", {"kind": "recording", "name": "benchmark"})["id"]
+        time.sleep(args.seconds)
+        meta = post(f"/api/sessions/{sid}/stop")
+        health = get("/api/health")
+        stop.set()
+        th.join(5)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(20)
+
+    ing = Ingest()
+    got: dict = {}
+
+    def on(b):
+        for n, c in zip(b.node.tolist(), b.counter.tolist()):
+            got.setdefault(n, set()).add(c)
+
+    ing.add_sample_listener(on)
+    replay_into(ing, tmp / "sessions" / sid / "raw.imucraw")
+    comp = [len(c) / (max(c) - min(c) + 1) for c in got.values()]
+    lat = health["pipeline"]["latency"]
+    w = np.asarray(ws_lat[len(ws_lat) // 10:]) * 1e3
+    print(f"recording: {meta['duration_s']:.2f} s, {meta['packets']} packets, {len(got)} nodes")
+    print(f"recording completeness: min {100 * min(comp):.3f} %, mean {100 * np.mean(comp):.3f} % "
+          f"(distinct counters / counter span per node)")
+    print(f"pose latency, arrival -> published (last {min(lat['count'], 2000)} poses): median {lat['median_ms']:.2f} ms, "
+          f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms")
+    print(f"pose processing per datagram (15 nodes): median {health['pipeline']['process']['median_ms']:.2f} ms, "
+          f"p99 {health['pipeline']['process']['p99_ms']:.2f} ms")
+    print(f"pose latency, arrival -> WebSocket client ({len(w)} poses at <= 240 Hz): median {np.median(w):.2f} ms, "
+          f"p99 {np.percentile(w, 99):.2f} ms")
+    print(f"ingest: {health['ingest']['samples']} samples, lost {health['ingest']['lost']}, "
+          f"bad packets {health['ingest']['bad_packets']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
