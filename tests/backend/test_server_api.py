@@ -249,3 +249,23 @@ def test_reprocess_makes_a_derived_session_and_playback_controls(tmp_path, suit_
         assert c.delete(f"/api/sessions/{d['id']}").status_code == 204
         assert c.get(f"/api/sessions/{d['id']}").status_code == 404
         assert (root / sid / "raw.imucraw").is_file()  # a hard link: the original keeps its data
+
+
+def test_can_source_from_settings(tmp_path):
+    import can
+
+    from backend import can_codec
+    from backend.protocol import NodeConfig
+
+    with _client(tmp_path, can="virtual:imucap-test-bus") as c:
+        bus = can.Bus(interface="virtual", channel="imucap-test-bus")
+        try:
+            f = can_codec.encode_config(NodeConfig(3, "pelvis", 100))
+            bus.send(can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False))
+            t_end = time.monotonic() + 5
+            while time.monotonic() < t_end and not c.get("/api/nodes").json():
+                time.sleep(0.05)
+            nodes = c.get("/api/nodes").json()
+            assert nodes and nodes[0]["node"] == 3 and nodes[0]["segment"] == "pelvis"
+        finally:
+            bus.shutdown()

@@ -249,3 +249,36 @@ def test_sigkill_during_recording_then_index_rebuilt(tmp_path):
         print(f"SIGKILL after 4.0 s of recording: {s['duration_s']:.2f} s kept, {b['frames']} BVH frames")
     finally:
         srv2.stop()
+
+
+def test_auth_on_a_real_server_and_no_token_in_logs(tmp_path):
+    import urllib.error
+
+    token = "tok-" + "x7" * 12
+    srv = Server(tmp_path / "sessions", demo=False, token=token)
+    try:
+        srv.wait_ready(samples=False)
+        bare = Server.__new__(Server)
+        bare.base, bare.token = srv.base, None
+        for path in ("/api/health", "/api/sessions", "/docs", "/"):
+            with pytest.raises(urllib.error.HTTPError) as e:
+                bare.get(path, raw=True)
+            assert e.value.code == 401
+        assert srv.get("/api/health")["auth"] is True
+        body, h = bare.get(f"/api/nodes?token={token}", raw=True)
+        cookie = h["set-cookie"].split(";")[0]
+        assert token not in cookie
+        assert bare.get("/api/sessions", headers={"Cookie": cookie}) == []
+        ws_url = srv.base.replace("http", "ws") + "/api/live"
+        with pytest.raises(Exception):
+            with connect(ws_url) as ws:
+                ws.recv(timeout=2)
+        with connect(ws_url + f"?token={token}") as ws:
+            assert json.loads(ws.recv(timeout=5))["type"] == "hello"
+        with connect(ws_url, additional_headers={"Cookie": cookie}) as ws:
+            assert json.loads(ws.recv(timeout=5))["type"] == "hello"
+    finally:
+        srv.stop()
+    out = srv.output()
+    assert "token=***" in out  # the access log line of the ?token= request, redacted
+    assert out.count(token) == 1 and f"open http://127.0.0.1:{srv.port}/?token={token}" in out  # the start-up URL only
