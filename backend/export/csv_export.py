@@ -43,10 +43,8 @@ def samples_csv(p: Processed) -> str:
     out = io.StringIO()
     out.write("t,gateway,node,segment,counter,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z,mag_x,mag_y,mag_z,mag_fresh\n")
     for ns in p.nodes:
-        seg = ns.segment or ""
-        for k in range(len(ns.t)):
-            g, a, m = ns.gyr[k], ns.acc[k], ns.mag[k]
-            out.write(f"{ns.t[k]:.6f},{ns.gateway_id},{ns.node},{seg},{int(ns.counter[k])},"
-                      f"{g[0]:.6f},{g[1]:.6f},{g[2]:.6f},{a[0]:.5f},{a[1]:.5f},{a[2]:.5f},"
-                      f"{m[0]:.3f},{m[1]:.3f},{m[2]:.3f},{int(ns.mag_valid[k])}\n")
+        seg = (ns.segment or "").replace("%", "")
+        fmt = f"%.6f,{ns.gateway_id},{ns.node},{seg},%d," + ",".join(["%.6f"] * 3 + ["%.5f"] * 3 + ["%.3f"] * 3) + ",%d"
+        data = np.column_stack([ns.t, ns.counter, ns.gyr, ns.acc, ns.mag, ns.mag_valid.astype(int)])
+        np.savetxt(out, data, fmt=fmt)
     return out.getvalue()

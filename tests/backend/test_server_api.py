@@ -269,3 +269,36 @@ def test_can_source_from_settings(tmp_path):
             assert nodes and nodes[0]["node"] == 3 and nodes[0]["segment"] == "pelvis"
         finally:
             bus.shutdown()
+
+
+class FakeViewer:
+    """What the viewer (issue 7) plugs in: routes at create_app time, pose subscription in start."""
+
+    def __init__(self):
+        self.poses, self.started, self.stopped = [], False, False
+
+    def attach(self, app, ctx):
+        @app.get("/viewer/ping")
+        def ping():
+            return {"poses": len(self.poses)}
+
+    async def start(self, ctx):
+        self.started = True
+        self._unsub = ctx.poses.subscribe(self.poses.append)
+
+    async def stop(self):
+        self.stopped = True
+        self._unsub()
+
+
+def test_viewer_seam(tmp_path, suit_packets):
+    v = FakeViewer()
+    s = Settings(sessions_dir=tmp_path / "s", udp_port=0, port=0, token="tk")
+    with TestClient(create_app(s, viewer=v)) as c:
+        assert v.started
+        assert c.get("/viewer/ping").status_code == 401  # the viewer's routes are behind the token too
+        _feed(c, suit_packets[:100])
+        r = c.get("/viewer/ping", headers={"Authorization": "Bearer tk"})
+        assert r.status_code == 200 and r.json()["poses"] > 50
+        assert v.poses[-1].source == "live" and v.poses[-1].q_world_segment.shape == (15, 4)
+    assert v.stopped
