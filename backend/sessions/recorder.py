@@ -15,6 +15,7 @@ import asyncio
 import errno
 import logging
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -62,6 +63,8 @@ class Recorder:
         self._fd: int | None = None
         self._task: asyncio.Task | None = None
         self._last_sync = 0.0
+        self._fd_lock = threading.Lock()  # fsync runs in a worker thread; never close the fd under it
+        self._sync_error: OSError | None = None
 
     # ---- lifecycle ----------------------------------------------------------------------------
     async def start(self) -> None:
@@ -94,12 +97,23 @@ class Recorder:
         self._close()
 
     def _close(self) -> None:
-        if self._fd is not None:
+        with self._fd_lock:
+            if self._fd is not None:
+                try:
+                    os.close(self._fd)
+                except OSError:
+                    pass
+                self._fd = None
+
+    def _fsync(self) -> None:
+        """fsync in a worker thread (it can take tens of ms; the event loop must not wait for it)."""
+        with self._fd_lock:
+            if self._fd is None:
+                return
             try:
-                os.close(self._fd)
-            except OSError:
-                pass
-            self._fd = None
+                os.fsync(self._fd)
+            except OSError as exc:
+                self._sync_error = exc
 
     # ---- writing ------------------------------------------------------------------------------
     def write(self, pkt: RawPacket) -> None:
@@ -125,8 +139,8 @@ class Recorder:
             view = view[n:]
             self.bytes_written += n
 
-    def flush(self, sync: bool = False) -> None:
-        """Write the buffered records now (fsync if ``sync`` or due)."""
+    def flush(self, sync: bool = False, allow_sync: bool = True) -> None:
+        """Write the buffered records now (fsync if ``sync``, or if due and ``allow_sync``)."""
         if self.state != "recording" or self._fd is None:
             return
         chunk, self._buf = bytes(self._buf), bytearray()
@@ -134,7 +148,7 @@ class Recorder:
             if chunk:
                 self._write(chunk)
             now = time.monotonic()
-            if sync or now - self._last_sync >= self.fsync_s:
+            if sync or (allow_sync and now - self._last_sync >= self.fsync_s):
                 os.fsync(self._fd)
                 self._last_sync = now
         except OSError as exc:
@@ -153,9 +167,16 @@ class Recorder:
                 log.exception("recorder error callback failed")
 
     async def _flush_loop(self) -> None:
+        loop = asyncio.get_running_loop()
         while self.state == "recording":
             await asyncio.sleep(self.flush_s)
-            self.flush()
+            if self._sync_error is not None:
+                self._fail(self._sync_error)
+                break
+            self.flush(sync=False, allow_sync=False)
+            if self.state == "recording" and time.monotonic() - self._last_sync >= self.fsync_s:
+                self._last_sync = time.monotonic()
+                await loop.run_in_executor(None, self._fsync)
 
     @property
     def duration_s(self) -> float:
