@@ -162,6 +162,16 @@ def test_downloads(server, recording):
     up = (z[:, names.index("head")] > z[:, names.index("pelvis")]) & (z[:, names.index("pelvis")] > z[:, names.index("foot_l")])
     assert up.mean() > 0.95
 
+    # and a common third-party reader (PyPI ``bvh``, the 20tab parser) reads the same
+    bvh_mod = pytest.importorskip("bvh")
+    other = bvh_mod.Bvh(body.decode())
+    assert other.nframes == frames and abs(other.frame_time - 1 / rate) < 1e-6
+    assert other.get_joints_names() == names
+    assert other.joint_channels("pelvis")[:3] == ["Xposition", "Yposition", "Zposition"]
+    assert np.allclose(other.frame_joint_channels(frames - 1, "shank_l",
+                                                  ["Zrotation", "Xrotation", "Yrotation"]),
+                       b["motion"][frames - 1, 6 + 3 * names.index("shank_l") - 3:6 + 3 * names.index("shank_l")])
+
     body, h = server.get(f"/api/sessions/{sid}/download/zip", raw=True)
     assert h["content-disposition"].endswith(f'{stem}.zip"')
     z = zipfile.ZipFile(io.BytesIO(body))
