@@ -17,6 +17,14 @@ from backend.deps import Ctx
 router = APIRouter(prefix="/api/calibration", tags=["calibration"])
 
 
+def _jsonable(x):
+    import json
+
+    import numpy as np
+
+    return json.loads(json.dumps(x, default=lambda v: v.tolist() if isinstance(v, np.ndarray) else float(v)))
+
+
 class CalibrationStart(BaseModel):
     name: str = Field("calibration", max_length=1000)
     facing_deg: float | None = Field(None, ge=-360, le=360,
@@ -99,7 +107,8 @@ async def accept(ctx: Ctx) -> dict:
     if ctx.capture.session_id == sid:
         await ctx.capture.stop(sid)
     write_json_atomic(ctx.store.folder(sid) / "calibration.json", cal.to_dict())
-    ctx.store.update(sid, result_quality=cal.to_dict()["quality"], accepted=True)
+    ctx.store.update(sid, result_quality=cal.to_dict()["quality"], accepted=True,
+                     steps=_jsonable(w.status()["steps"]))
     ctx.save_current_calibration(cal, f"calibration session {sid}")
     w.state = "accepted"
     return w.status()
@@ -120,6 +129,6 @@ async def cancel(ctx: Ctx) -> dict:
     sid = ctx.wizard.session_id
     if sid is not None and ctx.capture.session_id == sid:
         await ctx.capture.stop(sid)
-        ctx.store.update(sid, accepted=False)
+        ctx.store.update(sid, accepted=False, steps=_jsonable(ctx.wizard.status()["steps"]))
     ctx.wizard.reset()
     return ctx.wizard.status()

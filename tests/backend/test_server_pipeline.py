@@ -154,6 +154,7 @@ def test_calibration_wizard_over_http(tmp_path):
         sess = [s for s in c.get("/api/sessions").json() if s["kind"] == "calibration"]
         assert len(sess) == 2 and sess[0]["accepted"] and sess[0]["state"] == "complete"
         assert not sess[1]["accepted"]  # the cancelled one
+        assert sess[0]["steps"]["npose"]["state"] == "done" and sess[0]["steps"]["still"]["quality"]
         assert (tmp_path / "s" / sess[0]["id"] / "calibration.json").is_file()
     # a restart keeps the accepted calibration
     with TestClient(create_app(Settings(sessions_dir=tmp_path / "s", udp_port=0, port=0))) as c:
