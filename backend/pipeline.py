@@ -118,6 +118,11 @@ class LivePipeline:
         self.process_time = LatencyMeter()
         self.playback_position_s: float | None = None
 
+    @property
+    def params(self):
+        """The orientation method's ``Params`` in use."""
+        return self._params
+
     # ---- calibration -----------------------------------------------------------------------
     def set_calibration(self, calibration: CalibrationResult | None) -> None:
         """Apply ``calibration`` from the next sample on (None: uncorrected)."""

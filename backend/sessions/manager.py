@@ -58,7 +58,7 @@ class CaptureManager:
         return out
 
     def fusion_meta(self) -> dict:
-        p = self.pipeline._params
+        p = self.pipeline.params
         return {"method": self.pipeline.method,
                 "params": {k: v for k, v in dataclasses.asdict(p).items()} if dataclasses.is_dataclass(p) else {},
                 "height_m": self.pipeline.height_m}
@@ -96,8 +96,11 @@ class CaptureManager:
     def _on_error(self, sid: str, message: str) -> None:
         """The recorder failed: detach it, mark the session (if the disk still takes it)."""
         rec = self.recorder
-        if rec is not None and rec.write in self.ingest._raw_listeners:
-            self.ingest.remove_raw_listener(rec.write)
+        if rec is not None:
+            try:
+                self.ingest.remove_raw_listener(rec.write)
+            except ValueError:
+                pass
         self.last_error = {"session_id": sid, "error": message, "time": time.time()}
         try:
             self.store.update(sid, state="error", error=message, stopped=time.time(), duration_s=rec.duration_s
@@ -111,7 +114,10 @@ class CaptureManager:
         if not self.active or (session_id is not None and session_id != self.session_id):
             raise LookupError("that session is not running")
         sid, rec = self.session_id, self.recorder
-        self.ingest.remove_raw_listener(rec.write)
+        try:
+            self.ingest.remove_raw_listener(rec.write)
+        except ValueError:
+            pass
         await rec.stop()
         self.session_id, self.kind, self.recorder = None, None, None
         changes = {"stopped": time.time(), "duration_s": rec.duration_s, "packets": rec.packets,
