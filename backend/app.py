@@ -116,7 +116,13 @@ async def lifespan(app: FastAPI):
     ctx.ingest.add_sample_listener(ctx.wizard.on_samples)
     ctx.capture = CaptureManager(ctx.store, ctx.ingest, ctx.pipeline, flush_s=s.recorder_flush_s)
     udp = UdpSource(ctx.ingest, s.effective_udp_host, s.udp_port)
-    await udp.start()
+    try:
+        await udp.start()
+    except OSError as exc:
+        log.error("cannot listen for gateways on UDP %s:%d (%s): pick another port with --udp-port",
+                  s.effective_udp_host, s.udp_port, exc.strerror or exc)
+        ctx.store.close()
+        raise
     ctx.sources.append(udp)
     ctx.udp_address = udp.address
     if s.can:
