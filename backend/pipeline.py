@@ -185,6 +185,29 @@ class LivePipeline:
         self._foot_slot = {side: taken.get(f"foot_{side}") for side in "lr"}
         self._last_pose = None
 
+    # ---- filter state (saved with a recording, so its playback starts where live was) -----------
+    def filter_state(self) -> dict:
+        """The streaming filters' state: per node key, segment, rate, filter row, last sample time."""
+        return {"method": self.method, "keys": np.array([[s.gateway_id, s.node] for s in self._slots], np.int64),
+                "segments": np.array([s.segment or "" for s in self._slots]),
+                "rates": np.array([s.rate_hz for s in self._slots]), "rows": self._rows.copy(),
+                "last_t": self._last_t.copy(), "q_world_sensor": self._q_ws.copy()}
+
+    def load_filter_state(self, d) -> None:
+        """Continue from :meth:`filter_state` (same method; nodes not seen yet get these rows)."""
+        if str(d["method"]) != self.method or len(self._slots):
+            raise ValueError("a filter state loads into a fresh pipeline of the same method")
+        rows = np.asarray(d["rows"])
+        if rows.ndim != 2 or rows.shape[1] != self._rows.shape[1]:
+            raise ValueError("the saved filter state does not fit this method")
+        for i, ((gw, n), seg, rate) in enumerate(zip(d["keys"], d["segments"], d["rates"])):
+            table = self._slot_of.setdefault(int(gw), np.full(64, -1, np.int64))
+            self._add_slot(int(gw), int(n), str(seg) or None, float(rate))
+            table[int(n)] = len(self._slots) - 1
+            self._rows[-1] = rows[i]
+            self._last_t[-1] = float(d["last_t"][i])
+            self._q_ws[-1] = d["q_world_sensor"][i]
+
     def nodes(self) -> list[dict]:
         """Per node: gateway, node id, segment, whether it drives the figure and is calibrated."""
         cal = self.calibrated_segments()

@@ -229,10 +229,20 @@ async def start_playback(sid: str, body: PlaybackStart, ctx: Ctx) -> dict:
         await ctx.playback.stop()
         ctx.playback = None
     fusion = meta.get("fusion", {})
+    fs_path = ctx.store.folder(sid) / "filter_state.npz"
+    filter_state = None
+    if fs_path.is_file():
+        import numpy as np
+
+        try:
+            with np.load(fs_path) as z:
+                filter_state = {k: z[k] for k in z.files}
+        except (OSError, ValueError):
+            filter_state = None
     try:
         pb = Playback(ctx.poses, sid, raw, method=fusion.get("method", "imucap"), calibration=_calibration(ctx, sid),
                       height_m=float(fusion.get("height_m", 1.75)), speed=body.speed, position_s=body.position_s,
-                      loop=body.loop)
+                      loop=body.loop, filter_state=filter_state)
     except ValueError as exc:
         raise HTTPException(409, str(exc)) from None
     await pb.start()

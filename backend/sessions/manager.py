@@ -9,13 +9,18 @@ import json
 import logging
 import time
 
+import numpy as np
+
 from backend.ingest.hub import Ingest
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket
 from backend.protocol import MsgType
 from backend.sessions.recorder import Recorder, RecorderError
 from backend.sessions.store import RAW_NAME, SessionStore, write_json_atomic
 
-__all__ = ["CaptureManager", "CaptureBusy"]
+__all__ = ["CaptureManager", "CaptureBusy", "FILTER_STATE_NAME"]
+
+#: the live filters' state when a capture started (numpy .npz; see LivePipeline.filter_state)
+FILTER_STATE_NAME = "filter_state.npz"
 
 log = logging.getLogger("imucap.sessions")
 
@@ -89,6 +94,10 @@ class CaptureManager:
         except OSError as exc:
             self.store.update(sid, state="error", error=str(exc))
             raise
+        try:  # the filters as they are now: playback from the start then matches the live poses
+            np.savez(folder / FILTER_STATE_NAME, **self.pipeline.filter_state())
+        except OSError as exc:
+            log.warning("cannot save the filter state with session %s: %s", sid, exc)
         self.ingest.add_raw_listener(rec.write)
         self.session_id, self.kind, self.recorder = sid, kind, rec
         return self.store.update(sid, state=state, started=time.time(), calibration_in_force=cal is not None)

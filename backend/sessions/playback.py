@@ -27,8 +27,9 @@ WARMUP_S = 3.0
 
 class Playback:
     def __init__(self, hub: PoseHub, session_id: str, raw_path: Path, *, method: str, calibration, height_m: float,
-                 speed: float = 1.0, position_s: float = 0.0, loop: bool = False):
+                 speed: float = 1.0, position_s: float = 0.0, loop: bool = False, filter_state: dict | None = None):
         self.hub, self.session_id = hub, session_id
+        self.filter_state = filter_state
         self.method, self.calibration, self.height_m = method, calibration, height_m
         info: dict = {}
         self.packets = list(read_raw(raw_path, stats=info))
@@ -90,6 +91,11 @@ class Playback:
                                      calibration=self.calibration, source="playback")
         self.ingest.add_sample_listener(self.pipeline.on_samples)
         i = int(np.searchsorted(self.rel, pos, side="left"))
+        if i == 0 and self.filter_state is not None:
+            try:
+                self.pipeline.load_filter_state(self.filter_state)
+            except (ValueError, KeyError):
+                pass  # another method (a derived session): start fresh
         j = int(np.searchsorted(self.rel, pos - WARMUP_S, side="left"))
         now = time.time()
         for pkt in self.packets[j:i]:

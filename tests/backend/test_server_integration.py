@@ -207,12 +207,11 @@ def test_playback_matches_live(server, recording):
             diffs.append((p["t"], np.median(_quat_angle_deg(q1, q2))))
     assert len(diffs) > 20, "playback and live poses should share sample times"
     d = np.array(diffs)
-    # the same samples through the same pipeline: only the filters' start differs (the live one ran
-    # before the recording; the playback one starts fresh and converges, heading with tau_mag 15 s)
-    late = d[d[:, 0] > np.percentile(d[:, 0], 66), 1]  # the last third
-    print(f"playback vs live (last third): median {np.median(late):.2f} deg, p90 {np.percentile(late, 90):.2f} deg "
-          f"over {len(late)} matched poses")
-    assert np.median(late) < 5.0
+    # the same samples through the same pipeline, starting from the filter state saved when the
+    # recording started: the playback poses are the live ones
+    print(f"playback vs live: median {np.median(d[:, 1]):.3f} deg, max {d[:, 1].max():.3f} deg "
+          f"over {len(d)} matched poses")
+    assert np.median(d[:, 1]) < 0.5 and np.percentile(d[:, 1], 90) < 1.0
 
 
 def test_bad_input_over_http(server, recording):
