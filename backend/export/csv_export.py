@@ -1,6 +1,7 @@
 """CSV exports (plain comma-separated text, a header row, SI units; readable by any tool).
 
-- ``frames``: one row per skeleton frame: ``t`` (s from the first frame), the root position
+- ``frames``: one row per skeleton frame: ``t`` (s from the first frame), ``t_gateway`` (s, the
+  gateway clock of the samples table and of live poses), the root position
   (m, world ENU), per segment ``q_world_segment`` (``<segment>.qw,qx,qy,qz``), per segment its
   proximal joint position (``<segment>.joint_x_m`` .. ``z``, m, world ENU), per joint its three
   angles in rad (``<joint>.<angle>_rad``, ``docs/joint_angles.md``);
@@ -22,8 +23,8 @@ TABLES = ("frames", "samples")
 
 
 def frames_csv(p: Processed) -> str:
-    head = ["t", "root_x_m", "root_y_m", "root_z_m"]
-    cols = [p.t[:, None], p.p_world_root]
+    head = ["t", "t_gateway", "root_x_m", "root_y_m", "root_z_m"]
+    cols = [p.t[:, None], (p.t + p.t0)[:, None], p.p_world_root]
     for i, s in enumerate(p.segments):
         head += [f"{s}.qw", f"{s}.qx", f"{s}.qy", f"{s}.qz"]
         cols.append(p.q_world_segment[:, i])

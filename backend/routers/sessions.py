@@ -110,6 +110,20 @@ async def delete_session(sid: str, ctx: Ctx) -> Response:
     return Response(status_code=204)
 
 
+def _filter_state(ctx, sid: str) -> dict | None:
+    """The live filters' state saved when the session started (None if absent or unreadable)."""
+    import numpy as np
+
+    p = ctx.store.folder(sid) / "filter_state.npz"
+    if not p.is_file():
+        return None
+    try:
+        with np.load(p) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError):
+        return None
+
+
 def _processed(ctx, sid: str, meta: dict):
     from backend.sessions.processing import process_raw
 
@@ -119,7 +133,7 @@ def _processed(ctx, sid: str, meta: dict):
     fusion = meta.get("fusion", {})
     try:
         return process_raw(raw, method=fusion.get("method", "imucap"), calibration=_calibration(ctx, sid),
-                           height_m=float(fusion.get("height_m", 1.75)))
+                           height_m=float(fusion.get("height_m", 1.75)), filter_state=_filter_state(ctx, sid))
     except ValueError as exc:
         raise HTTPException(409, f"nothing to export: {exc}") from None
 
@@ -229,16 +243,7 @@ async def start_playback(sid: str, body: PlaybackStart, ctx: Ctx) -> dict:
         await ctx.playback.stop()
         ctx.playback = None
     fusion = meta.get("fusion", {})
-    fs_path = ctx.store.folder(sid) / "filter_state.npz"
-    filter_state = None
-    if fs_path.is_file():
-        import numpy as np
-
-        try:
-            with np.load(fs_path) as z:
-                filter_state = {k: z[k] for k in z.files}
-        except (OSError, ValueError):
-            filter_state = None
+    filter_state = _filter_state(ctx, sid)
     try:
         pb = Playback(ctx.poses, sid, raw, method=fusion.get("method", "imucap"), calibration=_calibration(ctx, sid),
                       height_m=float(fusion.get("height_m", 1.75)), speed=body.speed, position_s=body.position_s,

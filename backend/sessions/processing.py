@@ -19,7 +19,8 @@ from backend.rig import Rig
 from fusion import quaternion as qt
 from fusion.calibration import CalibrationResult
 from fusion.joint_angles import joint_angles
-from fusion.orientation import estimate_orientation
+from fusion.kernel_io import run_batch
+from fusion.orientation import estimate_orientation, method_module
 from fusion.root_motion import detect_stance, root_from_feet
 
 __all__ = ["NodeSamples", "Processed", "read_samples", "align", "process_raw"]
@@ -89,9 +90,28 @@ def align(t_node: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return np.clip(np.searchsorted(t_node, grid + 1e-9, side="right") - 1, 0, len(t_node) - 1)
 
 
+def _orientation(ns: NodeSamples, gyr, mag, method: str, state: dict | None) -> np.ndarray:
+    """Batch filter of one node, continuing from the live state saved at the start if there is one
+    (then the export equals the live poses from the first sample), else from a fresh filter."""
+    if state is not None and str(state["method"]) == method:
+        hit = np.flatnonzero((state["keys"][:, 0] == ns.gateway_id) & (state["keys"][:, 1] == ns.node))
+        if len(hit) and np.isfinite(state["last_t"][hit[0]]) and state["last_t"][hit[0]] < ns.t[0]:
+            mod = method_module(method)
+            rows = np.array(state["rows"][hit[0]][None], dtype=float)
+            dt = np.diff(ns.t, prepend=state["last_t"][hit[0]])
+            m = np.where(ns.mag_valid[:, None], mag, np.nan)
+            return run_batch(mod._run, rows, mod.Params().as_array(), gyr[:, None], ns.acc[:, None],
+                             m[:, None], dt[:, None])[:, 0]
+    return estimate_orientation(gyr, ns.acc, mag, t=ns.t, method=method)
+
+
 def process_raw(raw_path: str | Path, *, method: str = "imucap", calibration: CalibrationResult | None = None,
-                height_m: float = 1.75) -> Processed:
-    """Everything the exports need. ValueError if the recording holds no samples."""
+                height_m: float = 1.75, filter_state: dict | None = None) -> Processed:
+    """Everything the exports need. ValueError if the recording holds no samples.
+
+    ``filter_state``: the live filters' state when the recording started
+    (:meth:`backend.pipeline.LivePipeline.filter_state`), to continue from.
+    """
     nodes, _ = read_samples(raw_path)
     used = {}
     for ns in nodes:
@@ -114,7 +134,7 @@ def process_raw(raw_path: str | Path, *, method: str = "imucap", calibration: Ca
             k = calibration.segments.index(seg)
             gyr = gyr - calibration.gyro_bias[k]
             mag = (calibration.mag_soft_iron[k] @ (mag - calibration.mag_hard_iron[k]).T).T
-        q = estimate_orientation(gyr, ns.acc, mag, t=ns.t, method=method)
+        q = _orientation(ns, gyr, mag, method, filter_state)
         i = align(ns.t, grid)
         q_ws = q[i]
         if calibration is not None and seg in calibration.segments:

@@ -131,12 +131,28 @@ def test_downloads(server, recording):
     assert h["content-disposition"].endswith(f'{stem}.csv"')
     rows = list(csv.reader(io.StringIO(body.decode())))
     head, data = rows[0], np.array(rows[1:], dtype=float)
-    assert head[:4] == ["t", "root_x_m", "root_y_m", "root_z_m"] and "knee_l.flexion_rad" in head
+    assert head[:5] == ["t", "t_gateway", "root_x_m", "root_y_m", "root_z_m"] and "knee_l.flexion_rad" in head
     assert np.all(np.isfinite(data))
     frames = len(data)
     rate = 100.0
     assert abs(frames - meta["duration_s"] * rate) <= 0.03 * meta["duration_s"] * rate + 5
     assert np.allclose(np.diff(data[:, 0]), 1 / rate, atol=1e-5)
+
+    # the exported orientations are the live ones (same filters, continued from the saved state)
+    live = recording["live"]
+    t_live = np.array([p["t"] for p in live])
+    segs = recording["skeleton"]["segments"]
+    qcols = [head.index(f"{s}.q{c}") for s in segs for c in "wxyz"]
+    diffs = []
+    for row in data[::10]:
+        k = int(np.argmin(np.abs(t_live - row[1])))
+        if abs(t_live[k] - row[1]) < 0.002:
+            diffs.append(np.median(_quat_angle_deg(row[qcols].reshape(-1, 4),
+                                                   np.reshape(live[k]["q_world_segment"], (-1, 4)))))
+    assert len(diffs) > 20
+    print(f"CSV export vs live poses: median {np.median(diffs):.3f} deg, max {np.max(diffs):.3f} deg "
+          f"over {len(diffs)} frames")
+    assert np.median(diffs) < 0.5
 
     body, _ = server.get(f"/api/sessions/{sid}/download/csv?table=samples", raw=True)
     srows = list(csv.reader(io.StringIO(body.decode())))
