@@ -117,6 +117,7 @@ class LivePipeline:
         self.latency = LatencyMeter()
         self.process_time = LatencyMeter()
         self.playback_position_s: float | None = None
+        self._batches = 0
 
     @property
     def params(self):
@@ -173,6 +174,19 @@ class LivePipeline:
         self._apply_calibration(len(self._slots) - 1)
         self._rebuild_rig()
 
+    def _check_segments(self) -> None:
+        """A node re-announced with another segment (re-strapped): follow it."""
+        cfgs = self.configs()
+        changed = False
+        for i, s in enumerate(self._slots):
+            cfg = cfgs.get((s.gateway_id, s.node))
+            if cfg is not None and (cfg.segment != s.segment or float(cfg.rate_hz) != s.rate_hz):
+                s.segment, s.rate_hz = cfg.segment, float(cfg.rate_hz)
+                self._apply_calibration(i)
+                changed = True
+        if changed:
+            self._rebuild_rig()
+
     def _rebuild_rig(self) -> None:
         taken: dict[str, int] = {}
         for i, s in enumerate(self._slots):
@@ -188,7 +202,7 @@ class LivePipeline:
     # ---- filter state (saved with a recording, so its playback starts where live was) -----------
     def filter_state(self) -> dict:
         """The streaming filters' state: per node key, segment, rate, filter row, last sample time."""
-        return {"method": self.method, "keys": np.array([[s.gateway_id, s.node] for s in self._slots], np.int64),
+        return {"method": self.method, "keys": np.array([[s.gateway_id, s.node] for s in self._slots], np.int64).reshape(-1, 2),
                 "segments": np.array([s.segment or "" for s in self._slots]),
                 "rates": np.array([s.rate_hz for s in self._slots]), "rows": self._rows.copy(),
                 "last_t": self._last_t.copy(), "q_world_sensor": self._q_ws.copy()}
@@ -225,6 +239,9 @@ class LivePipeline:
         if not len(batch):
             return
         t0 = time.perf_counter()
+        self._batches += 1
+        if self._batches % 200 == 0:
+            self._check_segments()
         slots = self._slot_index(batch.gateway_id, batch.node.astype(np.int64))
         order = np.argsort(slots, kind="stable")
         s_sorted = slots[order]

@@ -36,7 +36,7 @@ class StepRequest(BaseModel):
 
 
 @router.get("")
-def calibration_state(ctx: Ctx) -> dict:
+async def calibration_state(ctx: Ctx) -> dict:
     ctx.wizard.set_configs(ctx.ingest.configs())
     return ctx.wizard.status()
 
@@ -62,7 +62,7 @@ async def start(body: CalibrationStart, ctx: Ctx) -> dict:
 
 
 @router.post("/step/{step}", status_code=202)
-def step(step: str, body: StepRequest, ctx: Ctx) -> dict:
+async def step(step: str, body: StepRequest, ctx: Ctx) -> dict:
     if step not in STEPS:
         raise HTTPException(404, f"unknown step {step!r}; the steps are {', '.join(STEPS)}")
     ctx.wizard.set_configs(ctx.ingest.configs())
@@ -75,7 +75,7 @@ def step(step: str, body: StepRequest, ctx: Ctx) -> dict:
 
 
 @router.get("/step/{step}")
-def step_state(step: str, ctx: Ctx) -> dict:
+async def step_state(step: str, ctx: Ctx) -> dict:
     if step not in ctx.wizard.steps:
         raise HTTPException(404, f"step {step!r} has not been started")
     return ctx.wizard.public_step(step)
@@ -115,7 +115,7 @@ async def accept(ctx: Ctx) -> dict:
 
 
 @router.post("/redo")
-def redo(ctx: Ctx, step: str | None = None) -> dict:
+async def redo(ctx: Ctx, step: str | None = None) -> dict:
     if ctx.wizard.state not in ("capturing", "result"):
         raise HTTPException(409, "no calibration is running: start one (POST /api/calibration/start)")
     if step is not None and step not in STEPS:

@@ -1,4 +1,8 @@
-"""``GET /api/health``: is it running, ingest counters, pose latency, capture and playback state."""
+"""``GET /api/health``: is it running, ingest counters, pose latency, capture and playback state.
+
+Handlers that read or change state owned by the event loop (ingest, pipeline, wizard, playback)
+are ``async def`` so they run on the loop, never concurrently with ingest.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +16,7 @@ router = APIRouter(prefix="/api", tags=["health"])
 
 
 @router.get("/health")
-def health(ctx: Ctx) -> dict:
+async def health(ctx: Ctx) -> dict:
     from backend import __version__
 
     ing = ctx.ingest.stats.snapshot()

@@ -31,5 +31,5 @@ def node_list(ctx) -> list[dict]:
 
 
 @router.get("/nodes")
-def nodes(ctx: Ctx) -> list[dict]:
+async def nodes(ctx: Ctx) -> list[dict]:
     return node_list(ctx)

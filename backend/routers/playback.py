@@ -17,12 +17,12 @@ class PlaybackChange(BaseModel):
 
 
 @router.get("")
-def playback_state(ctx: Ctx) -> dict:
+async def playback_state(ctx: Ctx) -> dict:
     return {"active": False} if ctx.playback is None else ctx.playback.status()
 
 
 @router.patch("")
-def change_playback(body: PlaybackChange, ctx: Ctx) -> dict:
+async def change_playback(body: PlaybackChange, ctx: Ctx) -> dict:
     pb = ctx.playback
     if pb is None:
         raise HTTPException(409, "no playback is running: start one with POST /api/sessions/{id}/playback")

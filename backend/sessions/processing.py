@@ -94,7 +94,8 @@ def _orientation(ns: NodeSamples, gyr, mag, method: str, state: dict | None) -> 
     """Batch filter of one node, continuing from the live state saved at the start if there is one
     (then the export equals the live poses from the first sample), else from a fresh filter."""
     if state is not None and str(state["method"]) == method:
-        hit = np.flatnonzero((state["keys"][:, 0] == ns.gateway_id) & (state["keys"][:, 1] == ns.node))
+        keys = np.asarray(state["keys"]).reshape(-1, 2)
+        hit = np.flatnonzero((keys[:, 0] == ns.gateway_id) & (keys[:, 1] == ns.node))
         if len(hit) and np.isfinite(state["last_t"][hit[0]]) and state["last_t"][hit[0]] < ns.t[0]:
             mod = method_module(method)
             rows = np.array(state["rows"][hit[0]][None], dtype=float)

@@ -159,3 +159,18 @@ def test_calibration_wizard_over_http(tmp_path):
     # a restart keeps the accepted calibration
     with TestClient(create_app(Settings(sessions_dir=tmp_path / "s", udp_port=0, port=0))) as c:
         assert c.get("/api/health").json()["calibration"]["in_force"]
+
+
+def test_node_re_announced_on_another_segment_moves_in_the_figure():
+    hub = PoseHub()
+    cfgs = {(1, 0): NodeConfig(0, "pelvis", 100), (1, 1): NodeConfig(1, "thigh_l", 100)}
+    pipe = LivePipeline(hub, lambda: cfgs)
+    g, a, m = np.zeros((2, 3)), np.tile([0, 0, 9.81], (2, 1)), np.tile([20.0, 0, -40], (2, 1))
+    for k in range(10):
+        pipe.on_samples(_batch([0, 1], k, g, a, m))
+    assert pipe.rig.node_segments == ("pelvis", "thigh_l")
+    cfgs[(1, 1)] = NodeConfig(1, "thigh_r", 100)
+    for k in range(10, 400):
+        pipe.on_samples(_batch([0, 1], k, g, a, m))
+    assert pipe.rig.node_segments == ("pelvis", "thigh_r")
+    assert [n["segment"] for n in pipe.nodes()] == ["pelvis", "thigh_r"]
