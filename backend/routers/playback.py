@@ -29,7 +29,7 @@ async def change_playback(body: PlaybackChange, ctx: Ctx) -> dict:
     if body.speed is not None:
         pb.set_speed(body.speed)
     if body.position_s is not None:
-        pb.seek(body.position_s)
+        await pb.seek_async(body.position_s)
     if body.paused is not None:
         pb.set_paused(body.paused)
     return pb.status()

@@ -124,6 +124,22 @@ def _filter_state(ctx, sid: str) -> dict | None:
         return None
 
 
+def _checkpoints(ctx, sid: str) -> list:
+    """``[(position_s, filter state)]`` saved while recording (position: s from the start)."""
+    import numpy as np
+
+    d = ctx.store.folder(sid) / "checkpoints"
+    out = []
+    for f in sorted(d.glob("*.npz")) if d.is_dir() else []:
+        try:
+            with np.load(f) as z:
+                st = {k: z[k] for k in z.files}
+            out.append((float(st.pop("position_s")), st))
+        except (OSError, ValueError, KeyError):
+            continue
+    return out
+
+
 def _processed(ctx, sid: str, meta: dict):
     from backend.sessions.processing import process_raw
 
@@ -247,7 +263,7 @@ async def start_playback(sid: str, body: PlaybackStart, ctx: Ctx) -> dict:
     try:
         pb = Playback(ctx.poses, sid, raw, method=fusion.get("method", "imucap"), calibration=_calibration(ctx, sid),
                       height_m=float(fusion.get("height_m", 1.75)), speed=body.speed, position_s=body.position_s,
-                      loop=body.loop, filter_state=filter_state)
+                      loop=body.loop, filter_state=filter_state, checkpoints=_checkpoints(ctx, sid))
     except ValueError as exc:
         raise HTTPException(409, str(exc)) from None
     await pb.start()

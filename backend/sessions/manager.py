@@ -4,6 +4,7 @@ ingest's raw packets, and the session's metadata."""
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 import json
 import logging
@@ -21,6 +22,9 @@ __all__ = ["CaptureManager", "CaptureBusy", "FILTER_STATE_NAME"]
 
 #: the live filters' state when a capture started (numpy .npz; see LivePipeline.filter_state)
 FILTER_STATE_NAME = "filter_state.npz"
+#: folder of filter-state checkpoints written while recording, ``<ms since the start>.npz``
+CHECKPOINT_DIR = "checkpoints"
+CHECKPOINT_EVERY_S = 5.0
 
 log = logging.getLogger("imucap.sessions")
 
@@ -100,7 +104,29 @@ class CaptureManager:
             log.warning("cannot save the filter state with session %s: %s", sid, exc)
         self.ingest.add_raw_listener(rec.write)
         self.session_id, self.kind, self.recorder = sid, kind, rec
+        self._ckpt_task = asyncio.get_running_loop().create_task(self._checkpoints(folder, rec, time.time()))
         return self.store.update(sid, state=state, started=time.time(), calibration_in_force=cal is not None)
+
+    async def _checkpoints(self, folder, rec, t_start: float) -> None:
+        """Every few seconds, the live filters' state and the receive time it belongs to, so a
+        playback can seek anywhere and still show the live poses."""
+        d = folder / CHECKPOINT_DIR
+        while True:
+            await asyncio.sleep(CHECKPOINT_EVERY_S)
+            if rec.state != "recording" or rec.last_recv_time is None:
+                return
+            try:
+                d.mkdir(exist_ok=True)
+                rel = rec.last_recv_time - t_start
+                np.savez(d / f"{int(round(rel * 1000)):09d}.npz", position_s=rel, **self.pipeline.filter_state())
+            except OSError as exc:
+                log.warning("cannot write a filter checkpoint: %s", exc)
+
+    def _cancel_checkpoints(self) -> None:
+        task = getattr(self, "_ckpt_task", None)
+        if task is not None:
+            task.cancel()
+            self._ckpt_task = None
 
     def _on_error(self, sid: str, message: str) -> None:
         """The recorder failed: detach it, mark the session (if the disk still takes it)."""
@@ -111,6 +137,7 @@ class CaptureManager:
             except ValueError:
                 pass
         self.last_error = {"session_id": sid, "error": message, "time": time.time()}
+        self._cancel_checkpoints()
         try:
             self.store.update(sid, state="error", error=message, stopped=time.time(), duration_s=rec.duration_s
                               if rec else None, packets=rec.packets if rec else None)
@@ -123,6 +150,7 @@ class CaptureManager:
         if not self.active or (session_id is not None and session_id != self.session_id):
             raise LookupError("that session is not running")
         sid, rec = self.session_id, self.recorder
+        self._cancel_checkpoints()
         try:
             self.ingest.remove_raw_listener(rec.write)
         except ValueError:

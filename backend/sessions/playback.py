@@ -1,8 +1,9 @@
 """Playback: a recorded session through the same pipeline as live data, at 0.25x to 4x, with
 seek and pause. Packets go into a fresh :class:`~backend.ingest.Ingest` feeding a
 :class:`~backend.pipeline.LivePipeline` with ``source="playback"`` that publishes to the app's
-:class:`~backend.poses.PoseHub`. After a seek the filters are warmed up on the preceding
-seconds (not published) so the figure is right at once.
+:class:`~backend.poses.PoseHub`. From the start the filters continue from the state saved when
+the recording started; after a seek from the newest checkpoint before the position (saved
+while recording), fed up to it without publishing, so the poses equal the live ones.
 """
 
 from __future__ import annotations
@@ -27,9 +28,11 @@ WARMUP_S = 3.0
 
 class Playback:
     def __init__(self, hub: PoseHub, session_id: str, raw_path: Path, *, method: str, calibration, height_m: float,
-                 speed: float = 1.0, position_s: float = 0.0, loop: bool = False, filter_state: dict | None = None):
+                 speed: float = 1.0, position_s: float = 0.0, loop: bool = False, filter_state: dict | None = None,
+                 checkpoints: list | None = None):
         self.hub, self.session_id = hub, session_id
         self.filter_state = filter_state
+        self.checkpoints = sorted(checkpoints or [], key=lambda c: c[0])  # [(position_s, filter state)]
         self.method, self.calibration, self.height_m = method, calibration, height_m
         info: dict = {}
         self.packets = list(read_raw(raw_path, stats=info))
@@ -82,29 +85,56 @@ class Playback:
         self.paused = bool(paused)
         self._reanchor(pos)
 
-    def seek(self, position_s: float) -> None:
-        """Jump to ``position_s`` (s from the start; clipped to the recording)."""
-        pos = float(np.clip(position_s, 0.0, self.duration_s))
-        self.ingest = Ingest()
-        warm_hub = PoseHub()
-        self.pipeline = LivePipeline(warm_hub, self.ingest.configs, method=self.method, height_m=self.height_m,
-                                     calibration=self.calibration, source="playback")
-        self.ingest.add_sample_listener(self.pipeline.on_samples)
+    def _prepare(self, pos: float):
+        """A fresh ingest + pipeline warmed up to ``pos`` (thread-safe: touches nothing shared).
+
+        From the start: the filter state saved with the recording. Elsewhere: the newest
+        checkpoint (saved every few seconds while recording) before ``pos``, then the packets
+        from it to ``pos``; without checkpoints, the last ``WARMUP_S`` seconds before ``pos``.
+        """
+        ingest = Ingest()
+        pipeline = LivePipeline(PoseHub(), ingest.configs, method=self.method, height_m=self.height_m,
+                                calibration=self.calibration, source="playback")
+        ingest.add_sample_listener(pipeline.on_samples)
         i = int(np.searchsorted(self.rel, pos, side="left"))
-        if i == 0 and self.filter_state is not None:
+        j = int(np.searchsorted(self.rel, pos - WARMUP_S, side="left"))
+        state = None
+        if i == 0:
+            state = self.filter_state
+        else:
+            before = [(t, st) for t, st in self.checkpoints if t <= pos]
+            if before:
+                t_ck, state = before[-1]
+                j = int(np.searchsorted(self.rel, t_ck, side="right"))
+        if state is not None:
             try:
-                self.pipeline.load_filter_state(self.filter_state)
+                pipeline.load_filter_state(state)
             except (ValueError, KeyError):
                 pass  # another method (a derived session): start fresh
-        j = int(np.searchsorted(self.rel, pos - WARMUP_S, side="left"))
         now = time.time()
-        for pkt in self.packets[j:i]:
-            _feed(self.ingest, pkt, now, 256)
-        self.ingest.flush(force=True)
-        self.pipeline.hub = self.hub
-        self._i = i
+        for k, pkt in enumerate(self.packets[:i]):
+            if k < j and not (pkt.kind == 1 and len(pkt.data) > 8 and pkt.data[5] == 2):
+                continue  # before the warm-up only the hellos matter (node configs)
+            _feed(ingest, pkt, now, 256)
+        ingest.flush(force=True)
+        pipeline.hub = self.hub
+        return ingest, pipeline, i
+
+    def _install(self, prepared, pos: float) -> None:
+        self.ingest, self.pipeline, self._i = prepared
         self.done = False
         self._reanchor(pos)
+
+    def seek(self, position_s: float) -> None:
+        """Jump to ``position_s`` (s from the start; clipped to the recording), on the caller's thread."""
+        pos = float(np.clip(position_s, 0.0, self.duration_s))
+        self._install(self._prepare(pos), pos)
+
+    async def seek_async(self, position_s: float) -> None:
+        """:meth:`seek` with the warm-up in a worker thread, so live ingest is never held up."""
+        pos = float(np.clip(position_s, 0.0, self.duration_s))
+        prepared = await asyncio.get_running_loop().run_in_executor(None, self._prepare, pos)
+        self._install(prepared, pos)
 
     # ---- running ----------------------------------------------------------------------------------
     async def start(self) -> None:

@@ -9,6 +9,7 @@ import io
 import json
 import threading
 import time
+import urllib.request
 import zipfile
 
 import numpy as np
@@ -210,7 +211,17 @@ def test_playback_matches_live(server, recording):
         time.sleep(0.2)
     assert server.get("/api/playback")["done"]
     pb = col.finish()
+    # seek back to 6 s: the filters restart from the checkpoint before it, so poses are live-exact again
+    col2 = PoseCollector(ws_url, "playback")
+    col2.ready.wait(10)
+    req = urllib.request.Request(server.base + "/api/playback", data=json.dumps({"position_s": 6.0}).encode(),
+                                 method="PATCH", headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=30) as r:
+        assert abs(json.loads(r.read())["position_s"] - 6.0) < 0.3
+    time.sleep(1.5)
+    after_seek = col2.finish()
     server.post("/api/playback/stop")
+    assert len(after_seek) > 20
     assert len(pb) > 20
     live = recording["live"]
     t_live = np.array([p["t"] for p in live])
@@ -223,6 +234,15 @@ def test_playback_matches_live(server, recording):
             diffs.append((p["t"], np.median(_quat_angle_deg(q1, q2))))
     assert len(diffs) > 20, "playback and live poses should share sample times"
     d = np.array(diffs)
+    seek_diffs = []
+    for p in after_seek:
+        k = int(np.argmin(np.abs(t_live - p["t"])))
+        if abs(t_live[k] - p["t"]) < 0.003:
+            seek_diffs.append(np.median(_quat_angle_deg(np.reshape(p["q_world_segment"], (-1, 4)),
+                                                        np.reshape(live[k]["q_world_segment"], (-1, 4)))))
+    assert len(seek_diffs) > 10
+    print(f"after a seek to 6 s: median {np.median(seek_diffs):.3f} deg, max {np.max(seek_diffs):.3f} deg")
+    assert np.median(seek_diffs) < 0.5
     # the same samples through the same pipeline, starting from the filter state saved when the
     # recording started: the playback poses are the live ones
     print(f"playback vs live: median {np.median(d[:, 1]):.3f} deg, max {d[:, 1].max():.3f} deg "
