@@ -175,7 +175,7 @@ class Playback:
             # feed every packet that is due
             pos = self.position_s
             n = 0
-            while self._i < len(self.packets) and self.rel[self._i] <= pos and n < 200:
+            while self._i < len(self.packets) and self.rel[self._i] <= pos and n < 8:  # yield often: clients see poses
                 self.pipeline.playback_position_s = float(self.rel[self._i])
                 _feed(self.ingest, self.packets[self._i], time.time(), 256)
                 self._i += 1
