@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import unicodedata
 import os
 import shutil
 import zipfile
@@ -31,6 +32,11 @@ class Reprocess(BaseModel):
     method: str = Field("imucap", description="orientation method")
     name: str | None = Field(None, max_length=1000)
     calibration_session: str | None = Field(None, description="take the calibration of this calibration session")
+
+
+class Marker(BaseModel):
+    label: str = Field("", max_length=200)
+    t_s: float | None = Field(None, ge=0.0, description="s from the start; default: now (while recording)")
 
 
 class PlaybackStart(BaseModel):
@@ -209,6 +215,37 @@ def _json_meta(ctx, sid: str, meta: dict) -> str:
     p = ctx.store.folder(sid) / "calibration.json"
     d["calibration"] = json.loads(p.read_text()) if p.is_file() else None
     return json.dumps(d, indent=1)
+
+
+@router.post("/sessions/{sid}/markers", status_code=201)
+async def add_marker(sid: str, body: Marker, ctx: Ctx) -> dict:
+    """A marker in the session (``t_s`` s from its start; while recording, default now)."""
+    meta = _meta(ctx, sid)
+    t = body.t_s
+    if t is None:
+        if ctx.capture.session_id != sid:
+            raise HTTPException(422, "give t_s (s from the start): the session is not recording")
+        t = ctx.capture.recorder.duration_s
+    if any(unicodedata.category(c).startswith("C") for c in body.label):
+        raise HTTPException(422, "the label contains control characters")
+    marker = {"t_s": round(float(t), 3), "label": body.label.strip()}
+    markers = sorted([*meta.get("markers", []), marker], key=lambda m: m["t_s"])
+    ctx.store.update(sid, markers=markers)
+    return marker
+
+
+@router.get("/sessions/{sid}/joint_angles")
+def session_joint_angles(sid: str, ctx: Ctx, max_points: int = Query(2000, ge=10, le=100_000)) -> dict:
+    """Joint angles over time (rad) for plots, decimated to at most ``max_points`` frames."""
+    meta = _meta(ctx, sid)
+    if ctx.capture.session_id == sid:
+        raise HTTPException(409, "the session is still recording: stop it first")
+    p = _processed(ctx, sid, meta)
+    step = max(1, -(-len(p.t) // max_points))
+    return {"t": [round(float(x), 4) for x in p.t[::step]], "rate_hz": p.rate_hz / step,
+            "joints": {j: {n: [round(float(x), 5) for x in a[::step, k]] for k, n in enumerate(p.angle_names[j])}
+                       for j, a in p.angles.items()},
+            "markers": meta.get("markers", [])}
 
 
 @router.post("/sessions/{sid}/reprocess", status_code=201)

@@ -210,8 +210,18 @@ def test_real_full_disk_on_tmpfs(tmp_path, suit_packets):
 def test_reprocess_makes_a_derived_session_and_playback_controls(tmp_path, suit_packets):
     with _client(tmp_path) as c:
         sid = c.post("/api/sessions", json={"kind": "recording", "name": "take"}).json()["id"]
-        _feed(c, suit_packets[:250], pace_s=0.01)
+        _feed(c, suit_packets[:150], pace_s=0.01)
+        r = c.post(f"/api/sessions/{sid}/markers", json={"label": "jump"})
+        assert r.status_code == 201 and r.json()["t_s"] > 0.5
+        _feed(c, suit_packets[150:250], pace_s=0.01)
         meta = c.post(f"/api/sessions/{sid}/stop").json()
+        assert c.post(f"/api/sessions/{sid}/markers", json={"label": "late"}).status_code == 422
+        assert c.post(f"/api/sessions/{sid}/markers", json={"label": "start", "t_s": 0.1}).status_code == 201
+        meta = c.get(f"/api/sessions/{sid}").json()
+        assert [m["label"] for m in meta["markers"]] == ["start", "jump"]
+        ja = c.get(f"/api/sessions/{sid}/joint_angles", params={"max_points": 50}).json()
+        assert len(ja["t"]) <= 50 and len(ja["joints"]["knee_l"]["flexion"]) == len(ja["t"])
+        assert ja["markers"] == meta["markers"]
         assert meta["state"] == "complete" and meta["packets"] > 200
         root = tmp_path / "sessions"
         raw_before = (root / sid / "raw.imucraw").read_bytes()
