@@ -86,3 +86,56 @@ async def live(ws: WebSocket):
     finally:
         unsubscribe()
         read_task.cancel()
+
+
+@router.websocket("/live/samples")
+async def live_samples(ws: WebSocket):
+    """``WS /api/live/samples?gateway=1&node=3[&rate=30]``: one node's samples as received, SI units.
+
+    Messages ``{"type": "samples", "gateway_id", "node", "t" (s, gateway clock), "gyr" (rad/s),
+    "acc" (m/s^2), "mag" (uT)}`` with every sample since the previous message, ``rate`` messages/s
+    (at most 1000 samples are kept between two messages).
+    """
+    from collections import deque
+
+    import numpy as np
+
+    ctx = ws.app.state.ctx
+    q = ws.query_params
+    try:
+        gw, node = int(q.get("gateway", "1")), int(q["node"])
+        rate = min(100.0, max(1.0, float(q.get("rate", "30"))))
+    except (KeyError, ValueError):
+        await ws.close(code=4400, reason="give ?gateway=<id>&node=<id> (integers) and optionally &rate=<Hz>")
+        return
+    await ws.accept()
+    buf: deque = deque(maxlen=1000)
+
+    def on_samples(batch):
+        if batch.gateway_id != gw:
+            return
+        sel = np.flatnonzero(batch.node == node)
+        for k in sel:
+            buf.append((float(batch.t[k]), batch.gyr[k].tolist(), batch.acc[k].tolist(), batch.mag[k].tolist()))
+
+    ctx.ingest.add_sample_listener(on_samples)
+
+    async def reader():
+        while True:
+            await ws.receive_text()
+
+    read_task = asyncio.create_task(reader())
+    try:
+        while not read_task.done():
+            await asyncio.sleep(1.0 / rate)
+            if buf:
+                rows = list(buf)
+                buf.clear()
+                await ws.send_text(json.dumps({
+                    "type": "samples", "gateway_id": gw, "node": node, "t": [r[0] for r in rows],
+                    "gyr": [r[1] for r in rows], "acc": [r[2] for r in rows], "mag": [r[3] for r in rows]}))
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        ctx.ingest.remove_sample_listener(on_samples)
+        read_task.cancel()

@@ -9,6 +9,7 @@ import os
 import subprocess
 import time
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
@@ -312,3 +313,25 @@ def test_viewer_seam(tmp_path, suit_packets):
         assert r.status_code == 200 and r.json()["poses"] > 50
         assert v.poses[-1].source == "live" and v.poses[-1].q_world_segment.shape == (15, 4)
     assert v.stopped
+
+
+def test_live_samples_of_one_node(tmp_path, suit_packets):
+    import threading
+
+    with _client(tmp_path) as c:
+        with c.websocket_connect("/api/live/samples?gateway=1&node=11&rate=20") as ws:
+            th = threading.Thread(target=_feed, args=(c, suit_packets[:60]), kwargs={"pace_s": 0.005})
+            th.start()
+            m = ws.receive_json()
+            th.join()
+        assert m["type"] == "samples" and m["node"] == 11 and len(m["t"]) >= 1
+        assert abs(np.linalg.norm(m["acc"][0]) - 9.81) < 20 and len(m["gyr"][0]) == 3
+        t_end = time.monotonic() + 3
+        while len(c.app.state.ctx.ingest._sample_listeners) != 2 and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert len(c.app.state.ctx.ingest._sample_listeners) == 2  # the WebSocket's listener is gone
+        from starlette.websockets import WebSocketDisconnect
+
+        with pytest.raises(WebSocketDisconnect):
+            with c.websocket_connect("/api/live/samples?node=x") as ws:
+                ws.receive_json()
