@@ -46,15 +46,20 @@ class Params:
     level_mag: bool = True
     """Take the reference azimuth from the field levelled with the estimate's inclination
     instead of FQA's own (from the accelerometer)."""
+    mag_gate: float = 0.1
+    """The magnetometer enters the reference only while its norm is within this fraction
+    of the first sample's (unitless); otherwise the field is disturbed."""
 
     def as_array(self) -> np.ndarray:
-        if self.k_p < 0 or self.k_i < 0 or self.bias_clip < 0 or self.acc_gate < 0:
-            raise ValueError("complementary filter gains must be non-negative")
-        return np.array([self.k_p, self.k_i, math.radians(self.bias_clip), self.acc_gate, float(self.level_mag)])
+        if min(self.k_p, self.k_i, self.bias_clip, self.acc_gate, self.mag_gate) < 0:
+            raise ValueError("complementary filter gains and gates must be non-negative")
+        return np.array(
+            [self.k_p, self.k_i, math.radians(self.bias_clip), self.acc_gate, float(self.level_mag), self.mag_gate]
+        )
 
 
-# state row: q_hat (4), b_hat (3), started (1)
-STATE_SIZE = 8
+# state row: q_hat (4), b_hat (3), started (1), reference field norm (1)
+STATE_SIZE = 9
 
 
 @dataclass
@@ -79,9 +84,15 @@ def cf_step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
             s[i] = q[i]
         s[4] = s[5] = s[6] = 0.0
         s[7] = 1.0
+        s[8] = math.sqrt(mx * mx + my * my + mz * mz) if has_mag else 0.0
         for i in range(4):
             out[i] = s[i]
         return
+    # a field whose norm is off the first sample's by more than mag_gate is disturbed:
+    # this sample's reference keeps the estimate's own heading
+    if has_mag and s[8] > 0.0:
+        if abs(math.sqrt(mx * mx + my * my + mz * mz) - s[8]) > p[5] * s[8]:
+            has_mag = False
     # reference: FQA; in 6D keep the estimate's own heading
     hx = 1.0 - 2.0 * (s[2] * s[2] + s[3] * s[3])
     hy = 2.0 * (s[1] * s[2] + s[0] * s[3])
