@@ -204,7 +204,12 @@ S_RGYR_T = 121
 S_RACC_T = 122
 S_MLP_T = 123
 S_LAST_GYR = 124  # 3: last finite gyro sample
-STATE_SIZE = 127
+# first-order gains at S_LAST_DT: tau_mag, mag_current_tau, mag_ref_tau, tau_acc
+S_K_MAG = 127
+S_K_CUR = 128
+S_K_REF = 129
+S_K_ACC1 = 130
+STATE_SIZE = 131
 
 
 @dataclass
@@ -315,6 +320,10 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     if dt != s[S_LAST_DT]:
         butter2_coeffs(p[P_TAU_ACC], dt, s[S_C_ACC : S_C_ACC + 5])
         butter2_coeffs(p[P_REST_TAU], dt, s[S_C_REST : S_C_REST + 5])
+        s[S_K_MAG] = first_order_gain(p[P_TAU_MAG], dt)
+        s[S_K_CUR] = first_order_gain(p[P_MAG_CUR_TAU], dt)
+        s[S_K_REF] = first_order_gain(p[P_MAG_REF_TAU], dt)
+        s[S_K_ACC1] = first_order_gain(p[P_TAU_ACC], dt)
         s[S_LAST_DT] = dt
     c_acc = s[S_C_ACC : S_C_ACC + 5]
     c_rest = s[S_C_REST : S_C_REST + 5]
@@ -576,7 +585,7 @@ def _mag_update(s, p, q6, mx, my, mz, dt):
     dip = -math.asin(max(-1.0, min(1.0, m[2] / norm)))
     rej = p[P_MAG_REJ] > 0.5
     if rej:
-        kc = first_order_gain(p[P_MAG_CUR_TAU], dt)
+        kc = s[S_K_CUR]
         if s[S_MAG_NORM] == 0.0:
             s[S_MAG_NORM] = norm
             s[S_MAG_DIP] = dip
@@ -585,7 +594,7 @@ def _mag_update(s, p, q6, mx, my, mz, dt):
             s[S_MAG_DIP] += kc * (dip - s[S_MAG_DIP])
         cn = s[S_MAG_NORM]
         cd = s[S_MAG_DIP]
-        kref = first_order_gain(p[P_MAG_REF_TAU], dt)
+        kref = s[S_K_REF]
         dip_th = p[P_MAG_DIP_TH] * DEG
         ref_n = s[S_MAG_REF_NORM]
         if abs(cn - ref_n) < p[P_MAG_NORM_TH] * ref_n and abs(cd - s[S_MAG_REF_DIP]) < dip_th:
@@ -621,7 +630,7 @@ def _mag_update(s, p, q6, mx, my, mz, dt):
 
     # heading disagreement: ENU north is +y
     dis = wrap_pi(math.atan2(m[0], m[1]) - s[S_DELTA])
-    k = first_order_gain(p[P_TAU_MAG], dt)
+    k = s[S_K_MAG]
     if rej:
         if s[S_MAG_DIST] > 0.5:
             if s[S_MAG_REJ_T] <= p[P_MAG_MAX_REJ]:
@@ -644,7 +653,7 @@ def _mag_update(s, p, q6, mx, my, mz, dt):
     s[S_MAG_CORR_RATE] = k * dis / dt
     # low-pass of the correction rate for the bias filter; only steady-state corrections count
     if k > 0.0 and kinit == 0.0 and s[S_MAG_DIST] < 0.5:
-        s[S_MAG_CORR_LP] += first_order_gain(p[P_TAU_ACC], dt) * (s[S_MAG_CORR_RATE] - s[S_MAG_CORR_LP])
+        s[S_MAG_CORR_LP] += s[S_K_ACC1] * (s[S_MAG_CORR_RATE] - s[S_MAG_CORR_LP])
         s[S_MAG_VALID] = 1.0
 
 
