@@ -240,7 +240,7 @@ def _reset_row(s: np.ndarray) -> None:
 
 
 @njit(cache=True, error_model="numpy")
-def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, c, tau, dt):
+def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, ci, tau, dt):
     """Low-pass ``n_dim`` values with VQF-style start-up.
 
     During the first ``tau`` seconds (``s[t_idx]``, elapsed; ``s[n_idx]`` samples) the output
@@ -255,10 +255,10 @@ def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, c, tau, dt):
         s[t_idx] += dt
         if s[t_idx] >= tau:
             for i in range(n_dim):
-                butter2_init_state(s[out + i], s, st + 2 * i, c)
+                butter2_init_state(s[out + i], s, st + 2 * i, s, ci)
         return
     for i in range(n_dim):
-        s[out + i] = butter2_step(x[i], s, st + 2 * i, c)
+        s[out + i] = butter2_step(x[i], s, st + 2 * i, s, ci)
 
 
 @njit(cache=True, error_model="numpy")
@@ -325,8 +325,6 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
         s[S_K_REF] = first_order_gain(p[P_MAG_REF_TAU], dt)
         s[S_K_ACC1] = first_order_gain(p[P_TAU_ACC], dt)
         s[S_LAST_DT] = dt
-    c_acc = s[S_C_ACC : S_C_ACC + 5]
-    c_rest = s[S_C_REST : S_C_REST + 5]
     vec = work[0:9]
 
     # ---- rest detection (gyro) ---------------------------------------------------------
@@ -336,7 +334,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
         vec[0] = gx
         vec[1] = gy
         vec[2] = gz
-        _lp_vec(s, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, S_RGYR_T, c_rest, p[P_REST_TAU], dt)
+        _lp_vec(s, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, S_RGYR_T, S_C_REST, p[P_REST_TAU], dt)
         dev = (gx - s[S_RGYR]) ** 2 + (gy - s[S_RGYR + 1]) ** 2 + (gz - s[S_RGYR + 2]) ** 2
         if (
             dev >= (p[P_REST_TH_GYR] * DEG) ** 2
@@ -363,7 +361,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
             vec[0] = ax
             vec[1] = ay
             vec[2] = az
-            _lp_vec(s, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, S_RACC_T, c_rest, p[P_REST_TAU], dt)
+            _lp_vec(s, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, S_RACC_T, S_C_REST, p[P_REST_TAU], dt)
             dev = (ax - s[S_RACC]) ** 2 + (ay - s[S_RACC + 1]) ** 2 + (az - s[S_RACC + 2]) ** 2
             if dev >= p[P_REST_TH_ACC] ** 2:
                 s[S_REST_T] = 0.0
@@ -376,7 +374,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
         vec[0] = aI[0]
         vec[1] = aI[1]
         vec[2] = aI[2]
-        _lp_vec(s, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, c_acc, p[P_TAU_ACC], dt)
+        _lp_vec(s, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, S_C_ACC, p[P_TAU_ACC], dt)
         e = qrot(
             s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
             s[S_ACC_LP], s[S_ACC_LP + 1], s[S_ACC_LP + 2],
@@ -456,15 +454,14 @@ def _bias_update(s, p, ex, ey, dt, work, bias_clip, settled):
     b = s[S_BIAS : S_BIAS + 3]
     for i in range(3):
         vec[i] = R[3 * i] * b[0] + R[3 * i + 1] * b[1] + R[3 * i + 2] * b[2]
-    c_acc = s[S_C_ACC : S_C_ACC + 5]
     tau = p[P_TAU_ACC]
     # R and R b are low-passed like the accelerometer, so that they match its delay
     n0 = s[S_MLP_N]
     t0 = s[S_MLP_T]
-    _lp_vec(s, R, 9, S_RLP_ST, S_RLP, S_MLP_N, S_MLP_T, c_acc, tau, dt)
+    _lp_vec(s, R, 9, S_RLP_ST, S_RLP, S_MLP_N, S_MLP_T, S_C_ACC, tau, dt)
     s[S_MLP_N] = n0
     s[S_MLP_T] = t0
-    _lp_vec(s, vec, 3, S_BLP_ST, S_BLP, S_MLP_N, S_MLP_T, c_acc, tau, dt)
+    _lp_vec(s, vec, 3, S_BLP_ST, S_BLP, S_MLP_N, S_MLP_T, S_C_ACC, tau, dt)
     Rl = s[S_RLP : S_RLP + 9]
     bl = s[S_BLP : S_BLP + 3]
 

@@ -43,16 +43,16 @@ def first_order_gain(tau: float, dt: float) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def butter2_step(x: float, state: np.ndarray, i: int, c: np.ndarray) -> float:
-    """One step of the filter with coefficients ``c``; ``state[i:i+2]`` holds its memory."""
-    y = c[0] * x + state[i]
-    state[i] = c[1] * x - c[3] * y + state[i + 1]
-    state[i + 1] = c[2] * x - c[4] * y
+def butter2_step(x: float, state: np.ndarray, i: int, c: np.ndarray, ci: int = 0) -> float:
+    """One step of the filter with coefficients ``c[ci:ci+5]``; ``state[i:i+2]`` holds its memory."""
+    y = c[ci] * x + state[i]
+    state[i] = c[ci + 1] * x - c[ci + 3] * y + state[i + 1]
+    state[i + 1] = c[ci + 2] * x - c[ci + 4] * y
     return y
 
 
 @njit(cache=True, error_model="numpy")
-def butter2_init_state(y0: float, state: np.ndarray, i: int, c: np.ndarray) -> None:
+def butter2_init_state(y0: float, state: np.ndarray, i: int, c: np.ndarray, ci: int = 0) -> None:
     """Set ``state[i:i+2]`` to a filter at rest with constant input and output ``y0``."""
-    state[i] = y0 * (1.0 - c[0])
-    state[i + 1] = y0 * (c[2] - c[4])
+    state[i] = y0 * (1.0 - c[ci])
+    state[i + 1] = y0 * (c[ci + 2] - c[ci + 4])
