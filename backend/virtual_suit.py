@@ -28,7 +28,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from backend import can_codec, udp_codec
-from backend.protocol import SAMPLE_DTYPE, UDP_MAX_SAMPLES, NodeConfig, Status
+from backend.protocol import SAMPLE_DTYPE, STATUS_DTYPE, UDP_MAX_SAMPLES, NodeConfig, Status
 from fusion.bvh import parse_bvh
 from fusion.motion_imu import MagDisturbance, MotionImuParams, SuitMotion, suit_motion
 from fusion.signal_model import (
@@ -40,6 +40,8 @@ from fusion.signal_model import (
     to_counts,
     MAG_UT_PER_LSB,
 )
+
+_MEAS = ("gyr", "acc", "mag", "gyr_bias", "acc_bias")
 
 __all__ = ["DEMO_MOTION", "SuitParams", "Packet", "VirtualSuit", "SuitRunner", "UdpSender", "CanSender"]
 
@@ -193,7 +195,8 @@ class VirtualSuit:
         sat_g = (np.abs(rec["gyr"].astype(int)) >= 32767).any(-1)
         status = status | np.where(sat_a, int(Status.ACC_SATURATED), 0) | np.where(sat_g, int(Status.GYR_SATURATED), 0)
         rec["status"] = status
-        self._chunks.append({"k": k, "gyr": sim.gyr, "acc": sim.acc, "mag": mag})
+        self._chunks.append({"k": k, "gyr": sim.gyr, "acc": sim.acc, "mag": mag,
+                             "gyr_bias": sim.gyr_bias, "acc_bias": sim.acc_bias})
         self._generated += len(k)
         return rec
 
@@ -204,14 +207,16 @@ class VirtualSuit:
         k``); ``q_world_segment``, ``q_world_sensor`` (K, N, 4); ``p_world_sensor``,
         ``p_world_joint`` (K, N, 3) m; ``q_segment_sensor`` (N, 4); ``p_segment_sensor`` (N, 3);
         ``gyr_true``, ``acc_true``, ``mag_true`` and ``gyr``, ``acc``, ``mag`` (K, N, 3) SI;
+        ``gyr_bias`` rad/s, ``acc_bias`` m/s^2 (K, N, 3), ``gyr_scale``, ``acc_scale`` (N, 3),
+        ``mag_offset`` (N, 3) uT: the hidden error model (eq. 1-4);
         ``sent`` (K, N) bool (False where the sample was lost on the way); ``rate_hz``."""
         m = self.motion
         if not self._chunks:
             k = np.zeros(0, int)
-            meas = {a: np.zeros((0, self.n_nodes, 3)) for a in ("gyr", "acc", "mag")}
+            meas = {a: np.zeros((0, self.n_nodes, 3)) for a in _MEAS}
         else:
             k = np.concatenate([c["k"] for c in self._chunks])
-            meas = {a: np.concatenate([c[a] for c in self._chunks]) for a in ("gyr", "acc", "mag")}
+            meas = {a: np.concatenate([c[a] for c in self._chunks]) for a in _MEAS}
         if self.sent_mask:  # packets() was used: only the ticks that went through it
             K = min(len(k), len(self.sent_mask))
             k = k[:K]
@@ -236,12 +241,25 @@ class VirtualSuit:
             "acc_true": m.acc[i],
             "mag_true": m.mag[i],
             **meas,
+            "gyr_scale": self._err.gyr_scale,
+            "acc_scale": self._err.acc_scale,
+            "mag_offset": self._err.mag_offset,
             "sent": sent,
         }
 
     def save_truth(self, path: str | Path) -> None:
         """Write :meth:`truth` to an ``.npz`` file."""
         np.savez_compressed(path, **self.truth())
+
+    def _status(self, tick: int) -> np.ndarray:
+        """Battery (draining from 4.1 V by 0.1 V per hour) and temperature of every node."""
+        st = np.zeros(self.n_nodes, STATUS_DTYPE)
+        st["node"] = np.arange(self.n_nodes)
+        hours = tick / self.params.rate_hz / 3600.0
+        st["battery_mv"] = max(3300, int(4100 - 100 * hours))
+        st["temperature_cc"] = 3100 + (np.arange(self.n_nodes) * 7) % 200
+        st["counter"] = (self.counter0 + tick) & 0xFFFF
+        return st
 
     # ---- packets ---------------------------------------------------------------------------
     def _lose(self) -> bool:
@@ -281,15 +299,19 @@ class VirtualSuit:
                 mask = np.ones(self.n_nodes, bool)
                 if t >= next_hello:
                     next_hello += p.hello_interval_s
+                    status = self._status(tick)
                     if transport == "udp":
                         gw_us = self.gateway_t0_us + int(round(t * 1e6))
                         heapq.heappush(heap, Packet(t, order, udp_codec.encode_hello(p.gateway_id, seq, gw_us, self.configs)))
-                        order += 1
-                        seq += 1
+                        heapq.heappush(heap, Packet(t, order + 1, udp_codec.encode_status(p.gateway_id, seq + 1, gw_us, status)))
+                        order += 2
+                        seq += 2
                     else:
-                        for c in self.configs:
+                        for c, st in zip(self.configs, status):
                             heapq.heappush(heap, Packet(t, order, can_codec.encode_config(c)))
-                            order += 1
+                            heapq.heappush(heap, Packet(t, order + 1, can_codec.encode_status(
+                                c.node, int(st["battery_mv"]), int(st["temperature_cc"]), 0, int(st["counter"]))))
+                            order += 2
                         gw_us = self.gateway_t0_us + int(round(t * 1e6))
                         heapq.heappush(heap, Packet(t, order, can_codec.encode_sync(p.gateway_id, tick, gw_us)))
                         order += 1

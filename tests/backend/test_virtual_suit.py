@@ -1,0 +1,55 @@
+import numpy as np
+
+from backend.ingest import Ingest
+from fusion import gyro_integration
+from fusion import quaternion as quat
+
+
+def test_integrating_the_measured_gyro_minus_its_bias_follows_the_truth(small_suit_factory):
+    suit = small_suit_factory(rate_hz=100, hands=True)
+    suit.generate(suit.motion.n_samples)
+    tr = suit.truth()
+    gyr = tr["gyr"] / tr["gyr_scale"] - tr["gyr_bias"]  # undo eq. 1's scale and bias; noise stays
+    q = gyro_integration.batch(gyr[1:], None, None, np.full(gyr[1:].shape[:2], 0.01))
+    q = quat.mul(tr["q_world_sensor"][0], q)
+    err = np.degrees(quat.angle_between(q, tr["q_world_sensor"][1:]))
+    assert err.max() < 2.0  # 8 s of white noise only
+    # while the raw gyro (with its ~1 deg/s turn-on bias) drifts visibly
+    q_raw = quat.mul(tr["q_world_sensor"][0], gyro_integration.batch(tr["gyr"][1:], None, None, np.full(gyr[1:].shape[:2], 0.01)))
+    assert np.degrees(quat.angle_between(q_raw, tr["q_world_sensor"][1:]))[-1].max() > 3.0
+
+
+def test_at_rest_the_suit_reads_gravity_within_noise(small_suit_factory):
+    suit = small_suit_factory()
+    suit.generate(100)
+    tr = suit.truth()
+    # the CMU take starts standing: the pelvis accelerometer norm is about g
+    acc = tr["acc"][:20, 0]
+    assert abs(np.linalg.norm(acc, axis=-1).mean() - 9.81) < 1.5
+    np.testing.assert_allclose(np.linalg.norm(tr["mag"], axis=-1).mean(), 50.0, atol=1.0)
+
+
+def test_suit_sends_hello_status_and_saturation_flags(small_suit_factory):
+    suit = small_suit_factory(rate_hz=200, hands=True)
+    ing = Ingest()
+    got = []
+    ing.add_sample_listener(got.append)
+    for p in suit.packets("udp", duration_s=2.0):
+        ing.feed_datagram(p.payload, p.send_time)
+    ing.flush(force=True)
+    assert len(ing.status) == 45 and all(3300 <= s["battery_mv"] <= 4100 for s in ing.status.values())
+    st = np.concatenate([b.status for b in got])
+    # at 200 Hz the AK8963 (100 Hz) gives a fresh reading every other sample
+    assert 0.45 < (st & 1).mean() < 0.55
+    assert {c.segment for c in ing.configs().values()} == set(suit.motion.segments)
+
+
+def test_can_packets_include_config_and_status(small_suit_factory):
+    suit = small_suit_factory()
+    ing = Ingest()
+    for p in suit.packets("can", duration_s=0.5):
+        f = p.payload
+        ing.feed_can(f.arbitration_id, f.data, recv_time=p.send_time, is_fd=f.is_fd)
+    assert len(ing.configs()) == 15 and len(ing.status) == 15
+    assert ing.stats.bad_total == 0
+    assert sum(s.received for s in ing.stats.nodes.values()) == 15 * 50
