@@ -104,3 +104,33 @@ def test_samples_without_config_are_dropped_and_counted():
     f = Feed()
     f.send(0, nodes=(0, 7))
     assert f.stats(7).no_config == 1 and f.stats(0).received == 1
+
+
+def test_a_node_that_reboots_is_reanchored():
+    from backend.protocol import Status
+
+    f = Feed(jitter_s=0.0, start=1000)
+    for k in range(10):
+        f.send(k)
+    # node 0 reboots (counter back to 0, reset bit) while the gateway keeps going
+    s = np.zeros(2, SAMPLE_DTYPE)
+    s["node"] = [0, 1]
+    for j, k in enumerate(range(10, 15)):
+        s["counter"] = [j, 1000 + k]
+        s["status"] = [int(Status.RESET) if j == 0 else 0, 0]
+        f.ing.feed_datagram(encode_samples(1, k + 1, k * 10_000, s), k * 0.01)
+    u, t = f.node0()
+    assert len(u) == 15 and f.stats().resyncs == 1 and f.stats().late == 0
+    np.testing.assert_allclose(np.diff(t), 0.01, atol=1e-6)  # time carries on across the reboot
+
+
+def test_a_reboot_without_reset_bit_recovers_after_a_few_late_samples():
+    f = Feed(jitter_s=0.0, start=1000)
+    for k in range(10):
+        f.send(k)
+    f.start = 1000 - 10 - 50  # counter restarted 50 behind: looks "late"
+    for k in range(10, 40):
+        f.send(k)
+    u, _ = f.node0()
+    assert f.stats().resyncs == 1
+    assert len(u) >= 10 + 30 - 8 - 1
