@@ -117,7 +117,6 @@ def parse_bvh(text: str) -> Bvh:
     take("HIERARCHY")
     if take() != "ROOT":
         raise ValueError("BVH: the hierarchy must start with ROOT")
-    stack: list[int] = []
 
     def joint(parent: int) -> None:
         j = len(names)
@@ -149,7 +148,6 @@ def parse_bvh(text: str) -> Bvh:
                 raise ValueError(f"BVH: unexpected {tok!r} in joint {names[j]!r}")
 
     joint(-1)
-    del stack
     take("MOTION")
     take("Frames:")
     n_frames = int(number())

@@ -47,6 +47,8 @@ from fusion.bvh import (
 from fusion.segments import BODY_SEGMENTS, FINGERS, HAND_SEGMENTS, SIDES, finger_segment
 from fusion.signal_model import GRAVITY
 
+_R_ENU_BVH = quat.to_matrix(Q_ENU_BVH)  # BVH axes -> ENU
+
 __all__ = ["MagDisturbance", "MotionImuParams", "SuitMotion", "suit_motion", "EARTH_FIELD_UT"]
 
 #: Earth's field in ENU, uT: 50 uT total, 67 deg inclination (central Europe), declination 0
@@ -128,10 +130,11 @@ class MotionImuParams:
     def __post_init__(self):
         if self.rate_hz <= 0:
             raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
-        if self.loop_blend_s < 0 or self.smoothing_hz < 0:
-            raise ValueError("loop_blend_s and smoothing_hz must be >= 0")
-        if self.smoothing_hz and self.smoothing_hz >= 0.5 * self.rate_hz:
-            pass  # checked against the BVH rate in suit_motion
+        if self.loop_blend_s < 0 or self.smoothing_hz < 0 or self.max_joint_rate_dps < 0:
+            raise ValueError("loop_blend_s, smoothing_hz and max_joint_rate_dps must be >= 0")
+        lo, hi = self.finger_rate_hz
+        if not 0 < lo <= hi:
+            raise ValueError(f"finger_rate_hz must be 0 < low <= high, got {self.finger_rate_hz}")
 
     def node_segments(self) -> tuple[str, ...]:
         if self.segments is not None:
@@ -285,9 +288,8 @@ def _finger_chain(hand_len: float, side: str):
     medial = np.array([0.0, -1.0, 0.0]) if side == "l" else np.array([0.0, 1.0, 0.0])
     out = {}
     for f in FINGERS:
-        if f == "thumb":
-            base = np.array([_BASE_X[f], 0.5 * medial[1] * 0.02, -0.3 * hand_len])
-            d0 = quat.normalize(np.array([0.6, 0.0, -1.0, 0.0]))[:3] * 0  # placeholder, replaced below
+        if f == "thumb":  # from the base of the palm, pointing forward and down, on the palm side
+            base = np.array([_BASE_X[f], 0.01 * medial[1], -0.3 * hand_len])
             d0 = np.array([0.6, 0.0, -1.0]) / np.linalg.norm([0.6, 0.0, -1.0])
         else:
             base = np.array([_BASE_X[f], 0.0, -hand_len])
@@ -366,13 +368,13 @@ def suit_motion(bvh: Bvh, params: MotionImuParams = MotionImuParams(), *, rng: n
     q_head = quat.from_axis_angle(np.array([0.0, 0, 1]), params.heading_rad)
     q_w_seg = quat.mul(q_head, q_w_seg)
     p_w_joint = quat.rotate(q_head, p_w_joint)
-    shift = quat.rotate(q_head, unit * (Q_to_R() @ shift_b))
+    shift = quat.rotate(q_head, unit * (_R_ENU_BVH @ shift_b))
     # bones in the segment frame (rest pose)
     bone_s = []
     for s, qc in zip(need, q_corr):
         b_bvh = bone_vector(bvh, seg_joint[s])
         b_seg_bvh = quat.rotate(quat.conj(qc), b_bvh)
-        bone_s.append(unit * (Q_to_R() @ b_seg_bvh))
+        bone_s.append(unit * (_R_ENU_BVH @ b_seg_bvh))
     bone_s = np.array(bone_s)
     # time grids: BVH frames (padded) and output samples (with 2 extra either side)
     period = n_cycle / fs_b
@@ -438,11 +440,6 @@ def suit_motion(bvh: Bvh, params: MotionImuParams = MotionImuParams(), *, rng: n
         loop=params.loop,
         loop_shift=shift if params.loop else np.zeros(3),
     )
-
-
-def Q_to_R() -> np.ndarray:
-    """Rotation matrix BVH axes -> ENU."""
-    return quat.to_matrix(Q_ENU_BVH)
 
 
 def _add_fingers(q_seg, p_joint, bone_s, names, procedural, t, period, params, rng):

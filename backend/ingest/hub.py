@@ -132,7 +132,7 @@ class Ingest:
             self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
             return
         except Exception as exc:  # a decoder bug must not stop ingest either
-            self._bad(DecodeError(Reason.BAD_LENGTH, f"decoder error {exc!r}"))
+            self._bad(DecodeError(Reason.DECODER_ERROR, repr(exc)))
             return
         self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, True))
         gw = self._gateway(dg.gateway_id)
@@ -179,7 +179,7 @@ class Ingest:
                 c.seen[int(arbitration_id) & 0x3F] = True
             return
         except Exception as exc:
-            self._bad(DecodeError(Reason.BAD_LENGTH, f"decoder error {exc!r}"))
+            self._bad(DecodeError(Reason.DECODER_ERROR, repr(exc)))
             return
         self._tap(raw)
         gw = self._gateway(gateway_id)
