@@ -48,4 +48,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # run the imported module's main, so that CliError raised by the subcommands (which import
+    # backend.cli) is the class caught here, not a second copy living in __main__
+    from backend.cli import main as _main
+
+    sys.exit(_main())
