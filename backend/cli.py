@@ -12,7 +12,7 @@ import sys
 __all__ = ["CliError", "main"]
 
 #: subcommand modules under backend.commands, in the order --help lists them
-COMMANDS = ("fuse", "simulate", "listen")
+COMMANDS = ("demo", "fuse", "simulate", "listen")
 
 
 class CliError(Exception):
@@ -48,8 +48,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    # run the imported module's main, so that CliError raised by the subcommands (which import
-    # backend.cli) is the class caught here, not a second copy living in __main__
+    # under ``python -m backend.cli`` this file is ``__main__``, a second copy of the module:
+    # run the imported ``backend.cli`` so commands raise the CliError that ``main`` catches
     from backend.cli import main as _main
 
     sys.exit(_main())
