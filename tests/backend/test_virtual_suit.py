@@ -1,8 +1,8 @@
 import numpy as np
 
 from backend.ingest import Ingest
-from fusion import gyro_integration
 from fusion import quaternion as quat
+from tests.fusion.test_motion_imu import integrate
 
 
 def test_integrating_the_measured_gyro_minus_its_bias_follows_the_truth(small_suit_factory):
@@ -10,12 +10,11 @@ def test_integrating_the_measured_gyro_minus_its_bias_follows_the_truth(small_su
     suit.generate(suit.motion.n_samples)
     tr = suit.truth()
     gyr = tr["gyr"] / tr["gyr_scale"] - tr["gyr_bias"]  # undo eq. 1's scale and bias; noise stays
-    q = gyro_integration.batch(gyr[1:], None, None, np.full(gyr[1:].shape[:2], 0.01))
-    q = quat.mul(tr["q_world_sensor"][0], q)
+    q = integrate(tr["q_world_sensor"][0], gyr[1:], 0.01)
     err = np.degrees(quat.angle_between(q, tr["q_world_sensor"][1:]))
     assert err.max() < 2.0  # 8 s of white noise only
     # while the raw gyro (with its ~1 deg/s turn-on bias) drifts visibly
-    q_raw = quat.mul(tr["q_world_sensor"][0], gyro_integration.batch(tr["gyr"][1:], None, None, np.full(gyr[1:].shape[:2], 0.01)))
+    q_raw = integrate(tr["q_world_sensor"][0], tr["gyr"][1:], 0.01)
     assert np.degrees(quat.angle_between(q_raw, tr["q_world_sensor"][1:]))[-1].max() > 3.0
 
 

@@ -3,7 +3,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusion import gyro_integration
 from fusion import quaternion as quat
 from fusion.bvh import parse_bvh
 from fusion.motion_imu import EARTH_FIELD_UT, MagDisturbance, MotionImuParams, suit_motion
@@ -11,6 +10,17 @@ from fusion.signal_model import GRAVITY
 
 ROOT = Path(__file__).resolve().parents[2]
 CMU = parse_bvh((ROOT / "backend" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh").read_text())
+
+
+def integrate(q0, gyr, dt):
+    """Exact strapdown integration ``q[k] = q[k-1] exp(gyr[k] dt)`` (paper eq. 5-6), ``(T, N, 4)``."""
+    dq = quat.from_rotvec(gyr * dt)
+    out = np.empty(gyr.shape[:-1] + (4,))
+    q = q0
+    for k in range(len(gyr)):
+        q = quat.normalize(quat.mul(q, dq[k]))
+        out[k] = q
+    return out
 
 
 def _static(bvh):
@@ -31,9 +41,7 @@ def test_at_rest_the_accelerometer_reads_gravity_and_the_gyro_zero():
 @pytest.mark.parametrize("rate", [100, 200])
 def test_integrating_the_gyro_follows_the_truth(rate):
     m = suit_motion(CMU, MotionImuParams(rate_hz=rate, hands=True), rng=np.random.default_rng(1))
-    q = gyro_integration.batch(m.gyr[1:], None, None, np.full(m.gyr[1:].shape[:2], 1.0 / rate),
-                               gyro_integration.GyroParams())
-    q = quat.mul(m.q_world_sensor[0], q)  # start from the true attitude
+    q = integrate(m.q_world_sensor[0], m.gyr[1:], 1.0 / rate)  # start from the true attitude
     err = np.degrees(quat.angle_between(q, m.q_world_sensor[1:]))
     assert err.max() < 1e-6
 
