@@ -134,3 +134,21 @@ def test_a_reboot_without_reset_bit_recovers_after_a_few_late_samples():
     u, _ = f.node0()
     assert f.stats().resyncs == 1
     assert len(u) >= 10 + 30 - 8 - 1
+
+
+def test_wifi_jitter_reordering_is_undone_by_the_jitter_buffer(small_suit_factory):
+    from backend.virtual_suit import Packet  # noqa: F401
+
+    def run(jitter_buffer_s):
+        suit = small_suit_factory(jitter_s=0.006, seed=21)  # mean 6 ms extra delay at 100 Hz: reorders
+        ing = Ingest(IngestParams(timing=TimingParams(jitter_buffer_s=jitter_buffer_s)))
+        for p in suit.packets("udp", duration_s=5.0):
+            ing.feed_datagram(p.payload, p.send_time)
+        ing.flush(force=True)
+        nodes = ing.stats.nodes.values()
+        return ing.stats.datagrams_reordered, sum(s.late for s in nodes), sum(s.received for s in nodes)
+
+    reordered, late0, got0 = run(0.0)
+    assert late0 > 0  # without a buffer, reordered datagrams arrive late and are dropped
+    reordered, late, got = run(0.03)
+    assert reordered > 0 and late == 0 and got == 15 * 500
