@@ -17,6 +17,7 @@ or iterate :meth:`VirtualSuit.packets` yourself (as fast as possible, for tests)
 
 from __future__ import annotations
 
+import asyncio
 import heapq
 import socket
 import threading
@@ -43,7 +44,8 @@ from fusion.signal_model import (
 
 _MEAS = ("gyr", "acc", "mag", "gyr_bias", "acc_bias")
 
-__all__ = ["DEMO_MOTION", "SuitParams", "Packet", "VirtualSuit", "SuitRunner", "UdpSender", "CanSender"]
+__all__ = ["DEMO_MOTION", "SuitParams", "Packet", "VirtualSuit", "SuitRunner", "UdpSender", "CanSender",
+           "start_suit_udp"]
 
 #: the captured motion that ships with imucap (CMU 131_01, start-walk-stop; see its README)
 DEMO_MOTION = Path(__file__).resolve().parent / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
@@ -450,3 +452,13 @@ class SuitRunner:
 
     def join(self, timeout: float | None = None) -> None:
         self.thread.join(timeout)
+
+
+async def start_suit_udp(host: str, port: int, params: SuitParams = SuitParams(),
+                         motion: str | Path = DEMO_MOTION) -> SuitRunner:
+    """From a running asyncio loop (a FastAPI lifespan): build the suit off the loop (it takes
+    ~0.5 s) and start it sending to ``host:port`` in its daemon thread, in real time.
+    Stop it with ``runner.stop()`` (blocking up to its timeout; a few ms in practice)."""
+    loop = asyncio.get_running_loop()
+    suit = await loop.run_in_executor(None, VirtualSuit.from_bvh, motion, params)
+    return suit.start_udp(host, port)

@@ -164,7 +164,8 @@ class Ingest:
         now = time.time() if recv_time is None else recv_time
         self.stats.packets += 1
         self.stats.bytes += len(data)
-        raw = RawPacket(RAW_CAN_FD if is_fd else RAW_CAN, now, bytes(data), int(arbitration_id), True)
+        raw = RawPacket(RAW_CAN_FD if is_fd else RAW_CAN, now, bytes(data), int(arbitration_id) & 0xFFFFFFFF, True,
+                        gateway_id & 0xFFFF)
         try:
             d = can_codec.decode_frame(
                 int(arbitration_id), data, is_extended_id=is_extended_id,
@@ -172,7 +173,7 @@ class Ingest:
             )
         except DecodeError as exc:
             self._bad(exc)
-            self._tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False))
+            self._tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False, raw.channel))
             if exc.reason is not Reason.BAD_FRAME and 0 <= arbitration_id <= 0x7FF:
                 c = self.stats.gateway(gateway_id)
                 c.bad[int(arbitration_id) & 0x3F] += 1

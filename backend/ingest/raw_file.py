@@ -10,8 +10,9 @@ kind        u8     1 UDP datagram, 2 CAN classic frame, 3 CAN FD frame
 flags       u8     bit 0: the packet decoded (valid)
 recv_time   f64    host wall-clock time of arrival, s
 can_id      u32    11-bit CAN id (0 for UDP)
+channel     u16    the CAN source's gateway id (0 for UDP)
 payload     bytes  the datagram or the CAN frame's data
-crc         u32    CRC-32 of the 16 header bytes and the payload
+crc         u32    CRC-32 of the 18 header bytes and the payload
 ==========  =====  ==============================================
 
 A crash leaves at most a torn last record; :func:`read_raw` stops there and reports it, so
@@ -30,12 +31,12 @@ from backend.ingest.samples import RawPacket
 __all__ = ["RAW_MAGIC", "RawWriter", "read_raw", "encode_record"]
 
 RAW_MAGIC = b"IMUCRAW1"
-_HDR = struct.Struct("<HBBdI")
+_HDR = struct.Struct("<HBBdIH")
 
 
 def encode_record(pkt: RawPacket) -> bytes:
     """The bytes of one record."""
-    head = _HDR.pack(len(pkt.data), pkt.kind, 1 if pkt.valid else 0, pkt.recv_time, pkt.can_id)
+    head = _HDR.pack(len(pkt.data), pkt.kind, 1 if pkt.valid else 0, pkt.recv_time, pkt.can_id, pkt.channel)
     body = head + pkt.data
     return body + struct.pack("<I", zlib.crc32(body) & 0xFFFFFFFF)
 
@@ -91,12 +92,12 @@ def read_raw(path: str | Path, *, stats: dict | None = None) -> Iterator[RawPack
         if pos + _HDR.size + 4 > len(data):
             truncated = True
             break
-        length, kind, flags, recv_time, can_id = _HDR.unpack_from(data, pos)
+        length, kind, flags, recv_time, can_id, channel = _HDR.unpack_from(data, pos)
         end = pos + _HDR.size + length
         if end + 4 > len(data) or zlib.crc32(data[pos:end]) & 0xFFFFFFFF != struct.unpack_from("<I", data, end)[0]:
             truncated = True
             break
-        yield RawPacket(kind, recv_time, data[pos + _HDR.size : end], can_id, bool(flags & 1))
+        yield RawPacket(kind, recv_time, data[pos + _HDR.size : end], can_id, bool(flags & 1), channel)
         n += 1
         pos = end + 4
     if stats is not None:

@@ -14,21 +14,21 @@ from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP
 __all__ = ["ReplaySource", "replay_into"]
 
 
-def replay_into(ingest: Ingest, path: str | Path, *, can_gateway_id: int = 256) -> dict:
+def replay_into(ingest: Ingest, path: str | Path) -> dict:
     """Feed a whole raw file at once, keeping the recorded receive times. Returns read stats."""
     info: dict = {}
     for pkt in read_raw(path, stats=info):
-        _feed(ingest, pkt, pkt.recv_time, can_gateway_id)
+        _feed(ingest, pkt, pkt.recv_time)
     ingest.flush(force=True)
     return info
 
 
-def _feed(ingest: Ingest, pkt, recv_time: float, can_gateway_id: int) -> None:
+def _feed(ingest: Ingest, pkt, recv_time: float) -> None:
     if pkt.kind == RAW_UDP:
         ingest.feed_datagram(pkt.data, recv_time, source="replay")
     elif pkt.kind in (RAW_CAN, RAW_CAN_FD):
         ingest.feed_can(pkt.can_id, pkt.data, recv_time=recv_time, is_fd=pkt.kind == RAW_CAN_FD,
-                        gateway_id=can_gateway_id, source="replay")
+                        gateway_id=pkt.channel, source="replay")
 
 
 class ReplaySource:
@@ -41,12 +41,11 @@ class ReplaySource:
 
     name = "replay"
 
-    def __init__(self, ingest: Ingest, path: str | Path, *, speed: float | None = 1.0,
-                 restamp: bool = False, can_gateway_id: int = 256):
+    def __init__(self, ingest: Ingest, path: str | Path, *, speed: float | None = 1.0, restamp: bool = False):
         if speed is not None and speed <= 0:
             raise ValueError(f"speed must be positive or None, got {speed}")
         self.ingest, self.path = ingest, Path(path)
-        self.speed, self.restamp, self.can_gateway_id = speed, restamp, can_gateway_id
+        self.speed, self.restamp = speed, restamp
         self.done = asyncio.Event()
         self.info: dict = {}
         self._task: asyncio.Task | None = None
@@ -71,7 +70,7 @@ class ReplaySource:
                         await asyncio.sleep(wait)
                 elif n % 256 == 0:
                     await asyncio.sleep(0)
-                _feed(self.ingest, pkt, time.time() if self.restamp else pkt.recv_time, self.can_gateway_id)
+                _feed(self.ingest, pkt, time.time() if self.restamp else pkt.recv_time)
                 n += 1
             self.ingest.flush(force=True)
         finally:

@@ -76,7 +76,8 @@ class RawPacket:
     """One packet exactly as received, for recording (:mod:`backend.ingest.raw_file`).
 
     ``kind`` is :data:`RAW_UDP`, :data:`RAW_CAN` or :data:`RAW_CAN_FD`; ``can_id`` is the 11-bit
-    id (0 for UDP); ``valid`` says whether it decoded (raw listeners see bad packets too).
+    id (0 for UDP); ``valid`` says whether it decoded (raw listeners see bad packets too);
+    ``channel`` is the CAN source's gateway id (0 for UDP, whose datagrams carry their own).
     """
 
     kind: int
@@ -84,3 +85,4 @@ class RawPacket:
     data: bytes
     can_id: int = 0
     valid: bool = True
+    channel: int = 0

@@ -64,3 +64,23 @@ def test_udp_loss_is_counted_against_the_truth(small_suit_factory):
         s = ingest.stats.nodes[(1, n)]
         assert s.lost == int((~sent[first : last + 1, n]).sum())
     assert 0.03 < 1 - sent.mean() < 0.25
+
+
+def test_demo_suit_started_from_a_running_loop():
+    """What the server's --demo does: UdpSource on the loop, the suit in its thread, real time."""
+    from backend.virtual_suit import SuitParams, start_suit_udp
+
+    async def main():
+        ingest = Ingest()
+        src = UdpSource(ingest, "127.0.0.1", 0)
+        await src.start()
+        runner = await start_suit_udp("127.0.0.1", src.address[1], SuitParams(loop=True, seed=3))
+        await asyncio.sleep(1.5)
+        await asyncio.get_running_loop().run_in_executor(None, runner.stop)
+        await src.stop()
+        return ingest, runner
+
+    ingest, runner = asyncio.run(main())
+    assert runner.error is None and not runner.running
+    snap = ingest.stats.snapshot()
+    assert len(snap["nodes"]) == 15 and snap["samples"] > 15 * 50 and snap["bad_packets"] == 0

@@ -68,3 +68,19 @@ def test_replay_source_on_the_loop(small_suit_factory, tmp_path):
 
     asyncio.run(main())
     assert sum(len(b) for b in got) == sum(s.received for s in ing.stats.nodes.values())
+
+
+def test_can_recording_keeps_each_bus_apart(small_suit_factory, tmp_path):
+    suit_a, suit_b = small_suit_factory(seed=1), small_suit_factory(seed=2)
+    live = Ingest()
+    path = tmp_path / "can.imuraw"
+    with RawWriter(path) as w:
+        live.add_raw_listener(w)
+        for gw, suit in ((300, suit_a), (301, suit_b)):
+            for p in suit.packets("can", fd=True, duration_s=0.2):
+                f = p.payload
+                live.feed_can(f.arbitration_id, f.data, recv_time=p.send_time, is_fd=True, gateway_id=gw)
+    rep = Ingest()
+    replay_into(rep, path)
+    assert set(rep.stats.counters) == {300, 301}
+    assert {k: s.received for k, s in rep.stats.nodes.items()} == {k: s.received for k, s in live.stats.nodes.items()}
