@@ -69,6 +69,7 @@ class NodeCounters:
         self.mark_t = np.zeros(64)
         self.mark_n = np.zeros(64, np.int64)
         self.rate = np.zeros(64)
+        self.windowed = np.zeros(64, bool)  # a full >= 1 s rate window has been measured
 
     def delivered(self, node: np.ndarray, t, gyr, acc, mag, sat, now: float) -> None:
         """Count delivered samples ``(K,)`` and keep the last values of every node."""
@@ -88,11 +89,15 @@ class NodeCounters:
         start = self.mark_t[u] == 0.0
         self.mark_t[u[start]] = now
         self.mark_n[u[start]] = self.received[u[start]]
+        young = u[~self.windowed[u] & (now - self.first_seen[u] >= 0.1)]  # first second: since first seen
+        if len(young):
+            self.rate[young] = (self.received[young] - 1) / (now - self.first_seen[young])
         due = u[(now - self.mark_t[u]) >= 1.0]
         if len(due):
             self.rate[due] = (self.received[due] - self.mark_n[due]) / (now - self.mark_t[due])
             self.mark_t[due] = now
             self.mark_n[due] = self.received[due]
+            self.windowed[due] = True
 
     def snapshot(self, n: int) -> NodeStats:
         return NodeStats(
