@@ -82,6 +82,7 @@ class Reason(str, enum.Enum):
     BAD_FLAGS = "bad_flags"  # reserved bits set
     NO_CONFIG = "no_config"  # samples from a node whose hello/config has not been received
     BAD_FRAME = "bad_frame"  # CAN: remote/error frame, extended id where 11-bit is expected
+    TOO_MANY_GATEWAYS = "too_many_gateways"  # a new gateway id beyond IngestParams.max_gateways
     DECODER_ERROR = "decoder_error"  # an unexpected exception in a decoder (a bug; still dropped)
 
 

@@ -87,6 +87,9 @@ class SuitParams:
     disturbances : tuple of MagDisturbance
     seed : int or None
         Seed of all randomness (mounting, noise, loss, jitter); None: fresh.
+    record_truth : bool
+        Keep what :meth:`VirtualSuit.truth` returns (about 0.5 MB per second for 45 nodes at
+        100 Hz). Off by default so a looping demo runs for days in constant memory.
     """
 
     rate_hz: int = 100
@@ -105,6 +108,7 @@ class SuitParams:
     heading_rad: float = 0.0
     disturbances: tuple[MagDisturbance, ...] = ()
     seed: int | None = None
+    record_truth: bool = False
 
     def __post_init__(self):
         if not 0 <= self.loss < 1:
@@ -197,8 +201,9 @@ class VirtualSuit:
         sat_g = (np.abs(rec["gyr"].astype(int)) >= 32767).any(-1)
         status = status | np.where(sat_a, int(Status.ACC_SATURATED), 0) | np.where(sat_g, int(Status.GYR_SATURATED), 0)
         rec["status"] = status
-        self._chunks.append({"k": k, "gyr": sim.gyr, "acc": sim.acc, "mag": mag,
-                             "gyr_bias": sim.gyr_bias, "acc_bias": sim.acc_bias})
+        if self.params.record_truth:
+            self._chunks.append({"k": k, "gyr": sim.gyr, "acc": sim.acc, "mag": mag,
+                                 "gyr_bias": sim.gyr_bias, "acc_bias": sim.acc_bias})
         self._generated += len(k)
         return rec
 
@@ -212,6 +217,8 @@ class VirtualSuit:
         ``gyr_bias`` rad/s, ``acc_bias`` m/s^2 (K, N, 3), ``gyr_scale``, ``acc_scale`` (N, 3),
         ``mag_offset`` (N, 3) uT: the hidden error model (eq. 1-4);
         ``sent`` (K, N) bool (False where the sample was lost on the way); ``rate_hz``."""
+        if not self.params.record_truth:
+            raise ValueError("this suit does not record its truth: build it with SuitParams(record_truth=True)")
         m = self.motion
         if not self._chunks:
             k = np.zeros(0, int)
@@ -343,7 +350,8 @@ class VirtualSuit:
                             continue
                         heapq.heappush(heap, Packet(t + 0.0001 * (j // per), order, f))
                         order += 1
-                self.sent_mask.append(mask)
+                if p.record_truth:
+                    self.sent_mask.append(mask)
                 tick += 1
                 while heap and heap[0].send_time <= t:
                     yield heapq.heappop(heap)

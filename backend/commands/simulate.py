@@ -54,11 +54,10 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"motion file {motion} not found")
     if args.truth is not None and not args.truth.parent.is_dir():
         raise CliError(f"folder of --truth {args.truth.parent} does not exist")
-    if args.seconds is None and args.loop and args.truth is not None:
-        pass  # truth is written when interrupted (Ctrl-C)
     try:
         params = SuitParams(rate_hz=args.rate, hands=args.hands, loop=args.loop, loss=args.loss,
-                            jitter_s=args.jitter, gateway_id=args.gateway_id, seed=args.seed)
+                            jitter_s=args.jitter, gateway_id=args.gateway_id, seed=args.seed,
+                            record_truth=args.truth is not None)
         suit = VirtualSuit.from_bvh(motion, params)
     except ValueError as exc:
         raise CliError(str(exc)) from None

@@ -51,11 +51,15 @@ class IngestParams:
         hello (re-sent every second by the gateway) arrives. Its ``node`` field is ignored.
     log_interval_s : float
         At most one log line per reason every this many seconds (default 5).
+    max_gateways : int
+        Gateways (UDP gateway ids and CAN sources) tracked at most (default 32); packets of
+        further ones are dropped as ``too_many_gateways``, so forged ids cannot exhaust memory.
     """
 
     timing: TimingParams = TimingParams()
     assume_config: NodeConfig | None = None
     log_interval_s: float = 5.0
+    max_gateways: int = 32
 
 
 class _Gateway:
@@ -134,8 +138,11 @@ class Ingest:
         except Exception as exc:  # a decoder bug must not stop ingest either
             self._bad(DecodeError(Reason.DECODER_ERROR, repr(exc)))
             return
-        self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, True))
         gw = self._gateway(dg.gateway_id)
+        if gw is None:
+            self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
+            return
+        self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, True))
         # a gateway that rebooted restarts its clock and its sequence numbers
         jump_us = self.params.timing.clock_jump_s * 1e6
         restart = gw.last_time_us is not None and dg.gateway_time_us + jump_us < gw.last_time_us and (
@@ -182,8 +189,11 @@ class Ingest:
         except Exception as exc:
             self._bad(DecodeError(Reason.DECODER_ERROR, repr(exc)))
             return
-        self._tap(raw)
         gw = self._gateway(gateway_id)
+        if gw is None:
+            self._tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False, raw.channel))
+            return
+        self._tap(raw)
         if d.kind is Kind.CONFIG:
             self._set_config(gw, d.value)
         elif d.kind in (Kind.ACC, Kind.GYR, Kind.MAG):
@@ -217,9 +227,13 @@ class Ingest:
         self._sync_gateway_counters()
 
     # ---- internals -------------------------------------------------------------------------
-    def _gateway(self, gateway_id: int) -> _Gateway:
+    def _gateway(self, gateway_id: int) -> _Gateway | None:
+        """The gateway's state (created on first contact); None, counted, beyond the limit."""
         gw = self._gateways.get(gateway_id)
         if gw is None:
+            if len(self._gateways) >= self.params.max_gateways:
+                self._bad(DecodeError(Reason.TOO_MANY_GATEWAYS, f"gateway {gateway_id}"))
+                return None
             gw = self._gateways[gateway_id] = _Gateway(gateway_id, self.params)
         return gw
 

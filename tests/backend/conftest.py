@@ -11,6 +11,7 @@ def small_suit_factory():
     def make(**kw):
         kw.setdefault("seed", 4)
         kw.setdefault("loop", False)
+        kw.setdefault("record_truth", True)
         return VirtualSuit.from_bvh(params=SuitParams(**kw))
 
     return make

@@ -61,3 +61,21 @@ def test_a_failing_listener_is_counted_not_raised():
     ing.feed_datagram(encode_hello(1, 0, 0, [NodeConfig(n) for n in range(3)]), 0.0)
     ing.feed_datagram(_valid(0), 0.01)
     assert ing.stats.listener_errors == 3  # raw twice (hello, samples), samples once
+
+
+def test_forged_gateway_ids_cannot_exhaust_memory():
+    from backend.ingest import IngestParams
+
+    ing = Ingest(IngestParams(max_gateways=4))
+    for g in range(100):
+        ing.feed_datagram(encode_hello(g, 0, 0, [NodeConfig(0)]), 0.0)
+    assert len(ing.stats.counters) == 4 and ing.stats.bad["too_many_gateways"] == 96
+
+
+def test_a_looping_suit_without_truth_keeps_no_history():
+    from backend.virtual_suit import SuitParams, VirtualSuit
+
+    suit = VirtualSuit.from_bvh(params=SuitParams(loop=True, seed=1))
+    for _ in range(3):
+        suit.generate(suit.motion.n_samples)
+    assert suit._chunks == [] and suit.sent_mask == []
