@@ -5,8 +5,11 @@ Each node counts its samples with a 16-bit counter at its announced rate. For no
 the unwrapped counter ``u`` gives the sample time ``t = offset_n + u / rate_n`` on the gateway
 clock. ``offset_n`` is anchored by each packet: the newest sample of node ``n`` in a packet
 was taken at or just before the packet's gateway timestamp, so ``anchor - u_newest / rate``
-is a measurement of the offset; it is smoothed (``anchor_alpha``) and re-anchored on a jump
-of more than ``clock_jump_s`` (a gateway clock jump or restart).
+measures the offset plus a delay that is never negative. The estimate is therefore a
+minimum filter that may drift up by ``anchor_drift_ppm`` (the two crystals' tolerance):
+``offset = min(measurement, offset + drift * elapsed)``; it converges to the least-delayed
+packets and ignores the others (batching, WiFi or USB latency). A measurement further than
+``clock_jump_s`` above the estimate re-anchors (a gateway clock jump or restart).
 """
 
 from __future__ import annotations
@@ -34,8 +37,9 @@ class TimingParams:
     max_late_run : int
         This many consecutive 'late' samples from one node re-anchor it (a counter restart that
         landed just behind the old count), default 8.
-    anchor_alpha : float
-        Smoothing factor of the clock-offset estimate per packet, 0..1 (default 0.02).
+    anchor_drift_ppm : float
+        How fast the clock-offset estimate may rise between packets, parts per million of the
+        elapsed time (default 200: two 100 ppm crystals).
     clock_jump_s : float
         An offset measurement further than this from the estimate re-anchors, s (default 0.5).
     """
@@ -43,14 +47,14 @@ class TimingParams:
     jitter_buffer_s: float = 0.01
     max_gap_s: float = 5.0
     max_late_run: int = 8
-    anchor_alpha: float = 0.02
+    anchor_drift_ppm: float = 200.0
     clock_jump_s: float = 0.5
 
     def __post_init__(self):
         if self.jitter_buffer_s < 0 or self.max_gap_s <= 0 or self.clock_jump_s <= 0:
             raise ValueError("jitter_buffer_s must be >= 0, max_gap_s and clock_jump_s > 0")
-        if not 0 < self.anchor_alpha <= 1:
-            raise ValueError(f"anchor_alpha must be in (0, 1], got {self.anchor_alpha}")
+        if self.anchor_drift_ppm < 0:
+            raise ValueError(f"anchor_drift_ppm must be >= 0, got {self.anchor_drift_ppm}")
 
 
 @dataclass
@@ -79,6 +83,7 @@ class NodeTimelines:
         self.u_max = np.full(_N, -1, np.int64)  # highest unwrapped counter delivered, -1 = none
         self.window = np.zeros(_N, np.uint64)  # bit k: sample u_max - k was received
         self.offset = np.zeros(_N)  # s, gateway clock
+        self.anchor_t = np.zeros(_N)  # s, the packet time of the last offset update
         self.late_run = np.zeros(_N, np.int64)
         self.last_t = np.full(_N, -np.inf)
 
@@ -178,12 +183,12 @@ class NodeTimelines:
             rate = rate_hz[nodes_here]
             cand = anchor_s - self.u_max[nodes_here] / rate
             first = ~np.isfinite(self.last_t[nodes_here])
+            allowed = self.offset[nodes_here] + self.params.anchor_drift_ppm * 1e-6 * np.maximum(
+                0.0, anchor_s - self.anchor_t[nodes_here])
             jumped = ~first & (np.abs(cand - self.offset[nodes_here]) > self.params.clock_jump_s)
             clock_jumps = int(jumped.sum())
-            a = self.params.anchor_alpha
-            self.offset[nodes_here] = np.where(
-                first | jumped, cand, self.offset[nodes_here] + a * (cand - self.offset[nodes_here])
-            )
+            self.offset[nodes_here] = np.where(first | jumped, cand, np.minimum(cand, allowed))
+            self.anchor_t[nodes_here] = anchor_s
         t = self.offset[node] + u_out / np.where(rate_hz[node] > 0, rate_hz[node], 1.0)
         # times strictly increase per node even while the offset estimate moves
         if len(kn):

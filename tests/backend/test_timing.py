@@ -152,3 +152,19 @@ def test_wifi_jitter_reordering_is_undone_by_the_jitter_buffer(small_suit_factor
     assert late0 > 0  # without a buffer, reordered datagrams arrive late and are dropped
     reordered, late, got = run(0.03)
     assert reordered > 0 and late == 0 and got == 15 * 500
+
+
+def test_anchoring_locks_onto_the_least_delayed_packets_and_follows_drift():
+    rng = np.random.default_rng(5)
+    for ppm in (+100.0, -100.0):
+        f = Feed(jitter_s=0.0, start=0)
+        n = 3000  # 30 s
+        true_t = np.arange(n) * 0.01 * (1 + ppm * 1e-6)  # the node's samples on the gateway clock
+        delay = rng.exponential(0.002, n)  # the gateway stamps datagrams a little later
+        for k in range(n):
+            f.send(k, t_us=int(round((true_t[k] + delay[k]) * 1e6)))
+        _, t = f.node0()
+        err = t - true_t
+        assert np.abs(err[100:]).max() < 0.002  # never worse than a typical delay
+        assert np.median(np.abs(err[100:])) < 0.0005
+        assert f.ing.stats.clock_jumps == 0

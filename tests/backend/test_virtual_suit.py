@@ -52,3 +52,26 @@ def test_can_packets_include_config_and_status(small_suit_factory):
     assert len(ing.configs()) == 15 and len(ing.status) == 15
     assert ing.stats.bad_total == 0
     assert sum(s.received for s in ing.stats.nodes.values()) == 15 * 50
+
+
+def test_batched_datagrams_carry_several_samples_per_node(small_suit_factory):
+    from tests.backend.conftest import reconstruct
+
+    suit = small_suit_factory(batch_samples=4, hands=True)  # 4 x 45 records: split over 3 datagrams
+    ing = Ingest()
+    got = []
+    ing.add_sample_listener(got.append)
+    n_dg = 0
+    for p in suit.packets("udp", duration_s=1.0):
+        ing.feed_datagram(p.payload, p.send_time)
+        n_dg += 1
+    ing.flush(force=True)
+    per_node = reconstruct(got, suit.n_nodes)
+    tr = suit.truth()
+    for n, d in per_node.items():
+        np.testing.assert_array_equal(d["counter"] - tr["counter"][0, n], np.arange(100))
+        # the first datagram of a batch is built after its newest samples: the anchoring (a
+        # minimum filter) settles within the first batches
+        np.testing.assert_allclose(np.diff(d["t"][8:]), 0.01, atol=2e-5)  # <= 200 ppm x 40 ms creep
+        assert np.all(np.diff(d["t"]) > 0)
+    assert n_dg == 25 * 3 + 2 * 1  # 25 batches of 180 records (65 + 65 + 50), hello + status
