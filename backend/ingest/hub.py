@@ -226,6 +226,11 @@ class Ingest:
                 self._process_datagram(gw, item, now, "udp")
         self._sync_gateway_counters()
 
+    def next_flush_due(self) -> float | None:
+        """The receive-clock time at which :meth:`flush` has work (a held datagram), or None."""
+        dues = [d for gw in self._gateways.values() if (d := gw.reorder.due()) is not None]
+        return min(dues) if dues else None
+
     # ---- internals -------------------------------------------------------------------------
     def _gateway(self, gateway_id: int) -> _Gateway | None:
         """The gateway's state (created on first contact); None, counted, beyond the limit."""

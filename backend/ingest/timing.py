@@ -278,6 +278,12 @@ class ReorderBuffer:
             self.next_seq = (self.next_seq + 1) & 0xFFFFFFFF
         return out
 
+    def due(self) -> float | None:
+        """When the oldest held datagram must be released (same clock as ``now``), or None."""
+        if not self.held:
+            return None
+        return min(t for t, _ in self.held.values()) + self.jitter_buffer_s
+
     def flush(self, now: float, force: bool = False) -> list:
         """Release held datagrams older than the jitter buffer (all of them if ``force``)."""
         out = self._drain()

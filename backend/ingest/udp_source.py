@@ -14,33 +14,36 @@ DEFAULT_UDP_PORT = 9870
 
 
 class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, ingest: Ingest):
-        self.ingest = ingest
+    def __init__(self, source: UdpSource):
+        self.source = source
 
     def datagram_received(self, data: bytes, addr) -> None:
-        self.ingest.feed_datagram(data, time.time())
+        self.source.ingest.feed_datagram(data, time.time())
+        self.source._schedule_flush()
 
     def error_received(self, exc) -> None:  # ICMP errors etc.: count, never stop
-        self.ingest.stats.bad["socket_error"] += 1
+        self.source.ingest.stats.bad["socket_error"] += 1
 
 
 class UdpSource:
     """Listen for gateway datagrams on ``host:port`` (port 0 picks a free one).
 
-    Use from a running loop: ``await src.start()`` ... ``await src.stop()``. A background task
-    flushes the jitter buffer every ``flush_interval_s``.
+    Use from a running loop: ``await src.start()`` ... ``await src.stop()``. When the jitter
+    buffer holds a datagram (one arrived ahead of a gap), a timer releases it when it is due;
+    in-order traffic needs no timer, so an idle or healthy link costs no wake-ups.
     """
 
     name = "udp"
 
     def __init__(self, ingest: Ingest, host: str = "127.0.0.1", port: int = DEFAULT_UDP_PORT,
-                 *, rcvbuf_bytes: int = 4 * 1024 * 1024, flush_interval_s: float = 0.005):
+                 *, rcvbuf_bytes: int = 4 * 1024 * 1024):
         self.ingest = ingest
         self.host, self.port = host, port
         self.rcvbuf_bytes = rcvbuf_bytes
-        self.flush_interval_s = flush_interval_s
         self._transport: asyncio.DatagramTransport | None = None
-        self._flusher: asyncio.Task | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_due = float("inf")
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     @property
     def running(self) -> bool:
@@ -54,7 +57,7 @@ class UdpSource:
         return self._transport.get_extra_info("sockname")[:2]
 
     async def start(self) -> None:
-        loop = asyncio.get_running_loop()
+        self._loop = asyncio.get_running_loop()
         family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
         sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
@@ -62,25 +65,29 @@ class UdpSource:
         except OSError:
             pass
         sock.bind((self.host, self.port))
-        self._transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self.ingest), sock=sock)
-        self._flusher = loop.create_task(self._flush_loop())
+        self._transport, _ = await self._loop.create_datagram_endpoint(lambda: _Protocol(self), sock=sock)
 
-    async def _flush_loop(self) -> None:
-        while True:
-            await asyncio.sleep(self.flush_interval_s)
-            try:
-                self.ingest.flush()
-            except Exception:  # noqa: BLE001 - never stop ingest
-                self.ingest.stats.listener_errors += 1
+    def _schedule_flush(self) -> None:
+        due = self.ingest.next_flush_due()
+        if due is None or due >= self._timer_due or self._loop is None:
+            return
+        if self._timer is not None:
+            self._timer.cancel()
+        self._timer_due = due
+        self._timer = self._loop.call_later(max(0.0, due - time.time()) + 0.0002, self._on_timer)
+
+    def _on_timer(self) -> None:
+        self._timer, self._timer_due = None, float("inf")
+        try:
+            self.ingest.flush()
+        except Exception:  # noqa: BLE001 - never stop ingest
+            self.ingest.stats.listener_errors += 1
+        self._schedule_flush()
 
     async def stop(self) -> None:
-        if self._flusher is not None:
-            self._flusher.cancel()
-            try:
-                await self._flusher
-            except asyncio.CancelledError:
-                pass
-            self._flusher = None
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer, self._timer_due = None, float("inf")
         if self._transport is not None:
             self._transport.close()
             self._transport = None

@@ -84,3 +84,27 @@ def test_demo_suit_started_from_a_running_loop():
     assert runner.error is None and not runner.running
     snap = ingest.stats.snapshot()
     assert len(snap["nodes"]) == 15 and snap["samples"] > 15 * 50 and snap["bad_packets"] == 0
+
+
+def test_a_held_datagram_is_released_by_the_timer_without_more_traffic():
+    from backend.protocol import SAMPLE_DTYPE, NodeConfig
+    from backend.udp_codec import encode_hello, encode_samples
+
+    async def main():
+        ingest = Ingest()
+        got = []
+        ingest.add_sample_listener(got.append)
+        src = UdpSource(ingest, "127.0.0.1", 0)
+        await src.start()
+        sender = UdpSender(*src.address)
+        sender(encode_hello(1, 0, 0, [NodeConfig(0)]))
+        s = np.zeros(1, SAMPLE_DTYPE)
+        s["counter"] = 5
+        sender(encode_samples(1, 5, 50_000, s))  # seq 1..4 never come: held for the jitter buffer
+        await asyncio.sleep(0.3)
+        n = sum(len(b) for b in got)
+        await src.stop()
+        sender.close()
+        return n, ingest.stats.datagrams_lost
+
+    assert asyncio.run(main()) == (1, 4)
