@@ -21,6 +21,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--can", metavar="INTERFACE[:CHANNEL]", help="python-can interface and channel")
     p.add_argument("--host", default="0.0.0.0", help="UDP address to bind (default 0.0.0.0)")
     p.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (default 1000000)")
+    p.add_argument("--can-option", action="append", metavar="KEY=VALUE",
+                   help="extra python-can interface option, repeatable (e.g. tty_baudrate=2000000, data_bitrate=2000000)")
     p.add_argument("--fd", action="store_true", help="open the CAN bus in FD mode")
     p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end instead of tables")
@@ -47,13 +49,15 @@ def format_table(snap: dict) -> str:
 
 async def _listen(args) -> dict:
     from backend.ingest import CanSource, Ingest, UdpSource, parse_can_spec
+    from backend.ingest.can_source import parse_can_options
 
     ingest = Ingest()
     if args.udp is not None:
         source = UdpSource(ingest, args.host, args.udp)
     else:
         iface, channel = parse_can_spec(args.can)
-        source = CanSource(ingest, iface, channel, bitrate=args.bitrate, fd=args.fd)
+        source = CanSource(ingest, iface, channel, bitrate=None if iface == "virtual" else args.bitrate, fd=args.fd,
+                           bus_options=parse_can_options(args.can_option))
     await source.start()
     t_end = None if args.seconds is None else time.monotonic() + args.seconds
     try:

@@ -32,6 +32,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                       help="send CAN frames through python-can, e.g. socketcan:can0, slcan:/dev/ttyACM0, virtual:x")
     p.add_argument("--fd", action="store_true", help="CAN FD: one 24-byte frame per sample instead of three")
     p.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (default 1000000)")
+    p.add_argument("--can-option", action="append", metavar="KEY=VALUE",
+                   help="extra python-can interface option, repeatable (e.g. tty_baudrate=2000000, data_bitrate=2000000)")
     p.add_argument("--rate", type=int, default=100, help="node sample rate, Hz (default 100)")
     p.add_argument("--hands", action="store_true", help="nodes on the fingers too (procedural if the BVH has none)")
     p.add_argument("--loop", action="store_true", help="play the motion forever")
@@ -71,11 +73,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         import can
 
-        from backend.ingest.can_source import parse_can_spec
+        from backend.ingest.can_source import parse_can_options, parse_can_spec
 
         try:
             iface, channel = parse_can_spec(args.can)
-            kw = {} if iface == "virtual" else {"bitrate": args.bitrate}
+            kw = parse_can_options(args.can_option)
+            if iface != "virtual":
+                kw.setdefault("bitrate", args.bitrate)
             if args.fd:
                 kw["fd"] = True
             bus = can.Bus(interface=iface, channel=channel, **kw)

@@ -14,7 +14,20 @@ import can
 
 from backend.ingest.hub import Ingest
 
-__all__ = ["CanSource", "parse_can_spec"]
+__all__ = ["CanSource", "parse_can_spec", "parse_can_options"]
+
+
+def parse_can_options(items: list[str] | None) -> dict:
+    """``["KEY=VALUE", ...]`` (the CLI's ``--can-option``) -> interface options; integers and
+    ``true``/``false`` are converted. Raises ValueError on an item without ``=``."""
+    out: dict = {}
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"expected KEY=VALUE, got {item!r}")
+        low = value.lower()
+        out[key] = int(value) if value.lstrip("-").isdigit() else {"true": True, "false": False}.get(low, value)
+    return out
 
 
 def parse_can_spec(spec: str) -> tuple[str, str | None]:
@@ -39,15 +52,17 @@ class _Listener(can.Listener):
 
 class CanSource:
     """Receive protocol frames from one CAN bus. ``gateway_id`` names the bus in the sample
-    stream (default 256, outside the UDP gateways' usual ids)."""
+    stream (default 256, outside the UDP gateways' usual ids).
+
+    ``interface`` None with no ``bus`` uses python-can's own configuration (``~/can.ini``,
+    ``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE``); ``bitrate`` None leaves the bit rate
+    to that configuration or to the interface (socketcan's is set with ``ip link``)."""
 
     name = "can"
 
     def __init__(self, ingest: Ingest, interface: str | None = None, channel: str | None = None, *,
-                 bitrate: int | None = 1_000_000, fd: bool = False, data_bitrate: int | None = None,
+                 bitrate: int | None = None, fd: bool = False, data_bitrate: int | None = None,
                  bus_options: dict | None = None, bus: can.BusABC | None = None, gateway_id: int = 256):
-        if bus is None and interface is None:
-            raise ValueError("give a python-can interface name (e.g. 'socketcan') or an open bus")
         self.ingest = ingest
         self.interface, self.channel = interface, channel
         self.bitrate, self.fd, self.data_bitrate = bitrate, fd, data_bitrate
