@@ -151,6 +151,7 @@ class VirtualSuit:
         self._err = init_error_state(n, params.sensor, self.rng, params.mag_offset_std_ut)
         self._lsb = (gyro_lsb_rad_s(params.gyr_range_dps), accel_lsb_m_s2(params.acc_range_g), MAG_UT_PER_LSB)
         self._mag_every = max(1, int(np.ceil(params.rate_hz / 100.0)))  # AK8963: 100 Hz at most
+        self._last_mag: np.ndarray | None = None  # (N, 3) uT, the reading held at the last tick
         self._generated = 0
         self._chunks: list[dict] = []
         self._lost_state = False  # Gilbert-Elliott: currently in a loss burst
@@ -187,9 +188,12 @@ class VirtualSuit:
         sim = apply_errors(m.gyr[i], m.acc[i], m.mag[i], self._err, rate_hz=p.rate_hz, params=p.sensor, rng=self.rng)
         mag = sim.mag
         fresh = (k % self._mag_every) == 0
-        if self._mag_every > 1:  # hold the last fresh magnetometer reading
+        if self._mag_every > 1:  # hold the last fresh magnetometer reading (across chunks too)
+            ext = mag if self._last_mag is None else np.concatenate([self._last_mag[None], mag])
+            k_ext = k if self._last_mag is None else np.r_[k[0] - 1, k]
             last_fresh = k - (k % self._mag_every)
-            mag = mag[np.searchsorted(k, np.maximum(last_fresh, k[0]))]
+            mag = ext[np.searchsorted(k_ext, np.maximum(last_fresh, k_ext[0]))]
+            self._last_mag = mag[-1].copy()
         rec = np.zeros((len(k), self.n_nodes), SAMPLE_DTYPE)
         rec["node"] = np.arange(self.n_nodes)
         rec["counter"] = ((self.counter0 + k[:, None]) & 0xFFFF).astype(np.uint16)

@@ -75,3 +75,12 @@ def test_batched_datagrams_carry_several_samples_per_node(small_suit_factory):
         np.testing.assert_allclose(np.diff(d["t"][8:]), 0.01, atol=2e-5)  # <= 200 ppm x 40 ms creep
         assert np.all(np.diff(d["t"]) > 0)
     assert n_dg == 25 * 3 + 2 * 1  # 25 batches of 180 records (65 + 65 + 50), hello + status
+
+
+def test_magnetometer_changes_only_when_fresh_at_200_hz(small_suit_factory):
+    suit = small_suit_factory(rate_hz=200)
+    rec = np.concatenate([suit.generate(131) for _ in range(3)])  # chunk boundaries not on a fresh tick
+    changed = np.any(rec["mag"][1:] != rec["mag"][:-1], axis=-1)
+    fresh = (rec["status"][1:] & 1).astype(bool)
+    assert not np.any(changed & ~fresh)
+    assert changed[fresh].mean() > 0.9
