@@ -73,11 +73,11 @@ def test_can_slcan_over_socat_pty(small_suit_factory, tmp_path):
         ingest = Ingest()
         got = []
         ingest.add_sample_listener(got.append)
-        tx = can.Bus(interface="slcan", channel=str(a), bitrate=1_000_000)
+        tx = can.Bus(interface="slcan", channel=str(a), bitrate=1_000_000, sleep_after_open=0.1)
         try:
             # ~2,250 frames/s: within slcan-over-pty's ~5.9k frames/s; paced in real time
             async def main():
-                src = CanSource(ingest, "slcan", str(b), bitrate=1_000_000)
+                src = CanSource(ingest, "slcan", str(b), bitrate=1_000_000, bus_options={"sleep_after_open": 0.1})
                 await src.start()
                 th = threading.Thread(target=suit.run, args=(CanSender(tx),),
                                       kwargs=dict(transport="can", realtime=True, duration_s=1.0))
