@@ -23,13 +23,21 @@ def _free_udp_port():
 def test_simulate_into_listen_json(tmp_path):
     port = _free_udp_port()
     listen = subprocess.Popen(
-        [sys.executable, "-m", "backend.cli", "listen", "--udp", str(port), "--host", "127.0.0.1", "--seconds", "6", "--json"],
+        [sys.executable, "-m", "backend.cli", "listen", "--udp", str(port), "--host", "127.0.0.1", "--seconds", "8", "--json"],
         cwd=ROOT, stdout=subprocess.PIPE, text=True,
     )
     try:
         import time
 
-        time.sleep(1.5)  # let the listener bind (its start-up imports take a moment)
+        for _ in range(400):  # until the listener has bound its port (start-up imports take a moment)
+            probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError:
+                break
+            finally:
+                probe.close()
+            time.sleep(0.05)
         truth = tmp_path / "truth.npz"
         rc = main(["simulate", "--udp", f"127.0.0.1:{port}", "--seconds", "2", "--seed", "1", "--truth", str(truth)])
         assert rc == 0
