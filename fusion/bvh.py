@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion import quaternion as quat
-from fusion.segments import BODY_SEGMENTS, FINGERS, SIDES, finger_segment
+from fusion.segments import BODY_SEGMENTS, FINGERS, finger_segment
 
 __all__ = [
     "Bvh",

@@ -26,7 +26,7 @@ from backend.can_codec import ClassicAssembler, Kind
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, SampleBatch
 from backend.ingest.stats import IngestStats, RateLimitedLog
 from backend.ingest.timing import NodeTimelines, ReorderBuffer, TimingParams
-from backend.protocol import SAMPLE_DTYPE, DecodeError, MsgType, NodeConfig, Reason, Status
+from backend.protocol import DecodeError, MsgType, NodeConfig, Reason, Status
 from backend.udp_codec import Datagram, decode_datagram
 
 __all__ = ["IngestParams", "Ingest", "SampleListener", "RawListener"]

@@ -137,7 +137,6 @@ def test_a_reboot_without_reset_bit_recovers_after_a_few_late_samples():
 
 
 def test_wifi_jitter_reordering_is_undone_by_the_jitter_buffer(small_suit_factory):
-    from backend.virtual_suit import Packet  # noqa: F401
 
     def run(jitter_buffer_s):
         suit = small_suit_factory(jitter_s=0.006, seed=21)  # mean 6 ms extra delay at 100 Hz: reorders
