@@ -1,7 +1,6 @@
 """Hostile traffic into a running ingest: nothing escapes, every bad packet is counted by reason,
 valid traffic in between still arrives."""
 
-
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
