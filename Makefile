@@ -26,6 +26,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/orientation_accuracy.py
 	$(PY) benchmarks/orientation_speed.py
 	$(PY) benchmarks/displacement_footshoe.py
+	$(PY) benchmarks/ingest_capacity.py
+	$(PY) benchmarks/simulate_speed.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info
