@@ -82,6 +82,9 @@ class SuitParams:
         Error model.
     mag_offset_std_ut : float
         Hard-iron offset per node, uT standard deviation (default 0).
+    still_s : float
+        Stand still in the N-pose (the skeleton's rest pose) this long before the motion, every
+        loop (for calibration), s; default 0.
     heading_rad : float
         Facing direction of the capture (see :class:`fusion.motion_imu.MotionImuParams`).
     disturbances : tuple of MagDisturbance
@@ -105,6 +108,7 @@ class SuitParams:
     acc_range_g: int = 16
     sensor: SensorParams = SensorParams()
     mag_offset_std_ut: float = 0.0
+    still_s: float = 0.0
     heading_rad: float = 0.0
     disturbances: tuple[MagDisturbance, ...] = ()
     seed: int | None = None
@@ -162,7 +166,7 @@ class VirtualSuit:
         """Build a suit from a BVH file (the shipped demo motion by default)."""
         bvh = parse_bvh(Path(path).read_text())
         rng = np.random.default_rng(params.seed)
-        mp = MotionImuParams(rate_hz=params.rate_hz, hands=params.hands, loop=params.loop,
+        mp = MotionImuParams(rate_hz=params.rate_hz, hands=params.hands, loop=params.loop, still_s=params.still_s,
                              heading_rad=params.heading_rad, disturbances=params.disturbances)
         return cls(suit_motion(bvh, mp, rng=rng), params)
 

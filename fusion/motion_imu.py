@@ -91,6 +91,11 @@ class MotionImuParams:
         Make the motion periodic (see module docstring).
     loop_blend_s : float
         Length of the transition from the last pose back to the first, s (default 1.0).
+    still_s : float
+        Stand still in the skeleton's rest pose for this long before the motion (then blend into
+        it over ``loop_blend_s``; every period when looping), s (default 0). The rest pose of the
+        shipped CMU skeleton is an N-pose (arms hanging, legs straight; CMU's thighs splay
+        about 20 deg): what a calibration's static step needs. For a T-pose skeleton it is a T-pose.
     heading_rad : float
         Rotation of the whole capture about world z; 0 faces the figure's rest pose along +x.
     unit_m : float or None
@@ -118,6 +123,7 @@ class MotionImuParams:
     hands: bool = False
     loop: bool = False
     loop_blend_s: float = 1.0
+    still_s: float = 0.0
     heading_rad: float = 0.0
     unit_m: float | None = None
     smoothing_hz: float = 12.0
@@ -130,8 +136,8 @@ class MotionImuParams:
     def __post_init__(self):
         if self.rate_hz <= 0:
             raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
-        if self.loop_blend_s < 0 or self.smoothing_hz < 0 or self.max_joint_rate_dps < 0:
-            raise ValueError("loop_blend_s, smoothing_hz and max_joint_rate_dps must be >= 0")
+        if min(self.loop_blend_s, self.smoothing_hz, self.max_joint_rate_dps, self.still_s) < 0:
+            raise ValueError("loop_blend_s, still_s, smoothing_hz and max_joint_rate_dps must be >= 0")
         lo, hi = self.finger_rate_hz
         if not 0 < lo <= hi:
             raise ValueError(f"finger_rate_hz must be 0 < low <= high, got {self.finger_rate_hz}")
@@ -197,7 +203,26 @@ class SuitMotion:
 
 # ---- BVH sequence preparation -------------------------------------------------------------
 
-def _padded_local(bvh: Bvh, loop: bool, blend_frames: int, pad: int, max_step_rad: float):
+def _smoothstep_blend(r0, q0, r1, q1, n: int):
+    """``n`` frames strictly between two poses (root position, local rotations), smoothstep."""
+    s = np.arange(1, n + 1) / (n + 1)
+    s = s * s * (3 - 2 * s)
+    r = r0 + s[:, None] * (r1 - r0)
+    q = quat.slerp(np.broadcast_to(q0, (n,) + q0.shape), np.broadcast_to(q1, (n,) + q1.shape), s[:, None])
+    return r, q
+
+
+def _rest_pose(ql0: np.ndarray) -> np.ndarray:
+    """Local rotations of the rest pose facing like frame 0: every joint at identity, the root
+    turned only about the vertical (BVH y) to the first frame's heading."""
+    fwd = quat.rotate(ql0[0], np.array([0.0, 0.0, 1.0]))
+    rest = np.tile(quat.IDENTITY, (len(ql0), 1))
+    rest[0] = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), np.arctan2(fwd[0], fwd[2]))
+    return rest
+
+
+def _padded_local(bvh: Bvh, loop: bool, blend_frames: int, pad: int, max_step_rad: float,
+                  still_frames: int = 0):
     """Root positions and local rotations extended for periodicity / edge padding.
 
     Returns ``root (M, 3)``, ``q_local (M, J, 4)``, ``first`` (index of cycle frame 0),
@@ -209,6 +234,12 @@ def _padded_local(bvh: Bvh, loop: bool, blend_frames: int, pad: int, max_step_ra
         if len(bad):
             ql = ql.copy()
             ql[:, bad] = _rate_limit(ql[:, bad], max_step_rad)
+    if still_frames > 0:  # stand still in the rest pose, then blend into the motion
+        rest = _rest_pose(ql[0])
+        nb = max(1, blend_frames)
+        r_b, q_b = _smoothstep_blend(root[0], rest, root[0], ql[0], nb)
+        root = np.concatenate([np.repeat(root[:1], still_frames, 0), r_b, root])
+        ql = np.concatenate([np.repeat(rest[None], still_frames, 0), q_b, ql])
     F = len(root)
     if not loop:
         root_p = np.concatenate([np.repeat(root[:1], pad, 0), root, np.repeat(root[-1:], pad, 0)])
@@ -217,11 +248,7 @@ def _padded_local(bvh: Bvh, loop: bool, blend_frames: int, pad: int, max_step_ra
     shift = root[-1] - root[0]
     shift[1] = 0.0  # keep the height; shift only horizontally (BVH y is up)
     if blend_frames > 0:
-        s = (np.arange(1, blend_frames + 1) / (blend_frames + 1))
-        s = s * s * (3 - 2 * s)  # smoothstep
-        r_tr = root[-1] + s[:, None] * ((root[0] + shift) - root[-1])
-        q_tr = quat.slerp(np.broadcast_to(ql[-1], (blend_frames,) + ql.shape[1:]),
-                          np.broadcast_to(ql[0], (blend_frames,) + ql.shape[1:]), s[:, None])
+        r_tr, q_tr = _smoothstep_blend(root[-1], ql[-1], root[0] + shift, ql[0], blend_frames)
         cyc_root = np.concatenate([root, r_tr])
         cyc_q = np.concatenate([ql, q_tr])
     else:
@@ -352,10 +379,11 @@ def suit_motion(bvh: Bvh, params: MotionImuParams = MotionImuParams(), *, rng: n
     procedural = [s for s in segs if s not in seg_joint]
     unit = params.unit_m if params.unit_m is not None else guess_unit_m(bvh)
     fs_b = bvh.rate_hz
-    blend = int(round(params.loop_blend_s * fs_b)) if params.loop else 0
+    blend = int(round(params.loop_blend_s * fs_b)) if (params.loop or params.still_s > 0) else 0
     pad = int(round(1.0 * fs_b))
     root_p, ql_p, first, n_cycle, shift_b = _padded_local(
-        bvh, params.loop, blend, pad, np.deg2rad(params.max_joint_rate_dps) / fs_b
+        bvh, params.loop, blend, pad, np.deg2rad(params.max_joint_rate_dps) / fs_b,
+        int(round(params.still_s * fs_b)),
     )
     qj, pj = forward_kinematics(bvh, root_p, ql_p)
     # hands needed for procedural fingers even if not among the nodes

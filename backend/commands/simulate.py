@@ -37,6 +37,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=int, default=100, help="node sample rate, Hz (default 100)")
     p.add_argument("--hands", action="store_true", help="nodes on the fingers too (procedural if the BVH has none)")
     p.add_argument("--loop", action="store_true", help="play the motion forever")
+    p.add_argument("--still", type=float, default=0.0, metavar="S",
+                   help="stand still in the N-pose for S seconds before the motion (every loop), for calibration")
     p.add_argument("--loss", type=float, default=0.0, help="mean packet loss fraction, 0..1 (bursty)")
     p.add_argument("--jitter", type=float, default=0.002, help="mean WiFi delay jitter, s (default 0.002)")
     p.add_argument("--gateway-id", type=int, default=1, help="gateway id in the UDP header (default 1)")
@@ -57,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     if args.truth is not None and not args.truth.parent.is_dir():
         raise CliError(f"folder of --truth {args.truth.parent} does not exist")
     try:
-        params = SuitParams(rate_hz=args.rate, hands=args.hands, loop=args.loop, loss=args.loss,
+        params = SuitParams(rate_hz=args.rate, hands=args.hands, loop=args.loop, loss=args.loss, still_s=args.still,
                             jitter_s=args.jitter, gateway_id=args.gateway_id, seed=args.seed,
                             record_truth=args.truth is not None)
         suit = VirtualSuit.from_bvh(motion, params)

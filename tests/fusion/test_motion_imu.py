@@ -97,3 +97,23 @@ def test_bad_params():
         MotionImuParams(rate_hz=0)
     with pytest.raises(ValueError, match="not in the BVH"):
         suit_motion(CMU, MotionImuParams(segments=("pelvis", "tail")), rng=np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("loop", [False, True])
+def test_still_phase_stands_in_the_n_pose(loop):
+    m = suit_motion(CMU, MotionImuParams(still_s=2.0, loop=loop), rng=np.random.default_rng(6))
+    still = slice(0, 170)  # 2 s at 100 Hz, minus the zero-phase smoothing's reach
+    np.testing.assert_allclose(m.gyr[25:170], 0.0, atol=1e-4)  # far below the sensor noise
+    up = quat.rotate(quat.conj(m.q_world_sensor[still]), np.array([0, 0, GRAVITY]))
+    np.testing.assert_allclose(m.acc[25:170], up[25:170], atol=1e-3)
+    # N-pose: every segment's frame is the (heading-turned) world frame, arms hang down
+    q_ref = m.q_world_segment[100, m.segments.index("pelvis")]
+    rel = quat.mul(quat.conj(q_ref), m.q_world_segment[100])
+    assert np.degrees(quat.angle(rel)).max() < 1e-6
+    arm = m.p_world_joint[100, m.segments.index("hand_l")] - m.p_world_joint[100, m.segments.index("upper_arm_l")]
+    assert arm[2] < -0.4 and abs(arm[0]) < 0.05
+    # then it walks
+    assert np.linalg.norm(m.p_world_sensor[-1, 0] - m.p_world_sensor[0, 0]) > 2.0
+    if loop:
+        wrap = np.abs(m.acc[0] - m.acc[-1]).max()
+        assert wrap < np.percentile(np.abs(np.diff(m.acc, axis=0)).max(axis=(1, 2)), 99)
