@@ -470,6 +470,25 @@ def suit_motion(bvh: Bvh, params: MotionImuParams = MotionImuParams(), *, rng: n
     )
 
 
+def _finger_envelope(t: np.ndarray, period: float | None, params: MotionImuParams) -> np.ndarray:
+    """0..1 gain of the procedural finger motion: 0 (relaxed, straight) during the still phase,
+    smoothstep up over the blend into the motion and, when looping, back down over the blend to
+    the still pose at the end of the period. 1 everywhere without a still phase."""
+    if params.still_s <= 0:
+        return np.ones_like(t)
+    blend = max(params.loop_blend_s, 1e-3)
+
+    def ramp(x):
+        x = np.clip(x, 0.0, 1.0)
+        return x * x * (3 - 2 * x)
+
+    tm = np.mod(t, period) if period else t
+    env = ramp((tm - params.still_s) / blend)
+    if period:
+        env = env * ramp((period - tm) / blend)
+    return env
+
+
 def _add_fingers(q_seg, p_joint, bone_s, names, procedural, t, period, params, rng):
     """Append procedural phalanges (orientation, proximal joint position, bone) to the arrays."""
     T = len(t)
@@ -483,6 +502,8 @@ def _add_fingers(q_seg, p_joint, bone_s, names, procedural, t, period, params, r
         hand_len = float(np.clip(np.linalg.norm(bone_s[h]) * 1.6, 0.07, 0.11))
         chain = _finger_chain(hand_len, side)
         ang = _finger_angles(t, period, rng, params.finger_rate_hz)
+        env = _finger_envelope(t, period, params)
+        ang = {key: a * env for key, a in ang.items()}
         for f in FINGERS:
             base, d0, axis = chain[f]
             q = q_hand

@@ -6,6 +6,7 @@ import pytest
 from fusion import quaternion as quat
 from fusion.bvh import parse_bvh
 from fusion.motion_imu import EARTH_FIELD_UT, MagDisturbance, MotionImuParams, suit_motion
+from fusion.segments import BODY_SEGMENTS
 from fusion.signal_model import GRAVITY
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -117,3 +118,12 @@ def test_still_phase_stands_in_the_n_pose(loop):
     if loop:
         wrap = np.abs(m.acc[0] - m.acc[-1]).max()
         assert wrap < np.percentile(np.abs(np.diff(m.acc, axis=0)).max(axis=(1, 2)), 99)
+
+
+def test_fingers_rest_during_the_still_phase():
+    m = suit_motion(CMU, MotionImuParams(still_s=2.0, hands=True, loop=True), rng=np.random.default_rng(7))
+    fingers = [i for i, s in enumerate(m.segments) if s not in BODY_SEGMENTS]
+    np.testing.assert_allclose(m.gyr[25:170][:, fingers], 0.0, atol=1e-4)
+    assert np.abs(m.gyr[400:, fingers]).max() > 1.0  # and move afterwards
+    wrap = np.abs(m.gyr[0] - m.gyr[-1]).max()
+    assert wrap < np.percentile(np.abs(np.diff(m.gyr, axis=0)).max(axis=(1, 2)), 99)
