@@ -8,6 +8,7 @@ import asyncio
 import json
 import sys
 import time
+from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -26,6 +27,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fd", action="store_true", help="open the CAN bus in FD mode")
     p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end instead of tables")
+    p.add_argument("--record", type=Path, metavar="FILE.imuraw", default=None,
+                   help="also record every packet as received (imucap raw file, re-playable)")
     p.set_defaults(func=run)
 
 
@@ -52,6 +55,12 @@ async def _listen(args) -> dict:
     from backend.ingest.can_source import parse_can_options
 
     ingest = Ingest()
+    writer = None
+    if args.record is not None:
+        from backend.ingest import RawWriter
+
+        writer = RawWriter(args.record)
+        ingest.add_raw_listener(writer)
     if args.udp is not None:
         source = UdpSource(ingest, args.host, args.udp)
     else:
@@ -65,8 +74,12 @@ async def _listen(args) -> dict:
             await asyncio.sleep(1.0 if t_end is None else max(0.0, min(1.0, t_end - time.monotonic())))
             if not args.json:
                 print(format_table(ingest.stats.snapshot()), end="\n\n", flush=True)
+            if writer is not None:
+                writer.flush()
     finally:
         await source.stop()
+        if writer is not None:
+            writer.close()
     return ingest.stats.snapshot()
 
 
@@ -75,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seconds is not None and args.seconds <= 0:
         raise CliError("--seconds must be positive")
+    if args.record is not None and not args.record.parent.is_dir():
+        raise CliError(f"folder of --record {args.record.parent} does not exist")
     try:
         snap = asyncio.run(_listen(args))
     except (OSError, ValueError) as exc:

@@ -23,7 +23,8 @@ def _free_udp_port():
 def test_simulate_into_listen_json(tmp_path):
     port = _free_udp_port()
     listen = subprocess.Popen(
-        [sys.executable, "-m", "backend.cli", "listen", "--udp", str(port), "--host", "127.0.0.1", "--seconds", "8", "--json"],
+        [sys.executable, "-m", "backend.cli", "listen", "--udp", str(port), "--host", "127.0.0.1", "--seconds", "8", "--json",
+         "--record", str(tmp_path / "take.imuraw")],
         cwd=ROOT, stdout=subprocess.PIPE, text=True,
     )
     try:
@@ -50,6 +51,13 @@ def test_simulate_into_listen_json(tmp_path):
     t = np.load(truth)
     assert t["q_world_sensor"].shape == (200, 15, 4) and t["q_segment_sensor"].shape == (15, 4)
     assert summary["samples"] >= 0.9 * 200 * 15
+    # the recording replays to the same samples
+    from backend.ingest import Ingest, replay_into
+
+    rep = Ingest()
+    info = replay_into(rep, tmp_path / "take.imuraw")
+    assert info["records"] == summary["packets"] and not info["truncated"]
+    assert rep.stats.snapshot()["samples"] == summary["samples"]
 
 
 @pytest.mark.parametrize(
