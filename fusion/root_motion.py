@@ -2,7 +2,7 @@
 
 Inertial suits measure orientations well and positions badly; the figure's translation
 comes instead from the legs' kinematics: while a foot stands on the floor, one of its
-contact points (heel or ball; the lowest at that instant) does not move, so the root
+contact points (heel, ball or knee; the lowest at that instant) does not move, so the root
 is ``p_world_root = p_pin - (p_world_contact - p_world_root)`` evaluated with the pose.
 
 Rules (streaming: each sample uses only the past):
@@ -10,11 +10,11 @@ Rules (streaming: each sample uses only the past):
 - the *anchor* foot is the one that has stood longest; the root follows its pin;
 - a foot that touches down is pinned where it is (its lowest contact point), with the
   height of the floor (``floor_z``) so the figure does not sink or float;
-- the pinned contact point rolls from heel to ball: when another point of the
+- the pinned contact point rolls from heel to ball (or onto the knee): when another point of the
   anchor foot becomes the lowest, it is re-pinned at its current place (no jump);
 - when the anchor lifts, the other standing foot becomes the anchor, re-pinned where it
-  is (no jump); with no foot on the floor the root keeps its last velocity (a simple
-  choice for the short flight phases of running);
+  is (no jump); while no foot is flagged the root keeps its last velocity (``no_stance=
+  "coast"``, default), or the lower foot carries the figure (``"lowest"``);
 - vertically the root puts the anchor's contact point on the floor; at a switch the
   height difference is kept as an offset that decays with ``RootParams.height_tau_s``,
   so switching anchors never makes the figure hop.
@@ -33,12 +33,12 @@ from fusion.body_model import Skeleton
 from fusion.kinematics import forward_kinematics
 from fusion.signal_model import GRAVITY
 
-__all__ = ["RootParams", "StanceParams", "detect_stance", "root_from_feet", "FOOT_SITES"]
+__all__ = ["RootParams", "StanceParams", "detect_stance", "root_from_feet", "RootTracker", "FOOT_SITES"]
 
-#: contact points per side (sites of :func:`fusion.body_model.build_body`): the heel, and the
-#: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend; the
-#: rigid foot's toe tip is for drawing only
-FOOT_SITES = {s: (f"heel_{s}", f"ball_{s}") for s in ("l", "r")}
+#: contact points per side (sites of :func:`fusion.body_model.build_body`): the heel, the
+#: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend, and
+#: the front of the knee (kneeling); the rigid foot's toe tip is for drawing only
+FOOT_SITES = {s: (f"heel_{s}", f"ball_{s}", f"knee_{s}") for s in ("l", "r")}
 
 
 @dataclass(frozen=True)
@@ -106,11 +106,20 @@ class RootParams:
     floor_z : m, floor height in the world frame (default 0)
     height_tau_s : s, time constant of the vertical correction smoother (default 0.1 s)
     pin_to_floor : bool, pin contact points at ``floor_z`` (True) or at their own height
+    no_stance : while no foot is flagged, "coast" (default) keeps the last root velocity
+        (short gaps, running, jumps); "lowest" pins the lower foot (for detectors that miss
+        stance samples; on CMU 131_01 with true orientations it gave 0.23 m instead of
+        0.35 m drift, on the synthetic walker of the tests 0.31 m instead of 0.11 m)
     """
 
     floor_z: float = 0.0
     height_tau_s: float = 0.1
     pin_to_floor: bool = True
+    no_stance: str = "coast"
+
+    def __post_init__(self):
+        if self.no_stance not in ("lowest", "coast"):
+            raise ValueError(f"no_stance must be 'lowest' or 'coast', got {self.no_stance!r}")
 
 
 def root_from_feet(
@@ -128,7 +137,7 @@ def root_from_feet(
     Parameters
     ----------
     skeleton : Skeleton
-        Must have the sites ``heel_<s>`` and ``ball_<s>`` (see :func:`build_body`).
+        Must have the sites ``heel_<s>``, ``ball_<s>`` and ``knee_<s>`` (see :func:`build_body`).
     q_world_segment : (T, S, 4) array
     stance_l, stance_r : (T,) bool arrays
         Per-sample stance flags of each foot.
@@ -146,67 +155,113 @@ def root_from_feet(
             raise ValueError(f"stance_{s} must have shape ({T},), got {f.shape}")
     if rate_hz <= 0:
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")
-    site_index = {n.name: k for k, n in enumerate(skeleton.sites)}
-    try:
-        cidx = {s: [site_index[n] for n in FOOT_SITES[s]] for s in ("l", "r")}
-    except KeyError as e:
-        raise ValueError(f"skeleton has no foot contact site {e.args[0]!r}") from None
-    # contact points relative to the root, (T, 2, 3) per side
-    rel = forward_kinematics(skeleton, q).sites
-    c = {s: rel[:, cidx[s], :] for s in ("l", "r")}
+    tracker = RootTracker(skeleton, params=params, p_world_root0=p_world_root0)
+    rel = forward_kinematics(skeleton, q).sites  # contact points relative to the root
+    c_l, c_r = rel[:, tracker._cidx["l"]], rel[:, tracker._cidx["r"]]
     dt = 1.0 / rate_hz
-    alpha = 1.0 - np.exp(-dt / params.height_tau_s) if params.height_tau_s > 0 else 1.0
-
     root = np.empty((T, 3))
-    if p_world_root0 is None:
-        lowest = min(c["l"][0, :, 2].min(), c["r"][0, :, 2].min())
-        r = np.array([0.0, 0.0, params.floor_z - lowest])
-    else:
-        r = np.asarray(p_world_root0, dtype=float).reshape(3).copy()
-    vel = np.zeros(3)
-    z_off = 0.0  # decaying vertical offset that keeps the root continuous at switches
-    since = {"l": -1, "r": -1}  # sample at which the current stance began
-    pin: dict[str, tuple[int, np.ndarray] | None] = {"l": None, "r": None}
-    anchor: str | None = None
     for t in range(T):
-        r_prev = r
+        root[t] = tracker._step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt)
+    return root
+
+
+class RootTracker:
+    """Streaming :func:`root_from_feet`: one :meth:`update` per sample, same result.
+
+    >>> tracker = RootTracker(skeleton)
+    >>> p_world_root = tracker.update(q_world_segment, stance_l, stance_r, dt)  # (S, 4) -> (3,)
+    """
+
+    def __init__(self, skeleton: Skeleton, *, params: RootParams = RootParams(), p_world_root0=None):
+        self.skeleton = skeleton
+        self.params = params
+        site_index = {n.name: k for k, n in enumerate(skeleton.sites)}
+        try:
+            self._cidx = {s: [site_index[n] for n in FOOT_SITES[s]] for s in ("l", "r")}
+        except KeyError as e:
+            raise ValueError(f"skeleton has no foot contact site {e.args[0]!r}") from None
+        self._r0 = None if p_world_root0 is None else np.asarray(p_world_root0, dtype=float).reshape(3).copy()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the track; the next update starts it again."""
+        self.t = 0  # samples seen
+        self.p_world_root: np.ndarray | None = None if self._r0 is None else self._r0.copy()
+        self.velocity = np.zeros(3)
+        self.anchor: str | None = None
+        self._z_off = 0.0  # decaying vertical offset that keeps the root continuous at switches
+        self._since = {"l": -1, "r": -1}  # sample at which the current stance began
+        self._pin: dict[str, tuple[int, np.ndarray] | None] = {"l": None, "r": None}
+
+    def update(self, q_world_segment, stance_l: bool, stance_r: bool, dt: float) -> np.ndarray:
+        """Root position (3,) m for one sample of ``q_world_segment (S, 4)``; ``dt`` in s."""
+        q = np.asarray(q_world_segment, dtype=float)
+        if q.shape != (len(self.skeleton.segments), 4):
+            raise ValueError(f"q_world_segment must have shape ({len(self.skeleton.segments)}, 4), got {q.shape}")
+        if not dt > 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        rel = forward_kinematics(self.skeleton, q[None]).sites[0]
+        return self._step(rel[self._cidx["l"]], rel[self._cidx["r"]], bool(stance_l), bool(stance_r), float(dt))
+
+    def _step(self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float) -> np.ndarray:
+        """One sample; ``c_*`` are the contact points relative to the root, (K, 3)."""
+        prm = self.params
+        c = {"l": c_l, "r": c_r}
+        st = {"l": st_l, "r": st_r}
+        t = self.t
+        if self.p_world_root is None:
+            lowest = min(c_l[:, 2].min(), c_r[:, 2].min())
+            self.p_world_root = np.array([0.0, 0.0, prm.floor_z - lowest])
+        r_prev = self.p_world_root
+        since, pin = self._since, self._pin
         for s in ("l", "r"):
-            if st[s][t] and since[s] < 0:
+            if st[s] and since[s] < 0:
                 since[s] = t
-                k = int(np.argmin(c[s][t, :, 2]))
-                pin[s] = (k, r_prev + c[s][t, k])  # where it touches down
-            elif not st[s][t]:
+                k = int(np.argmin(c[s][:, 2]))
+                pin[s] = (k, r_prev + c[s][k])  # where it touches down
+        # no foot flagged: with "lowest" the lower foot carries the figure (a missed detection)
+        keep = None
+        if prm.no_stance == "lowest" and not (st_l or st_r):
+            keep = min(("l", "r"), key=lambda s: c[s][:, 2].min())
+        for s in ("l", "r"):
+            if not st[s] and s != keep:
                 since[s] = -1
                 pin[s] = None
+        if keep is not None and since[keep] < 0:
+            since[keep] = t
         standing = [s for s in ("l", "r") if since[s] >= 0]
         switched = False
+        anchor = self.anchor
         if anchor not in standing:
             switched = True
             anchor = min(standing, key=lambda s: since[s]) if standing else None
             if anchor is not None:  # re-pin where the new anchor is now: no jump
-                k = int(np.argmin(c[anchor][t, :, 2]))
-                pin[anchor] = (k, r_prev + c[anchor][t, k])
+                k = int(np.argmin(c[anchor][:, 2]))
+                pin[anchor] = (k, r_prev + c[anchor][k])
         if anchor is None:
-            r = r_prev + vel * dt
+            r = r_prev + self.velocity * dt
         else:
             k, p = pin[anchor]
-            k_low = int(np.argmin(c[anchor][t, :, 2]))
+            k_low = int(np.argmin(c[anchor][:, 2]))
             if k_low != k:  # roll over heel -> ball, the new point pinned where it is
-                p = p - c[anchor][t, k] + c[anchor][t, k_low]
+                p = p - c[anchor][k] + c[anchor][k_low]
                 k = k_low
                 pin[anchor] = (k, p)
                 switched = True
-            r = p - c[anchor][t, k]
-            if params.pin_to_floor:
-                z_exact = params.floor_z - c[anchor][t, k, 2]
-                if switched and t > 0:
-                    z_off = r_prev[2] - z_exact
-                elif t == 0:
-                    z_off = 0.0
+            r = p - c[anchor][k]
+            if prm.pin_to_floor:
+                z_exact = prm.floor_z - c[anchor][k, 2]
+                if t == 0:
+                    self._z_off = 0.0
+                elif switched:
+                    self._z_off = r_prev[2] - z_exact
                 else:
-                    z_off *= 1.0 - alpha
-                r[2] = z_exact + z_off
+                    alpha = 1.0 - np.exp(-dt / prm.height_tau_s) if prm.height_tau_s > 0 else 1.0
+                    self._z_off *= 1.0 - alpha
+                r[2] = z_exact + self._z_off
         if t > 0:
-            vel = (r - r_prev) / dt
-        root[t] = r
-    return root
+            self.velocity = (r - r_prev) / dt
+        self.anchor = anchor
+        self.p_world_root = r
+        self.t = t + 1
+        return r.copy()

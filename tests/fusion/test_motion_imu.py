@@ -3,6 +3,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fusion import gyro_integration
 from fusion import quaternion as quat
 from fusion.bvh import parse_bvh
 from fusion.motion_imu import EARTH_FIELD_UT, MagDisturbance, MotionImuParams, suit_motion
@@ -42,8 +43,14 @@ def test_at_rest_the_accelerometer_reads_gravity_and_the_gyro_zero():
 @pytest.mark.parametrize("rate", [100, 200])
 def test_integrating_the_gyro_follows_the_truth(rate):
     m = suit_motion(CMU, MotionImuParams(rate_hz=rate, hands=True), rng=np.random.default_rng(1))
-    q = integrate(m.q_world_sensor[0], m.gyr[1:], 1.0 / rate)  # start from the true attitude
-    err = np.degrees(quat.angle_between(q, m.q_world_sensor[1:]))
+    dt = np.full(m.gyr[1:].shape[:2], 1.0 / rate)
+    err = np.zeros(m.gyr.shape[1:2])
+    for n in range(m.gyr.shape[1]):  # each node starts from its true attitude
+        p = gyro_integration.Params(q_init=tuple(m.q_world_sensor[0, n]))
+        q = gyro_integration.batch(m.gyr[1:, n : n + 1], m.acc[1:, n : n + 1], None, dt[:, n : n + 1], p)[:, 0]
+        err[n] = np.degrees(quat.angle_between(q, m.q_world_sensor[1:, n])).max()
+    q = integrate(m.q_world_sensor[0], m.gyr[1:], 1.0 / rate)  # the same, with quaternion maths only
+    err = np.maximum(err, np.degrees(quat.angle_between(q, m.q_world_sensor[1:])).max(axis=0))
     assert err.max() < 1e-6
 
 
