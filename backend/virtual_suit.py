@@ -17,6 +17,7 @@ or iterate :meth:`VirtualSuit.packets` yourself (as fast as possible, for tests)
 
 from __future__ import annotations
 
+import asyncio
 import heapq
 import socket
 import threading
@@ -28,7 +29,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from backend import can_codec, udp_codec
-from backend.protocol import SAMPLE_DTYPE, UDP_MAX_SAMPLES, NodeConfig, Status
+from backend.protocol import SAMPLE_DTYPE, STATUS_DTYPE, UDP_MAX_SAMPLES, NodeConfig, Status
 from fusion.bvh import parse_bvh
 from fusion.motion_imu import MagDisturbance, MotionImuParams, SuitMotion, suit_motion
 from fusion.signal_model import (
@@ -41,7 +42,10 @@ from fusion.signal_model import (
     MAG_UT_PER_LSB,
 )
 
-__all__ = ["DEMO_MOTION", "SuitParams", "Packet", "VirtualSuit", "SuitRunner", "UdpSender", "CanSender"]
+_MEAS = ("gyr", "acc", "mag", "gyr_bias", "acc_bias")
+
+__all__ = ["DEMO_MOTION", "SuitParams", "Packet", "VirtualSuit", "SuitRunner", "UdpSender", "CanSender",
+           "start_suit_udp"]
 
 #: the captured motion that ships with imucap (CMU 131_01, start-walk-stop; see its README)
 DEMO_MOTION = Path(__file__).resolve().parent / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
@@ -78,11 +82,17 @@ class SuitParams:
         Error model.
     mag_offset_std_ut : float
         Hard-iron offset per node, uT standard deviation (default 0).
+    still_s : float
+        Stand still in the N-pose (the skeleton's rest pose) this long before the motion, every
+        loop (for calibration), s; default 0.
     heading_rad : float
         Facing direction of the capture (see :class:`fusion.motion_imu.MotionImuParams`).
     disturbances : tuple of MagDisturbance
     seed : int or None
         Seed of all randomness (mounting, noise, loss, jitter); None: fresh.
+    record_truth : bool
+        Keep what :meth:`VirtualSuit.truth` returns (about 0.5 MB per second for 45 nodes at
+        100 Hz). Off by default so a looping demo runs for days in constant memory.
     """
 
     rate_hz: int = 100
@@ -98,9 +108,11 @@ class SuitParams:
     acc_range_g: int = 16
     sensor: SensorParams = SensorParams()
     mag_offset_std_ut: float = 0.0
+    still_s: float = 0.0
     heading_rad: float = 0.0
     disturbances: tuple[MagDisturbance, ...] = ()
     seed: int | None = None
+    record_truth: bool = False
 
     def __post_init__(self):
         if not 0 <= self.loss < 1:
@@ -143,6 +155,7 @@ class VirtualSuit:
         self._err = init_error_state(n, params.sensor, self.rng, params.mag_offset_std_ut)
         self._lsb = (gyro_lsb_rad_s(params.gyr_range_dps), accel_lsb_m_s2(params.acc_range_g), MAG_UT_PER_LSB)
         self._mag_every = max(1, int(np.ceil(params.rate_hz / 100.0)))  # AK8963: 100 Hz at most
+        self._last_mag: np.ndarray | None = None  # (N, 3) uT, the reading held at the last tick
         self._generated = 0
         self._chunks: list[dict] = []
         self._lost_state = False  # Gilbert-Elliott: currently in a loss burst
@@ -153,7 +166,7 @@ class VirtualSuit:
         """Build a suit from a BVH file (the shipped demo motion by default)."""
         bvh = parse_bvh(Path(path).read_text())
         rng = np.random.default_rng(params.seed)
-        mp = MotionImuParams(rate_hz=params.rate_hz, hands=params.hands, loop=params.loop,
+        mp = MotionImuParams(rate_hz=params.rate_hz, hands=params.hands, loop=params.loop, still_s=params.still_s,
                              heading_rad=params.heading_rad, disturbances=params.disturbances)
         return cls(suit_motion(bvh, mp, rng=rng), params)
 
@@ -179,9 +192,12 @@ class VirtualSuit:
         sim = apply_errors(m.gyr[i], m.acc[i], m.mag[i], self._err, rate_hz=p.rate_hz, params=p.sensor, rng=self.rng)
         mag = sim.mag
         fresh = (k % self._mag_every) == 0
-        if self._mag_every > 1:  # hold the last fresh magnetometer reading
+        if self._mag_every > 1:  # hold the last fresh magnetometer reading (across chunks too)
+            ext = mag if self._last_mag is None else np.concatenate([self._last_mag[None], mag])
+            k_ext = k if self._last_mag is None else np.r_[k[0] - 1, k]
             last_fresh = k - (k % self._mag_every)
-            mag = mag[np.searchsorted(k, np.maximum(last_fresh, k[0]))]
+            mag = ext[np.searchsorted(k_ext, np.maximum(last_fresh, k_ext[0]))]
+            self._last_mag = mag[-1].copy()
         rec = np.zeros((len(k), self.n_nodes), SAMPLE_DTYPE)
         rec["node"] = np.arange(self.n_nodes)
         rec["counter"] = ((self.counter0 + k[:, None]) & 0xFFFF).astype(np.uint16)
@@ -193,7 +209,9 @@ class VirtualSuit:
         sat_g = (np.abs(rec["gyr"].astype(int)) >= 32767).any(-1)
         status = status | np.where(sat_a, int(Status.ACC_SATURATED), 0) | np.where(sat_g, int(Status.GYR_SATURATED), 0)
         rec["status"] = status
-        self._chunks.append({"k": k, "gyr": sim.gyr, "acc": sim.acc, "mag": mag})
+        if self.params.record_truth:
+            self._chunks.append({"k": k, "gyr": sim.gyr, "acc": sim.acc, "mag": mag,
+                                 "gyr_bias": sim.gyr_bias, "acc_bias": sim.acc_bias})
         self._generated += len(k)
         return rec
 
@@ -204,14 +222,18 @@ class VirtualSuit:
         k``); ``q_world_segment``, ``q_world_sensor`` (K, N, 4); ``p_world_sensor``,
         ``p_world_joint`` (K, N, 3) m; ``q_segment_sensor`` (N, 4); ``p_segment_sensor`` (N, 3);
         ``gyr_true``, ``acc_true``, ``mag_true`` and ``gyr``, ``acc``, ``mag`` (K, N, 3) SI;
+        ``gyr_bias`` rad/s, ``acc_bias`` m/s^2 (K, N, 3), ``gyr_scale``, ``acc_scale`` (N, 3),
+        ``mag_offset`` (N, 3) uT: the hidden error model (eq. 1-4);
         ``sent`` (K, N) bool (False where the sample was lost on the way); ``rate_hz``."""
+        if not self.params.record_truth:
+            raise ValueError("this suit does not record its truth: build it with SuitParams(record_truth=True)")
         m = self.motion
         if not self._chunks:
             k = np.zeros(0, int)
-            meas = {a: np.zeros((0, self.n_nodes, 3)) for a in ("gyr", "acc", "mag")}
+            meas = {a: np.zeros((0, self.n_nodes, 3)) for a in _MEAS}
         else:
             k = np.concatenate([c["k"] for c in self._chunks])
-            meas = {a: np.concatenate([c[a] for c in self._chunks]) for a in ("gyr", "acc", "mag")}
+            meas = {a: np.concatenate([c[a] for c in self._chunks]) for a in _MEAS}
         if self.sent_mask:  # packets() was used: only the ticks that went through it
             K = min(len(k), len(self.sent_mask))
             k = k[:K]
@@ -236,12 +258,25 @@ class VirtualSuit:
             "acc_true": m.acc[i],
             "mag_true": m.mag[i],
             **meas,
+            "gyr_scale": self._err.gyr_scale,
+            "acc_scale": self._err.acc_scale,
+            "mag_offset": self._err.mag_offset,
             "sent": sent,
         }
 
     def save_truth(self, path: str | Path) -> None:
         """Write :meth:`truth` to an ``.npz`` file."""
         np.savez_compressed(path, **self.truth())
+
+    def _status(self, tick: int) -> np.ndarray:
+        """Battery (draining from 4.1 V by 0.1 V per hour) and temperature of every node."""
+        st = np.zeros(self.n_nodes, STATUS_DTYPE)
+        st["node"] = np.arange(self.n_nodes)
+        hours = tick / self.params.rate_hz / 3600.0
+        st["battery_mv"] = max(3300, int(4100 - 100 * hours))
+        st["temperature_cc"] = 3100 + (np.arange(self.n_nodes) * 7) % 200
+        st["counter"] = (self.counter0 + tick) & 0xFFFF
+        return st
 
     # ---- packets ---------------------------------------------------------------------------
     def _lose(self) -> bool:
@@ -281,15 +316,19 @@ class VirtualSuit:
                 mask = np.ones(self.n_nodes, bool)
                 if t >= next_hello:
                     next_hello += p.hello_interval_s
+                    status = self._status(tick)
                     if transport == "udp":
                         gw_us = self.gateway_t0_us + int(round(t * 1e6))
                         heapq.heappush(heap, Packet(t, order, udp_codec.encode_hello(p.gateway_id, seq, gw_us, self.configs)))
-                        order += 1
-                        seq += 1
+                        heapq.heappush(heap, Packet(t, order + 1, udp_codec.encode_status(p.gateway_id, seq + 1, gw_us, status)))
+                        order += 2
+                        seq += 2
                     else:
-                        for c in self.configs:
+                        for c, st in zip(self.configs, status):
                             heapq.heappush(heap, Packet(t, order, can_codec.encode_config(c)))
-                            order += 1
+                            heapq.heappush(heap, Packet(t, order + 1, can_codec.encode_status(
+                                c.node, int(st["battery_mv"]), int(st["temperature_cc"]), 0, int(st["counter"]))))
+                            order += 2
                         gw_us = self.gateway_t0_us + int(round(t * 1e6))
                         heapq.heappush(heap, Packet(t, order, can_codec.encode_sync(p.gateway_id, tick, gw_us)))
                         order += 1
@@ -319,7 +358,8 @@ class VirtualSuit:
                             continue
                         heapq.heappush(heap, Packet(t + 0.0001 * (j // per), order, f))
                         order += 1
-                self.sent_mask.append(mask)
+                if p.record_truth:
+                    self.sent_mask.append(mask)
                 tick += 1
                 while heap and heap[0].send_time <= t:
                     yield heapq.heappop(heap)
@@ -428,3 +468,13 @@ class SuitRunner:
 
     def join(self, timeout: float | None = None) -> None:
         self.thread.join(timeout)
+
+
+async def start_suit_udp(host: str, port: int, params: SuitParams = SuitParams(),
+                         motion: str | Path = DEMO_MOTION) -> SuitRunner:
+    """From a running asyncio loop (a FastAPI lifespan): build the suit off the loop (it takes
+    ~0.5 s) and start it sending to ``host:port`` in its daemon thread, in real time.
+    Stop it with ``runner.stop()`` (blocking up to its timeout; a few ms in practice)."""
+    loop = asyncio.get_running_loop()
+    suit = await loop.run_in_executor(None, VirtualSuit.from_bvh, motion, params)
+    return suit.start_udp(host, port)

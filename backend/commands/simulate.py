@@ -32,9 +32,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                       help="send CAN frames through python-can, e.g. socketcan:can0, slcan:/dev/ttyACM0, virtual:x")
     p.add_argument("--fd", action="store_true", help="CAN FD: one 24-byte frame per sample instead of three")
     p.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (default 1000000)")
+    p.add_argument("--can-option", action="append", metavar="KEY=VALUE",
+                   help="extra python-can interface option, repeatable (e.g. tty_baudrate=2000000, data_bitrate=2000000)")
     p.add_argument("--rate", type=int, default=100, help="node sample rate, Hz (default 100)")
     p.add_argument("--hands", action="store_true", help="nodes on the fingers too (procedural if the BVH has none)")
     p.add_argument("--loop", action="store_true", help="play the motion forever")
+    p.add_argument("--still", type=float, default=0.0, metavar="S",
+                   help="stand still in the N-pose for S seconds before the motion (every loop), for calibration")
     p.add_argument("--loss", type=float, default=0.0, help="mean packet loss fraction, 0..1 (bursty)")
     p.add_argument("--jitter", type=float, default=0.002, help="mean WiFi delay jitter, s (default 0.002)")
     p.add_argument("--gateway-id", type=int, default=1, help="gateway id in the UDP header (default 1)")
@@ -54,11 +58,10 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"motion file {motion} not found")
     if args.truth is not None and not args.truth.parent.is_dir():
         raise CliError(f"folder of --truth {args.truth.parent} does not exist")
-    if args.seconds is None and args.loop and args.truth is not None:
-        pass  # truth is written when interrupted (Ctrl-C)
     try:
-        params = SuitParams(rate_hz=args.rate, hands=args.hands, loop=args.loop, loss=args.loss,
-                            jitter_s=args.jitter, gateway_id=args.gateway_id, seed=args.seed)
+        params = SuitParams(rate_hz=args.rate, hands=args.hands, loop=args.loop, loss=args.loss, still_s=args.still,
+                            jitter_s=args.jitter, gateway_id=args.gateway_id, seed=args.seed,
+                            record_truth=args.truth is not None)
         suit = VirtualSuit.from_bvh(motion, params)
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -72,11 +75,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         import can
 
-        from backend.ingest.can_source import parse_can_spec
+        from backend.ingest.can_source import parse_can_options, parse_can_spec
 
         try:
             iface, channel = parse_can_spec(args.can)
-            kw = {} if iface == "virtual" else {"bitrate": args.bitrate}
+            kw = parse_can_options(args.can_option)
+            if iface != "virtual":
+                kw.setdefault("bitrate", args.bitrate)
             if args.fd:
                 kw["fd"] = True
             bus = can.Bus(interface=iface, channel=channel, **kw)
