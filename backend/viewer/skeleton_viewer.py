@@ -1,0 +1,590 @@
+"""The live 3D scene: a skeleton drawn by viser, updated from poses published by the pipeline.
+
+:class:`SkeletonViewer` owns a :class:`viser.ViserServer` (its own daemon thread and port,
+listening on loopback by default: :mod:`backend.viser_relay` puts it behind the FastAPI app
+and its token) and one drawing thread. The scene:
+
+- the body: bones, joint balls, palm plates (batched meshes), optional per-segment axes
+  (batched axes), a floor grid and the root's trail on the floor (line segments);
+- the hand stage: both hands again, in their palm frames, at a fixed place away from the
+  body (see :mod:`backend.viewer.geometry`), for the hand view.
+
+:meth:`SkeletonViewer.publish` is cheap and thread-safe: it checks and copies the pose and
+keeps only the latest one; the drawing thread takes it and updates every handle (a handful
+of batched property updates), at most ``ViewerParams.max_rate_hz`` times a second. A pose
+with NaN or infinite values is refused (counted, never drawn), so a glitch never reaches
+the browser. Playback publishes into the same scene.
+
+Frames and units: world ENU, z up, metres; quaternions ``wxyz`` (``q_world_segment``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fusion import quaternion as qt
+from fusion.body_model import Skeleton
+from fusion.kinematics import forward_kinematics
+from backend.viewer import geometry as geo
+
+__all__ = ["CameraView", "ViewerParams", "ViewerStats", "SkeletonViewer", "VIEWS"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """An initial camera for the viser client, world ENU m; given in the page URL."""
+
+    position: tuple[float, float, float]
+    look_at: tuple[float, float, float]
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+    def query(self) -> dict[str, str]:
+        """The viser client's URL options for this camera (``initialCamera*``)."""
+
+        def fmt(v):
+            return ",".join(f"{x:.4g}" for x in v)
+
+        return {
+            "initialCameraPosition": fmt(self.position),
+            "initialCameraLookAt": fmt(self.look_at),
+            "initialCameraUp": fmt(self.up),
+        }
+
+
+#: the names of the views (``/view/<name>`` pages of :mod:`backend.viser_relay`)
+VIEWS = ("body", "hand")
+
+
+@dataclass(frozen=True)
+class ViewerParams:
+    """Settings of :class:`SkeletonViewer`.
+
+    Attributes
+    ----------
+    host : str
+        Interface viser listens on (default loopback: reach it through the relay).
+    port : int
+        viser's port; 0 (default) lets the OS pick a free one (read ``viewer.port``).
+    max_rate_hz : float
+        Upper bound of scene updates per second; poses in between are coalesced (120).
+    show_axes : bool
+        Draw every segment's axes (x red, y green, z blue) at its joint (default off).
+    axes_length_m : float
+        Length of the body segments' axes, m (fingers get a quarter).
+    trail_points : int
+        Points kept in the root's trail on the floor (default 600).
+    trail_step_m : float
+        A new trail point when the root moved this far horizontally, m (default 0.02).
+    floor_z_m : float
+        Height of the floor in the world, m (default 0).
+    floor_size_m : float
+        Side of the floor grid, m (default 12).
+    hand_stage_origin : (3,) floats
+        Where the hand stage is, world m: far from the body so the views never overlap.
+    hand_spacing_m : float
+        Each wrist sits this far left/right of the stage origin, m (default 0.11).
+    body_camera, hand_camera : CameraView or None
+        Initial cameras of the two views; None for the defaults (hand camera relative to
+        ``hand_stage_origin``).
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 0
+    max_rate_hz: float = 120.0
+    show_axes: bool = False
+    axes_length_m: float = 0.08
+    trail_points: int = 600
+    trail_step_m: float = 0.02
+    floor_z_m: float = 0.0
+    floor_size_m: float = 12.0
+    hand_stage_origin: tuple[float, float, float] = (0.0, 0.0, -40.0)
+    hand_spacing_m: float = 0.11
+    body_camera: CameraView | None = None
+    hand_camera: CameraView | None = None
+
+    def __post_init__(self):
+        if not (self.max_rate_hz > 0):
+            raise ValueError(f"max_rate_hz must be positive, got {self.max_rate_hz}")
+        if self.trail_points < 2:
+            raise ValueError(f"trail_points must be at least 2, got {self.trail_points}")
+        if not (self.trail_step_m > 0):
+            raise ValueError(f"trail_step_m must be positive, got {self.trail_step_m}")
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"port must be 0..65535, got {self.port}")
+
+    def camera(self, view: str) -> CameraView:
+        """The initial camera of ``view`` (``"body"`` or ``"hand"``)."""
+        if view == "body":
+            return self.body_camera or CameraView((2.6, 3.4, 1.7), (0.3, 0.0, 0.85))
+        if view == "hand":
+            if self.hand_camera is not None:
+                return self.hand_camera
+            o = np.asarray(self.hand_stage_origin, dtype=float)
+            return CameraView(tuple(o + (0.40, 0.16, 0.22)), tuple(o + (0.0, 0.0, 0.085)))
+        raise ValueError(f"unknown view {view!r}; expected one of {VIEWS}")
+
+
+@dataclass
+class ViewerStats:
+    """Counters of a viewer (read with :meth:`SkeletonViewer.stats`).
+
+    published: poses accepted by :meth:`~SkeletonViewer.publish`; rejected: refused (NaN/inf);
+    drawn: scene updates made; coalesced: accepted poses replaced before being drawn;
+    draw_s_last / draw_s_mean / draw_s_max: time of one scene update, s; errors: failed updates.
+    """
+
+    published: int = 0
+    rejected: int = 0
+    drawn: int = 0
+    coalesced: int = 0
+    draw_s_last: float = 0.0
+    draw_s_mean: float = 0.0
+    draw_s_max: float = 0.0
+    errors: int = 0
+    last_error: str | None = None
+
+
+@dataclass
+class _Pending:
+    q: np.ndarray
+    joints: np.ndarray | None
+    root: np.ndarray | None
+
+
+@dataclass
+class _Handles:
+    bones: object
+    balls: object
+    palms: object | None
+    axes: object
+    trail: object
+    stage_bones: object | None
+    stage_balls: object | None
+    stage_palms: object | None
+    others: list = field(default_factory=list)
+
+
+class SkeletonViewer:
+    """The live 3D view of one skeleton (see the module docstring).
+
+    Parameters
+    ----------
+    skeleton : fusion.body_model.Skeleton
+        What is drawn; poses must give its segments in its order. Build it with
+        ``build_body(height, hands=True)`` so the hand view has fingers (segments without a
+        node follow their parent, see :func:`fusion.node_map.segment_orientations`).
+    params : ViewerParams
+
+    Use::
+
+        viewer = SkeletonViewer(build_body(1.75, hands=True)).start()
+        viewer.publish(q_world_segment, pose.joints, p_world_root)   # from any thread
+        viewer.stop()
+    """
+
+    def __init__(self, skeleton: Skeleton, params: ViewerParams = ViewerParams()):
+        if not isinstance(skeleton, Skeleton):
+            raise TypeError(f"skeleton must be a fusion.body_model.Skeleton, got {type(skeleton).__name__}")
+        self.params = params
+        self._skeleton = skeleton
+        self._layout = geo.layout_for(skeleton)
+        self._fk = geo.FastFK(skeleton)
+        self._rest_root = self._rest_pose()[1][self._fk.root]
+        self._server = None
+        self._lock = threading.Lock()  # pending pose and counters
+        self._scene_lock = threading.RLock()  # handles (draw vs rebuild)
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._pending: _Pending | None = None
+        self._stats = ViewerStats()
+        self._handles: _Handles | None = None
+        self._show_axes = params.show_axes
+        self._show_trail = True
+        self._trail = np.zeros((0, 3))
+        self._last_q: np.ndarray | None = None
+        self._last_joints: np.ndarray | None = None
+
+    # ---- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> "SkeletonViewer":
+        """Start viser (its own thread and port) and the drawing thread; returns ``self``."""
+        if self._server is not None:
+            raise RuntimeError("the viewer is already running")
+        import viser  # imported here: no work at import time
+
+        self._stop.clear()
+        with contextlib.redirect_stdout(io.StringIO()):  # viser's banner names its own port
+            server = viser.ViserServer(host=self.params.host, port=self.params.port, verbose=False)
+        self._server = server
+        log.info("viser listens on %s:%d (reach it through the app)", self.params.host, server.get_port())
+        server.scene.set_up_direction("+z")
+        with self._scene_lock:
+            self._build_scene()
+        self._build_gui()
+        self._thread = threading.Thread(target=self._run, name="imucap-viewer", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the drawing thread and viser. Safe to call twice."""
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+        if self._server is not None:
+            try:
+                self._server.stop()
+            finally:
+                self._server = None
+                self._handles = None
+
+    def __enter__(self) -> "SkeletonViewer":
+        return self if self._server is not None else self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._server is not None
+
+    @property
+    def port(self) -> int:
+        """The port viser actually listens on (it may differ from ``params.port``)."""
+        if self._server is None:
+            raise RuntimeError("the viewer is not running: call start() first")
+        return int(self._server.get_port())
+
+    @property
+    def host(self) -> str:
+        return self.params.host
+
+    @property
+    def server(self):
+        """The :class:`viser.ViserServer` (for extra scene content; None before start)."""
+        return self._server
+
+    @property
+    def skeleton(self) -> Skeleton:
+        return self._skeleton
+
+    def camera(self, view: str) -> CameraView:
+        """Initial camera of ``view`` (``"body"`` or ``"hand"``)."""
+        return self.params.camera(view)
+
+    # ---- poses -------------------------------------------------------------------------------
+    def publish(self, q_world_segment, p_world_joint=None, p_world_root=None) -> bool:
+        """Show a pose (latest wins); thread-safe, returns quickly.
+
+        Parameters
+        ----------
+        q_world_segment : (S, 4) array
+            Orientation of every segment of the skeleton, wxyz, in ``skeleton.segments``
+            order (e.g. :func:`fusion.node_map.segment_orientations`).
+        p_world_joint : (S, 3) array, optional
+            Each segment's origin (proximal joint), world ENU m, e.g.
+            ``forward_kinematics(skeleton, q, root).joints``; computed here when omitted.
+        p_world_root : (3,) array, optional
+            The root (pelvis origin), world m: used for the trail, and for the joints when
+            ``p_world_joint`` is omitted; default ``p_world_joint[root]``, else the N-pose
+            standing height at the origin.
+
+        Returns
+        -------
+        bool
+            False if the pose was refused: it contains NaN or infinite values, or a zero
+            quaternion. Wrong shapes raise ``ValueError``.
+        """
+        S = self._layout.n_segments
+        q = np.array(q_world_segment, dtype=float)
+        if q.shape != (S, 4):
+            raise ValueError(f"q_world_segment must have shape ({S}, 4), got {q.shape}")
+        joints = None
+        if p_world_joint is not None:
+            joints = np.array(p_world_joint, dtype=float)
+            if joints.shape != (S, 3):
+                raise ValueError(f"p_world_joint must have shape ({S}, 3), got {joints.shape}")
+        root = None
+        if p_world_root is not None:
+            root = np.array(p_world_root, dtype=float).reshape(-1)
+            if root.shape != (3,):
+                raise ValueError(f"p_world_root must have 3 values, got shape {np.shape(p_world_root)}")
+        n = np.linalg.norm(q, axis=-1, keepdims=True)
+        ok = (
+            np.all(np.isfinite(q))
+            and np.all(n > 1e-9)
+            and (joints is None or np.all(np.isfinite(joints)))
+            and (root is None or np.all(np.isfinite(root)))
+        )
+        if not ok:
+            with self._lock:
+                self._stats.rejected += 1
+            return False
+        q /= n
+        with self._lock:
+            if self._pending is not None:
+                self._stats.coalesced += 1
+            self._pending = _Pending(q, joints, root)
+            self._stats.published += 1
+        self._wake.set()
+        return True
+
+    def stats(self) -> ViewerStats:
+        """A copy of the counters."""
+        with self._lock:
+            return ViewerStats(**vars(self._stats))
+
+    def wait_drawn(self, n: int, timeout: float = 5.0) -> bool:
+        """Wait until at least ``n`` scene updates were made (tests and tools); True if so."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self._lock:
+                if self._stats.drawn >= n and self._pending is None:
+                    return True
+            time.sleep(0.002)
+        return False
+
+    # ---- options -----------------------------------------------------------------------------
+    @property
+    def show_axes(self) -> bool:
+        return self._show_axes
+
+    @show_axes.setter
+    def show_axes(self, value: bool) -> None:
+        self._show_axes = bool(value)
+        with self._scene_lock:
+            if self._handles is not None:
+                self._handles.axes.visible = self._show_axes
+
+    @property
+    def show_trail(self) -> bool:
+        return self._show_trail
+
+    @show_trail.setter
+    def show_trail(self, value: bool) -> None:
+        self._show_trail = bool(value)
+        with self._scene_lock:
+            if self._handles is not None:
+                self._handles.trail.visible = self._show_trail and len(self._trail) >= 2
+
+    def clear_trail(self) -> None:
+        """Forget the root's trail (e.g. when a playback starts)."""
+        with self._scene_lock:
+            self._trail = np.zeros((0, 3))
+            if self._handles is not None:
+                self._handles.trail.visible = False
+
+    def set_skeleton(self, skeleton: Skeleton) -> None:
+        """Draw another skeleton from now on (e.g. new segment lengths after calibration)."""
+        if not isinstance(skeleton, Skeleton):
+            raise TypeError(f"skeleton must be a fusion.body_model.Skeleton, got {type(skeleton).__name__}")
+        with self._scene_lock:
+            with self._lock:
+                self._skeleton = skeleton
+                self._layout = geo.layout_for(skeleton)
+                self._fk = geo.FastFK(skeleton)
+                self._rest_root = self._rest_pose()[1][self._fk.root]
+                self._pending = None
+                self._last_q = self._last_joints = None
+            if self._server is not None:
+                self._build_scene()
+
+    # ---- scene -------------------------------------------------------------------------------
+    def _rest_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """N-pose facing +x, standing on the floor at the origin."""
+        sk = self._skeleton
+        q = np.tile(qt.IDENTITY, (len(sk.segments), 1))
+        pose = forward_kinematics(sk, q)
+        low = pose.sites[:, 2].min() if len(sk.sites) else pose.ends[:, 2].min()
+        root = np.array([0.0, 0.0, self.params.floor_z_m - low])
+        return q, forward_kinematics(sk, q, root).joints
+
+    def _remove_handles(self) -> None:
+        h = self._handles
+        if h is None:
+            return
+        for x in (h.bones, h.balls, h.palms, h.axes, h.trail, h.stage_bones, h.stage_balls,
+                  h.stage_palms, *h.others):  # fmt: skip
+            if x is not None:
+                x.remove()
+        self._handles = None
+
+    def _build_scene(self) -> None:
+        scene = self._server.scene
+        p, L = self.params, self._layout
+        self._remove_handles()
+        q, joints = (self._last_q, self._last_joints) if self._last_q is not None else self._rest_pose()
+        self._anchor = geo.stage_anchor(L, p.hand_stage_origin, p.hand_spacing_m)
+        self._stage_q = geo.stage_rotations(L)
+        placed = geo.place(L, q, joints, self._anchor, self._stage_q)
+        bone_v, bone_f = geo.bone_mesh()
+        ball_v, ball_f = geo.ball_mesh(1)
+        plate_v, plate_f = geo.plate_mesh()
+        others = []
+        others.append(scene.add_grid(
+            "/floor", p.floor_size_m, p.floor_size_m, plane="xy", cell_size=0.25, section_size=1.0,
+            position=(0.0, 0.0, p.floor_z_m), shadow_opacity=0.2,
+        ))  # fmt: skip
+
+        def meshes(name, v, f, wxyz, pos, scales, colours):
+            return scene.add_batched_meshes_simple(
+                name, v, f, batched_wxyzs=wxyz, batched_positions=pos, batched_scales=scales,
+                batched_colors=colours, flat_shading=True, lod="off",
+            )  # fmt: skip
+
+        def ident(n):
+            return np.tile(np.array([1.0, 0, 0, 0], np.float32), (n, 1))
+
+        bones = meshes("/body/bones", bone_v, bone_f, placed.bone_wxyz, placed.bone_pos,
+                       L.bone_scale, L.bone_colour)  # fmt: skip
+        balls = meshes("/body/joints", ball_v, ball_f, ident(len(L.ball_segment)), placed.ball_pos,
+                       L.ball_radius, L.ball_colour)  # fmt: skip
+        palms = None
+        if len(L.palm_segment):
+            palms = meshes("/body/palms", plate_v, plate_f, placed.palm_wxyz, placed.palm_pos,
+                           L.palm_scale, L.palm_colour)  # fmt: skip
+        S = L.n_segments
+        finger = np.array([geo.is_finger(s) for s in self._skeleton.segments])
+        axes = scene.add_batched_axes(
+            "/body/axes", q.astype(np.float32), joints.astype(np.float32),
+            np.where(finger, 0.25, 1.0).astype(np.float32),
+            axes_length=p.axes_length_m, axes_radius=0.05 * p.axes_length_m, visible=self._show_axes,
+        )  # fmt: skip
+        trail = scene.add_line_segments(
+            "/body/trail", np.zeros((1, 2, 3), np.float32), (90, 90, 100), thickness=0.01,
+            visible=False,
+        )  # fmt: skip
+        stage_bones = stage_balls = stage_palms = None
+        if len(L.hand_bones):
+            stage_bones = meshes("/hands/bones", bone_v, bone_f, placed.stage_bone_wxyz,
+                                 placed.stage_bone_pos, L.bone_scale[L.hand_bones],
+                                 L.bone_colour[L.hand_bones])  # fmt: skip
+            stage_balls = meshes("/hands/joints", ball_v, ball_f, ident(len(L.hand_balls)),
+                                 placed.stage_ball_pos, L.ball_radius[L.hand_balls],
+                                 L.ball_colour[L.hand_balls])  # fmt: skip
+        if len(L.palm_segment):
+            stage_palms = meshes("/hands/palms", plate_v, plate_f, placed.stage_palm_wxyz,
+                                 placed.stage_palm_pos, L.palm_scale, L.palm_colour)  # fmt: skip
+        if L.hand_segments:
+            o = np.asarray(p.hand_stage_origin, dtype=float)
+            others.append(scene.add_grid(
+                "/hands/backdrop", 4 * p.hand_spacing_m + 0.1, 0.36, plane="yz",
+                cell_size=0.01, section_size=0.05, position=tuple(o + (-0.09, 0.0, 0.09)),
+                shadow_opacity=0.0, plane_color=(250, 250, 252), plane_opacity=1.0,
+            ))  # fmt: skip
+        self._trail_handle_points = 0
+        self._handles = _Handles(bones, balls, palms, axes, trail, stage_bones, stage_balls,
+                                 stage_palms, others)  # fmt: skip
+        if len(self._trail) >= 2:
+            self._update_trail(force=True)
+
+    def _build_gui(self) -> None:
+        gui = self._server.gui
+        cb_axes = gui.add_checkbox("Segment axes", initial_value=self._show_axes)
+        cb_trail = gui.add_checkbox("Root trail", initial_value=self._show_trail)
+        btn = gui.add_button("Clear trail")
+
+        @cb_axes.on_update
+        def _(_event) -> None:
+            self.show_axes = cb_axes.value
+
+        @cb_trail.on_update
+        def _(_event) -> None:
+            self.show_trail = cb_trail.value
+
+        @btn.on_click
+        def _(_event) -> None:
+            self.clear_trail()
+
+    # ---- drawing -----------------------------------------------------------------------------
+    def _run(self) -> None:
+        min_dt = 1.0 / self.params.max_rate_hz
+        last = 0.0
+        while not self._stop.is_set():
+            self._wake.wait(0.5)
+            if self._stop.is_set():
+                break
+            wait = last + min_dt - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            with self._lock:
+                pose, self._pending = self._pending, None
+                self._wake.clear()
+            if pose is None:
+                continue
+            last = time.monotonic()
+            try:
+                with self._scene_lock:
+                    self._draw(pose)
+            except Exception as exc:  # noqa: BLE001 - a bad update must not end the viewer
+                log.exception("viewer update failed")
+                with self._lock:
+                    self._stats.errors += 1
+                    self._stats.last_error = f"{type(exc).__name__}: {exc}"
+                continue
+            dt = time.monotonic() - last
+            with self._lock:
+                s = self._stats
+                s.drawn += 1
+                s.draw_s_last = dt
+                s.draw_s_max = max(s.draw_s_max, dt)
+                s.draw_s_mean += (dt - s.draw_s_mean) / s.drawn
+
+    def _draw(self, pose: _Pending) -> None:
+        h = self._handles
+        if h is None:
+            return
+        sk = self._skeleton
+        if pose.q.shape[0] != len(sk.segments):  # skeleton changed since publish
+            return
+        joints = pose.joints
+        if joints is None:
+            root = pose.root if pose.root is not None else self._rest_root
+            joints = self._fk.joints(pose.q, root)
+        root = pose.root if pose.root is not None else joints[self._fk.root]
+        placed = geo.place(self._layout, pose.q, joints, self._anchor, self._stage_q)
+        with self._server.atomic():
+            h.bones.batched_wxyzs = placed.bone_wxyz
+            h.bones.batched_positions = placed.bone_pos
+            h.balls.batched_positions = placed.ball_pos
+            if h.palms is not None:
+                h.palms.batched_wxyzs = placed.palm_wxyz
+                h.palms.batched_positions = placed.palm_pos
+            if self._show_axes:
+                h.axes.batched_wxyzs = pose.q.astype(np.float32)
+                h.axes.batched_positions = joints.astype(np.float32)
+            if h.stage_bones is not None:
+                h.stage_bones.batched_wxyzs = placed.stage_bone_wxyz
+                h.stage_bones.batched_positions = placed.stage_bone_pos
+                h.stage_balls.batched_positions = placed.stage_ball_pos
+            if h.stage_palms is not None:
+                h.stage_palms.batched_wxyzs = placed.stage_palm_wxyz
+                h.stage_palms.batched_positions = placed.stage_palm_pos
+            self._add_trail_point(root)
+        self._last_q, self._last_joints = pose.q, joints
+
+    def _add_trail_point(self, root: np.ndarray) -> None:
+        p = np.array([root[0], root[1], self.params.floor_z_m + 0.003])
+        if len(self._trail) and np.linalg.norm(p[:2] - self._trail[-1, :2]) < self.params.trail_step_m:
+            return
+        self._trail = np.vstack([self._trail, p])[-self.params.trail_points :]
+        self._update_trail()
+
+    def _update_trail(self, force: bool = False) -> None:
+        h = self._handles
+        if len(self._trail) < 2:
+            return
+        seg = np.stack([self._trail[:-1], self._trail[1:]], axis=1).astype(np.float32)
+        h.trail.points = seg
+        if self._show_trail and not h.trail.visible:
+            h.trail.visible = True
