@@ -8,8 +8,8 @@ arrays to viser's batched handles.
 Frames and units: world ENU, z up, metres; quaternions ``wxyz``. Every glyph mesh lives in
 its own unit frame:
 
-- bone: an octahedral bone (Blender style) along +z from 0 to 1, widest (radius 1) at 0.15;
-  scaled per instance by ``(width, width, length)``;
+- bone: a prism with pointed ends along +z from 0 to 1, radius 1; scaled per instance by
+  ``(radius, radius, length)``;
 - ball: a unit icosphere; scaled by the joint radius;
 - plate: a unit cube centred at the origin; scaled by the palm's ``(x, y, z)`` extents.
 
@@ -54,16 +54,21 @@ _Z = np.array([0.0, 0.0, 1.0])
 _FINGER_SEGMENTS = frozenset(HAND_SEGMENTS)
 
 
-def bone_mesh() -> tuple[np.ndarray, np.ndarray]:
-    """Octahedral bone along +z: ``vertices (6, 3)``, ``faces (8, 3)`` (outward, CCW)."""
-    w = 0.15
-    v = np.array(
-        [[0, 0, 0], [1, 0, w], [0, 1, w], [-1, 0, w], [0, -1, w], [0, 0, 1]], dtype=float
-    )
-    f = np.array(
-        [[0, 2, 1], [0, 3, 2], [0, 4, 3], [0, 1, 4], [5, 1, 2], [5, 2, 3], [5, 3, 4], [5, 4, 1]]
-    )
-    return v, f
+def bone_mesh(sides: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """A bone along +z from 0 to 1: a ``sides``-gon prism of radius 1 between z = 0.12 and
+    0.88 with pointed ends (reads as a limb or a phalanx). ``vertices (2 sides + 2, 3)``,
+    ``faces (4 sides, 3)``, outward and counter-clockwise."""
+    a = 2 * np.pi * np.arange(sides) / sides
+    ring = np.stack([np.cos(a), np.sin(a)], -1)
+    lo = np.concatenate([ring, np.full((sides, 1), 0.12)], -1)
+    hi = np.concatenate([ring, np.full((sides, 1), 0.88)], -1)
+    v = np.concatenate([[[0.0, 0.0, 0.0]], lo, hi, [[0.0, 0.0, 1.0]]])
+    f = []
+    for k in range(sides):
+        a0, a1 = 1 + k, 1 + (k + 1) % sides
+        b0, b1 = a0 + sides, a1 + sides
+        f += [[0, a1, a0], [a0, a1, b1], [a0, b1, b0], [2 * sides + 1, b0, b1]]
+    return v, np.array(f)
 
 
 def ball_mesh(subdivisions: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -149,13 +154,14 @@ class Layout:
     bone_q (B, 4): ``q_segment_bone`` (the bone's +z along the bone)
     bone_scale (B, 3): ``(width, width, length)``, m
     bone_colour (B, 3) uint8
+    bone_is_connector (B,) bool: a connector (hip, clavicle), not a segment's own bone
     ball_segment (K,) int, ball_offset (K, 3): ball at ``joint[seg] + R(seg) offset``, m
     ball_radius (K,), ball_colour (K, 3) uint8
     palm_segment (P,) int, palm_centre (P, 3) m in the hand frame, palm_scale (P, 3) m,
     palm_colour (P, 3) uint8, palm_side (P,) "l"/"r"
     hand_bones (Bh,) int, hand_balls (Kh,) int: the bone and ball rows shown on the hand stage
     hand_root_of_bone (Bh,) int, hand_root_of_ball (Kh,) int: the hand segment of each row
-    hand_sides: tuple of the sides that have a hand segment
+    hand_segments: {side: hand segment index} of the hands that have fingers (the stage)
     """
 
     n_segments: int
@@ -164,6 +170,7 @@ class Layout:
     bone_q: np.ndarray
     bone_scale: np.ndarray
     bone_colour: np.ndarray
+    bone_is_connector: np.ndarray
     ball_segment: np.ndarray
     ball_offset: np.ndarray
     ball_radius: np.ndarray
@@ -186,8 +193,8 @@ class Layout:
 
 def _bone_width(length: float, finger: bool) -> float:
     if finger:
-        return float(np.clip(0.16 * length, 0.0035, 0.006))
-    return float(np.clip(0.11 * length, 0.012, 0.035))
+        return float(np.clip(0.2 * length, 0.0045, 0.0065))
+    return float(np.clip(0.1 * length, 0.012, 0.032))
 
 
 def layout_for(skeleton: Skeleton, colours: SideColours = SideColours()) -> Layout:
@@ -197,13 +204,14 @@ def layout_for(skeleton: Skeleton, colours: SideColours = SideColours()) -> Layo
     col = {"l": colours.left, "r": colours.right, None: colours.centre}
     has_fingers = {s: any(is_finger(c) for c in skeleton.children(f"hand_{s}"))
                    for s in SIDES if f"hand_{s}" in skeleton}  # fmt: skip
-    b_seg, b_start, b_q, b_scale, b_col = [], [], [], [], []
+    b_seg, b_start, b_q, b_scale, b_col, b_conn = [], [], [], [], [], []
     k_seg, k_off, k_rad, k_col = [], [], [], []
 
-    def add_bone(seg: int, start, vec, finger: bool, colour):
+    def add_bone(seg: int, start, vec, finger: bool, colour, connector: bool = False):
         length = float(np.linalg.norm(vec))
         if length < 1e-4:
             return
+        b_conn.append(connector)
         w = _bone_width(length, finger)
         b_seg.append(seg)
         b_start.append(np.asarray(start, dtype=float))
@@ -224,7 +232,7 @@ def layout_for(skeleton: Skeleton, colours: SideColours = SideColours()) -> Layo
             p_end = skeleton.p_segment_end[p]
             start = p_end if np.linalg.norm(pj - p_end) < np.linalg.norm(pj) else np.zeros(3)
             if np.linalg.norm(pj - start) > 1e-3:
-                add_bone(int(p), start, pj - start, False, col[side])
+                add_bone(int(p), start, pj - start, False, col[side], connector=True)
         # balls: every segment's proximal joint; leaf ends too
         length = float(np.linalg.norm(end))
         r_ball = (0.8 if finger else 0.9) * _bone_width(max(length, 0.02), finger)
@@ -262,7 +270,9 @@ def layout_for(skeleton: Skeleton, colours: SideColours = SideColours()) -> Layo
 
     # rows of the hand stage: the hand segment's descendants (and its own ball)
     hand_segments = {}
-    for s in has_fingers:
+    for s, yes in has_fingers.items():
+        if not yes:
+            continue
         h = skeleton.index(f"hand_{s}")
         members = {h}
         for j in range(S):
@@ -290,6 +300,7 @@ def layout_for(skeleton: Skeleton, colours: SideColours = SideColours()) -> Layo
         bone_q=arr(b_q, (-1, 4)),
         bone_scale=arr(b_scale, (-1, 3)),
         bone_colour=arr(b_col, (-1, 3), np.uint8),
+        bone_is_connector=arr(b_conn, (-1,), bool),
         ball_segment=arr(k_seg, (-1,), int),
         ball_offset=arr(k_off, (-1, 3)),
         ball_radius=arr(k_rad, (-1,)),

@@ -124,12 +124,12 @@ class ViewerParams:
     def camera(self, view: str) -> CameraView:
         """The initial camera of ``view`` (``"body"`` or ``"hand"``)."""
         if view == "body":
-            return self.body_camera or CameraView((2.6, 3.4, 1.7), (0.3, 0.0, 0.85))
+            return self.body_camera or CameraView((1.9, 2.5, 1.45), (0.15, 0.0, 0.85))
         if view == "hand":
             if self.hand_camera is not None:
                 return self.hand_camera
             o = np.asarray(self.hand_stage_origin, dtype=float)
-            return CameraView(tuple(o + (0.40, 0.16, 0.22)), tuple(o + (0.0, 0.0, 0.085)))
+            return CameraView(tuple(o + (0.31, 0.12, 0.17)), tuple(o + (0.0, 0.0, 0.085)))
         raise ValueError(f"unknown view {view!r}; expected one of {VIEWS}")
 
 
@@ -199,6 +199,8 @@ class SkeletonViewer:
         self._layout = geo.layout_for(skeleton)
         self._fk = geo.FastFK(skeleton)
         self._rest_root = self._rest_pose()[1][self._fk.root]
+        self._anchor = geo.stage_anchor(self._layout, params.hand_stage_origin, params.hand_spacing_m)
+        self._stage_q = geo.stage_rotations(self._layout)
         self._server = None
         self._lock = threading.Lock()  # pending pose and counters
         self._scene_lock = threading.RLock()  # handles (draw vs rebuild)
@@ -277,6 +279,27 @@ class SkeletonViewer:
     @property
     def skeleton(self) -> Skeleton:
         return self._skeleton
+
+    @property
+    def layout(self) -> geo.Layout:
+        """The instance tables of the drawn skeleton (:func:`backend.viewer.geometry.layout_for`)."""
+        return self._layout
+
+    def handles(self) -> dict[str, object]:
+        """The viser handles of the scene by scene name (``"/body/bones"``, ...; for tests
+        and tools: read them, do not keep them across :meth:`set_skeleton`)."""
+        with self._scene_lock:
+            h = self._handles
+            if h is None:
+                return {}
+            items = [h.bones, h.balls, h.palms, h.axes, h.trail, h.stage_bones, h.stage_balls,
+                     h.stage_palms, *h.others]  # fmt: skip
+            return {x.name: x for x in items if x is not None}
+
+    def placed(self, q_world_segment, p_world_joint) -> geo.Placed:
+        """Where this viewer draws every instance for a pose (see :func:`geometry.place`)."""
+        return geo.place(self._layout, np.asarray(q_world_segment, float), np.asarray(p_world_joint, float),
+                         self._anchor, self._stage_q)  # fmt: skip
 
     def camera(self, view: str) -> CameraView:
         """Initial camera of ``view`` (``"body"`` or ``"hand"``)."""
@@ -388,12 +411,15 @@ class SkeletonViewer:
         """Draw another skeleton from now on (e.g. new segment lengths after calibration)."""
         if not isinstance(skeleton, Skeleton):
             raise TypeError(f"skeleton must be a fusion.body_model.Skeleton, got {type(skeleton).__name__}")
+        p = self.params
         with self._scene_lock:
             with self._lock:
                 self._skeleton = skeleton
                 self._layout = geo.layout_for(skeleton)
                 self._fk = geo.FastFK(skeleton)
                 self._rest_root = self._rest_pose()[1][self._fk.root]
+                self._anchor = geo.stage_anchor(self._layout, p.hand_stage_origin, p.hand_spacing_m)
+                self._stage_q = geo.stage_rotations(self._layout)
                 self._pending = None
                 self._last_q = self._last_joints = None
             if self._server is not None:
@@ -424,8 +450,6 @@ class SkeletonViewer:
         p, L = self.params, self._layout
         self._remove_handles()
         q, joints = (self._last_q, self._last_joints) if self._last_q is not None else self._rest_pose()
-        self._anchor = geo.stage_anchor(L, p.hand_stage_origin, p.hand_spacing_m)
-        self._stage_q = geo.stage_rotations(L)
         placed = geo.place(L, q, joints, self._anchor, self._stage_q)
         bone_v, bone_f = geo.bone_mesh()
         ball_v, ball_f = geo.ball_mesh(1)
@@ -480,7 +504,8 @@ class SkeletonViewer:
             others.append(scene.add_grid(
                 "/hands/backdrop", 4 * p.hand_spacing_m + 0.1, 0.36, plane="yz",
                 cell_size=0.01, section_size=0.05, position=tuple(o + (-0.09, 0.0, 0.09)),
-                shadow_opacity=0.0, plane_color=(250, 250, 252), plane_opacity=1.0,
+                cell_color=(228, 228, 234), section_color=(190, 190, 200), shadow_opacity=0.15,
+                plane_color=(250, 250, 252), plane_opacity=1.0,
             ))  # fmt: skip
         self._trail_handle_points = 0
         self._handles = _Handles(bones, balls, palms, axes, trail, stage_bones, stage_balls,
