@@ -31,6 +31,7 @@ from backend import can_codec, udp_codec
 from backend.protocol import SAMPLE_DTYPE, UDP_MAX_SAMPLES, NodeConfig, Status
 from fusion.bvh import parse_bvh
 from fusion.motion_imu import MagDisturbance, MotionImuParams, SuitMotion, suit_motion
+from fusion.scripted_motion import ACTIONS, MotionTimeline
 from fusion.signal_model import (
     SensorParams,
     accel_lsb_m_s2,
@@ -242,6 +243,24 @@ class VirtualSuit:
     def save_truth(self, path: str | Path) -> None:
         """Write :meth:`truth` to an ``.npz`` file."""
         np.savez_compressed(path, **self.truth())
+
+    # ---- scripted actions (fusion.scripted_motion): the calibration wizard without hardware ----
+    def perform(self, action: str) -> int:
+        """Make the actor perform ``action`` (one of :data:`fusion.scripted_motion.ACTIONS`:
+        still, npose, tpose, rotate, walk) from the next tick not generated yet, blending into
+        it from the current pose; returns that tick. The first call leaves the captured motion
+        for good (the suit then runs forever). Safe to call while the suit runs; it takes
+        effect with the next generated chunk (``packets`` generates ``chunk_s`` ahead)."""
+        if action not in ACTIONS:
+            raise ValueError(f"unknown action {action!r}; expected one of {ACTIONS}")
+        if not isinstance(self.motion, MotionTimeline):
+            self.motion = MotionTimeline(self.motion)
+        return self.motion.perform(action, self._generated)
+
+    @property
+    def action(self) -> str | None:
+        """The scripted action being performed, None while the captured motion plays."""
+        return self.motion.action if isinstance(self.motion, MotionTimeline) else None
 
     # ---- packets ---------------------------------------------------------------------------
     def _lose(self) -> bool:
