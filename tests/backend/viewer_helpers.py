@@ -75,3 +75,29 @@ def random_pose(skeleton, rng: np.random.Generator, root=(0.0, 0.0, 1.0)):
     q = qt.from_rotvec(rng.normal(0.0, 0.3, (S, 3)))
     root = np.asarray(root, dtype=float)
     return q, forward_kinematics(skeleton, q, root).joints, root
+
+
+def demo_pose(skeleton, root=(0.0, 0.0, 0.93)):
+    """A recognisable pose: left arm raised forward, right elbow bent, right fingers curled,
+    left knee bent; ``(q_world_segment, joints, root)``."""
+    from fusion import quaternion as qt
+    from fusion.kinematics import forward_kinematics
+
+    def rel(axis, ang):
+        return qt.from_axis_angle(np.asarray(axis, dtype=float), ang)
+
+    S = len(skeleton.segments)
+    q_rel = np.tile(qt.IDENTITY, (S, 1))
+    want = {"upper_arm_l": rel([0, 1, 0], -1.2), "forearm_r": rel([0, 1, 0], -1.0),
+            "thigh_l": rel([0, 1, 0], -0.5), "shank_l": rel([0, 1, 0], 0.7)}  # fmt: skip
+    for f in ("index", "middle", "ring", "little"):
+        for k, a in ((1, 0.6), (2, 0.9), (3, 0.6)):
+            want[f"{f}{k}_r"] = rel([1, 0, 0], a)
+    for name, q in want.items():
+        if name in skeleton:
+            q_rel[skeleton.index(name)] = q
+    q = np.empty_like(q_rel)
+    for i, p in enumerate(skeleton.parent_index):
+        q[i] = q_rel[i] if p < 0 else qt.mul(q[p], q_rel[i])
+    root = np.asarray(root, dtype=float)
+    return q, forward_kinematics(skeleton, q, root).joints, root

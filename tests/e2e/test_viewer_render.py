@@ -1,0 +1,109 @@
+"""The body and hand views render a 3D skeleton in a real (headless) Chromium.
+
+Needs the Debian ``chromium`` package and the Python ``playwright`` package (never
+``playwright install``: it downloads a browser); skipped with the reason otherwise.
+Software WebGL (SwiftShader) costs about 1.6 cores, so the test opens each view once.
+Screenshots go to the test's tmp dir, and one of each view to ``docs/img/``.
+"""
+
+from __future__ import annotations
+
+import io
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi import FastAPI
+
+from backend.viewer import SkeletonViewer
+from backend.viser_relay import mount_viewer
+from fusion.body_model import build_body
+from tests.backend.viewer_helpers import UvicornThread, demo_pose
+
+DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
+FLAGS = [  # see ../shared/environment.md; playwright adds --headless and the profile dir
+    "--no-sandbox", "--disable-gpu", "--use-gl=angle", "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader", "--disable-background-networking", "--disable-component-update",
+    "--disable-sync", "--no-first-run",
+]  # fmt: skip
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+pw = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed (pip install playwright)")
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)")
+
+
+#: rows above this are left out of the pixel checks: viser's overlays (the connection panel
+#: with a blue button, the orange-barred "software WebGL" notice) sit there
+UI_ROWS = 160
+
+
+def _colour_counts(png: bytes) -> dict:
+    """Pixel statistics of a screenshot below the overlays: grey-level std and counts of the
+    side colours (left blue, right orange)."""
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)[UI_ROWS:]
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return {
+        "std": float(img.mean(axis=-1).std()),
+        "left_blue": int(np.sum((b > r + 60) & (b > g + 25))),
+        "right_orange": int(np.sum((r > b + 70) & (r > g + 25))),
+        "pixels": int(r.size),
+    }
+
+
+@pytest.fixture(scope="module")
+def served():
+    sk = build_body(1.75, hands=True)
+    viewer = SkeletonViewer(sk).start()
+    app = FastAPI()
+    mount_viewer(app, viewer)
+    srv = UvicornThread(app)
+    q, joints, root = demo_pose(sk)
+    for k in range(30):  # a short stroll so the trail shows
+        viewer.publish(q, joints + [0.02 * k, 0.0, 0.0], root + [0.02 * k, 0.0, 0.0])
+        viewer.wait_drawn(k + 1, 2.0)
+    yield srv, viewer
+    srv.stop()
+    viewer.stop()
+
+
+def test_body_and_hand_views_render_the_skeleton(served, tmp_path):
+    srv, viewer = served
+    need = {"body": 150, "hand": 3000}  # side-coloured pixels expected at 960 x 640
+    results = {}
+    with pw.sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            str(tmp_path / "profile"), executable_path=CHROMIUM, args=FLAGS, headless=True,
+            viewport={"width": 960, "height": 640},
+        )  # fmt: skip
+        try:
+            page = ctx.new_page()
+            errors = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            for view in ("body", "hand"):
+                page.goto(srv.url + f"/view/{view}")
+                assert "initialCameraPosition=" in page.url
+                t0 = time.monotonic()
+                stats = {}
+                while time.monotonic() - t0 < 40:  # until the scene is drawn
+                    page.wait_for_timeout(1000)
+                    stats = _colour_counts(page.screenshot())
+                    if stats["left_blue"] >= need[view] and stats["right_orange"] >= need[view]:
+                        break
+                page.wait_for_timeout(500)
+                png = page.screenshot()
+                (tmp_path / f"viewer_{view}.png").write_bytes(png)
+                DOCS_IMG.mkdir(parents=True, exist_ok=True)
+                (DOCS_IMG / f"viewer_{view}.png").write_bytes(png)
+                results[view] = (stats, time.monotonic() - t0)
+            assert not errors, errors
+        finally:
+            ctx.close()
+    for view, (stats, secs) in results.items():
+        print(f"\n{view}: {stats} after {secs:.1f} s")
+        assert stats["std"] > 10.0, f"{view} view looks blank: {stats}"
+        assert stats["left_blue"] >= need[view], f"{view} view: no left (blue) skeleton: {stats}"
+        assert stats["right_orange"] >= need[view], f"{view} view: no right (orange) skeleton: {stats}"
