@@ -412,7 +412,7 @@ class FastFK:
 
     Gives the same result as :func:`fusion.kinematics.forward_kinematics` (its ``joints``)
     for one pose, with one batched rotation per level of the tree instead of one per
-    segment (about 20 times faster for the 75-segment body with hands).
+    segment (about 7 times faster for the 45-segment body with hands).
     """
 
     def __init__(self, skeleton: Skeleton):

@@ -76,6 +76,9 @@ class ViewerParams:
         viser's port; 0 (default) lets the OS pick a free one (read ``viewer.port``).
     max_rate_hz : float
         Upper bound of scene updates per second; poses in between are coalesced (120).
+    flush_each_update : bool
+        Send every scene update at once (default True); otherwise viser batches messages
+        into ~1/60 s windows, which caps what browsers receive below 60 updates a second.
     show_axes : bool
         Draw every segment's axes (x red, y green, z blue) at its joint (default off).
     axes_length_m : float
@@ -100,6 +103,7 @@ class ViewerParams:
     host: str = "127.0.0.1"
     port: int = 0
     max_rate_hz: float = 120.0
+    flush_each_update: bool = True
     show_axes: bool = False
     axes_length_m: float = 0.08
     trail_points: int = 600
@@ -596,6 +600,8 @@ class SkeletonViewer:
                 h.stage_palms.batched_wxyzs = placed.stage_palm_wxyz
                 h.stage_palms.batched_positions = placed.stage_palm_pos
             self._add_trail_point(root)
+        if self.params.flush_each_update:
+            self._server.flush()
         self._last_q, self._last_joints = pose.q, joints
 
     def _add_trail_point(self, root: np.ndarray) -> None:

@@ -223,7 +223,7 @@ def test_publish_is_thread_safe_and_never_tears_a_pose(viewer, skel):
 
 
 def test_update_rate_measured(viewer, skel, record_property):
-    """Full suit with hands (75 segments): measure publish cost and scene updates per second.
+    """Full suit with hands (45 segments: 15 body, 30 phalanges): measure publish cost and scene updates per second.
 
     Reported, not asserted (shared CPUs); the test fails only if nothing is drawn."""
     rng = np.random.default_rng(6)
