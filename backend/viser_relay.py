@@ -100,6 +100,8 @@ def mount_viewer(
     """
     if not prefix.startswith("/") or prefix.endswith("/"):
         raise ValueError(f"prefix must start and not end with '/', got {prefix!r}")
+    if auth_dependency is not None:
+        _check_dependency(auth_dependency)
     deps = [Depends(auth_dependency)] if auth_dependency is not None else []
     router = APIRouter()
 
@@ -135,6 +137,28 @@ def mount_viewer(
         await _relay(websocket, f"ws://{_upstream_host(viewer.host)}:{viewer.port}/")
 
     app.include_router(router)
+
+
+def _check_dependency(dep: Callable) -> None:
+    """Refuse a dependency that cannot run on a WebSocket route (one taking a ``Request``)."""
+    import inspect
+    import typing
+
+    try:
+        hints = typing.get_type_hints(dep)
+    except Exception:  # noqa: BLE001 - unresolvable annotations: let FastAPI judge
+        hints = {}
+    for name, param in inspect.signature(dep).parameters.items():
+        ann = hints.get(name, param.annotation)
+        is_request = (isinstance(ann, type) and issubclass(ann, Request)) or (
+            isinstance(ann, str) and ann.rsplit(".", 1)[-1] == "Request"
+        )
+        if is_request:
+            raise TypeError(
+                f"auth_dependency's parameter {name!r} is a Request, which WebSocket routes do "
+                "not have: annotate it as starlette.requests.HTTPConnection (headers, cookies "
+                "and query parameters work the same)"
+            )
 
 
 async def _refuse(websocket: WebSocket, reason: str) -> None:

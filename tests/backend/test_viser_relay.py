@@ -179,6 +179,13 @@ def test_relay_closes_when_viewer_not_running():
         srv.stop()
 
 
-def test_mount_viewer_checks_prefix(viewer):
+def test_mount_viewer_checks_prefix_and_dependency(viewer):
+    from starlette.requests import Request
+
     with pytest.raises(ValueError):
         mount_viewer(FastAPI(), viewer, prefix="view/")
+
+    def needs_request(request: Request) -> None: ...
+
+    with pytest.raises(TypeError, match="HTTPConnection"):
+        mount_viewer(FastAPI(), viewer, needs_request)
