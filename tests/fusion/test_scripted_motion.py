@@ -199,3 +199,36 @@ def test_an_action_never_rewrites_samples_handed_out(base):
     k = tl.perform("walk", 200)  # asked to start in the past
     assert k == 400
     np.testing.assert_array_equal(tl.gyr[np.arange(0, 400)], before)
+
+
+def test_wizard_order_calibrates_on_estimated_orientations(base):
+    """The wizard's order on noisy sensors, orientations from the imucap filter (run by the
+    calibration on the corrected signals): still -> rotate -> N-pose -> T-pose -> walk. With the
+    walk window cut tight around the steps (still periods found from the gyro), every mounting
+    is found within 3 deg and the figure then stands straight, all segments facing one way."""
+    from fusion.motion_phases import periods, still_mask
+    from fusion.signal_model import SensorParams, apply_errors, init_error_state
+
+    _, (k_st, k_rot, k_np, k_tp, k_walk, k_end), f = _run(
+        base, [("still", 4), ("rotate", 28), ("npose", 5), ("tpose", 3), ("walk", 7), ("still", 3)]
+    )
+    N = 15
+    rng = np.random.default_rng(7)
+    err_state = init_error_state(N, SensorParams(), rng)
+    sig = apply_errors(f["gyr"][:, :N], f["acc"][:, :N], f["mag"][:, :N], err_state, rate_hz=RATE, rng=rng)
+    still = periods(still_mask(sig.gyr, RATE), int(0.5 * RATE))
+    before = max(b for a, b in still if b <= k_walk + int(1.5 * RATE))  # end of standing
+    after = min(a for a, b in still if a >= k_walk + int(1.5 * RATE))  # feet together again
+    res, q = calibrate_recording(
+        sig.gyr, sig.acc, sig.mag, rate_hz=RATE, segments=BODY_SEGMENTS, method="imucap",
+        still=slice(k_st + 120, k_rot), npose=slice(k_tp - 250, k_tp),
+        mag_windows=slice(k_rot + 200, k_np), tpose=slice(k_tp + 120, k_walk),
+        walk=slice(before - 20, after + 20),
+    )  # fmt: skip
+    err = np.rad2deg(qt.angle_between(res.q_segment_sensor, base.q_segment_sensor[:N]))
+    assert err.max() < 3.0, err
+    q_seg = res.segment_orientations(q[k_end + 150 :])
+    tilt = np.rad2deg(np.arccos(np.clip(qt.rotate(q_seg, np.array([0, 0, 1.0]))[..., 2], -1, 1)))
+    assert tilt.max() < 2.0
+    h = qt.heading(q_seg)
+    assert np.rad2deg(np.abs((h - h[:, :1] + np.pi) % (2 * np.pi) - np.pi)).max() < 4.0
