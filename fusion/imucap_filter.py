@@ -204,7 +204,12 @@ S_RGYR_T = 121
 S_RACC_T = 122
 S_MLP_T = 123
 S_LAST_GYR = 124  # 3: last finite gyro sample
-STATE_SIZE = 127
+# first-order gains at S_LAST_DT: tau_mag, mag_current_tau, mag_ref_tau, tau_acc
+S_K_MAG = 127
+S_K_CUR = 128
+S_K_REF = 129
+S_K_ACC1 = 130
+STATE_SIZE = 131
 
 
 @dataclass
@@ -235,7 +240,7 @@ def _reset_row(s: np.ndarray) -> None:
 
 
 @njit(cache=True, error_model="numpy")
-def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, c, tau, dt):
+def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, ci, tau, dt):
     """Low-pass ``n_dim`` values with VQF-style start-up.
 
     During the first ``tau`` seconds (``s[t_idx]``, elapsed; ``s[n_idx]`` samples) the output
@@ -250,10 +255,10 @@ def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, c, tau, dt):
         s[t_idx] += dt
         if s[t_idx] >= tau:
             for i in range(n_dim):
-                butter2_init_state(s[out + i], s, st + 2 * i, c)
+                butter2_init_state(s[out + i], s, st + 2 * i, s, ci)
         return
     for i in range(n_dim):
-        s[out + i] = butter2_step(x[i], s, st + 2 * i, c)
+        s[out + i] = butter2_step(x[i], s, st + 2 * i, s, ci)
 
 
 @njit(cache=True, error_model="numpy")
@@ -315,9 +320,11 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     if dt != s[S_LAST_DT]:
         butter2_coeffs(p[P_TAU_ACC], dt, s[S_C_ACC : S_C_ACC + 5])
         butter2_coeffs(p[P_REST_TAU], dt, s[S_C_REST : S_C_REST + 5])
+        s[S_K_MAG] = first_order_gain(p[P_TAU_MAG], dt)
+        s[S_K_CUR] = first_order_gain(p[P_MAG_CUR_TAU], dt)
+        s[S_K_REF] = first_order_gain(p[P_MAG_REF_TAU], dt)
+        s[S_K_ACC1] = first_order_gain(p[P_TAU_ACC], dt)
         s[S_LAST_DT] = dt
-    c_acc = s[S_C_ACC : S_C_ACC + 5]
-    c_rest = s[S_C_REST : S_C_REST + 5]
     vec = work[0:9]
 
     # ---- rest detection (gyro) ---------------------------------------------------------
@@ -327,7 +334,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
         vec[0] = gx
         vec[1] = gy
         vec[2] = gz
-        _lp_vec(s, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, S_RGYR_T, c_rest, p[P_REST_TAU], dt)
+        _lp_vec(s, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, S_RGYR_T, S_C_REST, p[P_REST_TAU], dt)
         dev = (gx - s[S_RGYR]) ** 2 + (gy - s[S_RGYR + 1]) ** 2 + (gz - s[S_RGYR + 2]) ** 2
         if (
             dev >= (p[P_REST_TH_GYR] * DEG) ** 2
@@ -354,7 +361,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
             vec[0] = ax
             vec[1] = ay
             vec[2] = az
-            _lp_vec(s, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, S_RACC_T, c_rest, p[P_REST_TAU], dt)
+            _lp_vec(s, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, S_RACC_T, S_C_REST, p[P_REST_TAU], dt)
             dev = (ax - s[S_RACC]) ** 2 + (ay - s[S_RACC + 1]) ** 2 + (az - s[S_RACC + 2]) ** 2
             if dev >= p[P_REST_TH_ACC] ** 2:
                 s[S_REST_T] = 0.0
@@ -367,7 +374,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
         vec[0] = aI[0]
         vec[1] = aI[1]
         vec[2] = aI[2]
-        _lp_vec(s, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, c_acc, p[P_TAU_ACC], dt)
+        _lp_vec(s, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, S_C_ACC, p[P_TAU_ACC], dt)
         e = qrot(
             s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
             s[S_ACC_LP], s[S_ACC_LP + 1], s[S_ACC_LP + 2],
@@ -447,15 +454,14 @@ def _bias_update(s, p, ex, ey, dt, work, bias_clip, settled):
     b = s[S_BIAS : S_BIAS + 3]
     for i in range(3):
         vec[i] = R[3 * i] * b[0] + R[3 * i + 1] * b[1] + R[3 * i + 2] * b[2]
-    c_acc = s[S_C_ACC : S_C_ACC + 5]
     tau = p[P_TAU_ACC]
     # R and R b are low-passed like the accelerometer, so that they match its delay
     n0 = s[S_MLP_N]
     t0 = s[S_MLP_T]
-    _lp_vec(s, R, 9, S_RLP_ST, S_RLP, S_MLP_N, S_MLP_T, c_acc, tau, dt)
+    _lp_vec(s, R, 9, S_RLP_ST, S_RLP, S_MLP_N, S_MLP_T, S_C_ACC, tau, dt)
     s[S_MLP_N] = n0
     s[S_MLP_T] = t0
-    _lp_vec(s, vec, 3, S_BLP_ST, S_BLP, S_MLP_N, S_MLP_T, c_acc, tau, dt)
+    _lp_vec(s, vec, 3, S_BLP_ST, S_BLP, S_MLP_N, S_MLP_T, S_C_ACC, tau, dt)
     Rl = s[S_RLP : S_RLP + 9]
     bl = s[S_BLP : S_BLP + 3]
 
@@ -576,7 +582,7 @@ def _mag_update(s, p, q6, mx, my, mz, dt):
     dip = -math.asin(max(-1.0, min(1.0, m[2] / norm)))
     rej = p[P_MAG_REJ] > 0.5
     if rej:
-        kc = first_order_gain(p[P_MAG_CUR_TAU], dt)
+        kc = s[S_K_CUR]
         if s[S_MAG_NORM] == 0.0:
             s[S_MAG_NORM] = norm
             s[S_MAG_DIP] = dip
@@ -585,7 +591,7 @@ def _mag_update(s, p, q6, mx, my, mz, dt):
             s[S_MAG_DIP] += kc * (dip - s[S_MAG_DIP])
         cn = s[S_MAG_NORM]
         cd = s[S_MAG_DIP]
-        kref = first_order_gain(p[P_MAG_REF_TAU], dt)
+        kref = s[S_K_REF]
         dip_th = p[P_MAG_DIP_TH] * DEG
         ref_n = s[S_MAG_REF_NORM]
         if abs(cn - ref_n) < p[P_MAG_NORM_TH] * ref_n and abs(cd - s[S_MAG_REF_DIP]) < dip_th:
@@ -621,7 +627,7 @@ def _mag_update(s, p, q6, mx, my, mz, dt):
 
     # heading disagreement: ENU north is +y
     dis = wrap_pi(math.atan2(m[0], m[1]) - s[S_DELTA])
-    k = first_order_gain(p[P_TAU_MAG], dt)
+    k = s[S_K_MAG]
     if rej:
         if s[S_MAG_DIST] > 0.5:
             if s[S_MAG_REJ_T] <= p[P_MAG_MAX_REJ]:
@@ -644,7 +650,7 @@ def _mag_update(s, p, q6, mx, my, mz, dt):
     s[S_MAG_CORR_RATE] = k * dis / dt
     # low-pass of the correction rate for the bias filter; only steady-state corrections count
     if k > 0.0 and kinit == 0.0 and s[S_MAG_DIST] < 0.5:
-        s[S_MAG_CORR_LP] += first_order_gain(p[P_TAU_ACC], dt) * (s[S_MAG_CORR_RATE] - s[S_MAG_CORR_LP])
+        s[S_MAG_CORR_LP] += s[S_K_ACC1] * (s[S_MAG_CORR_RATE] - s[S_MAG_CORR_LP])
         s[S_MAG_VALID] = 1.0
 
 

@@ -94,7 +94,7 @@ class CaptureManager:
             await rec.start()
             now = time.time()
             for pkt in self._config_packets.values():  # as received, stamped with the start time
-                rec.write(RawPacket(pkt.kind, now, pkt.data, pkt.can_id, pkt.valid))
+                rec.write(RawPacket(pkt.kind, now, pkt.data, pkt.can_id, pkt.valid, pkt.channel))
         except OSError as exc:
             self.store.update(sid, state="error", error=str(exc))
             raise

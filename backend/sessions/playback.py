@@ -115,7 +115,7 @@ class Playback:
         for k, pkt in enumerate(self.packets[:i]):
             if k < j and not (pkt.kind == 1 and len(pkt.data) > 8 and pkt.data[5] == 2):
                 continue  # before the warm-up only the hellos matter (node configs)
-            _feed(ingest, pkt, now, 256)
+            _feed(ingest, pkt, now)
         ingest.flush(force=True)
         pipeline.hub = self.hub
         return ingest, pipeline, i
@@ -177,7 +177,7 @@ class Playback:
             n = 0
             while self._i < len(self.packets) and self.rel[self._i] <= pos and n < 8:  # yield often: clients see poses
                 self.pipeline.playback_position_s = float(self.rel[self._i])
-                _feed(self.ingest, self.packets[self._i], time.time(), 256)
+                _feed(self.ingest, self.packets[self._i], time.time())
                 self._i += 1
                 n += 1
             self.ingest.flush()

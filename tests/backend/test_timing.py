@@ -104,3 +104,66 @@ def test_samples_without_config_are_dropped_and_counted():
     f = Feed()
     f.send(0, nodes=(0, 7))
     assert f.stats(7).no_config == 1 and f.stats(0).received == 1
+
+
+def test_a_node_that_reboots_is_reanchored():
+    from backend.protocol import Status
+
+    f = Feed(jitter_s=0.0, start=1000)
+    for k in range(10):
+        f.send(k)
+    # node 0 reboots (counter back to 0, reset bit) while the gateway keeps going
+    s = np.zeros(2, SAMPLE_DTYPE)
+    s["node"] = [0, 1]
+    for j, k in enumerate(range(10, 15)):
+        s["counter"] = [j, 1000 + k]
+        s["status"] = [int(Status.RESET) if j == 0 else 0, 0]
+        f.ing.feed_datagram(encode_samples(1, k + 1, k * 10_000, s), k * 0.01)
+    u, t = f.node0()
+    assert len(u) == 15 and f.stats().resyncs == 1 and f.stats().late == 0
+    np.testing.assert_allclose(np.diff(t), 0.01, atol=1e-6)  # time carries on across the reboot
+
+
+def test_a_reboot_without_reset_bit_recovers_after_a_few_late_samples():
+    f = Feed(jitter_s=0.0, start=1000)
+    for k in range(10):
+        f.send(k)
+    f.start = 1000 - 10 - 50  # counter restarted 50 behind: looks "late"
+    for k in range(10, 40):
+        f.send(k)
+    u, _ = f.node0()
+    assert f.stats().resyncs == 1
+    assert len(u) >= 10 + 30 - 8 - 1
+
+
+def test_wifi_jitter_reordering_is_undone_by_the_jitter_buffer(small_suit_factory):
+
+    def run(jitter_buffer_s):
+        suit = small_suit_factory(jitter_s=0.006, seed=21)  # mean 6 ms extra delay at 100 Hz: reorders
+        ing = Ingest(IngestParams(timing=TimingParams(jitter_buffer_s=jitter_buffer_s)))
+        for p in suit.packets("udp", duration_s=5.0):
+            ing.feed_datagram(p.payload, p.send_time)
+        ing.flush(force=True)
+        nodes = ing.stats.nodes.values()
+        return ing.stats.datagrams_reordered, sum(s.late for s in nodes), sum(s.received for s in nodes)
+
+    reordered, late0, got0 = run(0.0)
+    assert late0 > 0  # without a buffer, reordered datagrams arrive late and are dropped
+    reordered, late, got = run(0.03)
+    assert reordered > 0 and late == 0 and got == 15 * 500
+
+
+def test_anchoring_locks_onto_the_least_delayed_packets_and_follows_drift():
+    rng = np.random.default_rng(5)
+    for ppm in (+100.0, -100.0):
+        f = Feed(jitter_s=0.0, start=0)
+        n = 3000  # 30 s
+        true_t = np.arange(n) * 0.01 * (1 + ppm * 1e-6)  # the node's samples on the gateway clock
+        delay = rng.exponential(0.002, n)  # the gateway stamps datagrams a little later
+        for k in range(n):
+            f.send(k, t_us=int(round((true_t[k] + delay[k]) * 1e6)))
+        _, t = f.node0()
+        err = t - true_t
+        assert np.abs(err[100:]).max() < 0.002  # never worse than a typical delay
+        assert np.median(np.abs(err[100:])) < 0.0005
+        assert f.ing.stats.clock_jumps == 0

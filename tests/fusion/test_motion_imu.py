@@ -7,10 +7,22 @@ from fusion import gyro_integration
 from fusion import quaternion as quat
 from fusion.bvh import parse_bvh
 from fusion.motion_imu import EARTH_FIELD_UT, MagDisturbance, MotionImuParams, suit_motion
+from fusion.segments import BODY_SEGMENTS
 from fusion.signal_model import GRAVITY
 
 ROOT = Path(__file__).resolve().parents[2]
 CMU = parse_bvh((ROOT / "backend" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh").read_text())
+
+
+def integrate(q0, gyr, dt):
+    """Exact strapdown integration ``q[k] = q[k-1] exp(gyr[k] dt)`` (paper eq. 5-6), ``(T, N, 4)``."""
+    dq = quat.from_rotvec(gyr * dt)
+    out = np.empty(gyr.shape[:-1] + (4,))
+    q = q0
+    for k in range(len(gyr)):
+        q = quat.normalize(quat.mul(q, dq[k]))
+        out[k] = q
+    return out
 
 
 def _static(bvh):
@@ -37,6 +49,8 @@ def test_integrating_the_gyro_follows_the_truth(rate):
         p = gyro_integration.Params(q_init=tuple(m.q_world_sensor[0, n]))
         q = gyro_integration.batch(m.gyr[1:, n : n + 1], m.acc[1:, n : n + 1], None, dt[:, n : n + 1], p)[:, 0]
         err[n] = np.degrees(quat.angle_between(q, m.q_world_sensor[1:, n])).max()
+    q = integrate(m.q_world_sensor[0], m.gyr[1:], 1.0 / rate)  # the same, with quaternion maths only
+    err = np.maximum(err, np.degrees(quat.angle_between(q, m.q_world_sensor[1:])).max(axis=0))
     assert err.max() < 1e-6
 
 
@@ -91,3 +105,32 @@ def test_bad_params():
         MotionImuParams(rate_hz=0)
     with pytest.raises(ValueError, match="not in the BVH"):
         suit_motion(CMU, MotionImuParams(segments=("pelvis", "tail")), rng=np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("loop", [False, True])
+def test_still_phase_stands_in_the_n_pose(loop):
+    m = suit_motion(CMU, MotionImuParams(still_s=2.0, loop=loop), rng=np.random.default_rng(6))
+    still = slice(0, 170)  # 2 s at 100 Hz, minus the zero-phase smoothing's reach
+    np.testing.assert_allclose(m.gyr[25:170], 0.0, atol=1e-4)  # far below the sensor noise
+    up = quat.rotate(quat.conj(m.q_world_sensor[still]), np.array([0, 0, GRAVITY]))
+    np.testing.assert_allclose(m.acc[25:170], up[25:170], atol=1e-3)
+    # N-pose: every segment's frame is the (heading-turned) world frame, arms hang down
+    q_ref = m.q_world_segment[100, m.segments.index("pelvis")]
+    rel = quat.mul(quat.conj(q_ref), m.q_world_segment[100])
+    assert np.degrees(quat.angle(rel)).max() < 1e-6
+    arm = m.p_world_joint[100, m.segments.index("hand_l")] - m.p_world_joint[100, m.segments.index("upper_arm_l")]
+    assert arm[2] < -0.4 and abs(arm[0]) < 0.05
+    # then it walks
+    assert np.linalg.norm(m.p_world_sensor[-1, 0] - m.p_world_sensor[0, 0]) > 2.0
+    if loop:
+        wrap = np.abs(m.acc[0] - m.acc[-1]).max()
+        assert wrap < np.percentile(np.abs(np.diff(m.acc, axis=0)).max(axis=(1, 2)), 99)
+
+
+def test_fingers_rest_during_the_still_phase():
+    m = suit_motion(CMU, MotionImuParams(still_s=2.0, hands=True, loop=True), rng=np.random.default_rng(7))
+    fingers = [i for i, s in enumerate(m.segments) if s not in BODY_SEGMENTS]
+    np.testing.assert_allclose(m.gyr[25:170][:, fingers], 0.0, atol=1e-4)
+    assert np.abs(m.gyr[400:, fingers]).max() > 1.0  # and move afterwards
+    wrap = np.abs(m.gyr[0] - m.gyr[-1]).max()
+    assert wrap < np.percentile(np.abs(np.diff(m.gyr, axis=0)).max(axis=(1, 2)), 99)
