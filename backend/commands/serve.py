@@ -26,6 +26,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", default=None, help="orientation method of the live pipeline (default imucap)")
     p.add_argument("--demo", action="store_true", help="run the virtual suit (shipped CMU walk, looping) over UDP")
     p.add_argument("--hands", action="store_true", help="with --demo: finger nodes too")
+    p.add_argument("--no-view", action="store_true", help="do not run the 3D view (viser) at /view")
     p.add_argument("--log-level", default="info", help="uvicorn log level (default info)")
     p.set_defaults(func=run)
 
@@ -49,12 +50,12 @@ def build_settings(args: argparse.Namespace):
     return s
 
 
-def url_of(settings) -> str:
+def url_of(settings, path: str = "") -> str:
     host = settings.host
     shown = "127.0.0.1" if host in ("0.0.0.0", "") else ("[::1]" if host == "::" else host)
     if ":" in shown and not shown.startswith("["):
         shown = f"[{shown}]"
-    url = f"http://{shown}:{settings.port}/"
+    url = f"http://{shown}:{settings.port}/{path}"
     return url + (f"?token={settings.token_value}" if settings.token_value else "")
 
 
@@ -69,8 +70,15 @@ def run(args: argparse.Namespace) -> int:
         settings = build_settings(args)
     except ValidationError as exc:
         raise CliError("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())) from None
-    app = create_app(settings)
+    view = None
+    if not getattr(args, "no_view", False):
+        from backend.view_feed import ViewFeed
+
+        view = ViewFeed(settings.height_m, hands=True)
+    app = create_app(settings, viewer=view)
     print(f"imucap server: open {url_of(settings)}", flush=True)
+    if view is not None:
+        print(f"  3D view: {url_of(settings, 'view/body')}  (hands: {url_of(settings, 'view/hand')})", flush=True)
     if settings.host in ("0.0.0.0", "", "::"):
         print("  (listening on all interfaces: use this machine's address on the network, with the token)", flush=True)
     print(f"  gateways: UDP {settings.effective_udp_host}:{settings.udp_port}"

@@ -34,4 +34,5 @@ async def health(ctx: Ctx) -> dict:
         "calibration": {"in_force": ctx.pipeline.calibration is not None, "source": ctx.calibration_source},
         "capture": ctx.capture.status(),
         "playback": None if ctx.playback is None else ctx.playback.status(),
+        "view": ctx.viewer.stats() if ctx.viewer is not None and hasattr(ctx.viewer, "stats") else None,
     }

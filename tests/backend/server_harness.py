@@ -25,7 +25,7 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
 
 
 class Server:
-    def __init__(self, sessions: Path, *, demo: bool = True, token: str | None = None, extra=()):
+    def __init__(self, sessions: Path, *, demo: bool = True, token: str | None = None, view: bool = False, extra=()):
         self.port = free_port()
         self.udp_port = free_port(socket.SOCK_DGRAM)
         self.sessions = sessions
@@ -34,6 +34,8 @@ class Server:
                 str(self.udp_port), "--sessions", str(sessions), *extra]
         if demo:
             args.append("--demo")
+        if not view:
+            args.append("--no-view")
         if token:
             args += ["--token", token]
         env = {**os.environ, "PYTHONPATH": str(ROOT)}

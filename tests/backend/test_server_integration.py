@@ -329,3 +329,34 @@ def test_auth_on_a_real_server_and_no_token_in_logs(tmp_path):
     out = srv.output()
     assert "token=***" in out  # the access log line of the ?token= request, redacted
     assert out.count(token) == 1 and f"open http://127.0.0.1:{srv.port}/?token={token}" in out  # the start-up URL only
+
+
+def test_3d_view_through_the_app_behind_the_token(tmp_path):
+    import urllib.error
+
+    token = "view-token-123456"
+    srv = Server(tmp_path / "sessions", token=token, view=True)
+    try:
+        h = srv.wait_ready()
+        bare = Server.__new__(Server)
+        bare.base, bare.token = srv.base, None
+        with pytest.raises(urllib.error.HTTPError) as e:
+            bare.get("/view/body", raw=True)
+        assert e.value.code == 401
+        page, hdr = srv.get("/view/body", raw=True)  # redirected once to the view's camera, then viser's page
+        assert b"<html" in page.lower() or b"<!doctype" in page.lower()
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end:
+            v = srv.get("/api/health")["view"]
+            if v["drawn"] > 20:
+                break
+            time.sleep(0.3)
+        assert v["running"] and v["source"] == "live" and v["drawn"] > 20 and v["rejected"] == 0
+        print(f"3D view: {v['published']} poses published, {v['drawn']} drawn, mean update {1e3 * v['draw_s_mean']:.2f} ms")
+        with pytest.raises(Exception):  # the relay's WebSocket needs the token too
+            with connect(srv.base.replace("http", "ws") + "/view/body", subprotocols=["viser-v1.1.1"]) as ws:
+                ws.recv(timeout=2)
+    finally:
+        srv.stop()
+    out = srv.output()
+    assert f"3D view: http://127.0.0.1:{srv.port}/view/body?token={token}" in out

@@ -1,0 +1,107 @@
+"""Feeds the 3D view (:class:`backend.viewer.SkeletonViewer`, issue 7) from the server's poses.
+
+This is the object ``imucap serve`` passes as ``create_app(settings, viewer=...)``:
+
+- ``attach``: mounts the view's pages and WebSocket relay (``/view/body``, ``/view/hand``, see
+  ``docs/viewer.md``) on the app, behind the app's token (the auth middleware and, as a second
+  lock, the relay's own dependency);
+- ``start``: starts viser and subscribes to the pose hub: live poses, or the playback's while a
+  playback runs (the trail is cleared when the source changes);
+- poses whose skeleton has fewer segments than the view's (a suit without finger nodes) are
+  expanded: a segment without its own orientation takes its parent's (the fingers follow the
+  hand, as :func:`fusion.node_map.segment_orientations` does), joints from the view's FK.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+
+import numpy as np
+from starlette.requests import HTTPConnection  # at module level: FastAPI resolves the annotation here
+
+log = logging.getLogger("imucap.view")
+
+__all__ = ["ViewFeed"]
+
+
+class ViewFeed:
+    def __init__(self, height_m: float = 1.75, hands: bool = True):
+        from backend.viewer import SkeletonViewer, ViewerParams
+        from fusion.body_model import build_body
+
+        self.skeleton = build_body(height_m, hands=hands)
+        self.viewer = SkeletonViewer(self.skeleton, ViewerParams())
+        self._map: dict[tuple, np.ndarray] = {}
+        self._shown_source: str | None = None
+        self._ctx = None
+        self._unsub = None
+        self.errors = 0
+
+    # ---- the seam ---------------------------------------------------------------------------
+    def attach(self, app, ctx) -> None:
+        from fastapi import HTTPException
+
+        from backend.viser_relay import mount_viewer
+
+        def require_token(conn: HTTPConnection) -> None:
+            ok, _ = ctx.auth.check_scope(conn.scope)
+            if not ok:
+                raise HTTPException(401, "the 3D view needs the server's access token (open the printed URL)")
+
+        mount_viewer(app, self.viewer, require_token)
+        self._ctx = ctx
+
+    async def start(self, ctx) -> None:
+        self._ctx = ctx
+        await asyncio.get_running_loop().run_in_executor(None, self.viewer.start)
+        self._unsub = ctx.poses.subscribe(self.on_pose)
+
+    async def stop(self) -> None:
+        if self._unsub is not None:
+            self._unsub()
+            self._unsub = None
+        await asyncio.get_running_loop().run_in_executor(None, self.viewer.stop)
+
+    # ---- poses -------------------------------------------------------------------------------
+    def _index(self, segments: tuple[str, ...], parents: tuple[int, ...]) -> np.ndarray:
+        """For each view segment, the pose segment whose orientation it takes."""
+        key = (segments, parents)
+        idx = self._map.get(key)
+        if idx is None:
+            pos = {s: i for i, s in enumerate(segments)}
+            sk = self.skeleton
+            idx = np.zeros(len(sk.segments), np.int64)
+            for i, s in enumerate(sk.segments):
+                j = s
+                while j not in pos and sk.parents[sk.index(j)] is not None:
+                    j = sk.parents[sk.index(j)]
+                idx[i] = pos.get(j, 0)
+            self._map[key] = idx
+        return idx
+
+    def on_pose(self, pose) -> None:
+        ctx = self._ctx
+        want = "playback" if ctx is not None and ctx.playback is not None else "live"
+        if pose.source != want:
+            return
+        if want != self._shown_source:
+            self._shown_source = want
+            self.viewer.clear_trail()
+        try:
+            if pose.segments == self.skeleton.segments:
+                self.viewer.publish(pose.q_world_segment, pose.p_world_joint, pose.p_world_root)
+            else:
+                q = pose.q_world_segment[self._index(pose.segments, pose.parents)]
+                self.viewer.publish(q, None, pose.p_world_root)
+        except ValueError as exc:  # a skeleton the view cannot draw: count, never stop the pipeline
+            self.errors += 1
+            if self.errors == 1:
+                log.warning("the 3D view cannot draw this pose: %s", exc)
+
+    def stats(self) -> dict:
+        """The view's counters (``GET /api/health`` -> ``view``)."""
+        import dataclasses
+
+        return {**dataclasses.asdict(self.viewer.stats()), "running": self.viewer.running,
+                "source": self._shown_source, "feed_errors": self.errors}
