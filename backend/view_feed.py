@@ -26,12 +26,13 @@ __all__ = ["ViewFeed"]
 
 
 class ViewFeed:
-    def __init__(self, height_m: float = 1.75, hands: bool = True):
+    def __init__(self, height_m: float = 1.75, hands: bool = True, max_rate_hz: float = 60.0):
         from backend.viewer import SkeletonViewer, ViewerParams
         from fusion.body_model import build_body
 
         self.skeleton = build_body(height_m, hands=hands)
-        self.viewer = SkeletonViewer(self.skeleton, ViewerParams())
+        # 60 scene updates/s: each costs a few ms of Python (GIL) that the pipeline shares
+        self.viewer = SkeletonViewer(self.skeleton, ViewerParams(max_rate_hz=max_rate_hz))
         self._map: dict[tuple, np.ndarray] = {}
         self._shown_source: str | None = None
         self._ctx = None

@@ -41,6 +41,7 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--no-view", action="store_true", help="run the server without the 3D view")
     args = ap.parse_args()
     from websockets.sync.client import connect
 
@@ -50,7 +51,8 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="imucap-bench-"))
     port, udp = free_port(), free_port(socket.SOCK_DGRAM)
     proc = subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--demo", "--port", str(port),
-                             "--udp-port", str(udp), "--sessions", str(tmp / "sessions"), "--log-level", "warning"],
+                             "--udp-port", str(udp), "--sessions", str(tmp / "sessions"), "--log-level", "warning",
+                             *(["--no-view"] if args.no_view else [])],
                             cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{port}"
 
@@ -110,6 +112,7 @@ def main() -> int:
     comp = [len(c) / (max(c) - min(c) + 1) for c in got.values()]
     lat = health["pipeline"]["latency"]
     w = np.asarray(ws_lat[len(ws_lat) // 10:]) * 1e3
+    print(f"3D view: {'off' if args.no_view else health['view']}")
     print(f"recording: {meta['duration_s']:.2f} s, {meta['packets']} packets, {len(got)} nodes")
     print(f"recording completeness: min {100 * min(comp):.3f} %, mean {100 * np.mean(comp):.3f} % "
           f"(distinct counters / counter span per node)")
