@@ -7,6 +7,9 @@ This is the object ``imucap serve`` passes as ``create_app(settings, viewer=...)
   lock, the relay's own dependency);
 - ``start``: starts viser and subscribes to the pose hub: live poses, or the playback's while a
   playback runs (the trail is cleared when the source changes);
+- the view's camera is fixed (URL options), so a figure that walks more than ``recentre_m``
+  (1.5 m) from the middle of the floor is put back there (the trail restarts); None keeps world
+  positions as they are;
 - poses whose skeleton has fewer segments than the view's (a suit without finger nodes) are
   expanded: a segment without its own orientation takes its parent's (the fingers follow the
   hand, as :func:`fusion.node_map.segment_orientations` does), joints from the view's FK.
@@ -26,7 +29,8 @@ __all__ = ["ViewFeed"]
 
 
 class ViewFeed:
-    def __init__(self, height_m: float = 1.75, hands: bool = True, max_rate_hz: float = 60.0):
+    def __init__(self, height_m: float = 1.75, hands: bool = True, max_rate_hz: float = 60.0,
+                 recentre_m: float | None = 1.5):
         from backend.viewer import SkeletonViewer, ViewerParams
         from fusion.body_model import build_body
 
@@ -34,6 +38,8 @@ class ViewFeed:
         # 60 scene updates/s: each costs a few ms of Python (GIL) that the pipeline shares
         self.viewer = SkeletonViewer(self.skeleton, ViewerParams(max_rate_hz=max_rate_hz))
         self._map: dict[tuple, np.ndarray] = {}
+        self.recentre_m = recentre_m
+        self._offset = np.zeros(3)  # subtracted from positions (horizontal only)
         self._shown_source: str | None = None
         self._ctx = None
         self._unsub = None
@@ -86,15 +92,20 @@ class ViewFeed:
         want = "playback" if ctx is not None and ctx.playback is not None else "live"
         if pose.source != want:
             return
+        root = pose.p_world_root
         if want != self._shown_source:
             self._shown_source = want
+            self._offset = np.array([root[0], root[1], 0.0])
+            self.viewer.clear_trail()
+        elif self.recentre_m is not None and np.hypot(*(root[:2] - self._offset[:2])) > self.recentre_m:
+            self._offset = np.array([root[0], root[1], 0.0])
             self.viewer.clear_trail()
         try:
             if pose.segments == self.skeleton.segments:
-                self.viewer.publish(pose.q_world_segment, pose.p_world_joint, pose.p_world_root)
+                self.viewer.publish(pose.q_world_segment, pose.p_world_joint - self._offset, root - self._offset)
             else:
                 q = pose.q_world_segment[self._index(pose.segments, pose.parents)]
-                self.viewer.publish(q, None, pose.p_world_root)
+                self.viewer.publish(q, None, root - self._offset)
         except ValueError as exc:  # a skeleton the view cannot draw: count, never stop the pipeline
             self.errors += 1
             if self.errors == 1:
