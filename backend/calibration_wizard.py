@@ -97,7 +97,9 @@ class CalibrationWizard:
                 self._segments[(gw, n)] = cfg.segment
                 self._rate[(gw, n)] = float(cfg.rate_hz)
 
-    def start_step(self, step: str, duration_s: float | None) -> dict:
+    def start_step(self, step: str, duration_s: float | None, lead_s: float = 0.0) -> dict:
+        """Start the window of ``step``, ``lead_s`` s from now on the sample clock (the demo suit
+        needs a moment to switch to the action)."""
         if step not in STEPS:
             raise ValueError(f"unknown step {step!r}; the steps are {', '.join(STEPS)}")
         if self.state != "capturing":
@@ -110,8 +112,9 @@ class CalibrationWizard:
         if not 0.5 <= d <= 120:
             raise ValueError(f"duration_s must be between 0.5 and 120 s, got {d}")
         self.result = None
-        self.steps[step] = {"step": step, "state": "capturing", "duration_s": d, "t_start": self.t_latest,
-                            "t_end": self.t_latest + d, "progress": 0.0, "instruction": INSTRUCTIONS[step],
+        t0 = self.t_latest + max(0.0, float(lead_s))
+        self.steps[step] = {"step": step, "state": "capturing", "duration_s": d, "t_start": t0,
+                            "t_end": t0 + d, "progress": 0.0, "instruction": INSTRUCTIONS[step],
                             "quality": None, "refused": None}
         self.current = step
         return self.public_step(step)

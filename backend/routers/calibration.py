@@ -61,13 +61,24 @@ async def start(body: CalibrationStart, ctx: Ctx) -> dict:
     return ctx.wizard.status()
 
 
+#: with the demo suit, a step's window opens this long after the suit is told to perform it
+#: (it generates 1 s ahead and blends into the action over 1 s)
+DEMO_LEAD_S = 2.5
+
+
 @router.post("/step/{step}", status_code=202)
 async def step(step: str, body: StepRequest, ctx: Ctx) -> dict:
+    """Start a step's capture window. With ``--demo`` the virtual actor performs the step."""
     if step not in STEPS:
         raise HTTPException(404, f"unknown step {step!r}; the steps are {', '.join(STEPS)}")
     ctx.wizard.set_configs(ctx.ingest.configs())
+    lead = 0.0
+    suit = getattr(ctx.suit_runner, "suit", None)
+    if suit is not None and hasattr(suit, "perform") and ctx.wizard.state == "capturing" and ctx.wizard.current is None:
+        suit.perform(step)
+        lead = DEMO_LEAD_S
     try:
-        return ctx.wizard.start_step(step, body.duration_s)
+        return ctx.wizard.start_step(step, body.duration_s, lead_s=lead)
     except WizardError as exc:
         raise HTTPException(409, str(exc)) from None
     except ValueError as exc:

@@ -360,3 +360,41 @@ def test_3d_view_through_the_app_behind_the_token(tmp_path):
         srv.stop()
     out = srv.output()
     assert f"3D view: http://127.0.0.1:{srv.port}/view/body?token={token}" in out
+
+
+def test_calibration_wizard_with_the_demo_suit_performing(tmp_path):
+    """The demo actor performs each step the wizard asks for; still + N-pose with the facing given
+    find every node's mounting (the suit knows the truth)."""
+    srv = Server(tmp_path / "sessions")
+    try:
+        srv.wait_ready()
+        status, st = srv.post("/api/calibration/start", {"name": "demo calibration", "facing_deg": 0})
+        assert status == 201
+        for step in ("still", "npose"):
+            status, _ = srv.post(f"/api/calibration/step/{step}", {"duration_s": 3})
+            assert status == 202
+            t_end = time.monotonic() + 30
+            while time.monotonic() < t_end:
+                s = srv.get(f"/api/calibration/step/{step}")
+                if s["state"] != "capturing":
+                    break
+                time.sleep(0.3)
+            assert s["state"] == "done", s
+        status, res = srv.post("/api/calibration/result")
+        assert status == 200
+        from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+        from fusion import quaternion as qt
+        from fusion.calibration import CalibrationResult
+
+        suit = VirtualSuit.from_bvh(DEMO_MOTION, SuitParams(rate_hz=100, loop=True, seed=1))  # the server's demo suit
+        cal = CalibrationResult.from_dict(res["calibration"])
+        truth = dict(zip(suit.motion.segments, suit.motion.q_segment_sensor))
+        err = np.rad2deg([qt.angle_between(cal.q_segment_sensor[i], truth[s]) for i, s in enumerate(cal.segments)])
+        print(f"demo wizard (still + N-pose, facing given): mounting error median {np.median(err):.2f} deg, "
+              f"max {np.max(err):.2f} deg")
+        assert np.median(err) < 5.0
+        status, acc = srv.post("/api/calibration/accept")
+        assert status == 200 and acc["state"] == "accepted"
+        assert srv.get("/api/health")["calibration"]["source"].startswith("calibration session")
+    finally:
+        srv.stop()
