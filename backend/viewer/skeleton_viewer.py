@@ -212,6 +212,7 @@ class SkeletonViewer:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._pending: _Pending | None = None
+        self._drawing = False  # a pose was taken from _pending and is being drawn
         self._stats = ViewerStats()
         self._handles: _Handles | None = None
         self._show_axes = params.show_axes
@@ -376,7 +377,7 @@ class SkeletonViewer:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             with self._lock:
-                if self._stats.drawn >= n and self._pending is None:
+                if self._stats.drawn >= n and self._pending is None and not self._drawing:
                     return True
             time.sleep(0.002)
         return False
@@ -549,6 +550,7 @@ class SkeletonViewer:
             with self._lock:
                 pose, self._pending = self._pending, None
                 self._wake.clear()
+                self._drawing = pose is not None
             if pose is None:
                 continue
             last = time.monotonic()
@@ -558,11 +560,13 @@ class SkeletonViewer:
             except Exception as exc:  # noqa: BLE001 - a bad update must not end the viewer
                 log.exception("viewer update failed")
                 with self._lock:
+                    self._drawing = False
                     self._stats.errors += 1
                     self._stats.last_error = f"{type(exc).__name__}: {exc}"
                 continue
             dt = time.monotonic() - last
             with self._lock:
+                self._drawing = False
                 s = self._stats
                 s.drawn += 1
                 s.draw_s_last = dt
