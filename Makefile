@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test test-fast bench clean
+.PHONY: setup demo test test-fast bench clean numba-cache
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -14,15 +14,24 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# numba's on-disk cache (fusion/__pycache__/*.nbi, *.nbc) does not notice an edit to a
+# function that a cached kernel calls from another module: drop it when any fusion source
+# changed since it was made
+NUMBA_SRC := $(VENV)/.numba-sources
+numba-cache: $(STAMP)
+	@h=$$(cat fusion/*.py | sha1sum); \
+	if [ "$$h" != "$$(cat $(NUMBA_SRC) 2>/dev/null)" ]; then \
+		find fusion -name '*.nbi' -delete -o -name '*.nbc' -delete; echo "$$h" > $(NUMBA_SRC); fi
+
 ## the main job
-demo: $(STAMP)
+demo: $(STAMP) numba-cache
 	$(VENV)/bin/imucap serve --demo
 
 ## the whole test suite
-test: $(STAMP)
+test: $(STAMP) numba-cache
 	$(PY) -m pytest -q
 
-bench: $(STAMP)
+bench: $(STAMP) numba-cache
 	$(PY) benchmarks/orientation_accuracy.py
 	$(PY) benchmarks/orientation_speed.py
 	$(PY) benchmarks/displacement_footshoe.py
