@@ -43,24 +43,24 @@ def first_order_gain(tau: float, dt: float) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def butter2_step(x: float, state: np.ndarray, i: int, c: np.ndarray) -> float:
-    """One step of the filter with coefficients ``c``; ``state[i:i+2]`` holds its memory."""
-    y = c[0] * x + state[i]
-    state[i] = c[1] * x - c[3] * y + state[i + 1]
-    state[i + 1] = c[2] * x - c[4] * y
+def butter2_step(x: float, state: np.ndarray, i: int, c: np.ndarray, ci: int = 0) -> float:
+    """One step of the filter with coefficients ``c[ci:ci+5]``; ``state[i:i+2]`` holds its memory."""
+    y = c[ci] * x + state[i]
+    state[i] = c[ci + 1] * x - c[ci + 3] * y + state[i + 1]
+    state[i + 1] = c[ci + 2] * x - c[ci + 4] * y
     return y
 
 
 @njit(cache=True, error_model="numpy")
-def butter2_init_state(y0: float, state: np.ndarray, i: int, c: np.ndarray) -> None:
+def butter2_init_state(y0: float, state: np.ndarray, i: int, c: np.ndarray, ci: int = 0) -> None:
     """Set ``state[i:i+2]`` to a filter at rest with constant input and output ``y0``."""
-    state[i] = y0 * (1.0 - c[0])
-    state[i + 1] = y0 * (c[2] - c[4])
+    state[i] = y0 * (1.0 - c[ci])
+    state[i + 1] = y0 * (c[ci + 2] - c[ci + 4])
 
 
 @njit(cache=True, error_model="numpy")
 def butter2_retime(state: np.ndarray, i: int, y: float, b0_old: float, a1_old: float, a2_old: float,
-                   c_new: np.ndarray, dt_ratio: float) -> None:
+                   c_new: np.ndarray, dt_ratio: float, ci: int = 0) -> None:
     """Carry the memory ``state[i:i+2]`` over to new coefficients ``c_new`` when the sample
     time changes (a lost sample, irregular timestamps), keeping the output ``y`` and its slope.
 
@@ -69,7 +69,8 @@ def butter2_retime(state: np.ndarray, i: int, y: float, b0_old: float, a1_old: f
     the accelerometer low-pass of the imucap filter wander). From the old memory, the last
     input ``x = (s2 + a2 y) / b0`` is exact; the previous output follows assuming the input
     before it was the same; the previous output is then moved along the slope by
-    ``dt_ratio = dt_new / dt_old``, and the memory rebuilt with the new coefficients. A filter
+    ``dt_ratio = dt_new / dt_old``, and the memory rebuilt with the new coefficients
+    ``c_new[ci:ci+5]``. A filter
     at rest stays exactly at rest.
     """
     s1 = state[i]
@@ -77,6 +78,6 @@ def butter2_retime(state: np.ndarray, i: int, y: float, b0_old: float, a1_old: f
     bx = s2 + a2_old * y  # b0_old * x_last
     y_prev = (3.0 * bx - a1_old * y - s1) / a2_old
     y_prev = y - (y - y_prev) * dt_ratio
-    bx_new = bx * (c_new[0] / b0_old)
-    state[i] = 3.0 * bx_new - c_new[3] * y - c_new[4] * y_prev
-    state[i + 1] = bx_new - c_new[4] * y
+    bx_new = bx * (c_new[ci] / b0_old)
+    state[i] = 3.0 * bx_new - c_new[ci + 3] * y - c_new[ci + 4] * y_prev
+    state[i + 1] = bx_new - c_new[ci + 4] * y

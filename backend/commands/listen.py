@@ -8,6 +8,7 @@ import asyncio
 import json
 import sys
 import time
+from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -21,9 +22,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--can", metavar="INTERFACE[:CHANNEL]", help="python-can interface and channel")
     p.add_argument("--host", default="0.0.0.0", help="UDP address to bind (default 0.0.0.0)")
     p.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (default 1000000)")
+    p.add_argument("--can-option", action="append", metavar="KEY=VALUE",
+                   help="extra python-can interface option, repeatable (e.g. tty_baudrate=2000000, data_bitrate=2000000)")
     p.add_argument("--fd", action="store_true", help="open the CAN bus in FD mode")
     p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end instead of tables")
+    p.add_argument("--record", type=Path, metavar="FILE.imuraw", default=None,
+                   help="also record every packet as received (imucap raw file, re-playable)")
     p.set_defaults(func=run)
 
 
@@ -47,13 +52,21 @@ def format_table(snap: dict) -> str:
 
 async def _listen(args) -> dict:
     from backend.ingest import CanSource, Ingest, UdpSource, parse_can_spec
+    from backend.ingest.can_source import parse_can_options
 
     ingest = Ingest()
+    writer = None
+    if args.record is not None:
+        from backend.ingest import RawWriter
+
+        writer = RawWriter(args.record)
+        ingest.add_raw_listener(writer)
     if args.udp is not None:
         source = UdpSource(ingest, args.host, args.udp)
     else:
         iface, channel = parse_can_spec(args.can)
-        source = CanSource(ingest, iface, channel, bitrate=args.bitrate, fd=args.fd)
+        source = CanSource(ingest, iface, channel, bitrate=None if iface == "virtual" else args.bitrate, fd=args.fd,
+                           bus_options=parse_can_options(args.can_option))
     await source.start()
     t_end = None if args.seconds is None else time.monotonic() + args.seconds
     try:
@@ -61,8 +74,12 @@ async def _listen(args) -> dict:
             await asyncio.sleep(1.0 if t_end is None else max(0.0, min(1.0, t_end - time.monotonic())))
             if not args.json:
                 print(format_table(ingest.stats.snapshot()), end="\n\n", flush=True)
+            if writer is not None:
+                writer.flush()
     finally:
         await source.stop()
+        if writer is not None:
+            writer.close()
     return ingest.stats.snapshot()
 
 
@@ -71,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seconds is not None and args.seconds <= 0:
         raise CliError("--seconds must be positive")
+    if args.record is not None and not args.record.parent.is_dir():
+        raise CliError(f"folder of --record {args.record.parent} does not exist")
     try:
         snap = asyncio.run(_listen(args))
     except (OSError, ValueError) as exc:

@@ -26,7 +26,7 @@ from backend.can_codec import ClassicAssembler, Kind
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, SampleBatch
 from backend.ingest.stats import IngestStats, RateLimitedLog
 from backend.ingest.timing import NodeTimelines, ReorderBuffer, TimingParams
-from backend.protocol import SAMPLE_DTYPE, DecodeError, MsgType, NodeConfig, Reason, Status
+from backend.protocol import DecodeError, MsgType, NodeConfig, Reason, Status
 from backend.udp_codec import Datagram, decode_datagram
 
 __all__ = ["IngestParams", "Ingest", "SampleListener", "RawListener"]
@@ -51,11 +51,15 @@ class IngestParams:
         hello (re-sent every second by the gateway) arrives. Its ``node`` field is ignored.
     log_interval_s : float
         At most one log line per reason every this many seconds (default 5).
+    max_gateways : int
+        Gateways (UDP gateway ids and CAN sources) tracked at most (default 32); packets of
+        further ones are dropped as ``too_many_gateways``, so forged ids cannot exhaust memory.
     """
 
     timing: TimingParams = TimingParams()
     assume_config: NodeConfig | None = None
     log_interval_s: float = 5.0
+    max_gateways: int = 32
 
 
 class _Gateway:
@@ -132,10 +136,13 @@ class Ingest:
             self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
             return
         except Exception as exc:  # a decoder bug must not stop ingest either
-            self._bad(DecodeError(Reason.BAD_LENGTH, f"decoder error {exc!r}"))
+            self._bad(DecodeError(Reason.DECODER_ERROR, repr(exc)))
+            return
+        gw = self._gateway(dg.gateway_id)
+        if gw is None:
+            self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
             return
         self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, True))
-        gw = self._gateway(dg.gateway_id)
         # a gateway that rebooted restarts its clock and its sequence numbers
         jump_us = self.params.timing.clock_jump_s * 1e6
         restart = gw.last_time_us is not None and dg.gateway_time_us + jump_us < gw.last_time_us and (
@@ -164,7 +171,8 @@ class Ingest:
         now = time.time() if recv_time is None else recv_time
         self.stats.packets += 1
         self.stats.bytes += len(data)
-        raw = RawPacket(RAW_CAN_FD if is_fd else RAW_CAN, now, bytes(data), int(arbitration_id), True)
+        raw = RawPacket(RAW_CAN_FD if is_fd else RAW_CAN, now, bytes(data), int(arbitration_id) & 0xFFFFFFFF, True,
+                        gateway_id & 0xFFFF)
         try:
             d = can_codec.decode_frame(
                 int(arbitration_id), data, is_extended_id=is_extended_id,
@@ -172,17 +180,20 @@ class Ingest:
             )
         except DecodeError as exc:
             self._bad(exc)
-            self._tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False))
+            self._tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False, raw.channel))
             if exc.reason is not Reason.BAD_FRAME and 0 <= arbitration_id <= 0x7FF:
                 c = self.stats.gateway(gateway_id)
                 c.bad[int(arbitration_id) & 0x3F] += 1
                 c.seen[int(arbitration_id) & 0x3F] = True
             return
         except Exception as exc:
-            self._bad(DecodeError(Reason.BAD_LENGTH, f"decoder error {exc!r}"))
+            self._bad(DecodeError(Reason.DECODER_ERROR, repr(exc)))
+            return
+        gw = self._gateway(gateway_id)
+        if gw is None:
+            self._tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False, raw.channel))
             return
         self._tap(raw)
-        gw = self._gateway(gateway_id)
         if d.kind is Kind.CONFIG:
             self._set_config(gw, d.value)
         elif d.kind in (Kind.ACC, Kind.GYR, Kind.MAG):
@@ -215,10 +226,19 @@ class Ingest:
                 self._process_datagram(gw, item, now, "udp")
         self._sync_gateway_counters()
 
+    def next_flush_due(self) -> float | None:
+        """The receive-clock time at which :meth:`flush` has work (a held datagram), or None."""
+        dues = [d for gw in self._gateways.values() if (d := gw.reorder.due()) is not None]
+        return min(dues) if dues else None
+
     # ---- internals -------------------------------------------------------------------------
-    def _gateway(self, gateway_id: int) -> _Gateway:
+    def _gateway(self, gateway_id: int) -> _Gateway | None:
+        """The gateway's state (created on first contact); None, counted, beyond the limit."""
         gw = self._gateways.get(gateway_id)
         if gw is None:
+            if len(self._gateways) >= self.params.max_gateways:
+                self._bad(DecodeError(Reason.TOO_MANY_GATEWAYS, f"gateway {gateway_id}"))
+                return None
             gw = self._gateways[gateway_id] = _Gateway(gateway_id, self.params)
         return gw
 
