@@ -23,7 +23,7 @@ def motion():
 
 
 def _error(motion, params):
-    suit = VirtualSuit(motion, SuitParams(rate_hz=100, loop=True, jitter_s=0.0, seed=3))
+    suit = VirtualSuit(motion, SuitParams(rate_hz=100, loop=True, jitter_s=0.0, seed=3, record_truth=True))
     run = run_through_relay(suit, params, duration_s=DURATION_S, speed=10.0, ingest_params=TIMING)
     per_node = run.per_node(suit.n_nodes)
     q = fuse_delivered(per_node, suit.n_nodes, 100.0)
@@ -41,7 +41,7 @@ def lossless(motion):
 
 BURSTY_SHORTFALL = pytest.mark.xfail(
     strict=True,
-    reason="target not met for bursty loss: ~3x the lossless error (gyro rotation in 20-200 ms holes "
+    reason="target not met for bursty loss: ~2x the lossless error (gyro rotation in 20-200 ms holes "
            "is unknown; docs/reliability.md). Deterministic seeds: an XPASS means it got fixed.")
 
 
