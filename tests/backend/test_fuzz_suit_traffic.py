@@ -1,4 +1,5 @@
-"""Fuzzing the running ingest: random and mutated datagrams and CAN frames, interleaved with a
+"""Fuzzing the running ingest with a real suit's traffic (complements test_ingest_fuzz.py): random
+and mutated datagrams and CAN frames, interleaved with a
 suit's valid traffic. No exception escapes, every bad packet is counted once under the reason
 the codec gives, and the valid traffic still arrives complete.
 
