@@ -85,15 +85,16 @@ async def _udp_run(ingest: Ingest, datagrams) -> float:
     await src.start()
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     tx.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 * 1024 * 1024)
+    p0 = ingest.stats.packets  # the CAN frames already fed
     t0 = time.perf_counter()
     for i, d in enumerate(datagrams):
         tx.sendto(d, src.address)
         if i % 200 == 199:  # let the loop read, so the socket buffer never overflows
             await asyncio.sleep(0)
-            while ingest.stats.packets < i - 2000:
+            while ingest.stats.packets - p0 < i - 2000:
                 await asyncio.sleep(0.001)
     deadline = time.monotonic() + 10
-    while ingest.stats.packets < len(datagrams) and time.monotonic() < deadline:
+    while ingest.stats.packets - p0 < len(datagrams) and time.monotonic() < deadline:
         await asyncio.sleep(0.01)
     dt = time.perf_counter() - t0
     tx.close()
