@@ -18,12 +18,13 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import re
 import time
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fastapi import FastAPI
+from fastapi import FastAPI, HTTPException
 from fastapi.responses import FileResponse, JSONResponse
 
 from backend.auth import AuthMiddleware, BodyLimitMiddleware, TokenAuth, install_log_redaction
@@ -33,6 +34,7 @@ __all__ = ["create_app", "ServerContext"]
 
 log = logging.getLogger("imucap.server")
 
+PAGE_NAME = re.compile(r"[a-z0-9_-]+\.(html|css|js|svg|png|ico)")
 STATIC = Path(__file__).resolve().parents[1] / "frontend_static"
 CURRENT_CALIBRATION = "calibration_current.json"
 
@@ -181,6 +183,14 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
 
     if viewer is not None and hasattr(viewer, "attach"):
         viewer.attach(app, app.state.ctx)
+
+    @app.get("/{name}", include_in_schema=False)
+    def static_page(name: str):
+        """The browser pages and their assets (``frontend_static/``, flat); after the viewer's routes."""
+        page = STATIC / name
+        if PAGE_NAME.fullmatch(name) and page.is_file():
+            return FileResponse(page, headers={"Cache-Control": "no-cache"})
+        raise HTTPException(404, f"no page {name!r}; start at /")
     if settings.cors_origins:
         from fastapi.middleware.cors import CORSMiddleware
 
