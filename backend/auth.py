@@ -71,6 +71,17 @@ class TokenAuth:
         return False, False
 
 
+_HTML_401 = """<!doctype html><html lang="en"><head><meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1"><title>imucap: token needed</title>
+<style>body{font:18px/1.5 system-ui,sans-serif;max-width:36em;margin:3em auto;padding:0 1em;color:#222}
+code{background:#eee;padding:.1em .3em;border-radius:3px}</style></head><body id="token-needed">
+<h1>imucap needs its access token</h1>
+<p>This server was started with an access token. Open the address it printed when it started, the
+one ending in <code>?token=...</code>, once in this browser; after that every page works without it.</p>
+<p>Lost it? Restart the server with <code>imucap serve --token YOUR-TOKEN</code> and open
+<code>http://THIS-ADDRESS/?token=YOUR-TOKEN</code>.</p></body></html>"""
+
+
 class AuthMiddleware:
     """ASGI middleware: 401 (HTTP) or a refused handshake (WebSocket, code 4401) without the token."""
 
@@ -86,10 +97,15 @@ class AuthMiddleware:
             if scope["type"] == "websocket":
                 await send({"type": "websocket.close", "code": 4401, "reason": "token required"})
                 return
-            body = json.dumps({"detail": "this server needs its access token: open the URL printed at "
-                               "start-up (with ?token=...), or send 'Authorization: Bearer <token>'"}).encode()
+            message = ("this server needs its access token: open the URL printed at "
+                       "start-up (with ?token=...), or send 'Authorization: Bearer <token>'")
+            accept = next((v for k, v in scope.get("headers", []) if k.lower() == b"accept"), b"")
+            if b"text/html" in accept:  # a person with a browser: a page, not JSON
+                body, ctype = _HTML_401.encode(), b"text/html; charset=utf-8"
+            else:
+                body, ctype = json.dumps({"detail": message}).encode(), b"application/json"
             await send({"type": "http.response.start", "status": 401,
-                        "headers": [(b"content-type", b"application/json"), (b"www-authenticate", b"Bearer"),
+                        "headers": [(b"content-type", ctype), (b"www-authenticate", b"Bearer"),
                                     (b"content-length", str(len(body)).encode())]})
             await send({"type": "http.response.body", "body": body})
             return
