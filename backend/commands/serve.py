@@ -63,13 +63,14 @@ def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from backend.app import create_app
+    from backend.app_viewer import AppViewer
     from backend.cli import CliError
 
     try:
         settings = build_settings(args)
     except ValidationError as exc:
         raise CliError("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())) from None
-    app = create_app(settings)
+    app = create_app(settings, viewer=AppViewer())
     print(f"imucap server: open {url_of(settings)}", flush=True)
     if settings.host in ("0.0.0.0", "", "::"):
         print("  (listening on all interfaces: use this machine's address on the network, with the token)", flush=True)

@@ -1,0 +1,104 @@
+"""Glue between the server and the 3D view: ``create_app(settings, viewer=AppViewer())``.
+
+- ``attach``: mounts the viser relay (``/view/body``, ``/view/hand``) behind the app's token
+  middleware;
+- ``start``: starts the :class:`~backend.viewer.SkeletonViewer` and feeds it every pose of the
+  app's :class:`~backend.poses.PoseHub`: the live poses, or the playback's while one plays;
+- with the demo suit, each calibration wizard step makes the virtual actor perform it
+  (``VirtualSuit.perform``: still, rotate, npose, tpose, walk), so the wizard runs without hardware.
+
+The viewer's skeleton has fingers (the hand view needs them); segments the pose does not carry
+(fingers without finger nodes) follow their parent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+
+import numpy as np
+
+__all__ = ["AppViewer"]
+
+log = logging.getLogger("imucap.viewer")
+
+#: demo suit: the wizard's capture window opens this much later than asked (the suit generates
+#: 1 s ahead and blends into each action over 1 s)
+DEMO_LEAD_S = 2.5
+
+
+class AppViewer:
+    def __init__(self):
+        self.viewer = None
+        self.ctx = None
+        self._unsubscribe = None
+        self._map_key = None
+        self._index: np.ndarray | None = None
+        self._source = "live"
+
+    # ---- seam of backend.app ----------------------------------------------------------------
+    def attach(self, app, ctx) -> None:
+        from backend.viewer import SkeletonViewer
+        from backend.viser_relay import mount_viewer
+        from fusion.body_model import build_body
+
+        self.ctx = ctx
+        self.viewer = SkeletonViewer(build_body(ctx.settings.height_m, hands=True))
+        mount_viewer(app, self.viewer)  # the app's AuthMiddleware guards these routes too
+
+    async def start(self, ctx) -> None:
+        self.ctx = ctx
+        await asyncio.get_running_loop().run_in_executor(None, self.viewer.start)
+        self._unsubscribe = ctx.poses.subscribe(self._on_pose)
+        if ctx.suit_runner is not None and ctx.wizard is not None:
+            self._follow_wizard(ctx.wizard, ctx.suit_runner.suit)
+
+    async def stop(self) -> None:
+        if self._unsubscribe is not None:
+            self._unsubscribe()
+            self._unsubscribe = None
+        if self.viewer is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self.viewer.stop)
+
+    # ---- poses -> scene -----------------------------------------------------------------------
+    def _on_pose(self, pose) -> None:
+        pb = self.ctx.playback
+        want = "playback" if pb is not None and not pb.status().get("done") else "live"
+        if pose.source != want:
+            return
+        if want != self._source:
+            self._source = want
+            self.viewer.clear_trail()
+        key = (pose.segments, pose.parents)
+        if key != self._map_key:
+            self._index = self._mapping(pose.segments)
+            self._map_key = key
+        sk = self.viewer.skeleton
+        q = np.empty((len(sk.segments), 4))
+        for i, j in enumerate(self._index):
+            q[i] = pose.q_world_segment[j] if j >= 0 else q[sk.parents[i]] if sk.parents[i] >= 0 else (1, 0, 0, 0)
+        self.viewer.publish(q, None, np.asarray(pose.p_world_root, dtype=float))
+
+    def _mapping(self, segments) -> np.ndarray:
+        """For each viewer segment, its index in the pose (-1: follow the parent)."""
+        at = {s: i for i, s in enumerate(segments)}
+        return np.array([at.get(s, -1) for s in self.viewer.skeleton.segments])
+
+    # ---- the demo actor follows the wizard ------------------------------------------------------
+    @staticmethod
+    def _follow_wizard(wizard, suit) -> None:
+        start_step = wizard.start_step
+
+        def start_and_perform(step: str, duration_s):
+            out = start_step(step, duration_s)
+            st = wizard.steps.get(step)
+            if st is not None:  # the actor needs about 2 s to get there: the window opens then
+                st["t_start"] += DEMO_LEAD_S
+                st["t_end"] += DEMO_LEAD_S
+            try:
+                suit.perform(step)
+            except Exception:  # noqa: BLE001 - the demo actor is a convenience, never a failure
+                log.exception("the demo suit cannot perform %r", step)
+            return out
+
+        wizard.start_step = start_and_perform
