@@ -1,0 +1,59 @@
+"use strict";
+// Dashboard: every node (segment, rate, loss, battery, calibration, quiet warning) and ingest totals.
+(() => {
+  const { api, live, el, fmt, show } = imucap;
+  let health = null;
+
+  function nodeCard(n) {
+    const bat = n.status && n.status.battery_mv ? (n.status.battery_mv / 1000).toFixed(2) + " V" : "battery ?";
+    const temp = n.status && n.status.temperature_c !== undefined ? fmt.num(n.status.temperature_c, 0) + " \u00b0C" : "";
+    const lossy = n.loss > 0.02;
+    const state = n.quiet ? el("span", { class: "pill bad" }, "quiet " + (n.silent_s === null ? "" : fmt.num(n.silent_s, 0) + " s"))
+      : lossy ? el("span", { class: "pill warn" }, "lossy") : el("span", { class: "pill ok" }, "ok");
+    return el("div", { class: "node" + (n.quiet ? " quiet" : lossy ? " lossy" : ""), "data-segment": n.segment || "",
+      "data-node": `${n.gateway_id}:${n.node}` },
+      el("div", { class: "row" }, el("span", { class: "seg grow" }, n.segment || "(no segment)"), state),
+      el("div", { class: "meta" }, `node ${n.gateway_id}:${n.node} \u00b7 ${fmt.num(n.rate_hz, 1)} Hz`),
+      el("div", { class: "meta" }, `loss ${fmt.pct(n.loss)} \u00b7 ${bat}${temp ? " \u00b7 " + temp : ""}`),
+      el("div", { class: "meta" }, n.calibrated ? "calibrated" : el("span", { class: "pill warn" }, "not calibrated"),
+        n.in_skeleton ? "" : " \u00b7 not in the skeleton", n.saturated ? ` \u00b7 saturated ${n.saturated}` : ""));
+  }
+
+  function renderNodes(nodes) {
+    const box = document.getElementById("nodes");
+    document.getElementById("node-count").textContent = nodes.length ? `(${nodes.length})` : "";
+    if (!nodes.length) { box.replaceChildren(el("p", { class: "muted" }, "No node has sent anything yet: switch the suit on (or start the server with --demo).")); return; }
+    box.replaceChildren(...nodes.map(nodeCard));
+    const quiet = nodes.filter(n => n.quiet);
+    const w = document.getElementById("quiet-warning");
+    w.hidden = quiet.length === 0;
+    w.textContent = quiet.length ? `${quiet.length} node(s) went quiet: ${quiet.map(n => n.segment || n.node).join(", ")}. ` +
+      "Check their battery and cable; they come back by themselves when they send again." : "";
+  }
+
+  function stat(k, v) { return el("div", { class: "stat" }, el("div", { class: "v" }, v), el("div", { class: "k" }, k)); }
+
+  function renderTotals(h, latency) {
+    if (!h) return;
+    const i = h.ingest, p = h.pipeline, lat = latency || p.latency;
+    document.getElementById("totals").replaceChildren(
+      stat("packets", i.packets.toLocaleString()), stat("samples", i.samples.toLocaleString()),
+      stat("lost samples", i.lost.toLocaleString()), stat("bad packets", i.bad_packets.toLocaleString()),
+      stat("poses", p.poses.toLocaleString()), stat("pose latency (median)", fmt.num(lat && lat.median_ms, 1) + " ms"),
+      stat("UDP port", h.udp ? h.udp.port : "-"), stat("uptime", fmt.dur(h.uptime_s)));
+    document.getElementById("calibration-line").textContent =
+      (h.calibration.in_force ? "Calibration in force: " + (h.calibration.source || "yes") : "No calibration in force: run the calibration wizard.") +
+      (h.capture && h.capture.active ? ` \u00b7 ${h.capture.kind} running` : "") + (h.demo ? " \u00b7 demo suit" : "");
+  }
+
+  async function refreshHealth() {
+    try { health = await api("/api/health"); renderTotals(health); } catch (e) { if (e.status !== 401) show("message", "error", e.message); }
+  }
+
+  document.addEventListener("DOMContentLoaded", async () => {
+    try { renderNodes(await api("/api/nodes")); } catch (e) { if (e.status !== 401) show("message", "error", e.message); return; }
+    refreshHealth();
+    setInterval(refreshHealth, 2000);
+    live({ rate: 0.5 }, { status: m => { renderNodes(m.nodes); if (health) renderTotals(health, m.latency); } });
+  });
+})();
