@@ -1,0 +1,138 @@
+"use strict";
+// Sessions: list (kind, date, duration, size), play back (scrubber, speed), downloads, reprocess, delete.
+(() => {
+  const { api, el, fmt, show } = imucap;
+  const $ = id => document.getElementById(id);
+  let sessions = [], playing = null, scrubbing = false, poll = null;
+
+  function stateBadge(s) {
+    const cls = s.state === "complete" ? "ok" : s.state === "recording" || s.state === "calibrating" ? "warn" : "bad";
+    return s.state === "complete" ? "" : el("span", { class: "pill " + cls, title: s.error || "" }, s.state);
+  }
+
+  function row(s) {
+    const busy = s.state === "recording" || s.state === "calibrating";
+    const dl = ["bvh", "csv", "raw", "json", "zip"].map(f =>
+      el("a", { class: "button", href: `/api/sessions/${s.id}/download/${f}`, download: "", "data-format": f,
+        title: `download ${f}` }, f.toUpperCase()));
+    return el("tr", { id: "s-" + s.id, "data-id": s.id },
+      el("td", {}, el("strong", {}, s.name), " ", stateBadge(s), el("div", { class: "small muted" }, s.id,
+        s.parent ? ` \u00b7 from ${s.parent} (${s.fusion && s.fusion.method})` : "",
+        s.markers && s.markers.length ? ` \u00b7 ${s.markers.length} marker(s)` : "",
+        s.kind === "calibration" ? (s.accepted ? " \u00b7 accepted" : " \u00b7 not accepted") : "")),
+      el("td", {}, s.kind),
+      el("td", {}, fmt.date(s.created)),
+      el("td", { class: "num" }, fmt.dur(s.duration_s)),
+      el("td", { class: "num" }, fmt.bytes(s.size_bytes)),
+      el("td", {}, el("div", { class: "actions" },
+        el("button", { class: "primary", "data-action": "play", disabled: busy, onclick: () => play(s) }, "\u25B6 Play"),
+        el("a", { class: "button", href: `angles.html?id=${encodeURIComponent(s.id)}`, "data-action": "angles" }, "Angles"),
+        ...(busy ? [] : dl),
+        el("button", { "data-action": "reprocess", disabled: busy, onclick: () => reprocess(s) }, "Reprocess"),
+        el("button", { "data-action": "delete", disabled: busy, onclick: () => del(s) }, "Delete"))));
+  }
+
+  async function load() {
+    try { sessions = await api("/api/sessions"); } catch (e) { if (e.status !== 401) show("message", "error", e.message); return; }
+    $("rows").replaceChildren(...(sessions.length ? sessions.map(row) :
+      [el("tr", {}, el("td", { colspan: 6, class: "muted" }, "No sessions yet: make one on the Record page."))]));
+    const h = location.hash.slice(1);
+    if (h && $("s-" + h)) { $("s-" + h).style.background = "#eaf2ff"; $("s-" + h).scrollIntoView({ block: "center" }); }
+  }
+
+  function del(s) {
+    $("del-name").textContent = `"${s.name}" (${s.id})`;
+    const d = $("confirm-delete");
+    d.returnValue = "";
+    d.onclose = async () => {
+      if (d.returnValue !== "delete") return;
+      try { await api(`/api/sessions/${s.id}`, { method: "DELETE" }); show("message", "ok", `Deleted "${s.name}".`); }
+      catch (e) { show("message", "error", e.message); }
+      load();
+    };
+    d.showModal();
+  }
+
+  function reprocess(s) {
+    $("rp-name").textContent = `"${s.name}"`;
+    const cal = $("rp-cal");
+    cal.replaceChildren(el("option", { value: "" }, "the session's own"),
+      ...sessions.filter(c => c.kind === "calibration" && c.accepted).map(c => el("option", { value: c.id }, `${c.name} (${fmt.date(c.created)})`)));
+    const d = $("reprocess");
+    d.returnValue = "";
+    d.onclose = async () => {
+      if (d.returnValue !== "go") return;
+      const body = { method: $("rp-method").value };
+      if (cal.value) body.calibration_session = cal.value;
+      try {
+        const n = await api(`/api/sessions/${s.id}/reprocess`, { method: "POST", body });
+        show("message", "ok", `Made "${n.name}" (${n.id}); the original is unchanged.`);
+        location.hash = n.id;
+      } catch (e) { show("message", "error", e.message); }
+      load();
+    };
+    d.showModal();
+  }
+
+  async function play(s) {
+    try {
+      const st = await api(`/api/sessions/${s.id}/playback`, { method: "POST", body: { speed: Number($("pb-speed").value), position_s: 0 } });
+      openPlayer(s, st);
+    } catch (e) { show("message", "error", e.message); }
+  }
+
+  function openPlayer(s, st) {
+    playing = s;
+    $("player").hidden = false;
+    $("pb-name").textContent = s ? `"${s.name}"` : st.session_id;
+    $("pb-angles").href = `angles.html?id=${encodeURIComponent(st.session_id)}`;
+    if (!$("pb-view").src) $("pb-view").src = "/view/body";
+    render(st);
+    clearInterval(poll);
+    poll = setInterval(refresh, 250);
+    $("player").scrollIntoView({ block: "start" });
+  }
+
+  function render(st) {
+    if (!st.active) { closePlayer(); return; }
+    const scrub = $("pb-scrub");
+    scrub.max = String(st.duration_s || 1);
+    if (!scrubbing) scrub.value = String(st.position_s);
+    $("pb-time").textContent = `${fmt.dur(st.position_s)} / ${fmt.dur(st.duration_s)}` + (st.done ? " (end)" : "");
+    $("pb-pause").innerHTML = st.paused || st.done ? "&#9654; Play" : "&#10074;&#10074; Pause";
+    $("pb-pause").dataset.paused = st.paused || st.done ? "1" : "";
+    if (document.activeElement !== $("pb-speed")) $("pb-speed").value = String(st.speed);
+    $("player").dataset.position = String(st.position_s);
+  }
+
+  async function refresh() {
+    try { render(await api("/api/playback")); } catch (e) { /* keep the last state */ }
+  }
+
+  function closePlayer() {
+    clearInterval(poll); poll = null; playing = null;
+    $("player").hidden = true;
+    $("pb-view").removeAttribute("src");
+  }
+
+  async function change(body) {
+    try { render(await api("/api/playback", { method: "PATCH", body })); } catch (e) { show("message", "error", e.message); }
+  }
+
+  document.addEventListener("DOMContentLoaded", async () => {
+    $("refresh").addEventListener("click", load);
+    $("pb-stop").addEventListener("click", async () => { await api("/api/playback/stop", { method: "POST" }).catch(() => {}); closePlayer(); });
+    $("pb-pause").addEventListener("click", async () => {
+      const st = await api("/api/playback").catch(() => null);
+      if (st && st.done && playing) { play(playing); return; }  // at the end: play again from the start
+      change({ paused: !($("pb-pause").dataset.paused === "1") ? true : false });
+    });
+    $("pb-speed").addEventListener("change", () => change({ speed: Number($("pb-speed").value) }));
+    const scrub = $("pb-scrub");
+    scrub.addEventListener("input", () => { scrubbing = true; $("pb-time").textContent = `${fmt.dur(Number(scrub.value))} / ${fmt.dur(Number(scrub.max))}`; });
+    scrub.addEventListener("change", async () => { await change({ position_s: Number(scrub.value) }); scrubbing = false; });
+    await load();
+    const st = await api("/api/playback").catch(() => null);  // a playback already running (another device)
+    if (st && st.active) openPlayer(sessions.find(s => s.id === st.session_id), st);
+  });
+})();
