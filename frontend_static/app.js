@@ -177,7 +177,7 @@ const imucap = (() => {
     if (xlabel) { g.fillText(xlabel, (L + W - R) / 2, H - 15); }
     if (ylabel) { g.save(); g.translate(12, (T + H - B) / 2); g.rotate(-Math.PI / 2); g.fillText(ylabel, 0, -6); g.restore(); }
     for (const m of marks) { g.strokeStyle = "#b35900"; g.setLineDash([4, 3]); g.beginPath(); g.moveTo(X(m.x), T); g.lineTo(X(m.x), H - B); g.stroke(); g.setLineDash([]);
-      g.fillStyle = "#b35900"; g.textAlign = "left"; g.fillText(m.label || "", X(m.x) + 3, T + 2); }
+      g.fillStyle = "#b35900"; g.textAlign = "left"; g.fillText(m.label || "", X(m.x) + 3, H - B - 16); }
     g.save(); g.beginPath(); g.rect(L, T, W - L - R, H - T - B); g.clip();
     for (const s of series) {
       g.strokeStyle = s.color; g.lineWidth = 1.6; g.beginPath(); let pen = false;

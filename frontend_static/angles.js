@@ -1,0 +1,72 @@
+"use strict";
+// Joint angles of a session over time, from its CSV (frames table), on a canvas.
+(() => {
+  const { api, el, plot, show, COLORS } = imucap;
+  const $ = id => document.getElementById(id);
+  let data = null, chosen = new Set(), marks = [];
+  const DEFAULT = /^(knee_l|knee_r|elbow_l|elbow_r)\.flexion/;
+
+  function parseCsv(text) {
+    const lines = text.trim().split("\n");
+    const head = lines[0].split(",");
+    const cols = head.map(() => new Float64Array(lines.length - 1));
+    for (let i = 1; i < lines.length; i++) {
+      const v = lines[i].split(",");
+      for (let j = 0; j < head.length; j++) cols[j][i - 1] = parseFloat(v[j]);
+    }
+    return { head, cols };
+  }
+
+  function draw() {
+    if (!data) return;
+    const t = data.cols[data.head.indexOf("t")];
+    const series = [...chosen].map((name, k) => {
+      const c = data.cols[data.head.indexOf(name)];
+      return { name: name.replace(/_rad$/, ""), color: COLORS[k % COLORS.length], x: t, y: Array.from(c, v => v * 180 / Math.PI) };
+    });
+    plot($("plot"), series, { xlabel: "time (s)", ylabel: "deg", marks });
+  }
+
+  function pickers() {
+    const all = data.head.filter(h => h.endsWith("_rad"));
+    const seen = new Set(), primary = all.filter(n => { const j = n.split(".")[0]; if (seen.has(j)) return false; seen.add(j); return true; });
+    const names = $("all") && $("all").checked ? all : primary.concat(all.filter(n => chosen.has(n) && !primary.includes(n)));
+    if (!chosen.size) names.filter(n => DEFAULT.test(n)).forEach(n => chosen.add(n));
+    if (!chosen.size) names.slice(0, 4).forEach(n => chosen.add(n));
+    $("joints").replaceChildren(...names.map(n => el("label", { class: "pill", style: "min-height:40px;padding:6px 10px" },
+      el("input", { type: "checkbox", value: n, checked: chosen.has(n), onchange: e => { e.target.checked ? chosen.add(n) : chosen.delete(n); draw(); } }),
+      n.replace(/_rad$/, ""))),
+      el("label", { style: "min-height:40px" }, el("input", { type: "checkbox", id: "all", checked: names.length === all.length,
+        onchange: pickers }), "all three angles of each joint"));
+  }
+
+  async function load(id) {
+    show("message", "info", "loading the session's joint angles...");
+    data = null; draw();
+    try {
+      const meta = await api(`/api/sessions/${id}`);
+      $("title").textContent = `"${meta.name}"`;
+      marks = (meta.markers || []).map(m => ({ x: m.t_s, label: m.label }));
+      const r = await api(`/api/sessions/${id}/download/csv?table=frames`, { raw: true });
+      if (!r.ok) { const d = await r.json().catch(() => ({})); throw new Error(d.detail || r.statusText); }
+      data = parseCsv(await r.text());
+      show("message", "info");
+      pickers(); draw();
+      document.body.dataset.loaded = id;
+    } catch (e) { if (e.status !== 401) show("message", "error", e.message); }
+  }
+
+  document.addEventListener("DOMContentLoaded", async () => {
+    let list = [];
+    try { list = await api("/api/sessions"); } catch (e) { return; }
+    const id = new URLSearchParams(location.search).get("id") || (list.find(s => s.kind !== "calibration") || {}).id;
+    $("session").replaceChildren(...list.filter(s => s.state !== "recording" && s.state !== "calibrating")
+      .map(s => el("option", { value: s.id }, `${s.name} (${s.kind}, ${s.id})`)));
+    if (!id) { show("message", "info", "No session yet: record one first."); return; }
+    $("session").value = id;
+    $("session").addEventListener("change", () => { history.replaceState(null, "", "?id=" + $("session").value); load($("session").value); });
+    window.addEventListener("resize", draw);
+    imucap.setConn(true, "session");
+    load(id);
+  });
+})();
