@@ -17,19 +17,19 @@ class PlaybackChange(BaseModel):
 
 
 @router.get("")
-def playback_state(ctx: Ctx) -> dict:
+async def playback_state(ctx: Ctx) -> dict:
     return {"active": False} if ctx.playback is None else ctx.playback.status()
 
 
 @router.patch("")
-def change_playback(body: PlaybackChange, ctx: Ctx) -> dict:
+async def change_playback(body: PlaybackChange, ctx: Ctx) -> dict:
     pb = ctx.playback
     if pb is None:
         raise HTTPException(409, "no playback is running: start one with POST /api/sessions/{id}/playback")
     if body.speed is not None:
         pb.set_speed(body.speed)
     if body.position_s is not None:
-        pb.seek(body.position_s)
+        await pb.seek_async(body.position_s)
     if body.paused is not None:
         pb.set_paused(body.paused)
     return pb.status()

@@ -3,12 +3,14 @@
 Needs the Debian ``chromium`` package and the Python ``playwright`` package (never
 ``playwright install``: it downloads a browser); skipped with the reason otherwise.
 Software WebGL (SwiftShader) costs about 1.6 cores, so the test opens each view once.
-Screenshots go to the test's tmp dir, and one of each view to ``docs/img/``.
+Screenshots go to the test's tmp dir; with ``IMUCAP_UPDATE_DOC_IMAGES=1`` also one of each
+view to ``docs/img/`` (a plain test run never writes into the repository).
 """
 
 from __future__ import annotations
 
 import io
+import os
 import shutil
 import time
 from pathlib import Path
@@ -96,8 +98,9 @@ def test_body_and_hand_views_render_the_skeleton(served, tmp_path):
                 page.wait_for_timeout(500)
                 png = page.screenshot()
                 (tmp_path / f"viewer_{view}.png").write_bytes(png)
-                DOCS_IMG.mkdir(parents=True, exist_ok=True)
-                (DOCS_IMG / f"viewer_{view}.png").write_bytes(png)
+                if os.environ.get("IMUCAP_UPDATE_DOC_IMAGES"):
+                    DOCS_IMG.mkdir(parents=True, exist_ok=True)
+                    (DOCS_IMG / f"viewer_{view}.png").write_bytes(png)
                 results[view] = (stats, time.monotonic() - t0)
             assert not errors, errors
         finally:
