@@ -33,7 +33,8 @@ class AppViewer:
         self.ctx = None
         self._unsubscribe = None
         self._map_key = None
-        self._index: np.ndarray | None = None
+        self._index: list[int] = []
+        self._parent: list[int] = []
         self._source = "live"
 
     # ---- seam of backend.app ----------------------------------------------------------------
@@ -71,18 +72,19 @@ class AppViewer:
             self.viewer.clear_trail()
         key = (pose.segments, pose.parents)
         if key != self._map_key:
-            self._index = self._mapping(pose.segments)
+            self._index, self._parent = self._mapping(pose.segments)
             self._map_key = key
-        sk = self.viewer.skeleton
-        q = np.empty((len(sk.segments), 4))
-        for i, j in enumerate(self._index):
-            q[i] = pose.q_world_segment[j] if j >= 0 else q[sk.parents[i]] if sk.parents[i] >= 0 else (1, 0, 0, 0)
+        q = np.empty((len(self._index), 4))
+        for i, (j, par) in enumerate(zip(self._index, self._parent)):
+            q[i] = pose.q_world_segment[j] if j >= 0 else q[par] if par >= 0 else (1.0, 0.0, 0.0, 0.0)
         self.viewer.publish(q, None, np.asarray(pose.p_world_root, dtype=float))
 
-    def _mapping(self, segments) -> np.ndarray:
-        """For each viewer segment, its index in the pose (-1: follow the parent)."""
+    def _mapping(self, segments) -> tuple[list[int], list[int]]:
+        """For each viewer segment: its index in the pose (-1: follow the parent) and its parent's index."""
+        sk = self.viewer.skeleton
         at = {s: i for i, s in enumerate(segments)}
-        return np.array([at.get(s, -1) for s in self.viewer.skeleton.segments])
+        own = {s: i for i, s in enumerate(sk.segments)}
+        return [at.get(s, -1) for s in sk.segments], [own.get(p, -1) if p else -1 for p in sk.parents]
 
     # ---- the demo actor follows the wizard ------------------------------------------------------
     @staticmethod
