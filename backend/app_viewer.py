@@ -7,6 +7,8 @@
 - with the demo suit, each calibration wizard step makes the virtual actor perform it
   (``VirtualSuit.perform``: still, rotate, npose, tpose, walk), so the wizard runs without hardware.
 
+The cameras look at the origin: the scene is drawn relative to a centre that jumps to the figure
+whenever it walks more than ``RECENTRE_M`` away (the root trail restarts then).
 The viewer's skeleton has fingers (the hand view needs them); segments the pose does not carry
 (fingers without finger nodes) follow their parent.
 """
@@ -25,6 +27,8 @@ log = logging.getLogger("imucap.viewer")
 #: demo suit: the wizard's capture window opens this much later than asked (the suit generates
 #: 1 s ahead and blends into each action over 1 s)
 DEMO_LEAD_S = 2.5
+#: the scene re-centres on the figure when it is this far (horizontally) from the view's centre, m
+RECENTRE_M = 2.0
 
 
 class AppViewer:
@@ -35,7 +39,8 @@ class AppViewer:
         self._map_key = None
         self._index: list[int] = []
         self._parent: list[int] = []
-        self._source = "live"
+        self._source = None
+        self._centre = np.zeros(2)
 
     # ---- seam of backend.app ----------------------------------------------------------------
     def attach(self, app, ctx) -> None:
@@ -67,8 +72,11 @@ class AppViewer:
         want = "playback" if pb is not None and not pb.status().get("done") else "live"
         if pose.source != want:
             return
-        if want != self._source:
+        root = np.asarray(pose.p_world_root, dtype=float)
+        if want != self._source or np.hypot(*(root[:2] - self._centre)) > RECENTRE_M:
+            # keep the figure in the cameras' view (they look at the origin): re-centre on it
             self._source = want
+            self._centre = root[:2].copy()
             self.viewer.clear_trail()
         key = (pose.segments, pose.parents)
         if key != self._map_key:
@@ -77,7 +85,7 @@ class AppViewer:
         q = np.empty((len(self._index), 4))
         for i, (j, par) in enumerate(zip(self._index, self._parent)):
             q[i] = pose.q_world_segment[j] if j >= 0 else q[par] if par >= 0 else (1.0, 0.0, 0.0, 0.0)
-        self.viewer.publish(q, None, np.asarray(pose.p_world_root, dtype=float))
+        self.viewer.publish(q, None, root - np.array([self._centre[0], self._centre[1], 0.0]))
 
     def _mapping(self, segments) -> tuple[list[int], list[int]]:
         """For each viewer segment: its index in the pose (-1: follow the parent) and its parent's index."""
