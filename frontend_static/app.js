@@ -73,6 +73,8 @@ const imucap = (() => {
       throw new ApiError(0, "the server does not answer: is `imucap serve` running?");
     }
     if (r.status === 401) { tokenNeeded(); throw new ApiError(401, "the access token is missing"); }
+    const c = document.getElementById("conn");
+    if (c && c.textContent === "connecting") setConn(true, "online");
     if (raw) return r;
     const text = await r.text();
     let data = null;

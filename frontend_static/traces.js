@@ -1,47 +1,75 @@
 "use strict";
-// Live traces of one node's gyroscope, accelerometer and magnetometer (canvas, no library).
+// Live traces of one node's gyroscope, accelerometer and magnetometer: every sample as received
+// (WS /api/live/samples), drawn on canvases (no library).
 (() => {
   const { api, fmt, plot, show, el } = imucap;
   const $ = id => document.getElementById(id);
   const AX = ["x", "y", "z"], COL = ["#c62828", "#1a7f37", "#1f6feb"];
-  let buf = [], key = null, paused = false, t0 = performance.now();
+  let buf = { t: [], gyr: [], acc: [], mag: [] }, key = null, paused = false, sock = null, closedOnPurpose = false, dirty = false;
 
   function draw() {
-    const win = Number($("window").value), now = (performance.now() - t0) / 1000;
-    buf = buf.filter(s => s.t > now - 60);
-    const shown = buf.filter(s => s.t > now - win);
-    for (const [id, f, scale] of [["gyr", "gyr", 180 / Math.PI], ["acc", "acc", 1], ["mag", "mag", 1]]) {
-      plot($(id), AX.map((a, k) => ({ name: a, color: COL[k], x: shown.map(s => s.t - now), y: shown.map(s => s[f][k] * scale) })),
-        { xmin: -win, xmax: 0, xlabel: "s" });
+    const win = Number($("window").value);
+    const n = buf.t.length;
+    if (!n) { for (const id of ["gyr", "acc", "mag"]) plot($(id), [], { xmin: -win, xmax: 0, xlabel: "s" }); return; }
+    const tEnd = buf.t[n - 1];
+    let i0 = 0; while (i0 < n && buf.t[i0] < tEnd - win) i0++;
+    const x = buf.t.slice(i0).map(t => t - tEnd);
+    for (const [id, scale] of [["gyr", 180 / Math.PI], ["acc", 1], ["mag", 1]]) {
+      const rows = buf[id].slice(i0);
+      plot($(id), AX.map((a, k) => ({ name: a, color: COL[k], x, y: rows.map(r => r[k] * scale) })), { xmin: -win, xmax: 0, xlabel: "s" });
     }
   }
 
-  async function tick() {
-    if (paused) return;
-    let nodes;
-    try { nodes = await api("/api/nodes"); } catch (e) { if (e.status !== 401) show("message", "error", e.message); return; }
+  function connect() {
+    if (sock) { closedOnPurpose = true; sock.close(); }
+    buf = { t: [], gyr: [], acc: [], mag: [] };
+    const [gw, node] = key.split(":");
+    const proto = location.protocol === "https:" ? "wss:" : "ws:";
+    const ws = new WebSocket(`${proto}//${location.host}/api/live/samples?gateway=${gw}&node=${node}&rate=20`);
+    closedOnPurpose = false;
+    sock = ws;
+    ws.onopen = () => imucap.setConn(true, "live");
+    ws.onmessage = ev => {
+      if (paused) return;
+      const m = JSON.parse(ev.data);
+      if (m.type !== "samples") return;
+      for (const k of ["t", "gyr", "acc", "mag"]) buf[k].push(...m[k]);
+      const cut = buf.t.length - 6000;  // 60 s at 100 Hz
+      if (cut > 0) for (const k of ["t", "gyr", "acc", "mag"]) buf[k].splice(0, cut);
+      dirty = true;
+    };
+    ws.onclose = ev => {
+      if (ws !== sock || closedOnPurpose) return;
+      if (ev.code === 4401) { imucap.tokenNeeded(); return; }
+      imucap.setConn(false, "reconnecting");
+      setTimeout(() => { if (ws === sock) connect(); }, 1000);
+    };
+  }
+
+  async function nodes() {
+    let list;
+    try { list = await api("/api/nodes"); } catch (e) { if (e.status !== 401) show("message", "error", e.message); return; }
     const sel = $("node");
-    const keys = nodes.map(n => `${n.gateway_id}:${n.node}`);
-    if (sel.options.length !== nodes.length) {
-      sel.replaceChildren(...nodes.map(n => el("option", { value: `${n.gateway_id}:${n.node}` }, `${n.segment || "?"} (node ${n.gateway_id}:${n.node})`)));
+    if (sel.options.length !== list.length) {
+      sel.replaceChildren(...list.map(n => el("option", { value: `${n.gateway_id}:${n.node}` }, `${n.segment || "?"} (node ${n.gateway_id}:${n.node})`)));
       const want = new URLSearchParams(location.search).get("node");
-      if (key && keys.includes(key)) sel.value = key; else if (want) { const m = nodes.find(n => n.segment === want || `${n.gateway_id}:${n.node}` === want); if (m) sel.value = `${m.gateway_id}:${m.node}`; }
+      const m = list.find(n => key === `${n.gateway_id}:${n.node}`) || (want && list.find(n => n.segment === want || `${n.gateway_id}:${n.node}` === want));
+      if (m) sel.value = `${m.gateway_id}:${m.node}`;
     }
-    if (sel.value !== key) { key = sel.value; buf = []; }
-    const n = nodes.find(n => `${n.gateway_id}:${n.node}` === key);
-    if (!n || !n.last_gyr) return;
-    show("message", n.quiet ? "warn" : "info", ...(n.quiet ? [`This node is quiet (nothing for ${fmt.num(n.silent_s, 0)} s).`] : []));
-    if (!buf.length || buf[buf.length - 1].lt !== n.last_t) buf.push({ t: (performance.now() - t0) / 1000, lt: n.last_t, gyr: n.last_gyr, acc: n.last_acc, mag: n.last_mag });
-    draw();
+    if (!list.length) { show("message", "info", "No node is sending yet."); return; }
+    if (sel.value !== key) { key = sel.value; connect(); }
+    const n = list.find(n => `${n.gateway_id}:${n.node}` === key);
+    if (n && n.quiet) show("message", "warn", `This node is quiet (nothing for ${fmt.num(n.silent_s, 0)} s): check its battery and cable.`);
+    else show("message", "info");
   }
 
   document.addEventListener("DOMContentLoaded", () => {
     $("pause").addEventListener("click", () => { paused = !paused; $("pause").textContent = paused ? "Resume" : "Pause"; });
     $("window").addEventListener("change", draw);
-    $("node").addEventListener("change", tick);
+    $("node").addEventListener("change", nodes);
     window.addEventListener("resize", draw);
-    imucap.setConn(true, "polling");
-    tick();
-    setInterval(tick, 100);
+    nodes();
+    setInterval(nodes, 2000);
+    (function frame() { if (dirty) { dirty = false; draw(); } requestAnimationFrame(frame); })();
   });
 })();

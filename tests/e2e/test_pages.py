@@ -7,7 +7,7 @@ actor then performs its scripted steps instead of the captured walk).
 
 Needs the Debian ``chromium`` package and the Python ``playwright`` package (never
 ``playwright install``); skipped with the reason otherwise. Software WebGL costs ~1.6 cores, so
-the 3D scene is opened only briefly. Screenshots go to the test's tmp dir and one per page to
+the 3D scene is opened only briefly. Screenshots go to the test's tmp dir, and with ``IMUCAP_UPDATE_DOC_IMAGES=1`` one per page to
 ``docs/img/ui_*.png``.
 """
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import shutil
 import time
 from pathlib import Path
@@ -80,8 +81,9 @@ def page(browser, server):
 def shot(pg, out: Path, name: str, *, full_page=True, locator=None) -> bytes:
     png = (locator or pg).screenshot(**({"full_page": full_page} if locator is None else {}))
     (out / f"{name}.png").write_bytes(png)
-    DOCS_IMG.mkdir(parents=True, exist_ok=True)
-    (DOCS_IMG / f"{name}.png").write_bytes(png)
+    if os.environ.get("IMUCAP_UPDATE_DOC_IMAGES"):  # a plain run never writes into the repository
+        DOCS_IMG.mkdir(parents=True, exist_ok=True)
+        (DOCS_IMG / f"{name}.png").write_bytes(png)
     return png
 
 
@@ -174,9 +176,9 @@ def test_sessions_playback_moves_the_figure(page, server, out):
     row = page.locator(f"tr[data-id='{rec['id']}']")
     row.wait_for(timeout=10000)
     assert row.locator("a[data-format]").count() == 5
+    page.eval_on_selector("#pb-speed", "e => { e.value = '0.5'; }")  # the player is hidden until playing
     row.locator("button[data-action=play]").click()
     page.wait_for_selector("#player:not([hidden])", timeout=10000)
-    page.select_option("#pb-speed", "0.5")
     segs, poses = live_poses(server, 2.0, source="playback")
     assert len(poses) >= 5, "playback poses arrive"
     q = np.array([p["q_world_segment"] for p in poses]).reshape(len(poses), -1, 4)
@@ -186,19 +188,23 @@ def test_sessions_playback_moves_the_figure(page, server, out):
     assert st["active"] and st["speed"] == 0.5
     # the figure moves on screen too: two frames of the 3D view differ
     frame = page.locator("#pb-view")
-    png1, c = wait_scene(page, frame, need=100)
+    _, c = wait_scene(page, frame, need=100)
     assert c["left_blue"] >= 100 and c["right_orange"] >= 100, f"no figure in the playback view: {c}"
+    # seek with the scrubber, then two frames 1.5 s apart
+    page.eval_on_selector("#pb-scrub", "e => { e.value = 0.5; e.dispatchEvent(new Event('change')); }")
+    page.wait_for_timeout(800)
+    assert server.get("/api/playback")["position_s"] < 2.5, "the scrubber seeks"
+    png1 = frame.screenshot()
     page.wait_for_timeout(1500)
     png2 = frame.screenshot()
+    (out / "playback_1.png").write_bytes(png1)
+    (out / "playback_2.png").write_bytes(png2)
     from PIL import Image
 
     a = np.asarray(Image.open(io.BytesIO(png1)).convert("L")).astype(int)[UI_ROWS:]
     b = np.asarray(Image.open(io.BytesIO(png2)).convert("L")).astype(int)[UI_ROWS:]
-    assert np.sum(np.abs(a - b) > 40) > 50, "the 3D view did not change during playback"
-    # seek with the scrubber
-    page.eval_on_selector("#pb-scrub", "e => { e.value = 1.0; e.dispatchEvent(new Event('change')); }")
-    page.wait_for_timeout(600)
-    assert server.get("/api/playback")["position_s"] < 3.0
+    assert np.sum(np.abs(a - b) > 40) > 50, f"the 3D view did not change during playback ({out})"
+    page.evaluate("window.scrollTo(0, 0)")
     shot(page, out, "ui_sessions")
     page.click("#pb-stop")
     page.wait_for_selector("#player", state="hidden", timeout=5000)
