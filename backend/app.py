@@ -178,7 +178,7 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
     def index():
         page = STATIC / "index.html"
         if page.is_file():
-            return FileResponse(page)
+            return FileResponse(page, headers={"Cache-Control": "no-cache"})
         return JSONResponse({"imucap": __version__, "api": "/docs"})
 
     if viewer is not None and hasattr(viewer, "attach"):

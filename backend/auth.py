@@ -113,8 +113,9 @@ class AuthMiddleware:
             cookie = f"{COOKIE_NAME}={self.auth.cookie_value}; Path=/; HttpOnly; SameSite=Strict".encode()
 
             async def send_with_cookie(msg):
-                if msg["type"] == "http.response.start":
-                    msg = {**msg, "headers": list(msg.get("headers", [])) + [(b"set-cookie", cookie)]}
+                if msg["type"] == "http.response.start":  # never cached: a cached copy would not set the cookie
+                    headers = [(k, v) for k, v in msg.get("headers", []) if k.lower() != b"cache-control"]
+                    msg = {**msg, "headers": headers + [(b"set-cookie", cookie), (b"cache-control", b"no-store")]}
                 await send(msg)
 
             return await self.app(scope, receive, send_with_cookie)
