@@ -5,7 +5,8 @@
 - ``start``: starts the :class:`~backend.viewer.SkeletonViewer` and feeds it every pose of the
   app's :class:`~backend.poses.PoseHub`: the live poses, or the playback's while one plays;
 - with the demo suit, each calibration wizard step makes the virtual actor perform it
-  (``VirtualSuit.perform``: still, rotate, npose, tpose, walk), so the wizard runs without hardware.
+  (``VirtualSuit.perform``: still, rotate, npose, tpose, walk), so the wizard runs without hardware;
+  once the result is computed the actor stands in the N-pose.
 
 The cameras look at the origin: the scene is drawn relative to a centre that jumps to the figure
 whenever it walks more than ``RECENTRE_M`` away (the root trail restarts then).
@@ -111,4 +112,16 @@ class AppViewer:
                 log.exception("the demo suit cannot perform %r", step)
             return out
 
+        compute = wizard.compute
+
+        def compute_then_stand():
+            try:
+                return compute()
+            finally:  # the actor stands (N-pose) while the result is looked at, and afterwards
+                try:
+                    suit.perform("npose")
+                except Exception:  # noqa: BLE001
+                    log.exception("the demo suit cannot stand")
+
         wizard.start_step = start_and_perform
+        wizard.compute = compute_then_stand
