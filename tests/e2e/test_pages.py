@@ -249,7 +249,11 @@ def test_wizard_from_start_to_accept_then_the_figure_stands_straight(page, serve
         if page.is_visible("#step-ready"):
             seen.append(page.get_attribute("body", "data-phase"))
             page.click("#step-go")
-            page.wait_for_selector("#step-ready", state="hidden", timeout=5000)
+            try:
+                page.wait_for_selector("#step-ready", state="hidden", timeout=5000)
+            except pw.TimeoutError:
+                shot(page, out, "wizard_stuck")
+                pytest.fail(f"the wizard's step {seen[-1]} did not start: {page.inner_text('main')}")
         if (not rotate_shot and page.get_attribute("body", "data-phase") == "rotate"
                 and page.locator("#coverage figure").count() >= 10):
             page.wait_for_timeout(8000)
@@ -265,16 +269,16 @@ def test_wizard_from_start_to_accept_then_the_figure_stands_straight(page, serve
     page.wait_for_selector("#accepted:not([hidden])", timeout=15000)
     h = server.get("/api/health")
     assert h["calibration"]["source"].startswith("calibration session")
-    page.wait_for_timeout(1500)
+    page.wait_for_timeout(2500)  # the demo actor stands (N-pose) from the result on
     segs, poses = live_poses(server, 1.5)
     assert poses, "no live pose"
     q = np.array(poses[-1]["q_world_segment"]).reshape(-1, 4)
     up = 1 - 2 * (q[:, 1] ** 2 + q[:, 2] ** 2)  # world z of each segment's z (up in the N-pose)
     tilt = dict(zip(segs, np.degrees(np.arccos(np.clip(up, -1, 1)))))
     trunk_legs = ["pelvis", "chest", "head", "thigh_l", "thigh_r", "shank_l", "shank_r"]
-    assert all(tilt[s] < 12.0 for s in trunk_legs), {s: round(tilt[s], 1) for s in trunk_legs}
+    assert all(tilt[s] < 10.0 for s in trunk_legs), {s: round(tilt[s], 1) for s in trunk_legs}
     arms = ["upper_arm_l", "upper_arm_r", "forearm_l", "forearm_r"]
-    assert all(tilt[s] < 25.0 for s in arms), {s: round(tilt[s], 1) for s in arms}
+    assert all(tilt[s] < 20.0 for s in arms), {s: round(tilt[s], 1) for s in arms}
     joints = np.array(poses[-1]["p_world_joint"]).reshape(-1, 3)
     assert joints[segs.index("head"), 2] - joints[segs.index("pelvis"), 2] > 0.4, "head above the pelvis"
     assert not page.errors, page.errors
@@ -296,6 +300,7 @@ def test_token_flow_on_a_second_browser_context(browser, server, out):
         assert pg.inner_text("#conn") == "live"
         ctx.clear_cookies()  # e.g. the server restarted with another token: the page says what to do
         pg.goto(server.base + f"/?token={TOKEN}")
+        pg.wait_for_function("document.querySelectorAll('#nodes .node').length >= 15", timeout=15000)
         ctx.clear_cookies()
         pg.wait_for_selector("#token-banner:not([hidden])", timeout=10000)
         assert "access token" in pg.inner_text("#token-banner")
