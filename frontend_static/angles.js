@@ -1,21 +1,10 @@
 "use strict";
-// Joint angles of a session over time, from its CSV (frames table), on a canvas.
+// Joint angles of a session over time (GET /api/sessions/{id}/joint_angles), on a canvas.
 (() => {
   const { api, el, plot, show, COLORS } = imucap;
   const $ = id => document.getElementById(id);
   let data = null, chosen = new Set(), marks = [];
   const DEFAULT = /^(knee_l|knee_r|elbow_l|elbow_r)\.flexion/;
-
-  function parseCsv(text) {
-    const lines = text.trim().split("\n");
-    const head = lines[0].split(",");
-    const cols = head.map(() => new Float64Array(lines.length - 1));
-    for (let i = 1; i < lines.length; i++) {
-      const v = lines[i].split(",");
-      for (let j = 0; j < head.length; j++) cols[j][i - 1] = parseFloat(v[j]);
-    }
-    return { head, cols };
-  }
 
   function draw() {
     if (!data) return;
@@ -46,10 +35,11 @@
     try {
       const meta = await api(`/api/sessions/${id}`);
       $("title").textContent = `"${meta.name}"`;
-      marks = (meta.markers || []).map(m => ({ x: m.t_s, label: m.label }));
-      const r = await api(`/api/sessions/${id}/download/csv?table=frames`, { raw: true });
-      if (!r.ok) { const d = await r.json().catch(() => ({})); throw new Error(d.detail || r.statusText); }
-      data = parseCsv(await r.text());
+      const ja = await api(`/api/sessions/${id}/joint_angles?max_points=3000`);
+      marks = (ja.markers || []).map(m => ({ x: m.t_s, label: m.label }));
+      const head = ["t"], cols = [ja.t];
+      for (const [j, angles] of Object.entries(ja.joints)) for (const [n, v] of Object.entries(angles)) { head.push(`${j}.${n}_rad`); cols.push(v); }
+      data = { head, cols };
       show("message", "info");
       pickers(); draw();
       document.body.dataset.loaded = id;

@@ -61,7 +61,7 @@
     if (!sessionId) return;
     try {
       const r = await api(`/api/sessions/${sessionId}/markers`, { method: "POST", body: { label: $("marker-label").value.trim() } });
-      markers = r.markers; renderMarkers(); $("marker-label").value = "";
+      markers.push(r); markers.sort((a, b) => a.t_s - b.t_s); renderMarkers(); $("marker-label").value = "";
     } catch (e) { if (e.status !== 401) show("message", "error", e.message); }
   }
 

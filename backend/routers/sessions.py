@@ -104,25 +104,6 @@ def get_session(sid: str, ctx: Ctx) -> dict:
     return _meta(ctx, sid)
 
 
-class MarkerCreate(BaseModel):
-    label: str = Field("", max_length=200, description="what happened (free text)")
-    t_s: float | None = Field(None, ge=0.0, description="seconds from the start; default: now, while it records")
-
-
-@router.post("/sessions/{sid}/markers", status_code=201)
-async def add_marker(sid: str, body: MarkerCreate, ctx: Ctx) -> dict:
-    """Mark a moment of a session (kept in meta.json ``markers``: ``[{"t_s", "label"}]``)."""
-    meta = _meta(ctx, sid)
-    t = body.t_s
-    if t is None:
-        if ctx.capture.session_id != sid or ctx.capture.recorder is None:
-            raise HTTPException(409, "this session is not recording: give the marker's time (t_s)")
-        t = ctx.capture.recorder.duration_s
-    markers = [*meta.get("markers", []), {"t_s": round(float(t), 3), "label": body.label}]
-    ctx.store.update(sid, markers=markers)
-    return {"id": sid, "markers": markers}
-
-
 @router.delete("/sessions/{sid}", status_code=204)
 async def delete_session(sid: str, ctx: Ctx) -> Response:
     _meta(ctx, sid)
