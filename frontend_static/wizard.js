@@ -81,24 +81,29 @@
   function monitor(s) {
     $("step-ready").hidden = true; $("step-run").hidden = false;
     const cov = s === "rotate" ? coverage() : null;
-    clearInterval(runTimer);
-    runTimer = setInterval(async () => {
+    if (runTimer && runTimer.id) clearTimeout(runTimer.id);
+    const me = runTimer = {};  // one poll chain per monitored step: a late answer never acts twice
+    const again = () => { if (runTimer === me) me.id = setTimeout(tickStep, 200); };
+    async function tickStep() {
+      if (runTimer !== me) return;
       let st;
-      try { st = await api(`/api/calibration/step/${s}`); } catch (e) { return; }
+      try { st = await api(`/api/calibration/step/${s}`); } catch (e) { again(); return; }
+      if (runTimer !== me) return;
       if (cov) cov.tick();
       const left = st.duration_s * (1 - st.progress);
       $("step-bar").style.width = (100 * st.progress).toFixed(1) + "%";
       $("step-count").textContent = st.progress <= 0 ? "..." : (s === "npose" || s === "tpose" || s === "still" ? "hold " : "") + left.toFixed(1) + " s";
       $("step-progress-text").textContent = st.progress <= 0 ? "starting: " + st.instruction : st.instruction;
-      if (st.state === "capturing") return;
-      clearInterval(runTimer); runTimer = null;
+      if (st.state === "capturing") { again(); return; }
+      runTimer = null;
       await refreshStatus();
       if (st.state === "refused") { showStep(s); return; }
       show("message", "ok", `\u2713 ${INFO[s].title.replace(" (optional)", "")}: done. ${stepQuality(s, st.quality)}`);
       if (cov) cov.final(st.quality);
       const n = nextStep();
-      if (n) setTimeout(() => showStep(n), cov ? 1500 : 0); else result();
-    }, 200);
+      if (n) setTimeout(() => { if (runTimer === null && current === s) showStep(n); }, cov ? 1500 : 0); else result();
+    }
+    tickStep();
   }
 
   function stepQuality(s, q) {
@@ -230,7 +235,7 @@
   }
 
   async function cancel() {
-    clearInterval(runTimer);
+    runTimer = null;
     try { await api("/api/calibration/cancel", { method: "POST" }); } catch (e) { err(e); return; }
     current = null; skipped = new Set(); await refreshStatus(); show("message", "info", "Calibration cancelled; nothing was applied.");
     panel("intro"); chips();
