@@ -76,7 +76,7 @@
 
   async function play(s) {
     try {
-      const st = await api(`/api/sessions/${s.id}/playback`, { method: "POST", body: { speed: Number($("pb-speed").value), position_s: 0 } });
+      const st = await api(`/api/sessions/${s.id}/playback`, { method: "POST", body: { speed: Number($("pb-speed").value), position_s: 0, loop: $("pb-loop").checked } });
       openPlayer(s, st);
     } catch (e) { show("message", "error", e.message); }
   }
@@ -102,6 +102,7 @@
     $("pb-pause").innerHTML = st.paused || st.done ? "&#9654; Play" : "&#10074;&#10074; Pause";
     $("pb-pause").dataset.paused = st.paused || st.done ? "1" : "";
     if (document.activeElement !== $("pb-speed")) $("pb-speed").value = String(st.speed);
+    $("pb-loop").checked = !!st.loop;
     $("player").dataset.position = String(st.position_s);
   }
 
@@ -127,6 +128,7 @@
       if (st && st.done && playing) { play(playing); return; }  // at the end: play again from the start
       change({ paused: !($("pb-pause").dataset.paused === "1") ? true : false });
     });
+    $("pb-loop").addEventListener("change", () => { if (playing) play(playing); });  // the loop is set when a playback starts
     $("pb-speed").addEventListener("change", () => change({ speed: Number($("pb-speed").value) }));
     const scrub = $("pb-scrub");
     scrub.addEventListener("input", () => { scrubbing = true; $("pb-time").textContent = `${fmt.dur(Number(scrub.value))} / ${fmt.dur(Number(scrub.max))}`; });

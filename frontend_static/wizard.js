@@ -7,11 +7,11 @@
   const $ = id => document.getElementById(id);
   const ORDER = ["still", "rotate", "npose", "tpose", "walk"];
   const INFO = {
-    still: { title: "Stand still", detail: "Measures each gyroscope's bias. Do not move at all (or lay the nodes on a table).", lead: 3 },
-    rotate: { title: "Turn every node around", detail: "For the magnetometers: turn each node slowly through all directions, away from metal. The maps below fill as each node sees the field from more sides.", lead: 3 },
-    npose: { title: "N-pose", detail: "Upright, arms hanging, palms on the thighs, feet parallel, looking ahead. Hold still until the count ends.", lead: 3 },
-    tpose: { title: "T-pose (optional)", detail: "Arms sideways to horizontal, palms down. Improves the arm nodes' alignment; skip it if the actor cannot.", lead: 3, optional: true },
-    walk: { title: "A few steps forward", detail: "Stand still a second, walk 4-6 steps straight ahead, stand still again. Gives the actor's forward direction.", lead: 3, optional: true },
+    still: { title: "Stand still", say: "Stand completely still.", detail: "Measures each gyroscope's bias. Do not move at all (or lay the nodes on a table).", lead: 3 },
+    rotate: { title: "Turn every node around", say: "Turn each node slowly through all directions.", detail: "For the magnetometers; away from metal (a figure of eight in each hand). The maps below fill as each node sees the field from more sides.", lead: 3 },
+    npose: { title: "N-pose", say: "Stand in the N-pose and hold still.", detail: "Upright, arms hanging, palms on the thighs, feet parallel, looking ahead. Hold still until the count ends.", lead: 3 },
+    tpose: { title: "T-pose (optional)", say: "Arms out sideways, palms down; hold.", detail: "Arms sideways to horizontal, palms down. Improves the arm nodes' alignment; skip it if the actor cannot.", lead: 3, optional: true },
+    walk: { title: "A few steps forward", say: "Walk 4-6 steps straight ahead.", detail: "Stand still a second, walk 4-6 steps straight ahead, stand still again. Gives the actor's forward direction.", lead: 3, optional: true },
   };
   let status = null, current = null, runTimer = null, facingGiven = false, skipped = new Set();
 
@@ -49,7 +49,7 @@
     current = s; panel("step"); chips();
     const i = INFO[s];
     $("step-title").textContent = `${ORDER.indexOf(s) + 1}. ${i.title}`;
-    $("step-instruction").textContent = status.steps[s] ? status.steps[s].instruction : i.detail.split(".")[0] + ".";
+    $("step-instruction").textContent = i.say;
     $("step-detail").textContent = i.detail;
     $("step-ready").hidden = false; $("step-run").hidden = true;
     $("step-skip").hidden = !(i.optional);
@@ -69,7 +69,7 @@
     $("step-bar").style.width = "0";
     for (let n = INFO[s].lead; n > 0; n--) {               // get ready
       $("step-count").textContent = String(n);
-      $("step-progress-text").textContent = "get ready: " + INFO[s].detail.split(".")[0].toLowerCase();
+      $("step-progress-text").textContent = "get ready: " + INFO[s].say.toLowerCase();
       await new Promise(r => setTimeout(r, 1000));
       if (current !== s) return;
     }

@@ -176,7 +176,9 @@ def test_sessions_playback_moves_the_figure(page, server, out):
     row = page.locator(f"tr[data-id='{rec['id']}']")
     row.wait_for(timeout=10000)
     assert row.locator("a[data-format]").count() == 5
-    page.eval_on_selector("#pb-speed", "e => { e.value = '0.5'; }")  # the player is hidden until playing
+    # the player is hidden until playing: set speed and loop as a person would have before
+    page.eval_on_selector("#pb-speed", "e => { e.value = '0.5'; }")
+    page.eval_on_selector("#pb-loop", "e => { e.checked = true; }")
     row.locator("button[data-action=play]").click()
     page.wait_for_selector("#player:not([hidden])", timeout=10000)
     segs, poses = live_poses(server, 2.0, source="playback")
@@ -185,7 +187,7 @@ def test_sessions_playback_moves_the_figure(page, server, out):
     ang = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(q[0] * q[-1], axis=-1)), 0, 1)))
     assert ang.max() > 5.0, f"the figure does not move in playback: {ang}"
     st = server.get("/api/playback")
-    assert st["active"] and st["speed"] == 0.5
+    assert st["active"] and st["speed"] == 0.5 and st["loop"], st
     # the figure moves on screen too: two frames of the 3D view differ
     frame = page.locator("#pb-view")
     _, c = wait_scene(page, frame, need=100)
