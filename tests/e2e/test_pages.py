@@ -239,6 +239,13 @@ def test_wizard_from_start_to_accept_then_the_figure_stands_straight(page, serve
     page.set_viewport_size({"width": 412, "height": 900})  # a phone next to the actor
     page.goto(server.base + "/wizard.html")
     page.wait_for_selector("#intro:not([hidden])", timeout=10000)
+    # a refusal of the server is shown as the instruction it is
+    status, rec = server.post("/api/sessions", {"kind": "recording", "name": "in the way"})
+    assert status == 201
+    page.click("#begin")
+    page.wait_for_selector("#message.warn", timeout=10000)
+    assert "stop it first" in page.inner_text("#message") and page.is_visible("#intro")
+    server.post(f"/api/sessions/{rec['id']}/stop")
     page.click("#begin")
     t_end = time.monotonic() + 200
     seen, rotate_shot = [], False
@@ -246,7 +253,7 @@ def test_wizard_from_start_to_accept_then_the_figure_stands_straight(page, serve
         if page.is_visible("#result") and page.is_enabled("#accept"):
             break
         msg = page.locator("#message")
-        if "warn" in (msg.get_attribute("class") or "") and page.is_visible("#message"):
+        if seen and "warn" in (msg.get_attribute("class") or "") and page.is_visible("#message"):
             pytest.fail(f"the wizard refused: {msg.inner_text()}")
         if page.is_visible("#step-ready"):
             seen.append(page.get_attribute("body", "data-phase"))
