@@ -329,3 +329,72 @@ def test_auth_on_a_real_server_and_no_token_in_logs(tmp_path):
     out = srv.output()
     assert "token=***" in out  # the access log line of the ?token= request, redacted
     assert out.count(token) == 1 and f"open http://127.0.0.1:{srv.port}/?token={token}" in out  # the start-up URL only
+
+
+def test_3d_view_through_the_app_behind_the_token(tmp_path):
+    import urllib.error
+
+    token = "view-token-123456"
+    srv = Server(tmp_path / "sessions", token=token, view=True)
+    try:
+        h = srv.wait_ready()
+        bare = Server.__new__(Server)
+        bare.base, bare.token = srv.base, None
+        with pytest.raises(urllib.error.HTTPError) as e:
+            bare.get("/view/body", raw=True)
+        assert e.value.code == 401
+        page, hdr = srv.get("/view/body", raw=True)  # redirected once to the view's camera, then viser's page
+        assert b"<html" in page.lower() or b"<!doctype" in page.lower()
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end:
+            v = srv.get("/api/health")["view"]
+            if v["drawn"] > 20:
+                break
+            time.sleep(0.3)
+        assert v["running"] and v["source"] == "live" and v["drawn"] > 20 and v["rejected"] == 0
+        print(f"3D view: {v['published']} poses published, {v['drawn']} drawn, mean update {1e3 * v['draw_s_mean']:.2f} ms")
+        with pytest.raises(Exception):  # the relay's WebSocket needs the token too
+            with connect(srv.base.replace("http", "ws") + "/view/body", subprotocols=["viser-v1.1.1"]) as ws:
+                ws.recv(timeout=2)
+    finally:
+        srv.stop()
+    out = srv.output()
+    assert f"3D view: http://127.0.0.1:{srv.port}/view/body?token={token}" in out
+
+
+def test_calibration_wizard_with_the_demo_suit_performing(tmp_path):
+    """The demo actor performs each step the wizard asks for; still + N-pose with the facing given
+    find every node's mounting (the suit knows the truth)."""
+    srv = Server(tmp_path / "sessions")
+    try:
+        srv.wait_ready()
+        status, st = srv.post("/api/calibration/start", {"name": "demo calibration", "facing_deg": 0})
+        assert status == 201
+        for step in ("still", "npose"):
+            status, _ = srv.post(f"/api/calibration/step/{step}", {"duration_s": 3})
+            assert status == 202
+            t_end = time.monotonic() + 30
+            while time.monotonic() < t_end:
+                s = srv.get(f"/api/calibration/step/{step}")
+                if s["state"] != "capturing":
+                    break
+                time.sleep(0.3)
+            assert s["state"] == "done", s
+        status, res = srv.post("/api/calibration/result")
+        assert status == 200
+        from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+        from fusion import quaternion as qt
+        from fusion.calibration import CalibrationResult
+
+        suit = VirtualSuit.from_bvh(DEMO_MOTION, SuitParams(rate_hz=100, loop=True, seed=1))  # the server's demo suit
+        cal = CalibrationResult.from_dict(res["calibration"])
+        truth = dict(zip(suit.motion.segments, suit.motion.q_segment_sensor))
+        err = np.rad2deg([qt.angle_between(cal.q_segment_sensor[i], truth[s]) for i, s in enumerate(cal.segments)])
+        print(f"demo wizard (still + N-pose, facing given): mounting error median {np.median(err):.2f} deg, "
+              f"max {np.max(err):.2f} deg")
+        assert np.median(err) < 5.0
+        status, acc = srv.post("/api/calibration/accept")
+        assert status == 200 and acc["state"] == "accepted"
+        assert srv.get("/api/health")["calibration"]["source"].startswith("calibration session")
+    finally:
+        srv.stop()
