@@ -102,6 +102,10 @@ async def result(ctx: Ctx) -> dict:
         raise HTTPException(409, str(exc)) from None
     except CalibrationRefused as exc:
         raise HTTPException(409, {"message": str(exc), "step": exc.step, "node": exc.node}) from None
+    finally:  # demo: the virtual actor stands in the N-pose while the result is looked at (and after)
+        suit = getattr(ctx.suit_runner, "suit", None)
+        if suit is not None and hasattr(suit, "perform") and ctx.wizard.current is None:
+            suit.perform("npose")
     d = res.to_dict()
     return {"state": ctx.wizard.state, "nodes": d["segments"], "quality": d["quality"], "calibration": d}
 
