@@ -86,7 +86,11 @@
     $("player").hidden = false;
     $("pb-name").textContent = s ? `"${s.name}"` : st.session_id;
     $("pb-angles").href = `angles.html?id=${encodeURIComponent(st.session_id)}`;
-    if (!$("pb-view").src) $("pb-view").src = "/view/body";
+    if (!$("pb-view").getAttribute("src") && !$("pb-view").dataset.off) {
+      fetch("/view/body", { credentials: "same-origin" }).then(r => {  // only when the server has the 3D view
+        if (r.ok) $("pb-view").src = "/view/body"; else { $("pb-view").dataset.off = "1"; $("pb-view").hidden = true; }
+      }).catch(() => {});
+    }
     render(st);
     clearInterval(poll);
     poll = setInterval(refresh, 250);

@@ -9,8 +9,9 @@
     if (r instanceof Error) { imucap.show("message", "error", "the server does not answer: is `imucap serve` running?"); return; }
     if (r.status === 401) { imucap.tokenNeeded(); return; }
     if (!r.ok) {
-      imucap.show("message", "error", `The 3D view is not available on this server (${r.status}). ` +
-        "It comes with `imucap serve`; if you started the app some other way, start it with the viewer.");
+      imucap.show("message", "error", `The 3D view is off on this server (${r.status}): it was started with ` +
+        "--no-view, or without the viewer. Restart it with `imucap serve` (without --no-view).");
+      f.hidden = true;
       return;
     }
     f.src = f.dataset.src;

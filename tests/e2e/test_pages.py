@@ -47,7 +47,7 @@ def out(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def server(out):
-    srv = Server(out / "sessions", token=TOKEN)
+    srv = Server(out / "sessions", token=TOKEN, view=True)
     try:
         srv.wait_ready(timeout=120)
         yield srv
