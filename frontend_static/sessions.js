@@ -87,7 +87,9 @@
     $("pb-name").textContent = s ? `"${s.name}"` : st.session_id;
     $("pb-angles").href = `angles.html?id=${encodeURIComponent(st.session_id)}`;
     if (!$("pb-view").getAttribute("src") && !$("pb-view").dataset.off) {
-      fetch("/view/body", { credentials: "same-origin" }).then(r => {  // only when the server has the 3D view
+      const abort = new AbortController();
+      fetch("/view/body", { credentials: "same-origin", signal: abort.signal }).then(r => {  // only when the server has the 3D view
+        abort.abort();
         if (r.ok) $("pb-view").src = "/view/body"; else { $("pb-view").dataset.off = "1"; $("pb-view").hidden = true; }
       }).catch(() => {});
     }
