@@ -339,7 +339,9 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
         dt_int = 0.0  # the rotation during the gap is unknown; do not extrapolate it
     else:
         dt_int = dt
-    if dt != s[S_LAST_DT]:
+    # coefficients follow the time step; jitter below 0.01 % (timestamps differ in their last
+    # bits) keeps the previous ones, which then err by less than that in their time constants
+    if abs(dt - s[S_LAST_DT]) > 1e-4 * dt:
         last_dt = s[S_LAST_DT]
         acc_old = (s[S_C_ACC], s[S_C_ACC + 3], s[S_C_ACC + 4])
         rest_old = (s[S_C_REST], s[S_C_REST + 3], s[S_C_REST + 4])
