@@ -26,6 +26,8 @@ from typing import Callable
 
 import numpy as np
 
+from backend.aio import open_udp_endpoint
+
 __all__ = ["FaultParams", "GilbertElliott", "RelayCounts", "FaultRelay", "Transform"]
 
 #: ``transform(datagram, now) -> datagram, or None to drop it`` (``now``: time.monotonic())
@@ -167,14 +169,7 @@ class FaultRelay:
 
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
-        family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
-        sock = socket.socket(family, socket.SOCK_DGRAM)
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.rcvbuf_bytes)
-        except OSError:
-            pass
-        sock.bind((self.host, self.port))
-        self._transport, _ = await self._loop.create_datagram_endpoint(lambda: _Protocol(self), sock=sock)
+        self._transport = await open_udp_endpoint(self.host, self.port, self.rcvbuf_bytes, lambda: _Protocol(self))
         self._out = socket.socket(socket.AF_INET6 if ":" in self.target[0] else socket.AF_INET, socket.SOCK_DGRAM)
         self._out.setblocking(False)
 

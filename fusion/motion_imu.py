@@ -491,7 +491,6 @@ def _finger_envelope(t: np.ndarray, period: float | None, params: MotionImuParam
 
 def _add_fingers(q_seg, p_joint, bone_s, names, procedural, t, period, params, rng):
     """Append procedural phalanges (orientation, proximal joint position, bone) to the arrays."""
-    T = len(t)
     new_q, new_p, new_b, new_n = [], [], [], []
     for side in SIDES:
         want = [s for s in procedural if s.endswith(f"_{side}")]

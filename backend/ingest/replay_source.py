@@ -7,6 +7,7 @@ import asyncio
 import time
 from pathlib import Path
 
+from backend.aio import cancel_and_wait
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_file import read_raw
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP
@@ -77,10 +78,5 @@ class ReplaySource:
             self.done.set()
 
     async def stop(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            try:
-                await self._task
-            except asyncio.CancelledError:
-                pass
-            self._task = None
+        await cancel_and_wait(self._task)
+        self._task = None

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import asyncio
-import socket
 import time
 
+from backend.aio import open_udp_endpoint
 from backend.ingest.hub import Ingest
 
 __all__ = ["UdpSource", "DEFAULT_UDP_PORT"]
@@ -58,14 +58,7 @@ class UdpSource:
 
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
-        family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
-        sock = socket.socket(family, socket.SOCK_DGRAM)
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.rcvbuf_bytes)
-        except OSError:
-            pass
-        sock.bind((self.host, self.port))
-        self._transport, _ = await self._loop.create_datagram_endpoint(lambda: _Protocol(self), sock=sock)
+        self._transport = await open_udp_endpoint(self.host, self.port, self.rcvbuf_bytes, lambda: _Protocol(self))
 
     def _schedule_flush(self) -> None:
         due = self.ingest.next_flush_due()

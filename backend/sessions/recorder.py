@@ -19,6 +19,7 @@ import threading
 import time
 from pathlib import Path
 
+from backend.aio import cancel_and_wait
 from backend.ingest.raw_file import RAW_MAGIC, encode_record
 from backend.ingest.samples import RawPacket
 
@@ -83,13 +84,8 @@ class Recorder:
         self._task = asyncio.get_running_loop().create_task(self._flush_loop())
 
     async def stop(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            try:
-                await self._task
-            except asyncio.CancelledError:
-                pass
-            self._task = None
+        await cancel_and_wait(self._task)
+        self._task = None
         if self.state == "recording":
             self.flush(sync=True)
             if self.state == "recording":

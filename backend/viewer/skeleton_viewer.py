@@ -482,7 +482,6 @@ class SkeletonViewer:
         if len(L.palm_segment):
             palms = meshes("/body/palms", plate_v, plate_f, placed.palm_wxyz, placed.palm_pos,
                            L.palm_scale, L.palm_colour)  # fmt: skip
-        S = L.n_segments
         finger = np.array([geo.is_finger(s) for s in self._skeleton.segments])
         axes = scene.add_batched_axes(
             "/body/axes", q.astype(np.float32), joints.astype(np.float32),
