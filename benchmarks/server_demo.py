@@ -15,27 +15,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
-import socket
-import subprocess
 import sys
-import tempfile
 import threading
 import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
-
-def free_port(kind=socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from local_server import start_server  # noqa: E402
 
 
 def main() -> int:
@@ -48,23 +40,9 @@ def main() -> int:
     from backend.ingest.hub import Ingest
     from backend.ingest.replay_source import replay_into
 
-    tmp = Path(tempfile.mkdtemp(prefix="imucap-bench-"))
-    port, udp = free_port(), free_port(socket.SOCK_DGRAM)
-    proc = subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--demo", "--port", str(port),
-                             "--udp-port", str(udp), "--sessions", str(tmp / "sessions"), "--log-level", "warning",
-                             *(["--no-view"] if args.no_view else [])],
-                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL)
-    base = f"http://127.0.0.1:{port}"
-
-    def get(path):
-        with urllib.request.urlopen(base + path, timeout=30) as r:
-            return json.loads(r.read())
-
-    def post(path, body=None):
-        req = urllib.request.Request(base + path, data=json.dumps(body or {}).encode(), method="POST",
-                                     headers={"Content-Type": "application/json"})
-        with urllib.request.urlopen(req, timeout=60) as r:
-            return json.loads(r.read())
+    srv = start_server(["--demo", *(["--no-view"] if args.no_view else [])], prefix="imucap-bench-")
+    tmp, proc, get, post = srv.tmp, srv.proc, srv.get, srv.post
+    port = int(srv.base.rsplit(":", 1)[1])
 
     try:
         for _ in range(300):

@@ -1,0 +1,53 @@
+"""A real ``imucap serve`` in a subprocess on free loopback ports, and a small JSON client.
+
+Shared by the server benchmarks (``server_demo.py``, ``soak.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port(kind=socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class LocalServer:
+    proc: subprocess.Popen
+    base: str  # http://127.0.0.1:PORT
+    udp_port: int
+    tmp: Path  # the sessions live in tmp / "sessions"
+
+    def get(self, path: str):
+        with urllib.request.urlopen(self.base + path, timeout=30) as r:
+            return json.loads(r.read())
+
+    def post(self, path: str, body=None):
+        req = urllib.request.Request(self.base + path, data=json.dumps(body or {}).encode(), method="POST",
+                                     headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(req, timeout=60) as r:
+            return json.loads(r.read())
+
+
+def start_server(extra_args: list[str], prefix: str) -> LocalServer:
+    """Start ``imucap serve`` with ``extra_args`` (e.g. ``["--demo", "--no-view"]``); not waited for."""
+    tmp = Path(tempfile.mkdtemp(prefix=prefix))
+    port, udp = free_port(), free_port(socket.SOCK_DGRAM)
+    proc = subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--port", str(port),
+                             "--udp-port", str(udp), "--sessions", str(tmp / "sessions"), "--log-level", "warning",
+                             *extra_args],
+                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL)
+    return LocalServer(proc, f"http://127.0.0.1:{port}", udp, tmp)
