@@ -36,7 +36,7 @@ import math
 from dataclasses import astuple, dataclass, fields
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
 from fusion.kernel_io import prepare, run_batch, run_step
 from fusion.qscalar import qexp_step, qmul, qrot, wrap_pi
@@ -235,15 +235,15 @@ class State:
         return self.rows[:, S_FLAGS_MAGDIST] > 0.5
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _reset_row(s: np.ndarray) -> None:
     s[:] = 0.0
     s[S_QGYR] = 1.0
     s[S_QACC] = 1.0
 
 
-@njit(cache=True, error_model="numpy")
-def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, ci, tau, dt):
+@njit(cache=True, error_model="numpy", inline="always")
+def _lp_vec(s, x, xo, n_dim, st, out, n_idx, t_idx, ci, tau, dt):
     """Low-pass ``n_dim`` values with VQF-style start-up.
 
     During the first ``tau`` seconds (``s[t_idx]``, elapsed; ``s[n_idx]`` samples) the output
@@ -253,7 +253,7 @@ def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, ci, tau, dt):
     if s[t_idx] < tau:
         n = s[n_idx] + 1.0
         for i in range(n_dim):
-            s[out + i] += (x[i] - s[out + i]) / n
+            s[out + i] += (x[xo + i] - s[out + i]) / n
         s[n_idx] = n
         s[t_idx] += dt
         if s[t_idx] >= tau:
@@ -261,10 +261,10 @@ def _lp_vec(s, x, n_dim, st, out, n_idx, t_idx, ci, tau, dt):
                 butter2_init_state(s[out + i], s, st + 2 * i, s, ci)
         return
     for i in range(n_dim):
-        s[out + i] = butter2_step(x[i], s, st + 2 * i, s, ci)
+        s[out + i] = butter2_step(x[xo + i], s, st + 2 * i, s, ci)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _retime_lp(s, st, out, n_dim, t_idx, tau, c_old, ci, ratio):
     """Keep a running Butterworth low-pass (past its start-up) right across a change of dt;
     ``c_old`` = (b0, a1, a2) before, the new coefficients at ``s[ci:ci+5]``."""
@@ -274,11 +274,15 @@ def _retime_lp(s, st, out, n_dim, t_idx, tau, c_old, ci, ratio):
         butter2_retime(s, st + 2 * i, s[out + i], c_old[0], c_old[1], c_old[2], s, ratio, ci)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     """Advance one node by one sample; writes ``q_world_sensor`` (wxyz) into ``out[0:4]``.
 
-    ``work`` is scratch space of at least 90 floats (allocated once per batch, not per sample).
+    ``work`` is scratch space of ``WORK_SIZE`` floats (allocated once per batch, not per sample).
+
+    Compiled without numba's reference counting (``_nrt=False``: nothing here allocates) and
+    with its helpers inlined: the atomic reference counts of array arguments and views were
+    more than half of the time per sample.
     """
     # ---- time step, coefficients, gaps -------------------------------------------------
     if s[S_STARTED] == 0.0:
@@ -359,16 +363,16 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
             _retime_lp(s, S_RGYR_ST, S_RGYR, 3, S_RGYR_T, p[P_REST_TAU], rest_old, S_C_REST, r)
             _retime_lp(s, S_RACC_ST, S_RACC, 3, S_RACC_T, p[P_REST_TAU], rest_old, S_C_REST, r)
         s[S_LAST_DT] = dt
-    vec = work[0:9]
 
+    vec = W_VEC
     # ---- rest detection (gyro) ---------------------------------------------------------
     rest_on = p[P_REST_BIAS] > 0.5 or p[P_MAG_REJ] > 0.5
     bias_clip = p[P_BIAS_CLIP] * DEG
     if rest_on:
-        vec[0] = gx
-        vec[1] = gy
-        vec[2] = gz
-        _lp_vec(s, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, S_RGYR_T, S_C_REST, p[P_REST_TAU], dt)
+        work[vec + 0] = gx
+        work[vec + 1] = gy
+        work[vec + 2] = gz
+        _lp_vec(s, work, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, S_RGYR_T, S_C_REST, p[P_REST_TAU], dt)
         dev = (gx - s[S_RGYR]) ** 2 + (gy - s[S_RGYR + 1]) ** 2 + (gz - s[S_RGYR + 2]) ** 2
         if (
             dev >= (p[P_REST_TH_GYR] * DEG) ** 2
@@ -395,10 +399,10 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     an = math.sqrt(ax * ax + ay * ay + az * az)
     if an > 0.0:
         if p[P_REST_BIAS] > 0.5:
-            vec[0] = ax
-            vec[1] = ay
-            vec[2] = az
-            _lp_vec(s, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, S_RACC_T, S_C_REST, p[P_REST_TAU], dt)
+            work[vec + 0] = ax
+            work[vec + 1] = ay
+            work[vec + 2] = az
+            _lp_vec(s, work, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, S_RACC_T, S_C_REST, p[P_REST_TAU], dt)
             dev = (ax - s[S_RACC]) ** 2 + (ay - s[S_RACC + 1]) ** 2 + (az - s[S_RACC + 2]) ** 2
             if dev >= p[P_REST_TH_ACC] ** 2:
                 s[S_REST_T] = 0.0
@@ -408,10 +412,10 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
                 if s[S_REST_T] >= p[P_REST_MIN_T]:
                     s[S_REST] = 1.0
         aI = qrot(s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3], ax, ay, az)
-        vec[0] = aI[0]
-        vec[1] = aI[1]
-        vec[2] = aI[2]
-        _lp_vec(s, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, S_C_ACC, p[P_TAU_ACC], dt)
+        work[vec + 0] = aI[0]
+        work[vec + 1] = aI[1]
+        work[vec + 2] = aI[2]
+        _lp_vec(s, work, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, S_C_ACC, p[P_TAU_ACC], dt)
         e = qrot(
             s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
             s[S_ACC_LP], s[S_ACC_LP + 1], s[S_ACC_LP + 2],
@@ -454,7 +458,7 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     s[S_FLAGS_MAGDIST] = s[S_MAG_DIST]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _output(s, out):
     """``q_world_sensor = Rz(delta) * q_acc * q_gyr`` into ``out`` (w >= 0)."""
     q6 = qmul(
@@ -468,148 +472,162 @@ def _output(s, out):
         out[i] = sign * r[i]
 
 
-@njit(cache=True, error_model="numpy")
+# scratch layout of ``work`` (offsets; no slices: a numba slice costs a reference count per use)
+W_VEC = 0  # 9: low-pass inputs
+W_RB = 9  # 3: R b
+W_H = 18  # 9: measurement matrix
+W_E = 27  # 3: innovation
+W_W = 30  # 3: measurement noise (diagonal)
+W_PHT = 33  # 9: P H^T
+W_S = 42  # 9: innovation covariance
+W_K = 51  # 9: gain
+W_SI = 60  # 9: S^-1
+WORK_SIZE = 69
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _bias_update(s, p, ex, ey, dt, work, bias_clip, settled):
     """Kalman update of the gyro bias (VQF's scheme, plus the magnetometer's vertical part)."""
-    # rotation matrix R(q_6D_sensor) (row-major)
-    q = qmul(
+    # rotation matrix R(q_6D_sensor) (row-major), low-passed like the accelerometer (so that
+    # it matches its delay), and so is R b
+    w, x, y, z = qmul(
         s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
         s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
     )
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    vec = work[0:9]
-    R = work[9:18]
-    R[0] = 1 - 2 * (y * y + z * z)
-    R[1] = 2 * (x * y - w * z)
-    R[2] = 2 * (x * z + w * y)
-    R[3] = 2 * (x * y + w * z)
-    R[4] = 1 - 2 * (x * x + z * z)
-    R[5] = 2 * (y * z - w * x)
-    R[6] = 2 * (x * z - w * y)
-    R[7] = 2 * (y * z + w * x)
-    R[8] = 1 - 2 * (x * x + y * y)
-    b = s[S_BIAS : S_BIAS + 3]
+    r = W_VEC
+    work[r] = 1 - 2 * (y * y + z * z)
+    work[r + 1] = 2 * (x * y - w * z)
+    work[r + 2] = 2 * (x * z + w * y)
+    work[r + 3] = 2 * (x * y + w * z)
+    work[r + 4] = 1 - 2 * (x * x + z * z)
+    work[r + 5] = 2 * (y * z - w * x)
+    work[r + 6] = 2 * (x * z - w * y)
+    work[r + 7] = 2 * (y * z + w * x)
+    work[r + 8] = 1 - 2 * (x * x + y * y)
+    b0, b1, b2 = s[S_BIAS], s[S_BIAS + 1], s[S_BIAS + 2]
     for i in range(3):
-        vec[i] = R[3 * i] * b[0] + R[3 * i + 1] * b[1] + R[3 * i + 2] * b[2]
+        work[W_RB + i] = work[r + 3 * i] * b0 + work[r + 3 * i + 1] * b1 + work[r + 3 * i + 2] * b2
     tau = p[P_TAU_ACC]
-    # R and R b are low-passed like the accelerometer, so that they match its delay
     n0 = s[S_MLP_N]
     t0 = s[S_MLP_T]
-    _lp_vec(s, R, 9, S_RLP_ST, S_RLP, S_MLP_N, S_MLP_T, S_C_ACC, tau, dt)
+    _lp_vec(s, work, W_VEC, 9, S_RLP_ST, S_RLP, S_MLP_N, S_MLP_T, S_C_ACC, tau, dt)
     s[S_MLP_N] = n0
     s[S_MLP_T] = t0
-    _lp_vec(s, vec, 3, S_BLP_ST, S_BLP, S_MLP_N, S_MLP_T, S_C_ACC, tau, dt)
-    Rl = s[S_RLP : S_RLP + 9]
-    bl = s[S_BLP : S_BLP + 3]
+    _lp_vec(s, work, W_RB, 3, S_BLP_ST, S_BLP, S_MLP_N, S_MLP_T, S_C_ACC, tau, dt)
+    Rl = S_RLP
+    bl = S_BLP
 
     # process noise: the bias uncertainty grows by 0.1 deg/s over bias_forgetting_time
     V = (0.1 * DEG) ** 2 * dt / p[P_BIAS_FORGET]
     p0 = (p[P_BIAS_SIGMA_INIT] * DEG) ** 2
-    P = s[S_BIASP : S_BIASP + 9]
+    P = S_BIASP
     for i in range(3):
-        if P[4 * i] < p0:
-            P[4 * i] += V
+        if s[P + 4 * i] < p0:
+            s[P + 4 * i] += V
 
-    H = work[18:27]
-    e = work[27:30]
-    W = work[30:33]
-    use = False
+    H = W_H
+    e = W_E
+    W = W_W
     if s[S_REST] > 0.5 and p[P_REST_BIAS] > 0.5:
-        for i in range(3):
-            e[i] = s[S_RGYR + i] - b[i]
+        work[e] = s[S_RGYR] - b0
+        work[e + 1] = s[S_RGYR + 1] - b1
+        work[e + 2] = s[S_RGYR + 2] - b2
         for i in range(9):
-            H[i] = 0.0
-        H[0] = 1.0
-        H[4] = 1.0
-        H[8] = 1.0
+            work[H + i] = 0.0
+        work[H] = 1.0
+        work[H + 4] = 1.0
+        work[H + 8] = 1.0
         pr = (p[P_BIAS_SIGMA_REST] * DEG) ** 2
         wr = pr * pr / V + pr
-        W[0] = wr
-        W[1] = wr
-        W[2] = wr
-        use = True
+        work[W] = wr
+        work[W + 1] = wr
+        work[W + 2] = wr
     elif p[P_MOTION_BIAS] > 0.5 and settled:
         # the inclination correction (rotation vector (ey, -ex, 0) per step) is what the
         # bias error R (b_true - b) failed to turn
-        e[0] = -ey / dt + bl[0] - (Rl[0] * b[0] + Rl[1] * b[1] + Rl[2] * b[2])
-        e[1] = ex / dt + bl[1] - (Rl[3] * b[0] + Rl[4] * b[1] + Rl[5] * b[2])
+        work[e] = -ey / dt + s[bl] - (s[Rl] * b0 + s[Rl + 1] * b1 + s[Rl + 2] * b2)
+        work[e + 1] = ex / dt + s[bl + 1] - (s[Rl + 3] * b0 + s[Rl + 4] * b1 + s[Rl + 5] * b2)
         for i in range(9):
-            H[i] = Rl[i]
+            work[H + i] = s[Rl + i]
         pm = (p[P_BIAS_SIGMA_MOTION] * DEG) ** 2
         wm = pm * pm / V + pm
-        W[0] = wm
-        W[1] = wm
+        work[W] = wm
+        work[W + 1] = wm
+        vert = -(s[Rl + 6] * b0 + s[Rl + 7] * b1 + s[Rl + 8] * b2)
         if p[P_MAG_BIAS] > 0.5 and s[S_MAG_VALID] > 0.5:
-            e[2] = -s[S_MAG_CORR_LP] + bl[2] - (Rl[6] * b[0] + Rl[7] * b[1] + Rl[8] * b[2])
+            work[e + 2] = vert - s[S_MAG_CORR_LP] + s[bl + 2]
             pg = (p[P_BIAS_SIGMA_MAG] * DEG) ** 2
-            W[2] = pg * pg / V + pg
+            work[W + 2] = pg * pg / V + pg
         else:
-            e[2] = -(Rl[6] * b[0] + Rl[7] * b[1] + Rl[8] * b[2])
-            W[2] = wm / max(p[P_BIAS_VERT], 1e-10)
-        use = True
-    if not use:
+            work[e + 2] = vert
+            work[W + 2] = wm / max(p[P_BIAS_VERT], 1e-10)
+    else:
         return
     for i in range(3):
-        if e[i] > bias_clip:
-            e[i] = bias_clip
-        elif e[i] < -bias_clip:
-            e[i] = -bias_clip
-    # K = P H^T (W + H P H^T)^-1 ; b += K e ; P -= K H P
-    PHt = work[33:42]
+        work[e + i] = min(max(work[e + i], -bias_clip), bias_clip)
+    # K = P H^T (W + H P H^T)^-1 ; b += K e ; P -= K H P = K (P H^T)^T (P symmetric)
+    PHt = W_PHT
     for i in range(3):
         for j in range(3):
-            PHt[3 * i + j] = P[3 * i] * H[3 * j] + P[3 * i + 1] * H[3 * j + 1] + P[3 * i + 2] * H[3 * j + 2]
-    S = work[42:51]
+            work[PHt + 3 * i + j] = (
+                s[P + 3 * i] * work[H + 3 * j] + s[P + 3 * i + 1] * work[H + 3 * j + 1]
+                + s[P + 3 * i + 2] * work[H + 3 * j + 2]
+            )
+    S = W_S
     for i in range(3):
         for j in range(3):
-            S[3 * i + j] = H[3 * i] * PHt[j] + H[3 * i + 1] * PHt[3 + j] + H[3 * i + 2] * PHt[6 + j]
-        S[4 * i] += W[i]
-    Si = work[78:87]
-    _inv3(S, Si)
-    K = work[51:60]
+            work[S + 3 * i + j] = (
+                work[H + 3 * i] * work[PHt + j] + work[H + 3 * i + 1] * work[PHt + 3 + j]
+                + work[H + 3 * i + 2] * work[PHt + 6 + j]
+            )
+        work[S + 4 * i] += work[W + i]
+    _inv3(work, S, work, W_SI)
+    K = W_K
+    Si = W_SI
     for i in range(3):
         for j in range(3):
-            K[3 * i + j] = PHt[3 * i] * Si[j] + PHt[3 * i + 1] * Si[3 + j] + PHt[3 * i + 2] * Si[6 + j]
+            work[K + 3 * i + j] = (
+                work[PHt + 3 * i] * work[Si + j] + work[PHt + 3 * i + 1] * work[Si + 3 + j]
+                + work[PHt + 3 * i + 2] * work[Si + 6 + j]
+            )
     for i in range(3):
-        b[i] += K[3 * i] * e[0] + K[3 * i + 1] * e[1] + K[3 * i + 2] * e[2]
-    KH = work[60:69]
+        bi = s[S_BIAS + i] + (work[K + 3 * i] * work[e] + work[K + 3 * i + 1] * work[e + 1]
+                              + work[K + 3 * i + 2] * work[e + 2])
+        s[S_BIAS + i] = min(max(bi, -bias_clip), bias_clip)
+    # P -= K PHt^T, kept symmetric
     for i in range(3):
-        for j in range(3):
-            KH[3 * i + j] = K[3 * i] * H[j] + K[3 * i + 1] * H[3 + j] + K[3 * i + 2] * H[6 + j]
-    Pn = work[69:78]
-    for i in range(3):
-        for j in range(3):
-            Pn[3 * i + j] = P[3 * i + j] - (KH[3 * i] * P[j] + KH[3 * i + 1] * P[3 + j] + KH[3 * i + 2] * P[6 + j])
-    for i in range(3):
-        for j in range(3):
-            P[3 * i + j] = 0.5 * (Pn[3 * i + j] + Pn[3 * j + i])
-    for i in range(3):
-        if b[i] > bias_clip:
-            b[i] = bias_clip
-        elif b[i] < -bias_clip:
-            b[i] = -bias_clip
+        for j in range(i, 3):
+            dij = (work[K + 3 * i] * work[PHt + 3 * j] + work[K + 3 * i + 1] * work[PHt + 3 * j + 1]
+                   + work[K + 3 * i + 2] * work[PHt + 3 * j + 2])
+            dji = (work[K + 3 * j] * work[PHt + 3 * i] + work[K + 3 * j + 1] * work[PHt + 3 * i + 1]
+                   + work[K + 3 * j + 2] * work[PHt + 3 * i + 2])
+            v = 0.5 * ((s[P + 3 * i + j] - dij) + (s[P + 3 * j + i] - dji))
+            s[P + 3 * i + j] = v
+            s[P + 3 * j + i] = v
 
 
-@njit(cache=True, error_model="numpy")
-def _inv3(A, out):
-    a, b, c, d, e, f, g, h, i = A[0], A[1], A[2], A[3], A[4], A[5], A[6], A[7], A[8]
+@njit(cache=True, error_model="numpy", inline="always")
+def _inv3(A, ao, out, oo):
+    """Inverse of the 3x3 matrix ``A[ao:ao+9]`` (row-major) into ``out[oo:oo+9]``."""
+    a, b, c = A[ao], A[ao + 1], A[ao + 2]
+    d, e, f = A[ao + 3], A[ao + 4], A[ao + 5]
+    g, h, i = A[ao + 6], A[ao + 7], A[ao + 8]
     co0 = e * i - f * h
     co1 = f * g - d * i
     co2 = d * h - e * g
-    det = a * co0 + b * co1 + c * co2
-    inv = 1.0 / det
-    out[0] = co0 * inv
-    out[1] = (c * h - b * i) * inv
-    out[2] = (b * f - c * e) * inv
-    out[3] = co1 * inv
-    out[4] = (a * i - c * g) * inv
-    out[5] = (c * d - a * f) * inv
-    out[6] = co2 * inv
-    out[7] = (b * g - a * h) * inv
-    out[8] = (a * e - b * d) * inv
+    inv = 1.0 / (a * co0 + b * co1 + c * co2)
+    out[oo] = co0 * inv
+    out[oo + 1] = (c * h - b * i) * inv
+    out[oo + 2] = (b * f - c * e) * inv
+    out[oo + 3] = co1 * inv
+    out[oo + 4] = (a * i - c * g) * inv
+    out[oo + 5] = (c * d - a * f) * inv
+    out[oo + 6] = co2 * inv
+    out[oo + 7] = (b * g - a * h) * inv
+    out[oo + 8] = (a * e - b * d) * inv
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _mag_update(s, p, q6, mx, my, mz, dt):
     """Magnetic disturbance detection and the heading correction of VQF, per sample."""
     m = qrot(q6[0], q6[1], q6[2], q6[3], mx, my, mz)
@@ -691,12 +709,13 @@ def _mag_update(s, p, q6, mx, my, mz, dt):
         s[S_MAG_VALID] = 1.0
 
 
-def _run_py(rows, p, gyr, acc, mag, has_mag, dt, out):
-    """Batch over nodes and time: ``gyr (T, N, 3)`` ... ``out (T, N, 4)``; nodes are independent."""
-    T, N = gyr.shape[0], gyr.shape[1]
-    for n in prange(N):
-        work = np.empty(96)
-        for t in range(T):
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _run_nodes(rows, p, gyr, acc, mag, has_mag, dt, out, work, n0, n1):
+    """Nodes ``n0 .. n1-1`` of a batch ``gyr (T, N, 3)`` ... ``out (T, N, 4)``, time outermost:
+    one sample of all of them lies in one cache line or a few, and their state rows stay in
+    the L1 cache."""
+    for t in range(gyr.shape[0]):
+        for n in range(n0, n1):
             mx = my = mz = 0.0
             if has_mag:
                 mx = mag[t, n, 0]
@@ -710,10 +729,25 @@ def _run_py(rows, p, gyr, acc, mag, has_mag, dt, out):
             )
 
 
-#: one thread: streaming steps and small batches
-_run = njit(cache=True, error_model="numpy")(_run_py)
-#: nodes spread over the CPU cores: long batches of several nodes
-_run_parallel = njit(cache=True, error_model="numpy", parallel=True)(_run_py)
+@njit(cache=True, error_model="numpy")
+def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
+    """One thread: streaming steps and small batches."""
+    _run_nodes(rows, p, gyr, acc, mag, has_mag, dt, out, np.empty(WORK_SIZE), 0, gyr.shape[1])
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def _run_blocks(rows, p, gyr, acc, mag, has_mag, dt, out, n_blocks):
+    N = gyr.shape[1]
+    work = np.empty((n_blocks, WORK_SIZE))
+    for c in prange(n_blocks):
+        _run_nodes(rows, p, gyr, acc, mag, has_mag, dt, out, work[c], c * N // n_blocks, (c + 1) * N // n_blocks)
+
+
+def _run_parallel(rows, p, gyr, acc, mag, has_mag, dt, out):
+    """The nodes in one block per CPU thread (numba ``prange``): long batches of several nodes."""
+    _run_blocks(rows, p, gyr, acc, mag, has_mag, dt, out, max(1, min(gyr.shape[1], get_num_threads())))
+
+
 #: below this many node-samples a batch stays on one thread
 PARALLEL_MIN_WORK = 200_000
 
@@ -749,7 +783,7 @@ def batch_reference(gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
     rows = init_state(g.shape[1], params).rows
     out = np.empty(g.shape[:-1] + (4,))
     pa = params.as_array()
-    work = np.empty(96)
+    work = np.empty(WORK_SIZE)
     T, N = g.shape[:2]
     for t in range(T):
         for n in range(N):
