@@ -11,6 +11,9 @@ benchmarks can put it between any sender and receiver::
     ...
     await relay.stop(); print(relay.counts)
 
+Replies from the receiver (imucap's NACKs) go back to the last sender, through the same loss
+model (its own channel, independent of the forward one); nothing else is done to them.
+
 Every decision is drawn from one seeded generator in arrival order, so a run is repeatable
 for a given packet sequence. ``record=True`` keeps every forwarded datagram (bytes, in send
 order), so a test can work out exactly what the receiver should have counted.
@@ -118,6 +121,8 @@ class RelayCounts:
     duplicated: int = 0
     reordered: int = 0
     send_errors: int = 0
+    replies: int = 0  # receiver -> sender datagrams passed back
+    replies_lost: int = 0
     forwarded_log: list = field(default_factory=list)  # (time.monotonic(), bytes) when record=True
 
 
@@ -126,6 +131,7 @@ class _Protocol(asyncio.DatagramProtocol):
         self.relay = relay
 
     def datagram_received(self, data: bytes, addr) -> None:
+        self.relay._client = addr
         self.relay._on_datagram(data)
 
     def error_received(self, exc) -> None:
@@ -152,6 +158,7 @@ class FaultRelay:
         self._out: socket.socket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._pending: set[asyncio.TimerHandle] = set()
+        self._client = None  # the sender's address, for replies
         self.set_params(params)
 
     def set_params(self, params: FaultParams) -> None:
@@ -159,6 +166,8 @@ class FaultRelay:
         self.params = params
         self.rng = np.random.default_rng(params.seed)
         self.channel = GilbertElliott(params.loss, params.burst, self.rng)
+        back = np.random.default_rng(None if params.seed is None else params.seed + 1)
+        self.back_channel = GilbertElliott(params.loss, params.burst, back)
 
     @property
     def address(self) -> tuple[str, int]:
@@ -172,6 +181,7 @@ class FaultRelay:
         self._transport = await open_udp_endpoint(self.host, self.port, self.rcvbuf_bytes, lambda: _Protocol(self))
         self._out = socket.socket(socket.AF_INET6 if ":" in self.target[0] else socket.AF_INET, socket.SOCK_DGRAM)
         self._out.setblocking(False)
+        self._loop.add_reader(self._out.fileno(), self._on_reply)
 
     async def stop(self, drain: bool = True) -> None:
         """Stop receiving; with ``drain``, first send the datagrams still held back."""
@@ -184,10 +194,29 @@ class FaultRelay:
             h.cancel()
         self._pending.clear()
         if self._out is not None:
+            self._loop.remove_reader(self._out.fileno())
             self._out.close()
             self._out = None
 
     # ---- internals -------------------------------------------------------------------------
+    def _on_reply(self) -> None:
+        """Datagrams the receiver sent back to the relay: on to the sender, lossy."""
+        while self._out is not None:
+            try:
+                data, _ = self._out.recvfrom(2048)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP errors of earlier sends
+                self.counts.send_errors += 1
+                continue
+            if self._client is None or self._transport is None:
+                continue
+            if self.back_channel.lose():
+                self.counts.replies_lost += 1
+                continue
+            self._transport.sendto(data, self._client)
+            self.counts.replies += 1
+
     def _on_datagram(self, data: bytes) -> None:
         c, p = self.counts, self.params
         c.received += 1

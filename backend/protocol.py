@@ -41,6 +41,8 @@ __all__ = [
     "UDP_CRC_BYTES",
     "UDP_MAX_SAMPLES",
     "UDP_MAX_HELLO",
+    "NACK_DTYPE",
+    "UDP_MAX_NACK",
     "MAG_MODES_UT_PER_LSB",
     "NodeConfig",
 ]
@@ -65,6 +67,7 @@ class MsgType(enum.IntEnum):
     SAMPLES = 1
     HELLO = 2
     STATUS = 3
+    NACK = 4  # server -> gateway: send these sequence numbers again
 
 
 class Reason(str, enum.Enum):
@@ -162,6 +165,10 @@ STATUS_DTYPE = np.dtype(
 )
 
 UDP_MAX_SAMPLES = (UDP_MAX_BYTES - UDP_HEADER_BYTES - UDP_CRC_BYTES) // SAMPLE_DTYPE.itemsize  # 65
+#: one range of a NACK, 8 bytes: sequence numbers ``first .. first + count - 1``
+NACK_DTYPE = np.dtype([("first", "<u4"), ("count", "<u2"), ("reserved", "<u2")])
+#: ranges in one NACK datagram
+UDP_MAX_NACK = 64
 UDP_MAX_HELLO = min(64, (UDP_MAX_BYTES - UDP_HEADER_BYTES - UDP_CRC_BYTES) // HELLO_DTYPE.itemsize)
 
 MAX_RATE_HZ = 8000  # the MPU9250 gyro's highest output rate

@@ -16,6 +16,7 @@ import numpy as np
 from backend.protocol import (
     HELLO_DTYPE,
     MAX_NODE_ID,
+    NACK_DTYPE,
     SAMPLE_DTYPE,
     STATUS_DTYPE,
     STATUS_KNOWN_BITS,
@@ -24,6 +25,7 @@ from backend.protocol import (
     UDP_HEADER_DTYPE,
     UDP_MAGIC,
     UDP_MAX_BYTES,
+    UDP_MAX_NACK,
     VERSION,
     DecodeError,
     MsgType,
@@ -36,10 +38,12 @@ __all__ = [
     "encode_samples",
     "encode_hello",
     "encode_status",
+    "encode_nack",
     "decode_datagram",
 ]
 
-_RECORD_DTYPE = {MsgType.SAMPLES: SAMPLE_DTYPE, MsgType.HELLO: HELLO_DTYPE, MsgType.STATUS: STATUS_DTYPE}
+_RECORD_DTYPE = {MsgType.SAMPLES: SAMPLE_DTYPE, MsgType.HELLO: HELLO_DTYPE, MsgType.STATUS: STATUS_DTYPE,
+                 MsgType.NACK: NACK_DTYPE}
 
 
 @dataclass
@@ -47,7 +51,8 @@ class Datagram:
     """One decoded datagram.
 
     ``records`` is a structured array of the type's layout: :data:`SAMPLE_DTYPE` (int16 counts),
-    :data:`STATUS_DTYPE`, or for a hello :data:`HELLO_DTYPE` with ``configs`` filled in.
+    :data:`STATUS_DTYPE`, :data:`NACK_DTYPE` (ranges of sequence numbers), or for a hello
+    :data:`HELLO_DTYPE` with ``configs`` filled in.
     """
 
     type: MsgType
@@ -96,6 +101,22 @@ def encode_status(gateway_id: int, seq: int, gateway_time_us: int, status: np.nd
     return _encode(MsgType.STATUS, gateway_id, seq, gateway_time_us, np.asarray(status, STATUS_DTYPE))
 
 
+def encode_nack(gateway_id: int, seq: int, ranges) -> bytes:
+    """A NACK (server to gateway): ``ranges`` of ``(first, count)`` sequence numbers to send again.
+
+    ``seq`` numbers the server's own NACKs; the gateway time field is 0.
+    """
+    ranges = list(ranges)
+    if not 1 <= len(ranges) <= UDP_MAX_NACK:
+        raise ValueError(f"a NACK holds 1..{UDP_MAX_NACK} ranges, got {len(ranges)}")
+    rec = np.zeros(len(ranges), NACK_DTYPE)
+    for i, (first, count) in enumerate(ranges):
+        if not 1 <= count <= 0xFFFF:
+            raise ValueError(f"a NACK range has 1..65535 sequence numbers, got {count}")
+        rec[i] = (int(first) & 0xFFFFFFFF, count, 0)
+    return _encode(MsgType.NACK, gateway_id, seq, 0, rec)
+
+
 def decode_datagram(data: bytes) -> Datagram:
     """Decode one datagram; raises :class:`DecodeError` with a :class:`Reason` on any problem.
 
@@ -127,6 +148,12 @@ def decode_datagram(data: bytes) -> Datagram:
     if int(hdr["flags"]) != 0:
         raise DecodeError(Reason.BAD_FLAGS, f"header flags {int(hdr['flags']):#x}")
     records = np.frombuffer(data, rec_dtype, count=count, offset=UDP_HEADER_BYTES).copy()
+    if mtype is MsgType.NACK:
+        if count == 0 or count > UDP_MAX_NACK or int(records["count"].min()) == 0:
+            raise DecodeError(Reason.BAD_LENGTH, f"a NACK needs 1..{UDP_MAX_NACK} non-empty ranges")
+        if int(records["reserved"].max()) != 0:
+            raise DecodeError(Reason.BAD_FLAGS, "reserved NACK bytes set")
+        return Datagram(MsgType.NACK, int(hdr["gateway_id"]), int(hdr["seq"]), int(hdr["gateway_time_us"]), records)
     if count and int(records["node"].max()) > MAX_NODE_ID:
         raise DecodeError(Reason.BAD_NODE, f"node id {int(records['node'].max())}")
     dg = Datagram(

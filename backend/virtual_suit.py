@@ -18,7 +18,9 @@ or iterate :meth:`VirtualSuit.packets` yourself (as fast as possible, for tests)
 from __future__ import annotations
 
 import asyncio
+import collections
 import heapq
+import select
 import socket
 import threading
 import time
@@ -29,7 +31,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from backend import can_codec, udp_codec
-from backend.protocol import SAMPLE_DTYPE, STATUS_DTYPE, UDP_MAX_SAMPLES, NodeConfig, Status
+from backend.protocol import SAMPLE_DTYPE, STATUS_DTYPE, UDP_MAX_SAMPLES, DecodeError, MsgType, NodeConfig, Status
 from fusion.bvh import parse_bvh
 from fusion.motion_imu import MagDisturbance, MotionImuParams, SuitMotion, suit_motion
 from fusion.scripted_motion import ACTIONS, MotionTimeline
@@ -392,13 +394,17 @@ class VirtualSuit:
         ``stop`` is set; paced in real time unless ``realtime`` is False. Returns packets sent."""
         t0 = time.monotonic()
         n = 0
+        serve = getattr(send, "wait", None)  # a sender that answers requests while it waits
         for pkt in self.packets(transport, fd=fd, duration_s=duration_s):
             if stop is not None and stop.is_set():
                 break
             if realtime:
                 wait = t0 + pkt.send_time - time.monotonic()
                 if wait > 0.0005:
-                    if stop is not None:
+                    if serve is not None:
+                        if serve(wait, stop):
+                            break
+                    elif stop is not None:
                         if stop.wait(wait):
                             break
                     else:
@@ -417,19 +423,86 @@ class VirtualSuit:
 
 
 class UdpSender:
-    """``send(datagram)`` to ``host:port`` (errors such as ECONNREFUSED are counted, not raised)."""
+    """``send(datagram)`` to ``host:port`` (errors such as ECONNREFUSED are counted, not raised).
 
-    def __init__(self, host: str, port: int):
+    Like a gathering node, it keeps its last ``history`` datagrams and answers a server's NACK
+    (``docs/protocol.md``) by sending the asked-for ones again, unchanged; :meth:`wait` (used
+    by :meth:`VirtualSuit.run` between datagrams) serves NACKs while it waits, and
+    :meth:`serve_requests` serves the ones already queued.
+    """
+
+    def __init__(self, host: str, port: int, history: int = 256):
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         self.addr = (host, port)
         self.errors = 0
+        self.history = history
+        self._sent: dict[int, bytes] = {}  # seq -> datagram, the newest ``history``
+        self._order: collections.deque[int] = collections.deque()
+        self.nacks = 0  # NACKs received and understood
+        self.resent = 0  # datagrams sent again
+        self.not_in_history = 0  # asked for, too old or never sent
+        self.bad_requests = 0  # datagrams received that are not a NACK
 
     def __call__(self, data: bytes) -> None:
         try:
             self.sock.sendto(data, self.addr)
         except OSError:
             self.errors += 1
+        if self.history and len(data) >= 12:
+            seq = int.from_bytes(data[8:12], "little")
+            if seq not in self._sent:
+                self._order.append(seq)
+            self._sent[seq] = data
+            while len(self._order) > self.history:
+                self._sent.pop(self._order.popleft(), None)
+
+    def serve_requests(self) -> int:
+        """Answer the NACKs waiting on the socket; returns the datagrams sent again."""
+        n = 0
+        while True:
+            try:
+                data, _ = self.sock.recvfrom(2048, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                return n
+            except OSError:  # e.g. ECONNREFUSED reported for an earlier send
+                self.errors += 1
+                continue
+            try:
+                dg = udp_codec.decode_datagram(data)
+            except DecodeError:
+                self.bad_requests += 1
+                continue
+            if dg.type is not MsgType.NACK:
+                self.bad_requests += 1
+                continue
+            self.nacks += 1
+            for first, count, _ in dg.records.tolist():
+                for k in range(count):
+                    old = self._sent.get((first + k) & 0xFFFFFFFF)
+                    if old is None:
+                        self.not_in_history += 1
+                        continue
+                    try:
+                        self.sock.sendto(old, self.addr)
+                    except OSError:
+                        self.errors += 1
+                        continue
+                    self.resent += 1
+                    n += 1
+
+    def wait(self, seconds: float, stop: threading.Event | None = None) -> bool:
+        """Sleep ``seconds`` while answering NACKs; True if ``stop`` got set meanwhile."""
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            ready, _, _ = select.select([self.sock], [], [], min(left, 0.05))
+            if ready:
+                self.serve_requests()
+            if stop is not None and stop.is_set():
+                return True
 
     def close(self) -> None:
         self.sock.close()

@@ -26,8 +26,8 @@ from backend.can_codec import ClassicAssembler, Kind
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, SampleBatch
 from backend.ingest.stats import IngestStats, RateLimitedLog
 from backend.ingest.timing import NodeTimelines, ReorderBuffer, TimingParams
-from backend.protocol import DecodeError, MsgType, NodeConfig, Reason, Status
-from backend.udp_codec import Datagram, decode_datagram
+from backend.protocol import UDP_MAX_NACK, DecodeError, MsgType, NodeConfig, Reason, Status
+from backend.udp_codec import Datagram, decode_datagram, encode_nack
 
 __all__ = ["IngestParams", "Ingest", "SampleListener", "RawListener"]
 
@@ -71,7 +71,9 @@ class _Gateway:
         self.rate = np.zeros(64)
         self.lsb = np.zeros((64, 3))  # gyr, acc, mag per node
         self.timelines = NodeTimelines(params.timing)
-        self.reorder = ReorderBuffer(params.timing.jitter_buffer_s)
+        self.reorder = ReorderBuffer(params.timing.jitter_buffer_s, request_missing=params.timing.request_missing)
+        self.nack_seq = 0
+        self.reply: Callable[[bytes], None] | None = None  # back to the gateway (its last datagram's address)
         self.assembler = ClassicAssembler()
         self.last_time_us: int | None = None  # newest gateway timestamp seen
         if params.assume_config is not None:
@@ -124,8 +126,14 @@ class Ingest:
         return {(g, c.node): c for g, gw in self._gateways.items() for c in gw.configs if c is not None}
 
     # ---- feeding ---------------------------------------------------------------------------
-    def feed_datagram(self, data: bytes, recv_time: float | None = None, source: str = "udp") -> None:
-        """One UDP datagram as received (``recv_time``: host ``time.time()``, default now)."""
+    def feed_datagram(self, data: bytes, recv_time: float | None = None, source: str = "udp",
+                      reply: Callable[[bytes], None] | None = None) -> None:
+        """One UDP datagram as received (``recv_time``: host ``time.time()``, default now).
+
+        ``reply(datagram)`` sends back to the datagram's sender; when given, a gap in the
+        gateway's sequence numbers is answered with a NACK asking for the missing datagrams
+        (``TimingParams.request_missing``), which the jitter buffer then waits for.
+        """
         now = time.time() if recv_time is None else recv_time
         self.stats.packets += 1
         self.stats.bytes += len(data)
@@ -138,21 +146,43 @@ class Ingest:
         except Exception as exc:  # a decoder bug must not stop ingest either
             self._bad(DecodeError(Reason.DECODER_ERROR, repr(exc)))
             return
+        if dg.type is MsgType.NACK:  # NACKs go from servers to gateways, never the other way
+            self._bad(DecodeError(Reason.BAD_TYPE, "a NACK sent to the server"))
+            self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
+            return
         gw = self._gateway(dg.gateway_id)
         if gw is None:
             self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
             return
         self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, True))
+        gw.reorder.request_missing = self.params.timing.request_missing if reply is not None else 0
+        gw.reply = reply
         # a gateway that rebooted restarts its clock and its sequence numbers
         jump_us = self.params.timing.clock_jump_s * 1e6
         restart = gw.last_time_us is not None and dg.gateway_time_us + jump_us < gw.last_time_us and (
             gw.reorder.next_seq is None or gw.reorder._diff(dg.seq, gw.reorder.next_seq) < 0
-        )
+        ) and not gw.reorder.was_requested(dg.seq)
         gw.last_time_us = dg.gateway_time_us if restart or gw.last_time_us is None else max(
             gw.last_time_us, dg.gateway_time_us)
         for item in gw.reorder.push(dg.seq, dg, now, restart):
             self._process_datagram(gw, item, now, source)
+        self._request_missing(gw)
         self._sync_gateway_counters()
+
+    def _request_missing(self, gw: _Gateway) -> None:
+        """Send the gateway a NACK for the sequence numbers its jitter buffer now waits for."""
+        ranges = gw.reorder.take_requests()
+        if gw.reply is None:
+            return
+        for i in range(0, len(ranges), UDP_MAX_NACK):
+            try:
+                gw.reply(encode_nack(gw.gateway_id, gw.nack_seq, ranges[i : i + UDP_MAX_NACK]))
+            except OSError as exc:  # a full socket buffer: the datagrams stay missing
+                self.stats.nack_errors += 1
+                self._log.warning("nack", "could not send a NACK to gateway %d: %r", gw.gateway_id, exc)
+                continue
+            gw.nack_seq += 1
+            self.stats.nacks_sent += 1
 
     def feed_can(
         self,
@@ -224,6 +254,7 @@ class Ingest:
         for gw in list(self._gateways.values()):
             for item in gw.reorder.flush(now, force):
                 self._process_datagram(gw, item, now, "udp")
+            self._request_missing(gw)
         self._sync_gateway_counters()
 
     def next_flush_due(self) -> float | None:
@@ -246,6 +277,9 @@ class Ingest:
         gws = self._gateways.values()
         self.stats.datagrams_lost = sum(g.reorder.lost for g in gws)
         self.stats.datagrams_reordered = sum(g.reorder.reordered for g in gws)
+        self.stats.datagrams_requested = sum(g.reorder.requested for g in gws)
+        self.stats.datagrams_recovered = sum(g.reorder.recovered for g in gws)
+        self.stats.datagrams_too_late = sum(g.reorder.too_late for g in gws)
         self.stats.gateway_restarts = sum(g.reorder.restarts for g in gws)
 
     def _bad(self, exc: DecodeError) -> None:

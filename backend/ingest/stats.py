@@ -118,6 +118,11 @@ class IngestStats:
     gateway_restarts: int = 0
     datagrams_lost: int = 0  # gaps in gateway sequence numbers
     datagrams_reordered: int = 0
+    datagrams_requested: int = 0  # missing sequence numbers asked for again (NACK)
+    datagrams_recovered: int = 0  # of those, arrived while the jitter buffer waited
+    datagrams_too_late: int = 0  # of those, arrived after it gave up (dropped)
+    nacks_sent: int = 0
+    nack_errors: int = 0  # NACKs the socket would not send
     clock_jumps: int = 0
     incomplete: int = 0  # classic CAN samples missing one of their three frames
     listener_errors: int = 0
@@ -156,6 +161,11 @@ class IngestStats:
             "gateway_restarts": self.gateway_restarts,
             "datagrams_lost": self.datagrams_lost,
             "datagrams_reordered": self.datagrams_reordered,
+            "datagrams_requested": self.datagrams_requested,
+            "datagrams_recovered": self.datagrams_recovered,
+            "datagrams_too_late": self.datagrams_too_late,
+            "nacks_sent": self.nacks_sent,
+            "nack_errors": self.nack_errors,
             "clock_jumps": self.clock_jumps,
             "incomplete": self.incomplete,
             "listener_errors": self.listener_errors,

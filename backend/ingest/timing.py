@@ -14,6 +14,8 @@ packets and ignores the others (batching, WiFi or USB latency). A measurement fu
 
 from __future__ import annotations
 
+import collections
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +44,10 @@ class TimingParams:
         elapsed time (default 200: two 100 ppm crystals).
     clock_jump_s : float
         An offset measurement further than this from the estimate re-anchors, s (default 0.5).
+    request_missing : int
+        Ask the gateway to send missing datagrams again (a NACK) when a gap of at most this many
+        sequence numbers opens, while the jitter buffer waits for them (default 64; 0: never).
+        Only UDP sources that can answer the sender do so.
     """
 
     jitter_buffer_s: float = 0.01
@@ -49,12 +55,15 @@ class TimingParams:
     max_late_run: int = 8
     anchor_drift_ppm: float = 200.0
     clock_jump_s: float = 0.5
+    request_missing: int = 64
 
     def __post_init__(self):
         if self.jitter_buffer_s < 0 or self.max_gap_s <= 0 or self.clock_jump_s <= 0:
             raise ValueError("jitter_buffer_s must be >= 0, max_gap_s and clock_jump_s > 0")
         if self.anchor_drift_ppm < 0:
             raise ValueError(f"anchor_drift_ppm must be >= 0, got {self.anchor_drift_ppm}")
+        if not 0 <= self.request_missing <= 0xFFFF:
+            raise ValueError(f"request_missing must be 0..65535, got {self.request_missing}")
 
 
 @dataclass
@@ -215,17 +224,105 @@ class ReorderBuffer:
     until the gap fills or ``jitter_buffer_s`` has passed (``flush``). A datagram from behind the
     released sequence is passed on as is (its samples are then found late or duplicate); a jump
     back by more than ``restart_window`` is a gateway restart.
+
+    When a gap of at most ``request_missing`` sequence numbers opens, its missing numbers are
+    queued for a retransmission request (:meth:`take_requests`; each number once); those that
+    then arrive count as ``recovered``.
     """
 
-    def __init__(self, jitter_buffer_s: float, restart_window: int = 1000):
+    def __init__(self, jitter_buffer_s: float, restart_window: int = 1000, request_missing: int = 0):
         self.jitter_buffer_s = jitter_buffer_s
         self.restart_window = restart_window
+        self.request_missing = request_missing if jitter_buffer_s > 0 else 0
         self.next_seq: int | None = None
         self.held: dict[int, tuple[float, object]] = {}
         self._held_dups: dict[int, list] = {}  # copies of held datagrams, released after them
         self.lost = 0
         self.reordered = 0
         self.restarts = 0
+        self.requested = 0  # sequence numbers asked for again
+        self.recovered = 0  # of those, arrived in time
+        self.too_late = 0  # of those, arrived after the buffer gave them up (dropped)
+        self._recent: set[int] = set()  # the last asked-for numbers, to know their late copies
+        self._given_up: set[int] = set()  # asked for, declared lost before they came
+        self._recent_order: collections.deque[int] = collections.deque()
+        self._requests: list[tuple[int, int]] = []  # (first, count) not yet taken
+        self._asked: dict[int, float] = {}  # asked for, still awaited -> when to ask again (once)
+        self._asked_upto: int | None = None  # numbers before this one (from next_seq) were handled
+
+    def take_requests(self) -> list[tuple[int, int]]:
+        """The ``(first, count)`` ranges of sequence numbers to ask the gateway for, once."""
+        out, self._requests = self._requests, []
+        return out
+
+    def _request_gap(self, seq: int, now: float) -> None:
+        """``seq`` arrived ahead of ``next_seq``: queue the missing numbers not asked for yet
+        (asked again once, halfway through the jitter buffer, if still missing)."""
+        lo = self.next_seq
+        if self._asked_upto is not None and self._diff(self._asked_upto, lo) > 0:
+            lo = self._asked_upto
+        if self._diff(seq, lo) < 0:
+            return  # inside a gap already asked for
+        self._asked_upto = (seq + 1) & 0xFFFFFFFF
+        if self._diff(seq, self.next_seq) > self.request_missing:
+            return  # an outage, not a few lost datagrams: the gateway's history will not reach
+        first = None
+        k = lo
+        while self._diff(seq, k) > 0:
+            if k in self.held:
+                if first is not None:
+                    self._requests.append((first, self._diff(k, first)))
+                    first = None
+            else:
+                self._asked[k] = now + 0.5 * self.jitter_buffer_s
+                self._remember(k)
+                self.requested += 1
+                if first is None:
+                    first = k
+            k = (k + 1) & 0xFFFFFFFF
+        if first is not None:
+            self._requests.append((first, self._diff(seq, first)))
+
+    def _remember(self, seq: int) -> None:
+        self._recent.add(seq)
+        self._recent_order.append(seq)
+        if len(self._recent_order) > 4096:
+            self._recent.discard(self._recent_order.popleft())
+
+    def was_requested(self, seq: int) -> bool:
+        """Whether ``seq`` was asked for again lately (a copy of it may come late, with an old
+        gateway time: that is no gateway restart)."""
+        return seq in self._recent
+
+    def _restart(self, seq: int) -> None:
+        self.restarts += 1
+        self.next_seq = (seq + 1) & 0xFFFFFFFF
+        self._asked.clear()
+        self._asked_upto = None
+        self._recent.clear()
+        self._recent_order.clear()
+        self._given_up.clear()
+
+    def _forget_asked(self) -> None:
+        """Drop the asked-for numbers the buffer no longer waits for (declared lost); a copy
+        of one that still comes is dropped as too late."""
+        if self._asked:
+            gone = [k for k in self._asked if self._diff(k, self.next_seq) < 0]
+            for k in gone:
+                del self._asked[k]
+            self._given_up.update(gone)
+            if len(self._given_up) > 4096:
+                self._given_up = {k for k in self._given_up if k in self._recent}
+
+    def _ask_again(self, now: float) -> None:
+        """Queue a second request for the numbers still missing at their retry time."""
+        again = sorted((k for k, t in self._asked.items() if t <= now), key=lambda k: self._diff(k, self.next_seq))
+        for k in again:
+            self._asked[k] = math.inf
+            if self._requests and self._requests[-1][0] + self._requests[-1][1] == k:
+                self._requests[-1] = (self._requests[-1][0], self._requests[-1][1] + 1)
+            else:
+                self._requests.append((k, 1))
 
     @staticmethod
     def _diff(a: int, b: int) -> int:
@@ -235,14 +332,16 @@ class ReorderBuffer:
         """Offer datagram ``item`` with sequence number ``seq``; ``restart`` forces a restart
         (the caller saw the gateway clock go back)."""
         if restart and self.next_seq is not None:
-            self.restarts += 1
             out = self._pop_all(sorted(self.held, key=lambda k: self._diff(k, self.next_seq)))
-            self.next_seq = (seq + 1) & 0xFFFFFFFF
+            self._restart(seq)
             return out + [("restart", item)]
         if self.next_seq is None:
             self.next_seq = (seq + 1) & 0xFFFFFFFF
             return [item] + self.flush(now)
         d = self._diff(seq, self.next_seq)
+        if self._asked and d >= 0 and seq in self._asked and seq not in self.held:
+            del self._asked[seq]
+            self.recovered += 1
         if d == 0:
             if self.held:
                 self.reordered += 1
@@ -250,16 +349,18 @@ class ReorderBuffer:
             return [item] + self._drain()
         if d < 0:
             if -d > self.restart_window:
-                self.restarts += 1
                 out = self._pop_all(sorted(self.held))
-                self.next_seq = (seq + 1) & 0xFFFFFFFF
+                self._restart(seq)
                 return out + [("restart", item)]
+            if seq in self._given_up:  # sent again, but after the buffer gave it up: its samples
+                self._given_up.discard(seq)  # were counted lost and later ones delivered
+                self.too_late += 1
+                return []
             self.reordered += 1
             return [item]
         if d > self.restart_window:  # far ahead: a restart (or a long outage); do not wait
-            self.restarts += 1
             out = self._pop_all(sorted(self.held, key=lambda k: self._diff(k, self.next_seq)))
-            self.next_seq = (seq + 1) & 0xFFFFFFFF
+            self._restart(seq)
             return out + [("restart", item)]
         if self.jitter_buffer_s <= 0:
             self.lost += d
@@ -268,6 +369,8 @@ class ReorderBuffer:
         if seq in self.held:  # a copy of a held datagram: pass it on after the original,
             self._held_dups.setdefault(seq, []).append(item)  # so its samples count as duplicates
         else:
+            if self.request_missing:
+                self._request_gap(seq, now)
             self.held[seq] = (now, item)
         return self.flush(now)
 
@@ -285,13 +388,18 @@ class ReorderBuffer:
         return out
 
     def due(self) -> float | None:
-        """When the oldest held datagram must be released (same clock as ``now``), or None."""
+        """When the oldest held datagram must be released or a missing one asked for again
+        (same clock as ``now``), or None."""
         if not self.held:
             return None
-        return min(t for t, _ in self.held.values()) + self.jitter_buffer_s
+        release = min(t for t, _ in self.held.values()) + self.jitter_buffer_s
+        return min(release, min(self._asked.values(), default=math.inf))
 
     def flush(self, now: float, force: bool = False) -> list:
-        """Release held datagrams older than the jitter buffer (all of them if ``force``)."""
+        """Release held datagrams older than the jitter buffer (all of them if ``force``), and
+        queue second requests for missing ones that are due (:meth:`take_requests`)."""
+        if self._asked and not force:
+            self._ask_again(now)
         out = self._drain()
         while self.held:
             first = min(self.held, key=lambda s: self._diff(s, self.next_seq))
@@ -302,4 +410,5 @@ class ReorderBuffer:
             self.lost += d
             self.next_seq = first
             out += self._drain()
+            self._forget_asked()
         return out

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from functools import partial
 
 from backend.aio import open_udp_endpoint
 from backend.ingest.hub import Ingest
@@ -18,8 +19,9 @@ class _Protocol(asyncio.DatagramProtocol):
         self.source = source
 
     def datagram_received(self, data: bytes, addr) -> None:
-        self.source.ingest.feed_datagram(data, time.time())
-        self.source._schedule_flush()
+        src = self.source
+        src.ingest.feed_datagram(data, time.time(), reply=partial(src._reply, addr=addr) if src.nack else None)
+        src._schedule_flush()
 
     def error_received(self, exc) -> None:  # ICMP errors etc.: count, never stop
         self.source.ingest.stats.bad["socket_error"] += 1
@@ -31,13 +33,17 @@ class UdpSource:
     Use from a running loop: ``await src.start()`` ... ``await src.stop()``. When the jitter
     buffer holds a datagram (one arrived ahead of a gap), a timer releases it when it is due;
     in-order traffic needs no timer, so an idle or healthy link costs no wake-ups.
+
+    With ``nack`` (default), a gap is answered with a NACK to the datagram's sender, asking the
+    gateway to send the missing datagrams again while the jitter buffer waits for them.
     """
 
     name = "udp"
 
     def __init__(self, ingest: Ingest, host: str = "127.0.0.1", port: int = DEFAULT_UDP_PORT,
-                 *, rcvbuf_bytes: int = 4 * 1024 * 1024):
+                 *, rcvbuf_bytes: int = 4 * 1024 * 1024, nack: bool = True):
         self.ingest = ingest
+        self.nack = nack
         self.host, self.port = host, port
         self.rcvbuf_bytes = rcvbuf_bytes
         self._transport: asyncio.DatagramTransport | None = None
@@ -59,6 +65,10 @@ class UdpSource:
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
         self._transport = await open_udp_endpoint(self.host, self.port, self.rcvbuf_bytes, lambda: _Protocol(self))
+
+    def _reply(self, data: bytes, addr) -> None:
+        if self._transport is not None:
+            self._transport.sendto(data, addr)
 
     def _schedule_flush(self) -> None:
         due = self.ingest.next_flush_due()

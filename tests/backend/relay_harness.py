@@ -44,21 +44,23 @@ class RelayRun:
 
 
 def _send_paced(suit: VirtualSuit, sender: UdpSender, duration_s: float, speed: float) -> int:
-    """Send the suit's packets ``speed`` times faster than real time; returns the count."""
+    """Send the suit's packets ``speed`` times faster than real time, answering the server's
+    NACKs meanwhile; returns the count."""
     t0 = time.monotonic()
     n = 0
     for pkt in suit.packets("udp", duration_s=duration_s):
         wait = t0 + pkt.send_time / speed - time.monotonic()
         if wait > 0.0005:
-            time.sleep(wait)
+            sender.wait(wait)
         sender(pkt.payload)
         n += 1
+    sender.wait(0.05)  # the last requests
     return n
 
 
-async def _run(suit, params, transform, duration_s, speed, ingest_params, settle_s) -> RelayRun:
+async def _run(suit, params, transform, duration_s, speed, ingest_params, settle_s, nack) -> RelayRun:
     ingest = Ingest(ingest_params)
-    src = UdpSource(ingest, "127.0.0.1", 0)
+    src = UdpSource(ingest, "127.0.0.1", 0, nack=nack)
     await src.start()
     relay = FaultRelay(src.address, params, transform=transform, record=True)
     await relay.start()
@@ -87,9 +89,11 @@ async def _run(suit, params, transform, duration_s, speed, ingest_params, settle
 
 def run_through_relay(suit: VirtualSuit, params: FaultParams = FaultParams(), *, transform=None,
                       duration_s: float = 3.0, speed: float = 5.0,
-                      ingest_params: IngestParams = IngestParams(), settle_s: float = 0.1) -> RelayRun:
-    """Play ``duration_s`` of the suit through a fault relay into a fresh ingest."""
-    return asyncio.run(_run(suit, params, transform, duration_s, speed, ingest_params, settle_s))
+                      ingest_params: IngestParams = IngestParams(), settle_s: float = 0.1,
+                      nack: bool = True) -> RelayRun:
+    """Play ``duration_s`` of the suit through a fault relay into a fresh ingest (``nack``: the
+    ingest asks for lost datagrams again)."""
+    return asyncio.run(_run(suit, params, transform, duration_s, speed, ingest_params, settle_s, nack))
 
 
 def fuse_delivered(per_node: dict, n_nodes: int, rate_hz: float, method: str = "imucap") -> dict:

@@ -1,6 +1,9 @@
 """Fusion robustness on real loopback UDP: the suit's samples through a lossy relay, the
 ingest, and streaming ``OrientationFilter(n, "imucap")`` with dt from the timestamps; the
-orientation error at 10 % loss must stay within 1.5x of the lossless error (issue 8)."""
+orientation error at 10 % datagram loss must stay within 1.5x of the lossless error (issue 8).
+
+The relay drops 10 % of the datagrams in both directions; the server asks the suit for the
+missing ones (NACK) while its jitter buffer waits, so most of them still arrive."""
 
 import numpy as np
 import pytest
@@ -39,21 +42,22 @@ def lossless(motion):
     return err
 
 
-BURSTY_SHORTFALL = pytest.mark.xfail(
-    strict=True,
-    reason="target not met for bursty loss: ~2x the lossless error (gyro rotation in 20-200 ms holes "
-           "is unknown; docs/reliability.md). Deterministic seeds: an XPASS means it got fixed.")
-
-
-@pytest.mark.parametrize("burst", [1.0, pytest.param(3.0, marks=BURSTY_SHORTFALL)],
-                         ids=["independent", "bursts-of-3"])
+@pytest.mark.parametrize("burst", [1.0, 3.0], ids=["independent", "bursts-of-3"])
 def test_orientation_error_at_10_percent_loss_within_1_5x(motion, lossless, burst):
     err, run = _error(motion, FaultParams(loss=0.1, burst=burst, spare_first=1, seed=4))
-    nodes = run.ingest.stats.nodes.values()
-    loss = sum(s.lost for s in nodes) / sum(s.lost + s.received for s in nodes)
-    print(f"\nloss {100 * loss:.1f} % (burst {burst}): RMS total {err['total']:.2f} deg "
+    relay, stats = run.relay.counts, run.ingest.stats
+    network_loss = relay.lost / relay.received
+    nodes = stats.nodes.values()
+    sample_loss = sum(s.lost for s in nodes) / sum(s.lost + s.received for s in nodes)
+    print(f"\n{100 * network_loss:.1f} % of datagrams lost (burst {burst}), "
+          f"{stats.datagrams_recovered} of {stats.datagrams_requested} asked for again arrived, "
+          f"{100 * sample_loss:.1f} % of samples lost: RMS total {err['total']:.2f} deg "
           f"(heading {err['heading']:.2f}, inclination {err['inclination']:.2f}); lossless "
           f"{lossless['total']:.2f} ({lossless['heading']:.2f}, {lossless['inclination']:.2f}); "
           f"ratio {err['total'] / lossless['total']:.2f}")
-    assert 0.06 < loss < 0.14
+    assert 0.06 < network_loss < 0.14
+    # (the relay's count includes the datagrams sent again that it dropped too)
+    assert 0.5 * stats.datagrams_requested < stats.datagrams_recovered <= stats.datagrams_requested
+    assert stats.datagrams_lost < 0.5 * relay.lost
+    assert sample_loss < 0.5 * network_loss
     assert err["total"] <= 1.5 * lossless["total"]
