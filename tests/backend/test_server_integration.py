@@ -268,6 +268,8 @@ def test_bad_input_over_http(server, recording):
 
 
 def test_sigkill_during_recording_then_index_rebuilt(tmp_path):
+    """Issue 8: SIGKILL while recording, restart (index deleted too): the take is listed as
+    interrupted, and all but at most its last second replays and exports."""
     sessions = tmp_path / "sessions"
     srv = Server(sessions)
     try:
@@ -276,7 +278,9 @@ def test_sigkill_during_recording_then_index_rebuilt(tmp_path):
         time.sleep(1.5)
         srv.post(f"/api/sessions/{done['id']}/stop")
         _, meta = srv.post("/api/sessions", {"kind": "recording", "name": "killed"})
+        t0 = time.monotonic()
         time.sleep(4.0)
+        recorded_s = time.monotonic() - t0  # at least this long was recorded when the kill lands
         srv.stop(kill=True)
     finally:
         srv.stop()
@@ -288,12 +292,23 @@ def test_sigkill_during_recording_then_index_rebuilt(tmp_path):
         assert set(listed) == {done["id"], meta["id"]}
         s = listed[meta["id"]]
         assert s["state"] == "interrupted" and "killed" in s["error"] or "stopped" in s["error"]
-        assert s["duration_s"] > 4.0 - 1.5
+        assert s["duration_s"] >= recorded_s - 1.0, "more than the last second was lost"
         assert listed[done["id"]]["state"] == "complete"
         body, _ = srv2.get(f"/api/sessions/{meta['id']}/download/bvh", raw=True)
         b = parse_bvh(body.decode())
-        assert b["frames"] >= (4.0 - 1.5) * 100
-        print(f"SIGKILL after 4.0 s of recording: {s['duration_s']:.2f} s kept, {b['frames']} BVH frames")
+        assert b["frames"] >= (recorded_s - 1.0) * 100
+        csv_body, _ = srv2.get(f"/api/sessions/{meta['id']}/download/csv", raw=True)
+        assert csv_body.count(b"\n") >= (recorded_s - 1.0) * 100
+        # it replays: the playback runs to the end of what the raw file holds
+        srv2.post(f"/api/sessions/{meta['id']}/playback", {"speed": 4})
+        deadline = time.monotonic() + 10
+        pb = srv2.get("/api/playback")
+        while not pb.get("done") and time.monotonic() < deadline:
+            time.sleep(0.1)
+            pb = srv2.get("/api/playback")
+        assert pb["done"] and pb["duration_s"] >= recorded_s - 1.0
+        print(f"SIGKILL after {recorded_s:.2f} s of recording: {s['duration_s']:.2f} s kept, "
+              f"{b['frames']} BVH frames, played back {pb['duration_s']:.2f} s")
     finally:
         srv2.stop()
 
