@@ -212,17 +212,24 @@ def true_stance(skeleton: Skeleton, q_world_segment, p_world_root, rate_hz: floa
                 speed_max: float = 0.15, height_tol: float = 0.03):
     """Stance flags ``(stance_l, stance_r)`` of a true motion: the foot's lowest contact
     point moves slower than ``speed_max`` (m/s) horizontally and is within ``height_tol``
-    (m) of the lowest height any contact point reaches in the clip."""
+    (m) of that foot's floor, the 5th percentile of its lowest point's height over the clip.
+
+    The speed is that of the same contact point between samples (a switch from heel to ball
+    is no motion), and each foot has its own floor: in CMU clips one foot's contact points
+    often stand 2-4 cm higher than the other's (marker placement), which a shared floor
+    took for a foot in the air.
+    """
     pose = forward_kinematics(skeleton, q_world_segment, p_world_root)
     names = [s.name for s in skeleton.sites]
     out = []
-    floor = min(pose.sites[:, [names.index(n) for n in FOOT_SITES[s]], 2].min() for s in "lr")
     for side in "lr":
         pts = pose.sites[:, [names.index(n) for n in FOOT_SITES[side]]]
         k = np.argmin(pts[..., 2], axis=1)
-        low = pts[np.arange(len(k)), k]
+        i = np.arange(len(k))
+        low = pts[i, k]
         v = np.zeros(len(k))
-        v[1:] = np.linalg.norm(np.diff(low[:, :2], axis=0), axis=1) * rate_hz
+        v[1:] = np.linalg.norm(pts[i[1:], k[1:], :2] - pts[i[:-1], k[1:], :2], axis=1) * rate_hz
+        floor = np.percentile(low[:, 2], 5.0) if len(k) else 0.0
         out.append((v < speed_max) & (low[:, 2] < floor + height_tol))
     return tuple(out)
 
