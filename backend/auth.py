@@ -55,7 +55,8 @@ class TokenAuth:
             return True, False
         headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
         auth = headers.get("authorization", "")
-        if auth[:7].lower() == "bearer " and self._eq(auth[7:].strip(), self._tok):
+        # header bytes were decoded as latin-1: back to the bytes sent (a UTF-8 token matches)
+        if auth[:7].lower() == "bearer " and self._eq(auth[7:].strip().encode("latin-1"), self._tok):
             return True, False
         for k, v in parse_qsl(scope.get("query_string", b"").decode("latin-1"), keep_blank_values=True):
             if k == "token" and self._eq(v, self._tok):

@@ -478,7 +478,7 @@ class UdpSender:
                 continue
             self.nacks += 1
             for first, count, _ in dg.records.tolist():
-                for k in range(count):
+                for k in range(min(count, self.history)):  # more than it keeps cannot be there
                     old = self._sent.get((first + k) & 0xFFFFFFFF)
                     if old is None:
                         self.not_in_history += 1

@@ -226,8 +226,9 @@ class ReorderBuffer:
     back by more than ``restart_window`` is a gateway restart.
 
     When a gap of at most ``request_missing`` sequence numbers opens, its missing numbers are
-    queued for a retransmission request (:meth:`take_requests`; each number once); those that
-    then arrive count as ``recovered``.
+    queued for a retransmission request (:meth:`take_requests`), and once more halfway through
+    the jitter buffer if still missing; those that then arrive in time count as ``recovered``,
+    those that come after the buffer gave them up as ``too_late`` (dropped).
     """
 
     def __init__(self, jitter_buffer_s: float, restart_window: int = 1000, request_missing: int = 0):
@@ -319,7 +320,7 @@ class ReorderBuffer:
         again = sorted((k for k, t in self._asked.items() if t <= now), key=lambda k: self._diff(k, self.next_seq))
         for k in again:
             self._asked[k] = math.inf
-            if self._requests and self._requests[-1][0] + self._requests[-1][1] == k:
+            if self._requests and (self._requests[-1][0] + self._requests[-1][1]) & 0xFFFFFFFF == k:
                 self._requests[-1] = (self._requests[-1][0], self._requests[-1][1] + 1)
             else:
                 self._requests.append((k, 1))

@@ -91,3 +91,15 @@ def test_token_comparison_is_hmac_compare_digest(monkeypatch):
     auth = TokenAuth("s3cret")
     assert not auth.check_scope(_scope("Bearer s3crex"))[0]
     assert (b"s3crex", b"s3cret") in calls  # constant-time primitive, on bytes
+
+
+def test_a_non_ascii_token_matches_in_the_header_and_the_query():
+    from urllib.parse import quote
+
+    token = "clé-été-токен"
+    auth = TokenAuth(token)
+    raw = [(b"authorization", b"Bearer " + token.encode())]  # what an HTTP client sends: UTF-8 bytes
+    assert auth.check_scope({"type": "http", "headers": raw, "query_string": b""})[0]
+    assert auth.check_scope({"type": "http", "headers": [], "query_string": f"token={quote(token)}".encode()})[0]
+    wrong = [(b"authorization", b"Bearer " + "cle-ete".encode())]
+    assert not auth.check_scope({"type": "http", "headers": wrong, "query_string": b""})[0]
