@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test test-fast bench clean numba-cache
+.PHONY: setup demo test test-fast bench soak soak-ci clean numba-cache
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +30,16 @@ demo: $(STAMP) numba-cache
 ## the whole test suite
 test: $(STAMP) numba-cache
 	$(PY) -m pytest -q
+
+## the soak (docs/reliability.md section 5): 3 suits x 40 nodes x 100 Hz, 3 WebSocket clients,
+## a 3D-view client and a recording; soak-ci is CI's 60-s run with the targets (exit status 1 when
+## one is missed: p99 pose latency 5 ms, RSS growth 10 %, no loss), soak the full 10 minutes
+SOAK_LIMITS := --max-p99-ms 5 --max-growth 0.1 --max-loss 0
+soak-ci: $(STAMP) numba-cache
+	$(PY) benchmarks/soak.py --seconds 60 $(SOAK_LIMITS)
+
+soak: $(STAMP) numba-cache
+	$(PY) benchmarks/soak.py --seconds 600 $(SOAK_LIMITS)
 
 bench: $(STAMP) numba-cache
 	$(PY) benchmarks/orientation_accuracy.py
