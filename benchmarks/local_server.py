@@ -54,6 +54,6 @@ def start_server(extra_args: list[str], prefix: str, token: str | None = None) -
     port, udp = free_port(), free_port(socket.SOCK_DGRAM)
     proc = subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--port", str(port),
                              "--udp-port", str(udp), "--sessions", str(tmp / "sessions"), "--log-level", "warning",
-                             *(["--token", token] if token else []), *extra_args],
+                             *([f"--token={token}"] if token else []), *extra_args],
                             cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL)
     return LocalServer(proc, f"http://127.0.0.1:{port}", udp, tmp, token)

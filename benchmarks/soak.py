@@ -34,6 +34,7 @@ import argparse
 import json
 import os
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
@@ -166,7 +167,8 @@ class Sampler:
             busy, steal, total = machine_cpu()
             now = time.monotonic()
             dt, dtot = now - prev[5], max(1e-9, total - prev[4])
-            row = {"t": round(now - self.t0, 2), "server_cpu": (srv_cpu - prev[0]) / dt, "soak_cpu": (own - prev[1]) / dt,
+            row = {"t": round(now - self.t0, 2), "server_cpu": (srv_cpu - prev[0]) / dt,
+                   "soak_cpu": (own - prev[1]) / dt,
                    "machine_busy": (busy - prev[2]) / dtot, "machine_steal": (steal - prev[3]) / dtot, "rss_mb": rss}
             prev = (srv_cpu, own, busy, steal, total, now)
             if now >= next_poll:
@@ -221,6 +223,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="limit of the samples lost, fraction: at ingest (counter gaps), in the recording "
                          "(per node) and of the datagrams sent (0: none; then any bad packet or send error fails too)")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures (and the 1-s trace) here")
+    ap.add_argument("--keep", action="store_true", help="keep the server's temporary folder (sessions, recording)")
     args = ap.parse_args(argv)
     if args.no_hands and args.nodes not in (None, 15):
         ap.error("--no-hands means 15 nodes per suit; do not combine it with --nodes")
@@ -269,8 +272,8 @@ def main(argv=None) -> int:
             th.start()
         views = [ViewClient(srv.base, args.token).start() for _ in range(args.view_clients)]
         for i, v in enumerate(views):
-            if not v.wait_connected(20.0):
-                problems.append(f"3D-view client {i + 1}: no scene within 20 s ({v.stats().closed or 'nothing received'})")
+            if not v.wait_connected(20.0) and v.stats().closed is None:
+                problems.append(f"3D-view client {i + 1}: no scene within 20 s of opening the page")
         time.sleep(3.0)  # hellos, slots, first poses
         sid = srv.post("/api/sessions", {"kind": "recording", "name": "soak"})["id"]
         t0 = time.monotonic()
@@ -319,6 +322,10 @@ def main(argv=None) -> int:
 
     # ---- figures ----
     comp = completeness(srv.tmp / "sessions" / sid / "raw.imucraw")
+    if args.keep:
+        print(f"the server's folder (sessions, the recording) is kept in {srv.tmp}")
+    else:
+        shutil.rmtree(srv.tmp, ignore_errors=True)
     ing = health["ingest"]
     lat = health["pipeline"]["latency"]
     run_lat = lat.get("since_start") or {}
@@ -335,12 +342,11 @@ def main(argv=None) -> int:
     for i, s in enumerate(view_stats):
         if s.closed is not None:
             problems.append(f"3D-view client {i + 1}: {s.closed}")
-        if s.frames == 0:
+        elif s.frames == 0:
             problems.append(f"3D-view client {i + 1} received no frame after the scene in {s.seconds:.0f} s")
         if s.errors:
             problems.append(f"3D-view client {i + 1}: {s.errors} frames were not valid viser windows")
-    w = np.concatenate([np.asarray(c.latency_s[len(c.latency_s) // 10:]) for c in live if c.latency_s]
-                       or [np.zeros(0)]) * 1e3
+    w = np.concatenate([np.asarray(c.latency_s) for c in live if c.latency_s] or [np.zeros(0)]) * 1e3
     growth = (rss1 - rss_early) / rss_early if rss_early else float("nan")
     ratios = [got / span for got, span in comp.values()]
     n_expected = args.suits * args.nodes
@@ -364,7 +370,8 @@ def main(argv=None) -> int:
                        "last2000_p99": lat["p99_ms"], "poses": lat["count"],
                        "worst_window_p99": worst and worst["window_p99_ms"], "worst_window_t": worst and worst["t"],
                        "process_p99": health["pipeline"].get("process", {}).get("p99_ms"),
-                       "ws_median": pct(w, 50), "ws_p99": pct(w, 99), "ws_poses": int(len(w))},
+                       "ws_median": pct(w, 50), "ws_p99": pct(w, 99), "ws_poses": int(len(w)),
+                       "ws_poses_per_s": [len(c.latency_s) / wall for c in live]},
         "cpu": {"server": (cpu1 - cpu0) / wall, "soak": (own1 - own0) / wall,
                 "machine_busy": (m1[0] - m0[0]) / dtot, "machine_steal": (m1[1] - m0[1]) / dtot,
                 "worst_machine_busy_1s": max((r["machine_busy"] for r in sampler.rows), default=float("nan")),
@@ -374,7 +381,8 @@ def main(argv=None) -> int:
                       "completeness_mean": float(np.mean(ratios)) if ratios else 0.0},
         "view": [{"frames_per_s": s.per_s("frames"), "messages_per_s": s.per_s("messages"),
                   "bytes_per_s": s.per_s("bytes"), "frames": s.frames, "delay_median_ms": 1e3 * pct(s.delay_s, 50),
-                  "delay_p99_ms": 1e3 * pct(s.delay_s, 99), "max_gap_s": s.max_gap_s, "snapshot_bytes": s.snapshot_bytes,
+                  "delay_p99_ms": 1e3 * pct(s.delay_s, 99), "max_gap_s": s.max_gap_s,
+                  "snapshot_bytes": s.snapshot_bytes,
                   "connect_s": s.connect_s, "errors": s.errors, "closed": s.closed} for s in view_stats],
         "server_view": health.get("view"),
     }
@@ -387,7 +395,9 @@ def main(argv=None) -> int:
     if args.max_p99_ms is not None:
         p99 = run_lat.get("p99_ms")
         if p99 is None or not p99 <= args.max_p99_ms:
-            fails.append(f"p99 pose latency {p99} ms over the run > limit {args.max_p99_ms} ms")
+            fails.append(f"p99 pose latency {p99} ms over the run > limit {args.max_p99_ms} ms (the machine's other "
+                         f"processes took {100 * fig['cpu']['others']:.0f} % of one core; the 3D view was "
+                         f"{'on' if args.view else 'off'}: see docs/reliability.md section 5)")
     if args.max_growth is not None and not growth <= args.max_growth:
         fails.append(f"RSS growth {100 * growth:.1f} % > limit {100 * args.max_growth:.1f} %")
     if args.max_loss is not None:
@@ -416,7 +426,8 @@ def main(argv=None) -> int:
 
 
 def report(fig: dict, view_stats: list[ViewStats]) -> None:
-    c, i, lt, cpu, rss, rec = fig["config"], fig["ingest"], fig["latency_ms"], fig["cpu"], fig["rss_mb"], fig["recording"]
+    c, i, lt, cpu = fig["config"], fig["ingest"], fig["latency_ms"], fig["cpu"]
+    rss, rec = fig["rss_mb"], fig["recording"]
     print(f"soak: {c['suits']} suits x {c['nodes']} nodes x {RATE_HZ} Hz, {c['clients']} WebSocket clients, "
           f"3D view {'on' if c['view'] else 'off'} with {c['view_clients']} client(s)"
           f"{', token' if c['token'] else ''}; recording {fig['recording_s'] or float('nan'):.1f} s "
@@ -431,14 +442,17 @@ def report(fig: dict, view_stats: list[ViewStats]) -> None:
           f"at {lt['worst_window_t']} s")
     print(f"pose processing per datagram (the pipeline alone, last 2000): p99 {lt['process_p99']} ms")
     if lt["ws_poses"]:
-        print(f"pose latency, arrival -> WebSocket clients ({lt['ws_poses']:,} poses): median {lt['ws_median']:.2f} ms, "
-              f"p99 {lt['ws_p99']:.2f} ms")
+        rates = ", ".join(f"{r:.0f}" for r in lt["ws_poses_per_s"])
+        print(f"pose latency, arrival -> WebSocket clients ({lt['ws_poses']:,} poses; {rates} poses/s each, asked 60): "
+              f"median {lt['ws_median']:.2f} ms, p99 {lt['ws_p99']:.2f} ms")
     for k, (v, s) in enumerate(zip(fig["view"], view_stats)):
-        top = ", ".join(f"{t} {n / max(1e-9, s.seconds):.0f}/s" for t, n in sorted(s.types.items(), key=lambda x: -x[1])[:2])
+        busiest = sorted(s.types.items(), key=lambda x: -x[1])[:2]
+        top = ", ".join(f"{t} {n / max(1e-9, s.seconds):.0f}/s" for t, n in busiest)
         print(f"3D-view client {k + 1} (/view/body via the relay): {v['frames_per_s']:.1f} frames/s, "
               f"{v['messages_per_s']:.0f} messages/s ({top}), {v['bytes_per_s'] / 1e3:.1f} kB/s; frame delay viser -> "
               f"client median {v['delay_median_ms']:.2f} ms, p99 {v['delay_p99_ms']:.2f} ms; longest gap "
-              f"{1e3 * v['max_gap_s']:.0f} ms; scene {v['snapshot_bytes'] / 1e3:.1f} kB in {1e3 * v['connect_s']:.0f} ms")
+              f"{1e3 * v['max_gap_s']:.0f} ms; scene {v['snapshot_bytes'] / 1e3:.1f} kB "
+              f"in {1e3 * v['connect_s']:.0f} ms")
     sv = fig.get("server_view")
     if sv:
         print(f"3D view, server side: {sv.get('drawn')} scene updates drawn, {sv.get('coalesced')} poses coalesced, "

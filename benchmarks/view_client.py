@@ -25,6 +25,7 @@ from __future__ import annotations
 import http.cookiejar
 import threading
 import time
+import urllib.error
 import urllib.request
 from dataclasses import dataclass, field
 from urllib.parse import urlencode
@@ -183,6 +184,10 @@ class ViewClient:
             headers = {"Cookie": cookie} if cookie else None
             ws = connect(url, subprotocols=[f"viser-v{viser.__version__}"], additional_headers=headers,
                          max_size=None, compression=None, open_timeout=self.open_timeout_s)
+        except urllib.error.HTTPError as exc:
+            self._s.closed = (f"could not open the 3D view: GET /view/{self.view} answered {exc.code} {exc.reason}"
+                              + (" (is the server's 3D view on?)" if exc.code == 404 else ""))
+            return
         except (OSError, InvalidHandshake, RuntimeError, TimeoutError) as exc:
             self._s.closed = f"could not open the 3D view: {exc!r}"
             return
