@@ -14,9 +14,9 @@ see ``view_client.py``), records for ``--seconds`` (default 600; CI: 60), and re
   and from packet arrival to the WebSocket clients;
 - the 3D-view client: frames (viser message windows), messages and bytes per second, frame
   delay from viser to the client, the longest gap between frames;
-- CPU: the server (user+system over wall time), this process (the suits and clients) and the
-  whole machine (busy and steal, % of all cores); memory growth (server RSS, at 10 % of the
-  run against the end);
+- CPU: the server (user+system over wall time), this process (the suits and clients), the
+  machine's other processes (all cores busy minus those two) and steal; memory growth (server
+  RSS, at 10 % of the run against the end);
 - the recording's completeness: per (gateway, node), distinct counters in the raw file over
   the counter span; and whether every node is in it.
 
@@ -69,15 +69,17 @@ def suit_segments(n_nodes: int) -> tuple[str, ...]:
     return ALL_SEGMENTS[:n_nodes]
 
 
-def build_suit(gateway_id: int, n_nodes: int):
+def build_suit(gateway_id: int, n_nodes: int, jitter_s: float = 0.0):
     """A looping 100-Hz virtual suit on :func:`suit_segments` (the shipped CMU walk), seeded by
-    its gateway id; built as :meth:`VirtualSuit.from_bvh` does, with the node list given."""
+    its gateway id, with ``jitter_s`` mean simulated WiFi delay per datagram (0: sent in order);
+    built as :meth:`VirtualSuit.from_bvh` does, with the node list given."""
     from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
     from fusion.bvh import parse_bvh
     from fusion.motion_imu import MotionImuParams, suit_motion
 
     segs = suit_segments(n_nodes)
-    params = SuitParams(rate_hz=RATE_HZ, hands=n_nodes > 15, loop=True, gateway_id=gateway_id, seed=gateway_id)
+    params = SuitParams(rate_hz=RATE_HZ, hands=n_nodes > 15, loop=True, gateway_id=gateway_id, seed=gateway_id,
+                        jitter_s=jitter_s)
     motion = suit_motion(parse_bvh(DEMO_MOTION.read_text()),
                          MotionImuParams(rate_hz=RATE_HZ, segments=segs, loop=True),
                          rng=np.random.default_rng(params.seed))
@@ -210,6 +212,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--nodes", type=int, default=None,
                     help=f"nodes per suit, 1..{MAX_NODES} (default 40: body, left hand, 10 right-hand phalanges)")
     ap.add_argument("--no-hands", action="store_true", help="15 body nodes per suit (same as --nodes 15)")
+    ap.add_argument("--jitter-ms", type=float, default=0.0,
+                    help="the suits' simulated WiFi delay per datagram, mean ms (exponential; default 0: loopback, "
+                         "in order; 2 is the virtual suit's own default, whose tail passes the server's 10-ms "
+                         "jitter buffer about once in 60,000 datagrams: those count as lost, late)")
     ap.add_argument("--clients", type=int, default=3, help="WebSocket clients on /api/live (default 3)")
     ap.add_argument("--view", action=argparse.BooleanOptionalAction, default=True,
                     help="run the server's 3D view (default on; --no-view: without it and its clients)")
@@ -232,6 +238,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         ap.error(f"--nodes must be 1..{MAX_NODES}, got {args.nodes}")
     if not 1 <= args.suits <= 64 or args.clients < 0 or args.view_clients < 0 or args.seconds <= 0:
         ap.error("--suits must be 1..64, --clients and --view-clients >= 0, --seconds > 0")
+    if not args.jitter_ms >= 0:
+        ap.error(f"--jitter-ms must be >= 0, got {args.jitter_ms}")
     if not args.view:
         args.view_clients = 0
     if args.token == "random":
@@ -263,7 +271,7 @@ def main(argv=None) -> int:
     sampler = None
     try:
         wait_ready(srv)
-        suits = [build_suit(g + 1, args.nodes) for g in range(args.suits)]
+        suits = [build_suit(g + 1, args.nodes, args.jitter_ms / 1e3) for g in range(args.suits)]
         udp0 = udp_drops()
         for s in suits:
             runners.append(s.start_udp("127.0.0.1", srv.udp_port))
@@ -304,6 +312,7 @@ def main(argv=None) -> int:
             r.stop()
         time.sleep(0.5)  # the last datagrams in flight
         health = srv.get("/api/health")
+        late = sum(n.get("late", 0) for n in srv.get("/api/nodes"))
         udp1 = udp_drops()
         stop.set()
         for th in threads:
@@ -357,11 +366,13 @@ def main(argv=None) -> int:
     worst = max(polled, key=lambda r: r["window_p99_ms"], default=None)
     dtot = max(1e-9, m1[2] - m0[2])
     fig = {
-        "config": {"seconds": args.seconds, "suits": args.suits, "nodes": args.nodes, "clients": args.clients,
+        "config": {"seconds": args.seconds, "suits": args.suits, "nodes": args.nodes, "jitter_ms": args.jitter_ms,
+                   "clients": args.clients,
                    "view": args.view, "view_clients": args.view_clients, "token": args.token is not None,
                    "cores": os.cpu_count()},
         "wall_s": wall, "recording_s": meta.get("duration_s"),
-        "ingest": {"samples": ing["samples"], "lost": ing["lost"], "loss": loss, "bad_packets": ing["bad_packets"],
+        "ingest": {"samples": ing["samples"], "lost": ing["lost"], "late": late, "loss": loss,
+                   "bad_packets": ing["bad_packets"],
                    "datagrams_lost": ing.get("datagrams_lost"), "datagrams_reordered": ing.get("datagrams_reordered"),
                    "packets_received": ing["packets"], "packets_sent": sent, "send_errors": send_errors,
                    "kernel_udp_drops": udp1 - udp0, "listener_errors": ing.get("listener_errors")},
@@ -428,11 +439,13 @@ def main(argv=None) -> int:
 def report(fig: dict, view_stats: list[ViewStats]) -> None:
     c, i, lt, cpu = fig["config"], fig["ingest"], fig["latency_ms"], fig["cpu"]
     rss, rec = fig["rss_mb"], fig["recording"]
-    print(f"soak: {c['suits']} suits x {c['nodes']} nodes x {RATE_HZ} Hz, {c['clients']} WebSocket clients, "
+    jitter = f" (simulated WiFi jitter {c['jitter_ms']:g} ms)" if c["jitter_ms"] else ""
+    print(f"soak: {c['suits']} suits x {c['nodes']} nodes x {RATE_HZ} Hz{jitter}, {c['clients']} WebSocket clients, "
           f"3D view {'on' if c['view'] else 'off'} with {c['view_clients']} client(s)"
           f"{', token' if c['token'] else ''}; recording {fig['recording_s'] or float('nan'):.1f} s "
           f"(measured over {fig['wall_s']:.1f} s, {c['cores']} cores)")
-    print(f"ingest: {i['samples']:,} samples, lost {i['lost']} ({100 * i['loss']:.4f} %), bad packets "
+    print(f"ingest: {i['samples']:,} samples, lost {i['lost']} ({100 * i['loss']:.4f} %; {i['late']} of the lost "
+          f"arrived after the jitter buffer gave up on them), bad packets "
           f"{i['bad_packets']}, datagrams lost {i['datagrams_lost']} (reordered {i['datagrams_reordered']}); "
           f"datagrams sent {i['packets_sent']:,}, received {i['packets_received']:,}, send errors {i['send_errors']}; "
           f"kernel UDP receive-buffer drops {i['kernel_udp_drops']}")

@@ -42,15 +42,19 @@ def test_a_40_node_suit_sends_40_nodes():
     pkts = list(suit.packets(duration_s=0.05))
     samples = [d for d in (udp_codec.decode_datagram(p.payload) for p in pkts) if d.type.name == "SAMPLES"]
     assert len(samples) == 5 and all(len(d.records) == 40 and d.gateway_id == 2 for d in samples)
+    seqs = [udp_codec.decode_datagram(p.payload).seq for p in pkts]
+    assert seqs == sorted(seqs)  # no simulated WiFi jitter by default: loopback, in order
+    assert soak.build_suit(1, 15, jitter_s=0.002).params.jitter_s == 0.002
 
 
 def test_options():
     a = soak.parse_args([])
     assert (a.nodes, a.view, a.view_clients, a.clients, a.seconds) == (40, True, 1, 3, 600.0)
     assert soak.parse_args(["--no-hands"]).nodes == 15
+    assert soak.parse_args([]).jitter_ms == 0 and soak.parse_args(["--jitter-ms", "2"]).jitter_ms == 2
     assert soak.parse_args(["--no-view"]).view_clients == 0
     assert len(soak.parse_args(["--token"]).token) > 20
-    for bad in (["--no-hands", "--nodes", "40"], ["--nodes", "46"], ["--seconds", "0"]):
+    for bad in (["--no-hands", "--nodes", "40"], ["--nodes", "46"], ["--seconds", "0"], ["--jitter-ms", "-1"]):
         with pytest.raises(SystemExit):
             soak.parse_args(bad)
 
