@@ -29,13 +29,14 @@ __all__ = ["ViewFeed"]
 
 
 class ViewFeed:
-    def __init__(self, height_m: float = 1.75, hands: bool = True, max_rate_hz: float = 60.0,
+    def __init__(self, height_m: float = 1.75, hands: bool = True, max_rate_hz: float = 30.0,
                  recentre_m: float | None = 1.5):
         from backend.viewer import SkeletonViewer, ViewerParams
         from fusion.body_model import build_body
 
         self.skeleton = build_body(height_m, hands=hands)
-        # 60 scene updates/s: each costs a few ms of Python (GIL) that the pipeline shares
+        # 30 scene updates/s: each costs ~2 ms of Python (GIL) that the pipeline shares; at 60/s the
+        # soak (3 suits x 40 nodes) measured p99 pose latency 5.4-12 ms, at 30/s 3.6 ms
         self.viewer = SkeletonViewer(self.skeleton, ViewerParams(max_rate_hz=max_rate_hz))
         self._map: dict[tuple, np.ndarray] = {}
         self.recentre_m = recentre_m
