@@ -43,19 +43,11 @@ async def calibration_state(ctx: Ctx) -> dict:
 
 @router.post("/start", status_code=201)
 async def start(body: CalibrationStart, ctx: Ctx) -> dict:
-    from backend.sessions.manager import CaptureBusy
-    from backend.sessions.recorder import RecorderError
+    from backend.routers.sessions import start_capture
 
     if ctx.wizard.state in ("capturing", "result") and ctx.capture.session_id == ctx.wizard.session_id:
         raise HTTPException(409, "a calibration is already running: finish it (accept) or cancel it first")
-    try:
-        meta = await ctx.capture.start("calibration", body.name, {"facing_deg": body.facing_deg})
-    except CaptureBusy as exc:
-        raise HTTPException(409, str(exc)) from None
-    except ValueError as exc:
-        raise HTTPException(422, str(exc)) from None
-    except RecorderError as exc:
-        raise HTTPException(507, f"cannot record: {exc.strerror or exc}") from None
+    meta = await start_capture(ctx, "calibration", body.name, {"facing_deg": body.facing_deg})
     ctx.wizard.begin(meta["id"], body.facing_deg)
     ctx.wizard.set_configs(ctx.ingest.configs())
     return ctx.wizard.status()

@@ -68,11 +68,17 @@ def _calibration(ctx, sid: str):
 
 @router.post("/sessions", status_code=201)
 async def create_session(body: SessionCreate, ctx: Ctx) -> dict:
+    return await start_capture(ctx, "recording", body.name)
+
+
+async def start_capture(ctx, kind: str, name: str, extra: dict | None = None) -> dict:
+    """``ctx.capture.start`` with its refusals as HTTP errors: 409 busy, 422 bad name, 507 the
+    folder cannot be written (also used by the calibration router)."""
     from backend.sessions.manager import CaptureBusy
     from backend.sessions.recorder import RecorderError
 
     try:
-        return await ctx.capture.start("recording", body.name)
+        return await ctx.capture.start(kind, name, extra)
     except CaptureBusy as exc:
         raise HTTPException(409, str(exc)) from None
     except ValueError as exc:
