@@ -2,8 +2,10 @@
 
 Reading of the equations (see ``docs/orientation.md``):
 
-- reference ``Q = q_ref``: the FQA attitude of the current accelerometer and magnetometer
-  sample (without a magnetometer, FQA's inclination with the filter's own heading);
+- reference ``Q = q_ref``: the FQA attitude of the accelerometer and the magnetometer
+  (without a magnetometer, FQA's inclination with the filter's own heading); the
+  accelerometer low-passed in the gyro-integration frame (``acc_tau``) by default, the
+  current sample with ``acc_tau=0``;
 - error (eq. 16): ``Q~ = q_hat^-1 * q_ref``, taken with a non-negative scalar part; its
   vector part ``q~`` is half the small rotation, in the sensor frame, that takes the
   estimate to the reference;
@@ -40,26 +42,35 @@ class Params:
     """Integral (bias) gain, 1/s^2."""
     bias_clip: float = 5.0
     """Largest bias estimate, deg/s."""
-    acc_gate: float = 0.1
-    """The reference is used only while ``| |acc| - g | <= acc_gate * g`` (unitless); a larger
-    deviation means linear acceleration, and the filter follows the gyro alone."""
+    acc_gate: float = math.inf
+    """The reference is used only while ``| |acc| - g | <= acc_gate * g`` (unitless; default
+    off). Off since the low-pass (``acc_tau``): a hard gate keeps exactly the
+    samples whose linear acceleration happens to leave the norm near g, and biases the tilt."""
     level_mag: bool = True
     """Take the reference azimuth from the field levelled with the estimate's inclination
     instead of FQA's own (from the accelerometer)."""
     mag_gate: float = 0.1
     """The magnetometer enters the reference only while its norm is within this fraction
     of the first sample's (unitless); otherwise the field is disturbed."""
+    acc_tau: float = 3.0
+    """s, time constant of the low-pass applied to the accelerometer before it enters the
+    reference (0: the raw sample, as the paper writes). The low-pass runs in the frame of
+    bias-corrected gyro integration alone (nearly inertial over seconds): linear acceleration
+    integrates to a velocity change, which stays bounded, so it averages out there while
+    gravity does not, and no correction of ``q_hat`` feeds back into it (VQF's quasi-inertial
+    low-pass, Laidig & Seel 2023; 3 s is VQF's default)."""
 
     def as_array(self) -> np.ndarray:
         if min(self.k_p, self.k_i, self.bias_clip, self.acc_gate, self.mag_gate) < 0:
             raise ValueError("complementary filter gains and gates must be non-negative")
         return np.array(
-            [self.k_p, self.k_i, math.radians(self.bias_clip), self.acc_gate, float(self.level_mag), self.mag_gate]
+            [self.k_p, self.k_i, math.radians(self.bias_clip), self.acc_gate, float(self.level_mag), self.mag_gate, self.acc_tau]
         )
 
 
-# state row: q_hat (4), b_hat (3), started (1), reference field norm (1)
-STATE_SIZE = 9
+# state row: q_hat (4), b_hat (3), started (1), reference field norm (1), low-passed
+# accelerometer in the gyro-only frame I (3), q_I_sensor (4)
+STATE_SIZE = 16
 
 
 @dataclass
@@ -85,6 +96,8 @@ def cf_step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
         s[4] = s[5] = s[6] = 0.0
         s[7] = 1.0
         s[8] = math.sqrt(mx * mx + my * my + mz * mz) if has_mag else 0.0
+        s[9], s[10], s[11] = ax, ay, az  # frame I starts as the sensor frame
+        s[12], s[13], s[14], s[15] = 1.0, 0.0, 0.0, 0.0
         for i in range(4):
             out[i] = s[i]
         return
@@ -93,6 +106,19 @@ def cf_step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
     if has_mag and s[8] > 0.0:
         if abs(math.sqrt(mx * mx + my * my + mz * mz) - s[8]) > p[5] * s[8]:
             has_mag = False
+    gate_ok = abs(math.sqrt(ax * ax + ay * ay + az * az) - GRAVITY) <= p[3] * GRAVITY
+    if p[6] > 0.0:
+        # low-pass in the frame I of bias-corrected gyro integration alone: linear
+        # acceleration averages out there, and no correction of q_hat feeds back into it
+        qi = qexp_step(s[12], s[13], s[14], s[15], gx - s[4], gy - s[5], gz - s[6], dt)
+        for i in range(4):
+            s[12 + i] = qi[i]
+        w = qrot(qi[0], qi[1], qi[2], qi[3], ax, ay, az)
+        alpha = 1.0 - math.exp(-dt / p[6])
+        s[9] += alpha * (w[0] - s[9])
+        s[10] += alpha * (w[1] - s[10])
+        s[11] += alpha * (w[2] - s[11])
+        ax, ay, az = qrot(qi[0], -qi[1], -qi[2], -qi[3], s[9], s[10], s[11])
     # reference: FQA; in 6D keep the estimate's own heading
     hx = 1.0 - 2.0 * (s[2] * s[2] + s[3] * s[3])
     hy = 2.0 * (s[1] * s[2] + s[0] * s[3])
@@ -108,7 +134,7 @@ def cf_step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
     sign = 1.0 if e[0] >= 0.0 else -1.0
     ex, ey, ez = sign * e[1], sign * e[2], sign * e[3]
     kp, ki, clip = p[0], p[1], p[2]
-    if abs(math.sqrt(ax * ax + ay * ay + az * az) - GRAVITY) > p[3] * GRAVITY:
+    if not gate_ok:
         kp = 0.0
         ki = 0.0
     # eq. 17: integral bias, then beta

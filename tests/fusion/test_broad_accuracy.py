@@ -37,12 +37,19 @@ def test_imucap_accuracy_and_beats_vqf(name):
     assert ours.total < theirs.total
 
 
-def test_paper_method_beats_gyro_on_the_slow_trial():
-    g, a, m, q_ref, mov, rate = load("01_undisturbed_slow_rotation_A")
+@pytest.mark.parametrize("name", list(LIMITS))
+def test_paper_method_beats_gyro_on_every_excerpt(name):
+    # measured paper / gyro total: 2.25 / 23.33, 3.84 / 7.93, 7.92 / 8.83 deg; on 21 (fast
+    # combined motion) the per-sample accelerometer reference made it 15.2 against 12.0 on
+    # the whole trial, before the world-frame low-pass
+    g, a, m, q_ref, mov, rate = load(name)
     paper = orientation_errors(estimate_orientation(g, a, m, rate_hz=rate, method="paper"), q_ref, mov)
     gyro = orientation_errors(estimate_orientation(g, a, m, rate_hz=rate, method="gyro"), q_ref, mov)
-    assert paper.total < 3.0
-    assert gyro.total > 10.0
+    assert paper.total < gyro.total
+    if name == "01_undisturbed_slow_rotation_A":
+        assert paper.total < 3.0 and gyro.total > 10.0
+    if name == "21_undisturbed_fast_combined":
+        assert paper.inclination < 3.0
 
 
 def test_6d_without_magnetometer_on_real_data():

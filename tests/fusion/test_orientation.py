@@ -88,6 +88,26 @@ def test_imucap_rejects_a_magnetic_disturbance():
     assert not state.mag_disturbed[0]
 
 
+def test_cf_lowpass_rejects_sustained_centripetal_acceleration():
+    # a level sensor carried round a circle (1 Hz, 3 m/s^2): the raw accelerometer tilts by
+    # 17 deg in a direction that turns; averaged in the gyro-integration frame it is gravity again
+    from fusion import complementary
+
+    T = int(70 * RATE)
+    tt = np.arange(T) / RATE
+    q_true = np.tile([1.0, 0.0, 0.0, 0.0], (T, 1))
+    a_lin = 3.0 * np.stack([np.cos(2 * np.pi * tt), np.sin(2 * np.pi * tt), np.zeros(T)], 1)
+    a_lin[: int(10 * RATE)] = 0.0  # still for 10 s, then round and round
+    acc = a_lin + [0.0, 0.0, 9.81]
+    mag = np.tile(M_WORLD, (T, 1))
+    args = (np.zeros((T, 1, 3)), acc[:, None], mag[:, None], np.full((T, 1), 1 / RATE))
+    late = slice(int(10 * RATE), T)
+    err_lp = deg_err(complementary.batch(*args)[:, 0], q_true)[late]
+    err_raw = deg_err(complementary.batch(*args, complementary.Params(acc_tau=0.0))[:, 0], q_true)[late]
+    assert err_lp.max() < 0.4  # measured 0.19 deg; 0.53 with the raw sample
+    assert err_raw.max() > 2.0 * err_lp.max()
+
+
 def test_imucap_6d_mode_keeps_inclination_and_heading_follows_gyro():
     rng = np.random.default_rng(5)
     T = int(60 * RATE)
