@@ -61,8 +61,8 @@ class Params:
     low-pass, Laidig & Seel 2023; 3 s is VQF's default)."""
 
     def as_array(self) -> np.ndarray:
-        if min(self.k_p, self.k_i, self.bias_clip, self.acc_gate, self.mag_gate) < 0:
-            raise ValueError("complementary filter gains and gates must be non-negative")
+        if min(self.k_p, self.k_i, self.bias_clip, self.acc_gate, self.mag_gate, self.acc_tau) < 0:
+            raise ValueError("complementary filter gains, gates and acc_tau must be non-negative")
         return np.array(
             [self.k_p, self.k_i, math.radians(self.bias_clip), self.acc_gate, float(self.level_mag), self.mag_gate, self.acc_tau]
         )
@@ -75,7 +75,7 @@ STATE_SIZE = 16
 
 @dataclass
 class State:
-    rows: np.ndarray  # (N, 8)
+    rows: np.ndarray  # (N, STATE_SIZE)
 
     @property
     def q_world_sensor(self) -> np.ndarray:

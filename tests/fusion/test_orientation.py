@@ -106,6 +106,8 @@ def test_cf_lowpass_rejects_sustained_centripetal_acceleration():
     err_raw = deg_err(complementary.batch(*args, complementary.Params(acc_tau=0.0))[:, 0], q_true)[late]
     assert err_lp.max() < 0.4  # measured 0.19 deg; 0.53 with the raw sample
     assert err_raw.max() > 2.0 * err_lp.max()
+    with pytest.raises(ValueError, match="acc_tau"):
+        complementary.batch(*args, complementary.Params(acc_tau=-1.0))
 
 
 def test_imucap_6d_mode_keeps_inclination_and_heading_follows_gyro():
