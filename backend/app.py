@@ -90,7 +90,7 @@ def _demo_suit(settings: Settings):
 @asynccontextmanager
 async def lifespan(app: FastAPI):
     from backend.calibration_wizard import CalibrationWizard
-    from backend.ingest import CanSource, Ingest, UdpSource, parse_can_spec
+    from backend.ingest import CanSource, Ingest, IngestParams, TimingParams, UdpSource, parse_can_spec
     from backend.pipeline import LivePipeline, warm_up
     from backend.poses import PoseHub
     from backend.sessions.manager import CaptureManager
@@ -103,7 +103,7 @@ async def lifespan(app: FastAPI):
     ctx.store.open()
     await asyncio.get_running_loop().run_in_executor(None, warm_up, s.method)
     ctx.poses = PoseHub()
-    ctx.ingest = Ingest()
+    ctx.ingest = Ingest(IngestParams(timing=TimingParams(jitter_buffer_s=s.jitter_buffer_ms / 1000.0)))
     cal, cal_source = _load_current_calibration(ctx.store.root)
     suit = None
     if s.demo:

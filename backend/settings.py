@@ -48,6 +48,11 @@ class Settings(BaseSettings):
     ws_max_bytes: int = Field(65_536, gt=0, description="largest accepted WebSocket message, bytes")
     live_pose_rate_hz: float = Field(30.0, gt=0, le=240, description="default pose rate per WebSocket client")
     recorder_flush_s: float = Field(0.5, gt=0, le=1.0, description="recordings reach the OS at least this often, s")
+    jitter_buffer_ms: float = Field(
+        10.0, ge=0, le=500,
+        description="how long ingest waits for a late or re-sent datagram, ms; raise it on WiFi with a "
+        "longer round trip so that re-sent (NACKed) datagrams arrive in time (0: no waiting, no NACKs)",
+    )  # fmt: skip
 
     @field_validator("method")
     @classmethod

@@ -25,6 +25,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", default=None, help="orientation method of the live pipeline (default imucap)")
     p.add_argument("--demo", action="store_true", help="run the virtual suit (shipped CMU walk, looping) over UDP")
     p.add_argument("--hands", action="store_true", help="with --demo: finger nodes too")
+    p.add_argument("--jitter-buffer-ms", type=float, default=None,
+                   help="how long ingest waits for late or re-sent datagrams (default 10 ms; raise it on slow WiFi)")
     p.add_argument("--no-view", action="store_true", help="do not run the 3D view (viser) at /view")
     p.add_argument("--log-level", default="info", help="uvicorn log level (default info)")
     p.set_defaults(func=run)
@@ -36,6 +38,7 @@ def build_settings(args: argparse.Namespace):
     over = {k: v for k, v in {
         "host": args.host, "port": args.port, "udp_port": args.udp_port, "udp_host": args.udp_host,
         "can": args.can, "sessions_dir": args.sessions, "token": args.token, "method": args.method,
+        "jitter_buffer_ms": getattr(args, "jitter_buffer_ms", None),
     }.items() if v is not None}
     if args.demo:
         over["demo"] = True

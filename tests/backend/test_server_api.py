@@ -103,6 +103,20 @@ def test_beyond_loopback_generates_token():
     assert build_settings(args).token_value is None
 
 
+def test_jitter_buffer_is_a_setting(tmp_path):
+    import argparse
+
+    from pydantic import ValidationError
+
+    args = argparse.Namespace(host=None, port=None, udp_port=None, udp_host=None, can=None, sessions=None,
+                              token=None, method=None, demo=False, hands=False, jitter_buffer_ms=40.0)
+    assert build_settings(args).jitter_buffer_ms == 40.0
+    with pytest.raises(ValidationError, match="jitter_buffer_ms"):
+        Settings(jitter_buffer_ms=-1)
+    with _client(tmp_path, jitter_buffer_ms=40.0) as c:
+        assert c.app.state.ctx.ingest.params.timing.jitter_buffer_s == pytest.approx(0.040)
+
+
 def test_bad_input(tmp_path):
     with _client(tmp_path) as c:
         assert c.get("/api/sessions/20990101T000000-abcdef").status_code == 404
