@@ -165,12 +165,16 @@ class VirtualSuit:
         self.sent_mask: list[np.ndarray] = []  # per generated sample, which nodes' samples went out
 
     @classmethod
-    def from_bvh(cls, path: str | Path = DEMO_MOTION, params: SuitParams = SuitParams()) -> VirtualSuit:
-        """Build a suit from a BVH file (the shipped demo motion by default)."""
+    def from_bvh(cls, path: str | Path = DEMO_MOTION, params: SuitParams = SuitParams(),
+                 segments: tuple[str, ...] | None = None) -> VirtualSuit:
+        """Build a suit from a BVH file (the shipped demo motion by default); ``segments``: the
+        segments that carry a node, in node order (None: the body, and the phalanges with
+        ``params.hands``; see :class:`fusion.motion_imu.MotionImuParams`)."""
         bvh = parse_bvh(Path(path).read_text())
         rng = np.random.default_rng(params.seed)
-        mp = MotionImuParams(rate_hz=params.rate_hz, hands=params.hands, loop=params.loop, still_s=params.still_s,
-                             heading_rad=params.heading_rad, disturbances=params.disturbances)
+        mp = MotionImuParams(rate_hz=params.rate_hz, segments=segments, hands=params.hands, loop=params.loop,
+                             still_s=params.still_s, heading_rad=params.heading_rad,
+                             disturbances=params.disturbances)
         return cls(suit_motion(bvh, mp, rng=rng), params)
 
     # ---- samples ---------------------------------------------------------------------------

@@ -71,19 +71,12 @@ def suit_segments(n_nodes: int) -> tuple[str, ...]:
 
 def build_suit(gateway_id: int, n_nodes: int, jitter_s: float = 0.0):
     """A looping 100-Hz virtual suit on :func:`suit_segments` (the shipped CMU walk), seeded by
-    its gateway id, with ``jitter_s`` mean simulated WiFi delay per datagram (0: sent in order);
-    built as :meth:`VirtualSuit.from_bvh` does, with the node list given."""
-    from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
-    from fusion.bvh import parse_bvh
-    from fusion.motion_imu import MotionImuParams, suit_motion
+    its gateway id, with ``jitter_s`` mean simulated WiFi delay per datagram (0: sent in order)."""
+    from backend.virtual_suit import SuitParams, VirtualSuit
 
-    segs = suit_segments(n_nodes)
     params = SuitParams(rate_hz=RATE_HZ, hands=n_nodes > 15, loop=True, gateway_id=gateway_id, seed=gateway_id,
                         jitter_s=jitter_s)
-    motion = suit_motion(parse_bvh(DEMO_MOTION.read_text()),
-                         MotionImuParams(rate_hz=RATE_HZ, segments=segs, loop=True),
-                         rng=np.random.default_rng(params.seed))
-    return VirtualSuit(motion, params)
+    return VirtualSuit.from_bvh(params=params, segments=suit_segments(n_nodes))
 
 
 @dataclass
