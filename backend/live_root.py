@@ -12,7 +12,11 @@ import numpy as np
 from fusion.root_motion import FOOT_SITES, RootParams, StanceParams
 from fusion.signal_model import GRAVITY
 
-__all__ = ["LiveRoot"]
+__all__ = ["LiveRoot", "MAX_STEP_S"]
+
+#: longest time step of the root, s: a longer gap between two poses (a silent suit, a clock
+#: jump) counts as this long, so a coasting root cannot be carried away by it
+MAX_STEP_S = 0.1
 
 
 class LiveRoot:
@@ -43,8 +47,10 @@ class LiveRoot:
         a = np.mean([x[1] for x in w])
         return bool(g < self.stance_params.gyr_max and a < self.stance_params.acc_dev_max)
 
-    def step(self, sites_rel: np.ndarray, stance: dict[str, bool], dt: float) -> np.ndarray:
-        """Root position (3,) m; ``sites_rel (K, 3)``: skeleton sites relative to the root."""
+    def step(self, sites_rel: np.ndarray, stance: dict[str, bool], dt: float | None) -> np.ndarray:
+        """Root position (3,) m; ``sites_rel (K, 3)``: skeleton sites relative to the root;
+        ``dt``: s since the previous step on the same clock (None, not finite or <= 0: 0.01 s;
+        at most :data:`MAX_STEP_S`)."""
         p = self.params
         if not self.ok:
             return np.zeros(3)
@@ -71,7 +77,7 @@ class LiveRoot:
             if self.anchor is not None:
                 k = int(np.argmin(c[self.anchor][:, 2]))
                 self.pin[self.anchor] = (k, r_prev + c[self.anchor][k])
-        dt = float(dt) if np.isfinite(dt) and dt > 0 else 0.01
+        dt = min(float(dt), MAX_STEP_S) if dt is not None and np.isfinite(dt) and dt > 0 else 0.01
         if self.anchor is None:
             r = r_prev + self.vel * dt
         else:

@@ -1,10 +1,12 @@
 """The live pipeline: ingest samples -> streaming fusion of every node -> calibration -> skeleton
 (forward kinematics, root motion) -> :class:`~backend.poses.Pose` published to a :class:`PoseHub`.
 
-Runs synchronously in the ingest's sample listener (on the event loop). Each sample batch (one
-datagram) gives one pose. Every node has its own row in one vectorised filter state; nodes are
-keyed by ``(gateway_id, node)`` and get a row the first time they deliver. Poses never contain
-NaN: a non-finite result is replaced by the last good pose and counted (``nan_replaced``).
+Runs synchronously in the ingest's sample listener (on the event loop). Every node has its own
+row in one vectorised filter state; nodes are keyed by ``(gateway_id, node)`` and get a row the
+first time they deliver. Each gateway is one suit and one actor (:class:`~backend.actor.Actor`):
+its own figure, root and pose sequence on its own clock. A sample batch (one datagram: one tick
+of one suit) gives one pose of that actor. Poses never contain NaN: a non-finite result is
+replaced by the last good pose and counted (``nan_replaced``).
 
 Playback builds a second pipeline on a second :class:`~backend.ingest.Ingest` (``source="playback"``).
 """
@@ -18,11 +20,10 @@ from typing import Callable
 
 import numpy as np
 
+from backend.actor import Actor
 from backend.ingest.samples import SampleBatch
-from backend.live_root import LiveRoot
-from backend.poses import Pose, PoseHub
+from backend.poses import PoseHub
 from backend.protocol import Status
-from backend.rig import Rig
 from fusion import quaternion as qt
 from fusion.calibration import CalibrationResult
 from fusion.kernel_io import run_batch
@@ -147,12 +148,9 @@ class LivePipeline:
         self._q_ref = np.zeros((0, 4))
         self._q_mount = np.zeros((0, 4))
         self.calibration = calibration
-        self.rig: Rig | None = None
-        self._rig_slots: np.ndarray = np.zeros(0, int)
-        self._root: LiveRoot | None = None
-        self._last_pose: Pose | None = None
-        self.seq = 0
-        self.nan_replaced = 0
+        self.actors: dict[int, Actor] = {}  # by gateway id, in order of first delivery
+        self.poses = 0
+        self._nan_samples = 0
         self.latency = LatencyMeter()
         self.process_time = LatencyMeter()
         self.playback_position_s: float | None = None
@@ -211,32 +209,27 @@ class LivePipeline:
         self._q_ref = np.vstack([self._q_ref, qt.IDENTITY])
         self._q_mount = np.vstack([self._q_mount, qt.IDENTITY])
         self._apply_calibration(len(self._slots) - 1)
-        self._rebuild_rig()
+        self._rebuild_actor(gateway_id)
 
     def _check_segments(self) -> None:
         """A node re-announced with another segment (re-strapped): follow it."""
         cfgs = self.configs()
-        changed = False
+        changed = set()
         for i, s in enumerate(self._slots):
             cfg = cfgs.get((s.gateway_id, s.node))
             if cfg is not None and (cfg.segment != s.segment or float(cfg.rate_hz) != s.rate_hz):
                 s.segment, s.rate_hz = cfg.segment, float(cfg.rate_hz)
                 self._apply_calibration(i)
-                changed = True
-        if changed:
-            self._rebuild_rig()
+                changed.add(s.gateway_id)
+        for gw in changed:
+            self._rebuild_actor(gw)
 
-    def _rebuild_rig(self) -> None:
-        taken: dict[str, int] = {}
-        for i, s in enumerate(self._slots):
-            if s.segment is not None and s.segment not in taken:
-                taken[s.segment] = i
-        rig = Rig(list(taken), self.height_m)
-        self.rig = rig
-        self._rig_slots = np.array([taken[s] for s in rig.node_segments], dtype=np.int64)
-        self._root = LiveRoot([site.name for site in rig.skeleton.sites])
-        self._foot_slot = {side: taken.get(f"foot_{side}") for side in "lr"}
-        self._last_pose = None
+    def _rebuild_actor(self, gateway_id: int) -> None:
+        """The figure of ``gateway_id``'s nodes (made on the gateway's first delivery)."""
+        actor = self.actors.get(gateway_id)
+        if actor is None:
+            actor = self.actors[gateway_id] = Actor(gateway_id, self.height_m, self.source)
+        actor.rebuild([(i, s.segment) for i, s in enumerate(self._slots) if s.gateway_id == gateway_id])
 
     # ---- filter state (saved with a recording, so its playback starts where live was) -----------
     def filter_state(self) -> dict:
@@ -262,9 +255,10 @@ class LivePipeline:
             self._q_ws[-1] = d["q_world_sensor"][i]
 
     def nodes(self) -> list[dict]:
-        """Per node: gateway, node id, segment, whether it drives the figure and is calibrated."""
+        """Per node: gateway (its actor), node id, segment, whether it drives its actor's figure and
+        is calibrated."""
         cal = self.calibrated_segments()
-        used = set(self._rig_slots.tolist())
+        used = {int(i) for a in self.actors.values() for i in a.rig_slots}
         return [{"gateway_id": s.gateway_id, "node": s.node, "segment": s.segment, "in_skeleton": i in used,
                  "calibrated": s.segment in cal} for i, s in enumerate(self._slots)]
 
@@ -317,44 +311,32 @@ class LivePipeline:
             self._q_ws[idx[ok]] = q[ok]
             self._gyr[idx], self._acc[idx] = gyr[sel_i], batch.acc[sel_i]
             if not ok.all():
-                self.nan_replaced += int((~ok).sum())
+                self._nan_samples += int((~ok).sum())
                 self._rows[idx[~ok]] = self._mod.init_state(int((~ok).sum()), self._params).rows
-        fresh = tuple(self._slots[i].segment for i in np.unique(slots) if self._slots[i].segment)
-        pose = self._make_pose(float(batch.t.max()), batch.recv_time, fresh)
+        pose = self._actor_pose(self.actors[batch.gateway_id], float(batch.t.max()), batch.recv_time, slots)
         if pose is not None:
+            self.poses += 1
             self.hub.publish(pose)
         self.process_time.add(time.perf_counter() - t0)
         self.latency.add(time.time() - batch.recv_time)
 
-    def _make_pose(self, t: float, recv_time: float, fresh) -> Pose | None:
-        rig = self.rig
-        if rig is None or not len(self._rig_slots):
-            return None
-        s = self._rig_slots
+    def _actor_pose(self, actor: Actor, t: float, recv_time: float, slots: np.ndarray):
+        """``actor``'s pose at ``t`` (its clock) from its nodes' newest orientations; ``slots``:
+        the slots of the batch's samples."""
+        s = actor.rig_slots
         q_nodes = qt.mul(qt.mul(self._q_ref[s], self._q_ws[s]), qt.conj(self._q_mount[s]))
-        q_seg = rig.segment_orientations(q_nodes)
-        if not np.all(np.isfinite(q_seg)):
-            self.nan_replaced += 1
-            return self._last_pose
-        joints, ends, sites = rig.pose_positions(q_seg)
-        prev_t = None if self._last_pose is None else self._last_pose.t
-        stance = {}
-        for side in "lr":
-            i = self._foot_slot.get(side)
-            stance[side] = self._root.stance(side, None if i is None else self._gyr[i],
-                                             None if i is None else self._acc[i])
-        root = self._root.step(sites, stance, 0.01 if prev_t is None else t - prev_t)
-        joints, ends = joints + root, ends + root
-        if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(ends))):
-            self.nan_replaced += 1
-            return self._last_pose
-        self.seq += 1
-        pose = Pose(self.seq, self.source, t, recv_time, rig.segments, rig.parents, q_seg, joints, ends,
-                    root.copy(), fresh, self.playback_position_s)
-        self._last_pose = pose
-        return pose
+        feet = {side: None if i is None else (self._gyr[i], self._acc[i]) for side, i in actor.foot_slots.items()}
+        fresh = tuple(self._slots[i].segment for i in np.unique(slots) if self._slots[i].segment)
+        return actor.pose(t, recv_time, q_nodes, feet, fresh, self.playback_position_s)
+
+    @property
+    def nan_replaced(self) -> int:
+        """Non-finite filter outputs (per node sample) and poses replaced, since the start."""
+        return self._nan_samples + sum(a.nan_replaced for a in self.actors.values())
 
     def stats(self) -> dict:
-        return {"method": self.method, "nodes": len(self._slots), "poses": self.seq,
+        return {"method": self.method, "nodes": len(self._slots), "poses": self.poses,
+                "actors": [{"actor": a.gateway_id, "poses": a.seq, "segments": len(a.rig_slots)}
+                           for a in self.actors.values()],
                 "nan_replaced": self.nan_replaced, "latency": self.latency.summary(),
                 "process": self.process_time.summary()}

@@ -28,7 +28,7 @@ class Pose:
     Attributes
     ----------
     seq : int
-        Pose counter of its source (restarts with a new playback).
+        Pose counter of its actor in its source (restarts with a new playback).
     source : str
         ``"live"`` or ``"playback"``.
     t : float
@@ -49,6 +49,9 @@ class Pose:
         Segments whose node delivered a sample in this pose.
     playback_position_s : float or None
         Position in the recording, s (playback only).
+    actor : int
+        The actor (figure) of the pose: its suit's gateway id (:mod:`backend.actor`). ``t`` is
+        on that gateway's clock; ``seq`` counts that actor's poses.
     """
 
     seq: int
@@ -63,6 +66,7 @@ class Pose:
     p_world_root: np.ndarray
     nodes_fresh: tuple[str, ...] = ()
     playback_position_s: float | None = None
+    actor: int = 0
     _angles: dict = field(default_factory=dict, repr=False)
 
     def joint_angles(self) -> dict[str, np.ndarray]:
@@ -78,6 +82,7 @@ class Pose:
         msg = {
             "type": "pose",
             "source": self.source,
+            "actor": self.actor,
             "seq": self.seq,
             "t": round(self.t, 6),
             "recv_time": round(self.recv_time, 6),
@@ -103,7 +108,7 @@ class PoseHub:
         self._subs: list[PoseSubscriber] = []
         self.errors = 0
         self.published = 0
-        self.latest: dict[str, Pose] = {}
+        self.latest: dict[tuple[str, int], Pose] = {}  # (source, actor) -> newest pose
 
     def subscribe(self, fn: PoseSubscriber) -> Callable[[], None]:
         """Call ``fn(pose)`` for every pose; returns a function that unsubscribes."""
@@ -121,7 +126,7 @@ class PoseHub:
 
     def publish(self, pose: Pose) -> None:
         self.published += 1
-        self.latest[pose.source] = pose
+        self.latest[(pose.source, pose.actor)] = pose
         for fn in list(self._subs):
             try:
                 fn(pose)

@@ -1,10 +1,12 @@
 """``WS /api/live``: node status, session state and poses.
 
-Messages (JSON text): first ``{"type": "hello", "segments", "parents", ...}``; ``{"type": "skeleton"}``
-again whenever the skeleton changes; ``{"type": "pose", ...}`` (:meth:`backend.poses.Pose.to_message`)
-at most ``rate`` per second per source (query ``?rate=`` Hz, default 30, max 240;
-``?angles=1`` adds joint angles; ``?source=live|playback|all``, default all); ``{"type": "status",
-"nodes", "capture", "playback", "calibration"}`` every second. Slow clients get the newest pose only.
+Messages (JSON text): first ``{"type": "hello", "pose_rate_hz", "angles"}``; ``{"type": "skeleton",
+"source", "actor", "segments", "parents"}`` before an actor's first pose and whenever its skeleton
+changes; ``{"type": "pose", ...}`` (:meth:`backend.poses.Pose.to_message`) at most ``rate`` per
+second per source and actor (query ``?rate=`` Hz, default 30, max 240; ``?angles=1`` adds joint
+angles; ``?source=live|playback|all``, default all; ``?actor=<gateway id>`` one actor only, default
+all); ``{"type": "status", "nodes", "capture", "playback", "calibration"}`` every second. Slow
+clients get the newest pose of each actor only.
 """
 
 from __future__ import annotations
@@ -38,18 +40,23 @@ async def live(ws: WebSocket):
         rate = ctx.settings.live_pose_rate_hz
     angles = q.get("angles") in ("1", "true", "yes")
     want = q.get("source", "all")
+    try:
+        want_actor = None if q.get("actor") is None else int(q["actor"])
+    except ValueError:
+        await ws.close(code=4400, reason="?actor= is an actor's gateway id (an integer)")
+        return
     await ws.accept()
-    latest: dict[str, object] = {}
+    latest: dict[tuple[str, int], object] = {}  # (source, actor) -> newest pose not sent yet
     wake = asyncio.Event()
 
     def on_pose(pose):
-        if want == "all" or pose.source == want:
-            latest[pose.source] = pose
+        if (want == "all" or pose.source == want) and (want_actor is None or pose.actor == want_actor):
+            latest[(pose.source, pose.actor)] = pose
             wake.set()
 
     unsubscribe = ctx.poses.subscribe(on_pose)
-    sent_skeleton: dict[str, tuple] = {}
-    last_sent: dict[str, float] = {}
+    sent_skeleton: dict[tuple[str, int], tuple] = {}
+    last_sent: dict[tuple[str, int], float] = {}
     next_status = 0.0
 
     async def reader():
@@ -64,17 +71,17 @@ async def live(ws: WebSocket):
             if now >= next_status:
                 await ws.send_text(json.dumps(_status(ctx), default=float))
                 next_status = now + 1.0
-            for src, pose in list(latest.items()):
-                if now - last_sent.get(src, 0.0) < 1.0 / rate:
+            for stream, pose in list(latest.items()):
+                if now - last_sent.get(stream, 0.0) < 1.0 / rate:
                     continue
-                del latest[src]
+                del latest[stream]
                 key = (pose.segments, pose.parents)
-                if sent_skeleton.get(src) != key:
-                    await ws.send_text(json.dumps({"type": "skeleton", "source": src, "segments": list(pose.segments),
-                                                   "parents": list(pose.parents)}))
-                    sent_skeleton[src] = key
+                if sent_skeleton.get(stream) != key:
+                    await ws.send_text(json.dumps({"type": "skeleton", "source": pose.source, "actor": pose.actor,
+                                                   "segments": list(pose.segments), "parents": list(pose.parents)}))
+                    sent_skeleton[stream] = key
                 await ws.send_text(json.dumps(pose.to_message(angles=angles)))
-                last_sent[src] = now
+                last_sent[stream] = now
             wake.clear()
             timeout = min(max(0.0, next_status - time.monotonic()), 1.0 / rate)
             try:

@@ -97,3 +97,45 @@ def test_can_slcan_over_socat_pty(small_suit_factory, tmp_path):
     finally:
         proc.terminate()
         proc.wait(5)
+
+
+def test_a_suit_on_two_buses_is_one_actor(small_suit_factory):
+    """A suit whose nodes sit on two CAN buses (one python-can virtual channel each): both
+    sources carry the suit's gateway id, so its nodes make one actor, as on one bus."""
+    from backend.pipeline import LivePipeline
+    from backend.poses import PoseHub
+
+    suit = small_suit_factory(rate_hz=100)
+    channels = [f"imucap-{uuid.uuid4().hex}" for _ in range(2)]
+    ingest, hub = Ingest(), PoseHub()
+    pipe = LivePipeline(hub, ingest.configs)
+    ingest.add_sample_listener(pipe.on_samples)
+    tx = [can.Bus(interface="virtual", channel=c, receive_own_messages=False) for c in channels]
+    senders = [CanSender(b) for b in tx]
+
+    def send(frame):  # even nodes on the first bus, odd ones on the second
+        senders[(frame.arbitration_id & 0x3F) % 2](frame)
+
+    async def main():
+        sources = [CanSource(ingest, "virtual", c, gateway_id=300) for c in channels]
+        for src in sources:
+            await src.start()
+        th = threading.Thread(target=suit.run, args=(send,), kwargs=dict(transport="can", realtime=False,
+                                                                          duration_s=1.0))
+        th.start()
+        await asyncio.get_running_loop().run_in_executor(None, th.join)
+        n0 = -1
+        while ingest.stats.packets != n0:
+            n0 = ingest.stats.packets
+            await asyncio.sleep(0.1)
+        for src in sources:
+            await src.stop()
+
+    try:
+        asyncio.run(main())
+    finally:
+        for b in tx:
+            b.shutdown()
+    assert ingest.stats.bad_total == 0 and ingest.stats.incomplete == 0
+    assert list(pipe.actors) == [300] and len(pipe.actors[300].rig_slots) == suit.n_nodes
+    assert all(n["in_skeleton"] for n in pipe.nodes()) and len(pipe.nodes()) == suit.n_nodes

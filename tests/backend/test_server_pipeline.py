@@ -3,6 +3,7 @@ without a server: the virtual suit's packets fed straight into an Ingest; a synt
 
 from __future__ import annotations
 
+import heapq
 import time
 
 import numpy as np
@@ -11,13 +12,15 @@ from fastapi.testclient import TestClient
 
 from backend.ingest import Ingest
 from backend.ingest.samples import SampleBatch
+from backend.live_root import MAX_STEP_S, LiveRoot
 from backend.pipeline import LivePipeline
 from backend.poses import PoseHub
 from backend.protocol import NodeConfig, Status
 from backend.rig import Rig
+from backend.virtual_suit import SuitParams, VirtualSuit
 from fusion import quaternion as qt
 from fusion.calibration import CalibrationResult
-from fusion.segments import BODY_SEGMENTS
+from fusion.segments import ALL_SEGMENTS, BODY_SEGMENTS
 
 
 def test_fast_pose_positions_match_forward_kinematics():
@@ -54,6 +57,51 @@ def test_pipeline_follows_the_suit_and_never_emits_nan(small_suit_factory):
     # the figure stands on the floor: never sinks through it, the pelvis well above it
     z = np.array([p.p_world_joint[:, 2] for p in poses])
     assert np.all(z.min(axis=1) > -0.1) and np.all(z[:, 0] > 0.3)
+
+
+def test_three_suits_are_three_actors_on_their_own_clocks():
+    """Three 40-node suits (gateways 1-3, uncalibrated, as in the soak) into one pipeline: three
+    actors, each posed from its own nodes on its own clock, each root where a walk takes it.
+    Before: consecutive poses carried the three gateways' clocks, the one figure (the first
+    suit's nodes) coasted by the clocks' differences, kilometres within seconds."""
+    suits = [VirtualSuit.from_bvh(params=SuitParams(gateway_id=g, seed=g, hands=True, loop=True, jitter_s=0.0),
+                                  segments=ALL_SEGMENTS[:40]) for g in (1, 2, 3)]
+    ing, hub = Ingest(), PoseHub()
+    pipe = LivePipeline(hub, ing.configs)
+    ing.add_sample_listener(pipe.on_samples)
+    poses = []
+    hub.subscribe(poses.append)
+    for p in heapq.merge(*[s.packets(duration_s=10.0) for s in suits]):
+        ing.feed_datagram(p.payload)
+    by_actor: dict = {}
+    for p in poses:
+        by_actor.setdefault(getattr(p, "actor", None), []).append(p)
+    for actor, ps in by_actor.items():
+        t = np.array([p.t for p in ps])
+        root = np.array([p.p_world_root for p in ps])
+        moved = np.linalg.norm(root[:, :2] - root[0, :2], axis=1).max()
+        print(f"actor {actor}: {len(ps)} poses, dt {np.diff(t).min():.3f}..{np.diff(t).max():.3f} s, "
+              f"root moved at most {moved:.1f} m")
+        assert np.allclose(np.diff(t), 0.01, atol=1e-6), actor  # one clock, one tick per pose
+        assert moved < 10.0, actor
+        assert len(ps[-1].segments) == 45 and [p.seq for p in ps] == list(range(1, len(ps) + 1))
+    assert sorted(by_actor) == [1, 2, 3] and all(len(ps) == 1000 for ps in by_actor.values())
+    assert len(pipe.nodes()) == 120 and all(n["in_skeleton"] for n in pipe.nodes())
+    assert [(a["actor"], a["segments"]) for a in pipe.stats()["actors"]] == [(1, 40), (2, 40), (3, 40)]
+
+
+def test_a_long_gap_does_not_carry_the_coasting_root_away():
+    """A root that coasts (no foot standing) across a long gap between two poses (a silent suit,
+    a clock jump) moves at most MAX_STEP_S at its last speed."""
+    rig = Rig(BODY_SEGMENTS)
+    sites = rig.pose_positions(np.tile(qt.IDENTITY, (len(rig.segments), 1)))[2]
+    root = LiveRoot([site.name for site in rig.skeleton.sites])
+    standing, flying = {"l": True, "r": True}, {"l": False, "r": False}
+    for k in range(20):  # the feet pinned while the body moves on at 1 m/s
+        r = root.step(sites - [0.01 * k, 0.0, 0.0], standing, 0.01)
+    assert root.vel[0] == pytest.approx(1.0, abs=0.01)
+    r_gap = root.step(sites - [0.2, 0.0, 0.0], flying, 300.0)
+    assert np.linalg.norm(r_gap - r) == pytest.approx(MAX_STEP_S * 1.0, abs=0.01)
 
 
 def test_pipeline_without_pelvis_node_still_poses():
@@ -168,9 +216,9 @@ def test_node_re_announced_on_another_segment_moves_in_the_figure():
     g, a, m = np.zeros((2, 3)), np.tile([0, 0, 9.81], (2, 1)), np.tile([20.0, 0, -40], (2, 1))
     for k in range(10):
         pipe.on_samples(_batch([0, 1], k, g, a, m))
-    assert pipe.rig.node_segments == ("pelvis", "thigh_l")
+    assert pipe.actors[1].rig.node_segments == ("pelvis", "thigh_l")
     cfgs[(1, 1)] = NodeConfig(1, "thigh_r", 100)
     for k in range(10, 400):
         pipe.on_samples(_batch([0, 1], k, g, a, m))
-    assert pipe.rig.node_segments == ("pelvis", "thigh_r")
+    assert pipe.actors[1].rig.node_segments == ("pelvis", "thigh_r")
     assert [n["segment"] for n in pipe.nodes()] == ["pelvis", "thigh_r"]

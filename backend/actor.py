@@ -1,0 +1,99 @@
+"""One actor: the figure that one suit (one gateway) drives, on that gateway's clock.
+
+Several suits feeding one server are several actors, as in Xsens MVN or Rokoko Studio: each
+has its own rig (the segments its nodes announce), its own root tracker and its own pose
+sequence, and its poses carry its gateway's sample times only. A suit is one gateway id: a
+gathering node (UDP) or the CAN bus(es) of one suit (every bus's ``CanSource`` given the suit's
+gateway id; node ids are unique within a suit). Nodes of different gateways never share a
+figure, because their clocks differ and nothing aligns them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from backend.live_root import LiveRoot
+from backend.poses import Pose
+from backend.rig import Rig
+
+__all__ = ["Actor"]
+
+
+class Actor:
+    """The figure of one gateway's nodes.
+
+    Parameters
+    ----------
+    gateway_id : int
+        The suit's gateway id; the actor's id in its poses (``Pose.actor``).
+    height_m : float
+        Height of the actor, m (segment lengths).
+    source : str
+        ``"live"`` or ``"playback"`` (``Pose.source``).
+    """
+
+    def __init__(self, gateway_id: int, height_m: float, source: str):
+        self.gateway_id = gateway_id
+        self.height_m = height_m
+        self.source = source
+        self.rig: Rig | None = None
+        self.rig_slots = np.zeros(0, np.int64)  # pipeline slot of each node that drives the figure
+        self.foot_slots: dict[str, int | None] = {"l": None, "r": None}
+        self.seq = 0
+        self.nan_replaced = 0
+        self._root: LiveRoot | None = None
+        self._last_pose: Pose | None = None
+
+    def rebuild(self, slots: list[tuple[int, str | None]]) -> None:
+        """Rebuild the figure from this gateway's nodes: ``(pipeline slot, segment)`` in slot
+        order; the first node of each segment drives it."""
+        taken: dict[str, int] = {}
+        for i, seg in slots:
+            if seg is not None and seg not in taken:
+                taken[seg] = i
+        rig = Rig(list(taken), self.height_m)
+        self.rig = rig
+        self.rig_slots = np.array([taken[s] for s in rig.node_segments], dtype=np.int64)
+        self.foot_slots = {side: taken.get(f"foot_{side}") for side in "lr"}
+        self._root = LiveRoot([site.name for site in rig.skeleton.sites])
+        self._last_pose = None
+
+    def pose(self, t: float, recv_time: float, q_world_segment_nodes: np.ndarray, feet: dict,
+             fresh: tuple[str, ...], playback_position_s: float | None) -> Pose | None:
+        """The next pose, or the last good one when this one is not finite (counted); None
+        before the figure has a node.
+
+        Parameters
+        ----------
+        t : float
+            Newest sample time, s, on this actor's gateway clock.
+        recv_time : float
+            Host ``time.time()`` of that sample's packet, s.
+        q_world_segment_nodes : (len(rig_slots), 4) array
+            Calibrated segment orientation under each node of :attr:`rig_slots`, wxyz.
+        feet : dict
+            ``{"l"|"r": (gyr (3,) rad/s, acc (3,) m/s^2) or None}``: the foot nodes' newest
+            sample (None: no foot node; the root tracker assumes that foot stands).
+        fresh : tuple of str
+            Segments whose node delivered a sample in this pose.
+        """
+        rig = self.rig
+        if rig is None or not len(self.rig_slots):
+            return None
+        q_seg = rig.segment_orientations(q_world_segment_nodes)
+        if not np.all(np.isfinite(q_seg)):
+            self.nan_replaced += 1
+            return self._last_pose
+        joints, ends, sites = rig.pose_positions(q_seg)
+        stance = {side: self._root.stance(side, *(feet[side] or (None, None))) for side in "lr"}
+        dt = None if self._last_pose is None else t - self._last_pose.t
+        root = self._root.step(sites, stance, dt)
+        joints, ends = joints + root, ends + root
+        if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(ends))):
+            self.nan_replaced += 1
+            return self._last_pose
+        self.seq += 1
+        pose = Pose(self.seq, self.source, t, recv_time, rig.segments, rig.parents, q_seg, joints, ends,
+                    root.copy(), fresh, playback_position_s, actor=self.gateway_id)
+        self._last_pose = pose
+        return pose
