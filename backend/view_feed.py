@@ -7,9 +7,11 @@ This is the object ``imucap serve`` passes as ``create_app(settings, viewer=...)
   lock, the relay's own dependency);
 - ``start``: starts viser and subscribes to the pose hub: live poses, or the playback's while a
   playback runs (the trail is cleared when the source changes);
+- every actor (suit) is drawn, as its own figure: side by side across the floor,
+  ``figure_spacing_m`` (1 m) apart along y, in the order their first poses came;
 - the view's camera is fixed (URL options), so a figure that walks more than ``recentre_m``
-  (1.5 m) from the middle of the floor is put back there (the trail restarts); None keeps world
-  positions as they are;
+  (1.5 m) from its place on the floor is put back there (its trail restarts); None keeps world
+  positions as they are (relative to each figure's first pose);
 - poses whose skeleton has fewer segments than the view's (a suit without finger nodes) are
   expanded: a segment without its own orientation takes its parent's (the fingers follow the
   hand, as :func:`fusion.node_map.segment_orientations` does), joints from the view's FK.
@@ -30,7 +32,7 @@ __all__ = ["ViewFeed"]
 
 class ViewFeed:
     def __init__(self, height_m: float = 1.75, hands: bool = True, max_rate_hz: float = 30.0,
-                 recentre_m: float | None = 1.5):
+                 recentre_m: float | None = 1.5, figure_spacing_m: float = 1.0):
         from backend.viewer import SkeletonViewer, ViewerParams
         from fusion.body_model import build_body
 
@@ -40,7 +42,9 @@ class ViewFeed:
         self.viewer = SkeletonViewer(self.skeleton, ViewerParams(max_rate_hz=max_rate_hz))
         self._map: dict[tuple, np.ndarray] = {}
         self.recentre_m = recentre_m
-        self._offset = np.zeros(3)  # subtracted from positions (horizontal only)
+        self.figure_spacing_m = figure_spacing_m
+        self._figure_of: dict[int, int] = {}  # actor -> its figure in the view
+        self._offset: dict[int, np.ndarray] = {}  # actor -> where its figure was put back (world, horizontal)
         self._shown_source: str | None = None
         self._ctx = None
         self._unsub = None
@@ -93,20 +97,29 @@ class ViewFeed:
         want = "playback" if ctx is not None and ctx.playback is not None else "live"
         if pose.source != want:
             return
-        root = pose.p_world_root
         if want != self._shown_source:
             self._shown_source = want
-            self._offset = np.array([root[0], root[1], 0.0])
+            self._figure_of, self._offset = {}, {}
+            self.viewer.set_figure_count(1)
             self.viewer.clear_trail()
-        elif self.recentre_m is not None and np.hypot(*(root[:2] - self._offset[:2])) > self.recentre_m:
-            self._offset = np.array([root[0], root[1], 0.0])
-            self.viewer.clear_trail()
+        k = self._figure_of.get(pose.actor)
+        if k is None:
+            k = self._figure_of[pose.actor] = len(self._figure_of)
+            self.viewer.set_figure_count(len(self._figure_of))
+        root = pose.p_world_root
+        offset = self._offset.get(pose.actor)
+        restart = offset is None or (self.recentre_m is not None and np.hypot(*(root[:2] - offset[:2])) > self.recentre_m)
+        if restart:
+            offset = self._offset[pose.actor] = np.array([root[0], root[1], 0.0])
+        n = len(self._figure_of)
+        shift = np.array([0.0, (k - (n - 1) / 2) * self.figure_spacing_m, 0.0]) - offset
         try:
             if pose.segments == self.skeleton.segments:
-                self.viewer.publish(pose.q_world_segment, pose.p_world_joint - self._offset, root - self._offset)
+                self.viewer.publish(pose.q_world_segment, pose.p_world_joint + shift, root + shift, figure=k,
+                                    restart_trail=restart)
             else:
                 q = pose.q_world_segment[self._index(pose.segments, pose.parents)]
-                self.viewer.publish(q, None, root - self._offset)
+                self.viewer.publish(q, None, root + shift, figure=k, restart_trail=restart)
         except ValueError as exc:  # a skeleton the view cannot draw: count, never stop the pipeline
             self.errors += 1
             if self.errors == 1:
@@ -117,4 +130,4 @@ class ViewFeed:
         import dataclasses
 
         return {**dataclasses.asdict(self.viewer.stats()), "running": self.viewer.running,
-                "source": self._shown_source, "feed_errors": self.errors}
+                "source": self._shown_source, "actors": list(self._figure_of), "feed_errors": self.errors}

@@ -9,11 +9,16 @@ and its token) and one drawing thread. The scene:
 - the hand stage: both hands again, in their palm frames, at a fixed place away from the
   body (see :mod:`backend.viewer.geometry`), for the hand view.
 
+Several figures (actors, one per suit) share the scene: :meth:`SkeletonViewer.set_figure_count`,
+then ``publish(..., figure=k)``. Every figure's instances sit in the same batched handles,
+figure after figure, so an update costs the same handful of property updates whatever the
+number of figures; the hand stage shows figure 0's hands.
+
 :meth:`SkeletonViewer.publish` is cheap and thread-safe: it checks and copies the pose and
-keeps only the latest one; the drawing thread takes it and updates every handle (a handful
-of batched property updates), at most ``ViewerParams.max_rate_hz`` times a second. A pose
-with NaN or infinite values is refused (counted, never drawn), so a glitch never reaches
-the browser. Playback publishes into the same scene.
+keeps only the latest one of each figure; the drawing thread takes them and updates every
+handle, at most ``ViewerParams.max_rate_hz`` times a second. A pose with NaN or infinite
+values is refused (counted, never drawn), so a glitch never reaches the browser. Playback
+publishes into the same scene.
 
 Frames and units: world ENU, z up, metres; quaternions ``wxyz`` (``q_world_segment``).
 """
@@ -21,6 +26,7 @@ Frames and units: world ENU, z up, metres; quaternions ``wxyz`` (``q_world_segme
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import logging
 import threading
@@ -142,7 +148,8 @@ class ViewerStats:
     """Counters of a viewer (read with :meth:`SkeletonViewer.stats`).
 
     published: poses accepted by :meth:`~SkeletonViewer.publish`; rejected: refused (NaN/inf);
-    drawn: scene updates made; coalesced: accepted poses replaced before being drawn;
+    drawn: scene updates made (each draws the newest pose of every figure that has one);
+    coalesced: accepted poses replaced by a newer one of their figure before being drawn;
     draw_s_last / draw_s_mean / draw_s_max: time of one scene update, s; errors: failed updates.
     """
 
@@ -162,6 +169,17 @@ class _Pending:
     q: np.ndarray
     joints: np.ndarray | None
     root: np.ndarray | None
+    restart_trail: bool = False
+
+
+@dataclass
+class _Figure:
+    """What the scene shows of one figure: its last drawn pose, placement and trail."""
+
+    q: np.ndarray
+    joints: np.ndarray
+    placed: geo.Placed
+    trail: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 @dataclass
@@ -178,12 +196,12 @@ class _Handles:
 
 
 class SkeletonViewer:
-    """The live 3D view of one skeleton (see the module docstring).
+    """The live 3D view of one skeleton, drawn for one or several figures (see the module docstring).
 
     Parameters
     ----------
     skeleton : fusion.body_model.Skeleton
-        What is drawn; poses must give its segments in its order. Build it with
+        What is drawn (every figure); poses must give its segments in its order. Build it with
         ``build_body(height, hands=True)`` so the hand view has fingers (segments without a
         node follow their parent, see :func:`fusion.node_map.segment_orientations`).
     params : ViewerParams
@@ -211,15 +229,15 @@ class SkeletonViewer:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._pending: _Pending | None = None
-        self._drawing = False  # a pose was taken from _pending and is being drawn
+        self._pending: dict[int, _Pending] = {}  # figure -> newest pose not drawn yet
+        self._drawing = False  # poses were taken from _pending and are being drawn
         self._stats = ViewerStats()
         self._handles: _Handles | None = None
         self._show_axes = params.show_axes
         self._show_trail = True
-        self._trail = np.zeros((0, 3))
-        self._last_q: np.ndarray | None = None
-        self._last_joints: np.ndarray | None = None
+        self._n_figures = 1  # what publish accepts (under _lock)
+        self._figures: list[_Figure] = []  # what the scene shows (under _scene_lock)
+        self._rebuild = False  # the figure count changed: the drawing thread rebuilds the scene
 
     # ---- lifecycle ---------------------------------------------------------------------------
     def start(self) -> "SkeletonViewer":
@@ -291,8 +309,9 @@ class SkeletonViewer:
         return self._layout
 
     def handles(self) -> dict[str, object]:
-        """The viser handles of the scene by scene name (``"/body/bones"``, ...; for tests
-        and tools: read them, do not keep them across :meth:`set_skeleton`)."""
+        """The viser handles of the scene by scene name (``"/body/bones"``, ...: every figure's
+        instances, figure after figure; for tests and tools: read them, do not keep them across
+        :meth:`set_skeleton` or a change of the figure count)."""
         with self._scene_lock:
             h = self._handles
             if h is None:
@@ -302,7 +321,7 @@ class SkeletonViewer:
             return {x.name: x for x in items if x is not None}
 
     def placed(self, q_world_segment, p_world_joint) -> geo.Placed:
-        """Where this viewer draws every instance for a pose (see :func:`geometry.place`)."""
+        """Where this viewer draws every instance of one figure for a pose (see :func:`geometry.place`)."""
         return geo.place(self._layout, np.asarray(q_world_segment, float), np.asarray(p_world_joint, float),
                          self._anchor, self._stage_q)  # fmt: skip
 
@@ -311,8 +330,28 @@ class SkeletonViewer:
         return self.params.camera(view)
 
     # ---- poses -------------------------------------------------------------------------------
-    def publish(self, q_world_segment, p_world_joint=None, p_world_root=None) -> bool:
-        """Show a pose (latest wins); thread-safe, returns quickly.
+    @property
+    def figure_count(self) -> int:
+        """How many figures the scene draws (default 1)."""
+        return self._n_figures
+
+    def set_figure_count(self, n: int) -> None:
+        """Draw ``n`` figures from now on (thread-safe, returns quickly): new ones stand in the
+        N-pose at the origin until their first pose, figures from ``n`` on are dropped; every
+        trail restarts. The drawing thread rebuilds the scene."""
+        if not isinstance(n, int) or n < 1:
+            raise ValueError(f"the figure count must be an integer >= 1, got {n!r}")
+        with self._lock:
+            if n == self._n_figures:
+                return
+            self._n_figures = n
+            self._pending = {k: v for k, v in self._pending.items() if k < n}
+            self._rebuild = True
+        self._wake.set()
+
+    def publish(self, q_world_segment, p_world_joint=None, p_world_root=None, *, figure: int = 0,
+                restart_trail: bool = False) -> bool:
+        """Show a pose of one figure (its latest wins); thread-safe, returns quickly.
 
         Parameters
         ----------
@@ -326,6 +365,11 @@ class SkeletonViewer:
             The root (pelvis origin), world m: used for the trail, and for the joints when
             ``p_world_joint`` is omitted; default ``p_world_joint[root]``, else the N-pose
             standing height at the origin.
+        figure : int
+            Which figure, ``0 .. figure_count - 1`` (ValueError otherwise).
+        restart_trail : bool
+            The figure's trail starts again at this pose (e.g. the figure was moved back to the
+            middle of the floor); kept when the pose is coalesced.
 
         Returns
         -------
@@ -333,6 +377,8 @@ class SkeletonViewer:
             False if the pose was refused: it contains NaN or infinite values, or a zero
             quaternion. Wrong shapes raise ``ValueError``.
         """
+        if not isinstance(figure, (int, np.integer)) or not 0 <= figure < self._n_figures:
+            raise ValueError(f"figure must be 0..{self._n_figures - 1} (set_figure_count), got {figure!r}")
         S = self._layout.n_segments
         q = np.array(q_world_segment, dtype=float)
         if q.shape != (S, 4):
@@ -360,9 +406,11 @@ class SkeletonViewer:
             return False
         q /= n
         with self._lock:
-            if self._pending is not None:
+            old = self._pending.get(int(figure))
+            if old is not None:
                 self._stats.coalesced += 1
-            self._pending = _Pending(q, joints, root)
+                restart_trail = restart_trail or old.restart_trail
+            self._pending[int(figure)] = _Pending(q, joints, root, restart_trail)
             self._stats.published += 1
         self._wake.set()
         return True
@@ -377,7 +425,7 @@ class SkeletonViewer:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             with self._lock:
-                if self._stats.drawn >= n and self._pending is None and not self._drawing:
+                if self._stats.drawn >= n and not self._pending and not self._drawing and not self._rebuild:
                     return True
             time.sleep(0.002)
         return False
@@ -403,12 +451,13 @@ class SkeletonViewer:
         self._show_trail = bool(value)
         with self._scene_lock:
             if self._handles is not None:
-                self._handles.trail.visible = self._show_trail and len(self._trail) >= 2
+                self._handles.trail.visible = self._show_trail and len(self._trail_segments())
 
     def clear_trail(self) -> None:
-        """Forget the root's trail (e.g. when a playback starts)."""
+        """Forget every figure's trail (e.g. when a playback starts)."""
         with self._scene_lock:
-            self._trail = np.zeros((0, 3))
+            for f in self._figures:
+                f.trail = np.zeros((0, 3))
             if self._handles is not None:
                 self._handles.trail.visible = False
 
@@ -425,8 +474,8 @@ class SkeletonViewer:
                 self._rest_root = self._rest_pose()[1][self._fk.root]
                 self._anchor = geo.stage_anchor(self._layout, p.hand_stage_origin, p.hand_spacing_m)
                 self._stage_q = geo.stage_rotations(self._layout)
-                self._pending = None
-                self._last_q = self._last_joints = None
+                self._pending = {}
+                self._figures = []
             if self._server is not None:
                 self._build_scene()
 
@@ -450,12 +499,37 @@ class SkeletonViewer:
                 x.remove()
         self._handles = None
 
+    def _sync_figures(self) -> None:
+        """As many figures as the figure count (new ones in the N-pose at the origin); when the
+        count changed, every trail restarts (the figures may be placed anew)."""
+        n = self._n_figures
+        if len(self._figures) == n:
+            return
+        if len(self._figures) < n:
+            q, joints = self._rest_pose()
+            rest = self.placed(q, joints)
+            self._figures += [_Figure(q, joints, rest) for _ in range(n - len(self._figures))]
+        del self._figures[n:]
+        for f in self._figures:
+            f.trail = np.zeros((0, 3))
+
+    def _placed_all(self) -> geo.Placed:
+        """Every figure's body instances, figure after figure; the hand stage of figure 0."""
+        fs = self._figures
+        if len(fs) == 1:
+            return fs[0].placed
+        body = ("bone_wxyz", "bone_pos", "ball_pos", "palm_wxyz", "palm_pos")
+        return dataclasses.replace(fs[0].placed, **{k: np.concatenate([getattr(f.placed, k) for f in fs]) for k in body})
+
     def _build_scene(self) -> None:
         scene = self._server.scene
         p, L = self.params, self._layout
         self._remove_handles()
-        q, joints = (self._last_q, self._last_joints) if self._last_q is not None else self._rest_pose()
-        placed = geo.place(L, q, joints, self._anchor, self._stage_q)
+        self._sync_figures()
+        n = len(self._figures)
+        placed = self._placed_all()
+        q = np.concatenate([f.q for f in self._figures])
+        joints = np.concatenate([f.joints for f in self._figures])
         bone_v, bone_f = geo.bone_mesh()
         ball_v, ball_f = geo.ball_mesh(1)
         plate_v, plate_f = geo.plate_mesh()
@@ -471,21 +545,24 @@ class SkeletonViewer:
                 batched_colors=colours, flat_shading=True, lod="off",
             )  # fmt: skip
 
-        def ident(n):
-            return np.tile(np.array([1.0, 0, 0, 0], np.float32), (n, 1))
+        def ident(k):
+            return np.tile(np.array([1.0, 0, 0, 0], np.float32), (k, 1))
+
+        def per_figure(a):  # one figure's instance table, for every figure
+            return np.tile(a, (n,) + (1,) * (a.ndim - 1))
 
         bones = meshes("/body/bones", bone_v, bone_f, placed.bone_wxyz, placed.bone_pos,
-                       L.bone_scale, L.bone_colour)  # fmt: skip
-        balls = meshes("/body/joints", ball_v, ball_f, ident(len(L.ball_segment)), placed.ball_pos,
-                       L.ball_radius, L.ball_colour)  # fmt: skip
+                       per_figure(L.bone_scale), per_figure(L.bone_colour))  # fmt: skip
+        balls = meshes("/body/joints", ball_v, ball_f, ident(n * len(L.ball_segment)), placed.ball_pos,
+                       per_figure(L.ball_radius), per_figure(L.ball_colour))  # fmt: skip
         palms = None
         if len(L.palm_segment):
             palms = meshes("/body/palms", plate_v, plate_f, placed.palm_wxyz, placed.palm_pos,
-                           L.palm_scale, L.palm_colour)  # fmt: skip
+                           per_figure(L.palm_scale), per_figure(L.palm_colour))  # fmt: skip
         finger = np.array([geo.is_finger(s) for s in self._skeleton.segments])
         axes = scene.add_batched_axes(
             "/body/axes", q.astype(np.float32), joints.astype(np.float32),
-            np.where(finger, 0.25, 1.0).astype(np.float32),
+            per_figure(np.where(finger, 0.25, 1.0).astype(np.float32)),
             axes_length=p.axes_length_m, axes_radius=0.05 * p.axes_length_m, visible=self._show_axes,
         )  # fmt: skip
         trail = scene.add_line_segments(
@@ -511,11 +588,9 @@ class SkeletonViewer:
                 cell_color=(228, 228, 234), section_color=(190, 190, 200), shadow_opacity=0.15,
                 plane_color=(250, 250, 252), plane_opacity=1.0,
             ))  # fmt: skip
-        self._trail_handle_points = 0
         self._handles = _Handles(bones, balls, palms, axes, trail, stage_bones, stage_balls,
                                  stage_palms, others)  # fmt: skip
-        if len(self._trail) >= 2:
-            self._update_trail(force=True)
+        self._update_trail()
 
     def _build_gui(self) -> None:
         gui = self._server.gui
@@ -547,15 +622,19 @@ class SkeletonViewer:
             if wait > 0:
                 time.sleep(wait)
             with self._lock:
-                pose, self._pending = self._pending, None
+                poses, self._pending = self._pending, {}
+                rebuild, self._rebuild = self._rebuild, False
                 self._wake.clear()
-                self._drawing = pose is not None
-            if pose is None:
+                self._drawing = bool(poses) or rebuild
+            if not self._drawing:
                 continue
             last = time.monotonic()
             try:
                 with self._scene_lock:
-                    self._draw(pose)
+                    if rebuild:
+                        self._build_scene()
+                    if poses:
+                        self._draw(poses)
             except Exception as exc:  # noqa: BLE001 - a bad update must not end the viewer
                 log.exception("viewer update failed")
                 with self._lock:
@@ -566,25 +645,35 @@ class SkeletonViewer:
             dt = time.monotonic() - last
             with self._lock:
                 self._drawing = False
-                s = self._stats
-                s.drawn += 1
-                s.draw_s_last = dt
-                s.draw_s_max = max(s.draw_s_max, dt)
-                s.draw_s_mean += (dt - s.draw_s_mean) / s.drawn
+                if poses:
+                    s = self._stats
+                    s.drawn += 1
+                    s.draw_s_last = dt
+                    s.draw_s_max = max(s.draw_s_max, dt)
+                    s.draw_s_mean += (dt - s.draw_s_mean) / s.drawn
 
-    def _draw(self, pose: _Pending) -> None:
+    def _draw(self, poses: dict[int, _Pending]) -> None:
         h = self._handles
         if h is None:
             return
         sk = self._skeleton
-        if pose.q.shape[0] != len(sk.segments):  # skeleton changed since publish
-            return
-        joints = pose.joints
-        if joints is None:
-            root = pose.root if pose.root is not None else self._rest_root
-            joints = self._fk.joints(pose.q, root)
-        root = pose.root if pose.root is not None else joints[self._fk.root]
-        placed = geo.place(self._layout, pose.q, joints, self._anchor, self._stage_q)
+        trail_moved = False
+        for k, pose in poses.items():
+            if k >= len(self._figures) or pose.q.shape[0] != len(sk.segments):  # changed since publish
+                continue
+            joints = pose.joints
+            if joints is None:
+                root = pose.root if pose.root is not None else self._rest_root
+                joints = self._fk.joints(pose.q, root)
+            root = pose.root if pose.root is not None else joints[self._fk.root]
+            f = self._figures[k]
+            f.q, f.joints = pose.q, joints
+            f.placed = geo.place(self._layout, pose.q, joints, self._anchor, self._stage_q)
+            if pose.restart_trail:
+                f.trail = np.zeros((0, 3))
+                trail_moved = True
+            trail_moved |= self._add_trail_point(f, root)
+        placed = self._placed_all()
         with self._server.atomic():
             h.bones.batched_wxyzs = placed.bone_wxyz
             h.bones.batched_positions = placed.bone_pos
@@ -593,8 +682,8 @@ class SkeletonViewer:
                 h.palms.batched_wxyzs = placed.palm_wxyz
                 h.palms.batched_positions = placed.palm_pos
             if self._show_axes:
-                h.axes.batched_wxyzs = pose.q.astype(np.float32)
-                h.axes.batched_positions = joints.astype(np.float32)
+                h.axes.batched_wxyzs = np.concatenate([f.q for f in self._figures]).astype(np.float32)
+                h.axes.batched_positions = np.concatenate([f.joints for f in self._figures]).astype(np.float32)
             if h.stage_bones is not None:
                 h.stage_bones.batched_wxyzs = placed.stage_bone_wxyz
                 h.stage_bones.batched_positions = placed.stage_bone_pos
@@ -602,23 +691,29 @@ class SkeletonViewer:
             if h.stage_palms is not None:
                 h.stage_palms.batched_wxyzs = placed.stage_palm_wxyz
                 h.stage_palms.batched_positions = placed.stage_palm_pos
-            self._add_trail_point(root)
+            if trail_moved:
+                self._update_trail()
         if self.params.flush_each_update:
             self._server.flush()
-        self._last_q, self._last_joints = pose.q, joints
 
-    def _add_trail_point(self, root: np.ndarray) -> None:
+    def _add_trail_point(self, f: _Figure, root: np.ndarray) -> bool:
+        """A new point of ``f``'s trail when its root moved far enough; True if one was added."""
         p = np.array([root[0], root[1], self.params.floor_z_m + 0.003])
-        if len(self._trail) and np.linalg.norm(p[:2] - self._trail[-1, :2]) < self.params.trail_step_m:
-            return
-        self._trail = np.vstack([self._trail, p])[-self.params.trail_points :]
-        self._update_trail()
+        if len(f.trail) and np.linalg.norm(p[:2] - f.trail[-1, :2]) < self.params.trail_step_m:
+            return False
+        f.trail = np.vstack([f.trail, p])[-self.params.trail_points :]
+        return True
 
-    def _update_trail(self, force: bool = False) -> None:
+    def _trail_segments(self) -> np.ndarray:
+        """Every figure's trail as line segments ``(M, 2, 3)``, figure after figure."""
+        segs = [np.stack([f.trail[:-1], f.trail[1:]], axis=1) for f in self._figures if len(f.trail) >= 2]
+        return np.concatenate(segs).astype(np.float32) if segs else np.zeros((0, 2, 3), np.float32)
+
+    def _update_trail(self) -> None:
         h = self._handles
-        if len(self._trail) < 2:
+        seg = self._trail_segments()
+        if not len(seg):
             return
-        seg = np.stack([self._trail[:-1], self._trail[1:]], axis=1).astype(np.float32)
         h.trail.points = seg
         if self._show_trail and not h.trail.visible:
             h.trail.visible = True

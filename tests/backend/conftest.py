@@ -27,3 +27,18 @@ def reconstruct(batches, n_nodes):
             continue
         out[n] = {k: np.concatenate([getattr(b, k) for b in bs]) for k in ("counter", "t", "gyr", "acc", "mag")}
     return out
+
+
+def suits_sharing_mountings(gateways, **params):
+    """Looping virtual suits on the shipped walk, one per gateway id (its own gateway clock,
+    counters and sensor noise, seeded by the id) with the same sensor mountings, and the
+    calibration that fits them all (the mountings known): ``(suits, calibration)``."""
+    from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+    from fusion.bvh import parse_bvh
+    from fusion.calibration import CalibrationResult
+    from fusion.motion_imu import MotionImuParams, suit_motion
+
+    motion = suit_motion(parse_bvh(DEMO_MOTION.read_text()), MotionImuParams(rate_hz=100, loop=True),
+                         rng=np.random.default_rng(1))
+    suits = [VirtualSuit(motion, SuitParams(gateway_id=g, seed=g, loop=True, jitter_s=0.0, **params)) for g in gateways]
+    return suits, CalibrationResult.identity(motion.segments).replace(q_segment_sensor=motion.q_segment_sensor)

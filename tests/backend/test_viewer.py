@@ -289,6 +289,62 @@ def test_axes_toggle(viewer, skel):
     assert not viewer.handles()["/body/axes"].visible
 
 
+def test_several_figures_share_the_batched_handles(skel):
+    """Three figures: every handle holds their instances figure after figure, a pose moves its
+    own figure only, each has its own trail; the hand stage shows figure 0."""
+    v = SkeletonViewer(skel, ViewerParams(max_rate_hz=240.0)).start()
+    try:
+        rng = np.random.default_rng(11)
+        v.set_figure_count(3)
+        poses = [random_pose(skel, rng, root=(0.0, y, 0.95)) for y in (-1.0, 0.0, 1.0)]
+        n0 = v.stats().drawn
+        for k, pose in enumerate(poses):
+            assert v.publish(*pose, figure=k)
+        assert v.wait_drawn(n0 + 1)
+        want = [v.placed(q, j) for q, j, _ in poses]
+        h = v.handles()
+        for name, field in (("/body/bones", "bone_pos"), ("/body/joints", "ball_pos"), ("/body/palms", "palm_pos")):
+            np.testing.assert_allclose(h[name].batched_positions, np.concatenate([getattr(w, field) for w in want]),
+                                       atol=1e-6)
+        np.testing.assert_allclose(h["/hands/bones"].batched_positions, want[0].stage_bone_pos, atol=1e-6)
+        with pytest.raises(ValueError, match="figure"):
+            v.publish(*poses[0], figure=3)
+        q, j, r = random_pose(skel, rng, root=(0.5, 0.0, 0.95))
+        n1 = v.stats().drawn
+        v.publish(q, j, r, figure=1)
+        assert v.wait_drawn(n1 + 1)
+        B = len(v.layout.bone_segment)
+        got = v.handles()["/body/bones"].batched_positions
+        np.testing.assert_allclose(got[B:2 * B], v.placed(q, j).bone_pos, atol=1e-6)
+        np.testing.assert_allclose(got[:B], want[0].bone_pos, atol=1e-6)
+        np.testing.assert_allclose(got[2 * B:], want[2].bone_pos, atol=1e-6)
+        # trails: one per figure, the second restarted on request
+        v.clear_trail()
+        ident = np.tile(qt.IDENTITY, (len(skel.segments), 1))
+        for k in range(20):
+            v.publish(ident, None, [0.05 * k, -1.0, 0.95], figure=0)
+            v.publish(ident, None, [0.05 * k, 1.0, 0.95], figure=2)
+            _wait_idle(v)
+        pts = v.handles()["/body/trail"].points
+        assert pts.shape == (2 * 19, 2, 3)
+        np.testing.assert_allclose(pts[:19, :, 1], -1.0, atol=1e-6)
+        np.testing.assert_allclose(pts[19:, :, 1], 1.0, atol=1e-6)
+        v.publish(ident, None, [2.0, 1.0, 0.95], figure=2, restart_trail=True)
+        v.publish(ident, None, [1.0, -1.0, 0.95], figure=0)
+        _wait_idle(v)
+        pts = v.handles()["/body/trail"].points
+        assert pts.shape == (19 + 1, 2, 3) and np.all(pts[:, :, 1] == -1.0)
+        v.set_figure_count(1)
+        _wait_idle(v)
+        assert v.handles()["/body/bones"].batched_positions.shape == (B, 3)
+        with pytest.raises(ValueError, match="figure"):
+            v.publish(*poses[1], figure=1)
+        with pytest.raises(ValueError, match="figure count"):
+            v.set_figure_count(0)
+    finally:
+        v.stop()
+
+
 def test_set_skeleton_rebuilds_the_scene():
     v = SkeletonViewer(build_body(1.75, hands=True)).start()
     try:
