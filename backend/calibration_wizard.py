@@ -1,7 +1,8 @@
 """The calibration wizard, server side: one continuous capture, steps marked in it, checks.
 
 ``start`` begins a calibration session (its raw data is recorded like any recording) and
-collects every node's samples. Each step (``still``, ``rotate``, ``npose``, ``tpose``, ``walk``)
+collects the samples of every node of one actor: the suit (gateway) given, or the first that
+delivers; its windows are on that suit's clock (several suits' clocks differ). Each step (``still``, ``rotate``, ``npose``, ``tpose``, ``walk``)
 marks a capture window of its duration on the sample clock; progress is the part of the window
 captured so far. When a window is complete its quick check runs (still: gyro bias; rotate:
 magnetometer fit per node); a refusal is kept with its instruction. ``result`` runs
@@ -48,6 +49,7 @@ class CalibrationWizard:
         self.state = "idle"  # idle, capturing, result, accepted
         self.session_id: str | None = None
         self.facing_rad: float | None = None
+        self.actor: int | None = None  # the gateway id of the suit being calibrated
         self.steps: dict[str, dict] = {}
         self.current: str | None = None
         self.result: CalibrationResult | None = None
@@ -60,16 +62,22 @@ class CalibrationWizard:
         self.started = None
 
     # ---- capture ----------------------------------------------------------------------------------
-    def begin(self, session_id: str, facing_deg: float | None) -> None:
+    def begin(self, session_id: str, facing_deg: float | None, actor: int | None = None) -> None:
+        """Start capturing the suit of gateway ``actor`` (None: the first whose samples arrive)."""
         self.reset()
         self.state = "capturing"
         self.session_id = session_id
         self.facing_rad = None if facing_deg is None else float(np.deg2rad(facing_deg))
+        self.actor = actor
         self.started = time.time()
 
-    def on_samples(self, batch: SampleBatch, configs=None) -> None:
-        """Ingest sample listener (only while capturing)."""
+    def on_samples(self, batch: SampleBatch) -> None:
+        """Ingest sample listener (only while capturing; only the calibrated actor's samples)."""
         if self.state != "capturing" or not len(batch):
+            return
+        if self.actor is None:
+            self.actor = batch.gateway_id
+        elif batch.gateway_id != self.actor:
             return
         if self.t_first is not None and self.t_latest - self.t_first > MAX_CAPTURE_S:
             return
@@ -234,7 +242,7 @@ class CalibrationWizard:
 
     def status(self) -> dict:
         q = None if self.result is None else self.result.to_dict()["quality"]
-        return {"state": self.state, "session_id": self.session_id, "current_step": self.current,
+        return {"state": self.state, "session_id": self.session_id, "actor": self.actor, "current_step": self.current,
                 "steps": {s: self.public_step(s) for s in self.steps},
                 "facing_deg": None if self.facing_rad is None else float(np.rad2deg(self.facing_rad)),
                 "captured_s": 0.0 if self.t_first is None else round(self.t_latest - self.t_first, 3),

@@ -29,6 +29,9 @@ class CalibrationStart(BaseModel):
     name: str = Field("calibration", max_length=1000)
     facing_deg: float | None = Field(None, ge=-360, le=360,
                                      description="direction the actor faces (heading of forward, ENU, deg), if known")
+    actor: int | None = Field(None, ge=0, le=65535,
+                              description="the actor to calibrate (its suit's gateway id); default the first suit "
+                                          "that sends")
 
 
 class StepRequest(BaseModel):
@@ -47,8 +50,8 @@ async def start(body: CalibrationStart, ctx: Ctx) -> dict:
 
     if ctx.wizard.state in ("capturing", "result") and ctx.capture.session_id == ctx.wizard.session_id:
         raise HTTPException(409, "a calibration is already running: finish it (accept) or cancel it first")
-    meta = await start_capture(ctx, "calibration", body.name, {"facing_deg": body.facing_deg})
-    ctx.wizard.begin(meta["id"], body.facing_deg)
+    meta = await start_capture(ctx, "calibration", body.name, {"facing_deg": body.facing_deg, "actor": body.actor})
+    ctx.wizard.begin(meta["id"], body.facing_deg, body.actor)
     ctx.wizard.set_configs(ctx.ingest.configs())
     return ctx.wizard.status()
 

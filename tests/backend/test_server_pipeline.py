@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from backend.calibration_wizard import CalibrationWizard
 from backend.ingest import Ingest
 from backend.ingest.samples import SampleBatch
 from backend.live_root import MAX_STEP_S, LiveRoot
@@ -104,6 +105,31 @@ def test_a_long_gap_does_not_carry_the_coasting_root_away():
     assert np.linalg.norm(r_gap - r) == pytest.approx(MAX_STEP_S * 1.0, abs=0.01)
 
 
+def test_the_wizard_calibrates_one_actor_on_its_own_clock():
+    """Two suits feed the wizard: it captures the one given (or the first that delivers) and
+    places the step windows on that suit's clock, whatever the other suit's clock says."""
+    rng = np.random.default_rng(2)
+    cfgs = {(gw, i): NodeConfig(i, s, 100) for gw in (1, 2) for i, s in enumerate(BODY_SEGMENTS)}
+    for actor in (None, 2):
+        w = CalibrationWizard()
+        w.begin("cal", facing_deg=0.0, actor=actor)
+        w.set_configs(cfgs)
+        suits = {gw: _still_suit(rng, 0, 800, gw=gw, t0=500.0 * (gw - 1)) for gw in (2, 1)}  # gateway 2 first
+        mount = suits[actor or 2][1]
+        for k in range(800):
+            for gw in (2, 1):
+                w.on_samples(suits[gw][0][k])
+            if k == 100:
+                w.start_step("still", 2.0)
+            elif k == 400:
+                assert w.steps["still"]["state"] == "done", w.steps["still"]
+                w.start_step("npose", 2.0)
+        assert w.actor == (actor or 2) and w.status()["actor"] == w.actor
+        assert w.steps["npose"]["state"] == "done", w.steps["npose"]
+        res = w.compute()
+        assert np.all(np.rad2deg(qt.angle_between(res.q_segment_sensor, mount)) < 5.0)
+
+
 def test_pipeline_without_pelvis_node_still_poses():
     ing, hub = Ingest(), PoseHub()
     cfgs = {(1, 0): NodeConfig(0, "forearm_l", 100)}
@@ -115,17 +141,18 @@ def test_pipeline_without_pelvis_node_still_poses():
     assert out and np.all(np.isfinite(out[-1].q_world_segment)) and out[-1].segments[0] == "pelvis"
 
 
-def _batch(nodes, k, gyr, acc, mag, rate=100.0, gw=1):
+def _batch(nodes, k, gyr, acc, mag, rate=100.0, gw=1, t0=0.0):
     n = len(nodes)
     return SampleBatch("udp", gw, time.time(), np.array(nodes, np.uint8), np.full(n, k, np.int64),
-                       np.full(n, k / rate), gyr, acc, mag, np.full(n, int(Status.MAG_VALID), np.uint8),
+                       np.full(n, t0 + k / rate), gyr, acc, mag, np.full(n, int(Status.MAG_VALID), np.uint8),
                        np.zeros(n, bool))
 
 
-def _still_suit(rng, T0, T, moving=False):
-    """Static N-pose facing east (x): q_world_sensor = q_segment_sensor (random mountings)."""
+def _still_suit(rng, T0, T, moving=False, gw=1, t0=0.0):
+    """Static N-pose facing east (x): q_world_sensor = q_segment_sensor (random mountings, one
+    set per gateway ``gw``, whose clock reads ``t0`` at sample 0)."""
     N = len(BODY_SEGMENTS)
-    mount = qt.random_quat(np.random.default_rng(5), (N,))
+    mount = qt.random_quat(np.random.default_rng(4 + gw), (N,))
     m_world = np.array([0.0, 20.0, -40.0])
     g_world = np.array([0.0, 0.0, 9.80665])
     out = []
@@ -136,7 +163,7 @@ def _still_suit(rng, T0, T, moving=False):
         acc = qt.rotate(qt.conj(q), g_world) + rng.normal(0, 0.02, (N, 3))
         mag = qt.rotate(qt.conj(q), m_world) + rng.normal(0, 0.2, (N, 3))
         gyr = np.full((N, 3), 0.01) + rng.normal(0, 0.002, (N, 3)) + (5 * np.cos(k / 10) if moving else 0)
-        out.append(_batch(range(N), k, gyr, acc, mag))
+        out.append(_batch(range(N), k, gyr, acc, mag, gw=gw, t0=t0))
     return out, mount
 
 
