@@ -152,18 +152,31 @@ def _checkpoints(ctx, sid: str) -> list:
     return out
 
 
-def _processed(ctx, sid: str, meta: dict):
-    from backend.sessions.processing import process_raw
+def _processed(ctx, sid: str, meta: dict, actor: int | None, *, every_actor: bool = False) -> list:
+    """The session processed for ``actor`` (None: its first), or for every actor, first first."""
+    from backend.sessions.processing import UnknownActor, process_nodes, read_samples
 
     raw = ctx.store.raw_path(sid)
     if not raw.is_file():
         raise HTTPException(409, "this session has no raw data")
     fusion = meta.get("fusion", {})
+    settings = {"method": fusion.get("method", "imucap"), "calibration": _calibration(ctx, sid),
+                "height_m": float(fusion.get("height_m", 1.75)), "filter_state": _filter_state(ctx, sid)}
+    nodes, _ = read_samples(raw)
     try:
-        return process_raw(raw, method=fusion.get("method", "imucap"), calibration=_calibration(ctx, sid),
-                           height_m=float(fusion.get("height_m", 1.75)), filter_state=_filter_state(ctx, sid))
+        first = process_nodes(nodes, actor=actor, **settings)
+        others = [process_nodes(nodes, actor=a, **settings) for a in first.actors if a != first.actor] \
+            if every_actor else []
+    except UnknownActor as exc:
+        raise HTTPException(404, str(exc)) from None
     except ValueError as exc:
         raise HTTPException(409, f"nothing to export: {exc}") from None
+    return [first, *others]
+
+
+def _actor_stem(stem: str, p) -> str:
+    """File names of one actor's frames: ``<stem>_actor<id>`` when the session has several."""
+    return f"{stem}_actor{p.actor}" if len(p.actors) > 1 else stem
 
 
 def _download(data: bytes | str, filename: str, media: str) -> Response:
@@ -173,8 +186,11 @@ def _download(data: bytes | str, filename: str, media: str) -> Response:
 
 @router.get("/sessions/{sid}/download/{fmt}")
 def download(sid: str, fmt: str, ctx: Ctx,
-             table: Literal["frames", "samples"] = Query("frames", description="csv only: which table")) -> Response:
-    """raw (re-playable ``imucap`` raw file), csv (frames or samples table), bvh, json (metadata), zip (all)."""
+             table: Literal["frames", "samples"] = Query("frames", description="csv only: which table"),
+             actor: int | None = Query(None, description="bvh and the csv frames: which actor (its suit's "
+                                                         "gateway id); default the lowest")) -> Response:
+    """raw (re-playable ``imucap`` raw file), csv (frames or samples table), bvh, json (metadata), zip (all,
+    with the frames and BVH of every actor)."""
     if fmt not in FORMATS:
         raise HTTPException(400, f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
     meta = _meta(ctx, sid)
@@ -188,20 +204,22 @@ def download(sid: str, fmt: str, ctx: Ctx,
     from backend.export.bvh import bvh_text
     from backend.export.csv_export import frames_csv, samples_csv
 
-    p = _processed(ctx, sid, meta)
+    ps = _processed(ctx, sid, meta, actor, every_actor=fmt == "zip")
+    p = ps[0]
     if fmt == "csv":
         if table == "samples":
             return _download(samples_csv(p), f"{stem}_samples.csv", "text/csv")
-        return _download(frames_csv(p), f"{stem}.csv", "text/csv")
+        return _download(frames_csv(p), f"{_actor_stem(stem, p)}.csv", "text/csv")
     if fmt == "bvh":
-        return _download(bvh_text(p), f"{stem}.bvh", "text/plain")
+        return _download(bvh_text(p), f"{_actor_stem(stem, p)}.bvh", "text/plain")
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr(f"{stem}/{stem}.imucraw", ctx.store.raw_path(sid).read_bytes())
         z.writestr(f"{stem}/{stem}.json", _json_meta(ctx, sid, meta))
-        z.writestr(f"{stem}/{stem}.csv", frames_csv(p))
         z.writestr(f"{stem}/{stem}_samples.csv", samples_csv(p))
-        z.writestr(f"{stem}/{stem}.bvh", bvh_text(p))
+        for pa in ps:
+            z.writestr(f"{stem}/{_actor_stem(stem, pa)}.csv", frames_csv(pa))
+            z.writestr(f"{stem}/{_actor_stem(stem, pa)}.bvh", bvh_text(pa))
         z.writestr(f"{stem}/README.txt", _README)
     return _download(buf.getvalue(), f"{stem}.zip", "application/zip")
 
@@ -213,6 +231,7 @@ _README = """imucap session export
   joint angles (rad; docs/joint_angles.md)
 - *_samples.csv: every node sample as received, in SI units (rad/s, m/s^2, uT)
 - *.bvh: the skeleton's motion (Y up, metres), opens in Blender (File > Import > Motion Capture)
+- with several suits (actors) in the session: one *_actor<gateway id>.csv and .bvh per actor
 """
 
 
@@ -241,14 +260,17 @@ async def add_marker(sid: str, body: Marker, ctx: Ctx) -> dict:
 
 
 @router.get("/sessions/{sid}/joint_angles")
-def session_joint_angles(sid: str, ctx: Ctx, max_points: int = Query(2000, ge=10, le=100_000)) -> dict:
-    """Joint angles over time (rad) for plots, decimated to at most ``max_points`` frames."""
+def session_joint_angles(sid: str, ctx: Ctx, max_points: int = Query(2000, ge=10, le=100_000),
+                         actor: int | None = Query(None, description="which actor (gateway id); default the lowest")
+                         ) -> dict:
+    """Joint angles of one actor over time (rad) for plots, decimated to at most ``max_points`` frames."""
     meta = _meta(ctx, sid)
     if ctx.capture.session_id == sid:
         raise HTTPException(409, "the session is still recording: stop it first")
-    p = _processed(ctx, sid, meta)
+    p = _processed(ctx, sid, meta, actor)[0]
     step = max(1, -(-len(p.t) // max_points))
-    return {"t": [round(float(x), 4) for x in p.t[::step]], "rate_hz": p.rate_hz / step,
+    return {"actor": p.actor, "actors": list(p.actors),
+            "t": [round(float(x), 4) for x in p.t[::step]], "rate_hz": p.rate_hz / step,
             "joints": {j: {n: [round(float(x), 5) for x in a[::step, k]] for k, n in enumerate(p.angle_names[j])}
                        for j, a in p.angles.items()},
             "markers": meta.get("markers", [])}

@@ -3,6 +3,9 @@ batch fusion -> calibration -> skeleton frames on a common time grid (for CSV an
 
 Fused poses are never stored; they are recomputed from the raw data, the calibration saved
 with the session and its fusion settings (a derived session may carry other ones).
+
+A recording of several suits holds several actors (one per gateway, :mod:`backend.actor`):
+each is processed on its own, on its own gateway's clock (:func:`process_nodes` with ``actor``).
 """
 
 from __future__ import annotations
@@ -23,7 +26,11 @@ from fusion.kernel_io import run_batch
 from fusion.orientation import estimate_orientation, method_module
 from fusion.root_motion import detect_stance, root_from_feet
 
-__all__ = ["NodeSamples", "Processed", "read_samples", "align", "process_raw"]
+__all__ = ["NodeSamples", "Processed", "UnknownActor", "read_samples", "align", "process_nodes", "actors_of"]
+
+
+class UnknownActor(ValueError):
+    """The recording holds no actor of the id asked for; the message lists the ones it has."""
 
 
 @dataclass
@@ -44,10 +51,13 @@ class NodeSamples:
 
 @dataclass
 class Processed:
-    """Skeleton frames of a session at ``rate_hz``: ``t (F,)`` s from the first frame."""
+    """Skeleton frames of one actor of a session at ``rate_hz``: ``t (F,)`` s from the first frame;
+    ``nodes``: the samples of every node of the recording (all actors)."""
 
+    actor: int  # the actor's gateway id
+    actors: tuple[int, ...]  # every actor of the recording
     rate_hz: float
-    t0: float  # gateway-clock time of frame 0
+    t0: float  # time of frame 0 on the actor's gateway clock
     t: np.ndarray
     segments: tuple[str, ...]
     parents: tuple[int, ...]
@@ -106,20 +116,34 @@ def _orientation(ns: NodeSamples, gyr, mag, method: str, state: dict | None) -> 
     return estimate_orientation(gyr, ns.acc, mag, t=ns.t, method=method)
 
 
-def process_raw(raw_path: str | Path, *, method: str = "imucap", calibration: CalibrationResult | None = None,
-                height_m: float = 1.75, filter_state: dict | None = None) -> Processed:
-    """Everything the exports need. ValueError if the recording holds no samples.
+def actors_of(nodes: list[NodeSamples]) -> tuple[int, ...]:
+    """The actors (gateway ids) whose nodes can drive a figure: a known segment, two samples."""
+    return tuple(sorted({ns.gateway_id for ns in nodes if ns.segment is not None and len(ns.t) >= 2}))
 
-    ``filter_state``: the live filters' state when the recording started
-    (:meth:`backend.pipeline.LivePipeline.filter_state`), to continue from.
+
+def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method: str = "imucap",
+                  calibration: CalibrationResult | None = None, height_m: float = 1.75,
+                  filter_state: dict | None = None) -> Processed:
+    """Everything the exports need, for one actor of a recording's nodes (:func:`read_samples`).
+    ValueError if the recording holds no samples, :class:`UnknownActor` if it holds no actor
+    ``actor``.
+
+    ``actor``: the actor's gateway id; None, the lowest. ``filter_state``: the live filters'
+    state when the recording started (:meth:`backend.pipeline.LivePipeline.filter_state`), to
+    continue from.
     """
-    nodes, _ = read_samples(raw_path)
+    actors = actors_of(nodes)
+    if not actors:
+        raise ValueError("the recording holds no samples from nodes with a known segment")
+    if actor is None:
+        actor = actors[0]
+    elif actor not in actors:
+        raise UnknownActor(f"the recording has no actor {actor}; its actors (gateway ids): "
+                           f"{', '.join(map(str, actors))}")
     used = {}
     for ns in nodes:
-        if ns.segment is not None and ns.segment not in used and len(ns.t) >= 2:
+        if ns.gateway_id == actor and ns.segment is not None and ns.segment not in used and len(ns.t) >= 2:
             used[ns.segment] = ns
-    if not used:
-        raise ValueError("the recording holds no samples from nodes with a known segment")
     rate = max(ns.rate_hz for ns in used.values())
     t_start = max(ns.t[0] for ns in used.values())
     t_end = max(ns.t[-1] for ns in used.values())
@@ -153,5 +177,5 @@ def process_raw(raw_path: str | Path, *, method: str = "imucap", calibration: Ca
 
     angles = joint_angles(rig.segments, q_seg)
     names = {j.name: j.names for j in ALL_JOINTS if j.name in angles}
-    return Processed(rate, float(t_start), grid - t_start, rig.segments, rig.parents, rig.skeleton.p_parent_joint,
+    return Processed(actor, actors, rate, float(t_start), grid - t_start, rig.segments, rig.parents, rig.skeleton.p_parent_joint,
                      rig.skeleton.p_segment_end, q_seg, root, fk.joints, angles, names, nodes)
