@@ -359,6 +359,7 @@ def place(
     p_world_joint: np.ndarray,
     stage_anchor_by_hand: dict[int, np.ndarray],
     stage_q_by_hand: dict[int, np.ndarray],
+    stage: bool = True,
 ) -> Placed:
     """World transforms of all instances for one pose.
 
@@ -367,6 +368,9 @@ def place(
     q_world_segment : (S, 4) array, unit quaternions (wxyz)
     p_world_joint : (S, 3) array, each segment's origin in the world, m
     stage_anchor_by_hand, stage_q_by_hand : from :func:`stage_anchor` / :func:`stage_rotations`
+    stage : bool
+        Place the hand stage too (default); False leaves its arrays empty (a figure whose
+        hands the stage does not show).
     """
     q = q_world_segment
     pj = p_world_joint
@@ -379,7 +383,7 @@ def place(
     palm_pos = pj[layout.palm_segment] + qt.rotate(qp, layout.palm_centre)
 
     # hand stage: T_stage_world = anchor * q_stage_hand * conj(q_world_hand), about the wrist
-    if len(layout.hand_segments):
+    if stage and len(layout.hand_segments):
         hands = np.array(sorted(stage_q_by_hand))
         q_rel = {h: qt.mul(stage_q_by_hand[h], qt.conj(q[h])) for h in hands}
 

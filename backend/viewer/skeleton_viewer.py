@@ -668,7 +668,7 @@ class SkeletonViewer:
             root = pose.root if pose.root is not None else joints[self._fk.root]
             f = self._figures[k]
             f.q, f.joints = pose.q, joints
-            f.placed = geo.place(self._layout, pose.q, joints, self._anchor, self._stage_q)
+            f.placed = geo.place(self._layout, pose.q, joints, self._anchor, self._stage_q, stage=k == 0)
             if pose.restart_trail:
                 f.trail = np.zeros((0, 3))
                 trail_moved = True
