@@ -5,6 +5,7 @@ sample at a time, with a minimal stance detector on the foot nodes' gyro and acc
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -42,10 +43,10 @@ class LiveRoot:
         if gyr is None or acc is None:
             return True
         w = self._win[side]
-        w.append((float(np.linalg.norm(gyr)), abs(float(np.linalg.norm(acc)) - GRAVITY)))
-        g = np.mean([x[0] for x in w])
-        a = np.mean([x[1] for x in w])
-        return bool(g < self.stance_params.gyr_max and a < self.stance_params.acc_dev_max)
+        w.append((math.hypot(*gyr), abs(math.hypot(*acc) - GRAVITY)))
+        g = sum(x[0] for x in w) / len(w)
+        a = sum(x[1] for x in w) / len(w)
+        return g < self.stance_params.gyr_max and a < self.stance_params.acc_dev_max
 
     def step(self, sites_rel: np.ndarray, stance: dict[str, bool], dt: float | None) -> np.ndarray:
         """Root position (3,) m; ``sites_rel (K, 3)``: skeleton sites relative to the root;

@@ -145,8 +145,10 @@ class LivePipeline:
         self._bias = np.zeros((0, 3))
         self._hard = np.zeros((0, 3))
         self._soft = np.zeros((0, 3, 3))
-        self._q_ref = np.zeros((0, 4))
-        self._q_mount = np.zeros((0, 4))
+        # per slot, q_world_segment = q_world_ref * q_world_sensor * conj(q_segment_sensor) as one
+        # linear map of q_world_sensor: _segment_map @ q_world_sensor (4 x 4)
+        self._segment_map = np.zeros((0, 4, 4))
+        self._rate_hz = np.zeros(0)
         self.calibration = calibration
         self.actors: dict[int, Actor] = {}  # by gateway id, in order of first delivery
         self.poses = 0
@@ -176,11 +178,13 @@ class LivePipeline:
         cal = self.calibration
         self._bias[i], self._hard[i] = 0.0, 0.0
         self._soft[i] = np.eye(3)
-        self._q_ref[i] = self._q_mount[i] = qt.IDENTITY
+        q_ref = q_mount = qt.IDENTITY
         if cal is not None and seg in cal.segments:
             j = cal.segments.index(seg)
             self._bias[i], self._hard[i], self._soft[i] = cal.gyro_bias[j], cal.mag_hard_iron[j], cal.mag_soft_iron[j]
-            self._q_ref[i], self._q_mount[i] = cal.q_world_ref[j], cal.q_segment_sensor[j]
+            q_ref, q_mount = cal.q_world_ref[j], cal.q_segment_sensor[j]
+        # the map's column k is the product for the k-th basis quaternion
+        self._segment_map[i] = qt.mul(qt.mul(q_ref, np.eye(4)), qt.conj(q_mount)).T
 
     # ---- slots -----------------------------------------------------------------------------
     def _slot_index(self, gateway_id: int, nodes: np.ndarray) -> np.ndarray:
@@ -206,8 +210,8 @@ class LivePipeline:
         for name in ("_gyr", "_acc", "_bias", "_hard"):
             setattr(self, name, np.vstack([getattr(self, name), np.zeros(3)]))
         self._soft = np.concatenate([self._soft, np.eye(3)[None]])
-        self._q_ref = np.vstack([self._q_ref, qt.IDENTITY])
-        self._q_mount = np.vstack([self._q_mount, qt.IDENTITY])
+        self._segment_map = np.concatenate([self._segment_map, np.eye(4)[None]])
+        self._rate_hz = np.append(self._rate_hz, rate_hz)
         self._apply_calibration(len(self._slots) - 1)
         self._rebuild_actor(gateway_id)
 
@@ -219,6 +223,7 @@ class LivePipeline:
             cfg = cfgs.get((s.gateway_id, s.node))
             if cfg is not None and (cfg.segment != s.segment or float(cfg.rate_hz) != s.rate_hz):
                 s.segment, s.rate_hz = cfg.segment, float(cfg.rate_hz)
+                self._rate_hz[i] = s.rate_hz
                 self._apply_calibration(i)
                 changed.add(s.gateway_id)
         for gw in changed:
@@ -292,8 +297,7 @@ class LivePipeline:
             idx = slots[sel]
             t = batch.t[sel]
             prev = self._last_t[idx]
-            rate = np.array([self._slots[i].rate_hz for i in idx])
-            dt = np.where(np.isfinite(prev), t - prev, 1.0 / rate)
+            dt = np.where(np.isfinite(prev), t - prev, 1.0 / self._rate_hz[idx])
             good = np.isfinite(dt) & (dt > 0) & (dt < 60.0)
             if not good.all():
                 sel_i = np.flatnonzero(sel)[good]
@@ -313,7 +317,7 @@ class LivePipeline:
             if not ok.all():
                 self._nan_samples += int((~ok).sum())
                 self._rows[idx[~ok]] = self._mod.init_state(int((~ok).sum()), self._params).rows
-        pose = self._actor_pose(self.actors[batch.gateway_id], float(batch.t.max()), batch.recv_time, slots)
+        pose = self._actor_pose(self.actors[batch.gateway_id], float(batch.t.max()), batch.recv_time, s_sorted[first])
         if pose is not None:
             self.poses += 1
             self.hub.publish(pose)
@@ -322,11 +326,11 @@ class LivePipeline:
 
     def _actor_pose(self, actor: Actor, t: float, recv_time: float, slots: np.ndarray):
         """``actor``'s pose at ``t`` (its clock) from its nodes' newest orientations; ``slots``:
-        the slots of the batch's samples."""
+        the distinct slots of the batch's samples."""
         s = actor.rig_slots
-        q_nodes = qt.mul(qt.mul(self._q_ref[s], self._q_ws[s]), qt.conj(self._q_mount[s]))
+        q_nodes = np.einsum("kij,kj->ki", self._segment_map[s], self._q_ws[s])
         feet = {side: None if i is None else (self._gyr[i], self._acc[i]) for side, i in actor.foot_slots.items()}
-        fresh = tuple(self._slots[i].segment for i in np.unique(slots) if self._slots[i].segment)
+        fresh = tuple(seg for seg in (self._slots[i].segment for i in slots.tolist()) if seg)
         return actor.pose(t, recv_time, q_nodes, feet, fresh, self.playback_position_s)
 
     @property

@@ -39,6 +39,13 @@ class Rig:
         self._parent = sk.parent_index
         self._site_seg = np.array([sk.index(x.segment) for x in sk.sites], dtype=np.int64)
         self._site_p = np.array([x.p_segment for x in sk.sites], dtype=float).reshape(-1, 3)
+        # path[i, j] = 1 where segment j is segment i or one of its ancestors below the root: a
+        # joint is the sum of the joint offsets along its path (parents come before children)
+        path = np.zeros((len(self._parent), len(self._parent)))
+        for i in range(1, len(self._parent)):
+            path[i] = path[self._parent[i]]
+            path[i, i] = 1.0
+        self._path = path
 
     def segment_orientations(self, q_world_segment_nodes: np.ndarray) -> np.ndarray:
         """``(..., len(node_segments), 4)`` -> ``q_world_segment (..., S, 4)`` of the skeleton."""
@@ -61,11 +68,8 @@ class Rig:
         """
         sk = self.skeleton
         R = qt.to_matrix(q_world_segment)  # (S, 3, 3)
-        par = self._parent
-        off = np.einsum("sij,sj->si", R[np.maximum(par, 0)], sk.p_parent_joint)
-        joints = np.zeros_like(off)
-        for i in range(1, len(par)):
-            joints[i] = joints[par[i]] + off[i]
+        off = np.einsum("sij,sj->si", R[np.maximum(self._parent, 0)], sk.p_parent_joint)
+        joints = self._path @ off
         ends = joints + np.einsum("sij,sj->si", R, sk.p_segment_end)
         sites = joints[self._site_seg] + np.einsum("kij,kj->ki", R[self._site_seg], self._site_p)
         return joints, ends, sites
