@@ -68,6 +68,7 @@ class Pose:
     playback_position_s: float | None = None
     actor: int = 0
     _angles: dict = field(default_factory=dict, repr=False)
+    _json: dict = field(default_factory=dict, repr=False)
 
     def joint_angles(self) -> dict[str, np.ndarray]:
         """Anatomical joint angles (rad) by joint name (``docs/joint_angles.md``), computed once."""
@@ -96,6 +97,16 @@ class Pose:
         if angles:
             msg["joint_angles_rad"] = {k: np.round(v, digits).tolist() for k, v in self.joint_angles().items()}
         return msg
+
+    def to_json(self, *, angles: bool = False) -> str:
+        """:meth:`to_message` as JSON text, made once per pose: every WebSocket client that sends
+        this pose sends the same text (msgspec: ~17 us a pose where ``json.dumps`` takes ~110)."""
+        import msgspec
+
+        text = self._json.get(angles)
+        if text is None:
+            text = self._json[angles] = msgspec.json.encode(self.to_message(angles=angles)).decode()
+        return text
 
 
 PoseSubscriber = Callable[[Pose], None]

@@ -47,6 +47,12 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(1_000_000, gt=0, description="largest accepted request body, bytes")
     ws_max_bytes: int = Field(65_536, gt=0, description="largest accepted WebSocket message, bytes")
     live_pose_rate_hz: float = Field(30.0, gt=0, le=240, description="default pose rate per WebSocket client")
+    ws_deflate: bool = Field(
+        False,
+        description="compress WebSocket messages (per-message deflate) for clients that offer it; off by default: "
+        "a pose is ~4 kB of JSON, compressing every client's copy took 8 % of a core in the soak (3 clients, "
+        "3 actors), and the 3D view's frames are compressed already; turn it on for clients on a slow link",
+    )  # fmt: skip
     recorder_flush_s: float = Field(0.5, gt=0, le=1.0, description="recordings reach the OS at least this often, s")
     jitter_buffer_ms: float = Field(
         10.0, ge=0, le=500,

@@ -28,6 +28,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jitter-buffer-ms", type=float, default=None,
                    help="how long ingest waits for late or re-sent datagrams (default 10 ms; raise it on slow WiFi)")
     p.add_argument("--no-view", action="store_true", help="do not run the 3D view (viser) at /view")
+    p.add_argument("--ws-deflate", action="store_true",
+                   help="compress WebSocket messages for clients that offer it (costs CPU; for slow links)")
     p.add_argument("--log-level", default="info", help="uvicorn log level (default info)")
     p.set_defaults(func=run)
 
@@ -44,6 +46,8 @@ def build_settings(args: argparse.Namespace):
         over["demo"] = True
     if args.hands:
         over["demo_hands"] = True
+    if getattr(args, "ws_deflate", False):
+        over["ws_deflate"] = True
     s = Settings(**over)
     if s.token_value is None and not is_loopback(s.host):
         from pydantic import SecretStr
@@ -88,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
           f";  API docs: /docs", flush=True)
     try:
         uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
-                    ws_max_size=settings.ws_max_bytes, server_header=False)
+                    ws_max_size=settings.ws_max_bytes, ws_per_message_deflate=settings.ws_deflate, server_header=False)
     except OSError as exc:
         raise CliError(str(exc)) from None
     return 0

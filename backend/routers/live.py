@@ -80,7 +80,7 @@ async def live(ws: WebSocket):
                     await ws.send_text(json.dumps({"type": "skeleton", "source": pose.source, "actor": pose.actor,
                                                    "segments": list(pose.segments), "parents": list(pose.parents)}))
                     sent_skeleton[stream] = key
-                await ws.send_text(json.dumps(pose.to_message(angles=angles)))
+                await ws.send_text(pose.to_json(angles=angles))
                 last_sent[stream] = now
             wake.clear()
             timeout = min(max(0.0, next_status - time.monotonic()), 1.0 / rate)
