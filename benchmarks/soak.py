@@ -142,7 +142,8 @@ def udp_drops() -> int:
 
 class Sampler:
     """Every second: server CPU and RSS, this process's CPU, the machine's busy and steal time;
-    every :data:`POLL_S`: the server's latency window from ``/api/health``. Rows in ``rows``."""
+    every :data:`POLL_S`: the server's latency windows from ``/api/health`` (arrival -> published,
+    and the pipeline's own time per datagram). Rows in ``rows``."""
 
     def __init__(self, srv: LocalServer, t0: float):
         self.srv, self.t0 = srv, t0
@@ -169,8 +170,10 @@ class Sampler:
             if now >= next_poll:
                 next_poll += POLL_S
                 try:
-                    lat = self.srv.get("/api/health")["pipeline"]["latency"]
-                    row.update(window_p99_ms=lat["p99_ms"], window_max_ms=lat["max_ms"], poses=lat["count"])
+                    pipe = self.srv.get("/api/health")["pipeline"]
+                    lat = pipe["latency"]
+                    row.update(window_p99_ms=lat["p99_ms"], window_max_ms=lat["max_ms"], poses=lat["count"],
+                               window_process_p99_ms=pipe["process"]["p99_ms"])
                 except OSError as exc:
                     row["health_error"] = repr(exc)
             self.rows.append(row)
