@@ -1,7 +1,7 @@
 """CSV exports (plain comma-separated text, a header row, SI units; readable by any tool).
 
-- ``frames``: one row per skeleton frame: ``t`` (s from the first frame), ``t_gateway`` (s, the
-  gateway clock of the samples table and of live poses), the root position
+- ``frames``: one row per skeleton frame of one actor: ``t`` (s from the first frame), ``t_gateway``
+  (s, the actor's gateway clock, as in the samples table and its live poses), the root position
   (m, world ENU), per segment ``q_world_segment`` (``<segment>.qw,qx,qy,qz``), per segment its
   proximal joint position (``<segment>.joint_x_m`` .. ``z``, m, world ENU), per joint its three
   angles in rad (``<joint>.<angle>_rad``, ``docs/joint_angles.md``);
