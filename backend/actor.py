@@ -76,6 +76,8 @@ class Actor:
             sample (None: no foot node; the root tracker assumes that foot stands).
         fresh : tuple of str
             Segments whose node delivered a sample in this pose.
+        playback_position_s : float or None
+            Position in the recording, s (playback only).
         """
         rig = self.rig
         if rig is None or not len(self.rig_slots):

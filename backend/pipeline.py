@@ -111,7 +111,8 @@ class _Slot:
 
 
 class LivePipeline:
-    """Fuse, calibrate and pose the samples of any number of nodes.
+    """Fuse, calibrate and pose the samples of any number of nodes, one actor per gateway
+    (``actors``: :class:`~backend.actor.Actor` by gateway id, in the order they first delivered).
 
     Parameters
     ----------
@@ -122,7 +123,8 @@ class LivePipeline:
     method : str
         Orientation method (``fusion.orientation.METHODS``).
     calibration : CalibrationResult, optional
-        Applied per node by segment name; nodes it does not cover are used uncorrected.
+        Applied per node by segment name, to every actor's nodes; nodes it does not cover are
+        used uncorrected.
     """
 
     def __init__(self, hub: PoseHub, configs: Callable[[], dict], *, method: str = "imucap",
