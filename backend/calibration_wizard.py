@@ -2,8 +2,8 @@
 
 ``start`` begins a calibration session (its raw data is recorded like any recording) and
 collects the samples of every node of one actor: the suit (gateway) given, or the first that
-delivers; its windows are on that suit's clock (several suits' clocks differ). Each step (``still``, ``rotate``, ``npose``, ``tpose``, ``walk``)
-marks a capture window of its duration on the sample clock; progress is the part of the window
+delivers; its windows are on that suit's clock (several suits' clocks differ). Each step
+(``still``, ``rotate``, ``npose``, ``tpose``, ``walk``) marks a capture window of its duration on the sample clock; progress is the part of the window
 captured so far. When a window is complete its quick check runs (still: gyro bias; rotate:
 magnetometer fit per node); a refusal is kept with its instruction. ``result`` runs
 :func:`fusion.calibration_procedure.calibrate_recording` on the whole capture with the

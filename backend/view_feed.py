@@ -108,7 +108,8 @@ class ViewFeed:
             self.viewer.set_figure_count(len(self._figure_of))
         root = pose.p_world_root
         offset = self._offset.get(pose.actor)
-        restart = offset is None or (self.recentre_m is not None and np.hypot(*(root[:2] - offset[:2])) > self.recentre_m)
+        restart = offset is None or (
+            self.recentre_m is not None and np.hypot(*(root[:2] - offset[:2])) > self.recentre_m)
         if restart:
             offset = self._offset[pose.actor] = np.array([root[0], root[1], 0.0])
         n = len(self._figure_of)

@@ -81,7 +81,7 @@ def build_suit(gateway_id: int, n_nodes: int, jitter_s: float = 0.0):
 
 @dataclass
 class LiveClient:
-    """One WebSocket client of ``/api/live`` (live poses at 60 Hz) in a thread: the latency of
+    """One WebSocket client of ``/api/live`` (live poses at 60 Hz per actor) in a thread: the latency of
     every pose from its packet's arrival (``recv_time``, same host clock), s."""
 
     url: str
@@ -452,8 +452,8 @@ def report(fig: dict, view_stats: list[ViewStats]) -> None:
     print(f"pose processing per datagram (the pipeline alone, last 2000): p99 {lt['process_p99']} ms")
     if lt["ws_poses"]:
         rates = ", ".join(f"{r:.0f}" for r in lt["ws_poses_per_s"])
-        print(f"pose latency, arrival -> WebSocket clients ({lt['ws_poses']:,} poses; {rates} poses/s each, asked 60): "
-              f"median {lt['ws_median']:.2f} ms, p99 {lt['ws_p99']:.2f} ms")
+        print(f"pose latency, arrival -> WebSocket clients ({lt['ws_poses']:,} poses; {rates} poses/s each, "
+              f"asked 60 per actor): median {lt['ws_median']:.2f} ms, p99 {lt['ws_p99']:.2f} ms")
     for k, (v, s) in enumerate(zip(fig["view"], view_stats)):
         busiest = sorted(s.types.items(), key=lambda x: -x[1])[:2]
         top = ", ".join(f"{t} {n / max(1e-9, s.seconds):.0f}/s" for t, n in busiest)

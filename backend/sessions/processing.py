@@ -177,5 +177,6 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
 
     angles = joint_angles(rig.segments, q_seg)
     names = {j.name: j.names for j in ALL_JOINTS if j.name in angles}
-    return Processed(actor, actors, rate, float(t_start), grid - t_start, rig.segments, rig.parents, rig.skeleton.p_parent_joint,
-                     rig.skeleton.p_segment_end, q_seg, root, fk.joints, angles, names, nodes)
+    return Processed(actor, actors, rate, float(t_start), grid - t_start, rig.segments, rig.parents,
+                     rig.skeleton.p_parent_joint, rig.skeleton.p_segment_end, q_seg, root, fk.joints, angles,
+                     names, nodes)

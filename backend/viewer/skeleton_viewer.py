@@ -519,7 +519,8 @@ class SkeletonViewer:
         if len(fs) == 1:
             return fs[0].placed
         body = ("bone_wxyz", "bone_pos", "ball_pos", "palm_wxyz", "palm_pos")
-        return dataclasses.replace(fs[0].placed, **{k: np.concatenate([getattr(f.placed, k) for f in fs]) for k in body})
+        return dataclasses.replace(fs[0].placed,
+                                   **{k: np.concatenate([getattr(f.placed, k) for f in fs]) for k in body})
 
     def _build_scene(self) -> None:
         scene = self._server.scene
