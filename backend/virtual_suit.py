@@ -298,6 +298,13 @@ class VirtualSuit:
             self.motion = MotionTimeline(self.motion)
         return self.motion.perform(action, self._generated)
 
+    def action_time_s(self, tick: int) -> float:
+        """When an action started at ``tick`` (:meth:`perform`) is under way, on the gateway's
+        clock in s (the sample times a server gives this suit's samples): after the blend into
+        it (``ScriptParams.transition_s``)."""
+        blend = self.motion.params.transition_s if isinstance(self.motion, MotionTimeline) else 0.0
+        return self.gateway_t0_us * 1e-6 + tick / self.params.rate_hz + blend
+
     @property
     def action(self) -> str | None:
         """The scripted action being performed, None while the captured motion plays."""

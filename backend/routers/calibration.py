@@ -56,9 +56,12 @@ async def start(body: CalibrationStart, ctx: Ctx) -> dict:
     return ctx.wizard.status()
 
 
-#: with the demo suit, a step's window opens this long after the suit is told to perform it
-#: (it generates 1 s ahead and blends into the action over 1 s)
-DEMO_LEAD_S = 2.5
+#: with the demo suit, a step's window opens this long after the virtual actor has blended into
+#: the step's pose; the walk's window opens this long before it sets off (it is judged from
+#: standing to standing: a window that opens mid-walk takes the walking speed for zero). Both on
+#: the sample clock, so a server that lags behind the suit still captures the action.
+DEMO_MARGIN_S = 0.25
+DEMO_WALK_STAND_S = 0.5
 
 
 @router.post("/step/{step}", status_code=202)
@@ -70,8 +73,10 @@ async def step(step: str, body: StepRequest, ctx: Ctx) -> dict:
     lead = 0.0
     suit = getattr(ctx.suit_runner, "suit", None)
     if suit is not None and hasattr(suit, "perform") and ctx.wizard.state == "capturing" and ctx.wizard.current is None:
-        suit.perform(step)
-        lead = DEMO_LEAD_S
+        t_action = suit.action_time_s(suit.perform(step))
+        t_open = t_action - DEMO_WALK_STAND_S if step == "walk" else t_action + DEMO_MARGIN_S
+        if ctx.wizard.t_latest is not None:
+            lead = max(0.0, t_open - ctx.wizard.t_latest)
     try:
         return ctx.wizard.start_step(step, body.duration_s, lead_s=lead)
     except WizardError as exc:
