@@ -17,17 +17,22 @@ from fusion.signal_model import accel_lsb_m_s2, gyro_lsb_rad_s
 from tests.backend.conftest import reconstruct
 
 
-async def _run(suit, ingest, tx_bus, rx_kwargs, fd, seconds, settle_s=0.3):
-    src = CanSource(ingest, **rx_kwargs)
-    await src.start()
-    th = threading.Thread(target=suit.run, args=(CanSender(tx_bus),),
-                          kwargs=dict(transport="can", fd=fd, realtime=False, duration_s=seconds))
+async def _send_and_settle(suit, send, ingest, *, settle_s, **run_kwargs):
+    """Run the suit into ``send`` in a thread, then wait until the receiver has caught up."""
+    th = threading.Thread(target=suit.run, args=(send,), kwargs=dict(transport="can", **run_kwargs))
     th.start()
     await asyncio.get_running_loop().run_in_executor(None, th.join)
     n0 = -1
-    while ingest.stats.packets != n0:  # until the receiver has caught up
+    while ingest.stats.packets != n0:
         n0 = ingest.stats.packets
         await asyncio.sleep(settle_s)
+
+
+async def _run(suit, ingest, tx_bus, rx_kwargs, fd, seconds, settle_s=0.3):
+    src = CanSource(ingest, **rx_kwargs)
+    await src.start()
+    await _send_and_settle(suit, CanSender(tx_bus), ingest, settle_s=settle_s, fd=fd, realtime=False,
+                           duration_s=seconds)
     await src.stop()
 
 
@@ -79,14 +84,7 @@ def test_can_slcan_over_socat_pty(small_suit_factory, tmp_path):
             async def main():
                 src = CanSource(ingest, "slcan", str(b), bitrate=1_000_000, bus_options={"sleep_after_open": 0.1})
                 await src.start()
-                th = threading.Thread(target=suit.run, args=(CanSender(tx),),
-                                      kwargs=dict(transport="can", realtime=True, duration_s=1.0))
-                th.start()
-                await asyncio.get_running_loop().run_in_executor(None, th.join)
-                n0 = -1
-                while ingest.stats.packets != n0:
-                    n0 = ingest.stats.packets
-                    await asyncio.sleep(0.3)
+                await _send_and_settle(suit, CanSender(tx), ingest, settle_s=0.3, realtime=True, duration_s=1.0)
                 await src.stop()
 
             asyncio.run(main())
@@ -120,14 +118,7 @@ def test_a_suit_on_two_buses_is_one_actor(small_suit_factory):
         sources = [CanSource(ingest, "virtual", c, gateway_id=300) for c in channels]
         for src in sources:
             await src.start()
-        th = threading.Thread(target=suit.run, args=(send,), kwargs=dict(transport="can", realtime=False,
-                                                                          duration_s=1.0))
-        th.start()
-        await asyncio.get_running_loop().run_in_executor(None, th.join)
-        n0 = -1
-        while ingest.stats.packets != n0:
-            n0 = ingest.stats.packets
-            await asyncio.sleep(0.1)
+        await _send_and_settle(suit, send, ingest, settle_s=0.1, realtime=False, duration_s=1.0)
         for src in sources:
             await src.stop()
 
