@@ -27,53 +27,34 @@ from starlette.requests import HTTPConnection  # at module level: FastAPI resolv
 
 log = logging.getLogger("imucap.view")
 
-__all__ = ["ViewFeed"]
+__all__ = ["FigureFeed", "ViewFeed"]
 
 
-class ViewFeed:
-    def __init__(self, height_m: float = 1.75, hands: bool = True, max_rate_hz: float = 30.0,
-                 recentre_m: float | None = 1.5, figure_spacing_m: float = 1.0):
-        from backend.viewer import SkeletonViewer, ViewerParams
-        from fusion.body_model import build_body
+class FigureFeed:
+    """Draws poses into a :class:`backend.viewer.SkeletonViewer`: one figure per actor, side by
+    side, put back on its place when it walks off (see the module docstring). Runs where the
+    viewer runs: in the server (``ViewFeed(process=False)``) or in the view's own process
+    (:mod:`backend.view_process`).
 
-        self.skeleton = build_body(height_m, hands=hands)
-        # 30 scene updates/s: each costs ~2 ms of Python (GIL) that the pipeline shares; at 60/s the
-        # soak (3 suits x 40 nodes) measured p99 pose latency 5.4-12 ms, at 30/s 3.6 ms
-        self.viewer = SkeletonViewer(self.skeleton, ViewerParams(max_rate_hz=max_rate_hz))
+    Parameters
+    ----------
+    viewer : backend.viewer.SkeletonViewer
+    recentre_m : float or None
+        A figure more than this far (horizontally, m) from its place is put back there (1.5).
+    figure_spacing_m : float
+        Distance between the actors' places along y, m (1.0).
+    """
+
+    def __init__(self, viewer, recentre_m: float | None = 1.5, figure_spacing_m: float = 1.0):
+        self.viewer = viewer
+        self.skeleton = viewer.skeleton
         self._map: dict[tuple, np.ndarray] = {}
         self.recentre_m = recentre_m
         self.figure_spacing_m = figure_spacing_m
         self._figure_of: dict[int, int] = {}  # actor -> its figure in the view
         self._offset: dict[int, np.ndarray] = {}  # actor -> where its figure was put back (world, horizontal)
         self._shown_source: str | None = None
-        self._ctx = None
-        self._unsub = None
         self.errors = 0
-
-    # ---- the seam ---------------------------------------------------------------------------
-    def attach(self, app, ctx) -> None:
-        from fastapi import HTTPException
-
-        from backend.viser_relay import mount_viewer
-
-        def require_token(conn: HTTPConnection) -> None:
-            ok, _ = ctx.auth.check_scope(conn.scope)
-            if not ok:
-                raise HTTPException(401, "the 3D view needs the server's access token (open the printed URL)")
-
-        mount_viewer(app, self.viewer, require_token)
-        self._ctx = ctx
-
-    async def start(self, ctx) -> None:
-        self._ctx = ctx
-        await asyncio.get_running_loop().run_in_executor(None, self.viewer.start)
-        self._unsub = ctx.poses.subscribe(self.on_pose)
-
-    async def stop(self) -> None:
-        if self._unsub is not None:
-            self._unsub()
-            self._unsub = None
-        await asyncio.get_running_loop().run_in_executor(None, self.viewer.stop)
 
     # ---- poses -------------------------------------------------------------------------------
     def _index(self, segments: tuple[str, ...], parents: tuple[int, ...]) -> np.ndarray:
@@ -92,9 +73,9 @@ class ViewFeed:
             self._map[key] = idx
         return idx
 
-    def on_pose(self, pose) -> None:
-        ctx = self._ctx
-        want = "playback" if ctx is not None and ctx.playback is not None else "live"
+    def on_pose(self, pose, want: str) -> None:
+        """Draw ``pose`` if it is of the source shown (``want``: "live" or "playback"); a change
+        of source clears the figures and their trails."""
         if pose.source != want:
             return
         if want != self._shown_source:
@@ -127,8 +108,84 @@ class ViewFeed:
                 log.warning("the 3D view cannot draw this pose: %s", exc)
 
     def stats(self) -> dict:
-        """The view's counters (``GET /api/health`` -> ``view``)."""
+        """The view's counters: the viewer's, the actors drawn, the source shown, feed errors."""
         import dataclasses
 
         return {**dataclasses.asdict(self.viewer.stats()), "running": self.viewer.running,
                 "source": self._shown_source, "actors": list(self._figure_of), "feed_errors": self.errors}
+
+
+class ViewFeed:
+    """The server's 3D view: the object ``imucap serve`` passes as ``create_app(settings, viewer=...)``.
+
+    Parameters
+    ----------
+    height_m, hands : the drawn skeleton (``build_body(height_m, hands=hands)``).
+    max_rate_hz : float
+        Scene updates per second at most (30).
+    recentre_m, figure_spacing_m : see :class:`FigureFeed`.
+    process : bool
+        Draw in a child process (:mod:`backend.view_process`, the server's default since the
+        10-minute soak: the view's Python no longer shares the pipeline's GIL), or in threads of
+        this process (False: tests that read the viewer's scene, tools).
+    """
+
+    def __init__(self, height_m: float = 1.75, hands: bool = True, max_rate_hz: float = 30.0,
+                 recentre_m: float | None = 1.5, figure_spacing_m: float = 1.0, process: bool = False):
+        # 30 scene updates/s: each costs ~2 ms of Python; in the server's process at 60/s the soak
+        # (3 suits x 40 nodes) measured p99 pose latency 5.4-12 ms, at 30/s 3.6 ms
+        self.process = process
+        self.figure_spacing_m = figure_spacing_m
+        if process:
+            from backend.view_process import ViewProcess
+
+            self.viewer = ViewProcess(height_m, hands, max_rate_hz, recentre_m, figure_spacing_m)
+            self.feed = None
+        else:
+            from backend.viewer import SkeletonViewer, ViewerParams
+            from fusion.body_model import build_body
+
+            self.viewer = SkeletonViewer(build_body(height_m, hands=hands), ViewerParams(max_rate_hz=max_rate_hz))
+            self.feed = FigureFeed(self.viewer, recentre_m, figure_spacing_m)
+        self._ctx = None
+        self._unsub = None
+
+    # ---- the seam ---------------------------------------------------------------------------
+    def attach(self, app, ctx) -> None:
+        """Mount the view's pages and WebSocket relay behind the app's token."""
+        from fastapi import HTTPException
+
+        from backend.viser_relay import mount_viewer
+
+        def require_token(conn: HTTPConnection) -> None:
+            ok, _ = ctx.auth.check_scope(conn.scope)
+            if not ok:
+                raise HTTPException(401, "the 3D view needs the server's access token (open the printed URL)")
+
+        mount_viewer(app, self.viewer, require_token)
+        self._ctx = ctx
+
+    async def start(self, ctx) -> None:
+        self._ctx = ctx
+        await asyncio.get_running_loop().run_in_executor(None, self.viewer.start)
+        self._unsub = ctx.poses.subscribe(self.on_pose)
+
+    async def stop(self) -> None:
+        if self._unsub is not None:
+            self._unsub()
+            self._unsub = None
+        await asyncio.get_running_loop().run_in_executor(None, self.viewer.stop)
+
+    def on_pose(self, pose) -> None:
+        ctx = self._ctx
+        want = "playback" if ctx is not None and ctx.playback is not None else "live"
+        if pose.source != want:
+            return
+        if self.feed is None:
+            self.viewer.send(pose, want)
+        else:
+            self.feed.on_pose(pose, want)
+
+    def stats(self) -> dict:
+        """The view's counters (``GET /api/health`` -> ``view``)."""
+        return self.viewer.stats() if self.feed is None else self.feed.stats()

@@ -121,6 +121,32 @@ def proc_usage(pid: int | str) -> tuple[float, float]:
     return cpu, rss
 
 
+def child_pids(pid: int) -> list[int]:
+    """The child processes of ``pid`` (the 3D view's process of ``imucap serve``), from /proc."""
+    out = []
+    try:
+        for task in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{task}/children") as f:
+                out += [int(x) for x in f.read().split()]
+    except OSError:
+        pass
+    return out
+
+
+def server_usage(pid: int) -> tuple[float, float, float]:
+    """(CPU seconds of the server's process, CPU seconds of its children, RSS MB of all of them)."""
+    cpu, rss = proc_usage(pid)
+    kids_cpu = 0.0
+    for c in child_pids(pid):
+        try:
+            c_cpu, c_rss = proc_usage(c)
+        except (OSError, StopIteration):
+            continue
+        kids_cpu += c_cpu
+        rss += c_rss
+    return cpu, kids_cpu, rss
+
+
 def machine_cpu() -> tuple[float, float, float]:
     """(busy, steal, total) CPU seconds of all cores since boot, from /proc/stat."""
     with open("/proc/stat") as f:
@@ -152,11 +178,12 @@ class Sampler:
         self.thread = threading.Thread(target=self._run, name="soak-sampler", daemon=True)
 
     def _run(self) -> None:
-        prev = (proc_usage(self.srv.proc.pid)[0], proc_usage("self")[0], *machine_cpu(), time.monotonic())
+        srv_cpu, view_cpu, _ = server_usage(self.srv.proc.pid)
+        prev = (srv_cpu, proc_usage("self")[0], *machine_cpu(), time.monotonic(), view_cpu)
         next_poll = time.monotonic() + POLL_S
         while not self.stop.wait(1.0):
             try:
-                srv_cpu, rss = proc_usage(self.srv.proc.pid)
+                srv_cpu, view_cpu, rss = server_usage(self.srv.proc.pid)
             except (OSError, StopIteration):
                 return  # the server is gone; the main thread reports it
             own = proc_usage("self")[0]
@@ -164,9 +191,9 @@ class Sampler:
             now = time.monotonic()
             dt, dtot = now - prev[5], max(1e-9, total - prev[4])
             row = {"t": round(now - self.t0, 2), "server_cpu": (srv_cpu - prev[0]) / dt,
-                   "soak_cpu": (own - prev[1]) / dt,
+                   "view_cpu": (view_cpu - prev[6]) / dt, "soak_cpu": (own - prev[1]) / dt,
                    "machine_busy": (busy - prev[2]) / dtot, "machine_steal": (steal - prev[3]) / dtot, "rss_mb": rss}
-            prev = (srv_cpu, own, busy, steal, total, now)
+            prev = (srv_cpu, own, busy, steal, total, now, view_cpu)
             if now >= next_poll:
                 next_poll += POLL_S
                 try:
@@ -215,6 +242,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--clients", type=int, default=3, help="WebSocket clients on /api/live (default 3)")
     ap.add_argument("--view", action=argparse.BooleanOptionalAction, default=True,
                     help="run the server's 3D view (default on; --no-view: without it and its clients)")
+    ap.add_argument("--view-in-process", action="store_true",
+                    help="the server draws the 3D view in its own process (as before the view's child process), for comparison")
     ap.add_argument("--view-clients", type=int, default=1, help="3D-view clients on /view/body (default 1)")
     ap.add_argument("--token", nargs="?", const="random", default=None,
                     help="run the server with an access token (given, or a random one): every client logs in")
@@ -258,7 +287,7 @@ def wait_ready(srv: LocalServer, timeout_s: float = 90.0) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    srv = start_server([] if args.view else ["--no-view"], prefix="imucap-soak-", token=args.token)
+    srv = start_server((["--view-in-process"] if args.view_in_process else []) if args.view else ["--no-view"], prefix="imucap-soak-", token=args.token)
     port = int(srv.base.rsplit(":", 1)[1])
     problems: list[str] = []  # the run did not work as a soak (reported whatever the limits)
     runners, views = [], []
@@ -285,7 +314,7 @@ def main(argv=None) -> int:
             v.mark()
         for c in live:
             c.latency_s.clear()
-        cpu0, rss0 = proc_usage(srv.proc.pid)
+        cpu0, vcpu0, rss0 = server_usage(srv.proc.pid)
         own0 = proc_usage("self")[0]
         m0 = machine_cpu()
         sampler = Sampler(srv, t0)
@@ -296,9 +325,9 @@ def main(argv=None) -> int:
             if srv.proc.poll() is not None:
                 raise RuntimeError(f"imucap serve exited with status {srv.proc.returncode} during the soak")
             if rss_early is None and time.monotonic() - t0 >= 0.1 * args.seconds:
-                rss_early = proc_usage(srv.proc.pid)[1]
+                rss_early = server_usage(srv.proc.pid)[2]
         wall = time.monotonic() - t0
-        cpu1, rss1 = proc_usage(srv.proc.pid)
+        cpu1, vcpu1, rss1 = server_usage(srv.proc.pid)
         own1 = proc_usage("self")[0]
         m1 = machine_cpu()
         view_stats = [v.stats() for v in views]
@@ -364,7 +393,7 @@ def main(argv=None) -> int:
     fig = {
         "config": {"seconds": args.seconds, "suits": args.suits, "nodes": args.nodes, "jitter_ms": args.jitter_ms,
                    "clients": args.clients,
-                   "view": args.view, "view_clients": args.view_clients, "token": args.token is not None,
+                   "view": args.view, "view_in_process": args.view_in_process, "view_clients": args.view_clients, "token": args.token is not None,
                    "cores": os.cpu_count()},
         "wall_s": wall, "recording_s": meta.get("duration_s"),
         "ingest": {"samples": ing["samples"], "lost": ing["lost"], "late": late, "loss": loss,
@@ -379,10 +408,10 @@ def main(argv=None) -> int:
                        "process_p99": health["pipeline"].get("process", {}).get("p99_ms"),
                        "ws_median": pct(w, 50), "ws_p99": pct(w, 99), "ws_poses": int(len(w)),
                        "ws_poses_per_s": [len(c.latency_s) / wall for c in live]},
-        "cpu": {"server": (cpu1 - cpu0) / wall, "soak": (own1 - own0) / wall,
+        "cpu": {"server": (cpu1 - cpu0) / wall, "view_process": (vcpu1 - vcpu0) / wall, "soak": (own1 - own0) / wall,
                 "machine_busy": (m1[0] - m0[0]) / dtot, "machine_steal": (m1[1] - m0[1]) / dtot,
                 "worst_machine_busy_1s": max((r["machine_busy"] for r in sampler.rows), default=float("nan")),
-                "others": max(0.0, (m1[0] - m0[0]) / wall - ((cpu1 - cpu0) + (own1 - own0)) / wall)},
+                "others": max(0.0, (m1[0] - m0[0]) / wall - ((cpu1 - cpu0) + (vcpu1 - vcpu0) + (own1 - own0)) / wall)},
         "rss_mb": {"start": rss0, "at_10pct": rss_early, "end": rss1, "growth": growth},
         "recording": {"nodes": len(comp), "expected_nodes": n_expected, "completeness_min": min(ratios, default=0.0),
                       "completeness_mean": float(np.mean(ratios)) if ratios else 0.0},
@@ -466,11 +495,12 @@ def report(fig: dict, view_stats: list[ViewStats]) -> None:
     if sv:
         print(f"3D view, server side: {sv.get('drawn')} scene updates drawn, {sv.get('coalesced')} poses coalesced, "
               f"draw mean {1e3 * (sv.get('draw_s_mean') or 0):.2f} ms, max {1e3 * (sv.get('draw_s_max') or 0):.1f} ms")
-    print(f"CPU: server {100 * cpu['server']:.0f} % of one core, soak process (suits and clients) "
+    print(f"CPU: server {100 * cpu['server']:.0f} % of one core, its 3D-view process {100 * cpu['view_process']:.0f} %, "
+          f"soak process (suits and clients) "
           f"{100 * cpu['soak']:.0f} %, machine {100 * cpu['machine_busy']:.0f} % busy of all cores "
           f"(other processes {100 * cpu['others']:.0f} % of one core; steal {100 * cpu['machine_steal']:.1f} %, "
           f"busiest second {100 * cpu['worst_machine_busy_1s']:.0f} %)")
-    print(f"server RSS {rss['start']:.0f} MB at start, {rss['at_10pct'] or float('nan'):.0f} MB at 10 %, "
+    print(f"server RSS (with its 3D-view process) {rss['start']:.0f} MB at start, {rss['at_10pct'] or float('nan'):.0f} MB at 10 %, "
           f"{rss['end']:.0f} MB at the end (growth {100 * rss['growth']:.1f} %)")
     print(f"recording: {rec['nodes']} of {rec['expected_nodes']} nodes, completeness min "
           f"{100 * rec['completeness_min']:.3f} %, mean {100 * rec['completeness_mean']:.3f} %")

@@ -28,6 +28,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jitter-buffer-ms", type=float, default=None,
                    help="how long ingest waits for late or re-sent datagrams (default 10 ms; raise it on slow WiFi)")
     p.add_argument("--no-view", action="store_true", help="do not run the 3D view (viser) at /view")
+    p.add_argument("--view-in-process", action="store_true",
+                   help="draw the 3D view in the server's process (default: a child process of its own, "
+                        "so the view never delays the pipeline)")
     p.add_argument("--ws-deflate", action="store_true",
                    help="compress WebSocket messages for clients that offer it (costs CPU; for slow links)")
     p.add_argument("--log-level", default="info", help="uvicorn log level (default info)")
@@ -80,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     if not getattr(args, "no_view", False):
         from backend.view_feed import ViewFeed
 
-        view = ViewFeed(settings.height_m, hands=True)
+        view = ViewFeed(settings.height_m, hands=True, process=not getattr(args, "view_in_process", False))
     app = create_app(settings, viewer=view)
     print(f"imucap server: open {url_of(settings)}", flush=True)
     if view is not None:

@@ -1,0 +1,109 @@
+"""The 3D view in its own process (``backend.view_process``): a real child with a real viser,
+fed over the private socket pair; the server's side never blocks, and the child never outlives
+its server."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+import urllib.request
+
+import numpy as np
+import pytest
+
+from backend.poses import Pose
+from backend.view_process import ViewProcess
+from fusion.body_model import build_body
+
+
+def _pose(actor: int, sk, x: float = 0.0, source: str = "live") -> Pose:
+    S = len(sk.segments)
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (S, 1))
+    joints = np.zeros((S, 3))
+    joints[:, 0] = x
+    joints[:, 2] = 1.0
+    return Pose(seq=0, source=source, t=0.0, recv_time=time.time(), segments=tuple(sk.segments),
+                parents=tuple(-1 if p is None else sk.index(p) for p in sk.parents), q_world_segment=q,
+                p_world_joint=joints, p_world_end=joints.copy(), p_world_root=joints[0].copy(), nodes_fresh=(),
+                actor=actor)
+
+
+def _wait(cond, timeout: float = 10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = cond()
+        if v:
+            return v
+        time.sleep(0.05)
+    return cond()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.fixture
+def view():
+    v = ViewProcess(height_m=1.75, hands=True, max_rate_hz=60.0).start()
+    try:
+        yield v
+    finally:
+        v.stop()
+
+
+def test_the_child_draws_every_actor_and_reports_its_counters(view):
+    sk = build_body(1.75, hands=True)
+    assert view.running and view.pid != os.getpid()
+    # viser listens in the child, on loopback (the relay's upstream)
+    with urllib.request.urlopen(f"http://{view.host}:{view.port}/", timeout=5) as r:
+        assert r.status == 200
+    for i in range(20):
+        for actor in (4, 9):
+            assert view.send(_pose(actor, sk, x=0.01 * i), "live")
+    st = _wait(lambda: (s := view.stats()) and s.get("published", 0) >= 40 and s.get("drawn", 0) > 0 and s)
+    print("child stats:", {k: st[k] for k in ("published", "drawn", "coalesced", "actors", "sent", "dropped")})
+    assert st["actors"] == [4, 9] and st["source"] == "live" and st["rejected"] == 0 and st["feed_errors"] == 0
+    assert st["sent"] == 40 and st["dropped"] == 0 and st["running"]
+    # a pose with NaN is refused in the child, never drawn
+    bad = _pose(4, sk)
+    bad.q_world_segment[3] = np.nan
+    view.send(bad, "live")
+    assert _wait(lambda: view.stats().get("rejected") == 1)
+
+
+def test_sending_never_blocks_when_the_child_is_stuck(view):
+    """A stopped child (SIGSTOP) fills the socket's queue: poses are dropped and counted, and
+    each send returns at once (the pipeline must never wait for the view)."""
+    sk = build_body(1.75, hands=True)
+    os.kill(view.pid, signal.SIGSTOP)
+    try:
+        t0 = time.monotonic()
+        results = [view.send(_pose(1, sk), "live") for _ in range(5000)]
+        dt = time.monotonic() - t0
+    finally:
+        os.kill(view.pid, signal.SIGCONT)
+    print(f"5000 sends to a stopped child in {dt * 1e3:.0f} ms: {sum(results)} queued, {view.dropped} dropped")
+    assert not all(results) and view.dropped == results.count(False) > 0
+    assert dt < 5.0  # blocking would hang here for good (the child is stopped), not be slow
+    assert _wait(lambda: view.stats().get("published", 0) >= sum(results) - 1)  # the queued ones still arrive
+
+
+def test_the_child_exits_when_the_server_is_gone(view):
+    """The server killed (its end of the socket closed by the kernel): no orphaned viser."""
+    pid = view.pid
+    view._sock.close()  # what SIGKILL of the server does to the child's peer
+    view._sock = None
+    assert _wait(lambda: not _alive(pid), timeout=10.0), "the view's process outlived its server"
+
+
+def test_a_child_that_cannot_start_says_so():
+    v = ViewProcess(height_m=-1.0)  # build_body refuses a negative height in the child
+    with pytest.raises(RuntimeError, match="exited with status"):
+        v.start()
+    assert not v.running
