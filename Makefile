@@ -35,7 +35,8 @@ test: $(STAMP) numba-cache
 ## a 3D-view client and a recording; `make soak` is the full 10 minutes against the targets (exit
 ## status 1 when one is missed: p99 pose latency 5 ms, RSS growth 10 %, no loss). soak-ci is CI's
 ## 60-s run: the same limits except p99 <= 20 ms, because on the shared 2-vCPU machines the 60-s
-## p99 moves between 3.6 and 8.3 ms from run to run (a regression alarm, not the target)
+## p99 moved between 3.6 and 8.3 ms from run to run with the 3D view in the server's process (3.0 ms
+## with the view in its own process, docs/reliability.md 5d): a regression alarm, not the target
 SOAK_LIMITS := --max-p99-ms 5 --max-growth 0.1 --max-loss 0
 SOAK_CI_LIMITS := --max-p99-ms 20 --max-growth 0.1 --max-loss 0
 soak-ci: $(STAMP) numba-cache

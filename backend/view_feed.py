@@ -1,6 +1,9 @@
 """Feeds the 3D view (:class:`backend.viewer.SkeletonViewer`, issue 7) from the server's poses.
 
-This is the object ``imucap serve`` passes as ``create_app(settings, viewer=...)``:
+This is the object ``imucap serve`` passes as ``create_app(settings, viewer=...)``. It draws in
+a child process of its own by default in the server (``process=True``, :mod:`backend.view_process`:
+the view's Python never delays the pipeline) or in threads of this process (``process=False``);
+the figure placement below is :class:`FigureFeed`, which runs wherever the viewer runs.
 
 - ``attach``: mounts the view's pages and WebSocket relay (``/view/body``, ``/view/hand``, see
   ``docs/viewer.md``) on the app, behind the app's token (the auth middleware and, as a second
