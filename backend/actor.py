@@ -38,7 +38,8 @@ class Actor:
         self.source = source
         self.rig: Rig | None = None
         self.rig_slots = np.zeros(0, np.int64)  # pipeline slot of each node that drives the figure
-        self.foot_slots: dict[str, int | None] = {"l": None, "r": None}
+        # pipeline slots of the nodes the root's stance test reads: the feet, and the pelvis (flight)
+        self.foot_slots: dict[str, int | None] = {"l": None, "r": None, "pelvis": None}
         self.seq = 0
         self.nan_replaced = 0
         self._root: LiveRoot | None = None
@@ -54,7 +55,7 @@ class Actor:
         rig = Rig(list(taken), self.height_m)
         self.rig = rig
         self.rig_slots = np.array([taken[s] for s in rig.node_segments], dtype=np.int64)
-        self.foot_slots = {side: taken.get(f"foot_{side}") for side in "lr"}
+        self.foot_slots = {side: taken.get(f"foot_{side}") for side in "lr"} | {"pelvis": taken.get("pelvis")}
         self._root = LiveRoot([site.name for site in rig.skeleton.sites])
         self._last_pose = None
 
@@ -72,8 +73,10 @@ class Actor:
         q_world_segment_nodes : (len(rig_slots), 4) array
             Calibrated segment orientation under each node of :attr:`rig_slots`, wxyz.
         feet : dict
-            ``{"l"|"r": (gyr (3,) rad/s, acc (3,) m/s^2) or None}``: the foot nodes' newest
-            sample (None: no foot node; the root tracker assumes that foot stands).
+            ``{"l"|"r"|"pelvis": (gyr (3,) rad/s, acc (3,) m/s^2) or None}``: the foot nodes'
+            and the pelvis node's newest sample (None for a foot: no foot node, the root
+            tracker assumes that foot stands; the pelvis tells flight, see
+            :meth:`backend.live_root.LiveRoot.support`).
         fresh : tuple of str
             Segments whose node delivered a sample in this pose.
         playback_position_s : float or None
@@ -87,7 +90,7 @@ class Actor:
             self.nan_replaced += 1
             return self._last_pose
         joints, ends, sites = rig.pose_positions(q_seg)
-        stance = {side: self._root.stance(side, *(feet[side] or (None, None))) for side in "lr"}
+        stance = self._root.support(feet)
         dt = None if self._last_pose is None else t - self._last_pose.t
         root = self._root.step(sites, stance, dt)
         joints, ends = joints + root, ends + root

@@ -24,12 +24,15 @@ class LiveRoot:
     """Call :meth:`step` once per pose with the contact points relative to the root."""
 
     def __init__(self, site_names, params: RootParams = RootParams(), stance: StanceParams = StanceParams(),
-                 window: int = 5):
+                 window: int = 5, calm_window: int = 10):
         idx = {n: k for k, n in enumerate(site_names)}
         self.ok = all(n in idx for s in "lr" for n in FOOT_SITES[s])
         self.cidx = {s: [idx[n] for n in FOOT_SITES[s]] for s in "lr"} if self.ok else {}
         self.params, self.stance_params = params, stance
         self._win = {s: deque(maxlen=window) for s in "lr"}
+        # samples of :func:`fusion.root_motion.calmness` (its calm_window_s at 100 Hz)
+        self._calm = {s: deque(maxlen=calm_window) for s in "lr"}
+        self._pelvis = deque(maxlen=window)  # |specific force| of the pelvis node: flight
         self.r: np.ndarray | None = None
         self.vel = np.zeros(3)
         self.z_off = 0.0
@@ -47,6 +50,29 @@ class LiveRoot:
         g = sum(x[0] for x in w) / len(w)
         a = sum(x[1] for x in w) / len(w)
         return g < self.stance_params.gyr_max and a < self.stance_params.acc_dev_max
+
+    def support(self, feet: dict) -> dict[str, bool]:
+        """Stance of both feet, as :func:`fusion.root_motion.detect_support`: each foot's
+        :meth:`stance`, and where neither stands, the calmer foot over the last samples
+        (``feet[side]``: ``(gyr, acc)`` of its node, or None), unless the pelvis node
+        (``feet["pelvis"]``, optional) says the body is in flight."""
+        st = {s: self.stance(s, *(feet.get(s) or (None, None))) for s in "lr"}
+        calm = {}
+        for s in "lr":
+            f = feet.get(s)
+            if f is None or f[0] is None or f[1] is None:
+                continue
+            w = self._calm[s]
+            w.append(math.hypot(*f[0]) + abs(math.hypot(*f[1]) - GRAVITY) / self.stance_params.calm_acc_scale)
+            calm[s] = sum(w) / len(w)
+        flight = False
+        pelvis = feet.get("pelvis")
+        if pelvis is not None and pelvis[1] is not None:
+            self._pelvis.append(math.hypot(*pelvis[1]))
+            flight = sum(self._pelvis) / len(self._pelvis) < self.stance_params.flight_acc_max
+        if self.stance_params.gap_rule == "calmer" and len(calm) == 2 and not (st["l"] or st["r"] or flight):
+            st["l" if calm["l"] <= calm["r"] else "r"] = True
+        return st
 
     def step(self, sites_rel: np.ndarray, stance: dict[str, bool], dt: float | None) -> np.ndarray:
         """Root position (3,) m; ``sites_rel (K, 3)``: skeleton sites relative to the root;

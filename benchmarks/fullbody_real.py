@@ -35,7 +35,7 @@ from fusion.kinematics import forward_kinematics
 from fusion.motion_phases import periods, still_mask, walking_mask
 from fusion.node_map import default_node_map, segment_orientations
 from fusion.plausibility import check_ranges
-from fusion.root_motion import detect_stance, root_from_feet
+from fusion.root_motion import detect_support, root_from_feet
 from fusion.segments import BODY_SEGMENTS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -84,7 +84,7 @@ def main(path: Path = DEFAULT, picture: Path = ROOT / "docs" / "img" / "fullbody
     q_seg = segment_orientations(default_node_map(), sk, res.segment_orientations(q_ws))
     ang = joint_angles(sk, q_seg)
     g_c = gyr - res.gyro_bias
-    stance = [detect_stance(g_c[:, i], acc[:, i], rate) for i in feet]
+    stance = detect_support(g_c[:, feet[0]], acc[:, feet[0]], g_c[:, feet[1]], acc[:, feet[1]], rate)
     root = root_from_feet(sk, q_seg, stance[0], stance[1], rate_hz=rate)
     pose = forward_kinematics(sk, q_seg, root)
 

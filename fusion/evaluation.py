@@ -30,7 +30,7 @@ from fusion.calibration_procedure import calibrate_recording
 from fusion.joint_angles import BODY_JOINTS, HAND_JOINTS, joint_angles
 from fusion.kinematics import forward_kinematics
 from fusion.node_map import NodeMap, segment_orientations
-from fusion.root_motion import FOOT_SITES, detect_stance, root_from_feet
+from fusion.root_motion import FOOT_SITES, detect_support, root_from_feet
 from fusion.segments import HAND_SEGMENTS, PARENT
 from fusion.signal_model import GRAVITY
 
@@ -312,7 +312,7 @@ def evaluate(
         Measured signals (noise, bias and mountings applied); ``mag`` may be None (6D,
         then ``walk`` is needed for the headings).
     stance : (stance_l, stance_r), optional
-        Stance flags (default: :func:`fusion.root_motion.detect_stance` on the feet nodes).
+        Stance flags (default: :func:`fusion.root_motion.detect_support` on the feet nodes).
     clip : slice, optional
         The samples the figures are computed over (default: all): joint RMSE there, the
         root track started at the clip's first sample, foot sliding in its stance phases.
@@ -339,7 +339,9 @@ def evaluate(
     if stance is None:
         g_c = np.asarray(gyr) - res.gyro_bias
         fi = [segs.index("foot_l"), segs.index("foot_r")]
-        stance = tuple(detect_stance(g_c[:, i], np.asarray(acc)[:, i], rate) for i in fi)
+        a = np.asarray(acc)
+        pelvis = a[:, segs.index("pelvis")] if "pelvis" in segs else None
+        stance = detect_support(g_c[:, fi[0]], a[:, fi[0]], g_c[:, fi[1]], a[:, fi[1]], rate, acc_pelvis=pelvis)
     stance = tuple(np.asarray(f, dtype=bool)[c] for f in stance)
     p_root_true = np.asarray(truth.p_world_joint, dtype=float)[c, segs.index(sk.segments[0])]
     root = root_from_feet(sk, q_est, stance[0], stance[1], rate_hz=rate, p_world_root0=p_root_true[0])

@@ -24,7 +24,7 @@ from fusion.calibration import CalibrationResult
 from fusion.joint_angles import joint_angles
 from fusion.kernel_io import run_batch
 from fusion.orientation import estimate_orientation, method_module
-from fusion.root_motion import detect_stance, root_from_feet
+from fusion.root_motion import detect_stance, detect_support, root_from_feet
 
 __all__ = ["NodeSamples", "Processed", "UnknownActor", "read_samples", "align", "process_nodes", "actors_of"]
 
@@ -170,7 +170,11 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
             foot[seg[-1]] = (gyr[i], ns.acc[i])
     q_seg = rig.segment_orientations(q_nodes)
     q_seg = np.where(np.isfinite(q_seg), q_seg, qt.IDENTITY)
-    stance = {s: detect_stance(*foot[s], rate_hz=rate) if s in foot else np.ones(F, bool) for s in "lr"}
+    if "l" in foot and "r" in foot:  # both feet: the calmer one carries the figure between stances
+        sl, sr = detect_support(*foot["l"], *foot["r"], rate_hz=rate)
+        stance = {"l": sl, "r": sr}
+    else:
+        stance = {s: detect_stance(*foot[s], rate_hz=rate) if s in foot else np.ones(F, bool) for s in "lr"}
     root = root_from_feet(rig.skeleton, q_seg, stance["l"], stance["r"], rate_hz=rate)
     fk = rig.forward_kinematics(q_seg, root)
     from fusion.joint_angles import ALL_JOINTS

@@ -28,11 +28,14 @@ def test_joint_angles_meet_the_targets(report):
 
 
 def test_root_and_feet_are_reported(report):
-    # measured 0.29-0.33 m over the clip for seeds 0-3; the 0.10 m target is not met: the
-    # clip's own feet skate (see docs/skeleton.md, "Root motion on CMU 131_01")
-    assert report["root_drift_m"] < 0.5
+    # drift measured 0.165-0.182 m for seeds 0-3 with the calmer-foot rule between stances
+    # (0.29-0.34 m with the root coasting there); the 0.10 m target is not met (see
+    # docs/skeleton.md, "Root motion on CMU 131_01"). Sliding 1.6-1.7 cm (5.4-6.0 cm before):
+    # the 2-cm target is met and asserted
+    assert report["root_drift_m"] < 0.25
     assert report["foot_sliding_cm"]["phases"] > 10
-    assert report["foot_sliding_cm"]["median"] < 2.0
+    assert report["foot_sliding_cm"]["max"] <= 2.0
+    assert report["foot_sliding_cm"]["median"] < 1.0
     q = report["calibration_summary"]
     assert q["heading_mode"] == "shared" and q["npose_motion_deg_max"] < 3.0
 

@@ -105,6 +105,28 @@ def test_a_long_gap_does_not_carry_the_coasting_root_away():
     assert np.linalg.norm(r_gap - r) == pytest.approx(MAX_STEP_S * 1.0, abs=0.01)
 
 
+def test_live_support_matches_the_batch_rule_between_stances():
+    """The live root's stance (``LiveRoot.support``) fills the gaps as the offline
+    ``fusion.root_motion.detect_support`` does: the calmer foot, none in flight."""
+    from fusion.root_motion import detect_support
+    from tests.fusion.test_root_motion import RATE, _pivot_and_swing
+
+    g_l, a_l, g_r, a_r = _pivot_and_swing(60)
+    pelvis = np.tile([0.0, 0.0, 9.81], (60, 1))
+    pelvis[30:] = [0.0, 0.0, 0.2]  # flight from sample 30
+    batch = detect_support(g_l, a_l, g_r, a_r, RATE, acc_pelvis=pelvis)
+    root = LiveRoot([site.name for site in Rig(BODY_SEGMENTS).skeleton.sites])
+    live = np.array([[v for v in root.support({"l": (g_l[t], a_l[t]), "r": (g_r[t], a_r[t]),
+                                                 "pelvis": (None, pelvis[t])}).values()] for t in range(60)])
+    assert live[:28, 0].all() and not live[:, 1].any() and not live[36:, 0].any()
+    # same flags as the batch rule away from the flight's edges (the live windows look back only)
+    keep = np.r_[0:28, 36:60]
+    assert np.array_equal(live[keep, 0], batch[0][keep]) and np.array_equal(live[keep, 1], batch[1][keep])
+    # without a pelvis node there is no flight test: the calmer foot carries on
+    root = LiveRoot([site.name for site in Rig(BODY_SEGMENTS).skeleton.sites])
+    assert all(root.support({"l": (g_l[t], a_l[t]), "r": (g_r[t], a_r[t])})["l"] for t in range(60))
+
+
 def test_the_wizard_calibrates_one_actor_on_its_own_clock():
     """Two suits feed the wizard: it captures the one given (or the first that delivers) and
     places the step windows on that suit's clock, whatever the other suit's clock says."""

@@ -4,7 +4,7 @@ import pytest
 from fusion import quaternion as qt
 from fusion.body_model import build_body
 from fusion.kinematics import forward_kinematics, npose_orientations
-from fusion.root_motion import detect_stance, root_from_feet
+from fusion.root_motion import StanceParams, detect_stance, detect_support, root_from_feet
 from fusion.signal_model import GRAVITY
 
 SK = build_body(1.75)
@@ -68,6 +68,47 @@ def test_detect_stance_on_a_synthetic_foot():
     acc[swing, 0] = 8.0
     st = detect_stance(gyr, acc, RATE)
     assert st[:90].all() and st[210:].all() and not st[110:190].any()
+
+
+def _pivot_and_swing(T=200):
+    """Left foot turns on its ball (2.5 rad/s, carrying the body: |f| stays near g), right foot
+    swings (6 rad/s, 4 m/s^2 off g): neither passes the zero-velocity test."""
+    gyr_l = np.tile([0.0, 0.0, 2.5], (T, 1))
+    acc_l = np.tile([0.0, 0.3, GRAVITY], (T, 1))
+    gyr_r = np.tile([0.0, 6.0, 0.0], (T, 1))
+    acc_r = np.tile([4.0, 0.0, GRAVITY], (T, 1))
+    return gyr_l, acc_l, gyr_r, acc_r
+
+
+def test_detect_support_lets_the_calmer_foot_carry_the_body_between_stances():
+    g_l, a_l, g_r, a_r = _pivot_and_swing()
+    assert not detect_stance(g_l, a_l, RATE).any() and not detect_stance(g_r, a_r, RATE).any()
+    st_l, st_r = detect_support(g_l, a_l, g_r, a_r, RATE)
+    assert st_l.all() and not st_r.any()
+    st_r2, st_l2 = detect_support(g_r, a_r, g_l, a_l, RATE)  # sides swapped: the same foot
+    assert st_l2.all() and not st_r2.any()
+    # the old rule: nobody stands, the root coasts
+    st_l, st_r = detect_support(g_l, a_l, g_r, a_r, RATE, StanceParams(gap_rule="none"))
+    assert not st_l.any() and not st_r.any()
+    # where a foot passes the test, the rule adds nothing
+    g_r[50:100], a_r[50:100] = 0.0, [0.0, 0.0, GRAVITY]
+    st_l, st_r = detect_support(g_l, a_l, g_r, a_r, RATE)
+    assert st_r[55:95].all() and not st_l[55:95].any() and st_l[:45].all()
+
+
+def test_detect_support_leaves_flight_to_coast():
+    """Running or a jump: the pelvis node in free fall (specific force ~0) means no foot
+    carries the body, however calm one is."""
+    g_l, a_l, g_r, a_r = _pivot_and_swing()
+    pelvis = np.tile([0.0, 0.0, GRAVITY], (200, 1))
+    pelvis[80:120] = [0.3, 0.0, 0.5]  # flight
+    st_l, st_r = detect_support(g_l, a_l, g_r, a_r, RATE, acc_pelvis=pelvis)
+    assert not st_l[85:115].any() and not st_r.any()
+    assert st_l[:75].all() and st_l[125:].all()
+    with pytest.raises(ValueError, match="acc_pelvis"):
+        detect_support(g_l, a_l, g_r, a_r, RATE, acc_pelvis=pelvis[:10])
+    with pytest.raises(ValueError, match="gap_rule"):
+        StanceParams(gap_rule="lowest")
 
 
 def test_bad_inputs():
