@@ -84,7 +84,8 @@ def main(path: Path = DEFAULT, picture: Path = ROOT / "docs" / "img" / "fullbody
     q_seg = segment_orientations(default_node_map(), sk, res.segment_orientations(q_ws))
     ang = joint_angles(sk, q_seg)
     g_c = gyr - res.gyro_bias
-    stance = detect_support(g_c[:, feet[0]], acc[:, feet[0]], g_c[:, feet[1]], acc[:, feet[1]], rate)
+    stance = detect_support(g_c[:, feet[0]], acc[:, feet[0]], g_c[:, feet[1]], acc[:, feet[1]], rate,
+                            acc_pelvis=acc[:, BODY_SEGMENTS.index("pelvis")])
     root = root_from_feet(sk, q_seg, stance[0], stance[1], rate_hz=rate)
     pose = forward_kinematics(sk, q_seg, root)
 
