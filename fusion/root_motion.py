@@ -134,8 +134,8 @@ def detect_support(gyr_l, acc_l, gyr_r, acc_r, rate_hz: float, params: StancePar
     Why: a foot that turns on its ball or rolls over its heel has an angular rate well above
     the zero-velocity test's limit while it carries the body; with no foot flagged the root
     coasts on its last velocity. On the virtual suit with CMU 131_01 (seeds 0-3) the calmer-foot
-    rule took the root drift from 0.29-0.34 m to 0.16-0.17 m and the worst foot sliding from
-    5.4-6.0 to 1.7 cm (``docs/skeleton.md``).
+    rule took the root drift from 0.29-0.34 m to 0.165-0.182 m and the worst foot sliding
+    from 5.4-6.0 to 1.5-1.7 cm (``docs/skeleton.md``).
     """
     st_l = detect_stance(gyr_l, acc_l, rate_hz, params)
     st_r = detect_stance(gyr_r, acc_r, rate_hz, params)
