@@ -137,6 +137,11 @@ class ViewFeed:
                  recentre_m: float | None = 1.5, figure_spacing_m: float = 1.0, process: bool = False):
         # 30 scene updates/s: each costs ~2 ms of Python; in the server's process at 60/s the soak
         # (3 suits x 40 nodes) measured p99 pose latency 5.4-12 ms, at 30/s 3.6 ms
+        from backend import view_process
+
+        if process and not view_process.supported():
+            log.info("this platform cannot run the 3D view in a process of its own: drawing it in the server's")
+            process = False
         self.process = process
         self.figure_spacing_m = figure_spacing_m
         if process:

@@ -39,7 +39,7 @@ from types import SimpleNamespace
 
 log = logging.getLogger("imucap.view")
 
-__all__ = ["ViewProcess", "main"]
+__all__ = ["ViewProcess", "main", "supported"]
 
 #: largest message either way, bytes (a pose of 60 segments pickles to ~4 kB)
 MAX_MESSAGE = 1 << 16
@@ -85,7 +85,7 @@ class ViewProcess:
         """Spawn the child and wait until its viser listens (blocking: run it in an executor)."""
         if self._proc is not None:
             raise RuntimeError("the view process is already running")
-        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        ours, theirs = _socket_pair()
         try:
             cmd = [sys.executable, "-m", "backend.view_process", "--fd", str(theirs.fileno()),
                    "--config", json.dumps(self.config)]
@@ -206,6 +206,24 @@ class ViewProcess:
                     self._child_stats = msg[1]
 
 
+def supported() -> bool:
+    """Whether this platform can run the view in a child process (Unix socket pairs and
+    ``pass_fds``; not on Windows, where ``imucap serve`` draws the view in its own process)."""
+    return os.name == "posix" and hasattr(socket, "AF_UNIX")
+
+
+def _socket_pair() -> tuple[socket.socket, socket.socket]:
+    """A private pair of message sockets: ``SOCK_SEQPACKET`` where the platform has it (Linux:
+    the child sees the server's end close), else ``SOCK_DGRAM`` (macOS: the child notices a
+    closed or vanished server from its failing sends and its parent process id)."""
+    if not supported():
+        raise RuntimeError("the 3D view's own process needs Unix sockets; use ViewFeed(process=False)")
+    try:
+        return socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    except (AttributeError, OSError):
+        return socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+
+
 def _repo_root() -> str:
     """The folder holding ``backend/`` (the child imports it as the server does)."""
     return os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -250,8 +268,8 @@ def _child(sock: socket.socket, config: dict) -> int:
                     _, want, actor, segments, parents, q, joints, root = msg
                     feed.on_pose(SimpleNamespace(source=want, actor=actor, segments=segments, parents=parents,
                                                  q_world_segment=q, p_world_joint=joints, p_world_root=root), want)
-    except (BrokenPipeError, ConnectionResetError):
-        return 0
+    except (BrokenPipeError, ConnectionResetError, ConnectionRefusedError):
+        return 0  # the server closed its end
     finally:
         viewer.stop()
 

@@ -48,8 +48,16 @@ def _alive(pid: int) -> bool:
         return f.read().rsplit(")", 1)[1].split()[0] != "Z"
 
 
-@pytest.fixture
-def view():
+@pytest.fixture(params=["seqpacket", "dgram"])
+def view(request, monkeypatch):
+    """The child on Linux's SOCK_SEQPACKET pair, and on the SOCK_DGRAM pair that platforms
+    without it (macOS) get."""
+    import socket
+
+    import backend.view_process as vp
+
+    if request.param == "dgram":
+        monkeypatch.setattr(vp, "_socket_pair", lambda: socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM))
     v = ViewProcess(height_m=1.75, hands=True, max_rate_hz=60.0).start()
     try:
         yield v
