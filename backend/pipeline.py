@@ -103,6 +103,13 @@ class LatencyMeter:
                                 "max_ms": round(1e3 * self.max_s, 3)}}
 
 
+def _gateway_id(actor) -> int:
+    """``actor`` as a gateway id (0..65535); ValueError otherwise."""
+    if isinstance(actor, bool) or not isinstance(actor, (int, np.integer)) or not 0 <= actor <= 0xFFFF:
+        raise ValueError(f"an actor is its suit's gateway id, an integer 0..65535; got {actor!r}")
+    return int(actor)
+
+
 class _Slot:
     __slots__ = ("gateway_id", "node", "segment", "rate_hz")
 
@@ -123,12 +130,16 @@ class LivePipeline:
     method : str
         Orientation method (``fusion.orientation.METHODS``).
     calibration : CalibrationResult, optional
-        Applied per node by segment name, to every actor's nodes; nodes it does not cover are
-        used uncorrected.
+        The default calibration: applied per node by segment name to the nodes of every actor
+        that has no calibration of its own; nodes it does not cover are used uncorrected.
+    actor_calibrations : dict, optional
+        ``{gateway id: CalibrationResult}``: an actor's own calibration (its suit's mountings),
+        applied to that actor's nodes instead of the default (see :meth:`set_calibration`).
     """
 
     def __init__(self, hub: PoseHub, configs: Callable[[], dict], *, method: str = "imucap",
-                 height_m: float = 1.75, calibration: CalibrationResult | None = None, source: str = "live"):
+                 height_m: float = 1.75, calibration: CalibrationResult | None = None,
+                 actor_calibrations: dict[int, CalibrationResult] | None = None, source: str = "live"):
         self.hub = hub
         self.configs = configs
         self.method = method
@@ -151,7 +162,10 @@ class LivePipeline:
         # linear map of q_world_sensor: _segment_map @ q_world_sensor (4 x 4)
         self._segment_map = np.zeros((0, 4, 4))
         self._rate_hz = np.zeros(0)
-        self.calibration = calibration
+        self.calibration = calibration  # the default
+        self._actor_calibrations: dict[int, CalibrationResult] = {}
+        for actor, cal in (actor_calibrations or {}).items():
+            self._actor_calibrations[_gateway_id(actor)] = cal
         self.actors: dict[int, Actor] = {}  # by gateway id, in order of first delivery
         self.poses = 0
         self._nan_samples = 0
@@ -166,18 +180,43 @@ class LivePipeline:
         return self._params
 
     # ---- calibration -----------------------------------------------------------------------
-    def set_calibration(self, calibration: CalibrationResult | None) -> None:
-        """Apply ``calibration`` from the next sample on (None: uncorrected)."""
-        self.calibration = calibration
-        for i in range(len(self._slots)):
-            self._apply_calibration(i)
+    def set_calibration(self, calibration: CalibrationResult | None, actor: int | None = None) -> None:
+        """Apply ``calibration`` from the next sample on.
 
-    def calibrated_segments(self) -> set[str]:
-        return set() if self.calibration is None else set(self.calibration.segments)
+        ``actor=None``: the default, for every actor without a calibration of its own (None:
+        uncorrected). ``actor=k`` (a gateway id): actor ``k``'s own, whatever the default says
+        (None: drop it, so that actor falls back to the default). Suits whose sensors are mounted
+        differently need one calibration each, as in Xsens MVN or Rokoko Studio.
+        """
+        if actor is None:
+            self.calibration = calibration
+        else:
+            actor = _gateway_id(actor)
+            if calibration is None:
+                self._actor_calibrations.pop(actor, None)
+            else:
+                self._actor_calibrations[actor] = calibration
+        for i, s in enumerate(self._slots):
+            if actor is None or s.gateway_id == actor:
+                self._apply_calibration(i)
+
+    @property
+    def actor_calibrations(self) -> dict[int, CalibrationResult]:
+        """The actors' own calibrations, ``{gateway id: CalibrationResult}`` (a copy)."""
+        return dict(self._actor_calibrations)
+
+    def calibration_of(self, actor: int) -> CalibrationResult | None:
+        """The calibration in force for ``actor``'s nodes: its own, else the default."""
+        return self._actor_calibrations.get(actor, self.calibration)
+
+    def calibrated_segments(self, actor: int | None = None) -> set[str]:
+        """The segments the calibration of ``actor`` (None: the default) covers."""
+        cal = self.calibration if actor is None else self.calibration_of(actor)
+        return set() if cal is None else set(cal.segments)
 
     def _apply_calibration(self, i: int) -> None:
         seg = self._slots[i].segment
-        cal = self.calibration
+        cal = self.calibration_of(self._slots[i].gateway_id)
         self._bias[i], self._hard[i] = 0.0, 0.0
         self._soft[i] = np.eye(3)
         q_ref = q_mount = qt.IDENTITY
@@ -264,10 +303,10 @@ class LivePipeline:
     def nodes(self) -> list[dict]:
         """Per node: gateway (its actor), node id, segment, whether it drives its actor's figure and
         is calibrated."""
-        cal = self.calibrated_segments()
+        cal = {gw: self.calibrated_segments(gw) for gw in self._slot_of}
         used = {int(i) for a in self.actors.values() for i in a.rig_slots}
         return [{"gateway_id": s.gateway_id, "node": s.node, "segment": s.segment, "in_skeleton": i in used,
-                 "calibrated": s.segment in cal} for i, s in enumerate(self._slots)]
+                 "calibrated": s.segment in cal[s.gateway_id]} for i, s in enumerate(self._slots)]
 
     def q_world_sensor(self) -> dict[str, np.ndarray]:
         """Current filter output by segment name (copies)."""
