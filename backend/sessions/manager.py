@@ -1,6 +1,7 @@
 """Starting and stopping the one capture that may run at a time (a recording, or the
-calibration wizard's capture): a session folder, the calibration in force, the recorder on the
-ingest's raw packets, and the session's metadata."""
+calibration wizard's capture): a session folder, the calibrations in force (the default and
+every actor's own, :mod:`backend.sessions.calibrations`), the recorder on the ingest's raw
+packets, and the session's metadata."""
 
 from __future__ import annotations
 
@@ -14,8 +15,9 @@ import numpy as np
 from backend.ingest.hub import Ingest
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket
 from backend.protocol import MsgType
+from backend.sessions.calibrations import write_calibrations
 from backend.sessions.recorder import Recorder, RecorderError
-from backend.sessions.store import RAW_NAME, SessionStore, write_json_atomic
+from backend.sessions.store import RAW_NAME, SessionStore
 
 __all__ = ["CaptureManager", "CaptureBusy", "FILTER_STATE_NAME"]
 
@@ -85,10 +87,9 @@ class CaptureManager:
             raise RecorderError(exc.errno, describe_os_error(exc)) from exc
         sid = meta["id"]
         folder = self.store.folder(sid)
-        cal = self.pipeline.calibration
+        cal, own = self.pipeline.calibration, self.pipeline.actor_calibrations
         try:
-            if cal is not None:
-                write_json_atomic(folder / "calibration.json", cal.to_dict())
+            write_calibrations(folder, cal, own)
             rec = Recorder(folder / RAW_NAME, flush_s=self.flush_s, on_error=lambda msg: self._on_error(sid, msg))
             await rec.start()
             now = time.time()
@@ -104,7 +105,8 @@ class CaptureManager:
         self.ingest.add_raw_listener(rec.write)
         self.session_id, self.kind, self.recorder = sid, kind, rec
         self._ckpt_task = asyncio.get_running_loop().create_task(self._checkpoints(folder, rec, time.time()))
-        return self.store.update(sid, state=state, started=time.time(), calibration_in_force=cal is not None)
+        return self.store.update(sid, state=state, started=time.time(), calibration_in_force=cal is not None,
+                                 calibration_actors=sorted(own))
 
     async def _checkpoints(self, folder, rec, t_start: float) -> None:
         """Every few seconds, the live filters' state and the receive time it belongs to, so a

@@ -30,8 +30,11 @@ WARMUP_S = 3.0
 class Playback:
     def __init__(self, hub: PoseHub, session_id: str, raw_path: Path, *, method: str, calibration, height_m: float,
                  speed: float = 1.0, position_s: float = 0.0, loop: bool = False, filter_state: dict | None = None,
-                 checkpoints: list | None = None):
+                 checkpoints: list | None = None, actor_calibrations: dict | None = None):
+        """``calibration``: the recording's default; ``actor_calibrations``: ``{gateway id:
+        CalibrationResult}``, the actors' own (as live, :class:`~backend.pipeline.LivePipeline`)."""
         self.hub, self.session_id = hub, session_id
+        self.actor_calibrations = dict(actor_calibrations or {})
         self.filter_state = filter_state
         self.checkpoints = sorted(checkpoints or [], key=lambda c: c[0])  # [(position_s, filter state)]
         self.method, self.calibration, self.height_m = method, calibration, height_m
@@ -95,7 +98,8 @@ class Playback:
         """
         ingest = Ingest()
         pipeline = LivePipeline(PoseHub(), ingest.configs, method=self.method, height_m=self.height_m,
-                                calibration=self.calibration, source="playback")
+                                calibration=self.calibration, actor_calibrations=self.actor_calibrations,
+                                source="playback")
         ingest.add_sample_listener(pipeline.on_samples)
         i = int(np.searchsorted(self.rel, pos, side="left"))
         j = int(np.searchsorted(self.rel, pos - WARMUP_S, side="left"))

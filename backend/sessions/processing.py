@@ -1,11 +1,12 @@
 """Offline processing of a recorded session: raw file -> the same ingest -> per-node samples ->
 batch fusion -> calibration -> skeleton frames on a common time grid (for CSV and BVH).
 
-Fused poses are never stored; they are recomputed from the raw data, the calibration saved
+Fused poses are never stored; they are recomputed from the raw data, the calibrations saved
 with the session and its fusion settings (a derived session may carry other ones).
 
 A recording of several suits holds several actors (one per gateway, :mod:`backend.actor`):
-each is processed on its own, on its own gateway's clock (:func:`process_nodes` with ``actor``).
+each is processed on its own, on its own gateway's clock and with its own calibration when
+the session holds one, else the default (:func:`process_nodes` with ``actor``).
 """
 
 from __future__ import annotations
@@ -122,15 +123,17 @@ def actors_of(nodes: list[NodeSamples]) -> tuple[int, ...]:
 
 
 def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method: str = "imucap",
-                  calibration: CalibrationResult | None = None, height_m: float = 1.75,
+                  calibration: CalibrationResult | None = None,
+                  actor_calibrations: dict[int, CalibrationResult] | None = None, height_m: float = 1.75,
                   filter_state: dict | None = None) -> Processed:
     """Everything the exports need, for one actor of a recording's nodes (:func:`read_samples`).
     ValueError if the recording holds no samples, :class:`UnknownActor` if it holds no actor
     ``actor``.
 
-    ``actor``: the actor's gateway id; None, the lowest. ``filter_state``: the live filters'
-    state when the recording started (:meth:`backend.pipeline.LivePipeline.filter_state`), to
-    continue from.
+    ``actor``: the actor's gateway id; None, the lowest. ``calibration``: the default, for an
+    actor without one of its own in ``actor_calibrations`` (``{gateway id: CalibrationResult}``).
+    ``filter_state``: the live filters' state when the recording started
+    (:meth:`backend.pipeline.LivePipeline.filter_state`), to continue from.
     """
     actors = actors_of(nodes)
     if not actors:
@@ -140,6 +143,7 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
     elif actor not in actors:
         raise UnknownActor(f"the recording has no actor {actor}; its actors (gateway ids): "
                            f"{', '.join(map(str, actors))}")
+    calibration = (actor_calibrations or {}).get(actor, calibration)
     used = {}
     for ns in nodes:
         if ns.gateway_id == actor and ns.segment is not None and ns.segment not in used and len(ns.t) >= 2:
