@@ -56,28 +56,41 @@ class ServerContext:
     sources: list = field(default_factory=list)
     suit_runner: object = None
     udp_address: tuple | None = None
-    calibration_source: str | None = None
+    calibration_source: str | None = None  # where the default calibration came from
+    actor_calibration_sources: dict = field(default_factory=dict)  # gateway id -> where its own came from
     viewer: object = None
 
-    def save_current_calibration(self, cal, source: str) -> None:
+    def save_current_calibration(self) -> None:
+        """Write the calibrations in force (the default and every actor's own, with where they
+        came from) to ``calibration_current.json``, so a restart puts them back in force."""
         from backend.sessions.store import write_json_atomic
 
-        write_json_atomic(self.store.root / CURRENT_CALIBRATION, {"source": source, "calibration": cal.to_dict()})
-        self.calibration_source = source
+        p = self.pipeline
+        write_json_atomic(self.store.root / CURRENT_CALIBRATION, {
+            "source": self.calibration_source,
+            "calibration": None if p.calibration is None else p.calibration.to_dict(),
+            "actors": {str(a): {"source": self.actor_calibration_sources.get(a), "calibration": c.to_dict()}
+                       for a, c in sorted(p.actor_calibrations.items())}})
 
 
-def _load_current_calibration(root: Path):
+def _load_current_calibration(root: Path) -> tuple:
+    """``(default, its source, {gateway id: (own calibration, its source)})`` from
+    ``calibration_current.json``; nothing if it is missing or unreadable (logged). A file from
+    before calibrations were per actor has no ``actors``: the default only."""
     from fusion.calibration import CalibrationResult
 
     p = root / CURRENT_CALIBRATION
     if not p.is_file():
-        return None, None
+        return None, None, {}
     try:
         d = json.loads(p.read_text())
-        return CalibrationResult.from_dict(d["calibration"]), d.get("source", "saved")
-    except (OSError, ValueError, KeyError) as exc:
+        cal = None if d["calibration"] is None else CalibrationResult.from_dict(d["calibration"])
+        actors = {int(a): (CalibrationResult.from_dict(e["calibration"]), e.get("source") or "saved")
+                  for a, e in d.get("actors", {}).items()}
+        return cal, d.get("source") or ("saved" if cal is not None else None), actors
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         log.warning("ignoring unreadable %s: %s", p, exc)
-        return None, None
+        return None, None, {}
 
 
 def _demo_suit(settings: Settings):
@@ -104,15 +117,18 @@ async def lifespan(app: FastAPI):
     await asyncio.get_running_loop().run_in_executor(None, warm_up, s.method)
     ctx.poses = PoseHub()
     ctx.ingest = Ingest(IngestParams(timing=TimingParams(jitter_buffer_s=s.jitter_buffer_ms / 1000.0)))
-    cal, cal_source = _load_current_calibration(ctx.store.root)
+    cal, cal_source, own = _load_current_calibration(ctx.store.root)
     suit = None
     if s.demo:
         suit = await asyncio.get_running_loop().run_in_executor(None, _demo_suit, s)
-        # the demo suit's mountings are known: use them unless the wizard produced a calibration
+        # the demo suit's mountings are known: they are in force (no saved calibration is) until
+        # the wizard produces one
         cal = CalibrationResult.identity(suit.motion.segments).replace(q_segment_sensor=suit.motion.q_segment_sensor)
-        cal_source = "demo: the virtual suit's known sensor mountings"
+        cal_source, own = "demo: the virtual suit's known sensor mountings", {}
     ctx.calibration_source = cal_source
-    ctx.pipeline = LivePipeline(ctx.poses, ctx.ingest.configs, method=s.method, height_m=s.height_m, calibration=cal)
+    ctx.actor_calibration_sources = {a: src for a, (_, src) in own.items()}
+    ctx.pipeline = LivePipeline(ctx.poses, ctx.ingest.configs, method=s.method, height_m=s.height_m, calibration=cal,
+                                actor_calibrations={a: c for a, (c, _) in own.items()})
     ctx.ingest.add_sample_listener(ctx.pipeline.on_samples)
     ctx.wizard = CalibrationWizard()
     ctx.ingest.add_sample_listener(ctx.wizard.on_samples)

@@ -112,21 +112,60 @@ async def result(ctx: Ctx) -> dict:
 
 @router.post("/accept")
 async def accept(ctx: Ctx) -> dict:
+    """Apply the result to the wizard's actor and save it (with the session, and as in force).
+
+    It also becomes the default (every actor without a calibration of its own) when there is no
+    default yet or no other actor is on the server, so a single suit, and the demo, calibrate the
+    server as a whole. ``default`` in the answer says whether it did.
+    """
+    from backend.sessions.calibrations import actor_file_name
     from backend.sessions.store import write_json_atomic
 
     w = ctx.wizard
     if w.result is None:
         raise HTTPException(409, "there is no result to accept: compute it first (POST /api/calibration/result)")
-    cal, sid = w.result, w.session_id
-    ctx.pipeline.set_calibration(cal)
+    cal, sid, actor = w.result, w.session_id, w.actor  # actor: given at start, else the first suit that sent
+    source = f"calibration session {sid}"
+    as_default = actor is None or ctx.pipeline.calibration is None or not set(ctx.pipeline.actors) - {actor}
+    if actor is not None:
+        ctx.pipeline.set_calibration(cal, actor=actor)
+        ctx.actor_calibration_sources[actor] = source
+    if as_default:
+        ctx.pipeline.set_calibration(cal)
+        ctx.calibration_source = source
     if ctx.capture.session_id == sid:
         await ctx.capture.stop(sid)
-    write_json_atomic(ctx.store.folder(sid) / "calibration.json", cal.to_dict())
-    ctx.store.update(sid, result_quality=cal.to_dict()["quality"], accepted=True,
-                     steps=_jsonable(w.status()["steps"]))
-    ctx.save_current_calibration(cal, f"calibration session {sid}")
+    folder = ctx.store.folder(sid)
+    write_json_atomic(folder / "calibration.json", cal.to_dict())  # the session's result
+    if actor is not None:  # its own exports and playback use it for the calibrated actor
+        write_json_atomic(folder / actor_file_name(actor), cal.to_dict())
+    ctx.store.update(sid, result_quality=cal.to_dict()["quality"], accepted=True, actor=actor,
+                     accepted_as_default=as_default, steps=_jsonable(w.status()["steps"]))
+    ctx.save_current_calibration()
     w.state = "accepted"
-    return w.status()
+    return {**w.status(), "default": as_default}
+
+
+@router.delete("/actors/{actor}")
+async def drop_actor_calibration(actor: int, ctx: Ctx) -> dict:
+    """Drop an actor's own calibration: its nodes fall back to the default from the next sample on."""
+    own = ctx.pipeline.actor_calibrations
+    if actor not in own:
+        have = ", ".join(map(str, sorted(own))) or "none"
+        raise HTTPException(404, f"actor {actor} has no calibration of its own (actors with one: {have}); "
+                                 f"GET /api/health -> calibration.actors lists them")
+    ctx.pipeline.set_calibration(None, actor=actor)
+    ctx.actor_calibration_sources.pop(actor, None)
+    ctx.save_current_calibration()
+    return calibration_summary(ctx)
+
+
+def calibration_summary(ctx) -> dict:
+    """The calibrations in force: ``in_force`` (a default), its ``source``, ``actors`` (gateway ids
+    with a calibration of their own) and ``actor_sources`` (gateway id -> where it came from)."""
+    own = sorted(ctx.pipeline.actor_calibrations)
+    return {"in_force": ctx.pipeline.calibration is not None, "source": ctx.calibration_source, "actors": own,
+            "actor_sources": {str(a): ctx.actor_calibration_sources.get(a) for a in own}}
 
 
 @router.post("/redo")

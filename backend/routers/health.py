@@ -18,6 +18,7 @@ router = APIRouter(prefix="/api", tags=["health"])
 @router.get("/health")
 async def health(ctx: Ctx) -> dict:
     from backend import __version__
+    from backend.routers.calibration import calibration_summary
 
     ing = ctx.ingest.stats.snapshot()
     ing.pop("nodes", None)
@@ -31,7 +32,7 @@ async def health(ctx: Ctx) -> dict:
         "ingest": ing,
         "pipeline": ctx.pipeline.stats(),
         "pose_subscribers": ctx.poses.n_subscribers,
-        "calibration": {"in_force": ctx.pipeline.calibration is not None, "source": ctx.calibration_source},
+        "calibration": calibration_summary(ctx),
         "capture": ctx.capture.status(),
         "playback": None if ctx.playback is None else ctx.playback.status(),
         "view": ctx.viewer.stats() if ctx.viewer is not None and hasattr(ctx.viewer, "stats") else None,

@@ -21,12 +21,12 @@ router = APIRouter(prefix="/api", tags=["live"])
 
 
 def _status(ctx) -> dict:
+    from backend.routers.calibration import calibration_summary
     from backend.routers.nodes import node_list
 
     return {"type": "status", "time": time.time(), "nodes": node_list(ctx), "capture": ctx.capture.status(),
             "playback": None if ctx.playback is None else ctx.playback.status(),
-            "calibration": {"in_force": ctx.pipeline.calibration is not None, "source": ctx.calibration_source,
-                            "wizard": ctx.wizard.state},
+            "calibration": {**calibration_summary(ctx), "wizard": ctx.wizard.state},
             "latency": ctx.pipeline.latency.summary()}
 
 

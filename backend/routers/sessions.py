@@ -14,8 +14,9 @@ from fastapi import APIRouter, HTTPException, Query, Response
 from pydantic import BaseModel, Field
 
 from backend.deps import Ctx
+from backend.sessions.calibrations import write_calibrations
 from backend.sessions.names import safe_filename
-from backend.sessions.store import RAW_NAME, SessionNotFound, write_json_atomic
+from backend.sessions.store import RAW_NAME, SessionNotFound
 
 router = APIRouter(prefix="/api", tags=["sessions"])
 
@@ -31,7 +32,8 @@ class SessionCreate(BaseModel):
 class Reprocess(BaseModel):
     method: str = Field("imucap", description="orientation method")
     name: str | None = Field(None, max_length=1000)
-    calibration_session: str | None = Field(None, description="take the calibration of this calibration session")
+    calibration_session: str | None = Field(None, description="take the calibration of this calibration session "
+                                            "(for the actor it calibrated)")
 
 
 class Marker(BaseModel):
@@ -57,13 +59,16 @@ def _meta(ctx, sid: str) -> dict:
     return meta
 
 
-def _calibration(ctx, sid: str):
-    from fusion.calibration import CalibrationResult
+def _calibrations(ctx, sid: str) -> tuple:
+    """``(default or None, {gateway id: own calibration})`` saved with session ``sid``; an
+    unreadable one is a 409 that names the file."""
+    from backend.sessions.calibrations import read_calibrations
 
-    p = ctx.store.folder(sid) / "calibration.json"
-    if not p.is_file():
-        return None
-    return CalibrationResult.from_dict(json.loads(p.read_text()))
+    try:
+        return read_calibrations(ctx.store.folder(sid))
+    except ValueError as exc:
+        raise HTTPException(409, f"{exc}: fix or delete the file, or reprocess the session with "
+                                 f"another calibration") from None
 
 
 @router.post("/sessions", status_code=201)
@@ -160,7 +165,8 @@ def _processed(ctx, sid: str, meta: dict, actor: int | None, *, every_actor: boo
     if not raw.is_file():
         raise HTTPException(409, "this session has no raw data")
     fusion = meta.get("fusion", {})
-    settings = {"method": fusion.get("method", "imucap"), "calibration": _calibration(ctx, sid),
+    default, own = _calibrations(ctx, sid)
+    settings = {"method": fusion.get("method", "imucap"), "calibration": default, "actor_calibrations": own,
                 "height_m": float(fusion.get("height_m", 1.75)), "filter_state": _filter_state(ctx, sid)}
     nodes, _ = read_samples(raw)
     try:
@@ -226,7 +232,8 @@ def download(sid: str, fmt: str, ctx: Ctx,
 
 _README = """imucap session export
 - *.imucraw: the raw packets as received (format in docs/api.md; replay with imucap)
-- *.json: metadata (name, times, nodes, rates, software, fusion settings) and the calibration in force
+- *.json: metadata (name, times, nodes, rates, software, fusion settings), the calibration in force
+  (the default) and each actor's own ("calibration_actors", by gateway id)
 - *.csv: one row per frame: t (s), root position (m, ENU z up), per segment q_world_segment (wxyz),
   joint angles (rad; docs/joint_angles.md)
 - *_samples.csv: every node sample as received, in SI units (rad/s, m/s^2, uT)
@@ -236,9 +243,9 @@ _README = """imucap session export
 
 
 def _json_meta(ctx, sid: str, meta: dict) -> str:
-    d = {"session": meta}
-    p = ctx.store.folder(sid) / "calibration.json"
-    d["calibration"] = json.loads(p.read_text()) if p.is_file() else None
+    default, own = _calibrations(ctx, sid)
+    d = {"session": meta, "calibration": None if default is None else default.to_dict(),
+         "calibration_actors": {str(a): c.to_dict() for a, c in sorted(own.items())}}
     return json.dumps(d, indent=1)
 
 
@@ -287,25 +294,32 @@ def reprocess(sid: str, body: Reprocess, ctx: Ctx) -> dict:
     if ctx.capture.session_id == sid:
         raise HTTPException(409, "the session is still recording: stop it first")
     cal_src = sid
+    default, own = _calibrations(ctx, sid)
     if body.calibration_session is not None:
         cmeta = _meta(ctx, body.calibration_session)
-        if not (ctx.store.folder(body.calibration_session) / "calibration.json").is_file():
+        result, _ = _calibrations(ctx, body.calibration_session)
+        if result is None:
             raise HTTPException(409, f"session {body.calibration_session} holds no calibration "
                                      f"(kind {cmeta['kind']}); accept a calibration first")
         cal_src = body.calibration_session
+        # the result is the calibrated actor's own (a calibration session from before calibrations
+        # were per actor names none: the default); the default too if the session has none, as accept
+        if cmeta.get("actor") is not None:
+            own[int(cmeta["actor"])] = result
+        if cmeta.get("actor") is None or default is None:
+            default = result
     fusion = {**meta.get("fusion", {}), "method": body.method}
     new = ctx.store.create("derived", body.name or f"{meta['name']} ({body.method})", parent=sid,
                            nodes=meta.get("nodes", []), fusion=fusion, duration_s=meta.get("duration_s"),
-                           calibration_from=cal_src, started=meta.get("started"), stopped=meta.get("stopped"))
+                           calibration_from=cal_src, started=meta.get("started"), stopped=meta.get("stopped"),
+                           calibration_in_force=default is not None, calibration_actors=sorted(own))
     dst = ctx.store.folder(new["id"])
     src_raw = ctx.store.raw_path(sid)
     try:
         os.link(src_raw, dst / RAW_NAME)
     except OSError:
         shutil.copyfile(src_raw, dst / RAW_NAME)
-    cal_file = ctx.store.folder(cal_src) / "calibration.json"
-    if cal_file.is_file():
-        write_json_atomic(dst / "calibration.json", json.loads(cal_file.read_text()))
+    write_calibrations(dst, default, own)
     ctx.store.refresh_index(new["id"])
     return _meta(ctx, new["id"])
 
@@ -325,10 +339,12 @@ async def start_playback(sid: str, body: PlaybackStart, ctx: Ctx) -> dict:
         ctx.playback = None
     fusion = meta.get("fusion", {})
     filter_state = _filter_state(ctx, sid)
+    default, own = _calibrations(ctx, sid)
     try:
-        pb = Playback(ctx.poses, sid, raw, method=fusion.get("method", "imucap"), calibration=_calibration(ctx, sid),
-                      height_m=float(fusion.get("height_m", 1.75)), speed=body.speed, position_s=body.position_s,
-                      loop=body.loop, filter_state=filter_state, checkpoints=_checkpoints(ctx, sid))
+        pb = Playback(ctx.poses, sid, raw, method=fusion.get("method", "imucap"), calibration=default,
+                      actor_calibrations=own, height_m=float(fusion.get("height_m", 1.75)), speed=body.speed,
+                      position_s=body.position_s, loop=body.loop, filter_state=filter_state,
+                      checkpoints=_checkpoints(ctx, sid))
     except ValueError as exc:
         raise HTTPException(409, str(exc)) from None
     await pb.start()
