@@ -42,3 +42,21 @@ def suits_sharing_mountings(gateways, **params):
                          rng=np.random.default_rng(1))
     suits = [VirtualSuit(motion, SuitParams(gateway_id=g, seed=g, loop=True, jitter_s=0.0, **params)) for g in gateways]
     return suits, CalibrationResult.identity(motion.segments).replace(q_segment_sensor=motion.q_segment_sensor)
+
+
+def suits_with_own_mountings(gateways, **params):
+    """Looping virtual suits on the shipped walk, one per gateway id, each with sensor mountings
+    of its own (drawn from the gateway id; ids 1-3 differ by 40-170 deg per node), and each
+    suit's calibration (its mountings known): ``(suits, {gateway id: calibration})``."""
+    from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+    from fusion.bvh import parse_bvh
+    from fusion.calibration import CalibrationResult
+    from fusion.motion_imu import MotionImuParams, suit_motion
+
+    bvh = parse_bvh(DEMO_MOTION.read_text())
+    suits, cals = [], {}
+    for g in gateways:
+        motion = suit_motion(bvh, MotionImuParams(rate_hz=100, loop=True), rng=np.random.default_rng(g))
+        suits.append(VirtualSuit(motion, SuitParams(gateway_id=g, seed=g, loop=True, jitter_s=0.0, **params)))
+        cals[g] = CalibrationResult.identity(motion.segments).replace(q_segment_sensor=motion.q_segment_sensor)
+    return suits, cals

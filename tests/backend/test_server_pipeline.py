@@ -91,6 +91,65 @@ def test_three_suits_are_three_actors_on_their_own_clocks():
     assert [(a["actor"], a["segments"]) for a in pipe.stats()["actors"]] == [(1, 40), (2, 40), (3, 40)]
 
 
+def _segment_errors_deg(poses, suit, ticks) -> np.ndarray:
+    """Per pose of ``suit``'s actor whose newest sample is one of ``ticks`` (a range of suit ticks),
+    the angle between each segment's orientation and the suit's truth, deg ``(P, 15)``."""
+    m = suit.motion
+    ps = [p for p in poses if p.actor == suit.params.gateway_id]
+    idx = [ps[0].segments.index(seg) for seg in m.segments]
+    out = []
+    for p in ps:
+        k = int(round((p.t - suit.gateway_t0_us * 1e-6) * suit.params.rate_hz))  # jitter-free suits: exact
+        if k in ticks:
+            out.append(np.rad2deg(qt.angle_between(p.q_world_segment[idx], m.q_world_segment[k % m.n_samples])))
+    return np.array(out)
+
+
+def test_two_suits_mounted_differently_each_follow_their_own_calibration():
+    """Two suits whose sensors are mounted differently (gateways 1 and 2, 40-170 deg apart per
+    node) into one pipeline whose default calibration is suit 1's. With that one calibration for
+    every actor (the behaviour before per-actor calibrations) actor 2's segments are off by
+    about 130 deg; with actor 2's own calibration both figures follow their suits within a few
+    degrees; dropping actor 2's own makes it fall back to the default (wrong again)."""
+    from tests.backend.conftest import suits_with_own_mountings
+
+    suits, cals = suits_with_own_mountings((1, 2))
+    packets = list(heapq.merge(*[s.packets(duration_s=6.0) for s in suits]))
+    runs = {}
+    for name in ("one calibration", "per actor"):
+        ing, hub = Ingest(), PoseHub()
+        pipe = LivePipeline(hub, ing.configs, calibration=cals[1])
+        if name == "per actor":
+            pipe.set_calibration(cals[2], actor=2)  # before the actor's first sample
+        ing.add_sample_listener(pipe.on_samples)
+        poses = []
+        hub.subscribe(poses.append)
+        runs[name] = (ing, pipe, poses)
+    for pkt in packets:
+        if pkt.send_time >= 4.0 and runs["per actor"][1].actor_calibrations:
+            runs["per actor"][1].set_calibration(None, actor=2)  # from 4 s on: back to the default
+        for ing, _, _ in runs.values():
+            ing.feed_datagram(pkt.payload)
+    for ing, _, _ in runs.values():
+        ing.flush(force=True)
+    converged, dropped = range(200, 400), range(420, 600)  # ticks: 2-4 s, and after the drop
+    med = {name: {g: float(np.median(_segment_errors_deg(poses, suits[g - 1], converged))) for g in (1, 2)}
+           for name, (_, _, poses) in runs.items()}
+    after_drop = float(np.median(_segment_errors_deg(runs["per actor"][2], suits[1], dropped)))
+    print("segment orientation error, median deg:", med, "actor 2 after dropping its own:", round(after_drop, 1))
+    assert med["one calibration"][1] < 10 and med["one calibration"][2] > 60  # one for all: actor 2 wrong
+    assert med["per actor"][1] < 10 and med["per actor"][2] < 10  # each its own: both right
+    assert after_drop > 60
+    pipe = runs["per actor"][1]
+    assert pipe.actor_calibrations == {} and pipe.calibration_of(2) is cals[1] is pipe.calibration
+    pipe.set_calibration(cals[2], actor=2)
+    assert pipe.calibration_of(2) is cals[2] and pipe.calibration_of(1) is cals[1]
+    assert all(n["calibrated"] for n in pipe.nodes()) and len(pipe.nodes()) == 30
+    for bad in (-1, 70000, "2", 2.5):
+        with pytest.raises(ValueError, match="gateway id"):
+            pipe.set_calibration(cals[2], actor=bad)
+
+
 def test_a_long_gap_does_not_carry_the_coasting_root_away():
     """A root that coasts (no foot standing) across a long gap between two poses (a silent suit,
     a clock jump) moves at most MAX_STEP_S at its last speed."""
