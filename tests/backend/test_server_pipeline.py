@@ -305,16 +305,20 @@ def test_calibration_wizard_over_http(tmp_path):
         assert np.allclose(res.gyro_bias, 0.01, atol=0.003)
         r = c.post("/api/calibration/accept")
         assert r.status_code == 200 and r.json()["state"] == "accepted"
+        assert r.json()["actor"] == 1 and r.json()["default"]  # the first suit that sent; the only one
         h = c.get("/api/health").json()
         assert h["calibration"]["in_force"] and h["calibration"]["source"].startswith("calibration session")
+        assert h["calibration"]["actors"] == [1] and ctx.pipeline.calibration_of(1) is ctx.pipeline.calibration
         sess = [s for s in c.get("/api/sessions").json() if s["kind"] == "calibration"]
         assert len(sess) == 2 and sess[0]["accepted"] and sess[0]["state"] == "complete"
         assert not sess[1]["accepted"]  # the cancelled one
         assert sess[0]["steps"]["npose"]["state"] == "done" and sess[0]["steps"]["still"]["quality"]
         assert (tmp_path / "s" / sess[0]["id"] / "calibration.json").is_file()
-    # a restart keeps the accepted calibration
+    # a restart keeps the accepted calibration (the default and actor 1's own)
     with TestClient(create_app(Settings(sessions_dir=tmp_path / "s", udp_port=0, port=0))) as c:
-        assert c.get("/api/health").json()["calibration"]["in_force"]
+        h = c.get("/api/health").json()["calibration"]
+        assert h["in_force"] and h["actors"] == [1] and h["actor_sources"]["1"] == h["source"]
+        assert c.delete("/api/calibration/actors/7").status_code == 404
 
 
 def test_node_re_announced_on_another_segment_moves_in_the_figure():
