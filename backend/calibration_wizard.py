@@ -7,8 +7,9 @@ delivers; its windows are on that suit's clock (several suits' clocks differ). E
 captured so far. When a window is complete its quick check runs (still: gyro bias; rotate:
 magnetometer fit per node); a refusal is kept with its instruction. ``result`` runs
 :func:`fusion.calibration_procedure.calibrate_recording` on the whole capture with the
-windows as phases; ``accept`` applies it to the live pipeline and saves it; ``redo`` drops a
-step (or everything) so it can be captured again.
+windows as phases; ``accept`` applies it to the live pipeline as the calibrated actor's own
+(and the default when there is none or no other actor; ``backend/routers/calibration.py``) and
+saves it; ``redo`` drops a step (or everything) so it can be captured again.
 """
 
 from __future__ import annotations
