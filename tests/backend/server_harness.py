@@ -90,6 +90,21 @@ class Server:
 
 
 # ---- a minimal BVH reader, independent of imucap's code -------------------------------------------
+def live_messages(base: str, query: str, seconds: float) -> list[dict]:
+    """Every message of ``/api/live?{query}`` (a real WebSocket) received within ``seconds``."""
+    from websockets.sync.client import connect
+
+    out = []
+    with connect(f"{base.replace('http', 'ws')}/api/live?{query}", max_size=2**22) as ws:
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            try:
+                out.append(json.loads(ws.recv(timeout=0.5)))
+            except TimeoutError:
+                continue
+    return out
+
+
 def parse_bvh(text: str) -> dict:
     tok = text.split()
     i = 0

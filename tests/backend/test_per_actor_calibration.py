@@ -19,10 +19,9 @@ import urllib.error
 
 import numpy as np
 import pytest
-from websockets.sync.client import connect
 
 from tests.backend.conftest import suits_with_own_mountings
-from tests.backend.server_harness import Server
+from tests.backend.server_harness import Server, live_messages
 
 NODES = 15
 RECORD_S = 3.0
@@ -46,18 +45,11 @@ def _live(srv: Server, actor: int, seconds: float = 1.5, source: str = "live") -
     """``actor``'s poses from ``/api/live`` over ``seconds``: ``segments``, ``t`` (P,) s (its gateway
     clock), ``q`` (P, S, 4) wxyz, ``joints`` (P, S, 3) m."""
     segments, poses = None, []
-    url = f"{srv.base.replace('http', 'ws')}/api/live?rate=30&source={source}&actor={actor}"
-    with connect(url, max_size=2**22) as ws:
-        t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end:
-            try:
-                m = json.loads(ws.recv(timeout=0.5))
-            except TimeoutError:
-                continue
-            if m["type"] == "skeleton":
-                segments = m["segments"]
-            elif m["type"] == "pose" and segments is not None:
-                poses.append(m)
+    for m in live_messages(srv.base, f"rate=30&source={source}&actor={actor}", seconds):
+        if m["type"] == "skeleton":
+            segments = m["segments"]
+        elif m["type"] == "pose" and segments is not None:
+            poses.append(m)
     assert poses, f"no {source} poses of actor {actor}"
     return {"segments": segments, "t": np.array([m["t"] for m in poses]),
             "q": np.array([np.reshape(m["q_world_segment"], (-1, 4)) for m in poses]),

@@ -18,10 +18,9 @@ import zipfile
 
 import numpy as np
 import pytest
-from websockets.sync.client import connect
 
 from tests.backend.conftest import suits_sharing_mountings
-from tests.backend.server_harness import Server, parse_bvh
+from tests.backend.server_harness import Server, live_messages, parse_bvh
 
 GATEWAYS = (1, 2, 3)
 NODES = 15
@@ -31,19 +30,8 @@ RECORD_S = 3.0
 
 def _poses(base: str, seconds: float) -> tuple[list[dict], list[dict]]:
     """Pose and skeleton messages of ``/api/live`` (live source, 240 Hz asked) for ``seconds``."""
-    poses, skeletons = [], []
-    with connect(f"{base.replace('http', 'ws')}/api/live?rate=240&source=live", max_size=2**22) as ws:
-        t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end:
-            try:
-                m = json.loads(ws.recv(timeout=0.5))
-            except TimeoutError:
-                continue
-            if m["type"] == "pose":
-                poses.append(m)
-            elif m["type"] == "skeleton":
-                skeletons.append(m)
-    return poses, skeletons
+    msgs = live_messages(base, "rate=240&source=live", seconds)
+    return [m for m in msgs if m["type"] == "pose"], [m for m in msgs if m["type"] == "skeleton"]
 
 
 @pytest.fixture(scope="module")
