@@ -306,6 +306,10 @@ def test_token_flow_on_a_second_browser_context(browser, server, out):
         pg.wait_for_function("document.querySelectorAll('#nodes .node').length >= 15", timeout=15000)
         pg.goto(server.base + "/record.html")  # the cookie carries on: pages, API and WebSocket
         pg.wait_for_function("document.querySelectorAll('#nodes .node').length >= 15", timeout=15000)
+        # the API answers first ("online"), "live" once the WebSocket opened with the cookie; a
+        # refused or failing one ends in "no access" or "reconnecting", which the assert reports
+        pg.wait_for_function("['live', 'no access', 'reconnecting'].includes(document.getElementById('conn').textContent)",
+                             timeout=10000)
         assert pg.inner_text("#conn") == "live"
         ctx.clear_cookies()  # e.g. the server restarted with another token: the page says what to do
         pg.goto(server.base + f"/?token={TOKEN}")
