@@ -39,7 +39,7 @@ class Actor:
         self.rig: Rig | None = None
         self.rig_slots = np.zeros(0, np.int64)  # pipeline slot of each node that drives the figure
         # pipeline slots of the nodes the root's stance test reads: the feet, and the pelvis (flight)
-        self.foot_slots: dict[str, int | None] = {"l": None, "r": None, "pelvis": None}
+        self.stance_slots: dict[str, int | None] = {"l": None, "r": None, "pelvis": None}
         self.seq = 0
         self.nan_replaced = 0
         self._root: LiveRoot | None = None
@@ -55,7 +55,7 @@ class Actor:
         rig = Rig(list(taken), self.height_m)
         self.rig = rig
         self.rig_slots = np.array([taken[s] for s in rig.node_segments], dtype=np.int64)
-        self.foot_slots = {side: taken.get(f"foot_{side}") for side in "lr"} | {"pelvis": taken.get("pelvis")}
+        self.stance_slots = {side: taken.get(f"foot_{side}") for side in "lr"} | {"pelvis": taken.get("pelvis")}
         self._root = LiveRoot([site.name for site in rig.skeleton.sites])
         self._last_pose = None
 

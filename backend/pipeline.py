@@ -370,7 +370,7 @@ class LivePipeline:
         the distinct slots of the batch's samples."""
         s = actor.rig_slots
         q_nodes = np.einsum("kij,kj->ki", self._segment_map[s], self._q_ws[s])
-        feet = {side: None if i is None else (self._gyr[i], self._acc[i]) for side, i in actor.foot_slots.items()}
+        feet = {side: None if i is None else (self._gyr[i], self._acc[i]) for side, i in actor.stance_slots.items()}
         fresh = tuple(seg for seg in (self._slots[i].segment for i in slots.tolist()) if seg)
         return actor.pose(t, recv_time, q_nodes, feet, fresh, self.playback_position_s)
 

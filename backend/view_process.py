@@ -107,7 +107,7 @@ class ViewProcess:
                 raise RuntimeError(f"the 3D view's process did not start within {self.start_timeout_s:.0f} s")
             ready, _, _ = select.select([ours], [], [], min(left, 0.5))
             if ready:
-                self._drain(block=False)
+                self._drain()
         ours.setblocking(False)
         log.info("the 3D view runs in process %d (viser on %s:%d)", self._proc.pid, self._host, self._port)
         return self
@@ -180,25 +180,25 @@ class ViewProcess:
     def stats(self) -> dict:
         """The child's latest counters (``backend.viewer.ViewerStats`` fields, ``actors``,
         ``source``, ``feed_errors``) with ``running``, ``pid``, ``sent`` and ``dropped``."""
-        self._drain(block=False)
+        self._drain()
         return {**self._child_stats, "running": self.running, "pid": self.pid,
                 "sent": self.sent, "dropped": self.dropped}
 
-    def _drain(self, block: bool) -> None:
+    def _drain(self) -> None:
+        """Read every message the child has queued (hello, stats) without waiting."""
         with self._lock:
             sock = self._sock
             if sock is None:
                 return
             while True:
                 try:
-                    data = sock.recv(MAX_MESSAGE, 0 if block else socket.MSG_DONTWAIT)
+                    data = sock.recv(MAX_MESSAGE, socket.MSG_DONTWAIT)
                 except (BlockingIOError, InterruptedError):
                     return
                 except OSError:
                     return
                 if not data:
                     return  # the child closed its end
-                block = False
                 msg = pickle.loads(data)
                 if msg[0] == "hello":
                     self._host, self._port = msg[1], int(msg[2])

@@ -155,7 +155,7 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
     grid = t_start + np.arange(F) / rate
     rig = Rig(list(used), height_m)
     q_nodes = np.empty((F, len(rig.node_segments), 4))
-    foot = {}
+    foot, acc_pelvis = {}, None
     for j, seg in enumerate(rig.node_segments):
         ns = used[seg]
         gyr, mag = ns.gyr, ns.mag
@@ -173,12 +173,11 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
         if seg in ("foot_l", "foot_r"):
             foot[seg[-1]] = (gyr[i], ns.acc[i])
         elif seg == "pelvis":
-            foot["pelvis"] = (gyr[i], ns.acc[i])  # flight: no foot carries the body
+            acc_pelvis = ns.acc[i]  # flight: no foot carries the body
     q_seg = rig.segment_orientations(q_nodes)
     q_seg = np.where(np.isfinite(q_seg), q_seg, qt.IDENTITY)
     if "l" in foot and "r" in foot:  # both feet: the calmer one carries the figure between stances
-        sl, sr = detect_support(*foot["l"], *foot["r"], rate_hz=rate,
-                                acc_pelvis=foot["pelvis"][1] if "pelvis" in foot else None)
+        sl, sr = detect_support(*foot["l"], *foot["r"], rate_hz=rate, acc_pelvis=acc_pelvis)
         stance = {"l": sl, "r": sr}
     else:
         stance = {s: detect_stance(*foot[s], rate_hz=rate) if s in foot else np.ones(F, bool) for s in "lr"}
