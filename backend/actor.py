@@ -15,6 +15,7 @@ import numpy as np
 from backend.live_root import LiveRoot
 from backend.poses import Pose
 from backend.rig import Rig
+from fusion.root_velocity import pelvis_motion
 
 __all__ = ["Actor"]
 
@@ -76,7 +77,9 @@ class Actor:
             ``{"l"|"r"|"pelvis": (gyr (3,) rad/s, acc (3,) m/s^2) or None}``: the foot nodes'
             and the pelvis node's newest sample (None for a foot: no foot node, the root
             tracker assumes that foot stands; the pelvis tells flight, see
-            :meth:`backend.live_root.LiveRoot.support`).
+            :meth:`backend.live_root.LiveRoot.support`). The pelvis's may hold a third item,
+            the node's ``q_world_sensor`` (4,) in the calibrated world: with it the root's
+            horizontal velocity also uses the node's acceleration (:mod:`fusion.root_velocity`).
         fresh : tuple of str
             Segments whose node delivered a sample in this pose.
         playback_position_s : float or None
@@ -92,7 +95,8 @@ class Actor:
         joints, ends, sites = rig.pose_positions(q_seg)
         stance = self._root.support(feet)
         dt = None if self._last_pose is None else t - self._last_pose.t
-        root = self._root.step(sites, stance, dt)
+        pelvis, rate = self._pelvis_motion(q_seg, feet)
+        root = self._root.step(sites, stance, dt, pelvis, rate)
         joints, ends = joints + root, ends + root
         if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(ends))):
             self.nan_replaced += 1
@@ -102,3 +106,13 @@ class Actor:
                     root.copy(), fresh, playback_position_s, actor=self.gateway_id)
         self._last_pose = pose
         return pose
+
+    def _pelvis_motion(self, q_seg: np.ndarray, feet: dict):
+        """The pelvis node's :class:`~fusion.root_velocity.PelvisMotion` (None without its
+        orientation) and the feet nodes' angular rates (rad/s; 0 without a foot node)."""
+        rate = tuple(0.0 if feet.get(s) is None else float(np.linalg.norm(feet[s][0])) for s in "lr")
+        pelvis = feet.get("pelvis")
+        if pelvis is None or len(pelvis) < 3 or "pelvis" not in self.rig.segments:
+            return None, rate
+        gyr, acc, q_ws = pelvis
+        return pelvis_motion(q_seg[self.rig.segments.index("pelvis")], q_ws, gyr, acc), rate

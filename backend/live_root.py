@@ -1,5 +1,6 @@
 """Streaming root translation from the feet: the rules of :func:`fusion.root_motion.root_from_feet`
-(stance foot pinned, heel-to-ball roll, no jumps at switches, decaying height offset), one
+(stance foot pinned, heel-to-ball roll, no jumps at switches, decaying height offset, and with
+the pelvis node's motion the horizontal velocity filter of :mod:`fusion.root_velocity`), one
 sample at a time, with a minimal stance detector on the foot nodes' gyro and accelerometer.
 """
 
@@ -10,7 +11,8 @@ from collections import deque
 
 import numpy as np
 
-from fusion.root_motion import FOOT_SITES, RootParams, StanceParams
+from fusion.root_motion import FOOT_SITES, RootParams, StanceParams, filtered_step, repin_point
+from fusion.root_velocity import PelvisMotion, RootVelocityState
 from fusion.signal_model import GRAVITY
 
 __all__ = ["LiveRoot", "MAX_STEP_S"]
@@ -40,6 +42,8 @@ class LiveRoot:
         self.pin: dict = {"l": None, "r": None}
         self.anchor: str | None = None
         self.k = 0
+        self._vel = RootVelocityState()
+        self._c_prev: dict | None = None
 
     def stance(self, side: str, gyr: np.ndarray | None, acc: np.ndarray | None) -> bool:
         """Minimal zero-velocity test of one foot node (None: no node, assume standing)."""
@@ -74,10 +78,13 @@ class LiveRoot:
             st["l" if calm["l"] <= calm["r"] else "r"] = True
         return st
 
-    def step(self, sites_rel: np.ndarray, stance: dict[str, bool], dt: float | None) -> np.ndarray:
+    def step(self, sites_rel: np.ndarray, stance: dict[str, bool], dt: float | None,
+             pelvis: PelvisMotion | None = None, foot_rate=(0.0, 0.0)) -> np.ndarray:
         """Root position (3,) m; ``sites_rel (K, 3)``: skeleton sites relative to the root;
         ``dt``: s since the previous step on the same clock (None, not finite or <= 0: 0.01 s;
-        at most :data:`MAX_STEP_S`)."""
+        at most :data:`MAX_STEP_S`); ``pelvis``: the pelvis node's motion now (one sample of
+        :func:`fusion.root_velocity.pelvis_motion`, or None), ``foot_rate``: the (left, right)
+        foot nodes' angular rates, rad/s."""
         p = self.params
         if not self.ok:
             return np.zeros(3)
@@ -101,10 +108,11 @@ class LiveRoot:
         if self.anchor not in standing:
             switched = True
             self.anchor = min(standing, key=lambda s: self.since[s]) if standing else None
-            if self.anchor is not None:
-                k = int(np.argmin(c[self.anchor][:, 2]))
-                self.pin[self.anchor] = (k, r_prev + c[self.anchor][k])
         dt = min(float(dt), MAX_STEP_S) if dt is not None and np.isfinite(dt) and dt > 0 else 0.01
+        if switched and self.anchor is not None:
+            k = int(np.argmin(c[self.anchor][:, 2]))
+            self.pin[self.anchor] = (k, repin_point(self.anchor, k, c, self._c_prev, self.since, t, r_prev,
+                                                    self.vel, dt))
         if self.anchor is None:
             r = r_prev + self.vel * dt
         else:
@@ -127,10 +135,15 @@ class LiveRoot:
                     alpha = 1.0 - np.exp(-dt / p.height_tau_s) if p.height_tau_s > 0 else 1.0
                     self.z_off *= 1.0 - alpha
                 r[2] = z_exact + self.z_off
+        if pelvis is not None and p.velocity is not None and t > 0:
+            r = filtered_step(p.velocity, self._vel, self.pin, self.since, t, c, self._c_prev, self.anchor, r,
+                              r_prev, dt, pelvis, foot_rate)
+        self._c_prev = c
         if t > 0:
             self.vel = np.clip((r - r_prev) / dt, -10.0, 10.0)
         if not np.all(np.isfinite(r)):
             r = r_prev.copy()
             self.vel = np.zeros(3)
+            self._vel = RootVelocityState()
         self.r = r
         return r

@@ -31,6 +31,7 @@ from fusion.joint_angles import BODY_JOINTS, HAND_JOINTS, joint_angles
 from fusion.kinematics import forward_kinematics
 from fusion.node_map import NodeMap, segment_orientations
 from fusion.root_motion import FOOT_SITES, detect_support, root_from_feet
+from fusion.root_velocity import pelvis_motion
 from fusion.segments import HAND_SEGMENTS, PARENT
 from fusion.signal_model import GRAVITY
 
@@ -336,15 +337,22 @@ def evaluate(
     if joints is None:
         joints = BODY_JOINTS + (HAND_JOINTS if any(s in HAND_SEGMENTS for s in sk.segments) else ())
     rmse = joint_angle_rmse_deg(sk, q_tru, q_est, joints)
+    g_c = np.asarray(gyr) - res.gyro_bias
+    a = np.asarray(acc)
+    fi = [segs.index("foot_l"), segs.index("foot_r")]
     if stance is None:
-        g_c = np.asarray(gyr) - res.gyro_bias
-        fi = [segs.index("foot_l"), segs.index("foot_r")]
-        a = np.asarray(acc)
         pelvis = a[:, segs.index("pelvis")] if "pelvis" in segs else None
         stance = detect_support(g_c[:, fi[0]], a[:, fi[0]], g_c[:, fi[1]], a[:, fi[1]], rate, acc_pelvis=pelvis)
     stance = tuple(np.asarray(f, dtype=bool)[c] for f in stance)
     p_root_true = np.asarray(truth.p_world_joint, dtype=float)[c, segs.index(sk.segments[0])]
-    root = root_from_feet(sk, q_est, stance[0], stance[1], rate_hz=rate, p_world_root0=p_root_true[0])
+    pelvis_m = foot_rate = None
+    if "pelvis" in segs and "pelvis" in sk.segments:  # the pelvis node's acceleration helps the pin
+        i = segs.index("pelvis")
+        q_world_sensor = qt.mul(res.q_world_ref[i], np.asarray(q_ws)[:, i])[c]
+        pelvis_m = pelvis_motion(q_est[:, sk.index("pelvis")], q_world_sensor, g_c[c, i], a[c, i])
+        foot_rate = np.linalg.norm(g_c[c][:, fi], axis=-1)
+    root = root_from_feet(sk, q_est, stance[0], stance[1], rate_hz=rate, p_world_root0=p_root_true[0],
+                          pelvis=pelvis_m, foot_rate=foot_rate)
     drift = root_drift_m(p_root_true, root)
     # sliding is judged in the true stance phases (the estimate pins its own stance exactly)
     st_true = true_stance(sk, q_tru, p_root_true, rate)

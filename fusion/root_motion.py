@@ -32,11 +32,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion.body_model import Skeleton
+from fusion import root_velocity
 from fusion.kinematics import forward_kinematics
+from fusion.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState
 from fusion.signal_model import GRAVITY
 
 __all__ = ["RootParams", "StanceParams", "detect_stance", "detect_support", "calmness", "root_from_feet", "RootTracker",
-           "FOOT_SITES"]
+           "filtered_step", "FOOT_SITES"]
 
 #: contact points per side (sites of :func:`fusion.body_model.build_body`): the heel, the
 #: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend, and
@@ -175,12 +177,16 @@ class RootParams:
         (short gaps, running, jumps); "lowest" pins the lower foot (for detectors that miss
         stance samples; on CMU 131_01 with true orientations it gave 0.23 m instead of
         0.35 m drift, on the synthetic walker of the tests 0.31 m instead of 0.11 m)
+    velocity : the horizontal velocity filter used when the pelvis node's motion is given
+        (:mod:`fusion.root_velocity`); without that motion, or with ``velocity=None``, the root
+        follows the pin exactly and coasts on its last velocity
     """
 
     floor_z: float = 0.0
     height_tau_s: float = 0.1
     pin_to_floor: bool = True
     no_stance: str = "coast"
+    velocity: RootVelocityParams | None = RootVelocityParams()
 
     def __post_init__(self):
         if self.no_stance not in ("lowest", "coast"):
@@ -196,6 +202,8 @@ def root_from_feet(
     rate_hz: float,
     p_world_root0=None,
     params: RootParams = RootParams(),
+    pelvis: PelvisMotion | None = None,
+    foot_rate=None,
 ) -> np.ndarray:
     """Root positions ``(T, 3)`` (m, world) that keep the standing foot in place.
 
@@ -209,6 +217,12 @@ def root_from_feet(
     p_world_root0 : (3,) array, optional
         Root position of the first sample; default: horizontally at the origin and
         high enough that the lowest contact point touches the floor.
+    pelvis : PelvisMotion of ``(T, 3)`` arrays, optional
+        The pelvis node's motion (:func:`fusion.root_velocity.pelvis_motion`); with it the
+        horizontal velocity comes from :mod:`fusion.root_velocity` (the pin, weighted by how
+        fast its foot turns, and the pelvis node's acceleration).
+    foot_rate : (T, 2) array, optional
+        Angular rate (rad/s) of the left and right foot nodes, needed with ``pelvis``.
     """
     q = np.asarray(q_world_segment, dtype=float)
     if q.ndim != 3:
@@ -220,13 +234,20 @@ def root_from_feet(
             raise ValueError(f"stance_{s} must have shape ({T},), got {f.shape}")
     if rate_hz <= 0:
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    if pelvis is not None:
+        pelvis = PelvisMotion(*(np.asarray(x, dtype=float) for x in pelvis))
+        w = np.asarray(foot_rate, dtype=float) if foot_rate is not None else None
+        if any(x.shape != (T, 3) for x in pelvis) or w is None or w.shape != (T, 2):
+            raise ValueError(f"pelvis must hold three ({T}, 3) arrays and foot_rate be ({T}, 2), got "
+                             f"{[x.shape for x in pelvis]} and {None if w is None else w.shape}")
     tracker = RootTracker(skeleton, params=params, p_world_root0=p_world_root0)
     rel = forward_kinematics(skeleton, q).sites  # contact points relative to the root
     c_l, c_r = rel[:, tracker._cidx["l"]], rel[:, tracker._cidx["r"]]
     dt = 1.0 / rate_hz
     root = np.empty((T, 3))
     for t in range(T):
-        root[t] = tracker._step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt)
+        imu = None if pelvis is None else (PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), w[t])
+        root[t] = tracker._step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu)
     return root
 
 
@@ -257,19 +278,25 @@ class RootTracker:
         self._z_off = 0.0  # decaying vertical offset that keeps the root continuous at switches
         self._since = {"l": -1, "r": -1}  # sample at which the current stance began
         self._pin: dict[str, tuple[int, np.ndarray] | None] = {"l": None, "r": None}
+        self._vel = RootVelocityState()
+        self._c_prev: dict[str, np.ndarray] | None = None  # the previous sample's contact points
 
-    def update(self, q_world_segment, stance_l: bool, stance_r: bool, dt: float) -> np.ndarray:
-        """Root position (3,) m for one sample of ``q_world_segment (S, 4)``; ``dt`` in s."""
+    def update(self, q_world_segment, stance_l: bool, stance_r: bool, dt: float,
+               pelvis: PelvisMotion | None = None, foot_rate=(0.0, 0.0)) -> np.ndarray:
+        """Root position (3,) m for one sample of ``q_world_segment (S, 4)``; ``dt`` in s;
+        ``pelvis`` and ``foot_rate`` (left, right; rad/s): one sample of :func:`root_from_feet`'s."""
         q = np.asarray(q_world_segment, dtype=float)
         if q.shape != (len(self.skeleton.segments), 4):
             raise ValueError(f"q_world_segment must have shape ({len(self.skeleton.segments)}, 4), got {q.shape}")
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
         rel = forward_kinematics(self.skeleton, q[None]).sites[0]
-        return self._step(rel[self._cidx["l"]], rel[self._cidx["r"]], bool(stance_l), bool(stance_r), float(dt))
+        imu = None if pelvis is None else (pelvis, foot_rate)
+        return self._step(rel[self._cidx["l"]], rel[self._cidx["r"]], bool(stance_l), bool(stance_r), float(dt), imu)
 
-    def _step(self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float) -> np.ndarray:
-        """One sample; ``c_*`` are the contact points relative to the root, (K, 3)."""
+    def _step(self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float, imu=None) -> np.ndarray:
+        """One sample; ``c_*`` are the contact points relative to the root, (K, 3); ``imu``:
+        None or ``(PelvisMotion of one sample, (rate_l, rate_r))``."""
         prm = self.params
         c = {"l": c_l, "r": c_r}
         st = {"l": st_l, "r": st_r}
@@ -297,12 +324,13 @@ class RootTracker:
         standing = [s for s in ("l", "r") if since[s] >= 0]
         switched = False
         anchor = self.anchor
-        if anchor not in standing:
+        new_anchor = anchor not in standing
+        if new_anchor:
             switched = True
             anchor = min(standing, key=lambda s: since[s]) if standing else None
-            if anchor is not None:  # re-pin where the new anchor is now: no jump
+            if anchor is not None:  # re-pin the new anchor: no jump, and no stop either
                 k = int(np.argmin(c[anchor][:, 2]))
-                pin[anchor] = (k, r_prev + c[anchor][k])
+                pin[anchor] = (k, self._repin(anchor, k, c, r_prev, dt))
         if anchor is None:
             r = r_prev + self.velocity * dt
         else:
@@ -324,9 +352,60 @@ class RootTracker:
                     alpha = 1.0 - np.exp(-dt / prm.height_tau_s) if prm.height_tau_s > 0 else 1.0
                     self._z_off *= 1.0 - alpha
                 r[2] = z_exact + self._z_off
+        if imu is not None and prm.velocity is not None and t > 0:
+            r = self._filtered(r, r_prev, c, anchor, dt, *imu)
+        self._c_prev = c
         if t > 0:
             self.velocity = (r - r_prev) / dt
         self.anchor = anchor
         self.p_world_root = r
         self.t = t + 1
         return r.copy()
+
+    def _repin(self, anchor: str, k: int, c: dict, r_prev: np.ndarray, dt: float) -> np.ndarray:
+        return repin_point(anchor, k, c, self._c_prev, self._since, self.t, r_prev, self.velocity, dt)
+
+    def _filtered(self, r_pin, r_prev, c, anchor, dt: float, pelvis: PelvisMotion, foot_rate):
+        return filtered_step(self.params.velocity, self._vel, self._pin, self._since, self.t, c, self._c_prev,
+                             anchor, r_pin, r_prev, dt, pelvis, foot_rate)
+
+
+def repin_point(anchor: str, k: int, c: dict, c_prev: dict | None, since: dict, t: int, r_prev: np.ndarray,
+                velocity: np.ndarray, dt: float) -> np.ndarray:
+    """Where to pin contact point ``k`` of a foot that becomes the anchor at sample ``t``
+    (world, m). If it stood at the previous sample too, where it was then (``c_prev``, relative
+    to the root ``r_prev``): its motion since moves the root, as any pinned foot's. If it has
+    just touched down, where the root keeps its ``velocity`` for this one sample puts it.
+    Pinning it where it is now against ``r_prev`` would stop the figure for a sample at every
+    switch (about 1 cm per step, walking)."""
+    if c_prev is not None and 0 <= since[anchor] < t:
+        return r_prev + c_prev[anchor][k]
+    return r_prev + velocity * dt + c[anchor][k]
+
+
+def filtered_step(vparams: RootVelocityParams, vstate: RootVelocityState, pins: dict, since: dict, t: int,
+                  c: dict, c_prev: dict | None, anchor: str | None, r_pin: np.ndarray, r_prev: np.ndarray,
+                  dt: float, pelvis: PelvisMotion, foot_rate) -> np.ndarray:
+    """The root of sample ``t`` with its horizontal step from :mod:`fusion.root_velocity`:
+    ``r_pin`` (what the pin rules gave) keeps its height, its horizontal position becomes
+    ``r_prev`` plus the filtered velocity times ``dt``, and the ``pins`` (``{side: (k, p_world)
+    or None}``) move along so that they stay where the root put them. The pin's velocity is
+    measured only when the anchor foot also stood at the previous sample (``since``: sample at
+    which each foot's stance began, -1 if none; ``c``, ``c_prev``: contact points relative to
+    the root now and a sample ago); ``foot_rate``: (left, right) rad/s. Shared by
+    :class:`RootTracker` and the live root."""
+    v_pin = None
+    if anchor is not None and c_prev is not None and 0 <= since[anchor] < t:
+        k = pins[anchor][0]  # the pinned point held still since the previous sample
+        v_pin = -(c[anchor][k, :2] - c_prev[anchor][k, :2]) / dt
+    rate = foot_rate[0 if anchor == "l" else 1] if anchor is not None else 0.0
+    v = root_velocity.update(vparams, vstate, dt, pelvis, v_pin, rate)
+    r = np.array(r_pin, dtype=float)
+    r[:2] = r_prev[:2] + v * dt
+    shift = r[:2] - r_pin[:2]
+    for s, pin in pins.items():
+        if pin is not None:
+            p = pin[1].copy()
+            p[:2] += shift
+            pins[s] = (pin[0], p)
+    return r

@@ -26,6 +26,7 @@ from fusion.joint_angles import joint_angles
 from fusion.kernel_io import run_batch
 from fusion.orientation import estimate_orientation, method_module
 from fusion.root_motion import detect_stance, detect_support, root_from_feet
+from fusion.root_velocity import pelvis_motion
 
 __all__ = ["NodeSamples", "Processed", "UnknownActor", "read_samples", "align", "process_nodes", "actors_of"]
 
@@ -155,7 +156,7 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
     grid = t_start + np.arange(F) / rate
     rig = Rig(list(used), height_m)
     q_nodes = np.empty((F, len(rig.node_segments), 4))
-    foot, acc_pelvis = {}, None
+    foot, acc_pelvis, pelvis_node = {}, None, None
     for j, seg in enumerate(rig.node_segments):
         ns = used[seg]
         gyr, mag = ns.gyr, ns.mag
@@ -168,12 +169,15 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
         q_ws = q[i]
         if calibration is not None and seg in calibration.segments:
             k = calibration.segments.index(seg)
-            q_ws = qt.mul(qt.mul(calibration.q_world_ref[k], q_ws), qt.conj(calibration.q_segment_sensor[k]))
-        q_nodes[:, j] = q_ws
+            q_ws = qt.mul(calibration.q_world_ref[k], q_ws)  # still the sensor's, in the calibrated world
+            q_nodes[:, j] = qt.mul(q_ws, qt.conj(calibration.q_segment_sensor[k]))
+        else:
+            q_nodes[:, j] = q_ws
         if seg in ("foot_l", "foot_r"):
             foot[seg[-1]] = (gyr[i], ns.acc[i])
         elif seg == "pelvis":
             acc_pelvis = ns.acc[i]  # flight: no foot carries the body
+            pelvis_node = (q_ws, gyr[i], ns.acc[i])  # and its acceleration helps the pinned root
     q_seg = rig.segment_orientations(q_nodes)
     q_seg = np.where(np.isfinite(q_seg), q_seg, qt.IDENTITY)
     if "l" in foot and "r" in foot:  # both feet: the calmer one carries the figure between stances
@@ -181,7 +185,12 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
         stance = {"l": sl, "r": sr}
     else:
         stance = {s: detect_stance(*foot[s], rate_hz=rate) if s in foot else np.ones(F, bool) for s in "lr"}
-    root = root_from_feet(rig.skeleton, q_seg, stance["l"], stance["r"], rate_hz=rate)
+    pelvis = foot_rate = None
+    if pelvis_node is not None and "l" in foot and "r" in foot and "pelvis" in rig.segments:
+        pelvis = pelvis_motion(q_seg[:, rig.segments.index("pelvis")], *pelvis_node)
+        foot_rate = np.stack([np.linalg.norm(foot[s][0], axis=1) for s in "lr"], axis=1)
+    root = root_from_feet(rig.skeleton, q_seg, stance["l"], stance["r"], rate_hz=rate, pelvis=pelvis,
+                          foot_rate=foot_rate)
     fk = rig.forward_kinematics(q_seg, root)
     from fusion.joint_angles import ALL_JOINTS
 

@@ -88,6 +88,10 @@ def walk_truth(seed=0, steps=8, rate=100.0, step_s=0.55, theta0=np.deg2rad(18), 
             q[t, i] = qt.mul(q[t, p], r) if p >= 0 else qt.mul(q[t, i], r)
     stance = (np.array(st_l), np.array(st_r))
     root = root_from_feet(sk, q, stance[0], stance[1], rate_hz=rate)
+    # pinning holds the root for the one sample where the anchor changes (the new foot is
+    # pinned where it is); a body does not stop there: that sample keeps the velocity before it
+    for t in np.flatnonzero(np.all(root[1:] == root[:-1], axis=1) & (np.arange(1, T) > 1)) + 1:
+        root[t:] += root[t - 1] - root[t - 2]
     joints = forward_kinematics(sk, q, root).joints
     rng = np.random.default_rng(seed)
     q_ss = qt.random_quat(rng, (len(sk.segments),))

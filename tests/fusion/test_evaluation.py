@@ -18,7 +18,8 @@ def test_the_truth_is_self_consistent(truth):
     # the walker's own stance flags are found back (apart from the transitions)
     assert np.mean(st[0] == truth.stance[0]) > 0.9
     slide = foot_sliding_cm(sk, truth.q_world_segment, truth.p_world_joint[:, 0], *truth.stance)
-    assert slide["max"] < 0.01
+    # a quarter of a millimetre: the sample of each switch, where the body keeps its velocity
+    assert slide["max"] < 0.05
     rm = joint_angle_rmse_deg(sk, truth.q_world_segment, truth.q_world_segment)
     assert max(v.max() for v in rm.values()) == 0.0
     assert root_drift_m(truth.p_world_joint[:, 0], truth.p_world_joint[:, 0] + 1.0) == pytest.approx(0.0)

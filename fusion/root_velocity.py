@@ -1,0 +1,136 @@
+"""Horizontal root velocity from the pinned foot and the pelvis node: a small Kalman filter.
+
+Pinning the standing foot (:mod:`fusion.root_motion`) gives the root's velocity exactly while
+the pinned point of the foot really stands still. It fails where the foot turns fast on the
+floor: a pivot on the ball, a swivel at the start of a turn, a heel that skids. The point that
+stays put is then somewhere else on the sole than the one pinned, and pinning a point that is
+``delta`` off from it is wrong by ``|omega_foot| * delta`` in velocity. On the virtual suit with
+CMU 131_01 the left foot turns by 100 deg in 0.2 s at up to 17 rad/s (1.7-1.9 s); its ball moves
+at up to 0.9 m/s there, and the pinned root took 10 cm of error in those 0.2 s.
+
+The pelvis node's horizontal specific force is its horizontal acceleration (gravity is
+vertical), and over such short spells it integrates to a good velocity. So the filter keeps the
+horizontal velocity of the pelvis node, predicts it with that acceleration and corrects it with
+the velocity the pinned foot implies, weighted by how much the pin can be trusted:
+
+- state: ``v_node`` (2,) m/s, horizontal velocity of the pelvis node, world; ``var``, its
+  variance (m/s)^2, one for both axes (the noise models are isotropic);
+- predict: ``v_node += f_world[:2] dt``, ``var += accel_noise^2 dt``;
+- correct with ``z = v_pin + (w_world x r_world)[:2]`` (the pinned root velocity moved to the
+  node: rigid pelvis), noise ``(pin_noise + contact_uncertainty_m * |omega_foot|)^2``;
+- output: ``v_root = v_node - (w_world x r_world)[:2]``.
+
+While the foot stands still (``|omega_foot|`` well below 1 rad/s) the pin's noise is small
+against the prediction's and the root follows the pin within a few samples (foot sliding
+stays small); while the foot turns at 10 rad/s the pin weighs little and the acceleration
+carries the root. With no pin (no foot flagged: a jump, running) the filter predicts only.
+
+Pure numpy; :class:`fusion.root_motion.RootTracker` and the live root call :func:`update` once
+per sample (``root_from_feet`` is the batch function).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from fusion import quaternion as qt
+from fusion.signal_model import GRAVITY
+
+__all__ = ["RootVelocityParams", "RootVelocityState", "PelvisMotion", "pelvis_motion", "update"]
+
+
+@dataclass(frozen=True)
+class RootVelocityParams:
+    """Settings of the root velocity filter (module docstring).
+
+    accel_noise : m/s^2/sqrt(Hz), noise density of the pelvis node's horizontal acceleration in
+        the world (sensor noise, bias, the tilt error of its orientation; default 0.3)
+    pin_noise : m/s, velocity noise of a pin on a foot that does not turn (default 0.01: the
+        root then follows a still foot's pin within a sample or two, whatever the pelvis node says)
+    contact_uncertainty_m : m, how far the point that really stands still may be from the
+        pinned one (heel, ball); a foot turning at ``w`` adds ``w`` times this to the pin's noise
+        (default 0.05: about a quarter of a foot length)
+    p_segment_node : (3,) m, the pelvis node's position in the pelvis frame (x forward, z up,
+        from the root joint); default on the sacrum, 0.10 m behind and 0.05 m above the root
+        (where the suit's instructions and the virtual suit put it)
+    accel_max : m/s^2, a larger horizontal specific force is taken as this much (a knock on the
+        node, a saturated sample; default 2 g: walking stays within 0.5 g, sprint starts and
+        sharp cuts within 1-1.5 g)
+    """
+
+    accel_noise: float = 0.3
+    pin_noise: float = 0.01
+    contact_uncertainty_m: float = 0.05
+    p_segment_node: tuple[float, float, float] = (-0.10, 0.0, 0.05)
+    accel_max: float = 2.0 * GRAVITY
+
+    def __post_init__(self):
+        if not (self.accel_noise > 0 and self.pin_noise > 0 and self.contact_uncertainty_m >= 0):
+            raise ValueError("accel_noise and pin_noise must be positive and contact_uncertainty_m "
+                             f"not negative, got {self.accel_noise}, {self.pin_noise}, {self.contact_uncertainty_m}")
+        if not self.accel_max > 0:
+            raise ValueError(f"accel_max must be positive, got {self.accel_max}")
+        if np.shape(self.p_segment_node) != (3,):
+            raise ValueError(f"p_segment_node must be 3 numbers, got {self.p_segment_node!r}")
+
+
+@dataclass
+class RootVelocityState:
+    """``v_node`` (2,) m/s and its variance ``var`` (m/s)^2; a fresh state knows nothing."""
+
+    v_node: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    var: float = 1.0
+
+
+class PelvisMotion(NamedTuple):
+    """The pelvis node's motion in the world, per sample or ``(T, 3)`` each."""
+
+    f_world: np.ndarray  # specific force, m/s^2 (at rest (0, 0, +9.81))
+    w_world: np.ndarray  # angular rate, rad/s
+    r_world: np.ndarray  # node position relative to the root joint, m
+
+
+def pelvis_motion(q_world_pelvis, q_world_sensor, gyr, acc,
+                  params: RootVelocityParams = RootVelocityParams()) -> PelvisMotion:
+    """The pelvis node's :class:`PelvisMotion` from its sensor-frame ``gyr`` (rad/s) and ``acc``
+    (m/s^2), its orientation ``q_world_sensor`` and the pelvis segment's ``q_world_pelvis``
+    (wxyz, same world; one sample ``(4,)`` or ``(T, 4)``)."""
+    q_ws = np.asarray(q_world_sensor, dtype=float)
+    q_wp = np.asarray(q_world_pelvis, dtype=float)
+    g = np.asarray(gyr, dtype=float)
+    a = np.asarray(acc, dtype=float)
+    if q_ws.shape[-1] != 4 or q_wp.shape != q_ws.shape or g.shape != q_ws.shape[:-1] + (3,) or a.shape != g.shape:
+        raise ValueError("q_world_pelvis and q_world_sensor must be (..., 4) and gyr and acc (..., 3) with the same "
+                         f"leading shape, got {q_wp.shape}, {q_ws.shape}, {g.shape}, {a.shape}")
+    r = qt.rotate(q_wp, np.asarray(params.p_segment_node, dtype=float))
+    return PelvisMotion(qt.rotate(q_ws, a), qt.rotate(q_ws, g), r)
+
+
+def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelvis: PelvisMotion,
+           v_pin=None, foot_rate: float = 0.0) -> np.ndarray:
+    """One sample: predict over ``dt`` (s) with ``pelvis`` (one sample), correct with the pinned
+    root velocity ``v_pin`` (2,) m/s if there is one (its foot turning at ``foot_rate`` rad/s);
+    returns the horizontal root velocity (2,) m/s. ``state`` is updated in place."""
+    f = np.asarray(pelvis.f_world, dtype=float)
+    lever = np.cross(np.asarray(pelvis.w_world, dtype=float), np.asarray(pelvis.r_world, dtype=float))[:2]
+    if np.all(np.isfinite(f)) and np.all(np.isfinite(lever)):
+        a = f[:2]
+        n = float(np.hypot(a[0], a[1]))
+        if n > params.accel_max:
+            a = a * (params.accel_max / n)
+        state.v_node = state.v_node + a * dt
+        state.var += params.accel_noise**2 * dt
+    else:  # no usable pelvis sample: nothing predicts, the pin alone decides
+        lever = np.zeros(2)
+        state.var = 1.0
+    if v_pin is not None:
+        z = np.asarray(v_pin, dtype=float)[:2] + lever
+        if np.all(np.isfinite(z)):
+            noise = params.pin_noise + params.contact_uncertainty_m * max(float(foot_rate), 0.0)
+            gain = state.var / (state.var + noise**2)
+            state.v_node = state.v_node + gain * (z - state.v_node)
+            state.var *= 1.0 - gain
+    return state.v_node - lever
