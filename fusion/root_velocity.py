@@ -15,7 +15,8 @@ the velocity the pinned foot implies, weighted by how much the pin can be truste
 
 - state: ``v_node`` (2,) m/s, horizontal velocity of the pelvis node, world; ``var``, its
   variance (m/s)^2, one for both axes (the noise models are isotropic);
-- predict: ``v_node += f_world[:2] dt``, ``var += accel_noise^2 dt``;
+- predict: ``v_node += f_world[:2] dt`` (trapezoidal: the mean of this sample's and the
+  previous one's), ``var += accel_noise^2 dt``;
 - correct with ``z = v_pin + (w_world x r_world)[:2]`` (the pinned root velocity moved to the
   node: rigid pelvis), noise ``(pin_noise + contact_uncertainty_m * |omega_foot|)^2``;
 - output: ``v_root = v_node - (w_world x r_world)[:2]``.
@@ -79,10 +80,13 @@ class RootVelocityParams:
 
 @dataclass
 class RootVelocityState:
-    """``v_node`` (2,) m/s and its variance ``var`` (m/s)^2; a fresh state knows nothing."""
+    """``v_node`` (2,) m/s and its variance ``var`` (m/s)^2; a fresh state knows nothing.
+    ``a_prev``: the previous sample's horizontal acceleration (the step from one sample to the
+    next integrates the mean of both, trapezoidal), None at first."""
 
     v_node: np.ndarray = field(default_factory=lambda: np.zeros(2))
     var: float = 1.0
+    a_prev: np.ndarray | None = None
 
 
 class PelvisMotion(NamedTuple):
@@ -121,11 +125,13 @@ def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelv
         n = float(np.hypot(a[0], a[1]))
         if n > params.accel_max:
             a = a * (params.accel_max / n)
-        state.v_node = state.v_node + a * dt
+        state.v_node = state.v_node + 0.5 * (a + (a if state.a_prev is None else state.a_prev)) * dt
         state.var += params.accel_noise**2 * dt
+        state.a_prev = a
     else:  # no usable pelvis sample: nothing predicts, the pin alone decides
         lever = np.zeros(2)
         state.var = 1.0
+        state.a_prev = None
     if v_pin is not None:
         z = np.asarray(v_pin, dtype=float)[:2] + lever
         if np.all(np.isfinite(z)):

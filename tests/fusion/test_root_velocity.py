@@ -1,0 +1,145 @@
+"""The root's horizontal velocity filter (fusion/root_velocity.py) inside root_from_feet and the
+live root: a foot that swivels does not drag the figure, a still foot is followed exactly
+enough, bad pelvis samples are contained, and the streaming and batch roots agree."""
+
+import numpy as np
+import pytest
+
+from backend.live_root import LiveRoot
+from fusion import quaternion as qt
+from fusion.kinematics import forward_kinematics, npose_orientations
+from fusion.root_motion import RootParams, root_from_feet
+from fusion.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState, pelvis_motion, update
+from fusion.signal_model import GRAVITY
+from tests.fusion.test_root_motion import RATE, SK, _compass_gait
+
+P_NODE = np.array(RootVelocityParams().p_segment_node)
+
+
+def _true_pelvis(q, root):
+    """The pelvis node's true motion for a figure whose root follows ``root (T, 3)``."""
+    qp = q[:, SK.index("pelvis")]
+    r = qt.rotate(qp, P_NODE)
+    node = root + r
+    a = np.zeros_like(node)
+    a[1:-1] = (node[2:] - 2 * node[1:-1] + node[:-2]) * RATE**2
+    w = np.zeros_like(node)
+    w[1:] = qt.rotate(qp[1:], qt.to_rotvec(qt.mul(qt.conj(qp[:-1]), qp[1:])) * RATE)
+    return PelvisMotion(a + [0.0, 0.0, GRAVITY], w, r)
+
+
+def _swivel(T=100, turn_deg=90.0, start=30, n=20):
+    """N-pose standing on the left foot; from ``start`` the left foot turns ``turn_deg`` about the
+    vertical within ``n`` samples (about the ankle: its heel and ball slide round it) while the
+    body stays where it is. Returns q, stance, foot rates (rad/s)."""
+    q = npose_orientations(SK, 0.0, (T,)).copy()
+    yaw = np.deg2rad(turn_deg) * np.clip((np.arange(T) - start) / n, 0.0, 1.0)
+    q[:, SK.index("foot_l")] = qt.from_heading(yaw)
+    rate = np.zeros((T, 2))
+    rate[1:, 0] = np.abs(np.diff(yaw)) * RATE
+    return q, (np.ones(T, bool), np.zeros(T, bool)), rate
+
+
+def test_a_swivelling_foot_does_not_drag_the_root():
+    q, (sl, sr), rate = _swivel()
+    still = np.zeros((len(q), 3))
+    pin = root_from_feet(SK, q, sl, sr, rate_hz=RATE)
+    filt = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, still), foot_rate=rate)
+    moved_pin = np.linalg.norm(pin[-1, :2] - pin[0, :2])
+    moved_filt = np.linalg.norm(filt[:, :2] - filt[0, :2], axis=1).max()
+    # pinning the heel that slides round the ankle carries the body 9.4 cm; the filter, told by the
+    # pelvis node that the body stays and by the foot's 7.9 rad/s that the pin is doubtful, 2.7 cm
+    # (the longer the turn, the less it trusts the integrated acceleration, whose error grows)
+    assert moved_pin > 0.09
+    assert moved_filt < 0.03
+    # without the foot's rate the pin is trusted as a still foot's, and drags the root again
+    trusting = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, still), foot_rate=0 * rate)
+    assert np.linalg.norm(trusting[-1, :2] - trusting[0, :2]) > 0.07
+
+
+def test_a_still_foot_is_followed_even_with_a_biased_pelvis_node():
+    q, stance = _compass_gait()
+    pin = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE)
+    pelvis = _true_pelvis(q, pin)
+    rate = np.zeros((len(q), 2))  # the compass gait's feet stay level
+    filt = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE, pelvis=pelvis, foot_rate=rate)
+    assert np.abs(filt - pin).max() < 0.002
+    # an accelerometer 0.3 m/s^2 off (or a tilt error of 1.7 deg) for 3 s of walking: the pins
+    # keep the root within millimetres (alone it would be off by 1.35 m)
+    biased = PelvisMotion(pelvis.f_world + [0.3, 0.0, 0.0], pelvis.w_world, pelvis.r_world)
+    filt = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE, pelvis=biased, foot_rate=rate)
+    assert np.abs(filt[:, :2] - pin[:, :2]).max() < 0.005
+    # a knock on the node (one sample of 50 g sideways) moves the root by a few millimetres at most
+    knock = PelvisMotion(pelvis.f_world.copy(), pelvis.w_world, pelvis.r_world)
+    knock.f_world[150] += [0.0, 50 * GRAVITY, 0.0]
+    filt = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE, pelvis=knock, foot_rate=rate)
+    assert np.abs(filt[:, :2] - pin[:, :2]).max() < 0.005
+    # and a NaN sample is skipped (the pin alone decides there)
+    knock.f_world[160] = np.nan
+    filt = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE, pelvis=knock, foot_rate=rate)
+    assert np.all(np.isfinite(filt))
+
+
+def test_with_no_foot_standing_the_pelvis_node_carries_the_root():
+    """Flight (a jump, running): no pin; the root follows the node's acceleration, not the last
+    velocity alone."""
+    T = 60
+    q = npose_orientations(SK, 0.0, (T,))
+    on, off = np.ones(T, bool), np.zeros(T, bool)
+    on[20:] = False  # both feet leave the floor at sample 20
+    truth = np.zeros((T, 3))
+    t = np.arange(T) / RATE
+    truth[:, 0] = np.where(t > 0.2, 2.0 * (t - 0.2) ** 2, 0.0)  # 4 m/s^2 forward in the air
+    pelvis = _true_pelvis(q, truth)
+    root = root_from_feet(SK, q, on, on, rate_hz=RATE, pelvis=pelvis, foot_rate=np.zeros((T, 2)))
+    assert root[-1, 0] - root[0, 0] == pytest.approx(truth[-1, 0], abs=0.01)
+    coast = root_from_feet(SK, q, on, on, rate_hz=RATE)
+    assert coast[-1, 0] - coast[0, 0] == pytest.approx(0.0, abs=1e-9)
+    del off
+
+
+def test_the_live_root_matches_the_batch_root_with_the_filter():
+    q, stance = _compass_gait(steps=4)
+    qs, st_sw, rate_sw = _swivel(T=len(q), start=120, n=15)
+    q[:, SK.index("foot_l")] = qs[:, SK.index("foot_l")]  # the left foot swivels in its stance
+    pin = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE)
+    pelvis = _true_pelvis(q, pin)
+    pelvis.f_world[:, 0] += 0.2  # and the node is biased: the two must still agree exactly
+    rate = rate_sw
+    batch = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE, pelvis=pelvis, foot_rate=rate)
+    live = LiveRoot([s.name for s in SK.sites])
+    sites = forward_kinematics(SK, q).sites
+    out = np.array([live.step(sites[t], {"l": bool(stance["l"][t]), "r": bool(stance["r"][t])}, 1.0 / RATE,
+                              PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), rate[t])
+                    for t in range(len(q))])
+    np.testing.assert_allclose(out - out[0], batch - batch[0], atol=1e-9)
+    assert np.abs(batch - pin).max() > 0.005  # the swivel made the filter matter
+    del st_sw
+
+
+def test_pelvis_motion_and_bad_settings():
+    q_wp = qt.from_heading(np.array([0.0, np.pi / 2]))
+    q_ws = qt.mul(q_wp, qt.from_axis_angle([1.0, 0, 0], np.pi / 2))  # node turned on the pelvis
+    f_s = qt.rotate(qt.conj(q_ws), np.array([0.0, 0.0, GRAVITY]))
+    m = pelvis_motion(q_wp, q_ws, np.zeros((2, 3)), f_s)
+    np.testing.assert_allclose(m.f_world, [[0, 0, GRAVITY]] * 2, atol=1e-9)
+    np.testing.assert_allclose(m.r_world, [[-0.10, 0, 0.05], [0, -0.10, 0.05]], atol=1e-12)
+    with pytest.raises(ValueError, match="leading shape"):
+        pelvis_motion(q_wp, q_ws, np.zeros((3, 3)), f_s)
+    for bad in ({"accel_noise": 0.0}, {"pin_noise": -1.0}, {"contact_uncertainty_m": -0.1},
+                {"accel_max": 0.0}, {"p_segment_node": (0.0, 0.0)}):
+        with pytest.raises(ValueError):
+            RootVelocityParams(**bad)
+    q, (sl, sr), rate = _swivel(T=10)
+    with pytest.raises(ValueError, match="foot_rate"):
+        root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, np.zeros((10, 3))))
+    # RootParams(velocity=None) turns the filter off: the pin alone
+    off = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, np.zeros((10, 3))), foot_rate=rate,
+                         params=RootParams(velocity=None))
+    np.testing.assert_array_equal(off, root_from_feet(SK, q, sl, sr, rate_hz=RATE))
+    # one update: a pin on a still foot is taken nearly whole, one on a fast-turning foot barely
+    prm, pm = RootVelocityParams(), PelvisMotion(np.array([0.0, 0, GRAVITY]), np.zeros(3), np.zeros(3))
+    v_still = update(prm, RootVelocityState(v_node=np.zeros(2), var=1e-3), 0.01, pm, v_pin=[1.0, 0.0])
+    v_turn = update(prm, RootVelocityState(v_node=np.zeros(2), var=1e-3), 0.01, pm, v_pin=[1.0, 0.0],
+                    foot_rate=10.0)
+    assert v_still[0] > 0.9 and v_turn[0] < 0.01
