@@ -51,6 +51,7 @@ bench: $(STAMP) numba-cache
 	$(PY) benchmarks/displacement_footshoe.py
 	$(PY) benchmarks/ingest_capacity.py
 	$(PY) benchmarks/simulate_speed.py
+	$(PY) benchmarks/skeleton_evaluate.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

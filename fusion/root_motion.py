@@ -12,12 +12,17 @@ Rules (streaming: each sample uses only the past):
   height of the floor (``floor_z``) so the figure does not sink or float;
 - the pinned contact point rolls from heel to ball (or onto the knee): when another point of the
   anchor foot becomes the lowest, it is re-pinned at its current place (no jump);
-- when the anchor lifts, the other standing foot becomes the anchor, re-pinned where it
-  is (no jump); while no foot is flagged the root keeps its last velocity (``no_stance=
+- when the anchor lifts, the other standing foot becomes the anchor, re-pinned where it was a
+  sample ago (or, just touched down, where the root keeping its velocity puts it: no jump, and
+  no stop); while no foot is flagged the root keeps its last velocity (``no_stance=
   "coast"``, default), or the lower foot carries the figure (``"lowest"``);
 - vertically the root puts the anchor's contact point on the floor; at a switch the
   height difference is kept as an offset that decays with ``RootParams.height_tau_s``,
   so switching anchors never makes the figure hop.
+
+With the pelvis node's motion given (``pelvis=``), the horizontal velocity is not the pin's
+alone: :mod:`fusion.root_velocity` weighs the pin by how fast its foot turns against the node's
+acceleration (a foot swivelling on the floor no longer drags the figure).
 
 Stance flags come from a zero-velocity detector (the displacement issue's ZUPT detector,
 or :func:`detect_stance` here, a minimal one to swap); :func:`detect_support` adds, where

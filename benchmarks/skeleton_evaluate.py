@@ -1,0 +1,84 @@
+"""Issue 5's figures from ``imucap evaluate``, side by side: orientation methods (imucap, the
+paper's Kalman filter, its plain complementary filter) and root rules (the velocity filter, the
+pin alone), one run per seed on one machine.
+
+    .venv/bin/python benchmarks/skeleton_evaluate.py [--motion FILE.bvh] [--seeds 0 1 2 3]
+
+Default motion: ``../shared/data/motion/cmu_131_01_start_walk_stop.bvh`` if present, else the copy
+shipped in ``backend/data``. Writes ``benchmarks/out/skeleton_evaluate.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import fusion.evaluation as evaluation  # noqa: E402
+from backend.commands.evaluate import evaluate_motion  # noqa: E402
+from backend.virtual_suit import DEMO_MOTION  # noqa: E402
+from fusion.root_motion import RootParams, root_from_feet  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
+VARIANTS = (("imucap", "filter"), ("imucap", "pin"), ("paper", "filter"), ("cf", "filter"))
+
+
+def _root_rule(rule: str):
+    """``evaluate``'s root with the velocity filter (default) or the pin alone."""
+    def root(*a, **k):
+        if rule == "pin":
+            k["params"] = RootParams(velocity=None)
+        return root_from_feet(*a, **k)
+    return root
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--motion", type=Path, default=SHARED if SHARED.is_file() else DEMO_MOTION)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
+    args = ap.parse_args()
+    rows = []
+    for method, rule in VARIANTS:
+        evaluation.root_from_feet = _root_rule(rule)
+        figs = []
+        for seed in args.seeds:
+            t0 = time.perf_counter()
+            res, _, _ = evaluate_motion(args.motion, seed=seed, method=method)
+            dt = time.perf_counter() - t0
+            rm = res.joint_rmse_deg
+            flex = max(rm[j][0] for j in ("knee_l", "knee_r", "elbow_l", "elbow_r"))
+            other = max(max(v) if j not in ("knee_l", "knee_r", "elbow_l", "elbow_r") else max(v[1:], default=0.0)
+                        for j, v in rm.items())
+            figs.append((flex, other, res.root_drift_m, res.foot_sliding_cm["max"], res.foot_sliding_cm["median"], dt))
+            print(method, rule, seed, f"drift {res.root_drift_m:.3f} m, sliding {res.foot_sliding_cm['max']:.2f} cm, "
+                  f"knee/elbow flexion {flex:.2f} deg, other {other:.2f} deg, {dt:.1f} s", flush=True)
+        rows.append((method, rule, np.array(figs)))
+    evaluation.root_from_feet = root_from_feet
+
+    def rng(a, fmt="{:.3f}"):
+        return f"{fmt.format(a.min())}-{fmt.format(a.max())}"
+
+    lines = [f"# imucap evaluate: {args.motion.name}, seeds {', '.join(map(str, args.seeds))}", "",
+             "| orientation | root | knee/elbow flexion RMSE, worst (deg) | other joints, worst (deg) | "
+             "root drift (m) | sliding max (cm) | sliding median (cm) | s per run |",
+             "|---|---|---|---|---|---|---|---|"]
+    for method, rule, f in rows:
+        lines.append(f"| {method} | {rule} | {rng(f[:, 0], '{:.2f}')} | {rng(f[:, 1], '{:.2f}')} | "
+                     f"{rng(f[:, 2])} (mean {f[:, 2].mean():.3f}) | {rng(f[:, 3], '{:.2f}')} | "
+                     f"{rng(f[:, 4], '{:.2f}')} | {f[:, 5].mean():.1f} |")
+    lines += ["", "Targets: flexion <= 3 deg, other joints <= 5 deg, drift <= 0.10 m, sliding <= 2 cm. "
+              "'filter': `fusion.root_velocity` with the pelvis node; 'pin': `RootParams(velocity=None)`."]
+    out = ROOT / "benchmarks" / "out" / "skeleton_evaluate.md"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
