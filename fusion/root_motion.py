@@ -37,13 +37,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion.body_model import Skeleton
-from fusion import root_velocity
 from fusion.kinematics import forward_kinematics
 from fusion.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState
+from fusion.root_velocity import update as velocity_update
 from fusion.signal_model import GRAVITY
 
 __all__ = ["RootParams", "StanceParams", "detect_stance", "detect_support", "calmness", "root_from_feet", "RootTracker",
-           "filtered_step", "FOOT_SITES"]
+           "repin_point", "filtered_step", "FOOT_SITES"]
 
 #: contact points per side (sites of :func:`fusion.body_model.build_body`): the heel, the
 #: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend, and
@@ -329,8 +329,7 @@ class RootTracker:
         standing = [s for s in ("l", "r") if since[s] >= 0]
         switched = False
         anchor = self.anchor
-        new_anchor = anchor not in standing
-        if new_anchor:
+        if anchor not in standing:
             switched = True
             anchor = min(standing, key=lambda s: since[s]) if standing else None
             if anchor is not None:  # re-pin the new anchor: no jump, and no stop either
@@ -404,7 +403,7 @@ def filtered_step(vparams: RootVelocityParams, vstate: RootVelocityState, pins: 
         k = pins[anchor][0]  # the pinned point held still since the previous sample
         v_pin = -(c[anchor][k, :2] - c_prev[anchor][k, :2]) / dt
     rate = foot_rate[0 if anchor == "l" else 1] if anchor is not None else 0.0
-    v = root_velocity.update(vparams, vstate, dt, pelvis, v_pin, rate)
+    v = velocity_update(vparams, vstate, dt, pelvis, v_pin, rate)
     r = np.array(r_pin, dtype=float)
     r[:2] = r_prev[:2] + v * dt
     shift = r[:2] - r_pin[:2]

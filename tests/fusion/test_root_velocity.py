@@ -85,7 +85,7 @@ def test_with_no_foot_standing_the_pelvis_node_carries_the_root():
     velocity alone."""
     T = 60
     q = npose_orientations(SK, 0.0, (T,))
-    on, off = np.ones(T, bool), np.zeros(T, bool)
+    on = np.ones(T, bool)
     on[20:] = False  # both feet leave the floor at sample 20
     truth = np.zeros((T, 3))
     t = np.arange(T) / RATE
@@ -95,17 +95,15 @@ def test_with_no_foot_standing_the_pelvis_node_carries_the_root():
     assert root[-1, 0] - root[0, 0] == pytest.approx(truth[-1, 0], abs=0.01)
     coast = root_from_feet(SK, q, on, on, rate_hz=RATE)
     assert coast[-1, 0] - coast[0, 0] == pytest.approx(0.0, abs=1e-9)
-    del off
 
 
 def test_the_live_root_matches_the_batch_root_with_the_filter():
     q, stance = _compass_gait(steps=4)
-    qs, st_sw, rate_sw = _swivel(T=len(q), start=120, n=15)
+    qs, _, rate = _swivel(T=len(q), start=120, n=15)
     q[:, SK.index("foot_l")] = qs[:, SK.index("foot_l")]  # the left foot swivels in its stance
     pin = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE)
     pelvis = _true_pelvis(q, pin)
     pelvis.f_world[:, 0] += 0.2  # and the node is biased: the two must still agree exactly
-    rate = rate_sw
     batch = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE, pelvis=pelvis, foot_rate=rate)
     live = LiveRoot([s.name for s in SK.sites])
     sites = forward_kinematics(SK, q).sites
@@ -114,7 +112,6 @@ def test_the_live_root_matches_the_batch_root_with_the_filter():
                     for t in range(len(q))])
     np.testing.assert_allclose(out - out[0], batch - batch[0], atol=1e-9)
     assert np.abs(batch - pin).max() > 0.005  # the swivel made the filter matter
-    del st_sw
 
 
 def test_pelvis_motion_and_bad_settings():
