@@ -60,6 +60,10 @@ class RootVelocityParams:
     accel_max : m/s^2, a larger horizontal specific force is taken as this much (a knock on the
         node, a saturated sample; default 2 g: walking stays within 0.5 g, sprint starts and
         sharp cuts within 1-1.5 g)
+    gate : a pin whose velocity is further from the predicted one than this many standard
+        deviations (of the prediction and the pin together) asks for a jump in velocity that a
+        body cannot make; if the other foot's pin passes, that foot is taken as the standing one
+        (default 4; None: the anchor's pin always)
     """
 
     accel_noise: float = 0.3
@@ -67,6 +71,7 @@ class RootVelocityParams:
     contact_uncertainty_m: float = 0.05
     p_segment_node: tuple[float, float, float] = (-0.10, 0.0, 0.05)
     accel_max: float = 2.0 * GRAVITY
+    gate: float | None = 4.0
 
     def __post_init__(self):
         if not (self.accel_noise > 0 and self.pin_noise > 0 and self.contact_uncertainty_m >= 0):
@@ -74,6 +79,8 @@ class RootVelocityParams:
                              f"not negative, got {self.accel_noise}, {self.pin_noise}, {self.contact_uncertainty_m}")
         if not self.accel_max > 0:
             raise ValueError(f"accel_max must be positive, got {self.accel_max}")
+        if self.gate is not None and not self.gate > 0:
+            raise ValueError(f"gate must be positive or None, got {self.gate}")
         if np.shape(self.p_segment_node) != (3,):
             raise ValueError(f"p_segment_node must be 3 numbers, got {self.p_segment_node!r}")
 
@@ -114,10 +121,13 @@ def pelvis_motion(q_world_pelvis, q_world_sensor, gyr, acc,
 
 
 def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelvis: PelvisMotion,
-           v_pin=None, foot_rate: float = 0.0) -> np.ndarray:
+           v_pin=None, foot_rate: float = 0.0, alternatives=()) -> np.ndarray:
     """One sample: predict over ``dt`` (s) with ``pelvis`` (one sample), correct with the pinned
     root velocity ``v_pin`` (2,) m/s if there is one (its foot turning at ``foot_rate`` rad/s);
-    returns the horizontal root velocity (2,) m/s. ``state`` is updated in place."""
+    returns the horizontal root velocity (2,) m/s. ``state`` is updated in place.
+
+    ``alternatives``: ``(v_pin, foot_rate)`` of other feet that may be the one standing, used in
+    ``v_pin``'s place when ``v_pin`` fails the gate (``params.gate``) and one of them passes."""
     f = np.asarray(pelvis.f_world, dtype=float)
     lever = np.cross(np.asarray(pelvis.w_world, dtype=float), np.asarray(pelvis.r_world, dtype=float))[:2]
     if np.all(np.isfinite(f)) and np.all(np.isfinite(lever)):
@@ -133,10 +143,27 @@ def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelv
         state.var = 1.0
         state.a_prev = None
     if v_pin is not None:
-        z = np.asarray(v_pin, dtype=float)[:2] + lever
-        if np.all(np.isfinite(z)):
-            noise = params.pin_noise + params.contact_uncertainty_m * max(float(foot_rate), 0.0)
-            gain = state.var / (state.var + noise**2)
-            state.v_node = state.v_node + gain * (z - state.v_node)
+        pins = [(v_pin, foot_rate), *alternatives]
+        meas = []  # (innovation, its variance, pin variance) of each usable pin
+        for v, rate in pins:
+            z = np.asarray(v, dtype=float)[:2] + lever
+            if np.all(np.isfinite(z)):
+                r = (params.pin_noise + params.contact_uncertainty_m * max(float(rate), 0.0)) ** 2
+                meas.append((z - state.v_node, state.var + r))
+        if meas:
+            use = meas[0]
+            if params.gate is not None and not _consistent(use, params.gate):
+                # the anchor's pin implies a jump the body cannot make: if the other foot's does not,
+                # that foot is the one standing (a slow swing passes the zero-velocity test while
+                # the standing foot rolls); if none agrees, the prediction is what is off
+                use = next((m for m in meas[1:] if _consistent(m, params.gate)), use)
+            innov, s = use
+            gain = state.var / s
+            state.v_node = state.v_node + gain * innov
             state.var *= 1.0 - gain
     return state.v_node - lever
+
+
+def _consistent(meas, gate: float) -> bool:
+    innov, s = meas
+    return float(innov @ innov) <= gate**2 * s

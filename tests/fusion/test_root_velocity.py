@@ -52,8 +52,13 @@ def test_a_swivelling_foot_does_not_drag_the_root():
     # (the longer the turn, the less it trusts the integrated acceleration, whose error grows)
     assert moved_pin > 0.09
     assert moved_filt < 0.03
-    # without the foot's rate the pin is trusted as a still foot's, and drags the root again
-    trusting = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, still), foot_rate=0 * rate)
+    # without the foot's rate the pin is trusted as a still foot's: it asks for a jump in velocity
+    # the pelvis node does not feel, and the right foot (beside it, still) is taken instead; with
+    # no gate either, the root is dragged again
+    blind = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, still), foot_rate=0 * rate)
+    assert np.linalg.norm(blind[:, :2] - blind[0, :2], axis=1).max() < 0.005
+    trusting = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, still), foot_rate=0 * rate,
+                              params=RootParams(velocity=RootVelocityParams(gate=None)))
     assert np.linalg.norm(trusting[-1, :2] - trusting[0, :2]) > 0.07
 
 
@@ -140,3 +145,31 @@ def test_pelvis_motion_and_bad_settings():
     v_turn = update(prm, RootVelocityState(v_node=np.zeros(2), var=1e-3), 0.01, pm, v_pin=[1.0, 0.0],
                     foot_rate=10.0)
     assert v_still[0] > 0.9 and v_turn[0] < 0.01
+
+
+def test_a_flagged_foot_that_swings_is_not_followed_when_the_other_foot_stands():
+    """Both feet flagged (a slow swing passes the zero-velocity test), the left one the anchor
+    (it stood first), and from sample 40 the left leg swings forward at 2 rad/s while the body
+    stays: the left pin asks for a jump of about 1.8 m/s that the pelvis node does not feel and the
+    right foot's pin does not show, so the right foot is taken as the standing one."""
+    T = 80
+    q = npose_orientations(SK, 0.0, (T,)).copy()
+    hip = np.deg2rad(2.0 * 57.3) * np.clip((np.arange(T) - 40) / RATE, 0.0, None)  # 2 rad/s from 40
+    swing = qt.from_axis_angle([0, 1.0, 0], -hip)
+    for seg in ("thigh_l", "shank_l", "foot_l"):
+        q[:, SK.index(seg)] = qt.mul(swing, q[:, SK.index(seg)])
+    left = np.ones(T, bool)
+    right = np.ones(T, bool)
+    right[:5] = False  # the left foot stood first: it is the anchor
+    pelvis = _true_pelvis(q, np.zeros((T, 3)))
+    rate = np.zeros((T, 2))
+    rate[41:, 0] = 2.0
+    gated = root_from_feet(SK, q, left, right, rate_hz=RATE, pelvis=pelvis, foot_rate=rate)
+    ungated = root_from_feet(SK, q, left, right, rate_hz=RATE, pelvis=pelvis, foot_rate=rate,
+                             params=RootParams(velocity=RootVelocityParams(gate=None)))
+    moved = {name: np.linalg.norm(r[:, :2] - r[0, :2], axis=1).max() for name, r in (("gated", gated),
+                                                                                    ("ungated", ungated))}
+    assert moved["ungated"] > 0.2  # the root follows the swinging foot backwards
+    assert moved["gated"] < 0.01
+    with pytest.raises(ValueError, match="gate"):
+        RootVelocityParams(gate=0.0)
