@@ -6,7 +6,7 @@ floor: a pivot on the ball, a swivel at the start of a turn, a heel that skids. 
 stays put is then somewhere else on the sole than the one pinned, and pinning a point that is
 ``delta`` off from it is wrong by ``|omega_foot| * delta`` in velocity. On the virtual suit with
 CMU 131_01 the left foot turns by 100 deg in 0.2 s at up to 17 rad/s (1.7-1.9 s); its ball moves
-at up to 0.9 m/s there, and the pinned root took 10 cm of error in those 0.2 s.
+at up to 0.9 m/s there, and the pinned root took 11 cm of error in those 0.2 s (3 cm with this filter).
 
 The pelvis node's horizontal specific force is its horizontal acceleration (gravity is
 vertical), and over such short spells it integrates to a good velocity. So the filter keeps the
@@ -19,6 +19,9 @@ the velocity the pinned foot implies, weighted by how much the pin can be truste
   previous one's), ``var += accel_noise^2 dt``;
 - correct with ``z = v_pin + (w_world x r_world)[:2]`` (the pinned root velocity moved to the
   node: rigid pelvis), noise ``(pin_noise + contact_uncertainty_m * |omega_foot|)^2``;
+- gate: a pin more than ``gate`` standard deviations from the prediction asks for a jump in
+  velocity the body cannot make; the other foot's pin is used instead if it passes (the flagged
+  foot was not the standing one), else the anchor's all the same (the prediction is off);
 - output: ``v_root = v_node - (w_world x r_world)[:2]``.
 
 While the foot stands still (``|omega_foot|`` well below 1 rad/s) the pin's noise is small
@@ -144,7 +147,7 @@ def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelv
         state.a_prev = None
     if v_pin is not None:
         pins = [(v_pin, foot_rate), *alternatives]
-        meas = []  # (innovation, its variance, pin variance) of each usable pin
+        meas = []  # (innovation, its variance) of each usable pin, the anchor's first
         for v, rate in pins:
             z = np.asarray(v, dtype=float)[:2] + lever
             if np.all(np.isfinite(z)):
