@@ -119,8 +119,18 @@ def pelvis_motion(q_world_pelvis, q_world_sensor, gyr, acc,
     if q_ws.shape[-1] != 4 or q_wp.shape != q_ws.shape or g.shape != q_ws.shape[:-1] + (3,) or a.shape != g.shape:
         raise ValueError("q_world_pelvis and q_world_sensor must be (..., 4) and gyr and acc (..., 3) with the same "
                          f"leading shape, got {q_wp.shape}, {q_ws.shape}, {g.shape}, {a.shape}")
+    if q_ws.ndim == 1:  # one sample, live: plain floats (numpy's overhead is 30 us per call here)
+        return PelvisMotion(_rotate1(q_ws, a), _rotate1(q_ws, g), _rotate1(q_wp, params.p_segment_node))
     r = qt.rotate(q_wp, np.asarray(params.p_segment_node, dtype=float))
     return PelvisMotion(qt.rotate(q_ws, a), qt.rotate(q_ws, g), r)
+
+
+def _rotate1(q, v) -> np.ndarray:
+    """``qt.rotate`` of one vector by one unit quaternion (wxyz), in floats."""
+    w, x, y, z = (float(c) for c in q)
+    vx, vy, vz = (float(c) for c in v)
+    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)  # t = 2 u x v
+    return np.array([vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx)])
 
 
 def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelvis: PelvisMotion,
@@ -131,10 +141,11 @@ def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelv
 
     ``alternatives``: ``(v_pin, foot_rate)`` of other feet that may be the one standing, used in
     ``v_pin``'s place when ``v_pin`` fails the gate (``params.gate``) and one of them passes."""
-    f = np.asarray(pelvis.f_world, dtype=float)
-    lever = np.cross(np.asarray(pelvis.w_world, dtype=float), np.asarray(pelvis.r_world, dtype=float))[:2]
+    f = pelvis.f_world
+    (wx, wy, wz), (rx, ry, rz) = pelvis.w_world, pelvis.r_world
+    lever = np.array([wy * rz - wz * ry, wz * rx - wx * rz])  # (w x r)[:2]
     if np.all(np.isfinite(f)) and np.all(np.isfinite(lever)):
-        a = f[:2]
+        a = np.array([f[0], f[1]], dtype=float)
         n = float(np.hypot(a[0], a[1]))
         if n > params.accel_max:
             a = a * (params.accel_max / n)

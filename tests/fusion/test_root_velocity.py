@@ -128,6 +128,15 @@ def test_pelvis_motion_and_bad_settings():
     np.testing.assert_allclose(m.r_world, [[-0.10, 0, 0.05], [0, -0.10, 0.05]], atol=1e-12)
     with pytest.raises(ValueError, match="leading shape"):
         pelvis_motion(q_wp, q_ws, np.zeros((3, 3)), f_s)
+    # one sample at a time (the live path, in floats) is the batch path
+    rng = np.random.default_rng(5)
+    qa, qb = qt.random_quat(rng, (20,)), qt.random_quat(rng, (20,))
+    g, a = rng.normal(size=(20, 3)), rng.normal(size=(20, 3))
+    batch = pelvis_motion(qa, qb, g, a)
+    for t in range(20):
+        one = pelvis_motion(qa[t], qb[t], g[t], a[t])
+        for x, y in zip(one, batch):
+            np.testing.assert_allclose(x, y[t], atol=1e-12)
     for bad in ({"accel_noise": 0.0}, {"pin_noise": -1.0}, {"contact_uncertainty_m": -0.1},
                 {"accel_max": 0.0}, {"p_segment_node": (0.0, 0.0)}):
         with pytest.raises(ValueError):
