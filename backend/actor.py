@@ -10,6 +10,8 @@ figure, because their clocks differ and nothing aligns them.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from backend.live_root import LiveRoot
@@ -110,7 +112,7 @@ class Actor:
     def _pelvis_motion(self, q_seg: np.ndarray, feet: dict):
         """The pelvis node's :class:`~fusion.root_velocity.PelvisMotion` (None without its
         orientation) and the feet nodes' angular rates (rad/s; 0 without a foot node)."""
-        rate = tuple(0.0 if feet.get(s) is None else float(np.linalg.norm(feet[s][0])) for s in "lr")
+        rate = tuple(0.0 if feet.get(s) is None else math.hypot(*feet[s][0]) for s in "lr")
         pelvis = feet.get("pelvis")
         if pelvis is None or len(pelvis) < 3 or "pelvis" not in self.rig.segments:
             return None, rate

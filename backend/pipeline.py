@@ -161,7 +161,7 @@ class LivePipeline:
         # per slot, q_world_segment = q_world_ref * q_world_sensor * conj(q_segment_sensor) as one
         # linear map of q_world_sensor: _segment_map @ q_world_sensor (4 x 4)
         self._segment_map = np.zeros((0, 4, 4))
-        self._mount = np.zeros((0, 4))  # q_segment_sensor per slot (identity: not calibrated)
+        self._sensor_map = np.zeros((0, 4, 4))  # q_world_ref * q_world_sensor, the same way (4 x 4)
         self._rate_hz = np.zeros(0)
         self.calibration = calibration  # the default
         self._actor_calibrations: dict[int, CalibrationResult] = {}
@@ -227,7 +227,7 @@ class LivePipeline:
             q_ref, q_mount = cal.q_world_ref[j], cal.q_segment_sensor[j]
         # the map's column k is the product for the k-th basis quaternion
         self._segment_map[i] = qt.mul(qt.mul(q_ref, np.eye(4)), qt.conj(q_mount)).T
-        self._mount[i] = q_mount
+        self._sensor_map[i] = qt.mul(q_ref, np.eye(4)).T
 
     # ---- slots -----------------------------------------------------------------------------
     def _slot_index(self, gateway_id: int, nodes: np.ndarray) -> np.ndarray:
@@ -254,7 +254,7 @@ class LivePipeline:
             setattr(self, name, np.vstack([getattr(self, name), np.zeros(3)]))
         self._soft = np.concatenate([self._soft, np.eye(3)[None]])
         self._segment_map = np.concatenate([self._segment_map, np.eye(4)[None]])
-        self._mount = np.vstack([self._mount, qt.IDENTITY])
+        self._sensor_map = np.concatenate([self._sensor_map, np.eye(4)[None]])
         self._rate_hz = np.append(self._rate_hz, rate_hz)
         self._apply_calibration(len(self._slots) - 1)
         self._rebuild_actor(gateway_id)
@@ -376,7 +376,7 @@ class LivePipeline:
         feet = {side: None if i is None else (self._gyr[i], self._acc[i]) for side, i in actor.stance_slots.items()}
         i = actor.stance_slots.get("pelvis")
         if i is not None:  # and its orientation in the calibrated world, for the root's velocity filter
-            q_world_sensor = qt.mul(self._segment_map[i] @ self._q_ws[i], self._mount[i])
+            q_world_sensor = self._sensor_map[i] @ self._q_ws[i]
             feet["pelvis"] = (self._gyr[i], self._acc[i], q_world_sensor)
         fresh = tuple(seg for seg in (self._slots[i].segment for i in slots.tolist()) if seg)
         return actor.pose(t, recv_time, q_nodes, feet, fresh, self.playback_position_s)

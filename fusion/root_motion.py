@@ -398,13 +398,15 @@ def filtered_step(vparams: RootVelocityParams, vstate: RootVelocityState, pins: 
     which each foot's stance began, -1 if none; ``c``, ``c_prev``: contact points relative to
     the root now and a sample ago); ``foot_rate``: (left, right) rad/s. Shared by
     :class:`RootTracker` and the live root."""
-    v_pin, others = None, []
+    def pin_velocity(side: str, k: int) -> tuple[float, float]:  # floats: once per live pose
+        now, then = c[side][k], c_prev[side][k]
+        return (float(then[0] - now[0]) / dt, float(then[1] - now[1]) / dt)
+
+    v_pin, others = None, ()
     if anchor is not None and c_prev is not None and 0 <= since[anchor] < t:
-        k = pins[anchor][0]  # the pinned point held still since the previous sample
-        v_pin = -(c[anchor][k, :2] - c_prev[anchor][k, :2]) / dt
+        v_pin = pin_velocity(anchor, pins[anchor][0])  # the pinned point held still since then
         other = "r" if anchor == "l" else "l"  # in case the anchor is not the foot that stands
-        k = int(np.argmin(c[other][:, 2]))
-        others.append((-(c[other][k, :2] - c_prev[other][k, :2]) / dt, foot_rate[0 if other == "l" else 1]))
+        others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[0 if other == "l" else 1]),)
     rate = foot_rate[0 if anchor == "l" else 1] if anchor is not None else 0.0
     v = velocity_update(vparams, vstate, dt, pelvis, v_pin, rate, others)
     r = np.array(r_pin, dtype=float)

@@ -35,6 +35,7 @@ per sample (``root_from_feet`` is the batch function).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -91,12 +92,12 @@ class RootVelocityParams:
 @dataclass
 class RootVelocityState:
     """``v_node`` (2,) m/s and its variance ``var`` (m/s)^2; a fresh state knows nothing.
-    ``a_prev``: the previous sample's horizontal acceleration (the step from one sample to the
-    next integrates the mean of both, trapezoidal), None at first."""
+    ``a_prev``: the previous sample's horizontal acceleration ``(ax, ay)`` (the step from one
+    sample to the next integrates the mean of both, trapezoidal), None at first."""
 
     v_node: np.ndarray = field(default_factory=lambda: np.zeros(2))
     var: float = 1.0
-    a_prev: np.ndarray | None = None
+    a_prev: tuple[float, float] | None = None
 
 
 class PelvisMotion(NamedTuple):
@@ -141,43 +142,47 @@ def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelv
 
     ``alternatives``: ``(v_pin, foot_rate)`` of other feet that may be the one standing, used in
     ``v_pin``'s place when ``v_pin`` fails the gate (``params.gate``) and one of them passes."""
-    f = pelvis.f_world
+    # plain floats: this runs once per live pose, and numpy's overhead on 2-vectors is most of it
+    fx, fy = float(pelvis.f_world[0]), float(pelvis.f_world[1])
     (wx, wy, wz), (rx, ry, rz) = pelvis.w_world, pelvis.r_world
-    lever = np.array([wy * rz - wz * ry, wz * rx - wx * rz])  # (w x r)[:2]
-    if np.all(np.isfinite(f)) and np.all(np.isfinite(lever)):
-        a = np.array([f[0], f[1]], dtype=float)
-        n = float(np.hypot(a[0], a[1]))
+    lx, ly = float(wy * rz - wz * ry), float(wz * rx - wx * rz)  # (w x r)[:2]
+    vx, vy = float(state.v_node[0]), float(state.v_node[1])
+    var = state.var
+    if math.isfinite(fx + fy + lx + ly):
+        n = math.hypot(fx, fy)
         if n > params.accel_max:
-            a = a * (params.accel_max / n)
-        state.v_node = state.v_node + 0.5 * (a + (a if state.a_prev is None else state.a_prev)) * dt
-        state.var += params.accel_noise**2 * dt
-        state.a_prev = a
+            fx, fy = fx * params.accel_max / n, fy * params.accel_max / n
+        px, py = (fx, fy) if state.a_prev is None else state.a_prev
+        vx, vy = vx + 0.5 * (fx + px) * dt, vy + 0.5 * (fy + py) * dt
+        var += params.accel_noise**2 * dt
+        state.a_prev = (fx, fy)
     else:  # no usable pelvis sample: nothing predicts, the pin alone decides
-        lever = np.zeros(2)
-        state.var = 1.0
+        lx = ly = 0.0
+        var = 1.0
         state.a_prev = None
     if v_pin is not None:
-        pins = [(v_pin, foot_rate), *alternatives]
-        meas = []  # (innovation, its variance) of each usable pin, the anchor's first
-        for v, rate in pins:
-            z = np.asarray(v, dtype=float)[:2] + lever
-            if np.all(np.isfinite(z)):
-                r = (params.pin_noise + params.contact_uncertainty_m * max(float(rate), 0.0)) ** 2
-                meas.append((z - state.v_node, state.var + r))
-        if meas:
-            use = meas[0]
-            if params.gate is not None and not _consistent(use, params.gate):
-                # the anchor's pin implies a jump the body cannot make: if the other foot's does not,
-                # that foot is the one standing (a slow swing passes the zero-velocity test while
+        use = None
+        for k, (v, rate) in enumerate(((v_pin, foot_rate), *alternatives)):
+            ix, iy = float(v[0]) + lx - vx, float(v[1]) + ly - vy  # innovation
+            if not math.isfinite(ix + iy):
+                continue
+            s = var + (params.pin_noise + params.contact_uncertainty_m * max(float(rate), 0.0)) ** 2
+            passes = params.gate is None or ix * ix + iy * iy <= params.gate**2 * s
+            if use is None:
+                use = (ix, iy, s)  # the anchor's pin (or the first usable one)
+                if passes:
+                    break
+            elif passes:
+                # the anchor's pin implies a jump the body cannot make and this foot's does not:
+                # this foot is the one standing (a slow swing passes the zero-velocity test while
                 # the standing foot rolls); if none agrees, the prediction is what is off
-                use = next((m for m in meas[1:] if _consistent(m, params.gate)), use)
-            innov, s = use
-            gain = state.var / s
-            state.v_node = state.v_node + gain * innov
-            state.var *= 1.0 - gain
-    return state.v_node - lever
-
-
-def _consistent(meas, gate: float) -> bool:
-    innov, s = meas
-    return float(innov @ innov) <= gate**2 * s
+                use = (ix, iy, s)
+                break
+        if use is not None:
+            ix, iy, s = use
+            gain = var / s
+            vx, vy = vx + gain * ix, vy + gain * iy
+            var *= 1.0 - gain
+    state.v_node = np.array([vx, vy])
+    state.var = var
+    return np.array([vx - lx, vy - ly])

@@ -334,3 +334,45 @@ def test_node_re_announced_on_another_segment_moves_in_the_figure():
         pipe.on_samples(_batch([0, 1], k, g, a, m))
     assert pipe.actors[1].rig.node_segments == ("pelvis", "thigh_r")
     assert [n["segment"] for n in pipe.nodes()] == ["pelvis", "thigh_r"]
+
+
+def test_the_live_root_gets_the_pelvis_nodes_acceleration_in_the_world(monkeypatch):
+    """The pipeline hands the actor's root the pelvis node's orientation in the calibrated world
+    (not its segment's): the specific force the root's velocity filter sees is the node's true
+    one in the world, whatever the node's mounting."""
+    from backend.actor import Actor
+    from tests.backend.conftest import suits_with_own_mountings
+
+    (suit,), cals = suits_with_own_mountings((2,))
+    seen = []
+    pose, pelvis_motion = Actor.pose, Actor._pelvis_motion
+
+    def spy_pose(self, t, *a, **k):
+        seen.append([t, None])
+        return pose(self, t, *a, **k)
+
+    def spy_pelvis(self, q_seg, feet):
+        out = pelvis_motion(self, q_seg, feet)
+        seen[-1][1] = out[0]
+        return out
+
+    monkeypatch.setattr(Actor, "pose", spy_pose)
+    monkeypatch.setattr(Actor, "_pelvis_motion", spy_pelvis)
+    ing, hub = Ingest(), PoseHub()
+    pipe = LivePipeline(hub, ing.configs, calibration=cals[2])
+    ing.add_sample_listener(pipe.on_samples)
+    for pkt in suit.packets(duration_s=4.0):
+        ing.feed_datagram(pkt.payload)
+    ing.flush(force=True)
+    m = suit.motion
+    j = list(m.segments).index("pelvis")
+    f_true = qt.rotate(m.q_world_sensor[:, j], m.acc[:, j])  # the node's specific force, world
+    f_seg = qt.rotate(m.q_world_segment[:, j], m.acc[:, j])  # what taking the segment's would give
+    err, err_seg = [], []
+    for t, p in seen[100:]:
+        k = int(round((t - suit.gateway_t0_us * 1e-6) * suit.params.rate_hz)) % m.n_samples
+        err.append(np.linalg.norm(p.f_world - f_true[k]))
+        err_seg.append(np.linalg.norm(f_seg[k] - f_true[k]))
+    assert len(err) == 300  # 4 s at 100 Hz, the first second left out
+    assert np.median(err) < 0.3, np.median(err)  # sensor noise and the filter's tilt error
+    assert np.median(err_seg) > 3.0  # the mounting matters: the check can fail
