@@ -162,7 +162,7 @@ def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelv
         state.a_prev = None
     if v_pin is not None:
         use = None
-        for k, (v, rate) in enumerate(((v_pin, foot_rate), *alternatives)):
+        for v, rate in ((v_pin, foot_rate), *alternatives):
             ix, iy = float(v[0]) + lx - vx, float(v[1]) + ly - vy  # innovation
             if not math.isfinite(ix + iy):
                 continue
