@@ -46,6 +46,7 @@ class Actor:
         self.seq = 0
         self.nan_replaced = 0
         self._root: LiveRoot | None = None
+        self._pelvis_index: int | None = None  # of the pelvis in the rig's segments
         self._last_pose: Pose | None = None
 
     def rebuild(self, slots: list[tuple[int, str | None]]) -> None:
@@ -60,6 +61,7 @@ class Actor:
         self.rig_slots = np.array([taken[s] for s in rig.node_segments], dtype=np.int64)
         self.stance_slots = {side: taken.get(f"foot_{side}") for side in "lr"} | {"pelvis": taken.get("pelvis")}
         self._root = LiveRoot([site.name for site in rig.skeleton.sites])
+        self._pelvis_index = rig.segments.index("pelvis") if "pelvis" in rig.segments else None
         self._last_pose = None
 
     def pose(self, t: float, recv_time: float, q_world_segment_nodes: np.ndarray, feet: dict,
@@ -114,7 +116,7 @@ class Actor:
         orientation) and the feet nodes' angular rates (rad/s; 0 without a foot node)."""
         rate = tuple(0.0 if feet.get(s) is None else math.hypot(*feet[s][0]) for s in "lr")
         pelvis = feet.get("pelvis")
-        if pelvis is None or len(pelvis) < 3 or "pelvis" not in self.rig.segments:
+        if pelvis is None or len(pelvis) < 3 or self._pelvis_index is None:
             return None, rate
         gyr, acc, q_ws = pelvis
-        return pelvis_motion(q_seg[self.rig.segments.index("pelvis")], q_ws, gyr, acc), rate
+        return pelvis_motion(q_seg[self._pelvis_index], q_ws, gyr, acc), rate

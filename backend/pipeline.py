@@ -373,11 +373,10 @@ class LivePipeline:
         the distinct slots of the batch's samples."""
         s = actor.rig_slots
         q_nodes = np.einsum("kij,kj->ki", self._segment_map[s], self._q_ws[s])
-        feet = {side: None if i is None else (self._gyr[i], self._acc[i]) for side, i in actor.stance_slots.items()}
-        i = actor.stance_slots.get("pelvis")
-        if i is not None:  # and its orientation in the calibrated world, for the root's velocity filter
-            q_world_sensor = self._sensor_map[i] @ self._q_ws[i]
-            feet["pelvis"] = (self._gyr[i], self._acc[i], q_world_sensor)
+        # the pelvis node's also with its orientation in the calibrated world, for the root's velocity filter
+        feet = {side: None if i is None else (self._gyr[i], self._acc[i])
+                + ((self._sensor_map[i] @ self._q_ws[i],) if side == "pelvis" else ())
+                for side, i in actor.stance_slots.items()}
         fresh = tuple(seg for seg in (self._slots[i].segment for i in slots.tolist()) if seg)
         return actor.pose(t, recv_time, q_nodes, feet, fresh, self.playback_position_s)
 
