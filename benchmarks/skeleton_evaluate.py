@@ -1,6 +1,7 @@
 """Issue 5's figures from ``imucap evaluate``, side by side: orientation methods (imucap, the
-paper's Kalman filter, its plain complementary filter) and root rules (the velocity filter, the
-pin alone), one run per seed on one machine.
+paper's Kalman filter, its plain complementary filter) and root rules (the velocity filter
+smoothed over the recording, as ``evaluate`` and recordings use it; the forward filter alone, as
+the live root; the pin alone), one run per seed on one machine.
 
     .venv/bin/python benchmarks/skeleton_evaluate.py [--motion FILE.bvh] [--seeds 0 1 2 3]
 
@@ -26,14 +27,17 @@ from backend.virtual_suit import DEMO_MOTION  # noqa: E402
 from fusion.root_motion import RootParams, root_from_feet  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
-VARIANTS = (("imucap", "filter"), ("imucap", "pin"), ("paper", "filter"), ("cf", "filter"))
+VARIANTS = (("imucap", "smoothed"), ("imucap", "filter"), ("imucap", "pin"), ("paper", "smoothed"),
+            ("cf", "smoothed"))
 
 
 def _root_rule(rule: str):
-    """``evaluate``'s root with the velocity filter (default) or the pin alone."""
+    """``evaluate``'s root: smoothed (default), the forward filter (live), or the pin alone."""
     def root(*a, **k):
         if rule == "pin":
             k["params"] = RootParams(velocity=None)
+        elif rule == "filter":
+            k["params"] = RootParams(smooth=False)
         return root_from_feet(*a, **k)
     return root
 
@@ -73,7 +77,9 @@ def main() -> None:
                      f"{rng(f[:, 2])} (mean {f[:, 2].mean():.3f}) | {rng(f[:, 3], '{:.2f}')} | "
                      f"{rng(f[:, 4], '{:.2f}')} | {f[:, 5].mean():.1f} |")
     lines += ["", "Targets: flexion <= 3 deg, other joints <= 5 deg, drift <= 0.10 m, sliding <= 2 cm. "
-              "'filter': `fusion.root_velocity` with the pelvis node; 'pin': `RootParams(velocity=None)`."]
+              "'smoothed': `fusion.root_velocity` with the pelvis node, smoothed over the "
+              "recording (the default); 'filter': its forward pass alone (`RootParams(smooth=False)`, the live "
+              "root); 'pin': `RootParams(velocity=None)`."]
     out = ROOT / "benchmarks" / "out" / "skeleton_evaluate.md"
     out.parent.mkdir(exist_ok=True)
     out.write_text("\n".join(lines) + "\n")

@@ -32,13 +32,13 @@ angular rate well above the test's limit), except in flight.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from fusion.body_model import Skeleton
 from fusion.kinematics import forward_kinematics
-from fusion.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState
+from fusion.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState, smooth
 from fusion.root_velocity import update as velocity_update
 from fusion.signal_model import GRAVITY
 
@@ -185,6 +185,11 @@ class RootParams:
     velocity : the horizontal velocity filter used when the pelvis node's motion is given
         (:mod:`fusion.root_velocity`); without that motion, or with ``velocity=None``, the root
         follows the pin exactly and coasts on its last velocity
+    smooth : :func:`root_from_feet` (a recording, seen whole) smooths that filter backwards
+        (:func:`fusion.root_velocity.smooth`, its forward pass with
+        ``velocity.for_smoothing()``; default True); False: the batch root is the forward
+        filter's, the live root's. The streaming :class:`RootTracker` and the live root never
+        smooth.
     """
 
     floor_z: float = 0.0
@@ -192,6 +197,7 @@ class RootParams:
     pin_to_floor: bool = True
     no_stance: str = "coast"
     velocity: RootVelocityParams | None = RootVelocityParams()
+    smooth: bool = True
 
     def __post_init__(self):
         if self.no_stance not in ("lowest", "coast"):
@@ -225,7 +231,8 @@ def root_from_feet(
     pelvis : PelvisMotion of ``(T, 3)`` arrays, optional
         The pelvis node's motion (:func:`fusion.root_velocity.pelvis_motion`); with it the
         horizontal velocity comes from :mod:`fusion.root_velocity` (the pin, weighted by how
-        fast its foot turns, and the pelvis node's acceleration).
+        fast its foot turns, and the pelvis node's acceleration), smoothed over the whole
+        recording unless ``params.smooth`` is False.
     foot_rate : (T, 2) array, optional
         Angular rate (rad/s) of the left and right foot nodes, needed with ``pelvis``.
     """
@@ -245,7 +252,11 @@ def root_from_feet(
         if any(x.shape != (T, 3) for x in pelvis) or w is None or w.shape != (T, 2):
             raise ValueError(f"pelvis must hold three ({T}, 3) arrays and foot_rate be ({T}, 2), got "
                              f"{[x.shape for x in pelvis]} and {None if w is None else w.shape}")
+    smoothing = pelvis is not None and params.velocity is not None and params.smooth
+    if smoothing:
+        params = replace(params, velocity=params.velocity.for_smoothing())
     tracker = RootTracker(skeleton, params=params, p_world_root0=p_world_root0)
+    history = tracker._history = [] if smoothing else None
     rel = forward_kinematics(skeleton, q).sites  # contact points relative to the root
     c_l, c_r = rel[:, tracker._cidx["l"]], rel[:, tracker._cidx["r"]]
     dt = 1.0 / rate_hz
@@ -253,6 +264,8 @@ def root_from_feet(
     for t in range(T):
         imu = None if pelvis is None else (PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), w[t])
         root[t] = tracker._step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu)
+    if smoothing and T > 1:  # every sample after the first took its horizontal step from the filter
+        root[1:, :2] = root[0, :2] + np.cumsum(smooth(history), axis=0) * dt
     return root
 
 
@@ -284,6 +297,7 @@ class RootTracker:
         self._since = {"l": -1, "r": -1}  # sample at which the current stance began
         self._pin: dict[str, tuple[int, np.ndarray] | None] = {"l": None, "r": None}
         self._vel = RootVelocityState()
+        self._history: list | None = None  # the velocity filter's, kept by root_from_feet to smooth
         self._c_prev: dict[str, np.ndarray] | None = None  # the previous sample's contact points
 
     def update(self, q_world_segment, stance_l: bool, stance_r: bool, dt: float,
@@ -371,7 +385,7 @@ class RootTracker:
 
     def _filtered(self, r_pin, r_prev, c, anchor, dt: float, pelvis: PelvisMotion, foot_rate):
         return filtered_step(self.params.velocity, self._vel, self._pin, self._since, self.t, c, self._c_prev,
-                             anchor, r_pin, r_prev, dt, pelvis, foot_rate)
+                             anchor, r_pin, r_prev, dt, pelvis, foot_rate, self._history)
 
 
 def repin_point(anchor: str, k: int, c: dict, c_prev: dict | None, since: dict, t: int, r_prev: np.ndarray,
@@ -389,15 +403,15 @@ def repin_point(anchor: str, k: int, c: dict, c_prev: dict | None, since: dict, 
 
 def filtered_step(vparams: RootVelocityParams, vstate: RootVelocityState, pins: dict, since: dict, t: int,
                   c: dict, c_prev: dict | None, anchor: str | None, r_pin: np.ndarray, r_prev: np.ndarray,
-                  dt: float, pelvis: PelvisMotion, foot_rate) -> np.ndarray:
+                  dt: float, pelvis: PelvisMotion, foot_rate, history: list | None = None) -> np.ndarray:
     """The root of sample ``t`` with its horizontal step from :mod:`fusion.root_velocity`:
     ``r_pin`` (what the pin rules gave) keeps its height, its horizontal position becomes
     ``r_prev`` plus the filtered velocity times ``dt``, and the ``pins`` (``{side: (k, p_world)
     or None}``) move along so that they stay where the root put them. The pin's velocity is
     measured only when the anchor foot also stood at the previous sample (``since``: sample at
     which each foot's stance began, -1 if none; ``c``, ``c_prev``: contact points relative to
-    the root now and a sample ago); ``foot_rate``: (left, right) rad/s. Shared by
-    :class:`RootTracker` and the live root."""
+    the root now and a sample ago); ``foot_rate``: (left, right) rad/s; ``history``: kept for
+    :func:`fusion.root_velocity.smooth`. Shared by :class:`RootTracker` and the live root."""
     def pin_velocity(side: str, k: int) -> tuple[float, float]:  # floats: once per live pose
         now, then = c[side][k], c_prev[side][k]
         return (float(then[0] - now[0]) / dt, float(then[1] - now[1]) / dt)
@@ -408,7 +422,7 @@ def filtered_step(vparams: RootVelocityParams, vstate: RootVelocityState, pins: 
         other = "r" if anchor == "l" else "l"  # in case the anchor is not the foot that stands
         others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[0 if other == "l" else 1]),)
     rate = foot_rate[0 if anchor == "l" else 1] if anchor is not None else 0.0
-    v = velocity_update(vparams, vstate, dt, pelvis, v_pin, rate, others)
+    v = velocity_update(vparams, vstate, dt, pelvis, v_pin, rate, others, history)
     r = np.array(r_pin, dtype=float)
     r[:2] = r_prev[:2] + v * dt
     shift = r[:2] - r_pin[:2]

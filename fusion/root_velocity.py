@@ -29,6 +29,19 @@ against the prediction's and the root follows the pin within a few samples (foot
 stays small); while the foot turns at 10 rad/s the pin weighs little and the acceleration
 carries the root. With no pin (no foot flagged: a jump, running) the filter predicts only.
 
+A horizontal specific force above ``accel_max`` is clipped, and the part clipped off is taken as
+unknown: ``((|f| - accel_max) dt)^2`` is added to the variance, so the next pin decides.
+
+Recorded (:func:`smooth`, for recordings, not live): the filter sees only the past. Run over
+the whole recording with ``history`` kept, a Rauch-Tung-Striebel backward pass gives each
+sample the estimate from all pins and accelerations, before and after it:
+``v_s[k] = v_f[k] + C_k (v_s[k+1] - v_p[k+1])``, ``C_k = var_f[k] / var_p[k+1]`` (``_f``: after
+the correction of sample ``k``, ``_p``: predicted). Nothing is carried back across a sample
+where the model did not hold (every pin failed the gate, or the acceleration was clipped): a
+pin the gate threw out, or a knock, stays where the forward pass put it. Seeing a spell of
+turning foot from both ends, the smoother can trust the acceleration longer than the filter
+(its forward pass runs with :meth:`RootVelocityParams.for_smoothing`).
+
 Pure numpy; :class:`fusion.root_motion.RootTracker` and the live root call :func:`update` once
 per sample (``root_from_feet`` is the batch function).
 """
@@ -36,7 +49,7 @@ per sample (``root_from_feet`` is the batch function).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -44,7 +57,7 @@ import numpy as np
 from fusion import quaternion as qt
 from fusion.signal_model import GRAVITY
 
-__all__ = ["RootVelocityParams", "RootVelocityState", "PelvisMotion", "pelvis_motion", "update"]
+__all__ = ["RootVelocityParams", "RootVelocityState", "PelvisMotion", "pelvis_motion", "update", "smooth"]
 
 
 @dataclass(frozen=True)
@@ -68,6 +81,14 @@ class RootVelocityParams:
         deviations (of the prediction and the pin together) asks for a jump in velocity that a
         body cannot make; if the other foot's pin passes, that foot is taken as the standing one
         (default 4; None: the anchor's pin always)
+    smoothed_accel_noise, smoothed_contact_uncertainty_m : ``accel_noise`` and
+        ``contact_uncertainty_m`` of the forward pass that :func:`smooth` runs over (a recording,
+        seen whole: :meth:`for_smoothing`). It sees a spell where the pin is doubtful from both
+        ends, so it can trust the integrated acceleration about twice as long as the live filter
+        (default 0.15 instead of 0.3) and doubt a turning foot's pin a little more (0.065
+        instead of 0.05). Chosen on the virtual suit (CMU 131_01 at 0.5-2x speed and played
+        backwards, the synthetic walker of the tests; docs/skeleton.md): trusting the
+        acceleration more lowers the drift further but lets the feet slide more.
     """
 
     accel_noise: float = 0.3
@@ -76,17 +97,26 @@ class RootVelocityParams:
     p_segment_node: tuple[float, float, float] = (-0.10, 0.0, 0.05)
     accel_max: float = 2.0 * GRAVITY
     gate: float | None = 4.0
+    smoothed_accel_noise: float = 0.15
+    smoothed_contact_uncertainty_m: float = 0.065
 
     def __post_init__(self):
-        if not (self.accel_noise > 0 and self.pin_noise > 0 and self.contact_uncertainty_m >= 0):
-            raise ValueError("accel_noise and pin_noise must be positive and contact_uncertainty_m "
-                             f"not negative, got {self.accel_noise}, {self.pin_noise}, {self.contact_uncertainty_m}")
+        if not (self.accel_noise > 0 and self.pin_noise > 0 and self.contact_uncertainty_m >= 0
+                and self.smoothed_accel_noise > 0 and self.smoothed_contact_uncertainty_m >= 0):
+            raise ValueError("accel_noise, smoothed_accel_noise and pin_noise must be positive and the contact "
+                             f"uncertainties not negative, got {self.accel_noise}, {self.smoothed_accel_noise}, "
+                             f"{self.pin_noise}, {self.contact_uncertainty_m}, {self.smoothed_contact_uncertainty_m}")
         if not self.accel_max > 0:
             raise ValueError(f"accel_max must be positive, got {self.accel_max}")
         if self.gate is not None and not self.gate > 0:
             raise ValueError(f"gate must be positive or None, got {self.gate}")
         if np.shape(self.p_segment_node) != (3,):
             raise ValueError(f"p_segment_node must be 3 numbers, got {self.p_segment_node!r}")
+
+    def for_smoothing(self) -> "RootVelocityParams":
+        """These settings with the smoothed pass's acceleration noise and contact uncertainty."""
+        return replace(self, accel_noise=self.smoothed_accel_noise,
+                       contact_uncertainty_m=self.smoothed_contact_uncertainty_m)
 
 
 @dataclass
@@ -135,23 +165,28 @@ def _rotate1(q, v) -> np.ndarray:
 
 
 def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelvis: PelvisMotion,
-           v_pin=None, foot_rate: float = 0.0, alternatives=()) -> np.ndarray:
+           v_pin=None, foot_rate: float = 0.0, alternatives=(), history: list | None = None) -> np.ndarray:
     """One sample: predict over ``dt`` (s) with ``pelvis`` (one sample), correct with the pinned
     root velocity ``v_pin`` (2,) m/s if there is one (its foot turning at ``foot_rate`` rad/s);
     returns the horizontal root velocity (2,) m/s. ``state`` is updated in place.
 
     ``alternatives``: ``(v_pin, foot_rate)`` of other feet that may be the one standing, used in
-    ``v_pin``'s place when ``v_pin`` fails the gate (``params.gate``) and one of them passes."""
+    ``v_pin``'s place when ``v_pin`` fails the gate (``params.gate``) and one of them passes.
+    ``history``: a list this sample's predicted and corrected estimates are appended to, for
+    :func:`smooth`."""
     # plain floats: this runs once per live pose, and numpy's overhead on 2-vectors is most of it
     fx, fy = float(pelvis.f_world[0]), float(pelvis.f_world[1])
     (wx, wy, wz), (rx, ry, rz) = pelvis.w_world, pelvis.r_world
     lx, ly = float(wy * rz - wz * ry), float(wz * rx - wx * rz)  # (w x r)[:2]
     vx, vy = float(state.v_node[0]), float(state.v_node[1])
     var = state.var
+    broken = False  # the model did not hold here: the smoother carries nothing back across
     if math.isfinite(fx + fy + lx + ly):
         n = math.hypot(fx, fy)
-        if n > params.accel_max:
+        if n > params.accel_max:  # a knock, a saturated sample: the part above the clip is unknown
             fx, fy = fx * params.accel_max / n, fy * params.accel_max / n
+            var += ((n - params.accel_max) * dt) ** 2
+            broken = True
         px, py = (fx, fy) if state.a_prev is None else state.a_prev
         vx, vy = vx + 0.5 * (fx + px) * dt, vy + 0.5 * (fy + py) * dt
         var += params.accel_noise**2 * dt
@@ -160,6 +195,7 @@ def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelv
         lx = ly = 0.0
         var = 1.0
         state.a_prev = None
+    vpx, vpy, var_p = vx, vy, var
     if v_pin is not None:
         use = None
         for v, rate in ((v_pin, foot_rate), *alternatives):
@@ -180,9 +216,36 @@ def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelv
                 break
         if use is not None:
             ix, iy, s = use
+            if params.gate is not None and ix * ix + iy * iy > params.gate**2 * s:
+                broken = True  # no pin agreed with the prediction: one of them is wrong here
             gain = var / s
             vx, vy = vx + gain * ix, vy + gain * iy
             var *= 1.0 - gain
     state.v_node = np.array([vx, vy])
     state.var = var
+    if history is not None:
+        history.append((vpx, vpy, var_p, vx, vy, var, lx, ly, broken))
     return np.array([vx - lx, vy - ly])
+
+
+
+def smooth(history) -> np.ndarray:
+    """Horizontal root velocities ``(K, 2)`` m/s from all ``K`` samples of a forward pass of
+    :func:`update` (its ``history``): the Rauch-Tung-Striebel backward pass (module docstring).
+    The last sample's is the filter's own; the others use the samples after them too."""
+    K = len(history)
+    out = np.empty((K, 2))
+    if K == 0:
+        return out
+    h = history[-1]
+    sx, sy = h[3], h[4]
+    out[-1] = (sx - h[6], sy - h[7])
+    for k in range(K - 2, -1, -1):  # floats: a 10-minute recording is 60,000 samples
+        nxt, h = history[k + 1], history[k]
+        if nxt[8]:
+            sx, sy = h[3], h[4]
+        else:
+            c = h[5] / nxt[2]
+            sx, sy = h[3] + c * (sx - nxt[0]), h[4] + c * (sy - nxt[1])
+        out[k] = (sx - h[6], sy - h[7])
+    return out

@@ -1,6 +1,8 @@
 """The root's horizontal velocity filter (fusion/root_velocity.py) inside root_from_feet and the
 live root: a foot that swivels does not drag the figure, a still foot is followed exactly
-enough, bad pelvis samples are contained, and the streaming and batch roots agree."""
+enough, bad pelvis samples are contained, the streaming and batch roots agree, and the
+recorded root's smoother is the least-squares solution. ``root_from_feet`` smooths by default:
+the behaviour tests run on it, and on the forward filter (the live root) where it says so."""
 
 import numpy as np
 import pytest
@@ -9,7 +11,7 @@ from backend.live_root import LiveRoot
 from fusion import quaternion as qt
 from fusion.kinematics import forward_kinematics, npose_orientations
 from fusion.root_motion import RootParams, root_from_feet
-from fusion.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState, pelvis_motion, update
+from fusion.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState, pelvis_motion, smooth, update
 from fusion.signal_model import GRAVITY
 from tests.fusion.test_root_motion import RATE, SK, _compass_gait
 
@@ -44,7 +46,8 @@ def test_a_swivelling_foot_does_not_drag_the_root():
     q, (sl, sr), rate = _swivel()
     still = np.zeros((len(q), 3))
     pin = root_from_feet(SK, q, sl, sr, rate_hz=RATE)
-    filt = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, still), foot_rate=rate)
+    filt = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, still), foot_rate=rate,
+                          params=RootParams(smooth=False))
     moved_pin = np.linalg.norm(pin[-1, :2] - pin[0, :2])
     moved_filt = np.linalg.norm(filt[:, :2] - filt[0, :2], axis=1).max()
     # pinning the heel that slides round the ankle carries the body 9.4 cm; the filter, told by the
@@ -52,6 +55,10 @@ def test_a_swivelling_foot_does_not_drag_the_root():
     # (the longer the turn, the less it trusts the integrated acceleration, whose error grows)
     assert moved_pin > 0.09
     assert moved_filt < 0.03
+    # the recorded root sees the turn from both ends: still before, still after, and a pelvis
+    # node that felt nothing in between; 0.3 cm
+    smoothed = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, still), foot_rate=rate)
+    assert np.linalg.norm(smoothed[:, :2] - smoothed[0, :2], axis=1).max() < 0.2 * moved_filt
     # without the foot's rate the pin is trusted as a still foot's: it asks for a jump in velocity
     # the pelvis node does not feel, and the right foot (beside it, still) is taken instead; with
     # no gate either, the root is dragged again
@@ -109,7 +116,8 @@ def test_the_live_root_matches_the_batch_root_with_the_filter():
     pin = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE)
     pelvis = _true_pelvis(q, pin)
     pelvis.f_world[:, 0] += 0.2  # and the node is biased: the two must still agree exactly
-    batch = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE, pelvis=pelvis, foot_rate=rate)
+    batch = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE, pelvis=pelvis, foot_rate=rate,
+                           params=RootParams(smooth=False))
     live = LiveRoot([s.name for s in SK.sites])
     sites = forward_kinematics(SK, q).sites
     out = np.array([live.step(sites[t], {"l": bool(stance["l"][t]), "r": bool(stance["r"][t])}, 1.0 / RATE,
@@ -182,3 +190,72 @@ def test_a_flagged_foot_that_swings_is_not_followed_when_the_other_foot_stands()
     assert moved["gated"] < 0.01
     with pytest.raises(ValueError, match="gate"):
         RootVelocityParams(gate=0.0)
+
+
+def _random_run(rng, K, params, broken_at=()):
+    """``K`` updates from a fresh state with random accelerations, pins and foot rates (some
+    samples without a pin); returns the history and the inputs ``(u dt, z, R)`` of the linear
+    model (``z`` NaN where there was no pin). ``broken_at``: samples whose acceleration is 10 g
+    (above ``accel_max``: clipped, the smoother's chain broken there)."""
+    state, hist = RootVelocityState(), []
+    a = rng.normal(0.0, 2.0, (K, 2))
+    a[list(broken_at)] = [10 * GRAVITY, 0.0]
+    z = rng.normal(0.0, 0.5, (K, 2))
+    rate = rng.uniform(0.0, 8.0, K)
+    has = rng.random(K) < 0.8
+    dt = 0.01
+    for k in range(K):
+        pm = PelvisMotion(np.array([a[k, 0], a[k, 1], GRAVITY]), np.zeros(3), np.zeros(3))
+        update(params, state, dt, pm, v_pin=z[k] if has[k] else None, foot_rate=rate[k], history=hist)
+    a_c = a.copy()
+    n = np.linalg.norm(a_c, axis=1, keepdims=True)
+    a_c = np.where(n > params.accel_max, a_c * params.accel_max / n, a_c)
+    a_prev = np.vstack([a_c[:1], a_c[:-1]])
+    u_dt = 0.5 * (a_c + a_prev) * dt
+    R = (params.pin_noise + params.contact_uncertainty_m * rate) ** 2
+    return hist, u_dt, np.where(has[:, None], z, np.nan), R, dt
+
+
+def test_the_smoother_is_the_least_squares_solution():
+    """The fast path (Rauch-Tung-Striebel in floats) against the simple reference: the velocities
+    that minimise the prior, process and pin residuals, solved as one linear system."""
+    rng = np.random.default_rng(11)
+    prm = RootVelocityParams(gate=None)
+    K = 120
+    hist, u_dt, z, R, dt = _random_run(rng, K, prm)
+    q_var = prm.accel_noise**2 * dt
+    # unknowns x_0 (the fresh state: 0 with variance 1) .. x_K, one axis at a time
+    A = np.zeros((K + 1, K + 1))
+    A[0, 0] = 1.0
+    b = np.zeros((K + 1, 2))
+    for k in range(1, K + 1):
+        A[k - 1 : k + 1, k - 1 : k + 1] += np.array([[1.0, -1.0], [-1.0, 1.0]]) / q_var
+        b[k - 1] -= u_dt[k - 1] / q_var
+        b[k] += u_dt[k - 1] / q_var
+        if np.isfinite(z[k - 1, 0]):
+            A[k, k] += 1.0 / R[k - 1]
+            b[k] += z[k - 1] / R[k - 1]
+    reference = np.linalg.solve(A, b)[1:]
+    np.testing.assert_allclose(smooth(hist), reference, atol=1e-9)
+    # the last sample is the filter's own; the filter alone is not the solution elsewhere
+    np.testing.assert_allclose(smooth(hist)[-1], hist[-1][3:5], atol=1e-12)
+    assert np.abs(np.array([h[3:5] for h in hist]) - reference).max() > 0.01
+    assert smooth([]).shape == (0, 2)
+
+
+def test_the_smoother_carries_nothing_back_across_a_clipped_sample():
+    rng = np.random.default_rng(12)
+    prm = RootVelocityParams(gate=None)
+    hist, *_ = _random_run(rng, 80, prm, broken_at=(50,))
+    assert [k for k, h in enumerate(hist) if h[8]] == [50]
+    # the clipped 8 g are unknown: they went into the variance, so the pin after decides
+    assert hist[50][2] > (8 * GRAVITY * 0.01) ** 2
+    whole = smooth(hist)
+    np.testing.assert_allclose(whole[:50], smooth(hist[:50]), atol=1e-12)
+    # and a pin that no pin's agreement can save (gate) breaks the chain the same way
+    state = RootVelocityState(v_node=np.zeros(2), var=1e-4)
+    h = []
+    pm = PelvisMotion(np.array([0.0, 0.0, GRAVITY]), np.zeros(3), np.zeros(3))
+    update(RootVelocityParams(), state, 0.01, pm, v_pin=[0.0, 0.0], history=h)
+    update(RootVelocityParams(), state, 0.01, pm, v_pin=[3.0, 0.0], history=h)
+    assert [x[8] for x in h] == [False, True]

@@ -1,0 +1,101 @@
+"""Root drift and foot sliding beyond the one clip: CMU 131_01 played at other speeds and
+backwards, and the synthetic walker of the tests, each with the recorded root (the velocity filter
+smoothed over the recording, the default) and the live root's forward filter alone.
+
+    .venv/bin/python benchmarks/root_variants.py [--motion FILE.bvh] [--seeds 0 1 2]
+
+A variant changes the clip's ``Frame Time`` (0.5x plays it at half speed) or reverses its frames
+(walking backwards, stopping first); the files are written to a temporary folder and not kept. A
+slowed-down clip is not a real slow walk (its swing slows down too), so these show how the root
+copes with other timing, not how people walk. Writes ``benchmarks/out/root_variants.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import fusion.evaluation as evaluation  # noqa: E402
+from backend.commands.evaluate import evaluate_motion  # noqa: E402
+from backend.virtual_suit import DEMO_MOTION  # noqa: E402
+from fusion.evaluation import evaluate  # noqa: E402
+from fusion.root_motion import RootParams, root_from_feet  # noqa: E402
+from fusion.signal_model import SensorParams, simulate_signals  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
+RULES = (("smoothed", RootParams()), ("filter", RootParams(smooth=False)))
+
+
+def variant(text: str, speed: float = 1.0, reverse: bool = False) -> str:
+    """The BVH ``text`` played ``speed`` times as fast, or backwards."""
+    lines = text.splitlines()
+    i = next(k for k, line in enumerate(lines) if line.strip().startswith("Frame Time"))
+    frame_time = float(lines[i].split(":")[1])
+    frames = [line for line in lines[i + 1:] if line.strip()]
+    if reverse:
+        frames = frames[::-1]
+    return "\n".join(lines[:i] + [f"Frame Time: {frame_time / speed:.8f}"] + frames) + "\n"
+
+
+def _with_root(params: RootParams):
+    def root(*a, **k):
+        k["params"] = params
+        return root_from_feet(*a, **k)
+    return root
+
+
+def _walker(seed: int):
+    from tests.fusion.synthetic_walk import walk_truth
+    truth = walk_truth()
+    sig = simulate_signals(truth.gyr, truth.acc, truth.mag, rate_hz=truth.rate_hz, params=SensorParams(),
+                           rng=np.random.default_rng(seed))
+    return evaluate(truth, sig.gyr, sig.acc, sig.mag, npose=truth.npose, facing_rad=0.0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--motion", type=Path, default=SHARED if SHARED.is_file() else DEMO_MOTION)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    args = ap.parse_args()
+    text = args.motion.read_text()
+    cases = [("1x", 1.0, False), ("0.5x", 0.5, False), ("0.8x", 0.8, False), ("1.25x", 1.25, False),
+             ("2x", 2.0, False), ("backwards", 1.0, True)]
+    table: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, speed, reverse in cases + [("synthetic walker", 0.0, False)]:
+            path = Path(tmp) / f"{name}.bvh"
+            if speed:
+                path.write_text(variant(text, speed, reverse))
+            for rule, params in RULES:
+                evaluation.root_from_feet = _with_root(params)
+                for seed in (args.seeds if speed else [s + 3 for s in args.seeds]):
+                    res = evaluate_motion(path, seed=seed)[0] if speed else _walker(seed)
+                    table.setdefault((name, rule), []).append((res.root_drift_m, res.foot_sliding_cm["max"]))
+                    print(name, rule, seed, f"drift {res.root_drift_m:.3f} m, sliding max "
+                          f"{res.foot_sliding_cm['max']:.2f} cm", flush=True)
+    evaluation.root_from_feet = root_from_feet
+    lines = [f"# Root drift and foot sliding: {args.motion.name} at other speeds and backwards, seeds "
+             f"{', '.join(map(str, args.seeds))} (walker: seeds {', '.join(str(s + 3) for s in args.seeds)})", "",
+             "| motion | drift, smoothed (m) | drift, filter (m) | sliding max, smoothed (cm) | "
+             "sliding max, filter (cm) |", "|---|---|---|---|---|"]
+    for name in [c[0] for c in cases] + ["synthetic walker"]:
+        s, f = np.array(table[(name, "smoothed")]), np.array(table[(name, "filter")])
+        lines.append(f"| {name} | {s[:, 0].min():.3f}-{s[:, 0].max():.3f} | {f[:, 0].min():.3f}-{f[:, 0].max():.3f} | "
+                     f"{s[:, 1].min():.2f}-{s[:, 1].max():.2f} | {f[:, 1].min():.2f}-{f[:, 1].max():.2f} |")
+    lines += ["", "Targets (issue 5, on real clips): drift <= 0.10 m, sliding <= 2 cm. 'smoothed': the "
+              "default of `imucap evaluate` and recordings; 'filter': `RootParams(smooth=False)`, the live root."]
+    out = ROOT / "benchmarks" / "out" / "root_variants.md"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
