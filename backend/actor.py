@@ -17,7 +17,7 @@ import numpy as np
 from backend.live_root import LiveRoot
 from backend.poses import Pose
 from backend.rig import Rig
-from fusion.root_velocity import pelvis_motion
+from fusion.root_velocity import foot_motion, pelvis_motion
 
 __all__ = ["Actor"]
 
@@ -81,9 +81,10 @@ class Actor:
             ``{"l"|"r"|"pelvis": (gyr (3,) rad/s, acc (3,) m/s^2) or None}``: the foot nodes'
             and the pelvis node's newest sample (None for a foot: no foot node, the root
             tracker assumes that foot stands; the pelvis tells flight, see
-            :meth:`backend.live_root.LiveRoot.support`). The pelvis's may hold a third item,
-            the node's ``q_world_sensor`` (4,) in the calibrated world: with it the root's
-            horizontal velocity also uses the node's acceleration (:mod:`fusion.root_velocity`).
+            :meth:`backend.live_root.LiveRoot.support`). Each may hold a third item, the node's
+            ``q_world_sensor`` (4,) in the calibrated world: with the pelvis's the root's
+            horizontal velocity also uses the node's acceleration, with a foot's that foot's
+            horizontal acceleration doubts its pin (:mod:`fusion.root_velocity`).
         fresh : tuple of str
             Segments whose node delivered a sample in this pose.
         playback_position_s : float or None
@@ -99,8 +100,8 @@ class Actor:
         joints, ends, sites = rig.pose_positions(q_seg)
         stance = self._root.support(feet)
         dt = None if self._last_pose is None else t - self._last_pose.t
-        pelvis, rate = self._pelvis_motion(q_seg, feet)
-        root = self._root.step(sites, stance, dt, pelvis, rate)
+        pelvis, rate, accel = self._pelvis_motion(q_seg, feet)
+        root = self._root.step(sites, stance, dt, pelvis, rate, accel)
         joints, ends = joints + root, ends + root
         if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(ends))):
             self.nan_replaced += 1
@@ -113,10 +114,19 @@ class Actor:
 
     def _pelvis_motion(self, q_seg: np.ndarray, feet: dict):
         """The pelvis node's :class:`~fusion.root_velocity.PelvisMotion` (None without its
-        orientation) and the feet nodes' angular rates (rad/s; 0 without a foot node)."""
-        rate = tuple(0.0 if feet.get(s) is None else math.hypot(*feet[s][0]) for s in "lr")
+        orientation), the feet nodes' angular rates (rad/s; 0 without a foot node) and
+        horizontal accelerations (m/s^2; 0 without the node's orientation)."""
+        rate, accel = [0.0, 0.0], [0.0, 0.0]
+        for j, s in enumerate("lr"):
+            f = feet.get(s)
+            if f is None:
+                continue
+            if len(f) > 2:
+                rate[j], accel[j] = foot_motion(f[2], f[0], f[1])
+            else:
+                rate[j] = math.hypot(*f[0])
         pelvis = feet.get("pelvis")
         if pelvis is None or len(pelvis) < 3 or self._pelvis_index is None:
-            return None, rate
+            return None, tuple(rate), tuple(accel)
         gyr, acc, q_ws = pelvis
-        return pelvis_motion(q_seg[self._pelvis_index], q_ws, gyr, acc), rate
+        return pelvis_motion(q_seg[self._pelvis_index], q_ws, gyr, acc), tuple(rate), tuple(accel)

@@ -1,7 +1,10 @@
 """Streaming root translation from the feet: the rules of :func:`fusion.root_motion.root_from_feet`
 (stance foot pinned, heel-to-ball roll, no jumps at switches, decaying height offset, and with
-the pelvis node's motion the horizontal velocity filter of :mod:`fusion.root_velocity`), one
-sample at a time, with a minimal stance detector on the foot nodes' gyro and accelerometer.
+the pelvis node's motion the horizontal velocity filter of :mod:`fusion.root_velocity`; stepped
+by :class:`fusion.root_motion.PinnedRoot`), one sample at a time, with a minimal stance detector
+on the foot nodes' gyro and accelerometer. Live, the root cannot see what comes next: it is the
+forward filter's, not smoothed as a recording's is. On top of the rules: a cap on the time step,
+a clip on the velocity, and a bad pose that leaves the root where it was.
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ from collections import deque
 
 import numpy as np
 
-from fusion.root_motion import FOOT_SITES, RootParams, StanceParams, filtered_step, repin_point
+from fusion.root_motion import FOOT_SITES, PinnedRoot, RootParams, StanceParams
 from fusion.root_velocity import PelvisMotion, RootVelocityState
 from fusion.signal_model import GRAVITY
 
@@ -35,15 +38,7 @@ class LiveRoot:
         # samples of :func:`fusion.root_motion.calmness` (its calm_window_s at 100 Hz)
         self._calm = {s: deque(maxlen=calm_window) for s in "lr"}
         self._pelvis = deque(maxlen=window)  # |specific force| of the pelvis node: flight
-        self.r: np.ndarray | None = None
-        self.vel = np.zeros(3)
-        self.z_off = 0.0
-        self.since = {"l": -1, "r": -1}
-        self.pin: dict = {"l": None, "r": None}
-        self.anchor: str | None = None
-        self.k = 0
-        self._vel = RootVelocityState()
-        self._c_prev: dict | None = None
+        self._core = PinnedRoot(params)
 
     def stance(self, side: str, gyr: np.ndarray | None, acc: np.ndarray | None) -> bool:
         """Minimal zero-velocity test of one foot node (None: no node, assume standing)."""
@@ -58,9 +53,9 @@ class LiveRoot:
     def support(self, feet: dict) -> dict[str, bool]:
         """Stance of both feet, as :func:`fusion.root_motion.detect_support`: each foot's
         :meth:`stance`, and where neither stands, the calmer foot over the last samples
-        (``feet[side]``: ``(gyr, acc)`` of its node, or None), unless the pelvis node
+        (``feet[side]``: ``(gyr, acc[, q_world_sensor])`` of its node, or None), unless the pelvis node
         (``feet["pelvis"]``, optional) says the body is in flight."""
-        st = {s: self.stance(s, *(feet.get(s) or (None, None))) for s in "lr"}
+        st = {s: self.stance(s, *(feet.get(s) or (None, None))[:2]) for s in "lr"}
         calm = {}
         for s in "lr":
             f = feet.get(s)
@@ -79,71 +74,30 @@ class LiveRoot:
         return st
 
     def step(self, sites_rel: np.ndarray, stance: dict[str, bool], dt: float | None,
-             pelvis: PelvisMotion | None = None, foot_rate=(0.0, 0.0)) -> np.ndarray:
+             pelvis: PelvisMotion | None = None, foot_rate=(0.0, 0.0), foot_accel=(0.0, 0.0)) -> np.ndarray:
         """Root position (3,) m; ``sites_rel (K, 3)``: skeleton sites relative to the root;
         ``dt``: s since the previous step on the same clock (None, not finite or <= 0: 0.01 s;
         at most :data:`MAX_STEP_S`); ``pelvis``: the pelvis node's motion now (one sample of
-        :func:`fusion.root_velocity.pelvis_motion`, or None), ``foot_rate``: the (left, right)
-        foot nodes' angular rates, rad/s."""
-        p = self.params
+        :func:`fusion.root_velocity.pelvis_motion`, or None), ``foot_rate``, ``foot_accel``: the
+        (left, right) foot nodes' angular rates, rad/s, and horizontal accelerations, m/s^2
+        (:func:`fusion.root_velocity.foot_motion`)."""
         if not self.ok:
             return np.zeros(3)
-        c = {s: sites_rel[self.cidx[s]] for s in "lr"}
-        if self.r is None:
-            lowest = min(c["l"][:, 2].min(), c["r"][:, 2].min())
-            self.r = np.array([0.0, 0.0, p.floor_z - lowest])
-        r_prev = self.r
-        t = self.k
-        self.k += 1
-        for s in "lr":
-            if stance[s] and self.since[s] < 0:
-                self.since[s] = t
-                k = int(np.argmin(c[s][:, 2]))
-                self.pin[s] = (k, r_prev + c[s][k])
-            elif not stance[s]:
-                self.since[s] = -1
-                self.pin[s] = None
-        standing = [s for s in "lr" if self.since[s] >= 0]
-        switched = False
-        if self.anchor not in standing:
-            switched = True
-            self.anchor = min(standing, key=lambda s: self.since[s]) if standing else None
         dt = min(float(dt), MAX_STEP_S) if dt is not None and np.isfinite(dt) and dt > 0 else 0.01
-        if switched and self.anchor is not None:
-            k = int(np.argmin(c[self.anchor][:, 2]))
-            self.pin[self.anchor] = (k, repin_point(self.anchor, k, c, self._c_prev, self.since, t, r_prev,
-                                                    self.vel, dt))
-        if self.anchor is None:
-            r = r_prev + self.vel * dt
-        else:
-            a = self.anchor
-            k, pin = self.pin[a]
-            k_low = int(np.argmin(c[a][:, 2]))
-            if k_low != k:
-                pin = pin - c[a][k] + c[a][k_low]
-                k = k_low
-                self.pin[a] = (k, pin)
-                switched = True
-            r = pin - c[a][k]
-            if p.pin_to_floor:
-                z_exact = p.floor_z - c[a][k, 2]
-                if switched and t > 0:
-                    self.z_off = r_prev[2] - z_exact
-                elif t == 0:
-                    self.z_off = 0.0
-                else:
-                    alpha = 1.0 - np.exp(-dt / p.height_tau_s) if p.height_tau_s > 0 else 1.0
-                    self.z_off *= 1.0 - alpha
-                r[2] = z_exact + self.z_off
-        if pelvis is not None and p.velocity is not None and t > 0:
-            r = filtered_step(p.velocity, self._vel, self.pin, self.since, t, c, self._c_prev, self.anchor, r,
-                              r_prev, dt, pelvis, foot_rate)
-        self._c_prev = c
-        if t > 0:
-            self.vel = np.clip((r - r_prev) / dt, -10.0, 10.0)
-        if not np.all(np.isfinite(r)):
-            r = r_prev.copy()
-            self.vel = np.zeros(3)
-            self._vel = RootVelocityState()
-        self.r = r
-        return r
+        core = self._core
+        r_prev = core.p_world_root
+        imu = None if pelvis is None else (pelvis, foot_rate, foot_accel)
+        r = core.step(sites_rel[self.cidx["l"]], sites_rel[self.cidx["r"]], bool(stance["l"]), bool(stance["r"]),
+                      dt, imu)
+        core.velocity = np.clip(core.velocity, -10.0, 10.0)
+        if not np.all(np.isfinite(r)):  # a bad pose: the root stays, the filter starts afresh
+            r = r_prev.copy() if r_prev is not None else np.zeros(3)
+            core.p_world_root = r
+            core.velocity = np.zeros(3)
+            core._vel = RootVelocityState()
+        return r.copy()
+
+    @property
+    def vel(self) -> np.ndarray:
+        """The root's velocity (3,) m/s over the last step."""
+        return self._core.velocity

@@ -373,9 +373,8 @@ class LivePipeline:
         the distinct slots of the batch's samples."""
         s = actor.rig_slots
         q_nodes = np.einsum("kij,kj->ki", self._segment_map[s], self._q_ws[s])
-        # the pelvis node's also with its orientation in the calibrated world, for the root's velocity filter
-        feet = {side: None if i is None else (self._gyr[i], self._acc[i])
-                + ((self._sensor_map[i] @ self._q_ws[i],) if side == "pelvis" else ())
+        # with each node's orientation in the calibrated world, for the root's velocity filter
+        feet = {side: None if i is None else (self._gyr[i], self._acc[i], self._sensor_map[i] @ self._q_ws[i])
                 for side, i in actor.stance_slots.items()}
         fresh = tuple(seg for seg in (self._slots[i].segment for i in slots.tolist()) if seg)
         return actor.pose(t, recv_time, q_nodes, feet, fresh, self.playback_position_s)

@@ -36,7 +36,7 @@ from fusion.motion_phases import periods, still_mask, walking_mask
 from fusion.node_map import default_node_map, segment_orientations
 from fusion.plausibility import check_ranges
 from fusion.root_motion import detect_support, root_from_feet
-from fusion.root_velocity import pelvis_motion
+from fusion.root_velocity import foot_motion, pelvis_motion
 from fusion.segments import BODY_SEGMENTS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,9 +88,11 @@ def main(path: Path = DEFAULT, picture: Path = ROOT / "docs" / "img" / "fullbody
     stance = detect_support(g_c[:, feet[0]], acc[:, feet[0]], g_c[:, feet[1]], acc[:, feet[1]], rate,
                             acc_pelvis=acc[:, BODY_SEGMENTS.index("pelvis")])
     ip = BODY_SEGMENTS.index("pelvis")  # the pelvis node's acceleration helps the pins (fusion.root_velocity)
-    pelvis = pelvis_motion(q_seg[:, sk.index("pelvis")], qt.mul(res.q_world_ref[ip], q_ws[:, ip]), g_c[:, ip], acc[:, ip])
-    root = root_from_feet(sk, q_seg, stance[0], stance[1], rate_hz=rate, pelvis=pelvis,
-                          foot_rate=np.linalg.norm(g_c[:, feet], axis=-1))
+    q_world_sensor = qt.mul(res.q_world_ref, q_ws)
+    pelvis = pelvis_motion(q_seg[:, sk.index("pelvis")], q_world_sensor[:, ip], g_c[:, ip], acc[:, ip])
+    foot_rate, foot_accel = foot_motion(q_world_sensor[:, feet], g_c[:, feet], acc[:, feet])
+    root = root_from_feet(sk, q_seg, stance[0], stance[1], rate_hz=rate, pelvis=pelvis, foot_rate=foot_rate,
+                          foot_accel=foot_accel)
     pose = forward_kinematics(sk, q_seg, root)
 
     report: dict = {"phases_s": {"npose": [npose.start / rate, npose.stop / rate],

@@ -31,7 +31,7 @@ from fusion.joint_angles import BODY_JOINTS, HAND_JOINTS, joint_angles
 from fusion.kinematics import forward_kinematics
 from fusion.node_map import NodeMap, segment_orientations
 from fusion.root_motion import FOOT_SITES, detect_support, root_from_feet
-from fusion.root_velocity import pelvis_motion
+from fusion.root_velocity import foot_motion, pelvis_motion
 from fusion.segments import HAND_SEGMENTS, PARENT
 from fusion.signal_model import GRAVITY
 
@@ -345,14 +345,14 @@ def evaluate(
         stance = detect_support(g_c[:, fi[0]], a[:, fi[0]], g_c[:, fi[1]], a[:, fi[1]], rate, acc_pelvis=pelvis)
     stance = tuple(np.asarray(f, dtype=bool)[c] for f in stance)
     p_root_true = np.asarray(truth.p_world_joint, dtype=float)[c, segs.index(sk.segments[0])]
-    pelvis_m = foot_rate = None
+    pelvis_m = foot_rate = foot_accel = None
     if "pelvis" in segs and "pelvis" in sk.segments:  # the pelvis node's acceleration helps the pin
+        q_world_sensor = qt.mul(res.q_world_ref, np.asarray(q_ws))[c]  # (T, N, 4): each node's, calibrated world
         i = segs.index("pelvis")
-        q_world_sensor = qt.mul(res.q_world_ref[i], np.asarray(q_ws)[:, i])[c]
-        pelvis_m = pelvis_motion(q_est[:, sk.index("pelvis")], q_world_sensor, g_c[c, i], a[c, i])
-        foot_rate = np.linalg.norm(g_c[c][:, fi], axis=-1)
+        pelvis_m = pelvis_motion(q_est[:, sk.index("pelvis")], q_world_sensor[:, i], g_c[c, i], a[c, i])
+        foot_rate, foot_accel = foot_motion(q_world_sensor[:, fi], g_c[c][:, fi], a[c][:, fi])
     root = root_from_feet(sk, q_est, stance[0], stance[1], rate_hz=rate, p_world_root0=p_root_true[0],
-                          pelvis=pelvis_m, foot_rate=foot_rate)
+                          pelvis=pelvis_m, foot_rate=foot_rate, foot_accel=foot_accel)
     drift = root_drift_m(p_root_true, root)
     # sliding is judged in the true stance phases (the estimate pins its own stance exactly)
     st_true = true_stance(sk, q_tru, p_root_true, rate)

@@ -43,7 +43,7 @@ from fusion.root_velocity import update as velocity_update
 from fusion.signal_model import GRAVITY
 
 __all__ = ["RootParams", "StanceParams", "detect_stance", "detect_support", "calmness", "root_from_feet", "RootTracker",
-           "repin_point", "filtered_step", "FOOT_SITES"]
+           "PinnedRoot", "repin_point", "filtered_step", "FOOT_SITES"]
 
 #: contact points per side (sites of :func:`fusion.body_model.build_body`): the heel, the
 #: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend, and
@@ -215,6 +215,7 @@ def root_from_feet(
     params: RootParams = RootParams(),
     pelvis: PelvisMotion | None = None,
     foot_rate=None,
+    foot_accel=None,
 ) -> np.ndarray:
     """Root positions ``(T, 3)`` (m, world) that keep the standing foot in place.
 
@@ -235,6 +236,9 @@ def root_from_feet(
         recording unless ``params.smooth`` is False.
     foot_rate : (T, 2) array, optional
         Angular rate (rad/s) of the left and right foot nodes, needed with ``pelvis``.
+    foot_accel : (T, 2) array, optional
+        Horizontal acceleration (m/s^2, world) of the left and right foot nodes, with ``pelvis``
+        (default 0: not known); ``foot_rate, foot_accel = fusion.root_velocity.foot_motion(...)``.
     """
     q = np.asarray(q_world_segment, dtype=float)
     if q.ndim != 3:
@@ -252,6 +256,9 @@ def root_from_feet(
         if any(x.shape != (T, 3) for x in pelvis) or w is None or w.shape != (T, 2):
             raise ValueError(f"pelvis must hold three ({T}, 3) arrays and foot_rate be ({T}, 2), got "
                              f"{[x.shape for x in pelvis]} and {None if w is None else w.shape}")
+        fa = np.zeros((T, 2)) if foot_accel is None else np.asarray(foot_accel, dtype=float)
+        if fa.shape != (T, 2):
+            raise ValueError(f"foot_accel must be ({T}, 2), got {fa.shape}")
     smoothing = pelvis is not None and params.velocity is not None and params.smooth
     if smoothing:
         params = replace(params, velocity=params.velocity.for_smoothing())
@@ -262,33 +269,26 @@ def root_from_feet(
     dt = 1.0 / rate_hz
     root = np.empty((T, 3))
     for t in range(T):
-        imu = None if pelvis is None else (PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), w[t])
-        root[t] = tracker._step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu)
+        imu = None if pelvis is None else (PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), w[t], fa[t])
+        root[t] = tracker.step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu)
     if smoothing and T > 1:  # every sample after the first took its horizontal step from the filter
         root[1:, :2] = root[0, :2] + np.cumsum(smooth(history), axis=0) * dt
     return root
 
 
-class RootTracker:
-    """Streaming :func:`root_from_feet`: one :meth:`update` per sample, same result.
+class PinnedRoot:
+    """The rules of :func:`root_from_feet` one sample at a time, on the feet's contact points
+    relative to the root (no skeleton): what :class:`RootTracker` and the live root
+    (``backend.live_root``) step. ``p_world_root0``: the first sample's root (default: at the
+    origin, its lowest contact point on the floor)."""
 
-    >>> tracker = RootTracker(skeleton)
-    >>> p_world_root = tracker.update(q_world_segment, stance_l, stance_r, dt)  # (S, 4) -> (3,)
-    """
-
-    def __init__(self, skeleton: Skeleton, *, params: RootParams = RootParams(), p_world_root0=None):
-        self.skeleton = skeleton
+    def __init__(self, params: RootParams = RootParams(), p_world_root0=None):
         self.params = params
-        site_index = {n.name: k for k, n in enumerate(skeleton.sites)}
-        try:
-            self._cidx = {s: [site_index[n] for n in FOOT_SITES[s]] for s in ("l", "r")}
-        except KeyError as e:
-            raise ValueError(f"skeleton has no foot contact site {e.args[0]!r}") from None
         self._r0 = None if p_world_root0 is None else np.asarray(p_world_root0, dtype=float).reshape(3).copy()
         self.reset()
 
     def reset(self) -> None:
-        """Forget the track; the next update starts it again."""
+        """Forget the track; the next step starts it again."""
         self.t = 0  # samples seen
         self.p_world_root: np.ndarray | None = None if self._r0 is None else self._r0.copy()
         self.velocity = np.zeros(3)
@@ -300,22 +300,11 @@ class RootTracker:
         self._history: list | None = None  # the velocity filter's, kept by root_from_feet to smooth
         self._c_prev: dict[str, np.ndarray] | None = None  # the previous sample's contact points
 
-    def update(self, q_world_segment, stance_l: bool, stance_r: bool, dt: float,
-               pelvis: PelvisMotion | None = None, foot_rate=(0.0, 0.0)) -> np.ndarray:
-        """Root position (3,) m for one sample of ``q_world_segment (S, 4)``; ``dt`` in s;
-        ``pelvis`` and ``foot_rate`` (left, right; rad/s): one sample of :func:`root_from_feet`'s."""
-        q = np.asarray(q_world_segment, dtype=float)
-        if q.shape != (len(self.skeleton.segments), 4):
-            raise ValueError(f"q_world_segment must have shape ({len(self.skeleton.segments)}, 4), got {q.shape}")
-        if not dt > 0:
-            raise ValueError(f"dt must be positive, got {dt}")
-        rel = forward_kinematics(self.skeleton, q[None]).sites[0]
-        imu = None if pelvis is None else (pelvis, foot_rate)
-        return self._step(rel[self._cidx["l"]], rel[self._cidx["r"]], bool(stance_l), bool(stance_r), float(dt), imu)
-
-    def _step(self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float, imu=None) -> np.ndarray:
-        """One sample; ``c_*`` are the contact points relative to the root, (K, 3); ``imu``:
-        None or ``(PelvisMotion of one sample, (rate_l, rate_r))``."""
+    def step(self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float, imu=None) -> np.ndarray:
+        """Root position (3,) m of one sample; ``c_*``: the contact points of :data:`FOOT_SITES`
+        relative to the root, (K, 3); ``st_*``: stance flags; ``dt`` > 0 in s; ``imu``: None or
+        ``(PelvisMotion of one sample, (rate_l, rate_r)[, (accel_l, accel_r)])`` for the velocity
+        filter (the feet nodes' angular rates, rad/s, and horizontal accelerations, m/s^2)."""
         prm = self.params
         c = {"l": c_l, "r": c_r}
         st = {"l": st_l, "r": st_r}
@@ -383,9 +372,42 @@ class RootTracker:
     def _repin(self, anchor: str, k: int, c: dict, r_prev: np.ndarray, dt: float) -> np.ndarray:
         return repin_point(anchor, k, c, self._c_prev, self._since, self.t, r_prev, self.velocity, dt)
 
-    def _filtered(self, r_pin, r_prev, c, anchor, dt: float, pelvis: PelvisMotion, foot_rate):
+    def _filtered(self, r_pin, r_prev, c, anchor, dt: float, pelvis: PelvisMotion, foot_rate,
+                  foot_accel=(0.0, 0.0)):
         return filtered_step(self.params.velocity, self._vel, self._pin, self._since, self.t, c, self._c_prev,
-                             anchor, r_pin, r_prev, dt, pelvis, foot_rate, self._history)
+                             anchor, r_pin, r_prev, dt, pelvis, foot_rate, self._history, foot_accel)
+
+
+class RootTracker(PinnedRoot):
+    """Streaming :func:`root_from_feet`: one :meth:`update` per sample, same result (the
+    forward filter's: ``RootParams(smooth=False)``).
+
+    >>> tracker = RootTracker(skeleton)
+    >>> p_world_root = tracker.update(q_world_segment, stance_l, stance_r, dt)  # (S, 4) -> (3,)
+    """
+
+    def __init__(self, skeleton: Skeleton, *, params: RootParams = RootParams(), p_world_root0=None):
+        self.skeleton = skeleton
+        site_index = {n.name: k for k, n in enumerate(skeleton.sites)}
+        try:
+            self._cidx = {s: [site_index[n] for n in FOOT_SITES[s]] for s in ("l", "r")}
+        except KeyError as e:
+            raise ValueError(f"skeleton has no foot contact site {e.args[0]!r}") from None
+        super().__init__(params, p_world_root0)
+
+    def update(self, q_world_segment, stance_l: bool, stance_r: bool, dt: float,
+               pelvis: PelvisMotion | None = None, foot_rate=(0.0, 0.0), foot_accel=(0.0, 0.0)) -> np.ndarray:
+        """Root position (3,) m for one sample of ``q_world_segment (S, 4)``; ``dt`` in s;
+        ``pelvis``, ``foot_rate`` and ``foot_accel`` (left, right; rad/s, m/s^2): one sample of
+        :func:`root_from_feet`'s."""
+        q = np.asarray(q_world_segment, dtype=float)
+        if q.shape != (len(self.skeleton.segments), 4):
+            raise ValueError(f"q_world_segment must have shape ({len(self.skeleton.segments)}, 4), got {q.shape}")
+        if not dt > 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        rel = forward_kinematics(self.skeleton, q[None]).sites[0]
+        imu = None if pelvis is None else (pelvis, foot_rate, foot_accel)
+        return self.step(rel[self._cidx["l"]], rel[self._cidx["r"]], bool(stance_l), bool(stance_r), float(dt), imu)
 
 
 def repin_point(anchor: str, k: int, c: dict, c_prev: dict | None, since: dict, t: int, r_prev: np.ndarray,
@@ -403,15 +425,16 @@ def repin_point(anchor: str, k: int, c: dict, c_prev: dict | None, since: dict, 
 
 def filtered_step(vparams: RootVelocityParams, vstate: RootVelocityState, pins: dict, since: dict, t: int,
                   c: dict, c_prev: dict | None, anchor: str | None, r_pin: np.ndarray, r_prev: np.ndarray,
-                  dt: float, pelvis: PelvisMotion, foot_rate, history: list | None = None) -> np.ndarray:
+                  dt: float, pelvis: PelvisMotion, foot_rate, history: list | None = None,
+                  foot_accel=(0.0, 0.0)) -> np.ndarray:
     """The root of sample ``t`` with its horizontal step from :mod:`fusion.root_velocity`:
     ``r_pin`` (what the pin rules gave) keeps its height, its horizontal position becomes
     ``r_prev`` plus the filtered velocity times ``dt``, and the ``pins`` (``{side: (k, p_world)
     or None}``) move along so that they stay where the root put them. The pin's velocity is
     measured only when the anchor foot also stood at the previous sample (``since``: sample at
     which each foot's stance began, -1 if none; ``c``, ``c_prev``: contact points relative to
-    the root now and a sample ago); ``foot_rate``: (left, right) rad/s; ``history``: kept for
-    :func:`fusion.root_velocity.smooth`. Shared by :class:`RootTracker` and the live root."""
+    the root now and a sample ago); ``foot_rate``, ``foot_accel``: (left, right) rad/s and m/s^2;
+    ``history``: kept for :func:`fusion.root_velocity.smooth`. Used by :class:`PinnedRoot`."""
     def pin_velocity(side: str, k: int) -> tuple[float, float]:  # floats: once per live pose
         now, then = c[side][k], c_prev[side][k]
         return (float(then[0] - now[0]) / dt, float(then[1] - now[1]) / dt)
@@ -420,9 +443,11 @@ def filtered_step(vparams: RootVelocityParams, vstate: RootVelocityState, pins: 
     if anchor is not None and c_prev is not None and 0 <= since[anchor] < t:
         v_pin = pin_velocity(anchor, pins[anchor][0])  # the pinned point held still since then
         other = "r" if anchor == "l" else "l"  # in case the anchor is not the foot that stands
-        others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[0 if other == "l" else 1]),)
-    rate = foot_rate[0 if anchor == "l" else 1] if anchor is not None else 0.0
-    v = velocity_update(vparams, vstate, dt, pelvis, v_pin, rate, others, history)
+        j = 0 if other == "l" else 1
+        others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[j], foot_accel[j]),)
+    i = 0 if anchor == "l" else 1
+    rate, accel = (foot_rate[i], foot_accel[i]) if anchor is not None else (0.0, 0.0)
+    v = velocity_update(vparams, vstate, dt, pelvis, v_pin, rate, others, history, accel)
     r = np.array(r_pin, dtype=float)
     r[:2] = r_prev[:2] + v * dt
     shift = r[:2] - r_pin[:2]

@@ -18,10 +18,13 @@ the velocity the pinned foot implies, weighted by how much the pin can be truste
 - predict: ``v_node += f_world[:2] dt`` (trapezoidal: the mean of this sample's and the
   previous one's), ``var += accel_noise^2 dt``;
 - correct with ``z = v_pin + (w_world x r_world)[:2]`` (the pinned root velocity moved to the
-  node: rigid pelvis), noise ``(pin_noise + contact_uncertainty_m * |omega_foot|)^2``;
-- gate: a pin more than ``gate`` standard deviations from the prediction asks for a jump in
-  velocity the body cannot make; the other foot's pin is used instead if it passes (the flagged
-  foot was not the standing one), else the anchor's all the same (the prediction is off);
+  node: rigid pelvis), noise ``(pin_noise + contact_uncertainty_m * |omega_foot| + accel_time_s *
+  |a_foot|)^2``, ``a_foot`` the foot node's horizontal acceleration (world): a foot that turns or
+  accelerates is not standing still (:func:`foot_motion`);
+- gate: a pin more than ``gate`` standard deviations from the prediction (with the turning
+  foot's doubt, not the accelerating one's) asks for a jump in velocity the body cannot make; the
+  other foot's pin is used instead if it passes (the flagged foot was not the standing one), else
+  the anchor's all the same (the prediction is off);
 - output: ``v_root = v_node - (w_world x r_world)[:2]``.
 
 While the foot stands still (``|omega_foot|`` well below 1 rad/s) the pin's noise is small
@@ -42,7 +45,7 @@ pin the gate threw out, or a knock, stays where the forward pass put it. Seeing 
 turning foot from both ends, the smoother can trust the acceleration longer than the filter
 (its forward pass runs with :meth:`RootVelocityParams.for_smoothing`).
 
-Pure numpy; :class:`fusion.root_motion.RootTracker` and the live root call :func:`update` once
+Pure numpy; :class:`fusion.root_motion.PinnedRoot` (batch, streaming and live) calls :func:`update` once
 per sample (``root_from_feet`` is the batch function).
 """
 
@@ -57,7 +60,8 @@ import numpy as np
 from fusion import quaternion as qt
 from fusion.signal_model import GRAVITY
 
-__all__ = ["RootVelocityParams", "RootVelocityState", "PelvisMotion", "pelvis_motion", "update", "smooth"]
+__all__ = ["RootVelocityParams", "RootVelocityState", "PelvisMotion", "pelvis_motion", "foot_motion", "update",
+           "smooth"]
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,12 @@ class RootVelocityParams:
     contact_uncertainty_m : m, how far the point that really stands still may be from the
         pinned one (heel, ball); a foot turning at ``w`` adds ``w`` times this to the pin's noise
         (default 0.05: about a quarter of a foot length)
+    accel_time_s : s, a foot node whose horizontal acceleration (world frame; gravity is
+        vertical, so the horizontal specific force) is ``a`` adds ``a`` times this to its pin's
+        noise: the foot is moving, by about what that acceleration changes its velocity by over
+        this time (default 0.03 s, three samples at 100 Hz). A foot that skids on landing or
+        skates while flat barely turns, and this is what shows it; a standing foot reads the
+        noise and the tilt error of its node (0.1-0.2 m/s^2: a few mm/s)
     p_segment_node : (3,) m, the pelvis node's position in the pelvis frame (x forward, z up,
         from the root joint); default on the sacrum, 0.10 m behind and 0.05 m above the root
         (where the suit's instructions and the virtual suit put it)
@@ -97,6 +107,7 @@ class RootVelocityParams:
     p_segment_node: tuple[float, float, float] = (-0.10, 0.0, 0.05)
     accel_max: float = 2.0 * GRAVITY
     gate: float | None = 4.0
+    accel_time_s: float = 0.03
     smoothed_accel_noise: float = 0.15
     smoothed_contact_uncertainty_m: float = 0.065
 
@@ -106,6 +117,8 @@ class RootVelocityParams:
             raise ValueError("accel_noise, smoothed_accel_noise and pin_noise must be positive and the contact "
                              f"uncertainties not negative, got {self.accel_noise}, {self.smoothed_accel_noise}, "
                              f"{self.pin_noise}, {self.contact_uncertainty_m}, {self.smoothed_contact_uncertainty_m}")
+        if not self.accel_time_s >= 0:
+            raise ValueError(f"accel_time_s must not be negative, got {self.accel_time_s}")
         if not self.accel_max > 0:
             raise ValueError(f"accel_max must be positive, got {self.accel_max}")
         if self.gate is not None and not self.gate > 0:
@@ -164,14 +177,35 @@ def _rotate1(q, v) -> np.ndarray:
     return np.array([vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx)])
 
 
-def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelvis: PelvisMotion,
-           v_pin=None, foot_rate: float = 0.0, alternatives=(), history: list | None = None) -> np.ndarray:
-    """One sample: predict over ``dt`` (s) with ``pelvis`` (one sample), correct with the pinned
-    root velocity ``v_pin`` (2,) m/s if there is one (its foot turning at ``foot_rate`` rad/s);
-    returns the horizontal root velocity (2,) m/s. ``state`` is updated in place.
+def foot_motion(q_world_sensor, gyr, acc):
+    """``(rate, accel)`` of a foot node: its angular rate (rad/s) and its horizontal acceleration
+    (m/s^2, world: the horizontal part of its specific force, gravity being vertical), from its
+    sensor-frame ``gyr``, ``acc`` and orientation ``q_world_sensor`` (wxyz). One sample (floats)
+    or ``(..., 4)`` / ``(..., 3)`` arrays (arrays ``(...)``); what :func:`update` doubts a pin by."""
+    q = np.asarray(q_world_sensor, dtype=float)
+    g = np.asarray(gyr, dtype=float)
+    a = np.asarray(acc, dtype=float)
+    if q.shape[-1] != 4 or g.shape != q.shape[:-1] + (3,) or a.shape != g.shape:
+        raise ValueError("q_world_sensor must be (..., 4) and gyr and acc (..., 3) with the same leading shape, "
+                         f"got {q.shape}, {g.shape}, {a.shape}")
+    if q.ndim == 1:
+        f = _rotate1(q, a)
+        return math.hypot(*g), math.hypot(f[0], f[1])
+    f = qt.rotate(q, a)
+    return np.linalg.norm(g, axis=-1), np.hypot(f[..., 0], f[..., 1])
 
-    ``alternatives``: ``(v_pin, foot_rate)`` of other feet that may be the one standing, used in
-    ``v_pin``'s place when ``v_pin`` fails the gate (``params.gate``) and one of them passes.
+
+def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelvis: PelvisMotion,
+           v_pin=None, foot_rate: float = 0.0, alternatives=(), history: list | None = None,
+           foot_accel: float = 0.0) -> np.ndarray:
+    """One sample: predict over ``dt`` (s) with ``pelvis`` (one sample), correct with the pinned
+    root velocity ``v_pin`` (2,) m/s if there is one (its foot turning at ``foot_rate`` rad/s and
+    accelerating horizontally at ``foot_accel`` m/s^2: :func:`foot_motion`); returns the
+    horizontal root velocity (2,) m/s. ``state`` is updated in place.
+
+    ``alternatives``: ``(v_pin, foot_rate, foot_accel)`` of other feet that may be the one
+    standing, used in ``v_pin``'s place when ``v_pin`` fails the gate (``params.gate``) and one
+    of them passes.
     ``history``: a list this sample's predicted and corrected estimates are appended to, for
     :func:`smooth`."""
     # plain floats: this runs once per live pose, and numpy's overhead on 2-vectors is most of it
@@ -198,25 +232,30 @@ def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelv
     vpx, vpy, var_p = vx, vy, var
     if v_pin is not None:
         use = None
-        for v, rate in ((v_pin, foot_rate), *alternatives):
+        for v, rate, accel in ((v_pin, foot_rate, foot_accel), *alternatives):
             ix, iy = float(v[0]) + lx - vx, float(v[1]) + ly - vy  # innovation
-            if not math.isfinite(ix + iy):
+            turn = params.pin_noise + params.contact_uncertainty_m * max(float(rate), 0.0)
+            slide = params.accel_time_s * max(float(accel), 0.0)
+            if not math.isfinite(ix + iy + turn + slide):
                 continue
-            s = var + (params.pin_noise + params.contact_uncertainty_m * max(float(rate), 0.0)) ** 2
-            passes = params.gate is None or ix * ix + iy * iy <= params.gate**2 * s
+            # the gate tests the pin against the turning foot's doubt only: a foot whose
+            # acceleration says it is still moving gets a softer correction, but a pin it cannot
+            # explain is still caught (and nothing is smoothed back across it)
+            s_gate = var + turn**2
+            passes = params.gate is None or ix * ix + iy * iy <= params.gate**2 * s_gate
             if use is None:
-                use = (ix, iy, s)  # the anchor's pin (or the first usable one)
+                use = (ix, iy, var + (turn + slide) ** 2, passes)  # the anchor's pin (or the first usable one)
                 if passes:
                     break
             elif passes:
                 # the anchor's pin implies a jump the body cannot make and this foot's does not:
                 # this foot is the one standing (a slow swing passes the zero-velocity test while
                 # the standing foot rolls); if none agrees, the prediction is what is off
-                use = (ix, iy, s)
+                use = (ix, iy, var + (turn + slide) ** 2, passes)
                 break
         if use is not None:
-            ix, iy, s = use
-            if params.gate is not None and ix * ix + iy * iy > params.gate**2 * s:
+            ix, iy, s, passes = use
+            if not passes:
                 broken = True  # no pin agreed with the prediction: one of them is wrong here
             gain = var / s
             vx, vy = vx + gain * ix, vy + gain * iy

@@ -26,7 +26,7 @@ from fusion.joint_angles import joint_angles
 from fusion.kernel_io import run_batch
 from fusion.orientation import estimate_orientation, method_module
 from fusion.root_motion import detect_stance, detect_support, root_from_feet
-from fusion.root_velocity import pelvis_motion
+from fusion.root_velocity import foot_motion, pelvis_motion
 
 __all__ = ["NodeSamples", "Processed", "UnknownActor", "read_samples", "align", "process_nodes", "actors_of"]
 
@@ -156,7 +156,7 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
     grid = t_start + np.arange(F) / rate
     rig = Rig(list(used), height_m)
     q_nodes = np.empty((F, len(rig.node_segments), 4))
-    foot, acc_pelvis, pelvis_node = {}, None, None
+    foot, foot_q, acc_pelvis, pelvis_node = {}, {}, None, None
     for j, seg in enumerate(rig.node_segments):
         ns = used[seg]
         gyr, mag = ns.gyr, ns.mag
@@ -175,6 +175,7 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
             q_nodes[:, j] = q_ws
         if seg in ("foot_l", "foot_r"):
             foot[seg[-1]] = (gyr[i], ns.acc[i])
+            foot_q[seg[-1]] = q_ws  # its horizontal acceleration doubts its pin
         elif seg == "pelvis":
             acc_pelvis = ns.acc[i]  # flight: no foot carries the body
             pelvis_node = (q_ws, gyr[i], ns.acc[i])  # and its acceleration helps the pinned root
@@ -185,12 +186,13 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
         stance = {"l": sl, "r": sr}
     else:
         stance = {s: detect_stance(*foot[s], rate_hz=rate) if s in foot else np.ones(F, bool) for s in "lr"}
-    pelvis = foot_rate = None
+    pelvis = foot_rate = foot_accel = None
     if pelvis_node is not None and "l" in foot and "r" in foot and "pelvis" in rig.segments:
         pelvis = pelvis_motion(q_seg[:, rig.segments.index("pelvis")], *pelvis_node)
-        foot_rate = np.stack([np.linalg.norm(foot[s][0], axis=1) for s in "lr"], axis=1)
+        motion = [foot_motion(foot_q[s], *foot[s]) for s in "lr"]
+        foot_rate, foot_accel = (np.stack([m[k] for m in motion], axis=1) for k in (0, 1))
     root = root_from_feet(rig.skeleton, q_seg, stance["l"], stance["r"], rate_hz=rate, pelvis=pelvis,
-                          foot_rate=foot_rate)
+                          foot_rate=foot_rate, foot_accel=foot_accel)
     fk = rig.forward_kinematics(q_seg, root)
     from fusion.joint_angles import ALL_JOINTS
 

@@ -354,6 +354,7 @@ def test_the_live_root_gets_the_pelvis_nodes_acceleration_in_the_world(monkeypat
     def spy_pelvis(self, q_seg, feet):
         out = pelvis_motion(self, q_seg, feet)
         seen[-1][1] = out[0]
+        seen[-1].append(out[2])  # the feet nodes' horizontal accelerations
         return out
 
     monkeypatch.setattr(Actor, "pose", spy_pose)
@@ -369,10 +370,20 @@ def test_the_live_root_gets_the_pelvis_nodes_acceleration_in_the_world(monkeypat
     f_true = qt.rotate(m.q_world_sensor[:, j], m.acc[:, j])  # the node's specific force, world
     f_seg = qt.rotate(m.q_world_segment[:, j], m.acc[:, j])  # what taking the segment's would give
     err, err_seg = [], []
-    for t, p in seen[100:]:
+    for t, p, _ in seen[100:]:
         k = int(round((t - suit.gateway_t0_us * 1e-6) * suit.params.rate_hz)) % m.n_samples
         err.append(np.linalg.norm(p.f_world - f_true[k]))
         err_seg.append(np.linalg.norm(f_seg[k] - f_true[k]))
     assert len(err) == 300  # 4 s at 100 Hz, the first second left out
     assert np.median(err) < 0.3, np.median(err)  # sensor noise and the filter's tilt error
     assert np.median(err_seg) > 3.0  # the mounting matters: the check can fail
+    # and each foot node's horizontal acceleration, which doubts its pin, is the node's own
+    feet = [list(m.segments).index(s) for s in ("foot_l", "foot_r")]
+    f_feet = qt.rotate(m.q_world_sensor[:, feet], m.acc[:, feet])
+    a_true = np.hypot(f_feet[..., 0], f_feet[..., 1])
+    err_feet = []
+    for t, _, accel in seen[100:]:
+        k = int(round((t - suit.gateway_t0_us * 1e-6) * suit.params.rate_hz)) % m.n_samples
+        err_feet.append(np.abs(np.array(accel) - a_true[k]))
+    assert np.median(err_feet) < 0.3, np.median(err_feet)
+    assert np.percentile(a_true, 90) > 2.0  # the feet do accelerate: the check can fail

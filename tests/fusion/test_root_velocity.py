@@ -11,7 +11,8 @@ from backend.live_root import LiveRoot
 from fusion import quaternion as qt
 from fusion.kinematics import forward_kinematics, npose_orientations
 from fusion.root_motion import RootParams, root_from_feet
-from fusion.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState, pelvis_motion, smooth, update
+from fusion.root_velocity import (PelvisMotion, RootVelocityParams, RootVelocityState, foot_motion, pelvis_motion,
+                                  smooth, update)
 from fusion.signal_model import GRAVITY
 from tests.fusion.test_root_motion import RATE, SK, _compass_gait
 
@@ -162,6 +163,42 @@ def test_pelvis_motion_and_bad_settings():
     v_turn = update(prm, RootVelocityState(v_node=np.zeros(2), var=1e-3), 0.01, pm, v_pin=[1.0, 0.0],
                     foot_rate=10.0)
     assert v_still[0] > 0.9 and v_turn[0] < 0.01
+
+
+def test_a_foot_that_accelerates_is_doubted_but_not_let_off_the_gate():
+    prm, pm = RootVelocityParams(), PelvisMotion(np.array([0.0, 0, GRAVITY]), np.zeros(3), np.zeros(3))
+
+    def one(v_pin, **k):
+        h = []
+        v = update(prm, RootVelocityState(v_node=np.zeros(2), var=1e-3), 0.01, pm, v_pin=v_pin, history=h, **k)
+        return v[0], h[0][8]
+
+    # a foot node that accelerates (landing, pushing off) is still moving: at 1 m/s^2 its pin is
+    # taken by about half (noise 0.01 + 0.03 * 1 m/s against 0.044 m/s of prediction), at 5 m/s^2
+    # barely; a still foot's nearly whole
+    v_still, _ = one([0.1, 0.0])
+    v_moving, broken = one([0.1, 0.0], foot_accel=1.0)
+    v_fast, _ = one([0.1, 0.0], foot_accel=5.0)
+    assert v_still > 0.09 and 0.03 < v_moving < 0.07 and v_fast < 0.01 and not broken
+    # a pin the prediction cannot explain fails the gate all the same (0.5 m/s off: 11 standard
+    # deviations of the prediction and the turning doubt, 3 with the acceleration's too): taken
+    # with the doubt, and marked so that the smoother carries nothing back across it
+    v_far, broken = one([0.5, 0.0], foot_accel=5.0)
+    assert broken and v_far < 0.05
+    # the doubt is the node's horizontal acceleration in the world: a node tilted 90 deg that
+    # reads gravity on its x axis and 3 m/s^2 on its z axis accelerates at 3 m/s^2
+    q_ws = qt.from_axis_angle([0, 1.0, 0], -np.pi / 2)  # sensor x up, sensor z forward
+    rate, accel = foot_motion(q_ws, [0.0, 0.5, 0.0], [GRAVITY, 0.0, 3.0])
+    assert rate == pytest.approx(0.5) and accel == pytest.approx(3.0, abs=1e-9)
+    rng = np.random.default_rng(6)
+    q, g, a = qt.random_quat(rng, (7, 2)), rng.normal(size=(7, 2, 3)), rng.normal(size=(7, 2, 3))
+    rates, accels = foot_motion(q, g, a)  # (T, 2): one sample at a time (floats, live) is the same
+    assert rates.shape == accels.shape == (7, 2)
+    assert foot_motion(q[3, 1], g[3, 1], a[3, 1]) == pytest.approx((rates[3, 1], accels[3, 1]), abs=1e-12)
+    with pytest.raises(ValueError, match="leading shape"):
+        foot_motion(q, g[:, 0], a)
+    with pytest.raises(ValueError, match="accel_time_s"):
+        RootVelocityParams(accel_time_s=-0.1)
 
 
 def test_a_flagged_foot_that_swings_is_not_followed_when_the_other_foot_stands():
