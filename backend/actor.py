@@ -100,7 +100,7 @@ class Actor:
         joints, ends, sites = rig.pose_positions(q_seg)
         stance = self._root.support(feet)
         dt = None if self._last_pose is None else t - self._last_pose.t
-        pelvis, rate, accel = self._pelvis_motion(q_seg, feet)
+        pelvis, rate, accel = self._imu_motion(q_seg, feet)
         root = self._root.step(sites, stance, dt, pelvis, rate, accel)
         joints, ends = joints + root, ends + root
         if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(ends))):
@@ -112,7 +112,7 @@ class Actor:
         self._last_pose = pose
         return pose
 
-    def _pelvis_motion(self, q_seg: np.ndarray, feet: dict):
+    def _imu_motion(self, q_seg: np.ndarray, feet: dict):
         """The pelvis node's :class:`~fusion.root_velocity.PelvisMotion` (None without its
         orientation), the feet nodes' angular rates (rad/s; 0 without a foot node) and
         horizontal accelerations (m/s^2; 0 without the node's orientation)."""

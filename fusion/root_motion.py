@@ -263,7 +263,7 @@ def root_from_feet(
     if smoothing:
         params = replace(params, velocity=params.velocity.for_smoothing())
     tracker = RootTracker(skeleton, params=params, p_world_root0=p_world_root0)
-    history = tracker._history = [] if smoothing else None
+    history = tracker.history = [] if smoothing else None
     rel = forward_kinematics(skeleton, q).sites  # contact points relative to the root
     c_l, c_r = rel[:, tracker._cidx["l"]], rel[:, tracker._cidx["r"]]
     dt = 1.0 / rate_hz
@@ -280,11 +280,13 @@ class PinnedRoot:
     """The rules of :func:`root_from_feet` one sample at a time, on the feet's contact points
     relative to the root (no skeleton): what :class:`RootTracker` and the live root
     (``backend.live_root``) step. ``p_world_root0``: the first sample's root (default: at the
-    origin, its lowest contact point on the floor)."""
+    origin, its lowest contact point on the floor). ``history``: None, or a list every step of the
+    velocity filter appends to (:func:`fusion.root_velocity.smooth`; ``root_from_feet`` keeps one)."""
 
     def __init__(self, params: RootParams = RootParams(), p_world_root0=None):
         self.params = params
         self._r0 = None if p_world_root0 is None else np.asarray(p_world_root0, dtype=float).reshape(3).copy()
+        self.history: list | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -297,7 +299,6 @@ class PinnedRoot:
         self._since = {"l": -1, "r": -1}  # sample at which the current stance began
         self._pin: dict[str, tuple[int, np.ndarray] | None] = {"l": None, "r": None}
         self._vel = RootVelocityState()
-        self._history: list | None = None  # the velocity filter's, kept by root_from_feet to smooth
         self._c_prev: dict[str, np.ndarray] | None = None  # the previous sample's contact points
 
     def step(self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float, imu=None) -> np.ndarray:
@@ -375,7 +376,7 @@ class PinnedRoot:
     def _filtered(self, r_pin, r_prev, c, anchor, dt: float, pelvis: PelvisMotion, foot_rate,
                   foot_accel=(0.0, 0.0)):
         return filtered_step(self.params.velocity, self._vel, self._pin, self._since, self.t, c, self._c_prev,
-                             anchor, r_pin, r_prev, dt, pelvis, foot_rate, self._history, foot_accel)
+                             anchor, r_pin, r_prev, dt, pelvis, foot_rate, self.history, foot_accel)
 
 
 class RootTracker(PinnedRoot):

@@ -78,9 +78,10 @@ class RootVelocityParams:
     accel_time_s : s, a foot node whose horizontal acceleration (world frame; gravity is
         vertical, so the horizontal specific force) is ``a`` adds ``a`` times this to its pin's
         noise: the foot is moving, by about what that acceleration changes its velocity by over
-        this time (default 0.03 s, three samples at 100 Hz). A foot that skids on landing or
-        skates while flat barely turns, and this is what shows it; a standing foot reads the
-        noise and the tilt error of its node (0.1-0.2 m/s^2: a few mm/s)
+        this time (default 0.03 s, three samples at 100 Hz). A foot that still slides as it lands
+        or pushes off barely turns, and this is what shows it (one that skates at a steady speed
+        does not accelerate, and is not caught); a standing foot reads the noise and the tilt
+        error of its node (0.1-0.2 m/s^2: a few mm/s)
     p_segment_node : (3,) m, the pelvis node's position in the pelvis frame (x forward, z up,
         from the root joint); default on the sacrum, 0.10 m behind and 0.05 m above the root
         (where the suit's instructions and the virtual suit put it)
@@ -234,24 +235,24 @@ def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelv
         use = None
         for v, rate, accel in ((v_pin, foot_rate, foot_accel), *alternatives):
             ix, iy = float(v[0]) + lx - vx, float(v[1]) + ly - vy  # innovation
-            turn = params.pin_noise + params.contact_uncertainty_m * max(float(rate), 0.0)
+            base = params.pin_noise + params.contact_uncertainty_m * max(float(rate), 0.0)
             slide = params.accel_time_s * max(float(accel), 0.0)
-            if not math.isfinite(ix + iy + turn + slide):
+            if not math.isfinite(ix + iy + base + slide):  # a NaN pin, rate or acceleration: not used
                 continue
             # the gate tests the pin against the turning foot's doubt only: a foot whose
             # acceleration says it is still moving gets a softer correction, but a pin it cannot
             # explain is still caught (and nothing is smoothed back across it)
-            s_gate = var + turn**2
+            s_gate = var + base**2
             passes = params.gate is None or ix * ix + iy * iy <= params.gate**2 * s_gate
             if use is None:
-                use = (ix, iy, var + (turn + slide) ** 2, passes)  # the anchor's pin (or the first usable one)
+                use = (ix, iy, var + (base + slide) ** 2, passes)  # the anchor's pin (or the first usable one)
                 if passes:
                     break
             elif passes:
                 # the anchor's pin implies a jump the body cannot make and this foot's does not:
                 # this foot is the one standing (a slow swing passes the zero-velocity test while
                 # the standing foot rolls); if none agrees, the prediction is what is off
-                use = (ix, iy, var + (turn + slide) ** 2, passes)
+                use = (ix, iy, var + (base + slide) ** 2, passes)
                 break
         if use is not None:
             ix, iy, s, passes = use
@@ -265,7 +266,6 @@ def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelv
     if history is not None:
         history.append((vpx, vpy, var_p, vx, vy, var, lx, ly, broken))
     return np.array([vx - lx, vy - ly])
-
 
 
 def smooth(history) -> np.ndarray:

@@ -345,20 +345,20 @@ def test_the_live_root_gets_the_pelvis_nodes_acceleration_in_the_world(monkeypat
 
     (suit,), cals = suits_with_own_mountings((2,))
     seen = []
-    pose, pelvis_motion = Actor.pose, Actor._pelvis_motion
+    pose, imu_motion = Actor.pose, Actor._imu_motion
 
     def spy_pose(self, t, *a, **k):
         seen.append([t, None])
         return pose(self, t, *a, **k)
 
-    def spy_pelvis(self, q_seg, feet):
-        out = pelvis_motion(self, q_seg, feet)
+    def spy_imu(self, q_seg, feet):
+        out = imu_motion(self, q_seg, feet)
         seen[-1][1] = out[0]
         seen[-1].append(out[2])  # the feet nodes' horizontal accelerations
         return out
 
     monkeypatch.setattr(Actor, "pose", spy_pose)
-    monkeypatch.setattr(Actor, "_pelvis_motion", spy_pelvis)
+    monkeypatch.setattr(Actor, "_imu_motion", spy_imu)
     ing, hub = Ingest(), PoseHub()
     pipe = LivePipeline(hub, ing.configs, calibration=cals[2])
     ing.add_sample_listener(pipe.on_samples)
