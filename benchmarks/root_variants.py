@@ -1,6 +1,8 @@
 """Root drift and foot sliding beyond the one clip: CMU 131_01 played at other speeds and
 backwards, and the synthetic walker of the tests, each with the recorded root (the velocity filter
-smoothed over the recording, the default) and the live root's forward filter alone.
+smoothed over the recording, the default) and the live root's forward filter alone. Beside them,
+the truth's own foot sliding, scored the same way: the truth's feet skate, and the slower the
+clip plays, the more of that skating is slow enough to count as stance.
 
     .venv/bin/python benchmarks/root_variants.py [--motion FILE.bvh] [--seeds 0 1 2]
 
@@ -25,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 import fusion.evaluation as evaluation  # noqa: E402
 from backend.commands.evaluate import evaluate_motion  # noqa: E402
 from backend.virtual_suit import DEMO_MOTION  # noqa: E402
-from fusion.evaluation import evaluate  # noqa: E402
+from fusion.evaluation import evaluate, foot_sliding_cm, true_stance  # noqa: E402
 from fusion.root_motion import RootParams, root_from_feet  # noqa: E402
 from fusion.signal_model import SensorParams, simulate_signals  # noqa: E402
 
@@ -51,12 +53,27 @@ def _with_root(params: RootParams):
     return root
 
 
+def _truth_sliding_cm(res, p_world_root, rate_hz: float) -> float:
+    """The truth's own foot sliding (max, cm), in its own stance phases, as ``evaluate`` scores
+    the estimate's."""
+    sk, q = res.skeleton, res.q_world_segment_true
+    return foot_sliding_cm(sk, q, p_world_root, *true_stance(sk, q, p_world_root, rate_hz))["max"]
+
+
 def _walker(seed: int):
     from tests.fusion.synthetic_walk import walk_truth
     truth = walk_truth()
     sig = simulate_signals(truth.gyr, truth.acc, truth.mag, rate_hz=truth.rate_hz, params=SensorParams(),
                            rng=np.random.default_rng(seed))
-    return evaluate(truth, sig.gyr, sig.acc, sig.mag, npose=truth.npose, facing_rad=0.0)
+    res = evaluate(truth, sig.gyr, sig.acc, sig.mag, npose=truth.npose, facing_rad=0.0)
+    root = np.asarray(truth.p_world_joint)[:, list(truth.segments).index(res.skeleton.segments[0])]
+    return res, _truth_sliding_cm(res, root, truth.rate_hz)
+
+
+def _clip(path: Path, seed: int):
+    res, lead, _ = evaluate_motion(path, seed=seed)
+    root = np.asarray(lead.p_world_joint)[lead.clip, list(lead.segments).index(res.skeleton.segments[0])]
+    return res, _truth_sliding_cm(res, root, lead.rate_hz)
 
 
 def main() -> None:
@@ -68,6 +85,7 @@ def main() -> None:
     cases = [("1x", 1.0, False), ("0.5x", 0.5, False), ("0.8x", 0.8, False), ("1.25x", 1.25, False),
              ("2x", 2.0, False), ("backwards", 1.0, True)]
     table: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    truth_slide: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, speed, reverse in cases + [("synthetic walker", 0.0, False)]:
             path = Path(tmp) / f"{name}.bvh"
@@ -76,7 +94,7 @@ def main() -> None:
             for rule, params in RULES:
                 evaluation.root_from_feet = _with_root(params)
                 for seed in (args.seeds if speed else [s + 3 for s in args.seeds]):
-                    res = evaluate_motion(path, seed=seed)[0] if speed else _walker(seed)
+                    res, truth_slide[name] = _clip(path, seed) if speed else _walker(seed)
                     table.setdefault((name, rule), []).append((res.root_drift_m, res.foot_sliding_cm["max"]))
                     print(name, rule, seed, f"drift {res.root_drift_m:.3f} m, sliding max "
                           f"{res.foot_sliding_cm['max']:.2f} cm", flush=True)
@@ -84,11 +102,12 @@ def main() -> None:
     lines = [f"# Root drift and foot sliding: {args.motion.name} at other speeds and backwards, seeds "
              f"{', '.join(map(str, args.seeds))} (walker: seeds {', '.join(str(s + 3) for s in args.seeds)})", "",
              "| motion | drift, smoothed (m) | drift, filter (m) | sliding max, smoothed (cm) | "
-             "sliding max, filter (cm) |", "|---|---|---|---|---|"]
+             "sliding max, filter (cm) | the truth's own sliding max (cm) |", "|---|---|---|---|---|---|"]
     for name in [c[0] for c in cases] + ["synthetic walker"]:
         s, f = np.array(table[(name, "smoothed")]), np.array(table[(name, "filter")])
         lines.append(f"| {name} | {s[:, 0].min():.3f}-{s[:, 0].max():.3f} | {f[:, 0].min():.3f}-{f[:, 0].max():.3f} | "
-                     f"{s[:, 1].min():.2f}-{s[:, 1].max():.2f} | {f[:, 1].min():.2f}-{f[:, 1].max():.2f} |")
+                     f"{s[:, 1].min():.2f}-{s[:, 1].max():.2f} | {f[:, 1].min():.2f}-{f[:, 1].max():.2f} | "
+                     f"{truth_slide[name]:.2f} |")
     lines += ["", "Targets (issue 5, on real clips): drift <= 0.10 m, sliding <= 2 cm. 'smoothed': the "
               "default of `imucap evaluate` and recordings; 'filter': `RootParams(smooth=False)`, the live root."]
     out = ROOT / "benchmarks" / "out" / "root_variants.md"
