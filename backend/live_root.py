@@ -15,7 +15,7 @@ from collections import deque
 import numpy as np
 
 from fusion.root_motion import FOOT_SITES, PinnedRoot, RootParams, StanceParams
-from fusion.root_velocity import PelvisMotion, RootVelocityState
+from fusion.root_velocity import PelvisMotion
 from fusion.signal_model import GRAVITY
 
 __all__ = ["LiveRoot", "MAX_STEP_S"]
@@ -91,10 +91,8 @@ class LiveRoot:
                       dt, imu)
         core.velocity = np.clip(core.velocity, -10.0, 10.0)
         if not np.all(np.isfinite(r)):  # a bad pose: the root stays, the filter starts afresh
-            r = r_prev.copy() if r_prev is not None else np.zeros(3)
-            core.p_world_root = r
-            core.velocity = np.zeros(3)
-            core._vel = RootVelocityState()
+            core.hold(r_prev if r_prev is not None else np.zeros(3))
+            r = core.p_world_root
         return r.copy()
 
     @property

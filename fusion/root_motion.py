@@ -370,6 +370,13 @@ class PinnedRoot:
         self.t = t + 1
         return r.copy()
 
+    def hold(self, p_world_root) -> None:
+        """Put the root at ``p_world_root`` (3,) m at rest: its velocity and the velocity
+        filter's start afresh (the live root, after a bad pose)."""
+        self.p_world_root = np.asarray(p_world_root, dtype=float).reshape(3).copy()
+        self.velocity = np.zeros(3)
+        self._vel = RootVelocityState()
+
     def _repin(self, anchor: str, k: int, c: dict, r_prev: np.ndarray, dt: float) -> np.ndarray:
         return repin_point(anchor, k, c, self._c_prev, self._since, self.t, r_prev, self.velocity, dt)
 

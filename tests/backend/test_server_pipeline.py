@@ -164,6 +164,24 @@ def test_a_long_gap_does_not_carry_the_coasting_root_away():
     assert np.linalg.norm(r_gap - r) == pytest.approx(MAX_STEP_S * 1.0, abs=0.01)
 
 
+def test_a_bad_pose_leaves_the_live_root_where_it_was():
+    """Sites with a NaN (a node that sent garbage): the root stays, at rest, and the next good
+    pose carries on from there."""
+    rig = Rig(BODY_SEGMENTS)
+    sites = rig.pose_positions(np.tile(qt.IDENTITY, (len(rig.segments), 1)))[2]
+    root = LiveRoot([site.name for site in rig.skeleton.sites])
+    standing = {"l": True, "r": True}
+    for k in range(10):  # the feet pinned while the body moves on at 1 m/s
+        r = root.step(sites - [0.01 * k, 0.0, 0.0], standing, 0.01)
+    bad = sites - [0.09, 0.0, 0.0]
+    bad[[s.name for s in rig.skeleton.sites].index("heel_l")] = np.nan
+    r_bad = root.step(bad, standing, 0.01)
+    np.testing.assert_array_equal(r_bad, r)
+    assert np.all(root.vel == 0.0)
+    r_next = root.step(sites - [0.1, 0.0, 0.0], standing, 0.01)
+    assert np.all(np.isfinite(r_next)) and np.linalg.norm(r_next - r) < 0.05
+
+
 def test_live_support_matches_the_batch_rule_between_stances():
     """The live root's stance (``LiveRoot.support``) fills the gaps as the offline
     ``fusion.root_motion.detect_support`` does: the calmer foot, none in flight."""
