@@ -30,9 +30,9 @@ def test_joint_angles_meet_the_targets(report):
 def test_root_and_feet_are_reported(report):
     # drift measured 0.066-0.079 m for seeds 0-7 with the smoothed root velocity filter and the
     # feet nodes' accelerations (seed 3: 0.066; without those accelerations 0.082-0.101 m, seed 3
-    # 0.092; the forward filter alone, as live, 0.112-0.125 m for seeds 0-3; the pin alone
-    # 0.168-0.201 m; see docs/skeleton.md, "Root motion on CMU 131_01"). Sliding 1.8-1.96 cm for
-    # seeds 0-3: the 2-cm target is met and asserted
+    # 0.092; the forward filter alone, as live, 0.096-0.104 m for seeds 0-3; the pin alone
+    # 0.168-0.201 m; see docs/skeleton.md, "The smoothed root on CMU 131_01"). Sliding 1.74-1.96 cm
+    # for seeds 0-7: the 2-cm target is met and asserted
     assert report["root_drift_m"] <= 0.08
     assert report["foot_sliding_cm"]["phases"] > 10
     assert report["foot_sliding_cm"]["max"] <= 2.0
