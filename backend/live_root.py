@@ -33,7 +33,7 @@ class LiveRoot:
         idx = {n: k for k, n in enumerate(site_names)}
         self.ok = all(n in idx for s in "lr" for n in FOOT_SITES[s])
         self.cidx = {s: [idx[n] for n in FOOT_SITES[s]] for s in "lr"} if self.ok else {}
-        self.params, self.stance_params = params, stance
+        self.stance_params = stance
         self._win = {s: deque(maxlen=window) for s in "lr"}
         # samples of :func:`fusion.root_motion.calmness` (its calm_window_s at 100 Hz)
         self._calm = {s: deque(maxlen=calm_window) for s in "lr"}

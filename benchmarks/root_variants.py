@@ -26,13 +26,10 @@ sys.path.insert(0, str(ROOT))
 
 import fusion.evaluation as evaluation  # noqa: E402
 from backend.commands.evaluate import evaluate_motion  # noqa: E402
-from backend.virtual_suit import DEMO_MOTION  # noqa: E402
+from benchmarks.skeleton_evaluate import DEFAULT_MOTION, use_root_rule, write_report  # noqa: E402
 from fusion.evaluation import evaluate, foot_sliding_cm, true_stance  # noqa: E402
-from fusion.root_motion import RootParams, root_from_feet  # noqa: E402
+from fusion.root_motion import root_from_feet  # noqa: E402
 from fusion.signal_model import SensorParams, simulate_signals  # noqa: E402
-
-SHARED = ROOT.parent / "shared" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
-RULES = (("smoothed", RootParams()), ("filter", RootParams(smooth=False)))
 
 
 def variant(text: str, speed: float = 1.0, reverse: bool = False) -> str:
@@ -44,13 +41,6 @@ def variant(text: str, speed: float = 1.0, reverse: bool = False) -> str:
     if reverse:
         frames = frames[::-1]
     return "\n".join(lines[:i] + [f"Frame Time: {frame_time / speed:.8f}"] + frames) + "\n"
-
-
-def _with_root(params: RootParams):
-    def root(*a, **k):
-        k["params"] = params
-        return root_from_feet(*a, **k)
-    return root
 
 
 def _truth_sliding_cm(res, p_world_root, rate_hz: float) -> float:
@@ -78,7 +68,7 @@ def _clip(path: Path, seed: int):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--motion", type=Path, default=SHARED if SHARED.is_file() else DEMO_MOTION)
+    ap.add_argument("--motion", type=Path, default=DEFAULT_MOTION)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     args = ap.parse_args()
     text = args.motion.read_text()
@@ -91,8 +81,8 @@ def main() -> None:
             path = Path(tmp) / f"{name}.bvh"
             if speed:
                 path.write_text(variant(text, speed, reverse))
-            for rule, params in RULES:
-                evaluation.root_from_feet = _with_root(params)
+            for rule in ("smoothed", "filter"):
+                use_root_rule(rule)
                 for seed in (args.seeds if speed else [s + 3 for s in args.seeds]):
                     res, truth_slide[name] = _clip(path, seed) if speed else _walker(seed)
                     table.setdefault((name, rule), []).append((res.root_drift_m, res.foot_sliding_cm["max"]))
@@ -110,10 +100,7 @@ def main() -> None:
                      f"{truth_slide[name]:.2f} |")
     lines += ["", "Targets (issue 5, on real clips): drift <= 0.10 m, sliding <= 2 cm. 'smoothed': the "
               "default of `imucap evaluate` and recordings; 'filter': `RootParams(smooth=False)`, the live root."]
-    out = ROOT / "benchmarks" / "out" / "root_variants.md"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report("root_variants", lines)
 
 
 if __name__ == "__main__":

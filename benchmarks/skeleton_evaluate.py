@@ -27,29 +27,39 @@ from backend.virtual_suit import DEMO_MOTION  # noqa: E402
 from fusion.root_motion import RootParams, root_from_feet  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
+DEFAULT_MOTION = SHARED if SHARED.is_file() else DEMO_MOTION
 VARIANTS = (("imucap", "smoothed"), ("imucap", "filter"), ("imucap", "pin"), ("paper", "smoothed"),
             ("cf", "smoothed"))
+#: ``evaluate``'s root rules: smoothed (the default), the forward filter (live), the pin alone
+ROOT_RULES = {"smoothed": RootParams(), "filter": RootParams(smooth=False), "pin": RootParams(velocity=None)}
 
 
-def _root_rule(rule: str):
-    """``evaluate``'s root: smoothed (default), the forward filter (live), or the pin alone."""
+def use_root_rule(rule: str) -> None:
+    """Make ``evaluate`` (``fusion.evaluation``) compute its root with ``ROOT_RULES[rule]``."""
+    params = ROOT_RULES[rule]
+
     def root(*a, **k):
-        if rule == "pin":
-            k["params"] = RootParams(velocity=None)
-        elif rule == "filter":
-            k["params"] = RootParams(smooth=False)
+        k["params"] = params
         return root_from_feet(*a, **k)
-    return root
+    evaluation.root_from_feet = root
+
+
+def write_report(name: str, lines: list[str]) -> None:
+    """Write ``benchmarks/out/<name>.md`` and print it."""
+    out = ROOT / "benchmarks" / "out" / f"{name}.md"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--motion", type=Path, default=SHARED if SHARED.is_file() else DEMO_MOTION)
+    ap.add_argument("--motion", type=Path, default=DEFAULT_MOTION)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
     args = ap.parse_args()
     rows = []
     for method, rule in VARIANTS:
-        evaluation.root_from_feet = _root_rule(rule)
+        use_root_rule(rule)
         figs = []
         for seed in args.seeds:
             t0 = time.perf_counter()
@@ -80,10 +90,7 @@ def main() -> None:
               "'smoothed': `fusion.root_velocity` with the pelvis node, smoothed over the "
               "recording (the default); 'filter': its forward pass alone (`RootParams(smooth=False)`, the live "
               "root); 'pin': `RootParams(velocity=None)`."]
-    out = ROOT / "benchmarks" / "out" / "skeleton_evaluate.md"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report("skeleton_evaluate", lines)
 
 
 if __name__ == "__main__":

@@ -43,7 +43,7 @@ from fusion.root_velocity import update as velocity_update
 from fusion.signal_model import GRAVITY
 
 __all__ = ["RootParams", "StanceParams", "detect_stance", "detect_support", "calmness", "root_from_feet", "RootTracker",
-           "PinnedRoot", "repin_point", "filtered_step", "FOOT_SITES"]
+           "PinnedRoot", "FOOT_SITES"]
 
 #: contact points per side (sites of :func:`fusion.body_model.build_body`): the heel, the
 #: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend, and
@@ -378,13 +378,48 @@ class PinnedRoot:
         self._vel = RootVelocityState()
 
     def _repin(self, anchor: str, k: int, c: dict, r_prev: np.ndarray, dt: float) -> np.ndarray:
-        return repin_point(anchor, k, c, self._c_prev, self._since, self.t, r_prev, self.velocity, dt)
+        """Where to pin contact point ``k`` of a foot that becomes the anchor now (world, m). If it
+        stood at the previous sample too, where it was then (relative to the root ``r_prev``): its
+        motion since moves the root, as any pinned foot's. If it has just touched down, where the
+        root keeps its velocity for this one sample puts it. Pinning it where it is now against
+        ``r_prev`` would stop the figure for a sample at every switch (about 1 cm per step,
+        walking)."""
+        if self._c_prev is not None and 0 <= self._since[anchor] < self.t:
+            return r_prev + self._c_prev[anchor][k]
+        return r_prev + self.velocity * dt + c[anchor][k]
 
     def _filtered(self, r_pin, r_prev, c, anchor, dt: float, pelvis: PelvisMotion, foot_rate,
-                  foot_accel=(0.0, 0.0)):
-        return filtered_step(self.params.velocity, self._vel, self._pin, self._since, self.t, c, self._c_prev,
-                             anchor, r_pin, r_prev, dt, pelvis, foot_rate, self.history, foot_accel)
+                  foot_accel=(0.0, 0.0)) -> np.ndarray:
+        """The root of this sample with its horizontal step from :mod:`fusion.root_velocity`:
+        ``r_pin`` (what the pin rules gave) keeps its height, its horizontal position becomes
+        ``r_prev`` plus the filtered velocity times ``dt``, and the pins move along so that they
+        stay where the root put them. The pin's velocity is measured only when the anchor foot
+        also stood at the previous sample; ``c``: contact points relative to the root;
+        ``foot_rate``, ``foot_accel``: (left, right) rad/s and m/s^2."""
+        c_prev, pins = self._c_prev, self._pin
 
+        def pin_velocity(side: str, k: int) -> tuple[float, float]:  # floats: once per live pose
+            now, then = c[side][k], c_prev[side][k]
+            return (float(then[0] - now[0]) / dt, float(then[1] - now[1]) / dt)
+
+        v_pin, others = None, ()
+        if anchor is not None and c_prev is not None and 0 <= self._since[anchor] < self.t:
+            v_pin = pin_velocity(anchor, pins[anchor][0])  # the pinned point held still since then
+            other = "r" if anchor == "l" else "l"  # in case the anchor is not the foot that stands
+            j = 0 if other == "l" else 1
+            others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[j], foot_accel[j]),)
+        i = 0 if anchor == "l" else 1
+        rate, accel = (foot_rate[i], foot_accel[i]) if anchor is not None else (0.0, 0.0)
+        v = velocity_update(self.params.velocity, self._vel, dt, pelvis, v_pin, rate, others, self.history, accel)
+        r = np.array(r_pin, dtype=float)
+        r[:2] = r_prev[:2] + v * dt
+        shift = r[:2] - r_pin[:2]
+        for s, pin in pins.items():
+            if pin is not None:
+                p = pin[1].copy()
+                p[:2] += shift
+                pins[s] = (pin[0], p)
+        return r
 
 class RootTracker(PinnedRoot):
     """Streaming :func:`root_from_feet`: one :meth:`update` per sample, same result (the
@@ -416,52 +451,3 @@ class RootTracker(PinnedRoot):
         rel = forward_kinematics(self.skeleton, q[None]).sites[0]
         imu = None if pelvis is None else (pelvis, foot_rate, foot_accel)
         return self.step(rel[self._cidx["l"]], rel[self._cidx["r"]], bool(stance_l), bool(stance_r), float(dt), imu)
-
-
-def repin_point(anchor: str, k: int, c: dict, c_prev: dict | None, since: dict, t: int, r_prev: np.ndarray,
-                velocity: np.ndarray, dt: float) -> np.ndarray:
-    """Where to pin contact point ``k`` of a foot that becomes the anchor at sample ``t``
-    (world, m). If it stood at the previous sample too, where it was then (``c_prev``, relative
-    to the root ``r_prev``): its motion since moves the root, as any pinned foot's. If it has
-    just touched down, where the root keeps its ``velocity`` for this one sample puts it.
-    Pinning it where it is now against ``r_prev`` would stop the figure for a sample at every
-    switch (about 1 cm per step, walking)."""
-    if c_prev is not None and 0 <= since[anchor] < t:
-        return r_prev + c_prev[anchor][k]
-    return r_prev + velocity * dt + c[anchor][k]
-
-
-def filtered_step(vparams: RootVelocityParams, vstate: RootVelocityState, pins: dict, since: dict, t: int,
-                  c: dict, c_prev: dict | None, anchor: str | None, r_pin: np.ndarray, r_prev: np.ndarray,
-                  dt: float, pelvis: PelvisMotion, foot_rate, history: list | None = None,
-                  foot_accel=(0.0, 0.0)) -> np.ndarray:
-    """The root of sample ``t`` with its horizontal step from :mod:`fusion.root_velocity`:
-    ``r_pin`` (what the pin rules gave) keeps its height, its horizontal position becomes
-    ``r_prev`` plus the filtered velocity times ``dt``, and the ``pins`` (``{side: (k, p_world)
-    or None}``) move along so that they stay where the root put them. The pin's velocity is
-    measured only when the anchor foot also stood at the previous sample (``since``: sample at
-    which each foot's stance began, -1 if none; ``c``, ``c_prev``: contact points relative to
-    the root now and a sample ago); ``foot_rate``, ``foot_accel``: (left, right) rad/s and m/s^2;
-    ``history``: kept for :func:`fusion.root_velocity.smooth`. Used by :class:`PinnedRoot`."""
-    def pin_velocity(side: str, k: int) -> tuple[float, float]:  # floats: once per live pose
-        now, then = c[side][k], c_prev[side][k]
-        return (float(then[0] - now[0]) / dt, float(then[1] - now[1]) / dt)
-
-    v_pin, others = None, ()
-    if anchor is not None and c_prev is not None and 0 <= since[anchor] < t:
-        v_pin = pin_velocity(anchor, pins[anchor][0])  # the pinned point held still since then
-        other = "r" if anchor == "l" else "l"  # in case the anchor is not the foot that stands
-        j = 0 if other == "l" else 1
-        others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[j], foot_accel[j]),)
-    i = 0 if anchor == "l" else 1
-    rate, accel = (foot_rate[i], foot_accel[i]) if anchor is not None else (0.0, 0.0)
-    v = velocity_update(vparams, vstate, dt, pelvis, v_pin, rate, others, history, accel)
-    r = np.array(r_pin, dtype=float)
-    r[:2] = r_prev[:2] + v * dt
-    shift = r[:2] - r_pin[:2]
-    for s, pin in pins.items():
-        if pin is not None:
-            p = pin[1].copy()
-            p[:2] += shift
-            pins[s] = (pin[0], p)
-    return r
