@@ -19,7 +19,7 @@ setup: $(STAMP)
 # changed since it was made
 NUMBA_SRC := $(VENV)/.numba-sources
 numba-cache: $(STAMP)
-	@h=$$(cat fusion/*.py | sha1sum); \
+	@h=$$(find fusion -name "*.py" | sort | xargs cat | sha1sum); \
 	if [ "$$h" != "$$(cat $(NUMBA_SRC) 2>/dev/null)" ]; then \
 		find fusion -name '*.nbi' -delete -o -name '*.nbc' -delete; echo "$$h" > $(NUMBA_SRC); fi
 

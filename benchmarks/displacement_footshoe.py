@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from fusion.displacement import METHODS, estimate_displacement  # noqa: E402
-from fusion.trajectory_metrics import align_rigid_2d, horizontal_errors, path_length  # noqa: E402
+from fusion.evaluation.trajectory_metrics import align_rigid_2d, horizontal_errors, path_length  # noqa: E402
 
 DATA = ROOT / ".." / "shared" / "data" / "footshoe"
 MIRROR = np.array([1.0, -1.0])

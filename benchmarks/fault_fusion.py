@@ -5,7 +5,7 @@
 20 s of the shipped CMU walk (15 nodes, 100 Hz) from the virtual suit, through the fault relay
 (loss in both directions) into the ingest on loopback, fused by streaming
 ``OrientationFilter(15, "imucap")``; RMS total error against the suit's truth after a 5 s
-warm-up (``tests/backend/relay_harness.py``). Each loss setting runs with the server's NACKs
+warm-up (``backend/testing/relay_harness.py``). Each loss setting runs with the server's NACKs
 on (the default) and off, with the same relay seeds, in one run.
 """
 
@@ -20,12 +20,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from backend.fault_relay import FaultParams  # noqa: E402
+from backend.testing.fault_relay import FaultParams  # noqa: E402
 from backend.ingest import IngestParams, TimingParams  # noqa: E402
-from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit  # noqa: E402
-from fusion.bvh import parse_bvh  # noqa: E402
-from fusion.motion_imu import MotionImuParams, suit_motion  # noqa: E402
-from tests.backend.relay_harness import fuse_delivered, orientation_rmse_deg, run_through_relay  # noqa: E402
+from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit  # noqa: E402
+from fusion.simulation.bvh import parse_bvh  # noqa: E402
+from fusion.simulation.motion_imu import MotionImuParams, suit_motion  # noqa: E402
+from backend.testing.relay_harness import fuse_delivered, orientation_rmse_deg, run_through_relay  # noqa: E402
 
 SETTINGS = [(0.0, 1.0), (0.1, 1.0), (0.1, 3.0), (0.3, 3.0)]
 

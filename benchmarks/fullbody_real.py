@@ -7,7 +7,7 @@ standard calibration runs (gyro bias, per-node heading, N-pose mounting).
 
 How the result is judged (no truth):
 
-1. joint angles inside physiological ranges (``fusion.plausibility``), over the whole
+1. joint angles inside physiological ranges (``fusion.evaluation.plausibility``), over the whole
    recording and during walking;
 2. no segment flips: thighs and shanks point down while standing and walking, the trunk
    and head point up;
@@ -27,17 +27,17 @@ from pathlib import Path
 import numpy as np
 import scipy.io
 
-from fusion import quaternion as qt
-from fusion.body_model import build_body
-from fusion.calibration_procedure import calibrate_recording
-from fusion.joint_angles import joint_angles
-from fusion.kinematics import forward_kinematics
-from fusion.motion_phases import periods, still_mask, walking_mask
-from fusion.node_map import default_node_map, segment_orientations
-from fusion.plausibility import check_ranges
-from fusion.root_motion import detect_support, root_from_feet
-from fusion.root_velocity import foot_motion, pelvis_motion
-from fusion.segments import BODY_SEGMENTS
+from fusion.math import quaternion as qt
+from fusion.skeleton.body_model import build_body
+from fusion.calibration.procedure import calibrate_recording
+from fusion.skeleton.joint_angles import joint_angles
+from fusion.skeleton.kinematics import forward_kinematics
+from fusion.calibration.phases import periods, still_mask, walking_mask
+from fusion.skeleton.node_map import default_node_map, segment_orientations
+from fusion.evaluation.plausibility import check_ranges
+from fusion.skeleton.root_motion import detect_support, root_from_feet
+from fusion.skeleton.root_velocity import foot_motion, pelvis_motion
+from fusion.skeleton.segments import BODY_SEGMENTS
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT.parent / "shared" / "data" / "fullbody" / "full_body_example_data.mat"
@@ -87,7 +87,7 @@ def main(path: Path = DEFAULT, picture: Path = ROOT / "docs" / "img" / "fullbody
     g_c = gyr - res.gyro_bias
     stance = detect_support(g_c[:, feet[0]], acc[:, feet[0]], g_c[:, feet[1]], acc[:, feet[1]], rate,
                             acc_pelvis=acc[:, BODY_SEGMENTS.index("pelvis")])
-    ip = BODY_SEGMENTS.index("pelvis")  # the pelvis node's acceleration helps the pins (fusion.root_velocity)
+    ip = BODY_SEGMENTS.index("pelvis")  # the pelvis node's acceleration helps the pins (fusion.skeleton.root_velocity)
     q_world_sensor = qt.mul(res.q_world_ref, q_ws)
     pelvis = pelvis_motion(q_seg[:, sk.index("pelvis")], q_world_sensor[:, ip], g_c[:, ip], acc[:, ip])
     foot_rate, foot_accel = foot_motion(q_world_sensor[:, feet], g_c[:, feet], acc[:, feet])

@@ -28,10 +28,10 @@ import zlib
 
 import numpy as np
 
-from backend import can_codec
+from backend.protocol import can_codec
 from backend.ingest import Ingest, UdpSource
-from backend.protocol import DecodeError
-from backend.virtual_suit import SuitParams, VirtualSuit
+from backend.protocol.layout import DecodeError
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
 
 
 def hostile_datagram(rng: np.random.Generator, valid: list[bytes], n_gateways: int) -> bytes:

@@ -21,8 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from broad import load_all  # noqa: E402
 
-from fusion import quaternion as quat  # noqa: E402
-from fusion.metrics import orientation_errors  # noqa: E402
+from fusion.math import quaternion as quat  # noqa: E402
+from fusion.evaluation.orientation_metrics import orientation_errors  # noqa: E402
 from fusion.orientation import METHODS, estimate_orientation  # noqa: E402
 
 NWU_TO_ENU = quat.from_heading(np.pi / 2)  # world x north -> y north

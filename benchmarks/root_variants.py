@@ -24,12 +24,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import fusion.evaluation as evaluation  # noqa: E402
+import fusion.evaluation.chain as evaluation  # noqa: E402
 from backend.commands.evaluate import evaluate_motion  # noqa: E402
 from benchmarks.skeleton_evaluate import DEFAULT_MOTION, use_root_rule, write_report  # noqa: E402
-from fusion.evaluation import evaluate, foot_sliding_cm, true_stance  # noqa: E402
-from fusion.root_motion import root_from_feet  # noqa: E402
-from fusion.signal_model import SensorParams, simulate_signals  # noqa: E402
+from fusion.evaluation.chain import evaluate, foot_sliding_cm, true_stance  # noqa: E402
+from fusion.skeleton.root_motion import root_from_feet  # noqa: E402
+from fusion.simulation.signal_model import SensorParams, simulate_signals  # noqa: E402
 
 
 def variant(text: str, speed: float = 1.0, reverse: bool = False) -> str:

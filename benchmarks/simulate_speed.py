@@ -2,7 +2,7 @@
 
     python benchmarks/simulate_speed.py [--seconds 60]
 
-Per configuration: the one-off build (BVH -> truth signals for every node, fusion.motion_imu),
+Per configuration: the one-off build (BVH -> truth signals for every node, fusion.simulation.motion_imu),
 then packet generation (sensor errors, quantisation, batching, encoding) for ``--seconds`` of
 looping motion, without pacing. Real-time factor = simulated seconds / wall seconds.
 """
@@ -16,7 +16,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit  # noqa: E402
+from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit  # noqa: E402
 
 
 def main() -> None:

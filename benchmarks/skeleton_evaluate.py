@@ -21,10 +21,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import fusion.evaluation as evaluation  # noqa: E402
+import fusion.evaluation.chain as evaluation  # noqa: E402
 from backend.commands.evaluate import evaluate_motion  # noqa: E402
-from backend.virtual_suit import DEMO_MOTION  # noqa: E402
-from fusion.root_motion import RootParams, root_from_feet  # noqa: E402
+from backend.suit.virtual_suit import DEMO_MOTION  # noqa: E402
+from fusion.skeleton.root_motion import RootParams, root_from_feet  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
 DEFAULT_MOTION = SHARED if SHARED.is_file() else DEMO_MOTION
@@ -35,7 +35,7 @@ ROOT_RULES = {"smoothed": RootParams(), "filter": RootParams(smooth=False), "pin
 
 
 def use_root_rule(rule: str) -> None:
-    """Make ``evaluate`` (``fusion.evaluation``) compute its root with ``ROOT_RULES[rule]``."""
+    """Make ``evaluate`` (``fusion.evaluation.chain``) compute its root with ``ROOT_RULES[rule]``."""
     params = ROOT_RULES[rule]
 
     def root(*a, **k):
@@ -87,7 +87,7 @@ def main() -> None:
                      f"{rng(f[:, 2])} (mean {f[:, 2].mean():.3f}) | {rng(f[:, 3], '{:.2f}')} | "
                      f"{rng(f[:, 4], '{:.2f}')} | {f[:, 5].mean():.1f} |")
     lines += ["", "Targets: flexion <= 3 deg, other joints <= 5 deg, drift <= 0.10 m, sliding <= 2 cm. "
-              "'smoothed': `fusion.root_velocity` with the pelvis node, smoothed over the "
+              "'smoothed': `fusion.skeleton.root_velocity` with the pelvis node, smoothed over the "
               "recording (the default); 'filter': its forward pass alone (`RootParams(smooth=False)`, the live "
               "root); 'pin': `RootParams(velocity=None)`."]
     write_report("skeleton_evaluate", lines)

@@ -3,7 +3,7 @@
 The browser loads ``/view/body`` (with ``?token=`` when the server has a token: the page's
 answer sets the login cookie), then opens a WebSocket on the same path with viser's
 subprotocol ``viser-v<version>`` and the cookie; the server relays it to viser
-(:mod:`backend.viser_relay`). :class:`ViewClient` does the same from a thread, reads every
+(:mod:`backend.viewer.relay`). :class:`ViewClient` does the same from a thread, reads every
 frame for as long as it runs, and decodes each one as the viser client would (viser's wire
 format: 8-byte decompressed size, 8-byte compressed size, zstd-compressed msgpack
 ``{"messages", "timestampSec", "binaryBufferLengths"}``, then raw buffers), so a frame that

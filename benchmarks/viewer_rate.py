@@ -19,9 +19,9 @@ import numpy as np
 from fastapi import FastAPI
 
 from backend.viewer import SkeletonViewer, ViewerParams
-from backend.viser_relay import mount_viewer
-from fusion.body_model import build_body
-from tests.backend.viewer_helpers import UvicornThread, random_pose
+from backend.viewer.relay import mount_viewer
+from fusion.skeleton.body_model import build_body
+from backend.testing.viewer_helpers import UvicornThread, random_pose
 
 
 def main() -> None:

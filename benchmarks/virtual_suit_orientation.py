@@ -17,8 +17,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from backend.virtual_suit import SuitParams, VirtualSuit  # noqa: E402
-from fusion import quaternion as quat  # noqa: E402
+from backend.suit.virtual_suit import SuitParams, VirtualSuit  # noqa: E402
+from fusion.math import quaternion as quat  # noqa: E402
 from fusion.orientation import METHODS, estimate_orientation  # noqa: E402
 
 

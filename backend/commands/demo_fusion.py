@@ -24,7 +24,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from backend.cli import CliError
-    from fusion.metrics import orientation_errors
+    from fusion.evaluation.orientation_metrics import orientation_errors
     from fusion.orientation import METHODS, estimate_orientation
 
     files = sorted(Path(args.data).glob("*.npz"))

@@ -1,10 +1,10 @@
 """``imucap evaluate``: the whole chain on a virtual suit, scored against the motion's truth.
 
-The virtual suit (``fusion.motion_imu``) wears the motion with random mountings; it holds
-an N-pose for 2 s first (``fusion.evaluation.prepend_npose``); the MPU9250 error model
-adds noise and bias (``fusion.signal_model``); then calibration (gyro bias and N-pose
+The virtual suit (``fusion.simulation.motion_imu``) wears the motion with random mountings; it holds
+an N-pose for 2 s first (``fusion.evaluation.chain.prepend_npose``); the MPU9250 error model
+adds noise and bias (``fusion.simulation.signal_model``); then calibration (gyro bias and N-pose
 mounting, facing entered), orientation filter, skeleton and root motion run as on a real
-suit, and the figures of ``fusion.evaluation`` are printed.
+suit, and the figures of ``fusion.evaluation.chain`` are printed.
 """
 
 from __future__ import annotations
@@ -42,11 +42,11 @@ def evaluate_motion(motion_path: Path, *, seed: int = 0, hands: bool = False, me
     """Returns ``(EvaluationResult, LeadIn, measured signals)``; raises ValueError on bad input."""
     import numpy as np
 
-    from fusion.bvh import parse_bvh
-    from fusion.evaluation import evaluate, prepend_npose
-    from fusion.motion_imu import MotionImuParams, suit_motion
-    from fusion.node_map import default_node_map
-    from fusion.signal_model import SensorParams, simulate_signals
+    from fusion.simulation.bvh import parse_bvh
+    from fusion.evaluation.chain import evaluate, prepend_npose
+    from fusion.simulation.motion_imu import MotionImuParams, suit_motion
+    from fusion.skeleton.node_map import default_node_map
+    from fusion.simulation.signal_model import SensorParams, simulate_signals
 
     bvh = parse_bvh(motion_path.read_text())
     rng = np.random.default_rng(seed)
@@ -76,7 +76,7 @@ def _summary(d: dict) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from backend.cli import CliError
-    from backend.virtual_suit import DEMO_MOTION
+    from backend.suit.virtual_suit import DEMO_MOTION
     from fusion.orientation import METHODS
 
     motion = args.motion or DEMO_MOTION
@@ -102,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"imucap evaluate: {motion.name}, seed {args.seed}, method {args.method}, {len(lead.segments)} nodes")
     print(f"{'joint':<22} {'angle 1':>8} {'angle 2':>8} {'angle 3':>8}   (RMSE, deg; names in docs/joint_angles.md)")
-    from fusion.joint_angles import ALL_JOINTS
+    from fusion.skeleton.joint_angles import ALL_JOINTS
 
     names = {j.name: j.names for j in ALL_JOINTS}
     for j, v in d["joint_rmse_deg"].items():
@@ -123,8 +123,8 @@ def _plot(path: Path, res, lead, sig, method: str) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from fusion.evaluation import evaluate
-    from fusion.joint_angles import joint_angles
+    from fusion.evaluation.chain import evaluate
+    from fusion.skeleton.joint_angles import joint_angles
 
     cf = evaluate(lead, sig.gyr, sig.acc, sig.mag, npose=lead.npose, facing_rad=lead.facing_rad,
                   method="cf", clip=lead.clip)  # fmt: skip

@@ -46,7 +46,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from backend.cli import CliError
-    from backend.imu_csv import ImuCsvError, read_imu_csv, write_csv_atomic
+    from backend.export.imu_csv import ImuCsvError, read_imu_csv, write_csv_atomic
     from fusion.orientation import METHODS
 
     if getattr(args, "position", False):

@@ -38,7 +38,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def build_settings(args: argparse.Namespace):
-    from backend.settings import Settings, is_loopback
+    from backend.server.settings import Settings, is_loopback
 
     over = {k: v for k, v in {
         "host": args.host, "port": args.port, "udp_port": args.udp_port, "udp_host": args.udp_host,
@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
 
-    from backend.app import create_app
+    from backend.server.app import create_app
     from backend.cli import CliError
 
     try:
@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())) from None
     view = None
     if not getattr(args, "no_view", False):
-        from backend.view_feed import ViewFeed
+        from backend.viewer.feed import ViewFeed
 
         view = ViewFeed(settings.height_m, hands=True, process=not getattr(args, "view_in_process", False))
     app = create_app(settings, viewer=view)

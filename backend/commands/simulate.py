@@ -51,7 +51,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from backend.cli import CliError
-    from backend.virtual_suit import DEMO_MOTION, CanSender, SuitParams, UdpSender, VirtualSuit
+    from backend.suit.virtual_suit import DEMO_MOTION, CanSender, SuitParams, UdpSender, VirtualSuit
 
     motion = args.motion or DEMO_MOTION
     if not motion.is_file():

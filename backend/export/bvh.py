@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from backend.sessions.processing import Processed
-from fusion import quaternion as qt
+from fusion.math import quaternion as qt
 
 __all__ = ["write_bvh", "bvh_text", "FLU_TO_BVH"]
 

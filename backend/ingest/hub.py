@@ -21,13 +21,13 @@ from typing import Callable
 
 import numpy as np
 
-from backend import can_codec
-from backend.can_codec import ClassicAssembler, Kind
+from backend.protocol import can_codec
+from backend.protocol.can_codec import ClassicAssembler, Kind
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, SampleBatch
 from backend.ingest.stats import IngestStats, RateLimitedLog
 from backend.ingest.timing import NodeTimelines, ReorderBuffer, TimingParams
-from backend.protocol import UDP_MAX_NACK, DecodeError, MsgType, NodeConfig, Reason, Status
-from backend.udp_codec import Datagram, decode_datagram, encode_nack
+from backend.protocol.layout import UDP_MAX_NACK, DecodeError, MsgType, NodeConfig, Reason, Status
+from backend.protocol.udp_codec import Datagram, decode_datagram, encode_nack
 
 __all__ = ["IngestParams", "Ingest", "SampleListener", "RawListener"]
 

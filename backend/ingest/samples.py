@@ -42,7 +42,7 @@ class SampleBatch:
     mag : (K, 3) float64
         Magnetic field, uT, sensor frame.
     status : (K,) uint8
-        Node status bits (:class:`backend.protocol.Status`).
+        Node status bits (:class:`backend.protocol.layout.Status`).
     saturated : (K,) bool
         Any accel or gyro axis at the int16 limits (or flagged saturated by the node).
     """

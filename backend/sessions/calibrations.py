@@ -2,7 +2,7 @@
 
 ``calibration.json`` is the default calibration (in force for every actor without one of its
 own); ``calibration_actor_<gateway id>.json`` is one actor's own (its suit's mountings). Both are
-``imucap-calibration`` v1 (:meth:`fusion.calibration.CalibrationResult.to_dict`). Sessions
+``imucap-calibration`` v1 (:meth:`fusion.calibration.result.CalibrationResult.to_dict`). Sessions
 recorded before calibrations were per actor hold ``calibration.json`` only: every actor gets it.
 """
 
@@ -13,7 +13,7 @@ import re
 from pathlib import Path
 
 from backend.sessions.store import write_json_atomic
-from fusion.calibration import CalibrationResult
+from fusion.calibration.result import CalibrationResult
 
 __all__ = ["DEFAULT_NAME", "actor_file_name", "write_calibrations", "read_calibrations"]
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from backend.ingest.hub import Ingest
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket
-from backend.protocol import MsgType
+from backend.protocol.layout import MsgType
 from backend.sessions.calibrations import write_calibrations
 from backend.sessions.recorder import Recorder, RecorderError
 from backend.sessions.store import RAW_NAME, SessionStore

@@ -1,7 +1,7 @@
 """Playback: a recorded session through the same pipeline as live data, at 0.25x to 4x, with
 seek and pause. Packets go into a fresh :class:`~backend.ingest.Ingest` feeding a
-:class:`~backend.pipeline.LivePipeline` with ``source="playback"`` that publishes to the app's
-:class:`~backend.poses.PoseHub`. From the start the filters continue from the state saved when
+:class:`~backend.live.pipeline.LivePipeline` with ``source="playback"`` that publishes to the app's
+:class:`~backend.live.poses.PoseHub`. From the start the filters continue from the state saved when
 the recording started; after a seek from the newest checkpoint before the position (saved
 while recording), fed up to it without publishing, so the poses equal the live ones.
 """
@@ -18,8 +18,8 @@ from backend.aio import cancel_and_wait
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_file import read_raw
 from backend.ingest.replay_source import _feed
-from backend.pipeline import LivePipeline
-from backend.poses import PoseHub
+from backend.live.pipeline import LivePipeline
+from backend.live.poses import PoseHub
 
 __all__ = ["Playback", "MIN_SPEED", "MAX_SPEED"]
 
@@ -32,7 +32,7 @@ class Playback:
                  speed: float = 1.0, position_s: float = 0.0, loop: bool = False, filter_state: dict | None = None,
                  checkpoints: list | None = None, actor_calibrations: dict | None = None):
         """``calibration``: the recording's default; ``actor_calibrations``: ``{gateway id:
-        CalibrationResult}``, the actors' own (as live, :class:`~backend.pipeline.LivePipeline`)."""
+        CalibrationResult}``, the actors' own (as live, :class:`~backend.live.pipeline.LivePipeline`)."""
         self.hub, self.session_id = hub, session_id
         self.actor_calibrations = dict(actor_calibrations or {})
         self.filter_state = filter_state

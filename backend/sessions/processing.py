@@ -4,7 +4,7 @@ batch fusion -> calibration -> skeleton frames on a common time grid (for CSV an
 Fused poses are never stored; they are recomputed from the raw data, the calibrations saved
 with the session and its fusion settings (a derived session may carry other ones).
 
-A recording of several suits holds several actors (one per gateway, :mod:`backend.actor`):
+A recording of several suits holds several actors (one per gateway, :mod:`backend.live.actor`):
 each is processed on its own, on its own gateway's clock and with its own calibration when
 the session holds one, else the default (:func:`process_nodes` with ``actor``).
 """
@@ -18,15 +18,15 @@ import numpy as np
 
 from backend.ingest.hub import Ingest
 from backend.ingest.replay_source import replay_into
-from backend.protocol import Status
-from backend.rig import Rig
-from fusion import quaternion as qt
-from fusion.calibration import CalibrationResult
-from fusion.joint_angles import joint_angles
-from fusion.kernel_io import run_batch
+from backend.protocol.layout import Status
+from fusion.skeleton.rig import Rig
+from fusion.math import quaternion as qt
+from fusion.calibration.result import CalibrationResult
+from fusion.skeleton.joint_angles import joint_angles
+from fusion.math.kernel_io import run_batch
 from fusion.orientation import estimate_orientation, method_module
-from fusion.root_motion import detect_stance, detect_support, root_from_feet
-from fusion.root_velocity import foot_motion, pelvis_motion
+from fusion.skeleton.root_motion import detect_stance, detect_support, root_from_feet
+from fusion.skeleton.root_velocity import foot_motion, pelvis_motion
 
 __all__ = ["NodeSamples", "Processed", "UnknownActor", "read_samples", "align", "process_nodes", "actors_of"]
 
@@ -134,7 +134,7 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
     ``actor``: the actor's gateway id; None, the lowest. ``calibration``: the default, for an
     actor without one of its own in ``actor_calibrations`` (``{gateway id: CalibrationResult}``).
     ``filter_state``: the live filters' state when the recording started
-    (:meth:`backend.pipeline.LivePipeline.filter_state`), to continue from.
+    (:meth:`backend.live.pipeline.LivePipeline.filter_state`), to continue from.
     """
     actors = actors_of(nodes)
     if not actors:
@@ -194,7 +194,7 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
     root = root_from_feet(rig.skeleton, q_seg, stance["l"], stance["r"], rate_hz=rate, pelvis=pelvis,
                           foot_rate=foot_rate, foot_accel=foot_accel)
     fk = rig.forward_kinematics(q_seg, root)
-    from fusion.joint_angles import ALL_JOINTS
+    from fusion.skeleton.joint_angles import ALL_JOINTS
 
     angles = joint_angles(rig.segments, q_seg)
     names = {j.name: j.names for j in ALL_JOINTS if j.name in angles}

@@ -1,9 +1,9 @@
 """The 3D view: a viser scene of the skeleton (body and hands), fed with live or replayed poses.
 
-:class:`SkeletonViewer` is the entry point; :mod:`backend.viser_relay` serves it through the
+:class:`SkeletonViewer` is the entry point; :mod:`backend.viewer.relay` serves it through the
 FastAPI app (one port, one token).
 """
 
-from backend.viewer.skeleton_viewer import VIEWS, CameraView, SkeletonViewer, ViewerParams, ViewerStats
+from backend.viewer.scene import VIEWS, CameraView, SkeletonViewer, ViewerParams, ViewerStats
 
 __all__ = ["SkeletonViewer", "ViewerParams", "ViewerStats", "CameraView", "VIEWS"]

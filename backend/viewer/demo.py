@@ -1,7 +1,7 @@
 """Watch the 3D view without the server: the shipped captured motion, or the scripted actor.
 
 Plays the true segment orientations of the demo motion (no sensors, no fusion) into a
-:class:`SkeletonViewer` served through :func:`backend.viser_relay.mount_viewer`, in real time::
+:class:`SkeletonViewer` served through :func:`backend.viewer.relay.mount_viewer`, in real time::
 
     python -m backend.viewer.demo                      # the captured walk, looping
     python -m backend.viewer.demo --actions npose,rotate,tpose,walk --every 8
@@ -21,12 +21,12 @@ def main(argv=None) -> None:
     from fastapi import FastAPI
 
     from backend.viewer import SkeletonViewer
-    from backend.viser_relay import mount_viewer
-    from backend.virtual_suit import DEMO_MOTION
-    from fusion.body_model import build_body
-    from fusion.bvh import parse_bvh
-    from fusion.motion_imu import MotionImuParams, suit_motion
-    from fusion.scripted_motion import ACTIONS, MotionTimeline
+    from backend.viewer.relay import mount_viewer
+    from backend.suit.virtual_suit import DEMO_MOTION
+    from fusion.skeleton.body_model import build_body
+    from fusion.simulation.bvh import parse_bvh
+    from fusion.simulation.motion_imu import MotionImuParams, suit_motion
+    from fusion.simulation.scripted_motion import ACTIONS, MotionTimeline
 
     ap = argparse.ArgumentParser(description="Play the demo motion into the 3D view.")
     ap.add_argument("--host", default="127.0.0.1")

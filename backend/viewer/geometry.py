@@ -1,8 +1,8 @@
 """What the 3D view draws, as arrays: glyph meshes and the instance layout of a skeleton.
 
-Pure numpy, no viser: :func:`layout_for` turns a :class:`fusion.body_model.Skeleton` into
+Pure numpy, no viser: :func:`layout_for` turns a :class:`fusion.skeleton.body_model.Skeleton` into
 instance tables (one row per bone, joint ball and palm plate), and :func:`place` turns one
-pose into the instances' world transforms. :mod:`backend.viewer.skeleton_viewer` hands those
+pose into the instances' world transforms. :mod:`backend.viewer.scene` hands those
 arrays to viser's batched handles.
 
 Frames and units: world ENU, z up, metres; quaternions ``wxyz``. Every glyph mesh lives in
@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fusion import quaternion as qt
-from fusion.body_model import Skeleton
-from fusion.segments import HAND_SEGMENTS, SIDES
+from fusion.math import quaternion as qt
+from fusion.skeleton.body_model import Skeleton
+from fusion.skeleton.segments import HAND_SEGMENTS, SIDES
 
 __all__ = [
     "bone_mesh",
@@ -131,7 +131,7 @@ def _side(name: str) -> str | None:
 
 
 def is_finger(name: str) -> bool:
-    """True for a phalanx (:data:`fusion.segments.HAND_SEGMENTS`)."""
+    """True for a phalanx (:data:`fusion.skeleton.segments.HAND_SEGMENTS`)."""
     return name in _FINGER_SEGMENTS
 
 
@@ -414,7 +414,7 @@ def place(
 class FastFK:
     """Joint positions of a skeleton, vectorised over the tree's depth levels.
 
-    Gives the same result as :func:`fusion.kinematics.forward_kinematics` (its ``joints``)
+    Gives the same result as :func:`fusion.skeleton.kinematics.forward_kinematics` (its ``joints``)
     for one pose, with one batched rotation per level of the tree instead of one per
     segment (about 7 times faster for the 45-segment body with hands).
     """

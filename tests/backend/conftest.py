@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from backend.virtual_suit import SuitParams, VirtualSuit
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
 
 
 @pytest.fixture(scope="session")
@@ -33,10 +33,10 @@ def suits_sharing_mountings(gateways, **params):
     """Looping virtual suits on the shipped walk, one per gateway id (its own gateway clock,
     counters and sensor noise, seeded by the id) with the same sensor mountings, and the
     calibration that fits them all (the mountings known): ``(suits, calibration)``."""
-    from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
-    from fusion.bvh import parse_bvh
-    from fusion.calibration import CalibrationResult
-    from fusion.motion_imu import MotionImuParams, suit_motion
+    from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+    from fusion.simulation.bvh import parse_bvh
+    from fusion.calibration.result import CalibrationResult
+    from fusion.simulation.motion_imu import MotionImuParams, suit_motion
 
     motion = suit_motion(parse_bvh(DEMO_MOTION.read_text()), MotionImuParams(rate_hz=100, loop=True),
                          rng=np.random.default_rng(1))
@@ -48,10 +48,10 @@ def suits_with_own_mountings(gateways, **params):
     """Looping virtual suits on the shipped walk, one per gateway id, each with sensor mountings
     of its own (drawn from the gateway id; ids 1-3 differ by 40-170 deg per node), and each
     suit's calibration (its mountings known): ``(suits, {gateway id: calibration})``."""
-    from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
-    from fusion.bvh import parse_bvh
-    from fusion.calibration import CalibrationResult
-    from fusion.motion_imu import MotionImuParams, suit_motion
+    from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+    from fusion.simulation.bvh import parse_bvh
+    from fusion.calibration.result import CalibrationResult
+    from fusion.simulation.motion_imu import MotionImuParams, suit_motion
 
     bvh = parse_bvh(DEMO_MOTION.read_text())
     suits, cals = [], {}

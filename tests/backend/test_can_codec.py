@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from backend.can_codec import (
+from backend.protocol.can_codec import (
     ClassicAssembler,
     Kind,
     decode_fd_payloads,
@@ -15,7 +15,7 @@ from backend.can_codec import (
     encode_sync,
     split_id,
 )
-from backend.protocol import SAMPLE_DTYPE, DecodeError, NodeConfig, Reason
+from backend.protocol.layout import SAMPLE_DTYPE, DecodeError, NodeConfig, Reason
 
 
 def _samples(n, rng=np.random.default_rng(1)):

@@ -8,12 +8,12 @@ missing ones (NACK) while its jitter buffer waits, so most of them still arrive.
 import numpy as np
 import pytest
 
-from backend.fault_relay import FaultParams
+from backend.testing.fault_relay import FaultParams
 from backend.ingest import IngestParams, TimingParams
-from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
-from fusion.bvh import parse_bvh
-from fusion.motion_imu import MotionImuParams, suit_motion
-from tests.backend.relay_harness import fuse_delivered, orientation_rmse_deg, run_through_relay
+from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+from fusion.simulation.bvh import parse_bvh
+from fusion.simulation.motion_imu import MotionImuParams, suit_motion
+from backend.testing.relay_harness import fuse_delivered, orientation_rmse_deg, run_through_relay
 
 DURATION_S = 20.0
 TIMING = IngestParams(timing=TimingParams(jitter_buffer_s=0.05))

@@ -8,16 +8,16 @@ What the relay forwarded is recorded, so the expected counts are worked out exac
 import numpy as np
 import pytest
 
-from backend import udp_codec
-from backend.datagram_faults import ClockJump, GatewayRestart, NodeSilence, chain
-from backend.fault_relay import FaultParams, GilbertElliott
+from backend.protocol import udp_codec
+from backend.testing.datagram_faults import ClockJump, GatewayRestart, NodeSilence, chain
+from backend.testing.fault_relay import FaultParams, GilbertElliott
 from backend.ingest import IngestParams, TimingParams
-from backend.protocol import MsgType
-from backend.virtual_suit import SuitParams, VirtualSuit
-from fusion.motion_imu import MotionImuParams, suit_motion
-from fusion.bvh import parse_bvh
-from backend.virtual_suit import DEMO_MOTION
-from tests.backend.relay_harness import run_through_relay
+from backend.protocol.layout import MsgType
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
+from fusion.simulation.motion_imu import MotionImuParams, suit_motion
+from fusion.simulation.bvh import parse_bvh
+from backend.suit.virtual_suit import DEMO_MOTION
+from backend.testing.relay_harness import run_through_relay
 
 #: a longer jitter buffer than the default, so a loaded CI machine's scheduling never turns a
 #: 3 ms reordering into a loss; the counting is what is tested here, not the buffer length

@@ -5,7 +5,7 @@ import pytest
 
 from backend.cli import main
 from tests.fusion.synthetic import signals_from_rates, smooth_random_rates
-from fusion import quaternion as quat
+from fusion.math import quaternion as quat
 
 RATE = 100.0
 HEADER = "t,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z,mag_x,mag_y,mag_z"

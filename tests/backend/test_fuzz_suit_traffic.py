@@ -13,11 +13,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from backend import can_codec
+from backend.protocol import can_codec
 from backend.ingest import Ingest
-from backend.protocol import DecodeError, NodeConfig
-from backend.udp_codec import decode_datagram
-from backend.virtual_suit import SuitParams, VirtualSuit
+from backend.protocol.layout import DecodeError, NodeConfig
+from backend.protocol.udp_codec import decode_datagram
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
 
 N_VALID = 30  # valid datagrams (or CAN samples) per example
 

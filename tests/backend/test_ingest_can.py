@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from backend.ingest import CanSource, Ingest
-from backend.virtual_suit import CanSender
-from fusion.signal_model import accel_lsb_m_s2, gyro_lsb_rad_s
+from backend.suit.virtual_suit import CanSender
+from fusion.simulation.signal_model import accel_lsb_m_s2, gyro_lsb_rad_s
 from tests.backend.conftest import reconstruct
 
 
@@ -100,8 +100,8 @@ def test_can_slcan_over_socat_pty(small_suit_factory, tmp_path):
 def test_a_suit_on_two_buses_is_one_actor(small_suit_factory):
     """A suit whose nodes sit on two CAN buses (one python-can virtual channel each): both
     sources carry the suit's gateway id, so its nodes make one actor, as on one bus."""
-    from backend.pipeline import LivePipeline
-    from backend.poses import PoseHub
+    from backend.live.pipeline import LivePipeline
+    from backend.live.poses import PoseHub
 
     suit = small_suit_factory(rate_hz=100)
     channels = [f"imucap-{uuid.uuid4().hex}" for _ in range(2)]

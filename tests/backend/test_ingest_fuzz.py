@@ -6,8 +6,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from backend.ingest import Ingest
-from backend.protocol import SAMPLE_DTYPE, NodeConfig
-from backend.udp_codec import encode_hello, encode_samples
+from backend.protocol.layout import SAMPLE_DTYPE, NodeConfig
+from backend.protocol.udp_codec import encode_hello, encode_samples
 
 
 def _valid(k):
@@ -71,7 +71,7 @@ def test_forged_gateway_ids_cannot_exhaust_memory():
 
 
 def test_a_looping_suit_without_truth_keeps_no_history():
-    from backend.virtual_suit import SuitParams, VirtualSuit
+    from backend.suit.virtual_suit import SuitParams, VirtualSuit
 
     suit = VirtualSuit.from_bvh(params=SuitParams(loop=True, seed=1))
     for _ in range(3):

@@ -6,8 +6,8 @@ import threading
 import numpy as np
 
 from backend.ingest import Ingest, UdpSource
-from backend.virtual_suit import UdpSender
-from fusion.signal_model import MAG_UT_PER_LSB, accel_lsb_m_s2, gyro_lsb_rad_s
+from backend.suit.virtual_suit import UdpSender
+from fusion.simulation.signal_model import MAG_UT_PER_LSB, accel_lsb_m_s2, gyro_lsb_rad_s
 from tests.backend.conftest import reconstruct
 
 
@@ -68,7 +68,7 @@ def test_udp_loss_is_counted_against_the_truth(small_suit_factory):
 
 def test_demo_suit_started_from_a_running_loop():
     """What the server's --demo does: UdpSource on the loop, the suit in its thread, real time."""
-    from backend.virtual_suit import SuitParams, start_suit_udp
+    from backend.suit.virtual_suit import SuitParams, start_suit_udp
 
     async def main():
         ingest = Ingest()
@@ -87,8 +87,8 @@ def test_demo_suit_started_from_a_running_loop():
 
 
 def test_a_held_datagram_is_released_by_the_timer_without_more_traffic():
-    from backend.protocol import SAMPLE_DTYPE, NodeConfig
-    from backend.udp_codec import encode_hello, encode_samples
+    from backend.protocol.layout import SAMPLE_DTYPE, NodeConfig
+    from backend.protocol.udp_codec import encode_hello, encode_samples
 
     async def main():
         ingest = Ingest()

@@ -10,10 +10,10 @@ import zlib
 import can
 import numpy as np
 
-from backend import can_codec, udp_codec
+from backend.protocol import can_codec, udp_codec
 from backend.cli import main
 from backend.ingest import CanSource, UdpSource
-from backend.protocol import SAMPLE_DTYPE, NodeConfig
+from backend.protocol.layout import SAMPLE_DTYPE, NodeConfig
 
 
 def _started(monkeypatch, cls):

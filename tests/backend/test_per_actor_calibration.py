@@ -64,7 +64,7 @@ def _tilt(poses: dict) -> np.ndarray:
 def _error_deg(poses: dict, suit) -> float:
     """Median angle between the segments' orientations and the walking ``suit``'s truth, deg
     (its jitter-free gateway clock gives each pose's tick exactly)."""
-    from fusion import quaternion as qt
+    from fusion.math import quaternion as qt
 
     m = suit.motion
     k = np.round((poses["t"] - suit.gateway_t0_us * 1e-6) * suit.params.rate_hz).astype(int)
@@ -194,7 +194,7 @@ def test_calibrating_actor_2_leaves_actor_1_and_the_default_alone(run):
 
 def test_a_recording_holds_and_exports_each_actors_own_calibration(run):
     from backend.sessions.processing import process_nodes, read_samples
-    from fusion.calibration import CalibrationResult
+    from fusion.calibration.result import CalibrationResult
 
     rec = run["recording"]
     folder = run["sessions"] / rec["id"]
@@ -220,7 +220,7 @@ def test_a_recording_holds_and_exports_each_actors_own_calibration(run):
 
 
 def test_the_calibration_session_and_a_reprocessed_recording_keep_it_actor_2s(run):
-    from fusion.calibration import CalibrationResult
+    from fusion.calibration.result import CalibrationResult
 
     cal_sid = run["accept"]["session_id"]
     cal_folder = run["sessions"] / cal_sid

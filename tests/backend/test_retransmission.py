@@ -11,9 +11,9 @@ import pytest
 
 from backend.ingest import Ingest, IngestParams, TimingParams, UdpSource
 from backend.ingest.timing import ReorderBuffer
-from backend.protocol import NACK_DTYPE, UDP_MAX_NACK, DecodeError, MsgType, Reason
-from backend.udp_codec import decode_datagram, encode_nack
-from backend.virtual_suit import SuitParams, UdpSender, VirtualSuit
+from backend.protocol.layout import NACK_DTYPE, UDP_MAX_NACK, DecodeError, MsgType, Reason
+from backend.protocol.udp_codec import decode_datagram, encode_nack
+from backend.suit.virtual_suit import SuitParams, UdpSender, VirtualSuit
 
 
 def test_nack_round_trip_and_bad_nacks():
@@ -121,7 +121,7 @@ def test_the_suit_sends_asked_for_datagrams_again_unchanged(suit_factory):
 def test_lost_datagrams_come_back_through_a_lossy_relay(nack, suit_factory):
     """suit -> relay (20 % loss both ways) -> UdpSource: with NACKs most lost datagrams still
     arrive in the jitter buffer's time; without, none do."""
-    from backend.fault_relay import FaultParams, FaultRelay
+    from backend.testing.fault_relay import FaultParams, FaultRelay
 
     async def main():
         ingest = Ingest(IngestParams(timing=TimingParams(jitter_buffer_s=0.1)))

@@ -1,7 +1,7 @@
 """Property tests for the server's pure security helpers (issue 8, item 4): session ids and
 download names that cannot leave the sessions folder, and the token check.
 
-The helpers live with the server (``backend.sessions.names``, ``backend.auth``); the server's
+The helpers live with the server (``backend.sessions.names``, ``backend.server.auth``); the server's
 own tests cover the routes. These add hostile and arbitrary input (hypothesis)."""
 
 import hmac
@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from backend.auth import TokenAuth
+from backend.server.auth import TokenAuth
 from backend.sessions.names import check_name, is_valid_id, new_session_id, safe_filename
 
 STEM = re.compile(r"[A-Za-z0-9_-]{1,80}")

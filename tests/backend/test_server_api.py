@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from backend.app import create_app
+from backend.server.app import create_app
 from backend.commands.serve import build_settings, url_of
 from backend.ingest.raw_file import read_raw
-from backend.settings import Settings
-from backend.virtual_suit import SuitParams, VirtualSuit
+from backend.server.settings import Settings
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +83,7 @@ def test_token_required_everywhere(tmp_path, caplog):
 
 
 def test_token_redacted_from_access_log():
-    from backend.auth import RedactTokenFilter
+    from backend.server.auth import RedactTokenFilter
 
     rec = logging.LogRecord("uvicorn.access", logging.INFO, "x", 1, '%s - "%s %s HTTP/%s" %d',
                             ("127.0.0.1:1", "GET", "/api/health?token=s3cret&x=1", "1.1", 200), None)
@@ -279,8 +279,8 @@ def test_reprocess_makes_a_derived_session_and_playback_controls(tmp_path, suit_
 def test_can_source_from_settings(tmp_path):
     import can
 
-    from backend import can_codec
-    from backend.protocol import NodeConfig
+    from backend.protocol import can_codec
+    from backend.protocol.layout import NodeConfig
 
     with _client(tmp_path, can="virtual:imucap-test-bus") as c:
         bus = can.Bus(interface="virtual", channel="imucap-test-bus")

@@ -397,9 +397,9 @@ def test_calibration_wizard_with_the_demo_suit_performing(tmp_path):
             assert s["state"] == "done", s
         status, res = srv.post("/api/calibration/result")
         assert status == 200
-        from backend.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
-        from fusion import quaternion as qt
-        from fusion.calibration import CalibrationResult
+        from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+        from fusion.math import quaternion as qt
+        from fusion.calibration.result import CalibrationResult
 
         suit = VirtualSuit.from_bvh(DEMO_MOTION, SuitParams(rate_hz=100, loop=True, seed=1))  # the server's demo suit
         cal = CalibrationResult.from_dict(res["calibration"])

@@ -10,18 +10,18 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from backend.calibration_wizard import CalibrationWizard
+from backend.live.wizard import CalibrationWizard
 from backend.ingest import Ingest
 from backend.ingest.samples import SampleBatch
-from backend.live_root import MAX_STEP_S, LiveRoot
-from backend.pipeline import LivePipeline
-from backend.poses import PoseHub
-from backend.protocol import NodeConfig, Status
-from backend.rig import Rig
-from backend.virtual_suit import SuitParams, VirtualSuit
-from fusion import quaternion as qt
-from fusion.calibration import CalibrationResult
-from fusion.segments import ALL_SEGMENTS, BODY_SEGMENTS
+from fusion.skeleton.live_root import MAX_STEP_S, LiveRoot
+from backend.live.pipeline import LivePipeline
+from backend.live.poses import PoseHub
+from backend.protocol.layout import NodeConfig, Status
+from fusion.skeleton.rig import Rig
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
+from fusion.math import quaternion as qt
+from fusion.calibration.result import CalibrationResult
+from fusion.skeleton.segments import ALL_SEGMENTS, BODY_SEGMENTS
 
 
 def test_fast_pose_positions_match_forward_kinematics():
@@ -184,8 +184,8 @@ def test_a_bad_pose_leaves_the_live_root_where_it_was():
 
 def test_live_support_matches_the_batch_rule_between_stances():
     """The live root's stance (``LiveRoot.support``) fills the gaps as the offline
-    ``fusion.root_motion.detect_support`` does: the calmer foot, none in flight."""
-    from fusion.root_motion import detect_support
+    ``fusion.skeleton.root_motion.detect_support`` does: the calmer foot, none in flight."""
+    from fusion.skeleton.root_motion import detect_support
     from tests.fusion.test_root_motion import RATE, _pivot_and_swing
 
     g_l, a_l, g_r, a_r = _pivot_and_swing(60)
@@ -267,8 +267,8 @@ def _still_suit(rng, T0, T, moving=False, gw=1, t0=0.0):
 
 
 def test_calibration_wizard_over_http(tmp_path):
-    from backend.app import create_app
-    from backend.settings import Settings
+    from backend.server.app import create_app
+    from backend.server.settings import Settings
 
     rng = np.random.default_rng(1)
     cfgs = {(1, i): NodeConfig(i, s, 100) for i, s in enumerate(BODY_SEGMENTS)}
@@ -358,7 +358,7 @@ def test_the_live_root_gets_the_pelvis_nodes_acceleration_in_the_world(monkeypat
     """The pipeline hands the actor's root the pelvis node's orientation in the calibrated world
     (not its segment's): the specific force the root's velocity filter sees is the node's true
     one in the world, whatever the node's mounting."""
-    from backend.actor import Actor
+    from backend.live.actor import Actor
     from tests.backend.conftest import suits_with_own_mountings
 
     (suit,), cals = suits_with_own_mountings((2,))

@@ -1,8 +1,8 @@
 import numpy as np
 
 from backend.ingest import Ingest, IngestParams, TimingParams
-from backend.protocol import SAMPLE_DTYPE, NodeConfig
-from backend.udp_codec import encode_hello, encode_samples
+from backend.protocol.layout import SAMPLE_DTYPE, NodeConfig
+from backend.protocol.udp_codec import encode_hello, encode_samples
 
 RATE = 100
 
@@ -107,7 +107,7 @@ def test_samples_without_config_are_dropped_and_counted():
 
 
 def test_a_node_that_reboots_is_reanchored():
-    from backend.protocol import Status
+    from backend.protocol.layout import Status
 
     f = Feed(jitter_s=0.0, start=1000)
     for k in range(10):

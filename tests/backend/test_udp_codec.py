@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from backend.protocol import (
+from backend.protocol.layout import (
     SAMPLE_DTYPE,
     STATUS_DTYPE,
     UDP_MAX_SAMPLES,
@@ -14,7 +14,7 @@ from backend.protocol import (
     NodeConfig,
     Reason,
 )
-from backend.udp_codec import decode_datagram, encode_hello, encode_samples, encode_status
+from backend.protocol.udp_codec import decode_datagram, encode_hello, encode_samples, encode_status
 
 
 def _samples(n, rng=np.random.default_rng(0)):

@@ -1,4 +1,4 @@
-"""The server's 3D-view feed (``backend.view_feed.ViewFeed``) draws every actor: three suits'
+"""The server's 3D-view feed (``backend.viewer.feed.ViewFeed``) draws every actor: three suits'
 poses from the live pipeline into a running viewer, one figure each, side by side."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ from types import SimpleNamespace
 import numpy as np
 
 from backend.ingest import Ingest
-from backend.pipeline import LivePipeline
-from backend.poses import PoseHub
-from backend.view_feed import ViewFeed
+from backend.live.pipeline import LivePipeline
+from backend.live.poses import PoseHub
+from backend.viewer.feed import ViewFeed
 from tests.backend.conftest import suits_sharing_mountings
 
 

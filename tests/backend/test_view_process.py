@@ -1,4 +1,4 @@
-"""The 3D view in its own process (``backend.view_process``): a real child with a real viser,
+"""The 3D view in its own process (``backend.viewer.process``): a real child with a real viser,
 fed over the private socket pair; the server's side never blocks, and the child never outlives
 its server."""
 
@@ -12,9 +12,9 @@ import urllib.request
 import numpy as np
 import pytest
 
-from backend.poses import Pose
-from backend.view_process import ViewProcess
-from fusion.body_model import build_body
+from backend.live.poses import Pose
+from backend.viewer.process import ViewProcess
+from fusion.skeleton.body_model import build_body
 
 
 def _pose(actor: int, sk, x: float = 0.0, source: str = "live") -> Pose:
@@ -54,7 +54,7 @@ def view(request, monkeypatch):
     without it (macOS) get."""
     import socket
 
-    import backend.view_process as vp
+    import backend.viewer.process as vp
 
     if request.param == "dgram":
         monkeypatch.setattr(vp, "_socket_pair", lambda: socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM))

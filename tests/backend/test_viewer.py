@@ -10,11 +10,11 @@ import pytest
 
 from backend.viewer import SkeletonViewer, ViewerParams
 from backend.viewer import geometry as geo
-from fusion import quaternion as qt
-from fusion.body_model import build_body
-from fusion.kinematics import forward_kinematics
-from fusion.segments import HAND_SEGMENTS
-from tests.backend.viewer_helpers import random_pose
+from fusion.math import quaternion as qt
+from fusion.skeleton.body_model import build_body
+from fusion.skeleton.kinematics import forward_kinematics
+from fusion.skeleton.segments import HAND_SEGMENTS
+from backend.testing.viewer_helpers import random_pose
 
 Z = np.array([0.0, 0.0, 1.0])
 

@@ -1,7 +1,7 @@
 import numpy as np
 
 from backend.ingest import Ingest
-from fusion import quaternion as quat
+from fusion.math import quaternion as quat
 from tests.fusion.test_motion_imu import integrate
 
 

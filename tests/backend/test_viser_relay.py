@@ -9,9 +9,9 @@ import pytest
 from fastapi import FastAPI
 
 from backend.viewer import SkeletonViewer
-from backend.viser_relay import client_html, mount_viewer
-from fusion.body_model import build_body
-from tests.backend.viewer_helpers import COOKIE, TOKEN, UvicornThread, decode_viser_frame, require_token
+from backend.viewer.relay import client_html, mount_viewer
+from fusion.skeleton.body_model import build_body
+from backend.testing.viewer_helpers import COOKIE, TOKEN, UvicornThread, decode_viser_frame, require_token
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +101,7 @@ def test_relayed_websocket_carries_the_scene(open_server):
 def test_relay_forwards_pose_updates(open_server, viewer):
     import numpy as np
 
-    from tests.backend.viewer_helpers import random_pose
+    from backend.testing.viewer_helpers import random_pose
 
     async def run():
         import viser

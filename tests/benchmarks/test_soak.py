@@ -1,5 +1,5 @@
 """The soak's parts (``benchmarks/soak.py``, ``benchmarks/view_client.py``) and the whole-run
-latency histogram it reads from the server (``backend.pipeline.LatencyMeter``).
+latency histogram it reads from the server (``backend.live.pipeline.LatencyMeter``).
 
 The soak itself runs in CI as ``make soak-ci`` (a real server for 60 s); these are the quick checks.
 """
@@ -19,8 +19,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import soak  # noqa: E402
 from view_client import ViewClient, decode_viser_frame  # noqa: E402
 
-from backend.pipeline import LatencyMeter  # noqa: E402
-from fusion.segments import ALL_SEGMENTS, BODY_SEGMENTS  # noqa: E402
+from backend.live.pipeline import LatencyMeter  # noqa: E402
+from fusion.skeleton.segments import ALL_SEGMENTS, BODY_SEGMENTS  # noqa: E402
 
 
 # ---- nodes per suit ----------------------------------------------------------------------------
@@ -35,7 +35,7 @@ def test_suit_segments_are_the_first_of_body_and_hands():
 
 
 def test_a_40_node_suit_sends_40_nodes():
-    from backend import udp_codec
+    from backend.protocol import udp_codec
 
     suit = soak.build_suit(2, 40)
     assert suit.n_nodes == 40 and [c.segment for c in suit.configs] == list(ALL_SEGMENTS[:40])
@@ -85,9 +85,9 @@ def test_view_client_through_the_relay():
     from fastapi import FastAPI
 
     from backend.viewer import SkeletonViewer
-    from backend.viser_relay import mount_viewer
-    from fusion.body_model import build_body
-    from tests.backend.viewer_helpers import UvicornThread, random_pose
+    from backend.viewer.relay import mount_viewer
+    from fusion.skeleton.body_model import build_body
+    from backend.testing.viewer_helpers import UvicornThread, random_pose
 
     sk = build_body(1.75, hands=True)
     viewer = SkeletonViewer(sk).start()
@@ -117,7 +117,7 @@ def test_view_client_through_the_relay():
 
 
 def test_view_client_reports_a_refused_connection():
-    from tests.backend.viewer_helpers import free_port
+    from backend.testing.viewer_helpers import free_port
 
     client = ViewClient(f"http://127.0.0.1:{free_port()}", open_timeout_s=2.0).start()
     assert not client.wait_connected(5.0)

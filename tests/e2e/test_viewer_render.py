@@ -20,9 +20,9 @@ import pytest
 from fastapi import FastAPI
 
 from backend.viewer import SkeletonViewer
-from backend.viser_relay import mount_viewer
-from fusion.body_model import build_body
-from tests.backend.viewer_helpers import UvicornThread, demo_pose
+from backend.viewer.relay import mount_viewer
+from fusion.skeleton.body_model import build_body
+from backend.testing.viewer_helpers import UvicornThread, demo_pose
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
 FLAGS = [  # see ../shared/environment.md; playwright adds --headless and the profile dir

@@ -2,7 +2,7 @@
 
 N-pose (2 s), a step out, straight-legged steps with knee flexion in swing and arm swing,
 a step back into the N-pose, standing (1 s). The truth root comes from pinning the true
-stance foot (fusion.root_motion with the true stance flags), so no foot slides.
+stance foot (fusion.skeleton.root_motion with the true stance flags), so no foot slides.
 """
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fusion import quaternion as qt
-from fusion.body_model import build_body
-from fusion.kinematics import forward_kinematics, npose_orientations
-from fusion.root_motion import root_from_feet
-from fusion.segments import BODY_SEGMENTS
-from fusion.signal_model import GRAVITY
+from fusion.math import quaternion as qt
+from fusion.skeleton.body_model import build_body
+from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
+from fusion.skeleton.root_motion import root_from_feet
+from fusion.skeleton.segments import BODY_SEGMENTS
+from fusion.simulation.signal_model import GRAVITY
 
 FIELD = np.array([0.0, 19.5, -46.0])  # uT, ENU
 

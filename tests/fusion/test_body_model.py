@@ -3,9 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from fusion.body_model import Skeleton, build_body, skeleton_from_offsets
-from fusion.kinematics import forward_kinematics, npose_orientations
-from fusion.segments import BODY_SEGMENTS, HAND_SEGMENTS
+from fusion.skeleton.body_model import Skeleton, build_body, skeleton_from_offsets
+from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
+from fusion.skeleton.segments import BODY_SEGMENTS, HAND_SEGMENTS
 
 
 def test_body_has_the_15_segments_and_stands_on_the_floor():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fusion import estimate_orientation
-from fusion.metrics import orientation_errors
+from fusion.evaluation.orientation_metrics import orientation_errors
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "broad"
 

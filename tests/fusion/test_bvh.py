@@ -3,9 +3,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusion import quaternion as quat
-from fusion.bvh import forward_kinematics, guess_unit_m, map_segments, parse_bvh, segment_rest_corrections, to_enu
-from fusion.segments import BODY_SEGMENTS
+from fusion.math import quaternion as quat
+from fusion.simulation.bvh import forward_kinematics, guess_unit_m, map_segments, parse_bvh, segment_rest_corrections, to_enu
+from fusion.skeleton.segments import BODY_SEGMENTS
 
 ROOT = Path(__file__).resolve().parents[2]
 CMU = ROOT / "backend" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"

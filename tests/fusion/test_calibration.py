@@ -3,9 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from fusion import quaternion as qt
-from fusion.calibration import CalibrationRefused, CalibrationResult
-from fusion.segments import BODY_SEGMENTS
+from fusion.math import quaternion as qt
+from fusion.calibration.result import CalibrationRefused, CalibrationResult
+from fusion.skeleton.segments import BODY_SEGMENTS
 
 
 def _result(rng):

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from fusion.calibration import CalibrationRefused
-from fusion.calibration_bias import estimate_gyro_bias
-from fusion.signal_model import GRAVITY, SensorParams
+from fusion.calibration.result import CalibrationRefused
+from fusion.calibration.gyro_bias import estimate_gyro_bias
+from fusion.simulation.signal_model import GRAVITY, SensorParams
 
 RATE = 100.0
 

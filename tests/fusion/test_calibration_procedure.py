@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from fusion import quaternion as qt
-from fusion.calibration import CalibrationRefused, CalibrationResult
-from fusion.calibration_procedure import calibrate_recording
-from fusion.segments import BODY_SEGMENTS
+from fusion.math import quaternion as qt
+from fusion.calibration.result import CalibrationRefused, CalibrationResult
+from fusion.calibration.procedure import calibrate_recording
+from fusion.skeleton.segments import BODY_SEGMENTS
 from tests.fusion.test_mounting_calibration import RATE, Suit
 
 

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from fusion import quaternion as quat
+from fusion.math import quaternion as quat
 from fusion.displacement import METHODS, DisplacementFilter, estimate_displacement
-from fusion.signal_model import SensorParams, simulate_signals
-from fusion.trajectory_metrics import align_rigid_2d, horizontal_errors, path_length
+from fusion.simulation.signal_model import SensorParams, simulate_signals
+from fusion.evaluation.trajectory_metrics import align_rigid_2d, horizontal_errors, path_length
 from synthetic_gait import walk
 
 

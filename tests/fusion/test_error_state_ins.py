@@ -3,11 +3,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from fusion import error_state_ins as eskf
-from fusion import error_state_ins_fast as fast
-from fusion import quaternion as quat
-from fusion import zero_velocity as zv
-from fusion.signal_model import GRAVITY
+from fusion.displacement import error_state_ins as eskf
+from fusion.displacement import error_state_ins_fast as fast
+from fusion.math import quaternion as quat
+from fusion.displacement import zero_velocity as zv
+from fusion.simulation.signal_model import GRAVITY
 
 
 def run_reference(gyr, acc, mag, dt, stance, params):

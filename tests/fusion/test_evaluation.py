@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from fusion.evaluation import evaluate, fit_skeleton, foot_sliding_cm, joint_angle_rmse_deg, root_drift_m, true_stance
-from fusion.signal_model import SensorParams, simulate_signals
+from fusion.evaluation.chain import evaluate, fit_skeleton, foot_sliding_cm, joint_angle_rmse_deg, root_drift_m, true_stance
+from fusion.simulation.signal_model import SensorParams, simulate_signals
 from tests.fusion.synthetic_walk import walk_truth
 
 

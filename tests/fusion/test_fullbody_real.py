@@ -10,14 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusion import quaternion as qt
-from fusion.body_model import build_body
-from fusion.calibration_procedure import calibrate_recording
-from fusion.joint_angles import joint_angles
-from fusion.motion_phases import periods, still_mask, walking_mask
-from fusion.node_map import default_node_map, segment_orientations
-from fusion.plausibility import check_ranges
-from fusion.segments import BODY_SEGMENTS
+from fusion.math import quaternion as qt
+from fusion.skeleton.body_model import build_body
+from fusion.calibration.procedure import calibrate_recording
+from fusion.skeleton.joint_angles import joint_angles
+from fusion.calibration.phases import periods, still_mask, walking_mask
+from fusion.skeleton.node_map import default_node_map, segment_orientations
+from fusion.evaluation.plausibility import check_ranges
+from fusion.skeleton.segments import BODY_SEGMENTS
 
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "fullbody" / "fullbody_excerpt.npz"

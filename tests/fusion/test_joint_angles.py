@@ -3,10 +3,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fusion import quaternion as qt
-from fusion.body_model import build_body
-from fusion.joint_angles import ALL_JOINTS, euler_intrinsic, joint_angles
-from fusion.kinematics import npose_orientations
+from fusion.math import quaternion as qt
+from fusion.skeleton.body_model import build_body
+from fusion.skeleton.joint_angles import ALL_JOINTS, euler_intrinsic, joint_angles
+from fusion.skeleton.kinematics import npose_orientations
 
 SK = build_body(1.75, hands=True)
 D = np.deg2rad

@@ -3,9 +3,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fusion import quaternion as qt
-from fusion.body_model import build_body
-from fusion.kinematics import forward_kinematics, npose_orientations
+from fusion.math import quaternion as qt
+from fusion.skeleton.body_model import build_body
+from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
 
 SK = build_body(1.75)
 

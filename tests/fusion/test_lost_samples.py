@@ -8,8 +8,8 @@ below (0.23 deg with independent loss), and the accelerometer low-pass wandered 
 import numpy as np
 
 from fusion import estimate_orientation
-from fusion import quaternion as quat
-from fusion.lowpass import butter2_coeffs, butter2_init_state, butter2_retime, butter2_step
+from fusion.math import quaternion as quat
+from fusion.math.lowpass import butter2_coeffs, butter2_init_state, butter2_retime, butter2_step
 from tests.fusion.synthetic import signals_from_rates, smooth_random_rates
 
 RATE = 100.0

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from fusion import quaternion as qt
-from fusion.calibration import CalibrationRefused
-from fusion.magnetometer_calibration import fit_magnetometer, sphere_coverage
+from fusion.math import quaternion as qt
+from fusion.calibration.result import CalibrationRefused
+from fusion.calibration.magnetometer import fit_magnetometer, sphere_coverage
 
 FIELD_WORLD = np.array([0.0, 20.0, -42.0])  # uT, ENU, northern mid latitudes
 

@@ -3,12 +3,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusion import gyro_integration
-from fusion import quaternion as quat
-from fusion.bvh import parse_bvh
-from fusion.motion_imu import EARTH_FIELD_UT, MagDisturbance, MotionImuParams, suit_motion
-from fusion.segments import BODY_SEGMENTS
-from fusion.signal_model import GRAVITY
+from fusion.orientation import gyro_integration
+from fusion.math import quaternion as quat
+from fusion.simulation.bvh import parse_bvh
+from fusion.simulation.motion_imu import EARTH_FIELD_UT, MagDisturbance, MotionImuParams, suit_motion
+from fusion.skeleton.segments import BODY_SEGMENTS
+from fusion.simulation.signal_model import GRAVITY
 
 ROOT = Path(__file__).resolve().parents[2]
 CMU = parse_bvh((ROOT / "backend" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh").read_text())

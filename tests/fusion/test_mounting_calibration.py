@@ -1,17 +1,17 @@
 import numpy as np
 import pytest
 
-from fusion import quaternion as qt
-from fusion.calibration import CalibrationRefused
-from fusion.mounting_calibration import (
+from fusion.math import quaternion as qt
+from fusion.calibration.result import CalibrationRefused
+from fusion.calibration.mounting import (
     facing_from_tpose,
     facing_from_walk,
     heading_alignment,
     mean_orientation,
     npose_mounting,
 )
-from fusion.segments import BODY_SEGMENTS
-from fusion.signal_model import GRAVITY
+from fusion.skeleton.segments import BODY_SEGMENTS
+from fusion.simulation.signal_model import GRAVITY
 
 RATE = 100.0
 N = len(BODY_SEGMENTS)
@@ -161,7 +161,7 @@ def test_refuses_a_tpose_without_raised_arms():
 
 @pytest.mark.parametrize("err_deg", [0.0, 15.0, -40.0])
 def test_hinge_facing_recovers_a_knee_node_heading(err_deg):
-    from fusion.mounting_calibration import hinge_facing
+    from fusion.calibration.mounting import hinge_facing
     from tests.fusion.synthetic_walk import walk_truth
 
     w = walk_truth()

@@ -1,12 +1,12 @@
 import numpy as np
 import pytest
 
-from fusion import quaternion as qt
-from fusion.body_model import build_body
-from fusion.joint_angles import joint_angles
-from fusion.kinematics import npose_orientations
-from fusion.node_map import Coupling, NodeMap, default_node_map, segment_orientations, twist_angle
-from fusion.segments import BODY_SEGMENTS
+from fusion.math import quaternion as qt
+from fusion.skeleton.body_model import build_body
+from fusion.skeleton.joint_angles import joint_angles
+from fusion.skeleton.kinematics import npose_orientations
+from fusion.skeleton.node_map import Coupling, NodeMap, default_node_map, segment_orientations, twist_angle
+from fusion.skeleton.segments import BODY_SEGMENTS
 
 SK = build_body(1.75, hands=True)
 

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 
 from fusion import estimate_orientation, METHODS, OrientationFilter
-from fusion import imucap_filter
-from fusion import quaternion as quat
-from fusion.fqa import fqa
-from fusion.metrics import error_angles_deg
+from fusion.orientation import imucap_filter
+from fusion.math import quaternion as quat
+from fusion.orientation.fqa import fqa
+from fusion.evaluation.orientation_metrics import error_angles_deg
 
 from tests.fusion.synthetic import M_WORLD, signals_from_rates, smooth_random_rates
 
@@ -91,7 +91,7 @@ def test_imucap_rejects_a_magnetic_disturbance():
 def test_cf_lowpass_rejects_sustained_centripetal_acceleration():
     # a level sensor carried round a circle (1 Hz, 3 m/s^2): the raw accelerometer tilts by
     # 17 deg in a direction that turns; averaged in the gyro-integration frame it is gravity again
-    from fusion import complementary
+    from fusion.orientation import complementary
 
     T = int(70 * RATE)
     tt = np.arange(T) / RATE
@@ -199,7 +199,7 @@ def test_parallel_kernel_matches_the_serial_one():
     acc = rng.normal([0, 0, 9.81], 1, (T, N, 3))
     mag = rng.normal([0, 20, -40], 2, (T, N, 3))
     dt = np.full((T, N), 0.01)
-    from fusion.kernel_io import run_batch
+    from fusion.math.kernel_io import run_batch
 
     p = imucap_filter.Params().as_array()
     serial = run_batch(imucap_filter._run, imucap_filter.init_state(N).rows, p, gyr, acc, mag, dt)

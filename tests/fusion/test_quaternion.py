@@ -5,7 +5,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
-from fusion import quaternion as quat
+from fusion.math import quaternion as quat
 
 shapes = st.sampled_from([(), (1,), (5,), (3, 4), (2, 1, 3)])
 seeds = st.integers(0, 2**32 - 1)

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from fusion import quaternion as qt
-from fusion.body_model import build_body
-from fusion.kinematics import forward_kinematics, npose_orientations
-from fusion.root_motion import StanceParams, detect_stance, detect_support, root_from_feet
-from fusion.signal_model import GRAVITY
+from fusion.math import quaternion as qt
+from fusion.skeleton.body_model import build_body
+from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
+from fusion.skeleton.root_motion import StanceParams, detect_stance, detect_support, root_from_feet
+from fusion.simulation.signal_model import GRAVITY
 
 SK = build_body(1.75)
 RATE = 100.0
@@ -158,7 +158,7 @@ def test_root_is_continuous_when_the_kinematics_disagree_in_double_stance():
 
 
 def test_missed_stance_samples_coast_or_pin_the_lower_foot():
-    from fusion.root_motion import RootParams
+    from fusion.skeleton.root_motion import RootParams
     from tests.fusion.synthetic_walk import walk_truth
 
     w = walk_truth()  # swing foot lifted by knee flexion (unlike the compass gait)
@@ -176,7 +176,7 @@ def test_missed_stance_samples_coast_or_pin_the_lower_foot():
 
 
 def test_streaming_tracker_matches_the_batch():
-    from fusion.root_motion import RootTracker
+    from fusion.skeleton.root_motion import RootTracker
 
     q, stance = _compass_gait(steps=3)
     batch = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE)

@@ -1,4 +1,4 @@
-"""The root's horizontal velocity filter (fusion/root_velocity.py) inside root_from_feet and the
+"""The root's horizontal velocity filter (fusion/skeleton/root_velocity.py) inside root_from_feet and the
 live root: a foot that swivels does not drag the figure, a still foot is followed exactly
 enough, bad pelvis samples are contained, the streaming and batch roots agree, and the
 recorded root's smoother is the least-squares solution. ``root_from_feet`` smooths by default:
@@ -7,13 +7,13 @@ the behaviour tests run on it, and on the forward filter (the live root) where i
 import numpy as np
 import pytest
 
-from backend.live_root import LiveRoot
-from fusion import quaternion as qt
-from fusion.kinematics import forward_kinematics, npose_orientations
-from fusion.root_motion import RootParams, root_from_feet
-from fusion.root_velocity import (PelvisMotion, RootVelocityParams, RootVelocityState, foot_motion, pelvis_motion,
+from fusion.skeleton.live_root import LiveRoot
+from fusion.math import quaternion as qt
+from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
+from fusion.skeleton.root_motion import RootParams, root_from_feet
+from fusion.skeleton.root_velocity import (PelvisMotion, RootVelocityParams, RootVelocityState, foot_motion, pelvis_motion,
                                   smooth, update)
-from fusion.signal_model import GRAVITY
+from fusion.simulation.signal_model import GRAVITY
 from tests.fusion.test_root_motion import RATE, SK, _compass_gait
 
 P_NODE = np.array(RootVelocityParams().p_segment_node)

@@ -7,15 +7,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusion import quaternion as qt
-from fusion.bvh import parse_bvh
-from fusion.calibration_procedure import calibrate_recording
-from fusion.magnetometer_calibration import MagParams, fit_magnetometer, sphere_coverage
-from fusion.motion_imu import MotionImuParams, suit_motion
-from fusion.mounting_calibration import facing_from_tpose, facing_from_walk
-from fusion.scripted_motion import ACTIONS, MotionTimeline, ScriptParams
-from fusion.segments import BODY_SEGMENTS
-from fusion.signal_model import GRAVITY
+from fusion.math import quaternion as qt
+from fusion.simulation.bvh import parse_bvh
+from fusion.calibration.procedure import calibrate_recording
+from fusion.calibration.magnetometer import MagParams, fit_magnetometer, sphere_coverage
+from fusion.simulation.motion_imu import MotionImuParams, suit_motion
+from fusion.calibration.mounting import facing_from_tpose, facing_from_walk
+from fusion.simulation.scripted_motion import ACTIONS, MotionTimeline, ScriptParams
+from fusion.skeleton.segments import BODY_SEGMENTS
+from fusion.simulation.signal_model import GRAVITY
 
 BVH = Path(__file__).resolve().parents[2] / "backend" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
 RATE = 100.0
@@ -206,8 +206,8 @@ def test_wizard_order_calibrates_on_estimated_orientations(base):
     calibration on the corrected signals): still -> rotate -> N-pose -> T-pose -> walk. With the
     walk window cut tight around the steps (still periods found from the gyro), every mounting
     is found within 3 deg and the figure then stands straight, all segments facing one way."""
-    from fusion.motion_phases import periods, still_mask
-    from fusion.signal_model import SensorParams, apply_errors, init_error_state
+    from fusion.calibration.phases import periods, still_mask
+    from fusion.simulation.signal_model import SensorParams, apply_errors, init_error_state
 
     _, (k_st, k_rot, k_np, k_tp, k_walk, k_end), f = _run(
         base, [("still", 4), ("rotate", 28), ("npose", 5), ("tpose", 3), ("walk", 7), ("still", 3)]

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from fusion import quaternion as quat
-from fusion import strapdown as sd
-from fusion.signal_model import GRAVITY
+from fusion.math import quaternion as quat
+from fusion.displacement import strapdown as sd
+from fusion.simulation.signal_model import GRAVITY
 
 
 def test_constant_acceleration_is_exact():

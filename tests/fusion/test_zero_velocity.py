@@ -3,8 +3,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from fusion import zero_velocity as zv
-from fusion.signal_model import GRAVITY
+from fusion.displacement import zero_velocity as zv
+from fusion.simulation.signal_model import GRAVITY
 from synthetic_gait import walk
 
 

@@ -1,0 +1,392 @@
+"""The live pipeline: ingest samples -> streaming fusion of every node -> calibration -> skeleton
+(forward kinematics, root motion) -> :class:`~backend.live.poses.Pose` published to a :class:`PoseHub`.
+
+Runs synchronously in the ingest's sample listener (on the event loop). Every node has its own
+row in one vectorised filter state; nodes are keyed by ``(gateway_id, node)`` and get a row the
+first time they deliver. Each gateway is one suit and one actor (:class:`~backend.live.actor.Actor`):
+its own figure, root and pose sequence on its own clock. A sample batch (one datagram: one tick
+of one suit) gives one pose of that actor. Poses never contain NaN: a non-finite result is
+replaced by the last good pose and counted (``nan_replaced``).
+
+Playback builds a second pipeline on a second :class:`~backend.ingest.Ingest` (``source="playback"``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from typing import Callable
+
+import numpy as np
+
+from backend.live.actor import Actor
+from backend.ingest.samples import SampleBatch
+from backend.live.poses import PoseHub
+from backend.protocol.layout import Status
+from fusion.math import quaternion as qt
+from fusion.calibration.result import CalibrationResult
+from fusion.math.kernel_io import run_batch
+from fusion.orientation import method_module
+
+__all__ = ["LivePipeline", "LatencyMeter", "warm_up"]
+
+
+def warm_up(method: str = "imucap") -> None:
+    """Load the compiled filter and the pose maths once (seconds on a cold process), so the first
+    live packets are not held up; run it in a worker thread at start-up."""
+    from backend.live.poses import PoseHub
+    from backend.protocol.layout import NodeConfig
+
+    cfg = {(0, 0): NodeConfig(0, "pelvis", 100)}
+    pipe = LivePipeline(PoseHub(), lambda: cfg, method=method)
+    for k in range(3):
+        pipe.on_samples(SampleBatch("warm-up", 0, time.time(), np.zeros(1, np.uint8), np.full(1, k, np.int64),
+                                    np.full(1, k / 100), np.zeros((1, 3)), np.array([[0, 0, 9.81]]),
+                                    np.array([[20.0, 0, -40.0]]), np.ones(1, np.uint8), np.zeros(1, bool)))
+
+
+class LatencyMeter:
+    """Pose latency from packet arrival (``recv_time``) to publication, s.
+
+    Keeps the last ``n`` values exactly (``median_ms``, ``p99_ms``, ``max_ms`` of
+    :meth:`summary`: at 300 poses/s, the last ~7 s) and every value since the start in a
+    histogram of log-spaced bins (100 per decade, each 2.3 % wide, 1 us .. 100 s), so
+    ``summary()["since_start"]`` gives percentiles over the whole run (a long soak's p99, not
+    only its last seconds). A histogram percentile is the upper edge of its bin: at most 2.3 %
+    above the exact value.
+    """
+
+    BINS_PER_DECADE = 100
+    LOWEST_S = 1e-6  # lower edge of the first bin; smaller (and negative) values count there
+    DECADES = 8  # up to 100 s; larger values count in the last bin
+
+    def __init__(self, n: int = 2000):
+        self.values: deque[float] = deque(maxlen=n)
+        self.count = 0
+        self.max_s = float("-inf")
+        self._n_bins = self.DECADES * self.BINS_PER_DECADE
+        self._hist = [0] * self._n_bins
+
+    def add(self, seconds: float) -> None:
+        self.values.append(seconds)
+        self.count += 1
+        if seconds > self.max_s:
+            self.max_s = seconds
+        b = int(math.log10(seconds / self.LOWEST_S) * self.BINS_PER_DECADE) if seconds > self.LOWEST_S else 0
+        self._hist[min(b, self._n_bins - 1)] += 1
+
+    def percentile_since_start(self, q: float) -> float | None:
+        """The ``q``-th percentile (0..100) of every value since the start, s (bin upper edge);
+        None before the first value."""
+        if not 0 <= q <= 100:
+            raise ValueError(f"q must be in [0, 100], got {q}")
+        if not self.count:
+            return None
+        cum = np.cumsum(self._hist)
+        b = int(np.searchsorted(cum, max(1.0, q / 100 * self.count)))
+        if b == self._n_bins - 1:  # the last bin has no upper edge
+            return self.max_s
+        return min(self.max_s, self.LOWEST_S * 10 ** ((b + 1) / self.BINS_PER_DECADE))
+
+    def summary(self) -> dict:
+        """``count``; ``median_ms``, ``p99_ms``, ``max_ms`` of the last ``n`` values; and
+        ``since_start``: the same over every value (histogram, see the class docstring)."""
+        if not self.values:
+            return {"count": self.count, "median_ms": None, "p99_ms": None, "max_ms": None,
+                    "since_start": {"median_ms": None, "p99_ms": None, "max_ms": None}}
+        v = np.asarray(self.values) * 1e3
+        return {"count": self.count, "median_ms": round(float(np.median(v)), 3),
+                "p99_ms": round(float(np.percentile(v, 99)), 3), "max_ms": round(float(v.max()), 3),
+                "since_start": {"median_ms": round(1e3 * self.percentile_since_start(50), 3),
+                                "p99_ms": round(1e3 * self.percentile_since_start(99), 3),
+                                "max_ms": round(1e3 * self.max_s, 3)}}
+
+
+def _gateway_id(actor) -> int:
+    """``actor`` as a gateway id (0..65535); ValueError otherwise."""
+    if isinstance(actor, bool) or not isinstance(actor, (int, np.integer)) or not 0 <= actor <= 0xFFFF:
+        raise ValueError(f"an actor is its suit's gateway id, an integer 0..65535; got {actor!r}")
+    return int(actor)
+
+
+class _Slot:
+    __slots__ = ("gateway_id", "node", "segment", "rate_hz")
+
+    def __init__(self, gateway_id: int, node: int, segment: str | None, rate_hz: float):
+        self.gateway_id, self.node, self.segment, self.rate_hz = gateway_id, node, segment, rate_hz
+
+
+class LivePipeline:
+    """Fuse, calibrate and pose the samples of any number of nodes, one actor per gateway
+    (``actors``: :class:`~backend.live.actor.Actor` by gateway id, in the order they first delivered).
+
+    Parameters
+    ----------
+    hub : PoseHub
+        Where poses go.
+    configs : callable
+        Returns the ingest's node configs ``{(gateway_id, node): NodeConfig}`` (segment, rate).
+    method : str
+        Orientation method (``fusion.orientation.METHODS``).
+    calibration : CalibrationResult, optional
+        The default calibration: applied per node by segment name to the nodes of every actor
+        that has no calibration of its own; nodes it does not cover are used uncorrected.
+    actor_calibrations : dict, optional
+        ``{gateway id: CalibrationResult}``: an actor's own calibration (its suit's mountings),
+        applied to that actor's nodes instead of the default (see :meth:`set_calibration`).
+    """
+
+    def __init__(self, hub: PoseHub, configs: Callable[[], dict], *, method: str = "imucap",
+                 height_m: float = 1.75, calibration: CalibrationResult | None = None,
+                 actor_calibrations: dict[int, CalibrationResult] | None = None, source: str = "live"):
+        self.hub = hub
+        self.configs = configs
+        self.method = method
+        self.height_m = height_m
+        self.source = source
+        self._mod = method_module(method)
+        self._params = self._mod.Params()
+        self._p_arr = self._params.as_array()
+        self._slots: list[_Slot] = []
+        self._slot_of: dict[int, np.ndarray] = {}
+        self._rows = self._mod.init_state(0, self._params).rows
+        self._last_t = np.zeros(0)
+        self._q_ws = np.zeros((0, 4))  # q_world_sensor per slot
+        self._gyr = np.zeros((0, 3))
+        self._acc = np.zeros((0, 3))
+        self._bias = np.zeros((0, 3))
+        self._hard = np.zeros((0, 3))
+        self._soft = np.zeros((0, 3, 3))
+        # per slot, q_world_segment = q_world_ref * q_world_sensor * conj(q_segment_sensor) as one
+        # linear map of q_world_sensor: _segment_map @ q_world_sensor (4 x 4)
+        self._segment_map = np.zeros((0, 4, 4))
+        self._sensor_map = np.zeros((0, 4, 4))  # q_world_ref * q_world_sensor, the same way (4 x 4)
+        self._rate_hz = np.zeros(0)
+        self.calibration = calibration  # the default
+        self._actor_calibrations: dict[int, CalibrationResult] = {}
+        for actor, cal in (actor_calibrations or {}).items():
+            self._actor_calibrations[_gateway_id(actor)] = cal
+        self.actors: dict[int, Actor] = {}  # by gateway id, in order of first delivery
+        self.poses = 0
+        self._nan_samples = 0
+        self.latency = LatencyMeter()
+        self.process_time = LatencyMeter()
+        self.playback_position_s: float | None = None
+        self._batches = 0
+
+    @property
+    def params(self):
+        """The orientation method's ``Params`` in use."""
+        return self._params
+
+    # ---- calibration -----------------------------------------------------------------------
+    def set_calibration(self, calibration: CalibrationResult | None, actor: int | None = None) -> None:
+        """Apply ``calibration`` from the next sample on.
+
+        ``actor=None``: the default, for every actor without a calibration of its own (None:
+        uncorrected). ``actor=k`` (a gateway id): actor ``k``'s own, whatever the default says
+        (None: drop it, so that actor falls back to the default). Suits whose sensors are mounted
+        differently need one calibration each, as in Xsens MVN or Rokoko Studio.
+        """
+        if actor is None:
+            self.calibration = calibration
+        else:
+            actor = _gateway_id(actor)
+            if calibration is None:
+                self._actor_calibrations.pop(actor, None)
+            else:
+                self._actor_calibrations[actor] = calibration
+        for i, s in enumerate(self._slots):
+            if actor is None or s.gateway_id == actor:
+                self._apply_calibration(i)
+
+    @property
+    def actor_calibrations(self) -> dict[int, CalibrationResult]:
+        """The actors' own calibrations, ``{gateway id: CalibrationResult}`` (a copy)."""
+        return dict(self._actor_calibrations)
+
+    def calibration_of(self, actor: int) -> CalibrationResult | None:
+        """The calibration in force for ``actor``'s nodes: its own, else the default."""
+        return self._actor_calibrations.get(actor, self.calibration)
+
+    def calibrated_segments(self, actor: int | None = None) -> set[str]:
+        """The segments the calibration of ``actor`` (None: the default) covers."""
+        cal = self.calibration if actor is None else self.calibration_of(actor)
+        return set() if cal is None else set(cal.segments)
+
+    def _apply_calibration(self, i: int) -> None:
+        seg = self._slots[i].segment
+        cal = self.calibration_of(self._slots[i].gateway_id)
+        self._bias[i], self._hard[i] = 0.0, 0.0
+        self._soft[i] = np.eye(3)
+        q_ref = q_mount = qt.IDENTITY
+        if cal is not None and seg in cal.segments:
+            j = cal.segments.index(seg)
+            self._bias[i], self._hard[i], self._soft[i] = cal.gyro_bias[j], cal.mag_hard_iron[j], cal.mag_soft_iron[j]
+            q_ref, q_mount = cal.q_world_ref[j], cal.q_segment_sensor[j]
+        # the map's column k is the product for the k-th basis quaternion
+        self._segment_map[i] = qt.mul(qt.mul(q_ref, np.eye(4)), qt.conj(q_mount)).T
+        self._sensor_map[i] = qt.mul(q_ref, np.eye(4)).T
+
+    # ---- slots -----------------------------------------------------------------------------
+    def _slot_index(self, gateway_id: int, nodes: np.ndarray) -> np.ndarray:
+        table = self._slot_of.get(gateway_id)
+        if table is None:
+            table = self._slot_of[gateway_id] = np.full(64, -1, np.int64)
+        idx = table[nodes]
+        if (idx < 0).any():
+            cfgs = self.configs()
+            for n in np.unique(nodes[idx < 0]):
+                cfg = cfgs.get((gateway_id, int(n)))
+                self._add_slot(gateway_id, int(n), None if cfg is None else cfg.segment,
+                               100.0 if cfg is None else float(cfg.rate_hz))
+                table[n] = len(self._slots) - 1
+            idx = table[nodes]
+        return idx
+
+    def _add_slot(self, gateway_id: int, node: int, segment: str | None, rate_hz: float) -> None:
+        self._slots.append(_Slot(gateway_id, node, segment, rate_hz))
+        self._rows = np.vstack([self._rows, self._mod.init_state(1, self._params).rows])
+        self._last_t = np.append(self._last_t, np.nan)
+        self._q_ws = np.vstack([self._q_ws, qt.IDENTITY])
+        for name in ("_gyr", "_acc", "_bias", "_hard"):
+            setattr(self, name, np.vstack([getattr(self, name), np.zeros(3)]))
+        self._soft = np.concatenate([self._soft, np.eye(3)[None]])
+        self._segment_map = np.concatenate([self._segment_map, np.eye(4)[None]])
+        self._sensor_map = np.concatenate([self._sensor_map, np.eye(4)[None]])
+        self._rate_hz = np.append(self._rate_hz, rate_hz)
+        self._apply_calibration(len(self._slots) - 1)
+        self._rebuild_actor(gateway_id)
+
+    def _check_segments(self) -> None:
+        """A node re-announced with another segment (re-strapped): follow it."""
+        cfgs = self.configs()
+        changed = set()
+        for i, s in enumerate(self._slots):
+            cfg = cfgs.get((s.gateway_id, s.node))
+            if cfg is not None and (cfg.segment != s.segment or float(cfg.rate_hz) != s.rate_hz):
+                s.segment, s.rate_hz = cfg.segment, float(cfg.rate_hz)
+                self._rate_hz[i] = s.rate_hz
+                self._apply_calibration(i)
+                changed.add(s.gateway_id)
+        for gw in changed:
+            self._rebuild_actor(gw)
+
+    def _rebuild_actor(self, gateway_id: int) -> None:
+        """The figure of ``gateway_id``'s nodes (made on the gateway's first delivery)."""
+        actor = self.actors.get(gateway_id)
+        if actor is None:
+            actor = self.actors[gateway_id] = Actor(gateway_id, self.height_m, self.source)
+        actor.rebuild([(i, s.segment) for i, s in enumerate(self._slots) if s.gateway_id == gateway_id])
+
+    # ---- filter state (saved with a recording, so its playback starts where live was) -----------
+    def filter_state(self) -> dict:
+        """The streaming filters' state: per node key, segment, rate, filter row, last sample time."""
+        return {"method": self.method, "keys": np.array([[s.gateway_id, s.node] for s in self._slots], np.int64).reshape(-1, 2),
+                "segments": np.array([s.segment or "" for s in self._slots]),
+                "rates": np.array([s.rate_hz for s in self._slots]), "rows": self._rows.copy(),
+                "last_t": self._last_t.copy(), "q_world_sensor": self._q_ws.copy()}
+
+    def load_filter_state(self, d) -> None:
+        """Continue from :meth:`filter_state` (same method; nodes not seen yet get these rows)."""
+        if str(d["method"]) != self.method or len(self._slots):
+            raise ValueError("a filter state loads into a fresh pipeline of the same method")
+        rows = np.asarray(d["rows"])
+        if rows.ndim != 2 or rows.shape[1] != self._rows.shape[1]:
+            raise ValueError("the saved filter state does not fit this method")
+        for i, ((gw, n), seg, rate) in enumerate(zip(d["keys"], d["segments"], d["rates"])):
+            table = self._slot_of.setdefault(int(gw), np.full(64, -1, np.int64))
+            self._add_slot(int(gw), int(n), str(seg) or None, float(rate))
+            table[int(n)] = len(self._slots) - 1
+            self._rows[-1] = rows[i]
+            self._last_t[-1] = float(d["last_t"][i])
+            self._q_ws[-1] = d["q_world_sensor"][i]
+
+    def nodes(self) -> list[dict]:
+        """Per node: gateway (its actor), node id, segment, whether it drives its actor's figure and
+        is calibrated."""
+        cal = {gw: self.calibrated_segments(gw) for gw in self._slot_of}
+        used = {int(i) for a in self.actors.values() for i in a.rig_slots}
+        return [{"gateway_id": s.gateway_id, "node": s.node, "segment": s.segment, "in_skeleton": i in used,
+                 "calibrated": s.segment in cal[s.gateway_id]} for i, s in enumerate(self._slots)]
+
+    def q_world_sensor(self) -> dict[str, np.ndarray]:
+        """Current filter output by segment name (copies)."""
+        return {s.segment: self._q_ws[i].copy() for i, s in enumerate(self._slots) if s.segment}
+
+    # ---- samples ---------------------------------------------------------------------------
+    def on_samples(self, batch: SampleBatch) -> None:
+        """Ingest sample listener: fuse the batch and publish one pose."""
+        if not len(batch):
+            return
+        t0 = time.perf_counter()
+        self._batches += 1
+        if self._batches % 200 == 0:
+            self._check_segments()
+        slots = self._slot_index(batch.gateway_id, batch.node.astype(np.int64))
+        order = np.argsort(slots, kind="stable")
+        s_sorted = slots[order]
+        first = np.r_[True, s_sorted[1:] != s_sorted[:-1]]
+        starts = np.flatnonzero(first)
+        run_id = np.cumsum(first) - 1
+        rank = np.empty(len(slots), np.int64)
+        rank[order] = np.arange(len(slots)) - starts[run_id]
+        gyr = batch.gyr - self._bias[slots]
+        mag_valid = (batch.status & int(Status.MAG_VALID)) != 0
+        mag = np.einsum("kij,kj->ki", self._soft[slots], batch.mag - self._hard[slots])
+        mag[~mag_valid] = np.nan
+        for r in range(int(rank.max()) + 1):
+            sel = rank == r
+            idx = slots[sel]
+            t = batch.t[sel]
+            prev = self._last_t[idx]
+            dt = np.where(np.isfinite(prev), t - prev, 1.0 / self._rate_hz[idx])
+            good = np.isfinite(dt) & (dt > 0) & (dt < 60.0)
+            if not good.all():
+                sel_i = np.flatnonzero(sel)[good]
+                idx, t, dt = idx[good], t[good], dt[good]
+                if not len(idx):
+                    continue
+            else:
+                sel_i = np.flatnonzero(sel)
+            rows = self._rows[idx]
+            q = run_batch(self._mod._run, rows, self._p_arr, gyr[sel_i][None], batch.acc[sel_i][None],
+                          mag[sel_i][None], dt[None])[0]
+            self._rows[idx] = rows
+            self._last_t[idx] = t
+            ok = np.all(np.isfinite(q), axis=1)
+            self._q_ws[idx[ok]] = q[ok]
+            self._gyr[idx], self._acc[idx] = gyr[sel_i], batch.acc[sel_i]
+            if not ok.all():
+                self._nan_samples += int((~ok).sum())
+                self._rows[idx[~ok]] = self._mod.init_state(int((~ok).sum()), self._params).rows
+        pose = self._actor_pose(self.actors[batch.gateway_id], float(batch.t.max()), batch.recv_time, s_sorted[first])
+        if pose is not None:
+            self.poses += 1
+            self.hub.publish(pose)
+        self.process_time.add(time.perf_counter() - t0)
+        self.latency.add(time.time() - batch.recv_time)
+
+    def _actor_pose(self, actor: Actor, t: float, recv_time: float, slots: np.ndarray):
+        """``actor``'s pose at ``t`` (its clock) from its nodes' newest orientations; ``slots``:
+        the distinct slots of the batch's samples."""
+        s = actor.rig_slots
+        q_nodes = np.einsum("kij,kj->ki", self._segment_map[s], self._q_ws[s])
+        # with each node's orientation in the calibrated world, for the root's velocity filter
+        feet = {side: None if i is None else (self._gyr[i], self._acc[i], self._sensor_map[i] @ self._q_ws[i])
+                for side, i in actor.stance_slots.items()}
+        fresh = tuple(seg for seg in (self._slots[i].segment for i in slots.tolist()) if seg)
+        return actor.pose(t, recv_time, q_nodes, feet, fresh, self.playback_position_s)
+
+    @property
+    def nan_replaced(self) -> int:
+        """Non-finite filter outputs (per node sample) and poses replaced, since the start."""
+        return self._nan_samples + sum(a.nan_replaced for a in self.actors.values())
+
+    def stats(self) -> dict:
+        return {"method": self.method, "nodes": len(self._slots), "poses": self.poses,
+                "actors": [{"actor": a.gateway_id, "poses": a.seq, "segments": len(a.rig_slots)}
+                           for a in self.actors.values()],
+                "nan_replaced": self.nan_replaced, "latency": self.latency.summary(),
+                "process": self.process_time.summary()}

@@ -1,0 +1,250 @@
+"""The calibration wizard, server side: one continuous capture, steps marked in it, checks.
+
+``start`` begins a calibration session (its raw data is recorded like any recording) and
+collects the samples of every node of one actor: the suit (gateway) given, or the first that
+delivers; its windows are on that suit's clock (several suits' clocks differ). Each step
+(``still``, ``rotate``, ``npose``, ``tpose``, ``walk``) marks a capture window of its duration on the sample clock; progress is the part of the window
+captured so far. When a window is complete its quick check runs (still: gyro bias; rotate:
+magnetometer fit per node); a refusal is kept with its instruction. ``result`` runs
+:func:`fusion.calibration.procedure.calibrate_recording` on the whole capture with the
+windows as phases; ``accept`` applies it to the live pipeline as the calibrated actor's own
+(and the default when there is none or no other actor; ``backend/server/routers/calibration.py``) and
+saves it; ``redo`` drops a step (or everything) so it can be captured again.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from backend.ingest.samples import SampleBatch
+from backend.sessions.processing import align
+from fusion.calibration.result import CalibrationRefused, CalibrationResult
+from fusion.calibration.gyro_bias import estimate_gyro_bias
+from fusion.calibration.magnetometer import fit_magnetometer
+
+__all__ = ["CalibrationWizard", "WizardError", "STEPS", "DEFAULT_DURATION_S"]
+
+STEPS = ("still", "rotate", "npose", "tpose", "walk")
+DEFAULT_DURATION_S = {"still": 3.0, "rotate": 30.0, "npose": 3.0, "tpose": 3.0, "walk": 6.0}
+INSTRUCTIONS = {
+    "still": "stand completely still (or lay the nodes down) until the bar is full",
+    "rotate": "slowly turn every node through all directions (a figure of eight in each hand) until the bar is full",
+    "npose": "stand upright, arms hanging, palms on the thighs, feet parallel, looking ahead; hold still",
+    "tpose": "raise both arms sideways to horizontal, palms down; hold still",
+    "walk": "stand still for a second, walk 4-6 steps straight forward, then stand still again",
+}
+MAX_CAPTURE_S = 300.0
+
+
+class WizardError(RuntimeError):
+    """A request that does not fit the wizard's state; the message says what to do (HTTP 409)."""
+
+
+class CalibrationWizard:
+    def __init__(self):
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = "idle"  # idle, capturing, result, accepted
+        self.session_id: str | None = None
+        self.facing_rad: float | None = None
+        self.actor: int | None = None  # the gateway id of the suit being calibrated
+        self.steps: dict[str, dict] = {}
+        self.current: str | None = None
+        self.result: CalibrationResult | None = None
+        self.result_error: dict | None = None
+        self._data: dict[tuple[int, int], dict] = {}
+        self._segments: dict[tuple[int, int], str] = {}
+        self._rate: dict[tuple[int, int], float] = {}
+        self.t_latest: float | None = None
+        self.t_first: float | None = None
+        self.started = None
+
+    # ---- capture ----------------------------------------------------------------------------------
+    def begin(self, session_id: str, facing_deg: float | None, actor: int | None = None) -> None:
+        """Start capturing the suit of gateway ``actor`` (None: the first whose samples arrive)."""
+        self.reset()
+        self.state = "capturing"
+        self.session_id = session_id
+        self.facing_rad = None if facing_deg is None else float(np.deg2rad(facing_deg))
+        self.actor = actor
+        self.started = time.time()
+
+    def on_samples(self, batch: SampleBatch) -> None:
+        """Ingest sample listener (only while capturing; only the calibrated actor's samples)."""
+        if self.state != "capturing" or not len(batch):
+            return
+        if self.actor is None:
+            self.actor = batch.gateway_id
+        elif batch.gateway_id != self.actor:
+            return
+        if self.t_first is not None and self.t_latest - self.t_first > MAX_CAPTURE_S:
+            return
+        for n in np.unique(batch.node):
+            key = (batch.gateway_id, int(n))
+            sel = batch.node == n
+            d = self._data.setdefault(key, {"t": [], "gyr": [], "acc": [], "mag": []})
+            for k in d:
+                d[k].append(getattr(batch, k)[sel])
+        tmax = float(batch.t.max())
+        self.t_latest = tmax if self.t_latest is None else max(self.t_latest, tmax)
+        if self.t_first is None:
+            self.t_first = float(batch.t.min())
+        if self.current is not None:
+            st = self.steps[self.current]
+            st["progress"] = float(np.clip((self.t_latest - st["t_start"]) / st["duration_s"], 0.0, 1.0))
+            if self.t_latest >= st["t_end"]:
+                st["state"] = "captured"
+                self.current = None
+                self._check_step(st)
+
+    def set_configs(self, configs: dict) -> None:
+        for (gw, n), cfg in configs.items():
+            if cfg.segment is not None:
+                self._segments[(gw, n)] = cfg.segment
+                self._rate[(gw, n)] = float(cfg.rate_hz)
+
+    def start_step(self, step: str, duration_s: float | None, lead_s: float = 0.0) -> dict:
+        """Start the window of ``step``, ``lead_s`` s from now on the sample clock (the demo suit
+        needs a moment to switch to the action)."""
+        if step not in STEPS:
+            raise ValueError(f"unknown step {step!r}; the steps are {', '.join(STEPS)}")
+        if self.state != "capturing":
+            raise WizardError("start the calibration first (POST /api/calibration/start)")
+        if self.current is not None:
+            raise WizardError(f"the step '{self.current}' is still capturing; wait until it is done")
+        if self.t_latest is None:
+            raise WizardError("no node has sent data yet: switch the suit on and wait for its nodes to appear")
+        d = DEFAULT_DURATION_S[step] if duration_s is None else float(duration_s)
+        if not 0.5 <= d <= 120:
+            raise ValueError(f"duration_s must be between 0.5 and 120 s, got {d}")
+        self.result = None
+        t0 = self.t_latest + max(0.0, float(lead_s))
+        self.steps[step] = {"step": step, "state": "capturing", "duration_s": d, "t_start": t0,
+                            "t_end": t0 + d, "progress": 0.0, "instruction": INSTRUCTIONS[step],
+                            "quality": None, "refused": None}
+        self.current = step
+        return self.public_step(step)
+
+    def redo(self, step: str | None) -> None:
+        if step is None:
+            for s in list(self.steps):
+                del self.steps[s]
+            self.current = None
+        elif step in self.steps:
+            if self.current == step:
+                self.current = None
+            del self.steps[step]
+        self.result, self.result_error = None, None
+        if self.state == "result":
+            self.state = "capturing"
+
+    # ---- data -----------------------------------------------------------------------------------
+    def aligned(self):
+        """``(t_grid, gyr, acc, mag (T, N, 3), segments, rate)`` of the capture so far."""
+        keys = [k for k in sorted(self._data) if k in self._segments]
+        seen, use = set(), []
+        for k in keys:
+            if self._segments[k] not in seen:
+                seen.add(self._segments[k])
+                use.append(k)
+        if not use:
+            raise WizardError("no node with a known segment has sent data yet")
+        cat = {k: {a: np.concatenate(v) for a, v in self._data[k].items()} for k in use}
+        rate = max(self._rate[k] for k in use)
+        t0 = max(cat[k]["t"][0] for k in use)
+        t1 = min(cat[k]["t"][-1] for k in use)
+        T = int(np.floor((t1 - t0) * rate)) + 1
+        if T < 2:
+            raise WizardError("too little data captured yet")
+        grid = t0 + np.arange(T) / rate
+        out = {a: np.empty((T, len(use), 3)) for a in ("gyr", "acc", "mag")}
+        for j, k in enumerate(use):
+            i = align(cat[k]["t"], grid)
+            for a in out:
+                out[a][:, j] = cat[k][a][i]
+        return grid, out["gyr"], out["acc"], out["mag"], [self._segments[k] for k in use], rate
+
+    def _slice(self, grid, step: str) -> slice | None:
+        st = self.steps.get(step)
+        if st is None or st["state"] == "capturing":
+            return None
+        a = int(np.searchsorted(grid, st["t_start"]))
+        b = int(np.searchsorted(grid, st["t_end"]))
+        return slice(a, b) if b - a >= 2 else None
+
+    def _check_step(self, st: dict) -> None:
+        try:
+            grid, gyr, acc, mag, segs, rate = self.aligned()
+            sl = self._slice(grid, st["step"])
+            if sl is None:
+                raise WizardError("the window holds too few samples: repeat the step")
+            if st["step"] == "still":
+                r = estimate_gyro_bias(gyr[sl], acc[sl], rate_hz=rate, node_names=segs)
+                st["quality"] = r.quality()
+            elif st["step"] == "rotate":
+                q = {}
+                for j, s in enumerate(segs):
+                    cal = fit_magnetometer(mag[sl, j], node_name=s)
+                    q[s] = cal.quality()
+                st["quality"] = q
+            st["state"] = "done"
+        except (CalibrationRefused, WizardError) as exc:
+            st["state"] = "refused"
+            st["refused"] = {"message": str(exc), "step": getattr(exc, "step", st["step"]),
+                             "node": getattr(exc, "node", None)}
+
+    def compute(self) -> CalibrationResult:
+        """The calibration from the captured steps. WizardError / CalibrationRefused otherwise."""
+        from fusion.calibration.procedure import calibrate_recording
+
+        if self.state not in ("capturing", "result"):
+            raise WizardError("start the calibration first (POST /api/calibration/start)")
+        if self.current is not None:
+            raise WizardError(f"the step '{self.current}' is still capturing; wait until it is done")
+        refused = [s for s, v in self.steps.items() if v["state"] == "refused"]
+        if refused:
+            raise WizardError(f"redo the refused step(s) first: {', '.join(refused)}")
+        if "npose" not in self.steps:
+            raise WizardError("the N-pose step is missing: run step 'npose'")
+        grid, gyr, acc, mag, segs, rate = self.aligned()
+        sl = {s: self._slice(grid, s) for s in STEPS}
+        reference = "pelvis" if "pelvis" in segs else segs[0]
+        try:
+            result, _ = calibrate_recording(
+                gyr, acc, mag, rate_hz=rate, segments=segs, npose=sl["npose"], still=sl["still"],
+                walk=sl["walk"], tpose=sl["tpose"], mag_windows=sl["rotate"], facing_rad=self.facing_rad,
+                reference=reference)
+        except CalibrationRefused as exc:
+            self.result_error = {"message": str(exc), "step": exc.step, "node": exc.node}
+            raise
+        self.result, self.result_error = result, None
+        self.state = "result"
+        return result
+
+    # ---- views ------------------------------------------------------------------------------------
+    def public_step(self, step: str) -> dict:
+        st = self.steps[step]
+        return {k: st[k] for k in ("step", "state", "duration_s", "progress", "instruction", "quality", "refused")}
+
+    def next_instruction(self) -> str:
+        if self.state == "idle":
+            return "start the calibration"
+        if self.current:
+            return INSTRUCTIONS[self.current]
+        for s in ("still", "npose"):
+            if s not in self.steps:
+                return f"next: step '{s}' ({INSTRUCTIONS[s]})"
+        if "walk" not in self.steps and self.facing_rad is None and "tpose" not in self.steps:
+            return f"next: step 'walk' ({INSTRUCTIONS['walk']}), or start again with facing_deg"
+        return "compute the result (POST /api/calibration/result)"
+
+    def status(self) -> dict:
+        q = None if self.result is None else self.result.to_dict()["quality"]
+        return {"state": self.state, "session_id": self.session_id, "actor": self.actor, "current_step": self.current,
+                "steps": {s: self.public_step(s) for s in self.steps},
+                "facing_deg": None if self.facing_rad is None else float(np.rad2deg(self.facing_rad)),
+                "captured_s": 0.0 if self.t_first is None else round(self.t_latest - self.t_first, 3),
+                "instruction": self.next_instruction(), "result_quality": q, "result_error": self.result_error}

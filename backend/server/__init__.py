@@ -1,0 +1,1 @@
+"""The web server: the FastAPI app factory, its context, auth, settings, routers and services."""

@@ -1,0 +1,217 @@
+"""The FastAPI application: ``create_app(settings, viewer=None)`` and its lifespan.
+
+The lifespan opens the session store (rebuilding the index, marking interrupted sessions),
+starts ingest (UDP, optionally CAN), the live pipeline, the demo suit (``--demo``) and the
+viewer, and stops them in reverse order.
+
+Seam for the viewer (issue 7): pass any object with some of
+
+- ``attach(app, ctx)``: called by ``create_app``; add routes or mounts to ``app`` (they are behind
+  the same token middleware), keep ``ctx``;
+- ``async start(ctx)`` / ``async stop()``: called by the lifespan after the pipeline started /
+  before it stops; subscribe to poses with ``ctx.poses.subscribe(fn)`` (``fn(pose)`` runs on the
+  event loop for every live and playback :class:`~backend.live.poses.Pose`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import re
+import time
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fastapi import FastAPI, HTTPException
+from fastapi.responses import FileResponse, JSONResponse
+
+from backend.server.auth import AuthMiddleware, BodyLimitMiddleware, TokenAuth, install_log_redaction
+from backend.server.settings import Settings
+
+__all__ = ["create_app", "ServerContext"]
+
+log = logging.getLogger("imucap.server")
+
+PAGE_NAME = re.compile(r"[a-z0-9_-]+\.(html|css|js|svg|png|ico)")
+STATIC = Path(__file__).resolve().parents[2] / "frontend_static"
+CURRENT_CALIBRATION = "calibration_current.json"
+
+
+@dataclass
+class ServerContext:
+    """Everything the routers and the viewer share (``app.state.ctx``)."""
+
+    settings: Settings
+    auth: TokenAuth
+    started: float = field(default_factory=time.time)
+    poses: object = None  # PoseHub
+    ingest: object = None  # Ingest
+    pipeline: object = None  # LivePipeline
+    store: object = None  # SessionStore
+    capture: object = None  # CaptureManager
+    wizard: object = None  # CalibrationWizard
+    playback: object = None  # Playback or None
+    sources: list = field(default_factory=list)
+    suit_runner: object = None
+    udp_address: tuple | None = None
+    calibration_source: str | None = None  # where the default calibration came from
+    actor_calibration_sources: dict = field(default_factory=dict)  # gateway id -> where its own came from
+    viewer: object = None
+
+    def save_current_calibration(self) -> None:
+        """Write the calibrations in force (the default and every actor's own, with where they
+        came from) to ``calibration_current.json``, so a restart puts them back in force."""
+        from backend.sessions.store import write_json_atomic
+
+        p = self.pipeline
+        write_json_atomic(self.store.root / CURRENT_CALIBRATION, {
+            "source": self.calibration_source,
+            "calibration": None if p.calibration is None else p.calibration.to_dict(),
+            "actors": {str(a): {"source": self.actor_calibration_sources.get(a), "calibration": c.to_dict()}
+                       for a, c in sorted(p.actor_calibrations.items())}})
+
+
+def _load_current_calibration(root: Path) -> tuple:
+    """``(default, its source, {gateway id: (own calibration, its source)})`` from
+    ``calibration_current.json``; nothing if it is missing or unreadable (logged). A file from
+    before calibrations were per actor has no ``actors``: the default only."""
+    from fusion.calibration.result import CalibrationResult
+
+    p = root / CURRENT_CALIBRATION
+    if not p.is_file():
+        return None, None, {}
+    try:
+        d = json.loads(p.read_text())
+        cal = None if d["calibration"] is None else CalibrationResult.from_dict(d["calibration"])
+        actors = {int(a): (CalibrationResult.from_dict(e["calibration"]), e.get("source") or "saved")
+                  for a, e in d.get("actors", {}).items()}
+        return cal, d.get("source") or ("saved" if cal is not None else None), actors
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        log.warning("ignoring unreadable %s: %s", p, exc)
+        return None, None, {}
+
+
+def _demo_suit(settings: Settings):
+    from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+
+    return VirtualSuit.from_bvh(DEMO_MOTION, SuitParams(rate_hz=100, hands=settings.demo_hands, loop=True,
+                                                        seed=settings.demo_seed))
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI):
+    from backend.live.wizard import CalibrationWizard
+    from backend.ingest import CanSource, Ingest, IngestParams, TimingParams, UdpSource, parse_can_spec
+    from backend.live.pipeline import LivePipeline, warm_up
+    from backend.live.poses import PoseHub
+    from backend.sessions.manager import CaptureManager
+    from backend.sessions.store import SessionStore
+    from fusion.calibration.result import CalibrationResult
+
+    ctx: ServerContext = app.state.ctx
+    s = ctx.settings
+    ctx.store = SessionStore(s.sessions_dir)
+    ctx.store.open()
+    await asyncio.get_running_loop().run_in_executor(None, warm_up, s.method)
+    ctx.poses = PoseHub()
+    ctx.ingest = Ingest(IngestParams(timing=TimingParams(jitter_buffer_s=s.jitter_buffer_ms / 1000.0)))
+    cal, cal_source, own = _load_current_calibration(ctx.store.root)
+    suit = None
+    if s.demo:
+        suit = await asyncio.get_running_loop().run_in_executor(None, _demo_suit, s)
+        # the demo suit's mountings are known: they are in force (no saved calibration is) until
+        # the wizard produces one
+        cal = CalibrationResult.identity(suit.motion.segments).replace(q_segment_sensor=suit.motion.q_segment_sensor)
+        cal_source, own = "demo: the virtual suit's known sensor mountings", {}
+    ctx.calibration_source = cal_source
+    ctx.actor_calibration_sources = {a: src for a, (_, src) in own.items()}
+    ctx.pipeline = LivePipeline(ctx.poses, ctx.ingest.configs, method=s.method, height_m=s.height_m, calibration=cal,
+                                actor_calibrations={a: c for a, (c, _) in own.items()})
+    ctx.ingest.add_sample_listener(ctx.pipeline.on_samples)
+    ctx.wizard = CalibrationWizard()
+    ctx.ingest.add_sample_listener(ctx.wizard.on_samples)
+    ctx.capture = CaptureManager(ctx.store, ctx.ingest, ctx.pipeline, flush_s=s.recorder_flush_s)
+    udp = UdpSource(ctx.ingest, s.effective_udp_host, s.udp_port)
+    try:
+        await udp.start()
+    except OSError as exc:
+        log.error("cannot listen for gateways on UDP %s:%d (%s): pick another port with --udp-port",
+                  s.effective_udp_host, s.udp_port, exc.strerror or exc)
+        ctx.store.close()
+        raise
+    ctx.sources.append(udp)
+    ctx.udp_address = udp.address
+    if s.can:
+        iface, channel = parse_can_spec(s.can)
+        can_src = CanSource(ctx.ingest, iface, channel, bitrate=s.can_bitrate, fd=s.can_fd)
+        await can_src.start()
+        ctx.sources.append(can_src)
+    if suit is not None:
+        host = "127.0.0.1" if ctx.udp_address[0] in ("0.0.0.0", "") else ctx.udp_address[0]
+        host = "::1" if host == "::" else host
+        ctx.suit_runner = suit.start_udp(host, ctx.udp_address[1])
+    if ctx.viewer is not None and hasattr(ctx.viewer, "start"):
+        await ctx.viewer.start(ctx)
+    log.info("imucap server ready: UDP %s:%d%s", *ctx.udp_address[:2], " (demo suit running)" if suit else "")
+    try:
+        yield
+    finally:
+        if ctx.suit_runner is not None:
+            await asyncio.get_running_loop().run_in_executor(None, ctx.suit_runner.stop)
+        if ctx.playback is not None:
+            await ctx.playback.stop()
+            ctx.playback = None
+        if ctx.capture.active:
+            try:
+                await ctx.capture.stop()
+            except Exception:  # noqa: BLE001
+                log.exception("stopping the running capture failed")
+        if ctx.viewer is not None and hasattr(ctx.viewer, "stop"):
+            await ctx.viewer.stop()
+        for src in reversed(ctx.sources):
+            await src.stop()
+        ctx.store.close()
+
+
+def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
+    """The app. ``settings`` default to ``Settings()`` (environment); see the module doc for ``viewer``."""
+    from backend import __version__
+    from backend.server.routers import calibration, health, live, nodes, playback, sessions
+
+    settings = Settings() if settings is None else settings
+    install_log_redaction()
+    auth = TokenAuth(settings.token_value)
+    app = FastAPI(title="imucap", version=__version__, lifespan=lifespan,
+                  description="Inertial motion capture server: live poses, calibration, recording, playback, "
+                              "downloads. See docs/api.md.")
+    app.state.ctx = ServerContext(settings=settings, auth=auth, viewer=viewer)
+    for r in (health.router, nodes.router, sessions.router, playback.router, calibration.router, live.router):
+        app.include_router(r)
+
+    @app.get("/", include_in_schema=False)
+    def index():
+        page = STATIC / "index.html"
+        if page.is_file():
+            return FileResponse(page, headers={"Cache-Control": "no-cache"})
+        return JSONResponse({"imucap": __version__, "api": "/docs"})
+
+    if viewer is not None and hasattr(viewer, "attach"):
+        viewer.attach(app, app.state.ctx)
+
+    @app.get("/{name}", include_in_schema=False)
+    def static_page(name: str):
+        """The browser pages and their assets (``frontend_static/``, flat); after the viewer's routes."""
+        page = STATIC / name
+        if PAGE_NAME.fullmatch(name) and page.is_file():
+            return FileResponse(page, headers={"Cache-Control": "no-cache"})
+        raise HTTPException(404, f"no page {name!r}; start at /")
+    if settings.cors_origins:
+        from fastapi.middleware.cors import CORSMiddleware
+
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
+                           allow_headers=["*"], allow_credentials=True)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(AuthMiddleware, auth=auth)
+    return app

@@ -1,0 +1,39 @@
+"""``GET /api/health``: is it running, ingest counters, pose latency, capture and playback state.
+
+Handlers that read or change state owned by the event loop (ingest, pipeline, wizard, playback)
+are ``async def`` so they run on the loop, never concurrently with ingest.
+"""
+
+from __future__ import annotations
+
+import time
+
+from fastapi import APIRouter
+
+from backend.server.deps import Ctx
+
+router = APIRouter(prefix="/api", tags=["health"])
+
+
+@router.get("/health")
+async def health(ctx: Ctx) -> dict:
+    from backend import __version__
+    from backend.server.routers.calibration import calibration_summary
+
+    ing = ctx.ingest.stats.snapshot()
+    ing.pop("nodes", None)
+    return {
+        "status": "ok",
+        "version": __version__,
+        "uptime_s": round(time.time() - ctx.started, 3),
+        "udp": None if ctx.udp_address is None else {"host": ctx.udp_address[0], "port": ctx.udp_address[1]},
+        "demo": ctx.suit_runner is not None,
+        "auth": ctx.auth.enabled,
+        "ingest": ing,
+        "pipeline": ctx.pipeline.stats(),
+        "pose_subscribers": ctx.poses.n_subscribers,
+        "calibration": calibration_summary(ctx),
+        "capture": ctx.capture.status(),
+        "playback": None if ctx.playback is None else ctx.playback.status(),
+        "view": ctx.viewer.stats() if ctx.viewer is not None and hasattr(ctx.viewer, "stats") else None,
+    }

@@ -1,0 +1,148 @@
+"""``WS /api/live``: node status, session state and poses.
+
+Messages (JSON text): first ``{"type": "hello", "pose_rate_hz", "angles"}``; ``{"type": "skeleton",
+"source", "actor", "segments", "parents"}`` before an actor's first pose and whenever its skeleton
+changes; ``{"type": "pose", ...}`` (:meth:`backend.live.poses.Pose.to_message`) at most ``rate`` per
+second per source and actor (query ``?rate=`` Hz, default 30, max 240; ``?angles=1`` adds joint
+angles; ``?source=live|playback|all``, default all; ``?actor=<gateway id>`` one actor only, default
+all); ``{"type": "status", "nodes", "capture", "playback", "calibration"}`` every second. Slow
+clients get the newest pose of each actor only.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+router = APIRouter(prefix="/api", tags=["live"])
+
+
+def _status(ctx) -> dict:
+    from backend.server.routers.calibration import calibration_summary
+    from backend.server.routers.nodes import node_list
+
+    return {"type": "status", "time": time.time(), "nodes": node_list(ctx), "capture": ctx.capture.status(),
+            "playback": None if ctx.playback is None else ctx.playback.status(),
+            "calibration": {**calibration_summary(ctx), "wizard": ctx.wizard.state},
+            "latency": ctx.pipeline.latency.summary()}
+
+
+@router.websocket("/live")
+async def live(ws: WebSocket):
+    ctx = ws.app.state.ctx
+    q = ws.query_params
+    try:
+        rate = min(240.0, max(0.5, float(q.get("rate", ctx.settings.live_pose_rate_hz))))
+    except ValueError:
+        rate = ctx.settings.live_pose_rate_hz
+    angles = q.get("angles") in ("1", "true", "yes")
+    want = q.get("source", "all")
+    try:
+        want_actor = None if q.get("actor") is None else int(q["actor"])
+    except ValueError:
+        await ws.close(code=4400, reason="?actor= is an actor's gateway id (an integer)")
+        return
+    await ws.accept()
+    latest: dict[tuple[str, int], object] = {}  # (source, actor) -> newest pose not sent yet
+    wake = asyncio.Event()
+
+    def on_pose(pose):
+        if (want == "all" or pose.source == want) and (want_actor is None or pose.actor == want_actor):
+            latest[(pose.source, pose.actor)] = pose
+            wake.set()
+
+    unsubscribe = ctx.poses.subscribe(on_pose)
+    sent_skeleton: dict[tuple[str, int], tuple] = {}
+    last_sent: dict[tuple[str, int], float] = {}
+    next_status = 0.0
+
+    async def reader():
+        while True:
+            await ws.receive_text()  # clients may ping; messages are ignored
+
+    read_task = asyncio.create_task(reader())
+    try:
+        await ws.send_text(json.dumps({"type": "hello", "pose_rate_hz": rate, "angles": angles}))
+        while not read_task.done():
+            now = time.monotonic()
+            if now >= next_status:
+                await ws.send_text(json.dumps(_status(ctx), default=float))
+                next_status = now + 1.0
+            for stream, pose in list(latest.items()):
+                if now - last_sent.get(stream, 0.0) < 1.0 / rate:
+                    continue
+                del latest[stream]
+                key = (pose.segments, pose.parents)
+                if sent_skeleton.get(stream) != key:
+                    await ws.send_text(json.dumps({"type": "skeleton", "source": pose.source, "actor": pose.actor,
+                                                   "segments": list(pose.segments), "parents": list(pose.parents)}))
+                    sent_skeleton[stream] = key
+                await ws.send_text(pose.to_json(angles=angles))
+                last_sent[stream] = now
+            wake.clear()
+            timeout = min(max(0.0, next_status - time.monotonic()), 1.0 / rate)
+            try:
+                await asyncio.wait_for(wake.wait(), timeout=max(timeout, 0.001))
+            except asyncio.TimeoutError:
+                pass
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        unsubscribe()
+        read_task.cancel()
+
+
+@router.websocket("/live/samples")
+async def live_samples(ws: WebSocket):
+    """``WS /api/live/samples?gateway=1&node=3[&rate=30]``: one node's samples as received, SI units.
+
+    Messages ``{"type": "samples", "gateway_id", "node", "t" (s, gateway clock), "gyr" (rad/s),
+    "acc" (m/s^2), "mag" (uT)}`` with every sample since the previous message, ``rate`` messages/s
+    (at most 1000 samples are kept between two messages).
+    """
+    from collections import deque
+
+    import numpy as np
+
+    ctx = ws.app.state.ctx
+    q = ws.query_params
+    try:
+        gw, node = int(q.get("gateway", "1")), int(q["node"])
+        rate = min(100.0, max(1.0, float(q.get("rate", "30"))))
+    except (KeyError, ValueError):
+        await ws.close(code=4400, reason="give ?gateway=<id>&node=<id> (integers) and optionally &rate=<Hz>")
+        return
+    await ws.accept()
+    buf: deque = deque(maxlen=1000)
+
+    def on_samples(batch):
+        if batch.gateway_id != gw:
+            return
+        sel = np.flatnonzero(batch.node == node)
+        for k in sel:
+            buf.append((float(batch.t[k]), batch.gyr[k].tolist(), batch.acc[k].tolist(), batch.mag[k].tolist()))
+
+    ctx.ingest.add_sample_listener(on_samples)
+
+    async def reader():
+        while True:
+            await ws.receive_text()
+
+    read_task = asyncio.create_task(reader())
+    try:
+        while not read_task.done():
+            await asyncio.sleep(1.0 / rate)
+            if buf:
+                rows = list(buf)
+                buf.clear()
+                await ws.send_text(json.dumps({
+                    "type": "samples", "gateway_id": gw, "node": node, "t": [r[0] for r in rows],
+                    "gyr": [r[1] for r in rows], "acc": [r[2] for r in rows], "mag": [r[3] for r in rows]}))
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        ctx.ingest.remove_sample_listener(on_samples)
+        read_task.cancel()

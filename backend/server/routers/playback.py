@@ -1,0 +1,44 @@
+"""The running playback: state, speed / seek / pause, stop."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, HTTPException
+from pydantic import BaseModel, Field
+
+from backend.server.deps import Ctx
+
+router = APIRouter(prefix="/api/playback", tags=["playback"])
+
+
+class PlaybackChange(BaseModel):
+    speed: float | None = Field(None, ge=0.25, le=4.0)
+    position_s: float | None = Field(None, ge=0.0, description="seek to this position, s")
+    paused: bool | None = None
+
+
+@router.get("")
+async def playback_state(ctx: Ctx) -> dict:
+    return {"active": False} if ctx.playback is None else ctx.playback.status()
+
+
+@router.patch("")
+async def change_playback(body: PlaybackChange, ctx: Ctx) -> dict:
+    pb = ctx.playback
+    if pb is None:
+        raise HTTPException(409, "no playback is running: start one with POST /api/sessions/{id}/playback")
+    if body.speed is not None:
+        pb.set_speed(body.speed)
+    if body.position_s is not None:
+        await pb.seek_async(body.position_s)
+    if body.paused is not None:
+        pb.set_paused(body.paused)
+    return pb.status()
+
+
+@router.post("/stop")
+async def stop_playback(ctx: Ctx) -> dict:
+    if ctx.playback is None:
+        return {"active": False}
+    pb, ctx.playback = ctx.playback, None
+    await pb.stop()
+    return {**pb.status(), "active": False}

@@ -1,0 +1,583 @@
+"""The virtual suit: a transmitter that sends what the real hardware would send.
+
+The kinematics are :func:`fusion.simulation.motion_imu.suit_motion` (BVH -> true signals); this module
+adds the sensor errors (paper eq. 1-4, :func:`fusion.simulation.signal_model.apply_errors`), int16
+quantisation, the gathering node's batching into UDP datagrams (or the nodes' CAN frames),
+hello/config messages every second, WiFi-like jitter and loss bursts, and real-time pacing.
+
+Use in-process::
+
+    suit = VirtualSuit.from_bvh(DEMO_MOTION, SuitParams(rate_hz=100, hands=True, seed=1))
+    runner = suit.start_udp("127.0.0.1", 9870)   # a daemon thread, real time
+    ...
+    runner.stop()
+
+or iterate :meth:`VirtualSuit.packets` yourself (as fast as possible, for tests).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import heapq
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from backend.protocol import can_codec, udp_codec
+from backend.protocol.layout import SAMPLE_DTYPE, STATUS_DTYPE, UDP_MAX_SAMPLES, DecodeError, MsgType, NodeConfig, Status
+from fusion.simulation.bvh import parse_bvh
+from fusion.simulation.motion_imu import MagDisturbance, MotionImuParams, SuitMotion, suit_motion
+from fusion.simulation.scripted_motion import ACTIONS, MotionTimeline
+from fusion.simulation.signal_model import (
+    SensorParams,
+    accel_lsb_m_s2,
+    apply_errors,
+    gyro_lsb_rad_s,
+    init_error_state,
+    to_counts,
+    MAG_UT_PER_LSB,
+)
+
+_MEAS = ("gyr", "acc", "mag", "gyr_bias", "acc_bias")
+
+__all__ = ["DEMO_MOTION", "SuitParams", "Packet", "VirtualSuit", "SuitRunner", "UdpSender", "CanSender",
+           "start_suit_udp"]
+
+#: the captured motion that ships with imucap (CMU 131_01, start-walk-stop; see its README)
+DEMO_MOTION = Path(__file__).resolve().parents[1] / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
+
+
+@dataclass(frozen=True)
+class SuitParams:
+    """Settings of the virtual suit.
+
+    Attributes
+    ----------
+    rate_hz : int
+        Node sample rate, Hz (default 100).
+    hands : bool
+        Nodes on the 30 phalanges too (45 nodes instead of 15).
+    loop : bool
+        Play the motion forever (made periodic, see :mod:`fusion.simulation.motion_imu`).
+    gateway_id : int
+        The gathering node's id in the UDP header (default 1).
+    loss : float
+        Mean fraction of datagrams (UDP) or frames (CAN) lost, 0..1 (default 0).
+    loss_burst : float
+        Mean length of a loss burst, packets (Gilbert-Elliott model; default 3).
+    jitter_s : float
+        Mean extra WiFi delay per datagram, s (exponential; default 0.002). Larger than the
+        sample period, it reorders datagrams as WiFi does.
+    batch_samples : int
+        Samples of every node per datagram: the gathering node sends every this many ticks.
+    hello_interval_s : float
+        Hello (UDP) / config frames (CAN) are re-sent this often, s (default 1).
+    gyr_range_dps, acc_range_g : int
+        Announced full-scale ranges.
+    sensor : SensorParams
+        Error model.
+    mag_offset_std_ut : float
+        Hard-iron offset per node, uT standard deviation (default 0).
+    still_s : float
+        Stand still in the N-pose (the skeleton's rest pose) this long before the motion, every
+        loop (for calibration), s; default 0.
+    heading_rad : float
+        Facing direction of the capture (see :class:`fusion.simulation.motion_imu.MotionImuParams`).
+    disturbances : tuple of MagDisturbance
+    seed : int or None
+        Seed of all randomness (mounting, noise, loss, jitter); None: fresh.
+    record_truth : bool
+        Keep what :meth:`VirtualSuit.truth` returns (about 0.5 MB per second for 45 nodes at
+        100 Hz). Off by default so a looping demo runs for days in constant memory.
+    """
+
+    rate_hz: int = 100
+    hands: bool = False
+    loop: bool = True
+    gateway_id: int = 1
+    loss: float = 0.0
+    loss_burst: float = 3.0
+    jitter_s: float = 0.002
+    batch_samples: int = 1
+    hello_interval_s: float = 1.0
+    gyr_range_dps: int = 2000
+    acc_range_g: int = 16
+    sensor: SensorParams = SensorParams()
+    mag_offset_std_ut: float = 0.0
+    still_s: float = 0.0
+    heading_rad: float = 0.0
+    disturbances: tuple[MagDisturbance, ...] = ()
+    seed: int | None = None
+    record_truth: bool = False
+
+    def __post_init__(self):
+        if not 0 <= self.loss < 1:
+            raise ValueError(f"loss must be in [0, 1), got {self.loss}")
+        if self.loss_burst < 1:
+            raise ValueError(f"loss_burst must be >= 1 packet, got {self.loss_burst}")
+        if self.jitter_s < 0 or self.batch_samples < 1 or self.hello_interval_s <= 0:
+            raise ValueError("jitter_s must be >= 0, batch_samples >= 1, hello_interval_s > 0")
+
+
+@dataclass(frozen=True, order=True)
+class Packet:
+    """One packet on its way: ``send_time`` s after the suit's start; ``udp`` bytes or a
+    :class:`backend.protocol.can_codec.CanFrame`."""
+
+    send_time: float
+    order: int
+    payload: object = field(compare=False)
+
+
+class VirtualSuit:
+    """A suit of nodes playing :class:`fusion.simulation.motion_imu.SuitMotion` with sensor errors."""
+
+    def __init__(self, motion: SuitMotion, params: SuitParams = SuitParams()):
+        if motion.rate_hz != params.rate_hz:
+            raise ValueError(f"motion is at {motion.rate_hz} Hz, params say {params.rate_hz} Hz")
+        if len(motion.segments) > 64:
+            raise ValueError(f"{len(motion.segments)} nodes; the protocol has 64 node ids")
+        self.motion = motion
+        self.params = params
+        self.rng = np.random.default_rng(params.seed)
+        n = len(motion.segments)
+        self.n_nodes = n
+        self.configs = [
+            NodeConfig(i, seg, params.rate_hz, params.gyr_range_dps, params.acc_range_g)
+            for i, seg in enumerate(motion.segments)
+        ]
+        self.counter0 = self.rng.integers(0, 65536, n)
+        self.gateway_t0_us = int(self.rng.integers(0, 10**9))
+        self._err = init_error_state(n, params.sensor, self.rng, params.mag_offset_std_ut)
+        self._lsb = (gyro_lsb_rad_s(params.gyr_range_dps), accel_lsb_m_s2(params.acc_range_g), MAG_UT_PER_LSB)
+        self._mag_every = max(1, int(np.ceil(params.rate_hz / 100.0)))  # AK8963: 100 Hz at most
+        self._last_mag: np.ndarray | None = None  # (N, 3) uT, the reading held at the last tick
+        self._generated = 0
+        self._chunks: list[dict] = []
+        self._lost_state = False  # Gilbert-Elliott: currently in a loss burst
+        self.sent_mask: list[np.ndarray] = []  # per generated sample, which nodes' samples went out
+
+    @classmethod
+    def from_bvh(cls, path: str | Path = DEMO_MOTION, params: SuitParams = SuitParams(),
+                 segments: tuple[str, ...] | None = None) -> VirtualSuit:
+        """Build a suit from a BVH file (the shipped demo motion by default); ``segments``: the
+        segments that carry a node, in node order (None: the body, and the phalanges with
+        ``params.hands``; see :class:`fusion.simulation.motion_imu.MotionImuParams`)."""
+        bvh = parse_bvh(Path(path).read_text())
+        rng = np.random.default_rng(params.seed)
+        mp = MotionImuParams(rate_hz=params.rate_hz, segments=segments, hands=params.hands, loop=params.loop,
+                             still_s=params.still_s, heading_rad=params.heading_rad,
+                             disturbances=params.disturbances)
+        return cls(suit_motion(bvh, mp, rng=rng), params)
+
+    # ---- samples ---------------------------------------------------------------------------
+    @property
+    def duration_s(self) -> float | None:
+        """Length of the motion, s; None when looping forever."""
+        return None if self.params.loop else self.motion.n_samples / self.params.rate_hz
+
+    def generate(self, n: int) -> np.ndarray:
+        """The next ``n`` ticks of all nodes as :data:`SAMPLE_DTYPE` records ``(n, N)``.
+
+        Also keeps what is needed for :meth:`truth`. Past the end of a non-looping motion,
+        fewer ticks come back."""
+        m, p = self.motion, self.params
+        T = m.n_samples
+        k = np.arange(self._generated, self._generated + n)
+        if not p.loop:
+            k = k[k < T]
+        if len(k) == 0:
+            return np.zeros((0, self.n_nodes), SAMPLE_DTYPE)
+        i = k % T
+        sim = apply_errors(m.gyr[i], m.acc[i], m.mag[i], self._err, rate_hz=p.rate_hz, params=p.sensor, rng=self.rng)
+        mag = sim.mag
+        fresh = (k % self._mag_every) == 0
+        if self._mag_every > 1:  # hold the last fresh magnetometer reading (across chunks too)
+            ext = mag if self._last_mag is None else np.concatenate([self._last_mag[None], mag])
+            k_ext = k if self._last_mag is None else np.r_[k[0] - 1, k]
+            last_fresh = k - (k % self._mag_every)
+            mag = ext[np.searchsorted(k_ext, np.maximum(last_fresh, k_ext[0]))]
+            self._last_mag = mag[-1].copy()
+        rec = np.zeros((len(k), self.n_nodes), SAMPLE_DTYPE)
+        rec["node"] = np.arange(self.n_nodes)
+        rec["counter"] = ((self.counter0 + k[:, None]) & 0xFFFF).astype(np.uint16)
+        rec["gyr"] = to_counts(sim.gyr, self._lsb[0])
+        rec["acc"] = to_counts(sim.acc, self._lsb[1])
+        rec["mag"] = to_counts(mag, self._lsb[2])
+        status = np.where(fresh, int(Status.MAG_VALID), 0)[:, None] * np.ones(self.n_nodes, int)
+        sat_a = (np.abs(rec["acc"].astype(int)) >= 32767).any(-1)
+        sat_g = (np.abs(rec["gyr"].astype(int)) >= 32767).any(-1)
+        status = status | np.where(sat_a, int(Status.ACC_SATURATED), 0) | np.where(sat_g, int(Status.GYR_SATURATED), 0)
+        rec["status"] = status
+        if self.params.record_truth:
+            self._chunks.append({"k": k, "gyr": sim.gyr, "acc": sim.acc, "mag": mag,
+                                 "gyr_bias": sim.gyr_bias, "acc_bias": sim.acc_bias})
+        self._generated += len(k)
+        return rec
+
+    def truth(self) -> dict[str, np.ndarray]:
+        """True motion and the measured SI values (before quantisation) of all generated ticks.
+
+        Keys: ``t`` (K,) s; ``segments``; ``node`` (N,); ``counter`` (K, N) unwrapped (``counter0 +
+        k``); ``q_world_segment``, ``q_world_sensor`` (K, N, 4); ``p_world_sensor``,
+        ``p_world_joint`` (K, N, 3) m; ``q_segment_sensor`` (N, 4); ``p_segment_sensor`` (N, 3);
+        ``gyr_true``, ``acc_true``, ``mag_true`` and ``gyr``, ``acc``, ``mag`` (K, N, 3) SI;
+        ``gyr_bias`` rad/s, ``acc_bias`` m/s^2 (K, N, 3), ``gyr_scale``, ``acc_scale`` (N, 3),
+        ``mag_offset`` (N, 3) uT: the hidden error model (eq. 1-4);
+        ``sent`` (K, N) bool (False where the sample was lost on the way); ``rate_hz``."""
+        if not self.params.record_truth:
+            raise ValueError("this suit does not record its truth: build it with SuitParams(record_truth=True)")
+        m = self.motion
+        if not self._chunks:
+            k = np.zeros(0, int)
+            meas = {a: np.zeros((0, self.n_nodes, 3)) for a in _MEAS}
+        else:
+            k = np.concatenate([c["k"] for c in self._chunks])
+            meas = {a: np.concatenate([c[a] for c in self._chunks]) for a in _MEAS}
+        if self.sent_mask:  # packets() was used: only the ticks that went through it
+            K = min(len(k), len(self.sent_mask))
+            k = k[:K]
+            meas = {a: v[:K] for a, v in meas.items()}
+        T = m.n_samples
+        i, cycle = k % T, k // T
+        shift = cycle[:, None, None] * m.loop_shift
+        sent = np.stack(self.sent_mask[: len(k)]) if self.sent_mask else np.ones((len(k), self.n_nodes), bool)
+        return {
+            "t": k / self.params.rate_hz,
+            "rate_hz": np.float64(self.params.rate_hz),
+            "segments": np.array(m.segments),
+            "node": np.arange(self.n_nodes),
+            "counter": self.counter0 + k[:, None],
+            "q_world_segment": m.q_world_segment[i],
+            "q_world_sensor": m.q_world_sensor[i],
+            "p_world_sensor": m.p_world_sensor[i] + shift,
+            "p_world_joint": m.p_world_joint[i] + shift,
+            "q_segment_sensor": m.q_segment_sensor,
+            "p_segment_sensor": m.p_segment_sensor,
+            "gyr_true": m.gyr[i],
+            "acc_true": m.acc[i],
+            "mag_true": m.mag[i],
+            **meas,
+            "gyr_scale": self._err.gyr_scale,
+            "acc_scale": self._err.acc_scale,
+            "mag_offset": self._err.mag_offset,
+            "sent": sent,
+        }
+
+    def save_truth(self, path: str | Path) -> None:
+        """Write :meth:`truth` to an ``.npz`` file."""
+        np.savez_compressed(path, **self.truth())
+
+    def _status(self, tick: int) -> np.ndarray:
+        """Battery (draining from 4.1 V by 0.1 V per hour) and temperature of every node."""
+        st = np.zeros(self.n_nodes, STATUS_DTYPE)
+        st["node"] = np.arange(self.n_nodes)
+        hours = tick / self.params.rate_hz / 3600.0
+        st["battery_mv"] = max(3300, int(4100 - 100 * hours))
+        st["temperature_cc"] = 3100 + (np.arange(self.n_nodes) * 7) % 200
+        st["counter"] = (self.counter0 + tick) & 0xFFFF
+        return st
+
+    # ---- scripted actions (fusion.simulation.scripted_motion): the calibration wizard without hardware ----
+    def perform(self, action: str) -> int:
+        """Make the actor perform ``action`` (one of :data:`fusion.simulation.scripted_motion.ACTIONS`:
+        still, npose, tpose, rotate, walk) from the next tick not generated yet, blending into
+        it from the current pose; returns that tick. The first call leaves the captured motion
+        for good (the suit then runs forever). Safe to call while the suit runs; it takes
+        effect with the next generated chunk (``packets`` generates ``chunk_s`` ahead)."""
+        if action not in ACTIONS:
+            raise ValueError(f"unknown action {action!r}; expected one of {ACTIONS}")
+        if not isinstance(self.motion, MotionTimeline):
+            self.motion = MotionTimeline(self.motion)
+        return self.motion.perform(action, self._generated)
+
+    def action_time_s(self, tick: int) -> float:
+        """When an action started at ``tick`` (:meth:`perform`) is under way, on the gateway's
+        clock in s (the sample times a server gives this suit's samples): after the blend into
+        it (``ScriptParams.transition_s``)."""
+        blend = self.motion.params.transition_s if isinstance(self.motion, MotionTimeline) else 0.0
+        return self.gateway_t0_us * 1e-6 + tick / self.params.rate_hz + blend
+
+    @property
+    def action(self) -> str | None:
+        """The scripted action being performed, None while the captured motion plays."""
+        return self.motion.action if isinstance(self.motion, MotionTimeline) else None
+
+    # ---- packets ---------------------------------------------------------------------------
+    def _lose(self) -> bool:
+        """Gilbert-Elliott loss: bursts of mean length ``loss_burst``, mean rate ``loss``."""
+        p = self.params
+        if p.loss <= 0:
+            return False
+        r = 1.0 / p.loss_burst  # leave a burst
+        q = p.loss * r / (1.0 - p.loss)  # enter a burst
+        self._lost_state = (self.rng.random() >= r) if self._lost_state else (self.rng.random() < q)
+        return self._lost_state
+
+    def packets(self, transport: str = "udp", *, fd: bool = False, chunk_s: float = 1.0,
+                duration_s: float | None = None) -> Iterator[Packet]:
+        """All packets in send order, for the ticks before ``duration_s`` (all of the motion, or
+        forever when looping, if None). ``transport``: ``"udp"`` (datagram bytes) or ``"can"``
+        (:class:`~backend.protocol.can_codec.CanFrame`, classic or ``fd``)."""
+        if transport not in ("udp", "can"):
+            raise ValueError(f"transport must be 'udp' or 'can', got {transport!r}")
+        p = self.params
+        dt = 1.0 / p.rate_hz
+        heap: list[Packet] = []
+        order = 0
+        seq = 0
+        next_hello = 0.0
+        tick = 0
+        pending: list[np.ndarray] = []
+        chunk = max(p.batch_samples, int(round(chunk_s * p.rate_hz)))
+        n_ticks = None if duration_s is None else int(np.ceil(duration_s * p.rate_hz - 1e-9))
+        while True:
+            n = chunk if n_ticks is None else min(chunk, n_ticks - tick)
+            rec = self.generate(n) if n > 0 else np.zeros((0, self.n_nodes), SAMPLE_DTYPE)
+            if len(rec) == 0:
+                break
+            for row in rec:
+                t = tick * dt
+                mask = np.ones(self.n_nodes, bool)
+                if t >= next_hello:
+                    next_hello += p.hello_interval_s
+                    status = self._status(tick)
+                    if transport == "udp":
+                        gw_us = self.gateway_t0_us + int(round(t * 1e6))
+                        heapq.heappush(heap, Packet(t, order, udp_codec.encode_hello(p.gateway_id, seq, gw_us, self.configs)))
+                        heapq.heappush(heap, Packet(t, order + 1, udp_codec.encode_status(p.gateway_id, seq + 1, gw_us, status)))
+                        order += 2
+                        seq += 2
+                    else:
+                        for c, st in zip(self.configs, status):
+                            heapq.heappush(heap, Packet(t, order, can_codec.encode_config(c)))
+                            heapq.heappush(heap, Packet(t, order + 1, can_codec.encode_status(
+                                c.node, int(st["battery_mv"]), int(st["temperature_cc"]), 0, int(st["counter"]))))
+                            order += 2
+                        gw_us = self.gateway_t0_us + int(round(t * 1e6))
+                        heapq.heappush(heap, Packet(t, order, can_codec.encode_sync(p.gateway_id, tick, gw_us)))
+                        order += 1
+                if transport == "udp":
+                    pending.append(row)
+                    if len(pending) == p.batch_samples:
+                        recs = np.concatenate(pending)  # node-major within each tick
+                        pending = []
+                        gw_us = self.gateway_t0_us + int(round(t * 1e6))
+                        for s in range(0, len(recs), UDP_MAX_SAMPLES):
+                            part = recs[s : s + UDP_MAX_SAMPLES]
+                            delay = 0.0005 + (self.rng.exponential(p.jitter_s) if p.jitter_s > 0 else 0.0)
+                            lost = self._lose()
+                            if lost:
+                                mask[part["node"]] = False
+                            else:
+                                data = udp_codec.encode_samples(p.gateway_id, seq, gw_us, part)
+                                heapq.heappush(heap, Packet(t + delay, order, data))
+                                order += 1
+                            seq += 1
+                else:
+                    frames = can_codec.encode_fd_samples(row) if fd else can_codec.encode_classic_samples(row)
+                    per = 1 if fd else 3
+                    for j, f in enumerate(frames):
+                        if self._lose():
+                            mask[j // per] = False
+                            continue
+                        heapq.heappush(heap, Packet(t + 0.0001 * (j // per), order, f))
+                        order += 1
+                if p.record_truth:
+                    self.sent_mask.append(mask)
+                tick += 1
+                while heap and heap[0].send_time <= t:
+                    yield heapq.heappop(heap)
+        while heap:
+            yield heapq.heappop(heap)
+
+    # ---- running ---------------------------------------------------------------------------
+    def run(self, send: Callable[[object], None], *, transport: str = "udp", fd: bool = False,
+            realtime: bool = True, duration_s: float | None = None, stop: threading.Event | None = None) -> int:
+        """Send packets through ``send(payload)`` until the motion ends, ``duration_s`` passes or
+        ``stop`` is set; paced in real time unless ``realtime`` is False. Returns packets sent."""
+        t0 = time.monotonic()
+        n = 0
+        serve = getattr(send, "wait", None)  # a sender that answers requests while it waits
+        for pkt in self.packets(transport, fd=fd, duration_s=duration_s):
+            if stop is not None and stop.is_set():
+                break
+            if realtime:
+                wait = t0 + pkt.send_time - time.monotonic()
+                if wait > 0.0005:
+                    if serve is not None:
+                        if serve(wait, stop):
+                            break
+                    elif stop is not None:
+                        if stop.wait(wait):
+                            break
+                    else:
+                        time.sleep(wait)
+            send(pkt.payload)
+            n += 1
+        return n
+
+    def start_udp(self, host: str, port: int, **run_kwargs) -> SuitRunner:
+        """Run over UDP to ``host:port`` in a daemon thread (real time); returns its handle."""
+        return SuitRunner(self, UdpSender(host, port), transport="udp", **run_kwargs)
+
+    def start_can(self, bus, *, fd: bool = False, **run_kwargs) -> SuitRunner:
+        """Run on an open python-can ``bus`` in a daemon thread."""
+        return SuitRunner(self, CanSender(bus), transport="can", fd=fd, **run_kwargs)
+
+
+class UdpSender:
+    """``send(datagram)`` to ``host:port`` (errors such as ECONNREFUSED are counted, not raised).
+
+    Like a gathering node, it keeps its last ``history`` datagrams and answers a server's NACK
+    (``docs/protocol.md``) by sending the asked-for ones again, unchanged; :meth:`wait` (used
+    by :meth:`VirtualSuit.run` between datagrams) serves NACKs while it waits, and
+    :meth:`serve_requests` serves the ones already queued.
+    """
+
+    def __init__(self, host: str, port: int, history: int = 256):
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        self.addr = (host, port)
+        self.errors = 0
+        self.history = history
+        self._sent: dict[int, bytes] = {}  # seq -> datagram, the newest ``history``
+        self._order: collections.deque[int] = collections.deque()
+        self.nacks = 0  # NACKs received and understood
+        self.resent = 0  # datagrams sent again
+        self.not_in_history = 0  # asked for, too old or never sent
+        self.bad_requests = 0  # datagrams received that are not a NACK
+
+    def __call__(self, data: bytes) -> None:
+        try:
+            self.sock.sendto(data, self.addr)
+        except OSError:
+            self.errors += 1
+        if self.history and len(data) >= 12:
+            seq = int.from_bytes(data[8:12], "little")
+            if seq not in self._sent:
+                self._order.append(seq)
+            self._sent[seq] = data
+            while len(self._order) > self.history:
+                self._sent.pop(self._order.popleft(), None)
+
+    def serve_requests(self) -> int:
+        """Answer the NACKs waiting on the socket; returns the datagrams sent again."""
+        n = 0
+        while True:
+            try:
+                data, _ = self.sock.recvfrom(2048, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                return n
+            except OSError:  # e.g. ECONNREFUSED reported for an earlier send
+                self.errors += 1
+                continue
+            try:
+                dg = udp_codec.decode_datagram(data)
+            except DecodeError:
+                self.bad_requests += 1
+                continue
+            if dg.type is not MsgType.NACK:
+                self.bad_requests += 1
+                continue
+            self.nacks += 1
+            for first, count, _ in dg.records.tolist():
+                for k in range(min(count, self.history)):  # more than it keeps cannot be there
+                    old = self._sent.get((first + k) & 0xFFFFFFFF)
+                    if old is None:
+                        self.not_in_history += 1
+                        continue
+                    try:
+                        self.sock.sendto(old, self.addr)
+                    except OSError:
+                        self.errors += 1
+                        continue
+                    self.resent += 1
+                    n += 1
+
+    def wait(self, seconds: float, stop: threading.Event | None = None) -> bool:
+        """Sleep ``seconds`` while answering NACKs; True if ``stop`` got set meanwhile."""
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            ready, _, _ = select.select([self.sock], [], [], min(left, 0.05))
+            if ready:
+                self.serve_requests()
+            if stop is not None and stop.is_set():
+                return True
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class CanSender:
+    """``send(frame)`` on a python-can bus (bus errors are counted, not raised)."""
+
+    def __init__(self, bus):
+        import can
+
+        self._can = can
+        self.bus = bus
+        self.errors = 0
+
+    def __call__(self, frame: can_codec.CanFrame) -> None:
+        msg = self._can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False,
+                                is_fd=frame.is_fd, bitrate_switch=frame.is_fd)
+        try:
+            self.bus.send(msg, timeout=0.1)
+        except self._can.CanError:
+            self.errors += 1
+
+    def close(self) -> None:
+        pass
+
+
+class SuitRunner:
+    """A virtual suit running in a daemon thread. ``stop()`` ends it; ``packets_sent`` counts."""
+
+    def __init__(self, suit: VirtualSuit, sender, **run_kwargs):
+        self.suit = suit
+        self.sender = sender
+        self._stop = threading.Event()
+        self.packets_sent = 0
+        self.error: BaseException | None = None
+
+        def main():
+            try:
+                self.packets_sent = suit.run(sender, stop=self._stop, **run_kwargs)
+            except BaseException as exc:  # noqa: BLE001 - reported through .error
+                self.error = exc
+
+        self.thread = threading.Thread(target=main, name="imucap-virtual-suit", daemon=True)
+        self.thread.start()
+
+    @property
+    def running(self) -> bool:
+        return self.thread.is_alive()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        self.thread.join(timeout)
+        self.sender.close()
+
+    def join(self, timeout: float | None = None) -> None:
+        self.thread.join(timeout)
+
+
+async def start_suit_udp(host: str, port: int, params: SuitParams = SuitParams(),
+                         motion: str | Path = DEMO_MOTION) -> SuitRunner:
+    """From a running asyncio loop (a FastAPI lifespan): build the suit off the loop (it takes
+    ~0.5 s) and start it sending to ``host:port`` in its daemon thread, in real time.
+    Stop it with ``runner.stop()`` (blocking up to its timeout; a few ms in practice)."""
+    loop = asyncio.get_running_loop()
+    suit = await loop.run_in_executor(None, VirtualSuit.from_bvh, motion, params)
+    return suit.start_udp(host, port)

@@ -1,0 +1,1 @@
+"""Fault injectors and harnesses shared by the tests and the benchmarks (not used by the server)."""

@@ -1,0 +1,1 @@
+"""Calibration maths: gyro bias, magnetometer, sensor-to-segment mounting, the whole procedure."""

@@ -1,0 +1,1 @@
+"""Accuracy measures: orientation and trajectory errors, plausibility, the whole chain against a truth."""

@@ -1,0 +1,1 @@
+"""Maths shared by the filters: quaternions, scalar kernels for numba, low-pass filters."""

@@ -1,0 +1,385 @@
+"""BVH motion files: parsing, forward kinematics, and mapping joints to imucap segments.
+
+Pure functions on text and arrays (the caller reads the file).
+
+Conventions of a BVH file: a joint's rotation channels are Euler angles in degrees, applied
+in the order listed (``Zrotation Xrotation Yrotation`` means ``R = Rz @ Rx @ Ry``); a joint's
+world transform is its parent's times ``[R_local | offset]``; the root also has position
+channels. Most files (CMU, Mixamo, Biovision) are Y-up with the figure facing +Z and its left
+at +X in the rest pose.
+
+World frame here (``docs/conventions.md``): ENU, z up. :func:`to_enu` maps BVH axes as
+``x_world = z_bvh`` (forward), ``y_world = x_bvh`` (left), ``z_world = y_bvh`` (up), so a
+BVH figure in its rest pose faces world +x with its left at world +y: every segment's FLU
+body frame then coincides with the world frame (before the rest-pose corrections of
+:func:`segment_rest_corrections`). Lengths are converted to metres by :func:`guess_unit_m`.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from fusion.math import quaternion as quat
+from fusion.skeleton.segments import BODY_SEGMENTS, FINGERS, finger_segment
+
+__all__ = [
+    "Bvh",
+    "parse_bvh",
+    "local_rotations",
+    "forward_kinematics",
+    "guess_unit_m",
+    "Q_ENU_BVH",
+    "to_enu",
+    "map_segments",
+    "SEGMENT_CANDIDATES",
+    "segment_rest_corrections",
+    "bone_vector",
+]
+
+
+@dataclass(frozen=True)
+class Bvh:
+    """A parsed BVH file.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Joint names (End Sites excluded), in file order; joint 0 is the root.
+    parents : (J,) int array
+        Parent index per joint, -1 for the root.
+    offsets : (J, 3) array
+        Offset of each joint from its parent, file units, BVH axes.
+    end_offsets : (J, 3) array
+        Offset of a joint's End Site (zeros when it has none), file units.
+    has_end : (J,) bool array
+    channels : tuple of tuple of str
+        Channel names per joint, e.g. ``("Zrotation", "Xrotation", "Yrotation")``.
+    frame_time : float
+        Seconds per frame.
+    motion : (F, C) array
+        Channel values per frame, in file order (degrees and file units).
+    """
+
+    names: tuple[str, ...]
+    parents: np.ndarray
+    offsets: np.ndarray
+    end_offsets: np.ndarray
+    has_end: np.ndarray
+    channels: tuple[tuple[str, ...], ...]
+    frame_time: float
+    motion: np.ndarray
+
+    @property
+    def n_frames(self) -> int:
+        return self.motion.shape[0]
+
+    @property
+    def rate_hz(self) -> float:
+        return 1.0 / self.frame_time
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    def children(self, j: int) -> list[int]:
+        return [int(c) for c in np.flatnonzero(self.parents == j)]
+
+
+_CHANNELS = {"Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation"}
+
+
+def parse_bvh(text: str) -> Bvh:
+    """Parse BVH text; raises ValueError with the line number on malformed input."""
+    tokens = re.findall(r"[^\s{}]+|[{}]", text)
+    pos = 0
+
+    def take(expect: str | None = None) -> str:
+        nonlocal pos
+        if pos >= len(tokens):
+            raise ValueError("BVH ended early" + (f", expected {expect!r}" if expect else ""))
+        tok = tokens[pos]
+        pos += 1
+        if expect is not None and tok != expect:
+            raise ValueError(f"BVH: expected {expect!r}, got {tok!r} (token {pos})")
+        return tok
+
+    def number() -> float:
+        tok = take()
+        try:
+            return float(tok)
+        except ValueError:
+            raise ValueError(f"BVH: expected a number, got {tok!r} (token {pos})") from None
+
+    names, parents, offsets, channels = [], [], [], []
+    end_offsets: dict[int, list[float]] = {}
+    take("HIERARCHY")
+    if take() != "ROOT":
+        raise ValueError("BVH: the hierarchy must start with ROOT")
+
+    def joint(parent: int) -> None:
+        j = len(names)
+        names.append(take())
+        parents.append(parent)
+        take("{")
+        take("OFFSET")
+        offsets.append([number(), number(), number()])
+        take("CHANNELS")
+        n = int(number())
+        ch = tuple(take() for _ in range(n))
+        bad = [c for c in ch if c not in _CHANNELS]
+        if bad:
+            raise ValueError(f"BVH: unknown channel(s) {bad} on joint {names[j]!r}")
+        channels.append(ch)
+        while True:
+            tok = take()
+            if tok == "}":
+                return
+            if tok == "JOINT":
+                joint(j)
+            elif tok == "End":
+                take("Site")
+                take("{")
+                take("OFFSET")
+                end_offsets[j] = [number(), number(), number()]
+                take("}")
+            else:
+                raise ValueError(f"BVH: unexpected {tok!r} in joint {names[j]!r}")
+
+    joint(-1)
+    take("MOTION")
+    take("Frames:")
+    n_frames = int(number())
+    take("Frame")
+    take("Time:")
+    frame_time = number()
+    if frame_time <= 0:
+        raise ValueError(f"BVH: Frame Time must be positive, got {frame_time}")
+    n_ch = sum(len(c) for c in channels)
+    values = tokens[pos : pos + n_frames * n_ch]
+    if len(values) < n_frames * n_ch:
+        raise ValueError(f"BVH: {n_frames} frames of {n_ch} channels need {n_frames * n_ch} values, got {len(values)}")
+    try:
+        motion = np.asarray(values, dtype=float).reshape(n_frames, n_ch)
+    except ValueError:
+        raise ValueError("BVH: non-numeric value in MOTION") from None
+    J = len(names)
+    end = np.zeros((J, 3))
+    has_end = np.zeros(J, bool)
+    for j, o in end_offsets.items():
+        end[j] = o
+        has_end[j] = True
+    return Bvh(tuple(names), np.asarray(parents), np.asarray(offsets, float), end, has_end,
+               tuple(channels), frame_time, motion)
+
+
+_AXIS = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]), "Z": np.array([0, 0, 1.0])}
+
+
+def local_rotations(bvh: Bvh) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame: the root position ``(F, 3)`` (file units, BVH axes) and every joint's local
+    rotation ``q_parent_joint`` ``(F, J, 4)`` (BVH axes)."""
+    F, J = bvh.n_frames, len(bvh.names)
+    q = np.tile(quat.IDENTITY, (F, J, 1))
+    root = np.zeros((F, 3))
+    col = 0
+    for j, ch in enumerate(bvh.channels):
+        for c in ch:
+            v = bvh.motion[:, col]
+            col += 1
+            if c.endswith("position"):
+                if j == 0:
+                    root[:, "XYZ".index(c[0])] = v
+                continue
+            q[:, j] = quat.mul(q[:, j], quat.from_axis_angle(_AXIS[c[0]], np.deg2rad(v)))
+    return root, q
+
+
+def forward_kinematics(bvh: Bvh, root_pos=None, q_local=None) -> tuple[np.ndarray, np.ndarray]:
+    """World orientation ``q_bvh_joint (F, J, 4)`` and position ``p_bvh_joint (F, J, 3)`` (file
+    units, BVH axes) of every joint; optional precomputed/edited ``root_pos`` and ``q_local``."""
+    if root_pos is None or q_local is None:
+        r, ql = local_rotations(bvh)
+        root_pos = r if root_pos is None else root_pos
+        q_local = ql if q_local is None else q_local
+    F, J = q_local.shape[:2]
+    qw = np.empty((F, J, 4))
+    pw = np.empty((F, J, 3))
+    for j in range(J):
+        p = bvh.parents[j]
+        if p < 0:
+            qw[:, j] = q_local[:, j]
+            pw[:, j] = root_pos + bvh.offsets[j]
+        else:
+            qw[:, j] = quat.mul(qw[:, p], q_local[:, j])
+            pw[:, j] = pw[:, p] + quat.rotate(qw[:, p], bvh.offsets[j])
+    return qw, pw
+
+
+#: BVH axes -> ENU world: x_w = z_b, y_w = x_b, z_w = y_b (a cyclic permutation, det +1)
+_R_ENU_BVH = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+Q_ENU_BVH = quat.from_matrix(_R_ENU_BVH)
+
+
+def to_enu(q_bvh_x: np.ndarray, p_bvh: np.ndarray, unit_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """BVH-world orientations/positions to ENU: ``q_world_x = Q q_bvh_x Q^-1`` (so the rest pose
+    is the identity) and ``p_world = unit_m * R p_bvh`` in metres."""
+    q = quat.mul(quat.mul(Q_ENU_BVH, q_bvh_x), quat.conj(Q_ENU_BVH))
+    return q, unit_m * (np.asarray(p_bvh) @ _R_ENU_BVH.T)
+
+
+def _rest_positions(bvh: Bvh) -> np.ndarray:
+    p = np.zeros((len(bvh.names), 3))
+    for j, par in enumerate(bvh.parents):
+        if par >= 0:
+            p[j] = p[par] + bvh.offsets[j]
+    return p
+
+
+def guess_unit_m(bvh: Bvh) -> float:
+    """Metres per file unit, from the rest-pose height (head top to lowest joint).
+
+    Candidates: metres, CMU's ASF-derived units (``0.45`` inch scale: 0.056444 m), inches,
+    centimetres; the one that gives a height closest to 1.7 m wins.
+    """
+    p = _rest_positions(bvh)
+    ends = p + np.where(bvh.has_end[:, None], bvh.end_offsets, 0.0)
+    allp = np.vstack([p, ends[bvh.has_end]])
+    height = allp[:, 1].max() - allp[:, 1].min()
+    if height <= 0:
+        raise ValueError("cannot guess the BVH length unit: the rest pose has no height")
+    candidates = np.array([1.0, 0.0254 / 0.45, 0.0254, 0.01])
+    return float(candidates[np.argmin(np.abs(np.log(height * candidates / 1.7)))])
+
+
+def _norm(name: str) -> str:
+    name = name.split(":")[-1].split("|")[-1]  # mixamorig:LeftArm
+    return re.sub(r"[^a-z0-9]", "", name.lower())
+
+
+#: candidate joint names (normalised: lower case, no separators) per segment, most specific
+#: first; ``{s}`` is ``left``/``right``, ``{c}`` is ``l``/``r``. Covers CMU (both the ASF-derived
+#: and the MotionBuilder-style exports), Mixamo, Biovision, 3ds Max Biped, SMPL-like names.
+SEGMENT_CANDIDATES: dict[str, tuple[str, ...]] = {
+    "pelvis": ("hips", "hip", "pelvis", "bip01pelvis", "root"),
+    "chest": ("spine2", "spine1", "chest2", "chest", "upperchest", "spine3", "bip01spine2", "bip01spine1", "spine"),
+    "head": ("head", "bip01head"),
+    "upper_arm": ("{s}arm", "{s}uparm", "{s}upperarm", "{c}shoulder_arm", "bip01{c}upperarm", "{c}upperarm",
+                  "{s}shoulder!", "{c}shoulder!"),
+    "forearm": ("{s}forearm", "{s}lowarm", "{s}lowerarm", "{s}elbow", "bip01{c}forearm", "{c}forearm", "{c}elbow"),
+    "hand": ("{s}hand", "{c}hand", "{s}wrist", "bip01{c}hand", "{c}wrist"),
+    "thigh": ("{s}upleg", "{s}upperleg", "{s}thigh", "{s}hip!", "bip01{c}thigh", "{c}thigh", "{c}hip!"),
+    "shank": ("{s}leg", "{s}lowleg", "{s}lowerleg", "{s}knee", "{s}shin", "{s}calf", "bip01{c}calf", "{c}knee", "{c}calf",
+              "{c}shin"),
+    "foot": ("{s}foot", "{s}ankle", "bip01{c}foot", "{c}foot", "{c}ankle"),
+}
+_FINGER_NAMES = {"thumb": ("thumb",), "index": ("index",), "middle": ("middle",), "ring": ("ring",),
+                 "little": ("pinky", "little")}
+
+
+def map_segments(bvh: Bvh) -> dict[str, int]:
+    """Map imucap segment names to BVH joint indices (the joint whose rotation moves the segment).
+
+    Body segments are found by :data:`SEGMENT_CANDIDATES`; a candidate marked ``!`` is only taken
+    when the joint is the parent of the segment's distal neighbour (CMU 131's ``LeftShoulder`` is
+    the upper arm, the MotionBuilder-style ``LeftShoulder`` is the clavicle). Fingers are mapped
+    only when all three phalanges of a finger exist (``LeftHandIndex1..3``, ``Bip01 L Finger1..``).
+    Raises ValueError naming the segments that could not be found.
+    """
+    norm = {_norm(n): i for i, n in enumerate(bvh.names)}
+    out: dict[str, int] = {}
+    for seg in ("pelvis", "chest", "head"):
+        for cand in SEGMENT_CANDIDATES[seg]:
+            if cand in norm:
+                out[seg] = norm[cand]
+                break
+    distal = {"upper_arm": "forearm", "thigh": "shank"}
+    for side, s, c in (("l", "left", "l"), ("r", "right", "r")):
+        for seg in ("forearm", "hand", "shank", "foot", "upper_arm", "thigh"):
+            for cand in SEGMENT_CANDIDATES[seg]:
+                strict = cand.endswith("!")
+                name = cand.rstrip("!").format(s=s, c=c)
+                j = norm.get(name)
+                if j is None:
+                    continue
+                if strict:
+                    d = out.get(f"{distal[seg]}_{side}")
+                    if d is None or bvh.parents[d] != j:
+                        continue
+                out[f"{seg}_{side}"] = j
+                break
+        for f in FINGERS:
+            idx = []
+            for k in (1, 2, 3):
+                found = None
+                for fn in _FINGER_NAMES[f]:
+                    for pat in (f"{s}hand{fn}{k}", f"{s}{fn}{k}", f"{c}{fn}{k}"):
+                        if pat in norm:
+                            found = norm[pat]
+                            break
+                    if found is not None:
+                        break
+                idx.append(found)
+            if all(i is not None for i in idx):
+                for k, i in zip((1, 2, 3), idx):
+                    out[finger_segment(f, k, side)] = i
+    missing = [s for s in BODY_SEGMENTS if s not in out]
+    if missing:
+        raise ValueError(f"BVH joints for segments {missing} not found; joints are {list(bvh.names)}")
+    return out
+
+
+def segment_rest_corrections(bvh: Bvh, seg_joint: dict[str, int]) -> dict[str, np.ndarray]:
+    """``q_joint_segment`` (wxyz, BVH axes) per segment, so that the segment's FLU frame is the
+    N-pose one: for arm and finger segments whose rest-pose bone is not hanging down (a T-pose),
+    the minimal rotation from "down" to the rest bone direction; identity for the others."""
+    p = _rest_positions(bvh)
+    out = {}
+    down = np.array([0.0, -1.0, 0.0])  # BVH axes
+    for seg, j in seg_joint.items():
+        q = quat.IDENTITY.copy()
+        if seg.startswith(("upper_arm", "forearm", "hand")) or seg[:-2] in [f"{f}{k}" for f in FINGERS for k in (1, 2, 3)]:
+            d = _bone_direction(bvh, p, j)
+            if d is not None and np.degrees(np.arccos(np.clip(d @ down, -1, 1))) > 30.0:
+                q = quat.from_two_vectors(down, d)
+        out[seg] = q
+    return out
+
+
+def _bone_direction(bvh: Bvh, p: np.ndarray, j: int) -> np.ndarray | None:
+    """Unit direction (rest pose, BVH axes) from joint ``j`` to its first child (or end site)
+    at a non-zero distance, following zero-length joints."""
+    frontier = [j]
+    while frontier:
+        k = frontier.pop(0)
+        for c in bvh.children(k):
+            v = p[c] - p[j]
+            if np.linalg.norm(v) > 1e-6:
+                return v / np.linalg.norm(v)
+            frontier.append(c)
+        if bvh.has_end[k] and np.linalg.norm(p[k] + bvh.end_offsets[k] - p[j]) > 1e-6:
+            v = p[k] + bvh.end_offsets[k] - p[j]
+            return v / np.linalg.norm(v)
+    return None
+
+
+def bone_vector(bvh: Bvh, j: int) -> np.ndarray:
+    """Rest-pose vector (file units, BVH axes) from joint ``j`` to its distal end (zeros if none)."""
+    p = _rest_positions(bvh)
+    d = _bone_direction(bvh, p, j)
+    if d is None:
+        return np.zeros(3)
+    frontier = [j]
+    while frontier:
+        k = frontier.pop(0)
+        for c in bvh.children(k):
+            v = p[c] - p[j]
+            if np.linalg.norm(v) > 1e-6:
+                return v
+            frontier.append(c)
+        if bvh.has_end[k]:
+            v = p[k] + bvh.end_offsets[k] - p[j]
+            if np.linalg.norm(v) > 1e-6:
+                return v
+    return np.zeros(3)

@@ -1,0 +1,153 @@
+"""Joint angles with anatomical names and signs; conventions in ``docs/joint_angles.md``.
+
+Every joint angle comes from the relative rotation ``q_parent_child =
+conj(q_world_parent) * q_world_child``, which is the identity in the N-pose (all segment
+frames are FLU there), so every angle is zero in the N-pose. The relative rotation is
+decomposed as an intrinsic Euler sequence about the parent-fixed axis first, a floating
+axis second and the child's long axis last, the joint coordinate system of Grood &
+Suntay (1983) that the ISB recommendations (Wu et al. 2002, 2005) build on. Each angle
+is then multiplied by a sign so that flexion, abduction and internal rotation are
+positive on both sides.
+
+All angles are returned in radians; convert with ``np.rad2deg`` for display only.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from fusion.math import quaternion as qt
+from fusion.skeleton.segments import FINGERS, SIDES, finger_segment
+
+__all__ = [
+    "JointDef",
+    "BODY_JOINTS",
+    "HAND_JOINTS",
+    "ALL_JOINTS",
+    "relative_rotation",
+    "euler_intrinsic",
+    "joint_angles",
+]
+
+
+@dataclass(frozen=True)
+class JointDef:
+    """A joint between ``parent`` and ``child`` segments.
+
+    ``sequence`` is the intrinsic Euler order (lower-case axes of the parent frame,
+    e.g. ``"yxz"``: first about y, then about the new x, then about the new z);
+    ``signs`` multiplies the three Euler angles; ``names`` labels them.
+    """
+
+    name: str
+    parent: str
+    child: str
+    sequence: str
+    signs: tuple[float, float, float]
+    names: tuple[str, str, str]
+
+
+def _body_joints() -> tuple[JointDef, ...]:
+    j = [
+        JointDef("spine", "pelvis", "chest", "yxz", (1, 1, 1),
+                 ("flexion", "lateral_flexion_right", "axial_rotation_left")),
+        JointDef("neck", "chest", "head", "yxz", (1, 1, 1),
+                 ("flexion", "lateral_flexion_right", "axial_rotation_left")),
+    ]  # fmt: skip
+    for s in SIDES:
+        k = 1.0 if s == "l" else -1.0  # left: abduction is +x, internal rotation is -z
+        j += [
+            JointDef(f"hip_{s}", "pelvis", f"thigh_{s}", "yxz", (-1, k, -k),
+                     ("flexion", "abduction", "internal_rotation")),
+            JointDef(f"knee_{s}", f"thigh_{s}", f"shank_{s}", "yxz", (1, k, -k),
+                     ("flexion", "abduction", "internal_rotation")),
+            JointDef(f"ankle_{s}", f"shank_{s}", f"foot_{s}", "yxz", (-1, -k, -k),
+                     ("dorsiflexion", "inversion", "internal_rotation")),
+            JointDef(f"shoulder_{s}", "chest", f"upper_arm_{s}", "yxz", (-1, k, -k),
+                     ("flexion", "abduction", "internal_rotation")),
+            JointDef(f"elbow_{s}", f"upper_arm_{s}", f"forearm_{s}", "yxz", (-1, k, -k),
+                     ("flexion", "abduction", "pronation")),
+            JointDef(f"wrist_{s}", f"forearm_{s}", f"hand_{s}", "xyz", (-k, -1, -k),
+                     ("flexion", "radial_deviation", "pronation")),
+        ]  # fmt: skip
+    return tuple(j)
+
+
+def _hand_joints() -> tuple[JointDef, ...]:
+    j = []
+    names = {"thumb": ("cmc", "mcp", "ip"), **{f: ("mcp", "pip", "dip") for f in FINGERS[1:]}}
+    for s in SIDES:
+        k = 1.0 if s == "l" else -1.0
+        for f in FINGERS:
+            parent = f"hand_{s}"
+            for n in (1, 2, 3):
+                child = finger_segment(f, n, s)
+                j.append(
+                    JointDef(f"{f}_{names[f][n - 1]}_{s}", parent, child, "xyz", (-k, -1, -k),
+                             ("flexion", "radial_abduction", "pronation"))
+                )  # fmt: skip
+                parent = child
+    return tuple(j)
+
+
+#: the body joints of paper Fig. 2a
+BODY_JOINTS: tuple[JointDef, ...] = _body_joints()
+#: finger joints of paper Fig. 2b (thumb: CMC, MCP, IP; fingers: MCP, PIP, DIP)
+HAND_JOINTS: tuple[JointDef, ...] = _hand_joints()
+ALL_JOINTS: tuple[JointDef, ...] = BODY_JOINTS + HAND_JOINTS
+
+
+def relative_rotation(q_world_parent, q_world_child) -> np.ndarray:
+    """``q_parent_child = conj(q_world_parent) * q_world_child``, ``(..., 4)``."""
+    return qt.mul(qt.conj(q_world_parent), q_world_child)
+
+
+def euler_intrinsic(q, sequence: str) -> np.ndarray:
+    """Intrinsic Euler angles (rad) of ``q (..., 4)`` for a lower-case ``sequence``.
+
+    ``q = R_a(e0) R_b(e1) R_c(e2)`` with ``sequence = "abc"``; returns ``(..., 3)``.
+    Near gimbal lock (middle angle +-90 deg, or 0/180 deg for symmetric sequences)
+    the first and last angles are not separable; the split is then arbitrary.
+    """
+    if len(sequence) != 3 or set(sequence) - set("xyz"):
+        raise ValueError(f"sequence must be three of x, y, z, got {sequence!r}")
+    q = np.asarray(q, dtype=float)
+    flat = q.reshape(-1, 4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # scipy's gimbal-lock warning
+        e = Rotation.from_quat(qt.as_xyzw(flat)).as_euler(sequence.upper())
+    return e.reshape(q.shape[:-1] + (3,))
+
+
+def joint_angles(segments, q_world_segment, joints=None) -> dict[str, np.ndarray]:
+    """Anatomical joint angles (rad) for every joint whose two segments are present.
+
+    Parameters
+    ----------
+    segments : sequence of str or Skeleton
+        Segment names in the order of ``q_world_segment``'s segment axis.
+    q_world_segment : (..., S, 4) array
+    joints : sequence of JointDef, optional
+        Defaults to :data:`ALL_JOINTS` (those with both segments in ``segments``).
+
+    Returns
+    -------
+    dict
+        Joint name -> ``(..., 3)`` angles in the joint's ``names`` order, rad.
+    """
+    names = tuple(getattr(segments, "segments", segments))
+    q = np.asarray(q_world_segment, dtype=float)
+    if q.ndim < 2 or q.shape[-2:] != (len(names), 4):
+        raise ValueError(f"q_world_segment must have shape (..., {len(names)}, 4), got {q.shape}")
+    idx = {n: i for i, n in enumerate(names)}
+    out: dict[str, np.ndarray] = {}
+    for j in ALL_JOINTS if joints is None else joints:
+        if j.parent not in idx or j.child not in idx:
+            continue
+        rel = relative_rotation(q[..., idx[j.parent], :], q[..., idx[j.child], :])
+        out[j.name] = euler_intrinsic(rel, j.sequence) * np.asarray(j.signs, dtype=float)
+    return out

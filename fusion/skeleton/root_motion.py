@@ -1,0 +1,453 @@
+"""Root translation from the feet: the stance foot is pinned to the floor.
+
+Inertial suits measure orientations well and positions badly; the figure's translation
+comes instead from the legs' kinematics: while a foot stands on the floor, one of its
+contact points (heel, ball or knee; the lowest at that instant) does not move, so the root
+is ``p_world_root = p_pin - (p_world_contact - p_world_root)`` evaluated with the pose.
+
+Rules (streaming: each sample uses only the past):
+
+- the *anchor* foot is the one that has stood longest; the root follows its pin;
+- a foot that touches down is pinned where it is (its lowest contact point), with the
+  height of the floor (``floor_z``) so the figure does not sink or float;
+- the pinned contact point rolls from heel to ball (or onto the knee): when another point of the
+  anchor foot becomes the lowest, it is re-pinned at its current place (no jump);
+- when the anchor lifts, the other standing foot becomes the anchor, re-pinned where it was a
+  sample ago (or, just touched down, where the root keeping its velocity puts it: no jump, and
+  no stop); while no foot is flagged the root keeps its last velocity (``no_stance=
+  "coast"``, default), or the lower foot carries the figure (``"lowest"``);
+- vertically the root puts the anchor's contact point on the floor; at a switch the
+  height difference is kept as an offset that decays with ``RootParams.height_tau_s``,
+  so switching anchors never makes the figure hop.
+
+With the pelvis node's motion given (``pelvis=``), the horizontal velocity is not the pin's
+alone: :mod:`fusion.skeleton.root_velocity` weighs the pin by how fast its foot turns against the node's
+acceleration (a foot swivelling on the floor no longer drags the figure).
+
+Stance flags come from a zero-velocity detector (the displacement issue's ZUPT detector,
+or :func:`detect_stance` here, a minimal one to swap); :func:`detect_support` adds, where
+neither foot passes it, the calmer foot (a foot turning on its ball carries the body at an
+angular rate well above the test's limit), except in flight.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from fusion.skeleton.body_model import Skeleton
+from fusion.skeleton.kinematics import forward_kinematics
+from fusion.skeleton.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState, smooth
+from fusion.skeleton.root_velocity import update as velocity_update
+from fusion.simulation.signal_model import GRAVITY
+
+__all__ = ["RootParams", "StanceParams", "detect_stance", "detect_support", "calmness", "root_from_feet", "RootTracker",
+           "PinnedRoot", "FOOT_SITES"]
+
+#: contact points per side (sites of :func:`fusion.skeleton.body_model.build_body`): the heel, the
+#: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend, and
+#: the front of the knee (kneeling); the rigid foot's toe tip is for drawing only
+FOOT_SITES = {s: (f"heel_{s}", f"ball_{s}", f"knee_{s}") for s in ("l", "r")}
+
+
+@dataclass(frozen=True)
+class StanceParams:
+    """Thresholds of :func:`detect_stance` (a foot node at rest on the floor).
+
+    gyr_max : rad/s, foot angular rate below which the foot may stand (default 1.0 rad/s)
+    acc_dev_max : m/s^2, allowed deviation of the specific force norm from g (default 2.0)
+    window_s : s, moving-average window of both tests (default 0.05 s)
+    min_duration_s : s, shorter stance phases are dropped (default 0.05 s)
+    gap_rule : what :func:`detect_support` does where neither foot passes the test:
+        "calmer" (default) flags the calmer foot, "none" leaves both unflagged (the root then
+        coasts, ``RootParams.no_stance``)
+    calm_window_s : s, past window of the calmness score (default 0.1 s; causal, as live)
+    calm_acc_scale : m/s^2, a specific-force deviation from g of this much weighs as much as
+        1 rad/s of angular rate in the calmness score (default 0.5)
+    flight_acc_max : m/s^2, the body is in flight (running, a jump: no foot carries it, the
+        root coasts) while the pelvis node's specific force, averaged over ``window_s``, is
+        below this (default 0.4 g; in free fall it is 0, walking keeps it within 0.7-1.3 g)
+    """
+
+    gyr_max: float = 1.0
+    acc_dev_max: float = 2.0
+    window_s: float = 0.05
+    min_duration_s: float = 0.05
+    gap_rule: str = "calmer"
+    calm_window_s: float = 0.1
+    calm_acc_scale: float = 0.5
+    flight_acc_max: float = 0.4 * GRAVITY
+
+    def __post_init__(self):
+        if self.gap_rule not in ("calmer", "none"):
+            raise ValueError(f"gap_rule must be 'calmer' or 'none', got {self.gap_rule!r}")
+        if not (self.calm_window_s > 0 and self.calm_acc_scale > 0):
+            raise ValueError("calm_window_s and calm_acc_scale must be positive, got "
+                             f"{self.calm_window_s} and {self.calm_acc_scale}")
+
+
+def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
+    if n <= 1:
+        return x
+    k = np.ones(n) / n
+    pad = n // 2
+    xp = np.pad(x, (pad, n - 1 - pad), mode="edge")
+    return np.convolve(xp, k, mode="valid")
+
+
+def detect_stance(gyr_foot, acc_foot, rate_hz: float, params: StanceParams = StanceParams()) -> np.ndarray:
+    """Per-sample stance flags ``(T,)`` of one foot node from its gyro and accelerometer.
+
+    Parameters
+    ----------
+    gyr_foot : (T, 3) array, rad/s, sensor frame
+    acc_foot : (T, 3) array, specific force, m/s^2, sensor frame
+    """
+    g = np.asarray(gyr_foot, dtype=float)
+    a = np.asarray(acc_foot, dtype=float)
+    if g.ndim != 2 or g.shape[1] != 3 or a.shape != g.shape:
+        raise ValueError(f"gyr_foot and acc_foot must both be (T, 3), got {g.shape}, {a.shape}")
+    if rate_hz <= 0:
+        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    n = max(1, int(round(params.window_s * rate_hz)))
+    w = _moving_average(np.linalg.norm(g, axis=1), n)
+    f = _moving_average(np.abs(np.linalg.norm(a, axis=1) - GRAVITY), n)
+    stance = (w < params.gyr_max) & (f < params.acc_dev_max)
+    return _drop_short(stance, int(round(params.min_duration_s * rate_hz)))
+
+
+def calmness(gyr_foot, acc_foot, rate_hz: float, params: StanceParams = StanceParams()) -> np.ndarray:
+    """Per-sample motion score ``(T,)`` of one foot node (lower is calmer): angular rate (rad/s)
+    plus the specific force's deviation from g in units of ``calm_acc_scale``, averaged over
+    the past ``calm_window_s`` (causal, so the live root computes the same)."""
+    g = np.asarray(gyr_foot, dtype=float)
+    a = np.asarray(acc_foot, dtype=float)
+    x = np.linalg.norm(g, axis=1) + np.abs(np.linalg.norm(a, axis=1) - GRAVITY) / params.calm_acc_scale
+    n = max(1, int(round(params.calm_window_s * rate_hz)))
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    t = np.arange(1, len(x) + 1)
+    lo = np.maximum(0, t - n)
+    return (c[t] - c[lo]) / (t - lo)
+
+
+def detect_support(gyr_l, acc_l, gyr_r, acc_r, rate_hz: float, params: StanceParams = StanceParams(),
+                   acc_pelvis=None) -> tuple[np.ndarray, np.ndarray]:
+    """Stance flags ``(stance_l, stance_r)`` of both feet: :func:`detect_stance` on each, and
+    where neither passes, the calmer foot (:func:`calmness`) carries the figure
+    (``params.gap_rule="calmer"``), unless the pelvis node's specific force ``acc_pelvis``
+    ``(T, 3)`` (optional) says the body is in flight (``params.flight_acc_max``).
+
+    Why: a foot that turns on its ball or rolls over its heel has an angular rate well above
+    the zero-velocity test's limit while it carries the body; with no foot flagged the root
+    coasts on its last velocity. On the virtual suit with CMU 131_01 (seeds 0-3) the calmer-foot
+    rule took the root drift from 0.29-0.34 m to 0.165-0.182 m and the worst foot sliding
+    from 5.4-6.0 to 1.5-1.7 cm (``docs/skeleton.md``).
+    """
+    st_l = detect_stance(gyr_l, acc_l, rate_hz, params)
+    st_r = detect_stance(gyr_r, acc_r, rate_hz, params)
+    if params.gap_rule == "none":
+        return st_l, st_r
+    left_calmer = calmness(gyr_l, acc_l, rate_hz, params) <= calmness(gyr_r, acc_r, rate_hz, params)
+    gap = ~st_l & ~st_r
+    if acc_pelvis is not None:
+        a = np.asarray(acc_pelvis, dtype=float)
+        if a.shape != st_l.shape + (3,):
+            raise ValueError(f"acc_pelvis must have shape ({len(st_l)}, 3), got {a.shape}")
+        n = max(1, int(round(params.window_s * rate_hz)))
+        gap &= _moving_average(np.linalg.norm(a, axis=1), n) >= params.flight_acc_max
+    return st_l | (gap & left_calmer), st_r | (gap & ~left_calmer)
+
+
+def _drop_short(flags: np.ndarray, min_len: int) -> np.ndarray:
+    out = flags.copy()
+    if min_len <= 1:
+        return out
+    d = np.diff(np.concatenate([[0], flags.astype(int), [0]]))
+    starts, stops = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    for a, b in zip(starts, stops):
+        if b - a < min_len:
+            out[a:b] = False
+    return out
+
+
+@dataclass(frozen=True)
+class RootParams:
+    """Settings of :func:`root_from_feet`.
+
+    floor_z : m, floor height in the world frame (default 0)
+    height_tau_s : s, time constant of the vertical correction smoother (default 0.1 s)
+    pin_to_floor : bool, pin contact points at ``floor_z`` (True) or at their own height
+    no_stance : while no foot is flagged, "coast" (default) keeps the last root velocity
+        (short gaps, running, jumps); "lowest" pins the lower foot (for detectors that miss
+        stance samples; on CMU 131_01 with true orientations it gave 0.23 m instead of
+        0.35 m drift, on the synthetic walker of the tests 0.31 m instead of 0.11 m)
+    velocity : the horizontal velocity filter used when the pelvis node's motion is given
+        (:mod:`fusion.skeleton.root_velocity`); without that motion, or with ``velocity=None``, the root
+        follows the pin exactly and coasts on its last velocity
+    smooth : :func:`root_from_feet` (a recording, seen whole) smooths that filter backwards
+        (:func:`fusion.skeleton.root_velocity.smooth`, its forward pass with
+        ``velocity.for_smoothing()``; default True); False: the batch root is the forward
+        filter's, the live root's. The streaming :class:`RootTracker` and the live root never
+        smooth.
+    """
+
+    floor_z: float = 0.0
+    height_tau_s: float = 0.1
+    pin_to_floor: bool = True
+    no_stance: str = "coast"
+    velocity: RootVelocityParams | None = RootVelocityParams()
+    smooth: bool = True
+
+    def __post_init__(self):
+        if self.no_stance not in ("lowest", "coast"):
+            raise ValueError(f"no_stance must be 'lowest' or 'coast', got {self.no_stance!r}")
+
+
+def root_from_feet(
+    skeleton: Skeleton,
+    q_world_segment,
+    stance_l,
+    stance_r,
+    *,
+    rate_hz: float,
+    p_world_root0=None,
+    params: RootParams = RootParams(),
+    pelvis: PelvisMotion | None = None,
+    foot_rate=None,
+    foot_accel=None,
+) -> np.ndarray:
+    """Root positions ``(T, 3)`` (m, world) that keep the standing foot in place.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+        Must have the sites ``heel_<s>``, ``ball_<s>`` and ``knee_<s>`` (see :func:`build_body`).
+    q_world_segment : (T, S, 4) array
+    stance_l, stance_r : (T,) bool arrays
+        Per-sample stance flags of each foot.
+    p_world_root0 : (3,) array, optional
+        Root position of the first sample; default: horizontally at the origin and
+        high enough that the lowest contact point touches the floor.
+    pelvis : PelvisMotion of ``(T, 3)`` arrays, optional
+        The pelvis node's motion (:func:`fusion.skeleton.root_velocity.pelvis_motion`); with it the
+        horizontal velocity comes from :mod:`fusion.skeleton.root_velocity` (the pin, weighted by how
+        fast its foot turns, and the pelvis node's acceleration), smoothed over the whole
+        recording unless ``params.smooth`` is False.
+    foot_rate : (T, 2) array, optional
+        Angular rate (rad/s) of the left and right foot nodes, needed with ``pelvis``.
+    foot_accel : (T, 2) array, optional
+        Horizontal acceleration (m/s^2, world) of the left and right foot nodes, with ``pelvis``
+        (default 0: not known); ``foot_rate, foot_accel = fusion.skeleton.root_velocity.foot_motion(...)``.
+    """
+    q = np.asarray(q_world_segment, dtype=float)
+    if q.ndim != 3:
+        raise ValueError(f"q_world_segment must have shape (T, S, 4), got {q.shape}")
+    T = q.shape[0]
+    st = {"l": np.asarray(stance_l, dtype=bool), "r": np.asarray(stance_r, dtype=bool)}
+    for s, f in st.items():
+        if f.shape != (T,):
+            raise ValueError(f"stance_{s} must have shape ({T},), got {f.shape}")
+    if rate_hz <= 0:
+        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    if pelvis is not None:
+        pelvis = PelvisMotion(*(np.asarray(x, dtype=float) for x in pelvis))
+        w = np.asarray(foot_rate, dtype=float) if foot_rate is not None else None
+        if any(x.shape != (T, 3) for x in pelvis) or w is None or w.shape != (T, 2):
+            raise ValueError(f"pelvis must hold three ({T}, 3) arrays and foot_rate be ({T}, 2), got "
+                             f"{[x.shape for x in pelvis]} and {None if w is None else w.shape}")
+        fa = np.zeros((T, 2)) if foot_accel is None else np.asarray(foot_accel, dtype=float)
+        if fa.shape != (T, 2):
+            raise ValueError(f"foot_accel must be ({T}, 2), got {fa.shape}")
+    smoothing = pelvis is not None and params.velocity is not None and params.smooth
+    if smoothing:
+        params = replace(params, velocity=params.velocity.for_smoothing())
+    tracker = RootTracker(skeleton, params=params, p_world_root0=p_world_root0)
+    history = tracker.history = [] if smoothing else None
+    rel = forward_kinematics(skeleton, q).sites  # contact points relative to the root
+    c_l, c_r = rel[:, tracker._cidx["l"]], rel[:, tracker._cidx["r"]]
+    dt = 1.0 / rate_hz
+    root = np.empty((T, 3))
+    for t in range(T):
+        imu = None if pelvis is None else (PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), w[t], fa[t])
+        root[t] = tracker.step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu)
+    if smoothing and T > 1:  # every sample after the first took its horizontal step from the filter
+        root[1:, :2] = root[0, :2] + np.cumsum(smooth(history), axis=0) * dt
+    return root
+
+
+class PinnedRoot:
+    """The rules of :func:`root_from_feet` one sample at a time, on the feet's contact points
+    relative to the root (no skeleton): what :class:`RootTracker` and the live root
+    (``fusion.skeleton.live_root``) step. ``p_world_root0``: the first sample's root (default: at the
+    origin, its lowest contact point on the floor). ``history``: None, or a list every step of the
+    velocity filter appends to (:func:`fusion.skeleton.root_velocity.smooth`; ``root_from_feet`` keeps one)."""
+
+    def __init__(self, params: RootParams = RootParams(), p_world_root0=None):
+        self.params = params
+        self._r0 = None if p_world_root0 is None else np.asarray(p_world_root0, dtype=float).reshape(3).copy()
+        self.history: list | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the track; the next step starts it again."""
+        self.t = 0  # samples seen
+        self.p_world_root: np.ndarray | None = None if self._r0 is None else self._r0.copy()
+        self.velocity = np.zeros(3)
+        self.anchor: str | None = None
+        self._z_off = 0.0  # decaying vertical offset that keeps the root continuous at switches
+        self._since = {"l": -1, "r": -1}  # sample at which the current stance began
+        self._pin: dict[str, tuple[int, np.ndarray] | None] = {"l": None, "r": None}
+        self._vel = RootVelocityState()
+        self._c_prev: dict[str, np.ndarray] | None = None  # the previous sample's contact points
+
+    def step(self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float, imu=None) -> np.ndarray:
+        """Root position (3,) m of one sample; ``c_*``: the contact points of :data:`FOOT_SITES`
+        relative to the root, (K, 3); ``st_*``: stance flags; ``dt`` > 0 in s; ``imu``: None or
+        ``(PelvisMotion of one sample, (rate_l, rate_r)[, (accel_l, accel_r)])`` for the velocity
+        filter (the feet nodes' angular rates, rad/s, and horizontal accelerations, m/s^2)."""
+        prm = self.params
+        c = {"l": c_l, "r": c_r}
+        st = {"l": st_l, "r": st_r}
+        t = self.t
+        if self.p_world_root is None:
+            lowest = min(c_l[:, 2].min(), c_r[:, 2].min())
+            self.p_world_root = np.array([0.0, 0.0, prm.floor_z - lowest])
+        r_prev = self.p_world_root
+        since, pin = self._since, self._pin
+        for s in ("l", "r"):
+            if st[s] and since[s] < 0:
+                since[s] = t
+                k = int(np.argmin(c[s][:, 2]))
+                pin[s] = (k, r_prev + c[s][k])  # where it touches down
+        # no foot flagged: with "lowest" the lower foot carries the figure (a missed detection)
+        keep = None
+        if prm.no_stance == "lowest" and not (st_l or st_r):
+            keep = min(("l", "r"), key=lambda s: c[s][:, 2].min())
+        for s in ("l", "r"):
+            if not st[s] and s != keep:
+                since[s] = -1
+                pin[s] = None
+        if keep is not None and since[keep] < 0:
+            since[keep] = t
+        standing = [s for s in ("l", "r") if since[s] >= 0]
+        switched = False
+        anchor = self.anchor
+        if anchor not in standing:
+            switched = True
+            anchor = min(standing, key=lambda s: since[s]) if standing else None
+            if anchor is not None:  # re-pin the new anchor: no jump, and no stop either
+                k = int(np.argmin(c[anchor][:, 2]))
+                pin[anchor] = (k, self._repin(anchor, k, c, r_prev, dt))
+        if anchor is None:
+            r = r_prev + self.velocity * dt
+        else:
+            k, p = pin[anchor]
+            k_low = int(np.argmin(c[anchor][:, 2]))
+            if k_low != k:  # roll over heel -> ball, the new point pinned where it is
+                p = p - c[anchor][k] + c[anchor][k_low]
+                k = k_low
+                pin[anchor] = (k, p)
+                switched = True
+            r = p - c[anchor][k]
+            if prm.pin_to_floor:
+                z_exact = prm.floor_z - c[anchor][k, 2]
+                if t == 0:
+                    self._z_off = 0.0
+                elif switched:
+                    self._z_off = r_prev[2] - z_exact
+                else:
+                    alpha = 1.0 - np.exp(-dt / prm.height_tau_s) if prm.height_tau_s > 0 else 1.0
+                    self._z_off *= 1.0 - alpha
+                r[2] = z_exact + self._z_off
+        if imu is not None and prm.velocity is not None and t > 0:
+            r = self._filtered(r, r_prev, c, anchor, dt, *imu)
+        self._c_prev = c
+        if t > 0:
+            self.velocity = (r - r_prev) / dt
+        self.anchor = anchor
+        self.p_world_root = r
+        self.t = t + 1
+        return r.copy()
+
+    def hold(self, p_world_root) -> None:
+        """Put the root at ``p_world_root`` (3,) m at rest: its velocity and the velocity
+        filter's start afresh (the live root, after a bad pose)."""
+        self.p_world_root = np.asarray(p_world_root, dtype=float).reshape(3).copy()
+        self.velocity = np.zeros(3)
+        self._vel = RootVelocityState()
+
+    def _repin(self, anchor: str, k: int, c: dict, r_prev: np.ndarray, dt: float) -> np.ndarray:
+        """Where to pin contact point ``k`` of a foot that becomes the anchor now (world, m). If it
+        stood at the previous sample too, where it was then (relative to the root ``r_prev``): its
+        motion since moves the root, as any pinned foot's. If it has just touched down, where the
+        root keeps its velocity for this one sample puts it. Pinning it where it is now against
+        ``r_prev`` would stop the figure for a sample at every switch (about 1 cm per step,
+        walking)."""
+        if self._c_prev is not None and 0 <= self._since[anchor] < self.t:
+            return r_prev + self._c_prev[anchor][k]
+        return r_prev + self.velocity * dt + c[anchor][k]
+
+    def _filtered(self, r_pin, r_prev, c, anchor, dt: float, pelvis: PelvisMotion, foot_rate,
+                  foot_accel=(0.0, 0.0)) -> np.ndarray:
+        """The root of this sample with its horizontal step from :mod:`fusion.skeleton.root_velocity`:
+        ``r_pin`` (what the pin rules gave) keeps its height, its horizontal position becomes
+        ``r_prev`` plus the filtered velocity times ``dt``, and the pins move along so that they
+        stay where the root put them. The pin's velocity is measured only when the anchor foot
+        also stood at the previous sample; ``c``: contact points relative to the root;
+        ``foot_rate``, ``foot_accel``: (left, right) rad/s and m/s^2."""
+        c_prev, pins = self._c_prev, self._pin
+
+        def pin_velocity(side: str, k: int) -> tuple[float, float]:  # floats: once per live pose
+            now, then = c[side][k], c_prev[side][k]
+            return (float(then[0] - now[0]) / dt, float(then[1] - now[1]) / dt)
+
+        v_pin, others = None, ()
+        if anchor is not None and c_prev is not None and 0 <= self._since[anchor] < self.t:
+            v_pin = pin_velocity(anchor, pins[anchor][0])  # the pinned point held still since then
+            other = "r" if anchor == "l" else "l"  # in case the anchor is not the foot that stands
+            j = 0 if other == "l" else 1
+            others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[j], foot_accel[j]),)
+        i = 0 if anchor == "l" else 1
+        rate, accel = (foot_rate[i], foot_accel[i]) if anchor is not None else (0.0, 0.0)
+        v = velocity_update(self.params.velocity, self._vel, dt, pelvis, v_pin, rate, others, self.history, accel)
+        r = np.array(r_pin, dtype=float)
+        r[:2] = r_prev[:2] + v * dt
+        shift = r[:2] - r_pin[:2]
+        for s, pin in pins.items():
+            if pin is not None:
+                p = pin[1].copy()
+                p[:2] += shift
+                pins[s] = (pin[0], p)
+        return r
+
+class RootTracker(PinnedRoot):
+    """Streaming :func:`root_from_feet`: one :meth:`update` per sample, same result (the
+    forward filter's: ``RootParams(smooth=False)``).
+
+    >>> tracker = RootTracker(skeleton)
+    >>> p_world_root = tracker.update(q_world_segment, stance_l, stance_r, dt)  # (S, 4) -> (3,)
+    """
+
+    def __init__(self, skeleton: Skeleton, *, params: RootParams = RootParams(), p_world_root0=None):
+        self.skeleton = skeleton
+        site_index = {n.name: k for k, n in enumerate(skeleton.sites)}
+        try:
+            self._cidx = {s: [site_index[n] for n in FOOT_SITES[s]] for s in ("l", "r")}
+        except KeyError as e:
+            raise ValueError(f"skeleton has no foot contact site {e.args[0]!r}") from None
+        super().__init__(params, p_world_root0)
+
+    def update(self, q_world_segment, stance_l: bool, stance_r: bool, dt: float,
+               pelvis: PelvisMotion | None = None, foot_rate=(0.0, 0.0), foot_accel=(0.0, 0.0)) -> np.ndarray:
+        """Root position (3,) m for one sample of ``q_world_segment (S, 4)``; ``dt`` in s;
+        ``pelvis``, ``foot_rate`` and ``foot_accel`` (left, right; rad/s, m/s^2): one sample of
+        :func:`root_from_feet`'s."""
+        q = np.asarray(q_world_segment, dtype=float)
+        if q.shape != (len(self.skeleton.segments), 4):
+            raise ValueError(f"q_world_segment must have shape ({len(self.skeleton.segments)}, 4), got {q.shape}")
+        if not dt > 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        rel = forward_kinematics(self.skeleton, q[None]).sites[0]
+        imu = None if pelvis is None else (pelvis, foot_rate, foot_accel)
+        return self.step(rel[self._cidx["l"]], rel[self._cidx["r"]], bool(stance_l), bool(stance_r), float(dt), imu)
