@@ -27,8 +27,10 @@ numba-cache: $(STAMP)
 demo: $(STAMP) numba-cache
 	$(VENV)/bin/imucap serve --demo
 
-## the whole test suite
+## the whole test suite: lint and format checks, then pytest
 test: $(STAMP) numba-cache
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 	$(PY) -m pytest -q
 
 ## the soak (docs/reliability.md section 5): 3 suits x 40 nodes x 100 Hz, 3 WebSocket clients,

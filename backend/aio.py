@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
-from typing import Callable
+from collections.abc import Callable
 
 __all__ = ["cancel_and_wait", "open_udp_endpoint"]
 

@@ -64,7 +64,9 @@ def accuracy_table(trials, cols) -> str:
     sep = "|---|---:|" + "---:|---:|" * len(cols)
     rows = [head, sep]
     for tr in trials:
-        cells = " | ".join(f"{tr['err'][c]['rmse_m']:.3f} | {tr['err'][c]['end_error_pct']:.2f}" for c in cols)
+        cells = " | ".join(
+            f"{tr['err'][c]['rmse_m']:.3f} | {tr['err'][c]['end_error_pct']:.2f}" for c in cols
+        )
         rows.append(f"| {tr['name']} | {tr['dist']:.1f} | {cells} |")
     mean = " | ".join(
         f"**{np.mean([tr['err'][c]['rmse_m'] for tr in trials]):.3f}** | "

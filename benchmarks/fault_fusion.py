@@ -20,12 +20,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from backend.testing.fault_relay import FaultParams  # noqa: E402
 from backend.ingest import IngestParams, TimingParams  # noqa: E402
 from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit  # noqa: E402
+from backend.testing.fault_relay import FaultParams  # noqa: E402
+from backend.testing.relay_harness import fuse_delivered, orientation_rmse_deg, run_through_relay  # noqa: E402
 from fusion.simulation.bvh import parse_bvh  # noqa: E402
 from fusion.simulation.motion_imu import MotionImuParams, suit_motion  # noqa: E402
-from backend.testing.relay_harness import fuse_delivered, orientation_rmse_deg, run_through_relay  # noqa: E402
 
 SETTINGS = [(0.0, 1.0), (0.1, 1.0), (0.1, 3.0), (0.3, 3.0)]
 
@@ -36,14 +36,25 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--speed", type=float, default=10.0, help="suit speed-up over real time")
     args = ap.parse_args()
-    motion = suit_motion(parse_bvh(DEMO_MOTION.read_text()), MotionImuParams(rate_hz=100, loop=True),
-                         rng=np.random.default_rng(2))
+    motion = suit_motion(
+        parse_bvh(DEMO_MOTION.read_text()),
+        MotionImuParams(rate_hz=100, loop=True),
+        rng=np.random.default_rng(2),
+    )
     timing = IngestParams(timing=TimingParams(jitter_buffer_s=0.05))
 
     def one(loss, burst, seed, nack):
-        suit = VirtualSuit(motion, SuitParams(rate_hz=100, loop=True, jitter_s=0.0, seed=3, record_truth=True))
-        run = run_through_relay(suit, FaultParams(loss=loss, burst=burst, spare_first=1, seed=seed),
-                                duration_s=args.seconds, speed=args.speed, ingest_params=timing, nack=nack)
+        suit = VirtualSuit(
+            motion, SuitParams(rate_hz=100, loop=True, jitter_s=0.0, seed=3, record_truth=True)
+        )
+        run = run_through_relay(
+            suit,
+            FaultParams(loss=loss, burst=burst, spare_first=1, seed=seed),
+            duration_s=args.seconds,
+            speed=args.speed,
+            ingest_params=timing,
+            nack=nack,
+        )
         per_node = run.per_node(suit.n_nodes)
         err = orientation_rmse_deg(fuse_delivered(per_node, suit.n_nodes, 100.0), per_node, suit)["total"]
         nodes = run.ingest.stats.nodes.values()
@@ -58,9 +69,11 @@ def main() -> None:
         for nack in (True, False):
             r = np.array([one(loss, burst, 4 + k, nack) for k in range(args.seeds)])
             err = r[:, 0]
-            print(f"| {100 * loss:.0f} % | {burst:g} | {'on' if nack else 'off'} | {100 * r[:, 1].mean():.1f} % "
-                  f"| {100 * r[:, 2].mean():.1f} % | {err.mean():.2f} ({err.min():.2f}-{err.max():.2f}) "
-                  f"| {err.mean() / base:.2f}x (worst {err.max() / base:.2f}x) |")
+            print(
+                f"| {100 * loss:.0f} % | {burst:g} | {'on' if nack else 'off'} | {100 * r[:, 1].mean():.1f} % "
+                f"| {100 * r[:, 2].mean():.1f} % | {err.mean():.2f} ({err.min():.2f}-{err.max():.2f}) "
+                f"| {err.mean() / base:.2f}x (worst {err.max() / base:.2f}x) |"
+            )
 
 
 if __name__ == "__main__":

@@ -27,14 +27,14 @@ from pathlib import Path
 import numpy as np
 import scipy.io
 
+from fusion.calibration.phases import periods, still_mask, walking_mask
+from fusion.calibration.procedure import calibrate_recording
+from fusion.evaluation.plausibility import check_ranges
 from fusion.math import quaternion as qt
 from fusion.skeleton.body_model import build_body
-from fusion.calibration.procedure import calibrate_recording
 from fusion.skeleton.joint_angles import joint_angles
 from fusion.skeleton.kinematics import forward_kinematics
-from fusion.calibration.phases import periods, still_mask, walking_mask
 from fusion.skeleton.node_map import default_node_map, segment_orientations
-from fusion.evaluation.plausibility import check_ranges
 from fusion.skeleton.root_motion import detect_support, root_from_feet
 from fusion.skeleton.root_velocity import foot_motion, pelvis_motion
 from fusion.skeleton.segments import BODY_SEGMENTS
@@ -71,7 +71,10 @@ def main(path: Path = DEFAULT, picture: Path = ROOT / "docs" / "img" / "fullbody
     walks = periods(walking_mask(gyr[:, feet], rate), int(4 * rate))
     npose = slice(*still[0])
     w0 = walks[0][0]
-    lower = [BODY_SEGMENTS.index(s) for s in ("pelvis", "thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")]
+    lower = [
+        BODY_SEGMENTS.index(s)
+        for s in ("pelvis", "thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")
+    ]
     before = [p for p in periods(still_mask(gyr[:, lower], rate), int(0.5 * rate)) if p[1] <= w0 + rate]
     start = before[-1][1] - int(0.5 * rate) if before else w0
     walk = slice(start, walks[0][1])
@@ -85,14 +88,30 @@ def main(path: Path = DEFAULT, picture: Path = ROOT / "docs" / "img" / "fullbody
     q_seg = segment_orientations(default_node_map(), sk, res.segment_orientations(q_ws))
     ang = joint_angles(sk, q_seg)
     g_c = gyr - res.gyro_bias
-    stance = detect_support(g_c[:, feet[0]], acc[:, feet[0]], g_c[:, feet[1]], acc[:, feet[1]], rate,
-                            acc_pelvis=acc[:, BODY_SEGMENTS.index("pelvis")])
-    ip = BODY_SEGMENTS.index("pelvis")  # the pelvis node's acceleration helps the pins (fusion.skeleton.root_velocity)
+    stance = detect_support(
+        g_c[:, feet[0]],
+        acc[:, feet[0]],
+        g_c[:, feet[1]],
+        acc[:, feet[1]],
+        rate,
+        acc_pelvis=acc[:, BODY_SEGMENTS.index("pelvis")],
+    )
+    ip = BODY_SEGMENTS.index(
+        "pelvis"
+    )  # the pelvis node's acceleration helps the pins (fusion.skeleton.root_velocity)
     q_world_sensor = qt.mul(res.q_world_ref, q_ws)
     pelvis = pelvis_motion(q_seg[:, sk.index("pelvis")], q_world_sensor[:, ip], g_c[:, ip], acc[:, ip])
     foot_rate, foot_accel = foot_motion(q_world_sensor[:, feet], g_c[:, feet], acc[:, feet])
-    root = root_from_feet(sk, q_seg, stance[0], stance[1], rate_hz=rate, pelvis=pelvis, foot_rate=foot_rate,
-                          foot_accel=foot_accel)
+    root = root_from_feet(
+        sk,
+        q_seg,
+        stance[0],
+        stance[1],
+        rate_hz=rate,
+        pelvis=pelvis,
+        foot_rate=foot_rate,
+        foot_accel=foot_accel,
+    )
     pose = forward_kinematics(sk, q_seg, root)
 
     report: dict = {"phases_s": {"npose": [npose.start / rate, npose.stop / rate],
@@ -182,7 +201,9 @@ def _picture(path: Path, t, sk, pose, ang, walks, rate) -> None:
     ax.set_xlabel("time (s)")
     ax.set_ylabel("deg")
     ax.legend(loc="upper left", fontsize=8)
-    ax.set_title("real 16-IMU recording (qmt full_body_example_data), calibrated automatically; grey: walking")
+    ax.set_title(
+        "real 16-IMU recording (qmt full_body_example_data), calibrated automatically; grey: walking"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -28,8 +28,8 @@ import zlib
 
 import numpy as np
 
-from backend.protocol import can_codec
 from backend.ingest import Ingest, UdpSource
+from backend.protocol import can_codec
 from backend.protocol.layout import DecodeError
 from backend.suit.virtual_suit import SuitParams, VirtualSuit
 
@@ -56,8 +56,16 @@ def hostile_datagram(rng: np.random.Generator, valid: list[bytes], n_gateways: i
 def hostile_frame(rng: np.random.Generator) -> tuple[int, bytes, dict]:
     arb = int(rng.integers(-5, 0x900)) if rng.random() < 0.9 else int(rng.integers(0, 1 << 29))
     data = rng.bytes(int(rng.choice([0, 1, 5, 7, 8, 8, 8, 12, 24, 24, 32, 64])))
-    return arb, data, {"is_fd": bool(rng.random() < 0.3), "is_extended_id": bool(rng.random() < 0.05),
-                       "is_remote_frame": bool(rng.random() < 0.05), "is_error_frame": bool(rng.random() < 0.02)}
+    return (
+        arb,
+        data,
+        {
+            "is_fd": bool(rng.random() < 0.3),
+            "is_extended_id": bool(rng.random() < 0.05),
+            "is_remote_frame": bool(rng.random() < 0.05),
+            "is_error_frame": bool(rng.random() < 0.02),
+        },
+    )
 
 
 def valid_traffic(n_ticks: int, seed: int):
@@ -108,8 +116,12 @@ def main(argv=None) -> int:
     ap.add_argument("--can-share", type=float, default=0.3, help="fraction of them that are CAN frames")
     ap.add_argument("--every", type=int, default=50, help="one valid datagram + CAN sample per this many")
     ap.add_argument("--udp", action="store_true", help="send the datagrams over loopback UDP")
-    ap.add_argument("--gateways", type=int, default=16,
-                    help="distinct gateway ids of the well-formed hostile datagrams (default 16; up to 65534)")
+    ap.add_argument(
+        "--gateways",
+        type=int,
+        default=16,
+        help="distinct gateway ids of the well-formed hostile datagrams (default 16; up to 65534)",
+    )
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
 
@@ -128,8 +140,13 @@ def main(argv=None) -> int:
         if rng.random() < args.can_share:
             arb, data, flags = hostile_frame(rng)
             try:  # frames that break the protocol go on the suit's bus, the others on a second bus:
-                can_codec.decode_frame(arb, data, is_extended_id=flags["is_extended_id"],
-                                       is_remote_frame=flags["is_remote_frame"], is_error_frame=flags["is_error_frame"])
+                can_codec.decode_frame(
+                    arb,
+                    data,
+                    is_extended_id=flags["is_extended_id"],
+                    is_remote_frame=flags["is_remote_frame"],
+                    is_error_frame=flags["is_error_frame"],
+                )
                 bus = 257  # a well-formed frame would be a legitimate sample on the suit's bus
             except DecodeError:
                 bus = 256
@@ -140,7 +157,7 @@ def main(argv=None) -> int:
             if vi < len(udp_valid):
                 plan.append(("u", udp_valid[vi]))
                 vi += 1
-            for f in can_valid[ci: ci + can_per_slot]:
+            for f in can_valid[ci : ci + can_per_slot]:
                 plan.append(("c", (f.arbitration_id, f.data, {"is_fd": f.is_fd}, 256)))
             ci = min(len(can_valid), ci + can_per_slot)
     print(f"  {time.perf_counter() - t0:.1f} s", flush=True)
@@ -168,8 +185,11 @@ def main(argv=None) -> int:
 
     st = ingest.stats
     n_packets = len(plan)
-    print(f"\n{n_packets} packets ({args.count} hostile, {vi} valid datagrams, {ci} valid CAN frames) "
-          f"in {dt:.1f} s: {n_packets / dt:,.0f} packets/s" + (f" (UDP part over loopback: {t_udp:.1f} s)" if t_udp else ""))
+    print(
+        f"\n{n_packets} packets ({args.count} hostile, {vi} valid datagrams, {ci} valid CAN frames) "
+        f"in {dt:.1f} s: {n_packets / dt:,.0f} packets/s"
+        + (f" (UDP part over loopback: {t_udp:.1f} s)" if t_udp else "")
+    )
     print(f"exceptions escaped: {escaped}   listener errors: {st.listener_errors}")
     print(f"packets counted by ingest: {st.packets}   bad: {st.bad_total}")
     print("bad packets by reason:")
@@ -177,7 +197,9 @@ def main(argv=None) -> int:
         print(f"  {reason:<14} {n:>9}")
     print(f"incomplete classic CAN samples: {st.incomplete}   gateway restarts: {st.gateway_restarts}")
     gateways = len(ingest._gateways)
-    print(f"gateways created: {gateways} (the suit's 1 and CAN bus 256; the rest by well-formed hostile datagrams)")
+    print(
+        f"gateways created: {gateways} (the suit's 1 and CAN bus 256; the rest by well-formed hostile datagrams)"
+    )
     print(f"max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3:.0f} MB")
     ok = escaped == 0
     got = {k: s.received for k, s in st.nodes.items() if k in expected}

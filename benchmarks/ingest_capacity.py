@@ -47,7 +47,9 @@ def _sender(port: int, suits: int, nodes: int, rate: int, seconds: float, shared
             s["acc"] = rng.integers(-4000, 4000, (nodes, 3))
             row.append(encode_samples(g + 1, k + 1, k * 1_000_000 // rate, s))
         grams.append(row)
-    hellos = [encode_hello(g + 1, 0, 0, [NodeConfig(n, None, rate) for n in range(nodes)]) for g in range(suits)]
+    hellos = [
+        encode_hello(g + 1, 0, 0, [NodeConfig(n, None, rate) for n in range(nodes)]) for g in range(suits)
+    ]
     ready.set()
     while shared_start.value == 0.0:
         time.sleep(0.005)
@@ -88,9 +90,15 @@ async def _receive(suits, nodes, rate, seconds):
     await src.stop()
     sent = suits * nodes * int(seconds * rate)
     return {
-        "suits": suits, "nodes": nodes, "rate": rate, "sent": sent, "delivered": delivered[0],
-        "lost": sent - delivered[0], "bad": ingest.stats.bad_total,
-        "samples_per_s": sent / seconds, "cpu_pct": 100 * (c1 - c0) / (w1 - w0),
+        "suits": suits,
+        "nodes": nodes,
+        "rate": rate,
+        "sent": sent,
+        "delivered": delivered[0],
+        "lost": sent - delivered[0],
+        "bad": ingest.stats.bad_total,
+        "samples_per_s": sent / seconds,
+        "cpu_pct": 100 * (c1 - c0) / (w1 - w0),
     }
 
 
@@ -111,11 +119,15 @@ def main() -> None:
         loop_name = "asyncio"
         runner = asyncio.run
     print(f"ingest capacity, loopback, {loop_name}, {a.seconds:.0f} s per scenario, {os.cpu_count()} cores")
-    print(f"{'suits':>5} {'nodes':>5} {'Hz':>5} {'samples/s':>10} {'sent':>9} {'delivered':>9} {'lost':>6} {'bad':>4} {'CPU %':>6} {'CPU %/suit':>10}")
+    print(
+        f"{'suits':>5} {'nodes':>5} {'Hz':>5} {'samples/s':>10} {'sent':>9} {'delivered':>9} {'lost':>6} {'bad':>4} {'CPU %':>6} {'CPU %/suit':>10}"
+    )
     for suits, nodes, rate in scenarios:
         r = runner(_receive(suits, nodes, rate, a.seconds))
-        print(f"{suits:>5} {nodes:>5} {rate:>5} {r['samples_per_s']:>10.0f} {r['sent']:>9} {r['delivered']:>9} "
-              f"{r['lost']:>6} {r['bad']:>4} {r['cpu_pct']:>6.1f} {r['cpu_pct'] / suits:>10.1f}")
+        print(
+            f"{suits:>5} {nodes:>5} {rate:>5} {r['samples_per_s']:>10.0f} {r['sent']:>9} {r['delivered']:>9} "
+            f"{r['lost']:>6} {r['bad']:>4} {r['cpu_pct']:>6.1f} {r['cpu_pct'] / suits:>10.1f}"
+        )
 
 
 if __name__ == "__main__":

@@ -37,10 +37,14 @@ def main() -> int:
     t_start = time.monotonic()
     base = 1e9  # receive clock, s
     totals = [0, 0, 0, 0, 0]
-    print(f"{args.suits} suits x {args.nodes} nodes x 100 Hz for {args.seconds:g} s, jitter {args.jitter_ms:g} ms "
-          "(mean, exponential), arrival = send time")
-    print(f"{'suit':>4} {'datagrams':>10} {'samples lost':>13} {'of them late':>13} {'datagrams lost':>15} "
-          f"{'reordered':>10}")
+    print(
+        f"{args.suits} suits x {args.nodes} nodes x 100 Hz for {args.seconds:g} s, jitter {args.jitter_ms:g} ms "
+        "(mean, exponential), arrival = send time"
+    )
+    print(
+        f"{'suit':>4} {'datagrams':>10} {'samples lost':>13} {'of them late':>13} {'datagrams lost':>15} "
+        f"{'reordered':>10}"
+    )
     for g in range(1, args.suits + 1):
         ing = Ingest()
         sent = 0
@@ -51,12 +55,19 @@ def main() -> int:
             sent += 1
         ing.flush(base + args.seconds + 1.0, force=True)
         snap = ing.stats.snapshot()
-        row = [sent, snap["lost"], sum(n["late"] for n in snap["nodes"]), snap["datagrams_lost"],
-               snap["datagrams_reordered"]]
+        row = [
+            sent,
+            snap["lost"],
+            sum(n["late"] for n in snap["nodes"]),
+            snap["datagrams_lost"],
+            snap["datagrams_reordered"],
+        ]
         totals = [a + b for a, b in zip(totals, row)]
         print(f"{g:>4} {row[0]:>10,} {row[1]:>13,} {row[2]:>13,} {row[3]:>15,} {row[4]:>10,}")
-    print(f"{'all':>4} {totals[0]:>10,} {totals[1]:>13,} {totals[2]:>13,} {totals[3]:>15,} {totals[4]:>10,}"
-          f"   ({time.monotonic() - t_start:.0f} s)")
+    print(
+        f"{'all':>4} {totals[0]:>10,} {totals[1]:>13,} {totals[2]:>13,} {totals[3]:>15,} {totals[4]:>10,}"
+        f"   ({time.monotonic() - t_start:.0f} s)"
+    )
     return 0
 
 

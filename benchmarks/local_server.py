@@ -41,8 +41,12 @@ class LocalServer:
             return json.loads(r.read())
 
     def post(self, path: str, body=None):
-        req = urllib.request.Request(self.base + path, data=json.dumps(body or {}).encode(), method="POST",
-                                     headers={"Content-Type": "application/json", **self._headers()})
+        req = urllib.request.Request(
+            self.base + path,
+            data=json.dumps(body or {}).encode(),
+            method="POST",
+            headers={"Content-Type": "application/json", **self._headers()},
+        )
         with urllib.request.urlopen(req, timeout=60) as r:
             return json.loads(r.read())
 
@@ -52,8 +56,25 @@ def start_server(extra_args: list[str], prefix: str, token: str | None = None) -
     the access ``token``; not waited for."""
     tmp = Path(tempfile.mkdtemp(prefix=prefix))
     port, udp = free_port(), free_port(socket.SOCK_DGRAM)
-    proc = subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--port", str(port),
-                             "--udp-port", str(udp), "--sessions", str(tmp / "sessions"), "--log-level", "warning",
-                             *([f"--token={token}"] if token else []), *extra_args],
-                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "backend.cli",
+            "serve",
+            "--port",
+            str(port),
+            "--udp-port",
+            str(udp),
+            "--sessions",
+            str(tmp / "sessions"),
+            "--log-level",
+            "warning",
+            *([f"--token={token}"] if token else []),
+            *extra_args,
+        ],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        stdout=subprocess.DEVNULL,
+    )
     return LocalServer(proc, f"http://127.0.0.1:{port}", udp, tmp, token)

@@ -21,8 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from broad import load_all  # noqa: E402
 
-from fusion.math import quaternion as quat  # noqa: E402
 from fusion.evaluation.orientation_metrics import orientation_errors  # noqa: E402
+from fusion.math import quaternion as quat  # noqa: E402
 from fusion.orientation import METHODS, estimate_orientation  # noqa: E402
 
 NWU_TO_ENU = quat.from_heading(np.pi / 2)  # world x north -> y north
@@ -77,7 +77,10 @@ def main() -> None:
     ap.add_argument("--markdown", type=Path, help="also write the tables to this file")
     args = ap.parse_args()
     trials = load_all()
-    runners = {m: (lambda tr, m=m: estimate_orientation(tr.gyr, tr.acc, tr.mag, rate_hz=tr.rate_hz, method=m)) for m in METHODS}
+    runners = {
+        m: (lambda tr, m=m: estimate_orientation(tr.gyr, tr.acc, tr.mag, rate_hz=tr.rate_hz, method=m))
+        for m in METHODS
+    }
     runners["VQF 9D"] = peer_vqf
     runners["x-io Fusion"] = peer_xio
     if not args.no_ahrs:
@@ -90,20 +93,37 @@ def main() -> None:
             q = run(tr)
             e = orientation_errors(q, tr.q_ref, tr.movement)
             results[name].append((e.total, e.heading, e.inclination))
-            print(f"{tr.name:40s} {name:16s} {e.total:7.2f} {e.heading:7.2f} {e.inclination:6.2f}  ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+            print(
+                f"{tr.name:40s} {name:16s} {e.total:7.2f} {e.heading:7.2f} {e.inclination:6.2f}  ({time.perf_counter() - t0:.1f} s)",
+                file=sys.stderr,
+            )
     lines = ["### Total RMSE per trial (deg)", ""]
     names = list(runners)
     lines.append("| trial | " + " | ".join(names) + " |")
     lines.append("|---" * (len(names) + 1) + "|")
     for i, tr in enumerate(trials):
         lines.append(f"| {tr.name} | " + " | ".join(f"{results[n][i][0]:.2f}" for n in names) + " |")
-    lines.append("| **mean** | " + " | ".join(f"**{np.mean([r[0] for r in results[n]]):.2f}**" for n in names) + " |")
-    lines += ["", "### Mean over the trials (deg)", "", "| method | total | heading | inclination |", "|---|---|---|---|"]
+    lines.append(
+        "| **mean** | " + " | ".join(f"**{np.mean([r[0] for r in results[n]]):.2f}**" for n in names) + " |"
+    )
+    lines += [
+        "",
+        "### Mean over the trials (deg)",
+        "",
+        "| method | total | heading | inclination |",
+        "|---|---|---|---|",
+    ]
     for n in names:
         r = np.array(results[n])
         lines.append(f"| {n} | {r[:, 0].mean():.2f} | {r[:, 1].mean():.2f} | {r[:, 2].mean():.2f} |")
     for k, label in ((1, "Heading"), (2, "Inclination")):
-        lines += ["", f"### {label} RMSE per trial (deg)", "", "| trial | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+        lines += [
+            "",
+            f"### {label} RMSE per trial (deg)",
+            "",
+            "| trial | " + " | ".join(names) + " |",
+            "|---" * (len(names) + 1) + "|",
+        ]
         for i, tr in enumerate(trials):
             lines.append(f"| {tr.name} | " + " | ".join(f"{results[n][i][k]:.2f}" for n in names) + " |")
     text = "\n".join(lines)

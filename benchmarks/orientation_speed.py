@@ -10,6 +10,7 @@ Best of ``--repeat`` runs; the first (compiling) call is not timed.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 from pathlib import Path
@@ -49,10 +50,11 @@ def main() -> None:
         acc = np.ascontiguousarray(tr.acc[:, None] + off)
         mag = np.ascontiguousarray(tr.mag[:, None] + off)
         for method in METHODS:
-            t = best_of(lambda: estimate_orientation(gyr, acc, mag, rate_hz=tr.rate_hz, method=method), args.repeat)
+            run = functools.partial(estimate_orientation, gyr, acc, mag, rate_hz=tr.rate_hz, method=method)
+            t = best_of(run, args.repeat)
             rows.append((method, n, t / (T * n) * 1e6))
 
-        def run_vqf():
+        def run_vqf(n=n, gyr=gyr, acc=acc, mag=mag):
             for k in range(n):
                 VQF(1.0 / tr.rate_hz).updateBatch(gyr[:, k].copy(), acc[:, k].copy(), mag[:, k].copy())
 

@@ -89,19 +89,29 @@ def main() -> int:
     replay_into(ing, tmp / "sessions" / sid / "raw.imucraw")
     comp = [len(c) / (max(c) - min(c) + 1) for c in got.values()]
     lat = health["pipeline"]["latency"]
-    w = np.asarray(ws_lat[len(ws_lat) // 10:]) * 1e3
+    w = np.asarray(ws_lat[len(ws_lat) // 10 :]) * 1e3
     print(f"3D view: {'off' if args.no_view else health['view']}")
     print(f"recording: {meta['duration_s']:.2f} s, {meta['packets']} packets, {len(got)} nodes")
-    print(f"recording completeness: min {100 * min(comp):.3f} %, mean {100 * np.mean(comp):.3f} % "
-          f"(distinct counters / counter span per node)")
-    print(f"pose latency, arrival -> published (last {min(lat['count'], 2000)} poses): median {lat['median_ms']:.2f} ms, "
-          f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms")
-    print(f"pose processing per datagram (15 nodes): median {health['pipeline']['process']['median_ms']:.2f} ms, "
-          f"p99 {health['pipeline']['process']['p99_ms']:.2f} ms")
-    print(f"pose latency, arrival -> WebSocket client ({len(w)} poses at <= 240 Hz): median {np.median(w):.2f} ms, "
-          f"p99 {np.percentile(w, 99):.2f} ms")
-    print(f"ingest: {health['ingest']['samples']} samples, lost {health['ingest']['lost']}, "
-          f"bad packets {health['ingest']['bad_packets']}")
+    print(
+        f"recording completeness: min {100 * min(comp):.3f} %, mean {100 * np.mean(comp):.3f} % "
+        f"(distinct counters / counter span per node)"
+    )
+    print(
+        f"pose latency, arrival -> published (last {min(lat['count'], 2000)} poses): median {lat['median_ms']:.2f} ms, "
+        f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms"
+    )
+    print(
+        f"pose processing per datagram (15 nodes): median {health['pipeline']['process']['median_ms']:.2f} ms, "
+        f"p99 {health['pipeline']['process']['p99_ms']:.2f} ms"
+    )
+    print(
+        f"pose latency, arrival -> WebSocket client ({len(w)} poses at <= 240 Hz): median {np.median(w):.2f} ms, "
+        f"p99 {np.percentile(w, 99):.2f} ms"
+    )
+    print(
+        f"ingest: {health['ingest']['samples']} samples, lost {health['ingest']['lost']}, "
+        f"bad packets {health['ingest']['bad_packets']}"
+    )
     return 0
 
 

@@ -28,8 +28,13 @@ from fusion.skeleton.root_motion import RootParams, root_from_feet  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
 DEFAULT_MOTION = SHARED if SHARED.is_file() else DEMO_MOTION
-VARIANTS = (("imucap", "smoothed"), ("imucap", "filter"), ("imucap", "pin"), ("paper", "smoothed"),
-            ("cf", "smoothed"))
+VARIANTS = (
+    ("imucap", "smoothed"),
+    ("imucap", "filter"),
+    ("imucap", "pin"),
+    ("paper", "smoothed"),
+    ("cf", "smoothed"),
+)
 #: ``evaluate``'s root rules: smoothed (the default), the forward filter (live), the pin alone
 ROOT_RULES = {"smoothed": RootParams(), "filter": RootParams(smooth=False), "pin": RootParams(velocity=None)}
 
@@ -41,6 +46,7 @@ def use_root_rule(rule: str) -> None:
     def root(*a, **k):
         k["params"] = params
         return root_from_feet(*a, **k)
+
     evaluation.root_from_feet = root
 
 
@@ -67,29 +73,47 @@ def main() -> None:
             dt = time.perf_counter() - t0
             rm = res.joint_rmse_deg
             flex = max(rm[j][0] for j in ("knee_l", "knee_r", "elbow_l", "elbow_r"))
-            other = max(max(v) if j not in ("knee_l", "knee_r", "elbow_l", "elbow_r") else max(v[1:], default=0.0)
-                        for j, v in rm.items())
-            figs.append((flex, other, res.root_drift_m, res.foot_sliding_cm["max"], res.foot_sliding_cm["median"], dt))
-            print(method, rule, seed, f"drift {res.root_drift_m:.3f} m, sliding {res.foot_sliding_cm['max']:.2f} cm, "
-                  f"knee/elbow flexion {flex:.2f} deg, other {other:.2f} deg, {dt:.1f} s", flush=True)
+            other = max(
+                max(v) if j not in ("knee_l", "knee_r", "elbow_l", "elbow_r") else max(v[1:], default=0.0)
+                for j, v in rm.items()
+            )
+            figs.append(
+                (flex, other, res.root_drift_m, res.foot_sliding_cm["max"], res.foot_sliding_cm["median"], dt)
+            )
+            print(
+                method,
+                rule,
+                seed,
+                f"drift {res.root_drift_m:.3f} m, sliding {res.foot_sliding_cm['max']:.2f} cm, "
+                f"knee/elbow flexion {flex:.2f} deg, other {other:.2f} deg, {dt:.1f} s",
+                flush=True,
+            )
         rows.append((method, rule, np.array(figs)))
     evaluation.root_from_feet = root_from_feet
 
     def rng(a, fmt="{:.3f}"):
         return f"{fmt.format(a.min())}-{fmt.format(a.max())}"
 
-    lines = [f"# imucap evaluate: {args.motion.name}, seeds {', '.join(map(str, args.seeds))}", "",
-             "| orientation | root | knee/elbow flexion RMSE, worst (deg) | other joints, worst (deg) | "
-             "root drift (m) | sliding max (cm) | sliding median (cm) | s per run |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# imucap evaluate: {args.motion.name}, seeds {', '.join(map(str, args.seeds))}",
+        "",
+        "| orientation | root | knee/elbow flexion RMSE, worst (deg) | other joints, worst (deg) | "
+        "root drift (m) | sliding max (cm) | sliding median (cm) | s per run |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for method, rule, f in rows:
-        lines.append(f"| {method} | {rule} | {rng(f[:, 0], '{:.2f}')} | {rng(f[:, 1], '{:.2f}')} | "
-                     f"{rng(f[:, 2])} (mean {f[:, 2].mean():.3f}) | {rng(f[:, 3], '{:.2f}')} | "
-                     f"{rng(f[:, 4], '{:.2f}')} | {f[:, 5].mean():.1f} |")
-    lines += ["", "Targets: flexion <= 3 deg, other joints <= 5 deg, drift <= 0.10 m, sliding <= 2 cm. "
-              "'smoothed': `fusion.skeleton.root_velocity` with the pelvis node, smoothed over the "
-              "recording (the default); 'filter': its forward pass alone (`RootParams(smooth=False)`, the live "
-              "root); 'pin': `RootParams(velocity=None)`."]
+        lines.append(
+            f"| {method} | {rule} | {rng(f[:, 0], '{:.2f}')} | {rng(f[:, 1], '{:.2f}')} | "
+            f"{rng(f[:, 2])} (mean {f[:, 2].mean():.3f}) | {rng(f[:, 3], '{:.2f}')} | "
+            f"{rng(f[:, 4], '{:.2f}')} | {f[:, 5].mean():.1f} |"
+        )
+    lines += [
+        "",
+        "Targets: flexion <= 3 deg, other joints <= 5 deg, drift <= 0.10 m, sliding <= 2 cm. "
+        "'smoothed': `fusion.skeleton.root_velocity` with the pelvis node, smoothed over the "
+        "recording (the default); 'filter': its forward pass alone (`RootParams(smooth=False)`, the live "
+        "root); 'pin': `RootParams(velocity=None)`.",
+    ]
     write_report("skeleton_evaluate", lines)
 
 

@@ -74,8 +74,14 @@ def build_suit(gateway_id: int, n_nodes: int, jitter_s: float = 0.0):
     its gateway id, with ``jitter_s`` mean simulated WiFi delay per datagram (0: sent in order)."""
     from backend.suit.virtual_suit import SuitParams, VirtualSuit
 
-    params = SuitParams(rate_hz=RATE_HZ, hands=n_nodes > 15, loop=True, gateway_id=gateway_id, seed=gateway_id,
-                        jitter_s=jitter_s)
+    params = SuitParams(
+        rate_hz=RATE_HZ,
+        hands=n_nodes > 15,
+        loop=True,
+        gateway_id=gateway_id,
+        seed=gateway_id,
+        jitter_s=jitter_s,
+    )
     return VirtualSuit.from_bvh(params=params, segments=suit_segments(n_nodes))
 
 
@@ -190,17 +196,27 @@ class Sampler:
             busy, steal, total = machine_cpu()
             now = time.monotonic()
             dt, dtot = now - prev[5], max(1e-9, total - prev[4])
-            row = {"t": round(now - self.t0, 2), "server_cpu": (srv_cpu - prev[0]) / dt,
-                   "view_cpu": (view_cpu - prev[6]) / dt, "soak_cpu": (own - prev[1]) / dt,
-                   "machine_busy": (busy - prev[2]) / dtot, "machine_steal": (steal - prev[3]) / dtot, "rss_mb": rss}
+            row = {
+                "t": round(now - self.t0, 2),
+                "server_cpu": (srv_cpu - prev[0]) / dt,
+                "view_cpu": (view_cpu - prev[6]) / dt,
+                "soak_cpu": (own - prev[1]) / dt,
+                "machine_busy": (busy - prev[2]) / dtot,
+                "machine_steal": (steal - prev[3]) / dtot,
+                "rss_mb": rss,
+            }
             prev = (srv_cpu, own, busy, steal, total, now, view_cpu)
             if now >= next_poll:
                 next_poll += POLL_S
                 try:
                     pipe = self.srv.get("/api/health")["pipeline"]
                     lat = pipe["latency"]
-                    row.update(window_p99_ms=lat["p99_ms"], window_max_ms=lat["max_ms"], poses=lat["count"],
-                               window_process_p99_ms=pipe["process"]["p99_ms"])
+                    row.update(
+                        window_p99_ms=lat["p99_ms"],
+                        window_max_ms=lat["max_ms"],
+                        poses=lat["count"],
+                        window_process_p99_ms=pipe["process"]["p99_ms"],
+                    )
                 except OSError as exc:
                     row["health_error"] = repr(exc)
             self.rows.append(row)
@@ -232,29 +248,61 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=600.0, help="length of the recording, s (default 600)")
     ap.add_argument("--suits", type=int, default=3)
-    ap.add_argument("--nodes", type=int, default=None,
-                    help=f"nodes per suit, 1..{MAX_NODES} (default 40: body, left hand, 10 right-hand phalanges)")
+    ap.add_argument(
+        "--nodes",
+        type=int,
+        default=None,
+        help=f"nodes per suit, 1..{MAX_NODES} (default 40: body, left hand, 10 right-hand phalanges)",
+    )
     ap.add_argument("--no-hands", action="store_true", help="15 body nodes per suit (same as --nodes 15)")
-    ap.add_argument("--jitter-ms", type=float, default=0.0,
-                    help="the suits' simulated WiFi delay per datagram, mean ms (exponential; default 0: loopback, "
-                         "in order; 2 is the virtual suit's own default, whose tail passes the server's 10-ms "
-                         "jitter buffer about once in 60,000 datagrams: those count as lost, late)")
+    ap.add_argument(
+        "--jitter-ms",
+        type=float,
+        default=0.0,
+        help="the suits' simulated WiFi delay per datagram, mean ms (exponential; default 0: loopback, "
+        "in order; 2 is the virtual suit's own default, whose tail passes the server's 10-ms "
+        "jitter buffer about once in 60,000 datagrams: those count as lost, late)",
+    )
     ap.add_argument("--clients", type=int, default=3, help="WebSocket clients on /api/live (default 3)")
-    ap.add_argument("--view", action=argparse.BooleanOptionalAction, default=True,
-                    help="run the server's 3D view (default on; --no-view: without it and its clients)")
-    ap.add_argument("--view-in-process", action="store_true",
-                    help="the server draws the 3D view in its own process (as before the view's child process), for comparison")
+    ap.add_argument(
+        "--view",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="run the server's 3D view (default on; --no-view: without it and its clients)",
+    )
+    ap.add_argument(
+        "--view-in-process",
+        action="store_true",
+        help="the server draws the 3D view in its own process (as before the view's child process), for comparison",
+    )
     ap.add_argument("--view-clients", type=int, default=1, help="3D-view clients on /view/body (default 1)")
-    ap.add_argument("--token", nargs="?", const="random", default=None,
-                    help="run the server with an access token (given, or a random one): every client logs in")
-    ap.add_argument("--max-p99-ms", type=float, default=None,
-                    help="limit of the p99 pose latency, arrival -> published, over the whole run, ms")
-    ap.add_argument("--max-growth", type=float, default=None, help="limit of the server's RSS growth, fraction")
-    ap.add_argument("--max-loss", type=float, default=None,
-                    help="limit of the samples lost, fraction: at ingest (counter gaps), in the recording "
-                         "(per node) and of the datagrams sent (0: none; then any bad packet or send error fails too)")
+    ap.add_argument(
+        "--token",
+        nargs="?",
+        const="random",
+        default=None,
+        help="run the server with an access token (given, or a random one): every client logs in",
+    )
+    ap.add_argument(
+        "--max-p99-ms",
+        type=float,
+        default=None,
+        help="limit of the p99 pose latency, arrival -> published, over the whole run, ms",
+    )
+    ap.add_argument(
+        "--max-growth", type=float, default=None, help="limit of the server's RSS growth, fraction"
+    )
+    ap.add_argument(
+        "--max-loss",
+        type=float,
+        default=None,
+        help="limit of the samples lost, fraction: at ingest (counter gaps), in the recording "
+        "(per node) and of the datagrams sent (0: none; then any bad packet or send error fails too)",
+    )
     ap.add_argument("--json", type=Path, default=None, help="also write the figures (and the 1-s trace) here")
-    ap.add_argument("--keep", action="store_true", help="keep the server's temporary folder (sessions, recording)")
+    ap.add_argument(
+        "--keep", action="store_true", help="keep the server's temporary folder (sessions, recording)"
+    )
     args = ap.parse_args(argv)
     if args.no_hands and args.nodes not in (None, 15):
         ap.error("--no-hands means 15 nodes per suit; do not combine it with --nodes")
@@ -287,11 +335,18 @@ def wait_ready(srv: LocalServer, timeout_s: float = 90.0) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    srv = start_server((["--view-in-process"] if args.view_in_process else []) if args.view else ["--no-view"], prefix="imucap-soak-", token=args.token)
+    srv = start_server(
+        (["--view-in-process"] if args.view_in_process else []) if args.view else ["--no-view"],
+        prefix="imucap-soak-",
+        token=args.token,
+    )
     port = int(srv.base.rsplit(":", 1)[1])
     problems: list[str] = []  # the run did not work as a soak (reported whatever the limits)
     runners, views = [], []
-    live = [LiveClient(f"ws://127.0.0.1:{port}/api/live?rate=60&source=live", args.token) for _ in range(args.clients)]
+    live = [
+        LiveClient(f"ws://127.0.0.1:{port}/api/live?rate=60&source=live", args.token)
+        for _ in range(args.clients)
+    ]
     stop = threading.Event()
     sampler = None
     try:
@@ -391,35 +446,83 @@ def main(argv=None) -> int:
     worst = max(polled, key=lambda r: r["window_p99_ms"], default=None)
     dtot = max(1e-9, m1[2] - m0[2])
     fig = {
-        "config": {"seconds": args.seconds, "suits": args.suits, "nodes": args.nodes, "jitter_ms": args.jitter_ms,
-                   "clients": args.clients,
-                   "view": args.view, "view_in_process": args.view_in_process, "view_clients": args.view_clients, "token": args.token is not None,
-                   "cores": os.cpu_count()},
-        "wall_s": wall, "recording_s": meta.get("duration_s"),
-        "ingest": {"samples": ing["samples"], "lost": ing["lost"], "late": late, "loss": loss,
-                   "bad_packets": ing["bad_packets"],
-                   "datagrams_lost": ing.get("datagrams_lost"), "datagrams_reordered": ing.get("datagrams_reordered"),
-                   "packets_received": ing["packets"], "packets_sent": sent, "send_errors": send_errors,
-                   "kernel_udp_drops": udp1 - udp0, "listener_errors": ing.get("listener_errors")},
-        "latency_ms": {"run_median": run_lat.get("median_ms"), "run_p99": run_lat.get("p99_ms"),
-                       "run_max": run_lat.get("max_ms"), "last2000_median": lat["median_ms"],
-                       "last2000_p99": lat["p99_ms"], "poses": lat["count"],
-                       "worst_window_p99": worst and worst["window_p99_ms"], "worst_window_t": worst and worst["t"],
-                       "process_p99": health["pipeline"].get("process", {}).get("p99_ms"),
-                       "ws_median": pct(w, 50), "ws_p99": pct(w, 99), "ws_poses": int(len(w)),
-                       "ws_poses_per_s": [len(c.latency_s) / wall for c in live]},
-        "cpu": {"server": (cpu1 - cpu0) / wall, "view_process": (vcpu1 - vcpu0) / wall, "soak": (own1 - own0) / wall,
-                "machine_busy": (m1[0] - m0[0]) / dtot, "machine_steal": (m1[1] - m0[1]) / dtot,
-                "worst_machine_busy_1s": max((r["machine_busy"] for r in sampler.rows), default=float("nan")),
-                "others": max(0.0, (m1[0] - m0[0]) / wall - ((cpu1 - cpu0) + (vcpu1 - vcpu0) + (own1 - own0)) / wall)},
+        "config": {
+            "seconds": args.seconds,
+            "suits": args.suits,
+            "nodes": args.nodes,
+            "jitter_ms": args.jitter_ms,
+            "clients": args.clients,
+            "view": args.view,
+            "view_in_process": args.view_in_process,
+            "view_clients": args.view_clients,
+            "token": args.token is not None,
+            "cores": os.cpu_count(),
+        },
+        "wall_s": wall,
+        "recording_s": meta.get("duration_s"),
+        "ingest": {
+            "samples": ing["samples"],
+            "lost": ing["lost"],
+            "late": late,
+            "loss": loss,
+            "bad_packets": ing["bad_packets"],
+            "datagrams_lost": ing.get("datagrams_lost"),
+            "datagrams_reordered": ing.get("datagrams_reordered"),
+            "packets_received": ing["packets"],
+            "packets_sent": sent,
+            "send_errors": send_errors,
+            "kernel_udp_drops": udp1 - udp0,
+            "listener_errors": ing.get("listener_errors"),
+        },
+        "latency_ms": {
+            "run_median": run_lat.get("median_ms"),
+            "run_p99": run_lat.get("p99_ms"),
+            "run_max": run_lat.get("max_ms"),
+            "last2000_median": lat["median_ms"],
+            "last2000_p99": lat["p99_ms"],
+            "poses": lat["count"],
+            "worst_window_p99": worst and worst["window_p99_ms"],
+            "worst_window_t": worst and worst["t"],
+            "process_p99": health["pipeline"].get("process", {}).get("p99_ms"),
+            "ws_median": pct(w, 50),
+            "ws_p99": pct(w, 99),
+            "ws_poses": int(len(w)),
+            "ws_poses_per_s": [len(c.latency_s) / wall for c in live],
+        },
+        "cpu": {
+            "server": (cpu1 - cpu0) / wall,
+            "view_process": (vcpu1 - vcpu0) / wall,
+            "soak": (own1 - own0) / wall,
+            "machine_busy": (m1[0] - m0[0]) / dtot,
+            "machine_steal": (m1[1] - m0[1]) / dtot,
+            "worst_machine_busy_1s": max((r["machine_busy"] for r in sampler.rows), default=float("nan")),
+            "others": max(
+                0.0, (m1[0] - m0[0]) / wall - ((cpu1 - cpu0) + (vcpu1 - vcpu0) + (own1 - own0)) / wall
+            ),
+        },
         "rss_mb": {"start": rss0, "at_10pct": rss_early, "end": rss1, "growth": growth},
-        "recording": {"nodes": len(comp), "expected_nodes": n_expected, "completeness_min": min(ratios, default=0.0),
-                      "completeness_mean": float(np.mean(ratios)) if ratios else 0.0},
-        "view": [{"frames_per_s": s.per_s("frames"), "messages_per_s": s.per_s("messages"),
-                  "bytes_per_s": s.per_s("bytes"), "frames": s.frames, "delay_median_ms": 1e3 * pct(s.delay_s, 50),
-                  "delay_p99_ms": 1e3 * pct(s.delay_s, 99), "max_gap_s": s.max_gap_s,
-                  "snapshot_bytes": s.snapshot_bytes,
-                  "connect_s": s.connect_s, "errors": s.errors, "closed": s.closed} for s in view_stats],
+        "recording": {
+            "nodes": len(comp),
+            "expected_nodes": n_expected,
+            "completeness_min": min(ratios, default=0.0),
+            "completeness_mean": float(np.mean(ratios)) if ratios else 0.0,
+        },
+        "view": [
+            {
+                "frames_per_s": s.per_s("frames"),
+                "messages_per_s": s.per_s("messages"),
+                "bytes_per_s": s.per_s("bytes"),
+                "frames": s.frames,
+                "delay_median_ms": 1e3 * pct(s.delay_s, 50),
+                "delay_p99_ms": 1e3 * pct(s.delay_s, 99),
+                "max_gap_s": s.max_gap_s,
+                "snapshot_bytes": s.snapshot_bytes,
+                "connect_s": s.connect_s,
+                "errors": s.errors,
+                "closed": s.closed,
+            }
+            for s in view_stats
+        ],
         "server_view": health.get("view"),
     }
     report(fig, view_stats)
@@ -431,32 +534,46 @@ def main(argv=None) -> int:
     if args.max_p99_ms is not None:
         p99 = run_lat.get("p99_ms")
         if p99 is None or not p99 <= args.max_p99_ms:
-            fails.append(f"p99 pose latency {p99} ms over the run > limit {args.max_p99_ms} ms (the machine's other "
-                         f"processes took {100 * fig['cpu']['others']:.0f} % of one core; the 3D view was "
-                         f"{'on' if args.view else 'off'}: see docs/reliability.md section 5)")
+            fails.append(
+                f"p99 pose latency {p99} ms over the run > limit {args.max_p99_ms} ms (the machine's other "
+                f"processes took {100 * fig['cpu']['others']:.0f} % of one core; the 3D view was "
+                f"{'on' if args.view else 'off'}: see docs/reliability.md section 5)"
+            )
     if args.max_growth is not None and not growth <= args.max_growth:
         fails.append(f"RSS growth {100 * growth:.1f} % > limit {100 * args.max_growth:.1f} %")
     if args.max_loss is not None:
         if not loss <= args.max_loss:
-            fails.append(f"ingest lost {ing['lost']} of {samples_total} samples ({loss:.2e}) > limit {args.max_loss:g}")
+            fails.append(
+                f"ingest lost {ing['lost']} of {samples_total} samples ({loss:.2e}) > limit {args.max_loss:g}"
+            )
         if not rec_missing <= args.max_loss:
-            fails.append(f"the recording misses {rec_missing:.2e} of a node's samples > limit {args.max_loss:g}")
+            fails.append(
+                f"the recording misses {rec_missing:.2e} of a node's samples > limit {args.max_loss:g}"
+            )
         dg_loss = max(0, sent - ing["packets"]) / max(1, sent)
         if not dg_loss <= args.max_loss:
-            fails.append(f"the server received {ing['packets']:,} of the {sent:,} datagrams sent ({dg_loss:.2e}) "
-                         f"> limit {args.max_loss:g}")
+            fails.append(
+                f"the server received {ing['packets']:,} of the {sent:,} datagrams sent ({dg_loss:.2e}) "
+                f"> limit {args.max_loss:g}"
+            )
         if ing["bad_packets"] or send_errors:
-            fails.append(f"{ing['bad_packets']} bad packets at ingest, {send_errors} send errors in the suits "
-                         "(none expected on loopback)")
+            fails.append(
+                f"{ing['bad_packets']} bad packets at ingest, {send_errors} send errors in the suits "
+                "(none expected on loopback)"
+            )
     fig["failures"] = fails
     if args.json is not None:
-        args.json.write_text(json.dumps({**fig, "trace": sampler.rows if sampler else []}, indent=1, default=float))
+        args.json.write_text(
+            json.dumps({**fig, "trace": sampler.rows if sampler else []}, indent=1, default=float)
+        )
     for f in fails:
         print(f"FAILED: {f}")
     if not fails:
-        limits = [f"p99 <= {args.max_p99_ms} ms" if args.max_p99_ms is not None else None,
-                  f"growth <= {100 * args.max_growth:g} %" if args.max_growth is not None else None,
-                  f"loss <= {args.max_loss:g}" if args.max_loss is not None else None]
+        limits = [
+            f"p99 <= {args.max_p99_ms} ms" if args.max_p99_ms is not None else None,
+            f"growth <= {100 * args.max_growth:g} %" if args.max_growth is not None else None,
+            f"loss <= {args.max_loss:g}" if args.max_loss is not None else None,
+        ]
         print("OK" + (": " + ", ".join(x for x in limits if x) if any(limits) else " (no limits given)"))
     return 1 if fails else 0
 
@@ -465,45 +582,63 @@ def report(fig: dict, view_stats: list[ViewStats]) -> None:
     c, i, lt, cpu = fig["config"], fig["ingest"], fig["latency_ms"], fig["cpu"]
     rss, rec = fig["rss_mb"], fig["recording"]
     jitter = f" (simulated WiFi jitter {c['jitter_ms']:g} ms)" if c["jitter_ms"] else ""
-    print(f"soak: {c['suits']} suits x {c['nodes']} nodes x {RATE_HZ} Hz{jitter}, {c['clients']} WebSocket clients, "
-          f"3D view {'on' if c['view'] else 'off'} with {c['view_clients']} client(s)"
-          f"{', token' if c['token'] else ''}; recording {fig['recording_s'] or float('nan'):.1f} s "
-          f"(measured over {fig['wall_s']:.1f} s, {c['cores']} cores)")
-    print(f"ingest: {i['samples']:,} samples, lost {i['lost']} ({100 * i['loss']:.4f} %; {i['late']} of the lost "
-          f"arrived after the jitter buffer gave up on them), bad packets "
-          f"{i['bad_packets']}, datagrams lost {i['datagrams_lost']} (reordered {i['datagrams_reordered']}); "
-          f"datagrams sent {i['packets_sent']:,}, received {i['packets_received']:,}, send errors {i['send_errors']}; "
-          f"kernel UDP receive-buffer drops {i['kernel_udp_drops']}")
-    print(f"pose latency, arrival -> published, whole run ({lt['poses']:,} poses): median {lt['run_median']} ms, "
-          f"p99 {lt['run_p99']} ms, max {lt['run_max']} ms; last 2000 poses: median {lt['last2000_median']} ms, "
-          f"p99 {lt['last2000_p99']} ms; worst {POLL_S:.0f}-s poll of that window: p99 {lt['worst_window_p99']} ms "
-          f"at {lt['worst_window_t']} s")
+    print(
+        f"soak: {c['suits']} suits x {c['nodes']} nodes x {RATE_HZ} Hz{jitter}, {c['clients']} WebSocket clients, "
+        f"3D view {'on' if c['view'] else 'off'} with {c['view_clients']} client(s)"
+        f"{', token' if c['token'] else ''}; recording {fig['recording_s'] or float('nan'):.1f} s "
+        f"(measured over {fig['wall_s']:.1f} s, {c['cores']} cores)"
+    )
+    print(
+        f"ingest: {i['samples']:,} samples, lost {i['lost']} ({100 * i['loss']:.4f} %; {i['late']} of the lost "
+        f"arrived after the jitter buffer gave up on them), bad packets "
+        f"{i['bad_packets']}, datagrams lost {i['datagrams_lost']} (reordered {i['datagrams_reordered']}); "
+        f"datagrams sent {i['packets_sent']:,}, received {i['packets_received']:,}, send errors {i['send_errors']}; "
+        f"kernel UDP receive-buffer drops {i['kernel_udp_drops']}"
+    )
+    print(
+        f"pose latency, arrival -> published, whole run ({lt['poses']:,} poses): median {lt['run_median']} ms, "
+        f"p99 {lt['run_p99']} ms, max {lt['run_max']} ms; last 2000 poses: median {lt['last2000_median']} ms, "
+        f"p99 {lt['last2000_p99']} ms; worst {POLL_S:.0f}-s poll of that window: p99 {lt['worst_window_p99']} ms "
+        f"at {lt['worst_window_t']} s"
+    )
     print(f"pose processing per datagram (the pipeline alone, last 2000): p99 {lt['process_p99']} ms")
     if lt["ws_poses"]:
         rates = ", ".join(f"{r:.0f}" for r in lt["ws_poses_per_s"])
-        print(f"pose latency, arrival -> WebSocket clients ({lt['ws_poses']:,} poses; {rates} poses/s each, "
-              f"asked 60 per actor): median {lt['ws_median']:.2f} ms, p99 {lt['ws_p99']:.2f} ms")
+        print(
+            f"pose latency, arrival -> WebSocket clients ({lt['ws_poses']:,} poses; {rates} poses/s each, "
+            f"asked 60 per actor): median {lt['ws_median']:.2f} ms, p99 {lt['ws_p99']:.2f} ms"
+        )
     for k, (v, s) in enumerate(zip(fig["view"], view_stats)):
         busiest = sorted(s.types.items(), key=lambda x: -x[1])[:2]
         top = ", ".join(f"{t} {n / max(1e-9, s.seconds):.0f}/s" for t, n in busiest)
-        print(f"3D-view client {k + 1} (/view/body via the relay): {v['frames_per_s']:.1f} frames/s, "
-              f"{v['messages_per_s']:.0f} messages/s ({top}), {v['bytes_per_s'] / 1e3:.1f} kB/s; frame delay viser -> "
-              f"client median {v['delay_median_ms']:.2f} ms, p99 {v['delay_p99_ms']:.2f} ms; longest gap "
-              f"{1e3 * v['max_gap_s']:.0f} ms; scene {v['snapshot_bytes'] / 1e3:.1f} kB "
-              f"in {1e3 * v['connect_s']:.0f} ms")
+        print(
+            f"3D-view client {k + 1} (/view/body via the relay): {v['frames_per_s']:.1f} frames/s, "
+            f"{v['messages_per_s']:.0f} messages/s ({top}), {v['bytes_per_s'] / 1e3:.1f} kB/s; frame delay viser -> "
+            f"client median {v['delay_median_ms']:.2f} ms, p99 {v['delay_p99_ms']:.2f} ms; longest gap "
+            f"{1e3 * v['max_gap_s']:.0f} ms; scene {v['snapshot_bytes'] / 1e3:.1f} kB "
+            f"in {1e3 * v['connect_s']:.0f} ms"
+        )
     sv = fig.get("server_view")
     if sv:
-        print(f"3D view, server side: {sv.get('drawn')} scene updates drawn, {sv.get('coalesced')} poses coalesced, "
-              f"draw mean {1e3 * (sv.get('draw_s_mean') or 0):.2f} ms, max {1e3 * (sv.get('draw_s_max') or 0):.1f} ms")
-    print(f"CPU: server {100 * cpu['server']:.0f} % of one core, its 3D-view process {100 * cpu['view_process']:.0f} %, "
-          f"soak process (suits and clients) "
-          f"{100 * cpu['soak']:.0f} %, machine {100 * cpu['machine_busy']:.0f} % busy of all cores "
-          f"(other processes {100 * cpu['others']:.0f} % of one core; steal {100 * cpu['machine_steal']:.1f} %, "
-          f"busiest second {100 * cpu['worst_machine_busy_1s']:.0f} %)")
-    print(f"server RSS (with its 3D-view process) {rss['start']:.0f} MB at start, {rss['at_10pct'] or float('nan'):.0f} MB at 10 %, "
-          f"{rss['end']:.0f} MB at the end (growth {100 * rss['growth']:.1f} %)")
-    print(f"recording: {rec['nodes']} of {rec['expected_nodes']} nodes, completeness min "
-          f"{100 * rec['completeness_min']:.3f} %, mean {100 * rec['completeness_mean']:.3f} %")
+        print(
+            f"3D view, server side: {sv.get('drawn')} scene updates drawn, {sv.get('coalesced')} poses coalesced, "
+            f"draw mean {1e3 * (sv.get('draw_s_mean') or 0):.2f} ms, max {1e3 * (sv.get('draw_s_max') or 0):.1f} ms"
+        )
+    print(
+        f"CPU: server {100 * cpu['server']:.0f} % of one core, its 3D-view process {100 * cpu['view_process']:.0f} %, "
+        f"soak process (suits and clients) "
+        f"{100 * cpu['soak']:.0f} %, machine {100 * cpu['machine_busy']:.0f} % busy of all cores "
+        f"(other processes {100 * cpu['others']:.0f} % of one core; steal {100 * cpu['machine_steal']:.1f} %, "
+        f"busiest second {100 * cpu['worst_machine_busy_1s']:.0f} %)"
+    )
+    print(
+        f"server RSS (with its 3D-view process) {rss['start']:.0f} MB at start, {rss['at_10pct'] or float('nan'):.0f} MB at 10 %, "
+        f"{rss['end']:.0f} MB at the end (growth {100 * rss['growth']:.1f} %)"
+    )
+    print(
+        f"recording: {rec['nodes']} of {rec['expected_nodes']} nodes, completeness min "
+        f"{100 * rec['completeness_min']:.3f} %, mean {100 * rec['completeness_mean']:.3f} %"
+    )
 
 
 if __name__ == "__main__":

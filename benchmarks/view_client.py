@@ -46,14 +46,17 @@ def decode_viser_frame(data: bytes) -> tuple[list[dict], float]:
     import zstandard
 
     if not isinstance(data, (bytes, bytearray)) or len(data) < 16:
-        raise ValueError(f"a viser frame is binary and at least 16 bytes, got {type(data).__name__} "
-                         f"of {len(data)}")
+        raise ValueError(
+            f"a viser frame is binary and at least 16 bytes, got {type(data).__name__} of {len(data)}"
+        )
     n_raw = int.from_bytes(data[0:8], "little")
     n_comp = int.from_bytes(data[8:16], "little")
     if 16 + n_comp > len(data):
-        raise ValueError(f"viser frame says {n_comp} compressed bytes, only {len(data) - 16} follow the header")
+        raise ValueError(
+            f"viser frame says {n_comp} compressed bytes, only {len(data) - 16} follow the header"
+        )
     try:
-        inner = zstandard.ZstdDecompressor().decompress(bytes(data[16:16 + n_comp]), max_output_size=n_raw)
+        inner = zstandard.ZstdDecompressor().decompress(bytes(data[16 : 16 + n_comp]), max_output_size=n_raw)
         body = msgspec.msgpack.decode(inner)
     except (zstandard.ZstdError, msgspec.DecodeError) as exc:
         raise ValueError(f"viser frame does not decode: {exc}") from exc
@@ -105,7 +108,9 @@ class ViewClient:
         Limit for loading the page and opening the WebSocket, s.
     """
 
-    def __init__(self, base: str, token: str | None = None, view: str = "body", *, open_timeout_s: float = 10.0):
+    def __init__(
+        self, base: str, token: str | None = None, view: str = "body", *, open_timeout_s: float = 10.0
+    ):
         if not base.startswith("http://"):
             raise ValueError(f"base must be an http:// address, got {base!r}")
         self.base, self.token, self.view, self.open_timeout_s = base, token, view, open_timeout_s
@@ -149,9 +154,19 @@ class ViewClient:
         with self._lock:
             now = time.perf_counter()
             s = self._s
-            out = ViewStats(s.frames, s.messages, s.bytes, now - self._mark, list(s.delay_s),
-                            max(s.max_gap_s, now - (self._last_frame or self._mark)), s.snapshot_bytes,
-                            s.connect_s, s.errors, s.closed, dict(s.types))
+            out = ViewStats(
+                s.frames,
+                s.messages,
+                s.bytes,
+                now - self._mark,
+                list(s.delay_s),
+                max(s.max_gap_s, now - (self._last_frame or self._mark)),
+                s.snapshot_bytes,
+                s.connect_s,
+                s.errors,
+                s.closed,
+                dict(s.types),
+            )
         return out
 
     def stop(self, timeout: float = 5.0) -> None:
@@ -167,7 +182,9 @@ class ViewClient:
         q = f"?{urlencode({'token': self.token})}" if self.token else ""
         with opener.open(f"{self.base}/view/{self.view}{q}", timeout=self.open_timeout_s) as r:
             if "initialCameraPosition" not in r.url:
-                raise RuntimeError(f"/view/{self.view} did not redirect to a page with its camera (got {r.url})")
+                raise RuntimeError(
+                    f"/view/{self.view} did not redirect to a page with its camera (got {r.url})"
+                )
             self.page_bytes = len(r.read())
         cookies = "; ".join(f"{c.name}={c.value}" for c in jar)
         return cookies or None
@@ -182,11 +199,19 @@ class ViewClient:
             cookie = self._open_page()
             url = self.base.replace("http://", "ws://", 1) + f"/view/{self.view}"
             headers = {"Cookie": cookie} if cookie else None
-            ws = connect(url, subprotocols=[f"viser-v{viser.__version__}"], additional_headers=headers,
-                         max_size=None, compression=None, open_timeout=self.open_timeout_s)
+            ws = connect(
+                url,
+                subprotocols=[f"viser-v{viser.__version__}"],
+                additional_headers=headers,
+                max_size=None,
+                compression=None,
+                open_timeout=self.open_timeout_s,
+            )
         except urllib.error.HTTPError as exc:
-            self._s.closed = (f"could not open the 3D view: GET /view/{self.view} answered {exc.code} {exc.reason}"
-                              + (" (is the server's 3D view on?)" if exc.code == 404 else ""))
+            self._s.closed = (
+                f"could not open the 3D view: GET /view/{self.view} answered {exc.code} {exc.reason}"
+                + (" (is the server's 3D view on?)" if exc.code == 404 else "")
+            )
             return
         except (OSError, InvalidHandshake, RuntimeError, TimeoutError) as exc:
             self._s.closed = f"could not open the 3D view: {exc!r}"
@@ -203,8 +228,11 @@ class ViewClient:
         except ConnectionClosed as exc:
             if not self._stop.is_set():
                 rcvd = exc.rcvd
-                self._s.closed = (f"the server closed the 3D view's WebSocket (code {rcvd.code}: {rcvd.reason!r})"
-                                  if rcvd is not None else f"the 3D view's WebSocket broke: {exc!r}")
+                self._s.closed = (
+                    f"the server closed the 3D view's WebSocket (code {rcvd.code}: {rcvd.reason!r})"
+                    if rcvd is not None
+                    else f"the 3D view's WebSocket broke: {exc!r}"
+                )
         except Exception as exc:  # noqa: BLE001 - reported, never raised in the thread
             self._s.closed = f"3D view client failed: {exc!r}"
 

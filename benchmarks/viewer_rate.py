@@ -18,10 +18,10 @@ import time
 import numpy as np
 from fastapi import FastAPI
 
+from backend.testing.viewer_helpers import UvicornThread, random_pose
 from backend.viewer import SkeletonViewer, ViewerParams
 from backend.viewer.relay import mount_viewer
 from fusion.skeleton.body_model import build_body
-from backend.testing.viewer_helpers import UvicornThread, random_pose
 
 
 def main() -> None:

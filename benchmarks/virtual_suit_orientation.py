@@ -29,17 +29,23 @@ def main() -> None:
     ap.add_argument("--loops", type=int, default=2)
     ap.add_argument("--seed", type=int, default=2)
     a = ap.parse_args()
-    suit = VirtualSuit.from_bvh(params=SuitParams(loop=True, seed=a.seed, record_truth=True, still_s=a.still, hands=a.hands))
+    suit = VirtualSuit.from_bvh(
+        params=SuitParams(loop=True, seed=a.seed, record_truth=True, still_s=a.still, hands=a.hands)
+    )
     suit.generate(a.loops * suit.motion.n_samples)
     tr = suit.truth()
-    print(f"virtual suit, {suit.n_nodes} nodes, 100 Hz, {len(tr['t']) / 100:.1f} s ({a.loops} loops, "
-          f"{a.still:.0f} s still N-pose each), seed {a.seed}")
+    print(
+        f"virtual suit, {suit.n_nodes} nodes, 100 Hz, {len(tr['t']) / 100:.1f} s ({a.loops} loops, "
+        f"{a.still:.0f} s still N-pose each), seed {a.seed}"
+    )
     print(f"{'method':>8} {'median':>7} {'p95':>7} {'body median':>12} {'after 1 s still':>16}")
     for m in METHODS:
         q = estimate_orientation(tr["gyr"], tr["acc"], tr["mag"], rate_hz=100, method=m)
         err = np.degrees(quat.angle_between(q, tr["q_world_sensor"]))
-        print(f"{m:>8} {np.median(err):>7.2f} {np.percentile(err, 95):>7.2f} {np.median(err[:, :15]):>12.2f} "
-              f"{np.median(err[100]):>16.2f}")
+        print(
+            f"{m:>8} {np.median(err):>7.2f} {np.percentile(err, 95):>7.2f} {np.median(err[:, :15]):>12.2f} "
+            f"{np.median(err[100]):>16.2f}"
+        )
 
 
 if __name__ == "__main__":

@@ -15,7 +15,11 @@ DATA = Path(__file__).resolve().parents[2] / "tests" / "data" / "broad"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo-fusion", aliases=["demo"], help="run the fusion on shipped real recordings and print its accuracy")
+    p = sub.add_parser(
+        "demo-fusion",
+        aliases=["demo"],
+        help="run the fusion on shipped real recordings and print its accuracy",
+    )
     p.add_argument("--data", type=Path, default=DATA, help="folder of BROAD .npz excerpts")
     p.set_defaults(func=run)
 
@@ -41,5 +45,7 @@ def run(args: argparse.Namespace) -> int:
             q = estimate_orientation(g, a, m, rate_hz=rate, method=method)
             dt = time.perf_counter() - t0
             e = orientation_errors(q, d["opt_quat"].astype(float), d["movement"])
-            print(f"{f.stem[:34]:34s} {method:8s} {e.total:7.2f} {e.heading:8.2f} {e.inclination:7.2f}  ({len(g)} samples, {dt:.2f} s)")
+            print(
+                f"{f.stem[:34]:34s} {method:8s} {e.total:7.2f} {e.heading:8.2f} {e.inclination:7.2f}  ({len(g)} samples, {dt:.2f} s)"
+            )
     return 0

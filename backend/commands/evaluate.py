@@ -26,27 +26,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "calibration's quality figures."
         ),
     )
-    p.add_argument("--motion", type=Path, default=None, help="BVH file (default: the shipped CMU 131_01 walk)")
+    p.add_argument(
+        "--motion", type=Path, default=None, help="BVH file (default: the shipped CMU 131_01 walk)"
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed: mounting, noise, bias (default 0)")
-    p.add_argument("--hands", action="store_true", help="nodes on every phalanx too (procedural fingers if the BVH has none)")
+    p.add_argument(
+        "--hands",
+        action="store_true",
+        help="nodes on every phalanx too (procedural fingers if the BVH has none)",
+    )
     p.add_argument("--method", default="imucap", help="orientation method (default imucap)")
     p.add_argument("--rate", type=float, default=100.0, help="node sample rate, Hz (default 100)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--plot", type=Path, default=None,
-                   help="save the paper's Fig. 25 as PNG: elbow flexion, truth vs this method vs the complementary filter")
+    p.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        help="save the paper's Fig. 25 as PNG: elbow flexion, truth vs this method vs the complementary filter",
+    )
     p.set_defaults(func=run)
 
 
-def evaluate_motion(motion_path: Path, *, seed: int = 0, hands: bool = False, method: str = "imucap",
-                    rate_hz: float = 100.0):
+def evaluate_motion(
+    motion_path: Path, *, seed: int = 0, hands: bool = False, method: str = "imucap", rate_hz: float = 100.0
+):
     """Returns ``(EvaluationResult, LeadIn, measured signals)``; raises ValueError on bad input."""
     import numpy as np
 
-    from fusion.simulation.bvh import parse_bvh
     from fusion.evaluation.chain import evaluate, prepend_npose
+    from fusion.simulation.bvh import parse_bvh
     from fusion.simulation.motion_imu import MotionImuParams, suit_motion
-    from fusion.skeleton.node_map import default_node_map
     from fusion.simulation.signal_model import SensorParams, simulate_signals
+    from fusion.skeleton.node_map import default_node_map
 
     bvh = parse_bvh(motion_path.read_text())
     rng = np.random.default_rng(seed)
@@ -87,7 +98,9 @@ def run(args: argparse.Namespace) -> int:
     if args.plot is not None and not args.plot.parent.is_dir():
         raise CliError(f"folder of --plot {args.plot.parent} does not exist")
     try:
-        res, lead, sig = evaluate_motion(motion, seed=args.seed, hands=args.hands, method=args.method, rate_hz=args.rate)
+        res, lead, sig = evaluate_motion(
+            motion, seed=args.seed, hands=args.hands, method=args.method, rate_hz=args.rate
+        )
     except ValueError as exc:  # includes CalibrationRefused
         raise CliError(str(exc)) from None
     d = res.to_dict()
@@ -100,8 +113,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(d))
         return 0
-    print(f"imucap evaluate: {motion.name}, seed {args.seed}, method {args.method}, {len(lead.segments)} nodes")
-    print(f"{'joint':<22} {'angle 1':>8} {'angle 2':>8} {'angle 3':>8}   (RMSE, deg; names in docs/joint_angles.md)")
+    print(
+        f"imucap evaluate: {motion.name}, seed {args.seed}, method {args.method}, {len(lead.segments)} nodes"
+    )
+    print(
+        f"{'joint':<22} {'angle 1':>8} {'angle 2':>8} {'angle 3':>8}   (RMSE, deg; names in docs/joint_angles.md)"
+    )
     from fusion.skeleton.joint_angles import ALL_JOINTS
 
     names = {j.name: j.names for j in ALL_JOINTS}
@@ -109,7 +126,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{j:<22} {v[0]:8.2f} {v[1]:8.2f} {v[2]:8.2f}   {'/'.join(names[j])}")
     print(f"root horizontal drift over the clip: {d['root_drift_m']:.3f} m")
     fs = d["foot_sliding_cm"]
-    print(f"foot sliding in stance: median {fs['median']:.2f} cm, max {fs['max']:.2f} cm over {fs['phases']} stance phases")
+    print(
+        f"foot sliding in stance: median {fs['median']:.2f} cm, max {fs['max']:.2f} cm over {fs['phases']} stance phases"
+    )
     print("calibration: " + ", ".join(f"{k} {v}" for k, v in d["calibration_summary"].items()))
     return 0
 

@@ -22,13 +22,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--can", metavar="INTERFACE[:CHANNEL]", help="python-can interface and channel")
     p.add_argument("--host", default="0.0.0.0", help="UDP address to bind (default 0.0.0.0)")
     p.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (default 1000000)")
-    p.add_argument("--can-option", action="append", metavar="KEY=VALUE",
-                   help="extra python-can interface option, repeatable (e.g. tty_baudrate=2000000, data_bitrate=2000000)")
+    p.add_argument(
+        "--can-option",
+        action="append",
+        metavar="KEY=VALUE",
+        help="extra python-can interface option, repeatable (e.g. tty_baudrate=2000000, data_bitrate=2000000)",
+    )
     p.add_argument("--fd", action="store_true", help="open the CAN bus in FD mode")
     p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end instead of tables")
-    p.add_argument("--record", type=Path, metavar="FILE.imuraw", default=None,
-                   help="also record every packet as received (imucap raw file, re-playable)")
+    p.add_argument(
+        "--record",
+        type=Path,
+        metavar="FILE.imuraw",
+        default=None,
+        help="also record every packet as received (imucap raw file, re-playable)",
+    )
     p.set_defaults(func=run)
 
 
@@ -65,8 +74,14 @@ async def _listen(args) -> dict:
         source = UdpSource(ingest, args.host, args.udp)
     else:
         iface, channel = parse_can_spec(args.can)
-        source = CanSource(ingest, iface, channel, bitrate=None if iface == "virtual" else args.bitrate, fd=args.fd,
-                           bus_options=parse_can_options(args.can_option))
+        source = CanSource(
+            ingest,
+            iface,
+            channel,
+            bitrate=None if iface == "virtual" else args.bitrate,
+            fd=args.fd,
+            bus_options=parse_can_options(args.can_option),
+        )
     await source.start()
     t_end = None if args.seconds is None else time.monotonic() + args.seconds
     try:

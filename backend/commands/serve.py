@@ -11,28 +11,46 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "serve",
         help="run the imucap server: live poses, calibration, recording, playback, downloads",
-        description=("Run the server. Settings also come from the environment (IMUCAP_HOST, IMUCAP_PORT, "
-                     "IMUCAP_UDP_PORT, IMUCAP_TOKEN, IMUCAP_SESSIONS_DIR, ...); options given here win. "
-                     "Listening beyond 127.0.0.1 always requires a token (one is generated if none is given)."),
+        description=(
+            "Run the server. Settings also come from the environment (IMUCAP_HOST, IMUCAP_PORT, "
+            "IMUCAP_UDP_PORT, IMUCAP_TOKEN, IMUCAP_SESSIONS_DIR, ...); options given here win. "
+            "Listening beyond 127.0.0.1 always requires a token (one is generated if none is given)."
+        ),
     )
     p.add_argument("--host", default=None, help="HTTP address (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="HTTP port (default 8000)")
     p.add_argument("--udp-port", type=int, default=None, help="UDP port for gateways (default 9870)")
     p.add_argument("--udp-host", default=None, help="UDP address (default: the HTTP host)")
-    p.add_argument("--can", metavar="INTERFACE[:CHANNEL]", default=None, help="also read a CAN bus via python-can")
+    p.add_argument(
+        "--can", metavar="INTERFACE[:CHANNEL]", default=None, help="also read a CAN bus via python-can"
+    )
     p.add_argument("--sessions", type=Path, default=None, help="sessions folder (default ./sessions)")
-    p.add_argument("--token", default=None, help="access token (default: none on loopback, generated otherwise)")
+    p.add_argument(
+        "--token", default=None, help="access token (default: none on loopback, generated otherwise)"
+    )
     p.add_argument("--method", default=None, help="orientation method of the live pipeline (default imucap)")
-    p.add_argument("--demo", action="store_true", help="run the virtual suit (shipped CMU walk, looping) over UDP")
+    p.add_argument(
+        "--demo", action="store_true", help="run the virtual suit (shipped CMU walk, looping) over UDP"
+    )
     p.add_argument("--hands", action="store_true", help="with --demo: finger nodes too")
-    p.add_argument("--jitter-buffer-ms", type=float, default=None,
-                   help="how long ingest waits for late or re-sent datagrams (default 10 ms; raise it on slow WiFi)")
+    p.add_argument(
+        "--jitter-buffer-ms",
+        type=float,
+        default=None,
+        help="how long ingest waits for late or re-sent datagrams (default 10 ms; raise it on slow WiFi)",
+    )
     p.add_argument("--no-view", action="store_true", help="do not run the 3D view (viser) at /view")
-    p.add_argument("--view-in-process", action="store_true",
-                   help="draw the 3D view in the server's process (default: a child process of its own, "
-                        "so the view never delays the pipeline)")
-    p.add_argument("--ws-deflate", action="store_true",
-                   help="compress WebSocket messages for clients that offer it (costs CPU; for slow links)")
+    p.add_argument(
+        "--view-in-process",
+        action="store_true",
+        help="draw the 3D view in the server's process (default: a child process of its own, "
+        "so the view never delays the pipeline)",
+    )
+    p.add_argument(
+        "--ws-deflate",
+        action="store_true",
+        help="compress WebSocket messages for clients that offer it (costs CPU; for slow links)",
+    )
     p.add_argument("--log-level", default="info", help="uvicorn log level (default info)")
     p.set_defaults(func=run)
 
@@ -40,11 +58,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def build_settings(args: argparse.Namespace):
     from backend.server.settings import Settings, is_loopback
 
-    over = {k: v for k, v in {
-        "host": args.host, "port": args.port, "udp_port": args.udp_port, "udp_host": args.udp_host,
-        "can": args.can, "sessions_dir": args.sessions, "token": args.token, "method": args.method,
-        "jitter_buffer_ms": getattr(args, "jitter_buffer_ms", None),
-    }.items() if v is not None}
+    over = {
+        k: v
+        for k, v in {
+            "host": args.host,
+            "port": args.port,
+            "udp_port": args.udp_port,
+            "udp_host": args.udp_host,
+            "can": args.can,
+            "sessions_dir": args.sessions,
+            "token": args.token,
+            "method": args.method,
+            "jitter_buffer_ms": getattr(args, "jitter_buffer_ms", None),
+        }.items()
+        if v is not None
+    }
     if args.demo:
         over["demo"] = True
     if args.hands:
@@ -72,13 +100,15 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
 
-    from backend.server.app import create_app
     from backend.cli import CliError
+    from backend.server.app import create_app
 
     try:
         settings = build_settings(args)
     except ValidationError as exc:
-        raise CliError("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())) from None
+        raise CliError(
+            "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+        ) from None
     view = None
     if not getattr(args, "no_view", False):
         from backend.viewer.feed import ViewFeed
@@ -87,15 +117,31 @@ def run(args: argparse.Namespace) -> int:
     app = create_app(settings, viewer=view)
     print(f"imucap server: open {url_of(settings)}", flush=True)
     if view is not None:
-        print(f"  3D view: {url_of(settings, 'view/body')}  (hands: {url_of(settings, 'view/hand')})", flush=True)
+        print(
+            f"  3D view: {url_of(settings, 'view/body')}  (hands: {url_of(settings, 'view/hand')})",
+            flush=True,
+        )
     if settings.host in ("0.0.0.0", "", "::"):
-        print("  (listening on all interfaces: use this machine's address on the network, with the token)", flush=True)
-    print(f"  gateways: UDP {settings.effective_udp_host}:{settings.udp_port}"
-          f"{'  (demo suit running)' if settings.demo else ''};  sessions: {Path(settings.sessions_dir).resolve()}"
-          f";  API docs: /docs", flush=True)
+        print(
+            "  (listening on all interfaces: use this machine's address on the network, with the token)",
+            flush=True,
+        )
+    print(
+        f"  gateways: UDP {settings.effective_udp_host}:{settings.udp_port}"
+        f"{'  (demo suit running)' if settings.demo else ''};  sessions: {Path(settings.sessions_dir).resolve()}"
+        f";  API docs: /docs",
+        flush=True,
+    )
     try:
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
-                    ws_max_size=settings.ws_max_bytes, ws_per_message_deflate=settings.ws_deflate, server_header=False)
+        uvicorn.run(
+            app,
+            host=settings.host,
+            port=settings.port,
+            log_level=args.log_level,
+            ws_max_size=settings.ws_max_bytes,
+            ws_per_message_deflate=settings.ws_deflate,
+            server_header=False,
+        )
     except OSError as exc:
         raise CliError(str(exc)) from None
     return 0

@@ -25,27 +25,45 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "real time. Without --motion, the CMU walk that ships with imucap."
         ),
     )
-    p.add_argument("--motion", type=Path, default=None, help="BVH file (default: the shipped CMU 131_01 walk)")
+    p.add_argument(
+        "--motion", type=Path, default=None, help="BVH file (default: the shipped CMU 131_01 walk)"
+    )
     dest = p.add_mutually_exclusive_group(required=True)
     dest.add_argument("--udp", metavar="HOST:PORT", help="send UDP datagrams to HOST:PORT")
-    dest.add_argument("--can", metavar="INTERFACE[:CHANNEL]",
-                      help="send CAN frames through python-can, e.g. socketcan:can0, slcan:/dev/ttyACM0, virtual:x")
+    dest.add_argument(
+        "--can",
+        metavar="INTERFACE[:CHANNEL]",
+        help="send CAN frames through python-can, e.g. socketcan:can0, slcan:/dev/ttyACM0, virtual:x",
+    )
     p.add_argument("--fd", action="store_true", help="CAN FD: one 24-byte frame per sample instead of three")
     p.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (default 1000000)")
-    p.add_argument("--can-option", action="append", metavar="KEY=VALUE",
-                   help="extra python-can interface option, repeatable (e.g. tty_baudrate=2000000, data_bitrate=2000000)")
+    p.add_argument(
+        "--can-option",
+        action="append",
+        metavar="KEY=VALUE",
+        help="extra python-can interface option, repeatable (e.g. tty_baudrate=2000000, data_bitrate=2000000)",
+    )
     p.add_argument("--rate", type=int, default=100, help="node sample rate, Hz (default 100)")
-    p.add_argument("--hands", action="store_true", help="nodes on the fingers too (procedural if the BVH has none)")
+    p.add_argument(
+        "--hands", action="store_true", help="nodes on the fingers too (procedural if the BVH has none)"
+    )
     p.add_argument("--loop", action="store_true", help="play the motion forever")
-    p.add_argument("--still", type=float, default=0.0, metavar="S",
-                   help="stand still in the N-pose for S seconds before the motion (every loop), for calibration")
+    p.add_argument(
+        "--still",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="stand still in the N-pose for S seconds before the motion (every loop), for calibration",
+    )
     p.add_argument("--loss", type=float, default=0.0, help="mean packet loss fraction, 0..1 (bursty)")
     p.add_argument("--jitter", type=float, default=0.002, help="mean WiFi delay jitter, s (default 0.002)")
     p.add_argument("--gateway-id", type=int, default=1, help="gateway id in the UDP header (default 1)")
     p.add_argument("--seed", type=int, default=None, help="random seed (mounting, noise, loss)")
     p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--fast", action="store_true", help="do not pace in real time: send as fast as possible")
-    p.add_argument("--truth", type=Path, default=None, help="save true orientations/positions/mounting to OUT.npz")
+    p.add_argument(
+        "--truth", type=Path, default=None, help="save true orientations/positions/mounting to OUT.npz"
+    )
     p.set_defaults(func=run)
 
 
@@ -59,9 +77,17 @@ def run(args: argparse.Namespace) -> int:
     if args.truth is not None and not args.truth.parent.is_dir():
         raise CliError(f"folder of --truth {args.truth.parent} does not exist")
     try:
-        params = SuitParams(rate_hz=args.rate, hands=args.hands, loop=args.loop, loss=args.loss, still_s=args.still,
-                            jitter_s=args.jitter, gateway_id=args.gateway_id, seed=args.seed,
-                            record_truth=args.truth is not None)
+        params = SuitParams(
+            rate_hz=args.rate,
+            hands=args.hands,
+            loop=args.loop,
+            loss=args.loss,
+            still_s=args.still,
+            jitter_s=args.jitter,
+            gateway_id=args.gateway_id,
+            seed=args.seed,
+            record_truth=args.truth is not None,
+        )
         suit = VirtualSuit.from_bvh(motion, params)
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -88,8 +114,11 @@ def run(args: argparse.Namespace) -> int:
         except (ValueError, can.CanError, OSError, ImportError) as exc:
             raise CliError(f"cannot open CAN {args.can}: {exc}") from None
         sender, transport, where = CanSender(bus), "can", f"can {args.can}{' (FD)' if args.fd else ''}"
-    print(f"virtual suit: {suit.n_nodes} nodes at {args.rate} Hz -> {where}"
-          f"{' (looping)' if args.loop else f', {suit.duration_s:.1f} s'}; Ctrl-C to stop", file=sys.stderr)
+    print(
+        f"virtual suit: {suit.n_nodes} nodes at {args.rate} Hz -> {where}"
+        f"{' (looping)' if args.loop else f', {suit.duration_s:.1f} s'}; Ctrl-C to stop",
+        file=sys.stderr,
+    )
     try:
         n = suit.run(sender, transport=transport, fd=args.fd, realtime=not args.fast, duration_s=args.seconds)
     except KeyboardInterrupt:

@@ -68,8 +68,14 @@ def write_bvh(p: Processed, out):
                 joint(c, depth + 1)
         else:
             end = _v(p.p_segment_end[i])
-            lines.extend([f"{ind}  End Site", f"{ind}  {{", f"{ind}    OFFSET {' '.join(_fmt(x) for x in end)}",
-                          f"{ind}  }}"])
+            lines.extend(
+                [
+                    f"{ind}  End Site",
+                    f"{ind}  {{",
+                    f"{ind}    OFFSET {' '.join(_fmt(x) for x in end)}",
+                    f"{ind}  }}",
+                ]
+            )
         lines.append(f"{ind}}}")
 
     order: list[int] = []
@@ -86,8 +92,11 @@ def write_bvh(p: Processed, out):
     lines += ["MOTION", f"Frames: {F}", f"Frame Time: {1.0 / p.rate_hz:.6f}"]
     cols = [_v(p.p_world_root)]
     for i in order:
-        q = p.q_world_segment[:, i] if p.parents[i] < 0 else qt.mul(qt.conj(p.q_world_segment[:, p.parents[i]]),
-                                                                     p.q_world_segment[:, i])
+        q = (
+            p.q_world_segment[:, i]
+            if p.parents[i] < 0
+            else qt.mul(qt.conj(p.q_world_segment[:, p.parents[i]]), p.q_world_segment[:, i])
+        )
         cols.append(_zxy_deg(q))
     data = np.concatenate(cols, axis=1)
     out.write("\n".join(lines) + "\n")

@@ -42,10 +42,16 @@ def frames_csv(p: Processed) -> str:
 
 def samples_csv(p: Processed) -> str:
     out = io.StringIO()
-    out.write("t,gateway,node,segment,counter,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z,mag_x,mag_y,mag_z,mag_fresh\n")
+    out.write(
+        "t,gateway,node,segment,counter,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z,mag_x,mag_y,mag_z,mag_fresh\n"
+    )
     for ns in p.nodes:
         seg = (ns.segment or "").replace("%", "")
-        fmt = f"%.6f,{ns.gateway_id},{ns.node},{seg},%d," + ",".join(["%.6f"] * 3 + ["%.5f"] * 3 + ["%.3f"] * 3) + ",%d"
+        fmt = (
+            f"%.6f,{ns.gateway_id},{ns.node},{seg},%d,"
+            + ",".join(["%.6f"] * 3 + ["%.5f"] * 3 + ["%.3f"] * 3)
+            + ",%d"
+        )
         data = np.column_stack([ns.t, ns.counter, ns.gyr, ns.acc, ns.mag, ns.mag_valid.astype(int)])
         np.savetxt(out, data, fmt=fmt)
     return out.getvalue()

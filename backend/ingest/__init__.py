@@ -22,8 +22,22 @@ from backend.ingest.timing import TimingParams
 from backend.ingest.udp_source import DEFAULT_UDP_PORT, UdpSource
 
 __all__ = [
-    "Ingest", "IngestParams", "TimingParams", "IngestStats", "NodeStats",
-    "SampleBatch", "RawPacket", "RAW_UDP", "RAW_CAN", "RAW_CAN_FD",
-    "UdpSource", "CanSource", "parse_can_spec", "ReplaySource", "replay_into",
-    "RawWriter", "read_raw", "DEFAULT_UDP_PORT",
+    "Ingest",
+    "IngestParams",
+    "TimingParams",
+    "IngestStats",
+    "NodeStats",
+    "SampleBatch",
+    "RawPacket",
+    "RAW_UDP",
+    "RAW_CAN",
+    "RAW_CAN_FD",
+    "UdpSource",
+    "CanSource",
+    "parse_can_spec",
+    "ReplaySource",
+    "replay_into",
+    "RawWriter",
+    "read_raw",
+    "DEFAULT_UDP_PORT",
 ]

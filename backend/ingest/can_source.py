@@ -26,7 +26,9 @@ def parse_can_options(items: list[str] | None) -> dict:
         if not sep or not key:
             raise ValueError(f"expected KEY=VALUE, got {item!r}")
         low = value.lower()
-        out[key] = int(value) if value.lstrip("-").isdigit() else {"true": True, "false": False}.get(low, value)
+        out[key] = (
+            int(value) if value.lstrip("-").isdigit() else {"true": True, "false": False}.get(low, value)
+        )
     return out
 
 
@@ -60,9 +62,19 @@ class CanSource:
 
     name = "can"
 
-    def __init__(self, ingest: Ingest, interface: str | None = None, channel: str | None = None, *,
-                 bitrate: int | None = None, fd: bool = False, data_bitrate: int | None = None,
-                 bus_options: dict | None = None, bus: can.BusABC | None = None, gateway_id: int = 256):
+    def __init__(
+        self,
+        ingest: Ingest,
+        interface: str | None = None,
+        channel: str | None = None,
+        *,
+        bitrate: int | None = None,
+        fd: bool = False,
+        data_bitrate: int | None = None,
+        bus_options: dict | None = None,
+        bus: can.BusABC | None = None,
+        gateway_id: int = 256,
+    ):
         self.ingest = ingest
         self.interface, self.channel = interface, channel
         self.bitrate, self.fd, self.data_bitrate = bitrate, fd, data_bitrate
@@ -90,7 +102,9 @@ class CanSource:
         loop = asyncio.get_running_loop()
         if self.bus is None:
             self.bus = self._open_bus()
-        self._notifier = can.Notifier(self.bus, [_Listener(self.ingest, self.gateway_id)], timeout=0.1, loop=loop)
+        self._notifier = can.Notifier(
+            self.bus, [_Listener(self.ingest, self.gateway_id)], timeout=0.1, loop=loop
+        )
 
     async def stop(self) -> None:
         if self._notifier is not None:

@@ -16,16 +16,16 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
-from backend.protocol import can_codec
-from backend.protocol.can_codec import ClassicAssembler, Kind
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, SampleBatch
 from backend.ingest.stats import IngestStats, RateLimitedLog
 from backend.ingest.timing import NodeTimelines, ReorderBuffer, TimingParams
+from backend.protocol import can_codec
+from backend.protocol.can_codec import ClassicAssembler, Kind
 from backend.protocol.layout import UDP_MAX_NACK, DecodeError, MsgType, NodeConfig, Reason, Status
 from backend.protocol.udp_codec import Datagram, decode_datagram, encode_nack
 
@@ -71,15 +71,25 @@ class _Gateway:
         self.rate = np.zeros(64)
         self.lsb = np.zeros((64, 3))  # gyr, acc, mag per node
         self.timelines = NodeTimelines(params.timing)
-        self.reorder = ReorderBuffer(params.timing.jitter_buffer_s, request_missing=params.timing.request_missing)
+        self.reorder = ReorderBuffer(
+            params.timing.jitter_buffer_s, request_missing=params.timing.request_missing
+        )
         self.nack_seq = 0
         self.reply: Callable[[bytes], None] | None = None  # back to the gateway (its last datagram's address)
         self.assembler = ClassicAssembler()
         self.last_time_us: int | None = None  # newest gateway timestamp seen
         if params.assume_config is not None:
             for n in range(64):
-                self.set_config(NodeConfig(n, None, params.assume_config.rate_hz, params.assume_config.gyr_range_dps,
-                                           params.assume_config.acc_range_g, params.assume_config.mag_ut_per_lsb))
+                self.set_config(
+                    NodeConfig(
+                        n,
+                        None,
+                        params.assume_config.rate_hz,
+                        params.assume_config.gyr_range_dps,
+                        params.assume_config.acc_range_g,
+                        params.assume_config.mag_ut_per_lsb,
+                    )
+                )
 
     def set_config(self, cfg: NodeConfig) -> bool:
         """Store a node's config; True if its rate changed (its timeline must restart)."""
@@ -126,8 +136,13 @@ class Ingest:
         return {(g, c.node): c for g, gw in self._gateways.items() for c in gw.configs if c is not None}
 
     # ---- feeding ---------------------------------------------------------------------------
-    def feed_datagram(self, data: bytes, recv_time: float | None = None, source: str = "udp",
-                      reply: Callable[[bytes], None] | None = None) -> None:
+    def feed_datagram(
+        self,
+        data: bytes,
+        recv_time: float | None = None,
+        source: str = "udp",
+        reply: Callable[[bytes], None] | None = None,
+    ) -> None:
         """One UDP datagram as received (``recv_time``: host ``time.time()``, default now).
 
         ``reply(datagram)`` sends back to the datagram's sender; when given, a gap in the
@@ -159,11 +174,17 @@ class Ingest:
         gw.reply = reply
         # a gateway that rebooted restarts its clock and its sequence numbers
         jump_us = self.params.timing.clock_jump_s * 1e6
-        restart = gw.last_time_us is not None and dg.gateway_time_us + jump_us < gw.last_time_us and (
-            gw.reorder.next_seq is None or gw.reorder._diff(dg.seq, gw.reorder.next_seq) < 0
-        ) and not gw.reorder.was_requested(dg.seq)
-        gw.last_time_us = dg.gateway_time_us if restart or gw.last_time_us is None else max(
-            gw.last_time_us, dg.gateway_time_us)
+        restart = (
+            gw.last_time_us is not None
+            and dg.gateway_time_us + jump_us < gw.last_time_us
+            and (gw.reorder.next_seq is None or gw.reorder._diff(dg.seq, gw.reorder.next_seq) < 0)
+            and not gw.reorder.was_requested(dg.seq)
+        )
+        gw.last_time_us = (
+            dg.gateway_time_us
+            if restart or gw.last_time_us is None
+            else max(gw.last_time_us, dg.gateway_time_us)
+        )
         for item in gw.reorder.push(dg.seq, dg, now, restart):
             self._process_datagram(gw, item, now, source)
         self._request_missing(gw)
@@ -201,12 +222,21 @@ class Ingest:
         now = time.time() if recv_time is None else recv_time
         self.stats.packets += 1
         self.stats.bytes += len(data)
-        raw = RawPacket(RAW_CAN_FD if is_fd else RAW_CAN, now, bytes(data), int(arbitration_id) & 0xFFFFFFFF, True,
-                        gateway_id & 0xFFFF)
+        raw = RawPacket(
+            RAW_CAN_FD if is_fd else RAW_CAN,
+            now,
+            bytes(data),
+            int(arbitration_id) & 0xFFFFFFFF,
+            True,
+            gateway_id & 0xFFFF,
+        )
         try:
             d = can_codec.decode_frame(
-                int(arbitration_id), data, is_extended_id=is_extended_id,
-                is_remote_frame=is_remote_frame, is_error_frame=is_error_frame,
+                int(arbitration_id),
+                data,
+                is_extended_id=is_extended_id,
+                is_remote_frame=is_remote_frame,
+                is_error_frame=is_error_frame,
             )
         except DecodeError as exc:
             self._bad(exc)
@@ -242,9 +272,15 @@ class Ingest:
     def feed_can_message(self, msg, gateway_id: int = 256, source: str = "can") -> None:
         """A :class:`can.Message` (as python-can's ``Notifier`` hands it over)."""
         self.feed_can(
-            msg.arbitration_id, bytes(msg.data), recv_time=msg.timestamp or time.time(), is_fd=msg.is_fd,
-            is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-            is_error_frame=msg.is_error_frame, gateway_id=gateway_id, source=source,
+            msg.arbitration_id,
+            bytes(msg.data),
+            recv_time=msg.timestamp or time.time(),
+            is_fd=msg.is_fd,
+            is_extended_id=msg.is_extended_id,
+            is_remote_frame=msg.is_remote_frame,
+            is_error_frame=msg.is_error_frame,
+            gateway_id=gateway_id,
+            source=source,
         )
 
     def flush(self, now: float | None = None, force: bool = False) -> None:
@@ -313,7 +349,8 @@ class Ingest:
         elif dg.type is MsgType.STATUS:
             for r in dg.records:
                 self.status[(gw.gateway_id, int(r["node"]))] = {
-                    "battery_mv": int(r["battery_mv"]), "temperature_c": int(r["temperature_cc"]) / 100,
+                    "battery_mv": int(r["battery_mv"]),
+                    "temperature_c": int(r["temperature_cc"]) / 100,
                     "flags": int(r["flags"]),
                 }
         else:
@@ -327,7 +364,9 @@ class Ingest:
             bad = node[~known]
             counters.seen[bad] = True
             np.add.at(counters.no_config, bad, 1)
-            self._log.warning("no_config", "samples from nodes without a hello/config: %s", sorted(set(bad.tolist())))
+            self._log.warning(
+                "no_config", "samples from nodes without a hello/config: %s", sorted(set(bad.tolist()))
+            )
             rec, node = rec[known], node[known]
             if not len(rec):
                 return
@@ -347,7 +386,10 @@ class Ingest:
         lsb = gw.lsb[node]
         acc_c, gyr_c = rec["acc"], rec["gyr"]
         sat = (
-            (acc_c == 32767).any(1) | (acc_c == -32768).any(1) | (gyr_c == 32767).any(1) | (gyr_c == -32768).any(1)
+            (acc_c == 32767).any(1)
+            | (acc_c == -32768).any(1)
+            | (gyr_c == 32767).any(1)
+            | (gyr_c == -32768).any(1)
             | ((rec["status"] & int(Status.ACC_SATURATED | Status.GYR_SATURATED)) != 0)
         )
         batch = SampleBatch(

@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import struct
 import zlib
+from collections.abc import Iterator
 from pathlib import Path
-from typing import BinaryIO, Iterator
+from typing import BinaryIO
 
 from backend.ingest.samples import RawPacket
 
@@ -94,7 +95,10 @@ def read_raw(path: str | Path, *, stats: dict | None = None) -> Iterator[RawPack
             break
         length, kind, flags, recv_time, can_id, channel = _HDR.unpack_from(data, pos)
         end = pos + _HDR.size + length
-        if end + 4 > len(data) or zlib.crc32(data[pos:end]) & 0xFFFFFFFF != struct.unpack_from("<I", data, end)[0]:
+        if (
+            end + 4 > len(data)
+            or zlib.crc32(data[pos:end]) & 0xFFFFFFFF != struct.unpack_from("<I", data, end)[0]
+        ):
             truncated = True
             break
         yield RawPacket(kind, recv_time, data[pos + _HDR.size : end], can_id, bool(flags & 1), channel)

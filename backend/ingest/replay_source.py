@@ -28,8 +28,14 @@ def _feed(ingest: Ingest, pkt, recv_time: float) -> None:
     if pkt.kind == RAW_UDP:
         ingest.feed_datagram(pkt.data, recv_time, source="replay")
     elif pkt.kind in (RAW_CAN, RAW_CAN_FD):
-        ingest.feed_can(pkt.can_id, pkt.data, recv_time=recv_time, is_fd=pkt.kind == RAW_CAN_FD,
-                        gateway_id=pkt.channel, source="replay")
+        ingest.feed_can(
+            pkt.can_id,
+            pkt.data,
+            recv_time=recv_time,
+            is_fd=pkt.kind == RAW_CAN_FD,
+            gateway_id=pkt.channel,
+            source="replay",
+        )
 
 
 class ReplaySource:

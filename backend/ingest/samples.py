@@ -65,8 +65,16 @@ class SampleBatch:
     def select(self, mask: np.ndarray) -> SampleBatch:
         """The samples where ``mask`` is true (e.g. ``batch.node == 3``)."""
         return SampleBatch(
-            self.source, self.gateway_id, self.recv_time, self.node[mask], self.counter[mask],
-            self.t[mask], self.gyr[mask], self.acc[mask], self.mag[mask], self.status[mask],
+            self.source,
+            self.gateway_id,
+            self.recv_time,
+            self.node[mask],
+            self.counter[mask],
+            self.t[mask],
+            self.gyr[mask],
+            self.acc[mask],
+            self.mag[mask],
+            self.status[mask],
             self.saturated[mask],
         )
 

@@ -46,7 +46,11 @@ class NodeStats:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
         d["loss"] = round(self.loss, 5)
         d["rate_hz"] = round(self.rate_hz, 2)
-        d["last_gyr"], d["last_acc"], d["last_mag"] = list(self.last_gyr), list(self.last_acc), list(self.last_mag)
+        d["last_gyr"], d["last_acc"], d["last_mag"] = (
+            list(self.last_gyr),
+            list(self.last_acc),
+            list(self.last_mag),
+        )
         return d
 
 
@@ -101,9 +105,15 @@ class NodeCounters:
 
     def snapshot(self, n: int) -> NodeStats:
         return NodeStats(
-            self.gateway_id, n, self.segment[n], float(self.rate_announced[n]), float(self.rate[n]),
+            self.gateway_id,
+            n,
+            self.segment[n],
+            float(self.rate_announced[n]),
+            float(self.rate[n]),
             *(int(getattr(self, k)[n]) for k in self._INT),
-            float(self.first_seen[n]), float(self.last_seen[n]), float(self.last_t[n]),
+            float(self.first_seen[n]),
+            float(self.last_seen[n]),
+            float(self.last_t[n]),
             *(tuple(self.last[j, n].tolist()) for j in range(3)),
         )
 

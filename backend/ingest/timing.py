@@ -176,7 +176,9 @@ class NodeTimelines:
             nb, kb = n[~fwd], -d[~fwd]
             if len(nb):
                 inwin = kb < 64
-                bit = np.where(inwin, (self.window[nb] >> np.minimum(kb, 63).astype(np.uint64)) & np.uint64(1), 0)
+                bit = np.where(
+                    inwin, (self.window[nb] >> np.minimum(kb, 63).astype(np.uint64)) & np.uint64(1), 0
+                )
                 is_dup = bit.astype(bool)
                 np.add.at(dups, nb[is_dup], 1)
                 np.add.at(late, nb[~is_dup], 1)
@@ -193,7 +195,8 @@ class NodeTimelines:
             cand = anchor_s - self.u_max[nodes_here] / rate
             first = ~np.isfinite(self.last_t[nodes_here])
             allowed = self.offset[nodes_here] + self.params.anchor_drift_ppm * 1e-6 * np.maximum(
-                0.0, anchor_s - self.anchor_t[nodes_here])
+                0.0, anchor_s - self.anchor_t[nodes_here]
+            )
             jumped = ~first & (np.abs(cand - self.offset[nodes_here]) > self.params.clock_jump_s)
             clock_jumps = int(jumped.sum())
             self.offset[nodes_here] = np.where(first | jumped, cand, np.minimum(cand, allowed))
@@ -317,7 +320,9 @@ class ReorderBuffer:
 
     def _ask_again(self, now: float) -> None:
         """Queue a second request for the numbers still missing at their retry time."""
-        again = sorted((k for k, t in self._asked.items() if t <= now), key=lambda k: self._diff(k, self.next_seq))
+        again = sorted(
+            (k for k, t in self._asked.items() if t <= now), key=lambda k: self._diff(k, self.next_seq)
+        )
         for k in again:
             self._asked[k] = math.inf
             if self._requests and (self._requests[-1][0] + self._requests[-1][1]) & 0xFFFFFFFF == k:

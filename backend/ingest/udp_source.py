@@ -20,7 +20,9 @@ class _Protocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr) -> None:
         src = self.source
-        src.ingest.feed_datagram(data, time.time(), reply=partial(src._reply, addr=addr) if src.nack else None)
+        src.ingest.feed_datagram(
+            data, time.time(), reply=partial(src._reply, addr=addr) if src.nack else None
+        )
         src._schedule_flush()
 
     def error_received(self, exc) -> None:  # ICMP errors etc.: count, never stop
@@ -40,8 +42,15 @@ class UdpSource:
 
     name = "udp"
 
-    def __init__(self, ingest: Ingest, host: str = "127.0.0.1", port: int = DEFAULT_UDP_PORT,
-                 *, rcvbuf_bytes: int = 4 * 1024 * 1024, nack: bool = True):
+    def __init__(
+        self,
+        ingest: Ingest,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_UDP_PORT,
+        *,
+        rcvbuf_bytes: int = 4 * 1024 * 1024,
+        nack: bool = True,
+    ):
         self.ingest = ingest
         self.nack = nack
         self.host, self.port = host, port
@@ -64,7 +73,9 @@ class UdpSource:
 
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
-        self._transport = await open_udp_endpoint(self.host, self.port, self.rcvbuf_bytes, lambda: _Protocol(self))
+        self._transport = await open_udp_endpoint(
+            self.host, self.port, self.rcvbuf_bytes, lambda: _Protocol(self)
+        )
 
     def _reply(self, data: bytes, addr) -> None:
         if self._transport is not None:

@@ -14,8 +14,8 @@ import math
 
 import numpy as np
 
-from fusion.skeleton.live_root import LiveRoot
 from backend.live.poses import Pose
+from fusion.skeleton.live_root import LiveRoot
 from fusion.skeleton.rig import Rig
 from fusion.skeleton.root_velocity import foot_motion, pelvis_motion
 
@@ -59,13 +59,22 @@ class Actor:
         rig = Rig(list(taken), self.height_m)
         self.rig = rig
         self.rig_slots = np.array([taken[s] for s in rig.node_segments], dtype=np.int64)
-        self.stance_slots = {side: taken.get(f"foot_{side}") for side in "lr"} | {"pelvis": taken.get("pelvis")}
+        self.stance_slots = {side: taken.get(f"foot_{side}") for side in "lr"} | {
+            "pelvis": taken.get("pelvis")
+        }
         self._root = LiveRoot([site.name for site in rig.skeleton.sites])
         self._pelvis_index = rig.segments.index("pelvis") if "pelvis" in rig.segments else None
         self._last_pose = None
 
-    def pose(self, t: float, recv_time: float, q_world_segment_nodes: np.ndarray, feet: dict,
-             fresh: tuple[str, ...], playback_position_s: float | None) -> Pose | None:
+    def pose(
+        self,
+        t: float,
+        recv_time: float,
+        q_world_segment_nodes: np.ndarray,
+        feet: dict,
+        fresh: tuple[str, ...],
+        playback_position_s: float | None,
+    ) -> Pose | None:
         """The next pose, or the last good one when this one is not finite (counted); None
         before the figure has a node.
 
@@ -107,8 +116,21 @@ class Actor:
             self.nan_replaced += 1
             return self._last_pose
         self.seq += 1
-        pose = Pose(self.seq, self.source, t, recv_time, rig.segments, rig.parents, q_seg, joints, ends,
-                    root.copy(), fresh, playback_position_s, actor=self.gateway_id)
+        pose = Pose(
+            self.seq,
+            self.source,
+            t,
+            recv_time,
+            rig.segments,
+            rig.parents,
+            q_seg,
+            joints,
+            ends,
+            root.copy(),
+            fresh,
+            playback_position_s,
+            actor=self.gateway_id,
+        )
         self._last_pose = pose
         return pose
 

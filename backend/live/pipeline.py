@@ -16,16 +16,16 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
-from backend.live.actor import Actor
 from backend.ingest.samples import SampleBatch
+from backend.live.actor import Actor
 from backend.live.poses import PoseHub
 from backend.protocol.layout import Status
-from fusion.math import quaternion as qt
 from fusion.calibration.result import CalibrationResult
+from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
 from fusion.orientation import method_module
 
@@ -41,9 +41,21 @@ def warm_up(method: str = "imucap") -> None:
     cfg = {(0, 0): NodeConfig(0, "pelvis", 100)}
     pipe = LivePipeline(PoseHub(), lambda: cfg, method=method)
     for k in range(3):
-        pipe.on_samples(SampleBatch("warm-up", 0, time.time(), np.zeros(1, np.uint8), np.full(1, k, np.int64),
-                                    np.full(1, k / 100), np.zeros((1, 3)), np.array([[0, 0, 9.81]]),
-                                    np.array([[20.0, 0, -40.0]]), np.ones(1, np.uint8), np.zeros(1, bool)))
+        pipe.on_samples(
+            SampleBatch(
+                "warm-up",
+                0,
+                time.time(),
+                np.zeros(1, np.uint8),
+                np.full(1, k, np.int64),
+                np.full(1, k / 100),
+                np.zeros((1, 3)),
+                np.array([[0, 0, 9.81]]),
+                np.array([[20.0, 0, -40.0]]),
+                np.ones(1, np.uint8),
+                np.zeros(1, bool),
+            )
+        )
 
 
 class LatencyMeter:
@@ -93,14 +105,25 @@ class LatencyMeter:
         """``count``; ``median_ms``, ``p99_ms``, ``max_ms`` of the last ``n`` values; and
         ``since_start``: the same over every value (histogram, see the class docstring)."""
         if not self.values:
-            return {"count": self.count, "median_ms": None, "p99_ms": None, "max_ms": None,
-                    "since_start": {"median_ms": None, "p99_ms": None, "max_ms": None}}
+            return {
+                "count": self.count,
+                "median_ms": None,
+                "p99_ms": None,
+                "max_ms": None,
+                "since_start": {"median_ms": None, "p99_ms": None, "max_ms": None},
+            }
         v = np.asarray(self.values) * 1e3
-        return {"count": self.count, "median_ms": round(float(np.median(v)), 3),
-                "p99_ms": round(float(np.percentile(v, 99)), 3), "max_ms": round(float(v.max()), 3),
-                "since_start": {"median_ms": round(1e3 * self.percentile_since_start(50), 3),
-                                "p99_ms": round(1e3 * self.percentile_since_start(99), 3),
-                                "max_ms": round(1e3 * self.max_s, 3)}}
+        return {
+            "count": self.count,
+            "median_ms": round(float(np.median(v)), 3),
+            "p99_ms": round(float(np.percentile(v, 99)), 3),
+            "max_ms": round(float(v.max()), 3),
+            "since_start": {
+                "median_ms": round(1e3 * self.percentile_since_start(50), 3),
+                "p99_ms": round(1e3 * self.percentile_since_start(99), 3),
+                "max_ms": round(1e3 * self.max_s, 3),
+            },
+        }
 
 
 def _gateway_id(actor) -> int:
@@ -137,9 +160,17 @@ class LivePipeline:
         applied to that actor's nodes instead of the default (see :meth:`set_calibration`).
     """
 
-    def __init__(self, hub: PoseHub, configs: Callable[[], dict], *, method: str = "imucap",
-                 height_m: float = 1.75, calibration: CalibrationResult | None = None,
-                 actor_calibrations: dict[int, CalibrationResult] | None = None, source: str = "live"):
+    def __init__(
+        self,
+        hub: PoseHub,
+        configs: Callable[[], dict],
+        *,
+        method: str = "imucap",
+        height_m: float = 1.75,
+        calibration: CalibrationResult | None = None,
+        actor_calibrations: dict[int, CalibrationResult] | None = None,
+        source: str = "live",
+    ):
         self.hub = hub
         self.configs = configs
         self.method = method
@@ -223,7 +254,11 @@ class LivePipeline:
         q_ref = q_mount = qt.IDENTITY
         if cal is not None and seg in cal.segments:
             j = cal.segments.index(seg)
-            self._bias[i], self._hard[i], self._soft[i] = cal.gyro_bias[j], cal.mag_hard_iron[j], cal.mag_soft_iron[j]
+            self._bias[i], self._hard[i], self._soft[i] = (
+                cal.gyro_bias[j],
+                cal.mag_hard_iron[j],
+                cal.mag_soft_iron[j],
+            )
             q_ref, q_mount = cal.q_world_ref[j], cal.q_segment_sensor[j]
         # the map's column k is the product for the k-th basis quaternion
         self._segment_map[i] = qt.mul(qt.mul(q_ref, np.eye(4)), qt.conj(q_mount)).T
@@ -239,8 +274,12 @@ class LivePipeline:
             cfgs = self.configs()
             for n in np.unique(nodes[idx < 0]):
                 cfg = cfgs.get((gateway_id, int(n)))
-                self._add_slot(gateway_id, int(n), None if cfg is None else cfg.segment,
-                               100.0 if cfg is None else float(cfg.rate_hz))
+                self._add_slot(
+                    gateway_id,
+                    int(n),
+                    None if cfg is None else cfg.segment,
+                    100.0 if cfg is None else float(cfg.rate_hz),
+                )
                 table[n] = len(self._slots) - 1
             idx = table[nodes]
         return idx
@@ -283,10 +322,15 @@ class LivePipeline:
     # ---- filter state (saved with a recording, so its playback starts where live was) -----------
     def filter_state(self) -> dict:
         """The streaming filters' state: per node key, segment, rate, filter row, last sample time."""
-        return {"method": self.method, "keys": np.array([[s.gateway_id, s.node] for s in self._slots], np.int64).reshape(-1, 2),
-                "segments": np.array([s.segment or "" for s in self._slots]),
-                "rates": np.array([s.rate_hz for s in self._slots]), "rows": self._rows.copy(),
-                "last_t": self._last_t.copy(), "q_world_sensor": self._q_ws.copy()}
+        return {
+            "method": self.method,
+            "keys": np.array([[s.gateway_id, s.node] for s in self._slots], np.int64).reshape(-1, 2),
+            "segments": np.array([s.segment or "" for s in self._slots]),
+            "rates": np.array([s.rate_hz for s in self._slots]),
+            "rows": self._rows.copy(),
+            "last_t": self._last_t.copy(),
+            "q_world_sensor": self._q_ws.copy(),
+        }
 
     def load_filter_state(self, d) -> None:
         """Continue from :meth:`filter_state` (same method; nodes not seen yet get these rows)."""
@@ -308,8 +352,16 @@ class LivePipeline:
         is calibrated."""
         cal = {gw: self.calibrated_segments(gw) for gw in self._slot_of}
         used = {int(i) for a in self.actors.values() for i in a.rig_slots}
-        return [{"gateway_id": s.gateway_id, "node": s.node, "segment": s.segment, "in_skeleton": i in used,
-                 "calibrated": s.segment in cal[s.gateway_id]} for i, s in enumerate(self._slots)]
+        return [
+            {
+                "gateway_id": s.gateway_id,
+                "node": s.node,
+                "segment": s.segment,
+                "in_skeleton": i in used,
+                "calibrated": s.segment in cal[s.gateway_id],
+            }
+            for i, s in enumerate(self._slots)
+        ]
 
     def q_world_sensor(self) -> dict[str, np.ndarray]:
         """Current filter output by segment name (copies)."""
@@ -351,8 +403,15 @@ class LivePipeline:
             else:
                 sel_i = np.flatnonzero(sel)
             rows = self._rows[idx]
-            q = run_batch(self._mod._run, rows, self._p_arr, gyr[sel_i][None], batch.acc[sel_i][None],
-                          mag[sel_i][None], dt[None])[0]
+            q = run_batch(
+                self._mod._run,
+                rows,
+                self._p_arr,
+                gyr[sel_i][None],
+                batch.acc[sel_i][None],
+                mag[sel_i][None],
+                dt[None],
+            )[0]
             self._rows[idx] = rows
             self._last_t[idx] = t
             ok = np.all(np.isfinite(q), axis=1)
@@ -361,7 +420,9 @@ class LivePipeline:
             if not ok.all():
                 self._nan_samples += int((~ok).sum())
                 self._rows[idx[~ok]] = self._mod.init_state(int((~ok).sum()), self._params).rows
-        pose = self._actor_pose(self.actors[batch.gateway_id], float(batch.t.max()), batch.recv_time, s_sorted[first])
+        pose = self._actor_pose(
+            self.actors[batch.gateway_id], float(batch.t.max()), batch.recv_time, s_sorted[first]
+        )
         if pose is not None:
             self.poses += 1
             self.hub.publish(pose)
@@ -374,8 +435,10 @@ class LivePipeline:
         s = actor.rig_slots
         q_nodes = np.einsum("kij,kj->ki", self._segment_map[s], self._q_ws[s])
         # with each node's orientation in the calibrated world, for the root's velocity filter
-        feet = {side: None if i is None else (self._gyr[i], self._acc[i], self._sensor_map[i] @ self._q_ws[i])
-                for side, i in actor.stance_slots.items()}
+        feet = {
+            side: None if i is None else (self._gyr[i], self._acc[i], self._sensor_map[i] @ self._q_ws[i])
+            for side, i in actor.stance_slots.items()
+        }
         fresh = tuple(seg for seg in (self._slots[i].segment for i in slots.tolist()) if seg)
         return actor.pose(t, recv_time, q_nodes, feet, fresh, self.playback_position_s)
 
@@ -385,8 +448,15 @@ class LivePipeline:
         return self._nan_samples + sum(a.nan_replaced for a in self.actors.values())
 
     def stats(self) -> dict:
-        return {"method": self.method, "nodes": len(self._slots), "poses": self.poses,
-                "actors": [{"actor": a.gateway_id, "poses": a.seq, "segments": len(a.rig_slots)}
-                           for a in self.actors.values()],
-                "nan_replaced": self.nan_replaced, "latency": self.latency.summary(),
-                "process": self.process_time.summary()}
+        return {
+            "method": self.method,
+            "nodes": len(self._slots),
+            "poses": self.poses,
+            "actors": [
+                {"actor": a.gateway_id, "poses": a.seq, "segments": len(a.rig_slots)}
+                for a in self.actors.values()
+            ],
+            "nan_replaced": self.nan_replaced,
+            "latency": self.latency.summary(),
+            "process": self.process_time.summary(),
+        }

@@ -11,8 +11,8 @@ The viewer (issue 7) subscribes with ``ctx.poses.subscribe(fn)`` in its ``attach
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -95,7 +95,9 @@ class Pose:
         if self.playback_position_s is not None:
             msg["playback_position_s"] = round(self.playback_position_s, 3)
         if angles:
-            msg["joint_angles_rad"] = {k: np.round(v, digits).tolist() for k, v in self.joint_angles().items()}
+            msg["joint_angles_rad"] = {
+                k: np.round(v, digits).tolist() for k, v in self.joint_angles().items()
+            }
         return msg
 
     def to_json(self, *, angles: bool = False) -> str:

@@ -20,9 +20,9 @@ import numpy as np
 
 from backend.ingest.samples import SampleBatch
 from backend.sessions.processing import align
-from fusion.calibration.result import CalibrationRefused, CalibrationResult
 from fusion.calibration.gyro_bias import estimate_gyro_bias
 from fusion.calibration.magnetometer import fit_magnetometer
+from fusion.calibration.result import CalibrationRefused, CalibrationResult
 
 __all__ = ["CalibrationWizard", "WizardError", "STEPS", "DEFAULT_DURATION_S"]
 
@@ -116,15 +116,25 @@ class CalibrationWizard:
         if self.current is not None:
             raise WizardError(f"the step '{self.current}' is still capturing; wait until it is done")
         if self.t_latest is None:
-            raise WizardError("no node has sent data yet: switch the suit on and wait for its nodes to appear")
+            raise WizardError(
+                "no node has sent data yet: switch the suit on and wait for its nodes to appear"
+            )
         d = DEFAULT_DURATION_S[step] if duration_s is None else float(duration_s)
         if not 0.5 <= d <= 120:
             raise ValueError(f"duration_s must be between 0.5 and 120 s, got {d}")
         self.result = None
         t0 = self.t_latest + max(0.0, float(lead_s))
-        self.steps[step] = {"step": step, "state": "capturing", "duration_s": d, "t_start": t0,
-                            "t_end": t0 + d, "progress": 0.0, "instruction": INSTRUCTIONS[step],
-                            "quality": None, "refused": None}
+        self.steps[step] = {
+            "step": step,
+            "state": "capturing",
+            "duration_s": d,
+            "t_start": t0,
+            "t_end": t0 + d,
+            "progress": 0.0,
+            "instruction": INSTRUCTIONS[step],
+            "quality": None,
+            "refused": None,
+        }
         self.current = step
         return self.public_step(step)
 
@@ -193,8 +203,11 @@ class CalibrationWizard:
             st["state"] = "done"
         except (CalibrationRefused, WizardError) as exc:
             st["state"] = "refused"
-            st["refused"] = {"message": str(exc), "step": getattr(exc, "step", st["step"]),
-                             "node": getattr(exc, "node", None)}
+            st["refused"] = {
+                "message": str(exc),
+                "step": getattr(exc, "step", st["step"]),
+                "node": getattr(exc, "node", None),
+            }
 
     def compute(self) -> CalibrationResult:
         """The calibration from the captured steps. WizardError / CalibrationRefused otherwise."""
@@ -214,9 +227,19 @@ class CalibrationWizard:
         reference = "pelvis" if "pelvis" in segs else segs[0]
         try:
             result, _ = calibrate_recording(
-                gyr, acc, mag, rate_hz=rate, segments=segs, npose=sl["npose"], still=sl["still"],
-                walk=sl["walk"], tpose=sl["tpose"], mag_windows=sl["rotate"], facing_rad=self.facing_rad,
-                reference=reference)
+                gyr,
+                acc,
+                mag,
+                rate_hz=rate,
+                segments=segs,
+                npose=sl["npose"],
+                still=sl["still"],
+                walk=sl["walk"],
+                tpose=sl["tpose"],
+                mag_windows=sl["rotate"],
+                facing_rad=self.facing_rad,
+                reference=reference,
+            )
         except CalibrationRefused as exc:
             self.result_error = {"message": str(exc), "step": exc.step, "node": exc.node}
             raise
@@ -227,7 +250,9 @@ class CalibrationWizard:
     # ---- views ------------------------------------------------------------------------------------
     def public_step(self, step: str) -> dict:
         st = self.steps[step]
-        return {k: st[k] for k in ("step", "state", "duration_s", "progress", "instruction", "quality", "refused")}
+        return {
+            k: st[k] for k in ("step", "state", "duration_s", "progress", "instruction", "quality", "refused")
+        }
 
     def next_instruction(self) -> str:
         if self.state == "idle":
@@ -243,8 +268,15 @@ class CalibrationWizard:
 
     def status(self) -> dict:
         q = None if self.result is None else self.result.to_dict()["quality"]
-        return {"state": self.state, "session_id": self.session_id, "actor": self.actor, "current_step": self.current,
-                "steps": {s: self.public_step(s) for s in self.steps},
-                "facing_deg": None if self.facing_rad is None else float(np.rad2deg(self.facing_rad)),
-                "captured_s": 0.0 if self.t_first is None else round(self.t_latest - self.t_first, 3),
-                "instruction": self.next_instruction(), "result_quality": q, "result_error": self.result_error}
+        return {
+            "state": self.state,
+            "session_id": self.session_id,
+            "actor": self.actor,
+            "current_step": self.current,
+            "steps": {s: self.public_step(s) for s in self.steps},
+            "facing_deg": None if self.facing_rad is None else float(np.rad2deg(self.facing_rad)),
+            "captured_s": 0.0 if self.t_first is None else round(self.t_latest - self.t_first, 3),
+            "instruction": self.next_instruction(),
+            "result_quality": q,
+            "result_error": self.result_error,
+        }

@@ -134,7 +134,9 @@ def encode_config(cfg: NodeConfig) -> CanFrame:
 
 def encode_status(node: int, battery_mv: int, temperature_cc: int, flags: int, counter: int) -> CanFrame:
     """A node status frame (battery, temperature, flags)."""
-    return CanFrame(can_id(Kind.STATUS, node), _STATUS.pack(battery_mv, temperature_cc, flags, counter & 0xFFFF))
+    return CanFrame(
+        can_id(Kind.STATUS, node), _STATUS.pack(battery_mv, temperature_cc, flags, counter & 0xFFFF)
+    )
 
 
 def encode_sync(gateway_id: int, seq: int, gateway_time_us: int) -> CanFrame:

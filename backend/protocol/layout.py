@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fusion.skeleton.segments import ALL_SEGMENTS
 from fusion.simulation.signal_model import (
     ACCEL_RANGES_G,
     GYRO_RANGES_DPS,
@@ -22,6 +21,7 @@ from fusion.simulation.signal_model import (
     accel_lsb_m_s2,
     gyro_lsb_rad_s,
 )
+from fusion.skeleton.segments import ALL_SEGMENTS
 
 __all__ = [
     "VERSION",
@@ -108,8 +108,9 @@ class Status(enum.IntFlag):
     RESET = 0x10  # first sample after a node reset (counter restarted)
 
 
-STATUS_KNOWN_BITS = int(Status.MAG_VALID | Status.ACC_SATURATED | Status.GYR_SATURATED
-                        | Status.MAG_OVERFLOW | Status.RESET)
+STATUS_KNOWN_BITS = int(
+    Status.MAG_VALID | Status.ACC_SATURATED | Status.GYR_SATURATED | Status.MAG_OVERFLOW | Status.RESET
+)
 
 #: UDP header, 24 bytes
 UDP_HEADER_DTYPE = np.dtype(

@@ -42,8 +42,12 @@ __all__ = [
     "decode_datagram",
 ]
 
-_RECORD_DTYPE = {MsgType.SAMPLES: SAMPLE_DTYPE, MsgType.HELLO: HELLO_DTYPE, MsgType.STATUS: STATUS_DTYPE,
-                 MsgType.NACK: NACK_DTYPE}
+_RECORD_DTYPE = {
+    MsgType.SAMPLES: SAMPLE_DTYPE,
+    MsgType.HELLO: HELLO_DTYPE,
+    MsgType.STATUS: STATUS_DTYPE,
+    MsgType.NACK: NACK_DTYPE,
+}
 
 
 @dataclass
@@ -153,7 +157,9 @@ def decode_datagram(data: bytes) -> Datagram:
             raise DecodeError(Reason.BAD_LENGTH, f"a NACK needs 1..{UDP_MAX_NACK} non-empty ranges")
         if int(records["reserved"].max()) != 0:
             raise DecodeError(Reason.BAD_FLAGS, "reserved NACK bytes set")
-        return Datagram(MsgType.NACK, int(hdr["gateway_id"]), int(hdr["seq"]), int(hdr["gateway_time_us"]), records)
+        return Datagram(
+            MsgType.NACK, int(hdr["gateway_id"]), int(hdr["seq"]), int(hdr["gateway_time_us"]), records
+        )
     if count and int(records["node"].max()) > MAX_NODE_ID:
         raise DecodeError(Reason.BAD_NODE, f"node id {int(records['node'].max())}")
     dg = Datagram(
@@ -172,7 +178,9 @@ def decode_datagram(data: bytes) -> Datagram:
         if len(np.unique(records["node"])) != count:
             raise DecodeError(Reason.BAD_NODE, "a node id appears twice in one hello")
         dg.configs = [
-            NodeConfig.from_codes(r["node"], r["segment"], r["gyr_range"], r["acc_range"], r["mag_mode"], r["rate_hz"])
+            NodeConfig.from_codes(
+                r["node"], r["segment"], r["gyr_range"], r["acc_range"], r["mag_mode"], r["rate_hz"]
+            )
             for r in records
         ]
     return dg

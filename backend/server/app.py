@@ -66,11 +66,17 @@ class ServerContext:
         from backend.sessions.store import write_json_atomic
 
         p = self.pipeline
-        write_json_atomic(self.store.root / CURRENT_CALIBRATION, {
-            "source": self.calibration_source,
-            "calibration": None if p.calibration is None else p.calibration.to_dict(),
-            "actors": {str(a): {"source": self.actor_calibration_sources.get(a), "calibration": c.to_dict()}
-                       for a, c in sorted(p.actor_calibrations.items())}})
+        write_json_atomic(
+            self.store.root / CURRENT_CALIBRATION,
+            {
+                "source": self.calibration_source,
+                "calibration": None if p.calibration is None else p.calibration.to_dict(),
+                "actors": {
+                    str(a): {"source": self.actor_calibration_sources.get(a), "calibration": c.to_dict()}
+                    for a, c in sorted(p.actor_calibrations.items())
+                },
+            },
+        )
 
 
 def _load_current_calibration(root: Path) -> tuple:
@@ -85,8 +91,10 @@ def _load_current_calibration(root: Path) -> tuple:
     try:
         d = json.loads(p.read_text())
         cal = None if d["calibration"] is None else CalibrationResult.from_dict(d["calibration"])
-        actors = {int(a): (CalibrationResult.from_dict(e["calibration"]), e.get("source") or "saved")
-                  for a, e in d.get("actors", {}).items()}
+        actors = {
+            int(a): (CalibrationResult.from_dict(e["calibration"]), e.get("source") or "saved")
+            for a, e in d.get("actors", {}).items()
+        }
         return cal, d.get("source") or ("saved" if cal is not None else None), actors
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         log.warning("ignoring unreadable %s: %s", p, exc)
@@ -96,16 +104,17 @@ def _load_current_calibration(root: Path) -> tuple:
 def _demo_suit(settings: Settings):
     from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
 
-    return VirtualSuit.from_bvh(DEMO_MOTION, SuitParams(rate_hz=100, hands=settings.demo_hands, loop=True,
-                                                        seed=settings.demo_seed))
+    return VirtualSuit.from_bvh(
+        DEMO_MOTION, SuitParams(rate_hz=100, hands=settings.demo_hands, loop=True, seed=settings.demo_seed)
+    )
 
 
 @asynccontextmanager
 async def lifespan(app: FastAPI):
-    from backend.live.wizard import CalibrationWizard
     from backend.ingest import CanSource, Ingest, IngestParams, TimingParams, UdpSource, parse_can_spec
     from backend.live.pipeline import LivePipeline, warm_up
     from backend.live.poses import PoseHub
+    from backend.live.wizard import CalibrationWizard
     from backend.sessions.manager import CaptureManager
     from backend.sessions.store import SessionStore
     from fusion.calibration.result import CalibrationResult
@@ -123,12 +132,20 @@ async def lifespan(app: FastAPI):
         suit = await asyncio.get_running_loop().run_in_executor(None, _demo_suit, s)
         # the demo suit's mountings are known: they are in force (no saved calibration is) until
         # the wizard produces one
-        cal = CalibrationResult.identity(suit.motion.segments).replace(q_segment_sensor=suit.motion.q_segment_sensor)
+        cal = CalibrationResult.identity(suit.motion.segments).replace(
+            q_segment_sensor=suit.motion.q_segment_sensor
+        )
         cal_source, own = "demo: the virtual suit's known sensor mountings", {}
     ctx.calibration_source = cal_source
     ctx.actor_calibration_sources = {a: src for a, (_, src) in own.items()}
-    ctx.pipeline = LivePipeline(ctx.poses, ctx.ingest.configs, method=s.method, height_m=s.height_m, calibration=cal,
-                                actor_calibrations={a: c for a, (c, _) in own.items()})
+    ctx.pipeline = LivePipeline(
+        ctx.poses,
+        ctx.ingest.configs,
+        method=s.method,
+        height_m=s.height_m,
+        calibration=cal,
+        actor_calibrations={a: c for a, (c, _) in own.items()},
+    )
     ctx.ingest.add_sample_listener(ctx.pipeline.on_samples)
     ctx.wizard = CalibrationWizard()
     ctx.ingest.add_sample_listener(ctx.wizard.on_samples)
@@ -137,8 +154,12 @@ async def lifespan(app: FastAPI):
     try:
         await udp.start()
     except OSError as exc:
-        log.error("cannot listen for gateways on UDP %s:%d (%s): pick another port with --udp-port",
-                  s.effective_udp_host, s.udp_port, exc.strerror or exc)
+        log.error(
+            "cannot listen for gateways on UDP %s:%d (%s): pick another port with --udp-port",
+            s.effective_udp_host,
+            s.udp_port,
+            exc.strerror or exc,
+        )
         ctx.store.close()
         raise
     ctx.sources.append(udp)
@@ -183,9 +204,13 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
     settings = Settings() if settings is None else settings
     install_log_redaction()
     auth = TokenAuth(settings.token_value)
-    app = FastAPI(title="imucap", version=__version__, lifespan=lifespan,
-                  description="Inertial motion capture server: live poses, calibration, recording, playback, "
-                              "downloads. See docs/api.md.")
+    app = FastAPI(
+        title="imucap",
+        version=__version__,
+        lifespan=lifespan,
+        description="Inertial motion capture server: live poses, calibration, recording, playback, "
+        "downloads. See docs/api.md.",
+    )
     app.state.ctx = ServerContext(settings=settings, auth=auth, viewer=viewer)
     for r in (health.router, nodes.router, sessions.router, playback.router, calibration.router, live.router):
         app.include_router(r)
@@ -207,11 +232,17 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
         if PAGE_NAME.fullmatch(name) and page.is_file():
             return FileResponse(page, headers={"Cache-Control": "no-cache"})
         raise HTTPException(404, f"no page {name!r}; start at /")
+
     if settings.cors_origins:
         from fastapi.middleware.cors import CORSMiddleware
 
-        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
-                           allow_headers=["*"], allow_credentials=True)
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["*"],
+            allow_headers=["*"],
+            allow_credentials=True,
+        )
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(AuthMiddleware, auth=auth)
     return app

@@ -19,8 +19,14 @@ import re
 from http.cookies import SimpleCookie
 from urllib.parse import parse_qsl
 
-__all__ = ["TokenAuth", "AuthMiddleware", "BodyLimitMiddleware", "RedactTokenFilter", "install_log_redaction",
-           "COOKIE_NAME"]
+__all__ = [
+    "TokenAuth",
+    "AuthMiddleware",
+    "BodyLimitMiddleware",
+    "RedactTokenFilter",
+    "install_log_redaction",
+    "COOKIE_NAME",
+]
 
 COOKIE_NAME = "imucap_token"
 _TOKEN_RE = re.compile(r"(token=)[^&\s\"']+", re.IGNORECASE)
@@ -98,25 +104,40 @@ class AuthMiddleware:
             if scope["type"] == "websocket":
                 await send({"type": "websocket.close", "code": 4401, "reason": "token required"})
                 return
-            message = ("this server needs its access token: open the URL printed at "
-                       "start-up (with ?token=...), or send 'Authorization: Bearer <token>'")
+            message = (
+                "this server needs its access token: open the URL printed at "
+                "start-up (with ?token=...), or send 'Authorization: Bearer <token>'"
+            )
             accept = next((v for k, v in scope.get("headers", []) if k.lower() == b"accept"), b"")
             if b"text/html" in accept:  # a person with a browser: a page, not JSON
                 body, ctype = _HTML_401.encode(), b"text/html; charset=utf-8"
             else:
                 body, ctype = json.dumps({"detail": message}).encode(), b"application/json"
-            await send({"type": "http.response.start", "status": 401,
-                        "headers": [(b"content-type", ctype), (b"www-authenticate", b"Bearer"),
-                                    (b"content-length", str(len(body)).encode())]})
+            await send(
+                {
+                    "type": "http.response.start",
+                    "status": 401,
+                    "headers": [
+                        (b"content-type", ctype),
+                        (b"www-authenticate", b"Bearer"),
+                        (b"content-length", str(len(body)).encode()),
+                    ],
+                }
+            )
             await send({"type": "http.response.body", "body": body})
             return
         if from_query and scope["type"] == "http":
             cookie = f"{COOKIE_NAME}={self.auth.cookie_value}; Path=/; HttpOnly; SameSite=Strict".encode()
 
             async def send_with_cookie(msg):
-                if msg["type"] == "http.response.start":  # never cached: a cached copy would not set the cookie
+                if (
+                    msg["type"] == "http.response.start"
+                ):  # never cached: a cached copy would not set the cookie
                     headers = [(k, v) for k, v in msg.get("headers", []) if k.lower() != b"cache-control"]
-                    msg = {**msg, "headers": headers + [(b"set-cookie", cookie), (b"cache-control", b"no-store")]}
+                    msg = {
+                        **msg,
+                        "headers": headers + [(b"set-cookie", cookie), (b"cache-control", b"no-store")],
+                    }
                 await send(msg)
 
             return await self.app(scope, receive, send_with_cookie)
@@ -171,8 +192,16 @@ class BodyLimitMiddleware:
 
     async def _reject(self, send):
         body = json.dumps({"detail": f"request body too large (limit {self.max_bytes} bytes)"}).encode()
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                ],
+            }
+        )
         await send({"type": "http.response.body", "body": body})
 
 

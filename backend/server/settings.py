@@ -43,7 +43,9 @@ class Settings(BaseSettings):
     demo_seed: int = 1
     method: str = Field("imucap", description="orientation method of the live pipeline")
     height_m: float = Field(1.75, ge=0.5, le=2.5, description="actor height for the skeleton, m")
-    cors_origins: list[str] = Field(default_factory=list, description="allowed CORS origins (none by default)")
+    cors_origins: list[str] = Field(
+        default_factory=list, description="allowed CORS origins (none by default)"
+    )
     max_body_bytes: int = Field(1_000_000, gt=0, description="largest accepted request body, bytes")
     ws_max_bytes: int = Field(65_536, gt=0, description="largest accepted WebSocket message, bytes")
     live_pose_rate_hz: float = Field(30.0, gt=0, le=240, description="default pose rate per WebSocket client")
@@ -53,7 +55,9 @@ class Settings(BaseSettings):
         "a pose is ~4 kB of JSON, compressing every client's copy took 8 % of a core in the soak (3 clients, "
         "3 actors), and the 3D view's frames are compressed already; turn it on for clients on a slow link",
     )  # fmt: skip
-    recorder_flush_s: float = Field(0.5, gt=0, le=1.0, description="recordings reach the OS at least this often, s")
+    recorder_flush_s: float = Field(
+        0.5, gt=0, le=1.0, description="recordings reach the OS at least this often, s"
+    )
     jitter_buffer_ms: float = Field(
         10.0, ge=0, le=500,
         description="how long ingest waits for a late or re-sent datagram, ms; raise it on WiFi with a "

@@ -24,31 +24,47 @@ import select
 import socket
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 
 from backend.protocol import can_codec, udp_codec
-from backend.protocol.layout import SAMPLE_DTYPE, STATUS_DTYPE, UDP_MAX_SAMPLES, DecodeError, MsgType, NodeConfig, Status
+from backend.protocol.layout import (
+    SAMPLE_DTYPE,
+    STATUS_DTYPE,
+    UDP_MAX_SAMPLES,
+    DecodeError,
+    MsgType,
+    NodeConfig,
+    Status,
+)
 from fusion.simulation.bvh import parse_bvh
 from fusion.simulation.motion_imu import MagDisturbance, MotionImuParams, SuitMotion, suit_motion
 from fusion.simulation.scripted_motion import ACTIONS, MotionTimeline
 from fusion.simulation.signal_model import (
+    MAG_UT_PER_LSB,
     SensorParams,
     accel_lsb_m_s2,
     apply_errors,
     gyro_lsb_rad_s,
     init_error_state,
     to_counts,
-    MAG_UT_PER_LSB,
 )
 
 _MEAS = ("gyr", "acc", "mag", "gyr_bias", "acc_bias")
 
-__all__ = ["DEMO_MOTION", "SuitParams", "Packet", "VirtualSuit", "SuitRunner", "UdpSender", "CanSender",
-           "start_suit_udp"]
+__all__ = [
+    "DEMO_MOTION",
+    "SuitParams",
+    "Packet",
+    "VirtualSuit",
+    "SuitRunner",
+    "UdpSender",
+    "CanSender",
+    "start_suit_udp",
+]
 
 #: the captured motion that ships with imucap (CMU 131_01, start-walk-stop; see its README)
 DEMO_MOTION = Path(__file__).resolve().parents[1] / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
@@ -165,16 +181,26 @@ class VirtualSuit:
         self.sent_mask: list[np.ndarray] = []  # per generated sample, which nodes' samples went out
 
     @classmethod
-    def from_bvh(cls, path: str | Path = DEMO_MOTION, params: SuitParams = SuitParams(),
-                 segments: tuple[str, ...] | None = None) -> VirtualSuit:
+    def from_bvh(
+        cls,
+        path: str | Path = DEMO_MOTION,
+        params: SuitParams = SuitParams(),
+        segments: tuple[str, ...] | None = None,
+    ) -> VirtualSuit:
         """Build a suit from a BVH file (the shipped demo motion by default); ``segments``: the
         segments that carry a node, in node order (None: the body, and the phalanges with
         ``params.hands``; see :class:`fusion.simulation.motion_imu.MotionImuParams`)."""
         bvh = parse_bvh(Path(path).read_text())
         rng = np.random.default_rng(params.seed)
-        mp = MotionImuParams(rate_hz=params.rate_hz, segments=segments, hands=params.hands, loop=params.loop,
-                             still_s=params.still_s, heading_rad=params.heading_rad,
-                             disturbances=params.disturbances)
+        mp = MotionImuParams(
+            rate_hz=params.rate_hz,
+            segments=segments,
+            hands=params.hands,
+            loop=params.loop,
+            still_s=params.still_s,
+            heading_rad=params.heading_rad,
+            disturbances=params.disturbances,
+        )
         return cls(suit_motion(bvh, mp, rng=rng), params)
 
     # ---- samples ---------------------------------------------------------------------------
@@ -196,7 +222,9 @@ class VirtualSuit:
         if len(k) == 0:
             return np.zeros((0, self.n_nodes), SAMPLE_DTYPE)
         i = k % T
-        sim = apply_errors(m.gyr[i], m.acc[i], m.mag[i], self._err, rate_hz=p.rate_hz, params=p.sensor, rng=self.rng)
+        sim = apply_errors(
+            m.gyr[i], m.acc[i], m.mag[i], self._err, rate_hz=p.rate_hz, params=p.sensor, rng=self.rng
+        )
         mag = sim.mag
         fresh = (k % self._mag_every) == 0
         if self._mag_every > 1:  # hold the last fresh magnetometer reading (across chunks too)
@@ -214,11 +242,23 @@ class VirtualSuit:
         status = np.where(fresh, int(Status.MAG_VALID), 0)[:, None] * np.ones(self.n_nodes, int)
         sat_a = (np.abs(rec["acc"].astype(int)) >= 32767).any(-1)
         sat_g = (np.abs(rec["gyr"].astype(int)) >= 32767).any(-1)
-        status = status | np.where(sat_a, int(Status.ACC_SATURATED), 0) | np.where(sat_g, int(Status.GYR_SATURATED), 0)
+        status = (
+            status
+            | np.where(sat_a, int(Status.ACC_SATURATED), 0)
+            | np.where(sat_g, int(Status.GYR_SATURATED), 0)
+        )
         rec["status"] = status
         if self.params.record_truth:
-            self._chunks.append({"k": k, "gyr": sim.gyr, "acc": sim.acc, "mag": mag,
-                                 "gyr_bias": sim.gyr_bias, "acc_bias": sim.acc_bias})
+            self._chunks.append(
+                {
+                    "k": k,
+                    "gyr": sim.gyr,
+                    "acc": sim.acc,
+                    "mag": mag,
+                    "gyr_bias": sim.gyr_bias,
+                    "acc_bias": sim.acc_bias,
+                }
+            )
         self._generated += len(k)
         return rec
 
@@ -233,7 +273,9 @@ class VirtualSuit:
         ``mag_offset`` (N, 3) uT: the hidden error model (eq. 1-4);
         ``sent`` (K, N) bool (False where the sample was lost on the way); ``rate_hz``."""
         if not self.params.record_truth:
-            raise ValueError("this suit does not record its truth: build it with SuitParams(record_truth=True)")
+            raise ValueError(
+                "this suit does not record its truth: build it with SuitParams(record_truth=True)"
+            )
         m = self.motion
         if not self._chunks:
             k = np.zeros(0, int)
@@ -321,8 +363,14 @@ class VirtualSuit:
         self._lost_state = (self.rng.random() >= r) if self._lost_state else (self.rng.random() < q)
         return self._lost_state
 
-    def packets(self, transport: str = "udp", *, fd: bool = False, chunk_s: float = 1.0,
-                duration_s: float | None = None) -> Iterator[Packet]:
+    def packets(
+        self,
+        transport: str = "udp",
+        *,
+        fd: bool = False,
+        chunk_s: float = 1.0,
+        duration_s: float | None = None,
+    ) -> Iterator[Packet]:
         """All packets in send order, for the ticks before ``duration_s`` (all of the motion, or
         forever when looping, if None). ``transport``: ``"udp"`` (datagram bytes) or ``"can"``
         (:class:`~backend.protocol.can_codec.CanFrame`, classic or ``fd``)."""
@@ -351,18 +399,40 @@ class VirtualSuit:
                     status = self._status(tick)
                     if transport == "udp":
                         gw_us = self.gateway_t0_us + int(round(t * 1e6))
-                        heapq.heappush(heap, Packet(t, order, udp_codec.encode_hello(p.gateway_id, seq, gw_us, self.configs)))
-                        heapq.heappush(heap, Packet(t, order + 1, udp_codec.encode_status(p.gateway_id, seq + 1, gw_us, status)))
+                        heapq.heappush(
+                            heap,
+                            Packet(t, order, udp_codec.encode_hello(p.gateway_id, seq, gw_us, self.configs)),
+                        )
+                        heapq.heappush(
+                            heap,
+                            Packet(
+                                t, order + 1, udp_codec.encode_status(p.gateway_id, seq + 1, gw_us, status)
+                            ),
+                        )
                         order += 2
                         seq += 2
                     else:
                         for c, st in zip(self.configs, status):
                             heapq.heappush(heap, Packet(t, order, can_codec.encode_config(c)))
-                            heapq.heappush(heap, Packet(t, order + 1, can_codec.encode_status(
-                                c.node, int(st["battery_mv"]), int(st["temperature_cc"]), 0, int(st["counter"]))))
+                            heapq.heappush(
+                                heap,
+                                Packet(
+                                    t,
+                                    order + 1,
+                                    can_codec.encode_status(
+                                        c.node,
+                                        int(st["battery_mv"]),
+                                        int(st["temperature_cc"]),
+                                        0,
+                                        int(st["counter"]),
+                                    ),
+                                ),
+                            )
                             order += 2
                         gw_us = self.gateway_t0_us + int(round(t * 1e6))
-                        heapq.heappush(heap, Packet(t, order, can_codec.encode_sync(p.gateway_id, tick, gw_us)))
+                        heapq.heappush(
+                            heap, Packet(t, order, can_codec.encode_sync(p.gateway_id, tick, gw_us))
+                        )
                         order += 1
                 if transport == "udp":
                     pending.append(row)
@@ -399,8 +469,16 @@ class VirtualSuit:
             yield heapq.heappop(heap)
 
     # ---- running ---------------------------------------------------------------------------
-    def run(self, send: Callable[[object], None], *, transport: str = "udp", fd: bool = False,
-            realtime: bool = True, duration_s: float | None = None, stop: threading.Event | None = None) -> int:
+    def run(
+        self,
+        send: Callable[[object], None],
+        *,
+        transport: str = "udp",
+        fd: bool = False,
+        realtime: bool = True,
+        duration_s: float | None = None,
+        stop: threading.Event | None = None,
+    ) -> int:
         """Send packets through ``send(payload)`` until the motion ends, ``duration_s`` passes or
         ``stop`` is set; paced in real time unless ``realtime`` is False. Returns packets sent."""
         t0 = time.monotonic()
@@ -530,8 +608,13 @@ class CanSender:
         self.errors = 0
 
     def __call__(self, frame: can_codec.CanFrame) -> None:
-        msg = self._can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False,
-                                is_fd=frame.is_fd, bitrate_switch=frame.is_fd)
+        msg = self._can.Message(
+            arbitration_id=frame.arbitration_id,
+            data=frame.data,
+            is_extended_id=False,
+            is_fd=frame.is_fd,
+            bitrate_switch=frame.is_fd,
+        )
         try:
             self.bus.send(msg, timeout=0.1)
         except self._can.CanError:
@@ -573,8 +656,9 @@ class SuitRunner:
         self.thread.join(timeout)
 
 
-async def start_suit_udp(host: str, port: int, params: SuitParams = SuitParams(),
-                         motion: str | Path = DEMO_MOTION) -> SuitRunner:
+async def start_suit_udp(
+    host: str, port: int, params: SuitParams = SuitParams(), motion: str | Path = DEMO_MOTION
+) -> SuitRunner:
     """From a running asyncio loop (a FastAPI lifespan): build the suit off the loop (it takes
     ~0.5 s) and start it sending to ``host:port`` in its daemon thread, in real time.
     Stop it with ``runner.stop()`` (blocking up to its timeout; a few ms in practice)."""

@@ -128,8 +128,11 @@ class GatewayRestart(_Clocked):
         if self._seq0 is None:
             self._seq0, self._time0_us = dg.seq, dg.gateway_time_us
             self.restarted = True
-        return _encode(dg, seq=(dg.seq - self._seq0) & 0xFFFFFFFF,
-                       time_us=dg.gateway_time_us - self._time0_us + self.boot_us)
+        return _encode(
+            dg,
+            seq=(dg.seq - self._seq0) & 0xFFFFFFFF,
+            time_us=dg.gateway_time_us - self._time0_us + self.boot_us,
+        )
 
 
 class ClockJump(_Clocked):

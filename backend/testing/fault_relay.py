@@ -24,8 +24,8 @@ from __future__ import annotations
 import asyncio
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -145,9 +145,17 @@ class FaultRelay:
     ``transform`` may be changed while it runs (``set_params``).
     """
 
-    def __init__(self, target: tuple[str, int], params: FaultParams = FaultParams(), *,
-                 host: str = "127.0.0.1", port: int = 0, transform: Transform | None = None,
-                 record: bool = False, rcvbuf_bytes: int = 4 * 1024 * 1024):
+    def __init__(
+        self,
+        target: tuple[str, int],
+        params: FaultParams = FaultParams(),
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        transform: Transform | None = None,
+        record: bool = False,
+        rcvbuf_bytes: int = 4 * 1024 * 1024,
+    ):
         self.target = target
         self.host, self.port = host, port
         self.transform = transform
@@ -178,8 +186,12 @@ class FaultRelay:
 
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
-        self._transport = await open_udp_endpoint(self.host, self.port, self.rcvbuf_bytes, lambda: _Protocol(self))
-        self._out = socket.socket(socket.AF_INET6 if ":" in self.target[0] else socket.AF_INET, socket.SOCK_DGRAM)
+        self._transport = await open_udp_endpoint(
+            self.host, self.port, self.rcvbuf_bytes, lambda: _Protocol(self)
+        )
+        self._out = socket.socket(
+            socket.AF_INET6 if ":" in self.target[0] else socket.AF_INET, socket.SOCK_DGRAM
+        )
         self._out.setblocking(False)
         self._loop.add_reader(self._out.fileno(), self._on_reply)
 

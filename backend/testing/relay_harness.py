@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from backend.testing.fault_relay import FaultParams, FaultRelay
 from backend.ingest import Ingest, IngestParams, UdpSource
 from backend.suit.virtual_suit import UdpSender, VirtualSuit
+from backend.testing.fault_relay import FaultParams, FaultRelay
 
 
 @dataclass
@@ -38,7 +38,10 @@ class RelayRun:
                     parts.append((when, s))
             if not parts:
                 continue
-            out[n] = {k: np.concatenate([getattr(s, k) for _, s in parts]) for k in ("counter", "t", "gyr", "acc", "mag")}
+            out[n] = {
+                k: np.concatenate([getattr(s, k) for _, s in parts])
+                for k in ("counter", "t", "gyr", "acc", "mag")
+            }
             out[n]["arrival"] = np.concatenate([np.full(len(s), w) for w, s in parts])
         return out
 
@@ -87,10 +90,17 @@ async def _run(suit, params, transform, duration_s, speed, ingest_params, settle
     return run
 
 
-def run_through_relay(suit: VirtualSuit, params: FaultParams = FaultParams(), *, transform=None,
-                      duration_s: float = 3.0, speed: float = 5.0,
-                      ingest_params: IngestParams = IngestParams(), settle_s: float = 0.1,
-                      nack: bool = True) -> RelayRun:
+def run_through_relay(
+    suit: VirtualSuit,
+    params: FaultParams = FaultParams(),
+    *,
+    transform=None,
+    duration_s: float = 3.0,
+    speed: float = 5.0,
+    ingest_params: IngestParams = IngestParams(),
+    settle_s: float = 0.1,
+    nack: bool = True,
+) -> RelayRun:
     """Play ``duration_s`` of the suit through a fault relay into a fresh ingest (``nack``: the
     ingest asks for lost datagrams again)."""
     return asyncio.run(_run(suit, params, transform, duration_s, speed, ingest_params, settle_s, nack))
@@ -113,8 +123,10 @@ def fuse_delivered(per_node: dict, n_nodes: int, rate_hz: float, method: str = "
     lengths = np.array([len(per_node[n]["t"]) for n in nodes])
     L = int(lengths.max())
     j = np.minimum(np.arange(L)[:, None], lengths[None] - 1)  # (L, N): sample of each node per row
-    pad = {k: np.stack([per_node[n][k][j[:, i]] for i, n in enumerate(nodes)], axis=1)
-           for k in ("gyr", "acc", "mag", "t")}
+    pad = {
+        k: np.stack([per_node[n][k][j[:, i]] for i, n in enumerate(nodes)], axis=1)
+        for k in ("gyr", "acc", "mag", "t")
+    }
     dt = np.diff(pad["t"], axis=0, prepend=np.nan)
     dt = np.where(np.isfinite(dt) & (dt > 0) & (np.arange(L)[:, None] < lengths), dt, 1.0 / rate_hz)
     f = OrientationFilter(n_nodes, method)
@@ -137,5 +149,7 @@ def orientation_rmse_deg(q_by_node: dict, per_node: dict, suit, warmup_s: float 
         ok = (k >= warmup_s * suit.params.rate_hz) & (k < len(q_true))
         for p, e in zip(parts, error_angles_deg(q[ok], q_true[k[ok], n])):
             p.append(e)
-    return {name: float(np.sqrt(np.mean(np.concatenate(p) ** 2)))
-            for name, p in zip(("total", "heading", "inclination"), parts)}
+    return {
+        name: float(np.sqrt(np.mean(np.concatenate(p) ** 2)))
+        for name, p in zip(("total", "heading", "inclination"), parts)
+    }

@@ -20,13 +20,13 @@ import numpy as np
 def main(argv=None) -> None:
     from fastapi import FastAPI
 
+    from backend.suit.virtual_suit import DEMO_MOTION
     from backend.viewer import SkeletonViewer
     from backend.viewer.relay import mount_viewer
-    from backend.suit.virtual_suit import DEMO_MOTION
-    from fusion.skeleton.body_model import build_body
     from fusion.simulation.bvh import parse_bvh
     from fusion.simulation.motion_imu import MotionImuParams, suit_motion
     from fusion.simulation.scripted_motion import ACTIONS, MotionTimeline
+    from fusion.skeleton.body_model import build_body
 
     ap = argparse.ArgumentParser(description="Play the demo motion into the 3D view.")
     ap.add_argument("--host", default="127.0.0.1")

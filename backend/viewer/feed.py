@@ -93,15 +93,21 @@ class FigureFeed:
         root = pose.p_world_root
         offset = self._offset.get(pose.actor)
         restart = offset is None or (
-            self.recentre_m is not None and np.hypot(*(root[:2] - offset[:2])) > self.recentre_m)
+            self.recentre_m is not None and np.hypot(*(root[:2] - offset[:2])) > self.recentre_m
+        )
         if restart:
             offset = self._offset[pose.actor] = np.array([root[0], root[1], 0.0])
         n = len(self._figure_of)
         shift = np.array([0.0, (k - (n - 1) / 2) * self.figure_spacing_m, 0.0]) - offset
         try:
             if pose.segments == self.skeleton.segments:
-                self.viewer.publish(pose.q_world_segment, pose.p_world_joint + shift, root + shift, figure=k,
-                                    restart_trail=restart)
+                self.viewer.publish(
+                    pose.q_world_segment,
+                    pose.p_world_joint + shift,
+                    root + shift,
+                    figure=k,
+                    restart_trail=restart,
+                )
             else:
                 q = pose.q_world_segment[self._index(pose.segments, pose.parents)]
                 self.viewer.publish(q, None, root + shift, figure=k, restart_trail=restart)
@@ -114,8 +120,13 @@ class FigureFeed:
         """The view's counters: the viewer's, the actors drawn, the source shown, feed errors."""
         import dataclasses
 
-        return {**dataclasses.asdict(self.viewer.stats()), "running": self.viewer.running,
-                "source": self._shown_source, "actors": list(self._figure_of), "feed_errors": self.errors}
+        return {
+            **dataclasses.asdict(self.viewer.stats()),
+            "running": self.viewer.running,
+            "source": self._shown_source,
+            "actors": list(self._figure_of),
+            "feed_errors": self.errors,
+        }
 
 
 class ViewFeed:
@@ -133,14 +144,23 @@ class ViewFeed:
         this process (False: tests that read the viewer's scene, tools).
     """
 
-    def __init__(self, height_m: float = 1.75, hands: bool = True, max_rate_hz: float = 30.0,
-                 recentre_m: float | None = 1.5, figure_spacing_m: float = 1.0, process: bool = False):
+    def __init__(
+        self,
+        height_m: float = 1.75,
+        hands: bool = True,
+        max_rate_hz: float = 30.0,
+        recentre_m: float | None = 1.5,
+        figure_spacing_m: float = 1.0,
+        process: bool = False,
+    ):
         # 30 scene updates/s: each costs ~2 ms of Python; in the server's process at 60/s the soak
         # (3 suits x 40 nodes) measured p99 pose latency 5.4-12 ms, at 30/s 3.6 ms
         from backend.viewer import process as view_process
 
         if process and not view_process.supported():
-            log.info("this platform cannot run the 3D view in a process of its own: drawing it in the server's")
+            log.info(
+                "this platform cannot run the 3D view in a process of its own: drawing it in the server's"
+            )
             process = False
         self.process = process
         self.figure_spacing_m = figure_spacing_m
@@ -153,7 +173,9 @@ class ViewFeed:
             from backend.viewer import SkeletonViewer, ViewerParams
             from fusion.skeleton.body_model import build_body
 
-            self.viewer = SkeletonViewer(build_body(height_m, hands=hands), ViewerParams(max_rate_hz=max_rate_hz))
+            self.viewer = SkeletonViewer(
+                build_body(height_m, hands=hands), ViewerParams(max_rate_hz=max_rate_hz)
+            )
             self.feed = FigureFeed(self.viewer, recentre_m, figure_spacing_m)
         self._ctx = None
         self._unsub = None

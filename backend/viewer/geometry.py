@@ -84,7 +84,7 @@ def ball_mesh(subdivisions: int = 1) -> tuple[np.ndarray, np.ndarray]:
     for _ in range(subdivisions):
         cache: dict[tuple[int, int], int] = {}
 
-        def mid(a: int, b: int) -> int:
+        def mid(a: int, b: int, cache: dict[tuple[int, int], int] = cache) -> int:
             key = (min(a, b), max(a, b))
             if key not in cache:
                 m = verts[a] + verts[b]
@@ -104,8 +104,20 @@ def plate_mesh() -> tuple[np.ndarray, np.ndarray]:
     """Unit cube centred at the origin: ``vertices (8, 3)``, ``faces (12, 3)`` (outward)."""
     v = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
     f = np.array(
-        [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]  # fmt: skip
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ]  # fmt: skip
     )
     return v, f
 
@@ -280,7 +292,7 @@ def layout_for(skeleton: Skeleton, colours: SideColours = SideColours()) -> Layo
                 members.add(j)
         hand_segments[s] = (h, members)
     hb, hbr, hk, hkr = [], [], [], []
-    for s, (h, members) in hand_segments.items():
+    for h, members in hand_segments.values():
         for r, seg in enumerate(b_seg):
             if seg in members:
                 hb.append(r)
@@ -389,7 +401,9 @@ def place(
 
         def to_stage(rows_root, p_world, wxyz=None):
             q_r = np.stack([q_rel[h] for h in rows_root]) if len(rows_root) else np.zeros((0, 4))
-            anchor = np.stack([stage_anchor_by_hand[h] for h in rows_root]) if len(rows_root) else np.zeros((0, 3))
+            anchor = (
+                np.stack([stage_anchor_by_hand[h] for h in rows_root]) if len(rows_root) else np.zeros((0, 3))
+            )
             wrist = pj[rows_root] if len(rows_root) else np.zeros((0, 3))
             p = anchor + qt.rotate(q_r, p_world - wrist)
             return p, (qt.mul(q_r, wxyz) if wxyz is not None else None)

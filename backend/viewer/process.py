@@ -63,13 +63,25 @@ class ViewProcess:
         How long :meth:`start` waits for the child's viser to listen.
     """
 
-    def __init__(self, height_m: float = 1.75, hands: bool = True, max_rate_hz: float = 30.0,
-                 recentre_m: float | None = 1.5, figure_spacing_m: float = 1.0, start_timeout_s: float = 60.0):
+    def __init__(
+        self,
+        height_m: float = 1.75,
+        hands: bool = True,
+        max_rate_hz: float = 30.0,
+        recentre_m: float | None = 1.5,
+        figure_spacing_m: float = 1.0,
+        start_timeout_s: float = 60.0,
+    ):
         from backend.viewer import ViewerParams
 
         self.params = ViewerParams(max_rate_hz=max_rate_hz)  # validates; its cameras serve the relay
-        self.config = {"height_m": float(height_m), "hands": bool(hands), "max_rate_hz": float(max_rate_hz),
-                       "recentre_m": recentre_m, "figure_spacing_m": float(figure_spacing_m)}
+        self.config = {
+            "height_m": float(height_m),
+            "hands": bool(hands),
+            "max_rate_hz": float(max_rate_hz),
+            "recentre_m": recentre_m,
+            "figure_spacing_m": float(figure_spacing_m),
+        }
         self.start_timeout_s = start_timeout_s
         self._proc: subprocess.Popen | None = None
         self._sock: socket.socket | None = None
@@ -81,15 +93,25 @@ class ViewProcess:
         self.dropped = 0
 
     # ---- lifecycle ---------------------------------------------------------------------------
-    def start(self) -> "ViewProcess":
+    def start(self) -> ViewProcess:
         """Spawn the child and wait until its viser listens (blocking: run it in an executor)."""
         if self._proc is not None:
             raise RuntimeError("the view process is already running")
         ours, theirs = _socket_pair()
         try:
-            cmd = [sys.executable, "-m", "backend.viewer.process", "--fd", str(theirs.fileno()),
-                   "--config", json.dumps(self.config)]
-            env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (_repo_root(), os.environ.get("PYTHONPATH")) if p)}
+            cmd = [
+                sys.executable,
+                "-m",
+                "backend.viewer.process",
+                "--fd",
+                str(theirs.fileno()),
+                "--config",
+                json.dumps(self.config),
+            ]
+            env = {
+                **os.environ,
+                "PYTHONPATH": os.pathsep.join(p for p in (_repo_root(), os.environ.get("PYTHONPATH")) if p),
+            }
             self._proc = subprocess.Popen(cmd, pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL)
         finally:
             theirs.close()
@@ -99,8 +121,10 @@ class ViewProcess:
             if self._proc.poll() is not None:
                 code = self._proc.returncode
                 self._close()
-                raise RuntimeError(f"the 3D view's process exited with status {code} before its viser listened "
-                                   "(see its messages above); start the server with --no-view to run without it")
+                raise RuntimeError(
+                    f"the 3D view's process exited with status {code} before its viser listened "
+                    "(see its messages above); start the server with --no-view to run without it"
+                )
             left = end - time.monotonic()
             if left <= 0:
                 self.stop()
@@ -162,8 +186,19 @@ class ViewProcess:
         if sock is None:
             self.dropped += 1
             return False
-        msg = pickle.dumps(("pose", want, pose.actor, pose.segments, pose.parents, pose.q_world_segment,
-                            pose.p_world_joint, pose.p_world_root), protocol=pickle.HIGHEST_PROTOCOL)
+        msg = pickle.dumps(
+            (
+                "pose",
+                want,
+                pose.actor,
+                pose.segments,
+                pose.parents,
+                pose.q_world_segment,
+                pose.p_world_joint,
+                pose.p_world_root,
+            ),
+            protocol=pickle.HIGHEST_PROTOCOL,
+        )
         try:
             sock.send(msg)
         except (BlockingIOError, InterruptedError):
@@ -181,8 +216,13 @@ class ViewProcess:
         """The child's latest counters (``backend.viewer.ViewerStats`` fields, ``actors``,
         ``source``, ``feed_errors``) with ``running``, ``pid``, ``sent`` and ``dropped``."""
         self._drain()
-        return {**self._child_stats, "running": self.running, "pid": self.pid,
-                "sent": self.sent, "dropped": self.dropped}
+        return {
+            **self._child_stats,
+            "running": self.running,
+            "pid": self.pid,
+            "sent": self.sent,
+            "dropped": self.dropped,
+        }
 
     def _drain(self) -> None:
         """Read every message the child has queued (hello, stats) without waiting."""
@@ -231,12 +271,13 @@ def _repo_root() -> str:
 
 # ---- the child ---------------------------------------------------------------------------------
 def _child(sock: socket.socket, config: dict) -> int:
-    from backend.viewer.feed import FigureFeed
     from backend.viewer import SkeletonViewer, ViewerParams
+    from backend.viewer.feed import FigureFeed
     from fusion.skeleton.body_model import build_body
 
-    viewer = SkeletonViewer(build_body(config["height_m"], hands=config["hands"]),
-                            ViewerParams(max_rate_hz=config["max_rate_hz"]))
+    viewer = SkeletonViewer(
+        build_body(config["height_m"], hands=config["hands"]), ViewerParams(max_rate_hz=config["max_rate_hz"])
+    )
     feed = FigureFeed(viewer, recentre_m=config["recentre_m"], figure_spacing_m=config["figure_spacing_m"])
     viewer.start()
     parent = os.getppid()
@@ -266,8 +307,18 @@ def _child(sock: socket.socket, config: dict) -> int:
                 msg = pickle.loads(data)
                 if msg[0] == "pose":
                     _, want, actor, segments, parents, q, joints, root = msg
-                    feed.on_pose(SimpleNamespace(source=want, actor=actor, segments=segments, parents=parents,
-                                                 q_world_segment=q, p_world_joint=joints, p_world_root=root), want)
+                    feed.on_pose(
+                        SimpleNamespace(
+                            source=want,
+                            actor=actor,
+                            segments=segments,
+                            parents=parents,
+                            q_world_segment=q,
+                            p_world_joint=joints,
+                            p_world_root=root,
+                        ),
+                        want,
+                    )
     except (BrokenPipeError, ConnectionResetError, ConnectionRefusedError):
         return 0  # the server closed its end
     finally:
@@ -275,10 +326,14 @@ def _child(sock: socket.socket, config: dict) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m backend.viewer.process",
-                                 description="The 3D view's process (started by imucap serve; not for direct use).")
+    ap = argparse.ArgumentParser(
+        prog="python -m backend.viewer.process",
+        description="The 3D view's process (started by imucap serve; not for direct use).",
+    )
     ap.add_argument("--fd", type=int, required=True, help="file descriptor of the server's socket pair end")
-    ap.add_argument("--config", required=True, help="JSON: height_m, hands, max_rate_hz, recentre_m, figure_spacing_m")
+    ap.add_argument(
+        "--config", required=True, help="JSON: height_m, hands, max_rate_hz, recentre_m, figure_spacing_m"
+    )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="imucap view: %(message)s")
     sock = socket.socket(fileno=args.fd)

@@ -30,9 +30,9 @@ import asyncio
 import contextlib
 import gzip
 import logging
+from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
-from typing import Callable
 from urllib.parse import urlencode
 
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, WebSocket

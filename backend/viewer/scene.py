@@ -35,10 +35,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from backend.viewer import geometry as geo
 from fusion.math import quaternion as qt
 from fusion.skeleton.body_model import Skeleton
 from fusion.skeleton.kinematics import forward_kinematics
-from backend.viewer import geometry as geo
 
 __all__ = ["CameraView", "ViewerParams", "ViewerStats", "SkeletonViewer", "VIEWS"]
 
@@ -215,7 +215,9 @@ class SkeletonViewer:
 
     def __init__(self, skeleton: Skeleton, params: ViewerParams = ViewerParams()):
         if not isinstance(skeleton, Skeleton):
-            raise TypeError(f"skeleton must be a fusion.skeleton.body_model.Skeleton, got {type(skeleton).__name__}")
+            raise TypeError(
+                f"skeleton must be a fusion.skeleton.body_model.Skeleton, got {type(skeleton).__name__}"
+            )
         self.params = params
         self._skeleton = skeleton
         self._layout = geo.layout_for(skeleton)
@@ -240,7 +242,7 @@ class SkeletonViewer:
         self._rebuild = False  # the figure count changed: the drawing thread rebuilds the scene
 
     # ---- lifecycle ---------------------------------------------------------------------------
-    def start(self) -> "SkeletonViewer":
+    def start(self) -> SkeletonViewer:
         """Start viser (its own thread and port) and the drawing thread; returns ``self``."""
         if self._server is not None:
             raise RuntimeError("the viewer is already running")
@@ -273,7 +275,7 @@ class SkeletonViewer:
                 self._server = None
                 self._handles = None
 
-    def __enter__(self) -> "SkeletonViewer":
+    def __enter__(self) -> SkeletonViewer:
         return self if self._server is not None else self.start()
 
     def __exit__(self, *exc) -> None:
@@ -349,8 +351,15 @@ class SkeletonViewer:
             self._rebuild = True
         self._wake.set()
 
-    def publish(self, q_world_segment, p_world_joint=None, p_world_root=None, *, figure: int = 0,
-                restart_trail: bool = False) -> bool:
+    def publish(
+        self,
+        q_world_segment,
+        p_world_joint=None,
+        p_world_root=None,
+        *,
+        figure: int = 0,
+        restart_trail: bool = False,
+    ) -> bool:
         """Show a pose of one figure (its latest wins); thread-safe, returns quickly.
 
         Parameters
@@ -464,7 +473,9 @@ class SkeletonViewer:
     def set_skeleton(self, skeleton: Skeleton) -> None:
         """Draw another skeleton from now on (e.g. new segment lengths after calibration)."""
         if not isinstance(skeleton, Skeleton):
-            raise TypeError(f"skeleton must be a fusion.skeleton.body_model.Skeleton, got {type(skeleton).__name__}")
+            raise TypeError(
+                f"skeleton must be a fusion.skeleton.body_model.Skeleton, got {type(skeleton).__name__}"
+            )
         p = self.params
         with self._scene_lock:
             with self._lock:
@@ -519,8 +530,9 @@ class SkeletonViewer:
         if len(fs) == 1:
             return fs[0].placed
         body = ("bone_wxyz", "bone_pos", "ball_pos", "palm_wxyz", "palm_pos")
-        return dataclasses.replace(fs[0].placed,
-                                   **{k: np.concatenate([getattr(f.placed, k) for f in fs]) for k in body})
+        return dataclasses.replace(
+            fs[0].placed, **{k: np.concatenate([getattr(f.placed, k) for f in fs]) for k in body}
+        )
 
     def _build_scene(self) -> None:
         scene = self._server.scene
@@ -684,7 +696,9 @@ class SkeletonViewer:
                 h.palms.batched_positions = placed.palm_pos
             if self._show_axes:
                 h.axes.batched_wxyzs = np.concatenate([f.q for f in self._figures]).astype(np.float32)
-                h.axes.batched_positions = np.concatenate([f.joints for f in self._figures]).astype(np.float32)
+                h.axes.batched_positions = np.concatenate([f.joints for f in self._figures]).astype(
+                    np.float32
+                )
             if h.stage_bones is not None:
                 h.stage_bones.batched_wxyzs = placed.stage_bone_wxyz
                 h.stage_bones.batched_positions = placed.stage_bone_pos

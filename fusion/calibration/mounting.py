@@ -42,8 +42,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import butter, filtfilt
 
-from fusion.math import quaternion as qt
 from fusion.calibration.result import CalibrationRefused
+from fusion.math import quaternion as qt
 from fusion.simulation.signal_model import GRAVITY
 
 __all__ = [

@@ -58,4 +58,6 @@ def periods(mask, min_len: int = 1) -> list[tuple[int, int]]:
     """``[(start, stop), ...]`` of the runs of True in ``mask`` at least ``min_len`` long."""
     m = np.asarray(mask, dtype=bool)
     d = np.diff(np.concatenate([[0], m.astype(int), [0]]))
-    return [(int(a), int(b)) for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)) if b - a >= min_len]
+    return [
+        (int(a), int(b)) for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)) if b - a >= min_len
+    ]

@@ -22,11 +22,10 @@ with it all nodes share north (``shared``) and the facing comes from the pelvis 
 
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 
-from fusion.calibration.result import CalibrationRefused, CalibrationResult
 from fusion.calibration.gyro_bias import GyroBiasParams, estimate_gyro_bias
 from fusion.calibration.magnetometer import MagParams, fit_magnetometer
 from fusion.calibration.mounting import (
@@ -38,11 +37,17 @@ from fusion.calibration.mounting import (
     mean_orientation,
     npose_mounting,
 )
+from fusion.calibration.result import CalibrationRefused, CalibrationResult
 
 __all__ = ["ARM_SEGMENTS", "HINGES", "calibrate_recording"]
 
 #: (parent, child) joints that are hinges enough to refine the child's facing (knee, elbow)
-HINGES = (("thigh_l", "shank_l"), ("thigh_r", "shank_r"), ("upper_arm_l", "forearm_l"), ("upper_arm_r", "forearm_r"))
+HINGES = (
+    ("thigh_l", "shank_l"),
+    ("thigh_r", "shank_r"),
+    ("upper_arm_l", "forearm_l"),
+    ("upper_arm_r", "forearm_r"),
+)
 
 #: segments whose facing a T-pose gives (they turn about the forward axis)
 ARM_SEGMENTS = {f"{s}_{side}": side for s in ("upper_arm", "forearm", "hand") for side in ("l", "r")}
@@ -218,5 +223,7 @@ def calibrate_recording(
                                 "off_axis_before": round(h.off_axis_before, 3), "off_axis": round(h.off_axis, 3)}  # fmt: skip
         _, q_ref, _ = heading_alignment(used, mode=mode, reference=ref)
         npr = npose_mounting(q[npose], used, acc=acc[npose], node_names=segments, params=mounting_params)
-        result = result.replace(q_segment_sensor=npr.q_segment_sensor, q_world_ref=q_ref, quality={"hinges": hq})
+        result = result.replace(
+            q_segment_sensor=npr.q_segment_sensor, q_world_ref=q_ref, quality={"hinges": hq}
+        )
     return result, q

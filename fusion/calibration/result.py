@@ -104,7 +104,7 @@ class CalibrationResult:
         object.__setattr__(self, "q_world_ref", q2)
 
     @classmethod
-    def identity(cls, nodes, segments=None) -> "CalibrationResult":
+    def identity(cls, nodes, segments=None) -> CalibrationResult:
         """No correction at all: every sensor aligned with its segment."""
         nodes = tuple(nodes)
         N = len(nodes)
@@ -119,7 +119,7 @@ class CalibrationResult:
             q_world_ref=q.copy(),
         )
 
-    def replace(self, **changes) -> "CalibrationResult":
+    def replace(self, **changes) -> CalibrationResult:
         """A copy with some fields replaced (``quality`` is merged, not replaced)."""
         d = {
             "nodes": self.nodes, "segments": self.segments, "gyro_bias": self.gyro_bias,
@@ -181,7 +181,7 @@ class CalibrationResult:
         }
 
     @classmethod
-    def from_dict(cls, d) -> "CalibrationResult":
+    def from_dict(cls, d) -> CalibrationResult:
         if d.get("format") != "imucap-calibration":
             raise ValueError("not an imucap calibration (format field missing or different)")
         if d.get("version") != FORMAT_VERSION:

@@ -43,9 +43,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fusion.displacement.strapdown import (
+    StillStart,
+    StillStartParams,
+    attitude_from_accel,
+    gravity_world,
+    propagate,
+)
 from fusion.math import quaternion as quat
 from fusion.simulation.signal_model import GRAVITY
-from fusion.displacement.strapdown import StillStart, StillStartParams, attitude_from_accel, gravity_world, propagate
 
 __all__ = ["EskfParams", "EskfState", "PAPER", "IMUCAP", "init_state", "update"]
 
@@ -118,7 +124,14 @@ class EskfParams:
         for name in ("gyr_noise", "acc_noise", "gyr_bias_walk", "acc_bias_walk", "gravity"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
-        for name in ("zupt_std", "gravity_std", "hold_position_std", "zaru_std", "hold_heading_std", "mag_heading_std"):
+        for name in (
+            "zupt_std",
+            "gravity_std",
+            "hold_position_std",
+            "zaru_std",
+            "hold_heading_std",
+            "mag_heading_std",
+        ):
             v = getattr(self, name)
             if v is not None and not v > 0:
                 raise ValueError(f"{name} must be positive or None (off), got {v!r}")
@@ -264,7 +277,9 @@ def _stance_updates(st: EskfState, idx, gyr, acc, mag, p: EskfParams) -> None:
         blocks_H.append(H)
         blocks_var.append(np.full(3, p.gravity_std**2))
     if blocks_r:
-        _correct(st, idx, np.concatenate(blocks_r, 1), np.concatenate(blocks_H, 1), np.concatenate(blocks_var))
+        _correct(
+            st, idx, np.concatenate(blocks_r, 1), np.concatenate(blocks_H, 1), np.concatenate(blocks_var)
+        )
     # holds during a stance that started before this sample
     held = idx[st.stance[idx]]
     if len(held):
@@ -283,7 +298,9 @@ def _stance_updates(st: EskfState, idx, gyr, acc, mag, p: EskfParams) -> None:
             blocks_H.append(H)
             blocks_var.append(np.array([p.hold_heading_std**2]))
         if blocks_r:
-            _correct(st, held, np.concatenate(blocks_r, 1), np.concatenate(blocks_H, 1), np.concatenate(blocks_var))
+            _correct(
+                st, held, np.concatenate(blocks_r, 1), np.concatenate(blocks_H, 1), np.concatenate(blocks_var)
+            )
     if mag is not None and p.mag_heading_std is not None:
         _mag_update(st, idx, mag, p)
 
@@ -342,7 +359,13 @@ def update(st: EskfState, gyr, acc, mag, dt, stance, params: EskfParams = IMUCAP
         acc_c = acc[idx] - st.b_a[idx]
         F = _transition(st.q_world_sensor[idx], gyr_c, acc_c, dt[idx])
         q, v, s, _ = propagate(
-            st.q_world_sensor[idx], st.v_world[idx], st.p_world[idx], gyr_c, acc_c, dt[idx], gravity_world(p.gravity)
+            st.q_world_sensor[idx],
+            st.v_world[idx],
+            st.p_world[idx],
+            gyr_c,
+            acc_c,
+            dt[idx],
+            gravity_world(p.gravity),
         )
         st.q_world_sensor[idx], st.v_world[idx], st.p_world[idx] = q, v, s
         st.P[idx] = F @ st.P[idx] @ np.swapaxes(F, -1, -2) + _process_noise(p, dt[idx])

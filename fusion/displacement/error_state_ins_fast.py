@@ -268,7 +268,14 @@ def batch(gyr, acc, mag, dt, stance, params: EskfParams):
     stds = np.array(
         [
             off if s is None else float(s)
-            for s in (p.zupt_std, p.zaru_std, p.gravity_std, p.hold_position_std, p.hold_heading_std, p.mag_heading_std)
+            for s in (
+                p.zupt_std,
+                p.zaru_std,
+                p.gravity_std,
+                p.hold_position_std,
+                p.hold_heading_std,
+                p.mag_heading_std,
+            )
         ]
     )
     return _run(
@@ -284,6 +291,11 @@ def batch(gyr, acc, mag, dt, stance, params: EskfParams):
         float(p.mag_norm_tol),
         float(p.gravity),
         np.array(
-            [p.start.init_duration, p.start.still_gyr, p.start.still_acc, 1.0 if p.start.estimate_gyr_bias else 0.0]
+            [
+                p.start.init_duration,
+                p.start.still_gyr,
+                p.start.still_acc,
+                1.0 if p.start.estimate_gyr_bias else 0.0,
+            ]
         ),
     )

@@ -32,7 +32,15 @@ import numpy as np
 
 from fusion.simulation.signal_model import GRAVITY
 
-__all__ = ["DetectorParams", "SHOE", "IMUCAP", "ZeroVelocityDetector", "shoe_statistic", "threshold", "detect"]
+__all__ = [
+    "DetectorParams",
+    "SHOE",
+    "IMUCAP",
+    "ZeroVelocityDetector",
+    "shoe_statistic",
+    "threshold",
+    "detect",
+]
 
 
 @dataclass(frozen=True)
@@ -86,10 +94,18 @@ class DetectorParams:
         if int(self.window) != self.window or self.window < 1:
             raise ValueError(f"window must be a positive whole number of samples, got {self.window!r}")
         if int(self.min_stance) != self.min_stance or self.min_stance < 1:
-            raise ValueError(f"min_stance must be a positive whole number of samples, got {self.min_stance!r}")
+            raise ValueError(
+                f"min_stance must be a positive whole number of samples, got {self.min_stance!r}"
+            )
         if int(self.adapt_window) != self.adapt_window or self.adapt_window < 1:
-            raise ValueError(f"adapt_window must be a positive whole number of samples, got {self.adapt_window!r}")
-        if not self.adapt_ratio >= 0 or not self.threshold_max >= self.threshold or not self.adapt_contrast >= 1:
+            raise ValueError(
+                f"adapt_window must be a positive whole number of samples, got {self.adapt_window!r}"
+            )
+        if (
+            not self.adapt_ratio >= 0
+            or not self.threshold_max >= self.threshold
+            or not self.adapt_contrast >= 1
+        ):
             raise ValueError("adapt_ratio must be >= 0, threshold_max >= threshold and adapt_contrast >= 1")
         if not (self.sigma_acc > 0 and self.sigma_gyr > 0 and self.threshold > 0 and self.max_gyr > 0):
             raise ValueError("sigma_acc, sigma_gyr, threshold and max_gyr must be positive")
@@ -157,9 +173,7 @@ def detect(gyr, acc, params: DetectorParams = IMUCAP) -> np.ndarray:
     """Stance flags ``(T,)`` or ``(T, N)`` bool for a batch (same result as the streaming detector)."""
     gyr, acc = _as_batch(gyr, acc)
     stat = shoe_statistic(gyr, acc, params)
-    cand = (stat < threshold(stat, params)) & (
-        np.linalg.norm(gyr, axis=-1) < params.max_gyr
-    )
+    cand = (stat < threshold(stat, params)) & (np.linalg.norm(gyr, axis=-1) < params.max_gyr)
     if params.min_stance <= 1:
         return cand
     run = np.zeros(cand.shape[1:], dtype=int)

@@ -24,16 +24,16 @@ from typing import Protocol
 
 import numpy as np
 
-from fusion.math import quaternion as qt
-from fusion.skeleton.body_model import Skeleton, build_body
 from fusion.calibration.procedure import calibrate_recording
+from fusion.math import quaternion as qt
+from fusion.simulation.signal_model import GRAVITY
+from fusion.skeleton.body_model import Skeleton, build_body
 from fusion.skeleton.joint_angles import BODY_JOINTS, HAND_JOINTS, joint_angles
 from fusion.skeleton.kinematics import forward_kinematics
 from fusion.skeleton.node_map import NodeMap, segment_orientations
 from fusion.skeleton.root_motion import FOOT_SITES, detect_support, root_from_feet
 from fusion.skeleton.root_velocity import foot_motion, pelvis_motion
 from fusion.skeleton.segments import HAND_SEGMENTS, PARENT
-from fusion.simulation.signal_model import GRAVITY
 
 __all__ = [
     "Truth",
@@ -82,8 +82,14 @@ class LeadIn:
     facing_rad: float
 
 
-def true_signals(q_world_segment, p_world_joint, q_segment_sensor, p_segment_sensor, rate_hz: float,
-                 field_ut=(0.0, 19.5, -46.0)):
+def true_signals(
+    q_world_segment,
+    p_world_joint,
+    q_segment_sensor,
+    p_segment_sensor,
+    rate_hz: float,
+    field_ut=(0.0, 19.5, -46.0),
+):
     """Error-free gyro, accelerometer and magnetometer ``(T, N, 3)`` of nodes on the segments.
 
     Same conventions as :mod:`fusion.simulation.motion_imu`: the gyro is the mean rate over the
@@ -107,7 +113,9 @@ def true_signals(q_world_segment, p_world_joint, q_segment_sensor, p_segment_sen
     return gyr, acc, mag
 
 
-def prepend_npose(motion, *, lead_s: float = 2.0, blend_s: float = 1.0, field_ut=(0.0, 19.5, -46.0)) -> LeadIn:
+def prepend_npose(
+    motion, *, lead_s: float = 2.0, blend_s: float = 1.0, field_ut=(0.0, 19.5, -46.0)
+) -> LeadIn:
     """Put an N-pose hold (``lead_s``) and a smooth blend (``blend_s``) before a motion.
 
     The suit "holds an N-pose first", as a calibrating actor would: every segment at the
@@ -139,7 +147,9 @@ def prepend_npose(motion, *, lead_s: float = 2.0, blend_s: float = 1.0, field_ut
     qn = q_n[order]
     w = np.arange(1, nb + 1) / (nb + 1)
     w = w * w * (3 - 2 * w)
-    q_bl = qt.slerp(np.broadcast_to(qn, (nb,) + qn.shape), np.broadcast_to(q_clip[0], (nb,) + qn.shape), w[:, None])
+    q_bl = qt.slerp(
+        np.broadcast_to(qn, (nb,) + qn.shape), np.broadcast_to(q_clip[0], (nb,) + qn.shape), w[:, None]
+    )
     p_bl = pj + w[:, None, None] * (p_clip[0] - pj)
     q = np.concatenate([np.broadcast_to(qn, (nl,) + qn.shape), q_bl, q_clip])
     p = np.concatenate([np.broadcast_to(pj, (nl,) + pj.shape), p_bl, p_clip])
@@ -165,7 +175,10 @@ def fit_skeleton(segments, q_world_segment, p_world_joint, height_m: float | Non
         for side in "lr":
             a, b, c = (idx.get(f"{n}_{side}") for n in ("thigh", "shank", "foot"))
             if None not in (a, b, c):
-                leg.append(np.linalg.norm(p[:, b] - p[:, a], axis=-1).mean() + np.linalg.norm(p[:, c] - p[:, b], axis=-1).mean())
+                leg.append(
+                    np.linalg.norm(p[:, b] - p[:, a], axis=-1).mean()
+                    + np.linalg.norm(p[:, c] - p[:, b], axis=-1).mean()
+                )
         height_m = float(np.clip(np.mean(leg) / 0.491, 0.5, 2.5)) if leg else 1.75
     base = build_body(height_m, hands=any(s in HAND_SEGMENTS for s in segments))
     order = [s for s in base.segments if s in idx] + [s for s in segments if s not in base.segments]
@@ -209,8 +222,14 @@ def root_drift_m(p_root_true, p_root_est) -> float:
     return float(np.max(np.linalg.norm(e - t, axis=1)))
 
 
-def true_stance(skeleton: Skeleton, q_world_segment, p_world_root, rate_hz: float,
-                speed_max: float = 0.15, height_tol: float = 0.03):
+def true_stance(
+    skeleton: Skeleton,
+    q_world_segment,
+    p_world_root,
+    rate_hz: float,
+    speed_max: float = 0.15,
+    height_tol: float = 0.03,
+):
     """Stance flags ``(stance_l, stance_r)`` of a true motion: the foot's lowest contact
     point moves slower than ``speed_max`` (m/s) horizontally and is within ``height_tol``
     (m) of that foot's floor, the 5th percentile of its lowest point's height over the clip.
@@ -342,17 +361,30 @@ def evaluate(
     fi = [segs.index("foot_l"), segs.index("foot_r")]
     if stance is None:
         pelvis = a[:, segs.index("pelvis")] if "pelvis" in segs else None
-        stance = detect_support(g_c[:, fi[0]], a[:, fi[0]], g_c[:, fi[1]], a[:, fi[1]], rate, acc_pelvis=pelvis)
+        stance = detect_support(
+            g_c[:, fi[0]], a[:, fi[0]], g_c[:, fi[1]], a[:, fi[1]], rate, acc_pelvis=pelvis
+        )
     stance = tuple(np.asarray(f, dtype=bool)[c] for f in stance)
     p_root_true = np.asarray(truth.p_world_joint, dtype=float)[c, segs.index(sk.segments[0])]
     pelvis_m = foot_rate = foot_accel = None
     if "pelvis" in segs and "pelvis" in sk.segments:  # the pelvis node's acceleration helps the pin
-        q_world_sensor = qt.mul(res.q_world_ref, np.asarray(q_ws))[c]  # (T, N, 4): each node's, calibrated world
+        q_world_sensor = qt.mul(res.q_world_ref, np.asarray(q_ws))[
+            c
+        ]  # (T, N, 4): each node's, calibrated world
         i = segs.index("pelvis")
         pelvis_m = pelvis_motion(q_est[:, sk.index("pelvis")], q_world_sensor[:, i], g_c[c, i], a[c, i])
         foot_rate, foot_accel = foot_motion(q_world_sensor[:, fi], g_c[c][:, fi], a[c][:, fi])
-    root = root_from_feet(sk, q_est, stance[0], stance[1], rate_hz=rate, p_world_root0=p_root_true[0],
-                          pelvis=pelvis_m, foot_rate=foot_rate, foot_accel=foot_accel)
+    root = root_from_feet(
+        sk,
+        q_est,
+        stance[0],
+        stance[1],
+        rate_hz=rate,
+        p_world_root0=p_root_true[0],
+        pelvis=pelvis_m,
+        foot_rate=foot_rate,
+        foot_accel=foot_accel,
+    )
     drift = root_drift_m(p_root_true, root)
     # sliding is judged in the true stance phases (the estimate pins its own stance exactly)
     st_true = true_stance(sk, q_tru, p_root_true, rate)

@@ -31,5 +31,12 @@ def run_step(kernel, rows, params, gyr, acc, mag, dt) -> np.ndarray:
     """One time step for N nodes: inputs ``(N, 3)``, ``dt`` scalar or ``(N,)``; returns ``(N, 4)``."""
     n = len(rows)
     dt = np.broadcast_to(np.asarray(dt, dtype=float), (n,))[None]
-    return run_batch(kernel, rows, params, np.asarray(gyr)[None], np.asarray(acc)[None],
-                     None if mag is None else np.asarray(mag)[None], dt)[0]
+    return run_batch(
+        kernel,
+        rows,
+        params,
+        np.asarray(gyr)[None],
+        np.asarray(acc)[None],
+        None if mag is None else np.asarray(mag)[None],
+        dt,
+    )[0]

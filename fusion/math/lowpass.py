@@ -59,8 +59,17 @@ def butter2_init_state(y0: float, state: np.ndarray, i: int, c: np.ndarray, ci: 
 
 
 @njit(cache=True, error_model="numpy")
-def butter2_retime(state: np.ndarray, i: int, y: float, b0_old: float, a1_old: float, a2_old: float,
-                   c_new: np.ndarray, dt_ratio: float, ci: int = 0) -> None:
+def butter2_retime(
+    state: np.ndarray,
+    i: int,
+    y: float,
+    b0_old: float,
+    a1_old: float,
+    a2_old: float,
+    c_new: np.ndarray,
+    dt_ratio: float,
+    ci: int = 0,
+) -> None:
     """Carry the memory ``state[i:i+2]`` over to new coefficients ``c_new`` when the sample
     time changes (a lost sample, irregular timestamps), keeping the output ``y`` and its slope.
 

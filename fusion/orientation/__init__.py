@@ -20,7 +20,14 @@ from types import ModuleType
 
 import numpy as np
 
-__all__ = ["METHODS", "estimate_orientation", "OrientationFilter", "method_module", "time_steps", "check_imu_arrays"]
+__all__ = [
+    "METHODS",
+    "estimate_orientation",
+    "OrientationFilter",
+    "method_module",
+    "time_steps",
+    "check_imu_arrays",
+]
 
 #: method name -> module implementing Params, init_state, update, batch
 METHODS: dict[str, str] = {

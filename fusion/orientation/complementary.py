@@ -24,9 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from fusion.orientation.fqa import fqa_scalar
 from fusion.math.kernel_io import run_batch, run_step
 from fusion.math.qscalar import qexp_step, qmul, qrot, wrap_pi
+from fusion.orientation.fqa import fqa_scalar
 from fusion.simulation.signal_model import GRAVITY
 
 __all__ = ["Params", "State", "init_state", "update", "batch", "cf_step"]
@@ -64,7 +64,15 @@ class Params:
         if min(self.k_p, self.k_i, self.bias_clip, self.acc_gate, self.mag_gate, self.acc_tau) < 0:
             raise ValueError("complementary filter gains, gates and acc_tau must be non-negative")
         return np.array(
-            [self.k_p, self.k_i, math.radians(self.bias_clip), self.acc_gate, float(self.level_mag), self.mag_gate, self.acc_tau]
+            [
+                self.k_p,
+                self.k_i,
+                math.radians(self.bias_clip),
+                self.acc_gate,
+                float(self.level_mag),
+                self.mag_gate,
+                self.acc_tau,
+            ]
         )
 
 
@@ -158,8 +166,22 @@ def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
             mx = my = mz = 0.0
             if has_mag:
                 mx, my, mz = mag[t, n, 0], mag[t, n, 1], mag[t, n, 2]
-            cf_step(rows[n], p, gyr[t, n, 0], gyr[t, n, 1], gyr[t, n, 2],
-                    acc[t, n, 0], acc[t, n, 1], acc[t, n, 2], mx, my, mz, has_mag, dt[t, n], out[t, n])
+            cf_step(
+                rows[n],
+                p,
+                gyr[t, n, 0],
+                gyr[t, n, 1],
+                gyr[t, n, 2],
+                acc[t, n, 0],
+                acc[t, n, 1],
+                acc[t, n, 2],
+                mx,
+                my,
+                mz,
+                has_mag,
+                dt[t, n],
+                out[t, n],
+            )
 
 
 def init_state(n_nodes: int, params: Params = Params()) -> State:

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from fusion.orientation.fqa import fqa_scalar
 from fusion.math.kernel_io import run_batch, run_step
 from fusion.math.qscalar import qexp_step
+from fusion.orientation.fqa import fqa_scalar
 
 __all__ = ["Params", "State", "init_state", "update", "batch"]
 

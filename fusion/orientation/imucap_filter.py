@@ -39,8 +39,14 @@ import numpy as np
 from numba import get_num_threads, njit, prange
 
 from fusion.math.kernel_io import prepare, run_batch, run_step
+from fusion.math.lowpass import (
+    butter2_coeffs,
+    butter2_init_state,
+    butter2_retime,
+    butter2_step,
+    first_order_gain,
+)
 from fusion.math.qscalar import qexp_step, qmul, qrot, wrap_pi
-from fusion.math.lowpass import butter2_coeffs, butter2_init_state, butter2_retime, butter2_step, first_order_gain
 
 __all__ = ["Params", "State", "init_state", "update", "batch", "STATE_SIZE"]
 
@@ -389,8 +395,14 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
         if hole:
             wx, wy, wz = 0.5 * (gx + pgx), 0.5 * (gy + pgy), 0.5 * (gz + pgz)
         q = qexp_step(
-            s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
-            wx - s[S_BIAS], wy - s[S_BIAS + 1], wz - s[S_BIAS + 2], dt_int,
+            s[S_QGYR],
+            s[S_QGYR + 1],
+            s[S_QGYR + 2],
+            s[S_QGYR + 3],
+            wx - s[S_BIAS],
+            wy - s[S_BIAS + 1],
+            wz - s[S_BIAS + 2],
+            dt_int,
         )
         for i in range(4):
             s[S_QGYR + i] = q[i]
@@ -417,8 +429,13 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
         work[vec + 2] = aI[2]
         _lp_vec(s, work, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, S_C_ACC, p[P_TAU_ACC], dt)
         e = qrot(
-            s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
-            s[S_ACC_LP], s[S_ACC_LP + 1], s[S_ACC_LP + 2],
+            s[S_QACC],
+            s[S_QACC + 1],
+            s[S_QACC + 2],
+            s[S_QACC + 3],
+            s[S_ACC_LP],
+            s[S_ACC_LP + 1],
+            s[S_ACC_LP + 2],
         )
         en = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
         if en > 0.0:
@@ -444,8 +461,14 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
 
     # ---- magnetometer: disturbance detection and heading ------------------------------
     q6 = qmul(
-        s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
-        s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
+        s[S_QACC],
+        s[S_QACC + 1],
+        s[S_QACC + 2],
+        s[S_QACC + 3],
+        s[S_QGYR],
+        s[S_QGYR + 1],
+        s[S_QGYR + 2],
+        s[S_QGYR + 3],
     )
     s[S_MAG_VALID] = 0.0
     if has_mag and (mx != 0.0 or my != 0.0 or mz != 0.0):
@@ -462,8 +485,14 @@ def _step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
 def _output(s, out):
     """``q_world_sensor = Rz(delta) * q_acc * q_gyr`` into ``out`` (w >= 0)."""
     q6 = qmul(
-        s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
-        s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
+        s[S_QACC],
+        s[S_QACC + 1],
+        s[S_QACC + 2],
+        s[S_QACC + 3],
+        s[S_QGYR],
+        s[S_QGYR + 1],
+        s[S_QGYR + 2],
+        s[S_QGYR + 3],
     )
     hd = 0.5 * s[S_DELTA]
     r = qmul(math.cos(hd), 0.0, 0.0, math.sin(hd), q6[0], q6[1], q6[2], q6[3])
@@ -491,8 +520,14 @@ def _bias_update(s, p, ex, ey, dt, work, bias_clip, settled):
     # rotation matrix R(q_6D_sensor) (row-major), low-passed like the accelerometer (so that
     # it matches its delay), and so is R b
     w, x, y, z = qmul(
-        s[S_QACC], s[S_QACC + 1], s[S_QACC + 2], s[S_QACC + 3],
-        s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3],
+        s[S_QACC],
+        s[S_QACC + 1],
+        s[S_QACC + 2],
+        s[S_QACC + 3],
+        s[S_QGYR],
+        s[S_QGYR + 1],
+        s[S_QGYR + 2],
+        s[S_QGYR + 3],
     )
     r = W_VEC
     work[r] = 1 - 2 * (y * y + z * z)
@@ -570,14 +605,16 @@ def _bias_update(s, p, ex, ey, dt, work, bias_clip, settled):
     for i in range(3):
         for j in range(3):
             work[PHt + 3 * i + j] = (
-                s[P + 3 * i] * work[H + 3 * j] + s[P + 3 * i + 1] * work[H + 3 * j + 1]
+                s[P + 3 * i] * work[H + 3 * j]
+                + s[P + 3 * i + 1] * work[H + 3 * j + 1]
                 + s[P + 3 * i + 2] * work[H + 3 * j + 2]
             )
     S = W_S
     for i in range(3):
         for j in range(3):
             work[S + 3 * i + j] = (
-                work[H + 3 * i] * work[PHt + j] + work[H + 3 * i + 1] * work[PHt + 3 + j]
+                work[H + 3 * i] * work[PHt + j]
+                + work[H + 3 * i + 1] * work[PHt + 3 + j]
                 + work[H + 3 * i + 2] * work[PHt + 6 + j]
             )
         work[S + 4 * i] += work[W + i]
@@ -587,20 +624,28 @@ def _bias_update(s, p, ex, ey, dt, work, bias_clip, settled):
     for i in range(3):
         for j in range(3):
             work[K + 3 * i + j] = (
-                work[PHt + 3 * i] * work[Si + j] + work[PHt + 3 * i + 1] * work[Si + 3 + j]
+                work[PHt + 3 * i] * work[Si + j]
+                + work[PHt + 3 * i + 1] * work[Si + 3 + j]
                 + work[PHt + 3 * i + 2] * work[Si + 6 + j]
             )
     for i in range(3):
-        bi = s[S_BIAS + i] + (work[K + 3 * i] * work[e] + work[K + 3 * i + 1] * work[e + 1]
-                              + work[K + 3 * i + 2] * work[e + 2])
+        bi = s[S_BIAS + i] + (
+            work[K + 3 * i] * work[e] + work[K + 3 * i + 1] * work[e + 1] + work[K + 3 * i + 2] * work[e + 2]
+        )
         s[S_BIAS + i] = min(max(bi, -bias_clip), bias_clip)
     # P -= K PHt^T, kept symmetric
     for i in range(3):
         for j in range(i, 3):
-            dij = (work[K + 3 * i] * work[PHt + 3 * j] + work[K + 3 * i + 1] * work[PHt + 3 * j + 1]
-                   + work[K + 3 * i + 2] * work[PHt + 3 * j + 2])
-            dji = (work[K + 3 * j] * work[PHt + 3 * i] + work[K + 3 * j + 1] * work[PHt + 3 * i + 1]
-                   + work[K + 3 * j + 2] * work[PHt + 3 * i + 2])
+            dij = (
+                work[K + 3 * i] * work[PHt + 3 * j]
+                + work[K + 3 * i + 1] * work[PHt + 3 * j + 1]
+                + work[K + 3 * i + 2] * work[PHt + 3 * j + 2]
+            )
+            dji = (
+                work[K + 3 * j] * work[PHt + 3 * i]
+                + work[K + 3 * j + 1] * work[PHt + 3 * i + 1]
+                + work[K + 3 * j + 2] * work[PHt + 3 * i + 2]
+            )
             v = 0.5 * ((s[P + 3 * i + j] - dij) + (s[P + 3 * j + i] - dji))
             s[P + 3 * i + j] = v
             s[P + 3 * j + i] = v
@@ -722,10 +767,21 @@ def _run_nodes(rows, p, gyr, acc, mag, has_mag, dt, out, work, n0, n1):
                 my = mag[t, n, 1]
                 mz = mag[t, n, 2]
             _step(
-                rows[n], p,
-                gyr[t, n, 0], gyr[t, n, 1], gyr[t, n, 2],
-                acc[t, n, 0], acc[t, n, 1], acc[t, n, 2],
-                mx, my, mz, has_mag, dt[t, n], out[t, n], work,
+                rows[n],
+                p,
+                gyr[t, n, 0],
+                gyr[t, n, 1],
+                gyr[t, n, 2],
+                acc[t, n, 0],
+                acc[t, n, 1],
+                acc[t, n, 2],
+                mx,
+                my,
+                mz,
+                has_mag,
+                dt[t, n],
+                out[t, n],
+                work,
             )
 
 
@@ -740,7 +796,9 @@ def _run_blocks(rows, p, gyr, acc, mag, has_mag, dt, out, n_blocks):
     N = gyr.shape[1]
     work = np.empty((n_blocks, WORK_SIZE))
     for c in prange(n_blocks):
-        _run_nodes(rows, p, gyr, acc, mag, has_mag, dt, out, work[c], c * N // n_blocks, (c + 1) * N // n_blocks)
+        _run_nodes(
+            rows, p, gyr, acc, mag, has_mag, dt, out, work[c], c * N // n_blocks, (c + 1) * N // n_blocks
+        )
 
 
 def _run_parallel(rows, p, gyr, acc, mag, has_mag, dt, out):

@@ -30,10 +30,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from fusion.orientation import complementary
-from fusion.orientation.complementary import cf_step
 from fusion.math.kernel_io import run_batch, run_step
 from fusion.math.qscalar import qexp_step, qmul
+from fusion.orientation import complementary
+from fusion.orientation.complementary import cf_step
 
 __all__ = ["Params", "State", "init_state", "update", "batch"]
 
@@ -86,8 +86,22 @@ def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
             if has_mag:
                 mx, my, mz = mag[t, n, 0], mag[t, n, 1], mag[t, n, 2]
             h = dt[t, n]
-            cf_step(s[S_CF:], pcf, gx, gy, gz, acc[t, n, 0], acc[t, n, 1], acc[t, n, 2],
-                    mx, my, mz, has_mag, h, qcf)
+            cf_step(
+                s[S_CF:],
+                pcf,
+                gx,
+                gy,
+                gz,
+                acc[t, n, 0],
+                acc[t, n, 1],
+                acc[t, n, 2],
+                mx,
+                my,
+                mz,
+                has_mag,
+                h,
+                qcf,
+            )
             if s[S_STARTED] == 0.0:
                 s[:S_CF] = 0.0
                 s[S_Q : S_Q + 4] = qcf

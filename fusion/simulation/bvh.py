@@ -159,7 +159,9 @@ def parse_bvh(text: str) -> Bvh:
     n_ch = sum(len(c) for c in channels)
     values = tokens[pos : pos + n_frames * n_ch]
     if len(values) < n_frames * n_ch:
-        raise ValueError(f"BVH: {n_frames} frames of {n_ch} channels need {n_frames * n_ch} values, got {len(values)}")
+        raise ValueError(
+            f"BVH: {n_frames} frames of {n_ch} channels need {n_frames * n_ch} values, got {len(values)}"
+        )
     try:
         motion = np.asarray(values, dtype=float).reshape(n_frames, n_ch)
     except ValueError:
@@ -170,8 +172,16 @@ def parse_bvh(text: str) -> Bvh:
     for j, o in end_offsets.items():
         end[j] = o
         has_end[j] = True
-    return Bvh(tuple(names), np.asarray(parents), np.asarray(offsets, float), end, has_end,
-               tuple(channels), frame_time, motion)
+    return Bvh(
+        tuple(names),
+        np.asarray(parents),
+        np.asarray(offsets, float),
+        end,
+        has_end,
+        tuple(channels),
+        frame_time,
+        motion,
+    )
 
 
 _AXIS = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]), "Z": np.array([0, 0, 1.0])}
@@ -263,19 +273,60 @@ def _norm(name: str) -> str:
 #: and the MotionBuilder-style exports), Mixamo, Biovision, 3ds Max Biped, SMPL-like names.
 SEGMENT_CANDIDATES: dict[str, tuple[str, ...]] = {
     "pelvis": ("hips", "hip", "pelvis", "bip01pelvis", "root"),
-    "chest": ("spine2", "spine1", "chest2", "chest", "upperchest", "spine3", "bip01spine2", "bip01spine1", "spine"),
+    "chest": (
+        "spine2",
+        "spine1",
+        "chest2",
+        "chest",
+        "upperchest",
+        "spine3",
+        "bip01spine2",
+        "bip01spine1",
+        "spine",
+    ),
     "head": ("head", "bip01head"),
-    "upper_arm": ("{s}arm", "{s}uparm", "{s}upperarm", "{c}shoulder_arm", "bip01{c}upperarm", "{c}upperarm",
-                  "{s}shoulder!", "{c}shoulder!"),
-    "forearm": ("{s}forearm", "{s}lowarm", "{s}lowerarm", "{s}elbow", "bip01{c}forearm", "{c}forearm", "{c}elbow"),
+    "upper_arm": (
+        "{s}arm",
+        "{s}uparm",
+        "{s}upperarm",
+        "{c}shoulder_arm",
+        "bip01{c}upperarm",
+        "{c}upperarm",
+        "{s}shoulder!",
+        "{c}shoulder!",
+    ),
+    "forearm": (
+        "{s}forearm",
+        "{s}lowarm",
+        "{s}lowerarm",
+        "{s}elbow",
+        "bip01{c}forearm",
+        "{c}forearm",
+        "{c}elbow",
+    ),
     "hand": ("{s}hand", "{c}hand", "{s}wrist", "bip01{c}hand", "{c}wrist"),
     "thigh": ("{s}upleg", "{s}upperleg", "{s}thigh", "{s}hip!", "bip01{c}thigh", "{c}thigh", "{c}hip!"),
-    "shank": ("{s}leg", "{s}lowleg", "{s}lowerleg", "{s}knee", "{s}shin", "{s}calf", "bip01{c}calf", "{c}knee", "{c}calf",
-              "{c}shin"),
+    "shank": (
+        "{s}leg",
+        "{s}lowleg",
+        "{s}lowerleg",
+        "{s}knee",
+        "{s}shin",
+        "{s}calf",
+        "bip01{c}calf",
+        "{c}knee",
+        "{c}calf",
+        "{c}shin",
+    ),
     "foot": ("{s}foot", "{s}ankle", "bip01{c}foot", "{c}foot", "{c}ankle"),
 }
-_FINGER_NAMES = {"thumb": ("thumb",), "index": ("index",), "middle": ("middle",), "ring": ("ring",),
-                 "little": ("pinky", "little")}
+_FINGER_NAMES = {
+    "thumb": ("thumb",),
+    "index": ("index",),
+    "middle": ("middle",),
+    "ring": ("ring",),
+    "little": ("pinky", "little"),
+}
 
 
 def map_segments(bvh: Bvh) -> dict[str, int]:
@@ -339,7 +390,9 @@ def segment_rest_corrections(bvh: Bvh, seg_joint: dict[str, int]) -> dict[str, n
     down = np.array([0.0, -1.0, 0.0])  # BVH axes
     for seg, j in seg_joint.items():
         q = quat.IDENTITY.copy()
-        if seg.startswith(("upper_arm", "forearm", "hand")) or seg[:-2] in [f"{f}{k}" for f in FINGERS for k in (1, 2, 3)]:
+        if seg.startswith(("upper_arm", "forearm", "hand")) or seg[:-2] in [
+            f"{f}{k}" for f in FINGERS for k in (1, 2, 3)
+        ]:
             d = _bone_direction(bvh, p, j)
             if d is not None and np.degrees(np.arccos(np.clip(d @ down, -1, 1))) > 30.0:
                 q = quat.from_two_vectors(down, d)

@@ -34,8 +34,8 @@ from scipy.signal import butter, sosfiltfilt
 
 from fusion.math import quaternion as quat
 from fusion.simulation.bvh import (
-    Bvh,
     Q_ENU_BVH,
+    Bvh,
     bone_vector,
     forward_kinematics,
     guess_unit_m,
@@ -44,8 +44,8 @@ from fusion.simulation.bvh import (
     segment_rest_corrections,
     to_enu,
 )
-from fusion.skeleton.segments import BODY_SEGMENTS, FINGERS, HAND_SEGMENTS, SIDES, finger_segment
 from fusion.simulation.signal_model import GRAVITY
+from fusion.skeleton.segments import BODY_SEGMENTS, FINGERS, HAND_SEGMENTS, SIDES, finger_segment
 
 _R_ENU_BVH = quat.to_matrix(Q_ENU_BVH)  # BVH axes -> ENU
 
@@ -203,6 +203,7 @@ class SuitMotion:
 
 # ---- BVH sequence preparation -------------------------------------------------------------
 
+
 def _smoothstep_blend(r0, q0, r1, q1, n: int):
     """``n`` frames strictly between two poses (root position, local rotations), smoothstep."""
     s = np.arange(1, n + 1) / (n + 1)
@@ -221,8 +222,9 @@ def _rest_pose(ql0: np.ndarray) -> np.ndarray:
     return rest
 
 
-def _padded_local(bvh: Bvh, loop: bool, blend_frames: int, pad: int, max_step_rad: float,
-                  still_frames: int = 0):
+def _padded_local(
+    bvh: Bvh, loop: bool, blend_frames: int, pad: int, max_step_rad: float, still_frames: int = 0
+):
     """Root positions and local rotations extended for periodicity / edge padding.
 
     Returns ``root (M, 3)``, ``q_local (M, J, 4)``, ``first`` (index of cycle frame 0),
@@ -346,6 +348,7 @@ def _finger_angles(t: np.ndarray, period: float | None, rng: np.random.Generator
 
 # ---- main ---------------------------------------------------------------------------------
 
+
 def _sensor_offset(seg: str, bone_s: np.ndarray) -> np.ndarray:
     """Where the node sits in the segment frame (from the proximal joint), m."""
     if seg == "pelvis":
@@ -363,7 +366,9 @@ def _sensor_offset(seg: str, bone_s: np.ndarray) -> np.ndarray:
     return 0.5 * bone_s + np.array([0.04, 0.0, 0.0])  # limbs: mid-bone, front surface
 
 
-def suit_motion(bvh: Bvh, params: MotionImuParams = MotionImuParams(), *, rng: np.random.Generator) -> SuitMotion:
+def suit_motion(
+    bvh: Bvh, params: MotionImuParams = MotionImuParams(), *, rng: np.random.Generator
+) -> SuitMotion:
     """Compute the true motion and signals of a node on each segment (see module docstring).
 
     Raises ValueError if a requested segment is neither in the BVH nor a phalanx that can be
@@ -382,7 +387,11 @@ def suit_motion(bvh: Bvh, params: MotionImuParams = MotionImuParams(), *, rng: n
     blend = int(round(params.loop_blend_s * fs_b)) if (params.loop or params.still_s > 0) else 0
     pad = int(round(1.0 * fs_b))
     root_p, ql_p, first, n_cycle, shift_b = _padded_local(
-        bvh, params.loop, blend, pad, np.deg2rad(params.max_joint_rate_dps) / fs_b,
+        bvh,
+        params.loop,
+        blend,
+        pad,
+        np.deg2rad(params.max_joint_rate_dps) / fs_b,
         int(round(params.still_s * fs_b)),
     )
     qj, pj = forward_kinematics(bvh, root_p, ql_p)
@@ -424,8 +433,17 @@ def suit_motion(bvh: Bvh, params: MotionImuParams = MotionImuParams(), *, rng: n
     p_joint = CubicSpline(tb, pjs, axis=0)(t_out)
     names = list(need)
     if procedural:
-        q_seg, p_joint, bone_s, names = _add_fingers(q_seg, p_joint, bone_s, names, procedural, t_out,
-                                                     period * scale if params.loop else None, params, rng)
+        q_seg, p_joint, bone_s, names = _add_fingers(
+            q_seg,
+            p_joint,
+            bone_s,
+            names,
+            procedural,
+            t_out,
+            period * scale if params.loop else None,
+            params,
+            rng,
+        )
     order = [names.index(s) for s in segs]
     q_seg, p_joint, bone_s = q_seg[:, order], p_joint[:, order], bone_s[order]
     N = len(segs)

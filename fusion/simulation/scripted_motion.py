@@ -36,8 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion.math import quaternion as qt
-from fusion.skeleton.segments import PARENT
 from fusion.simulation.signal_model import GRAVITY
+from fusion.skeleton.segments import PARENT
 
 __all__ = [
     "ACTIONS",
@@ -97,6 +97,7 @@ def _smoothstep(x):
 
 
 # ---- the skeleton of the nodes ------------------------------------------------------------------
+
 
 class NodeSkeleton:
     """Tree of the node segments with N-pose offsets taken from a captured pose.
@@ -163,6 +164,7 @@ class NodeSkeleton:
 
 # ---- actions as target kinematics -----------------------------------------------------------------
 
+
 def _arm_members(sk: NodeSkeleton, side: str) -> np.ndarray:
     root = f"upper_arm_{side}"
     if root not in sk.index:
@@ -215,8 +217,15 @@ def tumble_orientations(t_s, n_nodes: int, field_world, params: ScriptParams = S
     return qt.mul(qt.mul(q_sweep, q_align), q_spin)
 
 
-def walk_kinematics(sk: NodeSkeleton, start_xy, facing: float, stand_z: float, ankle_z: float,
-                    rate_hz: float, params: ScriptParams = ScriptParams()):
+def walk_kinematics(
+    sk: NodeSkeleton,
+    start_xy,
+    facing: float,
+    stand_z: float,
+    ankle_z: float,
+    rate_hz: float,
+    params: ScriptParams = ScriptParams(),
+):
     """A straight walk from standing to standing: ``q (T, N, 4)``, ``root (T, 3)`` at ``rate_hz``.
 
     Feet: the right foot steps first; each step puts the swing ankle ``step_length_m`` ahead
@@ -320,6 +329,7 @@ def _descends(sk: NodeSkeleton, i: int, ancestor: int) -> bool:
 
 # ---- the timeline -------------------------------------------------------------------------------
 
+
 class _Entry:
     """One scripted action from global sample ``k0``: a blend from the start pose into a target."""
 
@@ -361,7 +371,7 @@ class _JointsFn:
 class _Field:
     """A lazily evaluated time-indexed array of the timeline (``timeline.gyr[i]``)."""
 
-    def __init__(self, timeline: "MotionTimeline", name: str):
+    def __init__(self, timeline: MotionTimeline, name: str):
         self._tl = timeline
         self._name = name
 
@@ -423,7 +433,15 @@ class MotionTimeline:
         self._served = -1
         self._cache_key = None
         self._cache = None
-        for name in ("q_world_segment", "p_world_joint", "q_world_sensor", "p_world_sensor", "gyr", "acc", "mag"):
+        for name in (
+            "q_world_segment",
+            "p_world_joint",
+            "q_world_sensor",
+            "p_world_sensor",
+            "gyr",
+            "acc",
+            "mag",
+        ):
             setattr(self, name, _Field(self, name))
 
     @property
@@ -578,7 +596,10 @@ class MotionTimeline:
             qss, pss = self.q_segment_sensor, self.p_segment_sensor
             qs_prev = qt.normalize(qt.mul(q_prev, qss))
             qs_now = qt.normalize(qt.mul(q_now, qss))
-            ps = [pj + qt.rotate(qq, pss) for pj, qq in ((p_prev, q_prev), (p_now, q_now), (p_next, q3[2 * M :]))]
+            ps = [
+                pj + qt.rotate(qq, pss)
+                for pj, qq in ((p_prev, q_prev), (p_now, q_now), (p_next, q3[2 * M :]))
+            ]
             gyr = qt.to_rotvec(qt.mul(qt.conj(qs_prev), qs_now)) / dt
             accel_w = (ps[2] - 2 * ps[1] + ps[0]) / dt**2
             out["q_world_segment"][rest] = q_now

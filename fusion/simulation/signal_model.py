@@ -212,8 +212,9 @@ class SensorErrorState:
     mag_offset: np.ndarray
 
 
-def init_error_state(n_nodes: int, params: SensorParams, rng: np.random.Generator,
-                     mag_offset_std_ut: float = 0.0) -> SensorErrorState:
+def init_error_state(
+    n_nodes: int, params: SensorParams, rng: np.random.Generator, mag_offset_std_ut: float = 0.0
+) -> SensorErrorState:
     """Turn-on biases and scale factors of ``n_nodes`` nodes (and an optional hard-iron offset)."""
     shape = (n_nodes, 3)
     return SensorErrorState(
@@ -242,8 +243,14 @@ def apply_errors(
     gyr_true = np.asarray(gyr_true, dtype=float)
     acc_true = np.asarray(acc_true, dtype=float)
     mag_true = np.asarray(mag_true, dtype=float)
-    if not (gyr_true.shape == acc_true.shape == mag_true.shape) or gyr_true.ndim != 3 or gyr_true.shape[-1] != 3:
-        raise ValueError(f"true signals must share a (T, N, 3) shape, got {gyr_true.shape}, {acc_true.shape}, {mag_true.shape}")
+    if (
+        not (gyr_true.shape == acc_true.shape == mag_true.shape)
+        or gyr_true.ndim != 3
+        or gyr_true.shape[-1] != 3
+    ):
+        raise ValueError(
+            f"true signals must share a (T, N, 3) shape, got {gyr_true.shape}, {acc_true.shape}, {mag_true.shape}"
+        )
     if gyr_true.shape[1:] != state.gyr_bias.shape:
         raise ValueError(f"state is for {state.gyr_bias.shape[0]} nodes, signals have {gyr_true.shape[1]}")
     from scipy.signal import lfilter
@@ -251,7 +258,9 @@ def apply_errors(
     dt = 1.0 / rate_hz
     shape = gyr_true.shape
     sg, sa, sm = params.white_noise_std(rate_hz)
-    b_g = state.gyr_bias + np.cumsum(rng.normal(0.0, params.gyr_bias_walk * np.sqrt(dt), shape), axis=0)  # eq. 4
+    b_g = state.gyr_bias + np.cumsum(
+        rng.normal(0.0, params.gyr_bias_walk * np.sqrt(dt), shape), axis=0
+    )  # eq. 4
     a = np.exp(-dt / params.acc_bias_tau)
     u = rng.normal(0.0, params.acc_bias_walk * np.sqrt(dt), shape)
     b_a, _ = lfilter([1.0], [1.0, -a], u, axis=0, zi=(a * state.acc_bias)[None])  # eq. 4, Gauss-Markov

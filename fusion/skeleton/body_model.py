@@ -23,8 +23,8 @@ offsets (:func:`skeleton_from_offsets`, e.g. read from a BVH file).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 import numpy as np
 
@@ -94,9 +94,7 @@ class Skeleton:
             if parent is None:
                 roots += 1
             elif parent not in seen:
-                raise ValueError(
-                    f"segment {name!r}: parent {parent!r} must come before it in segments"
-                )
+                raise ValueError(f"segment {name!r}: parent {parent!r} must come before it in segments")
             seen.add(name)
         if roots != 1:
             raise ValueError(f"a skeleton needs exactly one root, got {roots}")
@@ -146,13 +144,12 @@ class Skeleton:
             "p_parent_joint_m": self.p_parent_joint.tolist(),
             "p_segment_end_m": self.p_segment_end.tolist(),
             "sites": [
-                {"name": s.name, "segment": s.segment, "p_segment_m": list(s.p_segment)}
-                for s in self.sites
+                {"name": s.name, "segment": s.segment, "p_segment_m": list(s.p_segment)} for s in self.sites
             ],
         }
 
     @classmethod
-    def from_dict(cls, d: Mapping) -> "Skeleton":
+    def from_dict(cls, d: Mapping) -> Skeleton:
         try:
             return cls(
                 segments=tuple(d["segments"]),
@@ -300,7 +297,11 @@ def build_body(
     end["head"] = (0.0, 0.0, L["head"])
     for s in SIDES:
         k = sign[s]
-        joint[f"upper_arm_{s}"] = (0.0, k * L["shoulder_width"] / 2, L["chest"] - ratios.shoulder_drop * height_m)
+        joint[f"upper_arm_{s}"] = (
+            0.0,
+            k * L["shoulder_width"] / 2,
+            L["chest"] - ratios.shoulder_drop * height_m,
+        )
         joint[f"forearm_{s}"] = end[f"upper_arm_{s}"] = (0.0, 0.0, -L["upper_arm"])
         joint[f"hand_{s}"] = end[f"forearm_{s}"] = (0.0, 0.0, -L["forearm"])
         end[f"hand_{s}"] = (0.0, 0.0, -L["hand"])
@@ -313,7 +314,9 @@ def build_body(
             Site(f"ball_{s}", f"foot_{s}", (ratios.ball_fraction * foot_len - heel, 0.0, -ah)),
             Site(f"toe_{s}", f"foot_{s}", (foot_len - heel, 0.0, -ah)),
             # front of the shank just below the kneecap: the contact point when kneeling
-            Site(f"knee_{s}", f"shank_{s}", (ratios.knee_front * height_m, 0.0, -ratios.knee_front * height_m)),
+            Site(
+                f"knee_{s}", f"shank_{s}", (ratios.knee_front * height_m, 0.0, -ratios.knee_front * height_m)
+            ),
         ]
     segments = list(BODY_SEGMENTS)
     if hands:

@@ -55,8 +55,10 @@ def forward_kinematics(skeleton: Skeleton, q_world_segment, p_world_root=None) -
     """
     q = _check_q(skeleton, q_world_segment)
     lead = q.shape[:-2]
-    root = np.zeros(lead + (3,)) if p_world_root is None else np.broadcast_to(
-        np.asarray(p_world_root, dtype=float), lead + (3,)
+    root = (
+        np.zeros(lead + (3,))
+        if p_world_root is None
+        else np.broadcast_to(np.asarray(p_world_root, dtype=float), lead + (3,))
     )
     S = len(skeleton.segments)
     joints = np.empty(lead + (S, 3))

@@ -14,9 +14,9 @@ from collections import deque
 
 import numpy as np
 
+from fusion.simulation.signal_model import GRAVITY
 from fusion.skeleton.root_motion import FOOT_SITES, PinnedRoot, RootParams, StanceParams
 from fusion.skeleton.root_velocity import PelvisMotion
-from fusion.simulation.signal_model import GRAVITY
 
 __all__ = ["LiveRoot", "MAX_STEP_S"]
 
@@ -28,8 +28,14 @@ MAX_STEP_S = 0.1
 class LiveRoot:
     """Call :meth:`step` once per pose with the contact points relative to the root."""
 
-    def __init__(self, site_names, params: RootParams = RootParams(), stance: StanceParams = StanceParams(),
-                 window: int = 5, calm_window: int = 10):
+    def __init__(
+        self,
+        site_names,
+        params: RootParams = RootParams(),
+        stance: StanceParams = StanceParams(),
+        window: int = 5,
+        calm_window: int = 10,
+    ):
         idx = {n: k for k, n in enumerate(site_names)}
         self.ok = all(n in idx for s in "lr" for n in FOOT_SITES[s])
         self.cidx = {s: [idx[n] for n in FOOT_SITES[s]] for s in "lr"} if self.ok else {}
@@ -73,8 +79,15 @@ class LiveRoot:
             st["l" if calm["l"] <= calm["r"] else "r"] = True
         return st
 
-    def step(self, sites_rel: np.ndarray, stance: dict[str, bool], dt: float | None,
-             pelvis: PelvisMotion | None = None, foot_rate=(0.0, 0.0), foot_accel=(0.0, 0.0)) -> np.ndarray:
+    def step(
+        self,
+        sites_rel: np.ndarray,
+        stance: dict[str, bool],
+        dt: float | None,
+        pelvis: PelvisMotion | None = None,
+        foot_rate=(0.0, 0.0),
+        foot_accel=(0.0, 0.0),
+    ) -> np.ndarray:
         """Root position (3,) m; ``sites_rel (K, 3)``: skeleton sites relative to the root;
         ``dt``: s since the previous step on the same clock (None, not finite or <= 0: 0.01 s;
         at most :data:`MAX_STEP_S`); ``pelvis``: the pelvis node's motion now (one sample of
@@ -87,8 +100,14 @@ class LiveRoot:
         core = self._core
         r_prev = core.p_world_root
         imu = None if pelvis is None else (pelvis, foot_rate, foot_accel)
-        r = core.step(sites_rel[self.cidx["l"]], sites_rel[self.cidx["r"]], bool(stance["l"]), bool(stance["r"]),
-                      dt, imu)
+        r = core.step(
+            sites_rel[self.cidx["l"]],
+            sites_rel[self.cidx["r"]],
+            bool(stance["l"]),
+            bool(stance["r"]),
+            dt,
+            imu,
+        )
         core.velocity = np.clip(core.velocity, -10.0, 10.0)
         if not np.all(np.isfinite(r)):  # a bad pose: the root stays, the filter starts afresh
             core.hold(r_prev if r_prev is not None else np.zeros(3))

@@ -91,7 +91,7 @@ class NodeMap:
         }
 
     @classmethod
-    def from_dict(cls, d) -> "NodeMap":
+    def from_dict(cls, d) -> NodeMap:
         return cls(
             tuple(d["node_segments"]),
             tuple(

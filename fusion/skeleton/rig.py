@@ -55,7 +55,6 @@ class Rig:
             q = np.concatenate([root, q], axis=-2)
         return segment_orientations(self.node_map, self.skeleton, q)
 
-
     def forward_kinematics(self, q_world_segment, p_world_root=None):
         """Batch forward kinematics (:func:`fusion.skeleton.kinematics.forward_kinematics`)."""
         return forward_kinematics(self.skeleton, q_world_segment, p_world_root)

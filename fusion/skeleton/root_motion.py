@@ -36,14 +36,23 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from fusion.simulation.signal_model import GRAVITY
 from fusion.skeleton.body_model import Skeleton
 from fusion.skeleton.kinematics import forward_kinematics
 from fusion.skeleton.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState, smooth
 from fusion.skeleton.root_velocity import update as velocity_update
-from fusion.simulation.signal_model import GRAVITY
 
-__all__ = ["RootParams", "StanceParams", "detect_stance", "detect_support", "calmness", "root_from_feet", "RootTracker",
-           "PinnedRoot", "FOOT_SITES"]
+__all__ = [
+    "RootParams",
+    "StanceParams",
+    "detect_stance",
+    "detect_support",
+    "calmness",
+    "root_from_feet",
+    "RootTracker",
+    "PinnedRoot",
+    "FOOT_SITES",
+]
 
 #: contact points per side (sites of :func:`fusion.skeleton.body_model.build_body`): the heel, the
 #: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend, and
@@ -83,8 +92,10 @@ class StanceParams:
         if self.gap_rule not in ("calmer", "none"):
             raise ValueError(f"gap_rule must be 'calmer' or 'none', got {self.gap_rule!r}")
         if not (self.calm_window_s > 0 and self.calm_acc_scale > 0):
-            raise ValueError("calm_window_s and calm_acc_scale must be positive, got "
-                             f"{self.calm_window_s} and {self.calm_acc_scale}")
+            raise ValueError(
+                "calm_window_s and calm_acc_scale must be positive, got "
+                f"{self.calm_window_s} and {self.calm_acc_scale}"
+            )
 
 
 def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
@@ -131,8 +142,9 @@ def calmness(gyr_foot, acc_foot, rate_hz: float, params: StanceParams = StancePa
     return (c[t] - c[lo]) / (t - lo)
 
 
-def detect_support(gyr_l, acc_l, gyr_r, acc_r, rate_hz: float, params: StanceParams = StanceParams(),
-                   acc_pelvis=None) -> tuple[np.ndarray, np.ndarray]:
+def detect_support(
+    gyr_l, acc_l, gyr_r, acc_r, rate_hz: float, params: StanceParams = StanceParams(), acc_pelvis=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Stance flags ``(stance_l, stance_r)`` of both feet: :func:`detect_stance` on each, and
     where neither passes, the calmer foot (:func:`calmness`) carries the figure
     (``params.gap_rule="calmer"``), unless the pelvis node's specific force ``acc_pelvis``
@@ -254,8 +266,10 @@ def root_from_feet(
         pelvis = PelvisMotion(*(np.asarray(x, dtype=float) for x in pelvis))
         w = np.asarray(foot_rate, dtype=float) if foot_rate is not None else None
         if any(x.shape != (T, 3) for x in pelvis) or w is None or w.shape != (T, 2):
-            raise ValueError(f"pelvis must hold three ({T}, 3) arrays and foot_rate be ({T}, 2), got "
-                             f"{[x.shape for x in pelvis]} and {None if w is None else w.shape}")
+            raise ValueError(
+                f"pelvis must hold three ({T}, 3) arrays and foot_rate be ({T}, 2), got "
+                f"{[x.shape for x in pelvis]} and {None if w is None else w.shape}"
+            )
         fa = np.zeros((T, 2)) if foot_accel is None else np.asarray(foot_accel, dtype=float)
         if fa.shape != (T, 2):
             raise ValueError(f"foot_accel must be ({T}, 2), got {fa.shape}")
@@ -269,7 +283,9 @@ def root_from_feet(
     dt = 1.0 / rate_hz
     root = np.empty((T, 3))
     for t in range(T):
-        imu = None if pelvis is None else (PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), w[t], fa[t])
+        imu = (
+            None if pelvis is None else (PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), w[t], fa[t])
+        )
         root[t] = tracker.step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu)
     if smoothing and T > 1:  # every sample after the first took its horizontal step from the filter
         root[1:, :2] = root[0, :2] + np.cumsum(smooth(history), axis=0) * dt
@@ -301,7 +317,9 @@ class PinnedRoot:
         self._vel = RootVelocityState()
         self._c_prev: dict[str, np.ndarray] | None = None  # the previous sample's contact points
 
-    def step(self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float, imu=None) -> np.ndarray:
+    def step(
+        self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float, imu=None
+    ) -> np.ndarray:
         """Root position (3,) m of one sample; ``c_*``: the contact points of :data:`FOOT_SITES`
         relative to the root, (K, 3); ``st_*``: stance flags; ``dt`` > 0 in s; ``imu``: None or
         ``(PelvisMotion of one sample, (rate_l, rate_r)[, (accel_l, accel_r)])`` for the velocity
@@ -388,8 +406,9 @@ class PinnedRoot:
             return r_prev + self._c_prev[anchor][k]
         return r_prev + self.velocity * dt + c[anchor][k]
 
-    def _filtered(self, r_pin, r_prev, c, anchor, dt: float, pelvis: PelvisMotion, foot_rate,
-                  foot_accel=(0.0, 0.0)) -> np.ndarray:
+    def _filtered(
+        self, r_pin, r_prev, c, anchor, dt: float, pelvis: PelvisMotion, foot_rate, foot_accel=(0.0, 0.0)
+    ) -> np.ndarray:
         """The root of this sample with its horizontal step from :mod:`fusion.skeleton.root_velocity`:
         ``r_pin`` (what the pin rules gave) keeps its height, its horizontal position becomes
         ``r_prev`` plus the filtered velocity times ``dt``, and the pins move along so that they
@@ -410,7 +429,9 @@ class PinnedRoot:
             others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[j], foot_accel[j]),)
         i = 0 if anchor == "l" else 1
         rate, accel = (foot_rate[i], foot_accel[i]) if anchor is not None else (0.0, 0.0)
-        v = velocity_update(self.params.velocity, self._vel, dt, pelvis, v_pin, rate, others, self.history, accel)
+        v = velocity_update(
+            self.params.velocity, self._vel, dt, pelvis, v_pin, rate, others, self.history, accel
+        )
         r = np.array(r_pin, dtype=float)
         r[:2] = r_prev[:2] + v * dt
         shift = r[:2] - r_pin[:2]
@@ -420,6 +441,7 @@ class PinnedRoot:
                 p[:2] += shift
                 pins[s] = (pin[0], p)
         return r
+
 
 class RootTracker(PinnedRoot):
     """Streaming :func:`root_from_feet`: one :meth:`update` per sample, same result (the
@@ -438,16 +460,28 @@ class RootTracker(PinnedRoot):
             raise ValueError(f"skeleton has no foot contact site {e.args[0]!r}") from None
         super().__init__(params, p_world_root0)
 
-    def update(self, q_world_segment, stance_l: bool, stance_r: bool, dt: float,
-               pelvis: PelvisMotion | None = None, foot_rate=(0.0, 0.0), foot_accel=(0.0, 0.0)) -> np.ndarray:
+    def update(
+        self,
+        q_world_segment,
+        stance_l: bool,
+        stance_r: bool,
+        dt: float,
+        pelvis: PelvisMotion | None = None,
+        foot_rate=(0.0, 0.0),
+        foot_accel=(0.0, 0.0),
+    ) -> np.ndarray:
         """Root position (3,) m for one sample of ``q_world_segment (S, 4)``; ``dt`` in s;
         ``pelvis``, ``foot_rate`` and ``foot_accel`` (left, right; rad/s, m/s^2): one sample of
         :func:`root_from_feet`'s."""
         q = np.asarray(q_world_segment, dtype=float)
         if q.shape != (len(self.skeleton.segments), 4):
-            raise ValueError(f"q_world_segment must have shape ({len(self.skeleton.segments)}, 4), got {q.shape}")
+            raise ValueError(
+                f"q_world_segment must have shape ({len(self.skeleton.segments)}, 4), got {q.shape}"
+            )
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
         rel = forward_kinematics(self.skeleton, q[None]).sites[0]
         imu = None if pelvis is None else (pelvis, foot_rate, foot_accel)
-        return self.step(rel[self._cidx["l"]], rel[self._cidx["r"]], bool(stance_l), bool(stance_r), float(dt), imu)
+        return self.step(
+            rel[self._cidx["l"]], rel[self._cidx["r"]], bool(stance_l), bool(stance_r), float(dt), imu
+        )

@@ -60,8 +60,15 @@ import numpy as np
 from fusion.math import quaternion as qt
 from fusion.simulation.signal_model import GRAVITY
 
-__all__ = ["RootVelocityParams", "RootVelocityState", "PelvisMotion", "pelvis_motion", "foot_motion", "update",
-           "smooth"]
+__all__ = [
+    "RootVelocityParams",
+    "RootVelocityState",
+    "PelvisMotion",
+    "pelvis_motion",
+    "foot_motion",
+    "update",
+    "smooth",
+]
 
 
 @dataclass(frozen=True)
@@ -113,11 +120,18 @@ class RootVelocityParams:
     smoothed_contact_uncertainty_m: float = 0.065
 
     def __post_init__(self):
-        if not (self.accel_noise > 0 and self.pin_noise > 0 and self.contact_uncertainty_m >= 0
-                and self.smoothed_accel_noise > 0 and self.smoothed_contact_uncertainty_m >= 0):
-            raise ValueError("accel_noise, smoothed_accel_noise and pin_noise must be positive and the contact "
-                             f"uncertainties not negative, got {self.accel_noise}, {self.smoothed_accel_noise}, "
-                             f"{self.pin_noise}, {self.contact_uncertainty_m}, {self.smoothed_contact_uncertainty_m}")
+        if not (
+            self.accel_noise > 0
+            and self.pin_noise > 0
+            and self.contact_uncertainty_m >= 0
+            and self.smoothed_accel_noise > 0
+            and self.smoothed_contact_uncertainty_m >= 0
+        ):
+            raise ValueError(
+                "accel_noise, smoothed_accel_noise and pin_noise must be positive and the contact "
+                f"uncertainties not negative, got {self.accel_noise}, {self.smoothed_accel_noise}, "
+                f"{self.pin_noise}, {self.contact_uncertainty_m}, {self.smoothed_contact_uncertainty_m}"
+            )
         if not self.accel_time_s >= 0:
             raise ValueError(f"accel_time_s must not be negative, got {self.accel_time_s}")
         if not self.accel_max > 0:
@@ -127,10 +141,13 @@ class RootVelocityParams:
         if np.shape(self.p_segment_node) != (3,):
             raise ValueError(f"p_segment_node must be 3 numbers, got {self.p_segment_node!r}")
 
-    def for_smoothing(self) -> "RootVelocityParams":
+    def for_smoothing(self) -> RootVelocityParams:
         """These settings with the smoothed pass's acceleration noise and contact uncertainty."""
-        return replace(self, accel_noise=self.smoothed_accel_noise,
-                       contact_uncertainty_m=self.smoothed_contact_uncertainty_m)
+        return replace(
+            self,
+            accel_noise=self.smoothed_accel_noise,
+            contact_uncertainty_m=self.smoothed_contact_uncertainty_m,
+        )
 
 
 @dataclass
@@ -152,8 +169,9 @@ class PelvisMotion(NamedTuple):
     r_world: np.ndarray  # node position relative to the root joint, m
 
 
-def pelvis_motion(q_world_pelvis, q_world_sensor, gyr, acc,
-                  params: RootVelocityParams = RootVelocityParams()) -> PelvisMotion:
+def pelvis_motion(
+    q_world_pelvis, q_world_sensor, gyr, acc, params: RootVelocityParams = RootVelocityParams()
+) -> PelvisMotion:
     """The pelvis node's :class:`PelvisMotion` from its sensor-frame ``gyr`` (rad/s) and ``acc``
     (m/s^2), its orientation ``q_world_sensor`` and the pelvis segment's ``q_world_pelvis``
     (wxyz, same world; one sample ``(4,)`` or ``(T, 4)``)."""
@@ -161,9 +179,16 @@ def pelvis_motion(q_world_pelvis, q_world_sensor, gyr, acc,
     q_wp = np.asarray(q_world_pelvis, dtype=float)
     g = np.asarray(gyr, dtype=float)
     a = np.asarray(acc, dtype=float)
-    if q_ws.shape[-1] != 4 or q_wp.shape != q_ws.shape or g.shape != q_ws.shape[:-1] + (3,) or a.shape != g.shape:
-        raise ValueError("q_world_pelvis and q_world_sensor must be (..., 4) and gyr and acc (..., 3) with the same "
-                         f"leading shape, got {q_wp.shape}, {q_ws.shape}, {g.shape}, {a.shape}")
+    if (
+        q_ws.shape[-1] != 4
+        or q_wp.shape != q_ws.shape
+        or g.shape != q_ws.shape[:-1] + (3,)
+        or a.shape != g.shape
+    ):
+        raise ValueError(
+            "q_world_pelvis and q_world_sensor must be (..., 4) and gyr and acc (..., 3) with the same "
+            f"leading shape, got {q_wp.shape}, {q_ws.shape}, {g.shape}, {a.shape}"
+        )
     if q_ws.ndim == 1:  # one sample, live: plain floats (numpy's overhead is 30 us per call here)
         return PelvisMotion(_rotate1(q_ws, a), _rotate1(q_ws, g), _rotate1(q_wp, params.p_segment_node))
     r = qt.rotate(q_wp, np.asarray(params.p_segment_node, dtype=float))
@@ -175,7 +200,9 @@ def _rotate1(q, v) -> np.ndarray:
     w, x, y, z = (float(c) for c in q)
     vx, vy, vz = (float(c) for c in v)
     tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)  # t = 2 u x v
-    return np.array([vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx)])
+    return np.array(
+        [vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx)]
+    )
 
 
 def foot_motion(q_world_sensor, gyr, acc):
@@ -187,8 +214,10 @@ def foot_motion(q_world_sensor, gyr, acc):
     g = np.asarray(gyr, dtype=float)
     a = np.asarray(acc, dtype=float)
     if q.shape[-1] != 4 or g.shape != q.shape[:-1] + (3,) or a.shape != g.shape:
-        raise ValueError("q_world_sensor must be (..., 4) and gyr and acc (..., 3) with the same leading shape, "
-                         f"got {q.shape}, {g.shape}, {a.shape}")
+        raise ValueError(
+            "q_world_sensor must be (..., 4) and gyr and acc (..., 3) with the same leading shape, "
+            f"got {q.shape}, {g.shape}, {a.shape}"
+        )
     if q.ndim == 1:
         f = _rotate1(q, a)
         return math.hypot(*g), math.hypot(f[0], f[1])
@@ -196,9 +225,17 @@ def foot_motion(q_world_sensor, gyr, acc):
     return np.linalg.norm(g, axis=-1), np.hypot(f[..., 0], f[..., 1])
 
 
-def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelvis: PelvisMotion,
-           v_pin=None, foot_rate: float = 0.0, alternatives=(), history: list | None = None,
-           foot_accel: float = 0.0) -> np.ndarray:
+def update(
+    params: RootVelocityParams,
+    state: RootVelocityState,
+    dt: float,
+    pelvis: PelvisMotion,
+    v_pin=None,
+    foot_rate: float = 0.0,
+    alternatives=(),
+    history: list | None = None,
+    foot_accel: float = 0.0,
+) -> np.ndarray:
     """One sample: predict over ``dt`` (s) with ``pelvis`` (one sample), correct with the pinned
     root velocity ``v_pin`` (2,) m/s if there is one (its foot turning at ``foot_rate`` rad/s and
     accelerating horizontally at ``foot_accel`` m/s^2: :func:`foot_motion`); returns the
@@ -245,7 +282,12 @@ def update(params: RootVelocityParams, state: RootVelocityState, dt: float, pelv
             s_gate = var + base**2
             passes = params.gate is None or ix * ix + iy * iy <= params.gate**2 * s_gate
             if use is None:
-                use = (ix, iy, var + (base + slide) ** 2, passes)  # the anchor's pin (or the first usable one)
+                use = (
+                    ix,
+                    iy,
+                    var + (base + slide) ** 2,
+                    passes,
+                )  # the anchor's pin (or the first usable one)
                 if passes:
                     break
             elif passes:

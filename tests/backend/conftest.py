@@ -25,7 +25,9 @@ def reconstruct(batches, n_nodes):
         bs = [b for b in bs if len(b)]
         if not bs:
             continue
-        out[n] = {k: np.concatenate([getattr(b, k) for b in bs]) for k in ("counter", "t", "gyr", "acc", "mag")}
+        out[n] = {
+            k: np.concatenate([getattr(b, k) for b in bs]) for k in ("counter", "t", "gyr", "acc", "mag")
+        }
     return out
 
 
@@ -34,14 +36,22 @@ def suits_sharing_mountings(gateways, **params):
     counters and sensor noise, seeded by the id) with the same sensor mountings, and the
     calibration that fits them all (the mountings known): ``(suits, calibration)``."""
     from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
-    from fusion.simulation.bvh import parse_bvh
     from fusion.calibration.result import CalibrationResult
+    from fusion.simulation.bvh import parse_bvh
     from fusion.simulation.motion_imu import MotionImuParams, suit_motion
 
-    motion = suit_motion(parse_bvh(DEMO_MOTION.read_text()), MotionImuParams(rate_hz=100, loop=True),
-                         rng=np.random.default_rng(1))
-    suits = [VirtualSuit(motion, SuitParams(gateway_id=g, seed=g, loop=True, jitter_s=0.0, **params)) for g in gateways]
-    return suits, CalibrationResult.identity(motion.segments).replace(q_segment_sensor=motion.q_segment_sensor)
+    motion = suit_motion(
+        parse_bvh(DEMO_MOTION.read_text()),
+        MotionImuParams(rate_hz=100, loop=True),
+        rng=np.random.default_rng(1),
+    )
+    suits = [
+        VirtualSuit(motion, SuitParams(gateway_id=g, seed=g, loop=True, jitter_s=0.0, **params))
+        for g in gateways
+    ]
+    return suits, CalibrationResult.identity(motion.segments).replace(
+        q_segment_sensor=motion.q_segment_sensor
+    )
 
 
 def suits_with_own_mountings(gateways, **params):
@@ -49,8 +59,8 @@ def suits_with_own_mountings(gateways, **params):
     of its own (drawn from the gateway id; ids 1-3 differ by 40-170 deg per node), and each
     suit's calibration (its mountings known): ``(suits, {gateway id: calibration})``."""
     from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
-    from fusion.simulation.bvh import parse_bvh
     from fusion.calibration.result import CalibrationResult
+    from fusion.simulation.bvh import parse_bvh
     from fusion.simulation.motion_imu import MotionImuParams, suit_motion
 
     bvh = parse_bvh(DEMO_MOTION.read_text())
@@ -58,5 +68,7 @@ def suits_with_own_mountings(gateways, **params):
     for g in gateways:
         motion = suit_motion(bvh, MotionImuParams(rate_hz=100, loop=True), rng=np.random.default_rng(g))
         suits.append(VirtualSuit(motion, SuitParams(gateway_id=g, seed=g, loop=True, jitter_s=0.0, **params)))
-        cals[g] = CalibrationResult.identity(motion.segments).replace(q_segment_sensor=motion.q_segment_sensor)
+        cals[g] = CalibrationResult.identity(motion.segments).replace(
+            q_segment_sensor=motion.q_segment_sensor
+        )
     return suits, cals

@@ -25,13 +25,26 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
 
 
 class Server:
-    def __init__(self, sessions: Path, *, demo: bool = True, token: str | None = None, view: bool = False, extra=()):
+    def __init__(
+        self, sessions: Path, *, demo: bool = True, token: str | None = None, view: bool = False, extra=()
+    ):
         self.port = free_port()
         self.udp_port = free_port(socket.SOCK_DGRAM)
         self.sessions = sessions
         self.token = token
-        args = [sys.executable, "-m", "backend.cli", "serve", "--port", str(self.port), "--udp-port",
-                str(self.udp_port), "--sessions", str(sessions), *extra]
+        args = [
+            sys.executable,
+            "-m",
+            "backend.cli",
+            "serve",
+            "--port",
+            str(self.port),
+            "--udp-port",
+            str(self.udp_port),
+            "--sessions",
+            str(sessions),
+            *extra,
+        ]
         if demo:
             args.append("--demo")
         if not view:
@@ -53,8 +66,12 @@ class Server:
             return (body, dict(r.headers)) if raw else json.loads(body)
 
     def post(self, path: str, body: dict | None = None, timeout=60):
-        req = urllib.request.Request(self.base + path, data=json.dumps(body or {}).encode(), method="POST",
-                                     headers={"Content-Type": "application/json", **self.headers()})
+        req = urllib.request.Request(
+            self.base + path,
+            data=json.dumps(body or {}).encode(),
+            method="POST",
+            headers={"Content-Type": "application/json", **self.headers()},
+        )
         with urllib.request.urlopen(req, timeout=timeout) as r:
             return r.status, json.loads(r.read() or b"null")
 
@@ -120,23 +137,25 @@ def parse_bvh(text: str) -> dict:
     while tok[i] != "MOTION":
         t = tok[i]
         if t in ("ROOT", "JOINT"):
-            joints.append({"name": tok[i + 1], "parent": stack[-1] if stack else -1, "channels": [], "end": None})
+            joints.append(
+                {"name": tok[i + 1], "parent": stack[-1] if stack else -1, "channels": [], "end": None}
+            )
             i += 2
             expect("{")
             stack.append(len(joints) - 1)
         elif t == "OFFSET":
-            joints[stack[-1]]["offset"] = np.array([float(x) for x in tok[i + 1:i + 4]])
+            joints[stack[-1]]["offset"] = np.array([float(x) for x in tok[i + 1 : i + 4]])
             i += 4
         elif t == "CHANNELS":
             n = int(tok[i + 1])
-            joints[stack[-1]]["channels"] = tok[i + 2:i + 2 + n]
+            joints[stack[-1]]["channels"] = tok[i + 2 : i + 2 + n]
             i += 2 + n
         elif t == "End":
             expect("End")
             expect("Site")
             expect("{")
             expect("OFFSET")
-            joints[stack[-1]]["end"] = np.array([float(x) for x in tok[i:i + 3]])
+            joints[stack[-1]]["end"] = np.array([float(x) for x in tok[i : i + 3]])
             i += 3
             expect("}")
         elif t == "}":
@@ -155,7 +174,12 @@ def parse_bvh(text: str) -> dict:
     n_ch = sum(len(j["channels"]) for j in joints)
     values = np.array([float(x) for x in tok[i:]])
     assert values.size == frames * n_ch, f"{values.size} values for {frames} frames of {n_ch} channels"
-    return {"joints": joints, "frames": frames, "frame_time": frame_time, "motion": values.reshape(frames, n_ch)}
+    return {
+        "joints": joints,
+        "frames": frames,
+        "frame_time": frame_time,
+        "motion": values.reshape(frames, n_ch),
+    }
 
 
 def _rot(axis: str, deg: np.ndarray) -> np.ndarray:

@@ -41,7 +41,8 @@ def test_classic_round_trip_through_the_assembler():
 def test_assembler_drops_an_incomplete_sample():
     s = _samples(1)
     frames = encode_classic_samples(s)
-    s2 = s.copy(); s2["counter"] += 1
+    s2 = s.copy()
+    s2["counter"] += 1
     frames2 = encode_classic_samples(s2)
     asm = ClassicAssembler()
     out = [asm.push(decode_frame(f.arbitration_id, f.data)) for f in frames[:2] + frames2]

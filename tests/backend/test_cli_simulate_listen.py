@@ -23,9 +23,24 @@ def _free_udp_port():
 def test_simulate_into_listen_json(tmp_path):
     port = _free_udp_port()
     listen = subprocess.Popen(
-        [sys.executable, "-m", "backend.cli", "listen", "--udp", str(port), "--host", "127.0.0.1", "--seconds", "8", "--json",
-         "--record", str(tmp_path / "take.imuraw")],
-        cwd=ROOT, stdout=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "backend.cli",
+            "listen",
+            "--udp",
+            str(port),
+            "--host",
+            "127.0.0.1",
+            "--seconds",
+            "8",
+            "--json",
+            "--record",
+            str(tmp_path / "take.imuraw"),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
     )
     try:
         import time
@@ -40,7 +55,9 @@ def test_simulate_into_listen_json(tmp_path):
                 probe.close()
             time.sleep(0.05)
         truth = tmp_path / "truth.npz"
-        rc = main(["simulate", "--udp", f"127.0.0.1:{port}", "--seconds", "2", "--seed", "1", "--truth", str(truth)])
+        rc = main(
+            ["simulate", "--udp", f"127.0.0.1:{port}", "--seconds", "2", "--seed", "1", "--truth", str(truth)]
+        )
         assert rc == 0
         out, _ = listen.communicate(timeout=30)
     finally:

@@ -8,12 +8,12 @@ missing ones (NACK) while its jitter buffer waits, so most of them still arrive.
 import numpy as np
 import pytest
 
-from backend.testing.fault_relay import FaultParams
 from backend.ingest import IngestParams, TimingParams
 from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+from backend.testing.fault_relay import FaultParams
+from backend.testing.relay_harness import fuse_delivered, orientation_rmse_deg, run_through_relay
 from fusion.simulation.bvh import parse_bvh
 from fusion.simulation.motion_imu import MotionImuParams, suit_motion
-from backend.testing.relay_harness import fuse_delivered, orientation_rmse_deg, run_through_relay
 
 DURATION_S = 20.0
 TIMING = IngestParams(timing=TimingParams(jitter_buffer_s=0.05))
@@ -21,8 +21,11 @@ TIMING = IngestParams(timing=TimingParams(jitter_buffer_s=0.05))
 
 @pytest.fixture(scope="module")
 def motion():
-    return suit_motion(parse_bvh(DEMO_MOTION.read_text()), MotionImuParams(rate_hz=100, loop=True),
-                       rng=np.random.default_rng(2))
+    return suit_motion(
+        parse_bvh(DEMO_MOTION.read_text()),
+        MotionImuParams(rate_hz=100, loop=True),
+        rng=np.random.default_rng(2),
+    )
 
 
 def _error(motion, params):
@@ -49,12 +52,14 @@ def test_orientation_error_at_10_percent_loss_within_1_5x(motion, lossless, burs
     network_loss = relay.lost / relay.received
     nodes = stats.nodes.values()
     sample_loss = sum(s.lost for s in nodes) / sum(s.lost + s.received for s in nodes)
-    print(f"\n{100 * network_loss:.1f} % of datagrams lost (burst {burst}), "
-          f"{stats.datagrams_recovered} of {stats.datagrams_requested} asked for again arrived, "
-          f"{100 * sample_loss:.1f} % of samples lost: RMS total {err['total']:.2f} deg "
-          f"(heading {err['heading']:.2f}, inclination {err['inclination']:.2f}); lossless "
-          f"{lossless['total']:.2f} ({lossless['heading']:.2f}, {lossless['inclination']:.2f}); "
-          f"ratio {err['total'] / lossless['total']:.2f}")
+    print(
+        f"\n{100 * network_loss:.1f} % of datagrams lost (burst {burst}), "
+        f"{stats.datagrams_recovered} of {stats.datagrams_requested} asked for again arrived, "
+        f"{100 * sample_loss:.1f} % of samples lost: RMS total {err['total']:.2f} deg "
+        f"(heading {err['heading']:.2f}, inclination {err['inclination']:.2f}); lossless "
+        f"{lossless['total']:.2f} ({lossless['heading']:.2f}, {lossless['inclination']:.2f}); "
+        f"ratio {err['total'] / lossless['total']:.2f}"
+    )
     assert 0.06 < network_loss < 0.14
     # (the relay's count includes the datagrams sent again that it dropped too)
     assert 0.5 * stats.datagrams_requested < stats.datagrams_recovered <= stats.datagrams_requested

@@ -8,16 +8,15 @@ What the relay forwarded is recorded, so the expected counts are worked out exac
 import numpy as np
 import pytest
 
+from backend.ingest import IngestParams, TimingParams
 from backend.protocol import udp_codec
+from backend.protocol.layout import MsgType
+from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
 from backend.testing.datagram_faults import ClockJump, GatewayRestart, NodeSilence, chain
 from backend.testing.fault_relay import FaultParams, GilbertElliott
-from backend.ingest import IngestParams, TimingParams
-from backend.protocol.layout import MsgType
-from backend.suit.virtual_suit import SuitParams, VirtualSuit
-from fusion.simulation.motion_imu import MotionImuParams, suit_motion
-from fusion.simulation.bvh import parse_bvh
-from backend.suit.virtual_suit import DEMO_MOTION
 from backend.testing.relay_harness import run_through_relay
+from fusion.simulation.bvh import parse_bvh
+from fusion.simulation.motion_imu import MotionImuParams, suit_motion
 
 #: a longer jitter buffer than the default, so a loaded CI machine's scheduling never turns a
 #: 3 ms reordering into a loss; the counting is what is tested here, not the buffer length
@@ -26,8 +25,11 @@ TIMING = IngestParams(timing=TimingParams(jitter_buffer_s=0.05))
 
 @pytest.fixture(scope="module")
 def motion():
-    return suit_motion(parse_bvh(DEMO_MOTION.read_text()), MotionImuParams(rate_hz=100, loop=True),
-                       rng=np.random.default_rng(2))
+    return suit_motion(
+        parse_bvh(DEMO_MOTION.read_text()),
+        MotionImuParams(rate_hz=100, loop=True),
+        rng=np.random.default_rng(2),
+    )
 
 
 def make_suit(motion, seed=5):
@@ -63,7 +65,7 @@ def assert_accounting(run, suit):
     for n in range(suit.n_nodes):
         fwd = ticks[n]
         uniq = np.unique(fwd)
-        got = (per_node[n]["counter"] - int(suit.counter0[n]))
+        got = per_node[n]["counter"] - int(suit.counter0[n])
         np.testing.assert_array_equal(got, uniq, err_msg=f"node {n}: delivered != forwarded")
         s = nodes[(suit.params.gateway_id, n)]
         assert s.lost == (uniq[-1] - uniq[0] + 1) - len(uniq), f"node {n} lost"
@@ -87,11 +89,15 @@ def test_gilbert_elliott_has_the_asked_mean_loss_and_burst_length():
     assert abs(lost.mean() - 0.3) < 0.01
 
 
-@pytest.mark.parametrize("params", [
-    FaultParams(),
-    FaultParams(loss=0.1, burst=1.0, spare_first=1, seed=1),
-    FaultParams(loss=0.3, burst=3.0, spare_first=1, seed=2),
-], ids=["lossless", "loss10-iid", "loss30-burst3"])
+@pytest.mark.parametrize(
+    "params",
+    [
+        FaultParams(),
+        FaultParams(loss=0.1, burst=1.0, spare_first=1, seed=1),
+        FaultParams(loss=0.3, burst=3.0, spare_first=1, seed=2),
+    ],
+    ids=["lossless", "loss10-iid", "loss30-burst3"],
+)
 def test_loss_is_counted_exactly(motion, params):
     suit = make_suit(motion)
     run = run_through_relay(suit, params, duration_s=3.0, speed=5.0, ingest_params=TIMING)
@@ -111,14 +117,16 @@ def test_reordering_and_duplicates_are_undone_and_counted(motion):
     assert_accounting(run, suit)
     s = run.ingest.stats
     assert s.datagrams_reordered > 0 and s.datagrams_lost == 0
-    for n, d in run.per_node(suit.n_nodes).items():
+    for d in run.per_node(suit.n_nodes).values():
         assert np.all(np.diff(d["counter"]) == 1) and np.all(np.diff(d["t"]) > 0)
 
 
 def test_a_silent_node_is_counted_lost_and_flows_again_at_once(motion):
     suit = make_suit(motion)
     silence = NodeSilence(3, 1.0, 2.0)
-    run = run_through_relay(suit, FaultParams(), transform=silence, duration_s=3.0, speed=5.0, ingest_params=TIMING)
+    run = run_through_relay(
+        suit, FaultParams(), transform=silence, duration_s=3.0, speed=5.0, ingest_params=TIMING
+    )
     assert_finite(run)
     assert silence.removed == 100  # 1 s at 100 Hz
     s = run.ingest.stats.nodes
@@ -130,15 +138,19 @@ def test_a_silent_node_is_counted_lost_and_flows_again_at_once(motion):
     i = back[0] + 1
     when_sent, counter_sent = silence.first_back
     assert (d["counter"][i] - counter_sent) % 65536 == 0, "the first sample after the silence is delivered"
-    run.ingest.stats.nodes  # snapshot still works after the fault
+    assert run.ingest.stats.nodes  # snapshot still works after the fault
     # measured (not asserted): wall time from the relay forwarding it to its delivery
-    print(f"returning node: first sample delivered {1e3 * (d['arrival'][i] - when_sent):.2f} ms after it was sent")
+    print(
+        f"returning node: first sample delivered {1e3 * (d['arrival'][i] - when_sent):.2f} ms after it was sent"
+    )
 
 
 def test_a_long_silence_resyncs_the_node_without_counting_it_lost(motion):
     suit = make_suit(motion)
     silence = NodeSilence(7, 1.0, 7.0)  # longer than TimingParams.max_gap_s (5 s)
-    run = run_through_relay(suit, FaultParams(), transform=silence, duration_s=8.0, speed=10.0, ingest_params=TIMING)
+    run = run_through_relay(
+        suit, FaultParams(), transform=silence, duration_s=8.0, speed=10.0, ingest_params=TIMING
+    )
     assert_finite(run)
     s = run.ingest.stats.nodes[(1, 7)]
     assert s.resyncs == 1 and s.lost == 0
@@ -152,7 +164,9 @@ def test_a_long_silence_resyncs_the_node_without_counting_it_lost(motion):
 def test_a_rebooted_node_restarts_its_timeline(motion):
     suit = make_suit(motion)
     reboot = NodeSilence(2, 1.0, 1.5, reboot=True)
-    run = run_through_relay(suit, FaultParams(), transform=reboot, duration_s=3.0, speed=5.0, ingest_params=TIMING)
+    run = run_through_relay(
+        suit, FaultParams(), transform=reboot, duration_s=3.0, speed=5.0, ingest_params=TIMING
+    )
     assert_finite(run)
     s = run.ingest.stats.nodes[(1, 2)]
     assert s.resyncs == 1 and s.late == 0 and s.duplicates == 0
@@ -164,7 +178,9 @@ def test_a_rebooted_node_restarts_its_timeline(motion):
 def test_a_gateway_restart_is_counted_and_samples_flow_on(motion):
     suit = make_suit(motion)
     restart = GatewayRestart(1.5, outage_s=0.2)
-    run = run_through_relay(suit, FaultParams(), transform=restart, duration_s=3.0, speed=5.0, ingest_params=TIMING)
+    run = run_through_relay(
+        suit, FaultParams(), transform=restart, duration_s=3.0, speed=5.0, ingest_params=TIMING
+    )
     assert_finite(run)
     st = run.ingest.stats
     assert restart.restarted and st.gateway_restarts == 1 and st.bad_total == 0
@@ -179,7 +195,9 @@ def test_a_gateway_restart_is_counted_and_samples_flow_on(motion):
 def test_a_clock_jump_is_counted_per_node_and_loses_nothing(motion, jump_s):
     suit = make_suit(motion)
     jump = ClockJump(1.5, jump_s)
-    run = run_through_relay(suit, FaultParams(), transform=jump, duration_s=3.0, speed=5.0, ingest_params=TIMING)
+    run = run_through_relay(
+        suit, FaultParams(), transform=jump, duration_s=3.0, speed=5.0, ingest_params=TIMING
+    )
     assert_finite(run)
     st = run.ingest.stats
     assert st.gateway_restarts == 0
@@ -192,8 +210,12 @@ def test_a_clock_jump_is_counted_per_node_and_loses_nothing(motion, jump_s):
 
 def test_everything_at_once_keeps_ingest_running(motion):
     suit = make_suit(motion)
-    faults = chain(NodeSilence(4, 0.5, 1.0), NodeSilence(9, 0.8, 1.2, reboot=True), ClockJump(1.6, 1.0),
-                   GatewayRestart(2.2, outage_s=0.1))
+    faults = chain(
+        NodeSilence(4, 0.5, 1.0),
+        NodeSilence(9, 0.8, 1.2, reboot=True),
+        ClockJump(1.6, 1.0),
+        GatewayRestart(2.2, outage_s=0.1),
+    )
     params = FaultParams(loss=0.2, burst=3.0, reorder=0.1, duplicate=0.05, spare_first=1, seed=9)
     run = run_through_relay(suit, params, transform=faults, duration_s=3.0, speed=5.0, ingest_params=TIMING)
     assert_finite(run)
@@ -203,7 +225,7 @@ def test_everything_at_once_keeps_ingest_running(motion):
     assert st.gateway_restarts >= 1 and st.bad_total == 0 and st.listener_errors == 0
     per_node = run.per_node(suit.n_nodes)
     assert set(per_node) == set(range(suit.n_nodes))
-    for n, d in per_node.items():  # every node delivers up to the end
+    for d in per_node.values():  # every node delivers up to the end
         assert d["arrival"][-1] > run.batches[-1][0] - 0.5
 
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from backend.cli import main
-from tests.fusion.synthetic import signals_from_rates, smooth_random_rates
 from fusion.math import quaternion as quat
+from tests.fusion.synthetic import signals_from_rates, smooth_random_rates
 
 RATE = 100.0
 HEADER = "t,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z,mag_x,mag_y,mag_z"
@@ -49,7 +49,10 @@ BAD = {
     "missing column": ("t,gyr_x,gyr_y,acc_x,acc_y,acc_z\n0,0,0,0,0,9.8\n", "gyr_z"),
     "non-numeric": (HEADER + "\n0,0,0,0,0,0,9.8,1,2,3\n0.01,0,zero,0,0,0,9.8,1,2,3\n", "row 3, column gyr_y"),
     "NaN": (HEADER + "\n0,0,0,0,0,0,9.8,1,2,3\n0.01,0,0,0,0,0,nan,1,2,3\n", "row 3, column acc_z"),
-    "time not increasing": (HEADER + "\n0,0,0,0,0,0,9.8,1,2,3\n0.01,0,0,0,0,0,9.8,1,2,3\n0.01,0,0,0,0,0,9.8,1,2,3\n", "row 4, column t"),
+    "time not increasing": (
+        HEADER + "\n0,0,0,0,0,0,9.8,1,2,3\n0.01,0,0,0,0,0,9.8,1,2,3\n0.01,0,0,0,0,0,9.8,1,2,3\n",
+        "row 4, column t",
+    ),
     "empty file": ("", "empty"),
     "header only": (HEADER + "\n", "at least 2"),
     "partial magnetometer": ("t,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z,mag_x\n0,0,0,0,0,0,9.8,1\n", "mag_y"),

@@ -54,7 +54,10 @@ BAD = {
     "missing_column": ("t,gyr_x,gyr_y,gyr_z,acc_x,acc_y\n0,0,0,0,0,0\n0.01,0,0,0,0,0\n", "acc_z"),
     "non_numeric": (HEADER + "\n0,0,0,0,0,0,9.8\n0.01,0,abc,0,0,0,9.8\n", "row 3, column gyr_y"),
     "nan": (HEADER + "\n0,0,0,0,0,0,9.8\n0.01,0,0,0,0,nan,9.8\n", "row 3, column acc_y"),
-    "time_not_increasing": (HEADER + "\n0,0,0,0,0,0,9.8\n0.01,0,0,0,0,0,9.8\n0.01,0,0,0,0,0,9.8\n", "row 4, column t"),
+    "time_not_increasing": (
+        HEADER + "\n0,0,0,0,0,0,9.8\n0.01,0,0,0,0,0,9.8\n0.01,0,0,0,0,0,9.8\n",
+        "row 4, column t",
+    ),
     "empty_file": ("", "empty"),
     "header_only": (HEADER + "\n", "data row"),
     "zero_accel": (HEADER + "\n0,0,0,0,0,0,0\n0.01,0,0,0,0,0,0\n", "accelerometer"),
@@ -101,7 +104,10 @@ def test_python_dash_m_reports_errors_without_traceback(tmp_path):
     root = Path(__file__).resolve().parents[2]
     r = subprocess.run(
         [sys.executable, "-m", "backend.cli", "fuse", str(src), "-o", str(out), "--position"],
-        cwd=root, capture_output=True, text=True, timeout=120,
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert r.returncode == 2
     assert "row 3, column gyr_y" in r.stderr and "Traceback" not in r.stderr

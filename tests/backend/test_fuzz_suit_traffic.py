@@ -8,13 +8,12 @@ the codec gives, and the valid traffic still arrives complete.
 
 import zlib
 
-import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from backend.protocol import can_codec
 from backend.ingest import Ingest
+from backend.protocol import can_codec
 from backend.protocol.layout import DecodeError, NodeConfig
 from backend.protocol.udp_codec import decode_datagram
 from backend.suit.virtual_suit import SuitParams, VirtualSuit
@@ -57,7 +56,7 @@ def hostile_datagram(draw, valid):
         return draw(st.binary(max_size=1600))
     b = bytearray(draw(st.sampled_from(valid)))
     for _ in range(draw(st.integers(1, 6))):  # XOR: always a change (an exact replay of a valid
-        i = draw(st.integers(0, len(b) - 1))   # datagram is indistinguishable from it)
+        i = draw(st.integers(0, len(b) - 1))  # datagram is indistinguishable from it)
         b[i] ^= draw(st.integers(1, 255))
     cut = draw(st.sampled_from(["none", "cut", "extend"]))
     if cut == "cut":
@@ -92,8 +91,10 @@ def test_hostile_datagrams_are_counted_and_valid_traffic_arrives(valid_udp, data
     ingest = Ingest()
     expected = {}
     t = 1000.0
-    hostile = _interleave(data.draw(st.lists(st.tuples(st.integers(0, len(valid) - 1), hostile_datagram(valid)),
-                                             max_size=60)), len(valid))
+    hostile = _interleave(
+        data.draw(st.lists(st.tuples(st.integers(0, len(valid) - 1), hostile_datagram(valid)), max_size=60)),
+        len(valid),
+    )
     for pkt, bads in zip(valid, hostile):
         for bad in bads:
             reason = _codec_reason(bad)
@@ -114,7 +115,9 @@ def test_hostile_datagrams_are_counted_and_valid_traffic_arrives(valid_udp, data
 def bad_can_frame(draw):
     """A frame that breaks the protocol: unknown kind, wrong length, wrong version/ranges/
     reserved bits, remote/error frame, 29-bit id, id > 0x7FF."""
-    what = draw(st.sampled_from(["kind", "length", "config", "flags", "remote", "error", "extended", "big_id"]))
+    what = draw(
+        st.sampled_from(["kind", "length", "config", "flags", "remote", "error", "extended", "big_id"])
+    )
     node = draw(st.integers(0, 63))
     if what == "kind":
         kind = draw(st.sampled_from([6, 7] + list(range(9, 32))))
@@ -149,14 +152,20 @@ def test_bad_can_frames_on_the_suit_bus_are_counted_and_samples_arrive(valid_can
     ingest = Ingest()
     expected = {}
     t = 1000.0
-    bad = _interleave(data.draw(st.lists(st.tuples(st.integers(0, len(frames) - 1), bad_can_frame()),
-                                         max_size=60)), len(frames))
+    bad = _interleave(
+        data.draw(st.lists(st.tuples(st.integers(0, len(frames) - 1), bad_can_frame()), max_size=60)),
+        len(frames),
+    )
     for f, bads in zip(frames, bad):
         for arb, payload, flags in bads:
             try:
-                can_codec.decode_frame(arb, payload, is_extended_id=flags.get("is_extended_id", False),
-                                       is_remote_frame=flags.get("is_remote_frame", False),
-                                       is_error_frame=flags.get("is_error_frame", False))
+                can_codec.decode_frame(
+                    arb,
+                    payload,
+                    is_extended_id=flags.get("is_extended_id", False),
+                    is_remote_frame=flags.get("is_remote_frame", False),
+                    is_error_frame=flags.get("is_error_frame", False),
+                )
             except DecodeError as exc:
                 expected[exc.reason.value] = expected.get(exc.reason.value, 0) + 1
             else:
@@ -174,13 +183,23 @@ def test_bad_can_frames_on_the_suit_bus_are_counted_and_samples_arrive(valid_can
 def test_random_can_frames_on_another_bus_never_escape(valid_can, data):
     frames, n_nodes = valid_can
     ingest = Ingest()
-    frame = st.tuples(st.integers(-5, 0x900), st.binary(max_size=64), st.booleans(), st.booleans(), st.booleans())
-    noise = _interleave(data.draw(st.lists(st.tuples(st.integers(0, len(frames) - 1), frame), max_size=60)),
-                        len(frames))
+    frame = st.tuples(
+        st.integers(-5, 0x900), st.binary(max_size=64), st.booleans(), st.booleans(), st.booleans()
+    )
+    noise = _interleave(
+        data.draw(st.lists(st.tuples(st.integers(0, len(frames) - 1), frame), max_size=60)), len(frames)
+    )
     for f, extra in zip(frames, noise):
         for arb, payload, fd, ext, rtr in extra:
-            ingest.feed_can(arb, payload, recv_time=1000.0, is_fd=fd, is_extended_id=ext,
-                            is_remote_frame=rtr, gateway_id=257)
+            ingest.feed_can(
+                arb,
+                payload,
+                recv_time=1000.0,
+                is_fd=fd,
+                is_extended_id=ext,
+                is_remote_frame=rtr,
+                gateway_id=257,
+            )
         ingest.feed_can(f.arbitration_id, f.data, recv_time=1000.0, is_fd=f.is_fd)
     _complete(ingest, n_nodes, N_VALID, 256)
     assert ingest.stats.listener_errors == 0

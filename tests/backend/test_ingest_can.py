@@ -31,8 +31,9 @@ async def _send_and_settle(suit, send, ingest, *, settle_s, **run_kwargs):
 async def _run(suit, ingest, tx_bus, rx_kwargs, fd, seconds, settle_s=0.3):
     src = CanSource(ingest, **rx_kwargs)
     await src.start()
-    await _send_and_settle(suit, CanSender(tx_bus), ingest, settle_s=settle_s, fd=fd, realtime=False,
-                           duration_s=seconds)
+    await _send_and_settle(
+        suit, CanSender(tx_bus), ingest, settle_s=settle_s, fd=fd, realtime=False, duration_s=seconds
+    )
     await src.stop()
 
 
@@ -82,9 +83,13 @@ def test_can_slcan_over_socat_pty(small_suit_factory, tmp_path):
         try:
             # ~2,250 frames/s: within slcan-over-pty's ~5.9k frames/s; paced in real time
             async def main():
-                src = CanSource(ingest, "slcan", str(b), bitrate=1_000_000, bus_options={"sleep_after_open": 0.1})
+                src = CanSource(
+                    ingest, "slcan", str(b), bitrate=1_000_000, bus_options={"sleep_after_open": 0.1}
+                )
                 await src.start()
-                await _send_and_settle(suit, CanSender(tx), ingest, settle_s=0.3, realtime=True, duration_s=1.0)
+                await _send_and_settle(
+                    suit, CanSender(tx), ingest, settle_s=0.3, realtime=True, duration_s=1.0
+                )
                 await src.stop()
 
             asyncio.run(main())

@@ -18,8 +18,13 @@ def _valid(k):
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(st.one_of(st.binary(max_size=1600), st.tuples(st.integers(0, 200), st.integers(0, 255))),
-                min_size=1, max_size=30))
+@given(
+    st.lists(
+        st.one_of(st.binary(max_size=1600), st.tuples(st.integers(0, 200), st.integers(0, 255))),
+        min_size=1,
+        max_size=30,
+    )
+)
 def test_hostile_datagrams_between_valid_ones(junk):
     ing = Ingest()
     got = []

@@ -10,9 +10,9 @@ import zlib
 import can
 import numpy as np
 
-from backend.protocol import can_codec, udp_codec
 from backend.cli import main
 from backend.ingest import CanSource, UdpSource
+from backend.protocol import can_codec, udp_codec
 from backend.protocol.layout import SAMPLE_DTYPE, NodeConfig
 
 
@@ -97,7 +97,9 @@ def test_listen_json_counts_bad_can_frames_by_reason(monkeypatch, capsys):
         tx.send(can.Message(arbitration_id=7 << 6 | 3, data=bytes(8), is_extended_id=False))  # bad_type
         tx.send(can.Message(arbitration_id=1 << 6 | 3, data=bytes(5), is_extended_id=False))  # bad_length
         tx.send(can.Message(arbitration_id=0x123456, data=bytes(8), is_extended_id=True))  # bad_frame
-        tx.send(can.Message(arbitration_id=1 << 6 | 3, is_remote_frame=True, is_extended_id=False))  # bad_frame
+        tx.send(
+            can.Message(arbitration_id=1 << 6 | 3, is_remote_frame=True, is_extended_id=False)
+        )  # bad_frame
         rec = np.zeros(1, SAMPLE_DTYPE)
         rec["node"] = 3
         for f in can_codec.encode_classic_samples(rec):

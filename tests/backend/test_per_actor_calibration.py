@@ -51,9 +51,12 @@ def _live(srv: Server, actor: int, seconds: float = 1.5, source: str = "live") -
         elif m["type"] == "pose" and segments is not None:
             poses.append(m)
     assert poses, f"no {source} poses of actor {actor}"
-    return {"segments": segments, "t": np.array([m["t"] for m in poses]),
-            "q": np.array([np.reshape(m["q_world_segment"], (-1, 4)) for m in poses]),
-            "joints": np.array([np.reshape(m["p_world_joint"], (-1, 3)) for m in poses])}
+    return {
+        "segments": segments,
+        "t": np.array([m["t"] for m in poses]),
+        "q": np.array([np.reshape(m["q_world_segment"], (-1, 4)) for m in poses]),
+        "joints": np.array([np.reshape(m["p_world_joint"], (-1, 3)) for m in poses]),
+    }
 
 
 def _tilt(poses: dict) -> np.ndarray:
@@ -69,7 +72,9 @@ def _error_deg(poses: dict, suit) -> float:
     m = suit.motion
     k = np.round((poses["t"] - suit.gateway_t0_us * 1e-6) * suit.params.rate_hz).astype(int)
     idx = [poses["segments"].index(s) for s in m.segments]
-    return float(np.median(np.rad2deg(qt.angle_between(poses["q"][:, idx], m.q_world_segment[k % m.n_samples]))))
+    return float(
+        np.median(np.rad2deg(qt.angle_between(poses["q"][:, idx], m.q_world_segment[k % m.n_samples])))
+    )
 
 
 def _wait(pred, timeout: float = 30.0, what: str = "") -> None:
@@ -88,7 +93,12 @@ def _frames(csv_text: str) -> dict:
     segments = [h[: -len(".qw")] for h in head if h.endswith(".qw")]
     q = [[head.index(f"{s}.q{c}") for c in "wxyz"] for s in segments]
     joints = [[head.index(f"{s}.joint_{c}_m") for c in "xyz"] for s in segments]
-    return {"segments": segments, "t": data[:, head.index("t_gateway")], "q": data[:, q], "joints": data[:, joints]}
+    return {
+        "segments": segments,
+        "t": data[:, head.index("t_gateway")],
+        "q": data[:, q],
+        "joints": data[:, joints],
+    }
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +108,8 @@ def run(tmp_path_factory):
     sessions = tmp_path_factory.mktemp("peractor") / "sessions"
     sessions.mkdir()
     (sessions / "calibration_current.json").write_text(  # the old format: one calibration, no "actors"
-        json.dumps({"source": "test: suit 1's mountings", "calibration": cals[1].to_dict()}))
+        json.dumps({"source": "test: suit 1's mountings", "calibration": cals[1].to_dict()})
+    )
     out = {"cals": cals, "sessions": sessions, "suit_1": suits[0]}
     srv = Server(sessions, demo=False)
     runners = []
@@ -115,7 +126,9 @@ def run(tmp_path_factory):
         _wait(lambda: srv.get("/api/calibration")["captured_s"] > 0.5, what="the wizard's first samples")
         status, _ = srv.post("/api/calibration/step/npose", {"duration_s": 2})
         assert status == 202
-        _wait(lambda: srv.get("/api/calibration/step/npose")["state"] != "capturing", what="the N-pose window")
+        _wait(
+            lambda: srv.get("/api/calibration/step/npose")["state"] != "capturing", what="the N-pose window"
+        )
         status, out["result"] = srv.post("/api/calibration/result")
         assert status == 200, out["result"]
         status, out["accept"] = srv.post("/api/calibration/accept")
@@ -128,15 +141,19 @@ def run(tmp_path_factory):
         time.sleep(RECORD_S)
         _, out["recording"] = srv.post(f"/api/sessions/{meta['id']}/stop")
         sid = meta["id"]
-        out["frames"] = {a: _frames(srv.get(f"/api/sessions/{sid}/download/csv?actor={a}", raw=True)[0].decode())
-                         for a in (1, 2)}
+        out["frames"] = {
+            a: _frames(srv.get(f"/api/sessions/{sid}/download/csv?actor={a}", raw=True)[0].decode())
+            for a in (1, 2)
+        }
         out["json"] = json.loads(srv.get(f"/api/sessions/{sid}/download/json", raw=True)[0])
         # reprocessed with the calibration session: its result is actor 2's own
-        status, out["derived"] = srv.post(f"/api/sessions/{sid}/reprocess",
-                                          {"calibration_session": out["accept"]["session_id"]})
+        status, out["derived"] = srv.post(
+            f"/api/sessions/{sid}/reprocess", {"calibration_session": out["accept"]["session_id"]}
+        )
         assert status == 201, out["derived"]
-        out["derived_frames"] = _frames(srv.get(f"/api/sessions/{out['derived']['id']}/download/csv?actor=2",
-                                                raw=True)[0].decode())
+        out["derived_frames"] = _frames(
+            srv.get(f"/api/sessions/{out['derived']['id']}/download/csv?actor=2", raw=True)[0].decode()
+        )
         srv.post(f"/api/sessions/{sid}/playback", {"speed": 1.0})
         out["playback"] = _live(srv, 2, source="playback")
         srv.post("/api/playback/stop")
@@ -171,8 +188,10 @@ def test_the_default_alone_leaves_actor_2_with_the_wrong_mountings(run):
     assert run["health_before"]["in_force"] and run["health_before"]["actors"] == []
     assert run["health_before"]["source"] == "test: suit 1's mountings"  # the old file is read
     tilt, err_1 = _tilt(run["live_before"][2]), _error_deg(run["live_before"][1], run["suit_1"])
-    print(f"with suit 1's calibration for both: actor 2's leg tilt median {tilt.round(1)} deg; "
-          f"actor 1's segment error median {err_1:.1f} deg")
+    print(
+        f"with suit 1's calibration for both: actor 2's leg tilt median {tilt.round(1)} deg; "
+        f"actor 1's segment error median {err_1:.1f} deg"
+    )
     assert tilt.max() > 2 * UPRIGHT_DEG and err_1 < 10
 
 
@@ -187,8 +206,10 @@ def test_calibrating_actor_2_leaves_actor_1_and_the_default_alone(run):
     assert list(cur["actors"]) == ["2"]
     assert cur["actors"]["2"]["calibration"] == run["result"]["calibration"]
     tilt, err_1 = _tilt(run["live_after"][2]), _error_deg(run["live_after"][1], run["suit_1"])
-    print(f"after calibrating actor 2: its leg tilt median {tilt.round(1)} deg; "
-          f"actor 1's segment error median {err_1:.1f} deg")
+    print(
+        f"after calibrating actor 2: its leg tilt median {tilt.round(1)} deg; "
+        f"actor 1's segment error median {err_1:.1f} deg"
+    )
     assert np.all(tilt < UPRIGHT_DEG) and err_1 < 10  # actor 2 stands upright, actor 1 as before
 
 
@@ -212,8 +233,10 @@ def test_a_recording_holds_and_exports_each_actors_own_calibration(run):
     with_default = _tilt({"segments": list(p.segments), "joints": p.p_world_joint})
     err_1 = _error_deg(run["frames"][1], run["suit_1"])
     played = _tilt(run["playback"])
-    print(f"actor 2's leg tilt median: export {exported.round(1)} deg, with the default {with_default.round(1)} "
-          f"deg, playback {played.round(1)} deg; actor 1's export: segment error median {err_1:.1f} deg")
+    print(
+        f"actor 2's leg tilt median: export {exported.round(1)} deg, with the default {with_default.round(1)} "
+        f"deg, playback {played.round(1)} deg; actor 1's export: segment error median {err_1:.1f} deg"
+    )
     assert np.all(exported < UPRIGHT_DEG) and with_default.max() > 2 * UPRIGHT_DEG
     assert err_1 < 10  # actor 1: the default, as before
     assert np.all(played < UPRIGHT_DEG)
@@ -243,8 +266,10 @@ def test_a_restart_puts_actor_2s_own_back_in_force_and_it_can_be_dropped(run):
     assert h["actors"] == [2] and h["in_force"] and h["source"] == "test: suit 1's mountings"
     assert h["actor_sources"]["2"].startswith("calibration session")
     restarted, dropped = _tilt(run["live_restart"]), _tilt(run["live_dropped"])
-    print(f"actor 2's leg tilt median after the restart {restarted.round(1)} deg, its own dropped "
-          f"{dropped.round(1)} deg")
+    print(
+        f"actor 2's leg tilt median after the restart {restarted.round(1)} deg, its own dropped "
+        f"{dropped.round(1)} deg"
+    )
     assert np.all(restarted < UPRIGHT_DEG)
     assert run["dropped"]["actors"] == [] and run["dropped"]["in_force"]
     assert dropped.max() > 2 * UPRIGHT_DEG  # the default again: wrong

@@ -83,4 +83,6 @@ def test_can_recording_keeps_each_bus_apart(small_suit_factory, tmp_path):
     rep = Ingest()
     replay_into(rep, path)
     assert set(rep.stats.counters) == {300, 301}
-    assert {k: s.received for k, s in rep.stats.nodes.items()} == {k: s.received for k, s in live.stats.nodes.items()}
+    assert {k: s.received for k, s in rep.stats.nodes.items()} == {
+        k: s.received for k, s in live.stats.nodes.items()
+    }

@@ -15,13 +15,48 @@ from backend.server.auth import TokenAuth
 from backend.sessions.names import check_name, is_valid_id, new_session_id, safe_filename
 
 STEM = re.compile(r"[A-Za-z0-9_-]{1,80}")
-WINDOWS_RESERVED = {"CON", "PRN", "AUX", "NUL"} | {f"COM{i}" for i in range(10)} | {f"LPT{i}" for i in range(10)}
+WINDOWS_RESERVED = (
+    {"CON", "PRN", "AUX", "NUL"} | {f"COM{i}" for i in range(10)} | {f"LPT{i}" for i in range(10)}
+)
 
 HOSTILE = [
-    "..", "../..", "../../etc/passwd", "..\\..\\windows\\system32", "/etc/passwd", "C:\\x", "\\\\server\\share",
-    "a/../../b", "\x00", "a\x00b", "con", "CON", "nul.txt", "Com1", "lpt9", "aux.", " con ", "COM¹",
-    "." * 300, "x" * 10_000, "", "   ", "-", "_", "é", "日本語", "\u202e", "\ud800", "\r\n", "~root", "$HOME",
-    "%2e%2e%2f", "..%c0%af", "a:b", "a|b", "a*?\"<>", "\t",
+    "..",
+    "../..",
+    "../../etc/passwd",
+    "..\\..\\windows\\system32",
+    "/etc/passwd",
+    "C:\\x",
+    "\\\\server\\share",
+    "a/../../b",
+    "\x00",
+    "a\x00b",
+    "con",
+    "CON",
+    "nul.txt",
+    "Com1",
+    "lpt9",
+    "aux.",
+    " con ",
+    "COM¹",
+    "." * 300,
+    "x" * 10_000,
+    "",
+    "   ",
+    "-",
+    "_",
+    "é",
+    "日本語",
+    "\u202e",
+    "\ud800",
+    "\r\n",
+    "~root",
+    "$HOME",
+    "%2e%2e%2f",
+    "..%c0%af",
+    "a:b",
+    "a|b",
+    'a*?"<>',
+    "\t",
 ]
 
 
@@ -75,8 +110,10 @@ def _scope(authorization: str | None = None, query: str = "") -> dict:
 
 
 @settings(max_examples=200, deadline=None)
-@given(token=st.text(alphabet=st.characters(min_codepoint=33, max_codepoint=126), min_size=1, max_size=64),
-       given_=st.text(alphabet=st.characters(min_codepoint=33, max_codepoint=126), max_size=64))
+@given(
+    token=st.text(alphabet=st.characters(min_codepoint=33, max_codepoint=126), min_size=1, max_size=64),
+    given_=st.text(alphabet=st.characters(min_codepoint=33, max_codepoint=126), max_size=64),
+)
 def test_bearer_token_accepted_exactly(token, given_):
     auth = TokenAuth(token)
     assert auth.check_scope(_scope(f"Bearer {token}"))[0]
@@ -100,6 +137,8 @@ def test_a_non_ascii_token_matches_in_the_header_and_the_query():
     auth = TokenAuth(token)
     raw = [(b"authorization", b"Bearer " + token.encode())]  # what an HTTP client sends: UTF-8 bytes
     assert auth.check_scope({"type": "http", "headers": raw, "query_string": b""})[0]
-    assert auth.check_scope({"type": "http", "headers": [], "query_string": f"token={quote(token)}".encode()})[0]
-    wrong = [(b"authorization", b"Bearer " + "cle-ete".encode())]
+    assert auth.check_scope(
+        {"type": "http", "headers": [], "query_string": f"token={quote(token)}".encode()}
+    )[0]
+    wrong = [(b"authorization", b"Bearer " + b"cle-ete")]
     assert not auth.check_scope({"type": "http", "headers": wrong, "query_string": b""})[0]

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from backend.server.app import create_app
 from backend.commands.serve import build_settings, url_of
 from backend.ingest.raw_file import read_raw
+from backend.server.app import create_app
 from backend.server.settings import Settings
 from backend.suit.virtual_suit import SuitParams, VirtualSuit
 
@@ -54,7 +54,10 @@ def _feed(client, packets, pace_s: float = 0.0):
 def test_auth_off_on_loopback(tmp_path):
     with _client(tmp_path) as c:
         assert c.get("/api/health").status_code == 200
-        assert "access-control-allow-origin" not in c.get("/api/health", headers={"Origin": "http://evil"}).headers
+        assert (
+            "access-control-allow-origin"
+            not in c.get("/api/health", headers={"Origin": "http://evil"}).headers
+        )
 
 
 def test_token_required_everywhere(tmp_path, caplog):
@@ -85,8 +88,15 @@ def test_token_required_everywhere(tmp_path, caplog):
 def test_token_redacted_from_access_log():
     from backend.server.auth import RedactTokenFilter
 
-    rec = logging.LogRecord("uvicorn.access", logging.INFO, "x", 1, '%s - "%s %s HTTP/%s" %d',
-                            ("127.0.0.1:1", "GET", "/api/health?token=s3cret&x=1", "1.1", 200), None)
+    rec = logging.LogRecord(
+        "uvicorn.access",
+        logging.INFO,
+        "x",
+        1,
+        '%s - "%s %s HTTP/%s" %d',
+        ("127.0.0.1:1", "GET", "/api/health?token=s3cret&x=1", "1.1", 200),
+        None,
+    )
     RedactTokenFilter().filter(rec)
     assert "s3cret" not in rec.getMessage() and "token=***" in rec.getMessage()
 
@@ -94,8 +104,18 @@ def test_token_redacted_from_access_log():
 def test_beyond_loopback_generates_token():
     import argparse
 
-    args = argparse.Namespace(host="0.0.0.0", port=8123, udp_port=None, udp_host=None, can=None, sessions=None,
-                              token=None, method=None, demo=False, hands=False)
+    args = argparse.Namespace(
+        host="0.0.0.0",
+        port=8123,
+        udp_port=None,
+        udp_host=None,
+        can=None,
+        sessions=None,
+        token=None,
+        method=None,
+        demo=False,
+        hands=False,
+    )
     s = build_settings(args)
     assert s.token_value and len(s.token_value) >= 24
     assert url_of(s).endswith(f"?token={s.token_value}")
@@ -108,8 +128,19 @@ def test_jitter_buffer_is_a_setting(tmp_path):
 
     from pydantic import ValidationError
 
-    args = argparse.Namespace(host=None, port=None, udp_port=None, udp_host=None, can=None, sessions=None,
-                              token=None, method=None, demo=False, hands=False, jitter_buffer_ms=40.0)
+    args = argparse.Namespace(
+        host=None,
+        port=None,
+        udp_port=None,
+        udp_host=None,
+        can=None,
+        sessions=None,
+        token=None,
+        method=None,
+        demo=False,
+        hands=False,
+        jitter_buffer_ms=40.0,
+    )
     assert build_settings(args).jitter_buffer_ms == 40.0
     with pytest.raises(ValidationError, match="jitter_buffer_ms"):
         Settings(jitter_buffer_ms=-1)
@@ -137,8 +168,12 @@ def test_bad_input(tmp_path):
         assert not (tmp_path / "tmp").exists()
         r = c.get(f"/api/sessions/{sid}/download/json")
         assert r.headers["content-disposition"] == f'attachment; filename="tmp_evil_x_{sid}.json"'
-        assert c.post("/api/sessions", content=b"x" * 2_000_000,
-                      headers={"content-type": "application/json"}).status_code == 413
+        assert (
+            c.post(
+                "/api/sessions", content=b"x" * 2_000_000, headers={"content-type": "application/json"}
+            ).status_code
+            == 413
+        )
         assert c.post(f"/api/sessions/{sid}/playback", json={"speed": 8}).status_code == 422
         assert c.post("/api/calibration/step/still", json={}).status_code == 409
         assert c.post("/api/calibration/step/jump", json={}).status_code == 404
@@ -196,8 +231,12 @@ def _mount_tmpfs(path, size):
     if os.geteuid() != 0:
         return False
     path.mkdir()
-    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-                          capture_output=True).returncode == 0
+    return (
+        subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True
+        ).returncode
+        == 0
+    )
 
 
 def test_real_full_disk_on_tmpfs(tmp_path, suit_packets):
@@ -209,7 +248,7 @@ def test_real_full_disk_on_tmpfs(tmp_path, suit_packets):
         with TestClient(create_app(s)) as c:
             sid = c.post("/api/sessions", json={"kind": "recording", "name": "fills the disk"}).json()["id"]
             for k in range(0, 4 * len(suit_packets), 100):  # raw packets are recorded even when repeated
-                _feed(c, (suit_packets * 4)[k:k + 100])
+                _feed(c, (suit_packets * 4)[k : k + 100])
                 if c.get("/api/health").json()["capture"]["active"] is False:
                     break
             st = c.get("/api/health").json()["capture"]
@@ -244,7 +283,9 @@ def test_reprocess_makes_a_derived_session_and_playback_controls(tmp_path, suit_
         r = c.post(f"/api/sessions/{sid}/reprocess", json={"method": "cf"})
         assert r.status_code == 201
         d = r.json()
-        assert d["kind"] == "derived" and d["parent"] == sid and d["fusion"]["method"] == "cf" and d["id"] != sid
+        assert (
+            d["kind"] == "derived" and d["parent"] == sid and d["fusion"]["method"] == "cf" and d["id"] != sid
+        )
         assert (root / sid / "raw.imucraw").read_bytes() == raw_before
         assert (root / sid / "meta.json").read_text() == meta_before
         assert c.post(f"/api/sessions/{sid}/reprocess", json={"method": "nope"}).status_code == 422

@@ -14,6 +14,7 @@ import zipfile
 
 import numpy as np
 import pytest
+from websockets.exceptions import WebSocketException
 from websockets.sync.client import connect
 
 from backend.ingest.raw_file import read_raw
@@ -80,7 +81,13 @@ def recording(server):
     status, stopped = server.post(f"/api/sessions/{sid}/stop")
     time.sleep(0.3)
     live_poses = live.finish()
-    return {"id": sid, "meta": stopped, "live": live_poses, "skeleton": live.skeleton, "statuses": live.statuses}
+    return {
+        "id": sid,
+        "meta": stopped,
+        "live": live_poses,
+        "skeleton": live.skeleton,
+        "statuses": live.statuses,
+    }
 
 
 def test_health_and_nodes(server):
@@ -148,11 +155,18 @@ def test_downloads(server, recording):
     for row in data[::10]:
         k = int(np.argmin(np.abs(t_live - row[1])))
         if abs(t_live[k] - row[1]) < 0.002:
-            diffs.append(np.median(_quat_angle_deg(row[qcols].reshape(-1, 4),
-                                                   np.reshape(live[k]["q_world_segment"], (-1, 4)))))
+            diffs.append(
+                np.median(
+                    _quat_angle_deg(
+                        row[qcols].reshape(-1, 4), np.reshape(live[k]["q_world_segment"], (-1, 4))
+                    )
+                )
+            )
     assert len(diffs) > 20
-    print(f"CSV export vs live poses: median {np.median(diffs):.3f} deg, max {np.max(diffs):.3f} deg "
-          f"over {len(diffs)} frames")
+    print(
+        f"CSV export vs live poses: median {np.median(diffs):.3f} deg, max {np.max(diffs):.3f} deg "
+        f"over {len(diffs)} frames"
+    )
     assert np.median(diffs) < 0.5
 
     body, _ = server.get(f"/api/sessions/{sid}/download/csv?table=samples", raw=True)
@@ -176,7 +190,9 @@ def test_downloads(server, recording):
     assert np.max(np.abs(enu_from_bvh - csv_pos)) < 2e-3
     # the figure stands: head above pelvis above the feet, most of the time
     z = csv_pos[..., 2]
-    up = (z[:, names.index("head")] > z[:, names.index("pelvis")]) & (z[:, names.index("pelvis")] > z[:, names.index("foot_l")])
+    up = (z[:, names.index("head")] > z[:, names.index("pelvis")]) & (
+        z[:, names.index("pelvis")] > z[:, names.index("foot_l")]
+    )
     assert up.mean() > 0.95
 
     # and a common third-party reader (PyPI ``bvh``, the 20tab parser) reads the same
@@ -185,16 +201,18 @@ def test_downloads(server, recording):
     assert other.nframes == frames and abs(other.frame_time - 1 / rate) < 1e-6
     assert other.get_joints_names() == names
     assert other.joint_channels("pelvis")[:3] == ["Xposition", "Yposition", "Zposition"]
-    assert np.allclose(other.frame_joint_channels(frames - 1, "shank_l",
-                                                  ["Zrotation", "Xrotation", "Yrotation"]),
-                       b["motion"][frames - 1, 6 + 3 * names.index("shank_l") - 3:6 + 3 * names.index("shank_l")])
+    assert np.allclose(
+        other.frame_joint_channels(frames - 1, "shank_l", ["Zrotation", "Xrotation", "Yrotation"]),
+        b["motion"][frames - 1, 6 + 3 * names.index("shank_l") - 3 : 6 + 3 * names.index("shank_l")],
+    )
 
     body, h = server.get(f"/api/sessions/{sid}/download/zip", raw=True)
     assert h["content-disposition"].endswith(f'{stem}.zip"')
     z = zipfile.ZipFile(io.BytesIO(body))
     got = sorted(n.split("/")[-1] for n in z.namelist())
-    assert got == sorted([f"{stem}.imucraw", f"{stem}.json", f"{stem}.csv", f"{stem}_samples.csv", f"{stem}.bvh",
-                          "README.txt"])
+    assert got == sorted(
+        [f"{stem}.imucraw", f"{stem}.json", f"{stem}.csv", f"{stem}_samples.csv", f"{stem}.bvh", "README.txt"]
+    )
 
 
 def test_playback_matches_live(server, recording):
@@ -214,8 +232,12 @@ def test_playback_matches_live(server, recording):
     # seek back to 6 s: the filters restart from the checkpoint before it, so poses are live-exact again
     col2 = PoseCollector(ws_url, "playback")
     col2.ready.wait(10)
-    req = urllib.request.Request(server.base + "/api/playback", data=json.dumps({"position_s": 6.0}).encode(),
-                                 method="PATCH", headers={"Content-Type": "application/json"})
+    req = urllib.request.Request(
+        server.base + "/api/playback",
+        data=json.dumps({"position_s": 6.0}).encode(),
+        method="PATCH",
+        headers={"Content-Type": "application/json"},
+    )
     with urllib.request.urlopen(req, timeout=30) as r:
         assert abs(json.loads(r.read())["position_s"] - 6.0) < 0.3
     time.sleep(1.5)
@@ -238,23 +260,34 @@ def test_playback_matches_live(server, recording):
     for p in after_seek:
         k = int(np.argmin(np.abs(t_live - p["t"])))
         if abs(t_live[k] - p["t"]) < 0.003:
-            seek_diffs.append(np.median(_quat_angle_deg(np.reshape(p["q_world_segment"], (-1, 4)),
-                                                        np.reshape(live[k]["q_world_segment"], (-1, 4)))))
+            seek_diffs.append(
+                np.median(
+                    _quat_angle_deg(
+                        np.reshape(p["q_world_segment"], (-1, 4)),
+                        np.reshape(live[k]["q_world_segment"], (-1, 4)),
+                    )
+                )
+            )
     assert len(seek_diffs) > 10
     print(f"after a seek to 6 s: median {np.median(seek_diffs):.3f} deg, max {np.max(seek_diffs):.3f} deg")
     assert np.median(seek_diffs) < 0.5
     # the same samples through the same pipeline, starting from the filter state saved when the
     # recording started: the playback poses are the live ones
-    print(f"playback vs live: median {np.median(d[:, 1]):.3f} deg, max {d[:, 1].max():.3f} deg "
-          f"over {len(d)} matched poses")
+    print(
+        f"playback vs live: median {np.median(d[:, 1]):.3f} deg, max {d[:, 1].max():.3f} deg "
+        f"over {len(d)} matched poses"
+    )
     assert np.median(d[:, 1]) < 0.5 and np.percentile(d[:, 1], 90) < 1.0
 
 
 def test_bad_input_over_http(server, recording):
     import urllib.error
 
-    for path, code in [("/api/sessions/20990101T000000-abcdef", 404), ("/api/sessions/..%2F..%2Fetc", 404),
-                       (f"/api/sessions/{recording['id']}/download/exe", 400)]:
+    for path, code in [
+        ("/api/sessions/20990101T000000-abcdef", 404),
+        ("/api/sessions/..%2F..%2Fetc", 404),
+        (f"/api/sessions/{recording['id']}/download/exe", 400),
+    ]:
         with pytest.raises(urllib.error.HTTPError) as e:
             server.get(path)
         assert e.value.code == code
@@ -307,8 +340,10 @@ def test_sigkill_during_recording_then_index_rebuilt(tmp_path):
             time.sleep(0.1)
             pb = srv2.get("/api/playback")
         assert pb["done"] and pb["duration_s"] >= recorded_s - 1.0
-        print(f"SIGKILL after {recorded_s:.2f} s of recording: {s['duration_s']:.2f} s kept, "
-              f"{b['frames']} BVH frames, played back {pb['duration_s']:.2f} s")
+        print(
+            f"SIGKILL after {recorded_s:.2f} s of recording: {s['duration_s']:.2f} s kept, "
+            f"{b['frames']} BVH frames, played back {pb['duration_s']:.2f} s"
+        )
     finally:
         srv2.stop()
 
@@ -332,7 +367,7 @@ def test_auth_on_a_real_server_and_no_token_in_logs(tmp_path):
         assert token not in cookie
         assert bare.get("/api/sessions", headers={"Cookie": cookie}) == []
         ws_url = srv.base.replace("http", "ws") + "/api/live"
-        with pytest.raises(Exception):
+        with pytest.raises(WebSocketException):
             with connect(ws_url) as ws:
                 ws.recv(timeout=2)
         with connect(ws_url + f"?token={token}") as ws:
@@ -343,7 +378,9 @@ def test_auth_on_a_real_server_and_no_token_in_logs(tmp_path):
         srv.stop()
     out = srv.output()
     assert "token=***" in out  # the access log line of the ?token= request, redacted
-    assert out.count(token) == 1 and f"open http://127.0.0.1:{srv.port}/?token={token}" in out  # the start-up URL only
+    assert (
+        out.count(token) == 1 and f"open http://127.0.0.1:{srv.port}/?token={token}" in out
+    )  # the start-up URL only
 
 
 def test_3d_view_through_the_app_behind_the_token(tmp_path):
@@ -352,7 +389,7 @@ def test_3d_view_through_the_app_behind_the_token(tmp_path):
     token = "view-token-123456"
     srv = Server(tmp_path / "sessions", token=token, view=True)
     try:
-        h = srv.wait_ready()
+        srv.wait_ready()
         bare = Server.__new__(Server)
         bare.base, bare.token = srv.base, None
         with pytest.raises(urllib.error.HTTPError) as e:
@@ -367,8 +404,10 @@ def test_3d_view_through_the_app_behind_the_token(tmp_path):
                 break
             time.sleep(0.3)
         assert v["running"] and v["source"] == "live" and v["drawn"] > 20 and v["rejected"] == 0
-        print(f"3D view: {v['published']} poses published, {v['drawn']} drawn, mean update {1e3 * v['draw_s_mean']:.2f} ms")
-        with pytest.raises(Exception):  # the relay's WebSocket needs the token too
+        print(
+            f"3D view: {v['published']} poses published, {v['drawn']} drawn, mean update {1e3 * v['draw_s_mean']:.2f} ms"
+        )
+        with pytest.raises(WebSocketException):  # the relay's WebSocket needs the token too
             with connect(srv.base.replace("http", "ws") + "/view/body", subprotocols=["viser-v1.1.1"]) as ws:
                 ws.recv(timeout=2)
     finally:
@@ -398,15 +437,21 @@ def test_calibration_wizard_with_the_demo_suit_performing(tmp_path):
         status, res = srv.post("/api/calibration/result")
         assert status == 200
         from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
-        from fusion.math import quaternion as qt
         from fusion.calibration.result import CalibrationResult
+        from fusion.math import quaternion as qt
 
-        suit = VirtualSuit.from_bvh(DEMO_MOTION, SuitParams(rate_hz=100, loop=True, seed=1))  # the server's demo suit
+        suit = VirtualSuit.from_bvh(
+            DEMO_MOTION, SuitParams(rate_hz=100, loop=True, seed=1)
+        )  # the server's demo suit
         cal = CalibrationResult.from_dict(res["calibration"])
         truth = dict(zip(suit.motion.segments, suit.motion.q_segment_sensor))
-        err = np.rad2deg([qt.angle_between(cal.q_segment_sensor[i], truth[s]) for i, s in enumerate(cal.segments)])
-        print(f"demo wizard (still + N-pose, facing given): mounting error median {np.median(err):.2f} deg, "
-              f"max {np.max(err):.2f} deg")
+        err = np.rad2deg(
+            [qt.angle_between(cal.q_segment_sensor[i], truth[s]) for i, s in enumerate(cal.segments)]
+        )
+        print(
+            f"demo wizard (still + N-pose, facing given): mounting error median {np.median(err):.2f} deg, "
+            f"max {np.max(err):.2f} deg"
+        )
         assert np.median(err) < 5.0
         status, acc = srv.post("/api/calibration/accept")
         assert status == 200 and acc["state"] == "accepted"

@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from backend.live.wizard import CalibrationWizard
 from backend.ingest import Ingest
 from backend.ingest.samples import SampleBatch
-from fusion.skeleton.live_root import MAX_STEP_S, LiveRoot
 from backend.live.pipeline import LivePipeline
 from backend.live.poses import PoseHub
+from backend.live.wizard import CalibrationWizard
 from backend.protocol.layout import NodeConfig, Status
-from fusion.skeleton.rig import Rig
 from backend.suit.virtual_suit import SuitParams, VirtualSuit
-from fusion.math import quaternion as qt
 from fusion.calibration.result import CalibrationResult
+from fusion.math import quaternion as qt
+from fusion.skeleton.live_root import MAX_STEP_S, LiveRoot
+from fusion.skeleton.rig import Rig
 from fusion.skeleton.segments import ALL_SEGMENTS, BODY_SEGMENTS
 
 
@@ -35,7 +35,9 @@ def test_fast_pose_positions_match_forward_kinematics():
 def test_pipeline_follows_the_suit_and_never_emits_nan(small_suit_factory):
     suit = small_suit_factory(seed=2)
     ing, hub = Ingest(), PoseHub()
-    cal = CalibrationResult.identity(suit.motion.segments).replace(q_segment_sensor=suit.motion.q_segment_sensor)
+    cal = CalibrationResult.identity(suit.motion.segments).replace(
+        q_segment_sensor=suit.motion.q_segment_sensor
+    )
     pipe = LivePipeline(hub, ing.configs, calibration=cal)
     ing.add_sample_listener(pipe.on_samples)
     poses = []
@@ -49,7 +51,7 @@ def test_pipeline_follows_the_suit_and_never_emits_nan(small_suit_factory):
     truth = suit.truth()
     t_true = truth["t"] + (poses[0].t - truth["t"][0])  # gateway-clock offset (approximately)
     errs = []
-    for p in poses[len(poses) // 2:]:
+    for p in poses[len(poses) // 2 :]:
         k = int(np.argmin(np.abs(t_true - p.t)))
         errs.append(np.rad2deg(qt.angle_between(p.q_world_segment[:15], truth["q_world_segment"][k])))
     med = np.median(np.array(errs), axis=0)
@@ -65,8 +67,13 @@ def test_three_suits_are_three_actors_on_their_own_clocks():
     actors, each posed from its own nodes on its own clock, each root where a walk takes it.
     Before: consecutive poses carried the three gateways' clocks, the one figure (the first
     suit's nodes) coasted by the clocks' differences, kilometres within seconds."""
-    suits = [VirtualSuit.from_bvh(params=SuitParams(gateway_id=g, seed=g, hands=True, loop=True, jitter_s=0.0),
-                                  segments=ALL_SEGMENTS[:40]) for g in (1, 2, 3)]
+    suits = [
+        VirtualSuit.from_bvh(
+            params=SuitParams(gateway_id=g, seed=g, hands=True, loop=True, jitter_s=0.0),
+            segments=ALL_SEGMENTS[:40],
+        )
+        for g in (1, 2, 3)
+    ]
     ing, hub = Ingest(), PoseHub()
     pipe = LivePipeline(hub, ing.configs)
     ing.add_sample_listener(pipe.on_samples)
@@ -81,8 +88,10 @@ def test_three_suits_are_three_actors_on_their_own_clocks():
         t = np.array([p.t for p in ps])
         root = np.array([p.p_world_root for p in ps])
         moved = np.linalg.norm(root[:, :2] - root[0, :2], axis=1).max()
-        print(f"actor {actor}: {len(ps)} poses, dt {np.diff(t).min():.3f}..{np.diff(t).max():.3f} s, "
-              f"root moved at most {moved:.1f} m")
+        print(
+            f"actor {actor}: {len(ps)} poses, dt {np.diff(t).min():.3f}..{np.diff(t).max():.3f} s, "
+            f"root moved at most {moved:.1f} m"
+        )
         assert np.allclose(np.diff(t), 0.01, atol=1e-6), actor  # one clock, one tick per pose
         assert moved < 10.0, actor
         assert len(ps[-1].segments) == 45 and [p.seq for p in ps] == list(range(1, len(ps) + 1))
@@ -101,7 +110,9 @@ def _segment_errors_deg(poses, suit, ticks) -> np.ndarray:
     for p in ps:
         k = int(round((p.t - suit.gateway_t0_us * 1e-6) * suit.params.rate_hz))  # jitter-free suits: exact
         if k in ticks:
-            out.append(np.rad2deg(qt.angle_between(p.q_world_segment[idx], m.q_world_segment[k % m.n_samples])))
+            out.append(
+                np.rad2deg(qt.angle_between(p.q_world_segment[idx], m.q_world_segment[k % m.n_samples]))
+            )
     return np.array(out)
 
 
@@ -133,10 +144,14 @@ def test_two_suits_mounted_differently_each_follow_their_own_calibration():
     for ing, _, _ in runs.values():
         ing.flush(force=True)
     converged, dropped = range(200, 400), range(420, 600)  # ticks: 2-4 s, and after the drop
-    med = {name: {g: float(np.median(_segment_errors_deg(poses, suits[g - 1], converged))) for g in (1, 2)}
-           for name, (_, _, poses) in runs.items()}
+    med = {
+        name: {g: float(np.median(_segment_errors_deg(poses, suits[g - 1], converged))) for g in (1, 2)}
+        for name, (_, _, poses) in runs.items()
+    }
     after_drop = float(np.median(_segment_errors_deg(runs["per actor"][2], suits[1], dropped)))
-    print("segment orientation error, median deg:", med, "actor 2 after dropping its own:", round(after_drop, 1))
+    print(
+        "segment orientation error, median deg:", med, "actor 2 after dropping its own:", round(after_drop, 1)
+    )
     assert med["one calibration"][1] < 10 and med["one calibration"][2] > 60  # one for all: actor 2 wrong
     assert med["per actor"][1] < 10 and med["per actor"][2] < 10  # each its own: both right
     assert after_drop > 60
@@ -193,8 +208,17 @@ def test_live_support_matches_the_batch_rule_between_stances():
     pelvis[30:] = [0.0, 0.0, 0.2]  # flight from sample 30
     batch = detect_support(g_l, a_l, g_r, a_r, RATE, acc_pelvis=pelvis)
     root = LiveRoot([site.name for site in Rig(BODY_SEGMENTS).skeleton.sites])
-    live = np.array([[v for v in root.support({"l": (g_l[t], a_l[t]), "r": (g_r[t], a_r[t]),
-                                                 "pelvis": (None, pelvis[t])}).values()] for t in range(60)])
+    live = np.array(
+        [
+            [
+                v
+                for v in root.support(
+                    {"l": (g_l[t], a_l[t]), "r": (g_r[t], a_r[t]), "pelvis": (None, pelvis[t])}
+                ).values()
+            ]
+            for t in range(60)
+        ]
+    )
     assert live[:28, 0].all() and not live[:, 1].any() and not live[36:, 0].any()
     # same flags as the batch rule away from the flight's edges (the live windows look back only)
     keep = np.r_[0:28, 36:60]
@@ -230,21 +254,33 @@ def test_the_wizard_calibrates_one_actor_on_its_own_clock():
 
 
 def test_pipeline_without_pelvis_node_still_poses():
-    ing, hub = Ingest(), PoseHub()
+    hub = PoseHub()
     cfgs = {(1, 0): NodeConfig(0, "forearm_l", 100)}
     pipe = LivePipeline(hub, lambda: cfgs)
     out = []
     hub.subscribe(out.append)
     for k in range(20):
-        pipe.on_samples(_batch([0], k, np.array([[0.1, 0, 0]]), np.array([[0, 0, 9.81]]), np.array([[20.0, 0, -40]])))
+        pipe.on_samples(
+            _batch([0], k, np.array([[0.1, 0, 0]]), np.array([[0, 0, 9.81]]), np.array([[20.0, 0, -40]]))
+        )
     assert out and np.all(np.isfinite(out[-1].q_world_segment)) and out[-1].segments[0] == "pelvis"
 
 
 def _batch(nodes, k, gyr, acc, mag, rate=100.0, gw=1, t0=0.0):
     n = len(nodes)
-    return SampleBatch("udp", gw, time.time(), np.array(nodes, np.uint8), np.full(n, k, np.int64),
-                       np.full(n, t0 + k / rate), gyr, acc, mag, np.full(n, int(Status.MAG_VALID), np.uint8),
-                       np.zeros(n, bool))
+    return SampleBatch(
+        "udp",
+        gw,
+        time.time(),
+        np.array(nodes, np.uint8),
+        np.full(n, k, np.int64),
+        np.full(n, t0 + k / rate),
+        gyr,
+        acc,
+        mag,
+        np.full(n, int(Status.MAG_VALID), np.uint8),
+        np.zeros(n, bool),
+    )
 
 
 def _still_suit(rng, T0, T, moving=False, gw=1, t0=0.0):
@@ -318,7 +354,7 @@ def test_calibration_wizard_over_http(tmp_path):
         assert r.status_code == 200, r.text
         res = CalibrationResult.from_dict(r.json()["calibration"])
         err = np.rad2deg(qt.angle_between(res.q_segment_sensor, mount))
-        print("wizard mounting error, deg: median %.2f max %.2f" % (np.median(err), err.max()))
+        print(f"wizard mounting error, deg: median {np.median(err):.2f} max {err.max():.2f}")
         assert np.all(err < 5.0)
         assert np.allclose(res.gyro_bias, 0.01, atol=0.003)
         r = c.post("/api/calibration/accept")
@@ -326,7 +362,9 @@ def test_calibration_wizard_over_http(tmp_path):
         assert r.json()["actor"] == 1 and r.json()["default"]  # the first suit that sent; the only one
         h = c.get("/api/health").json()
         assert h["calibration"]["in_force"] and h["calibration"]["source"].startswith("calibration session")
-        assert h["calibration"]["actors"] == [1] and ctx.pipeline.calibration_of(1) is ctx.pipeline.calibration
+        assert (
+            h["calibration"]["actors"] == [1] and ctx.pipeline.calibration_of(1) is ctx.pipeline.calibration
+        )
         sess = [s for s in c.get("/api/sessions").json() if s["kind"] == "calibration"]
         assert len(sess) == 2 and sess[0]["accepted"] and sess[0]["state"] == "complete"
         assert not sess[1]["accepted"]  # the cancelled one

@@ -40,7 +40,8 @@ def suits(tmp_path_factory):
     sessions = tmp_path_factory.mktemp("suits") / "sessions"
     sessions.mkdir()
     (sessions / "calibration_current.json").write_text(
-        json.dumps({"source": "test: the suits' mountings", "calibration": cal.to_dict()}))
+        json.dumps({"source": "test: the suits' mountings", "calibration": cal.to_dict()})
+    )
     srv = Server(sessions, demo=False, view=True)
     runners = []
     try:
@@ -55,8 +56,14 @@ def suits(tmp_path_factory):
         _, meta = srv.post("/api/sessions", {"kind": "recording", "name": "three actors"})
         time.sleep(RECORD_S)
         _, stopped = srv.post(f"/api/sessions/{meta['id']}/stop")
-        yield {"server": srv, "poses": poses, "skeletons": skeletons, "session": stopped,
-               "health": srv.get("/api/health"), "nodes": srv.get("/api/nodes")}
+        yield {
+            "server": srv,
+            "poses": poses,
+            "skeletons": skeletons,
+            "session": stopped,
+            "health": srv.get("/api/health"),
+            "nodes": srv.get("/api/nodes"),
+        }
     finally:
         for r in runners:
             r.stop()
@@ -93,8 +100,10 @@ def test_every_actors_root_stays_near_where_it_started(suits):
     for actor, poses in _by_actor(suits["poses"]).items():
         root = np.array([p["p_world_root"] for p in poses])
         moved = np.linalg.norm(root[:, :2] - root[0, :2], axis=1).max()
-        print(f"actor {actor}: root moved at most {moved:.2f} m in {LIVE_S:.0f} s; height "
-              f"{root[:, 2].min():.2f}-{root[:, 2].max():.2f} m")
+        print(
+            f"actor {actor}: root moved at most {moved:.2f} m in {LIVE_S:.0f} s; height "
+            f"{root[:, 2].min():.2f}-{root[:, 2].max():.2f} m"
+        )
         assert moved < 10.0  # a walk, not kilometres
         assert np.all((root[:, 2] > 0.3) & (root[:, 2] < 2.0))
 
@@ -102,7 +111,9 @@ def test_every_actors_root_stays_near_where_it_started(suits):
 def test_every_node_drives_its_actors_figure(suits):
     nodes = suits["nodes"]
     assert len(nodes) == len(GATEWAYS) * NODES, [(n["gateway_id"], n["node"]) for n in nodes]
-    assert all(n["in_skeleton"] for n in nodes), [(n["gateway_id"], n["node"]) for n in nodes if not n["in_skeleton"]]
+    assert all(n["in_skeleton"] for n in nodes), [
+        (n["gateway_id"], n["node"]) for n in nodes if not n["in_skeleton"]
+    ]
     actors = suits["health"]["pipeline"]["actors"]
     assert sorted(a["actor"] for a in actors) == list(GATEWAYS)  # in the order they came
     assert all(a["segments"] == NODES and a["poses"] > 0 for a in actors), actors

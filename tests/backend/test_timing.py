@@ -15,7 +15,9 @@ class Feed:
         self.out = []
         self.ing.add_sample_listener(self.out.append)
         self.start = start
-        self.ing.feed_datagram(encode_hello(1, 0, 0, [NodeConfig(0, rate_hz=RATE), NodeConfig(1, rate_hz=RATE)]), 0.0)
+        self.ing.feed_datagram(
+            encode_hello(1, 0, 0, [NodeConfig(0, rate_hz=RATE), NodeConfig(1, rate_hz=RATE)]), 0.0
+        )
 
     def dg(self, k, seq=None, t_us=None, nodes=(0, 1)):
         s = np.zeros(len(nodes), SAMPLE_DTYPE)

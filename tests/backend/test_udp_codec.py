@@ -44,7 +44,11 @@ def test_samples_round_trip_and_size_limit():
 
 
 def test_hello_and_status_round_trip():
-    cfgs = [NodeConfig(0, "pelvis", 100), NodeConfig(5, "index2_r", 200, 500, 4, 0.6), NodeConfig(63, None, 60)]
+    cfgs = [
+        NodeConfig(0, "pelvis", 100),
+        NodeConfig(5, "index2_r", 200, 500, 4, 0.6),
+        NodeConfig(63, None, 60),
+    ]
     dg = decode_datagram(encode_hello(1, 2, 3, cfgs))
     assert dg.type is MsgType.HELLO and dg.configs == cfgs
     st_ = np.zeros(2, STATUS_DTYPE)
@@ -65,25 +69,34 @@ def test_each_failure_has_its_reason():
     good = bytearray(encode_samples(1, 1, 1, _samples(3)))
     assert _reason(good[:20]) is Reason.TOO_SHORT
     assert _reason(bytes(1500)) is Reason.TOO_LONG
-    b = bytearray(good); b[0] = ord("X")
+    b = bytearray(good)
+    b[0] = ord("X")
     assert _reason(b) is Reason.BAD_MAGIC
-    b = bytearray(good); b[4] = 2
+    b = bytearray(good)
+    b[4] = 2
     assert _reason(_recrc(b)) is Reason.BAD_VERSION
-    b = bytearray(good); b[5] = 9
+    b = bytearray(good)
+    b[5] = 9
     assert _reason(_recrc(b)) is Reason.BAD_TYPE
     assert _reason(_recrc(bytearray(good[:-5]) + bytearray(4))) is Reason.BAD_LENGTH
-    b = bytearray(good); b[30] ^= 0x40
+    b = bytearray(good)
+    b[30] ^= 0x40
     assert _reason(b) is Reason.BAD_CHECKSUM
-    b = bytearray(good); b[22] = 1  # header flags
+    b = bytearray(good)
+    b[22] = 1  # header flags
     assert _reason(_recrc(b)) is Reason.BAD_FLAGS
-    b = bytearray(good); b[24] = 64  # first record's node id
+    b = bytearray(good)
+    b[24] = 64  # first record's node id
     assert _reason(_recrc(b)) is Reason.BAD_NODE
-    b = bytearray(good); b[25] = 0x80  # reserved status bit
+    b = bytearray(good)
+    b[25] = 0x80  # reserved status bit
     assert _reason(_recrc(b)) is Reason.BAD_FLAGS
     hello = bytearray(encode_hello(1, 1, 1, [NodeConfig(0, "pelvis")]))
-    h = bytearray(hello); h[26] = 4  # gyro range code
+    h = bytearray(hello)
+    h[26] = 4  # gyro range code
     assert _reason(_recrc(h)) is Reason.BAD_RANGE
-    h = bytearray(hello); h[30:32] = (0).to_bytes(2, "little")  # rate 0 Hz
+    h = bytearray(hello)
+    h[30:32] = (0).to_bytes(2, "little")  # rate 0 Hz
     assert _reason(_recrc(h)) is Reason.BAD_RANGE
     dup = encode_hello(1, 1, 1, [NodeConfig(0), NodeConfig(0)])
     assert _reason(dup) is Reason.BAD_NODE

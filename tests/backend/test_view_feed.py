@@ -38,11 +38,11 @@ def test_the_view_draws_every_actor_side_by_side():
         assert bones.shape == (3 * B, 3)
         # the actors stand side by side in the order they came, 1 m apart, each within the
         # recentring distance (1.5 m) of its place
-        y = [float(np.mean(bones[k * B:(k + 1) * B, 1])) for k in range(3)]
+        y = [float(np.mean(bones[k * B : (k + 1) * B, 1])) for k in range(3)]
         print("figures' mean y, m:", np.round(y, 2))
         for k in range(3):
             assert abs(y[k] - (k - 1) * feed.figure_spacing_m) < 1.5 + 0.5
-            assert np.all(bones[k * B:(k + 1) * B, 2] > -0.2)  # on the floor, not sunk through it
+            assert np.all(bones[k * B : (k + 1) * B, 2] > -0.2)  # on the floor, not sunk through it
         assert len({round(v, 3) for v in y}) == 3
     finally:
         asyncio.run(feed.stop())

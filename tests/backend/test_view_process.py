@@ -23,10 +23,20 @@ def _pose(actor: int, sk, x: float = 0.0, source: str = "live") -> Pose:
     joints = np.zeros((S, 3))
     joints[:, 0] = x
     joints[:, 2] = 1.0
-    return Pose(seq=0, source=source, t=0.0, recv_time=time.time(), segments=tuple(sk.segments),
-                parents=tuple(-1 if p is None else sk.index(p) for p in sk.parents), q_world_segment=q,
-                p_world_joint=joints, p_world_end=joints.copy(), p_world_root=joints[0].copy(), nodes_fresh=(),
-                actor=actor)
+    return Pose(
+        seq=0,
+        source=source,
+        t=0.0,
+        recv_time=time.time(),
+        segments=tuple(sk.segments),
+        parents=tuple(-1 if p is None else sk.index(p) for p in sk.parents),
+        q_world_segment=q,
+        p_world_joint=joints,
+        p_world_end=joints.copy(),
+        p_world_root=joints[0].copy(),
+        nodes_fresh=(),
+        actor=actor,
+    )
 
 
 def _wait(cond, timeout: float = 10.0):
@@ -75,8 +85,12 @@ def test_the_child_draws_every_actor_and_reports_its_counters(view):
         for actor in (4, 9):
             assert view.send(_pose(actor, sk, x=0.01 * i), "live")
     st = _wait(lambda: (s := view.stats()) and s.get("published", 0) >= 40 and s.get("drawn", 0) > 0 and s)
-    print("child stats:", {k: st[k] for k in ("published", "drawn", "coalesced", "actors", "sent", "dropped")})
-    assert st["actors"] == [4, 9] and st["source"] == "live" and st["rejected"] == 0 and st["feed_errors"] == 0
+    print(
+        "child stats:", {k: st[k] for k in ("published", "drawn", "coalesced", "actors", "sent", "dropped")}
+    )
+    assert (
+        st["actors"] == [4, 9] and st["source"] == "live" and st["rejected"] == 0 and st["feed_errors"] == 0
+    )
     assert st["sent"] == 40 and st["dropped"] == 0 and st["running"]
     # a pose with NaN is refused in the child, never drawn
     bad = _pose(4, sk)
@@ -96,7 +110,9 @@ def test_sending_never_blocks_when_the_child_is_stuck(view):
         dt = time.monotonic() - t0
     finally:
         os.kill(view.pid, signal.SIGCONT)
-    print(f"5000 sends to a stopped child in {dt * 1e3:.0f} ms: {sum(results)} queued, {view.dropped} dropped")
+    print(
+        f"5000 sends to a stopped child in {dt * 1e3:.0f} ms: {sum(results)} queued, {view.dropped} dropped"
+    )
     assert not all(results) and view.dropped == results.count(False) > 0
     assert dt < 5.0  # blocking would hang here for good (the child is stopped), not be slow
     assert _wait(lambda: view.stats().get("published", 0) >= sum(results) - 1)  # the queued ones still arrive

@@ -8,13 +8,13 @@ import time
 import numpy as np
 import pytest
 
+from backend.testing.viewer_helpers import random_pose
 from backend.viewer import SkeletonViewer, ViewerParams
 from backend.viewer import geometry as geo
 from fusion.math import quaternion as qt
 from fusion.skeleton.body_model import build_body
 from fusion.skeleton.kinematics import forward_kinematics
 from fusion.skeleton.segments import HAND_SEGMENTS
-from backend.testing.viewer_helpers import random_pose
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -32,6 +32,7 @@ def viewer(skel):
 
 
 # ---- geometry (no viser) --------------------------------------------------------------------
+
 
 def test_meshes_are_closed_and_outward():
     for v, f in (geo.bone_mesh(), geo.ball_mesh(1), geo.plate_mesh()):
@@ -94,7 +95,7 @@ def test_hand_stage_ignores_where_the_hand_is(skel):
     np.testing.assert_allclose(a.stage_ball_pos, b.stage_ball_pos, atol=1e-5)
     assert not np.allclose(a.bone_pos, b.bone_pos, atol=1e-3)
     # and the wrists sit on their anchors, left on +y
-    for s, h in L.hand_segments.items():
+    for h in L.hand_segments.values():
         rows = np.flatnonzero((L.ball_segment[L.hand_balls] == h) & ~L.ball_offset[L.hand_balls].any(1))
         np.testing.assert_allclose(a.stage_ball_pos[rows[0]], anchor[h], atol=1e-5)
     assert anchor[L.hand_segments["l"]][1] > anchor[L.hand_segments["r"]][1]
@@ -125,6 +126,7 @@ def test_fast_fk_matches_fusion(skel):
 
 
 # ---- the live viewer ------------------------------------------------------------------------
+
 
 def _wait_idle(v: SkeletonViewer, timeout=5.0):
     assert v.wait_drawn(v.stats().drawn, timeout)
@@ -303,9 +305,14 @@ def test_several_figures_share_the_batched_handles(skel):
         assert v.wait_drawn(n0 + 1)
         want = [v.placed(q, j) for q, j, _ in poses]
         h = v.handles()
-        for name, field in (("/body/bones", "bone_pos"), ("/body/joints", "ball_pos"), ("/body/palms", "palm_pos")):
-            np.testing.assert_allclose(h[name].batched_positions, np.concatenate([getattr(w, field) for w in want]),
-                                       atol=1e-6)
+        for name, field in (
+            ("/body/bones", "bone_pos"),
+            ("/body/joints", "ball_pos"),
+            ("/body/palms", "palm_pos"),
+        ):
+            np.testing.assert_allclose(
+                h[name].batched_positions, np.concatenate([getattr(w, field) for w in want]), atol=1e-6
+            )
         np.testing.assert_allclose(h["/hands/bones"].batched_positions, want[0].stage_bone_pos, atol=1e-6)
         with pytest.raises(ValueError, match="figure"):
             v.publish(*poses[0], figure=3)
@@ -315,9 +322,9 @@ def test_several_figures_share_the_batched_handles(skel):
         assert v.wait_drawn(n1 + 1)
         B = len(v.layout.bone_segment)
         got = v.handles()["/body/bones"].batched_positions
-        np.testing.assert_allclose(got[B:2 * B], v.placed(q, j).bone_pos, atol=1e-6)
+        np.testing.assert_allclose(got[B : 2 * B], v.placed(q, j).bone_pos, atol=1e-6)
         np.testing.assert_allclose(got[:B], want[0].bone_pos, atol=1e-6)
-        np.testing.assert_allclose(got[2 * B:], want[2].bone_pos, atol=1e-6)
+        np.testing.assert_allclose(got[2 * B :], want[2].bone_pos, atol=1e-6)
         # trails: one per figure, the second restarted on request
         v.clear_trail()
         ident = np.tile(qt.IDENTITY, (len(skel.segments), 1))

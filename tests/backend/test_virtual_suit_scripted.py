@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 
-
 def test_perform_switches_the_actor_and_runs_past_the_clip(small_suit_factory):
     suit = small_suit_factory(rate_hz=100)
     assert suit.action is None
@@ -24,7 +23,7 @@ def test_perform_switches_the_actor_and_runs_past_the_clip(small_suit_factory):
 def test_perform_while_packets_flow(small_suit_factory):
     suit = small_suit_factory(rate_hz=100)
     n = 0
-    for pkt in suit.packets("udp", duration_s=3.0):
+    for _pkt in suit.packets("udp", duration_s=3.0):
         n += 1
         if n == 50:
             suit.perform("walk")

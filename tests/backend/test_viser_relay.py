@@ -8,10 +8,10 @@ import httpx
 import pytest
 from fastapi import FastAPI
 
+from backend.testing.viewer_helpers import COOKIE, TOKEN, UvicornThread, decode_viser_frame, require_token
 from backend.viewer import SkeletonViewer
 from backend.viewer.relay import client_html, mount_viewer
 from fusion.skeleton.body_model import build_body
-from backend.testing.viewer_helpers import COOKIE, TOKEN, UvicornThread, decode_viser_frame, require_token
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +150,9 @@ def test_auth_accepts_token_header_query_and_cookie(auth_server):
     msgs = asyncio.run(_first_messages(_ws_url(auth_server.url, "/view/body"), headers=hdr, n_frames=1))
     assert msgs
     msgs = asyncio.run(
-        _first_messages(_ws_url(auth_server.url, "/view/hand"), headers={"cookie": f"{COOKIE}={TOKEN}"}, n_frames=1)
+        _first_messages(
+            _ws_url(auth_server.url, "/view/hand"), headers={"cookie": f"{COOKIE}={TOKEN}"}, n_frames=1
+        )
     )
     assert msgs
 

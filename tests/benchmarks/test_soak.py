@@ -54,7 +54,12 @@ def test_options():
     assert soak.parse_args([]).jitter_ms == 0 and soak.parse_args(["--jitter-ms", "2"]).jitter_ms == 2
     assert soak.parse_args(["--no-view"]).view_clients == 0
     assert len(soak.parse_args(["--token"]).token) > 20
-    for bad in (["--no-hands", "--nodes", "40"], ["--nodes", "46"], ["--seconds", "0"], ["--jitter-ms", "-1"]):
+    for bad in (
+        ["--no-hands", "--nodes", "40"],
+        ["--nodes", "46"],
+        ["--seconds", "0"],
+        ["--jitter-ms", "-1"],
+    ):
         with pytest.raises(SystemExit):
             soak.parse_args(bad)
 
@@ -64,7 +69,9 @@ def _frame(messages, ts=12.5, raw=b""):
     import msgspec
     import zstandard
 
-    inner = msgspec.msgpack.encode({"messages": messages, "timestampSec": ts, "binaryBufferLengths": [len(raw)]})
+    inner = msgspec.msgpack.encode(
+        {"messages": messages, "timestampSec": ts, "binaryBufferLengths": [len(raw)]}
+    )
     comp = zstandard.ZstdCompressor().compress(inner)
     pad = b"\0" * ((8 - (16 + len(comp)) % 8) % 8)
     return len(inner).to_bytes(8, "little") + len(comp).to_bytes(8, "little") + comp + pad + raw
@@ -74,8 +81,11 @@ def test_decode_viser_frame():
     msgs, ts = decode_viser_frame(_frame([{"type": "SceneNodeUpdateMessage", "name": "/x"}], raw=b"\1" * 24))
     assert ts == 12.5 and msgs == [{"type": "SceneNodeUpdateMessage", "name": "/x"}]
     good = _frame([{"type": "A"}])
-    for bad, why in [(b"short", "16 bytes"), (good[:20], "compressed bytes"),
-                     (good[:16] + b"\xff" * (len(good) - 16), "does not decode")]:
+    for bad, why in [
+        (b"short", "16 bytes"),
+        (good[:20], "compressed bytes"),
+        (good[:16] + b"\xff" * (len(good) - 16), "does not decode"),
+    ]:
         with pytest.raises(ValueError, match=why):
             decode_viser_frame(bad)
 
@@ -84,10 +94,10 @@ def test_view_client_through_the_relay():
     """A real viewer behind a real relay: the client gets the scene, then a frame per update."""
     from fastapi import FastAPI
 
+    from backend.testing.viewer_helpers import UvicornThread, random_pose
     from backend.viewer import SkeletonViewer
     from backend.viewer.relay import mount_viewer
     from fusion.skeleton.body_model import build_body
-    from backend.testing.viewer_helpers import UvicornThread, random_pose
 
     sk = build_body(1.75, hands=True)
     viewer = SkeletonViewer(sk).start()

@@ -26,8 +26,12 @@ import pytest
 from tests.backend.server_harness import Server, parse_bvh
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pw = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed (pip install playwright)")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)")
+pw = pytest.importorskip(
+    "playwright.sync_api", reason="the playwright package is not installed (pip install playwright)"
+)
+pytestmark = pytest.mark.skipif(
+    CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)"
+)
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
 FLAGS = [  # ../shared/environment.md; playwright adds --headless and a fresh profile dir
@@ -113,8 +117,11 @@ def colour_counts(png: bytes) -> dict:
 
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)[UI_ROWS:]
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    return {"std": float(img.mean(axis=-1).std()), "left_blue": int(np.sum((b > r + 60) & (b > g + 25))),
-            "right_orange": int(np.sum((r > b + 70) & (r > g + 25)))}
+    return {
+        "std": float(img.mean(axis=-1).std()),
+        "left_blue": int(np.sum((b > r + 60) & (b > g + 25))),
+        "right_orange": int(np.sum((r > b + 70) & (r > g + 25))),
+    }
 
 
 def wait_scene(pg, locator, need: int, timeout: float = 45.0) -> tuple[bytes, dict]:
@@ -263,8 +270,11 @@ def test_wizard_from_start_to_accept_then_the_figure_stands_straight(page, serve
             except pw.TimeoutError:
                 shot(page, out, "wizard_stuck")
                 pytest.fail(f"the wizard's step {seen[-1]} did not start: {page.inner_text('main')}")
-        if (not rotate_shot and page.get_attribute("body", "data-phase") == "rotate"
-                and page.locator("#coverage figure").count() >= 10):
+        if (
+            not rotate_shot
+            and page.get_attribute("body", "data-phase") == "rotate"
+            and page.locator("#coverage figure").count() >= 10
+        ):
             page.wait_for_timeout(8000)
             shot(page, out, "ui_wizard_rotate")
             rotate_shot = True
@@ -308,8 +318,10 @@ def test_token_flow_on_a_second_browser_context(browser, server, out):
         pg.wait_for_function("document.querySelectorAll('#nodes .node').length >= 15", timeout=15000)
         # the API answers first ("online"), "live" once the WebSocket opened with the cookie; a
         # refused or failing one ends in "no access" or "reconnecting", which the assert reports
-        pg.wait_for_function("['live', 'no access', 'reconnecting'].includes(document.getElementById('conn').textContent)",
-                             timeout=10000)
+        pg.wait_for_function(
+            "['live', 'no access', 'reconnecting'].includes(document.getElementById('conn').textContent)",
+            timeout=10000,
+        )
         assert pg.inner_text("#conn") == "live"
         ctx.clear_cookies()  # e.g. the server restarted with another token: the page says what to do
         pg.goto(server.base + f"/?token={TOKEN}")

@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 from fastapi import FastAPI
 
+from backend.testing.viewer_helpers import UvicornThread, demo_pose
 from backend.viewer import SkeletonViewer
 from backend.viewer.relay import mount_viewer
 from fusion.skeleton.body_model import build_body
-from backend.testing.viewer_helpers import UvicornThread, demo_pose
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
 FLAGS = [  # see ../shared/environment.md; playwright adds --headless and the profile dir
@@ -32,8 +32,12 @@ FLAGS = [  # see ../shared/environment.md; playwright adds --headless and the pr
 ]  # fmt: skip
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pw = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed (pip install playwright)")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)")
+pw = pytest.importorskip(
+    "playwright.sync_api", reason="the playwright package is not installed (pip install playwright)"
+)
+pytestmark = pytest.mark.skipif(
+    CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)"
+)
 
 
 #: rows above this are left out of the pixel checks: viser's overlays (the connection panel

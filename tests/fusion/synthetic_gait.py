@@ -79,9 +79,7 @@ def walk(
             pos = pos + stride_m * d
             psi = psi + turn_rad
         k += n
-    q_world_foot = quat.mul(
-        quat.from_axis_angle([0, 0, 1.0], yaw), quat.from_axis_angle([0, 1.0, 0], pitch)
-    )
+    q_world_foot = quat.mul(quat.from_axis_angle([0, 0, 1.0], yaw), quat.from_axis_angle([0, 1.0, 0], pitch))
     q = quat.mul(q_world_foot, Q_FOOT_SENSOR)
     gyr = np.zeros((T, 3))
     gyr[1:] = quat.to_rotvec(quat.mul(quat.conj(q[:-1]), q[1:])) / dt

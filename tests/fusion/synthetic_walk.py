@@ -12,11 +12,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion.math import quaternion as qt
+from fusion.simulation.signal_model import GRAVITY
 from fusion.skeleton.body_model import build_body
 from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
 from fusion.skeleton.root_motion import root_from_feet
 from fusion.skeleton.segments import BODY_SEGMENTS
-from fusion.simulation.signal_model import GRAVITY
 
 FIELD = np.array([0.0, 19.5, -46.0])  # uT, ENU
 
@@ -41,7 +41,6 @@ def _ry(a):
 
 def walk_truth(seed=0, steps=8, rate=100.0, step_s=0.55, theta0=np.deg2rad(18), facing=0.0) -> WalkTruth:
     sk = build_body(1.75)
-    idx = sk.index
     n = int(step_s * rate)
     lead, blend, tail = int(2 * rate), int(0.5 * rate), int(1 * rate)
     poses = []  # relative rotations per sample: dict segment -> (4,)

@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 
 from fusion.math import quaternion as quat
-from fusion.simulation.bvh import forward_kinematics, guess_unit_m, map_segments, parse_bvh, segment_rest_corrections, to_enu
+from fusion.simulation.bvh import (
+    forward_kinematics,
+    guess_unit_m,
+    map_segments,
+    parse_bvh,
+    segment_rest_corrections,
+    to_enu,
+)
 from fusion.skeleton.segments import BODY_SEGMENTS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -13,18 +20,55 @@ CMU = ROOT / "backend" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
 
 def _tpose_bvh(root: str = "0 90 0  0 0 0") -> str:
     """A tiny MotionBuilder/Mixamo-style skeleton in a T-pose, centimetres."""
-    j = lambda name, off, body="": f"JOINT {name}\n{{\nOFFSET {off}\nCHANNELS 3 Zrotation Xrotation Yrotation\n{body}}}\n"  # noqa: E731
+
+    def j(name, off, body=""):
+        return f"JOINT {name}\n{{\nOFFSET {off}\nCHANNELS 3 Zrotation Xrotation Yrotation\n{body}}}\n"
+
     end = "End Site\n{\nOFFSET 0 -10 0\n}\n"
-    arm = lambda s, x: j(f"{s}Shoulder", f"{x * 5} 10 0", j(f"{s}Arm", f"{x * 10} 0 0", j(f"{s}ForeArm", f"{x * 28} 0 0", j(f"{s}Hand", f"{x * 26} 0 0", f"End Site\n{{\nOFFSET {x * 18} 0 0\n}}\n"))))  # noqa: E731
-    leg = lambda s, x: j(f"{s}UpLeg", f"{x * 10} -5 0", j(f"{s}Leg", "0 -45 0", j(f"{s}Foot", "0 -42 0", "End Site\n{\nOFFSET 0 -5 15\n}\n")))  # noqa: E731
-    spine = j("Spine", "0 10 0", j("Spine1", "0 20 0", j("Neck", "0 20 0", j("Head", "0 10 0", end.replace("-10", "20"))) + arm("Left", 1) + arm("Right", -1)))
-    hier = ("HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
-            + spine + leg("Left", 1) + leg("Right", -1) + "}\n")
+
+    def arm(s, x):
+        return j(
+            f"{s}Shoulder",
+            f"{x * 5} 10 0",
+            j(
+                f"{s}Arm",
+                f"{x * 10} 0 0",
+                j(
+                    f"{s}ForeArm",
+                    f"{x * 28} 0 0",
+                    j(f"{s}Hand", f"{x * 26} 0 0", f"End Site\n{{\nOFFSET {x * 18} 0 0\n}}\n"),
+                ),
+            ),
+        )
+
+    def leg(s, x):
+        return j(
+            f"{s}UpLeg",
+            f"{x * 10} -5 0",
+            j(f"{s}Leg", "0 -45 0", j(f"{s}Foot", "0 -42 0", "End Site\n{\nOFFSET 0 -5 15\n}\n")),
+        )
+
+    spine = j(
+        "Spine",
+        "0 10 0",
+        j(
+            "Spine1",
+            "0 20 0",
+            j("Neck", "0 20 0", j("Head", "0 10 0", end.replace("-10", "20")))
+            + arm("Left", 1)
+            + arm("Right", -1),
+        ),
+    )
+    hier = (
+        "HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+        + spine
+        + leg("Left", 1)
+        + leg("Right", -1)
+        + "}\n"
+    )
     n_ch = 6 + 3 * hier.count("CHANNELS 3")
     frames = root + " 0" * (n_ch - 6)
-    return (
-        hier + f"MOTION\nFrames: 2\nFrame Time: 0.01\n{frames}\n{frames}\n"
-    ), n_ch
+    return (hier + f"MOTION\nFrames: 2\nFrame Time: 0.01\n{frames}\n{frames}\n"), n_ch
 
 
 def test_shipped_cmu_file_parses_and_maps():
@@ -75,7 +119,10 @@ def test_channel_order_is_applied_as_listed():
         ("", "ended early"),
         ("HIERARCHY\nJOINT x", "ROOT"),
         ("HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 1 Wrotation\n}\n", "unknown channel"),
-        ("HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 1 Xrotation\n}\nMOTION\nFrames: 2\nFrame Time: 0.01\n1\n", "need 2"),
+        (
+            "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 1 Xrotation\n}\nMOTION\nFrames: 2\nFrame Time: 0.01\n1\n",
+            "need 2",
+        ),
         ("HIERARCHY\nROOT a\n{\nOFFSET 0 0 x\n", "expected a number"),
     ],
 )
@@ -85,6 +132,8 @@ def test_malformed_bvh_is_a_value_error(text, msg):
 
 
 def test_unmappable_skeleton_names_the_missing_segments():
-    b = parse_bvh("HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 1 Xrotation\n}\nMOTION\nFrames: 1\nFrame Time: 0.01\n1\n")
+    b = parse_bvh(
+        "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 1 Xrotation\n}\nMOTION\nFrames: 1\nFrame Time: 0.01\n1\n"
+    )
     with pytest.raises(ValueError, match="pelvis"):
         map_segments(b)

@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from fusion.math import quaternion as qt
 from fusion.calibration.result import CalibrationRefused, CalibrationResult
+from fusion.math import quaternion as qt
 from fusion.skeleton.segments import BODY_SEGMENTS
 
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from fusion.calibration.result import CalibrationRefused
 from fusion.calibration.gyro_bias import estimate_gyro_bias
+from fusion.calibration.result import CalibrationRefused
 from fusion.simulation.signal_model import GRAVITY, SensorParams
 
 RATE = 100.0
@@ -32,7 +32,12 @@ def test_refuses_when_a_node_moved():
     gyr, acc, _ = _still(300, 15, rng)
     gyr[100:150, 4, 0] += np.deg2rad(20.0)  # node 4 turned by 10 deg
     with pytest.raises(CalibrationRefused, match="forearm_l moved") as e:
-        estimate_gyro_bias(gyr, acc, rate_hz=RATE, node_names=[f"n{i}" for i in range(4)] + ["forearm_l"] + [f"m{i}" for i in range(10)])
+        estimate_gyro_bias(
+            gyr,
+            acc,
+            rate_hz=RATE,
+            node_names=[f"n{i}" for i in range(4)] + ["forearm_l"] + [f"m{i}" for i in range(10)],
+        )
     assert e.value.node == "forearm_l" and e.value.step == "gyro_bias"
     assert "keep every node still" in str(e.value)
 

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from fusion.math import quaternion as qt
-from fusion.calibration.result import CalibrationRefused, CalibrationResult
 from fusion.calibration.procedure import calibrate_recording
+from fusion.calibration.result import CalibrationRefused, CalibrationResult
+from fusion.math import quaternion as qt
 from fusion.skeleton.segments import BODY_SEGMENTS
 from tests.fusion.test_mounting_calibration import RATE, Suit
 
@@ -44,4 +44,6 @@ def test_whole_procedure_without_magnetometer():
 def test_without_a_walk_the_heading_is_refused():
     _, q, acc, gyr, _ = _recording(1)
     with pytest.raises(CalibrationRefused, match="walk a few steps"):
-        calibrate_recording(gyr, acc, rate_hz=RATE, segments=BODY_SEGMENTS, npose=slice(0, 300), q_world_sensor=q)
+        calibrate_recording(
+            gyr, acc, rate_hz=RATE, segments=BODY_SEGMENTS, npose=slice(0, 300), q_world_sensor=q
+        )

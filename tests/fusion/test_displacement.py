@@ -2,12 +2,12 @@
 
 import numpy as np
 import pytest
-
-from fusion.math import quaternion as quat
-from fusion.displacement import METHODS, DisplacementFilter, estimate_displacement
-from fusion.simulation.signal_model import SensorParams, simulate_signals
-from fusion.evaluation.trajectory_metrics import align_rigid_2d, horizontal_errors, path_length
 from synthetic_gait import walk
+
+from fusion.displacement import METHODS, DisplacementFilter, estimate_displacement
+from fusion.evaluation.trajectory_metrics import align_rigid_2d, horizontal_errors, path_length
+from fusion.math import quaternion as quat
+from fusion.simulation.signal_model import SensorParams, simulate_signals
 
 
 @pytest.fixture(scope="module")
@@ -15,7 +15,9 @@ def noisy_walk():
     """20 strides (24 m, 23 s) with gyro and accelerometer bias, noise and scale errors."""
     g = walk(20)
     sp = SensorParams(gyr_bias_init=np.deg2rad(0.5), acc_bias_init=0.05)
-    s = simulate_signals(g.gyr, g.acc, np.zeros_like(g.gyr), rate_hz=200.0, params=sp, rng=np.random.default_rng(7))
+    s = simulate_signals(
+        g.gyr, g.acc, np.zeros_like(g.gyr), rate_hz=200.0, params=sp, rng=np.random.default_rng(7)
+    )
     return g, s
 
 
@@ -54,7 +56,10 @@ def test_filters_track_synthetic_walking(noisy_walk, method, rmse_max):
 
 def test_imucap_beats_integration_and_paper_on_synthetic(noisy_walk):
     g, s = noisy_walk
-    r = {m: horizontal_errors(estimate_displacement(s.gyr, s.acc, t=g.t, method=m)[1], g.p)["rmse_m"] for m in METHODS}
+    r = {
+        m: horizontal_errors(estimate_displacement(s.gyr, s.acc, t=g.t, method=m)[1], g.p)["rmse_m"]
+        for m in METHODS
+    }
     assert r["imucap"] < r["paper"] < r["integrate"]
 
 
@@ -63,7 +68,9 @@ def test_streaming_equals_batch(method, footshoe_fast):
     """The streaming reference, two nodes at once, against the compiled batch, node by node."""
     gyr, acc, t = (a[:1200] for a in footshoe_fast[:3])
     rng = np.random.default_rng(3)
-    mag = quat.rotate(quat.conj(quat.normalize(rng.normal(size=4))), np.array([5.0, 20.0, -40.0])) + np.zeros_like(gyr)
+    mag = quat.rotate(
+        quat.conj(quat.normalize(rng.normal(size=4))), np.array([5.0, 20.0, -40.0])
+    ) + np.zeros_like(gyr)
     gyr2 = np.stack([gyr, gyr * 1.01], 1)
     acc2 = np.stack([acc, acc[::-1]], 1)
     mag2 = np.stack([mag, mag], 1)

@@ -5,8 +5,8 @@ import pytest
 
 from fusion.displacement import error_state_ins as eskf
 from fusion.displacement import error_state_ins_fast as fast
-from fusion.math import quaternion as quat
 from fusion.displacement import zero_velocity as zv
+from fusion.math import quaternion as quat
 from fusion.simulation.signal_model import GRAVITY
 
 
@@ -16,7 +16,13 @@ def run_reference(gyr, acc, mag, dt, stance, params):
     p = np.empty((len(gyr), 3))
     for k in range(len(gyr)):
         qk, pk = eskf.update(
-            st, gyr[k : k + 1], acc[k : k + 1], None if mag is None else mag[k : k + 1], dt[k : k + 1], stance[k : k + 1], params
+            st,
+            gyr[k : k + 1],
+            acc[k : k + 1],
+            None if mag is None else mag[k : k + 1],
+            dt[k : k + 1],
+            stance[k : k + 1],
+            params,
         )
         q[k], p[k] = qk[0], pk[0]
     return q, p, st
@@ -36,7 +42,9 @@ def test_fast_equals_reference_with_every_update(params, footshoe_fast):
     gyr, acc, t = (a[:900] for a in footshoe_fast[:3])
     dt = np.r_[0.005, np.diff(t)]
     stance = zv.detect(gyr, acc, zv.IMUCAP)
-    mag = quat.rotate(quat.conj(quat.from_rotvec(np.cumsum(gyr * dt[:, None], 0))), np.array([5.0, 20.0, -40.0]))
+    mag = quat.rotate(
+        quat.conj(quat.from_rotvec(np.cumsum(gyr * dt[:, None], 0))), np.array([5.0, 20.0, -40.0])
+    )
     for m in (None, mag):
         qr, pr, _ = run_reference(gyr, acc, m, dt, stance, params)
         qf, pf = fast.batch(gyr, acc, m, dt, stance, params)

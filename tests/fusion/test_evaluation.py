@@ -1,7 +1,14 @@
 import numpy as np
 import pytest
 
-from fusion.evaluation.chain import evaluate, fit_skeleton, foot_sliding_cm, joint_angle_rmse_deg, root_drift_m, true_stance
+from fusion.evaluation.chain import (
+    evaluate,
+    fit_skeleton,
+    foot_sliding_cm,
+    joint_angle_rmse_deg,
+    root_drift_m,
+    true_stance,
+)
 from fusion.simulation.signal_model import SensorParams, simulate_signals
 from tests.fusion.synthetic_walk import walk_truth
 
@@ -27,7 +34,9 @@ def test_the_truth_is_self_consistent(truth):
 
 def test_whole_chain_on_a_noisy_9d_suit(truth):
     rng = np.random.default_rng(3)
-    sig = simulate_signals(truth.gyr, truth.acc, truth.mag, rate_hz=truth.rate_hz, params=SensorParams(), rng=rng)
+    sig = simulate_signals(
+        truth.gyr, truth.acc, truth.mag, rate_hz=truth.rate_hz, params=SensorParams(), rng=rng
+    )
     res = evaluate(truth, sig.gyr, sig.acc, sig.mag, npose=truth.npose, facing_rad=0.0)
     d = res.to_dict()
     assert set(d) >= {"joint_rmse_deg", "root_drift_m", "foot_sliding_cm", "calibration_quality"}

@@ -10,15 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fusion.calibration.phases import periods, still_mask, walking_mask
+from fusion.calibration.procedure import calibrate_recording
+from fusion.evaluation.plausibility import check_ranges
 from fusion.math import quaternion as qt
 from fusion.skeleton.body_model import build_body
-from fusion.calibration.procedure import calibrate_recording
 from fusion.skeleton.joint_angles import joint_angles
-from fusion.calibration.phases import periods, still_mask, walking_mask
 from fusion.skeleton.node_map import default_node_map, segment_orientations
-from fusion.evaluation.plausibility import check_ranges
 from fusion.skeleton.segments import BODY_SEGMENTS
-
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "fullbody" / "fullbody_excerpt.npz"
 
@@ -37,8 +36,15 @@ def run():
     npose = slice(*still[0])
     feet = [BODY_SEGMENTS.index("foot_l"), BODY_SEGMENTS.index("foot_r")]
     walks = [(a + n0, b + n0) for a, b in periods(walking_mask(gyr[n0:, feet], rate), int(3 * rate))]
-    lower = [BODY_SEGMENTS.index(s) for s in ("pelvis", "thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")]
-    rest = [p for p in periods(still_mask(gyr[n0:, lower], rate), int(0.5 * rate)) if p[1] + n0 <= walks[0][0] + rate]
+    lower = [
+        BODY_SEGMENTS.index(s)
+        for s in ("pelvis", "thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")
+    ]
+    rest = [
+        p
+        for p in periods(still_mask(gyr[n0:, lower], rate), int(0.5 * rate))
+        if p[1] + n0 <= walks[0][0] + rate
+    ]
     walk = slice(n0 + rest[-1][1] - int(0.5 * rate), walks[0][1])
     res, q = calibrate_recording(gyr, acc, rate_hz=rate, segments=BODY_SEGMENTS, npose=npose, walk=walk,
                                  walk_ends_at_rest=False, q_world_sensor=q)  # fmt: skip

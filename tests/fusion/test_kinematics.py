@@ -23,9 +23,11 @@ def _pose(**rel):
 def test_elbow_flexed_90_puts_the_wrist_in_front_of_the_elbow():
     q = _pose(forearm_l=qt.from_axis_angle([0, 1, 0], -np.pi / 2))
     pose = forward_kinematics(SK, q, p_world_root=[1.0, 2.0, 3.0])
-    shoulder = np.array([1.0, 2.0, 3.0]) + SK.p_parent_joint[SK.index("chest")] + SK.p_parent_joint[
-        SK.index("upper_arm_l")
-    ]
+    shoulder = (
+        np.array([1.0, 2.0, 3.0])
+        + SK.p_parent_joint[SK.index("chest")]
+        + SK.p_parent_joint[SK.index("upper_arm_l")]
+    )
     L_ua, L_fa = SK.length("upper_arm_l"), SK.length("forearm_l")
     wrist = pose.joints[SK.index("hand_l")]
     np.testing.assert_allclose(wrist, shoulder + [L_fa, 0, -L_ua], atol=1e-12)

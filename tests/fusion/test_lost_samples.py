@@ -54,9 +54,15 @@ def test_butterworth_low_pass_carries_over_to_a_new_sample_time():
     # a slow signal is followed as well as with a regular sample time
     t = np.cumsum(dt)
     x = 9.81 + np.sin(2 * np.pi * 0.02 * t)
-    regular = np.interp(t, np.arange(0, t[-1] + 0.01, 0.01),
-                        _low_pass(9.81 + np.sin(2 * np.pi * 0.02 * np.arange(0, t[-1] + 0.01, 0.01)),
-                                  np.full(int(round(t[-1] / 0.01)) + 1, 0.01), retime=True))
+    regular = np.interp(
+        t,
+        np.arange(0, t[-1] + 0.01, 0.01),
+        _low_pass(
+            9.81 + np.sin(2 * np.pi * 0.02 * np.arange(0, t[-1] + 0.01, 0.01)),
+            np.full(int(round(t[-1] / 0.01)) + 1, 0.01),
+            retime=True,
+        ),
+    )
     assert np.abs(_low_pass(x, dt, retime=True) - regular).max() < 0.02
 
 

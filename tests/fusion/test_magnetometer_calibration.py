@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from fusion.math import quaternion as qt
-from fusion.calibration.result import CalibrationRefused
 from fusion.calibration.magnetometer import fit_magnetometer, sphere_coverage
+from fusion.calibration.result import CalibrationRefused
+from fusion.math import quaternion as qt
 
 FIELD_WORLD = np.array([0.0, 20.0, -42.0])  # uT, ENU, northern mid latitudes
 

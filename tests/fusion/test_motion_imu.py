@@ -3,12 +3,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusion.orientation import gyro_integration
 from fusion.math import quaternion as quat
+from fusion.orientation import gyro_integration
 from fusion.simulation.bvh import parse_bvh
 from fusion.simulation.motion_imu import EARTH_FIELD_UT, MagDisturbance, MotionImuParams, suit_motion
-from fusion.skeleton.segments import BODY_SEGMENTS
 from fusion.simulation.signal_model import GRAVITY
+from fusion.skeleton.segments import BODY_SEGMENTS
 
 ROOT = Path(__file__).resolve().parents[2]
 CMU = parse_bvh((ROOT / "backend" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh").read_text())
@@ -47,7 +47,9 @@ def test_integrating_the_gyro_follows_the_truth(rate):
     err = np.zeros(m.gyr.shape[1:2])
     for n in range(m.gyr.shape[1]):  # each node starts from its true attitude
         p = gyro_integration.Params(q_init=tuple(m.q_world_sensor[0, n]))
-        q = gyro_integration.batch(m.gyr[1:, n : n + 1], m.acc[1:, n : n + 1], None, dt[:, n : n + 1], p)[:, 0]
+        q = gyro_integration.batch(m.gyr[1:, n : n + 1], m.acc[1:, n : n + 1], None, dt[:, n : n + 1], p)[
+            :, 0
+        ]
         err[n] = np.degrees(quat.angle_between(q, m.q_world_sensor[1:, n])).max()
     q = integrate(m.q_world_sensor[0], m.gyr[1:], 1.0 / rate)  # the same, with quaternion maths only
     err = np.maximum(err, np.degrees(quat.angle_between(q, m.q_world_sensor[1:])).max(axis=0))
@@ -118,7 +120,10 @@ def test_still_phase_stands_in_the_n_pose(loop):
     q_ref = m.q_world_segment[100, m.segments.index("pelvis")]
     rel = quat.mul(quat.conj(q_ref), m.q_world_segment[100])
     assert np.degrees(quat.angle(rel)).max() < 1e-6
-    arm = m.p_world_joint[100, m.segments.index("hand_l")] - m.p_world_joint[100, m.segments.index("upper_arm_l")]
+    arm = (
+        m.p_world_joint[100, m.segments.index("hand_l")]
+        - m.p_world_joint[100, m.segments.index("upper_arm_l")]
+    )
     assert arm[2] < -0.4 and abs(arm[0]) < 0.05
     # then it walks
     assert np.linalg.norm(m.p_world_sensor[-1, 0] - m.p_world_sensor[0, 0]) > 2.0

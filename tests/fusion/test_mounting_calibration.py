@@ -1,8 +1,6 @@
 import numpy as np
 import pytest
 
-from fusion.math import quaternion as qt
-from fusion.calibration.result import CalibrationRefused
 from fusion.calibration.mounting import (
     facing_from_tpose,
     facing_from_walk,
@@ -10,8 +8,10 @@ from fusion.calibration.mounting import (
     mean_orientation,
     npose_mounting,
 )
-from fusion.skeleton.segments import BODY_SEGMENTS
+from fusion.calibration.result import CalibrationRefused
+from fusion.math import quaternion as qt
 from fusion.simulation.signal_model import GRAVITY
+from fusion.skeleton.segments import BODY_SEGMENTS
 
 RATE = 100.0
 N = len(BODY_SEGMENTS)
@@ -121,12 +121,17 @@ def test_shared_heading_uses_the_pelvis_walk():
 
 def test_tpose_gives_the_facing_of_arm_nodes():
     suit = Suit(7)
-    arms = [BODY_SEGMENTS.index(s) for s in ("upper_arm_l", "forearm_l", "hand_l", "upper_arm_r", "forearm_r", "hand_r")]
+    arms = [
+        BODY_SEGMENTS.index(s)
+        for s in ("upper_arm_l", "forearm_l", "hand_l", "upper_arm_r", "forearm_r", "hand_r")
+    ]
     sides = ["l"] * 3 + ["r"] * 3
     q_np, _ = suit.npose()
     q_seg_t = qt.from_heading(np.full((200, N), suit.facing))
     for i, s in zip(arms, sides):  # arms out sideways: left +90 deg about x, right -90
-        q_seg_t[:, i] = qt.mul(q_seg_t[:, i], qt.from_axis_angle([1, 0, 0], np.pi / 2 * (1 if s == "l" else -1)))
+        q_seg_t[:, i] = qt.mul(
+            q_seg_t[:, i], qt.from_axis_angle([1, 0, 0], np.pi / 2 * (1 if s == "l" else -1))
+        )
     q_tp, _ = suit.observe(q_seg_t, np.zeros((200, N, 3)))
     f = facing_from_tpose(mean_orientation(q_np)[arms], mean_orientation(q_tp)[arms], sides)
     expected = suit.facing + suit.delta[arms]

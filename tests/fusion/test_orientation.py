@@ -1,12 +1,11 @@
 import numpy as np
 import pytest
 
-from fusion import estimate_orientation, METHODS, OrientationFilter
-from fusion.orientation import imucap_filter
-from fusion.math import quaternion as quat
-from fusion.orientation.fqa import fqa
+from fusion import METHODS, OrientationFilter, estimate_orientation
 from fusion.evaluation.orientation_metrics import error_angles_deg
-
+from fusion.math import quaternion as quat
+from fusion.orientation import imucap_filter
+from fusion.orientation.fqa import fqa
 from tests.fusion.synthetic import M_WORLD, signals_from_rates, smooth_random_rates
 
 RATE = 100.0
@@ -144,16 +143,17 @@ def test_irregular_time_steps_and_gaps():
     keep[3000:3200] = False
     est_gap = estimate_orientation(w[keep], acc[keep], mag[keep], t=t[keep], method="imucap")
     err = deg_err(est_gap, q[keep])
-    after = np.flatnonzero(keep)[3000:]
     settle = int(0.5 * RATE)
-    assert err[3000 + settle :].max() < 2.0, err[3000:3000 + settle].max()
+    assert err[3000 + settle :].max() < 2.0, err[3000 : 3000 + settle].max()
 
 
 @pytest.mark.parametrize("method", list(METHODS))
 def test_streaming_equals_batch_and_nodes_are_independent(method):
     rng = np.random.default_rng(7)
     T, N = 400, 3
-    sig = [signals_from_rates(quat.random_quat(rng), smooth_random_rates(rng, T, RATE), RATE) for _ in range(N)]
+    sig = [
+        signals_from_rates(quat.random_quat(rng), smooth_random_rates(rng, T, RATE), RATE) for _ in range(N)
+    ]
     gyr = np.stack([s[1] for s in sig], 1) + 0.01
     acc = np.stack([s[2] for s in sig], 1)
     mag = np.stack([s[3] for s in sig], 1)

@@ -19,7 +19,10 @@ def rand(seed, shape):
 @given(seeds, shapes)
 def test_mul_matches_scipy(seed, shape):
     p, q = rand(seed, shape), rand(seed + 1, shape)
-    ref = (Rotation.from_quat(quat.as_xyzw(p).reshape(-1, 4)) * Rotation.from_quat(quat.as_xyzw(q).reshape(-1, 4))).as_quat()
+    ref = (
+        Rotation.from_quat(quat.as_xyzw(p).reshape(-1, 4))
+        * Rotation.from_quat(quat.as_xyzw(q).reshape(-1, 4))
+    ).as_quat()
     got = quat.as_xyzw(quat.mul(p, q)).reshape(-1, 4)
     np.testing.assert_allclose(np.abs(np.sum(ref * got, -1)), 1.0, atol=1e-12)
 
@@ -89,7 +92,9 @@ def test_from_two_vectors(seed, shape):
     q = quat.from_two_vectors(a, b)
     got = quat.rotate(q, a)
     np.testing.assert_allclose(
-        got / np.linalg.norm(got, axis=-1, keepdims=True), b / np.linalg.norm(b, axis=-1, keepdims=True), atol=1e-9
+        got / np.linalg.norm(got, axis=-1, keepdims=True),
+        b / np.linalg.norm(b, axis=-1, keepdims=True),
+        atol=1e-9,
     )
 
 

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 
 from fusion.math import quaternion as qt
+from fusion.simulation.signal_model import GRAVITY
 from fusion.skeleton.body_model import build_body
 from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
 from fusion.skeleton.root_motion import StanceParams, detect_stance, detect_support, root_from_feet
-from fusion.simulation.signal_model import GRAVITY
 
 SK = build_body(1.75)
 RATE = 100.0
@@ -168,8 +168,12 @@ def test_missed_stance_samples_coast_or_pin_the_lower_foot():
         for a in np.flatnonzero(np.diff(f.astype(int)) == 1) + 1:
             f[a : a + 8] = False
     for mode, tol in (("coast", 0.1), ("lowest", 0.02)):
-        root = root_from_feet(SK, w.q_world_segment, gaps[0], gaps[1], rate_hz=RATE, params=RootParams(no_stance=mode))
-        err = np.linalg.norm(root[:, :2] - root[0, :2] - (truth_root[:, :2] - truth_root[0, :2]), axis=1).max()
+        root = root_from_feet(
+            SK, w.q_world_segment, gaps[0], gaps[1], rate_hz=RATE, params=RootParams(no_stance=mode)
+        )
+        err = np.linalg.norm(
+            root[:, :2] - root[0, :2] - (truth_root[:, :2] - truth_root[0, :2]), axis=1
+        ).max()
         assert err < tol, (mode, err)
     with pytest.raises(ValueError, match="no_stance"):
         RootParams(no_stance="fly")

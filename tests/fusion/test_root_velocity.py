@@ -7,13 +7,20 @@ the behaviour tests run on it, and on the forward filter (the live root) where i
 import numpy as np
 import pytest
 
-from fusion.skeleton.live_root import LiveRoot
 from fusion.math import quaternion as qt
-from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
-from fusion.skeleton.root_motion import RootParams, root_from_feet
-from fusion.skeleton.root_velocity import (PelvisMotion, RootVelocityParams, RootVelocityState, foot_motion, pelvis_motion,
-                                  smooth, update)
 from fusion.simulation.signal_model import GRAVITY
+from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
+from fusion.skeleton.live_root import LiveRoot
+from fusion.skeleton.root_motion import RootParams, root_from_feet
+from fusion.skeleton.root_velocity import (
+    PelvisMotion,
+    RootVelocityParams,
+    RootVelocityState,
+    foot_motion,
+    pelvis_motion,
+    smooth,
+    update,
+)
 from tests.fusion.test_root_motion import RATE, SK, _compass_gait
 
 P_NODE = np.array(RootVelocityParams().p_segment_node)
@@ -47,8 +54,16 @@ def test_a_swivelling_foot_does_not_drag_the_root():
     q, (sl, sr), rate = _swivel()
     still = np.zeros((len(q), 3))
     pin = root_from_feet(SK, q, sl, sr, rate_hz=RATE)
-    filt = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, still), foot_rate=rate,
-                          params=RootParams(smooth=False))
+    filt = root_from_feet(
+        SK,
+        q,
+        sl,
+        sr,
+        rate_hz=RATE,
+        pelvis=_true_pelvis(q, still),
+        foot_rate=rate,
+        params=RootParams(smooth=False),
+    )
     moved_pin = np.linalg.norm(pin[-1, :2] - pin[0, :2])
     moved_filt = np.linalg.norm(filt[:, :2] - filt[0, :2], axis=1).max()
     # pinning the heel that slides round the ankle carries the body 9.4 cm; the filter, told by the
@@ -65,8 +80,16 @@ def test_a_swivelling_foot_does_not_drag_the_root():
     # no gate either, the root is dragged again
     blind = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, still), foot_rate=0 * rate)
     assert np.linalg.norm(blind[:, :2] - blind[0, :2], axis=1).max() < 0.005
-    trusting = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, still), foot_rate=0 * rate,
-                              params=RootParams(velocity=RootVelocityParams(gate=None)))
+    trusting = root_from_feet(
+        SK,
+        q,
+        sl,
+        sr,
+        rate_hz=RATE,
+        pelvis=_true_pelvis(q, still),
+        foot_rate=0 * rate,
+        params=RootParams(velocity=RootVelocityParams(gate=None)),
+    )
     assert np.linalg.norm(trusting[-1, :2] - trusting[0, :2]) > 0.07
 
 
@@ -117,13 +140,30 @@ def test_the_live_root_matches_the_batch_root_with_the_filter():
     pin = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE)
     pelvis = _true_pelvis(q, pin)
     pelvis.f_world[:, 0] += 0.2  # and the node is biased: the two must still agree exactly
-    batch = root_from_feet(SK, q, stance["l"], stance["r"], rate_hz=RATE, pelvis=pelvis, foot_rate=rate,
-                           params=RootParams(smooth=False))
+    batch = root_from_feet(
+        SK,
+        q,
+        stance["l"],
+        stance["r"],
+        rate_hz=RATE,
+        pelvis=pelvis,
+        foot_rate=rate,
+        params=RootParams(smooth=False),
+    )
     live = LiveRoot([s.name for s in SK.sites])
     sites = forward_kinematics(SK, q).sites
-    out = np.array([live.step(sites[t], {"l": bool(stance["l"][t]), "r": bool(stance["r"][t])}, 1.0 / RATE,
-                              PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), rate[t])
-                    for t in range(len(q))])
+    out = np.array(
+        [
+            live.step(
+                sites[t],
+                {"l": bool(stance["l"][t]), "r": bool(stance["r"][t])},
+                1.0 / RATE,
+                PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]),
+                rate[t],
+            )
+            for t in range(len(q))
+        ]
+    )
     np.testing.assert_allclose(out - out[0], batch - batch[0], atol=1e-9)
     assert np.abs(batch - pin).max() > 0.005  # the swivel made the filter matter
 
@@ -146,22 +186,36 @@ def test_pelvis_motion_and_bad_settings():
         one = pelvis_motion(qa[t], qb[t], g[t], a[t])
         for x, y in zip(one, batch):
             np.testing.assert_allclose(x, y[t], atol=1e-12)
-    for bad in ({"accel_noise": 0.0}, {"pin_noise": -1.0}, {"contact_uncertainty_m": -0.1},
-                {"accel_max": 0.0}, {"p_segment_node": (0.0, 0.0)}):
+    for bad in (
+        {"accel_noise": 0.0},
+        {"pin_noise": -1.0},
+        {"contact_uncertainty_m": -0.1},
+        {"accel_max": 0.0},
+        {"p_segment_node": (0.0, 0.0)},
+    ):
         with pytest.raises(ValueError):
             RootVelocityParams(**bad)
     q, (sl, sr), rate = _swivel(T=10)
     with pytest.raises(ValueError, match="foot_rate"):
         root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, np.zeros((10, 3))))
     # RootParams(velocity=None) turns the filter off: the pin alone
-    off = root_from_feet(SK, q, sl, sr, rate_hz=RATE, pelvis=_true_pelvis(q, np.zeros((10, 3))), foot_rate=rate,
-                         params=RootParams(velocity=None))
+    off = root_from_feet(
+        SK,
+        q,
+        sl,
+        sr,
+        rate_hz=RATE,
+        pelvis=_true_pelvis(q, np.zeros((10, 3))),
+        foot_rate=rate,
+        params=RootParams(velocity=None),
+    )
     np.testing.assert_array_equal(off, root_from_feet(SK, q, sl, sr, rate_hz=RATE))
     # one update: a pin on a still foot is taken nearly whole, one on a fast-turning foot barely
     prm, pm = RootVelocityParams(), PelvisMotion(np.array([0.0, 0, GRAVITY]), np.zeros(3), np.zeros(3))
     v_still = update(prm, RootVelocityState(v_node=np.zeros(2), var=1e-3), 0.01, pm, v_pin=[1.0, 0.0])
-    v_turn = update(prm, RootVelocityState(v_node=np.zeros(2), var=1e-3), 0.01, pm, v_pin=[1.0, 0.0],
-                    foot_rate=10.0)
+    v_turn = update(
+        prm, RootVelocityState(v_node=np.zeros(2), var=1e-3), 0.01, pm, v_pin=[1.0, 0.0], foot_rate=10.0
+    )
     assert v_still[0] > 0.9 and v_turn[0] < 0.01
 
 
@@ -170,7 +224,9 @@ def test_a_foot_that_accelerates_is_doubted_but_not_let_off_the_gate():
 
     def one(v_pin, **k):
         h = []
-        v = update(prm, RootVelocityState(v_node=np.zeros(2), var=1e-3), 0.01, pm, v_pin=v_pin, history=h, **k)
+        v = update(
+            prm, RootVelocityState(v_node=np.zeros(2), var=1e-3), 0.01, pm, v_pin=v_pin, history=h, **k
+        )
         return v[0], h[0][8]
 
     # a foot node that accelerates (landing, pushing off) is still moving: at 1 m/s^2 its pin is
@@ -219,10 +275,20 @@ def test_a_flagged_foot_that_swings_is_not_followed_when_the_other_foot_stands()
     rate = np.zeros((T, 2))
     rate[41:, 0] = 2.0
     gated = root_from_feet(SK, q, left, right, rate_hz=RATE, pelvis=pelvis, foot_rate=rate)
-    ungated = root_from_feet(SK, q, left, right, rate_hz=RATE, pelvis=pelvis, foot_rate=rate,
-                             params=RootParams(velocity=RootVelocityParams(gate=None)))
-    moved = {name: np.linalg.norm(r[:, :2] - r[0, :2], axis=1).max() for name, r in (("gated", gated),
-                                                                                    ("ungated", ungated))}
+    ungated = root_from_feet(
+        SK,
+        q,
+        left,
+        right,
+        rate_hz=RATE,
+        pelvis=pelvis,
+        foot_rate=rate,
+        params=RootParams(velocity=RootVelocityParams(gate=None)),
+    )
+    moved = {
+        name: np.linalg.norm(r[:, :2] - r[0, :2], axis=1).max()
+        for name, r in (("gated", gated), ("ungated", ungated))
+    }
     assert moved["ungated"] > 0.2  # the root follows the swinging foot backwards
     assert moved["gated"] < 0.01
     with pytest.raises(ValueError, match="gate"):

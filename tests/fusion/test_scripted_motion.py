@@ -7,15 +7,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fusion.calibration.magnetometer import MagParams, fit_magnetometer, sphere_coverage
+from fusion.calibration.mounting import facing_from_tpose, facing_from_walk
+from fusion.calibration.procedure import calibrate_recording
 from fusion.math import quaternion as qt
 from fusion.simulation.bvh import parse_bvh
-from fusion.calibration.procedure import calibrate_recording
-from fusion.calibration.magnetometer import MagParams, fit_magnetometer, sphere_coverage
 from fusion.simulation.motion_imu import MotionImuParams, suit_motion
-from fusion.calibration.mounting import facing_from_tpose, facing_from_walk
 from fusion.simulation.scripted_motion import ACTIONS, MotionTimeline, ScriptParams
-from fusion.skeleton.segments import BODY_SEGMENTS
 from fusion.simulation.signal_model import GRAVITY
+from fusion.skeleton.segments import BODY_SEGMENTS
 
 BVH = Path(__file__).resolve().parents[2] / "backend" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
 RATE = 100.0
@@ -37,7 +37,10 @@ def _run(base, actions, k_first=150, params=ScriptParams()):
         starts.append(tl.perform(action, k))
         k += int(secs * RATE)
     kk = np.arange(k)
-    f = {n: getattr(tl, n)[kk] for n in ("q_world_segment", "p_world_joint", "q_world_sensor", "gyr", "acc", "mag")}
+    f = {
+        n: getattr(tl, n)[kk]
+        for n in ("q_world_segment", "p_world_joint", "q_world_sensor", "gyr", "acc", "mag")
+    }
     return tl, starts, f
 
 

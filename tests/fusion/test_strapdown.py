@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from fusion.math import quaternion as quat
 from fusion.displacement import strapdown as sd
+from fusion.math import quaternion as quat
 from fusion.simulation.signal_model import GRAVITY
 
 

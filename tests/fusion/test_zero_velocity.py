@@ -2,10 +2,10 @@ import dataclasses
 
 import numpy as np
 import pytest
+from synthetic_gait import walk
 
 from fusion.displacement import zero_velocity as zv
 from fusion.simulation.signal_model import GRAVITY
-from synthetic_gait import walk
 
 
 def still(T, rng, up=np.array([0.0, 0.0, -1.0])):

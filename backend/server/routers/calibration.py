@@ -27,11 +27,18 @@ def _jsonable(x):
 
 class CalibrationStart(BaseModel):
     name: str = Field("calibration", max_length=1000)
-    facing_deg: float | None = Field(None, ge=-360, le=360,
-                                     description="direction the actor faces (heading of forward, ENU, deg), if known")
-    actor: int | None = Field(None, ge=0, le=65535,
-                              description="the actor to calibrate (its suit's gateway id); default the first suit "
-                                          "that sends")
+    facing_deg: float | None = Field(
+        None,
+        ge=-360,
+        le=360,
+        description="direction the actor faces (heading of forward, ENU, deg), if known",
+    )
+    actor: int | None = Field(
+        None,
+        ge=0,
+        le=65535,
+        description="the actor to calibrate (its suit's gateway id); default the first suit that sends",
+    )
 
 
 class StepRequest(BaseModel):
@@ -50,7 +57,9 @@ async def start(body: CalibrationStart, ctx: Ctx) -> dict:
 
     if ctx.wizard.state in ("capturing", "result") and ctx.capture.session_id == ctx.wizard.session_id:
         raise HTTPException(409, "a calibration is already running: finish it (accept) or cancel it first")
-    meta = await start_capture(ctx, "calibration", body.name, {"facing_deg": body.facing_deg, "actor": body.actor})
+    meta = await start_capture(
+        ctx, "calibration", body.name, {"facing_deg": body.facing_deg, "actor": body.actor}
+    )
     ctx.wizard.begin(meta["id"], body.facing_deg, body.actor)
     ctx.wizard.set_configs(ctx.ingest.configs())
     return ctx.wizard.status()
@@ -72,7 +81,12 @@ async def step(step: str, body: StepRequest, ctx: Ctx) -> dict:
     ctx.wizard.set_configs(ctx.ingest.configs())
     lead = 0.0
     suit = getattr(ctx.suit_runner, "suit", None)
-    if suit is not None and hasattr(suit, "perform") and ctx.wizard.state == "capturing" and ctx.wizard.current is None:
+    if (
+        suit is not None
+        and hasattr(suit, "perform")
+        and ctx.wizard.state == "capturing"
+        and ctx.wizard.current is None
+    ):
         t_action = suit.action_time_s(suit.perform(step))
         t_open = t_action - DEMO_WALK_STAND_S if step == "walk" else t_action + DEMO_MARGIN_S
         if ctx.wizard.t_latest is not None:
@@ -123,7 +137,9 @@ async def accept(ctx: Ctx) -> dict:
 
     w = ctx.wizard
     if w.result is None:
-        raise HTTPException(409, "there is no result to accept: compute it first (POST /api/calibration/result)")
+        raise HTTPException(
+            409, "there is no result to accept: compute it first (POST /api/calibration/result)"
+        )
     cal, sid, actor = w.result, w.session_id, w.actor  # actor: given at start, else the first suit that sent
     source = f"calibration session {sid}"
     as_default = actor is None or ctx.pipeline.calibration is None or not set(ctx.pipeline.actors) - {actor}
@@ -139,8 +155,14 @@ async def accept(ctx: Ctx) -> dict:
     write_json_atomic(folder / "calibration.json", cal.to_dict())  # the session's result
     if actor is not None:  # its own exports and playback use it for the calibrated actor
         write_json_atomic(folder / actor_file_name(actor), cal.to_dict())
-    ctx.store.update(sid, result_quality=cal.to_dict()["quality"], accepted=True, actor=actor,
-                     accepted_as_default=as_default, steps=_jsonable(w.status()["steps"]))
+    ctx.store.update(
+        sid,
+        result_quality=cal.to_dict()["quality"],
+        accepted=True,
+        actor=actor,
+        accepted_as_default=as_default,
+        steps=_jsonable(w.status()["steps"]),
+    )
     ctx.save_current_calibration()
     w.state = "accepted"
     return {**w.status(), "default": as_default}
@@ -152,8 +174,11 @@ async def drop_actor_calibration(actor: int, ctx: Ctx) -> dict:
     own = ctx.pipeline.actor_calibrations
     if actor not in own:
         have = ", ".join(map(str, sorted(own))) or "none"
-        raise HTTPException(404, f"actor {actor} has no calibration of its own (actors with one: {have}); "
-                                 f"GET /api/health -> calibration.actors lists them")
+        raise HTTPException(
+            404,
+            f"actor {actor} has no calibration of its own (actors with one: {have}); "
+            f"GET /api/health -> calibration.actors lists them",
+        )
     ctx.pipeline.set_calibration(None, actor=actor)
     ctx.actor_calibration_sources.pop(actor, None)
     ctx.save_current_calibration()
@@ -164,8 +189,12 @@ def calibration_summary(ctx) -> dict:
     """The calibrations in force: ``in_force`` (a default), its ``source``, ``actors`` (gateway ids
     with a calibration of their own) and ``actor_sources`` (gateway id -> where it came from)."""
     own = sorted(ctx.pipeline.actor_calibrations)
-    return {"in_force": ctx.pipeline.calibration is not None, "source": ctx.calibration_source, "actors": own,
-            "actor_sources": {str(a): ctx.actor_calibration_sources.get(a) for a in own}}
+    return {
+        "in_force": ctx.pipeline.calibration is not None,
+        "source": ctx.calibration_source,
+        "actors": own,
+        "actor_sources": {str(a): ctx.actor_calibration_sources.get(a) for a in own},
+    }
 
 
 @router.post("/redo")

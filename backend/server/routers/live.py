@@ -24,10 +24,15 @@ def _status(ctx) -> dict:
     from backend.server.routers.calibration import calibration_summary
     from backend.server.routers.nodes import node_list
 
-    return {"type": "status", "time": time.time(), "nodes": node_list(ctx), "capture": ctx.capture.status(),
-            "playback": None if ctx.playback is None else ctx.playback.status(),
-            "calibration": {**calibration_summary(ctx), "wizard": ctx.wizard.state},
-            "latency": ctx.pipeline.latency.summary()}
+    return {
+        "type": "status",
+        "time": time.time(),
+        "nodes": node_list(ctx),
+        "capture": ctx.capture.status(),
+        "playback": None if ctx.playback is None else ctx.playback.status(),
+        "calibration": {**calibration_summary(ctx), "wizard": ctx.wizard.state},
+        "latency": ctx.pipeline.latency.summary(),
+    }
 
 
 @router.websocket("/live")
@@ -77,8 +82,17 @@ async def live(ws: WebSocket):
                 del latest[stream]
                 key = (pose.segments, pose.parents)
                 if sent_skeleton.get(stream) != key:
-                    await ws.send_text(json.dumps({"type": "skeleton", "source": pose.source, "actor": pose.actor,
-                                                   "segments": list(pose.segments), "parents": list(pose.parents)}))
+                    await ws.send_text(
+                        json.dumps(
+                            {
+                                "type": "skeleton",
+                                "source": pose.source,
+                                "actor": pose.actor,
+                                "segments": list(pose.segments),
+                                "parents": list(pose.parents),
+                            }
+                        )
+                    )
                     sent_skeleton[stream] = key
                 await ws.send_text(pose.to_json(angles=angles))
                 last_sent[stream] = now
@@ -123,7 +137,9 @@ async def live_samples(ws: WebSocket):
             return
         sel = np.flatnonzero(batch.node == node)
         for k in sel:
-            buf.append((float(batch.t[k]), batch.gyr[k].tolist(), batch.acc[k].tolist(), batch.mag[k].tolist()))
+            buf.append(
+                (float(batch.t[k]), batch.gyr[k].tolist(), batch.acc[k].tolist(), batch.mag[k].tolist())
+            )
 
     ctx.ingest.add_sample_listener(on_samples)
 
@@ -138,9 +154,19 @@ async def live_samples(ws: WebSocket):
             if buf:
                 rows = list(buf)
                 buf.clear()
-                await ws.send_text(json.dumps({
-                    "type": "samples", "gateway_id": gw, "node": node, "t": [r[0] for r in rows],
-                    "gyr": [r[1] for r in rows], "acc": [r[2] for r in rows], "mag": [r[3] for r in rows]}))
+                await ws.send_text(
+                    json.dumps(
+                        {
+                            "type": "samples",
+                            "gateway_id": gw,
+                            "node": node,
+                            "t": [r[0] for r in rows],
+                            "gyr": [r[1] for r in rows],
+                            "acc": [r[2] for r in rows],
+                            "mag": [r[3] for r in rows],
+                        }
+                    )
+                )
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:

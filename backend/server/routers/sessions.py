@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import io
 import json
-import unicodedata
 import os
 import shutil
+import unicodedata
 import zipfile
 from typing import Literal
 
@@ -24,16 +24,19 @@ FORMATS = ("raw", "csv", "bvh", "json", "zip")
 
 
 class SessionCreate(BaseModel):
-    kind: Literal["recording"] = Field("recording", description="only recordings are created here; "
-                                       "calibration sessions come from /api/calibration/start")
+    kind: Literal["recording"] = Field(
+        "recording",
+        description="only recordings are created here; calibration sessions come from /api/calibration/start",
+    )
     name: str = Field(..., max_length=1000, description="any text; never used as a file name")
 
 
 class Reprocess(BaseModel):
     method: str = Field("imucap", description="orientation method")
     name: str | None = Field(None, max_length=1000)
-    calibration_session: str | None = Field(None, description="take the calibration of this calibration session "
-                                            "(for the actor it calibrated)")
+    calibration_session: str | None = Field(
+        None, description="take the calibration of this calibration session (for the actor it calibrated)"
+    )
 
 
 class Marker(BaseModel):
@@ -67,8 +70,9 @@ def _calibrations(ctx, sid: str) -> tuple:
     try:
         return read_calibrations(ctx.store.folder(sid))
     except ValueError as exc:
-        raise HTTPException(409, f"{exc}: fix or delete the file, or reprocess the session with "
-                                 f"another calibration") from None
+        raise HTTPException(
+            409, f"{exc}: fix or delete the file, or reprocess the session with another calibration"
+        ) from None
 
 
 @router.post("/sessions", status_code=201)
@@ -166,13 +170,21 @@ def _processed(ctx, sid: str, meta: dict, actor: int | None, *, every_actor: boo
         raise HTTPException(409, "this session has no raw data")
     fusion = meta.get("fusion", {})
     default, own = _calibrations(ctx, sid)
-    settings = {"method": fusion.get("method", "imucap"), "calibration": default, "actor_calibrations": own,
-                "height_m": float(fusion.get("height_m", 1.75)), "filter_state": _filter_state(ctx, sid)}
+    settings = {
+        "method": fusion.get("method", "imucap"),
+        "calibration": default,
+        "actor_calibrations": own,
+        "height_m": float(fusion.get("height_m", 1.75)),
+        "filter_state": _filter_state(ctx, sid),
+    }
     nodes, _ = read_samples(raw)
     try:
         first = process_nodes(nodes, actor=actor, **settings)
-        others = [process_nodes(nodes, actor=a, **settings) for a in first.actors if a != first.actor] \
-            if every_actor else []
+        others = (
+            [process_nodes(nodes, actor=a, **settings) for a in first.actors if a != first.actor]
+            if every_actor
+            else []
+        )
     except UnknownActor as exc:
         raise HTTPException(404, str(exc)) from None
     except ValueError as exc:
@@ -187,14 +199,21 @@ def _actor_stem(stem: str, p) -> str:
 
 def _download(data: bytes | str, filename: str, media: str) -> Response:
     body = data.encode() if isinstance(data, str) else data
-    return Response(body, media_type=media, headers={"Content-Disposition": f'attachment; filename="{filename}"'})
+    return Response(
+        body, media_type=media, headers={"Content-Disposition": f'attachment; filename="{filename}"'}
+    )
 
 
 @router.get("/sessions/{sid}/download/{fmt}")
-def download(sid: str, fmt: str, ctx: Ctx,
-             table: Literal["frames", "samples"] = Query("frames", description="csv only: which table"),
-             actor: int | None = Query(None, description="bvh and the csv frames: which actor (its suit's "
-                                                         "gateway id); default the lowest")) -> Response:
+def download(
+    sid: str,
+    fmt: str,
+    ctx: Ctx,
+    table: Literal["frames", "samples"] = Query("frames", description="csv only: which table"),
+    actor: int | None = Query(
+        None, description="bvh and the csv frames: which actor (its suit's gateway id); default the lowest"
+    ),
+) -> Response:
     """raw (re-playable ``imucap`` raw file), csv (frames or samples table), bvh, json (metadata), zip (all,
     with the frames and BVH of every actor)."""
     if fmt not in FORMATS:
@@ -244,8 +263,11 @@ _README = """imucap session export
 
 def _json_meta(ctx, sid: str, meta: dict) -> str:
     default, own = _calibrations(ctx, sid)
-    d = {"session": meta, "calibration": None if default is None else default.to_dict(),
-         "calibration_actors": {str(a): c.to_dict() for a, c in sorted(own.items())}}
+    d = {
+        "session": meta,
+        "calibration": None if default is None else default.to_dict(),
+        "calibration_actors": {str(a): c.to_dict() for a, c in sorted(own.items())},
+    }
     return json.dumps(d, indent=1)
 
 
@@ -267,20 +289,29 @@ async def add_marker(sid: str, body: Marker, ctx: Ctx) -> dict:
 
 
 @router.get("/sessions/{sid}/joint_angles")
-def session_joint_angles(sid: str, ctx: Ctx, max_points: int = Query(2000, ge=10, le=100_000),
-                         actor: int | None = Query(None, description="which actor (gateway id); default the lowest")
-                         ) -> dict:
+def session_joint_angles(
+    sid: str,
+    ctx: Ctx,
+    max_points: int = Query(2000, ge=10, le=100_000),
+    actor: int | None = Query(None, description="which actor (gateway id); default the lowest"),
+) -> dict:
     """Joint angles of one actor over time (rad) for plots, decimated to at most ``max_points`` frames."""
     meta = _meta(ctx, sid)
     if ctx.capture.session_id == sid:
         raise HTTPException(409, "the session is still recording: stop it first")
     p = _processed(ctx, sid, meta, actor)[0]
     step = max(1, -(-len(p.t) // max_points))
-    return {"actor": p.actor, "actors": list(p.actors),
-            "t": [round(float(x), 4) for x in p.t[::step]], "rate_hz": p.rate_hz / step,
-            "joints": {j: {n: [round(float(x), 5) for x in a[::step, k]] for k, n in enumerate(p.angle_names[j])}
-                       for j, a in p.angles.items()},
-            "markers": meta.get("markers", [])}
+    return {
+        "actor": p.actor,
+        "actors": list(p.actors),
+        "t": [round(float(x), 4) for x in p.t[::step]],
+        "rate_hz": p.rate_hz / step,
+        "joints": {
+            j: {n: [round(float(x), 5) for x in a[::step, k]] for k, n in enumerate(p.angle_names[j])}
+            for j, a in p.angles.items()
+        },
+        "markers": meta.get("markers", []),
+    }
 
 
 @router.post("/sessions/{sid}/reprocess", status_code=201)
@@ -299,8 +330,11 @@ def reprocess(sid: str, body: Reprocess, ctx: Ctx) -> dict:
         cmeta = _meta(ctx, body.calibration_session)
         result, _ = _calibrations(ctx, body.calibration_session)
         if result is None:
-            raise HTTPException(409, f"session {body.calibration_session} holds no calibration "
-                                     f"(kind {cmeta['kind']}); accept a calibration first")
+            raise HTTPException(
+                409,
+                f"session {body.calibration_session} holds no calibration "
+                f"(kind {cmeta['kind']}); accept a calibration first",
+            )
         cal_src = body.calibration_session
         # the result is the calibrated actor's own (a calibration session from before calibrations
         # were per actor names none: the default); the default too if the session has none, as accept
@@ -309,10 +343,19 @@ def reprocess(sid: str, body: Reprocess, ctx: Ctx) -> dict:
         if cmeta.get("actor") is None or default is None:
             default = result
     fusion = {**meta.get("fusion", {}), "method": body.method}
-    new = ctx.store.create("derived", body.name or f"{meta['name']} ({body.method})", parent=sid,
-                           nodes=meta.get("nodes", []), fusion=fusion, duration_s=meta.get("duration_s"),
-                           calibration_from=cal_src, started=meta.get("started"), stopped=meta.get("stopped"),
-                           calibration_in_force=default is not None, calibration_actors=sorted(own))
+    new = ctx.store.create(
+        "derived",
+        body.name or f"{meta['name']} ({body.method})",
+        parent=sid,
+        nodes=meta.get("nodes", []),
+        fusion=fusion,
+        duration_s=meta.get("duration_s"),
+        calibration_from=cal_src,
+        started=meta.get("started"),
+        stopped=meta.get("stopped"),
+        calibration_in_force=default is not None,
+        calibration_actors=sorted(own),
+    )
     dst = ctx.store.folder(new["id"])
     src_raw = ctx.store.raw_path(sid)
     try:
@@ -341,10 +384,20 @@ async def start_playback(sid: str, body: PlaybackStart, ctx: Ctx) -> dict:
     filter_state = _filter_state(ctx, sid)
     default, own = _calibrations(ctx, sid)
     try:
-        pb = Playback(ctx.poses, sid, raw, method=fusion.get("method", "imucap"), calibration=default,
-                      actor_calibrations=own, height_m=float(fusion.get("height_m", 1.75)), speed=body.speed,
-                      position_s=body.position_s, loop=body.loop, filter_state=filter_state,
-                      checkpoints=_checkpoints(ctx, sid))
+        pb = Playback(
+            ctx.poses,
+            sid,
+            raw,
+            method=fusion.get("method", "imucap"),
+            calibration=default,
+            actor_calibrations=own,
+            height_m=float(fusion.get("height_m", 1.75)),
+            speed=body.speed,
+            position_s=body.position_s,
+            loop=body.loop,
+            filter_state=filter_state,
+            checkpoints=_checkpoints(ctx, sid),
+        )
     except ValueError as exc:
         raise HTTPException(409, str(exc)) from None
     await pb.start()

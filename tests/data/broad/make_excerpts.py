@@ -1,6 +1,6 @@
 """Recreate the BROAD excerpts of this folder from ../shared/data/broad (run from the repo root).
 
-    .venv/bin/python tests/data/broad/make_excerpts.py
+.venv/bin/python tests/data/broad/make_excerpts.py
 """
 
 from pathlib import Path
