@@ -1,4 +1,4 @@
-"""Orientation error under datagram loss, with and without retransmission (issue 8, item 1).
+"""Orientation error under datagram loss, with and without retransmission (``docs/reliability.md``).
 
     PYTHONPATH=. .venv/bin/python benchmarks/fault_fusion.py [--seeds 3] [--seconds 20]
 

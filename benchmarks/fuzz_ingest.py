@@ -1,4 +1,4 @@
-"""Fuzz the running ingest with a million random and mutated packets (issue 8, item 2).
+"""Fuzz the running ingest with a million random and mutated packets (``docs/reliability.md``).
 
     PYTHONPATH=. python benchmarks/fuzz_ingest.py [--count 1000000] [--udp] [--seed 1]
 

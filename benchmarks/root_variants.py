@@ -124,7 +124,7 @@ def main() -> None:
         )
     lines += [
         "",
-        "Targets (issue 5, on real clips): drift <= 0.10 m, sliding <= 2 cm. 'smoothed': the "
+        "Targets (on real clips): drift <= 0.10 m, sliding <= 2 cm. 'smoothed': the "
         "default of `imucap evaluate` and recordings; 'filter': `RootParams(smooth=False)`, the live root.",
     ]
     write_report("root_variants", lines)

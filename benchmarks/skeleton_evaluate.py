@@ -1,4 +1,4 @@
-"""Issue 5's figures from ``imucap evaluate``, side by side: orientation methods (imucap, the
+"""The skeleton figures of ``imucap evaluate``, side by side: orientation methods (imucap, the
 paper's Kalman filter, its plain complementary filter) and root rules (the velocity filter
 smoothed over the recording, as ``evaluate`` and recordings use it; the forward filter alone, as
 the live root; the pin alone), one run per seed on one machine.

@@ -1,4 +1,4 @@
-"""Soak: the server under three suits, WebSocket clients, a 3D-view client and a recording (issue 8, item 5).
+"""Soak: the server under three suits, WebSocket clients, a 3D-view client and a recording (``docs/reliability.md`` section 5).
 
 Starts ``imucap serve`` (no demo; the 3D view on unless ``--no-view``) on free loopback ports,
 sends ``--suits`` virtual suits (gateway ids 1.., ``--nodes`` nodes each, default 40: the first

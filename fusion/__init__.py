@@ -1,5 +1,9 @@
 """imucap fusion: pure numpy maths, no I/O, threads, clocks or global state.
 
+"The paper", wherever this package cites an equation or a figure by number (``paper eq. 17``):
+P. Chen, Y. Kuang and J. Li, "Human Motion Capture Algorithm Based on Inertial Sensors",
+Journal of Sensors, vol. 2016, Article ID 4343797, Hindawi, 2016 (doi:10.1155/2016/4343797).
+
 Public entry points::
 
     from fusion import estimate_orientation

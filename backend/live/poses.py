@@ -5,7 +5,7 @@ A subscriber is a plain callable ``fn(pose)`` called on the server's event loop 
 pose is made; it must return quickly (copy what it needs, hand heavy work to a thread).
 Exceptions in a subscriber are counted and logged, never propagated.
 
-The viewer (issue 7) subscribes with ``ctx.poses.subscribe(fn)`` in its ``attach(ctx)``.
+The viewer subscribes with ``ctx.poses.subscribe(fn)`` in its ``attach(ctx)``.
 """
 
 from __future__ import annotations

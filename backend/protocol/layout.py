@@ -14,13 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fusion.simulation.signal_model import (
-    ACCEL_RANGES_G,
-    GYRO_RANGES_DPS,
-    MAG_UT_PER_LSB,
-    accel_lsb_m_s2,
-    gyro_lsb_rad_s,
-)
+from fusion.sensor import ACCEL_RANGES_G, GYRO_RANGES_DPS, MAG_UT_PER_LSB, accel_lsb_m_s2, gyro_lsb_rad_s
 from fusion.skeleton.segments import ALL_SEGMENTS
 
 __all__ = [
@@ -188,9 +182,9 @@ class NodeConfig:
     rate_hz : int
         Sample rate, Hz (1..8000). Timestamps are reconstructed from it.
     gyr_range_dps : int
-        Gyro full scale, deg/s, one of :data:`fusion.simulation.signal_model.GYRO_RANGES_DPS`. Default 2000.
+        Gyro full scale, deg/s, one of :data:`fusion.sensor.GYRO_RANGES_DPS`. Default 2000.
     acc_range_g : int
-        Accelerometer full scale, g, one of :data:`fusion.simulation.signal_model.ACCEL_RANGES_G`. Default 16.
+        Accelerometer full scale, g, one of :data:`fusion.sensor.ACCEL_RANGES_G`. Default 16.
     mag_ut_per_lsb : float
         Magnetometer resolution, uT per count (0.15 in 16-bit mode, 0.6 in 14-bit mode).
     """

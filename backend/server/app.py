@@ -4,7 +4,7 @@ The lifespan opens the session store (rebuilding the index, marking interrupted 
 starts ingest (UDP, optionally CAN), the live pipeline, the demo suit (``--demo``) and the
 viewer, and stops them in reverse order.
 
-Seam for the viewer (issue 7): pass any object with some of
+Seam for the viewer: pass any object with some of
 
 - ``attach(app, ctx)``: called by ``create_app``; add routes or mounts to ``app`` (they are behind
   the same token middleware), keep ``ctx``;

@@ -40,18 +40,11 @@ from backend.protocol.layout import (
     NodeConfig,
     Status,
 )
+from fusion.sensor import MAG_UT_PER_LSB, accel_lsb_m_s2, gyro_lsb_rad_s
 from fusion.simulation.bvh import parse_bvh
 from fusion.simulation.motion_imu import MagDisturbance, MotionImuParams, SuitMotion, suit_motion
 from fusion.simulation.scripted_motion import ACTIONS, MotionTimeline
-from fusion.simulation.signal_model import (
-    MAG_UT_PER_LSB,
-    SensorParams,
-    accel_lsb_m_s2,
-    apply_errors,
-    gyro_lsb_rad_s,
-    init_error_state,
-    to_counts,
-)
+from fusion.simulation.signal_model import SensorParams, apply_errors, init_error_state, to_counts
 
 _MEAS = ("gyr", "acc", "mag", "gyr_bias", "acc_bias")
 

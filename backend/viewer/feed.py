@@ -1,4 +1,4 @@
-"""Feeds the 3D view (:class:`backend.viewer.SkeletonViewer`, issue 7) from the server's poses.
+"""Feeds the 3D view (:class:`backend.viewer.SkeletonViewer`) from the server's poses.
 
 This is the object ``imucap serve`` passes as ``create_app(settings, viewer=...)``. It draws in
 a child process of its own by default in the server (``process=True``, :mod:`backend.viewer.process`:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion.calibration.result import CalibrationRefused
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 __all__ = ["GyroBiasParams", "GyroBiasResult", "estimate_gyro_bias"]
 

@@ -44,7 +44,7 @@ from scipy.signal import butter, filtfilt
 
 from fusion.calibration.result import CalibrationRefused
 from fusion.math import quaternion as qt
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 __all__ = [
     "MountingParams",

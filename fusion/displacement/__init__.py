@@ -27,7 +27,7 @@ from fusion.displacement import error_state_ins_fast as eskf_fast
 from fusion.displacement import strapdown
 from fusion.displacement import zero_velocity as zv
 from fusion.orientation import check_imu_arrays, time_steps
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 __all__ = ["METHODS", "MethodParams", "DisplacementFilter", "estimate_displacement"]
 

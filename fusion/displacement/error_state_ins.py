@@ -51,7 +51,7 @@ from fusion.displacement.strapdown import (
     propagate,
 )
 from fusion.math import quaternion as quat
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 __all__ = ["EskfParams", "EskfState", "PAPER", "IMUCAP", "init_state", "update"]
 

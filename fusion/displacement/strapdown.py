@@ -29,7 +29,7 @@ import numpy as np
 
 from fusion.math import quaternion as quat
 from fusion.orientation.fqa import fqa
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 __all__ = [
     "UP",

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 __all__ = [
     "DetectorParams",

@@ -4,7 +4,7 @@ The virtual suit (``fusion.simulation.motion_imu``) turns a BVH motion into true
 sensor signals; noise, bias and random mountings are added (``fusion.simulation.signal_model``);
 then the chain runs exactly as on a real suit: calibration from the N-pose that the suit
 holds first, orientation filter, segment orientations, skeleton, root motion from the
-feet. The figures (issue 5 targets):
+feet. The figures (the skeleton targets of ``docs/skeleton.md``):
 
 - joint-angle RMSE per joint and angle, degrees (heading-free: relative rotations);
 - root horizontal drift, m: the largest horizontal distance between the estimated and
@@ -26,7 +26,7 @@ import numpy as np
 
 from fusion.calibration.procedure import calibrate_recording
 from fusion.math import quaternion as qt
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 from fusion.skeleton.body_model import Skeleton, build_body
 from fusion.skeleton.joint_angles import BODY_JOINTS, HAND_JOINTS, joint_angles
 from fusion.skeleton.kinematics import forward_kinematics

@@ -27,7 +27,7 @@ from numba import njit
 from fusion.math.kernel_io import run_batch, run_step
 from fusion.math.qscalar import qexp_step, qmul, qrot, wrap_pi
 from fusion.orientation.fqa import fqa_scalar
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 __all__ = ["Params", "State", "init_state", "update", "batch", "cf_step"]
 

@@ -33,6 +33,7 @@ from scipy.interpolate import CubicSpline
 from scipy.signal import butter, sosfiltfilt
 
 from fusion.math import quaternion as quat
+from fusion.sensor import GRAVITY
 from fusion.simulation.bvh import (
     Q_ENU_BVH,
     Bvh,
@@ -44,7 +45,6 @@ from fusion.simulation.bvh import (
     segment_rest_corrections,
     to_enu,
 )
-from fusion.simulation.signal_model import GRAVITY
 from fusion.skeleton.segments import BODY_SEGMENTS, FINGERS, HAND_SEGMENTS, SIDES, finger_segment
 
 _R_ENU_BVH = quat.to_matrix(Q_ENU_BVH)  # BVH axes -> ENU

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion.math import quaternion as qt
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 from fusion.skeleton.segments import PARENT
 
 __all__ = [

@@ -14,7 +14,7 @@ from collections import deque
 
 import numpy as np
 
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 from fusion.skeleton.root_motion import FOOT_SITES, PinnedRoot, RootParams, StanceParams
 from fusion.skeleton.root_velocity import PelvisMotion
 

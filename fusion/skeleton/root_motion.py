@@ -36,7 +36,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 from fusion.skeleton.body_model import Skeleton
 from fusion.skeleton.kinematics import forward_kinematics
 from fusion.skeleton.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState, smooth

@@ -58,7 +58,7 @@ from typing import NamedTuple
 import numpy as np
 
 from fusion.math import quaternion as qt
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 __all__ = [
     "RootVelocityParams",

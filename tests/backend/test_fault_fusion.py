@@ -1,6 +1,6 @@
 """Fusion robustness on real loopback UDP: the suit's samples through a lossy relay, the
 ingest, and streaming ``OrientationFilter(n, "imucap")`` with dt from the timestamps; the
-orientation error at 10 % datagram loss must stay within 1.5x of the lossless error (issue 8).
+orientation error at 10 % datagram loss must stay within 1.5x of the lossless error (``docs/reliability.md``).
 
 The relay drops 10 % of the datagrams in both directions; the server asks the suit for the
 missing ones (NACK) while its jitter buffer waits, so most of them still arrive."""

@@ -13,7 +13,7 @@ import pytest
 
 from backend.ingest import CanSource, Ingest
 from backend.suit.virtual_suit import CanSender
-from fusion.simulation.signal_model import accel_lsb_m_s2, gyro_lsb_rad_s
+from fusion.sensor import accel_lsb_m_s2, gyro_lsb_rad_s
 from tests.backend.conftest import reconstruct
 
 

@@ -7,7 +7,7 @@ import numpy as np
 
 from backend.ingest import Ingest, UdpSource
 from backend.suit.virtual_suit import UdpSender
-from fusion.simulation.signal_model import MAG_UT_PER_LSB, accel_lsb_m_s2, gyro_lsb_rad_s
+from fusion.sensor import MAG_UT_PER_LSB, accel_lsb_m_s2, gyro_lsb_rad_s
 from tests.backend.conftest import reconstruct
 
 

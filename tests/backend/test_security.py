@@ -1,4 +1,4 @@
-"""Property tests for the server's pure security helpers (issue 8, item 4): session ids and
+"""Property tests for the server's pure security helpers: session ids and
 download names that cannot leave the sessions folder, and the token check.
 
 The helpers live with the server (``backend.sessions.names``, ``backend.server.auth``); the server's

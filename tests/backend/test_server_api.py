@@ -338,7 +338,7 @@ def test_can_source_from_settings(tmp_path):
 
 
 class FakeViewer:
-    """What the viewer (issue 7) plugs in: routes at create_app time, pose subscription in start."""
+    """What the viewer plugs in: routes at create_app time, pose subscription in start."""
 
     def __init__(self):
         self.poses, self.started, self.stopped = [], False, False

@@ -301,7 +301,7 @@ def test_bad_input_over_http(server, recording):
 
 
 def test_sigkill_during_recording_then_index_rebuilt(tmp_path):
-    """Issue 8: SIGKILL while recording, restart (index deleted too): the take is listed as
+    """SIGKILL while recording, restart (index deleted too): the take is listed as
     interrupted, and all but at most its last second replays and exports."""
     sessions = tmp_path / "sessions"
     srv = Server(sessions)

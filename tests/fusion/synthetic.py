@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from fusion.math import quaternion as quat
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 M_WORLD = np.array([0.0, 20.0, -44.0])  # uT, ENU, a northern-hemisphere field (dip ~65 deg)
 

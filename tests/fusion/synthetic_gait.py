@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion.math import quaternion as quat
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 #: sensor z down, x forward: q_foot_sensor, a half turn about x
 Q_FOOT_SENSOR = np.array([0.0, 1.0, 0.0, 0.0])

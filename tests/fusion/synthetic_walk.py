@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion.math import quaternion as qt
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 from fusion.skeleton.body_model import build_body
 from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
 from fusion.skeleton.root_motion import root_from_feet

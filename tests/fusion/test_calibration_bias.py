@@ -3,7 +3,8 @@ import pytest
 
 from fusion.calibration.gyro_bias import estimate_gyro_bias
 from fusion.calibration.result import CalibrationRefused
-from fusion.simulation.signal_model import GRAVITY, SensorParams
+from fusion.sensor import GRAVITY
+from fusion.simulation.signal_model import SensorParams
 
 RATE = 100.0
 

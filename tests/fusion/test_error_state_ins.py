@@ -7,7 +7,7 @@ from fusion.displacement import error_state_ins as eskf
 from fusion.displacement import error_state_ins_fast as fast
 from fusion.displacement import zero_velocity as zv
 from fusion.math import quaternion as quat
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 
 def run_reference(gyr, acc, mag, dt, stance, params):

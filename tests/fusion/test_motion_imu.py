@@ -5,9 +5,9 @@ import pytest
 
 from fusion.math import quaternion as quat
 from fusion.orientation import gyro_integration
+from fusion.sensor import GRAVITY
 from fusion.simulation.bvh import parse_bvh
 from fusion.simulation.motion_imu import EARTH_FIELD_UT, MagDisturbance, MotionImuParams, suit_motion
-from fusion.simulation.signal_model import GRAVITY
 from fusion.skeleton.segments import BODY_SEGMENTS
 
 ROOT = Path(__file__).resolve().parents[2]

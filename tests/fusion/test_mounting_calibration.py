@@ -10,7 +10,7 @@ from fusion.calibration.mounting import (
 )
 from fusion.calibration.result import CalibrationRefused
 from fusion.math import quaternion as qt
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 from fusion.skeleton.segments import BODY_SEGMENTS
 
 RATE = 100.0

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from fusion.math import quaternion as qt
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 from fusion.skeleton.body_model import build_body
 from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
 from fusion.skeleton.root_motion import StanceParams, detect_stance, detect_support, root_from_feet

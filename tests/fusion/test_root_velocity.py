@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fusion.math import quaternion as qt
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
 from fusion.skeleton.live_root import LiveRoot
 from fusion.skeleton.root_motion import RootParams, root_from_feet

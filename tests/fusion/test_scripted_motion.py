@@ -11,10 +11,10 @@ from fusion.calibration.magnetometer import MagParams, fit_magnetometer, sphere_
 from fusion.calibration.mounting import facing_from_tpose, facing_from_walk
 from fusion.calibration.procedure import calibrate_recording
 from fusion.math import quaternion as qt
+from fusion.sensor import GRAVITY
 from fusion.simulation.bvh import parse_bvh
 from fusion.simulation.motion_imu import MotionImuParams, suit_motion
 from fusion.simulation.scripted_motion import ACTIONS, MotionTimeline, ScriptParams
-from fusion.simulation.signal_model import GRAVITY
 from fusion.skeleton.segments import BODY_SEGMENTS
 
 BVH = Path(__file__).resolve().parents[2] / "backend" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"

@@ -3,7 +3,7 @@ import pytest
 
 from fusion.displacement import strapdown as sd
 from fusion.math import quaternion as quat
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 
 def test_constant_acceleration_is_exact():

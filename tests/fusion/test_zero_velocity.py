@@ -5,7 +5,7 @@ import pytest
 from synthetic_gait import walk
 
 from fusion.displacement import zero_velocity as zv
-from fusion.simulation.signal_model import GRAVITY
+from fusion.sensor import GRAVITY
 
 
 def still(T, rng, up=np.array([0.0, 0.0, -1.0])):
