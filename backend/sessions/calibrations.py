@@ -26,8 +26,9 @@ def actor_file_name(actor: int) -> str:
     return f"calibration_actor_{int(actor)}.json"
 
 
-def write_calibrations(folder: Path, default: CalibrationResult | None,
-                       actors: dict[int, CalibrationResult]) -> None:
+def write_calibrations(
+    folder: Path, default: CalibrationResult | None, actors: dict[int, CalibrationResult]
+) -> None:
     """Write the default (if any) and each actor's own calibration into ``folder``."""
     if default is not None:
         write_json_atomic(folder / DEFAULT_NAME, default.to_dict())
@@ -39,7 +40,9 @@ def _read(path: Path) -> CalibrationResult:
     try:
         return CalibrationResult.from_dict(json.loads(path.read_text()))
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"the calibration {path.name} of session {path.parent.name} is unreadable: {exc}") from None
+        raise ValueError(
+            f"the calibration {path.name} of session {path.parent.name} is unreadable: {exc}"
+        ) from None
 
 
 def read_calibrations(folder: Path) -> tuple[CalibrationResult | None, dict[int, CalibrationResult]]:

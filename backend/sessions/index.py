@@ -55,8 +55,17 @@ class SessionIndex:
             self._db.execute(
                 "INSERT OR REPLACE INTO sessions (id, kind, name, state, created, duration_s, parent, size_bytes, meta)"
                 " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (meta["id"], meta["kind"], meta["name"], meta["state"], float(meta["created"]),
-                 meta.get("duration_s"), meta.get("parent"), size_bytes, json.dumps(meta)),
+                (
+                    meta["id"],
+                    meta["kind"],
+                    meta["name"],
+                    meta["state"],
+                    float(meta["created"]),
+                    meta.get("duration_s"),
+                    meta.get("parent"),
+                    size_bytes,
+                    json.dumps(meta),
+                ),
             )
             self._db.commit()
 
@@ -77,5 +86,7 @@ class SessionIndex:
 
     def get(self, session_id: str) -> tuple[dict, int | None] | None:
         with self._lock:
-            r = self._db.execute("SELECT meta, size_bytes FROM sessions WHERE id = ?", (session_id,)).fetchone()
+            r = self._db.execute(
+                "SELECT meta, size_bytes FROM sessions WHERE id = ?", (session_id,)
+            ).fetchone()
         return None if r is None else (json.loads(r[0]), r[1])

@@ -62,16 +62,26 @@ class CaptureManager:
     def nodes_meta(self) -> list[dict]:
         out = []
         for (gw, n), cfg in sorted(self.ingest.configs().items()):
-            out.append({"gateway_id": gw, "node": n, "segment": cfg.segment, "rate_hz": cfg.rate_hz,
-                        "gyr_range_dps": cfg.gyr_range_dps, "acc_range_g": cfg.acc_range_g,
-                        "mag_ut_per_lsb": cfg.mag_ut_per_lsb})
+            out.append(
+                {
+                    "gateway_id": gw,
+                    "node": n,
+                    "segment": cfg.segment,
+                    "rate_hz": cfg.rate_hz,
+                    "gyr_range_dps": cfg.gyr_range_dps,
+                    "acc_range_g": cfg.acc_range_g,
+                    "mag_ut_per_lsb": cfg.mag_ut_per_lsb,
+                }
+            )
         return out
 
     def fusion_meta(self) -> dict:
         p = self.pipeline.params
-        return {"method": self.pipeline.method,
-                "params": {k: v for k, v in dataclasses.asdict(p).items()} if dataclasses.is_dataclass(p) else {},
-                "height_m": self.pipeline.height_m}
+        return {
+            "method": self.pipeline.method,
+            "params": {k: v for k, v in dataclasses.asdict(p).items()} if dataclasses.is_dataclass(p) else {},
+            "height_m": self.pipeline.height_m,
+        }
 
     async def start(self, kind: str, name: str, extra: dict | None = None) -> dict:
         """Create the session and start recording into it. CaptureBusy, ValueError, RecorderError."""
@@ -79,8 +89,9 @@ class CaptureManager:
             raise CaptureBusy(f"a {self.kind} ({self.session_id}) is running: stop it first")
         state = "recording" if kind == "recording" else "calibrating"
         try:
-            meta = self.store.create(kind, name, nodes=self.nodes_meta(), fusion=self.fusion_meta(),
-                                     **(extra or {}))
+            meta = self.store.create(
+                kind, name, nodes=self.nodes_meta(), fusion=self.fusion_meta(), **(extra or {})
+            )
         except OSError as exc:
             from backend.sessions.recorder import describe_os_error
 
@@ -90,7 +101,9 @@ class CaptureManager:
         cal, own = self.pipeline.calibration, self.pipeline.actor_calibrations
         try:
             write_calibrations(folder, cal, own)
-            rec = Recorder(folder / RAW_NAME, flush_s=self.flush_s, on_error=lambda msg: self._on_error(sid, msg))
+            rec = Recorder(
+                folder / RAW_NAME, flush_s=self.flush_s, on_error=lambda msg: self._on_error(sid, msg)
+            )
             await rec.start()
             now = time.time()
             for pkt in self._config_packets.values():  # as received, stamped with the start time
@@ -105,8 +118,13 @@ class CaptureManager:
         self.ingest.add_raw_listener(rec.write)
         self.session_id, self.kind, self.recorder = sid, kind, rec
         self._ckpt_task = asyncio.get_running_loop().create_task(self._checkpoints(folder, rec, time.time()))
-        return self.store.update(sid, state=state, started=time.time(), calibration_in_force=cal is not None,
-                                 calibration_actors=sorted(own))
+        return self.store.update(
+            sid,
+            state=state,
+            started=time.time(),
+            calibration_in_force=cal is not None,
+            calibration_actors=sorted(own),
+        )
 
     async def _checkpoints(self, folder, rec, t_start: float) -> None:
         """Every few seconds, the live filters' state and the receive time it belongs to, so a
@@ -119,7 +137,9 @@ class CaptureManager:
             try:
                 d.mkdir(exist_ok=True)
                 rel = rec.last_recv_time - t_start
-                np.savez(d / f"{int(round(rel * 1000)):09d}.npz", position_s=rel, **self.pipeline.filter_state())
+                np.savez(
+                    d / f"{int(round(rel * 1000)):09d}.npz", position_s=rel, **self.pipeline.filter_state()
+                )
             except OSError as exc:
                 log.warning("cannot write a filter checkpoint: %s", exc)
 
@@ -140,10 +160,18 @@ class CaptureManager:
         self.last_error = {"session_id": sid, "error": message, "time": time.time()}
         self._cancel_checkpoints()
         try:
-            self.store.update(sid, state="error", error=message, stopped=time.time(), duration_s=rec.duration_s
-                              if rec else None, packets=rec.packets if rec else None)
+            self.store.update(
+                sid,
+                state="error",
+                error=message,
+                stopped=time.time(),
+                duration_s=rec.duration_s if rec else None,
+                packets=rec.packets if rec else None,
+            )
         except OSError as exc:
-            log.warning("cannot mark session %s as failed on disk (%s); it will be listed as interrupted", sid, exc)
+            log.warning(
+                "cannot mark session %s as failed on disk (%s); it will be listed as interrupted", sid, exc
+            )
         self.session_id, self.kind, self.recorder = None, None, None
 
     async def stop(self, session_id: str | None = None) -> dict:
@@ -158,8 +186,13 @@ class CaptureManager:
             pass
         await rec.stop()
         self.session_id, self.kind, self.recorder = None, None, None
-        changes = {"stopped": time.time(), "duration_s": rec.duration_s, "packets": rec.packets,
-                   "bytes": rec.bytes_written, "nodes": self.nodes_meta() or self.store.get(sid).get("nodes", [])}
+        changes = {
+            "stopped": time.time(),
+            "duration_s": rec.duration_s,
+            "packets": rec.packets,
+            "bytes": rec.bytes_written,
+            "nodes": self.nodes_meta() or self.store.get(sid).get("nodes", []),
+        }
         if rec.state == "error":
             changes.update(state="error", error=rec.error)
         else:
@@ -167,10 +200,17 @@ class CaptureManager:
         try:
             return self.store.update(sid, **changes)
         except OSError as exc:
-            raise RecorderError(exc.errno, f"the recording stopped but its metadata could not be written: {exc}")
+            raise RecorderError(
+                exc.errno, f"the recording stopped but its metadata could not be written: {exc}"
+            ) from exc
 
     def status(self) -> dict:
         rec = self.recorder
-        return {"active": self.active, "session_id": self.session_id, "kind": self.kind,
-                "packets": rec.packets if rec else 0, "duration_s": rec.duration_s if rec else 0.0,
-                "last_error": self.last_error}
+        return {
+            "active": self.active,
+            "session_id": self.session_id,
+            "kind": self.kind,
+            "packets": rec.packets if rec else 0,
+            "duration_s": rec.duration_s if rec else 0.0,
+            "last_error": self.last_error,
+        }

@@ -28,9 +28,22 @@ WARMUP_S = 3.0
 
 
 class Playback:
-    def __init__(self, hub: PoseHub, session_id: str, raw_path: Path, *, method: str, calibration, height_m: float,
-                 speed: float = 1.0, position_s: float = 0.0, loop: bool = False, filter_state: dict | None = None,
-                 checkpoints: list | None = None, actor_calibrations: dict | None = None):
+    def __init__(
+        self,
+        hub: PoseHub,
+        session_id: str,
+        raw_path: Path,
+        *,
+        method: str,
+        calibration,
+        height_m: float,
+        speed: float = 1.0,
+        position_s: float = 0.0,
+        loop: bool = False,
+        filter_state: dict | None = None,
+        checkpoints: list | None = None,
+        actor_calibrations: dict | None = None,
+    ):
         """``calibration``: the recording's default; ``actor_calibrations``: ``{gateway id:
         CalibrationResult}``, the actors' own (as live, :class:`~backend.live.pipeline.LivePipeline`)."""
         self.hub, self.session_id = hub, session_id
@@ -97,9 +110,15 @@ class Playback:
         from it to ``pos``; without checkpoints, the last ``WARMUP_S`` seconds before ``pos``.
         """
         ingest = Ingest()
-        pipeline = LivePipeline(PoseHub(), ingest.configs, method=self.method, height_m=self.height_m,
-                                calibration=self.calibration, actor_calibrations=self.actor_calibrations,
-                                source="playback")
+        pipeline = LivePipeline(
+            PoseHub(),
+            ingest.configs,
+            method=self.method,
+            height_m=self.height_m,
+            calibration=self.calibration,
+            actor_calibrations=self.actor_calibrations,
+            source="playback",
+        )
         ingest.add_sample_listener(pipeline.on_samples)
         i = int(np.searchsorted(self.rel, pos, side="left"))
         j = int(np.searchsorted(self.rel, pos - WARMUP_S, side="left"))
@@ -175,7 +194,9 @@ class Playback:
             # feed every packet that is due
             pos = self.position_s
             n = 0
-            while self._i < len(self.packets) and self.rel[self._i] <= pos and n < 8:  # yield often: clients see poses
+            while (
+                self._i < len(self.packets) and self.rel[self._i] <= pos and n < 8
+            ):  # yield often: clients see poses
                 self.pipeline.playback_position_s = float(self.rel[self._i])
                 _feed(self.ingest, self.packets[self._i], time.time())
                 self._i += 1
@@ -184,6 +205,15 @@ class Playback:
             await asyncio.sleep(0)
 
     def status(self) -> dict:
-        return {"active": True, "session_id": self.session_id, "position_s": round(self.position_s, 3),
-                "duration_s": round(self.duration_s, 3), "speed": self.speed, "paused": self.paused,
-                "done": self.done, "loop": self.loop, "method": self.method, "truncated": self.truncated}
+        return {
+            "active": True,
+            "session_id": self.session_id,
+            "position_s": round(self.position_s, 3),
+            "duration_s": round(self.duration_s, 3),
+            "speed": self.speed,
+            "paused": self.paused,
+            "done": self.done,
+            "loop": self.loop,
+            "method": self.method,
+            "truncated": self.truncated,
+        }

@@ -19,12 +19,12 @@ import numpy as np
 from backend.ingest.hub import Ingest
 from backend.ingest.replay_source import replay_into
 from backend.protocol.layout import Status
-from fusion.skeleton.rig import Rig
-from fusion.math import quaternion as qt
 from fusion.calibration.result import CalibrationResult
-from fusion.skeleton.joint_angles import joint_angles
+from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
 from fusion.orientation import estimate_orientation, method_module
+from fusion.skeleton.joint_angles import joint_angles
+from fusion.skeleton.rig import Rig
 from fusion.skeleton.root_motion import detect_stance, detect_support, root_from_feet
 from fusion.skeleton.root_velocity import foot_motion, pelvis_motion
 
@@ -85,15 +85,29 @@ def read_samples(raw_path: str | Path) -> tuple[list[NodeSamples], dict]:
     for gw, n in keys:
         sel = [b.select(b.node == n) for b in batches if b.gateway_id == gw]
         sel = [b for b in sel if len(b)]
-        cat = {k: np.concatenate([getattr(b, k) for b in sel]) for k in ("t", "counter", "gyr", "acc", "mag", "status")}
+        cat = {
+            k: np.concatenate([getattr(b, k) for b in sel])
+            for k in ("t", "counter", "gyr", "acc", "mag", "status")
+        }
         keep = np.r_[True, np.diff(cat["t"]) > 0]  # strictly increasing times for the filters
         while not keep.all():
             cat = {k: v[keep] for k, v in cat.items()}
             keep = np.r_[True, np.diff(cat["t"]) > 0]
         cfg = cfgs.get((gw, n))
-        out.append(NodeSamples(gw, n, None if cfg is None else cfg.segment, 100.0 if cfg is None else float(cfg.rate_hz),
-                               cat["t"], cat["counter"], cat["gyr"], cat["acc"], cat["mag"],
-                               (cat["status"] & int(Status.MAG_VALID)) != 0))
+        out.append(
+            NodeSamples(
+                gw,
+                n,
+                None if cfg is None else cfg.segment,
+                100.0 if cfg is None else float(cfg.rate_hz),
+                cat["t"],
+                cat["counter"],
+                cat["gyr"],
+                cat["acc"],
+                cat["mag"],
+                (cat["status"] & int(Status.MAG_VALID)) != 0,
+            )
+        )
     return out, info
 
 
@@ -113,8 +127,15 @@ def _orientation(ns: NodeSamples, gyr, mag, method: str, state: dict | None) -> 
             rows = np.array(state["rows"][hit[0]][None], dtype=float)
             dt = np.diff(ns.t, prepend=state["last_t"][hit[0]])
             m = np.where(ns.mag_valid[:, None], mag, np.nan)
-            return run_batch(mod._run, rows, mod.Params().as_array(), gyr[:, None], ns.acc[:, None],
-                             m[:, None], dt[:, None])[:, 0]
+            return run_batch(
+                mod._run,
+                rows,
+                mod.Params().as_array(),
+                gyr[:, None],
+                ns.acc[:, None],
+                m[:, None],
+                dt[:, None],
+            )[:, 0]
     return estimate_orientation(gyr, ns.acc, mag, t=ns.t, method=method)
 
 
@@ -123,10 +144,16 @@ def actors_of(nodes: list[NodeSamples]) -> tuple[int, ...]:
     return tuple(sorted({ns.gateway_id for ns in nodes if ns.segment is not None and len(ns.t) >= 2}))
 
 
-def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method: str = "imucap",
-                  calibration: CalibrationResult | None = None,
-                  actor_calibrations: dict[int, CalibrationResult] | None = None, height_m: float = 1.75,
-                  filter_state: dict | None = None) -> Processed:
+def process_nodes(
+    nodes: list[NodeSamples],
+    *,
+    actor: int | None = None,
+    method: str = "imucap",
+    calibration: CalibrationResult | None = None,
+    actor_calibrations: dict[int, CalibrationResult] | None = None,
+    height_m: float = 1.75,
+    filter_state: dict | None = None,
+) -> Processed:
     """Everything the exports need, for one actor of a recording's nodes (:func:`read_samples`).
     ValueError if the recording holds no samples, :class:`UnknownActor` if it holds no actor
     ``actor``.
@@ -142,8 +169,9 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
     if actor is None:
         actor = actors[0]
     elif actor not in actors:
-        raise UnknownActor(f"the recording has no actor {actor}; its actors (gateway ids): "
-                           f"{', '.join(map(str, actors))}")
+        raise UnknownActor(
+            f"the recording has no actor {actor}; its actors (gateway ids): {', '.join(map(str, actors))}"
+        )
     calibration = (actor_calibrations or {}).get(actor, calibration)
     used = {}
     for ns in nodes:
@@ -191,13 +219,35 @@ def process_nodes(nodes: list[NodeSamples], *, actor: int | None = None, method:
         pelvis = pelvis_motion(q_seg[:, rig.segments.index("pelvis")], *pelvis_node)
         motion = [foot_motion(foot_q[s], *foot[s]) for s in "lr"]
         foot_rate, foot_accel = (np.stack([m[k] for m in motion], axis=1) for k in (0, 1))
-    root = root_from_feet(rig.skeleton, q_seg, stance["l"], stance["r"], rate_hz=rate, pelvis=pelvis,
-                          foot_rate=foot_rate, foot_accel=foot_accel)
+    root = root_from_feet(
+        rig.skeleton,
+        q_seg,
+        stance["l"],
+        stance["r"],
+        rate_hz=rate,
+        pelvis=pelvis,
+        foot_rate=foot_rate,
+        foot_accel=foot_accel,
+    )
     fk = rig.forward_kinematics(q_seg, root)
     from fusion.skeleton.joint_angles import ALL_JOINTS
 
     angles = joint_angles(rig.segments, q_seg)
     names = {j.name: j.names for j in ALL_JOINTS if j.name in angles}
-    return Processed(actor, actors, rate, float(t_start), grid - t_start, rig.segments, rig.parents,
-                     rig.skeleton.p_parent_joint, rig.skeleton.p_segment_end, q_seg, root, fk.joints, angles,
-                     names, nodes)
+    return Processed(
+        actor,
+        actors,
+        rate,
+        float(t_start),
+        grid - t_start,
+        rig.segments,
+        rig.parents,
+        rig.skeleton.p_parent_joint,
+        rig.skeleton.p_segment_end,
+        q_seg,
+        root,
+        fk.joints,
+        angles,
+        names,
+        nodes,
+    )

@@ -38,8 +38,10 @@ def describe_os_error(exc: OSError) -> str:
     if exc.errno == errno.ENOSPC:
         return "the disk is full (ENOSPC): free some space; everything recorded until now is kept"
     if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
-        return f"the sessions folder is not writable ({errno.errorcode.get(exc.errno, exc.errno)}): " \
-               "check its permissions; everything recorded until now is kept"
+        return (
+            f"the sessions folder is not writable ({errno.errorcode.get(exc.errno, exc.errno)}): "
+            "check its permissions; everything recorded until now is kept"
+        )
     return f"writing the recording failed ({exc}); everything recorded until now is kept"
 
 

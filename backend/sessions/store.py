@@ -22,7 +22,15 @@ from backend.ingest.raw_file import read_raw
 from backend.sessions.index import SessionIndex
 from backend.sessions.names import check_name, is_valid_id, new_session_id
 
-__all__ = ["SessionStore", "SessionNotFound", "KINDS", "STATES", "ACTIVE_STATES", "META_FORMAT", "raw_summary"]
+__all__ = [
+    "SessionStore",
+    "SessionNotFound",
+    "KINDS",
+    "STATES",
+    "ACTIVE_STATES",
+    "META_FORMAT",
+    "raw_summary",
+]
 
 log = logging.getLogger("imucap.sessions")
 
@@ -59,8 +67,13 @@ def raw_summary(path: Path) -> dict:
             n += 1
     except (OSError, ValueError) as exc:
         return {"records": 0, "truncated": True, "error": str(exc), "duration_s": 0.0}
-    return {"records": n, "truncated": bool(info.get("truncated")), "first_recv_time": first,
-            "last_recv_time": last, "duration_s": 0.0 if first is None else round(last - first, 3)}
+    return {
+        "records": n,
+        "truncated": bool(info.get("truncated")),
+        "first_recv_time": first,
+        "last_recv_time": last,
+        "duration_s": 0.0 if first is None else round(last - first, 3),
+    }
 
 
 class SessionStore:
@@ -105,9 +118,14 @@ class SessionStore:
 
     def _mark_interrupted(self, d: Path, meta: dict) -> dict:
         raw = raw_summary(d / RAW_NAME) if (d / RAW_NAME).exists() else {"records": 0, "duration_s": 0.0}
-        meta = {**meta, "state": "interrupted", "duration_s": raw["duration_s"], "raw": raw,
-                "error": "the server stopped during this session (killed or crashed); "
-                         "everything written until then is kept"}
+        meta = {
+            **meta,
+            "state": "interrupted",
+            "duration_s": raw["duration_s"],
+            "raw": raw,
+            "error": "the server stopped during this session (killed or crashed); "
+            "everything written until then is kept",
+        }
         if raw.get("last_recv_time") is not None:
             meta["stopped"] = raw["last_recv_time"]
         try:
@@ -148,10 +166,18 @@ class SessionStore:
         try:
             from backend import __version__
 
-            meta = {"format": META_FORMAT, "version": 1, "id": sid, "kind": kind, "name": name,
-                    "state": "complete", "created": now,
-                    "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(now)),
-                    "software": {"name": "imucap", "version": __version__}, **fields}
+            meta = {
+                "format": META_FORMAT,
+                "version": 1,
+                "id": sid,
+                "kind": kind,
+                "name": name,
+                "state": "complete",
+                "created": now,
+                "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(now)),
+                "software": {"name": "imucap", "version": __version__},
+                **fields,
+            }
             write_json_atomic(d / "meta.json", meta)
         except BaseException:
             shutil.rmtree(d, ignore_errors=True)
