@@ -24,7 +24,7 @@ from backend.ingest.samples import SampleBatch
 from backend.live.actor import Actor
 from backend.live.poses import PoseHub
 from backend.protocol.layout import Status
-from fusion.calibration.result import CalibrationResult
+from fusion.calibration.result import CalibrationResult, NodeCalibration, correct_gyr, correct_mag
 from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
 from fusion.orientation import method_module
@@ -249,20 +249,10 @@ class LivePipeline:
     def _apply_calibration(self, i: int) -> None:
         seg = self._slots[i].segment
         cal = self.calibration_of(self._slots[i].gateway_id)
-        self._bias[i], self._hard[i] = 0.0, 0.0
-        self._soft[i] = np.eye(3)
-        q_ref = q_mount = qt.IDENTITY
-        if cal is not None and seg in cal.segments:
-            j = cal.segments.index(seg)
-            self._bias[i], self._hard[i], self._soft[i] = (
-                cal.gyro_bias[j],
-                cal.mag_hard_iron[j],
-                cal.mag_soft_iron[j],
-            )
-            q_ref, q_mount = cal.q_world_ref[j], cal.q_segment_sensor[j]
-        # the map's column k is the product for the k-th basis quaternion
-        self._segment_map[i] = qt.mul(qt.mul(q_ref, np.eye(4)), qt.conj(q_mount)).T
-        self._sensor_map[i] = qt.mul(q_ref, np.eye(4)).T
+        node = NodeCalibration.identity() if cal is None else cal.for_segment(seg)
+        self._bias[i], self._hard[i], self._soft[i] = node.gyro_bias, node.mag_hard_iron, node.mag_soft_iron
+        self._segment_map[i] = node.segment_map()
+        self._sensor_map[i] = node.sensor_map()
 
     # ---- slots -----------------------------------------------------------------------------
     def _slot_index(self, gateway_id: int, nodes: np.ndarray) -> np.ndarray:
@@ -384,9 +374,9 @@ class LivePipeline:
         run_id = np.cumsum(first) - 1
         rank = np.empty(len(slots), np.int64)
         rank[order] = np.arange(len(slots)) - starts[run_id]
-        gyr = batch.gyr - self._bias[slots]
+        gyr = correct_gyr(batch.gyr, self._bias[slots])
         mag_valid = (batch.status & int(Status.MAG_VALID)) != 0
-        mag = np.einsum("kij,kj->ki", self._soft[slots], batch.mag - self._hard[slots])
+        mag = correct_mag(batch.mag, self._soft[slots], self._hard[slots])
         mag[~mag_valid] = np.nan
         for r in range(int(rank.max()) + 1):
             sel = rank == r

@@ -19,7 +19,7 @@ import numpy as np
 from backend.ingest.hub import Ingest
 from backend.ingest.replay_source import replay_into
 from backend.protocol.layout import Status
-from fusion.calibration.result import CalibrationResult
+from fusion.calibration.result import CalibrationResult, NodeCalibration
 from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
 from fusion.orientation import estimate_orientation, method_module
@@ -187,18 +187,16 @@ def process_nodes(
     foot, foot_q, acc_pelvis, pelvis_node = {}, {}, None, None
     for j, seg in enumerate(rig.node_segments):
         ns = used[seg]
+        node = NodeCalibration.identity() if calibration is None else calibration.for_segment(seg)
         gyr, mag = ns.gyr, ns.mag
-        if calibration is not None and seg in calibration.segments:
-            k = calibration.segments.index(seg)
-            gyr = gyr - calibration.gyro_bias[k]
-            mag = (calibration.mag_soft_iron[k] @ (mag - calibration.mag_hard_iron[k]).T).T
+        if node.calibrated:
+            gyr, mag = node.correct_gyr(gyr), node.correct_mag(mag)
         q = _orientation(ns, gyr, mag, method, filter_state)
         i = align(ns.t, grid)
         q_ws = q[i]
-        if calibration is not None and seg in calibration.segments:
-            k = calibration.segments.index(seg)
-            q_ws = qt.mul(calibration.q_world_ref[k], q_ws)  # still the sensor's, in the calibrated world
-            q_nodes[:, j] = qt.mul(q_ws, qt.conj(calibration.q_segment_sensor[k]))
+        if node.calibrated:
+            q_nodes[:, j] = node.world_segment(q_ws)
+            q_ws = node.world_sensor(q_ws)  # still the sensor's, in the calibrated world
         else:
             q_nodes[:, j] = q_ws
         if seg in ("foot_l", "foot_r"):

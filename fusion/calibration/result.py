@@ -19,6 +19,15 @@ with, per node ``i``::
 
     q_world_segment = q_world_ref[i] * q_world_sensor * conj(q_segment_sensor[i])
 
+or, node by node (how session processing and the live pipeline apply it, by segment name)::
+
+    node = result.for_segment("thigh_l")                        # identity if not calibrated
+    gyr, mag = node.correct_gyr(gyr), node.correct_mag(mag)
+    q_world_segment = node.world_segment(q_world_sensor)
+
+Every one of these goes through the same three functions (:func:`correct_gyr`,
+:func:`correct_mag`, :func:`world_segment`), the 4 x 4 maps of the live path too.
+
 ``q_world_ref[i]`` is a rotation about the vertical that maps node ``i``'s own heading
 reference onto the common world (identity when all nodes share magnetic north).
 """
@@ -32,7 +41,15 @@ import numpy as np
 
 from fusion.math import quaternion as qt
 
-__all__ = ["CalibrationRefused", "CalibrationResult", "FORMAT_VERSION"]
+__all__ = [
+    "CalibrationRefused",
+    "CalibrationResult",
+    "NodeCalibration",
+    "FORMAT_VERSION",
+    "correct_gyr",
+    "correct_mag",
+    "world_segment",
+]
 
 FORMAT_VERSION = 1
 
@@ -48,6 +65,70 @@ class CalibrationRefused(ValueError):
         super().__init__(message)
         self.step = step
         self.node = node
+
+
+def correct_gyr(gyr: np.ndarray, gyro_bias: np.ndarray) -> np.ndarray:
+    """Gyro rates ``(..., 3)`` rad/s less the bias ``(..., 3)`` (broadcast), sensor frame."""
+    return gyr - gyro_bias
+
+
+def correct_mag(mag: np.ndarray, soft_iron: np.ndarray, hard_iron: np.ndarray) -> np.ndarray:
+    """``soft_iron @ (mag - hard_iron)``: magnetometer ``(..., 3)`` uT with ``soft_iron``
+    ``(..., 3, 3)`` and ``hard_iron`` ``(..., 3)`` broadcast over the leading axes."""
+    return np.einsum("...ij,...j->...i", soft_iron, mag - hard_iron)
+
+
+def world_segment(q_world_ref: np.ndarray, q_world_sensor: np.ndarray, q_segment_sensor: np.ndarray):
+    """``q_world_segment = q_world_ref * q_world_sensor * conj(q_segment_sensor)`` (wxyz,
+    ``(..., 4)``, broadcast): a node's segment in the common world."""
+    return qt.mul(qt.mul(q_world_ref, q_world_sensor), qt.conj(q_segment_sensor))
+
+
+@dataclass(frozen=True)
+class NodeCalibration:
+    """One node's share of a :class:`CalibrationResult` (identity where it has none).
+
+    Attributes: ``gyro_bias (3,)`` rad/s, ``mag_hard_iron (3,)`` uT, ``mag_soft_iron (3, 3)``,
+    ``q_world_ref (4,)`` and ``q_segment_sensor (4,)`` wxyz, as in :class:`CalibrationResult`.
+    """
+
+    gyro_bias: np.ndarray
+    mag_hard_iron: np.ndarray
+    mag_soft_iron: np.ndarray
+    q_world_ref: np.ndarray
+    q_segment_sensor: np.ndarray
+    calibrated: bool = True
+
+    @classmethod
+    def identity(cls) -> NodeCalibration:
+        """No correction: zero biases, identity soft iron and rotations."""
+        return cls(np.zeros(3), np.zeros(3), np.eye(3), qt.IDENTITY.copy(), qt.IDENTITY.copy(), False)
+
+    def correct_gyr(self, gyr: np.ndarray) -> np.ndarray:
+        """Gyro ``(..., 3)`` rad/s without the bias."""
+        return correct_gyr(gyr, self.gyro_bias)
+
+    def correct_mag(self, mag: np.ndarray) -> np.ndarray:
+        """Magnetometer ``(..., 3)`` uT with hard and soft iron removed."""
+        return correct_mag(mag, self.mag_soft_iron, self.mag_hard_iron)
+
+    def world_sensor(self, q_world_sensor: np.ndarray) -> np.ndarray:
+        """The sensor's own orientation ``(..., 4)`` in the common (calibrated) world."""
+        return qt.mul(self.q_world_ref, q_world_sensor)
+
+    def world_segment(self, q_world_sensor: np.ndarray) -> np.ndarray:
+        """``q_world_segment (..., 4)`` of the node's segment from its ``q_world_sensor``."""
+        return world_segment(self.q_world_ref, q_world_sensor, self.q_segment_sensor)
+
+    def segment_map(self) -> np.ndarray:
+        """:meth:`world_segment` as one linear map of ``q_world_sensor``: ``(4, 4)``, so that
+        ``segment_map() @ q == world_segment(q)`` (column k is the product for the k-th basis
+        quaternion). The live path applies it to every node in one ``einsum``."""
+        return self.world_segment(np.eye(4)).T
+
+    def sensor_map(self) -> np.ndarray:
+        """:meth:`world_sensor` as a ``(4, 4)`` linear map, the same way."""
+        return self.world_sensor(np.eye(4)).T
 
 
 def _arr(x, shape, name) -> np.ndarray:
@@ -151,10 +232,24 @@ class CalibrationResult:
 
         gyr, acc, mag = chk(gyr, "gyr"), chk(acc, "acc"), chk(mag, "mag")
         if gyr is not None:
-            gyr = gyr - self.gyro_bias
+            gyr = correct_gyr(gyr, self.gyro_bias)
         if mag is not None:
-            mag = np.einsum("nij,...nj->...ni", self.mag_soft_iron, mag - self.mag_hard_iron)
+            mag = correct_mag(mag, self.mag_soft_iron, self.mag_hard_iron)
         return gyr, acc, mag
+
+    def for_segment(self, segment: str | None) -> NodeCalibration:
+        """The calibration of the node on ``segment`` (the first, if several), or the identity
+        (``calibrated`` False) when this result has no node there."""
+        if segment is None or segment not in self.segments:
+            return NodeCalibration.identity()
+        j = self.segments.index(segment)
+        return NodeCalibration(
+            self.gyro_bias[j],
+            self.mag_hard_iron[j],
+            self.mag_soft_iron[j],
+            self.q_world_ref[j],
+            self.q_segment_sensor[j],
+        )
 
     def segment_orientations(self, q_world_sensor) -> np.ndarray:
         """``q_world_segment (..., N, 4)`` of each node's segment from ``q_world_sensor (..., N, 4)``."""
@@ -162,7 +257,7 @@ class CalibrationResult:
         N = len(self.nodes)
         if q.shape[-2:] != (N, 4):
             raise ValueError(f"q_world_sensor must have shape (..., {N}, 4), got {q.shape}")
-        return qt.mul(qt.mul(self.q_world_ref, q), qt.conj(self.q_segment_sensor))
+        return world_segment(self.q_world_ref, q, self.q_segment_sensor)
 
     # -- serialisation ----------------------------------------------------------
     def to_dict(self) -> dict:

@@ -67,3 +67,29 @@ def test_identity_and_replace():
 def test_refusal_is_a_value_error_with_context():
     e = CalibrationRefused("hold still", step="gyro_bias", node="head")
     assert isinstance(e, ValueError) and e.step == "gyro_bias" and e.node == "head"
+
+
+def test_one_node_applies_as_the_whole_result_does():
+    """Session processing and the live pipeline apply a calibration node by node (and the live
+    path as 4 x 4 maps): each must give exactly what the whole result gives for that node."""
+    rng = np.random.default_rng(3)
+    r = _result(rng)
+    T, N = 50, len(r.nodes)
+    gyr, mag = rng.normal(size=(T, N, 3)), rng.normal(0, 40, (T, N, 3))
+    q_ws = qt.random_quat(rng, T * N).reshape(T, N, 4)
+    g_all, _, m_all = r.correct_imu(gyr, None, mag)
+    q_all = r.segment_orientations(q_ws)
+    for k, seg in enumerate(r.segments):
+        node = r.for_segment(seg)
+        assert node.calibrated
+        np.testing.assert_allclose(node.correct_gyr(gyr[:, k]), g_all[:, k], atol=1e-12)
+        np.testing.assert_allclose(node.correct_mag(mag[:, k]), m_all[:, k], atol=1e-9)
+        np.testing.assert_allclose(node.world_segment(q_ws[:, k]), q_all[:, k], atol=1e-12)
+        np.testing.assert_allclose(q_ws[:, k] @ node.segment_map().T, q_all[:, k], atol=1e-12)
+        np.testing.assert_allclose(
+            q_ws[:, k] @ node.sensor_map().T, qt.mul(r.q_world_ref[k], q_ws[:, k]), atol=1e-12
+        )
+    none = r.for_segment("no_such_segment")
+    assert not none.calibrated
+    np.testing.assert_array_equal(none.correct_mag(mag[:, 0]), mag[:, 0])
+    np.testing.assert_allclose(none.segment_map(), np.eye(4), atol=0)
