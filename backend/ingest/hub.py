@@ -283,6 +283,21 @@ class Ingest:
             source=source,
         )
 
+    def feed_raw(self, pkt: RawPacket, recv_time: float, source: str = "replay") -> None:
+        """A packet as the recorder stored it (:class:`RawPacket`, a replay or a playback), received
+        at ``recv_time`` (s, epoch): a UDP datagram or a CAN frame on its recorded channel."""
+        if pkt.kind == RAW_UDP:
+            self.feed_datagram(pkt.data, recv_time, source=source)
+        elif pkt.kind in (RAW_CAN, RAW_CAN_FD):
+            self.feed_can(
+                pkt.can_id,
+                pkt.data,
+                recv_time=recv_time,
+                is_fd=pkt.kind == RAW_CAN_FD,
+                gateway_id=pkt.channel,
+                source=source,
+            )
+
     def flush(self, now: float | None = None, force: bool = False) -> None:
         """Release datagrams held by the jitter buffers longer than its length (sources call
         this every few milliseconds; ``force`` releases everything, e.g. at the end of a replay)."""

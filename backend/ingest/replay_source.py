@@ -10,7 +10,6 @@ from pathlib import Path
 from backend.aio import cancel_and_wait
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_file import read_raw
-from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP
 
 __all__ = ["ReplaySource", "replay_into"]
 
@@ -19,23 +18,9 @@ def replay_into(ingest: Ingest, path: str | Path) -> dict:
     """Feed a whole raw file at once, keeping the recorded receive times. Returns read stats."""
     info: dict = {}
     for pkt in read_raw(path, stats=info):
-        _feed(ingest, pkt, pkt.recv_time)
+        ingest.feed_raw(pkt, pkt.recv_time)
     ingest.flush(force=True)
     return info
-
-
-def _feed(ingest: Ingest, pkt, recv_time: float) -> None:
-    if pkt.kind == RAW_UDP:
-        ingest.feed_datagram(pkt.data, recv_time, source="replay")
-    elif pkt.kind in (RAW_CAN, RAW_CAN_FD):
-        ingest.feed_can(
-            pkt.can_id,
-            pkt.data,
-            recv_time=recv_time,
-            is_fd=pkt.kind == RAW_CAN_FD,
-            gateway_id=pkt.channel,
-            source="replay",
-        )
 
 
 class ReplaySource:
@@ -77,7 +62,7 @@ class ReplaySource:
                         await asyncio.sleep(wait)
                 elif n % 256 == 0:
                     await asyncio.sleep(0)
-                _feed(self.ingest, pkt, time.time() if self.restamp else pkt.recv_time)
+                self.ingest.feed_raw(pkt, time.time() if self.restamp else pkt.recv_time)
                 n += 1
             self.ingest.flush(force=True)
         finally:

@@ -17,7 +17,6 @@ import numpy as np
 from backend.aio import cancel_and_wait
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_file import read_raw
-from backend.ingest.replay_source import _feed
 from backend.live.pipeline import LivePipeline
 from backend.live.poses import PoseHub
 
@@ -139,7 +138,7 @@ class Playback:
         for k, pkt in enumerate(self.packets[:i]):
             if k < j and not (pkt.kind == 1 and len(pkt.data) > 8 and pkt.data[5] == 2):
                 continue  # before the warm-up only the hellos matter (node configs)
-            _feed(ingest, pkt, now)
+            ingest.feed_raw(pkt, now)
         ingest.flush(force=True)
         pipeline.hub = self.hub
         return ingest, pipeline, i
@@ -198,7 +197,7 @@ class Playback:
                 self._i < len(self.packets) and self.rel[self._i] <= pos and n < 8
             ):  # yield often: clients see poses
                 self.pipeline.playback_position_s = float(self.rel[self._i])
-                _feed(self.ingest, self.packets[self._i], time.time())
+                self.ingest.feed_raw(self.packets[self._i], time.time())
                 self._i += 1
                 n += 1
             self.ingest.flush()

@@ -53,7 +53,7 @@ from fusion.displacement.strapdown import (
 from fusion.math import quaternion as quat
 from fusion.sensor import GRAVITY
 
-__all__ = ["EskfParams", "EskfState", "PAPER", "IMUCAP", "init_state", "update"]
+__all__ = ["EskfParams", "EskfState", "PAPER", "IMUCAP", "init_state", "initial_covariance", "update"]
 
 I3 = np.eye(3)
 TH, BG, S, V, BA = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
@@ -178,7 +178,7 @@ def init_state(n_nodes: int, params: EskfParams = IMUCAP) -> EskfState:
         p_world=np.zeros((n_nodes, 3)),
         v_world=np.zeros((n_nodes, 3)),
         b_a=np.zeros((n_nodes, 3)),
-        P=np.tile(_initial_covariance(params), (n_nodes, 1, 1)),
+        P=np.tile(initial_covariance(params), (n_nodes, 1, 1)),
         stance=np.zeros(n_nodes, dtype=bool),
         q_onset=np.tile(quat.IDENTITY, (n_nodes, 1)),
         p_onset=np.zeros((n_nodes, 3)),
@@ -187,7 +187,10 @@ def init_state(n_nodes: int, params: EskfParams = IMUCAP) -> EskfState:
     )
 
 
-def _initial_covariance(p: EskfParams) -> np.ndarray:
+def initial_covariance(p: EskfParams) -> np.ndarray:
+    """The error state's covariance at the start, ``(15, 15)``, diagonal: tilt and heading
+    (rad^2), gyro bias ((rad/s)^2), position (1e-12 m^2: the start defines the origin),
+    velocity ((m/s)^2) and accelerometer bias ((m/s^2)^2), in the state order."""
     d = np.concatenate(
         [
             [p.init_tilt**2, p.init_tilt**2, p.init_heading**2],

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fusion.displacement.error_state_ins import EskfParams, _initial_covariance
+from fusion.displacement.error_state_ins import EskfParams, initial_covariance
 from fusion.orientation.fqa import fqa_scalar
 
 __all__ = ["batch"]
@@ -83,6 +83,12 @@ def _skew(v):
 def _attitude_from_accel(a):
     w, x, y, z = fqa_scalar(a[0], a[1], a[2], 0.0, 0.0, 0.0, False, 1.0, 0.0)
     return np.array([w, x, y, z])
+
+
+@numba.njit(cache=True)
+def _measurement(m):
+    """Zeroed residual ``(m,)``, Jacobian ``(m, 15)`` and variances ``(m,)`` of ``m`` rows."""
+    return np.zeros(m), np.zeros((m, 15)), np.zeros(m)
 
 
 @numba.njit(cache=True)
@@ -161,9 +167,7 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, mag_tol, g, start)
                 m += 3 if zaru > 0 else 0
                 m += 3 if grav > 0 else 0
                 if m > 0:
-                    r = np.zeros(m)
-                    H = np.zeros((m, 15))
-                    var = np.zeros(m)
+                    r, H, var = _measurement(m)
                     j = 0
                     if zupt > 0:
                         for i in range(3):
@@ -189,9 +193,7 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, mag_tol, g, start)
                 if prev:
                     m = (3 if hold_p > 0 else 0) + (1 if hold_h > 0 else 0)
                     if m > 0:
-                        r = np.zeros(m)
-                        H = np.zeros((m, 15))
-                        var = np.zeros(m)
+                        r, H, var = _measurement(m)
                         j = 0
                         if hold_p > 0:
                             for i in range(3):
@@ -285,7 +287,7 @@ def batch(gyr, acc, mag, dt, stance, params: EskfParams):
         has_mag,
         np.ascontiguousarray(dt, dtype=float),
         np.ascontiguousarray(stance, dtype=np.bool_),
-        _initial_covariance(p),
+        initial_covariance(p),
         np.array([p.gyr_noise, p.acc_noise, p.gyr_bias_walk, p.acc_bias_walk]),
         stds,
         float(p.mag_norm_tol),
