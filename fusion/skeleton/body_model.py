@@ -193,11 +193,6 @@ class AnthropometricRatios:
     forearm: float = 0.146  # elbow to wrist (0.630 - 0.485)
     hand: float = 0.108  # wrist to the tip of the middle finger
 
-    @property
-    def hip_height(self) -> float:
-        """Hip joint centres above the floor in the N-pose (fraction of height)."""
-        return self.thigh + self.shank + self.ankle_height
-
 
 @dataclass(frozen=True)
 class HandRatios:
