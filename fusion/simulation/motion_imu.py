@@ -17,9 +17,10 @@ For a node on each chosen segment this computes, at the suit's sample rate,
 World: ENU z up; the BVH figure faces world +x at heading 0 (see :mod:`fusion.simulation.bvh`). Each node
 gets a random mounting rotation ``q_segment_sensor`` (uniform on SO(3) by default). Without
 finger data in the BVH, ``hands=True`` adds procedural finger motion (grasp cycles with coupled
-joints: DIP = 2/3 PIP). With ``loop=True`` the clip is made periodic: a ``loop_blend_s``
-transition slerps the last pose back to the first, shifted horizontally so the figure does not
-jump; then ``p(t + period) = p(t) + loop_shift`` and all signals repeat exactly.
+joints: DIP = 2/3 PIP; :mod:`fusion.simulation.procedural_fingers`). With ``loop=True`` the clip
+is made periodic: a ``loop_blend_s`` transition slerps the last pose back to the first, shifted
+horizontally so the figure does not jump; then ``p(t + period) = p(t) + loop_shift`` and all
+signals repeat exactly.
 
 Pure numpy/scipy; randomness through the ``rng`` passed in.
 """
@@ -45,7 +46,8 @@ from fusion.simulation.bvh import (
     segment_rest_corrections,
     to_enu,
 )
-from fusion.skeleton.segments import BODY_SEGMENTS, FINGERS, HAND_SEGMENTS, SIDES, finger_segment
+from fusion.simulation.procedural_fingers import add_fingers
+from fusion.skeleton.segments import BODY_SEGMENTS, FINGERS, HAND_SEGMENTS
 
 _R_ENU_BVH = quat.to_matrix(Q_ENU_BVH)  # BVH axes -> ENU
 
@@ -299,53 +301,6 @@ def _lowpass(x: np.ndarray, cutoff_hz: float, fs: float) -> np.ndarray:
     return sosfiltfilt(sos, x, axis=0)
 
 
-# ---- procedural fingers -------------------------------------------------------------------
-
-_PHALANX_M = {
-    "thumb": (0.040, 0.032, 0.025),
-    "index": (0.045, 0.025, 0.020),
-    "middle": (0.050, 0.030, 0.022),
-    "ring": (0.045, 0.028, 0.020),
-    "little": (0.035, 0.020, 0.018),
-}
-# base of each finger in the hand frame (N-pose: fingers hang along -z, x forward), m
-_BASE_X = {"thumb": 0.030, "index": 0.030, "middle": 0.010, "ring": -0.010, "little": -0.028}
-
-
-def _finger_chain(hand_len: float, side: str):
-    """Rest geometry of one hand: per finger the base (3,), rest direction (3,), flex axis (3,)."""
-    medial = np.array([0.0, -1.0, 0.0]) if side == "l" else np.array([0.0, 1.0, 0.0])
-    out = {}
-    for f in FINGERS:
-        if f == "thumb":  # from the base of the palm, pointing forward and down, on the palm side
-            base = np.array([_BASE_X[f], 0.01 * medial[1], -0.3 * hand_len])
-            d0 = np.array([0.6, 0.0, -1.0]) / np.linalg.norm([0.6, 0.0, -1.0])
-        else:
-            base = np.array([_BASE_X[f], 0.0, -hand_len])
-            d0 = np.array([0.0, 0.0, -1.0])
-        axis = np.cross(d0, medial)
-        out[f] = (base, d0, axis / np.linalg.norm(axis))
-    return out
-
-
-def _finger_angles(t: np.ndarray, period: float | None, rng: np.random.Generator, lo_hi) -> dict:
-    """Flexion angles (T,) in rad per (finger, joint 1..3) for one hand."""
-    f = rng.uniform(*lo_hi)
-    if period:  # a whole number of grasp cycles per loop period
-        f = max(1, round(f * period)) / period
-    phase0 = rng.uniform(0, 2 * np.pi)
-    out = {}
-    for i, fg in enumerate(FINGERS):
-        g = 0.5 - 0.5 * np.cos(2 * np.pi * f * t + phase0 + 0.35 * i)
-        amp = rng.uniform(0.6, 1.0)
-        if fg == "thumb":
-            mcp, pip = np.deg2rad(25.0) * amp * g, np.deg2rad(35.0) * amp * g
-        else:
-            mcp, pip = np.deg2rad(65.0) * amp * g, np.deg2rad(85.0) * amp * g
-        out[(fg, 1)], out[(fg, 2)], out[(fg, 3)] = mcp, pip, pip * 2.0 / 3.0  # coupled DIP
-    return out
-
-
 # ---- main ---------------------------------------------------------------------------------
 
 
@@ -433,7 +388,7 @@ def suit_motion(
     p_joint = CubicSpline(tb, pjs, axis=0)(t_out)
     names = list(need)
     if procedural:
-        q_seg, p_joint, bone_s, names = _add_fingers(
+        q_seg, p_joint, bone_s, names = add_fingers(
             q_seg,
             p_joint,
             bone_s,
@@ -441,8 +396,10 @@ def suit_motion(
             procedural,
             t_out,
             period * scale if params.loop else None,
-            params,
-            rng,
+            rate_range_hz=params.finger_rate_hz,
+            still_s=params.still_s,
+            blend_s=params.loop_blend_s,
+            rng=rng,
         )
     order = [names.index(s) for s in segs]
     q_seg, p_joint, bone_s = q_seg[:, order], p_joint[:, order], bone_s[order]
@@ -486,56 +443,3 @@ def suit_motion(
         loop=params.loop,
         loop_shift=shift if params.loop else np.zeros(3),
     )
-
-
-def _finger_envelope(t: np.ndarray, period: float | None, params: MotionImuParams) -> np.ndarray:
-    """0..1 gain of the procedural finger motion: 0 (relaxed, straight) during the still phase,
-    smoothstep up over the blend into the motion and, when looping, back down over the blend to
-    the still pose at the end of the period. 1 everywhere without a still phase."""
-    if params.still_s <= 0:
-        return np.ones_like(t)
-    blend = max(params.loop_blend_s, 1e-3)
-
-    def ramp(x):
-        x = np.clip(x, 0.0, 1.0)
-        return x * x * (3 - 2 * x)
-
-    tm = np.mod(t, period) if period else t
-    env = ramp((tm - params.still_s) / blend)
-    if period:
-        env = env * ramp((period - tm) / blend)
-    return env
-
-
-def _add_fingers(q_seg, p_joint, bone_s, names, procedural, t, period, params, rng):
-    """Append procedural phalanges (orientation, proximal joint position, bone) to the arrays."""
-    new_q, new_p, new_b, new_n = [], [], [], []
-    for side in SIDES:
-        want = [s for s in procedural if s.endswith(f"_{side}")]
-        if not want:
-            continue
-        h = names.index(f"hand_{side}")
-        q_hand, p_hand = q_seg[:, h], p_joint[:, h]
-        hand_len = float(np.clip(np.linalg.norm(bone_s[h]) * 1.6, 0.07, 0.11))
-        chain = _finger_chain(hand_len, side)
-        ang = _finger_angles(t, period, rng, params.finger_rate_hz)
-        env = _finger_envelope(t, period, params)
-        ang = {key: a * env for key, a in ang.items()}
-        for f in FINGERS:
-            base, d0, axis = chain[f]
-            q = q_hand
-            p = p_hand + quat.rotate(q_hand, base)
-            for k, length in zip((1, 2, 3), _PHALANX_M[f]):
-                q = quat.mul(q, quat.from_axis_angle(axis, ang[(f, k)]))
-                name = finger_segment(f, k, side)
-                new_q.append(q)
-                new_p.append(p)
-                new_b.append(length * d0)
-                new_n.append(name)
-                p = p + quat.rotate(q, length * d0)
-    if not new_n:
-        return q_seg, p_joint, bone_s, names
-    q_seg = np.concatenate([q_seg, np.stack(new_q, 1)], 1)
-    p_joint = np.concatenate([p_joint, np.stack(new_p, 1)], 1)
-    bone_s = np.concatenate([bone_s, np.array(new_b)])
-    return q_seg, p_joint, bone_s, names + new_n
