@@ -14,7 +14,8 @@ from fusion.math import quaternion as qt
 from fusion.sensor import GRAVITY
 from fusion.simulation.bvh import parse_bvh
 from fusion.simulation.motion_imu import MotionImuParams, suit_motion
-from fusion.simulation.scripted_motion import ACTIONS, MotionTimeline, ScriptParams
+from fusion.simulation.scripted_actions import ScriptParams
+from fusion.simulation.scripted_motion import ACTIONS, MotionTimeline
 from fusion.skeleton.segments import BODY_SEGMENTS
 
 BVH = Path(__file__).resolve().parents[2] / "backend" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
