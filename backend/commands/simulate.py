@@ -69,7 +69,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from backend.cli import CliError
-    from backend.suit.virtual_suit import DEMO_MOTION, CanSender, SuitParams, UdpSender, VirtualSuit
+    from backend.suit.senders import CanSender, UdpSender
+    from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
 
     motion = args.motion or DEMO_MOTION
     if not motion.is_file():

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from backend.ingest import Ingest, IngestParams, UdpSource
-from backend.suit.virtual_suit import UdpSender, VirtualSuit
+from backend.suit.senders import UdpSender
+from backend.suit.virtual_suit import VirtualSuit
 from backend.testing.fault_relay import FaultParams, FaultRelay
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from backend.ingest import CanSource, Ingest
-from backend.suit.virtual_suit import CanSender
+from backend.suit.senders import CanSender
 from fusion.sensor import accel_lsb_m_s2, gyro_lsb_rad_s
 from tests.backend.conftest import reconstruct
 

@@ -6,7 +6,7 @@ import threading
 import numpy as np
 
 from backend.ingest import Ingest, UdpSource
-from backend.suit.virtual_suit import UdpSender
+from backend.suit.senders import UdpSender
 from fusion.sensor import MAG_UT_PER_LSB, accel_lsb_m_s2, gyro_lsb_rad_s
 from tests.backend.conftest import reconstruct
 

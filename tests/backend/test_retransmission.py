@@ -13,7 +13,8 @@ from backend.ingest import Ingest, IngestParams, TimingParams, UdpSource
 from backend.ingest.timing import ReorderBuffer
 from backend.protocol.layout import NACK_DTYPE, UDP_MAX_NACK, DecodeError, MsgType, Reason
 from backend.protocol.udp_codec import decode_datagram, encode_nack
-from backend.suit.virtual_suit import SuitParams, UdpSender, VirtualSuit
+from backend.suit.senders import UdpSender
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
 
 
 def test_nack_round_trip_and_bad_nacks():
