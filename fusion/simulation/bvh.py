@@ -400,29 +400,9 @@ def segment_rest_corrections(bvh: Bvh, seg_joint: dict[str, int]) -> dict[str, n
     return out
 
 
-def _bone_direction(bvh: Bvh, p: np.ndarray, j: int) -> np.ndarray | None:
-    """Unit direction (rest pose, BVH axes) from joint ``j`` to its first child (or end site)
-    at a non-zero distance, following zero-length joints."""
-    frontier = [j]
-    while frontier:
-        k = frontier.pop(0)
-        for c in bvh.children(k):
-            v = p[c] - p[j]
-            if np.linalg.norm(v) > 1e-6:
-                return v / np.linalg.norm(v)
-            frontier.append(c)
-        if bvh.has_end[k] and np.linalg.norm(p[k] + bvh.end_offsets[k] - p[j]) > 1e-6:
-            v = p[k] + bvh.end_offsets[k] - p[j]
-            return v / np.linalg.norm(v)
-    return None
-
-
-def bone_vector(bvh: Bvh, j: int) -> np.ndarray:
-    """Rest-pose vector (file units, BVH axes) from joint ``j`` to its distal end (zeros if none)."""
-    p = _rest_positions(bvh)
-    d = _bone_direction(bvh, p, j)
-    if d is None:
-        return np.zeros(3)
+def _bone_offset(bvh: Bvh, p: np.ndarray, j: int) -> np.ndarray | None:
+    """Vector (rest pose, file units, BVH axes) from joint ``j`` to its first child (or end site)
+    at a non-zero distance, following zero-length joints; None if there is none."""
     frontier = [j]
     while frontier:
         k = frontier.pop(0)
@@ -435,4 +415,16 @@ def bone_vector(bvh: Bvh, j: int) -> np.ndarray:
             v = p[k] + bvh.end_offsets[k] - p[j]
             if np.linalg.norm(v) > 1e-6:
                 return v
-    return np.zeros(3)
+    return None
+
+
+def _bone_direction(bvh: Bvh, p: np.ndarray, j: int) -> np.ndarray | None:
+    """Unit direction of :func:`_bone_offset` (None if there is no bone)."""
+    v = _bone_offset(bvh, p, j)
+    return None if v is None else v / np.linalg.norm(v)
+
+
+def bone_vector(bvh: Bvh, j: int) -> np.ndarray:
+    """Rest-pose vector (file units, BVH axes) from joint ``j`` to its distal end (zeros if none)."""
+    v = _bone_offset(bvh, _rest_positions(bvh), j)
+    return np.zeros(3) if v is None else v
