@@ -1,6 +1,8 @@
 """The ``imucap`` command line: ``imucap serve``, ``imucap fuse``, ...
 
-Each subcommand lives in ``backend/commands/<name>.py``.
+This module only builds the parser and dispatches; each subcommand lives in
+``backend/commands/<name>.py`` and raises :class:`backend.commands.errors.CliError` for bad
+input (printed as ``imucap COMMAND: error: ...``, exit status 2).
 """
 
 from __future__ import annotations
@@ -9,17 +11,16 @@ import argparse
 import importlib
 import sys
 
-__all__ = ["CliError", "main"]
+from backend.commands.errors import CliError
+
+__all__ = ["build_parser", "main"]
 
 #: subcommand modules under backend.commands, in the order --help lists them
 COMMANDS = ("serve", "demo-fusion", "fuse", "simulate", "listen", "evaluate")
 
 
-class CliError(Exception):
-    """A problem with the user's input; printed without a traceback, exit status 2."""
-
-
 def build_parser() -> argparse.ArgumentParser:
+    """The ``imucap`` parser with every subcommand of :data:`COMMANDS`."""
     parser = argparse.ArgumentParser(
         prog="imucap", description="imucap: inertial motion capture from IMU nodes."
     )
@@ -33,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``imucap`` with ``argv`` (default: the process arguments); returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -48,8 +50,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    # under ``python -m backend.cli`` this file is ``__main__``, a second copy of the module:
-    # run the imported ``backend.cli`` so commands raise the CliError that ``main`` catches
-    from backend.cli import main as _main
-
-    sys.exit(_main())
+    sys.exit(main())

@@ -11,6 +11,8 @@ import argparse
 import time
 from pathlib import Path
 
+from backend.commands.errors import CliError
+
 DATA = Path(__file__).resolve().parents[2] / "tests" / "data" / "broad"
 
 
@@ -27,7 +29,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from backend.cli import CliError
     from fusion.evaluation.orientation_metrics import orientation_errors
     from fusion.orientation import METHODS, estimate_orientation
 

@@ -13,6 +13,9 @@ import argparse
 import json
 from pathlib import Path
 
+from backend.commands.errors import CliError
+from backend.commands.options import add_motion_option
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -26,9 +29,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "calibration's quality figures."
         ),
     )
-    p.add_argument(
-        "--motion", type=Path, default=None, help="BVH file (default: the shipped CMU 131_01 walk)"
-    )
+    add_motion_option(p)
     p.add_argument("--seed", type=int, default=0, help="random seed: mounting, noise, bias (default 0)")
     p.add_argument(
         "--hands",
@@ -86,7 +87,6 @@ def _summary(d: dict) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from backend.cli import CliError
     from backend.suit.virtual_suit import DEMO_MOTION
     from fusion.orientation import METHODS
 

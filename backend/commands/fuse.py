@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from backend.commands.errors import CliError
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from fusion.displacement import METHODS as POSITION_METHODS
@@ -45,7 +47,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from backend.cli import CliError
     from backend.export.imu_csv import ImuCsvError, read_imu_csv, write_csv_atomic
     from fusion.orientation import METHODS
 

@@ -10,6 +10,9 @@ import sys
 import time
 from pathlib import Path
 
+from backend.commands.errors import CliError
+from backend.commands.options import add_can_bus_options, add_seconds_option
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -21,15 +24,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--udp", metavar="PORT", type=int, help="UDP port to listen on")
     src.add_argument("--can", metavar="INTERFACE[:CHANNEL]", help="python-can interface and channel")
     p.add_argument("--host", default="0.0.0.0", help="UDP address to bind (default 0.0.0.0)")
-    p.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (default 1000000)")
-    p.add_argument(
-        "--can-option",
-        action="append",
-        metavar="KEY=VALUE",
-        help="extra python-can interface option, repeatable (e.g. tty_baudrate=2000000, data_bitrate=2000000)",
-    )
+    add_can_bus_options(p)
     p.add_argument("--fd", action="store_true", help="open the CAN bus in FD mode")
-    p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds")
+    add_seconds_option(p)
     p.add_argument("--json", action="store_true", help="print one JSON summary at the end instead of tables")
     p.add_argument(
         "--record",
@@ -99,8 +96,6 @@ async def _listen(args) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from backend.cli import CliError
-
     if args.seconds is not None and args.seconds <= 0:
         raise CliError("--seconds must be positive")
     if args.record is not None and not args.record.parent.is_dir():

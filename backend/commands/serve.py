@@ -6,6 +6,8 @@ import argparse
 import secrets
 from pathlib import Path
 
+from backend.commands.errors import CliError
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -100,7 +102,6 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
 
-    from backend.cli import CliError
     from backend.server.app import create_app
 
     try:

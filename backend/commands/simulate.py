@@ -6,6 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from backend.commands.errors import CliError
+from backend.commands.options import add_can_bus_options, add_motion_option, add_seconds_option
+
 
 def parse_host_port(spec: str) -> tuple[str, int]:
     """``HOST:PORT`` (``[::1]:PORT`` for IPv6) -> ``(host, port)``; ValueError if malformed."""
@@ -25,9 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "real time. Without --motion, the CMU walk that ships with imucap."
         ),
     )
-    p.add_argument(
-        "--motion", type=Path, default=None, help="BVH file (default: the shipped CMU 131_01 walk)"
-    )
+    add_motion_option(p)
     dest = p.add_mutually_exclusive_group(required=True)
     dest.add_argument("--udp", metavar="HOST:PORT", help="send UDP datagrams to HOST:PORT")
     dest.add_argument(
@@ -36,13 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="send CAN frames through python-can, e.g. socketcan:can0, slcan:/dev/ttyACM0, virtual:x",
     )
     p.add_argument("--fd", action="store_true", help="CAN FD: one 24-byte frame per sample instead of three")
-    p.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate (default 1000000)")
-    p.add_argument(
-        "--can-option",
-        action="append",
-        metavar="KEY=VALUE",
-        help="extra python-can interface option, repeatable (e.g. tty_baudrate=2000000, data_bitrate=2000000)",
-    )
+    add_can_bus_options(p)
     p.add_argument("--rate", type=int, default=100, help="node sample rate, Hz (default 100)")
     p.add_argument(
         "--hands", action="store_true", help="nodes on the fingers too (procedural if the BVH has none)"
@@ -59,7 +54,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jitter", type=float, default=0.002, help="mean WiFi delay jitter, s (default 0.002)")
     p.add_argument("--gateway-id", type=int, default=1, help="gateway id in the UDP header (default 1)")
     p.add_argument("--seed", type=int, default=None, help="random seed (mounting, noise, loss)")
-    p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds")
+    add_seconds_option(p)
     p.add_argument("--fast", action="store_true", help="do not pace in real time: send as fast as possible")
     p.add_argument(
         "--truth", type=Path, default=None, help="save true orientations/positions/mounting to OUT.npz"
@@ -68,7 +63,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from backend.cli import CliError
     from backend.suit.senders import CanSender, UdpSender
     from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
 
