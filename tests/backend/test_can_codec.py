@@ -15,21 +15,14 @@ from backend.protocol.can_codec import (
     encode_sync,
     split_id,
 )
-from backend.protocol.layout import SAMPLE_DTYPE, DecodeError, NodeConfig, Reason
+from backend.protocol.layout import DecodeError, NodeConfig, Reason
+from tests.backend.codec_helpers import random_samples
 
-
-def _samples(n, rng=np.random.default_rng(1)):
-    s = np.zeros(n, SAMPLE_DTYPE)
-    s["node"] = np.arange(n)
-    s["counter"] = rng.integers(0, 65536, n)
-    for f in ("acc", "gyr", "mag"):
-        s[f] = rng.integers(-32768, 32768, (n, 3))
-    s["status"] = 1
-    return s
+_RNG = np.random.default_rng(1)  # one stream for the whole module
 
 
 def test_classic_round_trip_through_the_assembler():
-    s = _samples(5)
+    s = random_samples(5, _RNG)
     frames = encode_classic_samples(s)
     assert len(frames) == 15 and all(len(f.data) == 8 for f in frames)
     asm = ClassicAssembler()
@@ -39,7 +32,7 @@ def test_classic_round_trip_through_the_assembler():
 
 
 def test_assembler_drops_an_incomplete_sample():
-    s = _samples(1)
+    s = random_samples(1, _RNG)
     frames = encode_classic_samples(s)
     s2 = s.copy()
     s2["counter"] += 1
@@ -51,7 +44,7 @@ def test_assembler_drops_an_incomplete_sample():
 
 
 def test_fd_config_status_sync_round_trip():
-    s = _samples(4)
+    s = random_samples(4, _RNG)
     frames = encode_fd_samples(s)
     assert all(len(f.data) == 24 and f.is_fd for f in frames)
     recs = [decode_frame(f.arbitration_id, f.data).value for f in frames]
@@ -84,7 +77,7 @@ def test_each_can_failure_has_its_reason():
     assert _reason(f.arbitration_id, f.data[:7]) is Reason.BAD_LENGTH
     assert _reason(f.arbitration_id, bytes([2]) + f.data[1:]) is Reason.BAD_VERSION
     assert _reason(f.arbitration_id, f.data[:2] + bytes([9]) + f.data[3:]) is Reason.BAD_RANGE
-    fd = encode_fd_samples(_samples(1))[0]
+    fd = encode_fd_samples(random_samples(1, _RNG))[0]
     assert _reason(fd.arbitration_id, fd.data[:3] + b"\x01" + fd.data[4:]) is Reason.BAD_FLAGS
 
 

@@ -8,20 +8,13 @@ import numpy as np
 import pytest
 
 from backend.cli import main
+from tests.backend.cli_helpers import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _free_udp_port():
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def test_simulate_into_listen_json(tmp_path):
-    port = _free_udp_port()
+    port = free_udp_port()
     listen = subprocess.Popen(
         [
             sys.executable,

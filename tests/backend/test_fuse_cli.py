@@ -5,6 +5,7 @@ import pytest
 
 from backend.cli import main
 from fusion.math import quaternion as quat
+from tests.backend.cli_helpers import fuse_rejects
 from tests.fusion.synthetic import signals_from_rates, smooth_random_rates
 
 RATE = 100.0
@@ -62,12 +63,7 @@ BAD = {
 @pytest.mark.parametrize("case", list(BAD))
 def test_fuse_bad_input(tmp_path, capsys, case):
     text, needle = BAD[case]
-    src, out = tmp_path / "in.csv", tmp_path / "out.csv"
-    src.write_text(text)
-    assert main(["fuse", str(src), "-o", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert needle in err
-    assert not out.exists()
+    assert needle in fuse_rejects(tmp_path, capsys, text)
     assert not list(tmp_path.glob(".out.csv*"))
 
 

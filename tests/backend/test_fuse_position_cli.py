@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from backend.cli import main
+from tests.backend.cli_helpers import fuse_rejects
 from tests.fusion.synthetic_gait import walk
 
 HEADER = "t,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z"
@@ -67,13 +68,9 @@ BAD = {
 @pytest.mark.parametrize("case", sorted(BAD))
 def test_position_bad_input(tmp_path, capsys, case):
     text, needle = BAD[case]
-    src, out = tmp_path / "in.csv", tmp_path / "out.csv"
-    src.write_text(text)
-    assert main(["fuse", str(src), "-o", str(out), "--position"]) == 2
-    err = capsys.readouterr().err
+    err = fuse_rejects(tmp_path, capsys, text, "--position")
     assert "imucap fuse: error:" in err and needle in err
-    assert not out.exists()
-    assert list(tmp_path.iterdir()) == [src]  # no temporary file left either
+    assert list(tmp_path.iterdir()) == [tmp_path / "in.csv"]  # no temporary file left either
 
 
 def test_position_unknown_method(tmp_path, capsys):

@@ -14,6 +14,7 @@ from backend.cli import main
 from backend.ingest import CanSource, UdpSource
 from backend.protocol import can_codec, udp_codec
 from backend.protocol.layout import SAMPLE_DTYPE, NodeConfig
+from tests.backend.cli_helpers import free_udp_port
 
 
 def _started(monkeypatch, cls):
@@ -36,21 +37,13 @@ def _run_listen(argv):
     return th, box
 
 
-def _free_udp_port():
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def _recrc(b: bytes) -> bytes:
     return b[:-4] + zlib.crc32(b[:-4]).to_bytes(4, "little")
 
 
 def test_listen_json_counts_bad_datagrams_by_reason(monkeypatch, capsys):
     ready = _started(monkeypatch, UdpSource)
-    port = _free_udp_port()
+    port = free_udp_port()
     th, box = _run_listen(["listen", "--udp", str(port), "--host", "127.0.0.1", "--seconds", "1.5", "--json"])
     assert ready.wait(10), "listen did not start"
     hello = udp_codec.encode_hello(4, 0, 10_000, [NodeConfig(0, "pelvis"), NodeConfig(1, "head")])

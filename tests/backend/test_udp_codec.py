@@ -6,7 +6,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from backend.protocol.layout import (
-    SAMPLE_DTYPE,
     STATUS_DTYPE,
     UDP_MAX_SAMPLES,
     DecodeError,
@@ -15,16 +14,9 @@ from backend.protocol.layout import (
     Reason,
 )
 from backend.protocol.udp_codec import decode_datagram, encode_hello, encode_samples, encode_status
+from tests.backend.codec_helpers import random_samples
 
-
-def _samples(n, rng=np.random.default_rng(0)):
-    s = np.zeros(n, SAMPLE_DTYPE)
-    s["node"] = np.arange(n) % 64
-    s["counter"] = rng.integers(0, 65536, n)
-    for f in ("acc", "gyr", "mag"):
-        s[f] = rng.integers(-32768, 32768, (n, 3))
-    s["status"] = 1
-    return s
+_RNG = np.random.default_rng(0)  # one stream for the whole module
 
 
 def _recrc(b: bytearray) -> bytes:
@@ -33,14 +25,14 @@ def _recrc(b: bytearray) -> bytes:
 
 
 def test_samples_round_trip_and_size_limit():
-    s = _samples(UDP_MAX_SAMPLES)
+    s = random_samples(UDP_MAX_SAMPLES, _RNG)
     data = encode_samples(7, 123456, 2**40 + 5, s)
     assert len(data) <= 1472
     dg = decode_datagram(data)
     assert (dg.type, dg.gateway_id, dg.seq, dg.gateway_time_us) == (MsgType.SAMPLES, 7, 123456, 2**40 + 5)
     np.testing.assert_array_equal(dg.records, s)
     with pytest.raises(ValueError):
-        encode_samples(7, 0, 0, _samples(UDP_MAX_SAMPLES + 1))
+        encode_samples(7, 0, 0, random_samples(UDP_MAX_SAMPLES + 1, _RNG))
 
 
 def test_hello_and_status_round_trip():
@@ -66,7 +58,7 @@ def _reason(data) -> Reason:
 
 
 def test_each_failure_has_its_reason():
-    good = bytearray(encode_samples(1, 1, 1, _samples(3)))
+    good = bytearray(encode_samples(1, 1, 1, random_samples(3, _RNG)))
     assert _reason(good[:20]) is Reason.TOO_SHORT
     assert _reason(bytes(1500)) is Reason.TOO_LONG
     b = bytearray(good)
@@ -114,7 +106,7 @@ def test_random_bytes_never_escape_the_decoder(data):
 @settings(max_examples=400, deadline=None)
 @given(st.data())
 def test_mutated_datagrams_are_rejected_or_decoded(data):
-    good = bytearray(encode_samples(3, 9, 99, _samples(10)))
+    good = bytearray(encode_samples(3, 9, 99, random_samples(10, _RNG)))
     n_mut = data.draw(st.integers(1, 8))
     for _ in range(n_mut):
         i = data.draw(st.integers(0, len(good) - 1))
@@ -132,7 +124,7 @@ def test_mutated_datagrams_are_rejected_or_decoded(data):
 @settings(max_examples=200, deadline=None)
 @given(st.integers(0, 245), st.integers(1, 255))
 def test_a_corrupted_byte_is_always_caught(i, x):
-    good = bytearray(encode_samples(3, 9, 99, _samples(10)))
+    good = bytearray(encode_samples(3, 9, 99, random_samples(10, _RNG)))
     good[i] ^= x
     with pytest.raises(DecodeError):
         decode_datagram(bytes(good))
