@@ -10,11 +10,12 @@ from __future__ import annotations
 import csv
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from backend.files import atomic_write
 
 __all__ = ["ImuCsvError", "ImuRecording", "read_imu_csv", "write_csv_atomic"]
 
@@ -112,16 +113,7 @@ def write_csv_atomic(path: str | os.PathLike, header: list[str], columns: list[n
     """Write columns as CSV with full float precision; the file appears only when complete."""
     path = Path(path)
     data = np.column_stack([np.asarray(c, dtype=float) for c in columns])
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(",".join(header) + "\n")
-            # repr-precision floats: 17 significant digits round-trip float64 exactly
-            np.savetxt(f, data, delimiter=",", fmt="%.17g")
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    with atomic_write(path, newline="") as f:
+        f.write(",".join(header) + "\n")
+        # repr-precision floats: 17 significant digits round-trip float64 exactly
+        np.savetxt(f, data, delimiter=",", fmt="%.17g")

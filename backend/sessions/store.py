@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
 import time
 from pathlib import Path
 
+from backend.files import atomic_write
 from backend.ingest.raw_file import read_raw
 from backend.sessions.index import SessionIndex
 from backend.sessions.names import check_name, is_valid_id, new_session_id
@@ -46,12 +46,9 @@ class SessionNotFound(KeyError):
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
+    """Write ``data`` as JSON (indent 1) to ``path``; the file appears only when complete."""
+    with atomic_write(path) as f:
         json.dump(data, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def raw_summary(path: Path) -> dict:

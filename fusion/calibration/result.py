@@ -177,7 +177,7 @@ class CalibrationResult:
             "mag_soft_iron": self.mag_soft_iron.tolist(),
             "q_segment_sensor_wxyz": self.q_segment_sensor.tolist(),
             "q_world_ref_wxyz": self.q_world_ref.tolist(),
-            "quality": json.loads(json.dumps(self.quality, default=_jsonable)),
+            "quality": json.loads(json.dumps(self.quality, default=jsonable)),
         }
 
     @classmethod
@@ -201,7 +201,9 @@ class CalibrationResult:
             raise ValueError(f"calibration dict is missing the key {e.args[0]!r}") from None
 
 
-def _jsonable(x):
+def jsonable(x):
+    """``json.dumps(..., default=jsonable)``: numpy arrays as lists, numpy scalars as Python
+    numbers; TypeError for anything else (it has no place in a calibration)."""
     if isinstance(x, np.ndarray):
         return x.tolist()
     if isinstance(x, (np.floating, np.integer, np.bool_)):
