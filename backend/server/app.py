@@ -16,89 +16,24 @@ Seam for the viewer: pass any object with some of
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import re
-import time
 from contextlib import asynccontextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from fastapi import FastAPI, HTTPException
 from fastapi.responses import FileResponse, JSONResponse
 
 from backend.server.auth import AuthMiddleware, BodyLimitMiddleware, TokenAuth, install_log_redaction
+from backend.server.context import ServerContext
 from backend.server.settings import Settings
 
-__all__ = ["create_app", "ServerContext"]
+__all__ = ["create_app"]
 
 log = logging.getLogger("imucap.server")
 
 PAGE_NAME = re.compile(r"[a-z0-9_-]+\.(html|css|js|svg|png|ico)")
 STATIC = Path(__file__).resolve().parents[2] / "frontend_static"
-CURRENT_CALIBRATION = "calibration_current.json"
-
-
-@dataclass
-class ServerContext:
-    """Everything the routers and the viewer share (``app.state.ctx``)."""
-
-    settings: Settings
-    auth: TokenAuth
-    started: float = field(default_factory=time.time)
-    poses: object = None  # PoseHub
-    ingest: object = None  # Ingest
-    pipeline: object = None  # LivePipeline
-    store: object = None  # SessionStore
-    capture: object = None  # CaptureManager
-    wizard: object = None  # CalibrationWizard
-    playback: object = None  # Playback or None
-    sources: list = field(default_factory=list)
-    suit_runner: object = None
-    udp_address: tuple | None = None
-    calibration_source: str | None = None  # where the default calibration came from
-    actor_calibration_sources: dict = field(default_factory=dict)  # gateway id -> where its own came from
-    viewer: object = None
-
-    def save_current_calibration(self) -> None:
-        """Write the calibrations in force (the default and every actor's own, with where they
-        came from) to ``calibration_current.json``, so a restart puts them back in force."""
-        from backend.sessions.store import write_json_atomic
-
-        p = self.pipeline
-        write_json_atomic(
-            self.store.root / CURRENT_CALIBRATION,
-            {
-                "source": self.calibration_source,
-                "calibration": None if p.calibration is None else p.calibration.to_dict(),
-                "actors": {
-                    str(a): {"source": self.actor_calibration_sources.get(a), "calibration": c.to_dict()}
-                    for a, c in sorted(p.actor_calibrations.items())
-                },
-            },
-        )
-
-
-def _load_current_calibration(root: Path) -> tuple:
-    """``(default, its source, {gateway id: (own calibration, its source)})`` from
-    ``calibration_current.json``; nothing if it is missing or unreadable (logged). A file from
-    before calibrations were per actor has no ``actors``: the default only."""
-    from fusion.calibration.result import CalibrationResult
-
-    p = root / CURRENT_CALIBRATION
-    if not p.is_file():
-        return None, None, {}
-    try:
-        d = json.loads(p.read_text())
-        cal = None if d["calibration"] is None else CalibrationResult.from_dict(d["calibration"])
-        actors = {
-            int(a): (CalibrationResult.from_dict(e["calibration"]), e.get("source") or "saved")
-            for a, e in d.get("actors", {}).items()
-        }
-        return cal, d.get("source") or ("saved" if cal is not None else None), actors
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-        log.warning("ignoring unreadable %s: %s", p, exc)
-        return None, None, {}
 
 
 def _demo_suit(settings: Settings):
@@ -115,6 +50,7 @@ async def lifespan(app: FastAPI):
     from backend.live.pipeline import LivePipeline, warm_up
     from backend.live.poses import PoseHub
     from backend.live.wizard import CalibrationWizard
+    from backend.sessions.current_calibration import load_current_calibration
     from backend.sessions.manager import CaptureManager
     from backend.sessions.store import SessionStore
     from fusion.calibration.result import CalibrationResult
@@ -126,7 +62,7 @@ async def lifespan(app: FastAPI):
     await asyncio.get_running_loop().run_in_executor(None, warm_up, s.method)
     ctx.poses = PoseHub()
     ctx.ingest = Ingest(IngestParams(timing=TimingParams(jitter_buffer_s=s.jitter_buffer_ms / 1000.0)))
-    cal, cal_source, own = _load_current_calibration(ctx.store.root)
+    cal, cal_source, own = load_current_calibration(ctx.store.root)
     suit = None
     if s.demo:
         suit = await asyncio.get_running_loop().run_in_executor(None, _demo_suit, s)
@@ -199,6 +135,7 @@ async def lifespan(app: FastAPI):
 def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
     """The app. ``settings`` default to ``Settings()`` (environment); see the module doc for ``viewer``."""
     from backend import __version__
+    from backend.server.errors import install_error_handlers
     from backend.server.routers import calibration, health, live, nodes, playback, sessions
 
     settings = Settings() if settings is None else settings
@@ -212,6 +149,7 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
         "downloads. See docs/api.md.",
     )
     app.state.ctx = ServerContext(settings=settings, auth=auth, viewer=viewer)
+    install_error_handlers(app)
     for r in (health.router, nodes.router, sessions.router, playback.router, calibration.router, live.router):
         app.include_router(r)
 

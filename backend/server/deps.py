@@ -6,10 +6,11 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
-from backend.server.app import ServerContext
+from backend.server.context import ServerContext
 
 
 def get_ctx(request: Request) -> ServerContext:
+    """The app's :class:`~backend.server.context.ServerContext`."""
     return request.app.state.ctx
 
 

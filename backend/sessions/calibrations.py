@@ -12,10 +12,17 @@ import json
 import re
 from pathlib import Path
 
-from backend.sessions.store import write_json_atomic
-from fusion.calibration.result import CalibrationResult
+from backend.sessions.store import SessionStore, write_json_atomic
+from fusion.calibration.result import CalibrationResult, jsonable
 
-__all__ = ["DEFAULT_NAME", "actor_file_name", "write_calibrations", "read_calibrations"]
+__all__ = [
+    "DEFAULT_NAME",
+    "actor_file_name",
+    "write_calibrations",
+    "read_calibrations",
+    "save_accepted_calibration",
+    "json_ready",
+]
 
 DEFAULT_NAME = "calibration.json"
 _ACTOR_FILE = re.compile(r"calibration_actor_(\d{1,5})\.json")
@@ -56,3 +63,39 @@ def read_calibrations(folder: Path) -> tuple[CalibrationResult | None, dict[int,
         if m is not None:
             actors[int(m.group(1))] = _read(f)
     return default, actors
+
+
+def json_ready(x):
+    """A copy of ``x`` (dicts, lists, numbers, numpy arrays and scalars) as plain JSON types."""
+    return json.loads(json.dumps(x, default=jsonable))
+
+
+def save_accepted_calibration(
+    store: SessionStore,
+    sid: str,
+    cal: CalibrationResult,
+    *,
+    actor: int | None,
+    as_default: bool,
+    steps: dict,
+) -> None:
+    """Save an accepted wizard result with its calibration session ``sid``.
+
+    ``calibration.json`` is the session's result; with an ``actor`` (its gateway id) also
+    ``calibration_actor_<id>.json``, so the session's exports and playback use it for that actor.
+    The session's meta records the quality, the actor, whether it became the default
+    (``accepted_as_default``) and the wizard's ``steps``.
+    """
+    folder = store.folder(sid)
+    d = cal.to_dict()
+    write_json_atomic(folder / DEFAULT_NAME, d)
+    if actor is not None:
+        write_json_atomic(folder / actor_file_name(actor), d)
+    store.update(
+        sid,
+        result_quality=d["quality"],
+        accepted=True,
+        actor=actor,
+        accepted_as_default=as_default,
+        steps=json_ready(steps),
+    )

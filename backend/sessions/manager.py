@@ -16,10 +16,11 @@ from backend.ingest.hub import Ingest
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket
 from backend.protocol.layout import MsgType
 from backend.sessions.calibrations import write_calibrations
+from backend.sessions.errors import Conflict
 from backend.sessions.recorder import Recorder, RecorderError
 from backend.sessions.store import RAW_NAME, SessionStore
 
-__all__ = ["CaptureManager", "CaptureBusy", "FILTER_STATE_NAME"]
+__all__ = ["CaptureManager", "CaptureBusy", "FILTER_STATE_NAME", "CHECKPOINT_DIR"]
 
 #: the live filters' state when a capture started (numpy .npz; see LivePipeline.filter_state)
 FILTER_STATE_NAME = "filter_state.npz"
@@ -30,7 +31,7 @@ CHECKPOINT_EVERY_S = 5.0
 log = logging.getLogger("imucap.sessions")
 
 
-class CaptureBusy(RuntimeError):
+class CaptureBusy(Conflict):
     """Another recording (or calibration capture) is running."""
 
 
@@ -84,9 +85,19 @@ class CaptureManager:
         }
 
     async def start(self, kind: str, name: str, extra: dict | None = None) -> dict:
-        """Create the session and start recording into it. CaptureBusy, ValueError, RecorderError."""
+        """Create the session and start recording into it.
+
+        Raises CaptureBusy if a capture runs, :class:`~backend.sessions.errors.Invalid` for a bad
+        name, RecorderError (``"cannot record: <why>"``) if the folder cannot be written.
+        """
         if self.active:
             raise CaptureBusy(f"a {self.kind} ({self.session_id}) is running: stop it first")
+        try:
+            return await self._start(kind, name, extra)
+        except RecorderError as exc:
+            raise RecorderError(exc.errno, f"cannot record: {exc.strerror or exc}") from exc
+
+    async def _start(self, kind: str, name: str, extra: dict | None) -> dict:
         state = "recording" if kind == "recording" else "calibrating"
         try:
             meta = self.store.create(

@@ -7,6 +7,8 @@ import secrets
 import time
 import unicodedata
 
+from backend.sessions.errors import Invalid
+
 __all__ = ["new_session_id", "is_valid_id", "check_name", "safe_filename", "ID_PATTERN"]
 
 #: session ids are made by the server: ``20261212T212600-1a2b3c``; anything else is refused
@@ -25,17 +27,18 @@ def is_valid_id(session_id: str) -> bool:
 def check_name(name: str) -> str:
     """A session name as the user typed it (kept in metadata only, never used as a path).
 
-    Raises ValueError for empty names, control characters or more than 120 characters.
+    Raises :class:`~backend.sessions.errors.Invalid` (a ValueError) for empty names, control
+    characters or more than 120 characters.
     """
     if not isinstance(name, str):
-        raise ValueError("the name must be text")
+        raise Invalid("the name must be text")
     name = name.strip()
     if not name:
-        raise ValueError("give the session a name (any text, e.g. 'walk 1')")
+        raise Invalid("give the session a name (any text, e.g. 'walk 1')")
     if len(name) > 120:
-        raise ValueError(f"the name has {len(name)} characters; keep it to 120")
+        raise Invalid(f"the name has {len(name)} characters; keep it to 120")
     if any(unicodedata.category(c).startswith("C") for c in name):
-        raise ValueError("the name contains control characters; use letters, digits, spaces and punctuation")
+        raise Invalid("the name contains control characters; use letters, digits, spaces and punctuation")
     return name
 
 

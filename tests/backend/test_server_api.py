@@ -101,34 +101,11 @@ def test_token_redacted_from_access_log():
     assert "s3cret" not in rec.getMessage() and "token=***" in rec.getMessage()
 
 
-def test_beyond_loopback_generates_token():
+def _serve_args(**given):
+    """``imucap serve`` arguments as parsed: nothing given but ``given``."""
     import argparse
 
-    args = argparse.Namespace(
-        host="0.0.0.0",
-        port=8123,
-        udp_port=None,
-        udp_host=None,
-        can=None,
-        sessions=None,
-        token=None,
-        method=None,
-        demo=False,
-        hands=False,
-    )
-    s = build_settings(args)
-    assert s.token_value and len(s.token_value) >= 24
-    assert url_of(s).endswith(f"?token={s.token_value}")
-    args.host = "127.0.0.1"
-    assert build_settings(args).token_value is None
-
-
-def test_jitter_buffer_is_a_setting(tmp_path):
-    import argparse
-
-    from pydantic import ValidationError
-
-    args = argparse.Namespace(
+    parsed = dict(
         host=None,
         port=None,
         udp_port=None,
@@ -139,8 +116,23 @@ def test_jitter_buffer_is_a_setting(tmp_path):
         method=None,
         demo=False,
         hands=False,
-        jitter_buffer_ms=40.0,
     )
+    return argparse.Namespace(**{**parsed, **given})
+
+
+def test_beyond_loopback_generates_token():
+    args = _serve_args(host="0.0.0.0", port=8123)
+    s = build_settings(args)
+    assert s.token_value and len(s.token_value) >= 24
+    assert url_of(s).endswith(f"?token={s.token_value}")
+    args.host = "127.0.0.1"
+    assert build_settings(args).token_value is None
+
+
+def test_jitter_buffer_is_a_setting(tmp_path):
+    from pydantic import ValidationError
+
+    args = _serve_args(jitter_buffer_ms=40.0)
     assert build_settings(args).jitter_buffer_ms == 40.0
     with pytest.raises(ValidationError, match="jitter_buffer_ms"):
         Settings(jitter_buffer_ms=-1)
@@ -390,3 +382,21 @@ def test_live_samples_of_one_node(tmp_path, suit_packets):
         with pytest.raises(WebSocketDisconnect):
             with c.websocket_connect("/api/live/samples?node=x") as ws:
                 ws.receive_json()
+
+
+def test_every_json_route_documents_its_answer(tmp_path):
+    """``/docs``: each route that answers JSON names its response model (downloads and 204s excepted)."""
+    app = create_app(Settings(sessions_dir=tmp_path / "sessions", udp_port=0, port=0))
+    missing = []
+    for path, ops in app.openapi()["paths"].items():
+        for method, op in ops.items():
+            for status, r in op["responses"].items():
+                if not status.startswith("2") or status == "204":
+                    continue
+                content = r.get("content", {})
+                if list(content) != ["application/json"]:  # a download (or no body)
+                    continue
+                schema = content["application/json"].get("schema", {})
+                if "$ref" not in schema and "$ref" not in schema.get("items", {}):  # a bare object
+                    missing.append(f"{method.upper()} {path} {status}")
+    assert not missing, f"routes without a response schema: {missing}"

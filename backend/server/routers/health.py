@@ -11,14 +11,16 @@ import time
 from fastapi import APIRouter
 
 from backend.server.deps import Ctx
+from backend.server.schemas.base import MODEL_ROUTE
+from backend.server.schemas.live import Health
+from backend.server.services.calibration import calibration_summary
 
 router = APIRouter(prefix="/api", tags=["health"])
 
 
-@router.get("/health")
+@router.get("/health", response_model=Health, **MODEL_ROUTE)
 async def health(ctx: Ctx) -> dict:
     from backend import __version__
-    from backend.server.routers.calibration import calibration_summary
 
     ing = ctx.ingest.stats.snapshot()
     ing.pop("nodes", None)

@@ -17,13 +17,14 @@ import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
+from backend.server.context import ServerContext
+from backend.server.services.calibration import calibration_summary
+from backend.server.services.nodes import node_list
+
 router = APIRouter(prefix="/api", tags=["live"])
 
 
-def _status(ctx) -> dict:
-    from backend.server.routers.calibration import calibration_summary
-    from backend.server.routers.nodes import node_list
-
+def _status(ctx: ServerContext) -> dict:
     return {
         "type": "status",
         "time": time.time(),
@@ -37,7 +38,7 @@ def _status(ctx) -> dict:
 
 @router.websocket("/live")
 async def live(ws: WebSocket):
-    ctx = ws.app.state.ctx
+    ctx: ServerContext = ws.app.state.ctx
     q = ws.query_params
     try:
         rate = min(240.0, max(0.5, float(q.get("rate", ctx.settings.live_pose_rate_hz))))
@@ -121,7 +122,7 @@ async def live_samples(ws: WebSocket):
 
     import numpy as np
 
-    ctx = ws.app.state.ctx
+    ctx: ServerContext = ws.app.state.ctx
     q = ws.query_params
     try:
         gw, node = int(q.get("gateway", "1")), int(q["node"])

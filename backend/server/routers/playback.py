@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter
 from pydantic import BaseModel, Field
 
 from backend.server.deps import Ctx
+from backend.server.schemas.base import MODEL_ROUTE
+from backend.server.schemas.live import PlaybackStatus
+from backend.sessions.errors import Conflict
 
 router = APIRouter(prefix="/api/playback", tags=["playback"])
 
@@ -16,16 +19,16 @@ class PlaybackChange(BaseModel):
     paused: bool | None = None
 
 
-@router.get("")
+@router.get("", response_model=PlaybackStatus, **MODEL_ROUTE)
 async def playback_state(ctx: Ctx) -> dict:
     return {"active": False} if ctx.playback is None else ctx.playback.status()
 
 
-@router.patch("")
+@router.patch("", response_model=PlaybackStatus, **MODEL_ROUTE)
 async def change_playback(body: PlaybackChange, ctx: Ctx) -> dict:
     pb = ctx.playback
     if pb is None:
-        raise HTTPException(409, "no playback is running: start one with POST /api/sessions/{id}/playback")
+        raise Conflict("no playback is running: start one with POST /api/sessions/{id}/playback")
     if body.speed is not None:
         pb.set_speed(body.speed)
     if body.position_s is not None:
@@ -35,7 +38,7 @@ async def change_playback(body: PlaybackChange, ctx: Ctx) -> dict:
     return pb.status()
 
 
-@router.post("/stop")
+@router.post("/stop", response_model=PlaybackStatus, **MODEL_ROUTE)
 async def stop_playback(ctx: Ctx) -> dict:
     if ctx.playback is None:
         return {"active": False}

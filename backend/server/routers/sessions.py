@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import shutil
 import unicodedata
 import zipfile
 from typing import Literal
@@ -13,10 +11,16 @@ from typing import Literal
 from fastapi import APIRouter, HTTPException, Query, Response
 from pydantic import BaseModel, Field
 
+from backend.server.context import ServerContext
 from backend.server.deps import Ctx
-from backend.sessions.calibrations import write_calibrations
+from backend.server.schemas.base import MODEL_ROUTE
+from backend.server.schemas.live import PlaybackStatus
+from backend.server.schemas.sessions import JointAngles, SessionMarker, SessionMeta
+from backend.sessions.errors import Conflict, Invalid
 from backend.sessions.names import safe_filename
-from backend.sessions.store import RAW_NAME, SessionNotFound
+from backend.sessions.replay import open_playback, playable_raw
+from backend.sessions.reprocess import derive_session, process_session, session_calibrations
+from backend.sessions.store import SessionNotFound
 
 router = APIRouter(prefix="/api", tags=["sessions"])
 
@@ -50,11 +54,13 @@ class PlaybackStart(BaseModel):
     loop: bool = False
 
 
-def _meta(ctx, sid: str) -> dict:
+def _meta(ctx: ServerContext, sid: str) -> dict:
+    """Session ``sid``'s meta with ``size_bytes``, and the live duration and packets while it
+    records; SessionNotFound (404) if there is none."""
     try:
         meta = ctx.store.get(sid)
-    except (SessionNotFound, FileNotFoundError):
-        raise HTTPException(404, f"no session {sid!r}; GET /api/sessions lists them") from None
+    except FileNotFoundError:
+        raise SessionNotFound(sid) from None
     meta["size_bytes"] = ctx.store.size(sid)
     if ctx.capture.session_id == sid and ctx.capture.recorder is not None:
         meta["duration_s"] = ctx.capture.recorder.duration_s
@@ -62,134 +68,44 @@ def _meta(ctx, sid: str) -> dict:
     return meta
 
 
-def _calibrations(ctx, sid: str) -> tuple:
-    """``(default or None, {gateway id: own calibration})`` saved with session ``sid``; an
-    unreadable one is a 409 that names the file."""
-    from backend.sessions.calibrations import read_calibrations
-
-    try:
-        return read_calibrations(ctx.store.folder(sid))
-    except ValueError as exc:
-        raise HTTPException(
-            409, f"{exc}: fix or delete the file, or reprocess the session with another calibration"
-        ) from None
+def _not_recording(ctx: ServerContext, sid: str) -> None:
+    if ctx.capture.session_id == sid:
+        raise Conflict("the session is still recording: stop it first")
 
 
-@router.post("/sessions", status_code=201)
+@router.post("/sessions", status_code=201, response_model=SessionMeta, **MODEL_ROUTE)
 async def create_session(body: SessionCreate, ctx: Ctx) -> dict:
-    return await start_capture(ctx, "recording", body.name)
+    return await ctx.capture.start("recording", body.name)
 
 
-async def start_capture(ctx, kind: str, name: str, extra: dict | None = None) -> dict:
-    """``ctx.capture.start`` with its refusals as HTTP errors: 409 busy, 422 bad name, 507 the
-    folder cannot be written (also used by the calibration router)."""
-    from backend.sessions.manager import CaptureBusy
-    from backend.sessions.recorder import RecorderError
-
-    try:
-        return await ctx.capture.start(kind, name, extra)
-    except CaptureBusy as exc:
-        raise HTTPException(409, str(exc)) from None
-    except ValueError as exc:
-        raise HTTPException(422, str(exc)) from None
-    except RecorderError as exc:
-        raise HTTPException(507, f"cannot record: {exc.strerror or exc}") from None
-
-
-@router.post("/sessions/{sid}/stop")
+@router.post("/sessions/{sid}/stop", response_model=SessionMeta, **MODEL_ROUTE)
 async def stop_session(sid: str, ctx: Ctx) -> dict:
-    from backend.sessions.recorder import RecorderError
-
     meta = _meta(ctx, sid)
     if ctx.capture.session_id != sid:
-        raise HTTPException(409, f"session {sid} is not running (state {meta['state']})")
-    try:
-        return await ctx.capture.stop(sid)
-    except RecorderError as exc:
-        raise HTTPException(507, exc.strerror or str(exc)) from None
+        raise Conflict(f"session {sid} is not running (state {meta['state']})")
+    return await ctx.capture.stop(sid)
 
 
-@router.get("/sessions")
+@router.get("/sessions", response_model=list[SessionMeta], **MODEL_ROUTE)
 def list_sessions(ctx: Ctx) -> list[dict]:
     return ctx.store.list()
 
 
-@router.get("/sessions/{sid}")
+@router.get("/sessions/{sid}", response_model=SessionMeta, **MODEL_ROUTE)
 def get_session(sid: str, ctx: Ctx) -> dict:
     return _meta(ctx, sid)
 
 
-@router.delete("/sessions/{sid}", status_code=204)
+@router.delete("/sessions/{sid}", status_code=204, response_class=Response)
 async def delete_session(sid: str, ctx: Ctx) -> Response:
     _meta(ctx, sid)
     if ctx.capture.session_id == sid:
-        raise HTTPException(409, "this session is running: stop it before deleting it")
+        raise Conflict("this session is running: stop it before deleting it")
     if ctx.playback is not None and ctx.playback.session_id == sid:
         await ctx.playback.stop()
         ctx.playback = None
     ctx.store.delete(sid)
     return Response(status_code=204)
-
-
-def _filter_state(ctx, sid: str) -> dict | None:
-    """The live filters' state saved when the session started (None if absent or unreadable)."""
-    import numpy as np
-
-    p = ctx.store.folder(sid) / "filter_state.npz"
-    if not p.is_file():
-        return None
-    try:
-        with np.load(p) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError):
-        return None
-
-
-def _checkpoints(ctx, sid: str) -> list:
-    """``[(position_s, filter state)]`` saved while recording (position: s from the start)."""
-    import numpy as np
-
-    d = ctx.store.folder(sid) / "checkpoints"
-    out = []
-    for f in sorted(d.glob("*.npz")) if d.is_dir() else []:
-        try:
-            with np.load(f) as z:
-                st = {k: z[k] for k in z.files}
-            out.append((float(st.pop("position_s")), st))
-        except (OSError, ValueError, KeyError):
-            continue
-    return out
-
-
-def _processed(ctx, sid: str, meta: dict, actor: int | None, *, every_actor: bool = False) -> list:
-    """The session processed for ``actor`` (None: its first), or for every actor, first first."""
-    from backend.sessions.processing import UnknownActor, process_nodes, read_samples
-
-    raw = ctx.store.raw_path(sid)
-    if not raw.is_file():
-        raise HTTPException(409, "this session has no raw data")
-    fusion = meta.get("fusion", {})
-    default, own = _calibrations(ctx, sid)
-    settings = {
-        "method": fusion.get("method", "imucap"),
-        "calibration": default,
-        "actor_calibrations": own,
-        "height_m": float(fusion.get("height_m", 1.75)),
-        "filter_state": _filter_state(ctx, sid),
-    }
-    nodes, _ = read_samples(raw)
-    try:
-        first = process_nodes(nodes, actor=actor, **settings)
-        others = (
-            [process_nodes(nodes, actor=a, **settings) for a in first.actors if a != first.actor]
-            if every_actor
-            else []
-        )
-    except UnknownActor as exc:
-        raise HTTPException(404, str(exc)) from None
-    except ValueError as exc:
-        raise HTTPException(409, f"nothing to export: {exc}") from None
-    return [first, *others]
 
 
 def _actor_stem(stem: str, p) -> str:
@@ -204,7 +120,22 @@ def _download(data: bytes | str, filename: str, media: str) -> Response:
     )
 
 
-@router.get("/sessions/{sid}/download/{fmt}")
+@router.get(
+    "/sessions/{sid}/download/{fmt}",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "the file, as an attachment (``Content-Disposition`` names it)",
+            "content": {
+                "application/octet-stream": {},
+                "text/csv": {},
+                "text/plain": {},
+                "application/json": {},
+                "application/zip": {},
+            },
+        }
+    },
+)
 def download(
     sid: str,
     fmt: str,
@@ -219,8 +150,7 @@ def download(
     if fmt not in FORMATS:
         raise HTTPException(400, f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
     meta = _meta(ctx, sid)
-    if ctx.capture.session_id == sid:
-        raise HTTPException(409, "the session is still recording: stop it first")
+    _not_recording(ctx, sid)
     stem = safe_filename(meta["name"]) + "_" + sid
     if fmt == "raw":
         return _download(ctx.store.raw_path(sid).read_bytes(), f"{stem}.imucraw", "application/octet-stream")
@@ -229,7 +159,7 @@ def download(
     from backend.export.bvh import bvh_text
     from backend.export.csv_export import frames_csv, samples_csv
 
-    ps = _processed(ctx, sid, meta, actor, every_actor=fmt == "zip")
+    ps = process_session(ctx.store, sid, meta, actor, every_actor=fmt == "zip")
     p = ps[0]
     if fmt == "csv":
         if table == "samples":
@@ -261,8 +191,8 @@ _README = """imucap session export
 """
 
 
-def _json_meta(ctx, sid: str, meta: dict) -> str:
-    default, own = _calibrations(ctx, sid)
+def _json_meta(ctx: ServerContext, sid: str, meta: dict) -> str:
+    default, own = session_calibrations(ctx.store, sid)
     d = {
         "session": meta,
         "calibration": None if default is None else default.to_dict(),
@@ -271,24 +201,24 @@ def _json_meta(ctx, sid: str, meta: dict) -> str:
     return json.dumps(d, indent=1)
 
 
-@router.post("/sessions/{sid}/markers", status_code=201)
+@router.post("/sessions/{sid}/markers", status_code=201, response_model=SessionMarker, **MODEL_ROUTE)
 async def add_marker(sid: str, body: Marker, ctx: Ctx) -> dict:
     """A marker in the session (``t_s`` s from its start; while recording, default now)."""
     meta = _meta(ctx, sid)
     t = body.t_s
     if t is None:
         if ctx.capture.session_id != sid:
-            raise HTTPException(422, "give t_s (s from the start): the session is not recording")
+            raise Invalid("give t_s (s from the start): the session is not recording")
         t = ctx.capture.recorder.duration_s
     if any(unicodedata.category(c).startswith("C") for c in body.label):
-        raise HTTPException(422, "the label contains control characters")
+        raise Invalid("the label contains control characters")
     marker = {"t_s": round(float(t), 3), "label": body.label.strip()}
     markers = sorted([*meta.get("markers", []), marker], key=lambda m: m["t_s"])
     ctx.store.update(sid, markers=markers)
     return marker
 
 
-@router.get("/sessions/{sid}/joint_angles")
+@router.get("/sessions/{sid}/joint_angles", response_model=JointAngles, **MODEL_ROUTE)
 def session_joint_angles(
     sid: str,
     ctx: Ctx,
@@ -297,9 +227,8 @@ def session_joint_angles(
 ) -> dict:
     """Joint angles of one actor over time (rad) for plots, decimated to at most ``max_points`` frames."""
     meta = _meta(ctx, sid)
-    if ctx.capture.session_id == sid:
-        raise HTTPException(409, "the session is still recording: stop it first")
-    p = _processed(ctx, sid, meta, actor)[0]
+    _not_recording(ctx, sid)
+    p = process_session(ctx.store, sid, meta, actor)[0]
     step = max(1, -(-len(p.t) // max_points))
     return {
         "actor": p.actor,
@@ -314,92 +243,33 @@ def session_joint_angles(
     }
 
 
-@router.post("/sessions/{sid}/reprocess", status_code=201)
+@router.post("/sessions/{sid}/reprocess", status_code=201, response_model=SessionMeta, **MODEL_ROUTE)
 def reprocess(sid: str, body: Reprocess, ctx: Ctx) -> dict:
     """A new derived session: the same raw data with another method and/or calibration. The original is untouched."""
-    from fusion.orientation import METHODS
-
     meta = _meta(ctx, sid)
-    if body.method not in METHODS:
-        raise HTTPException(422, f"unknown method {body.method!r}; choose one of {', '.join(METHODS)}")
-    if ctx.capture.session_id == sid:
-        raise HTTPException(409, "the session is still recording: stop it first")
-    cal_src = sid
-    default, own = _calibrations(ctx, sid)
-    if body.calibration_session is not None:
-        cmeta = _meta(ctx, body.calibration_session)
-        result, _ = _calibrations(ctx, body.calibration_session)
-        if result is None:
-            raise HTTPException(
-                409,
-                f"session {body.calibration_session} holds no calibration "
-                f"(kind {cmeta['kind']}); accept a calibration first",
-            )
-        cal_src = body.calibration_session
-        # the result is the calibrated actor's own (a calibration session from before calibrations
-        # were per actor names none: the default); the default too if the session has none, as accept
-        if cmeta.get("actor") is not None:
-            own[int(cmeta["actor"])] = result
-        if cmeta.get("actor") is None or default is None:
-            default = result
-    fusion = {**meta.get("fusion", {}), "method": body.method}
-    new = ctx.store.create(
-        "derived",
-        body.name or f"{meta['name']} ({body.method})",
-        parent=sid,
-        nodes=meta.get("nodes", []),
-        fusion=fusion,
-        duration_s=meta.get("duration_s"),
-        calibration_from=cal_src,
-        started=meta.get("started"),
-        stopped=meta.get("stopped"),
-        calibration_in_force=default is not None,
-        calibration_actors=sorted(own),
+    new = derive_session(
+        ctx.store,
+        sid,
+        meta,
+        method=body.method,
+        name=body.name,
+        calibration_session=body.calibration_session,
+        recording=ctx.capture.session_id == sid,
     )
-    dst = ctx.store.folder(new["id"])
-    src_raw = ctx.store.raw_path(sid)
-    try:
-        os.link(src_raw, dst / RAW_NAME)
-    except OSError:
-        shutil.copyfile(src_raw, dst / RAW_NAME)
-    write_calibrations(dst, default, own)
-    ctx.store.refresh_index(new["id"])
     return _meta(ctx, new["id"])
 
 
-@router.post("/sessions/{sid}/playback")
+@router.post("/sessions/{sid}/playback", response_model=PlaybackStatus, **MODEL_ROUTE)
 async def start_playback(sid: str, body: PlaybackStart, ctx: Ctx) -> dict:
-    from backend.sessions.playback import Playback
-
     meta = _meta(ctx, sid)
-    if ctx.capture.session_id == sid:
-        raise HTTPException(409, "the session is still recording: stop it first")
-    raw = ctx.store.raw_path(sid)
-    if not raw.is_file():
-        raise HTTPException(409, "this session has no raw data to play")
+    _not_recording(ctx, sid)
+    raw = playable_raw(ctx.store, sid)
     if ctx.playback is not None:
         await ctx.playback.stop()
         ctx.playback = None
-    fusion = meta.get("fusion", {})
-    filter_state = _filter_state(ctx, sid)
-    default, own = _calibrations(ctx, sid)
-    try:
-        pb = Playback(
-            ctx.poses,
-            sid,
-            raw,
-            method=fusion.get("method", "imucap"),
-            calibration=default,
-            actor_calibrations=own,
-            height_m=float(fusion.get("height_m", 1.75)),
-            speed=body.speed,
-            position_s=body.position_s,
-            loop=body.loop,
-            filter_state=filter_state,
-            checkpoints=_checkpoints(ctx, sid),
-        )
-    except ValueError as exc:
-        raise HTTPException(409, str(exc)) from None
+    pb = open_playback(
+        ctx.poses, ctx.store, sid, meta, raw, speed=body.speed, position_s=body.position_s, loop=body.loop
+    )
     await pb.start()
     ctx.playback = pb
     return pb.status()

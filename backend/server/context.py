@@ -1,0 +1,77 @@
+"""``ServerContext``: everything the routers and the viewer share (``app.state.ctx``).
+
+The app factory makes it with the settings and the token check; the lifespan fills in the
+parts that run (store, ingest, pipeline, capture, wizard, ...), which are None before it starts.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
+
+from backend.server.auth import TokenAuth
+from backend.server.settings import Settings
+
+if TYPE_CHECKING:
+    from fastapi import FastAPI
+
+    from backend.ingest import CanSource, Ingest, UdpSource
+    from backend.live.pipeline import LivePipeline
+    from backend.live.poses import PoseHub
+    from backend.live.wizard import CalibrationWizard
+    from backend.sessions.manager import CaptureManager
+    from backend.sessions.playback import Playback
+    from backend.sessions.store import SessionStore
+    from backend.suit.virtual_suit import SuitRunner
+
+__all__ = ["ServerContext", "Viewer"]
+
+
+class Viewer(Protocol):
+    """The viewer seam (see :mod:`backend.server.app`). Each method is optional: the server
+    calls the ones the viewer has."""
+
+    def attach(self, app: FastAPI, ctx: ServerContext) -> None: ...
+
+    async def start(self, ctx: ServerContext) -> None: ...
+
+    async def stop(self) -> None: ...
+
+    def stats(self) -> dict: ...
+
+
+@dataclass
+class ServerContext:
+    """Everything the routers and the viewer share (``app.state.ctx``)."""
+
+    settings: Settings
+    auth: TokenAuth
+    started: float = field(default_factory=time.time)  # wall clock, s
+    poses: PoseHub | None = None
+    ingest: Ingest | None = None
+    pipeline: LivePipeline | None = None
+    store: SessionStore | None = None
+    capture: CaptureManager | None = None
+    wizard: CalibrationWizard | None = None
+    playback: Playback | None = None  # the running playback
+    sources: list[UdpSource | CanSource] = field(default_factory=list)
+    suit_runner: SuitRunner | None = None  # the demo suit
+    udp_address: tuple | None = None  # (host, port, ...) the UDP source listens on
+    calibration_source: str | None = None  # where the default calibration came from
+    actor_calibration_sources: dict[int, str | None] = field(default_factory=dict)  # gateway id -> source
+    viewer: Viewer | None = None
+
+    def save_current_calibration(self) -> None:
+        """Write the calibrations in force (the default and every actor's own, with where they
+        came from) to ``calibration_current.json``, so a restart puts them back in force."""
+        from backend.sessions.current_calibration import save_current_calibration
+
+        p = self.pipeline
+        save_current_calibration(
+            self.store.root,
+            p.calibration,
+            self.calibration_source,
+            p.actor_calibrations,
+            self.actor_calibration_sources,
+        )

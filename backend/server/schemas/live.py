@@ -1,0 +1,180 @@
+"""Answers about the running server: health, nodes, the capture, the playback, calibrations in force."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from backend.server.schemas.base import Answer, Real
+
+__all__ = [
+    "CaptureStatus",
+    "PlaybackStatus",
+    "CalibrationSummary",
+    "LatencySummary",
+    "PipelineStats",
+    "IngestStats",
+    "NodeInfo",
+    "Health",
+]
+
+
+class CaptureError(Answer):
+    """Why the last capture stopped by itself: its session, the reason, when (wall clock, s)."""
+
+    session_id: str | None = None
+    error: str
+    time: Real
+
+
+class CaptureStatus(Answer):
+    """The capture (recording or calibration) that runs, if any."""
+
+    active: bool
+    session_id: str | None = None
+    kind: str | None = None
+    packets: int = 0
+    duration_s: Real = 0.0
+    last_error: CaptureError | None = None
+
+
+class PlaybackStatus(Answer):
+    """The running playback; ``{"active": false}`` alone when none runs."""
+
+    active: bool
+    session_id: str | None = None
+    position_s: Real | None = None  # s from the start
+    duration_s: Real | None = None
+    speed: Real | None = None  # x real time
+    paused: bool | None = None
+    done: bool | None = None
+    loop: bool | None = None
+    method: str | None = None
+    truncated: bool | None = None
+
+
+class CalibrationSummary(Answer):
+    """The calibrations in force: a default (``in_force``), its ``source``, the actors (gateway
+    ids) with a calibration of their own and where each came from."""
+
+    in_force: bool
+    source: str | None = None
+    actors: list[int] = []
+    actor_sources: dict[str, str | None] = {}
+
+
+class LatencySince(Answer):
+    median_ms: Real | None = None
+    p99_ms: Real | None = None
+    max_ms: Real | None = None
+
+
+class LatencySummary(Answer):
+    """``count`` values; median, 99th percentile and maximum (ms) of the last ones and since the start."""
+
+    count: int
+    median_ms: Real | None = None
+    p99_ms: Real | None = None
+    max_ms: Real | None = None
+    since_start: LatencySince | None = None
+
+
+class ActorStats(Answer):
+    actor: int  # gateway id
+    poses: int
+    segments: int
+
+
+class PipelineStats(Answer):
+    """The live pipeline: method, nodes, poses made, per actor, non-finite values replaced, timing."""
+
+    method: str
+    nodes: int
+    poses: int
+    actors: list[ActorStats] = []
+    nan_replaced: int = 0
+    latency: LatencySummary | None = None
+    process: LatencySummary | None = None
+
+
+class IngestStats(Answer):
+    """Ingest counters (packets, samples, losses, datagram recovery)."""
+
+    packets: int
+    bytes: int
+    samples: int
+    lost: int
+    bad_packets: int
+    bad_by_reason: dict[str, int] = {}
+    gateway_restarts: int = 0
+    datagrams_lost: int = 0
+    datagrams_reordered: int = 0
+    datagrams_requested: int = 0
+    datagrams_recovered: int = 0
+    datagrams_too_late: int = 0
+    nacks_sent: int = 0
+    nack_errors: int = 0
+    clock_jumps: int = 0
+    incomplete: int = 0
+    listener_errors: int = 0
+
+
+class NodeStatus(Answer):
+    """A node's last status report."""
+
+    battery_mv: int | None = None
+    temperature_c: Real | None = None
+    flags: int | None = None
+
+
+class NodeInfo(Answer):
+    """One node seen: its counters (samples, losses; times host wall clock s), last sample (SI),
+    whether it drives its actor's figure and is calibrated, its status report, how long it is quiet."""
+
+    gateway_id: int
+    node: int
+    segment: str | None = None
+    rate_hz_announced: Real | None = None
+    rate_hz: Real | None = None  # measured
+    received: int | None = None
+    lost: int | None = None
+    duplicates: int | None = None
+    late: int | None = None
+    resyncs: int | None = None
+    saturated: int | None = None
+    no_config: int | None = None
+    bad: int | None = None
+    first_seen: Real | None = None
+    last_seen: Real | None = None
+    last_t: Real | None = None
+    last_gyr: list[Real] | None = None  # rad/s
+    last_acc: list[Real] | None = None  # m/s^2
+    last_mag: list[Real] | None = None  # uT
+    loss: Real | None = None  # 0..1
+    in_skeleton: bool = False
+    calibrated: bool = False
+    status: NodeStatus | None = None
+    quiet: bool = False
+    silent_s: Real | None = None
+
+
+class UdpAddress(Answer):
+    host: str
+    port: int
+
+
+class Health(Answer):
+    """``GET /api/health``: is it running, ingest counters, pose latency, capture and playback state."""
+
+    status: str
+    version: str
+    uptime_s: Real
+    udp: UdpAddress | None = None
+    demo: bool
+    auth: bool
+    ingest: IngestStats
+    pipeline: PipelineStats
+    pose_subscribers: int
+    calibration: CalibrationSummary
+    capture: CaptureStatus
+    playback: PlaybackStatus | None = None
+    view: dict[str, Any] | None = None

@@ -1,0 +1,1 @@
+"""What several routers share (one module per concern); routers never import each other."""

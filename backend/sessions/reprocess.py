@@ -1,0 +1,135 @@
+"""A session's raw data run through the filters again: for exports and plots, or as a new
+derived session with another method and/or calibration (the original is untouched)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+from backend.sessions.calibrations import read_calibrations, write_calibrations
+from backend.sessions.errors import Conflict, Invalid
+from backend.sessions.filter_state import load_filter_state
+from backend.sessions.processing import Processed, UnknownActor, process_nodes, read_samples
+from backend.sessions.store import RAW_NAME, SessionStore
+from fusion.calibration.result import CalibrationResult
+
+__all__ = ["session_calibrations", "process_session", "derive_session"]
+
+
+def session_calibrations(
+    store: SessionStore, sid: str
+) -> tuple[CalibrationResult | None, dict[int, CalibrationResult]]:
+    """``(default or None, {gateway id: own calibration})`` saved with session ``sid``.
+
+    Raises :class:`~backend.sessions.errors.Conflict` naming the file if one is unreadable.
+    """
+    try:
+        return read_calibrations(store.folder(sid))
+    except ValueError as exc:
+        raise Conflict(
+            f"{exc}: fix or delete the file, or reprocess the session with another calibration"
+        ) from None
+
+
+def process_session(
+    store: SessionStore, sid: str, meta: dict, actor: int | None, *, every_actor: bool = False
+) -> list[Processed]:
+    """Session ``sid`` (its ``meta``) processed for ``actor`` (None: its first), or for every
+    actor, the first first; with the method, height, calibrations and filter state it was
+    recorded with.
+
+    Raises :class:`~backend.sessions.errors.Conflict` if it has no raw data or nothing to
+    export, :class:`~backend.sessions.processing.UnknownActor` if ``actor`` is not in it.
+    """
+    raw = store.raw_path(sid)
+    if not raw.is_file():
+        raise Conflict("this session has no raw data")
+    fusion = meta.get("fusion", {})
+    default, own = session_calibrations(store, sid)
+    settings = {
+        "method": fusion.get("method", "imucap"),
+        "calibration": default,
+        "actor_calibrations": own,
+        "height_m": float(fusion.get("height_m", 1.75)),
+        "filter_state": load_filter_state(store.folder(sid)),
+    }
+    nodes, _ = read_samples(raw)
+    try:
+        first = process_nodes(nodes, actor=actor, **settings)
+        others = (
+            [process_nodes(nodes, actor=a, **settings) for a in first.actors if a != first.actor]
+            if every_actor
+            else []
+        )
+    except UnknownActor:
+        raise
+    except ValueError as exc:
+        raise Conflict(f"nothing to export: {exc}") from None
+    return [first, *others]
+
+
+def derive_session(
+    store: SessionStore,
+    sid: str,
+    meta: dict,
+    *,
+    method: str,
+    name: str | None,
+    calibration_session: str | None,
+    recording: bool,
+) -> dict:
+    """A new ``derived`` session: session ``sid``'s raw data (hard-linked, else copied) with
+    ``method`` and the calibrations of ``sid``, or of ``calibration_session`` for the actor it
+    calibrated; returns the new session's meta.
+
+    Raises :class:`~backend.sessions.errors.Invalid` for an unknown method,
+    :class:`~backend.sessions.errors.Conflict` if ``sid`` is ``recording`` or the calibration
+    session holds no calibration, :class:`~backend.sessions.store.SessionNotFound` if it does not
+    exist.
+    """
+    from fusion.orientation import METHODS
+
+    if method not in METHODS:
+        raise Invalid(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if recording:
+        raise Conflict("the session is still recording: stop it first")
+    cal_src = sid
+    default, own = session_calibrations(store, sid)
+    if calibration_session is not None:
+        cmeta = store.get(calibration_session)
+        result, _ = session_calibrations(store, calibration_session)
+        if result is None:
+            raise Conflict(
+                f"session {calibration_session} holds no calibration "
+                f"(kind {cmeta['kind']}); accept a calibration first"
+            )
+        cal_src = calibration_session
+        # the result is the calibrated actor's own (a calibration session from before calibrations
+        # were per actor names none: the default); the default too if the session has none, as accept
+        if cmeta.get("actor") is not None:
+            own[int(cmeta["actor"])] = result
+        if cmeta.get("actor") is None or default is None:
+            default = result
+    fusion = {**meta.get("fusion", {}), "method": method}
+    new = store.create(
+        "derived",
+        name or f"{meta['name']} ({method})",
+        parent=sid,
+        nodes=meta.get("nodes", []),
+        fusion=fusion,
+        duration_s=meta.get("duration_s"),
+        calibration_from=cal_src,
+        started=meta.get("started"),
+        stopped=meta.get("stopped"),
+        calibration_in_force=default is not None,
+        calibration_actors=sorted(own),
+    )
+    dst = store.folder(new["id"])
+    src_raw = store.raw_path(sid)
+    try:
+        os.link(src_raw, dst / RAW_NAME)
+    except OSError:
+        shutil.copyfile(src_raw, dst / RAW_NAME)
+    write_calibrations(dst, default, own)
+    store.refresh_index(new["id"])
+    return new
