@@ -404,7 +404,7 @@ class LivePipeline:
                 sel_i = np.flatnonzero(sel)
             rows = self._rows[idx]
             q = run_batch(
-                self._mod._run,
+                self._mod.kernel,
                 rows,
                 self._p_arr,
                 gyr[sel_i][None],

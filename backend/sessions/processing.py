@@ -128,7 +128,7 @@ def _orientation(ns: NodeSamples, gyr, mag, method: str, state: dict | None) -> 
             dt = np.diff(ns.t, prepend=state["last_t"][hit[0]])
             m = np.where(ns.mag_valid[:, None], mag, np.nan)
             return run_batch(
-                mod._run,
+                mod.kernel,
                 rows,
                 mod.Params().as_array(),
                 gyr[:, None],

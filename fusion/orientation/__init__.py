@@ -16,20 +16,22 @@ Output is ``q_world_sensor``, wxyz, world frame ENU (x east, y north, z up).
 from __future__ import annotations
 
 import importlib
-from types import ModuleType
 
 import numpy as np
+
+from fusion.orientation.contract import OrientationMethod
 
 __all__ = [
     "METHODS",
     "estimate_orientation",
     "OrientationFilter",
     "method_module",
+    "OrientationMethod",
     "time_steps",
     "check_imu_arrays",
 ]
 
-#: method name -> module implementing Params, init_state, update, batch
+#: method name -> module implementing :class:`~fusion.orientation.contract.OrientationMethod`
 METHODS: dict[str, str] = {
     "imucap": "fusion.orientation.imucap_filter",
     "paper": "fusion.orientation.paper_kalman",
@@ -38,10 +40,18 @@ METHODS: dict[str, str] = {
 }
 
 
-def method_module(method: str) -> ModuleType:
+def method_module(method: str) -> OrientationMethod:
+    """The module of orientation method ``method`` (a key of :data:`METHODS`).
+
+    Raises ``ValueError`` for an unknown name and ``TypeError`` when the module lacks part of
+    :class:`~fusion.orientation.contract.OrientationMethod`.
+    """
     if method not in METHODS:
         raise ValueError(f"unknown orientation method {method!r}; choose one of {', '.join(METHODS)}")
-    return importlib.import_module(METHODS[method])
+    mod = importlib.import_module(METHODS[method])
+    if not isinstance(mod, OrientationMethod):
+        raise TypeError(f"{METHODS[method]} does not provide the OrientationMethod contract")
+    return mod
 
 
 def time_steps(T: int, rate_hz: float | None = None, t=None) -> np.ndarray:

@@ -27,9 +27,10 @@ from numba import njit
 from fusion.math.kernel_io import run_batch, run_step
 from fusion.math.qscalar import qexp_step, qmul, qrot, wrap_pi
 from fusion.orientation.fqa import fqa_scalar
+from fusion.orientation.samples import node_sample
 from fusion.sensor import GRAVITY
 
-__all__ = ["Params", "State", "init_state", "update", "batch", "cf_step"]
+__all__ = ["Params", "State", "init_state", "update", "batch", "kernel", "cf_step"]
 
 
 @dataclass(frozen=True)
@@ -160,28 +161,13 @@ def cf_step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out):
 
 
 @njit(cache=True)
-def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
+def kernel(rows, params, gyr, acc, mag, has_mag, dt, out):
+    """The compiled loop: every sample ``(T, N)`` through :func:`cf_step`, time outermost
+    (arguments: :class:`fusion.orientation.contract.OrientationKernel`)."""
     for t in range(gyr.shape[0]):
         for n in range(gyr.shape[1]):
-            mx = my = mz = 0.0
-            if has_mag:
-                mx, my, mz = mag[t, n, 0], mag[t, n, 1], mag[t, n, 2]
-            cf_step(
-                rows[n],
-                p,
-                gyr[t, n, 0],
-                gyr[t, n, 1],
-                gyr[t, n, 2],
-                acc[t, n, 0],
-                acc[t, n, 1],
-                acc[t, n, 2],
-                mx,
-                my,
-                mz,
-                has_mag,
-                dt[t, n],
-                out[t, n],
-            )
+            gx, gy, gz, ax, ay, az, mx, my, mz = node_sample(gyr, acc, mag, has_mag, t, n)
+            cf_step(rows[n], params, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt[t, n], out[t, n])
 
 
 def init_state(n_nodes: int, params: Params = Params()) -> State:
@@ -190,9 +176,9 @@ def init_state(n_nodes: int, params: Params = Params()) -> State:
 
 def update(state: State, gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
     """One step for N nodes (inputs ``(N, 3)``); returns ``q_world_sensor (N, 4)``."""
-    return run_step(_run, state.rows, params.as_array(), gyr, acc, mag, dt)
+    return run_step(kernel, state.rows, params.as_array(), gyr, acc, mag, dt)
 
 
 def batch(gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
     """``(T, N, 3)`` inputs, ``dt (T, N)``; returns ``(T, N, 4)``."""
-    return run_batch(_run, init_state(np.shape(gyr)[1]).rows, params.as_array(), gyr, acc, mag, dt)
+    return run_batch(kernel, init_state(np.shape(gyr)[1]).rows, params.as_array(), gyr, acc, mag, dt)

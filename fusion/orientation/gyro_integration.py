@@ -22,7 +22,7 @@ from fusion.math.kernel_io import run_batch, run_step
 from fusion.math.qscalar import qexp_step
 from fusion.orientation.fqa import fqa_scalar
 
-__all__ = ["Params", "State", "init_state", "update", "batch"]
+__all__ = ["Params", "State", "init_state", "update", "batch", "kernel"]
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,10 @@ class State:
 
 
 @njit(cache=True)
-def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
+def kernel(rows, p, gyr, acc, mag, has_mag, dt, out):
+    """The compiled loop over ``(T, N)`` samples, time outermost (arguments:
+    :class:`fusion.orientation.contract.OrientationKernel`); the first sample of a node sets its
+    start attitude, the others turn it by their gyro sample."""
     for t in range(gyr.shape[0]):
         for n in range(gyr.shape[1]):
             s = rows[n]
@@ -78,9 +81,9 @@ def init_state(n_nodes: int, params: Params = Params()) -> State:
 
 def update(state: State, gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
     """One step for N nodes: inputs ``(N, 3)``; returns ``q_world_sensor (N, 4)``."""
-    return run_step(_run, state.rows, params.as_array(), gyr, acc, mag, dt)
+    return run_step(kernel, state.rows, params.as_array(), gyr, acc, mag, dt)
 
 
 def batch(gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
     """``(T, N, 3)`` inputs, ``dt (T, N)`` s; returns ``(T, N, 4)``."""
-    return run_batch(_run, init_state(np.shape(gyr)[1]).rows, params.as_array(), gyr, acc, mag, dt)
+    return run_batch(kernel, init_state(np.shape(gyr)[1]).rows, params.as_array(), gyr, acc, mag, dt)

@@ -34,8 +34,9 @@ from fusion.math.kernel_io import run_batch, run_step
 from fusion.math.qscalar import qexp_step, qmul
 from fusion.orientation import complementary
 from fusion.orientation.complementary import cf_step
+from fusion.orientation.samples import node_sample
 
-__all__ = ["Params", "State", "init_state", "update", "batch"]
+__all__ = ["Params", "State", "init_state", "update", "batch", "kernel"]
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,10 @@ class State:
 
 
 @njit(cache=True)
-def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
+def kernel(rows, p, gyr, acc, mag, has_mag, dt, out):
+    """The compiled loop over ``(T, N)`` samples, time outermost (arguments:
+    :class:`fusion.orientation.contract.OrientationKernel`): per sample the complementary
+    filter's step, then the three (angle, bias) Kalman filters of eq. 18-19."""
     q_acc, q_gyro, r_meas = p[0], p[1], p[2]
     pcf = p[3:]
     qcf = np.empty(4)
@@ -81,27 +85,9 @@ def _run(rows, p, gyr, acc, mag, has_mag, dt, out):
     for t in range(gyr.shape[0]):
         for n in range(gyr.shape[1]):
             s = rows[n]
-            gx, gy, gz = gyr[t, n, 0], gyr[t, n, 1], gyr[t, n, 2]
-            mx = my = mz = 0.0
-            if has_mag:
-                mx, my, mz = mag[t, n, 0], mag[t, n, 1], mag[t, n, 2]
+            gx, gy, gz, ax, ay, az, mx, my, mz = node_sample(gyr, acc, mag, has_mag, t, n)
             h = dt[t, n]
-            cf_step(
-                s[S_CF:],
-                pcf,
-                gx,
-                gy,
-                gz,
-                acc[t, n, 0],
-                acc[t, n, 1],
-                acc[t, n, 2],
-                mx,
-                my,
-                mz,
-                has_mag,
-                h,
-                qcf,
-            )
+            cf_step(s[S_CF:], pcf, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, h, qcf)
             if s[S_STARTED] == 0.0:
                 s[:S_CF] = 0.0
                 s[S_Q : S_Q + 4] = qcf
@@ -145,9 +131,9 @@ def init_state(n_nodes: int, params: Params = Params()) -> State:
 
 def update(state: State, gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
     """One step for N nodes: inputs ``(N, 3)``; returns ``q_world_sensor (N, 4)``."""
-    return run_step(_run, state.rows, params.as_array(), gyr, acc, mag, dt)
+    return run_step(kernel, state.rows, params.as_array(), gyr, acc, mag, dt)
 
 
 def batch(gyr, acc, mag, dt, params: Params = Params()) -> np.ndarray:
     """``(T, N, 3)`` inputs, ``dt (T, N)`` s; returns ``(T, N, 4)``."""
-    return run_batch(_run, init_state(np.shape(gyr)[1]).rows, params.as_array(), gyr, acc, mag, dt)
+    return run_batch(kernel, init_state(np.shape(gyr)[1]).rows, params.as_array(), gyr, acc, mag, dt)

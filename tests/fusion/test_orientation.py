@@ -202,8 +202,10 @@ def test_parallel_kernel_matches_the_serial_one():
     from fusion.math.kernel_io import run_batch
 
     p = imucap_filter.Params().as_array()
-    serial = run_batch(imucap_filter._run, imucap_filter.init_state(N).rows, p, gyr, acc, mag, dt)
-    parallel = run_batch(imucap_filter._run_parallel, imucap_filter.init_state(N).rows, p, gyr, acc, mag, dt)
+    serial = run_batch(imucap_filter.kernel, imucap_filter.init_state(N).rows, p, gyr, acc, mag, dt)
+    parallel = run_batch(
+        imucap_filter.kernel_parallel, imucap_filter.init_state(N).rows, p, gyr, acc, mag, dt
+    )
     np.testing.assert_array_equal(serial, parallel)
 
 
@@ -224,3 +226,19 @@ def test_imucap_streaming_skips_non_finite_samples():
         assert np.all(np.isfinite(out))
         np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-9)
     assert deg_err(out[1], q[-1]) < 1.0
+
+
+def test_every_method_provides_the_orientation_contract():
+    from dataclasses import FrozenInstanceError
+
+    from fusion.orientation import OrientationMethod, method_module
+
+    for name in METHODS:
+        mod = method_module(name)
+        assert isinstance(mod, OrientationMethod)
+        params = mod.Params()
+        with pytest.raises(FrozenInstanceError):
+            params.__setattr__(next(iter(vars(params))), None)
+        assert params.as_array().ndim == 1
+        state = mod.init_state(3, params)
+        assert isinstance(state, mod.State) and state.rows.shape[0] == 3
