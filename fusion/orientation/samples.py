@@ -7,7 +7,7 @@ from numba import njit
 __all__ = ["node_sample"]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def node_sample(gyr, acc, mag, has_mag, t, n):
     """Sample ``t`` of node ``n`` as nine floats ``gx, gy, gz, ax, ay, az, mx, my, mz``.
 
