@@ -4,6 +4,7 @@
 FastAPI app (one port, one token).
 """
 
-from backend.viewer.scene import VIEWS, CameraView, SkeletonViewer, ViewerParams, ViewerStats
+from backend.viewer.params import VIEWS, CameraView, ViewerParams, ViewerStats
+from backend.viewer.scene import SkeletonViewer
 
 __all__ = ["SkeletonViewer", "ViewerParams", "ViewerStats", "CameraView", "VIEWS"]

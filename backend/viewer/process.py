@@ -13,7 +13,7 @@ target). In a child process it runs on the other core and never blocks the pipel
   behind and the socket's queue is full the pose is dropped and counted (the view shows the
   latest pose anyway), so the pipeline never waits for the view; :meth:`~ViewProcess.stats`
   returns the child's latest counters (it sends them 4 times a second) plus the sender's.
-- the child (:func:`main`): a :class:`backend.viewer.feed.FigureFeed` drawing into a
+- the child (:func:`main`): a :class:`backend.viewer.figure_feed.FigureFeed` drawing into a
   :class:`backend.viewer.SkeletonViewer`; it exits when the server closes its end (also when the
   server was killed: the kernel closes it) or when its parent process is gone.
 
@@ -37,6 +37,8 @@ import threading
 import time
 from types import SimpleNamespace
 
+from backend.viewer.figure_feed import FigureViewParams
+
 log = logging.getLogger("imucap.view")
 
 __all__ = ["ViewProcess", "main", "supported"]
@@ -52,35 +54,22 @@ class ViewProcess:
 
     Parameters
     ----------
-    height_m : float
-        Actor height of the drawn skeleton (``build_body(height_m, hands=hands)``).
-    hands : bool
-        Draw the hands (the hand view needs them).
-    max_rate_hz : float
-        Scene updates per second at most (:class:`backend.viewer.ViewerParams`).
-    recentre_m, figure_spacing_m : see :class:`backend.viewer.feed.FigureFeed`.
+    view : backend.viewer.figure_feed.FigureViewParams
+        What the child draws (the skeleton, the update rate, the figures' placement).
     start_timeout_s : float
         How long :meth:`start` waits for the child's viser to listen.
     """
 
-    def __init__(
-        self,
-        height_m: float = 1.75,
-        hands: bool = True,
-        max_rate_hz: float = 30.0,
-        recentre_m: float | None = 1.5,
-        figure_spacing_m: float = 1.0,
-        start_timeout_s: float = 60.0,
-    ):
+    def __init__(self, view: FigureViewParams = FigureViewParams(), start_timeout_s: float = 60.0):
         from backend.viewer import ViewerParams
 
-        self.params = ViewerParams(max_rate_hz=max_rate_hz)  # validates; its cameras serve the relay
+        self.params = ViewerParams(max_rate_hz=view.max_rate_hz)  # validates; its cameras serve the relay
         self.config = {
-            "height_m": float(height_m),
-            "hands": bool(hands),
-            "max_rate_hz": float(max_rate_hz),
-            "recentre_m": recentre_m,
-            "figure_spacing_m": float(figure_spacing_m),
+            "height_m": float(view.height_m),
+            "hands": bool(view.hands),
+            "max_rate_hz": float(view.max_rate_hz),
+            "recentre_m": view.recentre_m,
+            "figure_spacing_m": float(view.figure_spacing_m),
         }
         self.start_timeout_s = start_timeout_s
         self._proc: subprocess.Popen | None = None
@@ -271,14 +260,8 @@ def _repo_root() -> str:
 
 # ---- the child ---------------------------------------------------------------------------------
 def _child(sock: socket.socket, config: dict) -> int:
-    from backend.viewer import SkeletonViewer, ViewerParams
-    from backend.viewer.feed import FigureFeed
-    from fusion.skeleton.body_model import build_body
-
-    viewer = SkeletonViewer(
-        build_body(config["height_m"], hands=config["hands"]), ViewerParams(max_rate_hz=config["max_rate_hz"])
-    )
-    feed = FigureFeed(viewer, recentre_m=config["recentre_m"], figure_spacing_m=config["figure_spacing_m"])
+    feed = FigureViewParams(**config).build()
+    viewer = feed.viewer
     viewer.start()
     parent = os.getppid()
     try:

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from backend.live.poses import Pose
+from backend.viewer.figure_feed import FigureViewParams
 from backend.viewer.process import ViewProcess
 from fusion.skeleton.body_model import build_body
 
@@ -68,7 +69,7 @@ def view(request, monkeypatch):
 
     if request.param == "dgram":
         monkeypatch.setattr(vp, "_socket_pair", lambda: socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM))
-    v = ViewProcess(height_m=1.75, hands=True, max_rate_hz=60.0).start()
+    v = ViewProcess(FigureViewParams(height_m=1.75, hands=True, max_rate_hz=60.0)).start()
     try:
         yield v
     finally:
@@ -127,7 +128,7 @@ def test_the_child_exits_when_the_server_is_gone(view):
 
 
 def test_a_child_that_cannot_start_says_so():
-    v = ViewProcess(height_m=-1.0)  # build_body refuses a negative height in the child
+    v = ViewProcess(FigureViewParams(height_m=-1.0))  # build_body refuses a negative height in the child
     with pytest.raises(RuntimeError, match="exited with status"):
         v.start()
     assert not v.running
