@@ -27,11 +27,10 @@ from pathlib import Path
 import numpy as np
 import scipy.io
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from fusion.displacement import METHODS, estimate_displacement
+from fusion.evaluation.trajectory_metrics import align_rigid_2d, horizontal_errors, path_length
 
-from fusion.displacement import METHODS, estimate_displacement  # noqa: E402
-from fusion.evaluation.trajectory_metrics import align_rigid_2d, horizontal_errors, path_length  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 DATA = ROOT / ".." / "shared" / "data" / "footshoe"
 MIRROR = np.array([1.0, -1.0])

@@ -12,20 +12,18 @@ on (the default) and off, with the same relay seeds, in one run.
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from backend.ingest import IngestParams, TimingParams  # noqa: E402
-from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit  # noqa: E402
-from backend.testing.fault_relay import FaultParams  # noqa: E402
-from backend.testing.relay_harness import fuse_delivered, orientation_rmse_deg, run_through_relay  # noqa: E402
-from fusion.simulation.bvh import parse_bvh  # noqa: E402
-from fusion.simulation.motion_imu import MotionImuParams, suit_motion  # noqa: E402
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
+from backend.testing.fault_relay import FaultParams
+from backend.testing.relay_harness import (
+    LONG_JITTER_BUFFER,
+    demo_suit_motion,
+    fuse_delivered,
+    orientation_rmse_deg,
+    run_through_relay,
+)
 
 SETTINGS = [(0.0, 1.0), (0.1, 1.0), (0.1, 3.0), (0.3, 3.0)]
 
@@ -36,12 +34,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--speed", type=float, default=10.0, help="suit speed-up over real time")
     args = ap.parse_args()
-    motion = suit_motion(
-        parse_bvh(DEMO_MOTION.read_text()),
-        MotionImuParams(rate_hz=100, loop=True),
-        rng=np.random.default_rng(2),
-    )
-    timing = IngestParams(timing=TimingParams(jitter_buffer_s=0.05))
+    motion = demo_suit_motion()
 
     def one(loss, burst, seed, nack):
         suit = VirtualSuit(
@@ -52,7 +45,7 @@ def main() -> None:
             FaultParams(loss=loss, burst=burst, spare_first=1, seed=seed),
             duration_s=args.seconds,
             speed=args.speed,
-            ingest_params=timing,
+            ingest_params=LONG_JITTER_BUFFER,
             nack=nack,
         )
         per_node = run.per_node(suit.n_nodes)

@@ -15,16 +15,13 @@ import argparse
 import asyncio
 import multiprocessing as mp
 import os
-import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-
-from backend.ingest import Ingest, UdpSource  # noqa: E402
-from backend.protocol.layout import SAMPLE_DTYPE, NodeConfig  # noqa: E402
-from backend.protocol.udp_codec import encode_hello, encode_samples  # noqa: E402
+from backend.ingest import Ingest, UdpSource
+from backend.protocol.layout import SAMPLE_DTYPE, NodeConfig
+from backend.protocol.udp_codec import encode_hello, encode_samples
 
 
 def _sender(port: int, suits: int, nodes: int, rate: int, seconds: float, shared_start, ready) -> None:

@@ -1,14 +1,14 @@
 """Loss that the virtual suit's simulated WiFi jitter alone causes at the ingest's jitter buffer.
 
-Replays the soak's suits (``soak.build_suit``: same layout and seeds, gateway ids 1..) offline
-into an :class:`~backend.ingest.hub.Ingest`, each datagram arriving exactly at its send time (a
-perfect link: no sockets, no scheduling), and prints per suit the samples lost, how many of them
-arrived late (after the jitter buffer had given up waiting for them), and the datagrams lost and
-reordered. What it prints is what a soak run with the same ``--jitter-ms`` loses without any
-fault of the transport or the server (a real run may lose a little less: the server's flush
-timer fires a bit after the buffer's length).
+Replays the soak's suits (``backend.testing.suit_load.build_suit``: same layout and seeds,
+gateway ids 1..) offline into an :class:`~backend.ingest.hub.Ingest`, each datagram arriving
+exactly at its send time (a perfect link: no sockets, no scheduling), and prints per suit the
+samples lost, how many of them arrived late (after the jitter buffer had given up waiting for
+them), and the datagrams lost and reordered. What it prints is what a soak run with the same
+``--jitter-ms`` loses without any fault of the transport or the server (a real run may lose a
+little less: the server's flush timer fires a bit after the buffer's length).
 
-    PYTHONPATH=. python benchmarks/jitter_buffer_loss.py [--seconds 600] [--jitter-ms 2] [--nodes 40]
+    python benchmarks/jitter_buffer_loss.py [--seconds 600] [--jitter-ms 2] [--nodes 40]
 """
 
 from __future__ import annotations
@@ -16,13 +16,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-from soak import build_suit  # noqa: E402
+from backend.testing.suit_load import build_suit
 
 
 def main() -> int:

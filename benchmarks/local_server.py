@@ -15,13 +15,9 @@ import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
+from backend.testing.viewer_helpers import free_port
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_port(kind=socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass

@@ -15,15 +15,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from broad import load_all
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from broad import load_all  # noqa: E402
-
-from fusion.evaluation.orientation_metrics import orientation_errors  # noqa: E402
-from fusion.math import quaternion as quat  # noqa: E402
-from fusion.orientation import METHODS, estimate_orientation  # noqa: E402
+from fusion.evaluation.orientation_metrics import orientation_errors
+from fusion.math import quaternion as quat
+from fusion.orientation import METHODS, estimate_orientation
 
 NWU_TO_ENU = quat.from_heading(np.pi / 2)  # world x north -> y north
 

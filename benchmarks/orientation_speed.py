@@ -11,18 +11,12 @@ from __future__ import annotations
 
 import argparse
 import functools
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
+from broad import BROAD_DIR, load_trial
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from broad import BROAD_DIR, load_trial  # noqa: E402
-
-from fusion.orientation import METHODS, estimate_orientation  # noqa: E402
+from fusion.orientation import METHODS, estimate_orientation
 
 
 def best_of(fn, repeat):

@@ -15,21 +15,17 @@ copes with other timing, not how people walk. Writes ``benchmarks/out/root_varia
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
+from skeleton_evaluate import DEFAULT_MOTION, use_root_rule, write_report
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import fusion.evaluation.chain as evaluation  # noqa: E402
-from backend.commands.evaluate import evaluate_motion  # noqa: E402
-from benchmarks.skeleton_evaluate import DEFAULT_MOTION, use_root_rule, write_report  # noqa: E402
-from fusion.evaluation.chain import evaluate, foot_sliding_cm, true_stance  # noqa: E402
-from fusion.simulation.signal_model import SensorParams, simulate_signals  # noqa: E402
-from fusion.skeleton.root_motion import root_from_feet  # noqa: E402
+import fusion.evaluation.chain as evaluation
+from backend.commands.evaluate import evaluate_motion
+from fusion.evaluation.chain import evaluate, foot_sliding_cm, true_stance
+from fusion.simulation.signal_model import SensorParams, simulate_signals
+from fusion.skeleton.root_motion import root_from_feet
 
 
 def variant(text: str, speed: float = 1.0, reverse: bool = False) -> str:
@@ -51,7 +47,7 @@ def _truth_sliding_cm(res, p_world_root, rate_hz: float) -> float:
 
 
 def _walker(seed: int):
-    from tests.fusion.synthetic_walk import walk_truth
+    from backend.testing.synthetic_walk import walk_truth
 
     truth = walk_truth()
     sig = simulate_signals(

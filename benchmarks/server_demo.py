@@ -19,15 +19,10 @@ import signal
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-from local_server import start_server  # noqa: E402
+from local_server import start_server
+from server_measure import completeness
 
 
 def main() -> int:
@@ -36,9 +31,6 @@ def main() -> int:
     ap.add_argument("--no-view", action="store_true", help="run the server without the 3D view")
     args = ap.parse_args()
     from websockets.sync.client import connect
-
-    from backend.ingest.hub import Ingest
-    from backend.ingest.replay_source import replay_into
 
     srv = start_server(["--demo", *(["--no-view"] if args.no_view else [])], prefix="imucap-bench-")
     tmp, proc, get, post = srv.tmp, srv.proc, srv.get, srv.post
@@ -78,20 +70,12 @@ def main() -> int:
         proc.send_signal(signal.SIGINT)
         proc.wait(20)
 
-    ing = Ingest()
-    got: dict = {}
-
-    def on(b):
-        for n, c in zip(b.node.tolist(), b.counter.tolist()):
-            got.setdefault(n, set()).add(c)
-
-    ing.add_sample_listener(on)
-    replay_into(ing, tmp / "sessions" / sid / "raw.imucraw")
-    comp = [len(c) / (max(c) - min(c) + 1) for c in got.values()]
+    nodes = completeness(tmp / "sessions" / sid / "raw.imucraw")  # one gateway: the demo suit
+    comp = [got / span for got, span in nodes.values()]
     lat = health["pipeline"]["latency"]
     w = np.asarray(ws_lat[len(ws_lat) // 10 :]) * 1e3
     print(f"3D view: {'off' if args.no_view else health['view']}")
-    print(f"recording: {meta['duration_s']:.2f} s, {meta['packets']} packets, {len(got)} nodes")
+    print(f"recording: {meta['duration_s']:.2f} s, {meta['packets']} packets, {len(nodes)} nodes")
     print(
         f"recording completeness: min {100 * min(comp):.3f} %, mean {100 * np.mean(comp):.3f} % "
         f"(distinct counters / counter span per node)"

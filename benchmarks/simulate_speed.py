@@ -10,13 +10,9 @@ looping motion, without pacing. Real-time factor = simulated seconds / wall seco
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-
-from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit  # noqa: E402
+from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
 
 
 def main() -> None:

@@ -12,19 +12,17 @@ shipped in ``backend/data``. Writes ``benchmarks/out/skeleton_evaluate.md``.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import fusion.evaluation.chain as evaluation
+from backend.commands.evaluate import evaluate_motion
+from backend.suit.virtual_suit import DEMO_MOTION
+from fusion.skeleton.root_motion import RootParams, root_from_feet
 
-import fusion.evaluation.chain as evaluation  # noqa: E402
-from backend.commands.evaluate import evaluate_motion  # noqa: E402
-from backend.suit.virtual_suit import DEMO_MOTION  # noqa: E402
-from fusion.skeleton.root_motion import RootParams, root_from_feet  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 SHARED = ROOT.parent / "shared" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
 DEFAULT_MOTION = SHARED if SHARED.is_file() else DEMO_MOTION

@@ -5,7 +5,7 @@ sends ``--suits`` virtual suits (gateway ids 1.., ``--nodes`` nodes each, defaul
 40 of the 45-node body-and-hands layout; 100 Hz, real time) to its UDP port, connects
 ``--clients`` WebSocket clients to ``/api/live`` and ``--view-clients`` 3D-view clients to
 ``/view/body`` (as a browser does: the page, then viser's WebSocket through the server's relay,
-see ``view_client.py``), records for ``--seconds`` (default 600; CI: 60), and reports
+see ``backend/testing/view_client.py``), records for ``--seconds`` (default 600; CI: 60), and reports
 
 - ingest loss (counter gaps), bad packets, datagrams sent by the suits and received by the
   server, and the kernel's UDP receive-buffer drops (machine-wide, ``/proc/net/snmp``);
@@ -20,8 +20,8 @@ see ``view_client.py``), records for ``--seconds`` (default 600; CI: 60), and re
 - the recording's completeness: per (gateway, node), distinct counters in the raw file over
   the counter span; and whether every node is in it.
 
-    PYTHONPATH=. python benchmarks/soak.py [--seconds 600] [--nodes 40] [--clients 3] [--no-view]
-    PYTHONPATH=. python benchmarks/soak.py --seconds 60 --max-p99-ms 5 --max-growth 0.1 --max-loss 0   # CI
+    python benchmarks/soak.py [--seconds 600] [--nodes 40] [--clients 3] [--no-view]
+    python benchmarks/soak.py --seconds 60 --max-p99-ms 5 --max-growth 0.1 --max-loss 0   # CI
 
 Loopback only. Without limits nothing is judged except that the run worked (every client got
 data, the server and the suits kept running): exit status 1 when that fails or a limit
@@ -44,47 +44,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from local_server import LocalServer, start_server
+from server_measure import (
+    POLL_S,
+    Sampler,
+    completeness,
+    machine_cpu,
+    pct,
+    proc_usage,
+    server_usage,
+    udp_drops,
+)
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-from local_server import LocalServer, start_server  # noqa: E402
-from view_client import ViewClient, ViewStats  # noqa: E402
-
-RATE_HZ = 100
-MAX_NODES = 45  # body (15) and both hands (30): fusion.skeleton.segments.ALL_SEGMENTS
-POLL_S = 5.0  # /api/health poll period during the run
-
-
-# ---- load --------------------------------------------------------------------------------------
-def suit_segments(n_nodes: int) -> tuple[str, ...]:
-    """The first ``n_nodes`` segments of the body-and-hands layout (body first, then the left
-    hand's phalanges, then the right's): 15 is the body alone, 40 the body, the left hand and
-    ten phalanges of the right (thumb, index, middle, ring1)."""
-    from fusion.skeleton.segments import ALL_SEGMENTS
-
-    if not 1 <= n_nodes <= len(ALL_SEGMENTS):
-        raise ValueError(f"--nodes must be 1..{len(ALL_SEGMENTS)} (the body and hands layout), got {n_nodes}")
-    return ALL_SEGMENTS[:n_nodes]
+from backend.testing.suit_load import MAX_NODES, RATE_HZ, build_suit
+from backend.testing.view_client import ViewClient, ViewStats
 
 
-def build_suit(gateway_id: int, n_nodes: int, jitter_s: float = 0.0):
-    """A looping 100-Hz virtual suit on :func:`suit_segments` (the shipped CMU walk), seeded by
-    its gateway id, with ``jitter_s`` mean simulated WiFi delay per datagram (0: sent in order)."""
-    from backend.suit.virtual_suit import SuitParams, VirtualSuit
-
-    params = SuitParams(
-        rate_hz=RATE_HZ,
-        hands=n_nodes > 15,
-        loop=True,
-        gateway_id=gateway_id,
-        seed=gateway_id,
-        jitter_s=jitter_s,
-    )
-    return VirtualSuit.from_bvh(params=params, segments=suit_segments(n_nodes))
-
-
+# ---- clients --------------------------------------------------------------------------------------
 @dataclass
 class LiveClient:
     """One WebSocket client of ``/api/live`` (live poses at 60 Hz per actor) in a thread: the latency of
@@ -114,133 +90,6 @@ class LiveClient:
                 self.error = f"/api/live closed: {exc!r}"
         except Exception as exc:  # noqa: BLE001 - reported at the end
             self.error = f"/api/live client failed: {exc!r}"
-
-
-# ---- measurement -------------------------------------------------------------------------------
-def proc_usage(pid: int | str) -> tuple[float, float]:
-    """(CPU seconds user+system, RSS MB) of a process (``"self"`` for this one), from /proc."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    cpu = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    with open(f"/proc/{pid}/status") as f:
-        rss = next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
-    return cpu, rss
-
-
-def child_pids(pid: int) -> list[int]:
-    """The child processes of ``pid`` (the 3D view's process of ``imucap serve``), from /proc."""
-    out = []
-    try:
-        for task in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{task}/children") as f:
-                out += [int(x) for x in f.read().split()]
-    except OSError:
-        pass
-    return out
-
-
-def server_usage(pid: int) -> tuple[float, float, float]:
-    """(CPU seconds of the server's process, CPU seconds of its children, RSS MB of all of them)."""
-    cpu, rss = proc_usage(pid)
-    kids_cpu = 0.0
-    for c in child_pids(pid):
-        try:
-            c_cpu, c_rss = proc_usage(c)
-        except (OSError, StopIteration):
-            continue
-        kids_cpu += c_cpu
-        rss += c_rss
-    return cpu, kids_cpu, rss
-
-
-def machine_cpu() -> tuple[float, float, float]:
-    """(busy, steal, total) CPU seconds of all cores since boot, from /proc/stat."""
-    with open("/proc/stat") as f:
-        v = [int(x) for x in f.readline().split()[1:]]
-    tick = os.sysconf("SC_CLK_TCK")
-    idle = v[3] + v[4]  # idle + iowait
-    steal = v[7] if len(v) > 7 else 0
-    total = sum(v[:8])
-    return (total - idle) / tick, steal / tick, total / tick
-
-
-def udp_drops() -> int:
-    """The kernel's UDP receive-buffer errors since boot, all sockets (``/proc/net/snmp``)."""
-    with open("/proc/net/snmp") as f:
-        rows = [line.split() for line in f if line.startswith("Udp:")]
-    head, vals = rows[0], rows[1]
-    return int(vals[head.index("RcvbufErrors")])
-
-
-class Sampler:
-    """Every second: server CPU and RSS, this process's CPU, the machine's busy and steal time;
-    every :data:`POLL_S`: the server's latency windows from ``/api/health`` (arrival -> published,
-    and the pipeline's own time per datagram). Rows in ``rows``."""
-
-    def __init__(self, srv: LocalServer, t0: float):
-        self.srv, self.t0 = srv, t0
-        self.rows: list[dict] = []
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, name="soak-sampler", daemon=True)
-
-    def _run(self) -> None:
-        srv_cpu, view_cpu, _ = server_usage(self.srv.proc.pid)
-        prev = (srv_cpu, proc_usage("self")[0], *machine_cpu(), time.monotonic(), view_cpu)
-        next_poll = time.monotonic() + POLL_S
-        while not self.stop.wait(1.0):
-            try:
-                srv_cpu, view_cpu, rss = server_usage(self.srv.proc.pid)
-            except (OSError, StopIteration):
-                return  # the server is gone; the main thread reports it
-            own = proc_usage("self")[0]
-            busy, steal, total = machine_cpu()
-            now = time.monotonic()
-            dt, dtot = now - prev[5], max(1e-9, total - prev[4])
-            row = {
-                "t": round(now - self.t0, 2),
-                "server_cpu": (srv_cpu - prev[0]) / dt,
-                "view_cpu": (view_cpu - prev[6]) / dt,
-                "soak_cpu": (own - prev[1]) / dt,
-                "machine_busy": (busy - prev[2]) / dtot,
-                "machine_steal": (steal - prev[3]) / dtot,
-                "rss_mb": rss,
-            }
-            prev = (srv_cpu, own, busy, steal, total, now, view_cpu)
-            if now >= next_poll:
-                next_poll += POLL_S
-                try:
-                    pipe = self.srv.get("/api/health")["pipeline"]
-                    lat = pipe["latency"]
-                    row.update(
-                        window_p99_ms=lat["p99_ms"],
-                        window_max_ms=lat["max_ms"],
-                        poses=lat["count"],
-                        window_process_p99_ms=pipe["process"]["p99_ms"],
-                    )
-                except OSError as exc:
-                    row["health_error"] = repr(exc)
-            self.rows.append(row)
-
-
-def completeness(raw_path: Path) -> dict[tuple[int, int], tuple[int, int]]:
-    """Per (gateway, node) in a raw recording: (distinct counters, counter span)."""
-    from backend.ingest.hub import Ingest
-    from backend.ingest.replay_source import replay_into
-
-    ing = Ingest()
-    got: dict = {}
-
-    def on(b):
-        for n, c in zip(b.node.tolist(), b.counter.tolist()):
-            got.setdefault((b.gateway_id, n), set()).add(c)
-
-    ing.add_sample_listener(on)
-    replay_into(ing, raw_path)
-    return {k: (len(c), max(c) - min(c) + 1) for k, c in got.items()}
-
-
-def pct(v, q: float) -> float:
-    return float(np.percentile(v, q)) if len(v) else float("nan")
 
 
 # ---- the run -----------------------------------------------------------------------------------

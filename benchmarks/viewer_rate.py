@@ -16,11 +16,9 @@ import threading
 import time
 
 import numpy as np
-from fastapi import FastAPI
 
-from backend.testing.viewer_helpers import UvicornThread, random_pose
-from backend.viewer import SkeletonViewer, ViewerParams
-from backend.viewer.relay import mount_viewer
+from backend.testing.viewer_helpers import random_pose, relayed_viewer
+from backend.viewer import ViewerParams
 from fusion.skeleton.body_model import build_body
 
 
@@ -32,52 +30,47 @@ def main() -> None:
     args = ap.parse_args()
 
     sk = build_body(1.75, hands=True)
-    viewer = SkeletonViewer(sk, ViewerParams(max_rate_hz=args.max_rate)).start()
-    app = FastAPI()
-    mount_viewer(app, viewer)
-    srv = UvicornThread(app)
-    rng = np.random.default_rng(0)
-    poses = [random_pose(sk, rng, root=(0.01 * k, 0.0, 0.95)) for k in range(200)]
-    got = {"frames": 0, "bytes": 0}
-    stop = threading.Event()
+    with relayed_viewer(sk, ViewerParams(max_rate_hz=args.max_rate)) as (viewer, srv):
+        rng = np.random.default_rng(0)
+        poses = [random_pose(sk, rng, root=(0.01 * k, 0.0, 0.95)) for k in range(200)]
+        got = {"frames": 0, "bytes": 0}
+        stop = threading.Event()
 
-    async def client():
-        import viser
-        from websockets.asyncio.client import connect
+        async def client():
+            import viser
+            from websockets.asyncio.client import connect
 
-        url = srv.url.replace("http://", "ws://") + "/view/body"
-        async with connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
-            await ws.recv()  # the scene
-            while not stop.is_set():
-                try:
-                    data = await asyncio.wait_for(ws.recv(), 0.5)
-                except asyncio.TimeoutError:
-                    continue
-                got["frames"] += 1
-                got["bytes"] += len(data)
+            url = srv.url.replace("http://", "ws://") + "/view/body"
+            async with connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
+                await ws.recv()  # the scene
+                while not stop.is_set():
+                    try:
+                        data = await asyncio.wait_for(ws.recv(), 0.5)
+                    except asyncio.TimeoutError:
+                        continue
+                    got["frames"] += 1
+                    got["bytes"] += len(data)
 
-    th = threading.Thread(target=lambda: asyncio.run(client()), daemon=True)
-    th.start()
-    time.sleep(1.0)
-    s0 = viewer.stats()
-    f0, b0 = got["frames"], got["bytes"]
-    t0 = time.perf_counter()
-    pub = 0.0
-    n = int(args.rate * args.seconds)
-    for k in range(n):
-        q, j, r = poses[k % len(poses)]
-        a = time.perf_counter()
-        viewer.publish(q, j, r)
-        pub += time.perf_counter() - a
-        time.sleep(max(0.0, t0 + (k + 1) / args.rate - time.perf_counter()))
-    elapsed = time.perf_counter() - t0
-    viewer.wait_drawn(viewer.stats().drawn, 2.0)
-    s1 = viewer.stats()
-    frames, nbytes = got["frames"] - f0, got["bytes"] - b0
-    stop.set()
-    th.join(2)
-    srv.stop()
-    viewer.stop()
+        th = threading.Thread(target=lambda: asyncio.run(client()), daemon=True)
+        th.start()
+        time.sleep(1.0)
+        s0 = viewer.stats()
+        f0, b0 = got["frames"], got["bytes"]
+        t0 = time.perf_counter()
+        pub = 0.0
+        n = int(args.rate * args.seconds)
+        for k in range(n):
+            q, j, r = poses[k % len(poses)]
+            a = time.perf_counter()
+            viewer.publish(q, j, r)
+            pub += time.perf_counter() - a
+            time.sleep(max(0.0, t0 + (k + 1) / args.rate - time.perf_counter()))
+        elapsed = time.perf_counter() - t0
+        viewer.wait_drawn(viewer.stats().drawn, 2.0)
+        s1 = viewer.stats()
+        frames, nbytes = got["frames"] - f0, got["bytes"] - b0
+        stop.set()
+        th.join(2)
     rows = [
         ("segments drawn", f"{len(sk.segments)} ({len(viewer.layout.bone_segment)} bones, "
                            f"{len(viewer.layout.ball_segment)} joints, hand stage {len(viewer.layout.hand_bones)} bones)"),

@@ -10,16 +10,12 @@ Error: the total rotation angle between estimate and true ``q_world_sensor`` (de
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-
-from backend.suit.virtual_suit import SuitParams, VirtualSuit  # noqa: E402
-from fusion.math import quaternion as quat  # noqa: E402
-from fusion.orientation import METHODS, estimate_orientation  # noqa: E402
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
+from fusion.math import quaternion as quat
+from fusion.orientation import METHODS, estimate_orientation
 
 
 def main() -> None:

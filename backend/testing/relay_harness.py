@@ -12,9 +12,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from backend.ingest import Ingest, IngestParams, UdpSource
-from backend.suit.virtual_suit import UdpSender, VirtualSuit
+from backend.ingest import Ingest, IngestParams, TimingParams, UdpSource
+from backend.suit.virtual_suit import DEMO_MOTION, UdpSender, VirtualSuit
 from backend.testing.fault_relay import FaultParams, FaultRelay
+
+#: a longer jitter buffer than the default (50 ms), so a loaded CI machine's scheduling never
+#: turns a 3 ms reordering into a loss: the faults' counting is what is measured, not the buffer
+LONG_JITTER_BUFFER = IngestParams(timing=TimingParams(jitter_buffer_s=0.05))
+
+
+def demo_suit_motion(seed: int = 2):
+    """The shipped demo walk (``DEMO_MOTION``) as a looping 100-Hz suit motion
+    (:func:`fusion.simulation.motion_imu.suit_motion`, its noise seeded by ``seed``)."""
+    from fusion.simulation.bvh import parse_bvh
+    from fusion.simulation.motion_imu import MotionImuParams, suit_motion
+
+    return suit_motion(
+        parse_bvh(DEMO_MOTION.read_text()),
+        MotionImuParams(rate_hz=100, loop=True),
+        rng=np.random.default_rng(seed),
+    )
 
 
 @dataclass

@@ -1,8 +1,9 @@
-"""Helpers for the 3D view tests: a real uvicorn server on a free port, a token check,
-and a decoder of viser's wire frames."""
+"""Helpers for the 3D view's tests and benchmarks: a real uvicorn server on a free port, a
+viewer behind the relay, a token check, a decoder of viser's wire frames and test poses."""
 
 from __future__ import annotations
 
+import contextlib
 import secrets
 import socket
 import threading
@@ -25,8 +26,9 @@ def require_token(conn: HTTPConnection) -> None:
         raise HTTPException(401, "a token is needed")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
+def free_port(kind=socket.SOCK_STREAM) -> int:
+    """A free loopback port for ``kind`` (``socket.SOCK_STREAM``: TCP, ``SOCK_DGRAM``: UDP)."""
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
@@ -55,15 +57,57 @@ class UvicornThread:
         self.thread.join(10)
 
 
-def decode_viser_frame(data: bytes) -> list[dict]:
-    """The messages in one viser WebSocket frame (zstd-compressed msgpack + raw buffers)."""
+def decode_viser_frame(data: bytes) -> tuple[list[dict], float]:
+    """One viser WebSocket frame -> ``(messages, timestampSec)``, decoded as the viser client
+    does (viser's wire format: 8-byte decompressed size, 8-byte compressed size, zstd-compressed
+    msgpack ``{"messages", "timestampSec", "binaryBufferLengths"}``, then raw buffers).
+
+    Raises
+    ------
+    ValueError
+        The frame is not in viser's wire format (too short, sizes that do not fit, a payload
+        that does not decompress or decode).
+    """
     import msgspec
     import zstandard
 
-    n_plain = int.from_bytes(data[0:8], "little")
+    if not isinstance(data, (bytes, bytearray)) or len(data) < 16:
+        raise ValueError(
+            f"a viser frame is binary and at least 16 bytes, got {type(data).__name__} of {len(data)}"
+        )
+    n_raw = int.from_bytes(data[0:8], "little")
     n_comp = int.from_bytes(data[8:16], "little")
-    plain = zstandard.ZstdDecompressor().decompress(data[16 : 16 + n_comp], max_output_size=n_plain)
-    return msgspec.msgpack.decode(plain)["messages"]
+    if 16 + n_comp > len(data):
+        raise ValueError(
+            f"viser frame says {n_comp} compressed bytes, only {len(data) - 16} follow the header"
+        )
+    try:
+        inner = zstandard.ZstdDecompressor().decompress(bytes(data[16 : 16 + n_comp]), max_output_size=n_raw)
+        body = msgspec.msgpack.decode(inner)
+    except (zstandard.ZstdError, msgspec.DecodeError) as exc:
+        raise ValueError(f"viser frame does not decode: {exc}") from exc
+    if len(inner) != n_raw or not isinstance(body, dict) or "messages" not in body:
+        raise ValueError("viser frame decodes to something other than a message window")
+    return list(body["messages"]), float(body.get("timestampSec", float("nan")))
+
+
+@contextlib.contextmanager
+def relayed_viewer(skeleton, params=None):
+    """A started :class:`backend.viewer.SkeletonViewer` of ``skeleton`` behind the relay
+    (:func:`backend.viewer.relay.mount_viewer`, no token) of a FastAPI app served by a
+    :class:`UvicornThread`; yields ``(viewer, server)``, stops both at the end."""
+    from backend.viewer import SkeletonViewer, ViewerParams
+    from backend.viewer.relay import mount_viewer
+
+    viewer = SkeletonViewer(skeleton, ViewerParams() if params is None else params).start()
+    app = FastAPI()
+    mount_viewer(app, viewer)
+    srv = UvicornThread(app)
+    try:
+        yield viewer, srv
+    finally:
+        srv.stop()
+        viewer.stop()
 
 
 def random_pose(skeleton, rng: np.random.Generator, root=(0.0, 0.0, 1.0)):

@@ -8,29 +8,27 @@ missing ones (NACK) while its jitter buffer waits, so most of them still arrive.
 import numpy as np
 import pytest
 
-from backend.ingest import IngestParams, TimingParams
-from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
 from backend.testing.fault_relay import FaultParams
-from backend.testing.relay_harness import fuse_delivered, orientation_rmse_deg, run_through_relay
-from fusion.simulation.bvh import parse_bvh
-from fusion.simulation.motion_imu import MotionImuParams, suit_motion
+from backend.testing.relay_harness import (
+    LONG_JITTER_BUFFER,
+    demo_suit_motion,
+    fuse_delivered,
+    orientation_rmse_deg,
+    run_through_relay,
+)
 
 DURATION_S = 20.0
-TIMING = IngestParams(timing=TimingParams(jitter_buffer_s=0.05))
 
 
 @pytest.fixture(scope="module")
 def motion():
-    return suit_motion(
-        parse_bvh(DEMO_MOTION.read_text()),
-        MotionImuParams(rate_hz=100, loop=True),
-        rng=np.random.default_rng(2),
-    )
+    return demo_suit_motion()
 
 
 def _error(motion, params):
     suit = VirtualSuit(motion, SuitParams(rate_hz=100, loop=True, jitter_s=0.0, seed=3, record_truth=True))
-    run = run_through_relay(suit, params, duration_s=DURATION_S, speed=10.0, ingest_params=TIMING)
+    run = run_through_relay(suit, params, duration_s=DURATION_S, speed=10.0, ingest_params=LONG_JITTER_BUFFER)
     per_node = run.per_node(suit.n_nodes)
     q = fuse_delivered(per_node, suit.n_nodes, 100.0)
     for v in q.values():

@@ -8,28 +8,17 @@ What the relay forwarded is recorded, so the expected counts are worked out exac
 import numpy as np
 import pytest
 
-from backend.ingest import IngestParams, TimingParams
 from backend.protocol import udp_codec
 from backend.protocol.layout import MsgType
-from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
 from backend.testing.datagram_faults import ClockJump, GatewayRestart, NodeSilence, chain
 from backend.testing.fault_relay import FaultParams, GilbertElliott
-from backend.testing.relay_harness import run_through_relay
-from fusion.simulation.bvh import parse_bvh
-from fusion.simulation.motion_imu import MotionImuParams, suit_motion
-
-#: a longer jitter buffer than the default, so a loaded CI machine's scheduling never turns a
-#: 3 ms reordering into a loss; the counting is what is tested here, not the buffer length
-TIMING = IngestParams(timing=TimingParams(jitter_buffer_s=0.05))
+from backend.testing.relay_harness import LONG_JITTER_BUFFER, demo_suit_motion, run_through_relay
 
 
 @pytest.fixture(scope="module")
 def motion():
-    return suit_motion(
-        parse_bvh(DEMO_MOTION.read_text()),
-        MotionImuParams(rate_hz=100, loop=True),
-        rng=np.random.default_rng(2),
-    )
+    return demo_suit_motion()
 
 
 def make_suit(motion, seed=5):
@@ -100,7 +89,7 @@ def test_gilbert_elliott_has_the_asked_mean_loss_and_burst_length():
 )
 def test_loss_is_counted_exactly(motion, params):
     suit = make_suit(motion)
-    run = run_through_relay(suit, params, duration_s=3.0, speed=5.0, ingest_params=TIMING)
+    run = run_through_relay(suit, params, duration_s=3.0, speed=5.0, ingest_params=LONG_JITTER_BUFFER)
     c = run.relay.counts
     assert c.lost == 0 if params.loss == 0 else 0.5 * params.loss < c.lost / c.received < 1.6 * params.loss
     assert_finite(run)
@@ -110,7 +99,7 @@ def test_loss_is_counted_exactly(motion, params):
 def test_reordering_and_duplicates_are_undone_and_counted(motion):
     suit = make_suit(motion)
     params = FaultParams(reorder=0.2, reorder_delay_s=0.003, duplicate=0.1, spare_first=1, seed=3)
-    run = run_through_relay(suit, params, duration_s=3.0, speed=5.0, ingest_params=TIMING)
+    run = run_through_relay(suit, params, duration_s=3.0, speed=5.0, ingest_params=LONG_JITTER_BUFFER)
     c = run.relay.counts
     assert c.reordered > 20 and c.duplicated > 10
     assert_finite(run)
@@ -125,7 +114,7 @@ def test_a_silent_node_is_counted_lost_and_flows_again_at_once(motion):
     suit = make_suit(motion)
     silence = NodeSilence(3, 1.0, 2.0)
     run = run_through_relay(
-        suit, FaultParams(), transform=silence, duration_s=3.0, speed=5.0, ingest_params=TIMING
+        suit, FaultParams(), transform=silence, duration_s=3.0, speed=5.0, ingest_params=LONG_JITTER_BUFFER
     )
     assert_finite(run)
     assert silence.removed == 100  # 1 s at 100 Hz
@@ -149,7 +138,7 @@ def test_a_long_silence_resyncs_the_node_without_counting_it_lost(motion):
     suit = make_suit(motion)
     silence = NodeSilence(7, 1.0, 7.0)  # longer than TimingParams.max_gap_s (5 s)
     run = run_through_relay(
-        suit, FaultParams(), transform=silence, duration_s=8.0, speed=10.0, ingest_params=TIMING
+        suit, FaultParams(), transform=silence, duration_s=8.0, speed=10.0, ingest_params=LONG_JITTER_BUFFER
     )
     assert_finite(run)
     s = run.ingest.stats.nodes[(1, 7)]
@@ -165,7 +154,7 @@ def test_a_rebooted_node_restarts_its_timeline(motion):
     suit = make_suit(motion)
     reboot = NodeSilence(2, 1.0, 1.5, reboot=True)
     run = run_through_relay(
-        suit, FaultParams(), transform=reboot, duration_s=3.0, speed=5.0, ingest_params=TIMING
+        suit, FaultParams(), transform=reboot, duration_s=3.0, speed=5.0, ingest_params=LONG_JITTER_BUFFER
     )
     assert_finite(run)
     s = run.ingest.stats.nodes[(1, 2)]
@@ -179,7 +168,7 @@ def test_a_gateway_restart_is_counted_and_samples_flow_on(motion):
     suit = make_suit(motion)
     restart = GatewayRestart(1.5, outage_s=0.2)
     run = run_through_relay(
-        suit, FaultParams(), transform=restart, duration_s=3.0, speed=5.0, ingest_params=TIMING
+        suit, FaultParams(), transform=restart, duration_s=3.0, speed=5.0, ingest_params=LONG_JITTER_BUFFER
     )
     assert_finite(run)
     st = run.ingest.stats
@@ -196,7 +185,7 @@ def test_a_clock_jump_is_counted_per_node_and_loses_nothing(motion, jump_s):
     suit = make_suit(motion)
     jump = ClockJump(1.5, jump_s)
     run = run_through_relay(
-        suit, FaultParams(), transform=jump, duration_s=3.0, speed=5.0, ingest_params=TIMING
+        suit, FaultParams(), transform=jump, duration_s=3.0, speed=5.0, ingest_params=LONG_JITTER_BUFFER
     )
     assert_finite(run)
     st = run.ingest.stats
@@ -217,7 +206,9 @@ def test_everything_at_once_keeps_ingest_running(motion):
         GatewayRestart(2.2, outage_s=0.1),
     )
     params = FaultParams(loss=0.2, burst=3.0, reorder=0.1, duplicate=0.05, spare_first=1, seed=9)
-    run = run_through_relay(suit, params, transform=faults, duration_s=3.0, speed=5.0, ingest_params=TIMING)
+    run = run_through_relay(
+        suit, params, transform=faults, duration_s=3.0, speed=5.0, ingest_params=LONG_JITTER_BUFFER
+    )
     assert_finite(run)
     st = run.ingest.stats
     # >= 1: a datagram from before the restart that was held back (reordered) and arrives after

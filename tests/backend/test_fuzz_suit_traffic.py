@@ -19,6 +19,8 @@ from backend.protocol.udp_codec import decode_datagram
 from backend.suit.virtual_suit import SuitParams, VirtualSuit
 
 N_VALID = 30  # valid datagrams (or CAN samples) per example
+#: the tests' hypothesis settings (the suits' traffic is a module fixture)
+FUZZ = settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
 @pytest.fixture(scope="module")
@@ -69,9 +71,11 @@ def hostile_datagram(draw, valid):
     return bytes(b)
 
 
-def _interleave(pairs, n):
-    """``[(position, item)]`` -> ``n`` lists: the items to feed before valid packet ``i``."""
-    out = [[] for _ in range(n)]
+def _drawn_between(data, valid, items):
+    """Up to 60 of ``items`` (a strategy) drawn, each before one of the ``valid`` packets:
+    a list per valid packet, of the items to feed before it."""
+    pairs = data.draw(st.lists(st.tuples(st.integers(0, len(valid) - 1), items), max_size=60))
+    out = [[] for _ in range(len(valid))]
     for i, item in pairs:
         out[i].append(item)
     return out
@@ -84,17 +88,14 @@ def _complete(ingest, n_nodes, n_ticks, gateway_id):
         assert s.received == n_ticks and s.lost == 0 and s.duplicates == 0 and s.late == 0, (n, s)
 
 
-@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@FUZZ
 @given(data=st.data())
 def test_hostile_datagrams_are_counted_and_valid_traffic_arrives(valid_udp, data):
     valid, n_nodes = valid_udp
     ingest = Ingest()
     expected = {}
     t = 1000.0
-    hostile = _interleave(
-        data.draw(st.lists(st.tuples(st.integers(0, len(valid) - 1), hostile_datagram(valid)), max_size=60)),
-        len(valid),
-    )
+    hostile = _drawn_between(data, valid, hostile_datagram(valid))
     for pkt, bads in zip(valid, hostile):
         for bad in bads:
             reason = _codec_reason(bad)
@@ -145,17 +146,14 @@ def bad_can_frame(draw):
     return (draw(st.integers(0x800, 0xFFFF)), draw(st.binary(max_size=8)), {})
 
 
-@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@FUZZ
 @given(data=st.data())
 def test_bad_can_frames_on_the_suit_bus_are_counted_and_samples_arrive(valid_can, data):
     frames, n_nodes = valid_can
     ingest = Ingest()
     expected = {}
     t = 1000.0
-    bad = _interleave(
-        data.draw(st.lists(st.tuples(st.integers(0, len(frames) - 1), bad_can_frame()), max_size=60)),
-        len(frames),
-    )
+    bad = _drawn_between(data, frames, bad_can_frame())
     for f, bads in zip(frames, bad):
         for arb, payload, flags in bads:
             try:
@@ -178,7 +176,7 @@ def test_bad_can_frames_on_the_suit_bus_are_counted_and_samples_arrive(valid_can
     assert ingest.stats.incomplete == 0
 
 
-@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@FUZZ
 @given(data=st.data())
 def test_random_can_frames_on_another_bus_never_escape(valid_can, data):
     frames, n_nodes = valid_can
@@ -186,9 +184,7 @@ def test_random_can_frames_on_another_bus_never_escape(valid_can, data):
     frame = st.tuples(
         st.integers(-5, 0x900), st.binary(max_size=64), st.booleans(), st.booleans(), st.booleans()
     )
-    noise = _interleave(
-        data.draw(st.lists(st.tuples(st.integers(0, len(frames) - 1), frame), max_size=60)), len(frames)
-    )
+    noise = _drawn_between(data, frames, frame)
     for f, extra in zip(frames, noise):
         for arb, payload, fd, ext, rtr in extra:
             ingest.feed_can(

@@ -55,7 +55,7 @@ async def _first_messages(url: str, headers=None, n_frames: int = 1, timeout: fl
         for _ in range(n_frames):
             data = await asyncio.wait_for(ws.recv(), timeout)
             assert isinstance(data, bytes)
-            msgs += decode_viser_frame(data)
+            msgs += decode_viser_frame(data)[0]
         return msgs
 
 
@@ -119,7 +119,7 @@ def test_relay_forwards_pose_updates(open_server, viewer):
                     data = await asyncio.wait_for(ws.recv(), 0.2)
                 except asyncio.TimeoutError:
                     continue
-                for m in decode_viser_frame(data):
+                for m in decode_viser_frame(data)[0]:
                     if m.get("type") == "SceneNodeUpdateMessage":
                         seen.add(m.get("name"))
                 if "/body/bones" in seen and "/hands/bones" in seen:

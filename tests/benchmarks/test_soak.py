@@ -1,5 +1,6 @@
-"""The soak's parts (``benchmarks/soak.py``, ``benchmarks/view_client.py``) and the whole-run
-latency histogram it reads from the server (``backend.live.pipeline.LatencyMeter``).
+"""The soak's parts (``benchmarks/soak.py``, its suits ``backend.testing.suit_load``, its 3D-view
+client ``backend.testing.view_client``) and the whole-run latency histogram it reads from the
+server (``backend.live.pipeline.LatencyMeter``).
 
 The soak itself runs in CI as ``make soak-ci`` (a real server for 60 s); these are the quick checks.
 """
@@ -17,34 +18,36 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import soak  # noqa: E402
-from view_client import ViewClient, decode_viser_frame  # noqa: E402
 
 from backend.live.pipeline import LatencyMeter  # noqa: E402
+from backend.testing import suit_load  # noqa: E402
+from backend.testing.view_client import ViewClient  # noqa: E402
+from backend.testing.viewer_helpers import decode_viser_frame  # noqa: E402
 from fusion.skeleton.segments import ALL_SEGMENTS, BODY_SEGMENTS  # noqa: E402
 
 
 # ---- nodes per suit ----------------------------------------------------------------------------
 def test_suit_segments_are_the_first_of_body_and_hands():
-    assert soak.suit_segments(15) == BODY_SEGMENTS
-    forty = soak.suit_segments(40)
+    assert suit_load.suit_segments(15) == BODY_SEGMENTS
+    forty = suit_load.suit_segments(40)
     assert forty[:15] == BODY_SEGMENTS and forty == ALL_SEGMENTS[:40] and len(set(forty)) == 40
     assert "thumb1_r" in forty and "little3_r" not in forty
     for bad in (0, 46):
         with pytest.raises(ValueError, match="1..45"):
-            soak.suit_segments(bad)
+            suit_load.suit_segments(bad)
 
 
 def test_a_40_node_suit_sends_40_nodes():
     from backend.protocol import udp_codec
 
-    suit = soak.build_suit(2, 40)
+    suit = suit_load.build_suit(2, 40)
     assert suit.n_nodes == 40 and [c.segment for c in suit.configs] == list(ALL_SEGMENTS[:40])
     pkts = list(suit.packets(duration_s=0.05))
     samples = [d for d in (udp_codec.decode_datagram(p.payload) for p in pkts) if d.type.name == "SAMPLES"]
     assert len(samples) == 5 and all(len(d.records) == 40 and d.gateway_id == 2 for d in samples)
     seqs = [udp_codec.decode_datagram(p.payload).seq for p in pkts]
     assert seqs == sorted(seqs)  # no simulated WiFi jitter by default: loopback, in order
-    assert soak.build_suit(1, 15, jitter_s=0.002).params.jitter_s == 0.002
+    assert suit_load.build_suit(1, 15, jitter_s=0.002).params.jitter_s == 0.002
 
 
 def test_options():
@@ -92,33 +95,24 @@ def test_decode_viser_frame():
 
 def test_view_client_through_the_relay():
     """A real viewer behind a real relay: the client gets the scene, then a frame per update."""
-    from fastapi import FastAPI
-
-    from backend.testing.viewer_helpers import UvicornThread, random_pose
-    from backend.viewer import SkeletonViewer
-    from backend.viewer.relay import mount_viewer
+    from backend.testing.viewer_helpers import random_pose, relayed_viewer
     from fusion.skeleton.body_model import build_body
 
     sk = build_body(1.75, hands=True)
-    viewer = SkeletonViewer(sk).start()
-    app = FastAPI()
-    mount_viewer(app, viewer)
-    srv = UvicornThread(app)
-    client = ViewClient(srv.url)
-    try:
-        client.start()
-        assert client.wait_connected(10.0), client.stats().closed
-        client.mark()
-        rng = np.random.default_rng(0)
-        for k in range(30):
-            viewer.publish(*random_pose(sk, rng, root=(0.01 * k, 0.0, 0.95)))
-            time.sleep(0.02)
-        time.sleep(0.3)
-        s = client.stats()
-    finally:
-        client.stop()
-        srv.stop()
-        viewer.stop()
+    with relayed_viewer(sk) as (viewer, srv):
+        client = ViewClient(srv.url)
+        try:
+            client.start()
+            assert client.wait_connected(10.0), client.stats().closed
+            client.mark()
+            rng = np.random.default_rng(0)
+            for k in range(30):
+                viewer.publish(*random_pose(sk, rng, root=(0.01 * k, 0.0, 0.95)))
+                time.sleep(0.02)
+            time.sleep(0.3)
+            s = client.stats()
+        finally:
+            client.stop()
     assert client.subprotocol.startswith("viser-v") and client.page_bytes > 100_000
     assert s.closed is None and s.errors == 0 and s.snapshot_bytes > 0
     assert s.frames >= 10 and s.messages >= s.frames and s.bytes > 0 and len(s.delay_s) == s.frames

@@ -9,19 +9,15 @@ view to ``docs/img/`` (a plain test run never writes into the repository).
 
 from __future__ import annotations
 
-import io
 import os
 import shutil
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
-from fastapi import FastAPI
 
-from backend.testing.viewer_helpers import UvicornThread, demo_pose
-from backend.viewer import SkeletonViewer
-from backend.viewer.relay import mount_viewer
+from backend.testing.screenshots import colour_counts
+from backend.testing.viewer_helpers import demo_pose, relayed_viewer
 from fusion.skeleton.body_model import build_body
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
@@ -45,35 +41,15 @@ pytestmark = pytest.mark.skipif(
 UI_ROWS = 160
 
 
-def _colour_counts(png: bytes) -> dict:
-    """Pixel statistics of a screenshot below the overlays: grey-level std and counts of the
-    side colours (left blue, right orange)."""
-    from PIL import Image
-
-    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)[UI_ROWS:]
-    r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    return {
-        "std": float(img.mean(axis=-1).std()),
-        "left_blue": int(np.sum((b > r + 60) & (b > g + 25))),
-        "right_orange": int(np.sum((r > b + 70) & (r > g + 25))),
-        "pixels": int(r.size),
-    }
-
-
 @pytest.fixture(scope="module")
 def served():
     sk = build_body(1.75, hands=True)
-    viewer = SkeletonViewer(sk).start()
-    app = FastAPI()
-    mount_viewer(app, viewer)
-    srv = UvicornThread(app)
-    q, joints, root = demo_pose(sk)
-    for k in range(30):  # a short stroll so the trail shows
-        viewer.publish(q, joints + [0.02 * k, 0.0, 0.0], root + [0.02 * k, 0.0, 0.0])
-        viewer.wait_drawn(k + 1, 2.0)
-    yield srv, viewer
-    srv.stop()
-    viewer.stop()
+    with relayed_viewer(sk) as (viewer, srv):
+        q, joints, root = demo_pose(sk)
+        for k in range(30):  # a short stroll so the trail shows
+            viewer.publish(q, joints + [0.02 * k, 0.0, 0.0], root + [0.02 * k, 0.0, 0.0])
+            viewer.wait_drawn(k + 1, 2.0)
+        yield srv, viewer
 
 
 def test_body_and_hand_views_render_the_skeleton(served, tmp_path):
@@ -96,7 +72,7 @@ def test_body_and_hand_views_render_the_skeleton(served, tmp_path):
                 stats = {}
                 while time.monotonic() - t0 < 40:  # until the scene is drawn
                     page.wait_for_timeout(1000)
-                    stats = _colour_counts(page.screenshot())
+                    stats = colour_counts(page.screenshot(), UI_ROWS)
                     if stats["left_blue"] >= need[view] and stats["right_orange"] >= need[view]:
                         break
                 page.wait_for_timeout(500)

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from backend.testing.synthetic_walk import walk_truth
 from fusion.evaluation.chain import (
     evaluate,
     fit_skeleton,
@@ -10,7 +11,6 @@ from fusion.evaluation.chain import (
     true_stance,
 )
 from fusion.simulation.signal_model import SensorParams, simulate_signals
-from tests.fusion.synthetic_walk import walk_truth
 
 
 @pytest.fixture(scope="module")

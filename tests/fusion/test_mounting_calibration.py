@@ -166,8 +166,8 @@ def test_refuses_a_tpose_without_raised_arms():
 
 @pytest.mark.parametrize("err_deg", [0.0, 15.0, -40.0])
 def test_hinge_facing_recovers_a_knee_node_heading(err_deg):
+    from backend.testing.synthetic_walk import walk_truth
     from fusion.calibration.mounting import hinge_facing
-    from tests.fusion.synthetic_walk import walk_truth
 
     w = walk_truth()
     rng = np.random.default_rng(5)

@@ -158,8 +158,8 @@ def test_root_is_continuous_when_the_kinematics_disagree_in_double_stance():
 
 
 def test_missed_stance_samples_coast_or_pin_the_lower_foot():
+    from backend.testing.synthetic_walk import walk_truth
     from fusion.skeleton.root_motion import RootParams
-    from tests.fusion.synthetic_walk import walk_truth
 
     w = walk_truth()  # swing foot lifted by knee flexion (unlike the compass gait)
     truth_root = w.p_world_joint[:, 0]

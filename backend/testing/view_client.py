@@ -4,10 +4,10 @@ The browser loads ``/view/body`` (with ``?token=`` when the server has a token: 
 answer sets the login cookie), then opens a WebSocket on the same path with viser's
 subprotocol ``viser-v<version>`` and the cookie; the server relays it to viser
 (:mod:`backend.viewer.relay`). :class:`ViewClient` does the same from a thread, reads every
-frame for as long as it runs, and decodes each one as the viser client would (viser's wire
-format: 8-byte decompressed size, 8-byte compressed size, zstd-compressed msgpack
-``{"messages", "timestampSec", "binaryBufferLengths"}``, then raw buffers), so a frame that
-is not a valid viser window counts as an error rather than as traffic.
+frame for as long as it runs, and decodes each one as the viser client would
+(:func:`backend.testing.viewer_helpers.decode_viser_frame`), so a frame that is not a valid
+viser window counts as an error rather than as traffic. Used by ``benchmarks/soak.py`` and its
+tests.
 
 ``timestampSec`` is viser's ``time.perf_counter()`` when it encoded the window; on Linux that
 is ``CLOCK_MONOTONIC``, shared by every process on the machine, so the client's own
@@ -30,39 +30,9 @@ import urllib.request
 from dataclasses import dataclass, field
 from urllib.parse import urlencode
 
-__all__ = ["ViewClient", "ViewStats", "decode_viser_frame"]
+from backend.testing.viewer_helpers import decode_viser_frame
 
-
-def decode_viser_frame(data: bytes) -> tuple[list[dict], float]:
-    """One viser WebSocket frame -> ``(messages, timestampSec)``.
-
-    Raises
-    ------
-    ValueError
-        The frame is not in viser's wire format (too short, sizes that do not fit, a payload
-        that does not decompress or decode).
-    """
-    import msgspec
-    import zstandard
-
-    if not isinstance(data, (bytes, bytearray)) or len(data) < 16:
-        raise ValueError(
-            f"a viser frame is binary and at least 16 bytes, got {type(data).__name__} of {len(data)}"
-        )
-    n_raw = int.from_bytes(data[0:8], "little")
-    n_comp = int.from_bytes(data[8:16], "little")
-    if 16 + n_comp > len(data):
-        raise ValueError(
-            f"viser frame says {n_comp} compressed bytes, only {len(data) - 16} follow the header"
-        )
-    try:
-        inner = zstandard.ZstdDecompressor().decompress(bytes(data[16 : 16 + n_comp]), max_output_size=n_raw)
-        body = msgspec.msgpack.decode(inner)
-    except (zstandard.ZstdError, msgspec.DecodeError) as exc:
-        raise ValueError(f"viser frame does not decode: {exc}") from exc
-    if len(inner) != n_raw or not isinstance(body, dict) or "messages" not in body:
-        raise ValueError("viser frame decodes to something other than a message window")
-    return list(body["messages"]), float(body.get("timestampSec", float("nan")))
+__all__ = ["ViewClient", "ViewStats"]
 
 
 @dataclass

@@ -1,4 +1,5 @@
-"""A synthetic walker with true segment motion and true IMU signals, for pipeline tests.
+"""A synthetic walker with true segment motion and true IMU signals, for pipeline tests and
+``benchmarks/root_variants.py``.
 
 N-pose (2 s), a step out, straight-legged steps with knee flexion in swing and arm swing,
 a step back into the N-pose, standing (1 s). The truth root comes from pinning the true
