@@ -1,6 +1,6 @@
 """Orientation error under datagram loss, with and without retransmission (``docs/reliability.md``).
 
-    PYTHONPATH=. .venv/bin/python benchmarks/fault_fusion.py [--seeds 3] [--seconds 20]
+    .venv/bin/python benchmarks/fault_fusion.py [--seeds 3] [--seconds 20]
 
 20 s of the shipped CMU walk (15 nodes, 100 Hz) from the virtual suit, through the fault relay
 (loss in both directions) into the ingest on loopback, fused by streaming

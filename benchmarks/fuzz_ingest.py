@@ -1,6 +1,6 @@
 """Fuzz the running ingest with a million random and mutated packets (``docs/reliability.md``).
 
-    PYTHONPATH=. python benchmarks/fuzz_ingest.py [--count 1000000] [--udp] [--seed 1]
+    python benchmarks/fuzz_ingest.py [--count 1000000] [--udp] [--seed 1]
 
 A mix of UDP datagrams (random bytes; a suit's valid datagrams with bytes set, cut or
 extended, half of them with the CRC made right again and moved to a random other gateway

@@ -5,7 +5,7 @@ A FastAPI app with the viewer mounted runs under uvicorn; a WebSocket client con
 body with hands (15 body segments, 15 phalanges per hand) are published at a given rate. Prints a table: publish cost, scene update cost, updates drawn per second, viser
 frames and bytes per second received through the relay. Run by hand::
 
-    PYTHONPATH=. python benchmarks/viewer_rate.py [--rate 120] [--seconds 5]
+    python benchmarks/viewer_rate.py [--rate 120] [--seconds 5]
 """
 
 from __future__ import annotations
