@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from backend.sessions.manager import CaptureManager
     from backend.sessions.playback import Playback
     from backend.sessions.store import SessionStore
-    from backend.suit.virtual_suit import SuitRunner
+    from backend.suit.senders import SuitRunner
 
 __all__ = ["ServerContext", "Viewer"]
 
