@@ -169,11 +169,6 @@ class MotionTimeline:
         """The action being performed (None while the captured motion plays)."""
         return self._entries[-1].action if self._entries else None
 
-    @property
-    def served_until(self) -> int:
-        """The highest sample index handed out so far (-1 before any)."""
-        return self._served
-
     # ---- switching ----------------------------------------------------------------------------
     def perform(self, action: str, k0: int) -> int:
         """Start ``action`` at global sample ``k0`` (or right after the last sample handed out,

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from backend.testing.screenshots import colour_counts
 from tests.backend.server_harness import Server, parse_bvh
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -111,25 +112,12 @@ def live_poses(server, seconds: float, source: str = "live") -> tuple[list[str],
     return segs, poses
 
 
-def colour_counts(png: bytes) -> dict:
-    """Grey-level spread and counts of the skeleton's side colours (left blue, right orange)."""
-    from PIL import Image
-
-    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)[UI_ROWS:]
-    r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    return {
-        "std": float(img.mean(axis=-1).std()),
-        "left_blue": int(np.sum((b > r + 60) & (b > g + 25))),
-        "right_orange": int(np.sum((r > b + 70) & (r > g + 25))),
-    }
-
-
 def wait_scene(pg, locator, need: int, timeout: float = 45.0) -> tuple[bytes, dict]:
     t0 = time.monotonic()
     while True:
         pg.wait_for_timeout(1000)
         png = locator.screenshot()
-        c = colour_counts(png)
+        c = colour_counts(png, UI_ROWS)
         if (c["left_blue"] >= need and c["right_orange"] >= need) or time.monotonic() - t0 > timeout:
             return png, c
 
