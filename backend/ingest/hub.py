@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from backend.ingest.gateways import Expired, check_limits, expire_silent
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, SampleBatch
 from backend.ingest.stats import IngestStats, RateLimitedLog
 from backend.ingest.timing import NodeTimelines, ReorderBuffer, TimingParams
@@ -29,12 +30,13 @@ from backend.protocol.can_codec import ClassicAssembler, Kind
 from backend.protocol.layout import UDP_MAX_NACK, DecodeError, MsgType, NodeConfig, Reason, Status
 from backend.protocol.udp_codec import Datagram, decode_datagram, encode_nack
 
-__all__ = ["IngestParams", "Ingest", "SampleListener", "RawListener"]
+__all__ = ["IngestParams", "Ingest", "SampleListener", "RawListener", "ExpiryListener"]
 
 log = logging.getLogger("imucap.ingest")
 
 SampleListener = Callable[[SampleBatch], None]
 RawListener = Callable[[RawPacket], None]
+ExpiryListener = Callable[[Expired], None]
 
 
 @dataclass(frozen=True)
@@ -53,20 +55,35 @@ class IngestParams:
         At most one log line per reason every this many seconds (default 5).
     max_gateways : int
         Gateways (UDP gateway ids and CAN sources) tracked at most (default 32); packets of
-        further ones are dropped as ``too_many_gateways``, so forged ids cannot exhaust memory.
+        further ones are dropped as ``too_many_gateways`` (and ``dropped["over_gateway_cap"]``),
+        so forged ids cannot exhaust memory. The server tracks 8 (``--max-gateways``).
+    gateway_timeout_s : float or None
+        Silence after which a node or a gateway is forgotten, s (:mod:`backend.ingest.gateways`).
+        Default None: never (replays and offline processing keep everything); the server uses
+        30 s (``--gateway-timeout``).
+    max_nodes_per_gateway : int
+        Configured nodes tracked per gateway at most (default 64, all the protocol allows); hello
+        entries of further node ids are dropped, counted ``dropped["over_node_cap"]``.
     """
 
     timing: TimingParams = TimingParams()
     assume_config: NodeConfig | None = None
     log_interval_s: float = 5.0
     max_gateways: int = 32
+    gateway_timeout_s: float | None = None
+    max_nodes_per_gateway: int = 64
+
+    def __post_init__(self):
+        check_limits(self.gateway_timeout_s, self.max_gateways, self.max_nodes_per_gateway)
 
 
 class _Gateway:
     """Per-gateway state: node configs and their scale factors, timelines, jitter buffer."""
 
-    def __init__(self, gateway_id: int, params: IngestParams):
+    def __init__(self, gateway_id: int, params: IngestParams, now: float = 0.0):
         self.gateway_id = gateway_id
+        self.first_contact = now  # host clock, s: its first packet
+        self.max_nodes = params.max_nodes_per_gateway
         self.configs: list[NodeConfig | None] = [None] * 64
         self.rate = np.zeros(64)
         self.lsb = np.zeros((64, 3))  # gyr, acc, mag per node
@@ -91,6 +108,10 @@ class _Gateway:
                     )
                 )
 
+    def admits(self, node: int) -> bool:
+        """True if ``node`` is configured already or there is room for one more."""
+        return self.configs[node] is not None or sum(c is not None for c in self.configs) < self.max_nodes
+
     def set_config(self, cfg: NodeConfig) -> bool:
         """Store a node's config; True if its rate changed (its timeline must restart)."""
         old = self.configs[cfg.node]
@@ -113,6 +134,8 @@ class Ingest:
         self._gateways: dict[int, _Gateway] = {}
         self._sample_listeners: list[SampleListener] = []
         self._raw_listeners: list[RawListener] = []
+        self._expiry_listeners: list[ExpiryListener] = []
+        self._next_expiry = 0.0
         self._log = RateLimitedLog(log, params.log_interval_s)
         self.status: dict[tuple[int, int], dict] = {}  # (gateway, node) -> last status report
 
@@ -130,6 +153,36 @@ class Ingest:
 
     def remove_raw_listener(self, fn: RawListener) -> None:
         self._raw_listeners.remove(fn)
+
+    def add_expiry_listener(self, fn: ExpiryListener) -> None:
+        """Call ``fn(expired)`` (:class:`~backend.ingest.gateways.Expired`) for every gateway or
+        set of nodes forgotten after its silence (the live pipeline drops their rows)."""
+        self._expiry_listeners.append(fn)
+
+    n_gateways = property(lambda self: len(self._gateways), doc="Gateways tracked now.")
+
+    def expire(self, now: float | None = None) -> list[Expired]:
+        """Forget nodes and gateways silent for ``params.gateway_timeout_s`` (:mod:`~backend.ingest.gateways`;
+        no-op without one), tell the expiry listeners. Feeding calls it once a second."""
+        timeout = self.params.gateway_timeout_s
+        if timeout is None:
+            return []
+        now = time.time() if now is None else now
+        self._next_expiry = now + min(1.0, timeout / 4)
+        out = expire_silent(self._gateways, self.stats, self.status, timeout, now)
+        if out:
+            self._sync_gateway_counters()
+            self._log.warning(
+                "expired", "forgot silent gateways/nodes: %s", [(e.gateway_id, e.nodes) for e in out]
+            )
+        for e in out:
+            for fn in self._expiry_listeners:
+                try:
+                    fn(e)
+                except Exception as exc:  # noqa: BLE001 - a listener must not stop ingest
+                    self.stats.listener_errors += 1
+                    self._log.warning("expiry_listener", "expiry listener %r failed: %r", fn, exc)
+        return out
 
     def configs(self) -> dict[tuple[int, int], NodeConfig]:
         """Known node configs by ``(gateway_id, node)``."""
@@ -152,6 +205,8 @@ class Ingest:
         now = time.time() if recv_time is None else recv_time
         self.stats.packets += 1
         self.stats.bytes += len(data)
+        if now >= self._next_expiry:
+            self.expire(now)
         try:
             dg = decode_datagram(data)
         except DecodeError as exc:
@@ -165,7 +220,7 @@ class Ingest:
             self._bad(DecodeError(Reason.BAD_TYPE, "a NACK sent to the server"))
             self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
             return
-        gw = self._gateway(dg.gateway_id)
+        gw = self._gateway(dg.gateway_id, now)
         if gw is None:
             self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
             return
@@ -222,6 +277,8 @@ class Ingest:
         now = time.time() if recv_time is None else recv_time
         self.stats.packets += 1
         self.stats.bytes += len(data)
+        if now >= self._next_expiry:
+            self.expire(now)
         raw = RawPacket(
             RAW_CAN_FD if is_fd else RAW_CAN,
             now,
@@ -249,7 +306,7 @@ class Ingest:
         except Exception as exc:
             self._bad(DecodeError(Reason.DECODER_ERROR, repr(exc)))
             return
-        gw = self._gateway(gateway_id)
+        gw = self._gateway(gateway_id, now)
         if gw is None:
             self._tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False, raw.channel))
             return
@@ -314,14 +371,16 @@ class Ingest:
         return min(dues) if dues else None
 
     # ---- internals -------------------------------------------------------------------------
-    def _gateway(self, gateway_id: int) -> _Gateway | None:
-        """The gateway's state (created on first contact); None, counted, beyond the limit."""
+    def _gateway(self, gateway_id: int, now: float) -> _Gateway | None:
+        """The gateway's state (created on first contact); None, counted, beyond the limit
+        (the silent ones are forgotten at least once a second while packets arrive)."""
         gw = self._gateways.get(gateway_id)
         if gw is None:
             if len(self._gateways) >= self.params.max_gateways:
+                self.stats.dropped["over_gateway_cap"] += 1
                 self._bad(DecodeError(Reason.TOO_MANY_GATEWAYS, f"gateway {gateway_id}"))
                 return None
-            gw = self._gateways[gateway_id] = _Gateway(gateway_id, self.params)
+            gw = self._gateways[gateway_id] = _Gateway(gateway_id, self.params, now)
         return gw
 
     def _sync_gateway_counters(self) -> None:
@@ -346,6 +405,16 @@ class Ingest:
                 self._log.warning("raw_listener", "raw listener %r failed: %r", fn, exc)
 
     def _set_config(self, gw: _Gateway, cfg: NodeConfig) -> None:
+        if not gw.admits(cfg.node):
+            self.stats.dropped["over_node_cap"] += 1
+            self._log.warning(
+                "over_node_cap",
+                "gateway %d: node %d is over the cap of %d nodes",
+                gw.gateway_id,
+                cfg.node,
+                gw.max_nodes,
+            )
+            return
         if gw.set_config(cfg):
             gw.timelines.reset([cfg.node])
         c = self.stats.gateway(gw.gateway_id)

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from backend.ingest.gateways import DROP_REASONS
+
 __all__ = ["NodeStats", "NodeCounters", "IngestStats", "RateLimitedLog"]
 
 
@@ -103,6 +105,26 @@ class NodeCounters:
             self.mark_n[due] = self.received[due]
             self.windowed[due] = True
 
+    def forget(self, nodes) -> None:
+        """Clear everything about ``nodes`` (ids): they are as never seen (expired)."""
+        nodes = np.asarray(nodes, np.int64)
+        self.seen[nodes] = False
+        for n in nodes.tolist():
+            self.segment[n] = None
+        for name in (
+            "rate_announced",
+            *self._INT,
+            "first_seen",
+            "last_seen",
+            "last_t",
+            "mark_t",
+            "mark_n",
+            "rate",
+        ):
+            getattr(self, name)[nodes] = 0
+        self.last[:, nodes] = 0.0
+        self.windowed[nodes] = False
+
     def snapshot(self, n: int) -> NodeStats:
         return NodeStats(
             self.gateway_id,
@@ -136,6 +158,8 @@ class IngestStats:
     clock_jumps: int = 0
     incomplete: int = 0  # classic CAN samples missing one of their three frames
     listener_errors: int = 0
+    # gateways and nodes forgotten or refused, by reason (backend.ingest.gateways.DROP_REASONS)
+    dropped: Counter = field(default_factory=Counter)
     counters: dict = field(default_factory=dict)  # gateway id -> NodeCounters
 
     def gateway(self, gateway_id: int) -> NodeCounters:
@@ -179,6 +203,8 @@ class IngestStats:
             "clock_jumps": self.clock_jumps,
             "incomplete": self.incomplete,
             "listener_errors": self.listener_errors,
+            "gateways": len(self.counters),
+            "dropped": {r: self.dropped[r] for r in DROP_REASONS},
             "nodes": nodes,
         }
 

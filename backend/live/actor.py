@@ -66,6 +66,14 @@ class Actor:
         self._pelvis_index = rig.segments.index("pelvis") if "pelvis" in rig.segments else None
         self._last_pose = None
 
+    def renumber(self, new_index: np.ndarray) -> None:
+        """The pipeline dropped other actors' rows: ``new_index[old slot]`` is each slot's new
+        number (this actor's slots are all kept; its figure and root go on unchanged)."""
+        self.rig_slots = new_index[self.rig_slots]
+        self.stance_slots = {
+            k: None if i is None else int(new_index[i]) for k, i in self.stance_slots.items()
+        }
+
     def pose(
         self,
         t: float,

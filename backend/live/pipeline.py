@@ -288,6 +288,37 @@ class LivePipeline:
         self._apply_calibration(len(self._slots) - 1)
         self._rebuild_actor(gateway_id)
 
+    def forget(self, gateway_id: int, nodes=None) -> None:
+        """Drop the rows of ``gateway_id``'s ``nodes`` (ids; None: all, and its actor): ingest forgot
+        them after their silence (:meth:`backend.ingest.hub.Ingest.add_expiry_listener`). The
+        other actors keep their state (their rows are renumbered, their figures not rebuilt)."""
+        drop = np.array(
+            [s.gateway_id == gateway_id and (nodes is None or s.node in nodes) for s in self._slots], bool
+        )
+        if not drop.any() and (nodes is not None or gateway_id not in self.actors):
+            return
+        keep = ~drop
+        new_index = np.cumsum(keep) - 1  # old slot -> new slot (where kept)
+        self._slots = [s for s, k in zip(self._slots, keep) if k]
+        for name in (
+            "_rows", "_last_t", "_q_ws", "_gyr", "_acc", "_bias", "_hard", "_soft",
+            "_segment_map", "_sensor_map", "_rate_hz",
+        ):  # fmt: skip
+            setattr(self, name, getattr(self, name)[keep])
+        for table in self._slot_of.values():
+            mapped = table >= 0
+            table[mapped] = np.where(keep[table[mapped]], new_index[table[mapped]], -1)
+        remaining = {s.gateway_id for s in self._slots}
+        for gw in list(self.actors):
+            if gw not in remaining:
+                del self.actors[gw]
+                self._slot_of.pop(gw, None)
+                self.hub.latest.pop((self.source, gw), None)
+            elif gw == gateway_id:
+                self._rebuild_actor(gw)
+            else:
+                self.actors[gw].renumber(new_index)
+
     def _check_segments(self) -> None:
         """A node re-announced with another segment (re-strapped): follow it."""
         cfgs = self.configs()

@@ -61,7 +61,14 @@ async def lifespan(app: FastAPI):
     ctx.store.open()
     await asyncio.get_running_loop().run_in_executor(None, warm_up, s.method)
     ctx.poses = PoseHub()
-    ctx.ingest = Ingest(IngestParams(timing=TimingParams(jitter_buffer_s=s.jitter_buffer_ms / 1000.0)))
+    ctx.ingest = Ingest(
+        IngestParams(
+            timing=TimingParams(jitter_buffer_s=s.jitter_buffer_ms / 1000.0),
+            gateway_timeout_s=s.gateway_timeout_s,
+            max_gateways=s.max_gateways,
+            max_nodes_per_gateway=s.max_nodes_per_gateway,
+        )
+    )
     cal, cal_source, own = load_current_calibration(ctx.store.root)
     suit = None
     if s.demo:
@@ -83,6 +90,7 @@ async def lifespan(app: FastAPI):
         actor_calibrations={a: c for a, (c, _) in own.items()},
     )
     ctx.ingest.add_sample_listener(ctx.pipeline.on_samples)
+    ctx.ingest.add_expiry_listener(lambda e: ctx.pipeline.forget(e.gateway_id, e.nodes))
     ctx.wizard = CalibrationWizard()
     ctx.ingest.add_sample_listener(ctx.wizard.on_samples)
     ctx.capture = CaptureManager(ctx.store, ctx.ingest, ctx.pipeline, flush_s=s.recorder_flush_s)

@@ -6,20 +6,29 @@ import time
 
 from backend.server.context import ServerContext
 
-__all__ = ["QUIET_S", "node_list"]
+__all__ = ["QUIET_S", "STATUS_MAX_NODES", "node_list", "status_nodes"]
 
 #: a node that delivered nothing for this long is reported quiet
 QUIET_S = 1.0
 
+#: nodes listed in one live status message at most (active ones only; the rest are counted)
+STATUS_MAX_NODES = 128
 
-def node_list(ctx: ServerContext) -> list[dict]:
+
+def node_list(ctx: ServerContext, *, active_only: bool = False) -> list[dict]:
     """Per node seen: its ingest counters (``NodeStats.as_dict``), ``in_skeleton`` and
     ``calibrated`` (from the pipeline), its last ``status`` report, ``quiet`` (nothing for
-    :data:`QUIET_S`) and ``silent_s`` (s since its last sample, None if never)."""
+    :data:`QUIET_S`) and ``silent_s`` (s since its last sample, None if never).
+
+    Silent gateways and nodes are forgotten first (``Ingest.expire``). ``active_only``: only the
+    nodes that delivered samples (not those that only said hello)."""
+    ctx.ingest.expire()
     now = time.time()
     pipe = {(n["gateway_id"], n["node"]): n for n in ctx.pipeline.nodes()}
     out = []
     for (gw, n), st in ctx.ingest.stats.nodes.items():
+        if active_only and st.last_seen == 0.0:
+            continue
         d = st.as_dict()
         p = pipe.get((gw, n), {})
         d["in_skeleton"] = p.get("in_skeleton", False)
@@ -29,3 +38,14 @@ def node_list(ctx: ServerContext) -> list[dict]:
         d["silent_s"] = None if st.last_seen == 0.0 else round(now - st.last_seen, 3)
         out.append(d)
     return out
+
+
+def status_nodes(ctx: ServerContext) -> tuple[list[dict], int]:
+    """The nodes of a live status message: the active ones (:func:`node_list`), at most
+    :data:`STATUS_MAX_NODES` (the most recently heard first kept), and how many were left out."""
+    nodes = node_list(ctx, active_only=True)
+    if len(nodes) <= STATUS_MAX_NODES:
+        return nodes, 0
+    kept = sorted(nodes, key=lambda d: -d["last_seen"])[:STATUS_MAX_NODES]
+    kept.sort(key=lambda d: (d["gateway_id"], d["node"]))
+    return kept, len(nodes) - len(kept)

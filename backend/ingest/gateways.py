@@ -1,0 +1,100 @@
+"""Gateway and node bookkeeping against phantoms: silence expiry and the counts of what was dropped.
+
+Anyone on the network can send a hello datagram (17 KB announce 1,984 nodes from 31 gateway
+ids): without limits those nodes stayed until a restart, every live status message listed them
+and the gateway table stayed full, so a real suit that started later was refused. So ingest
+(:class:`backend.ingest.hub.Ingest`) forgets what falls silent and caps what it tracks:
+
+- a **node** that delivered samples and then nothing for ``gateway_timeout_s`` is forgotten
+  (its counters, its timeline, its row in the live pipeline); its configuration stays while its
+  gateway lives (a real gateway re-sends it every second anyway);
+- a **gateway** none of whose nodes delivered a sample for ``gateway_timeout_s`` (counted from
+  its first packet if none ever did: a node that only said hello counts as silent) is
+  forgotten with everything it had;
+- at most ``max_gateways`` gateways and ``max_nodes_per_gateway`` configured nodes per gateway
+  are tracked; what is beyond is dropped and counted. A new gateway finds room once the
+  silent ones expired.
+
+Every drop is counted by reason in ``IngestStats.dropped`` (:data:`DROP_REASONS`), shown by
+``GET /api/health`` (``ingest.dropped``) and the dashboard.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["DROP_REASONS", "Expired", "silent_nodes", "gateway_is_silent", "expire_silent", "check_limits"]
+
+#: the reasons ingest drops a gateway, a node or a packet for, keys of ``IngestStats.dropped``:
+#: gateways and nodes forgotten after their silence, hello entries of nodes beyond
+#: ``max_nodes_per_gateway``, packets of new gateways beyond ``max_gateways``
+DROP_REASONS = ("expired_gateways", "expired_nodes", "over_node_cap", "over_gateway_cap")
+
+
+@dataclass(frozen=True)
+class Expired:
+    """What one expiry pass forgot: a whole gateway (``nodes`` None) or some of its nodes."""
+
+    gateway_id: int
+    nodes: tuple[int, ...] | None
+
+
+def silent_nodes(last_seen: np.ndarray, now: float, timeout_s: float) -> np.ndarray:
+    """Node ids (of 64) that delivered samples (``last_seen`` > 0, host clock s) and nothing
+    for more than ``timeout_s``."""
+    return np.flatnonzero((last_seen > 0.0) & (now - last_seen > timeout_s))
+
+
+def gateway_is_silent(
+    last_seen: np.ndarray | None, first_contact: float, now: float, timeout_s: float
+) -> bool:
+    """True if none of a gateway's nodes delivered a sample for more than ``timeout_s``
+    (``last_seen``: per node, 0 never; None: no counters), counted from ``first_contact``
+    (host clock s) when none ever did."""
+    newest = first_contact if last_seen is None else max(first_contact, float(np.max(last_seen)))
+    return now - newest > timeout_s
+
+
+def expire_silent(gateways: dict, stats, status: dict, timeout_s: float, now: float) -> list[Expired]:
+    """Forget what has been silent for more than ``timeout_s`` (host clock ``now``, s).
+
+    ``gateways``: the hub's per-gateway states by id (each with ``first_contact`` and
+    ``timelines``); ``stats``: its :class:`~backend.ingest.stats.IngestStats`; ``status``: its
+    last status reports by ``(gateway, node)``. Whole gateways are removed from all three;
+    silent nodes of live gateways lose their counters, timeline and status. Counts go to
+    ``stats.dropped``. Returns what was forgotten."""
+    out = []
+    for gid, gw in list(gateways.items()):
+        c = stats.counters.get(gid)
+        if gateway_is_silent(None if c is None else c.last_seen, gw.first_contact, now, timeout_s):
+            del gateways[gid]
+            stats.counters.pop(gid, None)
+            for key in [k for k in status if k[0] == gid]:
+                del status[key]
+            stats.dropped["expired_gateways"] += 1
+            stats.dropped["expired_nodes"] += 0 if c is None else int(c.seen.sum())
+            out.append(Expired(gid, None))
+            continue
+        quiet = [] if c is None else silent_nodes(c.last_seen, now, timeout_s).tolist()
+        if quiet:
+            c.forget(quiet)
+            gw.timelines.reset(quiet)
+            for n in quiet:
+                status.pop((gid, n), None)
+            stats.dropped["expired_nodes"] += len(quiet)
+            out.append(Expired(gid, tuple(quiet)))
+    return out
+
+
+def check_limits(timeout_s: float | None, max_gateways: int, max_nodes_per_gateway: int) -> None:
+    """Raise ``ValueError`` (what to change) for limits that cannot work."""
+    if timeout_s is not None and not (np.isfinite(timeout_s) and timeout_s > 0):
+        raise ValueError(f"gateway_timeout_s must be a positive number of seconds or None, got {timeout_s!r}")
+    if not 1 <= max_gateways <= 65536:
+        raise ValueError(f"max_gateways must be 1..65536, got {max_gateways!r}")
+    if not 1 <= max_nodes_per_gateway <= 64:
+        raise ValueError(
+            f"max_nodes_per_gateway must be 1..64 (node ids are 6 bits), got {max_nodes_per_gateway!r}"
+        )
