@@ -54,6 +54,39 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="compress WebSocket messages for clients that offer it (costs CPU; for slow links)",
     )
     p.add_argument("--log-level", default="info", help="uvicorn log level (default info)")
+    # ---- phantom gateways and connection floods ----
+    p.add_argument(
+        "--gateway-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="forget a gateway or node silent this long, s (default 30; a node that only said hello is silent)",
+    )
+    p.add_argument(
+        "--max-gateways", type=int, default=None, help="gateways (suits) tracked at most (default 8)"
+    )
+    p.add_argument(
+        "--max-nodes-per-gateway",
+        type=int,
+        default=None,
+        help="nodes tracked per gateway at most (default 64)",
+    )
+    p.add_argument(
+        "--max-connections",
+        type=int,
+        default=None,
+        help="open HTTP/WebSocket connections at most (default 1000)",
+    )
+    p.add_argument(
+        "--header-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="close a connection that has not sent its whole request within this long, s (default 10)",
+    )
+    p.add_argument(
+        "--ws-max-clients", type=int, default=None, help="live WebSocket clients at most (default 32)"
+    )
     p.set_defaults(func=run)
 
 
@@ -72,6 +105,12 @@ def build_settings(args: argparse.Namespace):
             "token": args.token,
             "method": args.method,
             "jitter_buffer_ms": getattr(args, "jitter_buffer_ms", None),
+            "gateway_timeout_s": getattr(args, "gateway_timeout", None),
+            "max_gateways": getattr(args, "max_gateways", None),
+            "max_nodes_per_gateway": getattr(args, "max_nodes_per_gateway", None),
+            "max_connections": getattr(args, "max_connections", None),
+            "http_header_timeout_s": getattr(args, "header_timeout", None),
+            "ws_max_clients": getattr(args, "ws_max_clients", None),
         }.items()
         if v is not None
     }
@@ -98,6 +137,24 @@ def url_of(settings, path: str = "") -> str:
     return url + (f"?token={settings.token_value}" if settings.token_value else "")
 
 
+def raise_open_files_limit() -> tuple[int, int]:
+    """Raise this process's open-file limit (``RLIMIT_NOFILE``) to its hard limit, so a flood of
+    connections meets ``--max-connections`` long before the descriptors run out; returns
+    ``(soft, hard)`` after (``(-1, -1)`` where there is no such limit)."""
+    try:
+        import resource
+    except ImportError:  # not on POSIX
+        return -1, -1
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard != resource.RLIM_INFINITY and soft < hard:
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+            soft = hard
+        except (ValueError, OSError):
+            pass
+    return soft, hard
+
+
 def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
@@ -116,6 +173,17 @@ def run(args: argparse.Namespace) -> int:
 
         view = ViewFeed(settings.height_m, hands=True, process=not getattr(args, "view_in_process", False))
     app = create_app(settings, viewer=view)
+    from backend.server.connections import ConnectionGuard
+
+    guard = ConnectionGuard(
+        app.state.ctx.connections, settings.max_connections, settings.http_header_timeout_s
+    )
+    soft, _ = raise_open_files_limit()
+    if 0 < soft < settings.max_connections + 200:
+        print(
+            f"  warning: only {soft} open files allowed (ulimit -n); lower --max-connections below it",
+            flush=True,
+        )
     print(f"imucap server: open {url_of(settings)}", flush=True)
     if view is not None:
         print(
@@ -142,6 +210,12 @@ def run(args: argparse.Namespace) -> int:
             ws_max_size=settings.ws_max_bytes,
             ws_per_message_deflate=settings.ws_deflate,
             server_header=False,
+            http=guard.http_protocol(),
+            ws=guard.ws_protocol(),
+            # the guard keeps open connections <= max_connections, so uvicorn's 503 only ever
+            # answers when as many requests run at once
+            limit_concurrency=settings.max_connections + 1,
+            timeout_keep_alive=settings.http_keep_alive_s,
         )
     except OSError as exc:
         raise CliError(str(exc)) from None

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
 from backend.server.auth import TokenAuth
+from backend.server.connections import ConnectionCounters
 from backend.server.settings import Settings
 
 if TYPE_CHECKING:
@@ -58,6 +59,7 @@ class ServerContext:
     sources: list[UdpSource | CanSource] = field(default_factory=list)
     suit_runner: SuitRunner | None = None  # the demo suit
     udp_address: tuple | None = None  # (host, port, ...) the UDP source listens on
+    connections: ConnectionCounters = field(default_factory=ConnectionCounters)  # floods, WebSocket caps
     calibration_source: str | None = None  # where the default calibration came from
     actor_calibration_sources: dict[int, str | None] = field(default_factory=dict)  # gateway id -> source
     viewer: Viewer | None = None

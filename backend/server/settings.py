@@ -64,6 +64,41 @@ class Settings(BaseSettings):
         "longer round trip so that re-sent (NACKed) datagrams arrive in time (0: no waiting, no NACKs)",
     )  # fmt: skip
 
+    # ---- phantom gateways and connection floods (docs/reliability.md, "Attacks and faults") ----
+    gateway_timeout_s: float = Field(
+        30.0, gt=0, le=3600,
+        description="a gateway or node silent this long is forgotten, s (a node that only said hello "
+        "counts as silent); a new gateway is accepted once silent ones are gone",
+    )  # fmt: skip
+    max_gateways: int = Field(8, ge=1, le=1024, description="gateways (suits) tracked at most")
+    max_nodes_per_gateway: int = Field(
+        64, ge=1, le=64, description="nodes tracked per gateway at most (64: every node id the protocol has)"
+    )
+    max_connections: int = Field(
+        1000, ge=8, le=100_000,
+        description="open HTTP and WebSocket connections at most; a new one beyond it first closes the "
+        "connection that has waited longest for its request, else it is refused",
+    )  # fmt: skip
+    http_header_timeout_s: float = Field(
+        10.0, gt=0, le=600,
+        description="a connection must send its request (headers and body) within this long of opening or "
+        "of its last response, s, else it is closed (slow or half-sent requests)",
+    )  # fmt: skip
+    http_keep_alive_s: int = Field(
+        5, ge=1, le=600, description="idle keep-alive connections are closed after this, s"
+    )
+    ws_max_clients: int = Field(
+        32,
+        ge=1,
+        le=10_000,
+        description="live WebSocket clients at most; more are closed with 1013 (try again later)",
+    )
+    ws_send_timeout_s: float = Field(
+        5.0, gt=0, le=600,
+        description="a live WebSocket client that has not taken a message for this long is dropped as slow "
+        "(closed with 1008, or cut when its buffer is full)",
+    )  # fmt: skip
+
     @field_validator("method")
     @classmethod
     def _method_known(cls, v: str) -> str:

@@ -22,8 +22,10 @@ router = APIRouter(prefix="/api", tags=["health"])
 async def health(ctx: Ctx) -> dict:
     from backend import __version__
 
+    ctx.ingest.expire()
     ing = ctx.ingest.stats.snapshot()
     ing.pop("nodes", None)
+    ing["gateways"] = ctx.ingest.n_gateways
     return {
         "status": "ok",
         "version": __version__,
@@ -38,4 +40,9 @@ async def health(ctx: Ctx) -> dict:
         "capture": ctx.capture.status(),
         "playback": None if ctx.playback is None else ctx.playback.status(),
         "view": ctx.viewer.stats() if ctx.viewer is not None and hasattr(ctx.viewer, "stats") else None,
+        "connections": {
+            **ctx.connections.snapshot(),
+            "max_connections": ctx.settings.max_connections,
+            "ws_max_clients": ctx.settings.ws_max_clients,
+        },
     }

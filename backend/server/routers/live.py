@@ -5,8 +5,12 @@ Messages (JSON text): first ``{"type": "hello", "pose_rate_hz", "angles"}``; ``{
 changes; ``{"type": "pose", ...}`` (:meth:`backend.live.poses.Pose.to_message`) at most ``rate`` per
 second per source and actor (query ``?rate=`` Hz, default 30, max 240; ``?angles=1`` adds joint
 angles; ``?source=live|playback|all``, default all; ``?actor=<gateway id>`` one actor only, default
-all); ``{"type": "status", "nodes", "capture", "playback", "calibration"}`` every second. Slow
-clients get the newest pose of each actor only.
+all); ``{"type": "status", "nodes", "nodes_omitted", "dropped", "capture", "playback",
+"calibration"}`` every second (the active nodes only, at most ``STATUS_MAX_NODES``; made once a
+second for all clients). Slow clients get the newest pose of each actor only; one that takes no
+message for ``ws_send_timeout_s`` is dropped (close code 1008, or cut if its buffer is full).
+At most ``ws_max_clients`` clients (both routes together): more are accepted and closed with
+1013 (try again later).
 """
 
 from __future__ import annotations
@@ -17,18 +21,71 @@ import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
+from backend.ingest.gateways import DROP_REASONS
+from backend.server.connections import WS_SLOW_CLIENT, WS_TRY_AGAIN_LATER
 from backend.server.context import ServerContext
 from backend.server.services.calibration import calibration_summary
-from backend.server.services.nodes import node_list
+from backend.server.services.nodes import status_nodes
 
 router = APIRouter(prefix="/api", tags=["live"])
 
 
+class SlowClient(Exception):
+    """A WebSocket client took no message for ``ws_send_timeout_s``."""
+
+
+async def send_or_drop(ws: WebSocket, ctx: ServerContext, text: str) -> None:
+    """Send ``text``; raise :class:`SlowClient` when the client has not taken it in time."""
+    try:
+        await asyncio.wait_for(ws.send_text(text), ctx.settings.ws_send_timeout_s)
+    except asyncio.TimeoutError:
+        raise SlowClient from None
+
+
+async def admit(ws: WebSocket, ctx: ServerContext) -> bool:
+    """Accept ``ws``; over ``ws_max_clients`` close it with 1013 and count it (False)."""
+    await ws.accept()
+    c = ctx.connections
+    if c.ws_clients >= ctx.settings.ws_max_clients:
+        c.ws_refused += 1
+        await ws.close(
+            code=WS_TRY_AGAIN_LATER,
+            reason=f"{c.ws_clients} live clients already (the cap): close a page or raise --ws-max-clients",
+        )
+        return False
+    c.ws_clients += 1
+    return True
+
+
+async def drop_slow(ws: WebSocket, ctx: ServerContext) -> None:
+    ctx.connections.ws_slow_dropped += 1
+    try:
+        await asyncio.wait_for(ws.close(code=WS_SLOW_CLIENT, reason="too slow: messages not taken"), 1.0)
+    except (asyncio.TimeoutError, RuntimeError, WebSocketDisconnect):
+        pass
+
+
+def status_text(ctx: ServerContext, app) -> str:
+    """The status message as JSON text, made at most once every 0.5 s for every client."""
+    now = time.monotonic()
+    cached = getattr(app.state, "live_status", None)
+    if cached is None or now - cached[0] > 0.5:
+        cached = app.state.live_status = (now, json.dumps(_status(ctx), default=float))
+    return cached[1]
+
+
 def _status(ctx: ServerContext) -> dict:
+    nodes, omitted = status_nodes(ctx)
     return {
         "type": "status",
         "time": time.time(),
-        "nodes": node_list(ctx),
+        "nodes": nodes,
+        "nodes_omitted": omitted,
+        "dropped": {
+            **{r: ctx.ingest.stats.dropped[r] for r in DROP_REASONS},
+            "ws_slow_dropped": ctx.connections.ws_slow_dropped,
+            "ws_refused": ctx.connections.ws_refused,
+        },
         "capture": ctx.capture.status(),
         "playback": None if ctx.playback is None else ctx.playback.status(),
         "calibration": {**calibration_summary(ctx), "wizard": ctx.wizard.state},
@@ -51,7 +108,8 @@ async def live(ws: WebSocket):
     except ValueError:
         await ws.close(code=4400, reason="?actor= is an actor's gateway id (an integer)")
         return
-    await ws.accept()
+    if not await admit(ws, ctx):
+        return
     latest: dict[tuple[str, int], object] = {}  # (source, actor) -> newest pose not sent yet
     wake = asyncio.Event()
 
@@ -71,11 +129,11 @@ async def live(ws: WebSocket):
 
     read_task = asyncio.create_task(reader())
     try:
-        await ws.send_text(json.dumps({"type": "hello", "pose_rate_hz": rate, "angles": angles}))
+        await send_or_drop(ws, ctx, json.dumps({"type": "hello", "pose_rate_hz": rate, "angles": angles}))
         while not read_task.done():
             now = time.monotonic()
             if now >= next_status:
-                await ws.send_text(json.dumps(_status(ctx), default=float))
+                await send_or_drop(ws, ctx, status_text(ctx, ws.app))
                 next_status = now + 1.0
             for stream, pose in list(latest.items()):
                 if now - last_sent.get(stream, 0.0) < 1.0 / rate:
@@ -83,7 +141,9 @@ async def live(ws: WebSocket):
                 del latest[stream]
                 key = (pose.segments, pose.parents)
                 if sent_skeleton.get(stream) != key:
-                    await ws.send_text(
+                    await send_or_drop(
+                        ws,
+                        ctx,
                         json.dumps(
                             {
                                 "type": "skeleton",
@@ -92,10 +152,10 @@ async def live(ws: WebSocket):
                                 "segments": list(pose.segments),
                                 "parents": list(pose.parents),
                             }
-                        )
+                        ),
                     )
                     sent_skeleton[stream] = key
-                await ws.send_text(pose.to_json(angles=angles))
+                await send_or_drop(ws, ctx, pose.to_json(angles=angles))
                 last_sent[stream] = now
             wake.clear()
             timeout = min(max(0.0, next_status - time.monotonic()), 1.0 / rate)
@@ -103,9 +163,12 @@ async def live(ws: WebSocket):
                 await asyncio.wait_for(wake.wait(), timeout=max(timeout, 0.001))
             except asyncio.TimeoutError:
                 pass
+    except SlowClient:
+        await drop_slow(ws, ctx)
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:
+        ctx.connections.ws_clients -= 1
         unsubscribe()
         read_task.cancel()
 
@@ -130,7 +193,8 @@ async def live_samples(ws: WebSocket):
     except (KeyError, ValueError):
         await ws.close(code=4400, reason="give ?gateway=<id>&node=<id> (integers) and optionally &rate=<Hz>")
         return
-    await ws.accept()
+    if not await admit(ws, ctx):
+        return
     buf: deque = deque(maxlen=1000)
 
     def on_samples(batch):
@@ -155,7 +219,9 @@ async def live_samples(ws: WebSocket):
             if buf:
                 rows = list(buf)
                 buf.clear()
-                await ws.send_text(
+                await send_or_drop(
+                    ws,
+                    ctx,
                     json.dumps(
                         {
                             "type": "samples",
@@ -166,10 +232,13 @@ async def live_samples(ws: WebSocket):
                             "acc": [r[2] for r in rows],
                             "mag": [r[3] for r in rows],
                         }
-                    )
+                    ),
                 )
+    except SlowClient:
+        await drop_slow(ws, ctx)
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:
+        ctx.connections.ws_clients -= 1
         ctx.ingest.remove_sample_listener(on_samples)
         read_task.cancel()

@@ -14,6 +14,7 @@ __all__ = [
     "PipelineStats",
     "IngestStats",
     "NodeInfo",
+    "ConnectionStats",
     "Health",
 ]
 
@@ -116,6 +117,9 @@ class IngestStats(Answer):
     clock_jumps: int = 0
     incomplete: int = 0
     listener_errors: int = 0
+    gateways: int = 0  # tracked now
+    # forgotten or refused, by reason: expired_gateways, expired_nodes, over_node_cap, over_gateway_cap
+    dropped: dict[str, int] = {}
 
 
 class NodeStatus(Answer):
@@ -162,6 +166,24 @@ class UdpAddress(Answer):
     port: int
 
 
+class ConnectionStats(Answer):
+    """Connections (``backend.server.connections``): open now, refused and closed by the guard
+    (since the start), live WebSocket clients and the ones refused over the cap or dropped as slow."""
+
+    guarded: bool = False  # False when the app runs without ``imucap serve``'s guard (counts 0)
+    open: int = 0
+    accepted: int = 0
+    refused: int = 0
+    evicted: int = 0
+    header_timeouts: int = 0
+    aborted: int = 0
+    ws_clients: int = 0
+    ws_refused: int = 0
+    ws_slow_dropped: int = 0
+    max_connections: int
+    ws_max_clients: int
+
+
 class Health(Answer):
     """``GET /api/health``: is it running, ingest counters, pose latency, capture and playback state."""
 
@@ -178,3 +200,4 @@ class Health(Answer):
     capture: CaptureStatus
     playback: PlaybackStatus | None = None
     view: dict[str, Any] | None = None
+    connections: ConnectionStats | None = None
