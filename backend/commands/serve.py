@@ -212,9 +212,10 @@ def run(args: argparse.Namespace) -> int:
             server_header=False,
             http=guard.http_protocol(),
             ws=guard.ws_protocol(),
-            # the guard keeps open connections <= max_connections, so uvicorn's 503 only ever
-            # answers when as many requests run at once
-            limit_concurrency=settings.max_connections + 1,
+            # a backstop: the guard keeps open connections near max_connections (the ones it cuts
+            # leave on the next loop turn), so uvicorn's 503 answers only when twice as many
+            # connections or requests are open at once
+            limit_concurrency=2 * settings.max_connections,
             timeout_keep_alive=settings.http_keep_alive_s,
         )
     except OSError as exc:

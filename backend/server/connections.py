@@ -27,10 +27,18 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import socket
 import time
 from dataclasses import dataclass
 
-__all__ = ["ConnectionCounters", "ConnectionGuard", "WS_TRY_AGAIN_LATER", "WS_SLOW_CLIENT"]
+__all__ = [
+    "ConnectionCounters",
+    "ConnectionGuard",
+    "WS_TRY_AGAIN_LATER",
+    "WS_SLOW_CLIENT",
+    "WS_SEND_BUFFER_BYTES",
+    "WS_CLOSE_TIMEOUT_S",
+]
 
 log = logging.getLogger("imucap.server")
 
@@ -39,6 +47,17 @@ WS_TRY_AGAIN_LATER = 1013
 #: close code of a live WebSocket dropped as slow (RFC 6455 "policy violation"); a client whose
 #: buffer is full never sees it: its connection is cut
 WS_SLOW_CLIENT = 1008
+
+
+#: kernel send buffer of a WebSocket connection, bytes (a second of poses at 240 Hz; Linux
+#: doubles it): instead of autotuning up to 4 MB a client, so a client that stops reading is
+#: found within ``ws_send_timeout_s`` plus a few seconds
+WS_SEND_BUFFER_BYTES = 256 * 1024
+
+
+#: how long a closed WebSocket waits for the client's close frame before the connection goes, s
+#: (uvicorn waits 10: a refused client would hold its descriptor that long)
+WS_CLOSE_TIMEOUT_S = 2.0
 
 
 @dataclass
@@ -127,6 +146,13 @@ class ConnectionGuard:
         class GuardedWebSocket(WebSocketsSansIOProtocol):
             def connection_made(self, transport):
                 super().connection_made(transport)
+                self.close_timeout = WS_CLOSE_TIMEOUT_S
+                sock = transport.get_extra_info("socket")
+                if sock is not None:  # bounded kernel buffer: a stuck client is found in seconds
+                    try:
+                        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, WS_SEND_BUFFER_BYTES)
+                    except OSError:
+                        pass
                 guard.ws.add(self)
                 guard.count_open()
 

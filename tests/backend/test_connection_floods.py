@@ -1,0 +1,125 @@
+"""Connection floods (issue 17, item 9): half-sent HTTP requests and WebSocket clients that
+never read, against a real ``imucap serve`` on loopback with the demo suit over real UDP.
+
+Bounded: 2,000 half-sent requests and 100 never-reading WebSocket clients, all 127.0.0.1, all
+closed at the end. Settings go through the environment, which a server without them ignores,
+so the test fails there for the real reason (the server never closes anything).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import statistics
+import time
+import urllib.request
+
+import pytest
+
+from tests.backend.server_harness import Server
+
+HALF_SENT = 2000
+WS_CLIENTS = 100
+
+
+def _open_fds(pid: int) -> int:
+    return len(os.listdir(f"/proc/{pid}/fd"))
+
+
+def _health_latencies(srv: Server, n: int) -> list[float]:
+    out = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        with urllib.request.urlopen(srv.base + "/api/health", timeout=10) as r:
+            r.read()
+        out.append(time.perf_counter() - t0)
+        time.sleep(0.05)
+    return out
+
+
+def _closed_by_server(socks: list[socket.socket]) -> int:
+    """How many of ``socks`` the server has closed (EOF or reset; data before that is read away)."""
+    n = 0
+    for s in socks:
+        s.setblocking(False)
+        try:
+            while True:
+                d = s.recv(1 << 16)
+                if not d:
+                    n += 1
+                    break
+        except BlockingIOError:
+            pass
+        except OSError:  # reset
+            n += 1
+    return n
+
+
+@pytest.fixture()
+def server(tmp_path, monkeypatch):
+    monkeypatch.setenv("IMUCAP_HTTP_HEADER_TIMEOUT_S", "3")
+    monkeypatch.setenv("IMUCAP_WS_SEND_TIMEOUT_S", "2")
+    monkeypatch.setenv("IMUCAP_MAX_CONNECTIONS", "1500")
+    sessions = tmp_path / "sessions"
+    sessions.mkdir()
+    srv = Server(sessions, demo=True)
+    try:
+        srv.wait_ready()
+        yield srv
+    finally:
+        srv.stop()
+
+
+def test_half_sent_requests_and_never_reading_websockets_leave_health_answering(server):
+    srv = server
+    pid = srv.proc.pid
+    fds_before = _open_fds(pid)
+    baseline = _health_latencies(srv, 10)
+    half, ws = [], []
+    try:
+        for _ in range(HALF_SENT):
+            s = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
+            s.sendall(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: ")  # never finished
+            half.append(s)
+        for _ in range(WS_CLIENTS):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            s.settimeout(5)
+            s.connect(("127.0.0.1", srv.port))
+            s.sendall(
+                b"GET /api/live?rate=240 HTTP/1.1\r\nHost: 127.0.0.1:%d\r\nUpgrade: websocket\r\n"
+                b"Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+                b"Sec-WebSocket-Version: 13\r\n\r\n" % srv.port
+            )
+            ws.append(s)  # and never read
+        during = _health_latencies(srv, 20)
+        poses_0 = srv.get("/api/health")["pipeline"]["poses"]
+        time.sleep(6.0)  # > the 3 s request timeout and the 2 s send timeout
+        after = _health_latencies(srv, 20)
+        h = srv.get("/api/health")
+        fds_held = _open_fds(pid)
+        half_closed = _closed_by_server(half)
+        ws_closed = _closed_by_server(ws)
+    finally:
+        for s in half + ws:
+            s.close()
+    print(f"\n/api/health before the flood: median {1e3 * statistics.median(baseline):.1f} ms")
+    print("during, ms:", [round(1e3 * v) for v in during], "after, ms:", [round(1e3 * v) for v in after])
+    print(
+        f"/api/health during the flood: median {1e3 * statistics.median(during):.1f} ms, "
+        f"max {1e3 * max(during):.1f} ms; after 6 s: median {1e3 * statistics.median(after):.1f} ms, "
+        f"max {1e3 * max(after):.1f} ms"
+    )
+    print(f"server fds: {fds_before} before, {fds_held} with every client socket still open")
+    print(f"closed by the server: {half_closed}/{HALF_SENT} half-sent, {ws_closed}/{WS_CLIENTS} WebSockets")
+    print("connections:", h.get("connections"))
+    assert half_closed == HALF_SENT, "half-sent requests are never closed"
+    assert ws_closed == WS_CLIENTS, "never-reading WebSocket clients are never closed"
+    assert fds_held < fds_before + 100, "the server still holds the flood's descriptors"
+    c = h["connections"]
+    assert c["header_timeouts"] + c["evicted"] >= HALF_SENT
+    assert c["ws_refused"] == WS_CLIENTS - 32 and c["ws_slow_dropped"] + c["aborted"] >= 32
+    assert h["pipeline"]["poses"] > poses_0 + 100, "poses stopped during the flood"
+    # the first request during the flood waits for the server to take in the 2,100 connections
+    # just opened (about 1 s here): measured and printed; once they are in, a generous bound
+    assert statistics.median(during) < 1.0 and max(after) < 1.0
