@@ -46,8 +46,26 @@
       (h.capture && h.capture.active ? ` \u00b7 ${h.capture.kind} running` : "") + (h.demo ? " \u00b7 demo suit" : "");
   }
 
+  // what ingest and the server dropped, and why (phantom gateways, connection floods)
+  function renderDropped(h) {
+    let line = document.getElementById("dropped-line");
+    if (!line) {
+      line = el("p", { id: "dropped-line", class: "muted" });
+      document.getElementById("totals").after(line);
+    }
+    const d = h.ingest.dropped || {}, c = h.connections || {}, parts = [];
+    if (d.expired_gateways || d.expired_nodes) parts.push(`forgot ${d.expired_gateways} silent gateway(s) and ${d.expired_nodes} silent node(s)`);
+    if (d.over_gateway_cap) parts.push(`${d.over_gateway_cap.toLocaleString()} packet(s) of gateways over the cap`);
+    if (d.over_node_cap) parts.push(`${d.over_node_cap.toLocaleString()} node(s) over the per-gateway cap`);
+    if (c.ws_refused) parts.push(`${c.ws_refused} live client(s) refused over the cap of ${c.ws_max_clients}`);
+    if (c.ws_slow_dropped) parts.push(`${c.ws_slow_dropped} slow live client(s) dropped`);
+    if (c.header_timeouts || c.evicted || c.refused) parts.push(`${((c.header_timeouts || 0) + (c.evicted || 0) + (c.refused || 0)).toLocaleString()} stalled or excess connection(s) closed`);
+    line.hidden = parts.length === 0;
+    line.textContent = parts.length ? "Dropped: " + parts.join("; ") + ". Unknown senders on the network? See docs/reliability.md, \"Attacks and faults\"." : "";
+  }
+
   async function refreshHealth() {
-    try { health = await api("/api/health"); renderTotals(health); } catch (e) { if (e.status !== 401) show("message", "error", e.message); }
+    try { health = await api("/api/health"); renderTotals(health); renderDropped(health); } catch (e) { if (e.status !== 401) show("message", "error", e.message); }
   }
 
   document.addEventListener("DOMContentLoaded", async () => {
