@@ -44,6 +44,9 @@
     document.getElementById("calibration-line").textContent =
       (h.calibration.in_force ? "Calibration in force: " + (h.calibration.source || "yes") : "No calibration in force: run the calibration wizard.") +
       (h.capture && h.capture.active ? ` \u00b7 ${h.capture.kind} running` : "") + (h.demo ? " \u00b7 demo suit" : "");
+    // the sessions folder cannot be written: recording is off (the message says what to do)
+    const st = h.storage;
+    show("storage-warning", "error", ...(st && !st.writable ? [st.message || "The sessions folder is read-only: recording is off."] : []));
   }
 
   async function refreshHealth() {

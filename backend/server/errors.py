@@ -14,8 +14,15 @@ error                                                     status  detail
 :class:`~backend.sessions.errors.NotFound`                404     its detail
 :class:`~backend.sessions.store.SessionNotFound`          404     ``no session '<id>'; ...``
 :class:`~backend.sessions.processing.UnknownActor`        404     its message
-:class:`~backend.sessions.recorder.RecorderError`         507     why the disk refused
+:class:`~backend.sessions.errors.StorageError` (and         507     why the disk refused, what to do
+:class:`~backend.sessions.recorder.RecorderError`)
+an ``OSError`` of a disk that refuses writes (ENOSPC,     507     the same
+EDQUOT, EROFS, EACCES, EPERM), wherever it comes from
 ========================================================  ======  ==============================
+
+Request bodies are checked before the route runs (:mod:`backend.server.strict_json`): 415 for a
+body that is not ``application/json``, 422 (the field named in ``loc``) for NaN, Infinity, a
+number out of range or a lone surrogate.
 """
 
 from __future__ import annotations
@@ -26,9 +33,15 @@ from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
 from backend.live.wizard import WizardError
-from backend.sessions.errors import Conflict, Invalid, NotFound
+from backend.sessions.errors import (
+    Conflict,
+    Invalid,
+    NotFound,
+    StorageError,
+    describe_storage_error,
+    is_storage_error,
+)
 from backend.sessions.processing import UnknownActor
-from backend.sessions.recorder import RecorderError
 from backend.sessions.store import SessionNotFound
 from fusion.calibration.result import CalibrationRefused
 
@@ -43,7 +56,7 @@ ERRORS: dict[type[Exception], tuple[int, Callable[[Exception], object]]] = {
     NotFound: (404, lambda e: e.detail),
     SessionNotFound: (404, lambda e: f"no session {e.args[0]!r}; GET /api/sessions lists them"),
     UnknownActor: (404, str),
-    RecorderError: (507, lambda e: e.strerror or str(e)),
+    StorageError: (507, lambda e: e.detail),
 }
 
 
@@ -51,6 +64,14 @@ def install_error_handlers(app: FastAPI) -> None:
     """Answer every error of :data:`ERRORS` with its status and ``{"detail": ...}``."""
     for cls, (status, detail) in ERRORS.items():
         app.add_exception_handler(cls, _handler(status, detail))
+    app.add_exception_handler(OSError, _os_error)
+
+
+async def _os_error(request: Request, exc: OSError) -> JSONResponse:
+    """A disk that refuses a write, from anywhere: 507 with what to do; other OSErrors are bugs (500)."""
+    if is_storage_error(exc):
+        return JSONResponse({"detail": describe_storage_error(exc)}, status_code=507)
+    raise exc
 
 
 def _handler(status: int, detail: Callable[[Exception], object]):

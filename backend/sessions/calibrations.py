@@ -12,6 +12,7 @@ import json
 import re
 from pathlib import Path
 
+from backend.files import json_text
 from backend.sessions.store import SessionStore, write_json_atomic
 from fusion.calibration.result import CalibrationResult, jsonable
 
@@ -67,7 +68,7 @@ def read_calibrations(folder: Path) -> tuple[CalibrationResult | None, dict[int,
 
 def json_ready(x):
     """A copy of ``x`` (dicts, lists, numbers, numpy arrays and scalars) as plain JSON types."""
-    return json.loads(json.dumps(x, default=jsonable))
+    return json.loads(json_text(x, default=jsonable, what="calibration figures"))
 
 
 def save_accepted_calibration(

@@ -1,14 +1,24 @@
 """The SQLite index of sessions: a cache of the folders' ``meta.json``, rebuilt from them at
-start-up (delete the database, restart: every session is listed again)."""
+start-up (delete the database, restart: every session is listed again).
+
+The database file is private (0600; SQLite gives its journal the same mode). Without a path (a
+read-only sessions folder), or when the file cannot be opened, the index lives in memory.
+"""
 
 from __future__ import annotations
 
 import json
+import logging
+import os
 import sqlite3
 import threading
 from pathlib import Path
 
+from backend.files import json_text
+
 __all__ = ["SessionIndex"]
+
+log = logging.getLogger("imucap.sessions")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS sessions (
@@ -26,25 +36,39 @@ CREATE TABLE IF NOT EXISTS sessions (
 
 
 class SessionIndex:
-    """``sessions/index.sqlite3``; safe to use from the loop and from worker threads."""
+    """``sessions/index.sqlite3`` (``path`` None: in memory); safe to use from the loop and
+    from worker threads."""
 
-    def __init__(self, path: Path):
-        self.path = Path(path)
+    def __init__(self, path: Path | None):
+        self.path = None if path is None else Path(path)
         self._lock = threading.Lock()
         self._db = self._connect()
 
-    def _connect(self) -> sqlite3.Connection:
+    def _open(self, where) -> sqlite3.Connection:
+        db = sqlite3.connect(where, check_same_thread=False)
         try:
-            db = sqlite3.connect(self.path, check_same_thread=False)
             db.execute(_SCHEMA)
             db.commit()
+        except BaseException:
+            db.close()
+            raise
+        return db
+
+    def _connect(self) -> sqlite3.Connection:
+        if self.path is None:
+            return self._open(":memory:")
+        try:
+            try:
+                db = self._open(self.path)
+            except sqlite3.DatabaseError:  # a corrupt index is only a cache: start it again
+                self.path.unlink(missing_ok=True)
+                db = self._open(self.path)
+            os.chmod(self.path, 0o600)
             return db
-        except sqlite3.DatabaseError:  # a corrupt index is only a cache: start it again
-            self.path.unlink(missing_ok=True)
-            db = sqlite3.connect(self.path, check_same_thread=False)
-            db.execute(_SCHEMA)
-            db.commit()
-            return db
+        except (sqlite3.Error, OSError) as exc:  # a full or unwritable disk: keep it in memory
+            log.warning("the session index %s cannot be written (%s); keeping it in memory", self.path, exc)
+            self.path = None
+            return self._open(":memory:")
 
     def close(self) -> None:
         with self._lock:
@@ -64,7 +88,7 @@ class SessionIndex:
                     meta.get("duration_s"),
                     meta.get("parent"),
                     size_bytes,
-                    json.dumps(meta),
+                    json_text(meta, what="the session index"),
                 ),
             )
             self._db.commit()

@@ -8,19 +8,21 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import logging
+import os
 import time
 
 import numpy as np
 
+from backend.files import FILE_MODE, atomic_path, make_private_folder
 from backend.ingest.hub import Ingest
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket
 from backend.protocol.layout import MsgType
 from backend.sessions.calibrations import write_calibrations
-from backend.sessions.errors import Conflict
+from backend.sessions.errors import Conflict, StorageError, describe_storage_error
 from backend.sessions.recorder import Recorder, RecorderError
 from backend.sessions.store import RAW_NAME, SessionStore
 
-__all__ = ["CaptureManager", "CaptureBusy", "FILTER_STATE_NAME", "CHECKPOINT_DIR"]
+__all__ = ["CaptureManager", "CaptureBusy", "FILTER_STATE_NAME", "CHECKPOINT_DIR", "save_npz"]
 
 #: the live filters' state when a capture started (numpy .npz; see LivePipeline.filter_state)
 FILTER_STATE_NAME = "filter_state.npz"
@@ -33,6 +35,15 @@ log = logging.getLogger("imucap.sessions")
 
 class CaptureBusy(Conflict):
     """Another recording (or calibration capture) is running."""
+
+
+def save_npz(path, arrays: dict) -> None:
+    """Save ``arrays`` as ``.npz`` at ``path`` atomically (0600): a full disk leaves the old
+    file or none, never a truncated one. OSError if the disk refuses."""
+    with atomic_path(path) as tmp:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, FILE_MODE)
+        with open(fd, "wb") as f:
+            np.savez(f, **arrays)
 
 
 class CaptureManager:
@@ -94,7 +105,7 @@ class CaptureManager:
             raise CaptureBusy(f"a {self.kind} ({self.session_id}) is running: stop it first")
         try:
             return await self._start(kind, name, extra)
-        except RecorderError as exc:
+        except StorageError as exc:
             raise RecorderError(exc.errno, f"cannot record: {exc.strerror or exc}") from exc
 
     async def _start(self, kind: str, name: str, extra: dict | None) -> dict:
@@ -104,13 +115,13 @@ class CaptureManager:
                 kind, name, nodes=self.nodes_meta(), fusion=self.fusion_meta(), **(extra or {})
             )
         except OSError as exc:
-            from backend.sessions.recorder import describe_os_error
-
-            raise RecorderError(exc.errno, describe_os_error(exc)) from exc
+            raise RecorderError(exc.errno, describe_storage_error(exc)) from exc
         sid = meta["id"]
         folder = self.store.folder(sid)
         cal, own = self.pipeline.calibration, self.pipeline.actor_calibrations
         try:
+            # room to write the session's error state if the disk fills up (released at the end)
+            self.store.reserve(sid)
             write_calibrations(folder, cal, own)
             rec = Recorder(
                 folder / RAW_NAME, flush_s=self.flush_s, on_error=lambda msg: self._on_error(sid, msg)
@@ -120,22 +131,26 @@ class CaptureManager:
             for pkt in self._config_packets.values():  # as received, stamped with the start time
                 rec.write(RawPacket(pkt.kind, now, pkt.data, pkt.can_id, pkt.valid, pkt.channel))
         except OSError as exc:
-            self.store.update(sid, state="error", error=str(exc))
-            raise
+            self.store.discard(sid)  # nothing was recorded: no empty session is left behind
+            raise RecorderError(exc.errno, describe_storage_error(exc)) from exc
         try:  # the filters as they are now: playback from the start then matches the live poses
-            np.savez(folder / FILTER_STATE_NAME, **self.pipeline.filter_state())
+            save_npz(folder / FILTER_STATE_NAME, self.pipeline.filter_state())
         except OSError as exc:
             log.warning("cannot save the filter state with session %s: %s", sid, exc)
         self.ingest.add_raw_listener(rec.write)
         self.session_id, self.kind, self.recorder = sid, kind, rec
         self._ckpt_task = asyncio.get_running_loop().create_task(self._checkpoints(folder, rec, time.time()))
-        return self.store.update(
-            sid,
-            state=state,
-            started=time.time(),
-            calibration_in_force=cal is not None,
-            calibration_actors=sorted(own),
-        )
+        try:
+            return self.store.update(
+                sid,
+                state=state,
+                started=time.time(),
+                calibration_in_force=cal is not None,
+                calibration_actors=sorted(own),
+            )
+        except StorageError:
+            await self._abandon(sid, rec)
+            raise
 
     async def _checkpoints(self, folder, rec, t_start: float) -> None:
         """Every few seconds, the live filters' state and the receive time it belongs to, so a
@@ -146,10 +161,11 @@ class CaptureManager:
             if rec.state != "recording" or rec.last_recv_time is None:
                 return
             try:
-                d.mkdir(exist_ok=True)
+                make_private_folder(d)
                 rel = rec.last_recv_time - t_start
-                np.savez(
-                    d / f"{int(round(rel * 1000)):09d}.npz", position_s=rel, **self.pipeline.filter_state()
+                save_npz(
+                    d / f"{int(round(rel * 1000)):09d}.npz",
+                    {"position_s": rel, **self.pipeline.filter_state()},
                 )
             except OSError as exc:
                 log.warning("cannot write a filter checkpoint: %s", exc)
@@ -170,19 +186,25 @@ class CaptureManager:
                 pass
         self.last_error = {"session_id": sid, "error": message, "time": time.time()}
         self._cancel_checkpoints()
+        self.store.mark_error(
+            sid,
+            message,
+            stopped=time.time(),
+            duration_s=rec.duration_s if rec else None,
+            packets=rec.packets if rec else None,
+            bytes=rec.bytes_written if rec else None,
+        )
+        self.session_id, self.kind, self.recorder = None, None, None
+
+    async def _abandon(self, sid: str, rec: Recorder) -> None:
+        """The capture could not be started after all: stop the recorder, remove the session."""
+        self._cancel_checkpoints()
         try:
-            self.store.update(
-                sid,
-                state="error",
-                error=message,
-                stopped=time.time(),
-                duration_s=rec.duration_s if rec else None,
-                packets=rec.packets if rec else None,
-            )
-        except OSError as exc:
-            log.warning(
-                "cannot mark session %s as failed on disk (%s); it will be listed as interrupted", sid, exc
-            )
+            self.ingest.remove_raw_listener(rec.write)
+        except ValueError:
+            pass
+        await rec.stop()
+        self.store.discard(sid)  # nothing but the start's config packets was recorded
         self.session_id, self.kind, self.recorder = None, None, None
 
     async def stop(self, session_id: str | None = None) -> dict:
@@ -205,15 +227,18 @@ class CaptureManager:
             "nodes": self.nodes_meta() or self.store.get(sid).get("nodes", []),
         }
         if rec.state == "error":
-            changes.update(state="error", error=rec.error)
-        else:
-            changes["state"] = "complete"
+            return self.store.mark_error(sid, rec.error, **changes)
+        changes["state"] = "complete"
+        self.store.release_reserve(sid)
         try:
             return self.store.update(sid, **changes)
         except OSError as exc:
-            raise RecorderError(
-                exc.errno, f"the recording stopped but its metadata could not be written: {exc}"
-            ) from exc
+            reason = (
+                f"the recording stopped but its metadata could not be written: {describe_storage_error(exc)}"
+            )
+            self.last_error = {"session_id": sid, "error": reason, "time": time.time()}
+            self.store.mark_error(sid, reason, **changes)
+            raise RecorderError(exc.errno, reason) from exc
 
     def status(self) -> dict:
         rec = self.recorder

@@ -20,29 +20,25 @@ import time
 from pathlib import Path
 
 from backend.aio import cancel_and_wait
+from backend.files import FILE_MODE
 from backend.ingest.raw_file import RAW_MAGIC, encode_record
 from backend.ingest.samples import RawPacket
+from backend.sessions.errors import StorageError, describe_storage_error
 
-__all__ = ["Recorder", "RecorderError"]
+__all__ = ["Recorder", "RecorderError", "describe_os_error"]
 
 log = logging.getLogger("imucap.recorder")
 
 MAX_BUFFER_BYTES = 64 * 1024 * 1024
 
 
-class RecorderError(OSError):
-    """The recording could not be written."""
+class RecorderError(StorageError):
+    """The recording could not be written (answered with 507, like every storage error)."""
 
 
 def describe_os_error(exc: OSError) -> str:
-    if exc.errno == errno.ENOSPC:
-        return "the disk is full (ENOSPC): free some space; everything recorded until now is kept"
-    if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
-        return (
-            f"the sessions folder is not writable ({errno.errorcode.get(exc.errno, exc.errno)}): "
-            "check its permissions; everything recorded until now is kept"
-        )
-    return f"writing the recording failed ({exc}); everything recorded until now is kept"
+    """What the disk refused and what to do (:func:`~backend.sessions.errors.describe_storage_error`)."""
+    return describe_storage_error(exc)
 
 
 class Recorder:
@@ -73,7 +69,8 @@ class Recorder:
     async def start(self) -> None:
         try:
             new = not self.path.exists() or self.path.stat().st_size == 0
-            self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, FILE_MODE)
+            os.fchmod(self._fd, FILE_MODE)  # private, whatever the umask
             if new:
                 self._write(RAW_MAGIC)
         except OSError as exc:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import asyncio
 
 from fastapi import APIRouter, HTTPException
-from pydantic import BaseModel, Field
+from pydantic import Field
 
 from backend.live.wizard import STEPS
 from backend.server.deps import Ctx
@@ -21,15 +21,17 @@ from backend.server.schemas.calibration import (
     WizardStatus,
 )
 from backend.server.schemas.live import CalibrationSummary
+from backend.server.schemas.requests import RequestBody
 from backend.server.services.calibration import calibration_summary
 from backend.server.services.demo_steps import stand_in_npose, start_step
+from backend.server.strict_json import StrictJsonRoute
 from backend.sessions.calibrations import json_ready, save_accepted_calibration
 from backend.sessions.errors import Conflict, NotFound
 
-router = APIRouter(prefix="/api/calibration", tags=["calibration"])
+router = APIRouter(prefix="/api/calibration", tags=["calibration"], route_class=StrictJsonRoute)
 
 
-class CalibrationStart(BaseModel):
+class CalibrationStart(RequestBody):
     name: str = Field("calibration", max_length=1000)
     facing_deg: float | None = Field(
         None,
@@ -45,7 +47,7 @@ class CalibrationStart(BaseModel):
     )
 
 
-class StepRequest(BaseModel):
+class StepRequest(RequestBody):
     duration_s: float | None = Field(None, ge=0.5, le=120)
 
 

@@ -14,6 +14,7 @@ from backend.server.deps import Ctx
 from backend.server.schemas.base import MODEL_ROUTE
 from backend.server.schemas.live import Health
 from backend.server.services.calibration import calibration_summary
+from backend.server.services.storage import storage_status
 
 router = APIRouter(prefix="/api", tags=["health"])
 
@@ -36,6 +37,7 @@ async def health(ctx: Ctx) -> dict:
         "pose_subscribers": ctx.poses.n_subscribers,
         "calibration": calibration_summary(ctx),
         "capture": ctx.capture.status(),
+        "storage": storage_status(ctx),
         "playback": None if ctx.playback is None else ctx.playback.status(),
         "view": ctx.viewer.stats() if ctx.viewer is not None and hasattr(ctx.viewer, "stats") else None,
     }

@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
-from pydantic import BaseModel, Field
+from pydantic import Field
 
 from backend.server.deps import Ctx
 from backend.server.schemas.base import MODEL_ROUTE
 from backend.server.schemas.live import PlaybackStatus
+from backend.server.schemas.requests import RequestBody
+from backend.server.strict_json import StrictJsonRoute
 from backend.sessions.errors import Conflict
 
-router = APIRouter(prefix="/api/playback", tags=["playback"])
+router = APIRouter(prefix="/api/playback", tags=["playback"], route_class=StrictJsonRoute)
 
 
-class PlaybackChange(BaseModel):
+class PlaybackChange(RequestBody):
     speed: float | None = Field(None, ge=0.25, le=4.0)
     position_s: float | None = Field(None, ge=0.0, description="seek to this position, s")
     paused: bool | None = None

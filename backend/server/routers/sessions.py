@@ -3,31 +3,33 @@
 from __future__ import annotations
 
 import io
-import json
 import unicodedata
 import zipfile
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Query, Response
-from pydantic import BaseModel, Field
+from pydantic import Field
 
+from backend.files import json_text
 from backend.server.context import ServerContext
 from backend.server.deps import Ctx
 from backend.server.schemas.base import MODEL_ROUTE
 from backend.server.schemas.live import PlaybackStatus
+from backend.server.schemas.requests import RequestBody
 from backend.server.schemas.sessions import JointAngles, SessionMarker, SessionMeta
-from backend.sessions.errors import Conflict, Invalid
+from backend.server.strict_json import StrictJsonRoute
+from backend.sessions.errors import Conflict, Invalid, StorageError
 from backend.sessions.names import safe_filename
 from backend.sessions.replay import open_playback, playable_raw
 from backend.sessions.reprocess import derive_session, process_session, session_calibrations
 from backend.sessions.store import SessionNotFound
 
-router = APIRouter(prefix="/api", tags=["sessions"])
+router = APIRouter(prefix="/api", tags=["sessions"], route_class=StrictJsonRoute)
 
 FORMATS = ("raw", "csv", "bvh", "json", "zip")
 
 
-class SessionCreate(BaseModel):
+class SessionCreate(RequestBody):
     kind: Literal["recording"] = Field(
         "recording",
         description="only recordings are created here; calibration sessions come from /api/calibration/start",
@@ -35,7 +37,7 @@ class SessionCreate(BaseModel):
     name: str = Field(..., max_length=1000, description="any text; never used as a file name")
 
 
-class Reprocess(BaseModel):
+class Reprocess(RequestBody):
     method: str = Field("imucap", description="orientation method")
     name: str | None = Field(None, max_length=1000)
     calibration_session: str | None = Field(
@@ -43,12 +45,12 @@ class Reprocess(BaseModel):
     )
 
 
-class Marker(BaseModel):
+class Marker(RequestBody):
     label: str = Field("", max_length=200)
     t_s: float | None = Field(None, ge=0.0, description="s from the start; default: now (while recording)")
 
 
-class PlaybackStart(BaseModel):
+class PlaybackStart(RequestBody):
     speed: float = Field(1.0, ge=0.25, le=4.0)
     position_s: float = Field(0.0, ge=0.0)
     loop: bool = False
@@ -73,6 +75,17 @@ def _not_recording(ctx: ServerContext, sid: str) -> None:
         raise Conflict("the session is still recording: stop it first")
 
 
+def _no_storage_error(sid: str, meta: dict) -> None:
+    """StorageError (507) with the reason if session ``sid`` stopped on a storage error: it
+    takes no more changes (it can still be read, downloaded, played back, reprocessed, deleted)."""
+    if meta.get("storage_error"):
+        raise StorageError(
+            None,
+            f"session {sid} stopped on a storage error: {meta.get('error')}; it takes no more changes "
+            "(download, play back, reprocess or delete it)",
+        )
+
+
 @router.post("/sessions", status_code=201, response_model=SessionMeta, **MODEL_ROUTE)
 async def create_session(body: SessionCreate, ctx: Ctx) -> dict:
     return await ctx.capture.start("recording", body.name)
@@ -82,6 +95,7 @@ async def create_session(body: SessionCreate, ctx: Ctx) -> dict:
 async def stop_session(sid: str, ctx: Ctx) -> dict:
     meta = _meta(ctx, sid)
     if ctx.capture.session_id != sid:
+        _no_storage_error(sid, meta)
         raise Conflict(f"session {sid} is not running (state {meta['state']})")
     return await ctx.capture.stop(sid)
 
@@ -198,13 +212,14 @@ def _json_meta(ctx: ServerContext, sid: str, meta: dict) -> str:
         "calibration": None if default is None else default.to_dict(),
         "calibration_actors": {str(a): c.to_dict() for a, c in sorted(own.items())},
     }
-    return json.dumps(d, indent=1)
+    return json_text(d, indent=1, what=f"the JSON export of session {sid}")
 
 
 @router.post("/sessions/{sid}/markers", status_code=201, response_model=SessionMarker, **MODEL_ROUTE)
 async def add_marker(sid: str, body: Marker, ctx: Ctx) -> dict:
     """A marker in the session (``t_s`` s from its start; while recording, default now)."""
     meta = _meta(ctx, sid)
+    _no_storage_error(sid, meta)
     t = body.t_s
     if t is None:
         if ctx.capture.session_id != sid:

@@ -14,6 +14,7 @@ __all__ = [
     "PipelineStats",
     "IngestStats",
     "NodeInfo",
+    "StorageStatus",
     "Health",
 ]
 
@@ -157,6 +158,15 @@ class NodeInfo(Answer):
     silent_s: Real | None = None
 
 
+class StorageStatus(Answer):
+    """The sessions folder: writable, whether recordings can start, and if not why and what to do."""
+
+    folder: str
+    writable: bool
+    recording: bool
+    message: str | None = None
+
+
 class UdpAddress(Answer):
     host: str
     port: int
@@ -176,5 +186,6 @@ class Health(Answer):
     pose_subscribers: int
     calibration: CalibrationSummary
     capture: CaptureStatus
+    storage: StorageStatus | None = None
     playback: PlaybackStatus | None = None
     view: dict[str, Any] | None = None
