@@ -15,6 +15,7 @@ __all__ = [
     "IngestStats",
     "NodeInfo",
     "ConnectionStats",
+    "StorageStatus",
     "Health",
 ]
 
@@ -161,6 +162,15 @@ class NodeInfo(Answer):
     silent_s: Real | None = None
 
 
+class StorageStatus(Answer):
+    """The sessions folder: writable, whether recordings can start, and if not why and what to do."""
+
+    folder: str
+    writable: bool
+    recording: bool
+    message: str | None = None
+
+
 class UdpAddress(Answer):
     host: str
     port: int
@@ -198,6 +208,7 @@ class Health(Answer):
     pose_subscribers: int
     calibration: CalibrationSummary
     capture: CaptureStatus
+    storage: StorageStatus | None = None
     playback: PlaybackStatus | None = None
     view: dict[str, Any] | None = None
     connections: ConnectionStats | None = None
