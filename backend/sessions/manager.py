@@ -196,14 +196,18 @@ class CaptureManager:
         )
         self.session_id, self.kind, self.recorder = None, None, None
 
-    async def _abandon(self, sid: str, rec: Recorder) -> None:
-        """The capture could not be started after all: stop the recorder, remove the session."""
+    async def _detach(self, rec: Recorder) -> None:
+        """No more checkpoints or packets for ``rec``; its file flushed and closed."""
         self._cancel_checkpoints()
         try:
             self.ingest.remove_raw_listener(rec.write)
         except ValueError:
             pass
         await rec.stop()
+
+    async def _abandon(self, sid: str, rec: Recorder) -> None:
+        """The capture could not be started after all: stop the recorder, remove the session."""
+        await self._detach(rec)
         self.store.discard(sid)  # nothing but the start's config packets was recorded
         self.session_id, self.kind, self.recorder = None, None, None
 
@@ -212,12 +216,7 @@ class CaptureManager:
         if not self.active or (session_id is not None and session_id != self.session_id):
             raise LookupError("that session is not running")
         sid, rec = self.session_id, self.recorder
-        self._cancel_checkpoints()
-        try:
-            self.ingest.remove_raw_listener(rec.write)
-        except ValueError:
-            pass
-        await rec.stop()
+        await self._detach(rec)
         self.session_id, self.kind, self.recorder = None, None, None
         changes = {
             "stopped": time.time(),

@@ -3,6 +3,7 @@ independent BVH reader for the export tests."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -107,6 +108,18 @@ class Server:
 
 
 # ---- a minimal BVH reader, independent of imucap's code -------------------------------------------
+@contextlib.contextmanager
+def running_server(sessions, **kwargs):
+    """A started :class:`Server` (ready, with samples arriving) for a ``with`` block or a
+    fixture's ``yield``; stopped at the end, also on failure."""
+    srv = Server(sessions, **kwargs)
+    try:
+        srv.wait_ready()
+        yield srv
+    finally:
+        srv.stop()
+
+
 def live_messages(base: str, query: str, seconds: float) -> list[dict]:
     """Every message of ``/api/live?{query}`` (a real WebSocket) received within ``seconds``."""
     from websockets.sync.client import connect

@@ -16,7 +16,7 @@ import urllib.request
 
 import pytest
 
-from tests.backend.server_harness import Server
+from tests.backend.server_harness import Server, running_server
 
 HALF_SENT = 2000
 WS_CLIENTS = 100
@@ -62,12 +62,8 @@ def server(tmp_path, monkeypatch):
     monkeypatch.setenv("IMUCAP_MAX_CONNECTIONS", "1500")
     sessions = tmp_path / "sessions"
     sessions.mkdir()
-    srv = Server(sessions, demo=True)
-    try:
-        srv.wait_ready()
+    with running_server(sessions, demo=True) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 def test_half_sent_requests_and_never_reading_websockets_leave_health_answering(server):

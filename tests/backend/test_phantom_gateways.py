@@ -21,7 +21,7 @@ from backend.live.pipeline import LivePipeline
 from backend.live.poses import PoseHub
 from backend.protocol.layout import SAMPLE_DTYPE, NodeConfig
 from backend.protocol.udp_codec import encode_hello, encode_samples
-from tests.backend.server_harness import Server
+from tests.backend.server_harness import Server, running_server
 
 SEGMENTS = ["pelvis", "thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r"]
 
@@ -106,12 +106,8 @@ def phantom_server(tmp_path, monkeypatch):
     monkeypatch.setenv("IMUCAP_GATEWAY_TIMEOUT_S", "2")
     sessions = tmp_path / "sessions"
     sessions.mkdir()
-    srv = Server(sessions, demo=True)
-    try:
-        srv.wait_ready()
+    with running_server(sessions, demo=True) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 def _status_sizes(base: str, seconds: float) -> list[int]:

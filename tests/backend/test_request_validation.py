@@ -13,7 +13,7 @@ import time
 import httpx
 import pytest
 
-from tests.backend.server_harness import Server
+from tests.backend.server_harness import running_server
 
 NON_FINITE = ("NaN", "Infinity", "-Infinity", "1e999")
 STATE_CHANGING = ("post", "put", "patch", "delete")
@@ -30,12 +30,8 @@ def _strict(text: str):
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("validation") / "sessions")
-    try:
-        srv.wait_ready()
+    with running_server(tmp_path_factory.mktemp("validation") / "sessions") as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture(scope="module")

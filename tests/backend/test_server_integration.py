@@ -18,7 +18,7 @@ from websockets.exceptions import WebSocketException
 from websockets.sync.client import connect
 
 from backend.ingest.raw_file import read_raw
-from tests.backend.server_harness import Server, bvh_joint_positions, parse_bvh
+from tests.backend.server_harness import Server, bvh_joint_positions, parse_bvh, running_server
 
 RECORD_S = 10.0
 
@@ -61,12 +61,8 @@ class PoseCollector(threading.Thread):
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     d = tmp_path_factory.mktemp("srv")
-    srv = Server(d / "sessions")
-    try:
-        srv.wait_ready()
+    with running_server(d / "sessions") as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture(scope="module")
