@@ -9,10 +9,14 @@ const imucap = (() => {
 
   // The token came in the URL once; the server has set its cookie: take it out of the address bar
   // (so it is not bookmarked, shared or shown on screen).
-  if (new URLSearchParams(location.search).has("token")) {
+  // Any spelling the server accepts (?token=, ?%74oken=) is a "token" key once decoded.
+  {
     const u = new URL(location.href);
-    u.searchParams.delete("token");
-    history.replaceState(null, "", u.pathname + (u.search || "") + u.hash);
+    const keys = [...u.searchParams.keys()].filter(k => k.trim().toLowerCase() === "token");
+    if (keys.length) {
+      keys.forEach(k => u.searchParams.delete(k));
+      history.replaceState(history.state, "", u.pathname + u.search + u.hash);
+    }
   }
 
   function el(tag, attrs = {}, ...children) {
@@ -53,6 +57,18 @@ const imucap = (() => {
     setConn(false, "no access");
   }
 
+  // The server refused this page (WebSocket close 4403, HTTP 421/403 for its Host or Origin): say why,
+  // with the server's own instruction, and stop retrying (retrying cannot help).
+  function refused(reason) {
+    const b = document.getElementById("token-banner");
+    if (!b) return;
+    b.hidden = false;
+    b.replaceChildren(el("strong", {}, "The server refused this page. "),
+      (reason || "This page is not served by the imucap server it talks to.") +
+      " Open the imucap pages from the address the server printed when it started.");
+    setConn(false, "refused");
+  }
+
   class ApiError extends Error {
     constructor(status, detail) {
       const msg = typeof detail === "string" ? detail : detail && detail.message ? detail.message :
@@ -73,6 +89,11 @@ const imucap = (() => {
       throw new ApiError(0, "the server does not answer: is `imucap serve` running?");
     }
     if (r.status === 401) { tokenNeeded(); throw new ApiError(401, "the access token is missing"); }
+    if (r.status === 421) {
+      const d = await r.json().catch(() => ({}));
+      refused(d.detail);
+      throw new ApiError(421, d.detail || "the server does not answer to this address");
+    }
     const c = document.getElementById("conn");
     if (c && c.textContent === "connecting") setConn(true, "online");
     if (raw) return r;
@@ -102,6 +123,7 @@ const imucap = (() => {
       ws.onclose = ev => {
         if (closed) return;
         if (ev.code === 4401) { tokenNeeded(); return; }
+        if (ev.code === 4403 || ev.code === 4400) { refused(ev.reason); return; }
         setConn(false, "reconnecting");
         setTimeout(open, delay);
         delay = Math.min(delay * 2, 5000);
@@ -200,5 +222,5 @@ const imucap = (() => {
   const COLORS = ["#1f6feb", "#e07a1f", "#1a7f37", "#c62828", "#8250df", "#0a7d8c", "#b08800", "#d63384"];
 
   document.addEventListener("DOMContentLoaded", header);
-  return { api, ApiError, live, el, show, fmt, plot, setConn, tokenNeeded, COLORS };
+  return { api, ApiError, live, el, show, fmt, plot, setConn, tokenNeeded, refused, COLORS };
 })();

@@ -41,6 +41,7 @@
     ws.onclose = ev => {
       if (ws !== sock || closedOnPurpose) return;
       if (ev.code === 4401) { imucap.tokenNeeded(); return; }
+      if (ev.code === 4403) { imucap.refused(ev.reason); return; }
       imucap.setConn(false, "reconnecting");
       setTimeout(() => { if (ws === sock) connect(); }, 1000);
     };

@@ -54,6 +54,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="compress WebSocket messages for clients that offer it (costs CPU; for slow links)",
     )
     p.add_argument("--log-level", default="info", help="uvicorn log level (default info)")
+    # ---- Host/Origin checks and the token (docs/api.md, "Auth") -------------------------------
+    p.add_argument(
+        "--allow-host",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="also answer to this Host name (repeatable), e.g. the machine's DNS name or a proxy's; "
+        "loopback names and the addresses the server listens on are always accepted",
+    )
+    p.add_argument(
+        "--token-file",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="read the access token from this file's first line (keeps it out of `ps`; or IMUCAP_TOKEN)",
+    )
     p.set_defaults(func=run)
 
 
@@ -81,12 +97,30 @@ def build_settings(args: argparse.Namespace):
         over["demo_hands"] = True
     if getattr(args, "ws_deflate", False):
         over["ws_deflate"] = True
+    if getattr(args, "allow_host", None):
+        over["allow_hosts"] = list(args.allow_host)
+    if getattr(args, "token_file", None) is not None:
+        over["token_file"] = args.token_file
     s = Settings(**over)
+    check_token_length(s)
     if s.token_value is None and not is_loopback(s.host):
         from pydantic import SecretStr
 
         s = s.model_copy(update={"token": SecretStr(secrets.token_urlsafe(24))})
     return s
+
+
+def check_token_length(settings) -> None:
+    """Refuse a short token when listening beyond loopback (:data:`MIN_TOKEN_CHARS`)."""
+    from backend.server.settings import MIN_TOKEN_CHARS, is_loopback
+
+    tok = settings.token_value
+    if tok is not None and len(tok) < MIN_TOKEN_CHARS and not is_loopback(settings.host):
+        raise CliError(
+            f"the access token has {len(tok)} characters; listening on {settings.host} (beyond this "
+            f"machine) needs at least {MIN_TOKEN_CHARS} characters: leave --token out to get a generated "
+            "one, or make one with: python -c 'import secrets; print(secrets.token_urlsafe(24))'"
+        )
 
 
 def url_of(settings, path: str = "") -> str:
@@ -98,6 +132,12 @@ def url_of(settings, path: str = "") -> str:
     return url + (f"?token={settings.token_value}" if settings.token_value else "")
 
 
+def _validation_message(e: dict) -> str:
+    loc = ".".join(map(str, e["loc"]))
+    msg = e["msg"].removeprefix("Value error, ")
+    return f"{loc}: {msg}" if loc else msg
+
+
 def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
@@ -107,9 +147,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         settings = build_settings(args)
     except ValidationError as exc:
-        raise CliError(
-            "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-        ) from None
+        raise CliError("; ".join(_validation_message(e) for e in exc.errors())) from None
     view = None
     if not getattr(args, "no_view", False):
         from backend.viewer.feed import ViewFeed

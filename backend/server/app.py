@@ -26,6 +26,7 @@ from fastapi.responses import FileResponse, JSONResponse
 
 from backend.server.auth import AuthMiddleware, BodyLimitMiddleware, TokenAuth, install_log_redaction
 from backend.server.context import ServerContext
+from backend.server.origin import HostOriginMiddleware, HostOriginPolicy
 from backend.server.settings import Settings
 
 __all__ = ["create_app"]
@@ -139,17 +140,22 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
     from backend.server.routers import calibration, health, live, nodes, playback, sessions
 
     settings = Settings() if settings is None else settings
-    install_log_redaction()
+    from backend.server.apidocs import install_api_docs
+
+    install_log_redaction(settings.token_value)
     auth = TokenAuth(settings.token_value)
     app = FastAPI(
         title="imucap",
         version=__version__,
         lifespan=lifespan,
+        docs_url=None,  # install_api_docs: Swagger UI from bundled files, nothing from a CDN
+        redoc_url=None,
         description="Inertial motion capture server: live poses, calibration, recording, playback, "
         "downloads. See docs/api.md.",
     )
     app.state.ctx = ServerContext(settings=settings, auth=auth, viewer=viewer)
     install_error_handlers(app)
+    install_api_docs(app, "imucap")
     for r in (health.router, nodes.router, sessions.router, playback.router, calibration.router, live.router):
         app.include_router(r)
 
@@ -183,4 +189,13 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
         )
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(AuthMiddleware, auth=auth)
+    # outermost: a request for another name or from another origin is refused before anything else
+    app.add_middleware(
+        HostOriginMiddleware,
+        policy=HostOriginPolicy(
+            bind_host=settings.host,
+            allow_hosts=tuple(settings.allow_hosts),
+            allow_origins=tuple(settings.cors_origins),
+        ),
+    )
     return app

@@ -3,7 +3,10 @@
 Accepted as ``Authorization: Bearer <token>``, as ``?token=<token>`` (then a cookie is set, so
 the browser's later requests, WebSockets and the 3D view need not carry it), or as that
 cookie. Comparisons are constant-time (:func:`hmac.compare_digest`). The cookie holds an HMAC
-of the token, not the token. Access logs never show the token (:class:`RedactTokenFilter`).
+of the token, not the token. No log line shows the token, in any spelling (:func:`redact`,
+installed in the process's log record factory by :func:`install_log_redaction`). Without it: 401
+(HTTP), or a WebSocket accepted and then closed with :data:`CLOSE_TOKEN_NEEDED` (4401) so the
+page can say what to do. Pages take the token out of their address with :data:`STRIP_TOKEN_JS`.
 
 Also here: the request body size limit (413) -- both are plain ASGI middleware, so they cover
 every route, static files, WebSockets and anything the viewer mounts.
@@ -17,7 +20,9 @@ import json
 import logging
 import re
 from http.cookies import SimpleCookie
-from urllib.parse import parse_qsl
+from urllib.parse import parse_qsl, quote, quote_plus, unquote_plus
+
+from backend.server.origin import refuse_websocket
 
 __all__ = [
     "TokenAuth",
@@ -26,10 +31,52 @@ __all__ = [
     "RedactTokenFilter",
     "install_log_redaction",
     "COOKIE_NAME",
+    "CLOSE_TOKEN_NEEDED",
+    "redact",
+    "STRIP_TOKEN_JS",
 ]
 
 COOKIE_NAME = "imucap_token"
-_TOKEN_RE = re.compile(r"(token=)[^&\s\"']+", re.IGNORECASE)
+#: WebSocket close code: the access token is missing or wrong
+CLOSE_TOKEN_NEEDED = 4401
+#: ``key=value`` in anything that looks like a query string (after ``?``, ``&`` or ``;``)
+_PAIR_RE = re.compile(r"(?P<lead>^|[?&;\s\"'])(?P<key>[^=&;?\s\"'#]{1,40})=(?P<value>[^&;\s\"'#]*)")
+_BEARER_RE = re.compile(r"(bearer\s+)[^\s\"',]+", re.IGNORECASE)
+#: the known tokens (and their URL spellings), redacted wherever they appear in a log line
+_SECRETS: set[str] = set()
+
+#: a script for pages: take ``?token=`` (any spelling the server accepts) out of the address bar
+#: once the page has loaded with it (the server set its cookie with that response)
+STRIP_TOKEN_JS = (
+    "(function(){var u=new URL(location.href),k=[];u.searchParams.forEach(function(v,n){"
+    "if(n.trim().toLowerCase()==='token')k.push(n)});if(k.length){k.forEach(function(n)"
+    "{u.searchParams.delete(n)});history.replaceState(history.state,'',u.pathname+u.search+u.hash)}})();"
+)
+
+
+def _key_is_token(key: str) -> bool:
+    for _ in range(3):  # %2574oken -> %74oken -> token
+        k = unquote_plus(key)
+        if k == key:
+            break
+        key = k
+    return key.strip().lower() == "token"
+
+
+def redact(text: str) -> str:
+    """``text`` with every token value replaced by ``***``: ``token=`` in any spelling of the key
+    (``TOKEN``, ``%74oken``, ``t%6Fken``...), any value encoding, ``Bearer ...``, and the known
+    tokens themselves (:func:`install_log_redaction`) wherever they appear."""
+    if not text:
+        return text
+    if "=" in text:
+        text = _PAIR_RE.sub(lambda m: f"{m['lead']}{m['key']}=***" if _key_is_token(m["key"]) else m[0], text)
+    if "earer" in text or "EARER" in text:
+        text = _BEARER_RE.sub(r"\1***", text)
+    for secret in _SECRETS:
+        if secret in text:
+            text = text.replace(secret, "***")
+    return text
 
 
 class TokenAuth:
@@ -101,9 +148,10 @@ class AuthMiddleware:
             return await self.app(scope, receive, send)
         ok, from_query = self.auth.check_scope(scope)
         if not ok:
-            if scope["type"] == "websocket":
-                await send({"type": "websocket.close", "code": 4401, "reason": "token required"})
-                return
+            if scope["type"] == "websocket":  # accepted, then closed: the page sees 4401 and says what to do
+                return await refuse_websocket(
+                    receive, send, CLOSE_TOKEN_NEEDED, "token needed: open the URL the server printed once"
+                )
             message = (
                 "this server needs its access token: open the URL printed at "
                 "start-up (with ?token=...), or send 'Authorization: Bearer <token>'"
@@ -206,20 +254,55 @@ class BodyLimitMiddleware:
 
 
 class RedactTokenFilter(logging.Filter):
-    """Replace ``token=...`` in log records (uvicorn's access log prints query strings)."""
+    """Redact tokens (:func:`redact`) from a log record's message and string arguments.
+
+    uvicorn's access formatter unpacks ``record.args`` (client, method, path, version, status), so
+    arguments are redacted one by one and keep their places."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        if isinstance(record.msg, str) and "token=" in record.msg.lower():
-            record.msg = _TOKEN_RE.sub(r"\1***", record.msg)
-        if record.args:
-            args = record.args if isinstance(record.args, tuple) else (record.args,)
-            record.args = tuple(_TOKEN_RE.sub(r"\1***", a) if isinstance(a, str) else a for a in args)
+        _redact_record(record)
         return True
 
 
-def install_log_redaction() -> None:
+def _redact_record(record: logging.LogRecord) -> None:
+    if isinstance(record.msg, str):
+        record.msg = redact(record.msg)
+    if isinstance(record.args, tuple):
+        record.args = tuple(redact(a) if isinstance(a, str) else a for a in record.args)
+    elif isinstance(record.args, dict):
+        record.args = {k: redact(v) if isinstance(v, str) else v for k, v in record.args.items()}
+    if record.args and record.name != "uvicorn.access":  # an argument that is not a str (a URL object)
+        try:
+            text = record.getMessage()
+        except Exception:  # noqa: BLE001 - a malformed record: logging reports it itself
+            return
+        clean = redact(text)
+        if clean != text:
+            record.msg, record.args = clean, ()
+
+
+def install_log_redaction(token: str | None = None) -> None:
+    """Redact tokens from every log record of this process, whatever logger or handler (the
+    record factory redacts each record as it is made); ``token`` is also redacted verbatim and in
+    its URL spellings wherever it appears."""
+    if token:
+        _SECRETS.update(s for s in {token, quote(token, safe=""), quote_plus(token)} if len(s) >= 4)
+    factory = logging.getLogRecordFactory()
+    if getattr(factory, "redacts_tokens", False):
+        return
+
+    def redacting_factory(*args, **kwargs):
+        record = factory(*args, **kwargs)
+        try:
+            _redact_record(record)
+        except Exception:  # noqa: BLE001 - a log line is never lost for its redaction
+            pass
+        return record
+
+    redacting_factory.redacts_tokens = True
+    logging.setLogRecordFactory(redacting_factory)
     f = RedactTokenFilter()
-    for name in ("uvicorn.access", "uvicorn.error", "uvicorn", "imucap"):
+    for name in ("uvicorn.access", "uvicorn.error"):
         lg = logging.getLogger(name)
         if not any(isinstance(x, RedactTokenFilter) for x in lg.filters):
             lg.addFilter(f)

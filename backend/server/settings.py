@@ -7,11 +7,15 @@ from __future__ import annotations
 
 import ipaddress
 from pathlib import Path
+from typing import Annotated
 
-from pydantic import Field, SecretStr, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-__all__ = ["Settings", "is_loopback"]
+__all__ = ["Settings", "is_loopback", "MIN_TOKEN_CHARS"]
+
+#: the shortest access token accepted when listening beyond loopback
+MIN_TOKEN_CHARS = 16
 
 
 def is_loopback(host: str) -> bool:
@@ -80,3 +84,38 @@ class Settings(BaseSettings):
     @property
     def token_value(self) -> str | None:
         return None if self.token is None else (self.token.get_secret_value() or None)
+
+    # ---- Host/Origin checks and where the token comes from (docs/api.md, "Auth") ----------------
+    allow_hosts: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="extra Host names the server answers to besides loopback and the addresses it "
+        "listens on (--allow-host, repeatable; IMUCAP_ALLOW_HOSTS: comma-separated or a JSON list)",
+    )
+    token_file: Path | None = Field(
+        None, description="read the access token from this file (its first line), so it is not in `ps`"
+    )
+
+    @field_validator("allow_hosts", mode="before")
+    @classmethod
+    def _hosts_list(cls, v):
+        if isinstance(v, str):
+            import json
+
+            v = json.loads(v) if v.strip().startswith("[") else [h for h in v.split(",")]
+        return [h.strip() for h in v if h and h.strip()]
+
+    @model_validator(mode="after")
+    def _read_token_file(self):
+        if self.token_file is None:
+            return self
+        if self.token_value is not None:
+            raise ValueError("give the token once: --token (IMUCAP_TOKEN) or --token-file, not both")
+        try:
+            text = Path(self.token_file).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValueError(f"cannot read the token file {self.token_file}: {exc}") from None
+        first = text.strip().splitlines()[0].strip() if text.strip() else ""
+        if not first:
+            raise ValueError(f"the token file {self.token_file} is empty: put the token on its first line")
+        self.token = SecretStr(first)
+        return self

@@ -62,10 +62,25 @@ def client_html_path() -> Path:
     return path
 
 
+#: run first in the client page: take ``?token=`` (any spelling the server accepts) out of the
+#: address bar (the server set its cookie with the page; the view's own options stay). The same
+#: as ``backend.server.auth.STRIP_TOKEN_JS`` (this package sits below the server's).
+STRIP_TOKEN_JS = (
+    "(function(){var u=new URL(location.href),k=[];u.searchParams.forEach(function(v,n){"
+    "if(n.trim().toLowerCase()==='token')k.push(n)});if(k.length){k.forEach(function(n)"
+    "{u.searchParams.delete(n)});history.replaceState(history.state,'',u.pathname+u.search+u.hash)}})();"
+)
+
+
 @lru_cache(maxsize=1)
 def client_html() -> tuple[bytes, bytes]:
-    """viser's client page as ``(plain, gzipped)`` bytes (read once)."""
+    """viser's client page as ``(plain, gzipped)`` bytes (read once), with
+    :data:`STRIP_TOKEN_JS` as the first script of its ``<head>``."""
     raw = client_html_path().read_bytes()
+    head = raw.find(b"<head>")
+    if head >= 0:
+        at = head + len(b"<head>")
+        raw = raw[:at] + f"<script>{STRIP_TOKEN_JS}</script>".encode() + raw[at:]
     return raw, gzip.compress(raw, compresslevel=6)
 
 
@@ -128,8 +143,9 @@ def mount_viewer(
 
     @router.websocket(prefix + "/{view}", dependencies=deps)
     async def view_socket(websocket: WebSocket, view: str) -> None:
-        if view not in VIEWS:
-            await websocket.close(code=1008)  # before accept: the handshake is refused (403)
+        if view not in VIEWS:  # accepted, then closed: the client sees the code and the reason
+            await websocket.accept()
+            await websocket.close(code=1008, reason=f"unknown view {view!r}")
             return
         if not viewer.running:
             await _refuse(websocket, "the 3D view is not running")

@@ -48,7 +48,8 @@ async def live(ws: WebSocket):
     want = q.get("source", "all")
     try:
         want_actor = None if q.get("actor") is None else int(q["actor"])
-    except ValueError:
+    except ValueError:  # accepted, then closed: the page sees the code and the reason
+        await ws.accept()
         await ws.close(code=4400, reason="?actor= is an actor's gateway id (an integer)")
         return
     await ws.accept()
@@ -127,7 +128,8 @@ async def live_samples(ws: WebSocket):
     try:
         gw, node = int(q.get("gateway", "1")), int(q["node"])
         rate = min(100.0, max(1.0, float(q.get("rate", "30"))))
-    except (KeyError, ValueError):
+    except (KeyError, ValueError):  # accepted, then closed: the page sees the code and the reason
+        await ws.accept()
         await ws.close(code=4400, reason="give ?gateway=<id>&node=<id> (integers) and optionally &rate=<Hz>")
         return
     await ws.accept()
