@@ -10,7 +10,9 @@ and every WebSocket, before the token is looked at):
   came in on (so ``--host 0.0.0.0`` answers ``http://<lan-ip>:8000`` on every interface, also
   one that appears later), or a name given with ``--allow-host`` (``IMUCAP_ALLOW_HOSTS``).
   Anything else is a request for another name that resolved here (DNS rebinding, a stray
-  proxy): ``421`` (HTTP) or close code ``4403`` (WebSocket), with what to add.
+  proxy): ``421`` (HTTP) or close code ``4403`` (WebSocket), with what to add. Checked on
+  requests that came over a network socket (the ASGI ``server`` is an IP address); an in-process
+  client (Starlette's ``TestClient``) or a Unix socket has no DNS to rebind.
 - **Origin.** Every WebSocket and every state-changing request (``POST``, ``PUT``, ``PATCH``,
   ``DELETE``) must come from the server's own origin: ``Origin`` (or, without it, ``Referer``)
   equal to scheme + host + port of the request's own ``Host``, or one of ``--cors-origins``.
@@ -165,8 +167,8 @@ class HostOriginPolicy:
             return None
         shown = raw if len(raw) <= 40 else raw[:40] + "..."
         return (
-            f"origin {shown!r} refused ({source}): open the imucap pages from {own} itself; another "
-            "site or another port may not change anything or read live data here"
+            f"origin {shown!r} refused ({source}): open the imucap pages from {own} itself "
+            "(no other site or port may control this server)"
         )
 
 
@@ -221,8 +223,11 @@ class HostOriginMiddleware:
             return await self.app(scope, receive, send)
         headers = _headers(scope)
         host = headers.get("host")
-        server = scope.get("server") or (None, None)
-        why = self.policy.host_refusal(host, server[0])
+        local = (scope.get("server") or (None, None))[0]
+        # only a request that came over a network socket can carry a rebound name: an in-process
+        # ASGI client (Starlette's TestClient, server "testserver") or a Unix socket has no DNS
+        over_network = local is not None and _plain_ip(str(local)) is not None
+        why = self.policy.host_refusal(host, local) if over_network else None
         if why is not None:
             self.refused_host += 1
             if kind == "websocket":
