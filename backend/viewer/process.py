@@ -19,7 +19,8 @@ target). In a child process it runs on the other core and never blocks the pipel
 
 Messages are pickles (both ends are this program; the socket pair is private to them):
 server -> child ``("pose", want, actor, segments, parents, q_world_segment, p_world_joint,
-p_world_root)``; child -> server ``("hello", host, port)``, ``("stats", {...})``.
+p_world_root)``; child -> server ``("hello", host, port, key)`` (``key``: what viser's port asks of the relay,
+:mod:`backend.viewer.viser_guard`), ``("stats", {...})``.
 """
 
 from __future__ import annotations
@@ -76,6 +77,7 @@ class ViewProcess:
         self._sock: socket.socket | None = None
         self._host = self.params.host
         self._port: int | None = None
+        self._key: str | None = None  # viser's key (backend.viewer.viser_guard), from the hello
         self._child_stats: dict = {}
         self._lock = threading.Lock()  # the socket's receive side (stats() from any thread)
         self.sent = 0
@@ -143,6 +145,7 @@ class ViewProcess:
             self._sock = None
         self._proc = None
         self._port = None
+        self._key = None
 
     @property
     def running(self) -> bool:
@@ -162,6 +165,13 @@ class ViewProcess:
         if self._port is None:
             raise RuntimeError("the view process is not running: call start() first")
         return self._port
+
+    @property
+    def upstream_headers(self) -> dict[str, str] | None:
+        """The headers the relay sends to reach the child's viser (its key), None before start."""
+        from backend.viewer.viser_guard import KEY_HEADER
+
+        return None if self._key is None else {KEY_HEADER: self._key}
 
     def camera(self, view: str):
         """Initial camera of ``view`` (as :meth:`backend.viewer.SkeletonViewer.camera`)."""
@@ -231,6 +241,7 @@ class ViewProcess:
                 msg = pickle.loads(data)
                 if msg[0] == "hello":
                     self._host, self._port = msg[1], int(msg[2])
+                    self._key = msg[3] if len(msg) > 3 else None
                 elif msg[0] == "stats":
                     self._child_stats = msg[1]
 
@@ -260,12 +271,18 @@ def _repo_root() -> str:
 
 # ---- the child ---------------------------------------------------------------------------------
 def _child(sock: socket.socket, config: dict) -> int:
+    import secrets
+
+    from backend.viewer.viser_guard import require_key
+
+    key = secrets.token_urlsafe(32)
+    require_key(key)  # viser's port answers the relay only (the key comes over the private socket)
     feed = FigureViewParams(**config).build()
     viewer = feed.viewer
     viewer.start()
     parent = os.getppid()
     try:
-        sock.send(pickle.dumps(("hello", viewer.host, viewer.port)))
+        sock.send(pickle.dumps(("hello", viewer.host, viewer.port, key)))
         next_stats = 0.0
         while True:
             now = time.monotonic()

@@ -150,7 +150,8 @@ def mount_viewer(
         if not viewer.running:
             await _refuse(websocket, "the 3D view is not running")
             return
-        await _relay(websocket, f"ws://{_upstream_host(viewer.host)}:{viewer.port}/")
+        headers = getattr(viewer, "upstream_headers", None)  # viser's key (backend.viewer.viser_guard)
+        await _relay(websocket, f"ws://{_upstream_host(viewer.host)}:{viewer.port}/", headers)
 
     app.include_router(router)
 
@@ -183,7 +184,7 @@ async def _refuse(websocket: WebSocket, reason: str) -> None:
     await websocket.close(code=CLOSE_UNAVAILABLE, reason=reason)
 
 
-async def _relay(websocket: WebSocket, upstream_url: str) -> None:
+async def _relay(websocket: WebSocket, upstream_url: str, headers: dict | None = None) -> None:
     """Connect to ``upstream_url`` with the client's subprotocols and copy frames both ways."""
     from websockets.asyncio.client import connect
     from websockets.exceptions import ConnectionClosed, InvalidHandshake
@@ -193,6 +194,7 @@ async def _relay(websocket: WebSocket, upstream_url: str) -> None:
         upstream = await connect(
             upstream_url,
             subprotocols=subprotocols or None,
+            additional_headers=headers,
             max_size=None,
             compression=None,
             open_timeout=5,

@@ -70,7 +70,9 @@ def _ws(srv: Server, path: str, *, host: str | None = None, origin: str | None =
     sock = socket.create_connection(("127.0.0.1", srv.port), timeout=10)
     uri = f"ws://{host or f'127.0.0.1:{srv.port}'}{path}"
     try:
-        with connect(uri, sock=sock, origin=origin, additional_headers=srv.headers() if auth else {}, open_timeout=10) as ws:
+        with connect(
+            uri, sock=sock, origin=origin, additional_headers=srv.headers() if auth else {}, open_timeout=10
+        ) as ws:
             try:
                 return ("open", ws.recv(timeout=10))
             except ConnectionClosed as exc:

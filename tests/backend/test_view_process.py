@@ -79,8 +79,9 @@ def view(request, monkeypatch):
 def test_the_child_draws_every_actor_and_reports_its_counters(view):
     sk = build_body(1.75, hands=True)
     assert view.running and view.pid != os.getpid()
-    # viser listens in the child, on loopback (the relay's upstream)
-    with urllib.request.urlopen(f"http://{view.host}:{view.port}/", timeout=5) as r:
+    # viser listens in the child, on loopback (the relay's upstream; it needs the view's key)
+    req = urllib.request.Request(f"http://{view.host}:{view.port}/", headers=view.upstream_headers)
+    with urllib.request.urlopen(req, timeout=5) as r:
         assert r.status == 200
     for i in range(20):
         for actor in (4, 9):
