@@ -306,3 +306,27 @@ def test_docs_load_nothing_from_elsewhere(token_server):
         ra = _http(srv, "GET", a)
         assert ra.status_code == 200 and len(ra.content) > 100, (a, ra.status_code)
     assert _http(srv, "GET", "/redoc").status_code == 404  # ReDoc would load from a CDN: not served
+
+
+# ---- the policy on its own: a phone on the LAN, a wildcard bind, IPv6 ------------------------------
+def test_a_wildcard_bind_answers_its_own_addresses_and_nothing_else():
+    from backend.server.origin import HostOriginPolicy
+
+    p = HostOriginPolicy(bind_host="0.0.0.0")
+    # a phone opens http://192.168.1.20:8000/?token=...: the connection's local address is that one
+    assert p.host_refusal("192.168.1.20:8000", "192.168.1.20") is None
+    assert p.host_refusal("192.168.1.20:8000", "::ffff:192.168.1.20") is None  # a dual-stack socket
+    assert p.host_refusal("192.168.1.21:8000", "192.168.1.20") is not None  # not this interface
+    assert p.host_refusal("studio.example:8000", "192.168.1.20") is not None
+    own = "http://192.168.1.20:8000"
+    assert p.origin_refusal("http", "192.168.1.20:8000", {"origin": own}) is None
+    assert p.origin_refusal("ws", "192.168.1.20:8000", {"origin": own}) is None
+    assert p.origin_refusal("http", "192.168.1.20:8000", {"origin": "https://192.168.1.20:8000"}) is not None
+    assert p.origin_refusal("http", "192.168.1.20:8000", {"origin": "http://192.168.1.20:8001"}) is not None
+    # default ports, IPv6 and an explicit --host
+    assert p.origin_refusal("http", "localhost", {"origin": "http://localhost:80"}) is None
+    q = HostOriginPolicy(bind_host="fd00::5", allow_hosts=("Studio.Local:8000",))
+    assert q.host_refusal("[fd00::5]:8000", "fd00::5") is None
+    assert q.host_refusal("studio.local", "fd00::5") is None
+    assert q.origin_refusal("http", "[fd00::5]:8000", {"origin": "http://[fd00::5]:8000"}) is None
+    assert q.host_refusal("[fd00::6]:8000", "fd00::5") is not None
