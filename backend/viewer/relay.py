@@ -62,10 +62,25 @@ def client_html_path() -> Path:
     return path
 
 
+#: run first in the client page: take ``?token=`` (any spelling the server accepts) out of the
+#: address bar (the server set its cookie with the page; the view's own options stay). The same
+#: as ``backend.server.auth.STRIP_TOKEN_JS`` (this package sits below the server's).
+STRIP_TOKEN_JS = (
+    "(function(){var u=new URL(location.href),k=[];u.searchParams.forEach(function(v,n){"
+    "if(n.trim().toLowerCase()==='token')k.push(n)});if(k.length){k.forEach(function(n)"
+    "{u.searchParams.delete(n)});history.replaceState(history.state,'',u.pathname+u.search+u.hash)}})();"
+)
+
+
 @lru_cache(maxsize=1)
 def client_html() -> tuple[bytes, bytes]:
-    """viser's client page as ``(plain, gzipped)`` bytes (read once)."""
+    """viser's client page as ``(plain, gzipped)`` bytes (read once), with
+    :data:`STRIP_TOKEN_JS` as the first script of its ``<head>``."""
     raw = client_html_path().read_bytes()
+    head = raw.find(b"<head>")
+    if head >= 0:
+        at = head + len(b"<head>")
+        raw = raw[:at] + f"<script>{STRIP_TOKEN_JS}</script>".encode() + raw[at:]
     return raw, gzip.compress(raw, compresslevel=6)
 
 
@@ -128,13 +143,15 @@ def mount_viewer(
 
     @router.websocket(prefix + "/{view}", dependencies=deps)
     async def view_socket(websocket: WebSocket, view: str) -> None:
-        if view not in VIEWS:
-            await websocket.close(code=1008)  # before accept: the handshake is refused (403)
+        if view not in VIEWS:  # accepted, then closed: the client sees the code and the reason
+            await websocket.accept()
+            await websocket.close(code=1008, reason=f"unknown view {view!r}")
             return
         if not viewer.running:
             await _refuse(websocket, "the 3D view is not running")
             return
-        await _relay(websocket, f"ws://{_upstream_host(viewer.host)}:{viewer.port}/")
+        headers = getattr(viewer, "upstream_headers", None)  # viser's key (backend.viewer.viser_guard)
+        await _relay(websocket, f"ws://{_upstream_host(viewer.host)}:{viewer.port}/", headers)
 
     app.include_router(router)
 
@@ -167,7 +184,7 @@ async def _refuse(websocket: WebSocket, reason: str) -> None:
     await websocket.close(code=CLOSE_UNAVAILABLE, reason=reason)
 
 
-async def _relay(websocket: WebSocket, upstream_url: str) -> None:
+async def _relay(websocket: WebSocket, upstream_url: str, headers: dict | None = None) -> None:
     """Connect to ``upstream_url`` with the client's subprotocols and copy frames both ways."""
     from websockets.asyncio.client import connect
     from websockets.exceptions import ConnectionClosed, InvalidHandshake
@@ -177,6 +194,7 @@ async def _relay(websocket: WebSocket, upstream_url: str) -> None:
         upstream = await connect(
             upstream_url,
             subprotocols=subprotocols or None,
+            additional_headers=headers,
             max_size=None,
             compression=None,
             open_timeout=5,
