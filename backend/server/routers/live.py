@@ -16,6 +16,7 @@ At most ``ws_max_clients`` clients (both routes together): more are accepted and
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import time
 
@@ -65,6 +66,35 @@ async def drop_slow(ws: WebSocket, ctx: ServerContext) -> None:
         pass
 
 
+@contextlib.asynccontextmanager
+async def serving(ws: WebSocket, ctx: ServerContext):
+    """The body of an admitted live WebSocket. Yields a task that reads (and ignores) what the
+    client sends, so that ``while not reading.done()`` ends when the client goes; a slow client
+    is dropped (:func:`drop_slow`), a gone one ends quietly; the client count and the reader are
+    released at the end."""
+
+    async def reader():
+        while True:
+            await ws.receive_text()  # clients may ping; messages are ignored
+
+    reading = asyncio.create_task(reader())
+    try:
+        yield reading
+    except SlowClient:
+        await drop_slow(ws, ctx)
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        ctx.connections.ws_clients -= 1
+        reading.cancel()
+
+
+async def refuse(ws: WebSocket, reason: str) -> None:
+    """Accept, then close with 4400 and ``reason``: the page sees the code and the reason."""
+    await ws.accept()
+    await ws.close(code=4400, reason=reason)
+
+
 def status_text(ctx: ServerContext, app) -> str:
     """The status message as JSON text, made at most once every 0.5 s for every client."""
     now = time.monotonic()
@@ -105,9 +135,8 @@ async def live(ws: WebSocket):
     want = q.get("source", "all")
     try:
         want_actor = None if q.get("actor") is None else int(q["actor"])
-    except ValueError:  # accepted, then closed: the page sees the code and the reason
-        await ws.accept()
-        await ws.close(code=4400, reason="?actor= is an actor's gateway id (an integer)")
+    except ValueError:
+        await refuse(ws, "?actor= is an actor's gateway id (an integer)")
         return
     if not await admit(ws, ctx):
         return
@@ -123,55 +152,44 @@ async def live(ws: WebSocket):
     sent_skeleton: dict[tuple[str, int], tuple] = {}
     last_sent: dict[tuple[str, int], float] = {}
     next_status = 0.0
-
-    async def reader():
-        while True:
-            await ws.receive_text()  # clients may ping; messages are ignored
-
-    read_task = asyncio.create_task(reader())
     try:
-        await send_or_drop(ws, ctx, json.dumps({"type": "hello", "pose_rate_hz": rate, "angles": angles}))
-        while not read_task.done():
-            now = time.monotonic()
-            if now >= next_status:
-                await send_or_drop(ws, ctx, status_text(ctx, ws.app))
-                next_status = now + 1.0
-            for stream, pose in list(latest.items()):
-                if now - last_sent.get(stream, 0.0) < 1.0 / rate:
-                    continue
-                del latest[stream]
-                key = (pose.segments, pose.parents)
-                if sent_skeleton.get(stream) != key:
-                    await send_or_drop(
-                        ws,
-                        ctx,
-                        json.dumps(
-                            {
-                                "type": "skeleton",
-                                "source": pose.source,
-                                "actor": pose.actor,
-                                "segments": list(pose.segments),
-                                "parents": list(pose.parents),
-                            }
-                        ),
-                    )
-                    sent_skeleton[stream] = key
-                await send_or_drop(ws, ctx, pose.to_json(angles=angles))
-                last_sent[stream] = now
-            wake.clear()
-            timeout = min(max(0.0, next_status - time.monotonic()), 1.0 / rate)
-            try:
-                await asyncio.wait_for(wake.wait(), timeout=max(timeout, 0.001))
-            except asyncio.TimeoutError:
-                pass
-    except SlowClient:
-        await drop_slow(ws, ctx)
-    except (WebSocketDisconnect, RuntimeError):
-        pass
+        async with serving(ws, ctx) as reading:
+            await send_or_drop(ws, ctx, json.dumps({"type": "hello", "pose_rate_hz": rate, "angles": angles}))
+            while not reading.done():
+                now = time.monotonic()
+                if now >= next_status:
+                    await send_or_drop(ws, ctx, status_text(ctx, ws.app))
+                    next_status = now + 1.0
+                for stream, pose in list(latest.items()):
+                    if now - last_sent.get(stream, 0.0) < 1.0 / rate:
+                        continue
+                    del latest[stream]
+                    key = (pose.segments, pose.parents)
+                    if sent_skeleton.get(stream) != key:
+                        await send_or_drop(
+                            ws,
+                            ctx,
+                            json.dumps(
+                                {
+                                    "type": "skeleton",
+                                    "source": pose.source,
+                                    "actor": pose.actor,
+                                    "segments": list(pose.segments),
+                                    "parents": list(pose.parents),
+                                }
+                            ),
+                        )
+                        sent_skeleton[stream] = key
+                    await send_or_drop(ws, ctx, pose.to_json(angles=angles))
+                    last_sent[stream] = now
+                wake.clear()
+                timeout = min(max(0.0, next_status - time.monotonic()), 1.0 / rate)
+                try:
+                    await asyncio.wait_for(wake.wait(), timeout=max(timeout, 0.001))
+                except asyncio.TimeoutError:
+                    pass
     finally:
-        ctx.connections.ws_clients -= 1
         unsubscribe()
-        read_task.cancel()
 
 
 @router.websocket("/live/samples")
@@ -191,9 +209,8 @@ async def live_samples(ws: WebSocket):
     try:
         gw, node = int(q.get("gateway", "1")), int(q["node"])
         rate = min(100.0, max(1.0, float(q.get("rate", "30"))))
-    except (KeyError, ValueError):  # accepted, then closed: the page sees the code and the reason
-        await ws.accept()
-        await ws.close(code=4400, reason="give ?gateway=<id>&node=<id> (integers) and optionally &rate=<Hz>")
+    except (KeyError, ValueError):
+        await refuse(ws, "give ?gateway=<id>&node=<id> (integers) and optionally &rate=<Hz>")
         return
     if not await admit(ws, ctx):
         return
@@ -209,38 +226,27 @@ async def live_samples(ws: WebSocket):
             )
 
     ctx.ingest.add_sample_listener(on_samples)
-
-    async def reader():
-        while True:
-            await ws.receive_text()
-
-    read_task = asyncio.create_task(reader())
     try:
-        while not read_task.done():
-            await asyncio.sleep(1.0 / rate)
-            if buf:
-                rows = list(buf)
-                buf.clear()
-                await send_or_drop(
-                    ws,
-                    ctx,
-                    json.dumps(
-                        {
-                            "type": "samples",
-                            "gateway_id": gw,
-                            "node": node,
-                            "t": [r[0] for r in rows],
-                            "gyr": [r[1] for r in rows],
-                            "acc": [r[2] for r in rows],
-                            "mag": [r[3] for r in rows],
-                        }
-                    ),
-                )
-    except SlowClient:
-        await drop_slow(ws, ctx)
-    except (WebSocketDisconnect, RuntimeError):
-        pass
+        async with serving(ws, ctx) as reading:
+            while not reading.done():
+                await asyncio.sleep(1.0 / rate)
+                if buf:
+                    rows = list(buf)
+                    buf.clear()
+                    await send_or_drop(
+                        ws,
+                        ctx,
+                        json.dumps(
+                            {
+                                "type": "samples",
+                                "gateway_id": gw,
+                                "node": node,
+                                "t": [r[0] for r in rows],
+                                "gyr": [r[1] for r in rows],
+                                "acc": [r[2] for r in rows],
+                                "mag": [r[3] for r in rows],
+                            }
+                        ),
+                    )
     finally:
-        ctx.connections.ws_clients -= 1
         ctx.ingest.remove_sample_listener(on_samples)
-        read_task.cancel()
