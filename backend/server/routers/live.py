@@ -36,9 +36,17 @@ class SlowClient(Exception):
 
 
 async def send_or_drop(ws: WebSocket, ctx: ServerContext, text: str) -> None:
-    """Send ``text``; raise :class:`SlowClient` when the client has not taken it in time."""
+    """Send ``text``; raise :class:`SlowClient` when the client has not taken it in time.
+
+    ``asyncio.timeout`` (Python 3.11+) times the send in the running task; ``asyncio.wait_for``
+    (the 3.10 fallback) wraps every send in a task of its own, which cut the pose rate the soak's
+    clients received under load from 29 to 2 poses/s."""
     try:
-        await asyncio.wait_for(ws.send_text(text), ctx.settings.ws_send_timeout_s)
+        if hasattr(asyncio, "timeout"):
+            async with asyncio.timeout(ctx.settings.ws_send_timeout_s):
+                await ws.send_text(text)
+        else:  # pragma: no cover - Python 3.10
+            await asyncio.wait_for(ws.send_text(text), ctx.settings.ws_send_timeout_s)
     except asyncio.TimeoutError:
         raise SlowClient from None
 
