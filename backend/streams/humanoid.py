@@ -1,0 +1,198 @@
+"""imucap segments as Unity ``HumanBodyBones``: the bones a pose drives, their local rotations
+against a T-pose rest and their local positions, in Unity's frame.
+
+What is sent (VMC's convention, that of a normalized VRM/Unity humanoid): in the T-pose every
+bone's rotation is the identity and its axes are the avatar's (x right, y up, z forward); a
+bone's rotation is local, relative to its parent bone. imucap's segments are at rest in the
+N-pose (arms down), so the arms, hands and fingers carry the rest offset to a T-pose:
+``q_world_bone = q_world_segment * q_segment_bone`` with ``q_segment_bone`` a quarter turn about
+the segment's forward axis (-90 deg on the left, +90 deg on the right), which takes an arm that
+hangs down in the N-pose to one held out sideways. Every other bone has ``q_segment_bone = 1``.
+
+imucap measures one chest and one head segment; Unity has Spine + Chest and Neck + Head. The
+chest's rotation relative to the pelvis is split in two equal halves (slerp) between Spine and
+Chest, the head's relative to the chest between Neck and Head, so Chest and Head have the
+measured world orientations. Shoulders, upper chest, toes and eyes are not sent (no node
+measures them; receivers keep their rest).
+
+The root (VMC's ``/VMC/Ext/Root/Pos``) is the pelvis projected on the floor with the identity
+rotation; Hips is at the pelvis height above it, and every other bone is at its imucap joint,
+in its parent bone's frame, m. Composing the sent local rotations and positions along a chain
+gives back the pose's world orientations and positions in Unity's frame (tested).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from backend.streams.unity import mirror_unity, to_unity
+from fusion.math import quaternion as qm
+from fusion.skeleton.segments import FINGERS
+
+__all__ = ["HumanBone", "HUMAN_BONES", "HumanPose", "humanoid_pose", "mirrored_name"]
+
+_UNITY_FINGER = {"thumb": "Thumb", "index": "Index", "middle": "Middle", "ring": "Ring", "little": "Little"}
+_PHALANX = {1: "Proximal", 2: "Intermediate", 3: "Distal"}
+
+
+@dataclass(frozen=True)
+class HumanBone:
+    """One Unity humanoid bone: the imucap segment that drives it, its parent bone, the share
+    (0..1] of its segment's rotation relative to the parent segment it takes (1: all of it),
+    where along its segment it sits (0: the proximal joint, 1: the distal end), and its T-pose
+    rest offset ``q_segment_bone`` (wxyz)."""
+
+    name: str
+    segment: str
+    parent: str | None
+    share: float = 1.0
+    along: float = 0.0
+    q_segment_bone: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+
+_H = np.sqrt(0.5)
+_TPOSE = {"l": (_H, -_H, 0.0, 0.0), "r": (_H, _H, 0.0, 0.0)}  # Rx(-90 deg), Rx(+90 deg)
+_SIDE = {"l": "Left", "r": "Right"}
+
+
+def _bones() -> tuple[HumanBone, ...]:
+    b = [
+        HumanBone("Hips", "pelvis", None),
+        HumanBone("Spine", "chest", "Hips", share=0.5),
+        HumanBone("Chest", "chest", "Spine", along=0.5),
+        HumanBone("Neck", "head", "Chest", share=0.5),
+        HumanBone("Head", "head", "Neck", along=0.25),
+    ]
+    for s, side in _SIDE.items():
+        t = _TPOSE[s]
+        b += [
+            HumanBone(f"{side}UpperLeg", f"thigh_{s}", "Hips"),
+            HumanBone(f"{side}LowerLeg", f"shank_{s}", f"{side}UpperLeg"),
+            HumanBone(f"{side}Foot", f"foot_{s}", f"{side}LowerLeg"),
+            HumanBone(f"{side}UpperArm", f"upper_arm_{s}", "Chest", q_segment_bone=t),
+            HumanBone(f"{side}LowerArm", f"forearm_{s}", f"{side}UpperArm", q_segment_bone=t),
+            HumanBone(f"{side}Hand", f"hand_{s}", f"{side}LowerArm", q_segment_bone=t),
+        ]
+        for f in FINGERS:
+            parent = f"{side}Hand"
+            for k in (1, 2, 3):
+                name = f"{side}{_UNITY_FINGER[f]}{_PHALANX[k]}"
+                b.append(HumanBone(name, f"{f}{k}_{s}", parent, q_segment_bone=t))
+                parent = name
+    return tuple(b)
+
+
+#: every bone imucap can drive, parents first
+HUMAN_BONES: tuple[HumanBone, ...] = _bones()
+
+
+def mirrored_name(name: str) -> str:
+    """``LeftHand`` <-> ``RightHand``; names without a side stay."""
+    if name.startswith("Left"):
+        return "Right" + name[4:]
+    if name.startswith("Right"):
+        return "Left" + name[5:]
+    return name
+
+
+@dataclass(frozen=True, eq=False)
+class HumanPose:
+    """One pose as Unity humanoid bones, Unity frame.
+
+    Attributes
+    ----------
+    names : tuple of str
+        ``HumanBodyBones`` names of the bones the pose drives, parents first.
+    parents : tuple of int
+        Index of each bone's parent bone (-1: the root, for Hips).
+    p_local : (B, 3) array
+        Each bone's position in its parent bone's frame (Hips: in the root's), m.
+    q_local : (B, 4) array
+        Each bone's rotation relative to its parent bone, wxyz (identity in the T-pose).
+    q_world : (B, 4) array
+        Each bone's world rotation (root rotation = identity), wxyz.
+    p_world : (B, 3) array
+        Each bone's world position, m.
+    p_root : (3,) array
+        The root: the pelvis projected on the floor, m.
+    """
+
+    names: tuple[str, ...]
+    parents: tuple[int, ...]
+    p_local: np.ndarray
+    q_local: np.ndarray
+    q_world: np.ndarray
+    p_world: np.ndarray
+    p_root: np.ndarray
+
+
+def humanoid_pose(
+    segments, q_world_segment, p_world_joint, p_world_end, *, mirror: bool = False
+) -> HumanPose:
+    """The Unity humanoid bones of one imucap pose (see the module docstring for the conventions).
+
+    Parameters
+    ----------
+    segments : sequence of str
+        The pose's segment names (``Pose.segments``).
+    q_world_segment : (S, 4) array
+        wxyz, imucap world (ENU).
+    p_world_joint, p_world_end : (S, 3) array
+        Proximal joint and distal end of each segment, m, imucap world.
+    mirror : bool
+        Mirror the avatar (left and right swapped, reflected across its middle plane), as a
+        mirror shows the actor.
+
+    Returns
+    -------
+    HumanPose
+        Bones whose segment is missing from the pose are left out; a bone whose parent is left
+        out hangs from the nearest ancestor that is sent.
+    """
+    idx = {n: i for i, n in enumerate(segments)}
+    qs = np.asarray(q_world_segment, dtype=float)
+    pj = np.asarray(p_world_joint, dtype=float)
+    pe = np.asarray(p_world_end, dtype=float)
+    if "pelvis" not in idx:
+        raise ValueError("a humanoid pose needs the pelvis segment")
+    sent: dict[str, int] = {}
+    names, parents, q_world, p_world = [], [], [], []
+    parent_of = {b.name: b.parent for b in HUMAN_BONES}
+    by_name = {b.name: b for b in HUMAN_BONES}
+    for b in HUMAN_BONES:
+        i = idx.get(b.segment)
+        if i is None:
+            continue
+        parent = b.parent
+        while parent is not None and parent not in sent:
+            parent = parent_of[parent]
+        q_seg = qs[i]
+        if b.share < 1.0:
+            par_seg = idx.get(by_name[b.parent].segment) if b.parent else None
+            q_par_seg = qs[par_seg] if par_seg is not None else qm.from_heading(0.0)
+            rel = qm.mul(qm.conj(q_par_seg), q_seg)
+            q_seg = qm.mul(q_par_seg, qm.slerp(np.array([1.0, 0, 0, 0]), rel, b.share))
+        q_world.append(qm.normalize(qm.mul(q_seg, np.array(b.q_segment_bone))))
+        p_world.append(pj[i] + b.along * (pe[i] - pj[i]))
+        sent[b.name] = len(names)
+        names.append(b.name)
+        parents.append(-1 if parent is None else sent[parent])
+    q_world = np.array(q_world)
+    p_world = np.array(p_world)
+    p_root = p_world[0] * np.array([1.0, 1.0, 0.0])
+    par = np.array(parents)
+    q_par = np.where((par >= 0)[:, None], q_world[np.maximum(par, 0)], np.array([1.0, 0, 0, 0]))
+    p_par = np.where((par >= 0)[:, None], p_world[np.maximum(par, 0)], p_root)
+    q_local = qm.mul(qm.conj(q_par), q_world)
+    p_local = qm.rotate(qm.conj(q_par), p_world - p_par)
+    # to Unity (a change of basis: conjugation by M is a homomorphism, so locals convert as they are)
+    q_local, q_world = to_unity(q=q_local), to_unity(q=q_world)
+    p_local, p_world, p_root = to_unity(p=p_local), to_unity(p=p_world), to_unity(p=p_root)
+    if mirror:
+        p_local, q_local = mirror_unity(p_local, q_local)
+        p_world, q_world = mirror_unity(p_world, q_world)
+        p_root = mirror_unity(p=p_root)
+        names = [mirrored_name(n) for n in names]
+    return HumanPose(tuple(names), tuple(parents), p_local, q_local, q_world, p_world, p_root)

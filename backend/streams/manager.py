@@ -1,0 +1,220 @@
+"""The running streams: each sends one actor's poses to one UDP address, at its own rate.
+
+A stream subscribes to the pose hub (:class:`backend.live.poses.PoseHub`) as the viewer does; on
+the event loop it keeps the newest pose of its actor and source and, when a frame is due, turns
+it into datagrams (VMC bundle or VRChat tracker messages) and sends them through a connected,
+non-blocking UDP socket. A frame is due every ``1 / rate_hz`` s on average (a credit that carries
+over, so 100 Hz poses give 60 Hz frames, not 50). A receiver that is not there (ICMP port
+unreachable), a full socket buffer or any other send error is counted in ``errors`` and the
+stream carries on; it never reaches the pipeline.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import time
+import uuid
+from dataclasses import dataclass, field
+
+from backend.streams.humanoid import humanoid_pose
+from backend.streams.vmc import vmc_bundle
+from backend.streams.vrchat import vrchat_datagrams
+
+__all__ = ["KINDS", "StreamSpec", "Stream", "StreamManager", "StreamError", "parse_host_port"]
+
+log = logging.getLogger("imucap.streams")
+
+#: the kinds of stream
+KINDS = ("vmc", "vrchat")
+
+
+class StreamError(ValueError):
+    """A stream cannot be started as asked; ``field`` names the field that is wrong."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
+
+
+@dataclass(frozen=True)
+class StreamSpec:
+    """What a stream sends where.
+
+    Attributes
+    ----------
+    kind : str
+        ``"vmc"`` or ``"vrchat"``.
+    host : str
+        Receiver's address or name.
+    port : int
+        Receiver's UDP port (VMC receivers: 39539 by default; VRChat: 9000).
+    actor : int or None
+        The actor (suit gateway id) to send; None: the first actor whose pose arrives.
+    rate_hz : float
+        Frames a second, default 60.
+    mirror : bool
+        Send the actor mirrored (left and right swapped), default False.
+    source : str
+        ``"live"`` (default) or ``"playback"`` poses.
+    """
+
+    kind: str
+    host: str
+    port: int
+    actor: int | None = None
+    rate_hz: float = 60.0
+    mirror: bool = False
+    source: str = "live"
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise StreamError("kind", f"unknown stream kind {self.kind!r}; choose one of {', '.join(KINDS)}")
+        if not (0 < self.port < 65536):
+            raise StreamError("port", f"port {self.port} is not a UDP port: give 1..65535")
+        if not (0 < self.rate_hz <= 240):
+            raise StreamError("rate_hz", f"rate {self.rate_hz} Hz: give a rate in (0, 240] Hz")
+        if self.source not in ("live", "playback"):
+            raise StreamError("source", "source must be 'live' or 'playback'")
+
+
+def parse_host_port(text: str) -> tuple[str, int]:
+    """``"HOST:PORT"`` (``"[::1]:39539"`` for IPv6) -> ``(host, port)``; :class:`StreamError` if not."""
+    host, sep, port = text.strip().rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port.isdigit() or not (0 < int(port) < 65536):
+        raise StreamError("vmc", f"{text!r} is not HOST:PORT (e.g. 127.0.0.1:39539)")
+    return host, int(port)
+
+
+def resolve(host: str, port: int) -> tuple:
+    """The UDP address of ``host:port`` (blocking name lookup); :class:`StreamError` if none."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError, ValueError) as exc:
+        raise StreamError(
+            "host", f"cannot resolve host {host!r} ({exc}): give an IP address or a known name"
+        ) from None
+    if not infos:
+        raise StreamError("host", f"host {host!r} has no address")
+    family, _, _, _, addr = infos[0]
+    return family, addr
+
+
+@dataclass(eq=False)
+class Stream:
+    """One running stream and its counts."""
+
+    id: str
+    spec: StreamSpec
+    address: tuple
+    sock: socket.socket
+    started: float = field(default_factory=time.time)
+    sent: int = 0  # frames sent (VMC bundles; VRChat: sets of tracker messages)
+    datagrams: int = 0
+    errors: int = 0
+    last_error: str | None = None
+    actor: int | None = None  # the actor it follows (the spec's, or the first one seen)
+    _due: float = 0.0
+    _unsubscribe: object = None
+
+    def on_pose(self, pose) -> None:
+        if pose.source != self.spec.source:
+            return
+        if self.actor is None:
+            self.actor = pose.actor
+        if pose.actor != self.actor:
+            return
+        now = time.monotonic()
+        if now < self._due:
+            return
+        period = 1.0 / self.spec.rate_hz
+        self._due = max(self._due + period, now - period)
+        try:
+            hp = humanoid_pose(
+                pose.segments,
+                pose.q_world_segment,
+                pose.p_world_joint,
+                pose.p_world_end,
+                mirror=self.spec.mirror,
+            )
+            grams = [vmc_bundle(hp, pose.t)] if self.spec.kind == "vmc" else vrchat_datagrams(hp)
+        except (ValueError, FloatingPointError) as exc:
+            self._error(f"pose not sent: {exc}")
+            return
+        for g in grams:
+            try:
+                self.sock.send(g)
+                self.datagrams += 1
+            except OSError as exc:  # refused (no receiver), buffer full, network down
+                self._error(f"{type(exc).__name__}: {exc.strerror or exc}")
+                return
+        self.sent += 1
+
+    def _error(self, text: str) -> None:
+        self.errors += 1
+        if self.last_error != text:
+            log.warning("stream %s to %s:%d: %s", self.id, self.spec.host, self.spec.port, text)
+        self.last_error = text
+
+    def status(self) -> dict:
+        s = self.spec
+        return {
+            "id": self.id,
+            "kind": s.kind,
+            "host": s.host,
+            "port": s.port,
+            "actor": s.actor,
+            "following_actor": self.actor,
+            "rate_hz": s.rate_hz,
+            "mirror": s.mirror,
+            "source": s.source,
+            "started": round(self.started, 3),
+            "sent": self.sent,
+            "datagrams": self.datagrams,
+            "errors": self.errors,
+            "last_error": self.last_error,
+        }
+
+
+class StreamManager:
+    """The running streams of a server, fed by its pose hub."""
+
+    def __init__(self, poses) -> None:
+        self.poses = poses
+        self.streams: dict[str, Stream] = {}
+
+    def start(self, spec: StreamSpec, address: tuple | None = None) -> Stream:
+        """Start a stream (``address``: a resolved ``(family, sockaddr)``, else looked up here)."""
+        family, addr = address if address is not None else resolve(spec.host, spec.port)
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            sock.setblocking(False)
+            sock.connect(addr)  # connected: a refusal (ICMP port unreachable) comes back as an error
+        except OSError as exc:
+            sock.close()
+            raise StreamError(
+                "host", f"cannot send to {spec.host}:{spec.port} ({exc.strerror or exc})"
+            ) from None
+        stream = Stream(id=uuid.uuid4().hex[:8], spec=spec, address=addr, sock=sock, actor=spec.actor)
+        stream._unsubscribe = self.poses.subscribe(stream.on_pose)
+        self.streams[stream.id] = stream
+        log.info(
+            "streaming %s to %s:%d at %g Hz (id %s)", spec.kind, spec.host, spec.port, spec.rate_hz, stream.id
+        )
+        return stream
+
+    def stop(self, stream_id: str) -> Stream | None:
+        """Stop one stream; None if there is no such stream."""
+        stream = self.streams.pop(stream_id, None)
+        if stream is not None:
+            stream._unsubscribe()
+            stream.sock.close()
+        return stream
+
+    def stop_all(self) -> None:
+        for sid in list(self.streams):
+            self.stop(sid)
+
+    def status(self) -> list[dict]:
+        return [s.status() for s in self.streams.values()]
