@@ -103,6 +103,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="PATH",
         help="read the access token from this file's first line (keeps it out of `ps`; or IMUCAP_TOKEN)",
     )
+    # ---- live VMC streams (docs/integrations.md) -----------------------------------------------
+    p.add_argument(
+        "--vmc",
+        action="append",
+        default=None,
+        metavar="HOST:PORT",
+        help="stream the first actor's poses as VMC (OSC) at 60 Hz to this receiver (repeatable), e.g. "
+        "127.0.0.1:39539 for Blender's VMC add-on, EVMC4U, VSeeFace or VNyan",
+    )
     p.set_defaults(func=run)
 
 
@@ -140,6 +149,8 @@ def build_settings(args: argparse.Namespace):
         over["allow_hosts"] = list(args.allow_host)
     if getattr(args, "token_file", None) is not None:
         over["token_file"] = args.token_file
+    if getattr(args, "vmc", None):
+        over["vmc"] = list(args.vmc)
     s = Settings(**over)
     check_token_length(s)
     if s.token_value is None and not is_loopback(s.host):

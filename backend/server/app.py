@@ -120,10 +120,14 @@ async def lifespan(app: FastAPI):
         ctx.suit_runner = suit.start_udp(host, ctx.udp_address[1])
     if ctx.viewer is not None and hasattr(ctx.viewer, "start"):
         await ctx.viewer.start(ctx)
+    from backend.streams.manager import start_configured_streams
+
+    ctx.streams = await start_configured_streams(ctx.poses, s.vmc)
     log.info("imucap server ready: UDP %s:%d%s", *ctx.udp_address[:2], " (demo suit running)" if suit else "")
     try:
         yield
     finally:
+        ctx.streams.stop_all()
         if ctx.suit_runner is not None:
             await asyncio.get_running_loop().run_in_executor(None, ctx.suit_runner.stop)
         if ctx.playback is not None:
@@ -145,7 +149,7 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
     """The app. ``settings`` default to ``Settings()`` (environment); see the module doc for ``viewer``."""
     from backend import __version__
     from backend.server.errors import install_error_handlers
-    from backend.server.routers import calibration, health, live, nodes, playback, sessions
+    from backend.server.routers import calibration, health, live, nodes, playback, sessions, streams
 
     settings = Settings() if settings is None else settings
     from backend.server.apidocs import install_api_docs
@@ -164,7 +168,15 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
     app.state.ctx = ServerContext(settings=settings, auth=auth, viewer=viewer)
     install_error_handlers(app)
     install_api_docs(app, "imucap")
-    for r in (health.router, nodes.router, sessions.router, playback.router, calibration.router, live.router):
+    for r in (
+        health.router,
+        nodes.router,
+        sessions.router,
+        playback.router,
+        calibration.router,
+        live.router,
+        streams.router,
+    ):
         app.include_router(r)
 
     @app.get("/", include_in_schema=False)

@@ -24,6 +24,7 @@ if TYPE_CHECKING:
     from backend.sessions.manager import CaptureManager
     from backend.sessions.playback import Playback
     from backend.sessions.store import SessionStore
+    from backend.streams.manager import StreamManager
     from backend.suit.senders import SuitRunner
 
 __all__ = ["ServerContext", "Viewer"]
@@ -63,6 +64,7 @@ class ServerContext:
     calibration_source: str | None = None  # where the default calibration came from
     actor_calibration_sources: dict[int, str | None] = field(default_factory=dict)  # gateway id -> source
     viewer: Viewer | None = None
+    streams: StreamManager | None = None  # live VMC / VRChat OSC streams
 
     def save_current_calibration(self) -> None:
         """Write the calibrations in force (the default and every actor's own, with where they

@@ -154,3 +154,25 @@ class Settings(BaseSettings):
             raise ValueError(f"the token file {self.token_file} is empty: put the token on its first line")
         self.token = SecretStr(first)
         return self
+
+    # ---- live VMC streams (docs/integrations.md) ------------------------------------------------
+    vmc: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="send VMC (OSC) bundles to these HOST:PORT receivers from the start, 60 Hz, the first "
+        "actor (--vmc, repeatable; IMUCAP_VMC: comma-separated); more at runtime with POST /api/streams",
+    )
+
+    @field_validator("vmc", mode="before")
+    @classmethod
+    def _vmc_list(cls, v):
+        from backend.streams.manager import StreamError, parse_host_port
+
+        if isinstance(v, str):
+            v = v.split(",")
+        out = [h.strip() for h in v if h and h.strip()]
+        for h in out:
+            try:
+                parse_host_port(h)
+            except StreamError as exc:
+                raise ValueError(str(exc)) from None
+        return out

@@ -23,6 +23,7 @@ gives back the pose's world orientations and positions in Unity's frame (tested)
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,42 +152,24 @@ def humanoid_pose(
         Bones whose segment is missing from the pose are left out; a bone whose parent is left
         out hangs from the nearest ancestor that is sent.
     """
-    idx = {n: i for i, n in enumerate(segments)}
+    plan = _plan(tuple(segments))
     qs = np.asarray(q_world_segment, dtype=float)
     pj = np.asarray(p_world_joint, dtype=float)
     pe = np.asarray(p_world_end, dtype=float)
-    if "pelvis" not in idx:
-        raise ValueError("a humanoid pose needs the pelvis segment")
-    sent: dict[str, int] = {}
-    names, parents, q_world, p_world = [], [], [], []
-    parent_of = {b.name: b.parent for b in HUMAN_BONES}
-    by_name = {b.name: b for b in HUMAN_BONES}
-    for b in HUMAN_BONES:
-        i = idx.get(b.segment)
-        if i is None:
-            continue
-        parent = b.parent
-        while parent is not None and parent not in sent:
-            parent = parent_of[parent]
-        q_seg = qs[i]
-        if b.share < 1.0:
-            par_seg = idx.get(by_name[b.parent].segment) if b.parent else None
-            q_par_seg = qs[par_seg] if par_seg is not None else qm.from_heading(0.0)
-            rel = qm.mul(qm.conj(q_par_seg), q_seg)
-            q_seg = qm.mul(q_par_seg, qm.slerp(np.array([1.0, 0, 0, 0]), rel, b.share))
-        q_world.append(qm.normalize(qm.mul(q_seg, np.array(b.q_segment_bone))))
-        p_world.append(pj[i] + b.along * (pe[i] - pj[i]))
-        sent[b.name] = len(names)
-        names.append(b.name)
-        parents.append(-1 if parent is None else sent[parent])
-    q_world = np.array(q_world)
-    p_world = np.array(p_world)
+    q_seg = qs[plan.seg]
+    if plan.split.size:  # bones that take a share of their segment's rotation from its parent's
+        q_par = qs[plan.split_parent_seg]
+        rel = qm.positive_w(qm.mul(qm.conj(q_par), q_seg[plan.split]))
+        q_seg[plan.split] = qm.mul(q_par, qm.from_rotvec(qm.to_rotvec(rel) * plan.share[:, None]))
+    q_world = qm.normalize(qm.mul(q_seg, plan.q_segment_bone))
+    p_world = pj[plan.seg] + plan.along[:, None] * (pe[plan.seg] - pj[plan.seg])
     p_root = p_world[0] * np.array([1.0, 1.0, 0.0])
-    par = np.array(parents)
-    q_par = np.where((par >= 0)[:, None], q_world[np.maximum(par, 0)], np.array([1.0, 0, 0, 0]))
-    p_par = np.where((par >= 0)[:, None], p_world[np.maximum(par, 0)], p_root)
+    has = plan.parents >= 0
+    q_par = np.where(has[:, None], q_world[np.maximum(plan.parents, 0)], np.array([1.0, 0, 0, 0]))
+    p_par = np.where(has[:, None], p_world[np.maximum(plan.parents, 0)], p_root)
     q_local = qm.mul(qm.conj(q_par), q_world)
     p_local = qm.rotate(qm.conj(q_par), p_world - p_par)
+    names, parents = plan.names, tuple(int(i) for i in plan.parents)
     # to Unity (a change of basis: conjugation by M is a homomorphism, so locals convert as they are)
     q_local, q_world = to_unity(q=q_local), to_unity(q=q_world)
     p_local, p_world, p_root = to_unity(p=p_local), to_unity(p=p_world), to_unity(p=p_root)
@@ -194,5 +177,52 @@ def humanoid_pose(
         p_local, q_local = mirror_unity(p_local, q_local)
         p_world, q_world = mirror_unity(p_world, q_world)
         p_root = mirror_unity(p=p_root)
-        names = [mirrored_name(n) for n in names]
-    return HumanPose(tuple(names), tuple(parents), p_local, q_local, q_world, p_world, p_root)
+        names = plan.mirrored_names
+    return HumanPose(names, parents, p_local, q_local, q_world, p_world, p_root)
+
+
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """Which bones a set of segments drives, as index arrays (made once per set of segments)."""
+
+    names: tuple[str, ...]
+    mirrored_names: tuple[str, ...]
+    seg: np.ndarray
+    parents: np.ndarray
+    along: np.ndarray
+    q_segment_bone: np.ndarray
+    split: np.ndarray
+    split_parent_seg: np.ndarray
+    share: np.ndarray
+
+
+@functools.lru_cache(maxsize=16)
+def _plan(segments: tuple[str, ...]) -> _Plan:
+    idx = {n: i for i, n in enumerate(segments)}
+    if "pelvis" not in idx:
+        raise ValueError("a humanoid pose needs the pelvis segment")
+    parent_of = {b.name: b.parent for b in HUMAN_BONES}
+    by_name = {b.name: b for b in HUMAN_BONES}
+    sent: dict[str, int] = {}
+    bones, parents = [], []
+    for b in HUMAN_BONES:
+        if b.segment not in idx:
+            continue
+        parent = b.parent
+        while parent is not None and parent not in sent:
+            parent = parent_of[parent]
+        sent[b.name] = len(bones)
+        bones.append(b)
+        parents.append(-1 if parent is None else sent[parent])
+    split = [k for k, b in enumerate(bones) if b.share < 1.0 and by_name[b.parent].segment in idx]
+    return _Plan(
+        names=tuple(b.name for b in bones),
+        mirrored_names=tuple(mirrored_name(b.name) for b in bones),
+        seg=np.array([idx[b.segment] for b in bones]),
+        parents=np.array(parents),
+        along=np.array([b.along for b in bones]),
+        q_segment_bone=np.array([b.q_segment_bone for b in bones]),
+        split=np.array(split, dtype=int),
+        split_parent_seg=np.array([idx[by_name[bones[k].parent].segment] for k in split], dtype=int),
+        share=np.array([bones[k].share for k in split]),
+    )

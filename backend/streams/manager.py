@@ -1,16 +1,19 @@
 """The running streams: each sends one actor's poses to one UDP address, at its own rate.
 
 A stream subscribes to the pose hub (:class:`backend.live.poses.PoseHub`) as the viewer does; on
-the event loop it keeps the newest pose of its actor and source and, when a frame is due, turns
-it into datagrams (VMC bundle or VRChat tracker messages) and sends them through a connected,
-non-blocking UDP socket. A frame is due every ``1 / rate_hz`` s on average (a credit that carries
-over, so 100 Hz poses give 60 Hz frames, not 50). A receiver that is not there (ICMP port
+the event loop it queues the poses of its actor and source; when a frame is due it turns the
+newest into datagrams (VMC bundle or VRChat tracker messages) and sends them through a connected,
+non-blocking UDP socket. Each stream's task sends a frame every ``1 / rate_hz`` s (deadlines that
+carry over, so a late event loop still sends 60 frames a second); the last pose is sent again
+when no new one arrived. A receiver that is not there (ICMP port
 unreachable), a full socket buffer or any other send error is counted in ``errors`` and the
 stream carries on; it never reaches the pipeline.
 """
 
 from __future__ import annotations
 
+import asyncio
+import collections
 import logging
 import socket
 import time
@@ -21,12 +24,15 @@ from backend.streams.humanoid import humanoid_pose
 from backend.streams.vmc import vmc_bundle
 from backend.streams.vrchat import vrchat_datagrams
 
-__all__ = ["KINDS", "StreamSpec", "Stream", "StreamManager", "StreamError", "parse_host_port"]
+__all__ = ["KINDS", "MAX_CATCH_UP", "StreamSpec", "Stream", "StreamManager", "StreamError", "parse_host_port"]
 
 log = logging.getLogger("imucap.streams")
 
 #: the kinds of stream
 KINDS = ("vmc", "vrchat")
+
+#: frames a late event loop sends back to back at most (the rest are skipped)
+MAX_CATCH_UP = 4
 
 
 class StreamError(ValueError):
@@ -115,21 +121,50 @@ class Stream:
     errors: int = 0
     last_error: str | None = None
     actor: int | None = None  # the actor it follows (the spec's, or the first one seen)
-    _due: float = 0.0
+    _pending: collections.deque = field(default_factory=lambda: collections.deque(maxlen=32))
+    _t0: float | None = None
+    _last: object = None
     _unsubscribe: object = None
+    _task: object = None
 
     def on_pose(self, pose) -> None:
+        """Pose hub subscriber: queue the poses of this stream's source and actor."""
         if pose.source != self.spec.source:
             return
         if self.actor is None:
             self.actor = pose.actor
-        if pose.actor != self.actor:
-            return
-        now = time.monotonic()
-        if now < self._due:
-            return
+        if pose.actor == self.actor:
+            self._pending.append(pose)
+
+    def next_pose(self):
+        """The pose to send now: the newest one queued, else the last one sent again (a frame is
+        sent at every tick, as VMC senders do: the demo's poses advance 50 times a second in
+        sample time, a 60 Hz stream repeats some); None before the first pose."""
+        if self._pending:
+            self._last = self._pending[-1]
+            self._pending.clear()
+        return self._last
+
+    async def run(self) -> None:
+        """Send a frame every ``1 / rate_hz`` s, of a pose that arrived since the last frame
+        (:meth:`next_pose`). Deadlines carry over: an event loop that wakes late (a busy machine)
+        sends the frames it owes back to back, at most :data:`MAX_CATCH_UP` of them."""
+        loop = asyncio.get_running_loop()
         period = 1.0 / self.spec.rate_hz
-        self._due = max(self._due + period, now - period)
+        due = loop.time() + period
+        while True:
+            await asyncio.sleep(max(0.0, due - loop.time()))
+            now = loop.time()
+            owed = min(MAX_CATCH_UP, int((now - due) / period) + 1)
+            due = max(due + owed * period, now - period)
+            for _ in range(owed):
+                pose = self.next_pose()
+                if pose is None:
+                    break
+                self.send(pose)
+
+    def send(self, pose) -> None:
+        """Turn one pose into this stream's datagrams and send them; errors are counted."""
         try:
             hp = humanoid_pose(
                 pose.segments,
@@ -138,7 +173,9 @@ class Stream:
                 pose.p_world_end,
                 mirror=self.spec.mirror,
             )
-            grams = [vmc_bundle(hp, pose.t)] if self.spec.kind == "vmc" else vrchat_datagrams(hp)
+            if self._t0 is None or pose.t < self._t0:
+                self._t0 = pose.t  # VMC's time is a float32: from the stream's first pose, s
+            grams = [vmc_bundle(hp, pose.t - self._t0)] if self.spec.kind == "vmc" else vrchat_datagrams(hp)
         except (ValueError, FloatingPointError) as exc:
             self._error(f"pose not sent: {exc}")
             return
@@ -185,7 +222,7 @@ class StreamManager:
         self.streams: dict[str, Stream] = {}
 
     def start(self, spec: StreamSpec, address: tuple | None = None) -> Stream:
-        """Start a stream (``address``: a resolved ``(family, sockaddr)``, else looked up here)."""
+        """Start a stream, on the running event loop (``address``: a resolved ``(family, sockaddr)``, else looked up here)."""
         family, addr = address if address is not None else resolve(spec.host, spec.port)
         sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
@@ -198,6 +235,7 @@ class StreamManager:
             ) from None
         stream = Stream(id=uuid.uuid4().hex[:8], spec=spec, address=addr, sock=sock, actor=spec.actor)
         stream._unsubscribe = self.poses.subscribe(stream.on_pose)
+        stream._task = asyncio.get_running_loop().create_task(stream.run(), name=f"stream {stream.id}")
         self.streams[stream.id] = stream
         log.info(
             "streaming %s to %s:%d at %g Hz (id %s)", spec.kind, spec.host, spec.port, spec.rate_hz, stream.id
@@ -209,6 +247,7 @@ class StreamManager:
         stream = self.streams.pop(stream_id, None)
         if stream is not None:
             stream._unsubscribe()
+            stream._task.cancel()
             stream.sock.close()
         return stream
 
@@ -218,3 +257,18 @@ class StreamManager:
 
     def status(self) -> list[dict]:
         return [s.status() for s in self.streams.values()]
+
+
+async def start_configured_streams(poses, vmc: list[str]) -> StreamManager:
+    """The server's stream manager, with a VMC stream to each ``HOST:PORT`` of ``vmc`` (``--vmc``);
+    a receiver whose name does not resolve is logged and left out (the server still starts)."""
+    manager = StreamManager(poses)
+    loop = asyncio.get_running_loop()
+    for text in vmc:
+        try:
+            host, port = parse_host_port(text)
+            spec = StreamSpec("vmc", host, port)
+            manager.start(spec, await loop.run_in_executor(None, resolve, host, port))
+        except StreamError as exc:
+            log.error("--vmc %s: %s", text, exc)
+    return manager

@@ -13,6 +13,10 @@ positions in m and quaternions **xyzw**, Unity's frame, local to the parent bone
 
 from __future__ import annotations
 
+import functools
+import struct
+
+import numpy as np
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder
 
@@ -24,27 +28,45 @@ __all__ = ["vmc_bundle", "DEFAULT_VMC_PORT"]
 DEFAULT_VMC_PORT = 39539
 
 
-def _message(address: str, *args) -> object:
+def _message(address: str, *args) -> bytes:
     m = OscMessageBuilder(address=address)
     for a in args:
         m.add_arg(a)
-    return m.build()
+    return m.build().dgram
 
 
-def _pos(address: str, name: str, p, q) -> object:
+@functools.lru_cache(maxsize=256)
+def _pos_prefix(address: str, name: str) -> bytes:
+    """The bytes of a ``(str) name, 7 floats`` message before its floats, made once by python-osc
+    (the floats are the last 28 bytes of its message)."""
     m = OscMessageBuilder(address=address)
     m.add_arg(name, "s")
-    for v in (p[0], p[1], p[2], q[1], q[2], q[3], q[0]):  # wxyz -> VMC's xyzw
-        m.add_arg(float(v), "f")
-    return m.build()
+    for _ in range(7):
+        m.add_arg(0.0, "f")
+    return m.build().dgram[:-28]
+
+
+_FLOATS = struct.Struct(">7f")
+_SIZE = struct.Struct(">i")
+_OK = _message("/VMC/Ext/OK", 1)
+_IMMEDIATELY = OscBundleBuilder(IMMEDIATELY).build().dgram  # "#bundle\0" and the time tag
+
+
+def _element(gram: bytes) -> bytes:
+    return _SIZE.pack(len(gram)) + gram
 
 
 def vmc_bundle(pose: HumanPose, t: float) -> bytes:
-    """One VMC bundle (the datagram) for ``pose`` at time ``t`` (s)."""
-    b = OscBundleBuilder(IMMEDIATELY)
-    b.add_content(_message("/VMC/Ext/OK", 1))
-    b.add_content(_message("/VMC/Ext/T", float(t)))
-    b.add_content(_pos("/VMC/Ext/Root/Pos", "root", pose.p_root, (1.0, 0.0, 0.0, 0.0)))
-    for name, p, q in zip(pose.names, pose.p_local, pose.q_local):
-        b.add_content(_pos("/VMC/Ext/Bone/Pos", name, p, q))
-    return b.build().dgram
+    """One VMC bundle (the datagram) for ``pose`` at time ``t`` (s).
+
+    The messages are python-osc's (built once per bone name); only their floats are packed per
+    frame, which takes ~40 us a bundle where python-osc's builders take ~3 ms for 50 bones.
+    """
+    parts = [_IMMEDIATELY, _element(_OK), _element(_message("/VMC/Ext/T", float(t)))]
+    root = _pos_prefix("/VMC/Ext/Root/Pos", "root") + _FLOATS.pack(*pose.p_root, 0.0, 0.0, 0.0, 1.0)
+    parts.append(_element(root))
+    p, q = pose.p_local, pose.q_local
+    vals = np.concatenate([p, q[:, 1:], q[:, :1]], axis=1).tolist()  # wxyz -> VMC's xyzw
+    for name, v in zip(pose.names, vals):
+        parts.append(_element(_pos_prefix("/VMC/Ext/Bone/Pos", name) + _FLOATS.pack(*v)))
+    return b"".join(parts)

@@ -13,6 +13,10 @@ at the ankle, a knee at the knee, an elbow at the elbow) with its bone's world r
 
 from __future__ import annotations
 
+import functools
+import struct
+
+import numpy as np
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from backend.streams.humanoid import HumanPose
@@ -36,21 +40,29 @@ TRACKERS: dict[int, str] = {
 }
 
 
-def _message(address: str, xyz) -> bytes:
+@functools.lru_cache(maxsize=32)
+def _prefix(address: str) -> bytes:
+    """python-osc's message for ``address`` with three floats, without the floats (made once)."""
     m = OscMessageBuilder(address=address)
-    for v in xyz:
-        m.add_arg(float(v), "f")
-    return m.build().dgram
+    for _ in range(3):
+        m.add_arg(0.0, "f")
+    return m.build().dgram[:-12]
+
+
+_XYZ = struct.Struct(">3f")
 
 
 def vrchat_datagrams(pose: HumanPose) -> list[bytes]:
     """The tracker datagrams of one pose (two per tracker whose bone the pose has)."""
     where = {n: i for i, n in enumerate(pose.names)}
+    rows = [(k, where[b]) for k, b in TRACKERS.items() if b in where]
+    if not rows:
+        return []
+    sel = np.array([i for _, i in rows])
+    pos = pose.p_world[sel].tolist()
+    rot = euler_zxy_deg(pose.q_world[sel]).tolist()
     out = []
-    for k, bone in TRACKERS.items():
-        i = where.get(bone)
-        if i is None:
-            continue
-        out.append(_message(f"/tracking/trackers/{k}/position", pose.p_world[i]))
-        out.append(_message(f"/tracking/trackers/{k}/rotation", euler_zxy_deg(pose.q_world[i])))
+    for (k, _), p, r in zip(rows, pos, rot):
+        out.append(_prefix(f"/tracking/trackers/{k}/position") + _XYZ.pack(*p))
+        out.append(_prefix(f"/tracking/trackers/{k}/rotation") + _XYZ.pack(*r))
     return out
