@@ -23,7 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion.math import quaternion as quat
-from fusion.skeleton.segments import BODY_SEGMENTS, FINGERS, finger_segment
+from fusion.simulation.bvh_names import detect_segments, segments_from_map
+from fusion.skeleton.segments import FINGERS
 
 __all__ = [
     "Bvh",
@@ -34,7 +35,6 @@ __all__ = [
     "Q_ENU_BVH",
     "to_enu",
     "map_segments",
-    "SEGMENT_CANDIDATES",
     "segment_rest_corrections",
     "bone_vector",
 ]
@@ -172,15 +172,66 @@ def parse_bvh(text: str) -> Bvh:
     for j, o in end_offsets.items():
         end[j] = o
         has_end[j] = True
+    return _fold_translations(
+        Bvh(
+            tuple(names),
+            np.asarray(parents),
+            np.asarray(offsets, float),
+            end,
+            has_end,
+            tuple(channels),
+            frame_time,
+            motion,
+        )
+    )
+
+
+def _fold_translations(bvh: Bvh) -> Bvh:
+    """Position channels below the root, as Unity/Maya exports write them on every joint.
+
+    A root that does not move (all its channels constant, no rotation, e.g. Bandai Namco's
+    ``joint_Root``, MotionBuilder's ``Reference``) above a single child with position channels
+    is dropped: the child becomes the root and its position channels the root motion. Position
+    channels of other joints replace their offsets by their mean (the local translation; a bone
+    keeps its length in a rigid skeleton) and are otherwise ignored.
+    """
+    cols, c = [], 0
+    for ch in bvh.channels:
+        cols.append(list(range(c, c + len(ch))))
+        c += len(ch)
+    kids = bvh.children(0)
+    root_still = bool(np.all(np.ptp(bvh.motion[:, cols[0]], axis=0) < 1e-9)) if cols[0] else True
+    root_rot = [k for k, n in zip(cols[0], bvh.channels[0]) if n.endswith("rotation")]
+    root_pos = [k for k, n in zip(cols[0], bvh.channels[0]) if n.endswith("position")]
+    if (
+        len(kids) == 1
+        and root_still
+        and (not root_rot or np.all(np.abs(bvh.motion[0, root_rot]) < 1e-9))
+        and (not root_pos or np.all(np.abs(bvh.motion[0, root_pos]) < 1e-9))
+        and np.allclose(bvh.offsets[0], 0.0)
+        and any(n.endswith("position") for n in bvh.channels[kids[0]])
+    ):
+        keep = np.arange(1, len(bvh.names))
+        offsets = bvh.offsets[keep].copy()
+        offsets[0] = 0.0  # the child's position channels are its whole translation
+        parents = np.where(bvh.parents[keep] > 0, bvh.parents[keep] - 1, -1)
+        motion = bvh.motion[:, [k for j in keep for k in cols[j]]]
+        bvh = Bvh(
+            bvh.names[1:], parents, offsets, bvh.end_offsets[keep], bvh.has_end[keep],
+            bvh.channels[1:], bvh.frame_time, motion,
+        )  # fmt: skip
+        cols = [[k - len(cols[0]) for k in cj] for cj in cols[1:]]
+    offsets = bvh.offsets.copy()
+    changed = False
+    for j in range(1, len(bvh.names)):
+        pos = {n[0]: k for k, n in zip(cols[j], bvh.channels[j]) if n.endswith("position")}
+        if len(pos) == 3:
+            offsets[j] = bvh.motion[:, [pos["X"], pos["Y"], pos["Z"]]].mean(axis=0)
+            changed = True
+    if not changed:
+        return bvh
     return Bvh(
-        tuple(names),
-        np.asarray(parents),
-        np.asarray(offsets, float),
-        end,
-        has_end,
-        tuple(channels),
-        frame_time,
-        motion,
+        bvh.names, bvh.parents, offsets, bvh.end_offsets, bvh.has_end, bvh.channels, bvh.frame_time, bvh.motion
     )
 
 
@@ -247,138 +298,60 @@ def _rest_positions(bvh: Bvh) -> np.ndarray:
     return p
 
 
-def guess_unit_m(bvh: Bvh) -> float:
-    """Metres per file unit, from the rest-pose height (head top to lowest joint).
+#: metres per file unit that BVH files use: metres, CMU's ASF-derived units (0.45 inch scale),
+#: decimetres, inches, centimetres, millimetres
+UNIT_CANDIDATES_M = (1.0, 0.0254 / 0.45, 0.1, 0.0254, 0.01, 0.001)
+#: hip-to-ankle length of a 1.7 m adult (thigh + shank, Winter's 0.491 H), m
+LEG_LENGTH_M = 0.491 * 1.7
 
-    Candidates: metres, CMU's ASF-derived units (``0.45`` inch scale: 0.056444 m), inches,
-    centimetres; the one that gives a height closest to 1.7 m wins.
+
+def _chain_length(bvh: Bvh, top: int, bottom: int) -> float:
+    """Sum of bone lengths from joint ``top`` down to ``bottom`` (file units, pose-free)."""
+    n, j = 0.0, bottom
+    while j != top and j >= 0:
+        n += float(np.linalg.norm(bvh.offsets[j]))
+        j = int(bvh.parents[j])
+    return n
+
+
+def guess_unit_m(bvh: Bvh) -> float:
+    """Metres per file unit, from the skeleton's size.
+
+    The mean hip-to-ankle length (the sum of the bone offsets from thigh to foot, so it holds
+    whatever the rest pose is) against :data:`LEG_LENGTH_M`; when the legs cannot be mapped,
+    the rest-pose height (head top to lowest joint) against 1.7 m. The candidate of
+    :data:`UNIT_CANDIDATES_M` nearest on a log scale wins (neighbours differ by 2.2x or more,
+    so children and tall adults get the same unit as a 1.7 m adult).
     """
+    candidates = np.array(UNIT_CANDIDATES_M)
+    try:
+        m = detect_segments(bvh).seg_joint
+    except ValueError:
+        m = None
+    if m is not None:
+        leg = np.mean([_chain_length(bvh, m[f"thigh_{s}"], m[f"foot_{s}"]) for s in "lr"])
+        if leg > 0:
+            return float(candidates[np.argmin(np.abs(np.log(leg * candidates / LEG_LENGTH_M)))])
     p = _rest_positions(bvh)
     ends = p + np.where(bvh.has_end[:, None], bvh.end_offsets, 0.0)
     allp = np.vstack([p, ends[bvh.has_end]])
     height = allp[:, 1].max() - allp[:, 1].min()
     if height <= 0:
         raise ValueError("cannot guess the BVH length unit: the rest pose has no height")
-    candidates = np.array([1.0, 0.0254 / 0.45, 0.0254, 0.01])
     return float(candidates[np.argmin(np.abs(np.log(height * candidates / 1.7)))])
 
 
-def _norm(name: str) -> str:
-    name = name.split(":")[-1].split("|")[-1]  # mixamorig:LeftArm
-    return re.sub(r"[^a-z0-9]", "", name.lower())
-
-
-#: candidate joint names (normalised: lower case, no separators) per segment, most specific
-#: first; ``{s}`` is ``left``/``right``, ``{c}`` is ``l``/``r``. Covers CMU (both the ASF-derived
-#: and the MotionBuilder-style exports), Mixamo, Biovision, 3ds Max Biped, SMPL-like names.
-SEGMENT_CANDIDATES: dict[str, tuple[str, ...]] = {
-    "pelvis": ("hips", "hip", "pelvis", "bip01pelvis", "root"),
-    "chest": (
-        "spine2",
-        "spine1",
-        "chest2",
-        "chest",
-        "upperchest",
-        "spine3",
-        "bip01spine2",
-        "bip01spine1",
-        "spine",
-    ),
-    "head": ("head", "bip01head"),
-    "upper_arm": (
-        "{s}arm",
-        "{s}uparm",
-        "{s}upperarm",
-        "{c}shoulder_arm",
-        "bip01{c}upperarm",
-        "{c}upperarm",
-        "{s}shoulder!",
-        "{c}shoulder!",
-    ),
-    "forearm": (
-        "{s}forearm",
-        "{s}lowarm",
-        "{s}lowerarm",
-        "{s}elbow",
-        "bip01{c}forearm",
-        "{c}forearm",
-        "{c}elbow",
-    ),
-    "hand": ("{s}hand", "{c}hand", "{s}wrist", "bip01{c}hand", "{c}wrist"),
-    "thigh": ("{s}upleg", "{s}upperleg", "{s}thigh", "{s}hip!", "bip01{c}thigh", "{c}thigh", "{c}hip!"),
-    "shank": (
-        "{s}leg",
-        "{s}lowleg",
-        "{s}lowerleg",
-        "{s}knee",
-        "{s}shin",
-        "{s}calf",
-        "bip01{c}calf",
-        "{c}knee",
-        "{c}calf",
-        "{c}shin",
-    ),
-    "foot": ("{s}foot", "{s}ankle", "bip01{c}foot", "{c}foot", "{c}ankle"),
-}
-_FINGER_NAMES = {
-    "thumb": ("thumb",),
-    "index": ("index",),
-    "middle": ("middle",),
-    "ring": ("ring",),
-    "little": ("pinky", "little"),
-}
-
-
-def map_segments(bvh: Bvh) -> dict[str, int]:
+def map_segments(bvh: Bvh, mapping: dict | None = None) -> dict[str, int]:
     """Map imucap segment names to BVH joint indices (the joint whose rotation moves the segment).
 
-    Body segments are found by :data:`SEGMENT_CANDIDATES`; a candidate marked ``!`` is only taken
-    when the joint is the parent of the segment's distal neighbour (CMU 131's ``LeftShoulder`` is
-    the upper arm, the MotionBuilder-style ``LeftShoulder`` is the clavicle). Fingers are mapped
-    only when all three phalanges of a finger exist (``LeftHandIndex1..3``, ``Bip01 L Finger1..``).
-    Raises ValueError naming the segments that could not be found.
+    Without ``mapping``, detected from the hierarchy
+    (:func:`fusion.simulation.bvh_names.detect_segments`: CMU, Daz/Poser, Unity/VRM, Mixamo,
+    HumanIK, Rigify names); with it (imucap segment -> joint name, a ``--map`` file), checked
+    by :func:`fusion.simulation.bvh_names.segments_from_map`. Raises ValueError naming the
+    segments or joints that could not be found.
     """
-    norm = {_norm(n): i for i, n in enumerate(bvh.names)}
-    out: dict[str, int] = {}
-    for seg in ("pelvis", "chest", "head"):
-        for cand in SEGMENT_CANDIDATES[seg]:
-            if cand in norm:
-                out[seg] = norm[cand]
-                break
-    distal = {"upper_arm": "forearm", "thigh": "shank"}
-    for side, s, c in (("l", "left", "l"), ("r", "right", "r")):
-        for seg in ("forearm", "hand", "shank", "foot", "upper_arm", "thigh"):
-            for cand in SEGMENT_CANDIDATES[seg]:
-                strict = cand.endswith("!")
-                name = cand.rstrip("!").format(s=s, c=c)
-                j = norm.get(name)
-                if j is None:
-                    continue
-                if strict:
-                    d = out.get(f"{distal[seg]}_{side}")
-                    if d is None or bvh.parents[d] != j:
-                        continue
-                out[f"{seg}_{side}"] = j
-                break
-        for f in FINGERS:
-            idx = []
-            for k in (1, 2, 3):
-                found = None
-                for fn in _FINGER_NAMES[f]:
-                    for pat in (f"{s}hand{fn}{k}", f"{s}{fn}{k}", f"{c}{fn}{k}"):
-                        if pat in norm:
-                            found = norm[pat]
-                            break
-                    if found is not None:
-                        break
-                idx.append(found)
-            if all(i is not None for i in idx):
-                for k, i in zip((1, 2, 3), idx):
-                    out[finger_segment(f, k, side)] = i
-    missing = [s for s in BODY_SEGMENTS if s not in out]
-    if missing:
-        raise ValueError(f"BVH joints for segments {missing} not found; joints are {list(bvh.names)}")
-    return out
+    sm = detect_segments(bvh) if mapping is None else segments_from_map(bvh, mapping)
+    return dict(sm.seg_joint)
 
 
 def segment_rest_corrections(bvh: Bvh, seg_joint: dict[str, int]) -> dict[str, np.ndarray]:
