@@ -30,6 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     add_motion_option(p)
+    add_map_option(p)
     p.add_argument("--seed", type=int, default=0, help="random seed: mounting, noise, bias (default 0)")
     p.add_argument(
         "--hands",
@@ -48,19 +49,75 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def add_map_option(p: argparse.ArgumentParser) -> None:
+    """``--map FILE.json``: imucap segment -> the BVH's joint name (also used by ``simulate``)."""
+    p.add_argument(
+        "--map",
+        type=Path,
+        default=None,
+        metavar="FILE.json",
+        help=(
+            'which BVH joint drives each segment, e.g. {"pelvis": "MyHips", "thigh_l": "LeftThigh", ...} '
+            "(default: detected from the joint names: CMU, Daz/Poser, Unity/VRM, Mixamo, HumanIK, Rigify)"
+        ),
+    )
+
+
+def read_map(path: Path | None) -> dict | None:
+    """The ``--map`` file's object, None without one; CliError saying what to fix."""
+    if path is None:
+        return None
+    from fusion.simulation.bvh_names import MAP_FORMAT
+
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise CliError(f"cannot read --map {path}: {exc.strerror or exc}") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CliError(f"--map {path} is not valid JSON ({exc}); write an object like {MAP_FORMAT}") from None
+    if not isinstance(data, dict):
+        raise CliError(f"--map {path} must hold one JSON object, like {MAP_FORMAT}")
+    return data
+
+
+def load_motion(motion_path: Path, joint_map: dict | None = None):
+    """Parse a BVH file, with its segments named by ``joint_map`` (``--map``) if given;
+    ValueError on bad input."""
+    from fusion.simulation.bvh import parse_bvh, with_map
+
+    bvh = parse_bvh(motion_path.read_text())
+    return with_map(bvh, joint_map) if joint_map is not None else bvh
+
+
+def bvh_summary(bvh) -> dict:
+    """How a BVH was read: naming convention, unit (m per file unit), frame rate, which joint
+    drives each segment, and one line per composition (joints the body model does not have)."""
+    from fusion.simulation.bvh import guess_unit_m, segment_map
+
+    sm = segment_map(bvh)
+    return {
+        "convention": sm.convention,
+        "unit_m": guess_unit_m(bvh),
+        "rate_hz": round(bvh.rate_hz, 3),
+        "frames": bvh.n_frames,
+        "segments": sm.joint_names(bvh.names),
+        "compositions": list(sm.notes),
+    }
+
+
 def evaluate_motion(
-    motion_path: Path, *, seed: int = 0, hands: bool = False, method: str = "imucap", rate_hz: float = 100.0
+    motion, *, seed: int = 0, hands: bool = False, method: str = "imucap", rate_hz: float = 100.0
 ):
-    """Returns ``(EvaluationResult, LeadIn, measured signals)``; raises ValueError on bad input."""
+    """Returns ``(EvaluationResult, LeadIn, measured signals)``; ``motion`` is a BVH file's
+    path or a parsed :class:`fusion.simulation.bvh.Bvh`; raises ValueError on bad input."""
     import numpy as np
 
     from fusion.evaluation.chain import evaluate, prepend_npose
-    from fusion.simulation.bvh import parse_bvh
     from fusion.simulation.motion_imu import MotionImuParams, suit_motion
     from fusion.simulation.signal_model import SensorParams, simulate_signals
     from fusion.skeleton.node_map import default_node_map
 
-    bvh = parse_bvh(motion_path.read_text())
+    bvh = load_motion(motion) if isinstance(motion, Path) else motion
     rng = np.random.default_rng(seed)
     motion = suit_motion(bvh, MotionImuParams(rate_hz=rate_hz, hands=hands), rng=rng)
     lead = prepend_npose(motion)
@@ -97,15 +154,19 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"unknown method {args.method!r}; choose one of {', '.join(METHODS)}")
     if args.plot is not None and not args.plot.parent.is_dir():
         raise CliError(f"folder of --plot {args.plot.parent} does not exist")
+    joint_map = read_map(args.map)
     try:
+        bvh = load_motion(motion, joint_map)
+        bvh_info = bvh_summary(bvh)
         res, lead, sig = evaluate_motion(
-            motion, seed=args.seed, hands=args.hands, method=args.method, rate_hz=args.rate
+            bvh, seed=args.seed, hands=args.hands, method=args.method, rate_hz=args.rate
         )
     except ValueError as exc:  # includes CalibrationRefused
         raise CliError(str(exc)) from None
     d = res.to_dict()
     d["motion"] = str(motion)
     d["seed"] = args.seed
+    d["bvh"] = bvh_info
     d["calibration_summary"] = _summary(d)
     if args.plot is not None:
         _plot(args.plot, res, lead, sig, args.method)
@@ -116,6 +177,12 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"imucap evaluate: {motion.name}, seed {args.seed}, method {args.method}, {len(lead.segments)} nodes"
     )
+    print(
+        f"BVH: {bvh_info['convention']} joint names, {bvh_info['frames']} frames at {bvh_info['rate_hz']:g} Hz, "
+        f"unit {bvh_info['unit_m']:.6g} m"
+    )
+    for line in bvh_info["compositions"]:
+        print(f"  {line}")
     print(
         f"{'joint':<22} {'angle 1':>8} {'angle 2':>8} {'angle 3':>8}   (RMSE, deg; names in docs/joint_angles.md)"
     )

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from backend.commands.errors import CliError
+from backend.commands.evaluate import add_map_option, read_map
 from backend.commands.options import add_can_bus_options, add_motion_option, add_seconds_option
 
 
@@ -29,6 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     add_motion_option(p)
+    add_map_option(p)
     dest = p.add_mutually_exclusive_group(required=True)
     dest.add_argument("--udp", metavar="HOST:PORT", help="send UDP datagrams to HOST:PORT")
     dest.add_argument(
@@ -71,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"motion file {motion} not found")
     if args.truth is not None and not args.truth.parent.is_dir():
         raise CliError(f"folder of --truth {args.truth.parent} does not exist")
+    joint_map = read_map(args.map)
     try:
         params = SuitParams(
             rate_hz=args.rate,
@@ -83,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             record_truth=args.truth is not None,
         )
-        suit = VirtualSuit.from_bvh(motion, params)
+        suit = VirtualSuit.from_bvh(motion, params, joint_map=joint_map)
     except ValueError as exc:
         raise CliError(str(exc)) from None
     bus = None

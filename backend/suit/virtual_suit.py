@@ -32,7 +32,7 @@ from backend.protocol import can_codec, udp_codec
 from backend.protocol.layout import SAMPLE_DTYPE, STATUS_DTYPE, UDP_MAX_SAMPLES, NodeConfig, Status
 from backend.suit.senders import CanSender, SuitRunner, UdpSender
 from fusion.sensor import MAG_UT_PER_LSB, accel_lsb_m_s2, gyro_lsb_rad_s
-from fusion.simulation.bvh import parse_bvh
+from fusion.simulation.bvh import parse_bvh, with_map
 from fusion.simulation.motion_imu import MagDisturbance, MotionImuParams, SuitMotion, suit_motion
 from fusion.simulation.scripted_motion import ACTIONS, MotionTimeline
 from fusion.simulation.signal_model import SensorParams, apply_errors, init_error_state, to_counts
@@ -161,11 +161,14 @@ class VirtualSuit:
         path: str | Path = DEMO_MOTION,
         params: SuitParams = SuitParams(),
         segments: tuple[str, ...] | None = None,
+        joint_map: dict | None = None,
     ) -> VirtualSuit:
         """Build a suit from a BVH file (the shipped demo motion by default); ``segments``: the
         segments that carry a node, in node order (None: the body, and the phalanges with
-        ``params.hands``; see :class:`fusion.simulation.motion_imu.MotionImuParams`)."""
+        ``params.hands``; see :class:`fusion.simulation.motion_imu.MotionImuParams`);
+        ``joint_map``: imucap segment -> joint name (``--map``), None to detect them."""
         bvh = parse_bvh(Path(path).read_text())
+        bvh = with_map(bvh, joint_map) if joint_map is not None else bvh
         rng = np.random.default_rng(params.seed)
         mp = MotionImuParams(
             rate_hz=params.rate_hz,

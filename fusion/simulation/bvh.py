@@ -18,12 +18,12 @@ body frame then coincides with the world frame (before the rest-pose corrections
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from fusion.math import quaternion as quat
-from fusion.simulation.bvh_names import detect_segments, segments_from_map
+from fusion.simulation.bvh_names import SegmentMap, detect_segments, segments_from_map
 from fusion.skeleton.segments import FINGERS
 
 __all__ = [
@@ -35,6 +35,10 @@ __all__ = [
     "Q_ENU_BVH",
     "to_enu",
     "map_segments",
+    "segment_map",
+    "with_map",
+    "UNIT_CANDIDATES_M",
+    "LEG_LENGTH_M",
     "segment_rest_corrections",
     "bone_vector",
 ]
@@ -61,6 +65,9 @@ class Bvh:
         Seconds per frame.
     motion : (F, C) array
         Channel values per frame, in file order (degrees and file units).
+    segment_map : dict of str to str, optional
+        imucap segment -> joint name, from a ``--map`` file (:func:`with_map`); None: the
+        segments are detected from the hierarchy.
     """
 
     names: tuple[str, ...]
@@ -71,6 +78,7 @@ class Bvh:
     channels: tuple[tuple[str, ...], ...]
     frame_time: float
     motion: np.ndarray
+    segment_map: dict | None = None
 
     @property
     def n_frames(self) -> int:
@@ -230,9 +238,7 @@ def _fold_translations(bvh: Bvh) -> Bvh:
             changed = True
     if not changed:
         return bvh
-    return Bvh(
-        bvh.names, bvh.parents, offsets, bvh.end_offsets, bvh.has_end, bvh.channels, bvh.frame_time, bvh.motion
-    )
+    return replace(bvh, offsets=offsets)
 
 
 _AXIS = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]), "Z": np.array([0, 0, 1.0])}
@@ -325,7 +331,7 @@ def guess_unit_m(bvh: Bvh) -> float:
     """
     candidates = np.array(UNIT_CANDIDATES_M)
     try:
-        m = detect_segments(bvh).seg_joint
+        m = segment_map(bvh).seg_joint
     except ValueError:
         m = None
     if m is not None:
@@ -341,6 +347,21 @@ def guess_unit_m(bvh: Bvh) -> float:
     return float(candidates[np.argmin(np.abs(np.log(height * candidates / 1.7)))])
 
 
+def with_map(bvh: Bvh, mapping: dict) -> Bvh:
+    """The same BVH with its segments named by ``mapping`` (imucap segment -> joint name, a
+    ``--map`` file) instead of detected; raises ValueError naming a missing segment or joint."""
+    segments_from_map(bvh, mapping)
+    return replace(bvh, segment_map=dict(mapping))
+
+
+def segment_map(bvh: Bvh) -> SegmentMap:
+    """The :class:`fusion.simulation.bvh_names.SegmentMap` of a BVH: from its ``segment_map``
+    if it has one, else detected; with the convention and one note per composition."""
+    if bvh.segment_map is not None:
+        return segments_from_map(bvh, bvh.segment_map)
+    return detect_segments(bvh)
+
+
 def map_segments(bvh: Bvh, mapping: dict | None = None) -> dict[str, int]:
     """Map imucap segment names to BVH joint indices (the joint whose rotation moves the segment).
 
@@ -350,7 +371,7 @@ def map_segments(bvh: Bvh, mapping: dict | None = None) -> dict[str, int]:
     by :func:`fusion.simulation.bvh_names.segments_from_map`. Raises ValueError naming the
     segments or joints that could not be found.
     """
-    sm = detect_segments(bvh) if mapping is None else segments_from_map(bvh, mapping)
+    sm = segment_map(bvh) if mapping is None else segments_from_map(bvh, mapping)
     return dict(sm.seg_joint)
 
 

@@ -195,9 +195,7 @@ def _label(names, split) -> str:
     if "hipjoint" in bases or ({"hip", "knee"} <= bases):
         return "cmu"
     if {"upleg", "forearm"} <= bases:
-        if any(":" in n for n in names):
-            return "mixamo"
-        return "humanik" if names[0].lower() == "reference" else "mixamo/humanik (or CMU MotionBuilder export)"
+        return "mixamo" if any(":" in n for n in names) else "humanik/mixamo without prefix"
     return "generic"
 
 
@@ -307,7 +305,9 @@ def segments_from_map(bvh, mapping: dict) -> SegmentMap:
     names = list(bvh.names)
     absent = [v for v in mapping.values() if v not in names]
     if absent:
-        raise ValueError(f"the map names joint(s) {absent} that the BVH does not have; its joints are {names}")
+        raise ValueError(
+            f"the map names joint(s) {absent} that the BVH does not have; its joints are {names}"
+        )
     missing = [s for s in BODY_SEGMENTS if s not in mapping]
     if missing:
         raise ValueError(f"the map leaves out the segment(s) {missing}; the format is {MAP_FORMAT}")
@@ -342,8 +342,7 @@ def composition_notes(bvh, seg_joint: dict) -> tuple[str, ...]:
             between.append(names[k])
         if between:
             notes.append(
-                f"{s} ({names[j]}): composes {', '.join(reversed(between))} into the "
-                f"{p}-{s} joint angle"
+                f"{s} ({names[j]}): composes {', '.join(reversed(between))} into the {p}-{s} joint angle"
             )
     used = set(seg_joint.values())
     for s in ("head", "hand_l", "hand_r", "foot_l", "foot_r"):
