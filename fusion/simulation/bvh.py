@@ -23,8 +23,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fusion.math import quaternion as quat
+from fusion.simulation.bvh_frames import anatomical_corrections, zero_pose_is_standard
 from fusion.simulation.bvh_names import SegmentMap, detect_segments, segments_from_map
-from fusion.skeleton.segments import FINGERS
+from fusion.skeleton.segments import BODY_SEGMENTS, FINGERS
 
 __all__ = [
     "Bvh",
@@ -378,11 +379,20 @@ def map_segments(bvh: Bvh, mapping: dict | None = None) -> dict[str, int]:
 def segment_rest_corrections(bvh: Bvh, seg_joint: dict[str, int]) -> dict[str, np.ndarray]:
     """``q_joint_segment`` (wxyz, BVH axes) per segment, so that the segment's FLU frame is the
     N-pose one: for arm and finger segments whose rest-pose bone is not hanging down (a T-pose),
-    the minimal rotation from "down" to the rest bone direction; identity for the others."""
+    the minimal rotation from "down" to the rest bone direction; identity for the others.
+
+    When all rotations zero is not a standing figure (Unity/Maya exports with the joint
+    orients baked in), the body segments' frames come from the motion instead
+    (:func:`fusion.simulation.bvh_frames.anatomical_corrections`)."""
     p = _rest_positions(bvh)
     out = {}
+    if all(s in seg_joint for s in BODY_SEGMENTS) and not zero_pose_is_standard(p, seg_joint):
+        qw, pw = forward_kinematics(bvh)
+        out = anatomical_corrections(qw, pw, bvh.parents, seg_joint)
     down = np.array([0.0, -1.0, 0.0])  # BVH axes
     for seg, j in seg_joint.items():
+        if seg in out:
+            continue
         q = quat.IDENTITY.copy()
         if seg.startswith(("upper_arm", "forearm", "hand")) or seg[:-2] in [
             f"{f}{k}" for f in FINGERS for k in (1, 2, 3)

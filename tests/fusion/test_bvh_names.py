@@ -318,3 +318,37 @@ def test_map_option_of_the_commands_names_the_missing_joint(tmp_path):
 def test_body_segments_all_mapped_on_every_convention():
     for names, spine in CONVENTIONS.values():
         assert set(BODY_SEGMENTS) <= set(map_segments(parse_bvh(build_bvh(names, spine))))
+
+
+def test_segment_frames_of_a_rig_with_baked_joint_orients_come_from_the_motion():
+    """The same motion with every joint's frame turned by its own constant rotation (a Unity/Maya
+    export with joint orients baked in) gives back the standard segment frames."""
+    from dataclasses import replace
+
+    from fusion.math import quaternion as quat
+    from fusion.simulation.bvh import forward_kinematics
+    from fusion.simulation.bvh_frames import anatomical_corrections
+
+    names, spine = CONVENTIONS["mixamo"]
+    b = parse_bvh(build_bvh(names, spine))
+    m = map_segments(b)
+    F = 60
+    t = np.linspace(0, 2 * np.pi, F)
+    motion = np.repeat(b.motion[:1], F, axis=0)
+    col = np.cumsum([0] + [len(c) for c in b.channels])
+    for name, ax, amp in (("LeftLeg", "X", 60), ("RightLeg", "X", 40), ("LeftForeArm", "X", -70),
+                          ("RightForeArm", "X", -50), ("LeftUpLeg", "X", -30), ("LeftFoot", "X", 15),
+                          ("mixamorig:Spine1", "Y", 20), ("RightArm", "Z", 20)):  # fmt: skip
+        j = b.index(f"mixamorig:{name}" if ":" not in name else name)
+        k = col[j] + b.channels[j].index(f"{ax}rotation")
+        motion[:, k] = amp * (0.5 - 0.5 * np.cos(t))
+    b = replace(b, motion=motion)
+    qw, pw = forward_kinematics(b)
+    rng = np.random.default_rng(3)
+    baked = quat.random_quat(rng, (len(b.names),))
+    corr = anatomical_corrections(quat.mul(qw, baked), pw, b.parents, m)
+    for s in BODY_SEGMENTS:
+        q = quat.mul(quat.mul(qw[:, m[s]], baked[m[s]]), corr[s])
+        err = np.rad2deg(quat.angle(quat.mul(quat.conj(qw[:, m[s]]), q)))
+        # the feet are set at right angles to the shank at the clip's mean ankle angle (7.5 deg here)
+        assert err.max() < (8.0 if s.startswith("foot") else 0.5), (s, err.max())
