@@ -233,10 +233,17 @@ def test_a_single_spine_joint_is_the_chest():
     assert not [n for n in sm.notes if n.startswith("chest")]
 
 
+@pytest.mark.parametrize("lying", [False, True])
 @pytest.mark.parametrize("unit_m", [1.0, 0.01, 0.0254])
-def test_units_from_the_skeleton_size_give_the_same_lengths_in_metres(unit_m):
+def test_units_from_the_skeleton_size_give_the_same_lengths_in_metres(unit_m, lying):
+    """Metres, centimetres, inches; also when the zero pose is not standing (offsets turned
+    90 deg about the forward axis: the figure lies on its side, as in baked-orient exports)."""
+    from dataclasses import replace
+
     names, spine = CONVENTIONS["mixamo"]
     b = parse_bvh(build_bvh(names, spine, scale=0.01 / unit_m))
+    if lying:
+        b = replace(b, offsets=b.offsets @ np.array([[0, 1.0, 0], [-1.0, 0, 0], [0, 0, 1.0]]).T)
     assert guess_unit_m(b) == pytest.approx(unit_m)
     m = map_segments(b)
     lengths = {
@@ -352,3 +359,14 @@ def test_segment_frames_of_a_rig_with_baked_joint_orients_come_from_the_motion()
         err = np.rad2deg(quat.angle(quat.mul(quat.conj(qw[:, m[s]]), q)))
         # the feet are set at right angles to the shank at the clip's mean ankle angle (7.5 deg here)
         assert err.max() < (8.0 if s.startswith("foot") else 0.5), (s, err.max())
+
+
+def test_the_shipped_cmu_file_and_what_evaluate_says_about_it():
+    from backend.commands.evaluate import bvh_summary, load_motion
+
+    info = bvh_summary(load_motion(ROOT / "backend" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"))
+    assert info["convention"] == "cmu" and info["rate_hz"] == pytest.approx(120.0, abs=0.01)
+    assert info["unit_m"] == pytest.approx(0.0254 / 0.45)
+    assert info["segments"]["upper_arm_l"] == "LeftShoulder" and info["segments"]["chest"] == "Chest2"
+    assert "chest (Chest2): composes lowerback, Chest into the pelvis-chest joint angle" in info["compositions"]
+    assert "foot_l (LeftAnkle): LeftToe not modelled, the segment is rigid" in info["compositions"]
