@@ -368,5 +368,7 @@ def test_the_shipped_cmu_file_and_what_evaluate_says_about_it():
     assert info["convention"] == "cmu" and info["rate_hz"] == pytest.approx(120.0, abs=0.01)
     assert info["unit_m"] == pytest.approx(0.0254 / 0.45)
     assert info["segments"]["upper_arm_l"] == "LeftShoulder" and info["segments"]["chest"] == "Chest2"
-    assert "chest (Chest2): composes lowerback, Chest into the pelvis-chest joint angle" in info["compositions"]
+    assert (
+        "chest (Chest2): composes lowerback, Chest into the pelvis-chest joint angle" in info["compositions"]
+    )
     assert "foot_l (LeftAnkle): LeftToe not modelled, the segment is rigid" in info["compositions"]
