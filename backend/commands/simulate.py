@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -59,7 +60,35 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--truth", type=Path, default=None, help="save true orientations/positions/mounting to OUT.npz"
     )
+    p.add_argument(
+        "--restart-at",
+        type=float,
+        default=None,
+        metavar="S",
+        help="fault: the gateway reboots S seconds after the start (sequence numbers and clock from zero)",
+    )
+    p.add_argument(
+        "--clock-jump",
+        type=parse_clock_jump,
+        default=None,
+        metavar="SECONDS@AT",
+        help="fault: at AT seconds the gateway clock jumps by SECONDS, e.g. 300@5 or -2@4",
+    )
     p.set_defaults(func=run)
+
+
+def parse_clock_jump(spec: str) -> tuple[float, float]:
+    """``SECONDS@AT`` (e.g. ``300@5``, ``-2@4``) -> ``(seconds, at_s)``; ArgumentTypeError if malformed."""
+    jump, sep, at = spec.partition("@")
+    try:
+        out = (float(jump), float(at))
+    except ValueError:
+        out = None
+    if not sep or out is None or not all(map(math.isfinite, out)) or out[1] < 0:
+        raise argparse.ArgumentTypeError(
+            f"expected SECONDS@AT with AT >= 0, e.g. 300@5 or -2@4, got {spec!r}"
+        )
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -82,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
             gateway_id=args.gateway_id,
             seed=args.seed,
             record_truth=args.truth is not None,
+            restart_at_s=args.restart_at,
+            clock_jump=args.clock_jump,
         )
         suit = VirtualSuit.from_bvh(motion, params)
     except ValueError as exc:

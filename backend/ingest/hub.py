@@ -17,10 +17,11 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from backend.ingest.clock_guard import QUARANTINE_REASON, ClockGuard, ClockGuardParams
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, SampleBatch
 from backend.ingest.stats import IngestStats, RateLimitedLog
 from backend.ingest.timing import NodeTimelines, ReorderBuffer, TimingParams
@@ -71,6 +72,7 @@ class _Gateway:
         self.rate = np.zeros(64)
         self.lsb = np.zeros((64, 3))  # gyr, acc, mag per node
         self.timelines = NodeTimelines(params.timing)
+        self.clock = ClockGuard(ClockGuardParams(params.timing.clock_jump_s))
         self.reorder = ReorderBuffer(
             params.timing.jitter_buffer_s, request_missing=params.timing.request_missing
         )
@@ -172,14 +174,28 @@ class Ingest:
         self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, True))
         gw.reorder.request_missing = self.params.timing.request_missing if reply is not None else 0
         gw.reply = reply
+        before = gw.clock.quarantined  # an implausible clock is held, then quarantined or a new epoch
+        for item, time_us, epoch in gw.clock.admit(dg, dg.gateway_time_us, now, dg.seq):
+            self._admit_datagram(gw, replace(item, gateway_time_us=time_us), epoch, now, source)
+        if gw.clock.quarantined > before:
+            self.stats.bad[QUARANTINE_REASON] += gw.clock.quarantined - before
+            self._log.warning(
+                QUARANTINE_REASON,
+                "quarantined datagrams of gateway %d: clock far from receive time",
+                gw.gateway_id,
+            )
+        self._request_missing(gw)
+        self._sync_gateway_counters()
+
+    def _admit_datagram(self, gw: _Gateway, dg: Datagram, epoch: bool, now: float, source: str) -> None:
+        """A datagram on the session's time base; ``epoch``: the first of a new clock epoch."""
         # a gateway that rebooted restarts its clock and its sequence numbers
         jump_us = self.params.timing.clock_jump_s * 1e6
+        seq_back = gw.reorder.next_seq is None or gw.reorder._diff(dg.seq, gw.reorder.next_seq) < 0
         restart = (
-            gw.last_time_us is not None
-            and dg.gateway_time_us + jump_us < gw.last_time_us
-            and (gw.reorder.next_seq is None or gw.reorder._diff(dg.seq, gw.reorder.next_seq) < 0)
-            and not gw.reorder.was_requested(dg.seq)
-        )
+            epoch or (gw.last_time_us is not None and dg.gateway_time_us + jump_us < gw.last_time_us)
+        ) and (seq_back and not gw.reorder.was_requested(dg.seq))
+        self.stats.clock_jumps += int(epoch and not restart)
         gw.last_time_us = (
             dg.gateway_time_us
             if restart or gw.last_time_us is None
@@ -187,8 +203,6 @@ class Ingest:
         )
         for item in gw.reorder.push(dg.seq, dg, now, restart):
             self._process_datagram(gw, item, now, source)
-        self._request_missing(gw)
-        self._sync_gateway_counters()
 
     def _request_missing(self, gw: _Gateway) -> None:
         """Send the gateway a NACK for the sequence numbers its jitter buffer now waits for."""

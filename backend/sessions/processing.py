@@ -7,11 +7,17 @@ with the session and its fusion settings (a derived session may carry other ones
 A recording of several suits holds several actors (one per gateway, :mod:`backend.live.actor`):
 each is processed on its own, on its own gateway's clock and with its own calibration when
 the session holds one, else the default (:func:`process_nodes` with ``actor``).
+
+Sample times are the ingest's session time base (:mod:`backend.ingest.clock_guard`): a gateway
+that rebooted or whose clock jumped starts a new epoch aligned on receive time, so a take keeps
+every epoch; a datagram whose clock receive times do not bear out is quarantined. Nothing here
+allocates from a number a datagram claims: the frame grid spans at most the actor's receive-time
+span (plus :data:`GRID_SLACK_S`), and what is left out is counted in ``Processed.skipped``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +34,21 @@ from fusion.skeleton.rig import Rig
 from fusion.skeleton.root_motion import detect_stance, detect_support, root_from_feet
 from fusion.skeleton.root_velocity import foot_motion, pelvis_motion
 
-__all__ = ["NodeSamples", "Processed", "UnknownActor", "read_samples", "align", "process_nodes", "actors_of"]
+__all__ = [
+    "NodeSamples",
+    "Processed",
+    "UnknownActor",
+    "read_samples",
+    "align",
+    "process_nodes",
+    "actors_of",
+    "increasing",
+    "GRID_SLACK_S",
+]
+
+#: how far the frame grid may extend beyond an actor's receive-time span, s: the clock guard's
+#: window (0.5 s) on each side
+GRID_SLACK_S = 1.0
 
 
 class UnknownActor(ValueError):
@@ -49,6 +69,7 @@ class NodeSamples:
     acc: np.ndarray  # (K, 3) m/s^2
     mag: np.ndarray  # (K, 3) uT
     mag_valid: np.ndarray  # (K,) bool
+    recv: np.ndarray | None = None  # (K,) s, host receive time of each sample's packet
 
 
 @dataclass
@@ -71,16 +92,30 @@ class Processed:
     angles: dict[str, np.ndarray]  # joint -> (F, 3) rad
     angle_names: dict[str, tuple[str, str, str]]
     nodes: list[NodeSamples]
+    skipped: dict = field(default_factory=dict)  # what was left out and why -> count
+
+
+def increasing(t: np.ndarray) -> np.ndarray:
+    """Mask of the samples whose time is above every earlier one's (strictly increasing times
+    for the filters; a sample that went back is left out)."""
+    t = np.asarray(t, float)
+    if len(t) == 0:
+        return np.zeros(0, bool)
+    prev_max = np.maximum.accumulate(np.r_[-np.inf, t[:-1]])
+    return t > prev_max
 
 
 def read_samples(raw_path: str | Path) -> tuple[list[NodeSamples], dict]:
-    """Replay a raw file through a fresh :class:`Ingest`; per-node sample arrays and read info."""
+    """Replay a raw file through a fresh :class:`Ingest`; per-node sample arrays and read info
+    (``records``, ``truncated``, and ``ingest``: the replay's counters -- clock epochs, restarts,
+    quarantined datagrams, bad packets by reason, samples left out because their time went back)."""
     ingest = Ingest()
     batches = []
     ingest.add_sample_listener(batches.append)
     info = replay_into(ingest, raw_path)
     cfgs = ingest.configs()
     out = []
+    not_increasing = 0
     keys = sorted({(b.gateway_id, int(n)) for b in batches for n in np.unique(b.node)})
     for gw, n in keys:
         sel = [b.select(b.node == n) for b in batches if b.gateway_id == gw]
@@ -89,10 +124,11 @@ def read_samples(raw_path: str | Path) -> tuple[list[NodeSamples], dict]:
             k: np.concatenate([getattr(b, k) for b in sel])
             for k in ("t", "counter", "gyr", "acc", "mag", "status")
         }
-        keep = np.r_[True, np.diff(cat["t"]) > 0]  # strictly increasing times for the filters
-        while not keep.all():
+        cat["recv"] = np.concatenate([np.full(len(b), b.recv_time) for b in sel])
+        keep = increasing(cat["t"])
+        if not keep.all():
+            not_increasing += int((~keep).sum())
             cat = {k: v[keep] for k, v in cat.items()}
-            keep = np.r_[True, np.diff(cat["t"]) > 0]
         cfg = cfgs.get((gw, n))
         out.append(
             NodeSamples(
@@ -106,8 +142,16 @@ def read_samples(raw_path: str | Path) -> tuple[list[NodeSamples], dict]:
                 cat["acc"],
                 cat["mag"],
                 (cat["status"] & int(Status.MAG_VALID)) != 0,
+                cat["recv"],
             )
         )
+    snap = ingest.stats.snapshot()
+    info["ingest"] = {
+        "gateway_restarts": snap["gateway_restarts"],
+        "clock_jumps": snap["clock_jumps"],
+        "bad_by_reason": snap["bad_by_reason"],
+        "samples_not_increasing": not_increasing,
+    }
     return out, info
 
 
@@ -180,6 +224,12 @@ def process_nodes(
     rate = max(ns.rate_hz for ns in used.values())
     t_start = max(ns.t[0] for ns in used.values())
     t_end = max(ns.t[-1] for ns in used.values())
+    skipped = {}
+    span = _receive_span(used.values())
+    if span is not None and t_end - t_start > span + GRID_SLACK_S:  # never size from claimed times
+        claimed = t_end
+        t_end = t_start + span + GRID_SLACK_S
+        skipped["frames_beyond_receive_span"] = int(min((claimed - t_end) * rate, 2**62))
     F = max(1, int(np.floor((t_end - t_start) * rate + 1e-6)) + 1)
     grid = t_start + np.arange(F) / rate
     rig = Rig(list(used), height_m)
@@ -248,4 +298,13 @@ def process_nodes(
         angles,
         names,
         nodes,
+        skipped,
     )
+
+
+def _receive_span(nodes) -> float | None:
+    """Receive-time span of some nodes' samples, s (None if a node has no receive times)."""
+    recv = [ns.recv for ns in nodes]
+    if any(r is None or not len(r) for r in recv):
+        return None
+    return float(max(r.max() for r in recv) - min(r.min() for r in recv))

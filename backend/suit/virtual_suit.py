@@ -87,6 +87,13 @@ class SuitParams:
     record_truth : bool
         Keep what :meth:`VirtualSuit.truth` returns (about 0.5 MB per second for 45 nodes at
         100 Hz). Off by default so a looping demo runs for days in constant memory.
+    restart_at_s : float or None
+        The gateway reboots this many seconds after the start (UDP): its datagram sequence
+        number and its clock restart from zero, as a real gateway's after a power cycle, and it
+        says hello again at once; the nodes' counters go on. None (default): never.
+    clock_jump : tuple of (float, float) or None
+        ``(seconds, at_s)``: from ``at_s`` seconds after the start on, the gateway clock reads
+        ``seconds`` more (negative: it went back; never below zero). None (default): never.
     """
 
     rate_hz: int = 100
@@ -107,6 +114,8 @@ class SuitParams:
     disturbances: tuple[MagDisturbance, ...] = ()
     seed: int | None = None
     record_truth: bool = False
+    restart_at_s: float | None = None
+    clock_jump: tuple[float, float] | None = None
 
     def __post_init__(self):
         if not 0 <= self.loss < 1:
@@ -115,6 +124,12 @@ class SuitParams:
             raise ValueError(f"loss_burst must be >= 1 packet, got {self.loss_burst}")
         if self.jitter_s < 0 or self.batch_samples < 1 or self.hello_interval_s <= 0:
             raise ValueError("jitter_s must be >= 0, batch_samples >= 1, hello_interval_s > 0")
+        if self.restart_at_s is not None and not (self.restart_at_s >= 0 and np.isfinite(self.restart_at_s)):
+            raise ValueError(f"restart_at_s must be a time >= 0 s, got {self.restart_at_s}")
+        if self.clock_jump is not None:
+            jump, at = self.clock_jump
+            if not (np.isfinite(jump) and np.isfinite(at) and at >= 0):
+                raise ValueError(f"clock_jump must be (seconds, at_s >= 0), finite, got {self.clock_jump}")
 
 
 @dataclass(frozen=True, order=True)
@@ -328,6 +343,18 @@ class VirtualSuit:
         return self.motion.action if isinstance(self.motion, MotionTimeline) else None
 
     # ---- packets ---------------------------------------------------------------------------
+    def gateway_us(self, t: float) -> int:
+        """The gateway clock at ``t`` s after the start, us: a random origin, then from zero
+        after a reboot (``restart_at_s``), plus a clock jump (``clock_jump``), never below 0."""
+        p = self.params
+        if p.restart_at_s is not None and t >= p.restart_at_s:
+            us = (t - p.restart_at_s) * 1e6
+        else:
+            us = self.gateway_t0_us + t * 1e6
+        if p.clock_jump is not None and t >= p.clock_jump[1]:
+            us += p.clock_jump[0] * 1e6
+        return max(0, int(round(us)))
+
     def _lose(self) -> bool:
         """Gilbert-Elliott loss: bursts of mean length ``loss_burst``, mean rate ``loss``."""
         p = self.params
@@ -358,6 +385,7 @@ class VirtualSuit:
         seq = 0
         next_hello = 0.0
         tick = 0
+        rebooted = p.restart_at_s is None
         pending: list[np.ndarray] = []
         chunk = max(p.batch_samples, int(round(chunk_s * p.rate_hz)))
         n_ticks = None if duration_s is None else int(np.ceil(duration_s * p.rate_hz - 1e-9))
@@ -369,11 +397,14 @@ class VirtualSuit:
             for row in rec:
                 t = tick * dt
                 mask = np.ones(self.n_nodes, bool)
+                if not rebooted and t >= p.restart_at_s and transport == "udp":
+                    rebooted = True  # power cycle: sequence numbers from 0, hello at once
+                    seq, next_hello = 0, t
                 if t >= next_hello:
                     next_hello += p.hello_interval_s
                     status = self._status(tick)
                     if transport == "udp":
-                        gw_us = self.gateway_t0_us + int(round(t * 1e6))
+                        gw_us = self.gateway_us(t)
                         heapq.heappush(
                             heap,
                             Packet(t, order, udp_codec.encode_hello(p.gateway_id, seq, gw_us, self.configs)),
@@ -404,7 +435,7 @@ class VirtualSuit:
                                 ),
                             )
                             order += 2
-                        gw_us = self.gateway_t0_us + int(round(t * 1e6))
+                        gw_us = self.gateway_us(t)
                         heapq.heappush(
                             heap, Packet(t, order, can_codec.encode_sync(p.gateway_id, tick, gw_us))
                         )
@@ -414,7 +445,7 @@ class VirtualSuit:
                     if len(pending) == p.batch_samples:
                         recs = np.concatenate(pending)  # node-major within each tick
                         pending = []
-                        gw_us = self.gateway_t0_us + int(round(t * 1e6))
+                        gw_us = self.gateway_us(t)
                         for s in range(0, len(recs), UDP_MAX_SAMPLES):
                             part = recs[s : s + UDP_MAX_SAMPLES]
                             delay = 0.0005 + (self.rng.exponential(p.jitter_s) if p.jitter_s > 0 else 0.0)

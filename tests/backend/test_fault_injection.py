@@ -190,7 +190,8 @@ def test_a_clock_jump_is_counted_per_node_and_loses_nothing(motion, jump_s):
     assert_finite(run)
     st = run.ingest.stats
     assert st.gateway_restarts == 0
-    assert st.clock_jumps == suit.n_nodes  # counted once per node re-anchored
+    # one clock epoch, aligned on receive time: no node re-anchors (times stay 10 ms apart)
+    assert st.clock_jumps == 1 and st.bad_total == 0
     for n, d in run.per_node(suit.n_nodes).items():
         assert len(d["counter"]) == 300 and np.all(np.diff(d["counter"]) == 1)
         assert np.all(np.diff(d["t"]) > 0)

@@ -90,7 +90,7 @@ def test_gateway_restart_and_node_restart_reanchor():
     np.testing.assert_allclose(np.diff(t[-5:]), 0.01, atol=1e-9)
 
 
-def test_clock_jump_reanchors():
+def test_clock_jump_starts_an_epoch_aligned_on_receive_time():
     f = Feed(jitter_s=0.0)
     for k in range(5):
         f.send(k)
@@ -98,8 +98,9 @@ def test_clock_jump_reanchors():
         f.send(k, t_us=k * 10_000 + 5_000_000)
     _, t = f.node0()
     assert f.ing.stats.clock_jumps >= 1
-    assert t[-1] - t[-2] == 0.01 or abs(t[-1] - t[-2] - 0.01) < 1e-9
-    assert t[-1] > 5.0
+    # every sample kept, 10 ms apart: the +5 s of the gateway clock do not stretch the time base
+    np.testing.assert_allclose(np.diff(t), 0.01, atol=1e-9)
+    assert len(t) == 10
 
 
 def test_samples_without_config_are_dropped_and_counted():
