@@ -13,7 +13,29 @@ from backend.sessions.processing import Processed, UnknownActor, process_nodes, 
 from backend.sessions.store import RAW_NAME, SessionStore
 from fusion.calibration.result import CalibrationResult
 
-__all__ = ["session_calibrations", "process_session", "derive_session"]
+__all__ = ["session_calibrations", "process_session", "derive_session", "skipped_of", "session_skipped"]
+
+
+def skipped_of(info: dict) -> dict:
+    """What a read of a raw file (:func:`read_samples`'s info) left out and why -> count (only
+    non-zero entries): a torn end, bad packets by reason (``implausible_clock``: datagrams whose
+    clock receive times do not bear out, quarantined), samples whose time went back."""
+    ing = info.get("ingest", {})
+    out = {f"packets_{k}": int(v) for k, v in ing.get("bad_by_reason", {}).items() if v}
+    if ing.get("samples_not_increasing"):
+        out["samples_not_increasing"] = int(ing["samples_not_increasing"])
+    if info.get("truncated"):
+        out["torn_last_record"] = 1
+    return out
+
+
+def session_skipped(store: SessionStore, sid: str) -> dict:
+    """:func:`skipped_of` session ``sid``'s raw file ({} if it has none)."""
+    raw = store.raw_path(sid)
+    if not raw.is_file():
+        return {}
+    _, info = read_samples(raw)
+    return skipped_of(info)
 
 
 def session_calibrations(
@@ -53,7 +75,7 @@ def process_session(
         "height_m": float(fusion.get("height_m", 1.75)),
         "filter_state": load_filter_state(store.folder(sid)),
     }
-    nodes, _ = read_samples(raw)
+    nodes, info = read_samples(raw)
     try:
         first = process_nodes(nodes, actor=actor, **settings)
         others = (
@@ -65,6 +87,8 @@ def process_session(
         raise
     except ValueError as exc:
         raise Conflict(f"nothing to export: {exc}") from None
+    for p in (first, *others):
+        p.skipped = {**skipped_of(info), **p.skipped}
     return [first, *others]
 
 

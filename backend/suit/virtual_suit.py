@@ -14,6 +14,10 @@ Use in-process::
 
 or iterate :meth:`VirtualSuit.packets` yourself (as fast as possible, for tests). The senders and
 the runner thread are in :mod:`backend.suit.senders`.
+
+This module is long because the packet schedule (batching, hellos, loss, jitter and the gateway
+faults ``restart_at_s`` / ``clock_jump``) is one generator over one suit's state; splitting it
+would pass that state across modules.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ from backend.server.schemas.sessions import JointAngles, SessionMarker, SessionM
 from backend.sessions.errors import Conflict, Invalid
 from backend.sessions.names import safe_filename
 from backend.sessions.replay import open_playback, playable_raw
-from backend.sessions.reprocess import derive_session, process_session, session_calibrations
+from backend.sessions.reprocess import derive_session, process_session, session_calibrations, session_skipped
 from backend.sessions.store import SessionNotFound
 
 router = APIRouter(prefix="/api", tags=["sessions"])
@@ -155,7 +155,8 @@ def download(
     if fmt == "raw":
         return _download(ctx.store.raw_path(sid).read_bytes(), f"{stem}.imucraw", "application/octet-stream")
     if fmt == "json":
-        return _download(_json_meta(ctx, sid, meta), f"{stem}.json", "application/json")
+        skipped = session_skipped(ctx.store, sid)
+        return _download(_json_meta(ctx, sid, meta, skipped), f"{stem}.json", "application/json")
     from backend.export.bvh import bvh_text
     from backend.export.csv_export import frames_csv, samples_csv
 
@@ -170,12 +171,12 @@ def download(
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr(f"{stem}/{stem}.imucraw", ctx.store.raw_path(sid).read_bytes())
-        z.writestr(f"{stem}/{stem}.json", _json_meta(ctx, sid, meta))
+        z.writestr(f"{stem}/{stem}.json", _json_meta(ctx, sid, meta, p.skipped))
         z.writestr(f"{stem}/{stem}_samples.csv", samples_csv(p))
         for pa in ps:
             z.writestr(f"{stem}/{_actor_stem(stem, pa)}.csv", frames_csv(pa))
             z.writestr(f"{stem}/{_actor_stem(stem, pa)}.bvh", bvh_text(pa))
-        z.writestr(f"{stem}/README.txt", _README)
+        z.writestr(f"{stem}/README.txt", _readme(ps))
     return _download(buf.getvalue(), f"{stem}.zip", "application/zip")
 
 
@@ -191,10 +192,23 @@ _README = """imucap session export
 """
 
 
-def _json_meta(ctx: ServerContext, sid: str, meta: dict) -> str:
+def _readme(ps) -> str:
+    """The zip's README: the files, the frames of each actor, units, and what was skipped."""
+    lines = [_README, "Frames:"]
+    lines += [
+        f"- actor {p.actor}: {len(p.t)} frames at {p.rate_hz:g} Hz ({len(p.t) / p.rate_hz:.2f} s)" for p in ps
+    ]
+    skipped = {k: v for p in ps for k, v in p.skipped.items()}
+    lines.append("Skipped (left out of the exports, the raw file keeps everything):")
+    lines += [f"- {k}: {v}" for k, v in sorted(skipped.items())] or ["- nothing"]
+    return "\n".join(lines) + "\n"
+
+
+def _json_meta(ctx: ServerContext, sid: str, meta: dict, skipped: dict | None = None) -> str:
     default, own = session_calibrations(ctx.store, sid)
     d = {
         "session": meta,
+        "skipped": skipped or {},
         "calibration": None if default is None else default.to_dict(),
         "calibration_actors": {str(a): c.to_dict() for a, c in sorted(own.items())},
     }
