@@ -5,8 +5,10 @@ A gateway stamps each datagram with its clock (``gateway_time_us``). Between two
 gateway its clock must advance about as much as the host's receive clock: the difference is
 network delay variation (WiFi: milliseconds, a NACKed copy at most the jitter buffer plus a round
 trip), and crystal drift (200 ppm, 0.2 ms per second of silence). So with the last trusted
-datagram's ``(gateway time, receive time)``, a datagram is *plausible* when its clock is within
-``window_s`` of ``last_gateway + (recv - last_recv)``. The window is the ingest's
+datagram's ``(gateway time, receive time)``, a datagram is *plausible* when its clock is at most
+``window_s`` ahead of ``last_gateway + (recv - last_recv)`` (nothing arrives before it was sent)
+and at most ``window_s`` behind ``last_gateway`` (a datagram delayed on the way, or by a host
+whose loop stalled and then read a burst, advanced less than the receive time). The window is the ingest's
 ``clock_jump_s`` (0.5 s by default): fifty 10-ms jitter buffers, a hundred times any delay
 variation the jitter buffer is built to absorb, yet far below any clock a forged datagram would
 need to stretch a session noticeably. Comparing with the *last* datagram (not a long-term
@@ -87,17 +89,29 @@ class ClockGuard:
         self._held: list[tuple] = []  # candidates: (item, raw us, recv, seq)
 
     def _fits(self, raw_us: float, recv: float, ref_raw_us: float, ref_recv: float) -> bool:
-        predicted = ref_raw_us + (recv - ref_recv) * 1e6
-        return abs(raw_us - predicted) <= self.params.window_s * 1e6
+        """Ahead of the reference by at most the receive time elapsed plus the window (nothing
+        arrives before it was sent), and behind it by at most the window (a datagram delayed on
+        the way, or by a host that stalled, has advanced less than receive time: plausible)."""
+        w = self.params.window_s * 1e6
+        return ref_raw_us - w <= raw_us <= ref_raw_us + max(0.0, recv - ref_recv) * 1e6 + w
 
-    def admit(self, item, raw_us: int, recv: float, seq: int | None = None) -> list[tuple[object, int, bool]]:
+    def admit(
+        self, item, raw_us: int, recv: float, seq: int | None = None, timeless: bool = False
+    ) -> list[tuple[object, int, bool]]:
         """Offer one datagram: its raw gateway clock ``raw_us`` (us), receive time ``recv`` (s) and
         32-bit sequence number ``seq``. A datagram behind the last trusted one in both sequence
-        and clock (a late or resent copy) passes as it is and moves nothing."""
+        and clock (a late or resent copy) passes as it is and moves nothing. ``timeless``: a
+        datagram without samples (hello, status): it passes at once, timed by receive time, and
+        its clock moves nothing (a hello a recording starts with is stamped with the start time,
+        its clock up to a hello interval older; a forged one cannot move the time base)."""
         raw = float(raw_us)
         if not math.isfinite(raw) or not math.isfinite(recv):
             self.quarantined += 1
             return []
+        if timeless:  # no samples to time: its clock is neither checked nor trusted
+            if self.last_us is None:
+                return [(item, int(raw), False)]
+            return [(item, int(round(self.last_us + max(0.0, recv - self.last_recv) * 1e6)), False)]
         if self.last_us is None:  # the first datagram of this gateway: the time base starts here
             self.epochs = 1
             self.shift_us = 0.0

@@ -175,7 +175,9 @@ class Ingest:
         gw.reorder.request_missing = self.params.timing.request_missing if reply is not None else 0
         gw.reply = reply
         before = gw.clock.quarantined  # an implausible clock is held, then quarantined or a new epoch
-        for item, time_us, epoch in gw.clock.admit(dg, dg.gateway_time_us, now, dg.seq):
+        for item, time_us, epoch in gw.clock.admit(
+            dg, dg.gateway_time_us, now, dg.seq, dg.type is not MsgType.SAMPLES
+        ):
             self._admit_datagram(gw, replace(item, gateway_time_us=time_us), epoch, now, source)
         if gw.clock.quarantined > before:
             self.stats.bad[QUARANTINE_REASON] += gw.clock.quarantined - before

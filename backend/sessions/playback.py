@@ -138,8 +138,8 @@ class Playback:
         for k, pkt in enumerate(self.packets[:i]):
             if k < j and not (pkt.kind == 1 and len(pkt.data) > 8 and pkt.data[5] == 2):
                 continue  # before the warm-up only the hellos matter (node configs)
-            ingest.feed_raw(pkt, now)
-        ingest.flush(force=True)
+            ingest.feed_raw(pkt, now + float(self.rel[k] - self.rel[max(i - 1, 0)]))  # receive times
+        ingest.flush(force=True)  # as recorded, ending now: the clock guard checks datagrams against them
         pipeline.hub = self.hub
         return ingest, pipeline, i
 
