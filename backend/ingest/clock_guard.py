@@ -86,6 +86,7 @@ class ClockGuard:
         self.last_seq: int | None = None
         self.epochs = 0
         self.quarantined = 0
+        self._prev: tuple | None = None  # the previous epoch's (shift, last, last_recv, last_seq)
         self._held: list[tuple] = []  # candidates: (item, raw us, recv, seq)
 
     def _fits(self, raw_us: float, recv: float, ref_raw_us: float, ref_recv: float) -> bool:
@@ -117,16 +118,22 @@ class ClockGuard:
             self.shift_us = 0.0
             return [self._trust(item, raw, recv, False, seq)]
         if self._fits(raw, recv, self.last_us + self.shift_us, self.last_recv):
-            self._drop_held()
+            if not self._behind(seq):  # the current epoch goes on: the candidates were not one;
+                self._drop_held()  # a reordered datagram from before them says nothing
             return [self._trust(item, raw, recv, False, seq)]
-        if (
-            seq is not None
-            and self.last_seq is not None
-            and 0 < (self.last_seq - seq) & 0xFFFFFFFF <= LATE_SEQ
-        ):
+        if self._behind(seq):
             late_us = self.last_us - (raw - self.shift_us)  # a late copy (reordered, sent again):
             if 0 < late_us <= LATE_WINDOWS * self.params.window_s * 1e6:  # a little behind in both
                 return [(item, int(round(raw - self.shift_us)), False)]  # cannot stretch anything
+        if self._prev is not None:  # a late copy from before the epoch began (sent again, held
+            p_shift, p_last, p_recv, p_seq = self._prev  # back on the way): on the old time base
+            near = (
+                seq is None or p_seq is None or abs(((seq - p_seq + 2**31) & 0xFFFFFFFF) - 2**31) <= LATE_SEQ
+            )
+            w = self.params.window_s * 1e6
+            ahead = raw - (p_last + p_shift)
+            if near and -LATE_WINDOWS * w <= ahead <= max(0.0, recv - p_recv) * 1e6 + w:
+                return [(item, int(round(raw - p_shift)), False)]
         if self._held and not self._fits(raw, recv, self._held[-1][1], self._held[-1][2]):
             self._drop_held()  # candidates that disagree with each other: keep the newest only
         self._held.append((item, raw, recv, seq))
@@ -135,6 +142,7 @@ class ClockGuard:
         # a new epoch: its first datagram lands where receive times put it
         held, self._held = self._held, []
         _, raw0, recv0, _ = held[0]
+        self._prev = (self.shift_us, self.last_us, self.last_recv, self.last_seq)
         self.shift_us = raw0 - (self.last_us + (recv0 - self.last_recv) * 1e6)
         self.epochs += 1
         return [self._trust(it, r, t, i == 0, q) for i, (it, r, t, q) in enumerate(held)]
@@ -144,6 +152,12 @@ class ClockGuard:
         self.last_recv = recv
         self.last_seq = seq
         return item, int(round(self.last_us)), new_epoch
+
+    def _behind(self, seq) -> bool:
+        """Whether ``seq`` is a little behind the last trusted datagram's (a late copy)."""
+        if seq is None or self.last_seq is None:
+            return False
+        return 0 < (self.last_seq - seq) & 0xFFFFFFFF <= LATE_SEQ
 
     def _drop_held(self) -> None:
         self.quarantined += len(self._held)

@@ -145,3 +145,13 @@ def test_a_forged_far_future_datagram_leaves_exports_the_take_length(server, ahe
             assert abs((b["frames"] - 1) * b["frame_time"] - rec) <= 0.02 * rec
     after = server.get("/api/health")["ingest"]["bad_by_reason"].get(QUARANTINE_REASON, 0)
     assert after == before + 1
+
+
+def test_a_late_copy_from_before_a_reboot_stays_on_the_old_time_base():
+    g = ClockGuard()
+    t = list(np.arange(50) * 0.01)
+    clocks = [9e6 + x * 1e6 for x in t[:30]] + [(x - t[30]) * 1e6 for x in t[30:]]  # reboot at 30
+    seqs = [*range(100, 130), *range(20)]
+    out = feed(g, clocks + [9e6 + 0.25e6], t + [0.5], seqs=seqs + [125])  # seq 125 sent again, late
+    assert len(out) == 51 and g.epochs == 2 and g.quarantined == 0
+    assert out[-1][1] == int(9e6 + 0.25e6) and not out[-1][2]
