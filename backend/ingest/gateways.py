@@ -21,11 +21,25 @@ Every drop is counted by reason in ``IngestStats.dropped`` (:data:`DROP_REASONS`
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["DROP_REASONS", "Expired", "silent_nodes", "gateway_is_silent", "expire_silent", "check_limits"]
+from backend.ingest.clock_guard import ClockGuard, ClockGuardParams
+from backend.ingest.timing import NodeTimelines, ReorderBuffer
+from backend.protocol.can_codec import ClassicAssembler
+from backend.protocol.layout import NodeConfig
+
+__all__ = [
+    "DROP_REASONS",
+    "Expired",
+    "GatewayState",
+    "silent_nodes",
+    "gateway_is_silent",
+    "expire_silent",
+    "check_limits",
+]
 
 #: the reasons ingest drops a gateway, a node or a packet for, keys of ``IngestStats.dropped``:
 #: gateways and nodes forgotten after their silence, hello entries of nodes beyond
@@ -98,3 +112,50 @@ def check_limits(timeout_s: float | None, max_gateways: int, max_nodes_per_gatew
         raise ValueError(
             f"max_nodes_per_gateway must be 1..64 (node ids are 6 bits), got {max_nodes_per_gateway!r}"
         )
+
+
+class GatewayState:
+    """One gateway's state in the ingest: node configs and their scale factors, timelines, the
+    clock guard, the jitter buffer, the CAN frame assembler. ``params`` is the ingest's
+    :class:`~backend.ingest.hub.IngestParams`; ``now`` its first packet's receive time, s."""
+
+    def __init__(self, gateway_id: int, params, now: float = 0.0):
+        self.gateway_id = gateway_id
+        self.first_contact = now  # host clock, s: its first packet
+        self.max_nodes = params.max_nodes_per_gateway
+        self.configs: list[NodeConfig | None] = [None] * 64
+        self.rate = np.zeros(64)
+        self.lsb = np.zeros((64, 3))  # gyr, acc, mag per node
+        self.timelines = NodeTimelines(params.timing)
+        self.clock = ClockGuard(ClockGuardParams(params.timing.clock_jump_s))
+        self.reorder = ReorderBuffer(
+            params.timing.jitter_buffer_s, request_missing=params.timing.request_missing
+        )
+        self.nack_seq = 0
+        self.reply: Callable[[bytes], None] | None = None  # back to the gateway (its last datagram's address)
+        self.assembler = ClassicAssembler()
+        self.last_time_us: int | None = None  # newest gateway timestamp seen
+        if params.assume_config is not None:
+            for n in range(64):
+                self.set_config(
+                    NodeConfig(
+                        n,
+                        None,
+                        params.assume_config.rate_hz,
+                        params.assume_config.gyr_range_dps,
+                        params.assume_config.acc_range_g,
+                        params.assume_config.mag_ut_per_lsb,
+                    )
+                )
+
+    def admits(self, node: int) -> bool:
+        """True if ``node`` is configured already or there is room for one more."""
+        return self.configs[node] is not None or sum(c is not None for c in self.configs) < self.max_nodes
+
+    def set_config(self, cfg: NodeConfig) -> bool:
+        """Store a node's config; True if its rate changed (its timeline must restart)."""
+        old = self.configs[cfg.node]
+        self.configs[cfg.node] = cfg
+        self.rate[cfg.node] = cfg.rate_hz
+        self.lsb[cfg.node] = (cfg.gyr_lsb, cfg.acc_lsb, cfg.mag_ut_per_lsb)
+        return old is not None and old.rate_hz != cfg.rate_hz

@@ -21,13 +21,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from backend.ingest.clock_guard import QUARANTINE_REASON, ClockGuard, ClockGuardParams
-from backend.ingest.gateways import Expired, check_limits, expire_silent
+from backend.ingest.clock_guard import QUARANTINE_REASON
+from backend.ingest.gateways import Expired, GatewayState, check_limits, expire_silent
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, SampleBatch
 from backend.ingest.stats import IngestStats, RateLimitedLog
-from backend.ingest.timing import NodeTimelines, ReorderBuffer, TimingParams
+from backend.ingest.timing import TimingParams, seq_diff
 from backend.protocol import can_codec
-from backend.protocol.can_codec import ClassicAssembler, Kind
+from backend.protocol.can_codec import Kind
 from backend.protocol.layout import UDP_MAX_NACK, DecodeError, MsgType, NodeConfig, Reason, Status
 from backend.protocol.udp_codec import Datagram, decode_datagram, encode_nack
 
@@ -78,51 +78,6 @@ class IngestParams:
         check_limits(self.gateway_timeout_s, self.max_gateways, self.max_nodes_per_gateway)
 
 
-class _Gateway:
-    """Per-gateway state: node configs and their scale factors, timelines, jitter buffer."""
-
-    def __init__(self, gateway_id: int, params: IngestParams, now: float = 0.0):
-        self.gateway_id = gateway_id
-        self.first_contact = now  # host clock, s: its first packet
-        self.max_nodes = params.max_nodes_per_gateway
-        self.configs: list[NodeConfig | None] = [None] * 64
-        self.rate = np.zeros(64)
-        self.lsb = np.zeros((64, 3))  # gyr, acc, mag per node
-        self.timelines = NodeTimelines(params.timing)
-        self.clock = ClockGuard(ClockGuardParams(params.timing.clock_jump_s))
-        self.reorder = ReorderBuffer(
-            params.timing.jitter_buffer_s, request_missing=params.timing.request_missing
-        )
-        self.nack_seq = 0
-        self.reply: Callable[[bytes], None] | None = None  # back to the gateway (its last datagram's address)
-        self.assembler = ClassicAssembler()
-        self.last_time_us: int | None = None  # newest gateway timestamp seen
-        if params.assume_config is not None:
-            for n in range(64):
-                self.set_config(
-                    NodeConfig(
-                        n,
-                        None,
-                        params.assume_config.rate_hz,
-                        params.assume_config.gyr_range_dps,
-                        params.assume_config.acc_range_g,
-                        params.assume_config.mag_ut_per_lsb,
-                    )
-                )
-
-    def admits(self, node: int) -> bool:
-        """True if ``node`` is configured already or there is room for one more."""
-        return self.configs[node] is not None or sum(c is not None for c in self.configs) < self.max_nodes
-
-    def set_config(self, cfg: NodeConfig) -> bool:
-        """Store a node's config; True if its rate changed (its timeline must restart)."""
-        old = self.configs[cfg.node]
-        self.configs[cfg.node] = cfg
-        self.rate[cfg.node] = cfg.rate_hz
-        self.lsb[cfg.node] = (cfg.gyr_lsb, cfg.acc_lsb, cfg.mag_ut_per_lsb)
-        return old is not None and old.rate_hz != cfg.rate_hz
-
-
 class Ingest:
     """Decode, time, count and fan out the packets of any number of gateways and buses.
 
@@ -133,7 +88,7 @@ class Ingest:
     def __init__(self, params: IngestParams = IngestParams()):
         self.params = params
         self.stats = IngestStats()
-        self._gateways: dict[int, _Gateway] = {}
+        self._gateways: dict[int, GatewayState] = {}
         self._sample_listeners: list[SampleListener] = []
         self._raw_listeners: list[RawListener] = []
         self._expiry_listeners: list[ExpiryListener] = []
@@ -244,11 +199,11 @@ class Ingest:
         self._request_missing(gw)
         self._sync_gateway_counters()
 
-    def _admit_datagram(self, gw: _Gateway, dg: Datagram, epoch: bool, now: float, source: str) -> None:
+    def _admit_datagram(self, gw: GatewayState, dg: Datagram, epoch: bool, now: float, source: str) -> None:
         """A datagram on the session's time base; ``epoch``: the first of a new clock epoch."""
         # a gateway that rebooted restarts its clock and its sequence numbers
         jump_us = self.params.timing.clock_jump_s * 1e6
-        seq_back = gw.reorder.next_seq is None or gw.reorder._diff(dg.seq, gw.reorder.next_seq) < 0
+        seq_back = gw.reorder.next_seq is None or seq_diff(dg.seq, gw.reorder.next_seq) < 0
         restart = (
             epoch or (gw.last_time_us is not None and dg.gateway_time_us + jump_us < gw.last_time_us)
         ) and (seq_back and not gw.reorder.was_requested(dg.seq))
@@ -261,7 +216,7 @@ class Ingest:
         for item in gw.reorder.push(dg.seq, dg, now, restart):
             self._process_datagram(gw, item, now, source)
 
-    def _request_missing(self, gw: _Gateway) -> None:
+    def _request_missing(self, gw: GatewayState) -> None:
         """Send the gateway a NACK for the sequence numbers its jitter buffer now waits for."""
         ranges = gw.reorder.take_requests()
         if gw.reply is None:
@@ -387,7 +342,7 @@ class Ingest:
         return min(dues) if dues else None
 
     # ---- internals -------------------------------------------------------------------------
-    def _gateway(self, gateway_id: int, now: float) -> _Gateway | None:
+    def _gateway(self, gateway_id: int, now: float) -> GatewayState | None:
         """The gateway's state (created on first contact); None, counted, beyond the limit
         (the silent ones are forgotten at least once a second while packets arrive)."""
         gw = self._gateways.get(gateway_id)
@@ -396,7 +351,7 @@ class Ingest:
                 self.stats.dropped["over_gateway_cap"] += 1
                 self._bad(DecodeError(Reason.TOO_MANY_GATEWAYS, f"gateway {gateway_id}"))
                 return None
-            gw = self._gateways[gateway_id] = _Gateway(gateway_id, self.params, now)
+            gw = self._gateways[gateway_id] = GatewayState(gateway_id, self.params, now)
         return gw
 
     def _sync_gateway_counters(self) -> None:
@@ -420,7 +375,7 @@ class Ingest:
                 self.stats.listener_errors += 1
                 self._log.warning("raw_listener", "raw listener %r failed: %r", fn, exc)
 
-    def _set_config(self, gw: _Gateway, cfg: NodeConfig) -> None:
+    def _set_config(self, gw: GatewayState, cfg: NodeConfig) -> None:
         if not gw.admits(cfg.node):
             self.stats.dropped["over_node_cap"] += 1
             self._log.warning(
@@ -438,7 +393,7 @@ class Ingest:
         c.segment[cfg.node] = cfg.segment
         c.rate_announced[cfg.node] = float(cfg.rate_hz)
 
-    def _process_datagram(self, gw: _Gateway, item, now: float, source: str) -> None:
+    def _process_datagram(self, gw: GatewayState, item, now: float, source: str) -> None:
         if isinstance(item, tuple):  # ("restart", datagram): sequence numbers started over
             gw.timelines.reset()
             item = item[1]
@@ -456,7 +411,7 @@ class Ingest:
         else:
             self._deliver(gw, dg.records, dg.gateway_time_us * 1e-6, now, source)
 
-    def _deliver(self, gw: _Gateway, rec: np.ndarray, anchor_s: float, now: float, source: str) -> None:
+    def _deliver(self, gw: GatewayState, rec: np.ndarray, anchor_s: float, now: float, source: str) -> None:
         node = rec["node"].astype(np.int64)
         known = gw.rate[node] > 0
         counters = self.stats.gateway(gw.gateway_id)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["TimingParams", "NodeTimelines", "TimelineResult", "ReorderBuffer"]
+__all__ = ["TimingParams", "NodeTimelines", "TimelineResult", "ReorderBuffer", "seq_diff"]
 
 _N = 64  # node ids per gateway
 
@@ -219,6 +219,11 @@ class NodeTimelines:
         return TimelineResult(keep, u_out, t, lost, dups, late, resyncs, clock_jumps)
 
 
+def seq_diff(a: int, b: int) -> int:
+    """``a - b`` for 32-bit datagram sequence numbers that wrap: negative when ``a`` is older."""
+    return ((a - b + 0x80000000) & 0xFFFFFFFF) - 0x80000000
+
+
 class ReorderBuffer:
     """Datagram jitter buffer of one gateway, keyed by the 32-bit sequence number.
 
@@ -263,19 +268,19 @@ class ReorderBuffer:
         """``seq`` arrived ahead of ``next_seq``: queue the missing numbers not asked for yet
         (asked again once, halfway through the jitter buffer, if still missing)."""
         lo = self.next_seq
-        if self._asked_upto is not None and self._diff(self._asked_upto, lo) > 0:
+        if self._asked_upto is not None and seq_diff(self._asked_upto, lo) > 0:
             lo = self._asked_upto
-        if self._diff(seq, lo) < 0:
+        if seq_diff(seq, lo) < 0:
             return  # inside a gap already asked for
         self._asked_upto = (seq + 1) & 0xFFFFFFFF
-        if self._diff(seq, self.next_seq) > self.request_missing:
+        if seq_diff(seq, self.next_seq) > self.request_missing:
             return  # an outage, not a few lost datagrams: the gateway's history will not reach
         first = None
         k = lo
-        while self._diff(seq, k) > 0:
+        while seq_diff(seq, k) > 0:
             if k in self.held:
                 if first is not None:
-                    self._requests.append((first, self._diff(k, first)))
+                    self._requests.append((first, seq_diff(k, first)))
                     first = None
             else:
                 self._asked[k] = now + 0.5 * self.jitter_buffer_s
@@ -285,7 +290,7 @@ class ReorderBuffer:
                     first = k
             k = (k + 1) & 0xFFFFFFFF
         if first is not None:
-            self._requests.append((first, self._diff(seq, first)))
+            self._requests.append((first, seq_diff(seq, first)))
 
     def _remember(self, seq: int) -> None:
         self._recent.add(seq)
@@ -311,7 +316,7 @@ class ReorderBuffer:
         """Drop the asked-for numbers the buffer no longer waits for (declared lost); a copy
         of one that still comes is dropped as too late."""
         if self._asked:
-            gone = [k for k in self._asked if self._diff(k, self.next_seq) < 0]
+            gone = [k for k in self._asked if seq_diff(k, self.next_seq) < 0]
             for k in gone:
                 del self._asked[k]
             self._given_up.update(gone)
@@ -321,7 +326,7 @@ class ReorderBuffer:
     def _ask_again(self, now: float) -> None:
         """Queue a second request for the numbers still missing at their retry time."""
         again = sorted(
-            (k for k, t in self._asked.items() if t <= now), key=lambda k: self._diff(k, self.next_seq)
+            (k for k, t in self._asked.items() if t <= now), key=lambda k: seq_diff(k, self.next_seq)
         )
         for k in again:
             self._asked[k] = math.inf
@@ -330,21 +335,17 @@ class ReorderBuffer:
             else:
                 self._requests.append((k, 1))
 
-    @staticmethod
-    def _diff(a: int, b: int) -> int:
-        return ((a - b + 0x80000000) & 0xFFFFFFFF) - 0x80000000
-
     def push(self, seq: int, item, now: float, restart: bool = False) -> list:
         """Offer datagram ``item`` with sequence number ``seq``; ``restart`` forces a restart
         (the caller saw the gateway clock go back)."""
         if restart and self.next_seq is not None:
-            out = self._pop_all(sorted(self.held, key=lambda k: self._diff(k, self.next_seq)))
+            out = self._pop_all(sorted(self.held, key=lambda k: seq_diff(k, self.next_seq)))
             self._restart(seq)
             return out + [("restart", item)]
         if self.next_seq is None:
             self.next_seq = (seq + 1) & 0xFFFFFFFF
             return [item] + self.flush(now)
-        d = self._diff(seq, self.next_seq)
+        d = seq_diff(seq, self.next_seq)
         if self._asked and d >= 0 and seq in self._asked and seq not in self.held:
             del self._asked[seq]
             self.recovered += 1
@@ -365,7 +366,7 @@ class ReorderBuffer:
             self.reordered += 1
             return [item]
         if d > self.restart_window:  # far ahead: a restart (or a long outage); do not wait
-            out = self._pop_all(sorted(self.held, key=lambda k: self._diff(k, self.next_seq)))
+            out = self._pop_all(sorted(self.held, key=lambda k: seq_diff(k, self.next_seq)))
             self._restart(seq)
             return out + [("restart", item)]
         if self.jitter_buffer_s <= 0:
@@ -408,11 +409,11 @@ class ReorderBuffer:
             self._ask_again(now)
         out = self._drain()
         while self.held:
-            first = min(self.held, key=lambda s: self._diff(s, self.next_seq))
+            first = min(self.held, key=lambda s: seq_diff(s, self.next_seq))
             t0 = min(t for t, _ in self.held.values())
             if not force and now - t0 < self.jitter_buffer_s:
                 break
-            d = self._diff(first, self.next_seq)
+            d = seq_diff(first, self.next_seq)
             self.lost += d
             self.next_seq = first
             out += self._drain()
