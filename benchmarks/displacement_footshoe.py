@@ -1,9 +1,10 @@
-"""Displacement accuracy on the 6 foot-mounted trials of ``../shared/data/footshoe`` (VICON truth).
+"""Displacement accuracy on the foot-mounted trials of ``../shared/data/footshoe`` (VICON truth),
+and imucap's tuned parameters chosen leave-one-trial-out.
 
 Run from the repository root::
 
     python benchmarks/displacement_footshoe.py            # tables (markdown) and docs/img/displacement_footshoe.png
-    python benchmarks/displacement_footshoe.py --no-plot
+    python benchmarks/displacement_footshoe.py --no-plot [--no-loto]
 
 For every trial and method: horizontal error after the best rigid 2-D alignment (rotation about
 the vertical and translation, no scale; Kabsch without scale) of the whole trajectory to VICON,
@@ -15,19 +16,31 @@ The VICON horizontal frame of these files has its vertical axis pointing down (a
 navigation frame); imucap's world frame is ENU, z up, so VICON and PyShoe are mirrored
 (``y -> -y``) before the comparison. A rigid alignment cannot undo a mirror.
 
-The same parameters are used for every trial (the methods' defaults).
+The same parameters are used for every trial (the methods' defaults) in the first tables.
+
+Leave-one-trial-out (``benchmarks/loto.py``): every combination of :data:`LOTO_GRID` (values
+around today's defaults of the ``imucap`` detector and filter parameters that were chosen on
+data) runs on every trial; for each trial the combination with the lowest mean RMSE on the
+*other* trials is scored on it. The table puts that held-out figure next to the in-sample one
+(today's defaults, chosen on the earlier 6 trials) and PyShoe's, and checks the targets of
+issue 18 (LOTO mean RMSE <= 0.85 x PyShoe's, no trial worse than 2 x PyShoe's).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import scipy.io
+from loto import describe, grid, leave_one_trial_out, score_matrix
 
-from fusion.displacement import METHODS, estimate_displacement
+from fusion.displacement import METHODS, MethodParams, estimate_displacement
+from fusion.displacement import error_state_ins as eskf
+from fusion.displacement import zero_velocity as zv
 from fusion.evaluation.trajectory_metrics import align_rigid_2d, horizontal_errors, path_length
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,6 +49,20 @@ DATA = ROOT / ".." / "shared" / "data" / "footshoe"
 MIRROR = np.array([1.0, -1.0])
 TABLE1_TIMES = (0, 5, 10, 15, 20, 25)
 PLOT_TRIAL = "2017-11-22-11-22-03"
+
+#: the grid of the leave-one-trial-out selection: today's default first in each row (it wins
+#: ties), values below and above it. Detector: ``adapt_ratio``, ``max_gyr`` (rad/s); filter:
+#: ``gyr_noise_deg`` (deg/s/sqrt(Hz), the datasheet's is 0.03), ``hold_position_std`` (m)
+LOTO_GRID = {
+    "adapt_ratio": [4.0, 3.0, 6.0],
+    "max_gyr": [1.0, 0.7, 1.5],
+    "gyr_noise_deg": [0.1, 0.05, 0.2],
+    "hold_position_std": [0.03, 0.01, 0.1],
+}
+DETECTOR_KEYS = ("adapt_ratio", "max_gyr")
+#: the targets of issue 18, as fractions of PyShoe's RMSE
+TARGET_MEAN = 0.85
+TARGET_WORST = 2.0
 
 
 def load(path: Path):
@@ -56,6 +83,76 @@ def run_trial(path: Path) -> dict:
     out["est"]["PyShoe"] = pyshoe
     out["err"]["PyShoe"] = horizontal_errors(pyshoe, gt)
     return out
+
+
+def method_params(candidate: dict) -> MethodParams:
+    """``imucap``'s detector and filter with the grid's values of ``candidate``."""
+    det = {k: v for k, v in candidate.items() if k in DETECTOR_KEYS}
+    filt = {k: v for k, v in candidate.items() if k not in DETECTOR_KEYS and k != "gyr_noise_deg"}
+    if "gyr_noise_deg" in candidate:
+        filt["gyr_noise"] = np.deg2rad(candidate["gyr_noise_deg"])
+    return MethodParams(
+        detector=dataclasses.replace(zv.IMUCAP, **det), filter=dataclasses.replace(eskf.IMUCAP, **filt)
+    )
+
+
+def imucap_rmse(candidate: dict, data) -> float:
+    """Horizontal RMSE (m) after rigid 2-D alignment of imucap with ``candidate`` on one trial."""
+    gyr, acc, t, gt, _ = data
+    _, p, _ = estimate_displacement(gyr, acc, t=t, method="imucap", params=method_params(candidate))
+    return horizontal_errors(p, gt)["rmse_m"]
+
+
+def verdict(ok: bool) -> str:
+    return "PASS" if ok else "MISS"
+
+
+def loto_section(files, trials) -> str:
+    """Leave-one-trial-out selection of imucap's tuned parameters; markdown."""
+    defaults = {k: v[0] for k, v in LOTO_GRID.items()}
+    cands = grid(LOTO_GRID, first=defaults)
+    data = [load(f) for f in files]
+    t0 = time.perf_counter()
+    scores = score_matrix(cands, data, imucap_rmse, label="footshoe LOTO")
+    seconds = time.perf_counter() - t0
+    res = leave_one_trial_out(scores)
+    ins = np.array([tr["err"]["imucap"]["rmse_m"] for tr in trials])
+    ref = np.array([tr["err"]["PyShoe"]["rmse_m"] for tr in trials])
+    held = res.held_out
+    rows = [
+        f"Grid ({len(cands)} combinations, {seconds:.0f} s): "
+        + "; ".join(f"`{k}` {', '.join(f'{v:g}' for v in vals)}" for k, vals in LOTO_GRID.items())
+        + " (today's default first). Horizontal RMSE (m) after rigid 2-D alignment.",
+        "",
+        "| trial | imucap in-sample (defaults) | imucap held-out (LOTO) | chosen on the other trials "
+        "| PyShoe | held-out / PyShoe |",
+        "|---|---:|---:|---|---:|---:|",
+    ]
+    for i, tr in enumerate(trials):
+        rows.append(
+            f"| {tr['name']} | {ins[i]:.3f} | {held[i]:.3f} | {describe(cands[res.chosen[i]], defaults)} "
+            f"| {ref[i]:.3f} | {held[i] / ref[i]:.2f} |"
+        )
+    rows.append(
+        f"| **mean** | **{ins.mean():.3f}** | **{held.mean():.3f}** | | **{ref.mean():.3f}** "
+        f"| {held.mean() / ref.mean():.2f} |"
+    )
+    worst = int(np.argmax(held / ref))
+    rows += [
+        "",
+        f"Best on all {len(trials)} trials (in-sample, for comparison): "
+        f"{describe(cands[res.in_sample_best], defaults)}, mean RMSE {scores[res.in_sample_best].mean():.3f} m.",
+        "",
+        "Targets (issue 18, leave-one-trial-out, PyShoe's stored trajectories aligned the same way):",
+        "",
+        f"- mean RMSE {held.mean():.3f} <= {TARGET_MEAN} x PyShoe {ref.mean():.3f} = "
+        f"{TARGET_MEAN * ref.mean():.3f} m: **{verdict(held.mean() <= TARGET_MEAN * ref.mean())}**",
+        f"- no trial worse than {TARGET_WORST:g} x PyShoe: worst {trials[worst]['name']} "
+        f"{held[worst]:.3f} m = {held[worst] / ref[worst]:.2f} x PyShoe {ref[worst]:.3f} m: "
+        f"**{verdict(bool(np.all(held <= TARGET_WORST * ref)))}** "
+        f"({int(np.sum(held > TARGET_WORST * ref))} of {len(trials)} trials over)",
+    ]
+    return "\n".join(rows)
 
 
 def accuracy_table(trials, cols) -> str:
@@ -153,6 +250,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DATA, help="folder with the footshoe .mat files")
     ap.add_argument("--no-plot", action="store_true")
+    ap.add_argument("--no-loto", action="store_true", help="skip the leave-one-trial-out selection")
     args = ap.parse_args(argv)
     files = sorted(args.data.glob("*.mat"))
     if not files:
@@ -164,6 +262,9 @@ def main(argv=None) -> int:
     print(accuracy_table(trials, cols))
     print("\n### Paper Table 1: displacement error (m) at 0-25 s, start anchored\n")
     print(table1(trials, ["integrate", "paper", "imucap"]))
+    if not args.no_loto:
+        print("\n### Leave-one-trial-out: imucap's tuned parameters chosen on the other trials\n")
+        print(loto_section(files, trials))
     if not args.no_plot:
         plot(trials, ROOT / "docs" / "img" / "displacement_footshoe.png")
     return 0

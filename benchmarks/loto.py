@@ -62,31 +62,44 @@ def grid(space: Mapping[str, Sequence], first: Mapping | None = None) -> list[di
 def score_matrix(
     candidates: Sequence,
     trials: Sequence,
-    score: Callable[[object, object], float],
+    score: Callable[[object, object], object],
     *,
+    n_outputs: int = 1,
     label: str = "",
     progress: bool = True,
 ) -> np.ndarray:
-    """``scores[c, t] = score(candidates[c], trials[t])`` as a float array ``(C, T)``.
+    """``scores[c, t] = score(candidates[c], trials[t])`` as a float array.
+
+    Parameters
+    ----------
+    candidates, trials : sequences
+    score : callable ``(candidate, trial) -> float`` (or ``n_outputs`` floats)
+        The error of a candidate on a trial; lower is better.
+    n_outputs : int
+        1: ``score`` returns one float and the result is ``(C, T)``; more: it returns that many
+        (e.g. total, heading, inclination) and the result is ``(C, T, n_outputs)``; select on
+        ``[..., 0]``.
 
     An exception (``ValueError``/``FloatingPointError``/``np.linalg.LinAlgError``) in ``score``
     gives ``inf`` (the candidate is then never chosen on a training set with that trial).
     """
-    out = np.empty((len(candidates), len(trials)))
+    if n_outputs < 1:
+        raise ValueError(f"n_outputs must be at least 1, got {n_outputs}")
+    out = np.empty((len(candidates), len(trials), n_outputs))
     t0 = time.perf_counter()
     for c, cand in enumerate(candidates):
         for t, tr in enumerate(trials):
             try:
-                out[c, t] = float(score(cand, tr))
+                out[c, t] = np.asarray(score(cand, tr), dtype=float).reshape(n_outputs)
             except (ValueError, FloatingPointError, np.linalg.LinAlgError):
                 out[c, t] = np.inf
         if progress:
             print(
-                f"  {label} candidate {c + 1}/{len(candidates)} mean {np.mean(out[c]):.4f}"
+                f"  {label} candidate {c + 1}/{len(candidates)} mean {np.mean(out[c, :, 0]):.4f}"
                 f"  ({time.perf_counter() - t0:.0f} s)",
                 file=sys.stderr,
             )
-    return out
+    return out[..., 0] if n_outputs == 1 else out
 
 
 def best_on(scores: np.ndarray, train: Sequence[int]) -> int:
@@ -128,7 +141,9 @@ def leave_one_trial_out(scores: np.ndarray) -> LotoResult:
     """For each trial: choose on the other trials (:func:`best_on`), score on it. Needs >= 2 trials."""
     s = np.asarray(scores, dtype=float)
     if s.ndim != 2 or s.shape[1] < 2:
-        raise ValueError(f"leave-one-trial-out needs a (candidates, trials) matrix with >= 2 trials, got {s.shape}")
+        raise ValueError(
+            f"leave-one-trial-out needs a (candidates, trials) matrix with >= 2 trials, got {s.shape}"
+        )
     T = s.shape[1]
     chosen = np.array([best_on(s, [j for j in range(T) if j != k]) for k in range(T)], dtype=int)
     held = s[chosen, np.arange(T)]
