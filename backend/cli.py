@@ -16,7 +16,9 @@ from backend.commands.errors import CliError
 __all__ = ["build_parser", "main"]
 
 #: subcommand modules under backend.commands, in the order --help lists them
-COMMANDS = ("serve", "demo-fusion", "fuse", "simulate", "listen", "evaluate")
+COMMANDS = ("serve", "demo-fusion", "fuse", "simulate", "listen", "evaluate", "import", "export")
+#: subcommands whose module is not named after them (``import`` is a Python keyword)
+MODULES = {"import": "import_session", "export": "export_session"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,7 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"imucap {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        importlib.import_module(f"backend.commands.{name.replace('-', '_')}").add_parser(sub)
+        importlib.import_module(f"backend.commands.{MODULES.get(name, name.replace('-', '_'))}").add_parser(
+            sub
+        )
     return parser
 
 

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import io
 import unicodedata
-import zipfile
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Query, Response
 from pydantic import Field
 
-from backend.files import json_text
+from backend.export.session_files import FORMATS, session_file
 from backend.server.context import ServerContext
 from backend.server.deps import Ctx
 from backend.server.schemas.base import MODEL_ROUTE
@@ -19,14 +17,11 @@ from backend.server.schemas.requests import RequestBody
 from backend.server.schemas.sessions import JointAngles, SessionMarker, SessionMeta
 from backend.server.strict_json import StrictJsonRoute
 from backend.sessions.errors import Conflict, Invalid, StorageError
-from backend.sessions.names import safe_filename
 from backend.sessions.replay import open_playback, playable_raw
-from backend.sessions.reprocess import derive_session, process_session, session_calibrations
+from backend.sessions.reprocess import derive_session, process_session
 from backend.sessions.store import SessionNotFound
 
 router = APIRouter(prefix="/api", tags=["sessions"], route_class=StrictJsonRoute)
-
-FORMATS = ("raw", "csv", "bvh", "json", "zip")
 
 
 class SessionCreate(RequestBody):
@@ -122,11 +117,6 @@ async def delete_session(sid: str, ctx: Ctx) -> Response:
     return Response(status_code=204)
 
 
-def _actor_stem(stem: str, p) -> str:
-    """File names of one actor's frames: ``<stem>_actor<id>`` when the session has several."""
-    return f"{stem}_actor{p.actor}" if len(p.actors) > 1 else stem
-
-
 def _download(data: bytes | str, filename: str, media: str) -> Response:
     body = data.encode() if isinstance(data, str) else data
     return Response(
@@ -165,54 +155,8 @@ def download(
         raise HTTPException(400, f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
     meta = _meta(ctx, sid)
     _not_recording(ctx, sid)
-    stem = safe_filename(meta["name"]) + "_" + sid
-    if fmt == "raw":
-        return _download(ctx.store.raw_path(sid).read_bytes(), f"{stem}.imucraw", "application/octet-stream")
-    if fmt == "json":
-        return _download(_json_meta(ctx, sid, meta), f"{stem}.json", "application/json")
-    from backend.export.bvh import bvh_text
-    from backend.export.csv_export import frames_csv, samples_csv
-
-    ps = process_session(ctx.store, sid, meta, actor, every_actor=fmt == "zip")
-    p = ps[0]
-    if fmt == "csv":
-        if table == "samples":
-            return _download(samples_csv(p), f"{stem}_samples.csv", "text/csv")
-        return _download(frames_csv(p), f"{_actor_stem(stem, p)}.csv", "text/csv")
-    if fmt == "bvh":
-        return _download(bvh_text(p), f"{_actor_stem(stem, p)}.bvh", "text/plain")
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-        z.writestr(f"{stem}/{stem}.imucraw", ctx.store.raw_path(sid).read_bytes())
-        z.writestr(f"{stem}/{stem}.json", _json_meta(ctx, sid, meta))
-        z.writestr(f"{stem}/{stem}_samples.csv", samples_csv(p))
-        for pa in ps:
-            z.writestr(f"{stem}/{_actor_stem(stem, pa)}.csv", frames_csv(pa))
-            z.writestr(f"{stem}/{_actor_stem(stem, pa)}.bvh", bvh_text(pa))
-        z.writestr(f"{stem}/README.txt", _README)
-    return _download(buf.getvalue(), f"{stem}.zip", "application/zip")
-
-
-_README = """imucap session export
-- *.imucraw: the raw packets as received (format in docs/api.md; replay with imucap)
-- *.json: metadata (name, times, nodes, rates, software, fusion settings), the calibration in force
-  (the default) and each actor's own ("calibration_actors", by gateway id)
-- *.csv: one row per frame: t (s), root position (m, ENU z up), per segment q_world_segment (wxyz),
-  joint angles (rad; docs/joint_angles.md)
-- *_samples.csv: every node sample as received, in SI units (rad/s, m/s^2, uT)
-- *.bvh: the skeleton's motion (Y up, metres), opens in Blender (File > Import > Motion Capture)
-- with several suits (actors) in the session: one *_actor<gateway id>.csv and .bvh per actor
-"""
-
-
-def _json_meta(ctx: ServerContext, sid: str, meta: dict) -> str:
-    default, own = session_calibrations(ctx.store, sid)
-    d = {
-        "session": meta,
-        "calibration": None if default is None else default.to_dict(),
-        "calibration_actors": {str(a): c.to_dict() for a, c in sorted(own.items())},
-    }
-    return json_text(d, indent=1, what=f"the JSON export of session {sid}")
+    f = session_file(ctx.store, sid, meta, fmt, table=table, actor=actor)
+    return _download(f.data, f.filename, f.media_type)
 
 
 @router.post("/sessions/{sid}/markers", status_code=201, response_model=SessionMarker, **MODEL_ROUTE)

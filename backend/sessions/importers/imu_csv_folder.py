@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-
 from backend.export.imu_csv import ImuCsvError, read_imu_csv
 from backend.sessions.importers.recording import ImportedNode, ImportedRecording, ImportFailed
 from backend.sessions.importers.segment_names import read_segment_map, segment_from_name
