@@ -43,7 +43,7 @@ PARTS: dict[tuple[str, ...], tuple[str, bool]] = {
     ("ankle",): ("foot", True),
 }
 SIDES = {"left": "l", "l": "l", "right": "r", "r": "r"}
-IGNORED = {"sensor", "imu", "ximu3", "x", "tracker", "node", "the"}
+IGNORED = {"sensor", "imu", "imu3", "ximu3", "x", "tracker", "node", "the"}
 
 
 def segment_from_name(name: str) -> str | None:
