@@ -40,6 +40,20 @@
     if (h && $("s-" + h)) { $("s-" + h).style.background = "#eaf2ff"; $("s-" + h).scrollIntoView({ block: "center" }); }
   }
 
+  async function importZip() {
+    const f = $("import-file").files[0];
+    if (!f) { show("message", "error", "Choose a zip file to import first."); return; }
+    const bytes = new Uint8Array(await f.arrayBuffer());
+    let bin = "";
+    for (let i = 0; i < bytes.length; i += 0x8000) bin += String.fromCharCode(...bytes.subarray(i, i + 0x8000));
+    try {
+      const m = await api("/api/sessions/import", { method: "POST", body: { zip_base64: btoa(bin) } });
+      show("message", "ok", `Imported "${m.name}" (${fmt.dur(m.duration_s)}).`);
+      location.hash = m.id;
+    } catch (e) { show("message", "error", `Import failed: ${e.message}`); }
+    load();
+  }
+
   function del(s) {
     $("del-name").textContent = `"${s.name}" (${s.id})`;
     const d = $("confirm-delete");
@@ -128,6 +142,7 @@
 
   document.addEventListener("DOMContentLoaded", async () => {
     $("refresh").addEventListener("click", load);
+    $("import-go").addEventListener("click", importZip);
     $("pb-stop").addEventListener("click", async () => { await api("/api/playback/stop", { method: "POST" }).catch(() => {}); closePlayer(); });
     $("pb-pause").addEventListener("click", async () => {
       const st = await api("/api/playback").catch(() => null);

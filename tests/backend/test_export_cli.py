@@ -56,5 +56,8 @@ def test_export_errors_say_what_to_do(recorded, tmp_path, capsys):
     assert main(["export", "../etc", "--sessions", str(sessions), "--format", "bvh"]) == 2
     assert "neither a session folder nor a session id" in capsys.readouterr().err
     out = tmp_path / "x.bvh"
-    assert main(["export", sid, "--sessions", str(sessions), "--format", "bvh", "--actor", "9", "-o", str(out)]) == 2
+    assert (
+        main(["export", sid, "--sessions", str(sessions), "--format", "bvh", "--actor", "9", "-o", str(out)])
+        == 2
+    )
     assert "has no actor 9" in capsys.readouterr().err and not out.exists()

@@ -32,6 +32,15 @@ class SessionCreate(RequestBody):
     name: str = Field(..., max_length=1000, description="any text; never used as a file name")
 
 
+class SessionImport(RequestBody):
+    zip_base64: str = Field(
+        ...,
+        description="the recording as a zip (x-IMU3 device folders, per-node IMU CSV files, or a .imucraw), base64",
+    )
+    name: str | None = Field(None, max_length=1000, description="default: the zipped folder's name")
+    format: Literal["ximu3-csv", "imu-csv", "raw"] | None = Field(None, description="default: detected")
+
+
 class Reprocess(RequestBody):
     method: str = Field("imucap", description="orientation method")
     name: str | None = Field(None, max_length=1000)
@@ -93,6 +102,29 @@ async def stop_session(sid: str, ctx: Ctx) -> dict:
         _no_storage_error(sid, meta)
         raise Conflict(f"session {sid} is not running (state {meta['state']})")
     return await ctx.capture.stop(sid)
+
+
+@router.post("/sessions/import", status_code=201, response_model=SessionMeta, **MODEL_ROUTE)
+def import_session(body: SessionImport, ctx: Ctx) -> dict:
+    """A new session from a recording made elsewhere (``docs/hardware.md``); 422 naming the file
+    and line for bad input (no session is created then). Bodies are at most ``max_body_bytes``:
+    import larger recordings with ``imucap import``."""
+    import base64
+    import binascii
+
+    from backend.sessions.importers import ImportFailed
+    from backend.sessions.importers.upload import import_zip
+
+    ctx.store.check_writable()
+    try:
+        data = base64.b64decode(body.zip_base64, validate=True)
+    except (binascii.Error, ValueError):
+        raise Invalid("zip_base64 is not base64; send the zip's bytes base64-encoded") from None
+    try:
+        meta = import_zip(ctx.store, data, fmt=body.format, name=body.name)
+    except ImportFailed as exc:
+        raise Invalid(str(exc)) from None
+    return _meta(ctx, meta["id"])
 
 
 @router.get("/sessions", response_model=list[SessionMeta], **MODEL_ROUTE)
