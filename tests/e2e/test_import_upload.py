@@ -83,6 +83,9 @@ def test_the_route_imports_a_zip_and_refuses_bad_ones(server):
     assert status == 201 and meta["name"] == "leg" and meta["imported"]["format"] == "ximu3-csv"
     body, _ = server.get(f"/api/sessions/{meta['id']}/download/bvh", raw=True)
     assert parse_bvh(body.decode())["frames"] > 50
+    status, st = server.post(f"/api/sessions/{meta['id']}/playback", {"speed": 4.0})
+    assert status == 200 and st["session_id"] == meta["id"] and st["duration_s"] > 1.5
+    server.post("/api/playback/stop")
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)")
