@@ -107,7 +107,7 @@ def test_simulate_stopped_and_started_between_takes(server):
     first = suit(seed=11).start_udp("127.0.0.1", server.udp_port)
     try:
         wait_for_samples(server)
-        take1 = record(server, 3.0)
+        take1 = record(server, TAKE_S)
     finally:
         first.stop()
     second = suit(seed=12).start_udp("127.0.0.1", server.udp_port)  # looks like a rebooted gateway
