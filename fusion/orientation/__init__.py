@@ -9,6 +9,11 @@ Methods (see ``docs/orientation.md``):
   magnetic disturbance rejection, 6D without magnetometer, fast start-up, irregular
   time steps).
 
+``estimate_orientation(..., offline=True)`` is imucap HD, the acausal estimate of a whole
+recording (:mod:`fusion.orientation.offline`): a batch-only smoother around ``imucap``, not a
+method of :data:`METHODS` (it has no streaming update, so :class:`OrientationFilter` cannot run
+it).
+
 Shapes: one node ``(T, 3)`` -> ``(T, 4)``; many nodes ``(T, N, 3)`` -> ``(T, N, 4)``.
 Output is ``q_world_sensor``, wxyz, world frame ENU (x east, y north, z up).
 """
@@ -121,6 +126,7 @@ def estimate_orientation(
     t=None,
     method: str = "imucap",
     params=None,
+    offline: bool = False,
 ) -> np.ndarray:
     """Batch orientation estimate ``q_world_sensor``.
 
@@ -139,6 +145,10 @@ def estimate_orientation(
     method : str
         One of :data:`METHODS`.
     params : the method's ``Params``, optional
+    offline : bool
+        The acausal imucap HD estimate (forward-backward smoothing of the bias, inclination,
+        heading and magnetic disturbance over the whole recording,
+        :mod:`fusion.orientation.offline`); only with ``method="imucap"``.
 
     Returns
     -------
@@ -150,7 +160,14 @@ def estimate_orientation(
     dt = time_steps(T, rate_hz, t)
     dt = np.broadcast_to(dt[:, None], gyr.shape[:2])
     p = mod.Params() if params is None else params
-    q = mod.batch(gyr, acc, mag, dt, p)
+    if offline:
+        if method != "imucap":
+            raise ValueError(f"offline=True smooths the imucap filter; use method='imucap', not {method!r}")
+        from fusion.orientation.offline import smooth_orientation
+
+        q = smooth_orientation(gyr, acc, mag, dt, p).q
+    else:
+        q = mod.batch(gyr, acc, mag, dt, p)
     return q[:, 0] if single else q
 
 
