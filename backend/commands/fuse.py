@@ -1,4 +1,7 @@
-"""``imucap fuse INPUT.csv -o OUTPUT.csv [--position] [--method NAME]``: one node from a CSV.
+"""``imucap fuse INPUT.csv -o OUTPUT.csv [--position] [--method NAME] [--offline]``: one node from a CSV.
+
+``--offline``: the acausal imucap HD orientation of the whole recording
+(:mod:`fusion.orientation.offline`), same columns.
 
 Without ``--position``: orientation, ``t,qw,qx,qy,qz``. With ``--position``: orientation and
 displacement from :func:`fusion.displacement.estimate_displacement`, ``t,qw,qx,qy,qz,px,py,pz,stance``
@@ -43,6 +46,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="also estimate displacement (foot-mounted ZUPT filter): adds px,py,pz,stance",
     )
+    p.add_argument(
+        "--offline",
+        action="store_true",
+        help=(
+            "imucap HD: the acausal orientation estimate that uses the whole recording "
+            "(forward-backward smoothing of gyro bias, inclination, heading and magnetic "
+            "disturbance); same columns; orientation with --method imucap only"
+        ),
+    )
     p.set_defaults(func=run)
 
 
@@ -59,6 +71,12 @@ def run(args: argparse.Namespace) -> int:
             )
     elif args.method not in METHODS:
         raise CliError(f"unknown method {args.method!r}; choose one of {', '.join(METHODS)}")
+    offline = getattr(args, "offline", False)
+    if offline and (getattr(args, "position", False) or args.method != "imucap"):
+        raise CliError(
+            "--offline smooths the imucap orientation filter; drop --position and --method "
+            f"(got --method {args.method}{' --position' if getattr(args, 'position', False) else ''})"
+        )
     if args.output.parent and not args.output.parent.is_dir():
         raise CliError(f"output folder {args.output.parent} does not exist")
     try:
@@ -80,6 +98,6 @@ def run(args: argparse.Namespace) -> int:
         return 0
     from fusion.orientation import estimate_orientation
 
-    q = estimate_orientation(rec.gyr, rec.acc, rec.mag, t=rec.t, method=args.method)
+    q = estimate_orientation(rec.gyr, rec.acc, rec.mag, t=rec.t, method=args.method, offline=offline)
     write_csv_atomic(args.output, ["t", "qw", "qx", "qy", "qz"], [rec.t, *q.T])
     return 0

@@ -12,8 +12,8 @@ same ``Params`` and no parameter of its own:
    where ``I_0`` is the prior information both passes start from (``bias_sigma_init``), counted
    once (``I_b - I_0`` is clipped to positive semi-definite, as forgetting can take the backward
    pass below its prior). Exact property: at the last sample the backward pass has only its
-   prior, so the smoothed bias *equals* the forward filter's bias there (and the backward
-   pass's at the first sample);
+   prior, so the smoothed bias *equals* the forward filter's bias there (not symmetric: the
+   prior is taken out of the backward pass only);
 3. **re-integration**: the gyro minus the smoothed bias is integrated into the quasi-inertial
    frame I (exact exponential map; no rotation across a gap, the mean of both ends' rates
    across a hole, as the causal filter does);
@@ -109,8 +109,9 @@ def passes(gyr, acc, mag, dt, params: Params = Params()):
 
     Inputs ``(T, N, 3)`` (``mag`` may be None) and ``dt (T, N)`` s as for
     :func:`fusion.orientation.imucap_filter.batch`. The backward pass runs on the reversed
-    samples with the gyro negated; its time steps are the forward ones reversed (the step into
-    reversed sample ``j`` is the forward step out of it).
+    samples with the gyro negated; each reversed step is a forward step undone: the step into
+    reversed sample ``j`` (forward sample ``T-1-j``) is forward step ``T-j``, with its time step
+    and its (negated) rate, so that the gyro stays aligned with the other sensors.
 
     Returns ``(q_f, b_f, P_f, dist_f), (b_b, P_b, dist_b)``: quaternions ``(T, N, 4)``, biases
     ``(T, N, 3)`` rad/s, covariances ``(T, N, 3, 3)`` (rad/s)^2, disturbance flags ``(T, N)``;
@@ -120,7 +121,8 @@ def passes(gyr, acc, mag, dt, params: Params = Params()):
     pa = params.as_array()
     fwd = _run_pass(pa, g, a, m, has_mag, d)
     d_rev = np.ascontiguousarray(np.concatenate([d[:1], d[:0:-1]]))
-    g_rev = np.ascontiguousarray(-g[::-1])
+    # the step into reversed sample j is forward step T - j, turned by that step's rate
+    g_rev = np.ascontiguousarray(-np.concatenate([g[-1:], g[:0:-1]]))
     a_rev = np.ascontiguousarray(a[::-1])
     m_rev = np.ascontiguousarray(m[::-1]) if has_mag else m
     _, b_b, P_b, dist_b = _run_pass(pa, g_rev, a_rev, m_rev, has_mag, d_rev)
@@ -241,7 +243,15 @@ def _compose(q_gyr, g_I, acc, mag, has_mag, w_mag, dt, tau_mag, gap_time, out):
     if has_mag:
         for t in range(T):
             for n in range(N):
-                m = qrot(q6[t, n, 0], q6[t, n, 1], q6[t, n, 2], q6[t, n, 3], mag[t, n, 0], mag[t, n, 1], mag[t, n, 2])
+                m = qrot(
+                    q6[t, n, 0],
+                    q6[t, n, 1],
+                    q6[t, n, 2],
+                    q6[t, n, 3],
+                    mag[t, n, 0],
+                    mag[t, n, 1],
+                    mag[t, n, 2],
+                )
                 h = math.sqrt(m[0] * m[0] + m[1] * m[1])
                 if h > 0.0:
                     head[t, n, 0] = m[1] / h  # cos(delta): ENU north is +y

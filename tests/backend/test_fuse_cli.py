@@ -75,3 +75,17 @@ def test_fuse_unknown_method_and_missing_file(tmp_path, capsys):
     assert main(["fuse", str(tmp_path / "nope.csv"), "-o", str(out)]) == 2
     assert "cannot read" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_fuse_offline(tmp_path, capsys):
+    src, out = tmp_path / "in.csv", tmp_path / "out.csv"
+    q_true = write_input(src)
+    assert main(["fuse", str(src), "-o", str(out), "--offline"]) == 0
+    with open(out) as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["t", "qw", "qx", "qy", "qz"]
+    data = np.array(rows[1:], dtype=float)
+    assert data.shape == (500, 5)
+    assert np.rad2deg(quat.angle_between(data[:, 1:], q_true)).max() < 1.0
+    assert main(["fuse", str(src), "-o", str(out), "--offline", "--method", "cf"]) == 2
+    assert "--offline" in capsys.readouterr().err
