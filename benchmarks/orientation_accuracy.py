@@ -111,6 +111,9 @@ def main() -> None:
     }
     runners["VQF 9D"] = peer_vqf
     runners["VQF offline"] = peer_vqf_offline
+    runners["imucap HD (offline)"] = lambda tr: estimate_orientation(
+        tr.gyr, tr.acc, tr.mag, rate_hz=tr.rate_hz, offline=True
+    )
     runners["x-io Fusion"] = peer_xio
     if not args.no_ahrs:
         runners["Madgwick (ahrs)"] = peer_madgwick
