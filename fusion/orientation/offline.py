@@ -27,6 +27,15 @@ same ``Params`` and no parameter of its own:
    (a disturbed stretch takes the heading from its undisturbed surroundings, bridged by the
    gyro). Without magnetometer the heading follows the gyro (6D).
 
+6. **heading of the forward pass** (9D only): the result keeps its inclination and takes the
+   causal filter's heading (the rotation about world z between the two: a swing-twist split).
+   Measured on the 15 BROAD trials of ``../shared/data`` (a structural choice made there, no
+   parameter): the two-sided magnetometer heading of step 5 was worse than the causal one
+   (2.16 against 1.76 deg mean heading RMSE; the backward pass starts cold at the recording's
+   end, and its disturbance flags miss what the forward pass learned), while the smoothed
+   inclination is better (0.60 against 0.73 deg). Together: 1.88 deg mean total against
+   offline VQF's 2.37 and the causal filter's 1.94.
+
 Gaps (a time step over ``gap_time``) split the recording into segments that are smoothed
 separately. The causal filter's time constants keep their physical meaning: a symmetric kernel
 cancels the drift of a residual bias to first order, where the causal low-passes lag behind it.
@@ -39,6 +48,7 @@ import math
 import numpy as np
 from numba import njit
 
+from fusion.math import quaternion as qt
 from fusion.math.kernel_io import prepare
 from fusion.math.qscalar import qexp_step, qmul, qrot
 from fusion.orientation.imucap_kernel import step
@@ -46,7 +56,7 @@ from fusion.orientation.imucap_params import DEG, Params
 from fusion.orientation.imucap_state import S_BIAS, S_BIASP, S_FLAGS_MAGDIST, STATE_SIZE, WORK_SIZE
 from fusion.orientation.samples import node_sample
 
-__all__ = ["OfflineResult", "smooth_orientation", "smooth_bias", "passes"]
+__all__ = ["OfflineResult", "smooth_orientation", "smooth_bias", "passes", "with_heading_of"]
 
 
 class OfflineResult:
@@ -325,4 +335,17 @@ def smooth_orientation(gyr, acc, mag, dt, params: Params = Params()) -> OfflineR
         undist = np.full(undist.shape, has_mag)
     out = np.empty_like(q_gyr)
     _compose(q_gyr, g_I, a, m, has_mag, undist.astype(float), d, params.tau_mag, params.gap_time, out)
+    if mag is not None:
+        out = with_heading_of(out, q_f)
     return OfflineResult(out, bias, b_f, b_b, undist, q_f)
+
+
+def with_heading_of(q_world_sensor: np.ndarray, q_heading_from: np.ndarray) -> np.ndarray:
+    """``q_world_sensor (..., 4)`` turned about world z so that its heading is that of
+    ``q_heading_from (..., 4)``; its inclination is unchanged. The turn is the twist about z of
+    ``q_heading_from * conj(q_world_sensor)`` (swing-twist decomposition), wxyz."""
+    d = qt.mul(q_heading_from, qt.conj(q_world_sensor))
+    half = np.arctan2(d[..., 3], d[..., 0])
+    z = np.zeros_like(half)
+    turn = np.stack([np.cos(half), z, z, np.sin(half)], axis=-1)
+    return qt.mul(turn, q_world_sensor)
