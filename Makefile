@@ -27,11 +27,18 @@ numba-cache: $(STAMP)
 demo: $(STAMP) numba-cache
 	$(VENV)/bin/imucap serve --demo
 
+# Khronos' glTF validator (npm, test-only): the glb export is checked with it
+GLTF_VALIDATOR := $(VENV)/node/node_modules/gltf-validator
+$(GLTF_VALIDATOR)/package.json:
+	@if command -v npm >/dev/null 2>&1; then \
+		npm install --silent --no-save --no-audit --no-fund --prefix $(VENV)/node gltf-validator@2.0.0-dev.3.10; \
+	else echo "npm not found: the glTF validator test will be skipped"; fi
+
 ## the whole test suite: lint and format checks, then pytest
-test: $(STAMP) numba-cache
+test: $(STAMP) numba-cache $(GLTF_VALIDATOR)/package.json
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
-	$(PY) -m pytest -q
+	IMUCAP_GLTF_VALIDATOR=$(abspath $(GLTF_VALIDATOR)) $(PY) -m pytest -q
 
 ## the soak (docs/reliability.md section 5): 3 suits x 40 nodes x 100 Hz, 3 WebSocket clients,
 ## a 3D-view client and a recording; `make soak` is the full 10 minutes against the targets (exit
