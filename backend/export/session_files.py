@@ -13,6 +13,7 @@ import time
 import zipfile
 from dataclasses import dataclass
 
+from backend.export.rig_files import RIG_FORMATS, RIG_README, rig_entries, rig_file
 from backend.files import json_text
 from backend.sessions.names import safe_filename
 from backend.sessions.processing import Processed
@@ -22,6 +23,8 @@ from backend.sessions.store import SessionStore
 __all__ = ["FORMATS", "TABLES", "SessionFile", "session_file", "file_stem", "README", "readme"]
 
 FORMATS = ("raw", "csv", "bvh", "json", "zip")
+#: formats of this round's rig and biomechanics exports (docs/api.md)
+FORMATS += ("glb", "c3d", "opensim")
 TABLES = ("frames", "samples")
 
 README = """imucap session export
@@ -32,13 +35,14 @@ README = """imucap session export
   joint angles (rad; docs/joint_angles.md)
 - *_samples.csv: every node sample as received, in SI units (rad/s, m/s^2, uT)
 - *.bvh: the skeleton's motion (Y up, metres), opens in Blender (File > Import > Motion Capture)
+- *.glb, *.c3d, *_imu.sto and *_angles.mot: see "Rig and biomechanics files" below
 - with several suits (actors) in the session: one *_actor<gateway id>.csv and .bvh per actor
 """
 
 
 def readme(ps: list[Processed]) -> str:
     """The zip's README: the files, the frames of each actor, units, and what was skipped."""
-    lines = [README, "Frames:"]
+    lines = [README + RIG_README, "Frames:"]
     lines += [
         f"- actor {p.actor}: {len(p.t)} frames at {p.rate_hz:g} Hz ({len(p.t) / p.rate_hz:.2f} s)" for p in ps
     ]
@@ -109,6 +113,10 @@ def session_file(
         return SessionFile(frames_csv(p).encode(), f"{_actor_stem(stem, p)}.csv", "text/csv")
     if fmt == "bvh":
         return SessionFile(bvh_text(p).encode(), f"{_actor_stem(stem, p)}.bvh", "text/plain")
+    if fmt in RIG_FORMATS:
+        return SessionFile(
+            *rig_file(p, fmt, _actor_stem(stem, p), meta.get("markers", []), created=meta.get("created"))
+        )
     stamp = time.gmtime(float(meta.get("created") or 0.0))[:6]
     stamp = max(stamp, (1980, 1, 1, 0, 0, 0))  # the earliest time a zip can hold
     buf = io.BytesIO()
@@ -126,5 +134,7 @@ def session_file(
         for pa in ps:
             put(f"{_actor_stem(stem, pa)}.csv", frames_csv(pa))
             put(f"{_actor_stem(stem, pa)}.bvh", bvh_text(pa))
+            for name, data in rig_entries(pa, _actor_stem(stem, pa), meta.get("markers", [])):
+                put(name, data)
         put("README.txt", readme(ps))
     return SessionFile(buf.getvalue(), f"{stem}.zip", "application/zip")

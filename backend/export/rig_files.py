@@ -1,0 +1,73 @@
+"""The rig and biomechanics downloads (``glb``, ``c3d``, ``opensim``) of one actor's frames, and
+their entries in the session's zip: what :mod:`backend.export.session_files` registers.
+
+``opensim`` downloads as a zip of ``<stem>_imu.sto`` (IMU orientations for OpenSense) and
+``<stem>_angles.mot`` (joint angles, degrees); the session's zip holds the two files as they are.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+import zipfile
+
+from backend.sessions.processing import Processed
+
+__all__ = ["RIG_FORMATS", "RIG_README", "rig_file", "rig_entries"]
+
+RIG_FORMATS = ("glb", "c3d", "opensim")
+
+RIG_README = """Rig and biomechanics files (docs/integrations.md):
+- *.glb: glTF 2.0 binary, the skeleton's nodes (named after the segments, Y up, metres) with one
+  animation "take" (root translation, every joint's rotation, the take's times) and a box figure
+  skinned to it; opens in Blender (File > Import > glTF 2.0) and three.js viewers
+- *.c3d: virtual markers at the joint centres and segment ends (mm, Z up, the take's rate, named
+  after the joints), segment quaternions and joint angles (deg) as analog channels, the session's
+  markers as C3D events
+- *_imu.sto: OpenSense IMU orientations (quaternions w,x,y,z, OpenSim's Y-up ground), one
+  <segment>_imu column per measured segment
+- *_angles.mot: joint angles, degrees (inDegrees=yes)
+"""
+
+
+def _opensim_files(p: Processed, stem: str) -> list[tuple[str, bytes]]:
+    from backend.export.opensim import mot_text, sto_text
+
+    return [(f"{stem}_imu.sto", sto_text(p).encode()), (f"{stem}_angles.mot", mot_text(p, stem).encode())]
+
+
+def rig_entries(p: Processed, stem: str, markers: list[dict]) -> list[tuple[str, bytes]]:
+    """``(file name, bytes)`` of every rig file of one actor, for the session's zip."""
+    from backend.export.c3d import c3d_bytes
+    from backend.export.gltf import glb_bytes
+
+    return [(f"{stem}.glb", glb_bytes(p)), (f"{stem}.c3d", c3d_bytes(p, markers)), *_opensim_files(p, stem)]
+
+
+def rig_file(
+    p: Processed, fmt: str, stem: str, markers: list[dict], *, created: float | None = None
+) -> tuple[bytes, str, str]:
+    """``(bytes, file name, media type)`` of one download of :data:`RIG_FORMATS`.
+
+    ``created``: the session's creation time (s since the epoch), the date of the opensim zip's
+    entries (so the same session always gives the same bytes). ValueError for another format.
+    """
+    if fmt == "glb":
+        from backend.export.gltf import glb_bytes
+
+        return glb_bytes(p), f"{stem}.glb", "model/gltf-binary"
+    if fmt == "c3d":
+        from backend.export.c3d import c3d_bytes
+
+        return c3d_bytes(p, markers), f"{stem}.c3d", "application/octet-stream"
+    if fmt == "opensim":
+        stamp = max(time.gmtime(float(created or 0.0))[:6], (1980, 1, 1, 0, 0, 0))
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+            for name, data in _opensim_files(p, stem):
+                info = zipfile.ZipInfo(f"{stem}_opensim/{name}", date_time=stamp)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = 0o600 << 16
+                z.writestr(info, data)
+        return buf.getvalue(), f"{stem}_opensim.zip", "application/zip"
+    raise ValueError(f"unknown rig format {fmt!r}; choose one of {', '.join(RIG_FORMATS)}")
