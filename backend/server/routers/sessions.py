@@ -168,6 +168,7 @@ def _download(data: bytes | str, filename: str, media: str) -> Response:
                 "text/plain": {},
                 "application/json": {},
                 "application/zip": {},
+                "model/gltf-binary": {},
             },
         }
     },
@@ -182,7 +183,7 @@ def download(
     ),
 ) -> Response:
     """raw (re-playable ``imucap`` raw file), csv (frames or samples table), bvh, json (metadata), zip (all,
-    with the frames and BVH of every actor)."""
+    with the frames and BVH of every actor); glb (glTF 2.0), c3d, opensim (a zip of the .sto and .mot)."""
     if fmt not in FORMATS:
         raise HTTPException(400, f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
     meta = _meta(ctx, sid)
