@@ -109,12 +109,12 @@ class Server:
 
 # ---- a minimal BVH reader, independent of imucap's code -------------------------------------------
 @contextlib.contextmanager
-def running_server(sessions, **kwargs):
-    """A started :class:`Server` (ready, with samples arriving) for a ``with`` block or a
-    fixture's ``yield``; stopped at the end, also on failure."""
+def running_server(sessions, ready_timeout: float = 90.0, **kwargs):
+    """A started :class:`Server` (ready, with samples arriving, within ``ready_timeout`` s) for a
+    ``with`` block or a fixture's ``yield``; stopped at the end, also on failure."""
     srv = Server(sessions, **kwargs)
     try:
-        srv.wait_ready()
+        srv.wait_ready(timeout=ready_timeout)
         yield srv
     finally:
         srv.stop()

@@ -19,7 +19,7 @@ from urllib.parse import quote
 import httpx
 import pytest
 
-from tests.backend.server_harness import ROOT, Server, free_port
+from tests.backend.server_harness import ROOT, Server, free_port, running_server
 
 TOKEN = "origin-test-token-0123456789"
 EVIL = "https://evil.example"
@@ -28,12 +28,8 @@ EVIL = "https://evil.example"
 @pytest.fixture(scope="module")
 def open_server(tmp_path_factory):
     """The default: no token, loopback, the demo suit."""
-    srv = Server(tmp_path_factory.mktemp("open") / "sessions")
-    try:
-        srv.wait_ready(timeout=120)
+    with running_server(tmp_path_factory.mktemp("open") / "sessions", ready_timeout=120) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture(scope="module")

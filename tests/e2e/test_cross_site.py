@@ -19,25 +19,20 @@ from __future__ import annotations
 import functools
 import http.server
 import json
-import shutil
 import threading
 
 import pytest
 
+from backend.testing.browser import CHROMIUM, chromium_browser
 from tests.backend.server_harness import Server, free_port
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pw = pytest.importorskip(
     "playwright.sync_api", reason="the playwright package is not installed (pip install playwright)"
 )
 pytestmark = pytest.mark.skipif(
     CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)"
 )
-FLAGS = [  # as tests/e2e/test_pages.py, plus one name resolved to 127.0.0.1 (DNS rebinding)
-    "--no-sandbox", "--disable-gpu", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
-    "--host-resolver-rules=MAP rebind.test 127.0.0.1",
-]  # fmt: skip
+REBIND = "--host-resolver-rules=MAP rebind.test 127.0.0.1"  # one name resolved to 127.0.0.1 (DNS rebinding)
 TOKEN = "cross-site-token-0123456789"
 
 ATTACK = """<!doctype html><meta charset="utf-8"><title>another page</title><script>
@@ -108,12 +103,8 @@ def other_site(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def browser():
-    with pw.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True)
-        try:
-            yield b
-        finally:
-            b.close()
+    with chromium_browser((REBIND,)) as b:
+        yield b
 
 
 def _state(srv: Server, sid: str) -> str:

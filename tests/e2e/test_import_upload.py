@@ -7,7 +7,6 @@ from __future__ import annotations
 import base64
 import io
 import json
-import shutil
 import urllib.error
 import urllib.request
 import zipfile
@@ -15,11 +14,10 @@ from pathlib import Path
 
 import pytest
 
+from backend.testing.browser import CHROMIUM, chromium_browser
 from tests.backend.server_harness import Server, parse_bvh
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data" / "ximu3_sample"
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"]
 
 
 def _zip(folder: Path, edit=None) -> bytes:
@@ -90,22 +88,18 @@ def test_the_route_imports_a_zip_and_refuses_bad_ones(server):
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)")
 def test_the_sessions_page_imports_a_zip(server, tmp_path):
-    pw = pytest.importorskip("playwright.sync_api")
+    pytest.importorskip("playwright.sync_api")
     upload = tmp_path / "right leg.zip"
     upload.write_bytes(_zip(SAMPLE))
-    with pw.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True)
-        try:
-            pg = b.new_page()
-            errors = []
-            pg.on("pageerror", lambda e: errors.append(str(e)))
-            pg.goto(f"{server.base}/sessions.html")
-            pg.set_input_files("#import-file", str(upload))
-            pg.click("#import-go")
-            pg.wait_for_selector("#message:has-text('Imported')", timeout=30_000)
-            row = pg.locator("tr[data-id]", has_text="ximu3_sample")
-            row.first.wait_for(timeout=10_000)
-            assert row.first.locator("[data-format=bvh]").count() == 1
-            assert not errors, errors
-        finally:
-            b.close()
+    with chromium_browser() as b:
+        pg = b.new_page()
+        errors = []
+        pg.on("pageerror", lambda e: errors.append(str(e)))
+        pg.goto(f"{server.base}/sessions.html")
+        pg.set_input_files("#import-file", str(upload))
+        pg.click("#import-go")
+        pg.wait_for_selector("#message:has-text('Imported')", timeout=30_000)
+        row = pg.locator("tr[data-id]", has_text="ximu3_sample")
+        row.first.wait_for(timeout=10_000)
+        assert row.first.locator("[data-format=bvh]").count() == 1
+        assert not errors, errors

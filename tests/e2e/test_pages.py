@@ -16,17 +16,16 @@ from __future__ import annotations
 import io
 import json
 import os
-import shutil
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from backend.testing.browser import CHROMIUM, chromium_browser
 from backend.testing.screenshots import colour_counts
-from tests.backend.server_harness import Server, parse_bvh
+from tests.backend.server_harness import parse_bvh, running_server
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pw = pytest.importorskip(
     "playwright.sync_api", reason="the playwright package is not installed (pip install playwright)"
 )
@@ -35,10 +34,6 @@ pytestmark = pytest.mark.skipif(
 )
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
-FLAGS = [  # ../shared/environment.md; playwright adds --headless and a fresh profile dir
-    "--no-sandbox", "--disable-gpu", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
-]  # fmt: skip
 TOKEN = "e2e-pages-token-0123456789"
 #: rows of the 3D view left out of the pixel checks (viser's connection panel and notices)
 UI_ROWS = 160
@@ -52,22 +47,14 @@ def out(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def server(out):
-    srv = Server(out / "sessions", token=TOKEN, view=True)
-    try:
-        srv.wait_ready(timeout=120)
+    with running_server(out / "sessions", ready_timeout=120, token=TOKEN, view=True) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture(scope="module")
 def browser():
-    with pw.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True)
-        try:
-            yield b
-        finally:
-            b.close()
+    with chromium_browser() as b:
+        yield b
 
 
 @pytest.fixture(scope="module")

@@ -10,24 +10,18 @@ view to ``docs/img/`` (a plain test run never writes into the repository).
 from __future__ import annotations
 
 import os
-import shutil
 import time
 from pathlib import Path
 
 import pytest
 
+from backend.testing.browser import CHROMIUM, FLAGS
 from backend.testing.screenshots import colour_counts
 from backend.testing.viewer_helpers import demo_pose, relayed_viewer
 from fusion.skeleton.body_model import build_body
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
-FLAGS = [  # see ../shared/environment.md; playwright adds --headless and the profile dir
-    "--no-sandbox", "--disable-gpu", "--use-gl=angle", "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader", "--disable-background-networking", "--disable-component-update",
-    "--disable-sync", "--no-first-run",
-]  # fmt: skip
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pw = pytest.importorskip(
     "playwright.sync_api", reason="the playwright package is not installed (pip install playwright)"
 )
