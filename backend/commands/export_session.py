@@ -44,6 +44,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--table", choices=TABLES, default="frames", help="csv: frames or samples (default frames)"
     )
+    from backend.export.bvh_rig import FPS, NAMES, RESTS, UNITS
+
+    p.add_argument("--names", choices=NAMES, default="imucap", help="bvh: joint names (default imucap)")
+    p.add_argument("--rest", choices=RESTS, default="npose", help="bvh: rest pose (default npose)")
+    p.add_argument("--units", choices=tuple(UNITS), default="m", help="bvh: m or cm (default m)")
+    p.add_argument("--fps", type=int, choices=FPS, default=None, help="bvh: frame rate (default the take's)")
+    p.add_argument("--extra", default="", help="bvh: coupled joints to add, any of neck,clavicle,toe")
     p.set_defaults(func=run)
 
 
@@ -67,11 +74,16 @@ def _open_store(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from backend.export.bvh_rig import BvhOptions
     from backend.export.session_files import session_file
     from backend.sessions.errors import Conflict
     from backend.sessions.processing import UnknownActor
     from backend.sessions.store import SessionNotFound
 
+    try:
+        bvh = BvhOptions(args.names, args.rest, args.units, args.fps, BvhOptions.parse_extra(args.extra))
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     store, sid = _open_store(args)
     try:
         try:
@@ -84,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"session {sid} is still recording: stop it first")
         meta["size_bytes"] = store.size(sid)
         try:
-            f = session_file(store, sid, meta, args.format, table=args.table, actor=args.actor)
+            f = session_file(store, sid, meta, args.format, table=args.table, actor=args.actor, bvh=bvh)
         except (Conflict, UnknownActor) as exc:
             raise CliError(f"session {sid}: {exc}") from None
     finally:

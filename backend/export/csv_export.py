@@ -4,7 +4,11 @@
   (s, the actor's gateway clock, as in the samples table and its live poses), the root position
   (m, world ENU), per segment ``q_world_segment`` (``<segment>.qw,qx,qy,qz``), per segment its
   proximal joint position (``<segment>.joint_x_m`` .. ``z``, m, world ENU), per joint its three
-  angles in rad (``<joint>.<angle>_rad``, ``docs/joint_angles.md``);
+  angles in rad (``<joint>.<angle>_rad``, ``docs/joint_angles.md``), and, when the session has
+  markers, ``marker``: the label of each marker on the frame nearest its ``t_s`` (s from the
+  recording's start, taken as the first exported frame), else empty.
+  Its frames are the BVH's at the take's rate (:func:`backend.export.bvh_rig.frame_times`);
+  ``t`` counts from the first of them;
 - ``samples``: one row per node sample as received, scaled to SI: ``t`` (s, gateway clock),
   gateway, node, segment, counter, ``gyr_x..z`` rad/s, ``acc_x..z`` m/s^2, ``mag_x..z`` uT, mag_fresh.
 """
@@ -15,29 +19,56 @@ import io
 
 import numpy as np
 
+from backend.export.bvh_rig import frame_times
 from backend.sessions.processing import Processed
 
-__all__ = ["frames_csv", "samples_csv", "TABLES"]
+__all__ = ["frames_csv", "samples_csv", "marker_labels", "TABLES"]
 
 TABLES = ("frames", "samples")
 
 
-def frames_csv(p: Processed) -> str:
+def marker_labels(markers, t_frames: np.ndarray) -> list[str]:
+    """Per frame (times ``t_frames``, s from the recording's start), the label of every marker
+    (``{"t_s", "label"}``) whose nearest frame it is, joined with ``" | "``; empty elsewhere.
+    A marker with an empty label is written ``marker``; commas and quotes become spaces."""
+    out = [""] * len(t_frames)
+    for m in markers or []:
+        try:
+            t = float(m["t_s"])
+        except (KeyError, TypeError, ValueError):
+            continue
+        if not np.isfinite(t) or not len(t_frames):
+            continue
+        k = int(np.argmin(np.abs(t_frames - t)))
+        label = " ".join(str(m.get("label") or "marker").replace(",", " ").replace('"', " ").split())
+        out[k] = f"{out[k]} | {label}" if out[k] else label
+    return out
+
+
+def frames_csv(p: Processed, markers=(), *, duration_s: float | None = None) -> str:
+    """The frames table (module docstring); ``markers``: the session's, ``duration_s``: its duration."""
+    t = frame_times(len(p.t), p.rate_hz, duration_s, None)
+    k = np.clip(np.rint(t * p.rate_hz).astype(int), 0, len(p.t) - 1)
+    t_rel = p.t[k] - p.t[k[0]]
     head = ["t", "t_gateway", "root_x_m", "root_y_m", "root_z_m"]
-    cols = [p.t[:, None], (p.t + p.t0)[:, None], p.p_world_root]
+    cols = [t_rel[:, None], (p.t[k] + p.t0)[:, None], p.p_world_root[k]]
     for i, s in enumerate(p.segments):
         head += [f"{s}.qw", f"{s}.qx", f"{s}.qy", f"{s}.qz"]
-        cols.append(p.q_world_segment[:, i])
+        cols.append(p.q_world_segment[k, i])
     for i, s in enumerate(p.segments):
         head += [f"{s}.joint_x_m", f"{s}.joint_y_m", f"{s}.joint_z_m"]
-        cols.append(p.p_world_joint[:, i])
+        cols.append(p.p_world_joint[k, i])
     for j, a in p.angles.items():
         head += [f"{j}.{n}_rad" for n in p.angle_names[j]]
-        cols.append(a)
-    out = io.StringIO()
-    out.write(",".join(head) + "\n")
-    np.savetxt(out, np.concatenate(cols, axis=1), fmt="%.6f", delimiter=",")
-    return out.getvalue()
+        cols.append(a[k])
+    body = io.StringIO()
+    np.savetxt(body, np.concatenate(cols, axis=1), fmt="%.6f", delimiter=",")
+    if not markers:
+        return ",".join(head) + "\n" + body.getvalue()
+    head.append("marker")
+    labels = marker_labels(markers, t_rel)
+    rows = body.getvalue().splitlines()
+    return ",".join(head) + "\n" + "".join(f"{r},{lab}\n" for r, lab in zip(rows, labels, strict=True))
 
 
 def samples_csv(p: Processed) -> str:

@@ -13,6 +13,7 @@ import time
 import zipfile
 from dataclasses import dataclass
 
+from backend.export.bvh_rig import BvhOptions
 from backend.files import json_text
 from backend.sessions.names import safe_filename
 from backend.sessions.processing import Processed
@@ -26,22 +27,37 @@ TABLES = ("frames", "samples")
 
 README = """imucap session export
 - *.imucraw: the raw packets as received (format in docs/api.md; replay with imucap)
-- *.json: metadata (name, times, nodes, rates, software, fusion settings), the calibration in force
-  (the default) and each actor's own ("calibration_actors", by gateway id)
-- *.csv: one row per frame: t (s), root position (m, ENU z up), per segment q_world_segment (wxyz),
-  joint angles (rad; docs/joint_angles.md)
-- *_samples.csv: every node sample as received, in SI units (rad/s, m/s^2, uT)
-- *.bvh: the skeleton's motion (Y up, metres), opens in Blender (File > Import > Motion Capture)
+- *.json: metadata (name, times, nodes, rates, software, fusion settings, markers: t_s s from the
+  start and label), the calibration in force (the default) and each actor's own ("calibration_actors",
+  by gateway id)
+- *.csv: one row per frame at the nodes' rate: t (s from the first frame), t_gateway (s, the gateway
+  clock), root position (m, world ENU, z up), per segment q_world_segment (wxyz, world ENU) and its
+  proximal joint (m), joint angles (rad; docs/joint_angles.md); with markers, a "marker" column
+  holding each marker's label on the frame nearest its time
+- *_samples.csv: every node sample as received, in SI units (rad/s, m/s^2, uT), gateway clock (s)
+- *.bvh: the skeleton's motion (Y up, X the actor's left, Z forward), opens in Blender
+  (File > Import > Motion Capture); its names, rest pose, units and rate are below
 - with several suits (actors) in the session: one *_actor<gateway id>.csv and .bvh per actor
 """
 
 
-def readme(ps: list[Processed]) -> str:
-    """The zip's README: the files, the frames of each actor, units, and what was skipped."""
-    lines = [README, "Frames:"]
-    lines += [
-        f"- actor {p.actor}: {len(p.t)} frames at {p.rate_hz:g} Hz ({len(p.t) / p.rate_hz:.2f} s)" for p in ps
-    ]
+def readme(ps: list[Processed], bvh: BvhOptions | None = None, markers=(), duration_s=None) -> str:
+    """The zip's README: the files, the frames of each actor, the BVH's options, the markers,
+    units, and what was skipped."""
+    from backend.export.bvh_rig import frame_times
+
+    bvh = bvh or BvhOptions()
+    lines = [README, "Frames (csv; the bvh at its own rate below):"]
+    for p in ps:
+        n = len(frame_times(len(p.t), p.rate_hz, duration_s, None))
+        lines.append(f"- actor {p.actor}: {n} frames at {p.rate_hz:g} Hz ({n / p.rate_hz:.2f} s)")
+    fps = "the take's rate" if bvh.fps is None else f"{bvh.fps} fps"
+    lines.append(
+        f"BVH: joint names {bvh.names}, rest pose {bvh.rest}, offsets and root position in {bvh.units}, "
+        f"{fps}, extra joints: {', '.join(bvh.extra) or 'none'}"
+    )
+    lines.append("Markers (s from the start; also in the json and the csv's marker column):")
+    lines += [f"- {float(m['t_s']):.3f} s: {m.get('label') or 'marker'}" for m in markers or []] or ["- none"]
     skipped = {k: v for p in ps for k, v in p.skipped.items()}
     lines.append("Skipped (left out of the exports, the raw file keeps everything):")
     lines += [f"- {k}: {v}" for k, v in sorted(skipped.items())] or ["- nothing"]
@@ -79,12 +95,20 @@ def _json_meta(store: SessionStore, sid: str, meta: dict, skipped: dict | None =
 
 
 def session_file(
-    store: SessionStore, sid: str, meta: dict, fmt: str, *, table: str = "frames", actor: int | None = None
+    store: SessionStore,
+    sid: str,
+    meta: dict,
+    fmt: str,
+    *,
+    table: str = "frames",
+    actor: int | None = None,
+    bvh: BvhOptions | None = None,
 ) -> SessionFile:
     """Session ``sid`` (its ``meta``, with ``size_bytes``) as ``fmt`` (:data:`FORMATS`).
 
     ``table`` (csv): ``frames`` or ``samples``; ``actor``: bvh and the csv frames, which actor
-    (gateway id; None: the lowest). Raises ValueError for an unknown format or table, and what
+    (gateway id; None: the lowest); ``bvh``: the BVH's names, rest pose, units, rate and extra
+    joints (also those of the zip's BVH files). Raises ValueError for an unknown format or table, and what
     :func:`~backend.sessions.reprocess.process_session` raises (Conflict: nothing to export,
     UnknownActor).
     """
@@ -103,12 +127,18 @@ def session_file(
 
     ps = process_session(store, sid, meta, actor, every_actor=fmt == "zip")
     p = ps[0]
+    markers = meta.get("markers") or []
+    duration = meta.get("duration_s")
     if fmt == "csv":
         if table == "samples":
             return SessionFile(samples_csv(p).encode(), f"{stem}_samples.csv", "text/csv")
-        return SessionFile(frames_csv(p).encode(), f"{_actor_stem(stem, p)}.csv", "text/csv")
+        return SessionFile(
+            frames_csv(p, markers, duration_s=duration).encode(), f"{_actor_stem(stem, p)}.csv", "text/csv"
+        )
     if fmt == "bvh":
-        return SessionFile(bvh_text(p).encode(), f"{_actor_stem(stem, p)}.bvh", "text/plain")
+        return SessionFile(
+            bvh_text(p, bvh, duration_s=duration).encode(), f"{_actor_stem(stem, p)}.bvh", "text/plain"
+        )
     stamp = time.gmtime(float(meta.get("created") or 0.0))[:6]
     stamp = max(stamp, (1980, 1, 1, 0, 0, 0))  # the earliest time a zip can hold
     buf = io.BytesIO()
@@ -124,7 +154,7 @@ def session_file(
         put(f"{stem}.json", _json_meta(store, sid, meta, p.skipped))
         put(f"{stem}_samples.csv", samples_csv(p))
         for pa in ps:
-            put(f"{_actor_stem(stem, pa)}.csv", frames_csv(pa))
-            put(f"{_actor_stem(stem, pa)}.bvh", bvh_text(pa))
-        put("README.txt", readme(ps))
+            put(f"{_actor_stem(stem, pa)}.csv", frames_csv(pa, markers, duration_s=duration))
+            put(f"{_actor_stem(stem, pa)}.bvh", bvh_text(pa, bvh, duration_s=duration))
+        put("README.txt", readme(ps, bvh or BvhOptions(), markers, duration))
     return SessionFile(buf.getvalue(), f"{stem}.zip", "application/zip")

@@ -8,6 +8,7 @@ from typing import Literal
 from fastapi import APIRouter, HTTPException, Query, Response
 from pydantic import Field
 
+from backend.export.bvh_rig import BvhOptions
 from backend.export.session_files import FORMATS, session_file
 from backend.server.context import ServerContext
 from backend.server.deps import Ctx
@@ -180,14 +181,29 @@ def download(
     actor: int | None = Query(
         None, description="bvh and the csv frames: which actor (its suit's gateway id); default the lowest"
     ),
+    names: Literal["imucap", "humanoid", "mixamo", "unreal"] = Query(
+        "imucap", description="bvh (also in the zip): joint naming scheme"
+    ),
+    rest: Literal["npose", "tpose"] = Query("npose", description="bvh: rest pose"),
+    units: Literal["m", "cm"] = Query("m", description="bvh: units of the offsets and the root position"),
+    fps: Literal[24, 25, 30, 50, 60, 100, 120] | None = Query(
+        None, description="bvh: frames per second (resampled); default the take's rate"
+    ),
+    extra: str = Query(
+        "", max_length=100, description="bvh: coupled joints to add, any of neck,clavicle,toe"
+    ),
 ) -> Response:
     """raw (re-playable ``imucap`` raw file), csv (frames or samples table), bvh, json (metadata), zip (all,
     with the frames and BVH of every actor)."""
     if fmt not in FORMATS:
         raise HTTPException(400, f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    try:
+        bvh = BvhOptions(names=names, rest=rest, units=units, fps=fps, extra=BvhOptions.parse_extra(extra))
+    except ValueError as exc:
+        raise Invalid(str(exc)) from None
     meta = _meta(ctx, sid)
     _not_recording(ctx, sid)
-    f = session_file(ctx.store, sid, meta, fmt, table=table, actor=actor)
+    f = session_file(ctx.store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
     return _download(f.data, f.filename, f.media_type)
 
 

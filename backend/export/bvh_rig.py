@@ -1,0 +1,273 @@
+"""The BVH's rig: joint naming schemes, the rest pose (N- or T-pose), the coupled joints no node
+measures (neck, clavicles, toes), the frame rate, units and the frames of the take.
+
+A BVH joint (a *bone*) is driven by one imucap segment. Its world orientation is
+``q_world_bone = q_world_parent_segment * slerp(1, q_rel, share) * q_segment_bone`` with
+``q_rel`` the segment's rotation relative to its parent segment, ``share`` in [0, 1] (1: the
+segment's own world orientation) and ``q_segment_bone`` the rest offset: the identity for an
+N-pose rest, and for a T-pose a quarter turn about the segment's forward axis on the arms, hands
+and fingers (-90 deg left, +90 deg right), which takes an arm hanging down to one held out
+sideways. Every bone's rest frame is parallel to the world's, so the local rotations the BVH
+carries compose back to the same world orientations in both rest poses (tested).
+
+Coupled joints: with several bones on one segment (the chest as Spine/Chest, or Spine, Spine1,
+Spine2; the head as Neck + Head) the bones take equal shares of the segment's rotation relative
+to its parent, the last the whole (so it has the measured world orientation). Clavicles and toes
+are the identity relative to their parent (chest, foot): no node measures them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fusion.math import quaternion as qt
+from fusion.skeleton.segments import FINGERS
+
+__all__ = [
+    "NAMES",
+    "RESTS",
+    "UNITS",
+    "FPS",
+    "EXTRAS",
+    "BvhOptions",
+    "Bone",
+    "rig_bones",
+    "frame_times",
+    "resample",
+    "bone_orientations",
+]
+
+NAMES = ("imucap", "humanoid", "mixamo", "unreal")
+RESTS = ("npose", "tpose")
+UNITS = {"m": 1.0, "cm": 100.0}
+FPS = (24, 25, 30, 50, 60, 100, 120)
+EXTRAS = ("neck", "clavicle", "toe")
+
+#: where the clavicle starts, as a fraction of the shoulder joint's distance from the chest's middle
+CLAVICLE_FROM_MIDDLE = 0.2
+#: where the toe joint (ball of the foot) is, as a fraction of the ankle-to-toe-tip vector
+TOE_ALONG_FOOT = 0.75
+#: where the Head bone starts above the neck joint, as a fraction of the head segment
+HEAD_ALONG = 0.25
+
+_H = np.sqrt(0.5)
+_TPOSE = {"l": (_H, -_H, 0.0, 0.0), "r": (_H, _H, 0.0, 0.0)}  # Rx(-90 deg), Rx(+90 deg), FLU
+
+
+@dataclass(frozen=True)
+class BvhOptions:
+    """How a BVH is written (every default is the plain imucap BVH).
+
+    Parameters
+    ----------
+    names : str
+        Joint naming scheme, one of :data:`NAMES` (default ``imucap``: the segment names).
+    rest : str
+        Rest pose, ``npose`` (arms down, default) or ``tpose`` (arms out sideways).
+    units : str
+        ``m`` (default) or ``cm``: offsets and the root position.
+    fps : int or None
+        Frames per second, one of :data:`FPS`; None (default): the take's own rate.
+    extra : tuple of str
+        Coupled joints to add, any of :data:`EXTRAS` (default none).
+    """
+
+    names: str = "imucap"
+    rest: str = "npose"
+    units: str = "m"
+    fps: int | None = None
+    extra: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.names not in NAMES:
+            raise ValueError(f"unknown names {self.names!r}; choose one of {', '.join(NAMES)}")
+        if self.rest not in RESTS:
+            raise ValueError(f"unknown rest {self.rest!r}; choose one of {', '.join(RESTS)}")
+        if self.units not in UNITS:
+            raise ValueError(f"unknown units {self.units!r}; choose one of {', '.join(UNITS)}")
+        if self.fps is not None and self.fps not in FPS:
+            raise ValueError(f"fps {self.fps!r} is not offered; choose one of {', '.join(map(str, FPS))}")
+        bad = [e for e in self.extra if e not in EXTRAS]
+        if bad:
+            raise ValueError(f"unknown extra joint {bad[0]!r}; choose any of {', '.join(EXTRAS)}")
+
+    @classmethod
+    def parse_extra(cls, text: str | None) -> tuple[str, ...]:
+        """``"neck,toe"`` -> ``("neck", "toe")`` (empty or None: none)."""
+        return tuple(e.strip() for e in (text or "").split(",") if e.strip())
+
+
+@dataclass(frozen=True)
+class Bone:
+    """One BVH joint: its name, parent bone (-1: root), driving segment (index), share of that
+    segment's rotation relative to its parent segment, rest offset ``q_segment_bone`` (wxyz,
+    FLU), and its origin and end (FLU, m) in the rest N-pose of the whole figure."""
+
+    name: str
+    parent: int
+    segment: int
+    share: float
+    q_segment_bone: tuple[float, float, float, float]
+    origin: np.ndarray
+    end: np.ndarray | None  # the End Site of a leaf (rest, world FLU), None when it has children
+
+
+_SIDE = {"l": "Left", "r": "Right"}
+_MIXAMO_FINGER = {"thumb": "Thumb", "index": "Index", "middle": "Middle", "ring": "Ring", "little": "Pinky"}
+_UNREAL_FINGER = {"thumb": "thumb", "index": "index", "middle": "middle", "ring": "ring", "little": "pinky"}
+_HUMANOID = {
+    "pelvis": "Hips",
+    "neck": "Neck",
+    "head": "Head",
+    "clavicle": "Shoulder",
+    "upper_arm": "Arm",
+    "forearm": "ForeArm",
+    "hand": "Hand",
+    "thigh": "UpLeg",
+    "shank": "Leg",
+    "foot": "Foot",
+    "toe": "ToeBase",
+}
+_UNREAL = {"upper_arm": "upperarm", "forearm": "lowerarm", "shank": "calf", "toe": "ball", "neck": "neck_01"}
+_SPINE = {
+    "imucap": ("chest",),
+    "humanoid": ("Spine", "Chest"),
+    "mixamo": ("Spine", "Spine1", "Spine2"),
+    "unreal": ("spine_01", "spine_02"),
+}
+
+
+def bone_name(scheme: str, key: str) -> str:
+    """The name of imucap bone ``key`` (a segment name, or ``neck``, ``clavicle_l``, ``toe_r``)
+    in ``scheme``."""
+    base, side = (key[:-2], key[-1]) if key[-2:] in ("_l", "_r") else (key, "")
+    if scheme == "imucap":
+        return key
+    finger = next((f for f in FINGERS if base.startswith(f) and base[len(f) :].isdigit()), None)
+    if scheme == "unreal":
+        if finger is not None:
+            return f"{_UNREAL_FINGER[finger]}_0{base[len(finger) :]}_{side}"
+        name = _UNREAL.get(base, base)
+        return f"{name}_{side}" if side else name
+    if finger is not None:
+        name = f"{_SIDE[side]}Hand{_MIXAMO_FINGER[finger]}{base[len(finger) :]}"
+    else:
+        name = (_SIDE[side] if side else "") + _HUMANOID.get(base, base)
+    return "mixamorig:" + name if scheme == "mixamo" else name
+
+
+def _arm_like(seg: str) -> bool:
+    base = seg[:-2]
+    return seg[-2:] in ("_l", "_r") and (
+        base in ("upper_arm", "forearm", "hand")
+        or any(base.startswith(f) and base[len(f) :].isdigit() for f in FINGERS)
+    )
+
+
+def rig_bones(segments, parents, p_parent_joint, p_segment_end, opts: BvhOptions) -> list[Bone]:
+    """The BVH's bones (parents first) for a skeleton and :class:`BvhOptions`."""
+    S = len(segments)
+    rest = np.zeros((S, 3))
+    order = []
+
+    def visit(i):
+        order.append(i)
+        for c in range(S):
+            if parents[c] == i:
+                rest[c] = rest[i] + p_parent_joint[c]
+                visit(c)
+
+    visit(list(parents).index(-1))
+    ident = (1.0, 0.0, 0.0, 0.0)
+    bones: list[Bone] = []
+    top = {}  # segment -> index of its last (fully driven) bone
+    for i in order:
+        seg = segments[i]
+        par = top.get(parents[i], -1) if parents[i] >= 0 else -1
+        q_sb = _TPOSE[seg[-1]] if opts.rest == "tpose" and _arm_like(seg) else ident
+        origin = rest[i]
+        end = rest[i] + p_segment_end[i]
+        if seg == "chest" and opts.names != "imucap":
+            names = [("mixamorig:" if opts.names == "mixamo" else "") + n for n in _SPINE[opts.names]]
+            for k, n in enumerate(names[:-1]):
+                o = rest[i] + (k / len(names)) * p_segment_end[i]
+                bones.append(Bone(n, par, i, (k + 1) / len(names), ident, o, None))
+                par = len(bones) - 1
+            origin = rest[i] + ((len(names) - 1) / len(names)) * p_segment_end[i]
+            bones.append(Bone(names[-1], par, i, 1.0, q_sb, origin, None))
+        elif seg == "head" and "neck" in opts.extra and parents[i] >= 0:
+            bones.append(Bone(bone_name(opts.names, "neck"), par, i, 0.5, ident, origin, None))
+            par = len(bones) - 1
+            origin = rest[i] + HEAD_ALONG * p_segment_end[i]
+            bones.append(Bone(bone_name(opts.names, seg), par, i, 1.0, q_sb, origin, None))
+        else:
+            if "clavicle" in opts.extra and seg.startswith("upper_arm_") and par >= 0:
+                shoulder = rest[i]
+                o = shoulder.copy()
+                o[1] = rest[parents[i]][1] + CLAVICLE_FROM_MIDDLE * (shoulder[1] - rest[parents[i]][1])
+                bones.append(
+                    Bone(bone_name(opts.names, "clavicle" + seg[-2:]), par, parents[i], 1.0, ident, o, None)
+                )
+                par = len(bones) - 1
+            bones.append(Bone(bone_name(opts.names, seg), par, i, 1.0, q_sb, origin, None))
+        top[i] = len(bones) - 1
+        has_children = any(parents[c] == i for c in range(S))
+        if not has_children:
+            if "toe" in opts.extra and seg.startswith("foot_"):
+                o = rest[i] + TOE_ALONG_FOOT * p_segment_end[i]
+                bones.append(
+                    Bone(bone_name(opts.names, "toe" + seg[-2:]), len(bones) - 1, i, 1.0, q_sb, o, None)
+                )
+            b = bones[-1]
+            bones[-1] = Bone(b.name, b.parent, b.segment, b.share, b.q_segment_bone, b.origin, end)
+    return bones
+
+
+def frame_times(n_frames: int, rate_hz: float, duration_s: float | None, fps: float | None) -> np.ndarray:
+    """Times (s, from the first frame of the processed take) of the exported frames.
+
+    The processed frames span the samples' times, which start up to a datagram batch before the
+    recording started (the first datagram carries samples measured before it arrived) and count
+    one frame more than the span (both ends). The export keeps ``floor(duration_s * fps) + 1``
+    frames ending at the last sample (``duration_s``: the session's, None: the frames' span), so
+    the frame count is the take's duration times the rate (+1).
+    """
+    span = (n_frames - 1) / rate_hz
+    fps = rate_hz if fps is None else float(fps)
+    d = span if duration_s is None or not np.isfinite(duration_s) else min(float(duration_s), span)
+    n = max(1, int(np.floor(max(d, 0.0) * fps + 1e-6)) + 1)
+    t_first = span - (n - 1) / fps
+    if fps == rate_hz:  # on the processed grid itself: no interpolation
+        t_first = round(t_first * rate_hz) / rate_hz
+    return np.clip(t_first + np.arange(n) / fps, 0.0, span)
+
+
+def resample(x: np.ndarray, rate_hz: float, t: np.ndarray, *, rotation: bool) -> np.ndarray:
+    """Frames ``x`` (F, ...) on the grid ``k / rate_hz`` at times ``t``: slerp for quaternions
+    (``rotation``, last axis wxyz), linear otherwise."""
+    F = len(x)
+    u = np.clip(np.asarray(t) * rate_hz, 0.0, F - 1)
+    i0 = np.minimum(np.floor(u + 1e-9).astype(int), F - 1)
+    i1 = np.minimum(i0 + 1, F - 1)
+    w = np.clip(u - i0, 0.0, 1.0)
+    w = w.reshape((-1,) + (1,) * (x.ndim - 1))
+    if not rotation:
+        return x[i0] * (1 - w) + x[i1] * w
+    return qt.normalize(qt.slerp(x[i0], x[i1], w[..., 0]))
+
+
+def bone_orientations(bones: list[Bone], parents, q_world_segment: np.ndarray) -> np.ndarray:
+    """(F, B, 4) world orientation of every bone (FLU, wxyz), from the segments' (F, S, 4)."""
+    F = q_world_segment.shape[0]
+    out = np.empty((F, len(bones), 4))
+    for k, b in enumerate(bones):
+        q_seg = q_world_segment[:, b.segment]
+        ps = parents[b.segment]
+        if b.share < 1.0 and ps >= 0:
+            q_par = q_world_segment[:, ps]
+            rel = qt.positive_w(qt.mul(qt.conj(q_par), q_seg))
+            q_seg = qt.mul(q_par, qt.from_rotvec(qt.to_rotvec(rel) * b.share))
+        out[:, k] = qt.normalize(qt.mul(q_seg, np.asarray(b.q_segment_bone)))
+    return out
