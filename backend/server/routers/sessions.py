@@ -186,8 +186,9 @@ def download(
     ),
     rest: Literal["npose", "tpose"] = Query("npose", description="bvh: rest pose"),
     units: Literal["m", "cm"] = Query("m", description="bvh: units of the offsets and the root position"),
-    fps: Literal[24, 25, 30, 50, 60, 100, 120] | None = Query(
-        None, description="bvh: frames per second (resampled); default the take's rate"
+    fps: int | None = Query(
+        None,
+        description="bvh: frames per second, 24, 25, 30, 50, 60, 100 or 120 (resampled); default the take's",
     ),
     extra: str = Query(
         "", max_length=100, description="bvh: coupled joints to add, any of neck,clavicle,toe"
