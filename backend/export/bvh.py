@@ -1,4 +1,5 @@
-"""BVH export of a processed session: HIERARCHY (offsets in metres, N-pose rest) and MOTION.
+"""BVH export of a processed session: HIERARCHY and MOTION (names, rest pose, units, rate and
+extra joints: :mod:`backend.export.bvh_rig`; by default segment names, N-pose rest, metres).
 
 Axes: BVH readers (Blender, MotionBuilder, most viewers) expect Y up. The body's FLU axes map
 to BVH as X = left (y_flu), Y = up (z_flu), Z = forward (x_flu), a cyclic permutation, so
