@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from pathlib import Path
 
 from backend.commands.errors import CliError
@@ -38,6 +39,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--can",
         metavar="INTERFACE[:CHANNEL]",
         help="send CAN frames through python-can, e.g. socketcan:can0, slcan:/dev/ttyACM0, virtual:x",
+    )
+    dest.add_argument(
+        "--session",
+        type=Path,
+        metavar="DIR",
+        help="write a recorded session into the sessions folder DIR, as fast as it can be computed",
     )
     p.add_argument("--fd", action="store_true", help="CAN FD: one 24-byte frame per sample instead of three")
     add_can_bus_options(p)
@@ -76,6 +83,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="SECONDS@AT",
         help="fault: at AT seconds the gateway clock jumps by SECONDS, e.g. 300@5 or -2@4",
     )
+    p.add_argument(
+        "--nodes",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the first N segments carry a node (15 body segments, then the phalanges); default all",
+    )
+    p.add_argument("--name", default="virtual take", help="--session: the session's name")
     p.set_defaults(func=run)
 
 
@@ -93,6 +108,18 @@ def parse_clock_jump(spec: str) -> tuple[float, float]:
     return out
 
 
+def node_segments(n: int | None, hands: bool) -> tuple[str, ...] | None:
+    """The segments of ``--nodes N`` (None: the default set); CliError if N is out of range."""
+    if n is None:
+        return None
+    from fusion.skeleton.segments import BODY_SEGMENTS, HAND_SEGMENTS
+
+    every = BODY_SEGMENTS + HAND_SEGMENTS
+    if not 1 <= n <= len(every):
+        raise CliError(f"--nodes must be 1..{len(every)} (15 body segments, then the phalanges), got {n}")
+    return every[:n]
+
+
 def run(args: argparse.Namespace) -> int:
     from backend.suit.senders import CanSender, UdpSender
     from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
@@ -102,12 +129,18 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"motion file {motion} not found")
     if args.truth is not None and not args.truth.parent.is_dir():
         raise CliError(f"folder of --truth {args.truth.parent} does not exist")
+    if args.seconds is not None and not args.seconds > 0:
+        raise CliError(f"--seconds must be more than 0, got {args.seconds}")
     joint_map = read_map(args.map)
+    segments = node_segments(args.nodes, args.hands)
+    hands = args.hands or (segments is not None and len(segments) > 15)
+    # a take longer than the motion plays it again (looped), as --loop does
+    loop = args.loop or (args.session is not None and args.seconds is not None)
     try:
         params = SuitParams(
             rate_hz=args.rate,
-            hands=args.hands,
-            loop=args.loop,
+            hands=hands,
+            loop=loop,
             loss=args.loss,
             still_s=args.still,
             jitter_s=args.jitter,
@@ -117,9 +150,11 @@ def run(args: argparse.Namespace) -> int:
             restart_at_s=args.restart_at,
             clock_jump=args.clock_jump,
         )
-        suit = VirtualSuit.from_bvh(motion, params, joint_map=joint_map)
+        suit = VirtualSuit.from_bvh(motion, params, segments=segments, joint_map=joint_map)
     except ValueError as exc:
         raise CliError(str(exc)) from None
+    if args.session is not None:
+        return write_virtual_session(args, suit)
     bus = None
     if args.udp:
         try:
@@ -161,3 +196,39 @@ def run(args: argparse.Namespace) -> int:
     if n >= 0:
         print(f"sent {n} packets", file=sys.stderr)
     return 0 if n >= 0 else 130
+
+
+def write_virtual_session(args: argparse.Namespace, suit) -> int:
+    """``--session DIR``: the take written as a recorded session, with a progress line every few s."""
+    from backend.sessions.errors import StorageError
+    from backend.suit.session_writer import write_session
+
+    if args.loss or args.restart_at is not None or args.clock_jump is not None:
+        print("note: --loss, --restart-at and --clock-jump shape the stored packets too", file=sys.stderr)
+    t_start = time.monotonic()
+
+    def progress(done_s: float, total_s: float | None) -> None:
+        rate = done_s / max(time.monotonic() - t_start, 1e-9)
+        print(f"  {done_s:8.1f} / {total_s:.1f} s of take ({rate:.0f} x real time)", file=sys.stderr)
+
+    print(
+        f"virtual suit: {suit.n_nodes} nodes at {args.rate} Hz -> session in {args.session}, "
+        f"{args.seconds if args.seconds is not None else suit.duration_s:.1f} s",
+        file=sys.stderr,
+    )
+    try:
+        meta = write_session(args.session, suit, seconds=args.seconds, name=args.name, progress=progress)
+    except StorageError as exc:
+        raise CliError(f"cannot write the session: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    finally:
+        if args.truth is not None:
+            suit.save_truth(args.truth)
+    print(
+        f"session {meta['id']}: {meta['duration_s']:.1f} s, {meta['packets']} packets, "
+        f"{meta['bytes'] / 1e6:.1f} MB in {time.monotonic() - t_start:.1f} s",
+        file=sys.stderr,
+    )
+    print(meta["id"])
+    return 0

@@ -20,6 +20,7 @@ from backend.server.schemas.sessions import JointAngles, SessionMarker, SessionM
 from backend.server.strict_json import StrictJsonRoute
 from backend.sessions.errors import Conflict, Invalid, StorageError
 from backend.sessions.names import safe_filename
+from backend.sessions.processed_cache import cached_file
 from backend.sessions.replay import open_playback, playable_raw
 from backend.sessions.reprocess import derive_session, process_session, session_calibrations, session_skipped
 from backend.sessions.store import SessionNotFound
@@ -165,33 +166,62 @@ def download(
         raise HTTPException(400, f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
     meta = _meta(ctx, sid)
     _not_recording(ctx, sid)
+    return _download(*session_file(ctx.store, sid, meta, fmt, table=table, actor=actor))
+
+
+def session_file(
+    store, sid: str, meta: dict, fmt: str, *, table: str = "frames", actor: int | None = None
+) -> tuple[bytes, str, str]:
+    """``(data, file name, media type)`` of session ``sid``'s download in format ``fmt`` (one of
+    :data:`FORMATS`): what ``GET /api/sessions/{sid}/download/{fmt}`` answers. The processed
+    formats (csv, bvh, zip) come from the session's cache when its inputs have not changed
+    (:mod:`backend.sessions.processed_cache`)."""
     stem = safe_filename(meta["name"]) + "_" + sid
     if fmt == "raw":
-        return _download(ctx.store.raw_path(sid).read_bytes(), f"{stem}.imucraw", "application/octet-stream")
+        return store.raw_path(sid).read_bytes(), f"{stem}.imucraw", "application/octet-stream"
     if fmt == "json":
-        skipped = session_skipped(ctx.store, sid)
-        return _download(_json_meta(ctx, sid, meta, skipped), f"{stem}.json", "application/json")
+        skipped = session_skipped(store, sid)
+        return _json_meta(store, sid, meta, skipped).encode(), f"{stem}.json", "application/json"
+    what = {
+        "format": fmt,
+        "table": table if fmt == "csv" else None,
+        "actor": actor,
+        "method": meta.get("fusion", {}).get("method"),
+    }
+
+    def produce() -> tuple[bytes, dict]:
+        data, filename, media = processed_file(store, sid, meta, fmt, table=table, actor=actor, stem=stem)
+        return data, {"filename": filename, "media": media}
+
+    data, info = cached_file(store.folder(sid), what, produce)
+    return data, info["filename"], info["media"]
+
+
+def processed_file(
+    store, sid: str, meta: dict, fmt: str, *, table: str, actor: int | None, stem: str
+) -> tuple[bytes, str, str]:
+    """``(data, file name, media type)`` of a processed format (csv, bvh, zip), computed now."""
     from backend.export.bvh import bvh_text
     from backend.export.csv_export import frames_csv, samples_csv
 
-    ps = process_session(ctx.store, sid, meta, actor, every_actor=fmt == "zip")
+    ps = process_session(store, sid, meta, actor, every_actor=fmt == "zip")
     p = ps[0]
     if fmt == "csv":
         if table == "samples":
-            return _download(samples_csv(p), f"{stem}_samples.csv", "text/csv")
-        return _download(frames_csv(p), f"{_actor_stem(stem, p)}.csv", "text/csv")
+            return samples_csv(p).encode(), f"{stem}_samples.csv", "text/csv"
+        return frames_csv(p).encode(), f"{_actor_stem(stem, p)}.csv", "text/csv"
     if fmt == "bvh":
-        return _download(bvh_text(p), f"{_actor_stem(stem, p)}.bvh", "text/plain")
+        return bvh_text(p).encode(), f"{_actor_stem(stem, p)}.bvh", "text/plain"
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-        z.writestr(f"{stem}/{stem}.imucraw", ctx.store.raw_path(sid).read_bytes())
-        z.writestr(f"{stem}/{stem}.json", _json_meta(ctx, sid, meta, p.skipped))
+        z.writestr(f"{stem}/{stem}.imucraw", store.raw_path(sid).read_bytes())
+        z.writestr(f"{stem}/{stem}.json", _json_meta(store, sid, meta, p.skipped))
         z.writestr(f"{stem}/{stem}_samples.csv", samples_csv(p))
         for pa in ps:
             z.writestr(f"{stem}/{_actor_stem(stem, pa)}.csv", frames_csv(pa))
             z.writestr(f"{stem}/{_actor_stem(stem, pa)}.bvh", bvh_text(pa))
         z.writestr(f"{stem}/README.txt", _readme(ps))
-    return _download(buf.getvalue(), f"{stem}.zip", "application/zip")
+    return buf.getvalue(), f"{stem}.zip", "application/zip"
 
 
 _README = """imucap session export
@@ -218,8 +248,8 @@ def _readme(ps) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _json_meta(ctx: ServerContext, sid: str, meta: dict, skipped: dict | None = None) -> str:
-    default, own = session_calibrations(ctx.store, sid)
+def _json_meta(store, sid: str, meta: dict, skipped: dict | None = None) -> str:
+    default, own = session_calibrations(store, sid)
     d = {
         "session": meta,
         "skipped": skipped or {},
