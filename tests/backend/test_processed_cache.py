@@ -1,0 +1,112 @@
+"""The processed-results cache: a second download is a file read, byte-identical, and any change
+of the session's inputs (calibration, raw file, settings) makes it compute again."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+import backend.server.routers.sessions as sessions_router
+from backend.sessions.calibrations import write_calibrations
+from backend.sessions.processed_cache import CACHE_DIR
+from backend.sessions.store import SessionStore
+from backend.suit.session_writer import write_session
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
+from fusion.calibration.result import CalibrationResult
+
+SEGMENTS = ("pelvis", "chest", "head", "thigh_l", "shank_l")
+
+
+@pytest.fixture(scope="module")
+def suit_session(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sessions")
+    suit = VirtualSuit.from_bvh(params=SuitParams(loop=True, seed=3), segments=SEGMENTS)
+    meta = write_session(root, suit, seconds=4.0, name="cache test")
+    return root, meta["id"]
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    calls = []
+    real = sessions_router.process_session
+
+    def counting(*args, **kwargs):
+        calls.append(args[1])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(sessions_router, "process_session", counting)
+    return calls
+
+
+def _store(root):
+    store = SessionStore(root)
+    store.open()
+    return store
+
+
+@pytest.mark.parametrize(("fmt", "table"), [("bvh", "frames"), ("csv", "frames"), ("csv", "samples")])
+def test_second_download_is_identical_and_not_recomputed(suit_session, counted, fmt, table):
+    root, sid = suit_session
+    store = _store(root)
+    meta = store.get(sid)
+    before = len(counted)
+    first = sessions_router.session_file(store, sid, meta, fmt, table=table)
+    n = len(counted)
+    assert n == before + 1
+    second = sessions_router.session_file(store, sid, meta, fmt, table=table)
+    assert second == first  # bytes, file name and media type
+    assert len(counted) == n, "the second download computed the session again"
+    assert len(first[0]) > 1000
+    store.close()
+
+
+def test_calibration_raw_and_settings_invalidate(tmp_path, counted):
+    suit = VirtualSuit.from_bvh(params=SuitParams(loop=True, seed=4), segments=SEGMENTS)
+    sid = write_session(tmp_path, suit, seconds=3.0, name="invalidate")["id"]
+    store = _store(tmp_path)
+    folder = store.folder(sid)
+    meta = store.get(sid)
+    base = sessions_router.session_file(store, sid, meta, "bvh")
+    sessions_router.session_file(store, sid, meta, "bvh")
+    assert len(counted) == 1
+
+    # a calibration saved with the session: computed again, and it shows in the result
+    cal = CalibrationResult.identity(SEGMENTS, SEGMENTS)
+    q = np.array(cal.q_segment_sensor, float)
+    q[:] = [np.cos(0.4), 0.0, 0.0, np.sin(0.4)]
+    write_calibrations(folder, cal.replace(q_segment_sensor=q), {})
+    calibrated = sessions_router.session_file(store, sid, meta, "bvh")
+    assert len(counted) == 2
+    assert calibrated[0] != base[0]
+    sessions_router.session_file(store, sid, meta, "bvh")
+    assert len(counted) == 2
+    # the old entry is gone: one cached BVH
+    assert len(list((folder / CACHE_DIR).glob("*.bin"))) == 1
+
+    # the raw file touched (a new modification time): computed again
+    raw = store.raw_path(sid)
+    st = raw.stat()
+    os.utime(raw, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
+    sessions_router.session_file(store, sid, meta, "bvh")
+    assert len(counted) == 3
+
+    # other settings in meta.json (the actor height): computed again
+    fusion = {**meta["fusion"], "height_m": 1.6}
+    meta = store.update(sid, fusion=fusion)
+    sessions_router.session_file(store, sid, meta, "bvh")
+    assert len(counted) == 4
+    store.close()
+
+
+def test_unwritable_cache_still_serves(tmp_path, counted):
+    suit = VirtualSuit.from_bvh(params=SuitParams(loop=True, seed=5), segments=SEGMENTS[:2])
+    sid = write_session(tmp_path, suit, seconds=2.0, name="no cache")["id"]
+    store = _store(tmp_path)
+    (store.folder(sid) / CACHE_DIR).write_text("not a folder")  # the cache cannot be made
+    meta = store.get(sid)
+    a = sessions_router.session_file(store, sid, meta, "csv")
+    b = sessions_router.session_file(store, sid, meta, "csv")
+    assert a == b and len(counted) == 2
+    store.close()
