@@ -110,3 +110,22 @@ def test_unwritable_cache_still_serves(tmp_path, counted):
     b = sessions_router.session_file(store, sid, meta, "csv")
     assert a == b and len(counted) == 2
     store.close()
+
+
+def test_json_reads_the_raw_file_once(suit_session, monkeypatch):
+    root, sid = suit_session
+    calls = []
+    real = sessions_router.session_skipped
+
+    def counting(*args):
+        calls.append(args)
+        return real(*args)
+
+    monkeypatch.setattr(sessions_router, "session_skipped", counting)
+    store = _store(root)
+    meta = store.get(sid)
+    a = sessions_router.session_file(store, sid, meta, "json")
+    b = sessions_router.session_file(store, sid, meta, "json")
+    assert a == b and len(calls) <= 1
+    assert b[1].endswith(".json") and b[2] == "application/json"
+    store.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import unicodedata
 import zipfile
 from typing import Literal
@@ -179,8 +180,12 @@ def session_file(
     stem = safe_filename(meta["name"]) + "_" + sid
     if fmt == "raw":
         return store.raw_path(sid).read_bytes(), f"{stem}.imucraw", "application/octet-stream"
-    if fmt == "json":
-        skipped = session_skipped(store, sid)
+    if fmt == "json":  # the meta as it is now, what the raw file left out from the cache
+
+        def produce_skipped() -> tuple[bytes, dict]:
+            return json.dumps(session_skipped(store, sid)).encode(), {}
+
+        skipped = json.loads(cached_file(store.folder(sid), {"format": "skipped"}, produce_skipped)[0])
         return _json_meta(store, sid, meta, skipped).encode(), f"{stem}.json", "application/json"
     what = {
         "format": fmt,

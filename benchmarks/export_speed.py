@@ -1,0 +1,172 @@
+"""Export speed: a long virtual take downloaded in every format, from cold and then cached.
+
+A take of ``--minutes`` (default 10) of ``--nodes`` (17) nodes at ``--rate`` (100) Hz is written
+with :func:`backend.suit.session_writer.write_session` (what ``imucap simulate --session`` does);
+then every export format goes through :func:`backend.server.routers.sessions.session_file`, the
+function the HTTP download answers with, each in a child process of its own:
+
+- cold: the session's cache emptied, the numba kernels compiled beforehand on a 1-s take (so the
+  time is the export's, not the compiler's); wall time, x real time, the child's peak RSS (VmHWM);
+- cached: the same download again in a fresh child (a file read).
+
+Then the slowest format once more under cProfile (top 10 by own time), so the next step is clear.
+Prints a table with the targets of issue 21 (>= 360 x real time for BVH and CSV each, cached
+<= 0.2 s, peak RSS < 1 GB) marked PASS/MISS. Never asserts.
+
+Run::
+
+    PYTHONPATH=. python benchmarks/export_speed.py              # the issue's 10-minute take
+    PYTHONPATH=. python benchmarks/export_speed.py --minutes 1  # a quick look
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+FORMATS = (("bvh", "frames"), ("csv", "frames"), ("csv", "samples"), ("json", "frames"), ("zip", "frames"))
+TARGET_X = 360.0  # x real time, BVH and CSV
+TARGET_CACHED_S = 0.2
+TARGET_RSS_MB = 1024.0
+
+
+def vm_hwm_mb() -> float:
+    """This process's peak resident set size, MB (``VmHWM`` of /proc/self/status)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def make_take(root: Path, minutes: float, nodes: int, rate: int, seed: int = 1) -> tuple[str, float]:
+    """A virtual take in the sessions folder ``root``: ``(session id, seconds it took)``."""
+    from backend.commands.simulate import node_segments
+    from backend.suit.session_writer import write_session
+    from backend.suit.virtual_suit import SuitParams, VirtualSuit
+
+    segments = node_segments(nodes, False)
+    params = SuitParams(rate_hz=rate, loop=True, seed=seed, hands=len(segments) > 15)
+    t0 = time.perf_counter()
+    suit = VirtualSuit.from_bvh(params=params, segments=segments)
+
+    def progress(done, total):
+        print(f"  writing the take: {done:7.1f} / {total:.1f} s", file=sys.stderr)
+
+    meta = write_session(root, suit, seconds=minutes * 60.0, name="export speed", progress=progress)
+    return meta["id"], time.perf_counter() - t0
+
+
+def child(args) -> None:
+    """One download in this process; prints a JSON line with its time and the peak RSS."""
+    from backend.server.routers.sessions import session_file
+    from backend.sessions.processed_cache import clear_cache
+    from backend.sessions.store import SessionStore
+
+    store = SessionStore(args.root)
+    store.open()
+    if args.cold:
+        clear_cache(store.folder(args.sid))
+        if args.warm_sid:  # compile the kernels on a short take first
+            clear_cache(store.folder(args.warm_sid))
+            session_file(store, args.warm_sid, store.get(args.warm_sid), "bvh")
+    meta = store.get(args.sid)
+    prof = None
+    if args.profile:
+        import cProfile
+
+        prof = cProfile.Profile()
+        prof.enable()
+    t0 = time.perf_counter()
+    data, _, _ = session_file(store, args.sid, meta, args.fmt, table=args.table)
+    dt = time.perf_counter() - t0
+    if prof is not None:
+        import pstats
+
+        prof.disable()
+        pstats.Stats(prof, stream=sys.stderr).sort_stats("tottime").print_stats(10)
+    store.close()
+    print(json.dumps({"seconds": dt, "bytes": len(data), "rss_mb": vm_hwm_mb()}))
+
+
+def run_child(root, sid, fmt, table, *, cold, warm_sid="", profile=False) -> dict:
+    cmd = [sys.executable, __file__, "--child", "--root", str(root), "--sid", sid, "--fmt", fmt]
+    cmd += ["--table", table, "--warm-sid", warm_sid] + (["--cold"] if cold else [])
+    cmd += ["--profile"] if profile else []
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
+    if out.returncode != 0:
+        raise RuntimeError(f"{fmt} {table}: {out.stderr[-3000:]}")
+    if profile:
+        print(out.stderr)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def mark(ok: bool) -> str:
+    return "PASS" if ok else "MISS"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=10.0, help="length of the take, min (default 10)")
+    ap.add_argument("--nodes", type=int, default=17)
+    ap.add_argument("--rate", type=int, default=100)
+    ap.add_argument("--keep", type=Path, default=None, help="sessions folder to keep (default: a temp one)")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--root", type=Path, help=argparse.SUPPRESS)
+    ap.add_argument("--sid", help=argparse.SUPPRESS)
+    ap.add_argument("--warm-sid", default="", help=argparse.SUPPRESS)
+    ap.add_argument("--fmt", help=argparse.SUPPRESS)
+    ap.add_argument("--table", default="frames", help=argparse.SUPPRESS)
+    ap.add_argument("--cold", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--profile", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        child(args)
+        return
+    with tempfile.TemporaryDirectory(prefix="imucap-export-speed-") as tmp:
+        root = args.keep or Path(tmp)
+        take_s = args.minutes * 60.0
+        sid, made_s = make_take(root, args.minutes, args.nodes, args.rate)
+        warm, _ = make_take(root, 1 / 60, args.nodes, args.rate, seed=2)
+        print(
+            f"take: {take_s:.0f} s of {args.nodes} nodes at {args.rate} Hz written in {made_s:.1f} s "
+            f"({take_s / made_s:.0f} x real time)"
+        )
+        rows = []
+        for fmt, table in FORMATS:
+            cold = run_child(root, sid, fmt, table, cold=True, warm_sid=warm)
+            cached = run_child(root, sid, fmt, table, cold=False)
+            rows.append((fmt, table, cold, cached))
+            print(
+                f"  {fmt} {table}: {cold['seconds']:.2f} s cold, {cached['seconds']:.3f} s cached",
+                file=sys.stderr,
+            )
+        print()
+        print(
+            f"| format | cold, s | x real time | peak RSS, MB | cached, s | {TARGET_X:.0f} x | "
+            f"cached <= {TARGET_CACHED_S} s | RSS < 1 GB |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        for fmt, table, cold, cached in rows:
+            x = take_s / cold["seconds"]
+            name = fmt if fmt != "csv" else f"csv ({table})"
+            speed = mark(x >= TARGET_X) if fmt in ("bvh", "csv") else "-"
+            cached_ok = mark(cached["seconds"] <= TARGET_CACHED_S)
+            rss = max(cold["rss_mb"], cached["rss_mb"])
+            print(
+                f"| {name} | {cold['seconds']:.2f} | {x:.0f} | {rss:.0f} | {cached['seconds']:.3f} | "
+                f"{speed} | {cached_ok} | {mark(rss < TARGET_RSS_MB)} |"
+            )
+        slow = max(rows, key=lambda r: r[2]["seconds"])
+        print(f"\nwhere the time goes: {slow[0]} ({slow[1]}) from cold, cProfile top 10 by own time")
+        run_child(root, sid, slow[0], slow[1], cold=True, warm_sid=warm, profile=True)
+
+
+if __name__ == "__main__":
+    main()
