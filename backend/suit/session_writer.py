@@ -10,7 +10,7 @@ the session gets what a live recording of the same suit on a fresh ``imucap serv
 SQLite index (:class:`backend.sessions.store.SessionStore`). Exports of it match a recording of
 the same suit sent over UDP within what receive-time jitter explains.
 
-About 10 MB of raw file per minute for 17 nodes at 100 Hz; memory stays bounded (the packets are
+About 2.6 MB of raw file per minute for 17 nodes at 100 Hz; memory stays bounded (the packets are
 generated one second at a time and written in chunks).
 """
 
