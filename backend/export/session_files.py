@@ -8,7 +8,9 @@ the same session always zips to the same bytes.
 
 from __future__ import annotations
 
+import dataclasses
 import io
+import json
 import time
 import zipfile
 from dataclasses import dataclass
@@ -17,11 +19,21 @@ from backend.export.bvh_rig import BvhOptions
 from backend.export.rig_files import RIG_FORMATS, RIG_README, rig_entries, rig_file
 from backend.files import json_text
 from backend.sessions.names import safe_filename
+from backend.sessions.processed_cache import cached_file
 from backend.sessions.processing import Processed
 from backend.sessions.reprocess import process_session, session_calibrations, session_skipped
 from backend.sessions.store import SessionStore
 
-__all__ = ["FORMATS", "TABLES", "SessionFile", "session_file", "file_stem", "README", "readme"]
+__all__ = [
+    "FORMATS",
+    "TABLES",
+    "SessionFile",
+    "session_file",
+    "make_session_file",
+    "file_stem",
+    "README",
+    "readme",
+]
 
 FORMATS = ("raw", "csv", "bvh", "json", "zip")
 #: formats of this round's rig and biomechanics exports (docs/api.md)
@@ -108,7 +120,48 @@ def session_file(
     actor: int | None = None,
     bvh: BvhOptions | None = None,
 ) -> SessionFile:
-    """Session ``sid`` (its ``meta``, with ``size_bytes``) as ``fmt`` (:data:`FORMATS`).
+    """:func:`make_session_file`, with the processed formats (everything but raw and json) read
+    from the session's cache when its inputs have not changed since they were made
+    (:mod:`backend.sessions.processed_cache`); the json export caches only what the raw file
+    left out (its ``skipped`` counts), so its metadata is always the current one."""
+    if fmt == "json":
+
+        def produce_skipped() -> tuple[bytes, dict]:
+            return json.dumps(session_skipped(store, sid)).encode(), {}
+
+        skipped = json.loads(cached_file(store.folder(sid), {"format": "skipped"}, produce_skipped)[0])
+        return SessionFile(
+            _json_meta(store, sid, meta, skipped).encode(), f"{file_stem(meta)}.json", "application/json"
+        )
+    if fmt == "raw" or fmt not in FORMATS or table not in TABLES:
+        return make_session_file(store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
+    what = {
+        "format": fmt,
+        "table": table if fmt == "csv" else None,
+        "actor": actor,
+        "method": meta.get("fusion", {}).get("method"),
+        "bvh": dataclasses.asdict(bvh or BvhOptions()) if fmt in ("bvh", "zip") else None,
+    }
+
+    def produce() -> tuple[bytes, dict]:
+        f = make_session_file(store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
+        return f.data, {"filename": f.filename, "media": f.media_type}
+
+    data, info = cached_file(store.folder(sid), what, produce)
+    return SessionFile(data, info["filename"], info["media"])
+
+
+def make_session_file(
+    store: SessionStore,
+    sid: str,
+    meta: dict,
+    fmt: str,
+    *,
+    table: str = "frames",
+    actor: int | None = None,
+    bvh: BvhOptions | None = None,
+) -> SessionFile:
+    """Session ``sid`` (its ``meta``, with ``size_bytes``) as ``fmt`` (:data:`FORMATS`), made now.
 
     ``table`` (csv): ``frames`` or ``samples``; ``actor``: bvh and the csv frames, which actor
     (gateway id; None: the lowest); ``bvh``: the BVH's names, rest pose, units, rate and extra
