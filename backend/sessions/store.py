@@ -34,6 +34,7 @@ from backend.ingest.raw_file import read_raw
 from backend.sessions.errors import StorageError, describe_storage_error, is_storage_error
 from backend.sessions.index import SessionIndex
 from backend.sessions.names import check_name, is_valid_id, new_session_id
+from backend.sessions.processed_cache import CACHE_DIR
 
 __all__ = [
     "SessionStore",
@@ -228,8 +229,15 @@ class SessionStore:
 
     @staticmethod
     def _size(d: Path) -> int:
+        """Bytes of a session's own files: not its space reserve, nor the processed downloads
+        cached beside them (they come and go; the size must not change with a download)."""
+        cache = d / CACHE_DIR
         try:
-            return sum(f.stat().st_size for f in d.rglob("*") if f.is_file() and f.name != RESERVE_NAME)
+            return sum(
+                f.stat().st_size
+                for f in d.rglob("*")
+                if f.is_file() and f.name != RESERVE_NAME and cache not in f.parents
+            )
         except OSError:
             return 0
 

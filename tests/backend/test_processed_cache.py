@@ -58,7 +58,7 @@ def test_second_download_is_identical_and_not_recomputed(suit_session, counted, 
     second = sessions_router.session_file(store, sid, meta, fmt, table=table)
     assert second == first  # bytes, file name and media type
     assert len(counted) == n, "the second download computed the session again"
-    assert len(first[0]) > 1000
+    assert len(first.data) > 1000
     store.close()
 
 
@@ -79,7 +79,7 @@ def test_calibration_raw_and_settings_invalidate(tmp_path, counted):
     write_calibrations(folder, cal.replace(q_segment_sensor=q), {})
     calibrated = sessions_router.session_file(store, sid, meta, "bvh")
     assert len(counted) == 2
-    assert calibrated[0] != base[0]
+    assert calibrated.data != base.data
     sessions_router.session_file(store, sid, meta, "bvh")
     assert len(counted) == 2
     # the old entry is gone: one cached BVH
@@ -127,5 +127,5 @@ def test_json_reads_the_raw_file_once(suit_session, monkeypatch):
     a = sessions_router.session_file(store, sid, meta, "json")
     b = sessions_router.session_file(store, sid, meta, "json")
     assert a == b and len(calls) <= 1
-    assert b[1].endswith(".json") and b[2] == "application/json"
+    assert b.filename.endswith(".json") and b.media_type == "application/json"
     store.close()

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from backend.server.routers.sessions import session_file
+from backend.export.session_files import session_file
 from backend.sessions.store import SessionStore
 from backend.suit.senders import UdpSender
 from backend.suit.virtual_suit import SuitParams, VirtualSuit
@@ -91,8 +91,8 @@ def both(tmp_path_factory):
     vmeta = store.get(vsid)
     assert [s["id"] for s in store.list()] == [vsid]  # the index entry
     virtual = {
-        "csv": session_file(store, vsid, vmeta, "csv")[0].decode(),
-        "bvh": session_file(store, vsid, vmeta, "bvh")[0].decode(),
+        "csv": session_file(store, vsid, vmeta, "csv").data.decode(),
+        "bvh": session_file(store, vsid, vmeta, "bvh").data.decode(),
     }
     files = sorted(p.name for p in store.folder(vsid).iterdir())
     store.close()
