@@ -208,6 +208,7 @@ def test_downloads(server, recording):
     got = sorted(n.split("/")[-1] for n in z.namelist())
     assert got == sorted(
         [f"{stem}.imucraw", f"{stem}.json", f"{stem}.csv", f"{stem}_samples.csv", f"{stem}.bvh", "README.txt"]
+        + [f"{stem}.glb", f"{stem}.c3d", f"{stem}_imu.sto", f"{stem}_angles.mot"]  # every format in the zip
     )
 
 

@@ -198,25 +198,18 @@ def test_read_only_sessions_folder_starts_with_recording_off(tmp_path):
 
 def _dashboard_shows(srv: Server, text: str) -> None:
     """The dashboard (real Chromium) shows the storage message."""
-    import shutil
+    from backend.testing.browser import CHROMIUM, chromium_browser
 
-    from tests.e2e.test_pages import FLAGS
-
-    chromium = shutil.which("chromium")
-    pw = pytest.importorskip("playwright.sync_api")
-    if chromium is None:
+    pytest.importorskip("playwright.sync_api")
+    if CHROMIUM is None:
         print("chromium missing: dashboard not checked")
         return
-    with pw.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=chromium, args=FLAGS, headless=True)
-        try:
-            pg = b.new_page()
-            pg.goto(srv.base + "/")
-            banner = pg.locator("#storage-warning")
-            banner.wait_for(state="visible", timeout=15_000)
-            assert text in banner.inner_text()
-        finally:
-            b.close()
+    with chromium_browser() as b:
+        pg = b.new_page()
+        pg.goto(srv.base + "/")
+        banner = pg.locator("#storage-warning")
+        banner.wait_for(state="visible", timeout=15_000)
+        assert text in banner.inner_text()
 
 
 def test_a_sessions_folder_that_cannot_be_made(tmp_path):
