@@ -22,8 +22,8 @@ Leave-one-trial-out (``benchmarks/loto.py``): every combination of :data:`LOTO_G
 around today's defaults of the ``imucap`` detector and filter parameters that were chosen on
 data) runs on every trial; for each trial the combination with the lowest mean RMSE on the
 *other* trials is scored on it. The table puts that held-out figure next to the in-sample one
-(today's defaults, chosen on the earlier 6 trials) and PyShoe's, and checks the targets of
-issue 18 (LOTO mean RMSE <= 0.85 x PyShoe's, no trial worse than 2 x PyShoe's).
+(today's defaults, chosen on the earlier 6 trials) and PyShoe's, and checks the accuracy
+targets (LOTO mean RMSE <= 0.85 x PyShoe's, no trial worse than 2 x PyShoe's).
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ LOTO_GRID = {
     "hold_position_std": [0.03, 0.01, 0.1],
 }
 DETECTOR_KEYS = ("adapt_ratio", "max_gyr")
-#: the targets of issue 18, as fractions of PyShoe's RMSE
+#: the accuracy targets, as fractions of PyShoe's RMSE
 TARGET_MEAN = 0.85
 TARGET_WORST = 2.0
 
@@ -143,7 +143,7 @@ def loto_section(files, trials) -> str:
         f"Best on all {len(trials)} trials (in-sample, for comparison): "
         f"{describe(cands[res.in_sample_best], defaults)}, mean RMSE {scores[res.in_sample_best].mean():.3f} m.",
         "",
-        "Targets (issue 18, leave-one-trial-out, PyShoe's stored trajectories aligned the same way):",
+        "Targets (leave-one-trial-out, PyShoe's stored trajectories aligned the same way):",
         "",
         f"- mean RMSE {held.mean():.3f} <= {TARGET_MEAN} x PyShoe {ref.mean():.3f} = "
         f"{TARGET_MEAN * ref.mean():.3f} m: **{verdict(held.mean() <= TARGET_MEAN * ref.mean())}**",

@@ -10,7 +10,7 @@ function the HTTP download answers with, each in a child process of its own:
 - cached: the same download again in a fresh child (a file read).
 
 Then the slowest format once more under cProfile (top 10 by own time), so the next step is clear.
-Prints a table with the targets of issue 21 (>= 360 x real time for BVH and CSV each, cached
+Prints a table with the speed targets (>= 360 x real time for BVH and CSV each, cached
 <= 0.2 s, peak RSS < 1 GB) marked PASS/MISS. Never asserts.
 
 Run::

@@ -11,7 +11,7 @@ Leave-one-trial-out (``benchmarks/loto.py``): every combination of :data:`LOTO_G
 around today's defaults of the parameters that were chosen on data) runs on every trial; for
 each trial the combination with the lowest mean total RMSE on the *other* trials is scored on it.
 The table puts that held-out figure next to the in-sample one (today's defaults, which were
-chosen on these trials) and the peers, and checks the targets of issue 18 (LOTO mean total
+chosen on these trials) and the peers, and checks the accuracy targets (LOTO mean total
 <= 0.85 x VQF 9D's, LOTO mean inclination <= VQF 9D's).
 """
 
@@ -39,7 +39,7 @@ LOTO_GRID = {
     "bias_sigma_mag": [0.3, 0.1, 1.0],
     "mag_new_first_time": [5.0, 2.0, 10.0],
 }
-#: the targets of issue 18 for the causal filter, as fractions of VQF 9D's mean
+#: the accuracy targets for the causal filter, as fractions of VQF 9D's mean
 TARGET_TOTAL = 0.85
 TARGET_INCLINATION = 1.0
 #: inclination means closer than this (deg, below the tables' 0.01 resolution) count as equal:
@@ -223,7 +223,7 @@ def loto_section(trials, results) -> list[str]:
         f"Heading, mean: in-sample {ins[:, 1].mean():.2f}, held-out {held[:, 1].mean():.2f}, "
         f"VQF 9D {vqf[:, 1].mean():.2f}, VQF offline {off[:, 1].mean():.2f} deg.",
         "",
-        "Targets (issue 18, causal imucap, leave-one-trial-out, VQF 9D in the same run):",
+        "Targets (causal imucap, leave-one-trial-out, VQF 9D in the same run):",
         "",
         f"- mean total {held[:, 0].mean():.2f} <= {TARGET_TOTAL} x VQF 9D {vqf[:, 0].mean():.2f} "
         f"= {TARGET_TOTAL * vqf[:, 0].mean():.2f} deg: "

@@ -1,4 +1,4 @@
-"""Connection floods (issue 17, item 9): half-sent HTTP requests and WebSocket clients that
+"""Connection floods: half-sent HTTP requests and WebSocket clients that
 never read, against a real ``imucap serve`` on loopback with the demo suit over real UDP.
 
 Bounded: 2,000 half-sent requests and 100 never-reading WebSocket clients, all 127.0.0.1, all

@@ -1,4 +1,4 @@
-"""Phantom gateways and nodes (issue 17, item 8): forged hellos expire, are capped and counted,
+"""Phantom gateways and nodes: forged hellos expire, are capped and counted,
 the live status stays small, and a real suit that starts later is accepted.
 
 In-process tests drive :class:`backend.ingest.Ingest` and the live pipeline with chosen receive

@@ -1,5 +1,5 @@
 """Live VMC and VRChat OSC streams from a real ``imucap serve --demo``, received by an independent
-python-osc server on loopback (issue 20): rate, bones, quaternions, the /api/streams routes."""
+python-osc server on loopback: rate, bones, quaternions, the /api/streams routes."""
 
 from __future__ import annotations
 
