@@ -109,12 +109,13 @@ class Server:
 
 # ---- a minimal BVH reader, independent of imucap's code -------------------------------------------
 @contextlib.contextmanager
-def running_server(sessions, ready_timeout: float = 90.0, **kwargs):
-    """A started :class:`Server` (ready, with samples arriving, within ``ready_timeout`` s) for a
-    ``with`` block or a fixture's ``yield``; stopped at the end, also on failure."""
+def running_server(sessions, ready_timeout: float = 90.0, samples: bool = True, **kwargs):
+    """A started :class:`Server` (ready within ``ready_timeout`` s; with samples arriving unless
+    ``samples`` is False) for a ``with`` block or a fixture's ``yield``; stopped at the end, also
+    on failure."""
     srv = Server(sessions, **kwargs)
     try:
-        srv.wait_ready(timeout=ready_timeout)
+        srv.wait_ready(samples=samples, timeout=ready_timeout)
         yield srv
     finally:
         srv.stop()

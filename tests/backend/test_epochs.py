@@ -12,19 +12,15 @@ import numpy as np
 import pytest
 
 from backend.suit.virtual_suit import SuitParams, VirtualSuit
-from tests.backend.server_harness import Server, parse_bvh
+from tests.backend.server_harness import Server, parse_bvh, running_server
 
 TAKE_S = 6.0
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("epochs") / "sessions", demo=False)
-    try:
-        srv.wait_ready(samples=False)
+    with running_server(tmp_path_factory.mktemp("epochs") / "sessions", demo=False, samples=False) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 def suit(**kw) -> VirtualSuit:

@@ -18,7 +18,7 @@ import pytest
 from backend.ingest.clock_guard import QUARANTINE_REASON, ClockGuard, ClockGuardParams
 from backend.protocol.layout import SAMPLE_DTYPE
 from backend.protocol.udp_codec import encode_samples
-from tests.backend.server_harness import Server, parse_bvh
+from tests.backend.server_harness import parse_bvh, running_server
 from tests.backend.test_epochs import record, suit, wait_for_samples
 
 
@@ -81,12 +81,8 @@ def test_a_late_copy_passes_and_moves_nothing():
 # ---- a real server ---------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("forged") / "sessions", demo=False)
-    try:
-        srv.wait_ready(samples=False)
+    with running_server(tmp_path_factory.mktemp("forged") / "sessions", demo=False, samples=False) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 def forged(gateway_id: int, clock_us: int, seq: int) -> bytes:

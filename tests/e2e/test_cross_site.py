@@ -24,7 +24,7 @@ import threading
 import pytest
 
 from backend.testing.browser import CHROMIUM, chromium_browser
-from tests.backend.server_harness import Server, free_port
+from tests.backend.server_harness import Server, free_port, running_server
 
 pw = pytest.importorskip(
     "playwright.sync_api", reason="the playwright package is not installed (pip install playwright)"
@@ -67,23 +67,24 @@ go();
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     """With a token and the 3D view; no suit (a recording runs without one)."""
-    srv = Server(tmp_path_factory.mktemp("xsite") / "sessions", demo=False, token=TOKEN, view=True)
-    try:
-        srv.wait_ready(samples=False, timeout=120)
+    with running_server(
+        tmp_path_factory.mktemp("xsite") / "sessions",
+        demo=False,
+        token=TOKEN,
+        view=True,
+        samples=False,
+        ready_timeout=120,
+    ) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture(scope="module")
 def open_server(tmp_path_factory):
     """The default: no token, loopback."""
-    srv = Server(tmp_path_factory.mktemp("xsite_open") / "sessions", demo=False)
-    try:
-        srv.wait_ready(samples=False, timeout=120)
+    with running_server(
+        tmp_path_factory.mktemp("xsite_open") / "sessions", demo=False, samples=False, ready_timeout=120
+    ) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from backend.testing.browser import CHROMIUM, chromium_browser
-from tests.backend.server_harness import Server, parse_bvh
+from tests.backend.server_harness import parse_bvh, running_server
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data" / "ximu3_sample"
 
@@ -32,12 +32,10 @@ def _zip(folder: Path, edit=None) -> bytes:
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("upload") / "sessions", demo=False)
-    try:
-        srv.wait_ready(samples=False, timeout=60)
+    with running_server(
+        tmp_path_factory.mktemp("upload") / "sessions", demo=False, samples=False, ready_timeout=60
+    ) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 def _post_import(srv, body: dict) -> tuple[int, dict]:

@@ -12,8 +12,8 @@ from pathlib import Path
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_file import RAW_MAGIC
 from backend.ingest.replay_source import replay_into
-from backend.sessions.errors import StorageError, describe_storage_error, is_storage_error
 from backend.sessions.importers.recording import ImportFailed
+from backend.sessions.importers.writer import discard_on_failure
 from backend.sessions.store import RAW_NAME, SessionStore, raw_summary
 
 __all__ = ["FORMAT", "SUFFIX", "is_raw_file", "import_raw"]
@@ -67,7 +67,7 @@ def import_raw(store: SessionStore, path: Path, name: str) -> dict:
     )
     sid = meta["id"]
     dest = store.folder(sid) / RAW_NAME
-    try:
+    with discard_on_failure(store, sid):
         tmp = dest.with_name(dest.name + ".tmp")
         shutil.copyfile(path, tmp)
         tmp.chmod(0o600)
@@ -80,9 +80,3 @@ def import_raw(store: SessionStore, path: Path, name: str) -> dict:
             packets=summary["records"],
             bytes=dest.stat().st_size,
         )
-    except BaseException as exc:
-        shutil.rmtree(store.folder(sid), ignore_errors=True)
-        store.discard(sid)
-        if isinstance(exc, OSError) and is_storage_error(exc):
-            raise StorageError(exc.errno, describe_storage_error(exc)) from exc
-        raise

@@ -17,6 +17,7 @@ flagged saturated (counted as ``clipped``).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import time
@@ -198,7 +199,7 @@ def write_session(store: SessionStore, rec: ImportedRecording, name: str) -> dic
         imported=imported,
     )
     sid = meta["id"]
-    try:
+    with discard_on_failure(store, sid):
         size = _write_raw(store.folder(sid) / RAW_NAME, packets)
         return store.update(
             sid,
@@ -208,6 +209,14 @@ def write_session(store: SessionStore, rec: ImportedRecording, name: str) -> dic
             packets=len(packets),
             bytes=size,
         )
+
+
+@contextlib.contextmanager
+def discard_on_failure(store: SessionStore, sid: str):
+    """Remove session ``sid`` (folder and index entry) if the block fails, so a failed import
+    leaves nothing behind; a storage error (disk full, read-only) becomes a StorageError."""
+    try:
+        yield
     except BaseException as exc:
         shutil.rmtree(store.folder(sid), ignore_errors=True)
         store.discard(sid)
