@@ -76,36 +76,30 @@ def assert_whole(server: Server, meta: dict) -> dict:
     return d
 
 
-def test_a_gateway_reboot_mid_take_keeps_both_parts(server):
-    runner = suit(restart_at_s=4.0).start_udp("127.0.0.1", server.udp_port)
+def take_with(server: Server, vsuit: VirtualSuit) -> dict:
+    """Start ``vsuit`` over UDP, record a take once samples flow, stop the suit; the take's meta."""
+    runner = vsuit.start_udp("127.0.0.1", server.udp_port)
     try:
         wait_for_samples(server)
-        # the suit reboots 4 s after its start, i.e. about 2-3 s into the take
-        meta = record(server, TAKE_S)
+        return record(server, TAKE_S)
     finally:
         runner.stop()
+
+
+def test_a_gateway_reboot_mid_take_keeps_both_parts(server):
+    # the suit reboots 4 s after its start, i.e. about 2-3 s into the take
+    meta = take_with(server, suit(restart_at_s=4.0))
     assert_whole(server, meta)
     assert server.get("/api/health")["ingest"]["gateway_restarts"] >= 1
 
 
 @pytest.mark.parametrize("jump", [(300.0, 4.0), (-2.0, 4.0)])
 def test_a_clock_jump_mid_take_neither_stretches_nor_cuts_it(server, jump):
-    runner = suit(clock_jump=jump, seed=5).start_udp("127.0.0.1", server.udp_port)
-    try:
-        wait_for_samples(server)
-        meta = record(server, TAKE_S)
-    finally:
-        runner.stop()
-    assert_whole(server, meta)
+    assert_whole(server, take_with(server, suit(clock_jump=jump, seed=5)))
 
 
 def test_simulate_stopped_and_started_between_takes(server):
-    first = suit(seed=11).start_udp("127.0.0.1", server.udp_port)
-    try:
-        wait_for_samples(server)
-        take1 = record(server, TAKE_S)
-    finally:
-        first.stop()
+    take1 = take_with(server, suit(seed=11))
     second = suit(seed=12).start_udp("127.0.0.1", server.udp_port)  # looks like a rebooted gateway
     try:
         time.sleep(1.0)
