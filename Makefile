@@ -2,17 +2,26 @@
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
+# the demo installs what the product needs to run; the tests, benchmarks and the soak add the
+# test-only extra (peer filters, readers, Chromium driver, Blender's bpy) on top of it
 STAMP  := $(VENV)/.installed
+DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: setup demo test bench soak soak-ci clean numba-cache
+.PHONY: setup setup-dev demo test bench soak soak-ci clean numba-cache
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -e .
 	touch $(STAMP)
 
+$(DEV_STAMP): $(STAMP) pyproject.toml
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(DEV_STAMP)
+
 setup: $(STAMP)
+
+setup-dev: $(DEV_STAMP)
 
 # numba's on-disk cache (fusion/__pycache__/*.nbi, *.nbc) does not notice an edit to a
 # function that a cached kernel calls from another module: drop it when any fusion source
@@ -35,7 +44,7 @@ $(GLTF_VALIDATOR)/package.json:
 	else echo "npm not found: the glTF validator test will be skipped"; fi
 
 ## the whole test suite: lint and format checks, then pytest
-test: $(STAMP) numba-cache $(GLTF_VALIDATOR)/package.json
+test: $(DEV_STAMP) numba-cache $(GLTF_VALIDATOR)/package.json
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	IMUCAP_GLTF_VALIDATOR=$(abspath $(GLTF_VALIDATOR)) $(PY) -m pytest -q
@@ -48,13 +57,13 @@ test: $(STAMP) numba-cache $(GLTF_VALIDATOR)/package.json
 ## with the view in its own process, docs/reliability.md 5d): a regression alarm, not the target
 SOAK_LIMITS := --max-p99-ms 5 --max-growth 0.1 --max-loss 0
 SOAK_CI_LIMITS := --max-p99-ms 20 --max-growth 0.1 --max-loss 0
-soak-ci: $(STAMP) numba-cache
+soak-ci: $(DEV_STAMP) numba-cache
 	$(PY) benchmarks/soak.py --seconds 60 $(SOAK_CI_LIMITS)
 
-soak: $(STAMP) numba-cache
+soak: $(DEV_STAMP) numba-cache
 	$(PY) benchmarks/soak.py --seconds 600 $(SOAK_LIMITS)
 
-bench: $(STAMP) numba-cache
+bench: $(DEV_STAMP) numba-cache
 	$(PY) benchmarks/orientation_accuracy.py
 	$(PY) benchmarks/orientation_speed.py
 	$(PY) benchmarks/displacement_footshoe.py
