@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import secrets
+import sys
 from pathlib import Path
 
 from backend.commands.errors import CliError
@@ -206,6 +207,15 @@ def _validation_message(e: dict) -> str:
     return f"{loc}: {msg}" if loc else msg
 
 
+#: how long a thread may hold the GIL before another one waiting for it gets it, s (Python's
+#: default is 5 ms). The server's event loop does many short steps that each release the GIL for
+#: a system call (accept, recv, send); with another thread busy (the demo suit's, the 3D view's,
+#: uvicorn's thread pool) every one of them waited up to 5 ms to get it back: 2,000 half-sent
+#: requests and 100 WebSocket handshakes in a burst kept the next /api/health waiting 0.9-1.4 s,
+#: 0.28-0.35 s with 1 ms (docs/reliability.md, "Attacks and faults")
+GIL_SWITCH_INTERVAL_S = 0.001
+
+
 def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
@@ -228,6 +238,7 @@ def run(args: argparse.Namespace) -> int:
         app.state.ctx.connections, settings.max_connections, settings.http_header_timeout_s
     )
     soft, _ = raise_open_files_limit()
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     if 0 < soft < settings.max_connections + 200:
         print(
             f"  warning: only {soft} open files allowed (ulimit -n); lower --max-connections below it",

@@ -217,5 +217,6 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
             allow_hosts=tuple(settings.allow_hosts),
             allow_origins=tuple(settings.cors_origins),
         ),
+        counters=app.state.ctx.connections,
     )
     return app

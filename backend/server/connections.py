@@ -74,6 +74,8 @@ class ConnectionCounters:
     ws_clients: int = 0  # live WebSocket clients now
     ws_refused: int = 0  # over ws_max_clients (closed with 1013)
     ws_slow_dropped: int = 0  # dropped as slow (not taking messages)
+    refused_host: int = 0  # requests for a name not allowed (421; WebSockets closed with 4403)
+    refused_origin: int = 0  # from another site or port (403; WebSockets closed with 4403)
 
     def snapshot(self) -> dict:
         return dict(self.__dict__)

@@ -34,6 +34,8 @@ import json
 from dataclasses import dataclass, field
 from urllib.parse import urlsplit
 
+from backend.server.connections import ConnectionCounters
+
 __all__ = [
     "HostOriginPolicy",
     "HostOriginMiddleware",
@@ -211,11 +213,12 @@ async def _refuse_http(send, status: int, detail: str) -> None:
 class HostOriginMiddleware:
     """ASGI middleware applying a :class:`HostOriginPolicy` to every HTTP request and WebSocket."""
 
-    def __init__(self, app, policy: HostOriginPolicy):
+    def __init__(self, app, policy: HostOriginPolicy, counters: ConnectionCounters | None = None):
         self.app = app
         self.policy = policy
-        self.refused_host = 0
-        self.refused_origin = 0
+        #: ``refused_host`` and ``refused_origin`` are counted here (the app's ``ctx.connections``,
+        #: shown by ``GET /api/health``)
+        self.counters = ConnectionCounters() if counters is None else counters
 
     async def __call__(self, scope, receive, send):
         kind = scope["type"]
@@ -229,14 +232,14 @@ class HostOriginMiddleware:
         over_network = local is not None and _plain_ip(str(local)) is not None
         why = self.policy.host_refusal(host, local) if over_network else None
         if why is not None:
-            self.refused_host += 1
+            self.counters.refused_host += 1
             if kind == "websocket":
                 return await refuse_websocket(receive, send, CLOSE_ORIGIN_REFUSED, why)
             return await _refuse_http(send, 421, why)
         if kind == "websocket" or scope.get("method", "GET").upper() in STATE_CHANGING:
             why = self.policy.origin_refusal(scope.get("scheme", "http"), host, headers)
             if why is not None:
-                self.refused_origin += 1
+                self.counters.refused_origin += 1
                 if kind == "websocket":
                     return await refuse_websocket(receive, send, CLOSE_ORIGIN_REFUSED, why)
                 return await _refuse_http(send, 403, why)

@@ -84,9 +84,15 @@ def _recording(srv: Server, sid: str) -> str:
 
 
 # ---- Host ----------------------------------------------------------------------------------------
+def _refusals(srv: Server) -> tuple[int, int]:
+    c = _http(srv, "GET", "/api/health").json()["connections"]
+    return c["refused_host"], c["refused_origin"]
+
+
 def test_a_forged_host_is_refused_with_what_to_do(open_server):
     srv = open_server
     n_before = len(_http(srv, "GET", "/api/sessions").json())
+    hosts_0, origins_0 = _refusals(srv)
     for host in ("evil.example", f"evil.example:{srv.port}", f"127.0.0.1.evil.example:{srv.port}",
                  f"localhost.evil.example:{srv.port}", "0x7f000001", f"127.1:{srv.port}"):  # fmt: skip
         r = _http(srv, "GET", "/api/sessions", host=host)
@@ -99,6 +105,7 @@ def test_a_forged_host_is_refused_with_what_to_do(open_server):
     assert len(_http(srv, "GET", "/api/sessions").json()) == n_before, "a rebinding page made a session"
     kind, *rest = _ws(srv, "/api/live", host=f"evil.example:{srv.port}")
     assert kind == "closed" and rest[0] == 4403 and "--allow-host" in rest[1], (kind, rest)
+    assert _refusals(srv) == (hosts_0 + 6 * 3 + 1, origins_0), "refusals are counted in /api/health"
 
 
 def test_loopback_names_are_accepted_with_or_without_the_port(open_server):
@@ -180,6 +187,7 @@ def test_a_cross_origin_post_does_not_cancel_a_calibration(open_server):
 # ---- WebSockets ------------------------------------------------------------------------------------
 def test_websockets_from_another_origin_are_closed_with_4403(open_server):
     srv = open_server
+    hosts_0, origins_0 = _refusals(srv)
     for path in ("/api/live", "/api/live/samples?gateway=1&node=1"):
         for origin in (EVIL, f"http://127.0.0.1:{free_port()}", "null", f"http://localhost:{srv.port}"):
             kind, *rest = _ws(srv, path, origin=origin)
@@ -191,6 +199,7 @@ def test_websockets_from_another_origin_are_closed_with_4403(open_server):
     assert kind == "open" and '"hello"' in rest[0]
     kind, *rest = _ws(srv, "/api/live?actor=x", origin=f"http://127.0.0.1:{srv.port}")
     assert kind == "closed" and rest[0] == 4400, (kind, rest)
+    assert _refusals(srv) == (hosts_0, origins_0 + 2 * 4), "refusals are counted in /api/health"
 
 
 def test_a_websocket_without_the_token_is_accepted_then_closed_with_4401(token_server):

@@ -190,6 +190,8 @@ class ConnectionStats(Answer):
     ws_clients: int = 0
     ws_refused: int = 0
     ws_slow_dropped: int = 0
+    refused_host: int = 0  # ``backend.server.origin``: a name not allowed (421 / 4403)
+    refused_origin: int = 0  # another site's or port's page (403 / 4403)
     max_connections: int
     ws_max_clients: int
 
