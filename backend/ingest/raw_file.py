@@ -27,12 +27,26 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-from backend.ingest.samples import RawPacket
+from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket
+from backend.protocol.layout import MsgType
 
-__all__ = ["RAW_MAGIC", "RawWriter", "read_raw", "encode_record"]
+__all__ = ["RAW_MAGIC", "RawWriter", "read_raw", "encode_record", "config_key"]
 
 RAW_MAGIC = b"IMUCRAW1"
 _HDR = struct.Struct("<HBBdIH")
+
+
+def config_key(pkt: RawPacket) -> tuple | None:
+    """What a valid node configuration packet configures (a UDP hello: its gateway id bytes; a CAN
+    config frame: its id), None for any other packet. A recording starts with the newest ones
+    (:class:`backend.sessions.manager.CaptureManager`), stamped with its start time."""
+    if not pkt.valid:
+        return None
+    if pkt.kind == RAW_UDP and len(pkt.data) > 8 and pkt.data[5] == int(MsgType.HELLO):
+        return ("udp", bytes(pkt.data[6:8]))
+    if pkt.kind in (RAW_CAN, RAW_CAN_FD) and 0x140 <= pkt.can_id <= 0x17F:
+        return ("can", pkt.can_id)
+    return None
 
 
 def encode_record(pkt: RawPacket) -> bytes:

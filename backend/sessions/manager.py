@@ -15,8 +15,8 @@ import numpy as np
 
 from backend.files import FILE_MODE, atomic_path, make_private_folder
 from backend.ingest.hub import Ingest
-from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket
-from backend.protocol.layout import MsgType
+from backend.ingest.raw_file import config_key
+from backend.ingest.samples import RawPacket
 from backend.sessions.calibrations import write_calibrations
 from backend.sessions.errors import Conflict, StorageError, describe_storage_error
 from backend.sessions.recorder import Recorder, RecorderError
@@ -60,12 +60,9 @@ class CaptureManager:
     def _remember_config(self, pkt: RawPacket) -> None:
         """Keep the newest hello (UDP) / config frame (CAN) per gateway or node: a recording starts
         with them, so its samples can be scaled from the first packet on."""
-        if not pkt.valid:
-            return
-        if pkt.kind == RAW_UDP and len(pkt.data) > 8 and pkt.data[5] == int(MsgType.HELLO):
-            self._config_packets[("udp", pkt.data[6:8])] = pkt
-        elif pkt.kind in (RAW_CAN, RAW_CAN_FD) and 0x140 <= pkt.can_id <= 0x17F:
-            self._config_packets[("can", pkt.can_id)] = pkt
+        key = config_key(pkt)
+        if key is not None:
+            self._config_packets[key] = pkt
 
     @property
     def active(self) -> bool:
@@ -129,7 +126,7 @@ class CaptureManager:
             await rec.start()
             now = time.time()
             for pkt in self._config_packets.values():  # as received, stamped with the start time
-                rec.write(RawPacket(pkt.kind, now, pkt.data, pkt.can_id, pkt.valid, pkt.channel))
+                rec.write_prelude(RawPacket(pkt.kind, now, pkt.data, pkt.can_id, pkt.valid, pkt.channel))
         except OSError as exc:
             self.store.discard(sid)  # nothing was recorded: no empty session is left behind
             raise RecorderError(exc.errno, describe_storage_error(exc)) from exc

@@ -17,6 +17,7 @@ import logging
 import os
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from backend.aio import cancel_and_wait
@@ -59,6 +60,7 @@ class Recorder:
         self.state = "idle"  # idle, recording, stopped, error
         self.error: str | None = None
         self._buf = bytearray()
+        self._prelude: list[RawPacket] = []  # write_prelude(): written before the first packet
         self._fd: int | None = None
         self._task: asyncio.Task | None = None
         self._last_sync = 0.0
@@ -86,6 +88,7 @@ class Recorder:
         await cancel_and_wait(self._task)
         self._task = None
         if self.state == "recording":
+            self._write_prelude(None)
             self.flush(sync=True)
             if self.state == "recording":
                 self.state = "stopped"
@@ -115,6 +118,8 @@ class Recorder:
         """Buffer one packet (called for every packet ingest receives)."""
         if self.state != "recording":
             return
+        if self._prelude:
+            self._write_prelude(pkt.recv_time)
         rec = encode_record(pkt)
         self._buf += rec
         self.packets += 1
@@ -125,6 +130,21 @@ class Recorder:
             self._fail(OSError(errno.ENOBUFS, "the recording cannot keep up with the data"))
 
     __call__ = write
+
+    def write_prelude(self, pkt: RawPacket) -> None:
+        """A packet received before the start that the take begins with (a node configuration):
+        held back and written just before the first packet received while recording, with that
+        packet's receive time (or at the stop with its own, if none came). A suit that starts
+        sending seconds after the take began does not make the take seconds longer than its data."""
+        if self.state == "recording":
+            self._prelude.append(pkt)
+
+    def _write_prelude(self, recv_time: float | None) -> None:
+        for p in self._prelude:
+            stamped = p if recv_time is None else replace(p, recv_time=recv_time)
+            self._buf += encode_record(stamped)
+            self.packets += 1
+        self._prelude = []
 
     def _write(self, data: bytes) -> None:
         """Write all of ``data`` (the seam tests use to inject ENOSPC)."""

@@ -493,13 +493,19 @@ class VirtualSuit:
         stop: threading.Event | None = None,
     ) -> int:
         """Send packets through ``send(payload)`` until the motion ends, ``duration_s`` passes or
-        ``stop`` is set; paced in real time unless ``realtime`` is False. Returns packets sent."""
-        t0 = time.monotonic()
+        ``stop`` is set; paced in real time unless ``realtime`` is False. Returns packets sent.
+
+        The clock starts with the first packet made (making it can take a while: the motion's
+        signals, compiled kernels), so the suit starts at its rate as hardware does, without a
+        burst of the packets it would have sent meanwhile."""
+        t0 = None
         n = 0
         serve = getattr(send, "wait", None)  # a sender that answers requests while it waits
         for pkt in self.packets(transport, fd=fd, duration_s=duration_s):
             if stop is not None and stop.is_set():
                 break
+            if t0 is None:
+                t0 = time.monotonic() - pkt.send_time
             if realtime:
                 wait = t0 + pkt.send_time - time.monotonic()
                 if wait > 0.0005:
