@@ -16,7 +16,17 @@ from backend.commands.errors import CliError
 __all__ = ["build_parser", "main"]
 
 #: subcommand modules under backend.commands, in the order --help lists them
-COMMANDS = ("serve", "demo-fusion", "fuse", "simulate", "listen", "evaluate", "import", "export")
+COMMANDS = (
+    "serve",
+    "demo-fusion",
+    "fuse",
+    "simulate",
+    "listen",
+    "evaluate",
+    "import",
+    "export",
+    "batch",
+)
 #: subcommands whose module is not named after them (``import`` is a Python keyword)
 MODULES = {"import": "import_session", "export": "export_session"}
 

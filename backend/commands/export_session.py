@@ -9,13 +9,12 @@ import sys
 from pathlib import Path
 
 from backend.commands.errors import CliError
+from backend.commands.options import add_file_options, bvh_options
 
 DEFAULT_SESSIONS = Path("sessions")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from backend.export.session_files import FORMATS, TABLES
-
     p = sub.add_parser(
         "export",
         help="write a session as BVH, CSV, JSON, raw or a zip of everything",
@@ -27,7 +26,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "session", metavar="SESSION_ID_OR_DIR", help="a session id in --sessions, or a session folder"
     )
-    p.add_argument("--format", required=True, choices=FORMATS, help="what to write")
     p.add_argument(
         "-o",
         "--output",
@@ -38,19 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--sessions", type=Path, default=DEFAULT_SESSIONS, help="sessions folder (default ./sessions)"
     )
-    p.add_argument(
-        "--actor", type=int, default=None, help="bvh and csv: which actor (gateway id; default the lowest)"
-    )
-    p.add_argument(
-        "--table", choices=TABLES, default="frames", help="csv: frames or samples (default frames)"
-    )
-    from backend.export.bvh_rig import FPS, NAMES, RESTS, UNITS
-
-    p.add_argument("--names", choices=NAMES, default="imucap", help="bvh: joint names (default imucap)")
-    p.add_argument("--rest", choices=RESTS, default="npose", help="bvh: rest pose (default npose)")
-    p.add_argument("--units", choices=tuple(UNITS), default="m", help="bvh: m or cm (default m)")
-    p.add_argument("--fps", type=int, choices=FPS, default=None, help="bvh: frame rate (default the take's)")
-    p.add_argument("--extra", default="", help="bvh: coupled joints to add, any of neck,clavicle,toe")
+    add_file_options(p)
     p.set_defaults(func=run)
 
 
@@ -74,16 +60,12 @@ def _open_store(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from backend.export.bvh_rig import BvhOptions
     from backend.export.session_files import session_file
     from backend.sessions.errors import Conflict
     from backend.sessions.processing import UnknownActor
     from backend.sessions.store import SessionNotFound
 
-    try:
-        bvh = BvhOptions(args.names, args.rest, args.units, args.fps, BvhOptions.parse_extra(args.extra))
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
+    bvh = bvh_options(args)
     store, sid = _open_store(args)
     try:
         try:

@@ -5,7 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["add_motion_option", "add_can_bus_options", "add_seconds_option"]
+from backend.commands.errors import CliError
+
+__all__ = [
+    "add_motion_option",
+    "add_can_bus_options",
+    "add_seconds_option",
+    "add_file_options",
+    "bvh_options",
+]
 
 
 def add_motion_option(p: argparse.ArgumentParser) -> None:
@@ -29,3 +37,33 @@ def add_can_bus_options(p: argparse.ArgumentParser) -> None:
 def add_seconds_option(p: argparse.ArgumentParser) -> None:
     """``--seconds S``: stop after this long (a float, None: never)."""
     p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds")
+
+
+def add_file_options(p: argparse.ArgumentParser) -> None:
+    """What ``imucap export`` (and ``batch``) writes: ``--format`` (required), ``--actor``,
+    ``--table`` and the BVH's ``--names``, ``--rest``, ``--units``, ``--fps``, ``--extra``."""
+    from backend.export.bvh_rig import FPS, NAMES, RESTS, UNITS
+    from backend.export.session_files import FORMATS, TABLES
+
+    p.add_argument("--format", required=True, choices=FORMATS, help="what to write")
+    p.add_argument(
+        "--actor", type=int, default=None, help="bvh and csv: which actor (gateway id; default the lowest)"
+    )
+    p.add_argument(
+        "--table", choices=TABLES, default="frames", help="csv: frames or samples (default frames)"
+    )
+    p.add_argument("--names", choices=NAMES, default="imucap", help="bvh: joint names (default imucap)")
+    p.add_argument("--rest", choices=RESTS, default="npose", help="bvh: rest pose (default npose)")
+    p.add_argument("--units", choices=tuple(UNITS), default="m", help="bvh: m or cm (default m)")
+    p.add_argument("--fps", type=int, choices=FPS, default=None, help="bvh: frame rate (default the take's)")
+    p.add_argument("--extra", default="", help="bvh: coupled joints to add, any of neck,clavicle,toe")
+
+
+def bvh_options(args: argparse.Namespace):
+    """The ``BvhOptions`` of :func:`add_file_options`'s options; CliError if they do not go together."""
+    from backend.export.bvh_rig import BvhOptions
+
+    try:
+        return BvhOptions(args.names, args.rest, args.units, args.fps, BvhOptions.parse_extra(args.extra))
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
