@@ -2,8 +2,11 @@
 (:func:`output_name`) and the task a Dask worker runs for it (:func:`run_session`).
 
 The task goes through the single-session path of ``imucap export``
-(:func:`backend.export.session_files.session_file`, with its processed cache), so a batch writes
-the same bytes as ``imucap export`` of the same session. It writes the output file itself (on a
+(:func:`backend.export.session_files.session_file`, with its processed cache, so a later download
+is a file read), so a batch writes the same bytes as ``imucap export`` of the same session. A
+reprocess makes its file the same way with the method replaced
+(:func:`~backend.export.session_files.make_session_file`, past the cache: it leaves the sessions'
+folders as they were). It writes the output file itself (on a
 cluster, ``--out`` is a shared path), through a temporary file renamed into place, so a file named
 after a session is always complete: a batch that is killed leaves only ``*.tmp`` files, and the
 next run skips exactly the sessions whose file is there.
@@ -16,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from backend.export.bvh_rig import BvhOptions
-from backend.export.session_files import FORMATS, TABLES, file_stem, session_file
+from backend.export.session_files import FORMATS, TABLES, file_stem, make_session_file, session_file
 from backend.files import atomic_path
 from backend.sessions.errors import Conflict
 from backend.sessions.processing import UnknownActor
@@ -132,9 +135,13 @@ def run_session(sessions: str, sid: str, job: Job) -> Outcome:
         if out.is_file():
             return Outcome(sid, "skipped", name, out.stat().st_size)
         meta["size_bytes"] = store.size(sid)
+        make = session_file
         if job.action == "reprocess":
+            # made without the cache: the session's own downloads never ask for another method, so
+            # the archive is left as it was (and a shared one may be read-only)
             meta = {**meta, "fusion": {**meta.get("fusion", {}), "method": job.method}}
-        f = session_file(store, sid, meta, job.fmt, table=job.table, actor=job.actor, bvh=job.bvh)
+            make = make_session_file
+        f = make(store, sid, meta, job.fmt, table=job.table, actor=job.actor, bvh=job.bvh)
         with atomic_path(out) as tmp:
             tmp.write_bytes(f.data)
     except SessionNotFound:

@@ -100,7 +100,7 @@ def run_batch(
     from distributed import as_completed
 
     token = uuid.uuid4().hex[:8]  # keys unique to this run: a shared scheduler never mixes two runs
-    folder = str(Path(sessions).resolve())
+    folder = os.path.abspath(sessions)  # not resolved: a shared mount may be a link here and not there
     futures = {
         client.submit(
             run_session, folder, sid, job, key=f"imucap-{job.action}-{sid}-{token}", pure=False

@@ -4,6 +4,7 @@ another method) on Dask distributed, one task per session, on this machine or on
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -75,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         job = Job(
             args.action,
             args.format,
-            str(args.out.resolve()),
+            os.path.abspath(args.out),
             method=args.method,
             table=args.table,
             actor=args.actor,

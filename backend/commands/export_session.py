@@ -62,7 +62,6 @@ def _open_store(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from backend.export.session_files import session_file
     from backend.sessions.errors import Conflict
-    from backend.sessions.processing import UnknownActor
     from backend.sessions.store import SessionNotFound
 
     bvh = bvh_options(args)
@@ -79,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         meta["size_bytes"] = store.size(sid)
         try:
             f = session_file(store, sid, meta, args.format, table=args.table, actor=args.actor, bvh=bvh)
-        except (Conflict, UnknownActor) as exc:
+        except (Conflict, ValueError) as exc:  # UnknownActor, a raw file that is not one
             raise CliError(f"session {sid}: {exc}") from None
     finally:
         store.close()

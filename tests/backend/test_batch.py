@@ -57,6 +57,11 @@ def _batch(*args: str) -> subprocess.CompletedProcess:
     )
 
 
+def _files(folder) -> dict[str, int]:
+    """Every file under ``folder`` -> its modification time, ns."""
+    return {str(f.relative_to(folder)): f.stat().st_mtime_ns for f in folder.rglob("*") if f.is_file()}
+
+
 def _export_default_name(sessions, sid, tmp_path, monkeypatch, *options) -> tuple[str, bytes]:
     """``imucap export`` of session ``sid`` (its folder) with the download's file name, from cold:
     ``(file name, bytes)``."""
@@ -102,12 +107,14 @@ def test_batch_on_a_cluster_equals_export_reports_the_corrupt_session_and_resume
 def test_reprocess_on_a_local_cluster_equals_exporting_the_derived_session(archive, tmp_path):
     sessions, good, bad = archive
     out = tmp_path / "out"
+    before = _files(sessions)
     run = _batch(
         "reprocess", "--sessions", str(sessions), "--method", "cf", "--format", "csv", "--out", str(out),
         "--workers", "1",
     )  # fmt: skip
     assert run.returncode == EXIT_FAILED, run.stderr
     assert "on 1 workers" in run.stderr and f"{bad}: " in run.stderr
+    assert _files(sessions) == before  # the archive is left as it was (no cache of another method)
     copy = tmp_path / "sessions"
     shutil.copytree(sessions, copy)
     store = SessionStore(copy)
@@ -138,3 +145,11 @@ def test_batch_refuses_bad_options_with_status_2(archive, tmp_path, capsys):
         == 2
     )
     assert "no sessions in" in capsys.readouterr().err
+
+
+def test_export_of_the_corrupt_session_says_why_without_a_traceback(archive, tmp_path, capsys):
+    sessions, _, bad = archive
+    out = tmp_path / "x.bvh"
+    assert main(["export", str(sessions / bad), "--format", "bvh", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"session {bad}: " in err and "not an imucap raw file" in err and not out.exists()
