@@ -34,8 +34,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "batch",
         help="export (or reprocess) every session of a folder on a Dask cluster",
         description=(
-            "export: every session of --sessions as the sessions page downloads it (the method, "
-            "calibrations and filter state saved with it). reprocess: processed again with --method "
+            "export: every session of --sessions as the sessions page downloads it (the method,\n"
+            "calibrations and filter state saved with it). reprocess: processed again with --method\n"
             "instead, written to --out (the sessions themselves are left as they are)."
         ),
         epilog=EPILOG,
