@@ -4,6 +4,7 @@ another method) on Dask distributed, one task per session, on this machine or on
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 import time
@@ -102,9 +103,20 @@ def run(args: argparse.Namespace) -> int:
             print(f"{what}: {len(ids)} sessions on {n} workers ({client.scheduler.address})", file=sys.stderr)
             progress = Progress(len(ids), what)
             progress.start()
-            outcomes = run_batch(client, args.sessions, ids, job, progress.update)
+            try:
+                outcomes = run_batch(client, args.sessions, ids, job, progress.update)
+            except KeyboardInterrupt:
+                logging.disable(logging.CRITICAL)  # the cluster's own tracebacks while it stops
+                raise
     except ClusterUnavailable as exc:
         raise CliError(str(exc)) from None
+    except KeyboardInterrupt:
+        print(
+            f"\n{what}: interrupted after {progress.done} of {len(ids)} sessions; every file in {args.out} "
+            "is complete: run the same command again to do the rest",
+            file=sys.stderr,
+        )
+        return 130
     for line in summary_lines(what, outcomes, time.monotonic() - t0, str(args.out)):
         print(line, file=sys.stderr)
     return EXIT_FAILED if any(o.status == "failed" for o in outcomes) else 0
