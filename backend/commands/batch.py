@@ -27,7 +27,8 @@ With --scheduler it runs on that cluster (`dask scheduler` and `dask worker tcp:
 the machines): the workers must see --sessions and --out at the same paths (a shared folder).
 
 Exit status: 0 every session written or already there; {EXIT_FAILED} the batch ran but some sessions
-failed (listed at the end with the reason); 2 bad options or no cluster to run on."""
+failed (listed at the end with the reason); 2 bad options or no cluster to run on; 130
+interrupted (Ctrl-C)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
