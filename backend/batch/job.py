@@ -3,17 +3,20 @@
 
 The task goes through the single-session path of ``imucap export``
 (:func:`backend.export.session_files.session_file`, with its processed cache, so a later download
-is a file read), so a batch writes the same bytes as ``imucap export`` of the same session. A
+is a file read): a batch writes the same bytes as ``imucap export`` of the same session. A
 reprocess makes its file the same way with the method replaced
 (:func:`~backend.export.session_files.make_session_file`, past the cache: it leaves the sessions'
-folders as they were). It writes the output file itself (on a
-cluster, ``--out`` is a shared path), through a temporary file renamed into place, so a file named
-after a session is always complete: a batch that is killed leaves only ``*.tmp`` files, and the
-next run skips exactly the sessions whose file is there.
+folders as they were).
+
+The task writes the output file itself (on a cluster, ``--out`` is a shared path), through a
+temporary file renamed into place, so a file named after a session is always complete: a batch
+that is killed leaves only ``*.tmp`` files, and the next run skips exactly the sessions whose file
+is there.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -127,7 +130,10 @@ def run_session(sessions: str, sid: str, job: Job) -> Outcome:
     try:
         # not opened: no index is built or written (many tasks read one folder at once)
         store = SessionStore(sessions)
-        meta = store.get(sid)
+        try:
+            meta = store.get(sid)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"its meta.json is not valid JSON ({exc}): restore it from a backup") from None
         if meta.get("state") in ("recording", "calibrating"):
             raise Conflict("still recording: stop it first")
         name = output_name(meta, job)
