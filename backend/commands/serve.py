@@ -230,7 +230,8 @@ def run(args: argparse.Namespace) -> int:
     if not getattr(args, "no_view", False):
         from backend.viewer.feed import ViewFeed
 
-        view = ViewFeed(settings.height_m, hands=True, process=not getattr(args, "view_in_process", False))
+        in_process = getattr(args, "view_in_process", False)
+        view = ViewFeed(settings.height_m, hands=True, process=not in_process, private=True)
     app = create_app(settings, viewer=view)
     from backend.server.connections import ConnectionGuard
 

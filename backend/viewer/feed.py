@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import secrets
 
 from starlette.requests import HTTPConnection  # at module level: FastAPI resolves the annotation here
 
@@ -48,6 +49,11 @@ class ViewFeed:
         Draw in a child process (:mod:`backend.viewer.process`, the server's default since the
         10-minute soak: the view's Python no longer shares the pipeline's GIL), or in threads of
         this process (False: tests that read the viewer's scene, tools).
+    private : bool
+        With ``process=False``: viser's port refuses every request without a fresh random key that
+        only the app's relay sends (:mod:`backend.viewer.viser_guard`; it guards every viser server
+        this process starts afterwards, so tools that reach viser directly leave it off). The view's
+        own process always has one.
     """
 
     def __init__(
@@ -58,6 +64,7 @@ class ViewFeed:
         recentre_m: float | None = 1.5,
         figure_spacing_m: float = 1.0,
         process: bool = False,
+        private: bool = False,
     ):
         # 30 scene updates/s: each costs ~2 ms of Python; in the server's process at 60/s the soak
         # (3 suits x 40 nodes) measured p99 pose latency 5.4-12 ms, at 30/s 3.6 ms
@@ -77,6 +84,8 @@ class ViewFeed:
         else:
             self.feed = view.build()
             self.viewer = self.feed.viewer
+            if private:  # viser in this process: its port takes the relay's key only
+                self.viewer.require_key(secrets.token_urlsafe(32))
         self._ctx = None
         self._unsub = None
 

@@ -150,6 +150,23 @@ class SkeletonViewer:
     def host(self) -> str:
         return self.params.host
 
+    def require_key(self, key: str) -> None:
+        """Make viser's port answer only requests carrying ``key`` (call before :meth:`start`; see
+        :mod:`backend.viewer.viser_guard`: it guards every viser server this process starts
+        afterwards). The app's relay sends it (:attr:`upstream_headers`)."""
+        from backend.viewer.viser_guard import require_key
+
+        require_key(key)
+        self._key = key
+
+    @property
+    def upstream_headers(self) -> dict[str, str] | None:
+        """The headers the relay sends to viser (the key), or None without one."""
+        from backend.viewer.viser_guard import KEY_HEADER
+
+        key = getattr(self, "_key", None)
+        return None if key is None else {KEY_HEADER: key}
+
     @property
     def server(self):
         """The :class:`viser.ViserServer` (for extra scene content; None before start)."""

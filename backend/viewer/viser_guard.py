@@ -10,8 +10,9 @@ fresh random one per view process, sent to the server over the process's private
 (:mod:`backend.viewer.process`), never on a command line. Requests without it get ``403``.
 
 It changes what ``websockets.asyncio.server.serve`` is in the process that calls it: the view's
-own process calls it (nothing else there serves WebSockets). ``--view-in-process`` (viser in the
-server's process) runs without the key (``docs/api.md``, "Auth").
+own process calls it (nothing else there serves WebSockets). With ``--view-in-process`` (viser in
+the server's process, :meth:`backend.viewer.scene.SkeletonViewer.require_key`) the server's own
+WebSockets are not affected: uvicorn serves them with its own protocol classes, not ``serve``.
 """
 
 from __future__ import annotations
