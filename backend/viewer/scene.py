@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from backend.viewer import geometry as geo
+from backend.viewer import viser_guard
 from backend.viewer.figure_state import Figure, placed_all, stacked_pose, trail_segments
 from backend.viewer.handles import SceneHandles
 from backend.viewer.params import CameraView, ViewerParams, ViewerStats
@@ -151,21 +152,15 @@ class SkeletonViewer:
         return self.params.host
 
     def require_key(self, key: str) -> None:
-        """Make viser's port answer only requests carrying ``key`` (call before :meth:`start`; see
-        :mod:`backend.viewer.viser_guard`: it guards every viser server this process starts
-        afterwards). The app's relay sends it (:attr:`upstream_headers`)."""
-        from backend.viewer.viser_guard import require_key
-
-        require_key(key)
+        """Before :meth:`start`: viser's port answers requests with ``key`` only (the relay's, from
+        :attr:`upstream_headers`; :mod:`backend.viewer.viser_guard`)."""
+        viser_guard.require_key(key)
         self._key = key
 
     @property
     def upstream_headers(self) -> dict[str, str] | None:
-        """The headers the relay sends to viser (the key), or None without one."""
-        from backend.viewer.viser_guard import KEY_HEADER
-
         key = getattr(self, "_key", None)
-        return None if key is None else {KEY_HEADER: key}
+        return None if key is None else {viser_guard.KEY_HEADER: key}
 
     @property
     def server(self):
