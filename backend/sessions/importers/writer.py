@@ -28,13 +28,13 @@ import numpy as np
 from backend.files import FILE_MODE
 from backend.ingest.raw_file import RawWriter
 from backend.ingest.samples import RAW_UDP, RawPacket
-from backend.protocol.layout import SAMPLE_DTYPE, STATUS_DTYPE, NodeConfig, Status
+from backend.protocol.layout import NodeConfig
+from backend.protocol.si_records import counters, full_scale, hold_mag, sample_records, status_record
 from backend.protocol.udp_codec import encode_hello, encode_samples, encode_status
 from backend.sessions.errors import StorageError, describe_storage_error, is_storage_error
 from backend.sessions.importers.recording import ImportedNode, ImportedRecording, ImportFailed
 from backend.sessions.store import RAW_NAME, SessionStore
 from fusion.sensor import ACCEL_RANGES_G, GRAVITY, GYRO_RANGES_DPS, MAG_UT_PER_LSB
-from fusion.simulation.signal_model import to_counts
 
 __all__ = ["GATEWAY_ID", "SAMPLES_PER_DATAGRAM", "encode_recording", "write_session"]
 
@@ -42,14 +42,6 @@ __all__ = ["GATEWAY_ID", "SAMPLES_PER_DATAGRAM", "encode_recording", "write_sess
 GATEWAY_ID = 1
 SAMPLES_PER_DATAGRAM = 8
 HELLO_EVERY_S = 1.0
-HEADROOM = 1.02
-
-
-def _range(peak: float, ranges: tuple[int, ...], unit: float) -> int:
-    for r in ranges:
-        if peak * HEADROOM <= r * unit:
-            return r
-    return ranges[-1]
 
 
 def _node_config(node_id: int, n: ImportedNode) -> NodeConfig:
@@ -63,8 +55,8 @@ def _node_config(node_id: int, n: ImportedNode) -> NodeConfig:
         node=node_id,
         segment=n.segment,
         rate_hz=rate,
-        gyr_range_dps=_range(gyr_peak, GYRO_RANGES_DPS, np.pi / 180.0),
-        acc_range_g=_range(acc_peak, ACCEL_RANGES_G, GRAVITY),
+        gyr_range_dps=full_scale(gyr_peak, GYRO_RANGES_DPS, np.pi / 180.0),
+        acc_range_g=full_scale(acc_peak, ACCEL_RANGES_G, GRAVITY),
         mag_ut_per_lsb=MAG_UT_PER_LSB,
     )
 
@@ -73,29 +65,15 @@ def _node_records(
     node_id: int, n: ImportedNode, cfg: NodeConfig, counts: dict
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(unwrapped counters (K,), SAMPLE_DTYPE records (K,))`` of one node."""
-    u = np.rint(n.t * cfg.rate_hz).astype(np.int64)
+    u = counters(n.t, cfg.rate_hz)
     keep = np.r_[True, np.diff(u) > 0]
     counts["merged"] += int((~keep).sum())
     u, t, gyr, acc = u[keep], n.t[keep], n.gyr[keep], n.acc[keep]
-    rec = np.zeros(len(u), SAMPLE_DTYPE)
-    rec["node"] = node_id
-    rec["counter"] = (u & 0xFFFF).astype(np.uint16)
-    rec["gyr"] = to_counts(gyr, cfg.gyr_lsb)
-    rec["acc"] = to_counts(acc, cfg.acc_lsb)
-    status = np.zeros(len(u), np.int64)
-    sat_g = (np.abs(gyr) > 32767 * cfg.gyr_lsb).any(-1)
-    sat_a = (np.abs(acc) > 32767 * cfg.acc_lsb).any(-1)
-    counts["clipped"] += int((sat_g | sat_a).sum())
-    status |= np.where(sat_g, int(Status.GYR_SATURATED), 0) | np.where(sat_a, int(Status.ACC_SATURATED), 0)
+    mag = fresh = None
     if n.mag is not None and len(n.mag):
-        # each sample holds the newest reading taken at or before it; fresh once per reading
-        j = np.searchsorted(n.t_mag, t + 1e-9, side="right") - 1
-        have = j >= 0
-        jj = np.clip(j, 0, None)
-        rec["mag"] = np.where(have[:, None], to_counts(n.mag[jj], cfg.mag_ut_per_lsb), 0)
-        fresh = have & np.r_[True, np.diff(j) > 0]
-        status |= np.where(fresh, int(Status.MAG_VALID), 0)
-    rec["status"] = status
+        mag, _, fresh = hold_mag(t, n.t_mag, n.mag)
+    rec, clipped = sample_records(cfg, u, gyr, acc, mag, fresh)
+    counts["clipped"] += clipped
     return u, rec
 
 
@@ -117,17 +95,11 @@ def encode_recording(
             timed.append((t_pkt, 1, recs[a:b]))
         t_last = u[-1] / cfg.rate_hz
         t_end = max(t_end, t_last)
-        for rows, key in ((n.battery, "battery"), (n.temperature, "temperature")):
+        for rows, key in ((n.battery, "battery_v"), (n.temperature, "temperature_c")):
             for t_s, value in rows if rows is not None else ():
                 if not 0.0 <= t_s <= t_last:  # the session spans the node's samples
                     continue
-                st = np.zeros(1, STATUS_DTYPE)
-                st["node"] = cfg.node
-                st["counter"] = int(round(t_s * cfg.rate_hz)) & 0xFFFF
-                if key == "battery":
-                    st["battery_mv"] = int(np.clip(round(value * 1000.0), 0, 0xFFFF))
-                else:
-                    st["temperature_cc"] = int(np.clip(round(value * 100.0), -32768, 32767))
+                st = status_record(cfg.node, int(round(t_s * cfg.rate_hz)), **{key: value})
                 timed.append((float(t_s), 2, st))
     for k in range(int(t_end // HELLO_EVERY_S) + 1):
         timed.append((k * HELLO_EVERY_S, 0, None))

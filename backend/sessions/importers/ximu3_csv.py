@@ -6,8 +6,9 @@ One folder per device, named ``<device name> <serial> (<interface>)``, holding `
 ``Quaternion.csv``, ``Command.json`` (the device's name, serial and the log's start time).
 PATH is one such folder or a folder of them.
 
-Units (to SI): deg/s -> rad/s (x pi/180); g -> m/s^2 (x 9.80665, specific force as imucap's
-nodes measure it); magnetometer a.u. -> uT (x :data:`UT_PER_AU`, see there); V, degC as they are.
+Units (to SI, the table the live x-IMU3 source uses too, :mod:`backend.protocol.ximu3_units`):
+deg/s -> rad/s (x pi/180); g -> m/s^2 (x 9.80665, specific force as imucap's nodes measure it);
+magnetometer a.u. -> uT (x :data:`~backend.protocol.ximu3_units.UT_PER_AU`); V, degC as they are.
 
 Clocks: each device's ``Timestamp (us)`` is its own clock (microseconds since it powered up),
 so the devices' clocks cannot be compared directly. The Data Logger starts every device's log
@@ -30,23 +31,15 @@ from pathlib import Path
 
 import numpy as np
 
+from backend.protocol.ximu3_units import ACCEL, GYRO, MAG, UNITS_NOTE, UT_PER_AU
 from backend.sessions.importers.recording import ImportedNode, ImportedRecording, ImportFailed
-from backend.sessions.importers.segment_names import segment_from_name
-from fusion.sensor import GRAVITY
+from fusion.skeleton.sensor_names import segment_from_name
 
 __all__ = ["UT_PER_AU", "FORMAT", "is_device_folder", "device_folders", "read_ximu3"]
 
 FORMAT = "ximu3-csv"
-#: uT per magnetometer a.u.: the x-IMU3's magnetometer is calibrated so that the Earth's field
-#: reads about 1 a.u.; 50 uT is the mid-latitude Earth field. imucap's filter uses the field's
-#: direction and its relative changes, so this scale only sets the uT shown in exports.
-UT_PER_AU = 50.0
 FOLDER_NAME = re.compile(r"^(?P<name>.*?) (?P<serial>[0-9A-Fa-f]{8}) \((?P<interface>[^)]*)\)$")
 
-#: per file: quantity -> (column stem, {unit: factor to SI})
-GYRO = {"deg/s": math.pi / 180.0, "rad/s": 1.0}
-ACCEL = {"g": GRAVITY, "m/s^2": 1.0, "m/s2": 1.0}
-MAG = {"a.u.": UT_PER_AU, "uT": 1.0}
 FILES = {
     "Inertial.csv": (("Gyroscope", GYRO), ("Accelerometer", ACCEL)),
     "Magnetometer.csv": (("", MAG),),
@@ -237,11 +230,7 @@ def read_ximu3(path: Path, segment_map: dict[str, str] | None = None) -> Importe
         nodes.append(node)
         unused.update(skipped)
     notes = {
-        "units": {
-            "gyr": "deg/s -> rad/s",
-            "acc": "g -> m/s^2 (x 9.80665)",
-            "mag": f"a.u. -> uT (x {UT_PER_AU:g}: 1 a.u. taken as the Earth's field)",
-        },
+        "units": dict(UNITS_NOTE),
         "clock": "each device's first sample is the session start (the Data Logger starts all devices together)",
         "devices": [n.label for n in nodes],
         "not_used": sorted(unused),
