@@ -112,6 +112,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="stream the first actor's poses as VMC (OSC) at 60 Hz to this receiver (repeatable), e.g. "
         "127.0.0.1:39539 for Blender's VMC add-on, EVMC4U, VSeeFace or VNyan",
     )
+    # ---- x-io x-IMU3 sensors (docs/hardware.md) ------------------------------------------------
+    p.add_argument(
+        "--ximu3",
+        action="append",
+        default=None,
+        metavar="auto|udp://HOST[:PORT[:SEND_PORT]]|tcp://HOST[:PORT]",
+        help="read x-io x-IMU3 sensors (repeatable): 'auto' discovers them on the network (their "
+        "announcements on UDP port 10000), or connect to one by address (UDP ports 9000/8000, TCP 7000 "
+        "by default); each device is a node of one x-IMU3 suit, its name decides its segment",
+    )
     p.set_defaults(func=run)
 
 
@@ -151,6 +161,8 @@ def build_settings(args: argparse.Namespace):
         over["token_file"] = args.token_file
     if getattr(args, "vmc", None):
         over["vmc"] = list(args.vmc)
+    if getattr(args, "ximu3", None):
+        over["ximu3"] = list(args.ximu3)
     s = Settings(**over)
     check_token_length(s)
     if s.token_value is None and not is_loopback(s.host):

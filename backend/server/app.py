@@ -1,7 +1,7 @@
 """The FastAPI application: ``create_app(settings, viewer=None)`` and its lifespan.
 
 The lifespan opens the session store (rebuilding the index, marking interrupted sessions),
-starts ingest (UDP, optionally CAN), the live pipeline, the demo suit (``--demo``) and the
+starts ingest (UDP, optionally CAN and x-IMU3 sensors), the live pipeline, the demo suit (``--demo``) and the
 viewer, and stops them in reverse order.
 
 Seam for the viewer: pass any object with some of
@@ -114,6 +114,12 @@ async def lifespan(app: FastAPI):
         can_src = CanSource(ctx.ingest, iface, channel, bitrate=s.can_bitrate, fd=s.can_fd)
         await can_src.start()
         ctx.sources.append(can_src)
+    if s.ximu3:
+        from backend.ingest.ximu3_source import Ximu3Source, parse_ximu3_spec
+
+        ctx.ximu3 = Ximu3Source(ctx.ingest, [parse_ximu3_spec(t) for t in s.ximu3])
+        await ctx.ximu3.start()
+        ctx.sources.append(ctx.ximu3)
     if suit is not None:
         host = "127.0.0.1" if ctx.udp_address[0] in ("0.0.0.0", "") else ctx.udp_address[0]
         host = "::1" if host == "::" else host

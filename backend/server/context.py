@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     from fastapi import FastAPI
 
     from backend.ingest import CanSource, Ingest, UdpSource
+    from backend.ingest.ximu3_source import Ximu3Source
     from backend.live.pipeline import LivePipeline
     from backend.live.poses import PoseHub
     from backend.live.wizard import CalibrationWizard
@@ -57,7 +58,7 @@ class ServerContext:
     capture: CaptureManager | None = None
     wizard: CalibrationWizard | None = None
     playback: Playback | None = None  # the running playback
-    sources: list[UdpSource | CanSource] = field(default_factory=list)
+    sources: list[UdpSource | CanSource | Ximu3Source] = field(default_factory=list)
     suit_runner: SuitRunner | None = None  # the demo suit
     udp_address: tuple | None = None  # (host, port, ...) the UDP source listens on
     connections: ConnectionCounters = field(default_factory=ConnectionCounters)  # floods, WebSocket caps
@@ -65,6 +66,7 @@ class ServerContext:
     actor_calibration_sources: dict[int, str | None] = field(default_factory=dict)  # gateway id -> source
     viewer: Viewer | None = None
     streams: StreamManager | None = None  # live VMC / VRChat OSC streams
+    ximu3: Ximu3Source | None = None  # x-IMU3 sensors (--ximu3)
 
     def save_current_calibration(self) -> None:
         """Write the calibrations in force (the default and every actor's own, with where they

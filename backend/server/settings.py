@@ -176,3 +176,21 @@ class Settings(BaseSettings):
             except StreamError as exc:
                 raise ValueError(str(exc)) from None
         return out
+
+    # ---- x-io x-IMU3 sensors (docs/hardware.md, "x-IMU3") --------------------------------------
+    ximu3: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="read x-IMU3 sensors through x-io's ximu3 package: 'auto' (discover them on the network) "
+        "or udp://HOST[:PORT[:SEND_PORT]] / tcp://HOST[:PORT] (--ximu3, repeatable; IMUCAP_XIMU3: "
+        "comma-separated); off by default",
+    )
+
+    @field_validator("ximu3", mode="before")
+    @classmethod
+    def _ximu3_list(cls, v):
+        from backend.ingest.ximu3_source import parse_ximu3_spec
+
+        if isinstance(v, str):
+            v = v.split(",")
+        out = [h.strip() for h in v if h and h.strip()]
+        return [str(parse_ximu3_spec(h)) for h in out]  # a ValueError names the bad one

@@ -42,6 +42,7 @@ async def health(ctx: Ctx) -> dict:
         "storage": storage_status(ctx),
         "playback": None if ctx.playback is None else ctx.playback.status(),
         "view": ctx.viewer.stats() if ctx.viewer is not None and hasattr(ctx.viewer, "stats") else None,
+        "ximu3": None if ctx.ximu3 is None else ctx.ximu3.status(),
         "connections": {
             **ctx.connections.snapshot(),
             "max_connections": ctx.settings.max_connections,

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from backend.server.schemas.base import Answer, Real
+from backend.server.schemas.ximu3 import Ximu3Status
 
 __all__ = [
     "CaptureStatus",
@@ -212,3 +213,4 @@ class Health(Answer):
     playback: PlaybackStatus | None = None
     view: dict[str, Any] | None = None
     connections: ConnectionStats | None = None
+    ximu3: Ximu3Status | None = None
