@@ -393,3 +393,51 @@ def test_serve_with_an_ximu3_device_shows_it_in_health_and_nodes(tmp_path: Path)
     node = next(n for n in nodes if n["gateway_id"] == GATEWAY_ID)
     assert node["segment"] == "foot_r"
     np.testing.assert_allclose(node["last_gyr"], np.multiply(GYR_DPS, DEG), atol=GYR_LSB)
+
+
+# ---- one conversion: the shipped x-IMU3 log, live and imported ---------------------------------
+def test_a_logged_device_streamed_live_gives_the_samples_its_import_gives_and_records(tmp_path: Path):
+    """The shipped Data Logger folder (tests/data/ximu3_sample) fed message by message through the
+    live gateway, and imported with ``imucap import``: the same SI samples (within the live full
+    scale's count), the same segment; the raw file of the live feed replays to what the hub gave."""
+    from backend.ingest import RawWriter
+    from backend.sessions.importers import import_recording
+    from backend.sessions.processing import read_samples
+    from backend.sessions.store import SessionStore
+
+    folder = Path(__file__).resolve().parents[1] / "data" / "ximu3_sample" / "Right Upper Leg 64F61C2E (UDP)"
+    inertial = np.loadtxt(folder / "Inertial.csv", delimiter=",", skiprows=1)
+    magnetometer = np.loadtxt(folder / "Magnetometer.csv", delimiter=",", skiprows=1)
+    store = SessionStore(tmp_path / "sessions")
+    store.open()
+    (imported,) = read_samples(store.raw_path(import_recording(store, folder)["id"]))[0]
+    store.close()
+
+    ingest = Ingest()
+    live = []
+    ingest.add_sample_listener(live.append)
+    raw = tmp_path / "live.imucraw"
+    with RawWriter(raw) as w:
+        ingest.add_raw_listener(w.write)
+        gw = Ximu3Gateway(ingest, epoch=0.0)
+        gw.add_device("k", "Right Upper Leg")
+        items = [("k", "inertial", 10.0 + (r[0] - inertial[0, 0]) * 1e-6 + 0.002, tuple(r)) for r in inertial]
+        items += [
+            ("k", "magnetometer", 10.0 + (r[0] - inertial[0, 0]) * 1e-6 + 0.002, tuple(r))
+            for r in magnetometer
+        ]
+        items.sort(key=lambda i: i[2])
+        for i in range(0, len(items), 5):
+            gw.feed(items[i : i + 5])
+    d = reconstruct(live, 1)[0]
+    assert ingest.configs()[(GATEWAY_ID, 0)].segment == imported.segment == "thigh_r"
+    assert len(d["gyr"]) == len(imported.gyr) == len(inertial)
+    np.testing.assert_allclose(d["gyr"], imported.gyr, atol=GYR_LSB)
+    np.testing.assert_allclose(d["acc"], imported.acc, atol=ACC_LSB)
+    valid = imported.mag_valid
+    np.testing.assert_allclose(d["mag"][valid], imported.mag[valid], atol=MAG_UT_PER_LSB)
+    np.testing.assert_array_equal(np.diff(d["counter"]), np.diff(imported.counter))  # one 50 Hz grid
+    np.testing.assert_allclose(np.diff(d["t"]), np.diff(imported.t), atol=1e-4)
+    (replayed,) = read_samples(raw)[0]
+    np.testing.assert_array_equal(replayed.gyr, d["gyr"])
+    np.testing.assert_array_equal(replayed.t, d["t"])
