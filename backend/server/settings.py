@@ -28,6 +28,13 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def _items(v) -> list[str]:
+    """A repeatable option's values: a list, or one comma-separated string (the environment)."""
+    if isinstance(v, str):
+        v = v.split(",")
+    return [h.strip() for h in v if h and h.strip()]
+
+
 class Settings(BaseSettings):
     """Everything ``imucap serve`` can be told. Environment: ``IMUCAP_<NAME>`` (e.g. ``IMUCAP_TOKEN``)."""
 
@@ -167,9 +174,7 @@ class Settings(BaseSettings):
     def _vmc_list(cls, v):
         from backend.streams.manager import StreamError, parse_host_port
 
-        if isinstance(v, str):
-            v = v.split(",")
-        out = [h.strip() for h in v if h and h.strip()]
+        out = _items(v)
         for h in out:
             try:
                 parse_host_port(h)
@@ -190,7 +195,4 @@ class Settings(BaseSettings):
     def _ximu3_list(cls, v):
         from backend.ingest.ximu3_source import parse_ximu3_spec
 
-        if isinstance(v, str):
-            v = v.split(",")
-        out = [h.strip() for h in v if h and h.strip()]
-        return [str(parse_ximu3_spec(h)) for h in out]  # a ValueError names the bad one
+        return [str(parse_ximu3_spec(h)) for h in _items(v)]  # a ValueError names the bad one
