@@ -119,7 +119,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="auto|udp://HOST[:PORT[:SEND_PORT]]|tcp://HOST[:PORT]",
         help="read x-io x-IMU3 sensors (repeatable): 'auto' discovers them on the network (their "
-        "announcements on UDP port 10000), or connect to one by address (UDP ports 9000/8000, TCP 7000 "
+        "announcements on UDP port 10000), or connect to one by address (UDP port 9000, TCP 7000 "
         "by default); each device is a node of one x-IMU3 suit, its name decides its segment",
     )
     p.set_defaults(func=run)

@@ -322,8 +322,8 @@ class Ximu3Gateway:
 
     # ---- bookkeeping -----------------------------------------------------------------------
     def tick(self, now: float, silent_s: float) -> list[DeviceState]:
-        """Once a second: messages per second, the hello; returns the devices that have been
-        silent for ``silent_s`` (marked ``silent``)."""
+        """Once a second: messages per second, the hello; returns the devices to connect again:
+        silent for ``silent_s`` (marked ``silent``), failed, or never heard since connecting."""
         dt = None if self._last_tick is None else now - self._last_tick
         self._last_tick = now
         silent = []
@@ -335,8 +335,8 @@ class Ximu3Gateway:
             if dev.state == "connected" and quiet:
                 dev.state = "silent"
                 self.errors["silent"] += 1
-            if dev.state in ("silent", "failed"):
-                silent.append(dev)
+            if dev.state in ("silent", "failed") or (dev.state == "connecting" and not dev.messages):
+                silent.append(dev)  # the source connects these again
         self.hello(now)
         return silent
 

@@ -7,9 +7,10 @@ Each target is one of
   (JSON, UDP port 10000, once a second: name, serial number, IP address, TCP and UDP ports);
   ``ximu3.NetworkAnnouncement`` listens for them and each new device is connected over UDP;
 - ``udp://HOST[:PORT[:SEND_PORT]]``: a device at HOST over UDP; PORT is the port the device
-  receives on (its ``udp_receive_port`` setting, default 9000), SEND_PORT the port it sends to,
-  which this host listens on (its ``udp_send_port``, default 8000; 0 picks a free port, for a
-  device that answers the sender);
+  receives on (its "UDP receive port" setting, default 9000), SEND_PORT the port this host
+  listens on. Default 0: a free port, from which the ping is sent; a device whose "UDP IP
+  address" and "UDP send port" settings are 0 (x-io's defaults) sends to the host and port that
+  commanded it. A device set to send to a fixed port needs that port as SEND_PORT;
 - ``tcp://HOST[:PORT]``: a device at HOST over TCP (its ``tcp_port``, default 7000).
 
 Every connection is pinged (``{"ping":null}``): the reply names the device, and its name decides
@@ -55,7 +56,7 @@ log = logging.getLogger("imucap.ximu3")
 
 DEFAULT_TCP_PORT = 7000
 DEFAULT_UDP_PORT = 9000  # the device receives on it
-DEFAULT_UDP_SEND_PORT = 8000  # the device sends to it (this host listens)
+DEFAULT_UDP_SEND_PORT = 0  # this host listens on a free port; the device answers it
 DRAIN_S = 0.004  # messages are handed to the hub at most this often, s
 SPEC = re.compile(
     r"^(?P<kind>udp|tcp)://(?P<host>\[[^\]]+\]|[^:/\[\]]+)(?::(?P<port>\d+))?(?::(?P<send>\d+))?/?$"
@@ -347,6 +348,7 @@ class Ximu3Source:
     async def stop(self) -> None:
         if self._watch is not None:
             self._watch.cancel()
+            await asyncio.gather(self._watch, return_exceptions=True)
             self._watch = None
         for task in list(self._tasks):
             await asyncio.wait([task], timeout=self.ping_timeout_s + 1.0)

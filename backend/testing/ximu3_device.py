@@ -11,9 +11,10 @@ messages are ASCII ``<letter>,<timestamp us>,<values...>`` (or binary, not used 
 
 :class:`Ximu3UdpDevice` binds 127.0.0.1 on a free port (the device's receive port), answers
 pings and other commands from a thread, and sends data messages to whoever sent it the last
-command (a real device sends to its configured host; the ``ximu3`` package, given a send port
-of 0, listens on a free port and commands from it). So the real ``ximu3`` package parses real
-datagrams and calls its real callbacks; only the device is played.
+command (as a device whose UDP IP address and send port settings are 0 does; the ``ximu3``
+package, given a receive port of 0, listens on a free port and commands from it).
+:class:`Ximu3TcpDevice` listens on a free TCP port and talks to the host that connects. So the
+real ``ximu3`` package parses real bytes and calls its real callbacks; only the device is played.
 """
 
 from __future__ import annotations
@@ -21,8 +22,9 @@ from __future__ import annotations
 import json
 import socket
 import threading
+import time
 
-__all__ = ["Ximu3UdpDevice", "ascii_message"]
+__all__ = ["Ximu3UdpDevice", "Ximu3TcpDevice", "ascii_message"]
 
 
 def ascii_message(letter: str, timestamp_us: int, *values: float) -> bytes:
@@ -30,50 +32,36 @@ def ascii_message(letter: str, timestamp_us: int, *values: float) -> bytes:
     return (",".join([letter, str(int(timestamp_us)), *(f"{v:.6f}" for v in values)]) + "\n").encode()
 
 
-class Ximu3UdpDevice:
-    """A played x-IMU3 on UDP: ``with Ximu3UdpDevice("Left Foot") as dev: dev.port ...``."""
+class _PlayedDevice:
+    """What both transports share: the answers to commands and the data messages."""
 
-    def __init__(self, name: str = "x-IMU3", serial: str = "0123ABCD", *, answer_ping: bool = True):
+    interface = ""
+
+    def __init__(self, name: str, serial: str, answer_ping: bool):
         self.name, self.serial, self.answer_ping = name, serial, answer_ping
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.05)
-        self.port = self.sock.getsockname()[1]
-        self.host_address: tuple | None = None
         self.commands: list[bytes] = []
         self.commanded = threading.Event()
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name=f"ximu3-device-{name}", daemon=True)
-        self._thread.start()
 
-    def _serve(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, addr = self.sock.recvfrom(4096)
-            except TimeoutError:
+    def _answers(self, data: bytes) -> list[bytes]:
+        """The replies to the commands in ``data`` (LF-separated JSON objects)."""
+        out = []
+        for line in data.split(b"\n"):
+            if not line.strip():
                 continue
-            except OSError:
-                return
-            self.host_address = addr
-            for line in data.split(b"\n"):
-                if not line.strip():
-                    continue
-                self.commands.append(line)
-                self.commanded.set()
-                try:
-                    key = next(iter(json.loads(line)))
-                except (ValueError, StopIteration, TypeError):
-                    continue
-                if key == "ping" and not self.answer_ping:
-                    continue
-                value = {"interface": "UDP", "name": self.name, "sn": self.serial} if key == "ping" else None
-                self.sock.sendto(json.dumps({key: value}, separators=(",", ":")).encode() + b"\n", addr)
-
-    def send(self, *messages: bytes) -> None:
-        """Data messages to the host (the sender of the last command; wait for one first)."""
-        if self.host_address is None:
-            raise RuntimeError("the host has not sent this device a command yet: wait for dev.commanded")
-        self.sock.sendto(b"".join(messages), self.host_address)
+            self.commands.append(line)
+            self.commanded.set()
+            try:
+                key = next(iter(json.loads(line)))
+            except (ValueError, StopIteration, TypeError):
+                continue
+            if key == "ping" and not self.answer_ping:
+                continue
+            value = (
+                {"interface": self.interface, "name": self.name, "sn": self.serial} if key == "ping" else None
+            )
+            out.append(json.dumps({key: value}, separators=(",", ":")).encode() + b"\n")
+        return out
 
     def inertial(self, t_us: int, gyr_dps, acc_g) -> bytes:
         return ascii_message("I", t_us, *gyr_dps, *acc_g)
@@ -90,13 +78,114 @@ class Ximu3UdpDevice:
     def temperature(self, t_us: int, degc: float) -> bytes:
         return ascii_message("T", t_us, degc)
 
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class Ximu3UdpDevice(_PlayedDevice):
+    """A played x-IMU3 on UDP: ``with Ximu3UdpDevice("Left Foot") as dev: dev.port ...``."""
+
+    interface = "UDP"
+
+    def __init__(self, name: str = "x-IMU3", serial: str = "0123ABCD", *, answer_ping: bool = True):
+        super().__init__(name, serial, answer_ping)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.host_address: tuple | None = None
+        self._thread = threading.Thread(target=self._serve, name=f"ximu3-udp-{name}", daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            self.host_address = addr
+            for answer in self._answers(data):
+                self.sock.sendto(answer, addr)
+
+    def send(self, *messages: bytes) -> None:
+        """Data messages to the host (the sender of the last command; wait for one first)."""
+        if self.host_address is None:
+            raise RuntimeError("the host has not sent this device a command yet: wait for dev.commanded")
+        self.sock.sendto(b"".join(messages), self.host_address)
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=1.0)
         self.sock.close()
 
-    def __enter__(self) -> Ximu3UdpDevice:
-        return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+class Ximu3TcpDevice(_PlayedDevice):
+    """A played x-IMU3 on TCP (127.0.0.1, a free port): one host connection at a time."""
+
+    interface = "TCP"
+
+    def __init__(self, name: str = "x-IMU3", serial: str = "0123ABCD", *, answer_ping: bool = True):
+        super().__init__(name, serial, answer_ping)
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.bind(("127.0.0.1", 0))
+        self.server.listen(1)
+        self.server.settimeout(0.05)
+        self.port = self.server.getsockname()[1]
+        self.conn: socket.socket | None = None  # the host's connection (the server thread's)
+        self._dropping = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name=f"ximu3-tcp-{name}", daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        conn = None
+        while not self._stop.is_set():
+            if self._dropping.is_set() and conn is not None:
+                conn.close()
+                conn = self.conn = None
+                self._dropping.clear()
+            if conn is None:
+                try:
+                    conn, _ = self.server.accept()
+                except TimeoutError:
+                    continue
+                except OSError:
+                    return
+                conn.settimeout(0.05)
+                self.conn = conn
+            try:
+                data = conn.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                data = b""
+            if not data:  # the host closed: wait for the next connection
+                conn.close()
+                conn = self.conn = None
+                continue
+            for answer in self._answers(data):
+                conn.sendall(answer)
+        if conn is not None:
+            conn.close()
+
+    def send(self, *messages: bytes) -> None:
+        """Data messages to the connected host (wait for ``commanded`` first)."""
+        if self.conn is None:
+            raise RuntimeError("no host is connected to this device: wait for dev.commanded")
+        self.conn.sendall(b"".join(messages))
+
+    def drop(self) -> None:
+        """Close the host's connection (a device switched off); the next one is accepted."""
+        self.commanded.clear()
+        self._dropping.set()
+        while self._dropping.is_set() and self._thread.is_alive():
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        self.server.close()

@@ -37,8 +37,8 @@ DEG = math.pi / 180.0
     [
         ("auto", Ximu3Target("auto")),
         (" AUTO ", Ximu3Target("auto")),
-        ("udp://192.168.1.10", Ximu3Target("udp", "192.168.1.10", 9000, 8000)),
-        ("udp://192.168.1.10:9001", Ximu3Target("udp", "192.168.1.10", 9001, 8000)),
+        ("udp://192.168.1.10", Ximu3Target("udp", "192.168.1.10", 9000, 0)),
+        ("udp://192.168.1.10:9001", Ximu3Target("udp", "192.168.1.10", 9001, 0)),
         ("udp://imu.local:9001:8001", Ximu3Target("udp", "imu.local", 9001, 8001)),
         ("udp://127.0.0.1:9001:0", Ximu3Target("udp", "127.0.0.1", 9001, 0)),
         ("tcp://10.0.0.2", Ximu3Target("tcp", "10.0.0.2", 7000, 0)),
@@ -74,7 +74,7 @@ def test_settings_and_environment_take_targets_and_refuse_bad_ones(monkeypatch):
     assert Settings().ximu3 == []  # off by default
     assert Settings(ximu3=["auto", "tcp://10.0.0.2"]).ximu3 == ["auto", "tcp://10.0.0.2:7000"]
     monkeypatch.setenv("IMUCAP_XIMU3", "udp://10.0.0.3, auto")
-    assert Settings().ximu3 == ["udp://10.0.0.3:9000:8000", "auto"]
+    assert Settings().ximu3 == ["udp://10.0.0.3:9000:0", "auto"]
     with pytest.raises(ValidationError, match="bad x-IMU3 address 'udp//oops'"):
         Settings(ximu3=["udp//oops"])
 
@@ -441,3 +441,34 @@ def test_a_logged_device_streamed_live_gives_the_samples_its_import_gives_and_re
     (replayed,) = read_samples(raw)[0]
     np.testing.assert_array_equal(replayed.gyr, d["gyr"])
     np.testing.assert_array_equal(replayed.t, d["t"])
+
+
+def test_a_device_over_tcp_reconnected_after_it_drops_the_connection():
+    from backend.testing.ximu3_device import Ximu3TcpDevice
+
+    ingest = Ingest()
+    got = []
+    ingest.add_sample_listener(got.append)
+    with Ximu3TcpDevice("Left Hand", "00C0FFEE") as dev:
+
+        async def main():
+            src = Ximu3Source(
+                ingest, [parse_ximu3_spec(f"tcp://127.0.0.1:{dev.port}")], silent_s=0.5, reconnect_s=0.5
+            )
+            await src.start()
+            await _wait(lambda: src.status()["devices"][0]["segment"] == "hand_l")
+            run = asyncio.get_running_loop().run_in_executor
+            await run(None, _stream, dev, 0, 50)
+            await _wait(lambda: sum(len(b) for b in got) == 50)
+            dev.drop()  # switched off: the connection is gone, nothing more arrives
+            await _wait(lambda: dev.commanded.is_set())  # silent, so connected and pinged again
+            await run(None, _stream, dev, 10_000_000, 50)
+            await _wait(lambda: sum(len(b) for b in got) == 100)
+            status = src.status()
+            await src.stop()
+            return status
+
+        status = asyncio.run(main())
+    assert status["errors"]["reconnects"] >= 1 and status["devices"][0]["state"] == "connected"
+    d = reconstruct(got, 1)[0]
+    _check_samples(d, 100)
