@@ -59,7 +59,8 @@ RATE_SAMPLES = 16
 #: a timestamp this far behind the last one is a device restart, s
 RESTART_S = 0.5
 SAMPLES_PER_DATAGRAM = 32
-HELLO_EVERY_S = 1.0
+#: a device quaternion whose norm is further than this from 1 is counted (``bad_quaternion``), not kept
+QUATERNION_NORM_TOLERANCE = 0.05
 #: the x-IMU3's full scales (its gyroscope and accelerometer)
 GYR_RANGE_DPS, ACC_RANGE_G = 2000, 16
 
@@ -79,7 +80,6 @@ class DeviceState:
     t0_us: int | None = None
     last_t_us: int | None = None
     last_u: int = -1
-    reset_next: bool = False
     pending: list = field(default_factory=list)  # (t_us, recv, gyr dps (3), acc g (3))
     mag_t_us: list = field(default_factory=list)
     mag_ut: list = field(default_factory=list)
@@ -113,6 +113,7 @@ class DeviceState:
             "last_message_age_s": age,
             "battery_percent": self.battery_percent,
             "battery_v": self.battery_v,
+            "charging_status": self.charging,
             "temperature_c": self.temperature_c,
             "quaternion_wxyz": None if self.quaternion is None else list(self.quaternion),
             "receive_errors": self.receive_errors,
@@ -205,7 +206,10 @@ class Ximu3Gateway:
                 dev.mag_t_us.append(int(fields[0]))
                 dev.mag_ut.append(magnetometer_to_si(fields[1:4]))
             elif kind == "quaternion":
-                dev.quaternion = tuple(round(float(v), 6) for v in fields[1:5])
+                if abs(math.hypot(*fields[1:5]) - 1.0) > QUATERNION_NORM_TOLERANCE:
+                    self.errors["bad_quaternion"] += 1
+                else:
+                    dev.quaternion = tuple(round(float(v), 6) for v in fields[1:5])
             elif kind in ("battery", "temperature"):
                 if kind == "battery":
                     dev.battery_percent, dev.battery_v, dev.charging = map(float, fields[1:4])

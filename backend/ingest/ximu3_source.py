@@ -58,9 +58,8 @@ DEFAULT_TCP_PORT = 7000
 DEFAULT_UDP_PORT = 9000  # the device receives on it
 DEFAULT_UDP_SEND_PORT = 0  # this host listens on a free port; the device answers it
 DRAIN_S = 0.004  # messages are handed to the hub at most this often, s
-SPEC = re.compile(
-    r"^(?P<kind>udp|tcp)://(?P<host>\[[^\]]+\]|[^:/\[\]]+)(?::(?P<port>\d+))?(?::(?P<send>\d+))?/?$"
-)
+STOP_WAIT_S = 2.0  # stop() waits this long at most for a connection being opened (a ping takes 1 s)
+SPEC = re.compile(r"^(?P<kind>udp|tcp)://(?P<host>[^:/\[\]\s]+)(?::(?P<port>\d+))?(?::(?P<send>\d+))?/?$")
 SPEC_HELP = "auto, udp://HOST[:PORT[:SEND_PORT]] or tcp://HOST[:PORT] (e.g. udp://192.168.1.10:9000:8000)"
 
 
@@ -139,12 +138,11 @@ class Ximu3Source:
         gateway_id: int = GATEWAY_ID,
         silent_s: float = 3.0,
         reconnect_s: float = 5.0,
-        ping_timeout_s: float = 1.0,
     ):
         self.ingest = ingest
         self.targets = list(targets)
         self.gateway = Ximu3Gateway(ingest, gateway_id)
-        self.silent_s, self.reconnect_s, self.ping_timeout_s = silent_s, reconnect_s, ping_timeout_s
+        self.silent_s, self.reconnect_s = silent_s, reconnect_s
         self.discovery = "off"
         self._links: dict[str, _Link] = {}
         self._inbox: collections.deque = collections.deque()
@@ -178,9 +176,12 @@ class Ximu3Source:
         items = []
         while self._inbox:
             items.append(self._inbox.popleft())
-        announcements = [i for i in items if i[1] == "announcement"]
-        for _, _, recv, fields in announcements:
-            self._on_announcement(fields, recv)
+        for _, _, _, fields in (i for i in items if i[1] == "announcement"):
+            try:
+                self._on_announcement(fields)
+            except Exception as exc:  # noqa: BLE001 - a bad announcement must not stop ingest
+                self.gateway.errors["bad_announcement"] += 1
+                log.warning("x-IMU3 announcement %r not used: %r", fields, exc)
         try:
             self.gateway.feed([i for i in items if i[1] != "announcement"])
         except Exception as exc:  # noqa: BLE001 - never stop ingest
@@ -234,7 +235,7 @@ class Ximu3Source:
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
-    def _on_announcement(self, fields: tuple, recv: float) -> None:
+    def _on_announcement(self, fields: tuple) -> None:
         name, serial, ip, _tcp, send, receive, battery = fields
         key = f"ximu3:{serial or name + '@' + ip}"
         address = f"udp://{ip}:{receive}:{send}"
@@ -351,7 +352,7 @@ class Ximu3Source:
             await asyncio.gather(self._watch, return_exceptions=True)
             self._watch = None
         for task in list(self._tasks):
-            await asyncio.wait([task], timeout=self.ping_timeout_s + 1.0)
+            await asyncio.wait([task], timeout=STOP_WAIT_S)
         if self._announcement is not None:
             self._announcement.remove_callback(self._announcement_id)
             self._announcement = None

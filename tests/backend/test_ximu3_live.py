@@ -190,6 +190,7 @@ def test_bad_values_and_restarts_are_counted_never_fed():
     bad = [
         ("k", "inertial", now + 1, (300_000, math.nan, 0, 0, 0, 0, 1)),
         ("k", "magnetometer", now + 1, (300_000, math.inf, 0, 0)),
+        ("k", "quaternion", now + 1, (300_000, 2.0, 0, 0, 0)),  # not a unit quaternion
         ("k", "receive_error", now + 1, ("Invalid escape sequence",)),
         ("nobody", "inertial", now + 1, (300_000, *GYR_DPS, *ACC_G)),
         ("k", "inertial", now + 1, (2_000_000 + (RATE_SAMPLES + 3) * 10_000, *GYR_DPS, *ACC_G)),  # again
@@ -200,6 +201,7 @@ def test_bad_values_and_restarts_are_counted_never_fed():
     gw.feed(good + bad + restart)
     assert dict(gw.errors) == {
         "not_finite": 2,
+        "bad_quaternion": 1,
         "receive_error": 1,
         "unknown_device": 1,
         "duplicate_timestamp": 1,
@@ -210,6 +212,7 @@ def test_bad_values_and_restarts_are_counted_never_fed():
     status = np.concatenate([b.status for b in got])
     assert ((status & int(Status.RESET)) != 0).sum() == 1
     assert gw.devices["k"].receive_errors == 1 and gw.devices["k"].last_error == "Invalid escape sequence"
+    assert gw.devices["k"].quaternion is None
 
 
 async def _wait(cond, timeout=10.0):

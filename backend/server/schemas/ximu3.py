@@ -25,6 +25,7 @@ class Ximu3Device(Answer):
     last_message_age_s: Real | None = None
     battery_percent: Real | None = None
     battery_v: Real | None = None
+    charging_status: Real | None = None
     temperature_c: Real | None = None
     quaternion_wxyz: list[Real] | None = None
     receive_errors: int = 0
