@@ -16,13 +16,14 @@ temperature degC. Full scales: the x-IMU3's own, 2000 deg/s and 16 g.
 Clocks: each device stamps its messages with its own clock (``timestamp``, microseconds since
 it powered up). A sample's counter is ``round((timestamp - first timestamp) * rate)``; the rate
 is the device's inertial message rate, measured from its first :data:`RATE_SAMPLES` samples
-(the median step, rounded to a whole Hz). The datagram that carries a device's samples is
-stamped with the host's receive time of its newest one (microseconds since the source
-started: the gateway clock is the host's), or earlier where an older sample of the same datagram
-arrived with less delay; so the hub's clock-offset estimate (a minimum filter,
-:mod:`backend.ingest.timing`) aligns each device's clock to the host's receive time with the
-least-delayed messages. A timestamp that goes back by more than
-:data:`RESTART_S` is a device restart: its counters start over (flagged ``RESET``).
+(the median step, rounded to a whole Hz). A device's samples are stamped with the host's
+receive time of the newest one (microseconds since the source started: the gateway clock is the
+host's), or earlier where an older one arrived with less delay; so the hub's clock-offset
+estimate (a minimum filter, :mod:`backend.ingest.timing`) aligns each device's clock to the
+host's receive time with the least-delayed messages. The devices of one drain share datagrams
+where their stamps are within :data:`STAMP_GROUP_S` (the datagram takes the latest), which costs
+a device's offset at most that much. A timestamp that goes back by more than :data:`RESTART_S`
+is a device restart: its counters start over (flagged ``RESET``).
 
 Segments: the device name decides (:func:`fusion.skeleton.sensor_names.segment_from_name`:
 "Left Upper Leg" -> ``thigh_l``, "Pelvis" -> ``pelvis``); a name that says none, or a segment
@@ -43,8 +44,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from backend.ingest.hub import Ingest
-from backend.protocol.layout import MAX_NODE_ID, NodeConfig, Status
-from backend.protocol.si_records import counters, hold_mag, sample_records, status_record
+from backend.protocol.layout import MAX_NODE_ID, UDP_MAX_SAMPLES, NodeConfig, Status
+from backend.protocol.si_records import hold_mag, sample_records, status_record
 from backend.protocol.udp_codec import encode_hello, encode_samples, encode_status
 from backend.protocol.ximu3_units import inertial_to_si, magnetometer_to_si
 from fusion.sensor import MAG_UT_PER_LSB
@@ -59,6 +60,8 @@ RATE_SAMPLES = 16
 #: a timestamp this far behind the last one is a device restart, s
 RESTART_S = 0.5
 SAMPLES_PER_DATAGRAM = 32
+#: chunks of devices whose datagram stamps are this close share a datagram, s
+STAMP_GROUP_S = 0.001
 #: a device quaternion whose norm is further than this from 1 is counted (``bad_quaternion``), not kept
 QUATERNION_NORM_TOLERANCE = 0.05
 #: the x-IMU3's full scales (its gyroscope and accelerometer)
@@ -219,9 +222,8 @@ class Ximu3Gateway:
                 touched[key] = dev
             else:
                 self.errors["unknown_message"] += 1
+        self._send_samples([c for dev in touched.values() if dev.pending for c in self._samples(dev)])
         for dev in touched.values():
-            if dev.pending:
-                self._samples(dev)
             if dev.status_due is not None and dev.cfg is not None:  # after its samples: it has a config
                 self._status(dev, dev.status_due)
                 dev.status_due = None
@@ -262,19 +264,55 @@ class Ximu3Gateway:
         self.hello(dev.pending[0][1])
         return True
 
-    def _samples(self, dev: DeviceState) -> None:
-        if not self._configure(dev):
+    def _send_samples(self, chunks: list[dict]) -> None:
+        """The devices' samples of one drain: converted in one go (all devices have the same full
+        scales) and sent in few datagrams, as a suit's gateway sends its nodes together (the hub's
+        cost is per datagram: ten devices at 400 Hz cost a third of the core per-device datagrams
+        cost, ``benchmarks/ximu3_feed.py``). A datagram is stamped with the latest of its chunks'
+        stamps, so it is no earlier than any of its samples; chunks whose stamps differ by more
+        than :data:`STAMP_GROUP_S` go in separate datagrams, so a device's clock offset is
+        measured at most that much late."""
+        if not chunks:
             return
+        chunks = sorted(chunks, key=lambda c: c["stamp"])  # stable: a device's chunks keep their order
+        cat = {
+            k: np.concatenate([c[k] for c in chunks])
+            for k in ("node", "u", "gyr", "acc", "mag", "fresh", "flags")
+        }
+        gyr, acc = inertial_to_si(cat["gyr"], cat["acc"])
+        cfg = self.devices[chunks[0]["key"]].cfg
+        rec, clipped = sample_records(
+            cfg, cat["u"], gyr, acc, cat["mag"], cat["fresh"], cat["flags"], node=cat["node"]
+        )
+        if clipped:
+            self.errors["clipped"] += clipped
+        group, begin, end = 0, 0, 0  # the datagram being filled: its first chunk, its records
+        for i, c in enumerate(chunks):
+            end += len(c["u"])
+            nxt = chunks[i + 1] if i + 1 < len(chunks) else None
+            if (
+                nxt is None
+                or nxt["stamp"] - chunks[group]["stamp"] > STAMP_GROUP_S
+                or end - begin + len(nxt["u"]) > UDP_MAX_SAMPLES
+            ):
+                recv = max(x["recv"] for x in chunks[group : i + 1])
+                stamp_us = self._gateway_us(c["stamp"])  # sorted: the group's latest
+                self._send(encode_samples(self.gateway_id, self._seq, stamp_us, rec[begin:end]), recv)
+                group, begin = i + 1, end
+
+    def _samples(self, dev: DeviceState) -> list[dict]:
+        """The device's pending samples on its counters (device units; the magnetometer held in
+        uT), in chunks of at most :data:`SAMPLES_PER_DATAGRAM`, each with the datagram stamp it
+        allows and its latest receive time (host s)."""
+        if not self._configure(dev):
+            return []
         pending, dev.pending = dev.pending, []
         t_us = np.array([p[0] for p in pending], np.int64)
         recv = np.array([p[1] for p in pending], float)
         n = len(t_us)
-        flags, t0, u, keep = (
-            np.zeros(n, np.int64),
-            np.empty(n, np.int64),
-            np.empty(n, np.int64),
-            np.zeros(n, bool),
-        )
+        flags, t0, keep = np.zeros(n, np.int64), np.empty(n, np.int64), np.zeros(n, bool)
+        u = np.empty(n, np.int64)
+        rate = dev.cfg.rate_hz
         for k, tk in enumerate(t_us.tolist()):
             if dev.t0_us is None:
                 dev.t0_us = tk
@@ -285,28 +323,41 @@ class Ximu3Gateway:
                 dev.mag_t_us, dev.mag_ut = [], []
             dev.last_t_us = tk if dev.last_t_us is None else max(dev.last_t_us, tk)
             t0[k] = dev.t0_us
-            u[k] = counters((tk - dev.t0_us) * 1e-6, dev.cfg.rate_hz)
-            keep[k] = u[k] > dev.last_u  # two samples on one counter keep the first
+            u[k] = round((tk - dev.t0_us) * 1e-6 * rate)  # = counters(t, rate) for one sample
+            keep[k] = u[k] > dev.last_u  # a repeated or late sample (same or earlier counter) is dropped
             dev.last_u = max(dev.last_u, int(u[k]))
         if not keep.all():
-            self.errors["duplicate_timestamp"] += int((~keep).sum())
+            self.errors["not_increasing"] += int((~keep).sum())
             if not keep.any():
-                return
+                return []
             pending = [p for p, k in zip(pending, keep) if k]
             u, recv, flags, t_us, t0 = u[keep], recv[keep], flags[keep], t_us[keep], t0[keep]
-        gyr, acc = inertial_to_si([p[2] for p in pending], [p[3] for p in pending])
         mag, fresh = self._held_mag(dev, t_us - t0)
-        rec, clipped = sample_records(dev.cfg, u, gyr, acc, mag, fresh, flags)
-        if clipped:
-            self.errors["clipped"] += clipped
-        # each datagram is stamped with the receive time its newest sample has at the least
-        # delay any of its samples shows (each sample's receive time bounds when it was taken)
+        # the stamp: the receive time the newest sample has at the least delay any sample shows
+        # (each sample's receive time bounds when it was taken)
         late = recv - (t_us - t0) * 1e-6
-        for a in range(0, len(rec), SAMPLES_PER_DATAGRAM):
-            b = min(a + SAMPLES_PER_DATAGRAM, len(rec))
-            stamp = (t_us[b - 1] - t0[b - 1]) * 1e-6 + float(late[a:b].min())
-            datagram = encode_samples(self.gateway_id, self._seq, self._gateway_us(stamp), rec[a:b])
-            self._send(datagram, float(recv[b - 1]))
+        gyr = np.array([p[2] for p in pending], float)
+        acc = np.array([p[3] for p in pending], float)
+        mag = np.zeros((len(u), 3)) if mag is None else mag
+        fresh = np.zeros(len(u), bool) if fresh is None else fresh
+        chunks = []
+        for a in range(0, len(u), SAMPLES_PER_DATAGRAM):
+            b = min(a + SAMPLES_PER_DATAGRAM, len(u))
+            chunks.append(
+                {
+                    "key": dev.key,
+                    "node": np.full(b - a, dev.node, np.int64),
+                    "u": u[a:b],
+                    "flags": flags[a:b],
+                    "gyr": gyr[a:b],
+                    "acc": acc[a:b],
+                    "mag": mag[a:b],
+                    "fresh": fresh[a:b],
+                    "stamp": (t_us[b - 1] - t0[b - 1]) * 1e-6 + float(late[a:b].min()),
+                    "recv": float(recv[b - 1]),
+                }
+            )
+        return chunks
 
     def _held_mag(self, dev: DeviceState, dt_us: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The magnetometer reading each sample carries (uT) and where it is fresh; the readings

@@ -67,14 +67,16 @@ def sample_records(
     mag: np.ndarray | None = None,
     mag_fresh: np.ndarray | None = None,
     status: np.ndarray | int = 0,
+    node: np.ndarray | None = None,
 ) -> tuple[np.ndarray, int]:
     """``(SAMPLE_DTYPE records (K,), samples clipped)`` of node ``cfg`` with unwrapped counters
     ``u`` (K,), rates ``gyr`` (K, 3) rad/s, specific force ``acc`` (K, 3) m/s^2 and the held
     magnetometer ``mag`` (K, 3) uT flagged ``MAG_VALID`` where ``mag_fresh``; ``status`` adds
-    flags (e.g. ``Status.RESET``)."""
+    flags (e.g. ``Status.RESET``). ``node`` (K,): the records of several nodes that share
+    ``cfg``'s full scales (default: all ``cfg.node``)."""
     gyr, acc = np.asarray(gyr, float).reshape(-1, 3), np.asarray(acc, float).reshape(-1, 3)
     rec = np.zeros(len(u), SAMPLE_DTYPE)
-    rec["node"] = cfg.node
+    rec["node"] = cfg.node if node is None else node
     rec["counter"] = (np.asarray(u, np.int64) & 0xFFFF).astype(np.uint16)
     rec["gyr"] = to_counts(gyr, cfg.gyr_lsb)
     rec["acc"] = to_counts(acc, cfg.acc_lsb)

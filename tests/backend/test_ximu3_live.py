@@ -176,6 +176,42 @@ def test_fields_become_si_samples_aligned_to_receive_time():
     assert ingest.stats.bad_total == 0
 
 
+def test_devices_on_their_own_clocks_line_up_on_the_receive_clock():
+    """Two devices powered up 1229 s apart, sampling at the same instants, their messages
+    arriving 1..20 ms late (in order per device) and drained together every 4 ms (sharing
+    datagrams): both come out on the receive clock at their least delay, within 0.5 ms, so their
+    samples line up."""
+    ingest = Ingest()
+    got = []
+    ingest.add_sample_listener(got.append)
+    gw = Ximu3Gateway(ingest, epoch=0.0)
+    gw.add_device("a", "Left Foot")
+    gw.add_device("b", "Right Foot")
+    rng = np.random.default_rng(5)
+    n, rate = 800, 400
+    items, last, least = [], {"a": 0.0, "b": 0.0}, {"a": 1.0, "b": 1.0}
+    for k in range(n):
+        for key, t0_us in (("a", 5_000_000), ("b", 1_234_000_000)):
+            delay = 0.001 + (0.0 if k % 97 == 0 else rng.uniform(0, 0.019))
+            last[key] = max(last[key], 100.0 + k / rate + delay)  # one device's messages stay in order
+            least[key] = min(least[key], last[key] - 100.0 - k / rate)
+            items.append((key, "inertial", last[key], (t0_us + k * 2500, *GYR_DPS, *ACC_G)))
+    items.sort(key=lambda i: i[2])
+    t = 100.0
+    while items:  # a drain every 4 ms takes what has arrived
+        t += 0.004
+        now = [i for i in items if i[2] <= t]
+        items = items[len(now) :]
+        gw.feed(now)
+    per_node = reconstruct(got, 2)
+    k = np.arange(200, n)
+    for node, key in ((0, "a"), (1, "b")):
+        d = per_node[node]
+        np.testing.assert_array_equal(d["counter"] - d["counter"][0], np.arange(n))
+        np.testing.assert_allclose(d["t"][k], 100.0 + k / rate + least[key], atol=5e-4)
+    assert ingest.stats.packets < n  # both devices' samples share datagrams
+
+
 def test_bad_values_and_restarts_are_counted_never_fed():
     ingest = Ingest()
     got = []
@@ -204,7 +240,7 @@ def test_bad_values_and_restarts_are_counted_never_fed():
         "bad_quaternion": 1,
         "receive_error": 1,
         "unknown_device": 1,
-        "duplicate_timestamp": 1,
+        "not_increasing": 1,
         "device_restart": 1,
     }
     d = reconstruct(got, 1)[0]
