@@ -262,6 +262,8 @@ def run(args: argparse.Namespace) -> int:
         f";  API docs: /docs",
         flush=True,
     )
+    if settings.ximu3:
+        print(f"  x-IMU3 sensors: {', '.join(settings.ximu3)} (status in /api/health -> ximu3)", flush=True)
     try:
         uvicorn.run(
             app,
