@@ -408,7 +408,7 @@ def test_a_device_that_cannot_be_reached_is_reported():
     assert dev["state"] == "failed" and "cannot connect to tcp://127.0.0.1:1:" in dev["last_error"]
 
 
-def test_serve_with_an_ximu3_device_shows_it_in_health_and_nodes(tmp_path: Path):
+def test_serve_with_an_ximu3_device_shows_it_in_health_and_nodes_and_records_it(tmp_path: Path):
     with Ximu3UdpDevice("Right Foot", "0011AABB") as dev:
         extra = ["--ximu3", f"udp://127.0.0.1:{dev.port}:0"]
         with running_server(tmp_path / "sessions", demo=False, samples=False, extra=extra) as srv:
@@ -425,6 +425,22 @@ def test_serve_with_an_ximu3_device_shows_it_in_health_and_nodes(tmp_path: Path)
                 time.sleep(0.1)
             health = srv.get("/api/health")
             nodes = srv.get("/api/nodes")
+            # a take of it: recorded, then downloaded as its samples
+            status, meta = srv.post("/api/sessions", {"kind": "recording", "name": "x-IMU3 take"})
+            assert status == 201
+            _stream(dev, 1_000_000, 400)
+            time.sleep(0.5)
+            status, _ = srv.post(f"/api/sessions/{meta['id']}/stop")
+            assert status == 200
+            samples_csv = srv.get(f"/api/sessions/{meta['id']}/download/csv?table=samples", raw=True)[0]
+            raw_path = Path(srv.sessions) / meta["id"] / "raw.imucraw"
+    from backend.sessions.processing import read_samples
+
+    (recorded,) = read_samples(raw_path)[0]
+    assert recorded.segment == "foot_r" and len(recorded.gyr) == 400  # the take holds what was sent
+    np.testing.assert_allclose(recorded.gyr, np.tile(np.multiply(GYR_DPS, DEG), (400, 1)), atol=GYR_LSB)
+    lines = samples_csv.decode().splitlines()
+    assert len(lines) == 401 and "foot_r" in samples_csv.decode()
     x = health["ximu3"]
     assert x["targets"] == [f"udp://127.0.0.1:{dev.port}:0"] and x["gateway_id"] == GATEWAY_ID
     assert (x["devices"][0]["segment"], x["devices"][0]["rate_hz"]) == ("foot_r", 400)
