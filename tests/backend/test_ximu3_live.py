@@ -104,6 +104,13 @@ def test_device_names_decide_segments_or_leave_nodes_unassigned():
 
 
 # ---- messages replayed into the adapter and the callbacks ------------------------------------
+def _hub() -> tuple[Ingest, list]:
+    """A hub and the sample batches it delivers."""
+    ingest, got = Ingest(), []
+    ingest.add_sample_listener(got.append)
+    return ingest, got
+
+
 def _inertial(t_us, gyr_dps, acc_g):
     return SimpleNamespace(
         timestamp=t_us,
@@ -135,9 +142,7 @@ def test_fields_become_si_samples_aligned_to_receive_time():
     """The adapter's input is the messages' fields: a device clock 5 s after power-up, received
     100 s into the gateway's clock with 1..20 ms of delay, comes out on the receive clock at the
     least delay, in SI units, on the device's segment."""
-    ingest = Ingest()
-    got = []
-    ingest.add_sample_listener(got.append)
+    ingest, got = _hub()
     epoch = 1_000_000.0
     gw = Ximu3Gateway(ingest, epoch=epoch)
     gw.add_device("k", "Left Upper Leg", "0011AABB", "udp://x")
@@ -181,9 +186,7 @@ def test_devices_on_their_own_clocks_line_up_on_the_receive_clock():
     arriving 1..20 ms late (in order per device) and drained together every 4 ms (sharing
     datagrams): both come out on the receive clock at their least delay, within 0.5 ms, so their
     samples line up."""
-    ingest = Ingest()
-    got = []
-    ingest.add_sample_listener(got.append)
+    ingest, got = _hub()
     gw = Ximu3Gateway(ingest, epoch=0.0)
     gw.add_device("a", "Left Foot")
     gw.add_device("b", "Right Foot")
@@ -213,9 +216,7 @@ def test_devices_on_their_own_clocks_line_up_on_the_receive_clock():
 
 
 def test_bad_values_and_restarts_are_counted_never_fed():
-    ingest = Ingest()
-    got = []
-    ingest.add_sample_listener(got.append)
+    ingest, got = _hub()
     gw = Ximu3Gateway(ingest)
     gw.add_device("k", "pelvis")
     now = time.time()
@@ -304,6 +305,11 @@ def test_messages_replayed_into_the_callbacks_reach_the_hub_from_the_loop():
 
 
 # ---- the real ximu3 package and a played device on a real UDP socket ---------------------------
+def _quick_source(ingest: Ingest, spec: str) -> Ximu3Source:
+    """A source that calls a device silent after 0.5 s and connects again every 0.5 s."""
+    return Ximu3Source(ingest, [parse_ximu3_spec(spec)], silent_s=0.5, reconnect_s=0.5)
+
+
 def _stream(dev: Ximu3UdpDevice, t0_us: int, n: int) -> None:
     for k in range(n):
         t = t0_us + k * 2500
@@ -315,15 +321,11 @@ def _stream(dev: Ximu3UdpDevice, t0_us: int, n: int) -> None:
 
 
 def test_a_device_over_udp_through_the_ximu3_package_then_silent_then_back():
-    ingest = Ingest()
-    got = []
-    ingest.add_sample_listener(got.append)
+    ingest, got = _hub()
     with Ximu3UdpDevice("Left Upper Leg", "64F61C2E") as dev:
 
         async def main():
-            src = Ximu3Source(
-                ingest, [parse_ximu3_spec(f"udp://127.0.0.1:{dev.port}:0")], silent_s=0.5, reconnect_s=0.5
-            )
+            src = _quick_source(ingest, f"udp://127.0.0.1:{dev.port}:0")
             await src.start()
             await _wait(lambda: src.status()["devices"][0]["name"] == "Left Upper Leg")  # pinged, answered
             await asyncio.get_running_loop().run_in_executor(None, _stream, dev, 1_000_000, 100)
@@ -357,9 +359,7 @@ def test_a_device_over_udp_through_the_ximu3_package_then_silent_then_back():
 def test_an_announced_device_is_connected_over_udp():
     """Discovery: the announcement's fields (as ``ximu3.NetworkAnnouncement`` hands them over;
     listening on its fixed port 10000 is left out here) lead to a UDP connection."""
-    ingest = Ingest()
-    got = []
-    ingest.add_sample_listener(got.append)
+    ingest, got = _hub()
     with Ximu3UdpDevice("Pelvis", "ABCD0123") as dev:
 
         async def main():
@@ -468,9 +468,7 @@ def test_a_logged_device_streamed_live_gives_the_samples_its_import_gives_and_re
     (imported,) = read_samples(store.raw_path(import_recording(store, folder)["id"]))[0]
     store.close()
 
-    ingest = Ingest()
-    live = []
-    ingest.add_sample_listener(live.append)
+    ingest, live = _hub()
     raw = tmp_path / "live.imucraw"
     with RawWriter(raw) as w:
         ingest.add_raw_listener(w.write)
@@ -501,15 +499,11 @@ def test_a_logged_device_streamed_live_gives_the_samples_its_import_gives_and_re
 def test_a_device_over_tcp_reconnected_after_it_drops_the_connection():
     from backend.testing.ximu3_device import Ximu3TcpDevice
 
-    ingest = Ingest()
-    got = []
-    ingest.add_sample_listener(got.append)
+    ingest, got = _hub()
     with Ximu3TcpDevice("Left Hand", "00C0FFEE") as dev:
 
         async def main():
-            src = Ximu3Source(
-                ingest, [parse_ximu3_spec(f"tcp://127.0.0.1:{dev.port}")], silent_s=0.5, reconnect_s=0.5
-            )
+            src = _quick_source(ingest, f"tcp://127.0.0.1:{dev.port}")
             await src.start()
             await _wait(lambda: src.status()["devices"][0]["segment"] == "hand_l")
             run = asyncio.get_running_loop().run_in_executor
