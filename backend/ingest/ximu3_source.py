@@ -8,9 +8,10 @@ Each target is one of
   ``ximu3.NetworkAnnouncement`` listens for them and each new device is connected over UDP;
 - ``udp://HOST[:PORT[:SEND_PORT]]``: a device at HOST over UDP; PORT is the port the device
   receives on (its "UDP receive port" setting, default 9000), SEND_PORT the port this host
-  listens on. Default 0: a free port, from which the ping is sent; a device whose "UDP IP
-  address" and "UDP send port" settings are 0 (x-io's defaults) sends to the host and port that
-  commanded it. A device set to send to a fixed port needs that port as SEND_PORT;
+  listens on. Default 0: a free port, from which the ping is sent, for a device that sends to
+  the host and port that commanded it (what its "UDP IP address" and "UDP send port" settings of
+  0, x-io's defaults, are taken to mean; not checked on a device). A device set to send to a
+  fixed port needs that port as SEND_PORT;
 - ``tcp://HOST[:PORT]``: a device at HOST over TCP (its ``tcp_port``, default 7000).
 
 Every connection is pinged (``{"ping":null}``): the reply names the device, and its name decides
