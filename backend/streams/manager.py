@@ -1,13 +1,16 @@
 """The running streams: each sends one actor's poses to one UDP address, at its own rate.
 
 A stream subscribes to the pose hub (:class:`backend.live.poses.PoseHub`) as the viewer does; on
-the event loop it queues the poses of its actor and source; when a frame is due it turns the
-newest into datagrams (VMC bundle or VRChat tracker messages) and sends them through a connected,
-non-blocking UDP socket. Each stream's task sends a frame every ``1 / rate_hz`` s (deadlines that
-carry over, so a late event loop still sends 60 frames a second); the last pose is sent again
-when no new one arrived. A receiver that is not there (ICMP port
-unreachable), a full socket buffer or any other send error is counted in ``errors`` and the
-stream carries on; it never reaches the pipeline.
+the event loop it only keeps the newest pose of its actor and source. Its own thread sends a frame
+every ``1 / rate_hz`` s against deadlines on the monotonic clock (they carry over, so a thread that
+wakes late sends the frames it owes back to back): the newest pose turned into datagrams (VMC
+bundle or VRChat tracker messages) through a connected, non-blocking UDP socket, the last pose
+sent again when no new one arrived. The thread, not an event-loop task, keeps the rate while the
+event loop is busy (fusion, WebSocket clients, downloads): a task there was measured at 32-53 Hz
+of 60 with the machine loaded, the loop waking up to a second late. A receiver that is not there
+(ICMP port unreachable), a full socket buffer or any other send error is counted in ``errors`` and
+the stream carries on; it never reaches the pipeline. ``rate_measured_hz`` is the frames sent in
+the last :data:`RATE_WINDOW_S` seconds.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import asyncio
 import collections
 import logging
 import socket
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -24,15 +28,27 @@ from backend.streams.humanoid import humanoid_pose
 from backend.streams.vmc import vmc_bundle
 from backend.streams.vrchat import vrchat_datagrams
 
-__all__ = ["KINDS", "MAX_CATCH_UP", "StreamSpec", "Stream", "StreamManager", "StreamError", "parse_host_port"]
+__all__ = [
+    "KINDS",
+    "MAX_CATCH_UP",
+    "RATE_WINDOW_S",
+    "StreamSpec",
+    "Stream",
+    "StreamManager",
+    "StreamError",
+    "parse_host_port",
+]
 
 log = logging.getLogger("imucap.streams")
 
 #: the kinds of stream
 KINDS = ("vmc", "vrchat")
 
-#: frames a late event loop sends back to back at most (the rest are skipped)
-MAX_CATCH_UP = 4
+#: frames a late sender thread sends back to back at most (the rest are skipped)
+MAX_CATCH_UP = 8
+
+#: the window of ``rate_measured_hz``, s
+RATE_WINDOW_S = 2.0
 
 
 class StreamError(ValueError):
@@ -109,7 +125,7 @@ def resolve(host: str, port: int) -> tuple:
 
 @dataclass(eq=False)
 class Stream:
-    """One running stream and its counts."""
+    """One running stream and its counts (:meth:`start` runs it on its own thread)."""
 
     id: str
     spec: StreamSpec
@@ -121,72 +137,98 @@ class Stream:
     errors: int = 0
     last_error: str | None = None
     actor: int | None = None  # the actor it follows (the spec's, or the first one seen)
-    _pending: collections.deque = field(default_factory=lambda: collections.deque(maxlen=32))
+    _newest: object = None  # the newest pose of the actor (set on the event loop)
+    _made: tuple = (None, [])  # (pose, its datagrams): a pose sent again is not encoded again
     _t0: float | None = None
-    _last: object = None
+    _sent_at: collections.deque = field(default_factory=collections.deque)  # monotonic, s
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+    _stop: threading.Event = field(default_factory=threading.Event)
+    _thread: threading.Thread | None = None
     _unsubscribe: object = None
-    _task: object = None
 
     def on_pose(self, pose) -> None:
-        """Pose hub subscriber: queue the poses of this stream's source and actor."""
+        """Pose hub subscriber: keep the newest pose of this stream's source and actor."""
         if pose.source != self.spec.source:
             return
         if self.actor is None:
             self.actor = pose.actor
         if pose.actor == self.actor:
-            self._pending.append(pose)
+            self._newest = pose
 
-    def next_pose(self):
-        """The pose to send now: the newest one queued, else the last one sent again (a frame is
-        sent at every tick, as VMC senders do: the demo's poses advance 50 times a second in
-        sample time, a 60 Hz stream repeats some); None before the first pose."""
-        if self._pending:
-            self._last = self._pending[-1]
-            self._pending.clear()
-        return self._last
+    def start(self) -> None:
+        """Send frames on a thread of its own until :meth:`stop`."""
+        self._thread = threading.Thread(target=self.run, name=f"imucap-stream-{self.id}", daemon=True)
+        self._thread.start()
 
-    async def run(self) -> None:
-        """Send a frame every ``1 / rate_hz`` s, of a pose that arrived since the last frame
-        (:meth:`next_pose`). Deadlines carry over: an event loop that wakes late (a busy machine)
-        sends the frames it owes back to back, at most :data:`MAX_CATCH_UP` of them."""
-        loop = asyncio.get_running_loop()
+    def stop(self, timeout: float = 1.0) -> None:
+        """Stop sending (within ``timeout`` s); the thread closes the socket."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+
+    def run(self) -> None:
+        """Send a frame every ``1 / rate_hz`` s of the newest pose (the last one again when none
+        arrived; nothing before the first). Deadlines carry over: a thread that wakes late sends
+        the frames it owes back to back, at most :data:`MAX_CATCH_UP` of them."""
         period = 1.0 / self.spec.rate_hz
-        due = loop.time() + period
-        while True:
-            await asyncio.sleep(max(0.0, due - loop.time()))
-            now = loop.time()
-            owed = min(MAX_CATCH_UP, int((now - due) / period) + 1)
-            due = max(due + owed * period, now - period)
-            for _ in range(owed):
-                pose = self.next_pose()
-                if pose is None:
-                    break
-                self.send(pose)
-
-    def send(self, pose) -> None:
-        """Turn one pose into this stream's datagrams and send them; errors are counted."""
+        due = time.monotonic() + period
         try:
-            hp = humanoid_pose(
-                pose.segments,
-                pose.q_world_segment,
-                pose.p_world_joint,
-                pose.p_world_end,
-                mirror=self.spec.mirror,
-            )
-            if self._t0 is None or pose.t < self._t0:
-                self._t0 = pose.t  # VMC's time is a float32: from the stream's first pose, s
-            grams = [vmc_bundle(hp, pose.t - self._t0)] if self.spec.kind == "vmc" else vrchat_datagrams(hp)
+            while not self._stop.wait(max(0.0, due - time.monotonic())):
+                now = time.monotonic()
+                owed = min(MAX_CATCH_UP, int((now - due) / period) + 1)
+                due = max(due + owed * period, now - period)
+                pose = self._newest
+                for _ in range(owed if pose is not None else 0):
+                    if not self.send(pose):
+                        break
+        finally:
+            self.sock.close()
+
+    def datagrams_of(self, pose) -> list[bytes]:
+        """The datagrams of one pose (made once per pose); ValueError if it cannot be sent."""
+        made_for, grams = self._made
+        if made_for is pose:
+            return grams
+        hp = humanoid_pose(
+            pose.segments, pose.q_world_segment, pose.p_world_joint, pose.p_world_end, mirror=self.spec.mirror
+        )
+        if self._t0 is None or pose.t < self._t0:
+            self._t0 = pose.t  # VMC's time is a float32: from the stream's first pose, s
+        grams = [vmc_bundle(hp, pose.t - self._t0)] if self.spec.kind == "vmc" else vrchat_datagrams(hp)
+        self._made = (pose, grams)
+        return grams
+
+    def send(self, pose) -> bool:
+        """Send one pose's datagrams; errors are counted (False)."""
+        try:
+            grams = self.datagrams_of(pose)
         except (ValueError, FloatingPointError) as exc:
             self._error(f"pose not sent: {exc}")
-            return
+            return False
         for g in grams:
             try:
                 self.sock.send(g)
                 self.datagrams += 1
             except OSError as exc:  # refused (no receiver), buffer full, network down
                 self._error(f"{type(exc).__name__}: {exc.strerror or exc}")
-                return
+                return False
         self.sent += 1
+        now = time.monotonic()
+        with self._lock:
+            self._sent_at.append(now)
+            while self._sent_at[0] < now - RATE_WINDOW_S:
+                self._sent_at.popleft()
+        return True
+
+    def rate_measured_hz(self) -> float:
+        """Frames sent a second over the last :data:`RATE_WINDOW_S` s (or since the first frame)."""
+        now = time.monotonic()
+        with self._lock:
+            recent = [t for t in self._sent_at if t >= now - RATE_WINDOW_S]
+        if len(recent) < 2:
+            return 0.0
+        span = min(RATE_WINDOW_S, now - recent[0] + 1.0 / self.spec.rate_hz)
+        return len(recent) / span
 
     def _error(self, text: str) -> None:
         self.errors += 1
@@ -204,6 +246,7 @@ class Stream:
             "actor": s.actor,
             "following_actor": self.actor,
             "rate_hz": s.rate_hz,
+            "rate_measured_hz": round(self.rate_measured_hz(), 2),
             "mirror": s.mirror,
             "source": s.source,
             "started": round(self.started, 3),
@@ -222,7 +265,7 @@ class StreamManager:
         self.streams: dict[str, Stream] = {}
 
     def start(self, spec: StreamSpec, address: tuple | None = None) -> Stream:
-        """Start a stream, on the running event loop (``address``: a resolved ``(family, sockaddr)``, else looked up here)."""
+        """Start a stream (``address``: a resolved ``(family, sockaddr)``, else looked up here)."""
         family, addr = address if address is not None else resolve(spec.host, spec.port)
         sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
@@ -235,7 +278,7 @@ class StreamManager:
             ) from None
         stream = Stream(id=uuid.uuid4().hex[:8], spec=spec, address=addr, sock=sock, actor=spec.actor)
         stream._unsubscribe = self.poses.subscribe(stream.on_pose)
-        stream._task = asyncio.get_running_loop().create_task(stream.run(), name=f"stream {stream.id}")
+        stream.start()
         self.streams[stream.id] = stream
         log.info(
             "streaming %s to %s:%d at %g Hz (id %s)", spec.kind, spec.host, spec.port, spec.rate_hz, stream.id
@@ -247,8 +290,7 @@ class StreamManager:
         stream = self.streams.pop(stream_id, None)
         if stream is not None:
             stream._unsubscribe()
-            stream._task.cancel()
-            stream.sock.close()
+            stream.stop()
         return stream
 
     def stop_all(self) -> None:

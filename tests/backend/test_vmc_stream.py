@@ -81,10 +81,12 @@ def test_serve_vmc_sends_bundles_at_60_hz_with_every_bone(vmc_server):
         f"VMC bundles received: {wall:.1f} Hz wall clock over {got[-1][0] - got[0][0]:.2f} s; "
         f"their poses {median_dt * 1000:.1f} ms apart in sample time (median)"
     )
-    # the bound is 60 Hz +- 15 %: measured 47-53 Hz here with the machine's load average at
-    # 6-8 on 2 cores (the server's event loop wakes late; the server's own count agrees), so it is
-    # printed, and only a floor and a ceiling are asserted
-    assert 30.0 <= wall <= 69.0, wall
+    # 60 Hz +- 15 %, what a receiver gets: the stream's thread keeps its deadlines while the server's
+    # event loop is busy (an event-loop task sent 31-34 Hz with the machine's load average at 7 on
+    # 2 cores; the thread 59-61 Hz under the same load)
+    assert 51.0 <= wall <= 69.0, wall
+    measured = srv.get("/api/streams")["streams"][0]["rate_measured_hz"]
+    assert 51.0 <= measured <= 69.0, measured
     assert rx.taken("/VMC/Ext/OK") and rx.taken("/VMC/Ext/OK")[-1][2] == (1,)
     roots = rx.taken("/VMC/Ext/Root/Pos")
     assert roots and all(m[2][0] == "root" and all(math.isfinite(v) for v in m[2][1:]) for m in roots[-50:])
@@ -120,7 +122,7 @@ def test_streams_api_starts_lists_and_stops_a_vrchat_stream(vmc_server):
         assert c.delete(f"/api/streams/{sid}").status_code == 404
     rate = _rate([t for t, _, _ in rx.taken("/tracking/trackers/1/position") if t >= t0])
     print(f"VRChat tracker frames received: {rate:.1f} Hz wall clock (asked 30)")
-    assert 15.0 <= rate <= 34.5, rate  # printed: see the VMC test
+    assert 25.5 <= rate <= 34.5, rate  # 30 Hz +- 15 %
     for k in range(1, 9):
         for what in ("position", "rotation"):
             got = rx.taken(f"/tracking/trackers/{k}/{what}")

@@ -39,7 +39,8 @@ class StreamStatus(Answer):
     port: int
     actor: int | None = Field(None, description="the actor asked for (none: the first seen)")
     following_actor: int | None = Field(None, description="the actor it sends")
-    rate_hz: Real
+    rate_hz: Real = Field(description="frames a second asked for")
+    rate_measured_hz: Real = Field(description="frames a second sent over the last 2 s")
     mirror: bool
     source: str
     started: Real = Field(description="wall clock, s")
