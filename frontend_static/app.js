@@ -5,6 +5,7 @@ const imucap = (() => {
   const PAGES = [
     ["index.html", "Dashboard"], ["wizard.html", "Calibrate"], ["record.html", "Record"],
     ["sessions.html", "Sessions"], ["body.html", "Body 3D"], ["hand.html", "Hand 3D"], ["traces.html", "Traces"],
+    ["streams.html", "Streaming"],
   ];
 
   // The token came in the URL once; the server has set its cookie: take it out of the address bar

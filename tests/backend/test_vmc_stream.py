@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import math
 import socket
-import threading
 import time
 
 import httpx
 import pytest
-from pythonosc import dispatcher, osc_server
 
+from tests.backend.osc_receiver import Receiver
 from tests.backend.server_harness import free_port, running_server
 
 #: the humanoid bones the demo's 15 body segments drive (no shoulders or toes in imucap's body)
@@ -20,40 +19,6 @@ BODY_BONES = {
     *(f"{s}{b}" for s in ("Left", "Right")
       for b in ("UpperLeg", "LowerLeg", "Foot", "UpperArm", "LowerArm", "Hand")),
 }  # fmt: skip
-
-
-class Receiver:
-    """An OSC server on a free loopback UDP port that keeps every message with its arrival time."""
-
-    def __init__(self):
-        self.messages: list[tuple[float, str, tuple]] = []
-        self.lock = threading.Lock()
-        d = dispatcher.Dispatcher()
-        d.set_default_handler(self._keep)
-        self.server = osc_server.ThreadingOSCUDPServer(("127.0.0.1", 0), d)
-        self.port = self.server.server_address[1]
-        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
-
-    def _keep(self, address, *args):
-        with self.lock:
-            self.messages.append((time.monotonic(), address, args))
-
-    def __enter__(self):
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.server.shutdown()
-        self.server.server_close()
-
-    def taken(self, prefix: str = "") -> list[tuple[float, str, tuple]]:
-        with self.lock:
-            return [m for m in self.messages if m[1].startswith(prefix)]
-
-    def wait_for(self, address: str, n: int, timeout: float = 20.0) -> None:
-        t_end = time.monotonic() + timeout
-        while time.monotonic() < t_end and len(self.taken(address)) < n:
-            time.sleep(0.05)
 
 
 def _rate(times: list[float]) -> float:
