@@ -6,7 +6,7 @@ every ``1 / rate_hz`` s against deadlines on the monotonic clock (they carry ove
 wakes late sends the frames it owes back to back): the newest pose turned into datagrams (VMC
 bundle or VRChat tracker messages) through a connected, non-blocking UDP socket, the last pose
 sent again when no new one arrived. The thread, not an event-loop task, keeps the rate while the
-event loop is busy (fusion, WebSocket clients, downloads): a task there was measured at 32-53 Hz
+event loop is busy (fusion, WebSocket clients, downloads): a task there was measured at 31-53 Hz
 of 60 with the machine loaded, the loop waking up to a second late. A receiver that is not there
 (ICMP port unreachable), a full socket buffer or any other send error is counted in ``errors`` and
 the stream carries on; it never reaches the pipeline. ``rate_measured_hz`` is the frames sent in
