@@ -5,6 +5,7 @@ message, and the page's Stop ends the bundles. On a phone's viewport the page fi
 
 from __future__ import annotations
 
+import socket
 import time
 
 import pytest
@@ -93,8 +94,10 @@ def test_start_a_vmc_stream_from_the_page_see_it_sending_and_stop_it(browser, se
 
 
 def test_on_a_phone_the_stream_list_fits_the_screen(browser, server, tmp_path):
-    with Receiver() as rx:
-        _, started = server.post("/api/streams", {"kind": "vrchat", "host": "127.0.0.1", "port": rx.port})
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:  # a port that takes the datagrams
+        rx.bind(("127.0.0.1", 0))
+        body = {"kind": "vrchat", "host": "127.0.0.1", "port": rx.getsockname()[1], "rate_hz": 10}
+        _, started = server.post("/api/streams", body)
         ctx, pg = _open(browser, server, {"width": 390, "height": 844})
         try:
             pg.wait_for_selector(f"#st-{started['id']} [data-field=state]", timeout=15000)
