@@ -8,6 +8,7 @@ import socket
 import time
 
 import httpx
+import numpy as np
 import pytest
 
 from tests.backend.osc_receiver import Receiver
@@ -94,9 +95,12 @@ def test_streams_api_starts_lists_and_stops_a_vrchat_stream(vmc_server):
             assert got, (k, what)
             v = got[-1][2]
             assert len(v) == 3 and all(math.isfinite(x) for x in v), (k, what, v)
-    hip_y = rx.taken("/tracking/trackers/1/position")[-1][2][1]
-    foot_y = rx.taken("/tracking/trackers/3/position")[-1][2][1]
-    assert 0.7 < hip_y < 1.2 and foot_y < hip_y  # Unity's y is up
+    # Unity's y is up: the hip well above the feet (the demo's motion bends the knees: its pelvis
+    # is 0.4-0.9 m high; a single message's 0.7-1.2 m failed on some runs)
+    hip_y = np.median([m[2][1] for m in rx.taken("/tracking/trackers/1/position")[-60:]])
+    foot_y = np.median([m[2][1] for m in rx.taken("/tracking/trackers/3/position")[-60:]])
+    print(f"VRChat hip tracker {hip_y:.2f} m high, left foot {foot_y:.2f} m (medians of the last 2 s)")
+    assert 0.3 < hip_y < 1.2 and foot_y < hip_y - 0.25, (hip_y, foot_y)
     rot = rx.taken("/tracking/trackers/1/rotation")[-1][2]
     assert all(-180.0 <= x <= 180.0 for x in rot)
 
