@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import math
 import socket
-import threading
 import time
 
 import httpx
+import numpy as np
 import pytest
-from pythonosc import dispatcher, osc_server
 
+from tests.backend.osc_receiver import Receiver
 from tests.backend.server_harness import free_port, running_server
 
 #: the humanoid bones the demo's 15 body segments drive (no shoulders or toes in imucap's body)
@@ -20,40 +20,6 @@ BODY_BONES = {
     *(f"{s}{b}" for s in ("Left", "Right")
       for b in ("UpperLeg", "LowerLeg", "Foot", "UpperArm", "LowerArm", "Hand")),
 }  # fmt: skip
-
-
-class Receiver:
-    """An OSC server on a free loopback UDP port that keeps every message with its arrival time."""
-
-    def __init__(self):
-        self.messages: list[tuple[float, str, tuple]] = []
-        self.lock = threading.Lock()
-        d = dispatcher.Dispatcher()
-        d.set_default_handler(self._keep)
-        self.server = osc_server.ThreadingOSCUDPServer(("127.0.0.1", 0), d)
-        self.port = self.server.server_address[1]
-        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
-
-    def _keep(self, address, *args):
-        with self.lock:
-            self.messages.append((time.monotonic(), address, args))
-
-    def __enter__(self):
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.server.shutdown()
-        self.server.server_close()
-
-    def taken(self, prefix: str = "") -> list[tuple[float, str, tuple]]:
-        with self.lock:
-            return [m for m in self.messages if m[1].startswith(prefix)]
-
-    def wait_for(self, address: str, n: int, timeout: float = 20.0) -> None:
-        t_end = time.monotonic() + timeout
-        while time.monotonic() < t_end and len(self.taken(address)) < n:
-            time.sleep(0.05)
 
 
 def _rate(times: list[float]) -> float:
@@ -81,10 +47,12 @@ def test_serve_vmc_sends_bundles_at_60_hz_with_every_bone(vmc_server):
         f"VMC bundles received: {wall:.1f} Hz wall clock over {got[-1][0] - got[0][0]:.2f} s; "
         f"their poses {median_dt * 1000:.1f} ms apart in sample time (median)"
     )
-    # the issue's bound is 60 Hz +- 15 %: measured 47-53 Hz here with the machine's load average at
-    # 6-8 on 2 cores (the server's event loop wakes late; the server's own count agrees), so it is
-    # printed, and only a floor and a ceiling are asserted
-    assert 30.0 <= wall <= 69.0, wall
+    # 60 Hz +- 15 %, what a receiver gets: the stream's thread keeps its deadlines while the server's
+    # event loop is busy (an event-loop task sent 31-34 Hz with the machine's load average at 7 on
+    # 2 cores; the thread 59-61 Hz under the same load)
+    assert 51.0 <= wall <= 69.0, wall
+    measured = srv.get("/api/streams")["streams"][0]["rate_measured_hz"]
+    assert 51.0 <= measured <= 69.0, measured
     assert rx.taken("/VMC/Ext/OK") and rx.taken("/VMC/Ext/OK")[-1][2] == (1,)
     roots = rx.taken("/VMC/Ext/Root/Pos")
     assert roots and all(m[2][0] == "root" and all(math.isfinite(v) for v in m[2][1:]) for m in roots[-50:])
@@ -120,16 +88,19 @@ def test_streams_api_starts_lists_and_stops_a_vrchat_stream(vmc_server):
         assert c.delete(f"/api/streams/{sid}").status_code == 404
     rate = _rate([t for t, _, _ in rx.taken("/tracking/trackers/1/position") if t >= t0])
     print(f"VRChat tracker frames received: {rate:.1f} Hz wall clock (asked 30)")
-    assert 15.0 <= rate <= 34.5, rate  # printed: see the VMC test
+    assert 25.5 <= rate <= 34.5, rate  # 30 Hz +- 15 %
     for k in range(1, 9):
         for what in ("position", "rotation"):
             got = rx.taken(f"/tracking/trackers/{k}/{what}")
             assert got, (k, what)
             v = got[-1][2]
             assert len(v) == 3 and all(math.isfinite(x) for x in v), (k, what, v)
-    hip_y = rx.taken("/tracking/trackers/1/position")[-1][2][1]
-    foot_y = rx.taken("/tracking/trackers/3/position")[-1][2][1]
-    assert 0.7 < hip_y < 1.2 and foot_y < hip_y  # Unity's y is up
+    # Unity's y is up: the hip well above the feet (the demo's motion bends the knees: its pelvis
+    # is 0.4-0.9 m high; a single message's 0.7-1.2 m failed on some runs)
+    hip_y = np.median([m[2][1] for m in rx.taken("/tracking/trackers/1/position")[-60:]])
+    foot_y = np.median([m[2][1] for m in rx.taken("/tracking/trackers/3/position")[-60:]])
+    print(f"VRChat hip tracker {hip_y:.2f} m high, left foot {foot_y:.2f} m (medians of the last 2 s)")
+    assert 0.3 < hip_y < 1.2 and foot_y < hip_y - 0.25, (hip_y, foot_y)
     rot = rx.taken("/tracking/trackers/1/rotation")[-1][2]
     assert all(-180.0 <= x <= 180.0 for x in rot)
 
