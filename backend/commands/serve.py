@@ -24,6 +24,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--udp-port", type=int, default=None, help="UDP port for gateways (default 9870)")
     p.add_argument("--udp-host", default=None, help="UDP address (default: the HTTP host)")
     p.add_argument(
+        "--slimevr-port",
+        type=int,
+        default=None,
+        help="UDP port for SlimeVR trackers and owoTrack phones, on the UDP address (default 6969; 0: off)",
+    )
+    p.add_argument(
         "--can", metavar="INTERFACE[:CHANNEL]", default=None, help="also read a CAN bus via python-can"
     )
     p.add_argument("--sessions", type=Path, default=None, help="sessions folder (default ./sessions)")
@@ -125,6 +131,7 @@ def build_settings(args: argparse.Namespace):
             "port": args.port,
             "udp_port": args.udp_port,
             "udp_host": args.udp_host,
+            "slimevr_port": getattr(args, "slimevr_port", None),
             "can": args.can,
             "sessions_dir": args.sessions,
             "token": args.token,
@@ -246,6 +253,7 @@ def run(args: argparse.Namespace) -> int:
         )
     print(
         f"  gateways: UDP {settings.effective_udp_host}:{settings.udp_port}"
+        f"{f';  SlimeVR trackers: UDP {settings.slimevr_port}' if settings.slimevr_port else ''}"
         f"{'  (demo suit running)' if settings.demo else ''};  sessions: {Path(settings.sessions_dir).resolve()}"
         f";  API docs: /docs",
         flush=True,

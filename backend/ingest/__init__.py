@@ -1,4 +1,4 @@
-"""Ingest: UDP, CAN and replay sources feeding one :class:`Ingest`, which decodes, timestamps,
+"""Ingest: UDP, CAN, SlimeVR and replay sources feeding one :class:`Ingest`, which decodes, timestamps,
 counts and fans out samples (:class:`SampleBatch`) and raw packets (:class:`RawPacket`).
 
 In a FastAPI lifespan::
@@ -16,7 +16,8 @@ from backend.ingest.can_source import CanSource, parse_can_spec
 from backend.ingest.hub import Ingest, IngestParams
 from backend.ingest.raw_file import RawWriter, read_raw
 from backend.ingest.replay_source import ReplaySource, replay_into
-from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, SampleBatch
+from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_SLIMEVR, RAW_UDP, RawPacket, SampleBatch
+from backend.ingest.slimevr_source import DEFAULT_SLIMEVR_PORT, SlimeVRSource
 from backend.ingest.stats import IngestStats, NodeStats
 from backend.ingest.timing import TimingParams
 from backend.ingest.udp_source import DEFAULT_UDP_PORT, UdpSource
@@ -32,6 +33,9 @@ __all__ = [
     "RAW_UDP",
     "RAW_CAN",
     "RAW_CAN_FD",
+    "RAW_SLIMEVR",
+    "SlimeVRSource",
+    "DEFAULT_SLIMEVR_PORT",
     "UdpSource",
     "CanSource",
     "parse_can_spec",

@@ -1,8 +1,9 @@
 """The ingest core: one object every source feeds, that decodes, times, counts and fans out.
 
 Sources (:mod:`backend.ingest.udp_source`, :mod:`~backend.ingest.can_source`,
-:mod:`~backend.ingest.replay_source`) only receive bytes and call :meth:`Ingest.feed_datagram`
-or :meth:`Ingest.feed_can`; everything else happens here, synchronously on the caller's
+:mod:`~backend.ingest.replay_source`, :mod:`~backend.ingest.slimevr_source`) only receive bytes
+and call :meth:`Ingest.feed_datagram`, :meth:`Ingest.feed_can` or ``Ingest.slimevr.feed``
+(:class:`~backend.ingest.slimevr_feed.SlimeVRFeed`); everything else happens here, synchronously on the caller's
 thread (the asyncio loop in the server). Listeners get
 
 - every packet as received (:class:`RawPacket`, bad ones too, flagged) -- for the recorder;
@@ -23,7 +24,8 @@ import numpy as np
 
 from backend.ingest.clock_guard import QUARANTINE_REASON
 from backend.ingest.gateways import Expired, GatewayState, check_limits, expire_silent
-from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, SampleBatch
+from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_SLIMEVR, RAW_UDP, RawPacket, SampleBatch
+from backend.ingest.slimevr_feed import SlimeVRFeed
 from backend.ingest.stats import IngestStats, RateLimitedLog
 from backend.ingest.timing import TimingParams, seq_diff
 from backend.protocol import can_codec
@@ -95,6 +97,7 @@ class Ingest:
         self._next_expiry = 0.0
         self._log = RateLimitedLog(log, params.log_interval_s)
         self.status: dict[tuple[int, int], dict] = {}  # (gateway, node) -> last status report
+        self.slimevr = SlimeVRFeed(self)  # SlimeVR trackers: boards as gateways, trackers as nodes
 
     # ---- listeners -------------------------------------------------------------------------
     def add_sample_listener(self, fn: SampleListener) -> None:
@@ -141,6 +144,11 @@ class Ingest:
                     self._log.warning("expiry_listener", "expiry listener %r failed: %r", fn, exc)
         return out
 
+    def expire_if_due(self, now: float) -> None:
+        """:meth:`expire` if its once-a-second turn has come (every feed calls this)."""
+        if now >= self._next_expiry:
+            self.expire(now)
+
     def configs(self) -> dict[tuple[int, int], NodeConfig]:
         """Known node configs by ``(gateway_id, node)``."""
         return {(g, c.node): c for g, gw in self._gateways.items() for c in gw.configs if c is not None}
@@ -162,26 +170,25 @@ class Ingest:
         now = time.time() if recv_time is None else recv_time
         self.stats.packets += 1
         self.stats.bytes += len(data)
-        if now >= self._next_expiry:
-            self.expire(now)
+        self.expire_if_due(now)
         try:
             dg = decode_datagram(data)
         except DecodeError as exc:
             self._bad(exc)
-            self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
+            self.tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
             return
         except Exception as exc:  # a decoder bug must not stop ingest either
             self._bad(DecodeError(Reason.DECODER_ERROR, repr(exc)))
             return
         if dg.type is MsgType.NACK:  # NACKs go from servers to gateways, never the other way
             self._bad(DecodeError(Reason.BAD_TYPE, "a NACK sent to the server"))
-            self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
+            self.tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
             return
-        gw = self._gateway(dg.gateway_id, now)
+        gw = self.gateway_state(dg.gateway_id, now)
         if gw is None:
-            self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
+            self.tap(RawPacket(RAW_UDP, now, bytes(data), 0, False))
             return
-        self._tap(RawPacket(RAW_UDP, now, bytes(data), 0, True))
+        self.tap(RawPacket(RAW_UDP, now, bytes(data), 0, True))
         gw.reorder.request_missing = self.params.timing.request_missing if reply is not None else 0
         gw.reply = reply
         before = gw.clock.quarantined  # an implausible clock is held, then quarantined or a new epoch
@@ -248,8 +255,7 @@ class Ingest:
         now = time.time() if recv_time is None else recv_time
         self.stats.packets += 1
         self.stats.bytes += len(data)
-        if now >= self._next_expiry:
-            self.expire(now)
+        self.expire_if_due(now)
         raw = RawPacket(
             RAW_CAN_FD if is_fd else RAW_CAN,
             now,
@@ -268,7 +274,7 @@ class Ingest:
             )
         except DecodeError as exc:
             self._bad(exc)
-            self._tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False, raw.channel))
+            self.tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False, raw.channel))
             if exc.reason is not Reason.BAD_FRAME and 0 <= arbitration_id <= 0x7FF:
                 c = self.stats.gateway(gateway_id)
                 c.bad[int(arbitration_id) & 0x3F] += 1
@@ -277,13 +283,13 @@ class Ingest:
         except Exception as exc:
             self._bad(DecodeError(Reason.DECODER_ERROR, repr(exc)))
             return
-        gw = self._gateway(gateway_id, now)
+        gw = self.gateway_state(gateway_id, now)
         if gw is None:
-            self._tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False, raw.channel))
+            self.tap(RawPacket(raw.kind, now, raw.data, raw.can_id, False, raw.channel))
             return
-        self._tap(raw)
+        self.tap(raw)
         if d.kind is Kind.CONFIG:
-            self._set_config(gw, d.value)
+            self.set_node_config(gw, d.value)
         elif d.kind in (Kind.ACC, Kind.GYR, Kind.MAG):
             before = gw.assembler.incomplete
             rec = gw.assembler.push(d)
@@ -316,6 +322,8 @@ class Ingest:
         at ``recv_time`` (s, epoch): a UDP datagram or a CAN frame on its recorded channel."""
         if pkt.kind == RAW_UDP:
             self.feed_datagram(pkt.data, recv_time, source=source)
+        elif pkt.kind == RAW_SLIMEVR:
+            self.slimevr.feed(pkt.data, recv_time, (pkt.can_id, pkt.channel), source=source)
         elif pkt.kind in (RAW_CAN, RAW_CAN_FD):
             self.feed_can(
                 pkt.can_id,
@@ -342,8 +350,8 @@ class Ingest:
         return min(dues) if dues else None
 
     # ---- internals -------------------------------------------------------------------------
-    def _gateway(self, gateway_id: int, now: float) -> GatewayState | None:
-        """The gateway's state (created on first contact); None, counted, beyond the limit
+    def gateway_state(self, gateway_id: int, now: float) -> GatewayState | None:
+        """Gateway ``gateway_id``'s state (created on first contact); None, counted, beyond the limit
         (the silent ones are forgotten at least once a second while packets arrive)."""
         gw = self._gateways.get(gateway_id)
         if gw is None:
@@ -364,10 +372,15 @@ class Ingest:
         self.stats.gateway_restarts = sum(g.reorder.restarts for g in gws)
 
     def _bad(self, exc: DecodeError) -> None:
-        self.stats.bad[exc.reason.value] += 1
-        self._log.warning(exc.reason.value, "dropped a bad packet: %s", exc)
+        self.count_bad(exc.reason.value, str(exc))
 
-    def _tap(self, pkt: RawPacket) -> None:
+    def count_bad(self, reason: str, detail: str) -> None:
+        """Count a dropped packet under ``reason`` (``/api/health``: ``ingest.bad_by_reason``), log it
+        at a limited rate."""
+        self.stats.bad[reason] += 1
+        self._log.warning(reason, "dropped a bad packet: %s", detail)
+
+    def tap(self, pkt: RawPacket) -> None:
         for fn in self._raw_listeners:
             try:
                 fn(pkt)
@@ -375,7 +388,8 @@ class Ingest:
                 self.stats.listener_errors += 1
                 self._log.warning("raw_listener", "raw listener %r failed: %r", fn, exc)
 
-    def _set_config(self, gw: GatewayState, cfg: NodeConfig) -> None:
+    def set_node_config(self, gw: GatewayState, cfg: NodeConfig) -> None:
+        """Take ``cfg`` for its node of ``gw`` (a hello entry; a SlimeVR tracker's), within the cap."""
         if not gw.admits(cfg.node):
             self.stats.dropped["over_node_cap"] += 1
             self._log.warning(
@@ -400,7 +414,7 @@ class Ingest:
         dg: Datagram = item
         if dg.type is MsgType.HELLO:
             for cfg in dg.configs:
-                self._set_config(gw, cfg)
+                self.set_node_config(gw, cfg)
         elif dg.type is MsgType.STATUS:
             for r in dg.records:
                 self.status[(gw.gateway_id, int(r["node"]))] = {
@@ -460,7 +474,13 @@ class Ingest:
             status=rec["status"].copy(),
             saturated=sat,
         )
-        counters.delivered(node, batch.t, batch.gyr, batch.acc, batch.mag, sat, now)
+        self.publish(batch, now)
+
+    def publish(self, batch: SampleBatch, now: float) -> None:
+        """Count ``batch`` as delivered (received at ``now``) and hand it to the sample listeners."""
+        self.stats.gateway(batch.gateway_id).delivered(
+            batch.node.astype(np.int64), batch.t, batch.gyr, batch.acc, batch.mag, batch.saturated, now
+        )
         for fn in self._sample_listeners:
             try:
                 fn(batch)

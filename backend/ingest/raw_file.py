@@ -6,11 +6,11 @@ Layout (little-endian): the 8-byte file magic ``IMUCRAW1``, then records of
 field       type   meaning
 ==========  =====  ==============================================
 length      u16    payload bytes
-kind        u8     1 UDP datagram, 2 CAN classic frame, 3 CAN FD frame
+kind        u8     1 UDP datagram, 2 CAN classic frame, 3 CAN FD frame, 4 SlimeVR datagram
 flags       u8     bit 0: the packet decoded (valid)
 recv_time   f64    host wall-clock time of arrival, s
-can_id      u32    11-bit CAN id (0 for UDP)
-channel     u16    the CAN source's gateway id (0 for UDP)
+can_id      u32    11-bit CAN id (0 for UDP; SlimeVR: the sender's IPv4 address)
+channel     u16    the CAN source's gateway id (0 for UDP; SlimeVR: the sender's port)
 payload     bytes  the datagram or the CAN frame's data
 crc         u32    CRC-32 of the 18 header bytes and the payload
 ==========  =====  ==============================================

@@ -6,12 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SampleBatch", "RawPacket", "RAW_UDP", "RAW_CAN", "RAW_CAN_FD"]
+__all__ = ["SampleBatch", "RawPacket", "RAW_UDP", "RAW_CAN", "RAW_CAN_FD", "RAW_SLIMEVR"]
 
 #: ``RawPacket.kind`` values
 RAW_UDP = 1
 RAW_CAN = 2
 RAW_CAN_FD = 3
+#: a SlimeVR tracker datagram (:mod:`backend.protocol.slimevr`), keyed by its sender's address
+RAW_SLIMEVR = 4
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,10 @@ class SampleBatch:
         Node status bits (:class:`backend.protocol.layout.Status`).
     saturated : (K,) bool
         Any accel or gyro axis at the int16 limits (or flagged saturated by the node).
+    q_world_sensor : (K, 4) float64 or None
+        The node's own orientation, ``wxyz``, when it fused on board (SlimeVR trackers): the
+        live pipeline and session processing then use it instead of imucap's fusion. None for
+        nodes that send raw IMU data only.
     """
 
     source: str
@@ -58,6 +64,7 @@ class SampleBatch:
     mag: np.ndarray
     status: np.ndarray
     saturated: np.ndarray
+    q_world_sensor: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.node)
@@ -76,6 +83,7 @@ class SampleBatch:
             self.mag[mask],
             self.status[mask],
             self.saturated[mask],
+            None if self.q_world_sensor is None else self.q_world_sensor[mask],
         )
 
 
@@ -83,9 +91,11 @@ class SampleBatch:
 class RawPacket:
     """One packet exactly as received, for recording (:mod:`backend.ingest.raw_file`).
 
-    ``kind`` is :data:`RAW_UDP`, :data:`RAW_CAN` or :data:`RAW_CAN_FD`; ``can_id`` is the 11-bit
-    id (0 for UDP); ``valid`` says whether it decoded (raw listeners see bad packets too);
-    ``channel`` is the CAN source's gateway id (0 for UDP, whose datagrams carry their own).
+    ``kind`` is :data:`RAW_UDP`, :data:`RAW_CAN`, :data:`RAW_CAN_FD` or :data:`RAW_SLIMEVR`;
+    ``can_id`` is the 11-bit id (0 for UDP; for SlimeVR the sender's IPv4 address as a u32);
+    ``valid`` says whether it decoded (raw listeners see bad packets too); ``channel`` is the CAN
+    source's gateway id (0 for UDP, whose datagrams carry their own; the sender's UDP port for
+    SlimeVR, whose later packets are known by their address only).
     """
 
     kind: int

@@ -8,20 +8,23 @@ its own figure, root and pose sequence on its own clock. A sample batch (one dat
 of one suit) gives one pose of that actor. Poses never contain NaN: a non-finite result is
 replaced by the last good pose and counted (``nan_replaced``).
 
+Nodes that fused on board (SlimeVR trackers: batches with ``q_world_sensor``) skip imucap's
+filter: their quaternion is their orientation; their angular rate and specific force still
+feed the root and the stance; :meth:`LivePipeline.nodes` says ``orientation: "tracker"``.
+
 Playback builds a second pipeline on a second :class:`~backend.ingest.Ingest` (``source="playback"``).
 """
 
 from __future__ import annotations
 
-import math
 import time
-from collections import deque
 from collections.abc import Callable
 
 import numpy as np
 
 from backend.ingest.samples import SampleBatch
 from backend.live.actor import Actor
+from backend.live.latency import LatencyMeter
 from backend.live.poses import PoseHub
 from backend.protocol.layout import Status
 from fusion.calibration.result import CalibrationResult, NodeCalibration, correct_gyr, correct_mag
@@ -58,74 +61,6 @@ def warm_up(method: str = "imucap") -> None:
         )
 
 
-class LatencyMeter:
-    """Pose latency from packet arrival (``recv_time``) to publication, s.
-
-    Keeps the last ``n`` values exactly (``median_ms``, ``p99_ms``, ``max_ms`` of
-    :meth:`summary`: at 300 poses/s, the last ~7 s) and every value since the start in a
-    histogram of log-spaced bins (100 per decade, each 2.3 % wide, 1 us .. 100 s), so
-    ``summary()["since_start"]`` gives percentiles over the whole run (a long soak's p99, not
-    only its last seconds). A histogram percentile is the upper edge of its bin: at most 2.3 %
-    above the exact value.
-    """
-
-    BINS_PER_DECADE = 100
-    LOWEST_S = 1e-6  # lower edge of the first bin; smaller (and negative) values count there
-    DECADES = 8  # up to 100 s; larger values count in the last bin
-
-    def __init__(self, n: int = 2000):
-        self.values: deque[float] = deque(maxlen=n)
-        self.count = 0
-        self.max_s = float("-inf")
-        self._n_bins = self.DECADES * self.BINS_PER_DECADE
-        self._hist = [0] * self._n_bins
-
-    def add(self, seconds: float) -> None:
-        self.values.append(seconds)
-        self.count += 1
-        if seconds > self.max_s:
-            self.max_s = seconds
-        b = int(math.log10(seconds / self.LOWEST_S) * self.BINS_PER_DECADE) if seconds > self.LOWEST_S else 0
-        self._hist[min(b, self._n_bins - 1)] += 1
-
-    def percentile_since_start(self, q: float) -> float | None:
-        """The ``q``-th percentile (0..100) of every value since the start, s (bin upper edge);
-        None before the first value."""
-        if not 0 <= q <= 100:
-            raise ValueError(f"q must be in [0, 100], got {q}")
-        if not self.count:
-            return None
-        cum = np.cumsum(self._hist)
-        b = int(np.searchsorted(cum, max(1.0, q / 100 * self.count)))
-        if b == self._n_bins - 1:  # the last bin has no upper edge
-            return self.max_s
-        return min(self.max_s, self.LOWEST_S * 10 ** ((b + 1) / self.BINS_PER_DECADE))
-
-    def summary(self) -> dict:
-        """``count``; ``median_ms``, ``p99_ms``, ``max_ms`` of the last ``n`` values; and
-        ``since_start``: the same over every value (histogram, see the class docstring)."""
-        if not self.values:
-            return {
-                "count": self.count,
-                "median_ms": None,
-                "p99_ms": None,
-                "max_ms": None,
-                "since_start": {"median_ms": None, "p99_ms": None, "max_ms": None},
-            }
-        v = np.asarray(self.values) * 1e3
-        return {
-            "count": self.count,
-            "median_ms": round(float(np.median(v)), 3),
-            "p99_ms": round(float(np.percentile(v, 99)), 3),
-            "max_ms": round(float(v.max()), 3),
-            "since_start": {
-                "median_ms": round(1e3 * self.percentile_since_start(50), 3),
-                "p99_ms": round(1e3 * self.percentile_since_start(99), 3),
-                "max_ms": round(1e3 * self.max_s, 3),
-            },
-        }
-
-
 def _gateway_id(actor) -> int:
     """``actor`` as a gateway id (0..65535); ValueError otherwise."""
     if isinstance(actor, bool) or not isinstance(actor, (int, np.integer)) or not 0 <= actor <= 0xFFFF:
@@ -134,10 +69,11 @@ def _gateway_id(actor) -> int:
 
 
 class _Slot:
-    __slots__ = ("gateway_id", "node", "segment", "rate_hz")
+    __slots__ = ("gateway_id", "node", "segment", "rate_hz", "own_orientation")
 
     def __init__(self, gateway_id: int, node: int, segment: str | None, rate_hz: float):
         self.gateway_id, self.node, self.segment, self.rate_hz = gateway_id, node, segment, rate_hz
+        self.own_orientation = False  # its orientation comes from the node (it fused on board)
 
 
 class LivePipeline:
@@ -319,8 +255,9 @@ class LivePipeline:
             else:
                 self.actors[gw].renumber(new_index)
 
-    def _check_segments(self) -> None:
-        """A node re-announced with another segment (re-strapped): follow it."""
+    def check_segments(self) -> None:
+        """A node re-announced with another segment (re-strapped, or a tracker assigned): follow it
+        (every 200 batches; call it to follow at once)."""
         cfgs = self.configs()
         changed = set()
         for i, s in enumerate(self._slots):
@@ -370,7 +307,8 @@ class LivePipeline:
 
     def nodes(self) -> list[dict]:
         """Per node: gateway (its actor), node id, segment, whether it drives its actor's figure and
-        is calibrated."""
+        is calibrated, and where its orientation comes from (``"imucap"``: imucap's fusion;
+        ``"tracker"``: the node's own, it fused on board)."""
         cal = {gw: self.calibrated_segments(gw) for gw in self._slot_of}
         used = {int(i) for a in self.actors.values() for i in a.rig_slots}
         return [
@@ -380,6 +318,7 @@ class LivePipeline:
                 "segment": s.segment,
                 "in_skeleton": i in used,
                 "calibrated": s.segment in cal[s.gateway_id],
+                "orientation": "tracker" if s.own_orientation else "imucap",
             }
             for i, s in enumerate(self._slots)
         ]
@@ -396,7 +335,7 @@ class LivePipeline:
         t0 = time.perf_counter()
         self._batches += 1
         if self._batches % 200 == 0:
-            self._check_segments()
+            self.check_segments()
         slots = self._slot_index(batch.gateway_id, batch.node.astype(np.int64))
         order = np.argsort(slots, kind="stable")
         s_sorted = slots[order]
@@ -405,6 +344,33 @@ class LivePipeline:
         run_id = np.cumsum(first) - 1
         rank = np.empty(len(slots), np.int64)
         rank[order] = np.arange(len(slots)) - starts[run_id]
+        if batch.q_world_sensor is not None:
+            self._take_orientation(batch, slots)
+        else:
+            self._fuse(batch, slots, rank)
+        pose = self._actor_pose(
+            self.actors[batch.gateway_id], float(batch.t.max()), batch.recv_time, s_sorted[first]
+        )
+        if pose is not None:
+            self.poses += 1
+            self.hub.publish(pose)
+        self.process_time.add(time.perf_counter() - t0)
+        self.latency.add(time.time() - batch.recv_time)
+
+    def _take_orientation(self, batch: SampleBatch, slots: np.ndarray) -> None:
+        """Nodes that fused on board: their ``q_world_sensor`` is taken (a non-finite one is
+        counted and the last good one kept); imucap's filter rows stay untouched."""
+        ok = np.all(np.isfinite(batch.q_world_sensor), axis=1)
+        self._nan_samples += int((~ok).sum())
+        idx = slots[ok]
+        self._q_ws[idx] = batch.q_world_sensor[ok]
+        self._gyr[idx], self._acc[idx] = batch.gyr[ok], batch.acc[ok]
+        self._last_t[idx] = batch.t[ok]
+        for i in idx.tolist():
+            self._slots[i].own_orientation = True
+
+    def _fuse(self, batch: SampleBatch, slots: np.ndarray, rank: np.ndarray) -> None:
+        """imucap's streaming filter over the batch, one sample of each node at a time (``rank``)."""
         gyr = correct_gyr(batch.gyr, self._bias[slots])
         mag_valid = (batch.status & int(Status.MAG_VALID)) != 0
         mag = correct_mag(batch.mag, self._soft[slots], self._hard[slots])
@@ -441,14 +407,6 @@ class LivePipeline:
             if not ok.all():
                 self._nan_samples += int((~ok).sum())
                 self._rows[idx[~ok]] = self._mod.init_state(int((~ok).sum()), self._params).rows
-        pose = self._actor_pose(
-            self.actors[batch.gateway_id], float(batch.t.max()), batch.recv_time, s_sorted[first]
-        )
-        if pose is not None:
-            self.poses += 1
-            self.hub.publish(pose)
-        self.process_time.add(time.perf_counter() - t0)
-        self.latency.add(time.time() - batch.recv_time)
 
     def _actor_pose(self, actor: Actor, t: float, recv_time: float, slots: np.ndarray):
         """``actor``'s pose at ``t`` (its clock) from its nodes' newest orientations; ``slots``:

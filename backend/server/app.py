@@ -45,6 +45,31 @@ def _demo_suit(settings: Settings):
     )
 
 
+async def _start_slimevr(ctx: ServerContext) -> None:
+    """Listen for SlimeVR trackers (``--slimevr-port``, 0: off) with their saved assignments; a
+    port in use is reported (``/api/health``: ``slimevr.error``), the server runs without it."""
+    from backend.ingest import SlimeVRSource
+    from backend.sessions.tracker_assignments import load_assignments
+
+    s = ctx.settings
+    if not s.slimevr_port:
+        return
+    ctx.ingest.slimevr.assignments = load_assignments(ctx.store.root)
+    src = SlimeVRSource(ctx.ingest, s.effective_udp_host, s.slimevr_port)
+    try:
+        await src.start()
+    except OSError as exc:
+        ctx.slimevr_error = (
+            f"cannot listen for SlimeVR trackers on UDP {s.effective_udp_host}:{s.slimevr_port} "
+            f"({exc.strerror or exc}): stop the program using it (SlimeVR-Server?), pick another port "
+            "with --slimevr-port, or turn it off with --slimevr-port 0"
+        )
+        log.warning(ctx.slimevr_error)
+        return
+    ctx.sources.append(src)
+    ctx.slimevr_address = src.address
+
+
 @asynccontextmanager
 async def lifespan(app: FastAPI):
     from backend.ingest import CanSource, Ingest, IngestParams, TimingParams, UdpSource, parse_can_spec
@@ -109,6 +134,7 @@ async def lifespan(app: FastAPI):
         raise
     ctx.sources.append(udp)
     ctx.udp_address = udp.address
+    await _start_slimevr(ctx)
     if s.can:
         iface, channel = parse_can_spec(s.can)
         can_src = CanSource(ctx.ingest, iface, channel, bitrate=s.can_bitrate, fd=s.can_fd)
@@ -149,7 +175,7 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
     """The app. ``settings`` default to ``Settings()`` (environment); see the module doc for ``viewer``."""
     from backend import __version__
     from backend.server.errors import install_error_handlers
-    from backend.server.routers import calibration, health, live, nodes, playback, sessions, streams
+    from backend.server.routers import calibration, health, live, nodes, playback, sessions, streams, trackers
 
     settings = Settings() if settings is None else settings
     from backend.server.apidocs import install_api_docs
@@ -176,6 +202,7 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
         calibration.router,
         live.router,
         streams.router,
+        trackers.router,
     ):
         app.include_router(r)
 

@@ -17,7 +17,7 @@ from backend.server.settings import Settings
 if TYPE_CHECKING:
     from fastapi import FastAPI
 
-    from backend.ingest import CanSource, Ingest, UdpSource
+    from backend.ingest import CanSource, Ingest, SlimeVRSource, UdpSource
     from backend.live.pipeline import LivePipeline
     from backend.live.poses import PoseHub
     from backend.live.wizard import CalibrationWizard
@@ -57,9 +57,11 @@ class ServerContext:
     capture: CaptureManager | None = None
     wizard: CalibrationWizard | None = None
     playback: Playback | None = None  # the running playback
-    sources: list[UdpSource | CanSource] = field(default_factory=list)
+    sources: list[UdpSource | CanSource | SlimeVRSource] = field(default_factory=list)
     suit_runner: SuitRunner | None = None  # the demo suit
     udp_address: tuple | None = None  # (host, port, ...) the UDP source listens on
+    slimevr_address: tuple | None = None  # (host, port, ...) the SlimeVR source listens on (None: off)
+    slimevr_error: str | None = None  # why the SlimeVR source is not listening, when it was asked to
     connections: ConnectionCounters = field(default_factory=ConnectionCounters)  # floods, WebSocket caps
     calibration_source: str | None = None  # where the default calibration came from
     actor_calibration_sources: dict[int, str | None] = field(default_factory=dict)  # gateway id -> source

@@ -37,6 +37,11 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=0, le=65535, description="HTTP port (0: a free one)")
     udp_host: str | None = Field(None, description="UDP address for gateways (default: the HTTP host)")
     udp_port: int = Field(9870, ge=0, le=65535, description="UDP port for gateway datagrams (0: a free one)")
+    slimevr_port: int = Field(
+        6969, ge=0, le=65535,
+        description="UDP port for SlimeVR trackers and owoTrack phones, on the UDP address (0: off); "
+        "a port in use (SlimeVR-Server running) is reported in /api/health, the server starts anyway",
+    )  # fmt: skip
     can: str | None = Field(None, description="python-can INTERFACE[:CHANNEL], e.g. slcan:/dev/ttyACM0")
     can_bitrate: int = Field(1_000_000, gt=0)
     can_fd: bool = False

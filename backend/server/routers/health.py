@@ -15,6 +15,7 @@ from backend.server.schemas.base import MODEL_ROUTE
 from backend.server.schemas.live import Health
 from backend.server.services.calibration import calibration_summary
 from backend.server.services.storage import storage_status
+from backend.server.services.trackers import slimevr_status
 
 router = APIRouter(prefix="/api", tags=["health"])
 
@@ -32,6 +33,7 @@ async def health(ctx: Ctx) -> dict:
         "version": __version__,
         "uptime_s": round(time.time() - ctx.started, 3),
         "udp": None if ctx.udp_address is None else {"host": ctx.udp_address[0], "port": ctx.udp_address[1]},
+        "slimevr": slimevr_status(ctx),
         "demo": ctx.suit_runner is not None,
         "auth": ctx.auth.enabled,
         "ingest": ing,

@@ -129,6 +129,8 @@ class NodeStatus(Answer):
     battery_mv: int | None = None
     temperature_c: Real | None = None
     flags: int | None = None
+    battery_level: Real | None = None  # 0..1 (SlimeVR trackers)
+    rssi_dbm: int | None = None  # WiFi signal (SlimeVR trackers)
 
 
 class NodeInfo(Answer):
@@ -157,6 +159,7 @@ class NodeInfo(Answer):
     loss: Real | None = None  # 0..1
     in_skeleton: bool = False
     calibrated: bool = False
+    orientation: str = "imucap"  # "tracker": the node fused on board, imucap's fusion is skipped
     status: NodeStatus | None = None
     quiet: bool = False
     silent_s: Real | None = None
@@ -194,6 +197,22 @@ class ConnectionStats(Answer):
     ws_max_clients: int
 
 
+class SlimeVRStatus(Answer):
+    """The SlimeVR listener: where it listens (None: off or failed, then ``error`` says why and what
+    to do), boards and trackers known, handshakes taken, rotations delivered, raw IMU and unused
+    packets seen. Bad SlimeVR packets are counted in ``ingest.bad_by_reason`` (``slimevr_*``)."""
+
+    host: str | None = None
+    port: int | None = None
+    error: str | None = None
+    boards: int = 0
+    trackers: int = 0
+    handshakes: int = 0
+    rotations: int = 0
+    raw_imu: int = 0
+    unused: int = 0
+
+
 class Health(Answer):
     """``GET /api/health``: is it running, ingest counters, pose latency, capture and playback state."""
 
@@ -201,6 +220,7 @@ class Health(Answer):
     version: str
     uptime_s: Real
     udp: UdpAddress | None = None
+    slimevr: SlimeVRStatus | None = None
     demo: bool
     auth: bool
     ingest: IngestStats

@@ -16,8 +16,8 @@ STATUS_MAX_NODES = 128
 
 
 def node_list(ctx: ServerContext, *, active_only: bool = False) -> list[dict]:
-    """Per node seen: its ingest counters (``NodeStats.as_dict``), ``in_skeleton`` and
-    ``calibrated`` (from the pipeline), its last ``status`` report, ``quiet`` (nothing for
+    """Per node seen: its ingest counters (``NodeStats.as_dict``), ``in_skeleton``, ``calibrated``
+    and ``orientation`` (``"imucap"``, or ``"tracker"``: it fused on board; from the pipeline), its last ``status`` report, ``quiet`` (nothing for
     :data:`QUIET_S`) and ``silent_s`` (s since its last sample, None if never).
 
     Silent gateways and nodes are forgotten first (``Ingest.expire``). ``active_only``: only the
@@ -33,6 +33,7 @@ def node_list(ctx: ServerContext, *, active_only: bool = False) -> list[dict]:
         p = pipe.get((gw, n), {})
         d["in_skeleton"] = p.get("in_skeleton", False)
         d["calibrated"] = p.get("calibrated", False)
+        d["orientation"] = p.get("orientation", "imucap")
         d["status"] = ctx.ingest.status.get((gw, n))
         d["quiet"] = st.last_seen == 0.0 or now - st.last_seen > QUIET_S
         d["silent_s"] = None if st.last_seen == 0.0 else round(now - st.last_seen, 3)

@@ -1,0 +1,359 @@
+"""SlimeVR trackers in the ingest: boards become gateways, their trackers nodes, their
+quaternions samples that bring their own orientation.
+
+A SlimeVR board (an ESP8266/ESP32 with one or more IMUs, or a phone running owoTrack) says who
+it is once, in its handshake (board, IMU and MCU types, firmware, MAC); every later packet is
+known only by the address it came from. So the feed keeps a table of boards by sender address
+(``key``: the IPv4 address as a u32 and the port, as the raw file stores them), and
+
+- gives each board a **gateway id** from its MAC (:func:`gateway_id_for`: ``0xF000`` plus 12
+  bits of its CRC-32, the next free one on a clash), so the hub's gateway table, its caps and
+  its silence expiry (:mod:`backend.ingest.gateways`) hold for trackers as for imucap suits,
+  and a board keeps its id (its actor) across reconnects and in recordings;
+- makes each tracker (sensor id 0..63) a **node** of that gateway with a
+  :class:`~backend.protocol.layout.NodeConfig` of :data:`NOMINAL_RATE_HZ` and the segment
+  assigned to ``(MAC, sensor)`` (:meth:`SlimeVRFeed.assign`), so each board is one actor;
+- turns each rotation into a sample: ``q_world_sensor`` as sent (:mod:`backend.protocol.slimevr`),
+  time ``t`` the receive time (s, host clock: trackers send no timestamps), angular rate from
+  consecutive quaternions (rad/s, sensor frame), specific force from the last linear
+  acceleration (m/s^2, sensor frame, at most :data:`ACC_FRESH_S` old, else zero) plus gravity
+  turned into the sensor frame, no magnetometer. A bundle's rotations are one batch (one pose).
+
+It answers like SlimeVR-Server (through ``reply``, absent on replay): the handshake reply,
+sensor info acknowledgements, feature flags (bundles supported) and, from
+:meth:`SlimeVRFeed.heartbeat`, a heartbeat a second (the firmware gives up after 3 s of silence).
+
+Bad input is counted by :class:`~backend.protocol.slimevr.SlimeReason` in the hub's
+``stats.bad`` and dropped: garbage, unknown types, non-finite or non-unit quaternions, data from
+an address without a handshake, stale packet numbers, handshakes beyond
+:data:`HANDSHAKES_PER_S` (a flood), boards beyond the hub's ``max_gateways``.
+"""
+
+from __future__ import annotations
+
+import time
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from backend.ingest.gateways import Expired
+from backend.ingest.samples import RAW_SLIMEVR, RawPacket, SampleBatch
+from backend.protocol import slimevr as sv
+from backend.protocol.layout import MAX_NODE_ID, NodeConfig
+from fusion.math import quaternion as qt
+from fusion.sensor import GRAVITY
+
+__all__ = [
+    "SlimeVRFeed",
+    "Board",
+    "Tracker",
+    "gateway_id_for",
+    "address_key",
+    "GATEWAY_BASE",
+    "NOMINAL_RATE_HZ",
+    "ACC_FRESH_S",
+    "HANDSHAKES_PER_S",
+]
+
+#: SlimeVR boards take gateway ids GATEWAY_BASE .. GATEWAY_BASE + 4095
+GATEWAY_BASE = 0xF000
+#: the rate announced for a tracker's node (the grid rate of an export; trackers send 50-200 Hz)
+NOMINAL_RATE_HZ = 100
+#: a linear acceleration older than this is not paired with a rotation, s
+ACC_FRESH_S = 0.2
+#: handshakes taken per second (a burst of twice as many); the firmware sends one a second
+HANDSHAKES_PER_S = 20.0
+#: angular rate is derived only between rotations at most this far apart, s
+RATE_MAX_GAP_S = 0.5
+_G_WORLD = np.array([0.0, 0.0, GRAVITY])
+
+
+def address_key(host: str, port: int) -> tuple[int, int]:
+    """A sender's ``(u32, port)`` key: the IPv4 address as a number, else a CRC-32 of the host."""
+    parts = host.split(".")
+    if len(parts) == 4 and all(p.isdigit() and int(p) < 256 for p in parts):
+        return int.from_bytes(bytes(int(p) for p in parts), "big"), int(port)
+    return zlib.crc32(host.encode()) & 0xFFFFFFFF, int(port)
+
+
+def gateway_id_for(identity: str, taken: set[int]) -> int:
+    """The gateway id of the board ``identity`` (its MAC text): :data:`GATEWAY_BASE` plus 12 bits
+    of its CRC-32, or the next id not in ``taken``."""
+    h = zlib.crc32(identity.encode()) & 0xFFF
+    for k in range(4096):
+        gid = GATEWAY_BASE + (h + k) % 4096
+        if gid not in taken:
+            return gid
+    raise RuntimeError("no SlimeVR gateway id left")  # 4096 boards: the gateway cap stops that first
+
+
+@dataclass
+class Tracker:
+    """One tracker's last values (a node)."""
+
+    sensor: int
+    state: int = 1
+    imu: int = 0
+    counter: int = 0
+    q_world_sensor: np.ndarray | None = None  # (4,) wxyz
+    t: float = float("nan")  # s, host clock: when q_world_sensor arrived
+    acc_lin: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s^2, sensor frame
+    acc_t: float = float("-inf")
+    raw_imu: sv.RawImu | None = None
+
+
+@dataclass
+class Board:
+    """One SlimeVR board: its handshake, gateway id, trackers and how to answer it."""
+
+    key: tuple[int, int]
+    identity: str  # MAC text (or the sender's address when the firmware sent no MAC)
+    gateway_id: int
+    handshake: sv.Handshake
+    last_packet: float
+    last_number: int = -1
+    reply: Callable[[bytes], None] | None = None
+    sent: int = 0  # packet number of the server's own packets to it
+    trackers: dict[int, Tracker] = field(default_factory=dict)
+    status: dict = field(default_factory=dict)  # battery_v, battery_level, rssi_dbm
+
+    def send(self, make: Callable[[int], bytes]) -> None:
+        if self.reply is None:
+            return
+        self.sent += 1
+        try:
+            self.reply(make(self.sent))
+        except OSError:
+            pass  # a full socket buffer: the firmware asks again
+
+
+class SlimeVRFeed:
+    """The SlimeVR part of one :class:`~backend.ingest.hub.Ingest` (``hub``), which creates it."""
+
+    def __init__(self, hub):
+        self.hub = hub
+        self.boards: dict[tuple[int, int], Board] = {}
+        #: segments by board identity (MAC text) and sensor id; kept when a board goes away
+        self.assignments: dict[str, dict[int, str]] = {}
+        self.counts = {"handshakes": 0, "rotations": 0, "raw_imu": 0, "unused": 0}
+        self._tokens, self._token_t = 2 * HANDSHAKES_PER_S, 0.0
+        hub.add_expiry_listener(self._expired)
+
+    # ---- feeding ---------------------------------------------------------------------------
+    def feed(
+        self,
+        data: bytes,
+        recv_time: float | None = None,
+        key: tuple[int, int] = (0, 0),
+        reply: Callable[[bytes], None] | None = None,
+        source: str = "slimevr",
+    ) -> None:
+        """One datagram from the sender ``key`` (:func:`address_key`), received at ``recv_time``
+        (host ``time.time()``, default now); ``reply(datagram)`` answers it (None: replay)."""
+        hub, now = self.hub, time.time() if recv_time is None else recv_time
+        hub.stats.packets += 1
+        hub.stats.bytes += len(data)
+        hub.expire_if_due(now)
+        try:
+            _, number, pkt = sv.decode_packet(data)
+        except sv.SlimeDecodeError as exc:
+            return self._refuse(data, now, key, exc.reason.value, str(exc))
+        except Exception as exc:  # noqa: BLE001 - a decoder bug must not stop ingest
+            return self._refuse(data, now, key, "decoder_error", repr(exc))
+        if isinstance(pkt, sv.Handshake):
+            board = self._handshake(key, pkt, now, reply)
+            if board is None:
+                return self._refuse(data, now, key, None, "")
+            hub.tap(RawPacket(RAW_SLIMEVR, now, bytes(data), key[0], True, key[1]))
+            if reply is not None:
+                try:
+                    reply(sv.HANDSHAKE_REPLY)
+                except OSError:
+                    pass
+            return
+        board = self.boards.get(key)
+        if board is None:
+            return self._refuse(data, now, key, sv.SlimeReason.NO_HANDSHAKE.value, f"sender {key}")
+        if number <= board.last_number:
+            return self._refuse(data, now, key, sv.SlimeReason.STALE_PACKET.value, f"packet {number}")
+        gw = hub.gateway_state(board.gateway_id, now)  # again after its expiry: within the cap
+        if gw is None:
+            return self._refuse(data, now, key, None, "")
+        hub.tap(RawPacket(RAW_SLIMEVR, now, bytes(data), key[0], True, key[1]))
+        board.last_number, board.last_packet = number, now
+        board.reply = reply if reply is not None else board.reply
+        rotations = []
+        for p in pkt.packets if isinstance(pkt, sv.Bundle) else (pkt,):
+            self._take(board, gw, p, now, rotations)
+        if rotations:
+            self._deliver(board, rotations, now, source)
+
+    def _refuse(self, data: bytes, now: float, key, reason: str | None, detail: str) -> None:
+        if reason is not None:
+            self.hub.count_bad(reason, detail)
+        self.hub.tap(RawPacket(RAW_SLIMEVR, now, bytes(data), key[0], False, key[1]))
+
+    def _handshake(self, key, hs: sv.Handshake, now: float, reply) -> Board | None:
+        """The board after its handshake; None (counted) in a flood or beyond the gateway cap."""
+        self._tokens = min(2 * HANDSHAKES_PER_S, self._tokens + (now - self._token_t) * HANDSHAKES_PER_S)
+        self._token_t = now
+        if self._tokens < 1.0:
+            self.hub.count_bad(sv.SlimeReason.HANDSHAKE_FLOOD.value, f"handshake from {key}")
+            return None
+        self._tokens -= 1.0
+        self.counts["handshakes"] += 1
+        identity = sv.mac_text(hs.mac) if hs.mac else f"address {key[0]:08x}:{key[1]}"
+        old = self.boards.get(key)
+        if old is not None and old.identity == identity:  # again (a reboot, or our reply was lost)
+            old.handshake, old.last_number, old.last_packet = hs, -1, now
+            old.reply = reply if reply is not None else old.reply
+            return old
+        for k in [k for k, b in self.boards.items() if b.identity == identity or k == key]:
+            del self.boards[k]  # the same board from a new address, or a new board at this one
+        gid = gateway_id_for(identity, {b.gateway_id for b in self.boards.values()})
+        gw = self.hub.gateway_state(gid, now)
+        if gw is None:
+            return None
+        if len(self.boards) >= 4 * self.hub.params.max_gateways:  # bounded: the quietest goes
+            del self.boards[min(self.boards, key=lambda k: self.boards[k].last_packet)]
+        board = self.boards[key] = Board(key, identity, gid, hs, now, reply=reply)
+        return board
+
+    def _tracker(self, board: Board, gw, sensor: int) -> Tracker | None:
+        """The tracker ``sensor`` of ``board`` (a node with its config); None (counted) above 63."""
+        tr = board.trackers.get(sensor)
+        if tr is None:
+            if sensor > MAX_NODE_ID:
+                self.hub.count_bad(sv.SlimeReason.BAD_SENSOR.value, f"sensor id {sensor}")
+                return None
+            tr = board.trackers[sensor] = Tracker(sensor)
+        if gw.configs[sensor] is None or gw.configs[sensor].segment != self.segment_of(board, sensor):
+            self.hub.set_node_config(gw, NodeConfig(sensor, self.segment_of(board, sensor), NOMINAL_RATE_HZ))
+        return tr
+
+    def _take(self, board: Board, gw, p, now: float, rotations: list) -> None:
+        status = self.hub.status
+        if isinstance(p, sv.RotationAcceleration):
+            self._take(board, gw, p.acceleration, now, rotations)
+            p = p.rotation
+        if isinstance(p, sv.Rotation):
+            if (tr := self._tracker(board, gw, p.sensor)) is not None:
+                rotations.append((tr, np.array(p.q_world_sensor)))
+        elif isinstance(p, sv.Acceleration):
+            if (tr := self._tracker(board, gw, p.sensor)) is not None:
+                tr.acc_lin, tr.acc_t = np.array(p.acc_m_s2), now
+        elif isinstance(p, sv.SensorInfo):
+            if (tr := self._tracker(board, gw, p.sensor)) is not None:
+                tr.state, tr.imu = p.state, p.imu
+            board.send(lambda n: sv.encode_sensor_info_ack(n, p.sensor, p.state))
+        elif isinstance(p, sv.FeatureFlags):
+            board.send(sv.encode_feature_flags)
+        elif isinstance(p, sv.Battery):
+            board.status.update(battery_v=p.voltage_v, battery_level=p.level)
+        elif isinstance(p, sv.SignalStrength):
+            board.status["rssi_dbm"] = p.rssi_dbm
+        elif isinstance(p, sv.Temperature):
+            if p.sensor in board.trackers:
+                status.setdefault((board.gateway_id, p.sensor), {})["temperature_c"] = p.celsius
+        elif isinstance(p, sv.RawImu):
+            self.counts["raw_imu"] += 1
+            if p.sensor in board.trackers:
+                board.trackers[p.sensor].raw_imu = p
+        elif isinstance(p, sv.Unused):
+            self.counts["unused"] += 1
+        for s in board.trackers:  # the board's battery and signal on every tracker's status
+            st = status.setdefault((board.gateway_id, s), {})
+            if "battery_v" in board.status and np.isfinite(board.status["battery_v"]):
+                st["battery_mv"] = int(round(board.status["battery_v"] * 1000))
+            st.update({k: board.status[k] for k in ("battery_level", "rssi_dbm") if k in board.status})
+
+    def _deliver(self, board: Board, rotations: list, now: float, source: str) -> None:
+        """One sample per rotation (the newest of a tracker if a bundle has several)."""
+        latest = {tr.sensor: (tr, q) for tr, q in rotations}
+        K = len(latest)
+        node, counter = np.zeros(K, np.uint8), np.zeros(K, np.int64)
+        q_ws, gyr, acc = np.zeros((K, 4)), np.zeros((K, 3)), np.zeros((K, 3))
+        for k, (tr, q) in enumerate(latest.values()):
+            q = qt.positive_w(q)
+            dt = now - tr.t
+            if tr.q_world_sensor is not None and 0.0 < dt <= RATE_MAX_GAP_S:
+                gyr[k] = qt.to_rotvec(qt.mul(qt.conj(tr.q_world_sensor), q)) / dt  # body frame
+            lin = tr.acc_lin if now - tr.acc_t <= ACC_FRESH_S else np.zeros(3)
+            acc[k] = lin + qt.rotate(qt.conj(q), _G_WORLD)  # specific force: +g up at rest
+            tr.q_world_sensor, tr.t = q, now
+            tr.counter += 1
+            node[k], counter[k], q_ws[k] = tr.sensor, tr.counter, q
+        self.counts["rotations"] += K
+        batch = SampleBatch(
+            source,
+            board.gateway_id,
+            now,
+            node,
+            counter,
+            np.full(K, now),
+            gyr,
+            acc,
+            np.zeros((K, 3)),
+            np.zeros(K, np.uint8),
+            np.zeros(K, bool),
+            q_ws,
+        )
+        self.hub.publish(batch, now)
+
+    def _expired(self, e: Expired) -> None:
+        """The hub forgot a gateway or nodes: a board keeps its address and identity (its next
+        packet takes a gateway again), its forgotten trackers start over."""
+        for board in self.boards.values():
+            if board.gateway_id == e.gateway_id:
+                for s in list(board.trackers) if e.nodes is None else e.nodes:
+                    board.trackers.pop(int(s), None)
+
+    # ---- the server's side -------------------------------------------------------------------
+    def heartbeat(self, now: float | None = None) -> None:
+        """Send every board heard from within the gateway timeout (30 s default) a heartbeat."""
+        now = time.time() if now is None else now
+        timeout = self.hub.params.gateway_timeout_s or 30.0
+        for board in self.boards.values():
+            if now - board.last_packet <= timeout:
+                board.send(sv.encode_heartbeat)
+
+    def segment_of(self, board: Board, sensor: int) -> str | None:
+        return self.assignments.get(board.identity, {}).get(sensor)
+
+    def assign(self, identity: str, sensor: int, segment: str | None) -> None:
+        """Put tracker ``sensor`` of board ``identity`` (MAC text) on ``segment`` (None: none); a
+        connected board's node follows at once. ValueError for an unknown segment or sensor."""
+        NodeConfig(sensor, segment, NOMINAL_RATE_HZ)  # checks both
+        per = self.assignments.setdefault(identity, {})
+        if segment is None:
+            per.pop(sensor, None)
+        else:
+            per[sensor] = segment
+        for board in self.boards.values():
+            if board.identity == identity and sensor in board.trackers:
+                gw = self.hub.gateway_state(board.gateway_id, time.time())
+                if gw is not None:
+                    self._tracker(board, gw, sensor)
+
+    def status(self) -> list[dict]:
+        """Per board: identity, gateway id (its actor), handshake, battery/signal, trackers."""
+        return [
+            {
+                "mac": b.identity,
+                "gateway_id": b.gateway_id,
+                "board": b.handshake.board,
+                "imu": b.handshake.imu,
+                "mcu": b.handshake.mcu,
+                "firmware": b.handshake.firmware,
+                "build": b.handshake.build,
+                "last_packet": b.last_packet,
+                **{k: v for k, v in b.status.items() if np.isfinite(v)},
+                "trackers": [
+                    {"sensor": s, "node": s, "state": t.state, "imu": t.imu, "segment": self.segment_of(b, s)}
+                    for s, t in sorted(b.trackers.items())
+                ],
+            }
+            for b in sorted(self.boards.values(), key=lambda b: b.gateway_id)
+        ]
