@@ -6,7 +6,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SampleBatch", "RawPacket", "RAW_UDP", "RAW_CAN", "RAW_CAN_FD", "RAW_SLIMEVR"]
+__all__ = [
+    "SampleBatch",
+    "RawPacket",
+    "RAW_UDP",
+    "RAW_CAN",
+    "RAW_CAN_FD",
+    "RAW_SLIMEVR",
+    "is_slimevr_handshake",
+]
 
 #: ``RawPacket.kind`` values
 RAW_UDP = 1
@@ -85,6 +93,12 @@ class SampleBatch:
             self.saturated[mask],
             None if self.q_world_sensor is None else self.q_world_sensor[mask],
         )
+
+
+def is_slimevr_handshake(pkt: RawPacket) -> bool:
+    """True for a recorded SlimeVR handshake: it names the board its sender's later packets
+    belong to, so a recording or a playback's warm-up must hold it like a hello."""
+    return pkt.kind == RAW_SLIMEVR and pkt.valid and pkt.data[:4] == b"\x00\x00\x00\x03"
 
 
 @dataclass(frozen=True)

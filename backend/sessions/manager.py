@@ -15,12 +15,13 @@ import numpy as np
 
 from backend.files import FILE_MODE, atomic_path, make_private_folder
 from backend.ingest.hub import Ingest
-from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket
+from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, is_slimevr_handshake
 from backend.protocol.layout import MsgType
 from backend.sessions.calibrations import write_calibrations
 from backend.sessions.errors import Conflict, StorageError, describe_storage_error
 from backend.sessions.recorder import Recorder, RecorderError
 from backend.sessions.store import RAW_NAME, SessionStore
+from backend.sessions.tracker_assignments import assignments_to_json
 
 __all__ = ["CaptureManager", "CaptureBusy", "FILTER_STATE_NAME", "CHECKPOINT_DIR", "save_npz"]
 
@@ -58,14 +59,17 @@ class CaptureManager:
         ingest.add_raw_listener(self._remember_config)
 
     def _remember_config(self, pkt: RawPacket) -> None:
-        """Keep the newest hello (UDP) / config frame (CAN) per gateway or node: a recording starts
-        with them, so its samples can be scaled from the first packet on."""
+        """Keep the newest hello (UDP) / config frame (CAN) per gateway or node, and SlimeVR
+        handshake per sender: a recording starts with them, so its samples can be scaled (and its
+        trackers' boards known) from the first packet on."""
         if not pkt.valid:
             return
         if pkt.kind == RAW_UDP and len(pkt.data) > 8 and pkt.data[5] == int(MsgType.HELLO):
             self._config_packets[("udp", pkt.data[6:8])] = pkt
         elif pkt.kind in (RAW_CAN, RAW_CAN_FD) and 0x140 <= pkt.can_id <= 0x17F:
             self._config_packets[("can", pkt.can_id)] = pkt
+        elif is_slimevr_handshake(pkt):  # by sender address: a board's later packets carry no MAC
+            self._config_packets[("slimevr", pkt.can_id, pkt.channel)] = pkt
 
     @property
     def active(self) -> bool:
@@ -112,7 +116,12 @@ class CaptureManager:
         state = "recording" if kind == "recording" else "calibrating"
         try:
             meta = self.store.create(
-                kind, name, nodes=self.nodes_meta(), fusion=self.fusion_meta(), **(extra or {})
+                kind,
+                name,
+                nodes=self.nodes_meta(),
+                fusion=self.fusion_meta(),
+                slimevr_trackers=assignments_to_json(self.ingest.slimevr.assignments),
+                **(extra or {}),
             )
         except OSError as exc:
             raise RecorderError(exc.errno, describe_storage_error(exc)) from exc
@@ -224,6 +233,7 @@ class CaptureManager:
             "packets": rec.packets,
             "bytes": rec.bytes_written,
             "nodes": self.nodes_meta() or self.store.get(sid).get("nodes", []),
+            "slimevr_trackers": assignments_to_json(self.ingest.slimevr.assignments),
         }
         if rec.state == "error":
             return self.store.mark_error(sid, rec.error, **changes)

@@ -17,6 +17,7 @@ import numpy as np
 from backend.aio import cancel_and_wait
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_file import read_raw
+from backend.ingest.samples import is_slimevr_handshake
 from backend.live.pipeline import LivePipeline
 from backend.live.poses import PoseHub
 
@@ -42,9 +43,13 @@ class Playback:
         filter_state: dict | None = None,
         checkpoints: list | None = None,
         actor_calibrations: dict | None = None,
+        tracker_assignments: dict | None = None,
     ):
         """``calibration``: the recording's default; ``actor_calibrations``: ``{gateway id:
-        CalibrationResult}``, the actors' own (as live, :class:`~backend.live.pipeline.LivePipeline`)."""
+        CalibrationResult}``, the actors' own (as live, :class:`~backend.live.pipeline.LivePipeline`);
+        ``tracker_assignments``: the SlimeVR trackers' segments when it was recorded
+        (``{MAC: {sensor: segment}}``)."""
+        self.tracker_assignments = dict(tracker_assignments or {})
         self.hub, self.session_id = hub, session_id
         self.actor_calibrations = dict(actor_calibrations or {})
         self.filter_state = filter_state
@@ -109,6 +114,7 @@ class Playback:
         from it to ``pos``; without checkpoints, the last ``WARMUP_S`` seconds before ``pos``.
         """
         ingest = Ingest()
+        ingest.slimevr.assignments = dict(self.tracker_assignments)
         pipeline = LivePipeline(
             PoseHub(),
             ingest.configs,
@@ -136,8 +142,9 @@ class Playback:
                 pass  # another method (a derived session): start fresh
         now = time.time()
         for k, pkt in enumerate(self.packets[:i]):
-            if k < j and not (pkt.kind == 1 and len(pkt.data) > 8 and pkt.data[5] == 2):
-                continue  # before the warm-up only the hellos matter (node configs)
+            hello = pkt.kind == 1 and len(pkt.data) > 8 and pkt.data[5] == 2
+            if k < j and not (hello or is_slimevr_handshake(pkt)):
+                continue  # before the warm-up only the hellos (node configs) and handshakes matter
             ingest.feed_raw(pkt, now + float(self.rel[k] - self.rel[max(i - 1, 0)]))  # receive times
         ingest.flush(force=True)  # as recorded, ending now: the clock guard checks datagrams against them
         pipeline.hub = self.hub

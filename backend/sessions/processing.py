@@ -70,6 +70,7 @@ class NodeSamples:
     mag: np.ndarray  # (K, 3) uT
     mag_valid: np.ndarray  # (K,) bool
     recv: np.ndarray | None = None  # (K,) s, host receive time of each sample's packet
+    q_world_sensor: np.ndarray | None = None  # (K, 4) wxyz: the node's own orientation (SlimeVR)
 
 
 @dataclass
@@ -105,11 +106,18 @@ def increasing(t: np.ndarray) -> np.ndarray:
     return t > prev_max
 
 
-def read_samples(raw_path: str | Path) -> tuple[list[NodeSamples], dict]:
+def read_samples(
+    raw_path: str | Path, *, tracker_assignments: dict[str, dict[int, str]] | None = None
+) -> tuple[list[NodeSamples], dict]:
     """Replay a raw file through a fresh :class:`Ingest`; per-node sample arrays and read info
     (``records``, ``truncated``, and ``ingest``: the replay's counters -- clock epochs, restarts,
-    quarantined datagrams, bad packets by reason, samples left out because their time went back)."""
+    quarantined datagrams, bad packets by reason, samples left out because their time went back).
+
+    ``tracker_assignments``: the SlimeVR trackers' segments (``{MAC: {sensor: segment}}``, as
+    saved with the session); their recorded datagrams go through the same codec and feed as live.
+    """
     ingest = Ingest()
+    ingest.slimevr.assignments = dict(tracker_assignments or {})
     batches = []
     ingest.add_sample_listener(batches.append)
     info = replay_into(ingest, raw_path)
@@ -125,6 +133,8 @@ def read_samples(raw_path: str | Path) -> tuple[list[NodeSamples], dict]:
             for k in ("t", "counter", "gyr", "acc", "mag", "status")
         }
         cat["recv"] = np.concatenate([np.full(len(b), b.recv_time) for b in sel])
+        if all(b.q_world_sensor is not None for b in sel):
+            cat["q_world_sensor"] = np.concatenate([b.q_world_sensor for b in sel])
         keep = increasing(cat["t"])
         if not keep.all():
             not_increasing += int((~keep).sum())
@@ -143,6 +153,7 @@ def read_samples(raw_path: str | Path) -> tuple[list[NodeSamples], dict]:
                 cat["mag"],
                 (cat["status"] & int(Status.MAG_VALID)) != 0,
                 cat["recv"],
+                cat.get("q_world_sensor"),
             )
         )
     snap = ingest.stats.snapshot()
@@ -162,7 +173,10 @@ def align(t_node: np.ndarray, grid: np.ndarray) -> np.ndarray:
 
 def _orientation(ns: NodeSamples, gyr, mag, method: str, state: dict | None) -> np.ndarray:
     """Batch filter of one node, continuing from the live state saved at the start if there is one
-    (then the export equals the live poses from the first sample), else from a fresh filter."""
+    (then the export equals the live poses from the first sample), else from a fresh filter; a
+    node that fused on board (its own ``q_world_sensor``) is taken as it is."""
+    if ns.q_world_sensor is not None:
+        return ns.q_world_sensor
     if state is not None and str(state["method"]) == method:
         keys = np.asarray(state["keys"]).reshape(-1, 2)
         hit = np.flatnonzero((keys[:, 0] == ns.gateway_id) & (keys[:, 1] == ns.node))

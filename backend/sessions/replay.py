@@ -8,7 +8,7 @@ from backend.live.poses import PoseHub
 from backend.sessions.errors import Conflict
 from backend.sessions.filter_state import load_checkpoints, load_filter_state
 from backend.sessions.playback import Playback
-from backend.sessions.reprocess import session_calibrations
+from backend.sessions.reprocess import session_calibrations, session_tracker_assignments
 from backend.sessions.store import SessionStore
 
 __all__ = ["playable_raw", "open_playback"]
@@ -57,6 +57,7 @@ def open_playback(
             loop=loop,
             filter_state=filter_state,
             checkpoints=load_checkpoints(folder),
+            tracker_assignments=session_tracker_assignments(meta),
         )
     except ValueError as exc:
         raise Conflict(str(exc)) from None

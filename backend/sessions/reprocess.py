@@ -3,6 +3,7 @@ derived session with another method and/or calibration (the original is untouche
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 
@@ -11,9 +12,20 @@ from backend.sessions.errors import Conflict, Invalid
 from backend.sessions.filter_state import load_filter_state
 from backend.sessions.processing import Processed, UnknownActor, process_nodes, read_samples
 from backend.sessions.store import RAW_NAME, SessionStore
+from backend.sessions.tracker_assignments import assignments_from_json
 from fusion.calibration.result import CalibrationResult
 
-__all__ = ["session_calibrations", "process_session", "derive_session", "skipped_of", "session_skipped"]
+__all__ = [
+    "session_calibrations",
+    "session_tracker_assignments",
+    "process_session",
+    "derive_session",
+    "skipped_of",
+    "session_skipped",
+]
+
+
+log = logging.getLogger("imucap.sessions")
 
 
 def skipped_of(info: dict) -> dict:
@@ -53,6 +65,16 @@ def session_calibrations(
         ) from None
 
 
+def session_tracker_assignments(meta: dict) -> dict[str, dict[int, str]]:
+    """The SlimeVR trackers' segments saved with a session (``{MAC: {sensor: segment}}``; {} if
+    none or unreadable, logged)."""
+    try:
+        return assignments_from_json(meta.get("slimevr_trackers") or {}, f"session {meta.get('id')}")
+    except (ValueError, TypeError, AttributeError) as exc:
+        log.warning("session %s: ignoring its unreadable slimevr_trackers: %s", meta.get("id"), exc)
+        return {}
+
+
 def process_session(
     store: SessionStore, sid: str, meta: dict, actor: int | None, *, every_actor: bool = False
 ) -> list[Processed]:
@@ -75,7 +97,7 @@ def process_session(
         "height_m": float(fusion.get("height_m", 1.75)),
         "filter_state": load_filter_state(store.folder(sid)),
     }
-    nodes, info = read_samples(raw)
+    nodes, info = read_samples(raw, tracker_assignments=session_tracker_assignments(meta))
     try:
         first = process_nodes(nodes, actor=actor, **settings)
         others = (

@@ -31,6 +31,7 @@ class Server:
     ):
         self.port = free_port()
         self.udp_port = free_port(socket.SOCK_DGRAM)
+        self.slimevr_port = free_port(socket.SOCK_DGRAM)  # never the default 6969: tests run side by side
         self.sessions = sessions
         self.token = token
         args = [
@@ -42,6 +43,8 @@ class Server:
             str(self.port),
             "--udp-port",
             str(self.udp_port),
+            "--slimevr-port",
+            str(self.slimevr_port),
             "--sessions",
             str(sessions),
             *extra,
@@ -66,11 +69,12 @@ class Server:
             body = r.read()
             return (body, dict(r.headers)) if raw else json.loads(body)
 
-    def post(self, path: str, body: dict | None = None, timeout=60):
+    def post(self, path: str, body: dict | None = None, timeout=60, method: str = "POST"):
+        """``(status, JSON answer)`` of a request with a JSON body (``method``: POST, PUT, ...)."""
         req = urllib.request.Request(
             self.base + path,
             data=json.dumps(body or {}).encode(),
-            method="POST",
+            method=method,
             headers={"Content-Type": "application/json", **self.headers()},
         )
         with urllib.request.urlopen(req, timeout=timeout) as r:
