@@ -13,7 +13,8 @@
     return el("div", { class: "node" + (n.quiet ? " quiet" : lossy ? " lossy" : ""), "data-segment": n.segment || "",
       "data-node": `${n.gateway_id}:${n.node}` },
       el("div", { class: "row" }, el("span", { class: "seg grow" }, n.segment || "(no segment)"), state),
-      el("div", { class: "meta" }, `node ${n.gateway_id}:${n.node} \u00b7 ${fmt.num(n.rate_hz, 1)} Hz`),
+      el("div", { class: "meta" }, `node ${n.gateway_id}:${n.node} \u00b7 ${fmt.num(n.rate_hz, 1)} Hz`,
+        n.orientation === "tracker" ? " \u00b7 orientation from tracker" : ""),
       el("div", { class: "meta" }, `loss ${fmt.pct(n.loss)} \u00b7 ${bat}${temp ? " \u00b7 " + temp : ""}`),
       el("div", { class: "meta" }, n.calibrated ? "calibrated" : el("span", { class: "pill warn" }, "not calibrated"),
         n.in_skeleton ? "" : " \u00b7 not in the skeleton", n.saturated ? ` \u00b7 saturated ${n.saturated}` : ""));

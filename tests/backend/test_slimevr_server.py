@@ -1,0 +1,122 @@
+"""SlimeVR trackers against a real ``imucap serve``: the third-party ``slimevr-tracker-emulator``
+(PyPI) as the client over real UDP; its trackers appear as nodes with their own orientation,
+are assigned over the API, recorded and exported, and the exported segment orientations are the
+ones it sent; malformed datagrams are counted by reason and change nothing else."""
+
+from __future__ import annotations
+
+import io
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from backend.protocol import slimevr as sv
+from fusion.math import quaternion as qt
+from tests.backend.server_harness import parse_bvh, running_server
+from tests.backend.slimevr_helpers import EMULATOR_MAC, Emulator, board_packets
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    with running_server(tmp_path_factory.mktemp("slimevr") / "sessions", samples=False, demo=False) as srv:
+        yield srv
+
+
+def _wait(predicate, what: str, timeout: float = 30.0):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.2)
+    raise TimeoutError(f"waited {timeout} s for {what}")
+
+
+def _board(server, mac: str):
+    return next((b for b in server.get("/api/trackers")["boards"] if b["mac"] == mac), None)
+
+
+def test_emulated_trackers_are_nodes_assigned_recorded_and_exported(server):
+    assert server.get("/api/health")["slimevr"]["port"] == server.slimevr_port
+    with Emulator(server.slimevr_port, 2) as emu:
+        board = _wait(
+            lambda: (b := _board(server, EMULATOR_MAC)) and len(b["trackers"]) == 2 and b, "2 trackers"
+        )
+        gid = board["gateway_id"]
+        for sensor, segment in ((0, "pelvis"), (1, "thigh_l")):
+            status, _ = server.post(
+                f"/api/trackers/{EMULATOR_MAC}/{sensor}", {"segment": segment}, method="PUT"
+            )
+            assert status == 200
+        emu.set(0, qt.from_axis_angle([0, 0, 1], 0.1))
+        nodes = _wait(
+            lambda: [n for n in server.get("/api/nodes") if n["gateway_id"] == gid and n["in_skeleton"]],
+            "the trackers in the skeleton",
+        )
+        assert {n["segment"] for n in nodes} == {"pelvis", "thigh_l"}
+        assert all(n["orientation"] == "tracker" for n in nodes)
+        _, meta = server.post("/api/sessions", {"kind": "recording", "name": "slimevr take"})
+        t0 = time.monotonic()
+        while (t := time.monotonic() - t0) < 4.0:  # the pelvis turns about z, the thigh about y
+            emu.set(0, qt.from_axis_angle([0, 0, 1], 0.1 + 0.4 * t))
+            emu.set(1, qt.from_axis_angle([0, 1, 0], -0.3 * t))
+            time.sleep(0.1)
+        _, meta = server.post(f"/api/sessions/{meta['id']}/stop")
+    assert meta["slimevr_trackers"] == {EMULATOR_MAC: {"0": "pelvis", "1": "thigh_l"}}
+    body, _ = server.get(f"/api/sessions/{meta['id']}/download/csv", raw=True)
+    header = body.decode().splitlines()[0].split(",")
+    frames = np.loadtxt(io.StringIO(body.decode()), delimiter=",", skiprows=1, ndmin=2)
+    for sensor, segment in ((0, "pelvis"), (1, "thigh_l")):
+        cols = [header.index(f"{segment}.q{c}") for c in "wxyz"]
+        q = frames[:, cols]
+        sent = np.array(emu.sent[sensor])
+        # every exported orientation is one the emulator sent (no calibration in force: identity)
+        nearest = np.degrees(qt.angle_between(q[:, None, :], sent[None, :, :])).min(axis=1)
+        print(segment, len(q), nearest.max(), np.degrees(qt.angle_between(q[0], q[-1])))
+        assert nearest.max() < 1.0, f"{segment}: {nearest.max():.2f} deg from anything sent"
+        # and it follows: the take turns the segment by more than 45 deg
+        assert np.degrees(qt.angle_between(q[0], q[-1])) > 45.0
+    bvh = parse_bvh(server.get(f"/api/sessions/{meta['id']}/download/bvh", raw=True)[0].decode())
+    assert bvh["frames"] == len(frames)
+    # the assignment is saved: reused when the board reconnects, also after a restart
+    assert server.get("/api/trackers")["assignments"][EMULATOR_MAC] == {"0": "pelvis", "1": "thigh_l"}
+
+
+def test_malformed_datagrams_are_counted_by_reason_and_nothing_else_changes(server):
+    before = server.get("/api/health")
+    addr = ("127.0.0.1", server.slimevr_port)
+    q_nan = bytearray(sv.encode_packet(sv.Rotation(0, (1.0, 0.0, 0.0, 0.0)), 2))
+    q_nan[14:18] = b"\x7f\xc0\x00\x00"
+    q_long = sv.encode_packet(sv.Rotation(0, (math.sqrt(2), math.sqrt(2), 0.0, 0.0)), 3)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(5)
+        for data in board_packets(bytes([2, 4, 6, 8, 10, 12]), [(1.0, 0.0, 0.0, 0.0)]):
+            s.sendto(data, addr)
+        assert s.recv(64) == sv.HANDSHAKE_REPLY  # answered as SlimeVR-Server does
+        for data in (b"\xde\xad", struct_of_unknown_type(), bytes(q_nan), q_long, b"\x00" * 2000):
+            s.sendto(data, addr)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+        stranger.sendto(sv.encode_packet(sv.Rotation(0, (1.0, 0.0, 0.0, 0.0)), 7), addr)
+
+    def counted():
+        bad = server.get("/api/health")["ingest"]["bad_by_reason"]
+        return bad.get("slimevr_no_handshake", 0) >= 1 and bad
+
+    bad = _wait(counted, "the bad datagrams counted")
+    was = before["ingest"]["bad_by_reason"]
+    for reason, n in (
+        ("slimevr_too_short", 1),
+        ("slimevr_unknown_type", 1),
+        ("slimevr_bad_quaternion", 2),
+        ("slimevr_no_handshake", 1),
+    ):
+        assert bad.get(reason, 0) - was.get(reason, 0) == n, reason
+    health = server.get("/api/health")
+    assert health["status"] == "ok" and health["pipeline"]["nan_replaced"] == 0
+
+
+def struct_of_unknown_type() -> bytes:
+    return (12345).to_bytes(4, "big") + (4).to_bytes(8, "big")
