@@ -247,7 +247,7 @@ class SlimeVRFeed:
         elif isinstance(p, sv.SensorInfo):
             if (tr := self._tracker(board, gw, p.sensor)) is not None:
                 tr.state, tr.imu = p.state, p.imu
-            board.send(lambda n: sv.encode_sensor_info_ack(n, p.sensor, p.state))
+                board.send(lambda n: sv.encode_sensor_info_ack(n, p.sensor, p.state))
         elif isinstance(p, sv.FeatureFlags):
             board.send(sv.encode_feature_flags)
         elif isinstance(p, sv.Battery):

@@ -162,6 +162,7 @@ def derive_session(
         name or f"{meta['name']} ({method})",
         parent=sid,
         nodes=meta.get("nodes", []),
+        slimevr_trackers=meta.get("slimevr_trackers") or {},
         fusion=fusion,
         duration_s=meta.get("duration_s"),
         calibration_from=cal_src,

@@ -13,6 +13,7 @@ from backend.live.pipeline import LivePipeline
 from backend.live.poses import PoseHub
 from backend.protocol import slimevr as sv
 from backend.sessions.processing import process_nodes, read_samples
+from backend.sessions.tracker_assignments import load_assignments, save_assignments
 from fusion.math import quaternion as qt
 from tests.backend.slimevr_helpers import board_packets
 
@@ -121,3 +122,13 @@ def test_a_recording_of_slimevr_datagrams_reads_back_and_processes(tmp_path):
     q_pelvis = p.q_world_segment[:, p.segments.index("pelvis")]
     sent = quats[np.clip(np.round(p.t / 0.01).astype(int), 0, len(quats) - 1)]
     assert np.degrees(qt.angle_between(q_pelvis, sent)).max() < 1.0
+
+
+def test_assignments_are_kept_on_disk_and_an_unreadable_file_is_ignored(tmp_path):
+    a = {MAC_TEXT: {0: "pelvis", 3: "foot_r"}, "aa:bb:cc:dd:ee:ff": {1: "head"}}
+    save_assignments(tmp_path, a)
+    assert load_assignments(tmp_path) == a
+    (tmp_path / "slimevr_trackers.json").write_text('{"boards": {"x": {"0": "tail", "1": "chest"}}}')
+    assert load_assignments(tmp_path) == {"x": {1: "chest"}}  # the unknown segment left out
+    (tmp_path / "slimevr_trackers.json").write_text("{not json")
+    assert load_assignments(tmp_path) == {}

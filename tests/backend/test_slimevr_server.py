@@ -6,16 +6,18 @@ ones it sent; malformed datagrams are counted by reason and change nothing else.
 from __future__ import annotations
 
 import io
+import json
 import math
 import socket
 import time
+import urllib.error
 
 import numpy as np
 import pytest
 
 from backend.protocol import slimevr as sv
 from fusion.math import quaternion as qt
-from tests.backend.server_harness import parse_bvh, running_server
+from tests.backend.server_harness import live_messages, parse_bvh, running_server
 from tests.backend.slimevr_helpers import EMULATOR_MAC, Emulator, board_packets
 
 
@@ -39,13 +41,15 @@ def _board(server, mac: str):
     return next((b for b in server.get("/api/trackers")["boards"] if b["mac"] == mac), None)
 
 
-def test_emulated_trackers_are_nodes_assigned_recorded_and_exported(server):
+@pytest.fixture(scope="module")
+def take(server):
+    """The emulator's two trackers assigned over the API and recorded for 4 s while they turn:
+    ``(session meta, {sensor: quaternions sent})``."""
     assert server.get("/api/health")["slimevr"]["port"] == server.slimevr_port
     with Emulator(server.slimevr_port, 2) as emu:
         board = _wait(
             lambda: (b := _board(server, EMULATOR_MAC)) and len(b["trackers"]) == 2 and b, "2 trackers"
         )
-        gid = board["gateway_id"]
         for sensor, segment in ((0, "pelvis"), (1, "thigh_l")):
             status, _ = server.post(
                 f"/api/trackers/{EMULATOR_MAC}/{sensor}", {"segment": segment}, method="PUT"
@@ -53,7 +57,11 @@ def test_emulated_trackers_are_nodes_assigned_recorded_and_exported(server):
             assert status == 200
         emu.set(0, qt.from_axis_angle([0, 0, 1], 0.1))
         nodes = _wait(
-            lambda: [n for n in server.get("/api/nodes") if n["gateway_id"] == gid and n["in_skeleton"]],
+            lambda: [
+                n
+                for n in server.get("/api/nodes")
+                if n["gateway_id"] == board["gateway_id"] and n["in_skeleton"]
+            ],
             "the trackers in the skeleton",
         )
         assert {n["segment"] for n in nodes} == {"pelvis", "thigh_l"}
@@ -65,24 +73,61 @@ def test_emulated_trackers_are_nodes_assigned_recorded_and_exported(server):
             emu.set(1, qt.from_axis_angle([0, 1, 0], -0.3 * t))
             time.sleep(0.1)
         _, meta = server.post(f"/api/sessions/{meta['id']}/stop")
-    assert meta["slimevr_trackers"] == {EMULATOR_MAC: {"0": "pelvis", "1": "thigh_l"}}
-    body, _ = server.get(f"/api/sessions/{meta['id']}/download/csv", raw=True)
+    return meta, {s: np.array(q) for s, q in emu.sent.items()}
+
+
+def _assert_follows(server, sid: str, sent: dict) -> int:
+    """The session's frames CSV holds, per segment, only orientations the emulator sent (no
+    calibration in force: identity mounting), turning as they did; its BVH as many frames."""
+    body, _ = server.get(f"/api/sessions/{sid}/download/csv", raw=True)
     header = body.decode().splitlines()[0].split(",")
     frames = np.loadtxt(io.StringIO(body.decode()), delimiter=",", skiprows=1, ndmin=2)
     for sensor, segment in ((0, "pelvis"), (1, "thigh_l")):
-        cols = [header.index(f"{segment}.q{c}") for c in "wxyz"]
-        q = frames[:, cols]
-        sent = np.array(emu.sent[sensor])
-        # every exported orientation is one the emulator sent (no calibration in force: identity)
-        nearest = np.degrees(qt.angle_between(q[:, None, :], sent[None, :, :])).min(axis=1)
-        print(segment, len(q), nearest.max(), np.degrees(qt.angle_between(q[0], q[-1])))
+        q = frames[:, [header.index(f"{segment}.q{c}") for c in "wxyz"]]
+        nearest = np.degrees(qt.angle_between(q[:, None, :], sent[sensor][None, :, :])).min(axis=1)
+        turned = np.degrees(qt.angle_between(q[0], q[-1]))
+        print(
+            f"{segment}: {len(q)} frames, {nearest.max():.2e} deg from what was sent, turned {turned:.1f} deg"
+        )
         assert nearest.max() < 1.0, f"{segment}: {nearest.max():.2f} deg from anything sent"
-        # and it follows: the take turns the segment by more than 45 deg
-        assert np.degrees(qt.angle_between(q[0], q[-1])) > 45.0
-    bvh = parse_bvh(server.get(f"/api/sessions/{meta['id']}/download/bvh", raw=True)[0].decode())
+        assert turned > 45.0
+    bvh = parse_bvh(server.get(f"/api/sessions/{sid}/download/bvh", raw=True)[0].decode())
     assert bvh["frames"] == len(frames)
-    # the assignment is saved: reused when the board reconnects, also after a restart
+    return len(frames)
+
+
+def test_emulated_trackers_are_recorded_and_the_exports_follow_what_they_sent(server, take):
+    meta, sent = take
+    assert meta["slimevr_trackers"] == {EMULATOR_MAC: {"0": "pelvis", "1": "thigh_l"}}
+    _assert_follows(server, meta["id"], sent)
+    # the assignment is kept: used again when the board reconnects, also after a restart
     assert server.get("/api/trackers")["assignments"][EMULATOR_MAC] == {"0": "pelvis", "1": "thigh_l"}
+    assert json.loads((server.sessions / "slimevr_trackers.json").read_text())["boards"] == {
+        EMULATOR_MAC: {"0": "pelvis", "1": "thigh_l"}
+    }
+
+
+def test_a_slimevr_take_plays_back_and_reprocesses(server, take):
+    meta, sent = take
+    gid = _board(server, EMULATOR_MAC)["gateway_id"]
+    status, _ = server.post(f"/api/sessions/{meta['id']}/playback", {"speed": 1.0})
+    assert status == 200
+    poses = [
+        m
+        for m in live_messages(server.base, "source=playback", 2.0)
+        if m["type"] == "pose" and m["actor"] == gid
+    ]
+    server.post("/api/playback/stop")
+    assert len(poses) > 5 and all(np.isfinite(p["q_world_segment"]).all() for p in poses)
+    status, derived = server.post(f"/api/sessions/{meta['id']}/reprocess", {"method": "cf"})
+    assert status == 201 and derived["slimevr_trackers"] == meta["slimevr_trackers"]
+    _assert_follows(server, derived["id"], sent)  # the trackers' own orientation, whatever the method
+
+
+def test_an_unknown_segment_is_refused(server):
+    with pytest.raises(urllib.error.HTTPError) as exc:
+        server.post(f"/api/trackers/{EMULATOR_MAC}/0", {"segment": "tail"}, method="PUT")
+    assert exc.value.code == 422
 
 
 def test_malformed_datagrams_are_counted_by_reason_and_nothing_else_changes(server):
