@@ -3,9 +3,12 @@ become gateways, trackers nodes that bring their orientation; bad input is count
 crash or a NaN; a recording of SlimeVR datagrams reads back through the same codec."""
 
 import math
+import struct
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from backend.ingest import Ingest, IngestParams, RawWriter
 from backend.ingest.slimevr_feed import GATEWAY_BASE, address_key
@@ -132,3 +135,19 @@ def test_assignments_are_kept_on_disk_and_an_unreadable_file_is_ignored(tmp_path
     assert load_assignments(tmp_path) == {"x": {1: "chest"}}  # the unknown segment left out
     (tmp_path / "slimevr_trackers.json").write_text("{not json")
     assert load_assignments(tmp_path) == {}
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(st.tuples(st.sampled_from([int(t) for t in sv.PacketType]), st.binary(max_size=80)), max_size=20)
+)
+def test_any_packets_from_a_board_never_raise_nor_deliver_a_non_finite_sample(packets):
+    ingest = Ingest(IngestParams(gateway_timeout_s=30.0))
+    batches = []
+    ingest.add_sample_listener(batches.append)
+    _feed(ingest, board_packets(MAC, [_yaw(0)]), replies=[])
+    data = [struct.pack(">iq", t, 2 + k) + body for k, (t, body) in enumerate(packets)]
+    _feed(ingest, data, t0=1001.0, replies=[])
+    for b in batches:
+        assert np.isfinite(b.q_world_sensor).all() and np.isfinite(b.acc).all() and np.isfinite(b.gyr).all()
+    assert ingest.stats.listener_errors == 0
