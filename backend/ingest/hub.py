@@ -3,8 +3,8 @@
 Sources (:mod:`backend.ingest.udp_source`, :mod:`~backend.ingest.can_source`,
 :mod:`~backend.ingest.replay_source`, :mod:`~backend.ingest.slimevr_source`) only receive bytes
 and call :meth:`Ingest.feed_datagram`, :meth:`Ingest.feed_can` or ``Ingest.slimevr.feed``
-(:class:`~backend.ingest.slimevr_feed.SlimeVRFeed`); everything else happens here, synchronously on the caller's
-thread (the asyncio loop in the server). Listeners get
+(:class:`~backend.ingest.slimevr_feed.SlimeVRFeed`); everything else happens here,
+synchronously on the caller's thread (the asyncio loop in the server). Listeners get
 
 - every packet as received (:class:`RawPacket`, bad ones too, flagged) -- for the recorder;
 - the decoded, timestamped samples in SI units (:class:`SampleBatch`) -- for the pipeline.

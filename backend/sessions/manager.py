@@ -69,6 +69,10 @@ class CaptureManager:
         elif pkt.kind in (RAW_CAN, RAW_CAN_FD) and 0x140 <= pkt.can_id <= 0x17F:
             self._config_packets[("can", pkt.can_id)] = pkt
         elif is_slimevr_handshake(pkt):  # by sender address: a board's later packets carry no MAC
+            boards = self.ingest.slimevr.boards  # only those of the boards known now: bounded
+            self._config_packets = {
+                k: p for k, p in self._config_packets.items() if k[0] != "slimevr" or (k[1], k[2]) in boards
+            }
             self._config_packets[("slimevr", pkt.can_id, pkt.channel)] = pkt
 
     @property

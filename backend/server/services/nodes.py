@@ -17,8 +17,9 @@ STATUS_MAX_NODES = 128
 
 def node_list(ctx: ServerContext, *, active_only: bool = False) -> list[dict]:
     """Per node seen: its ingest counters (``NodeStats.as_dict``), ``in_skeleton``, ``calibrated``
-    and ``orientation`` (``"imucap"``, or ``"tracker"``: it fused on board; from the pipeline), its last ``status`` report, ``quiet`` (nothing for
-    :data:`QUIET_S`) and ``silent_s`` (s since its last sample, None if never).
+    and ``orientation`` (``"imucap"``, or ``"tracker"``: it fused on board; from the pipeline),
+    its last ``status`` report, ``quiet`` (nothing for :data:`QUIET_S`) and ``silent_s`` (s since
+    its last sample, None if never).
 
     Silent gateways and nodes are forgotten first (``Ingest.expire``). ``active_only``: only the
     nodes that delivered samples (not those that only said hello)."""
