@@ -185,8 +185,11 @@ class SlimeVRFeed:
         board.last_number, board.last_packet = number, now
         board.reply = reply if reply is not None else board.reply
         rotations = []
-        for p in pkt.packets if isinstance(pkt, sv.Bundle) else (pkt,):
+        items = pkt.packets if isinstance(pkt, sv.Bundle) else (pkt,)
+        for p in items:
             self._take(board, gw, p, now, rotations)
+        if any(isinstance(p, (sv.Battery, sv.SignalStrength)) for p in items):
+            self._board_status(board)
         if rotations:
             self._deliver(board, rotations, now, source)
 
@@ -234,7 +237,6 @@ class SlimeVRFeed:
         return tr
 
     def _take(self, board: Board, gw, p, now: float, rotations: list) -> None:
-        status = self.hub.status
         if isinstance(p, sv.RotationAcceleration):
             self._take(board, gw, p.acceleration, now, rotations)
             p = p.rotation
@@ -256,15 +258,18 @@ class SlimeVRFeed:
             board.status["rssi_dbm"] = p.rssi_dbm
         elif isinstance(p, sv.Temperature):
             if p.sensor in board.trackers:
-                status.setdefault((board.gateway_id, p.sensor), {})["temperature_c"] = p.celsius
+                self.hub.status.setdefault((board.gateway_id, p.sensor), {})["temperature_c"] = p.celsius
         elif isinstance(p, sv.RawImu):
             self.counts["raw_imu"] += 1
             if p.sensor in board.trackers:
                 board.trackers[p.sensor].raw_imu = p
         elif isinstance(p, sv.Unused):
             self.counts["unused"] += 1
-        for s in board.trackers:  # the board's battery and signal on every tracker's status
-            st = status.setdefault((board.gateway_id, s), {})
+
+    def _board_status(self, board: Board) -> None:
+        """The board's battery and signal on every tracker's status."""
+        for s in board.trackers:
+            st = self.hub.status.setdefault((board.gateway_id, s), {})
             if "battery_v" in board.status and np.isfinite(board.status["battery_v"]):
                 st["battery_mv"] = int(round(board.status["battery_v"] * 1000))
             st.update({k: board.status[k] for k in ("battery_level", "rssi_dbm") if k in board.status})
@@ -272,19 +277,24 @@ class SlimeVRFeed:
     def _deliver(self, board: Board, rotations: list, now: float, source: str) -> None:
         """One sample per rotation (the newest of a tracker if a bundle has several)."""
         latest = {tr.sensor: (tr, q) for tr, q in rotations}
-        K = len(latest)
+        trackers = [tr for tr, _ in latest.values()]
+        K = len(trackers)
+        q_ws = qt.positive_w(np.array([q for _, q in latest.values()]))
+        dt = now - np.array([tr.t for tr in trackers])
+        prev = np.array(
+            [q_ws[k] if tr.q_world_sensor is None else tr.q_world_sensor for k, tr in enumerate(trackers)]
+        )
+        gyr = np.zeros((K, 3))
+        rate = (dt > 0.0) & (dt <= RATE_MAX_GAP_S)  # NaN (no rotation yet) is neither
+        if rate.any():  # body frame: the rotation from the previous orientation over the step
+            gyr[rate] = qt.to_rotvec(qt.mul(qt.conj(prev[rate]), q_ws[rate])) / dt[rate, None]
+        lin = np.array([tr.acc_lin if now - tr.acc_t <= ACC_FRESH_S else np.zeros(3) for tr in trackers])
+        acc = lin + qt.rotate(qt.conj(q_ws), _G_WORLD)  # specific force: +g up at rest
         node, counter = np.zeros(K, np.uint8), np.zeros(K, np.int64)
-        q_ws, gyr, acc = np.zeros((K, 4)), np.zeros((K, 3)), np.zeros((K, 3))
-        for k, (tr, q) in enumerate(latest.values()):
-            q = qt.positive_w(q)
-            dt = now - tr.t
-            if tr.q_world_sensor is not None and 0.0 < dt <= RATE_MAX_GAP_S:
-                gyr[k] = qt.to_rotvec(qt.mul(qt.conj(tr.q_world_sensor), q)) / dt  # body frame
-            lin = tr.acc_lin if now - tr.acc_t <= ACC_FRESH_S else np.zeros(3)
-            acc[k] = lin + qt.rotate(qt.conj(q), _G_WORLD)  # specific force: +g up at rest
-            tr.q_world_sensor, tr.t = q, now
+        for k, tr in enumerate(trackers):
+            tr.q_world_sensor, tr.t = q_ws[k], now
             tr.counter += 1
-            node[k], counter[k], q_ws[k] = tr.sensor, tr.counter, q
+            node[k], counter[k] = tr.sensor, tr.counter
         self.counts["rotations"] += K
         batch = SampleBatch(
             source,

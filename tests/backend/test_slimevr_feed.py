@@ -55,6 +55,16 @@ def test_a_board_becomes_a_gateway_and_its_trackers_nodes_with_their_orientation
     np.testing.assert_allclose(qt.rotate(quats[-1], b.acc[0]), [0, 0, 9.80665], atol=1e-6)
     assert (b.gateway_id, 2) in ingest.configs()
     assert ingest.slimevr.status()[0]["mac"] == MAC_TEXT
+    # battery, signal and temperature reach the tracker's status
+    n = len(quats) + 1
+    more = [sv.Battery(3.75, 0.5), sv.SignalStrength(255, -60), sv.Temperature(2, 31.5)]
+    _feed(ingest, [sv.encode_packet(p, n + k) for k, p in enumerate(more)], t0=1001.0)
+    assert ingest.status[(b.gateway_id, 2)] == {
+        "battery_mv": 3750,
+        "battery_level": 0.5,
+        "rssi_dbm": -60,
+        "temperature_c": 31.5,
+    }
 
 
 def test_the_pipeline_takes_the_trackers_orientation_and_says_so():
