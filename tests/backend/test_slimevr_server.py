@@ -161,6 +161,7 @@ def test_malformed_datagrams_are_counted_by_reason_and_nothing_else_changes(serv
         assert bad.get(reason, 0) - was.get(reason, 0) == n, reason
     health = server.get("/api/health")
     assert health["status"] == "ok" and health["pipeline"]["nan_replaced"] == 0
+    assert health["ingest"]["listener_errors"] == 0  # the pipeline, wizard and recorder took every batch
 
 
 def struct_of_unknown_type() -> bytes:
