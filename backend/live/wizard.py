@@ -10,6 +10,11 @@ magnetometer fit per node); a refusal is kept with its instruction. ``result`` r
 windows as phases; ``accept`` applies it to the live pipeline as the calibrated actor's own
 (and the default when there is none or no other actor; ``backend/server/routers/calibration.py``) and
 saves it; ``redo`` drops a step (or everything) so it can be captured again.
+
+An actor whose nodes all bring their own orientation (SlimeVR trackers) is calibrated from
+those orientations: imucap's filter is not run, the gyro bias and magnetometer are skipped (the
+still and rotate steps say so; the heading is per node, from the walk or the T-pose); the
+N-pose/T-pose mounting and the facing apply as for any suit.
 """
 
 from __future__ import annotations
@@ -58,6 +63,7 @@ class CalibrationWizard:
         self._data: dict[tuple[int, int], dict] = {}
         self._segments: dict[tuple[int, int], str] = {}
         self._rate: dict[tuple[int, int], float] = {}
+        self._q_own: np.ndarray | None = None  # (T, N, 4) of the last aligned(); NaN: imucap fuses
         self.t_latest: float | None = None
         self.t_first: float | None = None
         self.started = None
@@ -85,9 +91,11 @@ class CalibrationWizard:
         for n in np.unique(batch.node):
             key = (batch.gateway_id, int(n))
             sel = batch.node == n
-            d = self._data.setdefault(key, {"t": [], "gyr": [], "acc": [], "mag": []})
-            for k in d:
+            d = self._data.setdefault(key, {"t": [], "gyr": [], "acc": [], "mag": [], "q": []})
+            for k in ("t", "gyr", "acc", "mag"):
                 d[k].append(getattr(batch, k)[sel])
+            own = batch.q_world_sensor
+            d["q"].append(np.full((int(sel.sum()), 4), np.nan) if own is None else own[sel])
         tmax = float(batch.t.max())
         self.t_latest = tmax if self.t_latest is None else max(self.t_latest, tmax)
         if self.t_first is None:
@@ -153,7 +161,8 @@ class CalibrationWizard:
 
     # ---- data -----------------------------------------------------------------------------------
     def aligned(self):
-        """``(t_grid, gyr, acc, mag (T, N, 3), segments, rate)`` of the capture so far."""
+        """``(t_grid, gyr, acc, mag (T, N, 3), segments, rate)`` of the capture so far
+        (:meth:`own_orientation` has the nodes' own orientations on the same grid)."""
         keys = [k for k in sorted(self._data) if k in self._segments]
         seen, use = set(), []
         for k in keys:
@@ -171,11 +180,19 @@ class CalibrationWizard:
             raise WizardError("too little data captured yet")
         grid = t0 + np.arange(T) / rate
         out = {a: np.empty((T, len(use), 3)) for a in ("gyr", "acc", "mag")}
+        self._q_own = np.empty((T, len(use), 4))
         for j, k in enumerate(use):
             i = align(cat[k]["t"], grid)
             for a in out:
                 out[a][:, j] = cat[k][a][i]
+            self._q_own[:, j] = cat[k]["q"][i]
         return grid, out["gyr"], out["acc"], out["mag"], [self._segments[k] for k in use], rate
+
+    def own_orientation(self) -> np.ndarray | None:
+        """``q_world_sensor (T, N, 4)`` of the last :meth:`aligned` when every node brought its own
+        (SlimeVR trackers), else None (imucap fuses)."""
+        q = self._q_own
+        return q if q is not None and np.isfinite(q).all() else None
 
     def _slice(self, grid, step: str) -> slice | None:
         st = self.steps.get(step)
@@ -191,7 +208,9 @@ class CalibrationWizard:
             sl = self._slice(grid, st["step"])
             if sl is None:
                 raise WizardError("the window holds too few samples: repeat the step")
-            if st["step"] == "still":
+            if self.own_orientation() is not None and st["step"] in ("still", "rotate"):
+                st["quality"] = {"skipped": "the trackers fuse on board: no gyro bias or magnetometer to fit"}
+            elif st["step"] == "still":
                 r = estimate_gyro_bias(gyr[sl], acc[sl], rate_hz=rate, node_names=segs)
                 st["quality"] = r.quality()
             elif st["step"] == "rotate":
@@ -225,18 +244,20 @@ class CalibrationWizard:
         grid, gyr, acc, mag, segs, rate = self.aligned()
         sl = {s: self._slice(grid, s) for s in STEPS}
         reference = "pelvis" if "pelvis" in segs else segs[0]
+        q_own = self.own_orientation()
         try:
             result, _ = calibrate_recording(
-                gyr,
+                np.zeros_like(gyr) if q_own is not None else gyr,  # trackers: no gyro bias to find
                 acc,
-                mag,
+                None if q_own is not None else mag,  # trackers: no magnetometer
+                q_world_sensor=q_own,
                 rate_hz=rate,
                 segments=segs,
                 npose=sl["npose"],
                 still=sl["still"],
                 walk=sl["walk"],
                 tpose=sl["tpose"],
-                mag_windows=sl["rotate"],
+                mag_windows=None if q_own is not None else sl["rotate"],
                 facing_rad=self.facing_rad,
                 reference=reference,
             )

@@ -14,11 +14,14 @@ from backend.ingest import Ingest, IngestParams, RawWriter
 from backend.ingest.slimevr_feed import GATEWAY_BASE, address_key
 from backend.live.pipeline import LivePipeline
 from backend.live.poses import PoseHub
+from backend.live.wizard import CalibrationWizard
 from backend.protocol import slimevr as sv
 from backend.sessions.processing import process_nodes, read_samples
 from backend.sessions.tracker_assignments import load_assignments, save_assignments
 from fusion.math import quaternion as qt
+from fusion.skeleton.segments import BODY_SEGMENTS
 from tests.backend.slimevr_helpers import board_packets
+from tests.fusion.test_mounting_calibration import Suit
 
 MAC = bytes([0x10, 0x20, 0x30, 0x40, 0x50, 0x60])
 MAC_TEXT = "10:20:30:40:50:60"
@@ -161,3 +164,34 @@ def test_any_packets_from_a_board_never_raise_nor_deliver_a_non_finite_sample(pa
     for b in batches:
         assert np.isfinite(b.q_world_sensor).all() and np.isfinite(b.acc).all() and np.isfinite(b.gyr).all()
     assert ingest.stats.listener_errors == 0
+
+
+def test_the_wizard_calibrates_trackers_from_their_own_orientations():
+    """A suit of 15 trackers (each its own heading, known mountings) in an N-pose then a walk,
+    sent as the firmware sends it (a bundle of rotations and linear accelerations a tick): the
+    wizard finds the mountings from the trackers' quaternions, without a magnetometer."""
+    suit = Suit(3)
+    q_np, acc_np = suit.npose(T=300)
+    q_w, acc_w = suit.walk()
+    q, acc = np.concatenate([q_np, q_w]), np.concatenate([acc_np, acc_w])
+    lin = acc - qt.rotate(qt.conj(q), np.array([0.0, 0.0, 9.80665]))  # what the firmware sends
+    ingest, wizard = Ingest(), CalibrationWizard()
+    for s, seg in enumerate(BODY_SEGMENTS):
+        ingest.slimevr.assign(MAC_TEXT, s, seg)
+    ingest.add_sample_listener(wizard.on_samples)
+    _feed(ingest, board_packets(MAC, []))
+    wizard.begin("calibration", None)
+    for k in range(len(q)):
+        if k in (1, 300):  # as the calibration routes do: the nodes' segments, then the step
+            wizard.set_configs(ingest.configs())
+            wizard.start_step(*(("npose", 2.5) if k == 1 else ("walk", (len(q) - 302) / 100.0)))
+        items = []
+        for s in range(len(BODY_SEGMENTS)):
+            items += [sv.Rotation(s, tuple(q[k, s])), sv.Acceleration(s, tuple(lin[k, s]))]
+        ingest.slimevr.feed(sv.encode_packet(sv.Bundle(tuple(items)), k + 1), 1000.0 + 0.01 * (k + 1), KEY)
+    wizard.set_configs(ingest.configs())
+    res = wizard.compute()
+    assert wizard.own_orientation() is not None and res.quality["heading"]["mode"] == "per_node"
+    err = np.degrees(qt.angle_between(res.q_segment_sensor, suit.q_seg_sensor))
+    print("mounting error, deg: max", err.max().round(3), "median", np.median(err).round(3))
+    assert err.max() < 2.0, err.round(2)
