@@ -166,3 +166,19 @@ def test_malformed_datagrams_are_counted_by_reason_and_nothing_else_changes(serv
 
 def struct_of_unknown_type() -> bytes:
     return (12345).to_bytes(4, "big") + (4).to_bytes(8, "big")
+
+
+def test_a_slimevr_port_in_use_is_reported_and_the_server_runs(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from backend.server.app import create_app
+    from backend.server.settings import Settings
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:  # SlimeVR-Server, say
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        settings = Settings(sessions_dir=tmp_path / "s", udp_port=0, port=0, slimevr_port=port)
+        with TestClient(create_app(settings)) as c:
+            h = c.get("/api/health").json()
+    assert h["status"] == "ok" and h["slimevr"]["port"] is None
+    assert f"127.0.0.1:{port}" in h["slimevr"]["error"] and "--slimevr-port" in h["slimevr"]["error"]
