@@ -176,13 +176,13 @@ class SlimeVRFeed:
         board = self.boards.get(key)
         if board is None:
             return self._refuse(data, now, key, sv.SlimeReason.NO_HANDSHAKE.value, f"sender {key}")
-        if number <= board.last_number:
+        if number != 0 and number <= board.last_number:  # 0: not numbered (owoTrack, old firmware)
             return self._refuse(data, now, key, sv.SlimeReason.STALE_PACKET.value, f"packet {number}")
         gw = hub.gateway_state(board.gateway_id, now)  # again after its expiry: within the cap
         if gw is None:
             return self._refuse(data, now, key, None, "")
         hub.tap(RawPacket(RAW_SLIMEVR, now, bytes(data), key[0], True, key[1]))
-        board.last_number, board.last_packet = number, now
+        board.last_number, board.last_packet = max(board.last_number, number), now
         board.reply = reply if reply is not None else board.reply
         rotations = []
         items = pkt.packets if isinstance(pkt, sv.Bundle) else (pkt,)

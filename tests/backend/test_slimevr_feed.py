@@ -195,3 +195,11 @@ def test_the_wizard_calibrates_trackers_from_their_own_orientations():
     err = np.degrees(qt.angle_between(res.q_segment_sensor, suit.q_seg_sensor))
     print("mounting error, deg: max", err.max().round(3), "median", np.median(err).round(3))
     assert err.max() < 2.0, err.round(2)
+
+
+def test_unnumbered_packets_pass_as_slimevr_server_lets_them():
+    ingest = Ingest()
+    batches = []
+    ingest.add_sample_listener(batches.append)
+    _feed(ingest, board_packets(MAC, [_yaw(0), _yaw(10)]) + [_rotation(0, _yaw(20)), _rotation(0, _yaw(30))])
+    assert len(batches) == 4 and not ingest.stats.bad
