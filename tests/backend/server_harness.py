@@ -125,6 +125,17 @@ def running_server(sessions, ready_timeout: float = 90.0, samples: bool = True, 
         srv.stop()
 
 
+def wait_until(predicate, what: str, timeout: float = 30.0):
+    """``predicate()``'s first truthy value, polled every 0.2 s; TimeoutError naming ``what``."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.2)
+    raise TimeoutError(f"waited {timeout} s for {what}")
+
+
 def live_messages(base: str, query: str, seconds: float) -> list[dict]:
     """Every message of ``/api/live?{query}`` (a real WebSocket) received within ``seconds``."""
     from websockets.sync.client import connect

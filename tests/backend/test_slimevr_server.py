@@ -17,7 +17,7 @@ import pytest
 
 from backend.protocol import slimevr as sv
 from fusion.math import quaternion as qt
-from tests.backend.server_harness import live_messages, parse_bvh, running_server
+from tests.backend.server_harness import live_messages, parse_bvh, running_server, wait_until
 from tests.backend.slimevr_helpers import EMULATOR_MAC, Emulator, board_packets
 
 
@@ -25,16 +25,6 @@ from tests.backend.slimevr_helpers import EMULATOR_MAC, Emulator, board_packets
 def server(tmp_path_factory):
     with running_server(tmp_path_factory.mktemp("slimevr") / "sessions", samples=False, demo=False) as srv:
         yield srv
-
-
-def _wait(predicate, what: str, timeout: float = 30.0):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.2)
-    raise TimeoutError(f"waited {timeout} s for {what}")
 
 
 def _board(server, mac: str):
@@ -47,7 +37,7 @@ def take(server):
     ``(session meta, {sensor: quaternions sent})``."""
     assert server.get("/api/health")["slimevr"]["port"] == server.slimevr_port
     with Emulator(server.slimevr_port, 2) as emu:
-        board = _wait(
+        board = wait_until(
             lambda: (b := _board(server, EMULATOR_MAC)) and len(b["trackers"]) == 2 and b, "2 trackers"
         )
         for sensor, segment in ((0, "pelvis"), (1, "thigh_l")):
@@ -56,7 +46,7 @@ def take(server):
             )
             assert status == 200
         emu.set(0, qt.from_axis_angle([0, 0, 1], 0.1))
-        nodes = _wait(
+        nodes = wait_until(
             lambda: [
                 n
                 for n in server.get("/api/nodes")
@@ -150,7 +140,7 @@ def test_malformed_datagrams_are_counted_by_reason_and_nothing_else_changes(serv
         bad = server.get("/api/health")["ingest"]["bad_by_reason"]
         return bad.get("slimevr_no_handshake", 0) >= 1 and bad
 
-    bad = _wait(counted, "the bad datagrams counted")
+    bad = wait_until(counted, "the bad datagrams counted")
     was = before["ingest"]["bad_by_reason"]
     for reason, n in (
         ("slimevr_too_short", 1),

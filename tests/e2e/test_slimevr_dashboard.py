@@ -7,12 +7,10 @@ Needs the Debian ``chromium`` package and the Python ``playwright`` package; ski
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
 from backend.testing.browser import CHROMIUM, chromium_browser
-from tests.backend.server_harness import running_server
+from tests.backend.server_harness import running_server, wait_until
 from tests.backend.slimevr_helpers import EMULATOR_MAC, Emulator
 
 pytest.importorskip(
@@ -26,10 +24,10 @@ pytestmark = pytest.mark.skipif(
 def test_the_dashboard_says_orientation_from_tracker(tmp_path):
     with running_server(tmp_path / "sessions", samples=False, demo=False) as server:
         with Emulator(server.slimevr_port, 2), chromium_browser() as browser:
-            t_end = time.monotonic() + 30
-            while not any(b["mac"] == EMULATOR_MAC for b in server.get("/api/trackers")["boards"]):
-                assert time.monotonic() < t_end, "the emulator never connected"
-                time.sleep(0.2)
+            wait_until(
+                lambda: any(b["mac"] == EMULATOR_MAC for b in server.get("/api/trackers")["boards"]),
+                "the emulator to connect",
+            )
             server.post(f"/api/trackers/{EMULATOR_MAC}/0", {"segment": "pelvis"}, method="PUT")
             page = browser.new_page()
             errors = []
