@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import secrets
+import sys
 from pathlib import Path
 
 from backend.commands.errors import CliError
@@ -118,6 +119,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="stream the first actor's poses as VMC (OSC) at 60 Hz to this receiver (repeatable), e.g. "
         "127.0.0.1:39539 for Blender's VMC add-on, EVMC4U, VSeeFace or VNyan",
     )
+    # ---- x-io x-IMU3 sensors (docs/hardware.md) ------------------------------------------------
+    p.add_argument(
+        "--ximu3",
+        action="append",
+        default=None,
+        metavar="auto|udp://HOST[:PORT[:SEND_PORT]]|tcp://HOST[:PORT]",
+        help="read x-io x-IMU3 sensors (repeatable): 'auto' discovers them on the network (their "
+        "announcements on UDP port 10000), or connect to one by address (UDP port 9000, TCP 7000 "
+        "by default); each device is a node of one x-IMU3 suit, its name decides its segment",
+    )
     p.set_defaults(func=run)
 
 
@@ -158,6 +169,8 @@ def build_settings(args: argparse.Namespace):
         over["token_file"] = args.token_file
     if getattr(args, "vmc", None):
         over["vmc"] = list(args.vmc)
+    if getattr(args, "ximu3", None):
+        over["ximu3"] = list(args.ximu3)
     s = Settings(**over)
     check_token_length(s)
     if s.token_value is None and not is_loopback(s.host):
@@ -213,6 +226,15 @@ def _validation_message(e: dict) -> str:
     return f"{loc}: {msg}" if loc else msg
 
 
+#: how long a thread may hold the GIL before another one waiting for it gets it, s (Python's
+#: default is 5 ms). The server's event loop does many short steps that each release the GIL for
+#: a system call (accept, recv, send); with another thread busy (the demo suit's, the 3D view's,
+#: uvicorn's thread pool) every one of them waited up to 5 ms to get it back: 2,000 half-sent
+#: requests and 100 WebSocket handshakes in a burst kept the next /api/health waiting 0.9-1.4 s,
+#: 0.28-0.35 s with 1 ms (docs/reliability.md, "Attacks and faults")
+GIL_SWITCH_INTERVAL_S = 0.001
+
+
 def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
@@ -227,7 +249,8 @@ def run(args: argparse.Namespace) -> int:
     if not getattr(args, "no_view", False):
         from backend.viewer.feed import ViewFeed
 
-        view = ViewFeed(settings.height_m, hands=True, process=not getattr(args, "view_in_process", False))
+        in_process = getattr(args, "view_in_process", False)
+        view = ViewFeed(settings.height_m, hands=True, process=not in_process, private=True)
     app = create_app(settings, viewer=view)
     from backend.server.connections import ConnectionGuard
 
@@ -235,6 +258,7 @@ def run(args: argparse.Namespace) -> int:
         app.state.ctx.connections, settings.max_connections, settings.http_header_timeout_s
     )
     soft, _ = raise_open_files_limit()
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     if 0 < soft < settings.max_connections + 200:
         print(
             f"  warning: only {soft} open files allowed (ulimit -n); lower --max-connections below it",
@@ -258,6 +282,8 @@ def run(args: argparse.Namespace) -> int:
         f";  API docs: /docs",
         flush=True,
     )
+    if settings.ximu3:
+        print(f"  x-IMU3 sensors: {', '.join(settings.ximu3)} (status in /api/health -> ximu3)", flush=True)
     try:
         uvicorn.run(
             app,

@@ -28,6 +28,13 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def _items(v) -> list[str]:
+    """A repeatable option's values: a list, or one comma-separated string (the environment)."""
+    if isinstance(v, str):
+        v = v.split(",")
+    return [h.strip() for h in v if h and h.strip()]
+
+
 class Settings(BaseSettings):
     """Everything ``imucap serve`` can be told. Environment: ``IMUCAP_<NAME>`` (e.g. ``IMUCAP_TOKEN``)."""
 
@@ -172,12 +179,25 @@ class Settings(BaseSettings):
     def _vmc_list(cls, v):
         from backend.streams.manager import StreamError, parse_host_port
 
-        if isinstance(v, str):
-            v = v.split(",")
-        out = [h.strip() for h in v if h and h.strip()]
+        out = _items(v)
         for h in out:
             try:
                 parse_host_port(h)
             except StreamError as exc:
                 raise ValueError(str(exc)) from None
         return out
+
+    # ---- x-io x-IMU3 sensors (docs/hardware.md, "x-IMU3") --------------------------------------
+    ximu3: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="read x-IMU3 sensors through x-io's ximu3 package: 'auto' (discover them on the network) "
+        "or udp://HOST[:PORT[:SEND_PORT]] / tcp://HOST[:PORT] (--ximu3, repeatable; IMUCAP_XIMU3: "
+        "comma-separated); off by default",
+    )
+
+    @field_validator("ximu3", mode="before")
+    @classmethod
+    def _ximu3_list(cls, v):
+        from backend.ingest.ximu3_source import parse_ximu3_spec
+
+        return [str(parse_ximu3_spec(h)) for h in _items(v)]  # a ValueError names the bad one

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from backend.viewer import geometry as geo
+from backend.viewer import viser_guard
 from backend.viewer.figure_state import Figure, placed_all, stacked_pose, trail_segments
 from backend.viewer.handles import SceneHandles
 from backend.viewer.params import CameraView, ViewerParams, ViewerStats
@@ -149,6 +150,17 @@ class SkeletonViewer:
     @property
     def host(self) -> str:
         return self.params.host
+
+    def require_key(self, key: str) -> None:
+        """Before :meth:`start`: viser's port answers requests with ``key`` only (the relay's, from
+        :attr:`upstream_headers`; :mod:`backend.viewer.viser_guard`)."""
+        viser_guard.require_key(key)
+        self._key = key
+
+    @property
+    def upstream_headers(self) -> dict[str, str] | None:
+        key = getattr(self, "_key", None)
+        return None if key is None else {viser_guard.KEY_HEADER: key}
 
     @property
     def server(self):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from backend.server.schemas.base import Answer, Real
+from backend.server.schemas.ximu3 import Ximu3Status
 
 __all__ = [
     "CaptureStatus",
@@ -193,6 +194,8 @@ class ConnectionStats(Answer):
     ws_clients: int = 0
     ws_refused: int = 0
     ws_slow_dropped: int = 0
+    refused_host: int = 0  # ``backend.server.origin``: a name not allowed (421 / 4403)
+    refused_origin: int = 0  # another site's or port's page (403 / 4403)
     max_connections: int
     ws_max_clients: int
 
@@ -232,3 +235,4 @@ class Health(Answer):
     playback: PlaybackStatus | None = None
     view: dict[str, Any] | None = None
     connections: ConnectionStats | None = None
+    ximu3: Ximu3Status | None = None
