@@ -203,3 +203,20 @@ def test_unnumbered_packets_pass_as_slimevr_server_lets_them():
     ingest.add_sample_listener(batches.append)
     _feed(ingest, board_packets(MAC, [_yaw(0), _yaw(10)]) + [_rotation(0, _yaw(20)), _rotation(0, _yaw(30))])
     assert len(batches) == 4 and not ingest.stats.bad
+
+
+def test_a_linear_acceleration_is_paired_with_the_next_rotation_while_fresh():
+    ingest = Ingest()
+    batches = []
+    ingest.add_sample_listener(batches.append)
+    q = _yaw(30)
+    lin = (1.0, -2.0, 0.5)  # m/s^2, sensor frame, gravity removed (as the firmware sends it)
+    packets = board_packets(MAC, [q]) + [
+        sv.encode_packet(sv.Acceleration(0, lin), 2),
+        _rotation(3, q),  # 10 ms later: paired
+    ]
+    _feed(ingest, packets)
+    _feed(ingest, [_rotation(4, q)], t0=1001.0)  # a second later: the acceleration is stale
+    g_sensor = qt.rotate(qt.conj(q), [0, 0, 9.80665])
+    np.testing.assert_allclose(batches[1].acc[0], np.add(lin, g_sensor), atol=1e-5)
+    np.testing.assert_allclose(batches[2].acc[0], g_sensor, atol=1e-9)
