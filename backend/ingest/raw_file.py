@@ -6,11 +6,11 @@ Layout (little-endian): the 8-byte file magic ``IMUCRAW1``, then records of
 field       type   meaning
 ==========  =====  ==============================================
 length      u16    payload bytes
-kind        u8     1 UDP datagram, 2 CAN classic frame, 3 CAN FD frame
+kind        u8     1 UDP datagram, 2 CAN classic frame, 3 CAN FD frame, 4 SlimeVR datagram
 flags       u8     bit 0: the packet decoded (valid)
 recv_time   f64    host wall-clock time of arrival, s
-can_id      u32    11-bit CAN id (0 for UDP)
-channel     u16    the CAN source's gateway id (0 for UDP)
+can_id      u32    11-bit CAN id (0 for UDP; SlimeVR: the sender's IPv4 address)
+channel     u16    the CAN source's gateway id (0 for UDP; SlimeVR: the sender's port)
 payload     bytes  the datagram or the CAN frame's data
 crc         u32    CRC-32 of the 18 header bytes and the payload
 ==========  =====  ==============================================
@@ -27,7 +27,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket
+from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, is_slimevr_handshake
 from backend.protocol.layout import MsgType
 
 __all__ = ["RAW_MAGIC", "RawWriter", "read_raw", "encode_record", "config_key"]
@@ -38,7 +38,7 @@ _HDR = struct.Struct("<HBBdIH")
 
 def config_key(pkt: RawPacket) -> tuple | None:
     """What a valid node configuration packet configures (a UDP hello: its gateway id bytes; a CAN
-    config frame: its id), None for any other packet. A recording starts with the newest ones
+    config frame: its id; a SlimeVR handshake: its sender's address), None for any other packet. A recording starts with the newest ones
     (:class:`backend.sessions.manager.CaptureManager`), stamped with its start time."""
     if not pkt.valid:
         return None
@@ -46,6 +46,8 @@ def config_key(pkt: RawPacket) -> tuple | None:
         return ("udp", bytes(pkt.data[6:8]))
     if pkt.kind in (RAW_CAN, RAW_CAN_FD) and 0x140 <= pkt.can_id <= 0x17F:
         return ("can", pkt.can_id)
+    if is_slimevr_handshake(pkt):  # by sender address: a board's later packets carry no MAC
+        return ("slimevr", pkt.can_id, pkt.channel)
     return None
 
 

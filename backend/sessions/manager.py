@@ -21,6 +21,7 @@ from backend.sessions.calibrations import write_calibrations
 from backend.sessions.errors import Conflict, StorageError, describe_storage_error
 from backend.sessions.recorder import Recorder, RecorderError
 from backend.sessions.store import RAW_NAME, SessionStore
+from backend.sessions.tracker_assignments import assignments_to_json
 
 __all__ = ["CaptureManager", "CaptureBusy", "FILTER_STATE_NAME", "CHECKPOINT_DIR", "save_npz"]
 
@@ -58,11 +59,18 @@ class CaptureManager:
         ingest.add_raw_listener(self._remember_config)
 
     def _remember_config(self, pkt: RawPacket) -> None:
-        """Keep the newest hello (UDP) / config frame (CAN) per gateway or node: a recording starts
-        with them, so its samples can be scaled from the first packet on."""
+        """Keep the newest hello (UDP) / config frame (CAN) per gateway or node, and SlimeVR
+        handshake per sender: a recording starts with them, so its samples can be scaled (and its
+        trackers' boards known) from the first packet on."""
         key = config_key(pkt)
-        if key is not None:
-            self._config_packets[key] = pkt
+        if key is None:
+            return
+        if key[0] == "slimevr":  # only the handshakes of the boards known now: bounded under a flood
+            boards = self.ingest.slimevr.boards
+            self._config_packets = {
+                k: p for k, p in self._config_packets.items() if k[0] != "slimevr" or (k[1], k[2]) in boards
+            }
+        self._config_packets[key] = pkt
 
     @property
     def active(self) -> bool:
@@ -109,7 +117,12 @@ class CaptureManager:
         state = "recording" if kind == "recording" else "calibrating"
         try:
             meta = self.store.create(
-                kind, name, nodes=self.nodes_meta(), fusion=self.fusion_meta(), **(extra or {})
+                kind,
+                name,
+                nodes=self.nodes_meta(),
+                fusion=self.fusion_meta(),
+                slimevr_trackers=assignments_to_json(self.ingest.slimevr.assignments),
+                **(extra or {}),
             )
         except OSError as exc:
             raise RecorderError(exc.errno, describe_storage_error(exc)) from exc
@@ -221,6 +234,7 @@ class CaptureManager:
             "packets": rec.packets,
             "bytes": rec.bytes_written,
             "nodes": self.nodes_meta() or self.store.get(sid).get("nodes", []),
+            "slimevr_trackers": assignments_to_json(self.ingest.slimevr.assignments),
         }
         if rec.state == "error":
             return self.store.mark_error(sid, rec.error, **changes)
