@@ -1,8 +1,8 @@
-"""Sessions: create (start a recording), stop, list, get, delete, download, reprocess, play back."""
+"""Sessions: create (start a recording), stop, list, get, edit (rename, markers), trim, delete,
+download, reprocess, play back."""
 
 from __future__ import annotations
 
-import unicodedata
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Query, Response
@@ -21,6 +21,7 @@ from backend.sessions.errors import Conflict, Invalid, StorageError
 from backend.sessions.replay import open_playback, playable_raw
 from backend.sessions.reprocess import derive_session, process_session
 from backend.sessions.store import SessionNotFound
+from backend.sessions.takes import check_label, edit_take, trim_session
 
 router = APIRouter(prefix="/api", tags=["sessions"], route_class=StrictJsonRoute)
 
@@ -53,6 +54,26 @@ class Reprocess(RequestBody):
 class Marker(RequestBody):
     label: str = Field("", max_length=200)
     t_s: float | None = Field(None, ge=0.0, description="s from the start; default: now (while recording)")
+
+
+class MarkerEdit(RequestBody):
+    t_s: float = Field(..., ge=0.0, description="s from the start of the take")
+    label: str = Field("", max_length=200)
+
+
+class SessionEdit(RequestBody):
+    name: str | None = Field(None, max_length=1000, description="the new name (default: kept)")
+    markers: list[MarkerEdit] | None = Field(
+        None,
+        max_length=10_000,
+        description="every marker of the take, replacing the ones it has (add, move, delete); default: kept",
+    )
+
+
+class Trim(RequestBody):
+    start_s: float = Field(..., ge=0.0, description="take time the new session starts at, s")
+    end_s: float = Field(..., gt=0.0, description="take time it ends at, s (after start_s)")
+    name: str | None = Field(None, max_length=1000, description="default: the take's name and the span")
 
 
 class PlaybackStart(RequestBody):
@@ -219,12 +240,36 @@ async def add_marker(sid: str, body: Marker, ctx: Ctx) -> dict:
         if ctx.capture.session_id != sid:
             raise Invalid("give t_s (s from the start): the session is not recording")
         t = ctx.capture.recorder.duration_s
-    if any(unicodedata.category(c).startswith("C") for c in body.label):
-        raise Invalid("the label contains control characters")
-    marker = {"t_s": round(float(t), 3), "label": body.label.strip()}
+    try:
+        label = check_label(body.label)
+    except ValueError as exc:
+        raise Invalid(str(exc)) from None
+    marker = {"t_s": round(float(t), 3), "label": label}
     markers = sorted([*meta.get("markers", []), marker], key=lambda m: m["t_s"])
     ctx.store.update(sid, markers=markers)
     return marker
+
+
+@router.patch("/sessions/{sid}", response_model=SessionMeta, **MODEL_ROUTE)
+def edit_session(sid: str, body: SessionEdit, ctx: Ctx) -> dict:
+    """Rename the take and/or replace its markers (the whole list: add, move, delete); 422 naming
+    the field for a refused name or a marker outside the take."""
+    meta = _meta(ctx, sid)
+    _not_recording(ctx, sid)
+    _no_storage_error(sid, meta)
+    markers = None if body.markers is None else [m.model_dump() for m in body.markers]
+    edit_take(ctx.store, sid, meta, name=body.name, markers=markers)
+    return _meta(ctx, sid)
+
+
+@router.post("/sessions/{sid}/trim", status_code=201, response_model=SessionMeta, **MODEL_ROUTE)
+def trim(sid: str, body: Trim, ctx: Ctx) -> dict:
+    """A new derived session holding the raw data between take times ``start_s`` and ``end_s``
+    (its markers in the span shifted to its start). The original is untouched."""
+    meta = _meta(ctx, sid)
+    _not_recording(ctx, sid)
+    new = trim_session(ctx.store, sid, meta, start_s=body.start_s, end_s=body.end_s, name=body.name)
+    return _meta(ctx, new["id"])
 
 
 @router.get("/sessions/{sid}/joint_angles", response_model=JointAngles, **MODEL_ROUTE)
