@@ -1,5 +1,6 @@
 "use strict";
-// Sessions: list (kind, date, duration, size), play back (scrubber, speed), downloads, reprocess, delete.
+// Sessions: list (kind, date, duration, size), play back (scrubber, speed), downloads, reprocess, delete;
+// take editing (rename, markers, frame steps, timecode, trim) is takes.js.
 (() => {
   const { api, el, fmt, show } = imucap;
   const $ = id => document.getElementById(id);
@@ -28,6 +29,7 @@
         el("button", { class: "primary", "data-action": "play", disabled: busy, onclick: () => play(s) }, "\u25B6 Play"),
         el("a", { class: "button", href: `angles.html?id=${encodeURIComponent(s.id)}`, "data-action": "angles" }, "Angles"),
         ...(busy ? [] : dl),
+        imucapTakes.renameButton(s, busy, load),
         el("button", { "data-action": "reprocess", disabled: busy, onclick: () => reprocess(s) }, "Reprocess"),
         el("button", { "data-action": "delete", disabled: busy, onclick: () => del(s) }, "Delete"))));
   }
@@ -107,6 +109,7 @@
         if (r.ok) $("pb-view").src = "/view/body"; else { $("pb-view").dataset.off = "1"; $("pb-view").hidden = true; }
       }).catch(() => {});
     }
+    imucapTakes.open(s, load);
     render(st);
     clearInterval(poll);
     poll = setInterval(refresh, 250);
@@ -124,6 +127,7 @@
     if (document.activeElement !== $("pb-speed")) $("pb-speed").value = String(st.speed);
     $("pb-loop").checked = !!st.loop;
     $("player").dataset.position = String(st.position_s);
+    imucapTakes.render(st);
   }
 
   async function refresh() {
@@ -132,6 +136,7 @@
 
   function closePlayer() {
     clearInterval(poll); poll = null; playing = null;
+    imucapTakes.close();
     $("player").hidden = true;
     $("pb-view").removeAttribute("src");
   }
