@@ -11,6 +11,7 @@ import io
 import json
 import re
 
+import ezc3d
 import httpx
 import numpy as np
 import pytest
@@ -103,6 +104,15 @@ def test_rename_marker_edits_and_trim_survive_a_restart_and_reach_the_exports(ta
         assert [(round(float(tt[k]), 2), x[-1]) for k, x in enumerate(rows) if x[-1]] == [
             (round(float(tt[np.argmin(abs(tt - 0.5))]), 2), "a")
         ]
+        r = c.get(f"/api/sessions/{tid}/download/c3d")
+        assert r.status_code == 200, r.text
+        c3d_file = root.parent / "trimmed.c3d"
+        c3d_file.write_bytes(r.content)
+        par = ezc3d.c3d(str(c3d_file))["parameters"]
+        assert par["EVENT"]["LABELS"]["value"] == ["a"]
+        times = np.asarray(par["EVENT"]["TIMES"]["value"])
+        assert abs(60 * times[0] + times[1] - 0.5) < 1e-6
+        assert par["POINT"]["FRAMES"]["value"][0] == len(rows)
         j = c.get(f"/api/sessions/{tid}/download/json").json()
         assert j["session"]["markers"] == [{"t_s": 0.5, "label": "a"}]
         recv = np.array([p.recv_time for p in read_raw(root / tid / "raw.imucraw")])
