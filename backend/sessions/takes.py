@@ -36,11 +36,12 @@ def check_label(label: str) -> str:
     return label.strip()
 
 
-def _field_name(name: str, loc: tuple = ("name",)) -> str:
+def _field_name(name: str) -> str:
+    """:func:`check_name`, refusing with the ``name`` field named."""
     try:
         return check_name(name)
     except Invalid as exc:
-        raise refusal(loc, str(exc.detail)) from None
+        raise refusal(("name",), str(exc.detail)) from None
 
 
 def check_markers(markers: list[dict], duration_s: float | None) -> list[dict]:

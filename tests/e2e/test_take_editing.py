@@ -1,7 +1,8 @@
 """The sessions page edits a take in a real headless Chromium against a real ``imucap serve``
 (a session written by the virtual suit): rename it, play it, add a marker at the player's
 position and see it on the scrubber, jump to it by a click, step frames with the ``.`` and ``,``
-keys, read the timecode; the edits are in the server's metadata."""
+keys, read the timecode, trim between two player positions; the edits are in the server's
+metadata."""
 
 from __future__ import annotations
 
@@ -90,4 +91,19 @@ def test_rename_a_take_and_add_a_marker_that_shows_on_the_scrubber(take):
             f"Math.abs(Number(document.getElementById('player').dataset.position) - {markers[0]['t_s']}) < 0.05",
             timeout=20_000,
         )
+
+        # trim from the marker's position to 4.5 s: a new derived session of that span
+        pg.click("#pb-in")
+        assert httpx.patch(f"{srv.base}/api/playback", json={"position_s": 4.5}).status_code == 200
+        pg.wait_for_function("Number(document.getElementById('player').dataset.position) > 4", timeout=20_000)
+        pg.click("#pb-out")
+        pg.click("#pb-trim")
+        pg.wait_for_selector("#message:has-text('Made')", timeout=30_000)
+        trimmed = [s for s in srv.get("/api/sessions") if s.get("parent") == sid]
+        assert len(trimmed) == 1 and trimmed[0]["kind"] == "derived", trimmed
+        span = trimmed[0]["trim"]
+        assert abs(span["start_s"] - markers[0]["t_s"]) < 0.05 and abs(span["end_s"] - 4.5) < 0.05, span
+        assert abs(trimmed[0]["duration_s"] - (span["end_s"] - span["start_s"])) < 0.05, trimmed[0]
+        pg.wait_for_selector(f"#s-{trimmed[0]['id']}", timeout=20_000)
+        assert srv.get(f"/api/sessions/{sid}")["name"] == "Jump take"  # the original is unchanged
         assert not errors, errors
