@@ -28,7 +28,7 @@ from backend.protocol.layout import Status
 from fusion.calibration.result import CalibrationResult, NodeCalibration
 from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
-from fusion.orientation import estimate_orientation, method_module
+from fusion.orientation import estimate_orientation, method_module, time_steps
 from fusion.skeleton.joint_angles import joint_angles
 from fusion.skeleton.rig import Rig
 from fusion.skeleton.root_motion import detect_stance, detect_support, root_from_feet
@@ -44,6 +44,7 @@ __all__ = [
     "actors_of",
     "increasing",
     "GRID_SLACK_S",
+    "filter_state_before",
 ]
 
 #: how far the frame grid may extend beyond an actor's receive-time span, s: the clock guard's
@@ -160,27 +161,93 @@ def align(t_node: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return np.clip(np.searchsorted(t_node, grid + 1e-9, side="right") - 1, 0, len(t_node) - 1)
 
 
+def _saved_row(ns: NodeSamples, method: str, state: dict | None) -> tuple[np.ndarray, float] | None:
+    """``(row (1, R), last sample time)`` of node ``ns`` in a saved filter ``state``, if it holds
+    the node for ``method`` and ends before the node's first sample; else None (a fresh filter)."""
+    if state is None or str(state["method"]) != method:
+        return None
+    keys = np.asarray(state["keys"]).reshape(-1, 2)
+    hit = np.flatnonzero((keys[:, 0] == ns.gateway_id) & (keys[:, 1] == ns.node))
+    if len(hit) and np.isfinite(state["last_t"][hit[0]]) and state["last_t"][hit[0]] < ns.t[0]:
+        return np.array(state["rows"][hit[0]][None], dtype=float), float(state["last_t"][hit[0]])
+    return None
+
+
+def _run_kernel(mod, rows: np.ndarray, ns: NodeSamples, n: int, gyr, mag, dt) -> np.ndarray:
+    """The method's compiled filter over node ``ns``'s first ``n`` samples from ``rows`` (updated
+    in place); ``(n, 4)`` q_world_sensor."""
+    m = np.where(ns.mag_valid[:n, None], mag, np.nan)
+    return run_batch(
+        mod.kernel, rows, mod.Params().as_array(), gyr[:, None], ns.acc[:n, None], m[:, None], dt[:, None]
+    )[:, 0]
+
+
 def _orientation(ns: NodeSamples, gyr, mag, method: str, state: dict | None) -> np.ndarray:
     """Batch filter of one node, continuing from the live state saved at the start if there is one
     (then the export equals the live poses from the first sample), else from a fresh filter."""
-    if state is not None and str(state["method"]) == method:
-        keys = np.asarray(state["keys"]).reshape(-1, 2)
-        hit = np.flatnonzero((keys[:, 0] == ns.gateway_id) & (keys[:, 1] == ns.node))
-        if len(hit) and np.isfinite(state["last_t"][hit[0]]) and state["last_t"][hit[0]] < ns.t[0]:
-            mod = method_module(method)
-            rows = np.array(state["rows"][hit[0]][None], dtype=float)
-            dt = np.diff(ns.t, prepend=state["last_t"][hit[0]])
-            m = np.where(ns.mag_valid[:, None], mag, np.nan)
-            return run_batch(
-                mod.kernel,
-                rows,
-                mod.Params().as_array(),
-                gyr[:, None],
-                ns.acc[:, None],
-                m[:, None],
-                dt[:, None],
-            )[:, 0]
+    saved = _saved_row(ns, method, state)
+    if saved is not None:
+        rows, last_t = saved
+        return _run_kernel(
+            method_module(method), rows, ns, len(ns.t), gyr, mag, np.diff(ns.t, prepend=last_t)
+        )
     return estimate_orientation(gyr, ns.acc, mag, t=ns.t, method=method)
+
+
+def filter_state_before(
+    nodes: list[NodeSamples],
+    recv_before: float,
+    *,
+    method: str,
+    calibration: CalibrationResult | None,
+    actor_calibrations: dict[int, CalibrationResult] | None = None,
+    filter_state: dict | None = None,
+) -> dict | None:
+    """The filters' state after every sample of ``nodes`` received before ``recv_before`` (host
+    time, s), computed as :func:`process_nodes` computes them (the same calibrations, the saved
+    ``filter_state`` to start from), in :meth:`backend.live.pipeline.LivePipeline.filter_state`'s
+    layout. A recording cut there continues from it, so its frames equal the whole one's over
+    the same span. None if no node has such samples."""
+    mod = method_module(method)
+    out: dict[str, list] = {k: [] for k in ("keys", "segments", "rates", "rows", "last_t", "q_world_sensor")}
+    for ns in nodes:
+        if ns.segment is None or ns.recv is None:
+            continue
+        before = np.flatnonzero(ns.recv < recv_before)
+        if not len(before):
+            continue
+        n = int(before[-1]) + 1
+        cal = (actor_calibrations or {}).get(ns.gateway_id, calibration)
+        node = NodeCalibration.identity() if cal is None else cal.for_segment(ns.segment)
+        gyr, mag = ns.gyr[:n], ns.mag[:n]
+        if node.calibrated:
+            gyr, mag = node.correct_gyr(gyr), node.correct_mag(mag)
+        saved = _saved_row(ns, method, filter_state)
+        if saved is None:
+            rows, dt = np.array(mod.init_state(1).rows, dtype=float), time_steps(n, ns.rate_hz, ns.t[:n])
+        else:
+            rows, dt = saved[0], np.diff(ns.t[:n], prepend=saved[1])
+        q = _run_kernel(mod, rows, ns, n, gyr, mag, dt)
+        for k, v in (
+            ("keys", (ns.gateway_id, ns.node)),
+            ("segments", ns.segment),
+            ("rates", ns.rate_hz),
+            ("rows", rows[0]),
+            ("last_t", ns.t[n - 1]),
+            ("q_world_sensor", q[-1]),
+        ):
+            out[k].append(v)
+    if not out["keys"]:
+        return None
+    return {
+        "method": method,
+        "keys": np.array(out["keys"], np.int64).reshape(-1, 2),
+        "segments": np.array(out["segments"]),
+        "rates": np.array(out["rates"], float),
+        "rows": np.array(out["rows"], float),
+        "last_t": np.array(out["last_t"], float),
+        "q_world_sensor": np.array(out["q_world_sensor"], float),
+    }
 
 
 def actors_of(nodes: list[NodeSamples]) -> tuple[int, ...]:

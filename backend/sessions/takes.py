@@ -17,7 +17,10 @@ from backend.files import atomic_path
 from backend.ingest.raw_file import RawWriter, config_key, read_raw
 from backend.sessions.calibrations import write_calibrations
 from backend.sessions.errors import Conflict, Invalid
+from backend.sessions.filter_state import load_filter_state
+from backend.sessions.manager import FILTER_STATE_NAME, save_npz
 from backend.sessions.names import check_name
+from backend.sessions.processing import filter_state_before, read_samples
 from backend.sessions.reprocess import session_calibrations
 from backend.sessions.store import RAW_NAME, SessionStore
 
@@ -107,7 +110,9 @@ def trim_session(
 ) -> dict:
     """A new ``derived`` session holding session ``sid``'s raw data of take times ``start_s`` to
     ``end_s`` (s), its calibrations and its markers in the span (shifted to the new start);
-    returns the new session's meta. The filters start afresh at the new start.
+    returns the new session's meta. It starts with the filters' state at ``start_s`` (computed
+    from the raw data before it, as the exports compute it), so its exports and playback equal
+    the original's over the span.
 
     Raises :class:`~backend.sessions.errors.Invalid` naming the field for a span that is empty
     or outside the take, or a refused name; :class:`~backend.sessions.errors.Conflict` if the
@@ -161,6 +166,16 @@ def trim_session(
             for p in part:
                 w.write(p)
         write_calibrations(dst, default, own)
+        state = filter_state_before(
+            read_samples(raw)[0],
+            part[0].recv_time,
+            method=meta.get("fusion", {}).get("method", "imucap"),
+            calibration=default,
+            actor_calibrations=own,
+            filter_state=load_filter_state(store.folder(sid)),
+        )
+        if state is not None:
+            save_npz(dst / FILTER_STATE_NAME, state)
     except BaseException:
         store.discard(new["id"])
         raise

@@ -87,6 +87,7 @@ def test_rename_marker_edits_and_trim_survive_a_restart_and_reach_the_exports(ta
         assert head[-1] == "marker" and set(labels) == {"a", "c"}
         assert abs(labels["a"] - 1.5) <= 1.0 / rate and abs(labels["c"] - 3.5) <= 1.0 / rate
         gw0 = float(rows[0][head.index("t_gateway")])
+        orig_rows = np.array([[float(v) for v in x[:-1]] for x in rows])
         r = c.get(f"/api/sessions/{sid}/download/json")
         assert _filename(r) == f"Jump_take_{sid}.json"
         assert (
@@ -101,6 +102,19 @@ def test_rename_marker_edits_and_trim_survive_a_restart_and_reach_the_exports(ta
         assert abs(tt[-1] - 2.0) <= 2.0 / rate, tt[-1]
         gw = np.array([float(x[head.index("t_gateway")]) for x in rows])
         assert abs((gw[0] - gw0) - 1.0) <= 2.0 / rate and abs((gw[-1] - gw0) - 3.0) <= 2.0 / rate
+        # the trimmed take continues from the filters' state at its start: the same poses as
+        # the whole take's over the span, from its first frame on
+        cut = np.array([[float(v) for v in x[:-1]] for x in rows])
+        g = head.index("t_gateway")
+        j = np.array([int(np.argmin(abs(orig_rows[:, g] - x))) for x in cut[:, g]])
+        assert np.all(abs(orig_rows[j, g] - cut[:, g]) < 0.5 / rate)
+        worst = 0.0
+        for col in [k for k, h in enumerate(head) if h.endswith(".qw")]:
+            dot = np.abs(np.sum(orig_rows[j, col : col + 4] * cut[:, col : col + 4], axis=1))
+            worst = max(worst, float(np.degrees(2 * np.arccos(np.clip(dot, 0, 1))).max()))
+        assert worst < 1.0, (
+            f"the trimmed take's segments differ from the whole take's by up to {worst:.1f} deg"
+        )
         assert [(round(float(tt[k]), 2), x[-1]) for k, x in enumerate(rows) if x[-1]] == [
             (round(float(tt[np.argmin(abs(tt - 0.5))]), 2), "a")
         ]
