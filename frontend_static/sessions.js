@@ -109,7 +109,7 @@
         if (r.ok) $("pb-view").src = "/view/body"; else { $("pb-view").dataset.off = "1"; $("pb-view").hidden = true; }
       }).catch(() => {});
     }
-    imucapTakes.open(s, load);
+    imucapTakes.open(s || { id: st.session_id }, load);  // the meta is fetched again there
     render(st);
     clearInterval(poll);
     poll = setInterval(refresh, 250);

@@ -136,10 +136,11 @@ const imucapTakes = (() => {
   // ---- the player's hooks --------------------------------------------------------------------
   function open(s, load) {
     take = s || null;
+    status = null;
     reload = load || (() => {});
     trimIn = 0;
     trimOut = (s && s.duration_s) || 0;
-    if (s) api(`/api/sessions/${s.id}`).then(m => { take = m; drawMarkers(); }).catch(() => {});
+    if (s) api(`/api/sessions/${s.id}`).then(m => { take = m; drawMarkers(); drawTrim(); }).catch(() => {});
     drawMarkers();
     drawTrim();
   }

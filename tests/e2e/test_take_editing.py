@@ -2,7 +2,7 @@
 (a session written by the virtual suit): rename it, play it, add a marker at the player's
 position and see it on the scrubber, jump to it by a click, step frames with the ``.`` and ``,``
 keys, read the timecode, trim between two player positions; the edits are in the server's
-metadata."""
+metadata; at a desktop's and a phone's size."""
 
 from __future__ import annotations
 
@@ -26,9 +26,9 @@ pytestmark = pytest.mark.skipif(
 SEGMENTS = ("pelvis", "chest", "head", "thigh_l", "shank_l")
 
 
-@pytest.fixture(scope="module")
-def take(tmp_path_factory):
-    root = tmp_path_factory.mktemp("take_page") / "sessions"
+@pytest.fixture
+def take(tmp_path):
+    root = tmp_path / "sessions"
     suit = VirtualSuit.from_bvh(params=SuitParams(loop=True, seed=7), segments=SEGMENTS)
     meta = write_session(root, suit, seconds=6.0, name="walk 2")
     with running_server(root, demo=False, samples=False, ready_timeout=60) as srv:
@@ -39,10 +39,11 @@ def _position(srv) -> float:
     return float(srv.get("/api/playback")["position_s"])
 
 
-def test_rename_a_take_and_add_a_marker_that_shows_on_the_scrubber(take):
+@pytest.mark.parametrize("viewport", [(1100, 800), (390, 844)], ids=["desktop", "phone"])
+def test_rename_a_take_and_add_a_marker_that_shows_on_the_scrubber(take, viewport):
     srv, sid = take
     with chromium_browser() as b:
-        pg = b.new_page(viewport={"width": 1100, "height": 800})
+        pg = b.new_page(viewport={"width": viewport[0], "height": viewport[1]})
         errors: list[str] = []
         pg.on("pageerror", lambda e: errors.append(str(e)))
         pg.goto(f"{srv.base}/sessions.html")
