@@ -32,7 +32,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["ClockGuardParams", "ClockGuard", "QUARANTINE_REASON"]
+import numpy as np
+
+__all__ = ["ClockGuardParams", "ClockGuard", "QUARANTINE_REASON", "plausible_steps"]
 
 #: the ``IngestStats.bad`` key (``bad_by_reason`` in ``/api/health``) of quarantined datagrams
 QUARANTINE_REASON = "implausible_clock"
@@ -153,6 +155,26 @@ class ClockGuard:
         self.last_seq = seq
         return item, int(round(self.last_us)), new_epoch
 
+    @property
+    def holding(self) -> bool:
+        """Whether candidates of a new epoch are held (the next datagram may release them)."""
+        return bool(self._held)
+
+    def plausible(self, raw_us: float, recv: float) -> bool:
+        """Whether a datagram's raw clock fits the last trusted datagram's (False before the first)."""
+        return self.last_us is not None and self._fits(raw_us, recv, self.last_us + self.shift_us, self.last_recv)
+
+    def trust_run(self, raw_us: np.ndarray, recv: np.ndarray, seq: int) -> np.ndarray:
+        """Trust a run of datagrams of the current epoch at once, each plausible after the one
+        before (:meth:`plausible` for the first, :func:`plausible_steps` for the others, nothing
+        held): what :meth:`admit` does to each of them. ``raw_us``, ``recv``: their clocks, us, and
+        receive times, s; ``seq``: the last one's sequence number. Returns their clocks on the
+        session's time base, us (int64)."""
+        self.last_us = float(raw_us[-1]) - self.shift_us
+        self.last_recv = float(recv[-1])
+        self.last_seq = seq
+        return np.rint(np.asarray(raw_us, float) - self.shift_us).astype(np.int64)
+
     def _behind(self, seq) -> bool:
         """Whether ``seq`` is a little behind the last trusted datagram's (a late copy)."""
         if seq is None or self.last_seq is None:
@@ -162,3 +184,18 @@ class ClockGuard:
     def _drop_held(self) -> None:
         self.quarantined += len(self._held)
         self._held = []
+
+
+def plausible_steps(raw_us: np.ndarray, recv: np.ndarray, shift_us: float, window_s: float) -> np.ndarray:
+    """``ok[i]``: datagram ``i`` of a gateway (raw clocks ``raw_us``, us; receive times ``recv``,
+    s) fits datagram ``i - 1`` once that one is trusted in an epoch of shift ``shift_us`` (the
+    rule of :meth:`ClockGuard.admit`, on arrays; ``ok[0]`` is False)."""
+    raw = np.asarray(raw_us, float)
+    recv = np.asarray(recv, float)
+    ok = np.zeros(len(raw), bool)
+    if len(raw) < 2:
+        return ok
+    w = window_s * 1e6
+    ref = (raw[:-1] - shift_us) + shift_us
+    ok[1:] = (ref - w <= raw[1:]) & (raw[1:] <= ref + np.maximum(0.0, recv[1:] - recv[:-1]) * 1e6 + w)
+    return ok

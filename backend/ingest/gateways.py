@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from backend.ingest.clock_guard import ClockGuard, ClockGuardParams
-from backend.ingest.timing import NodeTimelines, ReorderBuffer
+from backend.ingest.timing import NodeTimelines, ReorderBuffer, seq_diff
 from backend.protocol.can_codec import ClassicAssembler
 from backend.protocol.layout import NodeConfig
 
@@ -159,3 +159,16 @@ class GatewayState:
         self.rate[cfg.node] = cfg.rate_hz
         self.lsb[cfg.node] = (cfg.gyr_lsb, cfg.acc_lsb, cfg.mag_ut_per_lsb)
         return old is not None and old.rate_hz != cfg.rate_hz
+
+    def restarted(self, seq: int, time_us: int, epoch: bool, clock_jump_s: float) -> tuple[bool, bool]:
+        """Whether a datagram (its sequence number, its clock on the session's time base, us, and
+        whether it starts a new clock epoch) shows the gateway rebooted (clock and sequence numbers
+        restarted), and whether it is a clock jump that is no reboot: ``(restart, clock_jump)``.
+        Keeps the newest clock seen (``last_time_us``)."""
+        seq_back = self.reorder.next_seq is None or seq_diff(seq, self.reorder.next_seq) < 0
+        restart = (
+            epoch or (self.last_time_us is not None and time_us + clock_jump_s * 1e6 < self.last_time_us)
+        ) and (seq_back and not self.reorder.was_requested(seq))
+        last = self.last_time_us
+        self.last_time_us = time_us if restart or last is None else max(last, time_us)
+        return restart, epoch and not restart

@@ -25,7 +25,7 @@ from backend.ingest.clock_guard import QUARANTINE_REASON
 from backend.ingest.gateways import Expired, GatewayState, check_limits, expire_silent
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP, RawPacket, SampleBatch
 from backend.ingest.stats import IngestStats, RateLimitedLog
-from backend.ingest.timing import TimingParams, seq_diff
+from backend.ingest.timing import TimingParams
 from backend.protocol import can_codec
 from backend.protocol.can_codec import Kind
 from backend.protocol.layout import UDP_MAX_NACK, DecodeError, MsgType, NodeConfig, Reason, Status
@@ -201,18 +201,8 @@ class Ingest:
 
     def _admit_datagram(self, gw: GatewayState, dg: Datagram, epoch: bool, now: float, source: str) -> None:
         """A datagram on the session's time base; ``epoch``: the first of a new clock epoch."""
-        # a gateway that rebooted restarts its clock and its sequence numbers
-        jump_us = self.params.timing.clock_jump_s * 1e6
-        seq_back = gw.reorder.next_seq is None or seq_diff(dg.seq, gw.reorder.next_seq) < 0
-        restart = (
-            epoch or (gw.last_time_us is not None and dg.gateway_time_us + jump_us < gw.last_time_us)
-        ) and (seq_back and not gw.reorder.was_requested(dg.seq))
-        self.stats.clock_jumps += int(epoch and not restart)
-        gw.last_time_us = (
-            dg.gateway_time_us
-            if restart or gw.last_time_us is None
-            else max(gw.last_time_us, dg.gateway_time_us)
-        )
+        restart, jumped = gw.restarted(dg.seq, dg.gateway_time_us, epoch, self.params.timing.clock_jump_s)
+        self.stats.clock_jumps += int(jumped)
         for item in gw.reorder.push(dg.seq, dg, now, restart):
             self._process_datagram(gw, item, now, source)
 

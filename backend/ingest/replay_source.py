@@ -17,9 +17,11 @@ __all__ = ["ReplaySource", "replay_into"]
 def replay_into(ingest: Ingest, path: str | Path) -> dict:
     """Feed a whole raw file at once, keeping the recorded receive times. Returns read stats."""
     info: dict = {}
+    last = None
     for pkt in read_raw(path, stats=info):
         ingest.feed_raw(pkt, pkt.recv_time)
-    ingest.flush(force=True)
+        last = pkt.recv_time
+    ingest.flush(last, force=True)  # on the file's clock: the same replay gives the same samples
     return info
 
 

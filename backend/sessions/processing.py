@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from backend.ingest.hub import Ingest
+from backend.ingest.raw_batch import RawBatch, read_batch
 from backend.ingest.replay_source import replay_into
 from backend.protocol.layout import Status
 from fusion.calibration.result import CalibrationResult, NodeCalibration
@@ -105,31 +106,26 @@ def increasing(t: np.ndarray) -> np.ndarray:
     return t > prev_max
 
 
-def read_samples(raw_path: str | Path) -> tuple[list[NodeSamples], dict]:
-    """Replay a raw file through a fresh :class:`Ingest`; per-node sample arrays and read info
-    (``records``, ``truncated``, and ``ingest``: the replay's counters -- clock epochs, restarts,
-    quarantined datagrams, bad packets by reason, samples left out because their time went back)."""
-    ingest = Ingest()
-    batches = []
-    ingest.add_sample_listener(batches.append)
-    info = replay_into(ingest, raw_path)
-    cfgs = ingest.configs()
+def read_samples(raw_path: str | Path, *, reference: bool = False) -> tuple[list[NodeSamples], dict]:
+    """The samples a replay of a raw file through a fresh :class:`Ingest` delivers: per-node
+    sample arrays and read info (``records``, ``truncated``, and ``ingest``: the replay's
+    counters -- clock epochs, restarts, quarantined datagrams, bad packets by reason, samples left
+    out because their time went back).
+
+    Decoded at once (:func:`backend.ingest.raw_batch.read_batch`); ``reference``: replayed packet
+    by packet through the ingest instead (what a file with CAN frames always is), the same
+    samples, slower."""
+    batch = None if reference else read_batch(raw_path)
+    if batch is None:
+        batch = _replay(raw_path)
     out = []
     not_increasing = 0
-    keys = sorted({(b.gateway_id, int(n)) for b in batches for n in np.unique(b.node)})
-    for gw, n in keys:
-        sel = [b.select(b.node == n) for b in batches if b.gateway_id == gw]
-        sel = [b for b in sel if len(b)]
-        cat = {
-            k: np.concatenate([getattr(b, k) for b in sel])
-            for k in ("t", "counter", "gyr", "acc", "mag", "status")
-        }
-        cat["recv"] = np.concatenate([np.full(len(b), b.recv_time) for b in sel])
+    for (gw, n), cat in sorted(batch.columns.items()):
         keep = increasing(cat["t"])
         if not keep.all():
             not_increasing += int((~keep).sum())
             cat = {k: v[keep] for k, v in cat.items()}
-        cfg = cfgs.get((gw, n))
+        cfg = batch.configs.get((gw, n))
         out.append(
             NodeSamples(
                 gw,
@@ -145,14 +141,45 @@ def read_samples(raw_path: str | Path) -> tuple[list[NodeSamples], dict]:
                 cat["recv"],
             )
         )
-    snap = ingest.stats.snapshot()
-    info["ingest"] = {
-        "gateway_restarts": snap["gateway_restarts"],
-        "clock_jumps": snap["clock_jumps"],
-        "bad_by_reason": snap["bad_by_reason"],
-        "samples_not_increasing": not_increasing,
+    info = {
+        "records": batch.records,
+        "truncated": batch.truncated,
+        "ingest": {
+            "gateway_restarts": batch.gateway_restarts,
+            "clock_jumps": batch.clock_jumps,
+            "bad_by_reason": batch.bad_by_reason,
+            "samples_not_increasing": not_increasing,
+        },
     }
     return out, info
+
+
+def _replay(raw_path: str | Path) -> RawBatch:
+    """The reference: the raw file replayed packet by packet through a fresh :class:`Ingest`."""
+    ingest = Ingest()
+    batches = []
+    ingest.add_sample_listener(batches.append)
+    info = replay_into(ingest, raw_path)
+    columns = {}
+    for gw, n in sorted({(b.gateway_id, int(n)) for b in batches for n in np.unique(b.node)}):
+        sel = [b.select(b.node == n) for b in batches if b.gateway_id == gw]
+        sel = [b for b in sel if len(b)]
+        cat = {
+            k: np.concatenate([getattr(b, k) for b in sel])
+            for k in ("t", "counter", "gyr", "acc", "mag", "status")
+        }
+        cat["recv"] = np.concatenate([np.full(len(b), b.recv_time) for b in sel])
+        columns[(gw, n)] = cat
+    snap = ingest.stats.snapshot()
+    return RawBatch(
+        columns,
+        ingest.configs(),
+        info["records"],
+        info["truncated"],
+        snap["gateway_restarts"],
+        snap["clock_jumps"],
+        snap["bad_by_reason"],
+    )
 
 
 def align(t_node: np.ndarray, grid: np.ndarray) -> np.ndarray:
