@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from backend.export.bvh_rig import UNITS, BvhOptions, bone_orientations, frame_times, resample, rig_bones
+from backend.export.text_rows import RowFormat, write_rows
 from backend.sessions.processing import Processed
 from fusion.math import quaternion as qt
 
@@ -99,5 +100,5 @@ def write_bvh(p: Processed, out, opts: BvhOptions | None = None, *, duration_s: 
         cols.append(_zxy_deg(q))
     data = np.concatenate(cols, axis=1)
     out.write("\n".join(lines) + "\n")
-    np.savetxt(out, data, fmt="%.5f", delimiter=" ")
+    write_rows(out, data, RowFormat("%.5f", data.shape[1], " "))  # what np.savetxt writes
     return out

@@ -20,6 +20,7 @@ import io
 import numpy as np
 
 from backend.export.bvh_rig import frame_times
+from backend.export.text_rows import RowFormat, write_rows
 from backend.sessions.processing import Processed
 
 __all__ = ["frames_csv", "samples_csv", "marker_labels", "TABLES"]
@@ -62,7 +63,8 @@ def frames_csv(p: Processed, markers=(), *, duration_s: float | None = None) -> 
         head += [f"{j}.{n}_rad" for n in p.angle_names[j]]
         cols.append(a[k])
     body = io.StringIO()
-    np.savetxt(body, np.concatenate(cols, axis=1), fmt="%.6f", delimiter=",")
+    data = np.concatenate(cols, axis=1)
+    write_rows(body, data, RowFormat("%.6f", data.shape[1], ","))
     if not markers:
         return ",".join(head) + "\n" + body.getvalue()
     head.append("marker")
@@ -84,5 +86,5 @@ def samples_csv(p: Processed) -> str:
             + ",%d"
         )
         data = np.column_stack([ns.t, ns.counter, ns.gyr, ns.acc, ns.mag, ns.mag_valid.astype(int)])
-        np.savetxt(out, data, fmt=fmt)
+        write_rows(out, data, RowFormat(fmt))
     return out.getvalue()

@@ -28,6 +28,7 @@ import io
 
 import numpy as np
 
+from backend.export.text_rows import RowFormat, write_rows
 from backend.sessions.processing import Processed
 from fusion.math import quaternion as qt
 
@@ -76,5 +77,5 @@ def mot_text(p: Processed, name: str = "imucap_joint_angles") -> str:
         f"{name}\nversion=1\nnRows={data.shape[0]}\nnColumns={data.shape[1]}\ninDegrees=yes\nendheader\n"
     )
     out.write("\t".join(head) + "\n")
-    np.savetxt(out, data, fmt="%.6f", delimiter="\t")
+    write_rows(out, data, RowFormat("%.6f", data.shape[1], "\t"))  # what np.savetxt writes
     return out.getvalue()

@@ -162,7 +162,9 @@ class ClockGuard:
 
     def plausible(self, raw_us: float, recv: float) -> bool:
         """Whether a datagram's raw clock fits the last trusted datagram's (False before the first)."""
-        return self.last_us is not None and self._fits(raw_us, recv, self.last_us + self.shift_us, self.last_recv)
+        return self.last_us is not None and self._fits(
+            raw_us, recv, self.last_us + self.shift_us, self.last_recv
+        )
 
     def trust_run(self, raw_us: np.ndarray, recv: np.ndarray, seq: int) -> np.ndarray:
         """Trust a run of datagrams of the current epoch at once, each plausible after the one

@@ -19,6 +19,9 @@ is the same rules on arrays, for offline processing (exports, plots, reprocessin
   numba kernel over the datagrams in the order the jitter buffer released them.
 
 A file with CAN frames is read through the reference path (:func:`read_batch` says so with None).
+
+This module is long because the record walk, the datagram checks, the per-gateway datagram rules
+and the timeline kernel are one replay: each hands the next arrays only it knows the layout of.
 """
 
 from __future__ import annotations

@@ -1,0 +1,58 @@
+"""The exports' table writer (:mod:`backend.export.text_rows`) writes what ``np.savetxt`` writes,
+byte for byte: values of every magnitude, ties, signed zeros, NaN and infinities, integer fields
+and fixed text between the fields, across blocks."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+
+from backend.export.text_rows import RowFormat, format_rows
+
+EDGES = [0.0, -0.0, -1e-9, 5e-7, 2.5e-6, -2.5e-6, 0.0078125, 0.5, 1.5, -2.5, 1e15, -1e17, 1e300]
+EDGES += [np.nan, np.inf, -np.inf, 123456.0000005, 0.1 + 0.2, 4503599627370495.5]
+
+
+def _values(rows: int, cols: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(rows, cols)) * 10.0 ** rng.integers(-9, 8, size=(rows, cols))
+    x[rng.random((rows, cols)) < 0.05] = 0.0
+    edges = np.resize(np.array(EDGES), (len(EDGES) // cols + 1) * cols).reshape(-1, cols)
+    return np.concatenate([x, edges, -edges])
+
+
+@pytest.mark.parametrize("fmt", ["%.6f", "%.5f", "%.3f", "%.0f", "%d"])
+@pytest.mark.parametrize("delimiter", [",", " ", "\t"])
+def test_rows_equal_savetxt(fmt, delimiter):
+    x = _values(5000, 7, 1)
+    if fmt == "%d":
+        x = np.where(np.isfinite(x), np.trunc(x), 0.0)
+    ref = io.StringIO()
+    np.savetxt(ref, x, fmt=fmt, delimiter=delimiter)
+    got = b"".join(format_rows(x, RowFormat(fmt, x.shape[1], delimiter), block_rows=777))
+    assert got.decode() == ref.getvalue()
+
+
+def test_a_row_format_with_text_and_integer_fields():
+    rng = np.random.default_rng(2)
+    x = np.column_stack(
+        [
+            rng.normal(size=3000) * 100,
+            rng.integers(0, 70000, 3000),
+            rng.normal(size=(3000, 3)),
+            rng.integers(0, 2, 3000),
+        ]
+    )
+    fmt = "%.6f,1,12,thigh_l,%d,%.6f,%.5f,%.3f,%d"
+    ref = io.StringIO()
+    np.savetxt(ref, x, fmt=fmt)
+    assert b"".join(format_rows(x, RowFormat(fmt))).decode() == ref.getvalue()
+
+
+def test_what_it_cannot_write_is_refused():
+    with pytest.raises(ValueError, match="only"):
+        RowFormat("%.17g", 3)
+    with pytest.raises(ValueError, match=r"\(rows, 3\)"):
+        list(format_rows(np.zeros((2, 2)), RowFormat("%.3f", 3)))
