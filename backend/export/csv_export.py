@@ -20,10 +20,10 @@ import io
 import numpy as np
 
 from backend.export.bvh_rig import frame_times
-from backend.export.text_rows import RowFormat, write_rows
+from backend.export.text_rows import RowFormat, format_rows, write_rows
 from backend.sessions.processing import Processed
 
-__all__ = ["frames_csv", "samples_csv", "marker_labels", "TABLES"]
+__all__ = ["frames_csv", "samples_csv", "write_frames_csv", "write_samples_csv", "marker_labels", "TABLES"]
 
 TABLES = ("frames", "samples")
 
@@ -48,6 +48,13 @@ def marker_labels(markers, t_frames: np.ndarray) -> list[str]:
 
 def frames_csv(p: Processed, markers=(), *, duration_s: float | None = None) -> str:
     """The frames table (module docstring); ``markers``: the session's, ``duration_s``: its duration."""
+    out = io.StringIO()
+    write_frames_csv(out, p, markers, duration_s=duration_s)
+    return out.getvalue()
+
+
+def write_frames_csv(out, p: Processed, markers=(), *, duration_s: float | None = None) -> None:
+    """:func:`frames_csv` written to the text stream ``out`` a block of rows at a time."""
     t = frame_times(len(p.t), p.rate_hz, duration_s, None)
     k = np.clip(np.rint(t * p.rate_hz).astype(int), 0, len(p.t) - 1)
     t_rel = p.t[k] - p.t[k[0]]
@@ -62,19 +69,29 @@ def frames_csv(p: Processed, markers=(), *, duration_s: float | None = None) -> 
     for j, a in p.angles.items():
         head += [f"{j}.{n}_rad" for n in p.angle_names[j]]
         cols.append(a[k])
-    body = io.StringIO()
     data = np.concatenate(cols, axis=1)
-    write_rows(body, data, RowFormat("%.6f", data.shape[1], ","))
-    if not markers:
-        return ",".join(head) + "\n" + body.getvalue()
-    head.append("marker")
-    labels = marker_labels(markers, t_rel)
-    rows = body.getvalue().splitlines()
-    return ",".join(head) + "\n" + "".join(f"{r},{lab}\n" for r, lab in zip(rows, labels, strict=True))
+    del cols
+    fmt = RowFormat("%.6f", data.shape[1], ",")
+    labels = marker_labels(markers, t_rel) if markers else None
+    out.write(",".join(head + (["marker"] if markers else [])) + "\n")
+    row = 0
+    for chunk in format_rows(data, fmt):
+        text = chunk.decode("ascii")
+        if labels is not None:
+            rows = text.splitlines()
+            text = "".join(f"{r},{lab}\n" for r, lab in zip(rows, labels[row : row + len(rows)], strict=True))
+            row += len(rows)
+        out.write(text)
 
 
 def samples_csv(p: Processed) -> str:
     out = io.StringIO()
+    write_samples_csv(out, p)
+    return out.getvalue()
+
+
+def write_samples_csv(out, p: Processed) -> None:
+    """:func:`samples_csv` written to the text stream ``out`` a block of rows at a time."""
     out.write(
         "t,gateway,node,segment,counter,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z,mag_x,mag_y,mag_z,mag_fresh\n"
     )
@@ -87,4 +104,3 @@ def samples_csv(p: Processed) -> str:
         )
         data = np.column_stack([ns.t, ns.counter, ns.gyr, ns.acc, ns.mag, ns.mag_valid.astype(int)])
         write_rows(out, data, RowFormat(fmt))
-    return out.getvalue()

@@ -14,12 +14,14 @@ import json
 import time
 import zipfile
 from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
 
 from backend.export.bvh_rig import BvhOptions
 from backend.export.rig_files import RIG_FORMATS, RIG_README, rig_entries, rig_file
 from backend.files import json_text
 from backend.sessions.names import safe_filename
-from backend.sessions.processed_cache import cached_file
+from backend.sessions.processed_cache import cached_file, cached_path
 from backend.sessions.processing import Processed
 from backend.sessions.reprocess import process_session, session_calibrations, session_skipped
 from backend.sessions.store import SessionStore
@@ -28,7 +30,10 @@ __all__ = [
     "FORMATS",
     "TABLES",
     "SessionFile",
+    "SessionDownload",
     "session_file",
+    "session_download",
+    "write_session_file",
     "make_session_file",
     "file_stem",
     "README",
@@ -135,6 +140,41 @@ def session_file(
         )
     if fmt == "raw" or fmt not in FORMATS or table not in TABLES:
         return make_session_file(store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
+    d = session_download(store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
+    return SessionFile(d.path.read_bytes() if d.data is None else d.data, d.filename, d.media_type)
+
+
+@dataclass(frozen=True)
+class SessionDownload:
+    """One downloadable file, on disk (``path``: the raw file or the cached one) or, for the small
+    ones or when the cache cannot be written, in memory (``data``)."""
+
+    path: Path | None
+    data: bytes | None
+    filename: str
+    media_type: str
+
+
+def session_download(
+    store: SessionStore,
+    sid: str,
+    meta: dict,
+    fmt: str,
+    *,
+    table: str = "frames",
+    actor: int | None = None,
+    bvh: BvhOptions | None = None,
+) -> SessionDownload:
+    """What :func:`session_file` gives, as a file to stream: the raw file itself, a processed
+    format from the session's cache (made there first, written a block at a time, when missing);
+    the json (and what cannot be cached) in memory. Raises what :func:`make_session_file` raises."""
+    if fmt == "raw" and store.raw_path(sid).is_file():
+        return SessionDownload(
+            store.raw_path(sid), None, f"{file_stem(meta)}.imucraw", "application/octet-stream"
+        )
+    if fmt in ("raw", "json") or fmt not in FORMATS or table not in TABLES:
+        f = session_file(store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
+        return SessionDownload(None, f.data, f.filename, f.media_type)
     what = {
         "format": fmt,
         "table": table if fmt == "csv" else None,
@@ -143,12 +183,52 @@ def session_file(
         "bvh": dataclasses.asdict(bvh or BvhOptions()) if fmt in ("bvh", "zip") else None,
     }
 
-    def produce() -> tuple[bytes, dict]:
-        f = make_session_file(store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
-        return f.data, {"filename": f.filename, "media": f.media_type}
+    def write(out: BinaryIO) -> dict:
+        filename, media = write_session_file(store, sid, meta, fmt, out, table=table, actor=actor, bvh=bvh)
+        return {"filename": filename, "media": media}
 
-    data, info = cached_file(store.folder(sid), what, produce)
-    return SessionFile(data, info["filename"], info["media"])
+    path, info = cached_path(store.folder(sid), what, write)
+    if path is None:
+        f = make_session_file(store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
+        return SessionDownload(None, f.data, f.filename, f.media_type)
+    return SessionDownload(path, None, info["filename"], info["media"])
+
+
+def write_session_file(
+    store: SessionStore,
+    sid: str,
+    meta: dict,
+    fmt: str,
+    out: BinaryIO,
+    *,
+    table: str = "frames",
+    actor: int | None = None,
+    bvh: BvhOptions | None = None,
+) -> tuple[str, str]:
+    """:func:`make_session_file` written to the binary stream ``out`` (the csv and bvh tables a
+    block of rows at a time); returns ``(file name, media type)``."""
+    if fmt not in ("csv", "bvh") or table not in TABLES:
+        f = make_session_file(store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
+        out.write(f.data)
+        return f.filename, f.media_type
+    from backend.export.bvh import write_bvh
+    from backend.export.csv_export import write_frames_csv, write_samples_csv
+
+    p = process_session(store, sid, meta, actor)[0]
+    stem = file_stem(meta)
+    text = io.TextIOWrapper(out, encoding="utf-8", newline="")
+    try:
+        if fmt == "bvh":
+            write_bvh(p, text, bvh, duration_s=meta.get("duration_s"))
+            return f"{_actor_stem(stem, p)}.bvh", "text/plain"
+        if table == "samples":
+            write_samples_csv(text, p)
+            return f"{stem}_samples.csv", "text/csv"
+        write_frames_csv(text, p, meta.get("markers") or [], duration_s=meta.get("duration_s"))
+        return f"{_actor_stem(stem, p)}.csv", "text/csv"
+    finally:
+        text.flush()
+        text.detach()
 
 
 def make_session_file(
@@ -179,6 +259,10 @@ def make_session_file(
     if fmt == "json":
         skipped = session_skipped(store, sid)
         return SessionFile(_json_meta(store, sid, meta, skipped).encode(), f"{stem}.json", "application/json")
+    if fmt in ("csv", "bvh"):
+        buf = io.BytesIO()
+        filename, media = write_session_file(store, sid, meta, fmt, buf, table=table, actor=actor, bvh=bvh)
+        return SessionFile(buf.getvalue(), filename, media)
     from backend.export.bvh import bvh_text
     from backend.export.csv_export import frames_csv, samples_csv
 
@@ -186,16 +270,6 @@ def make_session_file(
     p = ps[0]
     markers = meta.get("markers") or []
     duration = meta.get("duration_s")
-    if fmt == "csv":
-        if table == "samples":
-            return SessionFile(samples_csv(p).encode(), f"{stem}_samples.csv", "text/csv")
-        return SessionFile(
-            frames_csv(p, markers, duration_s=duration).encode(), f"{_actor_stem(stem, p)}.csv", "text/csv"
-        )
-    if fmt == "bvh":
-        return SessionFile(
-            bvh_text(p, bvh, duration_s=duration).encode(), f"{_actor_stem(stem, p)}.bvh", "text/plain"
-        )
     if fmt in RIG_FORMATS:
         return SessionFile(*rig_file(p, fmt, _actor_stem(stem, p), markers, created=meta.get("created")))
     stamp = time.gmtime(float(meta.get("created") or 0.0))[:6]

@@ -25,10 +25,11 @@ import logging
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import BinaryIO
 
 from backend.files import FILE_MODE, atomic_path, make_private_folder
 
-__all__ = ["CACHE_DIR", "cached_file", "input_fingerprint", "code_fingerprint", "clear_cache"]
+__all__ = ["CACHE_DIR", "cached_file", "cached_path", "input_fingerprint", "code_fingerprint", "clear_cache"]
 
 log = logging.getLogger("imucap.processed_cache")
 
@@ -79,30 +80,55 @@ def cached_file(folder: Path, what: dict, produce: Callable[[], tuple[bytes, dic
     any JSON-able dict) for the session in ``folder``: read from the cache when the session's
     inputs have not changed since it was made, else ``produce()`` (then cached). ``info`` is a
     small JSON-able dict kept with the file (its name, media type)."""
+    made: list[tuple[bytes, dict]] = []
+
+    def write(f) -> dict:
+        made.append(produce())
+        f.write(made[0][0])
+        return made[0][1]
+
+    path, info = cached_path(folder, what, write)
+    if path is None:
+        return made[0] if made else produce()
+    if made:
+        return made[0]
+    return path.read_bytes(), info
+
+
+def cached_path(folder: Path, what: dict, write: Callable[[BinaryIO], dict]) -> tuple[Path | None, dict]:
+    """``(path, info)`` of the cached file ``what`` describes (as :func:`cached_file`), made by
+    ``write(f)`` (it writes the file to the binary stream ``f`` and returns its ``info``) when
+    missing, straight into the cache so that it is never held in memory whole. ``path`` is None
+    if the cache cannot be written (a full or read-only disk): make the file another way.
+
+    A file whose inputs changed while it was made is served all the same, never again (its name
+    holds the old fingerprint; the next one made for ``what`` removes it)."""
     label = _label(what)
     fp = input_fingerprint(folder)[:24]
     path = folder / CACHE_DIR / f"{label}-{fp}.bin"
     side = path.with_suffix(".json")
     try:
         info = json.loads(side.read_text())
-        return path.read_bytes(), info
+        if path.is_file():
+            return path, info
     except FileNotFoundError:
         pass
     except (OSError, ValueError) as exc:
         log.warning("cannot read the cached %s (computing it again): %s", path, exc)
-    data, info = produce()
-    if input_fingerprint(folder)[:24] != fp:
-        return data, info  # the inputs changed while it was computed: serve it, keep nothing
     try:
         make_private_folder(path.parent)
-        _write(path, data)  # the data first: a side file is only ever next to a complete file
+        with atomic_path(path) as tmp:  # the data first: a side file is only ever next to a complete file
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, FILE_MODE)
+            with open(fd, "wb") as f:
+                info = write(f)
         _write(side, json.dumps(info).encode())
         for old in path.parent.glob(f"{label}-*"):
             if old.stem != path.stem:
                 old.unlink(missing_ok=True)
     except OSError as exc:
         log.warning("cannot cache %s (served uncached): %s", path.name, exc)
-    return data, info
+        return None, {}
+    return path, info
 
 
 def _write(path: Path, data: bytes) -> None:

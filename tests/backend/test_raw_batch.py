@@ -124,3 +124,20 @@ def test_a_torn_file_and_an_empty_one(tmp_path):
     raw.write_bytes(b"not a raw file")
     with pytest.raises(ValueError, match="not an imucap raw file"):
         read_samples(raw)
+
+
+def test_several_gateways_interleaved(tmp_path):
+    """Three suits (gateway ids 1, 2, 3, each with its own clock and faults) in one file."""
+    takes = []
+    for gw, extra in ((1, {}), (2, {"restart_at_s": 2.0}), (3, {"clock_jump": (5.0, 3.0), "loss": 0.05})):
+        data = _take(tmp_path / f"gw{gw}", 5.0, seed=20 + gw, gateway_id=gw, **extra)
+        raw = tmp_path / f"gw{gw}.imucraw"
+        raw.write_bytes(data)
+        takes += [(p.recv_time + 0.0007 * gw, p) for p in read_raw(raw)]
+    takes.sort(key=lambda x: x[0])
+    raw = tmp_path / "three.imucraw"
+    raw.write_bytes(RAW_MAGIC + b"".join(encode_record(RawPacket(p.kind, t, p.data)) for t, p in takes))
+    info = _assert_same(raw)
+    assert info["ingest"]["gateway_restarts"] == 1
+    nodes, _ = read_samples(raw)
+    assert sorted({n.gateway_id for n in nodes}) == [1, 2, 3]

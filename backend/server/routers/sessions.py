@@ -6,10 +6,11 @@ import unicodedata
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Query, Response
+from fastapi.responses import FileResponse
 from pydantic import Field
 
 from backend.export.bvh_rig import BvhOptions
-from backend.export.session_files import FORMATS, session_file
+from backend.export.session_files import FORMATS, session_download
 from backend.server.context import ServerContext
 from backend.server.deps import Ctx
 from backend.server.schemas.base import MODEL_ROUTE
@@ -205,8 +206,15 @@ def download(
         raise Invalid(str(exc)) from None
     meta = _meta(ctx, sid)
     _not_recording(ctx, sid)
-    f = session_file(ctx.store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
-    return _download(f.data, f.filename, f.media_type)
+    d = session_download(ctx.store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
+    if d.path is None:
+        return _download(d.data, d.filename, d.media_type)
+    # streamed from the file (the raw file, or the processed cache), its Content-Length known
+    return FileResponse(
+        d.path,
+        media_type=d.media_type,
+        headers={"Content-Disposition": f'attachment; filename="{d.filename}"'},
+    )
 
 
 @router.post("/sessions/{sid}/markers", status_code=201, response_model=SessionMarker, **MODEL_ROUTE)
