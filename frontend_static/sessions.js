@@ -14,7 +14,7 @@
     const busy = s.state === "recording" || s.state === "calibrating";
     const dl = ["bvh", "csv", "raw", "json", "zip"].map(f =>
       el("a", { class: "button", href: `/api/sessions/${s.id}/download/${f}`, download: "", "data-format": f,
-        title: `download ${f}` }, f.toUpperCase()));
+        title: `download ${f}`, onclick: download }, f.toUpperCase()));
     return el("tr", { id: "s-" + s.id, "data-id": s.id },
       el("td", {}, el("strong", {}, s.name), " ", stateBadge(s), el("div", { class: "small muted" }, s.id,
         s.parent ? ` \u00b7 from ${s.parent} (${s.fusion && s.fusion.method})` : "",
@@ -30,6 +30,52 @@
         ...(busy ? [] : dl),
         el("button", { "data-action": "reprocess", disabled: busy, onclick: () => reprocess(s) }, "Reprocess"),
         el("button", { "data-action": "delete", disabled: busy, onclick: () => del(s) }, "Delete"))));
+  }
+
+  // A download read here, a piece at a time, so that its progress shows (the server sends the
+  // file's size, Content-Length); the browser then saves it under the name the server gives.
+  async function download(ev) {
+    const a = ev.currentTarget;
+    if (!window.ReadableStream || !window.URL || !URL.createObjectURL) return;  // the browser's own download
+    ev.preventDefault();
+    if (a.dataset.busy) return;
+    a.dataset.busy = "1";
+    const bar = el("div", { class: "progress download-progress", "data-format": a.dataset.format,
+      title: `preparing the ${a.dataset.format} file` }, el("div", {}));
+    const label = el("span", { class: "small muted download-label" }, "preparing…");
+    a.after(bar, label);
+    try {
+      const r = await fetch(a.href, { credentials: "same-origin" });
+      if (!r.ok) {
+        const d = await r.json().catch(() => ({}));
+        throw new Error(d.detail || `the server answered ${r.status}`);
+      }
+      const total = Number(r.headers.get("Content-Length")) || 0;
+      const reader = r.body.getReader();
+      const parts = [];
+      let got = 0;
+      for (;;) {
+        const { done, value } = await reader.read();
+        if (done) break;
+        parts.push(value);
+        got += value.length;
+        bar.firstChild.style.width = total ? `${Math.min(100, (100 * got) / total).toFixed(1)}%` : "100%";
+        label.textContent = total ? `${fmt.bytes(got)} of ${fmt.bytes(total)}` : fmt.bytes(got);
+      }
+      const m = /filename="([^"]+)"/.exec(r.headers.get("Content-Disposition") || "");
+      const url = URL.createObjectURL(new Blob(parts, { type: r.headers.get("Content-Type") || "" }));
+      const save = el("a", { href: url, download: m ? m[1] : "" });
+      document.body.append(save);
+      save.click();
+      save.remove();
+      setTimeout(() => URL.revokeObjectURL(url), 60000);
+    } catch (e) {
+      show("message", "error", `Download failed: ${e.message}`);
+    } finally {
+      bar.remove();
+      label.remove();
+      delete a.dataset.busy;
+    }
   }
 
   async function load() {
