@@ -262,9 +262,7 @@ class _Ops:
 
 
 @numba.njit(cache=True)
-def _timelines(
-    code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, node_s, counter_s, status_s, counts, tp
-):
+def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, node_s, counter_s, status_s, tp):
     """:meth:`NodeTimelines.process` of every datagram op in order (configs and resets between
     them), per sample. ``tp``: max_gap_s, max_late_run, anchor_drift_ppm, clock_jump_s.
     Returns, per delivered sample in delivery order: its index in ``node_s``, unwrapped counter,
@@ -279,7 +277,7 @@ def _timelines(
     out_u = np.empty(total, np.int64)
     out_t = np.empty(total)
     out_now = np.empty(total)
-    out_si = np.empty((total, 3, 3))  # gyr, acc, mag in SI units
+    out_lsb = np.empty((total, 3))  # the scales of gyr, acc, mag
     u_max = np.full(64, -1, np.int64)
     window = np.zeros(64, np.uint64)
     offset = np.zeros(64)
@@ -384,11 +382,9 @@ def _timelines(
             out_u[pos] = k_u[k]
             out_t[pos] = t
             out_now[pos] = now[o]
-            for f in range(3):  # the counts of gyr, acc, mag times their scale (the ingest's order)
-                for a in range(3):
-                    out_si[pos, f, a] = counts[k_i[k], f, a] * lsb[n, f]
+            out_lsb[pos] = lsb[n]
             pos += 1
-    return out_i[:pos], out_u[:pos], out_t[:pos], out_now[:pos], out_si[:pos], jumps
+    return out_i[:pos], out_u[:pos], out_t[:pos], out_now[:pos], out_lsb[:pos], jumps
 
 
 class _Gateway:
@@ -544,7 +540,7 @@ def read_batch(path: str | Path, params=None) -> RawBatch | None:
     )
     node_s, counter_s, status_s = rec["node"].copy(), rec["counter"].copy(), rec["status"].copy()
     counts = np.stack([rec["gyr"], rec["acc"], rec["mag"]], axis=1)  # (S, 3 kinds, 3 axes) int16
-    del rec
+    del rec, data, buf  # from here on, only the arrays
     columns, configs = {}, {}
     restarts = jumps = 0
     for gid in ids[: params.max_gateways].tolist():
@@ -554,8 +550,8 @@ def read_batch(path: str | Path, params=None) -> RawBatch | None:
         g = _Gateway(state, ev, decoded, params.timing, bad)
         g.run(last_recv)
         restarts += state.reorder.restarts
-        out_i, out_u, out_t, out_now, out_si, kj = _timelines(
-            *g.ops.arrays(), dg_start, n_rec, node_s, counter_s, status_s, counts, tp
+        out_i, out_u, out_t, out_now, out_lsb, kj = _timelines(
+            *g.ops.arrays(), dg_start, n_rec, node_s, counter_s, status_s, tp
         )
         jumps += g.clock_jumps + int(kj)
         configs.update({(gid, c.node): c for c in state.configs if c is not None})
@@ -563,7 +559,7 @@ def read_batch(path: str | Path, params=None) -> RawBatch | None:
         by_node = np.argsort(node, kind="stable")
         cuts = np.flatnonzero(np.diff(node[by_node])) + 1
         for part in np.split(by_node, cuts) if len(by_node) else []:
-            si = out_si[part]
+            si = counts[out_i[part]] * out_lsb[part][:, :, None]  # the ingest's counts x scale
             columns[(gid, int(node[part[0]]))] = {
                 "t": out_t[part],
                 "counter": out_u[part],
