@@ -17,6 +17,7 @@ Run::
 
     PYTHONPATH=. python benchmarks/export_speed.py              # the issue's 10-minute take
     PYTHONPATH=. python benchmarks/export_speed.py --minutes 1  # a quick look
+    PYTHONPATH=. python benchmarks/export_speed.py --minutes 60 --formats bvh,csv:frames --no-profile
 """
 
 from __future__ import annotations
@@ -117,6 +118,12 @@ def main() -> None:
     ap.add_argument("--nodes", type=int, default=17)
     ap.add_argument("--rate", type=int, default=100)
     ap.add_argument("--keep", type=Path, default=None, help="sessions folder to keep (default: a temp one)")
+    ap.add_argument(
+        "--formats",
+        default=",".join(f if f != "csv" else f"csv:{t}" for f, t in FORMATS),
+        help="which downloads, comma-separated (csv:frames, csv:samples, bvh, json, zip; default all)",
+    )
+    ap.add_argument("--no-profile", action="store_true", help="skip the profiled run of the slowest")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--root", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--sid", help=argparse.SUPPRESS)
@@ -139,7 +146,10 @@ def main() -> None:
             f"({take_s / made_s:.0f} x real time)"
         )
         rows = []
-        for fmt, table in FORMATS:
+        chosen = [
+            (f.split(":")[0], f.split(":")[1] if ":" in f else "frames") for f in args.formats.split(",")
+        ]
+        for fmt, table in chosen:
             cold = run_child(root, sid, fmt, table, cold=True, warm_sid=warm)
             cached = run_child(root, sid, fmt, table, cold=False)
             rows.append((fmt, table, cold, cached))
@@ -163,6 +173,8 @@ def main() -> None:
                 f"| {name} | {cold['seconds']:.2f} | {x:.0f} | {rss:.0f} | {cached['seconds']:.3f} | "
                 f"{speed} | {cached_ok} | {mark(rss < TARGET_RSS_MB)} |"
             )
+        if args.no_profile:
+            return
         slow = max(rows, key=lambda r: r[2]["seconds"])
         print(f"\nwhere the time goes: {slow[0]} ({slow[1]}) from cold, cProfile top 10 by own time")
         run_child(root, sid, slow[0], slow[1], cold=True, warm_sid=warm, profile=True)

@@ -58,9 +58,8 @@ def sto_text(p: Processed) -> str:
         f"DataRate={p.rate_hz:.6f}\nDataType=Quaternion\nversion=3\nOpenSimVersion={OPENSIM_VERSION}\nendheader\n"
     )
     out.write("\t".join(["time", *(f"{s}_imu" for s in segs)]) + "\n")
-    for k in range(len(p.t)):
-        cells = [f"{p.t[k]:.6f}"] + [",".join(f"{x:.8f}" for x in q[k, j]) for j in range(len(segs))]
-        out.write("\t".join(cells) + "\n")
+    fmt = "\t".join(["%.6f"] + [",".join(["%.8f"] * 4)] * len(segs))  # time, then each IMU's wxyz
+    write_rows(out, np.concatenate([p.t[:, None], q.reshape(len(p.t), -1)], axis=1), RowFormat(fmt))
     return out.getvalue()
 
 
