@@ -51,6 +51,7 @@ from backend.protocol.layout import (
     DecodeError,
     MsgType,
     Reason,
+    Status,
 )
 from backend.protocol.udp_codec import decode_datagram
 
@@ -71,6 +72,7 @@ _MAGIC = b"IMUCRAW1"
 _SEQ_MASK = 0xFFFFFFFF
 # kernel operations, in the order the ingest would do them
 _OP_DATAGRAM, _OP_CONFIG, _OP_RESET_ALL, _OP_RESET_NODE = 0, 1, 2, 3
+_RESET = int(Status.RESET)
 
 
 @dataclass
@@ -238,21 +240,25 @@ class _Ops:
 
     def _flush(self) -> None:
         if self.pending:
-            p = np.array(self.pending, float).reshape(-1, 8)
+            code, a, b, now, rate, *lsb = zip(*self.pending, strict=True)
             self.chunks.append(
                 (
-                    p[:, 0].astype(np.int8),
-                    p[:, 1].astype(np.int64),
-                    np.array([x[2] for x in self.pending], np.int64),
+                    np.array(code, np.int8),
+                    np.array(a, np.int64),
+                    np.array(b, np.int64),
+                    np.array(now, float),
+                    np.array(rate, float),
+                    np.array(lsb, float).T.reshape(-1, 3),
                 )
-                + (p[:, 3], p[:, 4], p[:, 5:8])
             )
             self.pending = []
 
     def run(self, dg: np.ndarray, time_us: np.ndarray, now: np.ndarray) -> None:
         self._flush()
         n = len(dg)
-        self.chunks.append((np.zeros(n, np.int8), dg, time_us, now, np.zeros(n), np.zeros((n, 3))))
+        self.chunks.append(
+            (np.full(n, _OP_DATAGRAM, np.int8), dg, time_us, now, np.zeros(n), np.zeros((n, 3)))
+        )
 
     def arrays(self) -> tuple:
         self._flush()
@@ -262,16 +268,25 @@ class _Ops:
 
 
 @numba.njit(cache=True)
+def _forget(n, u_max, window, late_run, last_t):  # pragma: no cover - compiled
+    """:meth:`NodeTimelines.reset` of node ``n``: its next sample re-anchors."""
+    u_max[n] = -1
+    window[n] = 0
+    late_run[n] = 0
+    last_t[n] = -np.inf
+
+
+@numba.njit(cache=True)
 def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, node_s, counter_s, status_s, tp):
     """:meth:`NodeTimelines.process` of every datagram op in order (configs and resets between
     them), per sample. ``tp``: max_gap_s, max_late_run, anchor_drift_ppm, clock_jump_s.
     Returns, per delivered sample in delivery order: its index in ``node_s``, unwrapped counter,
     time (s), the releasing packet's receive time and the node's scale factors; and the number
-    of clock jumps."""  # pragma: no cover - compiled
+    of clock jumps."""
     max_gap_s, max_late_run, drift_ppm, jump_s = tp[0], np.int64(tp[1]), tp[2], tp[3]
     total = 0
     for o in range(len(code)):
-        if code[o] == 0:
+        if code[o] == _OP_DATAGRAM:
             total += dg_count[arg[o]]
     out_i = np.empty(total, np.int64)
     out_u = np.empty(total, np.int64)
@@ -295,19 +310,16 @@ def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, nod
     jumps = 0
     for o in range(len(code)):
         c = code[o]
-        if c == 1:
+        if c == _OP_CONFIG:
             n = arg[o]
             rate[n] = op_rate[o]
             lsb[n] = op_lsb[o]
             continue
-        if c == 2 or c == 3:
-            lo = 0 if c == 2 else arg[o]
-            hi = 64 if c == 2 else arg[o] + 1
+        if c == _OP_RESET_ALL or c == _OP_RESET_NODE:
+            lo = 0 if c == _OP_RESET_ALL else arg[o]
+            hi = 64 if c == _OP_RESET_ALL else arg[o] + 1
             for n in range(lo, hi):
-                u_max[n] = -1
-                window[n] = 0
-                late_run[n] = 0
-                last_t[n] = -np.inf
+                _forget(n, u_max, window, late_run, last_t)
             continue
         s0 = dg_start[arg[o]]
         anchor = time_us[o] * 1e-6
@@ -321,18 +333,12 @@ def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, nod
             n = np.int64(node_s[s])
             cnt = np.int64(counter_s[s])
             fresh = u_max[n] < 0
-            if (status_s[s] & 0x10) != 0 and not fresh:  # Status.RESET
-                u_max[n] = -1
-                window[n] = 0
-                late_run[n] = 0
-                last_t[n] = -np.inf
+            if (status_s[s] & _RESET) != 0 and not fresh:  # the first sample after a node reset
+                _forget(n, u_max, window, late_run, last_t)
                 fresh = True
             d = ((cnt - (u_max[n] & 0xFFFF) + 32768) & 0xFFFF) - 32768
             if not fresh and (d > np.int64(max_gap_s * rate[n]) or late_run[n] >= max_late_run):
-                u_max[n] = -1
-                window[n] = 0
-                late_run[n] = 0
-                last_t[n] = -np.inf
+                _forget(n, u_max, window, late_run, last_t)
                 fresh = True
             if fresh:
                 u = cnt
