@@ -28,6 +28,7 @@ import io
 
 import numpy as np
 
+from backend.export.text_rows import RowFormat, write_rows
 from backend.sessions.processing import Processed
 from fusion.math import quaternion as qt
 
@@ -57,9 +58,8 @@ def sto_text(p: Processed) -> str:
         f"DataRate={p.rate_hz:.6f}\nDataType=Quaternion\nversion=3\nOpenSimVersion={OPENSIM_VERSION}\nendheader\n"
     )
     out.write("\t".join(["time", *(f"{s}_imu" for s in segs)]) + "\n")
-    for k in range(len(p.t)):
-        cells = [f"{p.t[k]:.6f}"] + [",".join(f"{x:.8f}" for x in q[k, j]) for j in range(len(segs))]
-        out.write("\t".join(cells) + "\n")
+    fmt = "\t".join(["%.6f"] + [",".join(["%.8f"] * 4)] * len(segs))  # time, then each IMU's wxyz
+    write_rows(out, np.concatenate([p.t[:, None], q.reshape(len(p.t), -1)], axis=1), RowFormat(fmt))
     return out.getvalue()
 
 
@@ -76,5 +76,5 @@ def mot_text(p: Processed, name: str = "imucap_joint_angles") -> str:
         f"{name}\nversion=1\nnRows={data.shape[0]}\nnColumns={data.shape[1]}\ninDegrees=yes\nendheader\n"
     )
     out.write("\t".join(head) + "\n")
-    np.savetxt(out, data, fmt="%.6f", delimiter="\t")
+    write_rows(out, data, RowFormat("%.6f", data.shape[1], "\t"))  # what np.savetxt writes
     return out.getvalue()

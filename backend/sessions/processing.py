@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from backend.ingest.hub import Ingest
+from backend.ingest.raw_batch import RawBatch, read_batch
 from backend.ingest.replay_source import replay_into
 from backend.protocol.layout import Status
 from fusion.calibration.result import CalibrationResult, NodeCalibration
@@ -108,39 +109,32 @@ def increasing(t: np.ndarray) -> np.ndarray:
 
 
 def read_samples(
-    raw_path: str | Path, *, tracker_assignments: dict[str, dict[int, str]] | None = None
+    raw_path: str | Path,
+    *,
+    reference: bool = False,
+    tracker_assignments: dict[str, dict[int, str]] | None = None,
 ) -> tuple[list[NodeSamples], dict]:
-    """Replay a raw file through a fresh :class:`Ingest`; per-node sample arrays and read info
-    (``records``, ``truncated``, and ``ingest``: the replay's counters -- clock epochs, restarts,
-    quarantined datagrams, bad packets by reason, samples left out because their time went back).
+    """The samples a replay of a raw file through a fresh :class:`Ingest` delivers: per-node
+    sample arrays and read info (``records``, ``truncated``, and ``ingest``: the replay's
+    counters -- clock epochs, restarts, quarantined datagrams, bad packets by reason, samples left
+    out because their time went back).
 
-    ``tracker_assignments``: the SlimeVR trackers' segments (``{MAC: {sensor: segment}}``, as
-    saved with the session); their recorded datagrams go through the same codec and feed as live.
-    """
-    ingest = Ingest()
-    ingest.slimevr.assignments = dict(tracker_assignments or {})
-    batches = []
-    ingest.add_sample_listener(batches.append)
-    info = replay_into(ingest, raw_path)
-    cfgs = ingest.configs()
+    Decoded at once (:func:`backend.ingest.raw_batch.read_batch`); ``reference``: replayed packet
+    by packet through the ingest instead (what a file with CAN frames or SlimeVR datagrams always
+    is), the same samples, slower. ``tracker_assignments``: the SlimeVR trackers' segments
+    (``{MAC: {sensor: segment}}``, as saved with the session); their recorded datagrams go through
+    the same codec and feed as live."""
+    batch = None if reference else read_batch(raw_path)
+    if batch is None:
+        batch = _replay(raw_path, tracker_assignments)
     out = []
     not_increasing = 0
-    keys = sorted({(b.gateway_id, int(n)) for b in batches for n in np.unique(b.node)})
-    for gw, n in keys:
-        sel = [b.select(b.node == n) for b in batches if b.gateway_id == gw]
-        sel = [b for b in sel if len(b)]
-        cat = {
-            k: np.concatenate([getattr(b, k) for b in sel])
-            for k in ("t", "counter", "gyr", "acc", "mag", "status")
-        }
-        cat["recv"] = np.concatenate([np.full(len(b), b.recv_time) for b in sel])
-        if all(b.q_world_sensor is not None for b in sel):
-            cat["q_world_sensor"] = np.concatenate([b.q_world_sensor for b in sel])
+    for (gw, n), cat in sorted(batch.columns.items()):
         keep = increasing(cat["t"])
         if not keep.all():
             not_increasing += int((~keep).sum())
             cat = {k: v[keep] for k, v in cat.items()}
-        cfg = cfgs.get((gw, n))
+        cfg = batch.configs.get((gw, n))
         out.append(
             NodeSamples(
                 gw,
@@ -157,14 +151,48 @@ def read_samples(
                 cat.get("q_world_sensor"),
             )
         )
-    snap = ingest.stats.snapshot()
-    info["ingest"] = {
-        "gateway_restarts": snap["gateway_restarts"],
-        "clock_jumps": snap["clock_jumps"],
-        "bad_by_reason": snap["bad_by_reason"],
-        "samples_not_increasing": not_increasing,
+    info = {
+        "records": batch.records,
+        "truncated": batch.truncated,
+        "ingest": {
+            "gateway_restarts": batch.gateway_restarts,
+            "clock_jumps": batch.clock_jumps,
+            "bad_by_reason": batch.bad_by_reason,
+            "samples_not_increasing": not_increasing,
+        },
     }
     return out, info
+
+
+def _replay(raw_path: str | Path, tracker_assignments: dict | None = None) -> RawBatch:
+    """The reference: the raw file replayed packet by packet through a fresh :class:`Ingest`."""
+    ingest = Ingest()
+    ingest.slimevr.assignments = dict(tracker_assignments or {})
+    batches = []
+    ingest.add_sample_listener(batches.append)
+    info = replay_into(ingest, raw_path)
+    columns = {}
+    for gw, n in sorted({(b.gateway_id, int(n)) for b in batches for n in np.unique(b.node)}):
+        sel = [b.select(b.node == n) for b in batches if b.gateway_id == gw]
+        sel = [b for b in sel if len(b)]
+        cat = {
+            k: np.concatenate([getattr(b, k) for b in sel])
+            for k in ("t", "counter", "gyr", "acc", "mag", "status")
+        }
+        cat["recv"] = np.concatenate([np.full(len(b), b.recv_time) for b in sel])
+        if all(b.q_world_sensor is not None for b in sel):
+            cat["q_world_sensor"] = np.concatenate([b.q_world_sensor for b in sel])
+        columns[(gw, n)] = cat
+    snap = ingest.stats.snapshot()
+    return RawBatch(
+        columns,
+        ingest.configs(),
+        info["records"],
+        info["truncated"],
+        snap["gateway_restarts"],
+        snap["clock_jumps"],
+        snap["bad_by_reason"],
+    )
 
 
 def align(t_node: np.ndarray, grid: np.ndarray) -> np.ndarray:
