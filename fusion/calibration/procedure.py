@@ -202,7 +202,12 @@ def calibrate_recording(
             step="facing",
         )
     used, q_ref, spread = heading_alignment(facing, mode=mode, reference=ref)
-    quality["heading"] = {"mode": mode, "spread_deg": float(np.rad2deg(spread))}
+    # facing_deg: the actor's forward in the common world (what the quick resets turn to)
+    quality["heading"] = {
+        "mode": mode,
+        "spread_deg": float(np.rad2deg(spread)),
+        "facing_deg": float(np.rad2deg(used[ref])),
+    }
 
     # 6. N-pose mounting
     npr = npose_mounting(q[npose], used, acc=acc[npose], node_names=segments, params=mounting_params)

@@ -36,6 +36,9 @@ def test_whole_procedure_without_magnetometer():
     assert np.rad2deg(np.arccos(np.clip(up[..., 2], -1, 1))).max() < 3.0
     h = qt.heading(q_seg)
     assert np.rad2deg(np.abs((h - h[:, :1] + np.pi) % (2 * np.pi) - np.pi)).max() < 3.0
+    # the facing it says it used is where the figure faces (the quick resets turn to it)
+    f = np.deg2rad(res.quality["heading"]["facing_deg"])
+    assert np.rad2deg(np.abs((h - f + np.pi) % (2 * np.pi) - np.pi)).max() < 3.0
     # and it survives a trip through JSON
     res2 = CalibrationResult.from_dict(res.to_dict())
     np.testing.assert_allclose(res2.segment_orientations(q[:10]), q_seg[:10])
