@@ -1,5 +1,5 @@
 "use strict";
-// Dashboard: every node (segment, rate, loss, battery, calibration, quiet warning) and ingest totals.
+// Dashboard: every node (segment, rate, loss, battery, calibration, quiet warning), ingest totals, quick resets.
 (() => {
   const { api, live, el, fmt, show } = imucap;
   let health = null;
@@ -71,10 +71,65 @@
     try { health = await api("/api/health"); renderTotals(health); renderDropped(health); } catch (e) { if (e.status !== 401) show("message", "error", e.message); }
   }
 
+  // ---- quick resets: a 3-s countdown, then POST /api/calibration/reset for the chosen actor ----
+  const RESET_WHAT = { heading: "stand still, facing forward", full: "stand still in the N-pose, facing forward",
+    mounting: "stand still facing forward, then squat down and up once" };
+  let resetting = false;
+
+  function renderActors(nodes) {
+    const sel = document.getElementById("reset-actor");
+    const ids = [...new Set(nodes.map(n => n.gateway_id))].sort((a, b) => a - b);
+    const have = [...sel.options].map(o => Number(o.value));
+    if (ids.join() === have.join()) return;
+    const keep = sel.value;
+    sel.replaceChildren(...ids.map(g => el("option", { value: String(g) }, `suit ${g}`)));
+    if (ids.includes(Number(keep))) sel.value = keep;
+  }
+
+  async function startReset(kind) {
+    if (resetting) return;
+    const sel = document.getElementById("reset-actor");
+    if (!sel.value) { show("message", "error", "No suit is sending: switch it on before a reset."); return; }
+    resetting = true;
+    const buttons = document.querySelectorAll("#resets button");
+    buttons.forEach(b => { b.disabled = true; });
+    const cd = document.getElementById("reset-countdown"), status = document.getElementById("reset-status");
+    cd.hidden = false;
+    try {
+      for (let k = 3; k > 0; k--) {
+        cd.textContent = String(k);
+        status.textContent = `${kind} reset of suit ${sel.value} in ${k} s: ${RESET_WHAT[kind]}`;
+        await new Promise(r => setTimeout(r, 1000));
+      }
+      cd.textContent = kind === "mounting" ? "squat" : "hold";
+      status.textContent = kind === "mounting" ? "Stand still for a moment, then squat down and up once..." : "Hold still...";
+      const r = await api("/api/calibration/reset", { method: "POST", body: { kind, actor: Number(sel.value) } });
+      const turns = Object.values(r.heading_change_deg).map(Math.abs);
+      status.textContent = `${kind} reset of suit ${r.actor} applied: headings turned by up to ${fmt.num(Math.max(0, ...turns), 1)}\u00b0` +
+        (r.nodes ? ` \u00b7 mounting from the squat for ${Object.values(r.nodes).filter(n => n.method === "axis").length} node(s), re-levelled ${Object.values(r.nodes).filter(n => n.method === "level").length}` : "") +
+        ". Saved as the calibration in force.";
+      refreshHealth();
+    } catch (e) {
+      status.textContent = "";
+      if (e.status !== 401) show("message", "error", e.message);
+    } finally {
+      cd.hidden = true;
+      buttons.forEach(b => { b.disabled = false; });
+      resetting = false;
+    }
+  }
+
+  document.addEventListener("keydown", e => {
+    if (e.ctrlKey || e.metaKey || e.altKey || /^(INPUT|TEXTAREA|SELECT)$/.test(e.target.tagName)) return;
+    const kind = { h: "heading", f: "full", m: "mounting" }[e.key.toLowerCase()];
+    if (kind) { e.preventDefault(); startReset(kind); }
+  });
+
   document.addEventListener("DOMContentLoaded", async () => {
-    try { renderNodes(await api("/api/nodes")); } catch (e) { if (e.status !== 401) show("message", "error", e.message); return; }
+    document.querySelectorAll("#resets button[data-kind]").forEach(b => b.addEventListener("click", () => startReset(b.dataset.kind)));
+    try { const nodes = await api("/api/nodes"); renderNodes(nodes); renderActors(nodes); } catch (e) { if (e.status !== 401) show("message", "error", e.message); return; }
     refreshHealth();
     setInterval(refreshHealth, 2000);
-    live({ rate: 0.5 }, { status: m => { renderNodes(m.nodes); if (health) renderTotals(health, m.latency); } });
+    live({ rate: 0.5 }, { status: m => { renderNodes(m.nodes); renderActors(m.nodes); if (health) renderTotals(health, m.latency); } });
   });
 })();

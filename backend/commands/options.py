@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from backend.commands.errors import CliError
@@ -13,6 +14,8 @@ __all__ = [
     "add_seconds_option",
     "add_file_options",
     "bvh_options",
+    "add_suit_fault_options",
+    "parse_strap_slip",
 ]
 
 
@@ -67,3 +70,40 @@ def bvh_options(args: argparse.Namespace):
         return BvhOptions(args.names, args.rest, args.units, args.fps, BvhOptions.parse_extra(args.extra))
     except ValueError as exc:
         raise CliError(str(exc)) from None
+
+
+def parse_strap_slip(spec: str) -> tuple[str, float, float]:
+    """``SEGMENT:DEG@AT`` (e.g. ``thigh_l:30@20``) -> ``(segment, deg, at_s)``; ArgumentTypeError
+    if malformed."""
+    seg, _, rest = spec.partition(":")
+    deg, sep, at = rest.partition("@")
+    try:
+        out = (seg, float(deg), float(at))
+    except ValueError:
+        out = None
+    if not seg or not sep or out is None or not all(map(math.isfinite, out[1:])) or out[2] < 0:
+        raise argparse.ArgumentTypeError(
+            f"expected SEGMENT:DEG@AT with AT >= 0, e.g. thigh_l:30@20, got {spec!r}"
+        )
+    return out
+
+
+def add_suit_fault_options(p: argparse.ArgumentParser, prefix: str = "") -> None:
+    """The virtual suit's drift and slip faults: ``--{prefix}yaw-drift DEG_S`` and
+    ``--{prefix}strap-slip SEGMENT:DEG@AT`` (``SuitParams.yaw_drift_deg_s`` and ``strap_slip``)."""
+    p.add_argument(
+        f"--{prefix}yaw-drift",
+        type=float,
+        default=0.0,
+        metavar="DEG_S",
+        help="fault: every node's heading drifts at DEG_S deg/s (a turning magnetic disturbance); "
+        "a heading reset removes it",
+    )
+    p.add_argument(
+        f"--{prefix}strap-slip",
+        type=parse_strap_slip,
+        default=None,
+        metavar="SEGMENT:DEG@AT",
+        help="fault: at AT seconds the node on SEGMENT slips by DEG deg about the segment's long axis, "
+        "e.g. thigh_l:30@20; a mounting reset recovers it",
+    )

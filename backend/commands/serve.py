@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from backend.commands.errors import CliError
+from backend.commands.options import add_suit_fault_options
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -36,6 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--demo", action="store_true", help="run the virtual suit (shipped CMU walk, looping) over UDP"
     )
     p.add_argument("--hands", action="store_true", help="with --demo: finger nodes too")
+    add_suit_fault_options(p, prefix="demo-")
     p.add_argument(
         "--jitter-buffer-ms",
         type=float,
@@ -144,6 +146,10 @@ def build_settings(args: argparse.Namespace):
         over["demo"] = True
     if args.hands:
         over["demo_hands"] = True
+    if getattr(args, "demo_yaw_drift", 0.0):
+        over["demo_yaw_drift_deg_s"] = args.demo_yaw_drift
+    if getattr(args, "demo_strap_slip", None) is not None:
+        over["demo_strap_slip"] = args.demo_strap_slip
     if getattr(args, "ws_deflate", False):
         over["ws_deflate"] = True
     if getattr(args, "allow_host", None):

@@ -10,7 +10,12 @@ from pathlib import Path
 
 from backend.commands.errors import CliError
 from backend.commands.evaluate import add_map_option, read_map
-from backend.commands.options import add_can_bus_options, add_motion_option, add_seconds_option
+from backend.commands.options import (
+    add_can_bus_options,
+    add_motion_option,
+    add_seconds_option,
+    add_suit_fault_options,
+)
 
 
 def parse_host_port(spec: str) -> tuple[str, int]:
@@ -83,6 +88,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="SECONDS@AT",
         help="fault: at AT seconds the gateway clock jumps by SECONDS, e.g. 300@5 or -2@4",
     )
+    add_suit_fault_options(p)
     p.add_argument(
         "--nodes",
         type=int,
@@ -149,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
             record_truth=args.truth is not None,
             restart_at_s=args.restart_at,
             clock_jump=args.clock_jump,
+            yaw_drift_deg_s=args.yaw_drift,
+            strap_slip=args.strap_slip,
         )
         suit = VirtualSuit.from_bvh(motion, params, segments=segments, joint_map=joint_map)
     except ValueError as exc:

@@ -384,9 +384,18 @@ class LivePipeline:
             for i, s in enumerate(self._slots)
         ]
 
-    def q_world_sensor(self) -> dict[str, np.ndarray]:
-        """Current filter output by segment name (copies)."""
-        return {s.segment: self._q_ws[i].copy() for i, s in enumerate(self._slots) if s.segment}
+    def q_world_sensor(self, actor: int | None = None) -> dict[str, np.ndarray]:
+        """Current filter output by segment name (copies); of ``actor``'s nodes only if given (its
+        gateway id; the first node of each segment, as its figure uses)."""
+        out: dict[str, np.ndarray] = {}
+        for i, s in enumerate(self._slots):
+            if (
+                s.segment
+                and (actor is None or s.gateway_id == actor)
+                and (actor is None or s.segment not in out)
+            ):
+                out[s.segment] = self._q_ws[i].copy()
+        return out
 
     # ---- samples ---------------------------------------------------------------------------
     def on_samples(self, batch: SampleBatch) -> None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import re
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -41,7 +42,15 @@ def _demo_suit(settings: Settings):
     from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
 
     return VirtualSuit.from_bvh(
-        DEMO_MOTION, SuitParams(rate_hz=100, hands=settings.demo_hands, loop=True, seed=settings.demo_seed)
+        DEMO_MOTION,
+        SuitParams(
+            rate_hz=100,
+            hands=settings.demo_hands,
+            loop=True,
+            seed=settings.demo_seed,
+            yaw_drift_deg_s=settings.demo_yaw_drift_deg_s,
+            strap_slip=settings.demo_strap_slip,
+        ),
     )
 
 
@@ -77,7 +86,8 @@ async def lifespan(app: FastAPI):
         # the demo suit's mountings are known: they are in force (no saved calibration is) until
         # the wizard produces one
         cal = CalibrationResult.identity(suit.motion.segments).replace(
-            q_segment_sensor=suit.motion.q_segment_sensor
+            q_segment_sensor=suit.motion.q_segment_sensor,
+            quality={"heading": {"mode": "shared", "facing_deg": math.degrees(suit.params.heading_rad)}},
         )
         cal_source, own = "demo: the virtual suit's known sensor mountings", {}
     ctx.calibration_source = cal_source

@@ -45,6 +45,11 @@ class Settings(BaseSettings):
     demo: bool = Field(False, description="run the virtual suit over UDP to this server")
     demo_hands: bool = Field(False, description="the demo suit has finger nodes too")
     demo_seed: int = 1
+    demo_yaw_drift_deg_s: float = Field(0.0, description="fault of the demo suit: heading drift, deg/s")
+    demo_strap_slip: tuple[str, float, float] | None = Field(
+        None,
+        description="fault of the demo suit: (segment, deg, at_s), a strap slip about the segment's long axis",
+    )
     method: str = Field("imucap", description="orientation method of the live pipeline")
     height_m: float = Field(1.75, ge=0.5, le=2.5, description="actor height for the skeleton, m")
     cors_origins: list[str] = Field(

@@ -35,6 +35,7 @@ import numpy as np
 from backend.protocol import can_codec, udp_codec
 from backend.protocol.layout import SAMPLE_DTYPE, STATUS_DTYPE, UDP_MAX_SAMPLES, NodeConfig, Status
 from backend.suit.senders import CanSender, SuitRunner, UdpSender
+from fusion.math import quaternion as qt
 from fusion.sensor import MAG_UT_PER_LSB, accel_lsb_m_s2, gyro_lsb_rad_s
 from fusion.simulation.bvh import parse_bvh, with_map
 from fusion.simulation.motion_imu import MagDisturbance, MotionImuParams, SuitMotion, suit_motion
@@ -44,6 +45,9 @@ from fusion.simulation.signal_model import SensorParams, apply_errors, init_erro
 _MEAS = ("gyr", "acc", "mag", "gyr_bias", "acc_bias")
 
 __all__ = ["DEMO_MOTION", "SuitParams", "Packet", "VirtualSuit", "start_suit_udp"]
+
+#: a strap slip (``SuitParams.strap_slip``) takes this long, s
+SLIP_S = 0.25
 
 #: the captured motion that ships with imucap (CMU 131_01, start-walk-stop; see its README)
 DEMO_MOTION = Path(__file__).resolve().parents[1] / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
@@ -98,6 +102,17 @@ class SuitParams:
     clock_jump : tuple of (float, float) or None
         ``(seconds, at_s)``: from ``at_s`` seconds after the start on, the gateway clock reads
         ``seconds`` more (negative: it went back; never below zero). None (default): never.
+    yaw_drift_deg_s : float
+        Every node's heading reference drifts about the vertical at this rate, deg/s (from the
+        start; default 0): the magnetic field the nodes see turns about the vertical (a slowly
+        changing disturbance, gravity and gyro unchanged), so the fused heading follows it (behind it:
+        a filter also trusts its gyro). The
+        quick heading reset removes it. :meth:`VirtualSuit.truth` keeps the true field.
+    strap_slip : tuple of (str, float, float) or None
+        ``(segment, deg, at_s)``: at ``at_s`` s after the start the node on ``segment`` slips on
+        its strap, turning by ``deg`` about the segment's long (z) axis; its mounting is then
+        ``Rz(deg) * q_segment_sensor`` (:meth:`VirtualSuit.q_segment_sensor_at`). None
+        (default): never. The quick mounting reset recovers it.
     """
 
     rate_hz: int = 100
@@ -120,6 +135,8 @@ class SuitParams:
     record_truth: bool = False
     restart_at_s: float | None = None
     clock_jump: tuple[float, float] | None = None
+    yaw_drift_deg_s: float = 0.0
+    strap_slip: tuple[str, float, float] | None = None
 
     def __post_init__(self):
         if not 0 <= self.loss < 1:
@@ -134,6 +151,12 @@ class SuitParams:
             jump, at = self.clock_jump
             if not (np.isfinite(jump) and np.isfinite(at) and at >= 0):
                 raise ValueError(f"clock_jump must be (seconds, at_s >= 0), finite, got {self.clock_jump}")
+        if not np.isfinite(self.yaw_drift_deg_s):
+            raise ValueError(f"yaw_drift_deg_s must be finite, got {self.yaw_drift_deg_s}")
+        if self.strap_slip is not None:
+            seg, deg, at = self.strap_slip
+            if not (isinstance(seg, str) and np.isfinite(deg) and np.isfinite(at) and at >= 0):
+                raise ValueError(f"strap_slip must be (segment, deg, at_s >= 0), got {self.strap_slip}")
 
 
 @dataclass(frozen=True, order=True)
@@ -219,9 +242,8 @@ class VirtualSuit:
         if len(k) == 0:
             return np.zeros((0, self.n_nodes), SAMPLE_DTYPE)
         i = k % T
-        sim = apply_errors(
-            m.gyr[i], m.acc[i], m.mag[i], self._err, rate_hz=p.rate_hz, params=p.sensor, rng=self.rng
-        )
+        gyr, acc, mag = self._faults(k, i, m.gyr[i], m.acc[i], m.mag[i])
+        sim = apply_errors(gyr, acc, mag, self._err, rate_hz=p.rate_hz, params=p.sensor, rng=self.rng)
         mag = sim.mag
         fresh = (k % self._mag_every) == 0
         if self._mag_every > 1:  # hold the last fresh magnetometer reading (across chunks too)
@@ -258,6 +280,59 @@ class VirtualSuit:
             )
         self._generated += len(k)
         return rec
+
+    def _slip(self) -> tuple[int, np.ndarray, int] | None:
+        """The strap slip as ``(node, q_sensor_slipped (4,), first tick)``, or None."""
+        sp = self.params.strap_slip
+        if sp is None:
+            return None
+        seg, deg, at = sp
+        if seg not in self.motion.segments:
+            raise ValueError(
+                f"strap_slip names {seg!r}, which carries no node ({', '.join(self.motion.segments)})"
+            )
+        j = self.motion.segments.index(seg)
+        q_ss = self.motion.q_segment_sensor[j]
+        # the sensor turns by deg about the segment's z: q_world_sensor' = q_world_sensor * delta
+        delta = qt.mul(qt.mul(qt.conj(q_ss), qt.from_heading(np.deg2rad(deg))), q_ss)
+        return j, delta, int(round(at * self.params.rate_hz))
+
+    def q_segment_sensor_at(self, t_s: float) -> np.ndarray:
+        """The true mountings ``q_segment_sensor (N, 4)`` ``t_s`` s after the start (with the
+        strap slip, if it has happened)."""
+        q = np.array(self.motion.q_segment_sensor, dtype=float)
+        sp = self.params.strap_slip
+        if sp is not None and t_s >= sp[2]:
+            j = self.motion.segments.index(sp[0])
+            q[j] = qt.mul(qt.from_heading(np.deg2rad(sp[1])), q[j])
+        return q
+
+    def _faults(self, k: np.ndarray, i: np.ndarray, gyr, acc, mag):
+        """True signals ``(K, N, 3)`` with the heading drift and the strap slip applied."""
+        p = self.params
+        if p.yaw_drift_deg_s:
+            rate = np.deg2rad(p.yaw_drift_deg_s)
+            q_ws = np.asarray(self.motion.q_world_sensor[i])
+            psi = rate * k / p.rate_hz
+            # the field every node sees turns by -psi about the vertical (gravity and the gyro
+            # are unchanged), so the fused heading turns by +psi
+            m_turned = qt.rotate(qt.from_heading(-psi)[:, None], qt.rotate(q_ws, mag))
+            mag = qt.rotate(qt.conj(q_ws), m_turned)
+        slip = self._slip()
+        if slip is not None:
+            j, delta, k0 = slip
+            after = k >= k0
+            if after.any():  # the sensor turns on its segment over SLIP_S, and its gyro sees it
+                n = max(1, int(round(SLIP_S * p.rate_hz)))
+                rv = qt.to_rotvec(delta)
+                f = np.clip((k[after] - k0 + 1) / n, 0.0, 1.0)
+                f_prev = np.clip((k[after] - k0) / n, 0.0, 1.0)
+                d_k = qt.from_rotvec(f[:, None] * rv)
+                gyr, acc, mag = (np.array(x, dtype=float) for x in (gyr, acc, mag))
+                for x in (gyr, acc, mag):
+                    x[after, j] = qt.rotate(qt.conj(d_k), x[after, j])
+                gyr[after, j] += (f - f_prev)[:, None] * rv * p.rate_hz
+        return gyr, acc, mag
 
     def truth(self) -> dict[str, np.ndarray]:
         """True motion and the measured SI values (before quantisation) of all generated ticks.

@@ -12,7 +12,9 @@ orientations (and root or joint positions) of the node segments:
   vertical plane that contains the field, from along the field to against it; the field in
   the sensor frame then winds over the whole sphere (see :func:`tumble_orientations`);
 - ``walk``: a few steps straight forward from standing, ending standing (the heading step),
-  with the stance foot planted (two-link leg inverse kinematics) and the arms swinging.
+  with the stance foot planted (two-link leg inverse kinematics) and the arms swinging;
+- ``squat``: stand, then one squat down and up with the feet flat and planted, the pelvis and
+  the chest bending forward (the mounting reset: thighs and shanks turn about their lateral axes).
 
 :class:`NodeSkeleton` is the tree of the node segments with offsets measured from a captured
 pose; :class:`ScriptParams` holds the settings of all actions.
@@ -37,6 +39,8 @@ __all__ = [
     "pose_orientations",
     "tumble_orientations",
     "walk_kinematics",
+    "squat_kinematics",
+    "SQUAT_PITCH",
 ]
 
 _X = np.array([1.0, 0.0, 0.0])
@@ -57,6 +61,9 @@ class ScriptParams:
     pelvis_drop_m : m, pelvis lower while walking than standing, so the legs reach (0.06)
     foot_lift_m : m, ankle lift at mid-swing (default 0.06)
     arm_swing_rad : rad, amplitude of the upper arms' swing while walking (default 0.3)
+    squat_stand_s : s, standing still before the squat (default 1.0)
+    squat_s : s, down and up again (default 2.0)
+    squat_depth_rad : rad, how far the thighs pitch forward at the bottom (default 60 deg)
     """
 
     transition_s: float = 1.0
@@ -68,6 +75,9 @@ class ScriptParams:
     pelvis_drop_m: float = 0.06
     foot_lift_m: float = 0.06
     arm_swing_rad: float = 0.3
+    squat_stand_s: float = 1.0
+    squat_s: float = 2.0
+    squat_depth_rad: float = np.deg2rad(60.0)
 
     def __post_init__(self):
         for name in ("transition_s", "tumble_spin_s", "tumble_sweep_s", "step_length_m", "step_time_s"):
@@ -316,3 +326,35 @@ def _descends(sk: NodeSkeleton, i: int, ancestor: int) -> bool:
             return True
         p = sk.parent[p]
     return False
+
+
+#: pitch (about the segment's lateral axis y, rad per rad of squat depth) of each segment in a
+#: squat: thighs forward (knees up and ahead), shanks back over the planted feet, pelvis and
+#: chest bending forward; segments not listed (feet, head, arms, fingers) keep the N-pose
+SQUAT_PITCH = {"thigh_l": -1.0, "thigh_r": -1.0, "shank_l": 0.9, "shank_r": 0.9, "pelvis": 0.35, "chest": 0.3}
+
+
+def squat_kinematics(sk: NodeSkeleton, start_xy, facing: float, stand_z: float, rate_hz: float,
+                     params: ScriptParams = ScriptParams()):  # fmt: skip
+    """Stand, squat once and stand up again: ``q (T, N, 4)``, ``root (T, 3)`` at ``rate_hz``.
+
+    Depth follows ``sin^2`` from 0 to ``squat_depth_rad`` and back over ``squat_s``, after
+    ``squat_stand_s`` of standing; each segment pitches by :data:`SQUAT_PITCH` times the depth
+    about its lateral axis; the root moves so that the mean of the ankles stays where it stood.
+    """
+    need = ("pelvis", "thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")
+    if not sk.has(*need):
+        raise ValueError(f"squatting needs nodes on {', '.join(need)}")
+    p = params
+    t = np.arange(int(np.ceil((p.squat_stand_s + p.squat_s + 0.5) * rate_hz)) + 1) / rate_hz
+    u = np.clip((t - p.squat_stand_s) / p.squat_s, 0.0, 1.0)
+    depth = p.squat_depth_rad * np.sin(np.pi * u) ** 2
+    k = np.array([SQUAT_PITCH.get(s, 0.0) for s in sk.segments])
+    a = depth[:, None] * k[None]
+    pitch = np.stack([np.cos(a / 2), np.zeros_like(a), np.sin(a / 2), np.zeros_like(a)], -1)
+    q = qt.mul(np.broadcast_to(qt.from_heading(facing), pitch.shape), pitch)
+    root0 = np.array([start_xy[0], start_xy[1], stand_z])
+    ankles = [sk.index["foot_l"], sk.index["foot_r"]]
+    stand = sk.joints(q[:1], root0)[0, ankles].mean(axis=0)
+    now = sk.joints(q, root0)[:, ankles].mean(axis=1)
+    return q, root0 + (stand - now)

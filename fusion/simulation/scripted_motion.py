@@ -2,7 +2,7 @@
 
 So that the whole calibration wizard runs without hardware, the virtual suit can switch
 from its captured motion to a scripted action at any moment (``still``, ``npose``, ``tpose``,
-``rotate``, ``walk``: see :mod:`fusion.simulation.scripted_actions` for what each one does).
+``rotate``, ``walk``, ``squat``: see :mod:`fusion.simulation.scripted_actions` for what each one does).
 
 Every action starts from wherever the actor is (position, facing, pose) and blends into the
 action over ``ScriptParams.transition_s`` (smoothstep slerp), so signals never jump.
@@ -30,6 +30,7 @@ from fusion.simulation.scripted_actions import (
     ScriptParams,
     pose_orientations,
     smoothstep,
+    squat_kinematics,
     tumble_orientations,
     walk_kinematics,
 )
@@ -37,7 +38,7 @@ from fusion.simulation.scripted_actions import (
 __all__ = ["ACTIONS", "MotionTimeline"]
 
 #: the actions :meth:`MotionTimeline.perform` knows
-ACTIONS = ("still", "npose", "tpose", "rotate", "walk")
+ACTIONS = ("still", "npose", "tpose", "rotate", "walk", "squat")
 
 _G = np.array([0.0, 0.0, -GRAVITY])
 _HUGE = 2**62
@@ -222,8 +223,11 @@ class MotionTimeline:
                 q = tumble_orientations(tau, N, field, p)
                 return q, np.broadcast_to(p_pose, q.shape[:-1] + (3,))
 
-        else:  # walk
-            q_w, root_w = walk_kinematics(sk, xy, facing, self.stand_z, self.ankle_z, self.rate_hz, p)
+        else:  # walk, squat
+            if action == "walk":
+                q_w, root_w = walk_kinematics(sk, xy, facing, self.stand_z, self.ankle_z, self.rate_hz, p)
+            else:
+                q_w, root_w = squat_kinematics(sk, xy, facing, self.stand_z, self.rate_hz, p)
             p_w = sk.joints(q_w, root_w)
 
             def target(j):  # stand first (the blend), then walk

@@ -121,6 +121,26 @@ def running_server(sessions, ready_timeout: float = 90.0, samples: bool = True, 
         srv.stop()
 
 
+def run_wizard_steps(srv: Server, steps=("still", "npose"), duration_s: float = 3, facing_deg=0) -> dict:
+    """Start the calibration wizard (facing given) and run ``steps`` through the API, each to
+    ``done`` (asserted); returns the computed result (``POST /api/calibration/result``)."""
+    status, _ = srv.post("/api/calibration/start", {"name": "demo calibration", "facing_deg": facing_deg})
+    assert status == 201
+    for step in steps:
+        status, _ = srv.post(f"/api/calibration/step/{step}", {"duration_s": duration_s})
+        assert status == 202
+        t_end = time.monotonic() + 30
+        while time.monotonic() < t_end:
+            s = srv.get(f"/api/calibration/step/{step}")
+            if s["state"] != "capturing":
+                break
+            time.sleep(0.3)
+        assert s["state"] == "done", s
+    status, res = srv.post("/api/calibration/result")
+    assert status == 200
+    return res
+
+
 def live_messages(base: str, query: str, seconds: float) -> list[dict]:
     """Every message of ``/api/live?{query}`` (a real WebSocket) received within ``seconds``."""
     from websockets.sync.client import connect

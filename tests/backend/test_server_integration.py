@@ -18,7 +18,13 @@ from websockets.exceptions import WebSocketException
 from websockets.sync.client import connect
 
 from backend.ingest.raw_file import read_raw
-from tests.backend.server_harness import Server, bvh_joint_positions, parse_bvh, running_server
+from tests.backend.server_harness import (
+    Server,
+    bvh_joint_positions,
+    parse_bvh,
+    run_wizard_steps,
+    running_server,
+)
 
 RECORD_S = 10.0
 
@@ -419,20 +425,7 @@ def test_calibration_wizard_with_the_demo_suit_performing(tmp_path):
     srv = Server(tmp_path / "sessions")
     try:
         srv.wait_ready()
-        status, st = srv.post("/api/calibration/start", {"name": "demo calibration", "facing_deg": 0})
-        assert status == 201
-        for step in ("still", "npose"):
-            status, _ = srv.post(f"/api/calibration/step/{step}", {"duration_s": 3})
-            assert status == 202
-            t_end = time.monotonic() + 30
-            while time.monotonic() < t_end:
-                s = srv.get(f"/api/calibration/step/{step}")
-                if s["state"] != "capturing":
-                    break
-                time.sleep(0.3)
-            assert s["state"] == "done", s
-        status, res = srv.post("/api/calibration/result")
-        assert status == 200
+        res = run_wizard_steps(srv)
         from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
         from fusion.calibration.result import CalibrationResult
         from fusion.math import quaternion as qt

@@ -84,3 +84,44 @@ def test_magnetometer_changes_only_when_fresh_at_200_hz(small_suit_factory):
     fresh = (rec["status"][1:] & 1).astype(bool)
     assert not np.any(changed & ~fresh)
     assert changed[fresh].mean() > 0.9
+
+
+def _fused(tr):
+    from fusion.orientation import estimate_orientation
+
+    return estimate_orientation(tr["gyr"], tr["acc"], tr["mag"], rate_hz=float(tr["rate_hz"]))
+
+
+def test_a_yaw_drift_turns_the_fused_heading_and_nothing_else(small_suit_factory):
+    fused = []
+    for drift in (0.0, 2.0):  # the same suit (seed) with and without the drift
+        suit = small_suit_factory(yaw_drift_deg_s=drift, still_s=8.0)
+        suit.generate(800)  # 8 s standing still in the N-pose
+        tr = suit.truth()
+        fused.append(_fused(tr))
+    d = quat.mul(fused[1], quat.conj(fused[0]))[-50:]  # world-frame difference
+    yaw = np.degrees(quat.heading(d))
+    # the filter follows the turning field, behind it (it weighs the gyro, which saw no turn)
+    assert np.all((yaw > 0.4 * 2.0 * tr["t"][-50:, None]) & (yaw < 2.0 * tr["t"][-50:, None])), yaw.mean(
+        axis=0
+    )
+    tilt = np.degrees(quat.angle(quat.mul(quat.from_heading(-np.radians(yaw)), d)))
+    assert tilt.max() < 1.0
+
+
+def test_a_strap_slip_turns_one_node_on_its_segment(small_suit_factory):
+    fused = []
+    for slip in (None, ("thigh_l", 30.0, 3.0)):
+        suit = small_suit_factory(strap_slip=slip, still_s=8.0)
+        suit.generate(800)
+        fused.append(_fused(suit.truth()))
+    j = list(suit.motion.segments).index("thigh_l")
+    # the slipped node reads as the same segment seen through the slipped mounting
+    for t_s, k in ((2.0, 150), (8.0, 790)):
+        q_ss, q_ss0 = suit.q_segment_sensor_at(t_s)[j], suit.q_segment_sensor_at(0.0)[j]
+        seg_slipped = quat.mul(fused[1][k, j], quat.conj(q_ss))
+        seg_clean = quat.mul(fused[0][k, j], quat.conj(q_ss0))
+        assert np.degrees(quat.angle_between(seg_slipped, seg_clean)) < 1.0
+    assert np.degrees(quat.angle_between(suit.q_segment_sensor_at(8.0)[j], q_ss0)) > 29.0
+    others = [i for i in range(suit.n_nodes) if i != j]
+    assert np.degrees(quat.angle_between(fused[1][:, others], fused[0][:, others])).max() < 1e-6

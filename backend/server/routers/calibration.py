@@ -7,6 +7,7 @@ Refusals come back as 409 with ``detail`` = an instruction a person can follow
 from __future__ import annotations
 
 import asyncio
+from typing import Literal
 
 from fastapi import APIRouter, HTTPException
 from pydantic import Field
@@ -17,6 +18,7 @@ from backend.server.schemas.base import MODEL_ROUTE
 from backend.server.schemas.calibration import (
     AcceptedCalibration,
     ComputedCalibration,
+    ResetResult,
     StepStatus,
     WizardStatus,
 )
@@ -24,6 +26,7 @@ from backend.server.schemas.live import CalibrationSummary
 from backend.server.schemas.requests import RequestBody
 from backend.server.services.calibration import calibration_summary
 from backend.server.services.demo_steps import stand_in_npose, start_step
+from backend.server.services.resets import run_reset
 from backend.server.strict_json import StrictJsonRoute
 from backend.sessions.calibrations import json_ready, save_accepted_calibration
 from backend.sessions.errors import Conflict, NotFound
@@ -44,6 +47,28 @@ class CalibrationStart(RequestBody):
         ge=0,
         le=65535,
         description="the actor to calibrate (its suit's gateway id); default the first suit that sends",
+    )
+
+
+class ResetRequest(RequestBody):
+    kind: Literal["heading", "full", "mounting"] = Field(
+        description="heading: re-zero yaw, standing facing forward; full: also re-level, standing in the "
+        "N-pose; mounting: each node's mounting from standing, then one squat (and a bend)"
+    )
+    actor: int | None = Field(
+        None, ge=0, le=65535, description="the actor to reset (its suit's gateway id); default the first suit"
+    )
+    duration_s: float | None = Field(
+        None,
+        ge=0.2,
+        le=20,
+        description="capture, s (default 0.5 for heading and full, 3.5 for mounting: 0.5 standing, then the squat)",
+    )
+    facing_deg: float | None = Field(
+        None,
+        ge=-360,
+        le=360,
+        description="the forward direction (heading, ENU, deg); default the one the calibration was made with",
     )
 
 
@@ -138,6 +163,16 @@ async def drop_actor_calibration(actor: int, ctx: Ctx) -> dict:
     ctx.actor_calibration_sources.pop(actor, None)
     ctx.save_current_calibration()
     return calibration_summary(ctx)
+
+
+@router.post("/reset", response_model=ResetResult, **MODEL_ROUTE)
+async def reset(body: ResetRequest, ctx: Ctx) -> dict:
+    """A quick reset of one actor's calibration (as SlimeVR's): capture ``duration_s`` of its nodes,
+    compute, apply from the next sample on and save it as in force (recordings started later carry
+    it). The request returns when it is applied. With ``--demo`` the virtual actor stands (or
+    squats) for it. 409 if the actor has no calibration or stops sending, 404 for an actor not
+    sending, 422 with an instruction if the actor moved when it should stand."""
+    return await run_reset(ctx, body.kind, body.actor, body.duration_s, body.facing_deg)
 
 
 @router.post("/redo", response_model=WizardStatus, **MODEL_ROUTE)

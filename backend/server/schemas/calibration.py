@@ -6,7 +6,15 @@ from typing import Any
 
 from backend.server.schemas.base import Answer, Real
 
-__all__ = ["Refusal", "StepStatus", "WizardStatus", "AcceptedCalibration", "ComputedCalibration"]
+__all__ = [
+    "Refusal",
+    "StepStatus",
+    "WizardStatus",
+    "AcceptedCalibration",
+    "ComputedCalibration",
+    "ResetNode",
+    "ResetResult",
+]
 
 
 class Refusal(Answer):
@@ -59,4 +67,34 @@ class ComputedCalibration(Answer):
     state: str
     nodes: list[str]
     quality: dict[str, Any]
+    calibration: dict[str, Any]
+
+
+class ResetNode(Answer):
+    """What a mounting reset did with one segment's node: ``method`` (``axis``: mounting from
+    the motion's rotation axis, ``level``: re-levelled only, ``unchanged``: no data), the largest
+    angle it turned during the motion (deg) and the share of that on one axis (0..1)."""
+
+    method: str
+    rotation_deg: Real
+    planarity: Real
+
+
+class ResetResult(Answer):
+    """A quick reset, applied: its kind (heading, full, mounting), the actor (gateway id), the
+    forward direction it turned to (deg, ENU), what was captured (s, samples), how far each
+    segment's heading turned (deg), per node what a mounting reset did, the calibration's new
+    ``source``, whether it also became the default, and the calibration (``imucap-calibration`` v1)."""
+
+    kind: str
+    actor: int
+    state: str
+    instruction: str
+    facing_deg: Real
+    captured_s: Real
+    samples: int
+    heading_change_deg: dict[str, Real]
+    nodes: dict[str, ResetNode] | None = None
+    source: str
+    default: bool
     calibration: dict[str, Any]
