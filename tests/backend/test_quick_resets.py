@@ -19,6 +19,7 @@ import time
 import numpy as np
 import pytest
 
+from fusion.calibration.result import CalibrationResult
 from fusion.math import quaternion as qt
 from tests.backend.server_harness import live_messages, run_wizard_steps, running_server
 
@@ -49,10 +50,11 @@ def _reset(srv, kind: str) -> dict:
     return res
 
 
-def _calibrate(srv) -> None:
-    run_wizard_steps(srv)
+def _calibrate(srv) -> CalibrationResult:
+    res = run_wizard_steps(srv)
     status, acc = srv.post("/api/calibration/accept")
     assert status == 200 and acc["state"] == "accepted"
+    return CalibrationResult.from_dict(res["calibration"])
 
 
 def test_heading_reset_removes_a_yaw_drift(tmp_path):
@@ -82,7 +84,7 @@ def test_heading_reset_removes_a_yaw_drift(tmp_path):
 def test_mounting_reset_recovers_a_strap_slip(tmp_path):
     with running_server(tmp_path / "sessions", extra=["--demo-strap-slip", f"thigh_l:30@{SLIP_AT_S}"]) as srv:
         t_start = time.monotonic()
-        _calibrate(srv)
+        wizard = _calibrate(srv)
         if time.monotonic() - t_start > SLIP_AT_S - 5:
             pytest.fail(
                 f"the wizard took longer than {SLIP_AT_S - 5:.0f} s: the slip came before the calibration"
@@ -106,3 +108,15 @@ def test_mounting_reset_recovers_a_strap_slip(tmp_path):
         )
         print("mounting reset, per node:", res["nodes"])
         assert max(err.values()) < 5.0
+        # standing alone cannot tell a slip about the thigh's long axis: the mounting changed by it
+        new = CalibrationResult.from_dict(res["calibration"])
+        change = {}
+        for s in LEGS:
+            a, b = new.for_segment(s).q_segment_sensor, wizard.for_segment(s).q_segment_sensor
+            change[s] = qt.mul(a, qt.conj(b))  # in the segment frame: Rz(30 deg) for the slipped thigh
+        slip = float(np.rad2deg(qt.angle_between(change["thigh_l"], qt.from_heading(np.deg2rad(30.0)))))
+        others = {s: round(float(np.rad2deg(qt.angle(change[s]))), 2) for s in LEGS if s != "thigh_l"}
+        print(
+            f"mounting reset: thigh_l mounting {slip:.2f} deg from the slip's; other legs changed by {others}"
+        )
+        assert slip < 5.0 and max(others.values()) < 5.0

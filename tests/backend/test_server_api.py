@@ -400,3 +400,16 @@ def test_every_json_route_documents_its_answer(tmp_path):
                 if "$ref" not in schema and "$ref" not in schema.get("items", {}):  # a bare object
                     missing.append(f"{method.upper()} {path} {status}")
     assert not missing, f"routes without a response schema: {missing}"
+
+
+def test_quick_reset_refuses_what_it_cannot_do(tmp_path, suit_packets):
+    with _client(tmp_path) as c:
+        r = c.post("/api/calibration/reset", json={"kind": "heading"})
+        assert r.status_code == 409 and "no suit is sending" in r.json()["detail"]
+        assert c.post("/api/calibration/reset", json={"kind": "yaw"}).status_code == 422
+        assert c.post("/api/calibration/reset", json={"kind": "heading", "duration_s": 99}).status_code == 422
+        _feed(c, suit_packets[:100])
+        r = c.post("/api/calibration/reset", json={"kind": "mounting", "actor": 7})
+        assert r.status_code == 404 and "actor 7 is not sending" in r.json()["detail"]
+        r = c.post("/api/calibration/reset", json={"kind": "full", "actor": 1})
+        assert r.status_code == 409 and "calibrate it first" in r.json()["detail"]
