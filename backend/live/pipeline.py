@@ -387,13 +387,11 @@ class LivePipeline:
     def q_world_sensor(self, actor: int | None = None) -> dict[str, np.ndarray]:
         """Current filter output by segment name (copies); of ``actor``'s nodes only if given (its
         gateway id; the first node of each segment, as its figure uses)."""
+        if actor is None:
+            return {s.segment: self._q_ws[i].copy() for i, s in enumerate(self._slots) if s.segment}
         out: dict[str, np.ndarray] = {}
         for i, s in enumerate(self._slots):
-            if (
-                s.segment
-                and (actor is None or s.gateway_id == actor)
-                and (actor is None or s.segment not in out)
-            ):
+            if s.segment and s.gateway_id == actor and s.segment not in out:
                 out[s.segment] = self._q_ws[i].copy()
         return out
 

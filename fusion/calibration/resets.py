@@ -144,7 +144,9 @@ def _reset_quality(kind: str, cal: CalibrationResult, turn, per_node=None, facin
     }
     if per_node is not None:
         q["nodes"] = per_node
-    return {"reset": q}
+    # the forward it turned to is the calibration's from now on (the next reset's default)
+    heading = {**cal.quality.get("heading", {}), "facing_deg": float(np.rad2deg(facing))}
+    return {"reset": q, "heading": heading}
 
 
 def heading_reset(

@@ -278,6 +278,37 @@ def test_wizard_from_start_to_accept_then_the_figure_stands_straight(page, serve
     assert not page.errors, page.errors
 
 
+def test_quick_resets_from_the_dashboard_keys_and_buttons(page, server, out):
+    """After the wizard: H on the dashboard counts down 3 s and applies a heading reset; on a
+    phone, the mounting reset's big button does the same (the demo actor squats for it)."""
+    page.set_viewport_size({"width": 1100, "height": 800})
+    page.goto(server.base + "/")
+    page.wait_for_function("document.querySelector('#reset-actor option') !== null", timeout=15000)
+    page.keyboard.press("h")
+    page.wait_for_selector("#reset-countdown:not([hidden])", timeout=3000)
+    assert page.inner_text("#reset-countdown") in ("3", "2")
+    assert page.is_disabled("#reset-full")  # one reset at a time
+    page.wait_for_function(
+        "document.querySelector('#reset-status').textContent.includes('applied')", timeout=30000
+    )
+    assert "heading reset of suit 1 applied" in page.inner_text("#reset-status")
+    assert server.get("/api/health")["calibration"]["source"].startswith("heading reset")
+    page.set_viewport_size({"width": 412, "height": 900})
+    box = page.locator("#reset-mounting").bounding_box()
+    assert box["height"] >= 60, box  # big enough to hit from a few steps away
+    page.click("#reset-mounting")
+    page.wait_for_selector("#reset-countdown:not([hidden])", timeout=3000)
+    shot(page, out, "ui_dashboard_resets", locator=page.locator("#resets"))
+    page.wait_for_function(
+        "document.querySelector('#reset-status').textContent.includes('applied')"
+        " && document.querySelector('#reset-status').textContent.includes('mounting')",
+        timeout=40000,
+    )
+    assert "mounting from the squat" in page.inner_text("#reset-status")
+    assert server.get("/api/health")["calibration"]["source"].startswith("mounting reset")
+    assert not page.errors, page.errors
+
+
 def test_token_flow_on_a_second_browser_context(browser, server, out):
     ctx = browser.new_context(viewport={"width": 412, "height": 800})
     try:

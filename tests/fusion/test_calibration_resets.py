@@ -58,6 +58,8 @@ def test_heading_reset_removes_a_known_yaw_drift():
     err = _err_deg(new, q_ws, q_seg)  # over the standing and the squat
     assert err.max() < 0.5, err.max()
     np.testing.assert_allclose(new.q_segment_sensor, cal.q_segment_sensor)  # pitch/roll untouched
+    # a forward given instead becomes the calibration's (the next reset's default)
+    assert calibration_facing(heading_reset(cal, q_ws[:60], 0.5)) == pytest.approx(0.5)
     ch = new.quality["reset"]["heading_change_deg"]
     np.testing.assert_allclose([-ch[s] for s in SEGMENTS], np.rad2deg(drift), atol=0.5)
 
