@@ -1,7 +1,8 @@
 "use strict";
 // Calibration wizard: still -> rotate (live coverage) -> N-pose (countdown) -> T-pose (optional)
-// -> walk -> result (quality per node) -> accept / redo. Every refusal of the server is shown as
-// the instruction it is.
+// -> walk -> result (quality per node) -> accept / redo; the quick calibration skips the rotate
+// and T-pose steps (the server keeps the magnetometer calibration in force). Every refusal of the
+// server is shown as the instruction it is.
 (() => {
   const { api, el, fmt, show } = imucap;
   const $ = id => document.getElementById(id);
@@ -13,7 +14,7 @@
     tpose: { title: "T-pose (optional)", say: "Arms out sideways, palms down; hold.", detail: "Arms sideways to horizontal, palms down. Improves the arm nodes' alignment; skip it if the actor cannot.", lead: 3, optional: true },
     walk: { title: "A few steps forward", say: "Walk 4-6 steps straight ahead.", detail: "Stand still a second, walk 4-6 steps straight ahead, stand still again. Gives the actor's forward direction.", lead: 3, optional: true },
   };
-  let status = null, current = null, runTimer = null, facingGiven = false, skipped = new Set();
+  let status = null, current = null, runTimer = null, facingGiven = false, skipped = new Set(), quick = false;
 
   function panel(name) {
     for (const p of ["intro", "step", "result", "accepted"]) $(p).hidden = p !== name;
@@ -207,7 +208,7 @@
     show("message", "info"); showStep(s);
   }
 
-  async function begin() {
+  async function begin(quickly) {
     show("message", "info");
     const body = { name: $("cal-name").value.trim() || "calibration" };
     const f = $("facing").value.trim();
@@ -219,7 +220,7 @@
       } else err(e);
       return;
     }
-    facingGiven = body.facing_deg !== undefined; skipped = new Set();
+    quick = quickly; facingGiven = body.facing_deg !== undefined; skipped = new Set(quick ? ["rotate", "tpose"] : []);
     if (facingGiven) skipped.add("walk");
     showStep(nextStep());
   }
@@ -242,7 +243,8 @@
   }
 
   document.addEventListener("DOMContentLoaded", async () => {
-    $("begin").addEventListener("click", begin);
+    $("begin").addEventListener("click", () => begin(false));
+    $("begin-quick").addEventListener("click", () => begin(true));
     $("step-go").addEventListener("click", go);
     $("step-skip").addEventListener("click", () => {
       skipped.add(current); const n = nextStep(); if (n) showStep(n); else result();
@@ -250,7 +252,7 @@
     $("cancel").addEventListener("click", cancel);
     $("redo-all").addEventListener("click", async () => {
       try { await api("/api/calibration/redo", { method: "POST" }); await refreshStatus(); } catch (e) { err(e); return; }
-      skipped = new Set(facingGiven ? ["walk"] : []); showStep("still");
+      skipped = new Set([...(quick ? ["rotate", "tpose"] : []), ...(facingGiven ? ["walk"] : [])]); showStep("still");
     });
     $("redo-one").addEventListener("change", () => { const s = $("redo-one").value; if (s) redoStep(s); });
     $("accept").addEventListener("click", async () => {

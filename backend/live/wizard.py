@@ -42,6 +42,13 @@ class WizardError(RuntimeError):
     """A request that does not fit the wizard's state; the message says what to do (HTTP 409)."""
 
 
+def _mag_of(cal: CalibrationResult, segments) -> tuple[np.ndarray, np.ndarray]:
+    """``(hard_iron (N, 3), soft_iron (N, 3, 3))`` of ``cal`` for ``segments`` (identity where it
+    has no node)."""
+    nodes = [cal.for_segment(s) for s in segments]
+    return np.array([n.mag_hard_iron for n in nodes]), np.array([n.mag_soft_iron for n in nodes])
+
+
 class CalibrationWizard:
     def __init__(self):
         self.reset()
@@ -209,8 +216,11 @@ class CalibrationWizard:
                 "node": getattr(exc, "node", None),
             }
 
-    def compute(self) -> CalibrationResult:
-        """The calibration from the captured steps. WizardError / CalibrationRefused otherwise."""
+    def compute(self, in_force: CalibrationResult | None = None) -> CalibrationResult:
+        """The calibration from the captured steps. WizardError / CalibrationRefused otherwise.
+
+        Without the ``rotate`` step (the quick wizard) the magnetometer calibration of
+        ``in_force`` (the actor's calibration in force), segment by segment, is kept."""
         from fusion.calibration.procedure import calibrate_recording
 
         if self.state not in ("capturing", "result"):
@@ -237,6 +247,7 @@ class CalibrationWizard:
                 walk=sl["walk"],
                 tpose=sl["tpose"],
                 mag_windows=sl["rotate"],
+                mag_kept=None if sl["rotate"] is not None or in_force is None else _mag_of(in_force, segs),
                 facing_rad=self.facing_rad,
                 reference=reference,
             )

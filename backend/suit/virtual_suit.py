@@ -177,6 +177,11 @@ class VirtualSuit:
             raise ValueError(f"motion is at {motion.rate_hz} Hz, params say {params.rate_hz} Hz")
         if len(motion.segments) > 64:
             raise ValueError(f"{len(motion.segments)} nodes; the protocol has 64 node ids")
+        if params.strap_slip is not None and params.strap_slip[0] not in motion.segments:
+            raise ValueError(
+                f"the strap slip names {params.strap_slip[0]!r}, which carries no node; the nodes are on "
+                f"{', '.join(motion.segments)}"
+            )
         self.motion = motion
         self.params = params
         self.rng = np.random.default_rng(params.seed)
@@ -287,10 +292,6 @@ class VirtualSuit:
         if sp is None:
             return None
         seg, deg, at = sp
-        if seg not in self.motion.segments:
-            raise ValueError(
-                f"strap_slip names {seg!r}, which carries no node ({', '.join(self.motion.segments)})"
-            )
         j = self.motion.segments.index(seg)
         q_ss = self.motion.q_segment_sensor[j]
         # the sensor turns by deg about the segment's z: q_world_sensor' = q_world_sensor * delta

@@ -75,6 +75,7 @@ def calibrate_recording(
     walk_ends_at_rest: bool = True,
     tpose: slice | None = None,
     mag_windows: Mapping[int, slice] | slice | None = None,
+    mag_kept=None,
     facing_rad: float | None = None,
     reference: str = "pelvis",
     hinges=HINGES,
@@ -98,7 +99,10 @@ def calibrate_recording(
         Sample ranges of the phases (``still`` defaults to ``npose``).
     mag_windows : slice or {node index: slice}, optional
         Where each node was tumbled for the magnetometer fit; None (default) skips the
-        fit (hard iron zero, soft iron identity), e.g. for a suit calibrated before.
+        fit (hard iron zero, soft iron identity, or ``mag_kept``), e.g. for a suit calibrated before.
+    mag_kept : (hard_iron (N, 3) uT, soft_iron (N, 3, 3)), optional
+        Without ``mag_windows``: a magnetometer calibration kept from before (the quick
+        wizard keeps the one in force); the signals are corrected with it and the result holds it.
     facing_rad : float, optional
         The actor's facing (heading of forward, ENU) if known (shared mode only).
     reference : str
@@ -151,6 +155,10 @@ def calibrate_recording(
             cov.append(round(cal.coverage, 3))
             res.append(round(cal.residual, 4))
         quality["magnetometer"] = {"coverage": cov, "residual": res}
+    elif mag_kept is not None:
+        hard = np.array(mag_kept[0], dtype=float).reshape(N, 3)
+        soft = np.array(mag_kept[1], dtype=float).reshape(N, 3, 3)
+        quality["magnetometer"] = {"kept": True}
 
     result = CalibrationResult.identity(segments).replace(
         gyro_bias=bias.bias, mag_hard_iron=hard, mag_soft_iron=soft

@@ -413,3 +413,19 @@ def test_quick_reset_refuses_what_it_cannot_do(tmp_path, suit_packets):
         assert r.status_code == 404 and "actor 7 is not sending" in r.json()["detail"]
         r = c.post("/api/calibration/reset", json={"kind": "full", "actor": 1})
         assert r.status_code == 409 and "calibrate it first" in r.json()["detail"]
+
+
+def test_demo_faults_are_serve_options():
+    from backend.cli import build_parser
+
+    args = build_parser().parse_args(
+        ["serve", "--demo", "--demo-yaw-drift", "1.5", "--demo-strap-slip", "thigh_l:30@60"]
+    )
+    s = build_settings(args)
+    assert s.demo_yaw_drift_deg_s == 1.5 and s.demo_strap_slip == ("thigh_l", 30.0, 60.0)
+    args = build_parser().parse_args(
+        ["simulate", "--udp", "127.0.0.1:9", "--yaw-drift", "2", "--strap-slip", "shank_r:-20@5"]
+    )
+    assert args.yaw_drift == 2.0 and args.strap_slip == ("shank_r", -20.0, 5.0)
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["simulate", "--udp", "127.0.0.1:9", "--strap-slip", "thigh_l:30@-1"])

@@ -253,6 +253,35 @@ def test_the_wizard_calibrates_one_actor_on_its_own_clock():
         assert np.all(np.rad2deg(qt.angle_between(res.q_segment_sensor, mount)) < 5.0)
 
 
+def test_the_quick_wizard_keeps_the_magnetometer_calibration_in_force():
+    """Still + N-pose, no rotate step: the hard and soft iron of the calibration in force stay
+    (segment by segment), and the signals are corrected with them; with none in force, none."""
+    rng = np.random.default_rng(5)
+    cfgs = {(1, i): NodeConfig(i, s, 100) for i, s in enumerate(BODY_SEGMENTS)}
+    batches, mount = _still_suit(rng, 0, 800)
+    hard = rng.normal(0, 15, (len(BODY_SEGMENTS), 3))
+    for b in batches:  # the suit's magnetometers have that hard iron
+        b.mag[:] = b.mag + hard[b.node]
+    in_force = CalibrationResult.identity(BODY_SEGMENTS).replace(mag_hard_iron=hard)
+    results = []
+    for keep in (in_force, None):
+        w = CalibrationWizard()
+        w.begin("cal", facing_deg=0.0)
+        w.set_configs(cfgs)
+        for k, b in enumerate(batches):
+            w.on_samples(b)
+            if k == 100:
+                w.start_step("still", 2.0)
+            elif k == 400:
+                w.start_step("npose", 2.0)
+        results.append(w.compute(keep))
+    kept, fresh = results
+    np.testing.assert_allclose(kept.mag_hard_iron, hard)
+    assert kept.quality["magnetometer"] == {"kept": True}
+    np.testing.assert_allclose(fresh.mag_hard_iron, 0.0)
+    assert np.all(np.rad2deg(qt.angle_between(kept.q_segment_sensor, mount)) < 5.0)
+
+
 def test_pipeline_without_pelvis_node_still_poses():
     hub = PoseHub()
     cfgs = {(1, 0): NodeConfig(0, "forearm_l", 100)}

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from backend.ingest import Ingest
 from fusion.math import quaternion as quat
@@ -125,3 +126,8 @@ def test_a_strap_slip_turns_one_node_on_its_segment(small_suit_factory):
     assert np.degrees(quat.angle_between(suit.q_segment_sensor_at(8.0)[j], q_ss0)) > 29.0
     others = [i for i in range(suit.n_nodes) if i != j]
     assert np.degrees(quat.angle_between(fused[1][:, others], fused[0][:, others])).max() < 1e-6
+
+
+def test_a_strap_slip_on_a_segment_without_a_node_is_refused(small_suit_factory):
+    with pytest.raises(ValueError, match="carries no node"):
+        small_suit_factory(strap_slip=("tail", 30.0, 1.0))

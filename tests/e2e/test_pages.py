@@ -309,6 +309,28 @@ def test_quick_resets_from_the_dashboard_keys_and_buttons(page, server, out):
     assert not page.errors, page.errors
 
 
+def test_quick_wizard_skips_the_magnetometer_step(page, server, out):
+    """The quick calibration: still, N-pose, a few steps; the magnetometer calibration in force is
+    kept (no figure of eight)."""
+    page.set_viewport_size({"width": 412, "height": 900})
+    page.goto(server.base + "/wizard.html")
+    page.wait_for_selector("#intro:not([hidden])", timeout=10000)
+    page.click("#begin-quick")
+    seen, t_end = [], time.monotonic() + 120
+    while time.monotonic() < t_end and not (page.is_visible("#result") and page.is_enabled("#accept")):
+        if page.is_visible("#step-ready"):
+            seen.append(page.get_attribute("body", "data-phase"))
+            page.click("#step-go")
+            page.wait_for_selector("#step-ready", state="hidden", timeout=5000)
+        page.wait_for_timeout(300)
+    assert seen == ["still", "npose", "walk"], seen
+    assert page.is_visible("#result"), page.inner_text("main")
+    assert server.get("/api/calibration")["result_quality"]["magnetometer"] == {"kept": True}
+    page.click("#accept")
+    page.wait_for_selector("#accepted:not([hidden])", timeout=15000)
+    assert not page.errors, page.errors
+
+
 def test_token_flow_on_a_second_browser_context(browser, server, out):
     ctx = browser.new_context(viewport={"width": 412, "height": 800})
     try:

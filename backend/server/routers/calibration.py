@@ -112,7 +112,9 @@ async def step_state(step: str, ctx: Ctx) -> dict:
 @router.post("/result", response_model=ComputedCalibration, **MODEL_ROUTE)
 async def result(ctx: Ctx) -> dict:
     try:
-        res = await asyncio.get_running_loop().run_in_executor(None, ctx.wizard.compute)
+        w = ctx.wizard  # without the rotate step, the magnetometer calibration in force is kept
+        in_force = ctx.pipeline.calibration if w.actor is None else ctx.pipeline.calibration_of(w.actor)
+        res = await asyncio.get_running_loop().run_in_executor(None, w.compute, in_force)
     finally:  # demo: the virtual actor stands in the N-pose while the result is looked at (and after)
         stand_in_npose(ctx)
     d = res.to_dict()
