@@ -79,6 +79,17 @@ def test_heading_reset_removes_a_yaw_drift(tmp_path):
         # kept over a restart like an accepted calibration
         saved = (srv.sessions / "calibration_current.json").read_text()
         assert '"heading reset' in saved
+        # the drift goes on; a full reset removes it too (and re-levels every mounting)
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end and abs(y := _yaw_deg(_segments(srv)["pelvis"])) < 4.0:
+            time.sleep(2.0)
+        res = _reset(srv, "full")
+        after = _segments(srv)
+        y2, tilt = _yaw_deg(after["pelvis"]), {s: float(np.rad2deg(qt.angle(q))) for s, q in after.items()}
+        print(
+            f"full reset: pelvis yaw {y:.2f} -> {y2:.2f} deg, largest segment error vs the N-pose {max(tilt.values()):.2f} deg"
+        )
+        assert abs(y) >= 4.0 and abs(y2) < 3.0 and max(tilt.values()) < 5.0
 
 
 def test_mounting_reset_recovers_a_strap_slip(tmp_path):
