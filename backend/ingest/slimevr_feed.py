@@ -18,6 +18,9 @@ known only by the address it came from. So the feed keeps a table of boards by s
   consecutive quaternions (rad/s, sensor frame), specific force from the last linear
   acceleration (m/s^2, sensor frame, at most :data:`ACC_FRESH_S` old, else zero) plus gravity
   turned into the sensor frame, no magnetometer. A bundle's rotations are one batch (one pose).
+  Each tracker also keeps the peak of its angular rate magnitude over about
+  :data:`RATE_PEAK_S` (``rate_rad_s`` in :meth:`SlimeVRFeed.status`): the tracker the user
+  shakes is the one with the largest, which is how the dashboard tells which one moved.
 
 It answers like SlimeVR-Server (through ``reply``, absent on replay): the handshake reply,
 sensor info acknowledgements, feature flags (bundles supported) and, from
@@ -55,6 +58,7 @@ __all__ = [
     "NOMINAL_RATE_HZ",
     "ACC_FRESH_S",
     "HANDSHAKES_PER_S",
+    "RATE_PEAK_S",
 ]
 
 #: SlimeVR boards take gateway ids GATEWAY_BASE .. GATEWAY_BASE + 4095
@@ -67,6 +71,8 @@ ACC_FRESH_S = 0.2
 HANDSHAKES_PER_S = 20.0
 #: angular rate is derived only between rotations at most this far apart, s
 RATE_MAX_GAP_S = 0.5
+#: how long a tracker's peak angular rate is held (``rate_rad_s`` of the status), s
+RATE_PEAK_S = 0.5
 _G_WORLD = np.array([0.0, 0.0, GRAVITY])
 
 
@@ -102,6 +108,18 @@ class Tracker:
     acc_lin: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s^2, sensor frame
     acc_t: float = float("-inf")
     raw_imu: sv.RawImu | None = None
+    rate_peak: float = 0.0  # rad/s: the largest angular rate magnitude since rate_peak_t
+    rate_peak_t: float = float("-inf")  # s, host clock
+
+    def hold_rate(self, rate_rad_s: float, now: float) -> None:
+        """Take one angular rate magnitude (rad/s) received at ``now``: a peak held for
+        :data:`RATE_PEAK_S`, then the newest value."""
+        if rate_rad_s >= self.rate_peak or now - self.rate_peak_t > RATE_PEAK_S:
+            self.rate_peak, self.rate_peak_t = rate_rad_s, now
+
+    def recent_rate(self, now: float) -> float:
+        """The peak angular rate magnitude (rad/s) of the last :data:`RATE_PEAK_S`; 0 if none."""
+        return self.rate_peak if now - self.rate_peak_t <= RATE_PEAK_S else 0.0
 
 
 @dataclass
@@ -291,8 +309,10 @@ class SlimeVRFeed:
         lin = np.array([tr.acc_lin if now - tr.acc_t <= ACC_FRESH_S else np.zeros(3) for tr in trackers])
         acc = lin + qt.rotate(qt.conj(q_ws), _G_WORLD)  # specific force: +g up at rest
         node, counter = np.zeros(K, np.uint8), np.zeros(K, np.int64)
+        rate_norm = np.linalg.norm(gyr, axis=1)
         for k, tr in enumerate(trackers):
             tr.q_world_sensor, tr.t = q_ws[k], now
+            tr.hold_rate(float(rate_norm[k]), now)
             tr.counter += 1
             node[k], counter[k] = tr.sensor, tr.counter
         self.counts["rotations"] += K
@@ -347,8 +367,10 @@ class SlimeVRFeed:
                 if gw is not None:
                     self._tracker(board, gw, sensor)
 
-    def status(self) -> list[dict]:
-        """Per board: identity, gateway id (its actor), handshake, battery/signal, trackers."""
+    def status(self, now: float | None = None) -> list[dict]:
+        """Per board: identity, gateway id (its actor), handshake, battery/signal, trackers (with
+        ``rate_rad_s``, their peak angular rate of the last :data:`RATE_PEAK_S` before ``now``)."""
+        now = time.time() if now is None else now
         return [
             {
                 "mac": b.identity,
@@ -361,7 +383,14 @@ class SlimeVRFeed:
                 "last_packet": b.last_packet,
                 **{k: v for k, v in b.status.items() if np.isfinite(v)},
                 "trackers": [
-                    {"sensor": s, "node": s, "state": t.state, "imu": t.imu, "segment": self.segment_of(b, s)}
+                    {
+                        "sensor": s,
+                        "node": s,
+                        "state": t.state,
+                        "imu": t.imu,
+                        "segment": self.segment_of(b, s),
+                        "rate_rad_s": t.recent_rate(now),
+                    }
                     for s, t in sorted(b.trackers.items())
                 ],
             }

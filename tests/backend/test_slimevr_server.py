@@ -172,3 +172,22 @@ def test_a_slimevr_port_in_use_is_reported_and_the_server_runs(tmp_path):
             h = c.get("/api/health").json()
     assert h["status"] == "ok" and h["slimevr"]["port"] is None
     assert f"127.0.0.1:{port}" in h["slimevr"]["error"] and "--slimevr-port" in h["slimevr"]["error"]
+
+
+def test_the_tracker_being_shaken_reports_the_largest_angular_rate(server):
+    """``GET /api/trackers`` gives each tracker its recent peak angular rate: of three emulated
+    trackers, the one turned back and forth (about 10 rad/s) has the largest, the still ones none."""
+    with Emulator(server.slimevr_port, 3) as emu:
+        wait_until(lambda: (b := _board(server, EMULATOR_MAC)) and len(b["trackers"]) == 3, "3 trackers")
+        t0, seen = time.monotonic(), None
+        while time.monotonic() - t0 < 10.0 and seen is None:
+            for k in range(4):  # 0.5 rad one way, then the other, every 0.05 s
+                emu.set(1, qt.from_axis_angle([1, 0, 0], 0.5 * (k % 2)))
+                time.sleep(0.05)
+            rates = {t["sensor"]: t["rate_rad_s"] for t in _board(server, EMULATOR_MAC)["trackers"]}
+            if rates[1] > 1.0:
+                seen = rates
+        assert seen is not None, "the shaken tracker never reported a rate"
+        print("rate_rad_s by sensor:", seen)
+        assert max(seen, key=seen.get) == 1
+        assert seen[0] < 0.1 and seen[2] < 0.1

@@ -12,13 +12,15 @@ __all__ = ["TrackerInfo", "BoardInfo", "TrackerList", "Assignment"]
 
 class TrackerInfo(Answer):
     """One tracker of a board: its sensor id (= its node id), state (0 offline, 1 ok, 2 error),
-    IMU type code and the segment it is assigned to."""
+    IMU type code, the segment it is assigned to and its peak angular rate magnitude of the last
+    half second (rad/s; the tracker being shaken has the largest)."""
 
     sensor: int
     node: int
     state: int
     imu: int
     segment: str | None = None
+    rate_rad_s: Real = 0.0
 
 
 class BoardInfo(Answer):
