@@ -4,7 +4,7 @@
 const imucap = (() => {
   const PAGES = [
     ["index.html", "Dashboard"], ["wizard.html", "Calibrate"], ["record.html", "Record"],
-    ["sessions.html", "Sessions"], ["body.html", "Body 3D"], ["hand.html", "Hand 3D"], ["traces.html", "Traces"],
+    ["sessions.html", "Sessions"], ["assign.html", "Trackers"], ["body.html", "Body 3D"], ["hand.html", "Hand 3D"], ["traces.html", "Traces"],
     ["streams.html", "Streaming"],
   ];
 
