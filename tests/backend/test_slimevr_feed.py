@@ -220,3 +220,19 @@ def test_a_linear_acceleration_is_paired_with_the_next_rotation_while_fresh():
     g_sensor = qt.rotate(qt.conj(q), [0, 0, 9.80665])
     np.testing.assert_allclose(batches[1].acc[0], np.add(lin, g_sensor), atol=1e-5)
     np.testing.assert_allclose(batches[2].acc[0], g_sensor, atol=1e-9)
+
+
+def test_a_trackers_peak_angular_rate_is_held_for_half_a_second_then_drops():
+    """``rate_rad_s`` of the status: the largest rate of the last 0.5 s, 0 once it is older."""
+    ingest = Ingest()
+    quats = [_yaw(0), _yaw(0), _yaw(5.7), _yaw(5.7), _yaw(5.7)]  # 0.1 rad in 0.01 s: 10 rad/s once
+    _feed(ingest, board_packets(MAC, quats, sensor=0))  # at 1000.00 .. 1000.05 s
+
+    def rate(now: float) -> float:
+        return ingest.slimevr.status(now)[0]["trackers"][0]["rate_rad_s"]
+
+    assert rate(1000.06) == pytest.approx(math.radians(5.7) / 0.01, rel=1e-6)
+    assert rate(1000.5) == pytest.approx(math.radians(5.7) / 0.01, rel=1e-6)  # held
+    assert rate(1000.6) == 0.0  # older than 0.5 s
+    _feed(ingest, [_rotation(10, _yaw(5.7))], t0=1000.8)  # still: the hold has run out, 0 now
+    assert rate(1000.8) == 0.0
