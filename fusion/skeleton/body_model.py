@@ -36,6 +36,10 @@ __all__ = [
     "AnthropometricRatios",
     "HandRatios",
     "BODY_LENGTH_NAMES",
+    "PLAUSIBLE_LENGTH_FACTOR",
+    "BodyLengthError",
+    "body_lengths",
+    "check_body_lengths",
     "build_body",
     "skeleton_from_offsets",
 ]
@@ -235,21 +239,69 @@ BODY_LENGTH_NAMES = (
 )  # fmt: skip
 
 
-def _body_lengths(height_m: float, r: AnthropometricRatios, lengths: Mapping[str, float]) -> dict:
+#: a length given for a segment is plausible between these factors of the model's length for the
+#: actor's height (the 1st to 99th percentile of adults differ by far less; a modelling choice)
+PLAUSIBLE_LENGTH_FACTOR = (0.5, 2.0)
+
+
+class BodyLengthError(ValueError):
+    """A height or segment length the body model refuses; ``name`` says which
+    (``"height_m"`` or one of :data:`BODY_LENGTH_NAMES`)."""
+
+    def __init__(self, name: str, message: str):
+        super().__init__(message)
+        self.name = name
+
+
+def body_lengths(
+    height_m: float,
+    lengths: Mapping[str, float] | None = None,
+    ratios: AnthropometricRatios = AnthropometricRatios(),
+) -> dict[str, float]:
+    """Every length of :data:`BODY_LENGTH_NAMES` (m): the ratios scaled by ``height_m`` (m), with
+    ``lengths`` (m, some of those names) in place of the model's. :class:`BodyLengthError` for
+    an unknown name or a length not in (0, 2] m."""
     out = {
-        "pelvis": r.pelvis, "chest": r.chest, "head": r.head, "upper_arm": r.upper_arm,
-        "forearm": r.forearm, "hand": r.hand, "thigh": r.thigh, "shank": r.shank,
-        "foot": r.foot_length, "ankle_height": r.ankle_height, "hip_width": r.hip_width,
-        "shoulder_width": r.shoulder_width,
+        "pelvis": ratios.pelvis, "chest": ratios.chest, "head": ratios.head,
+        "upper_arm": ratios.upper_arm, "forearm": ratios.forearm, "hand": ratios.hand,
+        "thigh": ratios.thigh, "shank": ratios.shank, "foot": ratios.foot_length,
+        "ankle_height": ratios.ankle_height, "hip_width": ratios.hip_width,
+        "shoulder_width": ratios.shoulder_width,
     }  # fmt: skip
     out = {k: v * height_m for k, v in out.items()}
-    for k, v in lengths.items():
+    for k, v in (lengths or {}).items():
         if k not in out:
-            raise ValueError(f"unknown length {k!r}; expected some of {BODY_LENGTH_NAMES}")
+            raise BodyLengthError(k, f"unknown length {k!r}; expected some of {BODY_LENGTH_NAMES}")
         v = float(v)
         if not np.isfinite(v) or v <= 0 or v > 2.0:
-            raise ValueError(f"length {k!r} must be between 0 and 2 m, got {v}")
+            raise BodyLengthError(k, f"length {k!r} must be between 0 and 2 m, got {v}")
         out[k] = v
+    return out
+
+
+def check_body_lengths(
+    height_m: float,
+    lengths: Mapping[str, float] | None = None,
+    ratios: AnthropometricRatios = AnthropometricRatios(),
+) -> dict[str, float]:
+    """``lengths`` (m) as floats if they are plausible for an actor of ``height_m`` (m): the
+    height between 0.5 and 2.5 m, each length within :data:`PLAUSIBLE_LENGTH_FACTOR` of the
+    model's for that height. :class:`BodyLengthError` naming the first that is not."""
+    height_m = float(height_m)
+    if not np.isfinite(height_m) or not 0.5 <= height_m <= 2.5:
+        raise BodyLengthError("height_m", f"height_m must be between 0.5 and 2.5 m, got {height_m}")
+    model = body_lengths(height_m, ratios=ratios)
+    given = body_lengths(height_m, lengths, ratios)
+    lo, hi = PLAUSIBLE_LENGTH_FACTOR
+    out = {}
+    for k in lengths or {}:
+        if not lo * model[k] <= given[k] <= hi * model[k]:
+            raise BodyLengthError(
+                k,
+                f"length {k!r} of {given[k]:.3f} m is implausible for a height of {height_m} m: "
+                f"expected {lo * model[k]:.3f} to {hi * model[k]:.3f} m (the model says {model[k]:.3f} m)",
+            )
+        out[k] = given[k]
     return out
 
 
@@ -276,8 +328,8 @@ def build_body(
     """
     height_m = float(height_m)
     if not np.isfinite(height_m) or not 0.5 <= height_m <= 2.5:
-        raise ValueError(f"height_m must be between 0.5 and 2.5 m, got {height_m}")
-    L = _body_lengths(height_m, ratios, lengths or {})
+        raise BodyLengthError("height_m", f"height_m must be between 0.5 and 2.5 m, got {height_m}")
+    L = body_lengths(height_m, lengths, ratios)
     sign = {"l": 1.0, "r": -1.0}
     foot_len = L["foot"]
     heel = ratios.heel_fraction * foot_len

@@ -6,6 +6,8 @@ segment appears. A body without a pelvis node still gets a root (held upright).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from fusion.math import quaternion as qt
@@ -21,13 +23,14 @@ class Rig:
     """Skeleton + node map for the node segments present.
 
     ``node_segments`` lists the segment of each node that drives the figure, in the order
-    :meth:`segment_orientations` expects its input.
+    :meth:`segment_orientations` expects its input; ``height_m`` (m) and ``lengths`` (m, some of
+    :data:`fusion.skeleton.body_model.BODY_LENGTH_NAMES`) are the body's proportions.
     """
 
-    def __init__(self, node_segments, height_m: float = 1.75):
+    def __init__(self, node_segments, height_m: float = 1.75, lengths: Mapping[str, float] | None = None):
         present = [s for s in dict.fromkeys(node_segments) if s is not None]
         hands = any(s in HAND_SEGMENTS for s in present)
-        self.skeleton: Skeleton = build_body(height_m, hands=hands)
+        self.skeleton: Skeleton = build_body(height_m, lengths=lengths, hands=hands)
         in_skel = [s for s in present if s in self.skeleton]
         self._virtual_root = self.skeleton.segments[0] not in in_skel
         segs = ([self.skeleton.segments[0]] if self._virtual_root else []) + in_skel

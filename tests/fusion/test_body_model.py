@@ -3,7 +3,15 @@ import json
 import numpy as np
 import pytest
 
-from fusion.skeleton.body_model import Skeleton, build_body, skeleton_from_offsets
+from fusion.skeleton.body_model import (
+    BODY_LENGTH_NAMES,
+    BodyLengthError,
+    Skeleton,
+    body_lengths,
+    build_body,
+    check_body_lengths,
+    skeleton_from_offsets,
+)
 from fusion.skeleton.kinematics import forward_kinematics, npose_orientations
 from fusion.skeleton.segments import BODY_SEGMENTS, HAND_SEGMENTS
 
@@ -59,3 +67,59 @@ def test_parents_must_come_first():
         skeleton_from_offsets(["a", "b"], ["b", None], np.zeros((2, 3)), np.zeros((2, 3)))
     with pytest.raises(ValueError, match="exactly one root"):
         skeleton_from_offsets(["a", "b"], [None, None], np.zeros((2, 3)), np.zeros((2, 3)))
+
+
+def _measures(sk):
+    """Every named length of the body, measured on the skeleton (m)."""
+    site = {s.name: np.array(s.p_segment) for s in sk.sites}
+    pj = {n: sk.p_parent_joint[i] for i, n in enumerate(sk.segments)}
+    out = {}
+    for s in "lr":
+        for seg in ("upper_arm", "forearm", "hand", "thigh", "shank"):
+            out[f"{seg}_{s}"] = sk.length(f"{seg}_{s}")
+        out[f"foot_{s}"] = site[f"toe_{s}"][0] - site[f"heel_{s}"][0]
+        out[f"ankle_height_{s}"] = -site[f"heel_{s}"][2]
+    out["pelvis"], out["chest"], out["head"] = sk.length("pelvis"), sk.length("chest"), sk.length("head")
+    out["hip_width"] = pj["thigh_l"][1] - pj["thigh_r"][1]
+    out["shoulder_width"] = pj["upper_arm_l"][1] - pj["upper_arm_r"][1]
+    return out
+
+
+@pytest.mark.parametrize("name", BODY_LENGTH_NAMES)
+def test_an_override_changes_exactly_the_named_length(name):
+    base = build_body(1.8)
+    asked = body_lengths(1.8)[name] * 1.2
+    sk = build_body(1.8, lengths={name: asked})
+    before, after = _measures(base), _measures(sk)
+    for k in before:
+        if k == name or k.rsplit("_", 1)[0] == name:
+            assert after[k] == pytest.approx(asked, abs=1e-12), k
+        else:
+            assert after[k] == pytest.approx(before[k], abs=1e-12), k
+
+
+def test_no_override_gives_the_same_body():
+    a = build_body(1.8, hands=True)
+    for b in (
+        build_body(1.8, lengths={}, hands=True),
+        build_body(1.8, lengths=body_lengths(1.8), hands=True),
+    ):
+        assert a.segments == b.segments and a.sites == b.sites
+        np.testing.assert_array_equal(a.p_parent_joint, b.p_parent_joint)
+        np.testing.assert_array_equal(a.p_segment_end, b.p_segment_end)
+
+
+def test_implausible_lengths_are_refused_naming_the_length():
+    assert check_body_lengths(1.8, {"thigh": 0.5}) == {"thigh": 0.5}
+    for height, lengths, name in [
+        (1.8, {"thigh": 0.1}, "thigh"),
+        (1.8, {"thigh": 1.5}, "thigh"),
+        (1.8, {"tail": 0.3}, "tail"),
+        (1.8, {"forearm": float("nan")}, "forearm"),
+        (1.8, {"forearm": -0.3}, "forearm"),
+        (3.0, {}, "height_m"),
+        (float("inf"), {}, "height_m"),
+    ]:
+        with pytest.raises(BodyLengthError) as e:
+            check_body_lengths(height, lengths)
+        assert e.value.name == name
