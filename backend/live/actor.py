@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from backend.live.poses import Pose
+from fusion.skeleton.body_model import BodyProportions
 from fusion.skeleton.live_root import LiveRoot
 from fusion.skeleton.rig import Rig
 from fusion.skeleton.root_velocity import foot_motion, pelvis_motion
@@ -29,15 +30,15 @@ class Actor:
     ----------
     gateway_id : int
         The suit's gateway id; the actor's id in its poses (``Pose.actor``).
-    height_m : float
-        Height of the actor, m (segment lengths).
+    body : BodyProportions
+        The actor's height and segment lengths, m (set it, then :meth:`rebuild`).
     source : str
         ``"live"`` or ``"playback"`` (``Pose.source``).
     """
 
-    def __init__(self, gateway_id: int, height_m: float, source: str):
+    def __init__(self, gateway_id: int, body: BodyProportions, source: str):
         self.gateway_id = gateway_id
-        self.height_m = height_m
+        self.body = body
         self.source = source
         self.rig: Rig | None = None
         self.rig_slots = np.zeros(0, np.int64)  # pipeline slot of each node that drives the figure
@@ -56,7 +57,7 @@ class Actor:
         for i, seg in slots:
             if seg is not None and seg not in taken:
                 taken[seg] = i
-        rig = Rig(list(taken), self.height_m)
+        rig = Rig(list(taken), self.body.height_m, self.body.lengths_m)
         self.rig = rig
         self.rig_slots = np.array([taken[s] for s in rig.node_segments], dtype=np.int64)
         self.stance_slots = {side: taken.get(f"foot_{side}") for side in "lr"} | {

@@ -31,6 +31,7 @@ from fusion.calibration.result import CalibrationResult, NodeCalibration, correc
 from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
 from fusion.orientation import method_module
+from fusion.skeleton.body_model import BodyProportions
 
 __all__ = ["LivePipeline", "LatencyMeter", "warm_up"]
 
@@ -94,6 +95,11 @@ class LivePipeline:
     actor_calibrations : dict, optional
         ``{gateway id: CalibrationResult}``: an actor's own calibration (its suit's mountings),
         applied to that actor's nodes instead of the default (see :meth:`set_calibration`).
+    height_m : float
+        The default actor's height, m, for every actor without proportions of its own.
+    actor_bodies : dict, optional
+        ``{gateway id: BodyProportions}``: an actor's own height and segment lengths (see
+        :meth:`set_body`).
     """
 
     def __init__(
@@ -105,12 +111,14 @@ class LivePipeline:
         height_m: float = 1.75,
         calibration: CalibrationResult | None = None,
         actor_calibrations: dict[int, CalibrationResult] | None = None,
+        actor_bodies: dict[int, BodyProportions] | None = None,
         source: str = "live",
     ):
         self.hub = hub
         self.configs = configs
         self.method = method
         self.height_m = height_m
+        self._bodies = {_gateway_id(a): b for a, b in (actor_bodies or {}).items()}
         self.source = source
         self._mod = method_module(method)
         self._params = self._mod.Params()
@@ -189,6 +197,27 @@ class LivePipeline:
         self._bias[i], self._hard[i], self._soft[i] = node.gyro_bias, node.mag_hard_iron, node.mag_soft_iron
         self._segment_map[i] = node.segment_map()
         self._sensor_map[i] = node.sensor_map()
+
+    # ---- proportions ------------------------------------------------------------------------
+    def body_of(self, actor: int) -> BodyProportions:
+        """``actor``'s proportions: its own, else the default height's."""
+        return self._bodies.get(actor) or BodyProportions(self.height_m)
+
+    @property
+    def actor_bodies(self) -> dict[int, BodyProportions]:
+        """The actors' own proportions, ``{gateway id: BodyProportions}`` (a copy)."""
+        return dict(self._bodies)
+
+    def set_body(self, actor: int, body: BodyProportions | None) -> None:
+        """Actor ``actor``'s own proportions (None: the default height's): its figure is rebuilt
+        with them at once."""
+        actor = _gateway_id(actor)
+        if body is None:
+            self._bodies.pop(actor, None)
+        else:
+            self._bodies[actor] = body
+        if actor in self.actors:
+            self._rebuild_actor(actor)
 
     # ---- slots -----------------------------------------------------------------------------
     def _slot_index(self, gateway_id: int, nodes: np.ndarray) -> np.ndarray:
@@ -274,7 +303,8 @@ class LivePipeline:
         """The figure of ``gateway_id``'s nodes (made on the gateway's first delivery)."""
         actor = self.actors.get(gateway_id)
         if actor is None:
-            actor = self.actors[gateway_id] = Actor(gateway_id, self.height_m, self.source)
+            actor = self.actors[gateway_id] = Actor(gateway_id, self.body_of(gateway_id), self.source)
+        actor.body = self.body_of(gateway_id)
         actor.rebuild([(i, s.segment) for i, s in enumerate(self._slots) if s.gateway_id == gateway_id])
 
     # ---- filter state (saved with a recording, so its playback starts where live was) -----------

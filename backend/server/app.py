@@ -85,6 +85,7 @@ async def lifespan(app: FastAPI):
     from backend.live.pipeline import LivePipeline, warm_up
     from backend.live.poses import PoseHub
     from backend.live.wizard import CalibrationWizard
+    from backend.sessions.actors import load_actors
     from backend.sessions.current_calibration import load_current_calibration
     from backend.sessions.manager import CaptureManager
     from backend.sessions.store import SessionStore
@@ -117,6 +118,7 @@ async def lifespan(app: FastAPI):
         cal_source, own = "demo: the virtual suit's known sensor mountings", {}
     ctx.calibration_source = cal_source
     ctx.actor_calibration_sources = {a: src for a, (_, src) in own.items()}
+    ctx.actors = load_actors(ctx.store.root)
     ctx.pipeline = LivePipeline(
         ctx.poses,
         ctx.ingest.configs,
@@ -124,6 +126,7 @@ async def lifespan(app: FastAPI):
         height_m=s.height_m,
         calibration=cal,
         actor_calibrations={a: c for a, (c, _) in own.items()},
+        actor_bodies={a: settings.body for a, settings in ctx.actors.items()},
     )
     ctx.ingest.add_sample_listener(ctx.pipeline.on_samples)
     ctx.ingest.add_expiry_listener(lambda e: ctx.pipeline.forget(e.gateway_id, e.nodes))
@@ -191,7 +194,17 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
     """The app. ``settings`` default to ``Settings()`` (environment); see the module doc for ``viewer``."""
     from backend import __version__
     from backend.server.errors import install_error_handlers
-    from backend.server.routers import calibration, health, live, nodes, playback, sessions, streams, trackers
+    from backend.server.routers import (
+        actors,
+        calibration,
+        health,
+        live,
+        nodes,
+        playback,
+        sessions,
+        streams,
+        trackers,
+    )
 
     settings = Settings() if settings is None else settings
     from backend.server.apidocs import install_api_docs
@@ -212,6 +225,7 @@ def create_app(settings: Settings | None = None, viewer=None) -> FastAPI:
     install_api_docs(app, "imucap")
     for r in (
         health.router,
+        actors.router,
         nodes.router,
         sessions.router,
         playback.router,

@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from backend.live.pipeline import LivePipeline
     from backend.live.poses import PoseHub
     from backend.live.wizard import CalibrationWizard
+    from backend.sessions.actors import ActorSettings
     from backend.sessions.manager import CaptureManager
     from backend.sessions.playback import Playback
     from backend.sessions.store import SessionStore
@@ -66,6 +67,7 @@ class ServerContext:
     connections: ConnectionCounters = field(default_factory=ConnectionCounters)  # floods, WebSocket caps
     calibration_source: str | None = None  # where the default calibration came from
     actor_calibration_sources: dict[int, str | None] = field(default_factory=dict)  # gateway id -> source
+    actors: dict[int, ActorSettings] = field(default_factory=dict)  # gateway id -> name, proportions
     viewer: Viewer | None = None
     streams: StreamManager | None = None  # live VMC / VRChat OSC streams
     ximu3: Ximu3Source | None = None  # x-IMU3 sensors (--ximu3)

@@ -17,6 +17,7 @@ from backend.files import FILE_MODE, atomic_path, make_private_folder
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_file import config_key
 from backend.ingest.samples import RawPacket
+from backend.sessions.actors import bodies_to_json
 from backend.sessions.calibrations import write_calibrations
 from backend.sessions.errors import Conflict, StorageError, describe_storage_error
 from backend.sessions.recorder import Recorder, RecorderError
@@ -98,6 +99,7 @@ class CaptureManager:
             "method": self.pipeline.method,
             "params": {k: v for k, v in dataclasses.asdict(p).items()} if dataclasses.is_dataclass(p) else {},
             "height_m": self.pipeline.height_m,
+            "actors": bodies_to_json(self.pipeline.actor_bodies),
         }
 
     async def start(self, kind: str, name: str, extra: dict | None = None) -> dict:

@@ -44,14 +44,17 @@ class Playback:
         checkpoints: list | None = None,
         actor_calibrations: dict | None = None,
         tracker_assignments: dict | None = None,
+        actor_bodies: dict | None = None,
     ):
         """``calibration``: the recording's default; ``actor_calibrations``: ``{gateway id:
         CalibrationResult}``, the actors' own (as live, :class:`~backend.live.pipeline.LivePipeline`);
         ``tracker_assignments``: the SlimeVR trackers' segments when it was recorded
-        (``{MAC: {sensor: segment}}``)."""
+        (``{MAC: {sensor: segment}}``); ``actor_bodies``: ``{gateway id: BodyProportions}``, the
+        actors' own proportions when it was recorded."""
         self.tracker_assignments = dict(tracker_assignments or {})
         self.hub, self.session_id = hub, session_id
         self.actor_calibrations = dict(actor_calibrations or {})
+        self.actor_bodies = dict(actor_bodies or {})
         self.filter_state = filter_state
         self.checkpoints = sorted(checkpoints or [], key=lambda c: c[0])  # [(position_s, filter state)]
         self.method, self.calibration, self.height_m = method, calibration, height_m
@@ -122,6 +125,7 @@ class Playback:
             height_m=self.height_m,
             calibration=self.calibration,
             actor_calibrations=self.actor_calibrations,
+            actor_bodies=self.actor_bodies,
             source="playback",
         )
         ingest.add_sample_listener(pipeline.on_samples)

@@ -30,6 +30,7 @@ from fusion.calibration.result import CalibrationResult, NodeCalibration
 from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
 from fusion.orientation import estimate_orientation, method_module, time_steps
+from fusion.skeleton.body_model import BodyProportions
 from fusion.skeleton.joint_angles import joint_angles
 from fusion.skeleton.rig import Rig
 from fusion.skeleton.root_motion import detect_stance, detect_support, root_from_feet
@@ -305,6 +306,7 @@ def process_nodes(
     calibration: CalibrationResult | None = None,
     actor_calibrations: dict[int, CalibrationResult] | None = None,
     height_m: float = 1.75,
+    actor_bodies: dict[int, BodyProportions] | None = None,
     filter_state: dict | None = None,
 ) -> Processed:
     """Everything the exports need, for one actor of a recording's nodes (:func:`read_samples`).
@@ -313,7 +315,8 @@ def process_nodes(
 
     ``actor``: the actor's gateway id; None, the lowest. ``calibration``: the default, for an
     actor without one of its own in ``actor_calibrations`` (``{gateway id: CalibrationResult}``).
-    ``filter_state``: the live filters' state when the recording started
+    ``height_m`` (m): the body of an actor without its own proportions in ``actor_bodies``
+    (``{gateway id: BodyProportions}``). ``filter_state``: the live filters' state when the recording started
     (:meth:`backend.live.pipeline.LivePipeline.filter_state`), to continue from.
     """
     actors = actors_of(nodes)
@@ -341,7 +344,8 @@ def process_nodes(
         skipped["frames_beyond_receive_span"] = int(min((claimed - t_end) * rate, 2**62))
     F = max(1, int(np.floor((t_end - t_start) * rate + 1e-6)) + 1)
     grid = t_start + np.arange(F) / rate
-    rig = Rig(list(used), height_m)
+    body = (actor_bodies or {}).get(actor) or BodyProportions(height_m)
+    rig = Rig(list(used), body.height_m, body.lengths_m)
     q_nodes = np.empty((F, len(rig.node_segments), 4))
     foot, foot_q, acc_pelvis, pelvis_node = {}, {}, None, None
     for j, seg in enumerate(rig.node_segments):

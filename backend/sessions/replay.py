@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from backend.live.poses import PoseHub
+from backend.sessions.actors import bodies_from_json
 from backend.sessions.errors import Conflict
 from backend.sessions.filter_state import load_checkpoints, load_filter_state
 from backend.sessions.playback import Playback
@@ -52,6 +53,7 @@ def open_playback(
             calibration=default,
             actor_calibrations=own,
             height_m=float(fusion.get("height_m", 1.75)),
+            actor_bodies=bodies_from_json(fusion.get("actors"), f"session {sid}"),
             speed=speed,
             position_s=position_s,
             loop=loop,

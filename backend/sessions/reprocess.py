@@ -7,6 +7,7 @@ import logging
 import os
 import shutil
 
+from backend.sessions.actors import bodies_from_json, bodies_to_json
 from backend.sessions.calibrations import read_calibrations, write_calibrations
 from backend.sessions.errors import Conflict, Invalid
 from backend.sessions.filter_state import load_filter_state
@@ -14,6 +15,7 @@ from backend.sessions.processing import Processed, UnknownActor, process_nodes, 
 from backend.sessions.store import RAW_NAME, SessionStore
 from backend.sessions.tracker_assignments import assignments_from_json
 from fusion.calibration.result import CalibrationResult
+from fusion.skeleton.body_model import BodyProportions
 
 __all__ = [
     "session_calibrations",
@@ -95,6 +97,7 @@ def process_session(
         "calibration": default,
         "actor_calibrations": own,
         "height_m": float(fusion.get("height_m", 1.75)),
+        "actor_bodies": bodies_from_json(fusion.get("actors"), f"session {sid}"),
         "filter_state": load_filter_state(store.folder(sid)),
     }
     nodes, info = read_samples(raw, tracker_assignments=session_tracker_assignments(meta))
@@ -123,10 +126,12 @@ def derive_session(
     name: str | None,
     calibration_session: str | None,
     recording: bool,
+    proportions: dict[int, BodyProportions] | None = None,
 ) -> dict:
     """A new ``derived`` session: session ``sid``'s raw data (hard-linked, else copied) with
     ``method`` and the calibrations of ``sid``, or of ``calibration_session`` for the actor it
-    calibrated; returns the new session's meta.
+    calibrated, and the proportions ``sid`` was recorded with, those in ``proportions``
+    (``{gateway id: BodyProportions}``) in place of theirs; returns the new session's meta.
 
     Raises :class:`~backend.sessions.errors.Invalid` for an unknown method,
     :class:`~backend.sessions.errors.Conflict` if ``sid`` is ``recording`` or the calibration
@@ -157,6 +162,9 @@ def derive_session(
         if cmeta.get("actor") is None or default is None:
             default = result
     fusion = {**meta.get("fusion", {}), "method": method}
+    if proportions:
+        bodies = bodies_from_json(fusion.get("actors"), f"session {sid}") | proportions
+        fusion["actors"] = bodies_to_json(bodies)
     new = store.create(
         "derived",
         name or f"{meta['name']} ({method})",

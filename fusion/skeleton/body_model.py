@@ -40,6 +40,7 @@ __all__ = [
     "BodyLengthError",
     "body_lengths",
     "check_body_lengths",
+    "BodyProportions",
     "build_body",
     "skeleton_from_offsets",
 ]
@@ -303,6 +304,34 @@ def check_body_lengths(
             )
         out[k] = given[k]
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class BodyProportions:
+    """One actor's proportions: height (m) and the lengths measured on them (m, some of
+    :data:`BODY_LENGTH_NAMES`; the others come from the height). Checked on creation
+    (:func:`check_body_lengths`: :class:`BodyLengthError` naming what is implausible)."""
+
+    height_m: float = 1.75
+    lengths_m: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self):
+        lengths = check_body_lengths(self.height_m, self.lengths_m)
+        object.__setattr__(self, "height_m", float(self.height_m))
+        object.__setattr__(self, "lengths_m", dict(sorted(lengths.items())))
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, BodyProportions):
+            return NotImplemented
+        return self.height_m == other.height_m and self.lengths_m == other.lengths_m
+
+    def all_lengths_m(self) -> dict[str, float]:
+        """Every length of :data:`BODY_LENGTH_NAMES`, m: the given ones, the others from the height."""
+        return body_lengths(self.height_m, self.lengths_m)
+
+    def build(self, hands: bool = False) -> Skeleton:
+        """The body (:func:`build_body`) with these proportions."""
+        return build_body(self.height_m, lengths=self.lengths_m, hands=hands)
 
 
 def build_body(

@@ -13,10 +13,12 @@ from backend.export.bvh_rig import BvhOptions
 from backend.export.session_files import FORMATS, session_download
 from backend.server.context import ServerContext
 from backend.server.deps import Ctx
+from backend.server.schemas.actors import Proportions
 from backend.server.schemas.base import MODEL_ROUTE
 from backend.server.schemas.live import PlaybackStatus
 from backend.server.schemas.requests import RequestBody
 from backend.server.schemas.sessions import JointAngles, SessionMarker, SessionMeta
+from backend.server.services.actors import bodies_from_request
 from backend.server.strict_json import StrictJsonRoute
 from backend.sessions.errors import Conflict, Invalid, StorageError
 from backend.sessions.replay import open_playback, playable_raw
@@ -49,6 +51,9 @@ class Reprocess(RequestBody):
     name: str | None = Field(None, max_length=1000)
     calibration_session: str | None = Field(
         None, description="take the calibration of this calibration session (for the actor it calibrated)"
+    )
+    proportions: dict[str, Proportions] | None = Field(
+        None, description="gateway id -> new proportions of that actor (the others keep those recorded)"
     )
 
 
@@ -307,7 +312,8 @@ def session_joint_angles(
 
 @router.post("/sessions/{sid}/reprocess", status_code=201, response_model=SessionMeta, **MODEL_ROUTE)
 def reprocess(sid: str, body: Reprocess, ctx: Ctx) -> dict:
-    """A new derived session: the same raw data with another method and/or calibration. The original is untouched."""
+    """A new derived session: the same raw data with another method, calibration and/or actors'
+    proportions. The original is untouched."""
     meta = _meta(ctx, sid)
     new = derive_session(
         ctx.store,
@@ -317,6 +323,7 @@ def reprocess(sid: str, body: Reprocess, ctx: Ctx) -> dict:
         name=body.name,
         calibration_session=body.calibration_session,
         recording=ctx.capture.session_id == sid,
+        proportions=bodies_from_request(body.proportions or {}, ("body", "proportions")),
     )
     return _meta(ctx, new["id"])
 

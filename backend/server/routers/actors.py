@@ -1,0 +1,73 @@
+"""Actors (one per suit, by gateway id): ``GET /api/actors``, ``GET /api/actors/{id}`` and
+``PUT /api/actors/{id}`` (name, height, segment lengths). A change is saved (``actors.json``, kept
+over a restart), applies to the live figure at once and to every recording started after it
+(a recording keeps the proportions it was recorded with; reprocess one with ``proportions`` to
+change them)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from backend.server.deps import Ctx
+from backend.server.schemas.actors import ActorInfo, ActorList, ActorUpdate
+from backend.server.schemas.base import MODEL_ROUTE
+from backend.server.services.actors import body_from_request
+from backend.server.strict_json import StrictJsonRoute
+from backend.sessions.actors import ActorSettings, actor_entry, save_actors
+from backend.sessions.errors import NotFound, StorageError
+
+router = APIRouter(prefix="/api/actors", tags=["actors"], route_class=StrictJsonRoute)
+
+
+def _known(ctx) -> list[int]:
+    """Actors sending now, with a name or proportions, or with a calibration of their own."""
+    return sorted(set(ctx.pipeline.actors) | set(ctx.actors) | set(ctx.pipeline.actor_calibrations))
+
+
+def _settings(ctx, actor: int) -> ActorSettings:
+    saved = ctx.actors.get(actor)
+    return saved if saved is not None else ActorSettings(None, ctx.pipeline.body_of(actor))
+
+
+def _info(ctx, actor: int) -> dict:
+    return actor_entry(actor, _settings(ctx, actor)) | {"live": actor in ctx.pipeline.actors}
+
+
+def _check_known(ctx, actor: int) -> None:
+    if actor not in _known(ctx):
+        known = ", ".join(map(str, _known(ctx))) or "none yet: switch a suit on"
+        raise NotFound(f"no actor {actor} (actors: {known}); GET /api/actors lists them")
+
+
+@router.get("", response_model=ActorList, **MODEL_ROUTE)
+async def list_actors(ctx: Ctx) -> dict:
+    """Every actor: those sending now, and those given a name, proportions or a calibration."""
+    return {"actors": [_info(ctx, a) for a in _known(ctx)]}
+
+
+@router.get("/{actor}", response_model=ActorInfo, **MODEL_ROUTE)
+async def get_actor(actor: int, ctx: Ctx) -> dict:
+    _check_known(ctx, actor)
+    return _info(ctx, actor)
+
+
+@router.put("/{actor}", response_model=ActorInfo, **MODEL_ROUTE)
+async def put_actor(actor: int, body: ActorUpdate, ctx: Ctx) -> dict:
+    """Set an actor's name, height and/or segment lengths: saved, and its live figure rebuilt
+    with them at once. 422 naming the field for a value the body model finds implausible."""
+    _check_known(ctx, actor)
+    old = _settings(ctx, actor)
+    height = old.body.height_m if body.height_m is None else body.height_m
+    lengths = dict(old.body.lengths_m) if body.segment_lengths_m is None else body.segment_lengths_m
+    new = ActorSettings(
+        old.name if "name" not in body.model_fields_set else body.name,
+        body_from_request(height, lengths, ("body",)),
+    )
+    actors = {**ctx.actors, actor: new}
+    try:
+        save_actors(ctx.store.root, actors)
+    except OSError as exc:
+        raise StorageError(exc.errno, f"cannot save the actor: {exc.strerror or exc}") from exc
+    ctx.actors = actors
+    ctx.pipeline.set_body(actor, new.body)
+    return _info(ctx, actor)
