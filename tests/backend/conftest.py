@@ -1,3 +1,6 @@
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -29,6 +32,17 @@ def reconstruct(batches, n_nodes):
             k: np.concatenate([getattr(b, k) for b in bs]) for k in ("counter", "t", "gyr", "acc", "mag")
         }
     return out
+
+
+def sessions_calibrated_for(folder: Path, calibration) -> Path:
+    """A sessions folder ``folder / "sessions"`` whose calibration in force is ``calibration``
+    (the one of :func:`suits_sharing_mountings`), so a server started on it poses those suits."""
+    sessions = folder / "sessions"
+    sessions.mkdir()
+    (sessions / "calibration_current.json").write_text(
+        json.dumps({"source": "test: the suits' mountings", "calibration": calibration.to_dict()})
+    )
+    return sessions
 
 
 def suits_sharing_mountings(gateways, **params):

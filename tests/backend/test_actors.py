@@ -17,7 +17,7 @@ import urllib.request
 import numpy as np
 import pytest
 
-from tests.backend.conftest import suits_sharing_mountings
+from tests.backend.conftest import sessions_calibrated_for, suits_sharing_mountings
 from tests.backend.server_harness import Server, live_messages, parse_bvh, wait_until
 
 GATEWAYS = (1, 2)
@@ -53,11 +53,7 @@ def _bvh_lengths(srv: Server, sid: str, actor: int) -> dict[str, float]:
 @pytest.fixture(scope="module")
 def studio(tmp_path_factory):
     suits, cal = suits_sharing_mountings(GATEWAYS)
-    sessions = tmp_path_factory.mktemp("actors") / "sessions"
-    sessions.mkdir()
-    (sessions / "calibration_current.json").write_text(
-        json.dumps({"source": "test: the suits' mountings", "calibration": cal.to_dict()})
-    )
+    sessions = sessions_calibrated_for(tmp_path_factory.mktemp("actors"), cal)
     srv = Server(sessions, demo=False)
     runners = []
     try:

@@ -11,7 +11,6 @@ one figure's root ran off by kilometres and only the first suit's nodes were in 
 from __future__ import annotations
 
 import io
-import json
 import time
 import urllib.error
 import zipfile
@@ -19,7 +18,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from tests.backend.conftest import suits_sharing_mountings
+from tests.backend.conftest import sessions_calibrated_for, suits_sharing_mountings
 from tests.backend.server_harness import Server, live_messages, parse_bvh
 
 GATEWAYS = (1, 2, 3)
@@ -37,11 +36,7 @@ def _poses(base: str, seconds: float) -> tuple[list[dict], list[dict]]:
 @pytest.fixture(scope="module")
 def suits(tmp_path_factory):
     suits, cal = suits_sharing_mountings(GATEWAYS)
-    sessions = tmp_path_factory.mktemp("suits") / "sessions"
-    sessions.mkdir()
-    (sessions / "calibration_current.json").write_text(
-        json.dumps({"source": "test: the suits' mountings", "calibration": cal.to_dict()})
-    )
+    sessions = sessions_calibrated_for(tmp_path_factory.mktemp("suits"), cal)
     srv = Server(sessions, demo=False, view=True)
     runners = []
     try:
