@@ -3,8 +3,8 @@
 Two suits (gateways 1 and 2) send over real UDP; each actor gets its own height and a measured
 segment length with ``PUT /api/actors/{id}``. The live figures take them at once, a recording's
 BVH exports of the two actors have them (the OFFSETs), bad values get 422 naming the field, the
-actors survive a restart, a recording keeps the proportions it was recorded with when the actor
-changes later, and a reprocess with ``proportions`` gives a derived session with the new ones.
+actors survive a restart, a recording (its exports and its playback) keeps the proportions it was
+recorded with when the actor changes later, and a reprocess with ``proportions`` gives a derived session with the new ones.
 """
 
 from __future__ import annotations
@@ -166,6 +166,14 @@ def test_actors_survive_a_restart_and_recordings_keep_their_proportions(studio):
         status, _ = _put(again, 1, {"segment_lengths_m": {"thigh": 0.40}})
         assert status == 200
         assert _bvh_lengths(again, sid, 1)["thigh"] == pytest.approx(0.45, abs=1e-5)
+        # and so does its playback
+        again.post(f"/api/sessions/{sid}/playback", {"loop": True})
+        msgs = live_messages(again.base, "rate=30&source=playback&actor=1", 1.5)
+        seg = next(m["segments"] for m in msgs if m["type"] == "skeleton")
+        joints = np.array([m for m in msgs if m["type"] == "pose"][-1]["p_world_joint"]).reshape(-1, 3)
+        thigh = np.linalg.norm(joints[seg.index("shank_l")] - joints[seg.index("thigh_l")])
+        assert thigh == pytest.approx(0.45, abs=1e-4)
+        again.post("/api/playback/stop")
         # a reprocess with new proportions: a derived session with them, the others as recorded
         status, new = again.post(
             f"/api/sessions/{sid}/reprocess",
