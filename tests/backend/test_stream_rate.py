@@ -49,7 +49,9 @@ def _busy(seconds: float) -> None:
         x += sum(range(200))
 
 
-async def _stream_while_busy(port: int) -> tuple[int, float, dict]:
+async def _stream_while_busy(port: int) -> tuple[int, float, dict, int]:
+    """Frames sent while busy, the time, the stream's status then, and every datagram it sent
+    (counted once it has stopped: its thread may send one more after the status is read)."""
     hub = PoseHub()
     manager = StreamManager(hub)
     stream = manager.start(StreamSpec("vmc", "127.0.0.1", port, rate_hz=RATE_HZ))
@@ -64,9 +66,10 @@ async def _stream_while_busy(port: int) -> tuple[int, float, dict]:
             _busy(BLOCK_S)  # the loop wakes nobody for 200 ms: 12 frames' time at 60 Hz
             await asyncio.sleep(0)
         sent, dt = stream.sent - sent0, time.monotonic() - t0
-        return sent, dt, stream.status()
+        status = stream.status()
     finally:
         manager.stop_all()
+    return sent, dt, status, stream.status()["datagrams"]
 
 
 def test_the_rate_holds_while_the_event_loop_is_busy():
@@ -74,7 +77,7 @@ def test_the_rate_holds_while_the_event_loop_is_busy():
     rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
     rx.bind(("127.0.0.1", 0))
     try:
-        sent, dt, status = asyncio.run(_stream_while_busy(rx.getsockname()[1]))
+        sent, dt, status, datagrams = asyncio.run(_stream_while_busy(rx.getsockname()[1]))
         rx.setblocking(False)
         got = 0
         while True:
@@ -87,6 +90,6 @@ def test_the_rate_holds_while_the_event_loop_is_busy():
         rx.close()
     rate = sent / dt
     print(f"frames sent while the loop was busy: {rate:.1f} Hz (asked {RATE_HZ:g}); received {got} datagrams")
-    assert status["errors"] == 0 and got == status["datagrams"]  # every bundle arrived
+    assert status["errors"] == 0 and got == datagrams  # every bundle arrived
     assert rate == pytest.approx(RATE_HZ, rel=0.15)
     assert status["rate_measured_hz"] == pytest.approx(RATE_HZ, rel=0.15)
