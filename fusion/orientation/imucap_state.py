@@ -18,7 +18,17 @@ from numba import njit
 from fusion.math.lowpass import butter2_init_state, butter2_retime, butter2_step
 from fusion.math.qscalar import qmul
 
-__all__ = ["State", "STATE_SIZE", "WORK_SIZE", "reset_row", "q_6d", "output", "lp_vec", "retime_lp"]
+__all__ = [
+    "State",
+    "Health",
+    "STATE_SIZE",
+    "WORK_SIZE",
+    "reset_row",
+    "q_6d",
+    "output",
+    "lp_vec",
+    "retime_lp",
+]
 
 
 class _Row:
@@ -126,6 +136,73 @@ class State:
     def mag_disturbed(self) -> np.ndarray:
         """``(N,)`` bool: the magnetic field was disturbed at the node's last sample."""
         return self.rows[:, S_FLAGS_MAGDIST] > 0.5
+
+    @property
+    def bias_sigma(self) -> np.ndarray:
+        """``(N,)`` rad/s: the bias estimate's uncertainty, one standard deviation along its
+        least certain direction (the square root of the bias covariance's largest eigenvalue)."""
+        p = self.rows[:, S_BIASP : S_BIASP + 9].reshape(-1, 3, 3)
+        p = 0.5 * (p + np.swapaxes(p, 1, 2))
+        return np.sqrt(np.clip(np.linalg.eigvalsh(p)[:, -1], 0.0, None))
+
+    def health(self) -> Health:
+        """What the filter knows of each node's sensors now (:class:`Health`), read from the rows."""
+        r = self.rows
+        ref_norm, ref_dip = r[:, S_MAG_REF_NORM], r[:, S_MAG_REF_DIP]
+        known = ref_norm > 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            norm_dev = np.where(known, r[:, S_MAG_NORM] / ref_norm - 1.0, np.nan)
+        dip_dev = np.where(known, r[:, S_MAG_DIP] - ref_dip, np.nan)
+        return Health(
+            rest_detected=self.rest_detected,
+            mag_disturbed=self.mag_disturbed,
+            mag_reference_known=known,
+            mag_norm_deviation=norm_dev,
+            mag_dip_deviation_rad=dip_dev,
+            mag_rejection_s=r[:, S_MAG_REJ_T].copy(),
+            bias_rad_s=self.bias,
+            bias_sigma_rad_s=self.bias_sigma,
+        )
+
+
+@dataclass(frozen=True)
+class Health:
+    """Read-only diagnostics of ``N`` nodes' filter rows (:meth:`State.health`); arrays ``(N,)``
+    unless said otherwise.
+
+    Attributes
+    ----------
+    rest_detected : bool
+        The node rested at its last sample (its gyro bias is being measured).
+    mag_disturbed : bool
+        The field the node measures differs from the reference field (norm or dip): the
+        magnetometer's heading correction is rejected (metal or a magnet nearby).
+    mag_reference_known : bool
+        The filter has accepted a reference field (False during its first seconds).
+    mag_norm_deviation : float
+        Current field norm over the reference norm, minus 1 (0.1: 10 % stronger); NaN without
+        a reference.
+    mag_dip_deviation_rad : float
+        Current dip angle minus the reference dip, rad; NaN without a reference.
+    mag_rejection_s : float
+        How long the heading correction has been rejected, s (it counts back down, twice as
+        fast, once the field is good again); past ``Params.mag_max_rejection_time`` the
+        disturbed field is used with a reduced gain.
+    bias_rad_s : (N, 3) float
+        Gyro bias estimate, rad/s, sensor frame.
+    bias_sigma_rad_s : float
+        Its uncertainty (:attr:`State.bias_sigma`), rad/s: it grows without rest and without
+        a trusted magnetometer, and so does the heading's drift.
+    """
+
+    rest_detected: np.ndarray
+    mag_disturbed: np.ndarray
+    mag_reference_known: np.ndarray
+    mag_norm_deviation: np.ndarray
+    mag_dip_deviation_rad: np.ndarray
+    mag_rejection_s: np.ndarray
+    bias_rad_s: np.ndarray
+    bias_sigma_rad_s: np.ndarray
 
 
 @njit(cache=True, error_model="numpy", inline="always")
