@@ -16,6 +16,7 @@ __all__ = [
     "bvh_options",
     "add_suit_fault_options",
     "parse_strap_slip",
+    "parse_mag_disturbance",
 ]
 
 
@@ -88,9 +89,29 @@ def parse_strap_slip(spec: str) -> tuple[str, float, float]:
     return out
 
 
+def parse_mag_disturbance(spec: str) -> tuple[str, float, float, float]:
+    """``SEGMENT:UT@AT+DUR`` (e.g. ``hand_r:40@10+30``) -> ``(segment, uT, at_s, dur_s)``;
+    ArgumentTypeError if malformed."""
+    seg, _, rest = spec.partition(":")
+    ut, sep, when = rest.partition("@")
+    at, plus, dur = when.partition("+")
+    try:
+        out = (seg, float(ut), float(at), float(dur))
+    except ValueError:
+        out = None
+    if not (seg and sep and plus and out is not None and all(map(math.isfinite, out[1:]))) or not (
+        out[2] >= 0 and out[3] > 0
+    ):
+        raise argparse.ArgumentTypeError(
+            f"expected SEGMENT:UT@AT+DUR with AT >= 0 and DUR > 0 (seconds), e.g. hand_r:40@10+30, got {spec!r}"
+        )
+    return out
+
+
 def add_suit_fault_options(p: argparse.ArgumentParser, prefix: str = "") -> None:
-    """The virtual suit's drift and slip faults: ``--{prefix}yaw-drift DEG_S`` and
-    ``--{prefix}strap-slip SEGMENT:DEG@AT`` (``SuitParams.yaw_drift_deg_s`` and ``strap_slip``)."""
+    """The virtual suit's drift, slip and disturbance faults: ``--{prefix}yaw-drift DEG_S``,
+    ``--{prefix}strap-slip SEGMENT:DEG@AT`` and ``--{prefix}mag-disturbance SEGMENT:UT@AT+DUR``
+    (``SuitParams.yaw_drift_deg_s``, ``strap_slip`` and ``mag_disturbance``)."""
     p.add_argument(
         f"--{prefix}yaw-drift",
         type=float,
@@ -106,4 +127,12 @@ def add_suit_fault_options(p: argparse.ArgumentParser, prefix: str = "") -> None
         metavar="SEGMENT:DEG@AT",
         help="fault: at AT seconds the node on SEGMENT slips by DEG deg about the segment's long axis, "
         "e.g. thigh_l:30@20; a mounting reset recovers it",
+    )
+    p.add_argument(
+        f"--{prefix}mag-disturbance",
+        type=parse_mag_disturbance,
+        default=None,
+        metavar="SEGMENT:UT@AT+DUR",
+        help="fault: from AT seconds on, for DUR seconds, the node on SEGMENT is near iron (UT uT more, "
+        "world-fixed), e.g. hand_r:40@10+30; the dashboard shows its magnetometer disturbed",
     )

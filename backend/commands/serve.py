@@ -167,6 +167,8 @@ def build_settings(args: argparse.Namespace):
         over["demo_yaw_drift_deg_s"] = args.demo_yaw_drift
     if getattr(args, "demo_strap_slip", None) is not None:
         over["demo_strap_slip"] = args.demo_strap_slip
+    if getattr(args, "demo_mag_disturbance", None) is not None:
+        over["demo_mag_disturbance"] = args.demo_mag_disturbance
     if getattr(args, "ws_deflate", False):
         over["ws_deflate"] = True
     if getattr(args, "allow_host", None):

@@ -157,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
             clock_jump=args.clock_jump,
             yaw_drift_deg_s=args.yaw_drift,
             strap_slip=args.strap_slip,
+            mag_disturbance=args.mag_disturbance,
         )
         suit = VirtualSuit.from_bvh(motion, params, segments=segments, joint_map=joint_map)
     except ValueError as exc:

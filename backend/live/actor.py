@@ -45,6 +45,8 @@ class Actor:
         self.stance_slots: dict[str, int | None] = {"l": None, "r": None, "pelvis": None}
         self.seq = 0
         self.nan_replaced = 0
+        #: the root's stance of each foot at the last pose, ``{"l": bool, "r": bool}`` (empty before one)
+        self.stance: dict[str, bool] = {}
         self._root: LiveRoot | None = None
         self._pelvis_index: int | None = None  # of the pelvis in the rig's segments
         self._last_pose: Pose | None = None
@@ -116,6 +118,7 @@ class Actor:
             return self._last_pose
         joints, ends, sites = rig.pose_positions(q_seg)
         stance = self._root.support(feet)
+        self.stance = stance
         dt = None if self._last_pose is None else t - self._last_pose.t
         pelvis, rate, accel = self._imu_motion(q_seg, feet)
         root = self._root.step(sites, stance, dt, pelvis, rate, accel)

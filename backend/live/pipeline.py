@@ -25,6 +25,7 @@ import numpy as np
 from backend.ingest.samples import SampleBatch
 from backend.live.actor import Actor
 from backend.live.latency import LatencyMeter
+from backend.live.node_health import NodeHealth
 from backend.live.poses import PoseHub
 from backend.protocol.layout import Status
 from fusion.calibration.result import CalibrationResult, NodeCalibration, correct_gyr, correct_mag
@@ -141,6 +142,7 @@ class LivePipeline:
         self.process_time = LatencyMeter()
         self.playback_position_s: float | None = None
         self._batches = 0
+        self.health = NodeHealth(self)  # each node's health, at most every 0.5 s
 
     @property
     def params(self):

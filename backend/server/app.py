@@ -19,6 +19,7 @@ import asyncio
 import logging
 import math
 import re
+import time
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -50,6 +51,7 @@ def _demo_suit(settings: Settings):
             seed=settings.demo_seed,
             yaw_drift_deg_s=settings.demo_yaw_drift_deg_s,
             strap_slip=settings.demo_strap_slip,
+            mag_disturbance=settings.demo_mag_disturbance,
         ),
     )
 
@@ -85,7 +87,7 @@ async def lifespan(app: FastAPI):
     from backend.live.pipeline import LivePipeline, warm_up
     from backend.live.poses import PoseHub
     from backend.live.wizard import CalibrationWizard
-    from backend.sessions.current_calibration import load_current_calibration
+    from backend.sessions.current_calibration import load_calibration_times, load_current_calibration
     from backend.sessions.manager import CaptureManager
     from backend.sessions.store import SessionStore
     from fusion.calibration.result import CalibrationResult
@@ -117,6 +119,8 @@ async def lifespan(app: FastAPI):
         cal_source, own = "demo: the virtual suit's known sensor mountings", {}
     ctx.calibration_source = cal_source
     ctx.actor_calibration_sources = {a: src for a, (_, src) in own.items()}
+    # the demo's known mountings are in force from now on
+    ctx.calibration_times = {None: time.time()} if s.demo else load_calibration_times(ctx.store.root)
     ctx.pipeline = LivePipeline(
         ctx.poses,
         ctx.ingest.configs,

@@ -66,20 +66,29 @@ class ServerContext:
     connections: ConnectionCounters = field(default_factory=ConnectionCounters)  # floods, WebSocket caps
     calibration_source: str | None = None  # where the default calibration came from
     actor_calibration_sources: dict[int, str | None] = field(default_factory=dict)  # gateway id -> source
+    # when each calibration in force was made (host time.time(), s): gateway id, None: the default
+    calibration_times: dict[int | None, float] = field(default_factory=dict)
     viewer: Viewer | None = None
     streams: StreamManager | None = None  # live VMC / VRChat OSC streams
     ximu3: Ximu3Source | None = None  # x-IMU3 sensors (--ximu3)
 
-    def save_current_calibration(self) -> None:
+    def save_current_calibration(self, changed: tuple[int | None, ...] = ()) -> None:
         """Write the calibrations in force (the default and every actor's own, with where they
-        came from) to ``calibration_current.json``, so a restart puts them back in force."""
+        came from and when they were made) to ``calibration_current.json``, so a restart puts
+        them back in force; ``changed``: the ones just made (gateway ids; None: the default)."""
         from backend.sessions.current_calibration import save_current_calibration
 
         p = self.pipeline
+        now = time.time()
+        self.calibration_times.update({a: now for a in changed})
+        own = p.actor_calibrations
+        for a in [a for a in self.calibration_times if a is not None and a not in own]:
+            del self.calibration_times[a]
         save_current_calibration(
             self.store.root,
             p.calibration,
             self.calibration_source,
             p.actor_calibrations,
             self.actor_calibration_sources,
+            self.calibration_times,
         )

@@ -62,6 +62,10 @@ class Settings(BaseSettings):
         None,
         description="fault of the demo suit: (segment, deg, at_s), a strap slip about the segment's long axis",
     )
+    demo_mag_disturbance: tuple[str, float, float, float] | None = Field(
+        None,
+        description="fault of the demo suit: (segment, uT, at_s, dur_s), one node near iron for a while",
+    )
     method: str = Field("imucap", description="orientation method of the live pipeline")
     height_m: float = Field(1.75, ge=0.5, le=2.5, description="actor height for the skeleton, m")
     cors_origins: list[str] = Field(

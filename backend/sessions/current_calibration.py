@@ -14,7 +14,12 @@ from pathlib import Path
 from backend.sessions.store import write_json_atomic
 from fusion.calibration.result import CalibrationResult
 
-__all__ = ["CURRENT_CALIBRATION", "load_current_calibration", "save_current_calibration"]
+__all__ = [
+    "CURRENT_CALIBRATION",
+    "load_current_calibration",
+    "load_calibration_times",
+    "save_current_calibration",
+]
 
 log = logging.getLogger("imucap.server")
 
@@ -27,6 +32,7 @@ def save_current_calibration(
     source: str | None,
     actors: dict[int, CalibrationResult],
     actor_sources: dict[int, str | None],
+    made_at: dict[int | None, float] | None = None,
 ) -> None:
     """Write the calibrations in force to ``root / calibration_current.json`` (atomically).
 
@@ -42,14 +48,23 @@ def save_current_calibration(
         Gateway id -> that actor's own calibration.
     actor_sources : dict
         Gateway id -> where its own came from (missing ids: null).
+    made_at : dict, optional
+        Gateway id (None: the default) -> when that calibration was made, host ``time.time()``
+        s (missing: null, not known).
     """
+    made_at = made_at or {}
     write_json_atomic(
         root / CURRENT_CALIBRATION,
         {
             "source": source,
+            "made_at": made_at.get(None),
             "calibration": None if default is None else default.to_dict(),
             "actors": {
-                str(a): {"source": actor_sources.get(a), "calibration": c.to_dict()}
+                str(a): {
+                    "source": actor_sources.get(a),
+                    "made_at": made_at.get(a),
+                    "calibration": c.to_dict(),
+                }
                 for a, c in sorted(actors.items())
             },
         },
@@ -76,3 +91,15 @@ def load_current_calibration(
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         log.warning("ignoring unreadable %s: %s", p, exc)
         return None, None, {}
+
+
+def load_calibration_times(root: Path) -> dict[int | None, float]:
+    """When the calibrations of ``root / calibration_current.json`` were made: gateway id (None:
+    the default) -> host ``time.time()``, s; those not known (files from before the time was
+    kept) are missing, and so is everything of a missing or unreadable file."""
+    try:
+        d = json.loads((root / CURRENT_CALIBRATION).read_text())
+        entries = [(None, d)] + [(int(a), e) for a, e in d.get("actors", {}).items()]
+        return {a: float(e["made_at"]) for a, e in entries if isinstance(e.get("made_at"), (int, float))}
+    except (OSError, ValueError, TypeError, AttributeError):
+        return {}

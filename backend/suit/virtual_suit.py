@@ -113,6 +113,11 @@ class SuitParams:
         its strap, turning by ``deg`` about the segment's long (z) axis; its mounting is then
         ``Rz(deg) * q_segment_sensor`` (:meth:`VirtualSuit.q_segment_sensor_at`). None
         (default): never. The quick mounting reset recovers it.
+    mag_disturbance : tuple of (str, float, float, float) or None
+        ``(segment, uT, at_s, dur_s)``: from ``at_s`` s after the start, for ``dur_s`` s, the node
+        on ``segment`` is near iron (a steel cabinet, a magnet): it measures an extra field of
+        ``uT`` uT, fixed in the world and pointing east, on top of the Earth's. The other nodes
+        do not. None (default): never. The dashboard shows that node's magnetometer disturbed.
     """
 
     rate_hz: int = 100
@@ -137,6 +142,7 @@ class SuitParams:
     clock_jump: tuple[float, float] | None = None
     yaw_drift_deg_s: float = 0.0
     strap_slip: tuple[str, float, float] | None = None
+    mag_disturbance: tuple[str, float, float, float] | None = None
 
     def __post_init__(self):
         if not 0 <= self.loss < 1:
@@ -157,6 +163,14 @@ class SuitParams:
             seg, deg, at = self.strap_slip
             if not (isinstance(seg, str) and np.isfinite(deg) and np.isfinite(at) and at >= 0):
                 raise ValueError(f"strap_slip must be (segment, deg, at_s >= 0), got {self.strap_slip}")
+        if self.mag_disturbance is not None:
+            seg, ut, at, dur = self.mag_disturbance
+            if not (
+                isinstance(seg, str) and all(np.isfinite(x) for x in (ut, at, dur)) and at >= 0 and dur > 0
+            ):
+                raise ValueError(
+                    f"mag_disturbance must be (segment, uT, at_s >= 0, dur_s > 0), got {self.mag_disturbance}"
+                )
 
 
 @dataclass(frozen=True, order=True)
@@ -177,11 +191,15 @@ class VirtualSuit:
             raise ValueError(f"motion is at {motion.rate_hz} Hz, params say {params.rate_hz} Hz")
         if len(motion.segments) > 64:
             raise ValueError(f"{len(motion.segments)} nodes; the protocol has 64 node ids")
-        if params.strap_slip is not None and params.strap_slip[0] not in motion.segments:
-            raise ValueError(
-                f"the strap slip names {params.strap_slip[0]!r}, which carries no node; the nodes are on "
-                f"{', '.join(motion.segments)}"
-            )
+        for what, fault in (
+            ("strap slip", params.strap_slip),
+            ("magnetic disturbance", params.mag_disturbance),
+        ):
+            if fault is not None and fault[0] not in motion.segments:
+                raise ValueError(
+                    f"the {what} names {fault[0]!r}, which carries no node; the nodes are on "
+                    f"{', '.join(motion.segments)}"
+                )
         self.motion = motion
         self.params = params
         self.rng = np.random.default_rng(params.seed)
@@ -309,7 +327,8 @@ class VirtualSuit:
         return q
 
     def _faults(self, k: np.ndarray, i: np.ndarray, gyr, acc, mag):
-        """True signals ``(K, N, 3)`` with the heading drift and the strap slip applied."""
+        """True signals ``(K, N, 3)`` with the heading drift, the strap slip and the magnetic
+        disturbance applied."""
         p = self.params
         if p.yaw_drift_deg_s:
             rate = np.deg2rad(p.yaw_drift_deg_s)
@@ -333,6 +352,14 @@ class VirtualSuit:
                 for x in (gyr, acc, mag):
                     x[after, j] = qt.rotate(qt.conj(d_k), x[after, j])
                 gyr[after, j] += (f - f_prev)[:, None] * rv * p.rate_hz
+        if p.mag_disturbance is not None:
+            seg, ut, at, dur = p.mag_disturbance
+            during = (k >= at * p.rate_hz) & (k < (at + dur) * p.rate_hz)
+            if during.any():
+                j = self.motion.segments.index(seg)
+                mag = np.array(mag, dtype=float)
+                q_ws = np.asarray(self.motion.q_world_sensor[i[during], j])
+                mag[during, j] += qt.rotate(qt.conj(q_ws), np.array([ut, 0.0, 0.0]))
         return gyr, acc, mag
 
     def truth(self) -> dict[str, np.ndarray]:

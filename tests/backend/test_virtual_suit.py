@@ -131,3 +131,24 @@ def test_a_strap_slip_turns_one_node_on_its_segment(small_suit_factory):
 def test_a_strap_slip_on_a_segment_without_a_node_is_refused(small_suit_factory):
     with pytest.raises(ValueError, match="carries no node"):
         small_suit_factory(strap_slip=("tail", 30.0, 1.0))
+
+
+def test_a_magnetic_disturbance_adds_a_world_fixed_field_at_one_node_for_a_while(small_suit_factory):
+    mags = []
+    for dist in (None, ("hand_r", 40.0, 2.0, 3.0)):  # the same suit (seed) with and without it
+        suit = small_suit_factory(mag_disturbance=dist)
+        suit.generate(800)
+        tr = suit.truth()
+        mags.append(tr["mag"])
+    j = list(suit.motion.segments).index("hand_r")
+    extra_world = quat.rotate(tr["q_world_sensor"], mags[1] - mags[0])  # (T, N, 3) uT
+    during = (tr["t"] >= 2.0) & (tr["t"] < 5.0)
+    np.testing.assert_allclose(extra_world[during, j], np.tile([40.0, 0, 0], (during.sum(), 1)), atol=4.0)
+    assert np.abs(extra_world[~during]).max() < 1e-9
+    others = [i for i in range(suit.n_nodes) if i != j]
+    assert np.abs(extra_world[:, others]).max() < 1e-9
+
+
+def test_a_magnetic_disturbance_on_a_segment_without_a_node_is_refused(small_suit_factory):
+    with pytest.raises(ValueError, match="carries no node"):
+        small_suit_factory(mag_disturbance=("tail", 40.0, 1.0, 2.0))

@@ -146,7 +146,9 @@ async def accept(ctx: Ctx) -> dict:
     save_accepted_calibration(
         ctx.store, sid, cal, actor=actor, as_default=as_default, steps=w.status()["steps"]
     )
-    ctx.save_current_calibration()
+    ctx.save_current_calibration(
+        changed=((actor,) if actor is not None else ()) + ((None,) if as_default else ())
+    )
     w.state = "accepted"
     return {**w.status(), "default": as_default}
 

@@ -14,6 +14,7 @@ __all__ = [
     "LatencySummary",
     "PipelineStats",
     "IngestStats",
+    "NodeHealthInfo",
     "NodeInfo",
     "ConnectionStats",
     "StorageStatus",
@@ -134,6 +135,23 @@ class NodeStatus(Answer):
     rssi_dbm: int | None = None  # WiFi signal (SlimeVR trackers)
 
 
+class NodeHealthInfo(Answer):
+    """What the orientation filter knows of a node's sensors now (``backend.live.node_health``;
+    empty before the node fused, and only ``stance`` for a tracker's own orientation)."""
+
+    rest: bool | None = None  # at rest now: its gyro bias is being measured
+    mag_disturbed: bool | None = None  # the field differs from the reference: heading not corrected
+    mag_reference: bool | None = None  # a reference field is known
+    mag_norm_dev: Real | None = None  # field norm over the reference's, minus 1
+    mag_dip_dev_deg: Real | None = None  # dip angle minus the reference's, deg
+    mag_rejected_s: Real | None = None  # how long the heading correction has been rejected, s
+    bias_deg_s: list[Real | None] | None = None  # gyro bias estimate, deg/s, sensor frame
+    bias_sigma_deg_s: Real | None = None  # its uncertainty, deg/s
+    no_rest_s: Real | None = None  # s since last at rest
+    drift: bool | None = None  # bias uncertain or no rest for long: the heading may drift
+    stance: bool | None = None  # foot nodes: the foot is on the ground
+
+
 class NodeInfo(Answer):
     """One node seen: its counters (samples, losses; times host wall clock s), last sample (SI),
     whether it drives its actor's figure and is calibrated, its status report, how long it is quiet."""
@@ -164,6 +182,8 @@ class NodeInfo(Answer):
     status: NodeStatus | None = None
     quiet: bool = False
     silent_s: Real | None = None
+    health: NodeHealthInfo | None = None
+    calibration_age_s: Real | None = None  # since the actor's calibration in force was made
 
 
 class StorageStatus(Answer):

@@ -18,14 +18,19 @@ STATUS_MAX_NODES = 128
 def node_list(ctx: ServerContext, *, active_only: bool = False) -> list[dict]:
     """Per node seen: its ingest counters (``NodeStats.as_dict``), ``in_skeleton``, ``calibrated``
     and ``orientation`` (``"imucap"``, or ``"tracker"``: it fused on board; from the pipeline),
-    its last ``status`` report, ``quiet`` (nothing for :data:`QUIET_S`) and ``silent_s`` (s since
-    its last sample, None if never).
+    its last ``status`` report, ``quiet`` (nothing for :data:`QUIET_S`), ``silent_s`` (s since
+    its last sample, None if never), ``health`` (what the filter knows of its sensors now,
+    :class:`backend.live.node_health.NodeHealth`, at most every 0.5 s; ``{}`` before it fused)
+    and ``calibration_age_s`` (s since the calibration in force for its actor was made; None:
+    not calibrated, or not known when).
 
     Silent gateways and nodes are forgotten first (``Ingest.expire``). ``active_only``: only the
     nodes that delivered samples (not those that only said hello)."""
     ctx.ingest.expire()
     now = time.time()
     pipe = {(n["gateway_id"], n["node"]): n for n in ctx.pipeline.nodes()}
+    health = ctx.pipeline.health.nodes()
+    own = ctx.pipeline.actor_calibrations
     out = []
     for (gw, n), st in ctx.ingest.stats.nodes.items():
         if active_only and st.last_seen == 0.0:
@@ -38,6 +43,9 @@ def node_list(ctx: ServerContext, *, active_only: bool = False) -> list[dict]:
         d["status"] = ctx.ingest.status.get((gw, n))
         d["quiet"] = st.last_seen == 0.0 or now - st.last_seen > QUIET_S
         d["silent_s"] = None if st.last_seen == 0.0 else round(now - st.last_seen, 3)
+        d["health"] = health.get((gw, n), {})
+        made = ctx.calibration_times.get(gw if gw in own else None)
+        d["calibration_age_s"] = None if made is None or not d["calibrated"] else round(now - made, 1)
         out.append(d)
     return out
 

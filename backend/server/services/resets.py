@@ -103,7 +103,7 @@ async def run_reset(
     if as_default:
         ctx.pipeline.set_calibration(new)
         ctx.calibration_source = source
-    ctx.save_current_calibration()
+    ctx.save_current_calibration(changed=(gw, None) if as_default else (gw,))
     q = new.quality["reset"]
     return {
         "kind": kind,
