@@ -1,5 +1,5 @@
 "use strict";
-// Dashboard: every node (segment, rate, loss, battery, calibration, quiet warning), ingest totals, quick resets.
+// Dashboard: every node (segment, rate, loss, battery, calibration and its age, health badges, quiet warning), ingest totals, quick resets.
 (() => {
   const { api, live, el, fmt, show } = imucap;
   let health = null;
@@ -10,14 +10,40 @@
     const lossy = n.loss > 0.02;
     const state = n.quiet ? el("span", { class: "pill bad" }, "quiet " + (n.silent_s === null ? "" : fmt.num(n.silent_s, 0) + " s"))
       : lossy ? el("span", { class: "pill warn" }, "lossy") : el("span", { class: "pill ok" }, "ok");
+    // the node's health (what the filter knows of its sensors), each badge with what to do in its tooltip
+    const h = n.health || {}, badges = [];
+    const badge = (key, cls, text, tip) => badges.push(el("span", { class: "pill " + cls, title: tip, "data-badge": key }, text));
+    if (h.mag_disturbed) {
+      const off = [h.mag_norm_dev === null || h.mag_norm_dev === undefined ? "" : `field ${fmt.num(100 * h.mag_norm_dev, 0)} % off its reference`,
+        h.mag_dip_dev_deg === null || h.mag_dip_dev_deg === undefined ? "" : `dip ${fmt.num(h.mag_dip_dev_deg, 0)}\u00b0 off`].filter(Boolean).join(", ");
+      badge("mag", "warn", "MAG disturbed", `Magnetic disturbance${off ? " (" + off + ")" : ""}: the heading has not been corrected by the ` +
+        `magnetometer for ${fmt.num(h.mag_rejected_s, 0)} s. Move away from metal, magnets and electronics; if it stays, ` +
+        "recalibrate the magnetometer (the wizard's figure-of-eight step).");
+    }
+    if (h.rest) badge("rest", "ok", "REST", "At rest: the gyro bias is being measured.");
+    if (h.bias_deg_s) {
+      const b = Math.hypot(...h.bias_deg_s.map(x => x || 0));
+      badge("bias", "", `bias ${fmt.num(b, 2)} \u00b0/s`, `Gyro bias estimate ${fmt.num(b, 2)} \u00b1 ${fmt.num(h.bias_sigma_deg_s, 2)} \u00b0/s ` +
+        "(removed from the gyro). It is measured while the node rests: stand still for a few seconds now and then.");
+    }
+    if (h.drift) badge("drift", "warn", "DRIFT?", `The heading may drift: bias uncertain by \u00b1${fmt.num(h.bias_sigma_deg_s, 2)} \u00b0/s` +
+      `, last at rest ${fmt.num((h.no_rest_s || 0) / 60, 0)} min ago. Stand still for a few seconds, then run a heading reset (H).`);
+    if (h.stance !== undefined) badges.push(el("span", { class: "pill " + (h.stance ? "ok" : ""), "data-badge": "stance",
+      title: h.stance ? "Foot contact: the root stands on this foot." : "No foot contact: this foot is in the air." }, h.stance ? "\u25cf contact" : "\u25cb air"));
+    const age = n.calibration_age_s, stale = age !== null && age !== undefined && age > 2 * 3600;
+    const calibrated = age === null || age === undefined ? "calibrated"
+      : el("span", { class: stale ? "pill warn" : "", "data-badge": "calibration", title: stale ? "The calibration is over 2 h old: " +
+        "straps shift and sensors warm up; run a full reset or the calibration wizard." : "Age of the calibration in force for this suit." },
+        `calibrated ${age < 3600 ? fmt.num(age / 60, 0) + " min" : fmt.num(age / 3600, 1) + " h"} ago`);
     return el("div", { class: "node" + (n.quiet ? " quiet" : lossy ? " lossy" : ""), "data-segment": n.segment || "",
       "data-node": `${n.gateway_id}:${n.node}` },
       el("div", { class: "row" }, el("span", { class: "seg grow" }, n.segment || "(no segment)"), state),
       el("div", { class: "meta" }, `node ${n.gateway_id}:${n.node} \u00b7 ${fmt.num(n.rate_hz, 1)} Hz`,
         n.orientation === "tracker" ? " \u00b7 orientation from tracker" : ""),
       el("div", { class: "meta" }, `loss ${fmt.pct(n.loss)} \u00b7 ${bat}${temp ? " \u00b7 " + temp : ""}`),
-      el("div", { class: "meta" }, n.calibrated ? "calibrated" : el("span", { class: "pill warn" }, "not calibrated"),
-        n.in_skeleton ? "" : " \u00b7 not in the skeleton", n.saturated ? ` \u00b7 saturated ${n.saturated}` : ""));
+      el("div", { class: "meta" }, n.calibrated ? calibrated : el("span", { class: "pill warn" }, "not calibrated"),
+        n.in_skeleton ? "" : " \u00b7 not in the skeleton", n.saturated ? ` \u00b7 saturated ${n.saturated}` : ""),
+      badges.length ? el("div", { class: "meta badges", style: "display:flex;flex-wrap:wrap;gap:4px;margin-top:4px" }, badges) : null);
   }
 
   function renderNodes(nodes) {
