@@ -19,11 +19,13 @@ __all__ = ["EVERY_S", "DRIFT_SIGMA_DEG_S", "DRIFT_NO_REST_S", "NodeHealth"]
 EVERY_S = 0.5
 
 #: a bias uncertainty above this (deg/s) warns of drift: the filter's start value (its
-#: ``bias_sigma_init``); the heading may then drift by about this much every second
-DRIFT_SIGMA_DEG_S = 0.5
+#: ``bias_sigma_init``, 0.5) plus what 100 s without any bias measurement add (its
+#: ``bias_forgetting_time``); the heading may then drift by about this much every second
+DRIFT_SIGMA_DEG_S = 0.6
 
-#: a node that has not rested for this long (s) warns of drift: its bias was last measured
-#: at rest that long ago
+#: a node that has not rested for this long (s) while its heading gets no magnetometer
+#: correction (disturbed, or no reference field: a 6D node) warns of drift: its bias was last
+#: measured at rest that long ago and nothing holds its heading
 DRIFT_NO_REST_S = 600.0
 
 
@@ -39,7 +41,8 @@ class NodeHealth:
     (relative, None without a reference), ``mag_dip_dev_deg``, ``mag_rejected_s``,
     ``bias_deg_s`` (3 floats, sensor frame), ``bias_sigma_deg_s``, ``no_rest_s`` (s since the node
     was last seen at rest, or since it was first seen), ``drift`` (bool: the bias uncertainty is
-    above :data:`DRIFT_SIGMA_DEG_S` or no rest for :data:`DRIFT_NO_REST_S`) and, for the nodes
+    above :data:`DRIFT_SIGMA_DEG_S`, or no rest for :data:`DRIFT_NO_REST_S` without a trusted
+    magnetometer) and, for the nodes
     on the feet, ``stance`` (bool: the root holds that foot on the ground). Nodes whose
     orientation is not imucap's filter (a tracker's own, another method) get ``stance`` only.
     """
@@ -76,6 +79,7 @@ class NodeHealth:
                 if h.rest_detected[i] or k not in self.last_rest:
                     self.last_rest[k] = now
                 no_rest = now - self.last_rest[k]
+                mag_ok = h.mag_reference_known[i] and not h.mag_disturbed[i]
                 out[k] = {
                     "rest": bool(h.rest_detected[i]),
                     "mag_disturbed": bool(h.mag_disturbed[i]),
@@ -88,7 +92,9 @@ class NodeHealth:
                     "bias_deg_s": [_deg(float(b)) for b in h.bias_rad_s[i]],
                     "bias_sigma_deg_s": round(float(sigma_deg[i]), 3),
                     "no_rest_s": round(no_rest, 1),
-                    "drift": bool(sigma_deg[i] > DRIFT_SIGMA_DEG_S or no_rest > DRIFT_NO_REST_S),
+                    "drift": bool(
+                        sigma_deg[i] > DRIFT_SIGMA_DEG_S or (no_rest > DRIFT_NO_REST_S and not mag_ok)
+                    ),
                 }
         for actor in pipe.actors.values():
             for side in "lr":

@@ -40,3 +40,55 @@ def test_only_the_node_near_iron_reads_magnetically_disturbed(tmp_path):
         feet = [n for n in nodes if n["segment"] in ("foot_l", "foot_r")]
         assert len(feet) == 2 and all(isinstance(n["health"]["stance"], bool) for n in feet)
         assert all("stance" not in n["health"] for n in nodes if n not in feet)
+
+
+def test_when_each_calibration_was_made_is_kept_in_the_file(tmp_path):
+    from backend.sessions.current_calibration import load_calibration_times, save_current_calibration
+    from fusion.calibration.result import CalibrationResult
+
+    cal = CalibrationResult.identity(("pelvis",))
+    save_current_calibration(tmp_path, cal, "default", {2: cal, 3: cal}, {2: "two"}, {None: 100.0, 2: 200.0})
+    assert load_calibration_times(tmp_path) == {None: 100.0, 2: 200.0}  # actor 3's time is not known
+    save_current_calibration(tmp_path, cal, "default", {}, {})  # as before the time was kept
+    assert load_calibration_times(tmp_path) == {}
+    assert load_calibration_times(tmp_path / "missing") == {}
+
+
+def test_drift_is_warned_of_when_the_bias_is_uncertain_or_nothing_holds_the_heading():
+    import time
+
+    import numpy as np
+
+    from backend.live.node_health import DRIFT_NO_REST_S
+    from backend.live.pipeline import LivePipeline
+    from backend.live.poses import PoseHub
+    from fusion.orientation.imucap_state import S_BIASP, S_MAG_NORM, S_MAG_REF_NORM, S_STARTED, STATE_SIZE
+
+    rows = np.zeros((4, STATE_SIZE))
+    rows[:, S_STARTED] = 1.0
+    sigma_deg = np.array([0.3, 0.7, 0.3, 0.3])
+    for i, s in enumerate(np.radians(sigma_deg)):
+        rows[i, S_BIASP : S_BIASP + 9] = np.diag([s * s] * 3).ravel()
+    rows[:3, S_MAG_NORM] = rows[:3, S_MAG_REF_NORM] = 50.0  # node 3 has no reference field (6D)
+    pipe = LivePipeline(PoseHub(), dict)
+    pipe.load_filter_state(
+        {
+            "method": "imucap",
+            "keys": np.array([[1, n] for n in range(4)]),
+            "segments": np.array(["pelvis", "chest", "head", "hand_r"]),
+            "rates": np.full(4, 100.0),
+            "rows": rows,
+            "last_t": np.zeros(4),
+            "q_world_sensor": np.tile([1.0, 0, 0, 0], (4, 1)),
+        }
+    )
+    h = pipe.health.nodes()
+    np.testing.assert_allclose([h[(1, n)]["bias_sigma_deg_s"] for n in range(4)], sigma_deg, atol=1e-3)
+    assert [h[(1, n)]["drift"] for n in range(4)] == [False, True, False, False]
+    # no rest for longer than DRIFT_NO_REST_S: a warning only where no magnetometer holds the heading
+    for n in (2, 3):
+        pipe.health.last_rest[(1, n)] = time.time() - DRIFT_NO_REST_S - 60.0
+    pipe.health.every_s = 0.0
+    h = pipe.health.nodes()
+    assert [h[(1, n)]["drift"] for n in range(4)] == [False, True, False, True]
+    assert h[(1, 3)]["no_rest_s"] > DRIFT_NO_REST_S
