@@ -69,6 +69,7 @@ def test_heading_reset_removes_a_yaw_drift(tmp_path):
             time.sleep(2.0)
         print(f"heading drift: pelvis yaw {y0:.2f} deg after the calibration, {y:.2f} deg before the reset")
         assert abs(y - y0) > 8.0
+        age_before = min(n["calibration_age_s"] for n in srv.get("/api/nodes"))
         res = _reset(srv, "heading")
         assert res["facing_deg"] == 0.0 and srv.get("/api/health")["calibration"]["source"].startswith(
             "heading reset"
@@ -76,9 +77,11 @@ def test_heading_reset_removes_a_yaw_drift(tmp_path):
         y1 = _yaw_deg(_segments(srv)["pelvis"])
         print(f"heading reset: pelvis yaw {y1:.2f} deg after it (truth: 0, the calibration's forward)")
         assert abs(y1) < 3.0
-        # kept over a restart like an accepted calibration
+        # the nodes' calibration in force is the reset's, made just now
+        assert max(n["calibration_age_s"] for n in srv.get("/api/nodes")) < age_before
+        # kept over a restart like an accepted calibration, with when it was made
         saved = (srv.sessions / "calibration_current.json").read_text()
-        assert '"heading reset' in saved
+        assert '"heading reset' in saved and '"made_at": null' not in saved
         # the drift goes on; a full reset removes it too (and re-levels every mounting)
         t_end = time.monotonic() + 60
         while time.monotonic() < t_end and abs(y := _yaw_deg(_segments(srv)["pelvis"])) < 4.0:
