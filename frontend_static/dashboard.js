@@ -27,7 +27,7 @@
         "(removed from the gyro). It is measured while the node rests: stand still for a few seconds now and then.");
     }
     if (h.drift) badge("drift", "warn", "DRIFT?", `The heading may drift: bias uncertain by \u00b1${fmt.num(h.bias_sigma_deg_s, 2)} \u00b0/s` +
-      `, last at rest ${fmt.num((h.no_rest_s || 0) / 60, 0)} min ago. Stand still for a few seconds, then run a heading reset (H).`);
+      `, no rest for ${fmt.num((h.no_rest_s || 0) / 60, 0)} min. Stand still for a few seconds, then run a heading reset (H).`);
     if (h.stance !== undefined) badges.push(el("span", { class: "pill " + (h.stance ? "ok" : ""), "data-badge": "stance",
       title: h.stance ? "Foot contact: the root stands on this foot." : "No foot contact: this foot is in the air." }, h.stance ? "\u25cf contact" : "\u25cb air"));
     const age = n.calibration_age_s, stale = age !== null && age !== undefined && age > 2 * 3600;
