@@ -39,6 +39,7 @@ import numpy as np
 from fusion.sensor import GRAVITY
 from fusion.skeleton.body_model import Skeleton
 from fusion.skeleton.kinematics import forward_kinematics
+from fusion.skeleton.root_kernel import root_positions
 from fusion.skeleton.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState, smooth
 from fusion.skeleton.root_velocity import update as velocity_update
 
@@ -228,6 +229,7 @@ def root_from_feet(
     pelvis: PelvisMotion | None = None,
     foot_rate=None,
     foot_accel=None,
+    reference: bool = False,
 ) -> np.ndarray:
     """Root positions ``(T, 3)`` (m, world) that keep the standing foot in place.
 
@@ -251,6 +253,9 @@ def root_from_feet(
     foot_accel : (T, 2) array, optional
         Horizontal acceleration (m/s^2, world) of the left and right foot nodes, with ``pelvis``
         (default 0: not known); ``foot_rate, foot_accel = fusion.skeleton.root_velocity.foot_motion(...)``.
+    reference : bool
+        Step :class:`RootTracker` once per sample in Python (the reference) instead of the
+        compiled loop of :mod:`fusion.skeleton.root_kernel` (the default; bit for bit the same).
     """
     q = np.asarray(q_world_segment, dtype=float)
     if q.ndim != 3:
@@ -277,10 +282,13 @@ def root_from_feet(
     if smoothing:
         params = replace(params, velocity=params.velocity.for_smoothing())
     tracker = RootTracker(skeleton, params=params, p_world_root0=p_world_root0)
-    history = tracker.history = [] if smoothing else None
     rel = forward_kinematics(skeleton, q).sites  # contact points relative to the root
     c_l, c_r = rel[:, tracker._cidx["l"]], rel[:, tracker._cidx["r"]]
     dt = 1.0 / rate_hz
+    if not reference:
+        fast = (params, pelvis, w, fa) if pelvis is not None else (params, None, None, None)
+        return root_positions(c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast)
+    history = tracker.history = [] if smoothing else None
     root = np.empty((T, 3))
     for t in range(T):
         imu = (
