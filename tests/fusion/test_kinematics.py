@@ -62,3 +62,16 @@ def test_bone_lengths_are_kept_for_any_orientations(seed):
 def test_shape_is_checked():
     with pytest.raises(ValueError, match="q_world_segment"):
         forward_kinematics(SK, np.zeros((10, 3, 4)))
+
+
+@pytest.mark.parametrize("lead", [(), (1,), (300,), (7, 40)])
+def test_the_compiled_forward_kinematics_is_the_reference_bit_for_bit(lead):
+    rng = np.random.default_rng(len(lead))
+    sk = build_body(1.75)
+    q = qt.random_quat(rng, lead + (len(sk.segments),))
+    for root in (None, rng.standard_normal(lead + (3,)), [0.3, -1.0, 0.9]):
+        fast = forward_kinematics(sk, q, root)
+        ref = forward_kinematics(sk, q, root, reference=True)
+        for name in ("joints", "ends", "sites"):
+            assert getattr(fast, name).shape == getattr(ref, name).shape
+            np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name))
