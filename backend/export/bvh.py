@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from backend.export.bvh_rig import UNITS, BvhOptions, bone_orientations, frame_times, resample, rig_bones
@@ -23,7 +24,7 @@ from backend.export.text_rows import RowFormat, write_rows
 from backend.sessions.processing import Processed
 from fusion.math import quaternion as qt
 
-__all__ = ["write_bvh", "bvh_text", "FLU_TO_BVH", "BvhOptions"]
+__all__ = ["write_bvh", "bvh_text", "FLU_TO_BVH", "BvhOptions", "zxy_deg", "bvh_matrices"]
 
 #: rows: BVH axes X, Y, Z in FLU coordinates
 FLU_TO_BVH = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
@@ -33,11 +34,43 @@ def _v(p: np.ndarray) -> np.ndarray:
     return np.asarray(p) @ FLU_TO_BVH.T
 
 
-def _zxy_deg(q_wxyz: np.ndarray) -> np.ndarray:
-    """(F, 4) FLU quaternions -> (F, 3) BVH Z, X, Y angles, degrees."""
-    R = qt.to_matrix(q_wxyz)  # (F, 3, 3)
-    R_bvh = FLU_TO_BVH @ R @ FLU_TO_BVH.T
-    return Rotation.from_matrix(R_bvh).as_euler("ZXY", degrees=True)
+def zxy_deg(q_wxyz: np.ndarray, *, reference: bool = False) -> np.ndarray:
+    """(F, 4) FLU quaternions -> (F, 3) BVH Z, X, Y angles, degrees.
+
+    The matrices in BVH axes are made by one compiled loop (the products by the axis
+    permutation's 0s and 1s are exact, so any order of the sums gives the matmul's bits, signed
+    zeros included), and scipy is told they are rotations when every quaternion has unit norm
+    to 1e-14 (its orthogonality test would pass; it skips the determinants and Gram matrices).
+    ``reference``: ``qt.to_matrix``, the matmul and scipy's checks, as before; bit for bit the same.
+    """
+    q = np.asarray(q_wxyz, dtype=float)
+    if reference:
+        R = qt.to_matrix(q)  # (F, 3, 3)
+        R_bvh = FLU_TO_BVH @ R @ FLU_TO_BVH.T
+        return Rotation.from_matrix(R_bvh).as_euler("ZXY", degrees=True)
+    q = np.ascontiguousarray(q.reshape(-1, 4))
+    R_bvh = np.empty((len(q), 3, 3))
+    bvh_matrices(q, FLU_TO_BVH, R_bvh)
+    unit = bool(np.all(np.abs(np.einsum("ij,ij->i", q, q) - 1.0) < 1e-14))
+    return Rotation.from_matrix(R_bvh, assume_valid=unit).as_euler("ZXY", degrees=True)
+
+
+@njit(cache=True)
+def bvh_matrices(q, P, out):
+    """``out[f] = P @ qt.to_matrix(q[f]) @ P.T`` for ``q (F, 4)`` wxyz, ``P (3, 3)``."""
+    R = np.empty((3, 3))
+    M = np.empty((3, 3))
+    for f in range(q.shape[0]):
+        w, x, y, z = q[f, 0], q[f, 1], q[f, 2], q[f, 3]
+        R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        for i in range(3):
+            for j in range(3):
+                M[i, j] = P[i, 0] * R[0, j] + P[i, 1] * R[1, j] + P[i, 2] * R[2, j]
+        for i in range(3):
+            for j in range(3):
+                out[f, i, j] = M[i, 0] * P[j, 0] + M[i, 1] * P[j, 1] + M[i, 2] * P[j, 2]
 
 
 def _fmt(x: float) -> str:
@@ -94,11 +127,13 @@ def write_bvh(p: Processed, out, opts: BvhOptions | None = None, *, duration_s: 
     q_bone = bone_orientations(bones, p.parents, q_seg)
     fps = p.rate_hz if opts.fps is None else opts.fps
     lines += ["MOTION", f"Frames: {len(t)}", f"Frame Time: {1.0 / fps:.6f}"]
-    cols = [_v(root) * scale]
-    for k, b in enumerate(bones):  # bones are parents first, the order of the hierarchy
-        q = q_bone[:, k] if b.parent < 0 else qt.mul(qt.conj(q_bone[:, b.parent]), q_bone[:, k])
-        cols.append(_zxy_deg(q))
-    data = np.concatenate(cols, axis=1)
+    # bones are parents first, the order of the hierarchy; a root bone's rotation is its world one
+    parent = np.array([b.parent for b in bones])
+    q_rel = q_bone.copy()
+    child = np.flatnonzero(parent >= 0)
+    q_rel[:, child] = qt.mul(qt.conj(q_bone[:, parent[child]]), q_bone[:, child])
+    angles = zxy_deg(q_rel.reshape(-1, 4)).reshape(len(t), 3 * len(bones))
+    data = np.concatenate([_v(root) * scale, angles], axis=1)
     out.write("\n".join(lines) + "\n")
     write_rows(out, data, RowFormat("%.5f", data.shape[1], " "))  # what np.savetxt writes
     return out

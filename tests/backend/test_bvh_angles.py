@@ -1,0 +1,37 @@
+"""The BVH's Euler angles (``zxy_deg``) are bit for bit the reference's (``qt.to_matrix``, the
+axis permutation as a matmul, scipy's checks): signed zeros, near-gimbal-lock and not quite
+unit quaternions included."""
+
+import numpy as np
+
+from backend.export.bvh import zxy_deg
+from fusion.math import quaternion as qt
+
+
+def _quaternions():
+    rng = np.random.default_rng(7)
+    q = [qt.random_quat(rng, 20000)]
+    # exact zeros of either sign (segments that follow their parent, rest poses)
+    exact = np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [-1, 0, 0, 0]], dtype=float)
+    signs = np.array(np.meshgrid(*[[1.0, -1.0]] * 4)).reshape(4, -1).T
+    q.append((exact[:, None, :] * signs[None]).reshape(-1, 4))
+    half = np.sqrt(0.5)  # 90 deg about each axis: the middle angle at +-90 deg (gimbal lock)
+    q.append(np.array([[half, half, 0, 0], [half, 0, half, 0], [half, 0, 0, half], [half, -half, 0, 0]]))
+    # near the lock and a relative rotation as the BVH makes them (norm 1 to a few ulps)
+    a = qt.from_axis_angle([1.0, 0.0, 0.0], np.pi / 2 + rng.normal(0, 1e-7, 200))
+    b = qt.random_quat(rng, 200)
+    q += [a, qt.mul(qt.conj(b), qt.mul(b, a))]
+    return np.concatenate(q)
+
+
+def test_the_bvh_angles_are_the_reference_bit_for_bit():
+    q = _quaternions()
+    np.testing.assert_array_equal(np.signbit(zxy_deg(q)), np.signbit(zxy_deg(q, reference=True)))
+    np.testing.assert_array_equal(zxy_deg(q), zxy_deg(q, reference=True))
+
+
+def test_quaternions_off_unit_norm_take_scipy_s_checks():
+    """Not unit (scipy orthogonalises those matrices): still the reference's angles."""
+    rng = np.random.default_rng(8)
+    q = qt.random_quat(rng, 500) * rng.uniform(0.9, 1.1, (500, 1))
+    np.testing.assert_array_equal(zxy_deg(q), zxy_deg(q, reference=True))
