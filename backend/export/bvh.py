@@ -29,6 +29,8 @@ __all__ = ["write_bvh", "bvh_text", "FLU_TO_BVH", "BvhOptions", "zxy_deg", "bvh_
 #: rows: BVH axes X, Y, Z in FLU coordinates
 FLU_TO_BVH = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 
+_FRAMES_PER_BLOCK = 4096  # frames whose joint angles are computed at once
+
 
 def _v(p: np.ndarray) -> np.ndarray:
     return np.asarray(p) @ FLU_TO_BVH.T
@@ -127,13 +129,16 @@ def write_bvh(p: Processed, out, opts: BvhOptions | None = None, *, duration_s: 
     q_bone = bone_orientations(bones, p.parents, q_seg)
     fps = p.rate_hz if opts.fps is None else opts.fps
     lines += ["MOTION", f"Frames: {len(t)}", f"Frame Time: {1.0 / fps:.6f}"]
-    # bones are parents first, the order of the hierarchy; a root bone's rotation is its world one
+    # bones are parents first, the order of the hierarchy; a root bone's rotation is its world
+    # one; a block of frames at a time (all the bones' matrices at once would take 2 KB a frame)
     parent = np.array([b.parent for b in bones])
-    q_rel = q_bone.copy()
     child = np.flatnonzero(parent >= 0)
-    q_rel[:, child] = qt.mul(qt.conj(q_bone[:, parent[child]]), q_bone[:, child])
-    angles = zxy_deg(q_rel.reshape(-1, 4)).reshape(len(t), 3 * len(bones))
-    data = np.concatenate([_v(root) * scale, angles], axis=1)
+    data = np.empty((len(t), 3 + 3 * len(bones)))
+    data[:, :3] = _v(root) * scale
+    for a in range(0, len(t), _FRAMES_PER_BLOCK):
+        q_rel = q_bone[a : a + _FRAMES_PER_BLOCK].copy()
+        q_rel[:, child] = qt.mul(qt.conj(q_rel[:, parent[child]]), q_rel[:, child])
+        data[a : a + len(q_rel), 3:] = zxy_deg(q_rel.reshape(-1, 4)).reshape(len(q_rel), -1)
     out.write("\n".join(lines) + "\n")
     write_rows(out, data, RowFormat("%.5f", data.shape[1], " "))  # what np.savetxt writes
     return out
