@@ -258,6 +258,10 @@
     $("accept").addEventListener("click", async () => {
       try { status = await api("/api/calibration/accept", { method: "POST" }); } catch (e) { err(e); return; }
       show("message", "info"); current = null; panel("accepted"); chips();
+      try { // what is kept where differs with --demo
+        const demo = (await api("/api/health")).demo;
+        $("kept-normal").hidden = demo; $("kept-demo").hidden = !demo;
+      } catch (e) { /* the normal text stays */ }
     });
     $("again").addEventListener("click", () => { panel("intro"); chips(); });
     try { await refreshStatus(); } catch (e) { return; }

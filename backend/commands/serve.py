@@ -43,6 +43,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--demo", action="store_true", help="run the virtual suit (shipped CMU walk, looping) over UDP"
     )
     p.add_argument("--hands", action="store_true", help="with --demo: finger nodes too")
+    p.add_argument(
+        "--demo-stand-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --demo: after a calibration (accepted or cancelled) or a reset the virtual actor "
+        "stands in the N-pose S seconds, then walks on (default 8; inf: it keeps standing)",
+    )
     add_suit_fault_options(p, prefix="demo-")
     p.add_argument(
         "--jitter-buffer-ms",
@@ -163,6 +171,8 @@ def build_settings(args: argparse.Namespace):
         over["demo"] = True
     if args.hands:
         over["demo_hands"] = True
+    if getattr(args, "demo_stand_s", None) is not None:
+        over["demo_stand_s"] = args.demo_stand_s
     if getattr(args, "demo_yaw_drift", 0.0):
         over["demo_yaw_drift_deg_s"] = args.demo_yaw_drift
     if getattr(args, "demo_strap_slip", None) is not None:

@@ -57,6 +57,12 @@ class Settings(BaseSettings):
     demo: bool = Field(False, description="run the virtual suit over UDP to this server")
     demo_hands: bool = Field(False, description="the demo suit has finger nodes too")
     demo_seed: int = 1
+    demo_stand_s: float = Field(
+        8.0,
+        ge=0.0,
+        description="the demo actor stands in the N-pose this long after a calibration is accepted "
+        "or cancelled and after a reset, s, then walks on (inf: it stands until the next action)",
+    )
     demo_yaw_drift_deg_s: float = Field(0.0, description="fault of the demo suit: heading drift, deg/s")
     demo_strap_slip: tuple[str, float, float] | None = Field(
         None,

@@ -38,7 +38,7 @@ from fusion.simulation.scripted_actions import (
 __all__ = ["ACTIONS", "MotionTimeline"]
 
 #: the actions :meth:`MotionTimeline.perform` knows
-ACTIONS = ("still", "npose", "tpose", "rotate", "walk", "squat")
+ACTIONS = ("still", "npose", "tpose", "rotate", "walk", "squat", "captured")
 
 _G = np.array([0.0, 0.0, -GRAVITY])
 _HUGE = 2**62
@@ -66,8 +66,14 @@ class _Entry:
         j = np.asarray(j)
         q_t, p_t = self.target(np.maximum(j, 0))
         w = smoothstep((j + 1) / max(self.n_blend, 1))[:, None]
-        q0 = np.broadcast_to(self.start_q, q_t.shape)
-        q = qt.normalize(qt.slerp(q0, q_t, np.broadcast_to(w, q_t.shape[:-1])))
+        if self.action == "captured":  # its target turns through any angle (a hand in the capture
+            # spins): a slerp to it would flip arcs, so the start's offset from it fades instead
+            offset = qt.mul(qt.conj(self.target(np.zeros(1, dtype=np.int64))[0][0]), self.start_q)
+            fade = np.broadcast_to(1.0 - w, q_t.shape[:-1])
+            q = qt.normalize(qt.mul(q_t, qt.slerp(np.broadcast_to(qt.IDENTITY, q_t.shape), offset, fade)))
+        else:
+            q0 = np.broadcast_to(self.start_q, q_t.shape)
+            q = qt.normalize(qt.slerp(q0, q_t, np.broadcast_to(w, q_t.shape[:-1])))
         if self.action == "rotate":  # nodes turn about their own joints, which stay put
             return q, self.start_p + w[..., None] * (p_t - self.start_p)
         # a jointed figure: positions from the blended pose, the start mismatch fading out
@@ -173,17 +179,21 @@ class MotionTimeline:
     # ---- switching ----------------------------------------------------------------------------
     def perform(self, action: str, k0: int) -> int:
         """Start ``action`` at global sample ``k0`` (or right after the last sample handed out,
-        if that is later); returns the sample it starts at."""
+        if that is later); returns the sample it starts at. ``k0`` may lie ahead: the action is
+        then scheduled, and an action that starts earlier (or at the same sample) cancels it."""
         if action not in ACTIONS:
             raise ValueError(f"unknown action {action!r}; expected one of {ACTIONS}")
         for _ in range(3):  # a sample may be handed out meanwhile: start after it
             k = max(int(k0), self._served + 1)
+            self._entries = [e for e in self._entries if e.k0 < k]  # scheduled ones it replaces
             entry = self._make_entry(action, k)
             if self._served < k:
                 self._entries.append(entry)
                 self._cache_key = None
                 return k
-        self._entries.append(self._make_entry(action, max(int(k0), self._served + 1)))
+        k = max(int(k0), self._served + 1)
+        self._entries = [e for e in self._entries if e.k0 < k]
+        self._entries.append(self._make_entry(action, k))
         self._cache_key = None
         return self._entries[-1].k0
 
@@ -223,6 +233,9 @@ class MotionTimeline:
                 q = tumble_orientations(tau, N, field, p)
                 return q, np.broadcast_to(p_pose, q.shape[:-1] + (3,))
 
+        elif action == "captured":
+            target = self._captured_target(k0, facing, xy)
+
         else:  # walk, squat
             if action == "walk":
                 q_w, root_w = walk_kinematics(sk, xy, facing, self.stand_z, self.ankle_z, self.rate_hz, p)
@@ -237,6 +250,22 @@ class MotionTimeline:
         entry = _Entry(k0, action, q0, p0, target, n_blend, self._joints, sk.root)
         entry.facing = facing
         return entry
+
+    def _captured_target(self, k0: int, facing: float, xy: np.ndarray):
+        """The captured motion from global sample ``k0`` on (its clock never stopped), turned
+        about z and moved so that its root starts at ``xy`` (m, world) facing ``facing`` (rad)."""
+        r = self.skeleton.root
+        q_b0, p_b0 = self._base_kinematics(np.array([k0]))
+        q_turn = qt.from_heading(facing - float(qt.heading(q_b0[0, r])))
+        origin = np.array([p_b0[0, r, 0], p_b0[0, r, 1], 0.0])
+        to = np.array([xy[0], xy[1], 0.0])
+
+        def target(j):
+            q_b, p_b = self._base_kinematics(k0 + np.asarray(j, dtype=np.int64))
+            q = qt.normalize(qt.mul(np.broadcast_to(q_turn, q_b.shape), q_b))
+            return q, qt.rotate(np.broadcast_to(q_turn, p_b.shape[:-1] + (4,)), p_b - origin) + to
+
+        return target
 
     # ---- evaluation ---------------------------------------------------------------------------
     def _raw_kinematics(self, k: np.ndarray):

@@ -25,6 +25,7 @@ from tests.backend.server_harness import live_messages, run_wizard_steps, runnin
 
 LEGS = ("thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")
 SLIP_AT_S = 40.0  # the wizard is done long before on an idle machine
+STAND = ["--demo-stand-s", "inf"]  # the demo actor keeps standing after the calibration and resets
 
 
 def _segments(srv, seconds: float = 1.0) -> dict[str, np.ndarray]:
@@ -58,7 +59,7 @@ def _calibrate(srv) -> CalibrationResult:
 
 
 def test_heading_reset_removes_a_yaw_drift(tmp_path):
-    with running_server(tmp_path / "sessions", extra=["--demo-yaw-drift", "1.0"]) as srv:
+    with running_server(tmp_path / "sessions", extra=[*STAND, "--demo-yaw-drift", "1.0"]) as srv:
         _calibrate(srv)
         y0 = _yaw_deg(_segments(srv)["pelvis"])
         t_end = time.monotonic() + 60
@@ -93,7 +94,9 @@ def test_heading_reset_removes_a_yaw_drift(tmp_path):
 
 
 def test_mounting_reset_recovers_a_strap_slip(tmp_path):
-    with running_server(tmp_path / "sessions", extra=["--demo-strap-slip", f"thigh_l:30@{SLIP_AT_S}"]) as srv:
+    with running_server(
+        tmp_path / "sessions", extra=[*STAND, "--demo-strap-slip", f"thigh_l:30@{SLIP_AT_S}"]
+    ) as srv:
         t_start = time.monotonic()
         wizard = _calibrate(srv)
         if time.monotonic() - t_start > SLIP_AT_S - 5:

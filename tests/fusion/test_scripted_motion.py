@@ -194,7 +194,33 @@ def test_unknown_action_and_bad_params(base):
         ScriptParams(walk_steps=1)
     with pytest.raises(ValueError):
         ScriptParams(transition_s=0)
-    assert set(ACTIONS) == {"still", "npose", "tpose", "rotate", "walk"}
+    assert set(ACTIONS) == {"still", "npose", "tpose", "rotate", "walk", "squat", "captured"}
+
+
+def test_captured_returns_to_the_captured_motion_without_a_jump():
+    """After the N-pose, ``captured`` plays the captured (looping, as the demo's) walk again,
+    from where the actor stands and faces: the legs swing, the root moves, no signal jumps."""
+    bvh = parse_bvh(BVH.read_text())
+    looping = suit_motion(bvh, MotionImuParams(rate_hz=RATE, loop=True), rng=np.random.default_rng(4))
+    tl, (_, k1), f = _run(looping, [("npose", 4), ("captured", 4)], k_first=looping.n_samples - 200)
+    thigh = f["q_world_segment"][k1 + int(1.2 * RATE) :, _body("thigh_l")]
+    swing = np.rad2deg(qt.angle_between(thigh, thigh[:1]))
+    assert swing.max() > 10.0, swing.max()
+    still = f["q_world_segment"][k1 - 50 : k1, _body("thigh_l")]
+    assert np.rad2deg(qt.angle_between(still, still[:1])).max() < 1e-6  # the N-pose before
+    root = f["p_world_joint"][:, tl.skeleton.root]
+    assert np.linalg.norm(root[-1, :2] - root[k1, :2]) > 0.3  # it walks on
+    assert np.abs(np.diff(root, axis=0)).max() < 0.05  # m per sample: never a jump
+    assert np.all(np.isfinite(f["gyr"])) and np.abs(f["gyr"]).max() < 30.0  # the capture's own hands reach 21
+    assert tl.action == "captured"
+
+
+def test_a_scheduled_action_is_cancelled_by_an_earlier_one(base):
+    tl = MotionTimeline(base)
+    tl.perform("npose", 100)
+    assert tl.perform("captured", 900) == 900  # scheduled ahead
+    tl.perform("walk", 500)  # before it: the return to the captured motion is off
+    assert [e.action for e in tl._entries] == ["npose", "walk"]
 
 
 def test_an_action_never_rewrites_samples_handed_out(base):

@@ -25,7 +25,7 @@ from backend.server.schemas.calibration import (
 from backend.server.schemas.live import CalibrationSummary
 from backend.server.schemas.requests import RequestBody
 from backend.server.services.calibration import calibration_summary
-from backend.server.services.demo_steps import stand_in_npose, start_step
+from backend.server.services.demo_steps import back_to_motion, stand_in_npose, start_step
 from backend.server.services.resets import run_reset
 from backend.server.strict_json import StrictJsonRoute
 from backend.sessions.calibrations import json_ready, save_accepted_calibration
@@ -148,6 +148,7 @@ async def accept(ctx: Ctx) -> dict:
     )
     ctx.save_current_calibration()
     w.state = "accepted"
+    back_to_motion(ctx)  # demo: the virtual actor walks on after a while
     return {**w.status(), "default": as_default}
 
 
@@ -189,9 +190,11 @@ async def redo(ctx: Ctx, step: str | None = None) -> dict:
 
 @router.post("/cancel", response_model=WizardStatus, **MODEL_ROUTE)
 async def cancel(ctx: Ctx) -> dict:
-    sid = ctx.wizard.session_id
+    sid, running = ctx.wizard.session_id, ctx.wizard.state in ("capturing", "result")
     if sid is not None and ctx.capture.session_id == sid:
         await ctx.capture.stop(sid)
         ctx.store.update(sid, accepted=False, steps=json_ready(ctx.wizard.status()["steps"]))
     ctx.wizard.reset()
+    if running:
+        back_to_motion(ctx)  # demo: the virtual actor walks on after a while
     return ctx.wizard.status()

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 from backend.server.context import ServerContext
 from backend.sessions.errors import Invalid
 
-__all__ = ["DEMO_MARGIN_S", "DEMO_WALK_STAND_S", "start_step", "stand_in_npose"]
+__all__ = ["DEMO_MARGIN_S", "DEMO_WALK_STAND_S", "back_to_motion", "start_step", "stand_in_npose"]
 
 #: with the demo suit, a step's window opens this long after the virtual actor has blended into
 #: the step's pose; the walk's window opens this long before it sets off (it is judged from
@@ -46,3 +48,16 @@ def stand_in_npose(ctx: ServerContext) -> None:
     suit = getattr(ctx.suit_runner, "suit", None)
     if suit is not None and hasattr(suit, "perform") and ctx.wizard.current is None:
         suit.perform("npose")
+
+
+def back_to_motion(ctx: ServerContext) -> None:
+    """Demo: the virtual actor stands in the N-pose ``settings.demo_stand_s`` s (as an actor
+    does after a calibration), then returns to its captured motion, so later takes move. A wizard
+    step or a reset asked for meanwhile cancels the return."""
+    suit = getattr(ctx.suit_runner, "suit", None)
+    if suit is None or not hasattr(suit, "perform"):
+        return
+    suit.perform("npose")
+    stand_s = ctx.settings.demo_stand_s
+    if math.isfinite(stand_s):
+        suit.perform("captured", after_s=stand_s)

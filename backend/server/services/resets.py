@@ -3,7 +3,8 @@
 The reset's calibration becomes the actor's own (and the default when there is none or no other
 actor, as an accepted wizard result does), is written to ``calibration_current.json`` and so goes
 with every recording started after it. With ``--demo`` the virtual actor performs what the reset
-asks for (stands in the N-pose; for the mounting reset, squats) in time for the window.
+asks for (stands in the N-pose; for the mounting reset, squats) in time for the window, then
+stands a while and walks on (``demo_stand_s``).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import time
 
 from backend.live.resets import DEFAULT_RESET_S, INSTRUCTIONS, ResetCapture, compute_reset
 from backend.server.context import ServerContext
-from backend.server.services.demo_steps import DEMO_MARGIN_S
+from backend.server.services.demo_steps import DEMO_MARGIN_S, back_to_motion
 from backend.sessions.errors import Conflict, Invalid, NotFound
 from fusion.calibration.resets import calibration_facing
 from fusion.calibration.result import CalibrationRefused
@@ -90,8 +91,8 @@ async def run_reset(
         ) from None
     finally:
         ctx.ingest.remove_sample_listener(cap.on_samples)
-        if kind == "mounting" and t_open is not None:
-            ctx.suit_runner.suit.perform("npose")  # demo: stand again after the squat
+        if t_open is not None:
+            back_to_motion(ctx)  # demo: stand again (after the squat), then walk on
     try:
         new = await loop.run_in_executor(None, compute_reset, kind, cal, cap, facing)
     except (CalibrationRefused, ValueError) as exc:

@@ -1,0 +1,60 @@
+"""The demo actor moves again after a calibration: a real ``imucap serve --demo``.
+
+The wizard calibrates the demo actor through the API (still + N-pose) and the result is accepted;
+the actor stands in the N-pose for ``demo_stand_s`` (8 s by default), then walks on, so takes
+recorded later are not a statue. A heading reset makes it stand again, then walk on again. The
+movement is the spread over 3 s of ``/api/live`` poses: the left thigh's orientation and the
+pelvis' position; the figures are printed (``-s``).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from fusion.math import quaternion as qt
+from tests.backend.server_harness import live_messages, run_wizard_steps, running_server
+
+#: the default stand (8 s) and the blend back into the motion (1 s), with a margin, s
+BACK_IN_MOTION_S = 11.0
+
+
+def _movement(srv, seconds: float = 3.0) -> tuple[float, float]:
+    """Spread of actor 1's live poses over ``seconds``: the left thigh's angle to its mean
+    orientation (RMS, deg) and the pelvis' horizontal distance to its mean position (RMS, m)."""
+    msgs = live_messages(srv.base, "rate=30&source=live", seconds)
+    segs = [m for m in msgs if m["type"] == "skeleton"][-1]["segments"]
+    poses = [m for m in msgs if m["type"] == "pose"]
+    assert len(poses) > 30, f"{len(poses)} live poses in {seconds} s"
+    q = np.array([p["q_world_segment"] for p in poses], dtype=float).reshape(len(poses), len(segs), 4)
+    p = np.array([p["p_world_joint"] for p in poses], dtype=float).reshape(len(poses), len(segs), 3)
+    thigh = q[:, segs.index("thigh_l")]
+    thigh = thigh * np.sign(np.sum(thigh * thigh[:1], axis=-1, keepdims=True))
+    mean = qt.normalize(thigh.mean(axis=0))
+    thigh_deg = float(np.sqrt(np.mean(np.rad2deg(qt.angle_between(thigh, mean)) ** 2)))
+    xy = p[:, segs.index("pelvis"), :2]
+    root_m = float(np.sqrt(np.mean(np.sum((xy - xy.mean(axis=0)) ** 2, axis=-1))))
+    return thigh_deg, root_m
+
+
+def test_the_demo_actor_walks_on_after_accept_and_after_a_reset(tmp_path):
+    with running_server(tmp_path / "sessions") as srv:
+        run_wizard_steps(srv)
+        status, acc = srv.post("/api/calibration/accept")
+        assert status == 200 and acc["state"] == "accepted"
+        standing = _movement(srv, 2.0)  # right after accept: it stands
+        time.sleep(BACK_IN_MOTION_S - 2.0)
+        moving = _movement(srv)
+        status, res = srv.post("/api/calibration/reset", {"kind": "heading", "actor": 1})
+        assert status == 200 and res["state"] == "applied", res
+        time.sleep(BACK_IN_MOTION_S)
+        again = _movement(srv)
+        print(
+            "demo actor, left thigh RMS deg / pelvis RMS m over the window: "
+            f"after accept {standing[0]:.2f} / {standing[1]:.3f}, {BACK_IN_MOTION_S:.0f} s later "
+            f"{moving[0]:.2f} / {moving[1]:.3f}, after a heading reset {again[0]:.2f} / {again[1]:.3f}"
+        )
+        assert standing[0] < 2.0, standing
+        for thigh_deg, root_m in (moving, again):
+            assert thigh_deg > 5.0 and root_m > 0.1, (moving, again)
