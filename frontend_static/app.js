@@ -5,7 +5,7 @@ const imucap = (() => {
   const PAGES = [
     ["index.html", "Dashboard"], ["wizard.html", "Calibrate"], ["record.html", "Record"],
     ["sessions.html", "Sessions"], ["body.html", "Body 3D"], ["hand.html", "Hand 3D"], ["traces.html", "Traces"],
-    ["streams.html", "Streaming"],
+    ["angles.html", "Joint angles"], ["streams.html", "Streaming"],
   ];
 
   // The token came in the URL once; the server has set its cookie: take it out of the address bar
@@ -176,6 +176,9 @@ const imucap = (() => {
     g.setTransform(dpr, 0, 0, dpr, 0, 0);
     g.clearRect(0, 0, W, H);
     const L = 52, R = 10, T = 10, B = 34;
+    const css = getComputedStyle(canvas), colour = (name, fallback) => css.getPropertyValue(name).trim() || fallback;
+    const INK = colour("--ink", "#1d2330"), MUTED = colour("--muted", "#5d6778"), GRID = colour("--grid", "#e3e6ec"),
+      MARK = colour("--warn", "#b35900"); // the page's colours (dark mode changes them)
     let x0 = xmin, x1 = xmax, y0 = ymin, y1 = ymax;
     for (const s of series) for (let i = 0; i < s.x.length; i++) {
       const x = s.x[i], y = s.y[i];
@@ -191,7 +194,7 @@ const imucap = (() => {
     if (y1 - y0 < 1e-9) { y0 -= 1; y1 += 1; }
     const pad = (y1 - y0) * 0.05; y0 -= pad; y1 += pad;
     const X = x => L + (x - x0) / (x1 - x0) * (W - L - R), Y = y => T + (1 - (y - y0) / (y1 - y0)) * (H - T - B);
-    g.font = "12px system-ui, sans-serif"; g.fillStyle = "#5d6778"; g.strokeStyle = "#e3e6ec"; g.lineWidth = 1;
+    g.font = "12px system-ui, sans-serif"; g.fillStyle = MUTED; g.strokeStyle = GRID; g.lineWidth = 1;
     const ticks = (a, b, n) => { const step = Math.pow(10, Math.floor(Math.log10((b - a) / n)));
       const m = [1, 2, 5, 10].find(k => (b - a) / (k * step) <= n) * step; const out = [];
       for (let v = Math.ceil(a / m) * m; v <= b + 1e-9; v += m) out.push(+v.toFixed(10)); return out; };
@@ -201,8 +204,8 @@ const imucap = (() => {
     for (const v of ticks(x0, x1, 8)) { g.beginPath(); g.moveTo(X(v), T); g.lineTo(X(v), H - B); g.stroke(); g.fillText(String(v), X(v), H - B + 4); }
     if (xlabel) { g.fillText(xlabel, (L + W - R) / 2, H - 15); }
     if (ylabel) { g.save(); g.translate(12, (T + H - B) / 2); g.rotate(-Math.PI / 2); g.fillText(ylabel, 0, -6); g.restore(); }
-    for (const m of marks) { g.strokeStyle = "#b35900"; g.setLineDash([4, 3]); g.beginPath(); g.moveTo(X(m.x), T); g.lineTo(X(m.x), H - B); g.stroke(); g.setLineDash([]);
-      g.fillStyle = "#b35900"; g.textAlign = "left"; g.fillText(m.label || "", X(m.x) + 3, H - B - 16); }
+    for (const m of marks) { g.strokeStyle = MARK; g.setLineDash([4, 3]); g.beginPath(); g.moveTo(X(m.x), T); g.lineTo(X(m.x), H - B); g.stroke(); g.setLineDash([]);
+      g.fillStyle = MARK; g.textAlign = "left"; g.fillText(m.label || "", X(m.x) + 3, H - B - 16); }
     g.save(); g.beginPath(); g.rect(L, T, W - L - R, H - T - B); g.clip();
     for (const s of series) {
       g.strokeStyle = s.color; g.lineWidth = 1.6; g.beginPath(); let pen = false;
@@ -212,11 +215,11 @@ const imucap = (() => {
       }
       g.stroke();
     }
-    if (cursor !== undefined) { g.strokeStyle = "#1d2330"; g.beginPath(); g.moveTo(X(cursor), T); g.lineTo(X(cursor), H - B); g.stroke(); }
+    if (cursor !== undefined) { g.strokeStyle = INK; g.beginPath(); g.moveTo(X(cursor), T); g.lineTo(X(cursor), H - B); g.stroke(); }
     g.restore();
     let lx = L + 6;
     g.textAlign = "left"; g.textBaseline = "top";
-    for (const s of series) { if (!s.name) continue; g.fillStyle = s.color; g.fillRect(lx, T + 4, 10, 10); g.fillStyle = "#1d2330";
+    for (const s of series) { if (!s.name) continue; g.fillStyle = s.color; g.fillRect(lx, T + 4, 10, 10); g.fillStyle = INK;
       g.fillText(s.name, lx + 13, T + 3); lx += g.measureText(s.name).width + 28; }
   }
 
