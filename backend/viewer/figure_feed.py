@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from backend.viewer.finger_note import FingerNote
+
 log = logging.getLogger("imucap.view")
 
 __all__ = ["FigureFeed", "FigureViewParams"]
@@ -83,6 +85,7 @@ class FigureFeed:
         self._offset: dict[int, np.ndarray] = {}  # actor -> where its figure was put back (world, horizontal)
         self._shown_source: str | None = None
         self.errors = 0
+        self.finger_note = FingerNote(viewer)  # the hand view says when no finger nodes are present
 
     # ---- poses -------------------------------------------------------------------------------
     def _index(self, segments: tuple[str, ...], parents: tuple[int, ...]) -> np.ndarray:
@@ -122,6 +125,8 @@ class FigureFeed:
         )
         if restart:
             offset = self._offset[pose.actor] = np.array([root[0], root[1], 0.0])
+        if k == 0:  # the hand stage shows figure 0's hands
+            self.finger_note.update(pose.segments)
         n = len(self._figure_of)
         shift = np.array([0.0, (k - (n - 1) / 2) * self.figure_spacing_m, 0.0]) - offset
         try:
@@ -149,4 +154,5 @@ class FigureFeed:
             "source": self._shown_source,
             "actors": list(self._figure_of),
             "feed_errors": self.errors,
+            "finger_nodes": self.finger_note.finger_nodes,
         }

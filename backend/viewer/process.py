@@ -213,7 +213,7 @@ class ViewProcess:
 
     def stats(self) -> dict:
         """The child's latest counters (``backend.viewer.ViewerStats`` fields, ``actors``,
-        ``source``, ``feed_errors``) with ``running``, ``pid``, ``sent`` and ``dropped``."""
+        ``source``, ``feed_errors``, ``finger_nodes``) with ``running``, ``pid``, ``sent`` and ``dropped``."""
         self._drain()
         return {
             **self._child_stats,

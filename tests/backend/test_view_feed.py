@@ -11,8 +11,9 @@ import numpy as np
 
 from backend.ingest import Ingest
 from backend.live.pipeline import LivePipeline
-from backend.live.poses import PoseHub
+from backend.live.poses import Pose, PoseHub
 from backend.viewer.feed import ViewFeed
+from fusion.skeleton.body_model import build_body
 from tests.backend.conftest import suits_sharing_mountings
 
 
@@ -44,5 +45,37 @@ def test_the_view_draws_every_actor_side_by_side():
             assert abs(y[k] - (k - 1) * feed.figure_spacing_m) < 1.5 + 0.5
             assert np.all(bones[k * B : (k + 1) * B, 2] > -0.2)  # on the floor, not sunk through it
         assert len({round(v, 3) for v in y}) == 3
+    finally:
+        asyncio.run(feed.stop())
+
+
+def _pose(skeleton, actor: int = 1) -> Pose:
+    """A standing pose (every segment in the N-pose) of ``skeleton``'s segments."""
+    S = len(skeleton.segments)
+    parents = tuple(-1 if p is None else skeleton.index(p) for p in skeleton.parents)
+    return Pose(
+        seq=0, source="live", t=0.0, recv_time=0.0, segments=tuple(skeleton.segments), parents=parents,
+        q_world_segment=np.tile([1.0, 0.0, 0.0, 0.0], (S, 1)), p_world_joint=np.zeros((S, 3)),
+        p_world_end=np.zeros((S, 3)), p_world_root=np.array([0.0, 0.0, 0.95]), nodes_fresh=(), actor=actor,
+    )  # fmt: skip
+
+
+def test_the_hand_view_says_when_no_finger_nodes_are_present():
+    """A suit without finger nodes: the hand stage shows the note (and how to get fingers); a
+    suit with them: the note is hidden. The scene's label is read in this process."""
+    feed = ViewFeed(max_rate_hz=240.0)
+    asyncio.run(feed.start(SimpleNamespace(playback=None, poses=PoseHub())))
+    try:
+        feed.on_pose(_pose(build_body(1.75, hands=False)))
+        note = feed.feed.finger_note
+        assert note.shown and "No finger nodes" in note.text
+        assert "imucap serve --demo --hands" in note.text and "imucap simulate --hands" in note.text
+        assert feed.stats()["finger_nodes"] is False
+        stage_z = feed.viewer.params.hand_stage_origin[2]
+        assert abs(note.position[2] - stage_z) < 0.5  # at the hand stage, in the hand view
+        feed.on_pose(_pose(build_body(1.75, hands=True)))
+        assert not note.shown and feed.stats()["finger_nodes"] is True
+        feed.on_pose(_pose(build_body(1.75, hands=False)))
+        assert note.shown
     finally:
         asyncio.run(feed.stop())
