@@ -2,7 +2,8 @@
 
 The wizard calibrates the demo actor through the API (still + N-pose) and the result is accepted;
 the actor stands in the N-pose for ``demo_stand_s`` (8 s by default), then walks on, so takes
-recorded later are not a statue. A heading reset makes it stand again, then walk on again. The
+recorded later are not a statue. A heading reset makes it stand again, then walk on again; so
+does a calibration cancelled after its N-pose step. The
 movement is the spread over 3 s of ``/api/live`` poses: the left thigh's orientation and the
 pelvis' position; the figures are printed (``-s``).
 """
@@ -14,7 +15,7 @@ import time
 import numpy as np
 
 from fusion.math import quaternion as qt
-from tests.backend.server_harness import live_messages, run_wizard_steps, running_server
+from tests.backend.server_harness import live_messages, run_wizard_steps, running_server, wait_until
 
 #: the default stand (8 s) and the blend back into the motion (1 s), with a margin, s
 BACK_IN_MOTION_S = 11.0
@@ -38,7 +39,7 @@ def _movement(srv, seconds: float = 3.0) -> tuple[float, float]:
     return thigh_deg, root_m
 
 
-def test_the_demo_actor_walks_on_after_accept_and_after_a_reset(tmp_path):
+def test_the_demo_actor_walks_on_after_accept_a_reset_and_cancel(tmp_path):
     with running_server(tmp_path / "sessions") as srv:
         run_wizard_steps(srv)
         status, acc = srv.post("/api/calibration/accept")
@@ -50,11 +51,19 @@ def test_the_demo_actor_walks_on_after_accept_and_after_a_reset(tmp_path):
         assert status == 200 and res["state"] == "applied", res
         time.sleep(BACK_IN_MOTION_S)
         again = _movement(srv)
+        assert srv.post("/api/calibration/start", {"name": "cancelled", "facing_deg": 0})[0] == 201
+        assert srv.post("/api/calibration/step/npose", {"duration_s": 2})[0] == 202
+        wait_until(lambda: srv.get("/api/calibration/step/npose")["state"] != "capturing", "the N-pose step")
+        status, _ = srv.post("/api/calibration/cancel")
+        assert status == 200
+        time.sleep(BACK_IN_MOTION_S)
+        cancelled = _movement(srv)
         print(
             "demo actor, left thigh RMS deg / pelvis RMS m over the window: "
             f"after accept {standing[0]:.2f} / {standing[1]:.3f}, {BACK_IN_MOTION_S:.0f} s later "
-            f"{moving[0]:.2f} / {moving[1]:.3f}, after a heading reset {again[0]:.2f} / {again[1]:.3f}"
+            f"{moving[0]:.2f} / {moving[1]:.3f}, after a heading reset {again[0]:.2f} / {again[1]:.3f}, "
+            f"after a cancelled calibration {cancelled[0]:.2f} / {cancelled[1]:.3f}"
         )
         assert standing[0] < 2.0, standing
-        for thigh_deg, root_m in (moving, again):
-            assert thigh_deg > 5.0 and root_m > 0.1, (moving, again)
+        for thigh_deg, root_m in (moving, again, cancelled):
+            assert thigh_deg > 5.0 and root_m > 0.1, (moving, again, cancelled)
