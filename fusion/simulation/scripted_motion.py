@@ -60,17 +60,21 @@ class _Entry:
         self.joints_fn = joints_fn
         # FK of the start pose vs its true joints: the mismatch fades out during the blend
         self.mismatch = start_p - joints_fn(start_q, start_p[stand_root])
+        # the captured motion's target turns through any angle (a hand in the capture spins): a
+        # slerp to it would flip arcs, so the start's offset from it fades instead (N, 4)
+        self.q_offset = None
+        if action == "captured":
+            self.q_offset = qt.mul(qt.conj(target(np.zeros(1, dtype=np.int64))[0][0]), start_q)
 
     def kinematics(self, j: np.ndarray):
         """``q_world_segment (M, N, 4)``, ``p_world_joint (M, N, 3)`` at local samples ``j >= -1``."""
         j = np.asarray(j)
         q_t, p_t = self.target(np.maximum(j, 0))
         w = smoothstep((j + 1) / max(self.n_blend, 1))[:, None]
-        if self.action == "captured":  # its target turns through any angle (a hand in the capture
-            # spins): a slerp to it would flip arcs, so the start's offset from it fades instead
-            offset = qt.mul(qt.conj(self.target(np.zeros(1, dtype=np.int64))[0][0]), self.start_q)
+        if self.q_offset is not None:
             fade = np.broadcast_to(1.0 - w, q_t.shape[:-1])
-            q = qt.normalize(qt.mul(q_t, qt.slerp(np.broadcast_to(qt.IDENTITY, q_t.shape), offset, fade)))
+            identity = np.broadcast_to(qt.IDENTITY, q_t.shape)
+            q = qt.normalize(qt.mul(q_t, qt.slerp(identity, self.q_offset, fade)))
         else:
             q0 = np.broadcast_to(self.start_q, q_t.shape)
             q = qt.normalize(qt.slerp(q0, q_t, np.broadcast_to(w, q_t.shape[:-1])))

@@ -216,11 +216,15 @@ def test_captured_returns_to_the_captured_motion_without_a_jump():
 
 
 def test_a_scheduled_action_is_cancelled_by_an_earlier_one(base):
-    tl = MotionTimeline(base)
+    tl, plain = MotionTimeline(base), MotionTimeline(base)
     tl.perform("npose", 100)
+    plain.perform("npose", 100)
     assert tl.perform("captured", 900) == 900  # scheduled ahead
-    tl.perform("walk", 500)  # before it: the return to the captured motion is off
-    assert [e.action for e in tl._entries] == ["npose", "walk"]
+    tl.perform("tpose", 500)  # before it: the return to the captured motion is off
+    plain.perform("tpose", 500)
+    k = np.arange(0, 1400)
+    np.testing.assert_array_equal(tl.q_world_segment[k], plain.q_world_segment[k])
+    assert tl.action == "tpose"
 
 
 def test_an_action_never_rewrites_samples_handed_out(base):
