@@ -261,6 +261,8 @@ def test_wizard_from_start_to_accept_then_the_figure_stands_straight(page, serve
     shot(page, out, "ui_wizard_result")
     page.click("#accept")
     page.wait_for_selector("#accepted:not([hidden])", timeout=15000)
+    page.wait_for_selector("#kept-demo:not([hidden])", timeout=5000)  # a --demo restart does not keep it
+    assert page.is_hidden("#kept-normal") and "--demo-stand-s" in page.inner_text("#kept-demo")
     h = server.get("/api/health")
     assert h["calibration"]["source"].startswith("calibration session")
     page.wait_for_timeout(2500)  # the demo actor stands (N-pose) from the result on
