@@ -222,8 +222,9 @@ def test_a_scheduled_action_is_cancelled_by_an_earlier_one(base):
     assert tl.perform("captured", 900) == 900  # scheduled ahead
     tl.perform("tpose", 500)  # before it: the return to the captured motion is off
     plain.perform("tpose", 500)
-    k = np.arange(0, 1400)
-    np.testing.assert_array_equal(tl.q_world_segment[k], plain.q_world_segment[k])
+    for k0 in range(0, 1400, 10):  # in chunks, as the virtual suit reads it
+        k = np.arange(k0, k0 + 10)
+        np.testing.assert_array_equal(tl.q_world_segment[k], plain.q_world_segment[k])
     assert tl.action == "tpose"
 
 
