@@ -5,7 +5,9 @@ the actor stands in the N-pose for ``demo_stand_s`` (8 s by default), then walks
 recorded later are not a statue. A heading reset makes it stand again, then walk on again; so
 does a calibration cancelled after its N-pose step. The
 movement is the spread over 3 s of ``/api/live`` poses: the left thigh's orientation and the
-pelvis' position; the figures are printed (``-s``).
+pelvis' position (the captured clip starts and stops walking, so a window may catch a slow
+part: the thresholds sit well above a standing actor's, 1 deg and 5 mm); the figures are printed
+(``-s``).
 """
 
 from __future__ import annotations
@@ -66,4 +68,8 @@ def test_the_demo_actor_walks_on_after_accept_a_reset_and_cancel(tmp_path):
         )
         assert standing[0] < 2.0, standing
         for thigh_deg, root_m in (moving, again, cancelled):
-            assert thigh_deg > 5.0 and root_m > 0.1, (moving, again, cancelled)
+            assert thigh_deg > 5.0 and root_m > 0.03, (
+                moving,
+                again,
+                cancelled,
+            )  # standing: < 1 deg, < 0.005 m
