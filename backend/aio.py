@@ -6,7 +6,7 @@ import asyncio
 import socket
 from collections.abc import Callable
 
-__all__ = ["cancel_and_wait", "open_udp_endpoint"]
+__all__ = ["cancel_and_wait", "open_udp_endpoint", "UdpEndpoint"]
 
 
 async def cancel_and_wait(task: asyncio.Task | None) -> None:
@@ -39,3 +39,21 @@ async def open_udp_endpoint(
         raise
     transport, _ = await loop.create_datagram_endpoint(protocol_factory, sock=sock)
     return transport
+
+
+class UdpEndpoint:
+    """What a UDP source shares: its datagram transport (set by its ``start()``, from
+    :func:`open_udp_endpoint`), whether it runs, and the address it is bound to."""
+
+    _transport: asyncio.DatagramTransport | None = None
+
+    @property
+    def running(self) -> bool:
+        return self._transport is not None
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound ``(host, port)`` (the real port when 0 was asked for)."""
+        if self._transport is None:
+            raise RuntimeError(f"{type(self).__name__} is not started")
+        return self._transport.get_extra_info("sockname")[:2]

@@ -8,7 +8,7 @@ import asyncio
 import time
 from functools import partial
 
-from backend.aio import open_udp_endpoint
+from backend.aio import UdpEndpoint, open_udp_endpoint
 from backend.ingest.hub import Ingest
 from backend.ingest.slimevr_feed import address_key
 from backend.protocol.slimevr import DEFAULT_SLIMEVR_PORT
@@ -33,7 +33,7 @@ class _Protocol(asyncio.DatagramProtocol):
         self.source.ingest.stats.bad["socket_error"] += 1
 
 
-class SlimeVRSource:
+class SlimeVRSource(UdpEndpoint):
     """Listen for SlimeVR trackers on ``host:port`` (port 0 picks a free one; the server's
     setting 0 means off and never builds one). Use from a running loop: ``await src.start()`` ...
     ``await src.stop()``."""
@@ -45,17 +45,6 @@ class SlimeVRSource:
         self.host, self.port = host, port
         self._transport: asyncio.DatagramTransport | None = None
         self._timer: asyncio.TimerHandle | None = None
-
-    @property
-    def running(self) -> bool:
-        return self._transport is not None
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """The bound ``(host, port)`` (the real port when 0 was asked for)."""
-        if self._transport is None:
-            raise RuntimeError("SlimeVRSource is not started")
-        return self._transport.get_extra_info("sockname")[:2]
 
     async def start(self) -> None:
         self._transport = await open_udp_endpoint(self.host, self.port, 1024 * 1024, lambda: _Protocol(self))

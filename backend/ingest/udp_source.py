@@ -6,7 +6,7 @@ import asyncio
 import time
 from functools import partial
 
-from backend.aio import open_udp_endpoint
+from backend.aio import UdpEndpoint, open_udp_endpoint
 from backend.ingest.hub import Ingest
 
 __all__ = ["UdpSource", "DEFAULT_UDP_PORT"]
@@ -29,7 +29,7 @@ class _Protocol(asyncio.DatagramProtocol):
         self.source.ingest.stats.bad["socket_error"] += 1
 
 
-class UdpSource:
+class UdpSource(UdpEndpoint):
     """Listen for gateway datagrams on ``host:port`` (port 0 picks a free one).
 
     Use from a running loop: ``await src.start()`` ... ``await src.stop()``. When the jitter
@@ -59,17 +59,6 @@ class UdpSource:
         self._timer: asyncio.TimerHandle | None = None
         self._timer_due = float("inf")
         self._loop: asyncio.AbstractEventLoop | None = None
-
-    @property
-    def running(self) -> bool:
-        return self._transport is not None
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """The bound ``(host, port)`` (the real port when 0 was asked for)."""
-        if self._transport is None:
-            raise RuntimeError("UdpSource is not started")
-        return self._transport.get_extra_info("sockname")[:2]
 
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
