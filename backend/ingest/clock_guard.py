@@ -17,9 +17,12 @@ over a long time: a replay at 4x, or the fault relay pacing a suit 10x faster, p
 
 A datagram outside the window is held as a *candidate* of a new clock epoch (a gateway that
 rebooted, or whose clock stepped): ``confirm`` consecutive candidates that agree with each other
-(the same rule) and with no plausible datagram in between start the epoch, and are released.
-Otherwise they are *quarantined*: dropped and counted (a single forged datagram with a valid CRC
-and the suit's gateway id, whatever clock it claims: +300 s, +1e9 s, zero).
+(the same rule) start the epoch, and are released. Otherwise they are *quarantined*: dropped and
+counted (a single forged datagram with a valid CRC and the suit's gateway id, whatever clock it
+claims: +300 s, +1e9 s, zero). Candidates are dropped when ``confirm`` plausible datagrams arrive
+after them (the current epoch goes on), not at the first: a datagram sent just before a reboot
+and held back on the way (reordered, or lost and sent again) still fits the old epoch when it
+arrives after the new epoch's first datagram, and says nothing about the candidates.
 
 Each epoch's clock is shifted onto the previous one's, aligned on receive time: the first
 datagram of an epoch gets ``last_gateway + (recv - last_recv)`` (minus nothing, plus nothing),
@@ -90,6 +93,7 @@ class ClockGuard:
         self.quarantined = 0
         self._prev: tuple | None = None  # the previous epoch's (shift, last, last_recv, last_seq)
         self._held: list[tuple] = []  # candidates: (item, raw us, recv, seq)
+        self._plausible_since_held = 0  # plausible datagrams (not late copies) since the first
 
     def _fits(self, raw_us: float, recv: float, ref_raw_us: float, ref_recv: float) -> bool:
         """Ahead of the reference by at most the receive time elapsed plus the window (nothing
@@ -120,8 +124,10 @@ class ClockGuard:
             self.shift_us = 0.0
             return [self._trust(item, raw, recv, False, seq)]
         if self._fits(raw, recv, self.last_us + self.shift_us, self.last_recv):
-            if not self._behind(seq):  # the current epoch goes on: the candidates were not one;
-                self._drop_held()  # a reordered datagram from before them says nothing
+            if self._held and not self._behind(seq):  # the current epoch may go on: after
+                self._plausible_since_held += 1  # ``confirm`` such, the candidates were not one
+                if self._plausible_since_held >= self.params.confirm:  # (a late copy says nothing)
+                    self._drop_held()
             return [self._trust(item, raw, recv, False, seq)]
         if self._behind(seq):
             late_us = self.last_us - (raw - self.shift_us)  # a late copy (reordered, sent again):
@@ -143,6 +149,7 @@ class ClockGuard:
             return []
         # a new epoch: its first datagram lands where receive times put it
         held, self._held = self._held, []
+        self._plausible_since_held = 0
         _, raw0, recv0, _ = held[0]
         self._prev = (self.shift_us, self.last_us, self.last_recv, self.last_seq)
         self.shift_us = raw0 - (self.last_us + (recv0 - self.last_recv) * 1e6)
@@ -186,6 +193,7 @@ class ClockGuard:
     def _drop_held(self) -> None:
         self.quarantined += len(self._held)
         self._held = []
+        self._plausible_since_held = 0
 
 
 def plausible_steps(raw_us: np.ndarray, recv: np.ndarray, shift_us: float, window_s: float) -> np.ndarray:

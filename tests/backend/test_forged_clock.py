@@ -50,8 +50,30 @@ def test_one_forged_clock_is_quarantined(forged_us):
 
 def test_two_forged_clocks_never_start_an_epoch():
     g = ClockGuard(ClockGuardParams(confirm=3))
-    out = feed(g, [0, 10_000, 300e6, 300.01e6, 20_000, 30_000], [0, 0.01, 0.015, 0.016, 0.02, 0.03])
-    assert [o[0] for o in out] == [0, 1, 4, 5] and g.quarantined == 2 and g.epochs == 1
+    clocks = [0, 10_000, 300e6, 300.01e6, 20_000, 30_000, 40_000]
+    out = feed(g, clocks, [0, 0.01, 0.015, 0.016, 0.02, 0.03, 0.04])
+    # held until three plausible datagrams show the current epoch goes on, then quarantined
+    assert [o[0] for o in out] == [0, 1, 4, 5, 6] and g.quarantined == 2 and g.epochs == 1
+    assert not g.holding
+
+
+def test_a_datagram_held_back_across_a_reboot_leaves_the_new_epoch_whole():
+    # seq 129 (sent just before the reboot) is held back on the way and arrives after the new
+    # epoch's first datagram: it fits the old epoch, and the new epoch still starts with nothing
+    # quarantined
+    g = ClockGuard()
+    t = list(np.arange(50) * 0.01)
+    clocks = [9e6 + x * 1e6 for x in t[:30]] + [(x - t[30]) * 1e6 for x in t[30:]]  # reboot at 30
+    seqs = [*range(100, 130), *range(20)]
+    recv = [x + 0.003 for x in t]
+    order = [*range(29), 30, 29, *range(31, 50)]  # 29 arrives after 30
+    out = []
+    for i in order:
+        recv_i = recv[i] + (0.006 if i == 29 else 0.0)
+        out += g.admit(i, clocks[i], recv_i, seqs[i])
+    assert sorted(o[0] for o in out) == list(range(50)) and g.quarantined == 0 and g.epochs == 2
+    times = dict((o[0], o[1]) for o in out)
+    assert times[29] == int(9e6 + t[29] * 1e6)  # the old time base
 
 
 @pytest.mark.parametrize("new_clock_us", [0, 300e6])
