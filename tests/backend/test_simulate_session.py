@@ -62,6 +62,21 @@ def _frames(text: str) -> tuple[list[str], np.ndarray]:
     return rows[0], np.array(rows[1:], float)
 
 
+def _aligned(live: dict, virtual: dict, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``a`` (over UDP) and ``b`` (virtual) of the same frames: the frame grids follow the
+    gateway clock, and one may start a frame later (a first datagram the loaded host read after
+    the recording's first frame); the CSVs' ``t_gateway`` columns give the shift."""
+    h, f_live = _frames(live["csv"])
+    _, f_virt = _frames(virtual["csv"])
+    col = h.index("t_gateway")
+    shift = int(round((f_live[0, col] - f_virt[0, col]) * 100.0))  # frames of 10 ms
+    if abs(shift) > 1:
+        raise AssertionError(f"the frame grids start {shift} frames apart")
+    a, b = (a, b[shift:]) if shift >= 0 else (a[-shift:], b)
+    n = min(len(a), len(b))
+    return a[:n], b[:n]
+
+
 @pytest.fixture(scope="module")
 def both(tmp_path_factory):
     """(exports of the take recorded over UDP, exports of the simulated session, their metas)."""
@@ -125,10 +140,10 @@ def test_frames_csv_agree(both):
     n_live, n_virt = len(f_live), len(f_virt)
     print(f"frames: over UDP {n_live}, virtual {n_virt}")
     assert abs(n_live - n_virt) <= 0.01 * n_virt + 1
-    n = min(n_live, n_virt)
+    a, b = _aligned(live, virtual, f_live, f_virt)
     q_cols = [i for i, h in enumerate(h_live) if h.endswith((".qw", ".qx", ".qy", ".qz"))]
     assert q_cols
-    diff = np.abs(f_live[:n, q_cols] - f_virt[:n, q_cols])
+    diff = np.abs(a[:, q_cols] - b[:, q_cols])
     off = np.mean(diff > 1e-4)
     print(f"segment quaternions: max |diff| {diff.max():.2e}, {off:.3%} of values off by > 1e-4")
     # the same packets: only receive times differ, and the frames follow the gateway clock
@@ -141,8 +156,8 @@ def test_bvh_agree(both):
     assert [j["name"] for j in b_live["joints"]] == [j["name"] for j in b_virt["joints"]]
     a, b = b_live["motion"], b_virt["motion"]
     assert abs(len(a) - len(b)) <= 0.01 * len(b) + 1
-    n = min(len(a), len(b))
-    rot = np.abs(a[:n, 3:] - b[:n, 3:])
+    a, b = _aligned(live, virtual, a, b)
+    rot = np.abs(a[:, 3:] - b[:, 3:])
     rot = np.minimum(rot, 360 - rot)  # angles wrap
     off = np.mean(rot > 0.01)
     print(f"BVH rotations: max |diff| {rot.max():.2f} deg, {off:.3%} of values off by > 0.01 deg")
