@@ -123,7 +123,8 @@ class GatewayState:
         self.gateway_id = gateway_id
         self.first_contact = now  # host clock, s: its first packet
         self.max_nodes = params.max_nodes_per_gateway
-        self.configs: list[NodeConfig | None] = [None] * 64
+        self.configs: list[NodeConfig | None] = [None] * 64  # in force (a segment assigned in place)
+        self.announced: list[str | None] = [None] * 64  # the segment each node announced
         self.rate = np.zeros(64)
         self.lsb = np.zeros((64, 3))  # gyr, acc, mag per node
         self.timelines = NodeTimelines(params.timing)

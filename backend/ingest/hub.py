@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from backend.ingest import segment_assignments as sa
 from backend.ingest.clock_guard import QUARANTINE_REASON
 from backend.ingest.gateways import Expired, GatewayState, check_limits, expire_silent
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_SLIMEVR, RAW_UDP, RawPacket, SampleBatch
@@ -98,6 +99,7 @@ class Ingest:
         self._log = RateLimitedLog(log, params.log_interval_s)
         self.status: dict[tuple[int, int], dict] = {}  # (gateway, node) -> last status report
         self.slimevr = SlimeVRFeed(self)  # SlimeVR trackers: boards as gateways, trackers as nodes
+        self.node_segments: sa.Assignments = {}  # segments in place of the announced: apply_node_segments
 
     # ---- listeners -------------------------------------------------------------------------
     def add_sample_listener(self, fn: SampleListener) -> None:
@@ -152,6 +154,10 @@ class Ingest:
     def configs(self) -> dict[tuple[int, int], NodeConfig]:
         """Known node configs by ``(gateway_id, node)``."""
         return {(g, c.node): c for g, gw in self._gateways.items() for c in gw.configs if c is not None}
+
+    def announced(self) -> dict[tuple[int, int], str | None]:
+        """The segment each configured node announced itself (:meth:`configs`: those in force)."""
+        return {(g, n): self._gateways[g].announced[n] for g, n in self.configs()}
 
     # ---- feeding ---------------------------------------------------------------------------
     def feed_datagram(
@@ -350,6 +356,8 @@ class Ingest:
                 self._bad(DecodeError(Reason.TOO_MANY_GATEWAYS, f"gateway {gateway_id}"))
                 return None
             gw = self._gateways[gateway_id] = GatewayState(gateway_id, self.params, now)
+            if sa.gateway_key(gateway_id) in self.node_segments:  # assumed configs take them too
+                self.apply_node_segments()
         return gw
 
     def _sync_gateway_counters(self) -> None:
@@ -378,8 +386,18 @@ class Ingest:
                 self.stats.listener_errors += 1
                 self._log.warning("raw_listener", "raw listener %r failed: %r", fn, exc)
 
+    def apply_node_segments(self) -> None:
+        """Every configured node takes its segment again: :attr:`node_segments`'s, else its own."""
+        for g, gw in self._gateways.items():
+            for n, cfg in enumerate(gw.configs):
+                if cfg is not None:  # the same rate: the timeline goes on
+                    gw.set_config(sa.effective(self.node_segments, g, replace(cfg, segment=gw.announced[n])))
+                    if (c := self.stats.counters.get(g)) is not None:
+                        c.segment[n] = gw.configs[n].segment
+
     def set_node_config(self, gw: GatewayState, cfg: NodeConfig) -> None:
-        """Take ``cfg`` for its node of ``gw`` (a hello entry; a SlimeVR tracker's), within the cap."""
+        """Take ``cfg`` for its node of ``gw`` (a hello entry; a SlimeVR tracker's), within the cap,
+        with the segment :attr:`node_segments` assigns it, if any, in place of ``cfg.segment``."""
         if not gw.admits(cfg.node):
             self.stats.dropped["over_node_cap"] += 1
             self._log.warning(
@@ -390,6 +408,8 @@ class Ingest:
                 gw.max_nodes,
             )
             return
+        gw.announced[cfg.node] = cfg.segment
+        cfg = sa.effective(self.node_segments, gw.gateway_id, cfg)
         if gw.set_config(cfg):
             gw.timelines.reset([cfg.node])
         c = self.stats.gateway(gw.gateway_id)

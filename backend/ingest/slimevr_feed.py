@@ -41,8 +41,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from backend.ingest import segment_assignments as sa
 from backend.ingest.gateways import Expired
 from backend.ingest.samples import RAW_SLIMEVR, RawPacket, SampleBatch
+from backend.ingest.stats import RATE_PEAK_S
 from backend.protocol import slimevr as sv
 from backend.protocol.layout import MAX_NODE_ID, NodeConfig
 from fusion.math import quaternion as qt
@@ -71,8 +73,6 @@ ACC_FRESH_S = 0.2
 HANDSHAKES_PER_S = 20.0
 #: angular rate is derived only between rotations at most this far apart, s
 RATE_MAX_GAP_S = 0.5
-#: how long a tracker's peak angular rate is held (``rate_rad_s`` of the status), s
-RATE_PEAK_S = 0.5
 _G_WORLD = np.array([0.0, 0.0, GRAVITY])
 
 
@@ -154,7 +154,8 @@ class SlimeVRFeed:
         self.hub = hub
         self.boards: dict[tuple[int, int], Board] = {}
         #: segments by board identity (MAC text) and sensor id; kept when a board goes away
-        self.assignments: dict[str, dict[int, str]] = {}
+        #: (:mod:`backend.ingest.segment_assignments`)
+        self.assignments: sa.Assignments = {}
         self.counts = {"handshakes": 0, "rotations": 0, "raw_imu": 0, "unused": 0}
         self._tokens, self._token_t = 2 * HANDSHAKES_PER_S, 0.0
         hub.add_expiry_listener(self._expired)
@@ -350,17 +351,20 @@ class SlimeVRFeed:
                 board.send(sv.encode_heartbeat)
 
     def segment_of(self, board: Board, sensor: int) -> str | None:
-        return self.assignments.get(board.identity, {}).get(sensor)
+        return sa.assigned(self.assignments, board.identity, sensor)
+
+    def identity_of(self, gateway_id: int) -> str | None:
+        """The identity (MAC text) of the board that is gateway ``gateway_id``; None if none is."""
+        return next((b.identity for b in self.boards.values() if b.gateway_id == gateway_id), None)
 
     def assign(self, identity: str, sensor: int, segment: str | None) -> None:
         """Put tracker ``sensor`` of board ``identity`` (MAC text) on ``segment`` (None: none); a
         connected board's node follows at once. ValueError for an unknown segment or sensor."""
-        NodeConfig(sensor, segment, NOMINAL_RATE_HZ)  # checks both
-        per = self.assignments.setdefault(identity, {})
-        if segment is None:
-            per.pop(sensor, None)
+        if segment is None:  # a tracker announces none: no entry is none
+            sa.check_assignment(sensor, None)
+            sa.unassign(self.assignments, identity, sensor)
         else:
-            per[sensor] = segment
+            sa.assign(self.assignments, identity, sensor, segment)
         for board in self.boards.values():
             if board.identity == identity and sensor in board.trackers:
                 gw = self.hub.gateway_state(board.gateway_id, time.time())

@@ -11,7 +11,11 @@ import numpy as np
 
 from backend.ingest.gateways import DROP_REASONS
 
-__all__ = ["NodeStats", "NodeCounters", "IngestStats", "RateLimitedLog"]
+__all__ = ["NodeStats", "NodeCounters", "IngestStats", "RateLimitedLog", "RATE_PEAK_S"]
+
+#: how long a node's peak angular rate is held (``NodeStats.rate_rad_s``), s: the node the user
+#: shakes is the one with the largest
+RATE_PEAK_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,7 @@ class NodeStats:
     last_gyr: tuple
     last_acc: tuple
     last_mag: tuple
+    rate_rad_s: float = 0.0  # peak angular rate magnitude of the RATE_PEAK_S up to last_seen
 
     @property
     def loss(self) -> float:
@@ -76,6 +81,8 @@ class NodeCounters:
         self.mark_n = np.zeros(64, np.int64)
         self.rate = np.zeros(64)
         self.windowed = np.zeros(64, bool)  # a full >= 1 s rate window has been measured
+        self.rate_peak = np.zeros(64)  # rad/s: the largest angular rate magnitude since rate_peak_t
+        self.rate_peak_t = np.zeros(64)  # host clock, s
 
     def delivered(self, node: np.ndarray, t, gyr, acc, mag, sat, now: float) -> None:
         """Count delivered samples ``(K,)`` and keep the last values of every node."""
@@ -91,6 +98,11 @@ class NodeCounters:
         self.last_seen[u] = now
         self.last_t[u] = t[last]
         self.last[0, u], self.last[1, u], self.last[2, u] = gyr[last], acc[last], mag[last]
+        # peak angular rate: held for RATE_PEAK_S, then the newest batch's
+        peak = np.zeros(64)
+        np.maximum.at(peak, node, np.nan_to_num(np.linalg.norm(gyr, axis=1)))
+        hold = (peak[u] >= self.rate_peak[u]) | (now - self.rate_peak_t[u] > RATE_PEAK_S)
+        self.rate_peak[u[hold]], self.rate_peak_t[u[hold]] = peak[u[hold]], now
         # measured rate: samples delivered over the last >= 1 s
         start = self.mark_t[u] == 0.0
         self.mark_t[u[start]] = now
@@ -120,6 +132,8 @@ class NodeCounters:
             "mark_t",
             "mark_n",
             "rate",
+            "rate_peak",
+            "rate_peak_t",
         ):
             getattr(self, name)[nodes] = 0
         self.last[:, nodes] = 0.0
@@ -137,6 +151,7 @@ class NodeCounters:
             float(self.last_seen[n]),
             float(self.last_t[n]),
             *(tuple(self.last[j, n].tolist()) for j in range(3)),
+            float(self.rate_peak[n]),
         )
 
 

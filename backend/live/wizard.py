@@ -120,6 +120,8 @@ class CalibrationWizard:
             if cfg.segment is not None:
                 self._segments[(gw, n)] = cfg.segment
                 self._rate[(gw, n)] = float(cfg.rate_hz)
+            else:  # unassigned from the studio
+                self._segments.pop((gw, n), None)
 
     def start_step(self, step: str, duration_s: float | None, lead_s: float = 0.0) -> dict:
         """Start the window of ``step``, ``lead_s`` s from now on the sample clock (the demo suit

@@ -91,6 +91,7 @@ async def lifespan(app: FastAPI):
     from backend.sessions.current_calibration import load_calibration_times, load_current_calibration
     from backend.sessions.manager import CaptureManager
     from backend.sessions.store import SessionStore
+    from backend.sessions.tracker_assignments import NODES, load_assignments
     from fusion.calibration.result import CalibrationResult
 
     ctx: ServerContext = app.state.ctx
@@ -132,6 +133,7 @@ async def lifespan(app: FastAPI):
         actor_calibrations={a: c for a, (c, _) in own.items()},
         actor_bodies={a: settings.body for a, settings in ctx.actors.items()},
     )
+    ctx.ingest.node_segments = load_assignments(ctx.store.root, NODES)  # before any node says hello
     ctx.ingest.add_sample_listener(ctx.pipeline.on_samples)
     ctx.ingest.add_expiry_listener(lambda e: ctx.pipeline.forget(e.gateway_id, e.nodes))
     ctx.wizard = CalibrationWizard()

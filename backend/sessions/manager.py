@@ -17,12 +17,12 @@ from backend.files import FILE_MODE, atomic_path, make_private_folder
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_file import config_key
 from backend.ingest.samples import RawPacket
+from backend.ingest.segment_assignments import to_json as assignments_to_json
 from backend.sessions.actors import bodies_to_json
 from backend.sessions.calibrations import write_calibrations
 from backend.sessions.errors import Conflict, StorageError, describe_storage_error
 from backend.sessions.recorder import Recorder, RecorderError
 from backend.sessions.store import RAW_NAME, SessionStore
-from backend.sessions.tracker_assignments import assignments_to_json
 
 __all__ = ["CaptureManager", "CaptureBusy", "FILTER_STATE_NAME", "CHECKPOINT_DIR", "save_npz"]
 
@@ -124,6 +124,7 @@ class CaptureManager:
                 nodes=self.nodes_meta(),
                 fusion=self.fusion_meta(),
                 slimevr_trackers=assignments_to_json(self.ingest.slimevr.assignments),
+                node_segments=assignments_to_json(self.ingest.node_segments),
                 **(extra or {}),
             )
         except OSError as exc:
@@ -237,6 +238,7 @@ class CaptureManager:
             "bytes": rec.bytes_written,
             "nodes": self.nodes_meta() or self.store.get(sid).get("nodes", []),
             "slimevr_trackers": assignments_to_json(self.ingest.slimevr.assignments),
+            "node_segments": assignments_to_json(self.ingest.node_segments),
         }
         if rec.state == "error":
             return self.store.mark_error(sid, rec.error, **changes)

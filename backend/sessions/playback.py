@@ -45,13 +45,16 @@ class Playback:
         actor_calibrations: dict | None = None,
         tracker_assignments: dict | None = None,
         actor_bodies: dict | None = None,
+        node_segments: dict | None = None,
     ):
         """``calibration``: the recording's default; ``actor_calibrations``: ``{gateway id:
         CalibrationResult}``, the actors' own (as live, :class:`~backend.live.pipeline.LivePipeline`);
         ``tracker_assignments``: the SlimeVR trackers' segments when it was recorded
-        (``{MAC: {sensor: segment}}``); ``actor_bodies``: ``{gateway id: BodyProportions}``, the
+        (``{MAC: {sensor: segment}}``) and ``node_segments`` the other nodes' assigned in place of
+        what they announce (``{gateway id text: {node: segment or None}}``); ``actor_bodies``: ``{gateway id: BodyProportions}``, the
         actors' own proportions when it was recorded."""
         self.tracker_assignments = dict(tracker_assignments or {})
+        self.node_segments = dict(node_segments or {})
         self.hub, self.session_id = hub, session_id
         self.actor_calibrations = dict(actor_calibrations or {})
         self.actor_bodies = dict(actor_bodies or {})
@@ -118,6 +121,7 @@ class Playback:
         """
         ingest = Ingest()
         ingest.slimevr.assignments = dict(self.tracker_assignments)
+        ingest.node_segments = dict(self.node_segments)
         pipeline = LivePipeline(
             PoseHub(),
             ingest.configs,

@@ -25,6 +25,7 @@ import numpy as np
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_batch import RawBatch, read_batch
 from backend.ingest.replay_source import replay_into
+from backend.ingest.segment_assignments import effective
 from backend.protocol.layout import Status
 from fusion.calibration.result import CalibrationResult, NodeCalibration
 from fusion.math import quaternion as qt
@@ -114,6 +115,7 @@ def read_samples(
     *,
     reference: bool = False,
     tracker_assignments: dict[str, dict[int, str]] | None = None,
+    node_segments: dict[str, dict[int, str | None]] | None = None,
 ) -> tuple[list[NodeSamples], dict]:
     """The samples a replay of a raw file through a fresh :class:`Ingest` delivers: per-node
     sample arrays and read info (``records``, ``truncated``, and ``ingest``: the replay's
@@ -124,10 +126,12 @@ def read_samples(
     by packet through the ingest instead (what a file with CAN frames or SlimeVR datagrams always
     is), the same samples, slower. ``tracker_assignments``: the SlimeVR trackers' segments
     (``{MAC: {sensor: segment}}``, as saved with the session); their recorded datagrams go through
-    the same codec and feed as live."""
+    the same codec and feed as live. ``node_segments``: the other nodes' segments assigned in
+    place of what they announce (``{gateway id text: {node: segment or None}}``, as saved with
+    the session, :mod:`backend.ingest.segment_assignments`)."""
     batch = None if reference else read_batch(raw_path)
     if batch is None:
-        batch = _replay(raw_path, tracker_assignments)
+        batch = _replay(raw_path, tracker_assignments, node_segments)
     out = []
     not_increasing = 0
     for (gw, n), cat in sorted(batch.columns.items()):
@@ -136,6 +140,7 @@ def read_samples(
             not_increasing += int((~keep).sum())
             cat = {k: v[keep] for k, v in cat.items()}
         cfg = batch.configs.get((gw, n))
+        cfg = None if cfg is None else effective(node_segments or {}, gw, cfg)  # the batch reader's too
         out.append(
             NodeSamples(
                 gw,
@@ -165,10 +170,11 @@ def read_samples(
     return out, info
 
 
-def _replay(raw_path: str | Path, tracker_assignments: dict | None = None) -> RawBatch:
+def _replay(raw_path: str | Path, tracker_assignments: dict | None, node_segments: dict | None) -> RawBatch:
     """The reference: the raw file replayed packet by packet through a fresh :class:`Ingest`."""
     ingest = Ingest()
     ingest.slimevr.assignments = dict(tracker_assignments or {})
+    ingest.node_segments = dict(node_segments or {})
     batches = []
     ingest.add_sample_listener(batches.append)
     info = replay_into(ingest, raw_path)

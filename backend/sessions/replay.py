@@ -9,7 +9,11 @@ from backend.sessions.actors import bodies_from_json
 from backend.sessions.errors import Conflict
 from backend.sessions.filter_state import load_checkpoints, load_filter_state
 from backend.sessions.playback import Playback
-from backend.sessions.reprocess import session_calibrations, session_tracker_assignments
+from backend.sessions.reprocess import (
+    session_calibrations,
+    session_node_segments,
+    session_tracker_assignments,
+)
 from backend.sessions.store import SessionStore
 
 __all__ = ["playable_raw", "open_playback"]
@@ -60,6 +64,7 @@ def open_playback(
             filter_state=filter_state,
             checkpoints=load_checkpoints(folder),
             tracker_assignments=session_tracker_assignments(meta),
+            node_segments=session_node_segments(meta),
         )
     except ValueError as exc:
         raise Conflict(str(exc)) from None

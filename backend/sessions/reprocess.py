@@ -7,19 +7,20 @@ import logging
 import os
 import shutil
 
+from backend.ingest.segment_assignments import Assignments, from_json
 from backend.sessions.actors import bodies_from_json, bodies_to_json
 from backend.sessions.calibrations import read_calibrations, write_calibrations
 from backend.sessions.errors import Conflict, Invalid
 from backend.sessions.filter_state import load_filter_state
 from backend.sessions.processing import Processed, UnknownActor, process_nodes, read_samples
 from backend.sessions.store import RAW_NAME, SessionStore
-from backend.sessions.tracker_assignments import assignments_from_json
 from fusion.calibration.result import CalibrationResult
 from fusion.skeleton.body_model import BodyProportions
 
 __all__ = [
     "session_calibrations",
     "session_tracker_assignments",
+    "session_node_segments",
     "process_session",
     "derive_session",
     "skipped_of",
@@ -67,14 +68,25 @@ def session_calibrations(
         ) from None
 
 
-def session_tracker_assignments(meta: dict) -> dict[str, dict[int, str]]:
+def _session_table(meta: dict, key: str) -> Assignments:
+    try:
+        return from_json(meta.get(key) or {}, f"session {meta.get('id')}")
+    except (ValueError, TypeError, AttributeError) as exc:
+        log.warning("session %s: ignoring its unreadable %s: %s", meta.get("id"), key, exc)
+        return {}
+
+
+def session_tracker_assignments(meta: dict) -> Assignments:
     """The SlimeVR trackers' segments saved with a session (``{MAC: {sensor: segment}}``; {} if
     none or unreadable, logged)."""
-    try:
-        return assignments_from_json(meta.get("slimevr_trackers") or {}, f"session {meta.get('id')}")
-    except (ValueError, TypeError, AttributeError) as exc:
-        log.warning("session %s: ignoring its unreadable slimevr_trackers: %s", meta.get("id"), exc)
-        return {}
+    return _session_table(meta, "slimevr_trackers")
+
+
+def session_node_segments(meta: dict) -> Assignments:
+    """The segments assigned to its other nodes when a session was recorded (``{gateway id text:
+    {node: segment or None}}``, :mod:`backend.ingest.segment_assignments`; {} if none, as in
+    sessions recorded before there were any, or unreadable, logged)."""
+    return _session_table(meta, "node_segments")
 
 
 def process_session(
@@ -100,7 +112,9 @@ def process_session(
         "actor_bodies": bodies_from_json(fusion.get("actors"), f"session {sid}"),
         "filter_state": load_filter_state(store.folder(sid)),
     }
-    nodes, info = read_samples(raw, tracker_assignments=session_tracker_assignments(meta))
+    nodes, info = read_samples(
+        raw, tracker_assignments=session_tracker_assignments(meta), node_segments=session_node_segments(meta)
+    )
     try:
         first = process_nodes(nodes, actor=actor, **settings)
         others = (
@@ -171,6 +185,7 @@ def derive_session(
         parent=sid,
         nodes=meta.get("nodes", []),
         slimevr_trackers=meta.get("slimevr_trackers") or {},
+        node_segments=meta.get("node_segments") or {},
         fusion=fusion,
         duration_s=meta.get("duration_s"),
         calibration_from=cal_src,

@@ -150,6 +150,8 @@ def trim_session(
         parent=sid,
         trim={"session": sid, "start_s": start_s, "end_s": end_s},
         nodes=meta.get("nodes", []),
+        slimevr_trackers=meta.get("slimevr_trackers") or {},
+        node_segments=meta.get("node_segments") or {},
         fusion=meta.get("fusion", {}),
         duration_s=span_s,
         packets=len(part),

@@ -184,6 +184,10 @@ class NodeInfo(Answer):
     silent_s: Real | None = None
     health: NodeHealthInfo | None = None
     calibration_age_s: Real | None = None  # since the actor's calibration in force was made
+    segment_announced: str | None = None  # what the node says (a SlimeVR tracker: none)
+    segment_assigned: bool = False  # ``segment`` was assigned from the studio (PUT /api/nodes/...)
+    mac: str | None = None  # a SlimeVR tracker's board (its assignment is kept per MAC)
+    rate_rad_s: Real = 0.0  # peak angular rate magnitude of the last half second (shaken: largest)
 
 
 class StorageStatus(Answer):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import time
 
+from backend.ingest import segment_assignments as sa
+from backend.ingest.stats import RATE_PEAK_S
 from backend.server.context import ServerContext
 
 __all__ = ["QUIET_S", "STATUS_MAX_NODES", "node_list", "status_nodes"]
@@ -22,7 +24,10 @@ def node_list(ctx: ServerContext, *, active_only: bool = False) -> list[dict]:
     its last sample, None if never), ``health`` (what the filter knows of its sensors now,
     :class:`backend.live.node_health.NodeHealth`, at most every 0.5 s; ``{}`` before it fused)
     and ``calibration_age_s`` (s since the calibration in force for its actor was made; None:
-    not calibrated, or not known when).
+    not calibrated, or not known when); ``segment_announced`` (what the node says),
+    ``segment_assigned`` (``segment`` was assigned from the studio), ``mac`` (a SlimeVR
+    tracker's board) and ``rate_rad_s`` (its peak angular rate of the last half second, 0 if
+    quiet since: the node being shaken has the largest).
 
     Silent gateways and nodes are forgotten first (``Ingest.expire``). ``active_only``: only the
     nodes that delivered samples (not those that only said hello)."""
@@ -31,6 +36,9 @@ def node_list(ctx: ServerContext, *, active_only: bool = False) -> list[dict]:
     pipe = {(n["gateway_id"], n["node"]): n for n in ctx.pipeline.nodes()}
     health = ctx.pipeline.health.nodes()
     own = ctx.pipeline.actor_calibrations
+    announced = ctx.ingest.announced()
+    feed = ctx.ingest.slimevr
+    macs = {b.gateway_id: b.identity for b in feed.boards.values()}
     out = []
     for (gw, n), st in ctx.ingest.stats.nodes.items():
         if active_only and st.last_seen == 0.0:
@@ -46,6 +54,17 @@ def node_list(ctx: ServerContext, *, active_only: bool = False) -> list[dict]:
         d["health"] = health.get((gw, n), {})
         made = ctx.calibration_times.get(gw if gw in own else None)
         d["calibration_age_s"] = None if made is None or not d["calibrated"] else round(now - made, 1)
+        d["mac"] = mac = macs.get(gw)
+        if mac is None:
+            d["segment_announced"] = announced.get((gw, n))
+            d["segment_assigned"] = (
+                sa.assigned(ctx.ingest.node_segments, sa.gateway_key(gw), n, False) is not False
+            )
+        else:  # a tracker announces none: its segment is its assignment
+            d["segment_announced"] = None
+            d["segment_assigned"] = sa.assigned(feed.assignments, mac, n) is not None
+        if st.last_seen == 0.0 or now - st.last_seen > RATE_PEAK_S:
+            d["rate_rad_s"] = 0.0
         out.append(d)
     return out
 
