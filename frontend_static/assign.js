@@ -1,8 +1,10 @@
 "use strict";
-// Assign SlimeVR trackers to body segments: tap a segment on the body picture, then tap a tracker
-// in the list or shake one (the one whose angular rate is clearly the largest is picked), confirm.
-// Saved per board by PUT /api/trackers/{mac}/{sensor}; GET /api/trackers gives each tracker's
-// peak angular rate of the last half second (rate_rad_s).
+// Assign nodes to body segments (SlimeVR trackers, imucap suits' nodes, x-IMU3 devices): tap a
+// segment on the body picture, then tap a node in the list or shake one (the one whose angular
+// rate is clearly the largest is picked), confirm. Saved by PUT /api/nodes/{gateway}/{node} (a
+// tracker per board, another node per gateway, in place of the segment it announces); DELETE gives
+// a node its own segment back. GET /api/nodes gives each node's peak angular rate of the last half
+// second (rate_rad_s).
 (() => {
   const { api, el, show } = imucap;
   const SVG = "http://www.w3.org/2000/svg";
@@ -26,23 +28,22 @@
     ["foot_l", "left foot", "rect", { x: 102, y: 320, width: 32, height: 20 }],
   ];
   const LABEL = Object.fromEntries(BODY.map(([s, l]) => [s, l]));
-  const SHAKE_RAD_S = 1.5;   // a tracker turning faster than this (its half-second peak) is being moved
+  const SHAKE_RAD_S = 1.5;   // a node turning faster than this (its half-second peak) is being moved
   const SHAKE_MARGIN = 2.0;  // ... and at least this many times faster than any other: that one is picked
   const POLL_SHAKE_MS = 250, POLL_IDLE_MS = 1500;
 
-  let boards = [], fixed = {};        // fixed: segment -> "node gw:n" of nodes that name their own segment
+  let nodes = [];                     // GET /api/nodes
   let selected = null;                // the segment tapped
-  let candidate = null;               // {mac, sensor, how: "tap"|"shake"}: awaiting the confirm
-  let busy = false, polls = 0;
-  const rows = new Map();             // "mac/sensor" -> the tracker's row (kept: taps are not lost)
+  let candidate = null;               // {gateway_id, node, how: "tap"|"shake"}: awaiting the confirm
+  let busy = false;
+  const rows = new Map();             // "gateway/node" -> the node's row (kept: taps are not lost)
 
-  const keyOf = (mac, sensor) => `${mac}/${sensor}`;
-  const name = (mac, sensor) => `tracker ${sensor} of ${mac}`;
+  const keyOf = n => `${n.gateway_id}/${n.node}`;
+  const find = c => nodes.find(n => n.gateway_id === c.gateway_id && n.node === c.node);
+  // a SlimeVR tracker by its board's MAC (its assignment is kept per board), any other by its gateway
+  const name = n => n.mac ? `tracker ${n.node} of ${n.mac}` : `node ${n.node} of gateway ${n.gateway_id}`;
   const segLabel = s => LABEL[s] || s;
-  // every tracker with its board's MAC; rate_rad_s 0 when the server does not say (an older one)
-  function allTrackers() {
-    return boards.flatMap(b => b.trackers.map(t => ({ ...t, mac: b.mac, rate_rad_s: Number(t.rate_rad_s) || 0 })));
-  }
+  const own = n => !n.mac && n.segment && !n.segment_assigned;  // on the segment it announces itself
 
   function picture() {
     const svg = document.createElementNS(SVG, "svg");
@@ -75,18 +76,16 @@
     document.getElementById("body-picture").replaceChildren(svg);
   }
 
-  function holders(seg) { return allTrackers().filter(t => t.segment === seg); }
+  function holders(seg) { return nodes.filter(n => n.segment === seg); }
 
   function renderPicture() {
-    const taken = new Map();
-    for (const t of allTrackers()) if (t.segment) taken.set(t.segment, [...(taken.get(t.segment) || []), name(t.mac, t.sensor)]);
     for (const e of document.querySelectorAll("svg.body .seg")) {
-      const seg = e.dataset.segment, who = taken.get(seg);
-      e.classList.toggle("assigned", !!who);
-      e.classList.toggle("fixed", !who && !!fixed[seg]);
+      const seg = e.dataset.segment, who = holders(seg), names = who.map(name);
+      e.classList.toggle("assigned", who.length > 0);
+      e.classList.toggle("fixed", who.length > 0 && who.every(own));
       e.classList.toggle("selected", seg === selected);
-      e.dataset.tracker = who ? who.join(", ") : "";
-      e.querySelector("title").textContent = segLabel(seg) + (who ? ": " + who.join(", ") : fixed[seg] ? ": " + fixed[seg] : "");
+      e.dataset.tracker = names.join(", ");
+      e.querySelector("title").textContent = segLabel(seg) + (names.length ? ": " + names.join(", ") : "");
     }
   }
 
@@ -95,83 +94,108 @@
     document.getElementById("unassign-segment").hidden = !who.length || !!candidate;
     document.getElementById("cancel-segment").hidden = !selected;
     if (!selected) step.textContent = "Tap a segment on the body.";
-    else if (candidate) step.textContent = `${segLabel(selected)}: confirm the tracker.`;
-    else step.textContent = `${segLabel(selected)}${who.length ? " (now " + who.map(t => name(t.mac, t.sensor)).join(", ") + ")" : ""}: ` +
-      "shake its tracker, or tap it in the list.";
-    const box = document.getElementById("confirm");
-    box.hidden = !candidate;
-    if (candidate) document.getElementById("confirm-text").textContent =
-      `${candidate.how === "shake" ? "This one moved: " : ""}put ${name(candidate.mac, candidate.sensor)} on the ${segLabel(selected)}?`;
+    else if (candidate) step.textContent = `${segLabel(selected)}: confirm the node.`;
+    else step.textContent = `${segLabel(selected)}${who.length ? " (now " + who.map(name).join(", ") + ")" : ""}: ` +
+      "shake its tracker or node, or tap it in the list.";
+    const box = document.getElementById("confirm"), c = candidate && find(candidate);
+    box.hidden = !c;
+    if (c) document.getElementById("confirm-text").textContent =
+      `${candidate.how === "shake" ? "This one moved: " : ""}put ${name(c)} on the ${segLabel(selected)}?`;
   }
 
-  function row(t) {
-    const k = keyOf(t.mac, t.sensor);
+  function row(n) {
+    const k = keyOf(n);
     let r = rows.get(k);
     if (!r) {
       const label = el("span", { class: "label" }), meter = el("div", { class: "meter", title: "how fast it turns" }, el("div"));
-      const pick = el("button", { class: "pick", onclick: () => tapTracker(t.mac, t.sensor) }, label);
-      const unassign = el("button", { class: "unassign", onclick: () => assign(t.mac, t.sensor, null) }, "Unassign");
-      r = el("div", { class: "tracker", "data-mac": t.mac, "data-sensor": String(t.sensor) }, pick, meter, unassign);
+      const ref = { gateway_id: n.gateway_id, node: n.node };
+      const pick = el("button", { class: "pick", onclick: () => tapNode(ref) }, label);
+      const unassign = el("button", { class: "unassign", onclick: () => assign(ref, null) }, "Unassign");
+      const restore = el("button", { class: "restore", onclick: () => restoreOwn(ref) }, "Its own segment");
+      // data-sensor: a tracker's sensor id is its node id
+      r = el("div", { class: "tracker", "data-gateway": String(n.gateway_id), "data-node": String(n.node),
+        "data-sensor": String(n.node), "data-mac": n.mac || "" }, pick, meter, unassign, restore);
       rows.set(k, r);
     }
-    r.dataset.segment = t.segment || "";
-    r.classList.toggle("has-segment", !!t.segment);
-    r.classList.toggle("moving", t.rate_rad_s >= SHAKE_RAD_S);
-    r.classList.toggle("candidate", !!candidate && keyOf(candidate.mac, candidate.sensor) === k);
-    r.querySelector(".label").textContent = `${name(t.mac, t.sensor)} \u00b7 ${t.segment ? segLabel(t.segment) : "no segment"}` +
-      (t.state === 1 ? "" : " \u00b7 not ok");
-    r.querySelector(".meter > div").style.width = Math.min(100, 10 * t.rate_rad_s) + "%";
-    r.querySelector(".unassign").hidden = !t.segment;
+    r.dataset.segment = n.segment || "";
+    r.classList.toggle("has-segment", !!n.segment);
+    r.classList.toggle("moving", n.rate_rad_s >= SHAKE_RAD_S);
+    r.classList.toggle("candidate", !!candidate && keyOf(candidate) === k);
+    const announced = n.segment_assigned && !n.mac ? ` (it says ${n.segment_announced ? segLabel(n.segment_announced) : "none"})` : "";
+    r.querySelector(".label").textContent = `${name(n)} \u00b7 ${n.segment ? segLabel(n.segment) : "no segment"}${announced}` +
+      (n.quiet ? " \u00b7 quiet" : "");
+    r.querySelector(".meter > div").style.width = Math.min(100, 10 * n.rate_rad_s) + "%";
+    r.querySelector(".unassign").hidden = !n.segment;
+    r.querySelector(".restore").hidden = !!n.mac || !n.segment_assigned;
     return r;
   }
 
-  function renderTrackers() {
-    const list = allTrackers(), box = document.getElementById("trackers");
-    document.getElementById("tracker-count").textContent = list.length ? `(${list.length})` : "";
-    if (!list.length) {
+  function renderNodes() {
+    const box = document.getElementById("trackers");
+    document.getElementById("tracker-count").textContent = nodes.length ? `(${nodes.length})` : "";
+    if (!nodes.length) {
       rows.clear();
-      box.replaceChildren(el("p", { class: "muted" }, "No SlimeVR tracker is connected: switch one on, on the same network " +
-        "as this server (it finds the server by itself on UDP port 6969)."));
+      box.replaceChildren(el("p", { class: "muted" }, "No node is connected: switch on a suit's gateway or a SlimeVR " +
+        "tracker on the same network as this server (trackers find it by themselves on UDP port 6969)."));
       return;
     }
-    const shown = list.map(row), keep = new Set(shown);
+    const shown = nodes.map(row), keep = new Set(shown);
     for (const [k, r] of rows) if (!keep.has(r)) rows.delete(k);
     box.replaceChildren(...shown);
   }
 
-  function render() { renderPicture(); renderStep(); renderTrackers(); }
+  function render() { renderPicture(); renderStep(); renderNodes(); }
 
-  // while a segment waits for its tracker: the one clearly turning fastest is the candidate
+  // while a segment waits for its node: the one clearly turning fastest is the candidate
   function detectShake() {
     if (!selected || (candidate && candidate.how === "tap")) return;
-    const list = allTrackers().sort((a, b) => b.rate_rad_s - a.rate_rad_s);
+    const list = [...nodes].sort((a, b) => b.rate_rad_s - a.rate_rad_s);
     if (!list.length || list[0].rate_rad_s < SHAKE_RAD_S) return;
     if (list.length > 1 && list[0].rate_rad_s < SHAKE_MARGIN * list[1].rate_rad_s) return;
-    candidate = { mac: list[0].mac, sensor: list[0].sensor, how: "shake" };
+    candidate = { gateway_id: list[0].gateway_id, node: list[0].node, how: "shake" };
   }
 
   function choose(seg) { selected = seg === selected ? null : seg; candidate = null; render(); }
 
-  function tapTracker(mac, sensor) {
-    if (!selected) { show("message", "info", "Tap a segment on the body first, then the tracker strapped to it."); return; }
-    candidate = { mac, sensor, how: "tap" };
+  function tapNode(ref) {
+    if (!selected) { show("message", "info", "Tap a segment on the body first, then the tracker or node strapped to it."); return; }
+    candidate = { ...ref, how: "tap" };
     render();
   }
 
-  async function assign(mac, sensor, segment) {
+  const path = ref => `/api/nodes/${ref.gateway_id}/${ref.node}`;
+  function take(list) { nodes = list.map(n => ({ ...n, rate_rad_s: Number(n.rate_rad_s) || 0 })); }
+
+  async function assign(ref, segment) {
+    if (busy) return;
+    busy = true;
+    const who = find(ref) || { ...ref };
+    try {
+      if (segment) {  // one node per segment of a gateway (an actor): the one there before comes off
+        for (const n of holders(segment)) if (n.gateway_id === ref.gateway_id && n.node !== ref.node) {
+          take(await api(path(n), { method: "PUT", body: { segment: null } }));
+        }
+      }
+      take(await api(path(ref), { method: "PUT", body: { segment } }));
+      show("message", "ok", segment ? `${name(who)} is on the ${segLabel(segment)}: saved, and used again when it reconnects.`
+        : `${name(who)} has no segment now.`);
+      if (segment) { selected = null; candidate = null; }
+    } catch (e) {
+      show("message", "error", "Could not save the assignment: " + e.message);
+    } finally {
+      busy = false;
+      render();
+    }
+  }
+
+  async function restoreOwn(ref) {
     if (busy) return;
     busy = true;
     try {
-      if (segment) {  // one tracker per segment of a board (an actor): the one there before comes off
-        for (const t of holders(segment)) if (t.mac === mac && t.sensor !== sensor) {
-          await api(`/api/trackers/${encodeURIComponent(t.mac)}/${t.sensor}`, { method: "PUT", body: { segment: null } });
-        }
-      }
-      const r = await api(`/api/trackers/${encodeURIComponent(mac)}/${sensor}`, { method: "PUT", body: { segment } });
-      boards = r.boards;
-      show("message", "ok", segment ? `${name(mac, sensor)} is on the ${segLabel(segment)}: saved, and used again when the board reconnects.`
-        : `${name(mac, sensor)} has no segment now.`);
-      if (segment) { selected = null; candidate = null; }
+      take(await api(path(ref), { method: "DELETE" }));
+      const n = find(ref);
+      show("message", "ok", `${n ? name(n) : "the node"} is on the segment it announces again` +
+        (n && n.segment ? ` (${segLabel(n.segment)}).` : "."));
     } catch (e) {
       show("message", "error", "Could not save the assignment: " + e.message);
     } finally {
@@ -182,13 +206,7 @@
 
   async function refresh() {
     try {
-      const r = await api("/api/trackers");
-      boards = r.boards;
-      if (polls++ % 4 === 0 && !selected) {  // segments named by the nodes themselves
-        const slime = new Set(boards.map(b => b.gateway_id));
-        fixed = {};
-        for (const n of await api("/api/nodes")) if (n.segment && !slime.has(n.gateway_id)) fixed[n.segment] = `node ${n.gateway_id}:${n.node}`;
-      }
+      take(await api("/api/nodes"));
       detectShake();
       render();
     } catch (e) {
@@ -199,11 +217,11 @@
 
   document.addEventListener("DOMContentLoaded", () => {
     picture();
-    document.getElementById("confirm-assign").addEventListener("click", () => candidate && assign(candidate.mac, candidate.sensor, selected));
+    document.getElementById("confirm-assign").addEventListener("click", () => candidate && assign(candidate, selected));
     document.getElementById("confirm-cancel").addEventListener("click", () => { candidate = null; render(); });
     document.getElementById("cancel-segment").addEventListener("click", () => choose(selected));
     document.getElementById("unassign-segment").addEventListener("click", async () => {
-      for (const t of holders(selected)) await assign(t.mac, t.sensor, null);
+      for (const n of holders(selected)) await assign(n, null);
     });
     render();
     refresh();

@@ -77,7 +77,9 @@ def test_both_tables_go_to_their_files_and_back(tmp_path):
     assert load_assignments(tmp_path, NODES) == nodes
     assert load_assignments(tmp_path, TRACKERS) == trackers
     assert (tmp_path / "node_segments.json").read_text().startswith('{\n "gateways"')
-    (tmp_path / "node_segments.json").write_text('{"gateways": {"7": {"0": "tail", "1": null, "99": "head"}}}')
+    (tmp_path / "node_segments.json").write_text(
+        '{"gateways": {"7": {"0": "tail", "1": null, "99": "head"}}}'
+    )
     assert load_assignments(tmp_path, NODES) == {"7": {1: None}}  # the unknown ones left out
 
 
@@ -94,3 +96,26 @@ def test_a_raw_file_read_with_a_sessions_assignments_gives_its_nodes_those_segme
     assigned, _ = read_samples(raw, reference=reference, node_segments=table)
     assert [(ns.node, ns.segment) for ns in assigned] == [(0, None), (1, "thigh_r"), (2, "head")]
     assert all(len(ns.t) == len(p.t) > 40 for ns, p in zip(assigned, plain))
+
+
+def test_a_nodes_peak_angular_rate_is_held_for_half_a_second_then_the_newest():
+    """What the trackers page picks the shaken node by (``GET /api/nodes``: ``rate_rad_s``)."""
+    ingest = Ingest()
+    ingest.feed_datagram(encode_hello(GW, 0, 0, HELLO), 1.0)
+    lsb = NodeConfig(1).gyr_lsb
+
+    def send(seq, t, gyr_counts):
+        rec = np.zeros(3, SAMPLE_DTYPE)
+        rec["node"], rec["counter"] = [0, 1, 2], seq
+        rec["gyr"][1] = gyr_counts
+        ingest.feed_datagram(encode_samples(GW, seq, seq * 10_000, rec), t)
+        ingest.flush(t, force=True)
+
+    send(1, 1.00, [0, 0, 0])
+    send(2, 1.01, [1000, 0, 0])  # the shake
+    send(3, 1.02, [100, 0, 0])
+    nodes = ingest.stats.nodes
+    assert nodes[(GW, 1)].rate_rad_s == pytest.approx(1000 * lsb)
+    assert nodes[(GW, 0)].rate_rad_s == 0.0
+    send(4, 1.60, [100, 0, 0])  # more than half a second after the peak: the newest
+    assert ingest.stats.nodes[(GW, 1)].rate_rad_s == pytest.approx(100 * lsb)
