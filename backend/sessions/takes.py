@@ -21,7 +21,11 @@ from backend.sessions.filter_state import load_filter_state
 from backend.sessions.manager import FILTER_STATE_NAME, save_npz
 from backend.sessions.names import check_name
 from backend.sessions.processing import filter_state_before, read_samples
-from backend.sessions.reprocess import session_calibrations
+from backend.sessions.reprocess import (
+    session_calibrations,
+    session_node_segments,
+    session_tracker_assignments,
+)
 from backend.sessions.store import RAW_NAME, SessionStore
 
 __all__ = ["refusal", "check_label", "check_markers", "edit_take", "trim_session", "take_times"]
@@ -169,7 +173,11 @@ def trim_session(
                 w.write(p)
         write_calibrations(dst, default, own)
         state = filter_state_before(
-            read_samples(raw)[0],
+            read_samples(
+                raw,
+                tracker_assignments=session_tracker_assignments(meta),
+                node_segments=session_node_segments(meta),
+            )[0],
             part[0].recv_time,
             method=meta.get("fusion", {}).get("method", "imucap"),
             calibration=default,

@@ -25,7 +25,11 @@ def segment_holder(ctx: ServerContext, gateway_id: int, node: int, segment: str)
     for (g, n), cfg in sorted(ctx.ingest.configs().items()):
         if g == gateway_id and n != node and cfg.segment == segment:
             return n
-    away = ctx.ingest.node_segments.get(sa.gateway_key(gateway_id), {})
+    mac = ctx.ingest.slimevr.identity_of(gateway_id)
+    if mac is None:
+        away = ctx.ingest.node_segments.get(sa.gateway_key(gateway_id), {})
+    else:  # a board's trackers, kept by its MAC
+        away = ctx.ingest.slimevr.assignments.get(mac, {})
     return next((n for n, seg in sorted(away.items()) if n != node and seg == segment), None)
 
 
