@@ -3,8 +3,9 @@
 calibration in force so a segment's orientation is its node's) over real UDP on 127.0.0.1; its
 two hand nodes are swapped over ``PUT /api/nodes/{gateway}/{node}``, the live pose follows at
 once, a recorded take's export has the swapped segments, the assignment survives a restart
-(and the hellos the suit sends every second), ``DELETE`` gives the announced segments back;
-bad requests are refused first and change nothing."""
+(and the hellos the suit sends every second), ``DELETE`` gives the announced segments back while
+the take's playback and reprocessing keep the swap it was recorded with; bad requests are
+refused first and change nothing."""
 
 from __future__ import annotations
 
@@ -33,9 +34,10 @@ def _start(sessions, suit):
     return srv, runner
 
 
-def _hands(srv) -> dict[str, np.ndarray]:
-    """The live orientation (wxyz) of the actor's hands: its last pose of 1 s of ``/api/live``."""
-    msgs = live_messages(srv.base, "rate=20&source=live", 1.0)
+def _hands(srv, source: str = "live") -> dict[str, np.ndarray]:
+    """The orientation (wxyz) of the actor's hands: its last pose of 1 s of ``/api/live`` (live
+    or playback)."""
+    msgs = live_messages(srv.base, f"rate=20&source={source}", 1.0)
     segments = next(m["segments"] for m in msgs if m["type"] == "skeleton" and m["actor"] == GW)
     pose = [m for m in msgs if m["type"] == "pose" and m["actor"] == GW][-1]
     q = np.array(pose["q_world_segment"]).reshape(-1, 4)
@@ -54,6 +56,15 @@ def _refused(srv, node, body, gw=GW) -> tuple[int, str]:
     with pytest.raises(urllib.error.HTTPError) as exc:
         _put(srv, node, body, gw)
     return exc.value.code, json.loads(exc.value.read())["detail"]
+
+
+def _csv_hands(srv, sid: str) -> dict[str, np.ndarray]:
+    """The hands' orientations (wxyz, per frame) in session ``sid``'s frames CSV."""
+    body, _ = srv.get(f"/api/sessions/{sid}/download/csv", raw=True)
+    lines = body.decode().splitlines()
+    header = lines[0].split(",")
+    frames = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
+    return {s: frames[:, [header.index(f"{s}.q{c}") for c in "wxyz"]] for s in ("hand_l", "hand_r")}
 
 
 def _node(srv, node) -> dict:
@@ -117,15 +128,9 @@ def test_swapped_hand_nodes_drive_each_others_segment_live_in_a_take_and_after_a
         assert meta["node_segments"] == {str(GW): {str(left): "hand_r", str(right): "hand_l"}}
         recorded = {(n["node"], n["segment"]) for n in meta["nodes"]}
         assert {(left, "hand_r"), (right, "hand_l")} <= recorded
-        body, _ = srv.get(f"/api/sessions/{meta['id']}/download/csv", raw=True)
-        lines = body.decode().splitlines()
-        header = lines[0].split(",")
-        frames = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
-        q = {s: frames[:, [header.index(f"{s}.q{c}") for c in "wxyz"]] for s in ("hand_l", "hand_r")}
-        print(
-            f"export: {len(frames)} frames, hand_l {_deg(q['hand_l'], before['hand_r']):.2f} deg from the right node"
-        )
-        assert len(frames) > 50
+        q = _csv_hands(srv, meta["id"])
+        print(f"export: {len(q['hand_l'])} frames, hand_l {_deg(q['hand_l'], before['hand_r']):.2f} deg off")
+        assert len(q["hand_l"]) > 50
         assert _deg(q["hand_l"], before["hand_r"]) < 5.0 and _deg(q["hand_r"], before["hand_l"]) < 5.0
     finally:
         runner.stop()
@@ -146,6 +151,19 @@ def test_swapped_hand_nodes_drive_each_others_segment_live_in_a_take_and_after_a
         assert json.loads((sessions / "node_segments.json").read_text()) == {"gateways": {}}
         live = _hands(srv)
         assert _deg(live["hand_l"], before["hand_l"]) < 5.0
+
+        # the take keeps the segments it was recorded with: its playback and a reprocessing
+        # (from 0.4 s: warmed up from the packets, not from the filter state saved at the start,
+        # which names the segments too)
+        status, _ = srv.post(f"/api/sessions/{meta['id']}/playback", {"speed": 1.0, "position_s": 0.4})
+        assert status == 200
+        played = _hands(srv, "playback")
+        srv.post("/api/playback/stop")
+        assert (
+            _deg(played["hand_l"], before["hand_r"]) < 5.0 and _deg(played["hand_r"], before["hand_l"]) < 5.0
+        )
+        status, derived = srv.post(f"/api/sessions/{meta['id']}/reprocess", {"method": "imucap"})
+        assert status == 201 and derived["node_segments"] == meta["node_segments"]
     finally:
         runner.stop()
         srv.stop()
