@@ -21,7 +21,11 @@ from backend.sessions.filter_state import load_filter_state
 from backend.sessions.manager import FILTER_STATE_NAME, save_npz
 from backend.sessions.names import check_name
 from backend.sessions.processing import filter_state_before, read_samples
-from backend.sessions.reprocess import session_calibrations
+from backend.sessions.reprocess import (
+    session_calibrations,
+    session_node_segments,
+    session_tracker_assignments,
+)
 from backend.sessions.store import RAW_NAME, SessionStore
 
 __all__ = ["refusal", "check_label", "check_markers", "edit_take", "trim_session", "take_times"]
@@ -150,6 +154,8 @@ def trim_session(
         parent=sid,
         trim={"session": sid, "start_s": start_s, "end_s": end_s},
         nodes=meta.get("nodes", []),
+        slimevr_trackers=meta.get("slimevr_trackers") or {},
+        node_segments=meta.get("node_segments") or {},
         fusion=meta.get("fusion", {}),
         duration_s=span_s,
         packets=len(part),
@@ -167,7 +173,11 @@ def trim_session(
                 w.write(p)
         write_calibrations(dst, default, own)
         state = filter_state_before(
-            read_samples(raw)[0],
+            read_samples(
+                raw,
+                tracker_assignments=session_tracker_assignments(meta),
+                node_segments=session_node_segments(meta),
+            )[0],
             part[0].recv_time,
             method=meta.get("fusion", {}).get("method", "imucap"),
             calibration=default,
