@@ -1,0 +1,191 @@
+"""Coupled joints: the neck and the clavicles, which no node measures, moved by the segments next to them.
+
+The body model (:func:`fusion.skeleton.body_model.build_body`) has one chest segment from the lumbar
+joint to the base of the neck, the shoulder joints fixed on it, and one head segment from the base
+of the neck to the vertex. A real neck bends with the head and a real shoulder girdle rises when
+the arm is raised above the horizontal (the scapulohumeral rhythm). :func:`coupled_skeleton` adds
+three segments to a body skeleton:
+
+- ``neck`` (parent ``chest``, the head's new parent): the first ``neck_length_fraction`` of the
+  head segment; its orientation is ``neck_fraction`` of the way from the chest's to the head's
+  (``slerp``: 0.5, halfway);
+- ``clavicle_l`` and ``clavicle_r`` (parent ``chest``, each upper arm's new parent): from a point
+  ``clavicle_from_middle`` of the way from the chest's midline to the shoulder joint, out to the
+  shoulder joint; each rises, about the chest's forward (x) axis, by ``clavicle_elevation_fraction``
+  of its upper arm's elevation above the chest's horizontal plane (0 while the arm is below it),
+  at most ``clavicle_max_elevation_rad``.
+
+:func:`coupled_orientations` fills their orientations from a pose of the body's segments, so
+:func:`fusion.skeleton.kinematics.forward_kinematics` of the coupled skeleton places the raised
+shoulders and the bent neck; :func:`coupled_pose` does both. In the N-pose (arms hanging) and the
+T-pose (arms horizontal) every coupled joint is the chest's orientation and every point is where
+the plain body puts it.
+
+Frames and units: segment frames FLU in the N-pose, world ENU; quaternions ``wxyz``; m, rad.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fusion.math import quaternion as qt
+from fusion.skeleton.body_model import Site, Skeleton
+from fusion.skeleton.kinematics import Pose, forward_kinematics
+from fusion.skeleton.segments import SIDES
+
+__all__ = [
+    "CoupledJointParams",
+    "COUPLED_SEGMENTS",
+    "coupled_skeleton",
+    "coupled_orientations",
+    "coupled_pose",
+]
+
+#: the segments :func:`coupled_skeleton` adds
+COUPLED_SEGMENTS = ("neck", "clavicle_l", "clavicle_r")
+
+_NEEDS = ("chest", "head", "upper_arm_l", "upper_arm_r")
+
+
+@dataclass(frozen=True)
+class CoupledJointParams:
+    """How the coupled joints follow their neighbours (see the module docstring).
+
+    Attributes
+    ----------
+    neck_fraction : float
+        The neck's orientation this far from the chest's (0) to the head's (1): 0.5.
+    neck_length_fraction : float
+        The neck's length as a fraction of the head segment (base of the neck to the vertex): 0.25
+        (where the BVH export's Head bone starts, ``backend.export.bvh_rig.HEAD_ALONG``).
+    clavicle_from_middle : float
+        The clavicle starts this fraction of the shoulder joint's lateral distance from the chest's
+        midline: 0.2 (as the BVH export's clavicles).
+    clavicle_elevation_fraction : float
+        The clavicle rises by this fraction of its upper arm's elevation above the horizontal:
+        0.3 (about a third of the arm's elevation comes from the shoulder girdle past the
+        horizontal; a modelling choice).
+    clavicle_max_elevation_rad : float
+        At most this elevation of the clavicle, rad: 0.5 (about 29 deg).
+    """
+
+    neck_fraction: float = 0.5
+    neck_length_fraction: float = 0.25
+    clavicle_from_middle: float = 0.2
+    clavicle_elevation_fraction: float = 0.3
+    clavicle_max_elevation_rad: float = 0.5
+
+    def __post_init__(self):
+        for name in ("neck_fraction", "clavicle_from_middle", "clavicle_elevation_fraction"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be between 0 and 1, got {v}")
+        if not 0.0 < self.neck_length_fraction < 1.0:
+            raise ValueError(
+                f"neck_length_fraction must be between 0 and 1 (exclusive), got {self.neck_length_fraction}"
+            )
+        if not 0.0 <= self.clavicle_max_elevation_rad <= np.pi / 2:
+            raise ValueError(
+                f"clavicle_max_elevation_rad must be 0..pi/2, got {self.clavicle_max_elevation_rad}"
+            )
+
+
+def coupled_skeleton(skeleton: Skeleton, params: CoupledJointParams = CoupledJointParams()) -> Skeleton:
+    """``skeleton`` with the neck and the clavicles (:data:`COUPLED_SEGMENTS`) added: each right
+    before the segment it now carries (head, upper arms), the head and the ``head_top`` site moved
+    up the neck; every other segment, offset and site as they were. ``ValueError`` if the skeleton
+    lacks the chest, the head or an upper arm, or already has a coupled segment."""
+    for name in _NEEDS:
+        if name not in skeleton:
+            raise ValueError(
+                f"coupled joints need the segment {name!r}; the skeleton has {skeleton.segments}"
+            )
+    for name in COUPLED_SEGMENTS:
+        if name in skeleton:
+            raise ValueError(f"the skeleton already has the coupled segment {name!r}")
+    segs, parents, joint, end = [], [], [], []
+    head = skeleton.index("head")
+    head_len = skeleton.p_segment_end[head]
+    neck_end = params.neck_length_fraction * head_len
+    for i, name in enumerate(skeleton.segments):
+        pj, pe, parent = skeleton.p_parent_joint[i], skeleton.p_segment_end[i], skeleton.parents[i]
+        if name == "head":
+            segs.append("neck"), parents.append(parent), joint.append(pj), end.append(neck_end)
+            parent, pj, pe = "neck", neck_end, head_len - neck_end
+        elif name.startswith("upper_arm_") and name[-1] in SIDES:
+            start = np.array([pj[0], params.clavicle_from_middle * pj[1], pj[2]])
+            clav = f"clavicle_{name[-1]}"
+            segs.append(clav), parents.append(parent), joint.append(start), end.append(pj - start)
+            parent, pj = clav, pj - start
+        segs.append(name), parents.append(parent), joint.append(pj), end.append(pe)
+    sites = tuple(
+        Site(s.name, s.segment, tuple(np.asarray(s.p_segment) - neck_end)) if s.segment == "head" else s
+        for s in skeleton.sites
+    )
+    return Skeleton(tuple(segs), tuple(parents), np.array(joint), np.array(end), sites)
+
+
+def coupled_orientations(
+    coupled: Skeleton,
+    segments: tuple[str, ...],
+    q_world_segment,
+    params: CoupledJointParams = CoupledJointParams(),
+) -> np.ndarray:
+    """Every segment's orientation of ``coupled`` (:func:`coupled_skeleton`) from a pose of the body.
+
+    Parameters
+    ----------
+    coupled : Skeleton
+        The skeleton with the coupled joints.
+    segments : tuple of str
+        The segments of ``q_world_segment``: every segment of ``coupled`` but the coupled ones.
+    q_world_segment : (..., S, 4) array
+        The body's segment orientations, wxyz, in ``segments`` order.
+
+    Returns
+    -------
+    (..., S + 3, 4) array
+        ``q_world_segment`` in ``coupled.segments`` order, the neck and the clavicles filled in.
+    """
+    q = np.asarray(q_world_segment, dtype=float)
+    if q.ndim < 2 or q.shape[-2:] != (len(segments), 4):
+        raise ValueError(f"q_world_segment must have shape (..., {len(segments)}, 4), got {q.shape}")
+    pos = {s: i for i, s in enumerate(segments)}
+    missing = [s for s in coupled.segments if s not in pos and s not in COUPLED_SEGMENTS]
+    if missing:
+        raise ValueError(f"q_world_segment lacks the segments {missing}")
+    out = np.empty(q.shape[:-2] + (len(coupled.segments), 4))
+    for j, name in enumerate(coupled.segments):
+        if name in pos:
+            out[..., j, :] = q[..., pos[name], :]
+    q_chest = q[..., pos["chest"], :]
+    out[..., coupled.index("neck"), :] = qt.slerp(q_chest, q[..., pos["head"], :], params.neck_fraction)
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        down_chest = qt.rotate(
+            qt.conj(q_chest), qt.rotate(q[..., pos[f"upper_arm_{side}"], :], [0.0, 0.0, -1.0])
+        )
+        elevation = np.arcsin(
+            np.clip(down_chest[..., 2], -1.0, 1.0)
+        )  # the arm's end above the chest's horizontal
+        theta = np.clip(
+            params.clavicle_elevation_fraction * elevation, 0.0, params.clavicle_max_elevation_rad
+        )
+        out[..., coupled.index(f"clavicle_{side}"), :] = qt.mul(
+            q_chest, qt.from_axis_angle([sign, 0.0, 0.0], theta)
+        )
+    return out
+
+
+def coupled_pose(
+    coupled: Skeleton,
+    segments: tuple[str, ...],
+    q_world_segment,
+    p_world_root=None,
+    params: CoupledJointParams = CoupledJointParams(),
+) -> tuple[np.ndarray, Pose]:
+    """:func:`coupled_orientations` and the :func:`~fusion.skeleton.kinematics.forward_kinematics`
+    of ``coupled`` with them: ``(q_world_segment (..., S + 3, 4), Pose)``; ``p_world_root (..., 3)`` m."""
+    q = coupled_orientations(coupled, segments, q_world_segment, params)
+    return q, forward_kinematics(coupled, q, p_world_root)
