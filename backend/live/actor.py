@@ -142,6 +142,8 @@ class Actor:
             fresh,
             playback_position_s,
             actor=self.gateway_id,
+            stance=tuple(side for side in "lr" if stance.get(side)),
+            body=self.body,
         )
         self._last_pose = pose
         return pose

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fusion.skeleton.body_model import BodyProportions
+
 __all__ = ["Pose", "PoseHub", "PoseSubscriber"]
 
 log = logging.getLogger("imucap.poses")
@@ -52,6 +54,11 @@ class Pose:
     actor : int
         The actor (figure) of the pose: its suit's gateway id (:mod:`backend.live.actor`). ``t`` is
         on that gateway's clock; ``seq`` counts that actor's poses.
+    stance : tuple of str
+        The feet the root estimate holds on the ground at this pose: ``"l"``, ``"r"`` (the 3D
+        view's contact markers).
+    body : fusion.skeleton.body_model.BodyProportions or None
+        The actor's proportions the pose was made with (the 3D view draws them); None if unknown.
     """
 
     seq: int
@@ -67,6 +74,8 @@ class Pose:
     nodes_fresh: tuple[str, ...] = ()
     playback_position_s: float | None = None
     actor: int = 0
+    stance: tuple[str, ...] = ()
+    body: BodyProportions | None = None
     _angles: dict = field(default_factory=dict, repr=False)
     _json: dict = field(default_factory=dict, repr=False)
 

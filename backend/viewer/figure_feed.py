@@ -6,6 +6,13 @@ put back on its place when it walks off; :class:`FigureViewParams` says which vi
 It runs wherever the viewer runs: in the server (:class:`backend.viewer.feed.ViewFeed` with
 ``process=False``) or in the view's own process (:mod:`backend.viewer.process`). See
 :mod:`backend.viewer.feed` for the placement rules.
+
+Each figure is drawn with its actor's own proportions (``Pose.body``: height and measured
+segment lengths) and the coupled neck and clavicles (:mod:`fusion.skeleton.coupled_joints`): the
+view's skeleton is ``coupled_skeleton(build_body(...))``, the pose's segments give the body's
+orientations and :func:`~fusion.skeleton.coupled_joints.coupled_orientations` the coupled
+joints'; the feet the pose's root estimate holds on the ground (``Pose.stance``) get contact
+markers.
 """
 
 from __future__ import annotations
@@ -17,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from backend.viewer.finger_note import FingerNote
+from fusion.skeleton.body_model import BodyProportions, Skeleton, build_body
+from fusion.skeleton.coupled_joints import COUPLED_SEGMENTS, coupled_orientations, coupled_skeleton
 
 log = logging.getLogger("imucap.view")
 
@@ -30,7 +39,8 @@ class FigureViewParams:
     Attributes
     ----------
     height_m : float
-        Actor height of the drawn skeleton, m (``build_body(height_m, hands=hands)``; 1.75).
+        Actor height of the drawn skeleton until an actor's pose says its own, m
+        (``coupled_skeleton(build_body(height_m, hands=hands))``; 1.75).
     hands : bool
         Draw the hands (the hand view needs them; default True).
     max_rate_hz : float
@@ -52,10 +62,10 @@ class FigureViewParams:
         """A (not started) :class:`backend.viewer.SkeletonViewer` of this view and its
         :class:`FigureFeed` (the viewer is ``feed.viewer``)."""
         from backend.viewer import SkeletonViewer, ViewerParams
-        from fusion.skeleton.body_model import build_body
 
         viewer = SkeletonViewer(
-            build_body(self.height_m, hands=self.hands), ViewerParams(max_rate_hz=self.max_rate_hz)
+            coupled_skeleton(build_body(self.height_m, hands=self.hands)),
+            ViewerParams(max_rate_hz=self.max_rate_hz),
         )
         return FigureFeed(viewer, recentre_m=self.recentre_m, figure_spacing_m=self.figure_spacing_m)
 
@@ -86,6 +96,13 @@ class FigureFeed:
         self._shown_source: str | None = None
         self.errors = 0
         self.finger_note = FingerNote(viewer)  # the hand view says when no finger nodes are present
+        sk = self.skeleton
+        self._coupled = all(s in sk for s in COUPLED_SEGMENTS)
+        self._hands = any(s.startswith("thumb") for s in sk.segments)
+        #: the segments the poses give (the view's but the coupled ones)
+        self._base = tuple(s for s in sk.segments if not (self._coupled and s in COUPLED_SEGMENTS))
+        self._skeletons: dict[tuple, Skeleton] = {}  # an actor's proportions -> its figure
+        self._body_of: dict[int, BodyProportions] = {}  # figure -> the proportions it is drawn with
 
     # ---- poses -------------------------------------------------------------------------------
     def _index(self, segments: tuple[str, ...], parents: tuple[int, ...]) -> np.ndarray:
@@ -95,8 +112,8 @@ class FigureFeed:
         if idx is None:
             pos = {s: i for i, s in enumerate(segments)}
             sk = self.skeleton
-            idx = np.zeros(len(sk.segments), np.int64)
-            for i, s in enumerate(sk.segments):
+            idx = np.zeros(len(self._base), np.int64)
+            for i, s in enumerate(self._base):
                 j = s
                 while j not in pos and sk.parents[sk.index(j)] is not None:
                     j = sk.parents[sk.index(j)]
@@ -111,8 +128,9 @@ class FigureFeed:
             return
         if want != self._shown_source:
             self._shown_source = want
-            self._figure_of, self._offset = {}, {}
+            self._figure_of, self._offset, self._body_of = {}, {}, {}
             self.viewer.set_figure_count(1)
+            self.viewer.set_figure_skeleton(0, None)
             self.viewer.clear_trail()
         k = self._figure_of.get(pose.actor)
         if k is None:
@@ -130,21 +148,28 @@ class FigureFeed:
         n = len(self._figure_of)
         shift = np.array([0.0, (k - (n - 1) / 2) * self.figure_spacing_m, 0.0]) - offset
         try:
-            if pose.segments == self.skeleton.segments:
-                self.viewer.publish(
-                    pose.q_world_segment,
-                    pose.p_world_joint + shift,
-                    root + shift,
-                    figure=k,
-                    restart_trail=restart,
-                )
-            else:
-                q = pose.q_world_segment[self._index(pose.segments, pose.parents)]
-                self.viewer.publish(q, None, root + shift, figure=k, restart_trail=restart)
+            body = getattr(pose, "body", None)
+            if body is not None and self._body_of.get(k) != body:
+                self._body_of[k] = body
+                self.viewer.set_figure_skeleton(k, self.skeleton_of(body))
+            q = pose.q_world_segment[self._index(pose.segments, pose.parents)]
+            if self._coupled:
+                q = coupled_orientations(self.skeleton, self._base, q)
+            stance = tuple(getattr(pose, "stance", ()))
+            self.viewer.publish(q, None, root + shift, figure=k, restart_trail=restart, stance=stance)
         except ValueError as exc:  # a skeleton the view cannot draw: count, never stop the pipeline
             self.errors += 1
             if self.errors == 1:
                 log.warning("the 3D view cannot draw this pose: %s", exc)
+
+    def skeleton_of(self, body: BodyProportions) -> Skeleton:
+        """The view's skeleton with ``body``'s proportions (made once per proportions)."""
+        key = (body.height_m, tuple(sorted(body.lengths_m.items())))
+        sk = self._skeletons.get(key)
+        if sk is None:
+            sk = build_body(body.height_m, lengths=body.lengths_m, hands=self._hands)
+            sk = self._skeletons[key] = coupled_skeleton(sk) if self._coupled else sk
+        return sk
 
     def stats(self) -> dict:
         """The view's counters: the viewer's, the actors drawn, the source shown, feed errors."""

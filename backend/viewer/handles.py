@@ -2,7 +2,8 @@
 
 :class:`SceneHandles` holds every handle :class:`backend.viewer.SkeletonViewer` draws with:
 the body's bones, joint balls and palm plates (batched meshes, every figure's instances
-figure after figure), the segments' axes, the root trails (line segments), the hand stage's
+figure after figure, each figure with its own proportions), the feet's contact markers on the
+floor (flat discs, two per figure), the segments' axes, the root trails (line segments), the hand stage's
 bones, balls and palms (figure 0's hands), and the floor and the hand stage's backdrop (grids).
 :meth:`SceneHandles.build` adds them to a viser scene from the arrays of
 :mod:`backend.viewer.geometry`; :meth:`SceneHandles.update` moves them to new instances.
@@ -31,6 +32,7 @@ class SceneHandles:
     palms: object | None
     axes: object
     trail: object
+    contacts: object
     stage_bones: object | None
     stage_balls: object | None
     stage_palms: object | None
@@ -38,7 +40,7 @@ class SceneHandles:
 
     def all(self) -> list:
         """Every handle that exists, in a fixed order."""
-        items = [self.bones, self.balls, self.palms, self.axes, self.trail, self.stage_bones,
+        items = [self.bones, self.balls, self.palms, self.axes, self.trail, self.contacts, self.stage_bones,
                  self.stage_balls, self.stage_palms, *self.others]  # fmt: skip
         return [x for x in items if x is not None]
 
@@ -52,12 +54,13 @@ class SceneHandles:
         cls,
         scene,
         params: ViewerParams,
-        layout: geo.Layout,
+        layouts: list[geo.Layout],
         segments: tuple[str, ...],
-        n_figures: int,
         placed: geo.Placed,
         q_world_segment: np.ndarray,
         p_world_joint: np.ndarray,
+        contact_pos: np.ndarray,
+        contact_scale: np.ndarray,
         show_axes: bool,
     ) -> SceneHandles:
         """Add the scene's nodes for ``n_figures`` figures.
@@ -68,24 +71,26 @@ class SceneHandles:
             ``viser.ViserServer.scene``.
         params : ViewerParams
             The floor, axes and hand stage settings.
-        layout : backend.viewer.geometry.Layout
-            The instance tables of one figure.
+        layouts : list of backend.viewer.geometry.Layout
+            The instance tables of each figure (the same rows, each figure's own sizes); the
+            hand stage draws the first's.
         segments : tuple of str
             The skeleton's segments (the fingers' axes are drawn shorter).
-        n_figures : int
-            How many figures the batched handles hold.
         placed : backend.viewer.geometry.Placed
             Every figure's body instances, figure after figure, and the hand stage's.
         q_world_segment : (n_figures * S, 4) array
             Every figure's segment orientations, wxyz (the axes).
         p_world_joint : (n_figures * S, 3) array
             Every figure's joints, world m (the axes).
+        contact_pos, contact_scale : (n_figures * 2, 3) arrays
+            Every figure's contact markers, left then right foot
+            (:meth:`backend.viewer.figure_state.FigureBody.contacts`).
         show_axes : bool
             Whether the axes start visible.
 
-        The trail starts hidden, with one empty segment.
+        The trail starts hidden, with one empty segment; the contact markers too small to see.
         """
-        p, L, n = params, layout, n_figures
+        p, L, n = params, layouts[0], len(layouts)
         bone_v, bone_f = geo.bone_mesh()
         ball_v, ball_f = geo.ball_mesh(1)
         plate_v, plate_f = geo.plate_mesh()
@@ -107,14 +112,19 @@ class SceneHandles:
         def per_figure(a):  # one figure's instance table, for every figure
             return np.tile(a, (n,) + (1,) * (a.ndim - 1))
 
+        def stacked(name):  # every figure's own column of its instance table
+            return np.concatenate([getattr(x, name) for x in layouts])
+
         bones = meshes("/body/bones", bone_v, bone_f, placed.bone_wxyz, placed.bone_pos,
-                       per_figure(L.bone_scale), per_figure(L.bone_colour))  # fmt: skip
+                       stacked("bone_scale"), per_figure(L.bone_colour))  # fmt: skip
         balls = meshes("/body/joints", ball_v, ball_f, ident(n * len(L.ball_segment)), placed.ball_pos,
-                       per_figure(L.ball_radius), per_figure(L.ball_colour))  # fmt: skip
+                       stacked("ball_radius"), per_figure(L.ball_colour))  # fmt: skip
         palms = None
         if len(L.palm_segment):
             palms = meshes("/body/palms", plate_v, plate_f, placed.palm_wxyz, placed.palm_pos,
-                           per_figure(L.palm_scale), per_figure(L.palm_colour))  # fmt: skip
+                           stacked("palm_scale"), per_figure(L.palm_colour))  # fmt: skip
+        contacts = meshes("/body/contacts", ball_v, ball_f, ident(2 * n), contact_pos, contact_scale,
+                          np.tile(np.array([[255, 196, 40]], np.uint8), (2 * n, 1)))  # fmt: skip
         finger = np.array([geo.is_finger(s) for s in segments])
         axes = scene.add_batched_axes(
             "/body/axes", q_world_segment.astype(np.float32), p_world_joint.astype(np.float32),
@@ -144,12 +154,13 @@ class SceneHandles:
                 cell_color=(228, 228, 234), section_color=(190, 190, 200), shadow_opacity=0.15,
                 plane_color=(250, 250, 252), plane_opacity=1.0,
             ))  # fmt: skip
-        return cls(bones, balls, palms, axes, trail, stage_bones, stage_balls, stage_palms, others)
+        return cls(bones, balls, palms, axes, trail, contacts, stage_bones, stage_balls, stage_palms, others)
 
-    def update(self, placed: geo.Placed, q_world_segment=None, p_world_joint=None) -> None:
-        """Move the instances to ``placed`` (every figure's, as in :meth:`build`); the axes too
-        when ``q_world_segment`` and ``p_world_joint`` are given (call inside viser's
-        ``atomic()``)."""
+    def update(self, placed: geo.Placed, contacts, q_world_segment=None, p_world_joint=None) -> None:
+        """Move the instances to ``placed`` and the contact markers to ``contacts`` (positions,
+        scales; every figure's, as in :meth:`build`); the axes too when ``q_world_segment`` and
+        ``p_world_joint`` are given (call inside viser's ``atomic()``)."""
+        self.contacts.batched_positions, self.contacts.batched_scales = contacts
         self.bones.batched_wxyzs = placed.bone_wxyz
         self.bones.batched_positions = placed.bone_pos
         self.balls.batched_positions = placed.ball_pos

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from backend.viewer.camera_follow import FollowParams
+
 __all__ = ["CameraView", "ViewerParams", "ViewerStats", "VIEWS"]
 
 
@@ -73,6 +75,8 @@ class ViewerParams:
     body_camera, hand_camera : CameraView or None
         Initial cameras of the two views; None for the defaults (hand camera relative to
         ``hand_stage_origin``).
+    follow : FollowParams
+        The body view's follow camera (:mod:`backend.viewer.camera_follow`; on by default).
     """
 
     host: str = "127.0.0.1"
@@ -89,6 +93,7 @@ class ViewerParams:
     hand_spacing_m: float = 0.11
     body_camera: CameraView | None = None
     hand_camera: CameraView | None = None
+    follow: FollowParams = FollowParams()
 
     def __post_init__(self):
         if not (self.max_rate_hz > 0):

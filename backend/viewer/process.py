@@ -19,7 +19,7 @@ target). In a child process it runs on the other core and never blocks the pipel
 
 Messages are pickles (both ends are this program; the socket pair is private to them):
 server -> child ``("pose", want, actor, segments, parents, q_world_segment, p_world_joint,
-p_world_root)``; child -> server ``("hello", host, port, key)`` (``key``: what viser's port asks of the relay,
+p_world_root, stance, body)`` (``body``: ``(height_m, segment_lengths_m)`` or None); child -> server ``("hello", host, port, key)`` (``key``: what viser's port asks of the relay,
 :mod:`backend.viewer.viser_guard`), ``("stats", {...})``.
 """
 
@@ -195,6 +195,8 @@ class ViewProcess:
                 pose.q_world_segment,
                 pose.p_world_joint,
                 pose.p_world_root,
+                tuple(getattr(pose, "stance", ())),
+                _body_message(getattr(pose, "body", None)),
             ),
             protocol=pickle.HIGHEST_PROTOCOL,
         )
@@ -246,6 +248,25 @@ class ViewProcess:
                     self._child_stats = msg[1]
 
 
+def _body_message(body) -> tuple | None:
+    """An actor's proportions as the child takes them: ``(height_m, {name: m})`` or None."""
+    return None if body is None else (float(body.height_m), dict(body.lengths_m))
+
+
+def _body_of(message, known: dict):
+    """The :class:`~fusion.skeleton.body_model.BodyProportions` of a pose message's body (made
+    once per proportions, kept in ``known``)."""
+    if message is None:
+        return None
+    from fusion.skeleton.body_model import BodyProportions
+
+    key = (message[0], tuple(sorted(message[1].items())))
+    body = known.get(key)
+    if body is None:
+        body = known[key] = BodyProportions(message[0], message[1])
+    return body
+
+
 def supported() -> bool:
     """Whether this platform can run the view in a child process (Unix socket pairs and
     ``pass_fds``; not on Windows, where ``imucap serve`` draws the view in its own process)."""
@@ -281,6 +302,7 @@ def _child(sock: socket.socket, config: dict) -> int:
     viewer = feed.viewer
     viewer.start()
     parent = os.getppid()
+    bodies: dict = {}
     try:
         sock.send(pickle.dumps(("hello", viewer.host, viewer.port, key)))
         next_stats = 0.0
@@ -306,7 +328,7 @@ def _child(sock: socket.socket, config: dict) -> int:
                     return 0  # the server closed its end
                 msg = pickle.loads(data)
                 if msg[0] == "pose":
-                    _, want, actor, segments, parents, q, joints, root = msg
+                    _, want, actor, segments, parents, q, joints, root, stance, body = msg
                     feed.on_pose(
                         SimpleNamespace(
                             source=want,
@@ -316,6 +338,8 @@ def _child(sock: socket.socket, config: dict) -> int:
                             q_world_segment=q,
                             p_world_joint=joints,
                             p_world_root=root,
+                            stance=stance,
+                            body=_body_of(body, bodies),
                         ),
                         want,
                     )

@@ -5,12 +5,14 @@ listening on loopback by default: :mod:`backend.viewer.relay` puts it behind the
 and its token) and one drawing thread. The scene:
 
 - the body: bones, joint balls, palm plates (batched meshes), optional per-segment axes
-  (batched axes), a floor grid and the root's trail on the floor (line segments);
+  (batched axes), a floor grid, the root's trail on the floor (line segments) and a contact
+  marker on the floor under each foot in stance (``publish(..., stance=)``);
 - the hand stage: both hands again, in their palm frames, at a fixed place away from the
   body (see :mod:`backend.viewer.geometry`), for the hand view.
 
 Several figures (actors, one per suit) share the scene: :meth:`SkeletonViewer.set_figure_count`,
-then ``publish(..., figure=k)``. Every figure's instances sit in the same batched handles,
+then ``publish(..., figure=k)``; each may have its own proportions
+(:meth:`SkeletonViewer.set_figure_skeleton`). Every figure's instances sit in the same batched handles,
 figure after figure, so an update costs the same handful of property updates whatever the
 number of figures; the hand stage shows figure 0's hands.
 
@@ -18,12 +20,19 @@ number of figures; the hand stage shows figure 0's hands.
 keeps only the latest one of each figure; the drawing thread takes them and updates every
 handle, at most ``ViewerParams.max_rate_hz`` times a second. A pose with NaN or infinite
 values is refused (counted, never drawn), so a glitch never reaches the browser. Playback
-publishes into the same scene.
+publishes into the same scene. A pose whose lowest sole point is below the floor is drawn raised
+onto it (:meth:`backend.viewer.figure_state.FigureBody.floor_lift`). The body view's cameras
+follow the figures (:mod:`backend.viewer.camera_follow`, the "Follow camera" checkbox).
 
 Its settings and counters are in :mod:`backend.viewer.params`, the viser nodes it draws with
 in :mod:`backend.viewer.handles`, each figure's state in :mod:`backend.viewer.figure_state`.
 
 Frames and units: world ENU, z up, metres; quaternions ``wxyz`` (``q_world_segment``).
+
+This module is long because :class:`SkeletonViewer` is one object that the publishing threads and
+its drawing thread share: the pending poses, the figures' skeletons, the counters and the scene's
+rebuild are read and written together under its two locks, which splitting it would spread apart
+(the figures, the handles, the controls and the follow camera are modules of their own).
 """
 
 from __future__ import annotations
@@ -39,12 +48,20 @@ import numpy as np
 
 from backend.viewer import geometry as geo
 from backend.viewer import viser_guard
-from backend.viewer.figure_state import Figure, placed_all, stacked_pose, trail_segments
+from backend.viewer.camera_follow import CameraFollow
+from backend.viewer.figure_state import (
+    Figure,
+    FigureBody,
+    checked_pose,
+    placed_all,
+    stacked_contacts,
+    stacked_pose,
+    trail_segments,
+)
 from backend.viewer.handles import SceneHandles
 from backend.viewer.params import CameraView, ViewerParams, ViewerStats
-from fusion.math import quaternion as qt
+from backend.viewer.scene_gui import build_gui
 from fusion.skeleton.body_model import Skeleton
-from fusion.skeleton.kinematics import forward_kinematics
 
 __all__ = ["SkeletonViewer"]
 
@@ -57,6 +74,7 @@ class _Pending:
     joints: np.ndarray | None
     root: np.ndarray | None
     restart_trail: bool = False
+    stance: tuple[str, ...] = ()
 
 
 class SkeletonViewer:
@@ -94,6 +112,8 @@ class SkeletonViewer:
         self._show_trail = True
         self._n_figures = 1  # what publish accepts (under _lock)
         self._figures: list[Figure] = []  # what the scene shows (under _scene_lock)
+        self._skeleton_of: dict[int, Skeleton] = {}  # figure -> its own skeleton (under _lock)
+        self._follow: CameraFollow | None = None
         self._rebuild = False  # the figure count changed: the drawing thread rebuilds the scene
 
     # ---- lifecycle ---------------------------------------------------------------------------
@@ -109,6 +129,7 @@ class SkeletonViewer:
         self._server = server
         log.info("viser listens on %s:%d (reach it through the app)", self.params.host, server.get_port())
         server.scene.set_up_direction("+z")
+        self._follow = CameraFollow(server, self.params.follow, self.params.hand_stage_origin)
         with self._scene_lock:
             self._build_scene()
         self._build_gui()
@@ -129,6 +150,7 @@ class SkeletonViewer:
             finally:
                 self._server = None
                 self._handles = None
+                self._follow = None
 
     def __enter__(self) -> SkeletonViewer:
         return self if self._server is not None else self.start()
@@ -189,6 +211,13 @@ class SkeletonViewer:
         return geo.place(self._layout, np.asarray(q_world_segment, float), np.asarray(p_world_joint, float),
                          self._anchor, self._stage_q)  # fmt: skip
 
+    def drawn(self, figure: int = 0) -> tuple[np.ndarray, np.ndarray, Skeleton]:
+        """What figure ``figure`` shows now: ``q_world_segment (S, 4)``, joints ``(S, 3)`` world m
+        (after the floor lift) and its skeleton (copies; for tests and tools)."""
+        with self._scene_lock:
+            f = self._figures[figure]
+            return f.q.copy(), f.joints.copy(), f.body.skeleton
+
     def camera(self, view: str) -> CameraView:
         """Initial camera of ``view`` (``"body"`` or ``"hand"``)."""
         return self.params.camera(view)
@@ -210,6 +239,29 @@ class SkeletonViewer:
                 return
             self._n_figures = n
             self._pending = {k: v for k, v in self._pending.items() if k < n}
+            self._skeleton_of = {k: v for k, v in self._skeleton_of.items() if k < n}
+            self._rebuild = True
+        self._wake.set()
+
+    def set_figure_skeleton(self, figure: int, skeleton: Skeleton | None) -> None:
+        """Draw figure ``figure`` with ``skeleton`` (an actor's own proportions: the view's segments
+        in the view's order, ``ValueError`` otherwise), None for the view's; thread-safe, returns
+        quickly (the drawing thread rebuilds the scene)."""
+        if skeleton is not None and (
+            not isinstance(skeleton, Skeleton)
+            or skeleton.segments != self._skeleton.segments
+            or skeleton.parents != self._skeleton.parents
+        ):
+            raise ValueError("a figure's skeleton must have the view's segments and parents")
+        with self._lock:
+            if not 0 <= figure < self._n_figures:
+                raise ValueError(f"figure must be 0..{self._n_figures - 1}, got {figure!r}")
+            if self._skeleton_of.get(figure) is skeleton:
+                return
+            if skeleton is None:
+                self._skeleton_of.pop(figure, None)
+            else:
+                self._skeleton_of[figure] = skeleton
             self._rebuild = True
         self._wake.set()
 
@@ -221,6 +273,7 @@ class SkeletonViewer:
         *,
         figure: int = 0,
         restart_trail: bool = False,
+        stance: tuple[str, ...] = (),
     ) -> bool:
         """Show a pose of one figure (its latest wins); thread-safe, returns quickly.
 
@@ -241,6 +294,8 @@ class SkeletonViewer:
         restart_trail : bool
             The figure's trail starts again at this pose (e.g. the figure was moved back to the
             middle of the floor); kept when the pose is coalesced.
+        stance : tuple of str
+            The feet on the ground (``"l"``, ``"r"``): a contact marker on the floor under each.
 
         Returns
         -------
@@ -250,38 +305,18 @@ class SkeletonViewer:
         """
         if not isinstance(figure, (int, np.integer)) or not 0 <= figure < self._n_figures:
             raise ValueError(f"figure must be 0..{self._n_figures - 1} (set_figure_count), got {figure!r}")
-        S = self._layout.n_segments
-        q = np.array(q_world_segment, dtype=float)
-        if q.shape != (S, 4):
-            raise ValueError(f"q_world_segment must have shape ({S}, 4), got {q.shape}")
-        joints = None
-        if p_world_joint is not None:
-            joints = np.array(p_world_joint, dtype=float)
-            if joints.shape != (S, 3):
-                raise ValueError(f"p_world_joint must have shape ({S}, 3), got {joints.shape}")
-        root = None
-        if p_world_root is not None:
-            root = np.array(p_world_root, dtype=float).reshape(-1)
-            if root.shape != (3,):
-                raise ValueError(f"p_world_root must have 3 values, got shape {np.shape(p_world_root)}")
-        n = np.linalg.norm(q, axis=-1, keepdims=True)
-        ok = (
-            np.all(np.isfinite(q))
-            and np.all(n > 1e-9)
-            and (joints is None or np.all(np.isfinite(joints)))
-            and (root is None or np.all(np.isfinite(root)))
-        )
-        if not ok:
+        checked = checked_pose(self._layout.n_segments, q_world_segment, p_world_joint, p_world_root)
+        if checked is None:
             with self._lock:
                 self._stats.rejected += 1
             return False
-        q /= n
+        q, joints, root = checked
         with self._lock:
             old = self._pending.get(int(figure))
             if old is not None:
                 self._stats.coalesced += 1
                 restart_trail = restart_trail or old.restart_trail
-            self._pending[int(figure)] = _Pending(q, joints, root, restart_trail)
+            self._pending[int(figure)] = _Pending(q, joints, root, restart_trail, tuple(stance))
             self._stats.published += 1
         self._wake.set()
         return True
@@ -324,6 +359,22 @@ class SkeletonViewer:
             if self._handles is not None:
                 self._handles.trail.visible = self._show_trail and len(trail_segments(self._figures))
 
+    @property
+    def follow(self) -> bool:
+        """Whether the body view's cameras follow the figures (the "Follow camera" checkbox)."""
+        return self._follow.enabled if self._follow is not None else self.params.follow.enabled
+
+    @follow.setter
+    def follow(self, value: bool) -> None:
+        if self._follow is not None:
+            self._follow.enabled = bool(value)
+            if hasattr(self, "_cb_follow"):
+                self._cb_follow.value = bool(value)
+
+    def follow_target(self) -> np.ndarray | None:
+        """Where the body view's cameras look while following (world m), None before a pose."""
+        return None if self._follow is None else self._follow.target
+
     def clear_trail(self) -> None:
         """Forget every figure's trail (e.g. when a playback starts)."""
         with self._scene_lock:
@@ -339,6 +390,7 @@ class SkeletonViewer:
                 self._use_skeleton(skeleton)
                 self._pending = {}
                 self._figures = []
+                self._skeleton_of = {}
             if self._server is not None:
                 self._build_scene()
 
@@ -351,20 +403,12 @@ class SkeletonViewer:
             )
         p = self.params
         self._skeleton = skeleton
-        self._layout = geo.layout_for(skeleton)
-        self._fk = geo.FastFK(skeleton)
-        self._rest_root = self._rest_pose()[1][self._fk.root]
+        self._body = FigureBody.of(skeleton)
+        self._layout = self._body.layout
+        self._fk = self._body.fk
+        self._rest_root = self._body.rest_pose(p.floor_z_m)[1][self._fk.root]
         self._anchor = geo.stage_anchor(self._layout, p.hand_stage_origin, p.hand_spacing_m)
         self._stage_q = geo.stage_rotations(self._layout)
-
-    def _rest_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """N-pose facing +x, standing on the floor at the origin."""
-        sk = self._skeleton
-        q = np.tile(qt.IDENTITY, (len(sk.segments), 1))
-        pose = forward_kinematics(sk, q)
-        low = pose.sites[:, 2].min() if len(sk.sites) else pose.ends[:, 2].min()
-        root = np.array([0.0, 0.0, self.params.floor_z_m - low])
-        return q, forward_kinematics(sk, q, root).joints
 
     def _remove_handles(self) -> None:
         if self._handles is not None:
@@ -372,15 +416,25 @@ class SkeletonViewer:
             self._handles = None
 
     def _sync_figures(self) -> None:
-        """As many figures as the figure count (new ones in the N-pose at the origin); when the
-        count changed, every trail restarts (the figures may be placed anew)."""
+        """As many figures as the figure count (new ones in the N-pose at the origin), each with
+        its skeleton; when the count changed, every trail restarts (the figures may be placed anew)."""
         n = self._n_figures
+        with self._lock:
+            own = dict(self._skeleton_of)
+
+        def body(k):
+            sk = own.get(k, self._skeleton)
+            return self._body if sk is self._skeleton else FigureBody.of(sk)
+
+        for k, f in enumerate(self._figures):  # a figure whose skeleton changed keeps its pose
+            if f.body.skeleton is not own.get(k, self._skeleton):
+                f.use_body(body(k), self._anchor, self._stage_q, stage=k == 0)
         if len(self._figures) == n:
             return
-        if len(self._figures) < n:
-            q, joints = self._rest_pose()
-            rest = self.placed(q, joints)
-            self._figures += [Figure(q, joints, rest) for _ in range(n - len(self._figures))]
+        for k in range(len(self._figures), n):
+            self._figures.append(
+                Figure.at_rest(body(k), self.params.floor_z_m, self._anchor, self._stage_q, k == 0)
+            )
         del self._figures[n:]
         for f in self._figures:
             f.trail = np.zeros((0, 3))
@@ -391,32 +445,17 @@ class SkeletonViewer:
         self._handles = SceneHandles.build(
             self._server.scene,
             self.params,
-            self._layout,
+            [f.body.layout for f in self._figures],
             self._skeleton.segments,
-            len(self._figures),
             placed_all(self._figures),
             *stacked_pose(self._figures),
+            *stacked_contacts(self._figures),
             self._show_axes,
         )
         self._update_trail()
 
     def _build_gui(self) -> None:
-        gui = self._server.gui
-        cb_axes = gui.add_checkbox("Segment axes", initial_value=self._show_axes)
-        cb_trail = gui.add_checkbox("Root trail", initial_value=self._show_trail)
-        btn = gui.add_button("Clear trail")
-
-        @cb_axes.on_update
-        def _(_event) -> None:
-            self.show_axes = cb_axes.value
-
-        @cb_trail.on_update
-        def _(_event) -> None:
-            self.show_trail = cb_trail.value
-
-        @btn.on_click
-        def _(_event) -> None:
-            self.clear_trail()
+        self._cb_follow = build_gui(self._server.gui, self)
 
     # ---- drawing -----------------------------------------------------------------------------
     def _run(self) -> None:
@@ -469,23 +508,24 @@ class SkeletonViewer:
         for k, pose in poses.items():
             if k >= len(self._figures) or pose.q.shape[0] != len(sk.segments):  # changed since publish
                 continue
+            f = self._figures[k]
             joints = pose.joints
             if joints is None:
-                root = pose.root if pose.root is not None else self._rest_root
-                joints = self._fk.joints(pose.q, root)
+                joints = f.body.fk.joints(pose.q, pose.root if pose.root is not None else self._rest_root)
             root = pose.root if pose.root is not None else joints[self._fk.root]
-            f = self._figures[k]
-            f.q, f.joints = pose.q, joints
-            f.placed = geo.place(self._layout, pose.q, joints, self._anchor, self._stage_q, stage=k == 0)
+            f.show(pose.q, joints, pose.stance, p.floor_z_m, self._anchor, self._stage_q, stage=k == 0)
             if pose.restart_trail:
                 f.trail = np.zeros((0, 3))
                 trail_moved = True
             trail_moved |= f.add_trail_point(root, p.floor_z_m, p.trail_step_m, p.trail_points)
         placed = placed_all(self._figures)
         with self._server.atomic():
-            h.update(placed, *(stacked_pose(self._figures) if self._show_axes else ()))
+            h.update(placed, stacked_contacts(self._figures),
+                     *(stacked_pose(self._figures) if self._show_axes else ()))  # fmt: skip
             if trail_moved:
                 self._update_trail()
+            if self._follow is not None:
+                self._follow.update([f.placed.ball_pos for f in self._figures], time.monotonic())
         if self.params.flush_each_update:
             self._server.flush()
 

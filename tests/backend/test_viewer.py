@@ -150,7 +150,7 @@ def test_publish_updates_batched_handles(viewer, skel):
 
 def test_publish_without_joints_runs_fk(viewer, skel):
     rng = np.random.default_rng(4)
-    q, joints, root = random_pose(skel, rng, root=(-0.3, 0.1, 0.9))
+    q, joints, root = random_pose(skel, rng, root=(-0.3, 0.1, 1.2))  # high enough: no floor lift
     n0 = viewer.stats().drawn
     assert viewer.publish(q, p_world_root=root)
     assert viewer.wait_drawn(n0 + 1)
