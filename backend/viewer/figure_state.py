@@ -36,7 +36,7 @@ __all__ = [
 
 #: radius of a foot's contact marker on the floor, m
 CONTACT_RADIUS_M = 0.07
-_CONTACT_THICKNESS_M = 0.004
+_CONTACT_THICKNESS_M = 0.008
 _HIDDEN = 1e-5  # the scale of a marker not shown (viser's batched meshes keep a fixed count)
 
 

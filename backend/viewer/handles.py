@@ -20,7 +20,10 @@ import numpy as np
 from backend.viewer import geometry as geo
 from backend.viewer.params import ViewerParams
 
-__all__ = ["SceneHandles"]
+__all__ = ["SceneHandles", "CONTACT_COLOUR"]
+
+#: RGB of the feet's contact markers: purple, apart from both sides' colours
+CONTACT_COLOUR = (190, 90, 230)
 
 
 @dataclass
@@ -124,7 +127,7 @@ class SceneHandles:
             palms = meshes("/body/palms", plate_v, plate_f, placed.palm_wxyz, placed.palm_pos,
                            stacked("palm_scale"), per_figure(L.palm_colour))  # fmt: skip
         contacts = meshes("/body/contacts", ball_v, ball_f, ident(2 * n), contact_pos, contact_scale,
-                          np.tile(np.array([[255, 196, 40]], np.uint8), (2 * n, 1)))  # fmt: skip
+                          np.tile(np.array([CONTACT_COLOUR], np.uint8), (2 * n, 1)))  # fmt: skip
         finger = np.array([geo.is_finger(s) for s in segments])
         axes = scene.add_batched_axes(
             "/body/axes", q_world_segment.astype(np.float32), p_world_joint.astype(np.float32),

@@ -8,6 +8,7 @@ import heapq
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from backend.ingest import Ingest
 from backend.live.pipeline import LivePipeline
@@ -77,5 +78,61 @@ def test_the_hand_view_says_when_no_finger_nodes_are_present():
         assert not note.shown and feed.stats()["finger_nodes"] is True
         feed.on_pose(_pose(build_body(1.75, hands=False)))
         assert note.shown
+    finally:
+        asyncio.run(feed.stop())
+
+
+def test_over_the_demo_walk_feet_stay_on_the_floor_stances_show_and_each_actor_has_its_own_proportions():
+    """Two suits walk the shipped clip through the live pipeline; actor 7 has its own proportions.
+    Every pose of actor 7 is drawn as it comes: its lowest sole point is never below the floor,
+    its stance feet get contact markers, and its figure has its thighs and the coupled clavicles."""
+    from backend.viewer.figure_state import CONTACT_RADIUS_M, FigureBody
+    from fusion.skeleton.body_model import BodyProportions
+
+    hub = PoseHub()
+    feed = ViewFeed(max_rate_hz=1000.0)
+    asyncio.run(feed.start(SimpleNamespace(playback=None, poses=hub)))
+    own = BodyProportions(1.6, {"thigh": 0.43})
+    try:
+        suits, cal = suits_sharing_mountings((7, 3))
+        ing = Ingest()
+        pipe = LivePipeline(hub, ing.configs, calibration=cal, actor_bodies={7: own})
+        ing.add_sample_listener(pipe.on_samples)
+        v = feed.viewer
+        seen = {"poses": 0, "lowest_drawn": np.inf, "lowest_given": np.inf, "markers": 0, "stances": 0}
+
+        def check(pose):
+            if pose.actor != 7:
+                return
+            assert pose.body == own
+            assert v.wait_drawn(v.stats().drawn + 1, 2.0)
+            k = feed.stats()["actors"].index(7)
+            q, joints, skeleton = v.drawn(k)
+            seen["poses"] += 1
+            seen["lowest_drawn"] = min(
+                seen["lowest_drawn"], FigureBody.of(skeleton).sole_points(q, joints)[:, 2].min()
+            )
+            feet = [pose.segments.index(f"foot_{s}") for s in "lr"]
+            seen["lowest_given"] = min(seen["lowest_given"], pose.p_world_end[feet, 2].min())
+            scales = np.asarray(v.handles()["/body/contacts"].batched_scales)[2 * k : 2 * k + 2, 0]
+            assert list(scales > 0.5 * CONTACT_RADIUS_M) == [s in pose.stance for s in "lr"]
+            seen["markers"] += int(np.sum(scales > 0.5 * CONTACT_RADIUS_M))
+            seen["stances"] += len(pose.stance)
+
+        hub.subscribe(check)
+        for p in heapq.merge(*[s.packets(duration_s=2.0) for s in suits]):
+            ing.feed_datagram(p.payload)
+        print({k: round(float(x), 4) for k, x in seen.items()})
+        assert seen["poses"] > 100 and feed.stats()["feed_errors"] == 0
+        assert seen["lowest_drawn"] >= -1e-9  # never below the floor
+        assert seen["markers"] > 0 and seen["markers"] == seen["stances"]
+        k = feed.stats()["actors"].index(7)
+        sk7 = v.drawn(k)[2]
+        assert "clavicle_l" in sk7 and "neck" in sk7
+        assert sk7.length("thigh_l") == pytest.approx(0.43) and sk7.length("shank_l") == pytest.approx(
+            0.246 * 1.6
+        )
+        other = v.drawn(feed.stats()["actors"].index(3))[2]
+        assert other.length("thigh_l") == pytest.approx(0.245 * 1.75)
     finally:
         asyncio.run(feed.stop())

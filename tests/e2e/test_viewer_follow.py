@@ -1,0 +1,85 @@
+"""The body view's follow camera in a real (headless) Chromium on a phone-sized viewport: the
+figure walks 4 m away from where the page's initial camera looks, and the browser's own camera
+(as it reports it to viser) follows it, with the figure on screen.
+
+Needs the Debian ``chromium`` package and the Python ``playwright`` package; skipped otherwise.
+Software WebGL costs about 1.6 cores: the test opens one page, once.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from backend.testing.browser import CHROMIUM, FLAGS
+from backend.testing.screenshots import colour_counts
+from backend.testing.viewer_helpers import relayed_viewer
+from backend.viewer.figure_state import FigureBody
+from fusion.skeleton.body_model import build_body
+from fusion.skeleton.coupled_joints import coupled_skeleton
+
+pw = pytest.importorskip(
+    "playwright.sync_api", reason="the playwright package is not installed (pip install playwright)"
+)
+pytestmark = pytest.mark.skipif(
+    CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)"
+)
+
+UI_ROWS = 160  # viser's overlays sit above this
+
+
+def test_the_body_view_follows_a_walking_figure_on_a_phone(tmp_path):
+    sk = coupled_skeleton(build_body(1.75, hands=True))
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (len(sk.segments), 1))
+    q[sk.index("upper_arm_l")] = [0.0, 1.0, 0.0, 0.0]  # the left arm straight up: a raised shoulder
+    standing = FigureBody.of(sk).rest_pose(0.0)[1][0]
+    with relayed_viewer(sk) as (viewer, srv), pw.sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            str(tmp_path / "profile"), executable_path=CHROMIUM, args=FLAGS, headless=True,
+            viewport={"width": 390, "height": 844}, device_scale_factor=1,
+        )  # fmt: skip
+        try:
+            page = ctx.new_page()
+            errors = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(srv.url + "/view/body")
+
+            def camera():
+                clients = list(viewer.server.get_clients().values())
+                try:
+                    return clients[0].camera if clients else None
+                except AssertionError:
+                    return None
+
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 40 and camera() is None:
+                page.wait_for_timeout(250)
+            assert camera() is not None, "the browser never reported its camera"
+            page.wait_for_timeout(2000)  # the scene's first render settles
+            for x in np.linspace(0.0, 4.0, 81):
+                viewer.publish(q, None, standing + [x, 0.0, 0.0], stance=("r",))
+                page.wait_for_timeout(25)
+            for _ in range(60):  # standing at x = 4 m
+                viewer.publish(q, None, standing + [4.0, 0.0, 0.0], stance=("r",))
+                page.wait_for_timeout(25)
+            t0 = time.monotonic()
+            while True:  # until the figure is drawn in colour (software WebGL can be slow)
+                page.wait_for_timeout(1000)
+                png = page.screenshot()
+                stats = colour_counts(png, UI_ROWS)
+                if min(stats["left_blue"], stats["right_orange"]) > 300 or time.monotonic() - t0 > 15:
+                    break
+            (tmp_path / "follow_phone.png").write_bytes(png)
+            cam = camera()
+            look_at, position = np.array(cam.look_at), np.array(cam.position)
+            print(
+                f"\nbrowser camera: look_at {np.round(look_at, 2)}, position {np.round(position, 2)}; {stats}"
+            )
+            assert not errors, errors
+            assert look_at[0] == pytest.approx(4.0, abs=0.3)  # the browser's camera followed
+            assert np.linalg.norm(position - look_at) > 2.5  # backed off to frame the figure
+            assert stats["left_blue"] > 300 and stats["right_orange"] > 300, stats  # the figure is on screen
+        finally:
+            ctx.close()
