@@ -88,19 +88,17 @@ class FigureBody:
         low = float(self.sole_points(q_world_segment, p_world_joint)[:, 2].min())
         return max(0.0, floor_z_m - low)
 
-    def contacts(self, q_world_segment, p_world_joint, stance: tuple[str, ...], floor_z_m: float):
-        """The contact markers of both feet: positions ``(2, 3)`` (left, right: on the floor under
-        the middle of the foot's sole points) and scales ``(2, 3)`` (flat discs under the feet in
+    def contacts(self, soles: np.ndarray, stance: tuple[str, ...], floor_z_m: float):
+        """The contact markers of both feet for the sole points ``soles`` (:meth:`sole_points`):
+        positions ``(2, 3)`` (left, right: on the floor under the middle of the foot's sole
+        points; the others at the origin) and scales ``(2, 3)`` (flat discs under the feet in
         ``stance``, too small to see under the others), float32."""
         pos = np.zeros((2, 3))
         scale = np.full((2, 3), _HIDDEN)
-        soles = self.sole_points(q_world_segment, p_world_joint) if len(self.sole_segment) else None
         for k, sd in enumerate(SIDES):
             rows = [j for j, x in enumerate(self.sole_side) if x == sd]
-            if soles is None or not rows:
-                continue
-            pos[k, :2] = soles[rows, :2].mean(axis=0)
-            if sd in stance:
+            if rows and sd in stance:  # a hidden marker stays at the origin (nothing to send)
+                pos[k, :2] = soles[rows, :2].mean(axis=0)
                 scale[k] = (CONTACT_RADIUS_M, CONTACT_RADIUS_M, _CONTACT_THICKNESS_M)
         pos[:, 2] = floor_z_m + 0.5 * _CONTACT_THICKNESS_M
         return pos.astype(np.float32), scale.astype(np.float32)
@@ -153,8 +151,10 @@ class Figure:
         """Take a pose (``q (S, 4)``, ``joints (S, 3)`` world m): raised onto the floor if a sole
         point is below it, the contact markers under the feet in ``stance``, the instances placed."""
         self.q = q
-        self.joints = joints + [0.0, 0.0, self.body.floor_lift(q, joints, floor_z_m)]
-        self.contact_pos, self.contact_scale = self.body.contacts(q, self.joints, stance, floor_z_m)
+        soles = self.body.sole_points(q, joints)
+        lift = max(0.0, floor_z_m - float(soles[:, 2].min())) if len(soles) else 0.0  # as floor_lift
+        self.joints = joints + [0.0, 0.0, lift]
+        self.contact_pos, self.contact_scale = self.body.contacts(soles, stance, floor_z_m)
         self.placed = geo.place(self.body.layout, q, self.joints, anchor, stage_q, stage=stage)
 
     def add_trail_point(self, root: np.ndarray, floor_z_m: float, step_m: float, max_points: int) -> bool:

@@ -40,6 +40,7 @@ class SceneHandles:
     stage_balls: object | None
     stage_palms: object | None
     others: list = field(default_factory=list)
+    _contacts: tuple = (None, None)  # the contact markers last sent (positions, scales)
 
     def all(self) -> list:
         """Every handle that exists, in a fixed order."""
@@ -163,7 +164,10 @@ class SceneHandles:
         """Move the instances to ``placed`` and the contact markers to ``contacts`` (positions,
         scales; every figure's, as in :meth:`build`); the axes too when ``q_world_segment`` and
         ``p_world_joint`` are given (call inside viser's ``atomic()``)."""
-        self.contacts.batched_positions, self.contacts.batched_scales = contacts
+        pos, scale = contacts
+        if not (np.array_equal(pos, self._contacts[0]) and np.array_equal(scale, self._contacts[1])):
+            self.contacts.batched_positions, self.contacts.batched_scales = pos, scale
+            self._contacts = (pos, scale)
         self.bones.batched_wxyzs = placed.bone_wxyz
         self.bones.batched_positions = placed.bone_pos
         self.balls.batched_positions = placed.ball_pos

@@ -14,7 +14,9 @@ target). In a child process it runs on the other core and never blocks the pipel
   latest pose anyway), so the pipeline never waits for the view; :meth:`~ViewProcess.stats`
   returns the child's latest counters (it sends them 4 times a second) plus the sender's.
 - the child (:func:`main`): a :class:`backend.viewer.figure_feed.FigureFeed` drawing into a
-  :class:`backend.viewer.SkeletonViewer`; it exits when the server closes its end (also when the
+  :class:`backend.viewer.SkeletonViewer`; of the poses queued when it looks, it hands each actor's
+  newest to the feed (the viewer would draw only that one; the feed's coupled joints cost ~0.4 ms
+  a pose); it exits when the server closes its end (also when the
   server was killed: the kernel closes it) or when its parent process is gone.
 
 Messages are pickles (both ends are this program; the socket pair is private to them):
@@ -215,7 +217,7 @@ class ViewProcess:
 
     def stats(self) -> dict:
         """The child's latest counters (``backend.viewer.ViewerStats`` fields, ``actors``,
-        ``source``, ``feed_errors``, ``finger_nodes``) with ``running``, ``pid``, ``sent`` and ``dropped``."""
+        ``source``, ``feed_errors``, ``finger_nodes``, ``received``: poses that reached it) with ``running``, ``pid``, ``sent`` and ``dropped``."""
         self._drain()
         return {
             **self._child_stats,
@@ -303,6 +305,7 @@ def _child(sock: socket.socket, config: dict) -> int:
     viewer.start()
     parent = os.getppid()
     bodies: dict = {}
+    received = 0  # poses that came (the feed gets each actor's newest of a batch)
     try:
         sock.send(pickle.dumps(("hello", viewer.host, viewer.port, key)))
         next_stats = 0.0
@@ -311,7 +314,9 @@ def _child(sock: socket.socket, config: dict) -> int:
             if now >= next_stats:
                 next_stats = now + STATS_EVERY_S
                 try:
-                    sock.send(pickle.dumps(("stats", feed.stats())), socket.MSG_DONTWAIT)
+                    sock.send(
+                        pickle.dumps(("stats", {**feed.stats(), "received": received})), socket.MSG_DONTWAIT
+                    )
                 except (BlockingIOError, InterruptedError):
                     pass  # the server does not read them now: the next one is as good
                 if os.getppid() != parent:
@@ -319,7 +324,8 @@ def _child(sock: socket.socket, config: dict) -> int:
             ready, _, _ = select.select([sock], [], [], max(0.0, next_stats - now))
             if not ready:
                 continue
-            while True:  # everything queued, then draw (the viewer keeps each figure's latest)
+            latest: dict[tuple, tuple] = {}  # (source, actor) -> its newest pose message
+            while True:  # everything queued, then each actor's newest pose (the others would not be drawn)
                 try:
                     data = sock.recv(MAX_MESSAGE, socket.MSG_DONTWAIT)
                 except (BlockingIOError, InterruptedError):
@@ -328,21 +334,24 @@ def _child(sock: socket.socket, config: dict) -> int:
                     return 0  # the server closed its end
                 msg = pickle.loads(data)
                 if msg[0] == "pose":
-                    _, want, actor, segments, parents, q, joints, root, stance, body = msg
-                    feed.on_pose(
-                        SimpleNamespace(
-                            source=want,
-                            actor=actor,
-                            segments=segments,
-                            parents=parents,
-                            q_world_segment=q,
-                            p_world_joint=joints,
-                            p_world_root=root,
-                            stance=stance,
-                            body=_body_of(body, bodies),
-                        ),
-                        want,
-                    )
+                    latest[(msg[1], msg[2])] = msg
+                    received += 1
+            for msg in latest.values():
+                _, want, actor, segments, parents, q, joints, root, stance, body = msg
+                feed.on_pose(
+                    SimpleNamespace(
+                        source=want,
+                        actor=actor,
+                        segments=segments,
+                        parents=parents,
+                        q_world_segment=q,
+                        p_world_joint=joints,
+                        p_world_root=root,
+                        stance=stance,
+                        body=_body_of(body, bodies),
+                    ),
+                    want,
+                )
     except (BrokenPipeError, ConnectionResetError, ConnectionRefusedError):
         return 0  # the server closed its end
     finally:

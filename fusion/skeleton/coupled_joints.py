@@ -156,25 +156,23 @@ def coupled_orientations(
     missing = [s for s in coupled.segments if s not in pos and s not in COUPLED_SEGMENTS]
     if missing:
         raise ValueError(f"q_world_segment lacks the segments {missing}")
-    out = np.empty(q.shape[:-2] + (len(coupled.segments), 4))
-    for j, name in enumerate(coupled.segments):
-        if name in pos:
-            out[..., j, :] = q[..., pos[name], :]
+    out = q[..., [pos.get(s, pos["chest"]) for s in coupled.segments], :]  # the coupled ones filled below
     q_chest = q[..., pos["chest"], :]
     out[..., coupled.index("neck"), :] = qt.slerp(q_chest, q[..., pos["head"], :], params.neck_fraction)
-    for side, sign in (("l", 1.0), ("r", -1.0)):
-        down_chest = qt.rotate(
-            qt.conj(q_chest), qt.rotate(q[..., pos[f"upper_arm_{side}"], :], [0.0, 0.0, -1.0])
-        )
-        elevation = np.arcsin(
-            np.clip(down_chest[..., 2], -1.0, 1.0)
-        )  # the arm's end above the chest's horizontal
-        theta = np.clip(
-            params.clavicle_elevation_fraction * elevation, 0.0, params.clavicle_max_elevation_rad
-        )
-        out[..., coupled.index(f"clavicle_{side}"), :] = qt.mul(
-            q_chest, qt.from_axis_angle([sign, 0.0, 0.0], theta)
-        )
+    # each upper arm relative to the chest; its end's height in the chest frame, for a unit arm, is
+    # the z of q_chest_arm rotating (0, 0, -1): 2 (x^2 + y^2) - 1
+    arms = q[..., [pos["upper_arm_l"], pos["upper_arm_r"]], :]
+    q_chest_arm = qt.mul(qt.conj(q_chest)[..., None, :], arms)
+    up = 2.0 * (q_chest_arm[..., 1] ** 2 + q_chest_arm[..., 2] ** 2) - 1.0
+    elevation = np.arcsin(np.clip(up, -1.0, 1.0))  # the arm above the chest's horizontal plane, rad
+    theta = np.clip(params.clavicle_elevation_fraction * elevation, 0.0, params.clavicle_max_elevation_rad)
+    # rotations about the chest's +x (left clavicle up) and -x (right clavicle up)
+    q_chest_clav = np.zeros(theta.shape + (4,))
+    q_chest_clav[..., 0] = np.cos(0.5 * theta)
+    q_chest_clav[..., 1] = np.sin(0.5 * theta) * np.array([1.0, -1.0])
+    q_clav = qt.mul(q_chest[..., None, :], q_chest_clav)
+    out[..., coupled.index("clavicle_l"), :] = q_clav[..., 0, :]
+    out[..., coupled.index("clavicle_r"), :] = q_clav[..., 1, :]
     return out
 
 

@@ -86,9 +86,10 @@ def test_the_child_draws_every_actor_and_reports_its_counters(view):
     for i in range(20):
         for actor in (4, 9):
             assert view.send(_pose(actor, sk, x=0.01 * i), "live")
-    st = _wait(lambda: (s := view.stats()) and s.get("published", 0) >= 40 and s.get("drawn", 0) > 0 and s)
+    st = _wait(lambda: (s := view.stats()) and s.get("received", 0) >= 40 and s.get("drawn", 0) > 0 and s)
     print(
-        "child stats:", {k: st[k] for k in ("published", "drawn", "coalesced", "actors", "sent", "dropped")}
+        "child stats:",
+        {k: st[k] for k in ("received", "published", "drawn", "coalesced", "actors", "sent", "dropped")},
     )
     assert (
         st["actors"] == [4, 9] and st["source"] == "live" and st["rejected"] == 0 and st["feed_errors"] == 0
@@ -117,7 +118,7 @@ def test_sending_never_blocks_when_the_child_is_stuck(view):
     )
     assert not all(results) and view.dropped == results.count(False) > 0
     assert dt < 5.0  # blocking would hang here for good (the child is stopped), not be slow
-    assert _wait(lambda: view.stats().get("published", 0) >= sum(results) - 1)  # the queued ones still arrive
+    assert _wait(lambda: view.stats().get("received", 0) >= sum(results) - 1)  # the queued ones still arrive
 
 
 def test_the_child_exits_when_the_server_is_gone(view):
