@@ -13,9 +13,10 @@ wherever the viewer runs.
   playback runs (the trail is cleared when the source changes);
 - every actor (suit) is drawn, as its own figure: side by side across the floor,
   ``figure_spacing_m`` (1 m) apart along y, in the order their first poses came;
-- the view's camera is fixed (URL options), so a figure that walks more than ``recentre_m``
-  (1.5 m) from its place on the floor is put back there (its trail restarts); None keeps world
-  positions as they are (relative to each figure's first pose);
+- a figure that walks more than ``recentre_m`` (1.5 m) from its place on the floor is put back
+  there (its trail restarts), 5 m while the body view's camera follows the figures
+  (:mod:`backend.viewer.camera_follow`: they stay on the 12-m floor); None keeps world positions
+  as they are (relative to each figure's first pose);
 - poses whose skeleton has fewer segments than the view's (a suit without finger nodes) are
   expanded: a segment without its own orientation takes its parent's (the fingers follow the
   hand, as :func:`fusion.skeleton.node_map.segment_orientations` does), joints from the view's FK.

@@ -50,6 +50,9 @@ class FigureViewParams:
         None keeps world positions.
     figure_spacing_m : float
         Distance between the actors' places along y, m (1.0).
+    follow_recentre_m : float
+        ``recentre_m`` while the view's camera follows the figures, m (5.0: no jumps back while
+        the camera keeps up, and the figures stay on the 12-m floor grid).
     """
 
     height_m: float = 1.75
@@ -57,6 +60,7 @@ class FigureViewParams:
     max_rate_hz: float = 30.0
     recentre_m: float | None = 1.5
     figure_spacing_m: float = 1.0
+    follow_recentre_m: float = 5.0
 
     def build(self) -> FigureFeed:
         """A (not started) :class:`backend.viewer.SkeletonViewer` of this view and its
@@ -67,7 +71,7 @@ class FigureViewParams:
             coupled_skeleton(build_body(self.height_m, hands=self.hands)),
             ViewerParams(max_rate_hz=self.max_rate_hz),
         )
-        return FigureFeed(viewer, recentre_m=self.recentre_m, figure_spacing_m=self.figure_spacing_m)
+        return FigureFeed(viewer, self.recentre_m, self.figure_spacing_m, self.follow_recentre_m)
 
 
 class FigureFeed:
@@ -83,13 +87,22 @@ class FigureFeed:
         A figure more than this far (horizontally, m) from its place is put back there (1.5).
     figure_spacing_m : float
         Distance between the actors' places along y, m (1.0).
+    follow_recentre_m : float
+        ``recentre_m`` while the viewer's camera follows (``viewer.follow``), m (5.0).
     """
 
-    def __init__(self, viewer, recentre_m: float | None = 1.5, figure_spacing_m: float = 1.0):
+    def __init__(
+        self,
+        viewer,
+        recentre_m: float | None = 1.5,
+        figure_spacing_m: float = 1.0,
+        follow_recentre_m: float = 5.0,
+    ):
         self.viewer = viewer
         self.skeleton = viewer.skeleton
         self._map: dict[tuple, np.ndarray] = {}
         self.recentre_m = recentre_m
+        self.follow_recentre_m = follow_recentre_m
         self.figure_spacing_m = figure_spacing_m
         self._figure_of: dict[int, int] = {}  # actor -> its figure in the view
         self._offset: dict[int, np.ndarray] = {}  # actor -> where its figure was put back (world, horizontal)
@@ -138,9 +151,10 @@ class FigureFeed:
             self.viewer.set_figure_count(len(self._figure_of))
         root = pose.p_world_root
         offset = self._offset.get(pose.actor)
-        restart = offset is None or (
-            self.recentre_m is not None and np.hypot(*(root[:2] - offset[:2])) > self.recentre_m
-        )
+        limit = self.recentre_m
+        if limit is not None and getattr(self.viewer, "follow", False):
+            limit = max(limit, self.follow_recentre_m)
+        restart = offset is None or (limit is not None and np.hypot(*(root[:2] - offset[:2])) > limit)
         if restart:
             offset = self._offset[pose.actor] = np.array([root[0], root[1], 0.0])
         if k == 0:  # the hand stage shows figure 0's hands

@@ -73,6 +73,7 @@ class ViewProcess:
             "max_rate_hz": float(view.max_rate_hz),
             "recentre_m": view.recentre_m,
             "figure_spacing_m": float(view.figure_spacing_m),
+            "follow_recentre_m": float(view.follow_recentre_m),
         }
         self.start_timeout_s = start_timeout_s
         self._proc: subprocess.Popen | None = None
@@ -365,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--fd", type=int, required=True, help="file descriptor of the server's socket pair end")
     ap.add_argument(
-        "--config", required=True, help="JSON: height_m, hands, max_rate_hz, recentre_m, figure_spacing_m"
+        "--config", required=True, help="JSON: the fields of backend.viewer.figure_feed.FigureViewParams"
     )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="imucap view: %(message)s")

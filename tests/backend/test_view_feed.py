@@ -136,3 +136,30 @@ def test_over_the_demo_walk_feet_stay_on_the_floor_stances_show_and_each_actor_h
         assert other.length("thigh_l") == pytest.approx(0.245 * 1.75)
     finally:
         asyncio.run(feed.stop())
+
+
+def test_a_walking_figure_is_put_back_on_its_place_later_while_the_camera_follows():
+    """With the follow camera the figure may walk 5 m before it is put back (1.5 m without)."""
+    feed = ViewFeed(max_rate_hz=1000.0)
+    asyncio.run(feed.start(SimpleNamespace(playback=None, poses=PoseHub())))
+    sk = build_body(1.75, hands=True)
+    v = feed.viewer
+
+    def walk_to(x):
+        p = _pose(sk)
+        p.p_world_root[0] = x
+        n = v.stats().drawn
+        feed.on_pose(p)
+        assert v.wait_drawn(n + 1)
+        return v.drawn(0)[1][0, 0]  # the drawn root's x
+
+    try:
+        assert v.follow
+        assert walk_to(0.0) == pytest.approx(0.0)
+        assert walk_to(2.0) == pytest.approx(2.0)  # followed, not put back
+        assert walk_to(5.5) == pytest.approx(0.0)  # 5.5 m away: back on its place
+        v.follow = False
+        assert walk_to(6.5) == pytest.approx(1.0)
+        assert walk_to(7.6) == pytest.approx(0.0)  # 2.1 m: put back without the follow camera
+    finally:
+        asyncio.run(feed.stop())
