@@ -174,19 +174,24 @@ def test_the_follow_camera_glides_after_a_walking_figure_frames_it_on_a_phone_an
         time.sleep(0.3)  # both cameras reported
         q = _npose(sk)
         standing = FigureBody.of(sk).rest_pose(0.0)[1][0]
-        xs = np.linspace(0.0, 3.0, 61)  # a 3 m walk along x in 2 cm steps... then it stands
         lag = []
-        for x in list(xs) + [xs[-1]] * 60:
+        for x in np.linspace(0.0, 3.0, 61):  # a 3 m walk along x in 5 cm steps
             _show(v, q, p_world_root=standing + [x, 0.0, 0.0])
             lag.append(x - v.follow_target()[0])
             time.sleep(1 / 120)
         assert max(lag) > 0.02  # smoothed: the target trails the walking figure...
-        assert _wait(lambda: len(phone.moves("look_at")) > 20)
+        pts = v.placed(*v.drawn()[:2]).ball_pos
+        middle = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+        end = time.monotonic() + 10
+        while np.linalg.norm(v.follow_target() - middle) > 0.005 and time.monotonic() < end:
+            _show(v, q, p_world_root=standing + [3.0, 0.0, 0.0])  # ... and catches up once it stands
+            time.sleep(1 / 60)
+        assert np.linalg.norm(v.follow_target() - middle) <= 0.005
+        assert _wait(lambda: np.linalg.norm(phone.moves("look_at")[-1] - v.follow_target()) < 1e-3)
         look = np.array(phone.moves("look_at"))
         pos = np.array(phone.moves("position"))
         print(f"{len(look)} camera moves; look_at x from {look[0, 0]:.3f} to {look[-1, 0]:.3f} m")
-        assert np.all(np.diff(look[:, 0]) > -1e-6)  # it never swings back
-        assert look[-1, 0] == pytest.approx(3.0, abs=0.15)  # ... and catches up once it stands
+        assert len(look) > 20 and np.all(np.diff(look[:, 0]) > -1e-6)  # it never swings back
         # framed: every drawn point of the figure inside the narrower (horizontal) field of view
         pts = v.placed(*v.drawn()[:2]).ball_pos
         eye, at = pos[-1], look[-1]

@@ -61,9 +61,14 @@ def test_the_body_view_follows_a_walking_figure_on_a_phone(tmp_path):
             for x in np.linspace(0.0, 4.0, 81):
                 viewer.publish(q, None, standing + [x, 0.0, 0.0], stance=("r",))
                 page.wait_for_timeout(25)
-            for _ in range(60):  # standing at x = 4 m
+            end = time.monotonic() + 15
+            while time.monotonic() < end:  # standing at x = 4 m until the follow target is there
                 viewer.publish(q, None, standing + [4.0, 0.0, 0.0], stance=("r",))
                 page.wait_for_timeout(25)
+                pts = viewer.placed(*viewer.drawn()[:2]).ball_pos
+                middle = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+                if np.linalg.norm(viewer.follow_target() - middle) < 0.01:
+                    break
             t0 = time.monotonic()
             while True:  # until the figure is drawn in colour (software WebGL can be slow)
                 page.wait_for_timeout(1000)
@@ -78,7 +83,7 @@ def test_the_body_view_follows_a_walking_figure_on_a_phone(tmp_path):
                 f"\nbrowser camera: look_at {np.round(look_at, 2)}, position {np.round(position, 2)}; {stats}"
             )
             assert not errors, errors
-            assert look_at[0] == pytest.approx(4.0, abs=0.3)  # the browser's camera followed
+            np.testing.assert_allclose(look_at, middle, atol=0.05)  # the browser's camera followed
             assert np.linalg.norm(position - look_at) > 2.5  # backed off to frame the figure
             assert stats["left_blue"] > 300 and stats["right_orange"] > 300, stats  # the figure is on screen
         finally:
