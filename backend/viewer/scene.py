@@ -114,6 +114,7 @@ class SkeletonViewer:
         self._figures: list[Figure] = []  # what the scene shows (under _scene_lock)
         self._skeleton_of: dict[int, Skeleton] = {}  # figure -> its own skeleton (under _lock)
         self._follow: CameraFollow | None = None
+        self._follow_on = params.follow.enabled
         self._rebuild = False  # the figure count changed: the drawing thread rebuilds the scene
 
     # ---- lifecycle ---------------------------------------------------------------------------
@@ -130,6 +131,7 @@ class SkeletonViewer:
         log.info("viser listens on %s:%d (reach it through the app)", self.params.host, server.get_port())
         server.scene.set_up_direction("+z")
         self._follow = CameraFollow(server, self.params.follow, self.params.hand_stage_origin)
+        self._follow.enabled = self._follow_on
         with self._scene_lock:
             self._build_scene()
         self._build_gui()
@@ -362,14 +364,15 @@ class SkeletonViewer:
     @property
     def follow(self) -> bool:
         """Whether the body view's cameras follow the figures (the "Follow camera" checkbox)."""
-        return self._follow.enabled if self._follow is not None else self.params.follow.enabled
+        return self._follow_on
 
     @follow.setter
     def follow(self, value: bool) -> None:
+        self._follow_on = bool(value)
         if self._follow is not None:
-            self._follow.enabled = bool(value)
-            if hasattr(self, "_cb_follow"):
-                self._cb_follow.value = bool(value)
+            self._follow.enabled = self._follow_on
+            if hasattr(self, "_cb_follow") and self._cb_follow.value != self._follow_on:
+                self._cb_follow.value = self._follow_on
 
     def follow_target(self) -> np.ndarray | None:
         """Where the body view's cameras look while following (world m), None before a pose."""
