@@ -81,12 +81,11 @@ class FigureBody:
         i = self.sole_segment
         return p_world_joint[i] + qt.rotate(q_world_segment[i], self.sole_offset)
 
-    def floor_lift(self, q_world_segment: np.ndarray, p_world_joint: np.ndarray, floor_z_m: float) -> float:
-        """How far (m, >= 0) the pose must go up for its lowest sole point to be on the floor."""
-        if not len(self.sole_segment):
-            return 0.0
-        low = float(self.sole_points(q_world_segment, p_world_joint)[:, 2].min())
-        return max(0.0, floor_z_m - low)
+    @staticmethod
+    def floor_lift(soles: np.ndarray, floor_z_m: float) -> float:
+        """How far (m, >= 0) a pose must go up for its lowest sole point (``soles (M, 3)``, world
+        m, from :meth:`sole_points`) to be on the floor; 0 without sole points."""
+        return max(0.0, floor_z_m - float(soles[:, 2].min())) if len(soles) else 0.0
 
     def contacts(self, soles: np.ndarray, stance: tuple[str, ...], floor_z_m: float):
         """The contact markers of both feet for the sole points ``soles`` (:meth:`sole_points`):
@@ -152,8 +151,7 @@ class Figure:
         point is below it, the contact markers under the feet in ``stance``, the instances placed."""
         self.q = q
         soles = self.body.sole_points(q, joints)
-        lift = max(0.0, floor_z_m - float(soles[:, 2].min())) if len(soles) else 0.0  # as floor_lift
-        self.joints = joints + [0.0, 0.0, lift]
+        self.joints = joints + [0.0, 0.0, self.body.floor_lift(soles, floor_z_m)]
         self.contact_pos, self.contact_scale = self.body.contacts(soles, stance, floor_z_m)
         self.placed = geo.place(self.body.layout, q, self.joints, anchor, stage_q, stage=stage)
 
