@@ -14,12 +14,14 @@ target). In a child process it runs on the other core and never blocks the pipel
   latest pose anyway), so the pipeline never waits for the view; :meth:`~ViewProcess.stats`
   returns the child's latest counters (it sends them 4 times a second) plus the sender's.
 - the child (:func:`main`): a :class:`backend.viewer.figure_feed.FigureFeed` drawing into a
-  :class:`backend.viewer.SkeletonViewer`; it exits when the server closes its end (also when the
+  :class:`backend.viewer.SkeletonViewer`; of the poses queued when it looks, it hands each actor's
+  newest to the feed (the viewer would draw only that one; the feed's coupled joints cost ~0.4 ms
+  a pose); it exits when the server closes its end (also when the
   server was killed: the kernel closes it) or when its parent process is gone.
 
 Messages are pickles (both ends are this program; the socket pair is private to them):
 server -> child ``("pose", want, actor, segments, parents, q_world_segment, p_world_joint,
-p_world_root)``; child -> server ``("hello", host, port, key)`` (``key``: what viser's port asks of the relay,
+p_world_root, stance, body)`` (``body``: ``(height_m, segment_lengths_m)`` or None); child -> server ``("hello", host, port, key)`` (``key``: what viser's port asks of the relay,
 :mod:`backend.viewer.viser_guard`), ``("stats", {...})``.
 """
 
@@ -71,6 +73,7 @@ class ViewProcess:
             "max_rate_hz": float(view.max_rate_hz),
             "recentre_m": view.recentre_m,
             "figure_spacing_m": float(view.figure_spacing_m),
+            "follow_recentre_m": float(view.follow_recentre_m),
         }
         self.start_timeout_s = start_timeout_s
         self._proc: subprocess.Popen | None = None
@@ -195,6 +198,8 @@ class ViewProcess:
                 pose.q_world_segment,
                 pose.p_world_joint,
                 pose.p_world_root,
+                tuple(getattr(pose, "stance", ())),
+                _body_message(getattr(pose, "body", None)),
             ),
             protocol=pickle.HIGHEST_PROTOCOL,
         )
@@ -213,7 +218,7 @@ class ViewProcess:
 
     def stats(self) -> dict:
         """The child's latest counters (``backend.viewer.ViewerStats`` fields, ``actors``,
-        ``source``, ``feed_errors``, ``finger_nodes``) with ``running``, ``pid``, ``sent`` and ``dropped``."""
+        ``source``, ``feed_errors``, ``finger_nodes``, ``received``: poses that reached it) with ``running``, ``pid``, ``sent`` and ``dropped``."""
         self._drain()
         return {
             **self._child_stats,
@@ -244,6 +249,25 @@ class ViewProcess:
                     self._key = msg[3] if len(msg) > 3 else None
                 elif msg[0] == "stats":
                     self._child_stats = msg[1]
+
+
+def _body_message(body) -> tuple | None:
+    """An actor's proportions as the child takes them: ``(height_m, {name: m})`` or None."""
+    return None if body is None else (float(body.height_m), dict(body.lengths_m))
+
+
+def _body_of(message, known: dict):
+    """The :class:`~fusion.skeleton.body_model.BodyProportions` of a pose message's body (made
+    once per proportions, kept in ``known``)."""
+    if message is None:
+        return None
+    from fusion.skeleton.body_model import BodyProportions
+
+    key = (message[0], tuple(sorted(message[1].items())))
+    body = known.get(key)
+    if body is None:
+        body = known[key] = BodyProportions(message[0], message[1])
+    return body
 
 
 def supported() -> bool:
@@ -281,6 +305,8 @@ def _child(sock: socket.socket, config: dict) -> int:
     viewer = feed.viewer
     viewer.start()
     parent = os.getppid()
+    bodies: dict = {}
+    received = 0  # poses that came (the feed gets each actor's newest of a batch)
     try:
         sock.send(pickle.dumps(("hello", viewer.host, viewer.port, key)))
         next_stats = 0.0
@@ -289,7 +315,9 @@ def _child(sock: socket.socket, config: dict) -> int:
             if now >= next_stats:
                 next_stats = now + STATS_EVERY_S
                 try:
-                    sock.send(pickle.dumps(("stats", feed.stats())), socket.MSG_DONTWAIT)
+                    sock.send(
+                        pickle.dumps(("stats", {**feed.stats(), "received": received})), socket.MSG_DONTWAIT
+                    )
                 except (BlockingIOError, InterruptedError):
                     pass  # the server does not read them now: the next one is as good
                 if os.getppid() != parent:
@@ -297,7 +325,8 @@ def _child(sock: socket.socket, config: dict) -> int:
             ready, _, _ = select.select([sock], [], [], max(0.0, next_stats - now))
             if not ready:
                 continue
-            while True:  # everything queued, then draw (the viewer keeps each figure's latest)
+            latest: dict[tuple, tuple] = {}  # (source, actor) -> its newest pose message
+            while True:  # everything queued, then each actor's newest pose (the others would not be drawn)
                 try:
                     data = sock.recv(MAX_MESSAGE, socket.MSG_DONTWAIT)
                 except (BlockingIOError, InterruptedError):
@@ -306,19 +335,24 @@ def _child(sock: socket.socket, config: dict) -> int:
                     return 0  # the server closed its end
                 msg = pickle.loads(data)
                 if msg[0] == "pose":
-                    _, want, actor, segments, parents, q, joints, root = msg
-                    feed.on_pose(
-                        SimpleNamespace(
-                            source=want,
-                            actor=actor,
-                            segments=segments,
-                            parents=parents,
-                            q_world_segment=q,
-                            p_world_joint=joints,
-                            p_world_root=root,
-                        ),
-                        want,
-                    )
+                    latest[(msg[1], msg[2])] = msg
+                    received += 1
+            for msg in latest.values():
+                _, want, actor, segments, parents, q, joints, root, stance, body = msg
+                feed.on_pose(
+                    SimpleNamespace(
+                        source=want,
+                        actor=actor,
+                        segments=segments,
+                        parents=parents,
+                        q_world_segment=q,
+                        p_world_joint=joints,
+                        p_world_root=root,
+                        stance=stance,
+                        body=_body_of(body, bodies),
+                    ),
+                    want,
+                )
     except (BrokenPipeError, ConnectionResetError, ConnectionRefusedError):
         return 0  # the server closed its end
     finally:
@@ -332,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--fd", type=int, required=True, help="file descriptor of the server's socket pair end")
     ap.add_argument(
-        "--config", required=True, help="JSON: height_m, hands, max_rate_hz, recentre_m, figure_spacing_m"
+        "--config", required=True, help="JSON: the fields of backend.viewer.figure_feed.FigureViewParams"
     )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="imucap view: %(message)s")
