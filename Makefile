@@ -43,11 +43,12 @@ $(GLTF_VALIDATOR)/package.json:
 		npm install --silent --no-save --no-audit --no-fund --prefix $(VENV)/node gltf-validator@2.0.0-dev.3.10; \
 	else echo "npm not found: the glTF validator test will be skipped"; fi
 
-## the whole test suite: lint and format checks, then pytest
+## the whole test suite: lint and format checks, then pytest on two workers (a file's tests stay on
+## one worker, in file order: module fixtures such as the pages' server are built once)
 test: $(DEV_STAMP) numba-cache $(GLTF_VALIDATOR)/package.json
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
-	IMUCAP_GLTF_VALIDATOR=$(abspath $(GLTF_VALIDATOR)) $(PY) -m pytest -q
+	IMUCAP_GLTF_VALIDATOR=$(abspath $(GLTF_VALIDATOR)) $(PY) -m pytest -q -n 2 --dist loadfile
 
 ## the soak (docs/reliability.md section 5): 3 suits x 40 nodes x 100 Hz, 3 WebSocket clients,
 ## a 3D-view client and a recording; `make soak` is the full 10 minutes against the targets (exit
