@@ -50,16 +50,28 @@ MIRROR = np.array([1.0, -1.0])
 TABLE1_TIMES = (0, 5, 10, 15, 20, 25)
 PLOT_TRIAL = "2017-11-22-11-22-03"
 
-#: the grid of the leave-one-trial-out selection: today's default first in each row (it wins
-#: ties), values below and above it. Detector: ``adapt_ratio``, ``max_gyr`` (rad/s); filter:
-#: ``gyr_noise_deg`` (deg/s/sqrt(Hz), the datasheet's is 0.03), ``hold_position_std`` (m)
-LOTO_GRID = {
-    "adapt_ratio": [4.0, 3.0, 6.0],
-    "max_gyr": [1.0, 0.7, 1.5],
-    "gyr_noise_deg": [0.1, 0.05, 0.2],
-    "hold_position_std": [0.03, 0.01, 0.1],
+#: the grids of the leave-one-trial-out selection, one per detector (``--detector``): today's
+#: default first in each row (it wins ties), values below and above it. ``fixed``: the
+#: fixed-window detector ``zv.IMUCAP_FIXED``; ``gait``: the stride-adaptive ``zv.GAIT``.
+#: Detector: ``adapt_ratio``, ``max_gyr`` (rad/s), ``threshold`` (the floor), ``hysteresis``;
+#: filter: ``gyr_noise_deg`` (deg/s/sqrt(Hz), the datasheet's is 0.03), ``hold_position_std`` (m)
+LOTO_GRIDS = {
+    "fixed": {
+        "adapt_ratio": [4.0, 3.0, 6.0],
+        "max_gyr": [1.0, 0.7, 1.5],
+        "gyr_noise_deg": [0.1, 0.05, 0.2],
+        "hold_position_std": [0.03, 0.01, 0.1],
+    },
+    "gait": {
+        "threshold": [3.0e4, 1.0e4, 1.0e5],
+        "hysteresis": [3.0, 1.0, 10.0],
+        "onset_periods": [0.0, 0.02],
+        "max_gyr": [1.0, 1.5],
+        "hold_position_std": [0.03, 0.1, 0.3],
+    },
 }
-DETECTOR_KEYS = ("adapt_ratio", "max_gyr")
+DETECTORS = {"fixed": zv.IMUCAP_FIXED, "gait": zv.GAIT}
+DETECTOR_KEYS = {f.name for f in dataclasses.fields(zv.DetectorParams)}
 #: the accuracy targets, as fractions of PyShoe's RMSE
 TARGET_MEAN = 0.85
 TARGET_WORST = 2.0
@@ -85,21 +97,24 @@ def run_trial(path: Path) -> dict:
     return out
 
 
-def method_params(candidate: dict) -> MethodParams:
-    """``imucap``'s detector and filter with the grid's values of ``candidate``."""
+def method_params(candidate: dict, detector: str = "gait") -> MethodParams:
+    """``imucap``'s filter and ``detector`` (a key of :data:`DETECTORS`) with the grid's values of
+    ``candidate``."""
     det = {k: v for k, v in candidate.items() if k in DETECTOR_KEYS}
     filt = {k: v for k, v in candidate.items() if k not in DETECTOR_KEYS and k != "gyr_noise_deg"}
     if "gyr_noise_deg" in candidate:
         filt["gyr_noise"] = np.deg2rad(candidate["gyr_noise_deg"])
     return MethodParams(
-        detector=dataclasses.replace(zv.IMUCAP, **det), filter=dataclasses.replace(eskf.IMUCAP, **filt)
+        detector=dataclasses.replace(DETECTORS[detector], **det),
+        filter=dataclasses.replace(eskf.IMUCAP, **filt),
     )
 
 
-def imucap_rmse(candidate: dict, data) -> float:
+def imucap_rmse(candidate: dict, data, detector: str = "gait") -> float:
     """Horizontal RMSE (m) after rigid 2-D alignment of imucap with ``candidate`` on one trial."""
     gyr, acc, t, gt, _ = data
-    _, p, _ = estimate_displacement(gyr, acc, t=t, method="imucap", params=method_params(candidate))
+    params = method_params(candidate, detector)
+    _, p, _ = estimate_displacement(gyr, acc, t=t, method="imucap", params=params)
     return horizontal_errors(p, gt)["rmse_m"]
 
 
@@ -107,21 +122,26 @@ def verdict(ok: bool) -> str:
     return "PASS" if ok else "MISS"
 
 
-def loto_section(files, trials) -> str:
-    """Leave-one-trial-out selection of imucap's tuned parameters; markdown."""
-    defaults = {k: v[0] for k, v in LOTO_GRID.items()}
-    cands = grid(LOTO_GRID, first=defaults)
+def loto_section(files, trials, detector: str = "gait") -> str:
+    """Leave-one-trial-out selection of imucap's tuned parameters with ``detector``; markdown.
+
+    The in-sample column is the ``imucap`` method's defaults (``trials``)."""
+    space = LOTO_GRIDS[detector]
+    defaults = {k: v[0] for k, v in space.items()}
+    cands = grid(space, first=defaults)
     data = [load(f) for f in files]
     t0 = time.perf_counter()
-    scores = score_matrix(cands, data, imucap_rmse, label="footshoe LOTO")
+    scores = score_matrix(
+        cands, data, lambda c, d: imucap_rmse(c, d, detector), label=f"footshoe LOTO ({detector})"
+    )
     seconds = time.perf_counter() - t0
     res = leave_one_trial_out(scores)
     ins = np.array([tr["err"]["imucap"]["rmse_m"] for tr in trials])
     ref = np.array([tr["err"]["PyShoe"]["rmse_m"] for tr in trials])
     held = res.held_out
     rows = [
-        f"Grid ({len(cands)} combinations, {seconds:.0f} s): "
-        + "; ".join(f"`{k}` {', '.join(f'{v:g}' for v in vals)}" for k, vals in LOTO_GRID.items())
+        f"Detector `{detector}`. Grid ({len(cands)} combinations, {seconds:.0f} s): "
+        + "; ".join(f"`{k}` {', '.join(f'{v:g}' for v in vals)}" for k, vals in space.items())
         + " (today's default first). Horizontal RMSE (m) after rigid 2-D alignment.",
         "",
         "| trial | imucap in-sample (defaults) | imucap held-out (LOTO) | chosen on the other trials "
@@ -251,6 +271,12 @@ def main(argv=None) -> int:
     ap.add_argument("--data", type=Path, default=DATA, help="folder with the footshoe .mat files")
     ap.add_argument("--no-plot", action="store_true")
     ap.add_argument("--no-loto", action="store_true", help="skip the leave-one-trial-out selection")
+    ap.add_argument(
+        "--detector",
+        choices=sorted(LOTO_GRIDS),
+        default="gait",
+        help="the detector whose parameters the leave-one-trial-out selection tunes (default gait)",
+    )
     args = ap.parse_args(argv)
     files = sorted(args.data.glob("*.mat"))
     if not files:
@@ -264,7 +290,7 @@ def main(argv=None) -> int:
     print(table1(trials, ["integrate", "paper", "imucap"]))
     if not args.no_loto:
         print("\n### Leave-one-trial-out: imucap's tuned parameters chosen on the other trials\n")
-        print(loto_section(files, trials))
+        print(loto_section(files, trials, args.detector))
     if not args.no_plot:
         plot(trials, ROOT / "docs" / "img" / "displacement_footshoe.png")
     return 0

@@ -140,6 +140,7 @@ class DisplacementFilter:
         """(object, attribute) of every per-node array of the detector and filter state."""
         out = []
         todo = [self.detector, self.state, self.state.start]
+        todo += [obj for obj in (self.detector.gait, self.detector.stride) if obj is not None]
         for obj in todo:
             for name, val in vars(obj).items():
                 if isinstance(val, np.ndarray) and val.shape[:1] == (self.n_nodes,):

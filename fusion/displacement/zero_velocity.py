@@ -20,6 +20,17 @@ speeds (see ``docs/displacement.md``):
 - an onset delay: stance starts only after ``min_stance`` consecutive candidate samples, which
   removes the short false stances at the top of the swing.
 
+With ``stride`` set (the ``GAIT`` detector), the constants that depend on the gait follow it:
+the stride period is estimated online from the angular rate
+(:mod:`fusion.displacement.stride_period`, causal) and
+
+- the adaptive threshold's window is ``adapt_periods`` stride periods (not a fixed count);
+- the onset delay is ``onset_periods`` stride periods (at least ``min_stance``): slow gait has
+  long stances and longer quasi-still moments in the swing, so it needs a longer delay;
+- one stance per stride: after a stance ends, candidates resume it at once (no delay) until the
+  angular rate has exceeded ``swing_gyr`` (a swing); only then does a new stance need the delay;
+- hysteresis: inside a stance the threshold is ``hysteresis`` times higher.
+
 Shapes: streaming ``(N, 3)``; batch ``(T, N, 3)`` (or ``(T, 3)``) with time steps ignored (the
 windows are counted in samples; the defaults are for 200 Hz and work at 100 Hz).
 """
@@ -30,12 +41,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fusion.displacement.stride_period import StridePeriodParams, StridePeriodTracker, stride_periods
 from fusion.sensor import GRAVITY
 
 __all__ = [
     "DetectorParams",
     "SHOE",
     "IMUCAP",
+    "GAIT",
+    "IMUCAP_FIXED",
     "ZeroVelocityDetector",
     "shoe_statistic",
     "threshold",
@@ -76,6 +90,19 @@ class DetectorParams:
         Samples of consecutive candidates before a stance starts; 1 disables the delay.
     gravity : float
         Local gravity, m/s^2.
+    stride : StridePeriodParams or None
+        The online stride period estimate; ``None`` (default) keeps every window fixed and the
+        four settings below unused.
+    adapt_periods : float
+        With ``stride``: the adaptive threshold's window in stride periods (capped at
+        ``adapt_window`` samples, its buffer).
+    onset_periods : float
+        With ``stride``: the onset delay in stride periods, at least ``min_stance`` samples.
+    swing_gyr : float
+        With ``stride``: the angular rate, rad/s, that marks a swing. Until the rate exceeds it
+        after a stance, candidates resume that stance at once; 0 makes every stance new.
+    hysteresis : float
+        With ``stride``: inside a stance the threshold is multiplied by this (>= 1).
     """
 
     window: int = 5
@@ -89,6 +116,11 @@ class DetectorParams:
     max_gyr: float = np.inf
     min_stance: int = 1
     gravity: float = GRAVITY
+    stride: StridePeriodParams | None = None
+    adapt_periods: float = 1.0
+    onset_periods: float = 0.0
+    swing_gyr: float = 0.0
+    hysteresis: float = 1.0
 
     def __post_init__(self):
         if int(self.window) != self.window or self.window < 1:
@@ -109,12 +141,32 @@ class DetectorParams:
             raise ValueError("adapt_ratio must be >= 0, threshold_max >= threshold and adapt_contrast >= 1")
         if not (self.sigma_acc > 0 and self.sigma_gyr > 0 and self.threshold > 0 and self.max_gyr > 0):
             raise ValueError("sigma_acc, sigma_gyr, threshold and max_gyr must be positive")
+        if not (self.adapt_periods > 0 and self.onset_periods >= 0 and self.swing_gyr >= 0):
+            raise ValueError("adapt_periods must be positive, onset_periods and swing_gyr >= 0")
+        if not self.hysteresis >= 1:
+            raise ValueError(f"hysteresis must be >= 1, got {self.hysteresis!r}")
 
 
 #: the plain SHOE detector of Skog et al. 2010 (the ``paper`` method's detector)
 SHOE = DetectorParams(threshold=3.0e5)
-#: the ``imucap`` detector: SHOE with an adaptive threshold, a current-rate gate and an onset delay
-IMUCAP = DetectorParams(threshold=1.0e5, adapt_ratio=4.0, max_gyr=1.0, min_stance=3)
+#: SHOE with an adaptive threshold over a fixed window, a current-rate gate and an onset delay
+IMUCAP_FIXED = DetectorParams(threshold=1.0e5, adapt_ratio=4.0, max_gyr=1.0, min_stance=3)
+#: ``IMUCAP_FIXED`` with the window following the stride period estimated online, one stance per
+#: stride, hysteresis and a lower threshold floor
+GAIT = DetectorParams(
+    threshold=3.0e4,
+    adapt_ratio=4.0,
+    adapt_window=720,
+    max_gyr=1.0,
+    min_stance=3,
+    stride=StridePeriodParams(),
+    adapt_periods=1.0,
+    onset_periods=0.0,
+    swing_gyr=2.0,
+    hysteresis=3.0,
+)
+#: the ``imucap`` method's detector
+IMUCAP = GAIT
 
 
 def _statistic_from_windows(acc_w: np.ndarray, gyr_w: np.ndarray, p: DetectorParams) -> np.ndarray:
@@ -173,6 +225,14 @@ def detect(gyr, acc, params: DetectorParams = IMUCAP) -> np.ndarray:
     """Stance flags ``(T,)`` or ``(T, N)`` bool for a batch (same result as the streaming detector)."""
     gyr, acc = _as_batch(gyr, acc)
     stat = shoe_statistic(gyr, acc, params)
+    if params.stride is not None:
+        rate = np.linalg.norm(gyr, axis=-1)
+        period = stride_periods(rate, params.stride).reshape(stat.shape)
+        machine = _GaitStance(stat.reshape(len(stat), -1).shape[1], params)
+        out = np.empty(stat.shape, dtype=bool)
+        for k in range(len(stat)):
+            out[k] = machine.update(stat[k], rate[k], period[k]).reshape(out[k].shape)
+        return out
     cand = (stat < threshold(stat, params)) & (np.linalg.norm(gyr, axis=-1) < params.max_gyr)
     if params.min_stance <= 1:
         return cand
@@ -182,6 +242,49 @@ def detect(gyr, acc, params: DetectorParams = IMUCAP) -> np.ndarray:
         run = np.where(cand[k], run + 1, 0)
         out[k] = run >= params.min_stance
     return out
+
+
+class _GaitStance:
+    """The stride-adaptive stance rules for N nodes, one sample at a time (state: plain arrays)."""
+
+    def __init__(self, n_nodes: int, p: DetectorParams):
+        self.p = p
+        #: the last adapt_window statistics, oldest first, (N, M); filled with the first one
+        self.history = np.zeros((n_nodes, int(p.adapt_window)))
+        self.started = False
+        self.run = np.zeros(n_nodes, dtype=int)
+        self.in_stance = np.zeros(n_nodes, dtype=bool)
+        #: a swing (rate above swing_gyr) since the last stance, or no stance yet
+        self.swung = np.ones(n_nodes, dtype=bool)
+
+    def update(self, stat, rate, period) -> np.ndarray:
+        """``stat``, ``rate`` (rad/s) and ``period`` (samples) ``(N,)`` -> stance ``(N,)`` bool."""
+        p = self.p
+        stat = np.asarray(stat, dtype=float).reshape(self.run.shape)
+        rate = np.asarray(rate, dtype=float).reshape(self.run.shape)
+        period = np.asarray(period, dtype=float).reshape(self.run.shape)
+        if p.adapt_ratio > 0:
+            if not self.started:
+                self.history[:] = stat[:, None]
+                self.started = True
+            else:
+                self.history = np.concatenate([self.history[:, 1:], stat[:, None]], axis=1)
+            M = self.history.shape[1]
+            span = np.clip(np.round(p.adapt_periods * period), 1, M)
+            recent = np.arange(M)[None, :] >= M - span[:, None]
+            low = np.where(recent, self.history, np.inf).min(axis=1)
+            high = np.where(recent, self.history, -np.inf).max(axis=1)
+            gamma = _adaptive(low, high, p)
+        else:
+            gamma = np.full(stat.shape, float(p.threshold))
+        gamma = np.where(self.in_stance, p.hysteresis * gamma, gamma)
+        cand = (stat < gamma) & (rate < p.max_gyr)
+        self.swung |= rate > p.swing_gyr
+        self.run = np.where(cand, self.run + 1, 0)
+        need = np.maximum(p.min_stance, np.round(p.onset_periods * period))
+        self.in_stance = cand & ((self.run >= need) | ~self.swung)
+        self.swung &= ~self.in_stance
+        return self.in_stance.copy()
 
 
 class ZeroVelocityDetector:
@@ -206,6 +309,9 @@ class ZeroVelocityDetector:
         self.statistic = np.zeros(n_nodes)
         #: the last adapt_window statistics, oldest first, (N, M)
         self.history = np.zeros((n_nodes, int(params.adapt_window)))
+        #: with ``params.stride``: the stride period tracker and the stance rules
+        self.stride = None if params.stride is None else StridePeriodTracker(n_nodes, params.stride)
+        self.gait = None if params.stride is None else _GaitStance(n_nodes, params)
 
     def update(self, gyr, acc) -> np.ndarray:
         """One sample: ``gyr`` rad/s, ``acc`` m/s^2, ``(N, 3)``. Returns stance ``(N,)`` bool."""
@@ -220,6 +326,9 @@ class ZeroVelocityDetector:
             self.buffer = np.concatenate([self.buffer[:, 1:], sample[:, None, :]], axis=1)
         p = self.params
         self.statistic = _statistic_from_windows(self.buffer[..., :3], self.buffer[..., 3:], p)
+        if self.gait is not None:
+            rate = np.linalg.norm(gyr, axis=-1)
+            return self.gait.update(self.statistic, rate, self.stride.update(rate))
         if p.adapt_ratio > 0:
             if first:
                 self.history[:] = self.statistic[:, None]

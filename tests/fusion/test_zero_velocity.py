@@ -15,14 +15,14 @@ def still(T, rng, up=np.array([0.0, 0.0, -1.0])):
     return gyr, acc
 
 
-@pytest.mark.parametrize("params", [zv.SHOE, zv.IMUCAP])
+@pytest.mark.parametrize("params", [zv.SHOE, zv.IMUCAP_FIXED, zv.IMUCAP])
 def test_still_sensor_is_stance(params):
     gyr, acc = still(400, np.random.default_rng(0))
     s = zv.detect(gyr, acc, params)
     assert s[params.min_stance - 1 :].all()
 
 
-@pytest.mark.parametrize("params", [zv.SHOE, zv.IMUCAP])
+@pytest.mark.parametrize("params", [zv.SHOE, zv.IMUCAP_FIXED, zv.IMUCAP])
 def test_rotating_or_shaking_sensor_is_not_stance(params):
     rng = np.random.default_rng(1)
     gyr, acc = still(400, rng)
@@ -58,7 +58,7 @@ def test_adaptive_threshold_follows_the_stance_floor():
     assert zv.threshold(stat * 1000, p)[12] == pytest.approx(100.0)  # clipped at threshold_max
 
 
-@pytest.mark.parametrize("params", [zv.SHOE, zv.IMUCAP])
+@pytest.mark.parametrize("params", [zv.SHOE, zv.IMUCAP_FIXED, zv.IMUCAP])
 def test_streaming_equals_batch(params, footshoe_fast):
     gyr, acc = footshoe_fast[0][:1500], footshoe_fast[1][:1500]
     two_g = np.stack([gyr, gyr[::-1]], 1)
