@@ -4,7 +4,7 @@ and imucap's tuned parameters chosen leave-one-trial-out.
 Run from the repository root::
 
     python benchmarks/displacement_footshoe.py            # tables (markdown) and docs/img/displacement_footshoe.png
-    python benchmarks/displacement_footshoe.py --no-plot [--no-loto]
+    python benchmarks/displacement_footshoe.py --no-plot [--no-loto] [--detector gait|fixed]
 
 For every trial and method: horizontal error after the best rigid 2-D alignment (rotation about
 the vertical and translation, no scale; Kabsch without scale) of the whole trajectory to VICON,
@@ -18,12 +18,13 @@ navigation frame); imucap's world frame is ENU, z up, so VICON and PyShoe are mi
 
 The same parameters are used for every trial (the methods' defaults) in the first tables.
 
-Leave-one-trial-out (``benchmarks/loto.py``): every combination of :data:`LOTO_GRID` (values
-around today's defaults of the ``imucap`` detector and filter parameters that were chosen on
-data) runs on every trial; for each trial the combination with the lowest mean RMSE on the
-*other* trials is scored on it. The table puts that held-out figure next to the in-sample one
-(today's defaults, chosen on the earlier 6 trials) and PyShoe's, and checks the accuracy
-targets (LOTO mean RMSE <= 0.85 x PyShoe's, no trial worse than 2 x PyShoe's).
+Leave-one-trial-out (``benchmarks/loto.py``): every combination of the ``--detector``'s grid in
+:data:`LOTO_GRIDS` (values around today's defaults of that detector's and the filter's
+parameters that were chosen on data) runs on every trial; for each trial the combination with
+the lowest mean RMSE on the *other* trials is scored on it. The table puts that held-out figure
+next to the in-sample one (the ``imucap`` method's defaults; see ``docs/results.md`` for the
+trials each was chosen on) and PyShoe's, and checks the accuracy targets (LOTO mean RMSE
+<= 0.85 x PyShoe's, no trial worse than 2 x PyShoe's).
 """
 
 from __future__ import annotations

@@ -7,8 +7,9 @@ Methods (see ``docs/displacement.md``):
 - ``paper``: the paper's error-state Kalman filter, eq. 10-14, with the SHOE zero-velocity
   detector, ZUPT, gravity and the stance displacement update;
 - ``imucap`` (default): the same filter with a combined zero-velocity detector (SHOE with an
-  adaptive threshold that follows the walking speed, a gate on the current angular rate and an
-  onset delay) and noise settings measured on foot-mounted walking and running. Causal: the
+  adaptive threshold over the last stride, the stride period estimated online from the angular
+  rate, hysteresis, one stance per stride, a gate on the current angular rate and an onset
+  delay) and noise settings measured on foot-mounted walking and running. Causal: the
   streaming filter and the batch give the same result.
 
 Shapes: one node ``(T, 3)`` -> ``q (T, 4)``, ``p (T, 3)``, ``stance (T,)``; many nodes
