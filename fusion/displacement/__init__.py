@@ -7,8 +7,9 @@ Methods (see ``docs/displacement.md``):
 - ``paper``: the paper's error-state Kalman filter, eq. 10-14, with the SHOE zero-velocity
   detector, ZUPT, gravity and the stance displacement update;
 - ``imucap`` (default): the same filter with a combined zero-velocity detector (SHOE with an
-  adaptive threshold that follows the walking speed, a gate on the current angular rate and an
-  onset delay) and noise settings measured on foot-mounted walking and running. Causal: the
+  adaptive threshold over the last stride, the stride period estimated online from the angular
+  rate, hysteresis, one stance per stride, a gate on the current angular rate and an onset
+  delay) and noise settings measured on foot-mounted walking and running. Causal: the
   streaming filter and the batch give the same result.
 
 Shapes: one node ``(T, 3)`` -> ``q (T, 4)``, ``p (T, 3)``, ``stance (T,)``; many nodes
@@ -140,6 +141,7 @@ class DisplacementFilter:
         """(object, attribute) of every per-node array of the detector and filter state."""
         out = []
         todo = [self.detector, self.state, self.state.start]
+        todo += [obj for obj in (self.detector.gait, self.detector.stride) if obj is not None]
         for obj in todo:
             for name, val in vars(obj).items():
                 if isinstance(val, np.ndarray) and val.shape[:1] == (self.n_nodes,):
