@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import secrets
 import sys
 from pathlib import Path
@@ -253,6 +254,17 @@ def _validation_message(e: dict) -> str:
 GIL_SWITCH_INTERVAL_S = 0.001
 
 
+def freeze_startup_objects() -> None:
+    """Keep what start-up made (modules, classes, the app: tens of thousands of objects) out of
+    the garbage collector's full collections (``gc.freeze``), once what is garbage is collected.
+
+    A connection flood makes enough objects to set off a full collection, which walked all of
+    them: a 210-ms stop of the event loop in the middle of a burst (a ``/api/health`` probe
+    behind it waited that long); what is made later is collected as before."""
+    gc.collect()
+    gc.freeze()
+
+
 def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
@@ -277,6 +289,7 @@ def run(args: argparse.Namespace) -> int:
     )
     soft, _ = raise_open_files_limit()
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+    freeze_startup_objects()
     if 0 < soft < settings.max_connections + 200:
         print(
             f"  warning: only {soft} open files allowed (ulimit -n); lower --max-connections below it",

@@ -29,15 +29,19 @@ import asyncio
 import logging
 import socket
 import time
+from collections import deque
 from dataclasses import dataclass
 
 __all__ = [
     "ConnectionCounters",
     "ConnectionGuard",
+    "PendingRequest",
+    "PENDING_HEAD_BYTES",
     "WS_TRY_AGAIN_LATER",
     "WS_SLOW_CLIENT",
     "WS_SEND_BUFFER_BYTES",
     "WS_CLOSE_TIMEOUT_S",
+    "UPGRADE_TURN_S",
 ]
 
 log = logging.getLogger("imucap.server")
@@ -53,6 +57,10 @@ WS_SLOW_CLIENT = 1008
 #: doubles it): instead of autotuning up to 4 MB a client, so a client that stops reading is
 #: found within ``ws_send_timeout_s`` plus a few seconds
 WS_SEND_BUFFER_BYTES = 256 * 1024
+
+
+#: time spent on queued WebSocket handshakes a loop turn, s (at least one is taken)
+UPGRADE_TURN_S = 0.005
 
 
 #: how long a closed WebSocket waits for the client's close frame before the connection goes, s
@@ -103,10 +111,20 @@ class ConnectionGuard:
         self.http: dict = {}  # open HTTP connections (not upgraded), longest waiting first
         self.ws: set = set()
         self._sweep: asyncio.TimerHandle | None = None
+        self.upgrades: deque = deque()  # PendingRequests with a WebSocket handshake, in turn
+        self._upgrading: asyncio.Handle | None = None
         counters.guarded = True
 
     # ---- HTTP ------------------------------------------------------------------------------
     def http_protocol(self) -> type:
+        """The HTTP protocol class for uvicorn: a :class:`PendingRequest` factory with the guard.
+
+        A connection is a cheap :class:`PendingRequest` until its request head is complete, then
+        uvicorn's own protocol (httptools if installed, else h11) with the guard takes over.
+        """
+        return PendingRequest.factory(self, self.guarded_http_class())
+
+    def guarded_http_class(self) -> type:
         """uvicorn's HTTP protocol (httptools if installed, else h11) with the guard."""
         try:
             from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol as base
@@ -116,11 +134,6 @@ class ConnectionGuard:
 
         class GuardedHttp(base):
             waiting_since: float | None = None  # monotonic s: waiting for a request since
-
-            def connection_made(self, transport):
-                super().connection_made(transport)
-                self.waiting_since = time.monotonic()
-                guard.opened(self)
 
             def connection_lost(self, exc):
                 guard.http.pop(self, None)
@@ -193,6 +206,7 @@ class ConnectionGuard:
         return c is None or c.response_complete or (not c.response_started and c.more_body)
 
     def opened(self, p) -> None:
+        """Count new HTTP connection ``p`` in, making room (or refusing it) at the cap."""
         self.counters.accepted += 1
         if len(self.http) + len(self.ws) >= self.max_connections:
             oldest = next((q for q in self.http if self.waiting(q)), None)
@@ -221,3 +235,142 @@ class ConnectionGuard:
         self.count_open()
         if self.http:
             self._sweep = asyncio.get_running_loop().call_later(1.0, self.sweep)
+
+    def upgrade_later(self, pending) -> None:
+        """Queue ``pending`` (its head a WebSocket handshake), taken :data:`UPGRADE_TURN_S` of
+        work a loop turn (at least one).
+
+        A handshake costs about a millisecond (uvicorn's and websockets' parsing, the ASGI
+        app's checks, the route's first messages): a burst of 100 of them taken in one turn
+        kept every connection behind them in the kernel's queue (a ``/api/health`` probe) for
+        its whole length. Queued, it counts as a WebSocket: never evicted, never timed out."""
+        self.http.pop(pending, None)
+        self.ws.add(pending)
+        self.upgrades.append(pending)
+        if self._upgrading is None:
+            self._upgrading = asyncio.get_running_loop().call_soon(self.upgrade_next)
+
+    def upgrade_next(self) -> None:
+        """Hand over queued WebSocket handshakes for one loop turn's share of time."""
+        self._upgrading = None
+        t_end = time.perf_counter() + UPGRADE_TURN_S
+        while self.upgrades:
+            pending = self.upgrades.popleft()
+            self.ws.discard(pending)
+            if not pending.transport.is_closing():
+                pending.hand_over()
+                if time.perf_counter() > t_end:
+                    break
+        if self.upgrades:
+            self._upgrading = asyncio.get_running_loop().call_soon(self.upgrade_next)
+
+    def promoted(self, pending, p) -> None:
+        """HTTP connection ``pending`` is now ``p`` (its request head came), as old as it was."""
+        p.waiting_since = pending.waiting_since
+        self.http.pop(pending, None)
+        self.http[p] = True  # (a WebSocket handshake leaves again in handle_websocket_upgrade)
+
+
+#: a request head longer than this is handed to uvicorn's parser as it is (which answers it)
+PENDING_HEAD_BYTES = 64 * 1024
+
+
+class PendingRequest(asyncio.Protocol):
+    """A new HTTP connection until its request head is complete: its bytes kept, nothing parsed.
+
+    uvicorn's protocol costs tens of microseconds a connection to make (its parser, flow control,
+    addresses, ...): paid for the 2,000 half-sent requests of a flood, that kept the server from
+    the connections queued behind them (a ``/api/health`` probe) for a few hundred milliseconds.
+    A pending connection costs a few object fields and a search of its bytes; the guard counts
+    it, times it out and evicts it like any other (``cycle`` None: waiting for its request).
+
+    Handed over to the guarded uvicorn protocol (``transport.set_protocol``, as uvicorn upgrades
+    to a WebSocket) when the head ends (an empty line; a WebSocket handshake waits for its turn,
+    :meth:`ConnectionGuard.upgrade_later`), when it grows beyond
+    :data:`PENDING_HEAD_BYTES`, or at once when the bytes cannot be the start of a request line
+    (garbage, TLS), so uvicorn's parser answers those as before (a wrong guess only hands over
+    early).
+    """
+
+    cycle = None  # for ConnectionGuard.waiting: no request yet
+
+    def __init__(self, guard, http_class, config, server_state, app_state, _loop=None):
+        self.guard = guard
+        self.http_class = http_class
+        self.uvicorn_args = (config, server_state, app_state, _loop)
+        self.transport = None
+        self.waiting_since = 0.0
+        self.head = bytearray()
+        self.line_checked = False  # the request line is complete and was looked at
+        self.queued = False  # a WebSocket handshake waiting for its turn (ConnectionGuard.upgrades)
+
+    @classmethod
+    def factory(cls, guard, http_class) -> type:
+        """A subclass uvicorn can make as it makes its own (``config=``, ``server_state=``, ...)."""
+
+        class GuardedPendingRequest(cls):
+            def __init__(self, config, server_state, app_state, _loop=None):
+                super().__init__(guard, http_class, config, server_state, app_state, _loop)
+
+        return GuardedPendingRequest
+
+    # ---- asyncio.Protocol --------------------------------------------------------------------
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+        self.waiting_since = time.monotonic()
+        self.uvicorn_args[1].connections.add(self)  # uvicorn's shutdown closes it
+        self.guard.opened(self)
+
+    def data_received(self, data: bytes) -> None:
+        head = self.head
+        start = len(head)
+        head += data  # in place (a bytearray): a byte at a time costs no copies of the rest
+        if not self.line_checked:
+            end = head.find(b"\n", start)
+            if end >= 0:
+                self.line_checked = True
+                if not self.request_line(bytes(head[:end])):
+                    return self.hand_over()
+            elif not 65 <= head[0] <= 90:  # a method starts with a capital "A".."Z"
+                return self.hand_over()
+        if self.queued:
+            return
+        if head.find(b"\n\r\n", max(0, start - 2)) >= 0 or head.find(b"\n\n", max(0, start - 1)) >= 0:
+            if b"upgrade:" in head.lower():  # a WebSocket handshake: in turn
+                self.queued = True
+                self.guard.upgrade_later(self)
+            else:
+                self.hand_over()
+        elif len(head) > PENDING_HEAD_BYTES:
+            self.hand_over()
+
+    def connection_lost(self, exc) -> None:
+        self.uvicorn_args[1].connections.discard(self)
+        self.guard.http.pop(self, None)
+        self.guard.ws.discard(self)  # a queued handshake (left in the queue: skipped there)
+        self.guard.count_open()
+
+    # ---- uvicorn's server calls these on every connection (graceful shutdown) ----------------
+    def shutdown(self) -> None:
+        self.transport.close()
+
+    def retire(self, within: float) -> None:
+        """Nothing to do: the uvicorn protocol made later sees the lame duck itself."""
+
+    # ---- own ---------------------------------------------------------------------------------
+    @staticmethod
+    def request_line(line: bytes) -> bool:
+        """True if ``line`` (without its newline) looks like ``METHOD target HTTP/x.y``."""
+        parts = line.rstrip(b"\r").split(b" ")
+        return len(parts) == 3 and parts[0].isalpha() and parts[2].startswith(b"HTTP/")
+
+    def hand_over(self) -> None:
+        """Make uvicorn's protocol for this connection and give it the bytes so far."""
+        config, server_state, app_state, loop = self.uvicorn_args
+        server_state.connections.discard(self)
+        p = self.http_class(config=config, server_state=server_state, app_state=app_state, _loop=loop)
+        self.transport.set_protocol(p)
+        p.connection_made(self.transport)
+        self.guard.promoted(self, p)
+        head, self.head = bytes(self.head), bytearray()
+        p.data_received(head)
