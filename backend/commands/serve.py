@@ -283,6 +283,7 @@ def run(args: argparse.Namespace) -> int:
         view = ViewFeed(settings.height_m, hands=True, process=not in_process, private=True)
     app = create_app(settings, viewer=view)
     from backend.server.connections import ConnectionGuard
+    from backend.server.listener import run_server
 
     guard = ConnectionGuard(
         app.state.ctx.connections, settings.max_connections, settings.http_header_timeout_s
@@ -316,7 +317,8 @@ def run(args: argparse.Namespace) -> int:
     if settings.ximu3:
         print(f"  x-IMU3 sensors: {', '.join(settings.ximu3)} (status in /api/health -> ximu3)", flush=True)
     try:
-        uvicorn.run(
+        # uvicorn.run's server, with every queued connection taken each loop turn (listener.py)
+        config = uvicorn.Config(
             app,
             host=settings.host,
             port=settings.port,
@@ -332,6 +334,7 @@ def run(args: argparse.Namespace) -> int:
             limit_concurrency=2 * settings.max_connections,
             timeout_keep_alive=settings.http_keep_alive_s,
         )
+        run_server(config)
     except OSError as exc:
         raise CliError(str(exc)) from None
     return 0
