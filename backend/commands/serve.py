@@ -255,8 +255,9 @@ GIL_SWITCH_INTERVAL_S = 0.001
 
 
 def freeze_startup_objects() -> None:
-    """Keep what start-up made (modules, classes, the app: tens of thousands of objects) out of
-    the garbage collector's full collections (``gc.freeze``), once what is garbage is collected.
+    """Keep what start-up made (modules, classes, the app and what its lifespan started: tens of
+    thousands of objects) out of the garbage collector's full collections (``gc.freeze``), once
+    what is garbage is collected; called when the server listens.
 
     A connection flood makes enough objects to set off a full collection, which walked all of
     them: a 210-ms stop of the event loop in the middle of a burst (a ``/api/health`` probe
@@ -290,7 +291,6 @@ def run(args: argparse.Namespace) -> int:
     )
     soft, _ = raise_open_files_limit()
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    freeze_startup_objects()
     if 0 < soft < settings.max_connections + 200:
         print(
             f"  warning: only {soft} open files allowed (ulimit -n); lower --max-connections below it",
@@ -334,7 +334,7 @@ def run(args: argparse.Namespace) -> int:
             limit_concurrency=2 * settings.max_connections,
             timeout_keep_alive=settings.http_keep_alive_s,
         )
-        run_server(config)
+        run_server(config, started=freeze_startup_objects)
     except OSError as exc:
         raise CliError(str(exc)) from None
     return 0

@@ -59,7 +59,8 @@ WS_SLOW_CLIENT = 1008
 WS_SEND_BUFFER_BYTES = 256 * 1024
 
 
-#: time spent on queued WebSocket handshakes a loop turn, s (at least one is taken)
+#: time spent on queued WebSocket handshakes a loop turn, s (at least one is taken): each turn
+#: of a burst of them is this much longer at most
 UPGRADE_TURN_S = 0.005
 
 

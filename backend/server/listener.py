@@ -21,6 +21,7 @@ import logging
 import os
 import socket
 import sys
+from collections.abc import Callable
 
 import uvicorn
 
@@ -97,12 +98,19 @@ class QueueDrain:
 
 
 class DrainingServer(uvicorn.Server):
-    """uvicorn's server with a :class:`QueueDrain` on its listening sockets."""
+    """uvicorn's server with a :class:`QueueDrain` on its listening sockets; ``started()`` is
+    called once the app's lifespan has started and the sockets listen."""
 
     drain: QueueDrain | None = None
 
+    def __init__(self, config: uvicorn.Config, started: Callable[[], None] | None = None):
+        super().__init__(config=config)
+        self.started_hook = started
+
     async def startup(self, sockets=None) -> None:
         await super().startup(sockets)
+        if self.started_hook is not None:
+            self.started_hook()
         config, loop = self.config, asyncio.get_running_loop()
 
         def factory():
@@ -120,10 +128,10 @@ class DrainingServer(uvicorn.Server):
         await super().shutdown(sockets)
 
 
-def run_server(config: uvicorn.Config) -> None:
+def run_server(config: uvicorn.Config, started: Callable[[], None] | None = None) -> None:
     """Run a :class:`DrainingServer` until it is stopped, as ``uvicorn.run(app, ...)`` runs its
     own (one process, no reload); exit 1 as it does when the server did not start."""
-    server = DrainingServer(config=config)
+    server = DrainingServer(config, started)
     try:
         server.run()
     except KeyboardInterrupt:  # pragma: no cover - uvicorn handles the signal itself

@@ -119,3 +119,42 @@ def test_half_sent_requests_and_never_reading_websockets_leave_health_answering(
     # the first request during the flood waits for the server to take in the 2,100 connections
     # just opened (about 1 s here): measured and printed; once they are in, a generous bound
     assert statistics.median(during) < 1.0 and max(after) < 1.0
+
+
+def _answer(s: socket.socket) -> bytes:
+    """What the server sends on ``s`` until it closes it (or 5 s pass without a byte)."""
+    s.settimeout(5)
+    out = b""
+    try:
+        while chunk := s.recv(1 << 16):
+            out += chunk
+    except (TimeoutError, ConnectionResetError):
+        pass
+    return out
+
+
+def test_a_request_head_in_pieces_is_answered_and_garbage_refused_at_once(tmp_path):
+    """A new connection is held cheaply until its request head is complete: one sent a byte at a
+    time is still answered, bytes that cannot be a request get uvicorn's 400 at once (not the
+    request timeout's silent close), and a half-sent one does not hold up the server's exit."""
+    sessions = tmp_path / "sessions"
+    sessions.mkdir()
+    with running_server(sessions, demo=False, samples=False) as srv:
+        request = b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1:%d\r\nConnection: close\r\n\r\n" % srv.port
+        with socket.create_connection(("127.0.0.1", srv.port), timeout=5) as s:
+            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            for i in range(len(request)):
+                s.sendall(request[i : i + 1])
+                time.sleep(0.002)
+            assert _answer(s).startswith(b"HTTP/1.1 200"), "a request sent a byte at a time is not answered"
+        for garbage in (b"\x16\x03\x01\x02\x00\x01\x00", b"HELLO THERE\r\n", b"get / http/1.1\r\n"):
+            with socket.create_connection(("127.0.0.1", srv.port), timeout=5) as s:
+                s.sendall(garbage)
+                assert _answer(s).startswith(b"HTTP/1.1 400"), f"{garbage!r} is not refused with 400"
+        half = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
+        half.sendall(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+        srv.get("/api/health")  # the half-sent one is in by now
+        srv.stop()
+        assert srv.proc.returncode is not None and srv.proc.returncode != -9, "the server did not stop"
+        assert _answer(half) == b"", "the half-sent connection was not closed at the exit"
+        half.close()
