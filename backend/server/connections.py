@@ -17,7 +17,11 @@ closing it waits for the buffer to drain, so its descriptor is never given back.
   cannot lock out a real one), else, when every open connection is busy or a WebSocket, it is
   refused at once (``refused``);
 - a WebSocket closed while its send buffer is full is cut (``transport.abort()``), since the close
-  frame could never be delivered (``aborted``).
+  frame could never be delivered (``aborted``);
+- a new connection is a cheap :class:`PendingRequest` until its request head is complete (2,000
+  half-sent requests no longer cost 2,000 uvicorn protocols), and WebSocket handshakes are taken
+  :data:`UPGRADE_TURN_S` of work a loop turn, so a burst of them does not hold up what is queued
+  behind it (``/api/health``).
 
 :class:`ConnectionCounters` holds the counts, shared with the live WebSocket route (its client
 cap and slow clients) and shown by ``GET /api/health`` (``connections``).

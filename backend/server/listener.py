@@ -2,7 +2,7 @@
 
 libuv, under uvloop (the event loop uvicorn picks), accepts one connection per loop turn (since
 libuv 1.45, pull request "unix: don't accept() connections in a loop"). With the server busy
-(UDP ingest and fusion, live WebSocket clients), a turn takes 5-30 ms: after a burst of 2,100
+(UDP ingest and fusion, live WebSocket clients), a turn takes 5-50 ms: after a burst of 2,100
 connections, a ``/api/health`` probe waited behind the hundred still queued, one turn each
 (0.5-3 s), however cheap each of them was.
 

@@ -117,7 +117,8 @@ def test_half_sent_requests_and_never_reading_websockets_leave_health_answering(
     assert c["ws_refused"] == WS_CLIENTS - 32 and c["ws_slow_dropped"] + c["aborted"] >= 32
     assert h["pipeline"]["poses"] > poses_0 + 100, "poses stopped during the flood"
     # the first request during the flood waits for the server to take in the 2,100 connections
-    # just opened (about 1 s here): measured and printed; once they are in, a generous bound
+    # just opened (0.1-0.5 s here, benchmarks/health_under_flood.py): printed, not asserted;
+    # once they are in, a generous bound
     assert statistics.median(during) < 1.0 and max(after) < 1.0
 
 
