@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import secrets
 import sys
 from pathlib import Path
@@ -253,6 +254,18 @@ def _validation_message(e: dict) -> str:
 GIL_SWITCH_INTERVAL_S = 0.001
 
 
+def freeze_startup_objects() -> None:
+    """Keep what start-up made (modules, classes, the app and what its lifespan started: tens of
+    thousands of objects) out of the garbage collector's full collections (``gc.freeze``), once
+    what is garbage is collected; called when the server listens.
+
+    A connection flood makes enough objects to set off a full collection, which walked all of
+    them: a 210-ms stop of the event loop in the middle of a burst (a ``/api/health`` probe
+    behind it waited that long); what is made later is collected as before."""
+    gc.collect()
+    gc.freeze()
+
+
 def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
@@ -271,6 +284,7 @@ def run(args: argparse.Namespace) -> int:
         view = ViewFeed(settings.height_m, hands=True, process=not in_process, private=True)
     app = create_app(settings, viewer=view)
     from backend.server.connections import ConnectionGuard
+    from backend.server.listener import run_server
 
     guard = ConnectionGuard(
         app.state.ctx.connections, settings.max_connections, settings.http_header_timeout_s
@@ -303,7 +317,8 @@ def run(args: argparse.Namespace) -> int:
     if settings.ximu3:
         print(f"  x-IMU3 sensors: {', '.join(settings.ximu3)} (status in /api/health -> ximu3)", flush=True)
     try:
-        uvicorn.run(
+        # uvicorn.run's server, with every queued connection taken each loop turn (listener.py)
+        config = uvicorn.Config(
             app,
             host=settings.host,
             port=settings.port,
@@ -319,6 +334,7 @@ def run(args: argparse.Namespace) -> int:
             limit_concurrency=2 * settings.max_connections,
             timeout_keep_alive=settings.http_keep_alive_s,
         )
+        run_server(config, started=freeze_startup_objects)
     except OSError as exc:
         raise CliError(str(exc)) from None
     return 0
