@@ -14,6 +14,11 @@ biomechanics tools.
 - **Events** (``EVENT``: ``USED``, ``LABELS``, ``CONTEXTS`` = ``General``, ``TIMES`` as
   minutes and seconds from the first frame, ``DESCRIPTIONS``, ``ICON_IDS``, ``GENERIC_FLAGS``):
   the session's markers (their ``t_s``, s from the start of the take).
+- **Timecode** (``TIMECODE``, with the take's wall clock, :mod:`backend.export.timecode`): the
+  group name Vicon writes, with ``DROP_FRAMES`` (0, non-drop) and ``SUBFRAMESPERFRAME`` (1) as
+  we understand Vicon's (not checked against a file Vicon wrote), then imucap's own for the start: ``START`` (the first frame's time-of-day timecode ``HH:MM:SS:FF``, local time),
+  ``START_HMSF`` (the same as four integers), ``RATE`` (the timecode's whole frames per second)
+  and ``START_ISO`` (the first frame's wall-clock time, ISO 8601 with the zone's offset).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import tempfile
 
 import numpy as np
 
+from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
 from fusion.math import quaternion as qt
 from fusion.skeleton.joint_angles import ALL_JOINTS
@@ -72,9 +78,9 @@ def _markers(markers: list[dict]) -> tuple[list[str], np.ndarray]:
     return labels, np.array(times, dtype=float)
 
 
-def c3d_bytes(p: Processed, markers: list[dict] | None = None) -> bytes:
+def c3d_bytes(p: Processed, markers: list[dict] | None = None, *, clock: TakeClock | None = None) -> bytes:
     """The session's frames ``p`` and ``markers`` (``[{"t_s": s, "label": str}]``) as a C3D file
-    (see the module's docstring)."""
+    (see the module's docstring); ``clock``: the frames' wall clock (time 0: ``p.t`` = 0), if known."""
     import ezc3d
 
     F = len(p.t)
@@ -120,6 +126,15 @@ def c3d_bytes(p: Processed, markers: list[dict] | None = None) -> bytes:
         c.add_parameter("EVENT", "DESCRIPTIONS", ["imucap session marker"] * n)
         c.add_parameter("EVENT", "ICON_IDS", [0] * n)
         c.add_parameter("EVENT", "GENERIC_FLAGS", [0] * n)
+    if clock is not None and F:
+        first = clock.shifted(float(p.t[0]))
+        tc = first.timecode()
+        c.add_parameter("TIMECODE", "DROP_FRAMES", [0])
+        c.add_parameter("TIMECODE", "SUBFRAMESPERFRAME", [1])
+        c.add_parameter("TIMECODE", "START", [tc])
+        c.add_parameter("TIMECODE", "START_HMSF", [int(x) for x in tc.split(":")])
+        c.add_parameter("TIMECODE", "RATE", [first.fps])
+        c.add_parameter("TIMECODE", "START_ISO", [first.iso()])
     c.add_parameter("MANUFACTURER", "COMPANY", ["imucap"])
     fd, path = tempfile.mkstemp(suffix=".c3d")
     os.close(fd)

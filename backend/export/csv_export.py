@@ -7,6 +7,9 @@
   angles in rad (``<joint>.<angle>_rad``, ``docs/joint_angles.md``), and, when the session has
   markers, ``marker``: the label of each marker on the frame nearest its ``t_s`` (s from the
   recording's start, taken as the first exported frame), else empty.
+  With the take's wall clock (:mod:`backend.export.timecode`), before ``marker``: ``t_unix_s``
+  (the frame's wall-clock time, s since 1970 UTC, ms) and ``timecode`` (its time-of-day timecode,
+  ``HH:MM:SS:FF`` at the take's rate, local time, non-drop).
   Its frames are the BVH's at the take's rate (:func:`backend.export.bvh_rig.frame_times`);
   ``t`` counts from the first of them;
 - ``samples``: one row per node sample as received, scaled to SI: ``t`` (s, gateway clock),
@@ -21,6 +24,7 @@ import numpy as np
 
 from backend.export.bvh_rig import frame_times
 from backend.export.text_rows import RowFormat, format_rows, write_rows
+from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
 
 __all__ = ["frames_csv", "samples_csv", "write_frames_csv", "write_samples_csv", "marker_labels", "TABLES"]
@@ -46,14 +50,19 @@ def marker_labels(markers, t_frames: np.ndarray) -> list[str]:
     return out
 
 
-def frames_csv(p: Processed, markers=(), *, duration_s: float | None = None) -> str:
-    """The frames table (module docstring); ``markers``: the session's, ``duration_s``: its duration."""
+def frames_csv(
+    p: Processed, markers=(), *, duration_s: float | None = None, clock: TakeClock | None = None
+) -> str:
+    """The frames table (module docstring); ``markers``: the session's, ``duration_s``: its
+    duration, ``clock``: the wall clock of the processed frames (time 0: ``p.t`` = 0), if known."""
     out = io.StringIO()
-    write_frames_csv(out, p, markers, duration_s=duration_s)
+    write_frames_csv(out, p, markers, duration_s=duration_s, clock=clock)
     return out.getvalue()
 
 
-def write_frames_csv(out, p: Processed, markers=(), *, duration_s: float | None = None) -> None:
+def write_frames_csv(
+    out, p: Processed, markers=(), *, duration_s: float | None = None, clock: TakeClock | None = None
+) -> None:
     """:func:`frames_csv` written to the text stream ``out`` a block of rows at a time."""
     t = frame_times(len(p.t), p.rate_hz, duration_s, None)
     k = np.clip(np.rint(t * p.rate_hz).astype(int), 0, len(p.t) - 1)
@@ -72,14 +81,23 @@ def write_frames_csv(out, p: Processed, markers=(), *, duration_s: float | None 
     data = np.concatenate(cols, axis=1)
     del cols
     fmt = RowFormat("%.6f", data.shape[1], ",")
-    labels = marker_labels(markers, t_rel) if markers else None
-    out.write(",".join(head + (["marker"] if markers else [])) + "\n")
+    extra = []  # string columns after the numbers, per row
+    if clock is not None:
+        head += ["t_unix_s", "timecode"]
+        wall = clock.start_unix_s + p.t[k]
+        codes = clock.timecodes(p.t[k])
+        extra.append([f"{w:.3f},{c}" for w, c in zip(wall.tolist(), codes)])
+    if markers:
+        head.append("marker")
+        extra.append(marker_labels(markers, t_rel))
+    out.write(",".join(head) + "\n")
     row = 0
     for chunk in format_rows(data, fmt):
         text = chunk.decode("ascii")
-        if labels is not None:
+        if extra:
             rows = text.splitlines()
-            text = "".join(f"{r},{lab}\n" for r, lab in zip(rows, labels[row : row + len(rows)], strict=True))
+            cells = zip(rows, *(e[row : row + len(rows)] for e in extra), strict=True)
+            text = "".join(",".join(c) + "\n" for c in cells)
             row += len(rows)
         out.write(text)
 

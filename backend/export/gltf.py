@@ -17,6 +17,11 @@ relative to its parent, at the take's frame times (s from the first frame).
 Mesh: one box from each segment's joint to its end (4 cm wide; 8 cm cube where a segment has
 no length), every vertex skinned to its segment only (``JOINTS_0``/``WEIGHTS_0``), with the
 inverse bind matrices of the rest pose; the mesh node sits at the scene's root untransformed.
+
+Timecode: with the take's wall clock, ``asset.extras.timecode`` holds the wall-clock time of the
+animation's time 0 (``start``, ISO 8601 local with offset; ``start_utc``; ``start_unix_s``), the
+rate, and the time-of-day timecode of its first and last frame (``start_timecode``,
+``end_timecode``, ``HH:MM:SS:FF`` at ``fps``; :mod:`backend.export.timecode`).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 import pygltflib as gl
 
+from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
 from fusion.math import quaternion as qt
 
@@ -113,13 +119,16 @@ class _Bin:
         return len(self.g.accessors) - 1
 
 
-def glb_bytes(p: Processed, *, mesh: bool = True) -> bytes:
+def glb_bytes(p: Processed, *, mesh: bool = True, clock: TakeClock | None = None) -> bytes:
     """The session's frames ``p`` as a binary glTF 2.0 file (see the module's docstring).
 
     ``mesh``: add the skinned box figure (default); without it, only nodes and the animation.
+    ``clock``: the frames' wall clock (time 0: ``p.t`` = 0, the animation's time 0), written as
+    ``asset.extras.timecode`` (:meth:`backend.export.timecode.TakeClock.to_dict`).
     """
     S, F = len(p.segments), len(p.t)
-    g = gl.GLTF2(asset=gl.Asset(version="2.0", generator=GENERATOR))
+    extras = {} if clock is None or not F else {"timecode": clock.to_dict(float(p.t[-1]))}
+    g = gl.GLTF2(asset=gl.Asset(version="2.0", generator=GENERATOR, extras=extras))
     b = _Bin(g)
     rest = to_gltf(p.p_parent_joint)
     root = p.parents.index(-1)

@@ -11,6 +11,7 @@ import io
 import time
 import zipfile
 
+from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
 
 __all__ = ["RIG_FORMATS", "RIG_README", "rig_file", "rig_entries"]
@@ -36,30 +37,44 @@ def _opensim_files(p: Processed, stem: str) -> list[tuple[str, bytes]]:
     return [(f"{stem}_imu.sto", sto_text(p).encode()), (f"{stem}_angles.mot", mot_text(p, stem).encode())]
 
 
-def rig_entries(p: Processed, stem: str, markers: list[dict]) -> list[tuple[str, bytes]]:
-    """``(file name, bytes)`` of every rig file of one actor, for the session's zip."""
+def rig_entries(
+    p: Processed, stem: str, markers: list[dict], *, clock: TakeClock | None = None
+) -> list[tuple[str, bytes]]:
+    """``(file name, bytes)`` of every rig file of one actor, for the session's zip; ``clock``:
+    the wall clock of the frames (the glb's and c3d's timecode), if known."""
     from backend.export.c3d import c3d_bytes
     from backend.export.gltf import glb_bytes
 
-    return [(f"{stem}.glb", glb_bytes(p)), (f"{stem}.c3d", c3d_bytes(p, markers)), *_opensim_files(p, stem)]
+    return [
+        (f"{stem}.glb", glb_bytes(p, clock=clock)),
+        (f"{stem}.c3d", c3d_bytes(p, markers, clock=clock)),
+        *_opensim_files(p, stem),
+    ]
 
 
 def rig_file(
-    p: Processed, fmt: str, stem: str, markers: list[dict], *, created: float | None = None
+    p: Processed,
+    fmt: str,
+    stem: str,
+    markers: list[dict],
+    *,
+    created: float | None = None,
+    clock: TakeClock | None = None,
 ) -> tuple[bytes, str, str]:
     """``(bytes, file name, media type)`` of one download of :data:`RIG_FORMATS`.
 
     ``created``: the session's creation time (s since the epoch), the date of the opensim zip's
-    entries (so the same session always gives the same bytes). ValueError for another format.
+    entries (so the same session always gives the same bytes); ``clock``: the wall clock of the
+    frames (time 0: ``p.t`` = 0), the glb's and c3d's timecode. ValueError for another format.
     """
     if fmt == "glb":
         from backend.export.gltf import glb_bytes
 
-        return glb_bytes(p), f"{stem}.glb", "model/gltf-binary"
+        return glb_bytes(p, clock=clock), f"{stem}.glb", "model/gltf-binary"
     if fmt == "c3d":
         from backend.export.c3d import c3d_bytes
 
-        return c3d_bytes(p, markers), f"{stem}.c3d", "application/octet-stream"
+        return c3d_bytes(p, markers, clock=clock), f"{stem}.c3d", "application/octet-stream"
     if fmt == "opensim":
         stamp = max(time.gmtime(float(created or 0.0))[:6], (1980, 1, 1, 0, 0, 0))
         buf = io.BytesIO()

@@ -19,6 +19,7 @@ from typing import BinaryIO
 
 from backend.export.bvh_rig import BvhOptions
 from backend.export.rig_files import RIG_FORMATS, RIG_README, rig_entries, rig_file
+from backend.export.timecode import TakeClock, take_clock
 from backend.files import json_text
 from backend.sessions.names import safe_filename
 from backend.sessions.processed_cache import cached_file, cached_path
@@ -38,6 +39,8 @@ __all__ = [
     "file_stem",
     "README",
     "readme",
+    "json_clock",
+    "frames_clock",
 ]
 
 FORMATS = ("raw", "csv", "bvh", "json", "zip")
@@ -59,16 +62,31 @@ README = """imucap session export
   (File > Import > Motion Capture); its names, rest pose, units and rate are below
 - *.glb, *.c3d, *_imu.sto and *_angles.mot: see "Rig and biomechanics files" below
 - with several suits (actors) in the session: one *_actor<gateway id>.csv and .bvh per actor
+- timecode: the json's "timecode" (the take's wall-clock start, ISO 8601, and its time-of-day
+  timecode HH:MM:SS:FF at the take's rate, local time, non-drop), the csv's t_unix_s and timecode
+  columns, the glb's asset extras, the c3d's TIMECODE group; a BVH has no place for it (its
+  first frame is the take's start below)
 """
 
 
-def readme(ps: list[Processed], bvh: BvhOptions | None = None, markers=(), duration_s=None) -> str:
-    """The zip's README: the files, the frames of each actor, the BVH's options, the markers,
-    units, and what was skipped."""
+def readme(
+    ps: list[Processed], bvh: BvhOptions | None = None, markers=(), duration_s=None, meta: dict | None = None
+) -> str:
+    """The zip's README: the files, the take's start, the frames of each actor, the BVH's options,
+    the markers, units, and what was skipped."""
     from backend.export.bvh_rig import frame_times
 
     bvh = bvh or BvhOptions()
-    lines = [README + RIG_README, "Frames (csv; the bvh at its own rate below):"]
+    lines = [README + RIG_README]
+    clock = json_clock(meta or {})
+    if clock is None:
+        lines.append("Start: unknown (the session has no wall-clock start)")
+    else:
+        lines.append(
+            f"Start (first frame of the csv and bvh): {clock.iso()} = timecode {clock.timecode()} "
+            f"at {clock.fps} fps"
+        )
+    lines.append("Frames (csv; the bvh at its own rate below):")
     for p in ps:
         n = len(frame_times(len(p.t), p.rate_hz, duration_s, None))
         lines.append(f"- actor {p.actor}: {n} frames at {p.rate_hz:g} Hz ({n / p.rate_hz:.2f} s)")
@@ -104,10 +122,32 @@ def _actor_stem(stem: str, p: Processed) -> str:
     return f"{stem}_actor{p.actor}" if len(p.actors) > 1 else stem
 
 
+def json_clock(meta: dict) -> TakeClock | None:
+    """The take's clock from its metadata alone (time 0: the take's start, the first frame of its
+    csv and bvh) at the fastest node's rate (the frames' rate of a single suit); None without a
+    start or rates."""
+    rates = [float(n["rate_hz"]) for n in meta.get("nodes") or [] if isinstance(n, dict) and n.get("rate_hz")]
+    return take_clock(meta, max(rates)) if rates else None
+
+
+def frames_clock(meta: dict, p: Processed) -> TakeClock | None:
+    """The wall clock of the processed frames ``p`` (time 0: ``p.t`` = 0), whose exported first
+    frame (:func:`~backend.export.bvh_rig.frame_times`) is the recording's start."""
+    from backend.export.bvh_rig import frame_times
+
+    if not len(p.t):
+        return None
+    first = frame_times(len(p.t), p.rate_hz, meta.get("duration_s"), None)[0]
+    k = min(len(p.t) - 1, int(round(first * p.rate_hz)))
+    return take_clock(meta, p.rate_hz, first_frame_s=float(p.t[k]))
+
+
 def _json_meta(store: SessionStore, sid: str, meta: dict, skipped: dict | None = None) -> str:
     default, own = session_calibrations(store, sid)
+    clock = json_clock(meta)
     d = {
         "session": meta,
+        "timecode": None if clock is None else clock.to_dict(meta.get("duration_s")),
         "skipped": skipped or {},
         "calibration": None if default is None else default.to_dict(),
         "calibration_actors": {str(a): c.to_dict() for a, c in sorted(own.items())},
@@ -224,7 +264,9 @@ def write_session_file(
         if table == "samples":
             write_samples_csv(text, p)
             return f"{stem}_samples.csv", "text/csv"
-        write_frames_csv(text, p, meta.get("markers") or [], duration_s=meta.get("duration_s"))
+        write_frames_csv(
+            text, p, meta.get("markers") or [], duration_s=meta.get("duration_s"), clock=frames_clock(meta, p)
+        )
         return f"{_actor_stem(stem, p)}.csv", "text/csv"
     finally:
         text.flush()
@@ -271,7 +313,16 @@ def make_session_file(
     markers = meta.get("markers") or []
     duration = meta.get("duration_s")
     if fmt in RIG_FORMATS:
-        return SessionFile(*rig_file(p, fmt, _actor_stem(stem, p), markers, created=meta.get("created")))
+        return SessionFile(
+            *rig_file(
+                p,
+                fmt,
+                _actor_stem(stem, p),
+                markers,
+                created=meta.get("created"),
+                clock=frames_clock(meta, p),
+            )
+        )
     stamp = time.gmtime(float(meta.get("created") or 0.0))[:6]
     stamp = max(stamp, (1980, 1, 1, 0, 0, 0))  # the earliest time a zip can hold
     buf = io.BytesIO()
@@ -287,9 +338,10 @@ def make_session_file(
         put(f"{stem}.json", _json_meta(store, sid, meta, p.skipped))
         put(f"{stem}_samples.csv", samples_csv(p))
         for pa in ps:
-            put(f"{_actor_stem(stem, pa)}.csv", frames_csv(pa, markers, duration_s=duration))
+            clock = frames_clock(meta, pa)
+            put(f"{_actor_stem(stem, pa)}.csv", frames_csv(pa, markers, duration_s=duration, clock=clock))
             put(f"{_actor_stem(stem, pa)}.bvh", bvh_text(pa, bvh, duration_s=duration))
-            for name, data in rig_entries(pa, _actor_stem(stem, pa), markers):
+            for name, data in rig_entries(pa, _actor_stem(stem, pa), markers, clock=clock):
                 put(name, data)
-        put("README.txt", readme(ps, bvh or BvhOptions(), markers, duration))
+        put("README.txt", readme(ps, bvh or BvhOptions(), markers, duration, meta))
     return SessionFile(buf.getvalue(), f"{stem}.zip", "application/zip")

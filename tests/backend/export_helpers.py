@@ -3,6 +3,8 @@ every segment about its own axis, a walking root, the joint angles of those rota
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 
 from backend.sessions.processing import Processed
@@ -12,6 +14,17 @@ from fusion.skeleton.rig import Rig
 from fusion.skeleton.segments import BODY_SEGMENTS
 
 MARKERS = [{"t_s": 0.5, "label": "jump"}, {"t_s": 1.25, "label": "land"}]
+
+#: the frames CSV's text columns (every other column is a number)
+TEXT_COLUMNS = ("timecode", "marker")
+
+
+def numeric_frames(text: str) -> np.ndarray:
+    """A frames CSV's numbers, ``(F, C)``: every column but :data:`TEXT_COLUMNS`, which come
+    last, so a column's index in the header is its index here."""
+    head = text.splitlines()[0].split(",")
+    keep = [i for i, h in enumerate(head) if h not in TEXT_COLUMNS]
+    return np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2, usecols=keep)
 
 
 def synthetic_processed(frames: int = 90, rate_hz: float = 60.0, seed: int = 3) -> Processed:

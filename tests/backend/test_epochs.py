@@ -5,7 +5,6 @@ BVH, samples CSV), within 2 % of the recorded (receive-time) duration."""
 
 from __future__ import annotations
 
-import io
 import os
 import subprocess
 import sys
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 
 from backend.suit.virtual_suit import SuitParams, VirtualSuit
+from tests.backend.export_helpers import numeric_frames
 from tests.backend.server_harness import ROOT, Server, parse_bvh, running_server
 
 TAKE_S = 6.0
@@ -60,7 +60,7 @@ def record(server: Server, seconds: float, during=None, stop_when=None) -> dict:
 def export_durations(server: Server, sid: str) -> dict:
     """Seconds covered by the frames CSV, the BVH and the samples CSV (per node, the shortest)."""
     body, _ = server.get(f"/api/sessions/{sid}/download/csv", raw=True)
-    frames = np.loadtxt(io.StringIO(body.decode()), delimiter=",", skiprows=1, ndmin=2)
+    frames = numeric_frames(body.decode())
     bvh, _ = server.get(f"/api/sessions/{sid}/download/bvh", raw=True)
     b = parse_bvh(bvh.decode())
     body, _ = server.get(f"/api/sessions/{sid}/download/csv?table=samples", raw=True)

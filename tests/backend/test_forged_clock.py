@@ -18,6 +18,7 @@ import pytest
 from backend.ingest.clock_guard import QUARANTINE_REASON, ClockGuard, ClockGuardParams
 from backend.protocol.layout import SAMPLE_DTYPE
 from backend.protocol.udp_codec import encode_samples
+from tests.backend.export_helpers import numeric_frames
 from tests.backend.server_harness import parse_bvh, running_server
 from tests.backend.test_epochs import record, suit, wait_for_samples
 
@@ -150,7 +151,7 @@ def test_a_forged_far_future_datagram_leaves_exports_the_take_length(server, ahe
         except urllib.error.HTTPError as exc:
             pytest.fail(f"{path} answered {exc.code}")
         if path.endswith("/csv"):
-            frames = np.loadtxt(io.StringIO(body.decode()), delimiter=",", skiprows=1, ndmin=2)
+            frames = numeric_frames(body.decode())
             assert abs(frames[-1, 0] - rec) <= 0.02 * rec, f"{frames[-1, 0]:.2f} s of a {rec:.2f}-s take"
         if path.endswith("/zip"):
             with zipfile.ZipFile(io.BytesIO(body)) as z:

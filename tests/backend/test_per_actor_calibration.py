@@ -12,7 +12,6 @@ back in force; dropping it makes actor 2 fall back to the default.
 
 from __future__ import annotations
 
-import io
 import json
 import time
 import urllib.error
@@ -21,6 +20,7 @@ import numpy as np
 import pytest
 
 from tests.backend.conftest import suits_with_own_mountings
+from tests.backend.export_helpers import numeric_frames
 from tests.backend.server_harness import Server, live_messages
 
 NODES = 15
@@ -89,7 +89,7 @@ def _wait(pred, timeout: float = 30.0, what: str = "") -> None:
 def _frames(csv_text: str) -> dict:
     """A frames CSV as :func:`_live` poses (``t`` from ``t_gateway``)."""
     head = csv_text.splitlines()[0].split(",")
-    data = np.loadtxt(io.StringIO(csv_text), delimiter=",", skiprows=1, ndmin=2)
+    data = numeric_frames(csv_text)
     segments = [h[: -len(".qw")] for h in head if h.endswith(".qw")]
     q = [[head.index(f"{s}.q{c}") for c in "wxyz"] for s in segments]
     joints = [[head.index(f"{s}.joint_{c}_m") for c in "xyz"] for s in segments]

@@ -18,6 +18,7 @@ from websockets.exceptions import WebSocketException
 from websockets.sync.client import connect
 
 from backend.ingest.raw_file import read_raw
+from tests.backend.export_helpers import numeric_frames
 from tests.backend.server_harness import (
     Server,
     bvh_joint_positions,
@@ -140,7 +141,7 @@ def test_downloads(server, recording):
     body, h = server.get(f"/api/sessions/{sid}/download/csv", raw=True)
     assert h["content-disposition"].endswith(f'{stem}.csv"')
     rows = list(csv.reader(io.StringIO(body.decode())))
-    head, data = rows[0], np.array(rows[1:], dtype=float)
+    head, data = rows[0], numeric_frames(body.decode())
     assert head[:5] == ["t", "t_gateway", "root_x_m", "root_y_m", "root_z_m"] and "knee_l.flexion_rad" in head
     assert np.all(np.isfinite(data))
     frames = len(data)

@@ -17,6 +17,7 @@ from backend.sessions.store import SessionStore
 from backend.suit.senders import UdpSender
 from backend.suit.virtual_suit import SuitParams, VirtualSuit
 from fusion.skeleton.segments import BODY_SEGMENTS
+from tests.backend.export_helpers import numeric_frames
 from tests.backend.server_harness import ROOT, Server, parse_bvh
 
 SECONDS = 6.0
@@ -59,7 +60,7 @@ def _simulate_session(folder) -> str:
 
 def _frames(text: str) -> tuple[list[str], np.ndarray]:
     rows = list(csv.reader(io.StringIO(text)))
-    return rows[0], np.array(rows[1:], float)
+    return rows[0], numeric_frames(text)
 
 
 @pytest.fixture(scope="module")

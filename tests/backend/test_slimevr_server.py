@@ -5,7 +5,6 @@ ones it sent; malformed datagrams are counted by reason and change nothing else.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import socket
@@ -17,6 +16,7 @@ import pytest
 
 from backend.protocol import slimevr as sv
 from fusion.math import quaternion as qt
+from tests.backend.export_helpers import numeric_frames
 from tests.backend.server_harness import live_messages, parse_bvh, running_server, wait_until
 from tests.backend.slimevr_helpers import EMULATOR_MAC, Emulator, board_packets
 
@@ -71,7 +71,7 @@ def _assert_follows(server, sid: str, sent: dict) -> int:
     calibration in force: identity mounting), turning as they did; its BVH as many frames."""
     body, _ = server.get(f"/api/sessions/{sid}/download/csv", raw=True)
     header = body.decode().splitlines()[0].split(",")
-    frames = np.loadtxt(io.StringIO(body.decode()), delimiter=",", skiprows=1, ndmin=2)
+    frames = numeric_frames(body.decode())
     for sensor, segment in ((0, "pelvis"), (1, "thigh_l")):
         q = frames[:, [header.index(f"{segment}.q{c}") for c in "wxyz"]]
         nearest = np.degrees(qt.angle_between(q[:, None, :], sent[sensor][None, :, :])).min(axis=1)
