@@ -1,5 +1,6 @@
 """Actors (one per suit, by gateway id): ``GET /api/actors``, ``GET /api/actors/{id}`` and
-``PUT /api/actors/{id}`` (name, height, segment lengths). A change is saved (``actors.json``, kept
+``PUT /api/actors/{id}`` (name, height, segment lengths), ``POST /api/actors/{id}/estimate`` (the
+lengths not measured from the height, :mod:`fusion.skeleton.body_estimate`). A change is saved (``actors.json``, kept
 over a restart), applies to the live figure at once and to every recording started after it
 (a recording keeps the proportions it was recorded with; reprocess one with ``proportions`` to
 change them)."""
@@ -7,14 +8,17 @@ change them)."""
 from __future__ import annotations
 
 from fastapi import APIRouter
+from fastapi.exceptions import RequestValidationError
 
 from backend.server.deps import Ctx
-from backend.server.schemas.actors import ActorInfo, ActorList, ActorUpdate
+from backend.server.schemas.actors import ActorEstimate, ActorInfo, ActorList, ActorUpdate, EstimateRequest
 from backend.server.schemas.base import MODEL_ROUTE
 from backend.server.services.actors import body_from_request
 from backend.server.strict_json import StrictJsonRoute
 from backend.sessions.actors import ActorSettings, actor_entry, save_actors
 from backend.sessions.errors import NotFound, StorageError
+from fusion.skeleton.body_estimate import estimate_body
+from fusion.skeleton.body_model import BodyLengthError
 
 router = APIRouter(prefix="/api/actors", tags=["actors"], route_class=StrictJsonRoute)
 
@@ -63,6 +67,12 @@ async def put_actor(actor: int, body: ActorUpdate, ctx: Ctx) -> dict:
         old.name if "name" not in body.model_fields_set else body.name,
         body_from_request(height, lengths, ("body",)),
     )
+    _save(ctx, actor, new)
+    return _info(ctx, actor)
+
+
+def _save(ctx, actor: int, new: ActorSettings) -> None:
+    """Save ``new`` as the actor's settings (actors.json) and rebuild its live figure."""
     actors = {**ctx.actors, actor: new}
     try:
         save_actors(ctx.store.root, actors)
@@ -70,4 +80,37 @@ async def put_actor(actor: int, body: ActorUpdate, ctx: Ctx) -> dict:
         raise StorageError(exc.errno, f"cannot save the actor: {exc.strerror or exc}") from exc
     ctx.actors = actors
     ctx.pipeline.set_body(actor, new.body)
-    return _info(ctx, actor)
+
+
+@router.post("/{actor}/estimate", response_model=ActorEstimate, **MODEL_ROUTE)
+async def estimate(actor: int, body: EstimateRequest, ctx: Ctx) -> dict:
+    """Estimate an actor's height and segment lengths from what is known (``EstimateRequest``)
+    and, with ``save`` (default), save them as its proportions: every length is then given, so it
+    no longer follows a later change of the height. 422 naming the field for an unknown or
+    implausible length, or a height estimated outside 0.5 to 2.5 m."""
+    _check_known(ctx, actor)
+    old = _settings(ctx, actor)
+    try:
+        est = estimate_body(old.body.height_m, body.height_m, body.segment_lengths_m)
+    except BodyLengthError as exc:
+        where = ("body", "segment_lengths_m", exc.name)
+        value = body.segment_lengths_m.get(exc.name)
+        raise RequestValidationError(
+            [{"type": "value_error", "loc": where, "msg": str(exc), "input": value}]
+        ) from None
+    checked = body_from_request(est.height_m, est.lengths_m, ("body",))
+    if body.save:
+        _save(ctx, actor, ActorSettings(old.name, checked))
+        info = _info(ctx, actor)
+    else:
+        info = actor_entry(actor, ActorSettings(old.name, checked)) | {"live": actor in ctx.pipeline.actors}
+    return {
+        "actor": info,
+        "saved": body.save,
+        "height_m": est.height_m,
+        "height_from": est.height_from,
+        "segment_lengths_m": est.lengths_m,
+        "estimated": list(est.estimated),
+        "uncertainty_m": est.uncertainty_m,
+        "proportions": {"height_m": est.height_m, "segment_lengths_m": est.lengths_m},
+    }

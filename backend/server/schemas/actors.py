@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from backend.server.schemas.base import Answer, Real
 from backend.server.schemas.requests import RequestBody
 
-__all__ = ["ActorInfo", "ActorList", "ActorUpdate", "Proportions"]
+__all__ = ["ActorInfo", "ActorList", "ActorUpdate", "Proportions", "EstimateRequest", "ActorEstimate"]
 
 LENGTHS_DOC = (
     "measured lengths, m, by name (pelvis, chest, head, upper_arm, forearm, hand, thigh, shank, foot, "
@@ -46,3 +48,36 @@ class Proportions(RequestBody):
 
     height_m: float = Field(..., gt=0, description="standing height, m (0.5 to 2.5)")
     segment_lengths_m: dict[str, float] = Field(default_factory=dict, description=LENGTHS_DOC)
+
+
+class EstimateRequest(RequestBody):
+    """What is known of the actor: its height and/or lengths measured on it. The lengths not
+    measured are estimated from the height (anthropometric ratios); without a height, the height
+    is estimated from the measured lengths, and without either, the actor's height now is used.
+    Nothing is estimated from the calibration (IMUs give orientations, not lengths: docs/skeleton.md)."""
+
+    height_m: float | None = Field(None, gt=0, description="standing height, m (0.5 to 2.5), if measured")
+    segment_lengths_m: dict[str, float] = Field(
+        default_factory=dict, description="lengths measured on the actor, kept as they are; " + LENGTHS_DOC
+    )
+    save: bool = Field(
+        True, description="save the estimate as the actor's proportions (as PUT does); false: only answer"
+    )
+
+
+class ActorEstimate(Answer):
+    """An estimate of an actor's proportions: the actor (saved with it, or as it is when
+    ``saved`` is false), the height used (m) and where it came from (``given``, ``lengths``: from
+    the measured lengths, ``current``: the actor's height), every length (m), which of them were
+    estimated and each estimate's uncertainty (m; an assumed 5 % spread of the ratios between
+    people, the height's under ``height_m`` when estimated), and ``proportions``: what to send as
+    ``PUT /api/actors/{id}`` or a reprocess's ``proportions`` to use it."""
+
+    actor: ActorInfo
+    saved: bool
+    height_m: Real
+    height_from: Literal["given", "lengths", "current"]
+    segment_lengths_m: dict[str, Real]
+    estimated: list[str]
+    uncertainty_m: dict[str, Real]
+    proportions: dict

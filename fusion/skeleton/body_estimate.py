@@ -1,0 +1,116 @@
+"""An actor's segment lengths estimated from what is known of them: the height, and any lengths
+measured on them.
+
+What is estimated from what (nothing from the IMUs: a calibration's still poses, rotation and walk
+give each sensor's orientation and bias, never a distance between joints, and the walk's strapdown
+distance, good to tens of centimetres, says nothing of the legs' length):
+
+- the height: as given; else from the lengths measured, each divided by its anthropometric ratio
+  (:class:`~fusion.skeleton.body_model.AnthropometricRatios`, Winter 2009 after Drillis & Contini
+  1966) and averaged, counting only the lengths whose ratio is from those tables
+  (:data:`RATIO_LENGTHS`; the pelvis, hip and shoulder widths are modelling choices); else the
+  height the actor has now;
+- every length not measured: its ratio times the height, rounded to ``Params.round_m``.
+
+The uncertainty given with each estimate is ``Params.ratio_spread`` of the length: an assumed
+spread of one person's segment-to-height ratio about the tables' averages (a few percent, the
+order anthropometric surveys report; not measured here). A height from ``n`` lengths is given
+``ratio_spread / sqrt(n)`` of itself.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from fusion.skeleton.body_model import BODY_LENGTH_NAMES, BodyLengthError, body_lengths
+
+__all__ = ["Params", "BodyEstimate", "RATIO_LENGTHS", "estimate_body"]
+
+#: lengths whose ratio to the height comes from the anthropometric tables (the others are choices)
+RATIO_LENGTHS = ("chest", "head", "upper_arm", "forearm", "hand", "thigh", "shank", "foot", "ankle_height")
+
+
+@dataclass(frozen=True)
+class Params:
+    """How an estimate is made.
+
+    ratio_spread : relative spread of a person's segment-to-height ratio (default 0.05, assumed)
+    round_m : m, estimated lengths and heights are rounded to this (default 0.01 m)
+    """
+
+    ratio_spread: float = 0.05
+    round_m: float = 0.01
+
+
+@dataclass(frozen=True)
+class BodyEstimate:
+    """An estimate: ``height_m`` (m) and where it came from (``height_from``: ``"given"``,
+    ``"lengths"`` or ``"current"``), every length of :data:`BODY_LENGTH_NAMES` (``lengths_m``, m),
+    which of them were estimated (``estimated``) and each estimate's uncertainty
+    (``uncertainty_m``, m; the height's under ``"height_m"`` when it was estimated)."""
+
+    height_m: float
+    height_from: str
+    lengths_m: dict[str, float]
+    estimated: tuple[str, ...]
+    uncertainty_m: dict[str, float] = field(default_factory=dict)
+
+
+def _round(x: float, step: float) -> float:
+    return round(round(x / step) * step, 6)
+
+
+def estimate_body(
+    current_height_m: float,
+    height_m: float | None = None,
+    measured_m: Mapping[str, float] | None = None,
+    params: Params = Params(),
+) -> BodyEstimate:
+    """The actor's height and every segment length (see the module docstring).
+
+    Parameters
+    ----------
+    current_height_m : float
+        The height the actor has now, m (used when neither a height nor a ratio length is given).
+    height_m : float or None
+        The actor's standing height, m, if measured.
+    measured_m : mapping or None
+        Lengths measured on the actor, m, by :data:`BODY_LENGTH_NAMES`; kept as they are.
+
+    Raises
+    ------
+    BodyLengthError
+        For an unknown length name or a length that is not a positive finite number (``name``
+        says which); the plausibility of the result is for ``BodyProportions`` to check.
+    """
+    measured = dict(measured_m or {})
+    for k, v in measured.items():
+        if k not in BODY_LENGTH_NAMES:
+            raise BodyLengthError(
+                k, f"unknown segment length {k!r}; the lengths are {', '.join(BODY_LENGTH_NAMES)}"
+            )
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise BodyLengthError(k, f"length {k!r} must be a positive number of metres, got {v!r}")
+    ratio = body_lengths(1.0)
+    uncertainty = {}
+    if height_m is not None:
+        height, source = float(height_m), "given"
+    else:
+        from_ratio = [measured[k] / ratio[k] for k in RATIO_LENGTHS if k in measured]
+        if from_ratio:
+            height = _round(sum(from_ratio) / len(from_ratio), params.round_m)
+            source = "lengths"
+            uncertainty["height_m"] = _round(height * params.ratio_spread / math.sqrt(len(from_ratio)), 0.001)
+        else:
+            height, source = float(current_height_m), "current"
+    model = body_lengths(height)
+    estimated = tuple(k for k in BODY_LENGTH_NAMES if k not in measured)
+    lengths = {
+        k: float(measured[k]) if k in measured else _round(model[k], params.round_m)
+        for k in BODY_LENGTH_NAMES
+    }
+    for k in estimated:
+        uncertainty[k] = _round(model[k] * params.ratio_spread, 0.001)
+    return BodyEstimate(height, source, lengths, estimated, uncertainty)
