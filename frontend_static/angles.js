@@ -1,5 +1,6 @@
 "use strict";
-// Joint angles of a session over time (GET /api/sessions/{id}/joint_angles), on a canvas.
+// Joint angles of a session over time (GET /api/sessions/{id}/joint_angles), on a canvas: the
+// actor picker's actor when the session holds it, else the session's first.
 (() => {
   const { api, el, plot, show, COLORS } = imucap;
   const $ = id => document.getElementById(id);
@@ -35,12 +36,21 @@
     try {
       const meta = await api(`/api/sessions/${id}`);
       $("title").textContent = `"${meta.name}"`;
-      const ja = await api(`/api/sessions/${id}/joint_angles?max_points=3000`);
+      const want = imucap.actor.current();
+      let ja, note = "";
+      try { ja = await api(`/api/sessions/${id}/joint_angles?max_points=3000${want === null ? "" : "&actor=" + want}`); }
+      catch (e) {
+        if (e.status !== 404 || want === null) throw e;  // the session has no such actor: show its first
+        ja = await api(`/api/sessions/${id}/joint_angles?max_points=3000`);
+        note = `Actor ${want} is not in this session: showing actor ${ja.actor}.`;
+      }
+      $("title").textContent = `"${meta.name}", actor ${ja.actor}`;
+      document.body.dataset.actor = ja.actor;
       marks = (ja.markers || []).map(m => ({ x: m.t_s, label: m.label }));
       const head = ["t"], cols = [ja.t];
       for (const [j, angles] of Object.entries(ja.joints)) for (const [n, v] of Object.entries(angles)) { head.push(`${j}.${n}_rad`); cols.push(v); }
       data = { head, cols };
-      show("message", "info");
+      show("message", "info", ...(note ? [note] : []));
       pickers(); draw();
       document.body.dataset.loaded = id;
     } catch (e) { if (e.status !== 401) show("message", "error", e.message); }
@@ -57,6 +67,7 @@
     $("session").addEventListener("change", () => { history.replaceState(null, "", "?id=" + $("session").value); load($("session").value); });
     window.addEventListener("resize", draw);
     imucap.setConn(true, "session");
-    load(id);
+    let shown = null;  // the actor chosen when the session was loaded: load again when it changes
+    imucap.actor.onChange(a => { if (a !== shown) { shown = a; load($("session").value); } });
   });
 })();

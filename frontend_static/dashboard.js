@@ -103,20 +103,10 @@
     mounting: "stand still facing forward, then squat down and up once" };
   let resetting = false;
 
-  function renderActors(nodes) {
-    const sel = document.getElementById("reset-actor");
-    const ids = [...new Set(nodes.map(n => n.gateway_id))].sort((a, b) => a - b);
-    const have = [...sel.options].map(o => Number(o.value));
-    if (ids.join() === have.join()) return;
-    const keep = sel.value;
-    sel.replaceChildren(...ids.map(g => el("option", { value: String(g) }, `suit ${g}`)));
-    if (ids.includes(Number(keep))) sel.value = keep;
-  }
-
   async function startReset(kind) {
     if (resetting) return;
-    const sel = document.getElementById("reset-actor");
-    if (!sel.value) { show("message", "error", "No suit is sending: switch it on before a reset."); return; }
+    const actor = imucap.actor.current();  // the actor picker's choice (every page shares it)
+    if (actor === null) { show("message", "error", "No suit is sending: switch it on before a reset."); return; }
     resetting = true;
     const buttons = document.querySelectorAll("#resets button");
     buttons.forEach(b => { b.disabled = true; });
@@ -125,12 +115,12 @@
     try {
       for (let k = 3; k > 0; k--) {
         cd.textContent = String(k);
-        status.textContent = `${kind} reset of suit ${sel.value} in ${k} s: ${RESET_WHAT[kind]}`;
+        status.textContent = `${kind} reset of suit ${actor} in ${k} s: ${RESET_WHAT[kind]}`;
         await new Promise(r => setTimeout(r, 1000));
       }
       cd.textContent = kind === "mounting" ? "squat" : "hold";
       status.textContent = kind === "mounting" ? "Stand still for a moment, then squat down and up once..." : "Hold still...";
-      const r = await api("/api/calibration/reset", { method: "POST", body: { kind, actor: Number(sel.value) } });
+      const r = await api("/api/calibration/reset", { method: "POST", body: { kind, actor } });
       const turns = Object.values(r.heading_change_deg).map(Math.abs);
       status.textContent = `${kind} reset of suit ${r.actor} applied: headings turned by up to ${fmt.num(Math.max(0, ...turns), 1)}\u00b0` +
         (r.nodes ? ` \u00b7 mounting from the squat for ${Object.values(r.nodes).filter(n => n.method === "axis").length} node(s), re-levelled ${Object.values(r.nodes).filter(n => n.method === "level").length}` : "") +
@@ -154,9 +144,10 @@
 
   document.addEventListener("DOMContentLoaded", async () => {
     document.querySelectorAll("#resets button[data-kind]").forEach(b => b.addEventListener("click", () => startReset(b.dataset.kind)));
-    try { const nodes = await api("/api/nodes"); renderNodes(nodes); renderActors(nodes); } catch (e) { if (e.status !== 401) show("message", "error", e.message); return; }
+    imucap.actor.bind(document.getElementById("reset-actor"));  // shows and sets the shared choice
+    try { const nodes = await api("/api/nodes"); renderNodes(nodes); } catch (e) { if (e.status !== 401) show("message", "error", e.message); return; }
     refreshHealth();
     setInterval(refreshHealth, 2000);
-    live({ rate: 0.5 }, { status: m => { renderNodes(m.nodes); renderActors(m.nodes); if (health) renderTotals(health, m.latency); } });
+    live({ rate: 0.5 }, { status: m => { renderNodes(m.nodes); if (health) renderTotals(health, m.latency); } });
   });
 })();

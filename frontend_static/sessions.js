@@ -13,9 +13,13 @@
 
   function row(s) {
     const busy = s.state === "recording" || s.state === "calibrating";
+    // the BVH and the CSV frames are one actor's: the actor picker's when the session holds it
+    const actor = imucap.actor.current(), has = new Set((s.nodes || []).map(n => n.gateway_id));
+    const per = actor !== null && has.has(actor) ? `?actor=${actor}` : "";
     const dl = ["bvh", "csv", "raw", "json", "zip"].map(f =>
-      el("a", { class: "button", href: `/api/sessions/${s.id}/download/${f}`, download: "", "data-format": f,
-        title: `download ${f}`, onclick: download }, f.toUpperCase()));
+      el("a", { class: "button", href: `/api/sessions/${s.id}/download/${f}${f === "bvh" || f === "csv" ? per : ""}`,
+        download: "", "data-format": f, title: `download ${f}${per && (f === "bvh" || f === "csv") ? " of actor " + actor : ""}`,
+        onclick: download }, f.toUpperCase()));
     return el("tr", { id: "s-" + s.id, "data-id": s.id },
       el("td", {}, el("strong", {}, s.name), " ", stateBadge(s), el("div", { class: "small muted" }, s.id,
         s.parent ? ` \u00b7 from ${s.parent} (${s.fusion && s.fusion.method})` : "",
@@ -206,6 +210,7 @@
     scrub.addEventListener("input", () => { scrubbing = true; $("pb-time").textContent = `${fmt.dur(Number(scrub.value))} / ${fmt.dur(Number(scrub.max))}`; });
     scrub.addEventListener("change", async () => { await change({ position_s: Number(scrub.value) }); scrubbing = false; });
     await load();
+    imucap.actor.onChange(() => { if (sessions.length) $("rows").replaceChildren(...sessions.map(row)); });
     const st = await api("/api/playback").catch(() => null);  // a playback already running (another device)
     if (st && st.active) openPlayer(sessions.find(s => s.id === st.session_id), st);
   });

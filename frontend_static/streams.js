@@ -90,6 +90,9 @@
 
   document.addEventListener("DOMContentLoaded", () => {
     $("add").addEventListener("submit", add);
+    // the actor field starts at the actor picker's choice (and follows it until typed in)
+    $("actor").addEventListener("input", () => { $("actor").dataset.typed = "1"; });
+    imucap.actor.onChange(id => { if (!$("actor").dataset.typed) $("actor").value = id === null ? "" : String(id); });
     $("kind").addEventListener("change", kindChanged);
     kindChanged();
     load();

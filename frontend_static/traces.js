@@ -54,7 +54,8 @@
     if (sel.options.length !== list.length) {
       sel.replaceChildren(...list.map(n => el("option", { value: `${n.gateway_id}:${n.node}` }, `${n.segment || "?"} (node ${n.gateway_id}:${n.node})`)));
       const want = new URLSearchParams(location.search).get("node");
-      const m = list.find(n => key === `${n.gateway_id}:${n.node}`) || (want && list.find(n => n.segment === want || `${n.gateway_id}:${n.node}` === want));
+      const m = list.find(n => key === `${n.gateway_id}:${n.node}`) || (want && list.find(n => n.segment === want || `${n.gateway_id}:${n.node}` === want))
+        || list.find(n => n.gateway_id === imucap.actor.current());  // else a node of the actor picker's actor
       if (m) sel.value = `${m.gateway_id}:${m.node}`;
     }
     if (!list.length) { show("message", "info", "No node is sending yet."); return; }

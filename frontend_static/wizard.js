@@ -211,6 +211,8 @@
   async function begin(quickly) {
     show("message", "info");
     const body = { name: $("cal-name").value.trim() || "calibration" };
+    const actor = imucap.actor.current();  // the actor picker's choice; none listed: the first suit that sends
+    if (actor !== null) body.actor = actor;
     const f = $("facing").value.trim();
     if (f !== "") body.facing_deg = Number(f);
     try { status = await api("/api/calibration/start", { method: "POST", body }); }
@@ -243,6 +245,7 @@
   }
 
   document.addEventListener("DOMContentLoaded", async () => {
+    imucap.actor.bind($("cal-actor"));
     $("begin").addEventListener("click", () => begin(false));
     $("begin-quick").addEventListener("click", () => begin(true));
     $("step-go").addEventListener("click", go);
