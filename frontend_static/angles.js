@@ -67,7 +67,7 @@
     $("session").addEventListener("change", () => { history.replaceState(null, "", "?id=" + $("session").value); load($("session").value); });
     window.addEventListener("resize", draw);
     imucap.setConn(true, "session");
-    let shown = null;  // the actor chosen when the session was loaded: load again when it changes
+    let shown;  // the actor chosen when the session was loaded (none yet): load again when it changes
     imucap.actor.onChange(a => { if (a !== shown) { shown = a; load($("session").value); } });
   });
 })();

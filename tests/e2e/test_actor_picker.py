@@ -10,6 +10,7 @@ Needs the Debian ``chromium`` package and the Python ``playwright`` package; ski
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
 
@@ -117,4 +118,29 @@ def test_the_actors_card_estimates_the_empty_lengths(page, server):
     got = server.get(f"/api/actors/{SAVED}")
     assert got["height_m"] == 1.8 and got["segment_lengths_m"]["shank"] == 0.44
     assert got["segment_lengths_m"]["thigh"] == 0.47
+    assert not page.errors, page.errors
+
+
+def test_joint_angles_and_downloads_follow_the_choice(page, server):
+    _, started = server.post("/api/sessions", {"kind": "recording", "name": "picked"})
+    time.sleep(1.5)
+    server.post(f"/api/sessions/{started['id']}/stop")
+    sid = started["id"]
+    page.goto(server.base + "/index.html")
+    page.select_option("#actor-pick", "1")
+    page.goto(f"{server.base}/angles.html?id={sid}")
+    page.wait_for_selector("body[data-loaded]", timeout=30000)
+    assert page.get_attribute("body", "data-actor") == "1" and "actor 1" in page.inner_text("#title")
+    page.goto(f"{server.base}/sessions.html")
+    page.wait_for_selector(f"#s-{sid} a[data-format=bvh]", timeout=20000)
+    assert page.get_attribute(f"#s-{sid} a[data-format=bvh]", "href").endswith("/download/bvh?actor=1")
+    assert page.get_attribute(f"#s-{sid} a[data-format=zip]", "href").endswith("/download/zip")  # every actor
+    # an actor the session does not hold: the page says so and shows the session's own
+    page.select_option("#actor-pick", str(SAVED))
+    assert page.get_attribute(f"#s-{sid} a[data-format=bvh]", "href").endswith("/download/bvh")
+    page.goto(f"{server.base}/angles.html?id={sid}")
+    page.wait_for_function(
+        "document.getElementById('message').innerText.includes('not in this session')", timeout=30000
+    )
+    assert page.get_attribute("body", "data-actor") == "1"
     assert not page.errors, page.errors
