@@ -87,7 +87,8 @@ def test_rename_marker_edits_and_trim_survive_a_restart_and_reach_the_exports(ta
         assert head[-1] == "marker" and set(labels) == {"a", "c"}
         assert abs(labels["a"] - 1.5) <= 1.0 / rate and abs(labels["c"] - 3.5) <= 1.0 / rate
         gw0 = float(rows[0][head.index("t_gateway")])
-        orig_rows = np.array([[float(v) for v in x[:-1]] for x in rows])
+        numbers = head.index("timecode")  # then the text columns: timecode, marker
+        orig_rows = np.array([[float(v) for v in x[:numbers]] for x in rows])
         r = c.get(f"/api/sessions/{sid}/download/json")
         assert _filename(r) == f"Jump_take_{sid}.json"
         assert (
@@ -104,8 +105,10 @@ def test_rename_marker_edits_and_trim_survive_a_restart_and_reach_the_exports(ta
         assert abs((gw[0] - gw0) - 1.0) <= 2.0 / rate and abs((gw[-1] - gw0) - 3.0) <= 2.0 / rate
         # the trimmed take continues from the filters' state at its start: the same poses as
         # the whole take's over the span, from its first frame on
-        cut = np.array([[float(v) for v in x[:-1]] for x in rows])
+        cut = np.array([[float(v) for v in x[: head.index("timecode")]] for x in rows])
         g = head.index("t_gateway")
+        w = head.index("t_unix_s")  # the trimmed take's wall clock starts 1 s later
+        assert abs((cut[0, w] - orig_rows[0, w]) - 1.0) <= 2.0 / rate
         j = np.array([int(np.argmin(abs(orig_rows[:, g] - x))) for x in cut[:, g]])
         assert np.all(abs(orig_rows[j, g] - cut[:, g]) < 0.5 / rate)
         worst = 0.0
