@@ -4,7 +4,7 @@
 (() => {
   const { api, el, fmt, show } = imucap;
   const $ = id => document.getElementById(id);
-  let sessions = [], playing = null, scrubbing = false, poll = null;
+  let sessions = [], playing = null, scrubbing = false, poll = null, rowsActor;
 
   function stateBadge(s) {
     const cls = s.state === "complete" ? "ok" : s.state === "recording" || s.state === "calibrating" ? "warn" : "bad";
@@ -14,7 +14,7 @@
   function row(s) {
     const busy = s.state === "recording" || s.state === "calibrating";
     // the BVH and the CSV frames are one actor's: the actor picker's when the session holds it
-    const actor = imucap.actor.current(), has = new Set((s.nodes || []).map(n => n.gateway_id));
+    const actor = rowsActor = imucap.actor.current(), has = new Set((s.nodes || []).map(n => n.gateway_id));
     const per = actor !== null && has.has(actor) ? `?actor=${actor}` : "";
     const dl = ["bvh", "csv", "raw", "json", "zip"].map(f =>
       el("a", { class: "button", href: `/api/sessions/${s.id}/download/${f}${f === "bvh" || f === "csv" ? per : ""}`,
@@ -209,8 +209,9 @@
     const scrub = $("pb-scrub");
     scrub.addEventListener("input", () => { scrubbing = true; $("pb-time").textContent = `${fmt.dur(Number(scrub.value))} / ${fmt.dur(Number(scrub.max))}`; });
     scrub.addEventListener("change", async () => { await change({ position_s: Number(scrub.value) }); scrubbing = false; });
+    await imucap.actor.refresh();  // the actor picker's first answer: the rows' downloads are the picked actor's
     await load();
-    imucap.actor.onChange(() => { if (sessions.length) $("rows").replaceChildren(...sessions.map(row)); });
+    imucap.actor.onChange(a => { if (a !== rowsActor && sessions.length) $("rows").replaceChildren(...sessions.map(row)); });
     const st = await api("/api/playback").catch(() => null);  // a playback already running (another device)
     if (st && st.active) openPlayer(sessions.find(s => s.id === st.session_id), st);
   });
