@@ -18,6 +18,7 @@ import pytest
 
 from fusion.math import quaternion as qt
 from tests.backend.conftest import suits_sharing_mountings
+from tests.backend.export_helpers import numeric_frames
 from tests.backend.server_harness import Server, live_messages, wait_until
 
 GW = 7
@@ -61,9 +62,9 @@ def _refused(srv, node, body, gw=GW) -> tuple[int, str]:
 def _csv_hands(srv, sid: str) -> dict[str, np.ndarray]:
     """The hands' orientations (wxyz, per frame) in session ``sid``'s frames CSV."""
     body, _ = srv.get(f"/api/sessions/{sid}/download/csv", raw=True)
-    lines = body.decode().splitlines()
-    header = lines[0].split(",")
-    frames = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
+    text = body.decode()
+    header = text.splitlines()[0].split(",")
+    frames = numeric_frames(text)  # a column's index in the header is its index here
     return {s: frames[:, [header.index(f"{s}.q{c}") for c in "wxyz"]] for s in ("hand_l", "hand_r")}
 
 
