@@ -124,21 +124,24 @@ def write_bvh(p: Processed, out, opts: BvhOptions | None = None, *, duration_s: 
 
     joint(0, 0)
     t = frame_times(len(p.t), p.rate_hz, duration_s, opts.fps)
-    q_seg = resample(p.q_world_segment, p.rate_hz, t, rotation=True)
-    root = resample(p.p_world_root, p.rate_hz, t, rotation=False)
-    q_bone = bone_orientations(bones, p.parents, q_seg)
+    root = _v(resample(p.p_world_root, p.rate_hz, t, rotation=False)) * scale
     fps = p.rate_hz if opts.fps is None else opts.fps
     lines += ["MOTION", f"Frames: {len(t)}", f"Frame Time: {1.0 / fps:.6f}"]
+    out.write("\n".join(lines) + "\n")
     # bones are parents first, the order of the hierarchy; a root bone's rotation is its world
-    # one; a block of frames at a time (all the bones' matrices at once would take 2 KB a frame)
+    # one. A block of frames at a time, resampled, turned into angles and written: every step
+    # is per frame, so the blocks give the bits the whole take at once gave, and only a block's
+    # orientations are ever held (all the bones' matrices at once would take 2 KB a frame)
     parent = np.array([b.parent for b in bones])
     child = np.flatnonzero(parent >= 0)
-    data = np.empty((len(t), 3 + 3 * len(bones)))
-    data[:, :3] = _v(root) * scale
+    fmt = RowFormat("%.5f", 3 + 3 * len(bones), " ")  # what np.savetxt writes
     for a in range(0, len(t), _FRAMES_PER_BLOCK):
-        q_rel = q_bone[a : a + _FRAMES_PER_BLOCK].copy()
+        q_seg = resample(p.q_world_segment, p.rate_hz, t[a : a + _FRAMES_PER_BLOCK], rotation=True)
+        q_rel = bone_orientations(bones, p.parents, q_seg)
+        del q_seg
         q_rel[:, child] = qt.mul(qt.conj(q_rel[:, parent[child]]), q_rel[:, child])
-        data[a : a + len(q_rel), 3:] = zxy_deg(q_rel.reshape(-1, 4)).reshape(len(q_rel), -1)
-    out.write("\n".join(lines) + "\n")
-    write_rows(out, data, RowFormat("%.5f", data.shape[1], " "))  # what np.savetxt writes
+        data = np.empty((len(q_rel), 3 + 3 * len(bones)))
+        data[:, :3] = root[a : a + len(q_rel)]
+        data[:, 3:] = zxy_deg(q_rel.reshape(-1, 4)).reshape(len(q_rel), -1)
+        write_rows(out, data, fmt)
     return out

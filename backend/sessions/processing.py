@@ -92,8 +92,8 @@ class Processed:
     p_segment_end: np.ndarray
     q_world_segment: np.ndarray  # (F, S, 4)
     p_world_root: np.ndarray  # (F, 3)
-    p_world_joint: np.ndarray  # (F, S, 3)
-    angles: dict[str, np.ndarray]  # joint -> (F, 3) rad
+    p_world_joint: np.ndarray | None  # (F, S, 3); None if processed without (``joints=False``)
+    angles: dict[str, np.ndarray]  # joint -> (F, 3) rad; empty without joints
     angle_names: dict[str, tuple[str, str, str]]
     nodes: list[NodeSamples]
     skipped: dict = field(default_factory=dict)  # what was left out and why -> count
@@ -308,6 +308,7 @@ def process_nodes(
     height_m: float = 1.75,
     actor_bodies: dict[int, BodyProportions] | None = None,
     filter_state: dict | None = None,
+    joints: bool = True,
 ) -> Processed:
     """Everything the exports need, for one actor of a recording's nodes (:func:`read_samples`).
     ValueError if the recording holds no samples, :class:`UnknownActor` if it holds no actor
@@ -317,7 +318,9 @@ def process_nodes(
     actor without one of its own in ``actor_calibrations`` (``{gateway id: CalibrationResult}``).
     ``height_m`` (m): the body of an actor without its own proportions in ``actor_bodies``
     (``{gateway id: BodyProportions}``). ``filter_state``: the live filters' state when the recording started
-    (:meth:`backend.live.pipeline.LivePipeline.filter_state`), to continue from.
+    (:meth:`backend.live.pipeline.LivePipeline.filter_state`), to continue from. ``joints``:
+    False leaves out the joint positions and angles (``p_world_joint`` None, ``angles`` empty):
+    what the BVH needs, in the memory of the orientations alone.
     """
     actors = actors_of(nodes)
     if not actors:
@@ -369,7 +372,10 @@ def process_nodes(
             acc_pelvis = ns.acc[i]  # flight: no foot carries the body
             pelvis_node = (q_ws, gyr[i], ns.acc[i])  # and its acceleration helps the pinned root
     q_seg = rig.segment_orientations(q_nodes)
-    q_seg = np.where(np.isfinite(q_seg), q_seg, qt.IDENTITY)
+    del q_nodes
+    for k in range(4):  # np.where(np.isfinite(q_seg), q_seg, qt.IDENTITY), in place
+        c = q_seg[..., k]
+        c[~np.isfinite(c)] = qt.IDENTITY[k]
     if "l" in foot and "r" in foot:  # both feet: the calmer one carries the figure between stances
         sl, sr = detect_support(*foot["l"], *foot["r"], rate_hz=rate, acc_pelvis=acc_pelvis)
         stance = {"l": sl, "r": sr}
@@ -390,10 +396,10 @@ def process_nodes(
         foot_rate=foot_rate,
         foot_accel=foot_accel,
     )
-    fk = rig.forward_kinematics(q_seg, root)
     from fusion.skeleton.joint_angles import ALL_JOINTS
 
-    angles = joint_angles(rig.segments, q_seg)
+    p_world_joint = rig.forward_kinematics(q_seg, root).joints if joints else None
+    angles = joint_angles(rig.segments, q_seg) if joints else {}
     names = {j.name: j.names for j in ALL_JOINTS if j.name in angles}
     return Processed(
         actor,
@@ -407,7 +413,7 @@ def process_nodes(
         rig.skeleton.p_segment_end,
         q_seg,
         root,
-        fk.joints,
+        p_world_joint,
         angles,
         names,
         nodes,

@@ -78,11 +78,18 @@ def session_tracker_assignments(meta: dict) -> dict[str, dict[int, str]]:
 
 
 def process_session(
-    store: SessionStore, sid: str, meta: dict, actor: int | None, *, every_actor: bool = False
+    store: SessionStore,
+    sid: str,
+    meta: dict,
+    actor: int | None,
+    *,
+    every_actor: bool = False,
+    joints: bool = True,
 ) -> list[Processed]:
     """Session ``sid`` (its ``meta``) processed for ``actor`` (None: its first), or for every
     actor, the first first; with the method, height, calibrations and filter state it was
-    recorded with.
+    recorded with. ``joints``: False leaves out the joint positions and angles (what the BVH
+    does not need; :func:`~backend.sessions.processing.process_nodes`).
 
     Raises :class:`~backend.sessions.errors.Conflict` if it has no raw data or nothing to
     export, :class:`~backend.sessions.processing.UnknownActor` if ``actor`` is not in it.
@@ -99,6 +106,7 @@ def process_session(
         "height_m": float(fusion.get("height_m", 1.75)),
         "actor_bodies": bodies_from_json(fusion.get("actors"), f"session {sid}"),
         "filter_state": load_filter_state(store.folder(sid)),
+        "joints": joints,
     }
     nodes, info = read_samples(raw, tracker_assignments=session_tracker_assignments(meta))
     try:

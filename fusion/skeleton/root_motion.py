@@ -59,6 +59,7 @@ __all__ = [
 #: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend, and
 #: the front of the knee (kneeling); the rigid foot's toe tip is for drawing only
 FOOT_SITES = {s: (f"heel_{s}", f"ball_{s}", f"knee_{s}") for s in ("l", "r")}
+_FK_BLOCK = 4096  # samples whose forward kinematics :func:`root_from_feet` computes at once
 
 
 @dataclass(frozen=True)
@@ -282,8 +283,13 @@ def root_from_feet(
     if smoothing:
         params = replace(params, velocity=params.velocity.for_smoothing())
     tracker = RootTracker(skeleton, params=params, p_world_root0=p_world_root0)
-    rel = forward_kinematics(skeleton, q).sites  # contact points relative to the root
-    c_l, c_r = rel[:, tracker._cidx["l"]], rel[:, tracker._cidx["r"]]
+    # contact points relative to the root, a block of samples at a time (each sample's on its own:
+    # the same bits as all at once, without every segment's joints and ends of the whole take)
+    c_l = np.empty((T, len(tracker._cidx["l"]), 3))
+    c_r = np.empty((T, len(tracker._cidx["r"]), 3))
+    for a in range(0, T, _FK_BLOCK):
+        rel = forward_kinematics(skeleton, q[a : a + _FK_BLOCK]).sites
+        c_l[a : a + len(rel)], c_r[a : a + len(rel)] = rel[:, tracker._cidx["l"]], rel[:, tracker._cidx["r"]]
     dt = 1.0 / rate_hz
     if not reference:
         fast = (params, pelvis, w, fa) if pelvis is not None else (params, None, None, None)
