@@ -19,7 +19,15 @@ import numpy as np
 from numba import njit
 from scipy.spatial.transform import Rotation
 
-from backend.export.bvh_rig import UNITS, BvhOptions, bone_orientations, frame_times, resample, rig_bones
+from backend.export.bvh_rig import (
+    UNITS,
+    BvhOptions,
+    bone_orientations,
+    frame_times,
+    resample,
+    resample_rows,
+    rig_bones,
+)
 from backend.export.text_rows import RowFormat, write_rows
 from backend.sessions.processing import Processed
 from fusion.math import quaternion as qt
@@ -136,7 +144,7 @@ def write_bvh(p: Processed, out, opts: BvhOptions | None = None, *, duration_s: 
     child = np.flatnonzero(parent >= 0)
     fmt = RowFormat("%.5f", 3 + 3 * len(bones), " ")  # what np.savetxt writes
     for a in range(0, len(t), _FRAMES_PER_BLOCK):
-        q_seg = resample(p.q_world_segment, p.rate_hz, t[a : a + _FRAMES_PER_BLOCK], rotation=True)
+        q_seg = resample_rows(p.q_world_segment_rows, len(p.t), p.rate_hz, t[a : a + _FRAMES_PER_BLOCK])
         q_rel = bone_orientations(bones, p.parents, q_seg)
         del q_seg
         q_rel[:, child] = qt.mul(qt.conj(q_rel[:, parent[child]]), q_rel[:, child])

@@ -36,6 +36,7 @@ __all__ = [
     "rig_bones",
     "frame_times",
     "resample",
+    "resample_rows",
     "bone_orientations",
 ]
 
@@ -247,15 +248,30 @@ def frame_times(n_frames: int, rate_hz: float, duration_s: float | None, fps: fl
 def resample(x: np.ndarray, rate_hz: float, t: np.ndarray, *, rotation: bool) -> np.ndarray:
     """Frames ``x`` (F, ...) on the grid ``k / rate_hz`` at times ``t``: slerp for quaternions
     (``rotation``, last axis wxyz), linear otherwise."""
-    F = len(x)
-    u = np.clip(np.asarray(t) * rate_hz, 0.0, F - 1)
-    i0 = np.minimum(np.floor(u + 1e-9).astype(int), F - 1)
-    i1 = np.minimum(i0 + 1, F - 1)
-    w = np.clip(u - i0, 0.0, 1.0)
+    i0, i1, w = _between(len(x), rate_hz, t)
     w = w.reshape((-1,) + (1,) * (x.ndim - 1))
     if not rotation:
         return x[i0] * (1 - w) + x[i1] * w
     return qt.normalize(qt.slerp(x[i0], x[i1], w[..., 0]))
+
+
+def resample_rows(rows, n_frames: int, rate_hz: float, t: np.ndarray) -> np.ndarray:
+    """:func:`resample` of quaternion frames ``(n_frames, ..., 4)`` given as ``rows(a, b)`` ->
+    frames ``a..b-1`` (only the span ``t`` needs is asked for); the same bits."""
+    i0, i1, w = _between(n_frames, rate_hz, t)
+    lo = int(i0.min()) if len(i0) else 0
+    x = rows(lo, int(i1.max()) + 1 if len(i1) else 0)
+    w = w.reshape((-1,) + (1,) * (x.ndim - 1))
+    return qt.normalize(qt.slerp(x[i0 - lo], x[i1 - lo], w[..., 0]))
+
+
+def _between(n_frames: int, rate_hz: float, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The frames before and after each time ``t`` (s) on the grid ``k / rate_hz`` and the weight
+    of the later one."""
+    u = np.clip(np.asarray(t) * rate_hz, 0.0, n_frames - 1)
+    i0 = np.minimum(np.floor(u + 1e-9).astype(int), n_frames - 1)
+    i1 = np.minimum(i0 + 1, n_frames - 1)
+    return i0, i1, np.clip(u - i0, 0.0, 1.0)
 
 
 def bone_orientations(bones: list[Bone], parents, q_world_segment: np.ndarray) -> np.ndarray:

@@ -80,7 +80,10 @@ class RawBatch:
     """What a replay of a raw file delivers, per ``(gateway, node)``: ``columns`` maps it to the
     arrays ``t``, ``counter``, ``gyr``, ``acc``, ``mag``, ``status``, ``recv`` (as the
     :class:`~backend.ingest.samples.SampleBatch` fields, concatenated in delivery order; ``recv``
-    the receive time of the packet that released each sample); ``configs``: the node configs
+    the receive time of the packet that released each sample; read with ``counts``, the int16
+    ``counts`` (K, 3 kinds: gyr, acc, mag, 3 axes) and their scales ``lsb`` (K, 3), or (1, 3)
+    when one for all, in place of ``gyr``, ``acc``, ``mag``: those are ``counts * lsb``, bit for
+    bit); ``configs``: the node configs
     known at the end; ``records``, ``truncated``: as :func:`~backend.ingest.raw_file.read_raw`
     fills in; ``gateway_restarts``, ``clock_jumps``, ``bad_by_reason``: the ingest's counters."""
 
@@ -472,11 +475,20 @@ class _Gateway:
             self._emit(out, last_recv)
 
 
-def read_batch(path: str | Path, params=None) -> RawBatch | None:
+def _scales(lsb: np.ndarray) -> np.ndarray:
+    """A node's per-sample scales ``(K, 3)``: the first row alone ``(1, 3)`` when every row has
+    its bits."""
+    if len(lsb) and (lsb.view(np.int64) == lsb[:1].view(np.int64)).all():
+        return lsb[:1].copy()
+    return lsb
+
+
+def read_batch(path: str | Path, params=None, *, counts: bool = False) -> RawBatch | None:
     """The samples a replay of the raw file ``path`` into a fresh ``Ingest(params)`` delivers
     (:class:`RawBatch`); None if the file holds anything but imucap UDP datagrams (CAN frames,
     SlimeVR datagrams: replay it through the reference path). ValueError if the file is not a raw file. ``params``: the
-    :class:`~backend.ingest.hub.IngestParams` (default ones)."""
+    :class:`~backend.ingest.hub.IngestParams` (default ones). ``counts``: each node's int16
+    counts and scales in place of the SI arrays (a quarter of the memory; :class:`RawBatch`)."""
     from backend.ingest.hub import IngestParams
 
     params = params or IngestParams()
@@ -545,7 +557,7 @@ def read_batch(path: str | Path, params=None) -> RawBatch | None:
         ]
     )
     node_s, counter_s, status_s = rec["node"].copy(), rec["counter"].copy(), rec["status"].copy()
-    counts = np.stack([rec["gyr"], rec["acc"], rec["mag"]], axis=1)  # (S, 3 kinds, 3 axes) int16
+    all_counts = np.stack([rec["gyr"], rec["acc"], rec["mag"]], axis=1)  # (S, 3 kinds, 3 axes) int16
     del rec, data, buf  # from here on, only the arrays
     columns, configs = {}, {}
     restarts = jumps = 0
@@ -561,18 +573,30 @@ def read_batch(path: str | Path, params=None) -> RawBatch | None:
         )
         jumps += g.clock_jumps + int(kj)
         configs.update({(gid, c.node): c for c in state.configs if c is not None})
+        # every array in node order once (the delivery order within a node), each node's a slice
+        by_node = np.argsort(node_s[out_i], kind="stable")
+        out_i = out_i[by_node]
         node = node_s[out_i]
-        by_node = np.argsort(node, kind="stable")
-        cuts = np.flatnonzero(np.diff(node[by_node])) + 1
-        for part in np.split(by_node, cuts) if len(by_node) else []:
-            si = counts[out_i[part]] * out_lsb[part][:, :, None]  # the ingest's counts x scale
-            columns[(gid, int(node[part[0]]))] = {
-                "t": out_t[part],
-                "counter": out_u[part],
-                "gyr": np.ascontiguousarray(si[:, 0]),
-                "acc": np.ascontiguousarray(si[:, 1]),
-                "mag": np.ascontiguousarray(si[:, 2]),
-                "status": status_s[out_i[part]],
-                "recv": out_now[part],
-            }
+        cuts = (np.flatnonzero(np.diff(node)) + 1).tolist()
+        parts = (
+            [slice(a, b) for a, b in zip([0, *cuts], [*cuts, len(node)], strict=True)] if len(node) else []
+        )
+        scales = [(_scales if counts else np.asarray)(out_lsb[by_node[part]]) for part in parts]
+        del out_lsb
+        out_u, out_t, out_now = out_u[by_node], out_t[by_node], out_now[by_node]
+        status = status_s[out_i]
+        kept = all_counts[out_i]
+        del out_i, by_node
+        for part, scale in zip(parts, scales, strict=True):
+            col = {"t": out_t[part], "counter": out_u[part], "status": status[part], "recv": out_now[part]}
+            if counts:
+                col["counts"], col["lsb"] = kept[part], scale
+            else:
+                si = kept[part] * scale[:, :, None]  # the ingest's counts x scale
+                col.update(
+                    gyr=np.ascontiguousarray(si[:, 0]),
+                    acc=np.ascontiguousarray(si[:, 1]),
+                    mag=np.ascontiguousarray(si[:, 2]),
+                )
+            columns[(gid, int(node[part.start]))] = col
     return RawBatch(columns, configs, len(hdr), truncated, restarts, jumps, dict(sorted(bad.items())))

@@ -17,11 +17,13 @@ span (plus :data:`GRID_SLACK_S`), and what is left out is counted in ``Processed
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from backend.heap import release_large_blocks
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_batch import RawBatch, read_batch
 from backend.ingest.replay_source import replay_into
@@ -32,12 +34,14 @@ from fusion.math.kernel_io import run_batch
 from fusion.orientation import estimate_orientation, method_module, time_steps
 from fusion.skeleton.body_model import BodyProportions
 from fusion.skeleton.joint_angles import joint_angles
+from fusion.skeleton.kinematics import sites_from_root
 from fusion.skeleton.rig import Rig
-from fusion.skeleton.root_motion import detect_stance, detect_support, root_from_feet
+from fusion.skeleton.root_motion import FOOT_SITES, detect_stance, detect_support, root_from_feet
 from fusion.skeleton.root_velocity import foot_motion, pelvis_motion
 
 __all__ = [
     "NodeSamples",
+    "CountSamples",
     "Processed",
     "UnknownActor",
     "read_samples",
@@ -52,6 +56,7 @@ __all__ = [
 #: how far the frame grid may extend beyond an actor's receive-time span, s: the clock guard's
 #: window (0.5 s) on each side
 GRID_SLACK_S = 1.0
+_FRAMES_PER_BLOCK = 4096  # frames of every segment made at once when processed without joints
 
 
 class UnknownActor(ValueError):
@@ -76,6 +81,30 @@ class NodeSamples:
     q_world_sensor: np.ndarray | None = None  # (K, 4) wxyz: the node's own orientation (SlimeVR)
 
 
+class CountSamples(NodeSamples):
+    """:class:`NodeSamples` kept as the node's int16 ``counts`` ``(K, 3 kinds: gyr, acc, mag, 3
+    axes)`` and scales ``lsb`` (``(K, 3)``, or ``(1, 3)`` when one for all samples): ``gyr``,
+    ``acc`` and ``mag`` are made at each access, ``counts * lsb`` as the ingest scales them (the
+    same bits), so a long take's samples take a quarter of the memory and only the SI arrays of
+    the node being used exist."""
+
+    def __init__(self, gateway_id, node, segment, rate_hz, t, counter, counts, lsb, mag_valid, recv=None):
+        self.counts = counts
+        self.lsb = lsb
+        super().__init__(gateway_id, node, segment, rate_hz, t, counter, None, None, None, mag_valid, recv)
+
+    def _si(self, kind: int) -> np.ndarray:
+        return self.counts[:, kind] * self.lsb[:, kind : kind + 1]
+
+    def _made(self, value) -> None:
+        if value is not None:
+            raise AttributeError("the SI samples of CountSamples are made from its counts")
+
+    gyr = property(lambda self: self._si(0), _made)
+    acc = property(lambda self: self._si(1), _made)
+    mag = property(lambda self: self._si(2), _made)
+
+
 @dataclass
 class Processed:
     """Skeleton frames of one actor of a session at ``rate_hz``: ``t (F,)`` s from the first frame;
@@ -90,13 +119,22 @@ class Processed:
     parents: tuple[int, ...]
     p_parent_joint: np.ndarray  # (S, 3) m, N-pose offsets
     p_segment_end: np.ndarray
-    q_world_segment: np.ndarray  # (F, S, 4)
+    q_world_segment: np.ndarray | None  # (F, S, 4); None without joints: q_world_segment_rows
     p_world_root: np.ndarray  # (F, 3)
     p_world_joint: np.ndarray | None  # (F, S, 3); None if processed without (``joints=False``)
     angles: dict[str, np.ndarray]  # joint -> (F, 3) rad; empty without joints
     angle_names: dict[str, tuple[str, str, str]]
     nodes: list[NodeSamples]
     skipped: dict = field(default_factory=dict)  # what was left out and why -> count
+    #: processed without joints: ``(a, b)`` -> ``q_world_segment[a:b]``, made when asked for
+    segment_rows: Callable[[int, int], np.ndarray] | None = None
+
+    def q_world_segment_rows(self, a: int, b: int) -> np.ndarray:
+        """``q_world_segment[a:b]`` ``(b - a, S, 4)``, made from the nodes' orientations when the
+        take was processed without joints (it is not kept then)."""
+        if self.q_world_segment is not None:
+            return self.q_world_segment[a:b]
+        return self.segment_rows(a, b)
 
 
 def increasing(t: np.ndarray) -> np.ndarray:
@@ -124,8 +162,10 @@ def read_samples(
     by packet through the ingest instead (what a file with CAN frames or SlimeVR datagrams always
     is), the same samples, slower. ``tracker_assignments``: the SlimeVR trackers' segments
     (``{MAC: {sensor: segment}}``, as saved with the session); their recorded datagrams go through
-    the same codec and feed as live."""
-    batch = None if reference else read_batch(raw_path)
+    the same codec and feed as live. Large arrays freed from here on go back to the system
+    (:func:`backend.heap.release_large_blocks`)."""
+    release_large_blocks()
+    batch = None if reference else read_batch(raw_path, counts=True)
     if batch is None:
         batch = _replay(raw_path, tracker_assignments)
     out = []
@@ -134,24 +174,27 @@ def read_samples(
         keep = increasing(cat["t"])
         if not keep.all():
             not_increasing += int((~keep).sum())
-            cat = {k: v[keep] for k, v in cat.items()}
+            cat = {k: v[keep] if len(v) == len(keep) else v for k, v in cat.items()}  # a (1, 3) lsb stays
         cfg = batch.configs.get((gw, n))
-        out.append(
-            NodeSamples(
-                gw,
-                n,
-                None if cfg is None else cfg.segment,
-                100.0 if cfg is None else float(cfg.rate_hz),
+        head = (gw, n, None if cfg is None else cfg.segment, 100.0 if cfg is None else float(cfg.rate_hz))
+        mag_valid = (cat["status"] & int(Status.MAG_VALID)) != 0
+        if "counts" in cat:  # the batch reader's: SI made on use
+            ns = CountSamples(
+                *head, cat["t"], cat["counter"], cat["counts"], cat["lsb"], mag_valid, cat["recv"]
+            )
+        else:
+            ns = NodeSamples(
+                *head,
                 cat["t"],
                 cat["counter"],
                 cat["gyr"],
                 cat["acc"],
                 cat["mag"],
-                (cat["status"] & int(Status.MAG_VALID)) != 0,
+                mag_valid,
                 cat["recv"],
                 cat.get("q_world_sensor"),
             )
-        )
+        out.append(ns)
     info = {
         "records": batch.records,
         "truncated": batch.truncated,
@@ -371,21 +414,39 @@ def process_nodes(
         elif seg == "pelvis":
             acc_pelvis = ns.acc[i]  # flight: no foot carries the body
             pelvis_node = (q_ws, gyr[i], ns.acc[i])  # and its acceleration helps the pinned root
-    q_seg = rig.segment_orientations(q_nodes)
-    del q_nodes
-    for k in range(4):  # np.where(np.isfinite(q_seg), q_seg, qt.IDENTITY), in place
-        c = q_seg[..., k]
-        c[~np.isfinite(c)] = qt.IDENTITY[k]
+
+    def segment_rows(a: int, b: int) -> np.ndarray:
+        """``q_world_segment`` of frames ``a..b-1``, the identity's values where not finite."""
+        q = rig.segment_orientations(q_nodes[a:b])
+        for k in range(4):  # np.where(np.isfinite(q), q, qt.IDENTITY), in place
+            c = q[..., k]
+            c[~np.isfinite(c)] = qt.IDENTITY[k]
+        return q
+
+    pelvis_at = rig.segments.index("pelvis") if "pelvis" in rig.segments else None
+    contacts = None
+    if joints:
+        q_seg = segment_rows(0, F)
+        q_pelvis = None if pelvis_at is None else q_seg[:, pelvis_at]
+        q_nodes = None  # noqa: F841 - segment_rows is not kept: the nodes' orientations go
+    else:  # the segments a block of frames at a time: what the root needs of them
+        q_seg, contacts, q_pelvis = None, np.empty((F, 6, 3)), np.empty((F, 4))
+        for a in range(0, F, _FRAMES_PER_BLOCK):
+            q = segment_rows(a, a + _FRAMES_PER_BLOCK)
+            contacts[a : a + len(q)] = sites_from_root(rig.skeleton, q, FOOT_SITES["l"] + FOOT_SITES["r"])
+            if pelvis_at is not None:
+                q_pelvis[a : a + len(q)] = q[:, pelvis_at]
     if "l" in foot and "r" in foot:  # both feet: the calmer one carries the figure between stances
         sl, sr = detect_support(*foot["l"], *foot["r"], rate_hz=rate, acc_pelvis=acc_pelvis)
         stance = {"l": sl, "r": sr}
     else:
         stance = {s: detect_stance(*foot[s], rate_hz=rate) if s in foot else np.ones(F, bool) for s in "lr"}
     pelvis = foot_rate = foot_accel = None
-    if pelvis_node is not None and "l" in foot and "r" in foot and "pelvis" in rig.segments:
-        pelvis = pelvis_motion(q_seg[:, rig.segments.index("pelvis")], *pelvis_node)
+    if pelvis_node is not None and "l" in foot and "r" in foot and pelvis_at is not None:
+        pelvis = pelvis_motion(q_pelvis, *pelvis_node)
         motion = [foot_motion(foot_q[s], *foot[s]) for s in "lr"]
         foot_rate, foot_accel = (np.stack([m[k] for m in motion], axis=1) for k in (0, 1))
+    del foot, foot_q, acc_pelvis, pelvis_node, q_pelvis  # the root needs only what came of them
     root = root_from_feet(
         rig.skeleton,
         q_seg,
@@ -395,7 +456,9 @@ def process_nodes(
         pelvis=pelvis,
         foot_rate=foot_rate,
         foot_accel=foot_accel,
+        contacts=contacts,
     )
+    del contacts
     from fusion.skeleton.joint_angles import ALL_JOINTS
 
     p_world_joint = rig.forward_kinematics(q_seg, root).joints if joints else None
@@ -418,6 +481,7 @@ def process_nodes(
         names,
         nodes,
         skipped,
+        None if joints else segment_rows,
     )
 
 

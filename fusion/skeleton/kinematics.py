@@ -78,6 +78,20 @@ def forward_kinematics(skeleton: Skeleton, q_world_segment, p_world_root=None, *
     return Pose(joints=joints, ends=ends, sites=site_positions(skeleton, q, joints))
 
 
+def sites_from_root(skeleton: Skeleton, q_world_segment, names, block: int = 4096) -> np.ndarray:
+    """``(T, len(names), 3)`` positions (m, world) of the sites ``names`` relative to the root for
+    ``q_world_segment (T, S, 4)``: :func:`forward_kinematics` ``block`` samples at a time (each
+    sample on its own: the same bits as all at once, without the joints and ends of the whole
+    take). KeyError for a name that is not a site."""
+    q = np.asarray(q_world_segment, dtype=float)
+    index = {n.name: k for k, n in enumerate(skeleton.sites)}
+    which = [index[n] for n in names]
+    out = np.empty((len(q), len(which), 3))
+    for a in range(0, len(q), block):
+        out[a : a + block] = forward_kinematics(skeleton, q[a : a + block]).sites[:, which]
+    return out
+
+
 def _compiled_pose(skeleton: Skeleton, q: np.ndarray, root: np.ndarray) -> Pose:
     lead, S, K = q.shape[:-2], len(skeleton.segments), len(skeleton.sites)
     n = int(np.prod(lead))

@@ -38,7 +38,7 @@ import numpy as np
 
 from fusion.sensor import GRAVITY
 from fusion.skeleton.body_model import Skeleton
-from fusion.skeleton.kinematics import forward_kinematics
+from fusion.skeleton.kinematics import forward_kinematics, sites_from_root
 from fusion.skeleton.root_kernel import root_positions
 from fusion.skeleton.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState, smooth
 from fusion.skeleton.root_velocity import update as velocity_update
@@ -59,7 +59,6 @@ __all__ = [
 #: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend, and
 #: the front of the knee (kneeling); the rigid foot's toe tip is for drawing only
 FOOT_SITES = {s: (f"heel_{s}", f"ball_{s}", f"knee_{s}") for s in ("l", "r")}
-_FK_BLOCK = 4096  # samples whose forward kinematics :func:`root_from_feet` computes at once
 
 
 @dataclass(frozen=True)
@@ -231,6 +230,7 @@ def root_from_feet(
     foot_rate=None,
     foot_accel=None,
     reference: bool = False,
+    contacts=None,
 ) -> np.ndarray:
     """Root positions ``(T, 3)`` (m, world) that keep the standing foot in place.
 
@@ -257,11 +257,14 @@ def root_from_feet(
     reference : bool
         Step :class:`RootTracker` once per sample in Python (the reference) instead of the
         compiled loop of :mod:`fusion.skeleton.root_kernel` (the default; bit for bit the same).
+    contacts : (T, 6, 3) array, optional
+        The :data:`FOOT_SITES` (left, right) relative to the root, m (``sites_from_root``, made in
+        blocks of samples by the caller); then ``q_world_segment`` is not used (None).
     """
-    q = np.asarray(q_world_segment, dtype=float)
-    if q.ndim != 3:
-        raise ValueError(f"q_world_segment must have shape (T, S, 4), got {q.shape}")
-    T = q.shape[0]
+    shape = np.shape(q_world_segment if contacts is None else contacts)
+    if len(shape) != 3 or (contacts is not None and shape[1:] != (6, 3)):
+        raise ValueError(f"q_world_segment must have shape (T, S, 4) (contacts (T, 6, 3)), got {shape}")
+    T = shape[0]
     st = {"l": np.asarray(stance_l, dtype=bool), "r": np.asarray(stance_r, dtype=bool)}
     for s, f in st.items():
         if f.shape != (T,):
@@ -283,13 +286,9 @@ def root_from_feet(
     if smoothing:
         params = replace(params, velocity=params.velocity.for_smoothing())
     tracker = RootTracker(skeleton, params=params, p_world_root0=p_world_root0)
-    # contact points relative to the root, a block of samples at a time (each sample's on its own:
-    # the same bits as all at once, without every segment's joints and ends of the whole take)
-    c_l = np.empty((T, len(tracker._cidx["l"]), 3))
-    c_r = np.empty((T, len(tracker._cidx["r"]), 3))
-    for a in range(0, T, _FK_BLOCK):
-        rel = forward_kinematics(skeleton, q[a : a + _FK_BLOCK]).sites
-        c_l[a : a + len(rel)], c_r[a : a + len(rel)] = rel[:, tracker._cidx["l"]], rel[:, tracker._cidx["r"]]
+    if contacts is None:  # a block of samples at a time
+        contacts = sites_from_root(skeleton, q_world_segment, FOOT_SITES["l"] + FOOT_SITES["r"])
+    c_l, c_r = np.split(np.asarray(contacts, dtype=float), 2, axis=1)  # views
     dt = 1.0 / rate_hz
     if not reference:
         fast = (params, pelvis, w, fa) if pelvis is not None else (params, None, None, None)
