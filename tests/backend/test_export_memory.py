@@ -1,0 +1,109 @@
+"""The lean export paths (what keeps an hour's BVH under 1 GB) give what the whole-take paths give,
+bit for bit: the raw reader's int16 counts against its SI arrays, a take processed without joints
+(its segments made a block of frames at a time, the root from contact points made in blocks)
+against one processed whole, and the BVH written a block of frames at a time against its motion
+computed for the whole take at once (resampled, bones, angles), at the take's rate and at 30 fps.
+The take is long enough for several blocks (4,096 frames each) and has lost datagrams, a gateway
+reboot and a clock jump."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+
+from backend.export.bvh import FLU_TO_BVH, BvhOptions, bvh_text, zxy_deg
+from backend.export.bvh_rig import bone_orientations, frame_times, resample, rig_bones
+from backend.ingest.raw_batch import read_batch
+from backend.sessions.processing import CountSamples, process_nodes, read_samples
+from backend.suit.session_writer import write_session
+from backend.suit.virtual_suit import SuitParams, VirtualSuit
+from fusion.math import quaternion as qt
+from fusion.skeleton.kinematics import forward_kinematics, sites_from_root
+from fusion.skeleton.segments import BODY_SEGMENTS, HAND_SEGMENTS
+
+SECONDS = 45.0  # 4,500 frames: two blocks
+
+
+@pytest.fixture(scope="module")
+def take(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("lean")
+    params = SuitParams(loop=True, seed=5, loss=0.03, restart_at_s=15.0, clock_jump=(2.0, 30.0), hands=True)
+    suit = VirtualSuit.from_bvh(params=params, segments=(BODY_SEGMENTS + HAND_SEGMENTS)[:17])
+    meta = write_session(folder, suit, seconds=SECONDS, start_time=1.7e9)
+    raw = folder / meta["id"] / "raw.imucraw"
+    nodes, _ = read_samples(raw)
+    return raw, nodes, process_nodes(nodes), process_nodes(nodes, joints=False)
+
+
+def test_counts_give_the_si_samples_bit_for_bit(take):
+    raw, nodes, _, _ = take
+    si, counts = read_batch(raw), read_batch(raw, counts=True)
+    assert list(si.columns) == list(counts.columns)
+    for key, a in si.columns.items():
+        b = counts.columns[key]
+        assert b["counts"].dtype == np.int16 and b["lsb"].shape in ((1, 3), (len(a["t"]), 3))
+        for k, name in enumerate(("gyr", "acc", "mag")):
+            np.testing.assert_array_equal(b["counts"][:, k] * b["lsb"][:, k : k + 1], a[name], strict=True)
+        for name in ("t", "counter", "status", "recv"):
+            np.testing.assert_array_equal(b[name], a[name], strict=True)
+    ns = nodes[0]
+    assert isinstance(ns, CountSamples)
+    assert ns.gyr.flags.c_contiguous and ns.gyr is not ns.gyr  # made at each access
+    with pytest.raises(AttributeError):
+        ns.gyr = np.zeros((len(ns.t), 3))
+
+
+def test_without_joints_the_same_segments_and_root(take):
+    _, _, whole, lean = take
+    F = len(whole.t)
+    assert F > 4096 and lean.q_world_segment is None and lean.p_world_joint is None and not lean.angles
+    np.testing.assert_array_equal(lean.p_world_root, whole.p_world_root, strict=True)
+    np.testing.assert_array_equal(lean.t, whole.t, strict=True)
+    for a, b in ((0, F), (4090, 4100), (F - 3, F)):
+        np.testing.assert_array_equal(
+            lean.q_world_segment_rows(a, b), whole.q_world_segment[a:b], strict=True
+        )
+    assert np.isfinite(whole.q_world_segment).all()
+
+
+def _bvh_motion_at_once(p, opts: BvhOptions) -> list[str]:
+    """The BVH's motion lines, every step over the whole take at once (as it was written)."""
+    bones = rig_bones(p.segments, p.parents, p.p_parent_joint, p.p_segment_end, opts)
+    t = frame_times(len(p.t), p.rate_hz, None, opts.fps)
+    q_bone = bone_orientations(bones, p.parents, resample(p.q_world_segment, p.rate_hz, t, rotation=True))
+    parent = np.array([b.parent for b in bones])
+    child = np.flatnonzero(parent >= 0)
+    q_bone[:, child] = qt.mul(qt.conj(q_bone[:, parent[child]]), q_bone[:, child])
+    root = resample(p.p_world_root, p.rate_hz, t, rotation=False)
+    data = np.concatenate([root @ FLU_TO_BVH.T, zxy_deg(q_bone.reshape(-1, 4)).reshape(len(t), -1)], axis=1)
+    out = io.BytesIO()
+    np.savetxt(out, data, "%.5f", " ")
+    return out.getvalue().decode().splitlines()
+
+
+@pytest.mark.parametrize("fps", [None, 30])
+def test_the_bvh_in_blocks_is_the_whole_takes(take, fps):
+    _, _, whole, lean = take
+    opts = BvhOptions(fps=fps)
+    text = bvh_text(lean, opts)
+    assert text == bvh_text(whole, opts)
+    lines = text.splitlines()
+    motion = lines[lines.index("MOTION") + 3 :]
+    assert motion == _bvh_motion_at_once(whole, opts)
+
+
+def test_sites_from_root_in_blocks(take):
+    _, _, whole, _ = take
+    from fusion.skeleton.rig import Rig
+
+    rig = Rig([s for s in whole.segments if s in (BODY_SEGMENTS + HAND_SEGMENTS)[:17]])
+    q = whole.q_world_segment[:1000]
+    names = [s.name for s in rig.skeleton.sites][::2]
+    which = [k for k, s in enumerate(rig.skeleton.sites)][::2]
+    np.testing.assert_array_equal(
+        sites_from_root(rig.skeleton, q, names, block=77),
+        forward_kinematics(rig.skeleton, q).sites[:, which],
+        strict=True,
+    )
