@@ -257,12 +257,30 @@ def resample(x: np.ndarray, rate_hz: float, t: np.ndarray, *, rotation: bool) ->
 
 def resample_rows(rows, n_frames: int, rate_hz: float, t: np.ndarray) -> np.ndarray:
     """:func:`resample` of quaternion frames ``(n_frames, ..., 4)`` given as ``rows(a, b)`` ->
-    frames ``a..b-1`` (only the span ``t`` needs is asked for); the same bits."""
+    frames ``a..b-1`` (only the span ``t`` needs is asked for); the same bits.
+
+    A time on a frame (weight 0) whose quaternion has no zero component takes that quaternion
+    without the slerp, when it and the next are finite and near unit norm (squared norm in
+    (0.25, 4), so the slerp's rotation vector ``delta`` is finite): the slerp's product with
+    ``from_rotvec(0 * delta)`` = ``(1, +-0, +-0, +-0)`` multiplies each component by 1 and adds
+    signed zeros to it, which leaves a non-zero value's bits as they are."""
     i0, i1, w = _between(n_frames, rate_hz, t)
     lo = int(i0.min()) if len(i0) else 0
     x = rows(lo, int(i1.max()) + 1 if len(i1) else 0)
-    w = w.reshape((-1,) + (1,) * (x.ndim - 1))
-    return qt.normalize(qt.slerp(x[i0 - lo], x[i1 - lo], w[..., 0]))
+    p, q = x[i0 - lo], x[i1 - lo]
+    lead = (-1,) + (1,) * (x.ndim - 2)
+    on = (w.reshape(lead) == 0.0) & _near_unit(p) & _near_unit(q) & (p != 0.0).all(axis=-1)
+    if not on.all():
+        off = ~on
+        w_off = np.broadcast_to(w.reshape(lead), on.shape)[off]
+        p[off] = qt.slerp(p[off], q[off], w_off)
+    return qt.normalize(p)
+
+
+def _near_unit(q: np.ndarray) -> np.ndarray:
+    """Where the quaternions' squared norm is in (0.25, 4) (False for NaN and infinities)."""
+    n = np.einsum("...i,...i->...", q, q)
+    return (n > 0.25) & (n < 4.0)
 
 
 def _between(n_frames: int, rate_hz: float, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -107,3 +107,28 @@ def test_sites_from_root_in_blocks(take):
         forward_kinematics(rig.skeleton, q).sites[:, which],
         strict=True,
     )
+
+
+def test_resampling_on_the_frames_skips_the_slerp_with_its_bits():
+    from backend.export.bvh_rig import resample_rows
+
+    rng = np.random.default_rng(7)
+    x = qt.random_quat(rng, (40, 6)) * rng.choice([1.0, -1.0], (40, 6, 1))
+    x[3, 1] = qt.IDENTITY  # zero components: the slerp decides their signs
+    x[4, 2] = [0.0, -0.0, 1.0, 0.0]
+    x[5, 0] = [-0.6, 0.0, -0.8, -0.0]
+    x[6, 3] = [np.nan, 0.5, 0.5, 0.5]  # not finite, and next to it
+    x[8, 4] *= 3.0  # off unit norm
+    x[9, 5] *= 1e-3
+    x[11, 0] = [1e100, 1e100, 1e100, 1e100]
+    for t in (
+        np.arange(40) / 100.0,
+        np.arange(0.0, 0.39, 0.013),
+        np.array([0.0, 0.39, 0.035, 0.03999999999]),
+    ):
+        with np.errstate(all="ignore"):
+            want = resample(x, 100.0, t, rotation=True)
+            got = resample_rows(lambda a, b: x[a:b], len(x), 100.0, t)
+        assert got.shape == want.shape
+        assert np.array_equal(got, want, equal_nan=True)
+        assert np.array_equal(np.signbit(got), np.signbit(want))
