@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from backend.heap import release_large_blocks
+from backend.heap import release_freed
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_batch import RawBatch, read_batch
 from backend.ingest.replay_source import replay_into
@@ -162,9 +162,7 @@ def read_samples(
     by packet through the ingest instead (what a file with CAN frames or SlimeVR datagrams always
     is), the same samples, slower. ``tracker_assignments``: the SlimeVR trackers' segments
     (``{MAC: {sensor: segment}}``, as saved with the session); their recorded datagrams go through
-    the same codec and feed as live. Large arrays freed from here on go back to the system
-    (:func:`backend.heap.release_large_blocks`)."""
-    release_large_blocks()
+    the same codec and feed as live."""
     batch = None if reference else read_batch(raw_path, counts=True)
     if batch is None:
         batch = _replay(raw_path, tracker_assignments)
@@ -195,6 +193,7 @@ def read_samples(
                 cat.get("q_world_sensor"),
             )
         out.append(ns)
+    release_freed()  # the reader's temporaries (:mod:`backend.heap`)
     info = {
         "records": batch.records,
         "truncated": batch.truncated,
@@ -423,6 +422,7 @@ def process_nodes(
             c[~np.isfinite(c)] = qt.IDENTITY[k]
         return q
 
+    release_freed()  # the filters' temporaries
     pelvis_at = rig.segments.index("pelvis") if "pelvis" in rig.segments else None
     contacts = None
     if joints:
@@ -447,6 +447,7 @@ def process_nodes(
         motion = [foot_motion(foot_q[s], *foot[s]) for s in "lr"]
         foot_rate, foot_accel = (np.stack([m[k] for m in motion], axis=1) for k in (0, 1))
     del foot, foot_q, acc_pelvis, pelvis_node, q_pelvis  # the root needs only what came of them
+    release_freed()
     root = root_from_feet(
         rig.skeleton,
         q_seg,
