@@ -20,7 +20,7 @@ import io
 import numpy as np
 
 from backend.export.bvh_rig import frame_times
-from backend.export.text_rows import RowFormat, format_rows, write_rows
+from backend.export.text_rows import BLOCK_ROWS, RowFormat, format_rows, write_rows
 from backend.sessions.processing import Processed
 
 __all__ = ["frames_csv", "samples_csv", "write_frames_csv", "write_samples_csv", "marker_labels", "TABLES"]
@@ -54,34 +54,40 @@ def frames_csv(p: Processed, markers=(), *, duration_s: float | None = None) -> 
 
 
 def write_frames_csv(out, p: Processed, markers=(), *, duration_s: float | None = None) -> None:
-    """:func:`frames_csv` written to the text stream ``out`` a block of rows at a time."""
+    """:func:`frames_csv` written to the text stream ``out`` a block of rows at a time; a take
+    processed without joints has its segments, joints and angles made a block at a time
+    (every value is a frame's own, so the same bits as for the whole take)."""
     t = frame_times(len(p.t), p.rate_hz, duration_s, None)
     k = np.clip(np.rint(t * p.rate_hz).astype(int), 0, len(p.t) - 1)
     t_rel = p.t[k] - p.t[k[0]]
+    joint_names = list(p.angles) if p.p_world_joint is not None else list(p.angle_names)
     head = ["t", "t_gateway", "root_x_m", "root_y_m", "root_z_m"]
-    cols = [t_rel[:, None], (p.t[k] + p.t0)[:, None], p.p_world_root[k]]
-    for i, s in enumerate(p.segments):
+    for s in p.segments:
         head += [f"{s}.qw", f"{s}.qx", f"{s}.qy", f"{s}.qz"]
-        cols.append(p.q_world_segment[k, i])
-    for i, s in enumerate(p.segments):
+    for s in p.segments:
         head += [f"{s}.joint_x_m", f"{s}.joint_y_m", f"{s}.joint_z_m"]
-        cols.append(p.p_world_joint[k, i])
-    for j, a in p.angles.items():
+    for j in joint_names:
         head += [f"{j}.{n}_rad" for n in p.angle_names[j]]
-        cols.append(a[k])
-    data = np.concatenate(cols, axis=1)
-    del cols
-    fmt = RowFormat("%.6f", data.shape[1], ",")
+    fmt = RowFormat("%.6f", len(head), ",")
     labels = marker_labels(markers, t_rel) if markers else None
     out.write(",".join(head + (["marker"] if markers else [])) + "\n")
-    row = 0
-    for chunk in format_rows(data, fmt):
-        text = chunk.decode("ascii")
-        if labels is not None:
-            rows = text.splitlines()
-            text = "".join(f"{r},{lab}\n" for r, lab in zip(rows, labels[row : row + len(rows)], strict=True))
-            row += len(rows)
-        out.write(text)
+    for a in range(0, len(k), BLOCK_ROWS):
+        kb = k[a : a + BLOCK_ROWS]
+        q = p.q_world_segment_rows(int(kb[0]), int(kb[-1]) + 1)[kb - kb[0]]
+        if p.p_world_joint is not None:
+            joints, angles = p.p_world_joint[kb], {j: p.angles[j][kb] for j in joint_names}
+        else:
+            joints, angles = p.pose_rows(q, p.p_world_root[kb])
+        cols = [t_rel[a : a + len(kb), None], (p.t[kb] + p.t0)[:, None], p.p_world_root[kb]]
+        cols += [q.reshape(len(kb), -1), joints.reshape(len(kb), -1)] + [angles[j] for j in joint_names]
+        data = np.concatenate(cols, axis=1)
+        del cols, q, joints, angles
+        for chunk in format_rows(data, fmt):
+            text = chunk.decode("ascii")
+            if labels is not None:
+                rows = text.splitlines()
+                text = "".join(f"{r},{lab}\n" for r, lab in zip(rows, labels[a : a + len(rows)], strict=True))
+            out.write(text)
 
 
 def samples_csv(p: Processed) -> str:

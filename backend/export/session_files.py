@@ -214,7 +214,7 @@ def write_session_file(
     from backend.export.bvh import write_bvh
     from backend.export.csv_export import write_frames_csv, write_samples_csv
 
-    p = process_session(store, sid, meta, actor, joints=fmt != "bvh")[0]
+    p = process_session(store, sid, meta, actor, joints=False)[0]  # the frames a block at a time
     stem = file_stem(meta)
     text = io.TextIOWrapper(out, encoding="utf-8", newline="")
     try:

@@ -16,7 +16,7 @@ from collections.abc import Iterator
 import numba
 import numpy as np
 
-__all__ = ["RowFormat", "format_rows", "write_rows"]
+__all__ = ["RowFormat", "format_rows", "write_rows", "BLOCK_ROWS"]
 
 _FIELD = re.compile(r"%(?:\.(\d+)f|d)")
 #: rows per block

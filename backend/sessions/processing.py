@@ -33,7 +33,7 @@ from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
 from fusion.orientation import estimate_orientation, method_module, time_steps
 from fusion.skeleton.body_model import BodyProportions
-from fusion.skeleton.joint_angles import joint_angles
+from fusion.skeleton.joint_angles import ALL_JOINTS, joint_angles
 from fusion.skeleton.kinematics import sites_from_root
 from fusion.skeleton.rig import Rig
 from fusion.skeleton.root_motion import FOOT_SITES, detect_stance, detect_support, root_from_feet
@@ -93,16 +93,13 @@ class CountSamples(NodeSamples):
         self.lsb = lsb
         super().__init__(gateway_id, node, segment, rate_hz, t, counter, None, None, None, mag_valid, recv)
 
-    def _si(self, kind: int) -> np.ndarray:
-        return self.counts[:, kind] * self.lsb[:, kind : kind + 1]
-
-    def _made(self, value) -> None:
+    def _made(self, value) -> None:  # the dataclass's __init__ sets None
         if value is not None:
             raise AttributeError("the SI samples of CountSamples are made from its counts")
 
-    gyr = property(lambda self: self._si(0), _made)
-    acc = property(lambda self: self._si(1), _made)
-    mag = property(lambda self: self._si(2), _made)
+    gyr = property(lambda self: self.counts[:, 0] * self.lsb[:, 0:1], _made)
+    acc = property(lambda self: self.counts[:, 1] * self.lsb[:, 1:2], _made)
+    mag = property(lambda self: self.counts[:, 2] * self.lsb[:, 2:3], _made)
 
 
 @dataclass
@@ -122,12 +119,15 @@ class Processed:
     q_world_segment: np.ndarray | None  # (F, S, 4); None without joints: q_world_segment_rows
     p_world_root: np.ndarray  # (F, 3)
     p_world_joint: np.ndarray | None  # (F, S, 3); None if processed without (``joints=False``)
-    angles: dict[str, np.ndarray]  # joint -> (F, 3) rad; empty without joints
+    angles: dict[str, np.ndarray]  # joint -> (F, 3) rad; empty without joints (then pose_rows)
     angle_names: dict[str, tuple[str, str, str]]
     nodes: list[NodeSamples]
     skipped: dict = field(default_factory=dict)  # what was left out and why -> count
     #: processed without joints: ``(a, b)`` -> ``q_world_segment[a:b]``, made when asked for
     segment_rows: Callable[[int, int], np.ndarray] | None = None
+    #: processed without joints: ``(q_world_segment (n, S, 4), p_world_root (n, 3))`` of some
+    #: frames -> ``(p_world_joint (n, S, 3), angles {joint: (n, 3)})`` of them, in angle_names order
+    pose_rows: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, dict]] | None = None
 
     def q_world_segment_rows(self, a: int, b: int) -> np.ndarray:
         """``q_world_segment[a:b]`` ``(b - a, S, 4)``, made from the nodes' orientations when the
@@ -361,8 +361,10 @@ def process_nodes(
     ``height_m`` (m): the body of an actor without its own proportions in ``actor_bodies``
     (``{gateway id: BodyProportions}``). ``filter_state``: the live filters' state when the recording started
     (:meth:`backend.live.pipeline.LivePipeline.filter_state`), to continue from. ``joints``:
-    False leaves out the joint positions and angles (``p_world_joint`` None, ``angles`` empty):
-    what the BVH needs, in the memory of the orientations alone.
+    False leaves out the joint positions and angles (``p_world_joint`` None, ``angles`` empty;
+    ``angle_names`` as ever) and the segments' orientations of the whole take: the frames make
+    them a block at a time (``q_world_segment_rows``, ``pose_rows``), in the memory of the nodes'
+    orientations alone.
     """
     actors = actors_of(nodes)
     if not actors:
@@ -460,11 +462,13 @@ def process_nodes(
         contacts=contacts,
     )
     del contacts
-    from fusion.skeleton.joint_angles import ALL_JOINTS
 
-    p_world_joint = rig.forward_kinematics(q_seg, root).joints if joints else None
-    angles = joint_angles(rig.segments, q_seg) if joints else {}
-    names = {j.name: j.names for j in ALL_JOINTS if j.name in angles}
+    def pose_rows(q: np.ndarray, p_root: np.ndarray) -> tuple[np.ndarray, dict]:
+        return rig.forward_kinematics(q, p_root).joints, joint_angles(rig.segments, q)
+
+    p_world_joint, angles = pose_rows(q_seg, root) if joints else (None, {})
+    present = set(rig.segments)
+    names = {j.name: j.names for j in ALL_JOINTS if j.parent in present and j.child in present}
     return Processed(
         actor,
         actors,
@@ -483,6 +487,7 @@ def process_nodes(
         nodes,
         skipped,
         None if joints else segment_rows,
+        None if joints else pose_rows,
     )
 
 

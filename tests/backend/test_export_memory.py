@@ -132,3 +132,26 @@ def test_resampling_on_the_frames_skips_the_slerp_with_its_bits():
         assert got.shape == want.shape
         assert np.array_equal(got, want, equal_nan=True)
         assert np.array_equal(np.signbit(got), np.signbit(want))
+
+
+def test_the_frames_csv_in_blocks_is_the_whole_takes(take):
+    from backend.export.csv_export import frames_csv
+
+    _, _, whole, lean = take
+    markers = [{"t_s": 1.0, "label": "start"}, {"t_s": 44.0, "label": "b, c"}, {"t_s": 44.0, "label": ""}]
+    text = frames_csv(lean, markers, duration_s=SECONDS)
+    assert text == frames_csv(whole, markers, duration_s=SECONDS)
+    lines = text.splitlines()
+    t = frame_times(len(whole.t), whole.rate_hz, SECONDS, None)
+    k = np.clip(np.rint(t * whole.rate_hz).astype(int), 0, len(whole.t) - 1)
+    cols = [(whole.t[k] - whole.t[k[0]])[:, None], (whole.t[k] + whole.t0)[:, None], whole.p_world_root[k]]
+    cols += [whole.q_world_segment[k, i] for i in range(len(whole.segments))]
+    cols += [whole.p_world_joint[k, i] for i in range(len(whole.segments))]
+    cols += [a[k] for a in whole.angles.values()]
+    out = io.BytesIO()
+    np.savetxt(out, np.concatenate(cols, axis=1), "%.6f", ",")
+    want = out.getvalue().decode().splitlines()
+    assert len(lines) == len(want) + 1 and len(want) > 4096
+    assert [r.rsplit(",", 1)[0] for r in lines[1:]] == want
+    marked = {r.split(",", 1)[0]: r.rsplit(",", 1)[1] for r in lines[1:] if not r.endswith(",")}
+    assert marked == {"1.000000": "start", "44.000000": "b c | marker"}
