@@ -23,7 +23,7 @@ import io
 import numpy as np
 
 from backend.export.bvh_rig import frame_times
-from backend.export.text_rows import RowFormat, format_rows, write_rows
+from backend.export.text_rows import BLOCK_ROWS, RowFormat, format_rows, write_rows
 from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
 
@@ -63,43 +63,51 @@ def frames_csv(
 def write_frames_csv(
     out, p: Processed, markers=(), *, duration_s: float | None = None, clock: TakeClock | None = None
 ) -> None:
-    """:func:`frames_csv` written to the text stream ``out`` a block of rows at a time."""
+    """:func:`frames_csv` written to the text stream ``out`` a block of rows at a time; a take
+    processed without joints has its segments, joints and angles made a block at a time
+    (every value is a frame's own, so the same bits as for the whole take). ``clock``: the
+    take's wall clock, written as ``t_unix_s`` and ``timecode`` after the numbers."""
     t = frame_times(len(p.t), p.rate_hz, duration_s, None)
     k = np.clip(np.rint(t * p.rate_hz).astype(int), 0, len(p.t) - 1)
     t_rel = p.t[k] - p.t[k[0]]
+    joint_names = list(p.angles) if p.p_world_joint is not None else list(p.angle_names)
     head = ["t", "t_gateway", "root_x_m", "root_y_m", "root_z_m"]
-    cols = [t_rel[:, None], (p.t[k] + p.t0)[:, None], p.p_world_root[k]]
-    for i, s in enumerate(p.segments):
+    for s in p.segments:
         head += [f"{s}.qw", f"{s}.qx", f"{s}.qy", f"{s}.qz"]
-        cols.append(p.q_world_segment[k, i])
-    for i, s in enumerate(p.segments):
+    for s in p.segments:
         head += [f"{s}.joint_x_m", f"{s}.joint_y_m", f"{s}.joint_z_m"]
-        cols.append(p.p_world_joint[k, i])
-    for j, a in p.angles.items():
+    for j in joint_names:
         head += [f"{j}.{n}_rad" for n in p.angle_names[j]]
-        cols.append(a[k])
-    data = np.concatenate(cols, axis=1)
-    del cols
-    fmt = RowFormat("%.6f", data.shape[1], ",")
-    extra = []  # string columns after the numbers, per row
-    if clock is not None:
-        head += ["t_unix_s", "timecode"]
-        wall = clock.start_unix_s + p.t[k]
-        codes = clock.timecodes(p.t[k])
-        extra.append([f"{w:.3f},{c}" for w, c in zip(wall.tolist(), codes)])
-    if markers:
-        head.append("marker")
-        extra.append(marker_labels(markers, t_rel))
-    out.write(",".join(head) + "\n")
-    row = 0
-    for chunk in format_rows(data, fmt):
-        text = chunk.decode("ascii")
-        if extra:
-            rows = text.splitlines()
-            cells = zip(rows, *(e[row : row + len(rows)] for e in extra), strict=True)
-            text = "".join(",".join(c) + "\n" for c in cells)
-            row += len(rows)
-        out.write(text)
+    fmt = RowFormat("%.6f", len(head), ",")
+    labels = marker_labels(markers, t_rel) if markers else None
+    tail = (["t_unix_s", "timecode"] if clock is not None else []) + (["marker"] if markers else [])
+    out.write(",".join(head + tail) + "\n")
+    for a in range(0, len(k), BLOCK_ROWS):
+        kb = k[a : a + BLOCK_ROWS]
+        q = p.q_world_segment_rows(int(kb[0]), int(kb[-1]) + 1)[kb - kb[0]]
+        if p.p_world_joint is not None:
+            joints, angles = p.p_world_joint[kb], {j: p.angles[j][kb] for j in joint_names}
+        else:
+            joints, angles = p.pose_rows(q, p.p_world_root[kb])
+        cols = [t_rel[a : a + len(kb), None], (p.t[kb] + p.t0)[:, None], p.p_world_root[kb]]
+        cols += [q.reshape(len(kb), -1), joints.reshape(len(kb), -1)] + [angles[j] for j in joint_names]
+        data = np.concatenate(cols, axis=1)
+        del cols, q, joints, angles
+        extra = []  # text columns after the numbers, per row of this block
+        if clock is not None:
+            wall = clock.start_unix_s + p.t[kb]
+            extra.append([f"{w:.3f},{c}" for w, c in zip(wall.tolist(), clock.timecodes(p.t[kb]))])
+        if labels is not None:
+            extra.append(labels[a : a + len(kb)])
+        row = 0
+        for chunk in format_rows(data, fmt):
+            text = chunk.decode("ascii")
+            if extra:
+                rows = text.splitlines()
+                cells = zip(rows, *(e[row : row + len(rows)] for e in extra), strict=True)
+                text = "".join(",".join(c) + "\n" for c in cells)
+                row += len(rows)
+            out.write(text)
 
 
 def samples_csv(p: Processed) -> str:

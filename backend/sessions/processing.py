@@ -17,28 +17,33 @@ span (plus :data:`GRID_SLACK_S`), and what is left out is counted in ``Processed
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from backend.heap import release_freed
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_batch import RawBatch, read_batch
 from backend.ingest.replay_source import replay_into
 from backend.ingest.segment_assignments import effective
 from backend.protocol.layout import Status
+from backend.sessions.node_samples import CountSamples, NodeSamples, increasing
 from fusion.calibration.result import CalibrationResult, NodeCalibration
 from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
 from fusion.orientation import estimate_orientation, method_module, time_steps
 from fusion.skeleton.body_model import BodyProportions
-from fusion.skeleton.joint_angles import joint_angles
+from fusion.skeleton.joint_angles import ALL_JOINTS, joint_angles
+from fusion.skeleton.kinematics import sites_from_root
 from fusion.skeleton.rig import Rig
-from fusion.skeleton.root_motion import detect_stance, detect_support, root_from_feet
+from fusion.skeleton.root_motion import FOOT_SITES, detect_stance, detect_support, root_from_feet
 from fusion.skeleton.root_velocity import foot_motion, pelvis_motion
 
 __all__ = [
     "NodeSamples",
+    "CountSamples",
     "Processed",
     "UnknownActor",
     "read_samples",
@@ -53,28 +58,11 @@ __all__ = [
 #: how far the frame grid may extend beyond an actor's receive-time span, s: the clock guard's
 #: window (0.5 s) on each side
 GRID_SLACK_S = 1.0
+_FRAMES_PER_BLOCK = 4096  # frames of every segment made at once when processed without joints
 
 
 class UnknownActor(ValueError):
     """The recording holds no actor of the id asked for; the message lists the ones it has."""
-
-
-@dataclass
-class NodeSamples:
-    """All samples of one node, SI units, sensor frame, in counter order."""
-
-    gateway_id: int
-    node: int
-    segment: str | None
-    rate_hz: float
-    t: np.ndarray  # (K,) s, gateway clock
-    counter: np.ndarray
-    gyr: np.ndarray  # (K, 3) rad/s
-    acc: np.ndarray  # (K, 3) m/s^2
-    mag: np.ndarray  # (K, 3) uT
-    mag_valid: np.ndarray  # (K,) bool
-    recv: np.ndarray | None = None  # (K,) s, host receive time of each sample's packet
-    q_world_sensor: np.ndarray | None = None  # (K, 4) wxyz: the node's own orientation (SlimeVR)
 
 
 @dataclass
@@ -91,23 +79,25 @@ class Processed:
     parents: tuple[int, ...]
     p_parent_joint: np.ndarray  # (S, 3) m, N-pose offsets
     p_segment_end: np.ndarray
-    q_world_segment: np.ndarray  # (F, S, 4)
+    q_world_segment: np.ndarray | None  # (F, S, 4); None without joints: q_world_segment_rows
     p_world_root: np.ndarray  # (F, 3)
-    p_world_joint: np.ndarray  # (F, S, 3)
-    angles: dict[str, np.ndarray]  # joint -> (F, 3) rad
+    p_world_joint: np.ndarray | None  # (F, S, 3); None if processed without (``joints=False``)
+    angles: dict[str, np.ndarray]  # joint -> (F, 3) rad; empty without joints (then pose_rows)
     angle_names: dict[str, tuple[str, str, str]]
     nodes: list[NodeSamples]
     skipped: dict = field(default_factory=dict)  # what was left out and why -> count
+    #: processed without joints: ``(a, b)`` -> ``q_world_segment[a:b]``, made when asked for
+    segment_rows: Callable[[int, int], np.ndarray] | None = None
+    #: processed without joints: ``(q_world_segment (n, S, 4), p_world_root (n, 3))`` of some
+    #: frames -> ``(p_world_joint (n, S, 3), angles {joint: (n, 3)})`` of them, in angle_names order
+    pose_rows: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, dict]] | None = None
 
-
-def increasing(t: np.ndarray) -> np.ndarray:
-    """Mask of the samples whose time is above every earlier one's (strictly increasing times
-    for the filters; a sample that went back is left out)."""
-    t = np.asarray(t, float)
-    if len(t) == 0:
-        return np.zeros(0, bool)
-    prev_max = np.maximum.accumulate(np.r_[-np.inf, t[:-1]])
-    return t > prev_max
+    def q_world_segment_rows(self, a: int, b: int) -> np.ndarray:
+        """``q_world_segment[a:b]`` ``(b - a, S, 4)``, made from the nodes' orientations when the
+        take was processed without joints (it is not kept then)."""
+        if self.q_world_segment is not None:
+            return self.q_world_segment[a:b]
+        return self.segment_rows(a, b)
 
 
 def read_samples(
@@ -129,7 +119,7 @@ def read_samples(
     the same codec and feed as live. ``node_segments``: the other nodes' segments assigned in
     place of what they announce (``{gateway id text: {node: segment or None}}``, as saved with
     the session, :mod:`backend.ingest.segment_assignments`)."""
-    batch = None if reference else read_batch(raw_path)
+    batch = None if reference else read_batch(raw_path, counts=True)
     if batch is None:
         batch = _replay(raw_path, tracker_assignments, node_segments)
     out = []
@@ -138,25 +128,29 @@ def read_samples(
         keep = increasing(cat["t"])
         if not keep.all():
             not_increasing += int((~keep).sum())
-            cat = {k: v[keep] for k, v in cat.items()}
+            cat = {k: v[keep] if len(v) == len(keep) else v for k, v in cat.items()}  # a (1, 3) lsb stays
         cfg = batch.configs.get((gw, n))
         cfg = None if cfg is None else effective(node_segments or {}, gw, cfg)  # the batch reader's too
-        out.append(
-            NodeSamples(
-                gw,
-                n,
-                None if cfg is None else cfg.segment,
-                100.0 if cfg is None else float(cfg.rate_hz),
+        head = (gw, n, None if cfg is None else cfg.segment, 100.0 if cfg is None else float(cfg.rate_hz))
+        mag_valid = (cat["status"] & int(Status.MAG_VALID)) != 0
+        if "counts" in cat:  # the batch reader's: SI made on use
+            ns = CountSamples(
+                *head, cat["t"], cat["counter"], cat["counts"], cat["lsb"], mag_valid, cat["recv"]
+            )
+        else:
+            ns = NodeSamples(
+                *head,
                 cat["t"],
                 cat["counter"],
                 cat["gyr"],
                 cat["acc"],
                 cat["mag"],
-                (cat["status"] & int(Status.MAG_VALID)) != 0,
+                mag_valid,
                 cat["recv"],
                 cat.get("q_world_sensor"),
             )
-        )
+        out.append(ns)
+    release_freed()  # the reader's temporaries (:mod:`backend.heap`)
     info = {
         "records": batch.records,
         "truncated": batch.truncated,
@@ -314,6 +308,7 @@ def process_nodes(
     height_m: float = 1.75,
     actor_bodies: dict[int, BodyProportions] | None = None,
     filter_state: dict | None = None,
+    joints: bool = True,
 ) -> Processed:
     """Everything the exports need, for one actor of a recording's nodes (:func:`read_samples`).
     ValueError if the recording holds no samples, :class:`UnknownActor` if it holds no actor
@@ -323,7 +318,11 @@ def process_nodes(
     actor without one of its own in ``actor_calibrations`` (``{gateway id: CalibrationResult}``).
     ``height_m`` (m): the body of an actor without its own proportions in ``actor_bodies``
     (``{gateway id: BodyProportions}``). ``filter_state``: the live filters' state when the recording started
-    (:meth:`backend.live.pipeline.LivePipeline.filter_state`), to continue from.
+    (:meth:`backend.live.pipeline.LivePipeline.filter_state`), to continue from. ``joints``:
+    False leaves out the joint positions and angles (``p_world_joint`` None, ``angles`` empty;
+    ``angle_names`` as ever) and the segments' orientations of the whole take: the frames make
+    them a block at a time (``q_world_segment_rows``, ``pose_rows``), in the memory of the nodes'
+    orientations alone.
     """
     actors = actors_of(nodes)
     if not actors:
@@ -374,18 +373,41 @@ def process_nodes(
         elif seg == "pelvis":
             acc_pelvis = ns.acc[i]  # flight: no foot carries the body
             pelvis_node = (q_ws, gyr[i], ns.acc[i])  # and its acceleration helps the pinned root
-    q_seg = rig.segment_orientations(q_nodes)
-    q_seg = np.where(np.isfinite(q_seg), q_seg, qt.IDENTITY)
+
+    def segment_rows(a: int, b: int) -> np.ndarray:
+        """``q_world_segment`` of frames ``a..b-1``, the identity's values where not finite."""
+        q = rig.segment_orientations(q_nodes[a:b])
+        for k in range(4):  # np.where(np.isfinite(q), q, qt.IDENTITY), in place
+            c = q[..., k]
+            c[~np.isfinite(c)] = qt.IDENTITY[k]
+        return q
+
+    release_freed()  # the filters' temporaries
+    pelvis_at = rig.segments.index("pelvis") if "pelvis" in rig.segments else None
+    contacts = None
+    if joints:
+        q_seg = segment_rows(0, F)
+        q_pelvis = None if pelvis_at is None else q_seg[:, pelvis_at]
+        q_nodes = None  # noqa: F841 - segment_rows is not kept: the nodes' orientations go
+    else:  # the segments a block of frames at a time: what the root needs of them
+        q_seg, contacts, q_pelvis = None, np.empty((F, 6, 3)), np.empty((F, 4))
+        for a in range(0, F, _FRAMES_PER_BLOCK):
+            q = segment_rows(a, a + _FRAMES_PER_BLOCK)
+            contacts[a : a + len(q)] = sites_from_root(rig.skeleton, q, FOOT_SITES["l"] + FOOT_SITES["r"])
+            if pelvis_at is not None:
+                q_pelvis[a : a + len(q)] = q[:, pelvis_at]
     if "l" in foot and "r" in foot:  # both feet: the calmer one carries the figure between stances
         sl, sr = detect_support(*foot["l"], *foot["r"], rate_hz=rate, acc_pelvis=acc_pelvis)
         stance = {"l": sl, "r": sr}
     else:
         stance = {s: detect_stance(*foot[s], rate_hz=rate) if s in foot else np.ones(F, bool) for s in "lr"}
     pelvis = foot_rate = foot_accel = None
-    if pelvis_node is not None and "l" in foot and "r" in foot and "pelvis" in rig.segments:
-        pelvis = pelvis_motion(q_seg[:, rig.segments.index("pelvis")], *pelvis_node)
+    if pelvis_node is not None and "l" in foot and "r" in foot and pelvis_at is not None:
+        pelvis = pelvis_motion(q_pelvis, *pelvis_node)
         motion = [foot_motion(foot_q[s], *foot[s]) for s in "lr"]
         foot_rate, foot_accel = (np.stack([m[k] for m in motion], axis=1) for k in (0, 1))
+    del foot, foot_q, acc_pelvis, pelvis_node, q_pelvis  # the root needs only what came of them
+    release_freed()
     root = root_from_feet(
         rig.skeleton,
         q_seg,
@@ -395,12 +417,16 @@ def process_nodes(
         pelvis=pelvis,
         foot_rate=foot_rate,
         foot_accel=foot_accel,
+        contacts=contacts,
     )
-    fk = rig.forward_kinematics(q_seg, root)
-    from fusion.skeleton.joint_angles import ALL_JOINTS
+    del contacts
 
-    angles = joint_angles(rig.segments, q_seg)
-    names = {j.name: j.names for j in ALL_JOINTS if j.name in angles}
+    def pose_rows(q: np.ndarray, p_root: np.ndarray) -> tuple[np.ndarray, dict]:
+        return rig.forward_kinematics(q, p_root).joints, joint_angles(rig.segments, q)
+
+    p_world_joint, angles = pose_rows(q_seg, root) if joints else (None, {})
+    present = set(rig.segments)
+    names = {j.name: j.names for j in ALL_JOINTS if j.parent in present and j.child in present}
     return Processed(
         actor,
         actors,
@@ -413,11 +439,13 @@ def process_nodes(
         rig.skeleton.p_segment_end,
         q_seg,
         root,
-        fk.joints,
+        p_world_joint,
         angles,
         names,
         nodes,
         skipped,
+        None if joints else segment_rows,
+        None if joints else pose_rows,
     )
 
 
