@@ -429,21 +429,23 @@ class VirtualSuit:
         return st
 
     # ---- scripted actions (fusion.simulation.scripted_motion): the calibration wizard without hardware ----
-    def perform(self, action: str, after_s: float = 0.0) -> int:
+    def perform(self, action: str, after_s: float = 0.0, facing_rad: float | None = None) -> int:
         """Make the actor perform ``action`` (one of :data:`fusion.simulation.scripted_motion.ACTIONS`:
         still, npose, tpose, rotate, walk, squat, captured: the captured motion again) from the
         next tick not generated yet (``after_s`` s later: scheduled, and cancelled by any action
         asked for before it starts), blending into it from the current pose; returns that tick.
         The first call turns the suit endless (it then runs forever). Safe to call while the
         suit runs; it takes effect with the next generated chunk (``packets`` generates
-        ``chunk_s`` ahead)."""
+        ``chunk_s`` ahead). ``facing_rad``: the world heading the actor turns to for the action
+        (a wizard step with the facing given; None: the heading it has)."""
         if action not in ACTIONS:
             raise ValueError(f"unknown action {action!r}; expected one of {ACTIONS}")
         if not after_s >= 0.0 or math.isinf(after_s):
             raise ValueError(f"after_s must be a finite number of seconds >= 0, got {after_s!r}")
         if not isinstance(self.motion, MotionTimeline):
             self.motion = MotionTimeline(self.motion)
-        return self.motion.perform(action, self._generated + int(round(after_s * self.params.rate_hz)))
+        k0 = self._generated + int(round(after_s * self.params.rate_hz))
+        return self.motion.perform(action, k0, facing_rad)
 
     def action_time_s(self, tick: int) -> float:
         """When an action started at ``tick`` (:meth:`perform`) is under way, on the gateway's

@@ -181,27 +181,29 @@ class MotionTimeline:
         return self._entries[-1].action if self._entries else None
 
     # ---- switching ----------------------------------------------------------------------------
-    def perform(self, action: str, k0: int) -> int:
+    def perform(self, action: str, k0: int, facing: float | None = None) -> int:
         """Start ``action`` at global sample ``k0`` (or right after the last sample handed out,
         if that is later); returns the sample it starts at. ``k0`` may lie ahead: the action is
-        then scheduled, and an action that starts earlier (or at the same sample) cancels it."""
+        then scheduled, and an action that starts earlier (or at the same sample) cancels it.
+        ``facing``: the heading (rad, world) the actor turns to during the blend, as an actor
+        told which way to face does (None: the one it has; the captured motion keeps its own)."""
         if action not in ACTIONS:
             raise ValueError(f"unknown action {action!r}; expected one of {ACTIONS}")
         for _ in range(3):  # a sample may be handed out meanwhile: start after it
             k = max(int(k0), self._served + 1)
             self._entries = [e for e in self._entries if e.k0 < k]  # scheduled ones it replaces
-            entry = self._make_entry(action, k)
+            entry = self._make_entry(action, k, facing)
             if self._served < k:
                 self._entries.append(entry)
                 self._cache_key = None
                 return k
         k = max(int(k0), self._served + 1)
         self._entries = [e for e in self._entries if e.k0 < k]
-        self._entries.append(self._make_entry(action, k))
+        self._entries.append(self._make_entry(action, k, facing))
         self._cache_key = None
         return self._entries[-1].k0
 
-    def _make_entry(self, action: str, k0: int) -> _Entry:
+    def _make_entry(self, action: str, k0: int, told: float | None = None) -> _Entry:
         sk, p = self.skeleton, self.params
         if k0 > 0:
             f = self._raw_kinematics(np.array([k0 - 1]))
@@ -213,6 +215,10 @@ class MotionTimeline:
             facing = prev.facing  # a tumbling pelvis has no facing: keep the one before
         else:
             facing = float(qt.heading(q0[sk.root]))
+        if told is not None and action != "captured":
+            if not np.isfinite(told):
+                raise ValueError(f"facing must be a finite heading in rad, got {told!r}")
+            facing = float(told)
         xy = p0[sk.root, :2].copy()
         root_stand = np.array([xy[0], xy[1], self.stand_z])
         n_blend = max(1, int(round(p.transition_s * self.rate_hz)))

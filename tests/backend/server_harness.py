@@ -29,11 +29,18 @@ class Server:
     def __init__(
         self, sessions: Path, *, demo: bool = True, token: str | None = None, view: bool = False, extra=()
     ):
+        self.sessions = sessions
+        self.token = token
+        self._options = (demo, token, view, tuple(extra))
+        self.log = None
+        self._spawn()
+
+    def _spawn(self) -> None:
+        """Start ``imucap serve`` on new free ports (again after another process took one)."""
+        demo, token, view, extra = self._options
         self.port = free_port()
         self.udp_port = free_port(socket.SOCK_DGRAM)
         self.slimevr_port = free_port(socket.SOCK_DGRAM)  # never the default 6969: tests run side by side
-        self.sessions = sessions
-        self.token = token
         args = [
             sys.executable,
             "-m",
@@ -46,7 +53,7 @@ class Server:
             "--slimevr-port",
             str(self.slimevr_port),
             "--sessions",
-            str(sessions),
+            str(self.sessions),
             *extra,
         ]
         if demo:
@@ -56,7 +63,9 @@ class Server:
         if token:
             args += ["--token", token]
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
-        self.log = open(sessions.parent / f"server_{self.port}.log", "w+")
+        if self.log is not None:
+            self.log.close()
+        self.log = open(self.sessions.parent / f"server_{self.port}.log", "w+")
         self.proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT)
         self.base = f"http://127.0.0.1:{self.port}"
 
@@ -83,11 +92,25 @@ class Server:
     def wait_ready(self, samples: bool = True, timeout: float = 90.0) -> dict:
         t_end = time.monotonic() + timeout
         last = None
+        respawns = 3  # a port another process (a test beside this one) took between pick and bind
         while time.monotonic() < t_end:
             if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited: {self.output()}")
+                out = self.output()
+                if "address already in use" in out.lower() and respawns:
+                    respawns -= 1
+                    self._spawn()
+                    continue
+                raise RuntimeError(f"server exited: {out}")
             try:
                 h = self.get("/api/health", timeout=2)
+                folder = Path(h["storage"]["folder"]).resolve()
+                if folder != Path(self.sessions).resolve():  # not ours: ours cannot bind that port
+                    if not respawns:
+                        raise RuntimeError(f"another server answers on port {self.port} (sessions {folder})")
+                    respawns -= 1
+                    self.stop()
+                    self._spawn()
+                    continue
                 if not samples or (h["pipeline"]["poses"] > 50):
                     return h
                 last = h

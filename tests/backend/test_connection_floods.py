@@ -37,18 +37,22 @@ def _health_latencies(srv: Server, n: int) -> list[float]:
     return out
 
 
-def _closed_by_server(socks: list[socket.socket]) -> int:
-    """How many of ``socks`` the server has closed (EOF or reset; data before that is read away)."""
+def _closed_by_server(socks: list[socket.socket], quiet_s: float = 0.5) -> int:
+    """How many of ``socks`` the server has closed (EOF or reset). Data before that is read
+    away: what the server's kernel still had queued for a slow client arrives as it is read,
+    before the close, so a socket counts as open once ``quiet_s`` passes without a byte (or
+    it still sends after 3 s of reading: a client the server never dropped)."""
     n = 0
     for s in socks:
-        s.setblocking(False)
+        s.settimeout(quiet_s)
+        t_end = time.monotonic() + 3.0
         try:
-            while True:
+            while time.monotonic() < t_end:
                 d = s.recv(1 << 16)
                 if not d:
                     n += 1
                     break
-        except BlockingIOError:
+        except TimeoutError:
             pass
         except OSError:  # reset
             n += 1

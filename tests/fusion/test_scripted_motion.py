@@ -45,6 +45,11 @@ def _run(base, actions, k_first=150, params=ScriptParams()):
     return tl, starts, f
 
 
+def _wrap(a):
+    """Angles in rad wrapped to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
 def _body(name):
     return BODY_SEGMENTS.index(name)
 
@@ -70,6 +75,24 @@ def test_npose_segments_straight_and_still(base):
     # standing on the floor as the captured actor did: feet at the lowest ankle height
     feet = f["p_world_joint"][hold][:, [_body("foot_l"), _body("foot_r")], 2]
     np.testing.assert_allclose(feet, tl.ankle_z, atol=0.02)
+
+
+def test_an_actor_told_a_facing_turns_to_it_during_the_blend(base):
+    k0 = 700  # well into the captured walk, facing elsewhere
+    away = float(qt.heading(base.q_world_segment[k0, _body("pelvis")]))
+    told = away + 1.2
+    tl = MotionTimeline(base)
+    k = tl.perform("npose", k0, facing=told)
+    q = tl.q_world_segment[np.arange(k, k + 300)]
+    heading = qt.heading(q[:, _body("pelvis")])
+    # starts where the actor was, ends facing the heading told, turning smoothly in between
+    assert abs(np.rad2deg(_wrap(heading[0] - away))) < 2.0
+    assert np.rad2deg(np.abs(_wrap(heading[150:] - told))).max() < 1e-6
+    assert np.rad2deg(np.abs(_wrap(np.diff(heading)))).max() < 2.0
+    # the captured motion keeps its own facing; a non-finite one is refused
+    tl.perform("captured", k + 300, facing=0.0)
+    with pytest.raises(ValueError, match="facing"):
+        tl.perform("still", k + 400, facing=float("nan"))
 
 
 def test_still_is_zero_rate(base):

@@ -33,7 +33,8 @@ def start_step(ctx: ServerContext, step: str, duration_s: float | None) -> dict:
         and ctx.wizard.state == "capturing"
         and ctx.wizard.current is None
     ):
-        t_action = suit.action_time_s(suit.perform(step))
+        # told the facing the wizard was started with, the actor turns to it (as an actor does)
+        t_action = suit.action_time_s(suit.perform(step, facing_rad=ctx.wizard.facing_rad))
         t_open = t_action - DEMO_WALK_STAND_S if step == "walk" else t_action + DEMO_MARGIN_S
         if ctx.wizard.t_latest is not None:
             lead = max(0.0, t_open - ctx.wizard.t_latest)
