@@ -7,6 +7,7 @@ Refusals come back as 409 with ``detail`` = an instruction a person can follow
 from __future__ import annotations
 
 import asyncio
+import time
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException
@@ -30,6 +31,9 @@ from backend.server.services.resets import run_reset
 from backend.server.strict_json import StrictJsonRoute
 from backend.sessions.calibrations import json_ready, save_accepted_calibration
 from backend.sessions.errors import Conflict, NotFound
+
+#: how long a step asked for before the suit's first samples since the start waits for them, s
+FIRST_SAMPLES_WAIT_S = 2.0
 
 router = APIRouter(prefix="/api/calibration", tags=["calibration"], route_class=StrictJsonRoute)
 
@@ -99,6 +103,11 @@ async def step(step: str, body: StepRequest, ctx: Ctx) -> dict:
     """Start a step's capture window. With ``--demo`` the virtual actor performs the step."""
     if step not in STEPS:
         raise HTTPException(404, f"unknown step {step!r}; the steps are {', '.join(STEPS)}")
+    # a step asked for right after the start: the suit's first samples since may still be on
+    # their way (a loaded host); wait for them a moment rather than refuse
+    t_end = time.monotonic() + FIRST_SAMPLES_WAIT_S
+    while ctx.wizard.state == "capturing" and ctx.wizard.t_latest is None and time.monotonic() < t_end:
+        await asyncio.sleep(0.05)
     return start_step(ctx, step, body.duration_s)
 
 
