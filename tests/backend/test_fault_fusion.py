@@ -19,6 +19,9 @@ from backend.testing.relay_harness import (
 )
 
 DURATION_S = 20.0
+#: times real time the suit runs at: asked-for datagrams come back within the jitter buffer's
+#: wall time (50 ms = 0.2 s of the suit's), also on a host a test beside this one keeps busy
+SPEED = 4.0
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +31,9 @@ def motion():
 
 def _error(motion, params):
     suit = VirtualSuit(motion, SuitParams(rate_hz=100, loop=True, jitter_s=0.0, seed=3, record_truth=True))
-    run = run_through_relay(suit, params, duration_s=DURATION_S, speed=10.0, ingest_params=LONG_JITTER_BUFFER)
+    run = run_through_relay(
+        suit, params, duration_s=DURATION_S, speed=SPEED, ingest_params=LONG_JITTER_BUFFER
+    )
     per_node = run.per_node(suit.n_nodes)
     q = fuse_delivered(per_node, suit.n_nodes, 100.0)
     for v in q.values():
