@@ -13,7 +13,10 @@
     // the node's health (what the filter knows of its sensors), each badge with what to do in its tooltip
     const h = n.health || {}, badges = [];
     const badge = (key, cls, text, tip) => badges.push(el("span", { class: "pill " + cls, title: tip, "data-badge": key }, text));
-    if (h.mag_disturbed) {
+    if (h.mag_disturbed && h.mag_reference === false) {  // the first seconds: no field to compare with yet
+      badge("mag-learning", "", "MAG learning", "The filter is still learning this node's magnetic field (the first seconds " +
+        "after it starts sending): the heading follows the gyro until then. If it stays, the field keeps changing around the node.");
+    } else if (h.mag_disturbed) {
       const off = [h.mag_norm_dev === null || h.mag_norm_dev === undefined ? "" : `field ${fmt.num(100 * h.mag_norm_dev, 0)} % off its reference`,
         h.mag_dip_dev_deg === null || h.mag_dip_dev_deg === undefined ? "" : `dip ${fmt.num(h.mag_dip_dev_deg, 0)}\u00b0 off`].filter(Boolean).join(", ");
       badge("mag", "warn", "MAG disturbed", `Magnetic disturbance${off ? " (" + off + ")" : ""}: the heading has not been corrected by the ` +
