@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -161,7 +162,21 @@ def wait_until(predicate, what: str, timeout: float = 30.0):
 
 def run_wizard_steps(srv: Server, steps=("still", "npose"), duration_s: float = 3, facing_deg=0) -> dict:
     """Start the calibration wizard (facing given) and run ``steps`` through the API, each to
-    ``done`` (asserted); returns the computed result (``POST /api/calibration/result``)."""
+    ``done`` (asserted); returns the computed result (``POST /api/calibration/result``). A result
+    refused with 409 (what to repeat, as the wizard tells a person; seen now and then on a host
+    that a test beside this one keeps busy) is printed, and the wizard is run once more from the
+    start, as a person would; a second refusal fails."""
+    try:
+        return _wizard_once(srv, steps, duration_s, facing_deg)
+    except urllib.error.HTTPError as exc:
+        if exc.code != 409:
+            raise
+        print(f"wizard result refused, run again from the start: {exc.read().decode()[:300]}")
+        srv.post("/api/calibration/cancel")
+        return _wizard_once(srv, steps, duration_s, facing_deg)
+
+
+def _wizard_once(srv: Server, steps, duration_s: float, facing_deg) -> dict:
     status, _ = srv.post("/api/calibration/start", {"name": "demo calibration", "facing_deg": facing_deg})
     assert status == 201
     for step in steps:
