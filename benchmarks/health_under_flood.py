@@ -29,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from local_server import LocalServer, start_server  # noqa: E402
 
+from backend.testing.connection_flood import open_flood  # noqa: E402
 from backend.testing.viewer_helpers import free_port  # noqa: E402
 
 
@@ -38,27 +39,6 @@ def health_s(base: str) -> float:
     with urllib.request.urlopen(base + "/api/health", timeout=30) as r:
         r.read()
     return time.perf_counter() - t0
-
-
-def flood(port: int, half_sent: int, ws_clients: int) -> list[socket.socket]:
-    """Open the flood's sockets (left open, never read)."""
-    socks = []
-    for _ in range(half_sent):
-        s = socket.create_connection(("127.0.0.1", port), timeout=10)
-        s.sendall(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: ")  # never finished
-        socks.append(s)
-    for _ in range(ws_clients):
-        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-        s.settimeout(10)
-        s.connect(("127.0.0.1", port))
-        s.sendall(
-            b"GET /api/live?rate=240 HTTP/1.1\r\nHost: 127.0.0.1:%d\r\nUpgrade: websocket\r\n"
-            b"Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
-            b"Sec-WebSocket-Version: 13\r\n\r\n" % port
-        )
-        socks.append(s)
-    return socks
 
 
 def wait_quiet(srv: LocalServer, timeout_s: float = 60.0) -> int:
@@ -76,7 +56,9 @@ def wait_quiet(srv: LocalServer, timeout_s: float = 60.0) -> int:
 def one_run(srv: LocalServer, port: int, args) -> tuple[float, float, list[float]]:
     """(seconds to send the flood, first /api/health s, later /api/health s)."""
     t0 = time.perf_counter()
-    socks = flood(port, args.half_sent, args.ws_clients)
+    half, ws = [], []
+    open_flood(port, args.half_sent, args.ws_clients, half, ws)
+    socks = half + ws
     sent_s = time.perf_counter() - t0
     try:
         first = health_s(srv.base)

@@ -16,6 +16,7 @@ import urllib.request
 
 import pytest
 
+from backend.testing.connection_flood import open_flood
 from tests.backend.server_harness import Server, running_server
 
 HALF_SENT = 2000
@@ -77,21 +78,7 @@ def test_half_sent_requests_and_never_reading_websockets_leave_health_answering(
     baseline = _health_latencies(srv, 10)
     half, ws = [], []
     try:
-        for _ in range(HALF_SENT):
-            s = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
-            s.sendall(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: ")  # never finished
-            half.append(s)
-        for _ in range(WS_CLIENTS):
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-            s.settimeout(5)
-            s.connect(("127.0.0.1", srv.port))
-            s.sendall(
-                b"GET /api/live?rate=240 HTTP/1.1\r\nHost: 127.0.0.1:%d\r\nUpgrade: websocket\r\n"
-                b"Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
-                b"Sec-WebSocket-Version: 13\r\n\r\n" % srv.port
-            )
-            ws.append(s)  # and never read
+        open_flood(srv.port, HALF_SENT, WS_CLIENTS, half, ws, timeout_s=5)  # and never read
         during = _health_latencies(srv, 20)
         poses_0 = srv.get("/api/health")["pipeline"]["poses"]
         time.sleep(6.0)  # > the 3 s request timeout and the 2 s send timeout
