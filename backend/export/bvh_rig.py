@@ -10,19 +10,29 @@ and fingers (-90 deg left, +90 deg right), which takes an arm hanging down to on
 sideways. Every bone's rest frame is parallel to the world's, so the local rotations the BVH
 carries compose back to the same world orientations in both rest poses (tested).
 
-Coupled joints: with several bones on one segment (the chest as Spine/Chest, or Spine, Spine1,
-Spine2; the head as Neck + Head) the bones take equal shares of the segment's rotation relative
-to its parent, the last the whole (so it has the measured world orientation). Clavicles and toes
-are the identity relative to their parent (chest, foot): no node measures them.
+Spine bones: with several bones on the chest segment (Spine/Chest, or Spine, Spine1, Spine2)
+the bones take equal shares of its rotation relative to the pelvis, the last the whole (so it
+has the measured world orientation).
+
+Extra joints (``BvhOptions.extra``), which no node measures: the neck and the clavicles follow
+the 3D view's coupling (:mod:`fusion.skeleton.coupled_joints`, the same functions): the neck is
+halfway (slerp) between the chest and the head, each clavicle is the chest raised about its
+forward axis by a fraction of its upper arm's elevation above the horizontal (the shoulder joint
+goes up with it), and both have the 3D view's lengths. The bones they carry (Head, the upper
+arms) keep their measured world orientations: their channels are relative to the new parent.
+The toes stay at rest relative to the foot (no node measures them, and nothing in the body
+moves them).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from fusion.math import quaternion as qt
+from fusion.skeleton.coupled_joints import CoupledJointParams, clavicle_orientation, neck_orientation
 from fusion.skeleton.segments import FINGERS
 
 __all__ = [
@@ -46,12 +56,14 @@ UNITS = {"m": 1.0, "cm": 100.0}
 FPS = (24, 25, 30, 50, 60, 100, 120)
 EXTRAS = ("neck", "clavicle", "toe")
 
+#: how the neck and the clavicles follow their neighbours (the 3D view's, the VMC stream's)
+COUPLING = CoupledJointParams()
 #: where the clavicle starts, as a fraction of the shoulder joint's distance from the chest's middle
-CLAVICLE_FROM_MIDDLE = 0.2
+CLAVICLE_FROM_MIDDLE = COUPLING.clavicle_from_middle
 #: where the toe joint (ball of the foot) is, as a fraction of the ankle-to-toe-tip vector
 TOE_ALONG_FOOT = 0.75
 #: where the Head bone starts above the neck joint, as a fraction of the head segment
-HEAD_ALONG = 0.25
+HEAD_ALONG = COUPLING.neck_length_fraction
 
 _H = np.sqrt(0.5)
 _TPOSE = {"l": (_H, -_H, 0.0, 0.0), "r": (_H, _H, 0.0, 0.0)}  # Rx(-90 deg), Rx(+90 deg), FLU
@@ -104,7 +116,10 @@ class BvhOptions:
 class Bone:
     """One BVH joint: its name, parent bone (-1: root), driving segment (index), share of that
     segment's rotation relative to its parent segment, rest offset ``q_segment_bone`` (wxyz,
-    FLU), and its origin and end (FLU, m) in the rest N-pose of the whole figure."""
+    FLU), its origin and end (FLU, m) in the rest N-pose of the whole figure, and ``coupling``:
+    ``""`` for a bone its segment drives, ``"neck"`` (driven by the head and its parent segment,
+    the chest) or ``"clavicle_l"``/``"clavicle_r"`` (driven by the upper arm and its parent
+    segment, the chest) for the coupled joints of :mod:`fusion.skeleton.coupled_joints`."""
 
     name: str
     parent: int
@@ -113,6 +128,7 @@ class Bone:
     q_segment_bone: tuple[float, float, float, float]
     origin: np.ndarray
     end: np.ndarray | None  # the End Site of a leaf (rest, world FLU), None when it has children
+    coupling: str = ""
 
 
 _SIDE = {"l": "Left", "r": "Right"}
@@ -199,7 +215,7 @@ def rig_bones(segments, parents, p_parent_joint, p_segment_end, opts: BvhOptions
             origin = rest[i] + ((len(names) - 1) / len(names)) * p_segment_end[i]
             bones.append(Bone(names[-1], par, i, 1.0, q_sb, origin, None))
         elif seg == "head" and "neck" in opts.extra and parents[i] >= 0:
-            bones.append(Bone(bone_name(opts.names, "neck"), par, i, 0.5, ident, origin, None))
+            bones.append(Bone(bone_name(opts.names, "neck"), par, i, 1.0, ident, origin, None, "neck"))
             par = len(bones) - 1
             origin = rest[i] + HEAD_ALONG * p_segment_end[i]
             bones.append(Bone(bone_name(opts.names, seg), par, i, 1.0, q_sb, origin, None))
@@ -208,9 +224,8 @@ def rig_bones(segments, parents, p_parent_joint, p_segment_end, opts: BvhOptions
                 shoulder = rest[i]
                 o = shoulder.copy()
                 o[1] = rest[parents[i]][1] + CLAVICLE_FROM_MIDDLE * (shoulder[1] - rest[parents[i]][1])
-                bones.append(
-                    Bone(bone_name(opts.names, "clavicle" + seg[-2:]), par, parents[i], 1.0, ident, o, None)
-                )
+                clav = "clavicle" + seg[-2:]
+                bones.append(Bone(bone_name(opts.names, clav), par, i, 1.0, ident, o, None, clav))
                 par = len(bones) - 1
             bones.append(Bone(bone_name(opts.names, seg), par, i, 1.0, q_sb, origin, None))
         top[i] = len(bones) - 1
@@ -221,8 +236,7 @@ def rig_bones(segments, parents, p_parent_joint, p_segment_end, opts: BvhOptions
                 bones.append(
                     Bone(bone_name(opts.names, "toe" + seg[-2:]), len(bones) - 1, i, 1.0, q_sb, o, None)
                 )
-            b = bones[-1]
-            bones[-1] = Bone(b.name, b.parent, b.segment, b.share, b.q_segment_bone, b.origin, end)
+            bones[-1] = dataclasses.replace(bones[-1], end=end)
     return bones
 
 
@@ -299,7 +313,11 @@ def bone_orientations(bones: list[Bone], parents, q_world_segment: np.ndarray) -
     for k, b in enumerate(bones):
         q_seg = q_world_segment[:, b.segment]
         ps = parents[b.segment]
-        if b.share < 1.0 and ps >= 0:
+        if b.coupling == "neck":
+            q_seg = neck_orientation(q_world_segment[:, ps], q_seg, COUPLING)
+        elif b.coupling:
+            q_seg = clavicle_orientation(q_world_segment[:, ps], q_seg, b.coupling[-1], COUPLING)
+        elif b.share < 1.0 and ps >= 0:
             q_par = q_world_segment[:, ps]
             rel = qt.positive_w(qt.mul(qt.conj(q_par), q_seg))
             q_seg = qt.mul(q_par, qt.from_rotvec(qt.to_rotvec(rel) * b.share))

@@ -17,7 +17,11 @@ three segments to a body skeleton:
 
 :func:`coupled_orientations` fills their orientations from a pose of the body's segments, so
 :func:`fusion.skeleton.kinematics.forward_kinematics` of the coupled skeleton places the raised
-shoulders and the bent neck; :func:`coupled_pose` does both. In the N-pose (arms hanging) and the
+shoulders and the bent neck; :func:`coupled_pose` does both. The rules themselves are
+:func:`neck_orientation`, :func:`clavicle_orientation` (with :func:`clavicle_elevation`) and
+:func:`clavicle_points` (where a clavicle starts and where it puts the shoulder), the one
+implementation the 3D view, the BVH export's extra joints and the VMC stream's Neck and
+Shoulder bones share. In the N-pose (arms hanging) and the
 T-pose (arms horizontal) every coupled joint is the chest's orientation and every point is where
 the plain body puts it.
 
@@ -41,6 +45,11 @@ __all__ = [
     "coupled_skeleton",
     "coupled_orientations",
     "coupled_pose",
+    "neck_orientation",
+    "clavicle_elevation",
+    "clavicle_orientation",
+    "clavicle_start",
+    "clavicle_points",
 ]
 
 #: the segments :func:`coupled_skeleton` adds
@@ -115,7 +124,7 @@ def coupled_skeleton(skeleton: Skeleton, params: CoupledJointParams = CoupledJoi
             segs.append("neck"), parents.append(parent), joint.append(pj), end.append(neck_end)
             parent, pj, pe = "neck", neck_end, head_len - neck_end
         elif name.startswith("upper_arm_") and name[-1] in SIDES:
-            start = np.array([pj[0], params.clavicle_from_middle * pj[1], pj[2]])
+            start = clavicle_start(pj, params)
             clav = f"clavicle_{name[-1]}"
             segs.append(clav), parents.append(parent), joint.append(start), end.append(pj - start)
             parent, pj = clav, pj - start
@@ -158,22 +167,79 @@ def coupled_orientations(
         raise ValueError(f"q_world_segment lacks the segments {missing}")
     out = q[..., [pos.get(s, pos["chest"]) for s in coupled.segments], :]  # the coupled ones filled below
     q_chest = q[..., pos["chest"], :]
-    out[..., coupled.index("neck"), :] = qt.slerp(q_chest, q[..., pos["head"], :], params.neck_fraction)
-    # each upper arm relative to the chest; its end's height in the chest frame, for a unit arm, is
-    # the z of q_chest_arm rotating (0, 0, -1): 2 (x^2 + y^2) - 1
-    arms = q[..., [pos["upper_arm_l"], pos["upper_arm_r"]], :]
-    q_chest_arm = qt.mul(qt.conj(q_chest)[..., None, :], arms)
-    up = 2.0 * (q_chest_arm[..., 1] ** 2 + q_chest_arm[..., 2] ** 2) - 1.0
-    elevation = np.arcsin(np.clip(up, -1.0, 1.0))  # the arm above the chest's horizontal plane, rad
-    theta = np.clip(params.clavicle_elevation_fraction * elevation, 0.0, params.clavicle_max_elevation_rad)
-    # rotations about the chest's +x (left clavicle up) and -x (right clavicle up)
-    q_chest_clav = np.zeros(theta.shape + (4,))
-    q_chest_clav[..., 0] = np.cos(0.5 * theta)
-    q_chest_clav[..., 1] = np.sin(0.5 * theta) * np.array([1.0, -1.0])
-    q_clav = qt.mul(q_chest[..., None, :], q_chest_clav)
-    out[..., coupled.index("clavicle_l"), :] = q_clav[..., 0, :]
-    out[..., coupled.index("clavicle_r"), :] = q_clav[..., 1, :]
+    out[..., coupled.index("neck"), :] = neck_orientation(q_chest, q[..., pos["head"], :], params)
+    for side in SIDES:
+        q_arm = q[..., pos[f"upper_arm_{side}"], :]
+        out[..., coupled.index(f"clavicle_{side}"), :] = clavicle_orientation(q_chest, q_arm, side, params)
     return out
+
+
+def neck_orientation(q_world_chest, q_world_head, params: CoupledJointParams = CoupledJointParams()):
+    """``(..., 4)`` the coupled neck's world orientation, wxyz: ``params.neck_fraction`` of the way
+    from the chest's to the head's (``slerp`` along the short arc); both ``(..., 4)`` wxyz."""
+    return qt.slerp(q_world_chest, q_world_head, params.neck_fraction)
+
+
+def clavicle_elevation(q_world_chest, q_world_upper_arm, params: CoupledJointParams = CoupledJointParams()):
+    """``(...)`` rad: how far a clavicle rises about the chest's forward axis, from its upper arm's
+    elevation above the chest's horizontal plane (0 while the arm is below it, at most
+    ``params.clavicle_max_elevation_rad``); both orientations ``(..., 4)`` wxyz."""
+    q_chest_arm = qt.mul(qt.conj(q_world_chest), q_world_upper_arm)
+    # the arm's end height in the chest frame, for a unit arm: the z of q_chest_arm rotating
+    # (0, 0, -1), that is 2 (x^2 + y^2) - 1
+    up = 2.0 * (q_chest_arm[..., 1] ** 2 + q_chest_arm[..., 2] ** 2) - 1.0
+    elevation = np.arcsin(np.clip(up, -1.0, 1.0))
+    return np.clip(params.clavicle_elevation_fraction * elevation, 0.0, params.clavicle_max_elevation_rad)
+
+
+def clavicle_orientation(
+    q_world_chest, q_world_upper_arm, side: str, params: CoupledJointParams = CoupledJointParams()
+) -> np.ndarray:
+    """``(..., 4)`` the coupled clavicle's world orientation, wxyz: the chest's, raised by
+    :func:`clavicle_elevation` about the chest's +x (``side`` ``"l"``) or -x (``"r"``), so the
+    shoulder joint goes up. ``q_world_chest``, ``q_world_upper_arm``: ``(..., 4)`` wxyz."""
+    if side not in SIDES:
+        raise ValueError(f"side must be one of {SIDES}, got {side!r}")
+    q_chest = np.asarray(q_world_chest, dtype=float)
+    theta = clavicle_elevation(q_chest, np.asarray(q_world_upper_arm, dtype=float), params)
+    q_chest_clav = np.zeros(np.shape(theta) + (4,))
+    q_chest_clav[..., 0] = np.cos(0.5 * theta)
+    q_chest_clav[..., 1] = np.sin(0.5 * theta) * (1.0 if side == "l" else -1.0)
+    return qt.mul(q_chest, q_chest_clav)
+
+
+def clavicle_start(p_chest_shoulder, params: CoupledJointParams = CoupledJointParams()) -> np.ndarray:
+    """``(..., 3)`` m, chest frame: where a clavicle starts, from the shoulder joint's offset
+    ``p_chest_shoulder (..., 3)`` from the chest's joint (m, chest frame): the same forward and
+    up, ``params.clavicle_from_middle`` of its lateral (y) distance from the chest's midline."""
+    p = np.array(p_chest_shoulder, dtype=float)
+    p[..., 1] *= params.clavicle_from_middle
+    return p
+
+
+def clavicle_points(
+    q_world_chest,
+    q_world_clavicle,
+    p_world_chest,
+    p_world_shoulder,
+    params: CoupledJointParams = CoupledJointParams(),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where a coupled clavicle starts and where it puts the shoulder joint, from a pose of the
+    plain body: ``(p_world_clavicle (..., 3), p_world_shoulder_raised (..., 3))``, m, world.
+
+    ``q_world_chest``, ``q_world_clavicle`` (:func:`clavicle_orientation`): ``(..., 4)`` wxyz;
+    ``p_world_chest``, ``p_world_shoulder``: the chest's joint and the shoulder joint as the plain
+    body places them, ``(..., 3)`` m. The upper arm and everything it carries move by
+    ``p_world_shoulder_raised - p_world_shoulder``: what forward kinematics of
+    :func:`coupled_skeleton` gives."""
+    q_chest = np.asarray(q_world_chest, dtype=float)
+    p_chest = np.asarray(p_world_chest, dtype=float)
+    p_chest_shoulder = qt.rotate(qt.conj(q_chest), np.asarray(p_world_shoulder, dtype=float) - p_chest)
+    start = clavicle_start(p_chest_shoulder, params)
+    p_clavicle = p_chest + qt.rotate(q_chest, start)
+    return p_clavicle, p_clavicle + qt.rotate(
+        np.asarray(q_world_clavicle, dtype=float), p_chest_shoulder - start
+    )
 
 
 def coupled_pose(

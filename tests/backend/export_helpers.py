@@ -44,8 +44,15 @@ def synthetic_processed(frames: int = 90, rate_hz: float = 60.0, seed: int = 3) 
     q = np.empty_like(q_local)
     for i, par in enumerate(rig.parents):
         q[:, i] = q_local[:, i] if par < 0 else qt.mul(q[:, par], q_local[:, i])
-    q = qt.normalize(q)
+    return processed_from(rig, q, rate_hz)
+
+
+def processed_from(rig: Rig, q_world_segment: np.ndarray, rate_hz: float) -> Processed:
+    """A processed take of ``rig``'s segments with these orientations ``(F, S, 4)`` wxyz, a
+    walking root, the joint angles of those rotations."""
+    q = qt.normalize(q_world_segment)
     q = np.where(q[..., :1] < 0, -q, q)
+    t = np.arange(len(q)) / rate_hz
     root = np.column_stack([0.8 * t, 0.1 * np.sin(t), 0.95 + 0.02 * np.cos(3 * t)])
     fk = rig.forward_kinematics(q, root)
     angles = joint_angles(rig.segments, q)

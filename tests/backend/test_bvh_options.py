@@ -149,7 +149,7 @@ def test_names_rest_and_world_orientations(recorded, scheme, rest):
         assert np.max(np.abs(pos - p.p_world_joint[i0:])) < 2e-3
 
 
-@pytest.mark.parametrize("fps", [24, 30, 60, 120])
+@pytest.mark.parametrize("fps", [24, 25, 30, 50, 60, 100, 120])
 def test_frame_count_is_duration_times_fps(recorded, fps):
     _, _, meta, _, _ = recorded
     b = parse_bvh(_bvh(recorded, fps=fps))
@@ -165,16 +165,102 @@ def test_units_cm_scale_offsets_and_root_by_100(recorded):
     assert np.allclose(cm["motion"][:, 3:], m["motion"][:, 3:])
 
 
-def test_extra_joints_are_coupled(recorded):
+def test_extra_joints_are_added_and_keep_the_recorded_world_orientations(recorded):
+    plain = parse_bvh(_bvh(recorded, names="unreal"))
     b = parse_bvh(_bvh(recorded, names="unreal", extra=("neck", "clavicle", "toe")))
     names = [j["name"] for j in b["joints"]]
     for n in ("neck_01", "clavicle_l", "clavicle_r", "ball_l", "ball_r"):
         assert n in names
     assert b["joints"][names.index("upperarm_l")]["parent"] == names.index("clavicle_l")
     assert b["joints"][names.index("head")]["parent"] == names.index("neck_01")
-    R = world_rotations(b)  # clavicle and toe: identity relative to chest and foot
-    assert np.allclose(R[:, names.index("clavicle_l")], R[:, names.index("spine_02")], atol=1e-3)
-    assert np.allclose(R[:, names.index("ball_r")], R[:, names.index("foot_r")], atol=1e-3)
+    R, R_plain = world_rotations(b), world_rotations(plain)
+    for k, j in enumerate(plain["joints"]):  # every bone of the plain BVH: the same world rotation
+        np.testing.assert_allclose(R[:, names.index(j["name"])], R_plain[:, k], atol=1e-5, err_msg=j["name"])
+    # toes: at rest relative to the foot (no node measures them)
+    assert np.allclose(R[:, names.index("ball_r")], R[:, names.index("foot_r")], atol=1e-4)
+
+
+def _arm_raising_take(frames: int = 61, rate_hz: float = 30.0):
+    """A processed take whose left arm rises sideways from hanging (0 deg) to overhead (180 deg)
+    while the chest leans and twists and the head nods; the right arm hangs. Returns
+    ``(Processed, its rig, the left arm's abduction (F,) rad)``."""
+    from fusion.math import quaternion as qt
+    from fusion.skeleton.rig import Rig
+    from fusion.skeleton.segments import BODY_SEGMENTS
+    from tests.backend.export_helpers import processed_from
+
+    rig = Rig(BODY_SEGMENTS, 1.75)
+    u = np.linspace(0.0, 1.0, frames)
+    local = {s: np.tile([1.0, 0.0, 0.0, 0.0], (frames, 1)) for s in rig.segments}
+    local["pelvis"] = qt.from_axis_angle([0.0, 0.0, 1.0], 0.6 * u)
+    local["chest"] = qt.from_rotvec(np.outer(0.3 * np.sin(3 * u), [0.2, 0.5, 0.8]))
+    local["head"] = qt.from_axis_angle([0.0, 1.0, 0.0], 0.5 * np.sin(4 * u))
+    abduction = np.pi * u
+    local["upper_arm_l"] = qt.from_axis_angle([1.0, 0.0, 0.0], abduction)  # +x: the hanging arm to the left
+    local["forearm_l"] = qt.from_axis_angle([0.0, 1.0, 0.0], -0.4 * u)
+    q = np.empty((frames, len(rig.segments), 4))
+    for i, (s, par) in enumerate(zip(rig.segments, rig.parents)):
+        q[:, i] = local[s] if par < 0 else qt.mul(q[:, par], local[s])
+    return processed_from(rig, q, rate_hz), rig, abduction
+
+
+@pytest.mark.parametrize("scheme", ["imucap", "mixamo"])
+@pytest.mark.parametrize("rest", ["npose", "tpose"])
+def test_extra_joints_leave_every_measured_world_orientation_as_it_was(scheme, rest):
+    from backend.export.bvh import BvhOptions, bvh_text
+
+    p, _, _ = _arm_raising_take()
+    plain = parse_bvh(bvh_text(p, BvhOptions(names=scheme, rest=rest)))
+    b = parse_bvh(bvh_text(p, BvhOptions(names=scheme, rest=rest, extra=("neck", "clavicle", "toe"))))
+    names = [j["name"] for j in b["joints"]]
+    assert len(names) == len(plain["joints"]) + 5
+    R, R_plain = world_rotations(b), world_rotations(plain)
+    worst = 0.0
+    for k, j in enumerate(plain["joints"]):
+        err = np.abs(R[:, names.index(j["name"])] - R_plain[:, k]).max()
+        worst = max(worst, err)
+        assert err < 1e-6, (j["name"], err)
+    print(
+        f"{scheme} {rest}: measured bones' world rotations with and without extra joints within {worst:.1e}"
+    )
+
+
+def test_the_clavicles_and_the_neck_follow_the_3d_view_s_coupling():
+    """With ``extra=neck,clavicle``: the left clavicle rises relative to the chest as the arm
+    rises above the horizontal, the right one (arm hanging) stays; the neck, clavicles and the
+    joints they move are where the 3D view's coupled skeleton puts them."""
+    from backend.export.bvh import BvhOptions, bvh_text
+    from fusion.math import quaternion as qt
+    from fusion.skeleton.coupled_joints import CoupledJointParams, coupled_pose, coupled_skeleton
+
+    p, rig, abduction = _arm_raising_take()
+    b = parse_bvh(bvh_text(p, BvhOptions(extra=("neck", "clavicle"))))
+    names = [j["name"] for j in b["joints"]]
+    R = world_rotations(b)
+    R_chest_clav = np.einsum("fji,fjk->fik", R[:, names.index("chest")], R[:, names.index("clavicle_l")])
+    # the clavicle's rise about the chest's forward axis (BVH Z), rad
+    rise = np.arctan2(R_chest_clav[:, 1, 0], R_chest_clav[:, 0, 0])
+    elevation = np.maximum(abduction - np.pi / 2, 0.0)  # the arm above the chest's horizontal
+    params = CoupledJointParams()
+    want = np.minimum(params.clavicle_elevation_fraction * elevation, params.clavicle_max_elevation_rad)
+    np.testing.assert_allclose(np.abs(rise), want, atol=1e-6)
+    assert np.abs(rise).max() > np.radians(20)  # overhead: the shoulder girdle is up
+    R_chest_clav_r = np.einsum("fji,fjk->fik", R[:, names.index("chest")], R[:, names.index("clavicle_r")])
+    np.testing.assert_allclose(R_chest_clav_r, np.tile(np.eye(3), (len(R), 1, 1)), atol=1e-6)
+    # the 3D view's coupled skeleton of the same body and pose
+    sk = coupled_skeleton(rig.skeleton)
+    q_view, pose = coupled_pose(sk, p.segments, p.q_world_segment, p.p_world_root)
+    for seg in ("neck", "clavicle_l", "clavicle_r", "head", "upper_arm_l"):
+        want_R = M @ _quat_matrix(q_view[:, sk.index(seg)]) @ M.T
+        np.testing.assert_allclose(R[:, names.index(seg)], want_R, atol=1e-6, err_msg=seg)
+    pos = bvh_joint_positions(b)[..., [2, 0, 1]]  # BVH axes -> FLU
+    for seg in ("neck", "head", "clavicle_l", "upper_arm_l", "forearm_l", "hand_l"):
+        np.testing.assert_allclose(
+            pos[:, names.index(seg)], pose.joints[:, sk.index(seg)], atol=1e-5, err_msg=seg
+        )
+    # overhead, the shoulder joint is above where the plain body (no clavicle) has it
+    raised = pos[-1, names.index("upper_arm_l")] - p.p_world_joint[-1, p.segments.index("upper_arm_l")]
+    assert raised @ qt.rotate(p.q_world_segment[-1, p.segments.index("chest")], [0.0, 0.0, 1.0]) > 0.01
 
 
 def test_http_download_and_zip(recorded):
