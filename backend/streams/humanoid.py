@@ -11,13 +11,18 @@ hangs down in the N-pose to one held out sideways. Every other bone has ``q_segm
 
 imucap measures one chest and one head segment; Unity has Spine + Chest and Neck + Head. The
 chest's rotation relative to the pelvis is split in two equal halves (slerp) between Spine and
-Chest, the head's relative to the chest between Neck and Head, so Chest and Head have the
-measured world orientations. Shoulders, upper chest, toes and eyes are not sent (no node
-measures them; receivers keep their rest).
+Chest, so Chest has the measured world orientation. Neck and LeftShoulder/RightShoulder (the
+clavicles), which no node measures, are coupled as in the 3D view and the BVH export's extra
+joints (:mod:`fusion.skeleton.coupled_joints`, the same functions): the neck halfway between the
+chest and the head, each shoulder the chest raised about its forward axis by a fraction of its
+upper arm's elevation above the horizontal. Head and the upper arms keep their measured world
+orientations (their local rotations are relative to Neck and the Shoulders). Upper chest, toes
+and eyes are not sent (nothing measures or moves them; receivers keep their rest).
 
 The root (VMC's ``/VMC/Ext/Root/Pos``) is the pelvis projected on the floor with the identity
 rotation; Hips is at the pelvis height above it, and every other bone is at its imucap joint,
-in its parent bone's frame, m. Composing the sent local rotations and positions along a chain
+in its parent bone's frame, m; a Shoulder starts where the coupled clavicle does and puts its
+arm's joints where the coupled skeleton has them (raised with the clavicle). Composing the sent local rotations and positions along a chain
 gives back the pose's world orientations and positions in Unity's frame (tested).
 """
 
@@ -30,6 +35,12 @@ import numpy as np
 
 from backend.streams.unity import mirror_unity, to_unity
 from fusion.math import quaternion as qm
+from fusion.skeleton.coupled_joints import (
+    CoupledJointParams,
+    clavicle_orientation,
+    clavicle_points,
+    neck_orientation,
+)
 from fusion.skeleton.segments import FINGERS
 
 __all__ = ["HumanBone", "HUMAN_BONES", "HumanPose", "humanoid_pose", "mirrored_name"]
@@ -42,8 +53,10 @@ _PHALANX = {1: "Proximal", 2: "Intermediate", 3: "Distal"}
 class HumanBone:
     """One Unity humanoid bone: the imucap segment that drives it, its parent bone, the share
     (0..1] of its segment's rotation relative to the parent segment it takes (1: all of it),
-    where along its segment it sits (0: the proximal joint, 1: the distal end), and its T-pose
-    rest offset ``q_segment_bone`` (wxyz)."""
+    where along its segment it sits (0: the proximal joint, 1: the distal end), its T-pose
+    rest offset ``q_segment_bone`` (wxyz), and ``coupling``: ``""`` for a bone its segment drives,
+    ``"neck"`` or ``"clavicle_l"``/``"clavicle_r"`` for a coupled joint driven by its segment (the
+    head, an upper arm) and the chest (:mod:`fusion.skeleton.coupled_joints`)."""
 
     name: str
     segment: str
@@ -51,11 +64,13 @@ class HumanBone:
     share: float = 1.0
     along: float = 0.0
     q_segment_bone: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    coupling: str = ""
 
 
 _H = np.sqrt(0.5)
 _TPOSE = {"l": (_H, -_H, 0.0, 0.0), "r": (_H, _H, 0.0, 0.0)}  # Rx(-90 deg), Rx(+90 deg)
 _SIDE = {"l": "Left", "r": "Right"}
+_COUPLING = CoupledJointParams()  # the 3D view's and the BVH export's
 
 
 def _bones() -> tuple[HumanBone, ...]:
@@ -63,8 +78,8 @@ def _bones() -> tuple[HumanBone, ...]:
         HumanBone("Hips", "pelvis", None),
         HumanBone("Spine", "chest", "Hips", share=0.5),
         HumanBone("Chest", "chest", "Spine", along=0.5),
-        HumanBone("Neck", "head", "Chest", share=0.5),
-        HumanBone("Head", "head", "Neck", along=0.25),
+        HumanBone("Neck", "head", "Chest", coupling="neck"),
+        HumanBone("Head", "head", "Neck", along=_COUPLING.neck_length_fraction),
     ]
     for s, side in _SIDE.items():
         t = _TPOSE[s]
@@ -72,7 +87,8 @@ def _bones() -> tuple[HumanBone, ...]:
             HumanBone(f"{side}UpperLeg", f"thigh_{s}", "Hips"),
             HumanBone(f"{side}LowerLeg", f"shank_{s}", f"{side}UpperLeg"),
             HumanBone(f"{side}Foot", f"foot_{s}", f"{side}LowerLeg"),
-            HumanBone(f"{side}UpperArm", f"upper_arm_{s}", "Chest", q_segment_bone=t),
+            HumanBone(f"{side}Shoulder", f"upper_arm_{s}", "Chest", coupling=f"clavicle_{s}"),
+            HumanBone(f"{side}UpperArm", f"upper_arm_{s}", f"{side}Shoulder", q_segment_bone=t),
             HumanBone(f"{side}LowerArm", f"forearm_{s}", f"{side}UpperArm", q_segment_bone=t),
             HumanBone(f"{side}Hand", f"hand_{s}", f"{side}LowerArm", q_segment_bone=t),
         ]
@@ -161,8 +177,21 @@ def humanoid_pose(
         q_par = qs[plan.split_parent_seg]
         rel = qm.positive_w(qm.mul(qm.conj(q_par), q_seg[plan.split]))
         q_seg[plan.split] = qm.mul(q_par, qm.from_rotvec(qm.to_rotvec(rel) * plan.share[:, None]))
+    for k, kind, chest, seg, _ in plan.coupled:  # the neck and the shoulders, as the 3D view has them
+        if kind == "neck":
+            q_seg[k] = neck_orientation(qs[chest], qs[seg], _COUPLING)
+        else:
+            q_seg[k] = clavicle_orientation(qs[chest], qs[seg], kind[-1], _COUPLING)
     q_world = qm.normalize(qm.mul(q_seg, plan.q_segment_bone))
     p_world = pj[plan.seg] + plan.along[:, None] * (pe[plan.seg] - pj[plan.seg])
+    for k, kind, chest, seg, below in plan.coupled:  # what they carry moves with them
+        if kind == "neck" and below.size:  # Head: at the neck's end, which turns with the neck
+            h = below[0]
+            p_head = pj[seg] + qm.rotate(q_world[k], qm.rotate(qm.conj(qs[seg]), p_world[h] - pj[seg]))
+            p_world[below] += p_head - p_world[h]
+        elif kind != "neck":  # a shoulder: from the clavicle's start, its arm raised with it
+            p_world[k], p_shoulder = clavicle_points(qs[chest], q_world[k], pj[chest], pj[seg], _COUPLING)
+            p_world[below] += p_shoulder - pj[seg]
     p_root = p_world[0] * np.array([1.0, 1.0, 0.0])
     has = plan.parents >= 0
     q_par = np.where(has[:, None], q_world[np.maximum(plan.parents, 0)], np.array([1.0, 0, 0, 0]))
@@ -194,6 +223,8 @@ class _Plan:
     split: np.ndarray
     split_parent_seg: np.ndarray
     share: np.ndarray
+    #: per coupled bone: (its index, its coupling, the chest's segment, its segment, the bones below)
+    coupled: tuple[tuple[int, str, int, int, np.ndarray], ...]
 
 
 @functools.lru_cache(maxsize=16)
@@ -206,7 +237,7 @@ def _plan(segments: tuple[str, ...]) -> _Plan:
     sent: dict[str, int] = {}
     bones, parents = [], []
     for b in HUMAN_BONES:
-        if b.segment not in idx:
+        if b.segment not in idx or (b.coupling and "chest" not in idx):
             continue
         parent = b.parent
         while parent is not None and parent not in sent:
@@ -215,6 +246,14 @@ def _plan(segments: tuple[str, ...]) -> _Plan:
         bones.append(b)
         parents.append(-1 if parent is None else sent[parent])
     split = [k for k, b in enumerate(bones) if b.share < 1.0 and by_name[b.parent].segment in idx]
+    coupled = []
+    for k, b in enumerate(bones):
+        if b.coupling:
+            below: set[int] = set()
+            for j in range(k + 1, len(bones)):  # parents first: a bone below k follows it
+                if parents[j] == k or parents[j] in below:
+                    below.add(j)
+            coupled.append((k, b.coupling, idx["chest"], idx[b.segment], np.array(sorted(below), dtype=int)))
     return _Plan(
         names=tuple(b.name for b in bones),
         mirrored_names=tuple(mirrored_name(b.name) for b in bones),
@@ -225,4 +264,5 @@ def _plan(segments: tuple[str, ...]) -> _Plan:
         split=np.array(split, dtype=int),
         split_parent_seg=np.array([idx[by_name[bones[k].parent].segment] for k in split], dtype=int),
         share=np.array([bones[k].share for k in split]),
+        coupled=tuple(coupled),
     )

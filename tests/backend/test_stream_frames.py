@@ -110,6 +110,8 @@ def test_local_rotations_and_positions_compose_to_the_world_pose(mirror):
         ("Head", "head", None),
         (f"{side_l}Foot", "foot_l", None),
         (f"{side_r}LowerLeg", "shank_r", None),
+        (f"{side_l}UpperArm", "upper_arm_l", -1),
+        (f"{side_r}UpperArm", "upper_arm_r", 1),
         (f"{side_l}LowerArm", "forearm_l", -1),
         (f"{side_r}Hand", "hand_r", 1),
         (f"{side_l}IndexDistal", "index3_l", -1),
@@ -134,3 +136,78 @@ def test_a_body_without_hands_sends_no_fingers_and_a_missing_parent_is_skipped()
     segs = [sk.segments[i] for i in keep]
     hp = humanoid_pose(segs, q[keep], fk.joints[keep], fk.ends[keep])
     assert hp.parents[hp.names.index("LeftHand")] == hp.names.index("LeftUpperArm")
+
+
+def _arm_overhead_pose(hands: bool = True):
+    """A body whose chest leans and twists, head nods, left arm is raised overhead (160 deg
+    sideways) and right arm hangs: ``(skeleton, q_world_segment (S, 4))``."""
+    sk = build_body(1.75, hands=hands)
+    local = {s: np.array([1.0, 0, 0, 0]) for s in sk.segments}
+    local["pelvis"] = qm.from_axis_angle([0, 0, 1.0], 0.4)
+    local["chest"] = qm.from_rotvec([0.1, 0.2, 0.3])
+    local["head"] = qm.from_axis_angle([0, 1.0, 0], 0.3)
+    local["upper_arm_l"] = qm.from_axis_angle([1.0, 0, 0], np.radians(160))
+    local["forearm_l"] = qm.from_axis_angle([0, 1.0, 0], -0.5)
+    q = np.empty((len(sk.segments), 4))
+    for i, (s, par) in enumerate(zip(sk.segments, sk.parents)):
+        q[i] = local[s] if par is None else qm.mul(q[sk.index(par)], local[s])
+    return sk, q
+
+
+def test_neck_and_shoulders_are_the_3d_view_s_coupled_joints():
+    """Neck and the Shoulders: the coupled neck and clavicles of the 3D view (and the BVH's extra
+    joints), rotations and positions; the raised arm's shoulder rises, the hanging one's does not."""
+    from backend.export.bvh_rig import BvhOptions, bone_orientations, rig_bones
+    from fusion.skeleton.coupled_joints import coupled_pose, coupled_skeleton
+
+    sk, q = _arm_overhead_pose()
+    root = np.array([0.3, -0.2, 0.95])
+    fk = forward_kinematics(sk, q, root)
+    hp = humanoid_pose(sk.segments, q, fk.joints, fk.ends)
+    assert {"Neck", "LeftShoulder", "RightShoulder"} <= set(hp.names)
+    assert hp.parents[hp.names.index("LeftUpperArm")] == hp.names.index("LeftShoulder")
+    assert hp.parents[hp.names.index("LeftShoulder")] == hp.names.index("Chest")
+    view = coupled_skeleton(sk)
+    q_view, pose = coupled_pose(view, sk.segments, q, root)
+    for bone, seg in [("Neck", "neck"), ("LeftShoulder", "clavicle_l"), ("RightShoulder", "clavicle_r")]:
+        want = to_unity(q=q_view[view.index(seg)])
+        got = hp.q_world[hp.names.index(bone)]
+        assert min(np.abs(got - want).max(), np.abs(got + want).max()) < 1e-9, bone
+    for bone, seg in [
+        ("Neck", "neck"),
+        ("Head", "head"),
+        ("LeftShoulder", "clavicle_l"),
+        ("RightShoulder", "clavicle_r"),
+        ("LeftUpperArm", "upper_arm_l"),
+        ("LeftLowerArm", "forearm_l"),
+        ("LeftHand", "hand_l"),
+        ("LeftIndexProximal", "index1_l"),
+        ("RightLowerArm", "forearm_r"),
+    ]:
+        np.testing.assert_allclose(
+            hp.p_world[hp.names.index(bone)],
+            to_unity(p=pose.joints[view.index(seg)]),
+            atol=1e-9,
+            err_msg=bone,
+        )
+    # the left clavicle is raised relative to the chest, the right one is not
+    chest = hp.q_world[hp.names.index("Chest")]
+    for bone, raised in (("LeftShoulder", True), ("RightShoulder", False)):
+        rel = qm.mul(qm.conj(chest), hp.q_world[hp.names.index(bone)])
+        angle = 2 * np.arccos(min(1.0, abs(rel[0])))
+        assert (angle > np.radians(15)) == raised, (bone, np.degrees(angle))
+    # the BVH's extra clavicles and neck (same coupling, same code)
+    parents = [-1 if par is None else sk.index(par) for par in sk.parents]
+    bones = rig_bones(
+        sk.segments, parents, sk.p_parent_joint, sk.p_segment_end, BvhOptions(extra=("neck", "clavicle"))
+    )
+    q_bvh = bone_orientations(bones, parents, q[None])[0]
+    for b in bones:
+        if b.coupling:
+            want = to_unity(q=q_bvh[bones.index(b)])
+            got = hp.q_world[
+                hp.names.index(
+                    {"neck": "Neck", "clavicle_l": "LeftShoulder"}.get(b.coupling, "RightShoulder")
+                )
+            ]
+            assert min(np.abs(got - want).max(), np.abs(got + want).max()) < 1e-9, b.name

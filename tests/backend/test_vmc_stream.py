@@ -14,11 +14,11 @@ import pytest
 from tests.backend.osc_receiver import Receiver
 from tests.backend.server_harness import free_port, running_server
 
-#: the humanoid bones the demo's 15 body segments drive (no shoulders or toes in imucap's body)
+#: the humanoid bones the demo's 15 body segments drive (Neck and the Shoulders coupled; no toes)
 BODY_BONES = {
     "Hips", "Spine", "Chest", "Neck", "Head",
     *(f"{s}{b}" for s in ("Left", "Right")
-      for b in ("UpperLeg", "LowerLeg", "Foot", "UpperArm", "LowerArm", "Hand")),
+      for b in ("UpperLeg", "LowerLeg", "Foot", "Shoulder", "UpperArm", "LowerArm", "Hand")),
 }  # fmt: skip
 
 
@@ -57,7 +57,7 @@ def test_serve_vmc_sends_bundles_at_60_hz_with_every_bone(vmc_server):
     roots = rx.taken("/VMC/Ext/Root/Pos")
     assert roots and all(m[2][0] == "root" and all(math.isfinite(v) for v in m[2][1:]) for m in roots[-50:])
     last: dict[str, tuple] = {}
-    for _, _, args in rx.taken("/VMC/Ext/Bone/Pos")[-60 * 21 :]:
+    for _, _, args in rx.taken("/VMC/Ext/Bone/Pos")[-60 * len(BODY_BONES) :]:
         last[args[0]] = args[1:]
     assert BODY_BONES <= set(last), BODY_BONES - set(last)
     for name, v in last.items():
