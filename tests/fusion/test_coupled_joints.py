@@ -6,6 +6,8 @@ from fusion.skeleton.body_model import build_body
 from fusion.skeleton.coupled_joints import (
     COUPLED_SEGMENTS,
     CoupledJointParams,
+    clavicle_orientation,
+    clavicle_points,
     coupled_pose,
     coupled_skeleton,
 )
@@ -98,3 +100,25 @@ def test_coupled_orientations_work_over_time_and_refuse_a_wrong_shape():
         coupled_pose(CK, SK.segments, q[:, :-1])
     with pytest.raises(ValueError, match="already has"):
         coupled_skeleton(CK)
+
+
+def test_clavicle_points_from_the_plain_body_are_the_coupled_skeleton_s():
+    """What the VMC stream uses (the plain body's joints and the coupled clavicle) gives the
+    coupled skeleton's clavicle start and raised shoulder, in any pose."""
+    rng = np.random.default_rng(4)
+    q = qt.random_quat(rng, (20, len(SK.segments)))
+    root = rng.normal(size=(20, 3))
+    plain = forward_kinematics(SK, q, root)
+    q_c, pose = coupled_pose(CK, SK.segments, q, root)
+    chest = SK.index("chest")
+    for s in "lr":
+        arm = SK.index(f"upper_arm_{s}")
+        q_clav = clavicle_orientation(q[:, chest], q[:, arm], s)
+        np.testing.assert_allclose(q_clav, q_c[:, CK.index(f"clavicle_{s}")], atol=1e-12)
+        p_clav, p_shoulder = clavicle_points(
+            q[:, chest], q_clav, plain.joints[:, chest], plain.joints[:, arm]
+        )
+        np.testing.assert_allclose(p_clav, pose.joints[:, CK.index(f"clavicle_{s}")], atol=1e-12)
+        np.testing.assert_allclose(p_shoulder, pose.joints[:, CK.index(f"upper_arm_{s}")], atol=1e-12)
+    with pytest.raises(ValueError, match="side"):
+        clavicle_orientation(q[:, chest], q[:, chest], "left")
