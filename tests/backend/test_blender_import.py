@@ -26,6 +26,8 @@ from scipy.spatial.transform import Rotation
 from backend.cli import main
 from backend.sessions.reprocess import process_session
 from backend.sessions.store import SessionStore
+from fusion.skeleton.body_model import build_body
+from fusion.skeleton.coupled_joints import coupled_orientations, coupled_skeleton
 from tests.backend.server_harness import ROOT, parse_bvh
 
 SECONDS = 4.0
@@ -83,7 +85,10 @@ def take(tmp_path_factory):
     bvh, glb = tmp / "take.bvh", tmp / "take.glb"
     common = [sid, "--sessions", str(sessions)]
     assert (
-        main(["export", *common, "--format", "bvh", "--names", "humanoid", "--rest", "tpose", "-o", str(bvh)])
+        main(
+            ["export", *common, "--format", "bvh", "--names", "humanoid", "--rest", "tpose"]
+            + ["--extra", "neck,clavicle,toe", "-o", str(bvh)]
+        )
         == 0
     )
     assert main(["export", *common, "--format", "glb", "-o", str(glb)]) == 0
@@ -151,6 +156,15 @@ def test_blender_bvh_world_orientations_are_the_sessions(take):
             worst = max(worst, err)
             assert err < 2e-3, (seg, bone, f, err)
     print(f"Blender BVH import: world orientations within {worst:.1e} of the session's")
+    # the extra joints: Neck and the Shoulders coupled as in the 3D view, the toes at rest on the foot
+    view = coupled_skeleton(build_body(1.75))
+    for f in map(int, d["posed"]):
+        q_view = coupled_orientations(view, p.segments, p.q_world_segment[i0 + f - 1][None])[0]
+        for seg, bone in (("neck", "Neck"), ("clavicle_l", "LeftShoulder"), ("clavicle_r", "RightShoulder")):
+            R = _matrices(q_view[view.index(seg)])
+            err = np.max(np.abs(_from_rest(d, f, bone) - C @ R @ C.T))
+            assert err < 2e-3, (bone, f, err)
+        np.testing.assert_allclose(_from_rest(d, f, "LeftToeBase"), _from_rest(d, f, "LeftFoot"), atol=2e-3)
     assert (
         np.degrees(
             Rotation.from_matrix(_from_rest(d, int(max(d["posed"], key=int)), "LeftUpLeg")).magnitude()
