@@ -13,7 +13,9 @@ biomechanics tools.
   joint angle as ``<joint>_<angle>`` (``knee_l_flexion``...) in degrees (unit ``deg``).
 - **Events** (``EVENT``: ``USED``, ``LABELS``, ``CONTEXTS`` = ``General``, ``TIMES`` as
   minutes and seconds from the first frame, ``DESCRIPTIONS``, ``ICON_IDS``, ``GENERIC_FLAGS``):
-  the session's markers (their ``t_s``, s from the start of the take).
+  the session's markers (their ``t_s`` on the frames' time, s from ``p.t`` = 0: the session's
+  download shifts them from the recording's start by its time on the frames,
+  :func:`backend.export.session_files.take_start_s`).
 - **Timecode** (``TIMECODE``, with the take's wall clock, :mod:`backend.export.timecode`): the
   group name Vicon writes, with ``DROP_FRAMES`` (0, non-drop) and ``SUBFRAMESPERFRAME`` (1) as
   we understand Vicon's (not checked against a file Vicon wrote), then imucap's own for the start: ``START`` (the first frame's time-of-day timecode ``HH:MM:SS:FF``, local time),
@@ -79,7 +81,7 @@ def _markers(markers: list[dict]) -> tuple[list[str], np.ndarray]:
 
 
 def c3d_bytes(p: Processed, markers: list[dict] | None = None, *, clock: TakeClock | None = None) -> bytes:
-    """The session's frames ``p`` and ``markers`` (``[{"t_s": s, "label": str}]``) as a C3D file
+    """The session's frames ``p`` and ``markers`` (``[{"t_s": s on p.t, "label": str}]``) as a C3D file
     (see the module's docstring); ``clock``: the frames' wall clock (time 0: ``p.t`` = 0), if known."""
     import ezc3d
 

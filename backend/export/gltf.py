@@ -18,6 +18,9 @@ Mesh: one box from each segment's joint to its end (4 cm wide; 8 cm cube where a
 no length), every vertex skinned to its segment only (``JOINTS_0``/``WEIGHTS_0``), with the
 inverse bind matrices of the rest pose; the mesh node sits at the scene's root untransformed.
 
+Markers: the session's markers as ``animations[0].extras.markers``, a list of ``{"t_s": s on
+the animation's time, "label": str}`` (a marker without a numeric time is left out).
+
 Timecode: with the take's wall clock, ``asset.extras.timecode`` holds the wall-clock time of the
 animation's time 0 (``start``, ISO 8601 local with offset; ``start_utc``; ``start_unix_s``), the
 rate, and the time-of-day timecode of its first and last frame (``start_timecode``,
@@ -63,6 +66,19 @@ def _local_rotations(p: Processed) -> np.ndarray:
     out = np.empty_like(q)
     for i, par in enumerate(p.parents):
         out[:, i] = q[:, i] if par < 0 else qt.mul(qt.conj(q[:, par]), q[:, i])
+    return out
+
+
+def _markers(markers: list[dict]) -> list[dict]:
+    """``[{"t_s": float, "label": str}]`` of the markers with a finite numeric time."""
+    out = []
+    for m in markers:
+        try:
+            t = float(m["t_s"])
+        except (KeyError, TypeError, ValueError):
+            continue
+        if np.isfinite(t):
+            out.append({"t_s": t, "label": str(m.get("label") or "marker")})
     return out
 
 
@@ -119,12 +135,15 @@ class _Bin:
         return len(self.g.accessors) - 1
 
 
-def glb_bytes(p: Processed, *, mesh: bool = True, clock: TakeClock | None = None) -> bytes:
+def glb_bytes(
+    p: Processed, *, mesh: bool = True, clock: TakeClock | None = None, markers: list[dict] | None = None
+) -> bytes:
     """The session's frames ``p`` as a binary glTF 2.0 file (see the module's docstring).
 
     ``mesh``: add the skinned box figure (default); without it, only nodes and the animation.
     ``clock``: the frames' wall clock (time 0: ``p.t`` = 0, the animation's time 0), written as
-    ``asset.extras.timecode`` (:meth:`backend.export.timecode.TakeClock.to_dict`).
+    ``asset.extras.timecode`` (:meth:`backend.export.timecode.TakeClock.to_dict`). ``markers``:
+    ``[{"t_s": s on the frames' time, "label": str}]``, written as the animation's extras.
     """
     S, F = len(p.segments), len(p.t)
     extras = {} if clock is None or not F else {"timecode": clock.to_dict(float(p.t[-1]))}
@@ -156,7 +175,8 @@ def glb_bytes(p: Processed, *, mesh: bool = True, clock: TakeClock | None = None
                 sampler=len(sm) - 1, target=gl.AnimationChannelTarget(node=i, path="rotation")
             )
         )
-    g.animations.append(gl.Animation(name="take", samplers=sm, channels=ch))
+    take_extras = {"markers": _markers(markers)} if markers else {}
+    g.animations.append(gl.Animation(name="take", samplers=sm, channels=ch, extras=take_extras))
 
     if mesh:
         # rest pose, glTF axes: every joint's global position (rest rotations are the identity)

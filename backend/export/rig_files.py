@@ -21,10 +21,14 @@ RIG_FORMATS = ("glb", "c3d", "opensim")
 RIG_README = """Rig and biomechanics files (docs/integrations.md):
 - *.glb: glTF 2.0 binary, the skeleton's nodes (named after the segments, Y up, metres) with one
   animation "take" (root translation, every joint's rotation, the take's times) and a box figure
-  skinned to it; opens in Blender (File > Import > glTF 2.0) and three.js viewers
+  skinned to it, the session's markers in the animation's extras ("markers": t_s on the
+  animation's time, label); opens in Blender (File > Import > glTF 2.0) and three.js viewers
 - *.c3d: virtual markers at the joint centres and segment ends (mm, Z up, the take's rate, named
   after the joints), segment quaternions and joint angles (deg) as analog channels, the session's
-  markers as C3D events
+  markers as C3D events (times from the c3d's first frame)
+- the glb, c3d, sto and mot hold every processed frame: they start up to a datagram before the
+  recording (the first datagrams carry samples measured before they arrived), so their times are
+  the csv's plus the lead-in given below
 - *_imu.sto: OpenSense IMU orientations (quaternions w,x,y,z, OpenSim's Y-up ground), one
   <segment>_imu column per measured segment
 - *_angles.mot: joint angles, degrees (inDegrees=yes)
@@ -40,13 +44,14 @@ def _opensim_files(p: Processed, stem: str) -> list[tuple[str, bytes]]:
 def rig_entries(
     p: Processed, stem: str, markers: list[dict], *, clock: TakeClock | None = None
 ) -> list[tuple[str, bytes]]:
-    """``(file name, bytes)`` of every rig file of one actor, for the session's zip; ``clock``:
-    the wall clock of the frames (the glb's and c3d's timecode), if known."""
+    """``(file name, bytes)`` of every rig file of one actor, for the session's zip; ``markers``:
+    ``[{"t_s": s on the frames' time p.t, "label": str}]`` (the glb's and c3d's); ``clock``: the
+    wall clock of the frames (the glb's and c3d's timecode), if known."""
     from backend.export.c3d import c3d_bytes
     from backend.export.gltf import glb_bytes
 
     return [
-        (f"{stem}.glb", glb_bytes(p, clock=clock)),
+        (f"{stem}.glb", glb_bytes(p, clock=clock, markers=markers)),
         (f"{stem}.c3d", c3d_bytes(p, markers, clock=clock)),
         *_opensim_files(p, stem),
     ]
@@ -70,7 +75,7 @@ def rig_file(
     if fmt == "glb":
         from backend.export.gltf import glb_bytes
 
-        return glb_bytes(p, clock=clock), f"{stem}.glb", "model/gltf-binary"
+        return glb_bytes(p, clock=clock, markers=markers), f"{stem}.glb", "model/gltf-binary"
     if fmt == "c3d":
         from backend.export.c3d import c3d_bytes
 

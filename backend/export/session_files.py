@@ -41,6 +41,8 @@ __all__ = [
     "readme",
     "json_clock",
     "frames_clock",
+    "take_start_s",
+    "markers_on_frames",
 ]
 
 FORMATS = ("raw", "csv", "bvh", "json", "zip")
@@ -86,10 +88,17 @@ def readme(
             f"Start (first frame of the csv and bvh): {clock.iso()} = timecode {clock.timecode()} "
             f"at {clock.fps} fps"
         )
-    lines.append("Frames (csv; the bvh at its own rate below):")
+    lines.append("Frames (csv and bvh from the recording's start; glb, c3d, sto, mot every processed frame):")
     for p in ps:
         n = len(frame_times(len(p.t), p.rate_hz, duration_s, None))
-        lines.append(f"- actor {p.actor}: {n} frames at {p.rate_hz:g} Hz ({n / p.rate_hz:.2f} s)")
+        fps = p.rate_hz if bvh.fps is None else bvh.fps
+        n_bvh = len(frame_times(len(p.t), p.rate_hz, duration_s, bvh.fps))
+        lead = take_start_s(p, duration_s)
+        lines.append(
+            f"- actor {p.actor}: csv {n} frames at {p.rate_hz:g} Hz ({n / p.rate_hz:.2f} s); "
+            f"bvh {n_bvh} frames at {fps:g} fps; glb, c3d, sto, mot {len(p.t)} frames at {p.rate_hz:g} Hz, "
+            f"from {lead:.3f} s before the recording's start (add it to a csv time or marker)"
+        )
     fps = "the take's rate" if bvh.fps is None else f"{bvh.fps} fps"
     lines.append(
         f"BVH: joint names {bvh.names}, rest pose {bvh.rest}, offsets and root position in {bvh.units}, "
@@ -133,13 +142,35 @@ def json_clock(meta: dict) -> TakeClock | None:
 def frames_clock(meta: dict, p: Processed) -> TakeClock | None:
     """The wall clock of the processed frames ``p`` (time 0: ``p.t`` = 0), whose exported first
     frame (:func:`~backend.export.bvh_rig.frame_times`) is the recording's start."""
+    if not len(p.t):
+        return None
+    return take_clock(meta, p.rate_hz, first_frame_s=take_start_s(p, meta.get("duration_s")))
+
+
+def take_start_s(p: Processed, duration_s: float | None) -> float:
+    """The recording's start on the processed frames' time (s, ``p.t``): the csv's and bvh's
+    first frame (:func:`~backend.export.bvh_rig.frame_times`; ``duration_s``: the session's),
+    where the markers' ``t_s`` is 0; the frames before it are the samples of the first
+    datagrams, measured before it."""
     from backend.export.bvh_rig import frame_times
 
     if not len(p.t):
-        return None
-    first = frame_times(len(p.t), p.rate_hz, meta.get("duration_s"), None)[0]
-    k = min(len(p.t) - 1, int(round(first * p.rate_hz)))
-    return take_clock(meta, p.rate_hz, first_frame_s=float(p.t[k]))
+        return 0.0
+    first = frame_times(len(p.t), p.rate_hz, duration_s, None)[0]
+    return float(p.t[min(len(p.t) - 1, int(round(first * p.rate_hz)))])
+
+
+def markers_on_frames(markers, start_s: float) -> list[dict]:
+    """The session's markers (``t_s``: s from the recording's start) on the processed frames' time
+    (``t_s + start_s``, :func:`take_start_s`), for the files that hold every processed frame
+    (glb, c3d); a marker without a numeric time is kept as it is (those files leave it out)."""
+    out = []
+    for m in markers or []:
+        try:
+            out.append({**m, "t_s": float(m["t_s"]) + start_s})
+        except (KeyError, TypeError, ValueError):
+            out.append(m)
+    return out
 
 
 def _json_meta(store: SessionStore, sid: str, meta: dict, skipped: dict | None = None) -> str:
@@ -318,7 +349,7 @@ def make_session_file(
                 p,
                 fmt,
                 _actor_stem(stem, p),
-                markers,
+                markers_on_frames(markers, take_start_s(p, duration)),
                 created=meta.get("created"),
                 clock=frames_clock(meta, p),
             )
@@ -341,7 +372,8 @@ def make_session_file(
             clock = frames_clock(meta, pa)
             put(f"{_actor_stem(stem, pa)}.csv", frames_csv(pa, markers, duration_s=duration, clock=clock))
             put(f"{_actor_stem(stem, pa)}.bvh", bvh_text(pa, bvh, duration_s=duration))
-            for name, data in rig_entries(pa, _actor_stem(stem, pa), markers, clock=clock):
+            on_frames = markers_on_frames(markers, take_start_s(pa, duration))
+            for name, data in rig_entries(pa, _actor_stem(stem, pa), on_frames, clock=clock):
                 put(name, data)
         put("README.txt", readme(ps, bvh or BvhOptions(), markers, duration, meta))
     return SessionFile(buf.getvalue(), f"{stem}.zip", "application/zip")

@@ -264,7 +264,7 @@ def test_the_clavicles_and_the_neck_follow_the_3d_view_s_coupling():
 
 
 def test_http_download_and_zip(recorded):
-    _, _, meta, _, http = recorded
+    _, _, meta, p, http = recorded
     b = parse_bvh(http["bvh"])
     names = [j["name"] for j in b["joints"]]
     assert names[0] == "mixamorig:Hips" and "mixamorig:LeftToeBase" in names and "mixamorig:Neck" in names
@@ -276,6 +276,32 @@ def test_http_download_and_zip(recorded):
     assert bvh_in_zip == http["bvh"]
     assert "joint names mixamo, rest pose tpose" in readme and "in cm" in readme
     assert f"{MARKER_T:.3f} s: jump" in readme
+    n_bvh = parse_bvh(bvh_in_zip)["frames"]
+    assert f"bvh {n_bvh} frames at 30 fps" in readme and f"c3d, sto, mot {len(p.t)} frames" in readme
+
+
+def test_the_glb_and_c3d_hold_the_markers_on_the_csv_s_frame(recorded, tmp_path):
+    """The zip's c3d event and glb marker are at the time, on those files' frames (every processed
+    frame, from before the recording's start), of the csv's frame that holds the marker."""
+    import ezc3d
+    import pygltflib as gl
+
+    _, _, _, p, http = recorded
+    rows = [r.split(",") for r in http["csv"].splitlines()[1:]]
+    hit = next(r for r in rows if r[-1] == "jump")
+    t_frame = float(hit[1]) - p.t0  # its t_gateway on the processed frames' time
+    with zipfile.ZipFile(io.BytesIO(http["zip"])) as z:
+        c3d = next(z.read(n) for n in z.namelist() if n.endswith(".c3d"))
+        glb = next(z.read(n) for n in z.namelist() if n.endswith(".glb"))
+    (tmp_path / "take.c3d").write_bytes(c3d)
+    c = ezc3d.c3d(str(tmp_path / "take.c3d"))
+    ev = c["parameters"]["EVENT"]
+    assert list(ev["LABELS"]["value"]) == ["jump"]
+    minutes, seconds = np.asarray(ev["TIMES"]["value"], dtype=float).reshape(2, -1)[:, 0]
+    assert abs(60 * minutes + seconds - t_frame) <= 0.5 / p.rate_hz + 1e-6, (60 * minutes + seconds, t_frame)
+    g = gl.GLTF2.load_from_bytes(glb)
+    (m,) = g.animations[0].extras["markers"]
+    assert m["label"] == "jump" and abs(m["t_s"] - t_frame) <= 0.5 / p.rate_hz + 1e-6, (m, t_frame)
 
 
 def test_marker_column_in_the_frames_csv(recorded):

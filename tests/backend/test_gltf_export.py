@@ -128,3 +128,14 @@ def test_the_skinned_figure_has_a_box_per_bone(session):
     assert g.accessors[prim.attributes.POSITION].count == 8 * len(p.segments)
     ibm = _accessor(g, g.binary_blob(), skin.inverseBindMatrices).reshape(-1, 4, 4)
     assert np.allclose(ibm[0, 3, :3], 0.0)  # the root's joint is at the origin at rest
+
+
+def test_markers_are_the_animation_s_extras():
+    p = synthetic_processed(frames=10)
+    marks = [{"t_s": 0.05, "label": "jump"}, {"t_s": "x"}, {"t_s": 0.1, "label": ""}]
+    g = gl.GLTF2.load_from_bytes(glb_bytes(p, markers=marks))
+    assert g.animations[0].extras["markers"] == [
+        {"t_s": 0.05, "label": "jump"},
+        {"t_s": 0.1, "label": "marker"},
+    ]
+    assert not gl.GLTF2.load_from_bytes(glb_bytes(p)).animations[0].extras
