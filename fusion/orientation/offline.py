@@ -7,34 +7,47 @@ same ``Params`` and no parameter of its own:
    the gyro negated, the same accelerometer and magnetometer). Each pass records, per sample,
    its gyro-bias estimate, the bias covariance and its magnetic disturbance flag (the backward
    pass sees the bias negated);
-2. **smoothed bias**: the two estimates are combined with their information matrices (the
-   two-filter smoother): ``I = I_f + (I_b - I_0)``, ``b = I^-1 (I_f b_f + (I_b - I_0) b_b)``,
-   where ``I_0`` is the prior information both passes start from (``bias_sigma_init``), counted
-   once (``I_b - I_0`` is clipped to positive semi-definite, as forgetting can take the backward
-   pass below its prior). Exact property: at the last sample the backward pass has only its
-   prior, so the smoothed bias *equals* the forward filter's bias there (not symmetric: the
-   prior is taken out of the backward pass only);
-3. **re-integration**: the gyro minus the smoothed bias is integrated into the quasi-inertial
+2. **bias jumps**: the filter models the bias as a slow random walk (0.1 deg/s per
+   ``bias_forgetting_time``); a bias step (a knock, a temperature jump) is a random-walk jump
+   that model does not expect, and neither pass follows it (the forward pass stays on the old
+   bias after the step, the backward pass on the new one before it). Where the two passes
+   disagree beyond their covariances (``d = b_f - b_b``, ``d^T (P_f + P_b)^-1 d`` over the
+   chi-square 99.9 % quantile for 3 degrees of freedom, :data:`JUMP_CHI2`), the sample of
+   largest disagreement is taken as a jump: both passes run again with the bias covariance
+   grown there by the jump's variance (per axis, the prior ``bias_sigma_init^2`` plus the
+   square of the disagreement, so that the step the passes see is within one standard
+   deviation), and the test repeats on the new passes (:func:`bias_jumps`, at most
+   :data:`MAX_JUMP_ROUNDS` jumps per node). A recording without a jump runs the two passes
+   once;
+3. **smoothed bias**: the two estimates are combined with their information matrices (the
+   two-filter smoother of the random walk, with its jumps): ``I = I_f + (I_b - I_0)``,
+   ``b = I^-1 (I_f b_f + (I_b - I_0) b_b)``, where ``I_0`` is the prior information both passes
+   start from (``bias_sigma_init``), counted once (``I_b - I_0`` is clipped to positive
+   semi-definite, as forgetting can take the backward pass below its prior). Exact property: at
+   the last sample the backward pass has only its prior, so the smoothed bias *equals* the
+   forward pass's bias there (not symmetric: the prior is taken out of the backward pass only);
+   without a jump the forward pass is the causal filter itself;
+4. **re-integration**: the gyro minus the smoothed bias is integrated into the quasi-inertial
    frame I (exact exponential map; no rotation across a gap, the mean of both ends' rates
    across a hole, as the causal filter does);
-4. **inclination**: the accelerometer rotated into frame I is averaged with a two-sided
+5. **inclination**: the accelerometer rotated into frame I is averaged with a two-sided
    exponential kernel ``exp(-|t - t_k| / tau_acc)`` (zero phase: no lag); linear
    accelerations of bounded motion average out, the mean is gravity, and the correction turns
    it onto world z;
-5. **heading**: the magnetometer's horizontal direction in the resulting 6D frame gives a
+6. **heading**: the magnetometer's horizontal direction in the resulting 6D frame gives a
    heading offset per sample; its unit vector is averaged with the kernel
    ``exp(-|t - t_k| / tau_mag)``, weighting only samples that *both* passes found undisturbed
    (a disturbed stretch takes the heading from its undisturbed surroundings, bridged by the
    gyro). Without magnetometer the heading follows the gyro (6D).
 
-6. **heading of the forward pass** (9D only): the result keeps its inclination and takes the
-   causal filter's heading (the rotation about world z between the two: a swing-twist split).
+7. **heading of the forward pass** (9D only): the result keeps its inclination and takes the
+   forward pass's heading (the rotation about world z between the two: a swing-twist split).
    Measured on the 15 BROAD trials of ``../shared/data`` (a structural choice made there, no
-   parameter): the two-sided magnetometer heading of step 5 was worse than the causal one
+   parameter): the two-sided magnetometer heading of step 6 was worse than the causal one
    (2.16 against 1.76 deg mean heading RMSE; the backward pass starts cold at the recording's
    end, and its disturbance flags miss what the forward pass learned), while the smoothed
    inclination is better (0.60 against 0.73 deg). Together: 1.88 deg mean total against
-   offline VQF's 2.37 and the causal filter's 1.94.
+   offline VQF's 2.37 and the causal filter's 1.94 (no bias jump is found on those trials).
 
 Gaps (a time step over ``gap_time``) split the recording into segments that are smoothed
 separately. The causal filter's time constants keep their physical meaning: a symmetric kernel
@@ -56,7 +69,23 @@ from fusion.orientation.imucap_params import DEG, Params
 from fusion.orientation.imucap_state import S_BIAS, S_BIASP, S_FLAGS_MAGDIST, STATE_SIZE, WORK_SIZE
 from fusion.orientation.samples import node_sample
 
-__all__ = ["OfflineResult", "smooth_orientation", "smooth_bias", "passes", "with_heading_of"]
+__all__ = [
+    "OfflineResult",
+    "smooth_orientation",
+    "smooth_bias",
+    "passes",
+    "disagreement",
+    "bias_jumps",
+    "with_heading_of",
+    "JUMP_CHI2",
+    "MAX_JUMP_ROUNDS",
+]
+
+#: the disagreement of the two passes (chi-square, 3 degrees of freedom) above which the bias
+#: jumped: the 99.9 % quantile (scipy.stats.chi2.ppf(0.999, 3)), a false alarm at one test in 1000
+JUMP_CHI2 = 16.266
+#: at most this many jumps per node (each round runs both passes again: a bound on the cost)
+MAX_JUMP_ROUNDS = 4
 
 
 class OfflineResult:
@@ -69,26 +98,37 @@ class OfflineResult:
     bias : (T, N, 3) array
         Smoothed gyro bias, rad/s, sensor frame.
     bias_forward, bias_backward : (T, N, 3) arrays
-        The two passes' bias estimates, rad/s (the backward one already negated back).
+        The two passes' bias estimates that were combined, rad/s (the backward one already
+        negated back), with the jumps allowed for.
     mag_undisturbed : (T, N) bool array
         Samples both passes found magnetically undisturbed (all false without magnetometer).
     q_forward : (T, N, 4) array
-        The causal filter's estimate (the forward pass).
+        The forward pass's estimate (with the jumps allowed for).
+    bias_jumps : (T, N) bool array
+        Samples where the gyro bias was found to jump (:func:`bias_jumps`; the jump lies
+        between the sample before and this one).
+    q_causal, bias_causal : (T, N, 4) and (T, N, 3) arrays
+        The causal filter's estimate and bias (the first forward pass; the same as
+        ``q_forward``, ``bias_forward`` where no node has a jump).
     """
 
-    def __init__(self, q, bias, bias_forward, bias_backward, mag_undisturbed, q_forward):
+    def __init__(self, q, bias, forward, bias_backward, mag_undisturbed, bias_jumps, causal):
         self.q = q
         self.bias = bias
-        self.bias_forward = bias_forward
+        self.q_forward, self.bias_forward = forward
         self.bias_backward = bias_backward
         self.mag_undisturbed = mag_undisturbed
-        self.q_forward = q_forward
+        self.bias_jumps = bias_jumps
+        self.q_causal, self.bias_causal = causal
 
 
 @njit(cache=True, error_model="numpy")
-def _record(p, gyr, acc, mag, has_mag, dt, out, bias, cov, dist):
+def _record(p, gyr, acc, mag, has_mag, dt, jump, out, bias, cov, dist):
     """The causal filter over ``(T, N)`` samples from fresh states, recording each sample's
-    bias ``(T, N, 3)``, bias covariance ``(T, N, 9)`` and disturbance flag ``(T, N)``."""
+    bias ``(T, N, 3)``, bias covariance ``(T, N, 9)`` and disturbance flag ``(T, N)``.
+
+    ``jump (T, N, 3)``: before the step into sample ``t`` the bias covariance's diagonal grows by
+    ``jump[t, n]`` (rad/s)^2 (a random-walk jump of the bias; zero: none)."""
     T, N = gyr.shape[0], gyr.shape[1]
     rows = np.zeros((N, STATE_SIZE))
     work = np.empty(WORK_SIZE)
@@ -96,6 +136,9 @@ def _record(p, gyr, acc, mag, has_mag, dt, out, bias, cov, dist):
         for n in range(N):
             gx, gy, gz, ax, ay, az, mx, my, mz = node_sample(gyr, acc, mag, has_mag, t, n)
             s = rows[n]
+            if t > 0:
+                for i in range(3):
+                    s[S_BIASP + 4 * i] += jump[t, n, i]
             step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt[t, n], out[t, n], work)
             for i in range(3):
                 bias[t, n, i] = s[S_BIAS + i]
@@ -104,17 +147,17 @@ def _record(p, gyr, acc, mag, has_mag, dt, out, bias, cov, dist):
             dist[t, n] = s[S_FLAGS_MAGDIST]
 
 
-def _run_pass(p, g, a, m, has_mag, d):
+def _run_pass(p, g, a, m, has_mag, d, jump):
     T, N = g.shape[:2]
     out = np.empty((T, N, 4))
     bias = np.empty((T, N, 3))
     cov = np.empty((T, N, 9))
     dist = np.empty((T, N))
-    _record(p, g, a, m, has_mag, d, out, bias, cov, dist)
+    _record(p, g, a, m, has_mag, d, np.ascontiguousarray(jump), out, bias, cov, dist)
     return out, bias, cov.reshape(T, N, 3, 3), dist > 0.5
 
 
-def passes(gyr, acc, mag, dt, params: Params = Params()):
+def passes(gyr, acc, mag, dt, params: Params = Params(), jump_var=None):
     """The forward and the backward pass of the causal filter.
 
     Inputs ``(T, N, 3)`` (``mag`` may be None) and ``dt (T, N)`` s as for
@@ -123,20 +166,84 @@ def passes(gyr, acc, mag, dt, params: Params = Params()):
     reversed sample ``j`` (forward sample ``T-1-j``) is forward step ``T-j``, with its time step
     and its (negated) rate, so that the gyro stays aligned with the other sensors.
 
+    ``jump_var (T, N, 3)`` (rad/s)^2, optional: the variance per axis of a jump of the bias
+    between sample ``k-1`` and ``k`` (zero: no jump; ``jump_var[0]`` is not used); both passes
+    add it to their bias covariance's diagonal as they cross that step (the forward pass before
+    sample ``k``, the backward pass before sample ``k-1``).
+
     Returns ``(q_f, b_f, P_f, dist_f), (b_b, P_b, dist_b)``: quaternions ``(T, N, 4)``, biases
     ``(T, N, 3)`` rad/s, covariances ``(T, N, 3, 3)`` (rad/s)^2, disturbance flags ``(T, N)``;
     the backward results put back in forward time order and its bias negated back.
     """
     g, a, m, has_mag, d = prepare(gyr, acc, mag, dt)
+    jump = np.zeros(d.shape + (3,)) if jump_var is None else np.asarray(jump_var, dtype=float)
+    if jump.shape != d.shape + (3,):
+        raise ValueError(f"jump_var must have shape {d.shape + (3,)} (T, N, 3), got {jump.shape}")
+    if not np.all(np.isfinite(jump) & (jump >= 0.0)):
+        raise ValueError("jump_var must hold finite variances >= 0")
     pa = params.as_array()
-    fwd = _run_pass(pa, g, a, m, has_mag, d)
+    fwd = _run_pass(pa, g, a, m, has_mag, d, jump)
     d_rev = np.ascontiguousarray(np.concatenate([d[:1], d[:0:-1]]))
     # the step into reversed sample j is forward step T - j, turned by that step's rate
     g_rev = np.ascontiguousarray(-np.concatenate([g[-1:], g[:0:-1]]))
     a_rev = np.ascontiguousarray(a[::-1])
     m_rev = np.ascontiguousarray(m[::-1]) if has_mag else m
-    _, b_b, P_b, dist_b = _run_pass(pa, g_rev, a_rev, m_rev, has_mag, d_rev)
+    # and crosses the jump of forward step T - j
+    jump_rev = np.concatenate([np.zeros_like(jump[:1]), jump[:0:-1]])
+    _, b_b, P_b, dist_b = _run_pass(pa, g_rev, a_rev, m_rev, has_mag, d_rev, jump_rev)
     return fwd, (-b_b[::-1], P_b[::-1], dist_b[::-1])
+
+
+def disagreement(b_f, P_f, b_b, P_b) -> np.ndarray:
+    """How far the two passes' biases ``(..., 3)`` lie apart for their covariances
+    ``(..., 3, 3)``: ``d^T (P_f + P_b)^-1 d`` with ``d = b_f - b_b``, shape ``(...)``.
+
+    Where the bias follows the filter's random walk, the two passes estimate it from disjoint
+    data and ``d`` is zero-mean with covariance ``P_f + P_b`` (the backward prior makes that a
+    little larger than needed): chi-square with 3 degrees of freedom."""
+    d = b_f - b_b
+    return np.einsum("...i,...i->...", d, np.linalg.solve(P_f + P_b, d[..., None])[..., 0])
+
+
+def bias_jumps(gyr, acc, mag, dt, params: Params = Params()):
+    """Where the gyro bias jumped, and the two passes that allow for those jumps.
+
+    A bias step is a random-walk jump that the filter's slow random walk
+    (``bias_forgetting_time``) does not expect: the forward pass is still on the old bias past
+    the step, the backward pass on the new one before it, and :func:`disagreement` peaks at the
+    step. Each round takes, per node, the sample of largest disagreement above
+    :data:`JUMP_CHI2` as a jump, with the variance per axis ``bias_sigma_init^2 + d_i^2`` (the
+    prior's, plus the step the passes disagree by, so that it lies within one standard
+    deviation), and runs both passes again on those nodes, until no node finds a new one (at
+    most :data:`MAX_JUMP_ROUNDS` rounds). Samples already taken as jumps are not tested again.
+
+    Inputs as for :func:`passes`. Returns ``jumps, (forward, backward), causal``: ``jumps (T, N)``
+    bool, the last passes' results as :func:`passes` returns them, and ``causal = (q, bias)``,
+    the first forward pass (the causal filter).
+    """
+    g, a, m, has_mag, d = prepare(gyr, acc, mag, dt)
+    m_in = m if has_mag else None
+    jump_var = np.zeros(d.shape + (3,))
+    jumps = np.zeros(d.shape, dtype=bool)
+    (q_f, b_f, P_f, dist_f), (b_b, P_b, dist_b) = passes(g, a, m_in, d, params)
+    causal = (q_f.copy(), b_f.copy())
+    var0 = (params.bias_sigma_init * DEG) ** 2
+    for _ in range(MAX_JUMP_ROUNDS):
+        D = disagreement(b_f, P_f, b_b, P_b)
+        D[jumps] = 0.0
+        D[0] = 0.0  # no step before the first sample
+        k = np.argmax(D, axis=0)
+        nodes = np.flatnonzero(D[k, np.arange(D.shape[1])] > JUMP_CHI2)
+        if nodes.size == 0:
+            break
+        k = k[nodes]
+        jumps[k, nodes] = True
+        jump_var[k, nodes] = var0 + (b_f[k, nodes] - b_b[k, nodes]) ** 2
+        sub = (g[:, nodes], a[:, nodes], m[:, nodes] if has_mag else None, d[:, nodes])
+        fwd, bwd = passes(*sub, params, jump_var[:, nodes])
+        for full, part in zip((q_f, b_f, P_f, dist_f, b_b, P_b, dist_b), fwd + bwd):
+            full[:, nodes] = part
+    return jumps, ((q_f, b_f, P_f, dist_f), (b_b, P_b, dist_b)), causal
 
 
 def smooth_bias(b_f, P_f, b_b, P_b, sigma_init_rad: float) -> np.ndarray:
@@ -319,7 +426,7 @@ def smooth_orientation(gyr, acc, mag, dt, params: Params = Params()) -> OfflineR
     -------
     :class:`OfflineResult`
     """
-    (q_f, b_f, P_f, dist_f), (b_b, P_b, dist_b) = passes(gyr, acc, mag, dt, params)
+    jumps, ((q_f, b_f, P_f, dist_f), (b_b, P_b, dist_b)), causal = bias_jumps(gyr, acc, mag, dt, params)
     bias = smooth_bias(b_f, P_f, b_b, P_b, params.bias_sigma_init * DEG)
     g, a, m, has_mag, d = prepare(gyr, acc, mag, dt)
     q_gyr = np.empty(g.shape[:-1] + (4,))
@@ -337,7 +444,7 @@ def smooth_orientation(gyr, acc, mag, dt, params: Params = Params()) -> OfflineR
     _compose(q_gyr, g_I, a, m, has_mag, undist.astype(float), d, params.tau_mag, params.gap_time, out)
     if mag is not None:
         out = with_heading_of(out, q_f)
-    return OfflineResult(out, bias, b_f, b_b, undist, q_f)
+    return OfflineResult(out, bias, (q_f, b_f), b_b, undist, jumps, causal)
 
 
 def with_heading_of(q_world_sensor: np.ndarray, q_heading_from: np.ndarray) -> np.ndarray:

@@ -35,17 +35,14 @@ def test_smoothed_bias_equals_forward_at_last_sample():
     res = run(gyr, acc, mag)
     # the backward pass has only its prior at the last sample: the forward bias, exactly
     np.testing.assert_allclose(res.bias[-1], res.bias_forward[-1], atol=1e-12)
-    # and the forward pass is the causal filter itself
+    # a constant bias has no jump, so the forward pass is the causal filter itself
+    assert not res.bias_jumps.any()
+    np.testing.assert_array_equal(res.q_forward, res.q_causal)
     np.testing.assert_allclose(
-        res.q_forward[:, 0], estimate_orientation(gyr, acc, mag, rate_hz=RATE), atol=1e-12
+        res.q_causal[:, 0], estimate_orientation(gyr, acc, mag, rate_hz=RATE), atol=1e-12
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured: neither pass tracks this bias step in continuous motion (bias RMSE fwd 1.25, "
-    "smoothed 1.27 deg/s; total 2.56 / 2.70 deg): the step is not yet removed better",
-)
 def test_removes_a_bias_step_better_than_the_forward_filter():
     step = np.array([0.8, -0.6, 0.7]) * DEG
 
@@ -54,15 +51,35 @@ def test_removes_a_bias_step_better_than_the_forward_filter():
 
     q_true, gyr, acc, mag, b = synthetic(12000, bias, seed=3)
     res = run(gyr, acc, mag)
-    err_b_f = np.sqrt(np.mean(np.sum((res.bias_forward[:, 0] - b) ** 2, axis=1)))
+    # measured: one jump found at 58.6 s; bias RMSE causal 1.25, smoothed 0.59 deg/s; total
+    # RMSE causal 2.56, smoothed 1.34 deg (the old two-filter smoother without jumps: 1.27
+    # deg/s, it did not beat the causal filter's bias)
+    jumps = np.flatnonzero(res.bias_jumps[:, 0]) / RATE
+    assert len(jumps) == 1 and abs(jumps[0] - 60.0) < 5.0, jumps
+    err_b_f = np.sqrt(np.mean(np.sum((res.bias_causal[:, 0] - b) ** 2, axis=1)))
     err_b_s = np.sqrt(np.mean(np.sum((res.bias[:, 0] - b) ** 2, axis=1)))
-    e_f = orientation_errors(res.q_forward[:, 0], q_true)
+    e_f = orientation_errors(res.q_causal[:, 0], q_true)
     e_s = orientation_errors(res.q[:, 0], q_true)
-    print(
-        f"bias RMSE fwd {err_b_f / DEG:.3f} smoothed {err_b_s / DEG:.3f} deg/s; total {e_f.total:.3f} / {e_s.total:.3f} deg"
-    )
-    assert err_b_s < err_b_f
-    assert e_s.total < e_f.total
+    assert err_b_s < 0.7 * err_b_f, (err_b_s / DEG, err_b_f / DEG)
+    assert e_s.total < 0.8 * e_f.total, (e_s.total, e_f.total)
+    # the smoothed bias tracks the step from both sides: the right sign on each
+    assert np.all(np.sign(res.bias[int(50 * RATE), 0]) == np.sign(-step))
+    assert np.all(np.sign(res.bias[int(70 * RATE), 0]) == np.sign(step))
+    # and still equals the forward pass (the forward filter with the jump) at the last sample
+    np.testing.assert_allclose(res.bias[-1], res.bias_forward[-1], atol=1e-12)
+    np.testing.assert_array_equal(res.q_causal[:, 0], estimate_orientation(gyr, acc, mag, rate_hz=RATE))
+
+
+def test_passes_refuse_a_bad_jump_variance():
+    from fusion.orientation.offline import passes
+
+    g = np.zeros((10, 1, 3))
+    a = np.tile([0.0, 0.0, 9.81], (10, 1, 1))
+    dt = np.full((10, 1), 1 / RATE)
+    with pytest.raises(ValueError, match="jump_var must have shape"):
+        passes(g, a, None, dt, jump_var=np.zeros((10, 1)))
+    with pytest.raises(ValueError, match="variances >= 0"):
+        passes(g, a, None, dt, jump_var=np.full((10, 1, 3), -1.0))
 
 
 def load(name):
