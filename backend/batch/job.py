@@ -59,7 +59,7 @@ class Job:
     out_dir : str
         The folder the files are written to (shared by the workers on a cluster).
     method : str or None
-        ``reprocess``: the orientation method (a name of :data:`fusion.orientation.METHODS`).
+        ``reprocess``: the orientation method (a name of :data:`fusion.orientation.BATCH_METHODS`).
     table, actor, bvh
         As for ``imucap export``: the csv table, which actor (None: the lowest), the BVH options.
     """
@@ -80,10 +80,10 @@ class Job:
         if self.table not in TABLES:
             raise ValueError(f"unknown table {self.table!r}; choose one of {', '.join(TABLES)}")
         if self.action == "reprocess":
-            from fusion.orientation import METHODS
+            from fusion.orientation import BATCH_METHODS
 
-            if self.method not in METHODS:
-                raise ValueError(f"reprocess needs --method, one of {', '.join(METHODS)}")
+            if self.method not in BATCH_METHODS:
+                raise ValueError(f"reprocess needs --method, one of {', '.join(BATCH_METHODS)}")
             if self.fmt == "raw":
                 raise ValueError("the raw data does not depend on the method: use batch export --format raw")
         elif self.method is not None:

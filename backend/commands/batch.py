@@ -48,7 +48,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", type=Path, required=True, metavar="DIR", help="where the files go (made if missing)"
     )
-    p.add_argument("--method", default=None, help="reprocess: the orientation method to process with")
+    p.add_argument(
+        "--method",
+        default=None,
+        help="reprocess: the orientation method to process with (offline: imucap HD, the whole take smoothed)",
+    )
     p.add_argument(
         "--scheduler",
         default=None,

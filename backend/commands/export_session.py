@@ -1,5 +1,9 @@
 """``imucap export``: a session's files from the command line, the same bytes the download route
 gives (:func:`backend.export.session_files.session_file`), for recorded and imported sessions alike.
+
+``--method NAME`` processes with another orientation method than the one saved with the session
+(``offline``: imucap HD, :mod:`fusion.orientation.offline`), as the route's ``method`` query does;
+the processed cache keeps each method's files apart.
 """
 
 from __future__ import annotations
@@ -36,6 +40,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--sessions", type=Path, default=DEFAULT_SESSIONS, help="sessions folder (default ./sessions)"
     )
+    p.add_argument(
+        "--method",
+        default=None,
+        help="orientation method to process with (default: the session's own; offline: imucap HD, "
+        "the whole take smoothed)",
+    )
     add_file_options(p)
     p.set_defaults(func=run)
 
@@ -61,10 +71,15 @@ def _open_store(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from backend.export.session_files import session_file
-    from backend.sessions.errors import Conflict
+    from backend.sessions.errors import Conflict, Invalid
+    from backend.sessions.reprocess import with_method
     from backend.sessions.store import SessionNotFound
 
     bvh = bvh_options(args)
+    try:
+        with_method({}, args.method)
+    except Invalid as exc:
+        raise CliError(str(exc)) from None
     store, sid = _open_store(args)
     try:
         try:
@@ -76,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         if meta.get("state") in ("recording", "calibrating"):
             raise CliError(f"session {sid} is still recording: stop it first")
         meta["size_bytes"] = store.size(sid)
+        meta = with_method(meta, args.method)
         try:
             f = session_file(store, sid, meta, args.format, table=args.table, actor=args.actor, bvh=bvh)
         except (Conflict, ValueError) as exc:  # UnknownActor, a raw file that is not one

@@ -33,7 +33,7 @@ from backend.sessions.node_samples import CountSamples, NodeSamples, increasing
 from fusion.calibration.result import CalibrationResult, NodeCalibration
 from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
-from fusion.orientation import estimate_orientation, method_module, time_steps
+from fusion.orientation import estimate_orientation, method_module, streaming_method, time_steps
 from fusion.skeleton.body_model import BodyProportions
 from fusion.skeleton.joint_angles import ALL_JOINTS, joint_angles
 from fusion.skeleton.kinematics import sites_from_root
@@ -250,7 +250,9 @@ def filter_state_before(
     time, s), computed as :func:`process_nodes` computes them (the same calibrations, the saved
     ``filter_state`` to start from), in :meth:`backend.live.pipeline.LivePipeline.filter_state`'s
     layout. A recording cut there continues from it, so its frames equal the whole one's over
-    the same span. None if no node has such samples."""
+    the same span. None if no node has such samples. A batch-only ``method`` (``offline``) has
+    no state of its own: the state is that of the method it smooths (its playback's)."""
+    method = streaming_method(method)
     mod = method_module(method)
     out: dict[str, list] = {k: [] for k in ("keys", "segments", "rates", "rows", "last_t", "q_world_sensor")}
     for ns in nodes:

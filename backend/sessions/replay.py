@@ -15,6 +15,7 @@ from backend.sessions.reprocess import (
     session_tracker_assignments,
 )
 from backend.sessions.store import SessionStore
+from fusion.orientation import streaming_method
 
 __all__ = ["playable_raw", "open_playback"]
 
@@ -53,7 +54,7 @@ def open_playback(
             poses,
             sid,
             raw,
-            method=fusion.get("method", "imucap"),
+            method=streaming_method(fusion.get("method", "imucap")),  # offline plays as imucap
             calibration=default,
             actor_calibrations=own,
             height_m=float(fusion.get("height_m", 1.75)),

@@ -23,6 +23,7 @@ __all__ = [
     "session_node_segments",
     "process_session",
     "derive_session",
+    "with_method",
     "skipped_of",
     "session_skipped",
 ]
@@ -139,6 +140,20 @@ def process_session(
     return [first, *others]
 
 
+def with_method(meta: dict, method: str | None) -> dict:
+    """Session metadata ``meta`` to process with ``method`` (a name of
+    :data:`fusion.orientation.BATCH_METHODS`) in place of the one saved with it: a copy with its
+    ``fusion.method`` replaced (the processed cache keys its files by it); ``meta`` itself for
+    None. Raises :class:`~backend.sessions.errors.Invalid` for an unknown method."""
+    from fusion.orientation import BATCH_METHODS
+
+    if method is None:
+        return meta
+    if method not in BATCH_METHODS:
+        raise Invalid(f"unknown method {method!r}; choose one of {', '.join(BATCH_METHODS)}")
+    return {**meta, "fusion": {**meta.get("fusion", {}), "method": method}}
+
+
 def derive_session(
     store: SessionStore,
     sid: str,
@@ -151,7 +166,8 @@ def derive_session(
     proportions: dict[int, BodyProportions] | None = None,
 ) -> dict:
     """A new ``derived`` session: session ``sid``'s raw data (hard-linked, else copied) with
-    ``method`` and the calibrations of ``sid``, or of ``calibration_session`` for the actor it
+    ``method`` (a name of :data:`fusion.orientation.BATCH_METHODS`; ``offline``: imucap HD, its
+    playback runs imucap) and the calibrations of ``sid``, or of ``calibration_session`` for the actor it
     calibrated, and the proportions ``sid`` was recorded with, those in ``proportions``
     (``{gateway id: BodyProportions}``) in place of theirs; returns the new session's meta.
 
@@ -160,10 +176,10 @@ def derive_session(
     session holds no calibration, :class:`~backend.sessions.store.SessionNotFound` if it does not
     exist.
     """
-    from fusion.orientation import METHODS
+    from fusion.orientation import BATCH_METHODS
 
-    if method not in METHODS:
-        raise Invalid(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if method not in BATCH_METHODS:
+        raise Invalid(f"unknown method {method!r}; choose one of {', '.join(BATCH_METHODS)}")
     if recording:
         raise Conflict("the session is still recording: stop it first")
     cal_src = sid

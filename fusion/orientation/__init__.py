@@ -9,10 +9,13 @@ Methods (see ``docs/orientation.md``):
   magnetic disturbance rejection, 6D without magnetometer, fast start-up, irregular
   time steps).
 
-``estimate_orientation(..., offline=True)`` is imucap HD, the acausal estimate of a whole
-recording (:mod:`fusion.orientation.offline`): a batch-only smoother around ``imucap``, not a
-method of :data:`METHODS` (it has no streaming update, so :class:`OrientationFilter` cannot run
-it).
+``estimate_orientation(..., offline=True)``, or ``method="offline"``, is imucap HD, the acausal
+estimate of a whole recording (:mod:`fusion.orientation.offline`): a batch-only smoother around
+``imucap``. It does not fulfil the method contract (:class:`OrientationMethod`: a streaming
+update and a compiled kernel, what the live pipeline and playback run), so it is not in
+:data:`METHODS` but in :data:`OFFLINE_METHODS`; :data:`BATCH_METHODS` lists every name that batch
+work (``estimate_orientation``, session processing and the exports) takes, and
+:func:`streaming_method` names the method that runs live in its place.
 
 Shapes: one node ``(T, 3)`` -> ``(T, 4)``; many nodes ``(T, N, 3)`` -> ``(T, N, 4)``.
 Output is ``q_world_sensor``, wxyz, world frame ENU (x east, y north, z up).
@@ -28,6 +31,9 @@ from fusion.orientation.contract import OrientationMethod
 
 __all__ = [
     "METHODS",
+    "OFFLINE_METHODS",
+    "BATCH_METHODS",
+    "streaming_method",
     "estimate_orientation",
     "OrientationFilter",
     "method_module",
@@ -43,6 +49,24 @@ METHODS: dict[str, str] = {
     "cf": "fusion.orientation.complementary",
     "gyro": "fusion.orientation.gyro_integration",
 }
+
+
+#: batch-only methods (no streaming update): name -> the method of :data:`METHODS` it smooths
+OFFLINE_METHODS: dict[str, str] = {"offline": "imucap"}
+
+#: every method name that batch work takes: :data:`METHODS`, then :data:`OFFLINE_METHODS`
+BATCH_METHODS: tuple[str, ...] = (*METHODS, *OFFLINE_METHODS)
+
+
+def streaming_method(method: str) -> str:
+    """The method of :data:`METHODS` that runs ``method`` in a stream (the live pipeline, a
+    playback, a saved filter state): ``method`` itself, or the method a batch-only one smooths
+    (``offline`` -> ``imucap``). Raises ``ValueError`` for a name not in :data:`BATCH_METHODS`."""
+    if method in OFFLINE_METHODS:
+        return OFFLINE_METHODS[method]
+    if method not in METHODS:
+        raise ValueError(f"unknown orientation method {method!r}; choose one of {', '.join(BATCH_METHODS)}")
+    return method
 
 
 def method_module(method: str) -> OrientationMethod:
@@ -143,8 +167,9 @@ def estimate_orientation(
     t : (T,) array, optional
         Timestamps in s, for irregular sampling and gaps (overrides ``rate_hz`` spacing).
     method : str
-        One of :data:`METHODS`.
+        One of :data:`BATCH_METHODS` (``offline``: as ``method="imucap", offline=True``).
     params : the method's ``Params``, optional
+        For ``offline``, imucap's.
     offline : bool
         The acausal imucap HD estimate (forward-backward smoothing of the bias, inclination,
         heading and magnetic disturbance over the whole recording,
@@ -154,6 +179,8 @@ def estimate_orientation(
     -------
     (T, 4) or (T, N, 4) array, wxyz, world frame ENU.
     """
+    if method in OFFLINE_METHODS:
+        method, offline = OFFLINE_METHODS[method], True
     mod = method_module(method)
     gyr, acc, mag, single = check_imu_arrays(gyr, acc, mag)
     T = gyr.shape[0]

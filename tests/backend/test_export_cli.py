@@ -61,3 +61,6 @@ def test_export_errors_say_what_to_do(recorded, tmp_path, capsys):
         == 2
     )
     assert "has no actor 9" in capsys.readouterr().err and not out.exists()
+    assert main(["export", sid, "--sessions", str(sessions), "--format", "csv", "--method", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown method 'nope'" in err and "offline" in err  # the names it takes

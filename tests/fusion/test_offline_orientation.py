@@ -118,6 +118,22 @@ def test_offline_needs_imucap_and_has_no_streaming_filter():
     assert q.shape == (10, 4) and np.all(np.isfinite(q))
 
 
+def test_offline_is_a_batch_method_by_name():
+    from fusion.orientation import BATCH_METHODS, METHODS, streaming_method
+
+    _, gyr, acc, mag, _ = synthetic(500, lambda t: np.zeros((len(t), 3)))
+    np.testing.assert_array_equal(
+        estimate_orientation(gyr, acc, mag, rate_hz=RATE, method="offline"),
+        estimate_orientation(gyr, acc, mag, rate_hz=RATE, offline=True),
+    )
+    assert "offline" in BATCH_METHODS and "offline" not in METHODS
+    assert streaming_method("offline") == "imucap" and streaming_method("cf") == "cf"
+    with pytest.raises(ValueError, match="unknown orientation method 'nope'.*offline"):
+        streaming_method("nope")
+    with pytest.raises(ValueError, match="unknown orientation method"):
+        OrientationFilter(1, method="offline")  # no streaming update
+
+
 def test_with_heading_of_keeps_the_inclination_and_takes_the_heading():
     from fusion.math import quaternion as qt
     from fusion.orientation.offline import with_heading_of

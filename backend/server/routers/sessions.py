@@ -22,7 +22,7 @@ from backend.server.services.actors import bodies_from_request
 from backend.server.strict_json import StrictJsonRoute
 from backend.sessions.errors import Conflict, Invalid, StorageError
 from backend.sessions.replay import open_playback, playable_raw
-from backend.sessions.reprocess import derive_session, process_session
+from backend.sessions.reprocess import derive_session, process_session, with_method
 from backend.sessions.store import SessionNotFound
 from backend.sessions.takes import check_label, edit_take, trim_session
 
@@ -47,7 +47,9 @@ class SessionImport(RequestBody):
 
 
 class Reprocess(RequestBody):
-    method: str = Field("imucap", description="orientation method")
+    method: str = Field(
+        "imucap", description="orientation method (offline: imucap HD, the whole take smoothed)"
+    )
     name: str | None = Field(None, max_length=1000)
     calibration_session: str | None = Field(
         None, description="take the calibration of this calibration session (for the actor it calibrated)"
@@ -221,6 +223,12 @@ def download(
     extra: str = Query(
         "", max_length=100, description="bvh: coupled joints to add, any of neck,clavicle,toe"
     ),
+    method: str | None = Query(
+        None,
+        max_length=40,
+        description="orientation method to process with (default: the session's own); offline: imucap HD, "
+        "the whole take smoothed",
+    ),
 ) -> Response:
     """raw (re-playable ``imucap`` raw file), csv (frames or samples table), bvh, json (metadata), zip (all,
     with the frames and BVH of every actor); glb (glTF 2.0), c3d, opensim (a zip of the .sto and .mot)."""
@@ -230,7 +238,7 @@ def download(
         bvh = BvhOptions(names=names, rest=rest, units=units, fps=fps, extra=BvhOptions.parse_extra(extra))
     except ValueError as exc:
         raise Invalid(str(exc)) from None
-    meta = _meta(ctx, sid)
+    meta = with_method(_meta(ctx, sid), method)
     _not_recording(ctx, sid)
     d = session_download(ctx.store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
     if d.path is None:
