@@ -38,6 +38,7 @@ __all__ = [
     "silent_nodes",
     "gateway_is_silent",
     "expire_silent",
+    "forget_nodes",
     "check_limits",
 ]
 
@@ -100,6 +101,20 @@ def expire_silent(gateways: dict, stats, status: dict, timeout_s: float, now: fl
             stats.dropped["expired_nodes"] += len(quiet)
             out.append(Expired(gid, tuple(quiet)))
     return out
+
+
+def forget_nodes(gw, stats, status: dict, nodes) -> Expired:
+    """Forget ``nodes`` (ids) of the live gateway ``gw`` now, configs included: a SlimeVR board
+    moved to another actor (:mod:`backend.ingest.slimevr_actors`). ``stats`` and ``status`` as
+    :func:`expire_silent`. Returns what was forgotten."""
+    nodes = sorted({int(n) for n in nodes})
+    for n in nodes:
+        gw.configs[n], gw.announced[n], gw.rate[n] = None, None, 0.0
+        status.pop((gw.gateway_id, n), None)
+    if (c := stats.counters.get(gw.gateway_id)) is not None:
+        c.forget(nodes)
+    gw.timelines.reset(nodes)
+    return Expired(gw.gateway_id, tuple(nodes))
 
 
 def check_limits(timeout_s: float | None, max_gateways: int, max_nodes_per_gateway: int) -> None:

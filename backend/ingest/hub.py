@@ -24,7 +24,7 @@ import numpy as np
 
 from backend.ingest import segment_assignments as sa
 from backend.ingest.clock_guard import QUARANTINE_REASON
-from backend.ingest.gateways import Expired, GatewayState, check_limits, expire_silent
+from backend.ingest.gateways import Expired, GatewayState, check_limits, expire_silent, forget_nodes
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_SLIMEVR, RAW_UDP, RawPacket, SampleBatch
 from backend.ingest.slimevr_feed import SlimeVRFeed
 from backend.ingest.stats import IngestStats, RateLimitedLog
@@ -137,6 +137,16 @@ class Ingest:
             self._log.warning(
                 "expired", "forgot silent gateways/nodes: %s", [(e.gateway_id, e.nodes) for e in out]
             )
+        self._tell_expired(out)
+        return out
+
+    def forget_nodes(self, gateway_id: int, nodes) -> None:
+        """Forget ``nodes`` of ``gateway_id`` now, configs too (a SlimeVR board moved to another
+        actor), and tell the expiry listeners as after a silence."""
+        if (gw := self._gateways.get(gateway_id)) is not None and len(nodes):
+            self._tell_expired([forget_nodes(gw, self.stats, self.status, nodes)])
+
+    def _tell_expired(self, out: list[Expired]) -> None:
         for e in out:
             for fn in self._expiry_listeners:
                 try:
@@ -144,7 +154,6 @@ class Ingest:
                 except Exception as exc:  # noqa: BLE001 - a listener must not stop ingest
                     self.stats.listener_errors += 1
                     self._log.warning("expiry_listener", "expiry listener %r failed: %r", fn, exc)
-        return out
 
     def expire_if_due(self, now: float) -> None:
         """:meth:`expire` if its once-a-second turn has come (every feed calls this)."""
@@ -252,14 +261,8 @@ class Ingest:
         self.stats.packets += 1
         self.stats.bytes += len(data)
         self.expire_if_due(now)
-        raw = RawPacket(
-            RAW_CAN_FD if is_fd else RAW_CAN,
-            now,
-            bytes(data),
-            int(arbitration_id) & 0xFFFFFFFF,
-            True,
-            gateway_id & 0xFFFF,
-        )
+        kind = RAW_CAN_FD if is_fd else RAW_CAN
+        raw = RawPacket(kind, now, bytes(data), int(arbitration_id) & 0xFFFFFFFF, True, gateway_id & 0xFFFF)
         try:
             d = can_codec.decode_frame(
                 int(arbitration_id),
@@ -464,13 +467,8 @@ class Ingest:
             rec, node = rec[keep], node[keep]
         lsb = gw.lsb[node]
         acc_c, gyr_c = rec["acc"], rec["gyr"]
-        sat = (
-            (acc_c == 32767).any(1)
-            | (acc_c == -32768).any(1)
-            | (gyr_c == 32767).any(1)
-            | (gyr_c == -32768).any(1)
-            | ((rec["status"] & int(Status.ACC_SATURATED | Status.GYR_SATURATED)) != 0)
-        )
+        sat = ((acc_c == 32767) | (acc_c == -32768) | (gyr_c == 32767) | (gyr_c == -32768)).any(1)
+        sat |= (rec["status"] & int(Status.ACC_SATURATED | Status.GYR_SATURATED)) != 0
         batch = SampleBatch(
             source=source,
             gateway_id=gw.gateway_id,

@@ -6,13 +6,16 @@ it is once, in its handshake (board, IMU and MCU types, firmware, MAC); every la
 known only by the address it came from. So the feed keeps a table of boards by sender address
 (``key``: the IPv4 address as a u32 and the port, as the raw file stores them), and
 
-- gives each board a **gateway id** from its MAC (:func:`gateway_id_for`: ``0xF000`` plus 12
-  bits of its CRC-32, the next free one on a clash), so the hub's gateway table, its caps and
-  its silence expiry (:mod:`backend.ingest.gateways`) hold for trackers as for imucap suits,
-  and a board keeps its id (its actor) across reconnects and in recordings;
-- makes each tracker (sensor id 0..63) a **node** of that gateway with a
+- puts each board in an **actor** (a gateway id) by its MAC (:attr:`SlimeVRFeed.actors`,
+  :mod:`backend.ingest.slimevr_actors`): every board in one SlimeVR actor
+  (:data:`~backend.ingest.slimevr_actors.DEFAULT_ACTOR`) until the user moves one
+  (:meth:`SlimeVRFeed.move`) to another SlimeVR actor or to any gateway's actor (a mixed
+  actor), so the hub's gateway table, its caps and its silence expiry
+  (:mod:`backend.ingest.gateways`) hold for trackers as for imucap suits;
+- makes each tracker (sensor id 0..63) a **node** of that actor, its id allocated per
+  ``(MAC, sensor)`` and kept (across reconnects, restarts and in recordings), with a
   :class:`~backend.protocol.layout.NodeConfig` of :data:`NOMINAL_RATE_HZ` and the segment
-  assigned to ``(MAC, sensor)`` (:meth:`SlimeVRFeed.assign`), so each board is one actor;
+  assigned to ``(MAC, sensor)`` (:meth:`SlimeVRFeed.assign`);
 - turns each rotation into a sample: ``q_world_sensor`` as sent (:mod:`backend.protocol.slimevr`),
   time ``t`` the receive time (s, host clock: trackers send no timestamps), angular rate from
   consecutive quaternions (rad/s, sensor frame), specific force from the last linear
@@ -44,6 +47,7 @@ import numpy as np
 from backend.ingest import segment_assignments as sa
 from backend.ingest.gateways import Expired
 from backend.ingest.samples import RAW_SLIMEVR, RawPacket, SampleBatch
+from backend.ingest.slimevr_actors import DEFAULT_ACTOR, ActorFull, ActorTable, check_actor, is_slimevr_actor
 from backend.ingest.stats import RATE_PEAK_S
 from backend.protocol import slimevr as sv
 from backend.protocol.layout import MAX_NODE_ID, NodeConfig
@@ -54,7 +58,6 @@ __all__ = [
     "SlimeVRFeed",
     "Board",
     "Tracker",
-    "gateway_id_for",
     "address_key",
     "GATEWAY_BASE",
     "NOMINAL_RATE_HZ",
@@ -63,8 +66,8 @@ __all__ = [
     "RATE_PEAK_S",
 ]
 
-#: SlimeVR boards take gateway ids GATEWAY_BASE .. GATEWAY_BASE + 4095
-GATEWAY_BASE = 0xF000
+#: SlimeVR actors take gateway ids GATEWAY_BASE .. GATEWAY_BASE + 4095
+GATEWAY_BASE = DEFAULT_ACTOR
 #: the rate announced for a tracker's node (the grid rate of an export; trackers send 50-200 Hz)
 NOMINAL_RATE_HZ = 100
 #: a linear acceleration older than this is not paired with a rotation, s
@@ -84,22 +87,12 @@ def address_key(host: str, port: int) -> tuple[int, int]:
     return zlib.crc32(host.encode()) & 0xFFFFFFFF, int(port)
 
 
-def gateway_id_for(identity: str, taken: set[int]) -> int:
-    """The gateway id of the board ``identity`` (its MAC text): :data:`GATEWAY_BASE` plus 12 bits
-    of its CRC-32, or the next id not in ``taken``."""
-    h = zlib.crc32(identity.encode()) & 0xFFF
-    for k in range(4096):
-        gid = GATEWAY_BASE + (h + k) % 4096
-        if gid not in taken:
-            return gid
-    raise RuntimeError("no SlimeVR gateway id left")  # 4096 boards: the gateway cap stops that first
-
-
 @dataclass
 class Tracker:
-    """One tracker's last values (a node)."""
+    """One tracker's last values (a node: ``node``, its id in its board's actor)."""
 
     sensor: int
+    node: int
     state: int = 1
     imu: int = 0
     counter: int = 0
@@ -124,7 +117,7 @@ class Tracker:
 
 @dataclass
 class Board:
-    """One SlimeVR board: its handshake, gateway id, trackers and how to answer it."""
+    """One SlimeVR board: its handshake, its actor's gateway id, trackers and how to answer it."""
 
     key: tuple[int, int]
     identity: str  # MAC text (or the sender's address when the firmware sent no MAC)
@@ -156,6 +149,10 @@ class SlimeVRFeed:
         #: segments by board identity (MAC text) and sensor id; kept when a board goes away
         #: (:mod:`backend.ingest.segment_assignments`)
         self.assignments: sa.Assignments = {}
+        #: every board's actor and its trackers' node ids, by identity; kept when a board goes away
+        self.actors = ActorTable()
+        #: called after the feed changed :attr:`actors` itself (a new tracker's node id), to save it
+        self.on_actors_change: Callable[[], None] | None = None
         self.counts = {"handshakes": 0, "rotations": 0, "raw_imu": 0, "unused": 0}
         self._tokens, self._token_t = 2 * HANDSHAKES_PER_S, 0.0
         hub.add_expiry_listener(self._expired)
@@ -234,7 +231,7 @@ class SlimeVRFeed:
             return old
         for k in [k for k, b in self.boards.items() if b.identity == identity or k == key]:
             del self.boards[k]  # the same board from a new address, or a new board at this one
-        gid = gateway_id_for(identity, {b.gateway_id for b in self.boards.values()})
+        gid = self.actors.actor_of(identity)
         gw = self.hub.gateway_state(gid, now)
         if gw is None:
             return None
@@ -244,16 +241,37 @@ class SlimeVRFeed:
         return board
 
     def _tracker(self, board: Board, gw, sensor: int) -> Tracker | None:
-        """The tracker ``sensor`` of ``board`` (a node with its config); None (counted) above 63."""
+        """The tracker ``sensor`` of ``board`` (a node of its actor with its config); None
+        (counted) above 63 or when its actor has no node id left."""
         tr = board.trackers.get(sensor)
         if tr is None:
             if sensor > MAX_NODE_ID:
                 self.hub.count_bad(sv.SlimeReason.BAD_SENSOR.value, f"sensor id {sensor}")
                 return None
-            tr = board.trackers[sensor] = Tracker(sensor)
-        if gw.configs[sensor] is None or gw.configs[sensor].segment != self.segment_of(board, sensor):
-            self.hub.set_node_config(gw, NodeConfig(sensor, self.segment_of(board, sensor), NOMINAL_RATE_HZ))
+            known = self.actors.node_of(board.identity, sensor) is not None
+            try:
+                node = self.actors.allocate(board.identity, sensor, self._reserved(board.gateway_id))
+            except ActorFull:
+                self.hub.stats.dropped["over_node_cap"] += 1
+                return None
+            tr = board.trackers[sensor] = Tracker(sensor, node)
+            if not known:
+                self._actors_changed()
+        cfg = gw.configs[tr.node]
+        if cfg is None or cfg.segment != self.segment_of(board, sensor):
+            self.hub.set_node_config(gw, NodeConfig(tr.node, self.segment_of(board, sensor), NOMINAL_RATE_HZ))
         return tr
+
+    def _reserved(self, actor: int) -> set[int]:
+        """The node ids of ``actor`` that are not trackers (its suit's own): none in a SlimeVR actor."""
+        if is_slimevr_actor(actor):
+            return set()
+        trackers = self.actors.used(actor)
+        return {n for g, n in self.hub.configs() if g == actor and n not in trackers}
+
+    def _actors_changed(self) -> None:
+        if self.on_actors_change is not None:
+            self.on_actors_change()
 
     def _take(self, board: Board, gw, p, now: float, rotations: list) -> None:
         if isinstance(p, sv.RotationAcceleration):
@@ -276,8 +294,8 @@ class SlimeVRFeed:
         elif isinstance(p, sv.SignalStrength):
             board.status["rssi_dbm"] = p.rssi_dbm
         elif isinstance(p, sv.Temperature):
-            if p.sensor in board.trackers:
-                self.hub.status.setdefault((board.gateway_id, p.sensor), {})["temperature_c"] = p.celsius
+            if (tr := board.trackers.get(p.sensor)) is not None:
+                self.hub.status.setdefault((board.gateway_id, tr.node), {})["temperature_c"] = p.celsius
         elif isinstance(p, sv.RawImu):
             self.counts["raw_imu"] += 1
             if p.sensor in board.trackers:
@@ -287,8 +305,8 @@ class SlimeVRFeed:
 
     def _board_status(self, board: Board) -> None:
         """The board's battery and signal on every tracker's status."""
-        for s in board.trackers:
-            st = self.hub.status.setdefault((board.gateway_id, s), {})
+        for tr in board.trackers.values():
+            st = self.hub.status.setdefault((board.gateway_id, tr.node), {})
             if "battery_v" in board.status and np.isfinite(board.status["battery_v"]):
                 st["battery_mv"] = int(round(board.status["battery_v"] * 1000))
             st.update({k: board.status[k] for k in ("battery_level", "rssi_dbm") if k in board.status})
@@ -315,7 +333,7 @@ class SlimeVRFeed:
             tr.q_world_sensor, tr.t = q_ws[k], now
             tr.hold_rate(float(rate_norm[k]), now)
             tr.counter += 1
-            node[k], counter[k] = tr.sensor, tr.counter
+            node[k], counter[k] = tr.node, tr.counter
         self.counts["rotations"] += K
         batch = SampleBatch(
             source,
@@ -335,11 +353,12 @@ class SlimeVRFeed:
 
     def _expired(self, e: Expired) -> None:
         """The hub forgot a gateway or nodes: a board keeps its address and identity (its next
-        packet takes a gateway again), its forgotten trackers start over."""
+        packet takes a gateway again), its forgotten trackers start over (same node ids)."""
+        gone = None if e.nodes is None else {int(n) for n in e.nodes}
         for board in self.boards.values():
             if board.gateway_id == e.gateway_id:
-                for s in list(board.trackers) if e.nodes is None else e.nodes:
-                    board.trackers.pop(int(s), None)
+                for s in [s for s, t in board.trackers.items() if gone is None or t.node in gone]:
+                    del board.trackers[s]
 
     # ---- the server's side -------------------------------------------------------------------
     def heartbeat(self, now: float | None = None) -> None:
@@ -353,9 +372,34 @@ class SlimeVRFeed:
     def segment_of(self, board: Board, sensor: int) -> str | None:
         return sa.assigned(self.assignments, board.identity, sensor)
 
-    def identity_of(self, gateway_id: int) -> str | None:
-        """The identity (MAC text) of the board that is gateway ``gateway_id``; None if none is."""
-        return next((b.identity for b in self.boards.values() if b.gateway_id == gateway_id), None)
+    def tracker_at(self, gateway_id: int, node: int) -> tuple[str, int] | None:
+        """``(identity, sensor)`` of the tracker that is node ``node`` of actor ``gateway_id``
+        (connected or not); None if no tracker is."""
+        return self.actors.tracker_at(gateway_id, node)
+
+    def segments_in(self, actor: int, but: str | None = None) -> dict[int, str]:
+        """The segments assigned to the trackers of ``actor`` (connected or not; not those of
+        board ``but``): ``{node id: segment}``."""
+        out = {}
+        for n, (mac, s) in self.actors.used(actor, but).items():
+            if (seg := sa.assigned(self.assignments, mac, s)) is not None:
+                out[n] = seg
+        return out
+
+    def move(self, identity: str, actor: int, now: float | None = None) -> None:
+        """Put board ``identity`` (MAC text) in ``actor`` (a gateway id): its trackers leave their
+        actor at once and are nodes of the new one, with new node ids there, kept from now on.
+        ValueError for a bad actor, ActorFull (nothing changed) if it has too few free node ids."""
+        actor, now = check_actor(actor), time.time() if now is None else now
+        if self.actors.actor_of(identity) == actor and identity in self.actors.places:
+            return
+        boards = [b for b in self.boards.values() if b.identity == identity]
+        sensors = {s for b in boards for s in b.trackers}
+        self.actors.move(identity, actor, sensors, self._reserved(actor))
+        for board in boards:
+            self.hub.forget_nodes(board.gateway_id, [t.node for t in board.trackers.values()])
+            board.gateway_id, board.trackers = actor, {}  # the next rotation takes the new node ids
+        self._actors_changed()
 
     def assign(self, identity: str, sensor: int, segment: str | None) -> None:
         """Put tracker ``sensor`` of board ``identity`` (MAC text) on ``segment`` (None: none); a
@@ -372,13 +416,15 @@ class SlimeVRFeed:
                     self._tracker(board, gw, sensor)
 
     def status(self, now: float | None = None) -> list[dict]:
-        """Per board: identity, gateway id (its actor), handshake, battery/signal, trackers (with
-        ``rate_rad_s``, their peak angular rate of the last :data:`RATE_PEAK_S` before ``now``)."""
+        """Per board: identity, gateway id (its actor's), handshake, battery/signal, trackers (their
+        node ids in the actor, ``rate_rad_s``: their peak angular rate of the last
+        :data:`RATE_PEAK_S` before ``now``)."""
         now = time.time() if now is None else now
         return [
             {
                 "mac": b.identity,
                 "gateway_id": b.gateway_id,
+                "actor": b.gateway_id,
                 "board": b.handshake.board,
                 "imu": b.handshake.imu,
                 "mcu": b.handshake.mcu,
@@ -389,7 +435,7 @@ class SlimeVRFeed:
                 "trackers": [
                     {
                         "sensor": s,
-                        "node": s,
+                        "node": t.node,
                         "state": t.state,
                         "imu": t.imu,
                         "segment": self.segment_of(b, s),
@@ -398,5 +444,5 @@ class SlimeVRFeed:
                     for s, t in sorted(b.trackers.items())
                 ],
             }
-            for b in sorted(self.boards.values(), key=lambda b: b.gateway_id)
+            for b in sorted(self.boards.values(), key=lambda b: (b.gateway_id, b.identity))
         ]

@@ -60,12 +60,26 @@ async def _start_slimevr(ctx: ServerContext) -> None:
     """Listen for SlimeVR trackers (``--slimevr-port``, 0: off) with their saved assignments; a
     port in use is reported (``/api/health``: ``slimevr.error``), the server runs without it."""
     from backend.ingest import SlimeVRSource
-    from backend.sessions.tracker_assignments import load_assignments
+    from backend.sessions.tracker_assignments import (
+        load_assignments,
+        load_tracker_actors,
+        save_tracker_actors,
+    )
 
     s = ctx.settings
     if not s.slimevr_port:
         return
-    ctx.ingest.slimevr.assignments = load_assignments(ctx.store.root)
+    feed = ctx.ingest.slimevr
+    feed.assignments = load_assignments(ctx.store.root)
+    feed.actors = load_tracker_actors(ctx.store.root)
+
+    def save_actors() -> None:  # a new tracker's node id: kept across restarts
+        try:
+            save_tracker_actors(ctx.store.root, feed.actors)
+        except OSError as exc:
+            log.warning("cannot save the SlimeVR boards' actors: %s", exc)
+
+    feed.on_actors_change = save_actors
     src = SlimeVRSource(ctx.ingest, s.effective_udp_host, s.slimevr_port)
     try:
         await src.start()

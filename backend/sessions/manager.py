@@ -124,6 +124,7 @@ class CaptureManager:
                 nodes=self.nodes_meta(),
                 fusion=self.fusion_meta(),
                 slimevr_trackers=assignments_to_json(self.ingest.slimevr.assignments),
+                slimevr_actors=self.ingest.slimevr.actors.to_json(),
                 node_segments=assignments_to_json(self.ingest.node_segments),
                 **(extra or {}),
             )
@@ -238,6 +239,7 @@ class CaptureManager:
             "bytes": rec.bytes_written,
             "nodes": self.nodes_meta() or self.store.get(sid).get("nodes", []),
             "slimevr_trackers": assignments_to_json(self.ingest.slimevr.assignments),
+            "slimevr_actors": self.ingest.slimevr.actors.to_json(),
             "node_segments": assignments_to_json(self.ingest.node_segments),
         }
         if rec.state == "error":

@@ -18,6 +18,7 @@ from backend.aio import cancel_and_wait
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_file import read_raw
 from backend.ingest.samples import is_slimevr_handshake
+from backend.ingest.slimevr_actors import ActorTable
 from backend.live.pipeline import LivePipeline
 from backend.live.poses import PoseHub
 
@@ -44,16 +45,19 @@ class Playback:
         checkpoints: list | None = None,
         actor_calibrations: dict | None = None,
         tracker_assignments: dict | None = None,
+        tracker_actors: dict | None = None,
         actor_bodies: dict | None = None,
         node_segments: dict | None = None,
     ):
         """``calibration``: the recording's default; ``actor_calibrations``: ``{gateway id:
         CalibrationResult}``, the actors' own (as live, :class:`~backend.live.pipeline.LivePipeline`);
         ``tracker_assignments``: the SlimeVR trackers' segments when it was recorded
-        (``{MAC: {sensor: segment}}``) and ``node_segments`` the other nodes' assigned in place of
+        (``{MAC: {sensor: segment}}``) and ``tracker_actors`` their boards' actors (``meta.json``'s
+        ``slimevr_actors``), ``node_segments`` the other nodes' assigned in place of
         what they announce (``{gateway id text: {node: segment or None}}``); ``actor_bodies``: ``{gateway id: BodyProportions}``, the
         actors' own proportions when it was recorded."""
         self.tracker_assignments = dict(tracker_assignments or {})
+        self.tracker_actors = dict(tracker_actors or {})
         self.node_segments = dict(node_segments or {})
         self.hub, self.session_id = hub, session_id
         self.actor_calibrations = dict(actor_calibrations or {})
@@ -121,6 +125,7 @@ class Playback:
         """
         ingest = Ingest()
         ingest.slimevr.assignments = dict(self.tracker_assignments)
+        ingest.slimevr.actors = ActorTable.from_json(self.tracker_actors)
         ingest.node_segments = dict(self.node_segments)
         pipeline = LivePipeline(
             PoseHub(),

@@ -28,6 +28,7 @@ from backend.ingest.hub import Ingest
 from backend.ingest.raw_batch import RawBatch, read_batch
 from backend.ingest.replay_source import replay_into
 from backend.ingest.segment_assignments import effective
+from backend.ingest.slimevr_actors import ActorTable
 from backend.protocol.layout import Status
 from backend.sessions.node_samples import CountSamples, NodeSamples, increasing
 from fusion.calibration.result import CalibrationResult, NodeCalibration
@@ -105,6 +106,7 @@ def read_samples(
     *,
     reference: bool = False,
     tracker_assignments: dict[str, dict[int, str]] | None = None,
+    tracker_actors: dict | None = None,
     node_segments: dict[str, dict[int, str | None]] | None = None,
 ) -> tuple[list[NodeSamples], dict]:
     """The samples a replay of a raw file through a fresh :class:`Ingest` delivers: per-node
@@ -116,12 +118,13 @@ def read_samples(
     by packet through the ingest instead (what a file with CAN frames or SlimeVR datagrams always
     is), the same samples, slower. ``tracker_assignments``: the SlimeVR trackers' segments
     (``{MAC: {sensor: segment}}``, as saved with the session); their recorded datagrams go through
-    the same codec and feed as live. ``node_segments``: the other nodes' segments assigned in
+    the same codec and feed as live, their boards in the actors of ``tracker_actors`` (``meta.json``'s
+    ``slimevr_actors``, :mod:`backend.ingest.slimevr_actors`). ``node_segments``: the other nodes' segments assigned in
     place of what they announce (``{gateway id text: {node: segment or None}}``, as saved with
     the session, :mod:`backend.ingest.segment_assignments`)."""
     batch = None if reference else read_batch(raw_path, counts=True)
     if batch is None:
-        batch = _replay(raw_path, tracker_assignments, node_segments)
+        batch = _replay(raw_path, tracker_assignments, node_segments, tracker_actors)
     out = []
     not_increasing = 0
     for (gw, n), cat in sorted(batch.columns.items()):
@@ -164,10 +167,16 @@ def read_samples(
     return out, info
 
 
-def _replay(raw_path: str | Path, tracker_assignments: dict | None, node_segments: dict | None) -> RawBatch:
+def _replay(
+    raw_path: str | Path,
+    tracker_assignments: dict | None,
+    node_segments: dict | None,
+    tracker_actors: dict | None,
+) -> RawBatch:
     """The reference: the raw file replayed packet by packet through a fresh :class:`Ingest`."""
     ingest = Ingest()
     ingest.slimevr.assignments = dict(tracker_assignments or {})
+    ingest.slimevr.actors = ActorTable.from_json(tracker_actors or {}, str(raw_path))
     ingest.node_segments = dict(node_segments or {})
     batches = []
     ingest.add_sample_listener(batches.append)

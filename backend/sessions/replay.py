@@ -12,6 +12,7 @@ from backend.sessions.playback import Playback
 from backend.sessions.reprocess import (
     session_calibrations,
     session_node_segments,
+    session_tracker_actors,
     session_tracker_assignments,
 )
 from backend.sessions.store import SessionStore
@@ -64,6 +65,7 @@ def open_playback(
             filter_state=filter_state,
             checkpoints=load_checkpoints(folder),
             tracker_assignments=session_tracker_assignments(meta),
+            tracker_actors=session_tracker_actors(meta),
             node_segments=session_node_segments(meta),
         )
     except ValueError as exc:

@@ -20,6 +20,7 @@ from fusion.skeleton.body_model import BodyProportions
 __all__ = [
     "session_calibrations",
     "session_tracker_assignments",
+    "session_tracker_actors",
     "session_node_segments",
     "process_session",
     "derive_session",
@@ -82,6 +83,14 @@ def session_tracker_assignments(meta: dict) -> Assignments:
     return _session_table(meta, "slimevr_trackers")
 
 
+def session_tracker_actors(meta: dict) -> dict:
+    """The SlimeVR boards' actors and node ids when a session was recorded, as ``meta.json``
+    keeps them (``slimevr_actors``, :mod:`backend.ingest.slimevr_actors`); {} if none (sessions
+    recorded before boards were grouped: every board in the default actor on replay)."""
+    table = meta.get("slimevr_actors")
+    return table if isinstance(table, dict) else {}
+
+
 def session_node_segments(meta: dict) -> Assignments:
     """The segments assigned to its other nodes when a session was recorded (``{gateway id text:
     {node: segment or None}}``, :mod:`backend.ingest.segment_assignments`; {} if none, as in
@@ -121,7 +130,10 @@ def process_session(
         "joints": joints,
     }
     nodes, info = read_samples(
-        raw, tracker_assignments=session_tracker_assignments(meta), node_segments=session_node_segments(meta)
+        raw,
+        tracker_assignments=session_tracker_assignments(meta),
+        tracker_actors=session_tracker_actors(meta),
+        node_segments=session_node_segments(meta),
     )
     try:
         first = process_nodes(nodes, actor=actor, **settings)
@@ -193,6 +205,7 @@ def derive_session(
         parent=sid,
         nodes=meta.get("nodes", []),
         slimevr_trackers=meta.get("slimevr_trackers") or {},
+        slimevr_actors=session_tracker_actors(meta),
         node_segments=meta.get("node_segments") or {},
         fusion=fusion,
         duration_s=meta.get("duration_s"),

@@ -24,6 +24,7 @@ from backend.sessions.processing import filter_state_before, read_samples
 from backend.sessions.reprocess import (
     session_calibrations,
     session_node_segments,
+    session_tracker_actors,
     session_tracker_assignments,
 )
 from backend.sessions.store import RAW_NAME, SessionStore
@@ -155,6 +156,7 @@ def trim_session(
         trim={"session": sid, "start_s": start_s, "end_s": end_s},
         nodes=meta.get("nodes", []),
         slimevr_trackers=meta.get("slimevr_trackers") or {},
+        slimevr_actors=session_tracker_actors(meta),
         node_segments=meta.get("node_segments") or {},
         fusion=meta.get("fusion", {}),
         duration_s=span_s,
@@ -176,6 +178,7 @@ def trim_session(
             read_samples(
                 raw,
                 tracker_assignments=session_tracker_assignments(meta),
+                tracker_actors=session_tracker_actors(meta),
                 node_segments=session_node_segments(meta),
             )[0],
             part[0].recv_time,

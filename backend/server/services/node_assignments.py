@@ -1,6 +1,7 @@
 """Assigning any node to a segment from the studio (``PUT``/``DELETE /api/nodes/{gateway}/{node}``).
 
-A SlimeVR tracker's assignment is kept per board (its MAC, :func:`assign_tracker`); every other
+A SlimeVR tracker's assignment is kept per board (its MAC and sensor id, :func:`assign_tracker`,
+whatever actor the board is in); every other
 node's per gateway in ``Ingest.node_segments``, in place of the segment it announces
 (:mod:`backend.ingest.segment_assignments`), saved in ``<sessions>/node_segments.json``. Either
 way the live pipeline follows at once, and recordings keep what was in force.
@@ -12,25 +13,12 @@ import copy
 
 from backend.ingest import segment_assignments as sa
 from backend.server.context import ServerContext
+from backend.server.services.segment_holders import segment_holder, taken_message
 from backend.server.services.trackers import assign_tracker
 from backend.sessions.errors import NotFound
 from backend.sessions.tracker_assignments import NODES, save_assignments
 
-__all__ = ["assign_node", "restore_node", "segment_holder"]
-
-
-def segment_holder(ctx: ServerContext, gateway_id: int, node: int, segment: str) -> int | None:
-    """Another node of ``gateway_id`` (the same actor) that is on ``segment`` now, or will be
-    when it is back (assigned while away); None if none."""
-    for (g, n), cfg in sorted(ctx.ingest.configs().items()):
-        if g == gateway_id and n != node and cfg.segment == segment:
-            return n
-    mac = ctx.ingest.slimevr.identity_of(gateway_id)
-    if mac is None:
-        away = ctx.ingest.node_segments.get(sa.gateway_key(gateway_id), {})
-    else:  # a board's trackers, kept by its MAC
-        away = ctx.ingest.slimevr.assignments.get(mac, {})
-    return next((n for n, seg in sorted(away.items()) if n != node and seg == segment), None)
+__all__ = ["assign_node", "restore_node"]
 
 
 def _known(ctx: ServerContext, gateway_id: int, node: int) -> None:
@@ -56,13 +44,10 @@ def assign_node(ctx: ServerContext, gateway_id: int, node: int, segment: str | N
     _known(ctx, gateway_id, node)
     sa.check_assignment(node, segment)
     if segment is not None and (other := segment_holder(ctx, gateway_id, node, segment)) is not None:
-        raise ValueError(
-            f"{segment} is taken by node {other} of gateway {gateway_id} (the same actor): "
-            f"unassign that one first (PUT /api/nodes/{gateway_id}/{other} with segment null)"
-        )
-    mac = ctx.ingest.slimevr.identity_of(gateway_id)
-    if mac is not None:
-        assign_tracker(ctx, mac, node, segment)
+        raise ValueError(taken_message(segment, gateway_id, other))
+    tracker = ctx.ingest.slimevr.tracker_at(gateway_id, node)
+    if tracker is not None:
+        assign_tracker(ctx, *tracker, segment)
         return
     table = copy.deepcopy(ctx.ingest.node_segments)
     sa.assign(table, sa.gateway_key(gateway_id), node, segment)
@@ -72,10 +57,10 @@ def assign_node(ctx: ServerContext, gateway_id: int, node: int, segment: str | N
 def restore_node(ctx: ServerContext, gateway_id: int, node: int) -> None:
     """``node`` of ``gateway_id`` goes back to the segment it announces (a SlimeVR tracker: to
     none), saved. NotFound if it is neither connected nor assigned; OSError as :func:`assign_node`."""
-    mac = ctx.ingest.slimevr.identity_of(gateway_id)
-    if mac is not None:
+    tracker = ctx.ingest.slimevr.tracker_at(gateway_id, node)
+    if tracker is not None:
         _known(ctx, gateway_id, node)
-        assign_tracker(ctx, mac, node, None)
+        assign_tracker(ctx, *tracker, None)
         return
     table = copy.deepcopy(ctx.ingest.node_segments)
     if not sa.unassign(table, sa.gateway_key(gateway_id), node):

@@ -38,7 +38,6 @@ def node_list(ctx: ServerContext, *, active_only: bool = False) -> list[dict]:
     own = ctx.pipeline.actor_calibrations
     announced = ctx.ingest.announced()
     feed = ctx.ingest.slimevr
-    macs = {b.gateway_id: b.identity for b in feed.boards.values()}
     out = []
     for (gw, n), st in ctx.ingest.stats.nodes.items():
         if active_only and st.last_seen == 0.0:
@@ -54,15 +53,16 @@ def node_list(ctx: ServerContext, *, active_only: bool = False) -> list[dict]:
         d["health"] = health.get((gw, n), {})
         made = ctx.calibration_times.get(gw if gw in own else None)
         d["calibration_age_s"] = None if made is None or not d["calibrated"] else round(now - made, 1)
-        d["mac"] = mac = macs.get(gw)
-        if mac is None:
+        tracker = feed.tracker_at(gw, n)
+        d["mac"] = mac = None if tracker is None else tracker[0]
+        if tracker is None:
             d["segment_announced"] = announced.get((gw, n))
             d["segment_assigned"] = (
                 sa.assigned(ctx.ingest.node_segments, sa.gateway_key(gw), n, False) is not False
             )
         else:  # a tracker announces none: its segment is its assignment
             d["segment_announced"] = None
-            d["segment_assigned"] = sa.assigned(feed.assignments, mac, n) is not None
+            d["segment_assigned"] = sa.assigned(feed.assignments, mac, tracker[1]) is not None
         if st.last_seen == 0.0 or now - st.last_seen > RATE_PEAK_S:
             d["rate_rad_s"] = 0.0
         out.append(d)
