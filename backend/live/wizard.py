@@ -11,10 +11,12 @@ windows as phases; ``accept`` applies it to the live pipeline as the calibrated 
 (and the default when there is none or no other actor; ``backend/server/routers/calibration.py``) and
 saves it; ``redo`` drops a step (or everything) so it can be captured again.
 
-An actor whose nodes all bring their own orientation (SlimeVR trackers) is calibrated from
-those orientations: imucap's filter is not run, the gyro bias and magnetometer are skipped (the
-still and rotate steps say so; the heading is per node, from the walk or the T-pose); the
-N-pose/T-pose mounting and the facing apply as for any suit.
+Nodes that bring their own orientation (SlimeVR trackers, of one board or several) are
+calibrated from those orientations: imucap's filter is not run for them, their gyro bias and
+magnetometer are skipped (the still and rotate steps say so, naming them); the N-pose/T-pose
+mounting and the facing apply as for any suit. In a mixed actor (trackers next to nodes imucap
+fuses) only the trackers skip: the other nodes' gyro bias and magnetometer are fitted, imucap
+fuses them, and the heading is per node (from the walk or the T-pose) for all.
 """
 
 from __future__ import annotations
@@ -198,10 +200,20 @@ class CalibrationWizard:
         return grid, out["gyr"], out["acc"], out["mag"], [self._segments[k] for k in use], rate
 
     def own_orientation(self) -> np.ndarray | None:
-        """``q_world_sensor (T, N, 4)`` of the last :meth:`aligned` when every node brought its own
-        (SlimeVR trackers), else None (imucap fuses)."""
+        """``q_world_sensor (T, N, 4)`` of the last :meth:`aligned` when some node brought its own
+        (SlimeVR trackers; NaN throughout in the columns of the nodes imucap fuses), else None."""
+        own = self.own_nodes()
+        if not own.any():
+            return None
+        q = self._q_own.copy()
+        q[:, ~own] = np.nan
+        return q
+
+    def own_nodes(self) -> np.ndarray:
+        """``(N,)`` bool: the nodes of the last :meth:`aligned` that brought their own orientation
+        in every sample."""
         q = self._q_own
-        return q if q is not None and np.isfinite(q).all() else None
+        return np.zeros(0, bool) if q is None else np.isfinite(q).all(axis=(0, 2))
 
     def _slice(self, grid, step: str) -> slice | None:
         st = self.steps.get(step)
@@ -217,17 +229,24 @@ class CalibrationWizard:
             sl = self._slice(grid, st["step"])
             if sl is None:
                 raise WizardError("the window holds too few samples: repeat the step")
-            if self.own_orientation() is not None and st["step"] in ("still", "rotate"):
+            own = self.own_nodes()
+            skipped = [s for s, o in zip(segs, own) if o]
+            fused = [j for j, o in enumerate(own) if not o]
+            if st["step"] in ("still", "rotate") and skipped and not fused:
                 st["quality"] = {"skipped": "the trackers fuse on board: no gyro bias or magnetometer to fit"}
             elif st["step"] == "still":
-                r = estimate_gyro_bias(gyr[sl], acc[sl], rate_hz=rate, node_names=segs)
+                names = [segs[j] for j in fused]
+                r = estimate_gyro_bias(gyr[sl][:, fused], acc[sl][:, fused], rate_hz=rate, node_names=names)
                 st["quality"] = r.quality()
             elif st["step"] == "rotate":
-                q = {}
-                for j, s in enumerate(segs):
-                    cal = fit_magnetometer(mag[sl, j], node_name=s)
-                    q[s] = cal.quality()
-                st["quality"] = q
+                st["quality"] = {
+                    segs[j]: fit_magnetometer(mag[sl, j], node_name=segs[j]).quality() for j in fused
+                }
+            if skipped and fused and st["step"] in ("still", "rotate"):
+                st["quality"]["skipped"] = {
+                    "nodes": skipped,
+                    "why": "these trackers fuse on board: no gyro bias or magnetometer to fit",
+                }
             st["state"] = "done"
         except (CalibrationRefused, WizardError) as exc:
             st["state"] = "refused"
@@ -256,12 +275,16 @@ class CalibrationWizard:
         grid, gyr, acc, mag, segs, rate = self.aligned()
         sl = {s: self._slice(grid, s) for s in STEPS}
         reference = "pelvis" if "pelvis" in segs else segs[0]
-        q_own = self.own_orientation()
+        q_own, own = self.own_orientation(), self.own_nodes()
+        gyr, mag = gyr.copy(), mag.copy()
+        gyr[:, own], mag[:, own] = 0.0, 0.0  # trackers: no gyro bias to find, no magnetometer
+        fused = np.flatnonzero(~own)
+        rotate = sl["rotate"]
         try:
             result, _ = calibrate_recording(
-                np.zeros_like(gyr) if q_own is not None else gyr,  # trackers: no gyro bias to find
+                gyr,
                 acc,
-                None if q_own is not None else mag,  # trackers: no magnetometer
+                None if not len(fused) else mag,
                 q_world_sensor=q_own,
                 rate_hz=rate,
                 segments=segs,
@@ -269,9 +292,9 @@ class CalibrationWizard:
                 still=sl["still"],
                 walk=sl["walk"],
                 tpose=sl["tpose"],
-                mag_windows=None if q_own is not None else sl["rotate"],
+                mag_windows=None if rotate is None or not len(fused) else {int(j): rotate for j in fused},
                 mag_kept=None
-                if q_own is not None or sl["rotate"] is not None or in_force is None
+                if not len(fused) or rotate is not None or in_force is None
                 else _mag_of(in_force, segs),
                 facing_rad=self.facing_rad,
                 reference=reference,

@@ -17,7 +17,9 @@ joint turn about its flexion axis.
 
 Without magnetometer data every node keeps its own heading reference (``per_node``);
 with it all nodes share north (``shared``) and the facing comes from the pelvis walk
-(or ``facing_rad`` if given, then no walk is needed).
+(or ``facing_rad`` if given, then no walk is needed). Nodes that bring their own orientation
+(trackers that fuse on board, next to nodes imucap fuses in a mixed actor) have no shared north:
+then every node keeps its own heading reference too.
 """
 
 from __future__ import annotations
@@ -112,8 +114,11 @@ def calibrate_recording(
         Per-node mode with a walk: refine the child's facing so that the joint turns
         about its hinge axis during the walk (:func:`fusion.calibration.mounting.hinge_facing`).
     q_world_sensor : (T, N, 4) array, optional
-        Orientations already estimated from the corrected signals; otherwise
-        ``fusion.estimate_orientation(method=method)`` runs here.
+        Orientations already estimated from the corrected signals, or brought by the nodes
+        (trackers that fuse on board); a node whose column is NaN throughout is estimated here
+        (``fusion.estimate_orientation(method=method)``, as every node is without this). With
+        such a mixed set the heading is per node (mode ``per_node``, from the walk or the
+        T-pose): the trackers' worlds share no magnetic north with imucap's.
 
     Raises
     ------
@@ -166,17 +171,27 @@ def calibrate_recording(
     g_c, _, m_c = result.correct_imu(gyr, None, mag)
 
     # 3. orientations
+    own = np.zeros(N, bool)  # the nodes that bring their own orientation
     if q_world_sensor is None:
         from fusion.orientation import estimate_orientation
 
         q = estimate_orientation(g_c, acc, m_c, rate_hz=rate_hz, method=method)
     else:
-        q = np.asarray(q_world_sensor, dtype=float)
+        q = np.array(q_world_sensor, dtype=float)
         if q.shape != (T, N, 4):
             raise ValueError(f"q_world_sensor must have shape ({T}, {N}, 4), got {q.shape}")
+        fuse = np.isnan(q).all(axis=(0, 2))  # the nodes imucap fuses here
+        own = ~fuse
+        if fuse.any():
+            from fusion.orientation import estimate_orientation
+
+            m_f = None if m_c is None else m_c[:, fuse]
+            q[:, fuse] = estimate_orientation(g_c[:, fuse], acc[:, fuse], m_f, rate_hz=rate_hz, method=method)
+        if not np.isfinite(q).all():
+            raise ValueError("q_world_sensor has non-finite values in a node that brings its own")
 
     # 4. facing of every node, 5. heading alignment
-    mode = "shared" if mag is not None else "per_node"
+    mode = "shared" if mag is not None and not own.any() else "per_node"
     facing = np.full(N, np.nan)
     if walk is not None:
         fr = facing_from_walk(
