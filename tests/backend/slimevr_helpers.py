@@ -80,3 +80,35 @@ def board_packets(mac: bytes, quats: list, sensor: int = 0, start: int = 1) -> l
     for k, q in enumerate(quats):
         out.append(sv.encode_packet(sv.Rotation(sensor, tuple(float(v) for v in q)), start + k))
     return out
+
+
+class SocketBoard:
+    """A SlimeVR board of our own over real UDP (the emulator has one fixed MAC): its MAC, its
+    trackers' sensor ids; ``hello()`` sends the handshake from a new local port (a reconnect from
+    another address), ``send(q_wxyz)`` one bundle of every tracker's rotation, numbered on."""
+
+    def __init__(self, port: int, mac: bytes, sensors=(0, 1), host: str = "127.0.0.1"):
+        import socket
+
+        self._socket = socket
+        self.addr, self.mac, self.sensors = (host, port), mac, tuple(sensors)
+        self.number, self.sock = 0, None
+
+    def hello(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+        self.sock = self._socket.socket(self._socket.AF_INET, self._socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.number = 0
+        self.sock.sendto(board_packets(self.mac, [])[0], self.addr)
+
+    def send(self, q_wxyz=(1.0, 0.0, 0.0, 0.0)) -> None:
+        self.number += 1
+        rot = tuple(sv.Rotation(s, tuple(float(v) for v in q_wxyz)) for s in self.sensors)
+        self.sock.sendto(sv.encode_packet(sv.Bundle(rot), self.number), self.addr)
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
