@@ -4,7 +4,8 @@
 // rate is clearly the largest is picked), confirm. Saved by PUT /api/nodes/{gateway}/{node} (a
 // tracker per board, another node per gateway, in place of the segment it announces); DELETE gives
 // a node its own segment back. GET /api/nodes gives each node's peak angular rate of the last half
-// second (rate_rad_s).
+// second (rate_rad_s). The picture shows the actor picker's actor. SlimeVR boards (GET /api/trackers)
+// are listed with the actor they are in (all in one by default); PUT /api/trackers/{mac} moves one.
 (() => {
   const { api, el, show } = imucap;
   const SVG = "http://www.w3.org/2000/svg";
@@ -33,6 +34,8 @@
   const POLL_SHAKE_MS = 250, POLL_IDLE_MS = 1500;
 
   let nodes = [];                     // GET /api/nodes
+  let trackers = { boards: [], actors: {}, new_actor: null };  // GET /api/trackers
+  const boardRows = new Map();        // MAC -> the board's row
   let selected = null;                // the segment tapped
   let candidate = null;               // {gateway_id, node, how: "tap"|"shake"}: awaiting the confirm
   let busy = false;
@@ -41,7 +44,7 @@
   const keyOf = n => `${n.gateway_id}/${n.node}`;
   const find = c => nodes.find(n => n.gateway_id === c.gateway_id && n.node === c.node);
   // a SlimeVR tracker by its board's MAC (its assignment is kept per board), any other by its gateway
-  const name = n => n.mac ? `tracker ${n.node} of ${n.mac}` : `node ${n.node} of gateway ${n.gateway_id}`;
+  const name = n => n.mac ? `tracker ${n.sensor ?? n.node} of ${n.mac}` : `node ${n.node} of gateway ${n.gateway_id}`;
   const segLabel = s => LABEL[s] || s;
   const own = n => !n.mac && n.segment && !n.segment_assigned;  // on the segment it announces itself
 
@@ -76,7 +79,69 @@
     document.getElementById("body-picture").replaceChildren(svg);
   }
 
-  function holders(seg) { return nodes.filter(n => n.segment === seg); }
+  // the actor the picture shows: the actor picker's, when one of its nodes is listed (else every node)
+  function shownActor() {
+    const a = imucap.actor.current();
+    return a !== null && nodes.some(n => n.gateway_id === a) ? a : null;
+  }
+  function holders(seg) {
+    const a = shownActor();
+    return nodes.filter(n => n.segment === seg && (a === null || n.gateway_id === a));
+  }
+
+  const actorName = id => {
+    const a = imucap.actor.list().find(x => x.id === id);
+    return a && a.name ? `${a.name} (actor ${id})` : `actor ${id}`;
+  };
+
+  function boardRow(b) {
+    let r = boardRows.get(b.mac);
+    if (!r) {
+      const sel = el("select", { class: "actor", "aria-label": `actor of board ${b.mac}` });
+      sel.addEventListener("change", () => moveBoard(b.mac, Number(sel.value)));
+      r = el("div", { class: "board", "data-mac": b.mac }, el("span", { class: "label" }), el("span", { class: "small muted" }, "actor"), sel);
+      boardRows.set(b.mac, r);
+    }
+    r.dataset.actor = String(b.actor);
+    const segs = b.trackers.map(t => `${t.sensor}: ${t.segment ? segLabel(t.segment) : "none"}`).join(", ");
+    r.querySelector(".label").textContent = `board ${b.mac} \u00b7 ${b.trackers.length} tracker(s)${segs ? " (" + segs + ")" : ""}`;
+    const sel = r.querySelector("select.actor");
+    const ids = [...new Set([...nodes.map(n => n.gateway_id), ...Object.values(trackers.actors), b.actor])].sort((x, y) => x - y);
+    const opts = ids.map(id => [String(id), actorName(id)]);
+    if (trackers.new_actor !== null && !ids.includes(trackers.new_actor)) opts.push([String(trackers.new_actor), `a new actor (${trackers.new_actor})`]);
+    const want = opts.map(o => o.join("\u0000")).join("\u0001");
+    if (sel.dataset.options !== want && document.activeElement !== sel) {
+      sel.replaceChildren(...opts.map(([v, t]) => el("option", { value: v }, t)));
+      sel.dataset.options = want;
+    }
+    if (document.activeElement !== sel) sel.value = String(b.actor);
+    return r;
+  }
+
+  function renderBoards() {
+    const boards = trackers.boards || [];
+    document.getElementById("boards-box").hidden = !boards.length;
+    document.getElementById("board-count").textContent = boards.length ? `(${boards.length})` : "";
+    const shown = boards.map(boardRow), keep = new Set(shown);
+    for (const [k, r] of boardRows) if (!keep.has(r)) boardRows.delete(k);
+    document.getElementById("boards").replaceChildren(...shown);
+  }
+
+  async function moveBoard(mac, actor) {
+    if (busy) return;
+    busy = true;
+    try {
+      trackers = await api(`/api/trackers/${mac}`, { method: "PUT", body: { actor } });
+      take(await api("/api/nodes"));
+      show("message", "ok", `board ${mac} is in ${actorName(actor)} now: saved, and kept when it reconnects.`);
+      imucap.actor.refresh();
+    } catch (e) {
+      show("message", "error", "Could not move the board: " + e.message);
+    } finally {
+      busy = false;
+      render();
+    }
+  }
 
   function renderPicture() {
     for (const e of document.querySelectorAll("svg.body .seg")) {
@@ -112,9 +177,9 @@
       const pick = el("button", { class: "pick", onclick: () => tapNode(ref) }, label);
       const unassign = el("button", { class: "unassign", onclick: () => assign(ref, null) }, "Unassign");
       const restore = el("button", { class: "restore", onclick: () => restoreOwn(ref) }, "Its own segment");
-      // data-sensor: a tracker's sensor id is its node id
+      // data-sensor: a tracker's sensor id on its board (data-node: its node id in its actor)
       r = el("div", { class: "tracker", "data-gateway": String(n.gateway_id), "data-node": String(n.node),
-        "data-sensor": String(n.node), "data-mac": n.mac || "" }, pick, meter, unassign, restore);
+        "data-sensor": String(n.sensor ?? n.node), "data-mac": n.mac || "" }, pick, meter, unassign, restore);
       rows.set(k, r);
     }
     r.dataset.segment = n.segment || "";
@@ -122,7 +187,7 @@
     r.classList.toggle("moving", n.rate_rad_s >= SHAKE_RAD_S);
     r.classList.toggle("candidate", !!candidate && keyOf(candidate) === k);
     const announced = n.segment_assigned && !n.mac ? ` (it says ${n.segment_announced ? segLabel(n.segment_announced) : "none"})` : "";
-    r.querySelector(".label").textContent = `${name(n)} \u00b7 ${n.segment ? segLabel(n.segment) : "no segment"}${announced}` +
+    r.querySelector(".label").textContent = `${name(n)} \u00b7 ${actorName(n.gateway_id)} \u00b7 ${n.segment ? segLabel(n.segment) : "no segment"}${announced}` +
       (n.quiet ? " \u00b7 quiet" : "");
     r.querySelector(".meter > div").style.width = Math.min(100, 10 * n.rate_rad_s) + "%";
     r.querySelector(".unassign").hidden = !n.segment;
@@ -144,7 +209,7 @@
     box.replaceChildren(...shown);
   }
 
-  function render() { renderPicture(); renderStep(); renderNodes(); }
+  function render() { renderPicture(); renderStep(); renderBoards(); renderNodes(); }
 
   // while a segment waits for its node: the one clearly turning fastest is the candidate
   function detectShake() {
@@ -207,6 +272,7 @@
   async function refresh() {
     try {
       take(await api("/api/nodes"));
+      if (!busy) trackers = await api("/api/trackers");
       detectShake();
       render();
     } catch (e) {
@@ -223,6 +289,7 @@
     document.getElementById("unassign-segment").addEventListener("click", async () => {
       for (const n of holders(selected)) await assign(n, null);
     });
+    imucap.actor.onChange(() => render());  // the picture follows the actor picker
     render();
     refresh();
   });

@@ -187,6 +187,7 @@ class NodeInfo(Answer):
     segment_announced: str | None = None  # what the node says (a SlimeVR tracker: none)
     segment_assigned: bool = False  # ``segment`` was assigned from the studio (PUT /api/nodes/...)
     mac: str | None = None  # a SlimeVR tracker's board (its assignment is kept per MAC)
+    sensor: int | None = None  # a SlimeVR tracker's sensor id on its board (``node``: its id in the actor)
     rate_rad_s: Real = 0.0  # peak angular rate magnitude of the last half second (shaken: largest)
 
 

@@ -54,7 +54,8 @@ def node_list(ctx: ServerContext, *, active_only: bool = False) -> list[dict]:
         made = ctx.calibration_times.get(gw if gw in own else None)
         d["calibration_age_s"] = None if made is None or not d["calibrated"] else round(now - made, 1)
         tracker = feed.tracker_at(gw, n)
-        d["mac"] = mac = None if tracker is None else tracker[0]
+        d["mac"], d["sensor"] = (None, None) if tracker is None else tracker
+        mac = d["mac"]
         if tracker is None:
             d["segment_announced"] = announced.get((gw, n))
             d["segment_assigned"] = (
