@@ -98,7 +98,7 @@ class Ingest:
         self._next_expiry = 0.0
         self._log = RateLimitedLog(log, params.log_interval_s)
         self.status: dict[tuple[int, int], dict] = {}  # (gateway, node) -> last status report
-        self.slimevr = SlimeVRFeed(self)  # SlimeVR trackers: boards as gateways, trackers as nodes
+        self.slimevr = SlimeVRFeed(self)  # SlimeVR trackers: boards grouped into actors (gateways)
         self.node_segments: sa.Assignments = {}  # segments in place of the announced: apply_node_segments
 
     # ---- listeners -------------------------------------------------------------------------

@@ -5,7 +5,8 @@ belong to, and a stored None means "no segment" (the node stays out of the figur
 node that is not in the table keeps the segment it announces. Two tables use this shape:
 
 - the SlimeVR trackers' (``SlimeVRFeed.assignments``): identity the board's MAC text, since a
-  board's gateway id is only derived from it; trackers announce no segment at all;
+  board can be put in any actor (:mod:`backend.ingest.slimevr_actors`); trackers announce no
+  segment at all;
 - every other node's (``Ingest.node_segments``: imucap suits over UDP or CAN, x-IMU3 devices):
   identity the gateway id as text (:func:`gateway_key`), applied by the hub to every hello or
   config the node sends (:func:`effective`), so it holds when the node announces itself again.
