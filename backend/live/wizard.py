@@ -11,6 +11,11 @@ windows as phases; ``accept`` applies it to the live pipeline as the calibrated 
 (and the default when there is none or no other actor; ``backend/server/routers/calibration.py``) and
 saves it; ``redo`` drops a step (or everything) so it can be captured again.
 
+The result also measures the legs from the walk (:func:`walk_legs`: the feet's zero-velocity
+displacement against the calibrated leg orientations); the walk step's ``quality.legs`` holds
+them (or ``{"unavailable": why}``), saved with the accepted calibration's steps, for
+``POST /api/actors/{id}/estimate`` with ``"from": "walk"``.
+
 An actor whose nodes all bring their own orientation (SlimeVR trackers) is calibrated from
 those orientations: imucap's filter is not run, the gyro bias and magnetometer are skipped (the
 still and rotate steps say so; the heading is per node, from the walk or the T-pose); the
@@ -28,8 +33,10 @@ from backend.sessions.processing import align
 from fusion.calibration.gyro_bias import estimate_gyro_bias
 from fusion.calibration.magnetometer import fit_magnetometer
 from fusion.calibration.result import CalibrationRefused, CalibrationResult
+from fusion.math import quaternion as qt
+from fusion.skeleton.walk_legs import LEG_SEGMENTS, WalkLegs, WalkLegsError, legs_from_walk
 
-__all__ = ["CalibrationWizard", "WizardError", "STEPS", "DEFAULT_DURATION_S"]
+__all__ = ["CalibrationWizard", "WizardError", "STEPS", "DEFAULT_DURATION_S", "walk_legs"]
 
 STEPS = ("still", "rotate", "npose", "tpose", "walk")
 DEFAULT_DURATION_S = {"still": 3.0, "rotate": 30.0, "npose": 3.0, "tpose": 3.0, "walk": 6.0}
@@ -52,6 +59,32 @@ def _mag_of(cal: CalibrationResult, segments) -> tuple[np.ndarray, np.ndarray]:
     has no node)."""
     nodes = [cal.for_segment(s) for s in segments]
     return np.array([n.mag_hard_iron for n in nodes]), np.array([n.mag_soft_iron for n in nodes])
+
+
+def walk_legs(result: CalibrationResult, q_world_sensor, gyr, acc, segments, rate_hz: float, walk: slice):
+    """The legs measured from the calibration's walk (:func:`fusion.skeleton.walk_legs.legs_from_walk`)
+    with the calibrated orientations ``q_world_sensor (T, N, 4)`` and the signals ``gyr``, ``acc``
+    ``(T, N, 3)`` of ``segments``: a ``WalkLegs``, or a message saying why the walk could not
+    measure them."""
+    segments = list(segments)
+    need = [s for s in (*LEG_SEGMENTS, "foot_l", "foot_r") if s not in segments]
+    if need:
+        return f"no node on {', '.join(need)}: the walk measures the legs with nodes on both legs and feet"
+    q_seg = result.segment_orientations(q_world_sensor[walk])
+    use = [s for s in ("pelvis", *LEG_SEGMENTS) if s in segments]
+    feet = [segments.index("foot_l"), segments.index("foot_r")]
+    g, _, _ = result.correct_imu(gyr=gyr[walk])
+    q_foot = qt.mul(result.q_world_ref[feet], q_world_sensor[walk][:, feet])
+    try:
+        return legs_from_walk(
+            {s: q_seg[:, segments.index(s)] for s in use},
+            g[:, feet],
+            acc[walk][:, feet],
+            q_foot,
+            rate_hz=rate_hz,
+        )
+    except WalkLegsError as exc:
+        return str(exc)
 
 
 class CalibrationWizard:
@@ -258,7 +291,7 @@ class CalibrationWizard:
         reference = "pelvis" if "pelvis" in segs else segs[0]
         q_own = self.own_orientation()
         try:
-            result, _ = calibrate_recording(
+            result, q_world_sensor = calibrate_recording(
                 np.zeros_like(gyr) if q_own is not None else gyr,  # trackers: no gyro bias to find
                 acc,
                 None if q_own is not None else mag,  # trackers: no magnetometer
@@ -281,6 +314,15 @@ class CalibrationWizard:
             raise
         self.result, self.result_error = result, None
         self.state = "result"
+        if sl["walk"] is not None:  # the legs measured by the walk, kept with the step
+            st = self.steps["walk"]
+            legs = (
+                None
+                if q_own is not None
+                else walk_legs(result, q_world_sensor, gyr, acc, segs, rate, sl["walk"])
+            )
+            st["quality"] = {**(st["quality"] or {}), "legs": legs.quality() if isinstance(legs, WalkLegs) else
+                             {"unavailable": legs or "the trackers fuse on board: no foot signals to integrate"}}  # fmt: skip
         return result
 
     # ---- views ------------------------------------------------------------------------------------

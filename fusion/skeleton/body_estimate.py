@@ -1,9 +1,9 @@
 """An actor's segment lengths estimated from what is known of them: the height, and any lengths
 measured on them.
 
-What is estimated from what (nothing from the IMUs: a calibration's still poses, rotation and walk
-give each sensor's orientation and bias, never a distance between joints, and the walk's strapdown
-distance, good to tens of centimetres, says nothing of the legs' length):
+What is estimated from what (the still poses and the rotation of a calibration give each sensor's
+orientation and bias, never a distance between joints; only the walk measures one, the legs'
+scale, :mod:`fusion.skeleton.walk_legs`):
 
 - the height: as given; else from the lengths measured, each divided by its anthropometric ratio
   (:class:`~fusion.skeleton.body_model.AnthropometricRatios`, Winter 2009 after Drillis & Contini
@@ -12,10 +12,17 @@ distance, good to tens of centimetres, says nothing of the legs' length):
   height the actor has now;
 - every length not measured: its ratio times the height, rounded to ``Params.round_m``.
 
+With ``walk`` (a :class:`~fusion.skeleton.walk_legs.WalkLegs` of the calibration walk) the height
+is the one whose thigh and shank fit the walk's steps: the legs are measured (their scale, with
+the thigh:shank ratio), and the height and the other lengths follow from them by the ratios. A
+height given with a walk is refused (``BodyLengthError`` on ``height_m``): one or the other.
+
 The uncertainty given with each estimate is ``Params.ratio_spread`` of the length: an assumed
 spread of one person's segment-to-height ratio about the tables' averages (a few percent, the
 order anthropometric surveys report; not measured here). A height from ``n`` lengths is given
-``ratio_spread / sqrt(n)`` of itself.
+``ratio_spread / sqrt(n)`` of itself. From a walk, the thigh and shank are given the walk's own
+uncertainty (``ratio * WalkLegs.height_sd_m``, the scatter of its steps) and the height and the
+other lengths that and ``ratio_spread`` combined (root sum of squares).
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from fusion.skeleton.body_model import BODY_LENGTH_NAMES, BodyLengthError, body_lengths
+from fusion.skeleton.walk_legs import WalkLegs
 
 __all__ = ["Params", "BodyEstimate", "RATIO_LENGTHS", "estimate_body"]
 
@@ -47,7 +55,7 @@ class Params:
 @dataclass(frozen=True)
 class BodyEstimate:
     """An estimate: ``height_m`` (m) and where it came from (``height_from``: ``"given"``,
-    ``"lengths"`` or ``"current"``), every length of :data:`BODY_LENGTH_NAMES` (``lengths_m``, m),
+    ``"lengths"``, ``"walk"`` or ``"current"``), every length of :data:`BODY_LENGTH_NAMES` (``lengths_m``, m),
     which of them were estimated (``estimated``) and each estimate's uncertainty
     (``uncertainty_m``, m; the height's under ``"height_m"`` when it was estimated)."""
 
@@ -67,6 +75,7 @@ def estimate_body(
     height_m: float | None = None,
     measured_m: Mapping[str, float] | None = None,
     params: Params = Params(),
+    walk: WalkLegs | None = None,
 ) -> BodyEstimate:
     """The actor's height and every segment length (see the module docstring).
 
@@ -78,6 +87,8 @@ def estimate_body(
         The actor's standing height, m, if measured.
     measured_m : mapping or None
         Lengths measured on the actor, m, by :data:`BODY_LENGTH_NAMES`; kept as they are.
+    walk : WalkLegs or None
+        The legs measured from a calibration walk: the height comes from them.
 
     Raises
     ------
@@ -95,7 +106,14 @@ def estimate_body(
             raise BodyLengthError(k, f"length {k!r} must be a positive number of metres, got {v!r}")
     ratio = body_lengths(1.0)
     uncertainty = {}
-    if height_m is not None:
+    walk_sd = 0.0
+    if walk is not None:
+        if height_m is not None:
+            raise BodyLengthError("height_m", "give a height or estimate it from the walk, not both")
+        height, source = _round(walk.height_m, params.round_m), "walk"
+        walk_sd = walk.height_sd_m
+        uncertainty["height_m"] = _round(math.hypot(walk_sd, height * params.ratio_spread), 0.001)
+    elif height_m is not None:
         height, source = float(height_m), "given"
     else:
         from_ratio = [measured[k] / ratio[k] for k in RATIO_LENGTHS if k in measured]
@@ -112,5 +130,9 @@ def estimate_body(
         for k in BODY_LENGTH_NAMES
     }
     for k in estimated:
-        uncertainty[k] = _round(model[k] * params.ratio_spread, 0.001)
+        r = ratio[k]
+        if walk is not None and k in ("thigh", "shank"):
+            uncertainty[k] = _round(r * walk_sd, 0.001)  # measured by the walk
+        else:
+            uncertainty[k] = _round(math.hypot(r * walk_sd, model[k] * params.ratio_spread), 0.001)
     return BodyEstimate(height, source, lengths, estimated, uncertainty)

@@ -160,9 +160,11 @@ def wait_until(predicate, what: str, timeout: float = 30.0):
     raise TimeoutError(f"waited {timeout} s for {what}")
 
 
-def run_wizard_steps(srv: Server, steps=("still", "npose"), duration_s: float = 3, facing_deg=0) -> dict:
+def run_wizard_steps(
+    srv: Server, steps=("still", "npose"), duration_s: float | dict = 3, facing_deg=0
+) -> dict:
     """Start the calibration wizard (facing given) and run ``steps`` through the API, each to
-    ``done`` (asserted); returns the computed result (``POST /api/calibration/result``). A result
+    ``done`` (asserted; ``duration_s`` long, or ``duration_s[step]`` for a dict); returns the computed result (``POST /api/calibration/result``). A result
     refused with 409 (what to repeat, as the wizard tells a person; seen now and then on a host
     that a test beside this one keeps busy) is printed, and the wizard is run once more from the
     start, as a person would; a second refusal fails."""
@@ -176,11 +178,12 @@ def run_wizard_steps(srv: Server, steps=("still", "npose"), duration_s: float = 
         return _wizard_once(srv, steps, duration_s, facing_deg)
 
 
-def _wizard_once(srv: Server, steps, duration_s: float, facing_deg) -> dict:
+def _wizard_once(srv: Server, steps, duration_s: float | dict, facing_deg) -> dict:
     status, _ = srv.post("/api/calibration/start", {"name": "demo calibration", "facing_deg": facing_deg})
     assert status == 201
     for step in steps:
-        status, _ = srv.post(f"/api/calibration/step/{step}", {"duration_s": duration_s})
+        d = duration_s[step] if isinstance(duration_s, dict) else duration_s
+        status, _ = srv.post(f"/api/calibration/step/{step}", {"duration_s": d})
         assert status == 202
         t_end = time.monotonic() + 30
         while time.monotonic() < t_end:

@@ -1,6 +1,7 @@
 """Actors (one per suit, by gateway id): ``GET /api/actors``, ``GET /api/actors/{id}`` and
 ``PUT /api/actors/{id}`` (name, height, segment lengths), ``POST /api/actors/{id}/estimate`` (the
-lengths not measured from the height, :mod:`fusion.skeleton.body_estimate`). A change is saved (``actors.json``, kept
+lengths not measured from the height, :mod:`fusion.skeleton.body_estimate`; the height from the
+legs the calibration walk measured with ``"from": "walk"``). A change is saved (``actors.json``, kept
 over a restart), applies to the live figure at once and to every recording started after it
 (a recording keeps the proportions it was recorded with; reprocess one with ``proportions`` to
 change them)."""
@@ -16,9 +17,10 @@ from backend.server.schemas.base import MODEL_ROUTE
 from backend.server.services.actors import body_from_request
 from backend.server.strict_json import StrictJsonRoute
 from backend.sessions.actors import ActorSettings, actor_entry, save_actors
-from backend.sessions.errors import NotFound, StorageError
+from backend.sessions.errors import Conflict, NotFound, StorageError
 from fusion.skeleton.body_estimate import estimate_body
 from fusion.skeleton.body_model import BodyLengthError
+from fusion.skeleton.walk_legs import WalkLegs
 
 router = APIRouter(prefix="/api/actors", tags=["actors"], route_class=StrictJsonRoute)
 
@@ -82,19 +84,51 @@ def _save(ctx, actor: int, new: ActorSettings) -> None:
     ctx.pipeline.set_body(actor, new.body)
 
 
+def _walk_of(ctx, actor: int) -> dict:
+    """``{"session_id", "legs"}``: the legs measured by the walk of the actor's calibration in
+    force (its own, else the default), from that calibration session's saved steps. 409 saying
+    what to do when there is none."""
+    source = ctx.actor_calibration_sources.get(actor)
+    if actor not in ctx.pipeline.actor_calibrations:
+        source = ctx.calibration_source
+    prefix = "calibration session "
+    if not source or not source.startswith(prefix):
+        raise Conflict(
+            f"actor {actor} has no calibration from the wizard in force: calibrate it with the wizard, "
+            "walk step included, then estimate from the walk"
+        )
+    sid = source[len(prefix) :]
+    try:
+        legs = ((ctx.store.get(sid).get("steps") or {}).get("walk") or {}).get("quality") or {}
+    except (NotFound, OSError, ValueError):  # the session deleted or unreadable
+        legs = {}
+    legs = legs.get("legs")
+    if not legs or "unavailable" in legs:
+        why = (legs or {}).get("unavailable", "it had no walk step")
+        raise Conflict(f"the calibration of actor {actor} (session {sid}) did not measure the legs: {why}")
+    return {"session_id": sid, "legs": legs}
+
+
 @router.post("/{actor}/estimate", response_model=ActorEstimate, **MODEL_ROUTE)
 async def estimate(actor: int, body: EstimateRequest, ctx: Ctx) -> dict:
     """Estimate an actor's height and segment lengths from what is known (``EstimateRequest``)
     and, with ``save`` (default), save them as its proportions: every length is then given, so it
     no longer follows a later change of the height. 422 naming the field for an unknown or
-    implausible length, or a height estimated outside 0.5 to 2.5 m."""
+    implausible length, or a height estimated outside 0.5 to 2.5 m; with ``"from": "walk"``, 409
+    when the actor's calibration in force has no legs measured by its walk."""
     _check_known(ctx, actor)
     old = _settings(ctx, actor)
+    walk = _walk_of(ctx, actor) if body.from_ == "walk" else None
     try:
-        est = estimate_body(old.body.height_m, body.height_m, body.segment_lengths_m)
+        est = estimate_body(
+            old.body.height_m,
+            body.height_m,
+            body.segment_lengths_m,
+            walk=None if walk is None else WalkLegs.from_quality(walk["legs"]),
+        )
     except BodyLengthError as exc:
-        where = ("body", "segment_lengths_m", exc.name)
-        value = body.segment_lengths_m.get(exc.name)
+        where = ("body", "height_m") if exc.name == "height_m" else ("body", "segment_lengths_m", exc.name)
+        value = body.height_m if exc.name == "height_m" else body.segment_lengths_m.get(exc.name)
         raise RequestValidationError(
             [{"type": "value_error", "loc": where, "msg": str(exc), "input": value}]
         ) from None
@@ -112,5 +146,6 @@ async def estimate(actor: int, body: EstimateRequest, ctx: Ctx) -> dict:
         "segment_lengths_m": est.lengths_m,
         "estimated": list(est.estimated),
         "uncertainty_m": est.uncertainty_m,
+        "walk": walk,
         "proportions": {"height_m": est.height_m, "segment_lengths_m": est.lengths_m},
     }

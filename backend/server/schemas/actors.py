@@ -54,7 +54,16 @@ class EstimateRequest(RequestBody):
     """What is known of the actor: its height and/or lengths measured on it. The lengths not
     measured are estimated from the height (anthropometric ratios); without a height, the height
     is estimated from the measured lengths, and without either, the actor's height now is used.
-    Nothing is estimated from the calibration (IMUs give orientations, not lengths: docs/skeleton.md)."""
+    With ``"from": "walk"`` the height comes from the legs the walk of the actor's calibration in
+    force measured (the calibration wizard's walk step: docs/skeleton.md); the lengths measured
+    are still kept."""
+
+    from_: Literal["lengths", "walk"] = Field(
+        "lengths",
+        alias="from",
+        description="lengths: from the height and the lengths given (default); walk: the height from "
+        "the legs measured by the walk of the actor's calibration in force (no height_m then)",
+    )
 
     height_m: float | None = Field(None, gt=0, description="standing height, m (0.5 to 2.5), if measured")
     segment_lengths_m: dict[str, float] = Field(
@@ -68,16 +77,19 @@ class EstimateRequest(RequestBody):
 class ActorEstimate(Answer):
     """An estimate of an actor's proportions: the actor (saved with it, or as it is when
     ``saved`` is false), the height used (m) and where it came from (``given``, ``lengths``: from
-    the measured lengths, ``current``: the actor's height), every length (m), which of them were
-    estimated and each estimate's uncertainty (m; an assumed 5 % spread of the ratios between
-    people, the height's under ``height_m`` when estimated), and ``proportions``: what to send as
-    ``PUT /api/actors/{id}`` or a reprocess's ``proportions`` to use it."""
+    the measured lengths, ``walk``: from the legs the calibration walk measured, ``current``: the
+    actor's height), every length (m), which of them were estimated and each estimate's
+    uncertainty (m; an assumed 5 % spread of the ratios between people, and the walk's scatter;
+    the height's under ``height_m`` when estimated), ``walk``: what the walk measured (with
+    ``from: walk``; its calibration session in ``session_id``), and ``proportions``: what to send
+    as ``PUT /api/actors/{id}`` or a reprocess's ``proportions`` to use it."""
 
     actor: ActorInfo
     saved: bool
     height_m: Real
-    height_from: Literal["given", "lengths", "current"]
+    height_from: Literal["given", "lengths", "walk", "current"]
     segment_lengths_m: dict[str, Real]
     estimated: list[str]
     uncertainty_m: dict[str, Real]
+    walk: dict | None = None
     proportions: dict
