@@ -35,7 +35,11 @@
     const cancel = el("button", { type: "button", onclick: () => { editing = null; refresh(); } }, "Cancel");
     const guess = el("button", { type: "button", class: "estimate", title: "fill the empty lengths from the height " +
       "(or the height from the lengths entered): POST /api/actors/{id}/estimate; nothing is saved until Save",
-      onclick: ev => estimate(ev.target.form, a.id) }, "Estimate the empty ones");
+      onclick: ev => estimate(ev.target.form, a.id, false) }, "Estimate the empty ones");
+    const walk = el("button", { type: "button", class: "estimate-walk", title: "the height from the legs the " +
+      "calibration walk measured (the wizard's walk step), the empty lengths from it: POST /api/actors/{id}/estimate " +
+      "with from: walk; nothing is saved until Save",
+      onclick: ev => estimate(ev.target.form, a.id, true) }, "From the walk");
     return el("form", { class: "actor-form", "data-actor": a.id, onsubmit: ev => { ev.preventDefault(); submit(ev.target, a.id); } },
       el("div", { class: "row" },
         el("label", {}, "Name ", el("input", { type: "text", name: "name", value: a.name || "", maxlength: "200" })),
@@ -43,25 +47,30 @@
       el("p", { class: "small muted" }, "Leave a length empty to estimate it from the height (shown greyed)."),
       el("table", { class: "actor-lengths" }, el("thead", {}, el("tr", {}, el("th", {}, "segment"), el("th", {}, "length (m)"))),
         el("tbody", {}, rows)),
-      el("div", { class: "row" }, save, guess, cancel));
+      el("div", { class: "row" }, save, guess, walk, cancel));
   }
 
   // the server's estimate (not saved): the empty lengths from the height, or the height from the
   // lengths entered; every figure to 1 cm with its spread, since the ratios vary between people
-  async function estimate(f, id) {
+  // fromWalk: the height from the legs the calibration walk measured (the height field is not sent)
+  async function estimate(f, id, fromWalk) {
     const status = document.getElementById("actor-status");
     const lengths = {};
     for (const i of f.querySelectorAll("input[name^=len-]")) if (i.value !== "") lengths[i.name.slice(4)] = Number(i.value);
     const body = { segment_lengths_m: lengths, save: false };
-    if (f.elements.height_m.value !== "") body.height_m = Number(f.elements.height_m.value);
+    if (fromWalk) body.from = "walk";
+    else if (f.elements.height_m.value !== "") body.height_m = Number(f.elements.height_m.value);
     try {
       const r = await api(`/api/actors/${id}/estimate`, { method: "POST", body });
       for (const k of r.estimated) { const i = f.elements["len-" + k]; if (i) i.value = r.segment_lengths_m[k]; }
-      if (r.height_from === "lengths") f.elements.height_m.value = r.height_m;
-      const from = { given: "the height entered", lengths: "the lengths entered", current: "the actor's height" }[r.height_from];
-      status.textContent = `Estimated ${r.estimated.length} length(s) from ${from}` +
-        (r.height_from === "lengths" ? ` (height ${r.height_m} ± ${r.uncertainty_m.height_m} m)` : "") +
-        ", each ±5 % (people of one height differ): check them, then Save.";
+      if (r.height_from === "lengths" || r.height_from === "walk") f.elements.height_m.value = r.height_m;
+      const from = { given: "the height entered", lengths: "the lengths entered", current: "the actor's height",
+        walk: "the legs the calibration walk measured" }[r.height_from];
+      const legs = r.walk ? ` (legs ${r.walk.legs.leg_m.toFixed(3)} ± ${r.walk.legs.leg_sd_m.toFixed(3)} m over ` +
+        `${r.walk.legs.steps} steps)` : "";
+      status.textContent = `Estimated ${r.estimated.length} length(s) from ${from}${legs}` +
+        (r.height_from !== "given" && r.height_from !== "current" ? `, height ${r.height_m} ± ${r.uncertainty_m.height_m} m` : "") +
+        (r.walk ? ", the rest by the ratios" : ", each ±5 % (people of one height differ)") + ": check them, then Save.";
       status.className = "";
     } catch (e) {
       status.textContent = "No estimate: " + e.message;

@@ -5,20 +5,19 @@ from __future__ import annotations
 import numpy as np
 
 from backend.suit.virtual_suit import DEMO_MOTION
+from fusion.math import quaternion as qt
 from fusion.simulation.bvh import parse_bvh
 from fusion.simulation.motion_imu import MotionImuParams, suit_motion
 
 
-def true_legs(motion=None, unit_m: float | None = None) -> dict:
+def true_legs(unit_m: float | None = None) -> dict:
     """``{"length_m", "vertical_m"}`` of the legs (mean of both sides) of the shipped demo motion
-    (or ``motion``, a ``SuitMotion``) at its first sample, where the scripted actions take their
+    (read with ``unit_m`` m per BVH unit; None: as the suit guesses it) at its first sample, where the scripted actions take their
     skeleton: hip to knee plus knee to ankle (m), and the same bones' extent in the sagittal plane
     of their segments (m; what the walk can measure: the legs' sideways splay in the N-pose is
     invisible to it)."""
-    if motion is None:
-        bvh = parse_bvh(DEMO_MOTION.read_text())
-        motion = suit_motion(bvh, MotionImuParams(unit_m=unit_m), rng=np.random.default_rng(0))
-    from fusion.math import quaternion as qt
+    bvh = parse_bvh(DEMO_MOTION.read_text())
+    motion = suit_motion(bvh, MotionImuParams(unit_m=unit_m), rng=np.random.default_rng(0))
 
     segs = list(motion.segments)
     p = motion.p_world_joint[0]

@@ -49,3 +49,19 @@ def test_the_actors_card_edits_height_and_segment_lengths(tmp_path):
         assert "thigh" in page.inner_text("#actor-status")
         assert server.get(f"/api/actors/{actor['id']}")["segment_lengths_m"] == {"thigh": 0.45}
         assert not errors, errors
+
+
+def test_from_the_walk_says_what_to_do_without_a_calibration_walk(tmp_path):
+    with running_server(tmp_path / "sessions") as server, chromium_browser() as browser:
+        (actor,) = server.get("/api/actors")["actors"]
+        page = browser.new_page(viewport={"width": 390, "height": 844})
+        errors = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(server.base + "/")
+        page.click(f"#actors .actor[data-actor='{actor['id']}'] button.edit", timeout=20000)
+        page.click(f"#actors form[data-actor='{actor['id']}'] button.estimate-walk")
+        page.wait_for_function(
+            "document.getElementById('actor-status').innerText.includes('No estimate')", timeout=20000
+        )
+        assert "calibrate it with the wizard" in page.inner_text("#actor-status")
+        assert not errors, errors

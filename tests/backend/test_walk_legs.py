@@ -1,0 +1,63 @@
+"""The legs measured from a walk (:mod:`fusion.skeleton.walk_legs`) on the virtual suit's scripted
+walk: the demo actor, and the same actor scaled down, whose true legs are known. The orientations
+are the true ones (the whole chain, calibration included, is in test_actor_walk_estimate.py); the
+feet's signals are the suit's, with its sensor errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+from fusion.simulation.bvh import guess_unit_m, parse_bvh
+from fusion.simulation.motion_imu import MotionImuParams, suit_motion
+from fusion.skeleton.walk_legs import WalkLegs, WalkLegsError, legs_from_walk
+from tests.backend.walk_truth import true_legs
+
+RATE = 100
+LEGS = ("pelvis", "thigh_l", "shank_l", "thigh_r", "shank_r")
+
+
+def _unit_m(scale: float) -> float:
+    return scale * guess_unit_m(parse_bvh(DEMO_MOTION.read_text()))
+
+
+def _suit(scale: float) -> VirtualSuit:
+    bvh = parse_bvh(DEMO_MOTION.read_text())
+    mp = MotionImuParams(rate_hz=RATE, unit_m=_unit_m(scale))
+    return VirtualSuit(
+        suit_motion(bvh, mp, rng=np.random.default_rng(4)), SuitParams(seed=4, record_truth=True)
+    )
+
+
+def _measure(suit: VirtualSuit, action: str = "walk"):
+    suit.generate(100)
+    suit.perform("npose")
+    suit.generate(200)
+    k = suit.perform(action)
+    suit.generate(700)
+    tr = suit.truth()
+    segs = list(tr["segments"])
+    go = int(round((suit.action_time_s(k) - suit.gateway_t0_us * 1e-6) * RATE))
+    sl = slice(go - 50, go + 650)  # standing, the walk, standing again
+    feet = [segs.index("foot_l"), segs.index("foot_r")]
+    q = {s: tr["q_world_segment"][sl, segs.index(s)] for s in LEGS}
+    gyr = tr["gyr"][sl][:, feet] - tr["gyr_bias"][sl][:, feet]  # the still step's bias removed
+    return legs_from_walk(q, gyr, tr["acc"][sl][:, feet], tr["q_world_sensor"][sl][:, feet], rate_hz=RATE)
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.8])
+def test_the_walk_measures_the_legs_of_actors_of_two_heights(scale):
+    suit = _suit(scale)
+    legs = _measure(suit)
+    truth = true_legs(_unit_m(scale))
+    # the scripted walk's steps are 0.4 m whatever the legs: only the legs' angles tell them apart
+    assert legs.leg_m == pytest.approx(truth["vertical_m"], rel=0.03)
+    assert legs.leg_sd_m < 0.02 and len(legs.steps_m) == 5
+    assert np.abs(legs.steps_m) == pytest.approx(0.4, abs=0.04)
+    assert WalkLegs.from_quality(legs.quality()).height_m == pytest.approx(legs.height_m, abs=1e-3)
+
+
+def test_standing_still_measures_nothing():
+    with pytest.raises(WalkLegsError, match="walk at least"):
+        _measure(_suit(1.0), "npose")
