@@ -16,6 +16,7 @@ import pytest
 
 from backend.testing.browser import CHROMIUM, chromium_browser
 from tests.backend.server_harness import running_server
+from tests.e2e.doc_images import shot
 
 pytest.importorskip(
     "playwright.sync_api", reason="the playwright package is not installed (pip install playwright)"
@@ -59,11 +60,12 @@ def _options(pg, sel: str = "#actor-pick") -> list[str]:
     return pg.eval_on_selector_all(f"{sel} option", "os => os.map(o => o.value)")
 
 
-def test_every_page_lists_the_actors_and_keeps_the_choice(page, server):
+def test_every_page_lists_the_actors_and_keeps_the_choice(page, server, tmp_path):
     page.goto(server.base + "/index.html")
     assert _options(page) == ["1", str(SAVED)]
     assert "Bo (suit 5)" in page.inner_text("#actor-pick")
     page.select_option("#actor-pick", str(SAVED))
+    shot(page, tmp_path, "ui_actor_picker", locator=page.locator("header.top"))
     for name in PAGES:
         page.goto(f"{server.base}/{name}", wait_until="domcontentloaded")
         assert _options(page) == ["1", str(SAVED)], name
@@ -98,7 +100,7 @@ def test_the_choice_carries_to_a_reset_and_to_the_wizard(page, server):
     assert not page.errors, page.errors
 
 
-def test_the_actors_card_estimates_the_empty_lengths(page, server):
+def test_the_actors_card_estimates_the_empty_lengths(page, server, tmp_path):
     page.goto(server.base + "/index.html")
     page.click(f"#actors .actor[data-actor='{SAVED}'] button.edit", timeout=20000)
     form = f"#actors form[data-actor='{SAVED}']"
@@ -111,6 +113,10 @@ def test_the_actors_card_estimates_the_empty_lengths(page, server):
     assert page.input_value(f"{form} input[name=len-shank]") == "0.44"  # 0.246 x 1.8, to 1 cm
     assert page.input_value(f"{form} input[name=len-thigh]") == "0.47"  # measured: kept
     assert server.get(f"/api/actors/{SAVED}")["segment_lengths_m"] == {}  # nothing saved yet
+    # a viewport as tall as the page: the sticky top bar stays at the top, not over the card
+    page.set_viewport_size({"width": 390, "height": page.evaluate("document.documentElement.scrollHeight")})
+    shot(page, tmp_path, "ui_actors_card", locator=page.locator("#actors"))
+    page.set_viewport_size({"width": 390, "height": 844})
     page.click(f"{form} button[type=submit]")
     page.wait_for_function(
         "document.getElementById('actor-status').innerText.includes('Saved')", timeout=20000

@@ -14,6 +14,7 @@ import pytest
 from backend.testing.browser import CHROMIUM, chromium_browser
 from tests.backend.conftest import suits_sharing_mountings
 from tests.backend.server_harness import running_server, wait_until
+from tests.e2e.doc_images import shot
 
 pytest.importorskip(
     "playwright.sync_api", reason="the playwright package is not installed (pip install playwright)"
@@ -70,6 +71,11 @@ def test_a_suits_node_is_put_on_another_segment_and_back(tmp_path):
                 )
                 page.wait_for_selector("svg.body .seg[data-segment=hand_l]:not(.assigned)", timeout=10000)
                 assert "it says left hand" in page.inner_text(row)
+                shot(page, tmp_path, "ui_assign", full_page=False)
+                page.set_viewport_size({"width": 390, "height": 844})  # the trackers page on a phone
+                page.wait_for_timeout(300)
+                shot(page, tmp_path, "ui_assign_phone", full_page=False)
+                page.set_viewport_size({"width": 1100, "height": 800})
 
                 # and back to what it announces
                 page.click(f"{row} .restore")

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import time
 from pathlib import Path
 
@@ -25,6 +24,7 @@ import pytest
 from backend.testing.browser import CHROMIUM, chromium_browser
 from backend.testing.screenshots import colour_counts
 from tests.backend.server_harness import parse_bvh, running_server
+from tests.e2e.doc_images import shot
 
 pw = pytest.importorskip(
     "playwright.sync_api", reason="the playwright package is not installed (pip install playwright)"
@@ -33,7 +33,6 @@ pytestmark = pytest.mark.skipif(
     CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)"
 )
 
-DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
 TOKEN = "e2e-pages-token-0123456789"
 #: rows of the 3D view left out of the pixel checks (viser's connection panel and notices)
 UI_ROWS = 160
@@ -68,15 +67,6 @@ def page(browser, server):
     assert "token=" not in pg.url, "the token stays in the address bar"
     yield pg
     ctx.close()
-
-
-def shot(pg, out: Path, name: str, *, full_page=True, locator=None) -> bytes:
-    png = (locator or pg).screenshot(**({"full_page": full_page} if locator is None else {}))
-    (out / f"{name}.png").write_bytes(png)
-    if os.environ.get("IMUCAP_UPDATE_DOC_IMAGES"):  # a plain run never writes into the repository
-        DOCS_IMG.mkdir(parents=True, exist_ok=True)
-        (DOCS_IMG / f"{name}.png").write_bytes(png)
-    return png
 
 
 def live_poses(server, seconds: float, source: str = "live") -> tuple[list[str], list[dict]]:

@@ -13,6 +13,7 @@ import pytest
 from backend.testing.browser import CHROMIUM, chromium_browser
 from tests.backend.osc_receiver import Receiver
 from tests.backend.server_harness import running_server
+from tests.e2e.doc_images import shot
 
 pytest.importorskip(
     "playwright.sync_api", reason="the playwright package is not installed (pip install playwright)"
@@ -79,7 +80,7 @@ def test_start_a_vmc_stream_from_the_page_see_it_sending_and_stop_it(browser, se
             assert pg.inner_text(f"#st-{sid} [data-field=state]") == "sending"
             assert int(pg.inner_text(f"#st-{sid} [data-field=sent]")) > RATE_HZ
             assert pg.inner_text(f"#st-{sid} [data-field=errors]").startswith("0")
-            (tmp_path / "streams.png").write_bytes(pg.screenshot(full_page=True))
+            shot(pg, tmp_path, "ui_streams")
             assert [s["id"] for s in server.get("/api/streams")["streams"]] == [sid]
             pg.click(f"#st-{sid} [data-action=remove]")
             pg.wait_for_selector("#rows #none", timeout=15000)
@@ -104,7 +105,7 @@ def test_on_a_phone_the_stream_list_fits_the_screen(browser, server, tmp_path):
             assert pg.evaluate("document.documentElement.scrollWidth") <= 390
             box = pg.locator(f"#st-{started['id']} [data-action=remove]").bounding_box()
             assert box["x"] + box["width"] <= 390 and box["height"] >= 40  # a thumb can reach and hit it
-            (tmp_path / "streams_phone.png").write_bytes(pg.screenshot(full_page=True))
+            shot(pg, tmp_path, "ui_streams_phone")
             pg.click(f"#st-{started['id']} [data-action=remove]")
             pg.wait_for_selector("#rows #none", timeout=15000)
             assert not pg.errors, pg.errors
