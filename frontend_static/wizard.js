@@ -197,9 +197,23 @@
     const h = "";
     $("result-summary").textContent = (worst === "ok" ? "Every node calibrated well." : worst === "warn" ?
       "Usable; the nodes marked fair could be better (redo their step)." : "Some nodes are poor: redo the N-pose (stand still) or the step they need.") + h;
+    legsLine();
     $("accept").disabled = false;
     $("redo-one").replaceChildren(el("option", { value: "" }, "choose..."),
       ...ORDER.filter(s => status.steps[s]).map(s => el("option", { value: s }, INFO[s].title)));
+  }
+
+  // what the walk measured of the legs (the walk step's quality.legs; the Actors card can use it)
+  async function legsLine() {
+    const p = $("result-legs");
+    let legs = null;
+    try { const w = (await api("/api/calibration")).steps.walk; legs = w && w.quality ? w.quality.legs : null; } catch (e) { /* shown without */ }
+    p.hidden = !legs;
+    if (!legs) return;
+    p.textContent = legs.unavailable ? `Legs: not measured by the walk (${legs.unavailable}).` :
+      `Legs measured by the walk: ${fmt.num(legs.leg_m, 3)} ± ${fmt.num(legs.leg_sd_m, 3)} m hip to ankle ` +
+      `over ${legs.steps} steps (a height of ${fmt.num(legs.height_m, 2)} m by the ratios); after accepting, ` +
+      `the dashboard's Actors card takes them with "From the walk".`;
   }
 
   async function redoStep(s) {

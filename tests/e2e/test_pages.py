@@ -248,6 +248,8 @@ def test_wizard_from_start_to_accept_then_the_figure_stands_straight(page, serve
         pytest.fail("the wizard did not reach its result")
     assert seen == ["still", "rotate", "npose", "tpose", "walk"], seen
     assert page.locator("#result-rows tr").count() >= 15
+    page.wait_for_selector("#result-legs:not([hidden])", timeout=10000)  # the walk measured the legs
+    assert "Legs measured by the walk" in page.inner_text("#result-legs")
     shot(page, out, "ui_wizard_result")
     page.click("#accept")
     page.wait_for_selector("#accepted:not([hidden])", timeout=15000)
