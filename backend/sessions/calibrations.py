@@ -22,6 +22,7 @@ __all__ = [
     "write_calibrations",
     "read_calibrations",
     "save_accepted_calibration",
+    "last_walk",
     "json_ready",
 ]
 
@@ -100,3 +101,16 @@ def save_accepted_calibration(
         accepted_as_default=as_default,
         steps=json_ready(steps),
     )
+
+
+def last_walk(store: SessionStore, actor: int) -> tuple[str, dict] | None:
+    """``(session id, the walk step's quality)`` of the newest accepted calibration of ``actor``
+    (its gateway id) that had a walk step (``quality.legs``: what it measured of the legs, or
+    ``{"unavailable": why}``); None when there is none."""
+    for meta in store.list():  # newest first
+        if meta.get("kind") != "calibration" or not meta.get("accepted") or meta.get("actor") != actor:
+            continue
+        walk = (meta.get("steps") or {}).get("walk")
+        if isinstance(walk, dict):
+            return meta["id"], walk.get("quality") or {}
+    return None

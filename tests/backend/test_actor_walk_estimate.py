@@ -1,6 +1,6 @@
 """The legs measured from the calibration walk, against a real ``imucap serve --demo``: the wizard's
 walk step keeps them with the accepted calibration, and ``POST /api/actors/{id}/estimate`` with
-``"from": "walk"`` takes the height from them. The demo actor's true legs are known (the shipped
+``"from": "walk"`` takes the height from them (a quick reset since changes nothing). The demo actor's true legs are known (the shipped
 CMU skeleton the virtual suit plays)."""
 
 from __future__ import annotations
@@ -54,6 +54,8 @@ def test_the_walk_measures_the_demo_actors_legs(server):
     assert legs["steps"] >= 4 and legs["leg_sd_m"] < 0.03
 
     actor = acc["actor"]
+    status, _ = server.post("/api/calibration/reset", {"kind": "heading", "actor": actor})
+    assert status == 200  # a quick reset since: the last accepted calibration's walk still counts
     code, r = _post(server, f"/api/actors/{actor}/estimate", {"from": "walk", "save": False})
     assert code == 200, r
     assert r["height_from"] == "walk" and r["walk"]["legs"] == legs

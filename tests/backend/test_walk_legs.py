@@ -61,3 +61,14 @@ def test_the_walk_measures_the_legs_of_actors_of_two_heights(scale):
 def test_standing_still_measures_nothing():
     with pytest.raises(WalkLegsError, match="walk at least"):
         _measure(_suit(1.0), "npose")
+
+
+def test_bad_input_is_refused_with_what_is_wrong():
+    T = 300
+    q = {s: np.tile([1.0, 0, 0, 0], (T, 1)) for s in LEGS if s != "shank_r"}
+    imu = np.zeros((T, 2, 3))
+    with pytest.raises(ValueError, match="shank_r"):
+        legs_from_walk(q, imu, imu, np.zeros((T, 2, 4)), rate_hz=RATE)
+    q["shank_r"] = q["shank_l"]
+    with pytest.raises(ValueError, match=r"\(T, 2, 3\)"):
+        legs_from_walk(q, imu[:, :1], imu, np.zeros((T, 2, 4)), rate_hz=RATE)

@@ -17,6 +17,7 @@ from backend.server.schemas.base import MODEL_ROUTE
 from backend.server.services.actors import body_from_request
 from backend.server.strict_json import StrictJsonRoute
 from backend.sessions.actors import ActorSettings, actor_entry, save_actors
+from backend.sessions.calibrations import last_walk
 from backend.sessions.errors import Conflict, NotFound, StorageError
 from fusion.skeleton.body_estimate import estimate_body
 from fusion.skeleton.body_model import BodyLengthError
@@ -85,26 +86,18 @@ def _save(ctx, actor: int, new: ActorSettings) -> None:
 
 
 def _walk_of(ctx, actor: int) -> dict:
-    """``{"session_id", "legs"}``: the legs measured by the walk of the actor's calibration in
-    force (its own, else the default), from that calibration session's saved steps. 409 saying
-    what to do when there is none."""
-    source = ctx.actor_calibration_sources.get(actor)
-    if actor not in ctx.pipeline.actor_calibrations:
-        source = ctx.calibration_source
-    prefix = "calibration session "
-    if not source or not source.startswith(prefix):
+    """``{"session_id", "legs"}``: the legs measured by the walk of the actor's last accepted
+    calibration (with a walk step). 409 saying what to do when there is none or it measured none."""
+    found = last_walk(ctx.store, actor)
+    if found is None:
         raise Conflict(
-            f"actor {actor} has no calibration from the wizard in force: calibrate it with the wizard, "
+            f"actor {actor} has no accepted calibration with a walk: calibrate it with the wizard, "
             "walk step included, then estimate from the walk"
         )
-    sid = source[len(prefix) :]
-    try:
-        legs = ((ctx.store.get(sid).get("steps") or {}).get("walk") or {}).get("quality") or {}
-    except (NotFound, OSError, ValueError):  # the session deleted or unreadable
-        legs = {}
-    legs = legs.get("legs")
+    sid, quality = found
+    legs = quality.get("legs")
     if not legs or "unavailable" in legs:
-        why = (legs or {}).get("unavailable", "it had no walk step")
+        why = (legs or {}).get("unavailable", "it was calibrated before the walk measured legs")
         raise Conflict(f"the calibration of actor {actor} (session {sid}) did not measure the legs: {why}")
     return {"session_id": sid, "legs": legs}
 
@@ -115,7 +108,7 @@ async def estimate(actor: int, body: EstimateRequest, ctx: Ctx) -> dict:
     and, with ``save`` (default), save them as its proportions: every length is then given, so it
     no longer follows a later change of the height. 422 naming the field for an unknown or
     implausible length, or a height estimated outside 0.5 to 2.5 m; with ``"from": "walk"``, 409
-    when the actor's calibration in force has no legs measured by its walk."""
+    when the actor's last accepted calibration with a walk did not measure its legs (or there is none)."""
     _check_known(ctx, actor)
     old = _settings(ctx, actor)
     walk = _walk_of(ctx, actor) if body.from_ == "walk" else None

@@ -54,15 +54,15 @@ class EstimateRequest(RequestBody):
     """What is known of the actor: its height and/or lengths measured on it. The lengths not
     measured are estimated from the height (anthropometric ratios); without a height, the height
     is estimated from the measured lengths, and without either, the actor's height now is used.
-    With ``"from": "walk"`` the height comes from the legs the walk of the actor's calibration in
-    force measured (the calibration wizard's walk step: docs/skeleton.md); the lengths measured
+    With ``"from": "walk"`` the height comes from the legs the walk of the actor's last accepted
+    calibration measured (the calibration wizard's walk step: docs/skeleton.md); the lengths measured
     are still kept."""
 
     from_: Literal["lengths", "walk"] = Field(
         "lengths",
         alias="from",
         description="lengths: from the height and the lengths given (default); walk: the height from "
-        "the legs measured by the walk of the actor's calibration in force (no height_m then)",
+        "the legs measured by the walk of the actor's last accepted calibration (no height_m then)",
     )
 
     height_m: float | None = Field(None, gt=0, description="standing height, m (0.5 to 2.5), if measured")
