@@ -72,3 +72,19 @@ def test_bad_input_is_refused_with_what_is_wrong():
     q["shank_r"] = q["shank_l"]
     with pytest.raises(ValueError, match=r"\(T, 2, 3\)"):
         legs_from_walk(q, imu[:, :1], imu, np.zeros((T, 2, 4)), rate_hz=RATE)
+
+
+def test_an_estimate_from_the_walk_takes_its_height_and_its_spread():
+    from fusion.skeleton.body_estimate import estimate_body
+    from fusion.skeleton.body_model import BodyLengthError
+
+    walk = WalkLegs(
+        1.62, 0.03, 0.491 * 1.62, 0.491 * 0.03, np.array([0.4, -0.4]), np.array([0.25, -0.25]), 0.01, 2.0
+    )
+    est = estimate_body(1.75, measured_m={"forearm": 0.25}, walk=walk)
+    assert est.height_from == "walk" and est.height_m == pytest.approx(1.62)
+    assert est.lengths_m["thigh"] == pytest.approx(0.40) and est.lengths_m["forearm"] == 0.25  # kept
+    assert est.uncertainty_m["thigh"] == pytest.approx(0.245 * 0.03, abs=1e-3)  # the walk's own scatter
+    assert est.uncertainty_m["upper_arm"] > 0.05 * 0.186 * 1.62  # the ratio's spread on top
+    with pytest.raises(BodyLengthError, match="not both"):
+        estimate_body(1.75, height_m=1.8, walk=walk)
