@@ -14,10 +14,14 @@ independent measurements say how far apart they are along the walking direction 
   leg one unknown, its scale).
 
 Both are taken relative to the standing start (feet side by side), which cancels where the
-foot nodes sit on the feet. ``H`` is the least-squares fit over the steps (one sample per
-step: the largest spread of the legs, found from the orientations alone), the leg length
-``(0.245 + 0.246) H``; its uncertainty is the residual scatter over the steps,
-``s / sqrt(sum a^2)``. The other lengths follow from ``H`` by the ratios
+foot nodes sit on the feet; each foot is taken where it stands (the mean of its nearest
+zero-velocity stance). One sample per step: the largest spread of the legs, found from the
+orientations alone, where both feet have a stance within ``Params.max_stance_gap_s``. ``H`` is
+the least-squares fit of the strides, the differences from one step to the next (from the
+standing start): between two double supports one foot stood and the other swung, so each is one
+foot's stance-to-stance displacement, the ZUPT filter's best figure, and a slow drift of one
+foot's filter against the other's cancels. The leg length is ``(0.245 + 0.246) H``; its
+uncertainty the residual scatter, ``s / sqrt(sum da^2)``. The other lengths follow from ``H`` by the ratios
 (:mod:`fusion.skeleton.body_estimate`): only the leg is measured.
 """
 
@@ -54,6 +58,8 @@ class Params:
         the height (default 0.12: a 0.21 m step for a 1.75 m actor)
     min_step_s : s, steps at least this far apart (default 0.3 s)
     min_steps : steps needed (default 3)
+    max_stance_gap_s : s, a step counts when each foot's zero-velocity stance is at most this far
+        from it (default 0.3 s: the front foot has landed, the rear one has just left its stance)
     min_distance_m : m, the feet must move at least this far forward (default 1.0 m)
     ratios : the anthropometric ratios (thigh, shank, hip width as fractions of the height)
     """
@@ -62,12 +68,15 @@ class Params:
     min_span: float = 0.12
     min_step_s: float = 0.3
     min_steps: int = 3
+    max_stance_gap_s: float = 0.3
     min_distance_m: float = 1.0
     ratios: AnthropometricRatios = AnthropometricRatios()
 
     def __post_init__(self):
-        if not self.min_span > 0 or not self.min_step_s > 0 or not self.min_distance_m > 0:
-            raise ValueError("min_span, min_step_s and min_distance_m must be positive")
+        if not all(
+            x > 0 for x in (self.min_span, self.min_step_s, self.min_distance_m, self.max_stance_gap_s)
+        ):
+            raise ValueError("min_span, min_step_s, min_distance_m and max_stance_gap_s must be positive")
         if self.min_steps < 2:
             raise ValueError(f"min_steps must be at least 2, got {self.min_steps}")
 
@@ -77,13 +86,14 @@ class WalkLegs:
     """What the walk measured.
 
     height_m, height_sd_m : the height whose Winter legs fit the steps (m) and its standard
-        uncertainty from the residual scatter (m; the ratios' spread between people not included)
+        uncertainty from the strides' residual scatter (m; statistical: neither a bias of the
+        displacement filter nor the ratios' spread between people is in it)
     leg_m, leg_sd_m : thigh plus shank (hip to ankle), m, and its uncertainty, m
     steps_m : (K,) the feet's span along the walk at each step, m (from the displacement; the sign
         says which foot is ahead)
     spans_per_height : (K,) the legs' span at each step for a body of unit height (from the
         orientations)
-    residual_m : RMS of the steps' misfit, m
+    residual_m : RMS of the strides' misfit, m
     walked_m : how far the feet moved forward, m
     """
 
@@ -153,10 +163,20 @@ def _stance_runs(flag: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
 
 
+def _gap(run: tuple[int, int], k: int) -> int:
+    """Samples from ``k`` to the stance run ``(first, last + 1)`` (0 inside it)."""
+    return 0 if run[0] <= k < run[1] else min(abs(run[0] - k), abs(run[1] - 1 - k))
+
+
+def _stance_gap(runs: list[tuple[int, int]], k: int) -> int:
+    """Samples from ``k`` to the nearest of ``runs``."""
+    return min(_gap(r, k) for r in runs)
+
+
 def _at_stance(x: np.ndarray, runs: list[tuple[int, int]], k: int) -> float:
     """The mean of ``x`` over the stance run nearest sample ``k``: where the foot stands at a
     double support (the foot that just landed is flagged a moment later; the ZUPT settles it)."""
-    a, b = min(runs, key=lambda r: 0 if r[0] <= k < r[1] else min(abs(r[0] - k), abs(r[1] - 1 - k)))
+    a, b = min(runs, key=lambda r: _gap(r, k))
     return float(x[a:b].mean())
 
 
@@ -238,14 +258,29 @@ def legs_from_walk(
     runs = [_stance_runs(stance[:, j]) for j in range(2)]
     if not all(runs):
         raise WalkLegsError("a foot never stood still: stand still before and after the walk")
-    y0 = _at_stance(along[:, 0], runs[0], 0) - _at_stance(along[:, 1], runs[1], 0)
-    yk = np.array([_at_stance(along[:, 0], runs[0], i) - _at_stance(along[:, 1], runs[1], i) for i in k]) - y0
+    gap = int(round(params.max_stance_gap_s * rate_hz))
+    k = np.array([i for i in k if all(_stance_gap(r, i) <= gap for r in runs)], dtype=int)
+    if len(k) < params.min_steps:
+        raise WalkLegsError(
+            f"{len(k)} steps with both feet down seen, {params.min_steps} needed to measure the legs: "
+            "walk 4-6 normal steps straight forward and stand still at the end"
+        )
+
+    def span(i):
+        return _at_stance(along[:, 0], runs[0], i) - _at_stance(along[:, 1], runs[1], i)
+
+    yk = np.array([span(i) for i in k]) - span(0)
     ak = a[k]
-    saa = float(ak @ ak)
-    H = float(ak @ yk) / saa
+    # fit the strides, span to span from the standing start: between two double supports one foot
+    # stood (it cancels) and the other swung, so each difference is one foot's stance-to-stance
+    # displacement, where the ZUPT filter is best; a slow drift between the two feet's filters
+    # (a shift of one against the other) cancels too
+    dy, da = np.diff(yk, prepend=0.0), np.diff(ak, prepend=0.0)
+    saa = float(da @ da)
+    H = float(da @ dy) / saa
     if not H > 0:
         raise WalkLegsError("the steps do not fit the legs' orientations: repeat the walk")
-    res = yk - H * ak
+    res = dy - H * da
     s = math.sqrt(float(res @ res) / (len(k) - 1))
     sd = s / math.sqrt(saa)
     leg = params.ratios.thigh + params.ratios.shank
@@ -256,6 +291,6 @@ def legs_from_walk(
         leg_sd_m=leg * sd,
         steps_m=yk,
         spans_per_height=ak,
-        residual_m=math.sqrt(float(res @ res) / len(k)),
+        residual_m=math.sqrt(float(res @ res) / len(k)),  # of the strides
         walked_m=dist,
     )

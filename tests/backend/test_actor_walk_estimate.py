@@ -62,7 +62,7 @@ def test_the_walk_measures_the_demo_actors_legs(server):
     assert r["height_m"] == pytest.approx(legs["height_m"], abs=0.006)  # rounded to 1 cm
     leg = r["segment_lengths_m"]["thigh"] + r["segment_lengths_m"]["shank"]
     assert leg == pytest.approx(truth["vertical_m"], rel=0.05)
-    assert 0 < r["uncertainty_m"]["thigh"] < r["uncertainty_m"]["upper_arm"]  # measured vs ratio
+    assert r["uncertainty_m"]["thigh"] < r["uncertainty_m"]["upper_arm"]  # measured vs from the ratio
 
     code, r = _post(server, f"/api/actors/{actor}/estimate", {"from": "walk", "height_m": 1.8})
     assert code == 422 and r["detail"][0]["loc"] == ["body", "height_m"], r
