@@ -9,40 +9,29 @@ The wizard calibrates the demo actor through the API (still + N-pose, facing 0).
   thigh after the calibration, the figure's thigh with it; ``kind: mounting`` (the demo actor
   squats) finds the new mounting and the leg segments are back within 5 deg of the N-pose.
 
-The figures measured are printed (``-s``).
+The figures measured are printed (``-s``). The same resets from the dashboard's key and button, in
+Chromium: ``tests/e2e/test_reset_accuracy.py`` (what both share: ``reset_helpers.py``).
 """
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
-import pytest
 
 from fusion.calibration.result import CalibrationResult
 from fusion.math import quaternion as qt
-from tests.backend.server_harness import live_messages, run_wizard_steps, running_server
-
-LEGS = ("thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")
-SLIP_AT_S = 40.0  # the wizard is done long before on an idle machine
-STAND = ["--demo-stand-s", "inf"]  # the demo actor keeps standing after the calibration and resets
-
-
-def _segments(srv, seconds: float = 1.0) -> dict[str, np.ndarray]:
-    """Mean ``q_world_segment`` by segment over ``seconds`` of live poses of actor 1."""
-    msgs = live_messages(srv.base, "rate=30&source=live", seconds)
-    skel = [m for m in msgs if m["type"] == "skeleton"]
-    poses = [m for m in msgs if m["type"] == "pose"]
-    assert poses and skel, "no live poses"
-    segs = skel[-1]["segments"]
-    q = np.array([p["q_world_segment"] for p in poses], dtype=float).reshape(len(poses), len(segs), 4)
-    q = q * np.sign(np.sum(q * q[:1], axis=-1, keepdims=True))
-    m = qt.normalize(q.mean(axis=0))
-    return dict(zip(segs, m))
-
-
-def _yaw_deg(q) -> float:
-    return float(np.rad2deg(qt.heading(q)))
+from tests.backend.reset_helpers import (
+    LEGS,
+    SLIP_AT_S,
+    STAND,
+    calibrate,
+    calibrate_before_the_slip,
+    pelvis_yaw_deg,
+    segments,
+    wait_past_the_slip,
+    yaw_after_drift,
+    yaw_deg,
+)
+from tests.backend.server_harness import running_server
 
 
 def _reset(srv, kind: str) -> dict:
@@ -51,23 +40,11 @@ def _reset(srv, kind: str) -> dict:
     return res
 
 
-def _calibrate(srv) -> CalibrationResult:
-    res = run_wizard_steps(srv)
-    status, acc = srv.post("/api/calibration/accept")
-    assert status == 200 and acc["state"] == "accepted"
-    return CalibrationResult.from_dict(res["calibration"])
-
-
 def test_heading_reset_removes_a_yaw_drift(tmp_path):
     with running_server(tmp_path / "sessions", extra=[*STAND, "--demo-yaw-drift", "1.0"]) as srv:
-        _calibrate(srv)
-        y0 = _yaw_deg(_segments(srv)["pelvis"])
-        t_end = time.monotonic() + 60
-        while time.monotonic() < t_end:  # the drift grows
-            y = _yaw_deg(_segments(srv)["pelvis"])
-            if abs(y - y0) > 8.0:
-                break
-            time.sleep(2.0)
+        calibrate(srv)
+        y0 = pelvis_yaw_deg(srv)
+        y = yaw_after_drift(srv, y0, 8.0)  # the drift grows
         print(f"heading drift: pelvis yaw {y0:.2f} deg after the calibration, {y:.2f} deg before the reset")
         assert abs(y - y0) > 8.0
         age_before = min(n["calibration_age_s"] for n in srv.get("/api/nodes"))
@@ -75,7 +52,7 @@ def test_heading_reset_removes_a_yaw_drift(tmp_path):
         assert res["facing_deg"] == 0.0 and srv.get("/api/health")["calibration"]["source"].startswith(
             "heading reset"
         )
-        y1 = _yaw_deg(_segments(srv)["pelvis"])
+        y1 = pelvis_yaw_deg(srv)
         print(f"heading reset: pelvis yaw {y1:.2f} deg after it (truth: 0, the calibration's forward)")
         assert abs(y1) < 3.0
         # the nodes' calibration in force is the reset's, made just now
@@ -84,30 +61,23 @@ def test_heading_reset_removes_a_yaw_drift(tmp_path):
         saved = (srv.sessions / "calibration_current.json").read_text()
         assert '"heading reset' in saved and '"made_at": null' not in saved
         # the drift goes on; a full reset removes it too (and re-levels every mounting)
-        t_end = time.monotonic() + 60
-        while time.monotonic() < t_end and abs(y := _yaw_deg(_segments(srv)["pelvis"])) < 4.0:
-            time.sleep(2.0)
+        y = yaw_after_drift(srv, 0.0, 4.0)
         res = _reset(srv, "full")
-        after = _segments(srv)
-        y2, tilt = _yaw_deg(after["pelvis"]), {s: float(np.rad2deg(qt.angle(q))) for s, q in after.items()}
+        after = segments(srv)
+        y2, tilt = yaw_deg(after["pelvis"]), {s: float(np.rad2deg(qt.angle(q))) for s, q in after.items()}
         print(
             f"full reset: pelvis yaw {y:.2f} -> {y2:.2f} deg, largest segment error vs the N-pose {max(tilt.values()):.2f} deg"
         )
-        assert abs(y) >= 4.0 and abs(y2) < 3.0 and max(tilt.values()) < 5.0
+        assert abs(y) > 4.0 and abs(y2) < 3.0 and max(tilt.values()) < 5.0
 
 
 def test_mounting_reset_recovers_a_strap_slip(tmp_path):
     with running_server(
         tmp_path / "sessions", extra=[*STAND, "--demo-strap-slip", f"thigh_l:30@{SLIP_AT_S}"]
     ) as srv:
-        t_start = time.monotonic()
-        wizard = _calibrate(srv)
-        if time.monotonic() - t_start > SLIP_AT_S - 5:
-            pytest.fail(
-                f"the wizard took longer than {SLIP_AT_S - 5:.0f} s: the slip came before the calibration"
-            )
-        time.sleep(max(0.0, SLIP_AT_S + 3.0 - (time.monotonic() - t_start)))
-        before = _segments(srv)
+        wizard = calibrate_before_the_slip(srv)
+        wait_past_the_slip(srv)
+        before = segments(srv)
         err_before = {s: float(np.rad2deg(qt.angle_between(before[s], before["pelvis"]))) for s in LEGS}
         print(
             "strap slip: leg segments vs the pelvis before the reset (deg):",
@@ -116,7 +86,7 @@ def test_mounting_reset_recovers_a_strap_slip(tmp_path):
         assert err_before["thigh_l"] > 20.0
         res = _reset(srv, "mounting")
         assert res["nodes"]["thigh_l"]["method"] == "axis", res["nodes"]
-        after = _segments(srv)
+        after = segments(srv)
         # the demo actor stands in the N-pose again, facing the calibration's forward (0)
         err = {s: float(np.rad2deg(qt.angle_between(after[s], qt.IDENTITY))) for s in LEGS}
         print(
