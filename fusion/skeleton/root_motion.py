@@ -37,7 +37,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fusion.sensor import GRAVITY
+from fusion.skeleton import flight
 from fusion.skeleton.body_model import Skeleton
+from fusion.skeleton.flight import FlightParams
 from fusion.skeleton.kinematics import forward_kinematics, sites_from_root
 from fusion.skeleton.root_kernel import root_positions
 from fusion.skeleton.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState, smooth
@@ -203,6 +205,9 @@ class RootParams:
         ``velocity.for_smoothing()``; default True); False: the batch root is the forward
         filter's, the live root's. The streaming :class:`RootTracker` and the live root never
         smooth.
+    flight : with the pelvis node's motion given, flagged feet that its vertical motion puts
+        in the air lose their flags (:mod:`fusion.skeleton.flight`: take-off, hops, jumps; default
+        on); None: every flag is believed
     """
 
     floor_z: float = 0.0
@@ -211,6 +216,7 @@ class RootParams:
     no_stance: str = "coast"
     velocity: RootVelocityParams | None = RootVelocityParams()
     smooth: bool = True
+    flight: FlightParams | None = FlightParams()
 
     def __post_init__(self):
         if self.no_stance not in ("lowest", "coast"):
@@ -291,6 +297,10 @@ def root_from_feet(
     c_l, c_r = np.split(np.asarray(contacts, dtype=float), 2, axis=1)  # views
     dt = 1.0 / rate_hz
     if not reference:
+        if pelvis is not None and params.flight is not None:  # PinnedRoot.step does this per sample
+            st["l"], st["r"], _ = flight.gate_stance(
+                c_l, c_r, st["l"], st["r"], dt, pelvis.f_world[:, 2], pelvis.r_world[:, 2], params.flight
+            )
         fast = (params, pelvis, w, fa) if pelvis is not None else (params, None, None, None)
         return root_positions(c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast)
     history = tracker.history = [] if smoothing else None

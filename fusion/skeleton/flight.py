@@ -1,0 +1,171 @@
+"""Flight: which flagged feet really stand on the floor, from the pelvis node's vertical motion.
+
+A stance flag says a foot node is calm (:func:`fusion.skeleton.root_motion.detect_support`: the
+zero-velocity test, or the calmer of two feet between stances). Calm is not on the floor: at a
+jump's take-off the feet leave the floor while the calmer-foot rule still flags one of them, and
+in a dance of hops no foot ever passes the zero-velocity test. Pinning a foot in the air drags
+the root with the foot (at a forward jump's take-off the legs tuck forward, and the pinned root
+lags by 0.1 m/s over the whole flight).
+
+The pelvis node knows its own height: its vertical specific force minus g is its vertical
+acceleration (gravity is vertical; a tilt error of a few degrees changes the vertical part by a
+fraction of a percent). A small Kalman filter keeps the node's height and vertical velocity:
+
+- state: ``z`` (m, world, the node's height) and ``vz`` (m/s), covariance ``P`` (2x2);
+- predict: ``z += vz dt + a dt^2 / 2``, ``vz += a dt``, ``a = f_world_z - g`` (the node's
+  own accelerometer: no lever arm), process noise ``accel_noise^2 dt`` on the acceleration;
+- test each flagged foot: the predicted node height puts that foot's lowest contact point at
+  ``h = z - (r_world_z - c_z) - floor_z`` above the floor (``c``: contact points relative to the
+  root, ``r_world``: the node relative to the root); a foot with ``h > contact_tol_m`` is in the
+  air and loses its flag (one below the floor is landing: it keeps it);
+- correct with the pinned height (the lowest of the feet that kept their flags on the floor),
+  noise ``pin_noise_m``; with no foot left the filter only predicts: the ballistic phase, from
+  the take-off velocity the pinned chain gave it while the last foot stood;
+- a flight longer than ``max_flight_s`` is no jump: the filter has drifted, the flagged feet are
+  believed again and the filter restarts on them.
+
+:func:`fusion.skeleton.root_motion.root_from_feet` (batch) and
+:class:`fusion.skeleton.root_motion.PinnedRoot` (streaming, so the live root too) apply it to the
+stance flags whenever the pelvis node's motion is given (``RootParams.flight``); while no foot
+stands, the horizontal root comes from the velocity filter's prediction
+(:mod:`fusion.skeleton.root_velocity`: the pelvis node's horizontal specific force integrated from
+the take-off velocity) and the vertical from this filter's ballistic height.
+
+Pure numpy; floats per sample (this runs once per live pose).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fusion.sensor import GRAVITY
+
+__all__ = ["FlightParams", "FlightState", "step", "gate_stance"]
+
+
+@dataclass(frozen=True)
+class FlightParams:
+    """Settings of the flight test (module docstring).
+
+    floor_z : m, the floor's height in the world (default 0, as ``RootParams.floor_z``)
+    contact_tol_m : m, a flagged foot whose lowest contact point the predicted height puts
+        higher than this above the floor is in the air (default 0.04: the estimated pose's
+        contact points differ by 1-2 cm from foot to foot, and a foot taking off is that high
+        within 20-30 ms)
+    accel_noise : m/s^2/sqrt(Hz), noise density of the node's vertical acceleration (sensor
+        noise, bias, the orientation's error; default 0.3)
+    pin_noise_m : m, noise of the pinned height (the pose's error; default 0.01)
+    max_flight_s : s, a longer spell with no foot on the floor is the filter's drift, not a
+        flight (default 1.0 s: a standing high jump stays in the air for about 0.6 s)
+    """
+
+    floor_z: float = 0.0
+    contact_tol_m: float = 0.04
+    accel_noise: float = 0.02
+    pin_noise_m: float = 0.01
+    max_flight_s: float = 1.0
+
+    def __post_init__(self):
+        if not (self.contact_tol_m > 0 and self.accel_noise > 0 and self.pin_noise_m > 0):
+            raise ValueError(
+                "contact_tol_m, accel_noise and pin_noise_m must be positive, got "
+                f"{self.contact_tol_m}, {self.accel_noise}, {self.pin_noise_m}"
+            )
+        if not self.max_flight_s > 0:
+            raise ValueError(f"max_flight_s must be positive, got {self.max_flight_s}")
+
+
+class FlightState:
+    """The filter's state: ``z`` m and ``vz`` m/s of the pelvis node (None until the first
+    sample), covariance ``p`` (``p_zz, p_zv, p_vv``), ``air_s``: time since the last foot on
+    the floor, s."""
+
+    def __init__(self):
+        self.z: float | None = None
+        self.vz = 0.0
+        self.p = (1.0, 0.0, 1.0)
+        self.air_s = 0.0
+
+    @property
+    def in_flight(self) -> bool:
+        """No foot on the floor at the last sample."""
+        return self.air_s > 0.0
+
+
+def step(
+    params: FlightParams,
+    state: FlightState,
+    c_l,
+    c_r,
+    st_l: bool,
+    st_r: bool,
+    dt: float,
+    f_world_z: float,
+    r_world_z: float,
+) -> tuple[bool, bool]:
+    """One sample: the stance flags ``(st_l, st_r)`` with the feet in the air unflagged.
+
+    ``c_l``, ``c_r``: (K, 3) contact points relative to the root, m; ``dt`` s; ``f_world_z``:
+    the pelvis node's vertical specific force, m/s^2 (+g at rest); ``r_world_z``: the node's
+    height above the root joint, m. ``state`` is updated in place. A sample without a usable
+    pelvis value (NaN) predicts without acceleration."""
+    lows = (float(np.min(c_l[:, 2])), float(np.min(c_r[:, 2])))
+    flags = (bool(st_l), bool(st_r))
+    rz = float(r_world_z) if math.isfinite(r_world_z) else 0.0
+    # the node's height that puts each foot's lowest point on the floor
+    z_pin = tuple(params.floor_z - lo + rz for lo in lows)
+    if state.z is None:
+        on = [z for z, f in zip(z_pin, flags) if f] or list(z_pin)
+        state.z, state.vz, state.p, state.air_s = max(on), 0.0, (params.pin_noise_m**2, 0.0, 1.0), 0.0
+        return flags
+    a = float(f_world_z) - GRAVITY if math.isfinite(f_world_z) else 0.0
+    z = state.z + state.vz * dt + 0.5 * a * dt * dt
+    vz = state.vz + a * dt
+    pzz, pzv, pvv = state.p
+    q = params.accel_noise**2 * dt
+    pzz, pzv, pvv = (
+        pzz + 2.0 * dt * pzv + dt * dt * pvv + q * dt * dt / 3.0,
+        pzv + dt * pvv + q * dt / 2.0,
+        pvv + q,
+    )
+    # a foot is on the floor unless the predicted height lifts it clear of it
+    ok = tuple(f and z - zp <= params.contact_tol_m for f, zp in zip(flags, z_pin))
+    if any(flags) and not any(ok) and state.air_s + dt > params.max_flight_s:
+        ok = flags  # no jump lasts this long: the filter has drifted, believe the feet
+        z, vz, (pzz, pzv, pvv) = max(zp for zp, f in zip(z_pin, flags) if f), 0.0, (params.pin_noise_m**2, 0.0, 1.0)
+    if any(ok):
+        zm = max(zp for zp, o in zip(z_pin, ok) if o)  # the lowest standing foot is on the floor
+        s = pzz + params.pin_noise_m**2
+        kz, kv = pzz / s, pzv / s
+        innovation = zm - z
+        z, vz = z + kz * innovation, vz + kv * innovation
+        pzz, pzv, pvv = (1.0 - kz) * pzz, (1.0 - kz) * pzv, pvv - kv * pzv
+        state.air_s = 0.0
+    else:
+        state.air_s += dt
+    state.z, state.vz, state.p = z, vz, (pzz, pzv, pvv)
+    return ok
+
+
+def gate_stance(
+    c_l, c_r, stance_l, stance_r, dt: float, f_world_z, r_world_z, params: FlightParams = FlightParams()
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`step` over a recording: ``(stance_l, stance_r, z_node)``, the flags ``(T,)`` with
+    the feet in the air unflagged and the filter's node height ``(T,)`` m. ``c_l``, ``c_r``:
+    (T, K, 3) contact points relative to the root; ``f_world_z``, ``r_world_z``: (T,)."""
+    T = len(stance_l)
+    state = FlightState()
+    out_l = np.zeros(T, dtype=bool)
+    out_r = np.zeros(T, dtype=bool)
+    z = np.empty(T)
+    fz = np.asarray(f_world_z, dtype=float).tolist()
+    rz = np.asarray(r_world_z, dtype=float).tolist()
+    sl = np.asarray(stance_l, dtype=bool).tolist()
+    sr = np.asarray(stance_r, dtype=bool).tolist()
+    for t in range(T):
+        out_l[t], out_r[t] = step(params, state, c_l[t], c_r[t], sl[t], sr[t], dt, fz[t], rz[t])
+        z[t] = state.z
+    return out_l, out_r, z
