@@ -81,13 +81,15 @@ class FlightParams:
 class FlightState:
     """The filter's state: ``z`` m and ``vz`` m/s of the pelvis node (None until the first
     sample), covariance ``p`` (``p_zz, p_zv, p_vv``), ``air_s``: time since the last foot on
-    the floor, s."""
+    the floor, s; ``airborne``: (left, right), whether the last sample's predicted height put
+    each foot, flagged or not, in the air (a foot in the air cannot be the standing one)."""
 
     def __init__(self):
         self.z: float | None = None
         self.vz = 0.0
         self.p = (1.0, 0.0, 1.0)
         self.air_s = 0.0
+        self.airborne = (False, False)
 
     @property
     def in_flight(self) -> bool:
@@ -132,9 +134,12 @@ def step(
         pvv + q,
     )
     # a foot is on the floor unless the predicted height lifts it clear of it
-    ok = tuple(f and z - zp <= params.contact_tol_m for f, zp in zip(flags, z_pin))
+    air = tuple(z - zp > params.contact_tol_m for zp in z_pin)
+    ok = tuple(f and not a for f, a in zip(flags, air))
+    state.airborne = air
     if any(flags) and not any(ok) and state.air_s + dt > params.max_flight_s:
         ok = flags  # no jump lasts this long: the filter has drifted, believe the feet
+        state.airborne = (False, False)
         z, vz, (pzz, pzv, pvv) = max(zp for zp, f in zip(z_pin, flags) if f), 0.0, (params.pin_noise_m**2, 0.0, 1.0)
     if any(ok):
         zm = max(zp for zp, o in zip(z_pin, ok) if o)  # the lowest standing foot is on the floor
@@ -152,14 +157,16 @@ def step(
 
 def gate_stance(
     c_l, c_r, stance_l, stance_r, dt: float, f_world_z, r_world_z, params: FlightParams = FlightParams()
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`step` over a recording: ``(stance_l, stance_r, z_node)``, the flags ``(T,)`` with
-    the feet in the air unflagged and the filter's node height ``(T,)`` m. ``c_l``, ``c_r``:
-    (T, K, 3) contact points relative to the root; ``f_world_z``, ``r_world_z``: (T,)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`step` over a recording: ``(stance_l, stance_r, airborne, z_node)``, the flags
+    ``(T,)`` with the feet in the air unflagged, :attr:`FlightState.airborne` ``(T, 2)`` and the
+    filter's node height ``(T,)`` m. ``c_l``, ``c_r``: (T, K, 3) contact points relative to the
+    root; ``f_world_z``, ``r_world_z``: (T,)."""
     T = len(stance_l)
     state = FlightState()
     out_l = np.zeros(T, dtype=bool)
     out_r = np.zeros(T, dtype=bool)
+    air = np.zeros((T, 2), dtype=bool)
     z = np.empty(T)
     fz = np.asarray(f_world_z, dtype=float).tolist()
     rz = np.asarray(r_world_z, dtype=float).tolist()
@@ -167,5 +174,6 @@ def gate_stance(
     sr = np.asarray(stance_r, dtype=bool).tolist()
     for t in range(T):
         out_l[t], out_r[t] = step(params, state, c_l[t], c_r[t], sl[t], sr[t], dt, fz[t], rz[t])
+        air[t] = state.airborne
         z[t] = state.z
-    return out_l, out_r, z
+    return out_l, out_r, air, z

@@ -56,6 +56,7 @@ def pinned_root(
     r_world,
     foot_rate,
     foot_accel,
+    air,
     root,
     history,
 ):
@@ -70,6 +71,7 @@ def pinned_root(
         accel_max, has gate (1/0), gate**2, accel_time_s, 2.0 (a value, so that
         ``** two`` is libm's pow as in Python, not folded into a product)
     f_norm : (T,) ``math.hypot`` of ``f_world[:, :2]``
+    air : (2, T) bool, feet the flight test puts in the air (no alternative to the anchor's pin)
     """
     T = c.shape[1]
     an2, pin_noise, cu, amax = vp[0], vp[1], vp[2], vp[3]
@@ -171,7 +173,7 @@ def pinned_root(
                 cand[0, 3] = foot_accel[t, anchor]
                 cand[1, 2] = foot_rate[t, other]
                 cand[1, 3] = foot_accel[t, other]
-                n_cand = 2
+                n_cand = 1 if air[other, t] else 2
             fx, fy = f_world[t, 0], f_world[t, 1]
             wx, wy, wz = w_world[t, 0], w_world[t, 1], w_world[t, 2]
             rx, ry, rz = r_world[t, 0], r_world[t, 1], r_world[t, 2]
@@ -255,13 +257,13 @@ def smooth_velocities(history, out):
         out[k, 1] = sy - h[7]
 
 
-def root_positions(c_l, c_r, st_l, st_r, dt, p_world_root0, smoothing, params, pelvis, w, fa):
+def root_positions(c_l, c_r, st_l, st_r, dt, p_world_root0, smoothing, params, pelvis, w, fa, air=None):
     """:func:`fusion.skeleton.root_motion.root_from_feet` after its checks, compiled: the contact
     points ``c_l``, ``c_r`` (T, K, 3) relative to the root, the stance flags (T,), ``dt`` s, the
     root of the first sample (or None), whether to smooth, its ``RootParams`` (its velocity
     settings already those of the smoothing pass) and, or Nones, the pelvis node's
-    ``PelvisMotion`` of (T, 3) arrays, the feet's rates and accelerations (T, 2). Returns the
-    root positions (T, 3), m."""
+    ``PelvisMotion`` of (T, 3) arrays, the feet's rates and accelerations (T, 2), and the feet the
+    flight test puts in the air (T, 2) bool or None. Returns the root positions (T, 3), m."""
     T = len(st_l)
     c = np.ascontiguousarray(np.stack([c_l, c_r]), dtype=float)
     stance = np.ascontiguousarray(np.stack([st_l, st_r]))
@@ -289,11 +291,12 @@ def root_positions(c_l, c_r, st_l, st_r, dt, p_world_root0, smoothing, params, p
             np.zeros((T, 2)),
             np.zeros((T, 2)),
         )
+    air = np.zeros((2, T), dtype=np.bool_) if air is None else np.ascontiguousarray(np.asarray(air, dtype=bool).T)
     root = np.empty((T, 3))
     history = np.zeros((max(T - 1, 0), 9))
     pinned_root(
         c, stance, dt, p0, has_p0, params.floor_z, params.pin_to_floor, params.no_stance == "lowest",
-        1.0 - alpha, filt, vp, *arrays, root, history,
+        1.0 - alpha, filt, vp, *arrays, air, root, history,
     )  # fmt: skip
     if smoothing and T > 1:
         v = np.empty((T - 1, 2))

@@ -298,11 +298,13 @@ def root_from_feet(
     dt = 1.0 / rate_hz
     if not reference:
         if pelvis is not None and params.flight is not None:  # PinnedRoot.step does this per sample
-            st["l"], st["r"], _ = flight.gate_stance(
+            st["l"], st["r"], air, _ = flight.gate_stance(
                 c_l, c_r, st["l"], st["r"], dt, pelvis.f_world[:, 2], pelvis.r_world[:, 2], params.flight
             )
+        else:
+            air = None
         fast = (params, pelvis, w, fa) if pelvis is not None else (params, None, None, None)
-        return root_positions(c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast)
+        return root_positions(c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast, air)
     history = tracker.history = [] if smoothing else None
     root = np.empty((T, 3))
     for t in range(T):
@@ -339,6 +341,7 @@ class PinnedRoot:
         self._pin: dict[str, tuple[int, np.ndarray] | None] = {"l": None, "r": None}
         self._vel = RootVelocityState()
         self._c_prev: dict[str, np.ndarray] | None = None  # the previous sample's contact points
+        self._flight = flight.FlightState()
 
     def step(
         self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float, imu=None
@@ -349,6 +352,12 @@ class PinnedRoot:
         filter (the feet nodes' angular rates, rad/s, and horizontal accelerations, m/s^2)."""
         prm = self.params
         c = {"l": c_l, "r": c_r}
+        gated = imu is not None and prm.flight is not None
+        if gated:  # feet the pelvis node's vertical motion puts in the air do not stand
+            p = imu[0]
+            st_l, st_r = flight.step(
+                prm.flight, self._flight, c_l, c_r, st_l, st_r, dt, float(p.f_world[2]), float(p.r_world[2])
+            )
         st = {"l": st_l, "r": st_r}
         t = self.t
         if self.p_world_root is None:
@@ -402,7 +411,8 @@ class PinnedRoot:
                     self._z_off *= 1.0 - alpha
                 r[2] = z_exact + self._z_off
         if imu is not None and prm.velocity is not None and t > 0:
-            r = self._filtered(r, r_prev, c, anchor, dt, *imu)
+            airborne = self._flight.airborne if gated else (False, False)
+            r = self._filtered(r, r_prev, c, anchor, dt, *imu, airborne=airborne)
         self._c_prev = c
         if t > 0:
             self.velocity = (r - r_prev) / dt
@@ -412,11 +422,12 @@ class PinnedRoot:
         return r.copy()
 
     def hold(self, p_world_root) -> None:
-        """Put the root at ``p_world_root`` (3,) m at rest: its velocity and the velocity
-        filter's start afresh (the live root, after a bad pose)."""
+        """Put the root at ``p_world_root`` (3,) m at rest: its velocity, the velocity filter's
+        and the flight test's start afresh (the live root, after a bad pose)."""
         self.p_world_root = np.asarray(p_world_root, dtype=float).reshape(3).copy()
         self.velocity = np.zeros(3)
         self._vel = RootVelocityState()
+        self._flight = flight.FlightState()
 
     def _repin(self, anchor: str, k: int, c: dict, r_prev: np.ndarray, dt: float) -> np.ndarray:
         """Where to pin contact point ``k`` of a foot that becomes the anchor now (world, m). If it
@@ -430,14 +441,24 @@ class PinnedRoot:
         return r_prev + self.velocity * dt + c[anchor][k]
 
     def _filtered(
-        self, r_pin, r_prev, c, anchor, dt: float, pelvis: PelvisMotion, foot_rate, foot_accel=(0.0, 0.0)
+        self,
+        r_pin,
+        r_prev,
+        c,
+        anchor,
+        dt: float,
+        pelvis: PelvisMotion,
+        foot_rate,
+        foot_accel=(0.0, 0.0),
+        airborne=(False, False),
     ) -> np.ndarray:
         """The root of this sample with its horizontal step from :mod:`fusion.skeleton.root_velocity`:
         ``r_pin`` (what the pin rules gave) keeps its height, its horizontal position becomes
         ``r_prev`` plus the filtered velocity times ``dt``, and the pins move along so that they
         stay where the root put them. The pin's velocity is measured only when the anchor foot
         also stood at the previous sample; ``c``: contact points relative to the root;
-        ``foot_rate``, ``foot_accel``: (left, right) rad/s and m/s^2."""
+        ``foot_rate``, ``foot_accel``: (left, right) rad/s and m/s^2; ``airborne``: (left, right),
+        feet the flight test puts in the air, which are no alternative to the anchor's pin."""
         c_prev, pins = self._c_prev, self._pin
 
         def pin_velocity(side: str, k: int) -> tuple[float, float]:  # floats: once per live pose
@@ -449,7 +470,8 @@ class PinnedRoot:
             v_pin = pin_velocity(anchor, pins[anchor][0])  # the pinned point held still since then
             other = "r" if anchor == "l" else "l"  # in case the anchor is not the foot that stands
             j = 0 if other == "l" else 1
-            others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[j], foot_accel[j]),)
+            if not airborne[j]:
+                others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[j], foot_accel[j]),)
         i = 0 if anchor == "l" else 1
         rate, accel = (foot_rate[i], foot_accel[i]) if anchor is not None else (0.0, 0.0)
         v = velocity_update(

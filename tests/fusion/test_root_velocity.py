@@ -261,7 +261,8 @@ def test_a_flagged_foot_that_swings_is_not_followed_when_the_other_foot_stands()
     """Both feet flagged (a slow swing passes the zero-velocity test), the left one the anchor
     (it stood first), and from sample 40 the left leg swings forward at 2 rad/s while the body
     stays: the left pin asks for a jump of about 1.8 m/s that the pelvis node does not feel and the
-    right foot's pin does not show, so the right foot is taken as the standing one."""
+    right foot's pin does not show, so the right foot is taken as the standing one. (The flight
+    test is off: it would unflag the swinging foot as it rises, which is not what this tests.)"""
     T = 80
     q = npose_orientations(SK, 0.0, (T,)).copy()
     hip = np.deg2rad(2.0 * 57.3) * np.clip((np.arange(T) - 40) / RATE, 0.0, None)  # 2 rad/s from 40
@@ -274,7 +275,9 @@ def test_a_flagged_foot_that_swings_is_not_followed_when_the_other_foot_stands()
     pelvis = _true_pelvis(q, np.zeros((T, 3)))
     rate = np.zeros((T, 2))
     rate[41:, 0] = 2.0
-    gated = root_from_feet(SK, q, left, right, rate_hz=RATE, pelvis=pelvis, foot_rate=rate)
+    gated = root_from_feet(
+        SK, q, left, right, rate_hz=RATE, pelvis=pelvis, foot_rate=rate, params=RootParams(flight=None)
+    )
     ungated = root_from_feet(
         SK,
         q,
@@ -283,7 +286,7 @@ def test_a_flagged_foot_that_swings_is_not_followed_when_the_other_foot_stands()
         rate_hz=RATE,
         pelvis=pelvis,
         foot_rate=rate,
-        params=RootParams(velocity=RootVelocityParams(gate=None)),
+        params=RootParams(velocity=RootVelocityParams(gate=None), flight=None),
     )
     moved = {
         name: np.linalg.norm(r[:, :2] - r[0, :2], axis=1).max()
