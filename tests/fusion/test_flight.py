@@ -1,0 +1,115 @@
+"""Flight (fusion/skeleton/flight.py): a jump with its ballistic truth. The feet stay flagged in
+the air (the calmer-foot rule flags one foot wherever the pelvis node is not in free fall), so
+only the pelvis node's vertical motion can tell that no foot stands."""
+
+import numpy as np
+import pytest
+
+from fusion.math import quaternion as qt
+from fusion.sensor import GRAVITY
+from fusion.skeleton.flight import FlightParams, FlightState, gate_stance, step
+from fusion.skeleton.kinematics import npose_orientations, sites_from_root
+from fusion.skeleton.live_root import LiveRoot
+from fusion.skeleton.root_motion import FOOT_SITES, RootParams, root_from_feet
+from tests.fusion.test_root_motion import RATE, SK
+from tests.fusion.test_root_velocity import _true_pelvis
+
+
+def _legs(th):
+    """N-pose with both stiff legs pitched forward by ``th`` (T,) rad, the feet level."""
+    q = npose_orientations(SK, 0.0, (len(th),)).copy()
+    for side in "lr":
+        for seg in ("thigh", "shank"):
+            q[:, SK.index(f"{seg}_{side}")] = qt.from_axis_angle([0, 1, 0], -th)
+    return q
+
+
+def _jump(hold=30, push=8, hold_after=30):
+    """Stand with both stiff legs ahead (0.9 rad), swing them back at 5 rad/s over the pinned
+    feet (the body vaults forward and up: about 3.9 m/s forward, 2.2 m/s up at 0.5 rad), and
+    fly ballistically from there while the legs swing on to upright (0.1 s) and hold, until the
+    feet are back on the floor; stand. The feet leave the floor smoothly, as real feet do.
+    Returns q (T, S, 4), the true root (T, 3) and the flight's samples."""
+    w = 5.0 / RATE  # rad per sample
+    th_a = np.concatenate([np.full(hold, 0.9), 0.9 - w * np.arange(1, push + 1)])
+    n_a = len(th_a)
+    q_a = _legs(th_a)
+    both = np.ones(n_a, bool)
+    root_a = root_from_feet(SK, q_a, both, both, rate_hz=RATE, params=RootParams(flight=None))
+    v = (root_a[-1] - root_a[-2]) * RATE  # the take-off velocity of the pinned chain
+    t = np.arange(1, 200) / RATE
+    th_b = np.clip(th_a[-1] - 5.0 * t, 0.0, None)
+    q_b = _legs(th_b)
+    root_b = root_a[-1] + v * t[:, None]
+    root_b[:, 2] += -0.5 * GRAVITY * t**2
+    low = sites_from_root(SK, q_b, FOOT_SITES["l"])[..., 2].min(axis=1) + root_b[:, 2]
+    n_b = int(np.argmax((low <= 0.0) & (t > 0.1)))  # back on the floor
+    root_b[n_b, 2] -= low[n_b]  # landing on the floor exactly
+    root_b = root_b[: n_b + 1]
+    root = np.concatenate([root_a, root_b, np.repeat(root_b[-1:], hold_after, axis=0)])
+    q = np.concatenate([q_a, q_b[: n_b + 1], np.repeat(q_b[n_b : n_b + 1], hold_after, axis=0)])
+    return q, root, slice(n_a, n_a + n_b)
+
+
+def test_a_jump_flies_from_the_take_off_velocity_instead_of_standing_on_a_flagged_foot():
+    q, truth, fly = _jump()
+    T = len(q)
+    assert truth[fly.stop, 0] - truth[fly.start, 0] > 1.3  # a long jump (1.41 m)
+    pelvis = _true_pelvis(q, truth)
+    both = np.ones(T, bool)  # the feet stay flagged all the way: the calmer-foot rule's output
+    rate = np.zeros((T, 2))
+    kw = dict(rate_hz=RATE, p_world_root0=truth[0], pelvis=pelvis, foot_rate=rate)
+    est = root_from_feet(SK, q, both, both, **kw)
+    old = root_from_feet(SK, q, both, both, params=RootParams(flight=None), **kw)
+    err = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
+    err_old = np.linalg.norm(old[:, :2] - truth[:, :2], axis=1)
+    assert err_old.max() > 1.0  # pinned to a foot in the air, the root stops at take-off
+    # ballistic from the take-off velocity, then pinned where it lands; what is left is the
+    # take-off: the rising feet stay pinned until they are 4 cm up (contact_tol_m)
+    assert err.max() < 0.2
+    # the same in the streaming form (the live root): the forward filter
+    live = LiveRoot([s.name for s in SK.sites], params=RootParams(smooth=False))
+    names = [s.name for s in SK.sites]
+    rel = sites_from_root(SK, q, names)
+    live._core.p_world_root = truth[0].copy()
+    got = np.array(
+        [
+            live.step(rel[t], {"l": True, "r": True}, 1.0 / RATE, type(pelvis)(*(x[t] for x in pelvis)))
+            for t in range(T)
+        ]
+    )
+    assert np.linalg.norm(got[:, :2] - truth[:, :2], axis=1).max() < 0.2
+
+
+def test_the_flight_filter_unflags_feet_in_the_air_and_keeps_them_on_the_floor():
+    q, truth, fly = _jump()
+    T = len(q)
+    pelvis = _true_pelvis(q, truth)
+    c = sites_from_root(SK, q, FOOT_SITES["l"] + FOOT_SITES["r"])
+    both = np.ones(T, bool)
+    st_l, st_r, air, z = gate_stance(
+        c[:, :3], c[:, 3:], both, both, 1.0 / RATE, pelvis.f_world[:, 2], pelvis.r_world[:, 2]
+    )
+    flying = ~st_l & ~st_r
+    # standing before and after: every flag kept; in the air soon after take-off until landing
+    assert st_l[: fly.start].all() and st_r[: fly.start].all()
+    assert st_l[fly.stop + 1 :].all() and st_r[fly.stop + 1 :].all()
+    lifted = truth[:, 2] + c[:, :, 2].min(axis=1) > 0.09  # the feet 9 cm above the floor
+    assert flying[lifted].all()
+    assert air[lifted].all()
+    # the node's height follows the ballistic truth (within what the rising feet's pins took
+    # from it before they were found in the air)
+    node_true = truth[:, 2] + pelvis.r_world[:, 2]
+    assert np.abs(z - node_true).max() < 0.07
+    # a flagged foot that never stands again (the filter has drifted) is believed after max_flight_s
+    state = FlightState()
+    prm = FlightParams(max_flight_s=0.2)
+    cl, cr = c[0, :3], c[0, 3:]
+    step(prm, state, cl, cr, True, True, 0.01, GRAVITY, float(pelvis.r_world[0, 2]))
+    kept = [step(prm, state, cl, cr, True, True, 0.01, GRAVITY + 5.0, 0.0) for _ in range(60)]
+    assert kept[10] == (False, False)  # the node "rises" at 5 m/s^2: the feet seem in the air
+    assert (True, True) in kept[20:]  # after 0.2 s the feet are believed again
+    with pytest.raises(ValueError, match="contact_tol_m"):
+        FlightParams(contact_tol_m=0.0)
+    with pytest.raises(ValueError, match="max_flight_s"):
+        FlightParams(max_flight_s=0.0)
