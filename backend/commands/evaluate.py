@@ -91,8 +91,10 @@ def load_motion(motion_path: Path, joint_map: dict | None = None):
 
 def bvh_summary(bvh) -> dict:
     """How a BVH was read: naming convention, unit (m per file unit), frame rate, which joint
-    drives each segment, and one line per composition (joints the body model does not have)."""
+    drives each segment, one line per composition (joints the body model does not have) and one
+    per coupled joint (joints the body model has but no node measures: neck, clavicles, toes)."""
     from fusion.simulation.bvh import guess_unit_m, segment_map
+    from fusion.simulation.bvh_names import coupling_notes
 
     sm = segment_map(bvh)
     return {
@@ -102,6 +104,7 @@ def bvh_summary(bvh) -> dict:
         "frames": bvh.n_frames,
         "segments": sm.joint_names(bvh.names),
         "compositions": list(sm.notes),
+        "coupled": list(coupling_notes(bvh, sm.seg_joint)),
     }
 
 
@@ -182,6 +185,9 @@ def run(args: argparse.Namespace) -> int:
         f"unit {bvh_info['unit_m']:.6g} m"
     )
     for line in bvh_info["compositions"]:
+        print(f"  {line}")
+    print("coupled (no node; not scored, the joint angles above span them):")
+    for line in bvh_info["coupled"]:
         print(f"  {line}")
     print(
         f"{'joint':<22} {'angle 1':>8} {'angle 2':>8} {'angle 3':>8}   (RMSE, deg; names in docs/joint_angles.md)"

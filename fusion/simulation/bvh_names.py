@@ -48,6 +48,7 @@ __all__ = [
     "detect_segments",
     "segments_from_map",
     "composition_notes",
+    "coupling_notes",
 ]
 
 #: base names (lower case, no separators, side removed) per limb segment, in order of preference
@@ -355,4 +356,47 @@ def composition_notes(bvh, seg_joint: dict) -> tuple[str, ...]:
                 f"{s} ({names[seg_joint[s]]}): {', '.join(below[:6])}{more} not modelled, "
                 "the segment is rigid"
             )
+    return tuple(notes)
+
+
+def coupling_notes(bvh, seg_joint: dict) -> tuple[str, ...]:
+    """One line per joint the body model couples rather than measures (no node on it): the neck
+    and the clavicles (:mod:`fusion.skeleton.coupled_joints`: the 3D view's, the BVH export's,
+    the VMC stream's), and the toes, at rest on the foot; with what the file has there. Not
+    scored: the measured joint angles span them (chest-head, chest-upper arm, the rigid foot)."""
+    names = list(bvh.names)
+    parents = np.asarray(bvh.parents)
+
+    def between(s: str) -> list[str]:
+        p = PARENT[s]
+        if s not in seg_joint or p not in seg_joint:
+            return []
+        out = []
+        for k in _ancestors(parents, seg_joint[s]):
+            if k == seg_joint[p]:
+                break
+            out.append(names[k])
+        return out[::-1]
+
+    def has(found: list[str]) -> str:
+        return f"the file's {', '.join(found)} composed into it" if found else "the file has none"
+
+    notes = [f"neck: coupled, halfway from the chest to the head ({has(between('head'))})"]
+    for side in "lr":
+        found = between(f"upper_arm_{side}")
+        notes.append(
+            f"clavicle_{side}: coupled, rises with the upper arm above the chest's horizontal plane "
+            f"({has(found)}, in the chest-upper_arm_{side} angle)"
+        )
+    used = set(seg_joint.values())
+    for side in "lr":
+        s = f"foot_{side}"
+        below = (
+            [names[k] for k in sorted(_descendants(parents, seg_joint[s])) if k not in used]
+            if s in seg_joint
+            else []
+        )
+        notes.append(
+            f"toes_{side}: at rest on the foot ({has(below[:1]).replace('composed into it', 'not measured')})"
+        )
     return tuple(notes)

@@ -140,7 +140,11 @@ def step(
     if any(flags) and not any(ok) and state.air_s + dt > params.max_flight_s:
         ok = flags  # no jump lasts this long: the filter has drifted, believe the feet
         state.airborne = (False, False)
-        z, vz, (pzz, pzv, pvv) = max(zp for zp, f in zip(z_pin, flags) if f), 0.0, (params.pin_noise_m**2, 0.0, 1.0)
+        z, vz, (pzz, pzv, pvv) = (
+            max(zp for zp, f in zip(z_pin, flags) if f),
+            0.0,
+            (params.pin_noise_m**2, 0.0, 1.0),
+        )
     if any(ok):
         zm = max(zp for zp, o in zip(z_pin, ok) if o)  # the lowest standing foot is on the floor
         s = pzz + params.pin_noise_m**2

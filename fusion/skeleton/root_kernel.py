@@ -291,7 +291,11 @@ def root_positions(c_l, c_r, st_l, st_r, dt, p_world_root0, smoothing, params, p
             np.zeros((T, 2)),
             np.zeros((T, 2)),
         )
-    air = np.zeros((2, T), dtype=np.bool_) if air is None else np.ascontiguousarray(np.asarray(air, dtype=bool).T)
+    air = (
+        np.zeros((2, T), dtype=np.bool_)
+        if air is None
+        else np.ascontiguousarray(np.asarray(air, dtype=bool).T)
+    )
     root = np.empty((T, 3))
     history = np.zeros((max(T - 1, 0), 9))
     pinned_root(

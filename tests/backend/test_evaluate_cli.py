@@ -45,6 +45,7 @@ def test_human_output_and_errors(capsys, tmp_path):
     assert main(["evaluate", "--seed", "1"]) == 0
     out = capsys.readouterr().out
     assert "knee_l" in out and "root horizontal drift" in out
+    assert "coupled (no node" in out and "clavicle_l: coupled" in out
     assert main(["evaluate", "--motion", str(tmp_path / "missing.bvh")]) == 2
     assert "not found" in capsys.readouterr().err
     assert main(["evaluate", "--method", "nope"]) == 2

@@ -372,3 +372,10 @@ def test_the_shipped_cmu_file_and_what_evaluate_says_about_it():
         "chest (Chest2): composes lowerback, Chest into the pelvis-chest joint angle" in info["compositions"]
     )
     assert "foot_l (LeftAnkle): LeftToe not modelled, the segment is rigid" in info["compositions"]
+    # joints the body model has but no node measures: coupled, and said so
+    assert (
+        info["coupled"][0]
+        == "neck: coupled, halfway from the chest to the head (the file's lowerneck, Neck composed into it)"
+    )
+    assert any(c.startswith("clavicle_l: coupled") and "LeftCollar" in c for c in info["coupled"])
+    assert "toes_l: at rest on the foot (the file's LeftToe not measured)" in info["coupled"]
