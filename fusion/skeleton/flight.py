@@ -60,6 +60,15 @@ class FlightParams:
     pin_noise_m : m, noise of the pinned height (the pose's error; default 0.01)
     max_flight_s : s, a longer spell with no foot on the floor is the filter's drift, not a
         flight (default 1.0 s: a standing high jump stays in the air for about 0.6 s)
+    lift_m : m, a flagged foot at most this high (predicted) is surely on the floor; a recording
+        (:func:`gate_stance`, ``backdate=True``) dates a flight's start back to the last sample
+        with such a foot, and reruns the filter from there without the pins of the rising feet
+        (default 0.015: a foot is found in the air only ``contact_tol_m`` up, 20-90 ms after it
+        left, and its pins in between slow the take-off; live, the past cannot change)
+    backdate_max_s : s, at most this far back (default 0: off. On the virtual suit, 0.15 s took
+        CMU 01_01's drift from 0.155 to 0.120 m with seed 0 but 0.189 to 0.192 m with seed 1, and
+        the Bandai dance's from 0.62 to 0.93 m (seeds 0 and 1): its hops are short and the
+        rerun filter then carries the root on a prediction that is off)
     """
 
     floor_z: float = 0.0
@@ -67,6 +76,8 @@ class FlightParams:
     accel_noise: float = 0.02
     pin_noise_m: float = 0.01
     max_flight_s: float = 1.0
+    lift_m: float = 0.015
+    backdate_max_s: float = 0.0
 
     def __post_init__(self):
         if not (self.contact_tol_m > 0 and self.accel_noise > 0 and self.pin_noise_m > 0):
@@ -76,13 +87,19 @@ class FlightParams:
             )
         if not self.max_flight_s > 0:
             raise ValueError(f"max_flight_s must be positive, got {self.max_flight_s}")
+        if not (0 <= self.lift_m <= self.contact_tol_m and self.backdate_max_s >= 0):
+            raise ValueError(
+                "lift_m must be within 0..contact_tol_m and backdate_max_s not negative, got "
+                f"{self.lift_m}, {self.backdate_max_s}"
+            )
 
 
 class FlightState:
     """The filter's state: ``z`` m and ``vz`` m/s of the pelvis node (None until the first
     sample), covariance ``p`` (``p_zz, p_zv, p_vv``), ``air_s``: time since the last foot on
     the floor, s; ``airborne``: (left, right), whether the last sample's predicted height put
-    each foot, flagged or not, in the air (a foot in the air cannot be the standing one)."""
+    each foot, flagged or not, in the air (a foot in the air cannot be the standing one);
+    ``height``: the predicted height above the floor of the lowest flagged foot, m (inf: none)."""
 
     def __init__(self):
         self.z: float | None = None
@@ -90,6 +107,20 @@ class FlightState:
         self.p = (1.0, 0.0, 1.0)
         self.air_s = 0.0
         self.airborne = (False, False)
+        self.height = math.inf
+
+    def copy(self) -> FlightState:
+        """An independent copy (its fields are floats and tuples)."""
+        out = FlightState()
+        out.z, out.vz, out.p, out.air_s, out.airborne, out.height = (
+            self.z,
+            self.vz,
+            self.p,
+            self.air_s,
+            self.airborne,
+            self.height,
+        )
+        return out
 
     @property
     def in_flight(self) -> bool:
@@ -137,6 +168,7 @@ def step(
     air = tuple(z - zp > params.contact_tol_m for zp in z_pin)
     ok = tuple(f and not a for f, a in zip(flags, air))
     state.airborne = air
+    state.height = min((z - zp for zp, f in zip(z_pin, flags) if f), default=math.inf)
     if any(flags) and not any(ok) and state.air_s + dt > params.max_flight_s:
         ok = flags  # no jump lasts this long: the filter has drifted, believe the feet
         state.airborne = (False, False)
@@ -160,12 +192,22 @@ def step(
 
 
 def gate_stance(
-    c_l, c_r, stance_l, stance_r, dt: float, f_world_z, r_world_z, params: FlightParams = FlightParams()
+    c_l,
+    c_r,
+    stance_l,
+    stance_r,
+    dt: float,
+    f_world_z,
+    r_world_z,
+    params: FlightParams = FlightParams(),
+    backdate: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`step` over a recording: ``(stance_l, stance_r, airborne, z_node)``, the flags
     ``(T,)`` with the feet in the air unflagged, :attr:`FlightState.airborne` ``(T, 2)`` and the
     filter's node height ``(T,)`` m. ``c_l``, ``c_r``: (T, K, 3) contact points relative to the
-    root; ``f_world_z``, ``r_world_z``: (T,)."""
+    root; ``f_world_z``, ``r_world_z``: (T,). ``backdate``: a flight starts at the last sample
+    with a flagged foot within ``params.lift_m`` of the floor (at most ``backdate_max_s`` back;
+    the samples after it rerun without pins); False: as :func:`step` live, sample by sample."""
     T = len(stance_l)
     state = FlightState()
     out_l = np.zeros(T, dtype=bool)
@@ -176,8 +218,23 @@ def gate_stance(
     rz = np.asarray(r_world_z, dtype=float).tolist()
     sl = np.asarray(stance_l, dtype=bool).tolist()
     sr = np.asarray(stance_r, dtype=bool).tolist()
+    ground_t, ground_state = -1, None  # the last sample with a foot surely on the floor
+    n_back = int(round(params.backdate_max_s / dt))
     for t in range(T):
+        was_standing = t > 0 and (out_l[t - 1] or out_r[t - 1])
         out_l[t], out_r[t] = step(params, state, c_l[t], c_r[t], sl[t], sr[t], dt, fz[t], rz[t])
         air[t] = state.airborne
         z[t] = state.z
+        standing = out_l[t] or out_r[t]
+        if standing and state.height <= params.lift_m:
+            ground_t, ground_state = t, state.copy()
+        elif backdate and was_standing and not standing and 0 <= ground_t and t - ground_t <= n_back + 1:
+            # take-off: the rising feet's pins after ground_t are dropped, the filter reruns
+            state = ground_state.copy()
+            for k in range(ground_t + 1, t + 1):
+                step(params, state, c_l[k], c_r[k], False, False, dt, fz[k], rz[k])
+                out_l[k] = out_r[k] = False
+                air[k] = (True, True)
+                z[k] = state.z
+            ground_t = -1
     return out_l, out_r, air, z
