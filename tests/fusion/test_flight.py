@@ -101,6 +101,14 @@ def test_the_flight_filter_unflags_feet_in_the_air_and_keeps_them_on_the_floor()
     # from it before they were found in the air)
     node_true = truth[:, 2] + pelvis.r_world[:, 2]
     assert np.abs(z - node_true).max() < 0.07
+    # a recording may date the take-off back to the last sample a foot was surely on the floor
+    bd_l, _, _, _ = gate_stance(
+        c[:, :3], c[:, 3:], both, both, 1.0 / RATE, pelvis.f_world[:, 2], pelvis.r_world[:, 2],
+        FlightParams(backdate_max_s=0.15),
+    )  # fmt: skip
+    first = int(np.argmax(~st_l[fly.start :])) + fly.start
+    first_bd = int(np.argmax(~bd_l[fly.start :])) + fly.start
+    assert first_bd < first and (bd_l[:first_bd] == st_l[:first_bd]).all()
     # a flagged foot that never stands again (the filter has drifted) is believed after max_flight_s
     state = FlightState()
     prm = FlightParams(max_flight_s=0.2)
