@@ -1,7 +1,8 @@
 """The skeleton figures of ``imucap evaluate``, side by side: orientation methods (imucap, the
 paper's Kalman filter, its plain complementary filter) and root rules (the velocity filter
 smoothed over the recording, as ``evaluate`` and recordings use it; the forward filter alone, as
-the live root; the pin alone), one run per seed on one machine.
+the live root; the pin alone; without the flight test, every stance flag believed), one run per
+seed on one machine.
 
     .venv/bin/python benchmarks/skeleton_evaluate.py [--motion FILE.bvh] [--seeds 0 1 2 3]
 
@@ -30,11 +31,17 @@ VARIANTS = (
     ("imucap", "smoothed"),
     ("imucap", "filter"),
     ("imucap", "pin"),
+    ("imucap", "noflight"),
     ("paper", "smoothed"),
     ("cf", "smoothed"),
 )
-#: ``evaluate``'s root rules: smoothed (the default), the forward filter (live), the pin alone
-ROOT_RULES = {"smoothed": RootParams(), "filter": RootParams(smooth=False), "pin": RootParams(velocity=None)}
+#: ``evaluate``'s root rules: smoothed (the default), the forward filter (live), the pin alone, no flight test
+ROOT_RULES = {
+    "smoothed": RootParams(),
+    "filter": RootParams(smooth=False),
+    "pin": RootParams(velocity=None),
+    "noflight": RootParams(flight=None),
+}
 
 
 def use_root_rule(rule: str) -> None:
@@ -110,7 +117,9 @@ def main() -> None:
         "Targets: flexion <= 3 deg, other joints <= 5 deg, drift <= 0.10 m, sliding <= 2 cm. "
         "'smoothed': `fusion.skeleton.root_velocity` with the pelvis node, smoothed over the "
         "recording (the default); 'filter': its forward pass alone (`RootParams(smooth=False)`, the live "
-        "root); 'pin': `RootParams(velocity=None)`.",
+        "root); 'pin': `RootParams(velocity=None)`; 'noflight': `RootParams(flight=None)` (no "
+        "`fusion.skeleton.flight` test: a flagged foot stands even where the pelvis node's height "
+        "puts it in the air).",
     ]
     write_report("skeleton_evaluate", lines)
 
