@@ -29,7 +29,8 @@ fraction of a percent). A small Kalman filter keeps the node's height and vertic
 stance flags whenever the pelvis node's motion is given (``RootParams.flight``); while no foot
 stands, the horizontal root comes from the velocity filter's prediction
 (:mod:`fusion.skeleton.root_velocity`: the pelvis node's horizontal specific force integrated from
-the take-off velocity) and the vertical from this filter's ballistic height.
+the take-off velocity) and the vertical moves with this filter's vertical velocity (ballistic in a
+flight; the node's, the pelvis turning aside).
 
 Pure numpy; floats per sample (this runs once per live pose).
 """
@@ -201,10 +202,10 @@ def gate_stance(
     r_world_z,
     params: FlightParams = FlightParams(),
     backdate: bool = True,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`step` over a recording: ``(stance_l, stance_r, airborne, z_node)``, the flags
-    ``(T,)`` with the feet in the air unflagged, :attr:`FlightState.airborne` ``(T, 2)`` and the
-    filter's node height ``(T,)`` m. ``c_l``, ``c_r``: (T, K, 3) contact points relative to the
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`step` over a recording: ``(stance_l, stance_r, airborne, z_node, vz_node)``, the
+    flags ``(T,)`` with the feet in the air unflagged, :attr:`FlightState.airborne` ``(T, 2)`` and
+    the filter's node height ``(T,)`` m and vertical velocity ``(T,)`` m/s. ``c_l``, ``c_r``: (T, K, 3) contact points relative to the
     root; ``f_world_z``, ``r_world_z``: (T,). ``backdate``: a flight starts at the last sample
     with a flagged foot within ``params.lift_m`` of the floor (at most ``backdate_max_s`` back;
     the samples after it rerun without pins); False: as :func:`step` live, sample by sample."""
@@ -214,6 +215,7 @@ def gate_stance(
     out_r = np.zeros(T, dtype=bool)
     air = np.zeros((T, 2), dtype=bool)
     z = np.empty(T)
+    vz = np.empty(T)
     fz = np.asarray(f_world_z, dtype=float).tolist()
     rz = np.asarray(r_world_z, dtype=float).tolist()
     sl = np.asarray(stance_l, dtype=bool).tolist()
@@ -224,7 +226,7 @@ def gate_stance(
         was_standing = t > 0 and (out_l[t - 1] or out_r[t - 1])
         out_l[t], out_r[t] = step(params, state, c_l[t], c_r[t], sl[t], sr[t], dt, fz[t], rz[t])
         air[t] = state.airborne
-        z[t] = state.z
+        z[t], vz[t] = state.z, state.vz
         standing = out_l[t] or out_r[t]
         if standing and state.height <= params.lift_m:
             ground_t, ground_state = t, state.copy()
@@ -235,6 +237,6 @@ def gate_stance(
                 step(params, state, c_l[k], c_r[k], False, False, dt, fz[k], rz[k])
                 out_l[k] = out_r[k] = False
                 air[k] = (True, True)
-                z[k] = state.z
+                z[k], vz[k] = state.z, state.vz
             ground_t = -1
-    return out_l, out_r, air, z
+    return out_l, out_r, air, z, vz

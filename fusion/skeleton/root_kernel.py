@@ -57,6 +57,7 @@ def pinned_root(
     foot_rate,
     foot_accel,
     air,
+    vz_air,
     root,
     history,
 ):
@@ -72,6 +73,8 @@ def pinned_root(
         ``** two`` is libm's pow as in Python, not folded into a product)
     f_norm : (T,) ``math.hypot`` of ``f_world[:, :2]``
     air : (2, T) bool, feet the flight test puts in the air (no alternative to the anchor's pin)
+    vz_air : (T,) the flight test's vertical velocity, m/s (NaN: none); with no anchor the root's
+        height moves with it
     """
     T = c.shape[1]
     an2, pin_noise, cu, amax = vp[0], vp[1], vp[2], vp[3]
@@ -141,6 +144,8 @@ def pinned_root(
         if anchor < 0:
             for d in range(3):
                 r[d] = r_prev[d] + velocity[d] * dt
+            if math.isfinite(vz_air[t]):  # in the air: ballistic
+                r[2] = r_prev[2] + vz_air[t] * dt
         else:
             ca = c[anchor, t]
             k = pin_k[anchor]
@@ -257,13 +262,16 @@ def smooth_velocities(history, out):
         out[k, 1] = sy - h[7]
 
 
-def root_positions(c_l, c_r, st_l, st_r, dt, p_world_root0, smoothing, params, pelvis, w, fa, air=None):
+def root_positions(
+    c_l, c_r, st_l, st_r, dt, p_world_root0, smoothing, params, pelvis, w, fa, air=None, vz_air=None
+):
     """:func:`fusion.skeleton.root_motion.root_from_feet` after its checks, compiled: the contact
     points ``c_l``, ``c_r`` (T, K, 3) relative to the root, the stance flags (T,), ``dt`` s, the
     root of the first sample (or None), whether to smooth, its ``RootParams`` (its velocity
     settings already those of the smoothing pass) and, or Nones, the pelvis node's
     ``PelvisMotion`` of (T, 3) arrays, the feet's rates and accelerations (T, 2), and the feet the
-    flight test puts in the air (T, 2) bool or None. Returns the root positions (T, 3), m."""
+    flight test puts in the air (T, 2) bool or None, and its vertical velocity (T,) m/s or None.
+    Returns the root positions (T, 3), m."""
     T = len(st_l)
     c = np.ascontiguousarray(np.stack([c_l, c_r]), dtype=float)
     stance = np.ascontiguousarray(np.stack([st_l, st_r]))
@@ -296,11 +304,12 @@ def root_positions(c_l, c_r, st_l, st_r, dt, p_world_root0, smoothing, params, p
         if air is None
         else np.ascontiguousarray(np.asarray(air, dtype=bool).T)
     )
+    vz_air = np.full(T, np.nan) if vz_air is None else np.ascontiguousarray(vz_air, dtype=float)
     root = np.empty((T, 3))
     history = np.zeros((max(T - 1, 0), 9))
     pinned_root(
         c, stance, dt, p0, has_p0, params.floor_z, params.pin_to_floor, params.no_stance == "lowest",
-        1.0 - alpha, filt, vp, *arrays, air, root, history,
+        1.0 - alpha, filt, vp, *arrays, air, vz_air, root, history,
     )  # fmt: skip
     if smoothing and T > 1:
         v = np.empty((T - 1, 2))

@@ -32,6 +32,7 @@ angular rate well above the test's limit), except in flight.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -173,22 +174,22 @@ def root_from_feet(
         contacts = sites_from_root(skeleton, q_world_segment, FOOT_SITES["l"] + FOOT_SITES["r"])
     c_l, c_r = np.split(np.asarray(contacts, dtype=float), 2, axis=1)  # views
     dt = 1.0 / rate_hz
-    air = None
-    if pelvis is not None and params.flight is not None:  # a recording: take-offs dated back
-        st["l"], st["r"], air, _ = flight.gate_stance(
+    air = vz = None
+    if pelvis is not None and params.flight is not None:  # gated once for the whole recording
+        st["l"], st["r"], air, _, vz = flight.gate_stance(
             c_l, c_r, st["l"], st["r"], dt, pelvis.f_world[:, 2], pelvis.r_world[:, 2], params.flight
         )
     if not reference:
         fast = (params, pelvis, w, fa) if pelvis is not None else (params, None, None, None)
-        return root_positions(c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast, air)
+        return root_positions(c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast, air, vz)
     history = tracker.history = [] if smoothing else None
     root = np.empty((T, 3))
     for t in range(T):
         imu = (
             None if pelvis is None else (PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), w[t], fa[t])
         )
-        airborne = None if air is None else (bool(air[t, 0]), bool(air[t, 1]))
-        root[t] = tracker.step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu, airborne)
+        gated = None if air is None else (bool(air[t, 0]), bool(air[t, 1]), float(vz[t]))
+        root[t] = tracker.step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu, gated)
     if smoothing and T > 1:  # every sample after the first took its horizontal step from the filter
         root[1:, :2] = root[0, :2] + np.cumsum(smooth(history), axis=0) * dt
     return root
@@ -221,19 +222,20 @@ class PinnedRoot:
         self._flight = flight.FlightState()
 
     def step(
-        self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float, imu=None, airborne=None
+        self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float, imu=None, flown=None
     ) -> np.ndarray:
         """Root position (3,) m of one sample; ``c_*``: the contact points of :data:`FOOT_SITES`
         relative to the root, (K, 3); ``st_*``: stance flags; ``dt`` > 0 in s; ``imu``: None or
         ``(PelvisMotion of one sample, (rate_l, rate_r)[, (accel_l, accel_r)])`` for the velocity
         filter (the feet nodes' angular rates, rad/s, and horizontal accelerations, m/s^2); with
         ``imu`` and ``RootParams.flight`` the flags go through :func:`fusion.skeleton.flight.step`
-        first (live), unless ``airborne`` (left, right) is given: then the flags are taken as
-        already gated (:func:`root_from_feet` gates a recording at once) and ``airborne`` says
-        which feet the flight test put in the air."""
+        first (live), unless ``flown`` = ``(airborne_l, airborne_r, vz)`` is given: then the flags
+        are taken as already gated (:func:`root_from_feet` gates a recording at once), the two
+        flags say which feet the flight test put in the air and ``vz`` (m/s) is its vertical
+        velocity. With no foot standing the root's height moves with that velocity."""
         prm = self.params
         c = {"l": c_l, "r": c_r}
-        gated = airborne is None and imu is not None and prm.flight is not None
+        gated = flown is None and imu is not None and prm.flight is not None
         if gated:  # feet the pelvis node's vertical motion puts in the air do not stand
             p = imu[0]
             st_l, st_r = flight.step(
@@ -272,6 +274,9 @@ class PinnedRoot:
                 pin[anchor] = (k, self._repin(anchor, k, c, r_prev, dt))
         if anchor is None:
             r = r_prev + self.velocity * dt
+            vz = self._flight.vz if gated else (flown[2] if flown is not None else math.nan)
+            if math.isfinite(vz):  # in the air: the flight filter's vertical velocity (ballistic)
+                r[2] = r_prev[2] + vz * dt
         else:
             k, p = pin[anchor]
             k_low = int(np.argmin(c[anchor][:, 2]))
@@ -292,8 +297,7 @@ class PinnedRoot:
                     self._z_off *= 1.0 - alpha
                 r[2] = z_exact + self._z_off
         if imu is not None and prm.velocity is not None and t > 0:
-            if airborne is None:
-                airborne = self._flight.airborne if gated else (False, False)
+            airborne = flown[:2] if flown is not None else self._flight.airborne if gated else (False, False)
             r = self._filtered(r, r_prev, c, anchor, dt, *imu, airborne=airborne)
         self._c_prev = c
         if t > 0:

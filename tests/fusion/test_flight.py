@@ -87,7 +87,7 @@ def test_the_flight_filter_unflags_feet_in_the_air_and_keeps_them_on_the_floor()
     pelvis = _true_pelvis(q, truth)
     c = sites_from_root(SK, q, FOOT_SITES["l"] + FOOT_SITES["r"])
     both = np.ones(T, bool)
-    st_l, st_r, air, z = gate_stance(
+    st_l, st_r, air, z, _ = gate_stance(
         c[:, :3], c[:, 3:], both, both, 1.0 / RATE, pelvis.f_world[:, 2], pelvis.r_world[:, 2]
     )
     flying = ~st_l & ~st_r
@@ -102,7 +102,7 @@ def test_the_flight_filter_unflags_feet_in_the_air_and_keeps_them_on_the_floor()
     node_true = truth[:, 2] + pelvis.r_world[:, 2]
     assert np.abs(z - node_true).max() < 0.07
     # a recording may date the take-off back to the last sample a foot was surely on the floor
-    bd_l, _, _, _ = gate_stance(
+    bd_l, _, _, _, _ = gate_stance(
         c[:, :3], c[:, 3:], both, both, 1.0 / RATE, pelvis.f_world[:, 2], pelvis.r_world[:, 2],
         FlightParams(backdate_max_s=0.15),
     )  # fmt: skip
