@@ -398,9 +398,11 @@ def process_nodes(
             contacts[a : a + len(q)] = sites_from_root(rig.skeleton, q, FOOT_SITES["l"] + FOOT_SITES["r"])
             if pelvis_at is not None:
                 q_pelvis[a : a + len(q)] = q[:, pelvis_at]
+    sure = None
     if "l" in foot and "r" in foot:  # both feet: the calmer one carries the figure between stances
         sl, sr = detect_support(*foot["l"], *foot["r"], rate_hz=rate, acc_pelvis=acc_pelvis)
         stance = {"l": sl, "r": sr}
+        sure = tuple(detect_stance(*foot[s], rate_hz=rate) for s in "lr")  # the flight test keeps these
     else:
         stance = {s: detect_stance(*foot[s], rate_hz=rate) if s in foot else np.ones(F, bool) for s in "lr"}
     pelvis = foot_rate = foot_accel = None
@@ -420,6 +422,7 @@ def process_nodes(
         foot_rate=foot_rate,
         foot_accel=foot_accel,
         contacts=contacts,
+        stance_sure=sure,
     )
     del contacts
 

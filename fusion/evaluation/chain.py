@@ -31,7 +31,7 @@ from fusion.skeleton.body_model import Skeleton, build_body
 from fusion.skeleton.joint_angles import BODY_JOINTS, HAND_JOINTS, joint_angles
 from fusion.skeleton.kinematics import forward_kinematics
 from fusion.skeleton.node_map import NodeMap, segment_orientations
-from fusion.skeleton.root_motion import FOOT_SITES, detect_support, root_from_feet
+from fusion.skeleton.root_motion import FOOT_SITES, detect_stance, detect_support, root_from_feet
 from fusion.skeleton.root_velocity import foot_motion, pelvis_motion
 from fusion.skeleton.segments import HAND_SEGMENTS, PARENT
 
@@ -359,7 +359,9 @@ def evaluate(
     g_c = np.asarray(gyr) - res.gyro_bias
     a = np.asarray(acc)
     fi = [segs.index("foot_l"), segs.index("foot_r")]
+    sure = None
     if stance is None:
+        sure = tuple(detect_stance(g_c[:, i], a[:, i], rate)[c] for i in fi)  # the zero-velocity test's own
         pelvis = a[:, segs.index("pelvis")] if "pelvis" in segs else None
         stance = detect_support(
             g_c[:, fi[0]], a[:, fi[0]], g_c[:, fi[1]], a[:, fi[1]], rate, acc_pelvis=pelvis
@@ -384,6 +386,7 @@ def evaluate(
         pelvis=pelvis_m,
         foot_rate=foot_rate,
         foot_accel=foot_accel,
+        stance_sure=sure,
     )
     drift = root_drift_m(p_root_true, root)
     # sliding is judged in the true stance phases (the estimate pins its own stance exactly)

@@ -17,7 +17,9 @@ fraction of a percent). A small Kalman filter keeps the node's height and vertic
 - test each flagged foot: the predicted node height puts that foot's lowest contact point at
   ``h = z - (r_world_z - c_z) - floor_z`` above the floor (``c``: contact points relative to the
   root, ``r_world``: the node relative to the root); a foot with ``h > contact_tol_m`` is in the
-  air and loses its flag (one below the floor is landing: it keeps it);
+  air and loses its flag (one below the floor is landing: it keeps it), unless its own node
+  passes the zero-velocity test (``sure``): a foot node at rest, its specific force g, stands
+  (a foot in the air falls or swings), whatever a height from approximate segment lengths says;
 - correct with the pinned height (the lowest of the feet that kept their flags on the floor),
   noise ``pin_noise_m``; with no foot left the filter only predicts: the ballistic phase, from
   the take-off velocity the pinned chain gave it while the last foot stood;
@@ -139,13 +141,15 @@ def step(
     dt: float,
     f_world_z: float,
     r_world_z: float,
+    sure=(False, False),
 ) -> tuple[bool, bool]:
     """One sample: the stance flags ``(st_l, st_r)`` with the feet in the air unflagged.
 
     ``c_l``, ``c_r``: (K, 3) contact points relative to the root, m; ``dt`` s; ``f_world_z``:
     the pelvis node's vertical specific force, m/s^2 (+g at rest); ``r_world_z``: the node's
-    height above the root joint, m. ``state`` is updated in place. A sample without a usable
-    pelvis value (NaN) predicts without acceleration."""
+    height above the root joint, m; ``sure``: (left, right), the feet whose flags come from the
+    zero-velocity test itself (kept whatever the height says). ``state`` is updated in place. A
+    sample without a usable pelvis value (NaN) predicts without acceleration."""
     lows = (float(np.min(c_l[:, 2])), float(np.min(c_r[:, 2])))
     flags = (bool(st_l), bool(st_r))
     rz = float(r_world_z) if math.isfinite(r_world_z) else 0.0
@@ -166,7 +170,7 @@ def step(
         pvv + q,
     )
     # a foot is on the floor unless the predicted height lifts it clear of it
-    air = tuple(z - zp > params.contact_tol_m for zp in z_pin)
+    air = tuple(z - zp > params.contact_tol_m and not bool(u) for zp, u in zip(z_pin, sure))
     ok = tuple(f and not a for f, a in zip(flags, air))
     state.airborne = air
     state.height = min((z - zp for zp, f in zip(z_pin, flags) if f), default=math.inf)
@@ -202,13 +206,17 @@ def gate_stance(
     r_world_z,
     params: FlightParams = FlightParams(),
     backdate: bool = True,
+    sure_l=None,
+    sure_r=None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`step` over a recording: ``(stance_l, stance_r, airborne, z_node, vz_node)``, the
     flags ``(T,)`` with the feet in the air unflagged, :attr:`FlightState.airborne` ``(T, 2)`` and
     the filter's node height ``(T,)`` m and vertical velocity ``(T,)`` m/s. ``c_l``, ``c_r``: (T, K, 3) contact points relative to the
     root; ``f_world_z``, ``r_world_z``: (T,). ``backdate``: a flight starts at the last sample
     with a flagged foot within ``params.lift_m`` of the floor (at most ``backdate_max_s`` back;
-    the samples after it rerun without pins); False: as :func:`step` live, sample by sample."""
+    the samples after it rerun without pins); False: as :func:`step` live, sample by sample.
+    ``sure_l``, ``sure_r``: (T,) the zero-velocity test's own flags (:func:`step`'s ``sure``;
+    default none)."""
     T = len(stance_l)
     state = FlightState()
     out_l = np.zeros(T, dtype=bool)
@@ -220,11 +228,16 @@ def gate_stance(
     rz = np.asarray(r_world_z, dtype=float).tolist()
     sl = np.asarray(stance_l, dtype=bool).tolist()
     sr = np.asarray(stance_r, dtype=bool).tolist()
+    no = [False] * T
+    ul = no if sure_l is None else np.asarray(sure_l, dtype=bool).tolist()
+    ur = no if sure_r is None else np.asarray(sure_r, dtype=bool).tolist()
     ground_t, ground_state = -1, None  # the last sample with a foot surely on the floor
     n_back = int(round(params.backdate_max_s / dt))
     for t in range(T):
         was_standing = t > 0 and (out_l[t - 1] or out_r[t - 1])
-        out_l[t], out_r[t] = step(params, state, c_l[t], c_r[t], sl[t], sr[t], dt, fz[t], rz[t])
+        out_l[t], out_r[t] = step(
+            params, state, c_l[t], c_r[t], sl[t], sr[t], dt, fz[t], rz[t], (ul[t], ur[t])
+        )
         air[t] = state.airborne
         z[t], vz[t] = state.z, state.vz
         standing = out_l[t] or out_r[t]

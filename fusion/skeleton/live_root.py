@@ -45,6 +45,9 @@ class LiveRoot:
         self._calm = {s: deque(maxlen=calm_window) for s in "lr"}
         self._pelvis = deque(maxlen=window)  # |specific force| of the pelvis node: flight
         self._core = PinnedRoot(params)
+        #: (left, right) of the last :meth:`support`: the feet its zero-velocity test flagged
+        #: (the flight test keeps those; the calmer foot it may drop)
+        self.sure = (False, False)
 
     def stance(self, side: str, gyr: np.ndarray | None, acc: np.ndarray | None) -> bool:
         """Minimal zero-velocity test of one foot node (None: no node, assume standing)."""
@@ -62,6 +65,7 @@ class LiveRoot:
         (``feet[side]``: ``(gyr, acc[, q_world_sensor])`` of its node, or None), unless the pelvis node
         (``feet["pelvis"]``, optional) says the body is in flight."""
         st = {s: self.stance(s, *(feet.get(s) or (None, None))[:2]) for s in "lr"}
+        self.sure = (st["l"], st["r"])
         calm = {}
         for s in "lr":
             f = feet.get(s)
@@ -107,6 +111,7 @@ class LiveRoot:
             bool(stance["r"]),
             dt,
             imu,
+            sure=self.sure,
         )
         core.velocity = np.clip(core.velocity, -10.0, 10.0)
         if not np.all(np.isfinite(r)):  # a bad pose: the root stays, the filter starts afresh

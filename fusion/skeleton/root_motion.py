@@ -115,6 +115,7 @@ def root_from_feet(
     foot_accel=None,
     reference: bool = False,
     contacts=None,
+    stance_sure=None,
 ) -> np.ndarray:
     """Root positions ``(T, 3)`` (m, world) that keep the standing foot in place.
 
@@ -144,6 +145,10 @@ def root_from_feet(
     contacts : (T, 6, 3) array, optional
         The :data:`FOOT_SITES` (left, right) relative to the root, m (``sites_from_root``, made in
         blocks of samples by the caller); then ``q_world_segment`` is not used (None).
+    stance_sure : (sure_l, sure_r) of (T,) bool, optional
+        The flags the zero-velocity test itself gave (:func:`detect_stance` of each foot node;
+        ``stance_l``/``stance_r`` may add the calmer foot): the flight test never drops these
+        (:mod:`fusion.skeleton.flight`). Default: none, every flag may be dropped.
     """
     shape = np.shape(q_world_segment if contacts is None else contacts)
     if len(shape) != 3 or (contacts is not None and shape[1:] != (6, 3)):
@@ -176,9 +181,13 @@ def root_from_feet(
     dt = 1.0 / rate_hz
     air = vz = None
     if pelvis is not None and params.flight is not None:  # gated once for the whole recording
+        sure = (None, None) if stance_sure is None else tuple(np.asarray(f, dtype=bool) for f in stance_sure)
+        if any(f is not None and f.shape != (T,) for f in sure):
+            raise ValueError(f"stance_sure must be two ({T},) arrays, got {[np.shape(f) for f in sure]}")
         st["l"], st["r"], air, _, vz = flight.gate_stance(
-            c_l, c_r, st["l"], st["r"], dt, pelvis.f_world[:, 2], pelvis.r_world[:, 2], params.flight
-        )
+            c_l, c_r, st["l"], st["r"], dt, pelvis.f_world[:, 2], pelvis.r_world[:, 2], params.flight,
+            sure_l=sure[0], sure_r=sure[1],
+        )  # fmt: skip
     if not reference:
         fast = (params, pelvis, w, fa) if pelvis is not None else (params, None, None, None)
         return root_positions(c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast, air, vz)
@@ -222,7 +231,15 @@ class PinnedRoot:
         self._flight = flight.FlightState()
 
     def step(
-        self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float, imu=None, flown=None
+        self,
+        c_l: np.ndarray,
+        c_r: np.ndarray,
+        st_l: bool,
+        st_r: bool,
+        dt: float,
+        imu=None,
+        flown=None,
+        sure=(False, False),
     ) -> np.ndarray:
         """Root position (3,) m of one sample; ``c_*``: the contact points of :data:`FOOT_SITES`
         relative to the root, (K, 3); ``st_*``: stance flags; ``dt`` > 0 in s; ``imu``: None or
@@ -232,14 +249,24 @@ class PinnedRoot:
         first (live), unless ``flown`` = ``(airborne_l, airborne_r, vz)`` is given: then the flags
         are taken as already gated (:func:`root_from_feet` gates a recording at once), the two
         flags say which feet the flight test put in the air and ``vz`` (m/s) is its vertical
-        velocity. With no foot standing the root's height moves with that velocity."""
+        velocity. With no foot standing the root's height moves with that velocity. ``sure``:
+        (left, right), flags from the zero-velocity test itself, which the flight test keeps."""
         prm = self.params
         c = {"l": c_l, "r": c_r}
         gated = flown is None and imu is not None and prm.flight is not None
         if gated:  # feet the pelvis node's vertical motion puts in the air do not stand
             p = imu[0]
             st_l, st_r = flight.step(
-                prm.flight, self._flight, c_l, c_r, st_l, st_r, dt, float(p.f_world[2]), float(p.r_world[2])
+                prm.flight,
+                self._flight,
+                c_l,
+                c_r,
+                st_l,
+                st_r,
+                dt,
+                float(p.f_world[2]),
+                float(p.r_world[2]),
+                sure,
             )
         st = {"l": st_l, "r": st_r}
         t = self.t
