@@ -118,10 +118,11 @@ def test_the_flight_filter_unflags_feet_in_the_air_and_keeps_them_on_the_floor()
     assert kept[10] == (False, False)  # the node "rises" at 5 m/s^2: the feet seem in the air
     assert (True, True) in kept[20:]  # after 0.2 s the feet are believed again
     # a foot its own node says is at rest (the zero-velocity test, not the calmer-foot rule) stands
+    # (above, without it, both feet were dropped by the tenth sample)
     state = FlightState()
     step(prm, state, cl, cr, True, True, 0.01, GRAVITY, float(pelvis.r_world[0, 2]))
     kept = [step(prm, state, cl, cr, True, True, 0.01, GRAVITY + 5.0, 0.0, (False, True)) for _ in range(10)]
-    assert kept[-1] == (False, True) and state.airborne == (True, False)
+    assert all(k == (True, True) for k in kept)  # its pin holds the height: both feet on the floor
     with pytest.raises(ValueError, match="contact_tol_m"):
         FlightParams(contact_tol_m=0.0)
     with pytest.raises(ValueError, match="max_flight_s"):
