@@ -113,15 +113,17 @@ def test_the_flight_filter_unflags_feet_in_the_air_and_keeps_them_on_the_floor()
     state = FlightState()
     prm = FlightParams(max_flight_s=0.2)
     cl, cr = c[0, :3], c[0, 3:]
-    step(prm, state, cl, cr, True, True, 0.01, GRAVITY, float(pelvis.r_world[0, 2]))
-    kept = [step(prm, state, cl, cr, True, True, 0.01, GRAVITY + 5.0, 0.0) for _ in range(60)]
-    assert kept[10] == (False, False)  # the node "rises" at 5 m/s^2: the feet seem in the air
-    assert (True, True) in kept[20:]  # after 0.2 s the feet are believed again
+    rz = float(pelvis.r_world[0, 2])
+    step(prm, state, cl, cr, True, True, 0.01, GRAVITY, rz)
+    kept = [step(prm, state, cl, cr, True, True, 0.01, GRAVITY + 5.0, rz) for _ in range(60)]
+    # the node "rises" at 5 m/s^2 against the pins: within 0.3 s the feet seem in the air ...
+    assert all(k == (True, True) for k in kept[:25]) and kept[30] == (False, False)
+    assert (True, True) in kept[40:55]  # ... and 0.2 s later they are believed again
     # a foot its own node says is at rest (the zero-velocity test, not the calmer-foot rule) stands
-    # (above, without it, both feet were dropped by the tenth sample)
+    # (above, without it, both feet were dropped within 0.3 s)
     state = FlightState()
-    step(prm, state, cl, cr, True, True, 0.01, GRAVITY, float(pelvis.r_world[0, 2]))
-    kept = [step(prm, state, cl, cr, True, True, 0.01, GRAVITY + 5.0, 0.0, (False, True)) for _ in range(10)]
+    step(prm, state, cl, cr, True, True, 0.01, GRAVITY, rz)
+    kept = [step(prm, state, cl, cr, True, True, 0.01, GRAVITY + 5.0, rz, (False, True)) for _ in range(40)]
     assert all(k == (True, True) for k in kept)  # its pin holds the height: both feet on the floor
     with pytest.raises(ValueError, match="contact_tol_m"):
         FlightParams(contact_tol_m=0.0)
