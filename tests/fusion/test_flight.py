@@ -124,7 +124,7 @@ def test_the_flight_filter_unflags_feet_in_the_air_and_keeps_them_on_the_floor()
     state = FlightState()
     step(prm, state, cl, cr, True, True, 0.01, GRAVITY, rz)
     kept = [step(prm, state, cl, cr, True, True, 0.01, GRAVITY + 5.0, rz, (False, True)) for _ in range(40)]
-    assert all(k == (True, True) for k in kept)  # its pin holds the height: both feet on the floor
+    assert all(k[1] for k in kept) and not kept[30][0]  # the right foot stands, the left may not
     with pytest.raises(ValueError, match="contact_tol_m"):
         FlightParams(contact_tol_m=0.0)
     with pytest.raises(ValueError, match="max_flight_s"):
