@@ -32,16 +32,19 @@ angular rate well above the test's limit), except in flight.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fusion.sensor import GRAVITY
+from fusion.skeleton import flight
 from fusion.skeleton.body_model import Skeleton
+from fusion.skeleton.flight import FlightParams
 from fusion.skeleton.kinematics import forward_kinematics, sites_from_root
 from fusion.skeleton.root_kernel import root_positions
 from fusion.skeleton.root_velocity import PelvisMotion, RootVelocityParams, RootVelocityState, smooth
 from fusion.skeleton.root_velocity import update as velocity_update
+from fusion.skeleton.stance import StanceParams, calmness, detect_stance, detect_support
 
 __all__ = [
     "RootParams",
@@ -59,129 +62,6 @@ __all__ = [
 #: ball (metatarsal heads), about which the foot turns at heel-off while the toes bend, and
 #: the front of the knee (kneeling); the rigid foot's toe tip is for drawing only
 FOOT_SITES = {s: (f"heel_{s}", f"ball_{s}", f"knee_{s}") for s in ("l", "r")}
-
-
-@dataclass(frozen=True)
-class StanceParams:
-    """Thresholds of :func:`detect_stance` (a foot node at rest on the floor).
-
-    gyr_max : rad/s, foot angular rate below which the foot may stand (default 1.0 rad/s)
-    acc_dev_max : m/s^2, allowed deviation of the specific force norm from g (default 2.0)
-    window_s : s, moving-average window of both tests (default 0.05 s)
-    min_duration_s : s, shorter stance phases are dropped (default 0.05 s)
-    gap_rule : what :func:`detect_support` does where neither foot passes the test:
-        "calmer" (default) flags the calmer foot, "none" leaves both unflagged (the root then
-        coasts, ``RootParams.no_stance``)
-    calm_window_s : s, past window of the calmness score (default 0.1 s; causal, as live)
-    calm_acc_scale : m/s^2, a specific-force deviation from g of this much weighs as much as
-        1 rad/s of angular rate in the calmness score (default 0.5)
-    flight_acc_max : m/s^2, the body is in flight (running, a jump: no foot carries it, the
-        root coasts) while the pelvis node's specific force, averaged over ``window_s``, is
-        below this (default 0.4 g; in free fall it is 0, walking keeps it within 0.7-1.3 g)
-    """
-
-    gyr_max: float = 1.0
-    acc_dev_max: float = 2.0
-    window_s: float = 0.05
-    min_duration_s: float = 0.05
-    gap_rule: str = "calmer"
-    calm_window_s: float = 0.1
-    calm_acc_scale: float = 0.5
-    flight_acc_max: float = 0.4 * GRAVITY
-
-    def __post_init__(self):
-        if self.gap_rule not in ("calmer", "none"):
-            raise ValueError(f"gap_rule must be 'calmer' or 'none', got {self.gap_rule!r}")
-        if not (self.calm_window_s > 0 and self.calm_acc_scale > 0):
-            raise ValueError(
-                "calm_window_s and calm_acc_scale must be positive, got "
-                f"{self.calm_window_s} and {self.calm_acc_scale}"
-            )
-
-
-def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
-    if n <= 1:
-        return x
-    k = np.ones(n) / n
-    pad = n // 2
-    xp = np.pad(x, (pad, n - 1 - pad), mode="edge")
-    return np.convolve(xp, k, mode="valid")
-
-
-def detect_stance(gyr_foot, acc_foot, rate_hz: float, params: StanceParams = StanceParams()) -> np.ndarray:
-    """Per-sample stance flags ``(T,)`` of one foot node from its gyro and accelerometer.
-
-    Parameters
-    ----------
-    gyr_foot : (T, 3) array, rad/s, sensor frame
-    acc_foot : (T, 3) array, specific force, m/s^2, sensor frame
-    """
-    g = np.asarray(gyr_foot, dtype=float)
-    a = np.asarray(acc_foot, dtype=float)
-    if g.ndim != 2 or g.shape[1] != 3 or a.shape != g.shape:
-        raise ValueError(f"gyr_foot and acc_foot must both be (T, 3), got {g.shape}, {a.shape}")
-    if rate_hz <= 0:
-        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
-    n = max(1, int(round(params.window_s * rate_hz)))
-    w = _moving_average(np.linalg.norm(g, axis=1), n)
-    f = _moving_average(np.abs(np.linalg.norm(a, axis=1) - GRAVITY), n)
-    stance = (w < params.gyr_max) & (f < params.acc_dev_max)
-    return _drop_short(stance, int(round(params.min_duration_s * rate_hz)))
-
-
-def calmness(gyr_foot, acc_foot, rate_hz: float, params: StanceParams = StanceParams()) -> np.ndarray:
-    """Per-sample motion score ``(T,)`` of one foot node (lower is calmer): angular rate (rad/s)
-    plus the specific force's deviation from g in units of ``calm_acc_scale``, averaged over
-    the past ``calm_window_s`` (causal, so the live root computes the same)."""
-    g = np.asarray(gyr_foot, dtype=float)
-    a = np.asarray(acc_foot, dtype=float)
-    x = np.linalg.norm(g, axis=1) + np.abs(np.linalg.norm(a, axis=1) - GRAVITY) / params.calm_acc_scale
-    n = max(1, int(round(params.calm_window_s * rate_hz)))
-    c = np.concatenate([[0.0], np.cumsum(x)])
-    t = np.arange(1, len(x) + 1)
-    lo = np.maximum(0, t - n)
-    return (c[t] - c[lo]) / (t - lo)
-
-
-def detect_support(
-    gyr_l, acc_l, gyr_r, acc_r, rate_hz: float, params: StanceParams = StanceParams(), acc_pelvis=None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Stance flags ``(stance_l, stance_r)`` of both feet: :func:`detect_stance` on each, and
-    where neither passes, the calmer foot (:func:`calmness`) carries the figure
-    (``params.gap_rule="calmer"``), unless the pelvis node's specific force ``acc_pelvis``
-    ``(T, 3)`` (optional) says the body is in flight (``params.flight_acc_max``).
-
-    Why: a foot that turns on its ball or rolls over its heel has an angular rate well above
-    the zero-velocity test's limit while it carries the body; with no foot flagged the root
-    coasts on its last velocity. On the virtual suit with CMU 131_01 (seeds 0-3) the calmer-foot
-    rule took the root drift from 0.29-0.34 m to 0.165-0.182 m and the worst foot sliding
-    from 5.4-6.0 to 1.5-1.7 cm (``docs/skeleton.md``).
-    """
-    st_l = detect_stance(gyr_l, acc_l, rate_hz, params)
-    st_r = detect_stance(gyr_r, acc_r, rate_hz, params)
-    if params.gap_rule == "none":
-        return st_l, st_r
-    left_calmer = calmness(gyr_l, acc_l, rate_hz, params) <= calmness(gyr_r, acc_r, rate_hz, params)
-    gap = ~st_l & ~st_r
-    if acc_pelvis is not None:
-        a = np.asarray(acc_pelvis, dtype=float)
-        if a.shape != st_l.shape + (3,):
-            raise ValueError(f"acc_pelvis must have shape ({len(st_l)}, 3), got {a.shape}")
-        n = max(1, int(round(params.window_s * rate_hz)))
-        gap &= _moving_average(np.linalg.norm(a, axis=1), n) >= params.flight_acc_max
-    return st_l | (gap & left_calmer), st_r | (gap & ~left_calmer)
-
-
-def _drop_short(flags: np.ndarray, min_len: int) -> np.ndarray:
-    out = flags.copy()
-    if min_len <= 1:
-        return out
-    d = np.diff(np.concatenate([[0], flags.astype(int), [0]]))
-    starts, stops = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-    for a, b in zip(starts, stops):
-        if b - a < min_len:
-            out[a:b] = False
-    return out
 
 
 @dataclass(frozen=True)
@@ -203,6 +83,9 @@ class RootParams:
         ``velocity.for_smoothing()``; default True); False: the batch root is the forward
         filter's, the live root's. The streaming :class:`RootTracker` and the live root never
         smooth.
+    flight : with the pelvis node's motion given, flagged feet that its vertical motion puts
+        in the air lose their flags (:mod:`fusion.skeleton.flight`: take-off, hops, jumps; default
+        on); None: every flag is believed
     """
 
     floor_z: float = 0.0
@@ -211,6 +94,7 @@ class RootParams:
     no_stance: str = "coast"
     velocity: RootVelocityParams | None = RootVelocityParams()
     smooth: bool = True
+    flight: FlightParams | None = FlightParams()
 
     def __post_init__(self):
         if self.no_stance not in ("lowest", "coast"):
@@ -231,6 +115,7 @@ def root_from_feet(
     foot_accel=None,
     reference: bool = False,
     contacts=None,
+    stance_sure=None,
 ) -> np.ndarray:
     """Root positions ``(T, 3)`` (m, world) that keep the standing foot in place.
 
@@ -260,6 +145,10 @@ def root_from_feet(
     contacts : (T, 6, 3) array, optional
         The :data:`FOOT_SITES` (left, right) relative to the root, m (``sites_from_root``, made in
         blocks of samples by the caller); then ``q_world_segment`` is not used (None).
+    stance_sure : (sure_l, sure_r) of (T,) bool, optional
+        The flags the zero-velocity test itself gave (:func:`detect_stance` of each foot node;
+        ``stance_l``/``stance_r`` may add the calmer foot): the flight test never drops these
+        (:mod:`fusion.skeleton.flight`). Default: none, every flag may be dropped.
     """
     shape = np.shape(q_world_segment if contacts is None else contacts)
     if len(shape) != 3 or (contacts is not None and shape[1:] != (6, 3)):
@@ -290,16 +179,26 @@ def root_from_feet(
         contacts = sites_from_root(skeleton, q_world_segment, FOOT_SITES["l"] + FOOT_SITES["r"])
     c_l, c_r = np.split(np.asarray(contacts, dtype=float), 2, axis=1)  # views
     dt = 1.0 / rate_hz
+    air = vz = None
+    if pelvis is not None and params.flight is not None:  # gated once for the whole recording
+        sure = (None, None) if stance_sure is None else tuple(np.asarray(f, dtype=bool) for f in stance_sure)
+        if any(f is not None and f.shape != (T,) for f in sure):
+            raise ValueError(f"stance_sure must be two ({T},) arrays, got {[np.shape(f) for f in sure]}")
+        st["l"], st["r"], air, _, vz = flight.gate_stance(
+            c_l, c_r, st["l"], st["r"], dt, pelvis.f_world[:, 2], pelvis.r_world[:, 2], params.flight,
+            sure_l=sure[0], sure_r=sure[1],
+        )  # fmt: skip
     if not reference:
         fast = (params, pelvis, w, fa) if pelvis is not None else (params, None, None, None)
-        return root_positions(c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast)
+        return root_positions(c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast, air, vz)
     history = tracker.history = [] if smoothing else None
     root = np.empty((T, 3))
     for t in range(T):
         imu = (
             None if pelvis is None else (PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), w[t], fa[t])
         )
-        root[t] = tracker.step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu)
+        gated = None if air is None else (bool(air[t, 0]), bool(air[t, 1]), float(vz[t]))
+        root[t] = tracker.step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu, gated)
     if smoothing and T > 1:  # every sample after the first took its horizontal step from the filter
         root[1:, :2] = root[0, :2] + np.cumsum(smooth(history), axis=0) * dt
     return root
@@ -329,16 +228,46 @@ class PinnedRoot:
         self._pin: dict[str, tuple[int, np.ndarray] | None] = {"l": None, "r": None}
         self._vel = RootVelocityState()
         self._c_prev: dict[str, np.ndarray] | None = None  # the previous sample's contact points
+        self._flight = flight.FlightState()
 
     def step(
-        self, c_l: np.ndarray, c_r: np.ndarray, st_l: bool, st_r: bool, dt: float, imu=None
+        self,
+        c_l: np.ndarray,
+        c_r: np.ndarray,
+        st_l: bool,
+        st_r: bool,
+        dt: float,
+        imu=None,
+        flown=None,
+        sure=(False, False),
     ) -> np.ndarray:
         """Root position (3,) m of one sample; ``c_*``: the contact points of :data:`FOOT_SITES`
         relative to the root, (K, 3); ``st_*``: stance flags; ``dt`` > 0 in s; ``imu``: None or
         ``(PelvisMotion of one sample, (rate_l, rate_r)[, (accel_l, accel_r)])`` for the velocity
-        filter (the feet nodes' angular rates, rad/s, and horizontal accelerations, m/s^2)."""
+        filter (the feet nodes' angular rates, rad/s, and horizontal accelerations, m/s^2); with
+        ``imu`` and ``RootParams.flight`` the flags go through :func:`fusion.skeleton.flight.step`
+        first (live), unless ``flown`` = ``(airborne_l, airborne_r, vz)`` is given: then the flags
+        are taken as already gated (:func:`root_from_feet` gates a recording at once), the two
+        flags say which feet the flight test put in the air and ``vz`` (m/s) is its vertical
+        velocity. With no foot standing the root's height moves with that velocity. ``sure``:
+        (left, right), flags from the zero-velocity test itself, which the flight test keeps."""
         prm = self.params
         c = {"l": c_l, "r": c_r}
+        gated = flown is None and imu is not None and prm.flight is not None
+        if gated:  # feet the pelvis node's vertical motion puts in the air do not stand
+            p = imu[0]
+            st_l, st_r = flight.step(
+                prm.flight,
+                self._flight,
+                c_l,
+                c_r,
+                st_l,
+                st_r,
+                dt,
+                float(p.f_world[2]),
+                float(p.r_world[2]),
+                sure,
+            )
         st = {"l": st_l, "r": st_r}
         t = self.t
         if self.p_world_root is None:
@@ -372,6 +301,9 @@ class PinnedRoot:
                 pin[anchor] = (k, self._repin(anchor, k, c, r_prev, dt))
         if anchor is None:
             r = r_prev + self.velocity * dt
+            vz = self._flight.vz if gated else (flown[2] if flown is not None else math.nan)
+            if math.isfinite(vz):  # in the air: the flight filter's vertical velocity (ballistic)
+                r[2] = r_prev[2] + vz * dt
         else:
             k, p = pin[anchor]
             k_low = int(np.argmin(c[anchor][:, 2]))
@@ -392,7 +324,8 @@ class PinnedRoot:
                     self._z_off *= 1.0 - alpha
                 r[2] = z_exact + self._z_off
         if imu is not None and prm.velocity is not None and t > 0:
-            r = self._filtered(r, r_prev, c, anchor, dt, *imu)
+            airborne = flown[:2] if flown is not None else self._flight.airborne if gated else (False, False)
+            r = self._filtered(r, r_prev, c, anchor, dt, *imu, airborne=airborne)
         self._c_prev = c
         if t > 0:
             self.velocity = (r - r_prev) / dt
@@ -402,11 +335,12 @@ class PinnedRoot:
         return r.copy()
 
     def hold(self, p_world_root) -> None:
-        """Put the root at ``p_world_root`` (3,) m at rest: its velocity and the velocity
-        filter's start afresh (the live root, after a bad pose)."""
+        """Put the root at ``p_world_root`` (3,) m at rest: its velocity, the velocity filter's
+        and the flight test's start afresh (the live root, after a bad pose)."""
         self.p_world_root = np.asarray(p_world_root, dtype=float).reshape(3).copy()
         self.velocity = np.zeros(3)
         self._vel = RootVelocityState()
+        self._flight = flight.FlightState()
 
     def _repin(self, anchor: str, k: int, c: dict, r_prev: np.ndarray, dt: float) -> np.ndarray:
         """Where to pin contact point ``k`` of a foot that becomes the anchor now (world, m). If it
@@ -420,14 +354,24 @@ class PinnedRoot:
         return r_prev + self.velocity * dt + c[anchor][k]
 
     def _filtered(
-        self, r_pin, r_prev, c, anchor, dt: float, pelvis: PelvisMotion, foot_rate, foot_accel=(0.0, 0.0)
+        self,
+        r_pin,
+        r_prev,
+        c,
+        anchor,
+        dt: float,
+        pelvis: PelvisMotion,
+        foot_rate,
+        foot_accel=(0.0, 0.0),
+        airborne=(False, False),
     ) -> np.ndarray:
         """The root of this sample with its horizontal step from :mod:`fusion.skeleton.root_velocity`:
         ``r_pin`` (what the pin rules gave) keeps its height, its horizontal position becomes
         ``r_prev`` plus the filtered velocity times ``dt``, and the pins move along so that they
         stay where the root put them. The pin's velocity is measured only when the anchor foot
         also stood at the previous sample; ``c``: contact points relative to the root;
-        ``foot_rate``, ``foot_accel``: (left, right) rad/s and m/s^2."""
+        ``foot_rate``, ``foot_accel``: (left, right) rad/s and m/s^2; ``airborne``: (left, right),
+        feet the flight test puts in the air, which are no alternative to the anchor's pin."""
         c_prev, pins = self._c_prev, self._pin
 
         def pin_velocity(side: str, k: int) -> tuple[float, float]:  # floats: once per live pose
@@ -439,7 +383,8 @@ class PinnedRoot:
             v_pin = pin_velocity(anchor, pins[anchor][0])  # the pinned point held still since then
             other = "r" if anchor == "l" else "l"  # in case the anchor is not the foot that stands
             j = 0 if other == "l" else 1
-            others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[j], foot_accel[j]),)
+            if not airborne[j]:
+                others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[j], foot_accel[j]),)
         i = 0 if anchor == "l" else 1
         rate, accel = (foot_rate[i], foot_accel[i]) if anchor is not None else (0.0, 0.0)
         v = velocity_update(
