@@ -9,7 +9,8 @@ connections, a ``/api/health`` probe waited behind the hundred still queued, one
 :class:`QueueDrain` watches a duplicate of each listening socket and accepts everything queued
 (at most :data:`ACCEPT_PER_TURN`) each turn; uvloop makes the transports
 (``loop.connect_accepted_socket``) and the server's protocol factory the protocols, as for the
-connections uvloop accepts itself, so the connection guard sees them all.
+connections uvloop accepts itself, so the connection guard sees them all. Each is set up in the
+turn it was accepted (:meth:`QueueDrain.connect`), not in a task that starts a turn later.
 :class:`DrainingServer` is uvicorn's ``Server`` with one; :func:`run_server` runs it as
 ``uvicorn.run`` would.
 """
@@ -84,7 +85,33 @@ class QueueDrain:
                 self.pause()
                 return
             self.accepted += 1
-            self.loop.create_task(self.loop.connect_accepted_socket(self.factory, conn))
+            self.connect(conn)
+
+    def connect(self, conn: socket.socket) -> None:
+        """Make accepted ``conn``'s transport and protocol now, in the turn it was accepted.
+
+        ``loop.connect_accepted_socket`` does its work (the transport, the protocol, its
+        ``connection_made`` scheduled) before its one ``await``. Run as a task it would start a
+        turn later and the connection would read its request a turn later: under a flood, a
+        turn of 10-30 ms, for every connection behind the flood (``/api/health``). Its coroutine
+        is stepped here up to that ``await`` and on from the awaited future's callback, as
+        Python 3.12's eager tasks start (3.11 has none), with no task made for it."""
+        self.step(self.loop.connect_accepted_socket(self.factory, conn), conn)
+
+    def step(self, coro, conn: socket.socket) -> None:
+        """Run ``coro`` to its next ``await``; resumed when what it waits for is done."""
+        try:
+            waiting = coro.send(None)
+        except StopIteration:
+            return
+        except Exception as exc:  # noqa: BLE001 - e.g. reset before it was made: that one goes
+            log.debug("an accepted connection could not be set up: %r", exc)
+            conn.close()
+            return
+        if isinstance(waiting, asyncio.Future):
+            waiting.add_done_callback(lambda _f: self.step(coro, conn))
+        else:  # a bare yield (``asyncio.sleep(0)``): on at the next turn
+            self.loop.call_soon(self.step, coro, conn)
 
     def pause(self) -> None:
         for s in self.socks:
