@@ -20,8 +20,9 @@ closing it waits for the buffer to drain, so its descriptor is never given back.
   frame could never be delivered (``aborted``);
 - a new connection is a cheap :class:`PendingRequest` until its request head is complete (2,000
   half-sent requests no longer cost 2,000 uvicorn protocols), and WebSocket handshakes are taken
-  :data:`UPGRADE_TURN_S` of work a loop turn, so a burst of them does not hold up what is queued
-  behind it (``/api/health``).
+  :data:`UPGRADE_TURN_S` of work a loop turn, and none while new connections come in or plain
+  requests are being answered (for :data:`UPGRADE_HOLD_S` at most), so a burst of them does not
+  hold up what is queued behind it (``/api/health``).
 
 :class:`ConnectionCounters` holds the counts, shared with the live WebSocket route (its client
 cap and slow clients) and shown by ``GET /api/health`` (``connections``).
@@ -46,6 +47,7 @@ __all__ = [
     "WS_SEND_BUFFER_BYTES",
     "WS_CLOSE_TIMEOUT_S",
     "UPGRADE_TURN_S",
+    "UPGRADE_HOLD_S",
 ]
 
 log = logging.getLogger("imucap.server")
@@ -67,6 +69,14 @@ WS_SEND_BUFFER_BYTES = 256 * 1024
 #: of a burst of them is this much longer at most
 UPGRADE_TURN_S = 0.005
 
+#: how long queued WebSocket handshakes wait at most, s, while new connections come in or plain
+#: requests are being answered; then one turn's share (:data:`UPGRADE_TURN_S`) is taken and they
+#: may wait again: a handshake in a flood of connections still goes on, 5 ms of them per 50 ms
+UPGRADE_HOLD_S = 0.05
+
+#: how often held WebSocket handshakes look again whether they may go on, s
+UPGRADE_RECHECK_S = 0.002
+
 
 #: how long a closed WebSocket waits for the client's close frame before the connection goes, s
 #: (uvicorn waits 10: a refused client would hold its descriptor that long)
@@ -84,6 +94,8 @@ class ConnectionCounters:
     evicted: int = 0  # closed to make room: waited longest for their request
     header_timeouts: int = 0  # closed: request not complete within the timeout
     aborted: int = 0  # WebSockets cut: closed with a full send buffer
+    requests: int = 0  # plain HTTP requests being answered now (head in, response not complete)
+    upgrades_held: int = 0  # times queued WebSocket handshakes waited for new connections or requests
     ws_clients: int = 0  # live WebSocket clients now
     ws_refused: int = 0  # over ws_max_clients (closed with 1013)
     ws_slow_dropped: int = 0  # dropped as slow (not taking messages)
@@ -118,6 +130,8 @@ class ConnectionGuard:
         self._sweep: asyncio.TimerHandle | None = None
         self.upgrades: deque = deque()  # PendingRequests with a WebSocket handshake, in turn
         self._upgrading: asyncio.Handle | None = None
+        self.opened_seen = 0  # counters.accepted when the handshakes last looked
+        self.held_since: float | None = None  # perf_counter s: handshakes waiting since
         counters.guarded = True
 
     # ---- HTTP ------------------------------------------------------------------------------
@@ -139,13 +153,26 @@ class ConnectionGuard:
 
         class GuardedHttp(base):
             waiting_since: float | None = None  # monotonic s: waiting for a request since
+            answering = 0  # requests of this connection whose response is not complete
 
             def connection_lost(self, exc):
                 guard.http.pop(self, None)
                 guard.count_open()
+                guard.counters.requests -= self.answering
+                self.answering = 0
                 super().connection_lost(exc)
 
+            def on_headers_complete(self):
+                cycle = self.cycle
+                super().on_headers_complete()
+                if self.cycle is not cycle:  # a request (not a WebSocket handshake) came
+                    self.answering += 1
+                    guard.counters.requests += 1
+
             def on_response_complete(self):
+                if self.answering:
+                    self.answering -= 1
+                    guard.counters.requests -= 1
                 super().on_response_complete()
                 self.waiting_since = time.monotonic()
                 if guard.http.pop(self, None) is not None:  # to the end: it waits the shortest now
@@ -252,12 +279,18 @@ class ConnectionGuard:
         self.http.pop(pending, None)
         self.ws.add(pending)
         self.upgrades.append(pending)
-        if self._upgrading is None:
+        if self._upgrading is None:  # a new burst: its own connection is no reason to wait
+            self.opened_seen = self.counters.accepted
             self._upgrading = asyncio.get_running_loop().call_soon(self.upgrade_next)
 
     def upgrade_next(self) -> None:
-        """Hand over queued WebSocket handshakes for one loop turn's share of time."""
+        """Hand over queued WebSocket handshakes for one loop turn's share of time, unless
+        connections came in since the last look or plain requests are being answered: then they
+        wait (:meth:`hold_upgrades`)."""
         self._upgrading = None
+        if self.hold_upgrades():
+            self._upgrading = asyncio.get_running_loop().call_later(UPGRADE_RECHECK_S, self.upgrade_next)
+            return
         t_end = time.perf_counter() + UPGRADE_TURN_S
         while self.upgrades:
             pending = self.upgrades.popleft()
@@ -268,6 +301,25 @@ class ConnectionGuard:
                     break
         if self.upgrades:
             self._upgrading = asyncio.get_running_loop().call_soon(self.upgrade_next)
+
+    def hold_upgrades(self) -> bool:
+        """True if queued WebSocket handshakes should wait: connections were opened since the
+        last look (their requests, a ``/api/health`` among them, come first) or plain requests
+        are being answered, and they have not waited :data:`UPGRADE_HOLD_S` yet.
+
+        A handshake and the route's first messages cost about a millisecond of the loop each,
+        the request behind a burst of them a few turns: taken in the same turns, a hundred of
+        them made each of those turns 10-25 ms longer."""
+        now = time.perf_counter()
+        busy = self.counters.accepted != self.opened_seen or self.counters.requests > 0
+        self.opened_seen = self.counters.accepted
+        if busy and (self.held_since is None or now - self.held_since < UPGRADE_HOLD_S):
+            if self.held_since is None:
+                self.held_since = now
+                self.counters.upgrades_held += 1
+            return True
+        self.held_since = None
+        return False
 
     def promoted(self, pending, p) -> None:
         """HTTP connection ``pending`` is now ``p`` (its request head came), as old as it was."""

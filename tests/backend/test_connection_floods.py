@@ -106,6 +106,8 @@ def test_half_sent_requests_and_never_reading_websockets_leave_health_answering(
     c = h["connections"]
     assert c["header_timeouts"] + c["evicted"] >= HALF_SENT
     assert c["ws_refused"] == WS_CLIENTS - 32 and c["ws_slow_dropped"] + c["aborted"] >= 32
+    assert c["upgrades_held"] >= 1, "the handshakes never gave way to the connections behind them"
+    assert c["requests"] == 1, "requests answered are still counted as being answered"
     assert h["pipeline"]["poses"] > poses_0 + 100, "poses stopped during the flood"
     # the first request during the flood waits for the server to take in the 2,100 connections
     # just opened (0.1-0.5 s here, benchmarks/health_under_flood.py): printed, not asserted;
@@ -150,3 +152,52 @@ def test_a_request_head_in_pieces_is_answered_and_garbage_refused_at_once(tmp_pa
         assert srv.proc.returncode is not None and srv.proc.returncode != -9, "the server did not stop"
         assert _answer(half) == b"", "the half-sent connection was not closed at the exit"
         half.close()
+
+
+def test_a_websocket_handshake_waits_while_a_request_is_answered_and_still_goes_through(tmp_path):
+    """Queued WebSocket handshakes give way to plain requests being answered (a burst of them
+    made each loop turn of a ``/api/health`` behind it longer), for a bounded time: a handshake
+    sent while a request waits (a wizard step with no suit waits 2 s for samples) is held, then
+    taken while that request still waits; the count of requests being answered comes back."""
+    import threading
+    import urllib.error
+
+    sessions = tmp_path / "sessions"
+    sessions.mkdir()
+    with running_server(sessions, demo=False, samples=False) as srv:
+        status, _ = srv.post("/api/calibration/start", {"name": "no suit", "facing_deg": 0})
+        assert status == 201
+        refused = []
+
+        def step():
+            try:
+                srv.post("/api/calibration/step/still", {"duration_s": 1})
+            except urllib.error.HTTPError as exc:  # no suit: 409 after its wait
+                refused.append(exc.code)
+
+        th = threading.Thread(target=step, daemon=True)
+        th.start()
+        try:
+            t_end = time.monotonic() + 5
+            while srv.get("/api/health")["connections"]["requests"] < 2 and time.monotonic() < t_end:
+                time.sleep(0.02)  # the step is being answered (the health itself is the other)
+            held_before = srv.get("/api/health")["connections"]["upgrades_held"]
+            with socket.create_connection(("127.0.0.1", srv.port), timeout=5) as s:
+                s.sendall(
+                    b"GET /api/live HTTP/1.1\r\nHost: 127.0.0.1:%d\r\nUpgrade: websocket\r\n"
+                    b"Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+                    b"Sec-WebSocket-Version: 13\r\n\r\n" % srv.port
+                )
+                answer = b""
+                while b"\r\n\r\n" not in answer and (chunk := s.recv(4096)):
+                    answer += chunk
+                step_still_waiting = th.is_alive()
+            c = srv.get("/api/health")["connections"]
+        finally:
+            th.join(10)
+            srv.post("/api/calibration/cancel")
+        assert answer.startswith(b"HTTP/1.1 101"), answer[:200]
+        assert step_still_waiting, "the step's request ended before the handshake was answered"
+        assert c["upgrades_held"] == held_before + 1, "the handshake did not wait for the request"
+        assert refused == [409]
+        assert srv.get("/api/health")["connections"]["requests"] == 1, "requests answered still counted"

@@ -215,6 +215,8 @@ class ConnectionStats(Answer):
     evicted: int = 0
     header_timeouts: int = 0
     aborted: int = 0
+    requests: int = 0  # plain HTTP requests being answered now (this one included)
+    upgrades_held: int = 0  # times queued WebSocket handshakes waited for new connections or requests
     ws_clients: int = 0
     ws_refused: int = 0
     ws_slow_dropped: int = 0
