@@ -96,6 +96,7 @@ class ConnectionCounters:
     aborted: int = 0  # WebSockets cut: closed with a full send buffer
     requests: int = 0  # plain HTTP requests being answered now (head in, response not complete)
     upgrades_held: int = 0  # times queued WebSocket handshakes waited for new connections or requests
+    ws_left_queued: int = 0  # WebSocket clients gone before their queued handshake was taken
     ws_clients: int = 0  # live WebSocket clients now
     ws_refused: int = 0  # over ws_max_clients (closed with 1013)
     ws_slow_dropped: int = 0  # dropped as slow (not taking messages)
@@ -220,6 +221,9 @@ class ConnectionGuard:
                 await super().send(message)
 
             async def run_asgi(self):
+                if self.transport.is_closing():  # the client left while its handshake waited
+                    guard.counters.ws_left_queued += 1
+                    return
                 await super().run_asgi()
                 if not self.writable.is_set():  # closing would wait for a buffer that never drains
                     guard.counters.aborted += 1
@@ -295,10 +299,12 @@ class ConnectionGuard:
         while self.upgrades:
             pending = self.upgrades.popleft()
             self.ws.discard(pending)
-            if not pending.transport.is_closing():
-                pending.hand_over()
-                if time.perf_counter() > t_end:
-                    break
+            if pending.transport.is_closing():  # the client left while it waited
+                self.counters.ws_left_queued += 1
+                continue
+            pending.hand_over()
+            if time.perf_counter() > t_end:
+                break
         if self.upgrades:
             self._upgrading = asyncio.get_running_loop().call_soon(self.upgrade_next)
 

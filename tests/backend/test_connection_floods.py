@@ -13,6 +13,7 @@ import socket
 import statistics
 import time
 import urllib.request
+from pathlib import Path
 
 import pytest
 
@@ -181,7 +182,13 @@ def test_a_websocket_handshake_waits_while_a_request_is_answered_and_still_goes_
             t_end = time.monotonic() + 5
             while srv.get("/api/health")["connections"]["requests"] < 2 and time.monotonic() < t_end:
                 time.sleep(0.02)  # the step is being answered (the health itself is the other)
-            held_before = srv.get("/api/health")["connections"]["upgrades_held"]
+            before = srv.get("/api/health")["connections"]
+            with socket.create_connection(("127.0.0.1", srv.port), timeout=5) as gone:
+                gone.sendall(  # a client that leaves while its handshake is held
+                    b"GET /api/live HTTP/1.1\r\nHost: 127.0.0.1:%d\r\nUpgrade: websocket\r\n"
+                    b"Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+                    b"Sec-WebSocket-Version: 13\r\n\r\n" % srv.port
+                )
             with socket.create_connection(("127.0.0.1", srv.port), timeout=5) as s:
                 s.sendall(
                     b"GET /api/live HTTP/1.1\r\nHost: 127.0.0.1:%d\r\nUpgrade: websocket\r\n"
@@ -198,6 +205,10 @@ def test_a_websocket_handshake_waits_while_a_request_is_answered_and_still_goes_
             srv.post("/api/calibration/cancel")
         assert answer.startswith(b"HTTP/1.1 101"), answer[:200]
         assert step_still_waiting, "the step's request ended before the handshake was answered"
-        assert c["upgrades_held"] == held_before + 1, "the handshake did not wait for the request"
+        assert c["upgrades_held"] >= before["upgrades_held"] + 1, (
+            "the handshakes did not wait for the request"
+        )
+        assert c["ws_left_queued"] == before["ws_left_queued"] + 1, "a client gone while held was served"
+        assert "without completing handshake" not in Path(srv.log.name).read_text()
         assert refused == [409]
         assert srv.get("/api/health")["connections"]["requests"] == 1, "requests answered still counted"

@@ -217,6 +217,7 @@ class ConnectionStats(Answer):
     aborted: int = 0
     requests: int = 0  # plain HTTP requests being answered now (this one included)
     upgrades_held: int = 0  # times queued WebSocket handshakes waited for new connections or requests
+    ws_left_queued: int = 0  # WebSocket clients gone before their queued handshake was taken
     ws_clients: int = 0
     ws_refused: int = 0
     ws_slow_dropped: int = 0
