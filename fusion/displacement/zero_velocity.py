@@ -41,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fusion.displacement.gait_stance_fast import gait_stance
 from fusion.displacement.stride_period import StridePeriodParams, StridePeriodTracker, stride_periods
 from fusion.sensor import GRAVITY
 
@@ -221,13 +222,22 @@ def _adaptive(low, high, p: DetectorParams):
     return np.where(high >= p.adapt_contrast * low, gamma, p.threshold)
 
 
-def detect(gyr, acc, params: DetectorParams = IMUCAP) -> np.ndarray:
-    """Stance flags ``(T,)`` or ``(T, N)`` bool for a batch (same result as the streaming detector)."""
+def detect(gyr, acc, params: DetectorParams = IMUCAP, *, fast: bool = True) -> np.ndarray:
+    """Stance flags ``(T,)`` or ``(T, N)`` bool for a batch (same result as the streaming detector).
+
+    ``fast``: the stride-adaptive rules (``params.stride`` set) run compiled
+    (:mod:`fusion.displacement.gait_stance_fast`); ``False`` runs the reference state machine
+    sample by sample (same flags, slower). The other detectors are vectorised either way.
+    """
     gyr, acc = _as_batch(gyr, acc)
     stat = shoe_statistic(gyr, acc, params)
     if params.stride is not None:
         rate = np.linalg.norm(gyr, axis=-1)
         period = stride_periods(rate, params.stride).reshape(stat.shape)
+        if fast:
+            s2, r2, p2 = (a.reshape(len(stat), -1) for a in (stat, rate, period))
+            cols = [gait_stance(s2[:, n], r2[:, n], p2[:, n], params) for n in range(s2.shape[1])]
+            return np.stack(cols, axis=1).reshape(stat.shape)
         machine = _GaitStance(stat.reshape(len(stat), -1).shape[1], params)
         out = np.empty(stat.shape, dtype=bool)
         for k in range(len(stat)):

@@ -113,3 +113,25 @@ def test_bad_stride_settings():
         dataclasses.replace(zv.GAIT, hysteresis=0.5)
     with pytest.raises(ValueError, match="adapt_periods"):
         dataclasses.replace(zv.GAIT, adapt_periods=0.0)
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {},
+        {"threshold": 1.0e5, "hysteresis": 1.0, "onset_periods": 0.02},
+        {"max_gyr": 1.5, "swing_gyr": 0.0, "adapt_periods": 0.5},
+        {"adapt_ratio": 0.0},
+    ],
+)
+def test_compiled_rules_equal_the_reference(footshoe_fast, footshoe_slow, changes):
+    params = dataclasses.replace(zv.GAIT, **changes)
+    n = 3000
+    gyr = np.stack([footshoe_fast[0][:n], footshoe_slow[0][:n]], 1)
+    acc = np.stack([footshoe_fast[1][:n], footshoe_slow[1][:n]], 1)
+    fast = zv.detect(gyr, acc, params)
+    ref = zv.detect(gyr, acc, params, fast=False)
+    assert fast.shape == ref.shape == (n, 2)
+    np.testing.assert_array_equal(fast, ref)
+    np.testing.assert_array_equal(zv.detect(gyr[:, 1], acc[:, 1], params), ref[:, 1])
+    assert 0.1 < fast.mean() < 0.8
