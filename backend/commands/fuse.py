@@ -1,7 +1,9 @@
 """``imucap fuse INPUT.csv -o OUTPUT.csv [--position] [--method NAME] [--offline]``: one node from a CSV.
 
-``--offline``: the acausal imucap HD orientation of the whole recording
-(:mod:`fusion.orientation.offline`), same columns.
+``--offline``: imucap HD, the acausal estimate of the whole recording, same columns: the
+orientation of :mod:`fusion.orientation.offline`; with ``--position``, the displacement
+method's filter smoothed over the recording (:mod:`fusion.displacement.error_state_smoother`;
+``imucap`` or ``paper``).
 
 Without ``--position``: orientation, ``t,qw,qx,qy,qz``. With ``--position``: orientation and
 displacement from :func:`fusion.displacement.estimate_displacement`, ``t,qw,qx,qy,qz,px,py,pz,stance``
@@ -50,9 +52,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--offline",
         action="store_true",
         help=(
-            "imucap HD: the acausal orientation estimate that uses the whole recording "
-            "(forward-backward smoothing of gyro bias, inclination, heading and magnetic "
-            "disturbance); same columns; orientation with --method imucap only"
+            "imucap HD: the acausal estimate that uses the whole recording, same columns. "
+            "Orientation (--method imucap only): forward-backward smoothing of gyro bias, "
+            "inclination, heading and magnetic disturbance. With --position (--method imucap or "
+            "paper): the zero-velocity filter smoothed backward over the recording, with stance "
+            "found from both sides of each sample"
         ),
     )
     p.set_defaults(func=run)
@@ -72,10 +76,15 @@ def run(args: argparse.Namespace) -> int:
     elif args.method not in METHODS:
         raise CliError(f"unknown method {args.method!r}; choose one of {', '.join(METHODS)}")
     offline = getattr(args, "offline", False)
-    if offline and (getattr(args, "position", False) or args.method != "imucap"):
+    position = getattr(args, "position", False)
+    if offline and position and args.method == "integrate":
         raise CliError(
-            "--offline smooths the imucap orientation filter; drop --position and --method "
-            f"(got --method {args.method}{' --position' if getattr(args, 'position', False) else ''})"
+            "--offline --position smooths a zero-velocity filter: use --method imucap or paper "
+            "(integrate has no filter to smooth)"
+        )
+    if offline and not position and args.method != "imucap":
+        raise CliError(
+            f"--offline smooths the imucap orientation filter; drop --method (got --method {args.method})"
         )
     if args.output.parent and not args.output.parent.is_dir():
         raise CliError(f"output folder {args.output.parent} does not exist")
@@ -87,7 +96,9 @@ def run(args: argparse.Namespace) -> int:
         from fusion.displacement import estimate_displacement
 
         try:
-            q, p, stance = estimate_displacement(rec.gyr, rec.acc, rec.mag, t=rec.t, method=args.method)
+            q, p, stance = estimate_displacement(
+                rec.gyr, rec.acc, rec.mag, t=rec.t, method=args.method, offline=offline
+            )
         except ValueError as exc:
             raise CliError(str(exc)) from None
         write_csv_atomic(

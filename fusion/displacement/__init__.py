@@ -12,6 +12,11 @@ Methods (see ``docs/displacement.md``):
   delay) and noise settings measured on foot-mounted walking and running. Causal: the
   streaming filter and the batch give the same result.
 
+Offline (imucap HD, ``estimate_displacement(..., offline=True)``, batch only): the filter of
+the method (``imucap`` or ``paper``) smoothed over the whole take, a Rauch-Tung-Striebel pass
+backward over the error-state filter with stance found both ways in time
+(:mod:`fusion.displacement.error_state_smoother`).
+
 Shapes: one node ``(T, 3)`` -> ``q (T, 4)``, ``p (T, 3)``, ``stance (T,)``; many nodes
 ``(T, N, 3)`` -> ``(T, N, 4)``, ``(T, N, 3)``, ``(T, N)``. ``q`` is ``q_world_sensor`` (wxyz);
 ``p`` is the displacement in m, world frame ENU (z up), 0 at the first sample.
@@ -25,6 +30,7 @@ import numpy as np
 
 from fusion.displacement import error_state_ins as eskf
 from fusion.displacement import error_state_ins_fast as eskf_fast
+from fusion.displacement import error_state_smoother as smoother
 from fusion.displacement import strapdown
 from fusion.displacement import zero_velocity as zv
 from fusion.orientation import check_imu_arrays, time_steps
@@ -159,6 +165,8 @@ def estimate_displacement(
     method: str = "imucap",
     params: MethodParams | None = None,
     fast: bool = True,
+    offline: bool = False,
+    smoothing: smoother.SmootherParams | None = None,
 ):
     """Batch displacement estimate.
 
@@ -181,6 +189,11 @@ def estimate_displacement(
     fast : bool
         Use the compiled filter (:mod:`fusion.displacement.error_state_ins_fast`); ``False`` runs the
         streaming reference sample by sample (same result, slower).
+    offline : bool
+        imucap HD: the method's filter smoothed over the whole take (acausal;
+        :mod:`fusion.displacement.error_state_smoother`); needs a filter method (not ``integrate``).
+    smoothing : SmootherParams, optional
+        With ``offline``: the smoother's settings (default: stance found both ways in time).
 
     Returns
     -------
@@ -195,7 +208,20 @@ def estimate_displacement(
         raise ValueError("the first accelerometer sample must be non-zero (it sets the initial attitude)")
     dt = time_steps(T, rate_hz, t)
     N = gyr.shape[1]
-    if not fast or not isinstance(mp.filter, eskf.EskfParams):
+    if offline:
+        if not isinstance(mp.filter, eskf.EskfParams):
+            raise ValueError(
+                f"offline smoothing needs a Kalman filter method (imucap or paper), not {method!r}"
+            )
+        sp = smoothing if smoothing is not None else smoother.SmootherParams()
+        q = np.empty((T, N, 4))
+        p = np.empty((T, N, 3))
+        stance = np.empty((T, N), dtype=bool)
+        for n in range(N):
+            q[:, n], p[:, n], stance[:, n] = smoother.smooth(
+                gyr[:, n], acc[:, n], None if mag is None else mag[:, n], dt, mp.detector, mp.filter, sp
+            )
+    elif not fast or not isinstance(mp.filter, eskf.EskfParams):
         f = DisplacementFilter(N, method, mp)
         q = np.empty((T, N, 4))
         p = np.empty((T, N, 3))

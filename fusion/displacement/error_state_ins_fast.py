@@ -1,10 +1,14 @@
 """Compiled (numba) batch of :mod:`fusion.displacement.error_state_ins` for one node at a time.
 
 Same maths, same order of operations, as the reference ``error_state_ins.update``; the tests
-check that both give the same trajectory. Used by :func:`fusion.displacement.estimate_displacement`.
+check that both give the same trajectory. Used by :func:`fusion.displacement.estimate_displacement`;
+:func:`batch_record` also returns what the smoother
+(:mod:`fusion.displacement.error_state_smoother`) needs of the run, sample by sample.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -12,7 +16,7 @@ import numpy as np
 from fusion.displacement.error_state_ins import EskfParams, initial_covariance
 from fusion.orientation.fqa import fqa_scalar
 
-__all__ = ["batch"]
+__all__ = ["batch", "batch_record", "ForwardRecord"]
 
 
 @numba.njit(cache=True)
@@ -112,10 +116,17 @@ def _correct(q, bg, p, v, ba, P, r, H, var):
 
 
 @numba.njit(cache=True)
-def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, mag_tol, g, start):
+def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, mag_tol, g, start, record):
     T = gyr.shape[0]
     q_out = np.empty((T, 4))
     p_out = np.empty((T, 3))
+    R_ = T if record else 0
+    nominal = np.zeros((R_, 16))
+    correction = np.zeros((R_, 15))
+    P_out = np.zeros((R_, 15, 15))
+    F_out = np.zeros((R_, 15, 15))
+    Q_out = np.zeros((R_, 15))
+    running = np.zeros(T, dtype=np.bool_)
     gyr_noise, acc_noise, gyr_bias_walk, acc_bias_walk = noise[0], noise[1], noise[2], noise[3]
     zupt, zaru, grav, hold_p, hold_h, mag_s = stds[0], stds[1], stds[2], stds[3], stds[4], stds[5]
     init_duration, still_gyr, still_acc, est_bias = start[0], start[1], start[2], start[3]
@@ -135,6 +146,7 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, mag_tol, g, start)
     gyr_sum = np.zeros(3)
     done = False
     gw = np.array([0.0, 0.0, -g])
+    q_pred, bg_pred, p_pred, v_pred, ba_pred = q.copy(), bg.copy(), p.copy(), v.copy(), ba.copy()
     for k in range(T):
         h = dt[k]
         if done:
@@ -160,6 +172,15 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, mag_tol, g, start)
                 P[3 + i, 3 + i] += gyr_bias_walk**2 * h
                 P[9 + i, 9 + i] += acc_noise**2 * h
                 P[12 + i, 12 + i] += acc_bias_walk**2 * h
+            running[k] = True
+            if record:
+                F_out[k] = F
+                for i in range(3):
+                    Q_out[k, i] = gyr_noise**2 * h
+                    Q_out[k, 3 + i] = gyr_bias_walk**2 * h
+                    Q_out[k, 9 + i] = acc_noise**2 * h
+                    Q_out[k, 12 + i] = acc_bias_walk**2 * h
+                q_pred, bg_pred, p_pred, v_pred, ba_pred = q.copy(), bg.copy(), p.copy(), v.copy(), ba.copy()
             if stance[k]:
                 R = _to_matrix(q)
                 m = 0
@@ -253,7 +274,22 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, mag_tol, g, start)
             q_on = q.copy()
         q_out[k] = q
         p_out[k] = p
-    return q_out, p_out
+        if record:
+            nominal[k, 0:4] = q
+            nominal[k, 4:7] = bg
+            nominal[k, 7:10] = p
+            nominal[k, 10:13] = v
+            nominal[k, 13:16] = ba
+            P_out[k] = P
+            if running[k] and stance[k]:
+                qc = q_pred.copy()
+                qc[1:] = -qc[1:]
+                correction[k, 0:3] = _to_rotvec(_qmul(qc, q))
+                correction[k, 3:6] = bg - bg_pred
+                correction[k, 6:9] = p - p_pred
+                correction[k, 9:12] = v - v_pred
+                correction[k, 12:15] = ba - ba_pred
+    return q_out, p_out, nominal, correction, P_out, F_out, Q_out, running
 
 
 def batch(gyr, acc, mag, dt, stance, params: EskfParams):
@@ -261,6 +297,46 @@ def batch(gyr, acc, mag, dt, stance, params: EskfParams):
 
     Returns ``q_world_sensor (T, 4)`` and ``p_world (T, 3)``, as the streaming reference.
     """
+    return _call(gyr, acc, mag, dt, stance, params, False)[:2]
+
+
+@dataclass(frozen=True)
+class ForwardRecord:
+    """What a smoother needs of one node's forward filter run, per sample ``k`` (``T`` samples).
+
+    Attributes
+    ----------
+    nominal : (T, 16)
+        The nominal state after sample ``k``'s updates: ``q_world_sensor`` (wxyz, 0:4), ``b_g``
+        (rad/s, 4:7), ``p_world`` (m, 7:10), ``v_world`` (m/s, 10:13), ``b_a`` (m/s^2, 13:16).
+    correction : (T, 15)
+        The error state injected at sample ``k`` by its updates (nominal after minus nominal
+        after the prediction, attitude as a local rotation vector), in the error state order;
+        0 without an update.
+    P : (T, 15, 15)
+        The error covariance after sample ``k``'s updates (and resets).
+    F : (T, 15, 15)
+        The error transition from sample ``k - 1`` to ``k`` (identity while not running).
+    Q : (T, 15)
+        The diagonal of the process noise added in that step.
+    running : (T,) bool
+        Whether sample ``k`` was propagated (false in the still start window).
+    """
+
+    nominal: np.ndarray
+    correction: np.ndarray
+    P: np.ndarray
+    F: np.ndarray
+    Q: np.ndarray
+    running: np.ndarray
+
+
+def batch_record(gyr, acc, mag, dt, stance, params: EskfParams) -> ForwardRecord:
+    """:func:`batch` (same inputs and filter), returning the per-sample :class:`ForwardRecord`."""
+    return ForwardRecord(*_call(gyr, acc, mag, dt, stance, params, True)[2:])
+
+
+def _call(gyr, acc, mag, dt, stance, params: EskfParams, record: bool):
     p = params
     gyr = np.ascontiguousarray(gyr, dtype=float)
     acc = np.ascontiguousarray(acc, dtype=float)
@@ -300,4 +376,5 @@ def batch(gyr, acc, mag, dt, stance, params: EskfParams):
                 1.0 if p.start.estimate_gyr_bias else 0.0,
             ]
         ),
+        record,
     )

@@ -82,6 +82,35 @@ def test_position_unknown_method(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("method", ["imucap", "paper"])
+def test_offline_position_smooths_the_filter(tmp_path, method):
+    """imucap HD position: same columns; the smoothed path ends where the filter's does and
+    differs from it before (the whole recording is used)."""
+    src, causal, smoothed = tmp_path / "in.csv", tmp_path / "causal.csv", tmp_path / "smoothed.csv"
+    write_walk(src, n_strides=4, mag=True)
+    base = ["fuse", str(src), "--position", "--method", method]
+    assert main([*base, "-o", str(causal)]) == 0
+    assert main([*base, "-o", str(smoothed), "--offline"]) == 0
+    header, hd = read_out(smoothed)
+    _, fw = read_out(causal)
+    assert header == ["t", "qw", "qx", "qy", "qz", "px", "py", "pz", "stance"]
+    assert hd.shape == fw.shape
+    np.testing.assert_array_equal(hd[:, 0], fw[:, 0])
+    np.testing.assert_allclose(hd[0, 5:8], 0.0, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(hd[:, 1:5], axis=1), 1.0, atol=1e-9)
+    assert 4.3 < np.linalg.norm(hd[-1, 5:7]) < 5.3  # 4 strides of 1.2 m on a gentle curve
+    assert np.abs(hd[:, 5:8] - fw[:, 5:8]).max() > 1e-3
+    assert set(np.unique(hd[:, 8])) <= {0.0, 1.0} and 0.3 < hd[:, 8].mean() < 0.9
+
+
+def test_offline_position_refuses_integrate(tmp_path, capsys):
+    src, out = tmp_path / "in.csv", tmp_path / "out.csv"
+    write_walk(src, n_strides=1)
+    assert main(["fuse", str(src), "-o", str(out), "--position", "--offline", "--method", "integrate"]) == 2
+    assert "imucap or paper" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_position_missing_input_and_output_folder(tmp_path, capsys):
     out = tmp_path / "out.csv"
     assert main(["fuse", str(tmp_path / "nope.csv"), "-o", str(out), "--position"]) == 2
