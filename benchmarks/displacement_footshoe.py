@@ -24,7 +24,10 @@ parameters that were chosen on data) runs on every trial; for each trial the com
 the lowest mean RMSE on the *other* trials is scored on it. The table puts that held-out figure
 next to the in-sample one (the ``imucap`` method's defaults; see ``docs/results.md`` for the
 trials each was chosen on) and PyShoe's, and checks the accuracy targets (LOTO mean RMSE
-<= 0.85 x PyShoe's, no trial worse than 2 x PyShoe's).
+<= 0.85 x PyShoe's, no trial worse than 2 x PyShoe's). The offline ``imucap HD`` column
+(``estimate_displacement(..., offline=True)``: the same filter smoothed) is scored held out
+too: each trial is smoothed with the parameters its fold chose for the causal filter, so the
+smoother adds no tuned parameter.
 """
 
 from __future__ import annotations
@@ -50,6 +53,8 @@ DATA = ROOT / ".." / "shared" / "data" / "footshoe"
 MIRROR = np.array([1.0, -1.0])
 TABLE1_TIMES = (0, 5, 10, 15, 20, 25)
 PLOT_TRIAL = "2017-11-22-11-22-03"
+#: the column of the offline (imucap HD) displacement: ``imucap``'s filter smoothed
+HD = "imucap HD"
 
 #: the grids of the leave-one-trial-out selection, one per detector (``--detector``): today's
 #: default first in each row (it wins ties), values below and above it. ``fixed``: the
@@ -93,6 +98,9 @@ def run_trial(path: Path) -> dict:
         out["est"][m] = p
         out["err"][m] = horizontal_errors(p, gt)
         out.setdefault("stance", stance.mean())
+    _, p, _ = estimate_displacement(gyr, acc, t=t, method="imucap", offline=True)
+    out["est"][HD] = p
+    out["err"][HD] = horizontal_errors(p, gt)
     out["est"]["PyShoe"] = pyshoe
     out["err"]["PyShoe"] = horizontal_errors(pyshoe, gt)
     return out
@@ -111,11 +119,12 @@ def method_params(candidate: dict, detector: str = "gait") -> MethodParams:
     )
 
 
-def imucap_rmse(candidate: dict, data, detector: str = "gait") -> float:
-    """Horizontal RMSE (m) after rigid 2-D alignment of imucap with ``candidate`` on one trial."""
+def imucap_rmse(candidate: dict, data, detector: str = "gait", offline: bool = False) -> float:
+    """Horizontal RMSE (m) after rigid 2-D alignment of imucap with ``candidate`` on one trial
+    (``offline``: imucap HD, the same filter and detector smoothed)."""
     gyr, acc, t, gt, _ = data
     params = method_params(candidate, detector)
-    _, p, _ = estimate_displacement(gyr, acc, t=t, method="imucap", params=params)
+    _, p, _ = estimate_displacement(gyr, acc, t=t, method="imucap", params=params, offline=offline)
     return horizontal_errors(p, gt)["rmse_m"]
 
 
@@ -140,25 +149,27 @@ def loto_section(files, trials, detector: str = "gait") -> str:
     ins = np.array([tr["err"]["imucap"]["rmse_m"] for tr in trials])
     ref = np.array([tr["err"]["PyShoe"]["rmse_m"] for tr in trials])
     held = res.held_out
+    # imucap HD held out: each trial smoothed with the parameters its fold chose for the filter
+    # (chosen on the other trials' causal scores), so the smoother adds no tuned parameter
+    hd = np.array([imucap_rmse(cands[c], d, detector, offline=True) for c, d in zip(res.chosen, data)])
     rows = [
         f"Detector `{detector}`. Grid ({len(cands)} combinations, {seconds:.0f} s): "
         + "; ".join(f"`{k}` {', '.join(f'{v:g}' for v in vals)}" for k, vals in space.items())
         + " (today's default first). Horizontal RMSE (m) after rigid 2-D alignment.",
         "",
         "| trial | imucap in-sample (defaults) | imucap held-out (LOTO) | chosen on the other trials "
-        "| PyShoe | held-out / PyShoe |",
-        "|---|---:|---:|---|---:|---:|",
+        f"| {HD} held-out (same choice) | PyShoe | held-out / PyShoe | {HD} / PyShoe |",
+        "|---|---:|---:|---|---:|---:|---:|---:|",
     ]
     for i, tr in enumerate(trials):
         rows.append(
             f"| {tr['name']} | {ins[i]:.3f} | {held[i]:.3f} | {describe(cands[res.chosen[i]], defaults)} "
-            f"| {ref[i]:.3f} | {held[i] / ref[i]:.2f} |"
+            f"| {hd[i]:.3f} | {ref[i]:.3f} | {held[i] / ref[i]:.2f} | {hd[i] / ref[i]:.2f} |"
         )
     rows.append(
-        f"| **mean** | **{ins.mean():.3f}** | **{held.mean():.3f}** | | **{ref.mean():.3f}** "
-        f"| {held.mean() / ref.mean():.2f} |"
+        f"| **mean** | **{ins.mean():.3f}** | **{held.mean():.3f}** | | **{hd.mean():.3f}** "
+        f"| **{ref.mean():.3f}** | {held.mean() / ref.mean():.2f} | {hd.mean() / ref.mean():.2f} |"
     )
-    worst = int(np.argmax(held / ref))
     rows += [
         "",
         f"Best on all {len(trials)} trials (in-sample, for comparison): "
@@ -166,13 +177,17 @@ def loto_section(files, trials, detector: str = "gait") -> str:
         "",
         "Targets (leave-one-trial-out, PyShoe's stored trajectories aligned the same way):",
         "",
-        f"- mean RMSE {held.mean():.3f} <= {TARGET_MEAN} x PyShoe {ref.mean():.3f} = "
-        f"{TARGET_MEAN * ref.mean():.3f} m: **{verdict(held.mean() <= TARGET_MEAN * ref.mean())}**",
-        f"- no trial worse than {TARGET_WORST:g} x PyShoe: worst {trials[worst]['name']} "
-        f"{held[worst]:.3f} m = {held[worst] / ref[worst]:.2f} x PyShoe {ref[worst]:.3f} m: "
-        f"**{verdict(bool(np.all(held <= TARGET_WORST * ref)))}** "
-        f"({int(np.sum(held > TARGET_WORST * ref))} of {len(trials)} trials over)",
     ]
+    for name, h in (("imucap", held), (HD, hd)):
+        worst = int(np.argmax(h / ref))
+        rows += [
+            f"- {name}: mean RMSE {h.mean():.3f} <= {TARGET_MEAN} x PyShoe {ref.mean():.3f} = "
+            f"{TARGET_MEAN * ref.mean():.3f} m: **{verdict(h.mean() <= TARGET_MEAN * ref.mean())}**",
+            f"- {name}: no trial worse than {TARGET_WORST:g} x PyShoe: worst {trials[worst]['name']} "
+            f"{h[worst]:.3f} m = {h[worst] / ref[worst]:.2f} x PyShoe {ref[worst]:.3f} m: "
+            f"**{verdict(bool(np.all(h <= TARGET_WORST * ref)))}** "
+            f"({int(np.sum(h > TARGET_WORST * ref))} of {len(trials)} trials over)",
+        ]
     return "\n".join(rows)
 
 
@@ -240,7 +255,12 @@ def plot(trials, path: Path) -> None:
     tr = next(t for t in trials if t["name"] == PLOT_TRIAL)
     fig, ax = plt.subplots(1, 2, figsize=(13, 5.5))
     gt = tr["gt"]
-    styles = {"imucap": ("tab:red", 1.4), "paper": ("tab:green", 1.0), "PyShoe": ("tab:blue", 1.0)}
+    styles = {
+        "imucap": ("tab:red", 1.4),
+        HD: ("tab:purple", 1.2),
+        "paper": ("tab:green", 1.0),
+        "PyShoe": ("tab:blue", 1.0),
+    }
     ax[0].plot(gt[:, 0], gt[:, 1], "k", lw=2.0, label="VICON")
     for m, (c, lw) in styles.items():
         a = tr["err"][m]["aligned"]
@@ -284,11 +304,11 @@ def main(argv=None) -> int:
         print(f"no .mat files in {args.data}", file=sys.stderr)
         return 2
     trials = [run_trial(f) for f in files]
-    cols = list(METHODS)[::-1] + ["PyShoe"]  # integrate, paper, imucap, PyShoe
+    cols = list(METHODS)[::-1] + [HD, "PyShoe"]  # integrate, paper, imucap, imucap HD, PyShoe
     print("### Horizontal error after rigid 2-D alignment (same parameters for every trial)\n")
     print(accuracy_table(trials, cols))
     print("\n### Paper Table 1: displacement error (m) at 0-25 s, start anchored\n")
-    print(table1(trials, ["integrate", "paper", "imucap"]))
+    print(table1(trials, ["integrate", "paper", "imucap", HD]))
     if not args.no_loto:
         print("\n### Leave-one-trial-out: imucap's tuned parameters chosen on the other trials\n")
         print(loto_section(files, trials, args.detector))
