@@ -53,9 +53,20 @@ from fusion.displacement.strapdown import (
 from fusion.math import quaternion as quat
 from fusion.sensor import GRAVITY
 
-__all__ = ["EskfParams", "EskfState", "PAPER", "IMUCAP", "init_state", "initial_covariance", "update"]
+__all__ = [
+    "HOLD_WEIGHTS",
+    "EskfParams",
+    "EskfState",
+    "PAPER",
+    "IMUCAP",
+    "init_state",
+    "initial_covariance",
+    "update",
+]
 
 I3 = np.eye(3)
+#: how the stance displacement holds of one stance add up (``EskfParams.hold_weight``)
+HOLD_WEIGHTS = ("sample", "stance", "duration")
 TH, BG, S, V, BA = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 
 
@@ -86,6 +97,15 @@ class EskfParams:
         Gravity (accelerometer) measurement noise, m/s^2.
     hold_position_std : float or None
         Stance displacement measurement noise (eq. 14 reading), m.
+    hold_weight : str
+        How the stance displacement holds of one stance add up (:data:`HOLD_WEIGHTS`).
+        ``"sample"``: every stance sample after the first is a measurement of std
+        ``hold_position_std``, so a stance of ``n`` samples weighs ``n`` of them (a long, slow
+        stance pins the foot hardest). ``"stance"``: the ``j``-th hold of a stance has variance
+        ``hold_position_std^2 j (j + 1)``, so the holds of a stance together weigh
+        ``1 - 1/(n + 1)`` of one measurement of std ``hold_position_std``, about one per
+        stance whatever its length. ``"duration"``: variance ``hold_position_std^2 j`` (the
+        weight grows as ``log n``).
     zaru_std : float or None
         Zero angular rate measurement noise, rad/s.
     hold_heading_std : float or None
@@ -113,6 +133,7 @@ class EskfParams:
     zupt_std: float | None = 0.01
     gravity_std: float | None = 0.3
     hold_position_std: float | None = None
+    hold_weight: str = "sample"
     zaru_std: float | None = None
     hold_heading_std: float | None = None
     mag_heading_std: float | None = None
@@ -121,6 +142,10 @@ class EskfParams:
     start: StillStartParams = field(default_factory=StillStartParams)
 
     def __post_init__(self):
+        if self.hold_weight not in HOLD_WEIGHTS:
+            raise ValueError(
+                f"hold_weight must be one of {', '.join(HOLD_WEIGHTS)}, got {self.hold_weight!r}"
+            )
         for name in ("gyr_noise", "acc_noise", "gyr_bias_walk", "acc_bias_walk", "gravity"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
@@ -165,6 +190,7 @@ class EskfState:
     stance: np.ndarray  # (N,) bool, stance flag of the previous sample
     q_onset: np.ndarray  # (N, 4) attitude at the start of the current stance
     p_onset: np.ndarray  # (N, 3) displacement at the start of the current stance
+    held: np.ndarray  # (N,) int, stance displacement holds so far in the current stance
     mag_norm: np.ndarray  # (N,) uT, field norm at the start (nan: none yet)
     start: StillStart
 
@@ -182,6 +208,7 @@ def init_state(n_nodes: int, params: EskfParams = IMUCAP) -> EskfState:
         stance=np.zeros(n_nodes, dtype=bool),
         q_onset=np.tile(quat.IDENTITY, (n_nodes, 1)),
         p_onset=np.zeros((n_nodes, 3)),
+        held=np.zeros(n_nodes, dtype=int),
         mag_norm=np.full(n_nodes, np.nan),
         start=StillStart(n_nodes, params.start, params.gravity),
     )
@@ -230,14 +257,16 @@ def _process_noise(p: EskfParams, dt):
 
 
 def _correct(st: EskfState, idx: np.ndarray, r: np.ndarray, H: np.ndarray, var: np.ndarray) -> None:
-    """Kalman update of nodes ``idx`` with residuals ``r (n, m)``, ``H (n, m, 15)``, variances ``(m,)``."""
+    """Kalman update of nodes ``idx`` with residuals ``r (n, m)``, ``H (n, m, 15)``, variances
+    ``(m,)`` or ``(n, m)``."""
+    var = np.broadcast_to(var, r.shape)
     P = st.P[idx]
     PHt = P @ np.swapaxes(H, -1, -2)
-    Sm = H @ PHt + np.diag(var)
+    Sm = H @ PHt + var[:, :, None] * np.eye(r.shape[1])
     K = np.swapaxes(np.linalg.solve(Sm, np.swapaxes(PHt, -1, -2)), -1, -2)  # P H^T S^-1
     dx = (K @ r[..., None])[..., 0]
     IKH = np.eye(15) - K @ H
-    P = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ (var[:, None] * np.swapaxes(K, -1, -2))  # Joseph form
+    P = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ (var[:, :, None] * np.swapaxes(K, -1, -2))  # Joseph form
     # inject (paper eq. 13) and reset (Sola 2017, sec. 6.3)
     st.q_world_sensor[idx] = quat.normalize(quat.mul(st.q_world_sensor[idx], quat.from_rotvec(dx[:, TH])))
     st.b_g[idx] += dx[:, BG]
@@ -288,21 +317,28 @@ def _stance_updates(st: EskfState, idx, gyr, acc, mag, p: EskfParams) -> None:
     if len(held):
         blocks_r, blocks_H, blocks_var = [], [], []
         if p.hold_position_std is not None:  # our reading of paper eq. 14
+            st.held[held] += 1
+            j = st.held[held].astype(float)
+            scale = {"sample": np.ones_like(j), "stance": j * (j + 1.0), "duration": j}[p.hold_weight]
             H = _rows(len(held), 3)
             H[:, :, S] = I3
             blocks_r.append(st.p_onset[held] - st.p_world[held])
             blocks_H.append(H)
-            blocks_var.append(np.full(3, p.hold_position_std**2))
+            blocks_var.append(np.repeat(p.hold_position_std**2 * scale[:, None], 3, axis=1))
         if p.hold_heading_std is not None:
             e = quat.to_rotvec(quat.mul(st.q_onset[held], quat.conj(st.q_world_sensor[held])))
             H = _rows(len(held), 1)
             H[:, 0, TH] = quat.to_matrix(st.q_world_sensor[held])[:, 2, :]
             blocks_r.append(e[:, 2:3])
             blocks_H.append(H)
-            blocks_var.append(np.array([p.hold_heading_std**2]))
+            blocks_var.append(np.full((len(held), 1), p.hold_heading_std**2))
         if blocks_r:
             _correct(
-                st, held, np.concatenate(blocks_r, 1), np.concatenate(blocks_H, 1), np.concatenate(blocks_var)
+                st,
+                held,
+                np.concatenate(blocks_r, 1),
+                np.concatenate(blocks_H, 1),
+                np.concatenate(blocks_var, 1),
             )
     if mag is not None and p.mag_heading_std is not None:
         _mag_update(st, idx, mag, p)
@@ -378,6 +414,7 @@ def update(st: EskfState, gyr, acc, mag, dt, stance, params: EskfParams = IMUCAP
         onset = idx[stance[idx] & ~st.stance[idx]]
         st.q_onset[onset] = st.q_world_sensor[onset]
         st.p_onset[onset] = st.p_world[onset]
+        st.held[onset] = 0
         st.stance[idx] = stance[idx]
     if not np.all(running):
         waiting = np.flatnonzero(~running)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from fusion.displacement.error_state_ins import EskfParams, initial_covariance
+from fusion.displacement.error_state_ins import HOLD_WEIGHTS, EskfParams, initial_covariance
 from fusion.orientation.fqa import fqa_scalar
 
 __all__ = ["batch", "batch_record", "ForwardRecord"]
@@ -116,7 +116,7 @@ def _correct(q, bg, p, v, ba, P, r, H, var):
 
 
 @numba.njit(cache=True)
-def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, mag_tol, g, start, record):
+def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, hold_weight, mag_tol, g, start, record):
     T = gyr.shape[0]
     q_out = np.empty((T, 4))
     p_out = np.empty((T, 3))
@@ -139,6 +139,7 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, mag_tol, g, start,
     prev = False
     q_on = q.copy()
     p_on = np.zeros(3)
+    held = 0  # hold updates so far in the current stance
     mag_norm = np.nan
     n = 0.0
     elapsed = 0.0
@@ -217,10 +218,17 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, mag_tol, g, start,
                         r, H, var = _measurement(m)
                         j = 0
                         if hold_p > 0:
+                            held += 1
+                            if hold_weight == 1:  # per stance: variances sigma^2 j (j + 1)
+                                scale = held * (held + 1.0)
+                            elif hold_weight == 2:  # by duration: sigma^2 j
+                                scale = float(held)
+                            else:
+                                scale = 1.0
                             for i in range(3):
                                 H[j + i, 6 + i] = 1.0
                                 r[j + i] = p_on[i] - p[i]
-                                var[j + i] = hold_p**2
+                                var[j + i] = hold_p**2 * scale
                             j += 3
                         if hold_h > 0:
                             qc = q.copy()
@@ -244,6 +252,7 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, mag_tol, g, start,
                 if not prev:
                     q_on = q.copy()
                     p_on = p.copy()
+                    held = 0
             prev = stance[k]
         else:
             gn = np.sqrt(np.sum(gyr[k] ** 2))
@@ -366,6 +375,7 @@ def _call(gyr, acc, mag, dt, stance, params: EskfParams, record: bool):
         initial_covariance(p),
         np.array([p.gyr_noise, p.acc_noise, p.gyr_bias_walk, p.acc_bias_walk]),
         stds,
+        HOLD_WEIGHTS.index(p.hold_weight),
         float(p.mag_norm_tol),
         float(p.gravity),
         np.array(

@@ -37,7 +37,10 @@ ALL_ON = dataclasses.replace(
 )
 
 
-@pytest.mark.parametrize("params", [eskf.PAPER, eskf.IMUCAP, ALL_ON])
+HOLD_PARAMS = [dataclasses.replace(eskf.IMUCAP, hold_weight=w) for w in ("stance", "duration")]
+
+
+@pytest.mark.parametrize("params", [eskf.PAPER, eskf.IMUCAP, ALL_ON, *HOLD_PARAMS])
 def test_fast_equals_reference_with_every_update(params, footshoe_fast):
     gyr, acc, t = (a[:900] for a in footshoe_fast[:3])
     dt = np.r_[0.005, np.diff(t)]
@@ -124,3 +127,24 @@ def test_magnetometer_stops_heading_drift():
         assert abs(np.rad2deg(np.arctan2(m_world[0], m_world[1]))) < limit
     q, _ = fast.batch(gyr, acc, None, dt, np.ones(T, bool), eskf.PAPER)
     assert np.rad2deg(abs(quat.heading(q[-1]) - quat.heading(q[100]))) > 5.0
+
+
+def test_hold_weight_per_stance_does_not_grow_with_the_stance():
+    """After a short swing, a still foot: held per sample, a ten times longer stance pins the
+    position far tighter (each sample one more measurement); held per stance, the stance's
+    holds weigh about one measurement whatever its length."""
+    sd = {}
+    for w in eskf.HOLD_WEIGHTS:
+        for n in (60, 600):
+            T = 400 + 100 + n
+            gyr, acc = np.zeros((T, 3)), np.tile([0.0, 0.0, GRAVITY], (T, 1))
+            stance = np.ones(T, dtype=bool)
+            stance[400:500] = False
+            prm = dataclasses.replace(eskf.IMUCAP, hold_position_std=0.01, hold_weight=w)
+            rec = fast.batch_record(gyr, acc, None, np.full(T, 0.005), stance, prm)
+            sd[w, n] = np.sqrt(rec.P[-1, 6, 6])  # east position std, m
+    assert sd["sample", 600] < 0.7 * sd["sample", 60]
+    assert sd["stance", 600] >= 0.95 * sd["stance", 60]
+    assert sd["sample", 60] < sd["duration", 60] < sd["stance", 60]
+    with pytest.raises(ValueError, match="hold_weight"):
+        dataclasses.replace(eskf.IMUCAP, hold_weight="never")
