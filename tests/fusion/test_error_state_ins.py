@@ -37,10 +37,9 @@ ALL_ON = dataclasses.replace(
 )
 
 
-HOLD_PARAMS = [dataclasses.replace(eskf.IMUCAP, hold_weight=w) for w in ("stance", "duration")]
-
-
-@pytest.mark.parametrize("params", [eskf.PAPER, eskf.IMUCAP, ALL_ON, *HOLD_PARAMS])
+@pytest.mark.parametrize(
+    "params", [eskf.PAPER, eskf.IMUCAP, ALL_ON, dataclasses.replace(eskf.IMUCAP, hold_weight="stance")]
+)
 def test_fast_equals_reference_with_every_update(params, footshoe_fast):
     gyr, acc, t = (a[:900] for a in footshoe_fast[:3])
     dt = np.r_[0.005, np.diff(t)]
@@ -136,13 +135,17 @@ def test_hold_weight_per_stance_does_not_grow_with_the_stance():
     sd = {}
     for w in eskf.HOLD_WEIGHTS:
         for n in (60, 600):
-            T = 400 + 100 + n
+            T = 150 + 100 + n
             gyr, acc = np.zeros((T, 3)), np.tile([0.0, 0.0, GRAVITY], (T, 1))
             stance = np.ones(T, dtype=bool)
-            stance[400:500] = False
+            stance[150:250] = False
             prm = dataclasses.replace(eskf.IMUCAP, hold_position_std=0.01, hold_weight=w)
             rec = fast.batch_record(gyr, acc, None, np.full(T, 0.005), stance, prm)
             sd[w, n] = np.sqrt(rec.P[-1, 6, 6])  # east position std, m
+            if n == 60 and w == "duration":  # the reference agrees (per stance: the test above)
+                _, _, st = run_reference(gyr, acc, None, np.full(T, 0.005), stance, prm)
+                np.testing.assert_allclose(st.P[0], rec.P[-1], atol=1e-12)
+                assert st.held[0] == n - 1
     assert sd["sample", 600] < 0.7 * sd["sample", 60]
     assert sd["stance", 600] >= 0.95 * sd["stance", 60]
     assert sd["sample", 60] < sd["duration", 60] < sd["stance", 60]
