@@ -14,7 +14,7 @@ Methods (see ``docs/displacement.md``):
 
 Offline (imucap HD, ``estimate_displacement(..., offline=True)``, batch only): the filter of
 the method (``imucap`` or ``paper``) smoothed over the whole take, a Rauch-Tung-Striebel pass
-backward over the error-state filter with stance found both ways in time
+backward over the error-state filter, stance found from a window centred on each sample
 (:mod:`fusion.displacement.error_state_smoother`).
 
 Shapes: one node ``(T, 3)`` -> ``q (T, 4)``, ``p (T, 3)``, ``stance (T,)``; many nodes
@@ -193,7 +193,7 @@ def estimate_displacement(
         imucap HD: the method's filter smoothed over the whole take (acausal;
         :mod:`fusion.displacement.error_state_smoother`); needs a filter method (not ``integrate``).
     smoothing : SmootherParams, optional
-        With ``offline``: the smoother's settings (default: stance found both ways in time).
+        With ``offline``: the smoother's settings (default: a SHOE window centred on each sample).
 
     Returns
     -------
