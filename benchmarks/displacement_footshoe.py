@@ -4,7 +4,7 @@ and imucap's tuned parameters chosen leave-one-trial-out.
 Run from the repository root::
 
     python benchmarks/displacement_footshoe.py            # tables (markdown) and docs/img/displacement_footshoe.png
-    python benchmarks/displacement_footshoe.py --no-plot [--no-loto] [--detector gait|fixed]
+    python benchmarks/displacement_footshoe.py --no-plot [--no-loto] [--detector gait|fixed] [--hd-grid]
 
 For every trial and method: horizontal error after the best rigid 2-D alignment (rotation about
 the vertical and translation, no scale; Kabsch without scale) of the whole trajectory to VICON,
@@ -132,10 +132,11 @@ def verdict(ok: bool) -> str:
     return "PASS" if ok else "MISS"
 
 
-def loto_section(files, trials, detector: str = "gait") -> str:
+def loto_section(files, trials, detector: str = "gait", hd_grid: bool = False) -> str:
     """Leave-one-trial-out selection of imucap's tuned parameters with ``detector``; markdown.
 
-    The in-sample column is the ``imucap`` method's defaults (``trials``)."""
+    The in-sample column is the ``imucap`` method's defaults (``trials``). ``hd_grid``: also
+    run the whole grid smoothed and choose imucap HD's parameters on its own scores."""
     space = LOTO_GRIDS[detector]
     defaults = {k: v[0] for k, v in space.items()}
     cands = grid(space, first=defaults)
@@ -152,6 +153,17 @@ def loto_section(files, trials, detector: str = "gait") -> str:
     # imucap HD held out: each trial smoothed with the parameters its fold chose for the filter
     # (chosen on the other trials' causal scores), so the smoother adds no tuned parameter
     hd = np.array([imucap_rmse(cands[c], d, detector, offline=True) for c, d in zip(res.chosen, data)])
+    own = None
+    if hd_grid:
+        t1 = time.perf_counter()
+        hd_scores = score_matrix(
+            cands,
+            data,
+            lambda c, d: imucap_rmse(c, d, detector, offline=True),
+            label=f"footshoe LOTO ({detector}, {HD})",
+        )
+        own_seconds = time.perf_counter() - t1
+        own = leave_one_trial_out(hd_scores)
     rows = [
         f"Detector `{detector}`. Grid ({len(cands)} combinations, {seconds:.0f} s): "
         + "; ".join(f"`{k}` {', '.join(f'{v:g}' for v in vals)}" for k, vals in space.items())
@@ -178,7 +190,22 @@ def loto_section(files, trials, detector: str = "gait") -> str:
         "Targets (leave-one-trial-out, PyShoe's stored trajectories aligned the same way):",
         "",
     ]
-    for name, h in (("imucap", held), (HD, hd)):
+    if own is not None:
+        rows += [
+            f"- {HD} choosing its own parameters on the other trials' smoothed scores "
+            f"(`--hd-grid`, the grid smoothed: {own_seconds:.0f} s): mean RMSE "
+            f"{own.held_out.mean():.3f} m; per trial "
+            + ", ".join(
+                f"{tr['name']} {own.held_out[i]:.3f}"
+                + (f" ({describe(cands[own.chosen[i]], defaults)})" if own.chosen[i] else "")
+                for i, tr in enumerate(trials)
+            ),
+            "",
+        ]
+    tracks = [("imucap", held), (HD, hd)]
+    if own is not None:
+        tracks.append((f"{HD} (own choice)", own.held_out))
+    for name, h in tracks:
         worst = int(np.argmax(h / ref))
         rows += [
             f"- {name}: mean RMSE {h.mean():.3f} <= {TARGET_MEAN} x PyShoe {ref.mean():.3f} = "
@@ -298,6 +325,11 @@ def main(argv=None) -> int:
         default="gait",
         help="the detector whose parameters the leave-one-trial-out selection tunes (default gait)",
     )
+    ap.add_argument(
+        "--hd-grid",
+        action="store_true",
+        help=f"also choose {HD}'s parameters leave-one-trial-out on the smoothed grid (about 3 x longer)",
+    )
     args = ap.parse_args(argv)
     files = sorted(args.data.glob("*.mat"))
     if not files:
@@ -311,7 +343,7 @@ def main(argv=None) -> int:
     print(table1(trials, ["integrate", "paper", "imucap", HD]))
     if not args.no_loto:
         print("\n### Leave-one-trial-out: imucap's tuned parameters chosen on the other trials\n")
-        print(loto_section(files, trials, args.detector))
+        print(loto_section(files, trials, args.detector, args.hd_grid))
     if not args.no_plot:
         plot(trials, ROOT / "docs" / "img" / "displacement_footshoe.png")
     return 0
