@@ -78,8 +78,8 @@ def main() -> None:
             dt = time.perf_counter() - t0
             rm = res.joint_rmse_deg
             flex = max(rm[j][0] for j in ("knee_l", "knee_r", "elbow_l", "elbow_r"))
-            other = max(
-                max(v) if j not in ("knee_l", "knee_r", "elbow_l", "elbow_r") else max(v[1:], default=0.0)
+            other = max(  # NaN: a joint always near gimbal lock has no first/third angle figure
+                float(np.nanmax(v if j not in ("knee_l", "knee_r", "elbow_l", "elbow_r") else v[1:]))
                 for j, v in rm.items()
             )
             figs.append(

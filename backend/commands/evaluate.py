@@ -190,13 +190,29 @@ def run(args: argparse.Namespace) -> int:
     for line in bvh_info["coupled"]:
         print(f"  {line}")
     print(
-        f"{'joint':<22} {'angle 1':>8} {'angle 2':>8} {'angle 3':>8}   (RMSE, deg; names in docs/joint_angles.md)"
+        f"{'joint':<22} {'angle 1':>8} {'angle 2':>8} {'angle 3':>8} {'rotation':>8}"
+        "   (RMSE, deg; names in docs/joint_angles.md)"
     )
+    from fusion.evaluation.chain import LOCK_MARGIN_DEG
     from fusion.skeleton.joint_angles import ALL_JOINTS
 
     names = {j.name: j.names for j in ALL_JOINTS}
+    rot = d["joint_rotation_rmse_deg"]
+    lock = d["near_lock_fraction"]
+
+    def cell(x):
+        return f"{'-':>8}" if x is None else f"{x:8.2f}"
+
     for j, v in d["joint_rmse_deg"].items():
-        print(f"{j:<22} {v[0]:8.2f} {v[1]:8.2f} {v[2]:8.2f}   {'/'.join(names[j])}")
+        note = f", angles 1 and 3 without {100 * lock[j]:.1f} % near gimbal lock" if j in lock else ""
+        print(
+            f"{j:<22} {cell(v[0])} {cell(v[1])} {cell(v[2])} {cell(rot.get(j))}   {'/'.join(names[j])}{note}"
+        )
+    if lock:
+        print(
+            f"  (near gimbal lock: the true middle angle within {LOCK_MARGIN_DEG:g} deg of +-90 deg, where angles 1 "
+            "and 3 are not separable; rotation: the angle between the true and estimated joint rotations)"
+        )
     print(f"root horizontal drift over the clip: {d['root_drift_m']:.3f} m")
     fs = d["foot_sliding_cm"]
     print(

@@ -6,7 +6,11 @@ then the chain runs exactly as on a real suit: calibration from the N-pose that 
 holds first, orientation filter, segment orientations, skeleton, root motion from the
 feet. The figures (the skeleton targets of ``docs/skeleton.md``):
 
-- joint-angle RMSE per joint and angle, degrees (heading-free: relative rotations);
+- joint-angle RMSE per joint and angle, degrees (heading-free: relative rotations); the first
+  and third angles leave out the samples near the decomposition's gimbal lock (the truth's middle
+  angle within ``LOCK_MARGIN_DEG`` of +-90 deg), where those two angles are not separable;
+- joint rotation RMSE per joint, degrees: the angle of the rotation between the true and the
+  estimated relative rotations (no Euler angles, defined everywhere);
 - root horizontal drift, m: the largest horizontal distance between the estimated and
   the true root over the clip, both starting at the same place;
 - foot sliding during stance, cm: how far the lowest contact point of a foot that truly
@@ -28,7 +32,7 @@ from fusion.calibration.procedure import calibrate_recording
 from fusion.math import quaternion as qt
 from fusion.sensor import GRAVITY
 from fusion.skeleton.body_model import Skeleton, build_body
-from fusion.skeleton.joint_angles import BODY_JOINTS, HAND_JOINTS, joint_angles
+from fusion.skeleton.joint_angles import BODY_JOINTS, HAND_JOINTS, joint_angles, relative_rotation
 from fusion.skeleton.kinematics import forward_kinematics
 from fusion.skeleton.node_map import NodeMap, segment_orientations
 from fusion.skeleton.root_motion import FOOT_SITES, detect_stance, detect_support, root_from_feet
@@ -42,7 +46,10 @@ __all__ = [
     "true_signals",
     "EvaluationResult",
     "fit_skeleton",
+    "LOCK_MARGIN_DEG",
     "joint_angle_rmse_deg",
+    "near_lock",
+    "joint_rotation_rmse_deg",
     "root_drift_m",
     "foot_sliding_cm",
     "true_stance",
@@ -201,16 +208,61 @@ def fit_skeleton(segments, q_world_segment, p_world_joint, height_m: float | Non
     return Skeleton(tuple(order), tuple(parents), np.array(pj), np.array(pe), sites)
 
 
-def joint_angle_rmse_deg(segments, q_true, q_est, joints=BODY_JOINTS, mask=None) -> dict[str, np.ndarray]:
-    """RMSE (deg) of every joint's three angles, ``{joint: (3,)}``; angle differences wrapped."""
+#: deg: a joint's first and third angles are not scored where the truth's middle angle is within
+#: this of +-90 deg. There the first and third rotation axes nearly coincide, and a rotation error
+#: of delta splits into the two as up to delta / sin(margin) with opposite signs (3.9 delta at
+#: the margin, unbounded at the lock): a 3-deg error of a raised arm reads 26 deg of flexion and
+#: of internal rotation. The middle angle and the joint rotation RMSE are scored everywhere.
+LOCK_MARGIN_DEG = 15.0
+
+
+def near_lock(angles, margin_deg: float = LOCK_MARGIN_DEG) -> np.ndarray:
+    """``(...)`` bool: the middle Euler angle of ``angles (..., 3)`` (rad) is within
+    ``margin_deg`` of +-90 deg (every sequence of the joints is asymmetric, ``yxz``/``xyz``)."""
+    return np.abs(np.pi / 2 - np.abs(np.asarray(angles)[..., 1])) < np.deg2rad(margin_deg)
+
+
+def joint_angle_rmse_deg(
+    segments, q_true, q_est, joints=BODY_JOINTS, mask=None, lock_margin_deg: float = LOCK_MARGIN_DEG
+) -> dict[str, np.ndarray]:
+    """RMSE (deg) of every joint's three angles, ``{joint: (3,)}``; angle differences wrapped.
+
+    The first and third angles leave out the samples :func:`near_lock` in the truth (NaN if
+    none is left); ``lock_margin_deg=0`` scores every sample.
+    """
     a_t = joint_angles(segments, q_true, joints)
     a_e = joint_angles(segments, q_est, joints)
     out = {}
     for j in a_t:
         d = (a_e[j] - a_t[j] + np.pi) % (2 * np.pi) - np.pi
+        lock = near_lock(a_t[j], lock_margin_deg)
         if mask is not None:
-            d = d[mask]
-        out[j] = np.rad2deg(np.sqrt(np.mean(d**2, axis=0)))
+            d, lock = d[mask], lock[mask]
+        sq = d**2
+        sq[lock, 0] = sq[lock, 2] = np.nan
+        with np.errstate(invalid="ignore"):
+            out[j] = np.rad2deg(np.sqrt([np.nanmean(c) if np.any(~np.isnan(c)) else np.nan for c in sq.T]))
+    return out
+
+
+def joint_rotation_rmse_deg(segments, q_true, q_est, joints=BODY_JOINTS, mask=None) -> dict[str, float]:
+    """RMS (deg) of the angle between each joint's true and estimated relative rotations
+    (``conj(q_parent_child_true) q_parent_child_est``), ``{joint: float}``: the joint's error
+    without any Euler decomposition."""
+    names = tuple(getattr(segments, "segments", segments))
+    qt_, qe = np.asarray(q_true, dtype=float), np.asarray(q_est, dtype=float)
+    idx = {n: i for i, n in enumerate(names)}
+    out = {}
+    for j in joints:
+        if j.parent not in idx or j.child not in idx:
+            continue
+        i, k = idx[j.parent], idx[j.child]
+        r_t = relative_rotation(qt_[:, i], qt_[:, k])
+        r_e = relative_rotation(qe[:, i], qe[:, k])
+        ang = np.linalg.norm(qt.to_rotvec(qt.mul(qt.conj(r_t), r_e)), axis=-1)
+        if mask is not None:
+            ang = ang[mask]
+        out[j.name] = float(np.rad2deg(np.sqrt(np.mean(ang**2))))
     return out
 
 
@@ -294,10 +346,17 @@ class EvaluationResult:
     q_world_segment_true: np.ndarray | None = None
     q_world_segment_est: np.ndarray | None = None
     skeleton: Skeleton | None = None
+    joint_rotation_rmse_deg: dict | None = None
+    near_lock_fraction: dict | None = None  # joint -> fraction of samples left out of angles 1 and 3
 
     def to_dict(self) -> dict:
+        def r2(x):
+            return None if np.isnan(x) else round(float(x), 2)
+
         return {
-            "joint_rmse_deg": {k: np.round(v, 2).tolist() for k, v in self.joint_rmse_deg.items()},
+            "joint_rmse_deg": {k: [r2(x) for x in v] for k, v in self.joint_rmse_deg.items()},
+            "joint_rotation_rmse_deg": {k: r2(v) for k, v in (self.joint_rotation_rmse_deg or {}).items()},
+            "near_lock_fraction": {k: round(v, 4) for k, v in (self.near_lock_fraction or {}).items()},
             "root_drift_m": round(self.root_drift_m, 4),
             "foot_sliding_cm": self.foot_sliding_cm,
             "calibration_quality": self.calibration_quality,
@@ -356,6 +415,9 @@ def evaluate(
     if joints is None:
         joints = BODY_JOINTS + (HAND_JOINTS if any(s in HAND_SEGMENTS for s in sk.segments) else ())
     rmse = joint_angle_rmse_deg(sk, q_tru, q_est, joints)
+    rot_rmse = joint_rotation_rmse_deg(sk, q_tru, q_est, joints)
+    lock = {j: float(np.mean(near_lock(a))) for j, a in joint_angles(sk, q_tru, joints).items()}
+    lock = {j: f for j, f in lock.items() if f > 0}
     g_c = np.asarray(gyr) - res.gyro_bias
     a = np.asarray(acc)
     fi = [segs.index("foot_l"), segs.index("foot_r")]
@@ -392,4 +454,7 @@ def evaluate(
     # sliding is judged in the true stance phases (the estimate pins its own stance exactly)
     st_true = true_stance(sk, q_tru, p_root_true, rate)
     slide = foot_sliding_cm(sk, q_est, root, st_true[0], st_true[1])
-    return EvaluationResult(rmse, drift, slide, res.quality, method, q_tru, q_est, sk)
+    return EvaluationResult(
+        rmse, drift, slide, res.quality, method, q_tru, q_est, sk,
+        joint_rotation_rmse_deg=rot_rmse, near_lock_fraction=lock,
+    )  # fmt: skip

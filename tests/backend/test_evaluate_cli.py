@@ -25,6 +25,10 @@ def test_joint_angles_meet_the_targets(report):
         assert r[j][0] <= 3.0, (j, r[j])
     for j, v in r.items():
         assert max(v) <= 5.0, (j, v)
+    # the joints' errors without Euler angles: every joint scored, all within the target too
+    rot = report["joint_rotation_rmse_deg"]
+    assert set(rot) == set(r)
+    assert 0.0 < max(rot.values()) <= 5.0, rot
 
 
 def test_root_and_feet_are_reported(report):
