@@ -68,9 +68,9 @@ def pinned_root(
     stance : (2, T) bool
     z_keep : ``1 - alpha`` of the height smoother (``alpha = 1 - exp(-dt / height_tau_s)``)
     filt : run the velocity filter (the pelvis motion given and ``RootParams.velocity`` set)
-    vp : (8,) the filter's settings: accel_noise**2, pin_noise, contact_uncertainty_m,
+    vp : (9,) the filter's settings: accel_noise**2, pin_noise, contact_uncertainty_m,
         accel_max, has gate (1/0), gate**2, accel_time_s, 2.0 (a value, so that
-        ``** two`` is libm's pow as in Python, not folded into a product)
+        ``** two`` is libm's pow as in Python, not folded into a product), both_feet (1/0)
     f_norm : (T,) ``math.hypot`` of ``f_world[:, :2]``
     air : (2, T) bool, feet the flight test puts in the air (no alternative to the anchor's pin)
     vz_air : (T,) the flight test's vertical velocity, m/s (NaN: none); with no anchor the root's
@@ -80,6 +80,7 @@ def pinned_root(
     an2, pin_noise, cu, amax = vp[0], vp[1], vp[2], vp[3]
     has_gate, gate2, ats = vp[4] != 0.0, vp[5], vp[6]
     two = vp[7]  # Python's x**2 is libm's pow, not x * x (they differ in the last bit at times)
+    both_feet = vp[8] != 0.0
     r_prev = np.empty(3)
     if has_p0:
         r_prev[:] = p0
@@ -169,6 +170,7 @@ def pinned_root(
                 r[2] = z_exact + z_off
         if filt and t > 0:  # PinnedRoot._filtered and root_velocity.update
             n_cand = 0
+            n_also = 0  # 1: the other foot stands too and its pin corrects after the anchor's
             if anchor >= 0 and 0 <= since[anchor] < t:
                 other = 1 - anchor
                 for j, (s, k) in enumerate(((anchor, pin_k[anchor]), (other, _argmin_z(c[other, t])))):
@@ -179,6 +181,8 @@ def pinned_root(
                 cand[1, 2] = foot_rate[t, other]
                 cand[1, 3] = foot_accel[t, other]
                 n_cand = 1 if air[other, t] else 2
+                if n_cand == 2 and both_feet and 0 <= since[other] < t:
+                    n_also = 1
             fx, fy = f_world[t, 0], f_world[t, 1]
             wx, wy, wz = w_world[t, 0], w_world[t, 1], w_world[t, 2]
             rx, ry, rz = r_world[t, 0], r_world[t, 1], r_world[t, 2]
@@ -202,7 +206,7 @@ def pinned_root(
                 has_a_prev = False
             vpx, vpy, var_p = vx, vy, var
             found = False
-            u_ix, u_iy, u_s, u_passes = 0.0, 0.0, 0.0, False
+            u_ix, u_iy, u_s, u_passes, u_j = 0.0, 0.0, 0.0, False, -1
             for j in range(n_cand):
                 ix, iy = cand[j, 0] + lx - vx, cand[j, 1] + ly - vy
                 base = pin_noise + cu * _pos(cand[j, 2])
@@ -212,7 +216,7 @@ def pinned_root(
                 s_gate = var + base**two
                 passes = (not has_gate) or ix * ix + iy * iy <= gate2 * s_gate
                 if not found or passes:
-                    u_ix, u_iy, u_s, u_passes = ix, iy, var + (base + slide) ** two, passes
+                    u_ix, u_iy, u_s, u_passes, u_j = ix, iy, var + (base + slide) ** two, passes, j
                     found = True
                     if passes:
                         break
@@ -222,6 +226,16 @@ def pinned_root(
                 gain = var / u_s
                 vx, vy = vx + gain * u_ix, vy + gain * u_iy
                 var *= 1.0 - gain
+                if u_passes and u_j == 0 and n_also == 1:  # both feet stand: the other's pin too
+                    ix, iy = cand[1, 0] + lx - vx, cand[1, 1] + ly - vy
+                    base = pin_noise + cu * _pos(cand[1, 2])
+                    slide = ats * _pos(cand[1, 3])
+                    if math.isfinite(ix + iy + base + slide) and not (
+                        has_gate and ix * ix + iy * iy > gate2 * (var + base**two)
+                    ):
+                        gain = var / (var + (base + slide) ** two)
+                        vx, vy = vx + gain * ix, vy + gain * iy
+                        var *= 1.0 - gain
             v_nx, v_ny = vx, vy
             h = history[t - 1]
             h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7] = vpx, vpy, var_p, vx, vy, var, lx, ly
@@ -281,7 +295,7 @@ def root_positions(
     alpha = 1.0 - np.exp(-dt / tau) if tau > 0 else 1.0  # as PinnedRoot.step computes it
     vel = params.velocity
     filt = pelvis is not None and vel is not None
-    vp = np.zeros(8)
+    vp = np.zeros(9)
     vp[7] = 2.0
     if filt:
         f = np.ascontiguousarray(pelvis.f_world)
@@ -290,6 +304,7 @@ def root_positions(
         gate = vel.gate if vel.gate is not None else 0.0
         vp[:4] = (vel.accel_noise**2, vel.pin_noise, vel.contact_uncertainty_m, vel.accel_max)
         vp[4:7] = (float(vel.gate is not None), gate**2, vel.accel_time_s)
+        vp[8] = float(vel.both_feet)
     else:
         arrays = (
             np.zeros((T, 3)),

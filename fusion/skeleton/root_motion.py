@@ -378,17 +378,19 @@ class PinnedRoot:
             now, then = c[side][k], c_prev[side][k]
             return (float(then[0] - now[0]) / dt, float(then[1] - now[1]) / dt)
 
-        v_pin, others = None, ()
+        v_pin, others, also = None, (), ()
         if anchor is not None and c_prev is not None and 0 <= self._since[anchor] < self.t:
             v_pin = pin_velocity(anchor, pins[anchor][0])  # the pinned point held still since then
             other = "r" if anchor == "l" else "l"  # in case the anchor is not the foot that stands
             j = 0 if other == "l" else 1
             if not airborne[j]:
                 others = ((pin_velocity(other, int(np.argmin(c[other][:, 2]))), foot_rate[j], foot_accel[j]),)
+                if self.params.velocity.both_feet and 0 <= self._since[other] < self.t:
+                    also = others  # both feet stand: both pins measure the root's velocity
         i = 0 if anchor == "l" else 1
         rate, accel = (foot_rate[i], foot_accel[i]) if anchor is not None else (0.0, 0.0)
         v = velocity_update(
-            self.params.velocity, self._vel, dt, pelvis, v_pin, rate, others, self.history, accel
+            self.params.velocity, self._vel, dt, pelvis, v_pin, rate, others, self.history, accel, also
         )
         r = np.array(r_pin, dtype=float)
         r[:2] = r_prev[:2] + v * dt

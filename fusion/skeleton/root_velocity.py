@@ -25,6 +25,10 @@ the velocity the pinned foot implies, weighted by how much the pin can be truste
   foot's doubt, not the accelerating one's) asks for a jump in velocity the body cannot make; the
   other foot's pin is used instead if it passes (the flagged foot was not the standing one), else
   the anchor's all the same (the prediction is off);
+- both feet standing (``both_feet``): the other standing foot's pin corrects the estimate too,
+  after the one used, with its own noise and through the same gate: each foot is a measurement
+  of the same root velocity, and the legs' orientation errors, which make the two disagree, are
+  then shared by both feet instead of all moving the foot that is not the anchor;
 - output: ``v_root = v_node - (w_world x r_world)[:2]``.
 
 While the foot stands still (``|omega_foot|`` well below 1 rad/s) the pin's noise is small
@@ -99,6 +103,11 @@ class RootVelocityParams:
         deviations (of the prediction and the pin together) asks for a jump in velocity that a
         body cannot make; if the other foot's pin passes, that foot is taken as the standing one
         (default 4; None: the anchor's pin always)
+    both_feet : with both feet standing (flagged at this sample and the one before, neither put
+        in the air by the flight test), the other foot's pin corrects the velocity after the
+        anchor's, if both pass the gate (default True; False: the anchor's pin alone). On the
+        virtual suit a still stand on both feet (CMU 01_01, 14.0-14.6 s) let the legs' errors
+        slide the non-anchor foot 3.4 cm; with both pins 2.6 cm (docs/skeleton.md)
     smoothed_accel_noise, smoothed_contact_uncertainty_m : ``accel_noise`` and
         ``contact_uncertainty_m`` of the forward pass that :func:`smooth` runs over (a recording,
         seen whole: :meth:`for_smoothing`). It sees a spell where the pin is doubtful from both
@@ -116,6 +125,7 @@ class RootVelocityParams:
     accel_max: float = 2.0 * GRAVITY
     gate: float | None = 4.0
     accel_time_s: float = 0.03
+    both_feet: bool = True
     smoothed_accel_noise: float = 0.15
     smoothed_contact_uncertainty_m: float = 0.065
 
@@ -235,6 +245,7 @@ def update(
     alternatives=(),
     history: list | None = None,
     foot_accel: float = 0.0,
+    also=(),
 ) -> np.ndarray:
     """One sample: predict over ``dt`` (s) with ``pelvis`` (one sample), correct with the pinned
     root velocity ``v_pin`` (2,) m/s if there is one (its foot turning at ``foot_rate`` rad/s and
@@ -244,6 +255,9 @@ def update(
     ``alternatives``: ``(v_pin, foot_rate, foot_accel)`` of other feet that may be the one
     standing, used in ``v_pin``'s place when ``v_pin`` fails the gate (``params.gate``) and one
     of them passes.
+    ``also``: ``(v_pin, foot_rate, foot_accel)`` of other feet that stand too; each corrects the
+    estimate after ``v_pin`` if ``v_pin`` itself was used and passed and it passes the gate
+    (``params.both_feet``; the caller gives them).
     ``history``: a list this sample's predicted and corrected estimates are appended to, for
     :func:`smooth`."""
     # plain floats: this runs once per live pose, and numpy's overhead on 2-vectors is most of it
@@ -270,7 +284,7 @@ def update(
     vpx, vpy, var_p = vx, vy, var
     if v_pin is not None:
         use = None
-        for v, rate, accel in ((v_pin, foot_rate, foot_accel), *alternatives):
+        for j, (v, rate, accel) in enumerate(((v_pin, foot_rate, foot_accel), *alternatives)):
             ix, iy = float(v[0]) + lx - vx, float(v[1]) + ly - vy  # innovation
             base = params.pin_noise + params.contact_uncertainty_m * max(float(rate), 0.0)
             slide = params.accel_time_s * max(float(accel), 0.0)
@@ -287,6 +301,7 @@ def update(
                     iy,
                     var + (base + slide) ** 2,
                     passes,
+                    j,
                 )  # the anchor's pin (or the first usable one)
                 if passes:
                     break
@@ -294,15 +309,27 @@ def update(
                 # the anchor's pin implies a jump the body cannot make and this foot's does not:
                 # this foot is the one standing (a slow swing passes the zero-velocity test while
                 # the standing foot rolls); if none agrees, the prediction is what is off
-                use = (ix, iy, var + (base + slide) ** 2, passes)
+                use = (ix, iy, var + (base + slide) ** 2, passes, j)
                 break
         if use is not None:
-            ix, iy, s, passes = use
+            ix, iy, s, passes, j = use
             if not passes:
                 broken = True  # no pin agreed with the prediction: one of them is wrong here
             gain = var / s
             vx, vy = vx + gain * ix, vy + gain * iy
             var *= 1.0 - gain
+            if passes and j == 0:  # the anchor's pin held: the other standing feet's correct too
+                for v, rate, accel in also:
+                    ix, iy = float(v[0]) + lx - vx, float(v[1]) + ly - vy
+                    base = params.pin_noise + params.contact_uncertainty_m * max(float(rate), 0.0)
+                    slide = params.accel_time_s * max(float(accel), 0.0)
+                    if not math.isfinite(ix + iy + base + slide):
+                        continue
+                    if params.gate is not None and ix * ix + iy * iy > params.gate**2 * (var + base**2):
+                        continue  # this foot is not standing still after all
+                    gain = var / (var + (base + slide) ** 2)
+                    vx, vy = vx + gain * ix, vy + gain * iy
+                    var *= 1.0 - gain
     state.v_node = np.array([vx, vy])
     state.var = var
     if history is not None:

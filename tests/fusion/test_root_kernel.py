@@ -50,6 +50,7 @@ PARAMS = [
     RootParams(velocity=None),
     RootParams(velocity=RootVelocityParams(gate=None, accel_max=5.0)),
     RootParams(velocity=RootVelocityParams(gate=0.5, pin_noise=0.001)),
+    RootParams(velocity=RootVelocityParams(both_feet=False)),
 ]
 
 

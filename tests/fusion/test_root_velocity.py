@@ -286,14 +286,27 @@ def test_a_flagged_foot_that_swings_is_not_followed_when_the_other_foot_stands()
         rate_hz=RATE,
         pelvis=pelvis,
         foot_rate=rate,
+        params=RootParams(velocity=RootVelocityParams(gate=None, both_feet=False), flight=None),
+    )
+    # without the gate but with both feet's pins, the standing foot's (certain: it does not turn)
+    # outweighs the swinging anchor's
+    both = root_from_feet(
+        SK,
+        q,
+        left,
+        right,
+        rate_hz=RATE,
+        pelvis=pelvis,
+        foot_rate=rate,
         params=RootParams(velocity=RootVelocityParams(gate=None), flight=None),
     )
     moved = {
         name: np.linalg.norm(r[:, :2] - r[0, :2], axis=1).max()
-        for name, r in (("gated", gated), ("ungated", ungated))
+        for name, r in (("gated", gated), ("ungated", ungated), ("both", both))
     }
     assert moved["ungated"] > 0.2  # the root follows the swinging foot backwards
     assert moved["gated"] < 0.01
+    assert moved["both"] < 0.01
     with pytest.raises(ValueError, match="gate"):
         RootVelocityParams(gate=0.0)
 
@@ -365,3 +378,38 @@ def test_the_smoother_carries_nothing_back_across_a_clipped_sample():
     update(RootVelocityParams(), state, 0.01, pm, v_pin=[0.0, 0.0], history=h)
     update(RootVelocityParams(), state, 0.01, pm, v_pin=[3.0, 0.0], history=h)
     assert [x[8] for x in h] == [False, True]
+
+
+def test_both_standing_feet_share_the_legs_error():
+    """Both feet stand still for 2 s while the estimated right leg is off by an error that grows
+    (its contact points move 3 cm/s forward relative to the root; the left leg is right); the
+    pelvis node is at rest. With the anchor's pin alone (the left foot, which stood first) the
+    root stays and the right foot slides all 6 cm; with both pins the feet share the error."""
+    from fusion.skeleton.kinematics import sites_from_root
+    from fusion.skeleton.root_motion import FOOT_SITES
+
+    T = 200
+    q = npose_orientations(SK, 0.0, (T,))
+    c = sites_from_root(SK, q, FOOT_SITES["l"] + FOOT_SITES["r"]).copy()
+    c[:, 3:, 0] += 0.03 * np.arange(T)[:, None] / RATE  # the right foot's contact points drift forward
+    left, right = np.ones(T, bool), np.ones(T, bool)
+    right[:3] = False  # the left foot is the anchor
+    pelvis = PelvisMotion(np.tile([0.0, 0.0, GRAVITY], (T, 1)), np.zeros((T, 3)), np.tile(P_NODE, (T, 1)))
+    kw = {"rate_hz": RATE, "pelvis": pelvis, "foot_rate": np.zeros((T, 2)), "contacts": c}
+
+    def slides(params):
+        out = []
+        for reference in (False, True):
+            root = root_from_feet(SK, None, left, right, params=params, reference=reference, **kw)
+            world = root[:, None, :2] + c[:, :, :2]
+            out.append([np.linalg.norm(world[3:, k] - world[3, k], axis=1).max() for k in (0, 4)])
+        np.testing.assert_array_equal(out[0], out[1])  # compiled and reference alike
+        return out[0]  # left heel, right ball
+
+    alone = slides(RootParams(velocity=RootVelocityParams(both_feet=False)))
+    assert alone[0] < 1e-3 and alone[1] > 0.055, alone
+    both = slides(RootParams())
+    assert max(both) < 0.04, both
+    assert both[0] + both[1] == pytest.approx(0.06, abs=0.01)  # shared, not lost or doubled
+    live = slides(RootParams(smooth=False))
+    assert max(live) < 0.04, live
