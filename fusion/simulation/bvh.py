@@ -378,8 +378,13 @@ def map_segments(bvh: Bvh, mapping: dict | None = None) -> dict[str, int]:
 
 def segment_rest_corrections(bvh: Bvh, seg_joint: dict[str, int]) -> dict[str, np.ndarray]:
     """``q_joint_segment`` (wxyz, BVH axes) per segment, so that the segment's FLU frame is the
-    N-pose one: for arm and finger segments whose rest-pose bone is not hanging down (a T-pose),
-    the minimal rotation from "down" to the rest bone direction; identity for the others.
+    N-pose one: for arm and finger segments whose rest-pose bone is not hanging down (a T-pose,
+    more than 30 deg off), the minimal rotation from "down" to the rest bone direction; for the
+    thighs and shanks the same whenever the bone is more than 1 deg off "down" (CMU's ASF-derived
+    files splay the legs 20 deg in the zero pose: taken as the N-pose, the knee was no hinge about
+    the segment's y axis, a wide stance read as adduction, and a body model with its legs along
+    -z, as :func:`fusion.skeleton.body_model.build_body` has them, walked off); identity for the
+    others (the feet keep the file's frame: flat in the zero pose).
 
     When all rotations zero is not a standing figure (Unity/Maya exports with the joint
     orients baked in), the body segments' frames come from the motion instead
@@ -399,6 +404,10 @@ def segment_rest_corrections(bvh: Bvh, seg_joint: dict[str, int]) -> dict[str, n
         ]:
             d = _bone_direction(bvh, p, j)
             if d is not None and np.degrees(np.arccos(np.clip(d @ down, -1, 1))) > 30.0:
+                q = quat.from_two_vectors(down, d)
+        elif seg.startswith(("thigh", "shank")):  # the N-pose's legs hang straight down
+            d = _bone_direction(bvh, p, j)
+            if d is not None and np.degrees(np.arccos(np.clip(d @ down, -1, 1))) > 1.0:
                 q = quat.from_two_vectors(down, d)
         out[seg] = q
     return out

@@ -96,8 +96,11 @@ class MotionImuParams:
     still_s : float
         Stand still in the skeleton's rest pose for this long before the motion (then blend into
         it over ``loop_blend_s``; every period when looping), s (default 0). The rest pose of the
-        shipped CMU skeleton is an N-pose (arms hanging, legs straight; CMU's thighs splay
-        about 20 deg): what a calibration's static step needs. For a T-pose skeleton it is a T-pose.
+        shipped CMU skeleton is an N-pose for the arms (hanging) but splays the legs 20 deg; the
+        still pose turns the segments whose frames the BVH reading corrects
+        (:func:`fusion.simulation.bvh.segment_rest_corrections`: T-pose arms down, splayed legs
+        straight) into the N-pose: every segment's frame the pelvis's, what a calibration's
+        static step needs.
     heading_rad : float
         Rotation of the whole capture about world z; 0 faces the figure's rest pose along +x.
     unit_m : float or None
@@ -215,17 +218,35 @@ def _smoothstep_blend(r0, q0, r1, q1, n: int):
     return r, q
 
 
-def _rest_pose(ql0: np.ndarray) -> np.ndarray:
+def _rest_pose(ql0: np.ndarray, parents=None, q_joint_segment: dict | None = None) -> np.ndarray:
     """Local rotations of the rest pose facing like frame 0: every joint at identity, the root
-    turned only about the vertical (BVH y) to the first frame's heading."""
+    turned only about the vertical (BVH y) to the first frame's heading. With
+    ``q_joint_segment`` (joint index -> the segment frame in that joint's, BVH axes) and the
+    joints' ``parents``, those joints are turned so that their segments' frames are all the
+    root's (the N-pose: legs hanging straight where the file splays them); the others keep
+    their world rotation, the root's."""
     fwd = quat.rotate(ql0[0], np.array([0.0, 0.0, 1.0]))
     rest = np.tile(quat.IDENTITY, (len(ql0), 1))
     rest[0] = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), np.arctan2(fwd[0], fwd[2]))
+    if q_joint_segment:
+        world = np.empty_like(rest)
+        for j in range(len(rest)):  # parents come before their children in a BVH
+            world[j] = quat.mul(rest[0], quat.conj(q_joint_segment[j])) if j in q_joint_segment else rest[0]
+            if j > 0:
+                rest[j] = quat.mul(quat.conj(world[parents[j]]), world[j])
+        if 0 in q_joint_segment:
+            rest[0] = world[0]
     return rest
 
 
 def _padded_local(
-    bvh: Bvh, loop: bool, blend_frames: int, pad: int, max_step_rad: float, still_frames: int = 0
+    bvh: Bvh,
+    loop: bool,
+    blend_frames: int,
+    pad: int,
+    max_step_rad: float,
+    still_frames: int = 0,
+    q_joint_segment: dict | None = None,
 ):
     """Root positions and local rotations extended for periodicity / edge padding.
 
@@ -239,7 +260,7 @@ def _padded_local(
             ql = ql.copy()
             ql[:, bad] = _rate_limit(ql[:, bad], max_step_rad)
     if still_frames > 0:  # stand still in the rest pose, then blend into the motion
-        rest = _rest_pose(ql[0])
+        rest = _rest_pose(ql[0], bvh.parents, q_joint_segment)
         nb = max(1, blend_frames)
         r_b, q_b = _smoothstep_blend(root[0], rest, root[0], ql[0], nb)
         root = np.concatenate([np.repeat(root[:1], still_frames, 0), r_b, root])
@@ -341,6 +362,10 @@ def suit_motion(
     fs_b = bvh.rate_hz
     blend = int(round(params.loop_blend_s * fs_b)) if (params.loop or params.still_s > 0) else 0
     pad = int(round(1.0 * fs_b))
+    # hands needed for procedural fingers even if not among the nodes
+    need = list(dict.fromkeys(body + [f"hand_{s[-1]}" for s in procedural]))
+    idx = np.array([seg_joint[s] for s in need])
+    corr = segment_rest_corrections(bvh, {s: seg_joint[s] for s in need})
     root_p, ql_p, first, n_cycle, shift_b = _padded_local(
         bvh,
         params.loop,
@@ -348,12 +373,9 @@ def suit_motion(
         pad,
         np.deg2rad(params.max_joint_rate_dps) / fs_b,
         int(round(params.still_s * fs_b)),
+        {seg_joint[s]: corr[s] for s in need},
     )
     qj, pj = forward_kinematics(bvh, root_p, ql_p)
-    # hands needed for procedural fingers even if not among the nodes
-    need = list(dict.fromkeys(body + [f"hand_{s[-1]}" for s in procedural]))
-    idx = np.array([seg_joint[s] for s in need])
-    corr = segment_rest_corrections(bvh, {s: seg_joint[s] for s in need})
     q_corr = np.stack([corr[s] for s in need])  # q_joint_segment, BVH axes
     q_bvh_seg = quat.mul(qj[:, idx], q_corr)
     q_w_seg, p_w_joint = to_enu(q_bvh_seg, pj[:, idx], unit)

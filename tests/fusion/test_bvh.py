@@ -18,8 +18,9 @@ ROOT = Path(__file__).resolve().parents[2]
 CMU = ROOT / "backend" / "data" / "motion" / "cmu_131_01_start_walk_stop.bvh"
 
 
-def _tpose_bvh(root: str = "0 90 0  0 0 0") -> str:
-    """A tiny MotionBuilder/Mixamo-style skeleton in a T-pose, centimetres."""
+def _tpose_bvh(root: str = "0 90 0  0 0 0", leg_out_cm: float = 0.0) -> str:
+    """A tiny MotionBuilder/Mixamo-style skeleton in a T-pose, centimetres; ``leg_out_cm``: how
+    far each knee and ankle is out from the joint above it in the zero pose (splayed legs)."""
 
     def j(name, off, body=""):
         return f"JOINT {name}\n{{\nOFFSET {off}\nCHANNELS 3 Zrotation Xrotation Yrotation\n{body}}}\n"
@@ -45,7 +46,11 @@ def _tpose_bvh(root: str = "0 90 0  0 0 0") -> str:
         return j(
             f"{s}UpLeg",
             f"{x * 10} -5 0",
-            j(f"{s}Leg", "0 -45 0", j(f"{s}Foot", "0 -42 0", "End Site\n{\nOFFSET 0 -5 15\n}\n")),
+            j(
+                f"{s}Leg",
+                f"{x * leg_out_cm} -45 0",
+                j(f"{s}Foot", f"{x * leg_out_cm} -42 0", "End Site\n{\nOFFSET 0 -5 15\n}\n"),
+            ),
         )
 
     spine = j(
@@ -103,6 +108,22 @@ def test_tpose_skeleton_with_common_names():
     d = quat.rotate(corr["forearm_l"], np.array([0, -1.0, 0]))
     np.testing.assert_allclose(d, [1, 0, 0], atol=1e-12)
     np.testing.assert_allclose(corr["thigh_l"], quat.IDENTITY)
+
+
+def test_splayed_legs_get_frames_along_their_bones():
+    """A zero pose with the legs splayed 20 deg (as CMU's ASF-derived files have it) is not the
+    N-pose: the thighs' and shanks' frames are turned so that "down" is along the bone (the
+    virtual suit's N-pose then stands on straight legs, as a body model's legs are); the feet
+    keep the file's frame, flat."""
+    out = 45.0 * np.tan(np.deg2rad(20.0))
+    b = parse_bvh(_tpose_bvh(leg_out_cm=out)[0])
+    m = map_segments(b)
+    corr = segment_rest_corrections(b, m)
+    for seg, x, length in (("thigh_l", 1.0, 45.0), ("shank_l", 1.0, 42.0), ("thigh_r", -1.0, 45.0)):
+        d = quat.rotate(corr[seg], np.array([0, -1.0, 0]))
+        bone = np.array([x * out, -length, 0.0])
+        np.testing.assert_allclose(d, bone / np.linalg.norm(bone), atol=1e-12)
+    np.testing.assert_allclose(corr["foot_l"], quat.IDENTITY)
 
 
 def test_channel_order_is_applied_as_listed():
