@@ -95,9 +95,8 @@ from fusion.orientation.imucap_state import (
     S_RLP,
     S_RLP_ST,
     S_STARTED,
-    W_VEC,
     WORK_SIZE,
-    lp_vec,
+    lp3,
     output,
     q_6d,
     reset_row,
@@ -207,14 +206,10 @@ def _follow_time_step(s, p, dt):
 
 
 @njit(**_INLINE)
-def _rest_gyro(s, p, gx, gy, gz, dt, work, bias_clip):
+def _rest_gyro(s, p, gx, gy, gz, dt, bias_clip):
     """Rest detection, gyro part: the rate's deviation from its low-pass (and the low-pass
     itself against ``bias_clip``, rad/s) ends a rest."""
-    vec = W_VEC
-    work[vec + 0] = gx
-    work[vec + 1] = gy
-    work[vec + 2] = gz
-    lp_vec(s, work, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, S_RGYR_T, S_C_REST, p[P_REST_TAU], dt)
+    lp3(s, gx, gy, gz, S_RGYR_ST, S_RGYR, S_RGYR_N, S_RGYR_T, S_C_REST, p[P_REST_TAU], dt)
     dev = (gx - s[S_RGYR]) ** 2 + (gy - s[S_RGYR + 1]) ** 2 + (gz - s[S_RGYR + 2]) ** 2
     if (
         dev >= (p[P_REST_TH_GYR] * DEG) ** 2
@@ -249,14 +244,10 @@ def _strapdown(s, gx, gy, gz, pgx, pgy, pgz, hole, dt_int):
 
 
 @njit(**_INLINE)
-def _rest_acc(s, p, ax, ay, az, dt, work):
+def _rest_acc(s, p, ax, ay, az, dt):
     """Rest detection, accelerometer part: a small deviation from its low-pass for
     ``rest_min_t`` (with the gyro part) is a rest."""
-    vec = W_VEC
-    work[vec + 0] = ax
-    work[vec + 1] = ay
-    work[vec + 2] = az
-    lp_vec(s, work, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, S_RACC_T, S_C_REST, p[P_REST_TAU], dt)
+    lp3(s, ax, ay, az, S_RACC_ST, S_RACC, S_RACC_N, S_RACC_T, S_C_REST, p[P_REST_TAU], dt)
     dev = (ax - s[S_RACC]) ** 2 + (ay - s[S_RACC + 1]) ** 2 + (az - s[S_RACC + 2]) ** 2
     if dev >= p[P_REST_TH_ACC] ** 2:
         s[S_REST_T] = 0.0
@@ -268,19 +259,15 @@ def _rest_acc(s, p, ax, ay, az, dt, work):
 
 
 @njit(**_INLINE)
-def _inclination(s, p, ax, ay, az, dt, work):
+def _inclination(s, p, ax, ay, az, dt):
     """The accelerometer rotated into frame I and low-passed there (``tau_acc``); the inclination
     correction ``q_acc`` turns the filtered vector onto world z (full correction).
 
     Returns ``ok, ex, ey``: whether a correction was made, and the horizontal part of the
     normalised filtered vector in the 6D frame before it.
     """
-    vec = W_VEC
     aI = qrot(s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3], ax, ay, az)
-    work[vec + 0] = aI[0]
-    work[vec + 1] = aI[1]
-    work[vec + 2] = aI[2]
-    lp_vec(s, work, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, S_C_ACC, p[P_TAU_ACC], dt)
+    lp3(s, aI[0], aI[1], aI[2], S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, S_C_ACC, p[P_TAU_ACC], dt)
     e = qrot(
         s[S_QACC],
         s[S_QACC + 1],
@@ -314,8 +301,8 @@ def step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     """Advance one node by one sample; writes ``q_world_sensor`` (wxyz) into ``out[0:4]``.
 
     ``s (STATE_SIZE,)`` is the node's row, ``p`` the parameter array (``Params.as_array()``),
-    ``g*`` rad/s, ``a*`` m/s^2, ``m*`` uT (sensor frame), ``dt`` s. ``work`` is scratch space of
-    ``WORK_SIZE`` floats (allocated once per batch, not per sample).
+    ``g*`` rad/s, ``a*`` m/s^2, ``m*`` uT (sensor frame), ``dt`` s. ``work`` (``WORK_SIZE``
+    floats) is unused: every intermediate is a local scalar, kept in registers.
 
     Compiled without numba's reference counting (``_nrt=False``: nothing here allocates) and
     with its helpers inlined: the atomic reference counts of array arguments and views were
@@ -325,7 +312,7 @@ def step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
         _start(s, p)
     # invalid input: a bad dt skips the sample
     if not (math.isfinite(dt) and dt > 0.0):
-        output(s, out)
+        output(s, q_6d(s), out)
         return
     # the last good rates, before this sample replaces them: one end of a hole
     pgx, pgy, pgz = s[S_LAST_GYR], s[S_LAST_GYR + 1], s[S_LAST_GYR + 2]
@@ -341,27 +328,30 @@ def step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
 
     bias_clip = p[P_BIAS_CLIP] * DEG
     if p[P_REST_BIAS] > 0.5 or p[P_MAG_REJ] > 0.5:
-        _rest_gyro(s, p, gx, gy, gz, dt, work, bias_clip)
+        _rest_gyro(s, p, gx, gy, gz, dt, bias_clip)
     if dt_int > 0.0:
         _strapdown(s, gx, gy, gz, pgx, pgy, pgz, hole, dt_int)
     an = math.sqrt(ax * ax + ay * ay + az * az)
+    ok = False
     if an > 0.0:
         if p[P_REST_BIAS] > 0.5:
-            _rest_acc(s, p, ax, ay, az, dt, work)
-        ok, ex, ey = _inclination(s, p, ax, ay, az, dt, work)
-        # gyro bias: not across a gap, nor while the low-pass restarts: those corrections
-        # re-align the inclination and say nothing about the bias
-        if ok and (p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5) and not gap:
-            bias_update(s, p, ex, ey, dt, work, bias_clip, s[S_ACC_LP_T] >= p[P_TAU_ACC])
+            _rest_acc(s, p, ax, ay, az, dt)
+        ok, ex, ey = _inclination(s, p, ax, ay, az, dt)
+    # the attitude before the heading offset; neither the bias filter nor the heading changes it
+    q6 = q_6d(s)
+    # gyro bias: not across a gap, nor while the low-pass restarts: those corrections
+    # re-align the inclination and say nothing about the bias
+    if ok and (p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5) and not gap:
+        bias_update(s, p, q6, ex, ey, dt, bias_clip, s[S_ACC_LP_T] >= p[P_TAU_ACC])
 
     # magnetometer: disturbance detection and heading
     s[S_MAG_VALID] = 0.0
     if has_mag and (mx != 0.0 or my != 0.0 or mz != 0.0):
-        _mag_update(s, p, q_6d(s), mx, my, mz, dt)
+        _mag_update(s, p, q6, mx, my, mz, dt)
     else:
         s[S_MAG_CORR_RATE] = 0.0
 
-    output(s, out)
+    output(s, q6, out)
     s[S_FLAGS_REST] = s[S_REST]
     s[S_FLAGS_MAGDIST] = s[S_MAG_DIST]
 

@@ -1,7 +1,7 @@
-"""The imucap filter's per-node state row and scratch space: their layouts and the compiled
-helpers that read and write them (a low-pass with start-up, the 6D attitude).
+"""The imucap filter's per-node state row: its layout and the compiled helpers that read and
+write it (a low-pass with start-up, the 6D attitude, the output).
 
-Each layout is one table: the fields in order with their widths; the offsets follow from it at
+The layout is one table: the fields in order with their widths; the offsets follow from it at
 import and are plain ints, which numba compiles in as constants. The state layout is also the
 format of saved live states (session processing continues from them): append new fields at
 the end.
@@ -26,7 +26,7 @@ __all__ = [
     "reset_row",
     "q_6d",
     "output",
-    "lp_vec",
+    "lp3",
     "retime_lp",
 ]
 
@@ -101,19 +101,9 @@ S_K_ACC1 = _s.field()
 S_DT_NOM = _s.field()  # the usual sample time, s (0 before the first sample)
 STATE_SIZE = _s.size
 
-# ---- scratch layout of ``work`` (offsets; no slices: a numba slice costs a reference count
-# per use) ----------------------------------------------------------------------------------
-_w = _Row()
-W_VEC = _w.field(9)  # low-pass inputs
-W_RB = _w.field(9)  # R b (3 used)
-W_H = _w.field(9)  # measurement matrix
-W_E = _w.field(3)  # innovation
-W_W = _w.field(3)  # measurement noise (diagonal)
-W_PHT = _w.field(9)  # P H^T
-W_S = _w.field(9)  # innovation covariance
-W_K = _w.field(9)  # gain
-W_SI = _w.field(9)  # S^-1
-WORK_SIZE = _w.size
+#: floats of the step's scratch argument ``work``: nothing is kept there any more (every
+#: intermediate is a local scalar); the argument stays so that callers keep one signature
+WORK_SIZE = 1
 
 
 @dataclass
@@ -230,9 +220,9 @@ def q_6d(s):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def output(s, out):
-    """``q_world_sensor = Rz(delta) * q_acc * q_gyr`` of the row ``s`` into ``out[0:4]`` (w >= 0)."""
-    q6 = q_6d(s)
+def output(s, q6, out):
+    """``q_world_sensor = Rz(delta) * q_6D_sensor`` of the row ``s`` into ``out[0:4]`` (w >= 0);
+    ``q6`` is :func:`q_6d` of the row."""
     hd = 0.5 * s[S_DELTA]
     r = qmul(math.cos(hd), 0.0, 0.0, math.sin(hd), q6[0], q6[1], q6[2], q6[3])
     sign = 1.0 if r[0] >= 0.0 else -1.0
@@ -241,26 +231,28 @@ def output(s, out):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def lp_vec(s, x, xo, n_dim, st, out, n_idx, t_idx, ci, tau, dt):
-    """Low-pass ``n_dim`` values ``x[xo:xo+n_dim]`` into ``s[out:out+n_dim]`` with VQF-style start-up.
+def lp3(s, x0, x1, x2, st, out, n_idx, t_idx, ci, tau, dt):
+    """Low-pass three values ``x0, x1, x2`` into ``s[out:out+3]`` with VQF-style start-up.
 
     During the first ``tau`` seconds (``s[t_idx]``, elapsed; ``s[n_idx]`` samples) the output
-    is the running mean of the input, then the Butterworth filter (memory ``s[st:st+2*n_dim]``,
+    is the running mean of the input, then the Butterworth filter (memory ``s[st:st+6]``,
     coefficients ``s[ci:ci+5]``) takes over from that mean, so the filter neither lags nor
-    rings at start.
+    rings at start. The inputs are scalars, so they stay in registers.
     """
     if s[t_idx] < tau:
         n = s[n_idx] + 1.0
-        for i in range(n_dim):
-            s[out + i] += (x[xo + i] - s[out + i]) / n
+        s[out] += (x0 - s[out]) / n
+        s[out + 1] += (x1 - s[out + 1]) / n
+        s[out + 2] += (x2 - s[out + 2]) / n
         s[n_idx] = n
         s[t_idx] += dt
         if s[t_idx] >= tau:
-            for i in range(n_dim):
+            for i in range(3):
                 butter2_init_state(s[out + i], s, st + 2 * i, s, ci)
         return
-    for i in range(n_dim):
-        s[out + i] = butter2_step(x[xo + i], s, st + 2 * i, s, ci)
+    s[out] = butter2_step(x0, s, st, s, ci)
+    s[out + 1] = butter2_step(x1, s, st + 2, s, ci)
+    s[out + 2] = butter2_step(x2, s, st + 4, s, ci)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
