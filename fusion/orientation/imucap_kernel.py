@@ -104,7 +104,7 @@ from fusion.orientation.imucap_state import (
 )
 from fusion.orientation.samples import node_sample
 
-__all__ = ["step", "kernel", "kernel_parallel"]
+__all__ = ["step", "step_pair", "kernel", "kernel_parallel"]
 
 _INLINE = dict(cache=True, error_model="numpy", inline="always")
 
@@ -296,6 +296,78 @@ def _inclination(s, p, ax, ay, az, dt):
     return True, ex, ey
 
 
+@njit(**_INLINE)
+def _gyro_stage(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt):
+    """The first stages of a sample with a valid ``dt``: sample time and gaps, the inputs'
+    checks, the gyro part of the rest detection, the strapdown integration. Returns the
+    accelerometer and field as used, ``has_mag``, and whether ``dt`` is a gap."""
+    # the last good rates, before this sample replaces them: one end of a hole
+    pgx, pgy, pgz = s[S_LAST_GYR], s[S_LAST_GYR + 1], s[S_LAST_GYR + 2]
+    hole = _track_sample_time(s, p, dt)
+    gx, gy, gz, ax, ay, az, has_mag = _finite_inputs(s, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag)
+    gap = dt > p[P_GAP_TIME]
+    if gap:
+        _restart_filters(s)
+        dt_int = 0.0  # the rotation during the gap is unknown; do not extrapolate it
+    else:
+        dt_int = dt
+    _follow_time_step(s, p, dt)
+    if p[P_REST_BIAS] > 0.5 or p[P_MAG_REJ] > 0.5:
+        _rest_gyro(s, p, gx, gy, gz, dt, p[P_BIAS_CLIP] * DEG)
+    if dt_int > 0.0:
+        _strapdown(s, gx, gy, gz, pgx, pgy, pgz, hole, dt_int)
+    return ax, ay, az, has_mag, gap
+
+
+@njit(**_INLINE)
+def _acc_stage(s, p, ax, ay, az, dt):
+    """The accelerometer's stages: its part of the rest detection and the inclination
+    (:func:`_inclination`); returns ``ok, ex, ey`` (no correction without an accelerometer)."""
+    an = math.sqrt(ax * ax + ay * ay + az * az)
+    if not an > 0.0:
+        return False, 0.0, 0.0
+    if p[P_REST_BIAS] > 0.5:
+        _rest_acc(s, p, ax, ay, az, dt)
+    return _inclination(s, p, ax, ay, az, dt)
+
+
+@njit(**_INLINE)
+def _bias_stage(s, p, ok, ex, ey, dt, gap):
+    """The gyro bias (:func:`fusion.orientation.imucap_bias.bias_update`); returns
+    ``q_6D_sensor``, which neither the bias filter nor the heading changes."""
+    q6 = q_6d(s)
+    # gyro bias: not across a gap, nor while the low-pass restarts: those corrections
+    # re-align the inclination and say nothing about the bias
+    if ok and (p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5) and not gap:
+        bias_update(s, p, q6, ex, ey, dt, p[P_BIAS_CLIP] * DEG, s[S_ACC_LP_T] >= p[P_TAU_ACC])
+    return q6
+
+
+@njit(**_INLINE)
+def _heading_stage(s, p, q6, mx, my, mz, has_mag, dt, out):
+    """The magnetometer's disturbance detection and heading, the output, the flags."""
+    s[S_MAG_VALID] = 0.0
+    if has_mag and (mx != 0.0 or my != 0.0 or mz != 0.0):
+        _mag_update(s, p, q6, mx, my, mz, dt)
+    else:
+        s[S_MAG_CORR_RATE] = 0.0
+    output(s, q6, out)
+    s[S_FLAGS_REST] = s[S_REST]
+    s[S_FLAGS_MAGDIST] = s[S_MAG_DIST]
+
+
+@njit(**_INLINE)
+def _begin(s, p, dt, out):
+    """A node's first sample starts its row; returns whether ``dt`` is valid (a bad one skips
+    the sample: the output repeats the last attitude)."""
+    if s[S_STARTED] == 0.0:
+        _start(s, p)
+    if not (math.isfinite(dt) and dt > 0.0):
+        output(s, q_6d(s), out)
+        return False
+    return True
+
+
 @njit(cache=True, error_model="numpy", _nrt=False)
 def step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     """Advance one node by one sample; writes ``q_world_sensor`` (wxyz) into ``out[0:4]``.
@@ -308,52 +380,50 @@ def step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     with its helpers inlined: the atomic reference counts of array arguments and views were
     more than half of the time per sample.
     """
-    if s[S_STARTED] == 0.0:
-        _start(s, p)
-    # invalid input: a bad dt skips the sample
-    if not (math.isfinite(dt) and dt > 0.0):
-        output(s, q_6d(s), out)
+    if not _begin(s, p, dt, out):
         return
-    # the last good rates, before this sample replaces them: one end of a hole
-    pgx, pgy, pgz = s[S_LAST_GYR], s[S_LAST_GYR + 1], s[S_LAST_GYR + 2]
-    hole = _track_sample_time(s, p, dt)
-    gx, gy, gz, ax, ay, az, has_mag = _finite_inputs(s, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag)
-    gap = dt > p[P_GAP_TIME]
-    if gap:
-        _restart_filters(s)
-        dt_int = 0.0  # the rotation during the gap is unknown; do not extrapolate it
-    else:
-        dt_int = dt
-    _follow_time_step(s, p, dt)
+    ax, ay, az, has_mag, gap = _gyro_stage(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt)
+    ok, ex, ey = _acc_stage(s, p, ax, ay, az, dt)
+    q6 = _bias_stage(s, p, ok, ex, ey, dt, gap)
+    _heading_stage(s, p, q6, mx, my, mz, has_mag, dt, out)
 
-    bias_clip = p[P_BIAS_CLIP] * DEG
-    if p[P_REST_BIAS] > 0.5 or p[P_MAG_REJ] > 0.5:
-        _rest_gyro(s, p, gx, gy, gz, dt, bias_clip)
-    if dt_int > 0.0:
-        _strapdown(s, gx, gy, gz, pgx, pgy, pgz, hole, dt_int)
-    an = math.sqrt(ax * ax + ay * ay + az * az)
-    ok = False
-    if an > 0.0:
-        if p[P_REST_BIAS] > 0.5:
-            _rest_acc(s, p, ax, ay, az, dt)
-        ok, ex, ey = _inclination(s, p, ax, ay, az, dt)
-    # the attitude before the heading offset; neither the bias filter nor the heading changes it
-    q6 = q_6d(s)
-    # gyro bias: not across a gap, nor while the low-pass restarts: those corrections
-    # re-align the inclination and say nothing about the bias
-    if ok and (p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5) and not gap:
-        bias_update(s, p, q6, ex, ey, dt, bias_clip, s[S_ACC_LP_T] >= p[P_TAU_ACC])
 
-    # magnetometer: disturbance detection and heading
-    s[S_MAG_VALID] = 0.0
-    if has_mag and (mx != 0.0 or my != 0.0 or mz != 0.0):
-        _mag_update(s, p, q6, mx, my, mz, dt)
-    else:
-        s[S_MAG_CORR_RATE] = 0.0
+@njit(cache=True, error_model="numpy", _nrt=False)
+def step_pair(sa, sb, p, ga, aa, ma, gb, ab, mb, has_mag, dta, dtb, outa, outb):
+    """:func:`step` for two nodes at once, stage by stage in turn: the two nodes' chains of
+    dependent operations (divisions, square roots, the strapdown's and the heading's
+    transcendentals) are independent, so the CPU runs one node's while the other waits.
+    The same results as two calls of :func:`step`.
 
-    output(s, q6, out)
-    s[S_FLAGS_REST] = s[S_REST]
-    s[S_FLAGS_MAGDIST] = s[S_MAG_DIST]
+    ``sa, sb`` the two rows, ``ga, aa, ma`` / ``gb, ab, mb`` the nodes' samples (9 floats:
+    :func:`fusion.orientation.samples.node_sample`), ``dta, dtb`` their time steps, s.
+    """
+    va = _begin(sa, p, dta, outa)
+    vb = _begin(sb, p, dtb, outb)
+    gax, gay, gaz = ga
+    gbx, gby, gbz = gb
+    max_, may, maz = ma
+    mbx, mby, mbz = mb
+    if va:
+        axa, aya, aza, hma, gapa = _gyro_stage(
+            sa, p, gax, gay, gaz, aa[0], aa[1], aa[2], max_, may, maz, has_mag, dta
+        )
+    if vb:
+        axb, ayb, azb, hmb, gapb = _gyro_stage(
+            sb, p, gbx, gby, gbz, ab[0], ab[1], ab[2], mbx, mby, mbz, has_mag, dtb
+        )
+    if va:
+        oka, exa, eya = _acc_stage(sa, p, axa, aya, aza, dta)
+    if vb:
+        okb, exb, eyb = _acc_stage(sb, p, axb, ayb, azb, dtb)
+    if va:
+        q6a = _bias_stage(sa, p, oka, exa, eya, dta, gapa)
+    if vb:
+        q6b = _bias_stage(sb, p, okb, exb, eyb, dtb, gapb)
+    if va:
+        _heading_stage(sa, p, q6a, max_, may, maz, hma, dta, outa)
+    if vb:
+        _heading_stage(sb, p, q6b, mbx, mby, mbz, hmb, dtb, outb)
 
 
 @njit(**_INLINE)
@@ -447,7 +517,28 @@ def _run_nodes(rows, p, gyr, acc, mag, has_mag, dt, out, work, n0, n1):
     one sample of all of them lies in one cache line or a few, and their state rows stay in
     the L1 cache."""
     for t in range(gyr.shape[0]):
-        for n in range(n0, n1):
+        n = n0
+        while n + 1 < n1:  # two nodes at a time (:func:`step_pair`)
+            a = node_sample(gyr, acc, mag, has_mag, t, n)
+            b = node_sample(gyr, acc, mag, has_mag, t, n + 1)
+            step_pair(
+                rows[n],
+                rows[n + 1],
+                p,
+                a[0:3],
+                a[3:6],
+                a[6:9],
+                b[0:3],
+                b[3:6],
+                b[6:9],
+                has_mag,
+                dt[t, n],
+                dt[t, n + 1],
+                out[t, n],
+                out[t, n + 1],
+            )
+            n += 2
+        if n < n1:
             gx, gy, gz, ax, ay, az, mx, my, mz = node_sample(gyr, acc, mag, has_mag, t, n)
             step(rows[n], p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt[t, n], out[t, n], work)
 
