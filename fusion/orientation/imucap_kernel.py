@@ -332,23 +332,35 @@ def _acc_stage(s, p, ax, ay, az, dt):
 
 
 @njit(**_INLINE)
-def _bias_stage(s, p, ok, ex, ey, dt, gap):
-    """The gyro bias (:func:`fusion.orientation.imucap_bias.bias_update`); returns
-    ``q_6D_sensor``, which neither the bias filter nor the heading changes."""
-    q6 = q_6d(s)
+def _bias_stage(s, p, q6, ok, ex, ey, dt, gap):
+    """The gyro bias (:func:`fusion.orientation.imucap_bias.bias_update`), ``q6`` the attitude
+    ``q_6D_sensor`` after the inclination."""
     # gyro bias: not across a gap, nor while the low-pass restarts: those corrections
     # re-align the inclination and say nothing about the bias
     if ok and (p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5) and not gap:
         bias_update(s, p, q6, ex, ey, dt, p[P_BIAS_CLIP] * DEG, s[S_ACC_LP_T] >= p[P_TAU_ACC])
-    return q6
 
 
 @njit(**_INLINE)
-def _heading_stage(s, p, q6, mx, my, mz, has_mag, dt, out):
-    """The magnetometer's disturbance detection and heading, the output, the flags."""
-    s[S_MAG_VALID] = 0.0
+def _mag_stage(q6, mx, my, mz, has_mag):
+    """The magnetometer's measurement (:func:`_mag_measure`) when there is a field sample;
+    nothing is written. Returns ``use, ok, norm, dip, heading``: ``use`` says
+    there was a field sample, the rest is :func:`_mag_measure`'s."""
     if has_mag and (mx != 0.0 or my != 0.0 or mz != 0.0):
-        _mag_update(s, p, q6, mx, my, mz, dt)
+        ok, norm, dip, heading = _mag_measure(q6, mx, my, mz)
+        return True, ok, norm, dip, heading
+    return False, False, 0.0, 0.0, 0.0
+
+
+@njit(**_INLINE)
+def _heading_stage(s, p, q6, mag, dt, out):
+    """The magnetometer's disturbance detection and heading (``mag``, :func:`_mag_stage`'s),
+    the output, the flags."""
+    use, ok, norm, dip, heading = mag
+    s[S_MAG_VALID] = 0.0
+    if use:
+        if ok:
+            _mag_update(s, p, norm, dip, heading, dt)
     else:
         s[S_MAG_CORR_RATE] = 0.0
     output(s, q6, out)
@@ -384,8 +396,10 @@ def step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
         return
     ax, ay, az, has_mag, gap = _gyro_stage(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt)
     ok, ex, ey = _acc_stage(s, p, ax, ay, az, dt)
-    q6 = _bias_stage(s, p, ok, ex, ey, dt, gap)
-    _heading_stage(s, p, q6, mx, my, mz, has_mag, dt, out)
+    q6 = q_6d(s)  # neither the bias filter nor the heading changes it
+    mag = _mag_stage(q6, mx, my, mz, has_mag)
+    _bias_stage(s, p, q6, ok, ex, ey, dt, gap)
+    _heading_stage(s, p, q6, mag, dt, out)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -417,26 +431,39 @@ def step_pair(sa, sb, p, ga, aa, ma, gb, ab, mb, has_mag, dta, dtb, outa, outb):
     if vb:
         okb, exb, eyb = _acc_stage(sb, p, axb, ayb, azb, dtb)
     if va:
-        q6a = _bias_stage(sa, p, oka, exa, eya, dta, gapa)
+        q6a = q_6d(sa)
+        maga = _mag_stage(q6a, max_, may, maz, hma)
     if vb:
-        q6b = _bias_stage(sb, p, okb, exb, eyb, dtb, gapb)
+        q6b = q_6d(sb)
+        magb = _mag_stage(q6b, mbx, mby, mbz, hmb)
     if va:
-        _heading_stage(sa, p, q6a, max_, may, maz, hma, dta, outa)
+        _bias_stage(sa, p, q6a, oka, exa, eya, dta, gapa)
     if vb:
-        _heading_stage(sb, p, q6b, mbx, mby, mbz, hmb, dtb, outb)
+        _bias_stage(sb, p, q6b, okb, exb, eyb, dtb, gapb)
+    if va:
+        _heading_stage(sa, p, q6a, maga, dta, outa)
+    if vb:
+        _heading_stage(sb, p, q6b, magb, dtb, outb)
 
 
 @njit(**_INLINE)
-def _mag_update(s, p, q6, mx, my, mz, dt):
-    """Magnetic disturbance detection and the heading correction of VQF, per sample.
-
-    ``q6`` is ``q_6D_sensor`` (wxyz tuple), ``m*`` the field in uT (sensor frame), ``dt`` s.
-    """
+def _mag_measure(q6, mx, my, mz):
+    """The field ``m*`` (uT, sensor frame) in the 6D frame (``q6``, ``q_6D_sensor``): returns
+    ``ok`` (a non-zero norm), its norm (uT), dip (rad, positive below the horizon) and heading
+    (``atan2(m_x, m_y)``, rad: ENU north is +y)."""
     m = qrot(q6[0], q6[1], q6[2], q6[3], mx, my, mz)
     norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
     if norm <= 0.0:
-        return
+        return False, 0.0, 0.0, 0.0
     dip = -math.asin(max(-1.0, min(1.0, m[2] / norm)))
+    return True, norm, dip, math.atan2(m[0], m[1])
+
+
+@njit(**_INLINE)
+def _mag_update(s, p, norm, dip, heading, dt):
+    """Magnetic disturbance detection and the heading correction of VQF, per sample, from the
+    field's norm (uT), dip and heading (rad) in the 6D frame (:func:`_mag_measure`); ``dt`` s.
+    """
     rej = p[P_MAG_REJ] > 0.5
     if rej:
         kc = s[S_K_CUR]
@@ -482,8 +509,8 @@ def _mag_update(s, p, q6, mx, my, mz, dt):
             s[S_MAG_CAND_NORM] = cn
             s[S_MAG_CAND_DIP] = cd
 
-    # heading disagreement: ENU north is +y
-    dis = wrap_pi(math.atan2(m[0], m[1]) - s[S_DELTA])
+    # heading disagreement
+    dis = wrap_pi(heading - s[S_DELTA])
     k = s[S_K_MAG]
     if rej:
         if s[S_MAG_DIST] > 0.5:
