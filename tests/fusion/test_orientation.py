@@ -176,6 +176,36 @@ def test_compiled_imucap_matches_the_uncompiled_reference():
     np.testing.assert_allclose(imucap_filter.batch(*args), imucap_filter.batch_reference(*args), atol=1e-10)
 
 
+def test_compiled_imucap_runs_nodes_in_pairs_as_the_reference_runs_each():
+    """The batch loop steps nodes two at a time (``step_pair``); each node's events (a bad or
+    long time step, a hole, a corrupt or missing sample, a rest) take its own branches while
+    its partner's do not, and every output equals the uncompiled reference's."""
+    rng = np.random.default_rng(11)
+    T, N = 900, 5
+    sig = [
+        signals_from_rates(quat.random_quat(rng), smooth_random_rates(rng, T, RATE), RATE) for _ in range(N)
+    ]
+    gyr = np.stack([s[1] for s in sig], 1) + rng.normal(0, 0.01, (T, N, 3))
+    acc = np.stack([s[2] for s in sig], 1) + rng.normal(0, 0.3, (T, N, 3))
+    mag = np.stack([s[3] for s in sig], 1) + rng.normal(0, 0.5, (T, N, 3))
+    dt = np.full((T, N), 1 / RATE) * rng.uniform(0.98, 1.02, (T, N))
+    gyr[500:800, 3] = 0.002  # node 3 rests (its partner, node 2, moves)
+    acc[500:800, 3] = acc[500, 3]
+    dt[100, 0] = np.nan  # bad time steps skip a sample
+    dt[110, 1] = -1.0
+    dt[200, 1] = 3.5 / RATE  # a hole
+    dt[300, 2] = 1.0  # a gap
+    gyr[150, 0, 1] = np.nan
+    acc[160, 1] = np.inf
+    acc[170:175, 2] = 0.0
+    mag[180, 3, 2] = np.nan
+    mag[190:195, 4] = 0.0
+    mag[400:450, 0, 2] += 40.0  # a magnetic disturbance on node 0 only
+    compiled = imucap_filter.batch(gyr, acc, mag, dt)
+    np.testing.assert_array_equal(compiled, imucap_filter.batch_reference(gyr, acc, mag, dt))
+    assert np.all(np.isfinite(compiled))
+
+
 def test_bad_input_raises():
     g = np.zeros((10, 3))
     with pytest.raises(ValueError, match="unknown orientation method"):
