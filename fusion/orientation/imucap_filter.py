@@ -32,7 +32,8 @@ uncompiled as the reference implementation (:func:`batch_reference`) in the test
 Modules: :mod:`~fusion.orientation.imucap_params` (``Params``),
 :mod:`~fusion.orientation.imucap_state` (the state row and its layout),
 :mod:`~fusion.orientation.imucap_kernel` (the compiled step and loops),
-:mod:`~fusion.orientation.imucap_bias` (the gyro-bias Kalman filter); this one holds the
+:mod:`~fusion.orientation.imucap_bias` (the gyro-bias Kalman filter),
+:mod:`~fusion.orientation.imucap_heading` (the magnetometer's heading); this one holds the
 public API (:class:`fusion.orientation.contract.OrientationMethod`).
 """
 
