@@ -58,7 +58,7 @@ def _mean1(s, x, out, n):
 def _lowpass_r_rb(s, r, rb, tau, dt):
     """Low-pass the 9 entries of ``r`` (``R(q_6D_sensor)``, row-major) into ``s[S_RLP:S_RLP+9]``
     and ``rb`` (``R b``) into ``s[S_BLP:S_BLP+3]``, with the start-up of
-    :func:`fusion.orientation.imucap_state.lp_vec` on the one shared counter (``S_MLP_N``,
+    :func:`fusion.orientation.imucap_state.lp3` on the one shared counter (``S_MLP_N``,
     ``S_MLP_T``); scalars in, so nothing goes through memory on the way."""
     c = S_C_ACC
     if s[S_MLP_T] < tau:
