@@ -4,8 +4,15 @@ The step (:func:`step`) runs the stages of :mod:`fusion.orientation.imucap_filte
 time step and gaps, rest detection, strapdown integration (paper eq. 5-6), inclination from
 the accelerometer low-passed in the quasi-inertial frame, the gyro-bias Kalman filter
 (:mod:`fusion.orientation.imucap_bias`), and the magnetometer's heading with disturbance
-rejection (VQF, Laidig & Seel 2023). Every stage is scalar code on one node's state row
-(:mod:`fusion.orientation.imucap_state`), inlined into the step.
+rejection (:mod:`fusion.orientation.imucap_heading`; VQF, Laidig & Seel 2023). Every stage is
+scalar code on one node's state row (:mod:`fusion.orientation.imucap_state`), inlined into
+the step.
+
+The step is a chain of dependent divisions, square roots and library calls (``sincos``,
+``asin``, ``atan2``) more than a load of arithmetic: the batch loops step two nodes at a time
+(:func:`step_pair`), their stages in turn, so that the CPU overlaps the two independent
+chains; the field's measurement comes before the bias filter (which does not change the
+attitude it needs), so that its library calls overlap the filter's arithmetic.
 """
 
 from __future__ import annotations
@@ -16,24 +23,17 @@ import numpy as np
 from numba import get_num_threads, njit, prange
 
 from fusion.math.lowpass import butter2_coeffs, first_order_gain
-from fusion.math.qscalar import qexp_step, qmul, qrot, wrap_pi
+from fusion.math.qscalar import qexp_step, qmul, qrot
 from fusion.orientation.imucap_bias import bias_update
+from fusion.orientation.imucap_heading import mag_measure, mag_update
 from fusion.orientation.imucap_params import (
     DEG,
     P_BIAS_CLIP,
     P_BIAS_SIGMA_INIT,
     P_GAP_TIME,
     P_MAG_CUR_TAU,
-    P_MAG_DIP_TH,
-    P_MAG_MAX_REJ,
-    P_MAG_MIN_UNDIST,
-    P_MAG_NEW_FIRST_T,
-    P_MAG_NEW_MIN_GYR,
-    P_MAG_NEW_T,
-    P_MAG_NORM_TH,
     P_MAG_REF_TAU,
     P_MAG_REJ,
-    P_MAG_REJ_FACTOR,
     P_MOTION_BIAS,
     P_REST_BIAS,
     P_REST_MIN_T,
@@ -54,7 +54,6 @@ from fusion.orientation.imucap_state import (
     S_BLP_ST,
     S_C_ACC,
     S_C_REST,
-    S_DELTA,
     S_DT_NOM,
     S_FLAGS_MAGDIST,
     S_FLAGS_REST,
@@ -65,18 +64,9 @@ from fusion.orientation.imucap_state import (
     S_KMAG_INIT,
     S_LAST_DT,
     S_LAST_GYR,
-    S_MAG_CAND_DIP,
-    S_MAG_CAND_NORM,
-    S_MAG_CAND_T,
     S_MAG_CORR_LP,
     S_MAG_CORR_RATE,
-    S_MAG_DIP,
     S_MAG_DIST,
-    S_MAG_NORM,
-    S_MAG_REF_DIP,
-    S_MAG_REF_NORM,
-    S_MAG_REJ_T,
-    S_MAG_UNDIST_T,
     S_MAG_VALID,
     S_MLP_N,
     S_MLP_T,
@@ -95,9 +85,8 @@ from fusion.orientation.imucap_state import (
     S_RLP,
     S_RLP_ST,
     S_STARTED,
-    W_VEC,
     WORK_SIZE,
-    lp_vec,
+    lp3,
     output,
     q_6d,
     reset_row,
@@ -105,7 +94,7 @@ from fusion.orientation.imucap_state import (
 )
 from fusion.orientation.samples import node_sample
 
-__all__ = ["step", "kernel", "kernel_parallel"]
+__all__ = ["step", "step_pair", "kernel", "kernel_parallel"]
 
 _INLINE = dict(cache=True, error_model="numpy", inline="always")
 
@@ -207,14 +196,10 @@ def _follow_time_step(s, p, dt):
 
 
 @njit(**_INLINE)
-def _rest_gyro(s, p, gx, gy, gz, dt, work, bias_clip):
+def _rest_gyro(s, p, gx, gy, gz, dt, bias_clip):
     """Rest detection, gyro part: the rate's deviation from its low-pass (and the low-pass
     itself against ``bias_clip``, rad/s) ends a rest."""
-    vec = W_VEC
-    work[vec + 0] = gx
-    work[vec + 1] = gy
-    work[vec + 2] = gz
-    lp_vec(s, work, vec, 3, S_RGYR_ST, S_RGYR, S_RGYR_N, S_RGYR_T, S_C_REST, p[P_REST_TAU], dt)
+    lp3(s, gx, gy, gz, S_RGYR_ST, S_RGYR, S_RGYR_N, S_RGYR_T, S_C_REST, p[P_REST_TAU], dt)
     dev = (gx - s[S_RGYR]) ** 2 + (gy - s[S_RGYR + 1]) ** 2 + (gz - s[S_RGYR + 2]) ** 2
     if (
         dev >= (p[P_REST_TH_GYR] * DEG) ** 2
@@ -249,14 +234,10 @@ def _strapdown(s, gx, gy, gz, pgx, pgy, pgz, hole, dt_int):
 
 
 @njit(**_INLINE)
-def _rest_acc(s, p, ax, ay, az, dt, work):
+def _rest_acc(s, p, ax, ay, az, dt):
     """Rest detection, accelerometer part: a small deviation from its low-pass for
     ``rest_min_t`` (with the gyro part) is a rest."""
-    vec = W_VEC
-    work[vec + 0] = ax
-    work[vec + 1] = ay
-    work[vec + 2] = az
-    lp_vec(s, work, vec, 3, S_RACC_ST, S_RACC, S_RACC_N, S_RACC_T, S_C_REST, p[P_REST_TAU], dt)
+    lp3(s, ax, ay, az, S_RACC_ST, S_RACC, S_RACC_N, S_RACC_T, S_C_REST, p[P_REST_TAU], dt)
     dev = (ax - s[S_RACC]) ** 2 + (ay - s[S_RACC + 1]) ** 2 + (az - s[S_RACC + 2]) ** 2
     if dev >= p[P_REST_TH_ACC] ** 2:
         s[S_REST_T] = 0.0
@@ -268,19 +249,15 @@ def _rest_acc(s, p, ax, ay, az, dt, work):
 
 
 @njit(**_INLINE)
-def _inclination(s, p, ax, ay, az, dt, work):
+def _inclination(s, p, ax, ay, az, dt):
     """The accelerometer rotated into frame I and low-passed there (``tau_acc``); the inclination
     correction ``q_acc`` turns the filtered vector onto world z (full correction).
 
     Returns ``ok, ex, ey``: whether a correction was made, and the horizontal part of the
     normalised filtered vector in the 6D frame before it.
     """
-    vec = W_VEC
     aI = qrot(s[S_QGYR], s[S_QGYR + 1], s[S_QGYR + 2], s[S_QGYR + 3], ax, ay, az)
-    work[vec + 0] = aI[0]
-    work[vec + 1] = aI[1]
-    work[vec + 2] = aI[2]
-    lp_vec(s, work, vec, 3, S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, S_C_ACC, p[P_TAU_ACC], dt)
+    lp3(s, aI[0], aI[1], aI[2], S_ACC_LP_ST, S_ACC_LP, S_ACC_LP_N, S_ACC_LP_T, S_C_ACC, p[P_TAU_ACC], dt)
     e = qrot(
         s[S_QACC],
         s[S_QACC + 1],
@@ -309,24 +286,11 @@ def _inclination(s, p, ax, ay, az, dt, work):
     return True, ex, ey
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
-def step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
-    """Advance one node by one sample; writes ``q_world_sensor`` (wxyz) into ``out[0:4]``.
-
-    ``s (STATE_SIZE,)`` is the node's row, ``p`` the parameter array (``Params.as_array()``),
-    ``g*`` rad/s, ``a*`` m/s^2, ``m*`` uT (sensor frame), ``dt`` s. ``work`` is scratch space of
-    ``WORK_SIZE`` floats (allocated once per batch, not per sample).
-
-    Compiled without numba's reference counting (``_nrt=False``: nothing here allocates) and
-    with its helpers inlined: the atomic reference counts of array arguments and views were
-    more than half of the time per sample.
-    """
-    if s[S_STARTED] == 0.0:
-        _start(s, p)
-    # invalid input: a bad dt skips the sample
-    if not (math.isfinite(dt) and dt > 0.0):
-        output(s, out)
-        return
+@njit(**_INLINE)
+def _gyro_stage(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt):
+    """The first stages of a sample with a valid ``dt``: sample time and gaps, the inputs'
+    checks, the gyro part of the rest detection, the strapdown integration. Returns the
+    accelerometer and field as used, ``has_mag``, and whether ``dt`` is a gap."""
     # the last good rates, before this sample replaces them: one end of a hole
     pgx, pgy, pgz = s[S_LAST_GYR], s[S_LAST_GYR + 1], s[S_LAST_GYR + 2]
     hole = _track_sample_time(s, p, dt)
@@ -338,117 +302,138 @@ def step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
     else:
         dt_int = dt
     _follow_time_step(s, p, dt)
-
-    bias_clip = p[P_BIAS_CLIP] * DEG
     if p[P_REST_BIAS] > 0.5 or p[P_MAG_REJ] > 0.5:
-        _rest_gyro(s, p, gx, gy, gz, dt, work, bias_clip)
+        _rest_gyro(s, p, gx, gy, gz, dt, p[P_BIAS_CLIP] * DEG)
     if dt_int > 0.0:
         _strapdown(s, gx, gy, gz, pgx, pgy, pgz, hole, dt_int)
-    an = math.sqrt(ax * ax + ay * ay + az * az)
-    if an > 0.0:
-        if p[P_REST_BIAS] > 0.5:
-            _rest_acc(s, p, ax, ay, az, dt, work)
-        ok, ex, ey = _inclination(s, p, ax, ay, az, dt, work)
-        # gyro bias: not across a gap, nor while the low-pass restarts: those corrections
-        # re-align the inclination and say nothing about the bias
-        if ok and (p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5) and not gap:
-            bias_update(s, p, ex, ey, dt, work, bias_clip, s[S_ACC_LP_T] >= p[P_TAU_ACC])
+    return ax, ay, az, has_mag, gap
 
-    # magnetometer: disturbance detection and heading
-    s[S_MAG_VALID] = 0.0
+
+@njit(**_INLINE)
+def _acc_stage(s, p, ax, ay, az, dt):
+    """The accelerometer's stages: its part of the rest detection and the inclination
+    (:func:`_inclination`); returns ``ok, ex, ey`` (no correction without an accelerometer)."""
+    an = math.sqrt(ax * ax + ay * ay + az * az)
+    if not an > 0.0:
+        return False, 0.0, 0.0
+    if p[P_REST_BIAS] > 0.5:
+        _rest_acc(s, p, ax, ay, az, dt)
+    return _inclination(s, p, ax, ay, az, dt)
+
+
+@njit(**_INLINE)
+def _bias_stage(s, p, q6, ok, ex, ey, dt, gap):
+    """The gyro bias (:func:`fusion.orientation.imucap_bias.bias_update`), ``q6`` the attitude
+    ``q_6D_sensor`` after the inclination."""
+    # gyro bias: not across a gap, nor while the low-pass restarts: those corrections
+    # re-align the inclination and say nothing about the bias
+    if ok and (p[P_MOTION_BIAS] > 0.5 or p[P_REST_BIAS] > 0.5) and not gap:
+        bias_update(s, p, q6, ex, ey, dt, p[P_BIAS_CLIP] * DEG, s[S_ACC_LP_T] >= p[P_TAU_ACC])
+
+
+@njit(**_INLINE)
+def _mag_stage(q6, mx, my, mz, has_mag):
+    """The magnetometer's measurement (:func:`fusion.orientation.imucap_heading.mag_measure`) when there is a field sample;
+    nothing is written. Returns ``use, ok, norm, dip, heading``: ``use`` says
+    there was a field sample, the rest is :func:`fusion.orientation.imucap_heading.mag_measure`'s."""
     if has_mag and (mx != 0.0 or my != 0.0 or mz != 0.0):
-        _mag_update(s, p, q_6d(s), mx, my, mz, dt)
+        ok, norm, dip, heading = mag_measure(q6, mx, my, mz)
+        return True, ok, norm, dip, heading
+    return False, False, 0.0, 0.0, 0.0
+
+
+@njit(**_INLINE)
+def _heading_stage(s, p, q6, mag, dt, out):
+    """The magnetometer's disturbance detection and heading (``mag``, :func:`_mag_stage`'s),
+    the output, the flags."""
+    use, ok, norm, dip, heading = mag
+    s[S_MAG_VALID] = 0.0
+    if use:
+        if ok:
+            mag_update(s, p, norm, dip, heading, dt)
     else:
         s[S_MAG_CORR_RATE] = 0.0
-
-    output(s, out)
+    output(s, q6, out)
     s[S_FLAGS_REST] = s[S_REST]
     s[S_FLAGS_MAGDIST] = s[S_MAG_DIST]
 
 
 @njit(**_INLINE)
-def _mag_update(s, p, q6, mx, my, mz, dt):
-    """Magnetic disturbance detection and the heading correction of VQF, per sample.
+def _begin(s, p, dt, out):
+    """A node's first sample starts its row; returns whether ``dt`` is valid (a bad one skips
+    the sample: the output repeats the last attitude)."""
+    if s[S_STARTED] == 0.0:
+        _start(s, p)
+    if not (math.isfinite(dt) and dt > 0.0):
+        output(s, q_6d(s), out)
+        return False
+    return True
 
-    ``q6`` is ``q_6D_sensor`` (wxyz tuple), ``m*`` the field in uT (sensor frame), ``dt`` s.
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def step(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt, out, work):
+    """Advance one node by one sample; writes ``q_world_sensor`` (wxyz) into ``out[0:4]``.
+
+    ``s (STATE_SIZE,)`` is the node's row, ``p`` the parameter array (``Params.as_array()``),
+    ``g*`` rad/s, ``a*`` m/s^2, ``m*`` uT (sensor frame), ``dt`` s. ``work`` (``WORK_SIZE``
+    floats) is unused: every intermediate is a local scalar, kept in registers.
+
+    Compiled without numba's reference counting (``_nrt=False``: nothing here allocates) and
+    with its helpers inlined: the atomic reference counts of array arguments and views were
+    more than half of the time per sample.
     """
-    m = qrot(q6[0], q6[1], q6[2], q6[3], mx, my, mz)
-    norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
-    if norm <= 0.0:
+    if not _begin(s, p, dt, out):
         return
-    dip = -math.asin(max(-1.0, min(1.0, m[2] / norm)))
-    rej = p[P_MAG_REJ] > 0.5
-    if rej:
-        kc = s[S_K_CUR]
-        if s[S_MAG_NORM] == 0.0:
-            s[S_MAG_NORM] = norm
-            s[S_MAG_DIP] = dip
-        else:
-            s[S_MAG_NORM] += kc * (norm - s[S_MAG_NORM])
-            s[S_MAG_DIP] += kc * (dip - s[S_MAG_DIP])
-        cn = s[S_MAG_NORM]
-        cd = s[S_MAG_DIP]
-        kref = s[S_K_REF]
-        dip_th = p[P_MAG_DIP_TH] * DEG
-        ref_n = s[S_MAG_REF_NORM]
-        if abs(cn - ref_n) < p[P_MAG_NORM_TH] * ref_n and abs(cd - s[S_MAG_REF_DIP]) < dip_th:
-            s[S_MAG_UNDIST_T] += dt
-            if s[S_MAG_UNDIST_T] >= p[P_MAG_MIN_UNDIST]:
-                s[S_MAG_DIST] = 0.0
-                s[S_MAG_REF_NORM] += kref * (cn - s[S_MAG_REF_NORM])
-                s[S_MAG_REF_DIP] += kref * (cd - s[S_MAG_REF_DIP])
-        else:
-            s[S_MAG_UNDIST_T] = 0.0
-            s[S_MAG_DIST] = 1.0
-        # a new, consistent field is accepted after a while (while rotating)
-        cand_n = s[S_MAG_CAND_NORM]
-        if abs(cn - cand_n) < p[P_MAG_NORM_TH] * cand_n and abs(cd - s[S_MAG_CAND_DIP]) < dip_th:
-            gyr_lp = math.sqrt(s[S_RGYR] ** 2 + s[S_RGYR + 1] ** 2 + s[S_RGYR + 2] ** 2)
-            # the very first field needs no rotation: it is all the filter knows
-            if gyr_lp >= p[P_MAG_NEW_MIN_GYR] * DEG or s[S_MAG_REF_NORM] == 0.0:
-                s[S_MAG_CAND_T] += dt
-            s[S_MAG_CAND_NORM] += kref * (cn - s[S_MAG_CAND_NORM])
-            s[S_MAG_CAND_DIP] += kref * (cd - s[S_MAG_CAND_DIP])
-            if s[S_MAG_DIST] > 0.5 and (
-                s[S_MAG_CAND_T] >= p[P_MAG_NEW_T]
-                or (s[S_MAG_REF_NORM] == 0.0 and s[S_MAG_CAND_T] >= p[P_MAG_NEW_FIRST_T])
-            ):
-                s[S_MAG_REF_NORM] = s[S_MAG_CAND_NORM]
-                s[S_MAG_REF_DIP] = s[S_MAG_CAND_DIP]
-                s[S_MAG_DIST] = 0.0
-                s[S_MAG_UNDIST_T] = p[P_MAG_MIN_UNDIST]
-        else:
-            s[S_MAG_CAND_T] = 0.0
-            s[S_MAG_CAND_NORM] = cn
-            s[S_MAG_CAND_DIP] = cd
+    ax, ay, az, has_mag, gap = _gyro_stage(s, p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt)
+    ok, ex, ey = _acc_stage(s, p, ax, ay, az, dt)
+    q6 = q_6d(s)  # neither the bias filter nor the heading changes it
+    mag = _mag_stage(q6, mx, my, mz, has_mag)
+    _bias_stage(s, p, q6, ok, ex, ey, dt, gap)
+    _heading_stage(s, p, q6, mag, dt, out)
 
-    # heading disagreement: ENU north is +y
-    dis = wrap_pi(math.atan2(m[0], m[1]) - s[S_DELTA])
-    k = s[S_K_MAG]
-    if rej:
-        if s[S_MAG_DIST] > 0.5:
-            if s[S_MAG_REJ_T] <= p[P_MAG_MAX_REJ]:
-                s[S_MAG_REJ_T] += dt
-                k = 0.0
-            else:
-                k /= p[P_MAG_REJ_FACTOR]
-        else:
-            s[S_MAG_REJ_T] = max(s[S_MAG_REJ_T] - p[P_MAG_REJ_FACTOR] * dt, 0.0)
-    # fast start-up: the n-th sample gets a gain of at least 1/n, until t > tau_mag
-    kinit = s[S_KMAG_INIT]
-    if kinit != 0.0:
-        if k < kinit:
-            k = kinit
-        kinit = kinit / (kinit + 1.0)
-        if kinit * p[P_TAU_MAG] < dt:
-            kinit = 0.0
-        s[S_KMAG_INIT] = kinit
-    s[S_DELTA] = wrap_pi(s[S_DELTA] + k * dis)
-    s[S_MAG_CORR_RATE] = k * dis / dt
-    # low-pass of the correction rate for the bias filter; only steady-state corrections count
-    if k > 0.0 and kinit == 0.0 and s[S_MAG_DIST] < 0.5:
-        s[S_MAG_CORR_LP] += s[S_K_ACC1] * (s[S_MAG_CORR_RATE] - s[S_MAG_CORR_LP])
-        s[S_MAG_VALID] = 1.0
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def step_pair(sa, sb, p, ga, aa, ma, gb, ab, mb, has_mag, dta, dtb, outa, outb):
+    """:func:`step` for two nodes at once, stage by stage in turn: the two nodes' chains of
+    dependent operations (divisions, square roots, the strapdown's and the heading's
+    transcendentals) are independent, so the CPU runs one node's while the other waits.
+    The same results as two calls of :func:`step`.
+
+    ``sa, sb`` the two rows, ``ga, aa, ma`` / ``gb, ab, mb`` the nodes' samples (9 floats:
+    :func:`fusion.orientation.samples.node_sample`), ``dta, dtb`` their time steps, s.
+    """
+    va = _begin(sa, p, dta, outa)
+    vb = _begin(sb, p, dtb, outb)
+    gax, gay, gaz = ga
+    gbx, gby, gbz = gb
+    max_, may, maz = ma
+    mbx, mby, mbz = mb
+    if va:
+        axa, aya, aza, hma, gapa = _gyro_stage(
+            sa, p, gax, gay, gaz, aa[0], aa[1], aa[2], max_, may, maz, has_mag, dta
+        )
+    if vb:
+        axb, ayb, azb, hmb, gapb = _gyro_stage(
+            sb, p, gbx, gby, gbz, ab[0], ab[1], ab[2], mbx, mby, mbz, has_mag, dtb
+        )
+    if va:
+        oka, exa, eya = _acc_stage(sa, p, axa, aya, aza, dta)
+    if vb:
+        okb, exb, eyb = _acc_stage(sb, p, axb, ayb, azb, dtb)
+    if va:
+        q6a = q_6d(sa)
+        maga = _mag_stage(q6a, max_, may, maz, hma)
+    if vb:
+        q6b = q_6d(sb)
+        magb = _mag_stage(q6b, mbx, mby, mbz, hmb)
+    if va:
+        _bias_stage(sa, p, q6a, oka, exa, eya, dta, gapa)
+    if vb:
+        _bias_stage(sb, p, q6b, okb, exb, eyb, dtb, gapb)
+    if va:
+        _heading_stage(sa, p, q6a, maga, dta, outa)
+    if vb:
+        _heading_stage(sb, p, q6b, magb, dtb, outb)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -457,7 +442,28 @@ def _run_nodes(rows, p, gyr, acc, mag, has_mag, dt, out, work, n0, n1):
     one sample of all of them lies in one cache line or a few, and their state rows stay in
     the L1 cache."""
     for t in range(gyr.shape[0]):
-        for n in range(n0, n1):
+        n = n0
+        while n + 1 < n1:  # two nodes at a time (:func:`step_pair`)
+            a = node_sample(gyr, acc, mag, has_mag, t, n)
+            b = node_sample(gyr, acc, mag, has_mag, t, n + 1)
+            step_pair(
+                rows[n],
+                rows[n + 1],
+                p,
+                a[0:3],
+                a[3:6],
+                a[6:9],
+                b[0:3],
+                b[3:6],
+                b[6:9],
+                has_mag,
+                dt[t, n],
+                dt[t, n + 1],
+                out[t, n],
+                out[t, n + 1],
+            )
+            n += 2
+        if n < n1:
             gx, gy, gz, ax, ay, az, mx, my, mz = node_sample(gyr, acc, mag, has_mag, t, n)
             step(rows[n], p, gx, gy, gz, ax, ay, az, mx, my, mz, has_mag, dt[t, n], out[t, n], work)
 
