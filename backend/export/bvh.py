@@ -28,7 +28,7 @@ from backend.export.bvh_rig import (
     resample_rows,
     rig_bones,
 )
-from backend.export.text_rows import RowFormat, write_rows
+from backend.export.text_rows import RowFormat, write_rows, write_text
 from backend.sessions.processing import Processed
 from fusion.math import quaternion as qt
 
@@ -93,7 +93,7 @@ def bvh_text(p: Processed, opts: BvhOptions | None = None, *, duration_s: float 
 
 
 def write_bvh(p: Processed, out, opts: BvhOptions | None = None, *, duration_s: float | None = None):
-    """Write the BVH of ``p`` to the text stream ``out`` and return it.
+    """Write the BVH of ``p`` to the text or binary (UTF-8) stream ``out`` and return it.
 
     ``opts``: names, rest pose, units, rate and extra joints (:class:`BvhOptions`; None: the
     defaults). ``duration_s``: the take's duration (the session's ``duration_s``), which sets the
@@ -135,7 +135,7 @@ def write_bvh(p: Processed, out, opts: BvhOptions | None = None, *, duration_s: 
     root = _v(resample(p.p_world_root, p.rate_hz, t, rotation=False)) * scale
     fps = p.rate_hz if opts.fps is None else opts.fps
     lines += ["MOTION", f"Frames: {len(t)}", f"Frame Time: {1.0 / fps:.6f}"]
-    out.write("\n".join(lines) + "\n")
+    write_text(out, "\n".join(lines) + "\n")
     # bones are parents first, the order of the hierarchy; a root bone's rotation is its world
     # one. A block of frames at a time, resampled, turned into angles and written: every step
     # is per frame, so the blocks give the bits the whole take at once gave, and only a block's

@@ -23,7 +23,7 @@ import io
 import numpy as np
 
 from backend.export.bvh_rig import frame_times
-from backend.export.text_rows import BLOCK_ROWS, RowFormat, format_rows, write_rows
+from backend.export.text_rows import BLOCK_ROWS, RowFormat, write_rows, write_text
 from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
 
@@ -63,8 +63,8 @@ def frames_csv(
 def write_frames_csv(
     out, p: Processed, markers=(), *, duration_s: float | None = None, clock: TakeClock | None = None
 ) -> None:
-    """:func:`frames_csv` written to the text stream ``out`` a block of rows at a time; a take
-    processed without joints has its segments, joints and angles made a block at a time
+    """:func:`frames_csv` written to the text or binary stream ``out`` (UTF-8) a block of rows
+    at a time; a take processed without joints has its segments, joints and angles made a block at a time
     (every value is a frame's own, so the same bits as for the whole take). ``clock``: the
     take's wall clock, written as ``t_unix_s`` and ``timecode`` after the numbers."""
     t = frame_times(len(p.t), p.rate_hz, duration_s, None)
@@ -78,10 +78,11 @@ def write_frames_csv(
         head += [f"{s}.joint_x_m", f"{s}.joint_y_m", f"{s}.joint_z_m"]
     for j in joint_names:
         head += [f"{j}.{n}_rad" for n in p.angle_names[j]]
-    fmt = RowFormat("%.6f", len(head), ",")
+    fields = ["%.6f"] * len(head) + (["%.3f"] if clock is not None else [])  # t_unix_s: ms
+    fmt = RowFormat(",".join(fields))
     labels = marker_labels(markers, t_rel) if markers else None
     tail = (["t_unix_s", "timecode"] if clock is not None else []) + (["marker"] if markers else [])
-    out.write(",".join(head + tail) + "\n")
+    write_text(out, ",".join(head + tail) + "\n")
     for a in range(0, len(k), BLOCK_ROWS):
         kb = k[a : a + BLOCK_ROWS]
         q = p.q_world_segment_rows(int(kb[0]), int(kb[-1]) + 1)[kb - kb[0]]
@@ -91,23 +92,18 @@ def write_frames_csv(
             joints, angles = p.pose_rows(q, p.p_world_root[kb])
         cols = [t_rel[a : a + len(kb), None], (p.t[kb] + p.t0)[:, None], p.p_world_root[kb]]
         cols += [q.reshape(len(kb), -1), joints.reshape(len(kb), -1)] + [angles[j] for j in joint_names]
+        if clock is not None:
+            cols.append((clock.start_unix_s + p.t[kb])[:, None])
         data = np.concatenate(cols, axis=1)
         del cols, q, joints, angles
-        extra = []  # text columns after the numbers, per row of this block
-        if clock is not None:
-            wall = clock.start_unix_s + p.t[kb]
-            extra.append([f"{w:.3f},{c}" for w, c in zip(wall.tolist(), clock.timecodes(p.t[kb]))])
-        if labels is not None:
-            extra.append(labels[a : a + len(kb)])
-        row = 0
-        for chunk in format_rows(data, fmt):
-            text = chunk.decode("ascii")
-            if extra:
-                rows = text.splitlines()
-                cells = zip(rows, *(e[row : row + len(rows)] for e in extra), strict=True)
-                text = "".join(",".join(c) + "\n" for c in cells)
-                row += len(rows)
-            out.write(text)
+        tails = None  # the text columns after the numbers, per row of this block
+        if clock is not None and labels is not None:
+            tails = [f",{c},{m}" for c, m in zip(clock.timecodes(p.t[kb]), labels[a : a + len(kb)])]
+        elif clock is not None:
+            tails = [f",{c}" for c in clock.timecodes(p.t[kb])]
+        elif labels is not None:
+            tails = [f",{m}" for m in labels[a : a + len(kb)]]
+        write_rows(out, data, fmt, tails=tails)
 
 
 def samples_csv(p: Processed) -> str:
@@ -117,9 +113,10 @@ def samples_csv(p: Processed) -> str:
 
 
 def write_samples_csv(out, p: Processed) -> None:
-    """:func:`samples_csv` written to the text stream ``out`` a block of rows at a time."""
-    out.write(
-        "t,gateway,node,segment,counter,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z,mag_x,mag_y,mag_z,mag_fresh\n"
+    """:func:`samples_csv` written to the text or binary stream ``out`` a block of rows at a time."""
+    write_text(
+        out,
+        "t,gateway,node,segment,counter,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z,mag_x,mag_y,mag_z,mag_fresh\n",
     )
     for ns in p.nodes:
         seg = (ns.segment or "").replace("%", "")

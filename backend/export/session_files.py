@@ -256,21 +256,16 @@ def write_session_file(
 
     p = process_session(store, sid, meta, actor, joints=False)[0]  # the frames a block at a time
     stem = file_stem(meta)
-    text = io.TextIOWrapper(out, encoding="utf-8", newline="")
-    try:
-        if fmt == "bvh":
-            write_bvh(p, text, bvh, duration_s=meta.get("duration_s"))
-            return f"{_actor_stem(stem, p)}.bvh", "text/plain"
-        if table == "samples":
-            write_samples_csv(text, p)
-            return f"{stem}_samples.csv", "text/csv"
-        write_frames_csv(
-            text, p, meta.get("markers") or [], duration_s=meta.get("duration_s"), clock=frames_clock(meta, p)
-        )
-        return f"{_actor_stem(stem, p)}.csv", "text/csv"
-    finally:
-        text.flush()
-        text.detach()
+    if fmt == "bvh":
+        write_bvh(p, out, bvh, duration_s=meta.get("duration_s"))
+        return f"{_actor_stem(stem, p)}.bvh", "text/plain"
+    if table == "samples":
+        write_samples_csv(out, p)
+        return f"{stem}_samples.csv", "text/csv"
+    write_frames_csv(
+        out, p, meta.get("markers") or [], duration_s=meta.get("duration_s"), clock=frames_clock(meta, p)
+    )
+    return f"{_actor_stem(stem, p)}.csv", "text/csv"
 
 
 def make_session_file(

@@ -10,17 +10,20 @@ them), so a long table never sits in memory twice.
 
 from __future__ import annotations
 
+import io
+import math
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numba
 import numpy as np
 
-__all__ = ["RowFormat", "format_rows", "write_rows", "BLOCK_ROWS"]
+__all__ = ["RowFormat", "format_rows", "write_rows", "write_text", "byte_writer", "BLOCK_ROWS"]
 
 _FIELD = re.compile(r"%(?:\.(\d+)f|d)")
 #: rows per block
 BLOCK_ROWS = 4096
+_PAIRS = np.frombuffer("".join(f"{k:02d}" for k in range(100)).encode(), np.uint8).copy()  # "00".."99"
 
 
 class RowFormat:
@@ -46,25 +49,35 @@ class RowFormat:
         self.text_at = np.cumsum([0] + [len(e) for e in enc]).astype(np.int64)
 
 
-def _scaled(block: np.ndarray, decimals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(round(x * 10**d) as int64, ok)``; ``ok`` False where that may not be the correctly
-    rounded decimal (near a half, not finite, too large) or, for ``%d``, where ``x`` is not an
-    integer: those cells are formatted by Python."""
-    d = np.maximum(decimals, 0)
-    with np.errstate(invalid="ignore", over="ignore"):
-        v = np.abs(block) * (10.0**d)
-        r = np.rint(v)
-        frac = np.abs(v - np.floor(v) - 0.5)
-        ok = np.isfinite(v) & (v < 2.0**52) & (frac > v * 2.0**-50 + 2.0**-60)
-        ok &= np.where(decimals < 0, v == np.floor(v), True)
-    r = np.where(ok, r, 0.0).astype(np.int64)
-    return r, ok
+@numba.njit(cache=True)
+def _cells_ok(block, decimals, p10, ok):  # pragma: no cover - compiled
+    """Whether each cell can be written from ``round(|x| * 10**d)`` into ``ok``: False where
+    that may not be the correctly rounded decimal (within a few ulps of a half, not finite, too
+    large for 53 bits) or, for ``%d``, where ``x`` is not an integer (those cells are formatted
+    by Python). Returns how many are not. ``p10``: ``10.0 ** max(d, 0)`` of every column."""
+    F, C = block.shape
+    bad = 0
+    for i in range(F):
+        for j in range(C):
+            v = abs(block[i, j]) * p10[j]
+            good = np.isfinite(v) and v < 4503599627370496.0  # 2**52
+            if good:
+                fl = np.floor(v)
+                good = abs(v - fl - 0.5) > v * 8.881784197001252e-16 + 8.673617379884035e-19
+                if good and decimals[j] < 0:
+                    good = v == fl
+            ok[i, j] = good
+            if not good:
+                bad += 1
+    return bad
 
 
 @numba.njit(cache=True)
-def _fill(r, neg, ok, decimals, text, text_at, py, py_at, out):  # pragma: no cover - compiled
-    """The rows' bytes into ``out``; returns how many. ``py``: Python's text of the cells not ``ok``."""
-    F, C = r.shape
+def _fill(block, ok, p10, decimals, text, text_at, py, py_at, tail, tail_at, out):  # pragma: no cover
+    """The rows' bytes into ``out``; returns how many. A cell ``ok`` is written from
+    ``round(|x| * 10**d)`` (and its sign bit); ``py``: Python's text of the cells not ``ok``, in
+    row order; ``tail``: each row's text before its newline (``tail_at`` (rows + 1,) offsets)."""
+    F, C = block.shape
     pos = 0
     q = 0
     digits = np.empty(24, np.uint8)
@@ -79,49 +92,105 @@ def _fill(r, neg, ok, decimals, text, text_at, py, py_at, out):  # pragma: no co
                     pos += 1
                 q += 1
                 continue
-            x = r[i, j]
+            v = block[i, j]
+            x = np.int64(np.rint(abs(v) * p10[j]))
             d = decimals[j]
-            if neg[i, j] and (d >= 0 or x != 0):
+            if (v < 0.0 or (v == 0.0 and math.copysign(1.0, v) < 0.0)) and (d >= 0 or x != 0):
                 out[pos] = 45  # '-'
                 pos += 1
             nd = 0
-            while True:  # digits, least significant first, at least d + 1 of them
-                digits[nd] = 48 + x % 10
-                x //= 10
+            while x >= 100:  # digits, least significant first, two at a time
+                two = 2 * (x % 100)
+                x //= 100
+                digits[nd] = _PAIRS[two + 1]
+                digits[nd + 1] = _PAIRS[two]
+                nd += 2
+            digits[nd] = 48 + x % 10
+            nd += 1
+            if x >= 10:
+                digits[nd] = 48 + x // 10
                 nd += 1
-                if x == 0 and nd > max(d, 0):
-                    break
-            for k in range(nd - 1, -1, -1):
-                if d > 0 and k == d - 1:
-                    out[pos] = 46  # '.'
+            while nd <= d:  # at least d + 1 of them
+                digits[nd] = 48
+                nd += 1
+            if d > 0:
+                for k in range(nd - 1, d - 1, -1):
+                    out[pos] = digits[k]
                     pos += 1
-                out[pos] = digits[k]
+                out[pos] = 46  # '.'
                 pos += 1
-        for b in range(text_at[C], text_at[C + 1]):
+                for k in range(d - 1, -1, -1):
+                    out[pos] = digits[k]
+                    pos += 1
+            else:
+                for k in range(nd - 1, -1, -1):
+                    out[pos] = digits[k]
+                    pos += 1
+        end = text_at[C + 1] - 1  # the row's last text, its tail, then its newline
+        for b in range(text_at[C], end):
             out[pos] = text[b]
             pos += 1
+        for b in range(tail_at[i], tail_at[i + 1]):
+            out[pos] = tail[b]
+            pos += 1
+        out[pos] = text[end]
+        pos += 1
     return pos
 
 
-def format_rows(data: np.ndarray, fmt: RowFormat, block_rows: int = BLOCK_ROWS) -> Iterator[bytes]:
-    """The text of ``data`` (rows, columns) in ``fmt``, ``block_rows`` rows per chunk (bytes)."""
+def format_rows(
+    data: np.ndarray, fmt: RowFormat, block_rows: int = BLOCK_ROWS, *, tails: list[str] | None = None
+) -> Iterator[bytes]:
+    """The text of ``data`` (rows, columns) in ``fmt``, ``block_rows`` rows per chunk (bytes).
+    ``tails``: text to end each row with, before its newline (one per row; UTF-8)."""
     data = np.asarray(data, float)
     if data.ndim != 2 or data.shape[1] != len(fmt.decimals):
         raise ValueError(f"data must be (rows, {len(fmt.decimals)}), got {data.shape}")
+    if tails is not None and len(tails) != len(data):
+        raise ValueError(f"one tail per row: {len(data)} rows, {len(tails)} tails")
+    p10 = 10.0 ** np.maximum(fmt.decimals, 0)
+    specs = ["%d" if d < 0 else f"%.{d}f" for d in fmt.decimals.tolist()]
+    no_tail = np.zeros(block_rows + 1, np.int64)
     for a in range(0, len(data), block_rows):
-        block = data[a : a + block_rows]
-        r, ok = _scaled(block, fmt.decimals)
-        bad = np.argwhere(~ok)
-        specs = ["%d" if d < 0 else f"%.{d}f" for d in fmt.decimals.tolist()]
-        cells = [(specs[j] % block[i, j]).encode() for i, j in bad.tolist()]  # as savetxt does
+        block = np.ascontiguousarray(data[a : a + block_rows])
+        ok = np.empty(block.shape, np.bool_)
+        if _cells_ok(block, fmt.decimals, p10, ok):
+            cells = [(specs[j] % block[i, j]).encode() for i, j in np.argwhere(~ok).tolist()]  # as savetxt
+        else:
+            cells = []
         py = np.frombuffer(b"".join(cells), np.uint8) if cells else np.zeros(0, np.uint8)
         py_at = np.cumsum([0] + [len(c) for c in cells]).astype(np.int64)
-        out = np.empty(len(block) * (len(fmt.text) + 36 * block.shape[1]) + len(py), np.uint8)
-        n = _fill(r, np.signbit(block), ok, fmt.decimals, fmt.text, fmt.text_at, py, py_at, out)
+        if tails is None:
+            tail, tail_at = np.zeros(0, np.uint8), no_tail
+        else:
+            rows = [r.encode() for r in tails[a : a + len(block)]]
+            tail = np.frombuffer(b"".join(rows), np.uint8) if rows else np.zeros(0, np.uint8)
+            tail_at = np.cumsum([0] + [len(r) for r in rows]).astype(np.int64)
+        out = np.empty(len(block) * (len(fmt.text) + 36 * block.shape[1]) + len(py) + len(tail), np.uint8)
+        n = _fill(block, ok, p10, fmt.decimals, fmt.text, fmt.text_at, py, py_at, tail, tail_at, out)
         yield out[:n].tobytes()
 
 
-def write_rows(out, data: np.ndarray, fmt: RowFormat) -> None:
-    """Write ``data`` in ``fmt`` to the text stream ``out`` (as ``np.savetxt(out, data, fmt)``)."""
-    for chunk in format_rows(data, fmt):
-        out.write(chunk.decode("ascii"))
+def byte_writer(out) -> Callable[[bytes], object]:
+    """How to write UTF-8 bytes to the stream ``out``: a text stream (``io.TextIOBase``: a
+    ``StringIO``, an open text file) takes them decoded, any other (a binary file, ``BytesIO``,
+    a zip member) as they are, with no copy of a table's text as ``str``."""
+    if isinstance(out, io.TextIOBase):
+        return lambda b: out.write(b.decode())
+    return out.write
+
+
+def write_text(out, text: str) -> None:
+    """Write ``text`` to the text or binary stream ``out`` (UTF-8, :func:`byte_writer`)."""
+    if isinstance(out, io.TextIOBase):
+        out.write(text)
+    else:
+        out.write(text.encode())
+
+
+def write_rows(out, data: np.ndarray, fmt: RowFormat, *, tails: list[str] | None = None) -> None:
+    """Write ``data`` in ``fmt`` to the text or binary stream ``out`` (as ``np.savetxt(out, data,
+    fmt)``; ``tails``: as :func:`format_rows`)."""
+    put = byte_writer(out)
+    for chunk in format_rows(data, fmt, tails=tails):
+        put(chunk)

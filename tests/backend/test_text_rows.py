@@ -9,7 +9,7 @@ import io
 import numpy as np
 import pytest
 
-from backend.export.text_rows import RowFormat, format_rows
+from backend.export.text_rows import RowFormat, format_rows, write_rows, write_text
 
 EDGES = [0.0, -0.0, -1e-9, 5e-7, 2.5e-6, -2.5e-6, 0.0078125, 0.5, 1.5, -2.5, 1e15, -1e17, 1e300]
 EDGES += [np.nan, np.inf, -np.inf, 123456.0000005, 0.1 + 0.2, 4503599627370495.5]
@@ -56,3 +56,21 @@ def test_what_it_cannot_write_is_refused():
         RowFormat("%.17g", 3)
     with pytest.raises(ValueError, match=r"\(rows, 3\)"):
         list(format_rows(np.zeros((2, 2)), RowFormat("%.3f", 3)))
+
+
+def test_rows_end_with_their_tails_and_go_to_text_or_binary_streams():
+    x = _values(3000, 3, 3)
+    tails = [f",{i:05d},étiquette {i % 7}" if i % 3 else "" for i in range(len(x))]
+    ref = io.StringIO()
+    np.savetxt(ref, x, fmt="%.6f", delimiter=",")
+    want = "".join(r + t + "\n" for r, t in zip(ref.getvalue().splitlines(), tails, strict=True))
+    fmt = RowFormat("%.6f", 3, ",")
+    assert b"".join(format_rows(x, fmt, block_rows=500, tails=tails)).decode() == want
+    text, binary = io.StringIO(), io.BytesIO()
+    for out in (text, binary):
+        write_text(out, "a,b,c\n")
+        write_rows(out, x, fmt, tails=tails)
+    assert text.getvalue() == "a,b,c\n" + want
+    assert binary.getvalue() == ("a,b,c\n" + want).encode()
+    with pytest.raises(ValueError, match="one tail per row"):
+        list(format_rows(x, fmt, tails=tails[:-1]))
