@@ -296,12 +296,15 @@ def bone_orientations(bones: list[Bone], parents, q_world_segment: np.ndarray) -
     """(F, B, 4) world orientation of every bone (FLU, wxyz), from the segments' (F, S, 4)."""
     F = q_world_segment.shape[0]
     out = np.empty((F, len(bones), 4))
-    for k, b in enumerate(bones):
-        q_seg = q_world_segment[:, b.segment]
-        ps = parents[b.segment]
-        if b.share < 1.0 and ps >= 0:
-            q_par = q_world_segment[:, ps]
-            rel = qt.positive_w(qt.mul(qt.conj(q_par), q_seg))
-            q_seg = qt.mul(q_par, qt.from_rotvec(qt.to_rotvec(rel) * b.share))
+    shared = [b.share < 1.0 and parents[b.segment] >= 0 for b in bones]
+    own = [k for k, s in enumerate(shared) if not s]
+    if own:  # the bones with their segment's whole rotation at once: each value is a frame's own
+        q_sb = np.array([bones[k].q_segment_bone for k in own], dtype=float)
+        out[:, own] = qt.normalize(qt.mul(q_world_segment[:, [bones[k].segment for k in own]], q_sb))
+    for k in (k for k, s in enumerate(shared) if s):  # a share of the rotation from the parent
+        b = bones[k]
+        q_par = q_world_segment[:, parents[b.segment]]
+        rel = qt.positive_w(qt.mul(qt.conj(q_par), q_world_segment[:, b.segment]))
+        q_seg = qt.mul(q_par, qt.from_rotvec(qt.to_rotvec(rel) * b.share))
         out[:, k] = qt.normalize(qt.mul(q_seg, np.asarray(b.q_segment_bone)))
     return out

@@ -151,6 +151,7 @@ def format_rows(
     p10 = 10.0 ** np.maximum(fmt.decimals, 0)
     specs = ["%d" if d < 0 else f"%.{d}f" for d in fmt.decimals.tolist()]
     no_tail = np.zeros(block_rows + 1, np.int64)
+    out = None
     for a in range(0, len(data), block_rows):
         block = np.ascontiguousarray(data[a : a + block_rows])
         ok = np.empty(block.shape, np.bool_)
@@ -166,7 +167,9 @@ def format_rows(
             rows = [r.encode() for r in tails[a : a + len(block)]]
             tail = np.frombuffer(b"".join(rows), np.uint8) if rows else np.zeros(0, np.uint8)
             tail_at = np.cumsum([0] + [len(r) for r in rows]).astype(np.int64)
-        out = np.empty(len(block) * (len(fmt.text) + 36 * block.shape[1]) + len(py) + len(tail), np.uint8)
+        size = len(block) * (len(fmt.text) + 36 * block.shape[1]) + len(py) + len(tail)
+        if out is None or len(out) < size:  # one buffer for every block: its pages are mapped once
+            out = np.empty(size, np.uint8)
         n = _fill(block, ok, p10, fmt.decimals, fmt.text, fmt.text_at, py, py_at, tail, tail_at, out)
         yield out[:n].tobytes()
 

@@ -144,10 +144,14 @@ def joint_angles(segments, q_world_segment, joints=None) -> dict[str, np.ndarray
     if q.ndim < 2 or q.shape[-2:] != (len(names), 4):
         raise ValueError(f"q_world_segment must have shape (..., {len(names)}, 4), got {q.shape}")
     idx = {n: i for i, n in enumerate(names)}
-    out: dict[str, np.ndarray] = {}
-    for j in ALL_JOINTS if joints is None else joints:
-        if j.parent not in idx or j.child not in idx:
-            continue
-        rel = relative_rotation(q[..., idx[j.parent], :], q[..., idx[j.child], :])
-        out[j.name] = euler_intrinsic(rel, j.sequence) * np.asarray(j.signs, dtype=float)
-    return out
+    present = [j for j in (ALL_JOINTS if joints is None else joints) if j.parent in idx and j.child in idx]
+    angles: dict[str, np.ndarray] = {}
+    for sequence in dict.fromkeys(j.sequence for j in present):  # the joints of one sequence at once
+        group = [j for j in present if j.sequence == sequence]
+        rel = relative_rotation(
+            q[..., [idx[j.parent] for j in group], :], q[..., [idx[j.child] for j in group], :]
+        )
+        e = euler_intrinsic(rel, sequence)  # every value a joint's own: the bits of one at a time
+        for k, j in enumerate(group):
+            angles[j.name] = e[..., k, :] * np.asarray(j.signs, dtype=float)
+    return {j.name: angles[j.name] for j in present}
