@@ -23,6 +23,7 @@ __all__ = ["RowFormat", "format_rows", "write_rows", "write_text", "byte_writer"
 _FIELD = re.compile(r"%(?:\.(\d+)f|d)")
 #: rows per block
 BLOCK_ROWS = 4096
+_POW10 = 10 ** np.arange(19, dtype=np.int64)
 _PAIRS = np.frombuffer("".join(f"{k:02d}" for k in range(100)).encode(), np.uint8).copy()  # "00".."99"
 
 
@@ -80,7 +81,7 @@ def _fill(block, ok, p10, decimals, text, text_at, py, py_at, tail, tail_at, out
     F, C = block.shape
     pos = 0
     q = 0
-    digits = np.empty(24, np.uint8)
+    p10i = p10.astype(np.int64)
     for i in range(F):
         for j in range(C):
             for b in range(text_at[j], text_at[j + 1]):
@@ -98,34 +99,36 @@ def _fill(block, ok, p10, decimals, text, text_at, py, py_at, tail, tail_at, out
             if (v < 0.0 or (v == 0.0 and math.copysign(1.0, v) < 0.0)) and (d >= 0 or x != 0):
                 out[pos] = 45  # '-'
                 pos += 1
-            nd = 0
-            while x >= 100:  # digits, least significant first, two at a time
-                two = 2 * (x % 100)
-                x //= 100
-                digits[nd] = _PAIRS[two + 1]
-                digits[nd + 1] = _PAIRS[two]
-                nd += 2
-            digits[nd] = 48 + x % 10
-            nd += 1
-            if x >= 10:
-                digits[nd] = 48 + x // 10
-                nd += 1
-            while nd <= d:  # at least d + 1 of them
-                digits[nd] = 48
-                nd += 1
-            if d > 0:
-                for k in range(nd - 1, d - 1, -1):
-                    out[pos] = digits[k]
-                    pos += 1
-                out[pos] = 46  # '.'
-                pos += 1
-                for k in range(d - 1, -1, -1):
-                    out[pos] = digits[k]
-                    pos += 1
+            ip = x // p10i[j]  # the integer part's digits, then the d decimals, written backwards
+            fp = x - ip * p10i[j]
+            n = 1
+            while n < 19 and ip >= _POW10[n]:
+                n += 1
+            k = pos + n
+            while ip >= 100:
+                two = 2 * (ip % 100)
+                ip //= 100
+                out[k - 1] = _PAIRS[two + 1]
+                out[k - 2] = _PAIRS[two]
+                k -= 2
+            if ip >= 10:
+                out[k - 1] = _PAIRS[2 * ip + 1]
+                out[k - 2] = _PAIRS[2 * ip]
             else:
-                for k in range(nd - 1, -1, -1):
-                    out[pos] = digits[k]
-                    pos += 1
+                out[k - 1] = 48 + ip
+            pos += n
+            if d > 0:
+                out[pos] = 46  # '.'
+                k = pos + 1 + d
+                pos = k
+                for _ in range(d // 2):
+                    two = 2 * (fp % 100)
+                    fp //= 100
+                    out[k - 1] = _PAIRS[two + 1]
+                    out[k - 2] = _PAIRS[two]
+                    k -= 2
+                if d % 2:
+                    out[k - 1] = 48 + fp
         end = text_at[C + 1] - 1  # the row's last text, its tail, then its newline
         for b in range(text_at[C], end):
             out[pos] = text[b]
