@@ -26,6 +26,8 @@ rate, and the time-of-day timecode of its first and last frame (``start_timecode
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 import pygltflib as gl
 
@@ -42,6 +44,7 @@ BOX_WIDTH_M = 0.04
 GENERATOR = "imucap"
 
 _FLOAT, _USHORT, _UINT = 5126, 5123, 5125
+_FRAMES_PER_BLOCK = 4096  # frames whose rotations are made at once
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 
 
@@ -58,12 +61,34 @@ def quat_to_gltf(q_wxyz) -> np.ndarray:
 
 
 def _local_rotations(p: Processed) -> np.ndarray:
-    """``(F, S, 4)`` wxyz: the root's world rotation, every other segment's in its parent's."""
-    q = p.q_world_segment
-    out = np.empty_like(q)
-    for i, par in enumerate(p.parents):
-        out[:, i] = q[:, i] if par < 0 else qt.mul(qt.conj(q[:, par]), q[:, i])
+    """``(F, S, 4)`` float32, glTF's xyzw in its axes: the root's world rotation, every other
+    segment's in its parent's, normalised; made a block of frames at a time (every value is a
+    frame's own: the bits of the whole take at once), so a take processed without joints has
+    only a block of its segments' orientations in float64 at a time."""
+    F, S = len(p.t), len(p.segments)
+    out = np.empty((F, S, 4), np.float32)
+    for a in range(0, F, _FRAMES_PER_BLOCK):
+        q = p.q_world_segment_rows(a, min(F, a + _FRAMES_PER_BLOCK))
+        local = np.empty_like(q)
+        for i, par in enumerate(p.parents):
+            local[:, i] = q[:, i] if par < 0 else qt.mul(qt.conj(q[:, par]), q[:, i])
+        out[a : a + len(q)] = quat_to_gltf(qt.normalize(local)).astype(np.float32)
     return out
+
+
+def _glb(g: gl.GLTF2, blob: bytearray) -> bytes:
+    """The binary glTF container of ``g`` and its one buffer ``blob`` (its views laid out in
+    order, each at a multiple of 4 bytes, and padded to 4): what ``GLTF2.save_to_bytes`` joins,
+    without its copies of the buffer."""
+    align = g.required_alignment()
+    if align != 4 or len(blob) % 4:
+        raise ValueError("the glb's buffer must be padded to 4 bytes")
+    json_blob = g.gltf_to_json(separators=(",", ":"), indent=None).encode("utf-8")
+    json_blob += b" " * (-(12 + len(json_blob)) % align)
+    length = 12 + 2 * 8 + len(json_blob) + len(blob)
+    head = gl.MAGIC + struct.pack("<II", gl.GLTF_VERSION, length)
+    head += struct.pack("<I", len(json_blob)) + gl.JSON.encode() + json_blob
+    return b"".join([head, struct.pack("<I", len(blob)), gl.BIN.encode(), blob])
 
 
 def _box(a: np.ndarray, b: np.ndarray, width: float) -> np.ndarray:
@@ -147,7 +172,7 @@ def glb_bytes(p: Processed, *, mesh: bool = True, clock: TakeClock | None = None
     tr = to_gltf(p.p_world_root).astype(np.float32)
     sm.append(gl.AnimationSampler(input=t_acc, output=b.add(tr, _FLOAT, gl.VEC3), interpolation="LINEAR"))
     ch.append(gl.AnimationChannel(sampler=0, target=gl.AnimationChannelTarget(node=root, path="translation")))
-    q = quat_to_gltf(qt.normalize(_local_rotations(p))).astype(np.float32)
+    q = _local_rotations(p)
     for i in range(S):
         out = b.add(np.ascontiguousarray(q[:, i]), _FLOAT, gl.VEC4)
         sm.append(gl.AnimationSampler(input=t_acc, output=out, interpolation="LINEAR"))
@@ -194,7 +219,6 @@ def glb_bytes(p: Processed, *, mesh: bool = True, clock: TakeClock | None = None
     while len(b.data) % 4:
         b.data.append(0)
     g.buffers.append(gl.Buffer(byteLength=len(b.data)))
-    g.set_binary_blob(bytes(b.data))
     if F == 0:
         raise ValueError("no frames to export")
-    return b"".join(g.save_to_bytes())
+    return _glb(g, b.data)

@@ -28,11 +28,19 @@ import io
 
 import numpy as np
 
-from backend.export.text_rows import RowFormat, write_rows
+from backend.export.text_rows import BLOCK_ROWS, RowFormat, write_rows, write_text
 from backend.sessions.processing import Processed
 from fusion.math import quaternion as qt
 
-__all__ = ["Q_OPENSIM_WORLD", "OPENSIM_VERSION", "imu_segments", "sto_text", "mot_text"]
+__all__ = [
+    "Q_OPENSIM_WORLD",
+    "OPENSIM_VERSION",
+    "imu_segments",
+    "sto_text",
+    "mot_text",
+    "write_sto",
+    "write_mot",
+]
 
 #: imucap's ENU world (z up) -> OpenSim's ground (y up): -90 deg about x, wxyz
 Q_OPENSIM_WORLD = np.array([np.cos(np.pi / 4), -np.sin(np.pi / 4), 0.0, 0.0])
@@ -49,32 +57,53 @@ def imu_segments(p: Processed) -> list[str]:
 
 def sto_text(p: Processed) -> str:
     """The IMU orientations of ``p`` as an OpenSense ``.sto`` quaternion table (module docstring)."""
+    out = io.StringIO()
+    write_sto(out, p)
+    return out.getvalue()
+
+
+def write_sto(out, p: Processed) -> None:
+    """:func:`sto_text` written to the text or binary stream ``out`` a block of frames at a time
+    (every value is a frame's own: the same bytes as the whole take at once)."""
     segs = imu_segments(p)
     idx = [p.segments.index(s) for s in segs]
-    q = qt.mul(Q_OPENSIM_WORLD, p.q_world_segment[:, idx])
-    q = np.where(q[..., :1] < 0, -q, q)
-    out = io.StringIO()
-    out.write(
-        f"DataRate={p.rate_hz:.6f}\nDataType=Quaternion\nversion=3\nOpenSimVersion={OPENSIM_VERSION}\nendheader\n"
+    write_text(
+        out,
+        f"DataRate={p.rate_hz:.6f}\nDataType=Quaternion\nversion=3\nOpenSimVersion={OPENSIM_VERSION}\nendheader\n",
     )
-    out.write("\t".join(["time", *(f"{s}_imu" for s in segs)]) + "\n")
-    fmt = "\t".join(["%.6f"] + [",".join(["%.8f"] * 4)] * len(segs))  # time, then each IMU's wxyz
-    write_rows(out, np.concatenate([p.t[:, None], q.reshape(len(p.t), -1)], axis=1), RowFormat(fmt))
-    return out.getvalue()
+    write_text(out, "\t".join(["time", *(f"{s}_imu" for s in segs)]) + "\n")
+    fmt = RowFormat("\t".join(["%.6f"] + [",".join(["%.8f"] * 4)] * len(segs)))  # time, each IMU's wxyz
+    F = len(p.t)
+    for a in range(0, F, BLOCK_ROWS):
+        q = qt.mul(Q_OPENSIM_WORLD, p.q_world_segment_rows(a, min(F, a + BLOCK_ROWS))[:, idx])
+        q = np.where(q[..., :1] < 0, -q, q)
+        write_rows(out, np.concatenate([p.t[a : a + len(q), None], q.reshape(len(q), -1)], axis=1), fmt)
 
 
 def mot_text(p: Processed, name: str = "imucap_joint_angles") -> str:
     """The joint angles of ``p`` as an OpenSim ``.mot`` table in degrees (module docstring)."""
-    head = ["time"]
-    cols = [p.t[:, None]]
-    for j, a in p.angles.items():
-        head += [f"{j}_{n}" for n in p.angle_names[j]]
-        cols.append(np.degrees(a))
-    data = np.concatenate(cols, axis=1)
     out = io.StringIO()
-    out.write(
-        f"{name}\nversion=1\nnRows={data.shape[0]}\nnColumns={data.shape[1]}\ninDegrees=yes\nendheader\n"
-    )
-    out.write("\t".join(head) + "\n")
-    write_rows(out, data, RowFormat("%.6f", data.shape[1], "\t"))  # what np.savetxt writes
+    write_mot(out, p, name)
     return out.getvalue()
+
+
+def write_mot(out, p: Processed, name: str = "imucap_joint_angles") -> None:
+    """:func:`mot_text` written to the text or binary stream ``out`` a block of frames at a time;
+    a take processed without joints has its angles made a block at a time (the same bytes)."""
+    joints = list(p.angles) if p.p_world_joint is not None else list(p.angle_names)
+    head = ["time"]
+    for j in joints:
+        head += [f"{j}_{n}" for n in p.angle_names[j]]
+    F = len(p.t)
+    write_text(out, f"{name}\nversion=1\nnRows={F}\nnColumns={len(head)}\ninDegrees=yes\nendheader\n")
+    write_text(out, "\t".join(head) + "\n")
+    fmt = RowFormat("%.6f", len(head), "\t")  # what np.savetxt writes
+    for a in range(0, F, BLOCK_ROWS):
+        b = min(F, a + BLOCK_ROWS)
+        if p.p_world_joint is not None:
+            angles = {j: p.angles[j][a:b] for j in joints}
+        else:
+            angles = p.pose_rows(p.q_world_segment_rows(a, b), p.p_world_root[a:b])[1]
+        write_rows(
+            out, np.concatenate([p.t[a:b, None]] + [np.degrees(angles[j]) for j in joints], axis=1), fmt
+        )

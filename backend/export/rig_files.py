@@ -10,6 +10,8 @@ from __future__ import annotations
 import io
 import time
 import zipfile
+from collections.abc import Callable
+from typing import BinaryIO
 
 from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
@@ -31,23 +33,51 @@ RIG_README = """Rig and biomechanics files (docs/integrations.md):
 """
 
 
-def _opensim_files(p: Processed, stem: str) -> list[tuple[str, bytes]]:
-    from backend.export.opensim import mot_text, sto_text
+def _table_bytes(rows: int, columns: int) -> int:
+    """At most how many bytes a table of numbers takes as text (24 a cell, 256 a row more)."""
+    return rows * (24 * columns + 256)
 
-    return [(f"{stem}_imu.sto", sto_text(p).encode()), (f"{stem}_angles.mot", mot_text(p, stem).encode())]
+
+def _opensim_files(p: Processed, stem: str) -> list[tuple[str, Callable[[BinaryIO], None], int]]:
+    from backend.export.opensim import imu_segments, write_mot, write_sto
+
+    F = len(p.t)
+    return [
+        (
+            f"{stem}_imu.sto",
+            lambda out: write_sto(out, p),
+            _table_bytes(F, 1 + 4 * len(imu_segments(p))) + 4096,
+        ),
+        (
+            f"{stem}_angles.mot",
+            lambda out: write_mot(out, p, stem),
+            _table_bytes(F, 1 + 3 * len(p.angle_names)) + 65536,
+        ),
+    ]
 
 
 def rig_entries(
     p: Processed, stem: str, markers: list[dict], *, clock: TakeClock | None = None
-) -> list[tuple[str, bytes]]:
-    """``(file name, bytes)`` of every rig file of one actor, for the session's zip; ``clock``:
-    the wall clock of the frames (the glb's and c3d's timecode), if known."""
+) -> list[tuple[str, Callable[[BinaryIO], None], int]]:
+    """``(file name, write(out), at most how many bytes)`` of every rig file of one actor, for the
+    session's zip: ``write`` makes the file into the binary stream ``out`` when called (the
+    OpenSim tables a block of frames at a time; the c3d from the frames with joints, made then).
+    ``clock``: the wall clock of the frames (the glb's and c3d's timecode), if known."""
     from backend.export.c3d import c3d_bytes
     from backend.export.gltf import glb_bytes
 
+    F = len(p.t)
     return [
-        (f"{stem}.glb", glb_bytes(p, clock=clock)),
-        (f"{stem}.c3d", c3d_bytes(p, markers, clock=clock)),
+        (
+            f"{stem}.glb",
+            lambda out: out.write(glb_bytes(p, clock=clock)),
+            F * 64 * (len(p.segments) + 1) + (1 << 20),
+        ),
+        (
+            f"{stem}.c3d",
+            lambda out: out.write(c3d_bytes(p.with_joints(), markers, clock=clock)),
+            F * 16 * (8 * len(p.segments) + 3 * len(p.angle_names)) + (1 << 20),
+        ),
         *_opensim_files(p, stem),
     ]
 
@@ -61,7 +91,8 @@ def rig_file(
     created: float | None = None,
     clock: TakeClock | None = None,
 ) -> tuple[bytes, str, str]:
-    """``(bytes, file name, media type)`` of one download of :data:`RIG_FORMATS`.
+    """``(bytes, file name, media type)`` of one download of :data:`RIG_FORMATS`; ``p`` may be
+    processed without joints (the c3d makes them, the others need none).
 
     ``created``: the session's creation time (s since the epoch), the date of the opensim zip's
     entries (so the same session always gives the same bytes); ``clock``: the wall clock of the
@@ -74,15 +105,16 @@ def rig_file(
     if fmt == "c3d":
         from backend.export.c3d import c3d_bytes
 
-        return c3d_bytes(p, markers, clock=clock), f"{stem}.c3d", "application/octet-stream"
+        return c3d_bytes(p.with_joints(), markers, clock=clock), f"{stem}.c3d", "application/octet-stream"
     if fmt == "opensim":
         stamp = max(time.gmtime(float(created or 0.0))[:6], (1980, 1, 1, 0, 0, 0))
         buf = io.BytesIO()
         with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-            for name, data in _opensim_files(p, stem):
+            for name, write, size in _opensim_files(p, stem):  # each written into the zip as made
                 info = zipfile.ZipInfo(f"{stem}_opensim/{name}", date_time=stamp)
                 info.compress_type = zipfile.ZIP_DEFLATED
                 info.external_attr = 0o600 << 16
-                z.writestr(info, data)
+                with z.open(info, "w", force_zip64=size * 1.05 > zipfile.ZIP64_LIMIT) as f:
+                    write(f)
         return buf.getvalue(), f"{stem}_opensim.zip", "application/zip"
     raise ValueError(f"unknown rig format {fmt!r}; choose one of {', '.join(RIG_FORMATS)}")

@@ -11,14 +11,13 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
-import time
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
 from backend.export.bvh_rig import BvhOptions
-from backend.export.rig_files import RIG_FORMATS, RIG_README, rig_entries, rig_file
+from backend.export.rig_files import RIG_README, rig_entries, rig_file
+from backend.export.session_zip import SessionZip
 from backend.export.timecode import TakeClock, take_clock
 from backend.files import json_text
 from backend.sessions.names import safe_filename
@@ -41,6 +40,7 @@ __all__ = [
     "readme",
     "json_clock",
     "frames_clock",
+    "write_session_zip",
 ]
 
 FORMATS = ("raw", "csv", "bvh", "json", "zip")
@@ -246,7 +246,11 @@ def write_session_file(
     bvh: BvhOptions | None = None,
 ) -> tuple[str, str]:
     """:func:`make_session_file` written to the binary stream ``out`` (the csv and bvh tables a
-    block of rows at a time); returns ``(file name, media type)``."""
+    block of rows at a time, the zip member by member: :func:`write_session_zip`); returns
+    ``(file name, media type)``."""
+    if fmt == "zip" and table in TABLES:
+        write_session_zip(store, sid, meta, out, actor=actor, bvh=bvh)
+        return f"{file_stem(meta)}.zip", "application/zip"
     if fmt not in ("csv", "bvh") or table not in TABLES:
         f = make_session_file(store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
         out.write(f.data)
@@ -296,47 +300,72 @@ def make_session_file(
     if fmt == "json":
         skipped = session_skipped(store, sid)
         return SessionFile(_json_meta(store, sid, meta, skipped).encode(), f"{stem}.json", "application/json")
-    if fmt in ("csv", "bvh"):
+    if fmt in ("csv", "bvh", "zip"):
         buf = io.BytesIO()
         filename, media = write_session_file(store, sid, meta, fmt, buf, table=table, actor=actor, bvh=bvh)
         return SessionFile(buf.getvalue(), filename, media)
-    from backend.export.bvh import bvh_text
-    from backend.export.csv_export import frames_csv, samples_csv
+    p = process_session(store, sid, meta, actor, joints=False)[0]  # the c3d makes its joints
+    return SessionFile(
+        *rig_file(
+            p,
+            fmt,
+            _actor_stem(stem, p),
+            meta.get("markers") or [],
+            created=meta.get("created"),
+            clock=frames_clock(meta, p),
+        )
+    )
 
-    ps = process_session(store, sid, meta, actor, every_actor=fmt == "zip")
+
+def _table_bytes(rows: int, columns: int) -> int:
+    """At most how many bytes a table of numbers takes as text (a cell: 24 at most; a row's
+    fixed text and its marker or timecode: 256)."""
+    return rows * (24 * columns + 256)
+
+
+def write_session_zip(
+    store: SessionStore,
+    sid: str,
+    meta: dict,
+    out: BinaryIO,
+    *,
+    actor: int | None = None,
+    bvh: BvhOptions | None = None,
+) -> None:
+    """The zip of every file of session ``sid`` written to the seekable binary stream ``out``,
+    one member after the other (:class:`~backend.export.session_zip.SessionZip`): the raw file
+    copied, the tables written a block of rows at a time from the take processed without joints
+    (the same bytes as processed whole), the rig files of each actor from its frames with joints,
+    made one actor at a time. Raises what :func:`make_session_file` raises."""
+    from backend.export.bvh import write_bvh
+    from backend.export.bvh_rig import frame_times, rig_bones
+    from backend.export.csv_export import write_frames_csv, write_samples_csv
+
+    stem = file_stem(meta)
+    ps = process_session(store, sid, meta, actor, every_actor=True, joints=False)
     p = ps[0]
     markers = meta.get("markers") or []
     duration = meta.get("duration_s")
-    if fmt in RIG_FORMATS:
-        return SessionFile(
-            *rig_file(
-                p,
-                fmt,
-                _actor_stem(stem, p),
-                markers,
-                created=meta.get("created"),
-                clock=frames_clock(meta, p),
-            )
-        )
-    stamp = time.gmtime(float(meta.get("created") or 0.0))[:6]
-    stamp = max(stamp, (1980, 1, 1, 0, 0, 0))  # the earliest time a zip can hold
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-
-        def put(name: str, data: str | bytes) -> None:
-            info = zipfile.ZipInfo(f"{stem}/{name}", date_time=stamp)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o600 << 16
-            z.writestr(info, data)
-
-        put(f"{stem}.imucraw", store.raw_path(sid).read_bytes())
-        put(f"{stem}.json", _json_meta(store, sid, meta, p.skipped))
-        put(f"{stem}_samples.csv", samples_csv(p))
+    opts = bvh or BvhOptions()
+    labels = sum(len(str(m.get("label") or "marker")) + 3 for m in markers)
+    with SessionZip(out, stem, meta.get("created")) as z:
+        z.copy(f"{stem}.imucraw", store.raw_path(sid))
+        z.put(f"{stem}.json", _json_meta(store, sid, meta, p.skipped))
+        samples = sum(len(ns.t) for ns in p.nodes)
+        with z.member(f"{stem}_samples.csv", _table_bytes(samples, 15)) as f:
+            write_samples_csv(f, p)
         for pa in ps:
             clock = frames_clock(meta, pa)
-            put(f"{_actor_stem(stem, pa)}.csv", frames_csv(pa, markers, duration_s=duration, clock=clock))
-            put(f"{_actor_stem(stem, pa)}.bvh", bvh_text(pa, bvh, duration_s=duration))
-            for name, data in rig_entries(pa, _actor_stem(stem, pa), markers, clock=clock):
-                put(name, data)
-        put("README.txt", readme(ps, bvh or BvhOptions(), markers, duration, meta))
-    return SessionFile(buf.getvalue(), f"{stem}.zip", "application/zip")
+            columns = 7 * len(pa.segments) + 3 * len(pa.angle_names) + 7
+            with z.member(f"{_actor_stem(stem, pa)}.csv", _table_bytes(len(pa.t), columns) + labels) as f:
+                write_frames_csv(f, pa, markers, duration_s=duration, clock=clock)
+            bones = rig_bones(pa.segments, pa.parents, pa.p_parent_joint, pa.p_segment_end, opts)
+            n = len(frame_times(len(pa.t), pa.rate_hz, duration, opts.fps))
+            with z.member(
+                f"{_actor_stem(stem, pa)}.bvh", _table_bytes(n, 3 + 3 * len(bones)) + (1 << 20)
+            ) as f:
+                write_bvh(pa, f, bvh, duration_s=duration)
+            for name, write, size in rig_entries(pa, _actor_stem(stem, pa), markers, clock=clock):
+                with z.member(name, size) as f:
+                    write(f)
+        z.put("README.txt", readme(ps, opts, markers, duration, meta))

@@ -18,7 +18,7 @@ span (plus :data:`GRID_SLACK_S`), and what is left out is counted in ``Processed
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +98,30 @@ class Processed:
         if self.q_world_segment is not None:
             return self.q_world_segment[a:b]
         return self.segment_rows(a, b)
+
+    def with_joints(self) -> Processed:
+        """These frames with the segments' orientations, the joint positions and the angles of
+        the whole take (what ``joints=True`` keeps), made a block of frames at a time when the
+        take was processed without joints: every value is a frame's own, so the same bits."""
+        if self.q_world_segment is not None:
+            return self
+        F = len(self.t)
+        q = p_joint = None
+        angles: dict[str, np.ndarray] = {}
+        for a in range(0, F, _FRAMES_PER_BLOCK):
+            b = min(F, a + _FRAMES_PER_BLOCK)
+            q_b = self.segment_rows(a, b)
+            joints_b, angles_b = self.pose_rows(q_b, self.p_world_root[a:b])
+            if q is None:
+                q = np.empty((F,) + q_b.shape[1:])
+                p_joint = np.empty((F,) + joints_b.shape[1:])
+                angles = {j: np.empty((F,) + v.shape[1:]) for j, v in angles_b.items()}
+            q[a:b], p_joint[a:b] = q_b, joints_b
+            for j, v in angles_b.items():
+                angles[j][a:b] = v
+        return replace(
+            self, q_world_segment=q, p_world_joint=p_joint, angles=angles, segment_rows=None, pose_rows=None
+        )
 
 
 def read_samples(
