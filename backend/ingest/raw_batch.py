@@ -26,7 +26,6 @@ and the timeline kernel are one replay: each hands the next arrays only it knows
 
 from __future__ import annotations
 
-import zlib
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -55,7 +54,7 @@ from backend.protocol.layout import (
 )
 from backend.protocol.udp_codec import decode_datagram
 
-__all__ = ["RECORD_DTYPE", "RawBatch", "read_records", "read_batch"]
+__all__ = ["RECORD_DTYPE", "RawBatch", "read_records", "read_batch", "crc32s"]
 
 #: the 18-byte record header of :mod:`backend.ingest.raw_file`
 RECORD_DTYPE = np.dtype(
@@ -131,6 +130,48 @@ def _gather(buf, starts, lengths):  # pragma: no cover - compiled
     return out
 
 
+def _crc_tables() -> np.ndarray:
+    """zlib's CRC-32 (reflected 0xEDB88320) tables for eight bytes at a time, ``(8, 256)``."""
+    t = np.zeros((8, 256), np.int64)
+    for i in range(256):
+        c = i
+        for _ in range(8):
+            c = (c >> 1) ^ 0xEDB88320 if c & 1 else c >> 1
+        t[0, i] = c
+    for k in range(1, 8):
+        t[k] = (t[k - 1] >> 8) ^ t[0, t[k - 1] & 0xFF]
+    return t
+
+
+_CRC_TABLES = _crc_tables()
+
+
+@numba.njit(cache=True)
+def _crc32s(buf, starts, ends, t):  # pragma: no cover - compiled
+    """``zlib.crc32(buf[a:b])`` of every ``(a, b)`` of ``starts``, ``ends``, eight bytes a step."""
+    out = np.empty(len(starts), np.uint32)
+    for r in range(len(starts)):
+        c = np.int64(0xFFFFFFFF)
+        i, e = starts[r], ends[r]
+        while i + 8 <= e:
+            lo = c ^ (np.int64(buf[i]) | (np.int64(buf[i + 1]) << 8) | (np.int64(buf[i + 2]) << 16))
+            lo ^= np.int64(buf[i + 3]) << 24
+            c = t[7, lo & 0xFF] ^ t[6, (lo >> 8) & 0xFF] ^ t[5, (lo >> 16) & 0xFF] ^ t[4, (lo >> 24) & 0xFF]
+            c ^= t[3, buf[i + 4]] ^ t[2, buf[i + 5]] ^ t[1, buf[i + 6]] ^ t[0, buf[i + 7]]
+            i += 8
+        while i < e:
+            c = t[0, (c ^ buf[i]) & 0xFF] ^ (c >> 8)
+            i += 1
+        out[r] = c ^ 0xFFFFFFFF
+    return out
+
+
+def crc32s(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """``zlib.crc32(buf[a:b])`` of every span (``buf`` uint8; ``starts``, ``ends`` int64), uint32,
+    in one compiled loop instead of a Python call a record."""
+    return _crc32s(buf, np.asarray(starts, np.int64), np.asarray(ends, np.int64), _CRC_TABLES)
+
+
 def read_records(data: bytes) -> tuple[np.ndarray, np.ndarray, bool]:
     """``(headers, payload starts, truncated)`` of the records of a raw file's bytes, up to the
     first torn or corrupt one. ValueError if ``data`` does not start with the file magic."""
@@ -140,11 +181,8 @@ def read_records(data: bytes) -> tuple[np.ndarray, np.ndarray, bool]:
     starts, torn = _walk(buf)
     hdr = _gather(buf, starts, np.full(len(starts), RECORD_DTYPE.itemsize, np.int64)).view(RECORD_DTYPE)
     ends = starts + RECORD_DTYPE.itemsize + hdr["length"]
-    mv = memoryview(data)
     stored = np.frombuffer(_gather(buf, ends, np.full(len(ends), 4, np.int64)).tobytes(), "<u4")
-    crc = np.fromiter(
-        (zlib.crc32(mv[a:b]) for a, b in zip(starts.tolist(), ends.tolist())), np.uint32, len(ends)
-    )
+    crc = crc32s(buf, starts, ends)
     bad = np.flatnonzero(crc != stored)
     if len(bad):
         torn = True
@@ -173,11 +211,8 @@ def _udp_datagrams(buf: np.ndarray, data: bytes, hdr: np.ndarray, pay: np.ndarra
     g = np.flatnonzero(good)
     starts = pay[udp[cand[g]]]
     ends = starts + length[cand[g]] - UDP_CRC_BYTES
-    mv = memoryview(data)
     stored = np.frombuffer(_gather(buf, ends, np.full(len(ends), 4, np.int64)).tobytes(), "<u4")
-    crc = np.fromiter(
-        (zlib.crc32(mv[a:b]) for a, b in zip(starts.tolist(), ends.tolist())), np.uint32, len(g)
-    )
+    crc = crc32s(buf, starts, ends)
     good[g[crc != stored]] = False
     sealed = np.zeros(len(udp), bool)
     sealed[cand[good & (mtype != int(MsgType.SAMPLES))]] = True

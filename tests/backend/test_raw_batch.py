@@ -141,3 +141,17 @@ def test_several_gateways_interleaved(tmp_path):
     assert info["ingest"]["gateway_restarts"] == 1
     nodes, _ = read_samples(raw)
     assert sorted({n.gateway_id for n in nodes}) == [1, 2, 3]
+
+
+def test_the_compiled_crcs_are_zlibs():
+    import zlib
+
+    from backend.ingest.raw_batch import crc32s
+
+    rng = np.random.default_rng(4)
+    buf = rng.integers(0, 256, 200_000).astype(np.uint8)
+    starts = np.sort(rng.integers(0, 190_000, 3000))
+    ends = starts + rng.integers(0, 1500, 3000)
+    ends[:5] = starts[:5]  # empty spans
+    want = [zlib.crc32(buf[a:b].tobytes()) for a, b in zip(starts.tolist(), ends.tolist(), strict=True)]
+    np.testing.assert_array_equal(crc32s(buf, starts, ends), np.array(want, np.uint32), strict=True)
