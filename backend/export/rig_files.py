@@ -61,9 +61,9 @@ def rig_entries(
 ) -> list[tuple[str, Callable[[BinaryIO], None], int]]:
     """``(file name, write(out), at most how many bytes)`` of every rig file of one actor, for the
     session's zip: ``write`` makes the file into the binary stream ``out`` when called (the
-    OpenSim tables a block of frames at a time; the c3d from the frames with joints, made then).
+    OpenSim tables and the c3d a block of frames at a time).
     ``clock``: the wall clock of the frames (the glb's and c3d's timecode), if known."""
-    from backend.export.c3d import c3d_bytes
+    from backend.export.c3d import write_c3d
     from backend.export.gltf import glb_bytes
 
     F = len(p.t)
@@ -75,7 +75,7 @@ def rig_entries(
         ),
         (
             f"{stem}.c3d",
-            lambda out: out.write(c3d_bytes(p.with_joints(), markers, clock=clock)),
+            lambda out: write_c3d(out, p, markers, clock=clock),
             F * 16 * (8 * len(p.segments) + 3 * len(p.angle_names)) + (1 << 20),
         ),
         *_opensim_files(p, stem),
@@ -92,7 +92,7 @@ def rig_file(
     clock: TakeClock | None = None,
 ) -> tuple[bytes, str, str]:
     """``(bytes, file name, media type)`` of one download of :data:`RIG_FORMATS`; ``p`` may be
-    processed without joints (the c3d makes them, the others need none).
+    processed without joints (every file makes what it needs a block of frames at a time).
 
     ``created``: the session's creation time (s since the epoch), the date of the opensim zip's
     entries (so the same session always gives the same bytes); ``clock``: the wall clock of the
@@ -105,7 +105,7 @@ def rig_file(
     if fmt == "c3d":
         from backend.export.c3d import c3d_bytes
 
-        return c3d_bytes(p.with_joints(), markers, clock=clock), f"{stem}.c3d", "application/octet-stream"
+        return c3d_bytes(p, markers, clock=clock), f"{stem}.c3d", "application/octet-stream"
     if fmt == "opensim":
         stamp = max(time.gmtime(float(created or 0.0))[:6], (1980, 1, 1, 0, 0, 0))
         buf = io.BytesIO()

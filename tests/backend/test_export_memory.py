@@ -16,7 +16,7 @@ import pytest
 from backend.export.bvh import FLU_TO_BVH, BvhOptions, bvh_text, zxy_deg
 from backend.export.bvh_rig import bone_orientations, frame_times, resample, rig_bones
 from backend.ingest.raw_batch import read_batch
-from backend.sessions.processing import CountSamples, process_nodes, read_samples
+from backend.sessions.processing import CountSamples, Processed, process_nodes, read_samples
 from backend.suit.session_writer import write_session
 from backend.suit.virtual_suit import SuitParams, VirtualSuit
 from fusion.math import quaternion as qt
@@ -155,3 +155,51 @@ def test_the_frames_csv_in_blocks_is_the_whole_takes(take):
     assert [r.rsplit(",", 1)[0] for r in lines[1:]] == want
     marked = {r.split(",", 1)[0]: r.rsplit(",", 1)[1] for r in lines[1:] if not r.endswith(",")}
     assert marked == {"1.000000": "start", "44.000000": "b c | marker"}
+
+
+def test_the_c3d_in_blocks_is_ezc3ds_whole_take(take):
+    from backend.export.c3d import c3d_bytes
+
+    _, _, whole, lean = take
+    markers = [{"t_s": 1.0, "label": "start"}]
+    want = c3d_bytes(whole, markers, reference=True)
+    assert c3d_bytes(whole, markers) == want
+    assert c3d_bytes(lean, markers) == want
+
+
+def _long_frames(frames: int, joints: int) -> Processed:
+    """A two-segment figure of ``frames`` frames with ``joints`` sets of angles (made up)."""
+    rng = np.random.default_rng(3)
+    q = qt.normalize(rng.normal(size=(frames, 2, 4)))
+    q[::7, 1] = [1.0, -0.0, 0.0, -0.0]
+    angles = {f"j{k}": rng.normal(size=(frames, 3)) * (k % 3) for k in range(joints)}  # zeros, -0.0
+    for a in angles.values():
+        a[::5] *= -0.0
+    return Processed(
+        actor=1,
+        actors=(1,),
+        rate_hz=100.0,
+        t0=0.0,
+        t=np.arange(frames) / 100.0,
+        segments=("pelvis", "thigh_l"),
+        parents=(-1, 0),
+        p_parent_joint=np.array([[0.0, 0.0, 0.0], [0.0, 0.1, -0.05]]),
+        p_segment_end=np.array([[0.0, 0.0, 0.1], [0.0, 0.0, -0.4]]),
+        q_world_segment=q,
+        p_world_root=rng.normal(size=(frames, 3)),
+        p_world_joint=rng.normal(size=(frames, 2, 3)),
+        angles=angles,
+        angle_names={j: ("a", "b", "c") for j in angles},
+        nodes=[],
+    )
+
+
+@pytest.mark.parametrize(
+    ("frames", "joints"),
+    [(70_000, 1), (30_000, 100)],  # over 65,535 frames; over 65,535 blocks of data
+)
+def test_the_c3d_of_a_long_take_counts_its_frames_as_ezc3d(frames, joints):
+    from backend.export.c3d import c3d_bytes
+
+    p = _long_frames(frames, joints)
+    assert c3d_bytes(p) == c3d_bytes(p, reference=True)
