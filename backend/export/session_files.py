@@ -19,6 +19,7 @@ from backend.export.bvh_rig import BvhOptions
 from backend.export.rig_files import RIG_README, rig_entries, rig_file
 from backend.export.session_zip import SessionZip
 from backend.export.timecode import TakeClock, take_clock
+from backend.export.write_behind import WriteBehind
 from backend.files import json_text
 from backend.sessions.names import safe_filename
 from backend.sessions.processed_cache import cached_file, cached_path
@@ -260,16 +261,16 @@ def write_session_file(
 
     p = process_session(store, sid, meta, actor, joints=False)[0]  # the frames a block at a time
     stem = file_stem(meta)
-    if fmt == "bvh":
-        write_bvh(p, out, bvh, duration_s=meta.get("duration_s"))
-        return f"{_actor_stem(stem, p)}.bvh", "text/plain"
-    if table == "samples":
-        write_samples_csv(out, p)
-        return f"{stem}_samples.csv", "text/csv"
-    write_frames_csv(
-        out, p, meta.get("markers") or [], duration_s=meta.get("duration_s"), clock=frames_clock(meta, p)
-    )
-    return f"{_actor_stem(stem, p)}.csv", "text/csv"
+    with WriteBehind(out) as w:  # a block is written while the next is made
+        if fmt == "bvh":
+            write_bvh(p, w, bvh, duration_s=meta.get("duration_s"))
+            return f"{_actor_stem(stem, p)}.bvh", "text/plain"
+        if table == "samples":
+            write_samples_csv(w, p)
+            return f"{stem}_samples.csv", "text/csv"
+        clock = frames_clock(meta, p)
+        write_frames_csv(w, p, meta.get("markers") or [], duration_s=meta.get("duration_s"), clock=clock)
+        return f"{_actor_stem(stem, p)}.csv", "text/csv"
 
 
 def make_session_file(

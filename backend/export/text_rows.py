@@ -50,7 +50,7 @@ class RowFormat:
         self.text_at = np.cumsum([0] + [len(e) for e in enc]).astype(np.int64)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _cells_ok(block, decimals, p10, ok):  # pragma: no cover - compiled
     """Whether each cell can be written from ``round(|x| * 10**d)`` into ``ok``: False where
     that may not be the correctly rounded decimal (within a few ulps of a half, not finite, too
@@ -73,7 +73,7 @@ def _cells_ok(block, decimals, p10, ok):  # pragma: no cover - compiled
     return bad
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fill(block, ok, p10, decimals, text, text_at, py, py_at, tail, tail_at, out):  # pragma: no cover
     """The rows' bytes into ``out``; returns how many. A cell ``ok`` is written from
     ``round(|x| * 10**d)`` (and its sign bit); ``py``: Python's text of the cells not ``ok``, in
@@ -99,7 +99,14 @@ def _fill(block, ok, p10, decimals, text, text_at, py, py_at, tail, tail_at, out
             if (v < 0.0 or (v == 0.0 and math.copysign(1.0, v) < 0.0)) and (d >= 0 or x != 0):
                 out[pos] = 45  # '-'
                 pos += 1
-            ip = x // p10i[j]  # the integer part's digits, then the d decimals, written backwards
+            if d == 6:  # the integer part's digits, then the d decimals, written backwards
+                ip = x // 1000000  # (by a constant: a multiplication, not a division)
+            elif d == 8:
+                ip = x // 100000000
+            elif d == 5:
+                ip = x // 100000
+            else:
+                ip = x // p10i[j]
             fp = x - ip * p10i[j]
             n = 1
             while n < 19 and ip >= _POW10[n]:
