@@ -7,7 +7,9 @@ function the HTTP download answers with, each in a child process of its own:
 
 - cold: the session's cache emptied, the numba kernels compiled beforehand on a 1-s take (so the
   time is the export's, not the compiler's); wall time, x real time, the child's peak RSS (VmHWM);
-- cached: the same download again in a fresh child (a file read).
+- cached: the same download again in a fresh child (a file read: ``session_file`` reads the
+  whole cached file into memory, so its peak RSS is the file's size and more; the download route
+  streams the file from disk instead). The RSS target is the cold export's.
 
 Then the slowest format once more under cProfile (top 10 by own time), so the next step is clear.
 Prints a table with the speed targets (>= 360 x real time for BVH and CSV each, cached
@@ -18,6 +20,8 @@ Run::
     PYTHONPATH=. python benchmarks/export_speed.py              # the issue's 10-minute take
     PYTHONPATH=. python benchmarks/export_speed.py --minutes 1  # a quick look
     PYTHONPATH=. python benchmarks/export_speed.py --minutes 60 --formats bvh,csv:frames --no-profile
+
+Formats: ``bvh``, ``csv:frames``, ``csv:samples``, ``json``, ``zip``, ``glb``, ``c3d``, ``opensim``.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ import time
 from pathlib import Path
 
 FORMATS = (("bvh", "frames"), ("csv", "frames"), ("csv", "samples"), ("json", "frames"), ("zip", "frames"))
+FORMATS += (("glb", "frames"), ("c3d", "frames"), ("opensim", "frames"))
 TARGET_X = 360.0  # x real time, BVH and CSV
 TARGET_CACHED_S = 0.2
 TARGET_RSS_MB = 1024.0
@@ -121,7 +126,8 @@ def main() -> None:
     ap.add_argument(
         "--formats",
         default=",".join(f if f != "csv" else f"csv:{t}" for f, t in FORMATS),
-        help="which downloads, comma-separated (csv:frames, csv:samples, bvh, json, zip; default all)",
+        help="which downloads, comma-separated (csv:frames, csv:samples, bvh, json, zip, glb, c3d, opensim; "
+        "default all)",
     )
     ap.add_argument("--no-profile", action="store_true", help="skip the profiled run of the slowest")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -159,19 +165,18 @@ def main() -> None:
             )
         print()
         print(
-            f"| format | cold, s | x real time | peak RSS, MB | cached, s | {TARGET_X:.0f} x | "
-            f"cached <= {TARGET_CACHED_S} s | RSS < 1 GB |"
+            f"| format | cold, s | x real time | peak RSS, MB | cached, s | cached peak RSS, MB | "
+            f"{TARGET_X:.0f} x | cached <= {TARGET_CACHED_S} s | RSS < 1 GB |"
         )
-        print("|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|")
         for fmt, table, cold, cached in rows:
             x = take_s / cold["seconds"]
             name = fmt if fmt != "csv" else f"csv ({table})"
             speed = mark(x >= TARGET_X) if fmt in ("bvh", "csv") else "-"
             cached_ok = mark(cached["seconds"] <= TARGET_CACHED_S)
-            rss = max(cold["rss_mb"], cached["rss_mb"])
             print(
-                f"| {name} | {cold['seconds']:.2f} | {x:.0f} | {rss:.0f} | {cached['seconds']:.3f} | "
-                f"{speed} | {cached_ok} | {mark(rss < TARGET_RSS_MB)} |"
+                f"| {name} | {cold['seconds']:.2f} | {x:.0f} | {cold['rss_mb']:.0f} | {cached['seconds']:.3f} | "
+                f"{cached['rss_mb']:.0f} | {speed} | {cached_ok} | {mark(cold['rss_mb'] < TARGET_RSS_MB)} |"
             )
         if args.no_profile:
             return
