@@ -6,7 +6,9 @@ then every export format goes through :func:`backend.export.session_files.sessio
 function the HTTP download answers with, each in a child process of its own:
 
 - cold: the session's cache emptied, the numba kernels compiled beforehand on a 1-s take (so the
-  time is the export's, not the compiler's); wall time, x real time, the child's peak RSS (VmHWM);
+  time is the export's, not the compiler's); wall time of ``session_file`` (the file made into
+  the cache by ``session_download``, what the download route streams, then read into memory),
+  x real time, the child's peak RSS (VmHWM) after the export (the target) and after the read;
 - cached: the same download again in a fresh child (a file read: ``session_file`` reads the
   whole cached file into memory, so its peak RSS is the file's size and more; the download route
   streams the file from disk instead). The RSS target is the cold export's.
@@ -71,7 +73,7 @@ def make_take(root: Path, minutes: float, nodes: int, rate: int, seed: int = 1) 
 
 def child(args) -> None:
     """One download in this process; prints a JSON line with its time and the peak RSS."""
-    from backend.export.session_files import session_file
+    from backend.export.session_files import session_download, session_file
     from backend.sessions.processed_cache import clear_cache
     from backend.sessions.store import SessionStore
 
@@ -90,7 +92,9 @@ def child(args) -> None:
         prof = cProfile.Profile()
         prof.enable()
     t0 = time.perf_counter()
-    data = session_file(store, args.sid, meta, args.fmt, table=args.table).data
+    d = session_download(store, args.sid, meta, args.fmt, table=args.table)  # what the route serves
+    export_rss = vm_hwm_mb()
+    data = d.path.read_bytes() if d.data is None else d.data  # and session_file's read of it
     dt = time.perf_counter() - t0
     if prof is not None:
         import pstats
@@ -98,7 +102,7 @@ def child(args) -> None:
         prof.disable()
         pstats.Stats(prof, stream=sys.stderr).sort_stats("tottime").print_stats(10)
     store.close()
-    print(json.dumps({"seconds": dt, "bytes": len(data), "rss_mb": vm_hwm_mb()}))
+    print(json.dumps({"seconds": dt, "bytes": len(data), "rss_mb": vm_hwm_mb(), "export_rss_mb": export_rss}))
 
 
 def run_child(root, sid, fmt, table, *, cold, warm_sid="", profile=False) -> dict:
@@ -165,18 +169,19 @@ def main() -> None:
             )
         print()
         print(
-            f"| format | cold, s | x real time | peak RSS, MB | cached, s | cached peak RSS, MB | "
-            f"{TARGET_X:.0f} x | cached <= {TARGET_CACHED_S} s | RSS < 1 GB |"
+            f"| format | cold, s | x real time | export's peak RSS, MB | with the read, MB | cached, s | "
+            f"cached peak RSS, MB | {TARGET_X:.0f} x | cached <= {TARGET_CACHED_S} s | RSS < 1 GB |"
         )
-        print("|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for fmt, table, cold, cached in rows:
             x = take_s / cold["seconds"]
             name = fmt if fmt != "csv" else f"csv ({table})"
             speed = mark(x >= TARGET_X) if fmt in ("bvh", "csv") else "-"
             cached_ok = mark(cached["seconds"] <= TARGET_CACHED_S)
             print(
-                f"| {name} | {cold['seconds']:.2f} | {x:.0f} | {cold['rss_mb']:.0f} | {cached['seconds']:.3f} | "
-                f"{cached['rss_mb']:.0f} | {speed} | {cached_ok} | {mark(cold['rss_mb'] < TARGET_RSS_MB)} |"
+                f"| {name} | {cold['seconds']:.2f} | {x:.0f} | {cold['export_rss_mb']:.0f} | {cold['rss_mb']:.0f} | "
+                f"{cached['seconds']:.3f} | {cached['rss_mb']:.0f} | {speed} | {cached_ok} | "
+                f"{mark(cold['export_rss_mb'] < TARGET_RSS_MB)} |"
             )
         if args.no_profile:
             return

@@ -26,7 +26,9 @@ rate, and the time-of-day timecode of its first and last frame (``start_timecode
 
 from __future__ import annotations
 
+import io
 import struct
+from typing import BinaryIO
 
 import numpy as np
 import pygltflib as gl
@@ -35,7 +37,7 @@ from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
 from fusion.math import quaternion as qt
 
-__all__ = ["IMUCAP_TO_GLTF", "to_gltf", "quat_to_gltf", "glb_bytes", "BOX_WIDTH_M", "GENERATOR"]
+__all__ = ["IMUCAP_TO_GLTF", "to_gltf", "quat_to_gltf", "glb_bytes", "write_glb", "BOX_WIDTH_M", "GENERATOR"]
 
 #: rows: glTF axes X, Y, Z in imucap's (ENU world / FLU segment) coordinates
 IMUCAP_TO_GLTF = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
@@ -61,34 +63,35 @@ def quat_to_gltf(q_wxyz) -> np.ndarray:
 
 
 def _local_rotations(p: Processed) -> np.ndarray:
-    """``(F, S, 4)`` float32, glTF's xyzw in its axes: the root's world rotation, every other
+    """``(S, F, 4)`` float32 (each segment's frames one array), glTF's xyzw in its axes: the root's world rotation, every other
     segment's in its parent's, normalised; made a block of frames at a time (every value is a
     frame's own: the bits of the whole take at once), so a take processed without joints has
     only a block of its segments' orientations in float64 at a time."""
     F, S = len(p.t), len(p.segments)
-    out = np.empty((F, S, 4), np.float32)
+    out = np.empty((S, F, 4), np.float32)
     for a in range(0, F, _FRAMES_PER_BLOCK):
         q = p.q_world_segment_rows(a, min(F, a + _FRAMES_PER_BLOCK))
         local = np.empty_like(q)
         for i, par in enumerate(p.parents):
             local[:, i] = q[:, i] if par < 0 else qt.mul(qt.conj(q[:, par]), q[:, i])
-        out[a : a + len(q)] = quat_to_gltf(qt.normalize(local)).astype(np.float32)
+        out[:, a : a + len(q)] = quat_to_gltf(qt.normalize(local)).astype(np.float32).transpose(1, 0, 2)
     return out
 
 
-def _glb(g: gl.GLTF2, blob: bytearray) -> bytes:
-    """The binary glTF container of ``g`` and its one buffer ``blob`` (its views laid out in
-    order, each at a multiple of 4 bytes, and padded to 4): what ``GLTF2.save_to_bytes`` joins,
-    without its copies of the buffer."""
+def _write_glb(out: BinaryIO, g: gl.GLTF2, b: _Bin) -> None:
+    """The binary glTF container of ``g`` and its one buffer ``b`` (its views laid out in order,
+    each at a multiple of 4 bytes, padded to 4) to ``out``: the bytes ``GLTF2.save_to_bytes``
+    joins (which copies the buffer twice more)."""
     align = g.required_alignment()
-    if align != 4 or len(blob) % 4:
+    if align != 4 or b.length % 4:
         raise ValueError("the glb's buffer must be padded to 4 bytes")
     json_blob = g.gltf_to_json(separators=(",", ":"), indent=None).encode("utf-8")
     json_blob += b" " * (-(12 + len(json_blob)) % align)
-    length = 12 + 2 * 8 + len(json_blob) + len(blob)
-    head = gl.MAGIC + struct.pack("<II", gl.GLTF_VERSION, length)
-    head += struct.pack("<I", len(json_blob)) + gl.JSON.encode() + json_blob
-    return b"".join([head, struct.pack("<I", len(blob)), gl.BIN.encode(), blob])
+    length = 12 + 2 * 8 + len(json_blob) + b.length
+    out.write(gl.MAGIC + struct.pack("<II", gl.GLTF_VERSION, length))
+    out.write(struct.pack("<I", len(json_blob)) + gl.JSON.encode() + json_blob)
+    out.write(struct.pack("<I", b.length) + gl.BIN.encode())
+    b.write(out)
 
 
 def _box(a: np.ndarray, b: np.ndarray, width: float) -> np.ndarray:
@@ -118,20 +121,28 @@ _BOX_FACES = np.array(
 
 
 class _Bin:
-    """The binary chunk under construction: aligned buffer views and their accessors."""
+    """The binary chunk under construction: aligned buffer views and their accessors; the views'
+    arrays are kept as they are (no copy) and written out in order by :meth:`write`."""
 
     def __init__(self, g: gl.GLTF2):
         self.g = g
-        self.data = bytearray()
+        self.pieces: list = []
+        self.length = 0
+
+    def pad(self) -> None:
+        """Zeros up to the next multiple of 4 bytes."""
+        if self.length % 4:
+            self.pieces.append(bytes(4 - self.length % 4))
+            self.length += 4 - self.length % 4
 
     def add(self, arr: np.ndarray, ctype: int, atype: str, target: int | None = None, minmax=False) -> int:
-        while len(self.data) % 4:
-            self.data.append(0)
-        raw = np.ascontiguousarray(arr).tobytes()
+        self.pad()
+        raw = np.ascontiguousarray(arr)
         self.g.bufferViews.append(
-            gl.BufferView(buffer=0, byteOffset=len(self.data), byteLength=len(raw), target=target)
+            gl.BufferView(buffer=0, byteOffset=self.length, byteLength=raw.nbytes, target=target)
         )
-        self.data += raw
+        self.pieces.append(raw)
+        self.length += raw.nbytes
         count = arr.shape[0]
         acc = gl.Accessor(
             bufferView=len(self.g.bufferViews) - 1, componentType=ctype, count=count, type=atype
@@ -143,6 +154,10 @@ class _Bin:
         self.g.accessors.append(acc)
         return len(self.g.accessors) - 1
 
+    def write(self, out: BinaryIO) -> None:
+        for piece in self.pieces:
+            out.write(piece.reshape(-1).view(np.uint8) if isinstance(piece, np.ndarray) else piece)
+
 
 def glb_bytes(p: Processed, *, mesh: bool = True, clock: TakeClock | None = None) -> bytes:
     """The session's frames ``p`` as a binary glTF 2.0 file (see the module's docstring).
@@ -151,6 +166,15 @@ def glb_bytes(p: Processed, *, mesh: bool = True, clock: TakeClock | None = None
     ``clock``: the frames' wall clock (time 0: ``p.t`` = 0, the animation's time 0), written as
     ``asset.extras.timecode`` (:meth:`backend.export.timecode.TakeClock.to_dict`).
     """
+    out = io.BytesIO()
+    write_glb(out, p, mesh=mesh, clock=clock)
+    return out.getvalue()
+
+
+def write_glb(out: BinaryIO, p: Processed, *, mesh: bool = True, clock: TakeClock | None = None) -> None:
+    """:func:`glb_bytes` written to the binary stream ``out``: the animation's arrays are written
+    from where they were made (the rotations of every segment, float32, made a block of frames
+    at a time), with no copy of the file in memory."""
     S, F = len(p.segments), len(p.t)
     extras = {} if clock is None or not F else {"timecode": clock.to_dict(float(p.t[-1]))}
     g = gl.GLTF2(asset=gl.Asset(version="2.0", generator=GENERATOR, extras=extras))
@@ -172,10 +196,10 @@ def glb_bytes(p: Processed, *, mesh: bool = True, clock: TakeClock | None = None
     tr = to_gltf(p.p_world_root).astype(np.float32)
     sm.append(gl.AnimationSampler(input=t_acc, output=b.add(tr, _FLOAT, gl.VEC3), interpolation="LINEAR"))
     ch.append(gl.AnimationChannel(sampler=0, target=gl.AnimationChannelTarget(node=root, path="translation")))
-    q = _local_rotations(p)
+    q = _local_rotations(p)  # (S, F, 4): each segment's frames one array
     for i in range(S):
-        out = b.add(np.ascontiguousarray(q[:, i]), _FLOAT, gl.VEC4)
-        sm.append(gl.AnimationSampler(input=t_acc, output=out, interpolation="LINEAR"))
+        acc = b.add(q[i], _FLOAT, gl.VEC4)
+        sm.append(gl.AnimationSampler(input=t_acc, output=acc, interpolation="LINEAR"))
         ch.append(
             gl.AnimationChannel(
                 sampler=len(sm) - 1, target=gl.AnimationChannelTarget(node=i, path="rotation")
@@ -216,9 +240,8 @@ def glb_bytes(p: Processed, *, mesh: bool = True, clock: TakeClock | None = None
 
     g.scenes.append(gl.Scene(name="imucap", nodes=scene_nodes))
     g.scene = 0
-    while len(b.data) % 4:
-        b.data.append(0)
-    g.buffers.append(gl.Buffer(byteLength=len(b.data)))
+    b.pad()
+    g.buffers.append(gl.Buffer(byteLength=b.length))
     if F == 0:
         raise ValueError("no frames to export")
-    return _glb(g, b.data)
+    _write_glb(out, g, b)

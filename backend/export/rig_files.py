@@ -13,6 +13,7 @@ import zipfile
 from collections.abc import Callable
 from typing import BinaryIO
 
+from backend.export.text_rows import table_bytes
 from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
 
@@ -33,11 +34,6 @@ RIG_README = """Rig and biomechanics files (docs/integrations.md):
 """
 
 
-def _table_bytes(rows: int, columns: int) -> int:
-    """At most how many bytes a table of numbers takes as text (24 a cell, 256 a row more)."""
-    return rows * (24 * columns + 256)
-
-
 def _opensim_files(p: Processed, stem: str) -> list[tuple[str, Callable[[BinaryIO], None], int]]:
     from backend.export.opensim import imu_segments, write_mot, write_sto
 
@@ -46,12 +42,12 @@ def _opensim_files(p: Processed, stem: str) -> list[tuple[str, Callable[[BinaryI
         (
             f"{stem}_imu.sto",
             lambda out: write_sto(out, p),
-            _table_bytes(F, 1 + 4 * len(imu_segments(p))) + 4096,
+            table_bytes(F, 1 + 4 * len(imu_segments(p))) + 4096,
         ),
         (
             f"{stem}_angles.mot",
             lambda out: write_mot(out, p, stem),
-            _table_bytes(F, 1 + 3 * len(p.angle_names)) + 65536,
+            table_bytes(F, 1 + 3 * len(p.angle_names)) + 65536,
         ),
     ]
 
@@ -64,13 +60,13 @@ def rig_entries(
     OpenSim tables and the c3d a block of frames at a time).
     ``clock``: the wall clock of the frames (the glb's and c3d's timecode), if known."""
     from backend.export.c3d import write_c3d
-    from backend.export.gltf import glb_bytes
+    from backend.export.gltf import write_glb
 
     F = len(p.t)
     return [
         (
             f"{stem}.glb",
-            lambda out: out.write(glb_bytes(p, clock=clock)),
+            lambda out: write_glb(out, p, clock=clock),
             F * 64 * (len(p.segments) + 1) + (1 << 20),
         ),
         (

@@ -18,6 +18,7 @@ from typing import BinaryIO
 from backend.export.bvh_rig import BvhOptions
 from backend.export.rig_files import RIG_README, rig_entries, rig_file
 from backend.export.session_zip import SessionZip
+from backend.export.text_rows import table_bytes
 from backend.export.timecode import TakeClock, take_clock
 from backend.export.write_behind import WriteBehind
 from backend.files import json_text
@@ -247,11 +248,22 @@ def write_session_file(
     bvh: BvhOptions | None = None,
 ) -> tuple[str, str]:
     """:func:`make_session_file` written to the binary stream ``out`` (the csv and bvh tables a
-    block of rows at a time, the zip member by member: :func:`write_session_zip`); returns
-    ``(file name, media type)``."""
+    block of rows at a time, the glb and c3d from blocks of frames, the zip member by member:
+    :func:`write_session_zip`); returns ``(file name, media type)``."""
     if fmt == "zip" and table in TABLES:
         write_session_zip(store, sid, meta, out, actor=actor, bvh=bvh)
         return f"{file_stem(meta)}.zip", "application/zip"
+    if fmt in ("glb", "c3d") and table in TABLES:  # written from blocks of frames, without joints
+        from backend.export.c3d import write_c3d
+        from backend.export.gltf import write_glb
+
+        p = process_session(store, sid, meta, actor, joints=False)[0]
+        clock = frames_clock(meta, p)
+        if fmt == "glb":
+            write_glb(out, p, clock=clock)
+            return f"{_actor_stem(file_stem(meta), p)}.glb", "model/gltf-binary"
+        write_c3d(out, p, meta.get("markers") or [], clock=clock)
+        return f"{_actor_stem(file_stem(meta), p)}.c3d", "application/octet-stream"
     if fmt not in ("csv", "bvh") or table not in TABLES:
         f = make_session_file(store, sid, meta, fmt, table=table, actor=actor, bvh=bvh)
         out.write(f.data)
@@ -301,7 +313,7 @@ def make_session_file(
     if fmt == "json":
         skipped = session_skipped(store, sid)
         return SessionFile(_json_meta(store, sid, meta, skipped).encode(), f"{stem}.json", "application/json")
-    if fmt in ("csv", "bvh", "zip"):
+    if fmt in ("csv", "bvh", "zip", "glb", "c3d"):
         buf = io.BytesIO()
         filename, media = write_session_file(store, sid, meta, fmt, buf, table=table, actor=actor, bvh=bvh)
         return SessionFile(buf.getvalue(), filename, media)
@@ -316,12 +328,6 @@ def make_session_file(
             clock=frames_clock(meta, p),
         )
     )
-
-
-def _table_bytes(rows: int, columns: int) -> int:
-    """At most how many bytes a table of numbers takes as text (a cell: 24 at most; a row's
-    fixed text and its marker or timecode: 256)."""
-    return rows * (24 * columns + 256)
 
 
 def write_session_zip(
@@ -353,17 +359,17 @@ def write_session_zip(
         z.copy(f"{stem}.imucraw", store.raw_path(sid))
         z.put(f"{stem}.json", _json_meta(store, sid, meta, p.skipped))
         samples = sum(len(ns.t) for ns in p.nodes)
-        with z.member(f"{stem}_samples.csv", _table_bytes(samples, 15)) as f:
+        with z.member(f"{stem}_samples.csv", table_bytes(samples, 15)) as f:
             write_samples_csv(f, p)
         for pa in ps:
             clock = frames_clock(meta, pa)
             columns = 7 * len(pa.segments) + 3 * len(pa.angle_names) + 7
-            with z.member(f"{_actor_stem(stem, pa)}.csv", _table_bytes(len(pa.t), columns) + labels) as f:
+            with z.member(f"{_actor_stem(stem, pa)}.csv", table_bytes(len(pa.t), columns) + labels) as f:
                 write_frames_csv(f, pa, markers, duration_s=duration, clock=clock)
             bones = rig_bones(pa.segments, pa.parents, pa.p_parent_joint, pa.p_segment_end, opts)
             n = len(frame_times(len(pa.t), pa.rate_hz, duration, opts.fps))
             with z.member(
-                f"{_actor_stem(stem, pa)}.bvh", _table_bytes(n, 3 + 3 * len(bones)) + (1 << 20)
+                f"{_actor_stem(stem, pa)}.bvh", table_bytes(n, 3 + 3 * len(bones)) + (1 << 20)
             ) as f:
                 write_bvh(pa, f, bvh, duration_s=duration)
             for name, write, size in rig_entries(pa, _actor_stem(stem, pa), markers, clock=clock):

@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterator
 import numba
 import numpy as np
 
-__all__ = ["RowFormat", "format_rows", "write_rows", "write_text", "byte_writer", "BLOCK_ROWS"]
+__all__ = ["RowFormat", "format_rows", "write_rows", "write_text", "byte_writer", "table_bytes", "BLOCK_ROWS"]
 
 _FIELD = re.compile(r"%(?:\.(\d+)f|d)")
 #: rows per block
@@ -182,6 +182,12 @@ def format_rows(
             out = np.empty(size, np.uint8)
         n = _fill(block, ok, p10, fmt.decimals, fmt.text, fmt.text_at, py, py_at, tail, tail_at, out)
         yield out[:n].tobytes()
+
+
+def table_bytes(rows: int, columns: int) -> int:
+    """At most how many bytes a table of ``rows`` rows of ``columns`` numbers takes as text (a
+    cell of finite values up to 2**52 takes 18 at most: 24; a row's fixed text and tail: 256)."""
+    return rows * (24 * columns + 256)
 
 
 def byte_writer(out) -> Callable[[bytes], object]:
