@@ -319,7 +319,8 @@ def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, nod
     """:meth:`NodeTimelines.process` of every datagram op in order (configs and resets between
     them), per sample. ``tp``: max_gap_s, max_late_run, anchor_drift_ppm, clock_jump_s.
     Returns, per delivered sample in delivery order: its index in ``node_s``, unwrapped counter,
-    time (s), the releasing packet's receive time and the node's scale factors; and the number
+    time (s), the releasing packet's receive time and the config op that set the node's scale
+    factors (an index into ``op_lsb``: a number a sample, not its three scales); and the number
     of clock jumps."""
     max_gap_s, max_late_run, drift_ppm, jump_s = tp[0], np.int64(tp[1]), tp[2], tp[3]
     total = 0
@@ -330,7 +331,7 @@ def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, nod
     out_u = np.empty(total, np.int64)
     out_t = np.empty(total)
     out_now = np.empty(total)
-    out_lsb = np.empty((total, 3))  # the scales of gyr, acc, mag
+    out_cfg = np.empty(total, np.int32)  # the config op whose scales (gyr, acc, mag) it has
     u_max = np.full(64, -1, np.int64)
     window = np.zeros(64, np.uint64)
     offset = np.zeros(64)
@@ -338,7 +339,7 @@ def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, nod
     late_run = np.zeros(64, np.int64)
     last_t = np.full(64, -np.inf)
     rate = np.zeros(64)
-    lsb = np.zeros((64, 3))
+    cfg = np.zeros(64, np.int32)
     done = np.zeros(64, np.bool_)
     k_u = np.empty(65536, np.int64)
     k_i = np.empty(65536, np.int64)
@@ -351,7 +352,7 @@ def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, nod
         if c == _OP_CONFIG:
             n = arg[o]
             rate[n] = op_rate[o]
-            lsb[n] = op_lsb[o]
+            cfg[n] = o
             continue
         if c == _OP_RESET_ALL or c == _OP_RESET_NODE:
             lo = 0 if c == _OP_RESET_ALL else arg[o]
@@ -426,9 +427,9 @@ def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, nod
             out_u[pos] = k_u[k]
             out_t[pos] = t
             out_now[pos] = now[o]
-            out_lsb[pos] = lsb[n]
+            out_cfg[pos] = cfg[n]
             pos += 1
-    return out_i[:pos], out_u[:pos], out_t[:pos], out_now[:pos], out_lsb[:pos], jumps
+    return out_i[:pos], out_u[:pos], out_t[:pos], out_now[:pos], out_cfg[:pos], jumps
 
 
 class _Gateway:
@@ -603,9 +604,11 @@ def read_batch(path: str | Path, params=None, *, counts: bool = False) -> RawBat
         g = _Gateway(state, ev, decoded, params.timing, bad)
         g.run(last_recv)
         restarts += state.reorder.restarts
-        out_i, out_u, out_t, out_now, out_lsb, kj = _timelines(
-            *g.ops.arrays(), dg_start, n_rec, node_s, counter_s, status_s, tp
+        ops = g.ops.arrays()
+        out_i, out_u, out_t, out_now, out_cfg, kj = _timelines(
+            *ops, dg_start, n_rec, node_s, counter_s, status_s, tp
         )
+        op_lsb = ops[5]
         jumps += g.clock_jumps + int(kj)
         configs.update({(gid, c.node): c for c in state.configs if c is not None})
         # every array in node order once (the delivery order within a node), each node's a slice
@@ -616,8 +619,8 @@ def read_batch(path: str | Path, params=None, *, counts: bool = False) -> RawBat
         parts = (
             [slice(a, b) for a, b in zip([0, *cuts], [*cuts, len(node)], strict=True)] if len(node) else []
         )
-        scales = [(_scales if counts else np.asarray)(out_lsb[by_node[part]]) for part in parts]
-        del out_lsb
+        scales = [(_scales if counts else np.asarray)(op_lsb[out_cfg[by_node[part]]]) for part in parts]
+        del out_cfg
         out_u, out_t, out_now = out_u[by_node], out_t[by_node], out_now[by_node]
         status = status_s[out_i]
         kept = all_counts[out_i]
