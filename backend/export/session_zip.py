@@ -3,10 +3,11 @@ processed cache's file): each member is compressed as it is written, so a long t
 are never held in memory, whole or as text.
 
 Members are deflated at level :data:`ZIP_LEVEL` (1): on the exports' text tables zlib's level 1
-is about three times as fast as its default 6 for a file about 15 % larger (a 10-minute take's
-frames CSV: 64 MB/s and 21.5 % of its size at level 6, 181 MB/s and 24.9 % at level 1; the raw
-file deflates to 79 % at either). Any level is standard deflate: every unzip reads it. Entries
-carry the session's creation time (UTC), so the same session always zips to the same bytes.
+is about three times as fast as its default 6 for a member about 15 % larger (a 10-minute take's
+BVH: 64 MB/s and 21.5 % of its size at level 6, 181 MB/s and 24.9 % at level 1; the raw file
+deflates to 78-80 % at either; the whole zip comes out about 10 % larger). Any level is
+standard deflate: every unzip reads it. Entries carry the session's creation time (UTC), so the
+same session always zips to the same bytes.
 """
 
 from __future__ import annotations
