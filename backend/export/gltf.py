@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import io
 import struct
+import tempfile
 from typing import BinaryIO
 
 import numpy as np
@@ -62,20 +63,22 @@ def quat_to_gltf(q_wxyz) -> np.ndarray:
     return np.concatenate([to_gltf(q[..., 1:]), q[..., :1]], axis=-1)
 
 
-def _local_rotations(p: Processed) -> np.ndarray:
-    """``(S, F, 4)`` float32 (each segment's frames one array), glTF's xyzw in its axes: the root's world rotation, every other
-    segment's in its parent's, normalised; made a block of frames at a time (every value is a
-    frame's own: the bits of the whole take at once), so a take processed without joints has
-    only a block of its segments' orientations in float64 at a time."""
-    F, S = len(p.t), len(p.segments)
-    out = np.empty((S, F, 4), np.float32)
+def _local_rotations(p: Processed, spill) -> None:
+    """Into the binary file ``spill``, each segment's frames after the other (``S`` arrays of
+    ``(F, 4)`` float32, glTF's xyzw in its axes): the root's world rotation, every other segment's
+    in its parent's, normalised. Made a block of frames at a time (every value is a frame's own:
+    the bits of the whole take at once) and written to the file, not kept: an hour of 45
+    segments is 260 MB."""
+    F = len(p.t)
     for a in range(0, F, _FRAMES_PER_BLOCK):
         q = p.q_world_segment_rows(a, min(F, a + _FRAMES_PER_BLOCK))
         local = np.empty_like(q)
         for i, par in enumerate(p.parents):
             local[:, i] = q[:, i] if par < 0 else qt.mul(qt.conj(q[:, par]), q[:, i])
-        out[:, a : a + len(q)] = quat_to_gltf(qt.normalize(local)).astype(np.float32).transpose(1, 0, 2)
-    return out
+        rows = quat_to_gltf(qt.normalize(local)).astype(np.float32)
+        for i in range(rows.shape[1]):
+            spill.seek((i * F + a) * 16)
+            spill.write(np.ascontiguousarray(rows[:, i]).tobytes())
 
 
 def _write_glb(out: BinaryIO, g: gl.GLTF2, b: _Bin) -> None:
@@ -154,9 +157,29 @@ class _Bin:
         self.g.accessors.append(acc)
         return len(self.g.accessors) - 1
 
+    def add_file(self, f, offset: int, count: int, ctype: int, atype: str, nbytes: int) -> int:
+        """A view of ``nbytes`` bytes of the binary file ``f`` from ``offset`` (``count`` elements)."""
+        self.pad()
+        self.g.bufferViews.append(gl.BufferView(buffer=0, byteOffset=self.length, byteLength=nbytes))
+        self.pieces.append((f, offset, nbytes))
+        self.length += nbytes
+        acc = gl.Accessor(
+            bufferView=len(self.g.bufferViews) - 1, componentType=ctype, count=count, type=atype
+        )
+        self.g.accessors.append(acc)
+        return len(self.g.accessors) - 1
+
     def write(self, out: BinaryIO) -> None:
         for piece in self.pieces:
-            out.write(piece.reshape(-1).view(np.uint8) if isinstance(piece, np.ndarray) else piece)
+            if isinstance(piece, tuple):  # a span of a file, copied a megabyte at a time
+                f, offset, left = piece
+                f.seek(offset)
+                while left > 0:
+                    chunk = f.read(min(left, 1 << 20))
+                    out.write(chunk)
+                    left -= len(chunk)
+            else:
+                out.write(piece.reshape(-1).view(np.uint8) if isinstance(piece, np.ndarray) else piece)
 
 
 def glb_bytes(p: Processed, *, mesh: bool = True, clock: TakeClock | None = None) -> bytes:
@@ -172,9 +195,9 @@ def glb_bytes(p: Processed, *, mesh: bool = True, clock: TakeClock | None = None
 
 
 def write_glb(out: BinaryIO, p: Processed, *, mesh: bool = True, clock: TakeClock | None = None) -> None:
-    """:func:`glb_bytes` written to the binary stream ``out``: the animation's arrays are written
-    from where they were made (the rotations of every segment, float32, made a block of frames
-    at a time), with no copy of the file in memory."""
+    """:func:`glb_bytes` written to the binary stream ``out``, with no copy of the file in memory:
+    the rotations of every segment (float32) are made a block of frames at a time into a
+    temporary file and copied from there."""
     S, F = len(p.segments), len(p.t)
     extras = {} if clock is None or not F else {"timecode": clock.to_dict(float(p.t[-1]))}
     g = gl.GLTF2(asset=gl.Asset(version="2.0", generator=GENERATOR, extras=extras))
@@ -196,9 +219,10 @@ def write_glb(out: BinaryIO, p: Processed, *, mesh: bool = True, clock: TakeCloc
     tr = to_gltf(p.p_world_root).astype(np.float32)
     sm.append(gl.AnimationSampler(input=t_acc, output=b.add(tr, _FLOAT, gl.VEC3), interpolation="LINEAR"))
     ch.append(gl.AnimationChannel(sampler=0, target=gl.AnimationChannelTarget(node=root, path="translation")))
-    q = _local_rotations(p)  # (S, F, 4): each segment's frames one array
+    spill = tempfile.TemporaryFile()  # noqa: SIM115 - closed below, after the file is written
+    _local_rotations(p, spill)
     for i in range(S):
-        acc = b.add(q[i], _FLOAT, gl.VEC4)
+        acc = b.add_file(spill, i * F * 16, F, _FLOAT, gl.VEC4, F * 16)
         sm.append(gl.AnimationSampler(input=t_acc, output=acc, interpolation="LINEAR"))
         ch.append(
             gl.AnimationChannel(
@@ -242,6 +266,9 @@ def write_glb(out: BinaryIO, p: Processed, *, mesh: bool = True, clock: TakeCloc
     g.scene = 0
     b.pad()
     g.buffers.append(gl.Buffer(byteLength=b.length))
-    if F == 0:
-        raise ValueError("no frames to export")
-    _write_glb(out, g, b)
+    try:
+        if F == 0:
+            raise ValueError("no frames to export")
+        _write_glb(out, g, b)
+    finally:
+        spill.close()

@@ -17,7 +17,7 @@ from backend.export.text_rows import table_bytes
 from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
 
-__all__ = ["RIG_FORMATS", "RIG_README", "rig_file", "rig_entries"]
+__all__ = ["RIG_FORMATS", "RIG_README", "rig_file", "rig_entries", "write_opensim_zip"]
 
 RIG_FORMATS = ("glb", "c3d", "opensim")
 
@@ -103,14 +103,20 @@ def rig_file(
 
         return c3d_bytes(p, markers, clock=clock), f"{stem}.c3d", "application/octet-stream"
     if fmt == "opensim":
-        stamp = max(time.gmtime(float(created or 0.0))[:6], (1980, 1, 1, 0, 0, 0))
         buf = io.BytesIO()
-        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-            for name, write, size in _opensim_files(p, stem):  # each written into the zip as made
-                info = zipfile.ZipInfo(f"{stem}_opensim/{name}", date_time=stamp)
-                info.compress_type = zipfile.ZIP_DEFLATED
-                info.external_attr = 0o600 << 16
-                with z.open(info, "w", force_zip64=size * 1.05 > zipfile.ZIP64_LIMIT) as f:
-                    write(f)
+        write_opensim_zip(buf, p, stem, created=created)
         return buf.getvalue(), f"{stem}_opensim.zip", "application/zip"
     raise ValueError(f"unknown rig format {fmt!r}; choose one of {', '.join(RIG_FORMATS)}")
+
+
+def write_opensim_zip(out: BinaryIO, p: Processed, stem: str, *, created: float | None = None) -> None:
+    """The ``opensim`` download (:func:`rig_file`) written to the seekable binary stream ``out``,
+    its two tables each written into the zip as they are made."""
+    stamp = max(time.gmtime(float(created or 0.0))[:6], (1980, 1, 1, 0, 0, 0))
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, write, size in _opensim_files(p, stem):
+            info = zipfile.ZipInfo(f"{stem}_opensim/{name}", date_time=stamp)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o600 << 16
+            with z.open(info, "w", force_zip64=size * 1.05 > zipfile.ZIP64_LIMIT) as f:
+                write(f)

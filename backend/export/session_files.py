@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import BinaryIO
 
 from backend.export.bvh_rig import BvhOptions
-from backend.export.rig_files import RIG_README, rig_entries, rig_file
+from backend.export.rig_files import RIG_FORMATS, RIG_README, rig_entries, write_opensim_zip
 from backend.export.session_zip import SessionZip
 from backend.export.text_rows import table_bytes
 from backend.export.timecode import TakeClock, take_clock
@@ -248,17 +248,20 @@ def write_session_file(
     bvh: BvhOptions | None = None,
 ) -> tuple[str, str]:
     """:func:`make_session_file` written to the binary stream ``out`` (the csv and bvh tables a
-    block of rows at a time, the glb and c3d from blocks of frames, the zip member by member:
+    block of rows at a time, the rig files from blocks of frames, the zip member by member:
     :func:`write_session_zip`); returns ``(file name, media type)``."""
     if fmt == "zip" and table in TABLES:
         write_session_zip(store, sid, meta, out, actor=actor, bvh=bvh)
         return f"{file_stem(meta)}.zip", "application/zip"
-    if fmt in ("glb", "c3d") and table in TABLES:  # written from blocks of frames, without joints
+    if fmt in RIG_FORMATS and table in TABLES:  # written from blocks of frames, without joints
         from backend.export.c3d import write_c3d
         from backend.export.gltf import write_glb
 
         p = process_session(store, sid, meta, actor, joints=False)[0]
         clock = frames_clock(meta, p)
+        if fmt == "opensim":
+            write_opensim_zip(out, p, _actor_stem(file_stem(meta), p), created=meta.get("created"))
+            return f"{_actor_stem(file_stem(meta), p)}_opensim.zip", "application/zip"
         if fmt == "glb":
             write_glb(out, p, clock=clock)
             return f"{_actor_stem(file_stem(meta), p)}.glb", "model/gltf-binary"
@@ -313,21 +316,9 @@ def make_session_file(
     if fmt == "json":
         skipped = session_skipped(store, sid)
         return SessionFile(_json_meta(store, sid, meta, skipped).encode(), f"{stem}.json", "application/json")
-    if fmt in ("csv", "bvh", "zip", "glb", "c3d"):
-        buf = io.BytesIO()
-        filename, media = write_session_file(store, sid, meta, fmt, buf, table=table, actor=actor, bvh=bvh)
-        return SessionFile(buf.getvalue(), filename, media)
-    p = process_session(store, sid, meta, actor, joints=False)[0]  # the c3d makes its joints
-    return SessionFile(
-        *rig_file(
-            p,
-            fmt,
-            _actor_stem(stem, p),
-            meta.get("markers") or [],
-            created=meta.get("created"),
-            clock=frames_clock(meta, p),
-        )
-    )
+    buf = io.BytesIO()
+    filename, media = write_session_file(store, sid, meta, fmt, buf, table=table, actor=actor, bvh=bvh)
+    return SessionFile(buf.getvalue(), filename, media)
 
 
 def write_session_zip(
