@@ -310,14 +310,20 @@ def bone_orientations(bones: list[Bone], parents, q_world_segment: np.ndarray) -
     """(F, B, 4) world orientation of every bone (FLU, wxyz), from the segments' (F, S, 4)."""
     F = q_world_segment.shape[0]
     out = np.empty((F, len(bones), 4))
-    for k, b in enumerate(bones):
+    special = [bool(b.coupling) or (b.share < 1.0 and parents[b.segment] >= 0) for b in bones]
+    own = [k for k, s in enumerate(special) if not s]
+    if own:  # the bones with their segment's whole rotation at once: each value is a frame's own
+        q_sb = np.array([bones[k].q_segment_bone for k in own], dtype=float)
+        out[:, own] = qt.normalize(qt.mul(q_world_segment[:, [bones[k].segment for k in own]], q_sb))
+    for k in (k for k, s in enumerate(special) if s):  # coupled, or a share of the parent's rotation
+        b = bones[k]
         q_seg = q_world_segment[:, b.segment]
         ps = parents[b.segment]
         if b.coupling == "neck":
             q_seg = neck_orientation(q_world_segment[:, ps], q_seg, COUPLING)
         elif b.coupling:
             q_seg = clavicle_orientation(q_world_segment[:, ps], q_seg, b.coupling[-1], COUPLING)
-        elif b.share < 1.0 and ps >= 0:
+        else:
             q_par = q_world_segment[:, ps]
             rel = qt.positive_w(qt.mul(qt.conj(q_par), q_seg))
             q_seg = qt.mul(q_par, qt.from_rotvec(qt.to_rotvec(rel) * b.share))

@@ -29,6 +29,11 @@ rate, and the time-of-day timecode of its first and last frame (``start_timecode
 
 from __future__ import annotations
 
+import io
+import struct
+import tempfile
+from typing import BinaryIO
+
 import numpy as np
 import pygltflib as gl
 
@@ -36,7 +41,7 @@ from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
 from fusion.math import quaternion as qt
 
-__all__ = ["IMUCAP_TO_GLTF", "to_gltf", "quat_to_gltf", "glb_bytes", "BOX_WIDTH_M", "GENERATOR"]
+__all__ = ["IMUCAP_TO_GLTF", "to_gltf", "quat_to_gltf", "glb_bytes", "write_glb", "BOX_WIDTH_M", "GENERATOR"]
 
 #: rows: glTF axes X, Y, Z in imucap's (ENU world / FLU segment) coordinates
 IMUCAP_TO_GLTF = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
@@ -45,6 +50,7 @@ BOX_WIDTH_M = 0.04
 GENERATOR = "imucap"
 
 _FLOAT, _USHORT, _UINT = 5126, 5123, 5125
+_FRAMES_PER_BLOCK = 4096  # frames whose rotations are made at once
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 
 
@@ -60,13 +66,38 @@ def quat_to_gltf(q_wxyz) -> np.ndarray:
     return np.concatenate([to_gltf(q[..., 1:]), q[..., :1]], axis=-1)
 
 
-def _local_rotations(p: Processed) -> np.ndarray:
-    """``(F, S, 4)`` wxyz: the root's world rotation, every other segment's in its parent's."""
-    q = p.q_world_segment
-    out = np.empty_like(q)
-    for i, par in enumerate(p.parents):
-        out[:, i] = q[:, i] if par < 0 else qt.mul(qt.conj(q[:, par]), q[:, i])
-    return out
+def _local_rotations(p: Processed, spill) -> None:
+    """Into the binary file ``spill``, each segment's frames after the other (``S`` arrays of
+    ``(F, 4)`` float32, glTF's xyzw in its axes): the root's world rotation, every other segment's
+    in its parent's, normalised. Made a block of frames at a time (every value is a frame's own:
+    the bits of the whole take at once) and written to the file, not kept: an hour of 45
+    segments is 260 MB."""
+    F = len(p.t)
+    for a in range(0, F, _FRAMES_PER_BLOCK):
+        q = p.q_world_segment_rows(a, min(F, a + _FRAMES_PER_BLOCK))
+        local = np.empty_like(q)
+        for i, par in enumerate(p.parents):
+            local[:, i] = q[:, i] if par < 0 else qt.mul(qt.conj(q[:, par]), q[:, i])
+        rows = quat_to_gltf(qt.normalize(local)).astype(np.float32)
+        for i in range(rows.shape[1]):
+            spill.seek((i * F + a) * 16)
+            spill.write(np.ascontiguousarray(rows[:, i]).tobytes())
+
+
+def _write_glb(out: BinaryIO, g: gl.GLTF2, b: _Bin) -> None:
+    """The binary glTF container of ``g`` and its one buffer ``b`` (its views laid out in order,
+    each at a multiple of 4 bytes, padded to 4) to ``out``: the bytes ``GLTF2.save_to_bytes``
+    joins (which copies the buffer twice more)."""
+    align = g.required_alignment()
+    if align != 4 or b.length % 4:
+        raise ValueError("the glb's buffer must be padded to 4 bytes")
+    json_blob = g.gltf_to_json(separators=(",", ":"), indent=None).encode("utf-8")
+    json_blob += b" " * (-(12 + len(json_blob)) % align)
+    length = 12 + 2 * 8 + len(json_blob) + b.length
+    out.write(gl.MAGIC + struct.pack("<II", gl.GLTF_VERSION, length))
+    out.write(struct.pack("<I", len(json_blob)) + gl.JSON.encode() + json_blob)
+    out.write(struct.pack("<I", b.length) + gl.BIN.encode())
+    b.write(out)
 
 
 def _markers(markers: list[dict]) -> list[dict]:
@@ -109,20 +140,28 @@ _BOX_FACES = np.array(
 
 
 class _Bin:
-    """The binary chunk under construction: aligned buffer views and their accessors."""
+    """The binary chunk under construction: aligned buffer views and their accessors; the views'
+    arrays are kept as they are (no copy) and written out in order by :meth:`write`."""
 
     def __init__(self, g: gl.GLTF2):
         self.g = g
-        self.data = bytearray()
+        self.pieces: list = []
+        self.length = 0
+
+    def pad(self) -> None:
+        """Zeros up to the next multiple of 4 bytes."""
+        if self.length % 4:
+            self.pieces.append(bytes(4 - self.length % 4))
+            self.length += 4 - self.length % 4
 
     def add(self, arr: np.ndarray, ctype: int, atype: str, target: int | None = None, minmax=False) -> int:
-        while len(self.data) % 4:
-            self.data.append(0)
-        raw = np.ascontiguousarray(arr).tobytes()
+        self.pad()
+        raw = np.ascontiguousarray(arr)
         self.g.bufferViews.append(
-            gl.BufferView(buffer=0, byteOffset=len(self.data), byteLength=len(raw), target=target)
+            gl.BufferView(buffer=0, byteOffset=self.length, byteLength=raw.nbytes, target=target)
         )
-        self.data += raw
+        self.pieces.append(raw)
+        self.length += raw.nbytes
         count = arr.shape[0]
         acc = gl.Accessor(
             bufferView=len(self.g.bufferViews) - 1, componentType=ctype, count=count, type=atype
@@ -133,6 +172,30 @@ class _Bin:
             acc.max = [float(x) for x in flat.max(axis=0)]
         self.g.accessors.append(acc)
         return len(self.g.accessors) - 1
+
+    def add_file(self, f, offset: int, count: int, ctype: int, atype: str, nbytes: int) -> int:
+        """A view of ``nbytes`` bytes of the binary file ``f`` from ``offset`` (``count`` elements)."""
+        self.pad()
+        self.g.bufferViews.append(gl.BufferView(buffer=0, byteOffset=self.length, byteLength=nbytes))
+        self.pieces.append((f, offset, nbytes))
+        self.length += nbytes
+        acc = gl.Accessor(
+            bufferView=len(self.g.bufferViews) - 1, componentType=ctype, count=count, type=atype
+        )
+        self.g.accessors.append(acc)
+        return len(self.g.accessors) - 1
+
+    def write(self, out: BinaryIO) -> None:
+        for piece in self.pieces:
+            if isinstance(piece, tuple):  # a span of a file, copied a megabyte at a time
+                f, offset, left = piece
+                f.seek(offset)
+                while left > 0:
+                    chunk = f.read(min(left, 1 << 20))
+                    out.write(chunk)
+                    left -= len(chunk)
+            else:
+                out.write(piece.reshape(-1).view(np.uint8) if isinstance(piece, np.ndarray) else piece)
 
 
 def glb_bytes(
@@ -145,6 +208,22 @@ def glb_bytes(
     ``asset.extras.timecode`` (:meth:`backend.export.timecode.TakeClock.to_dict`). ``markers``:
     ``[{"t_s": s on the frames' time, "label": str}]``, written as the animation's extras.
     """
+    out = io.BytesIO()
+    write_glb(out, p, mesh=mesh, clock=clock, markers=markers)
+    return out.getvalue()
+
+
+def write_glb(
+    out: BinaryIO,
+    p: Processed,
+    *,
+    mesh: bool = True,
+    clock: TakeClock | None = None,
+    markers: list[dict] | None = None,
+) -> None:
+    """:func:`glb_bytes` written to the binary stream ``out``, with no copy of the file in memory:
+    the rotations of every segment (float32) are made a block of frames at a time into a
+    temporary file and copied from there."""
     S, F = len(p.segments), len(p.t)
     extras = {} if clock is None or not F else {"timecode": clock.to_dict(float(p.t[-1]))}
     g = gl.GLTF2(asset=gl.Asset(version="2.0", generator=GENERATOR, extras=extras))
@@ -166,10 +245,11 @@ def glb_bytes(
     tr = to_gltf(p.p_world_root).astype(np.float32)
     sm.append(gl.AnimationSampler(input=t_acc, output=b.add(tr, _FLOAT, gl.VEC3), interpolation="LINEAR"))
     ch.append(gl.AnimationChannel(sampler=0, target=gl.AnimationChannelTarget(node=root, path="translation")))
-    q = quat_to_gltf(qt.normalize(_local_rotations(p))).astype(np.float32)
+    spill = tempfile.TemporaryFile()  # noqa: SIM115 - closed below, after the file is written
+    _local_rotations(p, spill)
     for i in range(S):
-        out = b.add(np.ascontiguousarray(q[:, i]), _FLOAT, gl.VEC4)
-        sm.append(gl.AnimationSampler(input=t_acc, output=out, interpolation="LINEAR"))
+        acc = b.add_file(spill, i * F * 16, F, _FLOAT, gl.VEC4, F * 16)
+        sm.append(gl.AnimationSampler(input=t_acc, output=acc, interpolation="LINEAR"))
         ch.append(
             gl.AnimationChannel(
                 sampler=len(sm) - 1, target=gl.AnimationChannelTarget(node=i, path="rotation")
@@ -211,10 +291,11 @@ def glb_bytes(
 
     g.scenes.append(gl.Scene(name="imucap", nodes=scene_nodes))
     g.scene = 0
-    while len(b.data) % 4:
-        b.data.append(0)
-    g.buffers.append(gl.Buffer(byteLength=len(b.data)))
-    g.set_binary_blob(bytes(b.data))
-    if F == 0:
-        raise ValueError("no frames to export")
-    return b"".join(g.save_to_bytes())
+    b.pad()
+    g.buffers.append(gl.Buffer(byteLength=b.length))
+    try:
+        if F == 0:
+            raise ValueError("no frames to export")
+        _write_glb(out, g, b)
+    finally:
+        spill.close()
