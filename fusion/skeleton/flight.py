@@ -208,6 +208,7 @@ def gate_stance(
     backdate: bool = True,
     sure_l=None,
     sure_r=None,
+    fast: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`step` over a recording: ``(stance_l, stance_r, airborne, z_node, vz_node)``, the
     flags ``(T,)`` with the feet in the air unflagged, :attr:`FlightState.airborne` ``(T, 2)`` and
@@ -216,8 +217,40 @@ def gate_stance(
     with a flagged foot within ``params.lift_m`` of the floor (at most ``backdate_max_s`` back;
     the samples after it rerun without pins); False: as :func:`step` live, sample by sample.
     ``sure_l``, ``sure_r``: (T,) the zero-velocity test's own flags (:func:`step`'s ``sure``;
-    default none)."""
+    default none). ``fast``: the compiled loop (:func:`fusion.skeleton.flight_kernel.gate_loop`,
+    the same bits); False: this module's Python loop over :func:`step`, the reference."""
     T = len(stance_l)
+    n_back = int(round(params.backdate_max_s / dt))
+    if fast:
+        from fusion.skeleton.flight_kernel import gate_loop
+
+        def flags(f):
+            return np.zeros(T, dtype=bool) if f is None else np.ascontiguousarray(f, dtype=bool)
+
+        prm = np.array(
+            [
+                params.floor_z,
+                params.contact_tol_m,
+                params.accel_noise**2,
+                params.pin_noise_m**2,
+                params.max_flight_s,
+            ]
+        )
+        return gate_loop(
+            prm,
+            np.ascontiguousarray(np.min(np.asarray(c_l)[..., 2], axis=1), dtype=float),
+            np.ascontiguousarray(np.min(np.asarray(c_r)[..., 2], axis=1), dtype=float),
+            flags(stance_l),
+            flags(stance_r),
+            flags(sure_l),
+            flags(sure_r),
+            float(dt),
+            np.ascontiguousarray(f_world_z, dtype=float),
+            np.ascontiguousarray(r_world_z, dtype=float),
+            float(params.lift_m),
+            n_back,
+            bool(backdate),
+        )
     state = FlightState()
     out_l = np.zeros(T, dtype=bool)
     out_r = np.zeros(T, dtype=bool)
@@ -232,7 +265,6 @@ def gate_stance(
     ul = no if sure_l is None else np.asarray(sure_l, dtype=bool).tolist()
     ur = no if sure_r is None else np.asarray(sure_r, dtype=bool).tolist()
     ground_t, ground_state = -1, None  # the last sample with a foot surely on the floor
-    n_back = int(round(params.backdate_max_s / dt))
     for t in range(T):
         was_standing = t > 0 and (out_l[t - 1] or out_r[t - 1])
         out_l[t], out_r[t] = step(

@@ -129,3 +129,31 @@ def test_the_flight_filter_unflags_feet_in_the_air_and_keeps_them_on_the_floor()
         FlightParams(contact_tol_m=0.0)
     with pytest.raises(ValueError, match="max_flight_s"):
         FlightParams(max_flight_s=0.0)
+
+
+@pytest.mark.parametrize("backdate_s", [0.0, 0.15])
+def test_the_compiled_loop_gives_the_python_loops_bits(backdate_s):
+    """gate_stance's compiled loop against its Python loop over step(): the jump, then random
+    flags, drifting accelerations (flights past max_flight_s), zero-velocity flags and NaNs."""
+    q, truth, _ = _jump()
+    pelvis = _true_pelvis(q, truth)
+    c = sites_from_root(SK, q, FOOT_SITES["l"] + FOOT_SITES["r"])
+    T = len(q)
+    rng = np.random.default_rng(3)
+    both = np.ones(T, bool)
+    fz, rz = pelvis.f_world[:, 2].copy(), pelvis.r_world[:, 2].copy()
+    cases = [(c, both, both, None, None, fz, rz)]
+    fz2 = fz + rng.normal(0.0, 3.0, T) + 2.0 * np.sin(np.arange(T) / 7.0)
+    fz2[rng.random(T) < 0.05] = np.nan
+    rz2 = rz.copy()
+    rz2[rng.random(T) < 0.05] = np.nan
+    c2 = c + rng.normal(0.0, 0.02, c.shape)
+    cases.append((c2, rng.random(T) < 0.7, rng.random(T) < 0.6, rng.random(T) < 0.2, rng.random(T) < 0.2, fz2, rz2))
+    prm = FlightParams(backdate_max_s=backdate_s, max_flight_s=0.3)
+    for cc, sl, sr, ul, ur, f, r in cases:
+        args = (cc[:, :3], cc[:, 3:], sl, sr, 1.0 / RATE, f, r, prm)
+        fast = gate_stance(*args, sure_l=ul, sure_r=ur)
+        ref = gate_stance(*args, sure_l=ul, sure_r=ur, fast=False)
+        for a, b in zip(fast, ref):
+            np.testing.assert_array_equal(a, b)
+        assert (~fast[0]).any() and fast[0].any()  # the case gates some feet, keeps others
