@@ -148,7 +148,9 @@ def test_the_compiled_loop_gives_the_python_loops_bits(backdate_s):
     rz2 = rz.copy()
     rz2[rng.random(T) < 0.05] = np.nan
     c2 = c + rng.normal(0.0, 0.02, c.shape)
-    cases.append((c2, rng.random(T) < 0.7, rng.random(T) < 0.6, rng.random(T) < 0.2, rng.random(T) < 0.2, fz2, rz2))
+    cases.append(
+        (c2, rng.random(T) < 0.7, rng.random(T) < 0.6, rng.random(T) < 0.2, rng.random(T) < 0.2, fz2, rz2)
+    )
     prm = FlightParams(backdate_max_s=backdate_s, max_flight_s=0.3)
     for cc, sl, sr, ul, ur, f, r in cases:
         args = (cc[:, :3], cc[:, 3:], sl, sr, 1.0 / RATE, f, r, prm)
