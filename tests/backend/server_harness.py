@@ -90,6 +90,13 @@ class Server:
         with urllib.request.urlopen(req, timeout=timeout) as r:
             return r.status, json.loads(r.read() or b"null")
 
+    def post_any(self, path: str, body: dict | None = None, timeout=60, method: str = "POST"):
+        """:meth:`post`, with a refusal's ``(status, JSON answer)`` returned instead of raised."""
+        try:
+            return self.post(path, body, timeout=timeout, method=method)
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read() or b"null")
+
     def wait_ready(self, samples: bool = True, timeout: float = 90.0) -> dict:
         t_end = time.monotonic() + timeout
         last = None

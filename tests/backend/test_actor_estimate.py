@@ -5,7 +5,6 @@ the measured ones kept, saved (and over a restart) or only answered, 422 naming 
 from __future__ import annotations
 
 import json
-import urllib.error
 
 import pytest
 
@@ -13,13 +12,6 @@ from fusion.skeleton.body_estimate import estimate_body
 from tests.backend.server_harness import Server
 
 ACTOR = 7
-
-
-def _post(srv: Server, path: str, body: dict) -> tuple[int, dict]:
-    try:
-        return srv.post(path, body)
-    except urllib.error.HTTPError as e:
-        return e.code, json.loads(e.read())
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +30,7 @@ def server(tmp_path_factory):
 
 
 def test_lengths_from_a_given_height(server):
-    code, r = _post(server, f"/api/actors/{ACTOR}/estimate", {"height_m": 1.80, "save": False})
+    code, r = server.post_any(f"/api/actors/{ACTOR}/estimate", {"height_m": 1.80, "save": False})
     assert code == 200 and r["saved"] is False and r["height_from"] == "given"
     assert r["segment_lengths_m"]["thigh"] == pytest.approx(0.44)  # 0.245 x 1.80 = 0.441, to 1 cm
     assert r["segment_lengths_m"]["shank"] == pytest.approx(0.44)
@@ -49,7 +41,7 @@ def test_lengths_from_a_given_height(server):
 
 def test_height_from_measured_lengths_kept_and_saved(server):
     measured = {"thigh": 0.49, "shank": 0.49}  # 0.49 / 0.245 = 2.00 m, 0.49 / 0.246 = 1.99 m
-    code, r = _post(server, f"/api/actors/{ACTOR}/estimate", {"segment_lengths_m": measured})
+    code, r = server.post_any(f"/api/actors/{ACTOR}/estimate", {"segment_lengths_m": measured})
     assert code == 200 and r["saved"] is True and r["height_from"] == "lengths"
     assert r["height_m"] == pytest.approx(2.0)  # their mean, 1.996 m, to 1 cm
     assert 0.06 < r["uncertainty_m"]["height_m"] < 0.08  # 5 % / sqrt(2)
@@ -61,9 +53,9 @@ def test_height_from_measured_lengths_kept_and_saved(server):
 
 
 def test_no_height_and_no_ratio_length_keeps_the_height(server):
-    code, r = _post(server, f"/api/actors/{ACTOR}/estimate", {"height_m": 1.64})
+    code, r = server.post_any(f"/api/actors/{ACTOR}/estimate", {"height_m": 1.64})
     assert code == 200
-    code, r = _post(server, f"/api/actors/{ACTOR}/estimate", {"segment_lengths_m": {"hip_width": 0.17}})
+    code, r = server.post_any(f"/api/actors/{ACTOR}/estimate", {"segment_lengths_m": {"hip_width": 0.17}})
     assert code == 200 and r["height_from"] == "current" and r["height_m"] == 1.64
     assert r["segment_lengths_m"]["hip_width"] == 0.17
 
@@ -78,13 +70,13 @@ def test_no_height_and_no_ratio_length_keeps_the_height(server):
     ],
 )
 def test_bad_input_is_refused_naming_the_field(server, body, loc):
-    code, r = _post(server, f"/api/actors/{ACTOR}/estimate", body)
+    code, r = server.post_any(f"/api/actors/{ACTOR}/estimate", body)
     assert code == 422, r
     assert r["detail"][0]["loc"] == loc
 
 
 def test_an_unknown_actor_is_404(server):
-    code, r = _post(server, "/api/actors/99/estimate", {"height_m": 1.7})
+    code, r = server.post_any("/api/actors/99/estimate", {"height_m": 1.7})
     assert code == 404 and "GET /api/actors" in r["detail"]
 
 

@@ -5,22 +5,12 @@ CMU skeleton the virtual suit plays)."""
 
 from __future__ import annotations
 
-import json
-import urllib.error
-
 import pytest
 
 from tests.backend.server_harness import Server, run_wizard_steps
 from tests.backend.walk_truth import true_legs
 
 DURATIONS = {"still": 2.5, "npose": 2.5, "walk": 6.0}
-
-
-def _post(srv: Server, path: str, body: dict) -> tuple[int, dict]:
-    try:
-        return srv.post(path, body)
-    except urllib.error.HTTPError as e:
-        return e.code, json.loads(e.read())
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +25,7 @@ def server(tmp_path_factory):
 
 def test_without_a_walk_there_is_nothing_to_estimate_from(server):
     actor = server.get("/api/actors")["actors"][0]["id"]
-    code, r = _post(server, f"/api/actors/{actor}/estimate", {"from": "walk", "save": False})
+    code, r = server.post_any(f"/api/actors/{actor}/estimate", {"from": "walk", "save": False})
     assert code == 409 and "calibrate it with the wizard" in r["detail"], r
 
 
@@ -56,7 +46,7 @@ def test_the_walk_measures_the_demo_actors_legs(server):
     actor = acc["actor"]
     status, _ = server.post("/api/calibration/reset", {"kind": "heading", "actor": actor})
     assert status == 200  # a quick reset since: the last accepted calibration's walk still counts
-    code, r = _post(server, f"/api/actors/{actor}/estimate", {"from": "walk", "save": False})
+    code, r = server.post_any(f"/api/actors/{actor}/estimate", {"from": "walk", "save": False})
     assert code == 200, r
     assert r["height_from"] == "walk" and r["walk"]["legs"] == legs
     assert r["height_m"] == pytest.approx(legs["height_m"], abs=0.006)  # rounded to 1 cm
@@ -64,5 +54,5 @@ def test_the_walk_measures_the_demo_actors_legs(server):
     assert leg == pytest.approx(truth["vertical_m"], rel=0.05)
     assert r["uncertainty_m"]["thigh"] < r["uncertainty_m"]["upper_arm"]  # measured vs from the ratio
 
-    code, r = _post(server, f"/api/actors/{actor}/estimate", {"from": "walk", "height_m": 1.8})
+    code, r = server.post_any(f"/api/actors/{actor}/estimate", {"from": "walk", "height_m": 1.8})
     assert code == 422 and r["detail"][0]["loc"] == ["body", "height_m"], r
