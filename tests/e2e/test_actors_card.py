@@ -20,15 +20,21 @@ pytestmark = pytest.mark.skipif(
 )
 
 
+def _edit_the_actor(server, browser):
+    """The demo's one actor, a phone-sized page on the dashboard with the actor's edit form open
+    and the page errors it collects: ``(actor, page, form selector, errors)``."""
+    (actor,) = server.get("/api/actors")["actors"]
+    page = browser.new_page(viewport={"width": 390, "height": 844})
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(server.base + "/")
+    page.click(f"#actors .actor[data-actor='{actor['id']}'] button.edit", timeout=20000)
+    return actor, page, f"#actors form[data-actor='{actor['id']}']", errors
+
+
 def test_the_actors_card_edits_height_and_segment_lengths(tmp_path):
     with running_server(tmp_path / "sessions") as server, chromium_browser() as browser:
-        (actor,) = server.get("/api/actors")["actors"]
-        page = browser.new_page(viewport={"width": 390, "height": 844})
-        errors = []
-        page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto(server.base + "/")
-        page.click(f"#actors .actor[data-actor='{actor['id']}'] button.edit", timeout=20000)
-        form = f"#actors form[data-actor='{actor['id']}']"
+        actor, page, form, errors = _edit_the_actor(server, browser)
         page.fill(f"{form} input[name=name]", "Ana")
         page.fill(f"{form} input[name=height_m]", "1.6")
         page.fill(f"{form} input[name=len-thigh]", "0.45")
@@ -53,13 +59,8 @@ def test_the_actors_card_edits_height_and_segment_lengths(tmp_path):
 
 def test_from_the_walk_says_what_to_do_without_a_calibration_walk(tmp_path):
     with running_server(tmp_path / "sessions") as server, chromium_browser() as browser:
-        (actor,) = server.get("/api/actors")["actors"]
-        page = browser.new_page(viewport={"width": 390, "height": 844})
-        errors = []
-        page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto(server.base + "/")
-        page.click(f"#actors .actor[data-actor='{actor['id']}'] button.edit", timeout=20000)
-        page.click(f"#actors form[data-actor='{actor['id']}'] button.estimate-walk")
+        _, page, form, errors = _edit_the_actor(server, browser)
+        page.click(f"{form} button.estimate-walk")
         page.wait_for_function(
             "document.getElementById('actor-status').innerText.includes('No estimate')", timeout=20000
         )
