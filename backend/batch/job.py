@@ -8,10 +8,11 @@ reprocess makes its file the same way with the method replaced
 (:func:`~backend.export.session_files.make_session_file`, past the cache: it leaves the sessions'
 folders as they were).
 
-The task writes the output file itself (on a cluster, ``--out`` is a shared path), through a
-temporary file renamed into place, so a file named after a session is always complete: a batch
-that is killed leaves only ``*.tmp`` files, and the next run skips exactly the sessions whose file
-is there.
+The task writes the output file itself (on a cluster, ``--out`` is a shared path or a URL),
+through a temporary file renamed into place, so a file named after a session is always complete: a
+batch that is killed leaves only ``*.tmp`` files, and the next run skips exactly the sessions whose
+file is there. Sessions at a URL are read from a copy of the one session the task is for
+(:mod:`backend.batch.location`).
 """
 
 from __future__ import annotations
@@ -19,11 +20,10 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
+from backend.batch.location import LocationError, Output, is_url, staged_session
 from backend.export.bvh_rig import BvhOptions
 from backend.export.session_files import FORMATS, TABLES, file_stem, make_session_file, session_file
-from backend.files import atomic_path
 from backend.sessions.errors import Conflict
 from backend.sessions.processing import UnknownActor
 from backend.sessions.store import SessionNotFound, SessionStore
@@ -57,7 +57,7 @@ class Job:
     fmt : str
         One of :data:`backend.export.session_files.FORMATS`.
     out_dir : str
-        The folder the files are written to (shared by the workers on a cluster).
+        The folder or fsspec URL the files are written to (shared by the workers on a cluster).
     method : str or None
         ``reprocess``: the orientation method (a name of :data:`fusion.orientation.BATCH_METHODS`).
     table, actor, bvh
@@ -119,40 +119,46 @@ def output_name(meta: dict, job: Job) -> str:
 
 
 def run_session(sessions: str, sid: str, job: Job) -> Outcome:
-    """Make ``job``'s file of session ``sid`` of the sessions folder ``sessions`` (a Dask task).
+    """Make ``job``'s file of session ``sid`` of the sessions folder (or fsspec URL) ``sessions``
+    (a Dask task).
 
     Returns an :class:`Outcome`; the errors of a session that cannot be exported (no raw data, a
-    raw file that is not one, unreadable metadata, still recording) come back as ``failed`` with
-    the reason. Anything else is raised, for the batch to report with its type.
+    raw file that is not one, unreadable metadata, still recording, a URL that cannot be read or
+    written) come back as ``failed`` with the reason. Anything else is raised, for the batch to
+    report with its type.
     """
     t0 = time.monotonic()
     name = None
+    out = Output(job.out_dir)
     try:
-        # not opened: no index is built or written (many tasks read one folder at once)
-        store = SessionStore(sessions)
-        try:
-            meta = store.get(sid)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"its meta.json is not valid JSON ({exc}): restore it from a backup") from None
-        if meta.get("state") in ("recording", "calibrating"):
-            raise Conflict("still recording: stop it first")
-        name = output_name(meta, job)
-        out = Path(job.out_dir) / name
-        if out.is_file():
-            return Outcome(sid, "skipped", name, out.stat().st_size)
-        meta["size_bytes"] = store.size(sid)
-        make = session_file
-        if job.action == "reprocess":
-            # made without the cache: the session's own downloads never ask for another method, so
-            # the archive is left as it was (and a shared one may be read-only)
-            meta = {**meta, "fusion": {**meta.get("fusion", {}), "method": job.method}}
-            make = make_session_file
-        f = make(store, sid, meta, job.fmt, table=job.table, actor=job.actor, bvh=job.bvh)
-        with atomic_path(out) as tmp:
-            tmp.write_bytes(f.data)
+        with staged_session(sessions, sid) as folder:
+            # not opened: no index is built or written (many tasks read one folder at once)
+            store = SessionStore(folder)
+            try:
+                meta = store.get(sid)
+            except json.JSONDecodeError as exc:
+                raise ValueError(
+                    f"its meta.json is not valid JSON ({exc}): restore it from a backup"
+                ) from None
+            if meta.get("state") in ("recording", "calibrating"):
+                raise Conflict("still recording: stop it first")
+            name = output_name(meta, job)
+            there, size = out.exists(name)
+            if there:
+                return Outcome(sid, "skipped", name, size)
+            meta["size_bytes"] = store.size(sid)
+            # a copy of a session at a URL is gone after the task: no processed cache written into it
+            make = make_session_file if is_url(sessions) else session_file
+            if job.action == "reprocess":
+                # made without the cache: the session's own downloads never ask for another method, so
+                # the archive is left as it was (and a shared one may be read-only)
+                meta = {**meta, "fusion": {**meta.get("fusion", {}), "method": job.method}}
+                make = make_session_file
+            f = make(store, sid, meta, job.fmt, table=job.table, actor=job.actor, bvh=job.bvh)
+            out.write(name, f.data)
     except SessionNotFound:
         return _failed(sid, name, t0, "no session folder with a meta.json of that id")
-    except (Conflict, UnknownActor, ValueError) as exc:
+    except (Conflict, UnknownActor, LocationError, ValueError) as exc:
         return _failed(sid, name, t0, str(exc))
     except OSError as exc:
         return _failed(sid, name, t0, f"{exc.strerror or exc}: {exc.filename or ''}".rstrip(": "))

@@ -1,6 +1,7 @@
-"""A batch on Dask distributed: the sessions of a folder (:func:`list_sessions`), the cluster it
-runs on (:func:`dask_client`: a ``LocalCluster`` of worker processes, or an existing scheduler)
-and the run itself (:func:`run_batch`: one task per session, outcomes as they finish).
+"""A batch on Dask distributed: the cluster it runs on (:func:`dask_client`: a ``LocalCluster``
+of worker processes, or an existing scheduler) and the run itself (:func:`run_batch`: one task per
+session, outcomes as they finish). The sessions of a folder or URL: :mod:`backend.batch.location`
+(:func:`list_sessions` is re-exported here).
 """
 
 from __future__ import annotations
@@ -10,10 +11,9 @@ import logging
 import os
 import uuid
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 from backend.batch.job import Job, Outcome, run_session
-from backend.sessions.names import is_valid_id
+from backend.batch.location import absolute, list_sessions
 
 __all__ = ["list_sessions", "default_workers", "dask_client", "run_batch", "ClusterUnavailable"]
 
@@ -24,15 +24,6 @@ CONNECT_TIMEOUT_S = 30.0
 class ClusterUnavailable(RuntimeError):
     """The scheduler cannot be reached, or the workers asked for did not come; the message says
     what to start."""
-
-
-def list_sessions(folder: str | os.PathLike) -> list[str]:
-    """The ids of the session folders in the sessions folder ``folder`` (sorted; a folder named
-    like a session id with a ``meta.json``, readable or not: an unreadable one is a failure to
-    report, not a session to pass over silently). FileNotFoundError if ``folder`` is missing."""
-    return sorted(
-        d.name for d in Path(folder).iterdir() if is_valid_id(d.name) and (d / "meta.json").exists()
-    )
 
 
 def default_workers() -> int:
@@ -91,7 +82,7 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator:
 def run_batch(
     client, sessions: str | os.PathLike, ids: list[str], job: Job, on_outcome: Callable[[Outcome], None]
 ) -> list[Outcome]:
-    """Run ``job`` on every session of ``ids`` in the sessions folder ``sessions``, one Dask task
+    """Run ``job`` on every session of ``ids`` in the sessions folder or URL ``sessions``, one Dask task
     each; ``on_outcome(outcome)`` as each finishes; returns the outcomes in the order of ``ids``.
 
     A task that raised, or whose worker died, is a ``failed`` outcome with the error's type and
@@ -100,7 +91,7 @@ def run_batch(
     from distributed import as_completed
 
     token = uuid.uuid4().hex[:8]  # keys unique to this run: a shared scheduler never mixes two runs
-    folder = os.path.abspath(sessions)  # not resolved: a shared mount may be a link here and not there
+    folder = absolute(sessions)
     futures = {
         client.submit(
             run_session, folder, sid, job, key=f"imucap-{job.action}-{sid}-{token}", pure=False

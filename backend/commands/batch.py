@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import sys
 import time
-from pathlib import Path
 
 from backend.commands.errors import CliError
 from backend.commands.options import add_file_options, bvh_options
@@ -24,7 +22,9 @@ interruption and the sessions whose file is there are skipped.
 
 Without --scheduler the batch runs on a Dask LocalCluster of --workers processes on this machine.
 With --scheduler it runs on that cluster (`dask scheduler` and `dask worker tcp://HOST:8786` on
-the machines): the workers must see --sessions and --out at the same paths (a shared folder).
+the machines): the workers must see --sessions and --out at the same paths (a shared folder), or
+give fsspec URLs (s3://bucket/archive, sftp://host/archive, zip://sessions::file:///study.zip;
+the protocol's fsspec package, such as s3fs, installed on every worker).
 
 Exit status: 0 every session written or already there; {EXIT_FAILED} the batch ran but some sessions
 failed (listed at the end with the reason); 2 bad options or no cluster to run on; 130
@@ -44,9 +44,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("action", choices=("export", "reprocess"), help="what to do with each session")
-    p.add_argument("--sessions", type=Path, required=True, metavar="DIR", help="the sessions folder")
     p.add_argument(
-        "--out", type=Path, required=True, metavar="DIR", help="where the files go (made if missing)"
+        "--sessions", required=True, metavar="DIR|URL", help="the sessions folder, or an fsspec URL of one"
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR|URL",
+        help="where the files go (a folder or URL, made if missing)",
     )
     p.add_argument(
         "--method",
@@ -72,9 +77,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from backend.batch.job import Job
+    from backend.batch.location import LocationError, Output, absolute, list_sessions
     from backend.batch.progress import Progress, summary_lines
-    from backend.batch.run import ClusterUnavailable, dask_client, list_sessions, run_batch
-    from backend.files import make_private_folder
+    from backend.batch.run import ClusterUnavailable, dask_client, run_batch
 
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers must be 1 or more, got {args.workers}")
@@ -82,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         job = Job(
             args.action,
             args.format,
-            os.path.abspath(args.out),
+            absolute(args.out),
             method=args.method,
             table=args.table,
             actor=args.actor,
@@ -92,12 +97,16 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     try:
         ids = list_sessions(args.sessions)
+    except LocationError as exc:
+        raise CliError(str(exc)) from None
     except OSError as exc:
         raise CliError(f"cannot list the sessions folder {args.sessions}: {exc.strerror or exc}") from None
     if not ids:
         raise CliError(f"no sessions in {args.sessions} (session folders hold a meta.json)")
     try:
-        make_private_folder(args.out, parents=True)
+        Output(job.out_dir).make()
+    except LocationError as exc:
+        raise CliError(str(exc)) from None
     except OSError as exc:
         raise CliError(f"cannot make the output folder {args.out}: {exc.strerror or exc}") from None
     what = f"batch {args.action} {args.format}"

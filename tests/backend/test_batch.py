@@ -5,9 +5,11 @@ with its reason and a non-zero exit status, a second run skips what is finished.
 
 from __future__ import annotations
 
+import importlib.util
 import shutil
 import subprocess
 import sys
+import zipfile
 
 import pytest
 
@@ -102,6 +104,46 @@ def test_batch_on_a_cluster_equals_export_reports_the_corrupt_session_and_resume
     assert "1 written" in again.stderr and "2 already there" in again.stderr
     assert (out / first).read_bytes() == written[first]
     assert all((out / name).stat().st_mtime_ns == t for name, t in stats.items())
+
+
+def test_batch_reads_a_zipped_archive_and_writes_to_a_url(archive, cluster, tmp_path, monkeypatch):
+    """Sessions and output as fsspec URLs: the archive zipped (read-only, read through fsspec's
+    zip file system by each worker), the files written through a ``file://`` URL."""
+    sessions, good, bad = archive
+    study = tmp_path / "study.zip"
+    with zipfile.ZipFile(study, "w") as z:
+        for f in sessions.rglob("*"):
+            if f.is_file():
+                z.write(f, "sessions/" + str(f.relative_to(sessions)))
+    source = f"zip://sessions::file://{study}"
+    out = tmp_path / "out"
+    args = ("export", "--sessions", source, "--format", "bvh", "--out", f"file://{out}")
+    run = _batch(*args, "--scheduler", cluster.address)
+    assert run.returncode == EXIT_FAILED, run.stderr + cluster.logs()
+    assert "4/4 sessions, 1 failed" in run.stderr and "3 written" in run.stderr
+    assert f"{bad}: " in run.stderr and "not an imucap raw file" in run.stderr
+    written = {f.name: f.read_bytes() for f in out.iterdir()}
+    assert len(written) == 3
+    for sid in good:
+        name, data = _export_default_name(sessions, sid, tmp_path, monkeypatch, "--format", "bvh")
+        assert written[name] == data, f"{name} differs from imucap export"
+    again = _batch(*args, "--scheduler", cluster.address)
+    assert "0 written" in again.stderr and "3 already there" in again.stderr, again.stderr
+
+
+def test_batch_refuses_a_read_only_or_unknown_url_with_what_to_do(archive, tmp_path, capsys):
+    sessions, _, _ = archive
+    study = tmp_path / "study.zip"
+    with zipfile.ZipFile(study, "w") as z:
+        z.writestr("sessions/readme.txt", "a zipped archive")
+    base = ["batch", "export", "--format", "bvh", "--sessions"]
+    assert main([*base, str(sessions), "--out", f"zip://sessions/x::file://{study}"]) == 2
+    assert "that file system is read-only" in capsys.readouterr().err
+    assert main([*base, "nope://bucket/archive", "--out", str(tmp_path / "o")]) == 2
+    assert "Protocol not known: nope" in capsys.readouterr().err
+    if importlib.util.find_spec("s3fs") is None:  # the protocol's package is not installed here
+        assert main([*base, "s3://bucket/archive", "--out", str(tmp_path / "o")]) == 2
+        assert "Install s3fs" in capsys.readouterr().err
 
 
 def test_reprocess_on_a_local_cluster_equals_exporting_the_derived_session(archive, tmp_path):
