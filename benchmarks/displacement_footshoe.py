@@ -58,7 +58,9 @@ HD = "imucap HD"
 
 #: the grids of the leave-one-trial-out selection, one per detector (``--detector``): today's
 #: default first in each row (it wins ties), values below and above it. ``fixed``: the
-#: fixed-window detector ``zv.IMUCAP_FIXED``; ``gait``: the stride-adaptive ``zv.GAIT``.
+#: fixed-window detector ``zv.IMUCAP_FIXED``; ``gait``: the stride-adaptive ``zv.GAIT``, whose
+#: ``hysteresis``, ``max_gyr`` and the filter's stance hold are set from the physics of a stance
+#: (``docs/displacement.md``) and no longer chosen by the folds.
 #: Detector: ``adapt_ratio``, ``max_gyr`` (rad/s), ``threshold`` (the floor), ``hysteresis``;
 #: filter: ``gyr_noise_deg`` (deg/s/sqrt(Hz), the datasheet's is 0.03), ``hold_position_std`` (m)
 LOTO_GRIDS = {
@@ -70,10 +72,7 @@ LOTO_GRIDS = {
     },
     "gait": {
         "threshold": [3.0e4, 1.0e4, 1.0e5],
-        "hysteresis": [3.0, 1.0, 10.0],
         "onset_periods": [0.0, 0.02],
-        "max_gyr": [1.0, 1.5],
-        "hold_position_std": [0.03, 0.1, 0.3],
     },
 }
 DETECTORS = {"fixed": zv.IMUCAP_FIXED, "gait": zv.GAIT}

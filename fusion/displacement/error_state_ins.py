@@ -66,7 +66,7 @@ __all__ = [
 
 I3 = np.eye(3)
 #: how the stance displacement holds of one stance add up (``EskfParams.hold_weight``)
-HOLD_WEIGHTS = ("sample", "stance", "duration")
+HOLD_WEIGHTS = ("sample", "stance", "duration", "length")
 TH, BG, S, V, BA = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 
 
@@ -105,7 +105,12 @@ class EskfParams:
         ``hold_position_std^2 j (j + 1)``, so the holds of a stance together weigh
         ``1 - 1/(n + 1)`` of one measurement of std ``hold_position_std``, about one per
         stance whatever its length. ``"duration"``: variance ``hold_position_std^2 j`` (the
-        weight grows as ``log n``).
+        weight grows as ``log n``). ``"length"``: variance ``hold_position_std^2 n_e`` with
+        ``n_e`` the stance's expected length in holds, estimated online: the longer of the
+        previous stance's and this one's so far. The holds of a stance then weigh together
+        about one measurement of std ``hold_position_std``, spread evenly over the stance, for a
+        slow stance of 300 samples as for a running one of 10: the sensor on the shoe moves by
+        a centimetre or two while the foot stands (heel-to-toe roll), over any stance.
     zaru_std : float or None
         Zero angular rate measurement noise, rad/s.
     hold_heading_std : float or None
@@ -165,7 +170,9 @@ class EskfParams:
 #: the paper's filter: ZUPT, gravity and the stance displacement of eq. 14
 PAPER = EskfParams(hold_position_std=0.01, mag_heading_std=np.deg2rad(5.0))
 #: imucap: process noise that admits the model errors of a swinging foot, a loose gravity
-#: update and a loose stance displacement hold. Zero angular rate and heading hold are
+#: update and a stance displacement hold of about one measurement of 3 cm per stance, spread
+#: over the stance's expected length (the sensor on a shoe moves by a centimetre or two while
+#: the foot stands, heel-to-toe: the same constraint for a slow stance and a running one). Zero angular rate and heading hold are
 #: available but off: the foot still turns during a stance, and both measured worse on the
 #: foot-mounted trials (docs/displacement.md).
 IMUCAP = EskfParams(
@@ -173,6 +180,7 @@ IMUCAP = EskfParams(
     gyr_bias_walk=np.deg2rad(0.1),
     gravity_std=1.0,
     hold_position_std=0.03,
+    hold_weight="length",
     mag_heading_std=np.deg2rad(10.0),
 )
 
@@ -191,6 +199,7 @@ class EskfState:
     q_onset: np.ndarray  # (N, 4) attitude at the start of the current stance
     p_onset: np.ndarray  # (N, 3) displacement at the start of the current stance
     held: np.ndarray  # (N,) int, stance displacement holds so far in the current stance
+    last_held: np.ndarray  # (N,) int, stance displacement holds of the previous stance
     mag_norm: np.ndarray  # (N,) uT, field norm at the start (nan: none yet)
     start: StillStart
 
@@ -209,6 +218,7 @@ def init_state(n_nodes: int, params: EskfParams = IMUCAP) -> EskfState:
         q_onset=np.tile(quat.IDENTITY, (n_nodes, 1)),
         p_onset=np.zeros((n_nodes, 3)),
         held=np.zeros(n_nodes, dtype=int),
+        last_held=np.zeros(n_nodes, dtype=int),
         mag_norm=np.full(n_nodes, np.nan),
         start=StillStart(n_nodes, params.start, params.gravity),
     )
@@ -319,7 +329,10 @@ def _stance_updates(st: EskfState, idx, gyr, acc, mag, p: EskfParams) -> None:
         if p.hold_position_std is not None:  # our reading of paper eq. 14
             st.held[held] += 1
             j = st.held[held].astype(float)
-            scale = {"sample": np.ones_like(j), "stance": j * (j + 1.0), "duration": j}[p.hold_weight]
+            expected = np.maximum(j, st.last_held[held])
+            scale = {"sample": np.ones_like(j), "stance": j * (j + 1.0), "duration": j, "length": expected}[
+                p.hold_weight
+            ]
             H = _rows(len(held), 3)
             H[:, :, S] = I3
             blocks_r.append(st.p_onset[held] - st.p_world[held])
@@ -415,6 +428,8 @@ def update(st: EskfState, gyr, acc, mag, dt, stance, params: EskfParams = IMUCAP
         st.q_onset[onset] = st.q_world_sensor[onset]
         st.p_onset[onset] = st.p_world[onset]
         st.held[onset] = 0
+        ended = idx[~stance[idx] & st.stance[idx]]
+        st.last_held[ended] = st.held[ended]
         st.stance[idx] = stance[idx]
     if not np.all(running):
         waiting = np.flatnonzero(~running)

@@ -140,6 +140,7 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, hold_weight, mag_t
     q_on = q.copy()
     p_on = np.zeros(3)
     held = 0  # hold updates so far in the current stance
+    last_held = 0  # hold updates of the previous stance
     mag_norm = np.nan
     n = 0.0
     elapsed = 0.0
@@ -223,6 +224,8 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, hold_weight, mag_t
                                 scale = held * (held + 1.0)
                             elif hold_weight == 2:  # by duration: sigma^2 j
                                 scale = float(held)
+                            elif hold_weight == 3:  # by the expected stance length
+                                scale = float(max(held, last_held))
                             else:
                                 scale = 1.0
                             for i in range(3):
@@ -253,6 +256,8 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, hold_weight, mag_t
                     q_on = q.copy()
                     p_on = p.copy()
                     held = 0
+            if prev and not stance[k]:
+                last_held = held
             prev = stance[k]
         else:
             gn = np.sqrt(np.sum(gyr[k] ** 2))

@@ -38,7 +38,14 @@ ALL_ON = dataclasses.replace(
 
 
 @pytest.mark.parametrize(
-    "params", [eskf.PAPER, eskf.IMUCAP, ALL_ON, dataclasses.replace(eskf.IMUCAP, hold_weight="stance")]
+    "params",
+    [
+        eskf.PAPER,
+        eskf.IMUCAP,
+        ALL_ON,
+        dataclasses.replace(eskf.IMUCAP, hold_weight="stance"),
+        dataclasses.replace(eskf.IMUCAP, hold_weight="length"),
+    ],
 )
 def test_fast_equals_reference_with_every_update(params, footshoe_fast):
     gyr, acc, t = (a[:900] for a in footshoe_fast[:3])
@@ -151,3 +158,42 @@ def test_hold_weight_per_stance_does_not_grow_with_the_stance():
     assert sd["sample", 60] < sd["duration", 60] < sd["stance", 60]
     with pytest.raises(ValueError, match="hold_weight"):
         dataclasses.replace(eskf.IMUCAP, hold_weight="never")
+
+
+def _second_stance_information(n_first, n_second, weight):
+    """Still start, swing, a stance of ``n_first`` samples, swing, one of ``n_second``: what the
+    second stance's holds add to the east position's information (1/m^2) at its end, against
+    the same run without holds; the reference's state with the holds."""
+    T = 150 + 100 + n_first + 100 + n_second
+    gyr, acc = np.zeros((T, 3)), np.tile([0.0, 0.0, GRAVITY], (T, 1))
+    stance = np.ones(T, dtype=bool)
+    stance[150:250] = False
+    stance[250 + n_first : 350 + n_first] = False
+    var = {}
+    for std in (0.01, None):
+        prm = dataclasses.replace(eskf.IMUCAP, hold_position_std=std, hold_weight=weight)
+        rec = fast.batch_record(gyr, acc, None, np.full(T, 0.005), stance, prm)
+        var[std] = rec.P[-1, 6, 6], rec.P[350 + n_first - 1, 6, 6]  # end, end of the swing
+    prm = dataclasses.replace(eskf.IMUCAP, hold_position_std=0.01, hold_weight=weight)
+    _, _, st = run_reference(gyr, acc, None, np.full(T, 0.005), stance, prm)
+    np.testing.assert_allclose(st.P[0, 6, 6], var[0.01][0], rtol=1e-9)
+    # the holds are relative to the stance's start: information added since the swing ended
+    gain_hold = 1 / var[0.01][0] - 1 / var[0.01][1]
+    gain_none = 1 / var[None][0] - 1 / var[None][1]
+    return gain_hold - gain_none, st
+
+
+def test_hold_weight_by_length_spreads_one_measurement_over_the_expected_stance():
+    """By the expected length: a slow gait's stances (600 samples) are held about as much as a
+    running gait's (20), about one measurement of 0.01 m (1e4 / m^2), where per sample they
+    are held far tighter; the expected length is learned from the previous stance, so a short
+    stance after a long one is held loosely from its first sample."""
+    slow, st = _second_stance_information(600, 600, "length")
+    running, _ = _second_stance_information(20, 20, "length")
+    assert st.last_held[0] == 599
+    assert 0.5 < slow / running < 2.0
+    assert 3e3 < running < 3e4
+    per_sample = [_second_stance_information(n, n, "sample")[0] for n in (600, 20)]
+    assert per_sample[0] > 5 * per_sample[1]
+    after_long, _ = _second_stance_information(600, 20, "length")
+    assert after_long < 0.8 * running  # per stance ("stance"): 0.96
