@@ -59,10 +59,12 @@ HD = "imucap HD"
 #: the grids of the leave-one-trial-out selection, one per detector (``--detector``): today's
 #: default first in each row (it wins ties), values below and above it. ``fixed``: the
 #: fixed-window detector ``zv.IMUCAP_FIXED``; ``gait``: the stride-adaptive ``zv.GAIT``, whose
-#: ``hysteresis``, ``max_gyr`` and the filter's stance hold are set from the physics of a stance
-#: (``docs/displacement.md``) and no longer chosen by the folds.
+#: ``hysteresis`` and ``max_gyr`` are set from the physics of a stance (``docs/displacement.md``)
+#: and no longer chosen by the folds; its ``hold_position_std`` is the density of the stance
+#: hold's random walk, m/sqrt(s) (``hold_weight`` ``"walk"``).
 #: Detector: ``adapt_ratio``, ``max_gyr`` (rad/s), ``threshold`` (the floor), ``hysteresis``;
-#: filter: ``gyr_noise_deg`` (deg/s/sqrt(Hz), the datasheet's is 0.03), ``hold_position_std`` (m)
+#: filter: ``gyr_noise_deg`` (deg/s/sqrt(Hz), the datasheet's is 0.03), ``hold_position_std`` (m;
+#: m/sqrt(s) for ``gait``, whose filter is ``imucap``'s ``"walk"`` hold)
 LOTO_GRIDS = {
     "fixed": {
         "adapt_ratio": [4.0, 3.0, 6.0],
@@ -73,9 +75,16 @@ LOTO_GRIDS = {
     "gait": {
         "threshold": [3.0e4, 1.0e4, 1.0e5],
         "onset_periods": [0.0, 0.02],
+        "hold_position_std": [0.06, 0.04, 0.08],
     },
 }
 DETECTORS = {"fixed": zv.IMUCAP_FIXED, "gait": zv.GAIT}
+#: the filter each detector's grid varies: ``fixed`` with the stance hold it was tuned with (per
+#: sample, 0.03 m), ``gait`` with today's ``imucap`` filter
+FILTERS = {
+    "fixed": dataclasses.replace(eskf.IMUCAP, hold_weight="sample", hold_position_std=0.03),
+    "gait": eskf.IMUCAP,
+}
 DETECTOR_KEYS = {f.name for f in dataclasses.fields(zv.DetectorParams)}
 #: the accuracy targets, as fractions of PyShoe's RMSE
 TARGET_MEAN = 0.85
@@ -114,7 +123,7 @@ def method_params(candidate: dict, detector: str = "gait") -> MethodParams:
         filt["gyr_noise"] = np.deg2rad(candidate["gyr_noise_deg"])
     return MethodParams(
         detector=dataclasses.replace(DETECTORS[detector], **det),
-        filter=dataclasses.replace(eskf.IMUCAP, **filt),
+        filter=dataclasses.replace(FILTERS[detector], **filt),
     )
 
 

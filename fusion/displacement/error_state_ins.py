@@ -66,7 +66,7 @@ __all__ = [
 
 I3 = np.eye(3)
 #: how the stance displacement holds of one stance add up (``EskfParams.hold_weight``)
-HOLD_WEIGHTS = ("sample", "stance", "duration", "length")
+HOLD_WEIGHTS = ("sample", "stance", "duration", "length", "walk")
 TH, BG, S, V, BA = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 
 
@@ -96,7 +96,8 @@ class EskfParams:
     gravity_std : float or None
         Gravity (accelerometer) measurement noise, m/s^2.
     hold_position_std : float or None
-        Stance displacement measurement noise (eq. 14 reading), m.
+        Stance displacement measurement noise (eq. 14 reading), m; with ``hold_weight``
+        ``"walk"`` the density of the sensor's motion during a stance, m/sqrt(s).
     hold_weight : str
         How the stance displacement holds of one stance add up (:data:`HOLD_WEIGHTS`).
         ``"sample"``: every stance sample after the first is a measurement of std
@@ -111,6 +112,12 @@ class EskfParams:
         about one measurement of std ``hold_position_std``, spread evenly over the stance, for a
         slow stance of 300 samples as for a running one of 10: the sensor on the shoe moves by
         a centimetre or two while the foot stands (heel-to-toe roll), over any stance.
+        ``"walk"``: the sensor's motion during a stance as a random walk of density
+        ``hold_position_std`` (m/sqrt(s)), so the stance's displacement has the variance
+        ``hold_position_std^2 tau`` over a stance of ``tau`` seconds; spread over the stance's
+        expected length ``n_e`` as above, each hold's variance is
+        ``hold_position_std^2 dt n_e^2``. A slow stance is held looser than a running one, as
+        the foot rolls further over it.
     zaru_std : float or None
         Zero angular rate measurement noise, rad/s.
     hold_heading_std : float or None
@@ -170,17 +177,17 @@ class EskfParams:
 #: the paper's filter: ZUPT, gravity and the stance displacement of eq. 14
 PAPER = EskfParams(hold_position_std=0.01, mag_heading_std=np.deg2rad(5.0))
 #: imucap: process noise that admits the model errors of a swinging foot, a loose gravity
-#: update and a stance displacement hold of about one measurement of 3 cm per stance, spread
-#: over the stance's expected length (the sensor on a shoe moves by a centimetre or two while
-#: the foot stands, heel-to-toe: the same constraint for a slow stance and a running one). Zero angular rate and heading hold are
+#: update and a stance displacement hold whose tolerance follows the stance's expected length:
+#: the sensor's motion over a stance as a random walk of 0.06 m/sqrt(s) (1.6 cm over a running
+#: stance of 0.07 s, 4.4 cm over a slow one of 0.55 s; docs/displacement.md). Zero angular rate and heading hold are
 #: available but off: the foot still turns during a stance, and both measured worse on the
 #: foot-mounted trials (docs/displacement.md).
 IMUCAP = EskfParams(
     gyr_noise=np.deg2rad(0.1),
     gyr_bias_walk=np.deg2rad(0.1),
     gravity_std=1.0,
-    hold_position_std=0.03,
-    hold_weight="length",
+    hold_position_std=0.06,
+    hold_weight="walk",
     mag_heading_std=np.deg2rad(10.0),
 )
 
@@ -293,7 +300,7 @@ def _rows(n: int, m: int) -> np.ndarray:
     return np.zeros((n, m, 15))
 
 
-def _stance_updates(st: EskfState, idx, gyr, acc, mag, p: EskfParams) -> None:
+def _stance_updates(st: EskfState, idx, gyr, acc, mag, dt, p: EskfParams) -> None:
     n = len(idx)
     R = quat.to_matrix(st.q_world_sensor[idx])
     # ZUPT, ZARU and gravity in one update
@@ -330,9 +337,13 @@ def _stance_updates(st: EskfState, idx, gyr, acc, mag, p: EskfParams) -> None:
             st.held[held] += 1
             j = st.held[held].astype(float)
             expected = np.maximum(j, st.last_held[held])
-            scale = {"sample": np.ones_like(j), "stance": j * (j + 1.0), "duration": j, "length": expected}[
-                p.hold_weight
-            ]
+            scale = {
+                "sample": np.ones_like(j),
+                "stance": j * (j + 1.0),
+                "duration": j,
+                "length": expected,
+                "walk": dt[held] * expected**2,
+            }[p.hold_weight]
             H = _rows(len(held), 3)
             H[:, :, S] = I3
             blocks_r.append(st.p_onset[held] - st.p_world[held])
@@ -423,7 +434,7 @@ def update(st: EskfState, gyr, acc, mag, dt, stance, params: EskfParams = IMUCAP
         st.P[idx] = F @ st.P[idx] @ np.swapaxes(F, -1, -2) + _process_noise(p, dt[idx])
         on = idx[stance[idx]]
         if len(on):
-            _stance_updates(st, on, gyr, acc, mag, p)
+            _stance_updates(st, on, gyr, acc, mag, dt, p)
         onset = idx[stance[idx] & ~st.stance[idx]]
         st.q_onset[onset] = st.q_world_sensor[onset]
         st.p_onset[onset] = st.p_world[onset]

@@ -226,6 +226,8 @@ def _run(gyr, acc, mag, has_mag, dt, stance, P0, noise, stds, hold_weight, mag_t
                                 scale = float(held)
                             elif hold_weight == 3:  # by the expected stance length
                                 scale = float(max(held, last_held))
+                            elif hold_weight == 4:  # a random walk over the expected stance
+                                scale = h * float(max(held, last_held)) ** 2
                             else:
                                 scale = 1.0
                             for i in range(3):

@@ -45,6 +45,7 @@ ALL_ON = dataclasses.replace(
         ALL_ON,
         dataclasses.replace(eskf.IMUCAP, hold_weight="stance"),
         dataclasses.replace(eskf.IMUCAP, hold_weight="length"),
+        dataclasses.replace(eskf.IMUCAP, hold_weight="sample"),
     ],
 )
 def test_fast_equals_reference_with_every_update(params, footshoe_fast):
@@ -160,7 +161,7 @@ def test_hold_weight_per_stance_does_not_grow_with_the_stance():
         dataclasses.replace(eskf.IMUCAP, hold_weight="never")
 
 
-def _second_stance_information(n_first, n_second, weight):
+def _second_stance_information(n_first, n_second, weight, std=0.01):
     """Still start, swing, a stance of ``n_first`` samples, swing, one of ``n_second``: what the
     second stance's holds add to the east position's information (1/m^2) at its end, against
     the same run without holds; the reference's state with the holds."""
@@ -170,15 +171,15 @@ def _second_stance_information(n_first, n_second, weight):
     stance[150:250] = False
     stance[250 + n_first : 350 + n_first] = False
     var = {}
-    for std in (0.01, None):
-        prm = dataclasses.replace(eskf.IMUCAP, hold_position_std=std, hold_weight=weight)
+    for s in (std, None):
+        prm = dataclasses.replace(eskf.IMUCAP, hold_position_std=s, hold_weight=weight)
         rec = fast.batch_record(gyr, acc, None, np.full(T, 0.005), stance, prm)
-        var[std] = rec.P[-1, 6, 6], rec.P[350 + n_first - 1, 6, 6]  # end, end of the swing
-    prm = dataclasses.replace(eskf.IMUCAP, hold_position_std=0.01, hold_weight=weight)
+        var[s] = rec.P[-1, 6, 6], rec.P[350 + n_first - 1, 6, 6]  # end, end of the swing
+    prm = dataclasses.replace(eskf.IMUCAP, hold_position_std=std, hold_weight=weight)
     _, _, st = run_reference(gyr, acc, None, np.full(T, 0.005), stance, prm)
-    np.testing.assert_allclose(st.P[0, 6, 6], var[0.01][0], rtol=1e-9)
+    np.testing.assert_allclose(st.P[0, 6, 6], var[std][0], rtol=1e-9)
     # the holds are relative to the stance's start: information added since the swing ended
-    gain_hold = 1 / var[0.01][0] - 1 / var[0.01][1]
+    gain_hold = 1 / var[std][0] - 1 / var[std][1]
     gain_none = 1 / var[None][0] - 1 / var[None][1]
     return gain_hold - gain_none, st
 
@@ -197,3 +198,16 @@ def test_hold_weight_by_length_spreads_one_measurement_over_the_expected_stance(
     assert per_sample[0] > 5 * per_sample[1]
     after_long, _ = _second_stance_information(600, 20, "length")
     assert after_long < 0.8 * running  # per stance ("stance"): 0.96
+
+
+def test_hold_weight_walk_holds_a_slow_stance_looser_than_a_running_one():
+    """As a random walk (imucap's default): a stance's holds weigh about one measurement of
+    variance ``std^2 tau`` over its ``tau`` seconds, so a 3 s stance (600 samples) is held 30
+    times less than a 0.1 s one (20 samples) in the ideal (measured here about 7 times): 0.06 m/sqrt(s) over 0.1 s is about 0.019 m
+    (2.8e3 / m^2)."""
+    assert eskf.IMUCAP.hold_weight == "walk"
+    slow, st = _second_stance_information(600, 600, "walk", std=0.06)
+    running, _ = _second_stance_information(20, 20, "walk", std=0.06)
+    assert st.last_held[0] == 599
+    assert 1e3 < running < 1e4
+    assert slow < 0.25 * running  # ("length": 1.3 times, "sample": 9 times more)

@@ -78,7 +78,8 @@ def test_smoother_takes_back_the_drift_of_an_unaided_stretch(seed):
     """A sensor at rest, 4 s without a zero-velocity update between two stances, its
     accelerometer bias changed in between: the filter drifts by decimetres in the stretch; the
     zero velocity at its end tells the smoother the velocity error, so its drift grows steadily
-    to the filter's own final error instead."""
+    to the filter's own final error instead. (The stance hold per sample, 0.03 m: the final
+    stance pins the end, which ``imucap``'s hold over a 2 s stance does more loosely.)"""
     rng = np.random.default_rng(seed)
     T = 1600
     dt = np.full(T, 0.005)
@@ -87,8 +88,9 @@ def test_smoother_takes_back_the_drift_of_an_unaided_stretch(seed):
     gyr = rng.normal(0.0, 1e-3, (T, 3))
     acc = np.array([0.0, 0.0, 9.81]) + rng.normal(0.0, 0.05, (T, 3))
     acc[400:1200] += rng.normal(0.0, 0.02, 3)
-    _, p_f = fast.batch(gyr, acc, None, dt, stance, eskf.IMUCAP)
-    rec = fast.batch_record(gyr, acc, None, dt, stance, eskf.IMUCAP)
+    prm = dataclasses.replace(eskf.IMUCAP, hold_weight="sample", hold_position_std=0.03)
+    _, p_f = fast.batch(gyr, acc, None, dt, stance, prm)
+    rec = fast.batch_record(gyr, acc, None, dt, stance, prm)
     p_s = rec.nominal[:, 7:10] + sm.smoothed_errors(rec)[:, 6:9]
     stretch = slice(400, 1200)
     drift_f = np.linalg.norm(p_f[stretch], axis=1).max()
