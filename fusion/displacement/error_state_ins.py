@@ -179,9 +179,9 @@ PAPER = EskfParams(hold_position_std=0.01, mag_heading_std=np.deg2rad(5.0))
 #: imucap: process noise that admits the model errors of a swinging foot, a loose gravity
 #: update and a stance displacement hold whose tolerance follows the stance's expected length:
 #: the sensor's motion over a stance as a random walk of 0.06 m/sqrt(s) (1.6 cm over a running
-#: stance of 0.07 s, 4.4 cm over a slow one of 0.55 s; docs/displacement.md). Zero angular rate and heading hold are
-#: available but off: the foot still turns during a stance, and both measured worse on the
-#: foot-mounted trials (docs/displacement.md).
+#: stance of 0.07 s, 4.4 cm over a slow one of 0.55 s; docs/displacement.md). Zero angular
+#: rate and heading hold are available but off: the foot still turns during a stance, and both
+#: measured worse on the foot-mounted trials (docs/displacement.md).
 IMUCAP = EskfParams(
     gyr_noise=np.deg2rad(0.1),
     gyr_bias_walk=np.deg2rad(0.1),
