@@ -58,6 +58,7 @@ def pinned_root(
     foot_accel,
     air,
     vz_air,
+    sure,
     root,
     history,
 ):
@@ -70,17 +71,23 @@ def pinned_root(
     filt : run the velocity filter (the pelvis motion given and ``RootParams.velocity`` set)
     vp : (9,) the filter's settings: accel_noise**2, pin_noise, contact_uncertainty_m,
         accel_max, has gate (1/0), gate**2, accel_time_s, 2.0 (a value, so that
-        ``** two`` is libm's pow as in Python, not folded into a product), both_feet (1/0)
+        ``** two`` is libm's pow as in Python, not folded into a product), both_feet (1/0),
+        drop_unsure (1/0), max_drop_s
     f_norm : (T,) ``math.hypot`` of ``f_world[:, :2]``
     air : (2, T) bool, feet the flight test puts in the air (no alternative to the anchor's pin)
     vz_air : (T,) the flight test's vertical velocity, m/s (NaN: none); with no anchor the root's
         height moves with it
+    sure : (2, T) bool, the flags of the zero-velocity test itself: with drop_unsure, a pin that
+        fails the gate (no other passing) corrects nothing unless its foot's flag is one of these
     """
     T = c.shape[1]
     an2, pin_noise, cu, amax = vp[0], vp[1], vp[2], vp[3]
     has_gate, gate2, ats = vp[4] != 0.0, vp[5], vp[6]
     two = vp[7]  # Python's x**2 is libm's pow, not x * x (they differ in the last bit at times)
     both_feet = vp[8] != 0.0
+    drop_unsure = vp[9] != 0.0
+    max_drop_s = vp[10]
+    dropped_s = 0.0  # how long pins have been dropped in a row
     r_prev = np.empty(3)
     if has_p0:
         r_prev[:] = p0
@@ -96,6 +103,7 @@ def pinned_root(
     a_px, a_py = 0.0, 0.0
     r = np.empty(3)
     cand = np.empty((2, 4))  # (v_pin x, v_pin y, rate, accel) of the anchor, then the other foot
+    cand_sure = np.zeros(2, dtype=np.bool_)
     for t in range(T):
         cl, cr = c[0, t], c[1, t]
         if t == 0 and not has_p0:
@@ -180,6 +188,8 @@ def pinned_root(
                 cand[0, 3] = foot_accel[t, anchor]
                 cand[1, 2] = foot_rate[t, other]
                 cand[1, 3] = foot_accel[t, other]
+                cand_sure[0] = sure[anchor, t]
+                cand_sure[1] = sure[other, t]
                 n_cand = 1 if air[other, t] else 2
                 if n_cand == 2 and both_feet and 0 <= since[other] < t:
                     n_also = 1
@@ -206,6 +216,7 @@ def pinned_root(
                 has_a_prev = False
             vpx, vpy, var_p = vx, vy, var
             found = False
+            dropped = False
             u_ix, u_iy, u_s, u_passes, u_j = 0.0, 0.0, 0.0, False, -1
             for j in range(n_cand):
                 ix, iy = cand[j, 0] + lx - vx, cand[j, 1] + ly - vy
@@ -220,9 +231,13 @@ def pinned_root(
                     found = True
                     if passes:
                         break
+            if found and not u_passes:
+                broken = True
+                if drop_unsure and not cand_sure[u_j] and dropped_s + dt <= max_drop_s:
+                    found = False  # a sliding foot: the prediction carries on
+                    dropped = True
+            dropped_s = dropped_s + dt if dropped else 0.0
             if found:
-                if not u_passes:
-                    broken = True
                 gain = var / u_s
                 vx, vy = vx + gain * u_ix, vy + gain * u_iy
                 var *= 1.0 - gain
@@ -277,14 +292,28 @@ def smooth_velocities(history, out):
 
 
 def root_positions(
-    c_l, c_r, st_l, st_r, dt, p_world_root0, smoothing, params, pelvis, w, fa, air=None, vz_air=None
+    c_l,
+    c_r,
+    st_l,
+    st_r,
+    dt,
+    p_world_root0,
+    smoothing,
+    params,
+    pelvis,
+    w,
+    fa,
+    air=None,
+    vz_air=None,
+    sure=None,
 ):
     """:func:`fusion.skeleton.root_motion.root_from_feet` after its checks, compiled: the contact
     points ``c_l``, ``c_r`` (T, K, 3) relative to the root, the stance flags (T,), ``dt`` s, the
     root of the first sample (or None), whether to smooth, its ``RootParams`` (its velocity
     settings already those of the smoothing pass) and, or Nones, the pelvis node's
     ``PelvisMotion`` of (T, 3) arrays, the feet's rates and accelerations (T, 2), and the feet the
-    flight test puts in the air (T, 2) bool or None, and its vertical velocity (T,) m/s or None.
+    flight test puts in the air (T, 2) bool or None, and its vertical velocity (T,) m/s or None,
+    and the zero-velocity test's own flags (sure_l, sure_r) of (T,) bool or None (none sure).
     Returns the root positions (T, 3), m."""
     T = len(st_l)
     c = np.ascontiguousarray(np.stack([c_l, c_r]), dtype=float)
@@ -295,7 +324,7 @@ def root_positions(
     alpha = 1.0 - np.exp(-dt / tau) if tau > 0 else 1.0  # as PinnedRoot.step computes it
     vel = params.velocity
     filt = pelvis is not None and vel is not None
-    vp = np.zeros(9)
+    vp = np.zeros(11)
     vp[7] = 2.0
     if filt:
         f = np.ascontiguousarray(pelvis.f_world)
@@ -305,6 +334,8 @@ def root_positions(
         vp[:4] = (vel.accel_noise**2, vel.pin_noise, vel.contact_uncertainty_m, vel.accel_max)
         vp[4:7] = (float(vel.gate is not None), gate**2, vel.accel_time_s)
         vp[8] = float(vel.both_feet)
+        vp[9] = float(vel.drop_unsure)
+        vp[10] = vel.max_drop_s
     else:
         arrays = (
             np.zeros((T, 3)),
@@ -320,11 +351,16 @@ def root_positions(
         else np.ascontiguousarray(np.asarray(air, dtype=bool).T)
     )
     vz_air = np.full(T, np.nan) if vz_air is None else np.ascontiguousarray(vz_air, dtype=float)
+    sure = (
+        np.zeros((2, T), dtype=np.bool_)
+        if sure is None
+        else np.ascontiguousarray(np.stack([np.asarray(f, dtype=bool) for f in sure]))
+    )
     root = np.empty((T, 3))
     history = np.zeros((max(T - 1, 0), 9))
     pinned_root(
         c, stance, dt, p0, has_p0, params.floor_z, params.pin_to_floor, params.no_stance == "lowest",
-        1.0 - alpha, filt, vp, *arrays, air, vz_air, root, history,
+        1.0 - alpha, filt, vp, *arrays, air, vz_air, sure, root, history,
     )  # fmt: skip
     if smoothing and T > 1:
         v = np.empty((T - 1, 2))

@@ -180,17 +180,20 @@ def root_from_feet(
     c_l, c_r = np.split(np.asarray(contacts, dtype=float), 2, axis=1)  # views
     dt = 1.0 / rate_hz
     air = vz = None
+    sure = (None, None) if stance_sure is None else tuple(np.asarray(f, dtype=bool) for f in stance_sure)
+    if any(f is not None and f.shape != (T,) for f in sure):
+        raise ValueError(f"stance_sure must be two ({T},) arrays, got {[np.shape(f) for f in sure]}")
+    sure_l, sure_r = (np.zeros(T, dtype=bool) if f is None else f for f in sure)
     if pelvis is not None and params.flight is not None:  # gated once for the whole recording
-        sure = (None, None) if stance_sure is None else tuple(np.asarray(f, dtype=bool) for f in stance_sure)
-        if any(f is not None and f.shape != (T,) for f in sure):
-            raise ValueError(f"stance_sure must be two ({T},) arrays, got {[np.shape(f) for f in sure]}")
         st["l"], st["r"], air, _, vz = flight.gate_stance(
             c_l, c_r, st["l"], st["r"], dt, pelvis.f_world[:, 2], pelvis.r_world[:, 2], params.flight,
             sure_l=sure[0], sure_r=sure[1],
         )  # fmt: skip
     if not reference:
         fast = (params, pelvis, w, fa) if pelvis is not None else (params, None, None, None)
-        return root_positions(c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast, air, vz)
+        return root_positions(
+            c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast, air, vz, (sure_l, sure_r)
+        )
     history = tracker.history = [] if smoothing else None
     root = np.empty((T, 3))
     for t in range(T):
@@ -198,7 +201,8 @@ def root_from_feet(
             None if pelvis is None else (PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), w[t], fa[t])
         )
         gated = None if air is None else (bool(air[t, 0]), bool(air[t, 1]), float(vz[t]))
-        root[t] = tracker.step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu, gated)
+        sure_t = (bool(sure_l[t]), bool(sure_r[t]))
+        root[t] = tracker.step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu, gated, sure_t)
     if smoothing and T > 1:  # every sample after the first took its horizontal step from the filter
         root[1:, :2] = root[0, :2] + np.cumsum(smooth(history), axis=0) * dt
     return root
@@ -325,7 +329,7 @@ class PinnedRoot:
                 r[2] = z_exact + self._z_off
         if imu is not None and prm.velocity is not None and t > 0:
             airborne = flown[:2] if flown is not None else self._flight.airborne if gated else (False, False)
-            r = self._filtered(r, r_prev, c, anchor, dt, *imu, airborne=airborne)
+            r = self._filtered(r, r_prev, c, anchor, dt, *imu, airborne=airborne, sure=sure)
         self._c_prev = c
         if t > 0:
             self.velocity = (r - r_prev) / dt
@@ -364,6 +368,7 @@ class PinnedRoot:
         foot_rate,
         foot_accel=(0.0, 0.0),
         airborne=(False, False),
+        sure=(False, False),
     ) -> np.ndarray:
         """The root of this sample with its horizontal step from :mod:`fusion.skeleton.root_velocity`:
         ``r_pin`` (what the pin rules gave) keeps its height, its horizontal position becomes
@@ -390,7 +395,17 @@ class PinnedRoot:
         i = 0 if anchor == "l" else 1
         rate, accel = (foot_rate[i], foot_accel[i]) if anchor is not None else (0.0, 0.0)
         v = velocity_update(
-            self.params.velocity, self._vel, dt, pelvis, v_pin, rate, others, self.history, accel, also
+            self.params.velocity,
+            self._vel,
+            dt,
+            pelvis,
+            v_pin,
+            rate,
+            others,
+            self.history,
+            accel,
+            also,
+            (sure[i], sure[1 - i]),
         )
         r = np.array(r_pin, dtype=float)
         r[:2] = r_prev[:2] + v * dt

@@ -126,6 +126,8 @@ class RootVelocityParams:
     gate: float | None = 4.0
     accel_time_s: float = 0.03
     both_feet: bool = True
+    drop_unsure: bool = True
+    max_drop_s: float = 0.1
     smoothed_accel_noise: float = 0.15
     smoothed_contact_uncertainty_m: float = 0.065
 
@@ -169,6 +171,7 @@ class RootVelocityState:
     v_node: np.ndarray = field(default_factory=lambda: np.zeros(2))
     var: float = 1.0
     a_prev: tuple[float, float] | None = None
+    dropped_s: float = 0.0
 
 
 class PelvisMotion(NamedTuple):
@@ -246,6 +249,7 @@ def update(
     history: list | None = None,
     foot_accel: float = 0.0,
     also=(),
+    sure=(),
 ) -> np.ndarray:
     """One sample: predict over ``dt`` (s) with ``pelvis`` (one sample), correct with the pinned
     root velocity ``v_pin`` (2,) m/s if there is one (its foot turning at ``foot_rate`` rad/s and
@@ -282,6 +286,7 @@ def update(
         var = 1.0
         state.a_prev = None
     vpx, vpy, var_p = vx, vy, var
+    dropped = False  # this sample's pin was dropped (``params.drop_unsure``)
     if v_pin is not None:
         use = None
         for j, (v, rate, accel) in enumerate(((v_pin, foot_rate, foot_accel), *alternatives)):
@@ -311,10 +316,18 @@ def update(
                 # the standing foot rolls); if none agrees, the prediction is what is off
                 use = (ix, iy, var + (base + slide) ** 2, passes, j)
                 break
+        if use is not None and not use[3]:
+            broken = True  # no pin agreed with the prediction: one of them is wrong here
+            if (
+                params.drop_unsure
+                and use[4] < len(sure)
+                and not sure[use[4]]
+                and state.dropped_s + dt <= params.max_drop_s
+            ):
+                use = None  # a foot flagged only as the calmer one, sliding: the prediction carries on
+                dropped = True
         if use is not None:
             ix, iy, s, passes, j = use
-            if not passes:
-                broken = True  # no pin agreed with the prediction: one of them is wrong here
             gain = var / s
             vx, vy = vx + gain * ix, vy + gain * iy
             var *= 1.0 - gain
@@ -332,6 +345,7 @@ def update(
                     var *= 1.0 - gain
     state.v_node = np.array([vx, vy])
     state.var = var
+    state.dropped_s = state.dropped_s + dt if dropped else 0.0
     if history is not None:
         history.append((vpx, vpy, var_p, vx, vy, var, lx, ly, broken))
     return np.array([vx - lx, vy - ly])

@@ -57,8 +57,12 @@ def test_a_jump_flies_from_the_take_off_velocity_instead_of_standing_on_a_flagge
     assert truth[fly.stop, 0] - truth[fly.start, 0] > 1.3  # a long jump (1.41 m)
     pelvis = _true_pelvis(q, truth)
     both = np.ones(T, bool)  # the feet stay flagged all the way: the calmer-foot rule's output
+    # the zero-velocity test passes where the feet stand level and still: before take-off and
+    # after landing (the feet do not turn while the stiff legs swing over them)
+    sure = np.ones(T, bool)
+    sure[fly] = False
     rate = np.zeros((T, 2))
-    kw = dict(rate_hz=RATE, p_world_root0=truth[0], pelvis=pelvis, foot_rate=rate)
+    kw = dict(rate_hz=RATE, p_world_root0=truth[0], pelvis=pelvis, foot_rate=rate, stance_sure=(sure, sure))
     est = root_from_feet(SK, q, both, both, **kw)
     old = root_from_feet(SK, q, both, both, params=RootParams(flight=None), **kw)
     err = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
@@ -72,12 +76,13 @@ def test_a_jump_flies_from_the_take_off_velocity_instead_of_standing_on_a_flagge
     names = [s.name for s in SK.sites]
     rel = sites_from_root(SK, q, names)
     live._core.p_world_root = truth[0].copy()
-    got = np.array(
-        [
+    got = []
+    for t in range(T):
+        live.sure = (bool(sure[t]), bool(sure[t]))  # what LiveRoot.support sets
+        got.append(
             live.step(rel[t], {"l": True, "r": True}, 1.0 / RATE, type(pelvis)(*(x[t] for x in pelvis)))
-            for t in range(T)
-        ]
-    )
+        )
+    got = np.array(got)
     assert np.linalg.norm(got[:, :2] - truth[:, :2], axis=1).max() < 0.2
 
 
