@@ -68,10 +68,13 @@ def test_a_jump_flies_from_the_take_off_velocity_instead_of_standing_on_a_flagge
     err = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
     err_old = np.linalg.norm(old[:, :2] - truth[:, :2], axis=1)
     assert err_old.max() > 1.0  # pinned to a foot in the air, the root stops at take-off
-    # ballistic from the take-off velocity, then pinned where it lands; what is left is the
-    # take-off: the rising feet stay pinned until they are 4 cm up (contact_tol_m)
-    assert err.max() < 0.2
-    # the same in the streaming form (the live root): the forward filter
+    # ballistic from the take-off velocity, then pinned where it lands. The rising feet stay
+    # flagged until they are 4 cm up (contact_tol_m), and the landing feet from 6 samples before
+    # they land: their pins fail the velocity filter's gate and, flagged by the calmer-foot rule
+    # alone, are dropped (0.15 m when they were used: a take-off 0.5 m/s too fast, cut short)
+    assert err.max() < 0.08
+    # the same in the streaming form (the live root): the forward filter (0.16 m when the
+    # landing feet's pins were used: they cut short a flight its take-off made too fast)
     live = LiveRoot([s.name for s in SK.sites], params=RootParams(smooth=False))
     names = [s.name for s in SK.sites]
     rel = sites_from_root(SK, q, names)

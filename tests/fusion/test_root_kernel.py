@@ -51,6 +51,8 @@ PARAMS = [
     RootParams(velocity=RootVelocityParams(gate=None, accel_max=5.0)),
     RootParams(velocity=RootVelocityParams(gate=0.5, pin_noise=0.001)),
     RootParams(velocity=RootVelocityParams(both_feet=False)),
+    RootParams(velocity=RootVelocityParams(drop_unsure=False)),
+    RootParams(velocity=RootVelocityParams(max_drop_s=0.03)),
 ]
 
 
@@ -58,10 +60,13 @@ PARAMS = [
 @pytest.mark.parametrize("params", PARAMS)
 def test_the_compiled_root_is_the_reference_bit_for_bit(seed, params):
     q, st, pelvis, rates, accels = _rough_take(seed)
+    rng = np.random.default_rng(seed + 10)
+    sure = tuple(st[s] & (rng.random(len(q)) < 0.5) for s in "lr")  # the zero-velocity test's own
     for kw in (
         {},
         {"pelvis": pelvis, "foot_rate": rates, "foot_accel": accels},
         {"pelvis": pelvis, "foot_rate": rates, "p_world_root0": [1.0, -2.0, 0.9]},
+        {"pelvis": pelvis, "foot_rate": rates, "foot_accel": accels, "stance_sure": sure},
     ):
         fast = root_from_feet(SK, q, st["l"], st["r"], rate_hz=RATE, params=params, **kw)
         ref = root_from_feet(SK, q, st["l"], st["r"], rate_hz=RATE, params=params, reference=True, **kw)
@@ -90,3 +95,13 @@ def test_the_rough_take_exercises_the_filter():
     filtered = root_from_feet(SK, q, st["l"], st["r"], rate_hz=RATE, **kw)
     assert np.isfinite(filtered).all()
     assert np.abs(filtered - plain).max() > 0.01
+    kept = root_from_feet(
+        SK,
+        q,
+        st["l"],
+        st["r"],
+        rate_hz=RATE,
+        params=RootParams(velocity=RootVelocityParams(drop_unsure=False)),
+        **kw,
+    )
+    assert np.abs(filtered - kept).max() > 0.01  # pins that fail the gate are dropped at times
