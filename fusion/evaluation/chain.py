@@ -15,7 +15,10 @@ feet. The figures (the skeleton targets of ``docs/skeleton.md``):
   the true root over the clip, both starting at the same place;
 - foot sliding during stance, cm: how far the lowest contact point of a foot that truly
   stands (stance from the truth) moves horizontally in the estimate (the largest per
-  stance phase; median and maximum over phases);
+  stance phase; median and maximum over phases). The figure is absolute: a foot that slides in
+  the truth itself (a skating foot of the recording, a real slide) counts as sliding in an
+  estimate that follows it exactly; ``truth_foot_sliding_cm`` is the truth's own figure, scored
+  the same way (its own contact points over the same phases), to read the estimate's against;
 - the calibration's quality figures.
 
 Pure numpy: the caller (``backend`` CLI) reads the BVH file and builds the truth.
@@ -348,6 +351,7 @@ class EvaluationResult:
     skeleton: Skeleton | None = None
     joint_rotation_rmse_deg: dict | None = None
     near_lock_fraction: dict | None = None  # joint -> fraction of samples left out of angles 1 and 3
+    truth_foot_sliding_cm: dict | None = None  # the truth's own foot sliding, scored the same way
 
     def to_dict(self) -> dict:
         def r2(x):
@@ -359,6 +363,7 @@ class EvaluationResult:
             "near_lock_fraction": {k: round(v, 4) for k, v in (self.near_lock_fraction or {}).items()},
             "root_drift_m": round(self.root_drift_m, 4),
             "foot_sliding_cm": self.foot_sliding_cm,
+            "truth_foot_sliding_cm": self.truth_foot_sliding_cm,
             "calibration_quality": self.calibration_quality,
             "orientation_method": self.orientation_method,
         }
@@ -454,7 +459,8 @@ def evaluate(
     # sliding is judged in the true stance phases (the estimate pins its own stance exactly)
     st_true = true_stance(sk, q_tru, p_root_true, rate)
     slide = foot_sliding_cm(sk, q_est, root, st_true[0], st_true[1])
+    slide_true = foot_sliding_cm(sk, q_tru, p_root_true, st_true[0], st_true[1])
     return EvaluationResult(
         rmse, drift, slide, res.quality, method, q_tru, q_est, sk,
-        joint_rotation_rmse_deg=rot_rmse, near_lock_fraction=lock,
+        joint_rotation_rmse_deg=rot_rmse, near_lock_fraction=lock, truth_foot_sliding_cm=slide_true,
     )  # fmt: skip

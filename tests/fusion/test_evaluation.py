@@ -50,6 +50,9 @@ def test_whole_chain_on_a_noisy_9d_suit(truth):
     # track: most of this drift is that, not the skeleton
     assert res.root_drift_m < 0.15
     assert res.foot_sliding_cm["max"] < 2.0
+    # beside it the truth's own sliding over the same phases: the synthetic walker's feet stand
+    own = d["truth_foot_sliding_cm"]
+    assert own["phases"] == res.foot_sliding_cm["phases"] and own["max"] < 0.5
 
 
 def _raised_arm(abduction_deg, err_rotvec_rad):
