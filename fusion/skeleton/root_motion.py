@@ -148,7 +148,9 @@ def root_from_feet(
     stance_sure : (sure_l, sure_r) of (T,) bool, optional
         The flags the zero-velocity test itself gave (:func:`detect_stance` of each foot node;
         ``stance_l``/``stance_r`` may add the calmer foot): the flight test never drops these
-        (:mod:`fusion.skeleton.flight`). Default: none, every flag may be dropped.
+        (:mod:`fusion.skeleton.flight`), and the velocity filter uses their pins when they fail
+        its gate (``RootVelocityParams.drop_unsure``: other pins that fail it are dropped).
+        Default: none, every flag may be dropped.
     """
     shape = np.shape(q_world_segment if contacts is None else contacts)
     if len(shape) != 3 or (contacts is not None and shape[1:] != (6, 3)):
@@ -254,7 +256,8 @@ class PinnedRoot:
         are taken as already gated (:func:`root_from_feet` gates a recording at once), the two
         flags say which feet the flight test put in the air and ``vz`` (m/s) is its vertical
         velocity. With no foot standing the root's height moves with that velocity. ``sure``:
-        (left, right), flags from the zero-velocity test itself, which the flight test keeps."""
+        (left, right), flags from the zero-velocity test itself, which the flight test keeps and
+        whose pins the velocity filter uses even when they fail its gate."""
         prm = self.params
         c = {"l": c_l, "r": c_r}
         gated = flown is None and imu is not None and prm.flight is not None

@@ -24,7 +24,10 @@ the velocity the pinned foot implies, weighted by how much the pin can be truste
 - gate: a pin more than ``gate`` standard deviations from the prediction (with the turning
   foot's doubt, not the accelerating one's) asks for a jump in velocity the body cannot make; the
   other foot's pin is used instead if it passes (the flagged foot was not the standing one), else
-  the anchor's all the same (the prediction is off);
+  the anchor's all the same (the prediction is off), unless that foot's flag is the calmer-foot
+  rule's alone (its node does not pass the zero-velocity test: ``sure``): then the foot slides
+  (lands sliding, shuffles) and its pin is dropped, the prediction carrying the root, for at most
+  ``max_drop_s`` in a row;
 - both feet standing (``both_feet``): the other standing foot's pin corrects the estimate too,
   after the one used, with its own noise and through the same gate: each foot is a measurement
   of the same root velocity, and the legs' orientation errors, which make the two disagree, are
@@ -103,6 +106,17 @@ class RootVelocityParams:
         deviations (of the prediction and the pin together) asks for a jump in velocity that a
         body cannot make; if the other foot's pin passes, that foot is taken as the standing one
         (default 4; None: the anchor's pin always)
+    drop_unsure : a pin that fails the gate, no other foot's passing, is not used when its foot's
+        flag is not the zero-velocity test's own (``update(sure=)``: the calmer-foot rule flags
+        the calmer of two moving feet, and one that lands sliding or shuffles is calm but not
+        still); the prediction carries the root (default True; False: used all the same, as a
+        foot the test flags always is: a node at rest stands, and the prediction is what is off).
+        On the virtual suit with the Bandai dance, a foot landing from a hop with its ball
+        sliding at 1.5 m/s stopped the root within a sample (docs/skeleton.md)
+    max_drop_s : s, pins that keep failing the gate for longer than this in a row are the
+        prediction's error, not a slide: they are used again (default 0.1 s; on the virtual suit
+        with the four shared files, seed 0, the longest spell of such pins is 0.10 s, most are 1-3
+        samples)
     both_feet : with both feet standing (flagged at this sample and the one before, neither put
         in the air by the flight test), the other foot's pin corrects the velocity after the
         anchor's, if both pass the gate (default True; False: the anchor's pin alone). On the
@@ -148,6 +162,8 @@ class RootVelocityParams:
             raise ValueError(f"accel_time_s must not be negative, got {self.accel_time_s}")
         if not self.accel_max > 0:
             raise ValueError(f"accel_max must be positive, got {self.accel_max}")
+        if not self.max_drop_s >= 0:
+            raise ValueError(f"max_drop_s must not be negative, got {self.max_drop_s}")
         if self.gate is not None and not self.gate > 0:
             raise ValueError(f"gate must be positive or None, got {self.gate}")
         if np.shape(self.p_segment_node) != (3,):
@@ -166,7 +182,8 @@ class RootVelocityParams:
 class RootVelocityState:
     """``v_node`` (2,) m/s and its variance ``var`` (m/s)^2; a fresh state knows nothing.
     ``a_prev``: the previous sample's horizontal acceleration ``(ax, ay)`` (the step from one
-    sample to the next integrates the mean of both, trapezoidal), None at first."""
+    sample to the next integrates the mean of both, trapezoidal), None at first. ``dropped_s``: s,
+    how long pins have been dropped in a row (``RootVelocityParams.drop_unsure``)."""
 
     v_node: np.ndarray = field(default_factory=lambda: np.zeros(2))
     var: float = 1.0
@@ -263,7 +280,10 @@ def update(
     estimate after ``v_pin`` if ``v_pin`` itself was used and passed and it passes the gate
     (``params.both_feet``; the caller gives them).
     ``history``: a list this sample's predicted and corrected estimates are appended to, for
-    :func:`smooth`."""
+    :func:`smooth`.
+    ``sure``: whether each of ``v_pin``'s foot and the ``alternatives``' feet (in that order) is
+    flagged by the zero-velocity test itself; a pin of a foot given as not sure that fails the
+    gate, no other passing, is dropped (``params.drop_unsure``); feet not given count as sure."""
     # plain floats: this runs once per live pose, and numpy's overhead on 2-vectors is most of it
     fx, fy = float(pelvis.f_world[0]), float(pelvis.f_world[1])
     (wx, wy, wz), (rx, ry, rz) = pelvis.w_world, pelvis.r_world
