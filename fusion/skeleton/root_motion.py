@@ -408,7 +408,7 @@ class PinnedRoot:
             self.history,
             accel,
             also,
-            (sure[i], sure[1 - i]),
+            sure if i == 0 else (sure[1], sure[0]),  # the anchor's first
         )
         r = np.array(r_pin, dtype=float)
         r[:2] = r_prev[:2] + v * dt

@@ -365,7 +365,10 @@ def update(
                     var *= 1.0 - gain
     state.v_node = np.array([vx, vy])
     state.var = var
-    state.dropped_s = state.dropped_s + dt if dropped else 0.0
+    if dropped:
+        state.dropped_s += dt
+    elif state.dropped_s:
+        state.dropped_s = 0.0
     if history is not None:
         history.append((vpx, vpy, var_p, vx, vy, var, lx, ly, broken))
     return np.array([vx - lx, vy - ly])
