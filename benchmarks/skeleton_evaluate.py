@@ -1,8 +1,8 @@
 """The skeleton figures of ``imucap evaluate``, side by side: orientation methods (imucap, the
 paper's Kalman filter, its plain complementary filter) and root rules (the velocity filter
 smoothed over the recording, as ``evaluate`` and recordings use it; the forward filter alone, as
-the live root; the pin alone; without the flight test, every stance flag believed), one run per
-seed on one machine.
+the live root; the pin alone; without the flight test, every stance flag believed; with the pins
+of sliding calmer-foot flags kept), one run per seed on one machine.
 
     .venv/bin/python benchmarks/skeleton_evaluate.py [--motion FILE.bvh] [--seeds 0 1 2 3]
 
@@ -22,6 +22,7 @@ import fusion.evaluation.chain as evaluation
 from backend.commands.evaluate import evaluate_motion
 from backend.suit.virtual_suit import DEMO_MOTION
 from fusion.skeleton.root_motion import RootParams, root_from_feet
+from fusion.skeleton.root_velocity import RootVelocityParams
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,15 +33,18 @@ VARIANTS = (
     ("imucap", "filter"),
     ("imucap", "pin"),
     ("imucap", "noflight"),
+    ("imucap", "keeppins"),
     ("paper", "smoothed"),
     ("cf", "smoothed"),
 )
-#: ``evaluate``'s root rules: smoothed (the default), the forward filter (live), the pin alone, no flight test
+#: ``evaluate``'s root rules: smoothed (the default), the forward filter (live), the pin alone, no flight
+#: test, a failing pin used whatever flagged its foot (the rule before ``drop_unsure``)
 ROOT_RULES = {
     "smoothed": RootParams(),
     "filter": RootParams(smooth=False),
     "pin": RootParams(velocity=None),
     "noflight": RootParams(flight=None),
+    "keeppins": RootParams(velocity=RootVelocityParams(smoothed_drop_unsure=False)),
 }
 
 
@@ -119,7 +123,8 @@ def main() -> None:
         "recording (the default); 'filter': its forward pass alone (`RootParams(smooth=False)`, the live "
         "root); 'pin': `RootParams(velocity=None)`; 'noflight': `RootParams(flight=None)` (no "
         "`fusion.skeleton.flight` test: a flagged foot stands even where the pelvis node's height "
-        "puts it in the air).",
+        "puts it in the air); 'keeppins': `RootVelocityParams(smoothed_drop_unsure=False)` (a pin that fails "
+        "the velocity filter's gate is used even when only the calmer-foot rule flagged its foot).",
     ]
     write_report("skeleton_evaluate", lines)
 

@@ -87,7 +87,7 @@ def pinned_root(
     both_feet = vp[8] != 0.0
     drop_unsure = vp[9] != 0.0
     max_drop_s = vp[10]
-    dropped_s = 0.0  # how long pins have been dropped in a row
+    dropped_s = 0.0  # how long the spell of failing pins of calmer-foot flags has lasted
     r_prev = np.empty(3)
     if has_p0:
         r_prev[:] = p0
@@ -233,9 +233,10 @@ def pinned_root(
                         break
             if found and not u_passes:
                 broken = True
-                if drop_unsure and not cand_sure[u_j] and dropped_s + dt <= max_drop_s:
-                    found = False  # a sliding foot: the prediction carries on
-                    dropped = True
+                if drop_unsure and not cand_sure[u_j]:
+                    dropped = True  # a spell of failing pins of calmer-foot flags goes on
+                    if dropped_s + dt <= max_drop_s:
+                        found = False  # a sliding foot: the prediction carries on
             dropped_s = dropped_s + dt if dropped else 0.0
             if found:
                 gain = var / u_s

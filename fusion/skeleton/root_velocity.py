@@ -25,9 +25,9 @@ the velocity the pinned foot implies, weighted by how much the pin can be truste
   foot's doubt, not the accelerating one's) asks for a jump in velocity the body cannot make; the
   other foot's pin is used instead if it passes (the flagged foot was not the standing one), else
   the anchor's all the same (the prediction is off), unless that foot's flag is the calmer-foot
-  rule's alone (its node does not pass the zero-velocity test: ``sure``): then the foot slides
-  (lands sliding, shuffles) and its pin is dropped, the prediction carrying the root, for at most
-  ``max_drop_s`` in a row;
+  rule's alone (its node does not pass the zero-velocity test: ``sure``) and ``drop_unsure`` is
+  on (the recorded root's pass): then the foot slides (lands sliding, shuffles) and its pin is
+  dropped, the prediction carrying the root, for at most ``max_drop_s`` in a row;
 - both feet standing (``both_feet``): the other standing foot's pin corrects the estimate too,
   after the one used, with its own noise and through the same gate: each foot is a measurement
   of the same root velocity, and the legs' orientation errors, which make the two disagree, are
@@ -109,14 +109,16 @@ class RootVelocityParams:
     drop_unsure : a pin that fails the gate, no other foot's passing, is not used when its foot's
         flag is not the zero-velocity test's own (``update(sure=)``: the calmer-foot rule flags
         the calmer of two moving feet, and one that lands sliding or shuffles is calm but not
-        still); the prediction carries the root (default True; False: used all the same, as a
-        foot the test flags always is: a node at rest stands, and the prediction is what is off).
-        On the virtual suit with the Bandai dance, a foot landing from a hop with its ball
-        sliding at 1.5 m/s stopped the root within a sample (docs/skeleton.md)
-    max_drop_s : s, pins that keep failing the gate for longer than this in a row are the
-        prediction's error, not a slide: they are used again (default 0.1 s; on the virtual suit
-        with the four shared files, seed 0, the longest spell of such pins is 0.10 s, most are 1-3
-        samples)
+        still); the prediction carries the root. Default False for the forward filter (the live
+        root): used all the same, as a foot the test flags always is (a node at rest stands, and
+        the prediction is what is off). On the virtual suit the forward filter's drift with it on
+        went from 0.54 / 0.52 to 0.32 / 0.30 m on the Bandai dance but from 0.19 / 0.24 to 0.32 /
+        0.44 m on CMU 01_01, whose turn-around the forward prediction gets 0.5 m/s wrong
+        (docs/skeleton.md); the recorded root turns it on (``smoothed_drop_unsure``)
+    max_drop_s : s, a spell of such failing pins longer than this is the prediction's error, not a
+        slide: its pins are used from then on, until one passes the gate (default 0.1 s; on the
+        virtual suit with the four shared files, seed 0, the longest spell of such pins is 0.10 s,
+        most are 1-3 samples; 0.05 s and up give the same figures)
     both_feet : with both feet standing (flagged at this sample and the one before, neither put
         in the air by the flight test), the other foot's pin corrects the velocity after the
         anchor's, if both pass the gate (default True; False: the anchor's pin alone). On the
@@ -130,6 +132,10 @@ class RootVelocityParams:
         instead of 0.05). Chosen on the virtual suit (CMU 131_01 at 0.5-2x speed and played
         backwards, the synthetic walker of the tests; docs/skeleton.md): trusting the
         acceleration more lowers the drift further but lets the feet slide more.
+    smoothed_drop_unsure : ``drop_unsure`` of that forward pass (default True: the backward pass
+        corrects what the prediction got wrong over a dropped spell, and nothing is carried back
+        across it; on the Bandai dance a foot landing from a hop with its ball sliding at 1.5 m/s
+        stopped the root within a sample, 0.595 / 0.588 m of drift, 0.248 / 0.261 m without its pin)
     """
 
     accel_noise: float = 0.3
@@ -140,10 +146,11 @@ class RootVelocityParams:
     gate: float | None = 4.0
     accel_time_s: float = 0.03
     both_feet: bool = True
-    drop_unsure: bool = True
+    drop_unsure: bool = False
     max_drop_s: float = 0.1
     smoothed_accel_noise: float = 0.15
     smoothed_contact_uncertainty_m: float = 0.065
+    smoothed_drop_unsure: bool = True
 
     def __post_init__(self):
         if not (
@@ -175,6 +182,7 @@ class RootVelocityParams:
             self,
             accel_noise=self.smoothed_accel_noise,
             contact_uncertainty_m=self.smoothed_contact_uncertainty_m,
+            drop_unsure=self.smoothed_drop_unsure,
         )
 
 
@@ -183,7 +191,8 @@ class RootVelocityState:
     """``v_node`` (2,) m/s and its variance ``var`` (m/s)^2; a fresh state knows nothing.
     ``a_prev``: the previous sample's horizontal acceleration ``(ax, ay)`` (the step from one
     sample to the next integrates the mean of both, trapezoidal), None at first. ``dropped_s``: s,
-    how long pins have been dropped in a row (``RootVelocityParams.drop_unsure``)."""
+    how long the current spell of failing pins of calmer-foot flags has lasted
+    (``RootVelocityParams.drop_unsure``)."""
 
     v_node: np.ndarray = field(default_factory=lambda: np.zeros(2))
     var: float = 1.0
@@ -306,7 +315,7 @@ def update(
         var = 1.0
         state.a_prev = None
     vpx, vpy, var_p = vx, vy, var
-    dropped = False  # this sample's pin was dropped (``params.drop_unsure``)
+    dropped = False  # a spell of failing pins of calmer-foot flags (``params.drop_unsure``)
     if v_pin is not None:
         use = None
         for j, (v, rate, accel) in enumerate(((v_pin, foot_rate, foot_accel), *alternatives)):
@@ -338,14 +347,10 @@ def update(
                 break
         if use is not None and not use[3]:
             broken = True  # no pin agreed with the prediction: one of them is wrong here
-            if (
-                params.drop_unsure
-                and use[4] < len(sure)
-                and not sure[use[4]]
-                and state.dropped_s + dt <= params.max_drop_s
-            ):
-                use = None  # a foot flagged only as the calmer one, sliding: the prediction carries on
-                dropped = True
+            if params.drop_unsure and use[4] < len(sure) and not sure[use[4]]:
+                dropped = True  # a spell of failing pins of calmer-foot flags goes on
+                if state.dropped_s + dt <= params.max_drop_s:
+                    use = None  # a foot flagged only as the calmer one, sliding: the prediction carries on
         if use is not None:
             ix, iy, s, passes, j = use
             gain = var / s

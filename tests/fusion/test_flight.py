@@ -73,8 +73,9 @@ def test_a_jump_flies_from_the_take_off_velocity_instead_of_standing_on_a_flagge
     # they land: their pins fail the velocity filter's gate and, flagged by the calmer-foot rule
     # alone, are dropped (0.15 m when they were used: a take-off 0.5 m/s too fast, cut short)
     assert err.max() < 0.08
-    # the same in the streaming form (the live root): the forward filter (0.16 m when the
-    # landing feet's pins were used: they cut short a flight its take-off made too fast)
+    # the same in the streaming form (the live root): the forward filter, which uses those pins
+    # (RootVelocityParams.drop_unsure off: 0.16 m, the landing cutting short a flight its take-off
+    # made too fast; 0.20 m with them dropped)
     live = LiveRoot([s.name for s in SK.sites], params=RootParams(smooth=False))
     names = [s.name for s in SK.sites]
     rel = sites_from_root(SK, q, names)

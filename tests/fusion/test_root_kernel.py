@@ -51,8 +51,9 @@ PARAMS = [
     RootParams(velocity=RootVelocityParams(gate=None, accel_max=5.0)),
     RootParams(velocity=RootVelocityParams(gate=0.5, pin_noise=0.001)),
     RootParams(velocity=RootVelocityParams(both_feet=False)),
-    RootParams(velocity=RootVelocityParams(drop_unsure=False)),
+    RootParams(velocity=RootVelocityParams(smoothed_drop_unsure=False)),
     RootParams(velocity=RootVelocityParams(max_drop_s=0.03)),
+    RootParams(smooth=False, velocity=RootVelocityParams(drop_unsure=True, max_drop_s=0.03)),
 ]
 
 
@@ -101,7 +102,7 @@ def test_the_rough_take_exercises_the_filter():
         st["l"],
         st["r"],
         rate_hz=RATE,
-        params=RootParams(velocity=RootVelocityParams(drop_unsure=False)),
+        params=RootParams(velocity=RootVelocityParams(smoothed_drop_unsure=False)),
         **kw,
     )
     assert np.abs(filtered - kept).max() > 0.01  # pins that fail the gate are dropped at times

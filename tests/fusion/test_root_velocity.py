@@ -418,7 +418,9 @@ def test_both_standing_feet_share_the_legs_error():
 def test_a_sliding_foot_flagged_only_as_the_calmer_one_is_dropped_a_resting_one_believed():
     """The root moves at 1 m/s, the prediction sure of it; a foot pin says it stopped (a foot that
     lands sliding, flagged by the calmer-foot rule): 0.22 m/s further than the gate allows."""
-    prm, pm = RootVelocityParams(), PelvisMotion(np.array([0.0, 0, GRAVITY]), np.zeros(3), np.zeros(3))
+    prm = RootVelocityParams().for_smoothing()  # the recorded root's pass; live: off
+    pm = PelvisMotion(np.array([0.0, 0, GRAVITY]), np.zeros(3), np.zeros(3))
+    assert prm.drop_unsure and not RootVelocityParams().drop_unsure
 
     def run(n, sure, params=prm):
         state, h, vs = RootVelocityState(v_node=np.array([1.0, 0.0]), var=1e-3), [], []
@@ -428,9 +430,11 @@ def test_a_sliding_foot_flagged_only_as_the_calmer_one_is_dropped_a_resting_one_
 
     dropped, broken = run(1, (False,))
     assert dropped[0] == 1.0 and broken[0]  # the prediction carries on; nothing smoothed across
-    for sure, params in (((True,), prm), ((), prm), ((False,), RootVelocityParams(drop_unsure=False))):
+    for sure, params in (((True,), prm), ((), prm), ((False,), RootVelocityParams())):
         used, broken = run(1, sure, params)  # the zero-velocity test's flag, or none known, or off
         assert used[0] < 0.9 and broken[0]
     # pins that disagree for longer than max_drop_s (0.1 s) mean the prediction is off: believed
     vs, _ = run(15, (False,))
     assert (vs[:10] == 1.0).all() and vs[10] < 0.9 and vs[-1] < 0.1
+    with pytest.raises(ValueError, match="max_drop_s"):
+        RootVelocityParams(max_drop_s=-1.0)
