@@ -116,9 +116,10 @@ class RootVelocityParams:
         0.44 m on CMU 01_01, whose turn-around the forward prediction gets 0.5 m/s wrong
         (docs/skeleton.md); the recorded root turns it on (``smoothed_drop_unsure``)
     max_drop_s : s, a spell of such failing pins longer than this is the prediction's error, not a
-        slide: its pins are used from then on, until one passes the gate (default 0.1 s; on the
-        virtual suit with the four shared files, seed 0, the longest spell of such pins is 0.10 s,
-        most are 1-3 samples; 0.05 s and up give the same figures)
+        slide: its pins are used from then on, until one passes the gate (default 0.2 s, twice the
+        longest such spell on the virtual suit with the four shared files, seed 0, 0.10 s; most
+        are 1-3 samples. 0.1 s and up give the same figures there, 0.05 s lets the dance's feet
+        slide 4.5 cm again, docs/skeleton.md)
     both_feet : with both feet standing (flagged at this sample and the one before, neither put
         in the air by the flight test), the other foot's pin corrects the velocity after the
         anchor's, if both pass the gate (default True; False: the anchor's pin alone). On the
@@ -147,7 +148,7 @@ class RootVelocityParams:
     accel_time_s: float = 0.03
     both_feet: bool = True
     drop_unsure: bool = False
-    max_drop_s: float = 0.1
+    max_drop_s: float = 0.2
     smoothed_accel_noise: float = 0.15
     smoothed_contact_uncertainty_m: float = 0.065
     smoothed_drop_unsure: bool = True

@@ -11,6 +11,7 @@ from fusion.skeleton.flight import FlightParams, FlightState, gate_stance, step
 from fusion.skeleton.kinematics import npose_orientations, sites_from_root
 from fusion.skeleton.live_root import LiveRoot
 from fusion.skeleton.root_motion import FOOT_SITES, RootParams, root_from_feet
+from fusion.skeleton.root_velocity import RootVelocityParams
 from tests.fusion.test_root_motion import RATE, SK
 from tests.fusion.test_root_velocity import _true_pelvis
 
@@ -64,7 +65,9 @@ def test_a_jump_flies_from_the_take_off_velocity_instead_of_standing_on_a_flagge
     rate = np.zeros((T, 2))
     kw = dict(rate_hz=RATE, p_world_root0=truth[0], pelvis=pelvis, foot_rate=rate, stance_sure=(sure, sure))
     est = root_from_feet(SK, q, both, both, **kw)
-    old = root_from_feet(SK, q, both, both, params=RootParams(flight=None), **kw)
+    # the code before the flight test (and before the dropped pins, which alone bridge 0.2 s)
+    before = RootParams(flight=None, velocity=RootVelocityParams(smoothed_drop_unsure=False))
+    old = root_from_feet(SK, q, both, both, params=before, **kw)
     err = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
     err_old = np.linalg.norm(old[:, :2] - truth[:, :2], axis=1)
     assert err_old.max() > 1.0  # pinned to a foot in the air, the root stops at take-off

@@ -433,8 +433,8 @@ def test_a_sliding_foot_flagged_only_as_the_calmer_one_is_dropped_a_resting_one_
     for sure, params in (((True,), prm), ((), prm), ((False,), RootVelocityParams())):
         used, broken = run(1, sure, params)  # the zero-velocity test's flag, or none known, or off
         assert used[0] < 0.9 and broken[0]
-    # pins that disagree for longer than max_drop_s (0.1 s) mean the prediction is off: believed
-    vs, _ = run(15, (False,))
-    assert (vs[:10] == 1.0).all() and vs[10] < 0.9 and vs[-1] < 0.1
+    # pins that disagree for longer than max_drop_s (0.2 s) mean the prediction is off: believed
+    vs, _ = run(25, (False,))
+    assert (vs[:19] == 1.0).all() and vs[21] < 0.9 and vs[-1] < 0.1  # 20 x 0.01 s: rounding
     with pytest.raises(ValueError, match="max_drop_s"):
         RootVelocityParams(max_drop_s=-1.0)
