@@ -148,7 +148,9 @@ def root_from_feet(
     stance_sure : (sure_l, sure_r) of (T,) bool, optional
         The flags the zero-velocity test itself gave (:func:`detect_stance` of each foot node;
         ``stance_l``/``stance_r`` may add the calmer foot): the flight test never drops these
-        (:mod:`fusion.skeleton.flight`). Default: none, every flag may be dropped.
+        (:mod:`fusion.skeleton.flight`), and the velocity filter uses their pins when they fail
+        its gate (``RootVelocityParams.drop_unsure``: other pins that fail it are dropped).
+        Default: none, every flag may be dropped.
     """
     shape = np.shape(q_world_segment if contacts is None else contacts)
     if len(shape) != 3 or (contacts is not None and shape[1:] != (6, 3)):
@@ -180,17 +182,20 @@ def root_from_feet(
     c_l, c_r = np.split(np.asarray(contacts, dtype=float), 2, axis=1)  # views
     dt = 1.0 / rate_hz
     air = vz = None
+    sure = (None, None) if stance_sure is None else tuple(np.asarray(f, dtype=bool) for f in stance_sure)
+    if any(f is not None and f.shape != (T,) for f in sure):
+        raise ValueError(f"stance_sure must be two ({T},) arrays, got {[np.shape(f) for f in sure]}")
+    sure_l, sure_r = (np.zeros(T, dtype=bool) if f is None else f for f in sure)
     if pelvis is not None and params.flight is not None:  # gated once for the whole recording
-        sure = (None, None) if stance_sure is None else tuple(np.asarray(f, dtype=bool) for f in stance_sure)
-        if any(f is not None and f.shape != (T,) for f in sure):
-            raise ValueError(f"stance_sure must be two ({T},) arrays, got {[np.shape(f) for f in sure]}")
         st["l"], st["r"], air, _, vz = flight.gate_stance(
             c_l, c_r, st["l"], st["r"], dt, pelvis.f_world[:, 2], pelvis.r_world[:, 2], params.flight,
             sure_l=sure[0], sure_r=sure[1],
         )  # fmt: skip
     if not reference:
         fast = (params, pelvis, w, fa) if pelvis is not None else (params, None, None, None)
-        return root_positions(c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast, air, vz)
+        return root_positions(
+            c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast, air, vz, (sure_l, sure_r)
+        )
     history = tracker.history = [] if smoothing else None
     root = np.empty((T, 3))
     for t in range(T):
@@ -198,7 +203,8 @@ def root_from_feet(
             None if pelvis is None else (PelvisMotion(pelvis[0][t], pelvis[1][t], pelvis[2][t]), w[t], fa[t])
         )
         gated = None if air is None else (bool(air[t, 0]), bool(air[t, 1]), float(vz[t]))
-        root[t] = tracker.step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu, gated)
+        sure_t = (bool(sure_l[t]), bool(sure_r[t]))
+        root[t] = tracker.step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu, gated, sure_t)
     if smoothing and T > 1:  # every sample after the first took its horizontal step from the filter
         root[1:, :2] = root[0, :2] + np.cumsum(smooth(history), axis=0) * dt
     return root
@@ -250,7 +256,8 @@ class PinnedRoot:
         are taken as already gated (:func:`root_from_feet` gates a recording at once), the two
         flags say which feet the flight test put in the air and ``vz`` (m/s) is its vertical
         velocity. With no foot standing the root's height moves with that velocity. ``sure``:
-        (left, right), flags from the zero-velocity test itself, which the flight test keeps."""
+        (left, right), flags from the zero-velocity test itself, which the flight test keeps and
+        whose pins the velocity filter uses even when they fail its gate."""
         prm = self.params
         c = {"l": c_l, "r": c_r}
         gated = flown is None and imu is not None and prm.flight is not None
@@ -325,7 +332,7 @@ class PinnedRoot:
                 r[2] = z_exact + self._z_off
         if imu is not None and prm.velocity is not None and t > 0:
             airborne = flown[:2] if flown is not None else self._flight.airborne if gated else (False, False)
-            r = self._filtered(r, r_prev, c, anchor, dt, *imu, airborne=airborne)
+            r = self._filtered(r, r_prev, c, anchor, dt, *imu, airborne=airborne, sure=sure)
         self._c_prev = c
         if t > 0:
             self.velocity = (r - r_prev) / dt
@@ -364,6 +371,7 @@ class PinnedRoot:
         foot_rate,
         foot_accel=(0.0, 0.0),
         airborne=(False, False),
+        sure=(False, False),
     ) -> np.ndarray:
         """The root of this sample with its horizontal step from :mod:`fusion.skeleton.root_velocity`:
         ``r_pin`` (what the pin rules gave) keeps its height, its horizontal position becomes
@@ -390,7 +398,17 @@ class PinnedRoot:
         i = 0 if anchor == "l" else 1
         rate, accel = (foot_rate[i], foot_accel[i]) if anchor is not None else (0.0, 0.0)
         v = velocity_update(
-            self.params.velocity, self._vel, dt, pelvis, v_pin, rate, others, self.history, accel, also
+            self.params.velocity,
+            self._vel,
+            dt,
+            pelvis,
+            v_pin,
+            rate,
+            others,
+            self.history,
+            accel,
+            also,
+            sure if i == 0 else (sure[1], sure[0]),  # the anchor's first
         )
         r = np.array(r_pin, dtype=float)
         r[:2] = r_prev[:2] + v * dt

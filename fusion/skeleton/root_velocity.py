@@ -24,7 +24,10 @@ the velocity the pinned foot implies, weighted by how much the pin can be truste
 - gate: a pin more than ``gate`` standard deviations from the prediction (with the turning
   foot's doubt, not the accelerating one's) asks for a jump in velocity the body cannot make; the
   other foot's pin is used instead if it passes (the flagged foot was not the standing one), else
-  the anchor's all the same (the prediction is off);
+  the anchor's all the same (the prediction is off), unless that foot's flag is the calmer-foot
+  rule's alone (its node does not pass the zero-velocity test: ``sure``) and ``drop_unsure`` is
+  on (the recorded root's pass): then the foot slides (lands sliding, shuffles) and its pin is
+  dropped, the prediction carrying the root, for at most ``max_drop_s`` in a row;
 - both feet standing (``both_feet``): the other standing foot's pin corrects the estimate too,
   after the one used, with its own noise and through the same gate: each foot is a measurement
   of the same root velocity, and the legs' orientation errors, which make the two disagree, are
@@ -103,6 +106,20 @@ class RootVelocityParams:
         deviations (of the prediction and the pin together) asks for a jump in velocity that a
         body cannot make; if the other foot's pin passes, that foot is taken as the standing one
         (default 4; None: the anchor's pin always)
+    drop_unsure : a pin that fails the gate, no other foot's passing, is not used when its foot's
+        flag is not the zero-velocity test's own (``update(sure=)``: the calmer-foot rule flags
+        the calmer of two moving feet, and one that lands sliding or shuffles is calm but not
+        still); the prediction carries the root. Default False for the forward filter (the live
+        root): used all the same, as a foot the test flags always is (a node at rest stands, and
+        the prediction is what is off). On the virtual suit the forward filter's drift with it on
+        went from 0.54 / 0.52 to 0.32 / 0.30 m on the Bandai dance but from 0.19 / 0.24 to 0.32 /
+        0.44 m on CMU 01_01, whose turn-around the forward prediction gets 0.5 m/s wrong
+        (docs/skeleton.md); the recorded root turns it on (``smoothed_drop_unsure``)
+    max_drop_s : s, a spell of such failing pins longer than this is the prediction's error, not a
+        slide: its pins are used from then on, until one passes the gate (default 0.2 s, twice the
+        longest such spell on the virtual suit with the four shared files, seed 0, 0.10 s; most
+        are 1-3 samples. 0.1 s and up give the same figures there, 0.05 s lets the dance's feet
+        slide 4.5 cm again, docs/skeleton.md)
     both_feet : with both feet standing (flagged at this sample and the one before, neither put
         in the air by the flight test), the other foot's pin corrects the velocity after the
         anchor's, if both pass the gate (default True; False: the anchor's pin alone). On the
@@ -116,6 +133,10 @@ class RootVelocityParams:
         instead of 0.05). Chosen on the virtual suit (CMU 131_01 at 0.5-2x speed and played
         backwards, the synthetic walker of the tests; docs/skeleton.md): trusting the
         acceleration more lowers the drift further but lets the feet slide more.
+    smoothed_drop_unsure : ``drop_unsure`` of that forward pass (default True: the backward pass
+        corrects what the prediction got wrong over a dropped spell, and nothing is carried back
+        across it; on the Bandai dance a foot landing from a hop with its ball sliding at 1.5 m/s
+        stopped the root within a sample, 0.595 / 0.588 m of drift, 0.248 / 0.261 m without its pin)
     """
 
     accel_noise: float = 0.3
@@ -126,8 +147,11 @@ class RootVelocityParams:
     gate: float | None = 4.0
     accel_time_s: float = 0.03
     both_feet: bool = True
+    drop_unsure: bool = False
+    max_drop_s: float = 0.2
     smoothed_accel_noise: float = 0.15
     smoothed_contact_uncertainty_m: float = 0.065
+    smoothed_drop_unsure: bool = True
 
     def __post_init__(self):
         if not (
@@ -146,6 +170,8 @@ class RootVelocityParams:
             raise ValueError(f"accel_time_s must not be negative, got {self.accel_time_s}")
         if not self.accel_max > 0:
             raise ValueError(f"accel_max must be positive, got {self.accel_max}")
+        if not self.max_drop_s >= 0:
+            raise ValueError(f"max_drop_s must not be negative, got {self.max_drop_s}")
         if self.gate is not None and not self.gate > 0:
             raise ValueError(f"gate must be positive or None, got {self.gate}")
         if np.shape(self.p_segment_node) != (3,):
@@ -157,6 +183,7 @@ class RootVelocityParams:
             self,
             accel_noise=self.smoothed_accel_noise,
             contact_uncertainty_m=self.smoothed_contact_uncertainty_m,
+            drop_unsure=self.smoothed_drop_unsure,
         )
 
 
@@ -164,11 +191,14 @@ class RootVelocityParams:
 class RootVelocityState:
     """``v_node`` (2,) m/s and its variance ``var`` (m/s)^2; a fresh state knows nothing.
     ``a_prev``: the previous sample's horizontal acceleration ``(ax, ay)`` (the step from one
-    sample to the next integrates the mean of both, trapezoidal), None at first."""
+    sample to the next integrates the mean of both, trapezoidal), None at first. ``dropped_s``: s,
+    how long the current spell of failing pins of calmer-foot flags has lasted
+    (``RootVelocityParams.drop_unsure``)."""
 
     v_node: np.ndarray = field(default_factory=lambda: np.zeros(2))
     var: float = 1.0
     a_prev: tuple[float, float] | None = None
+    dropped_s: float = 0.0
 
 
 class PelvisMotion(NamedTuple):
@@ -246,6 +276,7 @@ def update(
     history: list | None = None,
     foot_accel: float = 0.0,
     also=(),
+    sure=(),
 ) -> np.ndarray:
     """One sample: predict over ``dt`` (s) with ``pelvis`` (one sample), correct with the pinned
     root velocity ``v_pin`` (2,) m/s if there is one (its foot turning at ``foot_rate`` rad/s and
@@ -259,7 +290,10 @@ def update(
     estimate after ``v_pin`` if ``v_pin`` itself was used and passed and it passes the gate
     (``params.both_feet``; the caller gives them).
     ``history``: a list this sample's predicted and corrected estimates are appended to, for
-    :func:`smooth`."""
+    :func:`smooth`.
+    ``sure``: whether each of ``v_pin``'s foot and the ``alternatives``' feet (in that order) is
+    flagged by the zero-velocity test itself; a pin of a foot given as not sure that fails the
+    gate, no other passing, is dropped (``params.drop_unsure``); feet not given count as sure."""
     # plain floats: this runs once per live pose, and numpy's overhead on 2-vectors is most of it
     fx, fy = float(pelvis.f_world[0]), float(pelvis.f_world[1])
     (wx, wy, wz), (rx, ry, rz) = pelvis.w_world, pelvis.r_world
@@ -282,6 +316,7 @@ def update(
         var = 1.0
         state.a_prev = None
     vpx, vpy, var_p = vx, vy, var
+    dropped = False  # a spell of failing pins of calmer-foot flags (``params.drop_unsure``)
     if v_pin is not None:
         use = None
         for j, (v, rate, accel) in enumerate(((v_pin, foot_rate, foot_accel), *alternatives)):
@@ -311,10 +346,14 @@ def update(
                 # the standing foot rolls); if none agrees, the prediction is what is off
                 use = (ix, iy, var + (base + slide) ** 2, passes, j)
                 break
+        if use is not None and not use[3]:
+            broken = True  # no pin agreed with the prediction: one of them is wrong here
+            if params.drop_unsure and use[4] < len(sure) and not sure[use[4]]:
+                dropped = True  # a spell of failing pins of calmer-foot flags goes on
+                if state.dropped_s + dt <= params.max_drop_s:
+                    use = None  # a foot flagged only as the calmer one, sliding: the prediction carries on
         if use is not None:
             ix, iy, s, passes, j = use
-            if not passes:
-                broken = True  # no pin agreed with the prediction: one of them is wrong here
             gain = var / s
             vx, vy = vx + gain * ix, vy + gain * iy
             var *= 1.0 - gain
@@ -332,6 +371,10 @@ def update(
                     var *= 1.0 - gain
     state.v_node = np.array([vx, vy])
     state.var = var
+    if dropped:
+        state.dropped_s += dt
+    elif state.dropped_s:
+        state.dropped_s = 0.0
     if history is not None:
         history.append((vpx, vpy, var_p, vx, vy, var, lx, ly, broken))
     return np.array([vx - lx, vy - ly])

@@ -11,6 +11,7 @@ from fusion.skeleton.flight import FlightParams, FlightState, gate_stance, step
 from fusion.skeleton.kinematics import npose_orientations, sites_from_root
 from fusion.skeleton.live_root import LiveRoot
 from fusion.skeleton.root_motion import FOOT_SITES, RootParams, root_from_feet
+from fusion.skeleton.root_velocity import RootVelocityParams
 from tests.fusion.test_root_motion import RATE, SK
 from tests.fusion.test_root_velocity import _true_pelvis
 
@@ -57,27 +58,38 @@ def test_a_jump_flies_from_the_take_off_velocity_instead_of_standing_on_a_flagge
     assert truth[fly.stop, 0] - truth[fly.start, 0] > 1.3  # a long jump (1.41 m)
     pelvis = _true_pelvis(q, truth)
     both = np.ones(T, bool)  # the feet stay flagged all the way: the calmer-foot rule's output
+    # the zero-velocity test passes where the feet stand level and still: before take-off and
+    # after landing (the feet do not turn while the stiff legs swing over them)
+    sure = np.ones(T, bool)
+    sure[fly] = False
     rate = np.zeros((T, 2))
-    kw = dict(rate_hz=RATE, p_world_root0=truth[0], pelvis=pelvis, foot_rate=rate)
+    kw = dict(rate_hz=RATE, p_world_root0=truth[0], pelvis=pelvis, foot_rate=rate, stance_sure=(sure, sure))
     est = root_from_feet(SK, q, both, both, **kw)
-    old = root_from_feet(SK, q, both, both, params=RootParams(flight=None), **kw)
+    # the code before the flight test (and before the dropped pins, which alone bridge 0.2 s)
+    before = RootParams(flight=None, velocity=RootVelocityParams(smoothed_drop_unsure=False))
+    old = root_from_feet(SK, q, both, both, params=before, **kw)
     err = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
     err_old = np.linalg.norm(old[:, :2] - truth[:, :2], axis=1)
     assert err_old.max() > 1.0  # pinned to a foot in the air, the root stops at take-off
-    # ballistic from the take-off velocity, then pinned where it lands; what is left is the
-    # take-off: the rising feet stay pinned until they are 4 cm up (contact_tol_m)
-    assert err.max() < 0.2
-    # the same in the streaming form (the live root): the forward filter
+    # ballistic from the take-off velocity, then pinned where it lands. The rising feet stay
+    # flagged until they are 4 cm up (contact_tol_m), and the landing feet from 6 samples before
+    # they land: their pins fail the velocity filter's gate and, flagged by the calmer-foot rule
+    # alone, are dropped (0.15 m when they were used: a take-off 0.5 m/s too fast, cut short)
+    assert err.max() < 0.08
+    # the same in the streaming form (the live root): the forward filter, which uses those pins
+    # (RootVelocityParams.drop_unsure off: 0.16 m, the landing cutting short a flight its take-off
+    # made too fast; 0.20 m with them dropped)
     live = LiveRoot([s.name for s in SK.sites], params=RootParams(smooth=False))
     names = [s.name for s in SK.sites]
     rel = sites_from_root(SK, q, names)
     live._core.p_world_root = truth[0].copy()
-    got = np.array(
-        [
+    got = []
+    for t in range(T):
+        live.sure = (bool(sure[t]), bool(sure[t]))  # what LiveRoot.support sets
+        got.append(
             live.step(rel[t], {"l": True, "r": True}, 1.0 / RATE, type(pelvis)(*(x[t] for x in pelvis)))
-            for t in range(T)
-        ]
-    )
+        )
+    got = np.array(got)
     assert np.linalg.norm(got[:, :2] - truth[:, :2], axis=1).max() < 0.2
 
 
