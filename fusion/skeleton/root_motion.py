@@ -150,7 +150,8 @@ def root_from_feet(
         ``stance_l``/``stance_r`` may add the calmer foot): the flight test never drops these
         (:mod:`fusion.skeleton.flight`), and the velocity filter uses their pins when they fail
         its gate (``RootVelocityParams.drop_unsure``: other pins that fail it are dropped).
-        Default: none, every flag may be dropped.
+        Default: none: the flight test may drop any flag, and the velocity filter keeps every pin
+        (none is known to be the calmer-foot rule's alone, e.g. with one foot node).
     """
     shape = np.shape(q_world_segment if contacts is None else contacts)
     if len(shape) != 3 or (contacts is not None and shape[1:] != (6, 3)):
@@ -185,7 +186,7 @@ def root_from_feet(
     sure = (None, None) if stance_sure is None else tuple(np.asarray(f, dtype=bool) for f in stance_sure)
     if any(f is not None and f.shape != (T,) for f in sure):
         raise ValueError(f"stance_sure must be two ({T},) arrays, got {[np.shape(f) for f in sure]}")
-    sure_l, sure_r = (np.zeros(T, dtype=bool) if f is None else f for f in sure)
+    sure_l, sure_r = (np.ones(T, dtype=bool) if f is None else f for f in sure)  # None: every pin kept
     if pelvis is not None and params.flight is not None:  # gated once for the whole recording
         st["l"], st["r"], air, _, vz = flight.gate_stance(
             c_l, c_r, st["l"], st["r"], dt, pelvis.f_world[:, 2], pelvis.r_world[:, 2], params.flight,

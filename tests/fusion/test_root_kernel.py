@@ -105,4 +105,7 @@ def test_the_rough_take_exercises_the_filter():
         params=RootParams(velocity=RootVelocityParams(smoothed_drop_unsure=False)),
         **kw,
     )
-    assert np.abs(filtered - kept).max() > 0.01  # pins that fail the gate are dropped at times
+    np.testing.assert_array_equal(filtered, kept)  # no stance_sure given: every pin is kept
+    unsure = (np.zeros(len(q), bool), np.zeros(len(q), bool))  # every flag the calmer foot's alone
+    dropped = root_from_feet(SK, q, st["l"], st["r"], rate_hz=RATE, stance_sure=unsure, **kw)
+    assert np.abs(dropped - kept).max() > 0.01  # pins that fail the gate are dropped at times
