@@ -18,7 +18,9 @@ is the same rules on arrays, for offline processing (exports, plots, reprocessin
   offset's minimum filter: :meth:`~backend.ingest.timing.NodeTimelines.process`) run in one
   numba kernel over the datagrams in the order the jitter buffer released them.
 
-A file with CAN frames is read through the reference path (:func:`read_batch` says so with None).
+A file of CAN frames only (records RAW_CAN, RAW_CAN_FD) is decoded by :mod:`backend.ingest.can_batch`
+with the same rules; a file that mixes kinds, or holds SlimeVR datagrams, is read through the
+reference path (:func:`read_batch` says so with None).
 
 This module is long because the record walk, the datagram checks, the per-gateway datagram rules
 and the timeline kernel are one replay: each hands the next arrays only it knows the layout of.
@@ -26,15 +28,16 @@ and the timeline kernel are one replay: each hands the next arrays only it knows
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numba
 import numpy as np
 
+from backend.ingest.can_batch import read_can
 from backend.ingest.clock_guard import QUARANTINE_REASON, plausible_steps
 from backend.ingest.gateways import GatewayState
-from backend.ingest.samples import RAW_UDP
+from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP
 from backend.protocol.layout import (
     HELLO_DTYPE,
     MAX_NODE_ID,
@@ -84,7 +87,9 @@ class RawBatch:
     when one for all, in place of ``gyr``, ``acc``, ``mag``: those are ``counts * lsb``, bit for
     bit); ``configs``: the node configs
     known at the end; ``records``, ``truncated``: as :func:`~backend.ingest.raw_file.read_raw`
-    fills in; ``gateway_restarts``, ``clock_jumps``, ``bad_by_reason``: the ingest's counters."""
+    fills in; ``gateway_restarts``, ``clock_jumps``, ``bad_by_reason``: the ingest's counters;
+    ``events``: a CAN file's per-sample counters (:class:`~backend.ingest.can_batch.CanBatch`),
+    empty for UDP."""
 
     columns: dict
     configs: dict
@@ -93,6 +98,7 @@ class RawBatch:
     gateway_restarts: int
     clock_jumps: int
     bad_by_reason: dict
+    events: dict = field(default_factory=dict)
 
 
 @numba.njit(cache=True)
@@ -521,8 +527,9 @@ def _scales(lsb: np.ndarray) -> np.ndarray:
 
 def read_batch(path: str | Path, params=None, *, counts: bool = False) -> RawBatch | None:
     """The samples a replay of the raw file ``path`` into a fresh ``Ingest(params)`` delivers
-    (:class:`RawBatch`); None if the file holds anything but imucap UDP datagrams (CAN frames,
-    SlimeVR datagrams: replay it through the reference path). ValueError if the file is not a raw file. ``params``: the
+    (:class:`RawBatch`); None if the file holds anything but imucap UDP datagrams only or CAN
+    frames only (:func:`backend.ingest.can_batch.read_can`): SlimeVR datagrams, or UDP and CAN
+    mixed, are replayed through the reference path. ValueError if the file is not a raw file. ``params``: the
     :class:`~backend.ingest.hub.IngestParams` (default ones). ``counts``: each node's int16
     counts and scales in place of the SI arrays (a quarter of the memory; :class:`RawBatch`)."""
     from backend.ingest.hub import IngestParams
@@ -535,6 +542,11 @@ def read_batch(path: str | Path, params=None, *, counts: bool = False) -> RawBat
         hdr, pay, truncated = read_records(data)
     except ValueError:
         raise ValueError(f"{path} is not an imucap raw file (no {_MAGIC!r} magic)") from None
+    if len(hdr) and np.isin(hdr["kind"], (RAW_CAN, RAW_CAN_FD)).all():
+        can = read_can(data, hdr, pay, params, counts=counts)
+        return RawBatch(
+            can.columns, can.configs, len(hdr), truncated, 0, can.clock_jumps, can.bad_by_reason, can.events
+        )
     if (hdr["kind"] != RAW_UDP).any():
         return None
     buf = np.frombuffer(data, np.uint8)
