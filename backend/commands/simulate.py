@@ -38,18 +38,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     add_motion_option(p)
     add_map_option(p)
-    dest = p.add_mutually_exclusive_group(required=True)
+    dest = p.add_mutually_exclusive_group()
     dest.add_argument("--udp", metavar="HOST:PORT", help="send UDP datagrams to HOST:PORT")
-    dest.add_argument(
-        "--can",
-        metavar="INTERFACE[:CHANNEL]",
-        help="send CAN frames through python-can, e.g. socketcan:can0, slcan:/dev/ttyACM0, virtual:x",
-    )
     dest.add_argument(
         "--session",
         type=Path,
         metavar="DIR",
-        help="write a recorded session into the sessions folder DIR, as fast as it can be computed",
+        help=(
+            "write a recorded session into the sessions folder DIR, as fast as it can be computed "
+            "(UDP datagrams; with a bare --can, CAN frames as `imucap serve --can` records them)"
+        ),
+    )
+    p.add_argument(
+        "--can",
+        nargs="?",
+        const="",
+        metavar="INTERFACE[:CHANNEL]",
+        help=(
+            "send CAN frames through python-can, e.g. socketcan:can0, slcan:/dev/ttyACM0, virtual:x; "
+            "with --session, no interface: the session holds CAN frames"
+        ),
     )
     p.add_argument("--fd", action="store_true", help="CAN FD: one 24-byte frame per sample instead of three")
     add_can_bus_options(p)
@@ -126,9 +134,28 @@ def node_segments(n: int | None, hands: bool) -> tuple[str, ...] | None:
     return every[:n]
 
 
+def check_destination(args: argparse.Namespace) -> None:
+    """Exactly one of ``--udp``, ``--can INTERFACE`` and ``--session`` (with a bare ``--can``
+    or none); ``--fd`` only with ``--can``. CliError says what to give."""
+    if args.udp is None and args.can is None and args.session is None:
+        raise CliError("give one of --udp HOST:PORT, --can INTERFACE[:CHANNEL] or --session DIR")
+    if args.udp is not None and args.can is not None:
+        raise CliError("give --udp or --can, not both")
+    if args.session is not None and args.can:
+        raise CliError(f"--session writes the CAN frames into the session: give --can without {args.can!r}")
+    if args.session is None and args.can == "":
+        raise CliError(
+            "--can needs INTERFACE[:CHANNEL] (e.g. socketcan:can0), or --session DIR to store the frames"
+        )
+    if args.fd and args.can is None:
+        raise CliError("--fd is CAN FD: add --can")
+
+
 def run(args: argparse.Namespace) -> int:
     from backend.suit.senders import CanSender, UdpSender
     from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+
+    check_destination(args)
 
     motion = args.motion or DEMO_MOTION
     if not motion.is_file():
@@ -214,19 +241,34 @@ def write_virtual_session(args: argparse.Namespace, suit) -> int:
 
     if args.loss or args.restart_at is not None or args.clock_jump is not None:
         print("note: --loss, --restart-at and --clock-jump shape the stored packets too", file=sys.stderr)
+    if args.can is not None and (args.restart_at is not None or args.clock_jump is not None):
+        print(
+            "note: CAN samples are timed by receive time: --restart-at and --clock-jump do not touch them",
+            file=sys.stderr,
+        )
     t_start = time.monotonic()
 
     def progress(done_s: float, total_s: float | None) -> None:
         rate = done_s / max(time.monotonic() - t_start, 1e-9)
         print(f"  {done_s:8.1f} / {total_s:.1f} s of take ({rate:.0f} x real time)", file=sys.stderr)
 
+    what = "UDP" if args.can is None else ("CAN FD" if args.fd else "CAN")
     print(
-        f"virtual suit: {suit.n_nodes} nodes at {args.rate} Hz -> session in {args.session}, "
+        f"virtual suit: {suit.n_nodes} nodes at {args.rate} Hz -> session in {args.session} ({what}), "
         f"{args.seconds if args.seconds is not None else suit.duration_s:.1f} s",
         file=sys.stderr,
     )
+    transport = "udp" if args.can is None else "can"
     try:
-        meta = write_session(args.session, suit, seconds=args.seconds, name=args.name, progress=progress)
+        meta = write_session(
+            args.session,
+            suit,
+            seconds=args.seconds,
+            name=args.name,
+            progress=progress,
+            transport=transport,
+            fd=args.fd,
+        )
     except StorageError as exc:
         raise CliError(f"cannot write the session: {exc.strerror or exc}") from None
     except ValueError as exc:
