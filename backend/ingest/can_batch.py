@@ -352,8 +352,12 @@ def read_can(data: bytes, hdr: np.ndarray, pay: np.ndarray, params, *, counts: b
     good[np.fromiter(cfgs, np.int64, len(cfgs))] = True
     # the buses in the order their first good frame came; beyond the cap, dropped
     channel = hdr["channel"].astype(np.int64)
-    ids, first = np.unique(channel[good], return_index=True)
-    ids = ids[np.argsort(first)]
+    on = channel[good]
+    if len(on) and (on == on[0]).all():  # the usual case: one bus
+        ids = on[:1]
+    else:
+        ids, first = np.unique(on, return_index=True)
+        ids = ids[np.argsort(first)]
     over = good & np.isin(channel, ids[params.max_gateways :])
     _count(bad, Reason.TOO_MANY_GATEWAYS.value, over.sum())
     node_all = (hdr["can_id"].astype(np.int64) & 0x3F).astype(np.int64)
@@ -377,7 +381,8 @@ def read_can(data: bytes, hdr: np.ndarray, pay: np.ndarray, params, *, counts: b
         if n_over:
             events["over_node_cap"] = events.get("over_node_cap", 0) + n_over
         is_sample = mine & ((_AXIS[kind] >= 0) | (kind == int(Kind.FD_SAMPLE)))
-        at = np.sort(np.concatenate([np.flatnonzero(is_sample), at_c[kept]]))
+        is_sample[at_c[kept]] = True
+        at = np.flatnonzero(is_sample)
         op = np.where(kind[at] == int(Kind.FD_SAMPLE), _OP_FD, _OP_CLASSIC).astype(np.int8)
         arg = _AXIS[kind[at]]
         is_cfg = np.searchsorted(at, at_c[kept])

@@ -139,7 +139,7 @@ def read_samples(
     out because their time went back).
 
     Decoded at once (:func:`backend.ingest.raw_batch.read_batch`); ``reference``: replayed packet
-    by packet through the ingest instead (what a file with CAN frames or SlimeVR datagrams always
+    by packet through the ingest instead (what a file with SlimeVR datagrams, or UDP and CAN mixed, always
     is), the same samples, slower. ``tracker_assignments``: the SlimeVR trackers' segments
     (``{MAC: {sensor: segment}}``, as saved with the session); their recorded datagrams go through
     the same codec and feed as live, their boards in the actors of ``tracker_actors`` (``meta.json``'s
