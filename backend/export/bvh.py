@@ -29,15 +29,19 @@ from backend.export.bvh_rig import (
     rig_bones,
 )
 from backend.export.text_rows import RowFormat, write_rows, write_text
+from backend.halves import in_halves
 from backend.sessions.processing import Processed
 from fusion.math import quaternion as qt
+from fusion.math.euler import RAD_TO_DEG, euler_scalar, matrix_to_xyzw, sequence_axes
+from fusion.math.qscalar import qmul
 
-__all__ = ["write_bvh", "bvh_text", "FLU_TO_BVH", "BvhOptions", "zxy_deg", "bvh_matrices"]
+__all__ = ["write_bvh", "bvh_text", "FLU_TO_BVH", "BvhOptions", "zxy_deg", "bvh_matrices", "bone_angles"]
 
 #: rows: BVH axes X, Y, Z in FLU coordinates
 FLU_TO_BVH = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 
 _FRAMES_PER_BLOCK = 4096  # frames whose joint angles are computed at once
+_ZXY = sequence_axes("ZXY")  # the BVH's channel order, as SciPy reads it
 
 
 def _v(p: np.ndarray) -> np.ndarray:
@@ -81,6 +85,69 @@ def bvh_matrices(q, P, out):
         for i in range(3):
             for j in range(3):
                 out[f, i, j] = M[i, 0] * P[j, 0] + M[i, 1] * P[j, 1] + M[i, 2] * P[j, 2]
+
+
+def bone_angles(q_bone: np.ndarray, parent: np.ndarray, *, reference: bool = False) -> np.ndarray:
+    """The BVH's rotation channels ``(F, 3 B)`` (degrees, Z X Y of each bone) of the bones'
+    world orientations ``q_bone (F, B, 4)`` (FLU, wxyz; ``parent (B,)``: each bone's parent
+    bone, -1 for a root): a root's is its world rotation, every other bone's the one relative
+    to its parent, ``conj(q_parent) * q_bone``.
+
+    One compiled loop does the product, the matrix in BVH axes, SciPy's quaternion of it and its
+    Euler angles (:mod:`fusion.math.euler`), the arithmetic of ``qt.mul`` and :func:`zxy_deg`
+    (the same bits), when every relative rotation is unit to 1e-14 (what lets :func:`zxy_deg`
+    tell SciPy they are rotations); else, and with ``reference``, ``qt.mul`` and :func:`zxy_deg`.
+    """
+    q_bone = np.ascontiguousarray(q_bone, dtype=float)
+    parent = np.asarray(parent, np.int64)
+    F, B = q_bone.shape[:2]
+    if not reference:
+        out = np.empty((F, 3 * B))
+
+        def rows(a: int, b: int) -> int:
+            return _bone_angles_kernel(q_bone[a:b], parent, FLU_TO_BVH, *_ZXY, out[a:b])
+
+        if not sum(in_halves(rows, F)):  # the frames in two halves at once (:mod:`backend.halves`)
+            return out
+    child = np.flatnonzero(parent >= 0)
+    q_rel = q_bone.copy()
+    q_rel[:, child] = qt.mul(qt.conj(q_bone[:, parent[child]]), q_bone[:, child])
+    return zxy_deg(q_rel.reshape(-1, 4)).reshape(F, -1)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _bone_angles_kernel(q, parent, P, i, j, k, sign, symmetric, extrinsic, out):  # pragma: no cover
+    """:func:`bone_angles` into ``out (F, 3 B)``; returns how many relative rotations were not
+    unit to 1e-14 (``out`` is then not complete)."""
+    R = np.empty((3, 3))
+    M = np.empty((3, 3))
+    bad = 0
+    for f in range(q.shape[0]):
+        for b in range(q.shape[1]):
+            w, x, y, z = q[f, b, 0], q[f, b, 1], q[f, b, 2], q[f, b, 3]
+            pb = parent[b]
+            if pb >= 0:
+                w, x, y, z = qmul(q[f, pb, 0], -q[f, pb, 1], -q[f, pb, 2], -q[f, pb, 3], w, x, y, z)
+            if not abs(w * w + x * x + y * y + z * z - 1.0) < 1e-14:
+                bad += 1
+                continue
+            R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+            R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+            R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+            for r in range(3):  # P R P.T as bvh_matrices
+                for c in range(3):
+                    M[r, c] = P[r, 0] * R[0, c] + P[r, 1] * R[1, c] + P[r, 2] * R[2, c]
+            for r in range(3):
+                for c in range(3):
+                    R[r, c] = M[r, 0] * P[c, 0] + M[r, 1] * P[c, 1] + M[r, 2] * P[c, 2]
+            qx, qy, qz, qw = matrix_to_xyzw(
+                R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2]
+            )
+            a0, a1, a2 = euler_scalar(qx, qy, qz, qw, i, j, k, sign, symmetric, extrinsic)
+            out[f, 3 * b] = a0 * RAD_TO_DEG
+            out[f, 3 * b + 1] = a1 * RAD_TO_DEG
+            out[f, 3 * b + 2] = a2 * RAD_TO_DEG
+    return bad
 
 
 def _fmt(x: float) -> str:
@@ -141,15 +208,13 @@ def write_bvh(p: Processed, out, opts: BvhOptions | None = None, *, duration_s: 
     # is per frame, so the blocks give the bits the whole take at once gave, and only a block's
     # orientations are ever held (all the bones' matrices at once would take 2 KB a frame)
     parent = np.array([b.parent for b in bones])
-    child = np.flatnonzero(parent >= 0)
     fmt = RowFormat("%.5f", 3 + 3 * len(bones), " ")  # what np.savetxt writes
     for a in range(0, len(t), _FRAMES_PER_BLOCK):
         q_seg = resample_rows(p.q_world_segment_rows, len(p.t), p.rate_hz, t[a : a + _FRAMES_PER_BLOCK])
-        q_rel = bone_orientations(bones, p.parents, q_seg)
+        q_bone = bone_orientations(bones, p.parents, q_seg)
         del q_seg
-        q_rel[:, child] = qt.mul(qt.conj(q_rel[:, parent[child]]), q_rel[:, child])
-        data = np.empty((len(q_rel), 3 + 3 * len(bones)))
-        data[:, :3] = root[a : a + len(q_rel)]
-        data[:, 3:] = zxy_deg(q_rel.reshape(-1, 4)).reshape(len(q_rel), -1)
+        data = np.empty((len(q_bone), 3 + 3 * len(bones)))
+        data[:, :3] = root[a : a + len(q_bone)]
+        data[:, 3:] = bone_angles(q_bone, parent)
         write_rows(out, data, fmt)
     return out

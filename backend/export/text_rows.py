@@ -14,16 +14,19 @@ import io
 import math
 import re
 from collections.abc import Callable, Iterator
+from functools import partial
 
 import numba
 import numpy as np
+
+from backend.halves import in_halves
 
 __all__ = ["RowFormat", "format_rows", "write_rows", "write_text", "byte_writer", "table_bytes", "BLOCK_ROWS"]
 
 _FIELD = re.compile(r"%(?:\.(\d+)f|d)")
 #: rows per block
 BLOCK_ROWS = 4096
-_POW10 = 10 ** np.arange(19, dtype=np.int64)
+_POW10 = 10 ** np.arange(19, dtype=np.uint64)
 _PAIRS = np.frombuffer("".join(f"{k:02d}" for k in range(100)).encode(), np.uint8).copy()  # "00".."99"
 
 
@@ -77,16 +80,24 @@ def _cells_ok(block, decimals, p10, ok):  # pragma: no cover - compiled
 def _fill(block, ok, p10, decimals, text, text_at, py, py_at, tail, tail_at, out):  # pragma: no cover
     """The rows' bytes into ``out``; returns how many. A cell ``ok`` is written from
     ``round(|x| * 10**d)`` (and its sign bit); ``py``: Python's text of the cells not ``ok``, in
-    row order; ``tail``: each row's text before its newline (``tail_at`` (rows + 1,) offsets)."""
+    row order; ``tail``: each row's text before its newline (``tail_at`` (rows + 1,) offsets).
+    Unsigned integers throughout (a division by a constant is a multiplication then), the usual
+    decimals (3, 5, 6, 8) by constants, six decimals in three pairs."""
     F, C = block.shape
     pos = 0
     q = 0
-    p10i = p10.astype(np.int64)
+    p10u = p10.astype(np.uint64)
+    hundred = np.uint64(100)
     for i in range(F):
         for j in range(C):
-            for b in range(text_at[j], text_at[j + 1]):
-                out[pos] = text[b]
+            t0, t1 = text_at[j], text_at[j + 1]
+            if t1 - t0 == 1:  # a delimiter
+                out[pos] = text[t0]
                 pos += 1
+            else:
+                for b in range(t0, t1):
+                    out[pos] = text[b]
+                    pos += 1
             if not ok[i, j]:
                 for b in range(py_at[q], py_at[q + 1]):
                     out[pos] = py[b]
@@ -94,43 +105,62 @@ def _fill(block, ok, p10, decimals, text, text_at, py, py_at, tail, tail_at, out
                 q += 1
                 continue
             v = block[i, j]
-            x = np.int64(np.rint(abs(v) * p10[j]))
+            x = np.uint64(np.int64(np.rint(abs(v) * p10[j])))  # < 2**52: through int64, one instruction
             d = decimals[j]
             if (v < 0.0 or (v == 0.0 and math.copysign(1.0, v) < 0.0)) and (d >= 0 or x != 0):
                 out[pos] = 45  # '-'
                 pos += 1
-            if d == 6:  # the integer part's digits, then the d decimals, written backwards
-                ip = x // 1000000  # (by a constant: a multiplication, not a division)
-            elif d == 8:
-                ip = x // 100000000
+            if d == 6:  # the integer part, then the d decimals
+                ip = x // np.uint64(1000000)
             elif d == 5:
-                ip = x // 100000
+                ip = x // np.uint64(100000)
+            elif d == 3:
+                ip = x // np.uint64(1000)
+            elif d == 8:
+                ip = x // np.uint64(100000000)
             else:
-                ip = x // p10i[j]
-            fp = x - ip * p10i[j]
-            n = 1
-            while n < 19 and ip >= _POW10[n]:
-                n += 1
-            k = pos + n
-            while ip >= 100:
-                two = 2 * (ip % 100)
-                ip //= 100
-                out[k - 1] = _PAIRS[two + 1]
-                out[k - 2] = _PAIRS[two]
-                k -= 2
-            if ip >= 10:
-                out[k - 1] = _PAIRS[2 * ip + 1]
-                out[k - 2] = _PAIRS[2 * ip]
-            else:
-                out[k - 1] = 48 + ip
-            pos += n
-            if d > 0:
+                ip = x // p10u[j]
+            fp = x - ip * p10u[j]
+            if ip < 10:
+                out[pos] = 48 + ip
+                pos += 1
+            else:  # its digits, two at a time from the back
+                n = 2
+                while n < 19 and ip >= _POW10[n]:
+                    n += 1
+                k = pos + n
+                while ip >= 100:
+                    two = 2 * (ip % hundred)
+                    ip //= hundred
+                    out[k - 1] = _PAIRS[two + 1]
+                    out[k - 2] = _PAIRS[two]
+                    k -= 2
+                if ip >= 10:
+                    out[k - 1] = _PAIRS[2 * ip + 1]
+                    out[k - 2] = _PAIRS[2 * ip]
+                else:
+                    out[k - 1] = 48 + ip
+                pos += n
+            if d == 6:
                 out[pos] = 46  # '.'
+                f0 = fp // np.uint64(10000)
+                r = fp - f0 * np.uint64(10000)
+                f1 = r // hundred
+                f2 = r - f1 * hundred
+                out[pos + 1] = _PAIRS[2 * f0]
+                out[pos + 2] = _PAIRS[2 * f0 + 1]
+                out[pos + 3] = _PAIRS[2 * f1]
+                out[pos + 4] = _PAIRS[2 * f1 + 1]
+                out[pos + 5] = _PAIRS[2 * f2]
+                out[pos + 6] = _PAIRS[2 * f2 + 1]
+                pos += 7
+            elif d > 0:
+                out[pos] = 46
                 k = pos + 1 + d
                 pos = k
                 for _ in range(d // 2):
-                    two = 2 * (fp % 100)
-                    fp //= 100
+                    two = 2 * (fp % hundred)
+                    fp //= hundred
                     out[k - 1] = _PAIRS[two + 1]
                     out[k - 2] = _PAIRS[two]
                     k -= 2
@@ -149,19 +179,29 @@ def _fill(block, ok, p10, decimals, text, text_at, py, py_at, tail, tail_at, out
 
 
 def format_rows(
-    data: np.ndarray, fmt: RowFormat, block_rows: int = BLOCK_ROWS, *, tails: list[str] | None = None
+    data: np.ndarray,
+    fmt: RowFormat,
+    block_rows: int = BLOCK_ROWS,
+    *,
+    tails: list[str] | None = None,
+    threads: int = 2,
 ) -> Iterator[bytes]:
     """The text of ``data`` (rows, columns) in ``fmt``, ``block_rows`` rows per chunk (bytes).
-    ``tails``: text to end each row with, before its newline (one per row; UTF-8)."""
+    ``tails``: text to end each row with, before its newline (one per row; UTF-8).
+    ``threads``: 2 formats the two halves of a block's rows at once, the second on the helper
+    thread of :mod:`backend.halves` (the kernel releases the interpreter), each into a buffer of
+    its own: the same bytes, a chunk per half."""
     data = np.asarray(data, float)
     if data.ndim != 2 or data.shape[1] != len(fmt.decimals):
         raise ValueError(f"data must be (rows, {len(fmt.decimals)}), got {data.shape}")
     if tails is not None and len(tails) != len(data):
         raise ValueError(f"one tail per row: {len(data)} rows, {len(tails)} tails")
+    if threads not in (1, 2):
+        raise ValueError(f"threads must be 1 or 2, got {threads!r}")
     p10 = 10.0 ** np.maximum(fmt.decimals, 0)
     specs = ["%d" if d < 0 else f"%.{d}f" for d in fmt.decimals.tolist()]
     no_tail = np.zeros(block_rows + 1, np.int64)
-    out = None
+    bufs: list[np.ndarray | None] = [None, None]  # one per half, for every block: mapped once
     for a in range(0, len(data), block_rows):
         block = np.ascontiguousarray(data[a : a + block_rows])
         ok = np.empty(block.shape, np.bool_)
@@ -177,11 +217,28 @@ def format_rows(
             rows = [r.encode() for r in tails[a : a + len(block)]]
             tail = np.frombuffer(b"".join(rows), np.uint8) if rows else np.zeros(0, np.uint8)
             tail_at = np.cumsum([0] + [len(r) for r in rows]).astype(np.int64)
-        size = len(block) * (len(fmt.text) + 36 * block.shape[1]) + len(py) + len(tail)
-        if out is None or len(out) < size:  # one buffer for every block: its pages are mapped once
-            out = np.empty(size, np.uint8)
-        n = _fill(block, ok, p10, fmt.decimals, fmt.text, fmt.text_at, py, py_at, tail, tail_at, out)
-        yield out[:n].tobytes()
+        bad_before = np.zeros(len(block) + 1, np.int64)  # the cells Python wrote before each row
+        if cells:
+            np.cumsum(np.count_nonzero(~ok, axis=1), out=bad_before[1:])
+
+        fill = partial(_fill_rows, block, ok, p10, fmt, py, py_at, tail, tail_at, bad_before, bufs)
+        yield from in_halves(fill, len(block)) if threads == 2 else [fill(0, len(block))]
+
+
+def _fill_rows(block, ok, p10, fmt, py, py_at, tail, tail_at, bad_before, bufs, r0: int, r1: int) -> bytes:
+    """Rows ``r0..r1-1`` of a block as bytes (:func:`_fill`), made in ``bufs[0]`` for the first
+    half of the block, ``bufs[1]`` for the second (each grown when too small); ``bad_before``:
+    how many cells Python wrote before each row."""
+    k = 0 if r0 == 0 else 1
+    size = (r1 - r0) * (len(fmt.text) + 36 * block.shape[1]) + len(py) + len(tail)
+    if bufs[k] is None or len(bufs[k]) < size:
+        bufs[k] = np.empty(size, np.uint8)
+    c0, c1 = int(bad_before[r0]), int(bad_before[r1])
+    n = _fill(
+        block[r0:r1], ok[r0:r1], p10, fmt.decimals, fmt.text, fmt.text_at,
+        py, py_at[c0 : c1 + 1], tail, tail_at[r0 : r1 + 1], bufs[k],
+    )  # fmt: skip
+    return bufs[k][:n].tobytes()
 
 
 def table_bytes(rows: int, columns: int) -> int:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from backend.halves import MIN_ROWS, in_halves
 from backend.heap import release_freed
 from backend.ingest.hub import Ingest
 from backend.ingest.raw_batch import RawBatch, read_batch
@@ -459,8 +460,11 @@ def process_nodes(
     )
     del contacts
 
-    def pose_rows(q: np.ndarray, p_root: np.ndarray) -> tuple[np.ndarray, dict]:
-        return rig.forward_kinematics(q, p_root).joints, joint_angles(rig.segments, q)
+    def pose_rows(q: np.ndarray, p_root: np.ndarray) -> tuple[np.ndarray, dict]:  # a block's angles: halves
+        least = MIN_ROWS if len(q) <= _FRAMES_PER_BLOCK else len(q) + 1  # a whole take's: no copies
+        h = in_halves(lambda a, b: joint_angles(rig.segments, q[a:b]), len(q), min_rows=least)
+        angles = h[0] if len(h) == 1 else {j: np.concatenate([h[0][j], h[1][j]]) for j in h[0]}
+        return rig.forward_kinematics(q, p_root).joints, angles
 
     p_world_joint, angles = pose_rows(q_seg, root) if joints else (None, {})
     present = set(rig.segments)

@@ -18,9 +18,12 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from fusion.math import quaternion as qt
+from fusion.math.euler import euler_scalar, normalize_xyzw, sequence_axes
+from fusion.math.qscalar import qmul
 from fusion.skeleton.segments import FINGERS, SIDES, finger_segment
 
 __all__ = [
@@ -123,7 +126,7 @@ def euler_intrinsic(q, sequence: str) -> np.ndarray:
     return e.reshape(q.shape[:-1] + (3,))
 
 
-def joint_angles(segments, q_world_segment, joints=None) -> dict[str, np.ndarray]:
+def joint_angles(segments, q_world_segment, joints=None, *, reference: bool = False) -> dict[str, np.ndarray]:
     """Anatomical joint angles (rad) for every joint whose two segments are present.
 
     Parameters
@@ -133,6 +136,11 @@ def joint_angles(segments, q_world_segment, joints=None) -> dict[str, np.ndarray
     q_world_segment : (..., S, 4) array
     joints : sequence of JointDef, optional
         Defaults to :data:`ALL_JOINTS` (those with both segments in ``segments``).
+    reference : bool
+        The relative rotations by :func:`relative_rotation` and the angles by SciPy
+        (:func:`euler_intrinsic`); else one compiled loop per sequence that does the same
+        arithmetic (the product, SciPy's normalisation and Euler formula: the same bits), and
+        SciPy where a relative rotation is zero or not finite.
 
     Returns
     -------
@@ -146,12 +154,51 @@ def joint_angles(segments, q_world_segment, joints=None) -> dict[str, np.ndarray
     idx = {n: i for i, n in enumerate(names)}
     present = [j for j in (ALL_JOINTS if joints is None else joints) if j.parent in idx and j.child in idx]
     angles: dict[str, np.ndarray] = {}
+    flat = np.ascontiguousarray(q.reshape((-1,) + q.shape[-2:])) if not reference else None
     for sequence in dict.fromkeys(j.sequence for j in present):  # the joints of one sequence at once
         group = [j for j in present if j.sequence == sequence]
-        rel = relative_rotation(
-            q[..., [idx[j.parent] for j in group], :], q[..., [idx[j.child] for j in group], :]
-        )
+        parent = np.array([idx[j.parent] for j in group], np.int64)
+        child = np.array([idx[j.child] for j in group], np.int64)
+        signs = np.array([j.signs for j in group], dtype=float)
+        if flat is not None:
+            out = np.empty((len(group), len(flat), 3))  # a joint's angles contiguous
+            if not _angles_kernel(flat, parent, child, signs, *sequence_axes(sequence.upper()), out):
+                for k, j in enumerate(group):
+                    angles[j.name] = out[k].reshape(q.shape[:-2] + (3,))
+                continue
+        rel = relative_rotation(q[..., parent, :], q[..., child, :])
         e = euler_intrinsic(rel, sequence)  # every value a joint's own: the bits of one at a time
         for k, j in enumerate(group):
-            angles[j.name] = e[..., k, :] * np.asarray(j.signs, dtype=float)
+            angles[j.name] = e[..., k, :] * signs[k]
     return {j.name: angles[j.name] for j in present}
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _angles_kernel(q, parent, child, signs, i, j, k, sign, symmetric, extrinsic, out):  # pragma: no cover
+    """``out[g, f] = euler(conj(q[f, parent[g]]) * q[f, child[g]]) * signs[g]`` for ``q (F, S, 4)``
+    wxyz, as :func:`relative_rotation` then :func:`euler_intrinsic` compute it; returns how many
+    relative rotations were zero or not finite (``out`` is then not complete)."""
+    bad = 0
+    for f in range(q.shape[0]):
+        for g in range(len(parent)):
+            p, c = parent[g], child[g]
+            w, x, y, z = qmul(
+                q[f, p, 0],
+                -q[f, p, 1],
+                -q[f, p, 2],
+                -q[f, p, 3],
+                q[f, c, 0],
+                q[f, c, 1],
+                q[f, c, 2],
+                q[f, c, 3],
+            )
+            nn = x * x + y * y + z * z + w * w
+            if not (nn > 0.0 and nn < np.inf):
+                bad += 1
+                continue
+            x, y, z, w = normalize_xyzw(x, y, z, w)
+            a0, a1, a2 = euler_scalar(x, y, z, w, i, j, k, sign, symmetric, extrinsic)
+            out[g, f, 0] = a0 * signs[g, 0]
+            out[g, f, 1] = a1 * signs[g, 1]
+            out[g, f, 2] = a2 * signs[g, 2]
+    return bad

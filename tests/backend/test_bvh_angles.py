@@ -35,3 +35,23 @@ def test_quaternions_off_unit_norm_take_scipy_s_checks():
     rng = np.random.default_rng(8)
     q = qt.random_quat(rng, 500) * rng.uniform(0.9, 1.1, (500, 1))
     np.testing.assert_array_equal(zxy_deg(q), zxy_deg(q, reference=True))
+
+
+def test_the_bones_angles_are_the_reference_bit_for_bit():
+    """``bone_angles`` (the relative rotations and the angles in one compiled loop, the frames
+    in two halves at once) gives the bits of ``qt.mul`` then ``zxy_deg``; bones off unit norm
+    take the reference."""
+    from backend.export.bvh import bone_angles
+
+    rng = np.random.default_rng(9)
+    parent = np.array([-1, 0, 1, 1, 0, 4, -1])
+    q = qt.random_quat(rng, (3000, len(parent)))
+    quads = _quaternions()[-3000:]  # the exact, locked and near-lock ones last
+    q[: len(quads), 2] = quads  # the edge cases relative to a rest parent
+    q[: len(quads), 1] = [1.0, 0.0, 0.0, 0.0]
+    q[100:200, 3] = q[100:200, 1]  # a bone that follows its parent: exact zeros
+    np.testing.assert_array_equal(
+        bone_angles(q, parent).view(np.int64), bone_angles(q, parent, reference=True).view(np.int64)
+    )
+    q[5, 4] *= 1.01
+    np.testing.assert_array_equal(bone_angles(q, parent), bone_angles(q, parent, reference=True))

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from backend.export.text_rows import RowFormat, format_rows, write_rows, write_text
+from backend.halves import MIN_ROWS
 
 EDGES = [0.0, -0.0, -1e-9, 5e-7, 2.5e-6, -2.5e-6, 0.0078125, 0.5, 1.5, -2.5, 1e15, -1e17, 1e300]
 EDGES += [np.nan, np.inf, -np.inf, 123456.0000005, 0.1 + 0.2, 4503599627370495.5]
@@ -74,3 +75,24 @@ def test_rows_end_with_their_tails_and_go_to_text_or_binary_streams():
     assert binary.getvalue() == ("a,b,c\n" + want).encode()
     with pytest.raises(ValueError, match="one tail per row"):
         list(format_rows(x, fmt, tails=tails[:-1]))
+
+
+def test_the_two_halves_of_a_block_give_one_thread_s_bytes():
+    """A block's halves formatted at once (the second on the helper thread) give the bytes of one
+    pass: cells Python writes and tails on both sides of the split, odd row counts."""
+    x = _values(4001, 5, 4)
+    x[::97] = np.nan  # Python-formatted cells in every part
+    x[2000:2003, 1] = 0.5
+    tails = [f",{i}" if i % 5 else "" for i in range(len(x))]
+    fmt = RowFormat("%.6f", 5, ",")
+    ref = io.StringIO()
+    np.savetxt(ref, x, fmt="%.6f", delimiter=",")
+    want = "".join(r + t + "\n" for r, t in zip(ref.getvalue().splitlines(), tails, strict=True))
+    for block in (4096, 1001, 257):
+        one = b"".join(format_rows(x, fmt, block_rows=block, tails=tails, threads=1))
+        two = list(format_rows(x, fmt, block_rows=block, tails=tails, threads=2))
+        sizes = [min(block, len(x) - a) for a in range(0, len(x), block)]
+        assert len(two) == sum(2 if n >= MIN_ROWS else 1 for n in sizes)  # a chunk per half
+        assert b"".join(two) == one == want.encode()
+    with pytest.raises(ValueError, match="threads"):
+        list(format_rows(x, fmt, threads=3))

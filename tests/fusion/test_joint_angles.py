@@ -102,3 +102,25 @@ def test_euler_round_trip(a, b, c, seq):
     q = qt.mul(qt.mul(qt.from_axis_angle(axes[seq[0]], a), qt.from_axis_angle(axes[seq[1]], b)),
                qt.from_axis_angle(axes[seq[2]], c))  # fmt: skip
     np.testing.assert_allclose(euler_intrinsic(q, seq), (a, b, c), atol=1e-9)
+
+
+def test_the_compiled_angles_are_the_reference_bit_for_bit():
+    """One compiled loop per sequence (the product, SciPy's normalisation and Euler formula)
+    gives the bits of ``relative_rotation`` then SciPy, any leading shape, signed zeros and
+    exact quarter turns included; a NaN segment goes to SciPy, which refuses it as before."""
+    rng = np.random.default_rng(5)
+    q = qt.random_quat(rng, (3000, len(SK.segments)))
+    q[:50] = npose_orientations(SK, 0.0)  # exact rest: relative rotations (1, +-0, +-0, +-0)
+    q[50:100, :, 1:3] = -0.0
+    h = np.sqrt(0.5)
+    q[100:150] = qt.mul(q[100:150], np.array([h, h, 0.0, 0.0]))  # quarter turns at the lock
+    for shape in ((3000,), (30, 100)):
+        qs = q.reshape(shape + q.shape[1:])
+        fast, ref = joint_angles(SK, qs), joint_angles(SK, qs, reference=True)
+        assert list(fast) == list(ref)
+        for j in ref:
+            assert fast[j].shape == shape + (3,)
+            np.testing.assert_array_equal(fast[j].view(np.int64), ref[j].view(np.int64))
+    q[7, 3] = np.nan
+    with pytest.raises(ValueError, match="zero norm"):
+        joint_angles(SK, q)
