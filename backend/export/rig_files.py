@@ -2,7 +2,8 @@
 their entries in the session's zip: what :mod:`backend.export.session_files` registers.
 
 ``opensim`` downloads as a zip of ``<stem>_imu.sto`` (IMU orientations for OpenSense) and
-``<stem>_angles.mot`` (joint angles, degrees); the session's zip holds the two files as they are.
+``<stem>_angles.mot`` (joint angles, degrees), deflated at the session zip's level 1; the session's zip
+holds the two files as they are.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import zipfile
 from collections.abc import Callable
 from typing import BinaryIO
 
+from backend.export.session_zip import member_info
 from backend.export.text_rows import table_bytes
 from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
@@ -119,8 +121,6 @@ def write_opensim_zip(out: BinaryIO, p: Processed, stem: str, *, created: float 
     stamp = max(time.gmtime(float(created or 0.0))[:6], (1980, 1, 1, 0, 0, 0))
     with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
         for name, write, size in _opensim_files(p, stem):
-            info = zipfile.ZipInfo(f"{stem}_opensim/{name}", date_time=stamp)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o600 << 16
+            info = member_info(f"{stem}_opensim/{name}", stamp)  # deflate level 1, as the session's zip
             with z.open(info, "w", force_zip64=size * 1.05 > zipfile.ZIP64_LIMIT) as f:
                 write(f)

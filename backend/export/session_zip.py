@@ -20,7 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["ZIP_LEVEL", "SessionZip"]
+__all__ = ["ZIP_LEVEL", "SessionZip", "member_info"]
 
 #: the deflate level of the session's zip (module docstring)
 ZIP_LEVEL = 1
@@ -45,14 +45,8 @@ class SessionZip:
         self.zip.close()
 
     def _info(self, name: str, size: int) -> zipfile.ZipInfo:
-        info = zipfile.ZipInfo(f"{self.stem}/{name}", date_time=self.stamp)
-        info.compress_type = zipfile.ZIP_DEFLATED
-        info.external_attr = 0o600 << 16
+        info = member_info(f"{self.stem}/{name}", self.stamp)
         info.file_size = size  # decides, as writestr does, whether the entry needs zip64
-        if hasattr(info, "compress_level"):  # Python 3.13 on
-            info.compress_level = ZIP_LEVEL
-        else:  # before, ZipInfo held the level only in this attribute (ZipFile.writestr sets it)
-            info._compresslevel = ZIP_LEVEL
         return info
 
     def put(self, name: str, data: str | bytes) -> None:
@@ -73,3 +67,17 @@ class SessionZip:
         info = self._info(name, 0)
         with self.zip.open(info, "w", force_zip64=max_bytes * 1.05 > zipfile.ZIP64_LIMIT) as f:
             yield f
+
+
+def member_info(name: str, date_time: tuple) -> zipfile.ZipInfo:
+    """A zip member ``name`` dated ``date_time`` (``time.gmtime()[:6]``, 1980 or later), private
+    to its owner (mode 0600), deflated at :data:`ZIP_LEVEL` when written through
+    ``ZipFile.open(info, "w")`` (which, unlike ``writestr``, takes the level from the member)."""
+    info = zipfile.ZipInfo(name, date_time=date_time)
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.external_attr = 0o600 << 16
+    if hasattr(info, "compress_level"):  # Python 3.13 on
+        info.compress_level = ZIP_LEVEL
+    else:  # before, ZipInfo held the level only in this attribute (ZipFile.writestr sets it)
+        info._compresslevel = ZIP_LEVEL
+    return info
