@@ -27,6 +27,7 @@ from backend.export.bvh_rig import (
     resample,
     resample_rows,
     rig_bones,
+    segment_driven,
 )
 from backend.export.text_rows import RowFormat, write_rows, write_text
 from backend.halves import in_halves
@@ -87,47 +88,85 @@ def bvh_matrices(q, P, out):
                 out[f, i, j] = M[i, 0] * P[j, 0] + M[i, 1] * P[j, 1] + M[i, 2] * P[j, 2]
 
 
-def bone_angles(q_bone: np.ndarray, parent: np.ndarray, *, reference: bool = False) -> np.ndarray:
+def bone_angles(
+    q_bone: np.ndarray,
+    parent: np.ndarray,
+    *,
+    segment: np.ndarray | None = None,
+    q_segment_bone: np.ndarray | None = None,
+    reference: bool = False,
+) -> np.ndarray:
     """The BVH's rotation channels ``(F, 3 B)`` (degrees, Z X Y of each bone) of the bones'
     world orientations ``q_bone (F, B, 4)`` (FLU, wxyz; ``parent (B,)``: each bone's parent
     bone, -1 for a root): a root's is its world rotation, every other bone's the one relative
-    to its parent, ``conj(q_parent) * q_bone``.
+    to its parent, ``conj(q_parent) * q_bone``. With ``segment (B,)`` and ``q_segment_bone
+    (B, 4)``, ``q_bone`` is the segments' orientations ``(F, S, 4)`` and the bones' are
+    ``normalize(q_bone[:, segment] * q_segment_bone)`` (the bones every segment drives whole,
+    :func:`~backend.export.bvh_rig.bone_orientations`).
 
-    One compiled loop does the product, the matrix in BVH axes, SciPy's quaternion of it and its
-    Euler angles (:mod:`fusion.math.euler`), the arithmetic of ``qt.mul`` and :func:`zxy_deg`
-    (the same bits), when every relative rotation is unit to 1e-14 (what lets :func:`zxy_deg`
-    tell SciPy they are rotations); else, and with ``reference``, ``qt.mul`` and :func:`zxy_deg`.
+    One compiled loop does the products, the matrix in BVH axes, SciPy's quaternion of it and
+    its Euler angles (:mod:`fusion.math.euler`), the arithmetic of ``qt.mul``, ``qt.normalize``
+    and :func:`zxy_deg` (the same bits), the frames in two halves at once
+    (:mod:`backend.halves`), when every relative rotation is unit to 1e-14 (what lets
+    :func:`zxy_deg` tell SciPy they are rotations); else, and with ``reference``, those
+    functions.
     """
-    q_bone = np.ascontiguousarray(q_bone, dtype=float)
+    q_in = np.ascontiguousarray(q_bone, dtype=float)
     parent = np.asarray(parent, np.int64)
-    F, B = q_bone.shape[:2]
+    own = segment is not None
+    seg = np.asarray(segment if own else np.arange(q_in.shape[1]), np.int64)
+    q_sb = np.ascontiguousarray(q_segment_bone if own else np.zeros((len(seg), 4)), dtype=float)
+    F, B = len(q_in), len(seg)
     if not reference:
         out = np.empty((F, 3 * B))
 
         def rows(a: int, b: int) -> int:
-            return _bone_angles_kernel(q_bone[a:b], parent, FLU_TO_BVH, *_ZXY, out[a:b])
+            return _bone_angles_kernel(q_in[a:b], own, seg, q_sb, parent, FLU_TO_BVH, *_ZXY, out[a:b])
 
-        if not sum(in_halves(rows, F)):  # the frames in two halves at once (:mod:`backend.halves`)
+        if not sum(in_halves(rows, F)):
             return out
+    q = qt.normalize(qt.mul(q_in[:, seg], q_sb)) if own else q_in
     child = np.flatnonzero(parent >= 0)
-    q_rel = q_bone.copy()
-    q_rel[:, child] = qt.mul(qt.conj(q_bone[:, parent[child]]), q_bone[:, child])
+    q_rel = q.copy()
+    q_rel[:, child] = qt.mul(qt.conj(q[:, parent[child]]), q[:, child])
     return zxy_deg(q_rel.reshape(-1, 4)).reshape(F, -1)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _bone_angles_kernel(q, parent, P, i, j, k, sign, symmetric, extrinsic, out):  # pragma: no cover
+def _bone_angles_kernel(
+    q_in, own, seg, q_sb, parent, P, i, j, k, sign, symmetric, extrinsic, out
+):  # pragma: no cover
     """:func:`bone_angles` into ``out (F, 3 B)``; returns how many relative rotations were not
-    unit to 1e-14 (``out`` is then not complete)."""
+    unit to 1e-14 or bones of zero norm (``out`` is then not complete)."""
+    B = len(seg)
+    Q = np.empty((B, 4))
     R = np.empty((3, 3))
     M = np.empty((3, 3))
     bad = 0
-    for f in range(q.shape[0]):
-        for b in range(q.shape[1]):
-            w, x, y, z = q[f, b, 0], q[f, b, 1], q[f, b, 2], q[f, b, 3]
+    for f in range(q_in.shape[0]):
+        for b in range(B):
+            s = seg[b]
+            if own:  # qt.normalize(qt.mul(q_seg, q_sb)): np.linalg.norm's sum in its order
+                w, x, y, z = qmul(
+                    q_in[f, s, 0], q_in[f, s, 1], q_in[f, s, 2], q_in[f, s, 3],
+                    q_sb[b, 0], q_sb[b, 1], q_sb[b, 2], q_sb[b, 3],
+                )  # fmt: skip
+                n = np.sqrt(w * w + x * x + y * y + z * z)
+                if n == 0.0:
+                    bad += 1
+                Q[b, 0], Q[b, 1], Q[b, 2], Q[b, 3] = w / n, x / n, y / n, z / n
+            else:
+                Q[b, 0], Q[b, 1], Q[b, 2], Q[b, 3] = (
+                    q_in[f, s, 0],
+                    q_in[f, s, 1],
+                    q_in[f, s, 2],
+                    q_in[f, s, 3],
+                )
+        for b in range(B):
+            w, x, y, z = Q[b, 0], Q[b, 1], Q[b, 2], Q[b, 3]
             pb = parent[b]
             if pb >= 0:
-                w, x, y, z = qmul(q[f, pb, 0], -q[f, pb, 1], -q[f, pb, 2], -q[f, pb, 3], w, x, y, z)
+                w, x, y, z = qmul(Q[pb, 0], -Q[pb, 1], -Q[pb, 2], -Q[pb, 3], w, x, y, z)
             if not abs(w * w + x * x + y * y + z * z - 1.0) < 1e-14:
                 bad += 1
                 continue
@@ -208,13 +247,18 @@ def write_bvh(p: Processed, out, opts: BvhOptions | None = None, *, duration_s: 
     # is per frame, so the blocks give the bits the whole take at once gave, and only a block's
     # orientations are ever held (all the bones' matrices at once would take 2 KB a frame)
     parent = np.array([b.parent for b in bones])
+    whole = all(segment_driven(bones, p.parents))
+    segment = np.array([b.segment for b in bones])
+    q_sb = np.array([b.q_segment_bone for b in bones], dtype=float)
     fmt = RowFormat("%.5f", 3 + 3 * len(bones), " ")  # what np.savetxt writes
     for a in range(0, len(t), _FRAMES_PER_BLOCK):
         q_seg = resample_rows(p.q_world_segment_rows, len(p.t), p.rate_hz, t[a : a + _FRAMES_PER_BLOCK])
-        q_bone = bone_orientations(bones, p.parents, q_seg)
+        data = np.empty((len(q_seg), 3 + 3 * len(bones)))
+        data[:, :3] = root[a : a + len(q_seg)]
+        if whole:  # every bone its segment's: their orientations made in the compiled loop
+            data[:, 3:] = bone_angles(q_seg, parent, segment=segment, q_segment_bone=q_sb)
+        else:
+            data[:, 3:] = bone_angles(bone_orientations(bones, p.parents, q_seg), parent)
         del q_seg
-        data = np.empty((len(q_bone), 3 + 3 * len(bones)))
-        data[:, :3] = root[a : a + len(q_bone)]
-        data[:, 3:] = bone_angles(q_bone, parent)
         write_rows(out, data, fmt)
     return out

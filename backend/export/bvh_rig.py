@@ -48,6 +48,7 @@ __all__ = [
     "resample",
     "resample_rows",
     "bone_orientations",
+    "segment_driven",
 ]
 
 NAMES = ("imucap", "humanoid", "mixamo", "unreal")
@@ -306,11 +307,17 @@ def _between(n_frames: int, rate_hz: float, t) -> tuple[np.ndarray, np.ndarray, 
     return i0, i1, np.clip(u - i0, 0.0, 1.0)
 
 
+def segment_driven(bones: list[Bone], parents) -> list[bool]:
+    """Per bone, whether it takes its segment's whole world rotation (``q_world_segment *
+    q_segment_bone``, normalised): not a coupled joint, not a share of a rotation."""
+    return [not (bool(b.coupling) or (b.share < 1.0 and parents[b.segment] >= 0)) for b in bones]
+
+
 def bone_orientations(bones: list[Bone], parents, q_world_segment: np.ndarray) -> np.ndarray:
     """(F, B, 4) world orientation of every bone (FLU, wxyz), from the segments' (F, S, 4)."""
     F = q_world_segment.shape[0]
     out = np.empty((F, len(bones), 4))
-    special = [bool(b.coupling) or (b.share < 1.0 and parents[b.segment] >= 0) for b in bones]
+    special = [not own for own in segment_driven(bones, parents)]
     own = [k for k, s in enumerate(special) if not s]
     if own:  # the bones with their segment's whole rotation at once: each value is a frame's own
         q_sb = np.array([bones[k].q_segment_bone for k in own], dtype=float)

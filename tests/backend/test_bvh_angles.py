@@ -55,3 +55,22 @@ def test_the_bones_angles_are_the_reference_bit_for_bit():
     )
     q[5, 4] *= 1.01
     np.testing.assert_array_equal(bone_angles(q, parent), bone_angles(q, parent, reference=True))
+
+
+def test_bones_made_from_their_segments_in_the_loop_are_the_reference_bit_for_bit():
+    """With ``segment`` and ``q_segment_bone`` (every bone its segment's whole rotation, a T-pose's
+    quarter turns among them) the loop's bones are ``bone_orientations``' bits."""
+    from backend.export.bvh import bone_angles
+
+    rng = np.random.default_rng(10)
+    q_seg = qt.random_quat(rng, (2000, 5))
+    q_seg[:300, 1] = q_seg[:300, 0]  # a segment as its parent: exact zeros in the relative rotation
+    segment = np.array([0, 1, 2, 2, 3, 4])
+    parent = np.array([-1, 0, 1, 2, 0, 4])
+    h = np.sqrt(0.5)
+    q_sb = np.array([[1, 0, 0, 0], [1, 0, 0, 0], [h, -h, 0, 0], [h, h, 0, 0], [1, 0, 0, 0], [h, 0, 0, h]])
+    want = bone_angles(qt.normalize(qt.mul(q_seg[:, segment], q_sb)), parent, reference=True)
+    got = bone_angles(q_seg, parent, segment=segment, q_segment_bone=q_sb)
+    np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))
+    ref = bone_angles(q_seg, parent, segment=segment, q_segment_bone=q_sb, reference=True)
+    np.testing.assert_array_equal(got.view(np.int64), ref.view(np.int64))
