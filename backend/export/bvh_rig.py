@@ -30,6 +30,7 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from fusion.math import quaternion as qt
 from fusion.skeleton.coupled_joints import CoupledJointParams, clavicle_orientation, neck_orientation
@@ -270,7 +271,9 @@ def resample(x: np.ndarray, rate_hz: float, t: np.ndarray, *, rotation: bool) ->
     return qt.normalize(qt.slerp(x[i0], x[i1], w[..., 0]))
 
 
-def resample_rows(rows, n_frames: int, rate_hz: float, t: np.ndarray) -> np.ndarray:
+def resample_rows(
+    rows, n_frames: int, rate_hz: float, t: np.ndarray, *, reference: bool = False
+) -> np.ndarray:
     """:func:`resample` of quaternion frames ``(n_frames, ..., 4)`` given as ``rows(a, b)`` ->
     frames ``a..b-1`` (only the span ``t`` needs is asked for); the same bits.
 
@@ -278,10 +281,20 @@ def resample_rows(rows, n_frames: int, rate_hz: float, t: np.ndarray) -> np.ndar
     without the slerp, when it and the next are finite and near unit norm (squared norm in
     (0.25, 4), so the slerp's rotation vector ``delta`` is finite): the slerp's product with
     ``from_rotvec(0 * delta)`` = ``(1, +-0, +-0, +-0)`` multiplies each component by 1 and adds
-    signed zeros to it, which leaves a non-zero value's bits as they are."""
+    signed zeros to it, which leaves a non-zero value's bits as they are. Frames ``(n, S, 4)``:
+    which ones those are, and their ``qt.normalize``, in one compiled loop (the sums of
+    ``np.einsum`` and ``np.linalg.norm`` in their orders: the same bits); ``reference``: numpy."""
     i0, i1, w = _between(n_frames, rate_hz, t)
     lo = int(i0.min()) if len(i0) else 0
     x = rows(lo, int(i1.max()) + 1 if len(i1) else 0)
+    if not reference and x.ndim == 3 and len(i0):
+        x = np.ascontiguousarray(x, dtype=float)
+        out = np.empty((len(i0),) + x.shape[1:])
+        off = np.empty(out.shape[:2], np.bool_)
+        if _on_frames(x, i0 - lo, i1 - lo, w, out, off):
+            p = qt.slerp(x[i0 - lo][off], x[i1 - lo][off], np.broadcast_to(w[:, None], off.shape)[off])
+            out[off] = qt.normalize(p)
+        return out
     p, q = x[i0 - lo], x[i1 - lo]
     lead = (-1,) + (1,) * (x.ndim - 2)
     on = (w.reshape(lead) == 0.0) & _near_unit(p) & _near_unit(q) & (p != 0.0).all(axis=-1)
@@ -290,6 +303,29 @@ def resample_rows(rows, n_frames: int, rate_hz: float, t: np.ndarray) -> np.ndar
         w_off = np.broadcast_to(w.reshape(lead), on.shape)[off]
         p[off] = qt.slerp(p[off], q[off], w_off)
     return qt.normalize(p)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _on_frames(x, i0, i1, w, out, off):  # pragma: no cover - compiled
+    """``out[f, s] = qt.normalize(x[i0[f], s])`` where the frame is on the grid and the slerp
+    would return it (:func:`resample_rows`), ``off[f, s]`` True elsewhere (``out`` left to the
+    slerp there); returns how many are off."""
+    n_off = 0
+    for f in range(len(i0)):
+        for s in range(x.shape[1]):
+            a, b = x[i0[f], s], x[i1[f], s]
+            na = (a[0] * a[0] + a[2] * a[2]) + (a[1] * a[1] + a[3] * a[3])  # np.einsum's order
+            nb = (b[0] * b[0] + b[2] * b[2]) + (b[1] * b[1] + b[3] * b[3])
+            on = w[f] == 0.0 and na > 0.25 and na < 4.0 and nb > 0.25 and nb < 4.0
+            on = on and a[0] != 0.0 and a[1] != 0.0 and a[2] != 0.0 and a[3] != 0.0
+            off[f, s] = not on
+            if not on:
+                n_off += 1
+                continue
+            n = np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3])  # np.linalg.norm's order
+            for k in range(4):
+                out[f, s, k] = a[k] / n
+    return n_off
 
 
 def _near_unit(q: np.ndarray) -> np.ndarray:

@@ -128,10 +128,12 @@ def test_resampling_on_the_frames_skips_the_slerp_with_its_bits():
     ):
         with np.errstate(all="ignore"):
             want = resample(x, 100.0, t, rotation=True)
-            got = resample_rows(lambda a, b: x[a:b], len(x), 100.0, t)
+            got = resample_rows(lambda a, b: x[a:b], len(x), 100.0, t)  # the compiled loop
+            ref = resample_rows(lambda a, b: x[a:b], len(x), 100.0, t, reference=True)
         assert got.shape == want.shape
-        assert np.array_equal(got, want, equal_nan=True)
-        assert np.array_equal(np.signbit(got), np.signbit(want))
+        for other in (want, ref):
+            assert np.array_equal(got, other, equal_nan=True)
+            assert np.array_equal(np.signbit(got), np.signbit(other))
 
 
 def test_the_frames_csv_in_blocks_is_the_whole_takes(take):
