@@ -8,14 +8,17 @@ function the HTTP download answers with, each in a child process of its own:
 - cold: the session's cache emptied, the numba kernels compiled beforehand on a 1-s take (so the
   time is the export's, not the compiler's); wall time of ``session_file`` (the file made into
   the cache by ``session_download``, what the download route streams, then read into memory),
-  x real time, the child's peak RSS (VmHWM) after the export (the target) and after the read;
+  x real time, its CPU time (``time.process_time``, every thread of the child: far less
+  sensitive than the wall time to other work on a shared machine), the child's peak RSS
+  (VmHWM) after the export (the target) and after the read;
 - cached: the same download again in a fresh child (a file read: ``session_file`` reads the
   whole cached file into memory, so its peak RSS is the file's size and more; the download route
   streams the file from disk instead). The RSS target is the cold export's.
 
 Then the slowest format once more under cProfile (top 10 by own time), so the next step is clear.
-Prints a table with the speed targets (>= 360 x real time for BVH and CSV each, cached
-<= 0.2 s, peak RSS < 1 GB) marked PASS/MISS. Never asserts.
+Prints the load average (``os.getloadavg``) at the start and the end, and a table with the
+speed targets (>= 360 x real time for BVH and CSV each, cached <= 0.2 s, peak RSS < 1 GB)
+marked PASS/MISS. Never asserts.
 
 Run::
 
@@ -30,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -91,18 +95,25 @@ def child(args) -> None:
 
         prof = cProfile.Profile()
         prof.enable()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     d = session_download(store, args.sid, meta, args.fmt, table=args.table)  # what the route serves
     export_rss = vm_hwm_mb()
     data = d.path.read_bytes() if d.data is None else d.data  # and session_file's read of it
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     if prof is not None:
         import pstats
 
         prof.disable()
         pstats.Stats(prof, stream=sys.stderr).sort_stats("tottime").print_stats(10)
     store.close()
-    print(json.dumps({"seconds": dt, "bytes": len(data), "rss_mb": vm_hwm_mb(), "export_rss_mb": export_rss}))
+    out = {
+        "seconds": dt,
+        "cpu_s": cpu,
+        "bytes": len(data),
+        "rss_mb": vm_hwm_mb(),
+        "export_rss_mb": export_rss,
+    }
+    print(json.dumps(out))
 
 
 def run_child(root, sid, fmt, table, *, cold, warm_sid="", profile=False) -> dict:
@@ -156,6 +167,7 @@ def main() -> None:
             f"({take_s / made_s:.0f} x real time)"
         )
         rows = []
+        load = (f"{os.getloadavg()[0]:.2f}",)
         chosen = [
             (f.split(":")[0], f.split(":")[1] if ":" in f else "frames") for f in args.formats.split(",")
         ]
@@ -168,18 +180,20 @@ def main() -> None:
                 file=sys.stderr,
             )
         print()
+        print(f"load average at the start: {load[0]}, at the end: {os.getloadavg()[0]:.2f}")
         print(
-            f"| format | cold, s | x real time | export's peak RSS, MB | with the read, MB | cached, s | "
-            f"cached peak RSS, MB | {TARGET_X:.0f} x | cached <= {TARGET_CACHED_S} s | RSS < 1 GB |"
+            f"| format | cold, s | x real time | cold CPU, s | export's peak RSS, MB | with the read, MB | "
+            f"cached, s | cached peak RSS, MB | {TARGET_X:.0f} x | cached <= {TARGET_CACHED_S} s | RSS < 1 GB |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         for fmt, table, cold, cached in rows:
             x = take_s / cold["seconds"]
             name = fmt if fmt != "csv" else f"csv ({table})"
             speed = mark(x >= TARGET_X) if fmt in ("bvh", "csv") else "-"
             cached_ok = mark(cached["seconds"] <= TARGET_CACHED_S)
             print(
-                f"| {name} | {cold['seconds']:.2f} | {x:.0f} | {cold['export_rss_mb']:.0f} | {cold['rss_mb']:.0f} | "
+                f"| {name} | {cold['seconds']:.2f} | {x:.0f} | {cold['cpu_s']:.2f} | {cold['export_rss_mb']:.0f} | "
+                f"{cold['rss_mb']:.0f} | "
                 f"{cached['seconds']:.3f} | {cached['rss_mb']:.0f} | {speed} | {cached_ok} | "
                 f"{mark(cold['export_rss_mb'] < TARGET_RSS_MB)} |"
             )
