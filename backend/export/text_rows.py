@@ -214,15 +214,26 @@ def format_rows(
         if tails is None:
             tail, tail_at = np.zeros(0, np.uint8), no_tail
         else:
-            rows = [r.encode() for r in tails[a : a + len(block)]]
-            tail = np.frombuffer(b"".join(rows), np.uint8) if rows else np.zeros(0, np.uint8)
-            tail_at = np.cumsum([0] + [len(r) for r in rows]).astype(np.int64)
+            tail, tail_at = _encoded(tails[a : a + len(block)])
         bad_before = np.zeros(len(block) + 1, np.int64)  # the cells Python wrote before each row
         if cells:
             np.cumsum(np.count_nonzero(~ok, axis=1), out=bad_before[1:])
 
         fill = partial(_fill_rows, block, ok, p10, fmt, py, py_at, tail, tail_at, bad_before, bufs)
         yield from in_halves(fill, len(block)) if threads == 2 else [fill(0, len(block))]
+
+
+def _encoded(rows: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """The rows' UTF-8 bytes, one after the other, and their ``(len(rows) + 1,)`` offsets: ASCII
+    text (a timecode, most labels) in one encode, its lengths counted in C."""
+    text = "".join(rows)
+    if text.isascii():
+        at = np.zeros(len(rows) + 1, np.int64)
+        at[1:] = np.cumsum(np.fromiter(map(len, rows), np.int64, len(rows)))
+        return np.frombuffer(text.encode(), np.uint8), at
+    data = [r.encode() for r in rows]
+    at = np.cumsum([0] + [len(r) for r in data]).astype(np.int64)
+    return (np.frombuffer(b"".join(data), np.uint8) if data else np.zeros(0, np.uint8)), at
 
 
 def _fill_rows(block, ok, p10, fmt, py, py_at, tail, tail_at, bad_before, bufs, r0: int, r1: int) -> bytes:
