@@ -35,6 +35,7 @@ import numba
 import numpy as np
 
 from backend.ingest.gateways import GatewayState
+from backend.ingest.timeline_kernel import forget_node, node_scales
 from backend.protocol.can_codec import FD_SAMPLE_BYTES, Kind, decode_frame
 from backend.protocol.layout import STATUS_KNOWN_BITS, DecodeError, Reason, Status
 
@@ -131,15 +132,6 @@ def _i16(buf, p):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _forget(n, u_max, window, late_run, last_t):  # pragma: no cover - compiled
-    """:meth:`NodeTimelines.reset` of node ``n``: its next sample re-anchors."""
-    u_max[n] = -1
-    window[n] = 0
-    late_run[n] = 0
-    last_t[n] = -np.inf
-
-
-@numba.njit(cache=True)
 def _frames(buf, pay, op, node, arg, recv, cfg_rate, cfg_reset, tp):  # pragma: no cover - compiled
     """One bus's frames in file order through the assembler and the timelines.
 
@@ -190,7 +182,7 @@ def _frames(buf, pay, op, node, arg, recv, cfg_rate, cfg_reset, tp):  # pragma: 
             rate[n] = cfg_rate[r]
             cfg[n] = r
             if cfg_reset[r]:
-                _forget(n, u_max, window, late_run, last_t)
+                forget_node(n, u_max, window, late_run, last_t)
             continue
         if op[f] == _OP_CLASSIC:
             cnt = np.int64(buf[p + 6]) | (np.int64(buf[p + 7]) << 8)
@@ -221,13 +213,13 @@ def _frames(buf, pay, op, node, arg, recv, cfg_rate, cfg_reset, tp):  # pragma: 
         # NodeTimelines.process of one sample
         fresh = u_max[n] < 0
         if (status & _RESET) != 0 and not fresh:
-            _forget(n, u_max, window, late_run, last_t)
+            forget_node(n, u_max, window, late_run, last_t)
             resyncs[n] += 1
             fresh = True
         d = ((cnt - (u_max[n] & 0xFFFF) + 32768) & 0xFFFF) - 32768
         if not fresh and (d > np.int64(max_gap_s * rate[n]) or late_run[n] >= max_late_run):
             resyncs[n] += 1
-            _forget(n, u_max, window, late_run, last_t)
+            forget_node(n, u_max, window, late_run, last_t)
             fresh = True
         if fresh:
             u = cnt
@@ -288,14 +280,6 @@ def _frames(buf, pay, op, node, arg, recv, cfg_rate, cfg_reset, tp):  # pragma: 
         resyncs,
         jumps,
     )
-
-
-def _scales(lsb: np.ndarray) -> np.ndarray:
-    """A node's per-sample scales ``(K, 3)``: the first row alone ``(1, 3)`` when every row has
-    its bits."""
-    if len(lsb) and (lsb.view(np.int64) == lsb[:1].view(np.int64)).all():
-        return lsb[:1].copy()
-    return lsb
 
 
 def _bus_configs(gw: GatewayState, at: np.ndarray, node: np.ndarray, payload: np.ndarray, cfgs: dict):
@@ -411,7 +395,7 @@ def read_can(data: bytes, hdr: np.ndarray, pay: np.ndarray, params, *, counts: b
             lsb = lsbs[out_cfg[sel]]
             col = {"t": out_t[sel], "counter": out_u[sel], "status": out_s[sel], "recv": recv[out_f[sel]]}
             if counts:
-                col["counts"], col["lsb"] = out_c[sel], _scales(lsb)
+                col["counts"], col["lsb"] = out_c[sel], node_scales(lsb)
             else:
                 c = out_c[sel]
                 col.update(gyr=c[:, 0] * lsb[:, 0:1], acc=c[:, 1] * lsb[:, 1:2], mag=c[:, 2] * lsb[:, 2:3])

@@ -38,6 +38,7 @@ from backend.ingest.can_batch import read_can
 from backend.ingest.clock_guard import QUARANTINE_REASON, plausible_steps
 from backend.ingest.gateways import GatewayState
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP
+from backend.ingest.timeline_kernel import forget_node, node_scales
 from backend.protocol.layout import (
     HELLO_DTYPE,
     MAX_NODE_ID,
@@ -312,15 +313,6 @@ class _Ops:
 
 
 @numba.njit(cache=True)
-def _forget(n, u_max, window, late_run, last_t):  # pragma: no cover - compiled
-    """:meth:`NodeTimelines.reset` of node ``n``: its next sample re-anchors."""
-    u_max[n] = -1
-    window[n] = 0
-    late_run[n] = 0
-    last_t[n] = -np.inf
-
-
-@numba.njit(cache=True)
 def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, node_s, counter_s, status_s, tp):
     """:meth:`NodeTimelines.process` of every datagram op in order (configs and resets between
     them), per sample. ``tp``: max_gap_s, max_late_run, anchor_drift_ppm, clock_jump_s.
@@ -364,7 +356,7 @@ def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, nod
             lo = 0 if c == _OP_RESET_ALL else arg[o]
             hi = 64 if c == _OP_RESET_ALL else arg[o] + 1
             for n in range(lo, hi):
-                _forget(n, u_max, window, late_run, last_t)
+                forget_node(n, u_max, window, late_run, last_t)
             continue
         s0 = dg_start[arg[o]]
         anchor = time_us[o] * 1e-6
@@ -379,11 +371,11 @@ def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, nod
             cnt = np.int64(counter_s[s])
             fresh = u_max[n] < 0
             if (status_s[s] & _RESET) != 0 and not fresh:  # the first sample after a node reset
-                _forget(n, u_max, window, late_run, last_t)
+                forget_node(n, u_max, window, late_run, last_t)
                 fresh = True
             d = ((cnt - (u_max[n] & 0xFFFF) + 32768) & 0xFFFF) - 32768
             if not fresh and (d > np.int64(max_gap_s * rate[n]) or late_run[n] >= max_late_run):
-                _forget(n, u_max, window, late_run, last_t)
+                forget_node(n, u_max, window, late_run, last_t)
                 fresh = True
             if fresh:
                 u = cnt
@@ -517,14 +509,6 @@ class _Gateway:
             self._emit(out, last_recv)
 
 
-def _scales(lsb: np.ndarray) -> np.ndarray:
-    """A node's per-sample scales ``(K, 3)``: the first row alone ``(1, 3)`` when every row has
-    its bits."""
-    if len(lsb) and (lsb.view(np.int64) == lsb[:1].view(np.int64)).all():
-        return lsb[:1].copy()
-    return lsb
-
-
 def read_batch(path: str | Path, params=None, *, counts: bool = False) -> RawBatch | None:
     """The samples a replay of the raw file ``path`` into a fresh ``Ingest(params)`` delivers
     (:class:`RawBatch`); None if the file holds anything but imucap UDP datagrams only or CAN
@@ -631,7 +615,7 @@ def read_batch(path: str | Path, params=None, *, counts: bool = False) -> RawBat
         parts = (
             [slice(a, b) for a, b in zip([0, *cuts], [*cuts, len(node)], strict=True)] if len(node) else []
         )
-        scales = [(_scales if counts else np.asarray)(op_lsb[out_cfg[by_node[part]]]) for part in parts]
+        scales = [(node_scales if counts else np.asarray)(op_lsb[out_cfg[by_node[part]]]) for part in parts]
         del out_cfg
         out_u, out_t, out_now = out_u[by_node], out_t[by_node], out_now[by_node]
         status = status_s[out_i]
