@@ -28,8 +28,8 @@ from backend.sessions.store import SessionStore
 from backend.suit.session_writer import write_session
 from backend.suit.virtual_suit import SuitParams, VirtualSuit
 from fusion.skeleton.segments import BODY_SEGMENTS
+from tests.backend.raw_read_checks import assert_same_samples
 
-FIELDS = ("t", "counter", "gyr", "acc", "mag", "mag_valid", "recv")
 T0 = 1.7e9
 
 
@@ -170,22 +170,6 @@ def _assert_batch_equals_replay(raw, params: IngestParams = IngestParams()) -> d
     return ev
 
 
-def _assert_same_samples(raw) -> dict:
-    """:func:`read_samples` gives the same node samples and read info from both paths."""
-    fast, info = read_samples(raw)
-    ref, ref_info = read_samples(raw, reference=True)
-    assert info == ref_info
-    assert [(n.gateway_id, n.node, n.segment, n.rate_hz) for n in fast] == [
-        (n.gateway_id, n.node, n.segment, n.rate_hz) for n in ref
-    ]
-    for a, b in zip(fast, ref, strict=True):
-        for f in FIELDS:
-            x, y = getattr(a, f), getattr(b, f)
-            assert x.dtype == y.dtype and x.shape == y.shape, (a.node, f)
-            np.testing.assert_array_equal(x, y, err_msg=f"node {a.node} {f}")
-    return info
-
-
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
 def test_batch_reader_equals_the_replay(tmp_path, fd):
     raw = _raw(tmp_path / "s", 6.0, fd, seed=3, loss=0.05)
@@ -238,11 +222,11 @@ def test_a_torn_file_and_one_with_udp_too(tmp_path):
     cut = tmp_path / "cut.imucraw"
     for n in (len(data) - 7, 40, 8):
         cut.write_bytes(data[:n])
-        _assert_same_samples(cut)
+        assert_same_samples(cut)
     mixed = tmp_path / "mixed.imucraw"  # a UDP datagram among the frames: the reference path reads it
     mixed.write_bytes(data + encode_record(RawPacket(1, T0 + 3.0, b"IMUC" + bytes(30))))
     assert read_batch(mixed) is None
-    _assert_same_samples(mixed)
+    assert_same_samples(mixed)
 
 
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])

@@ -19,8 +19,7 @@ from backend.sessions.processing import read_samples
 from backend.suit.session_writer import write_session
 from backend.suit.virtual_suit import SuitParams, VirtualSuit
 from fusion.skeleton.segments import BODY_SEGMENTS
-
-FIELDS = ("t", "counter", "gyr", "acc", "mag", "mag_valid", "recv")
+from tests.backend.raw_read_checks import assert_same_samples
 
 
 def _take(folder, seconds: float, **params) -> bytes:
@@ -76,21 +75,6 @@ def _tampered(raw_path, out_path, rng: np.random.Generator) -> None:
     out_path.write_bytes(RAW_MAGIC + body + last[: len(last) // 2])
 
 
-def _assert_same(raw) -> dict:
-    fast, info = read_samples(raw)
-    ref, ref_info = read_samples(raw, reference=True)
-    assert info == ref_info
-    assert [(n.gateway_id, n.node, n.segment, n.rate_hz) for n in fast] == [
-        (n.gateway_id, n.node, n.segment, n.rate_hz) for n in ref
-    ]
-    for a, b in zip(fast, ref, strict=True):
-        for f in FIELDS:
-            x, y = getattr(a, f), getattr(b, f)
-            assert x.dtype == y.dtype and x.shape == y.shape, (a.node, f)
-            np.testing.assert_array_equal(x, y, err_msg=f"node {a.node} {f}")
-    return info
-
-
 @pytest.mark.parametrize(
     "params",
     [
@@ -101,11 +85,11 @@ def _assert_same(raw) -> dict:
 def test_fast_reader_equals_the_reference(tmp_path, params):
     raw = tmp_path / "take.imucraw"
     raw.write_bytes(_take(tmp_path, 10.0, **params))
-    info = _assert_same(raw)
+    info = assert_same_samples(raw)
     assert info["ingest"]["clock_jumps"] + info["ingest"]["gateway_restarts"] >= 1  # the faults happened
     tampered = tmp_path / "tampered.imucraw"
     _tampered(raw, tampered, np.random.default_rng(params["seed"]))
-    info = _assert_same(tampered)
+    info = assert_same_samples(tampered)
     assert info["truncated"]
     bad = info["ingest"]["bad_by_reason"]
     assert bad["implausible_clock"] >= 1 and bad["bad_checksum"] == 1 and bad["bad_type"] == 1
@@ -117,7 +101,7 @@ def test_a_torn_file_and_an_empty_one(tmp_path):
     data = _take(tmp_path, 2.0, seed=5)
     for cut in (len(data) - 7, 8, 30):
         raw.write_bytes(data[:cut])
-        _assert_same(raw)
+        assert_same_samples(raw)
     raw.write_bytes(data[:100] + struct.pack("<I", 0) + data[104:])  # a corrupt record early on
     nodes, info = read_samples(raw)
     assert info["truncated"] and not nodes
@@ -137,7 +121,7 @@ def test_several_gateways_interleaved(tmp_path):
     takes.sort(key=lambda x: x[0])
     raw = tmp_path / "three.imucraw"
     raw.write_bytes(RAW_MAGIC + b"".join(encode_record(RawPacket(p.kind, t, p.data)) for t, p in takes))
-    info = _assert_same(raw)
+    info = assert_same_samples(raw)
     assert info["ingest"]["gateway_restarts"] == 1
     nodes, _ = read_samples(raw)
     assert sorted({n.gateway_id for n in nodes}) == [1, 2, 3]
