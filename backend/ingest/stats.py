@@ -16,6 +16,7 @@ __all__ = ["NodeStats", "NodeCounters", "IngestStats", "RateLimitedLog", "RATE_P
 #: how long a node's peak angular rate is held (``NodeStats.rate_rad_s``), s: the node the user
 #: shakes is the one with the largest
 RATE_PEAK_S = 0.5
+_LARGEST = np.finfo(float).max
 
 
 @dataclass(frozen=True)
@@ -87,20 +88,31 @@ class NodeCounters:
     def delivered(self, node: np.ndarray, t, gyr, acc, mag, sat, now: float) -> None:
         """Count delivered samples ``(K,)`` and keep the last values of every node."""
         self.seen[node] = True
-        np.add.at(self.received, node, 1)
-        np.add.at(self.saturated, node, sat.astype(np.int64))
-        # the last occurrence of each node wins
-        rev = node[::-1]
-        u, i = np.unique(rev, return_index=True)
-        last = len(node) - 1 - i
+        counts = np.bincount(node, minlength=64)
+        self.received += counts
+        if sat.any():
+            self.saturated += np.bincount(node, sat, minlength=64).astype(np.int64)
+        # rad/s, as np.nan_to_num would give it (a norm is >= 0: NaN -> 0, inf -> the largest float)
+        rate = np.sqrt(np.einsum("ij,ij->i", gyr, gyr))
+        rate = np.minimum(np.where(rate != rate, 0.0, rate), _LARGEST)
+        if counts.max() <= 1:  # the usual batch: one sample per node, no node twice
+            u = node
+            peak = np.zeros(64)
+            peak[node] = rate
+            self.last_t[u] = t
+            self.last[0, u], self.last[1, u], self.last[2, u] = gyr, acc, mag
+        else:  # the last occurrence of each node wins
+            rev = node[::-1]
+            u, i = np.unique(rev, return_index=True)
+            last = len(node) - 1 - i
+            self.last_t[u] = t[last]
+            self.last[0, u], self.last[1, u], self.last[2, u] = gyr[last], acc[last], mag[last]
+            peak = np.zeros(64)
+            np.maximum.at(peak, node, rate)
         new = self.first_seen[u] == 0.0
         self.first_seen[u[new]] = now
         self.last_seen[u] = now
-        self.last_t[u] = t[last]
-        self.last[0, u], self.last[1, u], self.last[2, u] = gyr[last], acc[last], mag[last]
         # peak angular rate: held for RATE_PEAK_S, then the newest batch's
-        peak = np.zeros(64)
-        np.maximum.at(peak, node, np.nan_to_num(np.linalg.norm(gyr, axis=1)))
         hold = (peak[u] >= self.rate_peak[u]) | (now - self.rate_peak_t[u] > RATE_PEAK_S)
         self.rate_peak[u[hold]], self.rate_peak_t[u[hold]] = peak[u[hold]], now
         # measured rate: samples delivered over the last >= 1 s

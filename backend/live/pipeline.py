@@ -63,6 +63,19 @@ def warm_up(method: str = "imucap") -> None:
         )
 
 
+def _rank_in_slot(slots: np.ndarray) -> np.ndarray | None:
+    """Each sample's rank among the batch's samples of its slot (0 for the first), or None when
+    no slot is there twice."""
+    if len(slots) < 2 or np.bincount(slots).max() <= 1:
+        return None
+    order = np.argsort(slots, kind="stable")
+    s_sorted = slots[order]
+    first = np.r_[True, s_sorted[1:] != s_sorted[:-1]]
+    rank = np.empty(len(slots), np.int64)
+    rank[order] = np.arange(len(slots)) - np.flatnonzero(first)[np.cumsum(first) - 1]
+    return rank
+
+
 def _gateway_id(actor) -> int:
     """``actor`` as a gateway id (0..65535); ValueError otherwise."""
     if isinstance(actor, bool) or not isinstance(actor, (int, np.integer)) or not 0 <= actor <= 0xFFFF:
@@ -151,6 +164,7 @@ class LivePipeline:
         self.playback_position_s: float | None = None
         self._batches = 0
         self.health = NodeHealth(self)  # each node's health, at most every 0.5 s
+        self._fresh: dict[bytes, tuple[str, ...]] = {}  # a batch's slots -> their segments, in slot order
 
     @property
     def params(self):
@@ -266,6 +280,7 @@ class LivePipeline:
             return
         keep = ~drop
         new_index = np.cumsum(keep) - 1  # old slot -> new slot (where kept)
+        self._fresh.clear()
         self._slots = [s for s, k in zip(self._slots, keep) if k]
         for name in (
             "_rows", "_last_t", "_q_ws", "_gyr", "_acc", "_bias", "_hard", "_soft",
@@ -303,6 +318,7 @@ class LivePipeline:
 
     def _rebuild_actor(self, gateway_id: int) -> None:
         """The figure of ``gateway_id``'s nodes (made on the gateway's first delivery)."""
+        self._fresh.clear()  # slots renumbered or segments changed
         actor = self.actors.get(gateway_id)
         if actor is None:
             actor = self.actors[gateway_id] = Actor(gateway_id, self.body_of(gateway_id), self.source)
@@ -376,20 +392,11 @@ class LivePipeline:
         if self._batches % 200 == 0:
             self.check_segments()
         slots = self._slot_index(batch.gateway_id, batch.node.astype(np.int64))
-        order = np.argsort(slots, kind="stable")
-        s_sorted = slots[order]
-        first = np.r_[True, s_sorted[1:] != s_sorted[:-1]]
-        starts = np.flatnonzero(first)
-        run_id = np.cumsum(first) - 1
-        rank = np.empty(len(slots), np.int64)
-        rank[order] = np.arange(len(slots)) - starts[run_id]
         if batch.q_world_sensor is not None:
             self._take_orientation(batch, slots)
         else:
-            self._fuse(batch, slots, rank)
-        pose = self._actor_pose(
-            self.actors[batch.gateway_id], float(batch.t.max()), batch.recv_time, s_sorted[first]
-        )
+            self._fuse(batch, slots)
+        pose = self._actor_pose(self.actors[batch.gateway_id], float(batch.t.max()), batch.recv_time, slots)
         if pose is not None:
             self.poses += 1
             self.hub.publish(pose)
@@ -408,26 +415,25 @@ class LivePipeline:
         for i in idx.tolist():
             self._slots[i].own_orientation = True
 
-    def _fuse(self, batch: SampleBatch, slots: np.ndarray, rank: np.ndarray) -> None:
-        """imucap's streaming filter over the batch, one sample of each node at a time (``rank``)."""
+    def _fuse(self, batch: SampleBatch, slots: np.ndarray) -> None:
+        """imucap's streaming filter over the batch, one sample of each node at a time (a node's
+        second sample in the batch in a second round, and so on)."""
         gyr = correct_gyr(batch.gyr, self._bias[slots])
-        mag_valid = (batch.status & int(Status.MAG_VALID)) != 0
         mag = correct_mag(batch.mag, self._soft[slots], self._hard[slots])
-        mag[~mag_valid] = np.nan
-        for r in range(int(rank.max()) + 1):
-            sel = rank == r
-            idx = slots[sel]
-            t = batch.t[sel]
+        mag[(batch.status & int(Status.MAG_VALID)) == 0] = np.nan
+        rank = _rank_in_slot(slots)  # None: every slot once (the usual batch)
+        for r in range(1 if rank is None else int(rank.max()) + 1):
+            sel_i = slice(None) if rank is None else np.flatnonzero(rank == r)  # a slice: views
+            idx = slots[sel_i]
+            t = batch.t[sel_i]
             prev = self._last_t[idx]
             dt = np.where(np.isfinite(prev), t - prev, 1.0 / self._rate_hz[idx])
             good = np.isfinite(dt) & (dt > 0) & (dt < 60.0)
             if not good.all():
-                sel_i = np.flatnonzero(sel)[good]
+                sel_i = np.flatnonzero(good) if rank is None else sel_i[good]
                 idx, t, dt = idx[good], t[good], dt[good]
                 if not len(idx):
                     continue
-            else:
-                sel_i = np.flatnonzero(sel)
             rows = self._rows[idx]
             q = run_batch(
                 self._mod.kernel,
@@ -449,7 +455,7 @@ class LivePipeline:
 
     def _actor_pose(self, actor: Actor, t: float, recv_time: float, slots: np.ndarray):
         """``actor``'s pose at ``t`` (its clock) from its nodes' newest orientations; ``slots``:
-        the distinct slots of the batch's samples."""
+        the slots of the batch's samples."""
         s = actor.rig_slots
         q_nodes = np.einsum("kij,kj->ki", self._segment_map[s], self._q_ws[s])
         # with each node's orientation in the calibrated world, for the root's velocity filter
@@ -457,7 +463,14 @@ class LivePipeline:
             side: None if i is None else (self._gyr[i], self._acc[i], self._sensor_map[i] @ self._q_ws[i])
             for side, i in actor.stance_slots.items()
         }
-        fresh = tuple(seg for seg in (self._slots[i].segment for i in slots.tolist()) if seg)
+        key = slots.tobytes()  # the same nodes in every datagram of a suit: their segments once
+        fresh = self._fresh.get(key)
+        if fresh is None:
+            if len(self._fresh) > 64:
+                self._fresh.clear()
+            fresh = self._fresh[key] = tuple(
+                s for s in (self._slots[i].segment for i in np.unique(slots)) if s
+            )
         return actor.pose(t, recv_time, q_nodes, feet, fresh, self.playback_position_s)
 
     @property

@@ -17,6 +17,10 @@ wherever the viewer runs.
   there (its trail restarts), 5 m while the body view's camera follows the figures
   (:mod:`backend.viewer.camera_follow`: they stay on the 12-m floor); None keeps world positions
   as they are (relative to each figure's first pose);
+- with the view in its own process, poses are not sent as they come: each actor's newest is kept
+  and sent at twice the draw rate (``max_rate_hz``; the child draws each actor's newest anyway),
+  from a timer on the event loop, so pickling and the socket write stay out of the pose path and
+  the child gets 60 poses a second per actor instead of every one (100 per suit);
 - poses whose skeleton has fewer segments than the view's (a suit without finger nodes) are
   expanded: a segment without its own orientation takes its parent's (the fingers follow the
   hand, as :func:`fusion.skeleton.node_map.segment_orientations` does), joints from the view's FK.
@@ -89,6 +93,11 @@ class ViewFeed:
                 self.viewer.require_key(secrets.token_urlsafe(32))
         self._ctx = None
         self._unsub = None
+        # the view's process: each (source, actor)'s newest pose not sent yet, and the timer
+        self._send_every_s = 0.5 / max_rate_hz
+        self._unsent: dict[tuple[str, int], object] = {}
+        self._send_timer: asyncio.TimerHandle | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     # ---- the seam ---------------------------------------------------------------------------
     def attach(self, app, ctx) -> None:
@@ -107,13 +116,18 @@ class ViewFeed:
 
     async def start(self, ctx) -> None:
         self._ctx = ctx
-        await asyncio.get_running_loop().run_in_executor(None, self.viewer.start)
+        self._loop = asyncio.get_running_loop()
+        await self._loop.run_in_executor(None, self.viewer.start)
         self._unsub = ctx.poses.subscribe(self.on_pose)
 
     async def stop(self) -> None:
         if self._unsub is not None:
             self._unsub()
             self._unsub = None
+        if self._send_timer is not None:
+            self._send_timer.cancel()
+            self._send_timer = None
+        self._unsent.clear()
         await asyncio.get_running_loop().run_in_executor(None, self.viewer.stop)
 
     def on_pose(self, pose) -> None:
@@ -121,10 +135,21 @@ class ViewFeed:
         want = "playback" if ctx is not None and ctx.playback is not None else "live"
         if pose.source != want:
             return
-        if self.feed is None:
+        if self.feed is not None:
+            self.feed.on_pose(pose, want)
+        elif self._loop is None:  # not started on a loop (tools): at once
             self.viewer.send(pose, want)
         else:
-            self.feed.on_pose(pose, want)
+            self._unsent[(want, pose.actor)] = pose
+            if self._send_timer is None:
+                self._send_timer = self._loop.call_later(self._send_every_s, self._send_unsent)
+
+    def _send_unsent(self) -> None:
+        """The timer: every actor's newest pose since the last send, to the view's process."""
+        self._send_timer = None
+        unsent, self._unsent = self._unsent, {}
+        for (want, _actor), pose in unsent.items():
+            self.viewer.send(pose, want)
 
     def stats(self) -> dict:
         """The view's counters (``GET /api/health`` -> ``view``)."""

@@ -42,6 +42,7 @@ __all__ = [
 ]
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+_EYE3 = np.eye(3)
 
 
 def _q(q) -> np.ndarray:
@@ -150,9 +151,41 @@ def from_axis_angle(axis, angle_rad) -> np.ndarray:
     return np.concatenate([np.cos(0.5 * angle_rad), np.sin(0.5 * angle_rad) * axis / n], axis=-1)
 
 
+def _matrix_of_products() -> np.ndarray:
+    """``(16, 9)``: the rotation matrix less the identity as a linear map of the products
+    ``q_i q_j`` (row ``4 i + j``; paper eq. 9, in wxyz order)."""
+    w, x, y, z = range(4)
+    terms = {
+        (0, 0): ((y, y, -2), (z, z, -2)),
+        (0, 1): ((x, y, 2), (w, z, -2)),
+        (0, 2): ((x, z, 2), (w, y, 2)),
+        (1, 0): ((x, y, 2), (w, z, 2)),
+        (1, 1): ((x, x, -2), (z, z, -2)),
+        (1, 2): ((y, z, 2), (w, x, -2)),
+        (2, 0): ((x, z, 2), (w, y, -2)),
+        (2, 1): ((y, z, 2), (w, x, 2)),
+        (2, 2): ((x, x, -2), (y, y, -2)),
+    }
+    m = np.zeros((4, 4, 3, 3))
+    for (r, c), products in terms.items():
+        for i, j, k in products:
+            m[i, j, r, c] = k
+    return m.reshape(16, 9)
+
+
+_PRODUCTS_TO_MATRIX = _matrix_of_products()
+#: up to this many quaternions, :func:`to_matrix` takes the products' map (one small matrix
+#: product: ~10 us for a pose of 45 segments against ~50 us); above it, the formula element by
+#: element (a large batch: the map's matrix product is ~3x slower there). Both give the same bits.
+_SMALL_BATCH = 512
+
+
 def to_matrix(q) -> np.ndarray:
     """Rotation matrix ``R_a_b (..., 3, 3)`` of ``q_a_b`` (paper eq. 9, in wxyz order)."""
     q = _q(q)
+    if q.size <= 4 * _SMALL_BATCH:
+        products = (q[..., :, None] * q[..., None, :]).reshape(*q.shape[:-1], 16)
+        return (products @ _PRODUCTS_TO_MATRIX).reshape(*q.shape[:-1], 3, 3) + _EYE3
     w, x, y, z = np.moveaxis(q, -1, 0)
     return np.stack(
         [
