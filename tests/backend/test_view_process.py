@@ -134,3 +134,47 @@ def test_a_child_that_cannot_start_says_so():
     with pytest.raises(RuntimeError, match="exited with status"):
         v.start()
     assert not v.running
+
+
+def test_the_server_sends_the_view_each_actors_newest_pose_not_every_pose():
+    """``ViewFeed`` with the view in its own process keeps each actor's newest pose and sends it
+    from a timer on the loop (twice the draw rate): a burst of poses published at once reaches
+    the child as each actor's last one, and the pose path pickles nothing. Before, every pose was
+    pickled and sent from the pose path (here 10 a burst per actor)."""
+    import asyncio
+    from types import SimpleNamespace
+
+    from backend.live.poses import PoseHub
+    from backend.viewer.feed import ViewFeed
+
+    sk = build_body(1.75, hands=True)
+    hub = PoseHub()
+    feed = ViewFeed(process=True)
+    sent: list[tuple[int, float]] = []
+    send = feed.viewer.send
+
+    def recording_send(pose, want):
+        sent.append((pose.actor, float(pose.p_world_joint[0, 0])))
+        return send(pose, want)
+
+    feed.viewer.send = recording_send
+
+    async def run() -> dict:
+        await feed.start(SimpleNamespace(poses=hub, playback=None))
+        try:
+            for burst in range(5):
+                for i in range(10):
+                    for actor in (1, 2, 3):
+                        hub.publish(_pose(actor, sk, x=burst + 0.01 * i))
+                assert sent == [] or len(sent) == 3 * burst  # nothing sent from the pose path
+                await asyncio.sleep(0.1)
+            return _wait(lambda: (s := feed.stats()) and s.get("received", 0) >= 15 and s)
+        finally:
+            await feed.stop()
+
+    stats = asyncio.run(run())
+    print(f"150 poses published, {len(sent)} sent to the view's process: {sent[-3:]}")
+    assert len(sent) == 15  # one per actor and burst
+    for burst in range(5):
+        assert sorted(sent[3 * burst : 3 * burst + 3]) == [(a, burst + 0.09) for a in (1, 2, 3)]
+    assert stats["sent"] == 15 and stats["dropped"] == 0 and stats["actors"] == [1, 2, 3]
