@@ -51,6 +51,20 @@ async def send_or_drop(ws: WebSocket, ctx: ServerContext, text: str) -> None:
         raise SlowClient from None
 
 
+async def wait_or_time_out(event: asyncio.Event, timeout_s: float) -> None:
+    """Wait until ``event`` is set or ``timeout_s`` has passed. ``asyncio.timeout`` waits in the
+    running task; ``asyncio.wait_for`` (Python 3.11; here the 3.10 fallback) makes a task of every
+    wait, one per pose a client sends, and that task's steps are more callbacks on the loop."""
+    try:
+        if hasattr(asyncio, "timeout"):
+            async with asyncio.timeout(timeout_s):
+                await event.wait()
+        else:  # pragma: no cover - Python 3.10
+            await asyncio.wait_for(event.wait(), timeout_s)
+    except asyncio.TimeoutError:
+        pass
+
+
 async def admit(ws: WebSocket, ctx: ServerContext) -> bool:
     """Accept ``ws``; over ``ws_max_clients`` close it with 1013 and count it (False)."""
     await ws.accept()
@@ -192,10 +206,7 @@ async def live(ws: WebSocket):
                     last_sent[stream] = now
                 wake.clear()
                 timeout = min(max(0.0, next_status - time.monotonic()), 1.0 / rate)
-                try:
-                    await asyncio.wait_for(wake.wait(), timeout=max(timeout, 0.001))
-                except asyncio.TimeoutError:
-                    pass
+                await wait_or_time_out(wake, max(timeout, 0.001))
     finally:
         unsubscribe()
 
