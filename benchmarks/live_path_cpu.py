@@ -11,8 +11,10 @@ back (run it from each checkout: ``PYTHONPATH=<checkout> python benchmarks/live_
 The traffic is built first (``backend.testing.suit_load.build_suit``, the soak's suits: their
 datagrams in send order), then fed as fast as it goes. The pose hub has what the server's has
 during a soak: ``--clients`` WebSocket clients' subscribers that each take the pose's JSON (made
-once for all of them) and the 3D view's subscriber that pickles the pose for its child process
-(the same message :mod:`backend.viewer.process` sends; no child). Per datagram it prints the
+once for all of them) and a 3D view's subscriber that pickles every pose for a child process
+(the message :mod:`backend.viewer.process` sends, without the socket write and with no child: what
+the server did in its pose path before it sent each actor's newest from a timer instead, kept so
+that checkouts before and after compare on the same work). Per datagram it prints the
 median, p99 and max of thread CPU time (``time.thread_time``) and wall time for: the whole
 datagram (``Ingest.feed_datagram``), the pipeline (``LivePipeline.on_samples``), its filter
 (``_fuse``), the actor's pose (``Actor.pose``) and publishing (``PoseHub.publish``, the
