@@ -117,3 +117,21 @@ def test_bad_shapes_raise():
         quat.normalize(np.zeros(4))
     with pytest.raises(ValueError, match="last axis of 3"):
         quat.rotate(quat.IDENTITY, np.zeros(4))
+
+
+def test_to_matrix_gives_the_formulas_bits_for_one_pose_and_for_long_batches():
+    """Small batches (a pose's segments) go through one map of the products q_i q_j, large ones
+    element by element: both give exactly the bits of paper eq. 9 written out."""
+    rng = np.random.default_rng(3)
+    for shape in [(4,), (45, 4), (3, 45, 4), (512, 4), (513, 4), (10, 100, 4)]:
+        q = rng.normal(size=shape) * rng.choice([1e-3, 1.0, 1e3])
+        w, x, y, z = np.moveaxis(q, -1, 0)
+        rows = [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+        expected = np.stack([np.stack(r, -1) for r in rows], axis=-2)
+        assert np.array_equal(quat.to_matrix(q), expected), shape
+    with pytest.raises(ValueError, match="last axis of 4"):
+        quat.to_matrix(np.zeros((2, 3)))
