@@ -97,6 +97,7 @@ class ViewFeed:
         self._send_every_s = 0.5 / max_rate_hz
         self._unsent: dict[tuple[str, int], object] = {}
         self._send_timer: asyncio.TimerHandle | None = None
+        self._last_send = float("-inf")  # loop time of the last send
         self._loop: asyncio.AbstractEventLoop | None = None
 
     # ---- the seam ---------------------------------------------------------------------------
@@ -141,12 +142,14 @@ class ViewFeed:
             self.viewer.send(pose, want)
         else:
             self._unsent[(want, pose.actor)] = pose
-            if self._send_timer is None:
-                self._send_timer = self._loop.call_later(self._send_every_s, self._send_unsent)
+            if self._send_timer is None:  # on the sends' own beat, not a period after this pose
+                due = self._last_send + self._send_every_s - self._loop.time()
+                self._send_timer = self._loop.call_later(max(0.0, due), self._send_unsent)
 
     def _send_unsent(self) -> None:
         """The timer: every actor's newest pose since the last send, to the view's process."""
         self._send_timer = None
+        self._last_send = self._loop.time()
         unsent, self._unsent = self._unsent, {}
         for (want, _actor), pose in unsent.items():
             self.viewer.send(pose, want)
