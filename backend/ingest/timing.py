@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from backend.ingest.timeline_kernel import process_packet
+
 __all__ = ["TimingParams", "NodeTimelines", "TimelineResult", "ReorderBuffer", "seq_diff"]
 
 _N = 64  # node ids per gateway
@@ -95,6 +97,8 @@ class NodeTimelines:
         self.anchor_t = np.zeros(_N)  # s, the packet time of the last offset update
         self.late_run = np.zeros(_N, np.int64)
         self.last_t = np.full(_N, -np.inf)
+        p = params
+        self._tp = np.array([p.max_gap_s, p.max_late_run, p.anchor_drift_ppm, p.clock_jump_s], float)
 
     def reset(self, nodes=None) -> None:
         """Forget the timeline of ``nodes`` (all if None): the next sample re-anchors."""
@@ -104,7 +108,9 @@ class NodeTimelines:
         self.late_run[idx] = 0
         self.last_t[idx] = -np.inf
 
-    def process(self, node, counter, rate_hz, anchor_s: float, reset=None) -> TimelineResult:
+    def process(
+        self, node, counter, rate_hz, anchor_s: float, reset=None, *, reference: bool = False
+    ) -> TimelineResult:
         """Classify and timestamp the samples of one packet.
 
         Parameters
@@ -117,10 +123,22 @@ class NodeTimelines:
             The packet's gateway time (UDP) or receive time (CAN), s.
         reset : (K,) bool or None
             Samples flagged as the first after a node reset (re-anchor before them).
+        reference : bool
+            Run the numpy steps below instead of their compiled copy
+            (:func:`backend.ingest.timeline_kernel.process_packet`; the same bits, tested).
         """
         node = np.asarray(node, np.int64)
         counter = np.asarray(counter, np.int64)
         K = len(node)
+        if not reference and K:
+            keep, u_out, t = np.empty(K, bool), np.empty(K, np.int64), np.empty(K)
+            ev = np.zeros((4, _N), np.int64)  # lost, duplicates, late, resyncs
+            jumps = process_packet(
+                node, counter, np.zeros(K, bool) if reset is None else np.asarray(reset, bool),
+                np.asarray(rate_hz, float), float(anchor_s), self.u_max, self.window, self.offset,
+                self.anchor_t, self.late_run, self.last_t, self._tp, u_out, t, keep, ev,
+            )  # fmt: skip
+            return TimelineResult(keep, u_out, t, ev[0], ev[1], ev[2], ev[3], int(jumps))
         keep = np.zeros(K, bool)
         u_out = np.zeros(K, np.int64)
         lost = np.zeros(_N, np.int64)

@@ -170,3 +170,43 @@ def test_anchoring_locks_onto_the_least_delayed_packets_and_follows_drift():
         assert np.abs(err[100:]).max() < 0.002  # never worse than a typical delay
         assert np.median(np.abs(err[100:])) < 0.0005
         assert f.ing.stats.clock_jumps == 0
+
+
+def test_the_compiled_timelines_give_the_numpy_steps_bits():
+    """Random packets of a few nodes (several samples of a node in one packet, duplicates, late
+    and lost samples, counter wraps, resets, reboots, clock jumps): NodeTimelines.process and its
+    numpy reference leave the same state and give the same results, bit for bit."""
+    from backend.ingest.timing import NodeTimelines
+
+    rng = np.random.default_rng(7)
+    params = TimingParams(max_gap_s=0.5, max_late_run=4)
+    fast, ref = NodeTimelines(params), NodeTimelines(params)
+    rate = np.zeros(64)
+    rate[[0, 3, 5, 63]] = [100.0, 100.0, 50.0, 200.0]
+    nodes = np.array([0, 3, 5, 63])
+    count = {n: int(rng.integers(0, 65536)) for n in nodes}
+    t_anchor = 1000.0
+    events = 0
+    for k in range(3000):
+        t_anchor += rng.exponential(0.01) + (rng.random() < 0.002) * rng.choice([-3.0, 2.0])
+        node, counter = [], []
+        for n in rng.choice(nodes, size=int(rng.integers(1, 9))):
+            step = rng.choice([1, 1, 1, 1, 2, 0, -1, -3, 80, 300])  # gaps, duplicates, late, reboots
+            count[n] = (count[n] + int(step)) & 0xFFFF
+            node.append(n)
+            counter.append(count[n])
+        node, counter = np.array(node), np.array(counter)
+        reset = rng.random(len(node)) < 0.01 if k % 3 else None
+        a = fast.process(node, counter, rate, t_anchor, reset)
+        b = ref.process(node, counter, rate, t_anchor, reset, reference=True)
+        for f in ("keep", "counter", "t", "lost", "duplicates", "late", "resyncs"):
+            x, y = getattr(a, f), getattr(b, f)
+            assert x.dtype == y.dtype and x.shape == y.shape, f
+            np.testing.assert_array_equal(x, y, err_msg=f"packet {k}: {f}")
+        assert a.clock_jumps == b.clock_jumps
+        events += b.clock_jumps + int(
+            b.duplicates.sum() + b.late.sum() + b.resyncs.sum() + (b.lost > 0).sum()
+        )
+    for f in ("u_max", "window", "offset", "anchor_t", "late_run", "last_t"):
+        np.testing.assert_array_equal(getattr(fast, f), getattr(ref, f), err_msg=f)
+    assert events > 500  # the sequence exercised every rule, not only in-order samples
