@@ -35,7 +35,7 @@ import numba
 import numpy as np
 
 from backend.ingest.gateways import GatewayState
-from backend.ingest.timeline_kernel import forget_node, node_scales
+from backend.ingest.timeline_kernel import anchor_node, forget_node, node_scales
 from backend.protocol.can_codec import FD_SAMPLE_BYTES, Kind, decode_frame
 from backend.protocol.layout import STATUS_KNOWN_BITS, DecodeError, Reason, Status
 
@@ -244,15 +244,8 @@ def _frames(buf, pay, op, node, arg, recv, cfg_rate, cfg_reset, tp):  # pragma: 
         u_max[n] = u
         late_run[n] = 0
         # anchor the offset on the frame's receive time
-        anchor = recv[f]
-        cand = anchor - u_max[n] / rate[n]
-        first = not np.isfinite(last_t[n])
-        allowed = offset[n] + drift_ppm * 1e-6 * max(0.0, anchor - anchor_t[n])
-        jumped = not first and abs(cand - offset[n]) > jump_s
-        if jumped:
+        if anchor_node(n, recv[f], u_max, rate, offset, anchor_t, last_t, drift_ppm, jump_s):
             jumps += 1
-        offset[n] = cand if first or jumped else min(cand, allowed)
-        anchor_t[n] = anchor
         t = offset[n] + u / rate[n]
         floor = last_t[n] + 0.5 / rate[n]
         if t < floor:

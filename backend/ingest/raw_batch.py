@@ -38,7 +38,7 @@ from backend.ingest.can_batch import read_can
 from backend.ingest.clock_guard import QUARANTINE_REASON, plausible_steps
 from backend.ingest.gateways import GatewayState
 from backend.ingest.samples import RAW_CAN, RAW_CAN_FD, RAW_UDP
-from backend.ingest.timeline_kernel import forget_node, node_scales
+from backend.ingest.timeline_kernel import anchor_node, forget_node, node_scales
 from backend.protocol.layout import (
     HELLO_DTYPE,
     MAX_NODE_ID,
@@ -403,14 +403,8 @@ def _timelines(code, arg, time_us, now, op_rate, op_lsb, dg_start, dg_count, nod
             if not k_keep[k] or done[n]:
                 continue
             done[n] = True
-            cand = anchor - u_max[n] / rate[n]
-            first = not np.isfinite(last_t[n])
-            allowed = offset[n] + drift_ppm * 1e-6 * max(0.0, anchor - anchor_t[n])
-            jumped = not first and abs(cand - offset[n]) > jump_s
-            if jumped:
+            if anchor_node(n, anchor, u_max, rate, offset, anchor_t, last_t, drift_ppm, jump_s):
                 jumps += 1
-            offset[n] = cand if first or jumped else min(cand, allowed)
-            anchor_t[n] = anchor
         for k in range(m):
             n = np.int64(node_s[k_i[k]])
             done[n] = False

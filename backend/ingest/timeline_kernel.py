@@ -10,7 +10,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["forget_node", "node_scales", "process_packet"]
+__all__ = ["forget_node", "anchor_node", "node_scales", "process_packet"]
 
 
 @numba.njit(cache=True)
@@ -20,6 +20,20 @@ def forget_node(n, u_max, window, late_run, last_t):  # pragma: no cover - compi
     window[n] = 0
     late_run[n] = 0
     last_t[n] = -np.inf
+
+
+@numba.njit(cache=True, inline="always")
+def anchor_node(n, anchor_s, u_max, rate, offset, anchor_t, last_t, drift_ppm, jump_s):  # pragma: no cover
+    """Anchor node ``n``'s clock offset on a packet's time ``anchor_s`` (its newest delivered
+    sample ``u_max[n]``): the minimum filter that may rise by ``drift_ppm``, re-anchored on a
+    jump over ``jump_s``. Returns True if it jumped."""
+    cand = anchor_s - u_max[n] / rate[n]
+    first = not np.isfinite(last_t[n])
+    allowed = offset[n] + drift_ppm * 1e-6 * max(0.0, anchor_s - anchor_t[n])
+    jumped = not first and abs(cand - offset[n]) > jump_s
+    offset[n] = cand if first or jumped else min(cand, allowed)
+    anchor_t[n] = anchor_s
+    return jumped
 
 
 def node_scales(lsb: np.ndarray) -> np.ndarray:
@@ -103,14 +117,8 @@ def process_packet(
         if not keep[i] or seen[n]:
             continue
         seen[n] = True
-        cand = anchor_s - u_max[n] / rate[n]
-        first = not np.isfinite(last_t[n])
-        allowed = offset[n] + drift_ppm * 1e-6 * max(0.0, anchor_s - anchor_t[n])
-        jumped = not first and abs(cand - offset[n]) > jump_s
-        if jumped:
+        if anchor_node(n, anchor_s, u_max, rate, offset, anchor_t, last_t, drift_ppm, jump_s):
             jumps += 1
-        offset[n] = cand if first or jumped else min(cand, allowed)
-        anchor_t[n] = anchor_s
     # times strictly increase per node even while the offset estimate moves
     for i in range(K):
         n = node[i]
