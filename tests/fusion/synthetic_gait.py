@@ -86,3 +86,16 @@ def walk(
     f_world = a - np.array([0.0, 0.0, -GRAVITY])
     acc = quat.rotate(quat.conj(q), f_world)
     return Gait(t=np.arange(T) * dt, gyr=gyr, acc=acc, q=q, p=p, stance=stance)
+
+
+def noisy_walk(strides: int, seed: int):
+    """``(gait, signals)``: :func:`walk` of ``strides`` strides measured with gyro and
+    accelerometer bias (0.5 deg/s, 0.05 m/s^2), noise and scale errors, no magnetometer."""
+    from fusion.simulation.signal_model import SensorParams, simulate_signals
+
+    g = walk(strides)
+    sp = SensorParams(gyr_bias_init=np.deg2rad(0.5), acc_bias_init=0.05)
+    s = simulate_signals(
+        g.gyr, g.acc, np.zeros_like(g.gyr), rate_hz=200.0, params=sp, rng=np.random.default_rng(seed)
+    )
+    return g, s

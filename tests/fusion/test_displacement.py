@@ -2,23 +2,18 @@
 
 import numpy as np
 import pytest
+import synthetic_gait
 from synthetic_gait import walk
 
 from fusion.displacement import METHODS, DisplacementFilter, estimate_displacement
 from fusion.evaluation.trajectory_metrics import align_rigid_2d, horizontal_errors, path_length
 from fusion.math import quaternion as quat
-from fusion.simulation.signal_model import SensorParams, simulate_signals
 
 
 @pytest.fixture(scope="module")
 def noisy_walk():
     """20 strides (24 m, 23 s) with gyro and accelerometer bias, noise and scale errors."""
-    g = walk(20)
-    sp = SensorParams(gyr_bias_init=np.deg2rad(0.5), acc_bias_init=0.05)
-    s = simulate_signals(
-        g.gyr, g.acc, np.zeros_like(g.gyr), rate_hz=200.0, params=sp, rng=np.random.default_rng(7)
-    )
-    return g, s
+    return synthetic_gait.noisy_walk(20, seed=7)
 
 
 def test_noiseless_integration_follows_the_truth():

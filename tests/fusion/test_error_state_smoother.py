@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+import synthetic_gait
 from synthetic_gait import walk
 
 from fusion.displacement import METHODS, estimate_displacement
@@ -13,18 +14,12 @@ from fusion.displacement import error_state_smoother as sm
 from fusion.displacement import zero_velocity as zv
 from fusion.evaluation.trajectory_metrics import horizontal_errors
 from fusion.math import quaternion as quat
-from fusion.simulation.signal_model import SensorParams, simulate_signals
 
 
 @pytest.fixture(scope="module")
 def noisy_walk():
     """12 strides with gyro and accelerometer bias, noise and scale errors (known truth)."""
-    g = walk(12)
-    sp = SensorParams(gyr_bias_init=np.deg2rad(0.5), acc_bias_init=0.05)
-    s = simulate_signals(
-        g.gyr, g.acc, np.zeros_like(g.gyr), rate_hz=200.0, params=sp, rng=np.random.default_rng(3)
-    )
-    return g, s
+    return synthetic_gait.noisy_walk(12, seed=3)
 
 
 def test_the_record_is_the_filter_and_the_smoother_ends_on_it(footshoe_fast):
