@@ -1,7 +1,8 @@
 """The demo actor moves again after a calibration: a real ``imucap serve --demo``.
 
 The wizard calibrates the demo actor through the API (still + N-pose) and the result is accepted;
-the actor stands in the N-pose for ``demo_stand_s`` (8 s by default), then walks on, so takes
+the actor stands in the N-pose for ``demo_stand_s`` (8 s by default, 3.5 s here:
+``--demo-stand-s``), then walks on, so takes
 recorded later are not a statue. A heading reset makes it stand again, then walk on again; so
 does a calibration cancelled after its N-pose step. The
 movement is the spread over 3 s of ``/api/live`` poses: the left thigh's orientation and the
@@ -19,8 +20,10 @@ import numpy as np
 from fusion.math import quaternion as qt
 from tests.backend.server_harness import live_messages, run_wizard_steps, running_server, wait_until
 
-#: the default stand (8 s) and the blend back into the motion (1 s), with a margin, s
-BACK_IN_MOTION_S = 11.0
+#: the stand the server is started with, s (longer than the 2-s window that sees it standing)
+STAND_S = 3.5
+#: the stand and the blend back into the motion (1 s), with a margin, s
+BACK_IN_MOTION_S = STAND_S + 2.5
 
 
 def _movement(srv, seconds: float = 3.0) -> tuple[float, float]:
@@ -42,7 +45,7 @@ def _movement(srv, seconds: float = 3.0) -> tuple[float, float]:
 
 
 def test_the_demo_actor_walks_on_after_accept_a_reset_and_cancel(tmp_path):
-    with running_server(tmp_path / "sessions") as srv:
+    with running_server(tmp_path / "sessions", extra=("--demo-stand-s", str(STAND_S))) as srv:
         run_wizard_steps(srv)
         status, acc = srv.post("/api/calibration/accept")
         assert status == 200 and acc["state"] == "accepted"
