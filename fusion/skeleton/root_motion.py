@@ -116,6 +116,7 @@ def root_from_feet(
     reference: bool = False,
     contacts=None,
     stance_sure=None,
+    trace: list | None = None,
 ) -> np.ndarray:
     """Root positions ``(T, 3)`` (m, world) that keep the standing foot in place.
 
@@ -152,10 +153,15 @@ def root_from_feet(
         its gate (``RootVelocityParams.drop_unsure``: other pins that fail it are dropped).
         Default: none: the flight test may drop any flag, and the velocity filter keeps every pin
         (none is known to be the calmer-foot rule's alone, e.g. with one foot node).
+    trace : list, optional
+        Gets one :meth:`PinnedRoot.pinned` per sample, ``(side, contact index)`` of the pin the
+        root followed (``(None, -1)``: no foot); the reference loop runs then (the root is the
+        same). For diagnostics: which foot and contact point carried the root when
+        (``benchmarks/skeleton_evaluate.py --spells``).
     """
     shape = np.shape(q_world_segment if contacts is None else contacts)
-    if len(shape) != 3 or (contacts is not None and shape[1:] != (6, 3)):
-        raise ValueError(f"q_world_segment must have shape (T, S, 4) (contacts (T, 6, 3)), got {shape}")
+    if len(shape) != 3 or (contacts is not None and (shape[1] % 2 or shape[2] != 3)):
+        raise ValueError(f"q_world_segment must have shape (T, S, 4) (contacts (T, 2K, 3)), got {shape}")
     T = shape[0]
     st = {"l": np.asarray(stance_l, dtype=bool), "r": np.asarray(stance_r, dtype=bool)}
     for s, f in st.items():
@@ -192,7 +198,7 @@ def root_from_feet(
             c_l, c_r, st["l"], st["r"], dt, pelvis.f_world[:, 2], pelvis.r_world[:, 2], params.flight,
             sure_l=sure[0], sure_r=sure[1],
         )  # fmt: skip
-    if not reference:
+    if not reference and trace is None:
         fast = (params, pelvis, w, fa) if pelvis is not None else (params, None, None, None)
         return root_positions(
             c_l, c_r, st["l"], st["r"], dt, p_world_root0, smoothing, *fast, air, vz, (sure_l, sure_r)
@@ -206,6 +212,8 @@ def root_from_feet(
         gated = None if air is None else (bool(air[t, 0]), bool(air[t, 1]), float(vz[t]))
         sure_t = (bool(sure_l[t]), bool(sure_r[t]))
         root[t] = tracker.step(c_l[t], c_r[t], bool(st["l"][t]), bool(st["r"][t]), dt, imu, gated, sure_t)
+        if trace is not None:
+            trace.append(tracker.pinned())
     if smoothing and T > 1:  # every sample after the first took its horizontal step from the filter
         root[1:, :2] = root[0, :2] + np.cumsum(smooth(history), axis=0) * dt
     return root
@@ -341,6 +349,13 @@ class PinnedRoot:
         self.p_world_root = r
         self.t = t + 1
         return r.copy()
+
+    def pinned(self) -> tuple[str | None, int]:
+        """``(side, k)`` of the pin the last step's root followed: the anchor foot (``"l"``,
+        ``"r"``) and the index of its contact point in :data:`FOOT_SITES` (0 heel, 1 ball, 2 knee);
+        ``(None, -1)`` while no foot stands (the root coasts or flies)."""
+        pin = self._pin.get(self.anchor) if self.anchor is not None else None
+        return (None, -1) if pin is None else (self.anchor, int(pin[0]))
 
     def hold(self, p_world_root) -> None:
         """Put the root at ``p_world_root`` (3,) m at rest: its velocity, the velocity filter's

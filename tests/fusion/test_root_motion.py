@@ -189,3 +189,22 @@ def test_streaming_tracker_matches_the_batch():
     np.testing.assert_allclose(stream, batch, atol=1e-12)
     tr.reset()
     assert tr.p_world_root is None and tr.anchor is None
+
+
+def test_the_trace_names_the_pin_the_root_followed():
+    """The figure tips back onto the left heel, then forward onto the ball; a gap at the end."""
+    T = 200
+    pitch = np.concatenate([np.linspace(0, -0.3, 100), np.linspace(-0.3, 0.3, 100)])
+    q = qt.mul(qt.from_axis_angle(np.array([0, 1.0, 0]), pitch)[:, None], npose_orientations(SK, 0.0, (T,)))
+    on = np.ones(T, bool)
+    on[-10:] = False
+    off = np.zeros(T, bool)
+    trace = []
+    root = root_from_feet(SK, q, on, off, rate_hz=RATE, trace=trace)
+    np.testing.assert_array_equal(root, root_from_feet(SK, q, on, off, rate_hz=RATE))
+    assert len(trace) == T
+    back, fwd = pitch < -1e-9, pitch > 1e-9
+    fwd[-10:] = False
+    assert all(trace[t] == ("l", 0) for t in np.flatnonzero(back))  # the heel
+    assert all(trace[t] == ("l", 1) for t in np.flatnonzero(fwd))  # the ball
+    assert trace[-10:] == [(None, -1)] * 10  # no foot standing
