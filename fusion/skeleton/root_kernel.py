@@ -72,7 +72,7 @@ def pinned_root(
     vp : (9,) the filter's settings: accel_noise**2, pin_noise, contact_uncertainty_m,
         accel_max, has gate (1/0), gate**2, accel_time_s, 2.0 (a value, so that
         ``** two`` is libm's pow as in Python, not folded into a product), both_feet (1/0),
-        drop_unsure (1/0), max_drop_s
+        drop_unsure (1/0), max_drop_s, landing_after_s given (1/0), landing_after_s
     f_norm : (T,) ``math.hypot`` of ``f_world[:, :2]``
     air : (2, T) bool, feet the flight test puts in the air (no alternative to the anchor's pin)
     vz_air : (T,) the flight test's vertical velocity, m/s (NaN: none); with no anchor the root's
@@ -87,7 +87,9 @@ def pinned_root(
     both_feet = vp[8] != 0.0
     drop_unsure = vp[9] != 0.0
     max_drop_s = vp[10]
+    has_landing, landing_after_s = vp[11] != 0.0, vp[12]
     dropped_s = 0.0  # how long the spell of failing pins of calmer-foot flags has lasted
+    unpinned_s = 0.0  # how long no pin has been used (RootVelocityState.unpinned_s)
     r_prev = np.empty(3)
     if has_p0:
         r_prev[:] = p0
@@ -199,12 +201,13 @@ def pinned_root(
             lx, ly = wy * rz - wz * ry, wz * rx - wx * rz
             vx, vy = v_nx, v_ny
             broken = False
+            clipped = False
             if math.isfinite(fx + fy + lx + ly):
                 n = f_norm[t]
                 if n > amax:
                     fx, fy = fx * amax / n, fy * amax / n
                     var += ((n - amax) * dt) ** two
-                    broken = True
+                    broken = clipped = True
                 px, py = (a_px, a_py) if has_a_prev else (fx, fy)
                 vx, vy = vx + 0.5 * (fx + px) * dt, vy + 0.5 * (fy + py) * dt
                 var += an2 * dt
@@ -237,7 +240,13 @@ def pinned_root(
                     dropped = True  # a spell of failing pins of calmer-foot flags goes on
                     if dropped_s + dt <= max_drop_s:
                         found = False  # a sliding foot: the prediction carries on
+                        if has_landing and unpinned_s >= landing_after_s:
+                            broken = clipped  # a flight's landing: the prediction holds across it
             dropped_s = dropped_s + dt if dropped else 0.0
+            if n_cand == 0 or (dropped and not found):
+                unpinned_s += dt
+            elif found:
+                unpinned_s = 0.0
             if found:
                 gain = var / u_s
                 vx, vy = vx + gain * u_ix, vy + gain * u_iy
@@ -325,7 +334,7 @@ def root_positions(
     alpha = 1.0 - np.exp(-dt / tau) if tau > 0 else 1.0  # as PinnedRoot.step computes it
     vel = params.velocity
     filt = pelvis is not None and vel is not None
-    vp = np.zeros(11)
+    vp = np.zeros(13)
     vp[7] = 2.0
     if filt:
         f = np.ascontiguousarray(pelvis.f_world)
@@ -337,6 +346,8 @@ def root_positions(
         vp[8] = float(vel.both_feet)
         vp[9] = float(vel.drop_unsure)
         vp[10] = vel.max_drop_s
+        vp[11] = float(vel.landing_after_s is not None)
+        vp[12] = vel.landing_after_s if vel.landing_after_s is not None else 0.0
     else:
         arrays = (
             np.zeros((T, 3)),

@@ -48,7 +48,10 @@ sample the estimate from all pins and accelerations, before and after it:
 ``v_s[k] = v_f[k] + C_k (v_s[k+1] - v_p[k+1])``, ``C_k = var_f[k] / var_p[k+1]`` (``_f``: after
 the correction of sample ``k``, ``_p``: predicted). Nothing is carried back across a sample
 where the model did not hold (every pin failed the gate, or the acceleration was clipped): a
-pin the gate threw out, or a knock, stays where the forward pass put it. Seeing a spell of
+pin the gate threw out, or a knock, stays where the forward pass put it; but the landing of a
+flight (``landing_after_s``: no pin for that long, then pins that fail the gate and are dropped)
+does not cut it: the flight's velocity then rests on the first pin used after it as well as on
+the take-off. Seeing a spell of
 turning foot from both ends, the smoother can trust the acceleration longer than the filter
 (its forward pass runs with :meth:`RootVelocityParams.for_smoothing`).
 
@@ -133,6 +136,16 @@ class RootVelocityParams:
         instead of 0.05). Chosen on the virtual suit (CMU 131_01 at 0.5-2x speed and played
         backwards, the synthetic walker of the tests; docs/skeleton.md): trusting the
         acceleration more lowers the drift further but lets the feet slide more.
+    landing_after_s : s, after a spell this long with no pin at all (no foot standing: a flight,
+        a hop, a gap; default 0.1 s), the pins that fail the gate and are dropped
+        (``drop_unsure``), until a pin is used again, do not cut :func:`smooth`'s chain (they do
+        elsewhere). The prediction over the flight and the dropped landing is the pelvis node's
+        acceleration alone, the model as it stands, so the backward pass may carry the first
+        pin used after the landing back over them; cut at the landing, a flight's velocity
+        rested on its take-off alone, whose pins are those of a foot rolling off its ball (CMU
+        01_01 on the virtual suit: 0.06-0.1 m/s slow through every forward jump; drift 0.144 /
+        0.176 m, 0.137 / 0.141 m with this rule, docs/skeleton.md). None: every dropped pin cuts
+        it. Only the smoothed root depends on it (the forward filter's estimates do not)
     smoothed_drop_unsure : ``drop_unsure`` of that forward pass (default True: the backward pass
         corrects what the prediction got wrong over a dropped spell, and nothing is carried back
         across it; on the Bandai dance a foot landing from a hop with its ball sliding at 1.5 m/s
@@ -152,6 +165,7 @@ class RootVelocityParams:
     smoothed_accel_noise: float = 0.15
     smoothed_contact_uncertainty_m: float = 0.065
     smoothed_drop_unsure: bool = True
+    landing_after_s: float | None = 0.1
 
     def __post_init__(self):
         if not (
@@ -172,6 +186,8 @@ class RootVelocityParams:
             raise ValueError(f"accel_max must be positive, got {self.accel_max}")
         if not self.max_drop_s >= 0:
             raise ValueError(f"max_drop_s must not be negative, got {self.max_drop_s}")
+        if self.landing_after_s is not None and not self.landing_after_s >= 0:
+            raise ValueError(f"landing_after_s must not be negative or None, got {self.landing_after_s}")
         if self.gate is not None and not self.gate > 0:
             raise ValueError(f"gate must be positive or None, got {self.gate}")
         if np.shape(self.p_segment_node) != (3,):
@@ -193,12 +209,14 @@ class RootVelocityState:
     ``a_prev``: the previous sample's horizontal acceleration ``(ax, ay)`` (the step from one
     sample to the next integrates the mean of both, trapezoidal), None at first. ``dropped_s``: s,
     how long the current spell of failing pins of calmer-foot flags has lasted
-    (``RootVelocityParams.drop_unsure``)."""
+    (``RootVelocityParams.drop_unsure``). ``unpinned_s``: s, how long no pin has been used (no
+    foot standing, then dropped pins; ``RootVelocityParams.landing_after_s``)."""
 
     v_node: np.ndarray = field(default_factory=lambda: np.zeros(2))
     var: float = 1.0
     a_prev: tuple[float, float] | None = None
     dropped_s: float = 0.0
+    unpinned_s: float = 0.0
 
 
 class PelvisMotion(NamedTuple):
@@ -301,12 +319,13 @@ def update(
     vx, vy = float(state.v_node[0]), float(state.v_node[1])
     var = state.var
     broken = False  # the model did not hold here: the smoother carries nothing back across
+    clipped = False
     if math.isfinite(fx + fy + lx + ly):
         n = math.hypot(fx, fy)
         if n > params.accel_max:  # a knock, a saturated sample: the part above the clip is unknown
             fx, fy = fx * params.accel_max / n, fy * params.accel_max / n
             var += ((n - params.accel_max) * dt) ** 2
-            broken = True
+            broken = clipped = True
         px, py = (fx, fy) if state.a_prev is None else state.a_prev
         vx, vy = vx + 0.5 * (fx + px) * dt, vy + 0.5 * (fy + py) * dt
         var += params.accel_noise**2 * dt
@@ -352,6 +371,8 @@ def update(
                 dropped = True  # a spell of failing pins of calmer-foot flags goes on
                 if state.dropped_s + dt <= params.max_drop_s:
                     use = None  # a foot flagged only as the calmer one, sliding: the prediction carries on
+                    if params.landing_after_s is not None and state.unpinned_s >= params.landing_after_s:
+                        broken = clipped  # a flight's landing: the prediction holds across it
         if use is not None:
             ix, iy, s, passes, j = use
             gain = var / s
@@ -371,6 +392,10 @@ def update(
                     var *= 1.0 - gain
     state.v_node = np.array([vx, vy])
     state.var = var
+    if v_pin is None or (dropped and use is None):
+        state.unpinned_s += dt
+    elif use is not None:
+        state.unpinned_s = 0.0
     if dropped:
         state.dropped_s += dt
     elif state.dropped_s:

@@ -54,6 +54,9 @@ PARAMS = [
     RootParams(velocity=RootVelocityParams(smoothed_drop_unsure=False)),
     RootParams(velocity=RootVelocityParams(max_drop_s=0.03)),
     RootParams(smooth=False, velocity=RootVelocityParams(drop_unsure=True, max_drop_s=0.03)),
+    RootParams(velocity=RootVelocityParams(landing_after_s=None)),
+    RootParams(velocity=RootVelocityParams(landing_after_s=0.0)),
+    RootParams(velocity=RootVelocityParams(landing_after_s=0.03, max_drop_s=1.0)),
 ]
 
 
@@ -109,3 +112,17 @@ def test_the_rough_take_exercises_the_filter():
     unsure = (np.zeros(len(q), bool), np.zeros(len(q), bool))  # every flag the calmer foot's alone
     dropped = root_from_feet(SK, q, st["l"], st["r"], rate_hz=RATE, stance_sure=unsure, **kw)
     assert np.abs(dropped - kept).max() > 0.01  # pins that fail the gate are dropped at times
+    landings = [
+        root_from_feet(
+            SK,
+            q,
+            st["l"],
+            st["r"],
+            rate_hz=RATE,
+            stance_sure=unsure,
+            params=RootParams(velocity=RootVelocityParams(landing_after_s=a)),
+            **kw,
+        )
+        for a in (None, 0.0)
+    ]
+    assert np.abs(landings[0] - landings[1]).max() > 1e-4  # landings are smoothed across at times

@@ -438,3 +438,35 @@ def test_a_sliding_foot_flagged_only_as_the_calmer_one_is_dropped_a_resting_one_
     assert (vs[:19] == 1.0).all() and vs[21] < 0.9 and vs[-1] < 0.1  # 20 x 0.01 s: rounding
     with pytest.raises(ValueError, match="max_drop_s"):
         RootVelocityParams(max_drop_s=-1.0)
+
+
+def test_a_flights_landing_does_not_cut_the_smoother():
+    """The take-off's estimate is 1.0 m/s, the body flies at 1.2 m/s for 0.3 s (no pin, no
+    acceleration), lands on a sliding calmer foot whose pins fail the gate (dropped), then stands:
+    its pins say 1.2 m/s. The backward pass carries that over the landing into the flight (the
+    more, the nearer the landing: the take-off's estimate was sure of itself)."""
+    pm = PelvisMotion(np.array([0.0, 0, GRAVITY]), np.zeros(3), np.zeros(3))
+
+    def run(params, flight=30):
+        state, h = RootVelocityState(v_node=np.array([1.0, 0.0]), var=1e-3), []
+        for _ in range(flight):
+            update(params, state, 0.01, pm, history=h)
+        for _ in range(3):  # landing: the pins say it stopped, too far off the prediction
+            update(params, state, 0.01, pm, v_pin=[0.0, 0.0], history=h, sure=(False,))
+        for _ in range(30):
+            update(params, state, 0.01, pm, v_pin=[1.2, 0.0], history=h, sure=(True,))
+        return h, smooth(h)[:flight, 0]
+
+    prm = RootVelocityParams().for_smoothing()
+    cut = RootVelocityParams(landing_after_s=None).for_smoothing()
+    h, flown = run(prm)
+    h_cut, flown_cut = run(cut)
+    assert [x[8] for x in h[30:33]] == [False] * 3 and all(x[8] for x in h_cut[30:33])
+    assert [x[:8] for x in h] == [x[:8] for x in h_cut]  # the forward filter (live) is the same
+    np.testing.assert_allclose(flown_cut, 1.0, atol=1e-12)  # the take-off's alone
+    assert flown[-1] > 1.15 and flown.mean() > 1.08 and (np.diff(flown) > 0).all()  # both ends
+    # a gap shorter than landing_after_s (0.1 s) is no flight: its dropped pins cut the chain
+    h_short, _ = run(prm, flight=5)
+    assert all(x[8] for x in h_short[5:8])
+    with pytest.raises(ValueError, match="landing_after_s"):
+        RootVelocityParams(landing_after_s=-0.1)
