@@ -2,7 +2,8 @@
 paper's Kalman filter, its plain complementary filter) and root rules (the velocity filter
 smoothed over the recording, as ``evaluate`` and recordings use it; the forward filter alone, as
 the live root; the pin alone; without the flight test, every stance flag believed; with the pins
-of sliding calmer-foot flags kept), one run per seed on one machine.
+of sliding calmer-foot flags kept; with a flight's landing cutting the smoother's chain), one run
+per seed on one machine.
 
     .venv/bin/python benchmarks/skeleton_evaluate.py [--motion FILE.bvh] [--seeds 0 1 2 3]
 
@@ -34,17 +35,20 @@ VARIANTS = (
     ("imucap", "pin"),
     ("imucap", "noflight"),
     ("imucap", "keeppins"),
+    ("imucap", "landcut"),
     ("paper", "smoothed"),
     ("cf", "smoothed"),
 )
 #: ``evaluate``'s root rules: smoothed (the default), the forward filter (live), the pin alone, no flight
-#: test, a failing pin used whatever flagged its foot (the rule before ``drop_unsure``)
+#: test, a failing pin used whatever flagged its foot (the rule before ``drop_unsure``), a landing's
+#: dropped pins cutting the smoother's chain (the rule before ``landing_after_s``)
 ROOT_RULES = {
     "smoothed": RootParams(),
     "filter": RootParams(smooth=False),
     "pin": RootParams(velocity=None),
     "noflight": RootParams(flight=None),
     "keeppins": RootParams(velocity=RootVelocityParams(smoothed_drop_unsure=False)),
+    "landcut": RootParams(velocity=RootVelocityParams(landing_after_s=None)),
 }
 
 
@@ -124,7 +128,9 @@ def main() -> None:
         "root); 'pin': `RootParams(velocity=None)`; 'noflight': `RootParams(flight=None)` (no "
         "`fusion.skeleton.flight` test: a flagged foot stands even where the pelvis node's height "
         "puts it in the air); 'keeppins': `RootVelocityParams(smoothed_drop_unsure=False)` (a pin that fails "
-        "the velocity filter's gate is used even when only the calmer-foot rule flagged its foot).",
+        "the velocity filter's gate is used even when only the calmer-foot rule flagged its foot); "
+        "'landcut': `RootVelocityParams(landing_after_s=None)` (a flight's landing, its pins dropped, "
+        "cuts the smoother's chain: the flight rests on its take-off alone).",
     ]
     write_report("skeleton_evaluate", lines)
 
