@@ -4,7 +4,7 @@ and imucap's tuned parameters chosen leave-one-trial-out.
 Run from the repository root::
 
     python benchmarks/displacement_footshoe.py            # tables (markdown) and docs/img/displacement_footshoe.png
-    python benchmarks/displacement_footshoe.py --no-plot [--no-loto] [--detector gait|fixed] [--hd-grid]
+    python benchmarks/displacement_footshoe.py --no-plot [--no-loto] [--detector gait gait-free gait-hysteresis fixed] [--hd-grid]
 
 For every trial and method: horizontal error after the best rigid 2-D alignment (rotation about
 the vertical and translation, no scale; Kabsch without scale) of the whole trajectory to VICON,
@@ -59,12 +59,15 @@ HD = "imucap HD"
 #: the grids of the leave-one-trial-out selection, one per detector (``--detector``): today's
 #: default first in each row (it wins ties), values below and above it. ``fixed``: the
 #: fixed-window detector ``zv.IMUCAP_FIXED``; ``gait``: the stride-adaptive ``zv.GAIT``, whose
-#: ``hysteresis`` and ``max_gyr`` are set from the physics of a stance (``docs/displacement.md``)
-#: and no longer chosen by the folds; its ``hold_position_std`` is the density of the stance
-#: hold's random walk, m/sqrt(s) (``hold_weight`` ``"walk"``).
-#: Detector: ``adapt_ratio``, ``max_gyr`` (rad/s), ``threshold`` (the floor), ``hysteresis``;
+#: stance ends at ``exit_ratio`` (= its ``adapt_contrast``, 30) times the stance's own floor and
+#: not at a hysteresis chosen on the data; the folds choose its entry floor, onset delay, rate
+#: gate ``max_gyr`` and the stance hold's density (m/sqrt(s), ``hold_weight`` ``"walk"``);
+#: ``gait-free``: the same with the exit ratio chosen by the folds too (its own parameter);
+#: ``gait-hysteresis``: ``zv.GAIT_HYSTERESIS`` (the exit at 3 x the entry threshold, until
+#: 2026-12-24) with the grid of that time (``hysteresis`` and ``max_gyr`` fixed).
+#: Detector: ``adapt_ratio``, ``max_gyr`` (rad/s), ``threshold`` (the floor), ``exit_ratio``;
 #: filter: ``gyr_noise_deg`` (deg/s/sqrt(Hz), the datasheet's is 0.03), ``hold_position_std`` (m;
-#: m/sqrt(s) for ``gait``, whose filter is ``imucap``'s ``"walk"`` hold)
+#: m/sqrt(s) for the ``gait`` grids, whose filter is ``imucap``'s ``"walk"`` hold)
 LOTO_GRIDS = {
     "fixed": {
         "adapt_ratio": [4.0, 3.0, 6.0],
@@ -75,15 +78,35 @@ LOTO_GRIDS = {
     "gait": {
         "threshold": [3.0e4, 1.0e4, 1.0e5],
         "onset_periods": [0.0, 0.02],
+        "max_gyr": [1.0, 1.5],
+        "hold_position_std": [0.06, 0.04, 0.08],
+    },
+    "gait-free": {
+        "threshold": [3.0e4, 1.0e4, 1.0e5],
+        "exit_ratio": [30.0, 10.0, 100.0],
+        "onset_periods": [0.0, 0.02],
+        "max_gyr": [1.0, 1.5],
+        "hold_position_std": [0.06, 0.04, 0.08],
+    },
+    "gait-hysteresis": {
+        "threshold": [3.0e4, 1.0e4, 1.0e5],
+        "onset_periods": [0.0, 0.02],
         "hold_position_std": [0.06, 0.04, 0.08],
     },
 }
-DETECTORS = {"fixed": zv.IMUCAP_FIXED, "gait": zv.GAIT}
+DETECTORS = {
+    "fixed": zv.IMUCAP_FIXED,
+    "gait": zv.GAIT,
+    "gait-free": zv.GAIT,
+    "gait-hysteresis": zv.GAIT_HYSTERESIS,
+}
 #: the filter each detector's grid varies: ``fixed`` with the stance hold it was tuned with (per
-#: sample, 0.03 m), ``gait`` with today's ``imucap`` filter
+#: sample, 0.03 m), the ``gait`` grids with today's ``imucap`` filter
 FILTERS = {
     "fixed": dataclasses.replace(eskf.IMUCAP, hold_weight="sample", hold_position_std=0.03),
     "gait": eskf.IMUCAP,
+    "gait-free": eskf.IMUCAP,
+    "gait-hysteresis": eskf.IMUCAP,
 }
 DETECTOR_KEYS = {f.name for f in dataclasses.fields(zv.DetectorParams)}
 #: the accuracy targets, as fractions of PyShoe's RMSE
@@ -143,8 +166,9 @@ def verdict(ok: bool) -> str:
 def loto_section(files, trials, detector: str = "gait", hd_grid: bool = False) -> str:
     """Leave-one-trial-out selection of imucap's tuned parameters with ``detector``; markdown.
 
-    The in-sample column is the ``imucap`` method's defaults (``trials``). ``hd_grid``: also
-    run the whole grid smoothed and choose imucap HD's parameters on its own scores."""
+    The in-sample columns are the grid's first combination (the detector's defaults) on every
+    trial, causal and smoothed. ``hd_grid``: also run the whole grid smoothed and choose imucap
+    HD's parameters on its own scores."""
     space = LOTO_GRIDS[detector]
     defaults = {k: v[0] for k, v in space.items()}
     cands = grid(space, first=defaults)
@@ -155,7 +179,8 @@ def loto_section(files, trials, detector: str = "gait", hd_grid: bool = False) -
     )
     seconds = time.perf_counter() - t0
     res = leave_one_trial_out(scores)
-    ins = np.array([tr["err"]["imucap"]["rmse_m"] for tr in trials])
+    ins = scores[0]
+    ins_hd = np.array([imucap_rmse(cands[0], d, detector, offline=True) for d in data])
     ref = np.array([tr["err"]["PyShoe"]["rmse_m"] for tr in trials])
     held = res.held_out
     # imucap HD held out: each trial smoothed with the parameters its fold chose for the filter
@@ -178,17 +203,20 @@ def loto_section(files, trials, detector: str = "gait", hd_grid: bool = False) -
         + " (today's default first). Horizontal RMSE (m) after rigid 2-D alignment.",
         "",
         "| trial | imucap in-sample (defaults) | imucap held-out (LOTO) | chosen on the other trials "
-        f"| {HD} held-out (same choice) | PyShoe | held-out / PyShoe | {HD} / PyShoe |",
-        "|---|---:|---:|---|---:|---:|---:|---:|",
+        f"| {HD} in-sample | {HD} held-out (same choice) | PyShoe | in-sample / PyShoe "
+        f"| held-out / PyShoe | {HD} in-sample / PyShoe | {HD} held-out / PyShoe |",
+        "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for i, tr in enumerate(trials):
         rows.append(
             f"| {tr['name']} | {ins[i]:.3f} | {held[i]:.3f} | {describe(cands[res.chosen[i]], defaults)} "
-            f"| {hd[i]:.3f} | {ref[i]:.3f} | {held[i] / ref[i]:.2f} | {hd[i] / ref[i]:.2f} |"
+            f"| {ins_hd[i]:.3f} | {hd[i]:.3f} | {ref[i]:.3f} | {ins[i] / ref[i]:.2f} | {held[i] / ref[i]:.2f} "
+            f"| {ins_hd[i] / ref[i]:.2f} | {hd[i] / ref[i]:.2f} |"
         )
     rows.append(
-        f"| **mean** | **{ins.mean():.3f}** | **{held.mean():.3f}** | | **{hd.mean():.3f}** "
-        f"| **{ref.mean():.3f}** | {held.mean() / ref.mean():.2f} | {hd.mean() / ref.mean():.2f} |"
+        f"| **mean** | **{ins.mean():.3f}** | **{held.mean():.3f}** | | **{ins_hd.mean():.3f}** "
+        f"| **{hd.mean():.3f}** | **{ref.mean():.3f}** | {ins.mean() / ref.mean():.2f} "
+        f"| {held.mean() / ref.mean():.2f} | {ins_hd.mean() / ref.mean():.2f} | {hd.mean() / ref.mean():.2f} |"
     )
     rows += [
         "",
@@ -210,7 +238,7 @@ def loto_section(files, trials, detector: str = "gait", hd_grid: bool = False) -
             ),
             "",
         ]
-    tracks = [("imucap", held), (HD, hd)]
+    tracks = [("imucap in-sample", ins), ("imucap", held), (f"{HD} in-sample", ins_hd), (HD, hd)]
     if own is not None:
         tracks.append((f"{HD} (own choice)", own.held_out))
     for name, h in tracks:
@@ -330,8 +358,9 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--detector",
         choices=sorted(LOTO_GRIDS),
-        default="gait",
-        help="the detector whose parameters the leave-one-trial-out selection tunes (default gait)",
+        nargs="+",
+        default=["gait"],
+        help="the detector(s) whose parameters the leave-one-trial-out selection tunes (default gait)",
     )
     ap.add_argument(
         "--hd-grid",
@@ -351,7 +380,9 @@ def main(argv=None) -> int:
     print(table1(trials, ["integrate", "paper", "imucap", HD]))
     if not args.no_loto:
         print("\n### Leave-one-trial-out: imucap's tuned parameters chosen on the other trials\n")
-        print(loto_section(files, trials, args.detector, args.hd_grid))
+        for detector in args.detector:
+            print(f"\n#### Detector grid `{detector}`\n")
+            print(loto_section(files, trials, detector, args.hd_grid))
     if not args.no_plot:
         plot(trials, ROOT / "docs" / "img" / "displacement_footshoe.png")
     return 0

@@ -21,12 +21,13 @@ __all__ = ["gait_stance"]
 @numba.njit(cache=True)
 def _run(stat, rate, period, knobs, windows):
     threshold, adapt_ratio, threshold_max, adapt_contrast = knobs[0], knobs[1], knobs[2], knobs[3]
-    adapt_periods, max_gyr, onset_periods, swing_gyr, hysteresis = (
+    adapt_periods, max_gyr, onset_periods, swing_gyr, hysteresis, exit_ratio = (
         knobs[4],
         knobs[5],
         knobs[6],
         knobs[7],
         knobs[8],
+        knobs[9],
     )
     M, min_stance = windows[0], windows[1]
     T = stat.shape[0]
@@ -34,6 +35,7 @@ def _run(stat, rate, period, knobs, windows):
     run = 0
     in_stance = False
     swung = True
+    stance_min = 0.0
     for k in range(T):
         if adapt_ratio > 0:
             span = min(max(np.rint(adapt_periods * period[k]), 1.0), float(M))
@@ -49,13 +51,20 @@ def _run(stat, rate, period, knobs, windows):
         else:
             gamma = threshold
         if in_stance:
-            gamma = hysteresis * gamma
+            gamma = max(hysteresis * gamma, exit_ratio * stance_min)
         cand = stat[k] < gamma and rate[k] < max_gyr
         swung = swung or rate[k] > swing_gyr
         run = run + 1 if cand else 0
         need = max(float(min_stance), np.rint(onset_periods * period[k]))
+        was = in_stance
         in_stance = cand and (run >= need or not swung)
         swung = swung and not in_stance
+        if not in_stance:
+            stance_min = 0.0
+        elif was:
+            stance_min = min(stance_min, stat[k])
+        else:
+            stance_min = stat[k]
         out[k] = in_stance
     return out
 
@@ -76,6 +85,7 @@ def gait_stance(stat, rate, period, params) -> np.ndarray:
             p.onset_periods,
             p.swing_gyr,
             p.hysteresis,
+            p.exit_ratio,
         ],
         dtype=float,
     )

@@ -29,7 +29,11 @@ the stride period is estimated online from the angular rate
   long stances and longer quasi-still moments in the swing, so it needs a longer delay;
 - one stance per stride: after a stance ends, candidates resume it at once (no delay) until the
   angular rate has exceeded ``swing_gyr`` (a swing); only then does a new stance need the delay;
-- hysteresis: inside a stance the threshold is ``hysteresis`` times higher.
+- hysteresis: inside a stance the threshold is ``hysteresis`` times higher;
+- an exit relative to the stance's own floor: inside a stance the threshold is also at least
+  ``exit_ratio`` times the lowest statistic of that stance so far, so a stance that is never
+  quiet (its floor close to the entry threshold) is held up to a level set by its own floor,
+  and a quiet one ends near the entry threshold.
 
 Shapes: streaming ``(N, 3)``; batch ``(T, N, 3)`` (or ``(T, 3)``) with time steps ignored (the
 windows are counted in samples; the defaults are for 200 Hz and work at 100 Hz).
@@ -50,6 +54,7 @@ __all__ = [
     "SHOE",
     "IMUCAP",
     "GAIT",
+    "GAIT_HYSTERESIS",
     "IMUCAP_FIXED",
     "ZeroVelocityDetector",
     "shoe_statistic",
@@ -104,6 +109,11 @@ class DetectorParams:
         after a stance, candidates resume that stance at once; 0 makes every stance new.
     hysteresis : float
         With ``stride``: inside a stance the threshold is multiplied by this (>= 1).
+    exit_ratio : float
+        With ``stride``: inside a stance the threshold is at least ``exit_ratio`` times the
+        lowest statistic of the stance so far (its floor; unitless ratio, >= 0; 0 disables).
+        The stance ends when its statistic has risen that far above its own floor (or above
+        the entry threshold times ``hysteresis``, or the rate gate opens).
     """
 
     window: int = 5
@@ -122,6 +132,7 @@ class DetectorParams:
     onset_periods: float = 0.0
     swing_gyr: float = 0.0
     hysteresis: float = 1.0
+    exit_ratio: float = 0.0
 
     def __post_init__(self):
         if int(self.window) != self.window or self.window < 1:
@@ -146,6 +157,8 @@ class DetectorParams:
             raise ValueError("adapt_periods must be positive, onset_periods and swing_gyr >= 0")
         if not self.hysteresis >= 1:
             raise ValueError(f"hysteresis must be >= 1, got {self.hysteresis!r}")
+        if not self.exit_ratio >= 0:
+            raise ValueError(f"exit_ratio must be >= 0, got {self.exit_ratio!r}")
 
 
 #: the plain SHOE detector of Skog et al. 2010 (the ``paper`` method's detector)
@@ -153,8 +166,26 @@ SHOE = DetectorParams(threshold=3.0e5)
 #: SHOE with an adaptive threshold over a fixed window, a current-rate gate and an onset delay
 IMUCAP_FIXED = DetectorParams(threshold=1.0e5, adapt_ratio=4.0, max_gyr=1.0, min_stance=3)
 #: ``IMUCAP_FIXED`` with the window following the stride period estimated online, one stance per
-#: stride, hysteresis and a lower threshold floor
+#: stride, a lower threshold floor, and a stance that ends when its statistic has risen above its
+#: own floor by the detector's contrast of still against moving (``exit_ratio`` =
+#: ``adapt_contrast``; no hysteresis on the entry threshold)
 GAIT = DetectorParams(
+    threshold=3.0e4,
+    adapt_ratio=4.0,
+    adapt_window=720,
+    adapt_contrast=30.0,
+    max_gyr=1.0,
+    min_stance=3,
+    stride=StridePeriodParams(),
+    adapt_periods=1.0,
+    onset_periods=0.0,
+    swing_gyr=2.0,
+    hysteresis=1.0,
+    exit_ratio=30.0,
+)
+#: ``GAIT`` as it was until 2026-12-24: a stance left only above 3 x its entry threshold
+#: (hysteresis 3, chosen looking at all 14 footshoe trials), no exit relative to its own floor
+GAIT_HYSTERESIS = DetectorParams(
     threshold=3.0e4,
     adapt_ratio=4.0,
     adapt_window=720,
@@ -266,6 +297,8 @@ class _GaitStance:
         self.in_stance = np.zeros(n_nodes, dtype=bool)
         #: a swing (rate above swing_gyr) since the last stance, or no stance yet
         self.swung = np.ones(n_nodes, dtype=bool)
+        #: the lowest statistic of the current stance so far, (N,); 0 outside a stance
+        self.stance_min = np.zeros(n_nodes)
 
     def update(self, stat, rate, period) -> np.ndarray:
         """``stat``, ``rate`` (rad/s) and ``period`` (samples) ``(N,)`` -> stance ``(N,)`` bool."""
@@ -287,13 +320,17 @@ class _GaitStance:
             gamma = _adaptive(low, high, p)
         else:
             gamma = np.full(stat.shape, float(p.threshold))
-        gamma = np.where(self.in_stance, p.hysteresis * gamma, gamma)
+        held = np.maximum(p.hysteresis * gamma, p.exit_ratio * self.stance_min)
+        gamma = np.where(self.in_stance, held, gamma)
         cand = (stat < gamma) & (rate < p.max_gyr)
         self.swung |= rate > p.swing_gyr
         self.run = np.where(cand, self.run + 1, 0)
         need = np.maximum(p.min_stance, np.round(p.onset_periods * period))
+        was = self.in_stance
         self.in_stance = cand & ((self.run >= need) | ~self.swung)
         self.swung &= ~self.in_stance
+        floor = np.where(was, np.minimum(self.stance_min, stat), stat)
+        self.stance_min = np.where(self.in_stance, floor, 0.0)
         return self.in_stance.copy()
 
 

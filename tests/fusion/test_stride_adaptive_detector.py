@@ -75,17 +75,18 @@ def test_hysteresis_and_resume_keep_one_stance():
     """A jolt in the middle of a stance: the statistic rises for a few samples (hysteresis keeps
     the stance), or the rate exceeds the gate (the stance resumes at once, with no onset delay,
     since no swing came in between)."""
+    hyst = zv.GAIT_HYSTERESIS
     g, gyr, acc = noisy_gait(*CADENCES["slow"], pause=False)
     (ts, te) = runs(g.stance)[3]
     mid = (ts + te) // 2
     rattle = acc.copy()
     rattle[mid : mid + 4] += [4.5, 0.0, 0.0]
-    stat = zv.shoe_statistic(gyr, rattle, zv.GAIT)
+    stat = zv.shoe_statistic(gyr, rattle, hyst)
     k = mid + int(np.argmax(stat[mid : mid + 8]))
-    assert zv.GAIT.threshold < stat[k] < zv.GAIT.hysteresis * zv.GAIT.threshold  # between entry and exit
-    s = zv.detect(gyr, rattle, zv.GAIT)
+    assert hyst.threshold < stat[k] < hyst.hysteresis * hyst.threshold  # between entry and exit
+    s = zv.detect(gyr, rattle, hyst)
     assert s[ts + 20 : te - 20].all()
-    assert not zv.detect(gyr, rattle, dataclasses.replace(zv.GAIT, hysteresis=1.0))[k]
+    assert not zv.detect(gyr, rattle, dataclasses.replace(hyst, hysteresis=1.0))[k]
     jolt = gyr.copy()
     jolt[mid : mid + 2] += [0.0, 1.5, 0.0]  # above max_gyr, below swing_gyr
     s = zv.detect(jolt, acc, zv.GAIT)
@@ -122,6 +123,8 @@ def test_bad_stride_settings():
         {"threshold": 1.0e5, "hysteresis": 1.0, "onset_periods": 0.02},
         {"max_gyr": 1.5, "swing_gyr": 0.0, "adapt_periods": 0.5},
         {"adapt_ratio": 0.0},
+        {"hysteresis": 3.0, "exit_ratio": 0.0},
+        {"hysteresis": 2.0, "exit_ratio": 40.0, "max_gyr": 1.5},
     ],
 )
 def test_compiled_rules_equal_the_reference(footshoe_fast, footshoe_slow, changes):
@@ -135,3 +138,29 @@ def test_compiled_rules_equal_the_reference(footshoe_fast, footshoe_slow, change
     np.testing.assert_array_equal(fast, ref)
     np.testing.assert_array_equal(zv.detect(gyr[:, 1], acc[:, 1], params), ref[:, 1])
     assert 0.1 < fast.mean() < 0.8
+
+
+def test_exit_ratio_holds_a_stance_up_to_a_multiple_of_its_own_floor():
+    """A rise in the middle of a stance above the entry threshold: cut without any hysteresis,
+    held when it stays under ``exit_ratio`` times the stance's own floor, cut again above it."""
+    g, gyr, acc = noisy_gait(*CADENCES["slow"], pause=False)
+    (ts, te) = runs(g.stance)[3]
+    mid = (ts + te) // 2
+    plain = dataclasses.replace(zv.GAIT, hysteresis=1.0, exit_ratio=0.0)
+    stat = zv.shoe_statistic(gyr, acc, plain)
+    floor = stat[ts + 5 : mid].min()
+    # a rate of 0.5 rad/s for a few samples: above the entry threshold, under the gate
+    bump = gyr.copy()
+    bump[mid : mid + 4] += [0.0, 0.5, 0.0]
+    stat_b = zv.shoe_statistic(bump, acc, plain)
+    peak = stat_b[mid : mid + 10].max()
+    k = mid + int(np.argmax(stat_b[mid : mid + 10]))
+    assert zv.threshold(stat_b, plain)[k] < peak  # above the entry threshold there
+    assert not zv.detect(bump, acc, plain)[k]
+    ratio = 2.0 * peak / floor
+    held = zv.detect(bump, acc, dataclasses.replace(plain, exit_ratio=ratio))
+    assert held[ts + 20 : te - 20].all()
+    cut = zv.detect(bump, acc, dataclasses.replace(plain, exit_ratio=0.5 * peak / floor))
+    assert not cut[k]
+    with pytest.raises(ValueError, match="exit_ratio"):
+        dataclasses.replace(zv.GAIT, exit_ratio=-1.0)
