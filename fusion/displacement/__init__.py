@@ -8,8 +8,8 @@ Methods (see ``docs/displacement.md``):
   detector, ZUPT, gravity and the stance displacement update;
 - ``imucap`` (default): the same filter with a combined zero-velocity detector (SHOE with an
   adaptive threshold over the last stride, the stride period estimated online from the angular
-  rate, hysteresis, one stance per stride, a gate on the current angular rate and an onset
-  delay) and noise settings measured on foot-mounted walking and running. Causal: the
+  rate, a stance that ends when its statistic has risen a fixed contrast above the stance's own
+  floor, one stance per stride, a gate on the current angular rate and an onset delay) and noise settings measured on foot-mounted walking and running. Causal: the
   streaming filter and the batch give the same result.
 
 Offline (imucap HD, ``estimate_displacement(..., offline=True)``, batch only): the filter of

@@ -25,8 +25,8 @@ Stance detection may look both ways, since the whole take is known. The default
 (trailing window of ``W`` samples, so its flags lag by ``(W - 1) / 2`` samples) run on the
 take, its flags moved ``(W - 1) // 2`` samples earlier. The other modes run the detector
 forward and on the time-reversed samples: ``"both"`` keeps a sample where both say stance,
-``"either"`` where one does; ``"forward"`` keeps the causal flags. The detector's hysteresis
-makes the two directions differ (run forward it ends a stance late, run backward it ends it
+``"either"`` where one does; ``"forward"`` keeps the causal flags. The detector's exit rules
+(hysteresis, the exit relative to the stance's floor) make the two directions differ (run forward it ends a stance late, run backward it ends it
 early, in forward time); ``docs/displacement.md`` gives what each mode measured.
 
 No tuned parameter of its own: the smoother reuses the filter's noise model and the
