@@ -164,3 +164,25 @@ def test_exit_ratio_holds_a_stance_up_to_a_multiple_of_its_own_floor():
     assert not cut[k]
     with pytest.raises(ValueError, match="exit_ratio"):
         dataclasses.replace(zv.GAIT, exit_ratio=-1.0)
+    # imucap's detector: no hysteresis, the exit ratio is the detector's own still/moving contrast
+    assert zv.GAIT.hysteresis == 1.0 and zv.GAIT.exit_ratio == zv.GAIT.adapt_contrast
+
+
+def test_exit_ratio_holds_a_stance_that_is_never_quiet_and_ends_a_quiet_one_at_entry():
+    """Today's detector on a stance whose statistic sits near the entry threshold all along (a
+    roll at 0.25-0.35 rad/s from its first sample) keeps it whole; the same stance is cut into pieces when the
+    exit is the entry threshold; a quiet stance ends where the entry threshold would end it."""
+    g, gyr, acc = noisy_gait(*CADENCES["slow"], pause=False)
+    (ts, te) = runs(g.stance)[3]
+    roll = gyr.copy()
+    k = np.arange(ts, te)
+    roll[k, 1] += 0.30 + 0.05 * np.sin(2 * np.pi * (k - ts) / 40.0)  # above 3e4 at its peaks
+    stat = zv.shoe_statistic(roll, acc, zv.GAIT)
+    assert stat[k].max() > zv.GAIT.threshold
+    whole = zv.detect(roll, acc, zv.GAIT)
+    assert whole[ts + 20 : te - 20].all()
+    at_entry = zv.detect(roll, acc, dataclasses.replace(zv.GAIT, exit_ratio=0.0))
+    assert len(runs(at_entry[ts - 5 : te + 5])) > 1
+    # quiet stances (a floor of sensor noise only) end exactly where the entry threshold ends them
+    plain_flags = zv.detect(gyr, acc, dataclasses.replace(zv.GAIT, exit_ratio=0.0))
+    np.testing.assert_array_equal(zv.detect(gyr, acc, zv.GAIT), plain_flags)
