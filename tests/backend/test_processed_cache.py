@@ -3,12 +3,14 @@ of the session's inputs (calibration, raw file, settings) makes it compute again
 
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
 import pytest
 
 import backend.export.session_files as sessions_router
+from backend.sessions import processed_cache
 from backend.sessions.calibrations import write_calibrations
 from backend.sessions.processed_cache import CACHE_DIR
 from backend.sessions.store import SessionStore
@@ -128,4 +130,43 @@ def test_json_reads_the_raw_file_once(suit_session, monkeypatch):
     b = sessions_router.session_file(store, sid, meta, "json")
     assert a == b and len(calls) <= 1
     assert b.filename.endswith(".json") and b.media_type == "application/json"
+    store.close()
+
+
+def _cached_bin(store, sid):
+    (path,) = (store.folder(sid) / CACHE_DIR).glob("*.bin")
+    return path
+
+
+def test_a_cut_or_corrupt_cached_file_is_made_again(tmp_path, counted, monkeypatch):
+    """The cache is not synced to disk; what a crash of the machine could leave (a file cut
+    short, or of its length with other bytes, written in another boot) is made again, and an
+    intact file of another boot is served after one check of its CRC-32."""
+    suit = VirtualSuit.from_bvh(params=SuitParams(loop=True, seed=6), segments=SEGMENTS[:3])
+    sid = write_session(tmp_path, suit, seconds=2.0, name="crash")["id"]
+    store = _store(tmp_path)
+    meta = store.get(sid)
+    synced = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(processed_cache.os, "fsync", lambda fd: synced.append(fd) or real_fsync(fd))
+    good = sessions_router.session_file(store, sid, meta, "csv")
+    assert len(counted) == 1 and synced == [], "a cached CSV was synced to disk"
+    path = _cached_bin(store, sid)
+
+    with open(path, "r+b") as f:  # cut short
+        f.truncate(len(good.data) // 2)
+    assert sessions_router.session_file(store, sid, meta, "csv") == good
+    assert len(counted) == 2
+
+    monkeypatch.setattr(processed_cache, "boot_id", lambda: "another boot")
+    data = bytearray(path.read_bytes())
+    data[100:4196] = bytes(4096)  # a page of zeros, the length kept
+    path.write_bytes(bytes(data))
+    assert sessions_router.session_file(store, sid, meta, "csv") == good
+    assert len(counted) == 3
+
+    monkeypatch.setattr(processed_cache, "boot_id", lambda: "a third boot")
+    assert sessions_router.session_file(store, sid, meta, "csv") == good  # intact: served
+    assert len(counted) == 3
+    assert json.loads(path.with_suffix(".json").read_text())["_boot"] is None  # checked once
     store.close()
