@@ -23,7 +23,7 @@ import io
 import numpy as np
 
 from backend.export.bvh_rig import frame_times
-from backend.export.text_rows import BLOCK_ROWS, RowFormat, write_rows, write_text
+from backend.export.text_rows import BLOCK_ROWS, RowFormat, fixed_tails, write_rows, write_text
 from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
 
@@ -99,6 +99,11 @@ def write_frames_csv(
         tails = None  # the text columns after the numbers, per row of this block
         if clock is not None and labels is not None:
             tails = [f",{c},{m}" for c, m in zip(clock.timecodes(p.t[kb]), labels[a : a + len(kb)])]
+        elif clock is not None and clock.fps <= 100:  # ",HH:MM:SS:FF" made by numpy
+            text = np.empty((len(kb), 12), np.uint8)
+            text[:, 0] = ord(",")
+            text[:, 1:] = clock.timecode_text(p.t[kb])
+            tails = fixed_tails(text)
         elif clock is not None:
             tails = [f",{c}" for c in clock.timecodes(p.t[kb])]
         elif labels is not None:

@@ -14,6 +14,7 @@ import io
 import math
 import re
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from functools import partial
 
 import numba
@@ -21,7 +22,17 @@ import numpy as np
 
 from backend.halves import in_halves
 
-__all__ = ["RowFormat", "format_rows", "write_rows", "write_text", "byte_writer", "table_bytes", "BLOCK_ROWS"]
+__all__ = [
+    "RowFormat",
+    "EncodedTails",
+    "fixed_tails",
+    "format_rows",
+    "write_rows",
+    "write_text",
+    "byte_writer",
+    "table_bytes",
+    "BLOCK_ROWS",
+]
 
 _FIELD = re.compile(r"%(?:\.(\d+)f|d)")
 #: rows per block
@@ -51,6 +62,31 @@ class RowFormat:
         enc = [t.replace("\0", "%").encode() for t in texts]
         self.text = np.frombuffer(b"".join(enc), np.uint8).copy()
         self.text_at = np.cumsum([0] + [len(e) for e in enc]).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class EncodedTails:
+    """The rows' tails as UTF-8 already: ``text (bytes,)`` uint8, the rows' one after the other,
+    and ``at (rows + 1,)`` int64, where each row's starts (and the last one ends)."""
+
+    text: np.ndarray
+    at: np.ndarray
+
+    def __len__(self) -> int:  # rows
+        return len(self.at) - 1
+
+    def rows(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(text, at)`` of rows ``a..b-1``, ``at`` from 0."""
+        t0 = int(self.at[a])
+        return self.text[t0 : int(self.at[b])], self.at[a : b + 1] - t0
+
+
+def fixed_tails(text: np.ndarray) -> EncodedTails:
+    """:class:`EncodedTails` of rows' tails of one width: ``text (rows, width)`` uint8."""
+    text = np.ascontiguousarray(text, np.uint8)
+    if text.ndim != 2:
+        raise ValueError(f"fixed-width tails are (rows, width) bytes, got shape {text.shape}")
+    return EncodedTails(text.reshape(-1), np.arange(len(text) + 1, dtype=np.int64) * text.shape[1])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -183,11 +219,12 @@ def format_rows(
     fmt: RowFormat,
     block_rows: int = BLOCK_ROWS,
     *,
-    tails: list[str] | None = None,
+    tails: list[str] | EncodedTails | None = None,
     threads: int = 2,
 ) -> Iterator[bytes]:
     """The text of ``data`` (rows, columns) in ``fmt``, ``block_rows`` rows per chunk (bytes).
-    ``tails``: text to end each row with, before its newline (one per row; UTF-8).
+    ``tails``: text to end each row with, before its newline (one per row; UTF-8), or their
+    bytes (:class:`EncodedTails`).
     ``threads``: 2 formats the two halves of a block's rows at once, the second on the helper
     thread of :mod:`backend.halves` (the kernel releases the interpreter), each into a buffer of
     its own: the same bytes, a chunk per half."""
@@ -213,6 +250,8 @@ def format_rows(
         py_at = np.cumsum([0] + [len(c) for c in cells]).astype(np.int64)
         if tails is None:
             tail, tail_at = np.zeros(0, np.uint8), no_tail
+        elif isinstance(tails, EncodedTails):
+            tail, tail_at = tails.rows(a, a + len(block))
         else:
             tail, tail_at = _encoded(tails[a : a + len(block)])
         bad_before = np.zeros(len(block) + 1, np.int64)  # the cells Python wrote before each row
@@ -275,7 +314,9 @@ def write_text(out, text: str) -> None:
         out.write(text.encode())
 
 
-def write_rows(out, data: np.ndarray, fmt: RowFormat, *, tails: list[str] | None = None) -> None:
+def write_rows(
+    out, data: np.ndarray, fmt: RowFormat, *, tails: list[str] | EncodedTails | None = None
+) -> None:
     """Write ``data`` in ``fmt`` to the text or binary stream ``out`` (as ``np.savetxt(out, data,
     fmt)``; ``tails``: as :func:`format_rows`)."""
     put = byte_writer(out)

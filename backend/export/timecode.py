@@ -85,18 +85,31 @@ class TakeClock:
         """Time-of-day timecode (local) of the frame ``t_s`` (s) after time 0."""
         return smpte(self.start_unix_s + self.utc_offset_s + t_s, self.fps)
 
-    def timecodes(self, t_s: np.ndarray) -> list[str]:
-        """:meth:`timecode` of every time of ``t_s`` (s after time 0), vectorised."""
+    def _fields(self, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Hours, minutes, seconds and frames (int arrays) of :meth:`timecode` of every time of ``t_s``."""
         tod = np.mod(self.start_unix_s + self.utc_offset_s + np.asarray(t_s, dtype=float), DAY_S)
         whole = np.floor(tod + 1e-9)
         ff = np.clip(np.floor((tod - whole) * self.fps + 1e-6), 0, self.fps - 1).astype(int)
         w = whole.astype(int)
-        return [
-            f"{h:02d}:{m:02d}:{s:02d}:{f:02d}"
-            for h, m, s, f in zip(
-                (w // 3600).tolist(), (w // 60 % 60).tolist(), (w % 60).tolist(), ff.tolist()
-            )
-        ]
+        return w // 3600, w // 60 % 60, w % 60, ff
+
+    def timecodes(self, t_s: np.ndarray) -> list[str]:
+        """:meth:`timecode` of every time of ``t_s`` (s after time 0), vectorised."""
+        h, m, s, ff = (v.tolist() for v in self._fields(t_s))
+        return [f"{a:02d}:{b:02d}:{c:02d}:{d:02d}" for a, b, c, d in zip(h, m, s, ff)]
+
+    def timecode_text(self, t_s: np.ndarray) -> np.ndarray:
+        """:meth:`timecodes` as ASCII, ``(n, 11)`` uint8, a ``HH:MM:SS:FF`` a row, made by numpy;
+        ValueError above 100 fps (``FF`` has three digits then: :meth:`timecodes`)."""
+        if self.fps > 100:
+            raise ValueError(f"timecode_text writes two digits of frames, up to 100 fps, not {self.fps}")
+        fields = self._fields(t_s)
+        out = np.empty((len(fields[0]), 11), np.uint8)
+        out[:, 2::3] = ord(":")
+        for col, v in zip((0, 3, 6, 9), fields):  # every field below 100 (hours: 0 .. 24)
+            out[:, col] = 48 + v // 10
+            out[:, col + 1] = 48 + v % 10
+        return out
 
     def take_timecode(self, t_s: float) -> str:
         """The take's own timecode ``t_s`` (s) after its first frame (00:00:00:00 there)."""

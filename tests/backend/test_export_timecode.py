@@ -12,6 +12,7 @@ import math
 import zipfile
 
 import ezc3d
+import numpy as np
 import pygltflib as gl
 import pytest
 
@@ -52,6 +53,13 @@ def test_smpte_labels():
     c = TakeClock(START, 100.0)
     assert c.timecodes([0.0, 0.01, 0.75]) == [c.timecode(0.0), c.timecode(0.01), c.timecode(0.75)]
     assert c.take_timecode(62.5) == "00:01:02:50"
+    t = np.r_[np.arange(0.0, 3.0, 0.01), 86400.0 - START % 86400.0 + np.arange(-0.05, 0.05, 0.001)]
+    for rate, offset in ((100.0, 0.0), (99.7, 3600.0), (59.94, -18000.0), (25.0, 19800.0), (24.0, -1.5)):
+        c = TakeClock(START, rate, offset)
+        text = c.timecode_text(t)  # numpy's bytes, the labels' text (midnight's wrap included)
+        assert [bytes(r).decode() for r in text] == c.timecodes(t)
+    with pytest.raises(ValueError, match="100 fps"):
+        TakeClock(START, 120.0).timecode_text(t)
     with pytest.raises(ValueError, match="rate"):
         TakeClock(START, 0.0)
 

@@ -9,7 +9,7 @@ import io
 import numpy as np
 import pytest
 
-from backend.export.text_rows import RowFormat, format_rows, write_rows, write_text
+from backend.export.text_rows import EncodedTails, RowFormat, fixed_tails, format_rows, write_rows, write_text
 from backend.halves import MIN_ROWS
 
 EDGES = [0.0, -0.0, -1e-9, 5e-7, 2.5e-6, -2.5e-6, 0.0078125, 0.5, 1.5, -2.5, 1e15, -1e17, 1e300]
@@ -75,6 +75,28 @@ def test_rows_end_with_their_tails_and_go_to_text_or_binary_streams():
     assert binary.getvalue() == ("a,b,c\n" + want).encode()
     with pytest.raises(ValueError, match="one tail per row"):
         list(format_rows(x, fmt, tails=tails[:-1]))
+
+
+def test_tails_given_as_bytes_are_the_tails_given_as_text():
+    """Tails already encoded (:class:`EncodedTails`, of one width: :func:`fixed_tails`) give the
+    bytes of the same tails as strings, over blocks and their halves."""
+    x = _values(3001, 3, 3)
+    fmt = RowFormat("%.6f", 3, ",")
+    tails = [f",{i % 100000:05d},{'ab'[i % 2]}" for i in range(len(x))]
+    fixed = fixed_tails(np.frombuffer("".join(tails).encode(), np.uint8).reshape(len(x), -1))
+    varied = [f",{i}" if i % 3 else "" for i in range(len(x))]
+    data = [t.encode() for t in varied]
+    encoded = EncodedTails(
+        np.frombuffer(b"".join(data), np.uint8), np.cumsum([0] + [len(d) for d in data]).astype(np.int64)
+    )
+    for as_text, as_bytes in ((tails, fixed), (varied, encoded)):
+        for block in (4096, 1000, 257):
+            for threads in (1, 2):
+                want = b"".join(format_rows(x, fmt, block_rows=block, tails=as_text, threads=threads))
+                got = b"".join(format_rows(x, fmt, block_rows=block, tails=as_bytes, threads=threads))
+                assert got == want
+    with pytest.raises(ValueError, match="one tail per row"):
+        list(format_rows(x[:-1], fmt, tails=fixed))
 
 
 def test_the_two_halves_of_a_block_give_one_thread_s_bytes():
