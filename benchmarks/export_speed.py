@@ -9,8 +9,9 @@ function the HTTP download answers with, each in a child process of its own:
   time is the export's, not the compiler's); wall time of ``session_file`` (the file made into
   the cache by ``session_download``, what the download route streams, then read into memory),
   x real time, its CPU time (``time.process_time``, every thread of the child: far less
-  sensitive than the wall time to other work on a shared machine), the child's peak RSS
-  (VmHWM) after the export (the target) and after the read;
+  sensitive than the wall time to other work on a shared machine), the export alone (the file
+  made into the cache, before the read: what the download route waits for) and its CPU time,
+  the child's peak RSS (VmHWM) after the export (the target) and after the read;
 - cached: the same download again in a fresh child (a file read: ``session_file`` reads the
   whole cached file into memory, so its peak RSS is the file's size and more; the download route
   streams the file from disk instead). The RSS target is the cold export's.
@@ -97,6 +98,7 @@ def child(args) -> None:
         prof.enable()
     t0, c0 = time.perf_counter(), time.process_time()
     d = session_download(store, args.sid, meta, args.fmt, table=args.table)  # what the route serves
+    export_s, export_cpu = time.perf_counter() - t0, time.process_time() - c0
     export_rss = vm_hwm_mb()
     data = d.path.read_bytes() if d.data is None else d.data  # and session_file's read of it
     dt, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -109,6 +111,8 @@ def child(args) -> None:
     out = {
         "seconds": dt,
         "cpu_s": cpu,
+        "export_s": export_s,
+        "export_cpu_s": export_cpu,
         "bytes": len(data),
         "rss_mb": vm_hwm_mb(),
         "export_rss_mb": export_rss,
@@ -182,17 +186,19 @@ def main() -> None:
         print()
         print(f"load average at the start: {load[0]}, at the end: {os.getloadavg()[0]:.2f}")
         print(
-            f"| format | cold, s | x real time | cold CPU, s | export's peak RSS, MB | with the read, MB | "
-            f"cached, s | cached peak RSS, MB | {TARGET_X:.0f} x | cached <= {TARGET_CACHED_S} s | RSS < 1 GB |"
+            f"| format | cold, s | x real time | cold CPU, s | export alone, s / CPU s | export's peak RSS, MB | "
+            f"with the read, MB | cached, s | cached peak RSS, MB | {TARGET_X:.0f} x | cached <= {TARGET_CACHED_S} s | "
+            "RSS < 1 GB |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for fmt, table, cold, cached in rows:
             x = take_s / cold["seconds"]
             name = fmt if fmt != "csv" else f"csv ({table})"
             speed = mark(x >= TARGET_X) if fmt in ("bvh", "csv") else "-"
             cached_ok = mark(cached["seconds"] <= TARGET_CACHED_S)
             print(
-                f"| {name} | {cold['seconds']:.2f} | {x:.0f} | {cold['cpu_s']:.2f} | {cold['export_rss_mb']:.0f} | "
+                f"| {name} | {cold['seconds']:.2f} | {x:.0f} | {cold['cpu_s']:.2f} | "
+                f"{cold['export_s']:.2f} / {cold['export_cpu_s']:.2f} | {cold['export_rss_mb']:.0f} | "
                 f"{cold['rss_mb']:.0f} | "
                 f"{cached['seconds']:.3f} | {cached['rss_mb']:.0f} | {speed} | {cached_ok} | "
                 f"{mark(cold['export_rss_mb'] < TARGET_RSS_MB)} |"
