@@ -31,10 +31,11 @@ from backend.ingest.replay_source import replay_into
 from backend.ingest.segment_assignments import effective
 from backend.ingest.slimevr_actors import ActorTable
 from backend.protocol.layout import Status
-from backend.sessions.node_filters import filter_state_before, filtered_nodes
 from backend.sessions.node_samples import CountSamples, NodeSamples, increasing
-from fusion.calibration.result import CalibrationResult
+from fusion.calibration.result import CalibrationResult, NodeCalibration
 from fusion.math import quaternion as qt
+from fusion.math.kernel_io import run_batch
+from fusion.orientation import estimate_orientation, method_module, streaming_method, time_steps
 from fusion.skeleton.body_model import BodyProportions
 from fusion.skeleton.joint_angles import ALL_JOINTS, joint_angles
 from fusion.skeleton.kinematics import sites_from_root
@@ -234,6 +235,100 @@ def align(t_node: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return np.clip(np.searchsorted(t_node, grid + 1e-9, side="right") - 1, 0, len(t_node) - 1)
 
 
+def _saved_row(ns: NodeSamples, method: str, state: dict | None) -> tuple[np.ndarray, float] | None:
+    """``(row (1, R), last sample time)`` of node ``ns`` in a saved filter ``state``, if it holds
+    the node for ``method`` and ends before the node's first sample; else None (a fresh filter)."""
+    if state is None or str(state["method"]) != method:
+        return None
+    keys = np.asarray(state["keys"]).reshape(-1, 2)
+    hit = np.flatnonzero((keys[:, 0] == ns.gateway_id) & (keys[:, 1] == ns.node))
+    if len(hit) and np.isfinite(state["last_t"][hit[0]]) and state["last_t"][hit[0]] < ns.t[0]:
+        return np.array(state["rows"][hit[0]][None], dtype=float), float(state["last_t"][hit[0]])
+    return None
+
+
+def _run_kernel(mod, rows: np.ndarray, ns: NodeSamples, n: int, gyr, mag, dt) -> np.ndarray:
+    """The method's compiled filter over node ``ns``'s first ``n`` samples from ``rows`` (updated
+    in place); ``(n, 4)`` q_world_sensor."""
+    m = np.where(ns.mag_valid[:n, None], mag, np.nan)
+    return run_batch(
+        mod.kernel, rows, mod.Params().as_array(), gyr[:, None], ns.acc[:n, None], m[:, None], dt[:, None]
+    )[:, 0]
+
+
+def _orientation(ns: NodeSamples, gyr, mag, method: str, state: dict | None) -> np.ndarray:
+    """Batch filter of one node, continuing from the live state saved at the start if there is one
+    (then the export equals the live poses from the first sample), else from a fresh filter; a
+    node that fused on board (its own ``q_world_sensor``) is taken as it is."""
+    if ns.q_world_sensor is not None:
+        return ns.q_world_sensor
+    saved = _saved_row(ns, method, state)
+    if saved is not None:
+        rows, last_t = saved
+        return _run_kernel(
+            method_module(method), rows, ns, len(ns.t), gyr, mag, np.diff(ns.t, prepend=last_t)
+        )
+    return estimate_orientation(gyr, ns.acc, mag, t=ns.t, method=method)
+
+
+def filter_state_before(
+    nodes: list[NodeSamples],
+    recv_before: float,
+    *,
+    method: str,
+    calibration: CalibrationResult | None,
+    actor_calibrations: dict[int, CalibrationResult] | None = None,
+    filter_state: dict | None = None,
+) -> dict | None:
+    """The filters' state after every sample of ``nodes`` received before ``recv_before`` (host
+    time, s), computed as :func:`process_nodes` computes them (the same calibrations, the saved
+    ``filter_state`` to start from), in :meth:`backend.live.pipeline.LivePipeline.filter_state`'s
+    layout. A recording cut there continues from it, so its frames equal the whole one's over
+    the same span. None if no node has such samples. A batch-only ``method`` (``offline``) has
+    no state of its own: the state is that of the method it smooths (its playback's)."""
+    method = streaming_method(method)
+    mod = method_module(method)
+    out: dict[str, list] = {k: [] for k in ("keys", "segments", "rates", "rows", "last_t", "q_world_sensor")}
+    for ns in nodes:
+        if ns.segment is None or ns.recv is None:
+            continue
+        before = np.flatnonzero(ns.recv < recv_before)
+        if not len(before):
+            continue
+        n = int(before[-1]) + 1
+        cal = (actor_calibrations or {}).get(ns.gateway_id, calibration)
+        node = NodeCalibration.identity() if cal is None else cal.for_segment(ns.segment)
+        gyr, mag = ns.gyr[:n], ns.mag[:n]
+        if node.calibrated:
+            gyr, mag = node.correct_gyr(gyr), node.correct_mag(mag)
+        saved = _saved_row(ns, method, filter_state)
+        if saved is None:
+            rows, dt = np.array(mod.init_state(1).rows, dtype=float), time_steps(n, ns.rate_hz, ns.t[:n])
+        else:
+            rows, dt = saved[0], np.diff(ns.t[:n], prepend=saved[1])
+        q = _run_kernel(mod, rows, ns, n, gyr, mag, dt)
+        for k, v in (
+            ("keys", (ns.gateway_id, ns.node)),
+            ("segments", ns.segment),
+            ("rates", ns.rate_hz),
+            ("rows", rows[0]),
+            ("last_t", ns.t[n - 1]),
+            ("q_world_sensor", q[-1]),
+        ):
+            out[k].append(v)
+    if not out["keys"]:
+        return None
+    return {
+        "method": method,
+        "keys": np.array(out["keys"], np.int64).reshape(-1, 2),
+        "segments": np.array(out["segments"]),
+        "rates": np.array(out["rates"], float),
+        "rows": np.array(out["rows"], float),
+        "last_t": np.array(out["last_t"], float),
+        "q_world_sensor": np.array(out["q_world_sensor"], float),
+    }
+
+
 def actors_of(nodes: list[NodeSamples]) -> tuple[int, ...]:
     """The actors (gateway ids) whose nodes can drive a figure: a known segment, two samples."""
     return tuple(sorted({ns.gateway_id for ns in nodes if ns.segment is not None and len(ns.t) >= 2}))
@@ -294,22 +389,26 @@ def process_nodes(
     rig = Rig(list(used), body.height_m, body.lengths_m)
     q_nodes = np.empty((F, len(rig.node_segments), 4))
     foot, foot_q, acc_pelvis, pelvis_node = {}, {}, None, None
-    order = list(enumerate(rig.node_segments))
-    for pair in (order[k : k + 2] for k in range(0, len(order), 2)):  # two nodes' filters at once
-        for j, seg, ns, node, gyr, q in filtered_nodes(pair, used, calibration, method, filter_state):
-            i = align(ns.t, grid)
-            q_ws = q[i]
-            if node.calibrated:
-                q_nodes[:, j] = node.world_segment(q_ws)
-                q_ws = node.world_sensor(q_ws)  # still the sensor's, in the calibrated world
-            else:
-                q_nodes[:, j] = q_ws
-            if seg in ("foot_l", "foot_r"):
-                foot[seg[-1]] = (gyr[i], ns.acc[i])
-                foot_q[seg[-1]] = q_ws  # its horizontal acceleration doubts its pin
-            elif seg == "pelvis":
-                acc_pelvis = ns.acc[i]  # flight: no foot carries the body
-                pelvis_node = (q_ws, gyr[i], ns.acc[i])  # and its acceleration helps the pinned root
+    for j, seg in enumerate(rig.node_segments):
+        ns = used[seg]
+        node = NodeCalibration.identity() if calibration is None else calibration.for_segment(seg)
+        gyr, mag = ns.gyr, ns.mag
+        if node.calibrated:
+            gyr, mag = node.correct_gyr(gyr), node.correct_mag(mag)
+        q = _orientation(ns, gyr, mag, method, filter_state)
+        i = align(ns.t, grid)
+        q_ws = q[i]
+        if node.calibrated:
+            q_nodes[:, j] = node.world_segment(q_ws)
+            q_ws = node.world_sensor(q_ws)  # still the sensor's, in the calibrated world
+        else:
+            q_nodes[:, j] = q_ws
+        if seg in ("foot_l", "foot_r"):
+            foot[seg[-1]] = (gyr[i], ns.acc[i])
+            foot_q[seg[-1]] = q_ws  # its horizontal acceleration doubts its pin
+        elif seg == "pelvis":
+            acc_pelvis = ns.acc[i]  # flight: no foot carries the body
+            pelvis_node = (q_ws, gyr[i], ns.acc[i])  # and its acceleration helps the pinned root
 
     def segment_rows(a: int, b: int) -> np.ndarray:
         """``q_world_segment`` of frames ``a..b-1``, the identity's values where not finite."""
