@@ -85,7 +85,9 @@ def write_frames_csv(
     write_text(out, ",".join(head + tail) + "\n")
     for a in range(0, len(k), BLOCK_ROWS):
         kb = k[a : a + BLOCK_ROWS]
-        q = p.q_world_segment_rows(int(kb[0]), int(kb[-1]) + 1)[kb - kb[0]]
+        q = p.q_world_segment_rows(int(kb[0]), int(kb[-1]) + 1)
+        if len(q) != len(kb) or np.any(np.diff(kb) != 1):  # frames repeated (a take shorter than its grid)
+            q = q[kb - kb[0]]
         if p.p_world_joint is not None:
             joints, angles = p.p_world_joint[kb], {j: p.angles[j][kb] for j in joint_names}
         else:

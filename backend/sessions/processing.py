@@ -413,9 +413,10 @@ def process_nodes(
     def segment_rows(a: int, b: int) -> np.ndarray:
         """``q_world_segment`` of frames ``a..b-1``, the identity's values where not finite."""
         q = rig.segment_orientations(q_nodes[a:b])
-        for k in range(4):  # np.where(np.isfinite(q), q, qt.IDENTITY), in place
-            c = q[..., k]
-            c[~np.isfinite(c)] = qt.IDENTITY[k]
+        if not np.isfinite(q).all():  # np.where(np.isfinite(q), q, qt.IDENTITY), in place
+            for k in range(4):
+                c = q[..., k]
+                c[~np.isfinite(c)] = qt.IDENTITY[k]
         return q
 
     release_freed()  # the filters' temporaries
