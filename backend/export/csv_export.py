@@ -23,7 +23,7 @@ import io
 import numpy as np
 
 from backend.export.bvh_rig import frame_times
-from backend.export.text_rows import BLOCK_ROWS, RowFormat, write_rows, write_text
+from backend.export.text_rows import BLOCK_ROWS, RowFormat, fixed_tails, write_rows, write_text
 from backend.export.timecode import TakeClock
 from backend.sessions.processing import Processed
 
@@ -85,7 +85,9 @@ def write_frames_csv(
     write_text(out, ",".join(head + tail) + "\n")
     for a in range(0, len(k), BLOCK_ROWS):
         kb = k[a : a + BLOCK_ROWS]
-        q = p.q_world_segment_rows(int(kb[0]), int(kb[-1]) + 1)[kb - kb[0]]
+        q = p.q_world_segment_rows(int(kb[0]), int(kb[-1]) + 1)
+        if len(q) != len(kb) or np.any(np.diff(kb) != 1):  # frames repeated (a take shorter than its grid)
+            q = q[kb - kb[0]]
         if p.p_world_joint is not None:
             joints, angles = p.p_world_joint[kb], {j: p.angles[j][kb] for j in joint_names}
         else:
@@ -99,6 +101,11 @@ def write_frames_csv(
         tails = None  # the text columns after the numbers, per row of this block
         if clock is not None and labels is not None:
             tails = [f",{c},{m}" for c, m in zip(clock.timecodes(p.t[kb]), labels[a : a + len(kb)])]
+        elif clock is not None and clock.fps <= 100:  # ",HH:MM:SS:FF" made by numpy
+            text = np.empty((len(kb), 12), np.uint8)
+            text[:, 0] = ord(",")
+            text[:, 1:] = clock.timecode_text(p.t[kb])
+            tails = fixed_tails(text)
         elif clock is not None:
             tails = [f",{c}" for c in clock.timecodes(p.t[kb])]
         elif labels is not None:
