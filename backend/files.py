@@ -14,6 +14,7 @@ import json
 import logging
 import math
 import os
+import secrets
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TextIO
@@ -23,6 +24,7 @@ __all__ = [
     "FOLDER_MODE",
     "atomic_write",
     "atomic_path",
+    "temp_path",
     "make_private_folder",
     "finite_only",
     "json_text",
@@ -59,16 +61,24 @@ def make_private_folder(path: str | os.PathLike, *, parents: bool = False) -> Pa
     return path
 
 
+def temp_path(path: str | os.PathLike) -> Path:
+    """A temporary file's path next to ``path``, ``<name>.<random>.tmp``: a name of its own for
+    each writer, so two processes (or threads) making the same file never write into one
+    temporary file; each renames a complete file onto ``path``, the last one stays."""
+    path = Path(path)
+    return path.with_name(f"{path.name}.{secrets.token_hex(6)}{TMP_SUFFIX}")
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """A temporary path (``<name>.tmp`` next to ``path``) to write with any library.
+    """A temporary path (:func:`temp_path`, next to ``path``) to write with any library.
 
     When the block ends without an exception the temporary file is made private (0600), synced
     to disk and renamed onto ``path``; on an exception it is removed and ``path`` is left as it
     was. For text, :func:`atomic_write` is simpler.
     """
     path = Path(path)
-    tmp = path.with_name(path.name + TMP_SUFFIX)
+    tmp = temp_path(path)
     try:
         yield tmp
         fd = os.open(tmp, os.O_RDONLY)
@@ -88,7 +98,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 def atomic_write(path: str | os.PathLike, *, newline: str | None = None) -> Iterator[TextIO]:
     """Write text to ``path`` through a temporary file next to it.
 
-    Yields the temporary file (``<name>.tmp`` in the same folder, mode 0600) opened for writing
+    Yields the temporary file (:func:`temp_path`, in the same folder, mode 0600) opened for writing
     text; when the block ends without an exception the file is flushed, synced to disk and
     renamed onto ``path`` (``os.replace``: atomic on one file system). On an exception (a full
     disk included) the temporary file is removed and ``path`` is left as it was.
@@ -101,10 +111,10 @@ def atomic_write(path: str | os.PathLike, *, newline: str | None = None) -> Iter
         As for :func:`open` (``""`` for the ``csv`` module).
     """
     path = Path(path)
-    tmp = path.with_name(path.name + TMP_SUFFIX)
+    tmp = temp_path(path)
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, FILE_MODE)
-        os.fchmod(fd, FILE_MODE)  # an older tmp file keeps its mode through O_CREAT
+        os.fchmod(fd, FILE_MODE)  # the umask masks O_CREAT's mode
         with open(fd, "w", newline=newline, encoding="utf-8") as f:
             yield f
             f.flush()

@@ -38,7 +38,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
 
-from backend.files import FILE_MODE, TMP_SUFFIX, atomic_path, make_private_folder
+from backend.files import FILE_MODE, TMP_SUFFIX, atomic_path, make_private_folder, temp_path
 
 __all__ = [
     "CACHE_DIR",
@@ -149,11 +149,11 @@ def cached_path(folder: Path, what: dict, write: Callable[[BinaryIO], dict]) -> 
     try:
         make_private_folder(path.parent)
         boot = boot_id()
-        tmp = path.with_name(path.name + TMP_SUFFIX)
+        tmp = temp_path(path)
         try:  # the data first: a side file is only ever next to a complete file
             fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, FILE_MODE)
             with open(fd, "wb") as f:
-                os.fchmod(f.fileno(), FILE_MODE)  # an older tmp file keeps its mode through O_CREAT
+                os.fchmod(f.fileno(), FILE_MODE)  # the umask masks O_CREAT's mode
                 checked = _Checked(f)
                 info = write(checked)
                 f.flush()
@@ -166,8 +166,8 @@ def cached_path(folder: Path, what: dict, write: Callable[[BinaryIO], dict]) -> 
             tmp.unlink(missing_ok=True)
             raise
         _write(side, _side_text(info, size, checked.crc, None if synced else boot), sync=synced)
-        for old in path.parent.glob(f"{label}-*"):
-            if old.stem != path.stem:
+        for old in path.parent.glob(f"{label}-*"):  # made from older inputs
+            if old.stem != path.stem and not old.name.endswith(TMP_SUFFIX):  # not another's, being written
                 old.unlink(missing_ok=True)
     except OSError as exc:
         log.warning("cannot cache %s (served uncached): %s", path.name, exc)
@@ -241,7 +241,7 @@ def _write(path: Path, data: bytes, *, sync: bool) -> None:
             with open(fd, "wb") as f:
                 f.write(data)
         return
-    tmp = path.with_name(path.name + TMP_SUFFIX)
+    tmp = temp_path(path)
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, FILE_MODE)
         with open(fd, "wb") as f:

@@ -3,8 +3,11 @@ of the session's inputs (calibration, raw file, settings) makes it compute again
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import os
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -170,3 +173,33 @@ def test_a_cut_or_corrupt_cached_file_is_made_again(tmp_path, counted, monkeypat
     assert len(counted) == 3
     assert json.loads(path.with_suffix(".json").read_text())["_boot"] is None  # checked once
     store.close()
+
+
+def test_two_writers_of_one_cached_file_never_mix_their_bytes(tmp_path):
+    """Two makers of the same cached file at once (two downloads, a batch beside the server)
+    each write a temporary file of their own: the file served after both is one writer's, whole."""
+    suit = VirtualSuit.from_bvh(params=SuitParams(loop=True, seed=7), segments=SEGMENTS[:3])
+    folder = tmp_path / write_session(tmp_path, suit, seconds=1.0, name="race")["id"]
+    what = {"format": "test", "table": "race"}
+    both_open = threading.Barrier(2)
+    chunk, chunks = 4096, 64
+
+    def writer(byte: bytes):
+        def write(f) -> dict:
+            both_open.wait(timeout=10)  # both writers have their file open before either writes
+            for _ in range(chunks):
+                f.write(byte * chunk)
+                time.sleep(0.0005)  # the two interleave
+            return {"by": byte.decode()}
+
+        return processed_cache.cached_path(folder, what, write)
+
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        made = [f.result(timeout=30) for f in [pool.submit(writer, b"a"), pool.submit(writer, b"b")]]
+    assert all(path is not None for path, _ in made), made
+    path, info = processed_cache.cached_path(folder, what, lambda f: pytest.fail("made a third time"))
+    data = path.read_bytes()
+    assert data == info["by"].encode() * (chunk * chunks), (
+        f"mixed: {data.count(b'a')} a, {data.count(b'b')} b"
+    )
+    assert not list(path.parent.glob("*.tmp")), list(path.parent.glob("*.tmp"))
