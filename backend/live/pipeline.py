@@ -33,6 +33,7 @@ from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
 from fusion.orientation import method_module
 from fusion.skeleton.body_model import BodyProportions
+from fusion.skeleton.live_root_kernel import FEET_COLS, gather_feet
 
 __all__ = ["LivePipeline", "LatencyMeter", "warm_up"]
 
@@ -458,11 +459,10 @@ class LivePipeline:
         the slots of the batch's samples."""
         s = actor.rig_slots
         q_nodes = np.einsum("kij,kj->ki", self._segment_map[s], self._q_ws[s])
-        # with each node's orientation in the calibrated world, for the root's velocity filter
-        feet = {
-            side: None if i is None else (self._gyr[i], self._acc[i], self._sensor_map[i] @ self._q_ws[i])
-            for side, i in actor.stance_slots.items()
-        }
+        # the feet's and the pelvis node's newest sample, with each node's orientation in the
+        # calibrated world (for the root's velocity filter)
+        feet = np.empty((3, FEET_COLS))
+        gather_feet(actor.feet_slots, self._gyr, self._acc, self._sensor_map, self._q_ws, feet)
         key = slots.tobytes()  # the same nodes in every datagram of a suit: their segments once
         fresh = self._fresh.get(key)
         if fresh is None:

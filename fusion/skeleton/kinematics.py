@@ -18,7 +18,7 @@ from numba import njit
 from fusion.math import quaternion as qt
 from fusion.skeleton.body_model import Skeleton
 
-__all__ = ["Pose", "forward_kinematics", "site_positions", "npose_orientations"]
+__all__ = ["Pose", "forward_kinematics", "site_positions", "npose_orientations", "rotate_add"]
 
 
 @dataclass(frozen=True)
@@ -118,7 +118,7 @@ def _compiled_pose(skeleton: Skeleton, q: np.ndarray, root: np.ndarray) -> Pose:
 
 
 @njit(cache=True)
-def _rotate_add(q, v, base, out):
+def rotate_add(q, v, base, out):
     """``out = base + qt.rotate(q, v)`` for one quaternion (4,) and vector (3,), in the order of
     operations of ``qt.rotate`` (``np.cross`` term by term: ``a1 * b2 - a2 * b1``, ...)."""
     w, ux, uy, uz = q[0], q[1], q[2], q[3]
@@ -137,12 +137,12 @@ def _pose_kernel(q, root, parent, p_parent_joint, p_segment_end, site_seg, site_
             if p < 0:
                 joints[t, i] = root[t]
             else:
-                _rotate_add(q[t, p], p_parent_joint[i], joints[t, p], joints[t, i])
+                rotate_add(q[t, p], p_parent_joint[i], joints[t, p], joints[t, i])
         for i in range(parent.shape[0]):
-            _rotate_add(q[t, i], p_segment_end[i], joints[t, i], ends[t, i])
+            rotate_add(q[t, i], p_segment_end[i], joints[t, i], ends[t, i])
         for k in range(site_seg.shape[0]):
             i = site_seg[k]
-            _rotate_add(q[t, i], site_p[k], joints[t, i], sites[t, k])
+            rotate_add(q[t, i], site_p[k], joints[t, i], sites[t, k])
 
 
 def site_positions(skeleton: Skeleton, q_world_segment, joints) -> np.ndarray:

@@ -15,10 +15,11 @@ from collections import deque
 import numpy as np
 
 from fusion.sensor import GRAVITY
+from fusion.skeleton import live_root_kernel as kernel
 from fusion.skeleton.root_motion import FOOT_SITES, PinnedRoot, RootParams, StanceParams
-from fusion.skeleton.root_velocity import PelvisMotion
+from fusion.skeleton.root_velocity import PelvisMotion, RootVelocityParams
 
-__all__ = ["LiveRoot", "MAX_STEP_S"]
+__all__ = ["LiveRoot", "CompiledLiveRoot", "MAX_STEP_S"]
 
 #: longest time step of the root, s: a longer gap between two poses (a silent suit, a clock
 #: jump) counts as this long, so a coasting root cannot be carried away by it
@@ -123,3 +124,61 @@ class LiveRoot:
     def vel(self) -> np.ndarray:
         """The root's velocity (3,) m/s over the last step."""
         return self._core.velocity
+
+
+class CompiledLiveRoot:
+    """:class:`LiveRoot`'s :meth:`~LiveRoot.support` and :meth:`~LiveRoot.step`, and the feet's
+    and the pelvis node's motion they take (``backend.live.actor``'s), in one compiled call a pose
+    (:func:`fusion.skeleton.live_root_kernel.root_step`; :class:`LiveRoot` is its reference).
+    Same arguments as :class:`LiveRoot`. The pelvis node's position in the pelvis frame is the
+    default ``RootVelocityParams().p_segment_node``, as ``pelvis_motion`` takes it live."""
+
+    def __init__(
+        self,
+        site_names,
+        params: RootParams = RootParams(),
+        stance: StanceParams = StanceParams(),
+        window: int = 5,
+        calm_window: int = 10,
+    ):
+        idx = {n: k for k, n in enumerate(site_names)}
+        self.ok = all(n in idx for s in "lr" for n in FOOT_SITES[s])
+        self._cidx = np.array(
+            [[idx[n] for n in FOOT_SITES[s]] for s in "lr"] if self.ok else np.zeros((2, 3)), dtype=np.int64
+        )
+        self._tau = params.height_tau_s
+        self._p = kernel.root_params(params, stance, RootVelocityParams().p_segment_node, GRAVITY, MAX_STEP_S)
+        self._state, self._win, self._calm, self._pel = kernel.new_state(window, calm_window)
+        self._out = np.zeros(6)
+        self._no_pelvis = np.zeros(4)
+
+    def step(self, sites_rel: np.ndarray, feet: np.ndarray, q_world_pelvis, dt: float | None):
+        """The root (3,) m and the stance ``(left, right)`` of one pose.
+
+        ``sites_rel (K, 3)``: skeleton sites relative to the root, m; ``feet (3,
+        fusion.skeleton.live_root_kernel.FEET_COLS)``: the left foot's, the right foot's and the
+        pelvis node's newest sample (rows of zeros: no such node; see ``FEET_COLS``);
+        ``q_world_pelvis (4,)``: the pelvis segment's orientation (wxyz; None: the rig has no
+        pelvis); ``dt`` as :meth:`LiveRoot.step`'s."""
+        dt_raw = math.nan if dt is None else float(dt)
+        alpha = 1.0
+        if self._tau > 0:  # NumPy's exp, as PinnedRoot.step computes it, of the capped step
+            d = min(dt_raw, MAX_STEP_S) if np.isfinite(dt_raw) and dt_raw > 0 else 0.01
+            alpha = 1.0 - np.exp(-d / self._tau)
+        has_pelvis = q_world_pelvis is not None
+        out = self._out
+        kernel.root_step(
+            self._state, self._win, self._calm, self._pel, self._p, self.ok, sites_rel, self._cidx, feet,
+            has_pelvis, q_world_pelvis if has_pelvis else self._no_pelvis, dt_raw, float(alpha), out,
+        )  # fmt: skip
+        return out[:3].copy(), bool(out[3]), bool(out[4])
+
+    @property
+    def sure(self) -> tuple[bool, bool]:
+        """(left, right) of the last step: the feet the zero-velocity test itself flagged."""
+        return bool(self._state[kernel.SURE]), bool(self._state[kernel.SURE + 1])
+
+    @property
+    def vel(self) -> np.ndarray:
+        """The root's velocity (3,) m/s over the last step."""
+        return self._state[kernel.VELOCITY : kernel.VELOCITY + 3].copy()

@@ -13,6 +13,7 @@ import numpy as np
 from fusion.math import quaternion as qt
 from fusion.skeleton.body_model import Skeleton, build_body
 from fusion.skeleton.kinematics import forward_kinematics
+from fusion.skeleton.live_pose_kernel import pose_geometry, segment_sources
 from fusion.skeleton.node_map import NodeMap, segment_orientations
 from fusion.skeleton.segments import HAND_SEGMENTS
 
@@ -49,6 +50,16 @@ class Rig:
             path[i] = path[self._parent[i]]
             path[i, i] = 1.0
         self._path = path
+        # the compiled live pose (pose_geometry): its arrays, made once
+        self._src = segment_sources(self.segments, self.parents, self.node_segments)
+        self._geometry = (
+            np.ascontiguousarray(self._parent, dtype=np.int64),
+            np.ascontiguousarray(sk.p_parent_joint, dtype=float),
+            np.ascontiguousarray(sk.p_segment_end, dtype=float),
+            self._site_seg,
+            np.ascontiguousarray(self._site_p),
+        )
+        self._sites = np.empty((len(sk.sites), 3))
 
     def segment_orientations(self, q_world_segment_nodes: np.ndarray) -> np.ndarray:
         """``(..., len(node_segments), 4)`` -> ``q_world_segment (..., S, 4)`` of the skeleton."""
@@ -75,3 +86,19 @@ class Rig:
         ends = joints + np.einsum("sij,sj->si", R, sk.p_segment_end)
         sites = joints[self._site_seg] + np.einsum("kij,kj->ki", R[self._site_seg], self._site_p)
         return joints, ends, sites
+
+    def pose_geometry(self, q_world_segment_nodes: np.ndarray):
+        """:meth:`segment_orientations` and :meth:`pose_positions` of one pose in one compiled call
+        (:func:`fusion.skeleton.live_pose_kernel.pose_geometry`; the positions with
+        :func:`fusion.skeleton.kinematics.forward_kinematics`'s arithmetic): ``(len(node_segments),
+        4)`` -> ``(q_world_segment (S, 4), joints (S, 3), ends (S, 3), sites (K, 3))``, root at the
+        origin, m; None if an orientation is not finite. ``sites`` is one buffer, overwritten by the
+        next call."""
+        q = np.ascontiguousarray(q_world_segment_nodes, dtype=float)
+        S = len(self.segments)
+        if q.shape != (len(self.node_segments), 4):
+            raise ValueError(f"q_world_segment_nodes must be ({len(self.node_segments)}, 4), got {q.shape}")
+        q_seg, joints, ends = np.empty((S, 4)), np.empty((S, 3)), np.empty((S, 3))
+        if not pose_geometry(q, self._src, *self._geometry, q_seg, joints, ends, self._sites):
+            return None
+        return q_seg, joints, ends, self._sites
