@@ -5,7 +5,8 @@ The stream: a virtual suit's walk (CMU, 40 nodes) through the real ingest and pi
 of each ``Actor.pose`` kept, then played into a reference actor and a compiled one with a jump (a
 push-off, a free fall, a landing: the flight rules), a pose that is not finite (NaN: the last pose
 again), one whose root comes out non-finite (huge quaternions: the root stays where it was and its
-filters start afresh), a gap longer than ``MAX_STEP_S`` and a foot node that goes silent. The
+filters start afresh), a gap longer than ``MAX_STEP_S``, a pose turned about (a jump of the root
+whose velocity the clip holds) and a foot node that goes silent. The
 compiled pose must give the reference's stance flags and segment orientations exactly and its
 positions within 1e-9 m: the norms (CPython's ``math.hypot`` against ``sqrt`` of the sum of
 squares), NumPy's ``exp`` against libm's and the rotation matrices against forward kinematics'
@@ -24,9 +25,11 @@ from backend.live.actor import Actor
 from backend.live.pipeline import LivePipeline
 from backend.live.poses import PoseHub
 from backend.testing.suit_load import build_suit
+from fusion.math import quaternion as qt
 from fusion.skeleton.live_root import MAX_STEP_S
 
 POS_TOL_M = 1e-9
+YAW_180 = np.array([0.0, 0.0, 0.0, 1.0])
 
 
 def _recorded_inputs(seconds: float = 7.0):
@@ -56,7 +59,8 @@ def _recorded_inputs(seconds: float = 7.0):
 
 
 def _with_events(calls):
-    """The walk with a jump, a NaN pose, a pose whose root overflows, a gap and a silent foot."""
+    """The walk with a jump, a NaN pose, a pose whose root overflows, a gap, a pose turned about and a
+    silent foot."""
     out, shift = [], 0.0
     for n, (rb, t, q, feet) in enumerate(calls):
         q, feet = q.copy(), feet.copy()
@@ -72,6 +76,8 @@ def _with_events(calls):
             q *= 1e160  # finite orientations whose positions overflow: a bad root
         if n == 500:
             shift += 3 * MAX_STEP_S  # a gap in the suit's clock
+        if n == 520:
+            q = qt.mul(YAW_180, q)  # the whole figure turned about for one pose: its root jumps
         if 550 <= n < 600:
             feet[1] = 0.0  # the right foot's node silent: that foot assumed standing
         out.append((rb, t + shift, q, feet))
@@ -121,4 +127,5 @@ def test_the_compiled_live_pose_gives_the_reference_pose(stream):
     assert any(s["l"] and not s["r"] for s in ref_stances) and any(s["r"] and not s["l"] for s in ref_stances)
     roots = np.array([p.p_world_root for p in ref_poses if p is not None])
     assert np.ptp(roots[:, 0]) + np.ptp(roots[:, 1]) > 1.0  # it walked
+    assert np.max(np.abs(np.diff(roots, axis=0))) > 0.1  # the turned pose's jump
     print(f"largest position difference {worst:.2e} m")
