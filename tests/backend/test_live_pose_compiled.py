@@ -5,8 +5,10 @@ The stream: a virtual suit's walk (CMU, 40 nodes) through the real ingest and pi
 of each ``Actor.pose`` kept, then played into a reference actor and a compiled one with a jump (a
 push-off, a free fall, a landing: the flight rules), a pose that is not finite (NaN: the last pose
 again), one whose root comes out non-finite (huge quaternions: the root stays where it was and its
-filters start afresh), a gap longer than ``MAX_STEP_S``, a pose turned about (a jump of the root
-whose velocity the clip holds) and a foot node that goes silent. The
+filters start afresh), a gap longer than ``MAX_STEP_S``, a pose turned about (the root jumps
+and comes back) and a foot node that goes silent. (The root's velocity clip is not reached in a way
+that changes a later pose here: with the pelvis node's motion the velocity filter, not the clipped
+velocity, carries the root between pins.) The
 compiled pose must give the reference's stance flags and segment orientations exactly and its
 positions within 1e-9 m: the norms (CPython's ``math.hypot`` against ``sqrt`` of the sum of
 squares), NumPy's ``exp`` against libm's and the rotation matrices against forward kinematics'
