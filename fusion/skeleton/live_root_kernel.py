@@ -9,10 +9,10 @@ windows' means, the calmer-foot and flight rules, the pins and their roll, the r
 the decaying height offset, the flight filter, the horizontal velocity filter with its gate, the
 cap on the time step, the velocity clip and the bad pose that leaves the root where it was. What is
 not the same arithmetic: the norms (``math.hypot`` of 3 numbers in Python is CPython's own
-correctly-rounded sum, here ``sqrt`` of the sum of squares) and, for the height smoother, libm's
-``exp`` against NumPy's; both differ in the last bit at times, so the fast root is the reference's
-within ~1e-12 m, not bit for bit (``tests/fusion/test_live_root_kernel.py`` holds them together over
-a virtual-suit stream, flags exactly).
+correctly-rounded sum, here ``sqrt`` of the sum of squares; of 2, libm's ``hypot``), which differ
+in the last bit at times, so the fast root is the reference's within ~1e-12 m, not bit for bit
+(``tests/backend/test_live_pose_compiled.py`` holds them together over a virtual-suit stream, the
+flags exactly). The height smoother's ``1 - exp(-dt / tau)`` is NumPy's, computed by the caller.
 
 State lives in one float array (:data:`STATE_SIZE`, the layout below) and the stance windows in
 small arrays, so a step allocates nothing. Sides are indices: 0 left, 1 right; ``-1`` is "none".

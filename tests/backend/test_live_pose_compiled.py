@@ -8,11 +8,12 @@ again), one whose root comes out non-finite (huge quaternions: the root stays wh
 filters start afresh), a gap longer than ``MAX_STEP_S``, a pose turned about (the root jumps
 and comes back) and a foot node that goes silent. (The root's velocity clip is not reached in a way
 that changes a later pose here: with the pelvis node's motion the velocity filter, not the clipped
-velocity, carries the root between pins.) The
-compiled pose must give the reference's stance flags and segment orientations exactly and its
+velocity, carries the root between pins.)
+
+The compiled pose must give the reference's stance flags and segment orientations exactly and its
 positions within 1e-9 m: the norms (CPython's ``math.hypot`` against ``sqrt`` of the sum of
-squares), NumPy's ``exp`` against libm's and the rotation matrices against forward kinematics'
-quaternion rotations differ in the last bit at times, nothing more.
+squares) and the reference's rotation matrices against forward kinematics' quaternion rotations
+differ in the last bit at times, nothing more (the largest difference on this stream: ~2e-15 m).
 """
 
 from __future__ import annotations
