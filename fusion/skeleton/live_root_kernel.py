@@ -15,7 +15,7 @@ in the last bit at times, so the fast root is the reference's within ~1e-12 m, n
 flags exactly). The height smoother's ``1 - exp(-dt / tau)`` is NumPy's, computed by the caller.
 
 State lives in one float array (:data:`STATE_SIZE`, the layout below) and the stance windows in
-small arrays, so a step allocates nothing. Sides are indices: 0 left, 1 right; ``-1`` is "none".
+small arrays, so a step allocates only a few small arrays of its own. Sides are indices: 0 left, 1 right; ``-1`` is "none".
 """
 
 from __future__ import annotations
