@@ -18,7 +18,7 @@ from backend.live.poses import Pose
 from fusion.skeleton.body_model import BodyProportions
 from fusion.skeleton.live_pose_kernel import shift_checked
 from fusion.skeleton.live_root import CompiledLiveRoot, LiveRoot
-from fusion.skeleton.live_root_kernel import FEET_COLS
+from fusion.skeleton.live_root_state import FEET_COLS
 from fusion.skeleton.rig import Rig
 from fusion.skeleton.root_velocity import foot_motion, pelvis_motion
 
@@ -30,7 +30,7 @@ FEET = ("l", "r", "pelvis")
 
 def feet_rows(feet: dict) -> np.ndarray:
     """``{"l"|"r"|"pelvis": (gyr, acc[, q_world_sensor]) or None}`` -> the ``(3, FEET_COLS)``
-    array :meth:`Actor.pose` takes (:data:`fusion.skeleton.live_root_kernel.FEET_COLS`)."""
+    array :meth:`Actor.pose` takes (:data:`fusion.skeleton.live_root_state.FEET_COLS`)."""
     out = np.zeros((3, FEET_COLS))
     for j, k in enumerate(FEET):
         f = feet.get(k)
@@ -149,7 +149,7 @@ class Actor:
             Calibrated segment orientation under each node of :attr:`rig_slots`, wxyz.
         feet : (3, FEET_COLS) array or dict
             The foot nodes' and the pelvis node's newest sample, rows in :data:`FEET` order
-            (:data:`fusion.skeleton.live_root_kernel.FEET_COLS`: present, has its orientation,
+            (:data:`fusion.skeleton.live_root_state.FEET_COLS`: present, has its orientation,
             gyr (3,) rad/s, acc (3,) m/s^2, the node's ``q_world_sensor`` (4,) in the calibrated
             world), or the dict :func:`feet_rows` turns into it: ``{"l"|"r"|"pelvis": (gyr, acc[,
             q_world_sensor]) or None}``. No foot node: the root tracker assumes that foot stands;

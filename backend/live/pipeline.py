@@ -33,7 +33,8 @@ from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
 from fusion.orientation import method_module
 from fusion.skeleton.body_model import BodyProportions
-from fusion.skeleton.live_root_kernel import FEET_COLS, gather_feet
+from fusion.skeleton.live_root_kernel import gather_feet
+from fusion.skeleton.live_root_state import FEET_COLS
 
 __all__ = ["LivePipeline", "LatencyMeter", "warm_up"]
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from fusion.sensor import GRAVITY
 from fusion.skeleton import live_root_kernel as kernel
+from fusion.skeleton import live_root_state as layout
 from fusion.skeleton.root_motion import FOOT_SITES, PinnedRoot, RootParams, StanceParams
 from fusion.skeleton.root_velocity import PelvisMotion, RootVelocityParams
 
@@ -147,8 +148,8 @@ class CompiledLiveRoot:
             [[idx[n] for n in FOOT_SITES[s]] for s in "lr"] if self.ok else np.zeros((2, 3)), dtype=np.int64
         )
         self._tau = params.height_tau_s
-        self._p = kernel.root_params(params, stance, RootVelocityParams().p_segment_node, GRAVITY, MAX_STEP_S)
-        self._state, self._win, self._calm, self._pel = kernel.new_state(window, calm_window)
+        self._p = layout.root_params(params, stance, RootVelocityParams().p_segment_node, GRAVITY, MAX_STEP_S)
+        self._state, self._win, self._calm, self._pel = layout.new_state(window, calm_window)
         self._out = np.zeros(6)
         self._no_pelvis = np.zeros(4)
 
@@ -156,7 +157,7 @@ class CompiledLiveRoot:
         """The root (3,) m and the stance ``(left, right)`` of one pose.
 
         ``sites_rel (K, 3)``: skeleton sites relative to the root, m; ``feet (3,
-        fusion.skeleton.live_root_kernel.FEET_COLS)``: the left foot's, the right foot's and the
+        fusion.skeleton.live_root_state.FEET_COLS)``: the left foot's, the right foot's and the
         pelvis node's newest sample (rows of zeros: no such node; see ``FEET_COLS``);
         ``q_world_pelvis (4,)``: the pelvis segment's orientation (wxyz; None: the rig has no
         pelvis); ``dt`` as :meth:`LiveRoot.step`'s."""
@@ -176,9 +177,9 @@ class CompiledLiveRoot:
     @property
     def sure(self) -> tuple[bool, bool]:
         """(left, right) of the last step: the feet the zero-velocity test itself flagged."""
-        return bool(self._state[kernel.SURE]), bool(self._state[kernel.SURE + 1])
+        return bool(self._state[layout.S_SURE]), bool(self._state[layout.S_SURE + 1])
 
     @property
     def vel(self) -> np.ndarray:
         """The root's velocity (3,) m/s over the last step."""
-        return self._state[kernel.VELOCITY : kernel.VELOCITY + 3].copy()
+        return self._state[layout.S_V : layout.S_V + 3].copy()
