@@ -100,8 +100,8 @@ def root_step(
     the left and right foot (1/0, the support's flags, before the flight test), ``out[5]`` 1 if the
     root is finite.
 
-    s, win, calm, pel : the state (:func:`new_state`), updated in place
-    p : the settings (:func:`root_params`)
+    s, win, calm, pel : the state (:func:`fusion.skeleton.live_root_state.new_state`), updated in place
+    p : the settings (:func:`fusion.skeleton.live_root_state.root_params`)
     ok_sites : the skeleton has the feet's contact points (else the root is 0, the stance still tested)
     sites : (K, 3) the skeleton's sites relative to the root, m; ``cidx`` (2, 3) int: the left and right
         foot's contact points among them (heel, ball, knee; any with ``ok_sites`` False)

@@ -60,7 +60,7 @@ def new_state(window: int = 5, calm_window: int = 10):
 
 
 def root_params(params, stance, p_segment_node, gravity: float, max_step_s: float) -> np.ndarray:
-    """The settings vector of :func:`root_step` from a ``RootParams``, a ``StanceParams``, the
+    """The settings vector of :func:`fusion.skeleton.live_root_kernel.root_step` from a ``RootParams``, a ``StanceParams``, the
     pelvis node's position in the pelvis frame (3,) m, g (m/s^2) and the longest time step, s."""
     vel, fl = params.velocity, params.flight
     p = np.zeros(S_NP)
