@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import heapq
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -425,25 +426,22 @@ def test_the_live_root_gets_the_pelvis_nodes_acceleration_in_the_world(monkeypat
     """The pipeline hands the actor's root the pelvis node's orientation in the calibrated world
     (not its segment's): the specific force the root's velocity filter sees is the node's true
     one in the world, whatever the node's mounting."""
-    from backend.live.actor import Actor
+    from backend.live.actor import Actor, feet_dict
+    from fusion.skeleton.root_velocity import foot_motion
     from tests.backend.conftest import suits_with_own_mountings
 
     (suit,), cals = suits_with_own_mountings((2,))
     seen = []
-    pose, imu_motion = Actor.pose, Actor._imu_motion
+    pose = Actor.pose
 
-    def spy_pose(self, t, *a, **k):
-        seen.append([t, None])
-        return pose(self, t, *a, **k)
-
-    def spy_imu(self, q_seg, feet):
-        out = imu_motion(self, q_seg, feet)
-        seen[-1][1] = out[0]
-        seen[-1].append(out[2])  # the feet nodes' horizontal accelerations
-        return out
+    def spy_pose(self, t, recv_time, q_nodes, feet, *a, **k):
+        rows = feet_dict(feet)  # what the root is handed: each node's gyr, acc and q_world_sensor
+        gyr, acc, q_ws = rows["pelvis"]
+        accel = tuple(foot_motion(rows[s][2], rows[s][0], rows[s][1])[1] for s in "lr")
+        seen.append([t, SimpleNamespace(f_world=qt.rotate(q_ws, acc)), accel])
+        return pose(self, t, recv_time, q_nodes, feet, *a, **k)
 
     monkeypatch.setattr(Actor, "pose", spy_pose)
-    monkeypatch.setattr(Actor, "_imu_motion", spy_imu)
     ing, hub = Ingest(), PoseHub()
     pipe = LivePipeline(hub, ing.configs, calibration=cals[2])
     ing.add_sample_listener(pipe.on_samples)
