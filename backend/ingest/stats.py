@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from backend.ingest.gateways import DROP_REASONS
+from backend.ingest.stats_kernel import count_delivered
 
 __all__ = ["NodeStats", "NodeCounters", "IngestStats", "RateLimitedLog", "RATE_PEAK_S"]
 
@@ -84,9 +85,22 @@ class NodeCounters:
         self.windowed = np.zeros(64, bool)  # a full >= 1 s rate window has been measured
         self.rate_peak = np.zeros(64)  # rad/s: the largest angular rate magnitude since rate_peak_t
         self.rate_peak_t = np.zeros(64)  # host clock, s
+        self._last_index, self._peak = np.zeros(64, np.int64), np.zeros(64)  # the kernel's scratch
 
-    def delivered(self, node: np.ndarray, t, gyr, acc, mag, sat, now: float) -> None:
-        """Count delivered samples ``(K,)`` and keep the last values of every node."""
+    def delivered(self, node: np.ndarray, t, gyr, acc, mag, sat, now: float, reference: bool = False) -> None:
+        """Count delivered samples ``(K,)`` and keep the last values of every node: in one compiled
+        call (:func:`backend.ingest.stats_kernel.count_delivered`), or with ``reference`` in the
+        numpy steps below, its reference (the same counters, bit for bit)."""
+        if not reference:
+            if count_delivered(
+                np.ascontiguousarray(node, dtype=np.int64), np.ascontiguousarray(t, dtype=float),
+                np.ascontiguousarray(gyr, dtype=float), np.ascontiguousarray(acc, dtype=float),
+                np.ascontiguousarray(mag, dtype=float), np.ascontiguousarray(sat, dtype=np.bool_),
+                np.sqrt(np.einsum("ij,ij->i", gyr, gyr)), float(now), RATE_PEAK_S, _LARGEST, self.seen, self.received, self.saturated, self.last_t,
+                self.last, self.first_seen, self.last_seen, self.rate_peak, self.rate_peak_t, self.mark_t,
+                self.mark_n, self.rate, self.windowed, self._last_index, self._peak,
+            ):  # fmt: skip
+                return
         self.seen[node] = True
         counts = np.bincount(node, minlength=64)
         self.received += counts

@@ -40,11 +40,17 @@ __all__ = ["LivePipeline", "LatencyMeter", "warm_up"]
 
 
 def warm_up(method: str = "imucap") -> None:
-    """Load the compiled filter and the pose maths once (seconds on a cold process), so the first
-    live packets are not held up; run it in a worker thread at start-up."""
+    """Load the compiled filter, the pose maths and ingest's count of delivered samples once
+    (seconds on a cold process), so the first live packets are not held up; run it in a worker
+    thread at start-up."""
+    from backend.ingest.stats import NodeCounters
     from backend.live.poses import PoseHub
     from backend.protocol.layout import NodeConfig
 
+    z = np.zeros((1, 3))
+    NodeCounters(0).delivered(
+        np.zeros(1, np.int64), np.zeros(1), z, z, z, np.zeros(1, bool), 1.0
+    )  # ingest's count
     cfg = {(0, 0): NodeConfig(0, "pelvis", 100)}
     pipe = LivePipeline(PoseHub(), lambda: cfg, method=method)
     for k in range(3):
