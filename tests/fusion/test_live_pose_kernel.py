@@ -1,7 +1,7 @@
 """One live pose's compiled geometry (``Rig.pose_geometry``) against the reference functions: the
 segment orientations of ``Rig.segment_orientations`` and the positions of ``forward_kinematics``
-(its numpy reference),
-bit for bit (the same arithmetic), and ``Rig.pose_positions``' (rotation matrices) within 1e-12 m."""
+(its numpy reference) bit for bit (the same arithmetic), and ``Rig.pose_positions``' (rotation
+matrices) within 1e-12 m."""
 
 from __future__ import annotations
 
