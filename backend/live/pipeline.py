@@ -33,16 +33,24 @@ from fusion.math import quaternion as qt
 from fusion.math.kernel_io import run_batch
 from fusion.orientation import method_module
 from fusion.skeleton.body_model import BodyProportions
+from fusion.skeleton.live_root_kernel import gather_feet
+from fusion.skeleton.live_root_state import FEET_COLS
 
 __all__ = ["LivePipeline", "LatencyMeter", "warm_up"]
 
 
 def warm_up(method: str = "imucap") -> None:
-    """Load the compiled filter and the pose maths once (seconds on a cold process), so the first
-    live packets are not held up; run it in a worker thread at start-up."""
+    """Load the compiled filter, the pose maths and ingest's count of delivered samples once
+    (seconds on a cold process), so the first live packets are not held up; run it in a worker
+    thread at start-up."""
+    from backend.ingest.stats import NodeCounters
     from backend.live.poses import PoseHub
     from backend.protocol.layout import NodeConfig
 
+    z = np.zeros((1, 3))
+    NodeCounters(0).delivered(
+        np.zeros(1, np.int64), np.zeros(1), z, z, z, np.zeros(1, bool), 1.0
+    )  # ingest's count
     cfg = {(0, 0): NodeConfig(0, "pelvis", 100)}
     pipe = LivePipeline(PoseHub(), lambda: cfg, method=method)
     for k in range(3):
@@ -458,11 +466,10 @@ class LivePipeline:
         the slots of the batch's samples."""
         s = actor.rig_slots
         q_nodes = np.einsum("kij,kj->ki", self._segment_map[s], self._q_ws[s])
-        # with each node's orientation in the calibrated world, for the root's velocity filter
-        feet = {
-            side: None if i is None else (self._gyr[i], self._acc[i], self._sensor_map[i] @ self._q_ws[i])
-            for side, i in actor.stance_slots.items()
-        }
+        # the feet's and the pelvis node's newest sample, with each node's orientation in the
+        # calibrated world (for the root's velocity filter)
+        feet = np.empty((3, FEET_COLS))
+        gather_feet(actor.feet_slots, self._gyr, self._acc, self._sensor_map, self._q_ws, feet)
         key = slots.tobytes()  # the same nodes in every datagram of a suit: their segments once
         fresh = self._fresh.get(key)
         if fresh is None:
