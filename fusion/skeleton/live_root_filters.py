@@ -30,22 +30,9 @@ from fusion.skeleton.live_root_state import (
     S_VAR,
     S_VN,
 )  # fmt: skip
+from fusion.skeleton.root_kernel import argmin_z, positive_part
 
-__all__ = ["argmin_z", "pos", "flight_step", "filtered_velocity"]
-
-
-@njit(cache=True)
-def argmin_z(c):
-    k = 0
-    for j in range(1, c.shape[0]):
-        if c[j, 2] < c[k, 2]:
-            k = j
-    return k
-
-
-@njit(cache=True)
-def pos(x):
-    return 0.0 if 0.0 > x else x
+__all__ = ["flight_step", "filtered_velocity"]
 
 
 @njit(cache=True)
@@ -176,8 +163,8 @@ def filtered_velocity(
     u_ix, u_iy, u_s, u_passes, u_j = 0.0, 0.0, 0.0, False, -1
     for j in range(n_cand):
         ix, iy = cand[j, 0] + lx - vx, cand[j, 1] + ly - vy
-        base = pin_noise + cu * pos(cand[j, 2])
-        slide = ats * pos(cand[j, 3])
+        base = pin_noise + cu * positive_part(cand[j, 2])
+        slide = ats * positive_part(cand[j, 3])
         if not math.isfinite(ix + iy + base + slide):
             continue
         passes = _gate_ok(p, ix, iy, var, base, two)
@@ -197,8 +184,8 @@ def filtered_velocity(
         var *= 1.0 - gain
         if u_passes and u_j == 0 and n_also == 1:
             ix, iy = cand[1, 0] + lx - vx, cand[1, 1] + ly - vy
-            base = pin_noise + cu * pos(cand[1, 2])
-            slide = ats * pos(cand[1, 3])
+            base = pin_noise + cu * positive_part(cand[1, 2])
+            slide = ats * positive_part(cand[1, 3])
             if math.isfinite(ix + iy + base + slide) and _gate_ok(p, ix, iy, var, base, two):
                 gain = var / (var + (base + slide) ** two)
                 vx, vy = vx + gain * ix, vy + gain * iy

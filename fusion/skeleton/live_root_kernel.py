@@ -25,7 +25,7 @@ import math
 import numpy as np
 from numba import njit
 
-from fusion.skeleton.live_root_filters import argmin_z, filtered_velocity, flight_step
+from fusion.skeleton.live_root_filters import filtered_velocity, flight_step
 from fusion.skeleton.live_root_state import (
     S_ANCHOR,
     S_APREV,
@@ -54,6 +54,7 @@ from fusion.skeleton.live_root_state import (
     S_VN,
     S_ZOFF,
 )  # fmt: skip
+from fusion.skeleton.root_kernel import argmin_z
 
 __all__ = ["root_step", "gather_feet"]
 

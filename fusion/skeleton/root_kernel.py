@@ -18,11 +18,11 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["root_positions", "pinned_root", "smooth_velocities"]
+__all__ = ["root_positions", "pinned_root", "smooth_velocities", "argmin_z", "positive_part"]
 
 
 @njit(cache=True)
-def _argmin_z(c):
+def argmin_z(c):
     """Index of the lowest of the contact points ``c (K, 3)``, the first of equals."""
     k = 0
     for j in range(1, c.shape[0]):
@@ -32,7 +32,7 @@ def _argmin_z(c):
 
 
 @njit(cache=True)
-def _pos(x):
+def positive_part(x):
     """``max(x, 0.0)`` as Python gives it (``x`` unless 0 is larger: NaN and -0.0 stay)."""
     return 0.0 if 0.0 > x else x
 
@@ -119,7 +119,7 @@ def pinned_root(
         for s in range(2):
             if stance[s, t] and since[s] < 0:
                 since[s] = t
-                k = _argmin_z(c[s, t])
+                k = argmin_z(c[s, t])
                 pin_k[s] = k
                 for d in range(3):
                     pin_p[s, d] = r_prev[d] + c[s, t, k, d]
@@ -144,7 +144,7 @@ def pinned_root(
             else:
                 anchor = -1
             if anchor >= 0:  # re-pin the new anchor (PinnedRoot._repin)
-                k = _argmin_z(c[anchor, t])
+                k = argmin_z(c[anchor, t])
                 pin_k[anchor] = k
                 if t > 0 and 0 <= since[anchor] < t:
                     for d in range(3):
@@ -160,7 +160,7 @@ def pinned_root(
         else:
             ca = c[anchor, t]
             k = pin_k[anchor]
-            k_low = _argmin_z(ca)
+            k_low = argmin_z(ca)
             if k_low != k:  # roll over heel -> ball
                 for d in range(3):
                     pin_p[anchor, d] = pin_p[anchor, d] - ca[k, d] + ca[k_low, d]
@@ -183,7 +183,7 @@ def pinned_root(
             n_also = 0  # 1: the other foot stands too and its pin corrects after the anchor's
             if anchor >= 0 and 0 <= since[anchor] < t:
                 other = 1 - anchor
-                for j, (s, k) in enumerate(((anchor, pin_k[anchor]), (other, _argmin_z(c[other, t])))):
+                for j, (s, k) in enumerate(((anchor, pin_k[anchor]), (other, argmin_z(c[other, t])))):
                     cand[j, 0] = (c[s, t - 1, k, 0] - c[s, t, k, 0]) / dt
                     cand[j, 1] = (c[s, t - 1, k, 1] - c[s, t, k, 1]) / dt
                 cand[0, 2] = foot_rate[t, anchor]
@@ -223,8 +223,8 @@ def pinned_root(
             u_ix, u_iy, u_s, u_passes, u_j = 0.0, 0.0, 0.0, False, -1
             for j in range(n_cand):
                 ix, iy = cand[j, 0] + lx - vx, cand[j, 1] + ly - vy
-                base = pin_noise + cu * _pos(cand[j, 2])
-                slide = ats * _pos(cand[j, 3])
+                base = pin_noise + cu * positive_part(cand[j, 2])
+                slide = ats * positive_part(cand[j, 3])
                 if not math.isfinite(ix + iy + base + slide):
                     continue
                 s_gate = var + base**two
@@ -253,8 +253,8 @@ def pinned_root(
                 var *= 1.0 - gain
                 if u_passes and u_j == 0 and n_also == 1:  # both feet stand: the other's pin too
                     ix, iy = cand[1, 0] + lx - vx, cand[1, 1] + ly - vy
-                    base = pin_noise + cu * _pos(cand[1, 2])
-                    slide = ats * _pos(cand[1, 3])
+                    base = pin_noise + cu * positive_part(cand[1, 2])
+                    slide = ats * positive_part(cand[1, 3])
                     if math.isfinite(ix + iy + base + slide) and not (
                         has_gate and ix * ix + iy * iy > gate2 * (var + base**two)
                     ):
