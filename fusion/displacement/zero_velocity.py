@@ -41,7 +41,7 @@ windows are counted in samples; the defaults are for 200 Hz and work at 100 Hz).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -185,18 +185,7 @@ GAIT = DetectorParams(
 )
 #: ``GAIT`` as it was until 2026-12-24: a stance left only above 3 x its entry threshold
 #: (hysteresis 3, chosen looking at all 14 footshoe trials), no exit relative to its own floor
-GAIT_HYSTERESIS = DetectorParams(
-    threshold=3.0e4,
-    adapt_ratio=4.0,
-    adapt_window=720,
-    max_gyr=1.0,
-    min_stance=3,
-    stride=StridePeriodParams(),
-    adapt_periods=1.0,
-    onset_periods=0.0,
-    swing_gyr=2.0,
-    hysteresis=3.0,
-)
+GAIT_HYSTERESIS = replace(GAIT, hysteresis=3.0, exit_ratio=0.0)
 #: the ``imucap`` method's detector
 IMUCAP = GAIT
 
