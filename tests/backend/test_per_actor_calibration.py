@@ -59,6 +59,15 @@ def _live(srv: Server, actor: int, seconds: float = 1.5, source: str = "live") -
     }
 
 
+def _live_both(srv: Server) -> dict:
+    """:func:`_live` of actors 1 and 2 over the same 1.5 s (two WebSockets at once)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(2) as pool:
+        got = {a: pool.submit(_live, srv, a) for a in (1, 2)}
+        return {a: f.result() for a, f in got.items()}
+
+
 def _tilt(poses: dict) -> np.ndarray:
     """Median leg tilts of :func:`_live` poses or :func:`_frames`, deg (4,)."""
     return np.median(_leg_tilt_deg(poses["segments"], poses["joints"]), axis=0)
@@ -119,7 +128,7 @@ def run(tmp_path_factory):
         _wait(lambda: len(srv.get("/api/nodes")) == 2 * NODES, what="both suits' nodes")
         time.sleep(1.5)  # actor 2 has blended into the N-pose (1 s) and its filters settled
         out["health_before"] = srv.get("/api/health")["calibration"]
-        out["live_before"] = {a: _live(srv, a) for a in (1, 2)}
+        out["live_before"] = _live_both(srv)
         # the wizard calibrates actor 2: an N-pose, facing given
         status, _ = srv.post("/api/calibration/start", {"name": "actor 2", "facing_deg": 0, "actor": 2})
         assert status == 201
@@ -135,7 +144,7 @@ def run(tmp_path_factory):
         assert status == 200
         out["health_after"] = srv.get("/api/health")["calibration"]
         out["current"] = json.loads((sessions / "calibration_current.json").read_text())
-        out["live_after"] = {a: _live(srv, a) for a in (1, 2)}
+        out["live_after"] = _live_both(srv)
         # a recording of both actors, its exports and its playback
         _, meta = srv.post("/api/sessions", {"kind": "recording", "name": "two actors"})
         time.sleep(RECORD_S)
