@@ -25,6 +25,17 @@ SLIP_MARGIN_S = 5.0
 STAND = ["--demo-stand-s", "inf"]  # the demo actor keeps standing after the calibration and resets
 
 
+def demo_mountings() -> dict[str, np.ndarray]:
+    """The true ``q_segment_sensor`` (wxyz) by segment of the server's demo suit (the shipped
+    walk, the default ``demo_seed``: the suit ``imucap serve --demo`` builds), before any slip."""
+    from backend.server.settings import Settings
+    from backend.suit.virtual_suit import DEMO_MOTION, SuitParams, VirtualSuit
+
+    seed = Settings.model_fields["demo_seed"].default
+    suit = VirtualSuit.from_bvh(DEMO_MOTION, SuitParams(rate_hz=100, loop=True, seed=seed))
+    return dict(zip(suit.motion.segments, suit.motion.q_segment_sensor))
+
+
 def segments(srv: Server, seconds: float = 1.0) -> dict[str, np.ndarray]:
     """Mean ``q_world_segment`` (wxyz) by segment over ``seconds`` of live poses of actor 1."""
     msgs = live_messages(srv.base, "rate=30&source=live", seconds)

@@ -25,6 +25,7 @@ from tests.backend.reset_helpers import (
     STAND,
     calibrate,
     calibrate_before_the_slip,
+    demo_mountings,
     pelvis_yaw_deg,
     segments,
     wait_past_the_slip,
@@ -95,15 +96,30 @@ def test_mounting_reset_recovers_a_strap_slip(tmp_path):
         )
         print("mounting reset, per node:", res["nodes"])
         assert max(err.values()) < 5.0
-        # standing alone cannot tell a slip about the thigh's long axis: the mounting changed by it
+        # standing alone cannot tell a slip about the thigh's long axis: the mounting changed by
+        # it. The legs that turn in the squat (thighs, shanks) are judged against the demo suit's
+        # true mountings (the slipped thigh's turned by the slip), not the wizard's: the wizard's
+        # own were 1-5 deg off them on a quiet host and up to 10 on a busy one, and the reset
+        # puts that right too (a change from the wizard's is not the reset's error). The feet,
+        # which a squat does not turn, are only re-levelled: their mountings stay the wizard's
         new = CalibrationResult.from_dict(res["calibration"])
-        change = {}
-        for s in LEGS:
-            a, b = new.for_segment(s).q_segment_sensor, wizard.for_segment(s).q_segment_sensor
-            change[s] = qt.mul(a, qt.conj(b))  # in the segment frame: Rz(30 deg) for the slipped thigh
-        slip = float(np.rad2deg(qt.angle_between(change["thigh_l"], qt.from_heading(np.deg2rad(30.0)))))
-        others = {s: round(float(np.rad2deg(qt.angle(change[s]))), 2) for s in LEGS if s != "thigh_l"}
-        print(
-            f"mounting reset: thigh_l mounting {slip:.2f} deg from the slip's; other legs changed by {others}"
-        )
-        assert slip < 5.0 and max(others.values()) < 5.0
+        truth = demo_mountings()
+        truth["thigh_l"] = qt.mul(
+            qt.from_heading(np.deg2rad(30.0)), truth["thigh_l"]
+        )  # Rz(30) in the segment
+        off = {
+            s: {
+                c: round(
+                    float(np.rad2deg(qt.angle_between(cal.for_segment(s).q_segment_sensor, truth[s]))), 2
+                )
+                for c, cal in (("wizard", wizard), ("reset", new))
+            }
+            for s in LEGS
+        }
+        feet = {
+            s: round(float(np.rad2deg(qt.angle_between(new.for_segment(s).q_segment_sensor, wizard.for_segment(s).q_segment_sensor))), 2)
+            for s in ("foot_l", "foot_r")
+        }  # fmt: skip
+        print(f"mounting reset: mountings vs the true ones (deg) {off}; the feet changed by {feet}")
+        assert all(off[s]["reset"] < 5.0 for s in ("thigh_l", "shank_l", "thigh_r", "shank_r")), off
+        assert max(feet.values()) < 5.0, feet
