@@ -57,6 +57,11 @@ def test_the_body_view_follows_a_walking_figure_on_a_phone(tmp_path):
             while time.monotonic() - t0 < 40 and camera() is None:
                 page.wait_for_timeout(250)
             assert camera() is not None, "the browser never reported its camera"
+            # the camera as the browser reports it (viser's handle holds what the server set at once)
+            reported = []
+            list(viewer.server.get_clients().values())[0].camera.on_update(
+                lambda cam: reported.append((np.array(cam.look_at), np.array(cam.position)))
+            )
             page.wait_for_timeout(2000)  # the scene's first render settles
             for x in np.linspace(0.0, 4.0, 81):
                 viewer.publish(q, None, standing + [x, 0.0, 0.0], stance=("r",))
@@ -69,6 +74,15 @@ def test_the_body_view_follows_a_walking_figure_on_a_phone(tmp_path):
                 middle = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
                 if np.linalg.norm(viewer.follow_target() - middle) < 0.01:
                     break
+            # until the browser has the camera the server last set (a busy host lags behind)
+            sent = np.array(camera().look_at), np.array(camera().position)
+            t_sent = time.monotonic()
+            end = t_sent + 15
+            while time.monotonic() < end and not (
+                reported and all(np.allclose(r, s, atol=1e-3) for r, s in zip(reported[-1], sent))
+            ):
+                page.wait_for_timeout(100)
+            lag_s = time.monotonic() - t_sent
             t0 = time.monotonic()
             while True:  # until the figure is drawn in colour (software WebGL can be slow)
                 page.wait_for_timeout(1000)
@@ -77,10 +91,11 @@ def test_the_body_view_follows_a_walking_figure_on_a_phone(tmp_path):
                 if min(stats["left_blue"], stats["right_orange"]) > 300 or time.monotonic() - t0 > 15:
                     break
             (tmp_path / "follow_phone.png").write_bytes(png)
-            cam = camera()
-            look_at, position = np.array(cam.look_at), np.array(cam.position)
+            assert reported, "the browser never reported its camera after the server moved it"
+            look_at, position = reported[-1]
             print(
-                f"\nbrowser camera: look_at {np.round(look_at, 2)}, position {np.round(position, 2)}; {stats}"
+                f"\nbrowser camera: look_at {np.round(look_at, 2)}, position {np.round(position, 2)}"
+                f" ({lag_s:.1f} s after the server set it, {len(reported)} reports); {stats}"
             )
             assert not errors, errors
             np.testing.assert_allclose(look_at, middle, atol=0.05)  # the browser's camera followed
