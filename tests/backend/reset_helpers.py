@@ -68,14 +68,13 @@ def calibrate(srv: Server) -> CalibrationResult:
 
 
 def yaw_after_drift(srv: Server, from_deg: float, past_deg: float, timeout_s: float = 60.0) -> float:
-    """The pelvis yaw (deg), read about every 2 s until it is more than ``past_deg`` from
-    ``from_deg`` (the last one read after ``timeout_s``: the caller checks it)."""
+    """The pelvis yaw (deg), read over one window after another until it is more than
+    ``past_deg`` from ``from_deg`` (the last one read after ``timeout_s``: the caller checks it)."""
     t_end = time.monotonic() + timeout_s
     while True:
         y = pelvis_yaw_deg(srv)
         if abs(y - from_deg) > past_deg or time.monotonic() > t_end:
             return y
-        time.sleep(1.0)
 
 
 def suit_time_s(srv: Server) -> float:
