@@ -85,11 +85,11 @@ def test_the_body_view_follows_a_walking_figure_on_a_phone(tmp_path):
             lag_s = time.monotonic() - t_sent
             t0 = time.monotonic()
             while True:  # until the figure is drawn in colour (software WebGL can be slow)
-                page.wait_for_timeout(1000)
                 png = page.screenshot()
                 stats = colour_counts(png, UI_ROWS)
                 if min(stats["left_blue"], stats["right_orange"]) > 300 or time.monotonic() - t0 > 15:
                     break
+                page.wait_for_timeout(1000)
             (tmp_path / "follow_phone.png").write_bytes(png)
             assert reported, "the browser never reported its camera after the server moved it"
             look_at, position = reported[-1]

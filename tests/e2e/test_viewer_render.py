@@ -66,11 +66,10 @@ def test_body_and_hand_views_render_the_skeleton(served, tmp_path):
                 stats = {}
                 while time.monotonic() - t0 < 40:  # until the scene is drawn
                     page.wait_for_timeout(1000)
-                    stats = colour_counts(page.screenshot(), UI_ROWS)
+                    png = page.screenshot()
+                    stats = colour_counts(png, UI_ROWS)
                     if stats["left_blue"] >= need[view] and stats["right_orange"] >= need[view]:
                         break
-                page.wait_for_timeout(500)
-                png = page.screenshot()
                 (tmp_path / f"viewer_{view}.png").write_bytes(png)
                 if os.environ.get("IMUCAP_UPDATE_DOC_IMAGES"):
                     DOCS_IMG.mkdir(parents=True, exist_ok=True)
