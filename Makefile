@@ -7,7 +7,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: setup setup-dev demo test bench soak soak-ci clean numba-cache
+.PHONY: setup setup-dev demo test bench soak soak-ci clean numba-cache numba-warm
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,12 @@ numba-cache: $(STAMP)
 	if [ "$$h" != "$$(cat $(NUMBA_SRC) 2>/dev/null)" ]; then \
 		find fusion -name '*.nbi' -delete -o -name '*.nbc' -delete; echo "$$h" > $(NUMBA_SRC); fi
 
+## the live server's kernels compiled once into numba's cache (fusion's and backend's
+## `__pycache__`): on a fresh clone that is about 45 s of CPU, which every test process starting a
+## server would pay at once, close to the harness's 90-s start limit on a busy host
+numba-warm: numba-cache
+	$(PY) -c "from backend.live.pipeline import warm_up; warm_up()"
+
 ## the main job
 demo: $(STAMP) numba-cache
 	$(VENV)/bin/imucap serve --demo
@@ -45,7 +51,7 @@ $(GLTF_VALIDATOR)/package.json:
 
 ## the whole test suite: lint and format checks, then pytest on two workers (a file's tests stay on
 ## one worker, in file order: module fixtures such as the pages' server are built once)
-test: $(DEV_STAMP) numba-cache $(GLTF_VALIDATOR)/package.json
+test: $(DEV_STAMP) numba-warm $(GLTF_VALIDATOR)/package.json
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	IMUCAP_GLTF_VALIDATOR=$(abspath $(GLTF_VALIDATOR)) $(PY) -m pytest -q -n 2 --dist loadfile
