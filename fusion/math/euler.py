@@ -29,6 +29,7 @@ __all__ = [
     "euler_from_matrix",
     "sequence_axes",
     "euler_scalar",
+    "quat_euler_scalar",
     "matrix_to_xyzw",
     "normalize_xyzw",
     "RAD_TO_DEG",
@@ -151,18 +152,29 @@ def euler_scalar(x, y, z, w, i, j, k, sign, symmetric, extrinsic):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def quat_euler_scalar(w, x, y, z, i, j, k, sign, symmetric, extrinsic):
+    """``(ok, a0, a1, a2)``: :func:`euler_scalar` of the wxyz quaternion normalised as SciPy's
+    ``from_quat`` does; ``ok`` False (angles 0) when its norm is zero or not finite."""
+    nn = x * x + y * y + z * z + w * w
+    if not (nn > 0.0 and nn < np.inf):
+        return False, 0.0, 0.0, 0.0
+    x, y, z, w = normalize_xyzw(x, y, z, w)
+    a0, a1, a2 = euler_scalar(x, y, z, w, i, j, k, sign, symmetric, extrinsic)
+    return True, a0, a1, a2
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _quat_kernel(q, i, j, k, sign, symmetric, extrinsic, scale, out):  # pragma: no cover - compiled
     """``out[n] = as_euler(q[n]) * scale`` for ``q (N, 4)`` wxyz, normalised as SciPy's
     ``from_quat``; returns how many rows were zero or not finite (``out`` then unusable)."""
     bad = 0
     for n in range(q.shape[0]):
-        w, x, y, z = q[n, 0], q[n, 1], q[n, 2], q[n, 3]
-        nn = x * x + y * y + z * z + w * w
-        if not (nn > 0.0 and nn < np.inf):
+        ok, a0, a1, a2 = quat_euler_scalar(
+            q[n, 0], q[n, 1], q[n, 2], q[n, 3], i, j, k, sign, symmetric, extrinsic
+        )
+        if not ok:
             bad += 1
             continue
-        x, y, z, w = normalize_xyzw(x, y, z, w)
-        a0, a1, a2 = euler_scalar(x, y, z, w, i, j, k, sign, symmetric, extrinsic)
         out[n, 0] = a0 * scale
         out[n, 1] = a1 * scale
         out[n, 2] = a2 * scale

@@ -22,7 +22,7 @@ from numba import njit
 from scipy.spatial.transform import Rotation
 
 from fusion.math import quaternion as qt
-from fusion.math.euler import euler_scalar, normalize_xyzw, sequence_axes
+from fusion.math.euler import quat_euler_scalar, sequence_axes
 from fusion.math.qscalar import qmul
 from fusion.skeleton.segments import FINGERS, SIDES, finger_segment
 
@@ -192,12 +192,10 @@ def _angles_kernel(q, parent, child, signs, i, j, k, sign, symmetric, extrinsic,
                 q[f, c, 2],
                 q[f, c, 3],
             )
-            nn = x * x + y * y + z * z + w * w
-            if not (nn > 0.0 and nn < np.inf):
+            ok, a0, a1, a2 = quat_euler_scalar(w, x, y, z, i, j, k, sign, symmetric, extrinsic)
+            if not ok:
                 bad += 1
                 continue
-            x, y, z, w = normalize_xyzw(x, y, z, w)
-            a0, a1, a2 = euler_scalar(x, y, z, w, i, j, k, sign, symmetric, extrinsic)
             out[g, f, 0] = a0 * signs[g, 0]
             out[g, f, 1] = a1 * signs[g, 1]
             out[g, f, 2] = a2 * signs[g, 2]
